@@ -1,0 +1,469 @@
+"""Every message of the platform, defined once (DESIGN.md §3).
+
+All processes import these classes; nothing builds message dicts by hand.
+Each message is a pydantic model that
+
+* carries the common envelope (``schema_version``, ``msg_type``, ``sender``,
+  ``run_id``, ``period``, ``sim_time_h``, ``wall_time_ns``),
+* is validated on receipt by :func:`decode` (types, ranges, and no NaN or
+  infinity anywhere: ``allow_inf_nan=False``), which raises
+  :class:`grid.errors.MessageError` on failure — the receiver drops the
+  message, counts it and logs it, never crashes,
+* exports its JSON Schema (:func:`json_schema`), which the recorder registers
+  in the MCAP file, one schema per message type.
+
+Wire format: UTF-8 JSON of :meth:`pydantic.BaseModel.model_dump_json`.
+The key expressions are built by :class:`Keys`; the full contract is written
+down in ``docs/protocol.md``.
+
+Units are in the field names. Sign conventions: a pump flow ``u > 0`` charges
+the doublet (cold well -> warm well), ``u < 0`` discharges; a well flow
+``flow_m3_per_h > 0`` is injection into the aquifer, ``< 0`` extraction;
+demand ``> 0`` is heat demand, ``< 0`` surplus heat to store.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import time
+from typing import Annotated, Any, ClassVar, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from grid.errors import MessageError
+
+#: Version of the message contract. Bumped on any incompatible change.
+SCHEMA_VERSION = 1
+
+#: Root of every key expression: ``ates/<run_id>/...``.
+KEY_ROOT = "ates"
+
+_Id = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+_NonNeg = Annotated[float, Field(ge=0.0)]
+_Binary = Annotated[int, Field(ge=0, le=1)]
+
+
+class Message(BaseModel):
+    """Common envelope of every message."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    #: The message type's name, also the MCAP schema name.
+    TYPE: ClassVar[str] = ""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    sender: _Id
+    run_id: _Id
+    period: Annotated[int, Field(ge=-1)] = Field(description="period index k (-1 before the first)")
+    sim_time_h: _NonNeg = Field(description="simulated time at the start of the period [h]")
+    wall_time_ns: Annotated[int, Field(ge=0)] = Field(default_factory=time.time_ns)
+
+    def to_bytes(self) -> bytes:
+        return self.model_dump_json().encode("utf-8")
+
+
+# --------------------------------------------------------------------------- coordinator
+
+
+class Clock(Message):
+    """coordinator -> all: period k starts; who takes part."""
+
+    TYPE: ClassVar[str] = "Clock"
+    msg_type: Literal["Clock"] = "Clock"
+    period_h: Annotated[float, Field(gt=0)]
+    horizon: Annotated[int, Field(ge=1)]
+    agents: list[_Id]
+    periods_total: Annotated[int, Field(ge=1)]
+
+
+class Round(Message):
+    """coordinator -> agents: a coordination round's targets and prices.
+
+    ``targets_gj[agent]`` and ``duals_gj[agent]`` are per-step vectors over the
+    horizon of the agent's net stored energy ``energy_in_gj`` (ADMM sharing
+    form: the agent adds ``rho/2 * ||e - target + dual||^2``). With
+    ``fix_binaries`` the agent keeps its last modes and solves the convex rest.
+    """
+
+    TYPE: ClassVar[str] = "Round"
+    msg_type: Literal["Round"] = "Round"
+    round: Annotated[int, Field(ge=0)]
+    rho: _NonNeg
+    targets_gj: dict[_Id, list[float]] = Field(default_factory=dict)
+    duals_gj: dict[_Id, list[float]] = Field(default_factory=dict)
+    fix_binaries: bool = False
+    primal_residual: _NonNeg = 0.0
+    dual_residual: _NonNeg = 0.0
+    deadline_ms: Annotated[float, Field(gt=0)] = 5000.0
+
+
+class ConstraintReport(BaseModel):
+    """One coupling constraint's value against its limit (for the tightest few)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    name: str = Field(max_length=128)
+    value: float
+    limit: float
+    unit: str = Field(max_length=16)
+
+
+class Decision(Message):
+    """coordinator -> all: the accepted plans of period k."""
+
+    TYPE: ClassVar[str] = "Decision"
+    msg_type: Literal["Decision"] = "Decision"
+    rounds_used: Annotated[int, Field(ge=0)]
+    accepted_u_m3_per_h: dict[_Id, float] = Field(
+        description="first move each agent shall apply"
+    )
+    accepted_energy_gj: dict[_Id, list[float]] = Field(default_factory=dict)
+    missing_agents: list[_Id] = Field(default_factory=list, description="no plan by the deadline")
+    primal_residual: _NonNeg = 0.0
+    dual_residual: _NonNeg = 0.0
+    coupling_feasible: bool = True
+    fallback: bool = False
+    note: str = Field(default="", max_length=512)
+    max_planned_disturbance_k: _NonNeg = 0.0
+    cumulative_net_energy_gj: float = 0.0
+    binding: list[ConstraintReport] = Field(default_factory=list)
+
+
+class RunEnd(Message):
+    """coordinator -> all: the run is over (processes may exit)."""
+
+    TYPE: ClassVar[str] = "RunEnd"
+    msg_type: Literal["RunEnd"] = "RunEnd"
+    periods_completed: Annotated[int, Field(ge=0)]
+    reason: str = Field(default="done", max_length=256)
+
+
+# --------------------------------------------------------------------------- agents
+
+
+class Plan(Message):
+    """agent -> coordinator: the agent's MPC plan over the horizon."""
+
+    TYPE: ClassVar[str] = "Plan"
+    msg_type: Literal["Plan"] = "Plan"
+    agent_id: _Id
+    round: Annotated[int, Field(ge=0)]
+    u_m3_per_h: list[float] = Field(min_length=1)
+    energy_in_gj: list[float] = Field(min_length=1, description="B*u_k per step")
+    q_s_gj: list[float] = Field(min_length=2, description="stored energy, N+1 values")
+    demand_gj: list[float] = Field(min_length=1, description="forecast used")
+    s_h: list[_Binary]
+    s_n: list[_Binary]
+    cost: float
+    status: str = Field(max_length=64)
+    solve_ms: _NonNeg
+    solver_ms: _NonNeg = 0.0
+
+
+class WellFlow(BaseModel):
+    """One well's applied flow in a period."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    well_id: _Id
+    kind: Literal["warm", "cold"]
+    flow_m3_per_h: float = Field(description="> 0 injection, < 0 extraction")
+    inj_temp_c: Annotated[float, Field(ge=-5.0, le=100.0)]
+
+
+class Applied(Message):
+    """agent -> aquifer, coordinator: what the agent applied in period k."""
+
+    TYPE: ClassVar[str] = "Applied"
+    msg_type: Literal["Applied"] = "Applied"
+    agent_id: _Id
+    u_m3_per_h: float
+    wells: list[WellFlow]
+    demand_gj: float
+    delivered_heat_gj: _NonNeg
+    delivered_cold_gj: _NonNeg
+    backup_gj: _NonNeg
+    electricity_gj: _NonNeg
+    q_s_gj: float = Field(description="stored energy at the start of the period")
+    s_h: _Binary
+    s_n: _Binary
+    status: str = Field(max_length=64)
+    solve_ms: _NonNeg
+    local_only: bool = Field(default=False, description="applied without a coordinator decision")
+
+
+class Notice(Message):
+    """any process -> log/viewer: a human-readable event (warnings, fallbacks)."""
+
+    TYPE: ClassVar[str] = "Notice"
+    msg_type: Literal["Notice"] = "Notice"
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    text: str = Field(max_length=1024)
+
+
+# --------------------------------------------------------------------------- permits
+
+
+class PermitRequest(Message):
+    """agent -> coordinator: may I drill a doublet at these positions?"""
+
+    TYPE: ClassVar[str] = "PermitRequest"
+    msg_type: Literal["PermitRequest"] = "PermitRequest"
+    agent_id: _Id
+    warm_xy_m: tuple[float, float]
+    cold_xy_m: tuple[float, float]
+    thermal_radius_m: Annotated[float, Field(gt=0)]
+
+
+class PermitReply(Message):
+    """coordinator -> agent: granted or refused (with the reason)."""
+
+    TYPE: ClassVar[str] = "PermitReply"
+    msg_type: Literal["PermitReply"] = "PermitReply"
+    agent_id: _Id
+    granted: bool
+    reason: str = Field(default="", max_length=256)
+
+
+# --------------------------------------------------------------------------- aquifer
+
+
+class WellState(BaseModel):
+    """One well as the aquifer sees it after a period."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    well_id: _Id
+    building_id: _Id
+    kind: Literal["warm", "cold"]
+    x_m: float
+    y_m: float
+    temp_c: float
+    flow_m3_per_h: float = 0.0
+    stored_volume_m3: float = 0.0
+    thermal_radius_m: _NonNeg = 0.0
+    thermal_radius_field_m: _NonNeg = 0.0
+    recovery_efficiency: Annotated[float, Field(ge=0.0)] | None = None
+
+
+class AquiferState(Message):
+    """aquifer -> all: state after advancing period k."""
+
+    TYPE: ClassVar[str] = "AquiferState"
+    msg_type: Literal["AquiferState"] = "AquiferState"
+    wells: list[WellState]
+    subsurface_use_fraction: Annotated[float, Field(ge=0.0, le=1.0)]
+    energy_balance_error: _NonNeg
+    ambient_temp_c: float
+    step_ms: _NonNeg = 0.0
+    max_interaction_disturbance_k: _NonNeg = Field(
+        default=0.0,
+        description="largest simulated ΔT at any well caused by other buildings' opposite wells",
+    )
+
+
+class AquiferField(Message):
+    """aquifer -> viewer: a snapshot of the temperature disturbance field.
+
+    ``data_b64`` holds ``ny * nx`` little-endian float32 values of
+    T - T_ambient [K], row-major with row 0 at ``y_min``.
+    """
+
+    TYPE: ClassVar[str] = "AquiferField"
+    msg_type: Literal["AquiferField"] = "AquiferField"
+    nx: Annotated[int, Field(ge=1, le=4096)]
+    ny: Annotated[int, Field(ge=1, le=4096)]
+    extent_m: tuple[float, float, float, float] = Field(description="x_min, x_max, y_min, y_max")
+    data_b64: str
+
+    @classmethod
+    def from_array(cls, delta_t_k: np.ndarray, extent_m: tuple[float, float, float, float], **envelope: Any) -> "AquiferField":
+        arr = np.ascontiguousarray(delta_t_k, dtype="<f4")
+        if arr.ndim != 2:
+            raise MessageError(f"field must be 2-D, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise MessageError("field holds NaN or infinite values")
+        return cls(
+            ny=arr.shape[0],
+            nx=arr.shape[1],
+            extent_m=tuple(float(v) for v in extent_m),
+            data_b64=base64.b64encode(arr.tobytes()).decode("ascii"),
+            **envelope,
+        )
+
+    def to_array(self) -> np.ndarray:
+        raw = base64.b64decode(self.data_b64)
+        if len(raw) != 4 * self.nx * self.ny:
+            raise MessageError(f"field data has {len(raw)} bytes, expected {4 * self.nx * self.ny}")
+        return np.frombuffer(raw, dtype="<f4").reshape(self.ny, self.nx)
+
+
+class InteractionReply(Message):
+    """aquifer (queryable) -> coordinator: interaction coefficients.
+
+    ``g_k_per_gj[j][i]`` = temperature change at well ``well_ids[j]`` per GJ
+    stored at well ``well_ids[i]``.
+    """
+
+    TYPE: ClassVar[str] = "InteractionReply"
+    msg_type: Literal["InteractionReply"] = "InteractionReply"
+    well_ids: list[_Id]
+    building_ids: list[_Id]
+    kinds: list[Literal["warm", "cold"]]
+    g_k_per_gj: list[list[float]]
+
+
+# --------------------------------------------------------------------------- registry
+
+AnyMessage = Annotated[
+    Union[
+        Clock, Round, Decision, RunEnd, Plan, Applied, Notice,
+        PermitRequest, PermitReply, AquiferState, AquiferField, InteractionReply,
+    ],
+    Field(discriminator="msg_type"),
+]
+
+#: message type name -> class
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls
+    for cls in (
+        Clock, Round, Decision, RunEnd, Plan, Applied, Notice,
+        PermitRequest, PermitReply, AquiferState, AquiferField, InteractionReply,
+    )
+}
+
+_ADAPTER: TypeAdapter[Any] = TypeAdapter(AnyMessage)
+
+
+def decode(payload: bytes | bytearray | memoryview | str, expected: type[Message] | None = None) -> Message:
+    """Parse and validate one message; raise :class:`MessageError` if invalid.
+
+    With ``expected`` the message must be of that type.
+    """
+    try:
+        if isinstance(payload, (bytearray, memoryview)):
+            payload = bytes(payload)
+        msg = _ADAPTER.validate_json(payload)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "message"
+        raise MessageError(f"invalid message at {where}: {first.get('msg')}") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise MessageError(f"not a JSON message: {exc}") from None
+    if expected is not None and not isinstance(msg, expected):
+        raise MessageError(f"expected {expected.TYPE}, got {msg.TYPE}")
+    return msg
+
+
+def json_schema(message_type: str | type[Message]) -> dict[str, Any]:
+    """The JSON Schema of one message type (registered in MCAP files)."""
+    cls = MESSAGE_TYPES[message_type] if isinstance(message_type, str) else message_type
+    schema = cls.model_json_schema()
+    schema.setdefault("title", cls.TYPE)
+    return schema
+
+
+def json_schema_bytes(message_type: str | type[Message]) -> bytes:
+    return json.dumps(json_schema(message_type), sort_keys=True).encode("utf-8")
+
+
+class Keys:
+    """The key expressions of one run (``ates/<run_id>/...``); see docs/protocol.md."""
+
+    def __init__(self, run_id: str) -> None:
+        self.run_id = run_id
+        self.root = f"{KEY_ROOT}/{run_id}"
+
+    @property
+    def all(self) -> str:
+        return f"{self.root}/**"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.root}/clock"
+
+    @property
+    def round(self) -> str:
+        return f"{self.root}/coord/round"
+
+    @property
+    def decision(self) -> str:
+        return f"{self.root}/coord/decision"
+
+    @property
+    def run_end(self) -> str:
+        return f"{self.root}/coord/end"
+
+    def alive(self, agent_id: str) -> str:
+        return f"{self.root}/agents/{agent_id}/alive"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.root}/agents/*/alive"
+
+    def plan(self, agent_id: str) -> str:
+        return f"{self.root}/agents/{agent_id}/plan"
+
+    @property
+    def plan_all(self) -> str:
+        return f"{self.root}/agents/*/plan"
+
+    def applied(self, agent_id: str) -> str:
+        return f"{self.root}/agents/{agent_id}/applied"
+
+    @property
+    def applied_all(self) -> str:
+        return f"{self.root}/agents/*/applied"
+
+    def notice(self, sender: str) -> str:
+        return f"{self.root}/notice/{sender}"
+
+    @property
+    def aquifer_state(self) -> str:
+        return f"{self.root}/aquifer/state"
+
+    @property
+    def aquifer_field(self) -> str:
+        return f"{self.root}/aquifer/field"
+
+    @property
+    def aquifer_interaction(self) -> str:
+        return f"{self.root}/aquifer/interaction"
+
+    def permit_request(self, agent_id: str) -> str:
+        return f"{self.root}/permits/{agent_id}/request"
+
+    def permit_reply(self, agent_id: str) -> str:
+        return f"{self.root}/permits/{agent_id}/reply"
+
+
+#: Which message type travels on which key (pattern with the run root removed).
+KEY_TYPES: dict[str, str] = {
+    "clock": "Clock",
+    "coord/round": "Round",
+    "coord/decision": "Decision",
+    "coord/end": "RunEnd",
+    "agents/*/plan": "Plan",
+    "agents/*/applied": "Applied",
+    "notice/*": "Notice",
+    "permits/*/request": "PermitRequest",
+    "permits/*/reply": "PermitReply",
+    "aquifer/state": "AquiferState",
+    "aquifer/field": "AquiferField",
+    "aquifer/interaction": "InteractionReply",
+}
+
+
+def expected_type(key: str) -> str | None:
+    """The message type expected on ``key`` (a full key under ``ates/<run>/``)."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != KEY_ROOT:
+        return None
+    rest = parts[2:]
+    for pattern, type_name in KEY_TYPES.items():
+        pat = pattern.split("/")
+        if len(pat) == len(rest) and all(p == "*" or p == r for p, r in zip(pat, rest)):
+            return type_name
+    return None

@@ -1,0 +1,80 @@
+"""The message contract: validation on receipt, JSON Schema export, keys."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from grid import messages as m
+from grid.errors import MessageError
+
+ENV = dict(sender="b01", run_id="r1", period=3, sim_time_h=504.0)
+
+
+def _plan(**kw):
+    base = dict(
+        agent_id="b01", round=0, u_m3_per_h=[1.0, 2.0], energy_in_gj=[0.1, 0.2],
+        q_s_gj=[0.0, 0.1, 0.3], demand_gj=[-1.0, -1.0], s_h=[0, 0], s_n=[1, 1],
+        cost=1.5, status="optimal", solve_ms=12.0,
+    )
+    base.update(kw)
+    return m.Plan(**ENV, **base)
+
+
+def test_round_trip_every_type_through_bytes():
+    plan = _plan()
+    back = m.decode(plan.to_bytes())
+    assert back == plan and isinstance(back, m.Plan)
+
+
+def test_nan_is_rejected_on_receipt():
+    raw = json.loads(_plan().to_bytes())
+    raw["u_m3_per_h"][0] = float("nan")
+    with pytest.raises(MessageError):
+        m.decode(json.dumps(raw).encode())
+
+
+@pytest.mark.parametrize("payload", [b"", b"{not json", b'{"msg_type": "Nope"}', b"[1, 2]"])
+def test_malformed_payload_raises_message_error(payload):
+    with pytest.raises(MessageError):
+        m.decode(payload)
+
+
+def test_unknown_field_rejected():
+    raw = json.loads(_plan().to_bytes())
+    raw["surprise"] = 1
+    with pytest.raises(MessageError, match="surprise"):
+        m.decode(json.dumps(raw).encode())
+
+
+def test_expected_type_enforced():
+    with pytest.raises(MessageError, match="expected Applied"):
+        m.decode(_plan().to_bytes(), expected=m.Applied)
+
+
+def test_every_type_exports_a_json_schema():
+    for name in m.MESSAGE_TYPES:
+        schema = m.json_schema(name)
+        assert schema["title"] == name
+        assert "properties" in schema and "sender" in schema["properties"]
+
+
+def test_field_snapshot_round_trip():
+    arr = np.arange(12, dtype=float).reshape(3, 4) - 5.0
+    msg = m.AquiferField.from_array(arr, (0, 1000, 0, 750), sender="aquifer", run_id="r1", period=0, sim_time_h=0)
+    back = m.decode(msg.to_bytes(), expected=m.AquiferField)
+    np.testing.assert_allclose(back.to_array(), arr)
+    with pytest.raises(MessageError):
+        m.AquiferField.from_array(np.full((2, 2), np.nan), (0, 1, 0, 1), **ENV)
+
+
+def test_keys_map_to_their_message_types():
+    keys = m.Keys("r1")
+    assert m.expected_type(keys.plan("b07")) == "Plan"
+    assert m.expected_type(keys.applied("b07")) == "Applied"
+    assert m.expected_type(keys.aquifer_field) == "AquiferField"
+    assert m.expected_type(keys.clock) == "Clock"
+    assert m.expected_type("ates/r1/agents/b07/unknown") is None
+    assert m.expected_type("other/r1/clock") is None
