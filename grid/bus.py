@@ -1,0 +1,395 @@
+"""The message bus: a small interface over Eclipse Zenoh, and an in-process twin.
+
+Every process talks through a :class:`Bus`:
+
+* :meth:`Bus.publish` sends one validated message (:mod:`grid.messages`) and
+  counts it per key expression (the sender's ``published`` figure of the run
+  summary);
+* :meth:`Bus.subscribe` delivers ``(key, payload)`` to a callback — callbacks
+  run on the transport's threads, so they should only enqueue;
+* liveliness tokens and a liveliness subscriber (agent set tracking);
+* a queryable and :meth:`Bus.query` (interaction coefficients).
+
+:class:`ZenohBus` is the real transport. Its sessions always use explicit
+endpoints (``connect`` / ``listen``) and never multicast scouting (unreliable
+in containers, and noisy on shared networks). :class:`InProcessHub` /
+:class:`InProcessBus` deliver the same calls inside one Python process, so
+the coordination logic can be unit-tested without sockets (like httpx's
+``MockTransport``).
+
+Security options (TLS, user/password, access control) are plain Zenoh
+configuration: pass a JSON5 file as ``config_file``; the endpoints and the
+scouting switch given here are applied on top of it.
+"""
+
+from __future__ import annotations
+
+import collections
+import fnmatch
+import json
+import logging
+import re
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Protocol
+
+from grid.errors import BusError
+from grid.messages import Message
+
+log = logging.getLogger(__name__)
+
+#: callback(key, payload)
+SampleCallback = Callable[[str, bytes], None]
+#: callback(key, alive)
+LivelinessCallback = Callable[[str, bool], None]
+#: handler(key, payload) -> list of (reply_key, payload)
+QueryHandler = Callable[[str, bytes], list[tuple[str, bytes]]]
+
+DEFAULT_PORT = 7447
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How to open a session.
+
+    ``mode`` is ``client`` for every platform process (they reach each other
+    through a router), ``router`` for :mod:`grid.router`, ``peer`` only for
+    special set-ups. Endpoints look like ``tcp/127.0.0.1:7447``.
+    """
+
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    mode: str = "client"
+    config_file: str | None = None
+    lease_ms: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("client", "peer", "router"):
+            raise BusError(f"mode = {self.mode!r}: one of client, peer, router")
+        for ep in (*self.connect, *self.listen):
+            if not re.match(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+", ep):
+                raise BusError(f"endpoint = {ep!r}: expected e.g. tcp/127.0.0.1:7447")
+        if self.mode == "client" and not self.connect:
+            raise BusError("a client session needs at least one --connect endpoint (no scouting)")
+
+    @classmethod
+    def client(cls, *connect: str, config_file: str | None = None) -> "BusConfig":
+        return cls(connect=tuple(connect), mode="client", config_file=config_file)
+
+
+def zenoh_config(cfg: BusConfig):
+    """Build a :class:`zenoh.Config` from a :class:`BusConfig`."""
+    import zenoh
+
+    try:
+        conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    except Exception as exc:  # zenoh raises its own ZError
+        raise BusError(f"cannot read Zenoh config {cfg.config_file!r}: {exc}") from None
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    if cfg.lease_ms is not None:
+        conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    if cfg.mode == "client":
+        # keep retrying the router for a while instead of failing at once
+        conf.insert_json5("connect/timeout_ms", "10000")
+    return conf
+
+
+class Bus(Protocol):
+    """What a process needs from the transport."""
+
+    name: str
+    published: collections.Counter
+
+    def publish(self, key: str, msg: Message) -> None: ...
+    def publish_raw(self, key: str, payload: bytes) -> None: ...
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> None: ...
+    def declare_token(self, key: str) -> None: ...
+    def undeclare_token(self, key: str) -> None: ...
+    def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback, history: bool = True) -> None: ...
+    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]: ...
+    def declare_queryable(self, key: str, handler: QueryHandler) -> None: ...
+    def query(self, selector: str, payload: bytes = b"", timeout_s: float = 5.0) -> list[tuple[str, bytes]]: ...
+    def close(self) -> None: ...
+
+
+class _BusBase:
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.published: collections.Counter = collections.Counter()
+        self._lock = threading.Lock()
+
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self.published[key] += 1
+
+    def publish(self, key: str, msg: Message) -> None:
+        """Send one message on ``key`` and count it."""
+        self._put(key, msg.to_bytes())
+        self._count(key)
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Send bytes that are not (necessarily) a valid message — tests, replay."""
+        self._put(key, payload)
+        self._count(key)
+
+    def _put(self, key: str, payload: bytes) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class ZenohBus(_BusBase):
+    """A Zenoh session with the platform's conventions (see module doc)."""
+
+    def __init__(self, cfg: BusConfig, name: str = "process") -> None:
+        super().__init__(name)
+        import zenoh
+
+        self._zenoh = zenoh
+        self.cfg = cfg
+        try:
+            self.session = zenoh.open(zenoh_config(cfg))
+        except Exception as exc:
+            raise BusError(f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, "
+                           f"listen={list(cfg.listen)}): {exc}") from None
+        self._publishers: dict[str, object] = {}
+        self._entities: list[object] = []
+        self._tokens: dict[str, object] = {}
+        self._closed = False
+        log.debug("%s: session %s open (%s)", name, self.session.zid(), cfg.mode)
+
+    # -- pub/sub
+    def _put(self, key: str, payload: bytes) -> None:
+        if self._closed:
+            raise BusError(f"{self.name}: publish on a closed session ({key})")
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=self._zenoh.CongestionControl.BLOCK
+            )
+            self._publishers[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> None:
+        def _on_sample(sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:  # a callback must never kill the transport thread
+                log.exception("%s: subscriber callback failed on %s", self.name, sample.key_expr)
+
+        self._entities.append(self.session.declare_subscriber(key_expr, _on_sample))
+
+    # -- liveliness
+    def declare_token(self, key: str) -> None:
+        self._tokens[key] = self.session.liveliness().declare_token(key)
+
+    def undeclare_token(self, key: str) -> None:
+        tok = self._tokens.pop(key, None)
+        if tok is not None:
+            tok.undeclare()
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback, history: bool = True) -> None:
+        put = self._zenoh.SampleKind.PUT
+
+        def _on_sample(sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.kind == put)
+            except Exception:
+                log.exception("%s: liveliness callback failed on %s", self.name, sample.key_expr)
+
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(key_expr, _on_sample, history=history)
+        )
+
+    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
+        keys = []
+        for reply in self.session.liveliness().get(key_expr, timeout=timeout_s):
+            if reply.ok is not None:
+                keys.append(str(reply.ok.key_expr))
+        return sorted(set(keys))
+
+    # -- queries
+    def declare_queryable(self, key: str, handler: QueryHandler) -> None:
+        def _on_query(query) -> None:
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                for reply_key, data in handler(str(query.selector.key_expr), payload):
+                    query.reply(reply_key, data)
+            except Exception as exc:
+                log.exception("%s: queryable %s failed", self.name, key)
+                try:
+                    query.reply_err(str(exc).encode())
+                except Exception:
+                    pass
+            finally:
+                query.drop()
+
+        self._entities.append(self.session.declare_queryable(key, _on_query))
+
+    def query(self, selector: str, payload: bytes = b"", timeout_s: float = 5.0) -> list[tuple[str, bytes]]:
+        # Replies come on each replier's own key; no consolidation so that several
+        # repliers on one wildcard are all kept (REFERENCES: Zenoh trap).
+        out = []
+        kwargs = dict(timeout=timeout_s, consolidation=self._zenoh.ConsolidationMode.NONE)
+        if payload:
+            kwargs["payload"] = payload
+        for reply in self.session.get(selector, **kwargs):
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+            else:
+                log.warning("%s: query %s: error reply %s", self.name, selector,
+                            reply.err.payload.to_bytes()[:200])
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for tok in list(self._tokens.values()):
+            try:
+                tok.undeclare()
+            except Exception:
+                pass
+        self._tokens.clear()
+        for ent in self._entities + list(self._publishers.values()):
+            try:
+                ent.undeclare()
+            except Exception:
+                pass
+        self._entities.clear()
+        self._publishers.clear()
+        try:
+            self.session.close()
+        except Exception:
+            log.debug("%s: session close raised", self.name, exc_info=True)
+
+
+# --------------------------------------------------------------------------- in-process
+
+
+def key_matches(key_expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for ``*`` (one chunk) and ``**`` (any chunks)."""
+    pat = key_expr.split("/")
+    parts = key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pat):
+            return j == len(parts)
+        if pat[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(parts) + 1))
+        if j == len(parts):
+            return False
+        chunk = pat[i]
+        ok = chunk == parts[j] or chunk == "*" or ("*" in chunk and fnmatch.fnmatchcase(parts[j], chunk))
+        return ok and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+@dataclass
+class InProcessHub:
+    """A bus inside one process: delivers every publish synchronously."""
+
+    subscribers: list[tuple[str, SampleCallback, "InProcessBus"]] = field(default_factory=list)
+    live_subscribers: list[tuple[str, LivelinessCallback]] = field(default_factory=list)
+    tokens: dict[str, int] = field(default_factory=dict)
+    queryables: list[tuple[str, QueryHandler]] = field(default_factory=list)
+    lock: threading.RLock = field(default_factory=threading.RLock)
+    #: every (key, payload) ever published, in order — for test assertions
+    trace: list[tuple[str, bytes]] = field(default_factory=list)
+
+    def session(self, name: str) -> "InProcessBus":
+        return InProcessBus(self, name)
+
+
+class InProcessBus(_BusBase):
+    """The :class:`Bus` interface over an :class:`InProcessHub`."""
+
+    def __init__(self, hub: InProcessHub, name: str) -> None:
+        super().__init__(name)
+        self.hub = hub
+        self._my_tokens: list[str] = []
+        self._closed = False
+
+    def _put(self, key: str, payload: bytes) -> None:
+        if self._closed:
+            raise BusError(f"{self.name}: publish on a closed session ({key})")
+        with self.hub.lock:
+            self.hub.trace.append((key, payload))
+            targets = [cb for kx, cb, bus in self.hub.subscribers if not bus._closed and key_matches(kx, key)]
+        for cb in targets:
+            cb(key, payload)
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> None:
+        with self.hub.lock:
+            self.hub.subscribers.append((key_expr, callback, self))
+
+    def _live_event(self, key: str, alive: bool) -> None:
+        with self.hub.lock:
+            targets = [cb for kx, cb in self.hub.live_subscribers if key_matches(kx, key)]
+        for cb in targets:
+            cb(key, alive)
+
+    def declare_token(self, key: str) -> None:
+        with self.hub.lock:
+            self.hub.tokens[key] = self.hub.tokens.get(key, 0) + 1
+            self._my_tokens.append(key)
+        self._live_event(key, True)
+
+    def undeclare_token(self, key: str) -> None:
+        with self.hub.lock:
+            if key not in self._my_tokens:
+                return
+            self._my_tokens.remove(key)
+            self.hub.tokens[key] -= 1
+            gone = self.hub.tokens[key] == 0
+            if gone:
+                del self.hub.tokens[key]
+        if gone:
+            self._live_event(key, False)
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback, history: bool = True) -> None:
+        with self.hub.lock:
+            self.hub.live_subscribers.append((key_expr, callback))
+            current = [k for k in self.hub.tokens if key_matches(key_expr, k)] if history else []
+        for k in current:
+            callback(k, True)
+
+    def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
+        with self.hub.lock:
+            return sorted(k for k in self.hub.tokens if key_matches(key_expr, k))
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> None:
+        with self.hub.lock:
+            self.hub.queryables.append((key, handler))
+
+    def query(self, selector: str, payload: bytes = b"", timeout_s: float = 5.0) -> list[tuple[str, bytes]]:
+        with self.hub.lock:
+            handlers = [h for kx, h in self.hub.queryables if key_matches(kx, selector) or key_matches(selector, kx)]
+        out: list[tuple[str, bytes]] = []
+        for h in handlers:
+            out.extend(h(selector, payload))
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        for key in list(self._my_tokens):
+            self.undeclare_token(key)
+        self._closed = True
+
+
+def open_bus(connect: Iterable[str], name: str, config_file: str | None = None) -> ZenohBus:
+    """Open a client session to the given router endpoint(s)."""
+    return ZenohBus(BusConfig.client(*connect, config_file=config_file), name=name)
