@@ -1,0 +1,167 @@
+"""Thermal metrics of ATES wells: pure functions on arrays.
+
+* :func:`thermal_radius_from_volume` — R_th = sqrt(c_w V / (c_aq pi L))
+  (Bloemendal et al.; REFERENCES.md).
+* :func:`thermal_radius_from_field` — radius of the area around a well whose
+  ΔT reaches half the well's mean injection ΔT, R = sqrt(A / pi).
+* :func:`recovery_efficiency` — eta = sum |T_out - T_amb| V_out /
+  sum |T_in - T_amb| V_in (Bloemendal & Hartog, Geothermics 71, 2018), and
+  its split per storage season and per year of a well's operation.
+* :func:`subsurface_use_fraction` — share of aquifer cells with |ΔT| > 0.5 K.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+
+__all__ = [
+    "thermal_radius_from_volume",
+    "thermal_radius_from_field",
+    "thermal_energy_gj",
+    "stored_volume_m3",
+    "recovery_efficiency",
+    "efficiency_by_season",
+    "efficiency_by_year",
+    "subsurface_use_fraction",
+    "USE_THRESHOLD_K",
+]
+
+#: |ΔT| above which a cell counts as used subsurface [K] (issue #3).
+USE_THRESHOLD_K = 0.5
+#: Volumetric heat capacity of water [J/(m³ K)] (1000 kg/m³ x 4180 J/(kg K)).
+WATER_HEAT_CAPACITY_J_PER_M3_K = 4.18e6
+#: Aquifer volumetric heat capacity for n = 0.3, rho_s 2640, c_s 710 [J/(m³ K)].
+AQUIFER_HEAT_CAPACITY_J_PER_M3_K = 0.3 * 4.18e6 + 0.7 * 2640.0 * 710.0
+
+
+def thermal_radius_from_volume(
+    volume_m3,
+    screen_length_m: float,
+    water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
+    aquifer_heat_capacity_j_per_m3_k: float = AQUIFER_HEAT_CAPACITY_J_PER_M3_K,
+):
+    """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero."""
+    v = np.maximum(np.asarray(volume_m3, dtype=float), 0.0)
+    r = np.sqrt(water_heat_capacity_j_per_m3_k * v / (aquifer_heat_capacity_j_per_m3_k * math.pi * screen_length_m))
+    return float(r) if r.ndim == 0 else r
+
+
+def thermal_radius_from_field(
+    delta_t_k: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    well_xy: tuple[float, float],
+    *,
+    sign: int,
+    threshold_k: float,
+    others_xy: Iterable[tuple[float, float]] = (),
+) -> float:
+    """Radius of the thermal zone around a well measured on a ΔT map [m].
+
+    ``delta_t_k`` is (ny, nx) on cell centres ``x_m`` (nx,), ``y_m`` (ny,).
+    The zone is every cell whose ΔT has the well's sign (+1 warm, -1 cold)
+    and magnitude >= ``threshold_k``, and which is closer to this well than to
+    any well in ``others_xy`` (the other wells of the same kind). Returns
+    sqrt(A / pi) with A the zone's area; 0 when ``threshold_k`` <= 0.
+    """
+    if not threshold_k > 0:
+        return 0.0
+    dx = float(x_m[1] - x_m[0]) if len(x_m) > 1 else 1.0
+    dy = float(y_m[1] - y_m[0]) if len(y_m) > 1 else 1.0
+    xx, yy = np.meshgrid(x_m, y_m)
+    hot = sign * np.asarray(delta_t_k) >= threshold_k
+    d2 = (xx - well_xy[0]) ** 2 + (yy - well_xy[1]) ** 2
+    for ox, oy in others_xy:
+        hot &= d2 <= (xx - ox) ** 2 + (yy - oy) ** 2
+    return math.sqrt(float(hot.sum()) * dx * dy / math.pi)
+
+
+def thermal_energy_gj(volume_m3, temp_c, ambient_temp_c: float, water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K):
+    """c_w V |T - T_amb| in GJ, element-wise."""
+    v = np.asarray(volume_m3, dtype=float)
+    t = np.asarray(temp_c, dtype=float)
+    return water_heat_capacity_j_per_m3_k * v * np.abs(t - ambient_temp_c) / 1e9
+
+
+def stored_volume_m3(volumes_m3: Sequence[float]) -> float:
+    """Volume held by a well after a series of signed period volumes [m³].
+
+    Injection (> 0) adds, extraction removes, and extraction from an empty
+    well (for example a cold well pumping ambient water before its first
+    winter) does not make the store negative.
+    """
+    s = 0.0
+    for v in volumes_m3:
+        s = max(0.0, s + float(v))
+    return s
+
+
+def recovery_efficiency(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> float:
+    """eta = sum |T_out - T_amb| V_out / sum |T_in - T_amb| V_in; nan if nothing was injected."""
+    e_in = float(np.sum(np.abs(np.asarray(temp_in_c, float) - ambient_temp_c) * np.asarray(vol_in_m3, float)))
+    e_out = float(np.sum(np.abs(np.asarray(temp_out_c, float) - ambient_temp_c) * np.asarray(vol_out_m3, float)))
+    return e_out / e_in if e_in > 0 else math.nan
+
+
+def _first_injection(vol_in_m3: np.ndarray) -> int | None:
+    idx = np.flatnonzero(np.asarray(vol_in_m3) > 0)
+    return int(idx[0]) if idx.size else None
+
+
+def efficiency_by_season(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> tuple[float, ...]:
+    """Efficiency of each storage cycle: one injection season, then the extraction season after it.
+
+    A cycle starts at the first injecting period after an extraction (idle
+    periods belong to the running season); extraction before the first
+    injection is not part of any cycle. The last value may be of a cycle
+    still being recovered. Cycles without extraction yet are left out.
+    """
+    t_out, v_out = np.asarray(temp_out_c, float), np.asarray(vol_out_m3, float)
+    t_in, v_in = np.asarray(temp_in_c, float), np.asarray(vol_in_m3, float)
+    start = _first_injection(v_in)
+    if start is None:
+        return ()
+    cycles: list[tuple[int, int]] = []
+    k0, extracting = start, False
+    for k in range(start, len(v_in)):
+        if v_in[k] > 0 and extracting:
+            cycles.append((k0, k))
+            k0, extracting = k, False
+        elif v_out[k] > 0:
+            extracting = True
+    if extracting:
+        cycles.append((k0, len(v_in)))
+    return tuple(
+        recovery_efficiency(t_out[a:b], v_out[a:b], t_in[a:b], v_in[a:b], ambient_temp_c) for a, b in cycles
+    )
+
+
+def efficiency_by_year(
+    temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float, periods_per_year: int = 52
+) -> tuple[float, ...]:
+    """Efficiency of each complete year of a well's operation.
+
+    Year n of a well covers periods [k0 + n P, k0 + (n+1) P) with k0 its first
+    injecting period and P = ``periods_per_year``, so a cold well that first
+    injects in winter has years running winter to winter. Incomplete years
+    are left out.
+    """
+    t_out, v_out = np.asarray(temp_out_c, float), np.asarray(vol_out_m3, float)
+    t_in, v_in = np.asarray(temp_in_c, float), np.asarray(vol_in_m3, float)
+    start = _first_injection(v_in)
+    if start is None:
+        return ()
+    out = []
+    for a in range(start, len(v_in) - periods_per_year + 1, periods_per_year):
+        b = a + periods_per_year
+        out.append(recovery_efficiency(t_out[a:b], v_out[a:b], t_in[a:b], v_in[a:b], ambient_temp_c))
+    return tuple(out)
+
+
+def subsurface_use_fraction(delta_t_k, threshold_k: float = USE_THRESHOLD_K) -> float:
+    """Share of cells with |ΔT| > ``threshold_k`` (default 0.5 K)."""
+    a = np.asarray(delta_t_k, dtype=float)
+    return float(np.count_nonzero(np.abs(a) > threshold_k)) / a.size if a.size else 0.0
