@@ -187,6 +187,7 @@ class Applied(Message):
     backup_gj: _NonNeg
     electricity_gj: _NonNeg
     q_s_gj: float = Field(description="stored energy at the start of the period")
+    energy_in_gj: float = Field(default=0.0, description="B*u applied this period (> 0 charges)")
     s_h: _Binary
     s_n: _Binary
     status: str = Field(max_length=64)

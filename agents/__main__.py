@@ -1,0 +1,67 @@
+"""``python -m agents --id b03 --connect tcp/127.0.0.1:7447 --run-id RUN --scenario smoke``
+
+One building agent per process (see :mod:`agents.process`). ``--id auto``
+claims the first free building id of the scenario (for scaled compose
+replicas).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from grid.errors import GridError
+from grid.logsetup import configure_logging
+from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent
+
+log = logging.getLogger("agents")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m agents", description="One building agent (MPC) on the bus.")
+    p.add_argument("--id", required=True, help="building id of the scenario (e.g. b03), or 'auto'")
+    p.add_argument("--scenario", default="default", help="shipped scenario name or TOML path")
+    add_common_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    configure_logging(args.log_level, process_name=f"agent-{args.id}")
+    stop = StopFlag().install()
+    if args.parent_pid:
+        watch_parent(stop, args.parent_pid)
+    from grid import messages as m
+    from grid.bus import open_bus
+    from grid.scenario import load_scenario
+
+    from agents.process import BuildingAgent, claim_building_id
+
+    try:
+        sc = load_scenario(args.scenario)
+        bus = open_bus(connect_endpoints(args), f"agent-{args.id}", args.zenoh_config)
+    except GridError as exc:
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        bid = args.id
+        if bid == "auto":
+            bid = claim_building_id(bus, m.Keys(args.run_id), sc.building_ids)
+        elif bid not in sc.building_ids:
+            print(f"agent: error: --id = {bid!r}: one of {', '.join(sc.building_ids)} or auto", file=sys.stderr)
+            return 2
+        agent = BuildingAgent(bus, sc, bid, args.run_id, stats_file=args.stats_file)
+        agent.attach()
+        log.info("agent %s ready (scenario %s, run %s)", bid, sc.name, args.run_id)
+        agent.run(stop)
+    except GridError as exc:
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

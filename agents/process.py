@@ -1,0 +1,417 @@
+"""One building as its own process: the agent side of the period cycle.
+
+``python -m agents --id b03 --connect tcp/127.0.0.1:7447 --run-id RUN --scenario smoke``
+
+The agent
+
+* subscribes to the run's ``clock``, ``coord/round``, ``coord/decision`` and
+  ``coord/end`` keys and to the coordinator's liveliness token, then
+  declares its own token ``ates/<run>/agents/<id>/alive``;
+* on ``Clock`` (when it is in the agent set) solves its MPC over the horizon
+  from its measured state and its demand forecast and publishes a ``Plan``
+  (round 0);
+* on ``Round`` re-solves with the coordinator's coupling terms
+  (``CouplingTerms(target, dual, rho)``) or, with ``fix_binaries``, with its
+  last modes fixed, and publishes the plan with that round number;
+* on ``Decision`` applies its accepted first move (Algorithm 1, step 3),
+  advances its state with the ATES model, and publishes ``Applied`` with the
+  two well flows (see :func:`well_flows`);
+* on ``RunEnd`` exits.
+
+A solver failure inside the agent is a typed :class:`grid.errors.SolverError`
+and gives the safe fallback plan (storing mode, zero flow, backup covers the
+demand), reported in the plan's status.
+
+Without a coordinator — its token disappears, or no clock arrives within
+``coordination.coordinator_timeout_s`` — the agent says so (a ``Notice`` and
+a log line) and goes on alone: each remaining period it solves its local MPC
+(local constraints only), applies the first move and publishes ``Applied``
+with ``local_only = true``, until the scenario's last period.
+
+This module imports numpy, cvxpy/SCIP (through :mod:`agents.mpc`), pydantic
+and zenoh only: no flopy, no rerun, no mcap (REFERENCES "process footprint").
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from grid import messages as m
+from grid.bus import Bus
+from grid.errors import ConfigError, GridError, MessageError, SolverError
+from grid.proc import StopFlag, write_stats
+from grid.scenario import BuildingSite, Scenario
+
+log = logging.getLogger("agents.process")
+
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+def demand_series_gj(sc: Scenario, site: BuildingSite, weeks: int | None = None) -> np.ndarray:
+    """The building's weekly demand for the run plus one horizon [GJ/week].
+
+    Seeded: the weather series from the scenario seed (one climate for the
+    area), the building's noise from its own seed, its size from its
+    ``demand_scale``. The agent's forecast is this series (perfect forecast,
+    as the paper assumes the demand known a priori).
+    """
+    from agents import demand as dm
+
+    d = sc.demand
+    n = weeks if weeks is not None else sc.periods + sc.horizon + 1
+    s = site.demand_scale
+    if d.model == "paper":
+        return dm.paper_profile(n, start_week=d.start_week,
+                                heat_peak_gj=d.heat_peak_gj * s, surplus_peak_gj=d.surplus_peak_gj * s)
+    temp = dm.synthetic_outdoor_temperature_c(n + d.start_week, mean_c=d.weather_mean_c,
+                                              amplitude_k=d.weather_amplitude_k,
+                                              noise_k=d.weather_noise_k, seed=sc.seed)[d.start_week:]
+    return dm.degree_day_demand(temp, heat_gj_per_kd=d.heat_gj_per_kd * s, cool_gj_per_kd=d.cool_gj_per_kd * s,
+                                heating_base_c=d.heating_base_c, cooling_base_c=d.cooling_base_c,
+                                noise_rel=d.noise_rel, seed=site.seed)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One applied period (all energies in GJ, >= 0 unless signed in the name)."""
+
+    u_m3_per_h: float
+    energy_in_gj: float
+    q_next_gj: float
+    s_h: int
+    s_n: int
+    delivered_heat_gj: float
+    delivered_cold_gj: float
+    backup_gj: float
+    electricity_gj: float
+
+
+def apply_move(params, q_s_gj: float, u_m3_per_h: float, demand_gj: float, s_h: int, s_n: int) -> Outcome:
+    """Apply one pump flow for one period with the ATES model (paper eq. 1-3).
+
+    With the ``flow`` output model the modes follow the flow's sign (u < 0
+    heating with the heat pump, u > 0 cooling / storing surplus, 0 storing),
+    so an accepted move that differs from the agent's own plan stays
+    consistent. With the ``stored`` model the plan's modes are used.
+    The ATES serves at most the demand; the rest is backup (boiler for heat,
+    chiller for surplus); electricity is heat pump + groundwater pump.
+    """
+    from agents import ates_model as am
+
+    u = float(u_m3_per_h)
+    if params.output_model == "flow":
+        s_h, s_n = (1, 0) if u < 0 else ((0, 1) if u > 0 else (0, 0))
+    q_th = float(am.thermal_output(q_s_gj, u, s_h, s_n, params))
+    d = float(demand_gj)
+    # Q_th carries the opposite sign of the demand it serves
+    served = min(abs(d), max(0.0, -np.sign(d) * q_th)) if d != 0 else 0.0
+    backup = abs(d) - served
+    elec = float(am.heat_pump_electricity_gj(q_s_gj, u, s_h, params)) + float(am.pump_electricity_gj(u, params))
+    return Outcome(
+        u_m3_per_h=u, energy_in_gj=float(am.aquifer_energy_gj(u, params)),
+        q_next_gj=float(am.next_state(q_s_gj, u, params)), s_h=int(s_h), s_n=int(s_n),
+        delivered_heat_gj=served if d > 0 else 0.0, delivered_cold_gj=served if d < 0 else 0.0,
+        backup_gj=backup, electricity_gj=elec,
+    )
+
+
+def well_flows(site: BuildingSite, u_m3_per_h: float, warm_temp_c: float, cold_temp_c: float,
+               ambient_temp_c: float) -> list[m.WellFlow]:
+    """The doublet's two well flows for a pump flow u (docs/runtime.md).
+
+    u > 0 (charging): the cold well extracts |u| and the warm well injects
+    |u| at ``warm_temp_c``; u < 0 the reverse, the cold well injecting at
+    ``cold_temp_c``. An extracting well's ``inj_temp_c`` is not used by the
+    aquifer; it is set to the ambient temperature.
+    """
+    u = float(u_m3_per_h)
+    warm = m.WellFlow(well_id=site.warm_well_id, kind="warm", flow_m3_per_h=u,
+                      inj_temp_c=warm_temp_c if u > 0 else ambient_temp_c)
+    cold = m.WellFlow(well_id=site.cold_well_id, kind="cold", flow_m3_per_h=-u,
+                      inj_temp_c=cold_temp_c if u < 0 else ambient_temp_c)
+    return [warm, cold]
+
+
+def _binary(values) -> list[int]:
+    return [int(float(v) >= 0.5) for v in np.asarray(values, dtype=float).ravel()]
+
+
+# --------------------------------------------------------------------------- the agent
+
+
+class BuildingAgent:
+    """The agent's logic on a :class:`grid.bus.Bus` (Zenoh or in-process)."""
+
+    def __init__(self, bus: Bus, scenario: Scenario, building_id: str, run_id: str, *,
+                 controller: Any = None, stats_file: str | None = None) -> None:
+        from agents.ates_model import get_preset
+
+        self.bus = bus
+        self.sc = scenario
+        self.site = scenario.site(building_id)
+        self.id = building_id
+        self.run_id = run_id
+        self.keys = m.Keys(run_id)
+        self.params = get_preset(scenario.mpc.preset)
+        if controller is None:
+            from agents.mpc import MpcController
+
+            controller = MpcController(self.params, horizon=scenario.horizon,
+                                       mip_gap=scenario.mpc.mip_gap, time_limit_s=scenario.mpc.time_limit_s)
+        self.ctrl = controller
+        self.demand = demand_series_gj(scenario, self.site)
+        self.stats_file = stats_file
+        self.events: queue.Queue = queue.Queue()
+        self.q_s_gj = 0.0
+        self.period = -1           # the period whose clock we last answered
+        self.applied_through = -1  # last period we applied
+        self.plan: m.Plan | None = None
+        self.last_mpc = None
+        self.coord_seen = False
+        self.coord_alive = False
+        self.local_mode = False
+        self.local_reason = ""
+        self.ended = False
+        self.dropped_invalid: dict[str, int] = {}
+        self.solve_failures = 0
+        self.last_coord_msg = time.monotonic()
+        a = scenario.aquifer
+        self.temps = (a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
+
+    # -- transport
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        self.events.put(("msg", key, payload))
+
+    def _on_coord_live(self, key: str, alive: bool) -> None:
+        self.events.put(("coord", key, alive))
+
+    def attach(self) -> None:
+        k = self.keys
+        for kx in (k.clock, k.round, k.decision, k.run_end):
+            self.bus.subscribe(kx, self._on_sample)
+        self.bus.subscribe_liveliness(f"{k.root}/coord/alive", self._on_coord_live)
+        self.bus.declare_token(k.alive(self.id))
+
+    def _env(self, period: int) -> dict[str, Any]:
+        return dict(sender=self.id, run_id=self.run_id, period=period, sim_time_h=max(period, 0) * self.sc.period_h)
+
+    def forecast(self, k: int) -> np.ndarray:
+        return np.asarray(self.demand[k:k + self.sc.horizon], dtype=float)
+
+    # -- solving
+    def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None) -> m.Plan:
+        d = self.forecast(k)
+        t0 = time.perf_counter()
+        try:
+            res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed_modes)
+            self.last_mpc = res
+            plan = m.Plan(
+                **self._env(k), agent_id=self.id, round=rnd,
+                u_m3_per_h=[float(x) for x in res.u_m3_per_h], energy_in_gj=[float(x) for x in res.energy_in_gj],
+                q_s_gj=[float(x) for x in res.q_s_gj], demand_gj=[float(x) for x in d],
+                s_h=_binary(res.s_h), s_n=_binary(res.s_n), cost=float(res.cost),
+                status=str(res.status)[:64], solve_ms=float(res.solve_ms), solver_ms=float(res.solver_ms or 0.0),
+            )
+        except (SolverError, ConfigError, MessageError, ValueError) as exc:
+            # safe fallback: storing mode, no flow, the backup covers the demand
+            self.solve_failures += 1
+            log.warning("%s: period %d round %d: MPC failed (%s); fallback plan", self.id, k, rnd, exc)
+            n = self.sc.horizon
+            q = [self.q_s_gj]
+            for _ in range(n):
+                q.append(self.params.loss_a * q[-1])
+            status = getattr(exc, "status", type(exc).__name__)
+            plan = m.Plan(**self._env(k), agent_id=self.id, round=rnd, u_m3_per_h=[0.0] * n,
+                          energy_in_gj=[0.0] * n, q_s_gj=q, demand_gj=[float(x) for x in d],
+                          s_h=[0] * n, s_n=[0] * n, cost=0.0, status=f"fallback:{status}"[:64],
+                          solve_ms=(time.perf_counter() - t0) * 1000.0)
+        self.plan = plan
+        return plan
+
+    def apply(self, k: int, u: float, local_only: bool) -> m.Applied:
+        plan = self.plan if self.plan is not None and self.plan.period == k else None
+        s_h = plan.s_h[0] if plan else 0
+        s_n = plan.s_n[0] if plan else 0
+        d = float(self.demand[k])
+        out = apply_move(self.params, self.q_s_gj, u, d, s_h, s_n)
+        warm_c, cold_c, amb_c = self.temps
+        applied = m.Applied(
+            **self._env(k), agent_id=self.id, u_m3_per_h=out.u_m3_per_h,
+            wells=well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c), demand_gj=d,
+            delivered_heat_gj=out.delivered_heat_gj, delivered_cold_gj=out.delivered_cold_gj,
+            backup_gj=out.backup_gj, electricity_gj=out.electricity_gj, q_s_gj=self.q_s_gj,
+            energy_in_gj=out.energy_in_gj, s_h=out.s_h, s_n=out.s_n,
+            status=(plan.status if plan else "no-plan")[:64], solve_ms=plan.solve_ms if plan else 0.0,
+            local_only=local_only,
+        )
+        self.bus.publish(self.keys.applied(self.id), applied)
+        self.q_s_gj = out.q_next_gj
+        self.applied_through = k
+        return applied
+
+    # -- message handling
+    def handle(self, key: str, payload: bytes) -> None:
+        try:
+            msg = m.decode(payload)
+            want = m.expected_type(key)
+            if want is not None and msg.TYPE != want:
+                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
+            if msg.run_id != self.run_id:
+                raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+        except MessageError as exc:
+            self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
+            log.warning("%s: dropped invalid message on %s: %s", self.id, key, exc)
+            return
+        self.last_coord_msg = time.monotonic()
+        self.coord_seen = True
+        if self.local_mode:
+            return
+        if isinstance(msg, m.Clock):
+            if self.id not in msg.agents or msg.period <= self.applied_through:
+                return
+            self.period = msg.period
+            self.bus.publish(self.keys.plan(self.id), self.solve(msg.period, 0))
+        elif isinstance(msg, m.Round):
+            if msg.period != self.period or self.plan is None:
+                return
+            self.bus.publish(self.keys.plan(self.id), self.resolve(msg))
+        elif isinstance(msg, m.Decision):
+            if msg.period <= self.applied_through or self.id not in msg.accepted_u_m3_per_h:
+                return
+            self.apply(msg.period, msg.accepted_u_m3_per_h[self.id], local_only=False)
+            self.write_stats()
+        elif isinstance(msg, m.RunEnd):
+            log.info("%s: run ended (%s) after %d periods", self.id, msg.reason, msg.periods_completed)
+            self.ended = True
+
+    def resolve(self, rnd: m.Round) -> m.Plan:
+        """Answer a coordination round: coupling terms, or fixed binaries."""
+        from agents.mpc import CouplingTerms
+
+        coupling = None
+        if self.id in rnd.targets_gj:
+            n = self.sc.horizon
+            target = np.asarray(rnd.targets_gj[self.id], dtype=float)
+            dual = np.asarray(rnd.duals_gj.get(self.id, [0.0] * n), dtype=float)
+            coupling = CouplingTerms(target_gj=target, dual_gj=dual, rho=float(rnd.rho))
+        fixed = None
+        if rnd.fix_binaries and self.plan is not None:
+            fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
+        if coupling is None and fixed is None:
+            # nothing asked of this agent: repeat the plan under the new round number
+            plan = self.plan.model_copy(update=dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0,
+                                                    wall_time_ns=time.time_ns()))
+            self.plan = plan
+            return plan
+        return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed)
+
+    def go_local(self, reason: str) -> None:
+        self.local_mode = True
+        self.local_reason = reason
+        text = f"{self.id}: {reason}; continuing with local MPC control (local constraints only)"
+        log.warning(text)
+        k = max(self.applied_through, 0)
+        self.bus.publish(self.keys.notice(self.id), m.Notice(**self._env(k), level="warning", text=text))
+
+    def local_step(self) -> bool:
+        """One local period; False when the scenario's periods are done."""
+        k = self.applied_through + 1
+        if k >= self.sc.periods:
+            return False
+        self.period = k
+        plan = self.solve(k, 0)
+        self.bus.publish(self.keys.plan(self.id), plan)
+        self.apply(k, plan.u_m3_per_h[0], local_only=True)
+        self.write_stats()
+        return True
+
+    # -- main loop
+    def run(self, stop: StopFlag, startup_timeout_s: float | None = None) -> dict[str, Any]:
+        c = self.sc.coordination
+        startup = c.startup_timeout_s + c.coordinator_timeout_s if startup_timeout_s is None else startup_timeout_s
+        t_start = time.monotonic()
+        while not stop.is_set() and not self.ended:
+            if self.local_mode:
+                if not self.local_step():
+                    break
+                self._drain()
+                continue
+            try:
+                ev = self.events.get(timeout=0.2)
+            except queue.Empty:
+                ev = None
+            if ev is not None:
+                kind, key, value = ev
+                if kind == "msg":
+                    self.handle(key, value)
+                elif kind == "coord":
+                    if value:
+                        self.coord_alive = self.coord_seen = True
+                        self.last_coord_msg = time.monotonic()
+                    elif self.coord_alive:
+                        self.coord_alive = False
+                        if not self.ended:
+                            self.go_local(f"coordinator gone (liveliness token lost) after period {self.applied_through}")
+                continue
+            # no event: check the coordinator's silence
+            silent = time.monotonic() - self.last_coord_msg
+            if not self.coord_seen and time.monotonic() - t_start > startup:
+                self.go_local(f"no coordinator within {startup:.0f} s")
+            elif self.coord_seen and silent > c.coordinator_timeout_s and self.applied_through < self.sc.periods - 1:
+                self.go_local(f"no message from the coordinator for {silent:.0f} s")
+        self.write_stats()
+        return self.stats()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                kind, key, value = self.events.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "msg" and key == self.keys.run_end:
+                self.handle(key, value)
+
+    def stats(self) -> dict[str, Any]:
+        return dict(process=f"agent-{self.id}", agent=self.id, run_id=self.run_id, pid=os.getpid(),
+                    published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
+                    applied_through=self.applied_through, local_mode=self.local_mode,
+                    local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj)
+
+    def write_stats(self) -> None:
+        write_stats(self.stats_file, self.stats())
+
+
+# --------------------------------------------------------------------------- id claim
+
+
+def claim_building_id(bus: Bus, keys: m.Keys, candidates: list[str], settle_s: float = 0.5,
+                      sleep: Callable[[float], None] = time.sleep) -> str:
+    """Pick a free building id for ``--id auto`` (scaled compose replicas).
+
+    For each candidate not yet alive, declare ``ates/<run>/claims/<id>/<nonce>``,
+    wait ``settle_s`` for competing claims to propagate, and keep the id if
+    our nonce is the smallest claim on it; otherwise withdraw and try the next.
+    """
+    nonce = os.urandom(6).hex()
+    for cand in candidates:
+        if bus.alive(keys.alive(cand), timeout_s=settle_s):
+            continue
+        mine = f"{keys.root}/claims/{cand}/{nonce}"
+        bus.declare_token(mine)
+        sleep(settle_s)
+        claims = bus.alive(f"{keys.root}/claims/{cand}/*", timeout_s=settle_s)
+        holders = sorted(k.rsplit("/", 1)[-1] for k in claims)
+        alive_now = bus.alive(keys.alive(cand), timeout_s=settle_s)
+        if holders and holders[0] == nonce and not alive_now:
+            log.info("claimed building id %s", cand)
+            return cand
+        bus.undeclare_token(mine)
+    raise GridError(f"no free building id among {len(candidates)} scenario buildings")

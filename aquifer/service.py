@@ -1,0 +1,303 @@
+"""The aquifer behind the bus: applies the agents' flows period by period.
+
+``python -m aquifer --connect tcp/127.0.0.1:7447 --run-id RUN --scenario smoke``
+
+* Builds the scenario's aquifer (the paper's 1000 m x 1000 m x 20 m confined
+  aquifer, :func:`aquifer.model.paper_aquifer`) with every building's warm and
+  cold well at the scenario's positions, on the embedded backend (or MODFLOW 6
+  through FloPy when ``aquifer.backend = "mf6"``; flopy is imported only then).
+* Collects ``Applied`` messages. Period k is stepped once the coordinator's
+  ``Decision`` for k is in and every agent it expects (accepted and not
+  missing) has applied, or ``coordination.applied_deadline_ms`` after the
+  decision (a silent agent's wells are idle that period). Without a
+  coordinator (its token gone) the agents of the last clock are expected and
+  the deadline runs from the first ``Applied`` of the period.
+* After each step publishes ``AquiferState`` (per well: temperature, flow,
+  stored volume, thermal radii, recovery efficiency; subsurface use; energy
+  balance error; step time) and every ``aquifer.field_every`` periods an
+  ``AquiferField`` snapshot (T - T_ambient, float32).
+* Answers interaction queries on ``ates/<run>/aquifer/interaction`` with an
+  ``InteractionReply`` (G[j, i], K per GJ), computed once from unit-response
+  runs (:func:`aquifer.interaction.interaction_matrix`) and cached.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from grid import messages as m
+from grid.bus import Bus
+from grid.errors import AquiferError, ConfigError, GridError, MessageError
+from grid.proc import StopFlag, write_stats
+from grid.scenario import Scenario
+
+log = logging.getLogger("aquifer.service")
+
+SENDER = "aquifer"
+
+
+def scenario_wells(sc: Scenario):
+    from aquifer.model import Well
+
+    wells = []
+    for s in sc.sites:
+        wells.append(Well(s.warm_well_id, s.building_id, s.warm_xy_m[0], s.warm_xy_m[1], kind="warm"))
+        wells.append(Well(s.cold_well_id, s.building_id, s.cold_xy_m[0], s.cold_xy_m[1], kind="cold"))
+    return wells
+
+
+def scenario_spec(sc: Scenario):
+    """The scenario's :class:`aquifer.model.AquiferSpec` (wells included)."""
+    from aquifer.model import BoundarySpec, paper_aquifer
+
+    a = sc.aquifer
+    return paper_aquifer(cell_size_m=a.cell_size_m, wells=tuple(scenario_wells(sc)),
+                         ambient_temp_c=a.ambient_temp_c,
+                         boundary=BoundarySpec(regional_gradient=a.regional_gradient))
+
+
+def make_model(sc: Scenario):
+    """The stepping model of the scenario's backend."""
+    spec = scenario_spec(sc)
+    if sc.aquifer.backend == "mf6":
+        try:
+            from aquifer.flopy_backend import Mf6Aquifer  # lazy: flopy only here
+        except ImportError as exc:
+            raise AquiferError(f"aquifer.backend = 'mf6' needs aquifer.flopy_backend.Mf6Aquifer: {exc}") from None
+        return Mf6Aquifer(spec)
+    from aquifer.embedded import EmbeddedAquifer
+
+    return EmbeddedAquifer(spec)
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    if x is None or not math.isfinite(x) or x < 0:
+        return None
+    return float(x)
+
+
+class AquiferService:
+    def __init__(self, bus: Bus, scenario: Scenario, run_id: str, *, stats_file: str | None = None,
+                 model: Any = None) -> None:
+        self.bus = bus
+        self.sc = scenario
+        self.run_id = run_id
+        self.keys = m.Keys(run_id)
+        self.stats_file = stats_file
+        t0 = time.perf_counter()
+        self.model = model if model is not None else make_model(scenario)
+        self.build_s = time.perf_counter() - t0
+        self.events: queue.Queue = queue.Queue()
+        self.applied: dict[int, dict[str, m.Applied]] = collections.defaultdict(dict)
+        self.first_applied_t: dict[int, float] = {}
+        self.decisions: dict[int, tuple[m.Decision, float]] = {}
+        self.clock_agents: list[str] = []
+        self.stepped = -1
+        self.coord_alive = False
+        self.coord_seen = False
+        self.ended = False
+        self.dropped_invalid: collections.Counter = collections.Counter()
+        self.step_ms: list[float] = []
+        self.idle_wells: dict[int, list[str]] = {}
+        self._interaction: m.InteractionReply | None = None
+        self._interaction_lock = threading.Lock()
+        self._g_abs: np.ndarray | None = None
+        self.site_of = {s.building_id: s for s in scenario.sites}
+
+    # -- transport
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        self.events.put(("msg", key, payload, time.perf_counter()))
+
+    def _on_coord(self, key: str, alive: bool) -> None:
+        self.events.put(("coord", key, alive, time.perf_counter()))
+
+    def attach(self) -> None:
+        k = self.keys
+        for kx in (k.applied_all, k.decision, k.clock, k.run_end):
+            self.bus.subscribe(kx, self._on_sample)
+        self.bus.subscribe_liveliness(f"{k.root}/coord/alive", self._on_coord)
+        self.bus.declare_queryable(k.aquifer_interaction, self._on_query)
+        self.bus.declare_token(f"{k.root}/aquifer/alive")
+
+    def _env(self, period: int) -> dict[str, Any]:
+        return dict(sender=SENDER, run_id=self.run_id, period=period, sim_time_h=max(period, 0) * self.sc.period_h)
+
+    # -- interaction queries
+    def interaction(self) -> m.InteractionReply:
+        with self._interaction_lock:
+            if self._interaction is None:
+                from aquifer.interaction import interaction_matrix
+
+                t0 = time.perf_counter()
+                wells = scenario_wells(self.sc)
+                ids, g = interaction_matrix(scenario_spec(self.sc), wells)
+                by_id = {w.well_id: w for w in wells}
+                g = np.asarray(g, dtype=float)
+                if not np.all(np.isfinite(g)):
+                    raise AquiferError("interaction coefficients hold NaN or infinite values")
+                self._interaction = m.InteractionReply(
+                    **self._env(-1), well_ids=list(ids), building_ids=[by_id[i].building_id for i in ids],
+                    kinds=[by_id[i].kind for i in ids], g_k_per_gj=g.tolist())
+                self._g_abs = np.abs(g)
+                log.info("interaction coefficients of %d wells in %.2f s", len(ids), time.perf_counter() - t0)
+            return self._interaction
+
+    def _on_query(self, key: str, payload: bytes) -> list[tuple[str, bytes]]:
+        return [(self.keys.aquifer_interaction, self.interaction().to_bytes())]
+
+    # -- message handling
+    def handle(self, ev: tuple) -> None:
+        kind, key, value, t_recv = ev
+        if kind == "coord":
+            if value:
+                self.coord_alive = self.coord_seen = True
+            elif self.coord_alive:
+                self.coord_alive = False
+                log.warning("coordinator gone: stepping on the agents' local moves")
+                self.bus.publish(self.keys.notice(SENDER), m.Notice(
+                    **self._env(self.stepped + 1), level="warning",
+                    text="coordinator gone; the aquifer steps on the agents' local moves"))
+            return
+        try:
+            msg = m.decode(value)
+            want = m.expected_type(key)
+            if want is not None and msg.TYPE != want:
+                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
+            if msg.run_id != self.run_id:
+                raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+            if isinstance(msg, m.Applied):
+                if key.split("/")[-2] != msg.agent_id or msg.agent_id not in self.site_of:
+                    raise MessageError(f"agent_id {msg.agent_id!r} does not match the key or the scenario")
+                site = self.site_of[msg.agent_id]
+                if {w.well_id for w in msg.wells} - {site.warm_well_id, site.cold_well_id}:
+                    raise MessageError(f"{msg.agent_id} applied flows to wells that are not its own")
+        except MessageError as exc:
+            self.dropped_invalid[key] += 1
+            log.warning("dropped invalid message on %s: %s", key, exc)
+            return
+        if isinstance(msg, m.Applied):
+            if msg.period > self.stepped:
+                self.applied[msg.period][msg.agent_id] = msg
+                self.first_applied_t.setdefault(msg.period, t_recv)
+        elif isinstance(msg, m.Decision):
+            self.decisions[msg.period] = (msg, t_recv)
+        elif isinstance(msg, m.Clock):
+            self.clock_agents = list(msg.agents)
+        elif isinstance(msg, m.RunEnd):
+            self.ended = True
+
+    def ready(self, k: int, now: float) -> bool:
+        """May period k be stepped now? (see module doc)"""
+        got = self.applied.get(k, {})
+        applied_deadline_s = self.sc.coordination.applied_deadline_ms / 1000.0
+        if k in self.decisions:
+            dec, t_dec = self.decisions[k]
+            expect = set(dec.accepted_u_m3_per_h) - set(dec.missing_agents)
+            return expect <= set(got) or now - t_dec >= applied_deadline_s
+        if self.coord_seen and not self.coord_alive and got:
+            expect = set(self.clock_agents) or set(self.site_of)
+            return expect <= set(got) or now - self.first_applied_t[k] >= applied_deadline_s
+        return False
+
+    # -- stepping
+    def step(self, k: int) -> m.AquiferState:
+        got = self.applied.pop(k, {})
+        flows: dict[str, float] = {}
+        temps: dict[str, float] = {}
+        for ap in got.values():
+            for w in ap.wells:
+                flows[w.well_id] = w.flow_m3_per_h
+                if w.flow_m3_per_h > 0:
+                    temps[w.well_id] = w.inj_temp_c
+        idle = sorted(set(self.site_of) - set(got))
+        if idle:
+            self.idle_wells[k] = idle
+        t0 = time.perf_counter()
+        try:
+            res = self.model.step(flows, temps, period_h=self.sc.period_h)
+            met = self.model.metrics()
+        except (ConfigError, AquiferError) as exc:
+            raise AquiferError(f"period {k}: aquifer step failed: {exc}") from exc
+        step_ms = (time.perf_counter() - t0) * 1000.0
+        self.step_ms.append(step_ms)
+        wells = []
+        stored = {}
+        for wid, wm in met.wells.items():
+            stored[wid] = abs(float(wm.stored_energy_gj))
+            wells.append(m.WellState(
+                well_id=wid, building_id=wm.building_id, kind=wm.kind,
+                x_m=self.model.spec.well(wid).x_m, y_m=self.model.spec.well(wid).y_m,
+                temp_c=float(wm.temp_c), flow_m3_per_h=float(res.well_flow_m3_per_h.get(wid, 0.0)),
+                stored_volume_m3=float(wm.stored_volume_m3),
+                thermal_radius_m=max(0.0, float(wm.thermal_radius_volume_m)),
+                thermal_radius_field_m=max(0.0, float(wm.thermal_radius_field_m)),
+                recovery_efficiency=_finite_or_none(wm.recovery_efficiency)))
+        state = m.AquiferState(
+            **self._env(k), wells=wells,
+            subsurface_use_fraction=min(1.0, max(0.0, float(met.subsurface_use_fraction))),
+            energy_balance_error=abs(float(res.energy_balance_error)),
+            ambient_temp_c=self.sc.aquifer.ambient_temp_c, step_ms=step_ms,
+            max_interaction_disturbance_k=self._disturbance(stored))
+        self.bus.publish(self.keys.aquifer_state, state)
+        if (k + 1) % self.sc.aquifer.field_every == 0 or k == self.sc.periods - 1:
+            fld = m.AquiferField.from_array(self.model.delta_t_field_k(), self.model.extent_m, **self._env(k))
+            self.bus.publish(self.keys.aquifer_field, fld)
+        self.stepped = k
+        self.decisions.pop(k, None)
+        log.info("period %d stepped in %.0f ms (%d wells flowing%s)", k, step_ms, len(flows),
+                 f", idle: {', '.join(idle)}" if idle else "")
+        return state
+
+    def _disturbance(self, stored_gj: dict[str, float]) -> float:
+        """Largest |G| * E estimate at a well from other buildings' opposite wells [K]."""
+        rep = self._interaction
+        if rep is None or self._g_abs is None:
+            return 0.0
+        e = np.array([stored_gj.get(w, 0.0) for w in rep.well_ids])
+        b = np.asarray(rep.building_ids)
+        kinds = np.asarray(rep.kinds)
+        mask = (b[:, None] != b[None, :]) & (kinds[:, None] != kinds[None, :])
+        return float(((self._g_abs * mask) @ e).max()) if e.size else 0.0
+
+    def run(self, stop: StopFlag) -> dict[str, Any]:
+        last_stats = 0.0
+        while not stop.is_set():
+            try:
+                ev = self.events.get(timeout=0.05)
+                self.handle(ev)
+                while True:
+                    try:
+                        self.handle(self.events.get_nowait())
+                    except queue.Empty:
+                        break
+            except queue.Empty:
+                pass
+            while self.stepped + 1 < self.sc.periods and self.ready(self.stepped + 1, time.perf_counter()):
+                self.step(self.stepped + 1)
+            if time.monotonic() - last_stats > 1.0:
+                write_stats(self.stats_file, self.stats())
+                last_stats = time.monotonic()
+            if self.ended and self.events.empty():
+                break
+            if self.stepped >= self.sc.periods - 1 and not self.coord_alive:
+                break
+        write_stats(self.stats_file, self.stats())
+        return self.stats()
+
+    def stats(self) -> dict[str, Any]:
+        st = sorted(self.step_ms)
+        return dict(process="aquifer", run_id=self.run_id, pid=os.getpid(), published=dict(self.bus.published),
+                    dropped_invalid=dict(self.dropped_invalid), periods_stepped=self.stepped + 1,
+                    build_s=round(self.build_s, 3),
+                    step_ms_median=st[len(st) // 2] if st else None, step_ms_max=st[-1] if st else None,
+                    idle_agents={str(k): v for k, v in self.idle_wells.items()},
+                    max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)))

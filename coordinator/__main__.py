@@ -1,0 +1,63 @@
+"""``python -m coordinator --connect tcp/127.0.0.1:7447 --run-id RUN --scenario smoke``
+
+The coordinator process: drives the period cycle (:mod:`coordinator.cycle`)
+with the scenario's coordination algorithm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from grid.errors import GridError
+from grid.logsetup import configure_logging
+from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent
+
+log = logging.getLogger("coordinator")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m coordinator", description="The grid coordinator (period cycle).")
+    p.add_argument("--scenario", default="default", help="shipped scenario name or TOML path")
+    p.add_argument("--wait-for", action="append", default=None, metavar="SERVICE",
+                   help="wait for this service's liveliness token (ates/<run>/SERVICE/alive) before "
+                        "the first period (repeatable; default: aquifer and recorder)")
+    p.add_argument("--no-interaction", action="store_true",
+                   help="do not query the aquifer's interaction coefficients")
+    add_common_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    configure_logging(args.log_level, process_name="coordinator")
+    stop = StopFlag().install()
+    if args.parent_pid:
+        watch_parent(stop, args.parent_pid)
+    from grid.bus import open_bus
+    from grid.scenario import load_scenario
+
+    from coordinator.cycle import Coordinator
+
+    try:
+        sc = load_scenario(args.scenario)
+        bus = open_bus(connect_endpoints(args), "coordinator", args.zenoh_config)
+    except GridError as exc:
+        print(f"coordinator: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        coord = Coordinator(bus, sc, args.run_id, wait_for=tuple(args.wait_for or ("aquifer", "recorder")),
+                            query_interaction=not args.no_interaction, stats_file=args.stats_file)
+        coord.attach()
+        coord.run(stop)
+    except GridError as exc:
+        print(f"coordinator: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,459 @@
+"""The coordinator's period cycle (DESIGN.md §3), independent of the transport.
+
+For each period k:
+
+1. publish ``Clock`` (period, simulated time, the agents taking part);
+2. collect round-0 ``Plan`` messages until every agent answered or the round
+   deadline passed (missing agents get their last valid plan shifted one
+   period, or a zero-flow plan);
+3. hand the plans to the :class:`~coordinator.algorithm.CoordinationAlgorithm`;
+   while it asks for another round (and the round limit allows), publish
+   ``Round`` and collect that round's plans under the same deadline;
+4. publish ``Decision`` (accepted first moves, residuals, rounds used);
+5. collect the agents' ``Applied`` (applied deadline), then wait for the
+   aquifer's ``AquiferState`` of period k (aquifer deadline) before the next
+   period begins.
+
+After the last period it publishes ``RunEnd``. The agent set is tracked
+through liveliness tokens (``ates/<run>/agents/<id>/alive``): an agent whose
+token disappears is *lost* (named with the period in the statistics and in
+a ``Notice``) and is not waited for; an agent whose token (re)appears takes
+part from the next clock. Every received payload is validated; invalid ones
+are dropped, counted per key and logged.
+
+Works on any :class:`grid.bus.Bus` (Zenoh, or the in-process hub in tests).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from coordinator.algorithm import (
+    CoordinationAlgorithm,
+    CouplingLimits,
+    DecisionDraft,
+    Interaction,
+    PeriodContext,
+    RoundInput,
+    RoundRequest,
+    accept_as_is,
+    make_algorithm,
+)
+from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
+from grid import messages as m
+from grid.bus import Bus
+from grid.errors import MessageError
+from grid.proc import StopFlag, write_stats
+from grid.scenario import Scenario
+
+log = logging.getLogger("coordinator.cycle")
+
+SENDER = "coordinator"
+
+
+@dataclass
+class RoundFigures:
+    round: int
+    wall_ms: float
+    max_solve_ms: float
+    answered: list[str]
+    missing: list[str]
+
+    @property
+    def overhead_ms(self) -> float | None:
+        """Round wall time minus the slowest agent's solve time (complete rounds only)."""
+        if self.missing or not self.answered:
+            return None
+        return max(0.0, self.wall_ms - self.max_solve_ms)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(round=self.round, wall_ms=round(self.wall_ms, 3), max_solve_ms=round(self.max_solve_ms, 3),
+                    overhead_ms=None if self.overhead_ms is None else round(self.overhead_ms, 3),
+                    answered=self.answered, missing=self.missing)
+
+
+@dataclass
+class _State:
+    alive: set[str] = field(default_factory=set)
+    services: set[str] = field(default_factory=set)
+    lost: list[dict[str, Any]] = field(default_factory=list)
+    plans: dict[tuple[int, int], dict[str, tuple[m.Plan, float]]] = field(default_factory=lambda: collections.defaultdict(dict))
+    last_plan: dict[str, m.Plan] = field(default_factory=dict)
+    applied: dict[int, dict[str, m.Applied]] = field(default_factory=lambda: collections.defaultdict(dict))
+    aquifer: dict[int, m.AquiferState] = field(default_factory=dict)
+    dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
+    stale: collections.Counter = field(default_factory=collections.Counter)
+
+
+class Coordinator:
+    """Drives the periods of one run over a :class:`Bus`."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        scenario: Scenario,
+        run_id: str,
+        algorithm: CoordinationAlgorithm | None = None,
+        *,
+        wait_for: tuple[str, ...] = ("aquifer",),
+        query_interaction: bool = True,
+        stats_file: str | None = None,
+        periods: int | None = None,
+    ) -> None:
+        self.bus = bus
+        self.sc = scenario
+        self.keys = m.Keys(run_id)
+        self.run_id = run_id
+        self.algorithm = algorithm or make_algorithm(scenario.coordination.algorithm)
+        self.wait_for = tuple(wait_for)
+        self.query_interaction = query_interaction
+        self.stats_file = stats_file
+        self.periods_total = periods or scenario.periods
+        self.known = set(scenario.building_ids)
+        self.events: queue.Queue = queue.Queue()
+        self.st = _State()
+        self.period_figures: list[dict[str, Any]] = []
+        self.periods_completed = 0
+        self.interaction: Interaction | None = None
+        self.cumulative_net_energy_gj = 0.0
+        self.applied_energy: dict[str, list[float]] = collections.defaultdict(list)
+        self.current_period = -1
+        self.started_wall_ns = time.time_ns()
+        self.end_reason = ""
+
+    # ------------------------------------------------------------------ transport
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        self.events.put(("msg", key, payload, time.perf_counter()))
+
+    def _on_live(self, key: str, alive: bool) -> None:
+        self.events.put(("live", key, alive, time.perf_counter()))
+
+    def attach(self) -> None:
+        """Subscribe (plans, applied, aquifer state, liveliness) and declare our token."""
+        k = self.keys
+        for kx in (k.plan_all, k.applied_all, k.aquifer_state):
+            self.bus.subscribe(kx, self._on_sample)
+        self.bus.subscribe_liveliness(k.alive_all, self._on_live)
+        self.bus.subscribe_liveliness(f"{k.root}/*/alive", self._on_live)
+        self.bus.declare_token(f"{k.root}/coord/alive")
+
+    def _envelope(self, period: int) -> dict[str, Any]:
+        return dict(sender=SENDER, run_id=self.run_id, period=period,
+                    sim_time_h=max(period, 0) * self.sc.period_h)
+
+    def _notice(self, period: int, text: str, level: str = "warning") -> None:
+        log.warning(text) if level in ("warning", "error") else log.info(text)
+        self.bus.publish(self.keys.notice(SENDER), m.Notice(**self._envelope(period), level=level, text=text[:1024]))
+
+    def _pump(self, timeout: float) -> None:
+        """Handle events for up to ``timeout`` seconds (at least one wait)."""
+        end = time.monotonic() + max(timeout, 0.0)
+        first = True
+        while first or time.monotonic() < end:
+            first = False
+            try:
+                ev = self.events.get(timeout=max(0.0, min(0.05, end - time.monotonic())))
+            except queue.Empty:
+                continue
+            self._handle(ev)
+            # drain without blocking
+            while True:
+                try:
+                    ev = self.events.get_nowait()
+                except queue.Empty:
+                    break
+                self._handle(ev)
+            return
+
+    def _handle(self, ev: tuple) -> None:
+        kind, key, value, t_recv = ev
+        if kind == "live":
+            self._handle_live(key, value)
+            return
+        try:
+            msg = m.decode(value)
+            want = m.expected_type(key)
+            if want is not None and msg.TYPE != want:
+                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
+            if msg.run_id != self.run_id:
+                raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+            if isinstance(msg, (m.Plan, m.Applied)) and key.split("/")[-2] != msg.agent_id:
+                raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
+        except MessageError as exc:
+            self.st.dropped_invalid[key] += 1
+            log.warning("dropped invalid message on %s: %s", key, exc)
+            return
+        if isinstance(msg, m.Plan):
+            self.st.plans[(msg.period, msg.round)][msg.agent_id] = (msg, t_recv)
+            self.st.last_plan[msg.agent_id] = msg
+        elif isinstance(msg, m.Applied):
+            self.st.applied[msg.period][msg.agent_id] = msg
+        elif isinstance(msg, m.AquiferState):
+            self.st.aquifer[msg.period] = msg
+
+    def _handle_live(self, key: str, alive: bool) -> None:
+        parts = key.split("/")
+        if len(parts) == 5 and parts[2] == "agents":
+            agent = parts[3]
+            if agent not in self.known:
+                log.warning("ignoring unknown agent %s (not in scenario %s)", agent, self.sc.name)
+                return
+            if alive:
+                if agent not in self.st.alive:
+                    log.info("agent %s is alive", agent)
+                    if any(x["agent"] == agent for x in self.st.lost):
+                        self._notice(self.current_period, f"agent {agent} is back; it rejoins at the next clock", "info")
+                self.st.alive.add(agent)
+            elif agent in self.st.alive:
+                self.st.alive.discard(agent)
+                if self.current_period >= 0 and self.periods_completed < self.periods_total:
+                    self.st.lost.append(dict(agent=agent, period=self.current_period,
+                                             wall_time_ns=time.time_ns()))
+                    self._notice(self.current_period, f"agent {agent} lost (liveliness token gone) in period "
+                                 f"{self.current_period}; the run goes on without it")
+        elif len(parts) == 4:  # ates/<run>/<service>/alive
+            service = parts[2]
+            if service in ("agents", "coord"):
+                return
+            if alive:
+                self.st.services.add(service)
+            else:
+                self.st.services.discard(service)
+                if self.current_period >= 0:
+                    log.warning("service %s is gone", service)
+
+    # ------------------------------------------------------------------ start-up
+    def wait_ready(self, stop: StopFlag) -> None:
+        """Wait for the scenario's agents and the required services (bounded)."""
+        deadline = time.monotonic() + self.sc.coordination.startup_timeout_s
+        t0 = time.monotonic()
+        while time.monotonic() < deadline and not stop.is_set():
+            if self.known <= self.st.alive and set(self.wait_for) <= self.st.services:
+                break
+            self._pump(0.1)
+        missing_agents = sorted(self.known - self.st.alive)
+        missing_services = sorted(set(self.wait_for) - self.st.services)
+        log.info("ready after %.2f s: %d/%d agents", time.monotonic() - t0, len(self.st.alive), len(self.known))
+        if missing_agents or missing_services:
+            self._notice(-1, "start-up timeout: not alive: " + ", ".join(missing_agents + missing_services))
+        if self.query_interaction and "aquifer" in self.st.services:
+            self.interaction = self._query_interaction()
+
+    def _query_interaction(self) -> Interaction | None:
+        t0 = time.monotonic()
+        try:
+            replies = self.bus.query(self.keys.aquifer_interaction,
+                                     timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0)
+        except Exception as exc:
+            log.warning("interaction query failed: %s", exc)
+            replies = []
+        for key, payload in replies:
+            try:
+                rep = m.decode(payload, expected=m.InteractionReply)
+            except MessageError as exc:
+                self.st.dropped_invalid[key] += 1
+                log.warning("invalid interaction reply: %s", exc)
+                continue
+            log.info("interaction coefficients for %d wells in %.2f s", len(rep.well_ids), time.monotonic() - t0)
+            return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds),
+                               np.asarray(rep.g_k_per_gj, dtype=float))
+        self._notice(-1, "no interaction coefficients from the aquifer; interaction residuals are not reported")
+        return None
+
+    # ------------------------------------------------------------------ the cycle
+    def run(self, stop: StopFlag) -> dict[str, Any]:
+        self.wait_ready(stop)
+        try:
+            for k in range(self.periods_total):
+                if stop.is_set():
+                    self.end_reason = "stopped"
+                    break
+                agents = sorted(self.st.alive & self.known)
+                if not agents:
+                    self.end_reason = "no agents left"
+                    self._notice(k, f"no agents alive at period {k}; ending the run", "error")
+                    break
+                self.run_period(k, agents, stop)
+                if stop.is_set() and self.periods_completed <= k:
+                    self.end_reason = "stopped"
+                    break
+            else:
+                self.end_reason = "done"
+        finally:
+            end = m.RunEnd(**self._envelope(self.periods_completed), periods_completed=self.periods_completed,
+                           reason=self.end_reason or "stopped")
+            self.bus.publish(self.keys.run_end, end)
+            write_stats(self.stats_file, self.stats())
+        return self.stats()
+
+    def _ctx(self, k: int, agents: list[str]) -> PeriodContext:
+        c = self.sc.coordination
+        return PeriodContext(
+            period=k, sim_time_h=k * self.sc.period_h, period_h=self.sc.period_h, horizon=self.sc.horizon,
+            agents=tuple(agents), max_rounds=c.max_rounds,
+            limits=CouplingLimits(c.interaction_limit_k, c.balance_window_periods, c.balance_tolerance_gj),
+            interaction=self.interaction, aquifer=self.st.aquifer.get(k - 1),
+            cumulative_net_energy_gj=self.cumulative_net_energy_gj,
+            applied_energy_gj={a: list(v) for a, v in self.applied_energy.items()},
+        )
+
+    def _collect(self, k: int, r: int, expected: list[str], t0: float, stop: StopFlag) -> RoundFigures:
+        deadline = t0 + self.sc.coordination.round_deadline_ms / 1000.0
+        while not stop.is_set():
+            got = self.st.plans.get((k, r), {})
+            waiting = [a for a in expected if a not in got and a in self.st.alive]
+            now = time.perf_counter()
+            if not waiting or now >= deadline:
+                break
+            self._pump(min(deadline - now, 0.05))
+        got = self.st.plans.get((k, r), {})
+        answered = [a for a in expected if a in got]
+        missing = [a for a in expected if a not in got]
+        last_t = max((got[a][1] for a in answered), default=time.perf_counter())
+        wall_ms = ((last_t if not missing else time.perf_counter()) - t0) * 1000.0
+        max_solve = max((got[a][0].solve_ms for a in answered), default=0.0)
+        return RoundFigures(r, wall_ms, max_solve, answered, missing)
+
+    def _substitute(self, agent: str, k: int) -> m.Plan:
+        """The agent's last valid plan shifted to period k, or a zero-flow plan."""
+        n = self.sc.horizon
+        last = self.st.last_plan.get(agent)
+        env = self._envelope(k)
+        if last is not None and last.period < k:
+            s = k - last.period
+            pad = lambda xs, v=0.0: (list(xs[s:]) + [v] * n)[: len(xs)]  # noqa: E731
+            q = list(last.q_s_gj[s:]) + [last.q_s_gj[-1]] * n
+            return m.Plan(**env, agent_id=agent, round=0, u_m3_per_h=pad(last.u_m3_per_h),
+                          energy_in_gj=pad(last.energy_in_gj), q_s_gj=q[: len(last.q_s_gj)],
+                          demand_gj=pad(last.demand_gj), s_h=pad(last.s_h, 0), s_n=pad(last.s_n, 0),
+                          cost=0.0, status="substitute-shifted", solve_ms=0.0)
+        if last is not None and last.period == k:
+            return last
+        return m.Plan(**env, agent_id=agent, round=0, u_m3_per_h=[0.0] * n, energy_in_gj=[0.0] * n,
+                      q_s_gj=[0.0] * (n + 1), demand_gj=[0.0] * n, s_h=[0] * n, s_n=[0] * n,
+                      cost=0.0, status="substitute-zero", solve_ms=0.0)
+
+    def run_period(self, k: int, agents: list[str], stop: StopFlag) -> None:
+        c = self.sc.coordination
+        self.current_period = k
+        t_period = time.perf_counter()
+        ctx = self._ctx(k, agents)
+        self.algorithm.start_period(ctx)
+        env = self._envelope(k)
+        self.bus.publish(self.keys.clock, m.Clock(**env, period_h=self.sc.period_h, horizon=self.sc.horizon,
+                                                  agents=agents, periods_total=self.periods_total))
+        t0 = time.perf_counter()
+        rounds: list[RoundFigures] = []
+        r = 0
+        missing_all: set[str] = set()
+        while True:
+            fig = self._collect(k, r, agents, t0, stop)
+            rounds.append(fig)
+            missing = set(fig.missing)
+            missing_all |= missing
+            plans: dict[str, m.Plan] = {}
+            for a in agents:
+                got = self.st.plans.get((k, r), {}).get(a)
+                if got is not None:
+                    plans[a] = got[0]
+                else:  # this round's answer missing: the latest one of this period, else a substitute
+                    earlier = [self.st.plans[(k, rr)][a][0] for rr in range(r - 1, -1, -1)
+                               if a in self.st.plans.get((k, rr), {})]
+                    plans[a] = earlier[0] if earlier else self._substitute(a, k)
+            final = r >= c.max_rounds or stop.is_set()
+            out = self.algorithm.on_plans(RoundInput(r, plans, frozenset(missing), final))
+            if isinstance(out, RoundRequest) and not final:
+                r += 1
+                self.bus.publish(self.keys.round, m.Round(
+                    **env, round=r, rho=out.rho, targets_gj=out.targets_gj, duals_gj=out.duals_gj,
+                    fix_binaries=out.fix_binaries, primal_residual=out.primal_residual,
+                    dual_residual=out.dual_residual, deadline_ms=c.round_deadline_ms))
+                t0 = time.perf_counter()
+                continue
+            if not isinstance(out, DecisionDraft):
+                out = accept_as_is(plans, note="round limit reached; plans accepted as they are")
+            break
+        accepted = {a: out.accepted_u_m3_per_h.get(a, 0.0) for a in agents}
+        disturbance_k, at_well = planned_disturbance_k(self.interaction, plans)
+        if out.max_planned_disturbance_k:
+            disturbance_k = out.max_planned_disturbance_k
+        planned_net = self.cumulative_net_energy_gj + sum(
+            (out.accepted_energy_gj.get(a) or plans[a].energy_in_gj)[0] for a in agents)
+        binding = []
+        if at_well:
+            binding.append(m.ConstraintReport(name=f"interaction at {at_well}", value=disturbance_k,
+                                              limit=c.interaction_limit_k, unit="K"))
+        binding.append(m.ConstraintReport(name="net energy balance", value=planned_net,
+                                          limit=c.balance_tolerance_gj, unit="GJ"))
+        feasible = out.coupling_feasible and disturbance_k <= c.interaction_limit_k + 1e-9
+        decision = m.Decision(
+            **env, rounds_used=r, accepted_u_m3_per_h=accepted,
+            accepted_energy_gj={a: list(out.accepted_energy_gj.get(a) or plans[a].energy_in_gj) for a in agents},
+            missing_agents=sorted(missing_all), primal_residual=out.primal_residual,
+            dual_residual=out.dual_residual, coupling_feasible=feasible,
+            fallback=bool(missing_all), note=out.note[:512], max_planned_disturbance_k=disturbance_k,
+            cumulative_net_energy_gj=planned_net, binding=binding)
+        self.bus.publish(self.keys.decision, decision)
+        t_decision = time.perf_counter()
+
+        # applied moves (for the balance) and the aquifer step
+        expect = [a for a in agents if a not in missing_all]
+        applied_deadline = t_decision + c.applied_deadline_ms / 1000.0
+        while not stop.is_set():
+            got = self.st.applied.get(k, {})
+            if all(a in got or a not in self.st.alive for a in expect) or time.perf_counter() >= applied_deadline:
+                break
+            self._pump(0.05)
+        got = self.st.applied.get(k, {})
+        for a, ap in got.items():
+            self.applied_energy[a].append(ap.energy_in_gj)
+            self.cumulative_net_energy_gj += ap.energy_in_gj
+        t_applied = time.perf_counter()
+        aq_deadline = t_applied + c.aquifer_deadline_ms / 1000.0
+        while not stop.is_set() and k not in self.st.aquifer:
+            if "aquifer" not in self.st.services or time.perf_counter() >= aq_deadline:
+                break
+            self._pump(0.05)
+        aquifer_ok = k in self.st.aquifer
+        if not aquifer_ok and "aquifer" in self.wait_for:
+            log.warning("no aquifer state for period %d", k)
+        t_end = time.perf_counter()
+        lost_now = [x["agent"] for x in self.st.lost if x["period"] == k]
+        self.period_figures.append(dict(
+            period=k, agents=agents, rounds=r, round_figures=[f.as_dict() for f in rounds],
+            missing=sorted(missing_all), lost=lost_now, applied=sorted(got),
+            wall_ms=round((t_end - t_period) * 1000.0, 3),
+            decision_ms=round((t_decision - t_period) * 1000.0, 3),
+            applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
+            aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
+            aquifer_state=aquifer_ok,
+            max_planned_disturbance_k=round(disturbance_k, 6),
+            coupling_residual_k=round(interaction_residual_k(disturbance_k, c.interaction_limit_k), 6),
+            cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
+            balance_residual_gj=round(balance_residual_gj(self.cumulative_net_energy_gj, c.balance_tolerance_gj), 6),
+        ))
+        if not stop.is_set():
+            self.periods_completed = k + 1
+        log.info("period %d/%d: %d agents, %d rounds, %.0f ms%s", k + 1, self.periods_total, len(agents), r,
+                 (t_end - t_period) * 1000.0, f", missing {sorted(missing_all)}" if missing_all else "")
+        write_stats(self.stats_file, self.stats())
+        # forget old plans
+        for key in [x for x in self.st.plans if x[0] < k]:
+            del self.st.plans[key]
+
+    def stats(self) -> dict[str, Any]:
+        return dict(
+            process="coordinator", run_id=self.run_id, algorithm=self.algorithm.name,
+            periods_total=self.periods_total, periods_completed=self.periods_completed,
+            end_reason=self.end_reason, published=dict(self.bus.published),
+            dropped_invalid=dict(self.st.dropped_invalid), lost_agents=list(self.st.lost),
+            periods=self.period_figures,
+            interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,
+        )

@@ -1,0 +1,321 @@
+"""The recorder: every message of a run into one MCAP file.
+
+``python -m grid.recorder --connect tcp/127.0.0.1:7447 --run-id RUN --out traffic.mcap``
+
+It subscribes to the run's whole key space ``ates/<run_id>/**`` and writes
+each message as it arrives. The MCAP convention (read by ``grid.replay`` /
+``grid.inspect`` / the Rerun views — see ``docs/protocol.md``):
+
+* one channel per key expression: topic = the full key
+  (``ates/<run>/agents/b01/plan``), ``message_encoding = "json"``;
+* one schema per message type: schema name = the message TYPE (``Plan``),
+  encoding ``jsonschema``, data = :func:`grid.messages.json_schema_bytes`;
+* ``log_time`` = receive time [ns since the epoch], ``publish_time`` = the
+  message's ``wall_time_ns``, ``sequence`` = per-channel counter from 1;
+* small chunks (128 KiB) and a flush at least every 2 s, so a killed recorder
+  loses at most the open chunk; SIGINT/SIGTERM finish the file properly;
+* a payload that fails validation (or is not the type its key carries) is
+  not written as a message: it is counted per key in ``dropped_invalid``,
+  kept as an MCAP attachment named ``invalid/<key>`` (media type
+  ``application/octet-stream``) and logged;
+* at the end, a metadata record ``ates.recorder`` holds ``run_id``,
+  ``recorded`` and ``dropped_invalid`` (JSON strings, key -> count).
+
+The recorder declares the liveliness token ``ates/<run>/recorder/alive`` only
+after its subscriber is in place, so a coordinator that waits for it knows
+nothing it publishes afterwards is missed. It stops by itself once the run's
+``RunEnd`` was recorded and no message came for ``--linger-s`` seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Iterator
+
+from grid import messages as m
+from grid.bus import Bus, open_bus
+from grid.errors import BusError, LogFileError, MessageError
+from grid.logsetup import configure_logging
+from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
+
+log = logging.getLogger("grid.recorder")
+
+CHUNK_SIZE = 128 * 1024
+FLUSH_EVERY_S = 2.0
+METADATA_NAME = "ates.recorder"
+
+
+def _compression():
+    from mcap.writer import CompressionType
+
+    try:
+        import zstandard  # noqa: F401
+
+        return CompressionType.ZSTD
+    except ImportError:  # pragma: no cover - depends on the environment
+        return CompressionType.NONE
+
+
+@dataclass
+class McapLog:
+    """Writes messages with the platform's MCAP convention (see module doc)."""
+
+    stream: IO[bytes]
+    run_id: str
+    chunk_size: int = CHUNK_SIZE
+    recorded: collections.Counter = field(default_factory=collections.Counter)
+    dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
+    invalid_reasons: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        from mcap.writer import Writer
+
+        self.writer = Writer(self.stream, chunk_size=self.chunk_size, compression=_compression())
+        self.writer.start(profile="", library="ates-grid recorder")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: collections.Counter = collections.Counter()
+        self._last_flush = time.monotonic()
+        self._dirty = False
+        self._finished = False
+
+    def _channel(self, key: str, type_name: str) -> int:
+        cid = self._channels.get(key)
+        if cid is None:
+            sid = self._schemas.get(type_name)
+            if sid is None:
+                sid = self.writer.register_schema(type_name, "jsonschema", m.json_schema_bytes(type_name))
+                self._schemas[type_name] = sid
+            cid = self.writer.register_channel(key, "json", sid)
+            self._channels[key] = cid
+        return cid
+
+    def write(self, key: str, payload: bytes, recv_ns: int) -> bool:
+        """Validate and write one message; False (and counted) when invalid."""
+        try:
+            msg = m.decode(payload)
+            want = m.expected_type(key)
+            if want is not None and msg.TYPE != want:
+                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
+        except MessageError as exc:
+            self.dropped_invalid[key] += 1
+            if len(self.invalid_reasons) < 50:
+                self.invalid_reasons.append(f"{key}: {exc}")
+            log.warning("dropped invalid message on %s: %s", key, exc)
+            self.writer.add_attachment(recv_ns, recv_ns, f"invalid/{key}", "application/octet-stream", bytes(payload))
+            self._dirty = True
+            return False
+        cid = self._channel(key, msg.TYPE)
+        self._sequence[key] += 1
+        self.writer.add_message(cid, log_time=recv_ns, data=bytes(payload),
+                                publish_time=int(msg.wall_time_ns), sequence=self._sequence[key])
+        self.recorded[key] += 1
+        self._dirty = True
+        return True
+
+    def maybe_flush(self) -> None:
+        if self._dirty and time.monotonic() - self._last_flush >= FLUSH_EVERY_S:
+            self.writer.flush()
+            self._dirty = False
+            self._last_flush = time.monotonic()
+
+    def finish(self) -> None:
+        if self._finished:
+            return
+        self._finished = True
+        self.writer.add_metadata(METADATA_NAME, {
+            "run_id": self.run_id,
+            "recorded": json.dumps(dict(self.recorded), sort_keys=True),
+            "dropped_invalid": json.dumps(dict(self.dropped_invalid), sort_keys=True),
+        })
+        self.writer.finish()
+
+    def stats(self) -> dict:
+        return {
+            "recorded": dict(self.recorded),
+            "dropped_invalid": dict(self.dropped_invalid),
+            "invalid_reasons": list(self.invalid_reasons),
+            "messages": sum(self.recorded.values()),
+        }
+
+
+class Recorder:
+    """Subscribes to a run and feeds an :class:`McapLog` from one thread."""
+
+    def __init__(self, bus: Bus, run_id: str, out: Path, stats_file: str | None = None,
+                 linger_s: float = 1.5) -> None:
+        self.bus = bus
+        self.keys = m.Keys(run_id)
+        self.out = Path(out)
+        self.stats_file = stats_file
+        self.linger_s = linger_s
+        self.inbox: queue.Queue = queue.Queue()
+        self.saw_end = False
+
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        self.inbox.put((time.time_ns(), key, payload))
+
+    def run(self, stop: StopFlag) -> dict:
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.out, "wb") as f:
+            mlog = McapLog(f, self.keys.run_id)
+            self.bus.subscribe(self.keys.all, self._on_sample)
+            self.bus.declare_token(f"{self.keys.root}/recorder/alive")
+            log.info("recording %s to %s", self.keys.all, self.out)
+            last_msg = time.monotonic()
+            last_stats = 0.0
+            try:
+                while True:
+                    try:
+                        recv_ns, key, payload = self.inbox.get(timeout=0.2)
+                    except queue.Empty:
+                        mlog.maybe_flush()
+                        idle = time.monotonic() - last_msg
+                        if stop.is_set():
+                            break
+                        if self.saw_end and idle >= self.linger_s:
+                            log.info("run ended; no message for %.1f s: finishing", idle)
+                            break
+                        continue
+                    last_msg = time.monotonic()
+                    mlog.write(key, payload, recv_ns)
+                    if key == self.keys.run_end:
+                        self.saw_end = True
+                    mlog.maybe_flush()
+                    if time.monotonic() - last_stats > 1.0:
+                        write_stats(self.stats_file, self._stats(mlog))
+                        last_stats = time.monotonic()
+                    if stop.is_set() and self.inbox.empty():
+                        break
+                # drain what is already queued (a stop request does not lose it)
+                self.bus.undeclare_token(f"{self.keys.root}/recorder/alive")
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline:
+                    try:
+                        recv_ns, key, payload = self.inbox.get(timeout=0.3)
+                    except queue.Empty:
+                        break
+                    mlog.write(key, payload, recv_ns)
+            finally:
+                mlog.finish()
+                stats = self._stats(mlog)
+                write_stats(self.stats_file, stats)
+        log.info("recorded %d messages (%d invalid dropped) to %s",
+                 sum(mlog.recorded.values()), sum(mlog.dropped_invalid.values()), self.out)
+        return stats
+
+    def _stats(self, mlog: McapLog) -> dict:
+        out = mlog.stats()
+        out.update(process="recorder", run_id=self.keys.run_id, out=str(self.out),
+                   published=dict(self.bus.published))
+        return out
+
+
+# --------------------------------------------------------------------------- reading back
+
+
+def iter_messages(path: str | Path) -> Iterator[tuple[str, str, int, int, bytes]]:
+    """Yield ``(topic, schema_name, log_time, publish_time, data)`` in file order.
+
+    Uses the seeking reader for a finished file and falls back to the stream
+    reader (which recovers every complete chunk) for one whose writer was
+    killed before ``finish()``.
+    """
+    from mcap.reader import make_reader
+
+    p = Path(path)
+    if not p.is_file():
+        raise LogFileError(f"{p}: no such MCAP file")
+    try:
+        with open(p, "rb") as f:
+            reader = make_reader(f)
+            for schema, channel, msg in reader.iter_messages(log_time_order=False):
+                yield channel.topic, schema.name if schema else "", msg.log_time, msg.publish_time, msg.data
+        return
+    except Exception as exc:  # the seeking reader refuses unfinished files
+        log.info("%s: seeking read failed (%s); recovering with the stream reader", p, exc)
+    yield from _recover(p)
+
+
+def _recover(p: Path) -> Iterator[tuple[str, str, int, int, bytes]]:
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, int]] = {}
+    with open(p, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, rec.schema_id)
+                elif isinstance(rec, Message):
+                    topic, sid = channels.get(rec.channel_id, ("?", 0))
+                    yield topic, schemas.get(sid, ""), rec.log_time, rec.publish_time, rec.data
+        except Exception as exc:  # truncated tail: everything before it was yielded
+            log.info("%s: stream ends early (%s)", p, exc)
+
+
+def count_messages(path: str | Path) -> dict[str, int]:
+    """Messages per topic as written to the MCAP file."""
+    counts: collections.Counter = collections.Counter()
+    for topic, *_ in iter_messages(path):
+        counts[topic] += 1
+    return dict(counts)
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The recorder's ``ates.recorder`` metadata (empty if the file is unfinished)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            for md in make_reader(f).iter_metadata():
+                if md.name == METADATA_NAME:
+                    return dict(md.metadata)
+    except Exception:
+        pass
+    return {}
+
+
+# --------------------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m grid.recorder", description="Record a run's messages to MCAP.")
+    add_common_args(p)
+    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument("--linger-s", type=float, default=1.5,
+                   help="after RunEnd, finish once no message came for this long")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    configure_logging(args.log_level, process_name="recorder")
+    stop = StopFlag().install()
+    if args.parent_pid:
+        watch_parent(stop, args.parent_pid)
+    try:
+        bus = open_bus(connect_endpoints(args), "recorder", args.zenoh_config)
+    except BusError as exc:
+        print(f"recorder: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        Recorder(bus, args.run_id, Path(args.out), args.stats_file, args.linger_s).run(stop)
+    finally:
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
