@@ -1,0 +1,245 @@
+"""Algorithm 1 of the paper: the MPC in closed loop, one row per period.
+
+1. start from the measured state Q_s,0 = x0;
+2. solve (4) over the next N periods of the demand forecast;
+3. apply the first move u_0 (with its modes) to the plant, eq. (3);
+4. measure the new state and the next forecast window; go to 2.
+
+The plant is the same control model (:mod:`agents.ates_model`) with a
+perfect forecast, as in the paper's Section 2.3. When a solve fails
+(:class:`grid.errors.SolverError`, including infeasibility) the loop applies
+the safe fallback move -- storing mode, u = 0, the backup covers the week's
+demand -- and the row's ``status`` reads ``fallback:<solver status>``.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from grid.errors import ConfigError, SolverError
+
+from agents import ates_model as am
+from agents.ates_model import AtesParams
+from agents.mpc import CostWeights, MpcController
+
+log = logging.getLogger(__name__)
+
+#: trajectory.csv columns, in order. Energies in GJ per period, u in m3/h,
+#: q_s at the start of the period, u / q_th / backup during it.
+CSV_COLUMNS = (
+    "week",
+    "demand",
+    "q_s",
+    "q_th",
+    "u",
+    "s_h",
+    "s_n",
+    "status",
+    "solve_ms",
+    "solver_ms",
+    "energy_in",
+    "backup",
+    "electricity",
+    "cost",
+)
+
+
+@dataclass
+class ClosedLoopResult:
+    """Per-period arrays of one closed-loop run (length = weeks)."""
+
+    params: AtesParams
+    weights: CostWeights
+    horizon: int
+    demand_gj: np.ndarray
+    q_s_gj: np.ndarray  # at the start of each period
+    q_th_gj: np.ndarray
+    u_m3_per_h: np.ndarray
+    s_h: np.ndarray
+    s_n: np.ndarray
+    energy_in_gj: np.ndarray
+    backup_gj: np.ndarray
+    electricity_gj: np.ndarray
+    cost: np.ndarray
+    solve_ms: np.ndarray
+    solver_ms: np.ndarray
+    status: list[str]
+    q_s_final_gj: float
+
+    @property
+    def weeks(self) -> int:
+        return int(self.demand_gj.size)
+
+    def rows(self) -> list[dict]:
+        """One dict per period with the :data:`CSV_COLUMNS` keys (plus well volumes
+        when the preset models them)."""
+        out = []
+        vols = None
+        if self.params.well_volume_m3 is not None:
+            vols = am.well_volumes_m3(self.q_s_gj, self.params)
+        for k in range(self.weeks):
+            row = {
+                "week": k,
+                "demand": float(self.demand_gj[k]),
+                "q_s": float(self.q_s_gj[k]),
+                "q_th": float(self.q_th_gj[k]),
+                "u": float(self.u_m3_per_h[k]),
+                "s_h": int(round(self.s_h[k])),
+                "s_n": int(round(self.s_n[k])),
+                "status": self.status[k],
+                "solve_ms": float(self.solve_ms[k]),
+                "solver_ms": float(self.solver_ms[k]),
+                "energy_in": float(self.energy_in_gj[k]),
+                "backup": float(self.backup_gj[k]),
+                "electricity": float(self.electricity_gj[k]),
+                "cost": float(self.cost[k]),
+            }
+            if vols is not None:
+                row["v_warm_m3"] = float(vols[0][k])
+                row["v_cold_m3"] = float(vols[1][k])
+            out.append(row)
+        return out
+
+    def write_csv(self, path: str | Path) -> Path:
+        path = Path(path)
+        rows = self.rows()
+        columns = list(rows[0].keys()) if rows else list(CSV_COLUMNS)
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns)
+            writer.writeheader()
+            for row in rows:
+                writer.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
+        return path
+
+    def summary(self) -> dict:
+        """The reproduction figures (paper Section 2.3) and run statistics."""
+        p = self.params
+        statuses: dict[str, int] = {}
+        for s in self.status:
+            statuses[s] = statuses.get(s, 0) + 1
+        ok = np.array([not s.startswith("fallback") for s in self.status])
+        return {
+            "preset": p.name,
+            "energy_unit": "GJ",
+            "flow_unit": "m3/h",
+            "period_h": p.tau_h,
+            "weeks": self.weeks,
+            "horizon": self.horizon,
+            "A": p.loss_a,
+            "B": p.b_gj_h_per_m3,
+            "B_unit": "GJ*h/m3 (GJ per period per m3/h)",
+            "alpha": p.alpha,
+            "cop": p.cop,
+            "q_bounds_gj": [p.q_min_gj, p.q_max_gj],
+            "u_bounds_m3_per_h": [p.u_min_m3_per_h, p.u_max_m3_per_h],
+            "weights": self.weights.as_dict(),
+            "warm_season_rel_gap": rel_gap(self.demand_gj, self.q_th_gj, self.demand_gj < 0),
+            "cold_season_rel_gap_qth": rel_gap(self.demand_gj, self.q_th_gj, self.demand_gj > 0),
+            "cold_season_rel_gap_qs": rel_gap(self.demand_gj, self.q_s_gj, self.demand_gj > 0),
+            "warm_weeks": int(np.sum(self.demand_gj < 0)),
+            "cold_weeks": int(np.sum(self.demand_gj > 0)),
+            "storing_weeks": int(np.sum(self.demand_gj == 0)),
+            "both_modes_weeks": int(np.sum((self.s_h > 0.5) & (self.s_n > 0.5))),
+            "backup_total_gj": float(np.sum(np.abs(self.backup_gj))),
+            "electricity_total_gj": float(np.sum(self.electricity_gj)),
+            "solve_ms_median": float(np.median(self.solve_ms[ok])) if ok.any() else float("nan"),
+            "solver_ms_median": float(np.median(self.solver_ms[ok])) if ok.any() else float("nan"),
+            "solve_ms_max": float(np.max(self.solve_ms)) if self.weeks else float("nan"),
+            "status_counts": statuses,
+            "q_s_final_gj": self.q_s_final_gj,
+        }
+
+
+def rel_gap(demand_gj, supplied_gj, mask) -> float:
+    """mean |demand + supplied| / mean |demand| over the masked periods (NaN if none)."""
+    d = np.asarray(demand_gj, dtype=float)[mask]
+    if d.size == 0 or not np.any(d):
+        return float("nan")
+    x = np.asarray(supplied_gj, dtype=float)[mask]
+    return float(np.mean(np.abs(d + x)) / np.mean(np.abs(d)))
+
+
+def run_closed_loop(
+    params: AtesParams,
+    demand_gj,
+    weeks: int,
+    *,
+    q_s0_gj: float = 0.0,
+    horizon: int | None = None,
+    weights: CostWeights | None = None,
+    controller: MpcController | None = None,
+    **controller_kwargs,
+) -> ClosedLoopResult:
+    """Run Algorithm 1 for ``weeks`` periods.
+
+    ``demand_gj`` must cover ``weeks + N - 1`` periods (the last forecast
+    window). A ``controller`` may be passed in (its params and horizon are
+    then used); otherwise one is built once here and re-solved each period.
+    """
+    if isinstance(weeks, bool) or not isinstance(weeks, (int, np.integer)) or weeks < 1:
+        raise ConfigError("weeks", weeks, "an integer >= 1")
+    if controller is None:
+        controller = MpcController(params, horizon=horizon, weights=weights, **controller_kwargs)
+    p, N = controller.params, controller.horizon
+    d_all = am.validate_series("demand_gj", demand_gj)
+    need = weeks + N - 1
+    if d_all.size < need:
+        raise ConfigError("len(demand_gj)", d_all.size, f">= weeks + horizon - 1 = {need}")
+    q = am.validate_series("q_s0_gj", [q_s0_gj], 1)[0]
+
+    cols = {k: np.zeros(weeks) for k in ("q_s", "q_th", "u", "s_h", "s_n", "e_in", "backup", "elec", "cost", "ms", "sms")}
+    status: list[str] = []
+    for t in range(weeks):
+        forecast = d_all[t : t + N]
+        d_t = float(forecast[0])
+        t0 = time.perf_counter()
+        try:
+            plan = controller.solve(q, forecast)
+            u, s_h, s_n = float(plan.u_m3_per_h[0]), float(plan.s_h[0]), float(plan.s_n[0])
+            cols["cost"][t] = plan.cost
+            cols["ms"][t] = plan.solve_ms
+            cols["sms"][t] = plan.solver_ms
+            status.append(plan.status)
+        except SolverError as exc:
+            log.warning("week %d: %s; applying the storing-mode fallback", t, exc)
+            u, s_h, s_n = 0.0, 0.0, 0.0
+            cols["cost"][t] = np.nan
+            cols["ms"][t] = (time.perf_counter() - t0) * 1e3  # time spent failing
+            cols["sms"][t] = np.nan
+            status.append(f"fallback:{exc.status}")
+        q_th = float(am.thermal_output(q, u, s_h, s_n, p))
+        cols["q_s"][t] = q
+        cols["q_th"][t] = q_th
+        cols["u"][t], cols["s_h"][t], cols["s_n"][t] = u, s_h, s_n
+        cols["e_in"][t] = float(am.aquifer_energy_gj(u, p))
+        cols["backup"][t] = d_t + q_th
+        cols["elec"][t] = float(am.heat_pump_electricity_gj(q, u, s_h, p) + am.pump_electricity_gj(u, p))
+        q = float(am.next_state(q, u, p))
+    return ClosedLoopResult(
+        params=p,
+        weights=controller.weights,
+        horizon=N,
+        demand_gj=d_all[:weeks].copy(),
+        q_s_gj=cols["q_s"],
+        q_th_gj=cols["q_th"],
+        u_m3_per_h=cols["u"],
+        s_h=cols["s_h"],
+        s_n=cols["s_n"],
+        energy_in_gj=cols["e_in"],
+        backup_gj=cols["backup"],
+        electricity_gj=cols["elec"],
+        cost=cols["cost"],
+        solve_ms=cols["ms"],
+        solver_ms=cols["sms"],
+        status=status,
+        q_s_final_gj=q,
+    )
+
+
+__all__ = ["ClosedLoopResult", "run_closed_loop", "rel_gap", "CSV_COLUMNS"]

@@ -1,0 +1,234 @@
+"""A cvxpy solver interface that keeps one SCIP model alive across DPP re-solves.
+
+cvxpy's stock SCIP interface builds a fresh PySCIPOpt model on every
+``solve()``: for the paper's MIQP that Python-side construction (one
+``quicksum`` per row) costs ~30 ms per period, more than half the solve.
+With DPP the problem's *structure* never changes between periods, only the
+numbers do. :class:`PersistentScip` therefore builds the SCIP model on the
+first call and afterwards only
+
+* returns the model to its problem stage (``freeTransform``),
+* changes the linear coefficients, sides and objective entries that differ
+  from the previous call,
+
+then optimises again. Any change of shape, cone sizes, integrality or
+variable bounds rebuilds the model. SCIP restarts from scratch each time
+(presolve included), exactly like the stock interface; there is no warm
+start. ``solver_stats.solve_time`` is SCIP's own solving time, as with the
+stock interface.
+
+The model it builds is row-for-row the one cvxpy's SCIP interface builds
+(linear rows, then each second-order cone as auxiliary variables ``t_i =
+b_i - A_i x`` with ``sum t_i^2 <= t_0^2, t_0 >= 0``); tests check both give
+the same optimum.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+import cvxpy.settings as s
+from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
+from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP, STATUS_MAP
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _State:
+    key: tuple
+    model: Any
+    x: list  # SCIP variables of cvxpy's x, in column order
+    conss: list  # one constraint per row of A (None for rows built empty)
+    n_eq: int
+    n_lin: int  # eq + leq rows
+    A: sp.csr_matrix
+    b: np.ndarray
+    c: np.ndarray
+
+
+class PersistentScip(SCIP):
+    """SCIP through cvxpy with the model kept between DPP re-solves.
+
+    Use one instance per cvxpy problem: ``prob.solve(solver=PersistentScip())``
+    (cvxpy accepts solver instances). Options as for ``cp.SCIP``
+    (``scip_params={...}``).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._state: _State | None = None
+        self.builds = 0
+        self.free_ms = 0.0
+
+    def name(self) -> str:
+        return "SCIP_PERSISTENT"
+
+    # cvxpy calls apply() then solve_via_data(); apply() is the stock one.
+
+    def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts, solver_cache=None):
+        A = sp.csr_matrix(data[s.A])
+        A.sum_duplicates()
+        A.sort_indices()
+        b = np.asarray(data[s.B], dtype=float)
+        c = np.asarray(data[s.C], dtype=float)
+        dims = dims_to_solver_dict(data[s.DIMS])
+        lb = data.get(s.LOWER_BOUNDS)
+        ub = data.get(s.UPPER_BOUNDS)
+        key = (
+            A.shape,
+            dims[s.EQ_DIM],
+            dims[s.LEQ_DIM],
+            tuple(dims[s.SOC_DIM]),
+            tuple(sorted(data[s.BOOL_IDX])),
+            tuple(sorted(data[s.INT_IDX])),
+            None if lb is None else np.asarray(lb, dtype=float).tobytes(),
+            None if ub is None else np.asarray(ub, dtype=float).tobytes(),
+        )
+        st = self._state
+        if st is None or st.key != key or not self._update(st, A, b, c):
+            st = self._state = self._build(key, data, A, b, c, dims)
+        model = st.model
+        opts = dict(solver_opts or {})
+        self._set_params(model, verbose, opts, data, dims)
+        return self._optimize(st, data, dims)
+
+    # -- building -----------------------------------------------------------------
+    def _build(self, key, data, A: sp.csr_matrix, b, c, dims) -> _State:
+        from pyscipopt import Model, quicksum
+
+        self.builds += 1
+        model = Model()
+        model.redirectOutput()
+        model.hideOutput(True)
+        lb_arr = data.get(s.LOWER_BOUNDS)
+        ub_arr = data.get(s.UPPER_BOUNDS)
+        x = []
+        for j, obj in enumerate(c):
+            vtype = _vtype(j, data)
+            if vtype == "BINARY":
+                lo, hi = 0, 1
+            else:
+                lo = lb_arr[j] if lb_arr is not None else None
+                hi = ub_arr[j] if ub_arr is not None else None
+                lo = None if lo is not None and not np.isfinite(lo) else lo
+                hi = None if hi is not None and not np.isfinite(hi) else hi
+            x.append(model.addVar(name=f"x_{j}", vtype=vtype, lb=lo, ub=hi, obj=float(obj)))
+
+        n_eq, n_leq = dims[s.EQ_DIM], dims[s.LEQ_DIM]
+        n_lin = n_eq + n_leq
+        conss: list = []
+        indptr, indices, vals = A.indptr, A.indices, A.data
+        for i in range(n_lin):
+            lo_, hi_ = indptr[i], indptr[i + 1]
+            if lo_ == hi_:
+                conss.append(None)
+                continue
+            expr = quicksum(float(vals[k]) * x[indices[k]] for k in range(lo_, hi_))
+            conss.append(model.addCons(expr == float(b[i]) if i < n_eq else expr <= float(b[i])))
+        start = n_lin
+        for size in dims[s.SOC_DIM]:
+            t = [
+                model.addVar(name=f"soc_t_{start + r}", vtype="CONTINUOUS", lb=(0 if r == 0 else None), ub=None)
+                for r in range(size)
+            ]
+            for r in range(size):
+                i = start + r
+                lo_, hi_ = indptr[i], indptr[i + 1]
+                expr = t[r] + quicksum(float(vals[k]) * x[indices[k]] for k in range(lo_, hi_))
+                conss.append(model.addCons(expr == float(b[i])))
+            model.addCons(quicksum(v * v for v in t[1:]) <= t[0] * t[0])
+            start += size
+        return _State(key=key, model=model, x=x, conss=conss, n_eq=n_eq, n_lin=n_lin, A=A.copy(), b=b.copy(), c=c.copy())
+
+    def _update(self, st: _State, A: sp.csr_matrix, b, c) -> bool:
+        """Apply the changed numbers to the kept model; False if it must be rebuilt."""
+        model = st.model
+        t0 = time.perf_counter()
+        model.freeTransform()
+        self.free_ms = (time.perf_counter() - t0) * 1e3
+        same_pattern = (
+            A.nnz == st.A.nnz
+            and np.array_equal(A.indptr, st.A.indptr)
+            and np.array_equal(A.indices, st.A.indices)
+        )
+        if same_pattern:
+            k = np.flatnonzero(A.data != st.A.data)
+            rows = np.searchsorted(A.indptr, k, side="right") - 1
+            cols = A.indices[k]
+            new_vals = A.data[k]
+        else:
+            diff = (A - st.A).tocoo()
+            mask = diff.data != 0
+            rows, cols = diff.row[mask], diff.col[mask]
+            new_vals = np.asarray(A[rows, cols]).ravel() if rows.size else np.zeros(0)
+        for i, j, v in zip(rows.tolist(), cols.tolist(), new_vals.tolist()):
+            cons = st.conss[i]
+            if cons is None:
+                return False
+            model.chgCoefLinear(cons, st.x[j], v)
+        for i in np.flatnonzero(b != st.b).tolist():
+            cons = st.conss[i]
+            if cons is None:
+                return False
+            v = float(b[i])
+            if i < st.n_eq or i >= st.n_lin:  # equality row (incl. cone links)
+                if v > st.b[i]:
+                    model.chgRhs(cons, v)
+                    model.chgLhs(cons, v)
+                else:
+                    model.chgLhs(cons, v)
+                    model.chgRhs(cons, v)
+            else:
+                model.chgRhs(cons, v)
+        changed = np.flatnonzero(c != st.c)
+        if changed.size:
+            from pyscipopt import quicksum
+
+            model.setObjective(quicksum(float(c[j]) * st.x[j] for j in changed.tolist()), clear=False)
+        st.A, st.b, st.c = A.copy(), b.copy(), c.copy()
+        return True
+
+    # -- solving ------------------------------------------------------------------
+    def _optimize(self, st: _State, data, dims) -> dict:
+        model = st.model
+        try:
+            model.optimize()
+        except Exception as exc:  # pragma: no cover - SCIP internal failure
+            log.warning("SCIP failed: %s", exc)
+        status = model.getStatus()
+        solution: dict = {
+            s.SOLVE_TIME: model.getSolvingTime(),
+            s.NUM_ITERS: model.getNLPIterations(),
+            "scip_status": status,
+            "model": model,
+        }
+        has_sol = max(model.getNSols(), model.getNCountedSols()) > 0
+        if has_sol:
+            sol = model.getBestSol()
+            solution["primal"] = np.array([sol[v] for v in st.x])
+            solution["value"] = np.nan if status == "timelimit" else model.getObjVal()
+        mapped = STATUS_MAP.get(status, s.SOLVER_ERROR)
+        if mapped == s.SOLVER_ERROR and has_sol:
+            mapped = s.OPTIMAL_INACCURATE
+        if status == "timelimit":
+            mapped = s.OPTIMAL_INACCURATE if has_sol else s.SOLVER_ERROR
+        solution["status"] = mapped
+        return solution
+
+
+def _vtype(j: int, data) -> str:
+    if j in data[s.BOOL_IDX]:
+        return "BINARY"
+    if j in data[s.INT_IDX]:
+        return "INTEGER"
+    return "CONTINUOUS"
+
+
+__all__ = ["PersistentScip"]
