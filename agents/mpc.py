@@ -401,9 +401,7 @@ class MpcController:
         prob.big_m.value = max(float(d_mode.max()), 0.0)
         prob.small_m.value = min(float(d_mode.min()), 0.0)
         if prob.storing_guard:
-            s_h, s_n = am.modes_from_demand(d_mode, p)
-            prob.heat_ok.value = s_h
-            prob.cool_ok.value = s_n
+            prob.heat_ok.value, prob.cool_ok.value = _mode_allowed(d_mode, p)
 
     def _check_fixed_modes(self, fixed_modes, d: np.ndarray):
         N, p = self.horizon, self.params
@@ -418,7 +416,7 @@ class MpcController:
             if bad.size:
                 k = int(bad[0])
                 raise ConfigError(f"fixed_modes.{name}[{k}]", float(s[k]), "0 or 1")
-        heat_ok, cool_ok = am.modes_from_demand(_deadbanded(d, p), p)
+        heat_ok, cool_ok = _mode_allowed(_deadbanded(d, p), p)
         need_h, need_n = (heat_ok, cool_ok) if p.mode_rule == "paper" else (0 * heat_ok, 0 * cool_ok)
         for name, s, ok, need in (("s_h", s_h, heat_ok, need_h), ("s_n", s_n, cool_ok, need_n)):
             bad = np.flatnonzero((s > ok) | (s < need))
@@ -521,6 +519,22 @@ def _local_cost(w: CostWeights, gap, q_s, u, s_h, p: AtesParams) -> float:
     return float(
         w.c1 * np.sum(gap**2) + w.c2 * np.sum(p_hp**2) + w.c3 * np.sum(p_s**2) + w.c_backup * np.sum(np.abs(gap))
     )
+
+
+def _mode_allowed(d_mode: np.ndarray, p: AtesParams) -> tuple[np.ndarray, np.ndarray]:
+    """0/1 arrays: where heating (s_h) / cooling (s_n) may be on.
+
+    Table 1 by the demand's sign outside the dead band. With the ``"flow"``
+    model the ATES never over-delivers, so a mode can only run where the
+    demand is at least what the minimum pump flow delivers (alpha B u_run
+    heating, B u_run cooling): the data already decide those binaries.
+    """
+    s_h, s_n = am.modes_from_demand(d_mode, p)
+    if p.output_model == "flow" and p.u_run_min_m3_per_h > 0:
+        e_run = p.b_gj_h_per_m3 * p.u_run_min_m3_per_h * (1.0 - 1e-9)
+        s_h = s_h * (d_mode >= p.alpha * e_run)
+        s_n = s_n * (-d_mode >= e_run)
+    return s_h.astype(float), s_n.astype(float)
 
 
 def _deadbanded(d: np.ndarray, params: AtesParams) -> np.ndarray:
