@@ -1,0 +1,410 @@
+"""``grid run``: every process of a run as its own OS process on loopback.
+
+Order of start (each step waits for the previous one to be ready):
+
+1. the scenario is loaded and validated — an invalid file stops here, before
+   any process exists;
+2. the router (``python -m grid.router``) on a free loopback port;
+3. the recorder (``python -m grid.recorder``), ready when its liveliness
+   token is seen (its subscriber is then in place);
+4. the live Rerun view (``python -m grid.live_view``) when that module exists;
+5. the aquifer, the coordinator and one ``python -m agents`` per building.
+
+``DIR/processes.json`` lists the pids as soon as all are started. Progress
+is shown per period (from the coordinator's ``Decision`` messages, seen over
+the launcher's own Zenoh session). The run ends when the coordinator has
+published ``RunEnd`` and every process has exited; without a coordinator
+the agents finish their periods locally. SIGINT / SIGTERM to the launcher end
+every process in order (agents, coordinator, aquifer, then the recorder,
+which finalizes ``traffic.mcap``, then the router); stragglers are killed.
+
+Afterwards the launcher writes ``summary.json``, ``kpis.csv`` and the KPI
+plot from the processes' statistics files (``DIR/proc/*.json``) and the MCAP
+file read back.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, TextIO
+
+from grid import messages as m
+from grid.errors import ConfigError, GridError
+from grid.proc import read_stats
+from grid.scenario import Scenario, load_scenario
+
+log = logging.getLogger("grid.launcher")
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def wait_port(host: str, port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def new_run_id(scenario_name: str) -> str:
+    safe = "".join(c if c.isalnum() or c in "_.-" else "_" for c in scenario_name)[:24] or "run"
+    return f"{safe}-{time.strftime('%Y%m%d-%H%M%S')}-{os.urandom(2).hex()}"
+
+
+@dataclass
+class RunOptions:
+    scenario: str = "default"
+    out: Path | None = None
+    viewer: bool = False
+    run_id: str | None = None
+    port: int | None = None
+    log_level: str = "INFO"
+    #: progress lines go here (None: silent)
+    progress: TextIO | None = sys.stdout
+    #: the live Rerun view: None = when grid.live_view exists, False = never
+    live_view: bool | None = None
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen | None = None
+    log_path: Path | None = None
+    stats_path: Path | None = None
+    kind: str = ""
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid if self.popen else -1
+
+    def alive(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.popen is None else self.popen.poll()
+
+
+@dataclass
+class Launcher:
+    opts: RunOptions
+    scenario: Scenario = field(init=False)
+    children: dict[str, Child] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # 1. validate before anything starts
+        self.scenario = load_scenario(self.opts.scenario)
+        if self.scenario.aquifer.backend == "mf6" and shutil.which("mf6") is None:
+            raise ConfigError("aquifer.backend", "mf6", "'embedded', or 'mf6' with the mf6 executable on PATH")
+        self.run_id = self.opts.run_id or new_run_id(self.scenario.name)
+        self.out = Path(self.opts.out) if self.opts.out else Path("logs") / self.run_id
+        self.port = self.opts.port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.keys = m.Keys(self.run_id)
+        self.stop_requested: int | None = None
+        self.peak_rss_mb = 0.0
+        self._rss_stop = threading.Event()
+        self.events: queue.Queue = queue.Queue()
+        self.bus = None
+        self.t0 = time.monotonic()
+
+    # ------------------------------------------------------------------ processes
+    def _progress(self, text: str) -> None:
+        if self.opts.progress is not None:
+            print(text, file=self.opts.progress, flush=True)
+
+    def _common(self, name: str) -> list[str]:
+        stats = self.out / "proc" / f"{name}.json"
+        return ["--connect", self.endpoint, "--run-id", self.run_id, "--stats-file", str(stats),
+                "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level]
+
+    def _spawn(self, name: str, module: str, args: list[str], kind: str) -> Child:
+        log_path = self.out / "proc" / f"{name}.log"
+        argv = [sys.executable, "-m", module, *args]
+        ch = Child(name, argv, log_path=log_path, stats_path=self.out / "proc" / f"{name}.json", kind=kind)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        fh = open(log_path, "ab")
+        try:
+            ch.popen = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        env=env, start_new_session=True)
+        finally:
+            fh.close()
+        self.children[name] = ch
+        log.debug("started %s (pid %d): %s", name, ch.pid, " ".join(argv))
+        return ch
+
+    def start(self) -> None:
+        sc = self.scenario
+        (self.out / "proc").mkdir(parents=True, exist_ok=True)
+        scen_arg = self.opts.scenario
+        if scen_arg.endswith(".toml") or "/" in scen_arg:
+            scen_arg = str(Path(scen_arg).resolve())
+        (self.out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
+        # 2. router
+        self._spawn("router", "grid.router", ["--listen", self.endpoint, "--parent-pid", str(os.getpid()),
+                                              "--log-level", self.opts.log_level], "router")
+        if not wait_port("127.0.0.1", self.port, 20.0):
+            raise GridError(f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})")
+        from grid.bus import open_bus
+
+        self.bus = open_bus([self.endpoint], "launcher")
+        self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
+        self.bus.subscribe(self.keys.run_end, lambda k, p: self.events.put(("end", p)))
+        self.bus.subscribe(f"{self.keys.root}/notice/*", lambda k, p: self.events.put(("notice", p)))
+        live = set()
+        live_lock = threading.Lock()
+
+        def on_live(key: str, alive: bool) -> None:
+            with live_lock:
+                (live.add if alive else live.discard)(key)
+
+        self.bus.subscribe_liveliness(f"{self.keys.root}/*/alive", on_live)
+        # 3. recorder
+        self._spawn("recorder", "grid.recorder", [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
+                    "recorder")
+        deadline = time.monotonic() + 30.0
+        while f"{self.keys.root}/recorder/alive" not in live:
+            if time.monotonic() > deadline or not self.children["recorder"].alive():
+                raise GridError(f"recorder not ready (see {self.out / 'proc/recorder.log'})")
+            time.sleep(0.05)
+        # 4. live view (optional)
+        want_view = self.opts.live_view if self.opts.live_view is not None else True
+        if want_view and importlib.util.find_spec("grid.live_view") is not None:
+            args = ["--connect", self.endpoint, "--run-id", self.run_id, "--rrd", str(self.out / "recording.rrd")]
+            if self.opts.viewer:
+                args.append("--spawn")
+            self._spawn("live_view", "grid.live_view", args, "view")
+        elif self.opts.viewer:
+            self._progress("note: grid.live_view is not installed; no live viewer")
+        # 5. aquifer, coordinator, agents
+        self._spawn("aquifer", "aquifer", [*self._common("aquifer"), "--scenario", scen_arg], "aquifer")
+        self._spawn("coordinator", "coordinator", [*self._common("coordinator"), "--scenario", scen_arg,
+                                                   "--wait-for", "aquifer", "--wait-for", "recorder"], "coordinator")
+        for bid in sc.building_ids:
+            self._spawn(f"agent-{bid}", "agents", [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg],
+                        "agent")
+        (self.out / "processes.json").write_text(json.dumps(
+            {"run_id": self.run_id, "endpoint": self.endpoint, "launcher": os.getpid(),
+             "processes": {n: c.pid for n, c in self.children.items()}}, indent=1))
+        threading.Thread(target=self._sample_rss, name="rss", daemon=True).start()
+        self._progress(f"run {self.run_id}: scenario {sc.name}, {len(sc.sites)} buildings, {sc.periods} periods "
+                       f"-> {self.out}")
+
+    def _sample_rss(self) -> None:
+        import psutil
+
+        procs: dict[int, Any] = {}
+        while not self._rss_stop.wait(0.25):
+            total = 0
+            pids = [os.getpid()] + [c.pid for c in self.children.values() if c.alive()]
+            for pid in pids:
+                try:
+                    p = procs.get(pid) or procs.setdefault(pid, psutil.Process(pid))
+                    total += p.memory_info().rss
+                except (psutil.NoSuchProcess, psutil.AccessDenied):
+                    procs.pop(pid, None)
+            self.peak_rss_mb = max(self.peak_rss_mb, total / 2**20)
+
+    # ------------------------------------------------------------------ monitoring
+    def _on_signal(self, signum, frame) -> None:  # noqa: ARG002
+        self.stop_requested = signum
+
+    def _handle_events(self) -> None:
+        while True:
+            try:
+                kind, payload = self.events.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                msg = m.decode(payload)
+            except GridError:
+                continue
+            if kind == "decision" and isinstance(msg, m.Decision):
+                extra = ""
+                if msg.missing_agents:
+                    extra += f"  missing {','.join(msg.missing_agents)}"
+                self._progress(f"period {msg.period + 1:>4}/{self.scenario.periods}  agents {len(msg.accepted_u_m3_per_h):>3}"
+                               f"  rounds {msg.rounds_used}  t {time.monotonic() - self.t0:7.1f} s{extra}")
+            elif kind == "notice" and isinstance(msg, m.Notice) and msg.level in ("warning", "error"):
+                self._progress(f"  {msg.sender}: {msg.text}")
+            elif kind == "end" and isinstance(msg, m.RunEnd):
+                self._progress(f"run end: {msg.periods_completed} periods ({msg.reason})")
+
+    def wait(self) -> None:
+        """Until every process (but the router) has ended, or a stop signal came."""
+        workers = [c for c in self.children.values() if c.kind in ("agent", "coordinator", "aquifer")]
+        agents = [c for c in workers if c.kind == "agent"]
+        coord = self.children["coordinator"]
+        aquifer = self.children["aquifer"]
+        t_agents_done = None
+        while self.stop_requested is None:
+            self._handle_events()
+            if not any(c.alive() for c in workers):
+                break
+            if not any(a.alive() for a in agents) and not coord.alive():
+                # everything that drives the aquifer is gone: give it a moment to finish its last step
+                t_agents_done = t_agents_done or time.monotonic()
+                if time.monotonic() - t_agents_done > self.scenario.coordination.applied_deadline_ms / 1000 + 10:
+                    self._terminate([aquifer])
+            time.sleep(0.1)
+        self._handle_events()
+
+    def _terminate(self, children: list[Child], timeout_s: float = 10.0) -> None:
+        for c in children:
+            if c.alive():
+                try:
+                    os.kill(c.pid, signal.SIGCONT)  # a stopped process cannot handle SIGTERM
+                    c.popen.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for c in children:
+            if c.popen is None:
+                continue
+            try:
+                c.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s (pid %d) did not end; killing it", c.name, c.pid)
+                c.popen.kill()
+                c.popen.wait(timeout=5)
+
+    def shutdown(self) -> None:
+        """End every process in order (the recorder last but one, the router last)."""
+        order = ["agent", "coordinator", "aquifer"]
+        for kind in order:
+            self._terminate([c for c in self.children.values() if c.kind == kind])
+        rec = self.children.get("recorder")
+        if rec is not None and rec.alive():
+            # the recorder ends by itself after RunEnd; give it its linger time, then ask
+            try:
+                rec.popen.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                self._terminate([rec], timeout_s=15.0)
+        view = [c for c in self.children.values() if c.kind == "view"]
+        if view:
+            try:
+                view[0].popen.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._terminate(view, timeout_s=10.0)
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        self._terminate([c for c in self.children.values() if c.kind == "router"], timeout_s=5.0)
+        self._rss_stop.set()
+
+    # ------------------------------------------------------------------ results
+    def summary(self) -> dict[str, Any]:
+        from grid.recorder import count_messages
+
+        stats = {n: read_stats(c.stats_path) or {} for n, c in self.children.items() if c.stats_path}
+        published: dict[str, int] = {}
+        for st in stats.values():
+            for key, n in (st.get("published") or {}).items():
+                published[key] = published.get(key, 0) + int(n)
+        mcap = self.out / "traffic.mcap"
+        try:
+            recorded = count_messages(mcap)
+        except GridError as exc:
+            log.error("cannot read %s: %s", mcap, exc)
+            recorded = {}
+        coord = stats.get("coordinator", {})
+        rec = stats.get("recorder", {})
+        dropped_by_process = {n: sum((st.get("dropped_invalid") or {}).values()) for n, st in stats.items()}
+        lost = list(coord.get("lost_agents", []))
+        local = {n: st.get("local_reason", "") for n, st in stats.items() if st.get("local_mode")}
+        coord_rc = self.children["coordinator"].returncode
+        all_keys = sorted(set(published) | set(recorded))
+        mismatch = {k: [published.get(k, 0), recorded.get(k, 0)] for k in all_keys
+                    if published.get(k, 0) != recorded.get(k, 0)}
+        periods = coord.get("periods", [])
+        overhead = [r["overhead_ms"] for p in periods for r in p.get("round_figures", []) if r.get("overhead_ms") is not None]
+        return {
+            "run_id": self.run_id,
+            "scenario": {"name": self.scenario.name, "source": self.scenario.source, "sha256": self.scenario.sha256,
+                         "buildings": len(self.scenario.sites), "periods": self.scenario.periods},
+            "periods_completed": int(coord.get("periods_completed", 0)),
+            "end_reason": coord.get("end_reason", "coordinator gone" if coord_rc not in (0, None) else ""),
+            "interrupted": self.stop_requested is not None,
+            "endpoint": self.endpoint,
+            "processes": {n: c.pid for n, c in self.children.items()},
+            "exit_codes": {n: c.returncode for n, c in self.children.items()},
+            "published": published,
+            "recorded": recorded,
+            "published_equals_recorded": not mismatch,
+            "count_mismatch": mismatch,
+            "dropped_invalid": int(sum((rec.get("dropped_invalid") or {}).values())),
+            "dropped_invalid_by_key": rec.get("dropped_invalid", {}),
+            "dropped_invalid_by_process": dropped_by_process,
+            "lost_agents": lost,
+            "local_control": local,
+            "coordinator_lost": coord_rc not in (0, None) or not coord,
+            "wall_s": round(time.monotonic() - self.t0, 3),
+            "peak_rss_mb": round(self.peak_rss_mb, 1),
+            "round_overhead_ms_median": _median(overhead),
+            "coordination": periods,
+            "aquifer": {k: v for k, v in stats.get("aquifer", {}).items() if k not in ("published",)},
+        }
+
+    def finish(self) -> dict[str, Any]:
+        from grid.kpis import write_kpis
+
+        summ = self.summary()
+        mcap = self.out / "traffic.mcap"
+        if mcap.exists():
+            try:
+                summ["kpi_totals"] = write_kpis(mcap, self.scenario, self.out, summ["coordination"],
+                                                title=f"{self.scenario.name} — {self.run_id}")
+            except GridError as exc:
+                log.error("KPIs failed: %s", exc)
+        (self.out / "summary.json").write_text(json.dumps(summ, indent=1, default=str))
+        return summ
+
+
+def _median(xs: list[float]) -> float | None:
+    if not xs:
+        return None
+    s = sorted(xs)
+    n = len(s)
+    return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
+
+
+def run(opts: RunOptions, on_started: Callable[[Launcher], None] | None = None) -> dict[str, Any]:
+    """Launch, wait, shut down, summarize. Raises ConfigError before any process starts."""
+    la = Launcher(opts)
+    old = {s: signal.signal(s, la._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            la.start()
+            if on_started:
+                on_started(la)
+            la.wait()
+        finally:
+            la.shutdown()
+        if la.stop_requested is not None:
+            la._progress(f"interrupted (signal {la.stop_requested}); every process ended")
+        summ = la.finish()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return summ

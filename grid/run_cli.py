@@ -1,0 +1,41 @@
+"""``grid run [SCENARIO] [--out DIR] [--viewer]`` — launch a multi-process grid run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run", help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
+        description="Run a scenario (shipped name or TOML path) as separate OS processes over Zenoh on "
+                    "loopback; writes traffic.mcap, summary.json, kpis.csv and KPI plots into DIR.")
+    p.add_argument("scenario", nargs="?", default="default", help="shipped scenario name or .toml path (default: default)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default logs/<run_id>/)")
+    p.add_argument("--viewer", action="store_true", help="also open the Rerun viewer (live view --spawn)")
+    p.add_argument("--run-id", default=None, help="run identifier (default <scenario>-<time>-<random>)")
+    p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--no-live-view", action="store_true", help="do not start the Rerun live view process")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from grid.launcher import RunOptions, run
+
+    opts = RunOptions(scenario=args.scenario, out=args.out, viewer=args.viewer, run_id=args.run_id,
+                      port=args.port, log_level=args.log_level or "INFO",
+                      live_view=False if args.no_live_view else None)
+    summ = run(opts)
+    out = Path(opts.out) if opts.out else Path("logs") / summ["run_id"]
+    pub = sum(summ["published"].values())
+    rec = sum(summ["recorded"].values())
+    lost = ", ".join(f"{x['agent']}@{x['period']}" for x in summ["lost_agents"]) or "none"
+    print(f"done: {summ['periods_completed']}/{summ['scenario']['periods']} periods in {summ['wall_s']:.1f} s; "
+          f"published {pub}, recorded {rec} ({'equal' if summ['published_equals_recorded'] else 'MISMATCH'}); "
+          f"dropped invalid {summ['dropped_invalid']}; lost agents {lost}; peak RSS {summ['peak_rss_mb']:.0f} MB")
+    print(f"outputs: {out}/summary.json, traffic.mcap, kpis.csv, kpis.png")
+    if summ["interrupted"]:
+        return 130
+    return 0 if summ["periods_completed"] == summ["scenario"]["periods"] else 1
