@@ -1,0 +1,473 @@
+"""Replay an MCAP log: into a Rerun recording / viewer, or back onto Zenoh.
+
+The MCAP files follow the recorder's convention (DESIGN.md §3,
+``docs/observability.md``): one channel per key expression, ``json``
+message encoding, one ``jsonschema`` schema per message type, ``log_time`` =
+receive time, ``publish_time`` = the message's ``wall_time_ns``.
+
+Files are read sequentially with :class:`mcap.stream_reader.StreamReader`,
+in the order the recorder wrote them. A file whose recorder was killed
+before it finished (no summary, no footer, a cut-off chunk) is read as far
+as it is readable; :func:`read_mcap` then logs one warning saying how much
+was recovered. A file that is not MCAP raises :class:`LogFileError`.
+
+``rerun`` and ``zenoh`` are imported only by the functions that need them.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator, NamedTuple
+
+from grid import messages as m
+from grid.errors import LogFileError, MessageError
+
+log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class RawMessage(NamedTuple):
+    """One message record of an MCAP log, not yet decoded."""
+
+    topic: str
+    schema_name: str
+    message_encoding: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+
+@dataclass
+class ReadStatus:
+    """How far a file was read; filled in while iterating :func:`read_mcap`."""
+
+    path: Path
+    size_bytes: int = 0
+    messages: int = 0
+    complete: bool = False
+    readable_bytes: int = 0
+    error: str = ""
+
+    @property
+    def truncated(self) -> bool:
+        return not self.complete
+
+    def recovery_line(self) -> str:
+        pct = 100.0 * self.readable_bytes / self.size_bytes if self.size_bytes else 0.0
+        return (
+            f"{self.path}: truncated MCAP (no footer; {self.error or 'end of file'}): recovered "
+            f"{self.messages} messages from the first {self.readable_bytes} of {self.size_bytes} bytes "
+            f"({pct:.1f} %); the unfinished rest is lost"
+        )
+
+
+def check_mcap(path: Path | str) -> Path:
+    """The path, if it names a readable file that starts with the MCAP magic; else :class:`LogFileError`."""
+    p = Path(path)
+    if not p.exists():
+        raise LogFileError(f"{p}: no such file")
+    if not p.is_file():
+        raise LogFileError(f"{p}: not a file")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise LogFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if not head:
+        raise LogFileError(f"{p}: empty file, not an MCAP log")
+    if head != MCAP_MAGIC:
+        raise LogFileError(f"{p}: not an MCAP file (it does not start with the MCAP magic bytes)")
+    return p
+
+
+def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool = True) -> Iterator[RawMessage]:
+    """Yield every readable message of an MCAP log in file order.
+
+    ``status`` (optional) is updated as the file is read; when the file ends
+    before its footer, iteration stops at the last complete record and (with
+    ``warn``) one warning line says how much was recovered.
+
+    Top-level records come from :class:`mcap.stream_reader.StreamReader`
+    (with ``emit_chunks``); the records inside a chunk are split here with
+    ``struct`` (several times faster than the reader's own record objects).
+    """
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+
+    p = check_mcap(path)
+    st = status if status is not None else ReadStatus(p)
+    st.path = p
+    st.size_bytes = p.stat().st_size
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}
+    with open(p, "rb") as f:
+        reader = _IndexSkippingStreamReader(f, emit_chunks=True, record_size_limit=st.size_bytes + 1024)
+        records = reader.records
+        while True:
+            try:
+                record = next(records)
+                if isinstance(record, Chunk):
+                    batch = list(_chunk_messages(record, schemas, channels))
+                else:
+                    batch = None
+            except StopIteration:
+                break
+            except Exception as exc:  # any failure past the last good record: the file was cut here
+                st.error = type(exc).__name__ + (f": {exc}" if str(exc) else "")
+                break
+            if batch is not None:
+                st.messages += len(batch)
+                st.readable_bytes = f.tell()
+                yield from batch
+            elif isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                st.readable_bytes = f.tell()
+                if ch is not None:
+                    st.messages += 1
+                    yield RawMessage(ch[0], ch[1], ch[2], record.log_time, record.publish_time, record.sequence,
+                                     bytes(record.data))
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), record.message_encoding)
+            elif isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Footer):
+                st.complete = True
+                st.readable_bytes = st.size_bytes
+            else:
+                st.readable_bytes = f.tell()
+    if not st.complete and warn:
+        log.warning(st.recovery_line())
+
+
+def _stream_reader_class():
+    from mcap.opcode import Opcode
+    from mcap.stream_reader import StreamReader
+
+    skip = {Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+            Opcode.SUMMARY_OFFSET}
+
+    class IndexSkippingStreamReader(StreamReader):
+        """A StreamReader that skips index records instead of parsing them (replay needs none)."""
+
+        def _read_record(self, opcode, length):  # noqa: ANN001 - mcap's signature
+            if opcode in skip:
+                self._stream.read(length)
+                return None
+            return super()._read_record(opcode, length)
+
+    return IndexSkippingStreamReader
+
+
+def _IndexSkippingStreamReader(*args, **kwargs):  # noqa: N802 - a lazily built class
+    global _READER_CLASS
+    if _READER_CLASS is None:
+        _READER_CLASS = _stream_reader_class()
+    return _READER_CLASS(*args, **kwargs)
+
+
+_READER_CLASS = None
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+_REC_HEAD = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")
+_U16, _U32 = struct.Struct("<H"), struct.Struct("<I")
+
+
+def _chunk_bytes(chunk) -> bytes:
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise LogFileError(f"unsupported chunk compression {chunk.compression!r}")
+    if len(data) != chunk.uncompressed_size:
+        raise ValueError(f"chunk holds {len(data)} bytes, expected {chunk.uncompressed_size}")
+    return data
+
+
+def _string(buf: bytes, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    return buf[pos:pos + n].decode("utf-8"), pos + n
+
+
+def _chunk_messages(chunk, schemas: dict[int, str], channels: dict[int, tuple[str, str, str]]) -> Iterator[RawMessage]:
+    """The messages of one chunk (schemas and channels inside it are registered on the way)."""
+    buf = _chunk_bytes(chunk)
+    end = len(buf)
+    pos = 0
+    head, mhead = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
+    while pos < end:
+        op, length = head(buf, pos)
+        body = pos + 9
+        pos = body + length
+        if pos > end:
+            raise ValueError("record runs past the end of its chunk")
+        if op == _OP_MESSAGE:
+            channel_id, sequence, log_time, publish_time = mhead(buf, body)
+            ch = channels.get(channel_id)
+            if ch is not None:
+                yield RawMessage(ch[0], ch[1], ch[2], log_time, publish_time, sequence, buf[body + 22:pos])
+        elif op == _OP_CHANNEL:
+            (cid,) = _U16.unpack_from(buf, body)
+            (sid,) = _U16.unpack_from(buf, body + 2)
+            topic, q = _string(buf, body + 4)
+            encoding, _ = _string(buf, q)
+            channels[cid] = (topic, schemas.get(sid, ""), encoding)
+        elif op == _OP_SCHEMA:
+            (sid,) = _U16.unpack_from(buf, body)
+            name, _ = _string(buf, body + 2)
+            schemas[sid] = name
+
+
+def _summary_model(cls: type[m.Message], fields: tuple[str, ...]):
+    """A model of ``cls`` that validates only ``fields`` (same types and ranges) and ignores the rest."""
+    from pydantic import ConfigDict, create_model
+
+    envelope = ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns")
+    defs = {name: (cls.model_fields[name].annotation, cls.model_fields[name]) for name in envelope + fields}
+    model = create_model(f"{cls.TYPE}Summary",
+                         __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True), **defs)
+    model.TYPE = cls.TYPE
+    return model
+
+
+#: Replay checks these bulky per-round messages only on the fields the views
+#: show (their horizon vectors are not drawn); ``strict`` validates them whole.
+SUMMARY_MODELS: dict[str, type] = {
+    "Plan": _summary_model(m.Plan, ("agent_id", "round", "status", "solve_ms")),
+    "Round": _summary_model(m.Round, ("round", "rho", "primal_residual", "dual_residual")),
+}
+
+
+def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
+    """Decode one record with the schema it was recorded under; :class:`MessageError` if invalid.
+
+    With ``strict=False``, Plan and Round are validated on the fields the
+    views use only (:data:`SUMMARY_MODELS`); every other type is always
+    validated whole by :func:`grid.messages.decode`.
+    """
+    from pydantic import ValidationError
+
+    if raw.message_encoding != "json":
+        raise MessageError(f"{raw.topic}: message encoding {raw.message_encoding!r}, expected 'json'")
+    if not strict:
+        summary = SUMMARY_MODELS.get(raw.schema_name)
+        if summary is not None:
+            try:
+                return summary.model_validate_json(raw.data)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                where = ".".join(str(p) for p in first.get("loc", ())) or "message"
+                raise MessageError(f"invalid message at {where}: {first.get('msg')}") from None
+    return m.decode(raw.data, m.MESSAGE_TYPES.get(raw.schema_name))
+
+
+# --------------------------------------------------------------------------- into Rerun
+
+
+@dataclass
+class ReplayResult:
+    messages: int = 0
+    logged: int = 0
+    invalid: int = 0
+    seconds: float = 0.0
+    run_id: str = ""
+    status: ReadStatus | None = None
+    entities: set[str] = field(default_factory=set)
+
+
+def rerun_executable() -> str | None:
+    """The ``rerun`` viewer beside this interpreter, else on PATH."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    if beside.exists():
+        return str(beside)
+    return shutil.which("rerun")
+
+
+def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | None = None,
+                   name: str | None = None):
+    """A recording stream that saves to ``rrd`` and/or streams to a spawned viewer."""
+    import rerun as rr
+
+    from grid.views import new_recording
+
+    if rrd is None and not spawn:
+        raise ValueError("need an .rrd path or spawn=True")
+    rec = new_recording(recording_id)
+    sinks = []
+    if spawn:
+        exe = rerun_executable()
+        if exe is None:
+            raise LogFileError("cannot spawn a viewer: no `rerun` executable found")
+        rr.spawn(connect=False, executable_path=exe, recording=rec)
+        sinks.append(rr.GrpcSink())
+    if rrd is not None:
+        Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(rrd)))
+    rec.set_sinks(*sinks)
+    if name:
+        rec.send_recording_name(name)
+    return rec
+
+
+def replay_to_rerun(
+    path: Path | str,
+    rrd: Path | str | None = None,
+    *,
+    spawn: bool = False,
+    field_scale_k: float | None = None,
+    strict: bool = False,
+) -> ReplayResult:
+    """Build a Rerun recording from an MCAP log alone (to ``rrd`` and/or a spawned viewer).
+
+    ``strict``: validate every message whole (see :func:`decode_raw`).
+    """
+    from grid.views import DEFAULT_FIELD_SCALE_K, GridViews
+
+    p = check_mcap(path)
+    t0 = time.perf_counter()
+    result = ReplayResult(status=ReadStatus(p))
+    rec = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
+    try:
+        views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K)
+        for raw in read_mcap(p, result.status):
+            result.messages += 1
+            try:
+                msg = decode_raw(raw, strict=strict)
+            except MessageError as exc:
+                result.invalid += 1
+                log.debug("dropped %s #%d: %s", raw.topic, raw.sequence, exc)
+                continue
+            if not result.run_id:
+                result.run_id = msg.run_id
+            views.log(msg)
+            result.logged += 1
+        views.close()
+        result.entities = set(views.entities)
+    finally:
+        rec.flush()
+        rec.disconnect()
+    if result.invalid:
+        log.warning("%s: %d of %d messages failed validation and were skipped", p, result.invalid, result.messages)
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+# --------------------------------------------------------------------------- back onto Zenoh
+
+
+@dataclass
+class RepublishResult:
+    messages: int = 0
+    invalid_unchanged: int = 0
+    seconds: float = 0.0
+    run_id: str = ""
+    source_run_id: str = ""
+    status: ReadStatus | None = None
+
+
+def new_run_id(old: str) -> str:
+    """A fresh run id derived from ``old`` (fits the message id pattern)."""
+    return f"{old[:40]}-replay-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def rekey(topic: str, new_run_id: str) -> str:
+    """``ates/<old>/rest`` -> ``ates/<new>/rest`` (other topics unchanged)."""
+    parts = topic.split("/", 2)
+    if len(parts) == 3 and parts[0] == m.KEY_ROOT:
+        return f"{m.KEY_ROOT}/{new_run_id}/{parts[2]}"
+    return topic
+
+
+def zenoh_config(connect: list[str] | None = None, listen: list[str] | None = None, mode: str | None = None):
+    """A zenoh config with explicit endpoints and multicast scouting off (REFERENCES.md)."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    mode = mode or ("client" if connect and not listen else "peer")
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
+def republish(
+    path: Path | str,
+    *,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    mode: str | None = None,
+    run_id: str | None = None,
+    speed: float = 1.0,
+    sleep: Callable[[float], None] = time.sleep,
+) -> RepublishResult:
+    """Put the recorded messages back on Zenoh under a new run id.
+
+    Order is the file's order; the gaps between ``log_time`` stamps are kept,
+    divided by ``speed`` (``speed <= 0`` or infinite: as fast as possible).
+    Every message's ``run_id`` field is rewritten with its key; a record
+    that fails validation is republished byte for byte under the new key.
+    """
+    import zenoh
+
+    p = check_mcap(path)
+    status = ReadStatus(p)
+    result = RepublishResult(status=status)
+    paced = speed > 0 and speed != float("inf")
+    publishers: dict[str, "zenoh.Publisher"] = {}
+    t_start = time.perf_counter()
+    first_log_ns: int | None = None
+    with zenoh.open(zenoh_config(connect, listen, mode)) as session:
+        for raw in read_mcap(p, status):
+            try:
+                msg = decode_raw(raw)
+            except MessageError:
+                msg = None
+            if not result.run_id:
+                source = msg.run_id if msg is not None else raw.topic.split("/")[1]
+                result.source_run_id = source
+                result.run_id = run_id or new_run_id(source)
+            if msg is not None:
+                payload = msg.model_copy(update={"run_id": result.run_id}).to_bytes()
+            else:
+                payload = raw.data
+                result.invalid_unchanged += 1
+            key = rekey(raw.topic, result.run_id)
+            pub = publishers.get(key)
+            if pub is None:
+                pub = publishers[key] = session.declare_publisher(
+                    key, encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE)
+            if paced:
+                if first_log_ns is None:
+                    first_log_ns = raw.log_time_ns
+                due = (raw.log_time_ns - first_log_ns) / 1e9 / speed
+                wait = due - (time.perf_counter() - t_start)
+                if wait > 0:
+                    sleep(wait)
+            pub.put(payload)
+            result.messages += 1
+        for pub in publishers.values():
+            pub.undeclare()
+    result.seconds = time.perf_counter() - t_start
+    return result

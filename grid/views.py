@@ -1,0 +1,762 @@
+"""Rerun views of a grid run: one mapping from messages to entities.
+
+The same :class:`GridViews` serves the live viewer (``grid.live_view``) and
+the replay of an MCAP log (``grid.replay``), so a live ``recording.rrd`` and
+a replayed one hold the same entity paths and the same values.
+
+Everything is placed on the ``week`` sequence timeline (the message's
+``period``) and on a ``wall_time`` timestamp timeline (the message's
+``wall_time_ns``), never on the time of logging, so replaying a file gives
+the recording that was seen live. The entity paths are listed in
+:data:`ENTITY_PATHS` and in ``docs/observability.md``.
+
+Scalar series, state lanes and text logs are buffered and sent in columns
+(``send_columns``) on :meth:`GridViews.flush`; that is what makes replay of a
+long run fast. Images, points and bar charts are logged as they come.
+
+``rerun`` is imported lazily: the pure functions here (colour map, GHG
+accounting) can be used by processes that do not pay for it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Iterable
+
+import numpy as np
+
+from grid import messages as m
+
+if TYPE_CHECKING:  # pragma: no cover
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+log = logging.getLogger(__name__)
+
+#: Application id of every recording the platform writes.
+APP_ID = "ates_grid"
+
+#: The sequence timeline: the period index ``k`` of the message.
+TIMELINE_WEEK = "week"
+#: Timestamp timeline: the message's own ``wall_time_ns``.
+TIMELINE_WALL = "wall_time"
+#: Sequence timeline of coordination rounds, counted over the whole run.
+TIMELINE_ROUND = "coord_round"
+
+#: Top-level entity roots the views write under (anything else in an .rrd,
+#: e.g. ``/view/<uuid>`` or ``/__properties``, is Rerun's own).
+ROOTS: tuple[str, ...] = ("aquifer", "buildings", "coordinator", "kpi", "log")
+
+#: Every entity path the views write; ``<b>`` is a building (agent) id,
+#: ``<w>`` a well id.
+ENTITY_PATHS: tuple[tuple[str, str], ...] = (
+    ("aquifer/map/field", "Image: ΔT = T − T_ambient [K], colour-mapped, placed in world metres"),
+    ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
+    ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
+    ("aquifer/map/wells", "Points2D: wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
+    ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
+    ("aquifer/delta_t_max_k", "Scalars: largest ΔT in the field snapshot [K]"),
+    ("aquifer/delta_t_min_k", "Scalars: smallest ΔT in the field snapshot [K]"),
+    ("aquifer/max_interaction_k", "Scalars: largest ΔT at a well caused by other buildings' opposite wells [K]"),
+    ("aquifer/energy_balance_error", "Scalars: the aquifer solver's relative energy balance error [-]"),
+    ("aquifer/step_ms", "Scalars: aquifer step time [ms]"),
+    ("buildings/<b>/demand_gj", "Scalars: heat (+) / cold (−) demand of the period [GJ]"),
+    ("buildings/<b>/delivered_heat_gj", "Scalars: heat delivered by the ATES [GJ]"),
+    ("buildings/<b>/delivered_cold_gj", "Scalars: cold delivered by the ATES [GJ]"),
+    ("buildings/<b>/backup_gj", "Scalars: backup boiler/chiller energy [GJ]"),
+    ("buildings/<b>/electricity_gj", "Scalars: heat pump and pump electricity [GJ]"),
+    ("buildings/<b>/stored_energy_gj", "Scalars: stored energy Q_s at the start of the period [GJ]"),
+    ("buildings/<b>/pump_flow_m3_per_h", "Scalars: applied pump flow u (> 0 charges) [m³/h]"),
+    ("buildings/<b>/solve_ms", "Scalars: MPC solve time of the applied plan [ms]"),
+    ("buildings/<b>/plan_solve_ms", "Scalars: solve time of every plan (one per round) [ms]"),
+    ("buildings/<b>/mode", "StateChange: heating / cooling / storing"),
+    ("buildings/<b>/solver_status", "StateChange: solver status of the applied plan"),
+    ("buildings/<b>/wells/<w>/temp_c", "Scalars: well temperature [°C]"),
+    ("buildings/<b>/wells/<w>/thermal_radius_m", "Scalars: thermal radius from stored volume [m]"),
+    ("buildings/<b>/wells/<w>/recovery_efficiency", "Scalars: recovery efficiency [-] (when defined)"),
+    ("coordinator/agents", "Scalars: number of agents taking part in the period"),
+    ("coordinator/rounds_used", "Scalars: coordination rounds used in the period"),
+    ("coordinator/primal_residual", "Scalars: final primal residual of the period"),
+    ("coordinator/dual_residual", "Scalars: final dual residual of the period"),
+    ("coordinator/rounds/primal_residual", "Scalars: primal residual of every round (also on coord_round)"),
+    ("coordinator/rounds/dual_residual", "Scalars: dual residual of every round (also on coord_round)"),
+    ("coordinator/rounds/rho", "Scalars: ADMM penalty of every round"),
+    ("coordinator/max_disturbance_k", "Scalars: largest planned interaction ΔT [K]"),
+    ("coordinator/net_energy_gj", "Scalars: cumulative net energy of the balancing window [GJ]"),
+    ("coordinator/missing_agents", "Scalars: agents without a plan by the deadline"),
+    ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
+    ("coordinator/tightest", "Scalars, one per rank: value/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
+    ("kpi/active_wells", "Scalars: wells in the aquifer"),
+    ("kpi/pumping_wells", "Scalars: wells with a non-zero flow in the period"),
+    ("kpi/subsurface_use_fraction", "Scalars: fraction of the aquifer area in use [-]"),
+    ("kpi/ghg_reduction_pct", "Scalars: cumulative GHG reduction against the conventional reference [%]"),
+    ("kpi/ghg_saved_t", "Scalars: cumulative GHG saved [t CO2]"),
+    ("kpi/ghg_reference_t", "Scalars: cumulative GHG of the conventional reference [t CO2]"),
+    ("kpi/mean_recovery_efficiency", "Scalars: mean recovery efficiency over the wells that report one [-]"),
+    ("log/coordinator", "TextLog: each decision with the tightest constraints by name"),
+    ("log/notices", "TextLog: notices of every process"),
+    ("log/permits", "TextLog: permit requests and replies"),
+    ("log/run", "TextLog: period starts, interaction refreshes and the end of the run"),
+)
+
+#: Default half-width of the ΔT colour scale [K]: warm wells near +5 K, cold
+#: wells near −5 K over a 12 °C ambient (REFERENCES.md, typical Dutch ATES).
+DEFAULT_FIELD_SCALE_K = 6.0
+
+WARM_RGBA = (214, 39, 40, 120)
+COLD_RGBA = (31, 119, 180, 120)
+
+#: ColorBrewer RdBu (11 classes), from −scale (blue) to +scale (red).
+_RDBU_R = np.array(
+    [
+        (0x05, 0x30, 0x61), (0x21, 0x66, 0xAC), (0x43, 0x93, 0xC3), (0x92, 0xC5, 0xDE),
+        (0xD1, 0xE5, 0xF0), (0xF7, 0xF7, 0xF7), (0xFD, 0xDB, 0xC7), (0xF4, 0xA5, 0x82),
+        (0xD6, 0x60, 0x4D), (0xB2, 0x18, 0x2B), (0x67, 0x00, 0x1F),
+    ],
+    dtype=np.float64,
+)
+_LUT_SIZE = 256
+_LUT = np.stack(
+    [
+        np.interp(np.linspace(0.0, 1.0, _LUT_SIZE), np.linspace(0.0, 1.0, len(_RDBU_R)), _RDBU_R[:, c])
+        for c in range(3)
+    ],
+    axis=1,
+).round().astype(np.uint8)
+
+#: Colours of the building series (Tableau 10).
+_PALETTE = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+)
+
+_MODE_STATES = ("heating", "cooling", "storing")
+_MODE_COLORS = ((214, 39, 40), (31, 119, 180), (160, 160, 160))
+_NOTICE_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
+
+GJ_TO_KWH = 1e9 / 3.6e6
+
+
+def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
+    """Map ΔT [K] to RGB (blue −scale … white 0 … red +scale), clipped at ±scale; shape (..., 3) uint8."""
+    if not scale_k > 0:
+        raise ValueError(f"scale_k must be > 0, got {scale_k}")
+    half = (_LUT_SIZE - 1) / 2.0
+    t = np.asarray(delta_t_k, dtype=np.float32) * np.float32(half / scale_k)
+    t += np.float32(half + 0.5)
+    np.clip(t, 0, _LUT_SIZE - 1, out=t)
+    return np.take(_LUT, t.astype(np.uint8), axis=0)
+
+
+# --------------------------------------------------------------------------- GHG accounting
+
+
+@dataclass(frozen=True)
+class GhgFactors:
+    """Emission factors of the GHG accounting (REFERENCES.md, "Greenhouse-gas accounting").
+
+    The conventional reference serves heat with a gas boiler and cold with an
+    electric chiller. The ATES system emits for its electricity (heat pump and
+    groundwater pumps, ``Applied.electricity_gj``) and for the backup energy
+    (``Applied.backup_gj``), served by the same boiler (heat demand) or
+    chiller (cold demand) as the reference.
+    """
+
+    #: natural gas, kg CO2 per kWh of fuel (REFERENCES: 0.18–0.20)
+    gas_kg_per_kwh: float = 0.19
+    #: gas boiler efficiency, heat out / fuel in (REFERENCES: 0.9–0.95)
+    boiler_efficiency: float = 0.9
+    #: grid electricity, kg CO2 per kWh (REFERENCES: Dutch grid 0.3–0.45;
+    #: 0.35 is a mid value of recent years — set the year you study)
+    electricity_kg_per_kwh: float = 0.35
+    #: electric chiller energy efficiency ratio, cold out / electricity in (REFERENCES: 3–4)
+    chiller_eer: float = 3.5
+
+
+def reference_emissions_kg(demand_gj: float, f: GhgFactors = GhgFactors()) -> float:
+    """CO2 of serving ``demand_gj`` (> 0 heat, < 0 cold) conventionally [kg]."""
+    heat_kwh = max(demand_gj, 0.0) * GJ_TO_KWH
+    cold_kwh = max(-demand_gj, 0.0) * GJ_TO_KWH
+    return (
+        heat_kwh / f.boiler_efficiency * f.gas_kg_per_kwh
+        + cold_kwh / f.chiller_eer * f.electricity_kg_per_kwh
+    )
+
+
+def ates_emissions_kg(
+    demand_gj: float, electricity_gj: float, backup_gj: float, f: GhgFactors = GhgFactors()
+) -> float:
+    """CO2 of the ATES system's electricity plus its backup energy [kg]."""
+    backup_kwh = backup_gj * GJ_TO_KWH
+    if demand_gj >= 0.0:
+        backup_kg = backup_kwh / f.boiler_efficiency * f.gas_kg_per_kwh
+    else:
+        backup_kg = backup_kwh / f.chiller_eer * f.electricity_kg_per_kwh
+    return electricity_gj * GJ_TO_KWH * f.electricity_kg_per_kwh + backup_kg
+
+
+def building_mode(s_h: int, s_n: int) -> str:
+    """The ATES mode name of the binaries (DESIGN.md §4): heating, cooling or storing."""
+    if s_h:
+        return "heating"
+    if s_n:
+        return "cooling"
+    return "storing"
+
+
+def well_label(building_id: str, well_id: str) -> str:
+    return well_id if well_id.startswith(building_id) else f"{building_id} {well_id}"
+
+
+# --------------------------------------------------------------------------- the views
+
+
+def _rr() -> Any:
+    import rerun
+
+    return rerun
+
+
+class _Rows:
+    """Multi-instance rows of one archetype (points, ellipses) waiting for ``send_columns``."""
+
+    __slots__ = ("archetype", "weeks", "walls", "lengths", "fields")
+
+    def __init__(self, archetype: Any, field_names: tuple[str, ...]) -> None:
+        self.archetype = archetype
+        self.weeks: list[int] = []
+        self.walls: list[int] = []
+        self.lengths: list[int] = []
+        self.fields: dict[str, list[Any]] = {name: [] for name in field_names}
+
+
+class _Column:
+    """Rows of one entity waiting for ``send_columns``."""
+
+    __slots__ = ("kind", "weeks", "walls", "values", "rounds")
+
+    def __init__(self, kind: str) -> None:
+        self.kind = kind  # "scalar" | "state" | "text"
+        self.weeks: list[int] = []
+        self.walls: list[int] = []
+        self.values: list[Any] = []
+        self.rounds: list[int] | None = None
+
+
+class GridViews:
+    """Map grid messages to a Rerun recording.
+
+    ``log(msg)`` for every decoded message in order, ``flush()`` now and then
+    (live) or once at the end, ``close()`` when done (flushes, emits the last
+    period's KPIs, sends the blueprint if the building set changed).
+
+    ``flush_interval_s``: flush by itself when this much wall time has passed
+    since the last flush (live views); ``None`` buffers until ``flush``
+    (replay), with ``max_buffered_rows`` as a memory bound.
+    """
+
+    def __init__(
+        self,
+        recording: "rr.RecordingStream",
+        *,
+        field_scale_k: float = DEFAULT_FIELD_SCALE_K,
+        ghg: GhgFactors = GhgFactors(),
+        flush_interval_s: float | None = None,
+        max_buffered_rows: int = 200_000,
+        send_blueprint: bool = True,
+    ) -> None:
+        if not field_scale_k > 0:
+            raise ValueError(f"field_scale_k must be > 0, got {field_scale_k}")
+        self.rr = _rr()
+        self.rec = recording
+        self.field_scale_k = float(field_scale_k)
+        self.ghg = ghg
+        self.flush_interval_s = flush_interval_s
+        self.max_buffered_rows = max_buffered_rows
+        self._send_bp = send_blueprint
+        self._columns: dict[str, _Column] = {}
+        self._rows: dict[str, _Rows] = {}
+        self._buffered = 0
+        self._last_flush = time.monotonic()
+        self._styled: set[str] = set()
+        self.buildings: list[str] = []
+        self._building_index: dict[str, int] = {}
+        self._blueprint_dirty = True  # sent on the first flush, again when a building appears
+        self._legend_done = False
+        self.field_extent_m: tuple[float, float, float, float] | None = None
+        # coordination rounds over the run
+        self._round_base = 0
+        self._rounds_total = 0
+        # GHG accounting per period: period -> [reference kg, ates kg]
+        self._ghg_pending: dict[int, list[float]] = defaultdict(lambda: [0.0, 0.0])
+        self._ghg_pending_wall: dict[int, int] = {}
+        self._ghg_ref_total_kg = 0.0
+        self._ghg_ates_total_kg = 0.0
+        self.counts: dict[str, int] = defaultdict(int)
+        self.entities: set[str] = set()
+        recording.set_log_time_enabled(False)
+        recording.set_log_tick_enabled(False)
+
+    # ------------------------------------------------------------------ public
+
+    def log(self, msg: m.Message) -> None:
+        """Log one decoded message."""
+        self.counts[msg.TYPE] += 1
+        if self._ghg_pending and msg.period > min(self._ghg_pending):
+            self._emit_ghg(before=msg.period)
+        handler = _HANDLERS.get(msg.TYPE)
+        if handler is not None:
+            handler(self, msg)
+        if self.flush_interval_s is not None and time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+        elif self._buffered >= self.max_buffered_rows:
+            self.flush()
+
+    def log_many(self, messages: Iterable[m.Message]) -> int:
+        n = 0
+        for msg in messages:
+            self.log(msg)
+            n += 1
+        return n
+
+    def flush(self) -> None:
+        """Send the buffered columns (and the blueprint, if it changed)."""
+        rr = self.rr
+        for path, col in self._columns.items():
+            if not col.weeks:
+                continue
+            indexes = [
+                rr.TimeColumn(TIMELINE_WEEK, sequence=col.weeks),
+                rr.TimeColumn(TIMELINE_WALL, timestamp=np.asarray(col.walls, dtype="datetime64[ns]")),
+            ]
+            if col.rounds is not None:
+                indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=col.rounds))
+            if col.kind == "scalar":
+                columns = rr.Scalars.columns(scalars=np.asarray(col.values, dtype=np.float64))
+            elif col.kind == "state":
+                columns = rr.StateChange.columns(state=col.values)
+            else:
+                texts, levels = zip(*col.values)
+                columns = rr.TextLog.columns(text=list(texts), level=list(levels))
+            self.rec.send_columns(path, indexes=indexes, columns=columns)
+            col.weeks, col.walls, col.values = [], [], []
+            if col.rounds is not None:
+                col.rounds = []
+        for path, rows in self._rows.items():
+            if not rows.weeks:
+                continue
+            indexes = [
+                rr.TimeColumn(TIMELINE_WEEK, sequence=rows.weeks),
+                rr.TimeColumn(TIMELINE_WALL, timestamp=np.asarray(rows.walls, dtype="datetime64[ns]")),
+            ]
+            columns = rows.archetype.columns(**rows.fields).partition(rows.lengths)
+            self.rec.send_columns(path, indexes=indexes, columns=columns)
+            rows.weeks, rows.walls, rows.lengths = [], [], []
+            rows.fields = {name: [] for name in rows.fields}
+        self._buffered = 0
+        self._last_flush = time.monotonic()
+        if self._blueprint_dirty and self._send_bp:
+            self.rec.send_blueprint(default_blueprint(self.buildings), make_active=True, make_default=True)
+            self._blueprint_dirty = False
+
+    def close(self) -> None:
+        """Emit the last KPIs, flush everything, and flush the recording's sinks."""
+        self._emit_ghg(before=None)
+        self.flush()
+        self.rec.flush()
+
+    # ------------------------------------------------------------------ buffering helpers
+
+    def _col(self, path: str, kind: str, with_round: bool = False) -> _Column:
+        col = self._columns.get(path)
+        if col is None:
+            col = self._columns[path] = _Column(kind)
+            if with_round:
+                col.rounds = []
+            self.entities.add(path)
+        return col
+
+    def _series(self, path: str, name: str, color: tuple[int, int, int] | None = None,
+                with_round: bool = False) -> _Column:
+        """The column of a scalar series, styled (name, colour) when it is first used."""
+        col = self._columns.get(path)
+        if col is None:
+            col = self._col(path, "scalar", with_round)
+            self.rec.log(path, self.rr.SeriesLines(names=[name], colors=None if color is None else [color]),
+                         static=True)
+        return col
+
+    def _put(self, col: _Column, msg: Any, value: float) -> None:
+        col.weeks.append(msg.period)
+        col.walls.append(msg.wall_time_ns)
+        col.values.append(value)
+        self._buffered += 1
+
+    def _scalar(self, path: str, msg: Any, value: float, *, round_index: int | None = None) -> None:
+        """Append to an existing (or unstyled new) series."""
+        col = self._col(path, "scalar", with_round=round_index is not None)
+        self._put(col, msg, value)
+        if col.rounds is not None:
+            col.rounds.append(-1 if round_index is None else round_index)
+
+    def _state(self, path: str, msg: m.Message, state: str) -> None:
+        col = self._col(path, "state")
+        col.weeks.append(msg.period)
+        col.walls.append(msg.wall_time_ns)
+        col.values.append(state)
+        self._buffered += 1
+
+    def _text(self, path: str, msg: m.Message, text: str, level: str = "INFO") -> None:
+        col = self._col(path, "text")
+        col.weeks.append(msg.period)
+        col.walls.append(msg.wall_time_ns)
+        col.values.append((text, level))
+        self._buffered += 1
+
+    def _row(self, path: str, msg: m.Message, archetype: Any, static: Any, **fields: list[Any]) -> None:
+        """Buffer one multi-instance row; ``static`` (an archetype) is logged once, statically."""
+        rows = self._rows.get(path)
+        if rows is None:
+            rows = self._rows[path] = _Rows(archetype, tuple(fields))
+            self.entities.add(path)
+            if static is not None:
+                self.rec.log(path, static, static=True)
+        n = len(next(iter(fields.values())))
+        rows.weeks.append(msg.period)
+        rows.walls.append(msg.wall_time_ns)
+        rows.lengths.append(n)
+        for name, values in fields.items():
+            rows.fields[name].extend(values)
+        self._buffered += n
+
+    def _set_time(self, msg: m.Message) -> None:
+        self.rec.set_time(TIMELINE_WEEK, sequence=msg.period)
+        self.rec.set_time(TIMELINE_WALL, timestamp=np.datetime64(msg.wall_time_ns, "ns"))
+
+    def _log_now(self, path: str, msg: m.Message, *archetypes: Any) -> None:
+        self._set_time(msg)
+        self.rec.log(path, *archetypes)
+        self.entities.add(path)
+
+    def _building(self, bid: str) -> int:
+        if bid not in self._building_index:
+            self._building_index[bid] = len(self.buildings)
+            self.buildings.append(bid)
+            self._blueprint_dirty = True
+        return self._building_index[bid]
+
+    def _bseries(self, bid: str, quantity: str) -> _Column:
+        """A building's series, coloured by the building."""
+        path = f"buildings/{bid}/{quantity}"
+        col = self._columns.get(path)
+        if col is None:
+            col = self._series(path, bid, _PALETTE[self._building(bid) % len(_PALETTE)])
+        return col
+
+    def _kscalar(self, path: str, name: str, msg: Any, value: float, *, round_index: int | None = None) -> None:
+        col = self._series(path, name, with_round=round_index is not None)
+        self._put(col, msg, value)
+        if col.rounds is not None:
+            col.rounds.append(-1 if round_index is None else round_index)
+
+    # ------------------------------------------------------------------ handlers
+
+    def _on_clock(self, msg: m.Clock) -> None:
+        for bid in msg.agents:
+            self._building(bid)
+        self._round_base = self._rounds_total
+        self._kscalar("coordinator/agents", "agents", msg, len(msg.agents))
+        if msg.period <= 0:
+            self._text("log/run", msg, f"run {msg.run_id}: {msg.periods_total} periods of {msg.period_h:g} h, "
+                       f"horizon {msg.horizon}, agents {', '.join(msg.agents)}")
+
+    def _on_round(self, msg: m.Round) -> None:
+        index = self._round_base + msg.round
+        self._rounds_total = max(self._rounds_total, index + 1)
+        self._kscalar("coordinator/rounds/primal_residual", "primal (round)", msg, msg.primal_residual, round_index=index)
+        self._kscalar("coordinator/rounds/dual_residual", "dual (round)", msg, msg.dual_residual, round_index=index)
+        self._kscalar("coordinator/rounds/rho", "rho", msg, msg.rho, round_index=index)
+
+    def _on_decision(self, msg: m.Decision) -> None:
+        rr = self.rr
+        self._kscalar("coordinator/rounds_used", "rounds", msg, msg.rounds_used)
+        self._kscalar("coordinator/primal_residual", "primal", msg, msg.primal_residual)
+        self._kscalar("coordinator/dual_residual", "dual", msg, msg.dual_residual)
+        self._kscalar("coordinator/max_disturbance_k", "max planned ΔT [K]", msg, msg.max_planned_disturbance_k)
+        self._kscalar("coordinator/net_energy_gj", "cumulative net energy [GJ]", msg, msg.cumulative_net_energy_gj)
+        self._kscalar("coordinator/missing_agents", "missing agents", msg, len(msg.missing_agents))
+        status = "fallback" if msg.fallback else ("coupled" if msg.coupling_feasible else "coupling infeasible")
+        self._state("coordinator/status", msg, status)
+        tight = sorted(msg.binding, key=_utilisation, reverse=True)[:_TIGHTEST]
+        if tight:
+            self._row("coordinator/tightest", msg, rr.Scalars,
+                      rr.SeriesLines(names=[_ordinal(i + 1) for i in range(_TIGHTEST)]),
+                      scalars=[_utilisation(c) for c in tight])
+        parts = [f"period {msg.period}: {msg.rounds_used} rounds, primal {msg.primal_residual:.3g}, dual {msg.dual_residual:.3g}"]
+        if tight:
+            parts.append("tightest: " + "; ".join(f"{c.name} {c.value:.3g}/{c.limit:.3g} {c.unit}" for c in tight))
+        if msg.missing_agents:
+            parts.append("missing: " + ", ".join(msg.missing_agents))
+        if msg.note:
+            parts.append(msg.note)
+        level = "WARN" if (msg.fallback or not msg.coupling_feasible or msg.missing_agents) else "INFO"
+        self._text("log/coordinator", msg, " | ".join(parts), level)
+
+    def _on_plan(self, msg: m.Plan) -> None:
+        self._put(self._bseries(msg.agent_id, "plan_solve_ms"), msg, msg.solve_ms)
+
+    _APPLIED_SERIES = (
+        ("demand_gj", "demand_gj"), ("delivered_heat_gj", "delivered_heat_gj"),
+        ("delivered_cold_gj", "delivered_cold_gj"), ("backup_gj", "backup_gj"),
+        ("electricity_gj", "electricity_gj"), ("stored_energy_gj", "q_s_gj"),
+        ("pump_flow_m3_per_h", "u_m3_per_h"), ("solve_ms", "solve_ms"),
+    )
+
+    def _on_applied(self, msg: m.Applied) -> None:
+        bid = msg.agent_id
+        for quantity, attr in self._APPLIED_SERIES:
+            self._put(self._bseries(bid, quantity), msg, getattr(msg, attr))
+        mode_path = f"buildings/{bid}/mode"
+        if mode_path not in self._styled:
+            self._styled.add(mode_path)
+            self.rec.log(mode_path, self.rr.StateConfiguration(values=list(_MODE_STATES), colors=list(_MODE_COLORS)),
+                         static=True)
+        self._state(mode_path, msg, building_mode(msg.s_h, msg.s_n))
+        self._state(f"buildings/{bid}/solver_status", msg, msg.status + (" (local only)" if msg.local_only else ""))
+        acc = self._ghg_pending[msg.period]
+        acc[0] += reference_emissions_kg(msg.demand_gj, self.ghg)
+        acc[1] += ates_emissions_kg(msg.demand_gj, msg.electricity_gj, msg.backup_gj, self.ghg)
+        self._ghg_pending_wall[msg.period] = max(self._ghg_pending_wall.get(msg.period, 0), msg.wall_time_ns)
+
+    def _emit_ghg(self, before: int | None) -> None:
+        for period in sorted(self._ghg_pending):
+            if before is not None and period >= before:
+                break
+            ref_kg, ates_kg = self._ghg_pending.pop(period)
+            wall = self._ghg_pending_wall.pop(period)
+            self._ghg_ref_total_kg += ref_kg
+            self._ghg_ates_total_kg += ates_kg
+            saved = self._ghg_ref_total_kg - self._ghg_ates_total_kg
+            stamp = _Stamp(period, wall)
+            self._kscalar("kpi/ghg_saved_t", "GHG saved [t CO2]", stamp, saved / 1000.0)
+            self._kscalar("kpi/ghg_reference_t", "reference GHG [t CO2]", stamp, self._ghg_ref_total_kg / 1000.0)
+            if self._ghg_ref_total_kg > 0:
+                self._kscalar("kpi/ghg_reduction_pct", "GHG reduction [%]", stamp,
+                              100.0 * saved / self._ghg_ref_total_kg)
+
+    def _on_aquifer_state(self, msg: m.AquiferState) -> None:
+        rr = self.rr
+        self._kscalar("kpi/active_wells", "active wells", msg, len(msg.wells))
+        self._kscalar("kpi/pumping_wells", "pumping wells", msg, sum(1 for w in msg.wells if w.flow_m3_per_h != 0.0))
+        self._kscalar("kpi/subsurface_use_fraction", "subsurface use [-]", msg, msg.subsurface_use_fraction)
+        effs = [w.recovery_efficiency for w in msg.wells if w.recovery_efficiency is not None]
+        if effs:
+            self._kscalar("kpi/mean_recovery_efficiency", "mean recovery efficiency", msg, float(np.mean(effs)))
+        self._kscalar("aquifer/max_interaction_k", "max interaction ΔT [K]", msg, msg.max_interaction_disturbance_k)
+        self._kscalar("aquifer/energy_balance_error", "energy balance error", msg, msg.energy_balance_error)
+        self._kscalar("aquifer/step_ms", "aquifer step [ms]", msg, msg.step_ms)
+        for w in msg.wells:
+            self._building(w.building_id)
+            base = f"buildings/{w.building_id}/wells/{w.well_id}"
+            name = well_label(w.building_id, w.well_id)
+            color = WARM_RGBA[:3] if w.kind == "warm" else COLD_RGBA[:3]
+            for q, v in (("temp_c", w.temp_c), ("thermal_radius_m", w.thermal_radius_m),
+                         ("recovery_efficiency", w.recovery_efficiency)):
+                if v is not None:
+                    self._put(self._series(f"{base}/{q}", name, color), msg, v)
+        if not msg.wells:
+            return
+        xy = [(w.x_m, w.y_m) for w in msg.wells]
+        colors = [WARM_RGBA if w.kind == "warm" else COLD_RGBA for w in msg.wells]
+        labels = [well_label(w.building_id, w.well_id) for w in msg.wells]
+        radii = [max(w.thermal_radius_m, 1.0) for w in msg.wells]
+        self._row("aquifer/map/wells", msg, rr.Points2D,
+                  rr.Points2D.from_fields(show_labels=True, draw_order=30.0),
+                  positions=xy, radii=radii, colors=colors, labels=labels)
+        reach = [max(w.thermal_radius_field_m, 0.0) for w in msg.wells]
+        self._row("aquifer/map/reach", msg, rr.Ellipses2D, rr.Ellipses2D.from_fields(draw_order=31.0),
+                  centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
+
+    def _on_field(self, msg: m.AquiferField) -> None:
+        rr = self.rr
+        arr = msg.to_array()
+        x0, x1, y0, y1 = msg.extent_m
+        dx, dy = (x1 - x0) / msg.nx, (y1 - y0) / msg.ny
+        # Row 0 of the array is at y_min; image pixel (c, r) spans [c, c+1] x [r, r+1],
+        # so translation + scale put cell centres at their world coordinates.
+        rgb = diverging_rgb(arr, self.field_scale_k)
+        self._log_now("aquifer/map/field", msg,
+                      rr.Image(bytes=rgb.tobytes(), width=msg.nx, height=msg.ny, color_model="RGB",
+                               datatype=np.uint8, draw_order=0.0),
+                      rr.Transform3D(translation=[x0, y0, 0.0], scale=[dx, dy, 1.0]))
+        self._kscalar("aquifer/delta_t_max_k", "max ΔT [K]", msg, float(arr.max()))
+        self._kscalar("aquifer/delta_t_min_k", "min ΔT [K]", msg, float(arr.min()))
+        if not self._legend_done or self.field_extent_m != msg.extent_m:
+            self._log_legend(msg.extent_m)
+        self.field_extent_m = tuple(msg.extent_m)
+
+    def _log_legend(self, extent_m: tuple[float, float, float, float]) -> None:
+        rr = self.rr
+        x0, x1, y0, y1 = extent_m
+        width, height = x1 - x0, y1 - y0
+        bar_x0 = x1 + 0.04 * width
+        bar_w = 0.04 * width
+        # Row 0 (top of the bar in Rerun's y-down 2-D view) is +scale.
+        values = np.linspace(self.field_scale_k, -self.field_scale_k, _LUT_SIZE, dtype=np.float32)
+        bar = diverging_rgb(values.reshape(-1, 1), self.field_scale_k)
+        self.rec.log("aquifer/map/legend",
+                     rr.Image(bar, draw_order=1.0),
+                     rr.Transform3D(translation=[bar_x0, y0, 0.0], scale=[bar_w, height / _LUT_SIZE, 1.0]),
+                     static=True)
+        ticks = np.linspace(self.field_scale_k, -self.field_scale_k, 5)
+        ys = y0 + (self.field_scale_k - ticks) / (2 * self.field_scale_k) * height
+        self.rec.log("aquifer/map/legend_labels",
+                     rr.Points2D([(bar_x0 + bar_w * 1.2, y) for y in ys], radii=[0.003 * width] * len(ys),
+                                 colors=[(40, 40, 40)] * len(ys), labels=[f"{t:+.1f} K" for t in ticks],
+                                 show_labels=True, draw_order=2.0),
+                     static=True)
+        self.entities.update(("aquifer/map/legend", "aquifer/map/legend_labels"))
+        self._legend_done = True
+
+    def _on_notice(self, msg: m.Notice) -> None:
+        self._text("log/notices", msg, f"[{msg.sender}] {msg.text}", _NOTICE_LEVELS.get(msg.level, "INFO"))
+
+    def _on_permit_request(self, msg: m.PermitRequest) -> None:
+        self._building(msg.agent_id)
+        (wx, wy), (cx, cy) = msg.warm_xy_m, msg.cold_xy_m
+        self._text("log/permits", msg, f"{msg.agent_id} asks for warm ({wx:.0f}, {wy:.0f}) m, cold ({cx:.0f}, {cy:.0f}) m, "
+                   f"R_th {msg.thermal_radius_m:.1f} m")
+
+    def _on_permit_reply(self, msg: m.PermitReply) -> None:
+        verdict = "granted" if msg.granted else "refused"
+        self._text("log/permits", msg, f"{msg.agent_id}: {verdict}" + (f" ({msg.reason})" if msg.reason else ""),
+                   "INFO" if msg.granted else "WARN")
+
+    def _on_interaction(self, msg: m.InteractionReply) -> None:
+        g = np.asarray(msg.g_k_per_gj, dtype=np.float64)
+        peak = float(np.abs(g).max()) if g.size else 0.0
+        self._text("log/run", msg, f"interaction coefficients for {len(msg.well_ids)} wells, max |G| {peak:.3g} K/GJ")
+
+    def _on_run_end(self, msg: m.RunEnd) -> None:
+        self._text("log/run", msg, f"run ended after {msg.periods_completed} periods: {msg.reason}")
+
+
+@dataclass(frozen=True)
+class _Stamp:
+    """The time of a derived value (a KPI computed over a period)."""
+
+    period: int
+    wall_time_ns: int
+
+
+#: How many of the tightest coupling constraints are shown.
+_TIGHTEST = 5
+
+
+def _ordinal(n: int) -> str:
+    return {1: "tightest", 2: "2nd", 3: "3rd"}.get(n, f"{n}th")
+
+
+def _utilisation(c: m.ConstraintReport) -> float:
+    return c.value / c.limit if c.limit not in (0.0,) else c.value
+
+
+#: message TYPE -> handler (by name, so replay's field-subset models of
+#: Plan and Round take the same path as the full messages).
+_HANDLERS = {
+    "Clock": GridViews._on_clock,
+    "Round": GridViews._on_round,
+    "Decision": GridViews._on_decision,
+    "Plan": GridViews._on_plan,
+    "Applied": GridViews._on_applied,
+    "AquiferState": GridViews._on_aquifer_state,
+    "AquiferField": GridViews._on_field,
+    "Notice": GridViews._on_notice,
+    "PermitRequest": GridViews._on_permit_request,
+    "PermitReply": GridViews._on_permit_reply,
+    "InteractionReply": GridViews._on_interaction,
+    "RunEnd": GridViews._on_run_end,
+}
+
+
+# --------------------------------------------------------------------------- blueprint
+
+
+def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
+    """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
+
+    Rerun's entity filters only accept a ``/**`` suffix, so the per-quantity
+    views list the buildings by id; :class:`GridViews` re-sends the blueprint
+    when a building appears.
+    """
+    import rerun.blueprint as rrb
+
+    bids = list(buildings)
+
+    def per_building(quantity: str) -> list[str]:
+        return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
+
+    def series(name: str, quantity: str) -> "rrb.TimeSeriesView":
+        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity))
+
+    aquifer = rrb.Vertical(
+        rrb.Spatial2DView(name="Aquifer ΔT [K] and wells (x, y in m)", origin="/aquifer/map"),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"]),
+            rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"]),
+            rrb.TimeSeriesView(name="Subsurface use [-]", contents=["+ /kpi/subsurface_use_fraction",
+                                                                     "+ /kpi/mean_recovery_efficiency"]),
+        ),
+        row_shares=[3, 1],
+        name="Aquifer and grid",
+    )
+    buildings_grid = rrb.Grid(
+        series("Demand [GJ] (+ heat, − cold)", "demand_gj"),
+        series("ATES heat delivered [GJ]", "delivered_heat_gj"),
+        series("ATES cold delivered [GJ]", "delivered_cold_gj"),
+        series("Backup [GJ]", "backup_gj"),
+        series("Stored energy [GJ]", "stored_energy_gj"),
+        series("Pump flow [m³/h]", "pump_flow_m3_per_h"),
+        series("Solve time [ms]", "solve_ms"),
+        rrb.TimeSeriesView(name="Well temperatures [°C]", origin="/buildings",
+                           contents=[f"+ /buildings/{b}/wells/**" for b in bids] or ["+ /buildings/**"],
+                           ),
+        grid_columns=2,
+    )
+    states = rrb.Horizontal(
+        rrb.StateTimelineView(name="Mode", origin="/buildings", contents=per_building("mode")),
+        rrb.StateTimelineView(name="Solver status", origin="/buildings", contents=per_building("solver_status")),
+    )
+    buildings_col = rrb.Vertical(buildings_grid, states, row_shares=[3, 1], name="Buildings")
+    coordinator = rrb.Vertical(
+        rrb.TimeSeriesView(name="Rounds per period", contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]),
+        rrb.TimeSeriesView(name="Residuals", contents=["+ /coordinator/primal_residual", "+ /coordinator/dual_residual",
+                                                         "+ /coordinator/rounds/primal_residual",
+                                                         "+ /coordinator/rounds/dual_residual"]),
+        rrb.TimeSeriesView(name="Coupling", contents=["+ /coordinator/max_disturbance_k", "+ /coordinator/net_energy_gj",
+                                                        "+ /aquifer/max_interaction_k"]),
+        rrb.TimeSeriesView(name="Tightest constraints (value / limit; names in Events)",
+                           contents=["+ /coordinator/tightest"]),
+        rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
+        rrb.TextLogView(name="Events", origin="/log"),
+        row_shares=[1, 1, 1, 1, 0.5, 1.5],
+        name="Coordinator",
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(aquifer, buildings_col, coordinator, column_shares=[2, 3, 2]),
+        rrb.TimePanel(timeline=TIMELINE_WEEK),
+        rrb.SelectionPanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def new_recording(recording_id: str | None = None) -> "rr.RecordingStream":
+    """A recording stream of this application, with log time/tick off."""
+    rr = _rr()
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    return rec

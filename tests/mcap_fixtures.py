@@ -1,0 +1,171 @@
+"""MCAP files for the replay/inspect/views tests and the replay benchmark.
+
+:func:`synthetic_run` produces the message sequence of a grid run from real
+:mod:`grid.messages` objects (the lockstep cycle of DESIGN.md §3: clock,
+plans, rounds with re-plans, decision, applied, aquifer state and field);
+:func:`write_mcap` writes it by the recorder's convention: one channel per
+key expression, ``json`` message encoding, one ``jsonschema`` schema per
+message type named by its TYPE, ``log_time`` = receive time,
+``publish_time`` = ``wall_time_ns``, a per-channel sequence, small chunks.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from grid import messages as m
+
+#: Start of the synthetic wall clock (2026-01-01T00:00:00Z) [ns].
+T0_NS = 1_767_225_600_000_000_000
+
+
+def building_ids(n: int) -> list[str]:
+    return [f"b{i + 1:02d}" for i in range(n)]
+
+
+def synthetic_run(
+    run_id: str = "synth",
+    *,
+    buildings: int = 3,
+    periods: int = 4,
+    horizon: int = 8,
+    max_rounds: int = 2,
+    field_every: int = 1,
+    field_shape: tuple[int, int] = (20, 20),
+    extent_m: tuple[float, float, float, float] = (0.0, 1000.0, 0.0, 1000.0),
+    step_ns: int = 200_000,
+    seed: int = 7,
+) -> Iterator[tuple[str, m.Message]]:
+    """Yield ``(key, message)`` in publication order, wall times increasing by ``step_ns``."""
+    rng = np.random.default_rng(seed)
+    keys = m.Keys(run_id)
+    bids = building_ids(buildings)
+    clock = [T0_NS]
+
+    def env(sender: str, period: int) -> dict:
+        clock[0] += step_ns
+        return dict(sender=sender, run_id=run_id, period=period, sim_time_h=168.0 * max(period, 0),
+                    wall_time_ns=clock[0])
+
+    x0, x1, y0, y1 = extent_m
+    pos = {b: (x0 + (x1 - x0) * (0.15 + 0.7 * (i % 4) / 3), y0 + (y1 - y0) * (0.2 + 0.6 * (i // 4) / 2))
+           for i, b in enumerate(bids)}
+    for b in bids:
+        bx, by = pos[b]
+        yield keys.permit_request(b), m.PermitRequest(
+            **env(b, -1), agent_id=b, warm_xy_m=(bx, by), cold_xy_m=(bx + 150.0, by), thermal_radius_m=48.9)
+        yield keys.permit_reply(b), m.PermitReply(**env("coord", -1), agent_id=b, granted=True)
+    yield keys.notice("coord"), m.Notice(**env("coord", -1), level="info", text=f"{len(bids)} permits granted")
+
+    q_s = {b: 0.0 for b in bids}
+    vol = {b: 0.0 for b in bids}
+    for k in range(periods):
+        season = math.cos(2 * math.pi * k / 52.0)
+        yield keys.clock, m.Clock(**env("coord", k), period_h=168.0, horizon=horizon, agents=bids, periods_total=periods)
+        rounds = int(rng.integers(0, max_rounds + 1))
+        for r in range(rounds + 1):
+            if r > 0:
+                yield keys.round, m.Round(
+                    **env("coord", k), round=r, rho=1.0,
+                    targets_gj={b: [0.0] * horizon for b in bids}, duals_gj={b: [0.0] * horizon for b in bids},
+                    primal_residual=1.0 / r, dual_residual=0.5 / r, fix_binaries=(r == rounds))
+            for b in bids:
+                u = (rng.normal(0.0, 30.0, horizon)).round(3).tolist()
+                e = [0.01 * x for x in u]
+                yield keys.plan(b), m.Plan(
+                    **env(b, k), agent_id=b, round=r, u_m3_per_h=u, energy_in_gj=e,
+                    q_s_gj=[q_s[b]] + list(np.cumsum(e) + q_s[b]), demand_gj=[5.0 * season] * horizon,
+                    s_h=[int(season > 0)] * horizon, s_n=[int(season <= 0)] * horizon,
+                    cost=float(rng.random()), status="optimal", solve_ms=float(rng.uniform(20, 200)))
+        yield keys.decision, m.Decision(
+            **env("coord", k), rounds_used=rounds, accepted_u_m3_per_h={b: 10.0 for b in bids},
+            primal_residual=0.01, dual_residual=0.02, max_planned_disturbance_k=0.3 + 0.1 * season,
+            cumulative_net_energy_gj=2.0 * season,
+            binding=[m.ConstraintReport(name=f"dT {b}-cold", value=0.2 + 0.05 * i, limit=1.0, unit="K")
+                     for i, b in enumerate(bids[:3])])
+        for i, b in enumerate(bids):
+            demand = 5.0 * season + 0.5 * i
+            u = 40.0 * season
+            heat = max(demand, 0.0) * 0.8
+            cold = max(-demand, 0.0) * 0.8
+            yield keys.applied(b), m.Applied(
+                **env(b, k), agent_id=b, u_m3_per_h=u,
+                wells=[m.WellFlow(well_id=f"{b}-warm", kind="warm", flow_m3_per_h=-u, inj_temp_c=16.0),
+                       m.WellFlow(well_id=f"{b}-cold", kind="cold", flow_m3_per_h=u, inj_temp_c=8.0)],
+                demand_gj=demand, delivered_heat_gj=heat, delivered_cold_gj=cold,
+                backup_gj=abs(demand) * 0.2, electricity_gj=(heat + cold) * 0.25, q_s_gj=q_s[b],
+                s_h=int(season > 0), s_n=int(season <= 0), status="optimal", solve_ms=50.0)
+            q_s[b] += 0.01 * u
+            vol[b] += abs(u) * 168.0
+        wells = []
+        for b in bids:
+            bx, by = pos[b]
+            r_th = math.sqrt(4.2 * max(vol[b], 1.0) / (2.8 * math.pi * 20.0))
+            wells.append(m.WellState(well_id=f"{b}-warm", building_id=b, kind="warm", x_m=bx, y_m=by,
+                                     temp_c=12.0 + 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=-40.0 * season,
+                                     stored_volume_m3=vol[b], thermal_radius_m=r_th,
+                                     thermal_radius_field_m=0.9 * r_th, recovery_efficiency=0.7 if k > 1 else None))
+            wells.append(m.WellState(well_id=f"{b}-cold", building_id=b, kind="cold", x_m=bx + 150.0, y_m=by,
+                                     temp_c=12.0 - 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=40.0 * season,
+                                     stored_volume_m3=vol[b], thermal_radius_m=r_th,
+                                     thermal_radius_field_m=0.9 * r_th))
+        yield keys.aquifer_state, m.AquiferState(
+            **env("aquifer", k), wells=wells, subsurface_use_fraction=min(1.0, 0.01 * (k + 1)),
+            energy_balance_error=1e-6, ambient_temp_c=12.0, step_ms=30.0, max_interaction_disturbance_k=0.1)
+        if field_every and k % field_every == 0:
+            ny, nx = field_shape
+            yy, xx = np.mgrid[0:ny, 0:nx]
+            field = np.zeros((ny, nx), dtype=np.float32)
+            for b in bids:
+                bx, by = pos[b]
+                cx, cy = (bx - x0) / (x1 - x0) * nx, (by - y0) / (y1 - y0) * ny
+                field += 5.0 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 4.0)
+                cx2 = (bx + 150.0 - x0) / (x1 - x0) * nx
+                field -= 5.0 * np.exp(-((xx - cx2) ** 2 + (yy - cy) ** 2) / 4.0)
+            yield keys.aquifer_field, m.AquiferField.from_array(field, extent_m, **env("aquifer", k))
+    yield keys.run_end, m.RunEnd(**env("coord", periods), periods_completed=periods)
+
+
+def write_mcap(path: Path | str, items, *, chunk_size: int = 16 * 1024, finish: bool = True,
+               receive_delay_ns: int = 50_000) -> dict[str, int]:
+    """Write ``(key, message)`` items by the recorder's convention; return counts per topic.
+
+    ``finish=False`` leaves the file as a killed recorder would (no summary,
+    no footer; the open chunk is still flushed by closing the file, so cut
+    the file with :func:`truncate` to lose it).
+    """
+    from mcap.writer import CompressionType, Writer
+
+    counts: dict[str, int] = {}
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="ates-grid tests")
+        schemas: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        for key, msg in items:
+            if msg.TYPE not in schemas:
+                schemas[msg.TYPE] = writer.register_schema(
+                    name=msg.TYPE, encoding="jsonschema", data=m.json_schema_bytes(msg.TYPE))
+            if key not in channels:
+                channels[key] = writer.register_channel(topic=key, message_encoding="json",
+                                                        schema_id=schemas[msg.TYPE])
+            seq = counts.get(key, 0)
+            writer.add_message(channels[key], log_time=msg.wall_time_ns + receive_delay_ns,
+                               data=msg.to_bytes(), publish_time=msg.wall_time_ns, sequence=seq)
+            counts[key] = seq + 1
+        if finish:
+            writer.finish()
+    return counts
+
+
+def truncate(path: Path | str, keep_fraction: float) -> int:
+    """Cut a file to ``keep_fraction`` of its size (a recorder killed mid-write); return the new size."""
+    p = Path(path)
+    data = p.read_bytes()
+    n = int(len(data) * keep_fraction)
+    p.write_bytes(data[:n])
+    return n
