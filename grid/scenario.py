@@ -349,6 +349,12 @@ def _cross_checks(top: dict[str, Any], s: dict[str, Section]) -> None:
     if a.cold_injection_temp_c >= a.ambient_temp_c:
         raise ConfigError("aquifer.cold_injection_temp_c", a.cold_injection_temp_c,
                           f"allowed range [0, {a.ambient_temp_c:g}) (below aquifer.ambient_temp_c)")
+    c = s["coordination"]
+    need_s = (c.round_deadline_ms + c.applied_deadline_ms) / 1000.0
+    if c.coordinator_timeout_s < need_s:
+        raise ConfigError("coordination.coordinator_timeout_s", c.coordinator_timeout_s,
+                          f"allowed range [{need_s:g}, 3600] (at least round + applied deadline, or agents "
+                          "would give up on a coordinator that is only waiting for a slow agent)")
     b = s["buildings"]
     if b.margin_m < a.cell_size_m:
         raise ConfigError("buildings.margin_m", b.margin_m,
@@ -432,22 +438,27 @@ def _random_sites(count: int, seed: int, s: dict[str, Section]) -> list[Building
     cold: list[np.ndarray] = []
     sites = []
     for i in range(count):
-        for _attempt in range(20_000):
-            w = rng.uniform(lo, hi, size=2)
-            ang = rng.uniform(0.0, 2 * math.pi)
-            dist = rng.uniform(opp, 1.5 * opp)
-            c = w + dist * np.array([math.cos(ang), math.sin(ang)])
-            if not (lo <= c[0] <= hi and lo <= c[1] <= hi):
-                continue
-            if any(np.hypot(*(w - x)) < opp for x in cold) or any(np.hypot(*(c - x)) < opp for x in warm):
-                continue
-            if any(np.hypot(*(w - x)) < same for x in warm) or any(np.hypot(*(c - x)) < same for x in cold):
-                continue
-            break
-        else:
+        found = None
+        for _batch in range(10):  # up to 10 x 2000 candidate doublets per building
+            w = rng.uniform(lo, hi, size=(2000, 2))
+            ang = rng.uniform(0.0, 2 * math.pi, size=2000)
+            dist = rng.uniform(opp, 1.5 * opp, size=2000)
+            c = w + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            ok = np.all((c >= lo) & (c <= hi), axis=1)
+            for own, others, limit in ((w, cold, opp), (c, warm, opp), (w, warm, same), (c, cold, same)):
+                if others:
+                    o = np.asarray(others)
+                    dmin = np.min(np.hypot(own[:, None, 0] - o[None, :, 0], own[:, None, 1] - o[None, :, 1]), axis=1)
+                    ok &= dmin >= limit
+            idx = np.flatnonzero(ok)
+            if idx.size:
+                found = (w[idx[0]], c[idx[0]])
+                break
+        if found is None:
             raise ConfigError("buildings.count", count,
                               f"at most {i} doublets fit with spacing_factor {b.spacing_factor:g} "
                               f"(R_th = {r_th:.1f} m) in this seed's random placement")
+        w, c = found
         warm.append(w)
         cold.append(c)
         scale = float(rng.uniform(d.scale_min, d.scale_max))

@@ -1,0 +1,82 @@
+"""The Zenoh session helper over a real router on loopback, and the in-process twin."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+
+from grid import messages as m
+from grid.bus import BusConfig, InProcessHub, ZenohBus, key_matches, zenoh_config
+from grid.errors import BusError
+
+from tests.procutil import router, wait_until
+
+pytestmark = pytest.mark.processes
+
+
+def test_config_has_explicit_endpoints_and_no_scouting():
+    conf = zenoh_config(BusConfig.client("tcp/127.0.0.1:7447"))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(conf.get_json("mode")) == "client"
+
+
+@pytest.mark.parametrize("kwargs", [dict(mode="client"), dict(connect=("localhost:7447",)), dict(mode="satellite")])
+def test_bad_bus_configs_are_rejected(kwargs):
+    with pytest.raises(BusError):
+        BusConfig(**kwargs)
+
+
+def test_pub_sub_liveliness_and_query_over_a_router():
+    with router() as ep:
+        a = ZenohBus(BusConfig.client(ep), "a")
+        b = ZenohBus(BusConfig.client(ep), "b")
+        try:
+            got, live = [], []
+            b.subscribe("ates/r1/**", lambda k, p: got.append((k, p)))
+            b.subscribe_liveliness("ates/r1/agents/*/alive", lambda k, alive: live.append((k, alive)))
+            b.declare_queryable("ates/r1/aquifer/interaction", lambda k, p: [("ates/r1/aquifer/interaction", b"G")])
+            time.sleep(0.3)
+            notice = m.Notice(sender="a", run_id="r1", period=0, sim_time_h=0.0, text="hello")
+            for _ in range(50):
+                a.publish("ates/r1/notice/a", notice)
+            a.publish_raw("ates/r1/agents/b01/plan", b"{broken")
+            wait_until(lambda: len(got) == 51, 5.0, what="51 samples")
+            assert a.published == {"ates/r1/notice/a": 50, "ates/r1/agents/b01/plan": 1}
+            assert m.decode(got[0][1]) == notice
+            a.declare_token("ates/r1/agents/b01/alive")
+            wait_until(lambda: ("ates/r1/agents/b01/alive", True) in live, 5.0, what="token PUT")
+            assert b.alive("ates/r1/agents/*/alive") == ["ates/r1/agents/b01/alive"]
+            a.undeclare_token("ates/r1/agents/b01/alive")
+            wait_until(lambda: ("ates/r1/agents/b01/alive", False) in live, 5.0, what="token DELETE")
+            assert a.query("ates/r1/aquifer/interaction", timeout_s=5.0) == [("ates/r1/aquifer/interaction", b"G")]
+        finally:
+            a.close()
+            b.close()
+        with pytest.raises(BusError):
+            a.publish_raw("ates/r1/x", b"")
+
+
+def test_key_matching_of_the_in_process_bus():
+    assert key_matches("ates/r/**", "ates/r/agents/b01/plan")
+    assert key_matches("ates/r/agents/*/plan", "ates/r/agents/b01/plan")
+    assert not key_matches("ates/r/agents/*/plan", "ates/r/agents/b01/applied")
+    assert not key_matches("ates/r/*/alive", "ates/r/agents/b01/alive")
+    assert key_matches("ates/r/clock", "ates/r/clock")
+
+
+def test_in_process_bus_delivers_and_tracks_tokens():
+    hub = InProcessHub()
+    a, b = hub.session("a"), hub.session("b")
+    got, live = [], []
+    b.subscribe("ates/r/agents/*/plan", lambda k, p: got.append(k))
+    b.subscribe_liveliness("ates/r/agents/*/alive", lambda k, alive: live.append(alive))
+    a.publish_raw("ates/r/agents/b01/plan", b"x")
+    a.publish_raw("ates/r/clock", b"x")
+    a.declare_token("ates/r/agents/b01/alive")
+    a.close()
+    assert got == ["ates/r/agents/b01/plan"] and live == [True, False]
+    assert a.published["ates/r/clock"] == 1
