@@ -63,6 +63,8 @@ log = logging.getLogger(__name__)
 
 #: Implicit steps per weekly period (see docs/aquifer.md, "time step").
 DEFAULT_SUBSTEPS = 4
+#: Deferred-correction passes of the TVD advection per substep.
+DEFAULT_TVD_ITERATIONS = 1
 
 
 # ---------------------------------------------------------------------------
@@ -85,6 +87,8 @@ class Geometry:
     face_dir: np.ndarray  # (nf,) 0 = x, 1 = y, 2 = z
     face_area: np.ndarray  # (nf,) m²
     face_dist: np.ndarray  # (nf,) m, centre to centre
+    face_a_up: np.ndarray  # (nf,) cell before a along the face direction (-1 at the edge)
+    face_b_down: np.ndarray  # (nf,) cell after b along the face direction (-1 at the edge)
     cond_thermal: np.ndarray  # (nf,) J/(d K), conduction part of G
     flow_cond: np.ndarray  # (nf,) m²/d, hydraulic conductance (0 across confining beds)
     storage: np.ndarray  # (n,) J/K, c_aq V of each cell
@@ -150,6 +154,22 @@ def build_geometry(spec: AquiferSpec) -> Geometry:
     fc_z[both] = area_z[both] / (0.5 * dz[kz][both] / kv_lay[kz][both] + 0.5 * dz[kz + 1][both] / kv_lay[kz + 1][both])
 
     face_a = np.concatenate([ax, ay, az])
+    # second-upstream cells for the TVD correction: a - stride and b + stride
+    m1 = np.full((nlay, ny, nx), -1, dtype=np.int64)
+    ax_up = m1.copy()
+    ax_up[:, :, 1:] = idx[:, :, :-1]
+    ay_up = m1.copy()
+    ay_up[:, 1:, :] = idx[:, :-1, :]
+    az_up = m1.copy()
+    az_up[1:, :, :] = idx[:-1, :, :]
+    bx_dn = m1.copy()
+    bx_dn[:, :, :-1] = idx[:, :, 1:]
+    by_dn = m1.copy()
+    by_dn[:, :-1, :] = idx[:, 1:, :]
+    bz_dn = m1.copy()
+    bz_dn[:-1, :, :] = idx[1:, :, :]
+    face_a_up = np.concatenate([ax_up[:, :, :-1].ravel(), ay_up[:, :-1, :].ravel(), az_up[:-1].ravel()])
+    face_b_down = np.concatenate([bx_dn[:, :, 1:].ravel(), by_dn[:, 1:, :].ravel(), bz_dn[1:].ravel()])
     face_b = np.concatenate([bx, by, bz])
     face_dir = np.concatenate([np.zeros_like(ax), np.ones_like(ay), np.full_like(az, 2)]).astype(np.int8)
 
@@ -181,6 +201,8 @@ def build_geometry(spec: AquiferSpec) -> Geometry:
         face_dir=face_dir,
         face_area=np.concatenate([area_x, area_y, area_z]),
         face_dist=np.concatenate([np.full(ax.shape, dx), np.full(ay.shape, dx), dist_z]),
+        face_a_up=face_a_up,
+        face_b_down=face_b_down,
         cond_thermal=np.concatenate([cond_x, cond_y, cond_z]),
         flow_cond=np.concatenate([fc_x, fc_y, fc_z]),
         storage=storage,
@@ -317,6 +339,32 @@ class TransportOperator:
         vals = np.concatenate([diag, -fneg - g, -fpos - g])
         mat = sp.csr_matrix((vals[self._perm], self._indices, self._indptr), shape=(geom.n, geom.n))
         return mat, s_dt
+
+    def tvd_source(self, flow: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Net TVD flux correction into each cell [J/d], evaluated at ``theta``.
+
+        Face value = upwind value + van Leer limited slope (the scheme of
+        MODFLOW 6 ADV "TVD", Harten-type limiter psi(r) = (r + |r|)/(1 + |r|));
+        only the correction to first-order upwind is returned, to be added to
+        the right-hand side (deferred correction). Internal fluxes only, so
+        the correction conserves energy exactly.
+        """
+        geom = self.geom
+        a, b = geom.face_a, geom.face_b
+        pos = flow > 0
+        up = np.where(pos, a, b)
+        down = np.where(pos, b, a)
+        uu = np.where(pos, geom.face_a_up, geom.face_b_down)
+        ok = uu >= 0
+        th_uu = np.where(ok, theta[np.where(ok, uu, 0)], theta[up])
+        num = theta[up] - th_uu
+        den = theta[down] - theta[up]
+        prod = num * den
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slope = np.where(prod > 0, prod / (num + den), 0.0)
+        # flux a->b correction: rho c F (theta_face - theta_up) = rho c F * slope
+        corr = geom.rho_c_w * flow * slope
+        return np.bincount(b, weights=corr, minlength=geom.n) - np.bincount(a, weights=corr, minlength=geom.n)
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -467,6 +515,8 @@ class EmbeddedAquifer:
         *,
         substeps: int = DEFAULT_SUBSTEPS,
         solver: str = "krylov",
+        advection: str = "tvd",
+        tvd_iterations: int = DEFAULT_TVD_ITERATIONS,
         rtol: float = 1e-10,
     ) -> None:
         if not isinstance(spec, AquiferSpec):
@@ -475,6 +525,12 @@ class EmbeddedAquifer:
             raise ConfigError("substeps", substeps, "an integer >= 1")
         if solver not in ("direct", "krylov"):
             raise ConfigError("solver", solver, "one of direct, krylov")
+        if advection not in ("upstream", "tvd"):
+            raise ConfigError("advection", advection, "one of upstream, tvd")
+        if isinstance(tvd_iterations, bool) or not isinstance(tvd_iterations, int) or tvd_iterations < 1:
+            raise ConfigError("tvd_iterations", tvd_iterations, "an integer >= 1")
+        self.advection = advection
+        self.tvd_iterations = tvd_iterations
         self._spec = spec
         self.substeps = substeps
         self.solver = solver
@@ -592,6 +648,9 @@ class EmbeddedAquifer:
             rhs = s_dt * theta + src
             new, its = solve(rhs, theta)
             iterations += its
+            for _ in range(self.tvd_iterations if self.advection == "tvd" else 0):
+                new, its = solve(rhs + self._op.tvd_source(flow, new), new)
+                iterations += its
             ds = float(_dot(geom.storage, new - theta))
             inj = float(src.sum()) * dt_d
             ext = float(_dot(geom.rho_c_w * sink, new)) * dt_d
@@ -740,7 +799,7 @@ class EmbeddedAquifer:
                 injected_energy_gj=float(e_in.sum()),
                 extracted_energy_gj=float(e_out.sum()),
                 stored_energy_gj=float(e_in.sum() - e_out.sum()),
-                recovery_efficiency=_metrics.recovery_efficiency(t_out, v_out, t_in, v_in, amb),
+                recovery_efficiency=_metrics.efficiency_so_far(t_out, v_out, t_in, v_in, amb),
                 recovery_efficiency_by_year=_metrics.efficiency_by_year(t_out, v_out, t_in, v_in, amb, periods_per_year),
                 recovery_efficiency_by_season=_metrics.efficiency_by_season(t_out, v_out, t_in, v_in, amb),
             )

@@ -24,6 +24,8 @@ __all__ = [
     "stored_volume_m3",
     "recovery_efficiency",
     "efficiency_by_season",
+    "efficiency_so_far",
+    "storage_cycles",
     "efficiency_by_year",
     "subsurface_use_fraction",
     "USE_THRESHOLD_K",
@@ -111,19 +113,19 @@ def _first_injection(vol_in_m3: np.ndarray) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def efficiency_by_season(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> tuple[float, ...]:
-    """Efficiency of each storage cycle: one injection season, then the extraction season after it.
+def storage_cycles(vol_out_m3, vol_in_m3) -> list[tuple[int, int]]:
+    """Period ranges [a, b) of a well's storage cycles: an injection season,
+    then the extraction season after it.
 
     A cycle starts at the first injecting period after an extraction (idle
     periods belong to the running season); extraction before the first
-    injection is not part of any cycle. The last value may be of a cycle
-    still being recovered. Cycles without extraction yet are left out.
+    injection belongs to no cycle. Cycles without extraction yet are left
+    out; the last cycle may still be being recovered.
     """
-    t_out, v_out = np.asarray(temp_out_c, float), np.asarray(vol_out_m3, float)
-    t_in, v_in = np.asarray(temp_in_c, float), np.asarray(vol_in_m3, float)
+    v_out, v_in = np.asarray(vol_out_m3, float), np.asarray(vol_in_m3, float)
     start = _first_injection(v_in)
     if start is None:
-        return ()
+        return []
     cycles: list[tuple[int, int]] = []
     k0, extracting = start, False
     for k in range(start, len(v_in)):
@@ -134,8 +136,33 @@ def efficiency_by_season(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_t
             extracting = True
     if extracting:
         cycles.append((k0, len(v_in)))
+    return cycles
+
+
+def efficiency_by_season(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> tuple[float, ...]:
+    """Recovery efficiency of each storage cycle (see :func:`storage_cycles`)."""
+    t_out, v_out = np.asarray(temp_out_c, float), np.asarray(vol_out_m3, float)
+    t_in, v_in = np.asarray(temp_in_c, float), np.asarray(vol_in_m3, float)
     return tuple(
-        recovery_efficiency(t_out[a:b], v_out[a:b], t_in[a:b], v_in[a:b], ambient_temp_c) for a, b in cycles
+        recovery_efficiency(t_out[a:b], v_out[a:b], t_in[a:b], v_in[a:b], ambient_temp_c)
+        for a, b in storage_cycles(v_out, v_in)
+    )
+
+
+def efficiency_so_far(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> float:
+    """Recovery efficiency over all storage cycles whose extraction has begun.
+
+    An injection season not yet followed by extraction is left out, so the
+    figure does not drop every time a well starts storing again; nan before
+    the first extraction after an injection.
+    """
+    cycles = storage_cycles(vol_out_m3, vol_in_m3)
+    if not cycles:
+        return math.nan
+    a, b = cycles[0][0], cycles[-1][1]
+    return recovery_efficiency(
+        np.asarray(temp_out_c, float)[a:b], np.asarray(vol_out_m3, float)[a:b],
+        np.asarray(temp_in_c, float)[a:b], np.asarray(vol_in_m3, float)[a:b], ambient_temp_c,
     )
 
 
