@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weeks", type=int, default=26, help="timed periods per grid (default 26)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS)
-    ap.add_argument("--solver", default="auto")
+    ap.add_argument("--solver", default="krylov", choices=("krylov", "direct"))
     args = ap.parse_args(argv)
     out = {}
     for n, cell in ((100, 10.0), (200, 5.0)):
