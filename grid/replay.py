@@ -331,19 +331,23 @@ def replay_to_rerun(
     spawn: bool = False,
     field_scale_k: float | None = None,
     strict: bool = False,
+    ghg=None,
 ) -> ReplayResult:
     """Build a Rerun recording from an MCAP log alone (to ``rrd`` and/or a spawned viewer).
 
     ``strict``: validate every message whole (see :func:`decode_raw`).
+    ``ghg``: emission factors (:class:`grid.views.GhgFactors`); by default those
+    of the run's ``scenario.json`` beside the file, else the scenario defaults.
     """
-    from grid.views import DEFAULT_FIELD_SCALE_K, GridViews
+    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews
 
     p = check_mcap(path)
     t0 = time.perf_counter()
     result = ReplayResult(status=ReadStatus(p))
     rec = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
     try:
-        views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K)
+        views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
+                          ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent))
         for raw in read_mcap(p, result.status):
             result.messages += 1
             try:
@@ -393,81 +397,56 @@ def rekey(topic: str, new_run_id: str) -> str:
     return topic
 
 
-def zenoh_config(connect: list[str] | None = None, listen: list[str] | None = None, mode: str | None = None):
-    """A zenoh config with explicit endpoints and multicast scouting off (REFERENCES.md)."""
-    import json
-
-    import zenoh
-
-    conf = zenoh.Config()
-    mode = mode or ("client" if connect and not listen else "peer")
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return conf
-
-
 def republish(
     path: Path | str,
     *,
-    connect: list[str] | None = None,
-    listen: list[str] | None = None,
-    mode: str | None = None,
+    connect: list[str],
     run_id: str | None = None,
     speed: float = 1.0,
+    zenoh_config: str | None = None,
     sleep: Callable[[float], None] = time.sleep,
 ) -> RepublishResult:
     """Put the recorded messages back on Zenoh under a new run id.
 
-    Order is the file's order; the gaps between ``log_time`` stamps are kept,
-    divided by ``speed`` (``speed <= 0`` or infinite: as fast as possible).
-    Every message's ``run_id`` field is rewritten with its key; a record
-    that fails validation is republished byte for byte under the new key.
+    A client session to ``connect`` (a router; :mod:`grid.bus`). Order is the
+    file's order; the gaps between ``log_time`` stamps are kept, divided by
+    ``speed`` (``speed <= 0`` or infinite: as fast as possible). Every
+    message's ``run_id`` field is rewritten with its key; a record that fails
+    validation is republished byte for byte under the new key.
     """
-    import zenoh
+    from grid.bus import open_bus
 
     p = check_mcap(path)
     status = ReadStatus(p)
     result = RepublishResult(status=status)
-    paced = speed > 0 and speed != float("inf")
-    publishers: dict[str, "zenoh.Publisher"] = {}
-    t_start = time.perf_counter()
+    paced = 0 < speed < float("inf")
     first_log_ns: int | None = None
-    with zenoh.open(zenoh_config(connect, listen, mode)) as session:
+    bus = open_bus(connect, "replay", zenoh_config)
+    t_start = time.perf_counter()
+    try:
         for raw in read_mcap(p, status):
             try:
                 msg = decode_raw(raw)
             except MessageError:
                 msg = None
             if not result.run_id:
-                source = msg.run_id if msg is not None else raw.topic.split("/")[1]
-                result.source_run_id = source
-                result.run_id = run_id or new_run_id(source)
+                parts = raw.topic.split("/")
+                result.source_run_id = msg.run_id if msg is not None else (parts[1] if len(parts) > 1 else "")
+                result.run_id = run_id or new_run_id(result.source_run_id or "run")
             if msg is not None:
                 payload = msg.model_copy(update={"run_id": result.run_id}).to_bytes()
             else:
                 payload = raw.data
                 result.invalid_unchanged += 1
-            key = rekey(raw.topic, result.run_id)
-            pub = publishers.get(key)
-            if pub is None:
-                pub = publishers[key] = session.declare_publisher(
-                    key, encoding=zenoh.Encoding.APPLICATION_JSON,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                    reliability=zenoh.Reliability.RELIABLE)
             if paced:
                 if first_log_ns is None:
                     first_log_ns = raw.log_time_ns
-                due = (raw.log_time_ns - first_log_ns) / 1e9 / speed
-                wait = due - (time.perf_counter() - t_start)
+                wait = (raw.log_time_ns - first_log_ns) / 1e9 / speed - (time.perf_counter() - t_start)
                 if wait > 0:
                     sleep(wait)
-            pub.put(payload)
+            bus.publish_raw(rekey(raw.topic, result.run_id), payload)
             result.messages += 1
-        for pub in publishers.values():
-            pub.undeclare()
+    finally:
+        bus.close()
     result.seconds = time.perf_counter() - t_start
     return result

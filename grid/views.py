@@ -137,9 +137,6 @@ _MODE_STATES = ("heating", "cooling", "storing")
 _MODE_COLORS = ((214, 39, 40), (31, 119, 180), (160, 160, 160))
 _NOTICE_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
 
-GJ_TO_KWH = 1e9 / 3.6e6
-
-
 def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
     """Map ΔT [K] to RGB (blue −scale … white 0 … red +scale), clipped at ±scale; shape (..., 3) uint8."""
     if not scale_k > 0:
@@ -156,46 +153,47 @@ def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class GhgFactors:
-    """Emission factors of the GHG accounting (REFERENCES.md, "Greenhouse-gas accounting").
+    """Emission factors of the GHG accounting: the scenario's ``[ghg]`` section.
 
-    The conventional reference serves heat with a gas boiler and cold with an
-    electric chiller. The ATES system emits for its electricity (heat pump and
-    groundwater pumps, ``Applied.electricity_gj``) and for the backup energy
-    (``Applied.backup_gj``), served by the same boiler (heat demand) or
-    chiller (cold demand) as the reference.
+    The field names and defaults are those of ``grid.scenario`` (REFERENCES.md
+    ranges); a replay or live view reads the run's ``scenario.json`` beside
+    its files when there is one (:meth:`from_run_dir`). The accounting itself
+    is :func:`grid.kpis.ghg_t`, the same as the run's ``kpis.csv``: the
+    conventional reference serves heat with a gas boiler and cold with an
+    electric chiller; the ATES system emits for its electricity and for the
+    backup energy, served by that boiler (heat) or chiller (cold).
     """
 
-    #: natural gas, kg CO2 per kWh of fuel (REFERENCES: 0.18–0.20)
-    gas_kg_per_kwh: float = 0.19
-    #: gas boiler efficiency, heat out / fuel in (REFERENCES: 0.9–0.95)
-    boiler_efficiency: float = 0.9
-    #: grid electricity, kg CO2 per kWh (REFERENCES: Dutch grid 0.3–0.45;
-    #: 0.35 is a mid value of recent years — set the year you study)
-    electricity_kg_per_kwh: float = 0.35
-    #: electric chiller energy efficiency ratio, cold out / electricity in (REFERENCES: 3–4)
+    gas_kg_co2_per_kwh: float = 0.185
+    electricity_kg_co2_per_kwh: float = 0.35
+    boiler_efficiency: float = 0.92
     chiller_eer: float = 3.5
 
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> "GhgFactors":
+        names = {f for f in cls.__dataclass_fields__}
+        return cls(**{k: float(v) for k, v in values.items() if k in names})
 
-def reference_emissions_kg(demand_gj: float, f: GhgFactors = GhgFactors()) -> float:
-    """CO2 of serving ``demand_gj`` (> 0 heat, < 0 cold) conventionally [kg]."""
-    heat_kwh = max(demand_gj, 0.0) * GJ_TO_KWH
-    cold_kwh = max(-demand_gj, 0.0) * GJ_TO_KWH
-    return (
-        heat_kwh / f.boiler_efficiency * f.gas_kg_per_kwh
-        + cold_kwh / f.chiller_eer * f.electricity_kg_per_kwh
-    )
+    @classmethod
+    def from_run_dir(cls, folder: Any) -> "GhgFactors":
+        """The ``ghg`` section of ``folder/scenario.json`` if present and readable, else the defaults."""
+        import json
+        from pathlib import Path
+
+        path = Path(folder) / "scenario.json"
+        try:
+            section = json.loads(path.read_text()).get("ghg") or {}
+            return cls.from_mapping(section)
+        except (OSError, ValueError, TypeError, AttributeError):
+            return cls()
 
 
-def ates_emissions_kg(
-    demand_gj: float, electricity_gj: float, backup_gj: float, f: GhgFactors = GhgFactors()
-) -> float:
-    """CO2 of the ATES system's electricity plus its backup energy [kg]."""
-    backup_kwh = backup_gj * GJ_TO_KWH
-    if demand_gj >= 0.0:
-        backup_kg = backup_kwh / f.boiler_efficiency * f.gas_kg_per_kwh
-    else:
-        backup_kg = backup_kwh / f.chiller_eer * f.electricity_kg_per_kwh
-    return electricity_gj * GJ_TO_KWH * f.electricity_kg_per_kwh + backup_kg
+def ghg_kg(demand_gj: float, backup_gj: float, electricity_gj: float, f: GhgFactors = GhgFactors()) -> tuple[float, float]:
+    """(ATES system, conventional reference) kg CO2 of one agent-period (see :class:`GhgFactors`)."""
+    from grid.kpis import ghg_t
+
+    emitted_t, reference_t = ghg_t(demand_gj, backup_gj, electricity_gj, f)
+    return emitted_t * 1000.0, reference_t * 1000.0
 
 
 def building_mode(s_h: int, s_n: int) -> str:
@@ -362,6 +360,21 @@ class GridViews:
             self.rec.send_blueprint(default_blueprint(self.buildings), make_active=True, make_default=True)
             self._blueprint_dirty = False
 
+    def buffered(self, path: str) -> list[tuple[int, Any]]:
+        """``(week, value)`` rows of ``path`` not yet flushed (inspection and tests)."""
+        col = self._columns.get(path)
+        if col is not None:
+            return list(zip(col.weeks, col.values))
+        rows = self._rows.get(path)
+        if rows is None:
+            return []
+        out, start = [], 0
+        first = next(iter(rows.fields.values()))
+        for week, n in zip(rows.weeks, rows.lengths):
+            out.append((week, first[start:start + n]))
+            start += n
+        return out
+
     def close(self) -> None:
         """Emit the last KPIs, flush everything, and flush the recording's sinks."""
         self._emit_ghg(before=None)
@@ -474,8 +487,10 @@ class GridViews:
                        f"horizon {msg.horizon}, agents {', '.join(msg.agents)}")
 
     def _on_round(self, msg: m.Round) -> None:
+        # Round messages count from 1 in each period (round 0 is the first plans):
+        # the run-wide index is the number of rounds so far.
         index = self._round_base + msg.round
-        self._rounds_total = max(self._rounds_total, index + 1)
+        self._rounds_total = max(self._rounds_total, index)
         self._kscalar("coordinator/rounds/primal_residual", "primal (round)", msg, msg.primal_residual, round_index=index)
         self._kscalar("coordinator/rounds/dual_residual", "dual (round)", msg, msg.dual_residual, round_index=index)
         self._kscalar("coordinator/rounds/rho", "rho", msg, msg.rho, round_index=index)
@@ -526,9 +541,10 @@ class GridViews:
                          static=True)
         self._state(mode_path, msg, building_mode(msg.s_h, msg.s_n))
         self._state(f"buildings/{bid}/solver_status", msg, msg.status + (" (local only)" if msg.local_only else ""))
+        ates_kg, reference_kg = ghg_kg(msg.demand_gj, msg.backup_gj, msg.electricity_gj, self.ghg)
         acc = self._ghg_pending[msg.period]
-        acc[0] += reference_emissions_kg(msg.demand_gj, self.ghg)
-        acc[1] += ates_emissions_kg(msg.demand_gj, msg.electricity_gj, msg.backup_gj, self.ghg)
+        acc[0] += reference_kg
+        acc[1] += ates_kg
         self._ghg_pending_wall[msg.period] = max(self._ghg_pending_wall.get(msg.period, 0), msg.wall_time_ns)
 
     def _emit_ghg(self, before: int | None) -> None:

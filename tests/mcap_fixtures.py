@@ -169,3 +169,63 @@ def truncate(path: Path | str, keep_fraction: float) -> int:
     n = int(len(data) * keep_fraction)
     p.write_bytes(data[:n])
     return n
+
+
+# --------------------------------------------------------------------------- .rrd checks with the rerun CLI
+
+
+def rerun_cli() -> str:
+    """The ``rerun`` executable of this interpreter's environment (else on PATH)."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    exe = str(beside) if beside.exists() else shutil.which("rerun")
+    if exe is None:  # pragma: no cover - rerun-sdk ships it
+        raise FileNotFoundError("rerun CLI not found")
+    return exe
+
+
+def _rerun(*args: str, timeout: float = 60.0):
+    import os
+    import subprocess
+
+    env = dict(os.environ, RERUN_ANALYTICS="0")
+    return subprocess.run([rerun_cli(), *args], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def rrd_verify(path: Path | str) -> str:
+    """``rerun rrd verify PATH``; raises AssertionError with its output unless it passes."""
+    out = _rerun("rrd", "verify", str(path))
+    text = out.stdout + out.stderr
+    assert out.returncode == 0 and "verified without error" in text, text
+    return text
+
+
+def _stats_section(path: Path | str, title: str) -> list[str]:
+    out = _rerun("rrd", "stats", str(path))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    try:
+        start = lines.index(title) + 2  # title, dashes
+    except ValueError:
+        raise AssertionError(f"no {title!r} section in `rerun rrd stats` output:\n{out.stdout[:2000]}") from None
+    section = []
+    for line in lines[start:]:
+        if not line.strip():
+            break
+        section.append(line.rsplit(":", 1)[0].strip())
+    return section
+
+
+def rrd_entity_paths(path: Path | str, roots: tuple[str, ...] | None = None) -> set[str]:
+    """Entity paths ``rerun rrd stats`` lists under the views' roots (blueprint and properties left out)."""
+    from grid.views import ROOTS
+
+    roots = roots or ROOTS
+    return {p for p in _stats_section(path, "Num chunks per entity") if p.lstrip("/").split("/")[0] in roots}
+
+
+def rrd_indexes(path: Path | str) -> set[str]:
+    """Timelines ``rerun rrd stats`` lists."""
+    return set(_stats_section(path, "Num chunks per index"))

@@ -1,0 +1,94 @@
+"""``grid replay`` and ``grid inspect``: the command-line face of :mod:`grid.replay` and :mod:`grid.inspect`.
+
+Nothing heavy is imported at registration: ``rerun``, ``mcap`` and ``zenoh``
+load only when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from grid.errors import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "replay", help="replay an MCAP log into a Rerun recording / viewer, or back onto Zenoh",
+        description="Build a Rerun recording from an MCAP log alone (--rrd, --spawn), and/or put its messages "
+                    "back on Zenoh under a new run id (--republish), in the recorded order and timing scaled "
+                    "by --speed. With none of --rrd/--spawn/--republish, writes FILE with the suffix .rrd.")
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("--rrd", type=Path, default=None, metavar="OUT.rrd", help="save the Rerun recording here")
+    p.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream the recording to it")
+    p.add_argument("--strict", action="store_true",
+                   help="validate Plan and Round messages whole, not only the fields the views show")
+    p.add_argument("--field-scale-k", type=float, default=None, help="half-width of the ΔT colour scale [K] (default 6)")
+    p.add_argument("--republish", action="store_true", help="publish the messages on Zenoh under a new run id")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="with --republish: time scale, 2 = twice as fast, 0 = as fast as possible (default 1)")
+    p.add_argument("--run-id", default=None, help="with --republish: the new run id (default <old>-replay-<time>)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="with --republish: router endpoint (repeatable; default $GRID_CONNECT or tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE", help="with --republish: a Zenoh JSON5 config file")
+    p.set_defaults(func=_replay)
+
+    q = subparsers.add_parser(
+        "inspect", help="list an MCAP log's channels, counts, time span and dropped messages",
+        description="Channels with schema, message counts and time span; the run's dropped/invalid counts "
+                    "from summary.json when it is beside the file.")
+    q.add_argument("file", type=Path, metavar="FILE.mcap")
+    q.add_argument("--validate", action="store_true", help="also decode every message and count invalid ones")
+    q.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    q.set_defaults(func=_inspect)
+
+
+def _endpoints(args: argparse.Namespace) -> list[str]:
+    if args.connect:
+        return list(args.connect)
+    env = os.environ.get("GRID_CONNECT")
+    if env:
+        return [e.strip() for e in env.split(",") if e.strip()]
+    return ["tcp/127.0.0.1:7447"]
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from grid import replay
+
+    if not args.speed >= 0:
+        raise ConfigError("--speed", args.speed, "a number >= 0 (0 = as fast as possible)")
+    if args.field_scale_k is not None and not args.field_scale_k > 0:
+        raise ConfigError("--field-scale-k", args.field_scale_k, "a number > 0")
+    replay.check_mcap(args.file)
+    rrd = args.rrd
+    if rrd is None and not args.spawn and not args.republish:
+        rrd = args.file.with_suffix(".rrd")
+    if rrd is not None or args.spawn:
+        res = replay.replay_to_rerun(args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k,
+                                     strict=args.strict)
+        where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if args.spawn else "") if x)
+        rate = res.messages / res.seconds if res.seconds > 0 else 0.0
+        print(f"replayed {res.messages} messages of run {res.run_id or '?'} into {where} in {res.seconds:.2f} s "
+              f"({rate:.0f} msg/s); {res.invalid} invalid skipped"
+              + ("" if res.status.complete else f"; file truncated, {res.status.messages} messages recovered"))
+    if args.republish:
+        res = replay.republish(args.file, connect=_endpoints(args), run_id=args.run_id, speed=args.speed,
+                               zenoh_config=args.zenoh_config)
+        print(f"republished {res.messages} messages of run {res.source_run_id} as run {res.run_id} "
+              f"in {res.seconds:.2f} s (speed {args.speed:g})"
+              + (f"; {res.invalid_unchanged} invalid sent unchanged" if res.invalid_unchanged else "")
+              + ("" if res.status.complete else "; file truncated"))
+    return 0
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from grid.inspect import format_report, inspect_mcap
+
+    report = inspect_mcap(args.file, validate=args.validate)
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    else:
+        print(format_report(report))
+    return 0

@@ -1,0 +1,215 @@
+"""The Rerun views: colour scale, GHG accounting, what each message becomes, the saved recording."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from grid import messages as m
+from grid import views as v
+from grid.kpis import ghg_t
+
+from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_indexes, rrd_verify, synthetic_run
+
+ENV = dict(run_id="r1", sim_time_h=0.0)
+
+
+def _applied(bid: str, period: int, **kw) -> m.Applied:
+    base = dict(sender=bid, period=period, agent_id=bid, u_m3_per_h=10.0, wells=[], demand_gj=10.0,
+                delivered_heat_gj=8.0, delivered_cold_gj=0.0, backup_gj=2.0, electricity_gj=2.0, q_s_gj=1.0,
+                s_h=1, s_n=0, status="optimal", solve_ms=5.0, wall_time_ns=1_000 + period)
+    base.update(kw)
+    return m.Applied(**ENV, **base)
+
+
+@pytest.fixture()
+def views():
+    rec = v.new_recording()  # no sink: logging goes nowhere, the buffers are inspected
+    return v.GridViews(rec, send_blueprint=False)
+
+
+def test_diverging_scale_runs_blue_white_red_and_clips():
+    rgb = v.diverging_rgb(np.array([[-100.0, -6.0, 0.0, 6.0, 100.0]]), 6.0)
+    assert rgb.shape == (1, 5, 3) and rgb.dtype == np.uint8
+    cold, neg, mid, pos, hot = rgb[0].astype(int)
+    assert (cold == neg).all() and (hot == pos).all()  # clipped at the scale
+    assert cold[2] > cold[0] and hot[0] > hot[2]  # blue end, red end
+    assert mid.min() > 230  # near white at 0 K
+    with pytest.raises(ValueError):
+        v.diverging_rgb(np.zeros(3), 0.0)
+
+
+def test_ghg_accounting_is_the_runs_kpi_accounting():
+    f = v.GhgFactors()
+    for demand, backup, elec in [(10.0, 2.0, 1.5), (-8.0, 1.0, 0.5), (0.0, 0.0, 0.0)]:
+        ates_kg, ref_kg = v.ghg_kg(demand, backup, elec, f)
+        emitted_t, reference_t = ghg_t(demand, backup, elec, f)
+        assert ates_kg == pytest.approx(1000 * emitted_t) and ref_kg == pytest.approx(1000 * reference_t)
+    # heat from a 0.92 boiler on gas at 0.185 kg/kWh: 1 GJ = 277.8 kWh of heat
+    _, ref_kg = v.ghg_kg(1.0, 0.0, 0.0, f)
+    assert ref_kg == pytest.approx(1e9 / 3.6e6 / 0.92 * 0.185)
+
+
+def test_ghg_factors_come_from_scenario_json(tmp_path):
+    (tmp_path / "scenario.json").write_text('{"ghg": {"electricity_kg_co2_per_kwh": 0.5, "chiller_eer": 4}}')
+    f = v.GhgFactors.from_run_dir(tmp_path)
+    assert f.electricity_kg_co2_per_kwh == 0.5 and f.chiller_eer == 4.0 and f.gas_kg_co2_per_kwh == 0.185
+    assert v.GhgFactors.from_run_dir(tmp_path / "missing") == v.GhgFactors()
+
+
+def test_ghg_reduction_is_cumulative_per_period(views):
+    # period 0: ATES delivers everything without electricity -> 100 %; period 1: all from backup -> 0 % saved
+    views.log(_applied("b01", 0, delivered_heat_gj=10.0, backup_gj=0.0, electricity_gj=0.0))
+    views.log(_applied("b02", 0, delivered_heat_gj=10.0, backup_gj=0.0, electricity_gj=0.0))
+    assert views.buffered("kpi/ghg_reduction_pct") == []  # the period is still open
+    views.log(_applied("b01", 1, delivered_heat_gj=0.0, backup_gj=10.0, electricity_gj=0.0))
+    assert views.buffered("kpi/ghg_reduction_pct") == [(0, pytest.approx(100.0))]
+    views._emit_ghg(before=None)
+    # 3 equal reference periods-building, 2 of them fully saved
+    assert views.buffered("kpi/ghg_reduction_pct")[-1] == (1, pytest.approx(100.0 * 2 / 3))
+    _, ref_kg = v.ghg_kg(10.0, 0.0, 0.0)
+    assert views.buffered("kpi/ghg_saved_t")[-1] == (1, pytest.approx(2 * ref_kg / 1000))
+
+
+def test_applied_becomes_per_building_series_and_states(views):
+    views.log(_applied("b07", 3, s_h=0, s_n=1, demand_gj=-4.0, status="optimal", local_only=True))
+    assert views.buffered("buildings/b07/demand_gj") == [(3, -4.0)]
+    assert views.buffered("buildings/b07/pump_flow_m3_per_h") == [(3, 10.0)]
+    assert views.buffered("buildings/b07/stored_energy_gj") == [(3, 1.0)]
+    assert views.buffered("buildings/b07/mode") == [(3, "cooling")]
+    assert views.buffered("buildings/b07/solver_status") == [(3, "optimal (local only)")]
+    assert views.buildings == ["b07"]
+
+
+def test_modes_follow_the_binaries():
+    assert [v.building_mode(1, 0), v.building_mode(0, 1), v.building_mode(0, 0)] == ["heating", "cooling", "storing"]
+
+
+def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
+    wells = [
+        m.WellState(well_id="b01-warm", building_id="b01", kind="warm", x_m=100, y_m=200, temp_c=16,
+                    thermal_radius_m=48.9, thermal_radius_field_m=40.0),
+        m.WellState(well_id="w2", building_id="b02", kind="cold", x_m=300, y_m=200, temp_c=8,
+                    thermal_radius_m=0.0),
+    ]
+    views.log(m.AquiferState(sender="aquifer", period=2, wells=wells, subsurface_use_fraction=0.1,
+                             energy_balance_error=0.0, ambient_temp_c=12.0, **ENV))
+    rows = views._rows["aquifer/map/wells"]
+    assert rows.fields["positions"] == [(100, 200), (300, 200)]
+    assert rows.fields["radii"] == [48.9, 1.0]  # a zero radius is drawn at 1 m
+    assert rows.fields["colors"] == [v.WARM_RGBA, v.COLD_RGBA]
+    assert rows.fields["labels"] == ["b01-warm", "b02 w2"]
+    assert views.buffered("kpi/active_wells") == [(2, 2)]
+    assert views.buffered("kpi/subsurface_use_fraction") == [(2, 0.1)]
+    assert views.buffered("buildings/b01/wells/b01-warm/temp_c") == [(2, 16.0)]
+
+
+def test_decision_gives_rounds_residuals_and_tightest_constraints(views):
+    binding = [m.ConstraintReport(name=f"c{i}", value=float(i), limit=10.0, unit="K") for i in range(7)]
+    views.log(m.Decision(sender="coord", period=4, rounds_used=3, accepted_u_m3_per_h={"b01": 1.0},
+                         primal_residual=0.2, dual_residual=0.1, binding=binding, **ENV))
+    assert views.buffered("coordinator/rounds_used") == [(4, 3)]
+    assert views.buffered("coordinator/primal_residual") == [(4, 0.2)]
+    assert views.buffered("coordinator/tightest") == [(4, [0.6, 0.5, 0.4, 0.3, 0.2])]
+    (week, (text, level)), = views.buffered("log/coordinator")
+    assert week == 4 and "c6 6/10 K" in text and "c1" not in text and level == "INFO"
+
+
+def test_round_residuals_carry_a_run_wide_round_index(views):
+    def clock(k):
+        return m.Clock(sender="coord", period=k, period_h=168.0, horizon=4, agents=["b01"], periods_total=9, **ENV)
+
+    def rnd(k, r):
+        return m.Round(sender="coord", period=k, round=r, rho=1.0, primal_residual=1.0 / r, **ENV)
+
+    for msg in (clock(0), rnd(0, 1), rnd(0, 2), clock(1), rnd(1, 1)):
+        views.log(msg)
+    col = views._columns["coordinator/rounds/primal_residual"]
+    assert col.weeks == [0, 0, 1] and col.rounds == [1, 2, 3]
+
+
+def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
+    rec = v.new_recording()
+    out = tmp_path / "field.rrd"
+    rec.save(str(out))
+    views = v.GridViews(rec)
+    arr = np.zeros((10, 20), dtype=np.float32)
+    arr[0, 0] = 3.0
+    views.log(m.AquiferField.from_array(arr, (0.0, 1000.0, -500.0, 0.0), sender="aquifer", period=0, **ENV))
+    assert views.field_extent_m == (0.0, 1000.0, -500.0, 0.0)
+    assert views.buffered("aquifer/delta_t_max_k") == [(0, 3.0)]
+    views.close()
+    rec.disconnect()
+    rrd_verify(out)
+    paths = rrd_entity_paths(out)
+    assert {"/aquifer/map/field", "/aquifer/map/legend", "/aquifer/map/legend_labels"} <= paths
+
+
+def test_a_whole_run_makes_a_verified_recording_with_every_entity(tmp_path):
+    rec = v.new_recording()
+    out = tmp_path / "run.rrd"
+    rec.save(str(out))
+    views = v.GridViews(rec)
+    n = views.log_many(msg for _, msg in synthetic_run(buildings=4, periods=3, max_rounds=2))
+    views.close()
+    rec.disconnect()
+    assert n > 50 and views.counts["Applied"] == 12
+    rrd_verify(out)
+    paths = rrd_entity_paths(out)
+    expected = {"/aquifer/map/field", "/aquifer/map/wells", "/aquifer/map/reach", "/kpi/active_wells",
+                "/kpi/ghg_reduction_pct", "/kpi/subsurface_use_fraction", "/coordinator/rounds_used",
+                "/coordinator/primal_residual", "/coordinator/tightest", "/log/permits", "/log/run"}
+    for b in building_ids(4):
+        expected |= {f"/buildings/{b}/{q}" for q in ("demand_gj", "delivered_heat_gj", "delivered_cold_gj",
+                                                      "backup_gj", "stored_energy_gj", "pump_flow_m3_per_h",
+                                                      "mode", "solver_status", "solve_ms")}
+    assert expected <= paths, sorted(expected - paths)
+    assert paths == {"/" + p for p in views.entities}
+
+
+def test_data_lives_on_the_messages_own_timelines(tmp_path):
+    rec = v.new_recording()
+    out = tmp_path / "t.rrd"
+    rec.save(str(out))
+    views = v.GridViews(rec, send_blueprint=False)  # the blueprint store has its own timelines
+    views.log_many(msg for _, msg in synthetic_run(buildings=2, periods=2, max_rounds=1, seed=3))
+    views.close()
+    rec.disconnect()
+    assert rrd_indexes(out) == {"week", "wall_time", "coord_round"}  # no log_time / log_tick
+
+
+def _views_of(container):
+    for part in container.contents:
+        if hasattr(part, "kind") and hasattr(part, "grid_columns"):  # a container
+            yield from _views_of(part)
+        else:
+            yield part
+
+
+def test_blueprint_shows_every_building_at_once():
+    bp = v.default_blueprint(["b01", "b02"])
+    views = list(_views_of(bp.root_container))
+    by_name = {str(view.name): view for view in views}
+    demand = next(view for name, view in by_name.items() if name.startswith("Demand"))
+    assert list(demand.contents) == ["+ /buildings/b01/demand_gj", "+ /buildings/b02/demand_gj"]
+    kinds = {type(view).__name__ for view in views}
+    assert {"Spatial2DView", "TimeSeriesView", "StateTimelineView", "TextLogView"} <= kinds
+    origins = {str(view.origin) for view in views}
+    assert "/aquifer/map" in origins
+
+
+def test_documented_entity_paths_cover_what_is_logged():
+    documented = {p for p, _ in v.ENTITY_PATHS}
+    views = v.GridViews(v.new_recording(), send_blueprint=False)
+    views.log_many(msg for _, msg in synthetic_run(buildings=2, periods=3, max_rounds=2))
+    views._emit_ghg(before=None)
+    for path in views.entities:
+        generic = path
+        parts = path.split("/")
+        if parts[0] == "buildings":
+            parts[1] = "<b>"
+            if len(parts) > 3 and parts[2] == "wells":
+                parts[3] = "<w>"
+            generic = "/".join(parts)
+        assert generic in documented, path
+        assert parts[0] in v.ROOTS
