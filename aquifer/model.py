@@ -42,6 +42,7 @@ __all__ = [
     "Schedule",
     "AquiferSpec",
     "paper_aquifer",
+    "box_aquifer",
     "seasonal_schedule",
     "WELL_KINDS",
     "SECONDS_PER_DAY",
@@ -439,24 +440,24 @@ class AquiferSpec:
         )
 
 
-def paper_aquifer(cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
-    """The paper's idealised confined aquifer: 1000 m x 1000 m x 20 m, one layer.
+def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
+    """A square confined aquifer of ``size_m`` x ``size_m`` with the paper's properties.
 
-    ``cell_size_m`` sets the plan resolution (the domain stays 1000 m wide;
-    it must divide 1000 m into at least 3 cells). ``overrides`` may name any
-    field of :class:`AquiferSpec` (``wells=...``, ``boundary=...``), of
-    :class:`GridSpec` (``layer_thickness_m=(10.0, 10.0)``) or of
-    :class:`AquiferProperties` (``porosity=0.25``); an unknown name is a
+    ``cell_size_m`` must divide ``size_m`` into at least 3 cells. ``overrides``
+    may name any field of :class:`AquiferSpec` (``wells=...``,
+    ``boundary=...``), of :class:`GridSpec` (``layer_thickness_m=(10.0, 10.0)``)
+    or of :class:`AquiferProperties` (``porosity=0.25``); an unknown name is a
     :class:`ConfigError`.
     """
-    size_m = 1000.0
+    size = _positive("size_m", size_m)
     cell = _positive("cell_size_m", cell_size_m)
-    n = round(size_m / cell)
-    if n < 3 or abs(n * cell - size_m) > 1e-6 * size_m:
-        raise ConfigError("cell_size_m", cell_size_m, "a divisor of 1000 m giving at least 3 cells")
+    n = round(size / cell)
+    if n < 3 or abs(n * cell - size) > 1e-6 * size:
+        raise ConfigError("cell_size_m", cell_size_m, f"a divisor of {size:g} m giving at least 3 cells")
     grid_kw: dict[str, Any] = {"nx": n, "ny": n, "cell_size_m": cell, "layer_thickness_m": (20.0,)}
+    n_base = len(grid_kw)
     prop_kw: dict[str, Any] = {}
-    spec_kw: dict[str, Any] = {"name": "paper2016"}
+    spec_kw: dict[str, Any] = {}
     grid_fields = {f.name for f in dataclasses.fields(GridSpec)}
     prop_fields = {f.name for f in dataclasses.fields(AquiferProperties)}
     spec_fields = {f.name for f in dataclasses.fields(AquiferSpec)}
@@ -472,13 +473,24 @@ def paper_aquifer(cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
             raise ConfigError(key, value, "a field of AquiferSpec, GridSpec or AquiferProperties: " + ", ".join(allowed))
     if "grid" not in spec_kw:
         spec_kw["grid"] = GridSpec(**grid_kw)
-    elif len(grid_kw) > 4:
+    elif len(grid_kw) > n_base:
         raise ConfigError("grid", spec_kw["grid"], "either grid=... or grid fields, not both")
     if "properties" not in spec_kw:
         spec_kw["properties"] = AquiferProperties(**prop_kw)
     elif prop_kw:
         raise ConfigError("properties", spec_kw["properties"], "either properties=... or property fields, not both")
     return AquiferSpec(**spec_kw)
+
+
+def paper_aquifer(cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
+    """The paper's idealised confined aquifer: 1000 m x 1000 m x 20 m, one layer.
+
+    Rostampour et al. 2016, Section 3; properties from REFERENCES.md (see the
+    module docstring). ``cell_size_m`` sets the plan resolution (the domain
+    stays 1000 m wide); ``overrides`` as in :func:`box_aquifer`.
+    """
+    overrides.setdefault("name", "paper2016")
+    return box_aquifer(1000.0, cell_size_m, **overrides)
 
 
 def seasonal_schedule(

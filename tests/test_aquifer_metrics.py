@@ -1,0 +1,88 @@
+"""Pure thermal metrics: R_th, field radius, recovery efficiency, subsurface use."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from aquifer import metrics as m
+
+
+def test_thermal_radius_matches_the_worked_values():
+    # REFERENCES.md: c_w 4.2, c_aq 2.8 MJ/(m³ K), L = 20 m -> 48.9 m and 77.3 m
+    r1 = m.thermal_radius_from_volume(100_000.0, 20.0, 4.2e6, 2.8e6)
+    r2 = m.thermal_radius_from_volume(250_000.0, 20.0, 4.2e6, 2.8e6)
+    assert r1 == pytest.approx(48.9, abs=0.05)
+    assert r2 == pytest.approx(77.3, abs=0.05)
+    assert m.thermal_radius_from_volume(-5.0, 20.0) == 0.0
+    np.testing.assert_allclose(m.thermal_radius_from_volume(np.array([0.0, 4.0e5]), 20.0), [0.0, 2 * m.thermal_radius_from_volume(1.0e5, 20.0)])
+
+
+@given(v=st.floats(1.0, 1e7), k=st.floats(1.01, 100.0))
+@settings(max_examples=30, deadline=None)
+def test_thermal_radius_scales_with_square_root_of_volume(v, k):
+    assert m.thermal_radius_from_volume(k * v, 20.0) == pytest.approx(math.sqrt(k) * m.thermal_radius_from_volume(v, 20.0))
+
+
+def test_field_radius_of_a_synthetic_disc():
+    """A disc of radius 60 m at 3 K on 2 m cells is measured within one cell."""
+    x = np.arange(1.0, 400.0, 2.0)
+    y = np.arange(1.0, 400.0, 2.0)
+    xx, yy = np.meshgrid(x, y)
+    field = np.where((xx - 200) ** 2 + (yy - 200) ** 2 <= 60.0**2, 3.0, 0.0)
+    r = m.thermal_radius_from_field(field, x, y, (200.0, 200.0), sign=1, threshold_k=1.5)
+    assert abs(r - 60.0) < 2.0
+    # wrong sign sees nothing, a same-kind neighbour takes the cells closer to it
+    assert m.thermal_radius_from_field(field, x, y, (200.0, 200.0), sign=-1, threshold_k=1.5) == 0.0
+    half = m.thermal_radius_from_field(field, x, y, (200.0, 200.0), sign=1, threshold_k=1.5, others_xy=[(260.0, 200.0)])
+    # the bisector x = 230 m cuts a circular segment off the 60 m disc
+    segment = 60.0**2 * math.acos(30.0 / 60.0) - 30.0 * math.sqrt(60.0**2 - 30.0**2)
+    assert half == pytest.approx(math.sqrt((math.pi * 60.0**2 - segment) / math.pi), abs=2.0)
+
+
+def test_recovery_efficiency_definition():
+    # inject 100 m³ at +4 K, get back 100 m³ at +3 K and 50 m³ at +1 K
+    eta = m.recovery_efficiency([15.0, 13.0], [100.0, 50.0], [16.0], [100.0], 12.0)
+    assert eta == pytest.approx((3 * 100 + 1 * 50) / (4 * 100))
+    # cold well: |T - T_amb| on both sides
+    assert m.recovery_efficiency([10.0], [100.0], [8.0], [100.0], 12.0) == pytest.approx(0.5)
+    assert math.isnan(m.recovery_efficiency([13.0], [10.0], [], [], 12.0))
+
+
+def _cold_well_two_years():
+    """A cold well: extracts ambient water in summer, stores cold in winter."""
+    per_year = 4
+    v_in, v_out, t_in, t_out = [], [], [], []
+    for year in range(2):
+        for k in range(per_year):
+            summer = k < per_year // 2
+            v_in.append(0.0 if summer else 10.0)
+            v_out.append(10.0 if summer else 0.0)
+            t_in.append(12.0 if summer else 8.0)
+            t_out.append((12.0 if year == 0 else 9.0) if summer else 8.5)
+    return t_out, v_out, t_in, v_in
+
+
+def test_storage_cycles_and_years_start_at_first_injection():
+    t_out, v_out, t_in, v_in = _cold_well_two_years()
+    assert m.storage_cycles(v_out, v_in) == [(2, 6)]
+    seasons = m.efficiency_by_season(t_out, v_out, t_in, v_in, 12.0)
+    assert seasons == (pytest.approx(3.0 * 20 / (4.0 * 20)),)
+    # one complete year from the first injection (periods 2-5), not calendar years
+    assert m.efficiency_by_year(t_out, v_out, t_in, v_in, 12.0, periods_per_year=4) == seasons
+    # the last injection season (periods 6-7) is not recovered yet and is left out
+    assert m.efficiency_so_far(t_out, v_out, t_in, v_in, 12.0) == pytest.approx(seasons[0])
+
+
+def test_stored_volume_never_negative():
+    assert m.stored_volume_m3([-100.0, 50.0, 30.0, -20.0]) == pytest.approx(60.0)
+    assert m.stored_volume_m3([10.0, -50.0]) == 0.0
+
+
+def test_subsurface_use_fraction_threshold():
+    field = np.array([[0.0, 0.49, -0.51], [0.6, -3.0, 0.5]])
+    assert m.subsurface_use_fraction(field) == pytest.approx(3 / 6)
