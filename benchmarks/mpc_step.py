@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -101,6 +102,7 @@ def main() -> None:
     ap.add_argument("--rebuild-every", type=int, default=1, help="time (b) every k-th step (default 1)")
     args = ap.parse_args()
 
+    load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     pr = paper_run(args.weeks, max(1, args.rebuild_every))
     ph = physical_run(args.weeks)
@@ -137,7 +139,8 @@ def main() -> None:
         "physical_miqp_ms_median<=300": res["physical_miqp_ms_median"] <= 300,
     }
     print("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in targets.items()))
-    print(f"total benchmark time {time.perf_counter() - t0:.1f} s")
+    print(f"total benchmark time {time.perf_counter() - t0:.1f} s; "
+          f"1-min load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after ({os.cpu_count()} cores)")
     print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()}))
 
 
