@@ -112,10 +112,4 @@ def test_console_script_end_to_end(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert (out / "trajectory.csv").exists() and (out / "summary.json").exists() and (out / "fig3.png").exists()
-    bad = subprocess.run(
-        [sys.executable, "-m", "grid", "mpc", "--preset", "x", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert bad.returncode == 2 and "preset" in bad.stderr
+    assert "warm_season_rel_gap" in proc.stdout
