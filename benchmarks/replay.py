@@ -1,16 +1,28 @@
 """Replay speed: MCAP log -> Rerun .rrd (issue 6, item 7).
 
-    python benchmarks/replay.py [FILE.mcap] [--rrd OUT.rrd] [--keep]
+    python benchmarks/replay.py [FILE.mcap] [--synthetic]
 
-Measures :func:`grid.replay.replay_to_rerun` on FILE.mcap (by default the
-newest ``logs/*/traffic.mcap`` of a default-scenario run, if one exists;
-otherwise a synthetic log of the default run's size — 10 buildings, 180
-weekly periods, horizon 45, up to 8 coordination rounds, every message type,
-one 100 x 100 field snapshot per period — written with the recorder's
-convention). Target: >= 20 000 messages/s and the default run under 30 s.
+Measures :func:`grid.replay.replay_to_rerun` (the code behind ``grid replay
+FILE --rrd OUT``) on
+
+* FILE.mcap if given, else the newest ``logs/*/traffic.mcap`` whose
+  ``summary.json`` names the ``default`` scenario (``grid run`` writes it);
+* with ``--synthetic``, or when there is no such run, a synthetic log of the
+  default run's size written with the recorder's convention: 10 buildings,
+  180 weekly periods, horizon 45, 0-8 coordination rounds per period (each
+  with a Round and 10 re-plans), every message type, a 100 x 100 field
+  snapshot every period — heavier than today's default run, which has no
+  rounds and a snapshot every 4th period.
+
+Two figures: ``replay_s`` is the replay in a process whose libraries are
+already imported and warmed up (one small replay first), i.e. the
+per-message cost the target is about; ``cold_s`` is the same replay in a
+fresh interpreter, imports and first-use costs included (what a user of
+``grid replay`` waits). Target: >= 20 000 messages/s, and the default run's
+replay in under 30 s.
 
 The last line printed is one JSON object with ``messages``, ``replay_s``,
-``messages_per_s`` (and what was measured).
+``messages_per_s``, ``cold_s``, ``source``.
 """
 
 from __future__ import annotations
@@ -19,6 +31,7 @@ import argparse
 import importlib.util
 import json
 import logging
+import subprocess
 import sys
 import tempfile
 import time
@@ -39,12 +52,13 @@ def default_run_mcap() -> Path | None:
     """The newest recorded run of the default scenario under logs/, if any."""
     best: tuple[float, Path] | None = None
     for mcap in (ROOT / "logs").glob("*/traffic.mcap"):
-        summary = mcap.parent / "summary.json"
         try:
-            info = json.loads(summary.read_text())
+            info = json.loads((mcap.parent / "summary.json").read_text())
         except (OSError, ValueError):
             continue
-        if info.get("scenario") not in ("default", None):
+        scen = info.get("scenario")
+        name = scen.get("name") if isinstance(scen, dict) else scen
+        if name != "default":
             continue
         t = mcap.stat().st_mtime
         if best is None or t > best[0]:
@@ -52,42 +66,63 @@ def default_run_mcap() -> Path | None:
     return best[1] if best else None
 
 
+def cold_replay_s(source: Path, rrd: Path) -> float:
+    """Wall time of one replay in a fresh interpreter (imports included)."""
+    code = ("import sys, time; t = time.perf_counter(); "
+            "from grid.replay import replay_to_rerun; "
+            f"replay_to_rerun({str(source)!r}, {str(rrd)!r}); "
+            "print(time.perf_counter() - t)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-2000:])
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("mcap", nargs="?", type=Path, help="MCAP log to replay (default: see module doc)")
     parser.add_argument("--synthetic", action="store_true", help="measure the synthetic default-size log")
-    parser.add_argument("--rrd", type=Path, help="where to write the .rrd (default: a temporary file)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
     from grid.replay import replay_to_rerun
 
-    tmp = tempfile.TemporaryDirectory(prefix="replay-bench-")
-    source = args.mcap if args.mcap else (None if args.synthetic else default_run_mcap())
-    if source is None:
-        fx = _fixtures()
-        source = Path(tmp.name) / "synthetic-default.mcap"
+    fx = _fixtures()
+    with tempfile.TemporaryDirectory(prefix="replay-bench-") as tmp:
+        tmpdir = Path(tmp)
+        source = args.mcap if args.mcap else (None if args.synthetic else default_run_mcap())
+        if source is None:
+            source = tmpdir / "synthetic-default.mcap"
+            counts = fx.write_mcap(source, fx.synthetic_run(
+                "bench", buildings=10, periods=180, horizon=45, max_rounds=8, field_every=1,
+                field_shape=(100, 100)), chunk_size=128 * 1024)
+            kind = "synthetic"
+            what = "a synthetic default-size log (10 buildings, 180 periods, rounds, every message type)"
+            print(f"wrote {sum(counts.values())} messages to {what} ({source.stat().st_size / 1e6:.1f} MB)")
+        else:
+            kind = "recorded"
+            what = str(source)
+        # warm up: imports and first-use costs of rerun, pydantic, zstd
+        warm = tmpdir / "warm.mcap"
+        fx.write_mcap(warm, fx.synthetic_run("warm", buildings=2, periods=2))
+        replay_to_rerun(warm, tmpdir / "warm.rrd")
+
+        rrd = tmpdir / "replay.rrd"
         t0 = time.perf_counter()
-        counts = fx.write_mcap(source, fx.synthetic_run(
-            "bench", buildings=10, periods=180, horizon=45, max_rounds=8, field_every=1,
-            field_shape=(100, 100)), chunk_size=64 * 1024)
-        what = "synthetic default-size log (10 buildings, 180 periods, every message type)"
-        print(f"wrote {sum(counts.values())} messages to a synthetic log in {time.perf_counter() - t0:.1f} s "
-              f"({source.stat().st_size / 1e6:.1f} MB)")
-    else:
-        what = str(source)
-    rrd = args.rrd or Path(tmp.name) / "replay.rrd"
-    result = replay_to_rerun(source, rrd)
-    print(f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
-          f"into {rrd.stat().st_size / 1e6:.1f} MB .rrd in {result.seconds:.2f} s")
-    out = {
-        "messages": result.messages,
-        "replay_s": round(result.seconds, 3),
-        "messages_per_s": round(result.messages / result.seconds, 1) if result.seconds > 0 else None,
-        "source": "synthetic" if "synthetic" in what else "recorded",
-        "mcap_mb": round(source.stat().st_size / 1e6, 2),
-    }
-    tmp.cleanup()
+        result = replay_to_rerun(source, rrd)
+        replay_s = time.perf_counter() - t0
+        print(f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
+              f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd in {replay_s:.2f} s")
+        cold_s = cold_replay_s(source, tmpdir / "cold.rrd")
+        print(f"the same replay in a fresh interpreter, imports included: {cold_s:.2f} s")
+        out = {
+            "messages": result.messages,
+            "replay_s": round(replay_s, 3),
+            "messages_per_s": round(result.messages / replay_s, 1) if replay_s > 0 else None,
+            "cold_s": round(cold_s, 3),
+            "source": kind,
+            "mcap_mb": round(source.stat().st_size / 1e6, 2),
+        }
     print(json.dumps(out))
     return 0
 

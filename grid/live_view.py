@@ -38,7 +38,7 @@ from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent
 log = logging.getLogger("grid.live_view")
 
 #: Flush buffered series to the viewer / file at least this often [s].
-FLUSH_INTERVAL_S = 0.25
+FLUSH_INTERVAL_S = 1.0
 
 
 @dataclass

@@ -242,20 +242,25 @@ def _summary_model(cls: type[m.Message], fields: tuple[str, ...]):
     return model
 
 
-#: Replay checks these bulky per-round messages only on the fields the views
-#: show (their horizon vectors are not drawn); ``strict`` validates them whole.
+#: Replay checks these bulky messages only on the fields the views show (their
+#: horizon vectors are not drawn); ``strict`` validates them whole. The
+#: recorder writes only messages that passed full validation on receipt, so
+#: for its files the two agree.
 SUMMARY_MODELS: dict[str, type] = {
     "Plan": _summary_model(m.Plan, ("agent_id", "round", "status", "solve_ms")),
     "Round": _summary_model(m.Round, ("round", "rho", "primal_residual", "dual_residual")),
+    "Decision": _summary_model(m.Decision, (
+        "rounds_used", "missing_agents", "primal_residual", "dual_residual", "coupling_feasible", "fallback",
+        "note", "max_planned_disturbance_k", "cumulative_net_energy_gj", "binding")),
 }
 
 
 def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     """Decode one record with the schema it was recorded under; :class:`MessageError` if invalid.
 
-    With ``strict=False``, Plan and Round are validated on the fields the
-    views use only (:data:`SUMMARY_MODELS`); every other type is always
-    validated whole by :func:`grid.messages.decode`.
+    With ``strict=False``, Plan, Round and Decision are validated on the
+    fields the views use only (:data:`SUMMARY_MODELS`); every other type is
+    always validated whole by :func:`grid.messages.decode`.
     """
     from pydantic import ValidationError
 

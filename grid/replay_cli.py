@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rrd", type=Path, default=None, metavar="OUT.rrd", help="save the Rerun recording here")
     p.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream the recording to it")
     p.add_argument("--strict", action="store_true",
-                   help="validate Plan and Round messages whole, not only the fields the views show")
+                   help="validate Plan, Round and Decision messages whole, not only the fields the views show")
     p.add_argument("--field-scale-k", type=float, default=None, help="half-width of the ΔT colour scale [K] (default 6)")
     p.add_argument("--republish", action="store_true", help="publish the messages on Zenoh under a new run id")
     p.add_argument("--speed", type=float, default=1.0,

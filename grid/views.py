@@ -280,6 +280,9 @@ class GridViews:
         self._buffered = 0
         self._last_flush = time.monotonic()
         self._styled: set[str] = set()
+        self._styles: dict[tuple[str, Any], Any] = {}
+        self._applied_cols: dict[str, list[_Column]] = {}
+        self._well_cols: dict[tuple[str, str], dict[str, _Column]] = {}
         self.buildings: list[str] = []
         self._building_index: dict[str, int] = {}
         self._blueprint_dirty = True  # sent on the first flush, again when a building appears
@@ -398,8 +401,11 @@ class GridViews:
         col = self._columns.get(path)
         if col is None:
             col = self._col(path, "scalar", with_round)
-            self.rec.log(path, self.rr.SeriesLines(names=[name], colors=None if color is None else [color]),
-                         static=True)
+            style = self._styles.get((name, color))
+            if style is None:
+                style = self._styles[(name, color)] = self.rr.SeriesLines(
+                    names=[name], colors=None if color is None else [color])
+            self.rec.log(path, style, static=True)
         return col
 
     def _put(self, col: _Column, msg: Any, value: float) -> None:
@@ -430,13 +436,13 @@ class GridViews:
         self._buffered += 1
 
     def _row(self, path: str, msg: m.Message, archetype: Any, static: Any, **fields: list[Any]) -> None:
-        """Buffer one multi-instance row; ``static`` (an archetype) is logged once, statically."""
+        """Buffer one multi-instance row; ``static()`` (an archetype) is logged once, statically."""
         rows = self._rows.get(path)
         if rows is None:
             rows = self._rows[path] = _Rows(archetype, tuple(fields))
             self.entities.add(path)
             if static is not None:
-                self.rec.log(path, static, static=True)
+                self.rec.log(path, static(), static=True)
         n = len(next(iter(fields.values())))
         rows.weeks.append(msg.period)
         rows.walls.append(msg.wall_time_ns)
@@ -508,7 +514,7 @@ class GridViews:
         tight = sorted(msg.binding, key=_utilisation, reverse=True)[:_TIGHTEST]
         if tight:
             self._row("coordinator/tightest", msg, rr.Scalars,
-                      rr.SeriesLines(names=[_ordinal(i + 1) for i in range(_TIGHTEST)]),
+                      lambda: rr.SeriesLines(names=[_ordinal(i + 1) for i in range(_TIGHTEST)]),
                       scalars=[_utilisation(c) for c in tight])
         parts = [f"period {msg.period}: {msg.rounds_used} rounds, primal {msg.primal_residual:.3g}, dual {msg.dual_residual:.3g}"]
         if tight:
@@ -532,8 +538,15 @@ class GridViews:
 
     def _on_applied(self, msg: m.Applied) -> None:
         bid = msg.agent_id
-        for quantity, attr in self._APPLIED_SERIES:
-            self._put(self._bseries(bid, quantity), msg, getattr(msg, attr))
+        cols = self._applied_cols.get(bid)
+        if cols is None:
+            cols = self._applied_cols[bid] = [self._bseries(bid, q) for q, _ in self._APPLIED_SERIES]
+        week, wall = msg.period, msg.wall_time_ns
+        for col, (_, attr) in zip(cols, self._APPLIED_SERIES):
+            col.weeks.append(week)
+            col.walls.append(wall)
+            col.values.append(getattr(msg, attr))
+        self._buffered += len(cols)
         mode_path = f"buildings/{bid}/mode"
         if mode_path not in self._styled:
             self._styled.add(mode_path)
@@ -575,14 +588,20 @@ class GridViews:
         self._kscalar("aquifer/energy_balance_error", "energy balance error", msg, msg.energy_balance_error)
         self._kscalar("aquifer/step_ms", "aquifer step [ms]", msg, msg.step_ms)
         for w in msg.wells:
-            self._building(w.building_id)
-            base = f"buildings/{w.building_id}/wells/{w.well_id}"
-            name = well_label(w.building_id, w.well_id)
-            color = WARM_RGBA[:3] if w.kind == "warm" else COLD_RGBA[:3]
+            cols = self._well_cols.get((w.building_id, w.well_id))
+            if cols is None:
+                self._building(w.building_id)
+                cols = self._well_cols[(w.building_id, w.well_id)] = {}
             for q, v in (("temp_c", w.temp_c), ("thermal_radius_m", w.thermal_radius_m),
                          ("recovery_efficiency", w.recovery_efficiency)):
-                if v is not None:
-                    self._put(self._series(f"{base}/{q}", name, color), msg, v)
+                if v is None:
+                    continue
+                col = cols.get(q)
+                if col is None:
+                    color = WARM_RGBA[:3] if w.kind == "warm" else COLD_RGBA[:3]
+                    col = cols[q] = self._series(f"buildings/{w.building_id}/wells/{w.well_id}/{q}",
+                                                 well_label(w.building_id, w.well_id), color)
+                self._put(col, msg, v)
         if not msg.wells:
             return
         xy = [(w.x_m, w.y_m) for w in msg.wells]
@@ -590,10 +609,10 @@ class GridViews:
         labels = [well_label(w.building_id, w.well_id) for w in msg.wells]
         radii = [max(w.thermal_radius_m, 1.0) for w in msg.wells]
         self._row("aquifer/map/wells", msg, rr.Points2D,
-                  rr.Points2D.from_fields(show_labels=True, draw_order=30.0),
+                  lambda: rr.Points2D.from_fields(show_labels=True, draw_order=30.0),
                   positions=xy, radii=radii, colors=colors, labels=labels)
         reach = [max(w.thermal_radius_field_m, 0.0) for w in msg.wells]
-        self._row("aquifer/map/reach", msg, rr.Ellipses2D, rr.Ellipses2D.from_fields(draw_order=31.0),
+        self._row("aquifer/map/reach", msg, rr.Ellipses2D, lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
                   centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
 
     def _on_field(self, msg: m.AquiferField) -> None:

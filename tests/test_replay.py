@@ -1,0 +1,312 @@
+"""Replay of MCAP logs: into .rrd, truncated and non-MCAP files, back onto Zenoh, and a real recorded run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from grid import messages as m
+from grid import replay
+from grid.errors import GridError, LogFileError
+
+from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_verify, synthetic_run, truncate, write_mcap
+from tests.procutil import kill_tree, router, run_pids, wait_until
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cli(argv: list[str]) -> int:
+    """``grid replay|inspect ...`` through the sub-parsers this package registers."""
+    from grid import replay_cli
+
+    parser = argparse.ArgumentParser(prog="grid")
+    sub = parser.add_subparsers(dest="command")
+    replay_cli.register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except GridError as exc:
+        print(f"grid {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+@pytest.fixture()
+def small_log(tmp_path):
+    path = tmp_path / "traffic.mcap"
+    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=4, max_rounds=2))
+    return path, counts
+
+
+def test_replay_builds_a_verified_recording_from_the_file_alone(small_log, tmp_path):
+    path, counts = small_log
+    out = tmp_path / "out.rrd"
+    res = replay.replay_to_rerun(path, out)
+    assert res.messages == res.logged == sum(counts.values()) and res.invalid == 0
+    assert res.run_id == "r1" and res.status.complete
+    rrd_verify(out)
+    paths = rrd_entity_paths(out)
+    assert {"/aquifer/map/field", "/aquifer/map/wells", "/coordinator/rounds_used", "/kpi/ghg_reduction_pct"} <= paths
+    for b in building_ids(3):
+        assert f"/buildings/{b}/demand_gj" in paths and f"/buildings/{b}/mode" in paths
+
+
+def test_read_order_and_records_match_the_seeking_reader(small_log):
+    from mcap.reader import make_reader
+
+    path, counts = small_log
+    ours = [(r.topic, r.schema_name, r.log_time_ns, r.publish_time_ns, r.sequence, r.data)
+            for r in replay.read_mcap(path)]
+    with open(path, "rb") as f:
+        theirs = [(c.topic, s.name, msg.log_time, msg.publish_time, msg.sequence, msg.data)
+                  for s, c, msg in make_reader(f).iter_messages(log_time_order=False)]
+    assert ours == theirs and len(ours) == sum(counts.values())
+
+
+def test_invalid_records_are_skipped_and_counted(tmp_path):
+    from mcap.writer import Writer
+
+    items = list(synthetic_run("r1", buildings=2, periods=2))
+    path = tmp_path / "bad.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("Plan", "jsonschema", m.json_schema_bytes("Plan"))
+        cid = w.register_channel("ates/r1/agents/b01/plan", "json", sid)
+        w.add_message(cid, log_time=1, data=b'{"msg_type": "Plan", "broken": true}', publish_time=1)
+        w.add_message(cid, log_time=2, data=items[0][1].to_bytes(), publish_time=2)  # a PermitRequest on a Plan channel
+        w.finish()
+    for strict in (False, True):
+        res = replay.replay_to_rerun(path, tmp_path / f"bad-{strict}.rrd", strict=strict)
+        assert res.messages == 2 and res.invalid == 2 and res.logged == 0
+
+
+def test_summary_decoding_checks_the_fields_it_shows():
+    plan = next(msg for _, msg in synthetic_run("r1", buildings=1, periods=1) if msg.TYPE == "Plan")
+    raw = replay.RawMessage("ates/r1/agents/b01/plan", "Plan", "json", 1, 1, 1, plan.to_bytes())
+    light = replay.decode_raw(raw, strict=False)
+    assert light.TYPE == "Plan" and light.solve_ms == plan.solve_ms and not hasattr(light, "u_m3_per_h")
+    bad = json.loads(plan.to_bytes())
+    bad["solve_ms"] = -1.0
+    raw_bad = raw._replace(data=json.dumps(bad).encode())
+    with pytest.raises(GridError):
+        replay.decode_raw(raw_bad, strict=False)
+    assert replay.decode_raw(raw) == plan  # strict is the full message
+
+
+def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog):
+    path = tmp_path / "killed.mcap"
+    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096, finish=False)
+    total = sum(counts.values())
+    size = truncate(path, 0.7)
+    with caplog.at_level(logging.WARNING, logger="grid.replay"):
+        res = replay.replay_to_rerun(path, tmp_path / "killed.rrd")
+    assert not res.status.complete
+    assert 0 < res.messages < total and res.invalid == 0
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1
+    assert f"recovered {res.messages} messages" in warnings[0] and f"of {size} bytes" in warnings[0]
+    assert res.status.readable_bytes <= size
+    rrd_verify(tmp_path / "killed.rrd")
+
+
+def test_file_cut_inside_the_header_recovers_nothing_but_does_not_crash(tmp_path, caplog):
+    path = tmp_path / "stub.mcap"
+    write_mcap(path, synthetic_run("r1", buildings=1, periods=1))
+    truncate(path, 0.002)
+    with caplog.at_level(logging.WARNING, logger="grid.replay"):
+        assert list(replay.read_mcap(path)) == []
+    assert "recovered 0 messages" in caplog.text
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 a zip, not a log", b"\x89MCA"])
+def test_not_mcap_is_a_clear_error(tmp_path, content):
+    path = tmp_path / "notes.mcap"
+    path.write_bytes(content)
+    with pytest.raises(LogFileError, match="not an MCAP|empty"):
+        replay.replay_to_rerun(path, tmp_path / "x.rrd")
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_missing_file_is_a_log_file_error(tmp_path):
+    with pytest.raises(LogFileError, match="no such file"):
+        list(replay.read_mcap(tmp_path / "nope.mcap"))
+
+
+def test_cli_replay_defaults_to_an_rrd_beside_the_file(small_log, capsys):
+    path, counts = small_log
+    assert _cli(["replay", str(path)]) == 0
+    assert path.with_suffix(".rrd").exists()
+    assert f"replayed {sum(counts.values())} messages" in capsys.readouterr().out
+
+
+def test_cli_errors_exit_2_with_one_line(tmp_path, small_log, capsys):
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("hello")
+    assert _cli(["replay", str(junk), "--rrd", str(tmp_path / "o.rrd")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not an MCAP file" in err[0]
+    assert _cli(["replay", str(small_log[0]), "--republish", "--speed", "-1"]) == 2
+    assert "--speed = -1.0" in capsys.readouterr().err
+
+
+def test_rekey_moves_a_topic_to_the_new_run():
+    assert replay.rekey("ates/old/agents/b01/plan", "new") == "ates/new/agents/b01/plan"
+    assert replay.rekey("other/topic", "new") == "other/topic"
+    assert len(replay.new_run_id("x" * 64)) <= 64
+
+
+# --------------------------------------------------------------------------- republish over a real router
+
+
+class _Counter:
+    def __init__(self, ep: str, key_expr: str) -> None:
+        from grid.bus import BusConfig, ZenohBus
+
+        self.got: list[tuple[str, bytes]] = []
+        self.lock = threading.Lock()
+        self.bus = ZenohBus(BusConfig.client(ep), "test-subscriber")
+        self.bus.subscribe(key_expr, self._on)
+
+    def _on(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.got.append((key, payload))
+
+    def __len__(self) -> int:
+        with self.lock:
+            return len(self.got)
+
+
+@pytest.mark.processes
+def test_republish_delivers_every_message_in_order_under_a_new_run_id(tmp_path):
+    path = tmp_path / "traffic.mcap"
+    items = list(synthetic_run("old", buildings=3, periods=4, max_rounds=2))
+    write_mcap(path, items)
+    with router() as ep:
+        sub = _Counter(ep, "ates/new1/**")
+        try:
+            time.sleep(0.3)
+            res = replay.republish(path, connect=[ep], run_id="new1", speed=0)
+            wait_until(lambda: len(sub) >= len(items), 10.0, what="every republished message")
+            time.sleep(0.2)
+            assert res.messages == len(sub) == len(items) and res.source_run_id == "old"
+            keys = [k for k, _ in sub.got]
+            assert keys == [k.replace("ates/old/", "ates/new1/") for k, _ in items]
+            msgs = [m.decode(p) for _, p in sub.got]
+            assert all(x.run_id == "new1" for x in msgs)
+            assert [x.model_copy(update={"run_id": "old"}) for x in msgs] == [msg for _, msg in items]
+        finally:
+            sub.bus.close()
+
+
+@pytest.mark.processes
+def test_republish_keeps_relative_timing_scaled_by_speed(tmp_path):
+    path = tmp_path / "slow.mcap"
+    base = 1_767_225_600_000_000_000
+    notices = [("ates/old/notice/x", m.Notice(sender="x", run_id="old", period=0, sim_time_h=0.0,
+                                              wall_time_ns=base + i * 100_000_000, text=f"n{i}")) for i in range(6)]
+    write_mcap(path, notices, receive_delay_ns=0)  # log_time 0, 0.1, ..., 0.5 s
+    with router() as ep:
+        sub = _Counter(ep, "ates/new2/**")
+        try:
+            time.sleep(0.3)
+            t0 = time.perf_counter()
+            res = replay.republish(path, connect=[ep], run_id="new2", speed=2.0)
+            elapsed = time.perf_counter() - t0
+            wait_until(lambda: len(sub) == 6, 5.0, what="6 notices")
+            assert res.messages == 6
+            assert 0.22 <= elapsed < 1.5  # 0.5 s of log time at twice the speed
+        finally:
+            sub.bus.close()
+
+
+# --------------------------------------------------------------------------- a real recorded run (grid run smoke)
+
+
+def _grid_run_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("grid.launcher") is not None and importlib.util.find_spec("grid.recorder") is not None
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """``grid run smoke`` once for this module: its folder (traffic.mcap, recording.rrd, summary.json)."""
+    if not _grid_run_available():
+        pytest.skip("grid run not available")
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "grid", "--log-level", "WARNING", "run", "smoke", "--out", str(out)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        output, _ = proc.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        kill_tree([proc.pid, *run_pids(out).values()])
+        proc.communicate(timeout=10)
+        pytest.fail("grid run smoke did not finish within 180 s")
+    finally:
+        kill_tree(list(run_pids(out).values()))  # nothing may outlive the run
+    assert proc.returncode == 0, output.decode(errors="replace")[-3000:]
+    assert (out / "traffic.mcap").exists() and (out / "summary.json").exists()
+    return out
+
+
+@pytest.mark.processes
+def test_recorded_smoke_run_replays_to_a_verified_rrd_with_every_entity(smoke_run, tmp_path):
+    summary = json.loads((smoke_run / "summary.json").read_text())
+    out = tmp_path / "replayed.rrd"
+    res = replay.replay_to_rerun(smoke_run / "traffic.mcap", out)
+    assert res.status.complete and res.invalid == 0
+    assert res.messages == sum(summary["recorded"].values())
+    rrd_verify(out)
+    paths = rrd_entity_paths(out)
+    assert {"/aquifer/map/field", "/aquifer/map/legend", "/aquifer/map/wells", "/kpi/active_wells",
+            "/kpi/ghg_reduction_pct", "/coordinator/rounds_used", "/coordinator/primal_residual"} <= paths
+    buildings = json.loads((smoke_run / "scenario.json").read_text())["sites"]
+    assert len(buildings) == summary["scenario"]["buildings"] > 0
+    for site in buildings:
+        b = site["building_id"]
+        for q in ("demand_gj", "delivered_heat_gj", "backup_gj", "stored_energy_gj", "pump_flow_m3_per_h",
+                  "mode", "solver_status", "solve_ms"):
+            assert f"/buildings/{b}/{q}" in paths, (b, q)
+
+
+@pytest.mark.processes
+def test_live_recording_and_replay_hold_the_same_entity_paths(smoke_run, tmp_path):
+    live = smoke_run / "recording.rrd"
+    if not live.exists():
+        pytest.fail("grid run wrote no recording.rrd (live view not started?)")
+    rrd_verify(live)
+    out = tmp_path / "replayed.rrd"
+    replay.replay_to_rerun(smoke_run / "traffic.mcap", out)
+    live_paths, replay_paths = rrd_entity_paths(live), rrd_entity_paths(out)
+    assert len(live_paths) > 30
+    assert live_paths == replay_paths, (sorted(live_paths ^ replay_paths))
+
+
+@pytest.mark.processes
+def test_republished_smoke_run_delivers_as_many_messages_as_recorded(smoke_run):
+    summary = json.loads((smoke_run / "summary.json").read_text())
+    recorded = sum(summary["recorded"].values())
+    with router() as ep:
+        sub = _Counter(ep, "ates/smoke-again/**")
+        try:
+            time.sleep(0.3)
+            res = replay.republish(smoke_run / "traffic.mcap", connect=[ep], run_id="smoke-again", speed=0)
+            wait_until(lambda: len(sub) >= recorded, 10.0, what=f"{recorded} republished messages")
+            time.sleep(0.2)
+            assert res.messages == len(sub) == recorded
+            per_key: dict[str, int] = {}
+            for k, _ in sub.got:
+                per_key[k] = per_key.get(k, 0) + 1
+            old = summary["run_id"]
+            assert per_key == {k.replace(f"ates/{old}/", "ates/smoke-again/"): n for k, n in summary["recorded"].items()}
+        finally:
+            sub.bus.close()
