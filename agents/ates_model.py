@@ -149,10 +149,10 @@ class AtesParams:
         require_range("demand_deadband_gj", self.demand_deadband_gj, self.eps_gj, None)
         if self.well_volume_m3 is not None:
             require_range("well_volume_m3", self.well_volume_m3, 0.0, None, low_open=True)
-        _require_int("horizon", self.horizon, 1)
-        _require_int("n_pumps", self.n_pumps, 1)
+        require_int("horizon", self.horizon, 1)
+        require_int("n_pumps", self.n_pumps, 1)
         if self.binary_steps is not None:
-            _require_int("binary_steps", self.binary_steps, 1)
+            require_int("binary_steps", self.binary_steps, 1)
 
     # -- derived quantities -------------------------------------------------
     @property
@@ -194,7 +194,8 @@ class AtesParams:
         return out
 
 
-def _require_int(field: str, value, low: int) -> int:
+def require_int(field: str, value, low: int) -> int:
+    """``value`` as int if it is an integer >= ``low`` (bools refused), else ConfigError."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise ConfigError(field, value, f"an integer >= {low}")
     return int(value)
@@ -411,5 +412,6 @@ __all__ = [
     "stored_volume_m3",
     "well_volumes_m3",
     "validate_series",
+    "require_int",
     "steady_state_gj",
 ]

@@ -65,14 +65,13 @@ def _demand(args, params, n: int):
 
 def run_mpc_command(args: argparse.Namespace) -> int:
     """Run the closed loop and write trajectory.csv, summary.json, fig3.png."""
-    from agents.ates_model import get_preset
+    from agents.ates_model import get_preset, require_int
     from agents.closed_loop import run_closed_loop
     from agents.mpc import MpcController
     from agents.plots import plot_fig3
 
     params = get_preset(args.preset)
-    if args.weeks is None or args.weeks < 1:
-        raise ConfigError("weeks", args.weeks, "an integer >= 1")
+    require_int("weeks", args.weeks, 1)
     require_finite("q0", args.q0)
     # validate everything before any work (and before creating the output dir)
     if args.demand not in DEMAND_MODELS:

@@ -182,8 +182,7 @@ def run_closed_loop(
     window). A ``controller`` may be passed in (its params and horizon are
     then used); otherwise one is built once here and re-solved each period.
     """
-    if isinstance(weeks, bool) or not isinstance(weeks, (int, np.integer)) or weeks < 1:
-        raise ConfigError("weeks", weeks, "an integer >= 1")
+    weeks = am.require_int("weeks", weeks, 1)
     if controller is None:
         controller = MpcController(params, horizon=horizon, weights=weights, **controller_kwargs)
     p, N = controller.params, controller.horizon

@@ -19,16 +19,10 @@ import numpy as np
 
 from grid.errors import ConfigError, require_range
 
-from agents.ates_model import validate_series
+from agents.ates_model import require_int, validate_series
 
 WEEKS_PER_YEAR = 52
 DAYS_PER_WEEK = 7.0
-
-
-def _require_weeks(weeks) -> int:
-    if isinstance(weeks, bool) or not isinstance(weeks, (int, np.integer)) or weeks < 1:
-        raise ConfigError("weeks", weeks, "an integer >= 1")
-    return int(weeks)
 
 
 def paper_year_gj(
@@ -68,7 +62,7 @@ def paper_year_gj(
 
 def paper_profile(weeks: int, *, start_week: int = 0, **year_kwargs) -> np.ndarray:
     """The artificial profile repeated year after year, ``weeks`` values [GJ/week]."""
-    weeks = _require_weeks(weeks)
+    weeks = require_int("weeks", weeks, 1)
     year = paper_year_gj(**year_kwargs)
     idx = (np.arange(weeks) + int(start_week)) % year.size
     return year[idx]
@@ -91,7 +85,7 @@ def synthetic_outdoor_temperature_c(
     standard deviation of week-to-week weather noise (lag-1 correlation 0.6).
     Same seed, same series.
     """
-    weeks = _require_weeks(weeks)
+    weeks = require_int("weeks", weeks, 1)
     require_range("amplitude_k", amplitude_k, 0.0, None)
     require_range("noise_k", noise_k, 0.0, None)
     require_range("mean_c", mean_c, -60.0, 60.0)

@@ -316,19 +316,15 @@ class MpcController:
     ) -> None:
         if not isinstance(params, AtesParams):
             raise ConfigError("params", type(params).__name__, "an AtesParams instance")
-        N = params.horizon if horizon is None else horizon
-        if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
-            raise ConfigError("horizon", horizon, "an integer >= 1")
+        N = am.require_int("horizon", params.horizon if horizon is None else horizon, 1)
         self.params = params
-        self.horizon = int(N)
+        self.horizon = N
         self.weights = default_weights(params) if weights is None else weights
         if not isinstance(self.weights, CostWeights):
             raise ConfigError("weights", weights, "a CostWeights instance or None")
         nb = params.binary_steps if binary_steps is None else binary_steps
-        nb = self.horizon if nb is None else nb
-        if isinstance(nb, bool) or not isinstance(nb, (int, np.integer)) or nb < 1:
-            raise ConfigError("binary_steps", binary_steps, "an integer >= 1")
-        self.binary_steps = min(int(nb), self.horizon)
+        nb = self.horizon if nb is None else am.require_int("binary_steps", nb, 1)
+        self.binary_steps = min(nb, self.horizon)
         self.mip_gap = require_range("mip_gap", mip_gap, 0.0, 1.0)
         self.time_limit_s = require_range("time_limit_s", time_limit_s, 0.0, None, low_open=True)
         self.qp_solver = qp_solver
