@@ -52,6 +52,10 @@ from grid.errors import AquiferError, ConfigError, require_finite, require_range
 __all__ = [
     "EmbeddedAquifer",
     "StepResult",
+    "FlowSolver",
+    "TransportOperator",
+    "bicgstab_jacobi",
+    "well_cells",
     "WellMetrics",
     "AquiferMetrics",
     "Geometry",
@@ -425,7 +429,16 @@ def bicgstab_jacobi(
 
 @dataclass(frozen=True)
 class StepResult:
-    """State after one period (``period`` is the 0-based index just simulated)."""
+    """State after one period.
+
+    ``period``: 0-based index of the period just simulated; ``time_h``: time at
+    its end. ``well_temp_c``: temperature of each well's cell(s) at the end of
+    the period (its extraction temperature) [°C]. ``energy_balance_error``:
+    |storage change - (well energy in - boundary energy out)| over the gross
+    energy turnover of the period (relative; energies relative to ambient).
+    ``storage_change_j``, ``well_energy_in_j`` (injection minus extraction),
+    ``boundary_energy_out_j`` (leaving through the constant-head ring) [J].
+    """
 
     period: int
     time_h: float
@@ -443,7 +456,16 @@ class StepResult:
 
 @dataclass(frozen=True)
 class WellMetrics:
-    """Per-well metrics so far (energies relative to ambient, in GJ)."""
+    """Per-well metrics so far (energies c_w V |T - T_amb| in GJ).
+
+    ``stored_volume_m3``: volume held (injection adds, extraction removes,
+    never below 0); ``thermal_radius_volume_m``: R_th of that volume;
+    ``thermal_radius_field_m``: radius of the zone around the well with at
+    least half its mean injection ΔT; ``stored_energy_gj``: injected minus
+    extracted energy; ``recovery_efficiency``: over all storage cycles whose
+    recovery has begun; ``..._by_year`` per complete year from the first
+    injection, ``..._by_season`` per storage cycle (see :mod:`aquifer.metrics`).
+    """
 
     well_id: str
     building_id: str
@@ -462,6 +484,9 @@ class WellMetrics:
 
 @dataclass(frozen=True)
 class AquiferMetrics:
+    """Metrics after ``period`` periods; ``subsurface_use_fraction``: share of
+    aquifer cells with |ΔT| > 0.5 K."""
+
     period: int
     wells: Mapping[str, WellMetrics]
     subsurface_use_fraction: float
@@ -664,7 +689,8 @@ class EmbeddedAquifer:
                 temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
         self.theta = theta
         residual = d_storage - (e_well - e_bound)
-        err = abs(residual) / gross if gross > 0 else 0.0
+        # relative to the gross energy turnover of the period, at least 1 J
+        err = abs(residual) / max(gross, 1.0)
         self._max_balance_error = max(self._max_balance_error, err)
         well_temp = {}
         for wid, ws in self._wells.items():

@@ -75,6 +75,7 @@ def to_flopy(
     schedule: Schedule | None = None,
     substeps: int = DEFAULT_SUBSTEPS,
     write: bool = True,
+    exe_name: str = "mf6",
 ) -> "flopy.mf6.MFSimulation":
     """Build (and by default write) the MODFLOW 6 GWF + GWE simulation of ``spec``.
 
@@ -97,7 +98,7 @@ def to_flopy(
         n_per = schedule.n_periods
         periods = [(schedule.period_h / HOURS_PER_DAY, substeps, 1.0)] * n_per
 
-    sim = flopy.mf6.MFSimulation(sim_name=spec.name, sim_ws=str(ws), exe_name="mf6", verbosity_level=0)
+    sim = flopy.mf6.MFSimulation(sim_name=spec.name, sim_ws=str(ws), exe_name=exe_name, verbosity_level=0)
     flopy.mf6.ModflowTdis(sim, time_units="days", nper=n_per, perioddata=periods)
 
     # ---- flow ------------------------------------------------------------
@@ -264,8 +265,7 @@ def run_mf6(
     exe = mf6_available()
     if exe is None:
         raise AquiferError("the MODFLOW 6 executable 'mf6' is not on PATH (the embedded backend needs none)")
-    sim = to_flopy(spec, workspace, schedule=schedule, substeps=substeps)
-    sim.exe_name = exe
+    sim = to_flopy(spec, workspace, schedule=schedule, substeps=substeps, exe_name=exe)
     ok, out = sim.run_simulation(silent=True, report=True)
     if not ok:
         tail = "\n".join(str(line) for line in (out or [])[-10:])

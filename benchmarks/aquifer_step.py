@@ -7,7 +7,8 @@ peak 80 m³/h per doublet), on 100 x 100 cells (10 m) and 200 x 200 cells
 
     python benchmarks/aquifer_step.py [--weeks N] [--substeps S] [--solver direct|krylov]
 
-The last line printed is one JSON object:
+It also times the interaction matrix of the 20 wells (stderr). The last
+line printed is one JSON object:
 {"ms_per_period_100": ..., "ms_per_period_200": ...}
 Targets (issue #3, 2-core machine): <= 50 ms and <= 300 ms.
 """
@@ -22,6 +23,7 @@ import sys
 import time
 
 from aquifer.embedded import DEFAULT_SUBSTEPS, EmbeddedAquifer
+from aquifer.interaction import interaction_matrix
 from aquifer.model import Well, paper_aquifer
 
 
@@ -78,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{n} x {n} cells ({cell:g} m), 20 wells, {args.substeps} substeps, solver {args.solver}: "
               f"median {ms:.1f} ms per weekly period, largest balance error {err:.1e}", file=sys.stderr)
         out[f"ms_per_period_{n}"] = round(ms, 1)
+        t0 = time.perf_counter()
+        interaction_matrix(paper_aquifer(cell, wells=tuple(doublets())))
+        print(f"{n} x {n} cells: interaction matrix of 20 wells in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
     print(json.dumps(out))
     return 0
 
