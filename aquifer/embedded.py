@@ -56,6 +56,7 @@ __all__ = [
     "TransportOperator",
     "bicgstab_jacobi",
     "well_cells",
+    "well_terms",
     "WellMetrics",
     "AquiferMetrics",
     "Geometry",
@@ -520,6 +521,21 @@ def well_cells(spec: AquiferSpec, geom: Geometry, well: Well) -> tuple[np.ndarra
     return np.asarray(cells, dtype=np.int64), w / w.sum()
 
 
+def well_terms(
+    n: int, placed: list[tuple[np.ndarray, np.ndarray]], q_m3_per_d: list[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cell flows of wells: (water into each cell, water leaving each cell through
+    wells at the cell temperature) [m³/d], from each well's (cells, weights)
+    and its flow (> 0 injection)."""
+    q_cell = np.zeros(n)
+    sink = np.zeros(n)
+    for (cells, weights), q in zip(placed, q_m3_per_d):
+        np.add.at(q_cell, cells, q * weights)
+        if q < 0:
+            np.add.at(sink, cells, -q * weights)
+    return q_cell, sink
+
+
 # ---------------------------------------------------------------------------
 # The stepping model
 # ---------------------------------------------------------------------------
@@ -645,17 +661,13 @@ class EmbeddedAquifer:
         geom = self.geom
         amb = self._spec.properties.ambient_temp_c
         n = geom.n
-        q_cell = np.zeros(n)  # m³/d, > 0 into the aquifer
-        src = np.zeros(n)  # J/d per K: rho c Q θ_inj of injecting cells
-        sink = np.zeros(n)  # m³/d leaving at cell temperature
+        placed = [(self._wells[wid].cells, self._wells[wid].weights) for wid in flows]
+        q_cell, sink = well_terms(n, placed, [q * HOURS_PER_DAY for q in flows.values()])
+        src = np.zeros(n)  # J/d: rho c Q θ_inj of injecting cells
         for wid, q_h in flows.items():
-            ws = self._wells[wid]
-            q_d = q_h * HOURS_PER_DAY * ws.weights
-            np.add.at(q_cell, ws.cells, q_d)
             if q_h > 0:
-                np.add.at(src, ws.cells, geom.rho_c_w * q_d * (temps[wid] - amb))
-            elif q_h < 0:
-                np.add.at(sink, ws.cells, -q_d)
+                ws = self._wells[wid]
+                np.add.at(src, ws.cells, geom.rho_c_w * q_h * HOURS_PER_DAY * ws.weights * (temps[wid] - amb))
         head, flow, q_chd = self._flow.solve(q_cell)
         self.head = head
         sink_all = sink + np.maximum(-q_chd, 0.0)

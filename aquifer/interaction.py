@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from aquifer.embedded import FlowSolver, TransportOperator, build_geometry, well_cells
+from aquifer.embedded import FlowSolver, TransportOperator, build_geometry, well_cells, well_terms
 from aquifer.model import HOURS_PER_DAY, WELL_KINDS, AquiferSpec, Well
 from grid.errors import ConfigError, require_range
 
@@ -88,14 +88,7 @@ def interaction_matrix(
         sources = [k for k, w in enumerate(wells) if w.kind == kind]
         if not sources:
             continue
-        q_cell = np.zeros(geom.n)
-        sink = np.zeros(geom.n)
-        for k, w in enumerate(wells):
-            c, wt = cells[k]
-            q = q_d if w.kind == kind else -q_d
-            np.add.at(q_cell, c, q * wt)
-            if q < 0:
-                np.add.at(sink, c, -q * wt)
+        q_cell, sink = well_terms(geom.n, cells, [q_d if w.kind == kind else -q_d for w in wells])
         _, flow, q_chd = flow_solver.solve(q_cell)
         mat, s_dt = op.matrix(dt_d, flow, sink + np.maximum(-q_chd, 0.0))
         lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
