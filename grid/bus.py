@@ -31,10 +31,12 @@ import logging
 import re
 import threading
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Protocol
+from typing import TYPE_CHECKING, Callable, Iterable, Protocol
 
 from grid.errors import BusError
-from grid.messages import Message
+
+if TYPE_CHECKING:  # the router process does not need numpy / pydantic
+    from grid.messages import Message
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +64,10 @@ class BusConfig:
     mode: str = "client"
     config_file: str | None = None
     lease_ms: int | None = None
+    #: Zenoh's shared-memory transport. Off by default: the platform's messages
+    #: are small, it only helps on one host, and its pools count in every
+    #: process's resident memory.
+    shared_memory: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
@@ -90,6 +96,7 @@ def zenoh_config(cfg: BusConfig):
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("transport/shared_memory/enabled", "true" if cfg.shared_memory else "false")
     if cfg.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
     if cfg.mode == "client":
