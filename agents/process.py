@@ -37,6 +37,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -50,6 +51,9 @@ from grid.proc import StopFlag, write_stats
 from grid.scenario import BuildingSite, Scenario
 
 log = logging.getLogger("agents.process")
+
+#: Modules an agent process must not load (REFERENCES "process footprint").
+HEAVY_MODULES = frozenset({"flopy", "rerun", "mcap", "matplotlib"})
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -383,7 +387,8 @@ class BuildingAgent:
         return dict(process=f"agent-{self.id}", agent=self.id, run_id=self.run_id, pid=os.getpid(),
                     published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
                     applied_through=self.applied_through, local_mode=self.local_mode,
-                    local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj)
+                    local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj,
+                    heavy_modules=sorted({n.split(".")[0] for n in list(sys.modules)} & HEAVY_MODULES))
 
     def write_stats(self) -> None:
         write_stats(self.stats_file, self.stats())

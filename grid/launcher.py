@@ -195,6 +195,12 @@ class Launcher:
             if self.opts.viewer:
                 args.append("--spawn")
             self._spawn("live_view", "grid.live_view", args, "view")
+            deadline = time.monotonic() + 30.0
+            while f"{self.keys.root}/live_view/alive" not in live:
+                if time.monotonic() > deadline or not self.children["live_view"].alive():
+                    self._progress("warning: the live view is not ready; going on without waiting for it")
+                    break
+                time.sleep(0.05)
         elif self.opts.viewer:
             self._progress("note: grid.live_view is not installed; no live viewer")
         # 5. aquifer, coordinator, agents
@@ -258,10 +264,21 @@ class Launcher:
         coord = self.children["coordinator"]
         aquifer = self.children["aquifer"]
         t_agents_done = None
+        t_coord_done = None
+        grace_s = self.scenario.coordination.applied_deadline_ms / 1000 + 10.0
         while self.stop_requested is None:
             self._handle_events()
             if not any(c.alive() for c in workers):
                 break
+            if not coord.alive() and coord.returncode == 0:
+                # the run is over: agents and aquifer end by themselves at RunEnd; a hung
+                # (e.g. stopped) process is ended after a grace period
+                t_coord_done = t_coord_done or time.monotonic()
+                if time.monotonic() - t_coord_done > grace_s:
+                    hung = [c for c in workers if c.alive()]
+                    log.warning("ending processes that did not stop after the run: %s", [c.name for c in hung])
+                    self._terminate(hung)
+                    break
             if not any(a.alive() for a in agents) and not coord.alive():
                 # everything that drives the aquifer is gone: give it a moment to finish its last step
                 t_agents_done = t_agents_done or time.monotonic()
