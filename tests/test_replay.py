@@ -168,17 +168,34 @@ def test_rekey_moves_a_topic_to_the_new_run():
 
 
 class _Counter:
-    def __init__(self, ep: str, key_expr: str) -> None:
+    """A subscriber on ``ates/<run>/**`` that counts what arrives (probe samples aside)."""
+
+    def __init__(self, ep: str, run_id: str) -> None:
         from grid.bus import BusConfig, ZenohBus
 
         self.got: list[tuple[str, bytes]] = []
+        self.probes = 0
         self.lock = threading.Lock()
+        self.probe_key = f"ates/{run_id}/test-probe"
         self.bus = ZenohBus(BusConfig.client(ep), "test-subscriber")
-        self.bus.subscribe(key_expr, self._on)
+        self.bus.subscribe(f"ates/{run_id}/**", self._on)
+        # the subscription is routed once a probe from another session comes back
+        probe = ZenohBus(BusConfig.client(ep), "test-probe")
+        try:
+            def routed() -> bool:
+                probe.publish_raw(self.probe_key, b"probe")
+                time.sleep(0.05)
+                return self.probes > 0
+            wait_until(routed, 10.0, what="subscription routed")
+        finally:
+            probe.close()
 
     def _on(self, key: str, payload: bytes) -> None:
         with self.lock:
-            self.got.append((key, payload))
+            if key == self.probe_key:
+                self.probes += 1
+            else:
+                self.got.append((key, payload))
 
     def __len__(self) -> int:
         with self.lock:
@@ -191,9 +208,8 @@ def test_republish_delivers_every_message_in_order_under_a_new_run_id(tmp_path):
     items = list(synthetic_run("old", buildings=3, periods=4, max_rounds=2))
     write_mcap(path, items)
     with router() as ep:
-        sub = _Counter(ep, "ates/new1/**")
+        sub = _Counter(ep, "new1")
         try:
-            time.sleep(0.3)
             res = replay.republish(path, connect=[ep], run_id="new1", speed=0)
             wait_until(lambda: len(sub) >= len(items), 10.0, what="every republished message")
             time.sleep(0.2)
@@ -215,9 +231,8 @@ def test_republish_keeps_relative_timing_scaled_by_speed(tmp_path):
                                               wall_time_ns=base + i * 100_000_000, text=f"n{i}")) for i in range(6)]
     write_mcap(path, notices, receive_delay_ns=0)  # log_time 0, 0.1, ..., 0.5 s
     with router() as ep:
-        sub = _Counter(ep, "ates/new2/**")
+        sub = _Counter(ep, "new2")
         try:
-            time.sleep(0.3)
             t0 = time.perf_counter()
             res = replay.republish(path, connect=[ep], run_id="new2", speed=2.0)
             elapsed = time.perf_counter() - t0
@@ -296,13 +311,12 @@ def test_republished_smoke_run_delivers_as_many_messages_as_recorded(smoke_run):
     summary = json.loads((smoke_run / "summary.json").read_text())
     recorded = sum(summary["recorded"].values())
     with router() as ep:
-        sub = _Counter(ep, "ates/smoke-again/**")
+        sub = _Counter(ep, "smoke-again")
         try:
-            time.sleep(0.3)
             res = replay.republish(smoke_run / "traffic.mcap", connect=[ep], run_id="smoke-again", speed=0)
-            wait_until(lambda: len(sub) >= recorded, 10.0, what=f"{recorded} republished messages")
+            wait_until(lambda: len(sub) >= recorded, 20.0, what=f"{recorded} republished messages")
             time.sleep(0.2)
-            assert res.messages == len(sub) == recorded
+            assert res.messages == len(sub) == recorded, (res.messages, len(sub), recorded)
             per_key: dict[str, int] = {}
             for k, _ in sub.got:
                 per_key[k] = per_key.get(k, 0) + 1
@@ -310,3 +324,34 @@ def test_republished_smoke_run_delivers_as_many_messages_as_recorded(smoke_run):
             assert per_key == {k.replace(f"ates/{old}/", "ates/smoke-again/"): n for k, n in summary["recorded"].items()}
         finally:
             sub.bus.close()
+
+
+@pytest.mark.processes
+def test_live_view_process_saves_its_recording_on_sigterm(tmp_path):
+    import signal
+
+    from grid.bus import BusConfig, ZenohBus
+
+    rrd = tmp_path / "recording.rrd"
+    with router() as ep:
+        pub = ZenohBus(BusConfig.client(ep), "test-publisher")
+        seen = []
+        pub.subscribe_liveliness("ates/lv/*/alive", lambda k, alive: seen.append((k, alive)))
+        proc = subprocess.Popen([sys.executable, "-m", "grid.live_view", "--connect", ep, "--run-id", "lv",
+                                 "--rrd", str(rrd), "--log-level", "WARNING"], cwd=REPO, start_new_session=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        try:
+            wait_until(lambda: ("ates/lv/live_view/alive", True) in seen, 20.0, what="live view token")
+            for key, msg in synthetic_run("lv", buildings=2, periods=2):
+                if msg.TYPE != "RunEnd":  # no end: only the signal stops it
+                    pub.publish(key, msg)
+            time.sleep(1.5)
+            assert proc.poll() is None
+            proc.send_signal(signal.SIGTERM)
+            out, _ = proc.communicate(timeout=20)
+            assert proc.returncode == 0, out.decode(errors="replace")
+        finally:
+            kill_tree([proc.pid])
+            pub.close()
+    rrd_verify(rrd)
+    assert {"/buildings/b01/demand_gj", "/aquifer/map/wells"} <= rrd_entity_paths(rrd)

@@ -213,3 +213,31 @@ def test_documented_entity_paths_cover_what_is_logged():
             generic = "/".join(parts)
         assert generic in documented, path
         assert parts[0] in v.ROOTS
+
+
+# --------------------------------------------------------------------------- the live view's consumer loop
+
+
+def test_live_view_logs_valid_samples_drops_invalid_ones_and_ends_after_run_end(tmp_path):
+    import queue
+
+    from grid.live_view import run_view
+    from grid.proc import StopFlag
+
+    inbox: queue.Queue = queue.Queue()
+    items = list(synthetic_run("live1", buildings=2, periods=2))
+    for key, msg in items[:5]:
+        inbox.put((key, msg.to_bytes()))
+    inbox.put(("ates/live1/agents/b01/plan", b"{not json"))  # invalid: dropped and counted
+    inbox.put(("ates/live1/agents/b01/plan", items[0][1].to_bytes()))  # a PermitRequest on a Plan key
+    inbox.put(("ates/live1/something/else", b"x"))  # not a message key: ignored
+    for key, msg in items[5:]:
+        inbox.put((key, msg.to_bytes()))
+    rrd = tmp_path / "recording.rrd"
+    stats = run_view(inbox, StopFlag(), "live1", rrd, linger_s=0.2, stats_file=str(tmp_path / "live.json"))
+    assert stats.logged == len(items) and stats.ignored == 1
+    assert stats.dropped_invalid == {"ates/live1/agents/b01/plan": 2}
+    saved = __import__("json").loads((tmp_path / "live.json").read_text())
+    assert saved["logged"] == len(items) and saved["dropped_invalid"] == {"ates/live1/agents/b01/plan": 2}
+    rrd_verify(rrd)
+    assert "/buildings/b02/demand_gj" in rrd_entity_paths(rrd)
