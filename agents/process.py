@@ -320,7 +320,7 @@ class BuildingAgent:
     def go_local(self, reason: str) -> None:
         self.local_mode = True
         self.local_reason = reason
-        text = f"{self.id}: {reason}; continuing with local MPC control (local constraints only)"
+        text = f"{reason}; continuing with local MPC control (local constraints only)"
         log.warning(text)
         k = max(self.applied_through, 0)
         self.bus.publish(self.keys.notice(self.id), m.Notice(**self._env(k), level="warning", text=text))
