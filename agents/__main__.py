@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         elif bid not in sc.building_ids:
             print(f"agent: error: --id = {bid!r}: one of {', '.join(sc.building_ids)} or auto", file=sys.stderr)
             return 2
-        agent = BuildingAgent(bus, sc, bid, args.run_id, stats_file=args.stats_file)
+        stats_file = args.stats_file.replace("{id}", bid) if args.stats_file else None
+        agent = BuildingAgent(bus, sc, bid, args.run_id, stats_file=stats_file)
         agent.attach()
         log.info("agent %s ready (scenario %s, run %s)", bid, sc.name, args.run_id)
         agent.run(stop)
