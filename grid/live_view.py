@@ -17,6 +17,12 @@ nothing published afterwards is missed. It ends after the run's ``RunEnd``
 once no sample came for ``--linger-s`` seconds (like the recorder), or on
 SIGINT/SIGTERM, always flushing the ``.rrd``. With ``--stats-file`` it
 writes its counters (``received``, ``logged``, ``dropped_invalid`` per key).
+
+Live data go out in small pieces (a flush a second, one chunk per entity), so
+the saved file holds many tiny chunks — about ten times the size of the same
+recording replayed. At the end the file is compacted with ``rerun rrd
+optimize`` (bounded by ``--optimize-timeout-s``; written beside and moved over
+the original only once it is complete, so a failure keeps the original).
 """
 
 from __future__ import annotations
@@ -41,6 +47,36 @@ log = logging.getLogger("grid.live_view")
 FLUSH_INTERVAL_S = 1.0
 
 
+def compact_rrd(path: Path, timeout_s: float = 20.0) -> bool:
+    """Rewrite ``path`` with ``rerun rrd optimize`` (compacted chunks); False (original kept) on any failure."""
+    import os
+    import subprocess
+
+    from grid.replay import rerun_executable
+
+    exe = rerun_executable()
+    if exe is None or not path.exists():
+        return False
+    tmp = path.with_name(path.name + ".optimizing")
+    before = path.stat().st_size
+    try:
+        done = subprocess.run([exe, "rrd", "optimize", str(path), "-o", str(tmp)], capture_output=True,
+                              timeout=timeout_s, env=dict(os.environ, RERUN_ANALYTICS="0"))
+        ok = done.returncode == 0 and tmp.exists() and tmp.stat().st_size > 0
+        if not ok:
+            log.warning("rrd optimize failed (%s); keeping %s as written",
+                        done.stderr.decode(errors="replace").strip()[-300:], path)
+            return False
+        os.replace(tmp, path)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        log.warning("rrd optimize did not complete (%s); keeping %s as written", exc, path)
+        return False
+    finally:
+        tmp.unlink(missing_ok=True)
+    log.info("compacted %s: %.1f MB -> %.1f MB", path, before / 1e6, path.stat().st_size / 1e6)
+    return True
+
+
 @dataclass
 class LiveStats:
     received: int = 0
@@ -60,7 +96,7 @@ def token_key(run_id: str) -> str:
 
 def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: str, rrd: Path, *,
              spawn: bool = False, linger_s: float = 1.0, stats_file: str | None = None,
-             field_scale_k: float | None = None) -> LiveStats:
+             field_scale_k: float | None = None, optimize_timeout_s: float = 20.0) -> LiveStats:
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
     from grid.replay import open_recording
     from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews
@@ -110,6 +146,8 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
         write_stats(stats_file, stats.to_dict(run_id, rrd))
     log.info("live view: %d samples, %d logged, %d invalid dropped, %d ignored; saved %s",
              stats.received, stats.logged, sum(stats.dropped_invalid.values()), stats.ignored, rrd)
+    if optimize_timeout_s > 0:
+        compact_rrd(Path(rrd), optimize_timeout_s)
     return stats
 
 
@@ -143,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="after RunEnd, finish once no sample came for this long [s]")
     p.add_argument("--field-scale-k", type=float, default=None,
                    help="half-width of the ΔT colour scale [K] (default 6)")
+    p.add_argument("--optimize-timeout-s", type=float, default=20.0,
+                   help="compact the saved .rrd at the end within this time (0: do not) [s]")
     return p
 
 
@@ -164,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         bus.subscribe(m.Keys(args.run_id).all, lambda key, payload: inbox.put((key, payload)))
         bus.declare_token(token_key(args.run_id))
         run_view(inbox, stop, args.run_id, args.rrd, spawn=args.spawn, linger_s=args.linger_s,
-                 stats_file=args.stats_file, field_scale_k=args.field_scale_k)
+                 stats_file=args.stats_file, field_scale_k=args.field_scale_k,
+                 optimize_timeout_s=args.optimize_timeout_s)
     finally:
         bus.close()
     return 0

@@ -241,3 +241,13 @@ def test_live_view_logs_valid_samples_drops_invalid_ones_and_ends_after_run_end(
     assert saved["logged"] == len(items) and saved["dropped_invalid"] == {"ates/live1/agents/b01/plan": 2}
     rrd_verify(rrd)
     assert "/buildings/b02/demand_gj" in rrd_entity_paths(rrd)
+
+
+def test_compacting_a_broken_rrd_keeps_the_original(tmp_path):
+    from grid.live_view import compact_rrd
+
+    bad = tmp_path / "recording.rrd"
+    bad.write_bytes(b"not an rrd at all")
+    assert compact_rrd(bad, timeout_s=20.0) is False
+    assert bad.read_bytes() == b"not an rrd at all"
+    assert not (tmp_path / "recording.rrd.optimizing").exists()
