@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Callable, Iterator, NamedTuple
 
 from grid import messages as m
-from grid.errors import LogFileError, MessageError
+from grid.errors import GridError, LogFileError, MessageError
 
 log = logging.getLogger(__name__)
 
@@ -317,7 +317,7 @@ def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | N
     if spawn:
         exe = rerun_executable()
         if exe is None:
-            raise LogFileError("cannot spawn a viewer: no `rerun` executable found")
+            raise GridError("cannot spawn a viewer: no `rerun` executable found")
         rr.spawn(connect=False, executable_path=exe, recording=rec)
         sinks.append(rr.GrpcSink())
     if rrd is not None:

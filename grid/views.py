@@ -10,9 +10,9 @@ Everything is placed on the ``week`` sequence timeline (the message's
 the recording that was seen live. The entity paths are listed in
 :data:`ENTITY_PATHS` and in ``docs/observability.md``.
 
-Scalar series, state lanes and text logs are buffered and sent in columns
-(``send_columns``) on :meth:`GridViews.flush`; that is what makes replay of a
-long run fast. Images, points and bar charts are logged as they come.
+Scalar series, state lanes, text logs, well points and ellipses are buffered
+and sent in columns (``send_columns``) on :meth:`GridViews.flush`; that is
+what makes replay of a long run fast. Field images are logged as they come.
 
 ``rerun`` is imported lazily: the pure functions here (colour map, GHG
 accounting) can be used by processes that do not pay for it.
@@ -413,13 +413,6 @@ class GridViews:
         col.walls.append(msg.wall_time_ns)
         col.values.append(value)
         self._buffered += 1
-
-    def _scalar(self, path: str, msg: Any, value: float, *, round_index: int | None = None) -> None:
-        """Append to an existing (or unstyled new) series."""
-        col = self._col(path, "scalar", with_round=round_index is not None)
-        self._put(col, msg, value)
-        if col.rounds is not None:
-            col.rounds.append(-1 if round_index is None else round_index)
 
     def _state(self, path: str, msg: m.Message, state: str) -> None:
         col = self._col(path, "state")
