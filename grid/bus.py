@@ -182,8 +182,10 @@ class ZenohBus(_BusBase):
             raise BusError(f"{self.name}: publish on a closed session ({key})")
         pub = self._publishers.get(key)
         if pub is None:
+            # BLOCK: never drop under load (recorded must equal published);
+            # express: send at once instead of waiting for a batch (round latency)
             pub = self.session.declare_publisher(
-                key, congestion_control=self._zenoh.CongestionControl.BLOCK
+                key, congestion_control=self._zenoh.CongestionControl.BLOCK, express=True
             )
             self._publishers[key] = pub
         pub.put(payload)
