@@ -55,6 +55,9 @@ log = logging.getLogger("agents.process")
 #: Modules an agent process must not load (REFERENCES "process footprint").
 HEAVY_MODULES = frozenset({"flopy", "rerun", "mcap", "matplotlib"})
 
+#: After the coordinator's token disappears, wait this long for its RunEnd [s].
+COORD_GONE_GRACE_S = 0.5
+
 
 # --------------------------------------------------------------------------- pure helpers
 
@@ -342,6 +345,7 @@ class BuildingAgent:
         c = self.sc.coordination
         startup = c.startup_timeout_s + c.coordinator_timeout_s if startup_timeout_s is None else startup_timeout_s
         t_start = time.monotonic()
+        coord_gone_at: float | None = None
         while not stop.is_set() and not self.ended:
             if self.local_mode:
                 if not self.local_step():
@@ -360,10 +364,20 @@ class BuildingAgent:
                     if value:
                         self.coord_alive = self.coord_seen = True
                         self.last_coord_msg = time.monotonic()
+                        coord_gone_at = None
                     elif self.coord_alive:
+                        # the token and a final RunEnd travel separately: wait a moment for the latter
                         self.coord_alive = False
-                        if not self.ended:
-                            self.go_local(f"coordinator gone (liveliness token lost) after period {self.applied_through}")
+                        coord_gone_at = time.monotonic()
+            if coord_gone_at is not None and not self.ended:
+                if time.monotonic() - coord_gone_at < COORD_GONE_GRACE_S:
+                    continue
+                if self.applied_through >= self.sc.periods - 1:
+                    log.info("%s: coordinator gone after the last period; done", self.id)
+                    break
+                self.go_local(f"coordinator gone (liveliness token lost) after period {self.applied_through}")
+                continue
+            if ev is not None:
                 continue
             # no event: check the coordinator's silence
             silent = time.monotonic() - self.last_coord_msg

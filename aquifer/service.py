@@ -162,6 +162,8 @@ class AquiferService:
                 self.coord_alive = self.coord_seen = True
             elif self.coord_alive:
                 self.coord_alive = False
+                if self.ended or self.stepped >= self.sc.periods - 1:
+                    return  # the run is over; the coordinator simply left
                 log.warning("coordinator gone: stepping on the agents' local moves")
                 self.bus.publish(self.keys.notice(SENDER), m.Notice(
                     **self._env(self.stepped + 1), level="warning",
