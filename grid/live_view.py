@@ -103,10 +103,10 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
 
     keys = m.Keys(run_id)
     stats = LiveStats()
-    rec = open_recording(rrd, spawn=spawn, recording_id=run_id, name=f"{run_id} (live)")
+    rec, viewer = open_recording(rrd, spawn=spawn, recording_id=run_id, name=f"{run_id} (live)")
     views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
                       ghg=GhgFactors.from_run_dir(Path(rrd).parent), flush_interval_s=FLUSH_INTERVAL_S)
-    log.info("live view of %s -> %s%s", keys.all, rrd, " and a spawned viewer" if spawn else "")
+    log.info("live view of %s -> %s%s", keys.all, rrd, " and a spawned viewer" if viewer else "")
     ended_at: float | None = None
     last_sample = time.monotonic()
     last_stats = 0.0

@@ -290,6 +290,7 @@ class ReplayResult:
     run_id: str = ""
     status: ReadStatus | None = None
     entities: set[str] = field(default_factory=set)
+    viewer: bool = False
 
 
 def rerun_executable() -> str | None:
@@ -303,9 +304,32 @@ def rerun_executable() -> str | None:
     return shutil.which("rerun")
 
 
+#: Port of the viewer that ``spawn`` starts (Rerun's default).
+VIEWER_PORT = 9876
+
+
+def _port_open(host: str, port: int, timeout_s: float) -> bool:
+    import socket
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.1)
+
+
 def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | None = None,
                    name: str | None = None):
-    """A recording stream that saves to ``rrd`` and/or streams to a spawned viewer."""
+    """``(recording, viewer)``: a stream that saves to ``rrd`` and/or streams to a spawned viewer.
+
+    ``viewer`` says whether the spawned viewer is up; when it does not come up
+    (no display) the recording goes to ``rrd`` alone, or :class:`GridError`
+    without an ``rrd``.
+    """
     import rerun as rr
 
     from grid.views import new_recording
@@ -318,15 +342,20 @@ def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | N
         exe = rerun_executable()
         if exe is None:
             raise GridError("cannot spawn a viewer: no `rerun` executable found")
-        rr.spawn(connect=False, executable_path=exe, recording=rec)
-        sinks.append(rr.GrpcSink())
+        rr.spawn(connect=False, executable_path=exe, port=VIEWER_PORT, recording=rec)
+        if _port_open("127.0.0.1", VIEWER_PORT, timeout_s=5.0):
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"))
+        elif rrd is not None:
+            log.warning("the Rerun viewer did not start (no display?); saving %s only", rrd)
+        else:
+            raise GridError("the Rerun viewer did not start (no display?); use --rrd and open the file later")
     if rrd is not None:
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(rrd)))
     rec.set_sinks(*sinks)
     if name:
         rec.send_recording_name(name)
-    return rec
+    return rec, len(sinks) > (1 if rrd is not None else 0)
 
 
 def replay_to_rerun(
@@ -349,7 +378,7 @@ def replay_to_rerun(
     p = check_mcap(path)
     t0 = time.perf_counter()
     result = ReplayResult(status=ReadStatus(p))
-    rec = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
+    rec, result.viewer = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
     try:
         views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
                           ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent))

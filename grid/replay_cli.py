@@ -68,7 +68,7 @@ def _replay(args: argparse.Namespace) -> int:
     if rrd is not None or args.spawn:
         res = replay.replay_to_rerun(args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k,
                                      strict=args.strict)
-        where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if args.spawn else "") if x)
+        where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if res.viewer else "") if x)
         rate = res.messages / res.seconds if res.seconds > 0 else 0.0
         print(f"replayed {res.messages} messages of run {res.run_id or '?'} into {where} in {res.seconds:.2f} s "
               f"({rate:.0f} msg/s); {res.invalid} invalid skipped"
