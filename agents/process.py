@@ -147,6 +147,14 @@ def well_flows(site: BuildingSite, u_m3_per_h: float, warm_temp_c: float, cold_t
     return [warm, cold]
 
 
+def _medians(rows: list[tuple[float, float, float]]) -> dict[str, float] | None:
+    if not rows:
+        return None
+    a = np.median(np.asarray(rows), axis=0)
+    return {"queue_ms": round(float(a[0]), 3), "outside_solver_ms": round(float(a[1]), 3),
+            "publish_ms": round(float(a[2]), 3)}
+
+
 def _binary(values) -> list[int]:
     return [int(float(v) >= 0.5) for v in np.asarray(values, dtype=float).ravel()]
 
@@ -190,12 +198,14 @@ class BuildingAgent:
         self.dropped_invalid: dict[str, int] = {}
         self.solve_failures = 0
         self.last_coord_msg = time.monotonic()
+        self.timing: list[tuple[float, float, float]] = []
         a = scenario.aquifer
         self.temps = (a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
 
     # -- transport
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.events.put(("msg", key, payload))
+        self._t_recv = time.perf_counter()
 
     def _on_coord_live(self, key: str, alive: bool) -> None:
         self.events.put(("coord", key, alive))
@@ -285,7 +295,11 @@ class BuildingAgent:
             if self.id not in msg.agents or msg.period <= self.applied_through:
                 return
             self.period = msg.period
-            self.bus.publish(self.keys.plan(self.id), self.solve(msg.period, 0))
+            t_handle = time.perf_counter()
+            plan = self.solve(msg.period, 0)
+            t_solved = time.perf_counter()
+            self.bus.publish(self.keys.plan(self.id), plan)
+            self._timing(t_handle, t_solved, plan.solve_ms)
         elif isinstance(msg, m.Round):
             if msg.period != self.period or self.plan is None:
                 return
@@ -298,6 +312,13 @@ class BuildingAgent:
         elif isinstance(msg, m.RunEnd):
             log.info("%s: run ended (%s) after %d periods", self.id, msg.reason, msg.periods_completed)
             self.ended = True
+
+    def _timing(self, t_handle: float, t_solved: float, solve_ms: float) -> None:
+        """Agent-side time of a round outside the MPC solve (diagnostics in the stats)."""
+        t_pub = time.perf_counter()
+        t_recv = getattr(self, "_t_recv", t_handle)
+        self.timing.append(((t_handle - min(t_recv, t_handle)) * 1e3,
+                            (t_solved - t_handle) * 1e3 - solve_ms, (t_pub - t_solved) * 1e3))
 
     def resolve(self, rnd: m.Round) -> m.Plan:
         """Answer a coordination round: coupling terms, or fixed binaries."""
@@ -402,6 +423,7 @@ class BuildingAgent:
                     published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
                     applied_through=self.applied_through, local_mode=self.local_mode,
                     local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj,
+                    round_timing_ms_median=_medians(self.timing),
                     heavy_modules=sorted({n.split(".")[0] for n in list(sys.modules)} & HEAVY_MODULES))
 
     def write_stats(self) -> None:

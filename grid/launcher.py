@@ -139,6 +139,10 @@ class Launcher:
         return ["--connect", self.endpoint, "--run-id", self.run_id, "--stats-file", str(stats),
                 "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level]
 
+    #: processes that only observe the run get a lower CPU priority, so that on a
+    #: small machine they do not delay the agents' solves inside a round
+    NICE = {"recorder": 10, "view": 10}
+
     def _spawn(self, name: str, module: str, args: list[str], kind: str) -> Child:
         log_path = self.out / "proc" / f"{name}.log"
         argv = [sys.executable, "-m", module, *args]
@@ -151,6 +155,11 @@ class Launcher:
         finally:
             fh.close()
         self.children[name] = ch
+        if kind in self.NICE:
+            try:
+                os.setpriority(os.PRIO_PROCESS, ch.pid, self.NICE[kind])
+            except OSError:
+                pass
         log.debug("started %s (pid %d): %s", name, ch.pid, " ".join(argv))
         return ch
 
