@@ -47,6 +47,7 @@ from coordinator.algorithm import (
     make_algorithm,
 )
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
+from coordinator.permits import PermitAuthority
 from grid import messages as m
 from grid.bus import Bus
 from grid.errors import MessageError
@@ -127,6 +128,7 @@ class Coordinator:
         self.current_period = -1
         self.started_wall_ns = time.time_ns()
         self.end_reason = ""
+        self.permits = PermitAuthority(scenario)
 
     # ------------------------------------------------------------------ transport
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -138,7 +140,7 @@ class Coordinator:
     def attach(self) -> None:
         """Subscribe (plans, applied, aquifer state, liveliness) and declare our token."""
         k = self.keys
-        for kx in (k.plan_all, k.applied_all, k.aquifer_state):
+        for kx in (k.plan_all, k.applied_all, k.aquifer_state, f"{k.root}/permits/*/request"):
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(k.alive_all, self._on_live)
         self.bus.subscribe_liveliness(f"{k.root}/*/alive", self._on_live)
@@ -184,7 +186,7 @@ class Coordinator:
                 raise MessageError(f"{msg.TYPE} on a key that carries {want}")
             if msg.run_id != self.run_id:
                 raise MessageError(f"run_id {msg.run_id!r} is not this run's")
-            if isinstance(msg, (m.Plan, m.Applied)) and key.split("/")[-2] != msg.agent_id:
+            if isinstance(msg, (m.Plan, m.Applied, m.PermitRequest)) and key.split("/")[-2] != msg.agent_id:
                 raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
         except MessageError as exc:
             self.st.dropped_invalid[key] += 1
@@ -197,6 +199,11 @@ class Coordinator:
             self.st.applied[msg.period][msg.agent_id] = msg
         elif isinstance(msg, m.AquiferState):
             self.st.aquifer[msg.period] = msg
+        elif isinstance(msg, m.PermitRequest):
+            reply = self.permits.decide(msg, self._envelope(self.current_period))
+            self.bus.publish(self.keys.permit_reply(msg.agent_id), reply)
+            log.info("permit for %s %s%s", msg.agent_id, "granted" if reply.granted else "refused",
+                     f": {reply.reason}" if reply.reason else "")
 
     def _handle_live(self, key: str, alive: bool) -> None:
         parts = key.split("/")
@@ -456,4 +463,5 @@ class Coordinator:
             dropped_invalid=dict(self.st.dropped_invalid), lost_agents=list(self.st.lost),
             periods=self.period_figures,
             interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,
+            permits=dict(granted=self.permits.granted, refused=self.permits.refused),
         )
