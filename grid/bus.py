@@ -182,10 +182,11 @@ class ZenohBus(_BusBase):
             raise BusError(f"{self.name}: publish on a closed session ({key})")
         pub = self._publishers.get(key)
         if pub is None:
-            # BLOCK: never drop under load (recorded must equal published);
-            # express: send at once instead of waiting for a batch (round latency)
+            # BLOCK: never drop under load (recorded must equal published).
+            # Not express: with eclipse-zenoh 1.10 express publishers lost most of a
+            # burst in a test here (74 of 3000 samples arrived), batched ones none.
             pub = self.session.declare_publisher(
-                key, congestion_control=self._zenoh.CongestionControl.BLOCK, express=True
+                key, congestion_control=self._zenoh.CongestionControl.BLOCK
             )
             self._publishers[key] = pub
         pub.put(payload)
