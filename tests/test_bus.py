@@ -80,3 +80,28 @@ def test_in_process_bus_delivers_and_tracks_tokens():
     a.close()
     assert got == ["ates/r/agents/b01/plan"] and live == [True, False]
     assert a.published["ates/r/clock"] == 1
+
+
+def test_a_burst_from_a_fresh_session_arrives_whole_before_close():
+    """Nothing published is lost, even right before the publisher closes (recorded == published)."""
+    with router() as ep:
+        sub = ZenohBus(BusConfig.client(ep), "sub")
+        got = []
+        lock = threading.Lock()
+
+        def on(key, payload):
+            with lock:
+                got.append(key)
+
+        sub.subscribe("ates/burst/**", on)
+        try:
+            for trial in range(3):
+                got.clear()
+                pub = ZenohBus(BusConfig.client(ep), "pub")
+                time.sleep(0.3)
+                for i in range(2000):
+                    pub.publish_raw(f"ates/burst/k{i % 20}", b"y" * 300)
+                pub.close()
+                wait_until(lambda: len(got) >= 2000, 10.0, what=f"2000 samples (trial {trial})")
+        finally:
+            sub.close()
