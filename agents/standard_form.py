@@ -1,0 +1,65 @@
+"""Export an agent's period MIQP as a :class:`grid.local_problem.LocalProblem`.
+
+The coordinator solves the joint problem of all buildings (centralized mode)
+and the fixed-binary remainder of the ADMM finish from what the agents ship,
+without importing the agents' code. What is shipped is the canonical conic
+data cvxpy hands to SCIP for the agent's own DPP problem at the current
+parameter values (the same matrices the agent's solver sees), with the
+coupling term switched off, plus the columns of the pump flows u (energy_in
+= B u) and the binaries of the latest solution. The ATES formulation lives
+only in :mod:`agents.mpc`.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import cvxpy.settings as s
+from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
+from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
+
+from grid.errors import SolverError
+from grid.local_problem import LocalProblem, from_conic_data
+
+log = logging.getLogger(__name__)
+
+
+def local_problem(ctrl) -> LocalProblem:
+    """The standard form of ``ctrl``'s MIQP as last prepared by ``ctrl.solve``.
+
+    Call it after an MIQP solve (``fixed_modes=None``) of the period: the
+    state and forecast parameters are the ones of that solve; the coupling
+    term is set to zero (the shipped objective is the local cost only);
+    ``bool_values`` are that solve's binaries. Raises :class:`SolverError`
+    when there is no solution to take the binaries from.
+    """
+    prob = ctrl._miqp  # the MIQP handles (agents.mpc._Problem)
+    prob.sqrt_half_rho.value = 0.0
+    prob.w.value = np.zeros(ctrl.horizon)
+    problem = prob.problem
+    data, chain, inverse = problem.get_problem_data(solver=prob.scip)
+    stuffing = next(i for i, r in enumerate(chain.reductions) if isinstance(r, ConeMatrixStuffing))
+    offsets = inverse[stuffing].var_offsets
+    _, offset, _, _ = data[s.PARAM_PROB].apply_parameters()
+    dims = dims_to_solver_dict(data[s.DIMS])
+    n = int(np.asarray(data[s.C]).size)
+    x = np.full(n, np.nan)
+    for var in problem.variables():
+        if var.id in offsets and var.value is not None:
+            k = offsets[var.id]
+            x[k:k + var.size] = np.asarray(var.value, dtype=float).ravel(order="F")
+    bool_cols = sorted(int(j) for j in data[s.BOOL_IDX])
+    if data[s.INT_IDX]:
+        raise SolverError("unsupported", "integer (non-binary) columns in the local problem")
+    values = x[bool_cols]
+    if not np.all(np.isfinite(values)):
+        raise SolverError("no_solution", "no MIQP solution to take the binaries from")
+    flow_cols = offsets[prob.u.id] + np.arange(ctrl.horizon)
+    return from_conic_data(
+        data[s.A], data[s.B], data[s.C], float(offset), dims[s.EQ_DIM], dims[s.LEQ_DIM], dims[s.SOC_DIM],
+        data.get(s.LOWER_BOUNDS), data.get(s.UPPER_BOUNDS), bool_cols, np.clip(np.round(values), 0, 1),
+        flow_cols, ctrl.params.b_gj_h_per_m3, objective_scale=prob.scale2)
+
+
+__all__ = ["local_problem"]

@@ -1,0 +1,349 @@
+"""ADMM coordination of the buildings' MIQPs with an exact convex finish.
+
+The coupled problem of a period is::
+
+    minimize  sum_a f_a(e_a)    subject to  (e_1, ..., e_n) in C
+
+with ``f_a`` agent a's MIQP (its local cost, minimised over its own
+flows and modes, as a function of its energy vector ``e_a = B u_a`` over
+the horizon) and C the coupling set of :mod:`coordinator.constraints`
+(interaction limits and the net-zero balance, both rows over all agents:
+the balance row is the exchange/sharing constraint ``sum_a e_a``).
+Scaled ADMM on the split ``e_a = z_a``::
+
+    e_a^{k+1} = argmin f_a(e) + rho/2 ||e - z_a^k + w_a^k||^2      (agents: Round target z, dual w)
+    z^{k+1}   = Proj_C(e^{k+1} + w^k)                               (coordinator, Clarabel QP)
+    w^{k+1}   = w^k + e^{k+1} - z^{k+1}                             (scaled duals = prices / rho)
+
+residuals r = ||e - z|| (primal) and s = rho ||z - z_prev|| (dual), both in
+GJ; rho adapts by residual balancing (Boyd et al. 2011, §3.4.1) and the
+scaled duals are rescaled with it.
+
+Schedule of a period:
+
+* round 0: the agents' own plans. If they satisfy every coupling
+  constraint, they are accepted at once (no further rounds).
+* ADMM rounds 1..K (K = ``fix_round``, at most the scenario's round limit
+  minus one): the agents re-solve their MIQP with the augmented term. When
+  the residuals fall below tolerance, and the agents' own plans satisfy the
+  coupling exactly, those plans are accepted.
+* then the finish round: the agents fix their binaries at their last
+  MIQP answer and ship their problem (``fix_binaries`` + ``want_problem``);
+  the coordinator solves the remaining convex problem of all agents with
+  the coupling rows exactly (:func:`coordinator.centralized.solve_joint`
+  with the binaries fixed). If that problem is feasible the accepted plans
+  satisfy the coupling constraints (to the solver's tolerance, kept inside
+  the limits by a 1e-7 margin); if it is not, the least-violating plans are
+  applied and the decision says so (``coupling_feasible = false``).
+* if ADMM has not converged by round K, the finish still runs on the last
+  binaries and the note says that ADMM did not converge. If no finish is
+  possible (no round left, no problem shipped, solver failure), the safe
+  fallback is applied and said: every agent's own last plan when those
+  satisfy the coupling, else zero flow for every agent this period
+  (storing mode, backup covers the demand: held energies only decay and
+  the balance stays where it is).
+
+An agent that missed a round's deadline keeps its last plan (the cycle
+substitutes it); in the finish it is held fixed at that plan. A lost agent
+is not in the period's agent set: its wells leave the coupling set.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
+from coordinator.centralized import solve_joint
+from coordinator.constraints import CouplingReport, CouplingSet
+from coordinator.period_coupling import (
+    FEAS_TOL_GJ,
+    FEAS_TOL_K,
+    CouplingCache,
+    applied_history,
+    draft_from_joint,
+    draft_from_plans,
+    energies,
+    plan_loss_a,
+    plan_problem,
+    safe_fallback,
+)
+from grid.errors import ConfigError, GridError, require_range
+from grid.messages import Plan
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AdmmSettings:
+    """ADMM parameters (units in the names; rho in cost units per GJ^2)."""
+
+    rho: float = 0.02
+    #: ADMM rounds with MIQP local steps before the binaries are fixed
+    fix_round: int = 8
+    #: residual tolerances: eps = sqrt(n N) * eps_abs_gj + eps_rel * scale
+    eps_abs_gj: float = 0.5
+    eps_rel: float = 1e-3
+    adaptive_rho: bool = True
+    rho_mu: float = 10.0
+    rho_tau: float = 2.0
+    #: start each period from the previous period's scaled duals (shifted one step)
+    warm_start: bool = True
+    #: fallback loss factor A when a plan does not carry its own
+    loss_a: float | None = None
+    mip_gap: float = 1e-4
+    time_limit_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        require_range("rho", self.rho, 0.0, None, low_open=True)
+        if isinstance(self.fix_round, bool) or not isinstance(self.fix_round, int) or self.fix_round < 1:
+            raise ConfigError("fix_round", self.fix_round, "an integer >= 1")
+        require_range("eps_abs_gj", self.eps_abs_gj, 0.0, None, low_open=True)
+        require_range("eps_rel", self.eps_rel, 0.0, 1.0)
+        require_range("rho_mu", self.rho_mu, 1.0, None, low_open=True)
+        require_range("rho_tau", self.rho_tau, 1.0, None, low_open=True)
+        if self.loss_a is not None:
+            require_range("loss_a", self.loss_a, 0.0, 1.0, high_open=True)
+
+
+@dataclass
+class PeriodOutcome:
+    """What the algorithm did in one period (for summaries and tests)."""
+
+    period: int
+    rounds: int = 0
+    phase: str = "local"
+    converged: bool = False
+    finished: bool = False
+    fallback: bool = False
+    coupling_feasible: bool = True
+    least_violating: bool = False
+    primal_residual_gj: float = 0.0
+    dual_residual_gj: float = 0.0
+    rho: float = 0.0
+    history: list[dict[str, float]] = field(default_factory=list)
+    report: CouplingReport | None = None
+    planned_cost: float = math.nan
+    note: str = ""
+
+
+# --------------------------------------------------------------------------- the algorithm
+
+
+class AdmmCoordination:
+    """The ``admm`` coordination algorithm (see module doc)."""
+
+    name = "admm"
+    #: the agents need not ship their problems with the round-0 plans
+    wants_problems_at_clock = False
+
+    def __init__(self, settings: AdmmSettings | None = None) -> None:
+        self.settings = settings or AdmmSettings()
+        self.cache = CouplingCache()
+        self.ctx: PeriodContext | None = None
+        self.coupling: CouplingSet | None = None
+        self.outcome: PeriodOutcome | None = None
+        self.outcomes: list[PeriodOutcome] = []
+        self.rho = self.settings.rho
+        self.z: dict[str, np.ndarray] = {}
+        self.w: dict[str, np.ndarray] = {}
+        self._prev_w: dict[str, np.ndarray] = {}
+        self._prev_agents: tuple[str, ...] = ()
+        self.phase = "local"
+        self.fix_at = 1
+
+    # -- protocol ----------------------------------------------------------------
+    def start_period(self, ctx: PeriodContext) -> None:
+        self.ctx = ctx
+        self.coupling = self.cache.for_period(ctx)
+        self.outcome = PeriodOutcome(period=ctx.period)
+        self.outcomes.append(self.outcome)
+        self.phase = "local"
+        self.z, self.w = {}, {}
+        # ADMM rounds 1..fix_at, then the finish round (at most round max_rounds)
+        self.fix_at = max(0, min(self.settings.fix_round, ctx.max_rounds - 1))
+
+    def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
+        try:
+            out = self._on_plans(rnd)
+        except GridError as exc:
+            log.warning("period %d round %d: %s", self.ctx.period, rnd.round, exc)
+            out = self._safe_fallback(rnd, f"coordination failed ({exc})")
+        if isinstance(out, DecisionDraft):
+            self._end_period(out)
+        return out
+
+    # -- steps ----------------------------------------------------------------------
+    def _on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
+        ctx, oc = self.ctx, self.outcome
+        agents = ctx.agents
+        oc.rounds = rnd.round
+        if rnd.round == 0:
+            loss = {a: plan_loss_a(rnd.plans[a], self.settings.loss_a) for a in agents}
+            self.coupling.set_period(ctx.period, loss, applied_history(ctx))
+            x = energies(rnd.plans, agents)
+            rep = self.coupling.evaluate(x)
+            oc.report = rep
+            if rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
+                oc.planned_cost = sum(float(rnd.plans[a].cost) for a in agents)
+                return draft_from_plans(rnd.plans, agents, coupling_feasible=True,
+                                        note="first plans satisfy every coupling constraint",
+                                        max_planned_disturbance_k=rep.max_disturbance_k)
+            if ctx.max_rounds < 1 or rnd.final:
+                return self._safe_fallback(rnd, "no coordination round allowed (round limit 0)")
+            self._init_duals(agents)
+            return self._admm_step(rnd, x, first=True)
+        if self.phase == "admm":
+            x = energies(rnd.plans, agents)
+            return self._admm_step(rnd, x, first=False)
+        if self.phase == "finish":
+            return self._finish(rnd)
+        return self._safe_fallback(rnd, f"unexpected round {rnd.round} in phase {self.phase}")
+
+    def _init_duals(self, agents) -> None:
+        N = self.ctx.horizon
+        self.w = {}
+        for a in agents:
+            prev = self._prev_w.get(a) if self.settings.warm_start and set(agents) == set(self._prev_agents) else None
+            if prev is not None and prev.size == N:
+                self.w[a] = np.concatenate([prev[1:], prev[-1:]])
+            else:
+                self.w[a] = np.zeros(N)
+
+    def _admm_step(self, rnd: RoundInput, x: dict[str, np.ndarray], first: bool) -> RoundRequest | DecisionDraft:
+        s, oc, agents = self.settings, self.outcome, self.ctx.agents
+        proj = self.cache.projection
+        z_new = proj.project({a: x[a] + self.w[a] for a in agents})
+        for a in agents:
+            self.w[a] = self.w[a] + x[a] - z_new[a]
+        r = math.sqrt(sum(float(np.sum((x[a] - z_new[a]) ** 2)) for a in agents))
+        sd = math.inf if first else self.rho * math.sqrt(sum(float(np.sum((z_new[a] - self.z[a]) ** 2)) for a in agents))
+        self.z = z_new
+        n = len(agents) * self.ctx.horizon
+        xn = math.sqrt(sum(float(np.sum(x[a] ** 2)) for a in agents))
+        zn = math.sqrt(sum(float(np.sum(z_new[a] ** 2)) for a in agents))
+        wn = self.rho * math.sqrt(sum(float(np.sum(self.w[a] ** 2)) for a in agents))
+        eps_pri = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * max(xn, zn)
+        eps_dual = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * wn
+        converged = (not first) and r <= eps_pri and sd <= eps_dual
+        oc.primal_residual_gj, oc.dual_residual_gj = r, (0.0 if math.isinf(sd) else sd)
+        oc.history.append(dict(round=rnd.round, primal_gj=r, dual_gj=oc.dual_residual_gj, rho=self.rho,
+                               eps_pri=eps_pri, eps_dual=eps_dual, projection_ms=proj.last_ms,
+                               set_nonempty=float(proj.last_feasible)))
+        oc.converged = converged
+        if converged and not first:
+            rep = self.coupling.evaluate(x)
+            if rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
+                oc.report = rep
+                oc.planned_cost = self._local_cost(rnd.plans)
+                return draft_from_plans(rnd.plans, agents, coupling_feasible=True,
+                                        primal_residual=r, dual_residual=oc.dual_residual_gj,
+                                        max_planned_disturbance_k=rep.max_disturbance_k,
+                                        note=f"ADMM converged in {rnd.round} rounds; the agents' plans satisfy "
+                                             "the coupling")
+        if converged or rnd.round >= self.fix_at:
+            self.phase = "finish"
+            self._last_targets = ({a: self.z[a].copy() for a in agents}, {a: self.w[a].copy() for a in agents})
+            return self._request(fix=True, r=r, sd=oc.dual_residual_gj)
+        self.phase = "admm"
+        if s.adaptive_rho and not first:
+            self._adapt_rho(r, sd)
+        self._last_targets = ({a: self.z[a].copy() for a in agents}, {a: self.w[a].copy() for a in agents})
+        return self._request(fix=False, r=r, sd=oc.dual_residual_gj)
+
+    def _adapt_rho(self, r: float, sd: float) -> None:
+        s = self.settings
+        old = self.rho
+        if r > s.rho_mu * sd:
+            self.rho = old * s.rho_tau
+        elif sd > s.rho_mu * r:
+            self.rho = old / s.rho_tau
+        if self.rho != old:
+            for a in self.w:
+                self.w[a] = self.w[a] * (old / self.rho)
+
+    def _request(self, fix: bool, r: float, sd: float) -> RoundRequest:
+        req = RoundRequest(
+            rho=self.rho, targets_gj={a: [float(v) for v in self.z[a]] for a in self.ctx.agents},
+            duals_gj={a: [float(v) for v in self.w[a]] for a in self.ctx.agents}, fix_binaries=fix,
+            primal_residual=r, dual_residual=sd)
+        if fix:
+            try:
+                req = _with_problem_request(req)
+            except TypeError:
+                pass
+        return req
+
+    def _local_cost(self, plans: Mapping[str, Plan]) -> float:
+        """Sum of the plans' costs without the augmented term of the round they answered."""
+        z, w = getattr(self, "_last_targets", ({}, {}))
+        total = 0.0
+        for a, p in plans.items():
+            e = np.asarray(p.energy_in_gj, dtype=float)
+            aug = 0.5 * self.rho * float(np.sum((e - z[a] + w[a]) ** 2)) if a in z else 0.0
+            total += float(p.cost) - aug
+        return total
+
+    def _finish(self, rnd: RoundInput) -> DecisionDraft:
+        ctx, oc, agents = self.ctx, self.outcome, self.ctx.agents
+        oc.phase = "finish"
+        problems = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
+        problems = {a: p for a, p in problems.items() if p is not None}
+        if not problems:
+            return self._safe_fallback(rnd, "no agent shipped its problem for the finish")
+        fixed = {a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in agents if a not in problems}
+        fixed_u = {a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in agents if a not in problems}
+        sol = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
+                          fix_binaries=True, mip_gap=self.settings.mip_gap, time_limit_s=self.settings.time_limit_s)
+        oc.finished = True
+        oc.report = sol.report
+        oc.least_violating = sol.least_violating
+        oc.planned_cost = sol.total_cost
+        parts = []
+        parts.append(f"ADMM {'converged' if oc.converged else 'did not converge'} in {rnd.round - 1} rounds "
+                     f"(primal {oc.primal_residual_gj:.3g} GJ); binaries fixed, convex remainder finished")
+        if sol.fixed_agents:
+            parts.append("held at their last plans: " + ", ".join(sol.fixed_agents))
+        if sol.least_violating:
+            parts.append(sol.note)
+        return draft_from_joint(sol, coupling_feasible=sol.coupling_feasible, primal_residual=oc.primal_residual_gj,
+                                dual_residual=oc.dual_residual_gj, max_planned_disturbance_k=sol.report.max_disturbance_k,
+                                note="; ".join(parts))
+
+    def _safe_fallback(self, rnd: RoundInput, reason: str) -> DecisionDraft:
+        self.outcome.fallback = True
+        draft, rep = safe_fallback(self.coupling, self.ctx.horizon, rnd.plans, self.ctx.agents, reason)
+        if rep is not None:
+            self.outcome.report = rep
+        return draft
+
+    def _end_period(self, out: DecisionDraft) -> None:
+        oc = self.outcome
+        oc.coupling_feasible = out.coupling_feasible
+        oc.note = out.note
+        oc.rho = self.rho
+        if self.w:
+            self._prev_w = {a: v.copy() for a, v in self.w.items()}
+            self._prev_agents = tuple(self.ctx.agents)
+        log.info("period %d: %s", self.ctx.period, out.note)
+
+    def summary(self) -> dict[str, Any]:
+        rounds = [o.rounds for o in self.outcomes]
+        return dict(periods=len(self.outcomes), rounds_median=float(np.median(rounds)) if rounds else 0.0,
+                    finished=sum(o.finished for o in self.outcomes),
+                    fallbacks=sum(o.fallback for o in self.outcomes),
+                    least_violating=sum(o.least_violating for o in self.outcomes))
+
+
+def _with_problem_request(req: RoundRequest) -> RoundRequest:
+    """Ask the agents to ship their problem with the finish round's plans."""
+    import dataclasses
+
+    return dataclasses.replace(req, want_problem=True)
+
+
+__all__ = ["AdmmCoordination", "AdmmSettings", "PeriodOutcome"]

@@ -1,0 +1,330 @@
+"""All buildings and the coupling constraints in one problem, in the coordinator.
+
+How the coordinator gets the buildings' problems without importing the
+agents (DESIGN.md §2): each agent ships its period MIQP as data, a
+:class:`grid.local_problem.LocalProblem` — the conic standard form cvxpy
+builds for the agent's own DPP problem at this period's parameters (linear
+rows, one second-order cone for the squared terms, bounds, binary columns)
+with the columns of its pump flows. The coordinator stacks these blocks
+(block-diagonal, each agent's own variables), writes each agent's energy
+vector ``e_a = B x_a[flow_cols]`` and adds the coupling rows of
+:class:`coordinator.constraints.CouplingSet` on them. Nothing of the ATES
+model is written here; a change of the agents' formulation travels with
+the data.
+
+:func:`solve_joint` solves
+
+* the joint MIQP with SCIP (centralized mode, ``fix_binaries=False``), or
+* the convex remainder with every agent's binaries fixed at its shipped
+  ``bool_values`` with Clarabel (the ADMM finish, ``fix_binaries=True``).
+
+When the coupling makes the problem infeasible, it returns the
+least-violating plans instead: first the smallest normalized violation
+(sum of violations over their limits) over the agents' own feasible sets,
+then the cheapest plans with that violation; the answer says so.
+
+:class:`CentralizedCoordination` is the ``centralized`` algorithm of
+``grid run SCENARIO --centralized``: the agents solve their own MIQP at the
+clock and ship it; the coordinator solves the joint problem and decides.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import cvxpy as cp
+import numpy as np
+
+from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
+from coordinator.constraints import CLARABEL_OPTS, CouplingReport, CouplingSet
+from coordinator.period_coupling import (
+    FEAS_TOL_GJ,
+    FEAS_TOL_K,
+    CouplingCache,
+    applied_history,
+    draft_from_joint,
+    energies,
+    plan_loss_a,
+    plan_problem,
+    safe_fallback,
+)
+from grid.errors import ConfigError, GridError, SolverError
+from grid.local_problem import LocalProblem, ProblemArrays
+
+log = logging.getLogger(__name__)
+
+#: Coupling limits are tightened by this fraction in the joint solves, so
+#: that the solver's feasibility tolerance stays inside the true limits.
+MARGIN_REL = 1e-7
+
+
+@dataclass
+class JointSolution:
+    """Answer of :func:`solve_joint` (energies GJ, flows m3/h, costs in the agents' cost units)."""
+
+    status: str
+    #: True when the coupling constraints hold (within the solver's margin)
+    coupling_feasible: bool
+    least_violating: bool
+    u_m3_per_h: dict[str, np.ndarray]
+    energy_gj: dict[str, np.ndarray]
+    local_cost: dict[str, float]
+    report: CouplingReport | None
+    solve_ms: float = 0.0
+    solver_status: str = ""
+    note: str = ""
+    fixed_agents: list[str] = field(default_factory=list)
+
+    @property
+    def total_cost(self) -> float:
+        return float(sum(self.local_cost.values()))
+
+
+class _Block:
+    """One agent's standard form as cvxpy objects (binaries fixed at ``binaries`` when given)."""
+
+    def __init__(self, agent: str, pa: ProblemArrays, binaries: np.ndarray | None) -> None:
+        self.agent = agent
+        self.pa = pa
+        n = pa.n_cols
+        self.integer = binaries is None and pa.bool_cols.size > 0
+        self.x = cp.Variable(n, boolean=[tuple(int(j) for j in pa.bool_cols)] if self.integer else False,
+                             name=f"x_{agent}")
+        a, b, x = pa.a, pa.b, self.x
+        ne, nl = pa.n_eq, pa.n_leq
+        cons = []
+        if ne:
+            cons.append(a[:ne] @ x == b[:ne])
+        if nl:
+            cons.append(a[ne:ne + nl] @ x <= b[ne:ne + nl])
+        r = ne + nl
+        for m in pa.soc_dims:
+            cons.append(cp.SOC(b[r] - a[r] @ x, b[r + 1:r + m] - a[r + 1:r + m] @ x))
+            r += m
+        lo = np.flatnonzero(np.isfinite(pa.lb))
+        hi = np.flatnonzero(np.isfinite(pa.ub))
+        if lo.size:
+            cons.append(x[lo] >= pa.lb[lo])
+        if hi.size:
+            cons.append(x[hi] <= pa.ub[hi])
+        if binaries is not None and pa.bool_cols.size:
+            if binaries.size != pa.bool_cols.size:
+                raise ConfigError(f"problem[{agent}].bool_values", binaries.size,
+                                  f"{pa.bool_cols.size} values to fix the binaries")
+            cons.append(x[pa.bool_cols] == binaries)
+        self.constraints = cons
+        self.energy = pa.energy_per_flow_gj * x[pa.flow_cols]
+        self.objective = pa.c @ x + pa.offset
+
+    def binaries(self) -> np.ndarray:
+        return np.clip(np.round(np.asarray(self.x.value, dtype=float)[self.pa.bool_cols]), 0.0, 1.0)
+
+    def values(self) -> tuple[np.ndarray, np.ndarray, float]:
+        x = np.asarray(self.x.value, dtype=float)
+        u = x[self.pa.flow_cols].copy()
+        u[np.abs(u) < 1e-7] = 0.0
+        cost = self.pa.objective_scale * (float(self.pa.c @ x) + self.pa.offset)
+        return u, self.pa.energy_per_flow_gj * u, cost
+
+
+#: The stacked objective is written in units of this many cost units. Left in
+#: the agents' solver scaling (~1e-2 for the physical preset) Clarabel stops
+#: early on the stacked problem: measured 2 % above SCIP's optimum with the
+#: same binaries; in kilo-cost-units both agree to 1e-8 (docs/coordination.md).
+OBJECTIVE_UNIT = 1e3
+
+
+@dataclass
+class _Attempt:
+    blocks: dict[str, _Block]
+    status: str
+    solver_status: str
+    least_violating: bool
+    note: str
+
+
+def _attempt(arrays: Mapping[str, ProblemArrays], coupling: CouplingSet, energy_fixed: Mapping[str, np.ndarray],
+             binaries: Mapping[str, np.ndarray] | None, mip_gap: float, time_limit_s: float,
+             margin_rel: float) -> _Attempt:
+    """Stack, solve; when the coupling makes it infeasible, the least-violating answer."""
+    blocks = {a: _Block(a, pa, None if binaries is None else binaries[a]) for a, pa in arrays.items()}
+    energy: dict[str, cp.Expression] = {a: b.energy for a, b in blocks.items()}
+    energy.update({a: cp.Constant(np.asarray(e, dtype=float)) for a, e in energy_fixed.items()})
+    objective = sum((b.pa.objective_scale / OBJECTIVE_UNIT) * b.objective for b in blocks.values())
+    local_cons = [c for b in blocks.values() for c in b.constraints]
+    integer = any(b.integer for b in blocks.values())
+    coup, _ = coupling.constraints(energy, margin_rel=margin_rel)
+    status, solver_status = _run(cp.Problem(cp.Minimize(objective), local_cons + coup), integer, mip_gap, time_limit_s)
+    if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        return _Attempt(blocks, status, solver_status, False, "")
+    coup_s, viol = coupling.constraints(energy, slack=True, margin_rel=margin_rel)
+    p1 = cp.Problem(cp.Minimize(viol), local_cons + coup_s)
+    st1, ss1 = _run(p1, integer, mip_gap, time_limit_s)
+    if st1 not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return _Attempt(blocks, st1, f"least-violation stage: {ss1}", True, "")
+    best = max(0.0, float(p1.value))
+    p2 = cp.Problem(cp.Minimize(objective), local_cons + coup_s + [viol <= best * (1 + 1e-6) + 1e-9])
+    status, solver_status = _run(p2, integer, mip_gap, time_limit_s)
+    what = "binaries" if binaries is not None else "local problems"
+    return _Attempt(blocks, status, solver_status, True,
+                    f"coupling infeasible with these {what}: least-violating plans (normalized violation {best:.4g})")
+
+
+def _ok(att: _Attempt) -> bool:
+    return att.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and all(b.x.value is not None for b in att.blocks.values())
+
+
+def solve_joint(
+    problems: Mapping[str, LocalProblem],
+    coupling: CouplingSet,
+    *,
+    fixed_energy_gj: Mapping[str, np.ndarray] | None = None,
+    fixed_u_m3_per_h: Mapping[str, np.ndarray] | None = None,
+    fix_binaries: bool,
+    mip_gap: float = 1e-4,
+    time_limit_s: float = 60.0,
+    margin_rel: float = MARGIN_REL,
+) -> JointSolution:
+    """Solve the stacked problem (see module doc).
+
+    Every agent of ``coupling.agents`` needs either a problem or a fixed
+    energy vector (an agent that missed the round: its last plan is kept as
+    it is). The MIQP answer (SCIP) is polished: its binaries are fixed and
+    the convex remainder solved again with Clarabel, whose answer meets the
+    coupling rows to ~1e-9 where SCIP's tolerances allow ~1e-4 GJ. Raises
+    :class:`SolverError` when no answer comes back at all.
+    """
+    fixed_energy_gj = dict(fixed_energy_gj or {})
+    fixed_u = dict(fixed_u_m3_per_h or {})
+    t0 = time.perf_counter()
+    arrays: dict[str, ProblemArrays] = {}
+    for a in coupling.agents:
+        if a in problems:
+            pa = problems[a].arrays()
+            if pa.flow_cols.size != coupling.N:
+                raise ConfigError(f"problem[{a}].flow_cols", pa.flow_cols.size, f"the horizon N = {coupling.N}")
+            arrays[a] = pa
+        elif a not in fixed_energy_gj:
+            raise ConfigError("problems", a, "a local problem or a fixed energy vector for every coupled agent")
+    if not arrays:
+        raise ConfigError("problems", "none", "at least one agent's local problem")
+    held = {a: fixed_energy_gj[a] for a in coupling.agents if a not in arrays}
+    if fix_binaries:
+        att = _attempt(arrays, coupling, held, {a: pa.bool_values for a, pa in arrays.items()}, mip_gap,
+                       time_limit_s, margin_rel)
+    else:
+        mip = _attempt(arrays, coupling, held, None, mip_gap, time_limit_s, margin_rel)
+        if not _ok(mip):
+            raise SolverError(str(mip.status), f"joint MIQP: {mip.solver_status}")
+        att = _attempt(arrays, coupling, held, {a: b.binaries() for a, b in mip.blocks.items()}, mip_gap,
+                       time_limit_s, margin_rel)
+        if not _ok(att):
+            log.warning("polishing the joint MIQP answer failed (%s); SCIP's answer is used", att.status)
+            att = mip
+        att.solver_status = f"{mip.solver_status}; polished: {att.solver_status}"
+        att.least_violating = att.least_violating or mip.least_violating
+        att.note = mip.note or att.note
+    if not _ok(att):
+        raise SolverError(str(att.status), f"joint problem: {att.solver_status}")
+    u_out: dict[str, np.ndarray] = {}
+    e_out: dict[str, np.ndarray] = {}
+    costs: dict[str, float] = {}
+    for a in coupling.agents:
+        if a in att.blocks:
+            u_out[a], e_out[a], costs[a] = att.blocks[a].values()
+        else:
+            e_out[a] = np.asarray(fixed_energy_gj[a], dtype=float)
+            u_out[a] = np.asarray(fixed_u.get(a, np.zeros(coupling.N)), dtype=float)
+    report = coupling.evaluate(e_out)
+    solve_ms = (time.perf_counter() - t0) * 1e3
+    return JointSolution(
+        status="least_violating" if att.least_violating else "optimal",
+        coupling_feasible=report.feasible(1e-6, 1e-6), least_violating=att.least_violating, u_m3_per_h=u_out,
+        energy_gj=e_out, local_cost=costs, report=report, solve_ms=solve_ms, solver_status=att.solver_status,
+        note=att.note, fixed_agents=sorted(held))
+
+
+def _run(problem: cp.Problem, integer: bool, mip_gap: float, time_limit_s: float) -> tuple[str, str]:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            if integer:
+                problem.solve(solver=cp.SCIP, scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s})
+            else:
+                problem.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
+    except cp.error.SolverError as exc:
+        log.warning("joint problem: solver failed: %s", exc)
+        return "solver_error", str(exc)[:200]
+    stats = problem.solver_stats
+    extra = (stats.extra_stats or {}) if stats is not None else {}
+    solver_status = str(extra.get("scip_status", problem.status)) if isinstance(extra, dict) else problem.status
+    return problem.status, solver_status
+
+
+class CentralizedCoordination:
+    """The ``centralized`` algorithm: one joint MIQP per period in the coordinator.
+
+    The agents ship their own MIQP with the round-0 plans
+    (``wants_problems_at_clock``); the coordinator solves all of them with
+    the coupling rows (SCIP) and decides without further rounds. An agent
+    without a problem (deadline missed) is held at its plan. When the joint
+    problem cannot be solved, the safe fallback of
+    :func:`coordinator.period_coupling.safe_fallback` applies, and says so.
+    """
+
+    name = "centralized"
+    wants_problems_at_clock = True
+
+    def __init__(self, mip_gap: float = 1e-4, time_limit_s: float = 120.0, loss_a: float | None = None) -> None:
+        self.mip_gap = mip_gap
+        self.time_limit_s = time_limit_s
+        self.loss_a = loss_a
+        self.cache = CouplingCache()
+        self.ctx: PeriodContext | None = None
+        self.coupling: CouplingSet | None = None
+        self.last: JointSolution | None = None
+        self.outcomes: list[dict] = []
+
+    def start_period(self, ctx: PeriodContext) -> None:
+        self.ctx = ctx
+        self.coupling = self.cache.for_period(ctx)
+        self.last = None
+
+    def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
+        ctx, agents = self.ctx, self.ctx.agents
+        t0 = time.perf_counter()
+        try:
+            loss = {a: plan_loss_a(rnd.plans[a], self.loss_a) for a in agents}
+            self.coupling.set_period(ctx.period, loss, applied_history(ctx))
+            local = self.coupling.evaluate(energies(rnd.plans, agents))
+            problems = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
+            problems = {a: p for a, p in problems.items() if p is not None}
+            held = [a for a in agents if a not in problems]
+            sol = solve_joint(problems, self.coupling,
+                              fixed_energy_gj={a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in held},
+                              fixed_u_m3_per_h={a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in held},
+                              fix_binaries=False, mip_gap=self.mip_gap, time_limit_s=self.time_limit_s)
+        except GridError as exc:
+            log.warning("period %d: centralized solve failed: %s", ctx.period, exc)
+            draft, _ = safe_fallback(self.coupling, ctx.horizon, rnd.plans, agents, f"centralized solve failed ({exc})")
+            self.outcomes.append(dict(period=ctx.period, fallback=True, note=draft.note))
+            return draft
+        self.last = sol
+        parts = [f"joint MIQP of {len(problems)} agents solved in {sol.solve_ms:.0f} ms ({sol.solver_status})"]
+        if local.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
+            parts.append("the agents' own plans already satisfied the coupling")
+        if sol.fixed_agents:
+            parts.append("held at their plans: " + ", ".join(sol.fixed_agents))
+        if sol.least_violating:
+            parts.append(sol.note)
+        self.outcomes.append(dict(period=ctx.period, fallback=False, cost=sol.total_cost,
+                                  wall_ms=(time.perf_counter() - t0) * 1e3, least_violating=sol.least_violating))
+        return draft_from_joint(sol, coupling_feasible=sol.coupling_feasible,
+                                max_planned_disturbance_k=sol.report.max_disturbance_k, note="; ".join(parts))
+
+
+__all__ = ["JointSolution", "solve_joint", "MARGIN_REL", "CentralizedCoordination"]

@@ -1,0 +1,537 @@
+"""The coupling constraints of one period over the MPC horizon (DESIGN.md §4).
+
+Everything is written in the agents' energy vectors ``e_a[t] = B u_a[t]``
+[GJ per period], t = 0..N-1, the ADMM coupling variable.
+
+**Held energy.** A doublet moves water between its wells; what a well holds
+relative to the ambient aquifer is what heats or cools its neighbours. Per
+period (loss factor A of the agent's storage model, shares h_w, h_c of a
+GJ of ``B u`` that end up warm / cold relative to ambient)::
+
+    W[t+1] = max(0, A W[t] + h_w e[t])     warm well: injects when e > 0, gives back when e < 0
+    C[t+1] = max(0, A C[t] - h_c e[t])     cold well: the reverse
+
+A well that is empty gives back ambient water, so what it holds never goes
+below zero. With ``h_w = (T_warm - T_amb) / (T_warm - T_cold)`` (0.5 for
+16 / 12 / 8 °C) this is the energy the aquifer model's wells hold when it is
+driven with the same flows. W and C are convex in e (a max of increasing
+affine maps of convex functions), so the constraints below are convex; in
+an optimisation they are written exactly with epigraph variables
+``w >= A w_prev + h e, w >= 0`` (the coefficients that multiply them are
+non-negative, so the smallest w, the true one, is the one that matters).
+The values at t = 0 come from the applied history (same recursion from an
+aquifer at ambient temperature).
+
+**Thermal interaction** (every well j, every step t = 1..N)::
+
+    dT_j[t] = sum_{i: other building, opposite kind} |G[j, i]| * held_i[t] <= dT_max   [K]
+
+G [K per GJ] from the aquifer's unit-response runs; a warm source heats and
+a cold one cools, so the sum over sources of one kind has one sign and
+``|sum G held| = sum |G| held``.
+
+**Net-zero balance.** Periods are grouped into consecutive balancing windows
+of ``window_periods`` periods (window w covers periods wW .. (w+1)W - 1).
+For every window whose last period lies inside the horizon::
+
+    | sum of applied e since the window start + sum of planned e inside the window | <= tolerance   [GJ]
+
+area-wide (all agents summed) or per building (``scope = "building"``, each
+building its own row and the same tolerance). A window whose end is beyond
+the horizon is not constrained yet (mid-window imbalance is what seasonal
+storage does).
+
+:class:`CouplingSet` holds the constraint data of a fixed structure (agents,
+wells, horizon) as cvxpy ``Parameter``s, so problems built on it are built
+once and only re-valued per period; :meth:`CouplingSet.evaluate` measures a
+set of energy vectors exactly in numpy; :class:`Projection` is the ADMM
+coordinator step, the Euclidean projection onto the coupling set.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import cvxpy as cp
+import numpy as np
+
+from grid.errors import ConfigError, SolverError, require_range
+
+log = logging.getLogger(__name__)
+
+SCOPES = ("area", "building")
+
+#: Constraint values within this fraction of their limit count as binding.
+BINDING_REL = 1e-6
+
+
+@dataclass(frozen=True)
+class CouplingSettings:
+    """Limits of the two coupling constraints (units in the names)."""
+
+    interaction_limit_k: float = 0.5
+    balance_window_periods: int = 52
+    balance_tolerance_gj: float = 100.0
+    balance_scope: str = "area"
+    interaction: bool = True
+    balance: bool = True
+    #: share of B*u held warm / cold relative to the ambient aquifer
+    warm_share: float = 0.5
+    cold_share: float = 0.5
+
+    def __post_init__(self) -> None:
+        require_range("interaction_limit_k", self.interaction_limit_k, 0.0, None, low_open=True)
+        if isinstance(self.balance_window_periods, bool) or not isinstance(self.balance_window_periods, int) \
+                or self.balance_window_periods < 1:
+            raise ConfigError("balance_window_periods", self.balance_window_periods, "an integer >= 1")
+        require_range("balance_tolerance_gj", self.balance_tolerance_gj, 0.0, None)
+        if self.balance_scope not in SCOPES:
+            raise ConfigError("balance_scope", self.balance_scope, "one of " + ", ".join(SCOPES))
+        require_range("warm_share", self.warm_share, 0.0, 1.0)
+        require_range("cold_share", self.cold_share, 0.0, 1.0)
+
+    @classmethod
+    def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw) -> "CouplingSettings":
+        """Shares from the injection and ambient temperatures (warm > ambient > cold)."""
+        if not (warm_c > ambient_c > cold_c):
+            raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
+        span = warm_c - cold_c
+        return cls(warm_share=(warm_c - ambient_c) / span, cold_share=(ambient_c - cold_c) / span, **kw)
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def held_energy_gj(energy_in_gj, loss_a: float, warm_share: float, cold_share: float,
+                   warm0_gj: float = 0.0, cold0_gj: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(warm, cold) held energy [GJ], len(e) + 1 values each, starting at (warm0, cold0)."""
+    e = finite_array("energy_in_gj", energy_in_gj)
+    w = np.empty(e.size + 1)
+    c = np.empty(e.size + 1)
+    w[0], c[0] = float(warm0_gj), float(cold0_gj)
+    for t, et in enumerate(e):
+        w[t + 1] = max(0.0, loss_a * w[t] + warm_share * et)
+        c[t + 1] = max(0.0, loss_a * c[t] - cold_share * et)
+    return w, c
+
+
+def balance_windows(period: int, horizon: int, window: int) -> list[tuple[int, int, int]]:
+    """Windows whose last period lies in the horizon: (window index, first step, last step) of the plan.
+
+    Steps are horizon indices t (period + t); the first step of the current
+    window is 0 (its earlier periods are history).
+    """
+    out = []
+    w = period // window
+    while True:
+        end = (w + 1) * window - 1
+        if end > period + horizon - 1:
+            break
+        out.append((w, max(0, w * window - period), end - period))
+        w += 1
+    return out
+
+
+def max_balance_rows(horizon: int, window: int) -> int:
+    """Most windows that can end inside one horizon."""
+    return (horizon - 1) // window + 1
+
+
+def finite_array(name: str, values, length: int | None = None) -> np.ndarray:
+    """1-D float array without NaN/inf (else ConfigError naming the index)."""
+    try:
+        arr = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ConfigError(name, values, "an array of finite numbers") from None
+    if length is not None and arr.size != length:
+        raise ConfigError(f"len({name})", arr.size, f"exactly {length}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ConfigError(f"{name}[{int(bad[0])}]", float(arr[bad[0]]), "a finite number")
+    return arr
+
+
+# --------------------------------------------------------------------------- the wells of the coupling set
+
+
+@dataclass(frozen=True)
+class WellSet:
+    """The wells that take part: ids, owners, kinds, |G| restricted to other buildings' opposite wells."""
+
+    well_ids: tuple[str, ...]
+    building_ids: tuple[str, ...]
+    kinds: tuple[str, ...]
+    #: |G[j, i]| where i is another building's well of the opposite kind, else 0 [K/GJ]
+    g_opposite_k_per_gj: np.ndarray
+
+    @classmethod
+    def from_interaction(cls, well_ids: Sequence[str], building_ids: Sequence[str], kinds: Sequence[str],
+                         g_k_per_gj, agents: Sequence[str]) -> "WellSet":
+        """Keep the wells of ``agents`` (a lost agent's wells leave the coupling set)."""
+        g = np.asarray(g_k_per_gj, dtype=float)
+        n = len(well_ids)
+        if g.shape != (n, n) or len(building_ids) != n or len(kinds) != n:
+            raise ConfigError("interaction", g.shape, f"G of shape ({n}, {n}) with one building and kind per well")
+        if not np.all(np.isfinite(g)):
+            raise ConfigError("interaction.g_k_per_gj", "NaN/inf", "finite coefficients")
+        for k in kinds:
+            if k not in ("warm", "cold"):
+                raise ConfigError("interaction.kinds", k, "'warm' or 'cold'")
+        keep = [i for i in range(n) if building_ids[i] in set(agents)]
+        b = np.asarray([building_ids[i] for i in keep])
+        k = np.asarray([kinds[i] for i in keep])
+        mask = (b[:, None] != b[None, :]) & (k[:, None] != k[None, :]) if keep else np.zeros((0, 0), bool)
+        gk = np.abs(g[np.ix_(keep, keep)]) * mask
+        return cls(tuple(well_ids[i] for i in keep), tuple(b.tolist()), tuple(k.tolist()), gk)
+
+    @property
+    def key(self) -> tuple:
+        return (self.well_ids, self.building_ids, self.kinds, self.g_opposite_k_per_gj.tobytes())
+
+
+# --------------------------------------------------------------------------- report
+
+
+@dataclass(frozen=True)
+class Binding:
+    name: str
+    value: float
+    limit: float
+    unit: str
+
+
+@dataclass
+class CouplingReport:
+    """Exact values of the coupling constraints for a set of energy vectors."""
+
+    #: dT_j[t], shape (wells, N), steps 1..N [K]
+    disturbance_k: np.ndarray
+    well_ids: tuple[str, ...]
+    max_disturbance_k: float
+    max_disturbance_well: str
+    max_disturbance_step: int
+    interaction_violation_k: float
+    #: one entry per balance row: (label, value [GJ])
+    balance_values_gj: list[tuple[str, float]]
+    balance_violation_gj: float
+    interaction_limit_k: float
+    balance_tolerance_gj: float
+    binding: list[Binding] = field(default_factory=list)
+
+    @property
+    def max_violation(self) -> dict[str, float]:
+        return {"interaction_k": self.interaction_violation_k, "balance_gj": self.balance_violation_gj}
+
+    def feasible(self, tol_k: float = 1e-9, tol_gj: float = 1e-9) -> bool:
+        return self.interaction_violation_k <= tol_k and self.balance_violation_gj <= tol_gj
+
+    @property
+    def normalized_violation(self) -> float:
+        """Violations over their limits, summed (dimensionless)."""
+        return (self.interaction_violation_k / self.interaction_limit_k
+                + self.balance_violation_gj / max(self.balance_tolerance_gj, 1.0))
+
+
+# --------------------------------------------------------------------------- the coupling set
+
+
+class CouplingSet:
+    """Coupling constraints of a fixed structure with per-period Parameters.
+
+    Structure: the agents (in order), the wells (:class:`WellSet`), the
+    horizon N and the settings. Per period :meth:`set_period` gives the
+    values (loss factors, held energies at t = 0, balance rows).
+    """
+
+    def __init__(self, agents: Sequence[str], wells: WellSet | None, horizon: int,
+                 settings: CouplingSettings) -> None:
+        self.agents = tuple(agents)
+        if not self.agents:
+            raise ConfigError("agents", agents, "at least one agent")
+        self.index = {a: i for i, a in enumerate(self.agents)}
+        self.N = int(horizon)
+        self.settings = settings
+        self.wells = wells if (wells is not None and settings.interaction) else None
+        if self.wells is not None:
+            unknown = set(self.wells.building_ids) - set(self.agents)
+            if unknown:
+                raise ConfigError("wells", sorted(unknown), "wells of coupled agents only")
+        n, N = len(self.agents), self.N
+        nw = len(self.wells.well_ids) if self.wells is not None else 0
+        self.n_wells = nw
+        self.loss = cp.Parameter(n, nonneg=True, name="loss_a", value=np.full(n, 0.99))
+        #: A * held energy at t = 0, per well [GJ]
+        self.held_start = cp.Parameter(nw, nonneg=True, name="held_start", value=np.zeros(nw)) if nw else None
+        self.R = max_balance_rows(N, settings.balance_window_periods) if settings.balance else 0
+        rows = self.R * (n if settings.balance_scope == "building" else 1)
+        self.n_balance_rows = rows
+        self.mask = cp.Parameter((rows, N), name="balance_mask", value=np.zeros((rows, N))) if rows else None
+        self.history = cp.Parameter(rows, name="balance_history", value=np.zeros(rows)) if rows else None
+        self._labels: list[str] = [""] * rows
+        self._period_set = False
+        # numpy copies of the values (for evaluate)
+        self._loss = np.full(n, 0.99)
+        self._held0 = np.zeros(nw)
+        self._mask = np.zeros((rows, N))
+        self._history = np.zeros(rows)
+
+    @property
+    def key(self) -> tuple:
+        return (self.agents, self.wells.key if self.wells is not None else None, self.N, self.settings)
+
+    # -- per-period values ----------------------------------------------------
+    def set_period(self, period: int, loss_a: Mapping[str, float], applied_gj: Mapping[str, Sequence[float]]) -> None:
+        """Values of period ``period``: each agent's loss factor and applied history.
+
+        ``applied_gj[a][s]`` is the energy agent a applied in period s,
+        s = 0..period-1 (a period without an applied move counts 0).
+        """
+        s = self.settings
+        loss = np.array([float(loss_a[a]) for a in self.agents])
+        if not np.all(np.isfinite(loss)) or np.any(loss < 0) or np.any(loss >= 1):
+            raise ConfigError("loss_a", loss.tolist(), "finite values in [0, 1)")
+        hist = {a: finite_array(f"applied_gj[{a}]", applied_gj.get(a, ())) for a in self.agents}
+        for a, h in hist.items():
+            if h.size > period:
+                raise ConfigError(f"len(applied_gj[{a}])", h.size, f"at most period = {period}")
+        held0 = np.zeros(self.n_wells)
+        if self.wells is not None:
+            cache: dict[str, tuple[float, float]] = {}
+            for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
+                if b not in cache:
+                    w, c = held_energy_gj(hist[b], loss[self.index[b]], s.warm_share, s.cold_share)
+                    cache[b] = (w[-1], c[-1])
+                held0[j] = cache[b][0] if kind == "warm" else cache[b][1]
+        mask = np.zeros((self.n_balance_rows, self.N))
+        history = np.zeros(self.n_balance_rows)
+        labels = [""] * self.n_balance_rows
+        if self.n_balance_rows:
+            W = s.balance_window_periods
+            for r, (w, t0, t1) in enumerate(balance_windows(period, self.N, W)):
+                start = w * W
+                if s.balance_scope == "area":
+                    mask[r, t0:t1 + 1] = 1.0
+                    history[r] = sum(float(np.sum(h[start:period])) for h in hist.values()) if t0 == 0 else 0.0
+                    labels[r] = f"net balance, window {w} (periods {start}-{start + W - 1})"
+                else:
+                    for i, a in enumerate(self.agents):
+                        row = r * len(self.agents) + i
+                        mask[row, t0:t1 + 1] = 1.0
+                        history[row] = float(np.sum(hist[a][start:period])) if t0 == 0 else 0.0
+                        labels[row] = f"net balance of {a}, window {w} (periods {start}-{start + W - 1})"
+        self._loss, self._held0, self._mask, self._history, self._labels = loss, held0, mask, history, labels
+        self.loss.value = loss
+        if self.held_start is not None:
+            owner = [self.index[b] for b in self.wells.building_ids]
+            self.held_start.value = loss[owner] * held0
+        if self.mask is not None:
+            self.mask.value = mask
+            self.history.value = history
+        self._period_set = True
+
+    @property
+    def held0_gj(self) -> np.ndarray:
+        return self._held0.copy()
+
+    @property
+    def active_balance_rows(self) -> list[int]:
+        return [r for r in range(self.n_balance_rows) if self._labels[r]]
+
+    # -- constraints on cvxpy expressions ------------------------------------
+    def constraints(self, energy: Mapping[str, cp.Expression], slack: bool = False,
+                    margin_rel: float = 0.0) -> tuple[list, cp.Expression | None]:
+        """Constraints on ``energy[a]`` (affine, length N) and, with ``slack``,
+        the normalized violation to minimise (else None).
+
+        ``margin_rel`` tightens each limit by that fraction of its scale (the
+        exact finish keeps a solver-tolerance margin).
+        """
+        s = self.settings
+        N = self.N
+        cons: list = []
+        viol = []
+        if self.wells is not None and self.n_wells:
+            held = cp.Variable((self.n_wells, N), nonneg=True, name="held")
+            for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
+                i = self.index[b]
+                share = s.warm_share if kind == "warm" else -s.cold_share
+                # step 1 from the known start (A * held0 is one parameter: DPP), then the recursion
+                cons.append(held[j, 0] >= self.held_start[j] + share * energy[b][0])
+                if N > 1:
+                    cons.append(held[j, 1:] >= self.loss[i] * held[j, :N - 1] + share * energy[b][1:])
+            dist = self.wells.g_opposite_k_per_gj @ held
+            limit = s.interaction_limit_k * (1.0 - margin_rel)
+            if slack:
+                sl = cp.Variable((self.n_wells, N), nonneg=True, name="interaction_slack")
+                cons.append(dist <= limit + sl)
+                viol.append(cp.sum(sl) / s.interaction_limit_k)
+            else:
+                cons.append(dist <= limit)
+        if self.n_balance_rows:
+            if s.balance_scope == "area":
+                total = sum(energy[a] for a in self.agents)
+                value = self.history + self.mask @ total
+            else:
+                n = len(self.agents)
+                parts = []
+                for r in range(self.R):
+                    for i, a in enumerate(self.agents):
+                        row = r * n + i
+                        parts.append(self.mask[row, :] @ energy[a])
+                value = self.history + cp.hstack(parts)
+            tol = s.balance_tolerance_gj - margin_rel * max(s.balance_tolerance_gj, 1.0)
+            tol = max(tol, 0.0)
+            if slack:
+                sl = cp.Variable(self.n_balance_rows, nonneg=True, name="balance_slack")
+                cons += [value <= tol + sl, value >= -tol - sl]
+                viol.append(cp.sum(sl) / max(s.balance_tolerance_gj, 1.0))
+            else:
+                cons += [value <= tol, value >= -tol]
+        violation = (sum(viol) if viol else cp.Constant(0.0)) if slack else None
+        return cons, violation
+
+    # -- exact evaluation --------------------------------------------------------
+    def evaluate(self, energies: Mapping[str, Sequence[float]], top: int = 3) -> CouplingReport:
+        """The constraint values of these energy vectors (numpy, exact recursion)."""
+        if not self._period_set:
+            raise ConfigError("coupling set", "no period values", "set_period() before evaluate()")
+        s = self.settings
+        N = self.N
+        e = {a: finite_array(f"energy[{a}]", energies[a], N) for a in self.agents}
+        binding: list[Binding] = []
+        if self.wells is not None and self.n_wells:
+            held = np.zeros((self.n_wells, N))
+            for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
+                a_loss = self._loss[self.index[b]]
+                w, c = held_energy_gj(e[b], a_loss, s.warm_share, s.cold_share,
+                                      self._held0[j] if kind == "warm" else 0.0,
+                                      self._held0[j] if kind == "cold" else 0.0)
+                held[j] = (w if kind == "warm" else c)[1:]
+            dist = self.wells.g_opposite_k_per_gj @ held
+            j, t = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            dmax = float(dist[j, t])
+            well, step = self.wells.well_ids[j], int(t) + 1
+            per_well = dist.max(axis=1)
+            for jj in np.argsort(-per_well)[:top]:
+                if per_well[jj] >= s.interaction_limit_k * (1.0 - BINDING_REL):
+                    binding.append(Binding(f"interaction at {self.wells.well_ids[jj]}", float(per_well[jj]),
+                                           s.interaction_limit_k, "K"))
+        else:
+            dist = np.zeros((0, N))
+            dmax, well, step = 0.0, "", 0
+        bal: list[tuple[str, float]] = []
+        bviol = 0.0
+        if self.n_balance_rows:
+            for r in self.active_balance_rows:
+                if s.balance_scope == "area":
+                    total = sum(e.values())
+                else:
+                    total = e[self.agents[r % len(self.agents)]]
+                v = float(self._history[r] + self._mask[r] @ total)
+                bal.append((self._labels[r], v))
+                bviol = max(bviol, abs(v) - s.balance_tolerance_gj)
+                if abs(v) >= s.balance_tolerance_gj * (1.0 - BINDING_REL):
+                    binding.append(Binding(self._labels[r][:128], v, s.balance_tolerance_gj, "GJ"))
+        return CouplingReport(
+            disturbance_k=dist, well_ids=self.wells.well_ids if self.wells is not None else (),
+            max_disturbance_k=dmax, max_disturbance_well=well, max_disturbance_step=step,
+            interaction_violation_k=max(0.0, dmax - s.interaction_limit_k), balance_values_gj=bal,
+            balance_violation_gj=max(0.0, bviol), interaction_limit_k=s.interaction_limit_k,
+            balance_tolerance_gj=s.balance_tolerance_gj, binding=binding)
+
+
+# --------------------------------------------------------------------------- the projection (ADMM z-step)
+
+
+class Projection:
+    """z = argmin sum_a ||z_a - v_a||^2 over the coupling set (Clarabel).
+
+    Built once per :class:`CouplingSet` with ``v`` a Parameter. When the set
+    is empty (the history already violates a limit beyond repair), the
+    least-violating point is returned instead: first the smallest normalized
+    violation, then the closest point with that violation.
+    """
+
+    def __init__(self, coupling: CouplingSet, solver: str = "CLARABEL", energy_scale_gj: float = 100.0) -> None:
+        self.coupling = coupling
+        n, N = len(coupling.agents), coupling.N
+        self.solver = solver
+        # solved in units of `energy_scale_gj` (about the size of a period's
+        # energy) so that the solver's tolerances are small in GJ as well
+        self.scale = float(require_range("energy_scale_gj", energy_scale_gj, 0.0, None, low_open=True))
+        self.v = cp.Parameter((n, N), name="v_scaled", value=np.zeros((n, N)))
+        t0 = time.perf_counter()
+        z = cp.Variable((n, N), name="z_scaled")
+        cons, _ = coupling.constraints({a: self.scale * z[i, :] for i, a in enumerate(coupling.agents)})
+        self._z = z
+        self._hard = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons)
+        z2 = cp.Variable((n, N), name="z_lv_scaled")
+        cons2, viol = coupling.constraints({a: self.scale * z2[i, :] for i, a in enumerate(coupling.agents)},
+                                           slack=True)
+        self._z2 = z2
+        self._viol_min = cp.Problem(cp.Minimize(viol), cons2)
+        self.viol_cap = cp.Parameter(nonneg=True, name="violation_cap", value=0.0)
+        self._closest = cp.Problem(cp.Minimize(cp.sum_squares(z2 - self.v)), cons2 + [viol <= self.viol_cap])
+        self.build_ms = (time.perf_counter() - t0) * 1e3
+        self.last_feasible = True
+        self.last_ms = 0.0
+
+    def project(self, v: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
+        """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
+        c = self.coupling
+        vals = np.vstack([finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
+        scale = self.scale
+        self.v.value = vals / scale
+        t0 = time.perf_counter()
+        status = _solve(self._hard, self.solver)
+        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            self.last_feasible = True
+            z = self._z.value
+        elif status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            self.last_feasible = False
+            st = _solve(self._viol_min, self.solver)
+            if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+                raise SolverError(str(st), "least-violation projection failed")
+            best = max(0.0, float(self._viol_min.value))
+            self.viol_cap.value = best * (1.0 + 1e-6) + 1e-9
+            st = _solve(self._closest, self.solver)
+            if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+                raise SolverError(str(st), "closest least-violating projection failed")
+            z = self._z2.value
+            log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
+        else:
+            raise SolverError(str(status), "projection onto the coupling set failed")
+        self.last_ms = (time.perf_counter() - t0) * 1e3
+        return {a: scale * np.asarray(z[i], dtype=float) for i, a in enumerate(c.agents)}
+
+
+#: Clarabel tolerances tighter than its defaults (1e-8): the projections and
+#: finishes are small, and their answers are compared at 1e-6.
+CLARABEL_OPTS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+def _solve(problem: cp.Problem, solver: str) -> str:
+    try:
+        problem.solve(solver=solver, **(CLARABEL_OPTS if solver == "CLARABEL" else {}))
+    except cp.error.SolverError as exc:
+        log.warning("%s failed: %s", solver, exc)
+        return "solver_error"
+    return problem.status
+
+
+__all__ = [
+    "CouplingSettings",
+    "CouplingSet",
+    "CouplingReport",
+    "Binding",
+    "WellSet",
+    "Projection",
+    "held_energy_gj",
+    "balance_windows",
+    "max_balance_rows",
+    "finite_array",
+    "SCOPES",
+]

@@ -1,0 +1,138 @@
+"""What the coordination algorithms share: the period's coupling set, reading
+plans, and the decisions they can fall back to.
+
+* :class:`CouplingCache` builds the :class:`~coordinator.constraints.CouplingSet`
+  of a period from its :class:`~coordinator.algorithm.PeriodContext` and
+  keeps it (and its projection) while the structure stays the same — agent
+  set, wells, horizon, settings. A lost agent is not in the context's agent
+  set, so its wells leave the coupling set from the next period on.
+* :func:`safe_fallback`: the agents' own last plans when they satisfy the
+  coupling, else zero flow for every agent this period (storing mode; the
+  backup covers the demand; held energies only decay and the balance stays
+  where it is).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Mapping
+
+import numpy as np
+
+from coordinator.algorithm import DecisionDraft, PeriodContext
+from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection, WellSet, finite_array
+from grid.errors import ConfigError, GridError
+from grid.messages import Plan
+
+log = logging.getLogger(__name__)
+
+#: Coupling values within these of their limits count as satisfied when
+#: plans are checked as they come (agents' own plans, no margin).
+FEAS_TOL_K = 1e-9
+FEAS_TOL_GJ = 1e-7
+
+
+
+def coupling_settings(ctx: PeriodContext) -> CouplingSettings:
+    """The coupling settings of the period (limits from the scenario via the context)."""
+    lim = ctx.limits
+    return CouplingSettings(
+        interaction_limit_k=lim.interaction_limit_k,
+        balance_window_periods=lim.balance_window_periods,
+        balance_tolerance_gj=lim.balance_tolerance_gj,
+        balance_scope=getattr(lim, "balance_scope", "area"),
+        interaction=getattr(lim, "interaction", True),
+        balance=getattr(lim, "balance", True),
+        warm_share=getattr(lim, "warm_share", 0.5),
+        cold_share=getattr(lim, "cold_share", 0.5),
+    )
+
+
+class CouplingCache:
+    """The period's :class:`CouplingSet` (and its projection), rebuilt only when
+    the structure changes (agent set, wells, horizon, settings)."""
+
+    def __init__(self) -> None:
+        self.coupling: CouplingSet | None = None
+        self._projection: Projection | None = None
+        self.rebuilds = 0
+
+    def for_period(self, ctx: PeriodContext) -> CouplingSet:
+        settings = coupling_settings(ctx)
+        wells = None
+        if ctx.interaction is not None and settings.interaction:
+            it = ctx.interaction
+            wells = WellSet.from_interaction(it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, ctx.agents)
+        cand = (tuple(ctx.agents), wells.key if wells is not None else None, ctx.horizon, settings)
+        if self.coupling is None or self.coupling.key != cand:
+            self.coupling = CouplingSet(ctx.agents, wells, ctx.horizon, settings)
+            self._projection = None
+            self.rebuilds += 1
+            log.info("coupling set: %d agents, %d wells, N = %d, %d balance rows", len(ctx.agents),
+                     self.coupling.n_wells, ctx.horizon, self.coupling.n_balance_rows)
+        return self.coupling
+
+    @property
+    def projection(self) -> Projection:
+        if self._projection is None:
+            self._projection = Projection(self.coupling)
+        return self._projection
+
+
+def applied_history(ctx: PeriodContext) -> dict[str, list[float]]:
+    """Applied energy per agent, one entry per past period (see PeriodContext)."""
+    return {a: list(v)[-ctx.period:] if ctx.period else [] for a, v in ctx.applied_energy_gj.items()}
+
+
+def plan_loss_a(plan: Plan, default: float | None) -> float:
+    a = getattr(plan, "loss_a", None)
+    if a is None:
+        a = default
+    if a is None:
+        raise ConfigError(f"plan[{plan.agent_id}].loss_a", None, "the agent's storage loss factor A in [0, 1)")
+    return float(a)
+
+
+def plan_problem(plan: Plan):
+    return getattr(plan, "problem", None)
+
+
+def energies(plans: Mapping[str, Plan], agents) -> dict[str, np.ndarray]:
+    return {a: finite_array(f"plan[{a}].energy_in_gj", plans[a].energy_in_gj) for a in agents}
+
+
+def draft_from_plans(plans: Mapping[str, Plan], agents, **kw) -> DecisionDraft:
+    return DecisionDraft(accepted_u_m3_per_h={a: float(plans[a].u_m3_per_h[0]) for a in agents},
+                         accepted_energy_gj={a: [float(x) for x in plans[a].energy_in_gj] for a in agents}, **kw)
+
+
+def draft_from_joint(sol, **kw) -> DecisionDraft:
+    """From a :class:`coordinator.centralized.JointSolution`."""
+    return DecisionDraft(accepted_u_m3_per_h={a: float(u[0]) for a, u in sol.u_m3_per_h.items()},
+                         accepted_energy_gj={a: [float(x) for x in e] for a, e in sol.energy_gj.items()}, **kw)
+
+
+def safe_fallback(coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan], agents,
+                  reason: str) -> tuple[DecisionDraft, CouplingReport | None]:
+    """The safe decision when no coordinated one can be made (see module doc)."""
+    try:
+        rep = coupling.evaluate(energies(plans, agents))
+    except GridError:
+        rep = None
+    if rep is not None and rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
+        return draft_from_plans(plans, agents, coupling_feasible=True, max_planned_disturbance_k=rep.max_disturbance_k,
+                                note=f"safe fallback ({reason}): the agents' last plans satisfy the coupling"), rep
+    note = f"safe fallback ({reason}): zero flow for every agent this period (storing mode, backup covers the demand)"
+    try:
+        rep0 = coupling.evaluate({a: np.zeros(horizon) for a in agents})
+    except GridError:
+        rep0 = None
+    return DecisionDraft(accepted_u_m3_per_h={a: 0.0 for a in agents},
+                         accepted_energy_gj={a: [0.0] * horizon for a in agents},
+                         coupling_feasible=rep0 is not None and rep0.feasible(FEAS_TOL_K, FEAS_TOL_GJ),
+                         max_planned_disturbance_k=rep0.max_disturbance_k if rep0 is not None else 0.0,
+                         note=note), rep0
+
+
+__all__ = ["CouplingCache", "coupling_settings", "applied_history", "plan_loss_a", "plan_problem", "energies",
+           "draft_from_plans", "draft_from_joint", "safe_fallback", "FEAS_TOL_K", "FEAS_TOL_GJ"]

@@ -1,0 +1,143 @@
+"""In-process buildings and a period loop for coordination tests (no bus, no processes).
+
+:class:`LocalAgent` answers clocks and rounds like ``agents.process.BuildingAgent``
+does (own MPC, ``CouplingTerms`` from the round, fixed modes on
+``fix_binaries``, its standard form on ``want_problem``), driven directly
+with an :class:`agents.mpc.MpcController`. :func:`run_period` plays the
+coordinator's cycle for one period against any coordination algorithm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents import ates_model as am
+from agents.mpc import CouplingTerms, MpcController
+from agents.process import apply_move
+from agents.standard_form import local_problem
+from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundInput, RoundRequest
+from grid import messages as m
+from grid.errors import SolverError
+from grid.local_problem import LocalProblem
+
+
+class PlanX(m.Plan):
+    """Plan with the fields the coordination needs (until grid.messages carries them)."""
+
+    loss_a: float | None = None
+    problem: LocalProblem | None = None
+
+
+def _has_field(name: str) -> bool:
+    return name in m.Plan.model_fields
+
+
+PlanType = m.Plan if _has_field("problem") and _has_field("loss_a") else PlanX
+
+
+@dataclass
+class LocalAgent:
+    agent_id: str
+    demand_gj: np.ndarray
+    params: am.AtesParams = am.PHYSICAL
+    horizon: int = 12
+    q_s_gj: float = 0.0
+    ctrl: MpcController = None
+    plan: m.Plan | None = None
+    applied: list[float] = field(default_factory=list)
+    stage_costs: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.ctrl is None:
+            self.ctrl = MpcController(self.params, horizon=self.horizon)
+
+    def forecast(self, k: int) -> np.ndarray:
+        return np.asarray(self.demand_gj[k:k + self.horizon], dtype=float)
+
+    def solve(self, k: int, rnd: int, coupling=None, fixed=None, want_problem=False) -> m.Plan:
+        d = self.forecast(k)
+        try:
+            res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed)
+            u, e, q, s_h, s_n, cost, status = (res.u_m3_per_h, res.energy_in_gj, res.q_s_gj, res.s_h, res.s_n,
+                                               res.cost, res.status)
+        except SolverError as exc:
+            n = self.horizon
+            u = e = np.zeros(n)
+            q = am.simulate(self.q_s_gj, u, self.params)
+            s_h = s_n = np.zeros(n)
+            cost, status = 0.0, f"fallback:{exc.status}"
+        problem = local_problem(self.ctrl) if want_problem else None
+        self.plan = PlanType(
+            sender=self.agent_id, run_id="test", period=k, sim_time_h=k * 168.0, agent_id=self.agent_id, round=rnd,
+            u_m3_per_h=[float(x) for x in u], energy_in_gj=[float(x) for x in e], q_s_gj=[float(x) for x in q],
+            demand_gj=[float(x) for x in d], s_h=[int(x >= 0.5) for x in s_h], s_n=[int(x >= 0.5) for x in s_n],
+            cost=float(cost), status=status[:64], solve_ms=0.0, loss_a=self.params.loss_a, problem=problem)
+        return self.plan
+
+    def answer(self, k: int, req: RoundRequest, rnd: int) -> m.Plan:
+        coupling = None
+        if self.agent_id in req.targets_gj:
+            coupling = CouplingTerms(np.asarray(req.targets_gj[self.agent_id]),
+                                     np.asarray(req.duals_gj.get(self.agent_id, [0.0] * self.horizon)), req.rho)
+        fixed = None
+        if req.fix_binaries and self.plan is not None:
+            fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
+        return self.solve(k, rnd, coupling=coupling, fixed=fixed, want_problem=getattr(req, "want_problem", False)
+                          or req.fix_binaries)
+
+    def apply(self, k: int, u: float) -> float:
+        p, w = self.params, self.ctrl.weights
+        d = float(self.demand_gj[k])
+        out = apply_move(p, self.q_s_gj, u, d, 0, 0)
+        p_hp = float(am.heat_pump_electricity_gj(self.q_s_gj, u, out.s_h, p))
+        p_s = float(am.pump_electricity_gj(u, p))
+        gap = out.backup_gj
+        self.stage_costs.append(w.c1 * gap ** 2 + w.c2 * p_hp ** 2 + w.c3 * p_s ** 2 + w.c_backup * abs(gap))
+        self.q_s_gj = out.q_next_gj
+        self.applied.append(out.energy_in_gj)
+        return out.energy_in_gj
+
+
+def interaction_of(agents: list[str], g_pairs: dict[tuple[str, str], float]) -> Interaction:
+    """Two wells per agent; ``g_pairs[(target_well, source_well)] = |G|`` (signs set by the source kind)."""
+    ids = [f"{a}-{k}" for a in agents for k in ("warm", "cold")]
+    g = np.zeros((len(ids), len(ids)))
+    for (tj, si), val in g_pairs.items():
+        j, i = ids.index(tj), ids.index(si)
+        g[j, i] = val if si.endswith("warm") else -val
+    return Interaction(tuple(ids), tuple(a for a in agents for _ in range(2)), ("warm", "cold") * len(agents), g)
+
+
+def context(k: int, agents: list[LocalAgent], limits: CouplingLimits, interaction: Interaction | None,
+            max_rounds: int = 10) -> PeriodContext:
+    ids = tuple(a.agent_id for a in agents)
+    return PeriodContext(
+        period=k, sim_time_h=k * 168.0, period_h=168.0, horizon=agents[0].horizon, agents=ids,
+        max_rounds=max_rounds, limits=limits, interaction=interaction,
+        cumulative_net_energy_gj=float(sum(sum(a.applied) for a in agents)),
+        applied_energy_gj={a.agent_id: list(a.applied) for a in agents})
+
+
+def run_period(algorithm, k: int, agents: list[LocalAgent], limits: CouplingLimits,
+               interaction: Interaction | None, max_rounds: int = 10, apply: bool = True):
+    """One period of the cycle; returns (decision draft, rounds used, plans of the last round)."""
+    ctx = context(k, agents, limits, interaction, max_rounds)
+    algorithm.start_period(ctx)
+    want0 = bool(getattr(algorithm, "wants_problems_at_clock", False))
+    plans = {a.agent_id: a.solve(k, 0, want_problem=want0) for a in agents}
+    r = 0
+    while True:
+        out = algorithm.on_plans(RoundInput(r, plans, frozenset(), r >= max_rounds))
+        if isinstance(out, DecisionDraft):
+            break
+        r += 1
+        plans = {a.agent_id: a.answer(k, out, r) for a in agents}
+    if apply:
+        for a in agents:
+            a.apply(k, out.accepted_u_m3_per_h[a.agent_id])
+    return out, r, plans
+
+
+__all__ = ["LocalAgent", "PlanType", "interaction_of", "context", "run_period"]
