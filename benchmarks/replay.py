@@ -14,9 +14,9 @@ FILE --rrd OUT``) on
   snapshot every period — heavier than today's default run, which has no
   rounds and a snapshot every 4th period.
 
-Two figures: ``replay_s`` is the replay in a process whose libraries are
-already imported and warmed up (one small replay first), i.e. the
-per-message cost the target is about; ``cold_s`` is the same replay in a
+Two figures: ``replay_s`` is the median of ``--repeat`` replays in a process
+whose libraries are already imported and warmed up (one small replay
+first), i.e. the per-message cost the target is about; ``cold_s`` is the same replay in a
 fresh interpreter, imports and first-use costs included (what a user of
 ``grid replay`` waits). Target: >= 20 000 messages/s, and the default run's
 replay in under 30 s.
@@ -31,6 +31,8 @@ import argparse
 import importlib.util
 import json
 import logging
+import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -82,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("mcap", nargs="?", type=Path, help="MCAP log to replay (default: see module doc)")
     parser.add_argument("--synthetic", action="store_true", help="measure the synthetic default-size log")
+    parser.add_argument("--repeat", type=int, default=3, help="warm replays to take the median of (default 3)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
@@ -108,17 +111,22 @@ def main(argv: list[str] | None = None) -> int:
         replay_to_rerun(warm, tmpdir / "warm.rrd")
 
         rrd = tmpdir / "replay.rrd"
-        t0 = time.perf_counter()
-        result = replay_to_rerun(source, rrd)
-        replay_s = time.perf_counter() - t0
+        times = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            result = replay_to_rerun(source, rrd)
+            times.append(time.perf_counter() - t0)
+        replay_s = statistics.median(times)
         print(f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
-              f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd in {replay_s:.2f} s")
+              f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
+              f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}")
         cold_s = cold_replay_s(source, tmpdir / "cold.rrd")
         print(f"the same replay in a fresh interpreter, imports included: {cold_s:.2f} s")
         out = {
             "messages": result.messages,
             "replay_s": round(replay_s, 3),
             "messages_per_s": round(result.messages / replay_s, 1) if replay_s > 0 else None,
+            "replay_min_s": round(min(times), 3),
             "cold_s": round(cold_s, 3),
             "source": kind,
             "mcap_mb": round(source.stat().st_size / 1e6, 2),

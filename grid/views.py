@@ -142,7 +142,8 @@ def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
     if not scale_k > 0:
         raise ValueError(f"scale_k must be > 0, got {scale_k}")
     half = (_LUT_SIZE - 1) / 2.0
-    t = np.asarray(delta_t_k, dtype=np.float32) * np.float32(half / scale_k)
+    t = np.array(delta_t_k, dtype=np.float32)  # a copy, also for 0-d input
+    t *= np.float32(half / scale_k)
     t += np.float32(half + 0.5)
     np.clip(t, 0, _LUT_SIZE - 1, out=t)
     return np.take(_LUT, t.astype(np.uint8), axis=0)

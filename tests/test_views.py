@@ -128,16 +128,51 @@ def test_round_residuals_carry_a_run_wide_round_index(views):
     assert col.weeks == [0, 0, 1] and col.rounds == [1, 2, 3]
 
 
+class _Spy:
+    """A recording stream that also keeps what was logged with ``log``."""
+
+    def __init__(self, rec):
+        self._rec = rec
+        self.logged: list[tuple[str, tuple, bool]] = []
+
+    def log(self, path, *archetypes, static=False):
+        self.logged.append((path, archetypes, static))
+        return self._rec.log(path, *archetypes, static=static)
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+
+def _component(archetypes, name):
+    for a in archetypes:
+        batch = getattr(a, name, None)
+        if batch is not None:
+            return batch.as_arrow_array().to_pylist()
+    raise KeyError(name)
+
+
 def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
     rec = v.new_recording()
     out = tmp_path / "field.rrd"
     rec.save(str(out))
-    views = v.GridViews(rec)
+    spy = _Spy(rec)
+    views = v.GridViews(spy)
     arr = np.zeros((10, 20), dtype=np.float32)
-    arr[0, 0] = 3.0
+    arr[0, 0] = 3.0  # row 0 is y_min
     views.log(m.AquiferField.from_array(arr, (0.0, 1000.0, -500.0, 0.0), sender="aquifer", period=0, **ENV))
     assert views.field_extent_m == (0.0, 1000.0, -500.0, 0.0)
     assert views.buffered("aquifer/delta_t_max_k") == [(0, 3.0)]
+    (_, field, _), = [x for x in spy.logged if x[0] == "aquifer/map/field"]
+    # pixel (c, r) -> (x_min + c * 50 m, y_min + r * 50 m): 20 x 10 cells over 1000 m x 500 m
+    assert _component(field, "translation") == [[0.0, -500.0, 0.0]]
+    assert _component(field, "scale") == [[50.0, 50.0, 1.0]]
+    fmt, = _component(field, "format")
+    assert (fmt["width"], fmt["height"]) == (20, 10)
+    pixels = np.frombuffer(bytes(_component(field, "buffer")[0]), dtype=np.uint8).reshape(10, 20, 3)
+    assert tuple(pixels[0, 0]) == tuple(v.diverging_rgb(np.array(3.0), v.DEFAULT_FIELD_SCALE_K))
+    assert tuple(pixels[5, 5]) == tuple(v.diverging_rgb(np.array(0.0), v.DEFAULT_FIELD_SCALE_K))
+    (_, legend, static), = [x for x in spy.logged if x[0] == "aquifer/map/legend_labels"]
+    assert static and _component(legend, "labels")[0] == "+6.0 K" and _component(legend, "labels")[-1] == "-6.0 K"
     views.close()
     rec.disconnect()
     rrd_verify(out)
