@@ -148,6 +148,10 @@ class Launcher:
         argv = [sys.executable, "-m", module, *args]
         ch = Child(name, argv, log_path=log_path, stats_path=self.out / "proc" / f"{name}.json", kind=kind)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # one BLAS / OpenMP thread per process: the run's parallelism is its processes,
+        # and a thread pool in each of a dozen processes only oversubscribes the cores
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.setdefault(var, "1")
         fh = open(log_path, "ab")
         try:
             ch.popen = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
