@@ -36,7 +36,7 @@ import numpy as np
 
 from grid import messages as m
 from grid.bus import Bus
-from grid.errors import AquiferError, ConfigError, GridError, MessageError
+from grid.errors import AquiferError, ConfigError, MessageError
 from grid.proc import StopFlag, write_stats
 from grid.scenario import Scenario
 
