@@ -437,14 +437,18 @@ def claim_building_id(bus: Bus, keys: m.Keys, candidates: list[str], settle_s: f
                       sleep: Callable[[float], None] = time.sleep) -> str:
     """Pick a free building id for ``--id auto`` (scaled compose replicas).
 
-    For each candidate not yet alive, declare ``ates/<run>/claims/<id>/<nonce>``,
-    wait ``settle_s`` for competing claims to propagate, and keep the id if
-    our nonce is the smallest claim on it; otherwise withdraw and try the next.
+    For each candidate that is neither alive nor already claimed, declare
+    ``ates/<run>/claims/<id>/<nonce>``, wait ``settle_s`` for concurrent claims
+    to propagate, and keep the id if our nonce is the smallest claim on it;
+    otherwise withdraw and try the next. The winner keeps its claim token, so
+    a replica that starts later skips the id.
     """
     nonce = os.urandom(6).hex()
     for cand in candidates:
         if bus.alive(keys.alive(cand), timeout_s=settle_s):
             continue
+        if bus.alive(f"{keys.root}/claims/{cand}/*", timeout_s=settle_s):
+            continue  # someone claimed it before us (the winner keeps its claim token)
         mine = f"{keys.root}/claims/{cand}/{nonce}"
         bus.declare_token(mine)
         sleep(settle_s)
