@@ -262,9 +262,27 @@ class ZenohBus(_BusBase):
                             reply.err.payload.to_bytes()[:200])
         return out
 
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """Return once the router has everything published so far.
+
+        Closing a session right after a burst can drop what is still queued
+        (seen under CPU load). A query travels the same link behind the data
+        and its final reply comes back after the router read them; no
+        queryable answers on the flush key, so waiting for it is a flush.
+        """
+        if self.cfg.mode == "router":
+            return
+        try:
+            for _ in self.session.get(f"ates/_flush/{self.session.zid()}", timeout=timeout_s):
+                pass
+        except Exception:
+            log.debug("%s: flush query failed", self.name, exc_info=True)
+
     def close(self) -> None:
         if self._closed:
             return
+        if sum(self.published.values()):
+            self.flush()
         self._closed = True
         for tok in list(self._tokens.values()):
             try:
