@@ -16,7 +16,9 @@ FILE --rrd OUT``) on
 
 Two figures: ``replay_s`` is the median of ``--repeat`` replays in a process
 whose libraries are already imported and warmed up (one small replay
-first), i.e. the per-message cost the target is about; ``cold_s`` is the same replay in a
+first), i.e. the per-message cost the target is about (``cpu_s``: CPU time of all the
+process's threads for it, less sensitive to other jobs on the machine than
+the wall time); ``cold_s`` is the same replay in a
 fresh interpreter, imports and first-use costs included (what a user of
 ``grid replay`` waits). Target: >= 20 000 messages/s, and the default run's
 replay in under 30 s.
@@ -111,12 +113,14 @@ def main(argv: list[str] | None = None) -> int:
         replay_to_rerun(warm, tmpdir / "warm.rrd")
 
         rrd = tmpdir / "replay.rrd"
-        times = []
+        times, cpu = [], []
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             result = replay_to_rerun(source, rrd)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         replay_s = statistics.median(times)
+        cpu_s = statistics.median(cpu)
         print(f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
               f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
               f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}")
@@ -127,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             "replay_s": round(replay_s, 3),
             "messages_per_s": round(result.messages / replay_s, 1) if replay_s > 0 else None,
             "replay_min_s": round(min(times), 3),
+            "cpu_s": round(cpu_s, 3),
+            "load_avg": round(os.getloadavg()[0], 2),
             "cold_s": round(cold_s, 3),
             "source": kind,
             "mcap_mb": round(source.stat().st_size / 1e6, 2),

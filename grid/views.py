@@ -289,6 +289,7 @@ class GridViews:
         self._blueprint_dirty = True  # sent on the first flush, again when a building appears
         self._legend_done = False
         self.field_extent_m: tuple[float, float, float, float] | None = None
+        self._field_geometry: tuple | None = None
         # coordination rounds over the run
         self._round_base = 0
         self._rounds_total = 0
@@ -617,10 +618,13 @@ class GridViews:
         # Row 0 of the array is at y_min; image pixel (c, r) spans [c, c+1] x [r, r+1],
         # so translation + scale put cell centres at their world coordinates.
         rgb = diverging_rgb(arr, self.field_scale_k)
-        self._log_now("aquifer/map/field", msg,
-                      rr.Image(bytes=rgb.tobytes(), width=msg.nx, height=msg.ny, color_model="RGB",
-                               datatype=np.uint8, draw_order=0.0),
-                      rr.Transform3D(translation=[x0, y0, 0.0], scale=[dx, dy, 1.0]))
+        parts = [rr.Image(bytes=rgb.tobytes(), width=msg.nx, height=msg.ny, color_model="RGB",
+                          datatype=np.uint8, draw_order=0.0)]
+        geometry = (tuple(msg.extent_m), msg.nx, msg.ny)
+        if geometry != self._field_geometry:  # the placement holds until the grid changes
+            parts.append(rr.Transform3D(translation=[x0, y0, 0.0], scale=[dx, dy, 1.0]))
+            self._field_geometry = geometry
+        self._log_now("aquifer/map/field", msg, *parts)
         self._kscalar("aquifer/delta_t_max_k", "max ΔT [K]", msg, float(arr.max()))
         self._kscalar("aquifer/delta_t_min_k", "min ΔT [K]", msg, float(arr.min()))
         if not self._legend_done or self.field_extent_m != msg.extent_m:

@@ -286,3 +286,14 @@ def test_compacting_a_broken_rrd_keeps_the_original(tmp_path):
     assert compact_rrd(bad, timeout_s=20.0) is False
     assert bad.read_bytes() == b"not an rrd at all"
     assert not (tmp_path / "recording.rrd.optimizing").exists()
+
+
+def test_field_placement_is_logged_again_only_when_the_grid_changes():
+    spy = _Spy(v.new_recording())
+    views = v.GridViews(spy, send_blueprint=False)
+    for k, extent in enumerate([(0.0, 100.0, 0.0, 100.0)] * 3 + [(0.0, 200.0, 0.0, 100.0)]):
+        views.log(m.AquiferField.from_array(np.zeros((4, 4)), extent, sender="aquifer", period=k, **ENV))
+    fields = [arch for path, arch, _ in spy.logged if path == "aquifer/map/field"]
+    scales = [_component(a, "scale") if any(getattr(x, "scale", None) is not None for x in a) else None
+              for a in fields]
+    assert scales == [[[25.0, 25.0, 1.0]], None, None, [[50.0, 25.0, 1.0]]]
