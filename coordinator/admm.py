@@ -24,9 +24,9 @@ Schedule of a period:
 * round 0: the agents' own plans. If they satisfy every coupling
   constraint, they are accepted at once (no further rounds).
 * ADMM rounds 1..K (K = ``fix_round``, at most the scenario's round limit
-  minus one): the agents re-solve their MIQP with the augmented term. When
-  the residuals fall below tolerance, and the agents' own plans satisfy the
-  coupling exactly, those plans are accepted.
+  minus one): the agents re-solve their MIQP with the augmented term, until
+  the primal residual falls below its tolerance (the agents agree with the
+  coupling set; the exact finish takes care of the rest).
 * then the finish round: the agents fix their binaries at their last
   MIQP answer and ship their problem (``fix_binaries`` + ``want_problem``);
   the coordinator solves the remaining convex problem of all agents with
@@ -53,7 +53,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +73,6 @@ from coordinator.period_coupling import (
     safe_fallback,
 )
 from grid.errors import ConfigError, GridError, require_range
-from grid.messages import Plan
 
 log = logging.getLogger(__name__)
 
@@ -229,30 +228,20 @@ class AdmmCoordination:
         wn = self.rho * math.sqrt(sum(float(np.sum(self.w[a] ** 2)) for a in agents))
         eps_pri = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * max(xn, zn)
         eps_dual = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * wn
-        converged = (not first) and r <= eps_pri and sd <= eps_dual
+        # The finish solves the convex remainder exactly, so ADMM only has to
+        # settle the binaries: agreement (primal residual) is what ends it.
+        converged = (not first) and r <= eps_pri
         oc.primal_residual_gj, oc.dual_residual_gj = r, (0.0 if math.isinf(sd) else sd)
         oc.history.append(dict(round=rnd.round, primal_gj=r, dual_gj=oc.dual_residual_gj, rho=self.rho,
                                eps_pri=eps_pri, eps_dual=eps_dual, projection_ms=proj.last_ms,
                                set_nonempty=float(proj.last_feasible)))
         oc.converged = converged
-        if converged and not first:
-            rep = self.coupling.evaluate(x)
-            if rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
-                oc.report = rep
-                oc.planned_cost = self._local_cost(rnd.plans)
-                return draft_from_plans(rnd.plans, agents, coupling_feasible=True,
-                                        primal_residual=r, dual_residual=oc.dual_residual_gj,
-                                        max_planned_disturbance_k=rep.max_disturbance_k,
-                                        note=f"ADMM converged in {rnd.round} rounds; the agents' plans satisfy "
-                                             "the coupling")
         if converged or rnd.round >= self.fix_at:
             self.phase = "finish"
-            self._last_targets = ({a: self.z[a].copy() for a in agents}, {a: self.w[a].copy() for a in agents})
             return self._request(fix=True, r=r, sd=oc.dual_residual_gj)
         self.phase = "admm"
         if s.adaptive_rho and not first:
             self._adapt_rho(r, sd)
-        self._last_targets = ({a: self.z[a].copy() for a in agents}, {a: self.w[a].copy() for a in agents})
         return self._request(fix=False, r=r, sd=oc.dual_residual_gj)
 
     def _adapt_rho(self, r: float, sd: float) -> None:
@@ -277,16 +266,6 @@ class AdmmCoordination:
             except TypeError:
                 pass
         return req
-
-    def _local_cost(self, plans: Mapping[str, Plan]) -> float:
-        """Sum of the plans' costs without the augmented term of the round they answered."""
-        z, w = getattr(self, "_last_targets", ({}, {}))
-        total = 0.0
-        for a, p in plans.items():
-            e = np.asarray(p.energy_in_gj, dtype=float)
-            aug = 0.5 * self.rho * float(np.sum((e - z[a] + w[a]) ** 2)) if a in z else 0.0
-            total += float(p.cost) - aug
-        return total
 
     def _finish(self, rnd: RoundInput) -> DecisionDraft:
         ctx, oc, agents = self.ctx, self.outcome, self.ctx.agents

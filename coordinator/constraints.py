@@ -510,7 +510,7 @@ class Projection:
 
 #: Clarabel tolerances tighter than its defaults (1e-8): the projections and
 #: finishes are small, and their answers are compared at 1e-6.
-CLARABEL_OPTS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+CLARABEL_OPTS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}
 
 
 def _solve(problem: cp.Problem, solver: str) -> str:
