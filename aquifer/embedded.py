@@ -436,7 +436,9 @@ class StepResult:
     its end. ``well_temp_c``: temperature of each well's cell(s) at the end of
     the period (its extraction temperature) [°C]. ``energy_balance_error``:
     |storage change - (well energy in - boundary energy out)| over the gross
-    energy turnover of the period (relative; energies relative to ambient).
+    energy turnover of the period (cell-wise storage gains and losses plus
+    the well and boundary terms, as MODFLOW's percent discrepancy counts
+    them; energies relative to ambient).
     ``storage_change_j``, ``well_energy_in_j`` (injection minus extraction),
     ``boundary_energy_out_j`` (leaving through the constant-head ring) [J].
     """
@@ -695,7 +697,10 @@ class EmbeddedAquifer:
             d_storage += ds
             e_well += inj - ext
             e_bound += bnd
-            gross += abs(ds) + float(np.abs(src).sum()) * dt_d + abs(ext) + abs(bnd)
+            # cell-wise storage turnover (MODFLOW-style 'storage in' + 'storage out'),
+            # so a week without wells, where conduction only moves heat between
+            # cells, is judged against the heat it moved, not against its ~0 net.
+            gross += float(_dot(geom.storage, np.abs(new - theta))) + float(np.abs(src).sum()) * dt_d + abs(ext) + abs(bnd)
             theta = new
             for wid, ws in self._wells.items():
                 temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
