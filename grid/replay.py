@@ -235,7 +235,9 @@ def _summary_model(cls: type[m.Message], fields: tuple[str, ...]):
     from pydantic import ConfigDict, create_model
 
     envelope = ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns")
-    defs = {name: (cls.model_fields[name].annotation, cls.model_fields[name]) for name in envelope + fields}
+    # fields the contract does not (yet) have are left out; the views read them with a default
+    defs = {name: (cls.model_fields[name].annotation, cls.model_fields[name])
+            for name in envelope + fields if name in cls.model_fields}
     model = create_model(f"{cls.TYPE}Summary",
                          __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True), **defs)
     model.TYPE = cls.TYPE
@@ -251,7 +253,8 @@ SUMMARY_MODELS: dict[str, type] = {
     "Round": _summary_model(m.Round, ("round", "rho", "primal_residual", "dual_residual")),
     "Decision": _summary_model(m.Decision, (
         "rounds_used", "missing_agents", "primal_residual", "dual_residual", "coupling_feasible", "fallback",
-        "note", "max_planned_disturbance_k", "cumulative_net_energy_gj", "binding")),
+        "note", "max_planned_disturbance_k", "cumulative_net_energy_gj", "binding",
+        "interaction_violation_k", "balance_violation_gj")),
 }
 
 

@@ -87,6 +87,8 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("coordinator/max_disturbance_k", "Scalars: largest planned interaction ΔT [K]"),
     ("coordinator/net_energy_gj", "Scalars: cumulative net energy of the balancing window [GJ]"),
     ("coordinator/missing_agents", "Scalars: agents without a plan by the deadline"),
+    ("coordinator/interaction_violation_k", "Scalars: accepted plans' excess over the interaction limit [K]"),
+    ("coordinator/balance_violation_gj", "Scalars: accepted plans' excess over the energy-balance tolerance [GJ]"),
     ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
     ("coordinator/tightest", "Scalars, one per rank: value/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
     ("kpi/active_wells", "Scalars: wells in the aquifer"),
@@ -503,6 +505,12 @@ class GridViews:
         self._kscalar("coordinator/dual_residual", "dual", msg, msg.dual_residual)
         self._kscalar("coordinator/max_disturbance_k", "max planned ΔT [K]", msg, msg.max_planned_disturbance_k)
         self._kscalar("coordinator/net_energy_gj", "cumulative net energy [GJ]", msg, msg.cumulative_net_energy_gj)
+        # the accepted plans' violations of the coupling constraints (fields of newer contracts)
+        for attr, path, name in (("interaction_violation_k", "coordinator/interaction_violation_k", "interaction violation [K]"),
+                                 ("balance_violation_gj", "coordinator/balance_violation_gj", "balance violation [GJ]")):
+            value = getattr(msg, attr, None)
+            if value is not None:
+                self._kscalar(path, name, msg, value)
         self._kscalar("coordinator/missing_agents", "missing agents", msg, len(msg.missing_agents))
         status = "fallback" if msg.fallback else ("coupled" if msg.coupling_feasible else "coupling infeasible")
         self._state("coordinator/status", msg, status)
@@ -770,7 +778,9 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
                                                          "+ /coordinator/rounds/primal_residual",
                                                          "+ /coordinator/rounds/dual_residual"]),
         rrb.TimeSeriesView(name="Coupling", contents=["+ /coordinator/max_disturbance_k", "+ /coordinator/net_energy_gj",
-                                                        "+ /aquifer/max_interaction_k"]),
+                                                        "+ /aquifer/max_interaction_k",
+                                                        "+ /coordinator/interaction_violation_k",
+                                                        "+ /coordinator/balance_violation_gj"]),
         rrb.TimeSeriesView(name="Tightest constraints (value / limit; names in Events)",
                            contents=["+ /coordinator/tightest"]),
         rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
