@@ -434,20 +434,6 @@ def rekey(topic: str, new_run_id: str) -> str:
     return topic
 
 
-def flush_barrier(bus, key: str, timeout_s: float = 10.0) -> None:
-    """Return once the router has received everything published before.
-
-    Closing a Zenoh session right after a burst of puts drops what is still
-    queued (measured here under CPU load: most of a 300-message burst, in
-    about one session out of four). A query travels the same link behind the
-    data, and its final reply comes back only after the router has read
-    them, so waiting for it (no queryable answers on ``key``) is a flush.
-    """
-    t0 = time.perf_counter()
-    bus.query(key, timeout_s=timeout_s)
-    log.debug("flush barrier after %.1f ms", (time.perf_counter() - t0) * 1e3)
-
-
 def republish(
     path: Path | str,
     *,
@@ -497,9 +483,7 @@ def republish(
                     sleep(wait)
             bus.publish_raw(rekey(raw.topic, result.run_id), payload)
             result.messages += 1
-        if result.messages:
-            flush_barrier(bus, f"{m.KEY_ROOT}/{result.run_id}/replay/flush")
     finally:
-        bus.close()
+        bus.close()  # flushes first: nothing still queued is dropped (grid.bus)
     result.seconds = time.perf_counter() - t_start
     return result
