@@ -101,6 +101,11 @@ class CouplingTerms:
     dual_gj: np.ndarray
     rho: float
 
+    def penalty(self, energy_in_gj) -> float:
+        """The term's value (rho/2) ||energy_in - target + dual||^2 [cost units]."""
+        r = np.asarray(energy_in_gj, dtype=float) - np.asarray(self.target_gj, dtype=float) + np.asarray(self.dual_gj, dtype=float)
+        return 0.5 * float(self.rho) * float(r @ r)
+
 
 @dataclass
 class MpcPlan:
@@ -379,6 +384,15 @@ class MpcController:
         plan.solve_ms = (time.perf_counter() - t0) * 1e3
         return plan
 
+    def local_problem(self):
+        """The MIQP of the last :meth:`solve` without a coupling term, as a
+        solver-neutral :class:`grid.local_problem.LocalProblem` (what the
+        coordinator stacks in centralized mode and in the ADMM finish), with
+        the binaries of the last MIQP solution. See :mod:`agents.standard_form`."""
+        from agents.standard_form import export
+
+        return export(self._miqp, self.horizon, self.params)
+
     # -- internals --------------------------------------------------------------
     def _coupling_values(self, coupling: CouplingTerms | None):
         N = self.horizon
@@ -508,6 +522,13 @@ class MpcController:
         )
 
 
+def stage_cost(weights: CostWeights, params: AtesParams, backup_gj: float, q_s_gj: float, u_m3_per_h: float,
+               s_h: float) -> float:
+    """The objective's terms (4a) + backup for one applied period [cost units]."""
+    return _local_cost(weights, np.array([backup_gj]), np.array([q_s_gj]), np.array([u_m3_per_h]),
+                       np.array([s_h]), params)
+
+
 def _local_cost(w: CostWeights, gap, q_s, u, s_h, p: AtesParams) -> float:
     """(4a) (+ backup term) evaluated on a plan, without the coupling term."""
     p_hp = am.heat_pump_electricity_gj(q_s, u, s_h, p)
@@ -538,4 +559,5 @@ def _deadbanded(d: np.ndarray, params: AtesParams) -> np.ndarray:
     return np.where(am.storing_mask(d, params), 0.0, d)
 
 
-__all__ = ["MpcController", "MpcPlan", "CostWeights", "CouplingTerms", "DEFAULT_WEIGHTS", "default_weights"]
+__all__ = ["MpcController", "MpcPlan", "CostWeights", "CouplingTerms", "DEFAULT_WEIGHTS", "default_weights",
+           "stage_cost"]

@@ -224,18 +224,23 @@ class BuildingAgent:
         return np.asarray(self.demand[k:k + self.sc.horizon], dtype=float)
 
     # -- solving
-    def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None) -> m.Plan:
+    def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None, want_problem: bool = False) -> m.Plan:
+        """Solve and build the plan; with ``want_problem`` the plan carries the
+        period's MIQP in standard form (binaries of the last MIQP answer)."""
         d = self.forecast(k)
         t0 = time.perf_counter()
         try:
             res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed_modes)
             self.last_mpc = res
+            local = float(res.cost) - (coupling.penalty(res.energy_in_gj) if coupling is not None else 0.0)
             plan = m.Plan(
                 **self._env(k), agent_id=self.id, round=rnd,
                 u_m3_per_h=[float(x) for x in res.u_m3_per_h], energy_in_gj=[float(x) for x in res.energy_in_gj],
                 q_s_gj=[float(x) for x in res.q_s_gj], demand_gj=[float(x) for x in d],
                 s_h=_binary(res.s_h), s_n=_binary(res.s_n), cost=float(res.cost),
                 status=str(res.status)[:64], solve_ms=float(res.solve_ms), solver_ms=float(res.solver_ms or 0.0),
+                loss_a=self.params.loss_a, local_cost=local,
+                problem=self.ctrl.local_problem() if want_problem else None,
             )
         except (SolverError, ConfigError, MessageError, ValueError) as exc:
             # safe fallback: storing mode, no flow, the backup covers the demand
@@ -249,7 +254,7 @@ class BuildingAgent:
             plan = m.Plan(**self._env(k), agent_id=self.id, round=rnd, u_m3_per_h=[0.0] * n,
                           energy_in_gj=[0.0] * n, q_s_gj=q, demand_gj=[float(x) for x in d],
                           s_h=[0] * n, s_n=[0] * n, cost=0.0, status=f"fallback:{status}"[:64],
-                          solve_ms=(time.perf_counter() - t0) * 1000.0)
+                          solve_ms=(time.perf_counter() - t0) * 1000.0, loss_a=self.params.loss_a)
         self.plan = plan
         return plan
 
@@ -259,6 +264,9 @@ class BuildingAgent:
         s_n = plan.s_n[0] if plan else 0
         d = float(self.demand[k])
         out = apply_move(self.params, self.q_s_gj, u, d, s_h, s_n)
+        from agents.mpc import stage_cost
+
+        cost = stage_cost(self.ctrl.weights, self.params, out.backup_gj, self.q_s_gj, out.u_m3_per_h, out.s_h)
         warm_c, cold_c, amb_c = self.temps
         applied = m.Applied(
             **self._env(k), agent_id=self.id, u_m3_per_h=out.u_m3_per_h,
@@ -267,7 +275,7 @@ class BuildingAgent:
             backup_gj=out.backup_gj, electricity_gj=out.electricity_gj, q_s_gj=self.q_s_gj,
             energy_in_gj=out.energy_in_gj, s_h=out.s_h, s_n=out.s_n,
             status=(plan.status if plan else "no-plan")[:64], solve_ms=plan.solve_ms if plan else 0.0,
-            local_only=local_only,
+            local_only=local_only, stage_cost=cost,
         )
         self.bus.publish(self.keys.applied(self.id), applied)
         self.q_s_gj = out.q_next_gj
@@ -296,7 +304,7 @@ class BuildingAgent:
                 return
             self.period = msg.period
             t_handle = time.perf_counter()
-            plan = self.solve(msg.period, 0)
+            plan = self.solve(msg.period, 0, want_problem=msg.want_problem)
             t_solved = time.perf_counter()
             self.bus.publish(self.keys.plan(self.id), plan)
             self._timing(t_handle, t_solved, plan.solve_ms)
@@ -335,11 +343,13 @@ class BuildingAgent:
             fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
         if coupling is None and fixed is None:
             # nothing asked of this agent: repeat the plan under the new round number
-            plan = self.plan.model_copy(update=dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0,
-                                                    wall_time_ns=time.time_ns()))
+            update = dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0, wall_time_ns=time.time_ns())
+            if rnd.want_problem:
+                update["problem"] = self.ctrl.local_problem()
+            plan = self.plan.model_copy(update=update)
             self.plan = plan
             return plan
-        return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed)
+        return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed, want_problem=rnd.want_problem)
 
     def go_local(self, reason: str) -> None:
         self.local_mode = True

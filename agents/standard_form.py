@@ -12,8 +12,6 @@ only in :mod:`agents.mpc`.
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import cvxpy.settings as s
 from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
@@ -22,21 +20,18 @@ from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_d
 from grid.errors import SolverError
 from grid.local_problem import LocalProblem, from_conic_data
 
-log = logging.getLogger(__name__)
 
+def export(prob, horizon: int, params) -> LocalProblem:
+    """The standard form of the MIQP ``prob`` (an ``agents.mpc._Problem``) as last prepared.
 
-def local_problem(ctrl) -> LocalProblem:
-    """The standard form of ``ctrl``'s MIQP as last prepared by ``ctrl.solve``.
-
-    Call it after an MIQP solve (``fixed_modes=None``) of the period: the
-    state and forecast parameters are the ones of that solve; the coupling
-    term is set to zero (the shipped objective is the local cost only);
-    ``bool_values`` are that solve's binaries. Raises :class:`SolverError`
-    when there is no solution to take the binaries from.
+    Used through :meth:`agents.mpc.MpcController.local_problem`, after an
+    MIQP solve of the period: the state and forecast parameters are the ones
+    of that solve; the coupling term is set to zero (the shipped objective is
+    the local cost only); ``bool_values`` are that solve's binaries. Raises
+    :class:`SolverError` when there is no solution to take the binaries from.
     """
-    prob = ctrl._miqp  # the MIQP handles (agents.mpc._Problem)
     prob.sqrt_half_rho.value = 0.0
-    prob.w.value = np.zeros(ctrl.horizon)
+    prob.w.value = np.zeros(horizon)
     problem = prob.problem
     data, chain, inverse = problem.get_problem_data(solver=prob.scip)
     stuffing = next(i for i, r in enumerate(chain.reductions) if isinstance(r, ConeMatrixStuffing))
@@ -55,11 +50,11 @@ def local_problem(ctrl) -> LocalProblem:
     values = x[bool_cols]
     if not np.all(np.isfinite(values)):
         raise SolverError("no_solution", "no MIQP solution to take the binaries from")
-    flow_cols = offsets[prob.u.id] + np.arange(ctrl.horizon)
+    flow_cols = offsets[prob.u.id] + np.arange(horizon)
     return from_conic_data(
         data[s.A], data[s.B], data[s.C], float(offset), dims[s.EQ_DIM], dims[s.LEQ_DIM], dims[s.SOC_DIM],
         data.get(s.LOWER_BOUNDS), data.get(s.UPPER_BOUNDS), bool_cols, np.clip(np.round(values), 0, 1),
-        flow_cols, ctrl.params.b_gj_h_per_m3, objective_scale=prob.scale2)
+        flow_cols, params.b_gj_h_per_m3, objective_scale=prob.scale2)
 
 
-__all__ = ["local_problem"]
+__all__ = ["export"]

@@ -371,6 +371,33 @@ class TransportOperator:
         corr = geom.rho_c_w * flow * slope
         return np.bincount(b, weights=corr, minlength=geom.n) - np.bincount(a, weights=corr, minlength=geom.n)
 
+    def tvd_source_split(self, flow: np.ndarray, parts: np.ndarray) -> np.ndarray:
+        """:meth:`tvd_source` of the field ``parts.sum(0)``, split over the parts (one row each).
+
+        The limited slope of a face is ``kappa * (theta_down - theta_up)`` with
+        ``kappa = num / (num + den)`` from the summed field; applying that
+        kappa to each part's own difference gives corrections that add up to
+        the field's exactly (the limiter's non-linearity is taken at the sum).
+        """
+        geom = self.geom
+        a, b = geom.face_a, geom.face_b
+        pos = flow > 0
+        up = np.where(pos, a, b)
+        down = np.where(pos, b, a)
+        uu = np.where(pos, geom.face_a_up, geom.face_b_down)
+        ok = uu >= 0
+        theta = parts.sum(axis=0)
+        th_uu = np.where(ok, theta[np.where(ok, uu, 0)], theta[up])
+        num = theta[up] - th_uu
+        den = theta[down] - theta[up]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            kappa = np.where(num * den > 0, num / (num + den), 0.0)
+        corr = geom.rho_c_w * flow * kappa * (parts[:, down] - parts[:, up])
+        out = np.zeros_like(parts)
+        for g in range(parts.shape[0]):
+            out[g] = np.bincount(b, weights=corr[g], minlength=geom.n) - np.bincount(a, weights=corr[g], minlength=geom.n)
+        return out
+
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     # numpy's pairwise sum, not BLAS ddot: a multi-threaded BLAS competing
@@ -561,6 +588,7 @@ class EmbeddedAquifer:
         advection: str = "tvd",
         tvd_iterations: int = DEFAULT_TVD_ITERATIONS,
         rtol: float = 1e-10,
+        attribution: Mapping[str, str] | None = None,
     ) -> None:
         if not isinstance(spec, AquiferSpec):
             raise ConfigError("spec", spec, "an AquiferSpec")
@@ -591,6 +619,63 @@ class EmbeddedAquifer:
         self._max_balance_error = 0.0
         for w in spec.wells:
             self._register(w)
+        self._attr_groups: tuple[str, ...] = ()
+        self._attr_of: dict[str, int] = {}
+        self._attr: np.ndarray | None = None
+        self.max_attribution_error_k = 0.0
+        if attribution is not None:
+            self.set_attribution(attribution)
+
+    # -- source attribution ---------------------------------------------------
+    def set_attribution(self, groups: Mapping[str, str]) -> None:
+        """Carry the ΔT field split by where the heat came from.
+
+        ``groups[well_id]`` labels each well's injections (e.g. building and
+        kind); wells without a label share the group ``""``. Transport is
+        linear in ΔT for a given flow field, so each group's part is the same
+        implicit transport of that group's injections alone (same matrix,
+        its own right-hand side; the TVD limiter, which is not linear, is
+        evaluated on the summed field and split over the parts, see
+        :meth:`TransportOperator.tvd_source_split`), so the parts add up to
+        the field (``max_attribution_error_k``: the largest gap at a well,
+        solver tolerance). The parts start at zero: call this before the
+        first step.
+        """
+        if self.period:
+            raise ConfigError("attribution", "after stepping", "set before the first period")
+        labels = sorted(set(groups.values()) | {""})
+        self._attr_groups = tuple(labels)
+        self._attr_of = {wid: labels.index(groups.get(wid, "")) for wid in self._wells}
+        self._attr = np.zeros((len(labels), self.geom.n))
+
+    def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
+        """ΔT at a well [K] by source group (empty without attribution)."""
+        if self._attr is None:
+            return {}
+        ws = self._wells[well_id]
+        parts = self._attr[:, ws.cells] @ ws.weights
+        return {g: float(v) for g, v in zip(self._attr_groups, parts)}
+
+    def _step_attribution(self, mat, s_dt, flow, flows, temps, amb) -> None:
+        geom = self.geom
+        src = np.zeros_like(self._attr)
+        for wid, q_h in flows.items():
+            if q_h > 0:
+                ws = self._wells[wid]
+                g = self._attr_of.get(wid, self._attr_groups.index(""))
+                np.add.at(src[g], ws.cells, geom.rho_c_w * q_h * HOURS_PER_DAY * ws.weights * (temps[wid] - amb))
+        lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
+        parts = self._attr
+        for _ in range(self.substeps):
+            rhs = s_dt[None, :] * parts + src
+            new = lu.solve(rhs.T).T
+            for _ in range(self.tvd_iterations if self.advection == "tvd" else 0):
+                new = lu.solve((rhs + self._op.tvd_source_split(flow, new)).T).T
+            parts = new
+        self._attr = parts
+        gap = parts.sum(axis=0) - self.theta
+        err = max((abs(float(gap[ws.cells] @ ws.weights)) for ws in self._wells.values()), default=0.0)
+        self.max_attribution_error_k = max(self.max_attribution_error_k, err)
 
     # -- wells ------------------------------------------------------------
     def _register(self, well: Well) -> None:
@@ -705,6 +790,8 @@ class EmbeddedAquifer:
             for wid, ws in self._wells.items():
                 temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
         self.theta = theta
+        if self._attr is not None:
+            self._step_attribution(mat, s_dt, flow, flows, temps, amb)
         residual = d_storage - (e_well - e_bound)
         # relative to the gross energy turnover of the period, at least 1 J
         err = abs(residual) / max(gross, 1.0)

@@ -16,6 +16,12 @@
   stored volume, thermal radii, recovery efficiency; subsurface use; energy
   balance error; step time) and every ``aquifer.field_every`` periods an
   ``AquiferField`` snapshot (T - T_ambient, float32).
+* The embedded model carries its temperature field split by source
+  (building and kind of the injecting well), so each ``WellState`` has the
+  *simulated* disturbance from other buildings' opposite wells
+  (``disturbance_k``) and ``AquiferState.max_interaction_disturbance_k`` is
+  their largest (``disturbance_from_field``); without attribution (mf6) it
+  is the linear estimate sum |G| * stored energy.
 * Answers interaction queries on ``ates/<run>/aquifer/interaction`` with an
   ``InteractionReply`` (G[j, i], K per GJ), computed once from unit-response
   runs (:func:`aquifer.interaction.interaction_matrix`) and cached.
@@ -76,7 +82,32 @@ def make_model(sc: Scenario):
         return Mf6Aquifer(spec)
     from aquifer.embedded import EmbeddedAquifer
 
-    return EmbeddedAquifer(spec)
+    # the field split by source (building and kind of the injecting well): the simulated
+    # disturbance at a well from other buildings' opposite wells (docs/coordination.md)
+    return EmbeddedAquifer(spec, attribution={w.well_id: source_group(w.building_id, w.kind) for w in spec.wells})
+
+
+def source_group(building_id: str, kind: str) -> str:
+    return f"{building_id}:{kind}"
+
+
+def field_disturbance_k(model) -> dict[str, float] | None:
+    """Simulated |ΔT| at each well from other buildings' wells of the opposite kind [K].
+
+    From the model's source-attributed field (:meth:`EmbeddedAquifer.attributed_delta_t_k`);
+    None for a model without attribution.
+    """
+    if not hasattr(model, "attributed_delta_t_k"):
+        return None
+    out = {}
+    for w in model.wells:
+        parts = model.attributed_delta_t_k(w.well_id)
+        if not parts:
+            return None
+        opposite = "cold" if w.kind == "warm" else "warm"
+        out[w.well_id] = abs(sum(v for g, v in parts.items()
+                                 if g.endswith(":" + opposite) and g != source_group(w.building_id, opposite)))
+    return out
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -111,6 +142,9 @@ class AquiferService:
         self._interaction: m.InteractionReply | None = None
         self._interaction_lock = threading.Lock()
         self._g_abs: np.ndarray | None = None
+        self.max_simulated_disturbance_k = 0.0
+        self.max_linear_estimate_k = 0.0
+        self.disturbance_from_field = False
         self.site_of = {s.building_id: s for s in scenario.sites}
 
     # -- transport
@@ -233,6 +267,7 @@ class AquiferService:
         self.step_ms.append(step_ms)
         wells = []
         stored = {}
+        field = field_disturbance_k(self.model)
         for wid, wm in met.wells.items():
             stored[wid] = abs(float(wm.stored_energy_gj))
             wells.append(m.WellState(
@@ -242,13 +277,20 @@ class AquiferService:
                 stored_volume_m3=float(wm.stored_volume_m3),
                 thermal_radius_m=max(0.0, float(wm.thermal_radius_volume_m)),
                 thermal_radius_field_m=max(0.0, float(wm.thermal_radius_field_m)),
-                recovery_efficiency=_finite_or_none(wm.recovery_efficiency)))
+                recovery_efficiency=_finite_or_none(wm.recovery_efficiency),
+                disturbance_k=field.get(wid, 0.0) if field else 0.0))
+        linear = self._disturbance(stored)
+        self.max_linear_estimate_k = max(self.max_linear_estimate_k, linear)
+        if field:
+            simulated = max(field.values(), default=0.0)
+            self.max_simulated_disturbance_k = max(self.max_simulated_disturbance_k, simulated)
+            self.disturbance_from_field = True
         state = m.AquiferState(
             **self._env(k), wells=wells,
             subsurface_use_fraction=min(1.0, max(0.0, float(met.subsurface_use_fraction))),
             energy_balance_error=abs(float(res.energy_balance_error)),
             ambient_temp_c=self.sc.aquifer.ambient_temp_c, step_ms=step_ms,
-            max_interaction_disturbance_k=self._disturbance(stored))
+            max_interaction_disturbance_k=simulated if field else linear, disturbance_from_field=bool(field))
         self.bus.publish(self.keys.aquifer_state, state)
         if (k + 1) % self.sc.aquifer.field_every == 0 or k == self.sc.periods - 1:
             fld = m.AquiferField.from_array(self.model.delta_t_field_k(), self.model.extent_m, **self._env(k))
@@ -302,4 +344,7 @@ class AquiferService:
                     build_s=round(self.build_s, 3),
                     step_ms_median=st[len(st) // 2] if st else None, step_ms_max=st[-1] if st else None,
                     idle_agents={str(k): v for k, v in self.idle_wells.items()},
-                    max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)))
+                    max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)),
+                    max_simulated_disturbance_k=self.max_simulated_disturbance_k if self.disturbance_from_field else None,
+                    max_linear_disturbance_estimate_k=self.max_linear_estimate_k,
+                    max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)))

@@ -25,6 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "the first period (repeatable; default: aquifer and recorder)")
     p.add_argument("--no-interaction", action="store_true",
                    help="do not query the aquifer's interaction coefficients")
+    p.add_argument("--algorithm", default=None,
+                   help="coordination algorithm instead of the scenario's coordination.algorithm "
+                        "(accept, admm, centralized)")
     add_common_args(p)
     return p
 
@@ -38,16 +41,18 @@ def main(argv: list[str] | None = None) -> int:
     from grid.bus import open_bus
     from grid.scenario import load_scenario
 
+    from coordinator.algorithm import make_algorithm
     from coordinator.cycle import Coordinator
 
     try:
         sc = load_scenario(args.scenario)
+        algorithm = make_algorithm(args.algorithm, sc.coordination) if args.algorithm else None
         bus = open_bus(connect_endpoints(args), "coordinator", args.zenoh_config)
     except GridError as exc:
         print(f"coordinator: error: {exc}", file=sys.stderr)
         return 2
     try:
-        coord = Coordinator(bus, sc, args.run_id, wait_for=tuple(args.wait_for or ("aquifer", "recorder")),
+        coord = Coordinator(bus, sc, args.run_id, algorithm, wait_for=tuple(args.wait_for or ("aquifer", "recorder")),
                             query_interaction=not args.no_interaction, stats_file=args.stats_file)
         coord.attach()
         coord.run(stop)

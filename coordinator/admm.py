@@ -36,7 +36,8 @@ Schedule of a period:
   the limits by a 1e-7 margin); if it is not, the least-violating plans are
   applied and the decision says so (``coupling_feasible = false``).
 * if ADMM has not converged by round K, the finish still runs on the last
-  binaries and the note says that ADMM did not converge. If no finish is
+  binaries; that is the safe fallback of a non-converged ADMM, and the
+  decision says so (``fallback``, note). If no finish is
   possible (no round left, no problem shipped, solver failure), the safe
   fallback is applied and said: every agent's own last plan when those
   satisfy the coupling, else zero flow for every agent this period
@@ -133,6 +134,10 @@ class PeriodOutcome:
 # --------------------------------------------------------------------------- the algorithm
 
 
+def _local_cost(plan) -> float:
+    return float(plan.local_cost if plan.local_cost is not None else plan.cost)
+
+
 class AdmmCoordination:
     """The ``admm`` coordination algorithm (see module doc)."""
 
@@ -188,8 +193,8 @@ class AdmmCoordination:
             rep = self.coupling.evaluate(x)
             oc.report = rep
             if rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
-                oc.planned_cost = sum(float(rnd.plans[a].cost) for a in agents)
-                return draft_from_plans(rnd.plans, agents, coupling_feasible=True,
+                oc.planned_cost = sum(_local_cost(rnd.plans[a]) for a in agents)
+                return draft_from_plans(rnd.plans, agents, coupling_feasible=True, planned_cost=oc.planned_cost,
                                         note="first plans satisfy every coupling constraint",
                                         max_planned_disturbance_k=rep.max_disturbance_k)
             if ctx.max_rounds < 1 or rnd.final:
@@ -256,16 +261,10 @@ class AdmmCoordination:
                 self.w[a] = self.w[a] * (old / self.rho)
 
     def _request(self, fix: bool, r: float, sd: float) -> RoundRequest:
-        req = RoundRequest(
+        return RoundRequest(
             rho=self.rho, targets_gj={a: [float(v) for v in self.z[a]] for a in self.ctx.agents},
             duals_gj={a: [float(v) for v in self.w[a]] for a in self.ctx.agents}, fix_binaries=fix,
-            primal_residual=r, dual_residual=sd)
-        if fix:
-            try:
-                req = _with_problem_request(req)
-            except TypeError:
-                pass
-        return req
+            primal_residual=r, dual_residual=sd, want_problem=fix)
 
     def _finish(self, rnd: RoundInput) -> DecisionDraft:
         ctx, oc, agents = self.ctx, self.outcome, self.ctx.agents
@@ -282,16 +281,21 @@ class AdmmCoordination:
         oc.report = sol.report
         oc.least_violating = sol.least_violating
         oc.planned_cost = sol.total_cost
-        parts = []
-        parts.append(f"ADMM {'converged' if oc.converged else 'did not converge'} in {rnd.round - 1} rounds "
-                     f"(primal {oc.primal_residual_gj:.3g} GJ); binaries fixed, convex remainder finished")
+        if oc.converged:
+            parts = [f"ADMM converged in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ); "
+                     "binaries fixed, convex remainder finished"]
+        else:
+            oc.fallback = True
+            parts = [f"ADMM did not converge in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ): "
+                     "safe fallback = the last answers' binaries fixed, convex remainder finished"]
         if sol.fixed_agents:
             parts.append("held at their last plans: " + ", ".join(sol.fixed_agents))
         if sol.least_violating:
             parts.append(sol.note)
         return draft_from_joint(sol, coupling_feasible=sol.coupling_feasible, primal_residual=oc.primal_residual_gj,
                                 dual_residual=oc.dual_residual_gj, max_planned_disturbance_k=sol.report.max_disturbance_k,
-                                note="; ".join(parts))
+                                fallback=oc.fallback, least_violating=sol.least_violating,
+                                planned_cost=sol.total_cost, note="; ".join(parts))
 
     def _safe_fallback(self, rnd: RoundInput, reason: str) -> DecisionDraft:
         self.outcome.fallback = True
@@ -316,13 +320,6 @@ class AdmmCoordination:
                     finished=sum(o.finished for o in self.outcomes),
                     fallbacks=sum(o.fallback for o in self.outcomes),
                     least_violating=sum(o.least_violating for o in self.outcomes))
-
-
-def _with_problem_request(req: RoundRequest) -> RoundRequest:
-    """Ask the agents to ship their problem with the finish round's plans."""
-    import dataclasses
-
-    return dataclasses.replace(req, want_problem=True)
 
 
 __all__ = ["AdmmCoordination", "AdmmSettings", "PeriodOutcome"]

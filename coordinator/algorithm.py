@@ -26,8 +26,12 @@ Missing agents (no plan by the round deadline) are already replaced in
 plan, and listed in ``rnd.missing``.
 
 :class:`AcceptPlans` is the default: accept the agents' plans as they are
-(no coupling enforcement). Issue-level algorithms (ADMM, ...) implement the
-same two methods.
+(no coupling enforcement). ``admm`` (:mod:`coordinator.admm`) and
+``centralized`` (:mod:`coordinator.centralized`) enforce the coupling
+constraints (docs/coordination.md). An algorithm with a true
+``wants_problems_at_clock`` attribute gets every agent's local problem with
+the round-0 plans (``Clock.want_problem``); a :class:`RoundRequest` with
+``want_problem`` asks for it in that round.
 """
 
 from __future__ import annotations
@@ -52,9 +56,17 @@ class Interaction:
 
 @dataclass(frozen=True)
 class CouplingLimits:
+    """The scenario's coupling constraints (see coordinator.constraints)."""
+
     interaction_limit_k: float
     balance_window_periods: int
     balance_tolerance_gj: float
+    balance_scope: str = "area"
+    interaction: bool = True
+    balance: bool = True
+    #: share of B*u held warm / cold relative to the ambient aquifer
+    warm_share: float = 0.5
+    cold_share: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -70,7 +82,8 @@ class PeriodContext:
     aquifer: AquiferState | None = None
     #: sum over agents and past periods of the applied B*u [GJ]
     cumulative_net_energy_gj: float = 0.0
-    #: per agent, applied B*u of past periods [GJ] (oldest first)
+    #: per agent, applied B*u of past periods [GJ] (oldest first; one entry per
+    #: period, 0 where the agent applied nothing)
     applied_energy_gj: dict[str, list[float]] = field(default_factory=dict)
 
 
@@ -92,6 +105,8 @@ class RoundRequest:
     fix_binaries: bool = False
     primal_residual: float = 0.0
     dual_residual: float = 0.0
+    #: the agents attach their local problem (standard form) to their answers
+    want_problem: bool = False
 
 
 @dataclass(frozen=True)
@@ -105,6 +120,12 @@ class DecisionDraft:
     coupling_feasible: bool = True
     note: str = ""
     max_planned_disturbance_k: float = 0.0
+    #: no coordinated answer: a safe fallback was applied (said in ``note``)
+    fallback: bool = False
+    #: the coupling could not be met: the least-violating plans were applied
+    least_violating: bool = False
+    #: sum of the accepted plans' local costs over the horizon, when known
+    planned_cost: float | None = None
 
 
 @runtime_checkable
@@ -140,12 +161,37 @@ class AcceptPlans:
         return accept_as_is(rnd.plans)
 
 
-def make_algorithm(name: str) -> CoordinationAlgorithm:
-    """The algorithm named in the scenario's ``coordination.algorithm``."""
+def _admm(coordination) -> CoordinationAlgorithm:
+    from coordinator.admm import AdmmCoordination, AdmmSettings
+
+    if coordination is None:
+        return AdmmCoordination()
+    return AdmmCoordination(AdmmSettings(rho=coordination.rho, fix_round=coordination.fix_binaries_after,
+                                         mip_gap=coordination.central_mip_gap,
+                                         time_limit_s=coordination.central_time_limit_s))
+
+
+def _centralized(coordination) -> CoordinationAlgorithm:
+    from coordinator.centralized import CentralizedCoordination
+
+    if coordination is None:
+        return CentralizedCoordination()
+    return CentralizedCoordination(mip_gap=coordination.central_mip_gap,
+                                   time_limit_s=coordination.central_time_limit_s)
+
+
+#: name -> factory(coordination section or None); cvxpy is imported only by the
+#: algorithms that solve something
+ALGORITHMS = {"accept": lambda coordination: AcceptPlans(), "admm": _admm, "centralized": _centralized}
+
+
+def make_algorithm(name: str, coordination=None) -> CoordinationAlgorithm:
+    """The algorithm named in the scenario's ``coordination.algorithm``, with the
+    settings of that section (``Scenario.coordination``) when given."""
     from grid.errors import ConfigError
 
-    registry = {"accept": AcceptPlans}
     try:
-        return registry[name]()
+        factory = ALGORITHMS[name]
     except KeyError:
-        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(registry))) from None
+        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(ALGORITHMS))) from None
+    return factory(coordination)

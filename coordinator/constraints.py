@@ -55,7 +55,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
-import cvxpy as cp
 import numpy as np
 
 from grid.errors import ConfigError, SolverError, require_range
@@ -262,14 +261,12 @@ class CouplingSet:
         n, N = len(self.agents), self.N
         nw = len(self.wells.well_ids) if self.wells is not None else 0
         self.n_wells = nw
-        self.loss = cp.Parameter(n, nonneg=True, name="loss_a", value=np.full(n, 0.99))
-        #: A * held energy at t = 0, per well [GJ]
-        self.held_start = cp.Parameter(nw, nonneg=True, name="held_start", value=np.zeros(nw)) if nw else None
         self.R = max_balance_rows(N, settings.balance_window_periods) if settings.balance else 0
         rows = self.R * (n if settings.balance_scope == "building" else 1)
         self.n_balance_rows = rows
-        self.mask = cp.Parameter((rows, N), name="balance_mask", value=np.zeros((rows, N))) if rows else None
-        self.history = cp.Parameter(rows, name="balance_history", value=np.zeros(rows)) if rows else None
+        #: cvxpy Parameters, made on the first call of constraints(): evaluating
+        #: plans (the cycle, for every algorithm) does not import cvxpy
+        self._par: dict | None = None
         self._labels: list[str] = [""] * rows
         self._period_set = False
         # numpy copies of the values (for evaluate)
@@ -323,14 +320,35 @@ class CouplingSet:
                         history[row] = float(np.sum(hist[a][start:period])) if t0 == 0 else 0.0
                         labels[row] = f"net balance of {a}, window {w} (periods {start}-{start + W - 1})"
         self._loss, self._held0, self._mask, self._history, self._labels = loss, held0, mask, history, labels
-        self.loss.value = loss
-        if self.held_start is not None:
-            owner = [self.index[b] for b in self.wells.building_ids]
-            self.held_start.value = loss[owner] * held0
-        if self.mask is not None:
-            self.mask.value = mask
-            self.history.value = history
         self._period_set = True
+        if self._par is not None:
+            self._set_parameters()
+
+    def _set_parameters(self) -> None:
+        par = self._par
+        par["loss"].value = self._loss
+        if "held_start" in par:
+            owner = [self.index[b] for b in self.wells.building_ids]
+            par["held_start"].value = self._loss[owner] * self._held0
+        if "mask" in par:
+            par["mask"].value = self._mask
+            par["history"].value = self._history
+
+    def _parameters(self) -> dict:
+        if self._par is None:
+            import cvxpy as cp
+
+            n, N, nw, rows = len(self.agents), self.N, self.n_wells, self.n_balance_rows
+            par = {"loss": cp.Parameter(n, nonneg=True, name="loss_a")}
+            if nw:
+                #: A * held energy at t = 0, per well [GJ]
+                par["held_start"] = cp.Parameter(nw, nonneg=True, name="held_start")
+            if rows:
+                par["mask"] = cp.Parameter((rows, N), name="balance_mask")
+                par["history"] = cp.Parameter(rows, name="balance_history")
+            self._par = par
+            self._set_parameters()
+        return self._par
 
     @property
     def held0_gj(self) -> np.ndarray:
@@ -341,16 +359,19 @@ class CouplingSet:
         return [r for r in range(self.n_balance_rows) if self._labels[r]]
 
     # -- constraints on cvxpy expressions ------------------------------------
-    def constraints(self, energy: Mapping[str, cp.Expression], slack: bool = False,
-                    margin_rel: float = 0.0) -> tuple[list, cp.Expression | None]:
+    def constraints(self, energy: Mapping[str, "cp.Expression"], slack: bool = False,
+                    margin_rel: float = 0.0) -> tuple[list, "cp.Expression | None"]:
         """Constraints on ``energy[a]`` (affine, length N) and, with ``slack``,
         the normalized violation to minimise (else None).
 
         ``margin_rel`` tightens each limit by that fraction of its scale (the
         exact finish keeps a solver-tolerance margin).
         """
+        import cvxpy as cp
+
         s = self.settings
         N = self.N
+        par = self._parameters()
         cons: list = []
         viol = []
         if self.wells is not None and self.n_wells:
@@ -359,9 +380,9 @@ class CouplingSet:
                 i = self.index[b]
                 share = s.warm_share if kind == "warm" else -s.cold_share
                 # step 1 from the known start (A * held0 is one parameter: DPP), then the recursion
-                cons.append(held[j, 0] >= self.held_start[j] + share * energy[b][0])
+                cons.append(held[j, 0] >= par["held_start"][j] + share * energy[b][0])
                 if N > 1:
-                    cons.append(held[j, 1:] >= self.loss[i] * held[j, :N - 1] + share * energy[b][1:])
+                    cons.append(held[j, 1:] >= par["loss"][i] * held[j, :N - 1] + share * energy[b][1:])
             dist = self.wells.g_opposite_k_per_gj @ held
             limit = s.interaction_limit_k * (1.0 - margin_rel)
             if slack:
@@ -373,15 +394,15 @@ class CouplingSet:
         if self.n_balance_rows:
             if s.balance_scope == "area":
                 total = sum(energy[a] for a in self.agents)
-                value = self.history + self.mask @ total
+                value = par["history"] + par["mask"] @ total
             else:
                 n = len(self.agents)
                 parts = []
                 for r in range(self.R):
                     for i, a in enumerate(self.agents):
                         row = r * n + i
-                        parts.append(self.mask[row, :] @ energy[a])
-                value = self.history + cp.hstack(parts)
+                        parts.append(par["mask"][row, :] @ energy[a])
+                value = par["history"] + cp.hstack(parts)
             tol = s.balance_tolerance_gj - margin_rel * max(s.balance_tolerance_gj, 1.0)
             tol = max(tol, 0.0)
             if slack:
@@ -456,6 +477,8 @@ class Projection:
     """
 
     def __init__(self, coupling: CouplingSet, solver: str = "CLARABEL", energy_scale_gj: float = 100.0) -> None:
+        import cvxpy as cp
+
         self.coupling = coupling
         n, N = len(coupling.agents), coupling.N
         self.solver = solver
@@ -481,6 +504,8 @@ class Projection:
 
     def project(self, v: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
         """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
+        import cvxpy as cp
+
         c = self.coupling
         vals = np.vstack([finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
         scale = self.scale
@@ -513,7 +538,9 @@ class Projection:
 CLARABEL_OPTS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}
 
 
-def _solve(problem: cp.Problem, solver: str) -> str:
+def _solve(problem, solver: str) -> str:
+    import cvxpy as cp
+
     try:
         problem.solve(solver=solver, **(CLARABEL_OPTS if solver == "CLARABEL" else {}))
     except cp.error.SolverError as exc:

@@ -27,6 +27,7 @@ Works on any :class:`grid.bus.Bus` (Zenoh, or the in-process hub in tests).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import queue
 import time
@@ -46,11 +47,13 @@ from coordinator.algorithm import (
     accept_as_is,
     make_algorithm,
 )
+from coordinator.constraints import CouplingReport, CouplingSettings, held_energy_gj
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
+from coordinator.period_coupling import CouplingCache, plan_loss_a
 from coordinator.permits import PermitAuthority
 from grid import messages as m
 from grid.bus import Bus
-from grid.errors import MessageError
+from grid.errors import GridError, MessageError
 from grid.proc import StopFlag, write_stats
 from grid.scenario import Scenario
 
@@ -112,7 +115,7 @@ class Coordinator:
         self.sc = scenario
         self.keys = m.Keys(run_id)
         self.run_id = run_id
-        self.algorithm = algorithm or make_algorithm(scenario.coordination.algorithm)
+        self.algorithm = algorithm or make_algorithm(scenario.coordination.algorithm, scenario.coordination)
         self.wait_for = tuple(wait_for)
         self.query_interaction = query_interaction
         self.stats_file = stats_file
@@ -124,7 +127,12 @@ class Coordinator:
         self.periods_completed = 0
         self.interaction: Interaction | None = None
         self.cumulative_net_energy_gj = 0.0
-        self.applied_energy: dict[str, list[float]] = collections.defaultdict(list)
+        #: per known agent, the applied B*u of every completed period (0 when none) [GJ]
+        self.applied_energy: dict[str, list[float]] = {a: [] for a in sorted(self.known)}
+        #: the accepted plans measured against the coupling constraints (both always on)
+        self.report_cache = CouplingCache()
+        self.total_stage_cost = 0.0
+        self.loss_a: dict[str, float] = {}
         self.current_period = -1
         self.started_wall_ns = time.time_ns()
         self.end_reason = ""
@@ -300,16 +308,41 @@ class Coordinator:
             write_stats(self.stats_file, self.stats())
         return self.stats()
 
+    def limits(self) -> CouplingLimits:
+        """The scenario's coupling limits (held-energy shares from the injection temperatures)."""
+        c, a = self.sc.coordination, self.sc.aquifer
+        shares = CouplingSettings.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c,
+                                                    a.ambient_temp_c)
+        return CouplingLimits(c.interaction_limit_k, c.balance_window_periods, c.balance_tolerance_gj,
+                              balance_scope=c.balance_scope, interaction=c.enforce_interaction,
+                              balance=c.enforce_balance, warm_share=shares.warm_share, cold_share=shares.cold_share)
+
     def _ctx(self, k: int, agents: list[str]) -> PeriodContext:
         c = self.sc.coordination
         return PeriodContext(
             period=k, sim_time_h=k * self.sc.period_h, period_h=self.sc.period_h, horizon=self.sc.horizon,
-            agents=tuple(agents), max_rounds=c.max_rounds,
-            limits=CouplingLimits(c.interaction_limit_k, c.balance_window_periods, c.balance_tolerance_gj),
+            agents=tuple(agents), max_rounds=c.max_rounds, limits=self.limits(),
             interaction=self.interaction, aquifer=self.st.aquifer.get(k - 1),
             cumulative_net_energy_gj=self.cumulative_net_energy_gj,
             applied_energy_gj={a: list(v) for a, v in self.applied_energy.items()},
         )
+
+    def _evaluate(self, ctx: PeriodContext, plans: dict[str, m.Plan],
+                  energy: dict[str, list[float]]) -> CouplingReport | None:
+        """The accepted plans against both coupling constraints (whatever the algorithm enforces)."""
+        for a in ctx.agents:
+            if plans[a].loss_a is not None:
+                self.loss_a[a] = plans[a].loss_a
+        if any(a not in self.loss_a for a in ctx.agents):
+            return None  # plans without a storage model (none seen yet for some agent)
+        lim = dataclasses.replace(ctx.limits, interaction=True, balance=True)
+        try:
+            cs = self.report_cache.for_period(dataclasses.replace(ctx, limits=lim))
+            cs.set_period(ctx.period, self.loss_a, ctx.applied_energy_gj)
+            return cs.evaluate(energy)
+        except GridError as exc:
+            log.warning("period %d: coupling figures not available: %s", ctx.period, exc)
+            return None
 
     def _collect(self, k: int, r: int, expected: list[str], t0: float, stop: StopFlag) -> RoundFigures:
         deadline = t0 + self.sc.coordination.round_deadline_ms / 1000.0
@@ -355,7 +388,9 @@ class Coordinator:
         self.algorithm.start_period(ctx)
         env = self._envelope(k)
         self.bus.publish(self.keys.clock, m.Clock(**env, period_h=self.sc.period_h, horizon=self.sc.horizon,
-                                                  agents=agents, periods_total=self.periods_total))
+                                                  agents=agents, periods_total=self.periods_total,
+                                                  want_problem=bool(getattr(self.algorithm, "wants_problems_at_clock",
+                                                                            False))))
         t0 = time.perf_counter()
         rounds: list[RoundFigures] = []
         r = 0
@@ -381,32 +416,35 @@ class Coordinator:
                 self.bus.publish(self.keys.round, m.Round(
                     **env, round=r, rho=out.rho, targets_gj=out.targets_gj, duals_gj=out.duals_gj,
                     fix_binaries=out.fix_binaries, primal_residual=out.primal_residual,
-                    dual_residual=out.dual_residual, deadline_ms=c.round_deadline_ms))
+                    dual_residual=out.dual_residual, deadline_ms=c.round_deadline_ms, want_problem=out.want_problem))
                 t0 = time.perf_counter()
                 continue
             if not isinstance(out, DecisionDraft):
                 out = accept_as_is(plans, note="round limit reached; plans accepted as they are")
             break
         accepted = {a: out.accepted_u_m3_per_h.get(a, 0.0) for a in agents}
-        disturbance_k, at_well = planned_disturbance_k(self.interaction, plans)
-        if out.max_planned_disturbance_k:
-            disturbance_k = out.max_planned_disturbance_k
-        planned_net = self.cumulative_net_energy_gj + sum(
-            (out.accepted_energy_gj.get(a) or plans[a].energy_in_gj)[0] for a in agents)
-        binding = []
-        if at_well:
-            binding.append(m.ConstraintReport(name=f"interaction at {at_well}", value=disturbance_k,
-                                              limit=c.interaction_limit_k, unit="K"))
-        binding.append(m.ConstraintReport(name="net energy balance", value=planned_net,
-                                          limit=c.balance_tolerance_gj, unit="GJ"))
-        feasible = out.coupling_feasible and disturbance_k <= c.interaction_limit_k + 1e-9
+        accepted_energy = {a: list(out.accepted_energy_gj.get(a) or plans[a].energy_in_gj) for a in agents}
+        planned_net = self.cumulative_net_energy_gj + sum(accepted_energy[a][0] for a in agents)
+        report = self._evaluate(ctx, plans, accepted_energy)
+        if report is not None:
+            disturbance_k = report.max_disturbance_k
+            binding = _binding(report)
+            violation_k, violation_gj = report.interaction_violation_k, report.balance_violation_gj
+            windows = [v for _, v in report.balance_values_gj]
+        else:  # no storage model from the agents: the plans' peak stored energies (coordinator.coupling)
+            disturbance_k, at_well = planned_disturbance_k(self.interaction, plans)
+            binding = [m.ConstraintReport(name=f"interaction at {at_well}", value=disturbance_k,
+                                          limit=c.interaction_limit_k, unit="K")] if at_well else []
+            violation_k, violation_gj, windows = interaction_residual_k(disturbance_k, c.interaction_limit_k), 0.0, []
+        feasible = out.coupling_feasible and violation_k <= 1e-6 and violation_gj <= 1e-6
         decision = m.Decision(
-            **env, rounds_used=r, accepted_u_m3_per_h=accepted,
-            accepted_energy_gj={a: list(out.accepted_energy_gj.get(a) or plans[a].energy_in_gj) for a in agents},
+            **env, rounds_used=r, accepted_u_m3_per_h=accepted, accepted_energy_gj=accepted_energy,
             missing_agents=sorted(missing_all), primal_residual=out.primal_residual,
             dual_residual=out.dual_residual, coupling_feasible=feasible,
-            fallback=bool(missing_all), note=out.note[:512], max_planned_disturbance_k=disturbance_k,
-            cumulative_net_energy_gj=planned_net, binding=binding)
+            fallback=bool(missing_all) or out.fallback, note=out.note[:512], max_planned_disturbance_k=disturbance_k,
+            cumulative_net_energy_gj=planned_net, binding=binding, algorithm=self.algorithm.name[:32],
+            interaction_violation_k=violation_k, balance_violation_gj=violation_gj, planned_window_net_gj=windows,
+            least_violating=out.least_violating, planned_cost=out.planned_cost)
         self.bus.publish(self.keys.decision, decision)
         t_decision = time.perf_counter()
 
@@ -419,9 +457,13 @@ class Coordinator:
                 break
             self._pump(0.05)
         got = self.st.applied.get(k, {})
-        for a, ap in got.items():
-            self.applied_energy[a].append(ap.energy_in_gj)
+        for a, hist in self.applied_energy.items():
+            hist.append(got[a].energy_in_gj if a in got else 0.0)
+        stage_cost = 0.0
+        for ap in got.values():
             self.cumulative_net_energy_gj += ap.energy_in_gj
+            stage_cost += ap.stage_cost or 0.0
+        self.total_stage_cost += stage_cost
         t_applied = time.perf_counter()
         aq_deadline = t_applied + c.aquifer_deadline_ms / 1000.0
         while not stop.is_set() and k not in self.st.aquifer:
@@ -445,6 +487,12 @@ class Coordinator:
             coupling_residual_k=round(interaction_residual_k(disturbance_k, c.interaction_limit_k), 6),
             cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
             balance_residual_gj=round(balance_residual_gj(self.cumulative_net_energy_gj, c.balance_tolerance_gj), 6),
+            primal_residual_gj=round(out.primal_residual, 6),
+            interaction_violation_k=violation_k, balance_violation_gj=violation_gj,
+            planned_window_net_gj=[round(v, 6) for v in windows],
+            coupling_feasible=feasible, fallback=decision.fallback, least_violating=out.least_violating,
+            planned_cost=out.planned_cost, stage_cost=round(stage_cost, 6), note=out.note[:512],
+            simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
         ))
         if not stop.is_set():
             self.periods_completed = k + 1
@@ -455,6 +503,62 @@ class Coordinator:
         for key in [x for x in self.st.plans if x[0] < k]:
             del self.st.plans[key]
 
+    def outcome(self) -> dict[str, Any]:
+        """Run-wide coordination figures (summary.json ``outcome``, docs/coordination.md)."""
+        figs = self.period_figures
+        c = self.sc.coordination
+        rounds = [f["rounds"] for f in figs]
+        sim = [f["simulated_disturbance_k"] for f in figs if f.get("simulated_disturbance_k") is not None]
+        last = self.st.aquifer.get(max(self.st.aquifer)) if self.st.aquifer else None
+        # realized: the applied flows through the planned model, and the completed balancing windows
+        realized_k = 0.0
+        cs = self.report_cache.coupling
+        if cs is not None and cs.wells is not None and self.loss_a:
+            s = cs.settings
+            held = {}
+            for a, hist in self.applied_energy.items():
+                if a in self.loss_a and hist:
+                    held[a] = held_energy_gj(hist, self.loss_a[a], s.warm_share, s.cold_share)
+            if held:
+                rows = [held[b][0 if kind == "warm" else 1] if b in held else np.zeros(1)
+                        for b, kind in zip(cs.wells.building_ids, cs.wells.kinds)]
+                width = max(len(x) for x in rows)
+                h = np.vstack([np.pad(x, (0, width - len(x))) for x in rows])
+                realized_k = float((cs.wells.g_opposite_k_per_gj @ h).max(initial=0.0))
+        windows = []
+        W = c.balance_window_periods
+        n_done = len(next(iter(self.applied_energy.values()), []))
+        for w in range(n_done // W):
+            parts = {a: float(sum(h[w * W:(w + 1) * W])) for a, h in self.applied_energy.items()}
+            windows.append(dict(window=w, periods=[w * W, (w + 1) * W - 1], net_gj=round(sum(parts.values()), 6),
+                                by_building_gj={a: round(v, 6) for a, v in parts.items()}))
+        scope_values = [x["net_gj"] for x in windows] if c.balance_scope == "area" else \
+            [v for x in windows for v in x["by_building_gj"].values()]
+        return dict(
+            algorithm=self.algorithm.name,
+            periods=len(figs),
+            rounds_median=float(np.median(rounds)) if rounds else 0.0,
+            rounds_max=max(rounds, default=0),
+            periods_with_rounds=sum(1 for x in rounds if x > 0),
+            max_planned_disturbance_k=max((f["max_planned_disturbance_k"] for f in figs), default=0.0),
+            max_simulated_disturbance_k=max(sim, default=None),
+            simulated_from_field=bool(last.disturbance_from_field) if last is not None else None,
+            max_realized_model_disturbance_k=round(realized_k, 6),
+            interaction_limit_k=c.interaction_limit_k,
+            max_interaction_violation_k=max((f["interaction_violation_k"] for f in figs), default=0.0),
+            max_balance_violation_gj=max((f["balance_violation_gj"] for f in figs), default=0.0),
+            balance_tolerance_gj=c.balance_tolerance_gj,
+            balance_window_periods=W,
+            balance_scope=c.balance_scope,
+            completed_windows=windows,
+            max_realized_balance_violation_gj=max((abs(v) - c.balance_tolerance_gj for v in scope_values), default=0.0),
+            cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
+            periods_coupling_infeasible=sum(1 for f in figs if not f["coupling_feasible"]),
+            periods_fallback=sum(1 for f in figs if f["fallback"]),
+            periods_least_violating=sum(1 for f in figs if f["least_violating"]),
+            total_cost=round(self.total_stage_cost, 6),
+        )
+
     def stats(self) -> dict[str, Any]:
         return dict(
             process="coordinator", run_id=self.run_id, algorithm=self.algorithm.name,
@@ -464,4 +568,18 @@ class Coordinator:
             periods=self.period_figures,
             interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,
             permits=dict(granted=self.permits.granted, refused=self.permits.refused),
+            outcome=self.outcome(),
         )
+
+
+def _binding(report: CouplingReport) -> list[m.ConstraintReport]:
+    """The tight constraints, plus the tightest interaction well and every balance row."""
+    out = [m.ConstraintReport(name=b.name[:128], value=b.value, limit=b.limit, unit=b.unit) for b in report.binding]
+    names = {b.name for b in out}
+    if report.max_disturbance_well and f"interaction at {report.max_disturbance_well}" not in names:
+        out.append(m.ConstraintReport(name=f"interaction at {report.max_disturbance_well}",
+                                      value=report.max_disturbance_k, limit=report.interaction_limit_k, unit="K"))
+    for label, value in report.balance_values_gj:
+        if label[:128] not in names:
+            out.append(m.ConstraintReport(name=label[:128], value=value, limit=report.balance_tolerance_gj, unit="GJ"))
+    return out

@@ -40,11 +40,11 @@ def coupling_settings(ctx: PeriodContext) -> CouplingSettings:
         interaction_limit_k=lim.interaction_limit_k,
         balance_window_periods=lim.balance_window_periods,
         balance_tolerance_gj=lim.balance_tolerance_gj,
-        balance_scope=getattr(lim, "balance_scope", "area"),
-        interaction=getattr(lim, "interaction", True),
-        balance=getattr(lim, "balance", True),
-        warm_share=getattr(lim, "warm_share", 0.5),
-        cold_share=getattr(lim, "cold_share", 0.5),
+        balance_scope=lim.balance_scope,
+        interaction=lim.interaction,
+        balance=lim.balance,
+        warm_share=lim.warm_share,
+        cold_share=lim.cold_share,
     )
 
 
@@ -85,16 +85,14 @@ def applied_history(ctx: PeriodContext) -> dict[str, list[float]]:
 
 
 def plan_loss_a(plan: Plan, default: float | None) -> float:
-    a = getattr(plan, "loss_a", None)
-    if a is None:
-        a = default
+    a = plan.loss_a if plan.loss_a is not None else default
     if a is None:
         raise ConfigError(f"plan[{plan.agent_id}].loss_a", None, "the agent's storage loss factor A in [0, 1)")
     return float(a)
 
 
 def plan_problem(plan: Plan):
-    return getattr(plan, "problem", None)
+    return plan.problem
 
 
 def energies(plans: Mapping[str, Plan], agents) -> dict[str, np.ndarray]:
@@ -120,7 +118,8 @@ def safe_fallback(coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan]
     except GridError:
         rep = None
     if rep is not None and rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
-        return draft_from_plans(plans, agents, coupling_feasible=True, max_planned_disturbance_k=rep.max_disturbance_k,
+        return draft_from_plans(plans, agents, coupling_feasible=True, fallback=True,
+                                max_planned_disturbance_k=rep.max_disturbance_k,
                                 note=f"safe fallback ({reason}): the agents' last plans satisfy the coupling"), rep
     note = f"safe fallback ({reason}): zero flow for every agent this period (storing mode, backup covers the demand)"
     try:
@@ -128,7 +127,7 @@ def safe_fallback(coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan]
     except GridError:
         rep0 = None
     return DecisionDraft(accepted_u_m3_per_h={a: 0.0 for a in agents},
-                         accepted_energy_gj={a: [0.0] * horizon for a in agents},
+                         accepted_energy_gj={a: [0.0] * horizon for a in agents}, fallback=True,
                          coupling_feasible=rep0 is not None and rep0.feasible(FEAS_TOL_K, FEAS_TOL_GJ),
                          max_planned_disturbance_k=rep0.max_disturbance_k if rep0 is not None else 0.0,
                          note=note), rep0

@@ -44,7 +44,7 @@ from typing import Any, Callable, TextIO
 from grid import messages as m
 from grid.errors import ConfigError, GridError
 from grid.proc import read_stats
-from grid.scenario import Scenario, load_scenario
+from grid.scenario import ALGORITHMS, Scenario, load_scenario
 
 log = logging.getLogger("grid.launcher")
 
@@ -83,6 +83,8 @@ class RunOptions:
     progress: TextIO | None = sys.stdout
     #: the live Rerun view: None = when grid.live_view exists, False = never
     live_view: bool | None = None
+    #: coordination algorithm instead of the scenario's (e.g. "centralized", "accept")
+    algorithm: str | None = None
 
 
 @dataclass
@@ -115,6 +117,9 @@ class Launcher:
     def __post_init__(self) -> None:
         # 1. validate before anything starts
         self.scenario = load_scenario(self.opts.scenario)
+        if self.opts.algorithm is not None and self.opts.algorithm not in ALGORITHMS:
+            raise ConfigError("algorithm", self.opts.algorithm, "one of " + ", ".join(ALGORITHMS))
+        self.algorithm = self.opts.algorithm or self.scenario.coordination.algorithm
         if self.scenario.aquifer.backend == "mf6" and shutil.which("mf6") is None:
             raise ConfigError("aquifer.backend", "mf6", "'embedded', or 'mf6' with the mf6 executable on PATH")
         self.run_id = self.opts.run_id or new_run_id(self.scenario.name)
@@ -219,7 +224,8 @@ class Launcher:
         # 5. aquifer, coordinator, agents
         self._spawn("aquifer", "aquifer", [*self._common("aquifer"), "--scenario", scen_arg], "aquifer")
         self._spawn("coordinator", "coordinator", [*self._common("coordinator"), "--scenario", scen_arg,
-                                                   "--wait-for", "aquifer", "--wait-for", "recorder"], "coordinator")
+                                                   "--wait-for", "aquifer", "--wait-for", "recorder",
+                                                   "--algorithm", self.algorithm], "coordinator")
         for bid in sc.building_ids:
             self._spawn(f"agent-{bid}", "agents", [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg],
                         "agent")
@@ -373,6 +379,7 @@ class Launcher:
             "run_id": self.run_id,
             "scenario": {"name": self.scenario.name, "source": self.scenario.source, "sha256": self.scenario.sha256,
                          "buildings": len(self.scenario.sites), "periods": self.scenario.periods},
+            "algorithm": self.algorithm,
             "periods_completed": int(coord.get("periods_completed", 0)),
             "end_reason": coord.get("end_reason", "coordinator gone" if coord_rc not in (0, None) else ""),
             "interrupted": self.stop_requested is not None,
@@ -393,6 +400,7 @@ class Launcher:
             "peak_rss_mb": round(self.peak_rss_mb, 1),
             "round_overhead_ms_median": _median(overhead),
             "coordination": periods,
+            "outcome": coord.get("outcome", {}),
             "aquifer": {k: v for k, v in stats.get("aquifer", {}).items() if k not in ("published",)},
         }
 

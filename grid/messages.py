@@ -33,6 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from grid.errors import MessageError
+from grid.local_problem import LocalProblem
 
 #: Version of the message contract. Bumped on any incompatible change.
 SCHEMA_VERSION = 1
@@ -76,6 +77,8 @@ class Clock(Message):
     horizon: Annotated[int, Field(ge=1)]
     agents: list[_Id]
     periods_total: Annotated[int, Field(ge=1)]
+    want_problem: bool = Field(default=False, description="agents attach their local problem to the plan "
+                                                          "(centralized mode)")
 
 
 class Round(Message):
@@ -84,7 +87,9 @@ class Round(Message):
     ``targets_gj[agent]`` and ``duals_gj[agent]`` are per-step vectors over the
     horizon of the agent's net stored energy ``energy_in_gj`` (ADMM sharing
     form: the agent adds ``rho/2 * ||e - target + dual||^2``). With
-    ``fix_binaries`` the agent keeps its last modes and solves the convex rest.
+    ``fix_binaries`` the agent keeps its last modes and solves the convex rest;
+    with ``want_problem`` it attaches its local problem (standard form, with
+    the binaries of its last MIQP answer) to the plan.
     """
 
     TYPE: ClassVar[str] = "Round"
@@ -97,6 +102,7 @@ class Round(Message):
     primal_residual: _NonNeg = 0.0
     dual_residual: _NonNeg = 0.0
     deadline_ms: Annotated[float, Field(gt=0)] = 5000.0
+    want_problem: bool = False
 
 
 class ConstraintReport(BaseModel):
@@ -129,6 +135,15 @@ class Decision(Message):
     max_planned_disturbance_k: _NonNeg = 0.0
     cumulative_net_energy_gj: float = 0.0
     binding: list[ConstraintReport] = Field(default_factory=list)
+    algorithm: str = Field(default="", max_length=32)
+    #: the accepted plans against the coupling constraints (exact model, docs/coordination.md)
+    interaction_violation_k: _NonNeg = 0.0
+    balance_violation_gj: _NonNeg = 0.0
+    #: planned net energy of each balancing window that ends inside the horizon [GJ]
+    planned_window_net_gj: list[float] = Field(default_factory=list)
+    least_violating: bool = False
+    #: sum of the accepted plans' local costs over the horizon (cost units), when known
+    planned_cost: float | None = None
 
 
 class RunEnd(Message):
@@ -160,6 +175,12 @@ class Plan(Message):
     status: str = Field(max_length=64)
     solve_ms: _NonNeg
     solver_ms: _NonNeg = 0.0
+    #: loss factor A of the agent's storage model (Q_s' = A Q_s + B u), dimensionless
+    loss_a: Annotated[float, Field(ge=0.0, lt=1.0)] | None = None
+    #: the plan's cost without the coordination term (cost units)
+    local_cost: float | None = None
+    #: the agent's local problem in standard form, when the coordinator asked for it
+    problem: LocalProblem | None = None
 
 
 class WellFlow(BaseModel):
@@ -193,6 +214,8 @@ class Applied(Message):
     status: str = Field(max_length=64)
     solve_ms: _NonNeg
     local_only: bool = Field(default=False, description="applied without a coordinator decision")
+    #: the period's cost under the agent's MPC weights (cost units)
+    stage_cost: _NonNeg | None = None
 
 
 class Notice(Message):
@@ -247,6 +270,8 @@ class WellState(BaseModel):
     thermal_radius_m: _NonNeg = 0.0
     thermal_radius_field_m: _NonNeg = 0.0
     recovery_efficiency: Annotated[float, Field(ge=0.0)] | None = None
+    #: simulated |ΔT| at this well from other buildings' wells of the opposite kind [K]
+    disturbance_k: _NonNeg = 0.0
 
 
 class AquiferState(Message):
@@ -263,6 +288,9 @@ class AquiferState(Message):
         default=0.0,
         description="largest simulated ΔT at any well caused by other buildings' opposite wells",
     )
+    #: True when max_interaction_disturbance_k comes from the heat-transport field (source
+    #: attribution); False when it is the linear estimate sum |G| * stored energy
+    disturbance_from_field: bool = False
 
 
 class AquiferField(Message):

@@ -34,7 +34,10 @@ from grid.errors import ConfigError, require_range
 MPC_PRESETS = ("paper2016", "physical")
 DEMAND_MODELS = ("degree_day", "paper")
 AQUIFER_BACKENDS = ("embedded", "mf6")
-ALGORITHMS = ("accept",)
+ALGORITHMS = ("accept", "admm", "centralized")
+#: balancing windows: "custom" = balance_window_periods; "year"; "legal" = 5 years (Dutch law)
+BALANCE_WINDOWS = ("custom", "year", "legal")
+BALANCE_SCOPES = ("area", "building")
 LAYOUTS = ("random", "explicit")
 
 #: Volumetric heat capacities used for the design thermal radius of the
@@ -154,10 +157,21 @@ SECTIONS: dict[str, dict[str, _F]] = {
         "startup_timeout_s": _F(float, 120.0, 0.1, 3600.0),
         # agents switch to local control after this long without the coordinator
         "coordinator_timeout_s": _F(float, 60.0, 0.1, 3600.0),
-        # coupling limits (used for the reported residuals; the algorithm issue enforces them)
+        # coupling limits (docs/coordination.md): dT_max at every well from other buildings'
+        # opposite wells [K], and the net-zero balance over each balancing window [GJ]
         "interaction_limit_k": _F(float, 0.5, 0.0, 100.0, low_open=True),
-        "balance_window_periods": _F(int, 260, 1, 5000),
+        "balance_window": _F(str, "custom", choices=BALANCE_WINDOWS),
+        "balance_window_periods": _F(int, 52, 1, 5000),
         "balance_tolerance_gj": _F(float, 100.0, 0.0, 1e9),
+        "balance_scope": _F(str, "area", choices=BALANCE_SCOPES),
+        "enforce_interaction": _F(bool, True),
+        "enforce_balance": _F(bool, True),
+        # ADMM: initial penalty [cost units per GJ^2], rounds with the MIQP before the binaries are fixed
+        "rho": _F(float, 0.02, 0.0, 1e6, low_open=True),
+        "fix_binaries_after": _F(int, 8, 1, 1000),
+        # centralized mode: the joint MIQP's relative gap and time limit per period
+        "central_mip_gap": _F(float, 1e-3, 0.0, 1.0),
+        "central_time_limit_s": _F(float, 60.0, 0.0, 3600.0, low_open=True),
     },
     "ghg": {
         # emission factors (REFERENCES.md ranges); scenario parameters by design
@@ -328,6 +342,7 @@ def parse_scenario(data: dict[str, Any]) -> Scenario:
         if sec == "buildings":
             raw_sites = raw.get("site", [])
     _cross_checks(top, sections)
+    sections["coordination"] = _resolve_window(top, sections["coordination"])
     sites = _sites(top, sections, raw_sites)
     return Scenario(**top, **sections, sites=tuple(sites))
 
@@ -359,6 +374,19 @@ def _cross_checks(top: dict[str, Any], s: dict[str, Section]) -> None:
     if b.margin_m < a.cell_size_m:
         raise ConfigError("buildings.margin_m", b.margin_m,
                           f"allowed range [{a.cell_size_m:g}, 400] (at least one cell: wells may not sit on the boundary)")
+
+
+def periods_per_year(period_h: float) -> int:
+    """Whole periods in a year of 8760 h (52 for weeks)."""
+    return max(1, int(8760.0 // period_h))
+
+
+def _resolve_window(top: dict[str, Any], c: Section) -> Section:
+    """``balance_window = "year" | "legal"`` sets ``balance_window_periods`` (1 or 5 years)."""
+    years = {"year": 1, "legal": 5}.get(c.balance_window)
+    if years is None:
+        return c
+    return Section(dict(c.values, balance_window_periods=years * periods_per_year(top["period_h"])))
 
 
 def _sites(top: dict[str, Any], s: dict[str, Section], raw_sites: Any) -> list[BuildingSite]:

@@ -14,27 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents import ates_model as am
-from agents.mpc import CouplingTerms, MpcController
+from agents.mpc import CouplingTerms, MpcController, stage_cost
 from agents.process import apply_move
-from agents.standard_form import local_problem
 from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundInput, RoundRequest
 from grid import messages as m
 from grid.errors import SolverError
-from grid.local_problem import LocalProblem
-
-
-class PlanX(m.Plan):
-    """Plan with the fields the coordination needs (until grid.messages carries them)."""
-
-    loss_a: float | None = None
-    problem: LocalProblem | None = None
-
-
-def _has_field(name: str) -> bool:
-    return name in m.Plan.model_fields
-
-
-PlanType = m.Plan if _has_field("problem") and _has_field("loss_a") else PlanX
 
 
 @dataclass
@@ -62,18 +46,21 @@ class LocalAgent:
             res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed)
             u, e, q, s_h, s_n, cost, status = (res.u_m3_per_h, res.energy_in_gj, res.q_s_gj, res.s_h, res.s_n,
                                                res.cost, res.status)
+            local = cost - (coupling.penalty(e) if coupling is not None else 0.0)
         except SolverError as exc:
             n = self.horizon
             u = e = np.zeros(n)
             q = am.simulate(self.q_s_gj, u, self.params)
             s_h = s_n = np.zeros(n)
             cost, status = 0.0, f"fallback:{exc.status}"
-        problem = local_problem(self.ctrl) if want_problem else None
-        self.plan = PlanType(
+            local = 0.0
+        problem = self.ctrl.local_problem() if want_problem else None
+        self.plan = m.Plan(
             sender=self.agent_id, run_id="test", period=k, sim_time_h=k * 168.0, agent_id=self.agent_id, round=rnd,
             u_m3_per_h=[float(x) for x in u], energy_in_gj=[float(x) for x in e], q_s_gj=[float(x) for x in q],
             demand_gj=[float(x) for x in d], s_h=[int(x >= 0.5) for x in s_h], s_n=[int(x >= 0.5) for x in s_n],
-            cost=float(cost), status=status[:64], solve_ms=0.0, loss_a=self.params.loss_a, problem=problem)
+            cost=float(cost), status=status[:64], solve_ms=0.0, loss_a=self.params.loss_a, local_cost=float(local),
+            problem=problem)
         return self.plan
 
     def answer(self, k: int, req: RoundRequest, rnd: int) -> m.Plan:
@@ -84,17 +71,11 @@ class LocalAgent:
         fixed = None
         if req.fix_binaries and self.plan is not None:
             fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
-        return self.solve(k, rnd, coupling=coupling, fixed=fixed, want_problem=getattr(req, "want_problem", False)
-                          or req.fix_binaries)
+        return self.solve(k, rnd, coupling=coupling, fixed=fixed, want_problem=req.want_problem)
 
     def apply(self, k: int, u: float) -> float:
-        p, w = self.params, self.ctrl.weights
-        d = float(self.demand_gj[k])
-        out = apply_move(p, self.q_s_gj, u, d, 0, 0)
-        p_hp = float(am.heat_pump_electricity_gj(self.q_s_gj, u, out.s_h, p))
-        p_s = float(am.pump_electricity_gj(u, p))
-        gap = out.backup_gj
-        self.stage_costs.append(w.c1 * gap ** 2 + w.c2 * p_hp ** 2 + w.c3 * p_s ** 2 + w.c_backup * abs(gap))
+        out = apply_move(self.params, self.q_s_gj, u, float(self.demand_gj[k]), 0, 0)
+        self.stage_costs.append(stage_cost(self.ctrl.weights, self.params, out.backup_gj, self.q_s_gj, u, out.s_h))
         self.q_s_gj = out.q_next_gj
         self.applied.append(out.energy_in_gj)
         return out.energy_in_gj
@@ -140,4 +121,4 @@ def run_period(algorithm, k: int, agents: list[LocalAgent], limits: CouplingLimi
     return out, r, plans
 
 
-__all__ = ["LocalAgent", "PlanType", "interaction_of", "context", "run_period"]
+__all__ = ["LocalAgent", "interaction_of", "context", "run_period"]

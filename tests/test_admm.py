@@ -10,10 +10,11 @@ import pytest
 
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits, DecisionDraft, RoundInput, RoundRequest
-from coordinator.centralized import CentralizedCoordination, solve_joint
+from coordinator.centralized import solve_joint
+from grid import messages as m
 from grid.errors import ConfigError
 from grid.local_problem import LocalProblem
-from tests.inprocess_grid import LocalAgent, PlanType, context, interaction_of, run_period
+from tests.inprocess_grid import LocalAgent, context, interaction_of, run_period
 
 N = 12
 IDS = ["A", "B", "C"]
@@ -28,9 +29,9 @@ def summer_agents(n_weeks: int = 30) -> list[LocalAgent]:
     return [LocalAgent(a, -np.linspace(500.0, 200.0, n_weeks) * (1 + 0.2 * i), horizon=N) for i, a in enumerate(IDS)]
 
 
-def fake_plan(agent: str, energy: list[float], rnd: int = 0, period: int = 0) -> PlanType:
+def fake_plan(agent: str, energy: list[float], rnd: int = 0, period: int = 0) -> m.Plan:
     n = len(energy)
-    return PlanType(sender=agent, run_id="test", period=period, sim_time_h=0.0, agent_id=agent, round=rnd,
+    return m.Plan(sender=agent, run_id="test", period=period, sim_time_h=0.0, agent_id=agent, round=rnd,
                     u_m3_per_h=[e / 5.0 for e in energy], energy_in_gj=energy, q_s_gj=[0.0] * (n + 1),
                     demand_gj=[0.0] * n, s_h=[0] * n, s_n=[0] * n, cost=0.0, status="optimal", solve_ms=0.0,
                     loss_a=0.9)
