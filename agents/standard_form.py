@@ -40,10 +40,14 @@ def export(prob, horizon: int, params) -> LocalProblem:
     dims = dims_to_solver_dict(data[s.DIMS])
     n = int(np.asarray(data[s.C]).size)
     x = np.full(n, np.nan)
+    names = [""] * n
     for var in problem.variables():
-        if var.id in offsets and var.value is not None:
+        if var.id in offsets:
             k = offsets[var.id]
-            x[k:k + var.size] = np.asarray(var.value, dtype=float).ravel(order="F")
+            # the binary blocks are s_h_int / s_n_int: column k + i is mode s_h / s_n of step i
+            names[k:k + var.size] = [f"{var.name().removesuffix('_int')}[{i}]" for i in range(var.size)]
+            if var.value is not None:
+                x[k:k + var.size] = np.asarray(var.value, dtype=float).ravel(order="F")
     bool_cols = sorted(int(j) for j in data[s.BOOL_IDX])
     if data[s.INT_IDX]:
         raise SolverError("unsupported", "integer (non-binary) columns in the local problem")
@@ -54,7 +58,7 @@ def export(prob, horizon: int, params) -> LocalProblem:
     return from_conic_data(
         data[s.A], data[s.B], data[s.C], float(offset), dims[s.EQ_DIM], dims[s.LEQ_DIM], dims[s.SOC_DIM],
         data.get(s.LOWER_BOUNDS), data.get(s.UPPER_BOUNDS), bool_cols, np.clip(np.round(values), 0, 1),
-        flow_cols, params.b_gj_h_per_m3, objective_scale=prob.scale2)
+        flow_cols, params.b_gj_h_per_m3, objective_scale=prob.scale2, bool_labels=[names[j] for j in bool_cols])
 
 
 __all__ = ["export"]

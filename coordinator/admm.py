@@ -31,7 +31,10 @@ Schedule of a period:
   MIQP answer and ship their problem (``fix_binaries`` + ``want_problem``);
   the coordinator solves the remaining convex problem of all agents with
   the coupling rows exactly (:func:`coordinator.centralized.solve_joint`
-  with the binaries fixed). If that problem is feasible the accepted plans
+  with the binaries fixed), once with the binaries of the last ADMM
+  answers and once with those of the agents' own first plans (read off the
+  round-0 plans through the problems' ``bool_labels``), and keeps the
+  better: feasible before least-violating, then the cheaper. If that problem is feasible the accepted plans
   satisfy the coupling constraints (to the solver's tolerance, kept inside
   the limits by a 1e-7 margin); if it is not, the least-violating plans are
   applied and the decision says so (``coupling_feasible = false``).
@@ -53,6 +56,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -97,6 +101,9 @@ class AdmmSettings:
     loss_a: float | None = None
     mip_gap: float = 1e-4
     time_limit_s: float = 60.0
+    #: also solve each finished period's centralized MIQP from the same state
+    #: (the optimality gap of the distributed answer, measured)
+    reference: bool = False
 
     def __post_init__(self) -> None:
         require_range("rho", self.rho, 0.0, None, low_open=True)
@@ -128,6 +135,9 @@ class PeriodOutcome:
     history: list[dict[str, float]] = field(default_factory=list)
     report: CouplingReport | None = None
     planned_cost: float = math.nan
+    #: the centralized optimum of the same period (``reference``), when computed
+    reference_cost: float | None = None
+    reference_ms: float = 0.0
     note: str = ""
 
 
@@ -159,6 +169,7 @@ class AdmmCoordination:
         self._prev_agents: tuple[str, ...] = ()
         self.phase = "local"
         self.fix_at = 1
+        self._own: dict = {}
 
     # -- protocol ----------------------------------------------------------------
     def start_period(self, ctx: PeriodContext) -> None:
@@ -168,6 +179,7 @@ class AdmmCoordination:
         self.outcomes.append(self.outcome)
         self.phase = "local"
         self.z, self.w = {}, {}
+        self._own: dict = {}
         # ADMM rounds 1..fix_at, then the finish round (at most round max_rounds)
         self.fix_at = max(0, min(self.settings.fix_round, ctx.max_rounds - 1))
 
@@ -187,6 +199,7 @@ class AdmmCoordination:
         agents = ctx.agents
         oc.rounds = rnd.round
         if rnd.round == 0:
+            self._own = dict(rnd.plans)
             loss = {a: plan_loss_a(rnd.plans[a], self.settings.loss_a) for a in agents}
             self.coupling.set_period(ctx.period, loss, applied_history(ctx))
             x = energies(rnd.plans, agents)
@@ -194,7 +207,10 @@ class AdmmCoordination:
             oc.report = rep
             if rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
                 oc.planned_cost = sum(_local_cost(rnd.plans[a]) for a in agents)
+                # the agents' own optima are jointly feasible: together they are the joint optimum
+                oc.reference_cost = oc.planned_cost if self.settings.reference else None
                 return draft_from_plans(rnd.plans, agents, coupling_feasible=True, planned_cost=oc.planned_cost,
+                                        reference_cost=oc.reference_cost,
                                         note="first plans satisfy every coupling constraint",
                                         max_planned_disturbance_k=rep.max_disturbance_k)
             if ctx.max_rounds < 1 or rnd.final:
@@ -275,19 +291,43 @@ class AdmmCoordination:
             return self._safe_fallback(rnd, "no agent shipped its problem for the finish")
         fixed = {a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in agents if a not in problems}
         fixed_u = {a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in agents if a not in problems}
-        sol = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
-                          fix_binaries=True, mip_gap=self.settings.mip_gap, time_limit_s=self.settings.time_limit_s)
+        # candidate binaries: the agents' last ADMM answers, and their own first plans
+        candidates = [("the last ADMM answers", None)]
+        own = {a: problems[a].binaries_of({"s_h": self._own[a].s_h, "s_n": self._own[a].s_n})
+               for a in problems if a in self._own}
+        own = {a: b for a, b in own.items() if b is not None}
+        if own and any(not np.array_equal(b, problems[a].bool_values) for a, b in own.items()):
+            candidates.append(("the agents' own first plans", own))
+        best, which = None, ""
+        for label, binaries in candidates:
+            try:
+                sol = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
+                                  fix_binaries=True, binaries=binaries, mip_gap=self.settings.mip_gap,
+                                  time_limit_s=self.settings.time_limit_s)
+            except GridError as exc:
+                log.info("period %d: finish with %s failed: %s", ctx.period, label, exc)
+                continue
+            key = (sol.least_violating, sol.report.normalized_violation if sol.least_violating else 0.0,
+                   sol.total_cost)
+            if best is None or key < best[0]:
+                best, which = (key, sol), label
+        if best is None:
+            return self._safe_fallback(rnd, "the finish found no answer")
+        sol = best[1]
+        oc.history.append(dict(round=rnd.round, finish_candidates=len(candidates), finish_binaries=which))
+        if self.settings.reference:
+            self._reference(problems, fixed, fixed_u)
         oc.finished = True
         oc.report = sol.report
         oc.least_violating = sol.least_violating
         oc.planned_cost = sol.total_cost
         if oc.converged:
             parts = [f"ADMM converged in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ); "
-                     "binaries fixed, convex remainder finished"]
+                     f"binaries of {which} fixed, convex remainder finished"]
         else:
             oc.fallback = True
             parts = [f"ADMM did not converge in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ): "
-                     "safe fallback = the last answers' binaries fixed, convex remainder finished"]
+                     f"safe fallback = binaries of {which} fixed, convex remainder finished"]
         if sol.fixed_agents:
             parts.append("held at their last plans: " + ", ".join(sol.fixed_agents))
         if sol.least_violating:
@@ -295,7 +335,21 @@ class AdmmCoordination:
         return draft_from_joint(sol, coupling_feasible=sol.coupling_feasible, primal_residual=oc.primal_residual_gj,
                                 dual_residual=oc.dual_residual_gj, max_planned_disturbance_k=sol.report.max_disturbance_k,
                                 fallback=oc.fallback, least_violating=sol.least_violating,
-                                planned_cost=sol.total_cost, note="; ".join(parts))
+                                planned_cost=sol.total_cost, reference_cost=oc.reference_cost,
+                                reference_ms=oc.reference_ms, note="; ".join(parts))
+
+    def _reference(self, problems, fixed, fixed_u) -> None:
+        """The centralized MIQP of the same period (same problems, same coupling set)."""
+        oc = self.outcome
+        t0 = time.perf_counter()
+        try:
+            ref = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
+                              fix_binaries=False, mip_gap=self.settings.mip_gap,
+                              time_limit_s=self.settings.time_limit_s)
+            oc.reference_cost = ref.total_cost if not ref.least_violating else None
+        except GridError as exc:
+            log.warning("period %d: reference solve failed: %s", self.ctx.period, exc)
+        oc.reference_ms = (time.perf_counter() - t0) * 1e3
 
     def _safe_fallback(self, rnd: RoundInput, reason: str) -> DecisionDraft:
         self.outcome.fallback = True

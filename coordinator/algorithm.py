@@ -126,6 +126,9 @@ class DecisionDraft:
     least_violating: bool = False
     #: sum of the accepted plans' local costs over the horizon, when known
     planned_cost: float | None = None
+    #: the centralized optimum of the same period, when the algorithm computed it
+    reference_cost: float | None = None
+    reference_ms: float = 0.0
 
 
 @runtime_checkable
@@ -168,7 +171,8 @@ def _admm(coordination) -> CoordinationAlgorithm:
         return AdmmCoordination()
     return AdmmCoordination(AdmmSettings(rho=coordination.rho, fix_round=coordination.fix_binaries_after,
                                          mip_gap=coordination.central_mip_gap,
-                                         time_limit_s=coordination.central_time_limit_s))
+                                         time_limit_s=coordination.central_time_limit_s,
+                                         reference=coordination.compare_centralized))
 
 
 def _centralized(coordination) -> CoordinationAlgorithm:

@@ -125,7 +125,8 @@ class _Block:
         self.objective = pa.c @ x + pa.offset
 
     def binaries(self) -> np.ndarray:
-        return np.clip(np.round(np.asarray(self.x.value, dtype=float)[self.pa.bool_cols]), 0.0, 1.0)
+        """The binary columns' values (rounded)."""
+        return (np.asarray(self.x.value, dtype=float)[self.pa.bool_cols] >= 0.5).astype(float)
 
     def values(self) -> tuple[np.ndarray, np.ndarray, float]:
         x = np.asarray(self.x.value, dtype=float)
@@ -189,11 +190,15 @@ def solve_joint(
     fixed_energy_gj: Mapping[str, np.ndarray] | None = None,
     fixed_u_m3_per_h: Mapping[str, np.ndarray] | None = None,
     fix_binaries: bool,
+    binaries: Mapping[str, np.ndarray] | None = None,
     mip_gap: float = 1e-4,
     time_limit_s: float = 60.0,
     margin_rel: float = MARGIN_REL,
 ) -> JointSolution:
     """Solve the stacked problem (see module doc).
+
+    With ``fix_binaries`` the binaries are each problem's ``bool_values``, or
+    ``binaries[agent]`` where given.
 
     Every agent of ``coupling.agents`` needs either a problem or a fixed
     energy vector (an agent that missed the round: its last plan is kept as
@@ -218,8 +223,8 @@ def solve_joint(
         raise ConfigError("problems", "none", "at least one agent's local problem")
     held = {a: fixed_energy_gj[a] for a in coupling.agents if a not in arrays}
     if fix_binaries:
-        att = _attempt(arrays, coupling, held, {a: pa.bool_values for a, pa in arrays.items()}, mip_gap,
-                       time_limit_s, margin_rel)
+        fixed = {a: np.asarray((binaries or {}).get(a, pa.bool_values), dtype=float) for a, pa in arrays.items()}
+        att = _attempt(arrays, coupling, held, fixed, mip_gap, time_limit_s, margin_rel)
     else:
         mip = _attempt(arrays, coupling, held, None, mip_gap, time_limit_s, margin_rel)
         if not _ok(mip):

@@ -444,7 +444,7 @@ class Coordinator:
             fallback=bool(missing_all) or out.fallback, note=out.note[:512], max_planned_disturbance_k=disturbance_k,
             cumulative_net_energy_gj=planned_net, binding=binding, algorithm=self.algorithm.name[:32],
             interaction_violation_k=violation_k, balance_violation_gj=violation_gj, planned_window_net_gj=windows,
-            least_violating=out.least_violating, planned_cost=out.planned_cost)
+            least_violating=out.least_violating, planned_cost=out.planned_cost, reference_cost=out.reference_cost)
         self.bus.publish(self.keys.decision, decision)
         t_decision = time.perf_counter()
 
@@ -491,7 +491,8 @@ class Coordinator:
             interaction_violation_k=violation_k, balance_violation_gj=violation_gj,
             planned_window_net_gj=[round(v, 6) for v in windows],
             coupling_feasible=feasible, fallback=decision.fallback, least_violating=out.least_violating,
-            planned_cost=out.planned_cost, stage_cost=round(stage_cost, 6), note=out.note[:512],
+            planned_cost=out.planned_cost, reference_cost=out.reference_cost,
+            reference_ms=round(out.reference_ms, 3), stage_cost=round(stage_cost, 6), note=out.note[:512],
             simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
         ))
         if not stop.is_set():
@@ -557,6 +558,7 @@ class Coordinator:
             periods_fallback=sum(1 for f in figs if f["fallback"]),
             periods_least_violating=sum(1 for f in figs if f["least_violating"]),
             total_cost=round(self.total_stage_cost, 6),
+            **_optimality_gap(figs),
         )
 
     def stats(self) -> dict[str, Any]:
@@ -570,6 +572,19 @@ class Coordinator:
             permits=dict(granted=self.permits.granted, refused=self.permits.refused),
             outcome=self.outcome(),
         )
+
+
+def _optimality_gap(figs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Sum over periods of the accepted plans' cost against the centralized optimum of the
+    same period (when the algorithm computed it: ``coordination.compare_centralized``)."""
+    both = [(f["planned_cost"], f["reference_cost"]) for f in figs
+            if f.get("planned_cost") is not None and f.get("reference_cost") is not None]
+    if not both:
+        return {}
+    planned, ref = sum(p for p, _ in both), sum(r for _, r in both)
+    worst = max((p - r) / abs(r) for p, r in both if r)
+    return dict(optimality_gap=(planned - ref) / abs(ref), optimality_gap_worst_period=worst,
+                reference_periods=len(both), reference_s=round(sum(f.get("reference_ms", 0.0) for f in figs) / 1e3, 3))
 
 
 def _binding(report: CouplingReport) -> list[m.ConstraintReport]:

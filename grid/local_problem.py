@@ -20,7 +20,9 @@ The form (all numbers finite; energies in the agent's unit, GJ)::
 ``A`` travels as CSR (``a_indptr``, ``a_indices``, ``a_data``); a second-order
 cone block of size m holds rows (t, v) with ``t >= ||v||``. ``bool_values`` are
 the binaries of the agent's latest solution (same order as ``bool_cols``):
-fixing them turns the problem convex (the ADMM finish).
+fixing them turns the problem convex (the ADMM finish). ``bool_labels`` name
+each binary column after the plan field and step it is, e.g. ``"s_h[0]"``
+(``Plan.s_h[0]``), so binaries can also be read off any plan.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ class LocalProblem(BaseModel):
     ub_vals: list[float] = Field(default_factory=list)
     bool_cols: list[_Col] = Field(default_factory=list)
     bool_values: list[Annotated[int, Field(ge=0, le=1)]] = Field(default_factory=list)
+    bool_labels: list[Annotated[str, Field(max_length=32, pattern=r"^[a-z_]+\[\d+\]$")]] = Field(default_factory=list)
     flow_cols: list[_Col] = Field(min_length=1)
     energy_per_flow_gj: Annotated[float, Field(gt=0.0)]
 
@@ -85,13 +88,28 @@ class LocalProblem(BaseModel):
         for cols, vals in (("lb_cols", "lb_vals"), ("ub_cols", "ub_vals")):
             if len(getattr(self, cols)) != len(getattr(self, vals)):
                 raise ValueError(f"{cols} and {vals} differ in length")
-        if self.bool_values and len(self.bool_values) != len(self.bool_cols):
-            raise ValueError("bool_values must be empty or match bool_cols")
+        for name in ("bool_values", "bool_labels"):
+            if getattr(self, name) and len(getattr(self, name)) != len(self.bool_cols):
+                raise ValueError(f"{name} must be empty or match bool_cols")
         return self
 
     @property
     def horizon(self) -> int:
         return len(self.flow_cols)
+
+    def binaries_of(self, fields: dict[str, list[int]]) -> np.ndarray | None:
+        """The binary columns' values read off plan fields by ``bool_labels``
+        (e.g. ``{"s_h": plan.s_h, "s_n": plan.s_n}``); None when not labelled."""
+        if not self.bool_labels:
+            return None
+        out = np.empty(len(self.bool_labels))
+        for i, label in enumerate(self.bool_labels):
+            name, k = label[:-1].split("[")
+            values = fields.get(name)
+            if values is None or int(k) >= len(values):
+                return None
+            out[i] = 1.0 if float(values[int(k)]) >= 0.5 else 0.0
+        return out
 
     def arrays(self) -> "ProblemArrays":
         """The numpy / scipy view (validated again: finite, consistent)."""
@@ -137,7 +155,8 @@ class ProblemArrays:
 
 
 def from_conic_data(a, b, c, offset: float, n_eq: int, n_leq: int, soc_dims, lb, ub, bool_cols, bool_values,
-                    flow_cols, energy_per_flow_gj: float, objective_scale: float = 1.0) -> LocalProblem:
+                    flow_cols, energy_per_flow_gj: float, objective_scale: float = 1.0,
+                    bool_labels=()) -> LocalProblem:
     """Build the message part from conic solver data (dense bounds with +-inf allowed)."""
     a = sp.csr_matrix(a)
     a.sum_duplicates()
@@ -154,7 +173,8 @@ def from_conic_data(a, b, c, offset: float, n_eq: int, n_leq: int, soc_dims, lb,
         objective_scale=float(objective_scale), n_eq=int(n_eq), n_leq=int(n_leq),
         soc_dims=[int(s) for s in soc_dims], lb_cols=lo.tolist(), lb_vals=lb[lo].tolist(),
         ub_cols=hi.tolist(), ub_vals=ub[hi].tolist(), bool_cols=bool_cols,
-        bool_values=[int(round(float(v))) for v in bool_values], flow_cols=[int(j) for j in flow_cols],
+        bool_values=[int(round(float(v))) for v in bool_values], bool_labels=list(bool_labels),
+        flow_cols=[int(j) for j in flow_cols],
         energy_per_flow_gj=float(energy_per_flow_gj))
 
 

@@ -144,6 +144,8 @@ class Decision(Message):
     least_violating: bool = False
     #: sum of the accepted plans' local costs over the horizon (cost units), when known
     planned_cost: float | None = None
+    #: the centralized optimum of the same period, when computed (coordination.compare_centralized)
+    reference_cost: float | None = None
 
 
 class RunEnd(Message):

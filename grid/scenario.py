@@ -171,7 +171,9 @@ SECTIONS: dict[str, dict[str, _F]] = {
         "fix_binaries_after": _F(int, 8, 1, 1000),
         # centralized mode: the joint MIQP's relative gap and time limit per period
         "central_mip_gap": _F(float, 1e-3, 0.0, 1.0),
-        "central_time_limit_s": _F(float, 60.0, 0.0, 3600.0, low_open=True),
+        "central_time_limit_s": _F(float, 20.0, 0.0, 3600.0, low_open=True),
+        # ADMM also solves each period's centralized MIQP from the same state (the optimality gap)
+        "compare_centralized": _F(bool, False),
     },
     "ghg": {
         # emission factors (REFERENCES.md ranges); scenario parameters by design
@@ -341,6 +343,11 @@ def parse_scenario(data: dict[str, Any]) -> Scenario:
         sections[sec] = Section(values)
         if sec == "buildings":
             raw_sites = raw.get("site", [])
+    c = sections["coordination"]
+    if "central_time_limit_s" not in data.get("coordination", {}):
+        # default: 20 s, at most a third of the agents' patience with a silent coordinator
+        c = Section(dict(c.values, central_time_limit_s=min(c.central_time_limit_s, c.coordinator_timeout_s / 3)))
+    sections["coordination"] = c
     _cross_checks(top, sections)
     sections["coordination"] = _resolve_window(top, sections["coordination"])
     sites = _sites(top, sections, raw_sites)
@@ -370,6 +377,12 @@ def _cross_checks(top: dict[str, Any], s: dict[str, Section]) -> None:
         raise ConfigError("coordination.coordinator_timeout_s", c.coordinator_timeout_s,
                           f"allowed range [{need_s:g}, 3600] (at least round + applied deadline, or agents "
                           "would give up on a coordinator that is only waiting for a slow agent)")
+    # a joint MIQP (centralized mode, and its least-violating stages) must end well before the
+    # agents give up on a silent coordinator
+    if 3 * c.central_time_limit_s > c.coordinator_timeout_s:
+        raise ConfigError("coordination.central_time_limit_s", c.central_time_limit_s,
+                          f"allowed range (0, {c.coordinator_timeout_s / 3:g}] (a third of "
+                          "coordination.coordinator_timeout_s: the agents would go local during a long solve)")
     b = s["buildings"]
     if b.margin_m < a.cell_size_m:
         raise ConfigError("buildings.margin_m", b.margin_m,
