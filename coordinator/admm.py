@@ -31,10 +31,11 @@ Schedule of a period:
   MIQP answer and ship their problem (``fix_binaries`` + ``want_problem``);
   the coordinator solves the remaining convex problem of all agents with
   the coupling rows exactly (:func:`coordinator.centralized.solve_joint`
-  with the binaries fixed), once with the binaries of the last ADMM
-  answers and once with those of the agents' own first plans (read off the
-  round-0 plans through the problems' ``bool_labels``), and keeps the
-  better: feasible before least-violating, then the cheaper. If that problem is feasible the accepted plans
+  with the binaries fixed). Each agent's binaries are those of its last
+  ADMM answer or of its own first plan (read off the round-0 plan through
+  the problem's ``bool_labels``): both whole sets are tried, then from the
+  cheaper feasible one each agent in turn switches to its other set when
+  that lowers the joint cost (one greedy pass on one compiled problem). If that problem is feasible the accepted plans
   satisfy the coupling constraints (to the solver's tolerance, kept inside
   the limits by a 1e-7 margin); if it is not, the least-violating plans are
   applied and the decision says so (``coupling_feasible = false``).
@@ -63,7 +64,7 @@ from typing import Any
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
-from coordinator.centralized import solve_joint
+from coordinator.centralized import BinaryScreen, solve_joint
 from coordinator.constraints import CouplingReport, CouplingSet
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
@@ -291,30 +292,13 @@ class AdmmCoordination:
             return self._safe_fallback(rnd, "no agent shipped its problem for the finish")
         fixed = {a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in agents if a not in problems}
         fixed_u = {a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in agents if a not in problems}
-        # candidate binaries: the agents' last ADMM answers, and their own first plans
-        candidates = [("the last ADMM answers", None)]
-        own = {a: problems[a].binaries_of({"s_h": self._own[a].s_h, "s_n": self._own[a].s_n})
-               for a in problems if a in self._own}
-        own = {a: b for a, b in own.items() if b is not None}
-        if own and any(not np.array_equal(b, problems[a].bool_values) for a, b in own.items()):
-            candidates.append(("the agents' own first plans", own))
-        best, which = None, ""
-        for label, binaries in candidates:
-            try:
-                sol = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
-                                  fix_binaries=True, binaries=binaries, mip_gap=self.settings.mip_gap,
-                                  time_limit_s=self.settings.time_limit_s)
-            except GridError as exc:
-                log.info("period %d: finish with %s failed: %s", ctx.period, label, exc)
-                continue
-            key = (sol.least_violating, sol.report.normalized_violation if sol.least_violating else 0.0,
-                   sol.total_cost)
-            if best is None or key < best[0]:
-                best, which = (key, sol), label
-        if best is None:
-            return self._safe_fallback(rnd, "the finish found no answer")
-        sol = best[1]
-        oc.history.append(dict(round=rnd.round, finish_candidates=len(candidates), finish_binaries=which))
+        binaries, which = self._choose_binaries(problems, fixed)
+        try:
+            sol = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
+                              fix_binaries=True, binaries=binaries, mip_gap=self.settings.mip_gap,
+                              time_limit_s=self.settings.time_limit_s)
+        except GridError as exc:
+            return self._safe_fallback(rnd, f"the finish found no answer ({exc})")
         if self.settings.reference:
             self._reference(problems, fixed, fixed_u)
         oc.finished = True
@@ -337,6 +321,46 @@ class AdmmCoordination:
                                 fallback=oc.fallback, least_violating=sol.least_violating,
                                 planned_cost=sol.total_cost, reference_cost=oc.reference_cost,
                                 reference_ms=oc.reference_ms, note="; ".join(parts))
+
+    def _choose_binaries(self, problems, fixed) -> tuple[dict[str, np.ndarray], str]:
+        """Each agent's binaries for the finish: its last ADMM answer or its own first plan.
+
+        Both whole sets are tried on the fixed-binary joint problem; from the
+        cheaper feasible one, each agent in turn switches to its other set when
+        that lowers the joint cost (one greedy pass, re-solves of one compiled
+        problem). Without any feasible set the last answers go to the finish,
+        which then returns the least-violating plans.
+        """
+        last = {a: np.asarray(p.bool_values, dtype=float) for a, p in problems.items()}
+        own = {}
+        for a, p in problems.items():
+            if a in self._own:
+                b = p.binaries_of({"s_h": self._own[a].s_h, "s_n": self._own[a].s_n})
+                if b is not None and not np.array_equal(b, last[a]):
+                    own[a] = b
+        if not own:
+            return last, "the last ADMM answers"
+        screen = BinaryScreen(problems, self.coupling, fixed)
+        starts = [(last, "last"), ({**last, **own}, "own")]
+        costs = [(screen.cost(c), c, name) for c, name in starts]
+        feasible = [(c, b, name) for c, b, name in costs if c is not None]
+        if not feasible:
+            return last, "the last ADMM answers (no set feasible)"
+        best_cost, combo, _ = min(feasible, key=lambda t: t[0])
+        combo = dict(combo)
+        for a in own:
+            trial = dict(combo)
+            trial[a] = own[a] if np.array_equal(combo[a], last[a]) else last[a]
+            c = screen.cost(trial)
+            if c is not None and c < best_cost - 1e-9 * max(1.0, abs(best_cost)):
+                best_cost, combo = c, trial
+        n_own = sum(1 for a in own if np.array_equal(combo[a], own[a]))
+        self.outcome.history.append(dict(finish_solves=screen.solves, finish_own=n_own))
+        if n_own == 0:
+            return combo, "the last ADMM answers"
+        if n_own == len(problems):
+            return combo, "the agents' own first plans"
+        return combo, f"the last ADMM answers ({n_own} of {len(problems)} agents: their own first plans)"
 
     def _reference(self, problems, fixed, fixed_u) -> None:
         """The centralized MIQP of the same period (same problems, same coupling set)."""

@@ -179,6 +179,33 @@ def _attempt(arrays: Mapping[str, ProblemArrays], coupling: CouplingSet, energy_
                     f"coupling infeasible with these {what}: least-violating plans (normalized violation {best:.4g})")
 
 
+class BinaryScreen:
+    """The stacked fixed-binary problem with the binaries as Parameters: compiled once,
+    re-solved per candidate set of binaries (the ADMM finish compares several)."""
+
+    def __init__(self, problems: Mapping[str, LocalProblem], coupling: CouplingSet,
+                 fixed_energy_gj: Mapping[str, np.ndarray] | None = None, margin_rel: float = MARGIN_REL) -> None:
+        arrays = {a: problems[a].arrays() for a in coupling.agents if a in problems}
+        self.params = {a: cp.Parameter(pa.bool_cols.size, nonneg=True, name=f"bin_{a}") for a, pa in arrays.items()}
+        blocks = {a: _Block(a, pa, self.params[a]) for a, pa in arrays.items()}
+        energy: dict[str, cp.Expression] = {a: b.energy for a, b in blocks.items()}
+        energy.update({a: cp.Constant(np.asarray(e, dtype=float)) for a, e in (fixed_energy_gj or {}).items()})
+        objective = sum((b.pa.objective_scale / OBJECTIVE_UNIT) * b.objective for b in blocks.values())
+        coup, _ = coupling.constraints(energy, margin_rel=margin_rel)
+        self.problem = cp.Problem(cp.Minimize(objective), [c for b in blocks.values() for c in b.constraints] + coup)
+        self.solves = 0
+
+    def cost(self, binaries: Mapping[str, np.ndarray]) -> float | None:
+        """The joint cost with these binaries (cost units), or None when infeasible / failed."""
+        for a, p in self.params.items():
+            p.value = np.asarray(binaries[a], dtype=float)
+        self.solves += 1
+        status, _ = _run(self.problem, False, 0.0, 0.0)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.problem.value is None:
+            return None
+        return float(self.problem.value) * OBJECTIVE_UNIT
+
+
 def _ok(att: _Attempt) -> bool:
     return att.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and all(b.x.value is not None for b in att.blocks.values())
 
@@ -415,4 +442,4 @@ class CentralizedCoordination:
                                 note="; ".join(parts))
 
 
-__all__ = ["JointSolution", "solve_joint", "MARGIN_REL", "CentralizedCoordination"]
+__all__ = ["JointSolution", "solve_joint", "BinaryScreen", "MARGIN_REL", "CentralizedCoordination"]

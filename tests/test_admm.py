@@ -143,7 +143,8 @@ def test_admm_stopped_early_still_finishes_and_says_so():
     alg = AdmmCoordination(AdmmSettings(fix_round=1))
     out, rounds, _ = run_period(alg, 0, agents, BINDING, interaction_of(IDS, G_PAIRS))
     assert rounds == 2  # one ADMM round, then the finish
-    assert "did not converge" in out.note and alg.outcomes[-1].finished
+    assert "did not converge" in out.note and "safe fallback" in out.note and alg.outcomes[-1].finished
+    assert out.fallback
     assert out.coupling_feasible
 
 
