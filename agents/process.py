@@ -240,7 +240,6 @@ class BuildingAgent:
                 s_h=_binary(res.s_h), s_n=_binary(res.s_n), cost=float(res.cost),
                 status=str(res.status)[:64], solve_ms=float(res.solve_ms), solver_ms=float(res.solver_ms or 0.0),
                 loss_a=self.params.loss_a, local_cost=local,
-                problem=self.ctrl.local_problem() if want_problem else None,
             )
         except (SolverError, ConfigError, MessageError, ValueError) as exc:
             # safe fallback: storing mode, no flow, the backup covers the demand
@@ -255,8 +254,18 @@ class BuildingAgent:
                           energy_in_gj=[0.0] * n, q_s_gj=q, demand_gj=[float(x) for x in d],
                           s_h=[0] * n, s_n=[0] * n, cost=0.0, status=f"fallback:{status}"[:64],
                           solve_ms=(time.perf_counter() - t0) * 1000.0, loss_a=self.params.loss_a)
+        if want_problem:
+            plan = self._with_problem(plan)
         self.plan = plan
         return plan
+
+    def _with_problem(self, plan: m.Plan) -> m.Plan:
+        """The plan with the period's MIQP attached (standard form); unchanged if none can be made."""
+        try:
+            return plan.model_copy(update=dict(problem=self.ctrl.local_problem()))
+        except (SolverError, ValueError) as exc:
+            log.warning("%s: period %d: no local problem to ship (%s)", self.id, plan.period, exc)
+            return plan
 
     def apply(self, k: int, u: float, local_only: bool) -> m.Applied:
         plan = self.plan if self.plan is not None and self.plan.period == k else None
@@ -343,12 +352,10 @@ class BuildingAgent:
             fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
         if coupling is None and fixed is None:
             # nothing asked of this agent: repeat the plan under the new round number
-            update = dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0, wall_time_ns=time.time_ns())
-            if rnd.want_problem:
-                update["problem"] = self.ctrl.local_problem()
-            plan = self.plan.model_copy(update=update)
-            self.plan = plan
-            return plan
+            plan = self.plan.model_copy(update=dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0,
+                                                    wall_time_ns=time.time_ns()))
+            self.plan = self._with_problem(plan) if rnd.want_problem else plan
+            return self.plan
         return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed, want_problem=rnd.want_problem)
 
     def go_local(self, reason: str) -> None:

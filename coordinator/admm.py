@@ -59,7 +59,6 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -391,13 +390,6 @@ class AdmmCoordination:
             self._prev_w = {a: v.copy() for a, v in self.w.items()}
             self._prev_agents = tuple(self.ctx.agents)
         log.info("period %d: %s", self.ctx.period, out.note)
-
-    def summary(self) -> dict[str, Any]:
-        rounds = [o.rounds for o in self.outcomes]
-        return dict(periods=len(self.outcomes), rounds_median=float(np.median(rounds)) if rounds else 0.0,
-                    finished=sum(o.finished for o in self.outcomes),
-                    fallbacks=sum(o.fallback for o in self.outcomes),
-                    least_violating=sum(o.least_violating for o in self.outcomes))
 
 
 __all__ = ["AdmmCoordination", "AdmmSettings", "PeriodOutcome"]

@@ -49,7 +49,7 @@ from coordinator.algorithm import (
 )
 from coordinator.constraints import CouplingReport, CouplingSettings, held_energy_gj
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
-from coordinator.period_coupling import CouplingCache, plan_loss_a
+from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
 from grid import messages as m
 from grid.bus import Bus
