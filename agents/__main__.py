@@ -11,9 +11,7 @@ import argparse
 import logging
 import sys
 
-from grid.errors import GridError
-from grid.logsetup import configure_logging
-from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent
+from grid.proc import add_common_args, run_scenario_process
 
 log = logging.getLogger("agents")
 
@@ -28,23 +26,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    configure_logging(args.log_level, process_name=f"agent-{args.id}")
-    stop = StopFlag().install()
-    if args.parent_pid:
-        watch_parent(stop, args.parent_pid)
-    from grid import messages as m
-    from grid.bus import open_bus
-    from grid.scenario import load_scenario
 
-    from agents.process import BuildingAgent, claim_building_id
+    def serve(bus, sc, stop) -> int:
+        from grid import messages as m
 
-    try:
-        sc = load_scenario(args.scenario)
-        bus = open_bus(connect_endpoints(args), f"agent-{args.id}", args.zenoh_config)
-    except GridError as exc:
-        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
-        return 2
-    try:
+        from agents.process import BuildingAgent, claim_building_id
+
         bid = args.id
         if bid == "auto":
             bid = claim_building_id(bus, m.Keys(args.run_id), sc.building_ids)
@@ -56,12 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         agent.attach()
         log.info("agent %s ready (scenario %s, run %s)", bid, sc.name, args.run_id)
         agent.run(stop)
-    except GridError as exc:
-        print(f"agent {args.id}: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        bus.close()
-    return 0
+        return 0
+
+    return run_scenario_process(f"agent-{args.id}", args, serve)
 
 
 if __name__ == "__main__":

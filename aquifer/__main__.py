@@ -9,9 +9,7 @@ import argparse
 import logging
 import sys
 
-from grid.errors import GridError
-from grid.logsetup import configure_logging
-from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent
+from grid.proc import add_common_args, run_scenario_process
 
 log = logging.getLogger("aquifer")
 
@@ -25,34 +23,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    configure_logging(args.log_level, process_name="aquifer")
-    stop = StopFlag().install()
-    if args.parent_pid:
-        watch_parent(stop, args.parent_pid)
-    from grid.bus import open_bus
-    from grid.scenario import load_scenario
 
-    from aquifer.service import AquiferService
+    def serve(bus, sc, stop) -> None:
+        from aquifer.service import AquiferService
 
-    try:
-        sc = load_scenario(args.scenario)
-        service = AquiferService(None, sc, args.run_id, stats_file=args.stats_file)  # type: ignore[arg-type]
-        bus = open_bus(connect_endpoints(args), "aquifer", args.zenoh_config)
-    except GridError as exc:
-        print(f"aquifer: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        service.bus = bus
+        service = AquiferService(bus, sc, args.run_id, stats_file=args.stats_file)
         service.attach()
         log.info("aquifer ready: %d wells, %s backend (built in %.2f s)", 2 * len(sc.sites),
                  sc.aquifer.backend, service.build_s)
         service.run(stop)
-    except GridError as exc:
-        print(f"aquifer: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        bus.close()
-    return 0
+
+    return run_scenario_process("aquifer", args, serve)
 
 
 if __name__ == "__main__":

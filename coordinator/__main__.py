@@ -10,9 +10,7 @@ import argparse
 import logging
 import sys
 
-from grid.errors import GridError
-from grid.logsetup import configure_logging
-from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent
+from grid.proc import add_common_args, run_scenario_process
 
 log = logging.getLogger("coordinator")
 
@@ -34,34 +32,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    configure_logging(args.log_level, process_name="coordinator")
-    stop = StopFlag().install()
-    if args.parent_pid:
-        watch_parent(stop, args.parent_pid)
-    from grid.bus import open_bus
-    from grid.scenario import load_scenario
 
-    from coordinator.algorithm import make_algorithm
-    from coordinator.cycle import Coordinator
+    def serve(bus, sc, stop) -> None:
+        from coordinator.algorithm import make_algorithm
+        from coordinator.cycle import Coordinator
 
-    try:
-        sc = load_scenario(args.scenario)
         algorithm = make_algorithm(args.algorithm, sc.coordination) if args.algorithm else None
-        bus = open_bus(connect_endpoints(args), "coordinator", args.zenoh_config)
-    except GridError as exc:
-        print(f"coordinator: error: {exc}", file=sys.stderr)
-        return 2
-    try:
         coord = Coordinator(bus, sc, args.run_id, algorithm, wait_for=tuple(args.wait_for or ("aquifer", "recorder")),
                             query_interaction=not args.no_interaction, stats_file=args.stats_file)
         coord.attach()
         coord.run(stop)
-    except GridError as exc:
-        print(f"coordinator: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        bus.close()
-    return 0
+
+    return run_scenario_process("coordinator", args, serve)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,9 @@
   ``kill -9`` loses at most its last period's counts.
 * :func:`add_common_args` — the ``--connect`` / ``--run-id`` / ... options
   every process shares (like the zenoh examples' ``common.py``).
+* :func:`run_scenario_process` — the start-up and shutdown every scenario
+  process (agent, aquifer, coordinator) shares: logging, stop flag, parent
+  watch, scenario, bus, one-line errors with exit status 2, bus closed.
 """
 
 from __future__ import annotations
@@ -19,10 +22,11 @@ import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 log = logging.getLogger(__name__)
 
@@ -118,3 +122,35 @@ def connect_endpoints(args: argparse.Namespace) -> list[str]:
 
 def now_ms() -> float:
     return time.perf_counter() * 1000.0
+
+
+def run_scenario_process(name: str, args: argparse.Namespace, serve: Callable[[Any, Any, StopFlag], int | None]) -> int:
+    """Run one scenario process: ``serve(bus, scenario, stop)`` between a clean start and close.
+
+    Configures logging, installs the :class:`StopFlag`, watches the parent
+    (``--parent-pid``), loads ``args.scenario`` and opens the bus as ``name``.
+    A :class:`grid.errors.GridError` anywhere prints ``<name>: error: ...`` on
+    one line and gives exit status 2; the bus is closed in every case.
+    """
+    from grid.bus import open_bus
+    from grid.errors import GridError
+    from grid.logsetup import configure_logging
+    from grid.scenario import load_scenario
+
+    configure_logging(args.log_level, process_name=name)
+    stop = StopFlag().install()
+    if args.parent_pid:
+        watch_parent(stop, args.parent_pid)
+    try:
+        scenario = load_scenario(args.scenario)
+        bus = open_bus(connect_endpoints(args), name, args.zenoh_config)
+    except GridError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return int(serve(bus, scenario, stop) or 0)
+    except GridError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        bus.close()
