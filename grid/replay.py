@@ -5,8 +5,9 @@ The MCAP files follow the recorder's convention (DESIGN.md §3,
 message encoding, one ``jsonschema`` schema per message type, ``log_time`` =
 receive time, ``publish_time`` = the message's ``wall_time_ns``.
 
-Files are read sequentially with :class:`mcap.stream_reader.StreamReader`,
-in the order the recorder wrote them. A file whose recorder was killed
+Files are read sequentially, in the order the recorder wrote them, by a
+small reader of MCAP's record layout (memory-mapped, ``struct``-split;
+tests check it against :mod:`mcap`'s own reader). A file whose recorder was killed
 before it finished (no summary, no footer, a cut-off chunk) is read as far
 as it is readable; :func:`read_mcap` then logs one warning saying how much
 was recovered. A file that is not MCAP raises :class:`LogFileError`.
@@ -93,119 +94,96 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     before its footer, iteration stops at the last complete record and (with
     ``warn``) one warning line says how much was recovered.
 
-    Top-level records come from :class:`mcap.stream_reader.StreamReader`
-    (with ``emit_chunks``); the records inside a chunk are split here with
-    ``struct`` (several times faster than the reader's own record objects).
+    The file is memory-mapped and its records are split here with ``struct``
+    (several times faster than :mod:`mcap`'s reader objects; a test checks
+    the two agree). Index and summary records are skipped: replay needs none.
     """
-    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    import mmap
 
     p = check_mcap(path)
     st = status if status is not None else ReadStatus(p)
     st.path = p
-    st.size_bytes = p.stat().st_size
+    st.size_bytes = size = p.stat().st_size
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
-    with open(p, "rb") as f:
-        reader = _IndexSkippingStreamReader(f, emit_chunks=True, record_size_limit=st.size_bytes + 1024)
-        records = reader.records
+    with open(p, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        pos = len(MCAP_MAGIC)
+        st.readable_bytes = pos
         while True:
+            if pos + 9 > size:
+                st.error = "" if pos == size else "record header cut off"
+                break
+            op, length = _REC_HEAD.unpack_from(buf, pos)
+            body, end = pos + 9, pos + 9 + length
+            if end > size:
+                st.error = f"record of {length} bytes at offset {pos} runs past the end of the file"
+                break
             try:
-                record = next(records)
-                if isinstance(record, Chunk):
-                    batch = list(_chunk_messages(record, schemas, channels))
+                if op == _OP_CHUNK:
+                    batch = list(_records(_chunk_bytes(buf, body, end), 0, None, schemas, channels))
+                elif op in (_OP_MESSAGE, _OP_CHANNEL, _OP_SCHEMA):
+                    batch = list(_records(buf, pos, end, schemas, channels))
                 else:
                     batch = None
-            except StopIteration:
-                break
-            except Exception as exc:  # any failure past the last good record: the file was cut here
+            except Exception as exc:  # a record that does not parse: the file was cut or damaged here
                 st.error = type(exc).__name__ + (f": {exc}" if str(exc) else "")
                 break
-            if batch is not None:
+            pos = end
+            st.readable_bytes = pos
+            if batch:
                 st.messages += len(batch)
-                st.readable_bytes = f.tell()
                 yield from batch
-            elif isinstance(record, Message):
-                ch = channels.get(record.channel_id)
-                st.readable_bytes = f.tell()
-                if ch is not None:
-                    st.messages += 1
-                    yield RawMessage(ch[0], ch[1], ch[2], record.log_time, record.publish_time, record.sequence,
-                                     bytes(record.data))
-            elif isinstance(record, Channel):
-                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), record.message_encoding)
-            elif isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Footer):
+            elif op == _OP_FOOTER:
                 st.complete = True
-                st.readable_bytes = st.size_bytes
-            else:
-                st.readable_bytes = f.tell()
+                st.readable_bytes = size
+                break
     if not st.complete and warn:
         log.warning(st.recovery_line())
 
 
-def _stream_reader_class():
-    from mcap.opcode import Opcode
-    from mcap.stream_reader import StreamReader
-
-    skip = {Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
-            Opcode.SUMMARY_OFFSET}
-
-    class IndexSkippingStreamReader(StreamReader):
-        """A StreamReader that skips index records instead of parsing them (replay needs none)."""
-
-        def _read_record(self, opcode, length):  # noqa: ANN001 - mcap's signature
-            if opcode in skip:
-                self._stream.read(length)
-                return None
-            return super()._read_record(opcode, length)
-
-    return IndexSkippingStreamReader
-
-
-def _IndexSkippingStreamReader(*args, **kwargs):  # noqa: N802 - a lazily built class
-    global _READER_CLASS
-    if _READER_CLASS is None:
-        _READER_CLASS = _stream_reader_class()
-    return _READER_CLASS(*args, **kwargs)
-
-
-_READER_CLASS = None
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
 _REC_HEAD = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")
-_U16, _U32 = struct.Struct("<H"), struct.Struct("<I")
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, length of the compression name
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 
 
-def _chunk_bytes(chunk) -> bytes:
-    if chunk.compression == "zstd":
+def _chunk_bytes(buf, body: int, end: int) -> bytes:
+    """The uncompressed records of the chunk record whose body spans ``buf[body:end]``."""
+    _, _, size, _, n = _CHUNK_HEAD.unpack_from(buf, body)
+    q = body + _CHUNK_HEAD.size
+    compression = bytes(buf[q:q + n]).decode("ascii")
+    q += n
+    (length,) = _U64.unpack_from(buf, q)
+    q += 8
+    if q + length > end:
+        raise ValueError("chunk records run past the end of the chunk")
+    data = buf[q:q + length]
+    if compression == "zstd":
         import zstandard
 
-        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
         import lz4.frame
 
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = bytes(chunk.data)
-    else:
-        raise LogFileError(f"unsupported chunk compression {chunk.compression!r}")
-    if len(data) != chunk.uncompressed_size:
-        raise ValueError(f"chunk holds {len(data)} bytes, expected {chunk.uncompressed_size}")
+        data = lz4.frame.decompress(data)
+    elif compression != "":
+        raise LogFileError(f"unsupported chunk compression {compression!r}")
+    if len(data) != size:
+        raise ValueError(f"chunk holds {len(data)} bytes, expected {size}")
     return data
 
 
-def _string(buf: bytes, pos: int) -> tuple[str, int]:
+def _string(buf, pos: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(buf, pos)
     pos += 4
-    return buf[pos:pos + n].decode("utf-8"), pos + n
+    return bytes(buf[pos:pos + n]).decode("utf-8"), pos + n
 
 
-def _chunk_messages(chunk, schemas: dict[int, str], channels: dict[int, tuple[str, str, str]]) -> Iterator[RawMessage]:
-    """The messages of one chunk (schemas and channels inside it are registered on the way)."""
-    buf = _chunk_bytes(chunk)
-    end = len(buf)
-    pos = 0
+def _records(buf, pos: int, end: int | None, schemas: dict[int, str],
+             channels: dict[int, tuple[str, str, str]]) -> Iterator[RawMessage]:
+    """The messages among the records in ``buf[pos:end]``; schemas and channels met on the way are registered."""
+    end = len(buf) if end is None else end
     head, mhead = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
     while pos < end:
         op, length = head(buf, pos)
@@ -217,7 +195,7 @@ def _chunk_messages(chunk, schemas: dict[int, str], channels: dict[int, tuple[st
             channel_id, sequence, log_time, publish_time = mhead(buf, body)
             ch = channels.get(channel_id)
             if ch is not None:
-                yield RawMessage(ch[0], ch[1], ch[2], log_time, publish_time, sequence, buf[body + 22:pos])
+                yield RawMessage(ch[0], ch[1], ch[2], log_time, publish_time, sequence, bytes(buf[body + 22:pos]))
         elif op == _OP_CHANNEL:
             (cid,) = _U16.unpack_from(buf, body)
             (sid,) = _U16.unpack_from(buf, body + 2)
@@ -230,24 +208,34 @@ def _chunk_messages(chunk, schemas: dict[int, str], channels: dict[int, tuple[st
             schemas[sid] = name
 
 
-def _summary_model(cls: type[m.Message], fields: tuple[str, ...]):
-    """A model of ``cls`` that validates only ``fields`` (same types and ranges) and ignores the rest."""
+def _summary_model(cls: type, fields: tuple[str, ...], *, envelope: bool = True, **nested: type):
+    """A model of ``cls`` that validates only ``fields`` (same types and ranges) and ignores the rest.
+
+    ``nested`` replaces a list field's item model (``wells=WellSummary``).
+    """
     from pydantic import ConfigDict, create_model
 
-    envelope = ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns")
-    # fields the contract does not (yet) have are left out; the views read them with a default
-    defs = {name: (cls.model_fields[name].annotation, cls.model_fields[name])
-            for name in envelope + fields if name in cls.model_fields}
-    model = create_model(f"{cls.TYPE}Summary",
+    head = ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns") if envelope else ()
+    defs = {}
+    for name in head + fields:
+        if name not in cls.model_fields:  # not (yet) in the contract: the views read it with a default
+            continue
+        info = cls.model_fields[name]
+        defs[name] = (list[nested[name]] if name in nested else info.annotation, info)
+    model = create_model(f"{getattr(cls, 'TYPE', '') or cls.__name__}Summary",
                          __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True), **defs)
-    model.TYPE = cls.TYPE
+    model.TYPE = getattr(cls, "TYPE", "")
     return model
 
 
-#: Replay checks these bulky messages only on the fields the views show (their
-#: horizon vectors are not drawn); ``strict`` validates them whole. The
-#: recorder writes only messages that passed full validation on receipt, so
-#: for its files the two agree.
+_WELL_SUMMARY = _summary_model(m.WellState, (
+    "well_id", "building_id", "kind", "x_m", "y_m", "temp_c", "flow_m3_per_h", "thermal_radius_m",
+    "thermal_radius_field_m", "recovery_efficiency"), envelope=False)
+
+#: Replay checks these messages only on the fields the views show (horizon
+#: vectors, well flows and the like are not drawn); ``strict`` validates them
+#: whole. The recorder writes only messages that passed full validation on
+#: receipt, so for its files the two agree.
 SUMMARY_MODELS: dict[str, type] = {
     "Plan": _summary_model(m.Plan, ("agent_id", "round", "status", "solve_ms")),
     "Round": _summary_model(m.Round, ("round", "rho", "primal_residual", "dual_residual")),
@@ -255,14 +243,20 @@ SUMMARY_MODELS: dict[str, type] = {
         "rounds_used", "missing_agents", "primal_residual", "dual_residual", "coupling_feasible", "fallback",
         "note", "max_planned_disturbance_k", "cumulative_net_energy_gj", "binding",
         "interaction_violation_k", "balance_violation_gj")),
+    "Applied": _summary_model(m.Applied, (
+        "agent_id", "u_m3_per_h", "demand_gj", "delivered_heat_gj", "delivered_cold_gj", "backup_gj",
+        "electricity_gj", "q_s_gj", "s_h", "s_n", "status", "solve_ms", "local_only")),
+    "AquiferState": _summary_model(m.AquiferState, (
+        "wells", "subsurface_use_fraction", "energy_balance_error", "step_ms", "max_interaction_disturbance_k"),
+        wells=_WELL_SUMMARY),
 }
 
 
 def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     """Decode one record with the schema it was recorded under; :class:`MessageError` if invalid.
 
-    With ``strict=False``, Plan, Round and Decision are validated on the
-    fields the views use only (:data:`SUMMARY_MODELS`); every other type is
+    With ``strict=False``, the types of :data:`SUMMARY_MODELS` are validated
+    on the fields the views use only (:data:`SUMMARY_MODELS`); every other type is
     always validated whole by :func:`grid.messages.decode`.
     """
     from pydantic import ValidationError

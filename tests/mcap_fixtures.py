@@ -131,18 +131,20 @@ def synthetic_run(
 
 
 def write_mcap(path: Path | str, items, *, chunk_size: int = 16 * 1024, finish: bool = True,
-               receive_delay_ns: int = 50_000) -> dict[str, int]:
+               receive_delay_ns: int = 50_000, compression: str = "zstd", chunked: bool = True) -> dict[str, int]:
     """Write ``(key, message)`` items by the recorder's convention; return counts per topic.
 
     ``finish=False`` leaves the file as a killed recorder would (no summary,
     no footer; the open chunk is still flushed by closing the file, so cut
-    the file with :func:`truncate` to lose it).
+    the file with :func:`truncate` to lose it). ``compression`` is "zstd",
+    "lz4" or "none"; ``chunked=False`` writes the messages unchunked.
     """
     from mcap.writer import CompressionType, Writer
 
     counts: dict[str, int] = {}
     with open(path, "wb") as f:
-        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType[compression.upper()],
+                        use_chunking=chunked)
         writer.start(profile="", library="ates-grid tests")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}

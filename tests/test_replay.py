@@ -59,10 +59,13 @@ def test_replay_builds_a_verified_recording_from_the_file_alone(small_log, tmp_p
         assert f"/buildings/{b}/demand_gj" in paths and f"/buildings/{b}/mode" in paths
 
 
-def test_read_order_and_records_match_the_seeking_reader(small_log):
+@pytest.mark.parametrize("compression, chunked", [("zstd", True), ("lz4", True), ("none", True), ("none", False)])
+def test_read_order_and_records_match_the_seeking_reader(tmp_path, compression, chunked):
     from mcap.reader import make_reader
 
-    path, counts = small_log
+    path = tmp_path / "traffic.mcap"
+    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=4, max_rounds=2), compression=compression,
+                        chunked=chunked)
     ours = [(r.topic, r.schema_name, r.log_time_ns, r.publish_time_ns, r.sequence, r.data)
             for r in replay.read_mcap(path)]
     with open(path, "rb") as f:
@@ -102,9 +105,11 @@ def test_summary_decoding_checks_the_fields_it_shows():
     assert replay.decode_raw(raw) == plan  # strict is the full message
 
 
-def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog):
+@pytest.mark.parametrize("chunked", [True, False])
+def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog, chunked):
     path = tmp_path / "killed.mcap"
-    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096, finish=False)
+    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096, finish=False,
+                        chunked=chunked)
     total = sum(counts.values())
     size = truncate(path, 0.7)
     with caplog.at_level(logging.WARNING, logger="grid.replay"):
