@@ -372,10 +372,17 @@ def replay_to_rerun(
     """
     from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews
 
+    import gc
+
     p = check_mcap(path)
     t0 = time.perf_counter()
     result = ReplayResult(status=ReadStatus(p))
     rec, result.viewer = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
+    # Replay allocates many short-lived objects and no reference cycles to
+    # speak of; the cyclic collector's passes over the growing buffers cost
+    # about a fifth of the time (benchmarks/replay.py), so it is paused.
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
     try:
         views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
                           ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent))
@@ -394,6 +401,8 @@ def replay_to_rerun(
         views.close()
         result.entities = set(views.entities)
     finally:
+        if gc_was_enabled:
+            gc.enable()
         rec.flush()
         rec.disconnect()
     if result.invalid:

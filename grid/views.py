@@ -21,6 +21,7 @@ accounting) can be used by processes that do not pay for it.
 from __future__ import annotations
 
 import logging
+import operator
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -56,7 +57,9 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("aquifer/map/field", "Image: ΔT = T − T_ambient [K], colour-mapped, placed in world metres"),
     ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
     ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
+    ("aquifer/map", "Transform3D: y flipped, so the map has north (+y) up in Rerun's y-down 2-D view (static)"),
     ("aquifer/map/wells", "Points2D: wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
+    ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (re-sent when the well set changes)"),
     ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
     ("aquifer/delta_t_max_k", "Scalars: largest ΔT in the field snapshot [K]"),
     ("aquifer/delta_t_min_k", "Scalars: smallest ΔT in the field snapshot [K]"),
@@ -108,8 +111,10 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
 #: wells near −5 K over a 12 °C ambient (REFERENCES.md, typical Dutch ATES).
 DEFAULT_FIELD_SCALE_K = 6.0
 
-WARM_RGBA = (214, 39, 40, 120)
-COLD_RGBA = (31, 119, 180, 120)
+WARM_RGBA = (214, 39, 40, 90)
+COLD_RGBA = (31, 119, 180, 90)
+#: Colour of map labels (well ids, colour-bar ticks): light, readable on the viewer's dark label boxes.
+_LABEL_RGB = (235, 235, 235)
 
 #: ColorBrewer RdBu (11 classes), from −scale (blue) to +scale (red).
 _RDBU_R = np.array(
@@ -302,19 +307,36 @@ class GridViews:
         self._ghg_ates_total_kg = 0.0
         self.counts: dict[str, int] = defaultdict(int)
         self.entities: set[str] = set()
+        # messages of the bulk types wait here and are mapped in batches (_drain)
+        self._pending: dict[str, list[Any]] = {name: [] for name in _BATCH_HANDLERS}
+        self._images: list[tuple[int, int, bytes, int, int]] = []
+        self._map_flipped = False
+        self._well_label_key: tuple | None = None
+        self._latest_period = -1
         recording.set_log_time_enabled(False)
         recording.set_log_tick_enabled(False)
 
     # ------------------------------------------------------------------ public
 
     def log(self, msg: m.Message) -> None:
-        """Log one decoded message."""
-        self.counts[msg.TYPE] += 1
-        if self._ghg_pending and msg.period > min(self._ghg_pending):
-            self._emit_ghg(before=msg.period)
-        handler = _HANDLERS.get(msg.TYPE)
-        if handler is not None:
-            handler(self, msg)
+        """Log one decoded message.
+
+        Plans, Applied and AquiferState messages (most of a run's traffic) are
+        queued and mapped in batches, column by column, when the views flush
+        (or :meth:`buffered` is asked); the result is the same as one by one.
+        """
+        kind = msg.TYPE
+        self.counts[kind] += 1
+        if msg.period > self._latest_period:
+            self._latest_period = msg.period
+        pending = self._pending.get(kind)
+        if pending is not None:
+            pending.append(msg)
+            self._buffered += 1
+        else:
+            handler = _HANDLERS.get(kind)
+            if handler is not None:
+                handler(self, msg)
         if self.flush_interval_s is not None and time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
         elif self._buffered >= self.max_buffered_rows:
@@ -327,20 +349,35 @@ class GridViews:
             n += 1
         return n
 
+    @property
+    def _scalars_descriptor(self) -> Any:
+        return self.rr.Scalars.descriptor_scalars()
+
+    @property
+    def _pa(self) -> Any:
+        import pyarrow
+
+        return pyarrow
+
     def flush(self) -> None:
-        """Send the buffered columns (and the blueprint, if it changed)."""
+        """Send the buffered columns (and the blueprint, if it changed).
+
+        Scalar columns go to ``send_columns`` as Arrow arrays built here
+        (through Rerun's ``TimeColumnLike`` and ``ComponentBatchLike``
+        interfaces), which halves the per-entity cost of ``rr.Scalars.columns``;
+        a test checks the recording equals the archetype path's.
+        """
+        self._drain()
         rr = self.rr
         for path, col in self._columns.items():
             if not col.weeks:
                 continue
-            indexes = [
-                rr.TimeColumn(TIMELINE_WEEK, sequence=col.weeks),
-                rr.TimeColumn(TIMELINE_WALL, timestamp=np.asarray(col.walls, dtype="datetime64[ns]")),
-            ]
+            indexes = _time_columns(rr, col.weeks, col.walls)
             if col.rounds is not None:
-                indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=col.rounds))
+                indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
             if col.kind == "scalar":
-                columns = rr.Scalars.columns(scalars=np.asarray(col.values, dtype=np.float64))
+                columns = [rr.ComponentColumn(self._scalars_descriptor, _ArrowBatch(
+                    self._pa.array(np.array(col.values, dtype=np.float64))))]
             elif col.kind == "state":
                 columns = rr.StateChange.columns(state=col.values)
             else:
@@ -353,14 +390,13 @@ class GridViews:
         for path, rows in self._rows.items():
             if not rows.weeks:
                 continue
-            indexes = [
-                rr.TimeColumn(TIMELINE_WEEK, sequence=rows.weeks),
-                rr.TimeColumn(TIMELINE_WALL, timestamp=np.asarray(rows.walls, dtype="datetime64[ns]")),
-            ]
+            indexes = _time_columns(rr, rows.weeks, rows.walls)
             columns = rows.archetype.columns(**rows.fields).partition(rows.lengths)
             self.rec.send_columns(path, indexes=indexes, columns=columns)
             rows.weeks, rows.walls, rows.lengths = [], [], []
             rows.fields = {name: [] for name in rows.fields}
+        if self._images:
+            self._send_images()
         self._buffered = 0
         self._last_flush = time.monotonic()
         if self._blueprint_dirty and self._send_bp:
@@ -369,6 +405,7 @@ class GridViews:
 
     def buffered(self, path: str) -> list[tuple[int, Any]]:
         """``(week, value)`` rows of ``path`` not yet flushed (inspection and tests)."""
+        self._drain()
         col = self._columns.get(path)
         if col is not None:
             return list(zip(col.weeks, col.values))
@@ -457,6 +494,13 @@ class GridViews:
         self.rec.log(path, *archetypes)
         self.entities.add(path)
 
+    def _map(self) -> None:
+        """Flip the map's y axis once: Rerun's 2-D views draw +y down, the map has north (+y) up."""
+        if not self._map_flipped:
+            self._map_flipped = True
+            self.rec.log("aquifer/map", self.rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+            self.entities.add("aquifer/map")
+
     def _building(self, bid: str) -> int:
         if bid not in self._building_index:
             self._building_index[bid] = len(self.buildings)
@@ -529,8 +573,15 @@ class GridViews:
         level = "WARN" if (msg.fallback or not msg.coupling_feasible or msg.missing_agents) else "INFO"
         self._text("log/coordinator", msg, " | ".join(parts), level)
 
-    def _on_plan(self, msg: m.Plan) -> None:
-        self._put(self._bseries(msg.agent_id, "plan_solve_ms"), msg, msg.solve_ms)
+    def _extend(self, col: _Column, weeks: list[int], walls: list[int], values: list[Any]) -> None:
+        col.weeks.extend(weeks)
+        col.walls.extend(walls)
+        col.values.extend(values)
+        self._buffered += len(values)
+
+    def _on_plans(self, batch: list[m.Plan]) -> None:
+        for bid, msgs in _by_key(batch, "agent_id").items():
+            self._extend(self._bseries(bid, "plan_solve_ms"), list(map(_PERIOD, msgs)), list(map(_WALL, msgs)), [x.solve_ms for x in msgs])
 
     _APPLIED_SERIES = (
         ("demand_gj", "demand_gj"), ("delivered_heat_gj", "delivered_heat_gj"),
@@ -539,31 +590,41 @@ class GridViews:
         ("pump_flow_m3_per_h", "u_m3_per_h"), ("solve_ms", "solve_ms"),
     )
 
-    def _on_applied(self, msg: m.Applied) -> None:
-        bid = msg.agent_id
-        cols = self._applied_cols.get(bid)
-        if cols is None:
-            cols = self._applied_cols[bid] = [self._bseries(bid, q) for q, _ in self._APPLIED_SERIES]
-        week, wall = msg.period, msg.wall_time_ns
-        for col, (_, attr) in zip(cols, self._APPLIED_SERIES):
-            col.weeks.append(week)
-            col.walls.append(wall)
-            col.values.append(getattr(msg, attr))
-        self._buffered += len(cols)
-        mode_path = f"buildings/{bid}/mode"
-        if mode_path not in self._styled:
-            self._styled.add(mode_path)
-            self.rec.log(mode_path, self.rr.StateConfiguration(values=list(_MODE_STATES), colors=list(_MODE_COLORS)),
-                         static=True)
-        self._state(mode_path, msg, building_mode(msg.s_h, msg.s_n))
-        self._state(f"buildings/{bid}/solver_status", msg, msg.status + (" (local only)" if msg.local_only else ""))
-        ates_kg, reference_kg = ghg_kg(msg.demand_gj, msg.backup_gj, msg.electricity_gj, self.ghg)
-        acc = self._ghg_pending[msg.period]
-        acc[0] += reference_kg
-        acc[1] += ates_kg
-        self._ghg_pending_wall[msg.period] = max(self._ghg_pending_wall.get(msg.period, 0), msg.wall_time_ns)
+    def _on_applied(self, batch: list[m.Applied]) -> None:
+        for bid, msgs in _by_key(batch, "agent_id").items():
+            weeks, walls = list(map(_PERIOD, msgs)), list(map(_WALL, msgs))
+            for quantity, attr in self._APPLIED_SERIES:
+                self._extend(self._bseries(bid, quantity), weeks, walls, [getattr(x, attr) for x in msgs])
+            mode_path = f"buildings/{bid}/mode"
+            if mode_path not in self._styled:
+                self._styled.add(mode_path)
+                self.rec.log(mode_path, self.rr.StateConfiguration(values=list(_MODE_STATES),
+                                                                   colors=list(_MODE_COLORS)), static=True)
+            self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
+            self._extend(self._col(f"buildings/{bid}/solver_status", "state"), weeks, walls,
+                         [x.status + " (local only)" if x.local_only else x.status for x in msgs])
+        pending, pending_wall, f = self._ghg_pending, self._ghg_pending_wall, self.ghg
+        for x in batch:
+            ates_kg, reference_kg = ghg_kg(x.demand_gj, x.backup_gj, x.electricity_gj, f)
+            acc = pending[x.period]
+            acc[0] += reference_kg
+            acc[1] += ates_kg
+            if x.wall_time_ns > pending_wall.get(x.period, 0):
+                pending_wall[x.period] = x.wall_time_ns
+
+    def _drain(self) -> None:
+        """Map the queued messages (in arrival order within each type), then the periods they complete."""
+        for kind, pending in self._pending.items():
+            if pending:
+                self._pending[kind] = []
+                _BATCH_HANDLERS[kind](self, pending)
+        if self._ghg_pending:
+            self._emit_ghg(before=self._latest_period)
 
     def _emit_ghg(self, before: int | None) -> None:
+        """GHG KPIs of every accumulated period before ``before`` (all of them with ``None``)."""
+        if before is None:
+            self._drain()
         for period in sorted(self._ghg_pending):
             if before is not None and period >= before:
                 break
@@ -579,84 +640,133 @@ class GridViews:
                 self._kscalar("kpi/ghg_reduction_pct", "GHG reduction [%]", stamp,
                               100.0 * saved / self._ghg_ref_total_kg)
 
-    def _on_aquifer_state(self, msg: m.AquiferState) -> None:
+    _WELL_SERIES = ("temp_c", "thermal_radius_m", "recovery_efficiency")
+
+    def _on_aquifer_states(self, batch: list[m.AquiferState]) -> None:
         rr = self.rr
-        self._kscalar("kpi/active_wells", "active wells", msg, len(msg.wells))
-        self._kscalar("kpi/pumping_wells", "pumping wells", msg, sum(1 for w in msg.wells if w.flow_m3_per_h != 0.0))
-        self._kscalar("kpi/subsurface_use_fraction", "subsurface use [-]", msg, msg.subsurface_use_fraction)
-        effs = [w.recovery_efficiency for w in msg.wells if w.recovery_efficiency is not None]
+        weeks, walls = list(map(_PERIOD, batch)), list(map(_WALL, batch))
+        for path, name, values in (
+            ("kpi/active_wells", "active wells", [len(x.wells) for x in batch]),
+            ("kpi/pumping_wells", "pumping wells", [sum(1 for w in x.wells if w.flow_m3_per_h != 0.0) for x in batch]),
+            ("kpi/subsurface_use_fraction", "subsurface use [-]", [x.subsurface_use_fraction for x in batch]),
+            ("aquifer/max_interaction_k", "max interaction ΔT [K]", [x.max_interaction_disturbance_k for x in batch]),
+            ("aquifer/energy_balance_error", "energy balance error", [x.energy_balance_error for x in batch]),
+            ("aquifer/step_ms", "aquifer step [ms]", [x.step_ms for x in batch]),
+        ):
+            self._extend(self._series(path, name), weeks, walls, values)
+        effs = [(x.period, x.wall_time_ns, [w.recovery_efficiency for w in x.wells if w.recovery_efficiency is not None])
+                for x in batch]
+        effs = [(k, t, float(np.mean(e))) for k, t, e in effs if e]
         if effs:
-            self._kscalar("kpi/mean_recovery_efficiency", "mean recovery efficiency", msg, float(np.mean(effs)))
-        self._kscalar("aquifer/max_interaction_k", "max interaction ΔT [K]", msg, msg.max_interaction_disturbance_k)
-        self._kscalar("aquifer/energy_balance_error", "energy balance error", msg, msg.energy_balance_error)
-        self._kscalar("aquifer/step_ms", "aquifer step [ms]", msg, msg.step_ms)
-        for w in msg.wells:
-            cols = self._well_cols.get((w.building_id, w.well_id))
+            k, t, v = zip(*effs)
+            self._extend(self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"), k, t, v)
+        # per well: its rows over the batch
+        rows: dict[tuple[str, str], list[tuple[int, int, Any]]] = {}
+        for x in batch:
+            for w in x.wells:
+                key = (w.building_id, w.well_id)
+                got = rows.get(key)
+                if got is None:
+                    got = rows[key] = []
+                got.append((x.period, x.wall_time_ns, w))
+        for (bid, wid), got in rows.items():
+            cols = self._well_cols.get((bid, wid))
             if cols is None:
-                self._building(w.building_id)
-                cols = self._well_cols[(w.building_id, w.well_id)] = {}
-            for q, v in (("temp_c", w.temp_c), ("thermal_radius_m", w.thermal_radius_m),
-                         ("recovery_efficiency", w.recovery_efficiency)):
-                if v is None:
+                self._building(bid)
+                cols = self._well_cols[(bid, wid)] = {}
+            for q in self._WELL_SERIES:
+                picked = [(k, t, getattr(w, q)) for k, t, w in got if getattr(w, q) is not None]
+                if not picked:
                     continue
                 col = cols.get(q)
                 if col is None:
-                    color = WARM_RGBA[:3] if w.kind == "warm" else COLD_RGBA[:3]
-                    col = cols[q] = self._series(f"buildings/{w.building_id}/wells/{w.well_id}/{q}",
-                                                 well_label(w.building_id, w.well_id), color)
-                self._put(col, msg, v)
-        if not msg.wells:
-            return
-        xy = [(w.x_m, w.y_m) for w in msg.wells]
-        colors = [WARM_RGBA if w.kind == "warm" else COLD_RGBA for w in msg.wells]
-        labels = [well_label(w.building_id, w.well_id) for w in msg.wells]
-        radii = [max(w.thermal_radius_m, 1.0) for w in msg.wells]
-        self._row("aquifer/map/wells", msg, rr.Points2D,
-                  lambda: rr.Points2D.from_fields(show_labels=True, draw_order=30.0),
-                  positions=xy, radii=radii, colors=colors, labels=labels)
-        reach = [max(w.thermal_radius_field_m, 0.0) for w in msg.wells]
-        self._row("aquifer/map/reach", msg, rr.Ellipses2D, lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
-                  centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
+                    color = WARM_RGBA[:3] if got[0][2].kind == "warm" else COLD_RGBA[:3]
+                    col = cols[q] = self._series(f"buildings/{bid}/wells/{wid}/{q}", well_label(bid, wid), color)
+                k, t, v = zip(*picked)
+                self._extend(col, k, t, v)
+        for x in batch:
+            if not x.wells:
+                continue
+            self._map()
+            wells = x.wells
+            xy = [(w.x_m, w.y_m) for w in wells]
+            colors = [WARM_RGBA if w.kind == "warm" else COLD_RGBA for w in wells]
+            labels = [well_label(w.building_id, w.well_id) for w in wells]
+            key = (tuple(xy), tuple(labels))
+            if key != self._well_label_key:  # wells do not move: their labels are re-sent only when the set changes
+                self._well_label_key = key
+                self._log_now("aquifer/map/well_labels", x, rr.Points2D(
+                    xy, radii=[0.5] * len(xy), colors=[_LABEL_RGB] * len(xy), labels=labels, show_labels=True,
+                    draw_order=40.0))
+            self._row("aquifer/map/wells", x, rr.Points2D,
+                      lambda: rr.Points2D.from_fields(show_labels=False, draw_order=30.0),
+                      positions=xy, radii=[max(w.thermal_radius_m, 1.0) for w in wells], colors=colors,
+                      labels=labels)
+            reach = [max(w.thermal_radius_field_m, 0.0) for w in wells]
+            self._row("aquifer/map/reach", x, rr.Ellipses2D, lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
+                      centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
 
-    def _on_field(self, msg: m.AquiferField) -> None:
+    def _on_fields(self, batch: list[m.AquiferField]) -> None:
         rr = self.rr
-        arr = msg.to_array()
-        x0, x1, y0, y1 = msg.extent_m
-        dx, dy = (x1 - x0) / msg.nx, (y1 - y0) / msg.ny
-        # Row 0 of the array is at y_min; image pixel (c, r) spans [c, c+1] x [r, r+1],
-        # so translation + scale put cell centres at their world coordinates.
-        rgb = diverging_rgb(arr, self.field_scale_k)
-        parts = [rr.Image(bytes=rgb.tobytes(), width=msg.nx, height=msg.ny, color_model="RGB",
-                          datatype=np.uint8, draw_order=0.0)]
-        geometry = (tuple(msg.extent_m), msg.nx, msg.ny)
-        if geometry != self._field_geometry:  # the placement holds until the grid changes
-            parts.append(rr.Transform3D(translation=[x0, y0, 0.0], scale=[dx, dy, 1.0]))
-            self._field_geometry = geometry
-        self._log_now("aquifer/map/field", msg, *parts)
-        self._kscalar("aquifer/delta_t_max_k", "max ΔT [K]", msg, float(arr.max()))
-        self._kscalar("aquifer/delta_t_min_k", "min ΔT [K]", msg, float(arr.min()))
-        if not self._legend_done or self.field_extent_m != msg.extent_m:
-            self._log_legend(msg.extent_m)
-        self.field_extent_m = tuple(msg.extent_m)
+        self._map()
+        maxima, minima = [], []
+        for msg in batch:
+            arr = msg.to_array()
+            x0, x1, y0, y1 = msg.extent_m
+            geometry = (tuple(msg.extent_m), msg.nx, msg.ny)
+            if geometry != self._field_geometry:  # the placement holds until the grid changes
+                # Row 0 of the array is at y_min; image pixel (c, r) spans [c, c+1] x [r, r+1],
+                # so translation + scale put cell centres at their world coordinates.
+                dx, dy = (x1 - x0) / msg.nx, (y1 - y0) / msg.ny
+                self._log_now("aquifer/map/field", msg, rr.Transform3D(translation=[x0, y0, 0.0], scale=[dx, dy, 1.0]))
+                self._field_geometry = geometry
+            self._images.append((msg.period, msg.wall_time_ns, diverging_rgb(arr, self.field_scale_k).tobytes(),
+                                 msg.nx, msg.ny))
+            self._buffered += _IMAGE_ROWS
+            maxima.append(float(arr.max()))
+            minima.append(float(arr.min()))
+            if not self._legend_done or self.field_extent_m != msg.extent_m:
+                self._log_legend(msg.extent_m)
+            self.field_extent_m = tuple(msg.extent_m)
+        weeks, walls = list(map(_PERIOD, batch)), list(map(_WALL, batch))
+        self._extend(self._series("aquifer/delta_t_max_k", "max ΔT [K]"), weeks, walls, maxima)
+        self._extend(self._series("aquifer/delta_t_min_k", "min ΔT [K]"), weeks, walls, minima)
+
+    def _send_images(self) -> None:
+        """The buffered field images, in one column per image size."""
+        rr = self.rr
+        if "aquifer/map/field" not in self.entities:
+            self.entities.add("aquifer/map/field")
+            self.rec.log("aquifer/map/field", rr.Image.from_fields(draw_order=0.0), static=True)
+        by_size: dict[tuple[int, int], list[tuple[int, int, bytes]]] = {}
+        for week, wall, rgb, nx, ny in self._images:
+            by_size.setdefault((nx, ny), []).append((week, wall, rgb))
+        self._images = []
+        for (nx, ny), rows in by_size.items():
+            weeks, walls, buffers = zip(*rows)
+            fmt = rr.components.ImageFormat(width=nx, height=ny, color_model="RGB", channel_datatype="U8")
+            self.rec.send_columns("aquifer/map/field", indexes=_time_columns(rr, weeks, walls),
+                                  columns=rr.Image.columns(buffer=list(buffers), format=[fmt] * len(buffers)))
 
     def _log_legend(self, extent_m: tuple[float, float, float, float]) -> None:
         rr = self.rr
+        self._map()
         x0, x1, y0, y1 = extent_m
         width, height = x1 - x0, y1 - y0
         bar_x0 = x1 + 0.04 * width
         bar_w = 0.04 * width
-        # Row 0 (top of the bar in Rerun's y-down 2-D view) is +scale.
-        values = np.linspace(self.field_scale_k, -self.field_scale_k, _LUT_SIZE, dtype=np.float32)
+        # World y points north (the map is flipped, see _flip_map): row 0 of the bar, at y0, is −scale.
+        values = np.linspace(-self.field_scale_k, self.field_scale_k, _LUT_SIZE, dtype=np.float32)
         bar = diverging_rgb(values.reshape(-1, 1), self.field_scale_k)
         self.rec.log("aquifer/map/legend",
                      rr.Image(bar, draw_order=1.0),
                      rr.Transform3D(translation=[bar_x0, y0, 0.0], scale=[bar_w, height / _LUT_SIZE, 1.0]),
                      static=True)
         ticks = np.linspace(self.field_scale_k, -self.field_scale_k, 5)
-        ys = y0 + (self.field_scale_k - ticks) / (2 * self.field_scale_k) * height
+        ys = y0 + (ticks + self.field_scale_k) / (2 * self.field_scale_k) * height
         self.rec.log("aquifer/map/legend_labels",
-                     rr.Points2D([(bar_x0 + bar_w * 1.2, y) for y in ys], radii=[0.003 * width] * len(ys),
-                                 colors=[(40, 40, 40)] * len(ys), labels=[f"{t:+.1f} K" for t in ticks],
+                     rr.Points2D([(bar_x0 + bar_w * 2.2, y) for y in ys], radii=[0.002 * width] * len(ys),
+                                 colors=[_LABEL_RGB] * len(ys), labels=[f"{t:+.1f} K" for t in ticks],
                                  show_labels=True, draw_order=2.0),
                      static=True)
         self.entities.update(("aquifer/map/legend", "aquifer/map/legend_labels"))
@@ -711,16 +821,75 @@ _HANDLERS = {
     "Clock": GridViews._on_clock,
     "Round": GridViews._on_round,
     "Decision": GridViews._on_decision,
-    "Plan": GridViews._on_plan,
-    "Applied": GridViews._on_applied,
-    "AquiferState": GridViews._on_aquifer_state,
-    "AquiferField": GridViews._on_field,
     "Notice": GridViews._on_notice,
     "PermitRequest": GridViews._on_permit_request,
     "PermitReply": GridViews._on_permit_reply,
     "InteractionReply": GridViews._on_interaction,
     "RunEnd": GridViews._on_run_end,
 }
+
+
+#: message TYPE -> handler of a batch of them (queued by ``log``, mapped on ``_drain``)
+_BATCH_HANDLERS = {
+    "Plan": GridViews._on_plans,
+    "Applied": GridViews._on_applied,
+    "AquiferState": GridViews._on_aquifer_states,
+    "AquiferField": GridViews._on_fields,
+}
+
+#: What one buffered field image counts for against ``max_buffered_rows``.
+_IMAGE_ROWS = 100
+
+class _TimeIndex:
+    """An index column for ``send_columns`` (Rerun's ``TimeColumnLike`` interface) from a ready Arrow array."""
+
+    __slots__ = ("name", "array")
+
+    def __init__(self, name: str, array: Any) -> None:
+        self.name = name
+        self.array = array
+
+    def timeline_name(self) -> str:
+        return self.name
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+class _ArrowBatch:
+    """A component batch (Rerun's ``ComponentBatchLike``) from a ready Arrow array."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: Any) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+def _time_columns(rr: Any, weeks: list[int], walls: list[int]) -> list[Any]:
+    """The ``week`` and ``wall_time`` index columns of buffered rows."""
+    import pyarrow as pa
+
+    return [_TimeIndex(TIMELINE_WEEK, pa.array(np.array(weeks, dtype=np.int64), pa.int64())),
+            _TimeIndex(TIMELINE_WALL, pa.array(np.array(walls, dtype=np.int64), pa.timestamp("ns")))]
+
+
+_PERIOD = operator.attrgetter("period")
+_WALL = operator.attrgetter("wall_time_ns")
+
+
+def _by_key(batch: list[Any], attr: str) -> dict[str, list[Any]]:
+    """The messages of ``batch`` grouped by one attribute, in order of first appearance."""
+    groups: dict[str, list[Any]] = {}
+    for x in batch:
+        key = getattr(x, attr)
+        got = groups.get(key)
+        if got is None:
+            got = groups[key] = []
+        got.append(x)
+    return groups
 
 
 # --------------------------------------------------------------------------- blueprint
@@ -744,7 +913,9 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
         return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity))
 
     aquifer = rrb.Vertical(
-        rrb.Spatial2DView(name="Aquifer ΔT [K] and wells (x, y in m)", origin="/aquifer/map"),
+        # origin above the flipped /aquifer/map: a view does not apply its origin's own transform
+        rrb.Spatial2DView(name="Aquifer ΔT [K] and wells (x, y in m)", origin="/aquifer",
+                          contents=["+ /aquifer/map/**"]),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"]),
             rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"]),

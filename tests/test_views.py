@@ -94,6 +94,7 @@ def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
     ]
     views.log(m.AquiferState(sender="aquifer", period=2, wells=wells, subsurface_use_fraction=0.1,
                              energy_balance_error=0.0, ambient_temp_c=12.0, **ENV))
+    assert views.buffered("kpi/active_wells") == [(2, 2)]  # maps the queued batch
     rows = views._rows["aquifer/map/wells"]
     assert rows.fields["positions"] == [(100, 200), (300, 200)]
     assert rows.fields["radii"] == [48.9, 1.0]  # a zero radius is drawn at 1 m
@@ -129,15 +130,23 @@ def test_round_residuals_carry_a_run_wide_round_index(views):
 
 
 class _Spy:
-    """A recording stream that also keeps what was logged with ``log``."""
+    """A recording stream that also keeps what was logged with ``log`` and ``send_columns``."""
 
     def __init__(self, rec):
         self._rec = rec
         self.logged: list[tuple[str, tuple, bool]] = []
+        self.sent: list[tuple[str, dict[str, list]]] = []
 
     def log(self, path, *archetypes, static=False):
         self.logged.append((path, archetypes, static))
         return self._rec.log(path, *archetypes, static=static)
+
+    def send_columns(self, path, indexes, columns):
+        indexes, columns = list(indexes), list(columns)
+        got = {t.timeline_name(): t.as_arrow_array().to_pylist() for t in indexes}
+        got.update({str(c.component_descriptor()): c.as_arrow_array().to_pylist() for c in columns})
+        self.sent.append((path, got))
+        return self._rec.send_columns(path, indexes=indexes, columns=columns)
 
     def __getattr__(self, name):
         return getattr(self._rec, name)
@@ -160,24 +169,36 @@ def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
     arr = np.zeros((10, 20), dtype=np.float32)
     arr[0, 0] = 3.0  # row 0 is y_min
     views.log(m.AquiferField.from_array(arr, (0.0, 1000.0, -500.0, 0.0), sender="aquifer", period=0, **ENV))
-    assert views.field_extent_m == (0.0, 1000.0, -500.0, 0.0)
     assert views.buffered("aquifer/delta_t_max_k") == [(0, 3.0)]
-    (_, field, _), = [x for x in spy.logged if x[0] == "aquifer/map/field"]
+    assert views.field_extent_m == (0.0, 1000.0, -500.0, 0.0)
+    views.flush()
+    (_, placement, _), = [x for x in spy.logged if x[0] == "aquifer/map/field" and not x[2]]
     # pixel (c, r) -> (x_min + c * 50 m, y_min + r * 50 m): 20 x 10 cells over 1000 m x 500 m
-    assert _component(field, "translation") == [[0.0, -500.0, 0.0]]
-    assert _component(field, "scale") == [[50.0, 50.0, 1.0]]
-    fmt, = _component(field, "format")
+    assert _component(placement, "translation") == [[0.0, -500.0, 0.0]]
+    assert _component(placement, "scale") == [[50.0, 50.0, 1.0]]
+    (_, image), = [x for x in spy.sent if x[0] == "aquifer/map/field"]
+    assert image["week"] == [0]
+    (fmt,), = image["Image:format"]
     assert (fmt["width"], fmt["height"]) == (20, 10)
-    pixels = np.frombuffer(bytes(_component(field, "buffer")[0]), dtype=np.uint8).reshape(10, 20, 3)
+    (buffer,), = image["Image:buffer"]
+    pixels = np.frombuffer(bytes(buffer), dtype=np.uint8).reshape(10, 20, 3)
     assert tuple(pixels[0, 0]) == tuple(v.diverging_rgb(np.array(3.0), v.DEFAULT_FIELD_SCALE_K))
     assert tuple(pixels[5, 5]) == tuple(v.diverging_rgb(np.array(0.0), v.DEFAULT_FIELD_SCALE_K))
+    # the map is y-flipped (north up); the colour bar then runs from -scale at y_min to +scale at y_max
+    (_, flip, static), = [x for x in spy.logged if x[0] == "aquifer/map"]
+    assert static and _component(flip, "scale") == [[1.0, -1.0, 1.0]]
+    (_, bar, _), = [x for x in spy.logged if x[0] == "aquifer/map/legend"]
+    bar_pixels = np.frombuffer(bytes(_component(bar, "buffer")[0]), dtype=np.uint8).reshape(-1, 3)
+    assert bar_pixels[0][2] > bar_pixels[0][0] and bar_pixels[-1][0] > bar_pixels[-1][2]  # blue at y_min, red at y_max
     (_, legend, static), = [x for x in spy.logged if x[0] == "aquifer/map/legend_labels"]
-    assert static and _component(legend, "labels")[0] == "+6.0 K" and _component(legend, "labels")[-1] == "-6.0 K"
+    labels, positions = _component(legend, "labels"), _component(legend, "positions")
+    assert static and labels[0] == "+6.0 K" and labels[-1] == "-6.0 K"
+    assert positions[0][1] == pytest.approx(0.0) and positions[-1][1] == pytest.approx(-500.0)
     views.close()
     rec.disconnect()
     rrd_verify(out)
     paths = rrd_entity_paths(out)
-    assert {"/aquifer/map/field", "/aquifer/map/legend", "/aquifer/map/legend_labels"} <= paths
+    assert {"/aquifer/map", "/aquifer/map/field", "/aquifer/map/legend", "/aquifer/map/legend_labels"} <= paths
 
 
 def test_a_whole_run_makes_a_verified_recording_with_every_entity(tmp_path):
@@ -230,7 +251,7 @@ def test_blueprint_shows_every_building_at_once():
     kinds = {type(view).__name__ for view in views}
     assert {"Spatial2DView", "TimeSeriesView", "StateTimelineView", "TextLogView"} <= kinds
     origins = {str(view.origin) for view in views}
-    assert "/aquifer/map" in origins
+    assert "/aquifer" in origins  # the parent of the y-flipped /aquifer/map
 
 
 def test_documented_entity_paths_cover_what_is_logged():
@@ -293,7 +314,29 @@ def test_field_placement_is_logged_again_only_when_the_grid_changes():
     views = v.GridViews(spy, send_blueprint=False)
     for k, extent in enumerate([(0.0, 100.0, 0.0, 100.0)] * 3 + [(0.0, 200.0, 0.0, 100.0)]):
         views.log(m.AquiferField.from_array(np.zeros((4, 4)), extent, sender="aquifer", period=k, **ENV))
-    fields = [arch for path, arch, _ in spy.logged if path == "aquifer/map/field"]
-    scales = [_component(a, "scale") if any(getattr(x, "scale", None) is not None for x in a) else None
-              for a in fields]
-    assert scales == [[[25.0, 25.0, 1.0]], None, None, [[50.0, 25.0, 1.0]]]
+    views.flush()
+    placements = [_component(arch, "scale") for path, arch, static in spy.logged
+                  if path == "aquifer/map/field" and not static]
+    assert placements == [[[25.0, 25.0, 1.0]], [[50.0, 25.0, 1.0]]]
+    (_, images), = [x for x in spy.sent if x[0] == "aquifer/map/field"]
+    assert images["week"] == [0, 1, 2, 3]  # every snapshot, one column
+
+
+def _snapshot(views: v.GridViews) -> dict:
+    views._emit_ghg(before=None)
+    cols = {p: (c.weeks, c.walls, c.values, c.rounds) for p, c in views._columns.items()}
+    rows = {p: (r.weeks, r.walls, r.lengths, r.fields) for p, r in views._rows.items()}
+    return {"columns": cols, "rows": rows, "buildings": views.buildings}
+
+
+def test_batched_mapping_equals_one_message_at_a_time():
+    """Plans, Applied and AquiferState are mapped in batches; draining after every message gives the same."""
+    items = [msg for _, msg in synthetic_run(buildings=3, periods=4, max_rounds=2, seed=5)]
+    one_by_one = v.GridViews(v.new_recording(), send_blueprint=False)
+    for msg in items:
+        one_by_one.log(msg)
+        one_by_one._drain()
+    batched = v.GridViews(v.new_recording(), send_blueprint=False)
+    batched.log_many(items)
+    assert _snapshot(batched) == _snapshot(one_by_one)
+    assert batched.counts == one_by_one.counts and batched.counts["Applied"] == 12
