@@ -365,7 +365,7 @@ class GridViews:
         Scalar columns go to ``send_columns`` as Arrow arrays built here
         (through Rerun's ``TimeColumnLike`` and ``ComponentBatchLike``
         interfaces), which halves the per-entity cost of ``rr.Scalars.columns``;
-        a test checks the recording equals the archetype path's.
+        a test checks the arrays equal the archetype API's.
         """
         self._drain()
         rr = self.rr

@@ -340,3 +340,22 @@ def test_batched_mapping_equals_one_message_at_a_time():
     batched.log_many(items)
     assert _snapshot(batched) == _snapshot(one_by_one)
     assert batched.counts == one_by_one.counts and batched.counts["Applied"] == 12
+
+
+def test_fast_columns_equal_rerun_archetype_columns():
+    """flush() builds scalar and time columns as Arrow arrays itself; they equal what the archetype API builds."""
+    import pyarrow as pa
+    import rerun as rr
+
+    values = [0.5, -1.0, 2.25]
+    weeks, walls = [3, 4, 5], [1_797_174_002_971_451_602, 1_797_174_002_971_451_700, 1_797_174_002_971_452_000]
+    ours = rr.ComponentColumn(rr.Scalars.descriptor_scalars(), v._ArrowBatch(pa.array(np.array(values))))
+    (theirs,) = list(rr.Scalars.columns(scalars=np.array(values)))
+    assert ours.component_descriptor() == theirs.component_descriptor()
+    assert ours.as_arrow_array().equals(theirs.as_arrow_array())
+    week, wall = v._time_columns(rr, weeks, walls)
+    ref_week = rr.TimeColumn(v.TIMELINE_WEEK, sequence=weeks)
+    ref_wall = rr.TimeColumn(v.TIMELINE_WALL, timestamp=np.array(walls, dtype="datetime64[ns]"))
+    assert (week.timeline_name(), wall.timeline_name()) == (ref_week.timeline_name(), ref_wall.timeline_name())
+    assert week.as_arrow_array().equals(ref_week.as_arrow_array())
+    assert wall.as_arrow_array().equals(ref_wall.as_arrow_array())
