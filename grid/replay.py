@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, NamedTuple
 
+from pydantic import ValidationError
+
 from grid import messages as m
 from grid.errors import GridError, LogFileError, MessageError
 
@@ -256,23 +258,23 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     """Decode one record with the schema it was recorded under; :class:`MessageError` if invalid.
 
     With ``strict=False``, the types of :data:`SUMMARY_MODELS` are validated
-    on the fields the views use only (:data:`SUMMARY_MODELS`); every other type is
-    always validated whole by :func:`grid.messages.decode`.
+    on the fields the views use only; every other type is always validated
+    whole, by its own model (a record of an unknown schema by its
+    ``msg_type``, :func:`grid.messages.decode`).
     """
-    from pydantic import ValidationError
-
     if raw.message_encoding != "json":
         raise MessageError(f"{raw.topic}: message encoding {raw.message_encoding!r}, expected 'json'")
-    if not strict:
-        summary = SUMMARY_MODELS.get(raw.schema_name)
-        if summary is not None:
-            try:
-                return summary.model_validate_json(raw.data)
-            except ValidationError as exc:
-                first = exc.errors()[0]
-                where = ".".join(str(p) for p in first.get("loc", ())) or "message"
-                raise MessageError(f"invalid message at {where}: {first.get('msg')}") from None
-    return m.decode(raw.data, m.MESSAGE_TYPES.get(raw.schema_name))
+    model = None if strict else SUMMARY_MODELS.get(raw.schema_name)
+    if model is None:
+        model = m.MESSAGE_TYPES.get(raw.schema_name)
+        if model is None:
+            return m.decode(raw.data)
+    try:
+        return model.model_validate_json(raw.data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "message"
+        raise MessageError(f"invalid message at {where}: {first.get('msg')}") from None
 
 
 # --------------------------------------------------------------------------- into Rerun
