@@ -93,7 +93,7 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("coordinator/interaction_violation_k", "Scalars: accepted plans' excess over the interaction limit [K]"),
     ("coordinator/balance_violation_gj", "Scalars: accepted plans' excess over the energy-balance tolerance [GJ]"),
     ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
-    ("coordinator/tightest", "Scalars, one per rank: value/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
+    ("coordinator/tightest", "Scalars, one per rank: |value|/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
     ("kpi/active_wells", "Scalars: wells in the aquifer"),
     ("kpi/pumping_wells", "Scalars: wells with a non-zero flow in the period"),
     ("kpi/subsurface_use_fraction", "Scalars: fraction of the aquifer area in use [-]"),
@@ -812,7 +812,8 @@ def _ordinal(n: int) -> str:
 
 
 def _utilisation(c: m.ConstraintReport) -> float:
-    return c.value / c.limit if c.limit not in (0.0,) else c.value
+    """|value| / limit (1 = at the limit); the energy balance is two-sided, its value signed."""
+    return abs(c.value) / c.limit if c.limit > 0.0 else abs(c.value)
 
 
 #: message TYPE -> handler (by name, so replay's field-subset models of
@@ -898,31 +899,39 @@ def _by_key(batch: list[Any], attr: str) -> dict[str, list[Any]]:
 def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
 
-    Rerun's entity filters only accept a ``/**`` suffix, so the per-quantity
-    views list the buildings by id; :class:`GridViews` re-sends the blueprint
-    when a building appears.
+    Everything is visible at once on a 1920x1080 window (no tabs): the map and
+    the grid KPIs on the left; to the right, the per-building series (3x3) next
+    to the coordinator's plots, and below them the state timelines (mode,
+    solver status, coordination) and the Events log. Rerun's entity filters
+    only accept a ``/**`` suffix, so the per-quantity views list the buildings
+    by id; :class:`GridViews` re-sends the blueprint when a building appears.
+    A building has the same colour in every building plot, so only one of them
+    ("Solve time", whose upper part is empty) shows the legend.
     """
     import rerun.blueprint as rrb
 
     bids = list(buildings)
+    no_legend = rrb.PlotLegend(visible=False)
 
     def per_building(quantity: str) -> list[str]:
         return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
 
-    def series(name: str, quantity: str) -> "rrb.TimeSeriesView":
-        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity))
+    def series(name: str, quantity: str, legend: bool = False) -> "rrb.TimeSeriesView":
+        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity),
+                                  plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend)
 
     aquifer = rrb.Vertical(
-        # origin above the flipped /aquifer/map: a view does not apply its origin's own transform
+        # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
         rrb.Spatial2DView(name="Aquifer ΔT [K] and wells (x, y in m)", origin="/aquifer",
                           contents=["+ /aquifer/map/**"]),
-        rrb.Horizontal(
-            rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"]),
-            rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"]),
-            rrb.TimeSeriesView(name="Subsurface use [-]", contents=["+ /kpi/subsurface_use_fraction",
-                                                                     "+ /kpi/mean_recovery_efficiency"]),
-        ),
-        row_shares=[3, 1],
+        rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"],
+                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
+        rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"],
+                           plot_legend=no_legend),
+        rrb.TimeSeriesView(name="Subsurface use, recovery eff. [-]",
+                           contents=["+ /kpi/subsurface_use_fraction", "+ /kpi/mean_recovery_efficiency"],
+                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
+        row_shares=[3, 1, 1, 1],
         name="Aquifer and grid",
     )
     buildings_grid = rrb.Grid(
@@ -930,39 +939,62 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
         series("ATES heat delivered [GJ]", "delivered_heat_gj"),
         series("ATES cold delivered [GJ]", "delivered_cold_gj"),
         series("Backup [GJ]", "backup_gj"),
+        series("Electricity [GJ]", "electricity_gj"),
         series("Stored energy [GJ]", "stored_energy_gj"),
         series("Pump flow [m³/h]", "pump_flow_m3_per_h"),
-        series("Solve time [ms]", "solve_ms"),
+        series("Solve time [ms]", "solve_ms", legend=True),
         rrb.TimeSeriesView(name="Well temperatures [°C]", origin="/buildings",
                            contents=[f"+ /buildings/{b}/wells/**" for b in bids] or ["+ /buildings/**"],
-                           ),
-        grid_columns=2,
+                           plot_legend=no_legend),
+        grid_columns=3,
+        name="Buildings",
+    )
+    coordinator = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Rounds per period",
+                               contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]),
+            rrb.TimeSeriesView(name="Residuals",
+                               contents=["+ /coordinator/primal_residual", "+ /coordinator/dual_residual",
+                                         "+ /coordinator/rounds/primal_residual",
+                                         "+ /coordinator/rounds/dual_residual"]),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Interaction ΔT [K]",
+                               contents=["+ /coordinator/max_disturbance_k", "+ /aquifer/max_interaction_k",
+                                         "+ /coordinator/interaction_violation_k"]),
+            rrb.TimeSeriesView(name="Energy balance [GJ]",
+                               contents=["+ /coordinator/net_energy_gj", "+ /coordinator/balance_violation_gj"]),
+        ),
+        rrb.TimeSeriesView(name="Tightest constraints (|value| / limit; names in Events)",
+                           contents=["+ /coordinator/tightest"]),
+        name="Coordinator",
     )
     states = rrb.Horizontal(
         rrb.StateTimelineView(name="Mode", origin="/buildings", contents=per_building("mode")),
         rrb.StateTimelineView(name="Solver status", origin="/buildings", contents=per_building("solver_status")),
-    )
-    buildings_col = rrb.Vertical(buildings_grid, states, row_shares=[3, 1], name="Buildings")
-    coordinator = rrb.Vertical(
-        rrb.TimeSeriesView(name="Rounds per period", contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]),
-        rrb.TimeSeriesView(name="Residuals", contents=["+ /coordinator/primal_residual", "+ /coordinator/dual_residual",
-                                                         "+ /coordinator/rounds/primal_residual",
-                                                         "+ /coordinator/rounds/dual_residual"]),
-        rrb.TimeSeriesView(name="Coupling", contents=["+ /coordinator/max_disturbance_k", "+ /coordinator/net_energy_gj",
-                                                        "+ /aquifer/max_interaction_k",
-                                                        "+ /coordinator/interaction_violation_k",
-                                                        "+ /coordinator/balance_violation_gj"]),
-        rrb.TimeSeriesView(name="Tightest constraints (value / limit; names in Events)",
-                           contents=["+ /coordinator/tightest"]),
-        rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
-        rrb.TextLogView(name="Events", origin="/log"),
-        row_shares=[1, 1, 1, 1, 0.5, 1.5],
-        name="Coordinator",
+        rrb.Vertical(
+            rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
+            rrb.TextLogView(name="Events", origin="/log",
+                            columns=rrb.TextLogColumns(text_log_columns=[
+                                rrb.encodings.TextLogColumn("LogLevel"),
+                                rrb.encodings.TextLogColumn("Body"),
+                                rrb.encodings.TextLogColumn("EntityPath", visible=False),
+                            ])),
+            row_shares=[1, 3.5],
+        ),
+        column_shares=[3, 1.7, 5.3],
+        name="States and events",
     )
     return rrb.Blueprint(
-        rrb.Horizontal(aquifer, buildings_col, coordinator, column_shares=[2, 3, 2]),
-        rrb.TimePanel(timeline=TIMELINE_WEEK),
+        rrb.Horizontal(
+            aquifer,
+            rrb.Vertical(rrb.Horizontal(buildings_grid, coordinator, column_shares=[3, 2]), states,
+                         row_shares=[1.2, 1]),
+            column_shares=[1, 3.4],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE_WEEK, state="collapsed"),
         collapse_panels=False,
     )
 
