@@ -209,7 +209,7 @@ class Launcher:
         # 4. live view (optional)
         want_view = self.opts.live_view if self.opts.live_view is not None else True
         if want_view and importlib.util.find_spec("grid.live_view") is not None:
-            args = ["--connect", self.endpoint, "--run-id", self.run_id, "--rrd", str(self.out / "recording.rrd")]
+            args = [*self._common("live_view"), "--rrd", str(self.out / "recording.rrd")]
             if self.opts.viewer:
                 args.append("--spawn")
             self._spawn("live_view", "grid.live_view", args, "view")

@@ -20,6 +20,7 @@ accounting) can be used by processes that do not pay for it.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import operator
 import time
@@ -391,7 +392,8 @@ class GridViews:
             if not rows.weeks:
                 continue
             indexes = _time_columns(rr, rows.weeks, rows.walls)
-            columns = rows.archetype.columns(**rows.fields).partition(rows.lengths)
+            fields = {name: _packed(name, values) for name, values in rows.fields.items()}
+            columns = rows.archetype.columns(**fields).partition(rows.lengths)
             self.rec.send_columns(path, indexes=indexes, columns=columns)
             rows.weeks, rows.walls, rows.lengths = [], [], []
             rows.fields = {name: [] for name in rows.fields}
@@ -875,6 +877,17 @@ def _time_columns(rr: Any, weeks: list[int], walls: list[int]) -> list[Any]:
 
     return [_TimeIndex(TIMELINE_WEEK, pa.array(np.array(weeks, dtype=np.int64), pa.int64())),
             _TimeIndex(TIMELINE_WALL, pa.array(np.array(walls, dtype=np.int64), pa.timestamp("ns")))]
+
+
+def _packed(name: str, values: list[Any]) -> Any:
+    """A list of equal-length tuples (positions, sizes, colours) as one 2-D array (fast to hand to Rerun)."""
+    if not values or not isinstance(values[0], tuple):
+        return values
+    width = len(values[0])
+    dtype = np.uint8 if name == "colors" else np.float32  # float colours would be read as 0..1
+    if any(len(t) != width for t in values):  # tuples of mixed lengths: let Rerun convert them
+        return values
+    return np.fromiter(itertools.chain.from_iterable(values), dtype=dtype, count=width * len(values)).reshape(-1, width)
 
 
 _PERIOD = operator.attrgetter("period")

@@ -359,3 +359,12 @@ def test_fast_columns_equal_rerun_archetype_columns():
     assert (week.timeline_name(), wall.timeline_name()) == (ref_week.timeline_name(), ref_wall.timeline_name())
     assert week.as_arrow_array().equals(ref_week.as_arrow_array())
     assert wall.as_arrow_array().equals(ref_wall.as_arrow_array())
+
+
+def test_packed_rows_keep_values_and_colour_bytes():
+    xy = v._packed("positions", [(1.0, 2.0), (3.5, -4.0)])
+    assert xy.dtype == np.float32 and xy.tolist() == [[1.0, 2.0], [3.5, -4.0]]
+    rgba = v._packed("colors", [v.WARM_RGBA, v.COLD_RGBA])
+    assert rgba.dtype == np.uint8 and rgba.tolist() == [list(v.WARM_RGBA), list(v.COLD_RGBA)]
+    assert v._packed("labels", ["a", "b"]) == ["a", "b"]
+    assert v._packed("colors", [(1, 2, 3), (1, 2, 3, 4)]) == [(1, 2, 3), (1, 2, 3, 4)]
