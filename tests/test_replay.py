@@ -304,6 +304,9 @@ def test_live_recording_and_replay_hold_the_same_entity_paths(smoke_run, tmp_pat
     if not live.exists():
         pytest.fail("grid run wrote no recording.rrd (live view not started?)")
     rrd_verify(live)
+    stats = json.loads((smoke_run / "proc" / "live_view.json").read_text())  # the launcher gave it a stats file
+    recorded = sum(json.loads((smoke_run / "summary.json").read_text())["recorded"].values())
+    assert stats["logged"] == recorded and stats["dropped_invalid"] == {}
     out = tmp_path / "replayed.rrd"
     replay.replay_to_rerun(smoke_run / "traffic.mcap", out)
     live_paths, replay_paths = rrd_entity_paths(live), rrd_entity_paths(out)
