@@ -605,12 +605,14 @@ class GridViews:
             self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
             self._extend(self._col(f"buildings/{bid}/solver_status", "state"), weeks, walls,
                          [x.status + " (local only)" if x.local_only else x.status for x in msgs])
+        from grid.kpis import ghg_t  # what ghg_kg computes, imported once per batch
+
         pending, pending_wall, f = self._ghg_pending, self._ghg_pending_wall, self.ghg
         for x in batch:
-            ates_kg, reference_kg = ghg_kg(x.demand_gj, x.backup_gj, x.electricity_gj, f)
+            ates_t, reference_t = ghg_t(x.demand_gj, x.backup_gj, x.electricity_gj, f)
             acc = pending[x.period]
-            acc[0] += reference_kg
-            acc[1] += ates_kg
+            acc[0] += reference_t * 1000.0
+            acc[1] += ates_t * 1000.0
             if x.wall_time_ns > pending_wall.get(x.period, 0):
                 pending_wall[x.period] = x.wall_time_ns
 
@@ -663,29 +665,35 @@ class GridViews:
             k, t, v = zip(*effs)
             self._extend(self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"), k, t, v)
         # per well: its rows over the batch
-        rows: dict[tuple[str, str], list[tuple[int, int, Any]]] = {}
+        rows: dict[tuple[str, str], tuple[list[int], list[int], list[Any]]] = {}
         for x in batch:
+            k, t = x.period, x.wall_time_ns
             for w in x.wells:
-                key = (w.building_id, w.well_id)
-                got = rows.get(key)
+                got = rows.get((w.building_id, w.well_id))
                 if got is None:
-                    got = rows[key] = []
-                got.append((x.period, x.wall_time_ns, w))
-        for (bid, wid), got in rows.items():
+                    got = rows[(w.building_id, w.well_id)] = ([], [], [])
+                got[0].append(k)
+                got[1].append(t)
+                got[2].append(w)
+        for (bid, wid), (weeks, walls, wells) in rows.items():
             cols = self._well_cols.get((bid, wid))
             if cols is None:
                 self._building(bid)
                 cols = self._well_cols[(bid, wid)] = {}
             for q in self._WELL_SERIES:
-                picked = [(k, t, getattr(w, q)) for k, t, w in got if getattr(w, q) is not None]
-                if not picked:
-                    continue
+                values = [getattr(w, q) for w in wells]
+                if None in values:  # recovery efficiency: only once a cycle is complete
+                    picked = [(k, t, val) for k, t, val in zip(weeks, walls, values) if val is not None]
+                    if not picked:
+                        continue
+                    k, t, values = (list(z) for z in zip(*picked))
+                else:
+                    k, t = weeks, walls
                 col = cols.get(q)
                 if col is None:
-                    color = WARM_RGBA[:3] if got[0][2].kind == "warm" else COLD_RGBA[:3]
+                    color = WARM_RGBA[:3] if wells[0].kind == "warm" else COLD_RGBA[:3]
                     col = cols[q] = self._series(f"buildings/{bid}/wells/{wid}/{q}", well_label(bid, wid), color)
-                k, t, v = zip(*picked)
-                self._extend(col, k, t, v)
+                self._extend(col, k, t, values)
         for x in batch:
             if not x.wells:
                 continue
