@@ -23,8 +23,14 @@ fresh interpreter, imports and first-use costs included (what a user of
 ``grid replay`` waits). Target: >= 20 000 messages/s, and the default run's
 replay in under 30 s.
 
+A calibration from the same run: ``json_loads_s``, the time the standard
+library's ``json.loads`` takes merely to parse the same payloads, and
+``replay_vs_json_loads`` = json_loads_s / replay_s (machines differ several
+times in Python speed; the ratio travels better than messages/s).
+
 The last line printed is one JSON object with ``messages``, ``replay_s``,
-``messages_per_s``, ``cold_s``, ``source``.
+``messages_per_s``, ``cold_s``, ``json_loads_s``, ``replay_vs_json_loads``,
+``source``.
 """
 
 from __future__ import annotations
@@ -124,6 +130,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
               f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
               f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}")
+        # calibration, same run: only parsing the payloads with the standard library's json
+        from grid.replay import read_mcap
+
+        payloads = [raw.data for raw in read_mcap(source)]
+        parse = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            for data in payloads:
+                json.loads(data)
+            parse.append(time.perf_counter() - t0)
+        json_s = statistics.median(parse)
+        mb = sum(len(d) for d in payloads) / 1e6
+        print(f"json.loads alone over the same {len(payloads)} payloads ({mb:.1f} MB of JSON): median {json_s:.2f} s "
+              f"-> the replay runs at {json_s / replay_s:.2f}x the speed of merely parsing them")
         cold_s = cold_replay_s(source, tmpdir / "cold.rrd")
         print(f"the same replay in a fresh interpreter, imports included: {cold_s:.2f} s")
         out = {
@@ -134,6 +154,9 @@ def main(argv: list[str] | None = None) -> int:
             "cpu_s": round(cpu_s, 3),
             "load_avg": round(os.getloadavg()[0], 2),
             "cold_s": round(cold_s, 3),
+            "json_mb": round(mb, 2),
+            "json_loads_s": round(json_s, 3),
+            "replay_vs_json_loads": round(json_s / replay_s, 2),
             "source": kind,
             "mcap_mb": round(source.stat().st_size / 1e6, 2),
         }
