@@ -370,10 +370,16 @@ class GridViews:
         """
         self._drain()
         rr = self.rr
+        # the series of one message type share their stamps (a building's eight Applied series, ...)
+        shared: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Any]] = {}
         for path, col in self._columns.items():
             if not col.weeks:
                 continue
-            indexes = _time_columns(rr, col.weeks, col.walls)
+            key = (tuple(col.weeks), tuple(col.walls))
+            indexes = shared.get(key)
+            if indexes is None:
+                indexes = shared[key] = _time_columns(rr, col.weeks, col.walls)
+            indexes = list(indexes)
             if col.rounds is not None:
                 indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
             if col.kind == "scalar":
