@@ -64,9 +64,9 @@ class ReadStatus:
     def recovery_line(self) -> str:
         pct = 100.0 * self.readable_bytes / self.size_bytes if self.size_bytes else 0.0
         return (
-            f"{self.path}: truncated MCAP (no footer; {self.error or 'end of file'}): recovered "
+            f"{self.path}: truncated or damaged MCAP ({self.error or 'no footer'}): recovered "
             f"{self.messages} messages from the first {self.readable_bytes} of {self.size_bytes} bytes "
-            f"({pct:.1f} %); the unfinished rest is lost"
+            f"({pct:.1f} %); the rest is lost"
         )
 
 
@@ -108,6 +108,7 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     st.size_bytes = size = p.stat().st_size
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
+    ready: dict[int, bytes] = {}  # chunk body offset -> its records, decompressed ahead
     with open(p, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         pos = len(MCAP_MAGIC)
         st.readable_bytes = pos
@@ -122,7 +123,13 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
                 break
             try:
                 if op == _OP_CHUNK:
-                    batch = list(_records(_chunk_bytes(buf, body, end), 0, None, schemas, channels))
+                    data = ready.pop(body, None)
+                    if data is None:
+                        ready = _decompress_ahead(buf, pos, size)
+                        data = ready.pop(body, None)
+                    if data is None:
+                        data = _chunk_bytes(buf, body, end)
+                    batch = list(_records(data, 0, None, schemas, channels))
                 elif op in (_OP_MESSAGE, _OP_CHANNEL, _OP_SCHEMA):
                     batch = list(_records(buf, pos, end, schemas, channels))
                 else:
@@ -150,8 +157,13 @@ _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, len
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 
 
-def _chunk_bytes(buf, body: int, end: int) -> bytes:
-    """The uncompressed records of the chunk record whose body spans ``buf[body:end]``."""
+#: How much decompressed data one look-ahead may hold [bytes] (zstd chunks are
+#: decompressed in batches on two threads, the GIL released).
+_AHEAD_BYTES = 64 * 1024 * 1024
+
+
+def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
+    """(compression, uncompressed size, compressed records) of the chunk whose body spans ``buf[body:end]``."""
     _, _, size, _, n = _CHUNK_HEAD.unpack_from(buf, body)
     q = body + _CHUNK_HEAD.size
     compression = bytes(buf[q:q + n]).decode("ascii")
@@ -160,7 +172,51 @@ def _chunk_bytes(buf, body: int, end: int) -> bytes:
     q += 8
     if q + length > end:
         raise ValueError("chunk records run past the end of the chunk")
-    data = buf[q:q + length]
+    return compression, size, buf[q:q + length]
+
+
+def _decompress_ahead(buf, pos: int, size: int) -> dict[int, bytes]:
+    """The zstd chunks from ``pos`` on (up to :data:`_AHEAD_BYTES`), decompressed in one threaded call.
+
+    Stops at the first record that is not complete or does not parse; any
+    failure returns what is known so far (nothing), and the caller
+    decompresses chunk by chunk, which finds and reports the bad one.
+    """
+    bodies, frames, sizes, total = [], [], [], 0
+    try:
+        while pos + 9 <= size and total < _AHEAD_BYTES:
+            op, length = _REC_HEAD.unpack_from(buf, pos)
+            body, end = pos + 9, pos + 9 + length
+            if end > size:
+                break
+            if op == _OP_CHUNK:
+                compression, n, data = _chunk_parts(buf, body, end)
+                if compression != "zstd":
+                    break
+                bodies.append(body)
+                frames.append(data)
+                sizes.append(n)
+                total += n
+            elif op == _OP_FOOTER:
+                break
+            pos = end
+        if len(frames) < 2:
+            return {}
+        import zstandard
+
+        out = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
+            frames, decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes), threads=2)
+        ready = {body: out[i].tobytes() for i, body in enumerate(bodies)}
+    except Exception:  # noqa: BLE001 - a damaged chunk: the one-by-one path reports it
+        return {}
+    if any(len(ready[b]) != n for b, n in zip(bodies, sizes)):
+        return {}
+    return ready
+
+
+def _chunk_bytes(buf, body: int, end: int) -> bytes:
+    """The uncompressed records of the chunk record whose body spans ``buf[body:end]``."""
+    compression, size, data = _chunk_parts(buf, body, end)
     if compression == "zstd":
         import zstandard
 

@@ -363,3 +363,27 @@ def test_live_view_process_saves_its_recording_on_sigterm(tmp_path):
             pub.close()
     rrd_verify(rrd)
     assert {"/buildings/b01/demand_gj", "/aquifer/map/wells"} <= rrd_entity_paths(rrd)
+
+
+def test_damaged_chunk_stops_the_read_there_with_a_warning(tmp_path, caplog):
+    """A chunk whose compressed bytes are garbage (disk damage) ends the read at that chunk, like a cut file."""
+    path = tmp_path / "damaged.mcap"
+    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096)
+    data = bytearray(path.read_bytes())
+    pos, chunks = len(replay.MCAP_MAGIC), []
+    while pos + 9 <= len(data):
+        op, length = replay._REC_HEAD.unpack_from(data, pos)
+        if op == replay._OP_CHUNK:
+            chunks.append(pos)
+        pos += 9 + length
+    assert len(chunks) > 4
+    victim = chunks[3] + 9 + replay._CHUNK_HEAD.size + 4 + 8 + 30  # inside the third chunk's zstd frame
+    data[victim:victim + 64] = bytes(64)
+    path.write_bytes(bytes(data))
+    status = replay.ReadStatus(path)
+    with caplog.at_level(logging.WARNING, logger="grid.replay"):
+        got = list(replay.read_mcap(path, status))
+    assert not status.complete and status.error
+    assert 0 < len(got) == status.messages < sum(counts.values())
+    assert status.readable_bytes == chunks[3]  # everything before the damaged chunk, nothing of it
+    assert f"recovered {len(got)} messages" in caplog.text
