@@ -290,7 +290,6 @@ class GridViews:
         self._last_flush = time.monotonic()
         self._styled: set[str] = set()
         self._styles: dict[tuple[str, Any], Any] = {}
-        self._applied_cols: dict[str, list[_Column]] = {}
         self._well_cols: dict[tuple[str, str], dict[str, _Column]] = {}
         self.buildings: list[str] = []
         self._building_index: dict[str, int] = {}
@@ -322,8 +321,8 @@ class GridViews:
     def log(self, msg: m.Message) -> None:
         """Log one decoded message.
 
-        Plans, Applied and AquiferState messages (most of a run's traffic) are
-        queued and mapped in batches, column by column, when the views flush
+        Plans, Applied, AquiferState and AquiferField messages (most of a
+        run's traffic) are queued and mapped in batches, column by column, when the views flush
         (or :meth:`buffered` is asked); the result is the same as one by one.
         """
         kind = msg.TYPE
@@ -350,16 +349,6 @@ class GridViews:
             n += 1
         return n
 
-    @property
-    def _scalars_descriptor(self) -> Any:
-        return self.rr.Scalars.descriptor_scalars()
-
-    @property
-    def _pa(self) -> Any:
-        import pyarrow
-
-        return pyarrow
-
     def flush(self) -> None:
         """Send the buffered columns (and the blueprint, if it changed).
 
@@ -368,8 +357,11 @@ class GridViews:
         interfaces), which halves the per-entity cost of ``rr.Scalars.columns``;
         a test checks the arrays equal the archetype API's.
         """
+        import pyarrow as pa
+
         self._drain()
         rr = self.rr
+        scalars = rr.Scalars.descriptor_scalars()
         # the series of one message type share their stamps (a building's eight Applied series, ...)
         shared: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Any]] = {}
         for path, col in self._columns.items():
@@ -383,8 +375,7 @@ class GridViews:
             if col.rounds is not None:
                 indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
             if col.kind == "scalar":
-                columns = [rr.ComponentColumn(self._scalars_descriptor, _ArrowBatch(
-                    self._pa.array(np.array(col.values, dtype=np.float64))))]
+                columns = [rr.ComponentColumn(scalars, _ArrowBatch(pa.array(np.array(col.values, dtype=np.float64))))]
             elif col.kind == "state":
                 columns = rr.StateChange.columns(state=col.values)
             else:
@@ -589,7 +580,8 @@ class GridViews:
 
     def _on_plans(self, batch: list[m.Plan]) -> None:
         for bid, msgs in _by_key(batch, "agent_id").items():
-            self._extend(self._bseries(bid, "plan_solve_ms"), list(map(_PERIOD, msgs)), list(map(_WALL, msgs)), [x.solve_ms for x in msgs])
+            self._extend(self._bseries(bid, "plan_solve_ms"), list(map(_PERIOD, msgs)), list(map(_WALL, msgs)),
+                         [x.solve_ms for x in msgs])
 
     _APPLIED_SERIES = (
         ("demand_gj", "demand_gj"), ("delivered_heat_gj", "delivered_heat_gj"),
@@ -771,7 +763,7 @@ class GridViews:
         width, height = x1 - x0, y1 - y0
         bar_x0 = x1 + 0.04 * width
         bar_w = 0.04 * width
-        # World y points north (the map is flipped, see _flip_map): row 0 of the bar, at y0, is −scale.
+        # World y points north (the map is flipped, see _map): row 0 of the bar, at y0, is −scale.
         values = np.linspace(-self.field_scale_k, self.field_scale_k, _LUT_SIZE, dtype=np.float32)
         bar = diverging_rgb(values.reshape(-1, 1), self.field_scale_k)
         self.rec.log("aquifer/map/legend",
@@ -856,6 +848,7 @@ _BATCH_HANDLERS = {
 
 #: What one buffered field image counts for against ``max_buffered_rows``.
 _IMAGE_ROWS = 100
+
 
 class _TimeIndex:
     """An index column for ``send_columns`` (Rerun's ``TimeColumnLike`` interface) from a ready Arrow array."""
