@@ -341,7 +341,10 @@ class ReplayResult:
     messages: int = 0
     logged: int = 0
     invalid: int = 0
+    #: reading, decoding and logging, once the recording is open
     seconds: float = 0.0
+    #: opening the recording (the first one in a process imports Rerun)
+    setup_s: float = 0.0
     run_id: str = ""
     status: ReadStatus | None = None
     entities: set[str] = field(default_factory=set)
@@ -436,6 +439,8 @@ def replay_to_rerun(
     t0 = time.perf_counter()
     result = ReplayResult(status=ReadStatus(p))
     rec, result.viewer = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
+    result.setup_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
     # Replay allocates many short-lived objects and no reference cycles to
     # speak of; the cyclic collector's passes over the growing buffers cost
     # about a fifth of the time (benchmarks/replay.py), so it is paused.

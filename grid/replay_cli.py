@@ -71,7 +71,8 @@ def _replay(args: argparse.Namespace) -> int:
         where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if res.viewer else "") if x)
         rate = res.messages / res.seconds if res.seconds > 0 else 0.0
         print(f"replayed {res.messages} messages of run {res.run_id or '?'} into {where} in {res.seconds:.2f} s "
-              f"({rate:.0f} msg/s); {res.invalid} invalid skipped"
+              f"({rate:.0f} msg/s; {res.setup_s:.2f} s before that to open the recording); "
+              f"{res.invalid} invalid skipped"
               + ("" if res.status.complete else f"; file truncated, {res.status.messages} messages recovered"))
     if args.republish:
         res = replay.republish(args.file, connect=_endpoints(args), run_id=args.run_id, speed=args.speed,
