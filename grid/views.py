@@ -892,7 +892,7 @@ def _packed(name: str, values: list[Any]) -> Any:
         return values
     width = len(values[0])
     dtype = np.uint8 if name == "colors" else np.float32  # float colours would be read as 0..1
-    if any(len(t) != width for t in values):  # tuples of mixed lengths: let Rerun convert them
+    if len(set(map(len, values))) != 1:  # tuples of mixed lengths: let Rerun convert them
         return values
     return np.fromiter(itertools.chain.from_iterable(values), dtype=dtype, count=width * len(values)).reshape(-1, width)
 
