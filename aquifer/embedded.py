@@ -356,20 +356,28 @@ class TransportOperator:
         """
         geom = self.geom
         a, b = geom.face_a, geom.face_b
-        pos = flow > 0
-        up = np.where(pos, a, b)
-        down = np.where(pos, b, a)
-        uu = np.where(pos, geom.face_a_up, geom.face_b_down)
-        ok = uu >= 0
-        th_uu = np.where(ok, theta[np.where(ok, uu, 0)], theta[up])
-        num = theta[up] - th_uu
-        den = theta[down] - theta[up]
+        _, _, num, den = self._tvd_differences(flow, theta)
         prod = num * den
         with np.errstate(invalid="ignore", divide="ignore"):
             slope = np.where(prod > 0, prod / (num + den), 0.0)
         # flux a->b correction: rho c F (theta_face - theta_up) = rho c F * slope
         corr = geom.rho_c_w * flow * slope
         return np.bincount(b, weights=corr, minlength=geom.n) - np.bincount(a, weights=corr, minlength=geom.n)
+
+    def _tvd_differences(self, flow: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per face: upwind and downwind cells, and the limiter's differences (upwind − far upwind, down − up).
+
+        A face without a far-upwind cell (at the boundary) takes the upwind
+        value there, so its first difference is 0 and the face stays upwind.
+        """
+        geom = self.geom
+        pos = flow > 0
+        up = np.where(pos, geom.face_a, geom.face_b)
+        down = np.where(pos, geom.face_b, geom.face_a)
+        uu = np.where(pos, geom.face_a_up, geom.face_b_down)
+        ok = uu >= 0
+        th_uu = np.where(ok, theta[np.where(ok, uu, 0)], theta[up])
+        return up, down, theta[up] - th_uu, theta[down] - theta[up]
 
     def tvd_source_split(self, flow: np.ndarray, parts: np.ndarray) -> np.ndarray:
         """:meth:`tvd_source` of the field ``parts.sum(0)``, split over the parts (one row each).
@@ -381,15 +389,7 @@ class TransportOperator:
         """
         geom = self.geom
         a, b = geom.face_a, geom.face_b
-        pos = flow > 0
-        up = np.where(pos, a, b)
-        down = np.where(pos, b, a)
-        uu = np.where(pos, geom.face_a_up, geom.face_b_down)
-        ok = uu >= 0
-        theta = parts.sum(axis=0)
-        th_uu = np.where(ok, theta[np.where(ok, uu, 0)], theta[up])
-        num = theta[up] - th_uu
-        den = theta[down] - theta[up]
+        up, down, num, den = self._tvd_differences(flow, parts.sum(axis=0))
         with np.errstate(invalid="ignore", divide="ignore"):
             kappa = np.where(num * den > 0, num / (num + den), 0.0)
         corr = geom.rho_c_w * flow * kappa * (parts[:, down] - parts[:, up])
