@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 from grid.errors import ConfigError
+from grid.proc import connect_endpoints
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,15 +45,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.set_defaults(func=_inspect)
 
 
-def _endpoints(args: argparse.Namespace) -> list[str]:
-    if args.connect:
-        return list(args.connect)
-    env = os.environ.get("GRID_CONNECT")
-    if env:
-        return [e.strip() for e in env.split(",") if e.strip()]
-    return ["tcp/127.0.0.1:7447"]
-
-
 def _replay(args: argparse.Namespace) -> int:
     from grid import replay
 
@@ -75,7 +66,7 @@ def _replay(args: argparse.Namespace) -> int:
               f"{res.invalid} invalid skipped"
               + ("" if res.status.complete else f"; file truncated, {res.status.messages} messages recovered"))
     if args.republish:
-        res = replay.republish(args.file, connect=_endpoints(args), run_id=args.run_id, speed=args.speed,
+        res = replay.republish(args.file, connect=connect_endpoints(args), run_id=args.run_id, speed=args.speed,
                                zenoh_config=args.zenoh_config)
         print(f"republished {res.messages} messages of run {res.source_run_id} as run {res.run_id} "
               f"in {res.seconds:.2f} s (speed {args.speed:g})"
