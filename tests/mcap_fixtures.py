@@ -11,7 +11,9 @@ message type named by its TYPE, ``log_time`` = receive time,
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 from pathlib import Path
 from typing import Iterator
 
@@ -21,6 +23,22 @@ from grid import messages as m
 
 #: Start of the synthetic wall clock (2026-01-01T00:00:00Z) [ns].
 T0_NS = 1_767_225_600_000_000_000
+
+
+def replay_cli(argv: list[str]) -> int:
+    """``grid replay|inspect ...`` through the sub-parsers :mod:`grid.replay_cli` registers; the CLI's exit code."""
+    from grid import replay_cli as cli
+    from grid.errors import GridError
+
+    parser = argparse.ArgumentParser(prog="grid")
+    sub = parser.add_subparsers(dest="command")
+    cli.register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except GridError as exc:
+        print(f"grid {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def building_ids(n: int) -> list[str]:

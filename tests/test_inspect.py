@@ -2,32 +2,16 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import sys
 
 import pytest
 
 from grid import messages as m
-from grid.errors import GridError, LogFileError
+from grid.errors import LogFileError
 from grid.inspect import format_report, inspect_mcap
 
-from tests.mcap_fixtures import T0_NS, synthetic_run, truncate, write_mcap
-
-
-def _cli(argv: list[str]) -> int:
-    from grid import replay_cli
-
-    parser = argparse.ArgumentParser(prog="grid")
-    sub = parser.add_subparsers(dest="command")
-    replay_cli.register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except GridError as exc:
-        print(f"grid {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+from tests.mcap_fixtures import T0_NS, replay_cli, synthetic_run, truncate, write_mcap
 
 
 @pytest.fixture()
@@ -55,12 +39,12 @@ def test_channels_with_schema_counts_and_time_span(log_file):
 
 def test_table_and_json_output(log_file, capsys):
     path, items, counts = log_file
-    assert _cli(["inspect", str(path)]) == 0
+    assert replay_cli(["inspect", str(path)]) == 0
     out = capsys.readouterr().out
     assert "ates/r9/coord/decision" in out and "Decision" in out
     assert f"{len(counts)} channels, {len(items)} messages" in out
     assert "no summary.json beside the file" in out
-    assert _cli(["inspect", str(path), "--json"]) == 0
+    assert replay_cli(["inspect", str(path), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["messages"] == len(items) and data["complete"] is True and data["summary"] is None
     assert {c["topic"]: c["count"] for c in data["channels"]} == counts
@@ -124,5 +108,5 @@ def test_not_mcap_is_a_clear_error(tmp_path, capsys):
     path.write_text("{}")
     with pytest.raises(LogFileError):
         inspect_mcap(path)
-    assert _cli(["inspect", str(path)]) == 2
+    assert replay_cli(["inspect", str(path)]) == 2
     assert "not an MCAP file" in capsys.readouterr().err

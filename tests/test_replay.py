@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import os
 import subprocess
 import sys
 import threading
@@ -18,25 +16,11 @@ from grid import messages as m
 from grid import replay
 from grid.errors import GridError, LogFileError
 
-from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_verify, synthetic_run, truncate, write_mcap
+from tests.mcap_fixtures import (building_ids, replay_cli, rrd_entity_paths, rrd_verify, synthetic_run, truncate,
+                                 write_mcap)
 from tests.procutil import kill_tree, router, run_pids, wait_until
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-def _cli(argv: list[str]) -> int:
-    """``grid replay|inspect ...`` through the sub-parsers this package registers."""
-    from grid import replay_cli
-
-    parser = argparse.ArgumentParser(prog="grid")
-    sub = parser.add_subparsers(dest="command")
-    replay_cli.register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except GridError as exc:
-        print(f"grid {args.command}: error: {exc}", file=sys.stderr)
-        return 2
 
 
 @pytest.fixture()
@@ -148,7 +132,7 @@ def test_missing_file_is_a_log_file_error(tmp_path):
 
 def test_cli_replay_defaults_to_an_rrd_beside_the_file(small_log, capsys):
     path, counts = small_log
-    assert _cli(["replay", str(path)]) == 0
+    assert replay_cli(["replay", str(path)]) == 0
     assert path.with_suffix(".rrd").exists()
     assert f"replayed {sum(counts.values())} messages" in capsys.readouterr().out
 
@@ -156,10 +140,10 @@ def test_cli_replay_defaults_to_an_rrd_beside_the_file(small_log, capsys):
 def test_cli_errors_exit_2_with_one_line(tmp_path, small_log, capsys):
     junk = tmp_path / "junk.mcap"
     junk.write_text("hello")
-    assert _cli(["replay", str(junk), "--rrd", str(tmp_path / "o.rrd")]) == 2
+    assert replay_cli(["replay", str(junk), "--rrd", str(tmp_path / "o.rrd")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not an MCAP file" in err[0]
-    assert _cli(["replay", str(small_log[0]), "--republish", "--speed", "-1"]) == 2
+    assert replay_cli(["replay", str(small_log[0]), "--republish", "--speed", "-1"]) == 2
     assert "--speed = -1.0" in capsys.readouterr().err
 
 
