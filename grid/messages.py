@@ -378,14 +378,19 @@ def decode(payload: bytes | bytearray | memoryview | str, expected: type[Message
             payload = bytes(payload)
         msg = _ADAPTER.validate_json(payload)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first.get("loc", ())) or "message"
-        raise MessageError(f"invalid message at {where}: {first.get('msg')}") from None
+        raise invalid_message(exc) from None
     except (ValueError, UnicodeDecodeError) as exc:
         raise MessageError(f"not a JSON message: {exc}") from None
     if expected is not None and not isinstance(msg, expected):
         raise MessageError(f"expected {expected.TYPE}, got {msg.TYPE}")
     return msg
+
+
+def invalid_message(exc: ValidationError) -> MessageError:
+    """The :class:`MessageError` of a failed validation: where, and why (its first error)."""
+    first = exc.errors()[0]
+    where = ".".join(str(p) for p in first.get("loc", ())) or "message"
+    return MessageError(f"invalid message at {where}: {first.get('msg')}")
 
 
 def json_schema(message_type: str | type[Message]) -> dict[str, Any]:

@@ -328,9 +328,7 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     try:
         return model.model_validate_json(raw.data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first.get("loc", ())) or "message"
-        raise MessageError(f"invalid message at {where}: {first.get('msg')}") from None
+        raise m.invalid_message(exc) from None
 
 
 # --------------------------------------------------------------------------- into Rerun
