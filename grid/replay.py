@@ -109,6 +109,7 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
     ready: dict[int, bytes] = {}  # chunk body offset -> its records, decompressed ahead
+    ahead_until = 0  # the last look-ahead covered the file up to here (tried once, even if it failed)
     with open(p, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         pos = len(MCAP_MAGIC)
         st.readable_bytes = pos
@@ -124,8 +125,8 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
             try:
                 if op == _OP_CHUNK:
                     data = ready.pop(body, None)
-                    if data is None:
-                        ready = _decompress_ahead(buf, pos, size)
+                    if data is None and pos >= ahead_until:
+                        ready, ahead_until = _decompress_ahead(buf, pos, size)
                         data = ready.pop(body, None)
                     if data is None:
                         data = _chunk_bytes(buf, body, end)
@@ -175,12 +176,13 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     return compression, size, buf[q:q + length]
 
 
-def _decompress_ahead(buf, pos: int, size: int) -> dict[int, bytes]:
+def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
     """The zstd chunks from ``pos`` on (up to :data:`_AHEAD_BYTES`), decompressed in one threaded call.
 
-    Stops at the first record that is not complete or does not parse; any
-    failure returns what is known so far (nothing), and the caller
-    decompresses chunk by chunk, which finds and reports the bad one.
+    Returns them by body offset, and the offset up to which the file was
+    looked at. Stops at the first record that is not complete or does not
+    parse; on any failure nothing is returned, and the caller decompresses
+    that stretch chunk by chunk, which finds and reports the bad one.
     """
     bodies, frames, sizes, total = [], [], [], 0
     try:
@@ -201,17 +203,17 @@ def _decompress_ahead(buf, pos: int, size: int) -> dict[int, bytes]:
                 break
             pos = end
         if len(frames) < 2:
-            return {}
+            return {}, pos
         import zstandard
 
         out = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
             frames, decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes), threads=2)
         ready = {body: out[i].tobytes() for i, body in enumerate(bodies)}
     except Exception:  # noqa: BLE001 - a damaged chunk: the one-by-one path reports it
-        return {}
+        return {}, pos
     if any(len(ready[b]) != n for b, n in zip(bodies, sizes)):
-        return {}
-    return ready
+        return {}, pos
+    return ready, pos
 
 
 def _chunk_bytes(buf, body: int, end: int) -> bytes:
