@@ -370,7 +370,7 @@ class GridViews:
             key = (tuple(col.weeks), tuple(col.walls))
             indexes = shared.get(key)
             if indexes is None:
-                indexes = shared[key] = _time_columns(rr, col.weeks, col.walls)
+                indexes = shared[key] = _time_columns(col.weeks, col.walls)
             indexes = list(indexes)
             if col.rounds is not None:
                 indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
@@ -388,7 +388,7 @@ class GridViews:
         for path, rows in self._rows.items():
             if not rows.weeks:
                 continue
-            indexes = _time_columns(rr, rows.weeks, rows.walls)
+            indexes = _time_columns(rows.weeks, rows.walls)
             fields = {name: _packed(name, values) for name, values in rows.fields.items()}
             columns = rows.archetype.columns(**fields).partition(rows.lengths)
             self.rec.send_columns(path, indexes=indexes, columns=columns)
@@ -603,14 +603,12 @@ class GridViews:
             self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
             self._extend(self._col(f"buildings/{bid}/solver_status", "state"), weeks, walls,
                          [x.status + " (local only)" if x.local_only else x.status for x in msgs])
-        from grid.kpis import ghg_t  # what ghg_kg computes, imported once per batch
-
         pending, pending_wall, f = self._ghg_pending, self._ghg_pending_wall, self.ghg
         for x in batch:
-            ates_t, reference_t = ghg_t(x.demand_gj, x.backup_gj, x.electricity_gj, f)
+            ates_kg, reference_kg = ghg_kg(x.demand_gj, x.backup_gj, x.electricity_gj, f)
             acc = pending[x.period]
-            acc[0] += reference_t * 1000.0
-            acc[1] += ates_t * 1000.0
+            acc[0] += reference_kg
+            acc[1] += ates_kg
             if x.wall_time_ns > pending_wall.get(x.period, 0):
                 pending_wall[x.period] = x.wall_time_ns
 
@@ -753,12 +751,11 @@ class GridViews:
         for (nx, ny), rows in by_size.items():
             weeks, walls, buffers = zip(*rows)
             fmt = rr.components.ImageFormat(width=nx, height=ny, color_model="RGB", channel_datatype="U8")
-            self.rec.send_columns("aquifer/map/field", indexes=_time_columns(rr, weeks, walls),
+            self.rec.send_columns("aquifer/map/field", indexes=_time_columns(weeks, walls),
                                   columns=rr.Image.columns(buffer=list(buffers), format=[fmt] * len(buffers)))
 
     def _log_legend(self, extent_m: tuple[float, float, float, float]) -> None:
         rr = self.rr
-        self._map()
         x0, x1, y0, y1 = extent_m
         width, height = x1 - x0, y1 - y0
         bar_x0 = x1 + 0.04 * width
@@ -878,7 +875,7 @@ class _ArrowBatch:
         return self.array
 
 
-def _time_columns(rr: Any, weeks: list[int], walls: list[int]) -> list[Any]:
+def _time_columns(weeks: list[int], walls: list[int]) -> list[Any]:
     """The ``week`` and ``wall_time`` index columns of buffered rows."""
     import pyarrow as pa
 

@@ -353,7 +353,7 @@ def test_fast_columns_equal_rerun_archetype_columns():
     (theirs,) = list(rr.Scalars.columns(scalars=np.array(values)))
     assert ours.component_descriptor() == theirs.component_descriptor()
     assert ours.as_arrow_array().equals(theirs.as_arrow_array())
-    week, wall = v._time_columns(rr, weeks, walls)
+    week, wall = v._time_columns(weeks, walls)
     ref_week = rr.TimeColumn(v.TIMELINE_WEEK, sequence=weeks)
     ref_wall = rr.TimeColumn(v.TIMELINE_WALL, timestamp=np.array(walls, dtype="datetime64[ns]"))
     assert (week.timeline_name(), wall.timeline_name()) == (ref_week.timeline_name(), ref_wall.timeline_name())
