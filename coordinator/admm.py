@@ -283,7 +283,7 @@ class AdmmCoordination:
             primal_residual=r, dual_residual=sd, want_problem=fix)
 
     def _finish(self, rnd: RoundInput) -> DecisionDraft:
-        ctx, oc, agents = self.ctx, self.outcome, self.ctx.agents
+        oc, agents = self.outcome, self.ctx.agents
         oc.phase = "finish"
         problems = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
         problems = {a: p for a, p in problems.items() if p is not None}

@@ -21,7 +21,7 @@ import dataclasses
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -404,7 +404,6 @@ def _resolve_window(top: dict[str, Any], c: Section) -> Section:
 
 def _sites(top: dict[str, Any], s: dict[str, Section], raw_sites: Any) -> list[BuildingSite]:
     b = s["buildings"]
-    d = s["demand"]
     count = b.count
     seed = top["seed"]
     if b.layout == "explicit":

@@ -64,7 +64,6 @@ def test_summary_counts_processes_and_recording(smoke_run):
 def test_mcap_holds_the_whole_cycle_with_schemas(smoke_run):
     out, _, _ = smoke_run
     run_id = json.loads((out / "summary.json").read_text())["run_id"]
-    keys = m.Keys(run_id)
     types = Counter()
     periods = {}
     for topic, schema, log_time, publish_time, data in iter_messages(out / "traffic.mcap"):
