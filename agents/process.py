@@ -294,12 +294,7 @@ class BuildingAgent:
     # -- message handling
     def handle(self, key: str, payload: bytes) -> None:
         try:
-            msg = m.decode(payload)
-            want = m.expected_type(key)
-            if want is not None and msg.TYPE != want:
-                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
-            if msg.run_id != self.run_id:
-                raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+            msg = m.decode_on_key(key, payload, self.run_id)
         except MessageError as exc:
             self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
             log.warning("%s: dropped invalid message on %s: %s", self.id, key, exc)

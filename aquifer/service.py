@@ -204,12 +204,7 @@ class AquiferService:
                     text="coordinator gone; the aquifer steps on the agents' local moves"))
             return
         try:
-            msg = m.decode(value)
-            want = m.expected_type(key)
-            if want is not None and msg.TYPE != want:
-                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
-            if msg.run_id != self.run_id:
-                raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+            msg = m.decode_on_key(key, value, self.run_id)
             if isinstance(msg, m.Applied):
                 if key.split("/")[-2] != msg.agent_id or msg.agent_id not in self.site_of:
                     raise MessageError(f"agent_id {msg.agent_id!r} does not match the key or the scenario")

@@ -188,12 +188,7 @@ class Coordinator:
             self._handle_live(key, value)
             return
         try:
-            msg = m.decode(value)
-            want = m.expected_type(key)
-            if want is not None and msg.TYPE != want:
-                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
-            if msg.run_id != self.run_id:
-                raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+            msg = m.decode_on_key(key, value, self.run_id)
             if isinstance(msg, (m.Plan, m.Applied, m.PermitRequest)) and key.split("/")[-2] != msg.agent_id:
                 raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
         except MessageError as exc:

@@ -386,6 +386,18 @@ def decode(payload: bytes | bytearray | memoryview | str, expected: type[Message
     return msg
 
 
+def decode_on_key(key: str, payload: bytes | bytearray | memoryview | str, run_id: str | None = None) -> Message:
+    """:func:`decode` a sample received on ``key``: it must be of the type the key carries
+    (:func:`expected_type`) and, with ``run_id``, of that run; else :class:`MessageError`."""
+    msg = decode(payload)
+    want = expected_type(key)
+    if want is not None and msg.TYPE != want:
+        raise MessageError(f"{msg.TYPE} on a key that carries {want}")
+    if run_id is not None and msg.run_id != run_id:
+        raise MessageError(f"run_id {msg.run_id!r} is not this run's")
+    return msg
+
+
 def invalid_message(exc: ValidationError) -> MessageError:
     """The :class:`MessageError` of a failed validation: where, and why (its first error)."""
     first = exc.errors()[0]

@@ -101,10 +101,7 @@ class McapLog:
     def write(self, key: str, payload: bytes, recv_ns: int) -> bool:
         """Validate and write one message; False (and counted) when invalid."""
         try:
-            msg = m.decode(payload)
-            want = m.expected_type(key)
-            if want is not None and msg.TYPE != want:
-                raise MessageError(f"{msg.TYPE} on a key that carries {want}")
+            msg = m.decode_on_key(key, payload)
         except MessageError as exc:
             self.dropped_invalid[key] += 1
             if len(self.invalid_reasons) < 50:
