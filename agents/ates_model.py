@@ -373,21 +373,6 @@ def well_volumes_m3(q_s_gj, params: AtesParams) -> tuple[np.ndarray, np.ndarray]
     return params.well_volume_m3 + v, params.well_volume_m3 - v
 
 
-def validate_series(field: str, values, length: int | None = None) -> np.ndarray:
-    """A 1-D float array with no NaN/inf (else ConfigError naming the index)."""
-    try:
-        arr = np.asarray(values, dtype=float).ravel()
-    except (TypeError, ValueError):
-        raise ConfigError(field, values, "an array of finite numbers") from None
-    if length is not None and arr.size != length:
-        raise ConfigError(f"len({field})", arr.size, f"exactly {length}")
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        k = int(bad[0])
-        raise ConfigError(f"{field}[{k}]", float(arr[k]), "a finite number")
-    return arr
-
-
 def steady_state_gj(u_m3_per_h: float, params: AtesParams) -> float:
     """Fixed point of eq. (1) under a constant flow: B u / (1 - A) [GJ]."""
     return params.b_gj_h_per_m3 * u_m3_per_h / (1.0 - params.loss_a)
@@ -411,7 +396,6 @@ __all__ = [
     "modes_from_demand",
     "stored_volume_m3",
     "well_volumes_m3",
-    "validate_series",
     "require_int",
     "steady_state_gj",
 ]

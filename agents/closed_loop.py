@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grid.errors import ConfigError, SolverError
+from grid.errors import ConfigError, SolverError, require_finite_array
 
 from agents import ates_model as am
 from agents.ates_model import AtesParams
@@ -186,11 +186,11 @@ def run_closed_loop(
     if controller is None:
         controller = MpcController(params, horizon=horizon, weights=weights, **controller_kwargs)
     p, N = controller.params, controller.horizon
-    d_all = am.validate_series("demand_gj", demand_gj)
+    d_all = require_finite_array("demand_gj", demand_gj)
     need = weeks + N - 1
     if d_all.size < need:
         raise ConfigError("len(demand_gj)", d_all.size, f">= weeks + horizon - 1 = {need}")
-    q = am.validate_series("q_s0_gj", [q_s0_gj], 1)[0]
+    q = require_finite_array("q_s0_gj", [q_s0_gj], 1)[0]
 
     cols = {k: np.zeros(weeks) for k in ("q_s", "q_th", "u", "s_h", "s_n", "e_in", "backup", "elec", "cost", "ms", "sms")}
     status: list[str] = []

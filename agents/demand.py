@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from grid.errors import ConfigError, require_range
+from grid.errors import ConfigError, require_finite_array, require_range
 
-from agents.ates_model import require_int, validate_series
+from agents.ates_model import require_int
 
 WEEKS_PER_YEAR = 52
 DAYS_PER_WEEK = 7.0
@@ -107,7 +107,7 @@ def degree_days(temp_c, heating_base_c: float = 14.0, cooling_base_c: float = 16
     HDD = 7 * max(0, T_heat_base - T), CDD = 7 * max(0, T - T_cool_base).
     Weeks with the temperature between the two bases have neither (storing).
     """
-    t = validate_series("temp_c", temp_c)
+    t = require_finite_array("temp_c", temp_c)
     require_range("cooling_base_c", cooling_base_c, heating_base_c, None)
     hdd = DAYS_PER_WEEK * np.maximum(0.0, heating_base_c - t)
     cdd = DAYS_PER_WEEK * np.maximum(0.0, t - cooling_base_c)

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from grid.errors import ConfigError, InfeasibleError, SolverError, require_range
+from grid.errors import ConfigError, InfeasibleError, SolverError, require_finite_array, require_range
 
 from agents import ates_model as am
 from agents.ates_model import AtesParams
@@ -358,8 +358,8 @@ class MpcController:
         comes back."""
         t0 = time.perf_counter()
         N, p = self.horizon, self.params
-        q0 = am.validate_series("q_s0_gj", [q_s0_gj], 1)[0]
-        d = am.validate_series("demand_forecast_gj", demand_forecast_gj, N)
+        q0 = require_finite_array("q_s0_gj", [q_s0_gj], 1)[0]
+        d = require_finite_array("demand_forecast_gj", demand_forecast_gj, N)
         coup = self._coupling_values(coupling)
         if fixed_modes is None:
             prob = self._miqp
@@ -398,8 +398,8 @@ class MpcController:
         N = self.horizon
         if coupling is None:
             return 0.0, np.zeros(N)
-        target = am.validate_series("coupling.target_gj", coupling.target_gj, N)
-        dual = am.validate_series("coupling.dual_gj", coupling.dual_gj, N)
+        target = require_finite_array("coupling.target_gj", coupling.target_gj, N)
+        dual = require_finite_array("coupling.dual_gj", coupling.dual_gj, N)
         rho = require_range("coupling.rho", coupling.rho, 0.0, None)
         r = math.sqrt(rho / 2.0)
         return r, r * (target - dual)
@@ -419,8 +419,8 @@ class MpcController:
             s_h_in, s_n_in = fixed_modes
         except (TypeError, ValueError):
             raise ConfigError("fixed_modes", fixed_modes, "a pair (s_h, s_n) of 0/1 arrays") from None
-        s_h = am.validate_series("fixed_modes.s_h", s_h_in, N)
-        s_n = am.validate_series("fixed_modes.s_n", s_n_in, N)
+        s_h = require_finite_array("fixed_modes.s_h", s_h_in, N)
+        s_n = require_finite_array("fixed_modes.s_n", s_n_in, N)
         for name, s in (("s_h", s_h), ("s_n", s_n)):
             bad = np.flatnonzero((s != 0) & (s != 1))
             if bad.size:

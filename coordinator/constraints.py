@@ -57,7 +57,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from grid.errors import ConfigError, SolverError, require_range
+from grid.errors import ConfigError, SolverError, require_finite_array, require_range
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ class CouplingSettings:
 def held_energy_gj(energy_in_gj, loss_a: float, warm_share: float, cold_share: float,
                    warm0_gj: float = 0.0, cold0_gj: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(warm, cold) held energy [GJ], len(e) + 1 values each, starting at (warm0, cold0)."""
-    e = finite_array("energy_in_gj", energy_in_gj)
+    e = require_finite_array("energy_in_gj", energy_in_gj)
     w = np.empty(e.size + 1)
     c = np.empty(e.size + 1)
     w[0], c[0] = float(warm0_gj), float(cold0_gj)
@@ -137,20 +137,6 @@ def balance_windows(period: int, horizon: int, window: int) -> list[tuple[int, i
 def max_balance_rows(horizon: int, window: int) -> int:
     """Most windows that can end inside one horizon."""
     return (horizon - 1) // window + 1
-
-
-def finite_array(name: str, values, length: int | None = None) -> np.ndarray:
-    """1-D float array without NaN/inf (else ConfigError naming the index)."""
-    try:
-        arr = np.asarray(values, dtype=float).ravel()
-    except (TypeError, ValueError):
-        raise ConfigError(name, values, "an array of finite numbers") from None
-    if length is not None and arr.size != length:
-        raise ConfigError(f"len({name})", arr.size, f"exactly {length}")
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        raise ConfigError(f"{name}[{int(bad[0])}]", float(arr[bad[0]]), "a finite number")
-    return arr
 
 
 # --------------------------------------------------------------------------- the wells of the coupling set
@@ -290,7 +276,7 @@ class CouplingSet:
         loss = np.array([float(loss_a[a]) for a in self.agents])
         if not np.all(np.isfinite(loss)) or np.any(loss < 0) or np.any(loss >= 1):
             raise ConfigError("loss_a", loss.tolist(), "finite values in [0, 1)")
-        hist = {a: finite_array(f"applied_gj[{a}]", applied_gj.get(a, ())) for a in self.agents}
+        hist = {a: require_finite_array(f"applied_gj[{a}]", applied_gj.get(a, ())) for a in self.agents}
         for a, h in hist.items():
             if h.size > period:
                 raise ConfigError(f"len(applied_gj[{a}])", h.size, f"at most period = {period}")
@@ -421,7 +407,7 @@ class CouplingSet:
             raise ConfigError("coupling set", "no period values", "set_period() before evaluate()")
         s = self.settings
         N = self.N
-        e = {a: finite_array(f"energy[{a}]", energies[a], N) for a in self.agents}
+        e = {a: require_finite_array(f"energy[{a}]", energies[a], N) for a in self.agents}
         binding: list[Binding] = []
         if self.wells is not None and self.n_wells:
             held = np.zeros((self.n_wells, N))
@@ -507,7 +493,7 @@ class Projection:
         import cvxpy as cp
 
         c = self.coupling
-        vals = np.vstack([finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
+        vals = np.vstack([require_finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
         scale = self.scale
         self.v.value = vals / scale
         t0 = time.perf_counter()
@@ -559,6 +545,5 @@ __all__ = [
     "held_energy_gj",
     "balance_windows",
     "max_balance_rows",
-    "finite_array",
     "SCOPES",
 ]

@@ -20,8 +20,8 @@ from typing import Mapping
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext
-from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection, WellSet, finite_array
-from grid.errors import ConfigError, GridError
+from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection, WellSet
+from grid.errors import ConfigError, GridError, require_finite_array
 from grid.messages import Plan
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ def plan_problem(plan: Plan):
 
 
 def energies(plans: Mapping[str, Plan], agents) -> dict[str, np.ndarray]:
-    return {a: finite_array(f"plan[{a}].energy_in_gj", plans[a].energy_in_gj) for a in agents}
+    return {a: require_finite_array(f"plan[{a}].energy_in_gj", plans[a].energy_in_gj) for a in agents}
 
 
 def draft_from_plans(plans: Mapping[str, Plan], agents, **kw) -> DecisionDraft:

@@ -16,7 +16,10 @@ caller can tell bad input from a runtime fault:
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
 
 
 class GridError(Exception):
@@ -77,6 +80,23 @@ def require_finite(field: str, value: float) -> float:
     if not math.isfinite(x):
         raise ConfigError(field, value, "a finite number")
     return x
+
+
+def require_finite_array(field: str, values: Any, length: int | None = None) -> "np.ndarray":
+    """A 1-D float array with no NaN/inf (else :class:`ConfigError` naming the index); ``length`` if given."""
+    import numpy as np
+
+    try:
+        arr = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ConfigError(field, values, "an array of finite numbers") from None
+    if length is not None and arr.size != length:
+        raise ConfigError(f"len({field})", arr.size, f"exactly {length}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        k = int(bad[0])
+        raise ConfigError(f"{field}[{k}]", float(arr[k]), "a finite number")
+    return arr
 
 
 def require_range(

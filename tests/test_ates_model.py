@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from grid.errors import ConfigError
+from grid.errors import ConfigError, require_finite_array
 
 from agents import ates_model as am
 from agents.ates_model import PRESETS, AtesParams, get_preset
@@ -157,12 +157,12 @@ def test_well_volumes_conserve_water():
 
 def test_validate_series_names_the_bad_index():
     with pytest.raises(ConfigError) as info:
-        am.validate_series("demand", [1.0, 2.0, math.nan])
+        require_finite_array("demand", [1.0, 2.0, math.nan])
     assert info.value.field == "demand[2]"
     with pytest.raises(ConfigError):
-        am.validate_series("demand", [1.0, math.inf])
+        require_finite_array("demand", [1.0, math.inf])
     with pytest.raises(ConfigError) as info:
-        am.validate_series("demand", [1.0], length=3)
+        require_finite_array("demand", [1.0], length=3)
     assert info.value.field == "len(demand)"
 
 
