@@ -49,6 +49,7 @@ from typing import Literal
 
 import numpy as np
 
+from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
 
 #: Joules per gigajoule, and GJ per kWh.
@@ -232,7 +233,9 @@ PAPER2016 = AtesParams(
 #: A physically consistent doublet for grid scenarios (REFERENCES.md: Dutch
 #: low-temperature ATES, warm 14-18 C / cold 6-9 C, yearly 1e5 m3 per well,
 #: flows up to ~100-150 m3/h per doublet). dT_aq = 8 K, so one m3 carries
-#: 4.2 MJ/(m3 K) * 8 K = 0.0336 GJ and B = 5.645 GJ per (m3/h) per week.
+#: 4.18 MJ/(m3 K) * 8 K = 0.0334 GJ and B = 5.618 GJ per (m3/h) per week (the
+#: platform's one water heat capacity, grid.physics; the paper2016 preset keeps
+#: the paper's 4200 J/(kg K) of Table 2).
 #: Each well holds 100 000 m3 when balanced, so |Q_s| <= 1e5 * 0.0336 = 3360 GJ
 #: (one well full, the other empty). A = 0.99 per week: 0.99**26 ~ 0.77 after a
 #: half-year of storage, within the recovery efficiencies reported for Dutch
@@ -241,8 +244,8 @@ PAPER2016 = AtesParams(
 PHYSICAL = AtesParams(
     name="physical",
     loss_a=0.99,
-    rho_w_kg_per_m3=1000.0,
-    c_w_j_per_kg_k=4200.0,
+    rho_w_kg_per_m3=physics.WATER_DENSITY_KG_PER_M3,
+    c_w_j_per_kg_k=physics.WATER_SPECIFIC_HEAT_J_PER_KG_K,
     delta_t_aq_k=8.0,
     tau_h=168.0,
     cop=4.0,

@@ -18,6 +18,17 @@ The agent
   two well flows (see :func:`well_flows`);
 * on ``RunEnd`` exits.
 
+In a two-way coupled city (``[adoption]``) the building starts on its
+conventional system and publishes a zero "conventional" plan each period;
+at the start of every period it decides by its seeded economic rule
+(:mod:`agents.adoption`) whether to ask the permit authority for a doublet
+(``PermitRequest`` on ``permits/<id>/request``); a granted doublet pumps from
+the reply's ``active_from_period``. The plant step (:mod:`agents.plant`)
+uses the well temperatures of the last ``AquiferState``, and the MPC's
+storage model is rebuilt for the doublets the building has and for the
+measured temperature difference between its wells (B = rho_w c_w dT tau
+with dT measured, rounded to :data:`DELTA_T_STEP_K`; see docs/runtime.md).
+
 A solver failure inside the agent is a typed :class:`grid.errors.SolverError`
 and gives the safe fallback plan (storing mode, zero flow, backup covers the
 demand), reported in the plan's status.
@@ -57,6 +68,14 @@ HEAVY_MODULES = frozenset({"flopy", "rerun", "mcap", "matplotlib"})
 
 #: After the coordinator's token disappears, wait this long for its RunEnd [s].
 COORD_GONE_GRACE_S = 0.5
+
+#: The storage model's dT is the measured one rounded to this step [K] (a new model at most
+#: when the wells' temperatures moved by about this much).
+DELTA_T_STEP_K = 0.5
+#: Smallest dT the storage model uses [K] (a B of zero would make the MPC's flow free).
+MIN_MODEL_DELTA_T_K = 1.0
+#: A permit request unanswered this many periods is given up (and may be asked again).
+PERMIT_TIMEOUT_PERIODS = 2
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -168,6 +187,7 @@ class BuildingAgent:
     def __init__(self, bus: Bus, scenario: Scenario, building_id: str, run_id: str, *,
                  controller: Any = None, stats_file: str | None = None) -> None:
         from agents.ates_model import get_preset
+        from agents.plant import Doublet
 
         self.bus = bus
         self.sc = scenario
@@ -175,12 +195,16 @@ class BuildingAgent:
         self.id = building_id
         self.run_id = run_id
         self.keys = m.Keys(run_id)
-        self.params = get_preset(scenario.mpc.preset)
-        if controller is None:
-            from agents.mpc import MpcController
-
-            controller = MpcController(self.params, horizon=scenario.horizon,
-                                       mip_gap=scenario.mpc.mip_gap, time_limit_s=scenario.mpc.time_limit_s)
+        self.base_params = get_preset(scenario.mpc.preset)
+        self.params = self.base_params
+        #: two-way coupling: the flow output model's plant uses the measured well temperatures
+        self.coupled = self.base_params.output_model == "flow"
+        self.doublets: list[Doublet] = ([Doublet(self.site.warm_well_id, self.site.cold_well_id, 0)]
+                                        if self.site.preplaced else [])
+        self.well_temps_c: dict[str, float] = {}
+        self._controllers: dict[tuple[int, float], Any] = {}
+        self._fixed_controller = controller is not None
+        self.model_key: tuple[int, float] | None = None
         self.ctrl = controller
         self.demand = demand_series_gj(scenario, self.site)
         self.stats_file = stats_file
@@ -201,6 +225,130 @@ class BuildingAgent:
         self.timing: list[tuple[float, float, float]] = []
         a = scenario.aquifer
         self.temps = (a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
+        # adoption and permits
+        self.rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0xAD07, self.site.index]))
+        self._begun = -1
+        self.request_no = 0
+        self.pending_request: tuple[int, int] | None = None  # (request_no, period asked)
+        self.denials = 0
+        self.next_request_period = 0
+        self.gave_up = False
+        self.permit_log: list[dict[str, Any]] = []
+        self.backup_history: list[tuple[float, float]] = []  # (backup + unmet, |demand|) per applied period
+        self.totals = dict(clamped_gj=0.0, unmet_gj=0.0, ground_energy_gj=0.0, model_rebuilds=0)
+        self._update_model(0)
+
+    # -- the building's systems
+    def active_doublets(self, k: int) -> list:
+        return [d for d in self.doublets if d.active_from <= k]
+
+    def _model_params(self, n: int, delta_t_k: float):
+        """The storage model for n doublets at a measured dT (flow bounds, volumes and store scale with n)."""
+        p = self.base_params
+        if not self.coupled or n <= 0:
+            return p
+        return p.replace(u_min_m3_per_h=p.u_min_m3_per_h * n, u_max_m3_per_h=p.u_max_m3_per_h * n,
+                         q_min_gj=p.q_min_gj * n, q_max_gj=p.q_max_gj * n,
+                         well_volume_m3=None if p.well_volume_m3 is None else p.well_volume_m3 * n,
+                         delta_t_aq_k=delta_t_k)
+
+    def _update_model(self, k: int) -> None:
+        """Pick (or build) the MPC for the active doublets and the measured dT of period k."""
+        if self._fixed_controller:
+            return
+        from agents.plant import measured_delta_t_k
+
+        active = self.active_doublets(k)
+        n = len(active)
+        dt = self.base_params.delta_t_aq_k
+        if self.coupled and n:
+            warm_c, cold_c, amb_c = self.temps
+            heating = float(self.demand[min(k, len(self.demand) - 1)]) > 0
+            measured = measured_delta_t_k(active, self.well_temps_c, heating, warm_c, cold_c, amb_c)
+            dt = min(max(round(measured / DELTA_T_STEP_K) * DELTA_T_STEP_K, MIN_MODEL_DELTA_T_K), warm_c - cold_c)
+        key = (n, float(dt))
+        if key == self.model_key and self.ctrl is not None:
+            return
+        if key not in self._controllers:
+            from agents.mpc import MpcController
+
+            params = self._model_params(n, dt)
+            self._controllers[key] = MpcController(params, horizon=self.sc.horizon, mip_gap=self.sc.mpc.mip_gap,
+                                                   time_limit_s=self.sc.mpc.time_limit_s)
+            self.totals["model_rebuilds"] += 1
+            if len(self._controllers) > 8:  # keep the cache small: drop the oldest other model
+                old = next(x for x in self._controllers if x != key)
+                del self._controllers[old]
+        self.model_key = key
+        self.ctrl = self._controllers[key]
+        self.params = self.ctrl.params
+
+    def begin_period(self, k: int) -> None:
+        """Once per period before planning: built doublets join, the model follows the measured
+        temperatures, and the building decides whether to ask for a (further) doublet."""
+        if k <= self._begun:
+            return
+        self._begun = k
+        draw = float(self.rng.random())  # one draw every period keeps the seeded stream aligned
+        self._update_model(k)
+        ad = self.sc.adoption
+        if not ad.enabled or self.gave_up:
+            return
+        if self.pending_request is not None:
+            if k - self.pending_request[1] < PERMIT_TIMEOUT_PERIODS:
+                return
+            log.warning("%s: permit request %d unanswered; giving it up", self.id, self.pending_request[0])
+            self.pending_request = None
+        if k < ad.first_period or k < self.next_request_period or len(self.doublets) >= ad.max_doublets:
+            return
+        from agents.adoption import PayBackInputs, payback_years, wants_doublet
+
+        b, g = self.sc.buildings, self.sc.ghg
+        warm_c, cold_c, _ = self.temps
+        inputs = PayBackInputs(ad.capex_eur_per_doublet, ad.gas_price_eur_per_gj, ad.electricity_price_eur_per_gj,
+                               g.boiler_efficiency, g.chiller_eer, b.design_volume_m3, ad.max_payback_years)
+        year = self.demand[k:k + 52]
+        payback = payback_years(year, len(self.doublets) + 1, self.base_params, inputs, warm_c - cold_c)
+        share = None
+        W = ad.expand_window_periods
+        if self.doublets and all(k - d.active_from >= W for d in self.doublets) and len(self.backup_history) >= W:
+            recent = self.backup_history[-W:]
+            need = sum(x[1] for x in recent)
+            share = sum(x[0] for x in recent) / need if need > 0 else 0.0
+        if wants_doublet(draw=draw, hazard=ad.hazard_per_period, payback=payback,
+                         max_payback_years=ad.max_payback_years, backup_share=share,
+                         expand_backup_share=ad.expand_backup_share, has_doublets=bool(self.doublets)):
+            req = m.PermitRequest(**self._env(k), agent_id=self.id, request_no=self.request_no,
+                                  design_volume_m3=b.design_volume_m3)
+            self.pending_request = (self.request_no, k)
+            self.request_no += 1
+            self.permit_log.append(dict(period=k, request_no=req.request_no, payback_years=round(payback, 2),
+                                        backup_share=None if share is None else round(share, 3)))
+            self.bus.publish(self.keys.permit_request(self.id), req)
+            log.info("%s: asks for doublet %d in period %d (payback %.1f years)", self.id, len(self.doublets) + 1,
+                     k, payback)
+
+    def on_permit_reply(self, rep: m.PermitReply) -> None:
+        from agents.plant import Doublet
+
+        if self.pending_request is None or rep.request_no != self.pending_request[0]:
+            log.warning("%s: permit reply to request %d not pending; ignored", self.id, rep.request_no)
+            return
+        k = max(self._begun, 0)
+        self.pending_request = None
+        entry = dict(request_no=rep.request_no, period=rep.period, granted=rep.granted, reason=rep.reason)
+        if rep.granted and rep.warm_well_id and rep.cold_well_id:
+            self.doublets.append(Doublet(rep.warm_well_id, rep.cold_well_id, rep.active_from_period))
+            entry["active_from_period"] = rep.active_from_period
+            log.info("%s: doublet %s/%s granted, pumps from period %d", self.id, rep.warm_well_id,
+                     rep.cold_well_id, rep.active_from_period)
+        else:
+            self.denials += 1
+            self.next_request_period = k + self.sc.adoption.retry_after_periods
+            if self.denials >= self.sc.adoption.max_denials:
+                self.gave_up = True
+            log.info("%s: permit denied (%s)%s", self.id, rep.reason, "; gives up" if self.gave_up else "")
+        self.permit_log.append(entry)
 
     # -- transport
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -212,7 +360,7 @@ class BuildingAgent:
 
     def attach(self) -> None:
         k = self.keys
-        for kx in (k.clock, k.round, k.decision, k.run_end):
+        for kx in (k.clock, k.round, k.decision, k.run_end, k.aquifer_state, k.permit_reply(self.id)):
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(f"{k.root}/coord/alive", self._on_coord_live)
         self.bus.declare_token(k.alive(self.id))
@@ -229,6 +377,14 @@ class BuildingAgent:
         period's MIQP in standard form (binaries of the last MIQP answer)."""
         d = self.forecast(k)
         t0 = time.perf_counter()
+        if self.coupled and not self.active_doublets(k):
+            n = self.sc.horizon
+            loss = self.base_params.loss_a
+            q = [self.q_s_gj * loss ** t for t in range(n + 1)]
+            self.plan = m.Plan(**self._env(k), agent_id=self.id, round=rnd, u_m3_per_h=[0.0] * n,
+                               energy_in_gj=[0.0] * n, q_s_gj=q, demand_gj=[float(x) for x in d], s_h=[0] * n,
+                               s_n=[0] * n, cost=0.0, status="conventional", solve_ms=0.0, loss_a=loss, local_cost=0.0)
+            return self.plan
         try:
             res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed_modes)
             self.last_mpc = res
@@ -272,19 +428,41 @@ class BuildingAgent:
         s_h = plan.s_h[0] if plan else 0
         s_n = plan.s_n[0] if plan else 0
         d = float(self.demand[k])
-        out = apply_move(self.params, self.q_s_gj, u, d, s_h, s_n)
+        warm_c, cold_c, amb_c = self.temps
+        extra: dict[str, Any] = {}
+        if self.coupled:
+            from agents.plant import plant_step
+
+            active = self.active_doublets(k)
+            out = plant_step(self.params, active, self.q_s_gj, u, d, self.well_temps_c, warm_inj_c=warm_c,
+                             cold_inj_c=cold_c, ambient_c=amb_c,
+                             backup_capacity_gj=self.sc.buildings.backup_capacity_gj)
+            wells = [m.WellFlow(well_id=w.well_id, kind=w.kind, flow_m3_per_h=w.flow_m3_per_h,
+                                inj_temp_c=w.inj_temp_c, extract_temp_c=w.extract_temp_c) for w in out.wells]
+            extra = dict(ground_energy_gj=out.ground_energy_gj, clamped_gj=out.clamped_gj, unmet_gj=out.unmet_gj,
+                         doublets=len(active),
+                         model_delta_t_k=self.params.delta_t_aq_k if active else None)
+            for name in ("clamped_gj", "unmet_gj", "ground_energy_gj"):
+                self.totals[name] += extra[name]
+            if out.clamped_gj > 1e-9:
+                log.info("%s: period %d: accepted flow %.1f m3/h clamped to %.1f (%.1f GJ the building could not use)",
+                         self.id, k, u, out.u_m3_per_h, out.clamped_gj)
+            self.backup_history.append((out.backup_gj + out.unmet_gj, abs(d)))
+        else:
+            out = apply_move(self.params, self.q_s_gj, u, d, s_h, s_n)
+            wells = well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c)
         from agents.mpc import stage_cost
 
-        cost = stage_cost(self.ctrl.weights, self.params, out.backup_gj, self.q_s_gj, out.u_m3_per_h, out.s_h)
-        warm_c, cold_c, amb_c = self.temps
+        weights = self.ctrl.weights if self.ctrl is not None else None
+        cost = stage_cost(weights, self.params, out.backup_gj, self.q_s_gj, out.u_m3_per_h, out.s_h) \
+            if weights is not None else None
         applied = m.Applied(
-            **self._env(k), agent_id=self.id, u_m3_per_h=out.u_m3_per_h,
-            wells=well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c), demand_gj=d,
+            **self._env(k), agent_id=self.id, u_m3_per_h=out.u_m3_per_h, wells=wells, demand_gj=d,
             delivered_heat_gj=out.delivered_heat_gj, delivered_cold_gj=out.delivered_cold_gj,
             backup_gj=out.backup_gj, electricity_gj=out.electricity_gj, q_s_gj=self.q_s_gj,
             energy_in_gj=out.energy_in_gj, s_h=out.s_h, s_n=out.s_n,
             status=(plan.status if plan else "no-plan")[:64], solve_ms=plan.solve_ms if plan else 0.0,
-            local_only=local_only, stage_cost=cost,
+            local_only=local_only, stage_cost=cost, **extra,
         )
         self.bus.publish(self.keys.applied(self.id), applied)
         self.q_s_gj = out.q_next_gj
@@ -299,6 +477,13 @@ class BuildingAgent:
             self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
             log.warning("%s: dropped invalid message on %s: %s", self.id, key, exc)
             return
+        if isinstance(msg, m.AquiferState):
+            self.well_temps_c.update({w.well_id: w.temp_c for w in msg.wells if w.building_id == self.id})
+            return
+        if isinstance(msg, m.PermitReply):
+            if msg.agent_id == self.id:
+                self.on_permit_reply(msg)
+            return
         self.last_coord_msg = time.monotonic()
         self.coord_seen = True
         if self.local_mode:
@@ -307,6 +492,7 @@ class BuildingAgent:
             if self.id not in msg.agents or msg.period <= self.applied_through:
                 return
             self.period = msg.period
+            self.begin_period(msg.period)
             t_handle = time.perf_counter()
             plan = self.solve(msg.period, 0, want_problem=msg.want_problem)
             t_solved = time.perf_counter()
@@ -367,6 +553,7 @@ class BuildingAgent:
         if k >= self.sc.periods:
             return False
         self.period = k
+        self.begin_period(k)
         plan = self.solve(k, 0)
         self.bus.publish(self.keys.plan(self.id), plan)
         self.apply(k, plan.u_m3_per_h[0], local_only=True)
@@ -427,7 +614,7 @@ class BuildingAgent:
                 kind, key, value = self.events.get_nowait()
             except queue.Empty:
                 return
-            if kind == "msg" and key == self.keys.run_end:
+            if kind == "msg" and key in (self.keys.run_end, self.keys.aquifer_state, self.keys.permit_reply(self.id)):
                 self.handle(key, value)
 
     def stats(self) -> dict[str, Any]:
@@ -435,6 +622,10 @@ class BuildingAgent:
                     published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
                     applied_through=self.applied_through, local_mode=self.local_mode,
                     local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj,
+                    doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from)
+                              for d in self.doublets],
+                    permits=self.permit_log, denials=self.denials, gave_up=self.gave_up,
+                    totals={k: round(v, 6) for k, v in self.totals.items()},
                     round_timing_ms_median=_medians(self.timing),
                     heavy_modules=sorted({n.split(".")[0] for n in list(sys.modules)} & HEAVY_MODULES))
 

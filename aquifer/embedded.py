@@ -685,11 +685,22 @@ class EmbeddedAquifer:
         cells, weights = well_cells(self._spec, self.geom, well)
         self._wells[well.well_id] = _WellState(well=well, cells=cells, weights=weights)
 
-    def add_well(self, well: Well) -> None:
-        """Add a well between periods (only the flow right-hand side changes)."""
+    def add_well(self, well: Well, group: str | None = None) -> None:
+        """Add a well between periods (only the flow right-hand side changes).
+
+        With source attribution on, ``group`` labels the well's injections
+        (default: the shared group ``""``); a new label starts as a zero part
+        of the field, so the parts still add up to it.
+        """
         if not isinstance(well, Well):
             raise ConfigError("well", well, "a Well")
         self._register(well)
+        if self._attr is not None:
+            label = group or ""
+            if label not in self._attr_groups:
+                self._attr_groups = self._attr_groups + (label,)
+                self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
+            self._attr_of[well.well_id] = self._attr_groups.index(label)
         self._spec = dataclasses.replace(self._spec, wells=self._spec.wells + (well,), schedule=None)
         log.info("well %s (%s, %s) added at (%.1f, %.1f) m before period %d", well.well_id, well.building_id, well.kind, well.x_m, well.y_m, self.period)
 

@@ -4,8 +4,8 @@
   (Bloemendal et al.; REFERENCES.md).
 * :func:`thermal_radius_from_field` — radius of the area around a well whose
   ΔT reaches half the well's mean injection ΔT, R = sqrt(A / pi).
-* :func:`recovery_efficiency` — eta = sum |T_out - T_amb| V_out /
-  sum |T_in - T_amb| V_in (Bloemendal & Hartog, Geothermics 71, 2018), and
+* :func:`recovery_efficiency` — eta = sum (T_out - T_amb) V_out /
+  sum (T_in - T_amb) V_in, signed (Bloemendal & Hartog, Geothermics 71, 2018), and
   its split per storage season and per year of a well's operation.
 * :func:`subsurface_use_fraction` — share of aquifer cells with |ΔT| > 0.5 K.
 """
@@ -16,6 +16,9 @@ import math
 from typing import Iterable, Sequence
 
 import numpy as np
+
+from grid.physics import WATER_HEAT_CAPACITY_J_PER_M3_K, aquifer_heat_capacity_j_per_m3_k
+from grid.physics import thermal_radius_m as _thermal_radius_m
 
 __all__ = [
     "thermal_radius_from_volume",
@@ -28,15 +31,15 @@ __all__ = [
     "storage_cycles",
     "efficiency_by_year",
     "subsurface_use_fraction",
+    "signed_energy_ranges",
+    "system_efficiency",
     "USE_THRESHOLD_K",
 ]
 
 #: |ΔT| above which a cell counts as used subsurface [K] (issue #3).
 USE_THRESHOLD_K = 0.5
-#: Volumetric heat capacity of water [J/(m³ K)] (1000 kg/m³ x 4180 J/(kg K)).
-WATER_HEAT_CAPACITY_J_PER_M3_K = 4.18e6
 #: Aquifer volumetric heat capacity for n = 0.3, rho_s 2640, c_s 710 [J/(m³ K)].
-AQUIFER_HEAT_CAPACITY_J_PER_M3_K = 0.3 * 4.18e6 + 0.7 * 2640.0 * 710.0
+AQUIFER_HEAT_CAPACITY_J_PER_M3_K = aquifer_heat_capacity_j_per_m3_k(0.3, 2640.0, 710.0)
 
 
 def thermal_radius_from_volume(
@@ -45,10 +48,8 @@ def thermal_radius_from_volume(
     water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
     aquifer_heat_capacity_j_per_m3_k: float = AQUIFER_HEAT_CAPACITY_J_PER_M3_K,
 ):
-    """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero."""
-    v = np.maximum(np.asarray(volume_m3, dtype=float), 0.0)
-    r = np.sqrt(water_heat_capacity_j_per_m3_k * v / (aquifer_heat_capacity_j_per_m3_k * math.pi * screen_length_m))
-    return float(r) if r.ndim == 0 else r
+    """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero (:func:`grid.physics.thermal_radius_m`)."""
+    return _thermal_radius_m(volume_m3, screen_length_m, aquifer_heat_capacity_j_per_m3_k, water_heat_capacity_j_per_m3_k)
 
 
 def thermal_radius_from_field(
@@ -102,10 +103,17 @@ def stored_volume_m3(volumes_m3: Sequence[float]) -> float:
 
 
 def recovery_efficiency(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> float:
-    """eta = sum |T_out - T_amb| V_out / sum |T_in - T_amb| V_in; nan if nothing was injected."""
-    e_in = float(np.sum(np.abs(np.asarray(temp_in_c, float) - ambient_temp_c) * np.asarray(vol_in_m3, float)))
-    e_out = float(np.sum(np.abs(np.asarray(temp_out_c, float) - ambient_temp_c) * np.asarray(vol_out_m3, float)))
-    return e_out / e_in if e_in > 0 else math.nan
+    """eta = sum (T_out - T_amb) V_out / sum (T_in - T_amb) V_in, signed; nan if nothing was injected.
+
+    Signed relative to ambient (Bloemendal & Hartog, Geothermics 71, 2018):
+    for a warm well both sums are positive in normal operation; water given
+    back on the wrong side of ambient (a neighbour's cold plume drawn from a
+    warm well) counts negative, so interference can make eta < 0. For a cold
+    well both sums are negative and eta is again positive when it works.
+    """
+    e_in = float(np.sum((np.asarray(temp_in_c, float) - ambient_temp_c) * np.asarray(vol_in_m3, float)))
+    e_out = float(np.sum((np.asarray(temp_out_c, float) - ambient_temp_c) * np.asarray(vol_out_m3, float)))
+    return e_out / e_in if abs(e_in) > 0 else math.nan
 
 
 def _first_injection(vol_in_m3: np.ndarray) -> int | None:
@@ -192,3 +200,43 @@ def subsurface_use_fraction(delta_t_k, threshold_k: float = USE_THRESHOLD_K) -> 
     """Share of cells with |ΔT| > ``threshold_k`` (default 0.5 K)."""
     a = np.asarray(delta_t_k, dtype=float)
     return float(np.count_nonzero(np.abs(a) > threshold_k)) / a.size if a.size else 0.0
+
+
+def signed_energy_ranges(vol_out_m3, vol_in_m3, periods_per_year: int = 52) -> tuple[tuple[int, int] | None, tuple[int, int] | None]:
+    """Period ranges [a, b) of a well's efficiency so far (its storage cycles whose recovery
+    has begun, as :func:`efficiency_so_far`) and of its last complete year (as :func:`efficiency_by_year`)."""
+    cycles = storage_cycles(vol_out_m3, vol_in_m3)
+    so_far = (cycles[0][0], cycles[-1][1]) if cycles else None
+    start = _first_injection(np.asarray(vol_in_m3, float))
+    year = None
+    if start is not None:
+        n_years = (len(vol_in_m3) - start) // periods_per_year
+        if n_years >= 1:
+            a = start + (n_years - 1) * periods_per_year
+            year = (a, a + periods_per_year)
+    return so_far, year
+
+
+def system_efficiency(wells: Sequence[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]], ambient_temp_c: float,
+                      which: str = "so_far", periods_per_year: int = 52) -> float:
+    """Signed recovery efficiency of one building's ATES system (all its wells).
+
+    ``wells``: per well ``(sign, temp_out_c, vol_out_m3, temp_in_c, vol_in_m3)``,
+    sign +1 warm, -1 cold. eta = sum_i sign_i E_out,i / sum_i sign_i E_in,i
+    with E = sum (T - T_amb) V over each well's own range (``which``:
+    "so_far" or "year", see :func:`signed_energy_ranges`): the heat and cold
+    the system gave back over what it stored, each relative to ambient, so a
+    cold plume drawn from a warm well lowers it. nan when no well has a range.
+    """
+    e_out = e_in = 0.0
+    found = False
+    for sign, t_out, v_out, t_in, v_in in wells:
+        so_far, year = signed_energy_ranges(v_out, v_in, periods_per_year)
+        rng = so_far if which == "so_far" else year
+        if rng is None:
+            continue
+        a, b = rng
+        found = True
+        e_out += sign * float(np.sum((np.asarray(t_out, float)[a:b] - ambient_temp_c) * np.asarray(v_out, float)[a:b]))
+        e_in += sign * float(np.sum((np.asarray(t_in, float)[a:b] - ambient_temp_c) * np.asarray(v_in, float)[a:b]))
+    return e_out / e_in if found and abs(e_in) > 0 else math.nan

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Iterable, Literal, Mapping
 
+from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
 
 __all__ = [
@@ -174,8 +175,8 @@ class AquiferProperties:
     specific_storage_per_m: float = 1.0e-5
     solid_density_kg_per_m3: float = 2640.0
     solid_heat_capacity_j_per_kg_k: float = 710.0
-    water_density_kg_per_m3: float = 1000.0
-    water_heat_capacity_j_per_kg_k: float = 4180.0
+    water_density_kg_per_m3: float = physics.WATER_DENSITY_KG_PER_M3
+    water_heat_capacity_j_per_kg_k: float = physics.WATER_SPECIFIC_HEAT_J_PER_KG_K
     thermal_conductivity_solid_w_per_m_k: float = 2.0
     thermal_conductivity_water_w_per_m_k: float = 0.58
     dispersivity_long_m: float = 0.5
@@ -206,8 +207,9 @@ class AquiferProperties:
     @property
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
         """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)] (REFERENCES.md, Bloemendal et al.)."""
-        n = self.porosity
-        return n * self.water_heat_capacity_j_per_m3_k + (1.0 - n) * self.solid_density_kg_per_m3 * self.solid_heat_capacity_j_per_kg_k
+        return physics.aquifer_heat_capacity_j_per_m3_k(self.porosity, self.solid_density_kg_per_m3,
+                                                        self.solid_heat_capacity_j_per_kg_k,
+                                                        self.water_heat_capacity_j_per_m3_k)
 
     @property
     def bulk_thermal_conductivity_w_per_m_k(self) -> float:
@@ -432,12 +434,11 @@ class AquiferSpec:
         return dataclasses.replace(self, wells=tuple(wells), schedule=schedule)
 
     def thermal_radius_m(self, volume_m3: float, screen_length_m: float | None = None) -> float:
-        """R_th of a stored volume in this aquifer (see :func:`aquifer.metrics.thermal_radius_from_volume`)."""
+        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
         p = self.properties
         length = self.grid.thickness_m if screen_length_m is None else screen_length_m
-        return math.sqrt(
-            p.water_heat_capacity_j_per_m3_k * max(volume_m3, 0.0) / (p.aquifer_heat_capacity_j_per_m3_k * math.pi * length)
-        )
+        return physics.thermal_radius_m(volume_m3, length, p.aquifer_heat_capacity_j_per_m3_k,
+                                        p.water_heat_capacity_j_per_m3_k)
 
 
 def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:

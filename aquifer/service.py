@@ -44,7 +44,7 @@ from grid import messages as m
 from grid.bus import Bus
 from grid.errors import AquiferError, ConfigError, MessageError
 from grid.proc import StopFlag, write_stats
-from grid.scenario import Scenario
+from grid.scenario import Scenario, periods_per_year
 
 log = logging.getLogger("aquifer.service")
 
@@ -56,6 +56,8 @@ def scenario_wells(sc: Scenario):
 
     wells = []
     for s in sc.sites:
+        if not s.preplaced:
+            continue
         wells.append(Well(s.warm_well_id, s.building_id, s.warm_xy_m[0], s.warm_xy_m[1], kind="warm"))
         wells.append(Well(s.cold_well_id, s.building_id, s.cold_xy_m[0], s.cold_xy_m[1], kind="cold"))
     return wells
@@ -67,7 +69,9 @@ def scenario_spec(sc: Scenario):
 
     a = sc.aquifer
     return paper_aquifer(cell_size_m=a.cell_size_m, wells=tuple(scenario_wells(sc)),
-                         ambient_temp_c=a.ambient_temp_c,
+                         ambient_temp_c=a.ambient_temp_c, layer_thickness_m=(a.thickness_m,),
+                         porosity=a.porosity, solid_density_kg_per_m3=a.solid_density_kg_per_m3,
+                         solid_heat_capacity_j_per_kg_k=a.solid_heat_capacity_j_per_kg_k,
                          boundary=BoundarySpec(regional_gradient=a.regional_gradient))
 
 
@@ -110,10 +114,18 @@ def field_disturbance_k(model) -> dict[str, float] | None:
     return out
 
 
-def _finite_or_none(x: float | None) -> float | None:
-    if x is None or not math.isfinite(x) or x < 0:
+def _finite(x: float | None) -> float | None:
+    """A finite float, else None (signed values kept: a negative efficiency is a measurement)."""
+    if x is None or not math.isfinite(x):
         return None
     return float(x)
+
+
+def _takes_group(model) -> bool:
+    """Does the model's add_well take an attribution group (the embedded backend)?"""
+    import inspect
+
+    return "group" in inspect.signature(model.add_well).parameters
 
 
 class AquiferService:
@@ -146,6 +158,12 @@ class AquiferService:
         self.max_linear_estimate_k = 0.0
         self.disturbance_from_field = False
         self.site_of = {s.building_id: s for s in scenario.sites}
+        #: building -> its well ids (pre-placed, then every granted permit)
+        self.wells_of: dict[str, set[str]] = collections.defaultdict(set)
+        for w in self.model.wells:
+            self.wells_of[w.building_id].add(w.well_id)
+        self.active_from: dict[str, int] = {w.well_id: 0 for w in self.model.wells}
+        self.wells_added: list[dict[str, Any]] = []
 
     # -- transport
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -156,7 +174,7 @@ class AquiferService:
 
     def attach(self) -> None:
         k = self.keys
-        for kx in (k.applied_all, k.decision, k.clock, k.run_end):
+        for kx in (k.applied_all, k.decision, k.clock, k.run_end, f"{k.root}/permits/*/reply"):
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(f"{k.root}/coord/alive", self._on_coord)
         self.bus.declare_queryable(k.aquifer_interaction, self._on_query)
@@ -167,13 +185,19 @@ class AquiferService:
 
     # -- interaction queries
     def interaction(self) -> m.InteractionReply:
+        """G[j, i] of every well added so far (recomputed when the well set changed)."""
         with self._interaction_lock:
-            if self._interaction is None:
+            wells = list(self.model.wells)
+            if self._interaction is None or list(self._interaction.well_ids) != [w.well_id for w in wells]:
                 from aquifer.interaction import interaction_matrix
 
                 t0 = time.perf_counter()
-                wells = scenario_wells(self.sc)
-                ids, g = interaction_matrix(scenario_spec(self.sc), wells)
+                if not wells:
+                    self._interaction = m.InteractionReply(**self._env(-1), well_ids=[], building_ids=[], kinds=[],
+                                                           g_k_per_gj=[])
+                    self._g_abs = np.zeros((0, 0))
+                    return self._interaction
+                ids, g = interaction_matrix(self.model.spec, wells)
                 by_id = {w.well_id: w for w in wells}
                 g = np.asarray(g, dtype=float)
                 if not np.all(np.isfinite(g)):
@@ -205,12 +229,16 @@ class AquiferService:
             return
         try:
             msg = m.decode_on_key(key, value, self.run_id)
-            if isinstance(msg, m.Applied):
+            if isinstance(msg, (m.Applied, m.PermitReply)):
                 if key.split("/")[-2] != msg.agent_id or msg.agent_id not in self.site_of:
                     raise MessageError(f"agent_id {msg.agent_id!r} does not match the key or the scenario")
-                site = self.site_of[msg.agent_id]
-                if {w.well_id for w in msg.wells} - {site.warm_well_id, site.cold_well_id}:
-                    raise MessageError(f"{msg.agent_id} applied flows to wells that are not its own")
+            if isinstance(msg, m.Applied):
+                foreign = {w.well_id for w in msg.wells} - self.wells_of[msg.agent_id]
+                if foreign:
+                    raise MessageError(f"{msg.agent_id} applied flows to wells that are not its own: {sorted(foreign)}")
+                early = [w.well_id for w in msg.wells if w.flow_m3_per_h and self.active_from[w.well_id] > msg.period]
+                if early:
+                    raise MessageError(f"{msg.agent_id} pumps wells before they are built: {early}")
         except MessageError as exc:
             self.dropped_invalid[key] += 1
             log.warning("dropped invalid message on %s: %s", key, exc)
@@ -223,6 +251,8 @@ class AquiferService:
             self.decisions[msg.period] = (msg, t_recv)
         elif isinstance(msg, m.Clock):
             self.clock_agents = list(msg.agents)
+        elif isinstance(msg, m.PermitReply):
+            self.add_doublet(msg)
         elif isinstance(msg, m.RunEnd):
             self.ended = True
 
@@ -238,6 +268,54 @@ class AquiferService:
             expect = set(self.clock_agents) or set(self.site_of)
             return expect <= set(got) or now - self.first_applied_t[k] >= applied_deadline_s
         return False
+
+    def add_doublet(self, rep: m.PermitReply) -> None:
+        """A granted permit's two wells join the model now (idle until they are built)."""
+        if not rep.granted or rep.warm_well_id is None or rep.cold_well_id is None:
+            return
+        if rep.warm_well_id in self.active_from or rep.cold_well_id in self.active_from:
+            return  # a repeated reply
+        from aquifer.model import Well
+
+        for wid, kind, xy in ((rep.warm_well_id, "warm", rep.warm_xy_m), (rep.cold_well_id, "cold", rep.cold_xy_m)):
+            if xy is None:
+                return
+            try:
+                self.model.add_well(Well(wid, rep.agent_id, float(xy[0]), float(xy[1]), kind=kind),
+                                    **({"group": source_group(rep.agent_id, kind)} if _takes_group(self.model) else {}))
+            except ConfigError as exc:
+                self.dropped_invalid[self.keys.permit_reply(rep.agent_id)] += 1
+                log.warning("permit reply for %s: well %s not added: %s", rep.agent_id, wid, exc)
+                return
+            self.wells_of[rep.agent_id].add(wid)
+            self.active_from[wid] = rep.active_from_period
+            self.wells_added.append(dict(well_id=wid, building_id=rep.agent_id, kind=kind, x_m=xy[0], y_m=xy[1],
+                                         active_from_period=rep.active_from_period, added_after_period=self.stepped))
+        log.info("doublet %s / %s of %s added (pumps from period %d)", rep.warm_well_id, rep.cold_well_id,
+                 rep.agent_id, rep.active_from_period)
+
+    def systems(self) -> list[m.SystemState]:
+        """Each building's signed recovery efficiency over all its wells (so far and last full year)."""
+        from aquifer.metrics import system_efficiency
+
+        amb = self.sc.aquifer.ambient_temp_c
+        ppy = periods_per_year(self.sc.period_h)
+        out = []
+        for b in sorted(self.wells_of):
+            series = []
+            for wid in sorted(self.wells_of[b]):
+                w = self.model.spec.well(wid)
+                h = self.model.well_history(wid)
+                vol = h["flow_m3_per_h"] * h["period_h"]
+                v_in, v_out = np.where(vol > 0, vol, 0.0), np.where(vol < 0, -vol, 0.0)
+                t_in = np.where(vol > 0, h["temp_in_c"], amb)
+                series.append((w.sign, h["temp_out_c"], v_out, t_in, v_in))
+            out.append(m.SystemState(
+                building_id=b, doublets=sum(1 for wid in self.wells_of[b] if self.active_from[wid] <= self.stepped + 1
+                                            and wid.endswith("-warm")),
+                recovery_efficiency=_finite(system_efficiency(series, amb, "so_far", ppy)),
+                recovery_efficiency_year=_finite(system_efficiency(series, amb, "year", ppy))))
+        return out
 
     # -- stepping
     def step(self, k: int) -> m.AquiferState:
@@ -255,7 +333,7 @@ class AquiferService:
         t0 = time.perf_counter()
         try:
             res = self.model.step(flows, temps, period_h=self.sc.period_h)
-            met = self.model.metrics()
+            met = self.model.metrics(periods_per_year(self.sc.period_h))
         except (ConfigError, AquiferError) as exc:
             raise AquiferError(f"period {k}: aquifer step failed: {exc}") from exc
         step_ms = (time.perf_counter() - t0) * 1000.0
@@ -264,6 +342,8 @@ class AquiferService:
         stored = {}
         field = field_disturbance_k(self.model)
         for wid, wm in met.wells.items():
+            if self.active_from.get(wid, 0) > k:
+                continue  # permitted, not built yet
             stored[wid] = abs(float(wm.stored_energy_gj))
             wells.append(m.WellState(
                 well_id=wid, building_id=wm.building_id, kind=wm.kind,
@@ -272,7 +352,9 @@ class AquiferService:
                 stored_volume_m3=float(wm.stored_volume_m3),
                 thermal_radius_m=max(0.0, float(wm.thermal_radius_volume_m)),
                 thermal_radius_field_m=max(0.0, float(wm.thermal_radius_field_m)),
-                recovery_efficiency=_finite_or_none(wm.recovery_efficiency),
+                recovery_efficiency=_finite(wm.recovery_efficiency),
+                recovery_efficiency_year=_finite(wm.recovery_efficiency_by_year[-1]
+                                                 if wm.recovery_efficiency_by_year else None),
                 disturbance_k=field.get(wid, 0.0) if field else 0.0))
         linear = self._disturbance(stored)
         self.max_linear_estimate_k = max(self.max_linear_estimate_k, linear)
@@ -285,7 +367,8 @@ class AquiferService:
             subsurface_use_fraction=min(1.0, max(0.0, float(met.subsurface_use_fraction))),
             energy_balance_error=abs(float(res.energy_balance_error)),
             ambient_temp_c=self.sc.aquifer.ambient_temp_c, step_ms=step_ms,
-            max_interaction_disturbance_k=simulated if field else linear, disturbance_from_field=bool(field))
+            max_interaction_disturbance_k=simulated if field else linear, disturbance_from_field=bool(field),
+            systems=self.systems())
         self.bus.publish(self.keys.aquifer_state, state)
         if (k + 1) % self.sc.aquifer.field_every == 0 or k == self.sc.periods - 1:
             fld = m.AquiferField.from_array(self.model.delta_t_field_k(), self.model.extent_m, **self._env(k))
@@ -342,4 +425,5 @@ class AquiferService:
                     max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)),
                     max_simulated_disturbance_k=self.max_simulated_disturbance_k if self.disturbance_from_field else None,
                     max_linear_disturbance_estimate_k=self.max_linear_estimate_k,
-                    max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)))
+                    max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)),
+                    wells_added=self.wells_added)

@@ -50,6 +50,7 @@ coordinator step, the Euclidean projection onto the coupling set.
 
 from __future__ import annotations
 
+import collections
 import logging
 import time
 from dataclasses import dataclass, field
@@ -169,7 +170,11 @@ class WellSet:
         b = np.asarray([building_ids[i] for i in keep])
         k = np.asarray([kinds[i] for i in keep])
         mask = (b[:, None] != b[None, :]) & (k[:, None] != k[None, :]) if keep else np.zeros((0, 0), bool)
-        gk = np.abs(g[np.ix_(keep, keep)]) * mask
+        # a building with several doublets splits its flow, and so its held energy, equally over them:
+        # column i carries 1 / (wells of that building and kind) of the building's held energy
+        count = collections.Counter(zip(b.tolist(), k.tolist()))
+        share = np.asarray([1.0 / count[(bi, ki)] for bi, ki in zip(b.tolist(), k.tolist())])
+        gk = np.abs(g[np.ix_(keep, keep)]) * mask * (share[None, :] if keep else 1.0)
         return cls(tuple(well_ids[i] for i in keep), tuple(b.tolist()), tuple(k.tolist()), gk)
 
     @property

@@ -47,7 +47,8 @@ from coordinator.algorithm import (
     accept_as_is,
     make_algorithm,
 )
-from coordinator.constraints import CouplingReport, CouplingSettings, held_energy_gj
+from coordinator.constraints import CouplingReport, CouplingSettings, WellSet, held_energy_gj
+from coordinator.correction import InteractionCorrection, model_disturbance_k
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
 from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
@@ -137,6 +138,11 @@ class Coordinator:
         self.started_wall_ns = time.time_ns()
         self.end_reason = ""
         self.permits = PermitAuthority(scenario)
+        #: G of every well the aquifer knows (active or not yet built), and the active set of this period
+        self.raw_interaction: Interaction | None = None
+        self.active_well_ids: tuple[str, ...] = ()
+        self.interaction_queries = 0
+        self.correction = InteractionCorrection()
 
     # ------------------------------------------------------------------ transport
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -194,6 +200,8 @@ class Coordinator:
         except MessageError as exc:
             self.st.dropped_invalid[key] += 1
             log.warning("dropped invalid message on %s: %s", key, exc)
+            if m.expected_type(key) == "PermitRequest":
+                self._deny_unreadable(key, str(exc))
             return
         if isinstance(msg, m.Plan):
             self.st.plans[(msg.period, msg.round)][msg.agent_id] = (msg, t_recv)
@@ -203,10 +211,30 @@ class Coordinator:
         elif isinstance(msg, m.AquiferState):
             self.st.aquifer[msg.period] = msg
         elif isinstance(msg, m.PermitRequest):
-            reply = self.permits.decide(msg, self._envelope(self.current_period))
+            k = max(self.current_period, 0)
+            reply = self.permits.decide(msg, self._envelope(k), period=k)
             self.bus.publish(self.keys.permit_reply(msg.agent_id), reply)
-            log.info("permit for %s %s%s", msg.agent_id, "granted" if reply.granted else "refused",
-                     f": {reply.reason}" if reply.reason else "")
+            self._permit_notice(reply)
+
+    def _deny_unreadable(self, key: str, reason: str) -> None:
+        """A permit request that failed validation still gets an answer (a denial with the reason)."""
+        agent = key.split("/")[-2]
+        try:
+            reply = self.permits.deny_invalid(agent, reason, self._envelope(max(self.current_period, 0)))
+        except (MessageError, ValueError):  # not even a usable id in the key: counted as dropped only
+            return
+        self.bus.publish(self.keys.permit_reply(agent), reply)
+        self._permit_notice(reply)
+
+    def _permit_notice(self, reply: m.PermitReply) -> None:
+        if reply.granted:
+            text = (f"permit granted to {reply.agent_id}: doublet {reply.warm_well_id} / {reply.cold_well_id} at "
+                    f"({reply.warm_xy_m[0]:.0f}, {reply.warm_xy_m[1]:.0f}) / ({reply.cold_xy_m[0]:.0f}, "
+                    f"{reply.cold_xy_m[1]:.0f}) m, R_th {reply.thermal_radius_m:.0f} m, pumps from period "
+                    f"{reply.active_from_period} (site {reply.sites_tried} tried)")
+        else:
+            text = f"permit denied to {reply.agent_id} (request {reply.request_no}): {reply.reason}"
+        self._notice(max(self.current_period, 0), text, "info")
 
     def _handle_live(self, key: str, alive: bool) -> None:
         parts = key.split("/")
@@ -254,9 +282,42 @@ class Coordinator:
         if missing_agents or missing_services:
             self._notice(-1, "start-up timeout: not alive: " + ", ".join(missing_agents + missing_services))
         if self.query_interaction and "aquifer" in self.st.services:
-            self.interaction = self._query_interaction()
+            self.raw_interaction = self._query_interaction()
+            self.interaction = self.raw_interaction
 
-    def _query_interaction(self) -> Interaction | None:
+    def _refresh_wells(self, k: int, agents: list[str]) -> None:
+        """At the period boundary: wells built by now join the coupling set (G re-queried when the
+        set changed), and the model correction learns from the last simulated field."""
+        active = tuple(w.well_id for w in self.permits.active_wells(k))
+        if active != self.active_well_ids and self.query_interaction and "aquifer" in self.st.services:
+            for attempt in range(3):
+                raw = self._query_interaction(quiet=bool(active) and attempt < 2)
+                if raw is not None and set(active) <= set(raw.well_ids):
+                    break
+                self._pump(0.2)  # the aquifer may not have added the newest doublet yet
+            self.raw_interaction = raw
+            self.active_well_ids = active
+        it = self.raw_interaction
+        if it is None:
+            self.interaction = None
+            return
+        keep = [i for i, w in enumerate(it.well_ids) if w in set(self.active_well_ids)]
+        if not keep:
+            self.interaction = None
+            return
+        sub = Interaction(tuple(it.well_ids[i] for i in keep), tuple(it.building_ids[i] for i in keep),
+                          tuple(it.kinds[i] for i in keep), np.asarray(it.g_k_per_gj)[np.ix_(keep, keep)])
+        state = self.st.aquifer.get(k - 1)
+        if state is not None and state.disturbance_from_field and self.loss_a:
+            lim = self.limits()
+            ws = WellSet.from_interaction(sub.well_ids, sub.building_ids, sub.kinds, sub.g_k_per_gj,
+                                          [a for a in agents if a in self.loss_a])
+            modelled = model_disturbance_k(ws, self.applied_energy, self.loss_a, lim.warm_share, lim.cold_share)
+            self.correction.update(modelled, {w.well_id: w.disturbance_k for w in state.wells})
+        self.interaction = self.correction.apply(sub)
+
+    def _query_interaction(self, quiet: bool = False) -> Interaction | None:
+        self.interaction_queries += 1
         t0 = time.monotonic()
         try:
             replies = self.bus.query(self.keys.aquifer_interaction,
@@ -274,7 +335,8 @@ class Coordinator:
             log.info("interaction coefficients for %d wells in %.2f s", len(rep.well_ids), time.monotonic() - t0)
             return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds),
                                np.asarray(rep.g_k_per_gj, dtype=float))
-        self._notice(-1, "no interaction coefficients from the aquifer; interaction residuals are not reported")
+        if not quiet:
+            self._notice(-1, "no interaction coefficients from the aquifer; interaction residuals are not reported")
         return None
 
     # ------------------------------------------------------------------ the cycle
@@ -379,6 +441,7 @@ class Coordinator:
         c = self.sc.coordination
         self.current_period = k
         t_period = time.perf_counter()
+        self._refresh_wells(k, agents)
         ctx = self._ctx(k, agents)
         self.algorithm.start_period(ctx)
         env = self._envelope(k)
@@ -489,6 +552,8 @@ class Coordinator:
             planned_cost=out.planned_cost, reference_cost=out.reference_cost,
             reference_ms=round(out.reference_ms, 3), stage_cost=round(stage_cost, 6), note=out.note[:512],
             simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
+            active_wells=len(self.active_well_ids), model_correction_max=round(self.correction.max_factor_seen, 4),
+            permits=self.permits.counts(),
         ))
         if not stop.is_set():
             self.periods_completed = k + 1
@@ -564,7 +629,10 @@ class Coordinator:
             dropped_invalid=dict(self.st.dropped_invalid), lost_agents=list(self.st.lost),
             periods=self.period_figures,
             interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,
-            permits=dict(granted=self.permits.granted, refused=self.permits.refused),
+            permits=self.permits.counts(),
+            wells=[dataclasses.asdict(w) for w in self.permits.wells],
+            interaction_queries=self.interaction_queries,
+            model_correction=dict(self.correction.factors),
             outcome=self.outcome(),
         )
 

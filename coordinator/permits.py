@@ -1,27 +1,45 @@
 """The coordinator as permit authority for new wells (paper Section 3 spacing policy).
 
 A building asks for a doublet (``PermitRequest`` on ``permits/<id>/request``)
-with its warm and cold positions and the thermal radius it expects; the
-coordinator grants it (``PermitReply`` on ``permits/<id>/reply``) only if
+with the volume each well is designed to store. The authority answers on
+``permits/<id>/reply``:
 
-* both wells lie inside the aquifer with the scenario's margin,
-* its own warm and cold wells are at least ``d * R_th`` apart, and
-* every well of the opposite temperature of *other* buildings is at least
-  ``d * R_th`` away, where ``d`` is the scenario's ``buildings.spacing_factor``
-  and ``R_th`` the larger of the requested radius and the scenario's design
-  radius (the policy is stated in multiples of the wells' thermal radius).
+* it tries up to ``adoption.site_tries`` (K) random sites inside the
+  building's plot, seeded by the scenario seed, the building and the request
+  number (the same run gives the same sites): a warm well uniformly in the
+  plot, its cold well at d R̄ to 1.5 d R̄ from it in a random direction, both
+  inside the plot;
+* it grants the first site where **every** well of the opposite temperature
+  (the doublet's own other well included) is at least ``d * R̄`` away and
+  every well of the same temperature of other doublets at least
+  ``d_same * R̄`` away, R̄ being the mean of the two wells' design thermal
+  radii (:func:`grid.physics.thermal_radius_m` of their design volumes),
+  ``d = buildings.spacing_factor`` and ``d_same = buildings.same_kind_factor``
+  (the policy lever of the paper's Fig. 5);
+* a request that names its sites (``warm_xy_m`` / ``cold_xy_m``) is checked
+  at those sites only (a site outside the aquifer is denied);
+* a denial says why: no site out of K, bad volume, unknown building,
+  duplicate request number, the building's doublet limit. Denials are
+  counted by reason; nothing in a request can crash the authority.
 
-Granted wells join the set the next requests are checked against. The
-scenario's pre-placed doublets are in the set from the start.
+Granted wells join the set the next requests are checked against, with the
+period from which they pump (the grant's period plus the construction
+delay). The scenario's pre-placed doublets are in the set from period 0.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from grid import messages as m
 from grid.scenario import AQUIFER_SIZE_M, Scenario
+
+#: Largest design volume a request may ask for [m³ per well and season].
+MAX_DESIGN_VOLUME_M3 = 1e7
 
 
 @dataclass(frozen=True)
@@ -31,56 +49,167 @@ class PlacedWell:
     kind: str
     x_m: float
     y_m: float
+    #: design thermal radius [m]
+    radius_m: float = 0.0
+    #: first period the well pumps
+    active_from: int = 0
 
 
-def check_permit(existing: list[PlacedWell], building_id: str, warm_xy_m: tuple[float, float],
-                 cold_xy_m: tuple[float, float], radius_m: float, spacing_factor: float,
-                 margin_m: float) -> tuple[bool, str]:
-    """(granted, reason) for a doublet under the spacing policy (pure function)."""
-    lo, hi = margin_m, AQUIFER_SIZE_M - margin_m
-    for kind, (x, y) in (("warm", warm_xy_m), ("cold", cold_xy_m)):
-        if not (lo <= x <= hi and lo <= y <= hi):
-            return False, f"{kind} well ({x:.0f}, {y:.0f}) m is outside [{lo:g}, {hi:g}] m"
-    need = spacing_factor * radius_m
+def doublet_well_ids(building_id: str, doublet_no: int) -> tuple[str, str]:
+    """(warm, cold) well ids of a building's n-th doublet (1-based): ``b01-warm``, ``b01-2-warm``, ..."""
+    stem = building_id if doublet_no <= 1 else f"{building_id}-{doublet_no}"
+    return f"{stem}-warm", f"{stem}-cold"
+
+
+def check_site(existing: list[PlacedWell], warm_xy_m: tuple[float, float], cold_xy_m: tuple[float, float],
+               radius_m: float, spacing_factor: float, same_kind_factor: float) -> tuple[bool, str]:
+    """(ok, reason) for a new doublet under the spacing policy (pure function).
+
+    Every pair (new well, other well) of opposite kinds must be at least
+    ``spacing_factor * R̄`` apart and every pair of the same kind at least
+    ``same_kind_factor * R̄``, with R̄ the mean of the two wells' design radii.
+    The new doublet's own warm-cold pair counts as opposite (R̄ = radius_m).
+    """
     own = math.dist(warm_xy_m, cold_xy_m)
-    if own < need:
-        return False, f"own warm and cold wells {own:.0f} m apart, policy needs {need:.0f} m"
+    if own < spacing_factor * radius_m:
+        return False, (f"own warm and cold wells {own:.0f} m apart, policy needs "
+                       f"{spacing_factor * radius_m:.0f} m ({spacing_factor:g} R_th)")
     for w in existing:
-        if w.building_id == building_id:
-            continue
-        mine = cold_xy_m if w.kind == "warm" else warm_xy_m
-        dist = math.dist(mine, (w.x_m, w.y_m))
-        if dist < need:
-            other = "cold" if w.kind == "warm" else "warm"
-            return False, (f"{other} well {dist:.0f} m from {w.kind} well {w.well_id}, "
-                           f"policy needs {need:.0f} m ({spacing_factor:g} R_th)")
+        r_mean = 0.5 * (radius_m + w.radius_m)
+        for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
+            factor = spacing_factor if kind != w.kind else same_kind_factor
+            need = factor * r_mean
+            dist = math.dist(xy, (w.x_m, w.y_m))
+            if dist < need:
+                return False, (f"{kind} well {dist:.0f} m from {w.kind} well {w.well_id}, policy needs "
+                               f"{need:.0f} m ({factor:g} R_th)")
     return True, ""
+
+
+def inside(xy: tuple[float, float], box: tuple[float, float, float, float]) -> bool:
+    return box[0] <= xy[0] <= box[1] and box[2] <= xy[1] <= box[3]
 
 
 @dataclass
 class PermitAuthority:
+    """Decides permit requests for one run (see the module doc)."""
+
     scenario: Scenario
     wells: list[PlacedWell] = field(default_factory=list)
+    requested: int = 0
     granted: int = 0
-    refused: int = 0
+    denied: int = 0
+    denied_by_reason: collections.Counter = field(default_factory=collections.Counter)
+    decided: set[tuple[str, int]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
+        r = self.scenario.design_radius_m
         if not self.wells:
             for s in self.scenario.sites:
-                self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", *s.warm_xy_m))
-                self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", *s.cold_xy_m))
+                if s.preplaced:
+                    self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", *s.warm_xy_m, radius_m=r))
+                    self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", *s.cold_xy_m, radius_m=r))
+        self.index = {s.building_id: s for s in self.scenario.sites}
 
-    def decide(self, req: m.PermitRequest, envelope: dict) -> m.PermitReply:
-        b = self.scenario.buildings
-        radius = max(req.thermal_radius_m, self.scenario.design_radius_m)
-        ok, reason = check_permit(self.wells, req.agent_id, req.warm_xy_m, req.cold_xy_m, radius,
-                                  b.spacing_factor, b.margin_m)
-        if ok:
-            n = sum(1 for w in self.wells if w.building_id == req.agent_id) // 2
-            suffix = "" if n == 0 else f"-{n + 1}"
-            self.wells.append(PlacedWell(f"{req.agent_id}{suffix}-warm", req.agent_id, "warm", *req.warm_xy_m))
-            self.wells.append(PlacedWell(f"{req.agent_id}{suffix}-cold", req.agent_id, "cold", *req.cold_xy_m))
-            self.granted += 1
+    # -- queries
+    def active_wells(self, period: int) -> list[PlacedWell]:
+        return [w for w in self.wells if w.active_from <= period]
+
+    def doublets_of(self, building_id: str) -> int:
+        return sum(1 for w in self.wells if w.building_id == building_id and w.kind == "warm")
+
+    def counts(self) -> dict[str, object]:
+        return dict(requested=self.requested, granted=self.granted, denied=self.denied,
+                    denied_by_reason=dict(self.denied_by_reason))
+
+    # -- decisions
+    def deny_invalid(self, agent_id: str, reason: str, envelope: dict) -> m.PermitReply:
+        """The answer to a request that did not even parse (counted as requested and denied)."""
+        self.requested += 1
+        return self._deny(agent_id, -1, "invalid", f"invalid request: {reason}", envelope, 0)
+
+    def _deny(self, agent_id: str, request_no: int, category: str, reason: str, envelope: dict,
+              tried: int) -> m.PermitReply:
+        self.denied += 1
+        self.denied_by_reason[category] += 1
+        return m.PermitReply(**envelope, agent_id=agent_id, request_no=request_no, granted=False,
+                             reason=reason[:256], sites_tried=tried)
+
+    def decide(self, req: m.PermitRequest, envelope: dict, period: int | None = None,
+               warm_xy_m: tuple[float, float] | None = None,
+               cold_xy_m: tuple[float, float] | None = None) -> m.PermitReply:
+        """Grant or deny one request at ``period`` (default: the envelope's period).
+
+        ``warm_xy_m`` / ``cold_xy_m``: check exactly these sites instead of
+        drawing K random ones (hand-placed wells, tests).
+        """
+        self.requested += 1
+        sc = self.scenario
+        b, ad = sc.buildings, sc.adoption
+        k = max(int(envelope.get("period", 0)) if period is None else period, 0)
+        aid, no = req.agent_id, req.request_no
+        if warm_xy_m is None and req.warm_xy_m is not None and req.cold_xy_m is not None:
+            warm_xy_m, cold_xy_m = req.warm_xy_m, req.cold_xy_m
+        if aid not in self.index:
+            return self._deny(aid, no, "unknown", f"unknown building {aid!r} (not in scenario {sc.name})", envelope, 0)
+        if (aid, no) in self.decided:
+            return self._deny(aid, no, "duplicate", f"duplicate request {no} of {aid} (already answered)", envelope, 0)
+        self.decided.add((aid, no))
+        vol = req.design_volume_m3
+        if not (math.isfinite(vol) and 0.0 < vol <= MAX_DESIGN_VOLUME_M3):
+            return self._deny(aid, no, "invalid", f"design_volume_m3 = {vol}: allowed range (0, {MAX_DESIGN_VOLUME_M3:g}]",
+                              envelope, 0)
+        n = self.doublets_of(aid)
+        if n >= ad.max_doublets:
+            return self._deny(aid, no, "limit", f"{aid} has {n} doublets, the limit is adoption.max_doublets = "
+                              f"{ad.max_doublets}", envelope, 0)
+        radius = sc.thermal_radius_m(vol)
+        d, d_same = b.spacing_factor, b.same_kind_factor
+        site = self.index[aid]
+        lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
+        aquifer_box = (lo, hi, lo, hi)
+        if warm_xy_m is not None and cold_xy_m is not None:
+            for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
+                if not inside(xy, aquifer_box):
+                    return self._deny(aid, no, "outside", f"{kind} well ({xy[0]:.0f}, {xy[1]:.0f}) m is outside "
+                                      f"the aquifer's usable area [{lo:g}, {hi:g}] m", envelope, 1)
+            candidates = [(tuple(warm_xy_m), tuple(cold_xy_m))]
         else:
-            self.refused += 1
-        return m.PermitReply(**envelope, agent_id=req.agent_id, granted=ok, reason=reason[:256])
+            candidates = self._candidates(site, radius, d, no)
+        last = "no site tried"
+        box = site.plot_m or aquifer_box
+        for t, (w, c) in enumerate(candidates, start=1):
+            if warm_xy_m is None and not (inside(w, box) and inside(c, box)):
+                last = "site outside the plot"
+                continue
+            ok, why = check_site(self.wells, w, c, radius, d, d_same)
+            if ok:
+                warm_id, cold_id = doublet_well_ids(aid, n + 1)
+                start = k + 1 + ad.construction_delay_periods
+                self.wells.append(PlacedWell(warm_id, aid, "warm", w[0], w[1], radius, start))
+                self.wells.append(PlacedWell(cold_id, aid, "cold", c[0], c[1], radius, start))
+                self.granted += 1
+                return m.PermitReply(**envelope, agent_id=aid, request_no=no, granted=True,
+                                     warm_well_id=warm_id, cold_well_id=cold_id, warm_xy_m=w, cold_xy_m=c,
+                                     thermal_radius_m=radius, active_from_period=start, sites_tried=t)
+            last = why
+        return self._deny(aid, no, "spacing", f"no site among {len(candidates)} tried keeps the spacing policy "
+                          f"(d = {d:g}, d_same = {d_same:g} R_th); last: {last}", envelope, len(candidates))
+
+    def _candidates(self, site, radius: float, d: float, request_no: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """K seeded random doublet sites inside the building's plot."""
+        sc = self.scenario
+        lo, hi = sc.buildings.margin_m, AQUIFER_SIZE_M - sc.buildings.margin_m
+        x0, x1, y0, y1 = site.plot_m or (lo, hi, lo, hi)
+        rng = np.random.default_rng(np.random.SeedSequence([sc.seed, 0x9E41, site.index, request_no]))
+        K = sc.adoption.site_tries
+        wx = rng.uniform(x0, x1, K)
+        wy = rng.uniform(y0, y1, K)
+        ang = rng.uniform(0.0, 2.0 * math.pi, K)
+        dist = rng.uniform(d * radius, 1.5 * d * radius, K)
+        out = []
+        for i in range(K):
+            w = (round(float(wx[i]), 2), round(float(wy[i]), 2))
+            c = (round(float(wx[i] + dist[i] * math.cos(ang[i])), 2), round(float(wy[i] + dist[i] * math.sin(ang[i])), 2))
+            out.append((w, c))
+        return out

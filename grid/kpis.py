@@ -8,7 +8,9 @@ One row per period (``kpis.csv``):
 ``demand_gj``              sum of |demand| of those agents [GJ]
 ``ates_delivered_gj``      heat + cold delivered by the ATES systems [GJ]
 ``backup_gj``              demand left to backup boilers / chillers [GJ]
-``demand_met_frac``        (ATES + backup) / demand (1 = every demand met)
+``demand_met_frac``        (ATES + backup) / demand: below 1 when the backup's
+                           capacity (``buildings.backup_capacity_gj``) ran out
+``unmet_gj``               demand neither the ATES nor the backup met [GJ]
 ``ates_share``             ATES / demand
 ``electricity_gj``         heat-pump + groundwater-pump electricity [GJ]
 ``ghg_emitted_t``          CO2 of electricity, backup boiler gas and backup
@@ -23,6 +25,22 @@ One row per period (``kpis.csv``):
 ``local_only``             agents that applied without a coordinator decision
 ``wall_ms``                wall time of the period (coordinator's figure, else
                            clock to clock)
+``active_wells``           wells built and in the aquifer model (AquiferState)
+``permits_requested``      permit requests answered so far (cumulative)
+``permits_granted``        ... granted (cumulative)
+``permits_denied``         ... denied (cumulative)
+``adopted_buildings``      buildings with at least one doublet pumping or ready
+``ghg_reduction_t``        cumulative CO2 saved against the conventional
+                           reference [t]
+``ghg_reduction_pct``      the same, % of the cumulative reference
+``mean_efficiency``        mean signed recovery efficiency of the systems over
+                           their last full year (systems with one; empty before)
+``ground_per_nominal``     ground energy delivered per m³ pumped against the
+                           nominal (injection temperatures' difference), this
+                           period (empty without flow)
+``subsurface_use_fraction`` aquifer cells with |dT| > 0.5 K
+``planned_disturbance_k``  largest planned interaction disturbance (Decision)
+``simulated_disturbance_k`` largest simulated one (AquiferState)
 =========================  =====================================================
 
 Emission factors and efficiencies come from the scenario's ``[ghg]`` section.
@@ -38,6 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from grid import messages as m
+from grid.physics import WATER_HEAT_CAPACITY_J_PER_M3_K
 from grid.recorder import iter_messages
 from grid.scenario import Scenario
 
@@ -46,9 +65,12 @@ log = logging.getLogger(__name__)
 KWH_PER_GJ = 1e9 / 3.6e6
 
 COLUMNS = [
-    "period", "agents_applied", "demand_gj", "ates_delivered_gj", "backup_gj", "demand_met_frac", "ates_share",
-    "electricity_gj", "ghg_emitted_t", "ghg_reference_t", "max_coupling_residual_k", "net_energy_gj", "rounds",
-    "missing_agents", "local_only", "wall_ms",
+    "period", "agents_applied", "demand_gj", "ates_delivered_gj", "backup_gj", "demand_met_frac", "unmet_gj",
+    "ates_share", "electricity_gj", "ghg_emitted_t", "ghg_reference_t", "max_coupling_residual_k", "net_energy_gj",
+    "rounds", "missing_agents", "local_only", "wall_ms",
+    "active_wells", "permits_requested", "permits_granted", "permits_denied", "adopted_buildings",
+    "ghg_reduction_t", "ghg_reduction_pct", "mean_efficiency", "ground_per_nominal", "subsurface_use_fraction",
+    "planned_disturbance_k", "simulated_disturbance_k",
 ]
 
 
@@ -69,10 +91,12 @@ def ghg_t(demand_gj: float, backup_gj: float, electricity_gj: float, ghg) -> tup
 def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: list[dict] | None = None) -> list[dict[str, Any]]:
     applied: dict[int, list[m.Applied]] = collections.defaultdict(list)
     decisions: dict[int, m.Decision] = {}
+    states: dict[int, m.AquiferState] = {}
+    replies: dict[int, list[m.PermitReply]] = collections.defaultdict(list)
     clocks: dict[int, int] = {}
     end_ns = None
     for topic, schema, log_time, publish_time, data in iter_messages(mcap_path):
-        if schema not in ("Applied", "Decision", "Clock", "RunEnd"):
+        if schema not in ("Applied", "Decision", "Clock", "RunEnd", "AquiferState", "PermitReply"):
             continue
         try:
             msg = m.decode(data)
@@ -86,21 +110,40 @@ def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: lis
             clocks[msg.period] = msg.wall_time_ns
         elif isinstance(msg, m.RunEnd):
             end_ns = msg.wall_time_ns
+        elif isinstance(msg, m.AquiferState):
+            states[msg.period] = msg
+        elif isinstance(msg, m.PermitReply):
+            replies[msg.period].append(msg)
     wall_by_period = {int(p["period"]): float(p["wall_ms"]) for p in (coordinator_periods or [])}
     limit = scenario.coordination.interaction_limit_k
     rows = []
     net = 0.0
+    cum_saved = cum_ref = 0.0
+    permits = collections.Counter()
+    a = scenario.aquifer
+    nominal_gj_per_m3 = WATER_HEAT_CAPACITY_J_PER_M3_K * (a.warm_injection_temp_c - a.cold_injection_temp_c) / 1e9
     for k in sorted(set(applied) | set(decisions)):
         aps = applied.get(k, [])
         demand = sum(abs(a.demand_gj) for a in aps)
         delivered = sum(a.delivered_heat_gj + a.delivered_cold_gj for a in aps)
         backup = sum(a.backup_gj for a in aps)
+        unmet = sum(a.unmet_gj for a in aps)
         elec = sum(a.electricity_gj for a in aps)
         emitted = ref = 0.0
         for a in aps:
-            e, r = ghg_t(a.demand_gj, a.backup_gj, a.electricity_gj, scenario.ghg)
+            # unmet demand is counted as if the backup had served it (no saving from a shortfall)
+            e, r = ghg_t(a.demand_gj, a.backup_gj + a.unmet_gj, a.electricity_gj, scenario.ghg)
             emitted += e
             ref += r
+        cum_saved += ref - emitted
+        cum_ref += ref
+        for rep in replies.get(k, []):
+            permits["requested"] += 1
+            permits["granted" if rep.granted else "denied"] += 1
+        st = states.get(k)
+        effs = [x.recovery_efficiency_year for x in st.systems if x.recovery_efficiency_year is not None] if st else []
+        pumped_m3 = sum(abs(a.u_m3_per_h) * scenario.period_h for a in aps if a.doublets)
+        ground = sum(a.ground_energy_gj for a in aps)
         net += sum(a.energy_in_gj for a in aps)
         dec = decisions.get(k)
         wall = wall_by_period.get(k)
@@ -109,7 +152,7 @@ def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: lis
             wall = (nxt - clocks[k]) / 1e6 if nxt else float("nan")
         rows.append(dict(
             period=k, agents_applied=len(aps), demand_gj=demand, ates_delivered_gj=delivered, backup_gj=backup,
-            demand_met_frac=(delivered + backup) / demand if demand > 0 else 1.0,
+            demand_met_frac=(delivered + backup) / demand if demand > 0 else 1.0, unmet_gj=unmet,
             ates_share=delivered / demand if demand > 0 else 0.0,
             electricity_gj=elec, ghg_emitted_t=emitted, ghg_reference_t=ref,
             max_coupling_residual_k=max(0.0, dec.max_planned_disturbance_k - limit) if dec else 0.0,
@@ -117,6 +160,16 @@ def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: lis
             missing_agents=" ".join(dec.missing_agents) if dec else "",
             local_only=sum(1 for a in aps if a.local_only),
             wall_ms=wall if wall is not None else float("nan"),
+            active_wells=len(st.wells) if st else float("nan"),
+            permits_requested=permits["requested"], permits_granted=permits["granted"],
+            permits_denied=permits["denied"],
+            adopted_buildings=sum(1 for a in aps if a.doublets > 0),
+            ghg_reduction_t=cum_saved, ghg_reduction_pct=100.0 * cum_saved / cum_ref if cum_ref > 0 else 0.0,
+            mean_efficiency=sum(effs) / len(effs) if effs else float("nan"),
+            ground_per_nominal=ground / (pumped_m3 * nominal_gj_per_m3) if pumped_m3 > 0 else float("nan"),
+            subsurface_use_fraction=st.subsurface_use_fraction if st else float("nan"),
+            planned_disturbance_k=dec.max_planned_disturbance_k if dec else float("nan"),
+            simulated_disturbance_k=st.max_interaction_disturbance_k if st else float("nan"),
         ))
     return rows
 
@@ -129,8 +182,9 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
-def plot(rows: list[dict[str, Any]], path: str | Path, title: str = "") -> None:
-    """One PNG with the KPI panels (matplotlib, Agg)."""
+def plot(rows: list[dict[str, Any]], path: str | Path, title: str = "", interaction_limit_k: float | None = None) -> None:
+    """One PNG with the KPI panels (matplotlib, Agg); the top row is the paper's Fig. 5
+    (active wells, GHG reduction, individual efficiency over time)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -139,35 +193,53 @@ def plot(rows: list[dict[str, Any]], path: str | Path, title: str = "") -> None:
 
     k = np.array([r["period"] for r in rows])
     col = lambda name: np.array([float(r[name]) for r in rows])  # noqa: E731
-    fig, ax = plt.subplots(2, 3, figsize=(15, 8), constrained_layout=True)
+    fig, ax = plt.subplots(3, 3, figsize=(16, 11), constrained_layout=True)
     a = ax[0, 0]
+    a.plot(k, col("active_wells"), color="tab:blue", label="active wells")
+    a.plot(k, col("permits_granted") * 2, color="tab:blue", ls=":", label="permitted wells")
+    a.plot(k, col("permits_denied"), color="tab:red", ls="--", label="permits denied")
+    a.set_ylabel("wells / permits"); a.set_title("active wells (Fig. 5a)"); a.legend()
+    a = ax[0, 1]
+    a.plot(k, col("ghg_reduction_pct"), color="tab:green")
+    a.set_ylabel("% of the conventional reference (cumulative)"); a.set_title("GHG reduction (Fig. 5b)")
+    a2 = a.twinx()
+    a2.plot(k, col("ghg_reduction_t"), color="tab:gray", ls=":")
+    a2.set_ylabel("t CO2 saved (dotted)")
+    a = ax[0, 2]
+    a.plot(k, col("mean_efficiency"), color="tab:purple", label="recovery efficiency, last full year")
+    a.plot(k, col("ground_per_nominal"), color="tab:orange", alpha=0.6, label="ground energy per m³ / nominal")
+    a.set_ylim(-0.2, 1.2); a.set_title("individual efficiency (Fig. 5c)"); a.legend()
+    a = ax[1, 0]
     a.plot(k, col("demand_gj"), label="|demand|")
     a.plot(k, col("ates_delivered_gj"), label="ATES delivered")
     a.plot(k, col("backup_gj"), label="backup")
+    if col("unmet_gj").any():
+        a.plot(k, col("unmet_gj"), label="unmet", color="tab:red")
     a.set_ylabel("GJ per period"); a.set_title("demand met"); a.legend()
-    a = ax[0, 1]
+    a = ax[1, 1]
     a.plot(k, col("electricity_gj"), color="tab:purple")
     a.set_ylabel("GJ per period"); a.set_title("electricity (heat pumps + pumps)")
-    a = ax[0, 2]
+    a = ax[1, 2]
     a.plot(k, np.cumsum(col("ghg_emitted_t")), label="ATES grid")
     a.plot(k, np.cumsum(col("ghg_reference_t")), label="conventional")
     a.set_ylabel("t CO2 (cumulative)"); a.set_title("GHG emitted"); a.legend()
-    a = ax[1, 0]
-    a.plot(k, col("max_coupling_residual_k"), color="tab:red", label="interaction residual [K]")
-    a2 = a.twinx()
-    a2.plot(k, col("net_energy_gj"), color="tab:gray", label="net energy [GJ]")
-    a.set_title("coupling"); a.set_ylabel("K"); a2.set_ylabel("GJ")
-    a = ax[1, 1]
+    a = ax[2, 0]
+    a.plot(k, col("planned_disturbance_k"), label="planned (coordinator's model)")
+    a.plot(k, col("simulated_disturbance_k"), label="simulated (aquifer field)")
+    if interaction_limit_k is not None:
+        a.axhline(interaction_limit_k, color="tab:red", ls="--", label="limit")
+    a.set_ylabel("K"); a.set_title("largest interaction disturbance"); a.legend()
+    a = ax[2, 1]
+    a.plot(k, col("net_energy_gj"), color="tab:gray")
+    a.set_ylabel("GJ"); a.set_title("cumulative net energy of the area")
+    a = ax[2, 2]
     a.step(k, col("rounds"), where="mid")
     a.set_title("coordination rounds"); a.set_ylabel("rounds")
-    a = ax[1, 2]
-    a.plot(k, col("wall_ms"))
-    a.set_title("wall time per period"); a.set_ylabel("ms")
     for a in ax.ravel():
         a.set_xlabel("period")
     if title:
         fig.suptitle(title)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
@@ -179,20 +251,55 @@ def totals(rows: list[dict[str, Any]]) -> dict[str, float]:
         electricity_gj=s("electricity_gj"), ghg_emitted_t=s("ghg_emitted_t"), ghg_reference_t=s("ghg_reference_t"),
         ghg_saved_t=s("ghg_reference_t") - s("ghg_emitted_t"),
         ates_share=s("ates_delivered_gj") / demand if demand else 0.0,
+        unmet_gj=s("unmet_gj"),
+        demand_met_frac=(s("ates_delivered_gj") + s("backup_gj")) / demand if demand else 1.0,
+    )
+
+
+def city_figures(rows: list[dict[str, Any]], scenario: Scenario, wells: list[dict[str, Any]],
+                 outcome: dict[str, Any]) -> dict[str, Any]:
+    """The run's end figures of the city (summary.json ``city``): the last row's KPIs, the
+    subsurface allocated to the permitted wells (sum pi R_th^2 H) and the GHG saved per m³ of it."""
+    import math
+
+    last = rows[-1] if rows else {}
+    sims = [r["simulated_disturbance_k"] for r in rows if not math.isnan(float(r["simulated_disturbance_k"]))]
+    allocated = sum(math.pi * float(w.get("radius_m", 0.0)) ** 2 * scenario.aquifer.thickness_m for w in wells)
+    saved = float(last.get("ghg_reduction_t", 0.0))
+    eff = last.get("mean_efficiency", float("nan"))
+
+    def num(x: Any) -> float | None:
+        try:
+            v = float(x)
+        except (TypeError, ValueError):
+            return None
+        return None if math.isnan(v) else v
+
+    return dict(
+        active_wells=num(last.get("active_wells")), permits_requested=int(last.get("permits_requested", 0)),
+        permits_granted=int(last.get("permits_granted", 0)), permits_denied=int(last.get("permits_denied", 0)),
+        adopted_buildings=int(last.get("adopted_buildings", 0)), ghg_reduction_t=saved,
+        ghg_reduction_pct=num(last.get("ghg_reduction_pct")), mean_efficiency=num(eff),
+        max_simulated_disturbance_k=max(sims, default=None),
+        subsurface_use_fraction=num(last.get("subsurface_use_fraction")),
+        permitted_wells=len(wells), allocated_subsurface_m3=allocated,
+        specific_ghg_saved_t_per_m3=saved / allocated if allocated > 0 else None,
+        total_cost=outcome.get("total_cost"), interaction_violation_k=outcome.get("max_interaction_violation_k"),
+        balance_violation_gj=outcome.get("max_balance_violation_gj"),
     )
 
 
 def write_kpis(mcap_path: str | Path, scenario: Scenario, out_dir: str | Path,
-               coordinator_periods: list[dict] | None = None, title: str = "") -> dict[str, Any]:
-    """kpis.csv + kpis.png into ``out_dir``; returns the totals."""
+               coordinator_periods: list[dict] | None = None, title: str = "") -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """kpis.csv + kpis.png into ``out_dir``; returns the totals and the rows."""
     out = Path(out_dir)
     rows = kpi_rows(mcap_path, scenario, coordinator_periods)
     write_csv(rows, out / "kpis.csv")
     if rows:
         try:
-            plot(rows, out / "kpis.png", title)
+            plot(rows, out / "kpis.png", title, scenario.coordination.interaction_limit_k)
         except Exception:  # plotting must never lose a run's other outputs
             log.exception("KPI plot failed")
-    tot = totals(rows)
+    tot = totals(rows) if rows else {}
     (out / "kpis_totals.json").write_text(json.dumps(tot, indent=1))
-    return tot
+    return tot, rows

@@ -401,18 +401,22 @@ class Launcher:
             "round_overhead_ms_median": _median(overhead),
             "coordination": periods,
             "outcome": coord.get("outcome", {}),
+            "permits": coord.get("permits", {}),
+            "wells": coord.get("wells", []),
+            "model_correction": coord.get("model_correction", {}),
             "aquifer": {k: v for k, v in stats.get("aquifer", {}).items() if k not in ("published",)},
         }
 
     def finish(self) -> dict[str, Any]:
-        from grid.kpis import write_kpis
+        from grid.kpis import city_figures, write_kpis
 
         summ = self.summary()
         mcap = self.out / "traffic.mcap"
         if mcap.exists():
             try:
-                summ["kpi_totals"] = write_kpis(mcap, self.scenario, self.out, summ["coordination"],
-                                                title=f"{self.scenario.name} — {self.run_id}")
+                summ["kpi_totals"], rows = write_kpis(mcap, self.scenario, self.out, summ["coordination"],
+                                                      title=f"{self.scenario.name} — {self.run_id}")
+                summ["city"] = city_figures(rows, self.scenario, summ.get("wells", []), summ["outcome"])
             except GridError as exc:
                 log.error("KPIs failed: %s", exc)
         (self.out / "summary.json").write_text(json.dumps(summ, indent=1, default=str))

@@ -194,6 +194,8 @@ class WellFlow(BaseModel):
     kind: Literal["warm", "cold"]
     flow_m3_per_h: float = Field(description="> 0 injection, < 0 extraction")
     inj_temp_c: Annotated[float, Field(ge=-5.0, le=100.0)]
+    #: an extracting well: the temperature of the water it drew [°C] (None when not extracting)
+    extract_temp_c: Annotated[float, Field(ge=-5.0, le=100.0)] | None = None
 
 
 class Applied(Message):
@@ -218,6 +220,16 @@ class Applied(Message):
     local_only: bool = Field(default=False, description="applied without a coordinator decision")
     #: the period's cost under the agent's MPC weights (cost units)
     stage_cost: _NonNeg | None = None
+    #: heat exchanged with the aquifer, rho_w c_w period_h |sum_ex |Q| T_ex - sum_in Q T_in| [GJ]
+    ground_energy_gj: _NonNeg = 0.0
+    #: energy the accepted move would have moved beyond what the building had (clamped away) [GJ]
+    clamped_gj: _NonNeg = 0.0
+    #: demand neither the ATES nor the backup (its capacity) met [GJ]
+    unmet_gj: _NonNeg = 0.0
+    #: active doublets this period (0: the conventional system alone)
+    doublets: Annotated[int, Field(ge=0, le=100)] = 0
+    #: temperature difference between the wells the agent's storage model used (measured) [K]
+    model_delta_t_k: _NonNeg | None = None
 
 
 class Notice(Message):
@@ -233,24 +245,43 @@ class Notice(Message):
 
 
 class PermitRequest(Message):
-    """agent -> coordinator: may I drill a doublet at these positions?"""
+    """agent -> permit authority (coordinator): a doublet of this design volume on my plot.
+
+    The volume is checked by the authority, not by the schema (a negative or
+    non-finite volume gets a denial with the reason, not a silent drop).
+    """
 
     TYPE: ClassVar[str] = "PermitRequest"
     msg_type: Literal["PermitRequest"] = "PermitRequest"
     agent_id: _Id
-    warm_xy_m: tuple[float, float]
-    cold_xy_m: tuple[float, float]
-    thermal_radius_m: Annotated[float, Field(gt=0)]
+    #: the building's own request counter (0, 1, ...): a repeated number is a duplicate
+    request_no: Annotated[int, Field(ge=0, le=10_000)]
+    #: volume each well of the doublet is designed to store per season [m³]
+    design_volume_m3: Annotated[float, Field(allow_inf_nan=True)]
+    #: sites the building asks for; None: the authority draws K random sites on the building's plot
+    warm_xy_m: tuple[float, float] | None = None
+    cold_xy_m: tuple[float, float] | None = None
 
 
 class PermitReply(Message):
-    """coordinator -> agent: granted or refused (with the reason)."""
+    """permit authority -> agent: granted (with the sites and the well ids) or denied (with the reason)."""
 
     TYPE: ClassVar[str] = "PermitReply"
     msg_type: Literal["PermitReply"] = "PermitReply"
     agent_id: _Id
+    request_no: Annotated[int, Field(ge=-1, le=10_000)] = -1
     granted: bool
     reason: str = Field(default="", max_length=256)
+    warm_well_id: _Id | None = None
+    cold_well_id: _Id | None = None
+    warm_xy_m: tuple[float, float] | None = None
+    cold_xy_m: tuple[float, float] | None = None
+    #: design thermal radius of each well of the doublet [m]
+    thermal_radius_m: _NonNeg = 0.0
+    #: first period the doublet pumps (after the construction delay)
+    active_from_period: Annotated[int, Field(ge=0)] = 0
+    #: random sites tried before the grant (or all K before a denial)
+    sites_tried: Annotated[int, Field(ge=0)] = 0
 
 
 # --------------------------------------------------------------------------- aquifer
@@ -271,9 +302,24 @@ class WellState(BaseModel):
     stored_volume_m3: float = 0.0
     thermal_radius_m: _NonNeg = 0.0
     thermal_radius_field_m: _NonNeg = 0.0
-    recovery_efficiency: Annotated[float, Field(ge=0.0)] | None = None
+    #: signed recovery efficiency over the storage cycles so far (negative: water given back on the
+    #: wrong side of ambient), and over the last full year of operation
+    recovery_efficiency: float | None = None
+    recovery_efficiency_year: float | None = None
     #: simulated |ΔT| at this well from other buildings' wells of the opposite kind [K]
     disturbance_k: _NonNeg = 0.0
+
+
+class SystemState(BaseModel):
+    """One building's ATES system (all its doublets) as the aquifer sees it."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    building_id: _Id
+    doublets: Annotated[int, Field(ge=0)]
+    #: signed recovery efficiency of the system (warm and cold wells together), so far and last full year
+    recovery_efficiency: float | None = None
+    recovery_efficiency_year: float | None = None
 
 
 class AquiferState(Message):
@@ -293,6 +339,7 @@ class AquiferState(Message):
     #: True when max_interaction_disturbance_k comes from the heat-transport field (source
     #: attribution); False when it is the linear estimate sum |G| * stored energy
     disturbance_from_field: bool = False
+    systems: list[SystemState] = Field(default_factory=list)
 
 
 class AquiferField(Message):

@@ -51,6 +51,15 @@ def _run(args: argparse.Namespace) -> int:
               f"{'n/a' if sim is None else f'{sim:.3f} K'} (limit {oc['interaction_limit_k']:g} K); violations "
               f"{oc['max_interaction_violation_k']:.3g} K, {oc['max_balance_violation_gj']:.3g} GJ; "
               f"net energy {oc['cumulative_net_energy_gj']:.1f} GJ; cost {oc['total_cost']:.1f}")
+    city = summ.get("city") or {}
+    if city:
+        eff = city.get("mean_efficiency")
+        pct = city.get("ghg_reduction_pct")
+        print(f"city: {city['active_wells'] or 0:.0f} active wells of {city['permitted_wells']} permitted, "
+              f"{city['adopted_buildings']} buildings with ATES; permits {city['permits_granted']} granted / "
+              f"{city['permits_denied']} denied; GHG reduction {city['ghg_reduction_t']:.0f} t "
+              f"({'n/a' if pct is None else f'{pct:.1f} %'}); mean efficiency "
+              f"{'n/a' if eff is None else f'{eff:.3f}'}")
     print(f"outputs: {out}/summary.json, traffic.mcap, kpis.csv, kpis.png")
     if summ["interrupted"]:
         return 130

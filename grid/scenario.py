@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from grid import physics
 from grid.errors import ConfigError, require_range
 
 #: MPC presets the agents know (validated again by the agent against agents.ates_model).
@@ -38,12 +39,9 @@ ALGORITHMS = ("accept", "admm", "centralized")
 #: balancing windows: "custom" = balance_window_periods; "year"; "legal" = 5 years (Dutch law)
 BALANCE_WINDOWS = ("custom", "year", "legal")
 BALANCE_SCOPES = ("area", "building")
-LAYOUTS = ("random", "explicit")
-
-#: Volumetric heat capacities used for the design thermal radius of the
-#: placement (REFERENCES.md, Bloemendal et al.): water 4.2, aquifer 2.8 MJ/(m3 K).
-C_WATER_MJ_PER_M3_K = 4.2
-C_AQUIFER_MJ_PER_M3_K = 2.8
+#: "random" / "explicit": doublets placed before the run; "plots": every building owns a plot
+#: and starts conventional; doublets come from permits during the run ([adoption])
+LAYOUTS = ("random", "explicit", "plots")
 
 AQUIFER_SIZE_M = 1000.0  # the paper's 1000 m x 1000 m domain (Section 3)
 
@@ -138,6 +136,34 @@ SECTIONS: dict[str, dict[str, _F]] = {
         # stored volume per well and season used for the design thermal radius [m3]
         "design_volume_m3": _F(float, 100_000.0, 1.0, 1e8),
         "margin_m": _F(float, 60.0, 0.0, 400.0),
+        # layout "plots": columns of the plot grid (0 = ceil(sqrt(count)))
+        "plot_columns": _F(int, 0, 0, 200),
+        # heat the backup boiler / chiller of a building can supply per period [GJ]; the rest is unmet
+        "backup_capacity_gj": _F(float, 1e6, 0.0, 1e9),
+    },
+    "adoption": {
+        # buildings adopt ATES (and add doublets) during the run; needs buildings.layout = "plots"
+        "enabled": _F(bool, False),
+        # per-period probability that a building whose payback rule says yes asks for a permit
+        "hazard_per_period": _F(float, 0.05, 0.0, 1.0),
+        # no decisions before this period
+        "first_period": _F(int, 0, 0, 5000),
+        # investment per doublet [EUR] and energy prices [EUR/GJ] of the payback rule
+        "capex_eur_per_doublet": _F(float, 400_000.0, 0.0, 1e9),
+        "gas_price_eur_per_gj": _F(float, 30.0, 0.0, 1e4),
+        "electricity_price_eur_per_gj": _F(float, 60.0, 0.0, 1e4),
+        "max_payback_years": _F(float, 15.0, 0.0, 200.0),
+        # periods from the grant until the doublet pumps
+        "construction_delay_periods": _F(int, 4, 0, 520),
+        "max_doublets": _F(int, 3, 1, 20),
+        # a building with this share of its demand (last expand_window_periods) on backup asks for another doublet
+        "expand_backup_share": _F(float, 0.3, 0.0, 1.0),
+        "expand_window_periods": _F(int, 26, 1, 520),
+        # denials a building accepts before it gives up, and the wait before it asks again
+        "max_denials": _F(int, 3, 0, 100),
+        "retry_after_periods": _F(int, 8, 1, 520),
+        # random sites the permit authority tries inside the plot (K)
+        "site_tries": _F(int, 40, 1, 10_000),
     },
     "aquifer": {
         "backend": _F(str, "embedded", choices=AQUIFER_BACKENDS),
@@ -147,6 +173,11 @@ SECTIONS: dict[str, dict[str, _F]] = {
         "cold_injection_temp_c": _F(float, 8.0, 0.0, 100.0),
         "ambient_temp_c": _F(float, 12.0, 0.0, 100.0),
         "regional_gradient": _F(float, 0.0, 0.0, 0.1),
+        # aquifer thickness (= well screen length) and the solid's properties (heat capacity c_aq)
+        "thickness_m": _F(float, 20.0, 1.0, 500.0),
+        "porosity": _F(float, 0.3, 0.01, 0.9),
+        "solid_density_kg_per_m3": _F(float, 2640.0, 500.0, 5000.0),
+        "solid_heat_capacity_j_per_kg_k": _F(float, 710.0, 100.0, 5000.0),
     },
     "coordination": {
         "algorithm": _F(str, "accept", choices=ALGORITHMS),
@@ -210,14 +241,25 @@ class Section:
 
 @dataclass(frozen=True)
 class BuildingSite:
-    """One building and its doublet (positions in the aquifer's coordinates)."""
+    """One building: its pre-placed doublet or its plot (positions in the aquifer's coordinates).
+
+    ``warm_xy_m`` / ``cold_xy_m`` are set for the pre-placed layouts
+    ("random", "explicit"; the doublet exists from period 0) and None for
+    "plots", where the building starts conventional and ``plot_m``
+    (x_min, x_max, y_min, y_max) is where its permitted wells may go.
+    """
 
     building_id: str
     index: int
-    warm_xy_m: tuple[float, float]
-    cold_xy_m: tuple[float, float]
+    warm_xy_m: tuple[float, float] | None
+    cold_xy_m: tuple[float, float] | None
     demand_scale: float
     seed: int
+    plot_m: tuple[float, float, float, float] | None = None
+
+    @property
+    def preplaced(self) -> bool:
+        return self.warm_xy_m is not None and self.cold_xy_m is not None
 
     @property
     def warm_well_id(self) -> str:
@@ -242,6 +284,7 @@ class Scenario:
     aquifer: Section
     coordination: Section
     ghg: Section
+    adoption: Section
     sites: tuple[BuildingSite, ...]
     source: str = ""
     sha256: str = ""
@@ -257,8 +300,19 @@ class Scenario:
         raise ConfigError("building id", building_id, "one of " + ", ".join(self.building_ids))
 
     @property
+    def aquifer_heat_capacity_j_per_m3_k(self) -> float:
+        a = self.aquifer
+        return physics.aquifer_heat_capacity_j_per_m3_k(a.porosity, a.solid_density_kg_per_m3,
+                                                        a.solid_heat_capacity_j_per_kg_k)
+
+    def thermal_radius_m(self, volume_m3: float) -> float:
+        """R_th of a stored volume in this scenario's aquifer (:func:`grid.physics.thermal_radius_m`)."""
+        return physics.thermal_radius_m(volume_m3, self.aquifer.thickness_m, self.aquifer_heat_capacity_j_per_m3_k)
+
+    @property
     def design_radius_m(self) -> float:
-        return thermal_radius_m(self.buildings.design_volume_m3, 20.0)
+        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in."""
+        return self.thermal_radius_m(self.buildings.design_volume_m3)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {k: getattr(self, k) for k in TOP}
@@ -271,11 +325,6 @@ class Scenario:
 
 
 # --------------------------------------------------------------------------- physics helpers
-
-
-def thermal_radius_m(volume_m3: float, screen_length_m: float) -> float:
-    """R_th = sqrt(c_w V / (c_aq pi L)) [m] (Bloemendal et al.; REFERENCES.md)."""
-    return math.sqrt(C_WATER_MJ_PER_M3_K * volume_m3 / (C_AQUIFER_MJ_PER_M3_K * math.pi * screen_length_m))
 
 
 def building_id(index: int, count: int) -> str:
@@ -387,6 +436,12 @@ def _cross_checks(top: dict[str, Any], s: dict[str, Section]) -> None:
     if b.margin_m < a.cell_size_m:
         raise ConfigError("buildings.margin_m", b.margin_m,
                           f"allowed range [{a.cell_size_m:g}, 400] (at least one cell: wells may not sit on the boundary)")
+    if s["adoption"].enabled and b.layout != "plots":
+        raise ConfigError("adoption.enabled", True, 'false unless buildings.layout = "plots" '
+                          "(pre-placed doublets exist from the start)")
+    if b.layout == "plots" and not s["adoption"].enabled:
+        raise ConfigError("buildings.layout", "plots", '"random" or "explicit" unless adoption.enabled = true '
+                          "(buildings on plots get their wells only through permits)")
 
 
 def periods_per_year(period_h: float) -> int:
@@ -419,8 +474,42 @@ def _sites(top: dict[str, Any], s: dict[str, Section], raw_sites: Any) -> list[B
     else:
         if raw_sites:
             raise ConfigError("buildings.site", f"{len(raw_sites)} entries", 'only with buildings.layout = "explicit"')
-        sites = _random_sites(count, seed, s)
+        sites = _plot_sites(count, seed, s) if b.layout == "plots" else _random_sites(count, seed, s)
     _check_spacing(sites, s)
+    return sites
+
+
+def _design_radius(s: dict[str, Section]) -> float:
+    a = s["aquifer"]
+    c_aq = physics.aquifer_heat_capacity_j_per_m3_k(a.porosity, a.solid_density_kg_per_m3, a.solid_heat_capacity_j_per_kg_k)
+    return physics.thermal_radius_m(s["buildings"].design_volume_m3, a.thickness_m, c_aq)
+
+
+def _plot_sites(count: int, seed: int, s: dict[str, Section]) -> list[BuildingSite]:
+    """Buildings on a regular grid of plots over the aquifer (inside the margin), no wells yet.
+
+    ``plot_columns`` columns (0: ceil(sqrt(count))), as many rows as needed;
+    plots are filled row by row from the south-west; each building's demand
+    scale is drawn from the scenario seed.
+    """
+    b, d = s["buildings"], s["demand"]
+    cols = b.plot_columns or math.ceil(math.sqrt(count))
+    rows = math.ceil(count / cols)
+    lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
+    w, h = (hi - lo) / cols, (hi - lo) / rows
+    r_th = _design_radius(s)
+    if min(w, h) < b.spacing_factor * r_th:
+        raise ConfigError("buildings.plot_columns", b.plot_columns,
+                          f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
+                          f"(spacing_factor x R_th) along a side; use fewer columns or buildings")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB10C]))
+    sites = []
+    for i in range(count):
+        r, c = divmod(i, cols)
+        plot = (round(lo + c * w, 3), round(lo + (c + 1) * w, 3), round(lo + r * h, 3), round(lo + (r + 1) * h, 3))
+        scale = float(rng.uniform(d.scale_min, d.scale_max))
+        sites.append(BuildingSite(building_id=building_id(i, count), index=i, warm_xy_m=None, cold_xy_m=None,
+                                  demand_scale=round(scale, 4), seed=_building_seed(seed, i), plot_m=plot))
     return sites
 
 
@@ -470,7 +559,7 @@ def _random_sites(count: int, seed: int, s: dict[str, Section]) -> list[Building
     b = s["buildings"]
     d = s["demand"]
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA7E5]))
-    r_th = thermal_radius_m(b.design_volume_m3, 20.0)
+    r_th = _design_radius(s)
     opp = b.spacing_factor * r_th
     same = b.same_kind_factor * r_th
     lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
@@ -514,7 +603,8 @@ def _random_sites(count: int, seed: int, s: dict[str, Section]) -> list[Building
 def _check_spacing(sites: list[BuildingSite], s: dict[str, Section]) -> None:
     """Explicit layouts must also respect the minimum cell distance between wells."""
     cell = s["aquifer"].cell_size_m
-    pts = [(x.building_id, "warm", x.warm_xy_m) for x in sites] + [(x.building_id, "cold", x.cold_xy_m) for x in sites]
+    placed = [x for x in sites if x.preplaced]
+    pts = [(x.building_id, "warm", x.warm_xy_m) for x in placed] + [(x.building_id, "cold", x.cold_xy_m) for x in placed]
     for i in range(len(pts)):
         for j in range(i + 1, len(pts)):
             dist = math.dist(pts[i][2], pts[j][2])

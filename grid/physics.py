@@ -1,0 +1,67 @@
+"""Physical constants and the thermal radius: one source for every process.
+
+Placement, permits, the coordinator, the agents and the aquifer's reports
+all compute the thermal radius of a well with :func:`thermal_radius_m` and
+the heat a volume of water carries with :data:`WATER_HEAT_CAPACITY_J_PER_M3_K`.
+
+* Water: rho_w = 1000 kg/m³, c_w = 4180 J/(kg K), so the volumetric heat
+  capacity is 4.18 MJ/(m³ K).
+* Aquifer (saturated sand): c_aq = n c_w + (1 - n) rho_s c_s
+  (Bloemendal et al., "Methods for planning of ATES systems", Applied
+  Energy 216, 2018); with n = 0.3, rho_s = 2640 kg/m³, c_s = 710 J/(kg K)
+  (the open SEAWAT-based ATES parameter set of TU Delft/KWR) it is
+  2.566 MJ/(m³ K).
+* Thermal radius of a stored volume V over a screen (aquifer) length L:
+  R_th = sqrt(c_w V / (c_aq pi L)) (Bloemendal et al.); V = 100 000 m³ over
+  20 m gives 50.9 m.
+
+Pure functions of floats or numpy arrays; no state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "WATER_DENSITY_KG_PER_M3",
+    "WATER_SPECIFIC_HEAT_J_PER_KG_K",
+    "WATER_HEAT_CAPACITY_J_PER_M3_K",
+    "J_PER_GJ",
+    "aquifer_heat_capacity_j_per_m3_k",
+    "thermal_radius_m",
+    "water_energy_gj",
+]
+
+#: rho_w [kg/m³].
+WATER_DENSITY_KG_PER_M3 = 1000.0
+#: c_w [J/(kg K)].
+WATER_SPECIFIC_HEAT_J_PER_KG_K = 4180.0
+#: rho_w c_w [J/(m³ K)].
+WATER_HEAT_CAPACITY_J_PER_M3_K = WATER_DENSITY_KG_PER_M3 * WATER_SPECIFIC_HEAT_J_PER_KG_K
+J_PER_GJ = 1e9
+
+
+def aquifer_heat_capacity_j_per_m3_k(porosity: float, solid_density_kg_per_m3: float,
+                                     solid_heat_capacity_j_per_kg_k: float,
+                                     water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K) -> float:
+    """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)]."""
+    n = porosity
+    return n * water_heat_capacity_j_per_m3_k + (1.0 - n) * solid_density_kg_per_m3 * solid_heat_capacity_j_per_kg_k
+
+
+def thermal_radius_m(volume_m3, length_m: float, aquifer_heat_capacity: float,
+                     water_heat_capacity: float = WATER_HEAT_CAPACITY_J_PER_M3_K):
+    """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero.
+
+    Heat capacities in J/(m³ K); a float for a float, an array for an array.
+    """
+    v = np.maximum(np.asarray(volume_m3, dtype=float), 0.0)
+    r = np.sqrt(water_heat_capacity * v / (aquifer_heat_capacity * math.pi * length_m))
+    return float(r) if r.ndim == 0 else r
+
+
+def water_energy_gj(volume_m3, delta_t_k):
+    """Heat a volume of water carries over a temperature difference, c_w V dT [GJ]."""
+    return WATER_HEAT_CAPACITY_J_PER_M3_K * np.asarray(volume_m3, dtype=float) * np.asarray(delta_t_k, dtype=float) / J_PER_GJ
