@@ -236,7 +236,7 @@ PAPER2016 = AtesParams(
 #: 4.18 MJ/(m3 K) * 8 K = 0.0334 GJ and B = 5.618 GJ per (m3/h) per week (the
 #: platform's one water heat capacity, grid.physics; the paper2016 preset keeps
 #: the paper's 4200 J/(kg K) of Table 2).
-#: Each well holds 100 000 m3 when balanced, so |Q_s| <= 1e5 * 0.0336 = 3360 GJ
+#: Each well holds 100 000 m3 when balanced, so |Q_s| <= 1e5 * 0.03344 = 3344 GJ
 #: (one well full, the other empty). A = 0.99 per week: 0.99**26 ~ 0.77 after a
 #: half-year of storage, within the recovery efficiencies reported for Dutch
 #: systems (Bloemendal & Hartog 2018). The pump runs at 10..100 m3/h or not at
@@ -249,8 +249,8 @@ PHYSICAL = AtesParams(
     delta_t_aq_k=8.0,
     tau_h=168.0,
     cop=4.0,
-    q_min_gj=-3360.0,
-    q_max_gj=3360.0,
+    q_min_gj=-3344.0,
+    q_max_gj=3344.0,
     u_min_m3_per_h=-100.0,
     u_max_m3_per_h=100.0,
     u_run_min_m3_per_h=10.0,

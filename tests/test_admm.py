@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from agents.ates_model import PHYSICAL
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits, DecisionDraft, RoundInput, RoundRequest
 from coordinator.centralized import solve_joint
@@ -102,7 +103,7 @@ def test_admm_finish_meets_the_coupling_exactly_and_matches_centralized():
     assert rep.max_disturbance_k == pytest.approx(out.max_planned_disturbance_k)
     # the accepted first moves are what the finish planned
     for a in IDS:
-        assert out.accepted_energy_gj[a][0] == pytest.approx(5.645 * out.accepted_u_m3_per_h[a], rel=1e-3)
+        assert out.accepted_energy_gj[a][0] == pytest.approx(PHYSICAL.b_gj_h_per_m3 * out.accepted_u_m3_per_h[a], rel=1e-3)
     # the centralized MIQP on the same period: the distributed cost within 0.5 %
     problems = {a: plans[a].problem for a in IDS}
     cen = solve_joint(problems, coupling, fix_binaries=False)

@@ -246,7 +246,8 @@ def test_apply_move_and_well_flows():
     assert (warm.flow_m3_per_h, cold.flow_m3_per_h, cold.inj_temp_c) == (-30.0, 30.0, 8.0)
 
 
-def test_permit_authority_applies_the_spacing_policy():
+def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
+    """Grant, unknown building, duplicate number, unreadable payload: each gets a reply, none crashes."""
     sc = smoke()
     hub = InProcessHub()
     coord = Coordinator(hub.session("coordinator"), sc, RUN, wait_for=(), query_interaction=False)
@@ -254,47 +255,26 @@ def test_permit_authority_applies_the_spacing_policy():
     keys = m.Keys(RUN)
     replies = []
     hub.session("watch").subscribe(f"{keys.root}/permits/*/reply", lambda k, p: replies.append(m.decode(p)))
-    applicant = hub.session("b09")
-    env = dict(sender="b09", run_id=RUN, period=0, sim_time_h=0.0)
-    need = sc.buildings.spacing_factor * sc.design_radius_m
-    warm_b01 = sc.site("b01").warm_xy_m
-    near = (warm_b01[0] + need / 2, warm_b01[1]) if warm_b01[0] < 500 else (warm_b01[0] - need / 2, warm_b01[1])
+    app = hub.session("b01")
 
-    def ask(warm, cold):
-        applicant.publish(keys.permit_request("b09"), m.PermitRequest(
-            **env, agent_id="b09", warm_xy_m=warm, cold_xy_m=cold, thermal_radius_m=30.0))
+    def ask(agent, no, payload=None):
+        env = dict(sender=agent, run_id=RUN, period=0, sim_time_h=0.0)
+        if payload is not None:
+            app.publish_raw(keys.permit_request(agent), payload)
+        else:
+            app.publish(keys.permit_request(agent), m.PermitRequest(
+                **env, agent_id=agent, request_no=no, design_volume_m3=sc.buildings.design_volume_m3))
         coord._pump(0.1)
         return replies[-1]
 
-    # a cold well half the policy distance from b01's warm well: refused, naming that well
-    warm_ok = [(float(x), float(y)) for x in range(80, 921, 20) for y in range(80, 921, 20)
-               if math_dist((x, y), near) >= need
-               and all(math_dist((x, y), s.cold_xy_m) >= need for s in sc.sites)]
-    bad = ask(warm_ok[0], near)
-    assert not bad.granted and "b01-warm" in bad.reason, bad.reason
-    # own doublet too tight
-    assert "own warm and cold" in ask((300.0, 300.0), (310.0, 300.0)).reason
-    free = _free_doublet(sc, need)
-    ok = ask(*free)
-    assert ok.granted and ok.reason == ""
-    assert coord.permits.granted == 1 and coord.permits.refused == 2
-    assert any(w.well_id == "b09-warm" for w in coord.permits.wells)
+    first = ask("b01", 0)
+    assert first.agent_id == "b01" and first.request_no == 0
+    assert "duplicate" in ask("b01", 0).reason
+    assert "unknown building" in ask("b99", 0).reason
+    bad = ask("b02", 0, b'{"msg_type": "PermitRequest", "design_volume_m3": "lots"}')
+    assert not bad.granted and "invalid request" in bad.reason
+    counts = coord.permits.counts()
+    assert counts["requested"] == 4 and counts["denied"] + counts["granted"] == 4
+    assert counts["denied_by_reason"]["duplicate"] == 1 and counts["denied_by_reason"]["invalid"] == 1
 
 
-def math_dist(a, b):
-    import math
-
-    return math.dist(a, b)
-
-
-def _free_doublet(sc, need):
-    import itertools
-
-    placed = [(s.warm_xy_m, "warm") for s in sc.sites] + [(s.cold_xy_m, "cold") for s in sc.sites]
-    grid = [float(v) for v in range(80, 921, 40)]
-    for wx, wy, cx, cy in itertools.product(grid, grid, grid, grid):
-        if math_dist((wx, wy), (cx, cy)) < need:
-            continue
-        if all(math_dist((cx, cy) if k == "warm" else (wx, wy), p) >= need for p, k in placed):
-            return (wx, wy), (cx, cy)
-    raise AssertionError("no free doublet position in the smoke layout")

@@ -9,25 +9,66 @@ from itertools import combinations
 import pytest
 
 from grid.errors import ConfigError
-from grid.scenario import load_scenario, parse_scenario, scenario_path, shipped_scenarios, thermal_radius_m
+from grid import physics
+from grid.scenario import load_scenario, parse_scenario, scenario_path, shipped_scenarios
 
 
 def test_shipped_scenarios_load():
-    assert {"default", "smoke"} <= set(shipped_scenarios())
+    assert {"default", "smoke", "city-d2.25", "city-d2.75", "city-d3", "city-smoke"} <= set(shipped_scenarios())
     default = load_scenario("default")
     assert (default.periods, len(default.sites), default.period_h) == (180, 10, 168.0)
     assert default.aquifer.backend == "embedded"
+    assert default.adoption.enabled and default.buildings.layout == "plots"
+    assert default.coordination.algorithm == "admm" and default.coordination.balance_window_periods == 52
     smoke = load_scenario("smoke")
     assert (smoke.periods, len(smoke.sites)) == (8, 3)
 
 
-def test_design_radius_matches_reference_value():
-    # REFERENCES.md: V = 100 000 m3, L = 20 m -> R_th ~ 48.9 m
-    assert thermal_radius_m(100_000, 20.0) == pytest.approx(48.9, abs=0.1)
+def test_the_three_city_policies_differ_only_in_spacing():
+    docs = {d: tomllib.loads(scenario_path(f"city-d{d}").read_text()) for d in ("2.25", "2.75", "3")}
+    default = tomllib.loads(scenario_path("default").read_text())
+    for d, doc in docs.items():
+        assert doc["buildings"].pop("spacing_factor") == float(d)
+        doc.pop("name"), doc.pop("description")
+    base = dict(default, buildings={k: v for k, v in default["buildings"].items() if k != "spacing_factor"})
+    base.pop("name"), base.pop("description")
+    assert all(doc == base for doc in docs.values())
+
+
+def test_design_radius_matches_the_worked_values():
+    # Bloemendal et al.: c_w = 4.18, c_aq = 2.57 MJ/(m3 K), L = 20 m: V = 1e5 -> 50.9 m, 2.5e5 -> 80.4 m
+    c_aq = physics.aquifer_heat_capacity_j_per_m3_k(0.3, 2640.0, 710.0)
+    assert c_aq == pytest.approx(2.566e6, rel=1e-3)
+    assert physics.thermal_radius_m(100_000, 20.0, c_aq) == pytest.approx(50.9, abs=0.1)
+    assert physics.thermal_radius_m(250_000, 20.0, c_aq) == pytest.approx(80.4, abs=0.15)  # c_aq 2.566, not 2.57
+    assert load_scenario("default").design_radius_m == pytest.approx(50.9, abs=0.1)
+    thick = parse_scenario({"aquifer": {"thickness_m": 40.0}})
+    assert thick.design_radius_m == pytest.approx(50.9 / 2 ** 0.5, abs=0.1)
+
+
+def test_plot_layout_tiles_the_aquifer_without_wells():
+    sc = load_scenario("default")
+    plots = [s.plot_m for s in sc.sites]
+    assert all(not s.preplaced for s in sc.sites)
+    lo, hi = sc.buildings.margin_m, 1000 - sc.buildings.margin_m
+    for x0, x1, y0, y1 in plots:
+        assert lo <= x0 < x1 <= hi and lo <= y0 < y1 <= hi
+    # no two plots overlap
+    for a, b in combinations(plots, 2):
+        assert a[1] <= b[0] or b[1] <= a[0] or a[3] <= b[2] or b[3] <= a[2]
+
+
+def test_adoption_needs_plots_and_plots_need_adoption():
+    with pytest.raises(ConfigError, match="adoption.enabled"):
+        parse_scenario({"adoption": {"enabled": True}})
+    with pytest.raises(ConfigError, match="buildings.layout"):
+        parse_scenario({"buildings": {"layout": "plots"}})
+    with pytest.raises(ConfigError, match="buildings.plot_columns"):
+        parse_scenario({"buildings": {"layout": "plots", "count": 10, "plot_columns": 10}, "adoption": {"enabled": True}})
 
 
 def test_random_layout_respects_the_spacing_policy():
-    sc = load_scenario("default")
+    sc = parse_scenario({"seed": 3, "buildings": {"count": 10}})
     r = sc.design_radius_m * sc.buildings.spacing_factor
     warm = [s.warm_xy_m for s in sc.sites]
     cold = [s.cold_xy_m for s in sc.sites]
@@ -71,6 +112,9 @@ def test_unknown_keys_are_rejected_naming_the_key(doc, key):
     ({"seed": 1.5}, "seed", "integer"),
     ({"demand": {"scale_min": 2.0, "scale_max": 1.0}}, "demand.scale_max", ">= demand.scale_min"),
     ({"aquifer": {"warm_injection_temp_c": 10.0}}, "aquifer.warm_injection_temp_c", "above"),
+    ({"adoption": {"hazard_per_period": 1.5}}, "adoption.hazard_per_period", "[0, 1]"),
+    ({"adoption": {"site_tries": 0}}, "adoption.site_tries", "[1, 10000]"),
+    ({"aquifer": {"porosity": 0.0}}, "aquifer.porosity", "[0.01, 0.9]"),
 ])
 def test_out_of_range_values_name_key_value_and_range(doc, key, text):
     with pytest.raises(ConfigError) as exc:

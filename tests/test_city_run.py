@@ -1,0 +1,100 @@
+"""A small Section 3 city end to end: real processes over real Zenoh on loopback, MCAP read back.
+
+Three buildings on plots start conventional, adopt ATES in the first weeks (hazard 1),
+get permits, and their doublets then pump; the aquifer adds the wells during the run.
+The backup is made small so that a shortfall shows in the KPIs (demand_met_frac < 1).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from collections import defaultdict
+
+import pytest
+
+from grid import messages as m
+from grid.recorder import iter_messages
+from grid.scenario import scenario_path
+
+from tests.procutil import kill_tree, run_pids
+
+pytestmark = pytest.mark.processes
+
+GRID = [sys.executable, "-m", "grid"]
+BACKUP_GJ = 400.0
+
+
+@pytest.fixture(scope="module")
+def city_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("city")
+    text = scenario_path("city-smoke").read_text()
+    assert "\n[buildings]\n" in text
+    path = tmp / "city.toml"
+    path.write_text(text.replace("\n[buildings]\n", f"\n[buildings]\nbackup_capacity_gj = {BACKUP_GJ}\n"))
+    out = tmp / "run"
+    proc = subprocess.Popen([*GRID, "run", str(path), "--out", str(out), "--no-live-view"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        stdout, _ = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            kill_tree([proc.pid, *run_pids(out).values()])
+            proc.wait(timeout=10)
+    msgs = defaultdict(list)
+    for topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
+        if schema in ("PermitRequest", "PermitReply", "Applied", "AquiferState"):
+            msgs[schema].append(m.decode(data))
+    return out, proc.returncode, stdout, msgs
+
+
+def test_the_city_runs_to_the_end_with_nothing_lost(city_run):
+    out, rc, stdout, _ = city_run
+    assert rc == 0, stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["periods_completed"] == 16 and s["published_equals_recorded"], s["count_mismatch"]
+    assert s["dropped_invalid"] == 0
+    assert "city:" in stdout
+
+
+def test_a_granted_permit_makes_wells_that_then_pump(city_run):
+    out, _, _, msgs = city_run
+    grants = [r for r in msgs["PermitReply"] if r.granted]
+    assert grants, [r.reason for r in msgs["PermitReply"]]
+    assert len(msgs["PermitRequest"]) == len(msgs["PermitReply"])
+    for g in grants:
+        pumped = [(a.period, w) for a in msgs["Applied"] if a.agent_id == g.agent_id for w in a.wells
+                  if w.well_id in (g.warm_well_id, g.cold_well_id) and w.flow_m3_per_h != 0.0]
+        if g.active_from_period >= 15:
+            continue  # built too late in this short run to pump
+        assert pumped, f"{g.warm_well_id} never pumped"
+        assert min(p for p, _ in pumped) >= g.active_from_period  # never before it is built
+        # the aquifer lists the wells from the period they are built, not before
+        listed = [st.period for st in msgs["AquiferState"] if any(w.well_id == g.warm_well_id for w in st.wells)]
+        assert min(listed) == g.active_from_period
+    # extracting wells carry the temperature they drew, and the ground energy recomputes from the log
+    c_w = 4.18e6 / 1e9
+    for a in msgs["Applied"]:
+        ex = sum(-w.flow_m3_per_h * w.extract_temp_c for w in a.wells if w.flow_m3_per_h < 0)
+        inj = sum(w.flow_m3_per_h * w.inj_temp_c for w in a.wells if w.flow_m3_per_h > 0)
+        assert all(w.extract_temp_c is not None for w in a.wells if w.flow_m3_per_h < 0)
+        assert a.ground_energy_gj == pytest.approx(c_w * 168.0 * abs(ex - inj), rel=1e-9, abs=1e-9)
+
+
+def test_kpis_show_adoption_permits_ghg_and_a_shortfall(city_run):
+    out, _, _, msgs = city_run
+    rows = list(csv.DictReader(open(out / "kpis.csv")))
+    assert len(rows) == 16
+    first, last = rows[0], rows[-1]
+    assert float(first["adopted_buildings"]) == 0 and float(last["adopted_buildings"]) >= 1
+    assert float(last["active_wells"]) >= 2 and float(last["permits_granted"]) >= 1
+    assert float(last["ghg_reduction_t"]) > 0
+    # the conventional weeks with more demand than the backup's capacity are a shortfall
+    short = [r for r in rows if float(r["unmet_gj"]) > 0]
+    assert short and all(float(r["demand_met_frac"]) < 1.0 for r in short)
+    s = json.loads((out / "summary.json").read_text())
+    city = s["city"]
+    assert city["permits_granted"] == sum(1 for r in msgs["PermitReply"] if r.granted)
+    assert city["allocated_subsurface_m3"] > 0 and city["specific_ghg_saved_t_per_m3"] > 0

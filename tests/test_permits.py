@@ -1,0 +1,108 @@
+"""The permit authority's spacing rule (paper Section 3) on hand-placed wells, and bad requests."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from coordinator.permits import PermitAuthority, PlacedWell, check_site, doublet_well_ids
+from grid import messages as m
+from grid.scenario import load_scenario, parse_scenario
+
+ENV = dict(sender="coordinator", run_id="t", period=3, sim_time_h=504.0)
+
+
+def request(agent: str, no: int, volume: float = 100_000.0, warm=None, cold=None) -> m.PermitRequest:
+    return m.PermitRequest(sender=agent, run_id="t", period=3, sim_time_h=504.0, agent_id=agent, request_no=no,
+                           design_volume_m3=volume, warm_xy_m=warm, cold_xy_m=cold)
+
+
+@pytest.fixture()
+def city():
+    return load_scenario("city-smoke")
+
+
+def test_a_site_one_metre_inside_the_policy_is_denied_one_metre_outside_granted(city):
+    """d * R̄ - 1 m from another building's well of the opposite kind: denied; + 1 m: granted."""
+    pa = PermitAuthority(city)
+    d = city.buildings.spacing_factor
+    r_new = city.thermal_radius_m(100_000.0)
+    r_old = city.thermal_radius_m(250_000.0)  # a bigger neighbour: R̄ is the mean of the two radii
+    pa.wells.append(PlacedWell("b02-warm", "b02", "warm", 500.0, 500.0, radius_m=r_old))
+    need = d * 0.5 * (r_new + r_old)
+    own = d * r_new + 5.0
+    for offset, granted in ((-1.0, False), (1.0, True)):
+        cold = (500.0 + need + offset, 500.0)
+        warm = (cold[0] + own, 500.0)
+        rep = pa.decide(request("b01", int(granted), warm=warm, cold=cold), ENV)
+        assert rep.granted is granted, rep.reason
+        if not granted:
+            assert "b02-warm" in rep.reason and f"{need:.0f} m" in rep.reason
+    assert rep.warm_well_id == "b01-warm" and rep.active_from_period == 3 + 1 + city.adoption.construction_delay_periods
+
+
+def test_same_kind_rule_and_own_pair():
+    wells = [PlacedWell("x-warm", "x", "warm", 0.0, 0.0, radius_m=50.0)]
+    # same kind closer than d_same * R̄
+    ok, why = check_site(wells, (60.0, 0.0), (60.0, 400.0), 50.0, 3.0, 1.5)
+    assert not ok and "warm well 60 m from warm well x-warm" in why
+    assert check_site(wells, (76.0, 0.0), (76.0, 400.0), 50.0, 3.0, 1.5)[0]
+    # the doublet's own wells are opposite wells too
+    ok, why = check_site([], (0.0, 0.0), (149.0, 0.0), 50.0, 3.0, 1.0)
+    assert not ok and "own warm and cold" in why
+
+
+def test_random_sites_are_seeded_inside_the_plot_and_keep_the_policy(city):
+    pa, pb = PermitAuthority(city), PermitAuthority(city)
+    for no in range(2):
+        a, b = pa.decide(request("b01", no), ENV), pb.decide(request("b01", no), ENV)
+        assert a.model_dump(exclude={"wall_time_ns"}) == b.model_dump(exclude={"wall_time_ns"})  # same seed, same sites
+    plot = city.site("b01").plot_m
+    granted = [w for w in pa.wells if w.building_id == "b01"]
+    assert granted and all(plot[0] <= w.x_m <= plot[1] and plot[2] <= w.y_m <= plot[3] for w in granted)
+    for i, w in enumerate(granted):
+        for v in granted[i + 1:]:
+            factor = city.buildings.spacing_factor if v.kind != w.kind else city.buildings.same_kind_factor
+            assert math.dist((w.x_m, w.y_m), (v.x_m, v.y_m)) >= factor * 0.5 * (w.radius_m + v.radius_m) - 1e-6
+    assert doublet_well_ids("b01", 2) == ("b01-2-warm", "b01-2-cold")
+
+
+@pytest.mark.parametrize("req, category", [
+    (request("b01", 0, volume=-5.0), "invalid"),
+    (request("b01", 0, volume=float("nan")), "invalid"),
+    (request("b01", 0, volume=float("inf")), "invalid"),
+    (request("b77", 0), "unknown"),
+    (request("b01", 0, warm=(2000.0, 500.0), cold=(2000.0, 800.0)), "outside"),
+])
+def test_bad_requests_get_a_denial_with_the_reason_and_are_counted(city, req, category):
+    pa = PermitAuthority(city)
+    rep = pa.decide(req, ENV)
+    assert not rep.granted and rep.reason
+    assert pa.denied_by_reason[category] == 1 and pa.requested == 1 and not pa.wells
+
+
+def test_duplicates_and_the_doublet_limit(city):
+    pa = PermitAuthority(city)
+    assert pa.decide(request("b01", 0), ENV).granted
+    dup = pa.decide(request("b01", 0), ENV)
+    assert not dup.granted and "duplicate" in dup.reason
+    assert pa.decide(request("b01", 1), ENV).granted  # city-smoke allows 2 doublets per building
+    lim = pa.decide(request("b01", 2), ENV)
+    assert not lim.granted and "max_doublets" in lim.reason
+    assert pa.counts()["denied_by_reason"] == {"duplicate": 1, "limit": 1}
+
+
+def test_tighter_spacing_grants_more_wells():
+    """The policy lever itself: the same requests under d = 2.25 get more sites than under d = 3."""
+    def wells_granted(d: float) -> int:
+        sc = parse_scenario({"seed": 2016, "buildings": {"count": 10, "layout": "plots", "plot_columns": 5,
+                                                          "spacing_factor": d},
+                             "adoption": {"enabled": True, "max_doublets": 4, "site_tries": 40}})
+        pa = PermitAuthority(sc)
+        for no in range(4):
+            for s in sc.sites:
+                pa.decide(request(s.building_id, no), ENV)
+        return len(pa.wells)
+
+    assert wells_granted(2.25) >= 1.2 * wells_granted(3.0)
