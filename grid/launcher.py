@@ -30,7 +30,6 @@ import json
 import logging
 import os
 import queue
-import shutil
 import signal
 import socket
 import subprocess
@@ -43,6 +42,7 @@ from typing import Any, Callable, TextIO
 
 from grid import messages as m
 from grid.errors import ConfigError, GridError
+from grid.mf6_locate import require_mf6
 from grid.proc import read_stats
 from grid.scenario import ALGORITHMS, Scenario, load_scenario
 
@@ -120,8 +120,8 @@ class Launcher:
         if self.opts.algorithm is not None and self.opts.algorithm not in ALGORITHMS:
             raise ConfigError("algorithm", self.opts.algorithm, "one of " + ", ".join(ALGORITHMS))
         self.algorithm = self.opts.algorithm or self.scenario.coordination.algorithm
-        if self.scenario.aquifer.backend == "mf6" and shutil.which("mf6") is None:
-            raise ConfigError("aquifer.backend", "mf6", "'embedded', or 'mf6' with the mf6 executable on PATH")
+        if self.scenario.aquifer.backend == "mf6":
+            require_mf6()  # ConfigError naming what is missing, before any process starts
         self.run_id = self.opts.run_id or new_run_id(self.scenario.name)
         self.out = Path(self.opts.out) if self.opts.out else Path("logs") / self.run_id
         self.port = self.opts.port or free_port()
