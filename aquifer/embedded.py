@@ -50,6 +50,7 @@ from aquifer.model import (
 from grid.errors import AquiferError, ConfigError, require_finite, require_range
 
 __all__ = [
+    "SteppingAquifer",
     "EmbeddedAquifer",
     "StepResult",
     "FlowSolver",
@@ -570,112 +571,25 @@ def well_terms(
 # ---------------------------------------------------------------------------
 
 
-class EmbeddedAquifer:
-    """The aquifer advanced period by period with applied well flows.
+class SteppingAquifer:
+    """What every stepping backend shares: the wells and their histories, input
+    checks, the field and well-temperature views and the metrics.
 
-    ``solver``: "krylov" (default; Jacobi-preconditioned BiCGSTAB started
-    from the previous temperatures) or "direct" (SuperLU factorisation once
-    a period, reused by the substeps). ``substeps``: implicit steps per
-    period; ``rtol``: relative residual of the Krylov solves.
+    A backend sets ``_spec``, ``geom`` (:class:`Geometry`), ``theta`` (ΔT of
+    every cell, embedded order: row 0 = south) [K], ``head`` [m], ``_wells``,
+    ``period``, ``time_h`` and ``_max_balance_error``, and implements ``step``.
     """
 
-    def __init__(
-        self,
-        spec: AquiferSpec,
-        *,
-        substeps: int = DEFAULT_SUBSTEPS,
-        solver: str = "krylov",
-        advection: str = "tvd",
-        tvd_iterations: int = DEFAULT_TVD_ITERATIONS,
-        rtol: float = 1e-10,
-        attribution: Mapping[str, str] | None = None,
-    ) -> None:
-        if not isinstance(spec, AquiferSpec):
-            raise ConfigError("spec", spec, "an AquiferSpec")
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ConfigError("substeps", substeps, "an integer >= 1")
-        if solver not in ("direct", "krylov"):
-            raise ConfigError("solver", solver, "one of direct, krylov")
-        if advection not in ("upstream", "tvd"):
-            raise ConfigError("advection", advection, "one of upstream, tvd")
-        if isinstance(tvd_iterations, bool) or not isinstance(tvd_iterations, int) or tvd_iterations < 1:
-            raise ConfigError("tvd_iterations", tvd_iterations, "an integer >= 1")
-        self.advection = advection
-        self.tvd_iterations = tvd_iterations
-        self._spec = spec
-        self.substeps = substeps
-        self.solver = solver
-        self.rtol = require_range("rtol", rtol, 0.0, 1e-3, low_open=True)
-        t0 = time.perf_counter()
-        self.geom = build_geometry(spec)
-        self._flow = FlowSolver(self.geom)
-        self._op = TransportOperator(self.geom)
-        log.debug("built %d cells, flow factorised in %.3f s", self.geom.n, time.perf_counter() - t0)
-        self.theta = np.zeros(self.geom.n)  # ΔT [K]
-        self.head = np.where(self.geom.chd, self.geom.chd_head, 0.0)
-        self._wells: dict[str, _WellState] = {}
-        self.period = 0
-        self.time_h = 0.0
-        self._max_balance_error = 0.0
-        for w in spec.wells:
-            self._register(w)
-        self._attr_groups: tuple[str, ...] = ()
-        self._attr_of: dict[str, int] = {}
-        self._attr: np.ndarray | None = None
-        self.max_attribution_error_k = 0.0
-        if attribution is not None:
-            self.set_attribution(attribution)
-
-    # -- source attribution ---------------------------------------------------
-    def set_attribution(self, groups: Mapping[str, str]) -> None:
-        """Carry the ΔT field split by where the heat came from.
-
-        ``groups[well_id]`` labels each well's injections (e.g. building and
-        kind); wells without a label share the group ``""``. Transport is
-        linear in ΔT for a given flow field, so each group's part is the same
-        implicit transport of that group's injections alone (same matrix,
-        its own right-hand side; the TVD limiter, which is not linear, is
-        evaluated on the summed field and split over the parts, see
-        :meth:`TransportOperator.tvd_source_split`), so the parts add up to
-        the field (``max_attribution_error_k``: the largest gap at a well,
-        solver tolerance). The parts start at zero: call this before the
-        first step.
-        """
-        if self.period:
-            raise ConfigError("attribution", "after stepping", "set before the first period")
-        labels = sorted(set(groups.values()) | {""})
-        self._attr_groups = tuple(labels)
-        self._attr_of = {wid: labels.index(groups.get(wid, "")) for wid in self._wells}
-        self._attr = np.zeros((len(labels), self.geom.n))
-
-    def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
-        """ΔT at a well [K] by source group (empty without attribution)."""
-        if self._attr is None:
-            return {}
-        ws = self._wells[well_id]
-        parts = self._attr[:, ws.cells] @ ws.weights
-        return {g: float(v) for g, v in zip(self._attr_groups, parts)}
-
-    def _step_attribution(self, mat, s_dt, flow, flows, temps, amb) -> None:
-        geom = self.geom
-        src = np.zeros_like(self._attr)
-        for wid, q_h in flows.items():
-            if q_h > 0:
-                ws = self._wells[wid]
-                g = self._attr_of.get(wid, self._attr_groups.index(""))
-                np.add.at(src[g], ws.cells, geom.rho_c_w * q_h * HOURS_PER_DAY * ws.weights * (temps[wid] - amb))
-        lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
-        parts = self._attr
-        for _ in range(self.substeps):
-            rhs = s_dt[None, :] * parts + src
-            new = lu.solve(rhs.T).T
-            for _ in range(self.tvd_iterations if self.advection == "tvd" else 0):
-                new = lu.solve((rhs + self._op.tvd_source_split(flow, new)).T).T
-            parts = new
-        self._attr = parts
-        gap = parts.sum(axis=0) - self.theta
-        err = max((abs(float(gap[ws.cells] @ ws.weights)) for ws in self._wells.values()), default=0.0)
-        self.max_attribution_error_k = max(self.max_attribution_error_k, err)
+    _spec: AquiferSpec
+    geom: Geometry
+    theta: np.ndarray
+    head: np.ndarray
+    _wells: dict[str, "_WellState"]
+    period: int
+    time_h: float
+    _max_balance_error: float
+    #: which model produced the results ("embedded", "mf6")
+    backend: str = ""
 
     # -- wells ------------------------------------------------------------
     def _register(self, well: Well) -> None:
@@ -710,7 +624,6 @@ class EmbeddedAquifer:
     def max_energy_balance_error(self) -> float:
         return self._max_balance_error
 
-    # -- stepping ---------------------------------------------------------
     def _check_inputs(
         self, flows_m3_per_h: Mapping[str, float], inj_temp_c: Mapping[str, float] | None
     ) -> tuple[dict[str, float], dict[str, float]]:
@@ -730,106 +643,6 @@ class EmbeddedAquifer:
                 raise ConfigError(f"inj_temp_c[{wid}]", None, f"an injection temperature in [{TEMP_RANGE_C[0]:g}, {TEMP_RANGE_C[1]:g}] °C for an injecting well")
         return flows, temps
 
-    def step(
-        self,
-        flows_m3_per_h: Mapping[str, float],
-        inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
-    ) -> StepResult:
-        """Advance one period with the applied flows (> 0 injection) [m³/h].
-
-        Wells missing from ``flows_m3_per_h`` are idle. Returns the period's
-        :class:`StepResult`; extraction temperature = flow-weighted mean
-        temperature of the well's cells at the end of the period.
-        """
-        t0 = time.perf_counter()
-        flows, temps = self._check_inputs(flows_m3_per_h, inj_temp_c)
-        period_h = require_range("period_h", period_h, 0.0, 8760.0, low_open=True)
-        geom = self.geom
-        amb = self._spec.properties.ambient_temp_c
-        n = geom.n
-        placed = [(self._wells[wid].cells, self._wells[wid].weights) for wid in flows]
-        q_cell, sink = well_terms(n, placed, [q * HOURS_PER_DAY for q in flows.values()])
-        src = np.zeros(n)  # J/d: rho c Q θ_inj of injecting cells
-        for wid, q_h in flows.items():
-            if q_h > 0:
-                ws = self._wells[wid]
-                np.add.at(src, ws.cells, geom.rho_c_w * q_h * HOURS_PER_DAY * ws.weights * (temps[wid] - amb))
-        head, flow, q_chd = self._flow.solve(q_cell)
-        self.head = head
-        sink_all = sink + np.maximum(-q_chd, 0.0)
-        dt_d = period_h / HOURS_PER_DAY / self.substeps
-        mat, s_dt = self._op.matrix(dt_d, flow, sink_all)
-        iterations = 0
-        solve = self._make_solver(mat)
-        theta = self.theta
-        d_storage = 0.0
-        e_well = 0.0
-        e_bound = 0.0
-        gross = 0.0
-        temp_sum = {wid: 0.0 for wid in self._wells}
-        for _ in range(self.substeps):
-            rhs = s_dt * theta + src
-            new, its = solve(rhs, theta)
-            iterations += its
-            for _ in range(self.tvd_iterations if self.advection == "tvd" else 0):
-                new, its = solve(rhs + self._op.tvd_source(flow, new), new)
-                iterations += its
-            ds = float(_dot(geom.storage, new - theta))
-            inj = float(src.sum()) * dt_d
-            ext = float(_dot(geom.rho_c_w * sink, new)) * dt_d
-            bnd = float(_dot(geom.rho_c_w * np.maximum(-q_chd, 0.0), new)) * dt_d
-            d_storage += ds
-            e_well += inj - ext
-            e_bound += bnd
-            # cell-wise storage turnover (MODFLOW-style 'storage in' + 'storage out'),
-            # so a week without wells, where conduction only moves heat between
-            # cells, is judged against the heat it moved, not against its ~0 net.
-            gross += float(_dot(geom.storage, np.abs(new - theta))) + float(np.abs(src).sum()) * dt_d + abs(ext) + abs(bnd)
-            theta = new
-            for wid, ws in self._wells.items():
-                temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
-        self.theta = theta
-        if self._attr is not None:
-            self._step_attribution(mat, s_dt, flow, flows, temps, amb)
-        residual = d_storage - (e_well - e_bound)
-        # relative to the gross energy turnover of the period, at least 1 J
-        err = abs(residual) / max(gross, 1.0)
-        self._max_balance_error = max(self._max_balance_error, err)
-        well_temp = {}
-        for wid, ws in self._wells.items():
-            q_h = flows.get(wid, 0.0)
-            ws.history_flow_m3_per_h.append(q_h)
-            ws.history_temp_in_c.append(temps.get(wid, math.nan) if q_h > 0 else math.nan)
-            ws.history_temp_out_c.append(amb + temp_sum[wid] / self.substeps)
-            ws.history_period_h.append(period_h)
-            well_temp[wid] = amb + float(np.dot(ws.weights, theta[ws.cells]))
-        result = StepResult(
-            period=self.period,
-            time_h=self.time_h + period_h,
-            period_h=period_h,
-            well_temp_c=well_temp,
-            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells},
-            energy_balance_error=err,
-            storage_change_j=d_storage,
-            well_energy_in_j=e_well,
-            boundary_energy_out_j=e_bound,
-            substeps=self.substeps,
-            solver_iterations=iterations,
-            wall_time_s=time.perf_counter() - t0,
-        )
-        self.period += 1
-        self.time_h += period_h
-        log.debug("period %d: balance error %.2e, %d iterations, %.1f ms", result.period, err, iterations, 1e3 * result.wall_time_s)
-        return result
-
-    def _make_solver(self, mat: sp.csr_matrix):
-        if self.solver == "direct":
-            lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
-            return lambda rhs, x0: (lu.solve(rhs), 1)
-        inv_diag = 1.0 / mat.diagonal()
-        rtol = self.rtol
-        return lambda rhs, x0: bicgstab_jacobi(mat, inv_diag, rhs, x0, rtol)
 
     def run(self, schedule=None) -> list[StepResult]:
         """Run every period of ``schedule`` (default: the spec's)."""
@@ -936,3 +749,215 @@ class EmbeddedAquifer:
         aq_theta = self.theta.reshape(self.geom.nlay, -1)[self.geom.aquifer_layer]
         frac = _metrics.subsurface_use_fraction(aq_theta)
         return AquiferMetrics(period=self.period, wells=out, subsurface_use_fraction=frac)
+
+
+class EmbeddedAquifer(SteppingAquifer):
+    """The aquifer advanced period by period with applied well flows.
+
+    ``solver``: "krylov" (default; Jacobi-preconditioned BiCGSTAB started
+    from the previous temperatures) or "direct" (SuperLU factorisation once
+    a period, reused by the substeps). ``substeps``: implicit steps per
+    period; ``rtol``: relative residual of the Krylov solves.
+    """
+
+    backend = "embedded"
+
+    def __init__(
+        self,
+        spec: AquiferSpec,
+        *,
+        substeps: int = DEFAULT_SUBSTEPS,
+        solver: str = "krylov",
+        advection: str = "tvd",
+        tvd_iterations: int = DEFAULT_TVD_ITERATIONS,
+        rtol: float = 1e-10,
+        attribution: Mapping[str, str] | None = None,
+    ) -> None:
+        if not isinstance(spec, AquiferSpec):
+            raise ConfigError("spec", spec, "an AquiferSpec")
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ConfigError("substeps", substeps, "an integer >= 1")
+        if solver not in ("direct", "krylov"):
+            raise ConfigError("solver", solver, "one of direct, krylov")
+        if advection not in ("upstream", "tvd"):
+            raise ConfigError("advection", advection, "one of upstream, tvd")
+        if isinstance(tvd_iterations, bool) or not isinstance(tvd_iterations, int) or tvd_iterations < 1:
+            raise ConfigError("tvd_iterations", tvd_iterations, "an integer >= 1")
+        self.advection = advection
+        self.tvd_iterations = tvd_iterations
+        self._spec = spec
+        self.substeps = substeps
+        self.solver = solver
+        self.rtol = require_range("rtol", rtol, 0.0, 1e-3, low_open=True)
+        t0 = time.perf_counter()
+        self.geom = build_geometry(spec)
+        self._flow = FlowSolver(self.geom)
+        self._op = TransportOperator(self.geom)
+        log.debug("built %d cells, flow factorised in %.3f s", self.geom.n, time.perf_counter() - t0)
+        self.theta = np.zeros(self.geom.n)  # ΔT [K]
+        self.head = np.where(self.geom.chd, self.geom.chd_head, 0.0)
+        self._wells: dict[str, _WellState] = {}
+        self.period = 0
+        self.time_h = 0.0
+        self._max_balance_error = 0.0
+        for w in spec.wells:
+            self._register(w)
+        self._attr_groups: tuple[str, ...] = ()
+        self._attr_of: dict[str, int] = {}
+        self._attr: np.ndarray | None = None
+        self.max_attribution_error_k = 0.0
+        if attribution is not None:
+            self.set_attribution(attribution)
+
+    # -- source attribution ---------------------------------------------------
+    def set_attribution(self, groups: Mapping[str, str]) -> None:
+        """Carry the ΔT field split by where the heat came from.
+
+        ``groups[well_id]`` labels each well's injections (e.g. building and
+        kind); wells without a label share the group ``""``. Transport is
+        linear in ΔT for a given flow field, so each group's part is the same
+        implicit transport of that group's injections alone (same matrix,
+        its own right-hand side; the TVD limiter, which is not linear, is
+        evaluated on the summed field and split over the parts, see
+        :meth:`TransportOperator.tvd_source_split`), so the parts add up to
+        the field (``max_attribution_error_k``: the largest gap at a well,
+        solver tolerance). The parts start at zero: call this before the
+        first step.
+        """
+        if self.period:
+            raise ConfigError("attribution", "after stepping", "set before the first period")
+        labels = sorted(set(groups.values()) | {""})
+        self._attr_groups = tuple(labels)
+        self._attr_of = {wid: labels.index(groups.get(wid, "")) for wid in self._wells}
+        self._attr = np.zeros((len(labels), self.geom.n))
+
+    def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
+        """ΔT at a well [K] by source group (empty without attribution)."""
+        if self._attr is None:
+            return {}
+        ws = self._wells[well_id]
+        parts = self._attr[:, ws.cells] @ ws.weights
+        return {g: float(v) for g, v in zip(self._attr_groups, parts)}
+
+    def _step_attribution(self, mat, s_dt, flow, flows, temps, amb) -> None:
+        geom = self.geom
+        src = np.zeros_like(self._attr)
+        for wid, q_h in flows.items():
+            if q_h > 0:
+                ws = self._wells[wid]
+                g = self._attr_of.get(wid, self._attr_groups.index(""))
+                np.add.at(src[g], ws.cells, geom.rho_c_w * q_h * HOURS_PER_DAY * ws.weights * (temps[wid] - amb))
+        lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
+        parts = self._attr
+        for _ in range(self.substeps):
+            rhs = s_dt[None, :] * parts + src
+            new = lu.solve(rhs.T).T
+            for _ in range(self.tvd_iterations if self.advection == "tvd" else 0):
+                new = lu.solve((rhs + self._op.tvd_source_split(flow, new)).T).T
+            parts = new
+        self._attr = parts
+        gap = parts.sum(axis=0) - self.theta
+        err = max((abs(float(gap[ws.cells] @ ws.weights)) for ws in self._wells.values()), default=0.0)
+        self.max_attribution_error_k = max(self.max_attribution_error_k, err)
+
+    # -- stepping ---------------------------------------------------------
+    def step(
+        self,
+        flows_m3_per_h: Mapping[str, float],
+        inj_temp_c: Mapping[str, float] | None = None,
+        period_h: float = 168.0,
+    ) -> StepResult:
+        """Advance one period with the applied flows (> 0 injection) [m³/h].
+
+        Wells missing from ``flows_m3_per_h`` are idle. Returns the period's
+        :class:`StepResult`; extraction temperature = flow-weighted mean
+        temperature of the well's cells at the end of the period.
+        """
+        t0 = time.perf_counter()
+        flows, temps = self._check_inputs(flows_m3_per_h, inj_temp_c)
+        period_h = require_range("period_h", period_h, 0.0, 8760.0, low_open=True)
+        geom = self.geom
+        amb = self._spec.properties.ambient_temp_c
+        n = geom.n
+        placed = [(self._wells[wid].cells, self._wells[wid].weights) for wid in flows]
+        q_cell, sink = well_terms(n, placed, [q * HOURS_PER_DAY for q in flows.values()])
+        src = np.zeros(n)  # J/d: rho c Q θ_inj of injecting cells
+        for wid, q_h in flows.items():
+            if q_h > 0:
+                ws = self._wells[wid]
+                np.add.at(src, ws.cells, geom.rho_c_w * q_h * HOURS_PER_DAY * ws.weights * (temps[wid] - amb))
+        head, flow, q_chd = self._flow.solve(q_cell)
+        self.head = head
+        sink_all = sink + np.maximum(-q_chd, 0.0)
+        dt_d = period_h / HOURS_PER_DAY / self.substeps
+        mat, s_dt = self._op.matrix(dt_d, flow, sink_all)
+        iterations = 0
+        solve = self._make_solver(mat)
+        theta = self.theta
+        d_storage = 0.0
+        e_well = 0.0
+        e_bound = 0.0
+        gross = 0.0
+        temp_sum = {wid: 0.0 for wid in self._wells}
+        for _ in range(self.substeps):
+            rhs = s_dt * theta + src
+            new, its = solve(rhs, theta)
+            iterations += its
+            for _ in range(self.tvd_iterations if self.advection == "tvd" else 0):
+                new, its = solve(rhs + self._op.tvd_source(flow, new), new)
+                iterations += its
+            ds = float(_dot(geom.storage, new - theta))
+            inj = float(src.sum()) * dt_d
+            ext = float(_dot(geom.rho_c_w * sink, new)) * dt_d
+            bnd = float(_dot(geom.rho_c_w * np.maximum(-q_chd, 0.0), new)) * dt_d
+            d_storage += ds
+            e_well += inj - ext
+            e_bound += bnd
+            # cell-wise storage turnover (MODFLOW-style 'storage in' + 'storage out'),
+            # so a week without wells, where conduction only moves heat between
+            # cells, is judged against the heat it moved, not against its ~0 net.
+            gross += float(_dot(geom.storage, np.abs(new - theta))) + float(np.abs(src).sum()) * dt_d + abs(ext) + abs(bnd)
+            theta = new
+            for wid, ws in self._wells.items():
+                temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
+        self.theta = theta
+        if self._attr is not None:
+            self._step_attribution(mat, s_dt, flow, flows, temps, amb)
+        residual = d_storage - (e_well - e_bound)
+        # relative to the gross energy turnover of the period, at least 1 J
+        err = abs(residual) / max(gross, 1.0)
+        self._max_balance_error = max(self._max_balance_error, err)
+        well_temp = {}
+        for wid, ws in self._wells.items():
+            q_h = flows.get(wid, 0.0)
+            ws.history_flow_m3_per_h.append(q_h)
+            ws.history_temp_in_c.append(temps.get(wid, math.nan) if q_h > 0 else math.nan)
+            ws.history_temp_out_c.append(amb + temp_sum[wid] / self.substeps)
+            ws.history_period_h.append(period_h)
+            well_temp[wid] = amb + float(np.dot(ws.weights, theta[ws.cells]))
+        result = StepResult(
+            period=self.period,
+            time_h=self.time_h + period_h,
+            period_h=period_h,
+            well_temp_c=well_temp,
+            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells},
+            energy_balance_error=err,
+            storage_change_j=d_storage,
+            well_energy_in_j=e_well,
+            boundary_energy_out_j=e_bound,
+            substeps=self.substeps,
+            solver_iterations=iterations,
+            wall_time_s=time.perf_counter() - t0,
+        )
+        self.period += 1
+        self.time_h += period_h
+        log.debug("period %d: balance error %.2e, %d iterations, %.1f ms", result.period, err, iterations, 1e3 * result.wall_time_s)
+        return result
+
+    def _make_solver(self, mat: sp.csr_matrix):
+        if self.solver == "direct":
+            lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            return lambda rhs, x0: (lu.solve(rhs), 1)
+        inv_diag = 1.0 / mat.diagonal()
+        rtol = self.rtol
+        return lambda rhs, x0: bicgstab_jacobi(mat, inv_diag, rhs, x0, rtol)
