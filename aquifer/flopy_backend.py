@@ -9,7 +9,9 @@ files must not pay for it.
 Mapping of :class:`aquifer.model.AquiferSpec` (model units: m, day, J, °C):
 
 * TDIS: one stress period per schedule period (``period_h / 24`` days,
-  ``substeps`` time steps each); a single idle period without a schedule.
+  ``substeps`` time steps each); without a schedule ``n_periods`` idle
+  periods (every well listed at zero flow, for the live backend
+  :mod:`aquifer.mf6_live`, which sets rates and temperatures through the API).
 * GWF: DIS (confining beds above, aquifer layers, confining beds below;
   row 0 is the northern row, as MODFLOW counts), NPF (confined,
   ``icelltype = 0``), IC, STO (steady state in every period: the confined
@@ -20,27 +22,29 @@ Mapping of :class:`aquifer.model.AquiferSpec` (model units: m, day, J, °C):
 * GWE: DIS, IC (ambient), ADV (TVD), CND (dispersivities, water and solid
   conductivities in J/(d m K)), EST (porosity, solid and water density and
   heat capacity), SSM (WEL and CHD temperatures), OC; GWF6-GWE6 exchange.
+* :func:`unit_responses_mf6`: one GWF and one GWE per injecting well (the
+  interaction coefficients from MODFLOW 6, :mod:`aquifer.interaction`).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from aquifer.embedded import DEFAULT_SUBSTEPS, build_geometry, well_cells
-from aquifer.model import HOURS_PER_DAY, SECONDS_PER_DAY, AquiferSpec, Schedule
+from aquifer.model import HOURS_PER_DAY, SECONDS_PER_DAY, AquiferSpec, Schedule, Well
 from grid.errors import AquiferError
+from grid.mf6_locate import INSTALL_HINT, locate_mf6
 
 if TYPE_CHECKING:  # pragma: no cover
     import flopy
 
-__all__ = ["to_flopy", "run_mf6", "Mf6Result", "mf6_available", "GWF_NAME", "GWE_NAME"]
+__all__ = ["to_flopy", "run_mf6", "Mf6Result", "mf6_available", "unit_responses_mf6", "GWF_NAME", "GWE_NAME"]
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +55,8 @@ CHD_NAME = "chd"
 
 
 def mf6_available() -> str | None:
-    """Path of the ``mf6`` executable, or None when it is not on PATH."""
-    return shutil.which("mf6")
+    """Path of the ``mf6`` executable (``MF6_EXE``, else PATH), or None (:mod:`grid.mf6_locate`)."""
+    return locate_mf6().exe
 
 
 def _cellid(spec: AquiferSpec, cell: int) -> tuple[int, int, int]:
@@ -76,27 +80,84 @@ def to_flopy(
     substeps: int = DEFAULT_SUBSTEPS,
     write: bool = True,
     exe_name: str = "mf6",
+    n_periods: int | None = None,
+    period_h: float = 168.0,
+    strt_temp_c: np.ndarray | None = None,
+    strt_head_m: np.ndarray | None = None,
 ) -> "flopy.mf6.MFSimulation":
     """Build (and by default write) the MODFLOW 6 GWF + GWE simulation of ``spec``.
 
-    ``schedule`` defaults to ``spec.schedule``. Returns the FloPy simulation;
-    ``workspace/mfsim.nam`` is its name file.
+    ``schedule`` defaults to ``spec.schedule``. Without a schedule the
+    simulation has ``n_periods`` (default 1) periods of ``period_h`` with
+    every well of the spec listed at zero flow (the live backend,
+    :mod:`aquifer.mf6_live`, sets rates and temperatures through the API).
+    ``strt_temp_c`` / ``strt_head_m``: initial temperatures / heads, shape
+    (nlay, ny, nx), row 0 = south (default ambient / ``boundary.head_m``).
+    Returns the FloPy simulation; ``workspace/mfsim.nam`` is its name file.
     """
+    schedule = schedule if schedule is not None else spec.schedule
+    amb = spec.properties.ambient_temp_c
+    if schedule is not None and schedule.n_periods:
+        n_per, per_h = schedule.n_periods, schedule.period_h
+    else:
+        schedule = None
+        n_per, per_h = (1 if n_periods is None else int(n_periods)), float(period_h)
+    if n_per < 1:
+        raise AquiferError(f"a MODFLOW 6 simulation needs at least one period (got {n_per})")
+    geom = build_geometry(spec)
+    cells = {w.well_id: well_cells(spec, geom, w) for w in spec.wells}
+    wel_spd: dict[int, list] = {}
+    for per in range(n_per if schedule is not None else 1):
+        flows, temps = schedule.period(per) if schedule is not None else ({}, {})
+        rows = []
+        for w in spec.wells:
+            q_h = flows.get(w.well_id, 0.0)
+            t_in = temps.get(w.well_id, amb) if q_h > 0 else amb
+            wc, wt = cells[w.well_id]
+            for cell, frac in zip(wc, wt):
+                rows.append((_cellid(spec, cell), q_h * HOURS_PER_DAY * float(frac), float(t_in), w.well_id))
+        wel_spd[per] = rows
+    strt = amb if strt_temp_c is None else _mf6_array(spec, strt_temp_c, "strt_temp_c")
+    sim, _ = _build(spec, workspace, n_per, per_h, substeps, wel_spd, ["TEMPERATURE"], [(GWE_NAME, "TEMPERATURE", strt)],
+                    exe_name=exe_name, strt_head=None if strt_head_m is None else _mf6_array(spec, strt_head_m, "strt_head_m"))
+    if write:
+        sim.write_simulation(silent=True)
+        log.info("wrote MODFLOW 6 simulation %s (%d periods, %d cells) to %s", spec.name, n_per, geom.n, workspace)
+    return sim
+
+
+def _mf6_array(spec: AquiferSpec, arr: np.ndarray, name: str) -> np.ndarray:
+    """A (nlay, ny, nx) array with row 0 = south in MODFLOW order (row 0 = north)."""
+    g = spec.grid
+    a = np.asarray(arr, dtype=float)
+    if a.shape != (g.nlay, g.ny, g.nx) or not np.all(np.isfinite(a)):
+        raise AquiferError(f"{name}: a finite array of shape {(g.nlay, g.ny, g.nx)} (got {a.shape})")
+    return np.ascontiguousarray(a[:, ::-1, :])
+
+
+def _build(
+    spec: AquiferSpec,
+    workspace: str | Path,
+    n_per: int,
+    period_h: float,
+    substeps: int,
+    wel_spd: Mapping[int, list],
+    wel_aux: list[str],
+    gwe_models: list[tuple[str, str, Any]],
+    *,
+    exe_name: str = "mf6",
+    strt_head: Any = None,
+) -> tuple["flopy.mf6.MFSimulation", Any]:
+    """One GWF and one GWE per ``gwe_models`` entry (name, WEL auxiliary its SSM
+    reads, initial temperature), all GWE models in one IMS solution."""
     import flopy  # lazy: slow to import
 
-    schedule = schedule if schedule is not None else spec.schedule
     g, p, c = spec.grid, spec.properties, spec.confining
     ws = Path(workspace)
     ws.mkdir(parents=True, exist_ok=True)
     geom = build_geometry(spec)
     amb = p.ambient_temp_c
-
-    if schedule is None or schedule.n_periods == 0:
-        periods = [(168.0 / HOURS_PER_DAY, substeps, 1.0)]
-        n_per = 1
-    else:
-        n_per = schedule.n_periods
-        periods = [(schedule.period_h / HOURS_PER_DAY, substeps, 1.0)] * n_per
+    periods = [(period_h / HOURS_PER_DAY, substeps, 1.0)] * n_per
 
     sim = flopy.mf6.MFSimulation(sim_name=spec.name, sim_ws=str(ws), exe_name=exe_name, verbosity_level=0)
     flopy.mf6.ModflowTdis(sim, time_units="days", nper=n_per, perioddata=periods)
@@ -137,7 +198,7 @@ def to_flopy(
         save_specific_discharge=True,
         save_flows=True,
     )
-    flopy.mf6.ModflowGwfic(gwf, strt=spec.boundary.head_m)
+    flopy.mf6.ModflowGwfic(gwf, strt=spec.boundary.head_m if strt_head is None else strt_head)
     flopy.mf6.ModflowGwfsto(
         gwf,
         iconvert=0,
@@ -156,36 +217,24 @@ def to_flopy(
         stress_period_data={0: chd_rows},
         save_flows=True,
     )
-    cells = {w.well_id: well_cells(spec, geom, w) for w in spec.wells}
-    wel_spd: dict[int, list] = {}
-    for per in range(n_per):
-        flows, temps = schedule.period(per) if schedule is not None and schedule.n_periods else ({}, {})
-        rows = []
-        for w in spec.wells:
-            q_h = flows.get(w.well_id, 0.0)
-            t_in = temps.get(w.well_id, amb) if q_h > 0 else amb
-            wc, wt = cells[w.well_id]
-            for cell, frac in zip(wc, wt):
-                rows.append((_cellid(spec, cell), q_h * HOURS_PER_DAY * float(frac), float(t_in), w.well_id))
-        wel_spd[per] = rows
-    if spec.wells:
+    if any(wel_spd.values()):
         flopy.mf6.ModflowGwfwel(
             gwf,
             pname=WEL_NAME,
-            auxiliary=["TEMPERATURE"],
+            auxiliary=list(wel_aux),
             boundnames=True,
-            stress_period_data=wel_spd,
+            stress_period_data=dict(wel_spd),
             save_flows=True,
         )
+    save = "LAST"
     flopy.mf6.ModflowGwfoc(
         gwf,
         head_filerecord=f"{GWF_NAME}.hds",
         budget_filerecord=f"{GWF_NAME}.cbc",
-        saverecord=[("HEAD", "LAST"), ("BUDGET", "LAST")],
+        saverecord=[("HEAD", save), ("BUDGET", save)],
     )
 
     # ---- heat ------------------------------------------------------------
-    gwe = flopy.mf6.ModflowGwe(sim, modelname=GWE_NAME, save_flows=True)
     ims_gwe = flopy.mf6.ModflowIms(
         sim,
         filename=f"{GWE_NAME}.ims",
@@ -196,45 +245,46 @@ def to_flopy(
         inner_maximum=300,
         outer_maximum=50,
     )
-    sim.register_ims_package(ims_gwe, [GWE_NAME])
-    flopy.mf6.ModflowGwedis(gwe, **dis_kw)
-    flopy.mf6.ModflowGweic(gwe, strt=amb)
-    flopy.mf6.ModflowGweadv(gwe, scheme="TVD")
-    flopy.mf6.ModflowGwecnd(
-        gwe,
-        alh=p.dispersivity_long_m,
-        alv=p.dispersivity_long_m,
-        ath1=p.dispersivity_trans_m,
-        ath2=p.dispersivity_trans_m,
-        atv=p.dispersivity_trans_m,
-        ktw=p.thermal_conductivity_water_w_per_m_k * SECONDS_PER_DAY,
-        kts=_layer_values(
-            spec, p.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY, c.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY
-        ),
-    )
-    flopy.mf6.ModflowGweest(
-        gwe,
-        porosity=_layer_values(spec, p.porosity, c.porosity),
-        heat_capacity_solid=_layer_values(spec, p.solid_heat_capacity_j_per_kg_k, c.solid_heat_capacity_j_per_kg_k),
-        density_solid=_layer_values(spec, p.solid_density_kg_per_m3, c.solid_density_kg_per_m3),
-        heat_capacity_water=p.water_heat_capacity_j_per_kg_k,
-        density_water=p.water_density_kg_per_m3,
-    )
-    sources = [(CHD_NAME, "AUX", "TEMPERATURE")]
-    if spec.wells:
-        sources.append((WEL_NAME, "AUX", "TEMPERATURE"))
-    flopy.mf6.ModflowGwessm(gwe, sources=sources)
-    flopy.mf6.ModflowGweoc(
-        gwe,
-        temperature_filerecord=f"{GWE_NAME}.ucn",
-        budget_filerecord=f"{GWE_NAME}.cbc",
-        saverecord=[("TEMPERATURE", "LAST"), ("BUDGET", "LAST")],
-    )
-    flopy.mf6.ModflowGwfgwe(sim, exgtype="GWF6-GWE6", exgmnamea=GWF_NAME, exgmnameb=GWE_NAME)
-    if write:
-        sim.write_simulation(silent=True)
-        log.info("wrote MODFLOW 6 simulation %s (%d periods, %d cells) to %s", spec.name, n_per, geom.n, ws)
-    return sim
+    gwes = []
+    for name, aux, strt in gwe_models:
+        gwe = flopy.mf6.ModflowGwe(sim, modelname=name, save_flows=True)
+        flopy.mf6.ModflowGwedis(gwe, **dis_kw)
+        flopy.mf6.ModflowGweic(gwe, strt=strt)
+        flopy.mf6.ModflowGweadv(gwe, scheme="TVD")
+        flopy.mf6.ModflowGwecnd(
+            gwe,
+            alh=p.dispersivity_long_m,
+            alv=p.dispersivity_long_m,
+            ath1=p.dispersivity_trans_m,
+            ath2=p.dispersivity_trans_m,
+            atv=p.dispersivity_trans_m,
+            ktw=p.thermal_conductivity_water_w_per_m_k * SECONDS_PER_DAY,
+            kts=_layer_values(
+                spec, p.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY, c.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY
+            ),
+        )
+        flopy.mf6.ModflowGweest(
+            gwe,
+            porosity=_layer_values(spec, p.porosity, c.porosity),
+            heat_capacity_solid=_layer_values(spec, p.solid_heat_capacity_j_per_kg_k, c.solid_heat_capacity_j_per_kg_k),
+            density_solid=_layer_values(spec, p.solid_density_kg_per_m3, c.solid_density_kg_per_m3),
+            heat_capacity_water=p.water_heat_capacity_j_per_kg_k,
+            density_water=p.water_density_kg_per_m3,
+        )
+        sources = [(CHD_NAME, "AUX", "TEMPERATURE")]
+        if any(wel_spd.values()):
+            sources.append((WEL_NAME, "AUX", aux))
+        flopy.mf6.ModflowGwessm(gwe, sources=sources)
+        flopy.mf6.ModflowGweoc(
+            gwe,
+            temperature_filerecord=f"{name}.ucn",
+            budget_filerecord=f"{name}.cbc",
+            saverecord=[("TEMPERATURE", save), ("BUDGET", save)],
+        )
+        flopy.mf6.ModflowGwfgwe(sim, exgtype="GWF6-GWE6", exgmnamea=GWF_NAME, exgmnameb=name, filename=f"{name}.gwfgwe")
+        gwes.append(gwe)
+    sim.register_ims_package(ims_gwe, [name for name, _, _ in gwe_models])
+    return sim, gwes
 
 
 @dataclass(frozen=True)
@@ -262,9 +312,10 @@ def run_mf6(
 
     Raises :class:`AquiferError` when ``mf6`` is not on PATH or the run fails.
     """
-    exe = mf6_available()
+    paths = locate_mf6()
+    exe = paths.exe
     if exe is None:
-        raise AquiferError("the MODFLOW 6 executable 'mf6' is not on PATH (the embedded backend needs none)")
+        raise AquiferError(f"{paths.exe_problem} (the embedded backend needs none); {INSTALL_HINT}")
     sim = to_flopy(spec, workspace, schedule=schedule, substeps=substeps, exe_name=exe)
     ok, out = sim.run_simulation(silent=True, report=True)
     if not ok:
@@ -286,3 +337,52 @@ def run_mf6(
     if not (np.all(np.isfinite(temp)) and math.isfinite(float(head.sum()))):
         raise AquiferError("mf6 returned non-finite heads or temperatures")
     return Mf6Result(head_m=head, temperature_c=temp, well_temp_c=well_temp, workspace=Path(workspace))
+
+
+def unit_responses_mf6(
+    spec: AquiferSpec,
+    wells: Sequence[Well],
+    kind: str,
+    *,
+    q_m3_per_h: float,
+    season_h: float,
+    steps: int,
+    workspace: str | Path,
+) -> dict[str, np.ndarray]:
+    """ΔT field [K] (embedded order) at the end of one storage season per source well.
+
+    The season's flow field: wells of ``kind`` inject ``q_m3_per_h``, the
+    others extract it. One GWF and one GWE model per injecting well (its own
+    WEL temperature auxiliary: ambient + 1 K at that well, ambient at every
+    other well), all in one simulation run by the ``mf6`` executable, so it
+    runs beside a live :class:`aquifer.mf6_live.Mf6Aquifer` of the same process.
+    """
+    paths = locate_mf6()
+    if paths.exe is None:
+        raise AquiferError(f"{paths.exe_problem}; {INSTALL_HINT}")
+    spec = spec.with_wells(tuple(wells))
+    amb = spec.properties.ambient_temp_c
+    geom = build_geometry(spec)
+    sources = [w for w in wells if w.kind == kind]
+    if not sources:
+        return {}
+    aux = [f"T{k}" for k in range(len(sources))]
+    rows = []
+    for w in wells:
+        q_d = (q_m3_per_h if w.kind == kind else -q_m3_per_h) * HOURS_PER_DAY
+        wc, wt = well_cells(spec, geom, w)
+        temps = [amb + 1.0 if w.well_id == s.well_id else amb for s in sources]
+        for cell, frac in zip(wc, wt):
+            rows.append((_cellid(spec, cell), q_d * float(frac), *temps, w.well_id))
+    gwe_models = [(f"t{k}", aux[k], amb) for k in range(len(sources))]
+    sim, gwes = _build(spec, workspace, 1, season_h, steps, {0: rows}, aux, gwe_models, exe_name=paths.exe)
+    sim.write_simulation(silent=True)
+    ok, out = sim.run_simulation(silent=True, report=True)
+    if not ok:
+        tail = "\n".join(str(line) for line in (out or [])[-10:])
+        raise AquiferError(f"mf6 unit-response run failed in {workspace}:\n{tail}")
+    result = {}
+    for s, gwe in zip(sources, gwes):
+        t = np.asarray(gwe.output.temperature().get_data())  # last time, (nlay, nrow, ncol), row 0 = north
+        result[s.well_id] = (t[:, ::-1, :] - amb).ravel()
+    return result
