@@ -235,16 +235,6 @@ def _build(
     )
 
     # ---- heat ------------------------------------------------------------
-    ims_gwe = flopy.mf6.ModflowIms(
-        sim,
-        filename=f"{GWE_NAME}.ims",
-        complexity="MODERATE",
-        linear_acceleration="BICGSTAB",
-        inner_dvclose=1e-8,
-        outer_dvclose=1e-8,
-        inner_maximum=300,
-        outer_maximum=50,
-    )
     gwes = []
     for name, aux, strt in gwe_models:
         gwe = flopy.mf6.ModflowGwe(sim, modelname=name, save_flows=True)
@@ -282,8 +272,20 @@ def _build(
             saverecord=[("TEMPERATURE", save), ("BUDGET", save)],
         )
         flopy.mf6.ModflowGwfgwe(sim, exgtype="GWF6-GWE6", exgmnamea=GWF_NAME, exgmnameb=name, filename=f"{name}.gwfgwe")
+        # one IMS per GWE model (FloPy 3.11 writes only the first model of a
+        # solution registered with several; separate solutions are as exact)
+        ims_gwe = flopy.mf6.ModflowIms(
+            sim,
+            filename=f"{name}.ims",
+            complexity="MODERATE",
+            linear_acceleration="BICGSTAB",
+            inner_dvclose=1e-8,
+            outer_dvclose=1e-8,
+            inner_maximum=300,
+            outer_maximum=50,
+        )
+        sim.register_ims_package(ims_gwe, [name])
         gwes.append(gwe)
-    sim.register_ims_package(ims_gwe, [name for name, _, _ in gwe_models])
     return sim, gwes
 
 

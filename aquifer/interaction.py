@@ -29,7 +29,9 @@ the reference volume (the flow field) but not on the temperature difference.
 from __future__ import annotations
 
 import logging
+import tempfile
 import time
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -39,7 +41,7 @@ from aquifer.embedded import FlowSolver, TransportOperator, build_geometry, well
 from aquifer.model import HOURS_PER_DAY, WELL_KINDS, AquiferSpec, Well
 from grid.errors import ConfigError, require_range
 
-__all__ = ["interaction_matrix", "DEFAULT_VOLUME_M3", "DEFAULT_SEASON_H"]
+__all__ = ["interaction_matrix", "DEFAULT_VOLUME_M3", "DEFAULT_SEASON_H", "BACKENDS"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +49,8 @@ log = logging.getLogger(__name__)
 DEFAULT_VOLUME_M3 = 100_000.0
 #: Storage season: 26 weekly periods [h].
 DEFAULT_SEASON_H = 26 * 168.0
+#: Models that can compute G.
+BACKENDS = ("embedded", "mf6")
 
 
 def interaction_matrix(
@@ -57,12 +61,18 @@ def interaction_matrix(
     season_h: float = DEFAULT_SEASON_H,
     steps: int = 13,
     tvd: bool = True,
+    backend: str = "embedded",
+    workspace: str | Path | None = None,
 ) -> tuple[list[str], np.ndarray]:
     """(well ids, G [K per GJ], shape (n, n), G[j, i] = signed effect of i on j).
 
     ``wells`` defaults to ``spec.wells`` (pass candidate wells to evaluate a
     placement). ``steps`` implicit steps over the season; ``tvd`` applies the
     same TVD advection correction as the stepping model (once per step).
+    ``backend``: "embedded" (default) or "mf6": the same unit-response runs
+    in MODFLOW 6 (:func:`aquifer.flopy_backend.unit_responses_mf6`, the
+    ``mf6`` executable, files in ``workspace`` or a temporary folder; TVD
+    always), same query, same units.
     """
     wells = tuple(spec.wells if wells is None else wells)
     if not wells:
@@ -71,7 +81,11 @@ def interaction_matrix(
     season_h = require_range("season_h", season_h, 0.0, None, low_open=True)
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise ConfigError("steps", steps, "an integer >= 1")
+    if backend not in BACKENDS:
+        raise ConfigError("backend", backend, "one of " + ", ".join(BACKENDS))
     spec = spec.with_wells(wells)  # validates positions and unique ids
+    if backend == "mf6":
+        return _interaction_mf6(spec, wells, volume_m3, season_h, steps, workspace)
     t0 = time.perf_counter()
     geom = build_geometry(spec)
     flow_solver = FlowSolver(geom)
@@ -113,4 +127,34 @@ def interaction_matrix(
             c, wt = cells[j]
             g[j, sources] = sign * (wt @ theta[c, :]) / e_unit_gj
     log.info("interaction matrix of %d wells on %d cells in %.2f s", n, geom.n, time.perf_counter() - t0)
+    return ids, g
+
+
+def _interaction_mf6(spec: AquiferSpec, wells: Sequence[Well], volume_m3: float, season_h: float, steps: int,
+                     workspace: str | Path | None) -> tuple[list[str], np.ndarray]:
+    """G from MODFLOW 6 unit-response runs (one simulation per season kind)."""
+    from aquifer.flopy_backend import unit_responses_mf6  # lazy: flopy
+
+    t0 = time.perf_counter()
+    geom = build_geometry(spec)
+    cells = [well_cells(spec, geom, w) for w in wells]
+    ids = [w.well_id for w in wells]
+    n = len(wells)
+    e_unit_gj = geom.rho_c_w * volume_m3 * 1.0 / 1e9
+    q_h = volume_m3 / season_h
+    g = np.zeros((n, n))
+    with tempfile.TemporaryDirectory(prefix="aquifer-g-mf6-") as tmp:
+        root = Path(workspace) if workspace is not None else Path(tmp)
+        for kind in WELL_KINDS:
+            resp = unit_responses_mf6(spec, wells, kind, q_m3_per_h=q_h, season_h=season_h, steps=steps,
+                                      workspace=root / kind)
+            sign = 1.0 if kind == "warm" else -1.0
+            for i, w in enumerate(wells):
+                if w.well_id not in resp:
+                    continue
+                theta = np.maximum(resp[w.well_id], 0.0)  # as the embedded path: TVD round-off below zero
+                for j in range(n):
+                    c, wt = cells[j]
+                    g[j, i] = sign * float(wt @ theta[c]) / e_unit_gj
+    log.info("interaction matrix of %d wells on %d cells from MODFLOW 6 in %.2f s", n, geom.n, time.perf_counter() - t0)
     return ids, g

@@ -75,11 +75,10 @@ def make_model(sc: Scenario):
     """The stepping model of the scenario's backend."""
     spec = scenario_spec(sc)
     if sc.aquifer.backend == "mf6":
-        try:
-            from aquifer.flopy_backend import Mf6Aquifer  # lazy: flopy only here
-        except ImportError as exc:
-            raise AquiferError(f"aquifer.backend = 'mf6' needs aquifer.flopy_backend.Mf6Aquifer: {exc}") from None
-        return Mf6Aquifer(spec)
+        from aquifer.mf6_live import Mf6Aquifer  # lazy: flopy and libmf6 only here
+
+        # MODFLOW 6 TDIS needs the number and length of the periods up front
+        return Mf6Aquifer(spec, sc.periods, period_h=sc.period_h)
     from aquifer.embedded import EmbeddedAquifer
 
     # the field split by source (building and kind of the injecting well): the simulated
@@ -173,7 +172,7 @@ class AquiferService:
 
                 t0 = time.perf_counter()
                 wells = scenario_wells(self.sc)
-                ids, g = interaction_matrix(scenario_spec(self.sc), wells)
+                ids, g = interaction_matrix(scenario_spec(self.sc), wells, backend=self.sc.aquifer.backend)
                 by_id = {w.well_id: w for w in wells}
                 g = np.asarray(g, dtype=float)
                 if not np.all(np.isfinite(g)):
@@ -342,4 +341,6 @@ class AquiferService:
                     max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)),
                     max_simulated_disturbance_k=self.max_simulated_disturbance_k if self.disturbance_from_field else None,
                     max_linear_disturbance_estimate_k=self.max_linear_estimate_k,
-                    max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)))
+                    max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)),
+                    backend=getattr(self.model, "backend", None),
+                    interaction_backend=self.sc.aquifer.backend if self._interaction is not None else None)

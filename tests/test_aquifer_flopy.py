@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 
 from aquifer.embedded import EmbeddedAquifer
+from aquifer.flopy_backend import mf6_available
 from aquifer.model import SECONDS_PER_DAY, Well, box_aquifer, seasonal_schedule
 from grid.errors import AquiferError
 
@@ -76,7 +76,7 @@ def test_flopy_is_imported_lazily():
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.skipif(shutil.which("mf6") is not None, reason="mf6 is installed")
+@pytest.mark.skipif(mf6_available() is not None, reason="mf6 is installed")
 def test_run_mf6_without_executable_is_a_typed_error(tmp_path):
     from aquifer.flopy_backend import run_mf6
 
@@ -85,7 +85,6 @@ def test_run_mf6_without_executable_is_a_typed_error(tmp_path):
 
 
 @pytest.mark.mf6
-@pytest.mark.skipif(shutil.which("mf6") is None, reason="needs the MODFLOW 6 executable mf6 on PATH")
 def test_g_embedded_matches_mf6_well_temperatures(tmp_path):
     """(g) 300 m box, 10 m cells, a doublet 80 m apart, 8 weekly periods (4 storing,
     4 recovering): well temperatures at the end of every period agree with

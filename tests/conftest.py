@@ -1,0 +1,44 @@
+"""Test set-up: MODFLOW 6 discovery for the tests marked ``mf6``.
+
+MODFLOW 6 is on no package registry. When ``mf6`` / ``libmf6`` are not found
+(:func:`grid.mf6_locate.locate_mf6`: ``MF6_EXE`` / ``LIBMF6``, PATH) and a
+build sits in ``../shared/tools/mf6`` next to the repository, its ``bin`` goes
+on PATH and its library into ``LIBMF6`` (inherited by the processes tests
+start). Tests marked ``mf6`` are skipped, with the reason, when MODFLOW 6 is
+still missing.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from grid.mf6_locate import ENV_LIB, locate_mf6
+
+_SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "tools" / "mf6"
+
+
+def _use_shared_build() -> None:
+    found = locate_mf6()
+    if found.exe and found.lib or not _SHARED.is_dir():
+        return
+    if found.exe is None and (_SHARED / "bin" / "mf6").is_file():
+        os.environ["PATH"] = f"{_SHARED / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}"
+    if not os.environ.get(ENV_LIB) and (_SHARED / "lib" / "libmf6.so").is_file():
+        os.environ[ENV_LIB] = str(_SHARED / "lib" / "libmf6.so")
+
+
+_use_shared_build()
+MF6 = locate_mf6()
+MF6_MISSING = "; ".join(p for p in (MF6.exe_problem, MF6.lib_problem) if p)
+
+
+def pytest_collection_modifyitems(config, items):
+    if not MF6_MISSING:
+        return
+    skip = pytest.mark.skip(reason=f"MODFLOW 6 not found: {MF6_MISSING}")
+    for item in items:
+        if "mf6" in item.keywords:
+            item.add_marker(skip)
