@@ -1,0 +1,44 @@
+"""`grid run` with ``aquifer.backend = "mf6"``: real processes on loopback, MODFLOW 6 in the aquifer process."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from grid.scenario import scenario_path
+
+from tests.mcap_fixtures import rrd_entity_paths
+from tests.procutil import kill_tree, run_pids
+
+pytestmark = [pytest.mark.processes, pytest.mark.mf6]
+
+
+def test_smoke_run_with_the_mf6_backend(tmp_path):
+    text = Path(scenario_path("smoke")).read_text()
+    assert 'backend = "embedded"' in text
+    scenario = tmp_path / "smoke_mf6.toml"
+    scenario.write_text(text.replace('backend = "embedded"', 'backend = "mf6"').replace('name = "smoke"', 'name = "smoke_mf6"'))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "grid", "run", str(scenario), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        stdout, _ = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            kill_tree([proc.pid, *run_pids(out).values()])
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["periods_completed"] == 8 and "done: 8/8 periods" in stdout
+    assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
+    assert s["published"] and s["published"] == s["recorded"], s.get("count_mismatch")
+    aq = json.loads((out / "proc" / "aquifer.json").read_text())
+    assert aq["backend"] == "mf6" and aq["periods_stepped"] == 8
+    assert 0.0 <= aq["max_energy_balance_error"] < 1e-5
+    if aq["interaction_backend"] is not None:  # the coordinator asked for G
+        assert aq["interaction_backend"] == "mf6"
+    assert "/aquifer/map/field" in rrd_entity_paths(out / "recording.rrd")
