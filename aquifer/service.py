@@ -79,11 +79,10 @@ def make_model(sc: Scenario):
     """The stepping model of the scenario's backend."""
     spec = scenario_spec(sc)
     if sc.aquifer.backend == "mf6":
-        try:
-            from aquifer.flopy_backend import Mf6Aquifer  # lazy: flopy only here
-        except ImportError as exc:
-            raise AquiferError(f"aquifer.backend = 'mf6' needs aquifer.flopy_backend.Mf6Aquifer: {exc}") from None
-        return Mf6Aquifer(spec)
+        from aquifer.mf6_live import Mf6Aquifer  # lazy: flopy and libmf6 only here
+
+        # MODFLOW 6 TDIS needs the number and length of the periods up front
+        return Mf6Aquifer(spec, sc.periods, period_h=sc.period_h)
     from aquifer.embedded import EmbeddedAquifer
 
     # the field split by source (building and kind of the injecting well): the simulated
@@ -197,7 +196,7 @@ class AquiferService:
                                                            g_k_per_gj=[])
                     self._g_abs = np.zeros((0, 0))
                     return self._interaction
-                ids, g = interaction_matrix(self.model.spec, wells)
+                ids, g = interaction_matrix(self.model.spec, wells, backend=self.sc.aquifer.backend)
                 by_id = {w.well_id: w for w in wells}
                 g = np.asarray(g, dtype=float)
                 if not np.all(np.isfinite(g)):
@@ -426,4 +425,6 @@ class AquiferService:
                     max_simulated_disturbance_k=self.max_simulated_disturbance_k if self.disturbance_from_field else None,
                     max_linear_disturbance_estimate_k=self.max_linear_estimate_k,
                     max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)),
-                    wells_added=self.wells_added)
+                    wells_added=self.wells_added,
+                    backend=getattr(self.model, "backend", None),
+                    interaction_backend=self.sc.aquifer.backend if self._interaction is not None else None)
