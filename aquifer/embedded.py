@@ -609,7 +609,7 @@ class SteppingAquifer:
         if not isinstance(well, Well):
             raise ConfigError("well", well, "a Well")
         self._register(well)
-        if self._attr is not None:
+        if getattr(self, "_attr", None) is not None:  # the embedded backend's source attribution
             label = group or ""
             if label not in self._attr_groups:
                 self._attr_groups = self._attr_groups + (label,)

@@ -104,6 +104,11 @@ class AdmmSettings:
     #: also solve each finished period's centralized MIQP from the same state
     #: (the optimality gap of the distributed answer, measured)
     reference: bool = False
+    #: the finish's greedy pass (each agent's other binary set tried alone, one convex joint
+    #: solve each) runs only when at most this many agents have two candidate sets; beyond
+    #: it only the two whole sets are compared (two solves). Each solve of a 10-building
+    #: city costs 0.1-0.3 s, so the greedy pass was most of a coordinated period's time.
+    greedy_max_agents: int = 12
 
     def __post_init__(self) -> None:
         require_range("rho", self.rho, 0.0, None, low_open=True)
@@ -347,7 +352,7 @@ class AdmmCoordination:
             return last, "the last ADMM answers (no set feasible)"
         best_cost, combo, _ = min(feasible, key=lambda t: t[0])
         combo = dict(combo)
-        for a in own:
+        for a in (own if len(own) <= self.settings.greedy_max_agents else ()):
             trial = dict(combo)
             trial[a] = own[a] if np.array_equal(combo[a], last[a]) else last[a]
             c = screen.cost(trial)

@@ -172,7 +172,8 @@ def _admm(coordination) -> CoordinationAlgorithm:
     return AdmmCoordination(AdmmSettings(rho=coordination.rho, fix_round=coordination.fix_binaries_after,
                                          mip_gap=coordination.central_mip_gap,
                                          time_limit_s=coordination.central_time_limit_s,
-                                         reference=coordination.compare_centralized))
+                                         reference=coordination.compare_centralized,
+                                         greedy_max_agents=coordination.finish_greedy_max_agents))
 
 
 def _centralized(coordination) -> CoordinationAlgorithm:

@@ -205,6 +205,8 @@ SECTIONS: dict[str, dict[str, _F]] = {
         "central_time_limit_s": _F(float, 20.0, 0.0, 3600.0, low_open=True),
         # ADMM also solves each period's centralized MIQP from the same state (the optimality gap)
         "compare_centralized": _F(bool, False),
+        # the ADMM finish tries agents' other binaries one by one only up to this many agents
+        "finish_greedy_max_agents": _F(int, 12, 0, 1000),
     },
     "ghg": {
         # emission factors (REFERENCES.md ranges); scenario parameters by design
