@@ -290,10 +290,13 @@ def _summary_model(cls: type, fields: tuple[str, ...], *, envelope: bool = True,
 
 _WELL_SUMMARY = _summary_model(m.WellState, (
     "well_id", "building_id", "kind", "x_m", "y_m", "temp_c", "flow_m3_per_h", "thermal_radius_m",
-    "thermal_radius_field_m", "recovery_efficiency"), envelope=False)
+    "thermal_radius_field_m", "recovery_efficiency", "recovery_efficiency_year"), envelope=False)
+_WELL_FLOW_SUMMARY = _summary_model(m.WellFlow, ("well_id", "kind", "flow_m3_per_h", "extract_temp_c"),
+                                    envelope=False)
 
 #: Replay checks these messages only on the fields the views show (horizon
-#: vectors, well flows and the like are not drawn); ``strict`` validates them
+#: vectors, injection temperatures and the like are not drawn; of an
+#: Applied's well flows, the extraction temperatures are); ``strict`` validates them
 #: whole. The recorder writes only messages that passed full validation on
 #: receipt, so for its files the two agree.
 SUMMARY_MODELS: dict[str, type] = {
@@ -305,10 +308,11 @@ SUMMARY_MODELS: dict[str, type] = {
         "interaction_violation_k", "balance_violation_gj")),
     "Applied": _summary_model(m.Applied, (
         "agent_id", "u_m3_per_h", "demand_gj", "delivered_heat_gj", "delivered_cold_gj", "backup_gj",
-        "electricity_gj", "q_s_gj", "s_h", "s_n", "status", "solve_ms", "local_only")),
+        "electricity_gj", "q_s_gj", "s_h", "s_n", "status", "solve_ms", "local_only", "wells",
+        "ground_energy_gj", "clamped_gj", "unmet_gj", "doublets"), wells=_WELL_FLOW_SUMMARY),
     "AquiferState": _summary_model(m.AquiferState, (
-        "wells", "subsurface_use_fraction", "energy_balance_error", "step_ms", "max_interaction_disturbance_k"),
-        wells=_WELL_SUMMARY),
+        "wells", "subsurface_use_fraction", "energy_balance_error", "step_ms", "max_interaction_disturbance_k",
+        "systems"), wells=_WELL_SUMMARY),
 }
 
 
@@ -424,14 +428,18 @@ def replay_to_rerun(
     field_scale_k: float | None = None,
     strict: bool = False,
     ghg=None,
+    layout=None,
 ) -> ReplayResult:
     """Build a Rerun recording from an MCAP log alone (to ``rrd`` and/or a spawned viewer).
 
     ``strict``: validate every message whole (see :func:`decode_raw`).
     ``ghg``: emission factors (:class:`grid.views.GhgFactors`); by default those
     of the run's ``scenario.json`` beside the file, else the scenario defaults.
+    ``layout``: building plots and spacing policy on the map
+    (:class:`grid.views.RunLayout`); by default from the same ``scenario.json``,
+    else none.
     """
-    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews
+    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews, RunLayout
 
     import gc
 
@@ -448,7 +456,8 @@ def replay_to_rerun(
     gc.disable()
     try:
         views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
-                          ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent))
+                          ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent),
+                          layout=layout if layout is not None else RunLayout.from_run_dir(p.parent))
         for raw in read_mcap(p, result.status):
             result.messages += 1
             try:
