@@ -9,6 +9,9 @@ with :func:`grid.messages.decode` against the type its key carries (an
 invalid one is dropped, counted and logged, never a crash), and logs it
 through :class:`grid.views.GridViews` — the same views a replay uses — into
 ``--rrd`` and, with ``--spawn``, a Rerun viewer it starts.
+The run's ``scenario.json`` beside ``--rrd`` (written by the launcher before
+it starts this process) gives the GHG factors, the building plots and the
+spacing policy drawn on the map; without it those are left out.
 
 It declares the liveliness token ``ates/<run>/live_view/alive`` once its
 subscriber is in place (before it imports Rerun; samples that arrive
@@ -99,13 +102,15 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
              field_scale_k: float | None = None, optimize_timeout_s: float = 20.0) -> LiveStats:
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
     from grid.replay import open_recording
-    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews
+    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews, RunLayout
 
     keys = m.Keys(run_id)
     stats = LiveStats()
     rec, viewer = open_recording(rrd, spawn=spawn, recording_id=run_id, name=f"{run_id} (live)")
+    run_dir = Path(rrd).parent  # the launcher's run folder: scenario.json is beside the .rrd
     views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
-                      ghg=GhgFactors.from_run_dir(Path(rrd).parent), flush_interval_s=FLUSH_INTERVAL_S)
+                      ghg=GhgFactors.from_run_dir(run_dir), layout=RunLayout.from_run_dir(run_dir),
+                      flush_interval_s=FLUSH_INTERVAL_S)
     log.info("live view of %s -> %s%s", keys.all, rrd, " and a spawned viewer" if viewer else "")
     ended_at: float | None = None
     last_sample = time.monotonic()

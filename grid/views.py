@@ -59,9 +59,13 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
     ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
     ("aquifer/map", "Transform3D: y flipped, so the map has north (+y) up in Rerun's y-down 2-D view (static)"),
-    ("aquifer/map/wells", "Points2D: wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
-    ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (re-sent when the well set changes)"),
+    ("aquifer/map/plots", "LineStrips2D: the buildings' plots, light rectangles labelled '<b>' (static; layout \"plots\")"),
+    ("aquifer/map/wells", "Points2D: built wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
+    ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (a row when the well set changes)"),
     ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
+    ("aquifer/map/spacing_opposite", "Ellipses2D: ring of d·R_th around each well in the opposite kind's colour: "
+     "no well of the other kind may be inside (a row when the well set changes)"),
+    ("aquifer/map/spacing_same", "Ellipses2D: fainter ring of d_same·R_th in the well's own colour (same-kind rule, when d_same > 0)"),
     ("aquifer/delta_t_max_k", "Scalars: largest ΔT in the field snapshot [K]"),
     ("aquifer/delta_t_min_k", "Scalars: smallest ΔT in the field snapshot [K]"),
     ("aquifer/max_interaction_k", "Scalars: largest ΔT at a well caused by other buildings' opposite wells [K]"),
@@ -74,13 +78,21 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("buildings/<b>/electricity_gj", "Scalars: heat pump and pump electricity [GJ]"),
     ("buildings/<b>/stored_energy_gj", "Scalars: stored energy Q_s at the start of the period [GJ]"),
     ("buildings/<b>/pump_flow_m3_per_h", "Scalars: applied pump flow u (> 0 charges) [m³/h]"),
+    ("buildings/<b>/ground_energy_gj", "Scalars: heat exchanged with the aquifer in the period [GJ]"),
+    ("buildings/<b>/unmet_gj", "Scalars: demand neither the ATES nor the backup met [GJ]"),
+    ("buildings/<b>/clamped_gj", "Scalars: energy of the accepted move beyond what the building had (clamped away) [GJ]"),
+    ("buildings/<b>/doublets", "Scalars: active doublets of the building (0: conventional system alone)"),
+    ("buildings/<b>/system_recovery_efficiency", "Scalars: signed recovery efficiency of the building's ATES system so far [-]"),
+    ("buildings/<b>/system_recovery_efficiency_year", "Scalars: signed recovery efficiency over the last full year [-]"),
     ("buildings/<b>/solve_ms", "Scalars: MPC solve time of the applied plan [ms]"),
     ("buildings/<b>/plan_solve_ms", "Scalars: solve time of every plan (one per round) [ms]"),
     ("buildings/<b>/mode", "StateChange: heating / cooling / storing"),
     ("buildings/<b>/solver_status", "StateChange: solver status of the applied plan"),
-    ("buildings/<b>/wells/<w>/temp_c", "Scalars: well temperature [°C]"),
-    ("buildings/<b>/wells/<w>/thermal_radius_m", "Scalars: thermal radius from stored volume [m]"),
-    ("buildings/<b>/wells/<w>/recovery_efficiency", "Scalars: recovery efficiency [-] (when defined)"),
+    ("buildings/<b>/well_temp_c/<w>", "Scalars: well temperature from the aquifer [°C]"),
+    ("buildings/<b>/extract_temp_c/<w>", "Scalars: temperature of the water an extracting well drew [°C] (periods it extracted)"),
+    ("buildings/<b>/thermal_radius_m/<w>", "Scalars: thermal radius from stored volume [m]"),
+    ("buildings/<b>/recovery_efficiency/<w>", "Scalars: signed recovery efficiency of the well so far [-] (when defined)"),
+    ("buildings/<b>/recovery_efficiency_year/<w>", "Scalars: signed recovery efficiency over the last full year [-] (when defined)"),
     ("coordinator/agents", "Scalars: number of agents taking part in the period"),
     ("coordinator/rounds_used", "Scalars: coordination rounds used in the period"),
     ("coordinator/primal_residual", "Scalars: final primal residual of the period"),
@@ -95,17 +107,17 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("coordinator/balance_violation_gj", "Scalars: accepted plans' excess over the energy-balance tolerance [GJ]"),
     ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
     ("coordinator/tightest", "Scalars, one per rank: |value|/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
-    ("kpi/active_wells", "Scalars: wells in the aquifer"),
+    ("kpi/active_wells", "Scalars: wells built in the aquifer"),
     ("kpi/pumping_wells", "Scalars: wells with a non-zero flow in the period"),
     ("kpi/subsurface_use_fraction", "Scalars: fraction of the aquifer area in use [-]"),
     ("kpi/ghg_reduction_pct", "Scalars: cumulative GHG reduction against the conventional reference [%]"),
     ("kpi/ghg_saved_t", "Scalars: cumulative GHG saved [t CO2]"),
     ("kpi/ghg_reference_t", "Scalars: cumulative GHG of the conventional reference [t CO2]"),
-    ("kpi/mean_recovery_efficiency", "Scalars: mean recovery efficiency over the wells that report one [-]"),
+    ("kpi/mean_recovery_efficiency", "Scalars: mean signed recovery efficiency over the wells that report one [-]"),
     ("log/coordinator", "TextLog: each decision with the tightest constraints by name"),
     ("log/notices", "TextLog: notices of every process"),
-    ("log/permits", "TextLog: permit requests and replies"),
-    ("log/run", "TextLog: period starts, interaction refreshes and the end of the run"),
+    ("log/permits", "TextLog: permit requests (volume) and replies: granted (wells, sites, R_th, first period) or denied (reason)"),
+    ("log/run", "TextLog: run start (with the spacing policy), interaction refreshes and the end of the run"),
 )
 
 #: Default half-width of the ΔT colour scale [K]: warm wells near +5 K, cold
@@ -114,6 +126,13 @@ DEFAULT_FIELD_SCALE_K = 6.0
 
 WARM_RGBA = (214, 39, 40, 90)
 COLD_RGBA = (31, 119, 180, 90)
+#: Spacing rings: the opposite-kind ring (d·R_th) is drawn in the other kind's colour, the
+#: same-kind ring (d_same·R_th) fainter in the well's own; line widths in UI points.
+_RING_ALPHA, _SAME_RING_ALPHA = 200, 110
+_RING_LINE_PT, _SAME_RING_LINE_PT = 1.0, 0.75
+#: Building plots: light grey outlines.
+_PLOT_RGBA = (210, 210, 210, 120)
+_PLOT_LINE_PT = 0.75
 #: Colour of map labels (well ids, colour-bar ticks): light, readable on the viewer's dark label boxes.
 _LABEL_RGB = (235, 235, 235)
 
@@ -197,6 +216,82 @@ class GhgFactors:
             return cls()
 
 
+def _scenario_json(folder: Any) -> dict[str, Any] | None:
+    """``folder/scenario.json`` (written by the launcher) as a dict, or None when missing or unreadable."""
+    import json
+    from pathlib import Path
+
+    path = Path(folder) / "scenario.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        log.warning("cannot read %s (%s): no building plots or spacing rings on the map", path, exc)
+        return None
+    return data if isinstance(data, dict) else None
+
+
+@dataclass(frozen=True)
+class RunLayout:
+    """What the map draws from the run's scenario besides the messages.
+
+    ``spacing_factor`` (d) and ``same_kind_factor`` (d_same) are the permit
+    authority's spacing policy (``buildings`` section): a new well must be at
+    least d·R_th from every well of the opposite kind and d_same·R_th from
+    every well of its own kind of another doublet. ``design_radius_m`` is the
+    R_th of ``buildings.design_volume_m3``, the radius of wells whose permit
+    reply was not seen (pre-placed doublets). ``plots_m`` are the buildings'
+    plots (``sites[].plot_m``, layout "plots"). Unknown values (no
+    ``scenario.json``) leave the map without rings and plots.
+    """
+
+    spacing_factor: float | None = None
+    same_kind_factor: float | None = None
+    design_radius_m: float | None = None
+    plots_m: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
+
+    @classmethod
+    def from_scenario(cls, scenario: dict[str, Any]) -> "RunLayout":
+        """From a scenario as ``Scenario.to_dict()`` writes it; missing or bad parts are left unknown."""
+        from grid import physics
+
+        def num(section: Any, name: str) -> float | None:
+            try:
+                value = float(section[name])
+            except (KeyError, TypeError, ValueError):
+                return None
+            return value if np.isfinite(value) else None
+
+        b = scenario.get("buildings") if isinstance(scenario.get("buildings"), dict) else {}
+        a = scenario.get("aquifer") if isinstance(scenario.get("aquifer"), dict) else {}
+        d, d_same = num(b, "spacing_factor"), num(b, "same_kind_factor")
+        radius = None
+        volume, thickness = num(b, "design_volume_m3"), num(a, "thickness_m")
+        porosity, rho_s, c_s = (num(a, k) for k in ("porosity", "solid_density_kg_per_m3", "solid_heat_capacity_j_per_kg_k"))
+        if None not in (volume, thickness, porosity, rho_s, c_s) and thickness > 0:
+            c_aq = physics.aquifer_heat_capacity_j_per_m3_k(porosity, rho_s, c_s)
+            if c_aq > 0:
+                radius = physics.thermal_radius_m(volume, thickness, c_aq)
+        plots = []
+        for site in scenario.get("sites") or []:
+            box = site.get("plot_m") if isinstance(site, dict) else None
+            try:
+                x0, x1, y0, y1 = (float(v) for v in box)
+            except (TypeError, ValueError):
+                continue
+            plots.append((str(site.get("building_id", "")), (x0, x1, y0, y1)))
+        return cls(spacing_factor=d if d is not None and d > 0 else None,
+                   same_kind_factor=d_same if d_same is not None and d_same > 0 else None,
+                   design_radius_m=radius or None, plots_m=tuple(plots))
+
+    @classmethod
+    def from_run_dir(cls, folder: Any) -> "RunLayout":
+        """From ``folder/scenario.json`` if present and readable, else unknown (no rings, no plots)."""
+        data = _scenario_json(folder)
+        return cls() if data is None else cls.from_scenario(data)
+
+
 def ghg_kg(demand_gj: float, backup_gj: float, electricity_gj: float, f: GhgFactors = GhgFactors()) -> tuple[float, float]:
     """(ATES system, conventional reference) kg CO2 of one agent-period (see :class:`GhgFactors`)."""
     from grid.kpis import ghg_t
@@ -260,6 +355,9 @@ class GridViews:
     (live) or once at the end, ``close()`` when done (flushes, emits the last
     period's KPIs, sends the blueprint if the building set changed).
 
+    ``layout``: building plots and spacing policy of the run (usually
+    :meth:`RunLayout.from_run_dir`); without it the map has no rings or plots.
+
     ``flush_interval_s``: flush by itself when this much wall time has passed
     since the last flush (live views); ``None`` buffers until ``flush``
     (replay), with ``max_buffered_rows`` as a memory bound.
@@ -271,6 +369,7 @@ class GridViews:
         *,
         field_scale_k: float = DEFAULT_FIELD_SCALE_K,
         ghg: GhgFactors = GhgFactors(),
+        layout: RunLayout = RunLayout(),
         flush_interval_s: float | None = None,
         max_buffered_rows: int = 200_000,
         send_blueprint: bool = True,
@@ -281,6 +380,7 @@ class GridViews:
         self.rec = recording
         self.field_scale_k = float(field_scale_k)
         self.ghg = ghg
+        self.layout = layout
         self.flush_interval_s = flush_interval_s
         self.max_buffered_rows = max_buffered_rows
         self._send_bp = send_blueprint
@@ -290,7 +390,6 @@ class GridViews:
         self._last_flush = time.monotonic()
         self._styled: set[str] = set()
         self._styles: dict[tuple[str, Any], Any] = {}
-        self._well_cols: dict[tuple[str, str], dict[str, _Column]] = {}
         self.buildings: list[str] = []
         self._building_index: dict[str, int] = {}
         self._blueprint_dirty = True  # sent on the first flush, again when a building appears
@@ -311,7 +410,11 @@ class GridViews:
         self._pending: dict[str, list[Any]] = {name: [] for name in _BATCH_HANDLERS}
         self._images: list[tuple[int, int, bytes, int, int]] = []
         self._map_flipped = False
-        self._well_label_key: tuple | None = None
+        self._well_set_key: tuple | None = None
+        #: design thermal radius of each permitted well [m], from the grants
+        self._design_radius_m: dict[str, float] = {}
+        self._duplicate_wells_warned: set[str] = set()
+        self._policy_logged = False
         self._latest_period = -1
         recording.set_log_time_enabled(False)
         recording.set_log_tick_enabled(False)
@@ -499,6 +602,20 @@ class GridViews:
             self._map_flipped = True
             self.rec.log("aquifer/map", self.rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
             self.entities.add("aquifer/map")
+            if self.layout.plots_m:
+                self._log_plots()
+
+    def _log_plots(self) -> None:
+        """The buildings' plots as light rectangles (static: plots do not change during a run)."""
+        rr = self.rr
+        strips, labels = [], []
+        for bid, (x0, x1, y0, y1) in self.layout.plots_m:
+            strips.append([(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
+            labels.append(bid)
+        self.rec.log("aquifer/map/plots", rr.LineStrips2D(
+            strips, radii=rr.components.Radius.ui_points([_PLOT_LINE_PT] * len(strips)),
+            colors=[_PLOT_RGBA] * len(strips), labels=labels, show_labels=True, draw_order=5.0), static=True)
+        self.entities.add("aquifer/map/plots")
 
     def _building(self, bid: str) -> int:
         if bid not in self._building_index:
@@ -531,6 +648,18 @@ class GridViews:
         if msg.period <= 0:
             self._text("log/run", msg, f"run {msg.run_id}: {msg.periods_total} periods of {msg.period_h:g} h, "
                        f"horizon {msg.horizon}, agents {', '.join(msg.agents)}")
+        if not self._policy_logged:
+            self._policy_logged = True
+            lay = self.layout
+            if lay.plots_m:
+                self._map()
+            if lay.spacing_factor is not None:
+                r = lay.design_radius_m
+                text = f"spacing policy: d = {lay.spacing_factor:g}, d_same = {lay.same_kind_factor or 0:g}"
+                if r is not None:
+                    text += (f"; design R_th {r:.0f} m: rings at {lay.spacing_factor * r:.0f} m (opposite kind)"
+                             + (f", {lay.same_kind_factor * r:.0f} m (same kind)" if lay.same_kind_factor else ""))
+                self._text("log/run", msg, text)
 
     def _on_round(self, msg: m.Round) -> None:
         # Round messages count from 1 in each period (round 0 is the first plans):
@@ -588,6 +717,8 @@ class GridViews:
         ("delivered_cold_gj", "delivered_cold_gj"), ("backup_gj", "backup_gj"),
         ("electricity_gj", "electricity_gj"), ("stored_energy_gj", "q_s_gj"),
         ("pump_flow_m3_per_h", "u_m3_per_h"), ("solve_ms", "solve_ms"),
+        ("ground_energy_gj", "ground_energy_gj"), ("unmet_gj", "unmet_gj"), ("clamped_gj", "clamped_gj"),
+        ("doublets", "doublets"),
     )
 
     def _on_applied(self, batch: list[m.Applied]) -> None:
@@ -603,6 +734,20 @@ class GridViews:
             self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
             self._extend(self._col(f"buildings/{bid}/solver_status", "state"), weeks, walls,
                          [x.status + " (local only)" if x.local_only else x.status for x in msgs])
+            # what each extracting well drew, per well (a well appears once it extracts)
+            drawn: dict[str, tuple[str, list[int], list[int], list[float]]] = {}
+            for x in msgs:
+                for w in x.wells:
+                    if w.extract_temp_c is None:
+                        continue
+                    got = drawn.get(w.well_id)
+                    if got is None:
+                        got = drawn[w.well_id] = (w.kind, [], [], [])
+                    got[1].append(x.period)
+                    got[2].append(x.wall_time_ns)
+                    got[3].append(w.extract_temp_c)
+            for wid, (kind, k, t, temps) in drawn.items():
+                self._extend(self._well_series(bid, wid, kind, "extract_temp_c"), k, t, temps)
         pending, pending_wall, f = self._ghg_pending, self._ghg_pending_wall, self.ghg
         for x in batch:
             ates_kg, reference_kg = ghg_kg(x.demand_gj, x.backup_gj, x.electricity_gj, f)
@@ -640,77 +785,136 @@ class GridViews:
                 self._kscalar("kpi/ghg_reduction_pct", "GHG reduction [%]", stamp,
                               100.0 * saved / self._ghg_ref_total_kg)
 
-    _WELL_SERIES = ("temp_c", "thermal_radius_m", "recovery_efficiency")
+    #: per-well series from the aquifer: entity quantity, WellState attribute
+    _WELL_SERIES = (("well_temp_c", "temp_c"), ("thermal_radius_m", "thermal_radius_m"),
+                    ("recovery_efficiency", "recovery_efficiency"),
+                    ("recovery_efficiency_year", "recovery_efficiency_year"))
+
+    def _well_series(self, bid: str, wid: str, kind: str, quantity: str) -> _Column:
+        """``buildings/<b>/<quantity>/<w>``, coloured by the well's kind (quantity first, so a view takes ``/**``)."""
+        path = f"buildings/{bid}/{quantity}/{wid}"
+        col = self._columns.get(path)
+        if col is None:
+            self._building(bid)
+            col = self._series(path, well_label(bid, wid), WARM_RGBA[:3] if kind == "warm" else COLD_RGBA[:3])
+        return col
+
+    def _built_wells(self, state: m.AquiferState) -> list[Any]:
+        """The state's wells, each once (a well id listed twice is drawn once, with a warning)."""
+        seen: set[str] = set()
+        out = []
+        for w in state.wells:
+            if w.well_id in seen:
+                if w.well_id not in self._duplicate_wells_warned:
+                    self._duplicate_wells_warned.add(w.well_id)
+                    log.warning("AquiferState of period %d lists well %s more than once; drawn once",
+                                state.period, w.well_id)
+                continue
+            seen.add(w.well_id)
+            out.append(w)
+        return out
 
     def _on_aquifer_states(self, batch: list[m.AquiferState]) -> None:
-        rr = self.rr
         weeks, walls = list(map(_PERIOD, batch)), list(map(_WALL, batch))
+        built = [self._built_wells(x) for x in batch]
         for path, name, values in (
-            ("kpi/active_wells", "active wells", [len(x.wells) for x in batch]),
-            ("kpi/pumping_wells", "pumping wells", [sum(1 for w in x.wells if w.flow_m3_per_h != 0.0) for x in batch]),
+            ("kpi/active_wells", "active wells", [len(w) for w in built]),
+            ("kpi/pumping_wells", "pumping wells", [sum(1 for w in ws if w.flow_m3_per_h != 0.0) for ws in built]),
             ("kpi/subsurface_use_fraction", "subsurface use [-]", [x.subsurface_use_fraction for x in batch]),
             ("aquifer/max_interaction_k", "max interaction ΔT [K]", [x.max_interaction_disturbance_k for x in batch]),
             ("aquifer/energy_balance_error", "energy balance error", [x.energy_balance_error for x in batch]),
             ("aquifer/step_ms", "aquifer step [ms]", [x.step_ms for x in batch]),
         ):
             self._extend(self._series(path, name), weeks, walls, values)
-        effs = [(x.period, x.wall_time_ns, [w.recovery_efficiency for w in x.wells if w.recovery_efficiency is not None])
-                for x in batch]
+        effs = [(x.period, x.wall_time_ns, [w.recovery_efficiency for w in ws if w.recovery_efficiency is not None])
+                for x, ws in zip(batch, built)]
         effs = [(k, t, float(np.mean(e))) for k, t, e in effs if e]
         if effs:
             k, t, v = zip(*effs)
             self._extend(self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"), k, t, v)
-        # per well: its rows over the batch
-        rows: dict[tuple[str, str], tuple[list[int], list[int], list[Any]]] = {}
-        for x in batch:
-            k, t = x.period, x.wall_time_ns
-            for w in x.wells:
-                got = rows.get((w.building_id, w.well_id))
-                if got is None:
-                    got = rows[(w.building_id, w.well_id)] = ([], [], [])
-                got[0].append(k)
-                got[1].append(t)
-                got[2].append(w)
-        for (bid, wid), (weeks, walls, wells) in rows.items():
-            cols = self._well_cols.get((bid, wid))
-            if cols is None:
-                self._building(bid)
-                cols = self._well_cols[(bid, wid)] = {}
-            for q in self._WELL_SERIES:
-                values = [getattr(w, q) for w in wells]
-                if None in values:  # recovery efficiency: only once a cycle is complete
-                    picked = [(k, t, val) for k, t, val in zip(weeks, walls, values) if val is not None]
-                    if not picked:
-                        continue
+        # per well and per building system: their rows over the batch, (well or building) -> [(stamp, state)]
+        rows: dict[tuple[str, str], list[tuple[int, int, Any]]] = {}
+        systems: dict[str, list[tuple[int, int, Any]]] = {}
+        for x, ws in zip(batch, built):
+            for w in ws:
+                rows.setdefault((w.building_id, w.well_id), []).append((x.period, x.wall_time_ns, w))
+            for sys_ in getattr(x, "systems", None) or ():
+                systems.setdefault(sys_.building_id, []).append((x.period, x.wall_time_ns, sys_))
+        for (bid, wid), got in rows.items():
+            kind = got[0][2].kind
+            for quantity, attr in self._WELL_SERIES:
+                picked = [(k, t, getattr(w, attr, None)) for k, t, w in got]
+                picked = [p for p in picked if p[2] is not None]  # efficiencies: once a cycle is complete
+                if picked:
                     k, t, values = (list(z) for z in zip(*picked))
-                else:
-                    k, t = weeks, walls
-                col = cols.get(q)
-                if col is None:
-                    color = WARM_RGBA[:3] if wells[0].kind == "warm" else COLD_RGBA[:3]
-                    col = cols[q] = self._series(f"buildings/{bid}/wells/{wid}/{q}", well_label(bid, wid), color)
-                self._extend(col, k, t, values)
-        for x in batch:
-            if not x.wells:
+                    self._extend(self._well_series(bid, wid, kind, quantity), k, t, values)
+        for bid, got in systems.items():
+            for attr in ("recovery_efficiency", "recovery_efficiency_year"):
+                picked = [(k, t, getattr(sys_, attr)) for k, t, sys_ in got if getattr(sys_, attr) is not None]
+                if picked:
+                    k, t, values = (list(z) for z in zip(*picked))
+                    self._extend(self._bseries(bid, f"system_{attr}"), k, t, values)
+        for x, ws in zip(batch, built):
+            self._map_wells(x, ws)
+
+    def _map_wells(self, x: m.AquiferState, wells: list[Any]) -> None:
+        """The built wells on the map at ``x``'s period: a well is drawn from the state that first lists it.
+
+        Points (R_th from stored volume) go in every period; labels and spacing
+        rings only when the set of wells changes (wells do not move). A period
+        before any well is built draws nothing.
+        """
+        rr = self.rr
+        if not wells and self._well_set_key is None:
+            return
+        self._map()
+        xy = [(w.x_m, w.y_m) for w in wells]
+        colors = [WARM_RGBA if w.kind == "warm" else COLD_RGBA for w in wells]
+        labels = [well_label(w.building_id, w.well_id) for w in wells]
+        self._row("aquifer/map/wells", x, rr.Points2D,
+                  lambda: rr.Points2D.from_fields(show_labels=False, draw_order=30.0),
+                  positions=xy, radii=[max(w.thermal_radius_m, 1.0) for w in wells], colors=colors, labels=labels)
+        reach = [max(w.thermal_radius_field_m, 0.0) for w in wells]
+        self._row("aquifer/map/reach", x, rr.Ellipses2D, lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
+                  centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
+        key = tuple((w.well_id, w.x_m, w.y_m) for w in wells)
+        if key == self._well_set_key:
+            return
+        self._well_set_key = key
+        self._row("aquifer/map/well_labels", x, rr.Points2D,
+                  lambda: rr.Points2D.from_fields(show_labels=True, draw_order=40.0),
+                  positions=xy, radii=[0.5] * len(xy), colors=[_LABEL_RGB] * len(xy), labels=labels)
+        self._map_rings(x, wells)
+
+    def _ring_base_m(self, well_id: str) -> float | None:
+        """The R_th a well's spacing rings are stated in: its granted design radius, else the scenario's."""
+        return self._design_radius_m.get(well_id, self.layout.design_radius_m)
+
+    def _map_rings(self, x: m.AquiferState, wells: list[Any]) -> None:
+        """Spacing rings of the policy around each built well (none when d or R_th is unknown)."""
+        rr = self.rr
+        lay = self.layout
+        for path, factor, same, alpha, line_pt in (
+            ("aquifer/map/spacing_opposite", lay.spacing_factor, False, _RING_ALPHA, _RING_LINE_PT),
+            ("aquifer/map/spacing_same", lay.same_kind_factor, True, _SAME_RING_ALPHA, _SAME_RING_LINE_PT),
+        ):
+            if factor is None:
                 continue
-            self._map()
-            wells = x.wells
-            xy = [(w.x_m, w.y_m) for w in wells]
-            colors = [WARM_RGBA if w.kind == "warm" else COLD_RGBA for w in wells]
-            labels = [well_label(w.building_id, w.well_id) for w in wells]
-            key = (tuple(xy), tuple(labels))
-            if key != self._well_label_key:  # wells do not move: their labels are re-sent only when the set changes
-                self._well_label_key = key
-                self._log_now("aquifer/map/well_labels", x, rr.Points2D(
-                    xy, radii=[0.5] * len(xy), colors=[_LABEL_RGB] * len(xy), labels=labels, show_labels=True,
-                    draw_order=40.0))
-            self._row("aquifer/map/wells", x, rr.Points2D,
-                      lambda: rr.Points2D.from_fields(show_labels=False, draw_order=30.0),
-                      positions=xy, radii=[max(w.thermal_radius_m, 1.0) for w in wells], colors=colors,
-                      labels=labels)
-            reach = [max(w.thermal_radius_field_m, 0.0) for w in wells]
-            self._row("aquifer/map/reach", x, rr.Ellipses2D, lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
-                      centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
+            centers, sizes, colors = [], [], []
+            for w in wells:
+                base = self._ring_base_m(w.well_id)
+                if base is None or not base > 0:
+                    continue
+                warm_ring = (w.kind == "warm") == same  # opposite rule: the other kind's colour
+                centers.append((w.x_m, w.y_m))
+                sizes.append((factor * base, factor * base))
+                colors.append((*(WARM_RGBA if warm_ring else COLD_RGBA)[:3], alpha))
+            if not centers and path not in self._rows:
+                continue
+            self._row(path, x, rr.Ellipses2D,
+                      lambda line_pt=line_pt: rr.Ellipses2D.from_fields(
+                          line_radii=rr.components.Radius.ui_points(line_pt), draw_order=20.0),
+                      centers=centers, half_sizes=sizes, colors=colors)
 
     def _on_fields(self, batch: list[m.AquiferField]) -> None:
         rr = self.rr
@@ -782,14 +986,33 @@ class GridViews:
 
     def _on_permit_request(self, msg: m.PermitRequest) -> None:
         self._building(msg.agent_id)
-        (wx, wy), (cx, cy) = msg.warm_xy_m, msg.cold_xy_m
-        self._text("log/permits", msg, f"{msg.agent_id} asks for warm ({wx:.0f}, {wy:.0f}) m, cold ({cx:.0f}, {cy:.0f}) m, "
-                   f"R_th {msg.thermal_radius_m:.1f} m")
+        text = (f"{msg.agent_id} request {msg.request_no}: a doublet of {msg.design_volume_m3:.0f} m³ per well "
+                f"and season")
+        sites = [f"{kind} {_xy(xy)}" for kind, xy in (("warm", msg.warm_xy_m), ("cold", msg.cold_xy_m)) if xy]
+        text += f" at {', '.join(sites)}" if sites else " on its plot"
+        self._text("log/permits", msg, text)
 
     def _on_permit_reply(self, msg: m.PermitReply) -> None:
-        verdict = "granted" if msg.granted else "refused"
-        self._text("log/permits", msg, f"{msg.agent_id}: {verdict}" + (f" ({msg.reason})" if msg.reason else ""),
-                   "INFO" if msg.granted else "WARN")
+        self._building(msg.agent_id)
+        no = f"request {msg.request_no}" if msg.request_no >= 0 else "request"
+        if msg.granted:
+            wells = [f"{wid or kind} at {_xy(xy)}" if xy else (wid or kind)
+                     for kind, wid, xy in (("warm", msg.warm_well_id, msg.warm_xy_m),
+                                           ("cold", msg.cold_well_id, msg.cold_xy_m))]
+            text = f"{msg.agent_id} {no} granted: {', '.join(wells)}"
+            if msg.thermal_radius_m > 0:
+                text += f", R_th {msg.thermal_radius_m:.0f} m"
+                for wid in (msg.warm_well_id, msg.cold_well_id):
+                    if wid:
+                        self._design_radius_m[wid] = msg.thermal_radius_m
+            text += f", pumps from period {msg.active_from_period}"
+            level = "INFO"
+        else:
+            text = f"{msg.agent_id} {no} denied: {msg.reason or 'no reason given'}"
+            level = "WARN"
+        if msg.sites_tried:
+            text += f" ({msg.sites_tried} site{'s' if msg.sites_tried != 1 else ''} tried)"
+        self._text("log/permits", msg, text, level)
 
     def _on_interaction(self, msg: m.InteractionReply) -> None:
         g = np.asarray(msg.g_k_per_gj, dtype=np.float64)
@@ -798,6 +1021,10 @@ class GridViews:
 
     def _on_run_end(self, msg: m.RunEnd) -> None:
         self._text("log/run", msg, f"run ended after {msg.periods_completed} periods: {msg.reason}")
+
+
+def _xy(xy: tuple[float, float]) -> str:
+    return f"({xy[0]:.0f}, {xy[1]:.0f}) m"
 
 
 @dataclass(frozen=True)
@@ -917,11 +1144,15 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
 
     Everything is visible at once on a 1920x1080 window (no tabs): the map and
-    the grid KPIs on the left; to the right, the per-building series (3x3) next
-    to the coordinator's plots, and below them the state timelines (mode,
-    solver status, coordination) and the Events log. Rerun's entity filters
-    only accept a ``/**`` suffix, so the per-quantity views list the buildings
-    by id; :class:`GridViews` re-sends the blueprint when a building appears.
+    the grid KPIs on the left; to the right, the per-building series (4x3:
+    energies, then well temperatures, extraction temperatures and thermal
+    radii in views of their own) next to the coordinator's plots, and below
+    them the state timelines (mode, solver status, coordination) and the
+    Events log. Rerun's entity filters only accept a ``/**`` suffix, so the
+    per-quantity views list the buildings by id (per-well series are
+    ``buildings/<b>/<quantity>/<w>``, one ``/**`` per building, so a well
+    built during the run needs no new blueprint); :class:`GridViews` re-sends
+    the blueprint when a building appears.
     A building has the same colour in every building plot, so only one of them
     ("Solve time", whose upper part is empty) shows the legend.
     """
@@ -933,9 +1164,16 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     def per_building(quantity: str) -> list[str]:
         return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
 
+    def per_well(quantity: str) -> list[str]:
+        # quantity first (buildings/<b>/<quantity>/<w>): one `/**` per building takes its wells
+        return [f"+ /buildings/{b}/{quantity}/**" for b in bids] or ["+ /buildings/**"]
+
     def series(name: str, quantity: str, legend: bool = False) -> "rrb.TimeSeriesView":
         return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity),
                                   plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend)
+
+    def wells(name: str, quantity: str) -> "rrb.TimeSeriesView":
+        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend)
 
     aquifer = rrb.Vertical(
         # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
@@ -957,13 +1195,14 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
         series("ATES cold delivered [GJ]", "delivered_cold_gj"),
         series("Backup [GJ]", "backup_gj"),
         series("Electricity [GJ]", "electricity_gj"),
+        series("Ground energy [GJ]", "ground_energy_gj"),
         series("Stored energy [GJ]", "stored_energy_gj"),
         series("Pump flow [m³/h]", "pump_flow_m3_per_h"),
+        wells("Well temperatures [°C]", "well_temp_c"),
+        wells("Extraction temperatures [°C]", "extract_temp_c"),
+        wells("Thermal radius R_th [m]", "thermal_radius_m"),
         series("Solve time [ms]", "solve_ms", legend=True),
-        rrb.TimeSeriesView(name="Well temperatures [°C]", origin="/buildings",
-                           contents=[f"+ /buildings/{b}/wells/**" for b in bids] or ["+ /buildings/**"],
-                           plot_legend=no_legend),
-        grid_columns=3,
+        grid_columns=4,
         name="Buildings",
     )
     coordinator = rrb.Vertical(
