@@ -2,7 +2,10 @@
 
 :func:`synthetic_run` produces the message sequence of a grid run from real
 :mod:`grid.messages` objects (the lockstep cycle of DESIGN.md §3: clock,
-plans, rounds with re-plans, decision, applied, aquifer state and field);
+plans, rounds with re-plans, decision, applied, aquifer state and field),
+with permits as in the Section 3 city: every building asks for a doublet
+before period 0 and is granted, except the last one (``late_from_period``),
+which is denied first and granted later, so its wells are built mid-run;
 :func:`write_mcap` writes it by the recorder's convention: one channel per
 key expression, ``json`` message encoding, one ``jsonschema`` schema per
 message type named by its TYPE, ``log_time`` = receive time,
@@ -23,6 +26,11 @@ from grid import messages as m
 
 #: Start of the synthetic wall clock (2026-01-01T00:00:00Z) [ns].
 T0_NS = 1_767_225_600_000_000_000
+#: Design volume and thermal radius of the synthetic doublets (R_th of 100 000 m³ over 20 m) [m³], [m].
+DESIGN_VOLUME_M3 = 100_000.0
+DESIGN_RADIUS_M = 50.9
+#: Why the late building's first request is denied.
+DENIAL_REASON = "no site among 40 tried keeps the spacing policy (d = 3, d_same = 1 R_th)"
 
 
 def replay_cli(argv: list[str]) -> int:
@@ -57,8 +65,15 @@ def synthetic_run(
     extent_m: tuple[float, float, float, float] = (0.0, 1000.0, 0.0, 1000.0),
     step_ns: int = 200_000,
     seed: int = 7,
+    late_from_period: int | None = 1,
 ) -> Iterator[tuple[str, m.Message]]:
-    """Yield ``(key, message)`` in publication order, wall times increasing by ``step_ns``."""
+    """Yield ``(key, message)`` in publication order, wall times increasing by ``step_ns``.
+
+    ``late_from_period``: the last building's first request is denied and its
+    second one (in the period before) granted, so its doublet is built and
+    listed in ``AquiferState.wells`` from this period on (None, or fewer than
+    two buildings or periods: every doublet from period 0).
+    """
     rng = np.random.default_rng(seed)
     keys = m.Keys(run_id)
     bids = building_ids(buildings)
@@ -72,18 +87,37 @@ def synthetic_run(
     x0, x1, y0, y1 = extent_m
     pos = {b: (x0 + (x1 - x0) * (0.15 + 0.7 * (i % 4) / 3), y0 + (y1 - y0) * (0.2 + 0.6 * (i // 4) / 2))
            for i, b in enumerate(bids)}
-    for b in bids:
+    late = bids[-1] if late_from_period is not None and 1 <= late_from_period < periods and len(bids) > 1 else None
+    active_from = {b: (late_from_period if b == late else 0) for b in bids}
+
+    def grant(b: str, period: int, request_no: int):
         bx, by = pos[b]
-        yield keys.permit_request(b), m.PermitRequest(
-            **env(b, -1), agent_id=b, warm_xy_m=(bx, by), cold_xy_m=(bx + 150.0, by), thermal_radius_m=48.9)
-        yield keys.permit_reply(b), m.PermitReply(**env("coord", -1), agent_id=b, granted=True)
-    yield keys.notice("coord"), m.Notice(**env("coord", -1), level="info", text=f"{len(bids)} permits granted")
+        yield keys.permit_request(b), m.PermitRequest(**env(b, period), agent_id=b, request_no=request_no,
+                                                      design_volume_m3=DESIGN_VOLUME_M3)
+        yield keys.permit_reply(b), m.PermitReply(
+            **env("coord", period), agent_id=b, request_no=request_no, granted=True, warm_well_id=f"{b}-warm",
+            cold_well_id=f"{b}-cold", warm_xy_m=(bx, by), cold_xy_m=(bx + 150.0, by),
+            thermal_radius_m=DESIGN_RADIUS_M, active_from_period=active_from[b], sites_tried=2)
+
+    for b in bids:
+        if b == late:
+            yield keys.permit_request(b), m.PermitRequest(**env(b, -1), agent_id=b, request_no=0,
+                                                          design_volume_m3=DESIGN_VOLUME_M3)
+            yield keys.permit_reply(b), m.PermitReply(**env("coord", -1), agent_id=b, request_no=0, granted=False,
+                                                      reason=DENIAL_REASON, sites_tried=40)
+        else:
+            yield from grant(b, -1, 0)
+    yield keys.notice("coord"), m.Notice(**env("coord", -1), level="info",
+                                         text=f"{len(bids) - (late is not None)} permits granted")
 
     q_s = {b: 0.0 for b in bids}
     vol = {b: 0.0 for b in bids}
     for k in range(periods):
         season = math.cos(2 * math.pi * k / 52.0)
         yield keys.clock, m.Clock(**env("coord", k), period_h=168.0, horizon=horizon, agents=bids, periods_total=periods)
+        if late is not None and k == late_from_period - 1:
+            yield from grant(late, k, 1)
+        built = [b for b in bids if active_from[b] <= k]
         rounds = int(rng.integers(0, max_rounds + 1))
         for r in range(rounds + 1):
             if r > 0:
@@ -107,38 +141,46 @@ def synthetic_run(
                      for i, b in enumerate(bids[:3])])
         for i, b in enumerate(bids):
             demand = 5.0 * season + 0.5 * i
-            u = 40.0 * season
-            heat = max(demand, 0.0) * 0.8
-            cold = max(-demand, 0.0) * 0.8
+            has = b in built
+            u = 40.0 * season if has else 0.0
+            heat = max(demand, 0.0) * 0.8 if has else 0.0
+            cold = max(-demand, 0.0) * 0.8 if has else 0.0
+            # u > 0 charges: warm injects, cold extracts (and draws its stored temperature)
+            wells = [m.WellFlow(well_id=f"{b}-warm", kind="warm", flow_m3_per_h=u, inj_temp_c=16.0,
+                                extract_temp_c=None if u >= 0 else 15.0 - 0.1 * k),
+                     m.WellFlow(well_id=f"{b}-cold", kind="cold", flow_m3_per_h=-u, inj_temp_c=8.0,
+                                extract_temp_c=9.0 + 0.1 * k if u > 0 else None)] if has else []
             yield keys.applied(b), m.Applied(
-                **env(b, k), agent_id=b, u_m3_per_h=u,
-                wells=[m.WellFlow(well_id=f"{b}-warm", kind="warm", flow_m3_per_h=-u, inj_temp_c=16.0),
-                       m.WellFlow(well_id=f"{b}-cold", kind="cold", flow_m3_per_h=u, inj_temp_c=8.0)],
+                **env(b, k), agent_id=b, u_m3_per_h=u, wells=wells,
                 demand_gj=demand, delivered_heat_gj=heat, delivered_cold_gj=cold,
-                backup_gj=abs(demand) * 0.2, electricity_gj=(heat + cold) * 0.25, q_s_gj=q_s[b],
-                s_h=int(season > 0), s_n=int(season <= 0), status="optimal", solve_ms=50.0)
+                backup_gj=abs(demand) - heat - cold, electricity_gj=(heat + cold) * 0.25, q_s_gj=q_s[b],
+                s_h=int(season > 0), s_n=int(season <= 0), status="optimal", solve_ms=50.0,
+                ground_energy_gj=0.75 * (heat + cold), doublets=int(has))
             q_s[b] += 0.01 * u
             vol[b] += abs(u) * 168.0
         wells = []
-        for b in bids:
+        for b in built:
             bx, by = pos[b]
             r_th = math.sqrt(4.2 * max(vol[b], 1.0) / (2.8 * math.pi * 20.0))
             wells.append(m.WellState(well_id=f"{b}-warm", building_id=b, kind="warm", x_m=bx, y_m=by,
-                                     temp_c=12.0 + 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=-40.0 * season,
+                                     temp_c=12.0 + 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=40.0 * season,
                                      stored_volume_m3=vol[b], thermal_radius_m=r_th,
                                      thermal_radius_field_m=0.9 * r_th, recovery_efficiency=0.7 if k > 1 else None))
             wells.append(m.WellState(well_id=f"{b}-cold", building_id=b, kind="cold", x_m=bx + 150.0, y_m=by,
-                                     temp_c=12.0 - 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=40.0 * season,
+                                     temp_c=12.0 - 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=-40.0 * season,
                                      stored_volume_m3=vol[b], thermal_radius_m=r_th,
                                      thermal_radius_field_m=0.9 * r_th))
+        systems = [m.SystemState(building_id=b, doublets=int(b in built),
+                                 recovery_efficiency=-0.1 if b in built and k > 1 else None) for b in bids]
         yield keys.aquifer_state, m.AquiferState(
             **env("aquifer", k), wells=wells, subsurface_use_fraction=min(1.0, 0.01 * (k + 1)),
-            energy_balance_error=1e-6, ambient_temp_c=12.0, step_ms=30.0, max_interaction_disturbance_k=0.1)
+            energy_balance_error=1e-6, ambient_temp_c=12.0, step_ms=30.0, max_interaction_disturbance_k=0.1,
+            systems=systems)
         if field_every and k % field_every == 0:
             ny, nx = field_shape
             yy, xx = np.mgrid[0:ny, 0:nx]
             field = np.zeros((ny, nx), dtype=np.float32)
-            for b in bids:
+            for b in built:
                 bx, by = pos[b]
                 cx, cy = (bx - x0) / (x1 - x0) * nx, (by - y0) / (y1 - y0) * ny
                 field += 5.0 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 4.0)

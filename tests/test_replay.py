@@ -89,6 +89,54 @@ def test_summary_decoding_checks_the_fields_it_shows():
     assert replay.decode_raw(raw) == plan  # strict is the full message
 
 
+def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
+    items = list(synthetic_run("r1", buildings=2, periods=4, late_from_period=2))
+    applied = next(msg for _, msg in items if msg.TYPE == "Applied" and any(w.extract_temp_c for w in msg.wells))
+    light = replay.decode_raw(replay.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
+                                                applied.to_bytes()), strict=False)
+    assert [(w.well_id, w.kind, w.extract_temp_c) for w in light.wells] == \
+        [(w.well_id, w.kind, w.extract_temp_c) for w in applied.wells]
+    assert not hasattr(light.wells[0], "inj_temp_c")  # not drawn, not decoded
+    for name in ("ground_energy_gj", "clamped_gj", "unmet_gj", "doublets"):
+        assert getattr(light, name) == getattr(applied, name), name
+    state = next(msg for _, msg in items if msg.TYPE == "AquiferState" and msg.period == 3)
+    signed = state.model_copy(update={"wells": [w.model_copy(update={"recovery_efficiency": -0.4,
+                                                                     "recovery_efficiency_year": -0.2})
+                                                for w in state.wells]})
+    raw = replay.RawMessage("ates/r1/aquifer/state", "AquiferState", "json", 1, 1, 1, signed.to_bytes())
+    for strict in (False, True):
+        got = replay.decode_raw(raw, strict=strict)
+        assert [w.recovery_efficiency for w in got.wells] == [-0.4] * len(state.wells)
+        assert [w.recovery_efficiency_year for w in got.wells] == [-0.2] * len(state.wells)
+        assert [(x.building_id, x.doublets, x.recovery_efficiency) for x in got.systems] == \
+            [(x.building_id, x.doublets, x.recovery_efficiency) for x in state.systems]
+    bad = json.loads(applied.to_bytes())
+    bad["wells"][0]["extract_temp_c"] = 500.0  # out of the contract's range: a shown field is checked
+    with pytest.raises(GridError):
+        replay.decode_raw(replay.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
+                                            json.dumps(bad).encode()), strict=False)
+
+
+def test_replay_draws_plots_and_spacing_rings_from_the_runs_scenario_json(tmp_path):
+    from grid.scenario import load_scenario
+
+    run = tmp_path / "run"
+    run.mkdir()
+    path = run / "traffic.mcap"
+    write_mcap(path, synthetic_run("r1", buildings=3, periods=4, late_from_period=2))
+    plain = replay.replay_to_rerun(path, tmp_path / "plain.rrd")  # no scenario.json: no rings, no plots
+    assert "aquifer/map/wells" in plain.entities
+    assert not {"aquifer/map/plots", "aquifer/map/spacing_opposite"} & plain.entities
+    (run / "scenario.json").write_text(json.dumps(load_scenario("city-smoke").to_dict()))
+    out = tmp_path / "out.rrd"
+    res = replay.replay_to_rerun(path, out)
+    assert {"aquifer/map/plots", "aquifer/map/spacing_opposite", "aquifer/map/spacing_same",
+            "log/permits"} <= res.entities
+    rrd_verify(out)
+    assert {"/aquifer/map/plots", "/aquifer/map/spacing_opposite", "/buildings/b03/extract_temp_c/b03-cold"} \
+        <= rrd_entity_paths(out)
+
+
 @pytest.mark.parametrize("chunked", [True, False])
 def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog, chunked):
     path = tmp_path / "killed.mcap"

@@ -13,6 +13,10 @@ from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_indexes, rrd
 
 ENV = dict(run_id="r1", sim_time_h=0.0)
 
+#: A run's plots and spacing policy, as a scenario.json would give them.
+_LAYOUT = v.RunLayout(spacing_factor=3.0, same_kind_factor=1.0, design_radius_m=50.9,
+                      plots_m=(("b01", (0.0, 500.0, 0.0, 1000.0)), ("b02", (500.0, 1000.0, 0.0, 1000.0))))
+
 
 def _applied(bid: str, period: int, **kw) -> m.Applied:
     base = dict(sender=bid, period=period, agent_id=bid, u_m3_per_h=10.0, wells=[], demand_gj=10.0,
@@ -102,7 +106,8 @@ def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
     assert rows.fields["labels"] == ["b01-warm", "b02 w2"]
     assert views.buffered("kpi/active_wells") == [(2, 2)]
     assert views.buffered("kpi/subsurface_use_fraction") == [(2, 0.1)]
-    assert views.buffered("buildings/b01/wells/b01-warm/temp_c") == [(2, 16.0)]
+    assert views.buffered("buildings/b01/well_temp_c/b01-warm") == [(2, 16.0)]
+    assert views.buffered("buildings/b01/thermal_radius_m/b01-warm") == [(2, 48.9)]
 
 
 def test_decision_gives_rounds_residuals_and_tightest_constraints(views):
@@ -256,15 +261,16 @@ def test_blueprint_shows_every_building_at_once():
 
 def test_documented_entity_paths_cover_what_is_logged():
     documented = {p for p, _ in v.ENTITY_PATHS}
-    views = v.GridViews(v.new_recording(), send_blueprint=False)
+    views = v.GridViews(v.new_recording(), send_blueprint=False, layout=_LAYOUT)
     views.log_many(msg for _, msg in synthetic_run(buildings=2, periods=3, max_rounds=2))
     views._emit_ghg(before=None)
+    assert {"aquifer/map/plots", "aquifer/map/spacing_opposite", "buildings/b01/extract_temp_c/b01-cold"} <= views.entities
     for path in views.entities:
         generic = path
         parts = path.split("/")
         if parts[0] == "buildings":
             parts[1] = "<b>"
-            if len(parts) > 3 and parts[2] == "wells":
+            if len(parts) > 3:  # buildings/<b>/<quantity>/<w>
                 parts[3] = "<w>"
             generic = "/".join(parts)
         assert generic in documented, path
@@ -368,3 +374,202 @@ def test_packed_rows_keep_values_and_colour_bytes():
     assert rgba.dtype == np.uint8 and rgba.tolist() == [list(v.WARM_RGBA), list(v.COLD_RGBA)]
     assert v._packed("labels", ["a", "b"]) == ["a", "b"]
     assert v._packed("colors", [(1, 2, 3), (1, 2, 3, 4)]) == [(1, 2, 3), (1, 2, 3, 4)]
+
+
+# --------------------------------------------------------------------------- wells built during the run, permits
+
+
+def _well(wid: str, bid: str, kind: str, x: float, y: float, **kw) -> m.WellState:
+    return m.WellState(well_id=wid, building_id=bid, kind=kind, x_m=x, y_m=y, temp_c=12.0, **kw)
+
+
+def _state(period: int, wells: list[m.WellState], **kw) -> m.AquiferState:
+    return m.AquiferState(sender="aquifer", period=period, wells=wells, subsurface_use_fraction=0.0,
+                          energy_balance_error=0.0, ambient_temp_c=12.0, wall_time_ns=10_000 + period, **ENV, **kw)
+
+
+def _rows_by_week(spy: _Spy, path: str, component: str) -> dict[int, list]:
+    """What ``send_columns`` gave Rerun for ``path``: week -> that row's instances of ``component``."""
+    out: dict[int, list] = {}
+    for sent_path, got in spy.sent:
+        if sent_path == path:
+            for week, row in zip(got["week"], got[component]):
+                assert week not in out, f"{path}: two rows at week {week}"
+                out[week] = row
+    return out
+
+
+def _latest_at(rows: dict[int, list], week: int) -> list | None:
+    """The row Rerun shows at ``week`` (the latest one at or before it), None before the first."""
+    before = [k for k in rows if k <= week]
+    return rows[max(before)] if before else None
+
+
+def test_a_well_built_mid_run_is_on_the_map_from_then_on_and_only_once(tmp_path):
+    rec = v.new_recording()
+    out = tmp_path / "late.rrd"
+    rec.save(str(out))
+    spy = _Spy(rec)
+    views = v.GridViews(spy, layout=_LAYOUT)
+    items = [msg for _, msg in synthetic_run(buildings=3, periods=5, late_from_period=2)]
+    late_positions = {(round(w.x_m, 1), round(w.y_m, 1)) for x in items if x.TYPE == "AquiferState" for w in x.wells
+                      if w.building_id == "b03"}
+    assert len(late_positions) == 2
+    views.log_many(items)
+    views.close()
+    rec.disconnect()
+    rrd_verify(out)
+    wells = _rows_by_week(spy, "aquifer/map/wells", "Points2D:positions")
+    labels = _rows_by_week(spy, "aquifer/map/well_labels", "Points2D:labels")
+    rings = _rows_by_week(spy, "aquifer/map/spacing_opposite", "Ellipses2D:centers")
+    assert sorted(wells) == [0, 1, 2, 3, 4]
+    for week in range(5):
+        shown = [(round(x, 1), round(y, 1)) for x, y in _latest_at(wells, week)]
+        assert len(shown) == len(set(shown)), (week, shown)  # no well twice
+        assert (late_positions <= set(shown)) == (week >= 2), (week, shown)
+        assert not (late_positions & set(shown)) or week >= 2
+        names = _latest_at(labels, week)
+        assert ("b03-warm" in names) == (week >= 2) and len(names) == len(set(names)) == len(shown)
+        centers = [(round(x, 1), round(y, 1)) for x, y in _latest_at(rings, week)]
+        assert (late_positions <= set(centers)) == (week >= 2) and len(centers) == len(shown)
+    assert sorted(labels) == sorted(rings) == [0, 2]  # labels and rings only when the set changes
+
+
+def test_a_well_listed_twice_is_drawn_and_counted_once(views, caplog):
+    w = _well("b01-warm", "b01", "warm", 100.0, 100.0, thermal_radius_m=30.0)
+    with caplog.at_level("WARNING", logger="grid.views"):
+        views.log(_state(0, [w, w, _well("b01-cold", "b01", "cold", 300.0, 100.0)]))
+        assert views.buffered("kpi/active_wells") == [(0, 2)]
+    assert views._rows["aquifer/map/wells"].fields["positions"] == [(100.0, 100.0), (300.0, 100.0)]
+    assert views.buffered("buildings/b01/well_temp_c/b01-warm") == [(0, 12.0)]
+    assert "b01-warm" in caplog.text
+
+
+def test_spacing_rings_use_the_policy_and_the_granted_design_radius():
+    views = v.GridViews(v.new_recording(), send_blueprint=False, layout=_LAYOUT)
+    views.log(m.PermitReply(sender="coord", period=0, agent_id="b01", request_no=0, granted=True,
+                            warm_well_id="b01-warm", cold_well_id="b01-cold", warm_xy_m=(100.0, 100.0),
+                            cold_xy_m=(300.0, 100.0), thermal_radius_m=40.0, active_from_period=1, **ENV))
+    views.log(_state(1, [_well("b01-warm", "b01", "warm", 100.0, 100.0), _well("b01-cold", "b01", "cold", 300.0, 100.0),
+                         _well("x-warm", "b09", "warm", 900.0, 900.0)]))  # no reply seen: the scenario's design R_th
+    views._drain()
+    opp, same = views._rows["aquifer/map/spacing_opposite"], views._rows["aquifer/map/spacing_same"]
+    assert opp.weeks == [1] and opp.fields["centers"] == [(100.0, 100.0), (300.0, 100.0), (900.0, 900.0)]
+    assert opp.fields["half_sizes"] == [(120.0, 120.0), (120.0, 120.0), (pytest.approx(152.7), pytest.approx(152.7))]
+    # around a warm well the ring of the cold-well rule (cold colour), around a cold well the warm colour
+    assert [c[:3] for c in opp.fields["colors"]] == [v.COLD_RGBA[:3], v.WARM_RGBA[:3], v.COLD_RGBA[:3]]
+    assert same.fields["half_sizes"][:2] == [(40.0, 40.0)] * 2  # d_same = 1
+    assert [c[:3] for c in same.fields["colors"]] == [v.WARM_RGBA[:3], v.COLD_RGBA[:3], v.WARM_RGBA[:3]]
+
+
+def test_without_the_scenario_there_are_no_rings_or_plots(views, tmp_path):
+    assert v.RunLayout.from_run_dir(tmp_path) == v.RunLayout()
+    views.log(_state(0, [_well("b01-warm", "b01", "warm", 100.0, 100.0, thermal_radius_m=30.0)]))
+    views.flush()
+    assert "aquifer/map/wells" in views.entities
+    assert not {"aquifer/map/spacing_opposite", "aquifer/map/spacing_same", "aquifer/map/plots"} & views.entities
+
+
+def test_run_layout_comes_from_the_runs_scenario_json(tmp_path):
+    import json
+
+    from grid.scenario import load_scenario
+
+    sc = load_scenario("city-smoke")
+    (tmp_path / "scenario.json").write_text(json.dumps(sc.to_dict()))
+    lay = v.RunLayout.from_run_dir(tmp_path)
+    assert lay.spacing_factor == sc.buildings.spacing_factor and lay.same_kind_factor == sc.buildings.same_kind_factor
+    assert lay.design_radius_m == pytest.approx(sc.design_radius_m)
+    assert [bid for bid, _ in lay.plots_m] == sc.building_ids
+    assert [box for _, box in lay.plots_m] == [tuple(s.plot_m) for s in sc.sites]
+    (tmp_path / "scenario.json").write_text("{not json")
+    assert v.RunLayout.from_run_dir(tmp_path) == v.RunLayout()
+
+
+def test_plots_are_drawn_as_closed_rectangles(tmp_path):
+    spy = _Spy(v.new_recording())
+    views = v.GridViews(spy, send_blueprint=False, layout=_LAYOUT)
+    views.log(m.Clock(sender="coord", period=0, period_h=168.0, horizon=4, agents=["b01", "b02"], periods_total=4,
+                      **ENV))
+    (_, plots, static), = [x for x in spy.logged if x[0] == "aquifer/map/plots"]
+    strips = _component(plots, "strips")
+    assert static and _component(plots, "labels") == ["b01", "b02"]
+    assert strips[0] == [[0.0, 0.0], [500.0, 0.0], [500.0, 1000.0], [0.0, 1000.0], [0.0, 0.0]]
+    (_, (policy, _)), = [row for row in views.buffered("log/run") if "spacing policy" in row[1][0]]
+    assert "d = 3" in policy and "d_same = 1" in policy and "153 m (opposite kind)" in policy
+
+
+def test_permit_requests_grants_and_denials_show_in_the_event_log(views):
+    views.log(m.PermitRequest(sender="b03", period=0, agent_id="b03", request_no=0, design_volume_m3=100_000.0, **ENV))
+    views.log(m.PermitReply(sender="coord", period=0, agent_id="b03", request_no=0, granted=False,
+                            reason="no site among 40 tried keeps the spacing policy", sites_tried=40, **ENV))
+    views.log(m.PermitRequest(sender="b03", period=6, agent_id="b03", request_no=1, design_volume_m3=80_000.0,
+                              warm_xy_m=(700.0, 450.0), cold_xy_m=(790.0, 285.0), **ENV))
+    views.log(m.PermitReply(sender="coord", period=6, agent_id="b03", request_no=1, granted=True,
+                            warm_well_id="b03-2-warm", cold_well_id="b03-2-cold", warm_xy_m=(705.15, 446.91),
+                            cold_xy_m=(792.26, 285.38), thermal_radius_m=50.917, active_from_period=8,
+                            sites_tried=1, **ENV))
+    (w0, (ask, l0)), (w1, (denied, l1)), (w2, (ask2, _)), (w3, (granted, l3)) = views.buffered("log/permits")
+    assert [w0, w1, w2, w3] == [0, 0, 6, 6]
+    assert "b03" in ask and "100000 m³" in ask and "request 0" in ask and l0 == "INFO"
+    assert "denied" in denied and "no site among 40 tried" in denied and "40 sites tried" in denied and l1 == "WARN"
+    assert "80000 m³" in ask2 and "(700, 450) m" in ask2 and "(790, 285) m" in ask2
+    assert l3 == "INFO" and "granted" in granted and "request 1" in granted
+    assert "b03-2-warm at (705, 447) m" in granted and "b03-2-cold at (792, 285) m" in granted
+    assert "R_th 51 m" in granted and "pumps from period 8" in granted and "1 site tried" in granted
+
+
+def test_extraction_temperatures_ground_energy_and_doublets_are_logged(views):
+    wells = [m.WellFlow(well_id="b01-warm", kind="warm", flow_m3_per_h=-50.0, inj_temp_c=12.0, extract_temp_c=15.5),
+             m.WellFlow(well_id="b01-cold", kind="cold", flow_m3_per_h=50.0, inj_temp_c=8.0),
+             m.WellFlow(well_id="b01-2-warm", kind="warm", flow_m3_per_h=-50.0, inj_temp_c=12.0, extract_temp_c=14.0)]
+    views.log(_applied("b01", 3, wells=wells, ground_energy_gj=280.9, unmet_gj=1.5, doublets=2))
+    views.log(_applied("b01", 4, wells=wells[:1], ground_energy_gj=0.0, doublets=2))
+    assert views.buffered("buildings/b01/extract_temp_c/b01-warm") == [(3, 15.5), (4, 15.5)]
+    assert views.buffered("buildings/b01/extract_temp_c/b01-2-warm") == [(3, 14.0)]
+    assert views.buffered("buildings/b01/extract_temp_c/b01-cold") == []  # injecting: nothing drawn
+    assert views.buffered("buildings/b01/ground_energy_gj") == [(3, 280.9), (4, 0.0)]
+    assert views.buffered("buildings/b01/unmet_gj") == [(3, 1.5), (4, 0.0)]
+    assert views.buffered("buildings/b01/doublets") == [(3, 2), (4, 2)]
+
+
+def test_signed_recovery_efficiencies_of_wells_and_systems_are_logged(views):
+    w = _well("b01-warm", "b01", "warm", 100.0, 100.0, recovery_efficiency=-0.25, recovery_efficiency_year=0.4)
+    views.log(_state(5, [w], systems=[m.SystemState(building_id="b01", doublets=1, recovery_efficiency=-0.1),
+                                      m.SystemState(building_id="b02", doublets=0)]))
+    assert views.buffered("buildings/b01/recovery_efficiency/b01-warm") == [(5, -0.25)]
+    assert views.buffered("buildings/b01/recovery_efficiency_year/b01-warm") == [(5, 0.4)]
+    assert views.buffered("buildings/b01/system_recovery_efficiency") == [(5, -0.1)]
+    assert views.buffered("buildings/b02/system_recovery_efficiency") == []
+    assert views.buffered("kpi/mean_recovery_efficiency") == [(5, -0.25)]
+
+
+def _matches(filters: list[str], path: str) -> bool:
+    """Rerun's include filters of the default blueprint: exact paths or a ``/**`` subtree."""
+    path = "/" + path
+    for f in filters:
+        f = f.removeprefix("+ ")
+        if f == path or (f.endswith("/**") and (path + "/").startswith(f[:-2])):
+            return True
+    return False
+
+
+def test_blueprint_has_separate_well_temperature_extraction_and_radius_views():
+    views = v.GridViews(v.new_recording(), send_blueprint=False)
+    views.log_many(msg for _, msg in synthetic_run(buildings=3, periods=4, late_from_period=2))
+    views._drain()
+    bp = v.default_blueprint(views.buildings)
+    by_name = {str(view.name): list(view.contents) for view in _views_of(bp.root_container)}
+    temps = by_name["Well temperatures [°C]"]
+    drawn = by_name["Extraction temperatures [°C]"]
+    radii = by_name["Thermal radius R_th [m]"]
+    kinds = {"well_temp_c": temps, "extract_temp_c": drawn, "thermal_radius_m": radii}
+    per_well = [p for p in views.entities if p.startswith("buildings/") and p.count("/") == 3]
+    assert {p.split("/")[2] for p in per_well} >= set(kinds)
+    for path in per_well:
+        quantity = path.split("/")[2]
+        for name, filters in kinds.items():
+            # each per-well series is in the view of its quantity and in no other of the three
+            assert _matches(filters, path) == (name == quantity), (path, name)
+    assert not any(_matches(radii, f"buildings/{b}/well_temp_c/x") for b in views.buildings)
+    assert len(by_name) == len(list(_views_of(bp.root_container)))  # view names are unique
