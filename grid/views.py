@@ -59,7 +59,7 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
     ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
     ("aquifer/map", "Transform3D: y flipped, so the map has north (+y) up in Rerun's y-down 2-D view (static)"),
-    ("aquifer/map/plots", "LineStrips2D: the buildings' plots, light rectangles labelled '<b>' (static; layout \"plots\")"),
+    ("aquifer/map/plots", "LineStrips2D: the buildings' plots, light rectangles, '<b>' on hover (static; layout \"plots\")"),
     ("aquifer/map/wells", "Points2D: built wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
     ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (a row when the well set changes)"),
     ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
@@ -614,7 +614,8 @@ class GridViews:
             labels.append(bid)
         self.rec.log("aquifer/map/plots", rr.LineStrips2D(
             strips, radii=rr.components.Radius.ui_points([_PLOT_LINE_PT] * len(strips)),
-            colors=[_PLOT_RGBA] * len(strips), labels=labels, show_labels=True, draw_order=5.0), static=True)
+            # labelled for hover only: at the plot's centre a label would sit on the wells' labels
+            colors=[_PLOT_RGBA] * len(strips), labels=labels, show_labels=False, draw_order=5.0), static=True)
         self.entities.add("aquifer/map/plots")
 
     def _building(self, bid: str) -> int:
@@ -1139,6 +1140,11 @@ def _by_key(batch: list[Any], attr: str) -> dict[str, list[Any]]:
 
 # --------------------------------------------------------------------------- blueprint
 
+#: Names of the per-well views of the default blueprint (short: four plots share a row).
+WELL_TEMP_VIEW = "Well T [°C]"
+EXTRACT_TEMP_VIEW = "Drawn T [°C]"
+RADIUS_VIEW = "R_th [m]"
+
 
 def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
@@ -1177,7 +1183,7 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
 
     aquifer = rrb.Vertical(
         # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
-        rrb.Spatial2DView(name="Aquifer ΔT [K] and wells (x, y in m)", origin="/aquifer",
+        rrb.Spatial2DView(name="Aquifer ΔT [K], wells, spacing rings (x, y in m)", origin="/aquifer",
                           contents=["+ /aquifer/map/**"]),
         rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"],
                            plot_legend=rrb.PlotLegend(corner="LeftBottom")),
@@ -1191,17 +1197,17 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     )
     buildings_grid = rrb.Grid(
         series("Demand [GJ] (+ heat, − cold)", "demand_gj"),
-        series("ATES heat delivered [GJ]", "delivered_heat_gj"),
-        series("ATES cold delivered [GJ]", "delivered_cold_gj"),
+        series("ATES heat [GJ]", "delivered_heat_gj"),
+        series("ATES cold [GJ]", "delivered_cold_gj"),
         series("Backup [GJ]", "backup_gj"),
         series("Electricity [GJ]", "electricity_gj"),
-        series("Ground energy [GJ]", "ground_energy_gj"),
-        series("Stored energy [GJ]", "stored_energy_gj"),
+        series("Ground [GJ]", "ground_energy_gj"),
+        series("Stored [GJ]", "stored_energy_gj"),
         series("Pump flow [m³/h]", "pump_flow_m3_per_h"),
-        wells("Well temperatures [°C]", "well_temp_c"),
-        wells("Extraction temperatures [°C]", "extract_temp_c"),
-        wells("Thermal radius R_th [m]", "thermal_radius_m"),
-        series("Solve time [ms]", "solve_ms", legend=True),
+        wells(WELL_TEMP_VIEW, "well_temp_c"),
+        wells(EXTRACT_TEMP_VIEW, "extract_temp_c"),
+        wells(RADIUS_VIEW, "thermal_radius_m"),
+        series("Solve [ms]", "solve_ms", legend=True),
         grid_columns=4,
         name="Buildings",
     )
@@ -1244,7 +1250,7 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     return rrb.Blueprint(
         rrb.Horizontal(
             aquifer,
-            rrb.Vertical(rrb.Horizontal(buildings_grid, coordinator, column_shares=[3, 2]), states,
+            rrb.Vertical(rrb.Horizontal(buildings_grid, coordinator, column_shares=[3.6, 2]), states,
                          row_shares=[1.2, 1]),
             column_shares=[1, 3.4],
         ),

@@ -560,9 +560,9 @@ def test_blueprint_has_separate_well_temperature_extraction_and_radius_views():
     views._drain()
     bp = v.default_blueprint(views.buildings)
     by_name = {str(view.name): list(view.contents) for view in _views_of(bp.root_container)}
-    temps = by_name["Well temperatures [°C]"]
-    drawn = by_name["Extraction temperatures [°C]"]
-    radii = by_name["Thermal radius R_th [m]"]
+    temps = by_name[v.WELL_TEMP_VIEW]
+    drawn = by_name[v.EXTRACT_TEMP_VIEW]
+    radii = by_name[v.RADIUS_VIEW]
     kinds = {"well_temp_c": temps, "extract_temp_c": drawn, "thermal_radius_m": radii}
     per_well = [p for p in views.entities if p.startswith("buildings/") and p.count("/") == 3]
     assert {p.split("/")[2] for p in per_well} >= set(kinds)
