@@ -230,7 +230,7 @@ PAPER2016 = AtesParams(
     binary_steps=None,
 )
 
-#: A physically consistent doublet for grid scenarios (REFERENCES.md: Dutch
+#: A physically consistent doublet for grid scenarios (Bloemendal & Hartog 2018: Dutch
 #: low-temperature ATES, warm 14-18 C / cold 6-9 C, yearly 1e5 m3 per well,
 #: flows up to ~100-150 m3/h per doublet). dT_aq = 8 K, so one m3 carries
 #: 4.18 MJ/(m3 K) * 8 K = 0.0334 GJ and B = 5.618 GJ per (m3/h) per week (the

@@ -45,7 +45,7 @@ __all__ = ["interaction_matrix", "DEFAULT_VOLUME_M3", "DEFAULT_SEASON_H", "BACKE
 
 log = logging.getLogger(__name__)
 
-#: Reference storage volume per well and season [m³] (order of Dutch systems, REFERENCES.md).
+#: Reference storage volume per well and season [m³] (order of Dutch systems, Bloemendal & Hartog 2018).
 DEFAULT_VOLUME_M3 = 100_000.0
 #: Storage season: 26 weekly periods [h].
 DEFAULT_SEASON_H = 26 * 168.0

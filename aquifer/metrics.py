@@ -1,7 +1,7 @@
 """Thermal metrics of ATES wells: pure functions on arrays.
 
 * :func:`thermal_radius_from_volume` — R_th = sqrt(c_w V / (c_aq pi L))
-  (Bloemendal et al.; REFERENCES.md).
+  (Bloemendal et al.).
 * :func:`thermal_radius_from_field` — radius of the area around a well whose
   ΔT reaches half the well's mean injection ΔT, R = sqrt(A / pi).
 * :func:`recovery_efficiency` — eta = sum (T_out - T_amb) V_out /

@@ -18,7 +18,7 @@ Conventions (see ``docs/aquifer.md``):
 
 Parameter values of :func:`paper_aquifer` come from the source paper
 (Rostampour et al. 2016, Section 3: 1000 m x 1000 m x 20 m confined aquifer)
-and the open SEAWAT-based ATES parameter set quoted in REFERENCES.md
+and the open SEAWAT-based ATES parameter set (PySeawATES, TU Delft/KWR)
 (Kh 35 m/d, Kv 7 m/d, n 0.3, rho_s 2640 kg/m³, c_s 710 J/(kg K), k_sand 2.0,
 k_water 0.58 W/(m K), alpha_L 0.5 m, ambient 12 °C).
 """
@@ -206,7 +206,7 @@ class AquiferProperties:
 
     @property
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
-        """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)] (REFERENCES.md, Bloemendal et al.)."""
+        """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)] (Bloemendal et al.)."""
         return physics.aquifer_heat_capacity_j_per_m3_k(self.porosity, self.solid_density_kg_per_m3,
                                                         self.solid_heat_capacity_j_per_kg_k,
                                                         self.water_heat_capacity_j_per_m3_k)
@@ -486,7 +486,7 @@ def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: 
 def paper_aquifer(cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
     """The paper's idealised confined aquifer: 1000 m x 1000 m x 20 m, one layer.
 
-    Rostampour et al. 2016, Section 3; properties from REFERENCES.md (see the
+    Rostampour et al. 2016, Section 3; properties from PySeawATES (see the
     module docstring). ``cell_size_m`` sets the plan resolution (the domain
     stays 1000 m wide); ``overrides`` as in :func:`box_aquifer`.
     """

@@ -9,7 +9,7 @@ centralized joint MIQP (``centralized``), and compares their outcome figures
   the run: in the ADMM run the coordinator also solves every period's
   centralized MIQP from the same state (``coordination.compare_centralized``);
   gap = (sum of the accepted plans' costs - sum of the centralized optima) /
-  sum of the centralized optima (DESIGN.md §4: "measured, not assumed");
+  sum of the centralized optima ("measured, not assumed");
 * ``closed_loop_cost_gap``: (run cost ADMM - run cost centralized) / run
   cost centralized between the separate ADMM and centralized runs, the run
   cost being the applied weeks' stage costs (the agents' MPC objective)

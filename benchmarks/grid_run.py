@@ -12,8 +12,12 @@ recorder, live view, aquifer, coordinator, agents) with psutil.
   of (round wall time - the slowest agent's solve time in that round), from
   the coordinator's figures in ``summary.json``.
 
-The last line printed is one JSON object. Targets (issue #4, 2 cores):
-default_wall_s <= 300, default_peak_rss_mb <= 4000, round_overhead_ms_median <= 20.
+* ``default_rounds_median``: median coordination rounds per period;
+* ``default_active_wells_final``: wells built and pumping-ready at the last
+  period (the Section 3 city's adoption under its spacing policy).
+
+The last line printed is one JSON object. Targets (2 cores): default_wall_s
+<= 180 (goal 60), default_peak_rss_mb <= 4000, published = recorded.
 """
 
 from __future__ import annotations
@@ -88,6 +92,9 @@ def main() -> int:
         "round_overhead_ms_median": round(statistics.median(overhead), 2) if overhead else None,
         "periods_completed": summ["periods_completed"],
         "published_equals_recorded": summ["published_equals_recorded"],
+        "default_rounds_median": statistics.median([p["rounds"] for p in summ["coordination"]])
+        if summ["coordination"] else None,
+        "default_active_wells_final": (summ.get("city") or {}).get("active_wells"),
     }
     print(json.dumps(result))
     return 0 if rc == 0 else 1

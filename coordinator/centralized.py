@@ -1,7 +1,7 @@
 """All buildings and the coupling constraints in one problem, in the coordinator.
 
 How the coordinator gets the buildings' problems without importing the
-agents (DESIGN.md §2): each agent ships its period MIQP as data, a
+agents (README, Layout): each agent ships its period MIQP as data, a
 :class:`grid.local_problem.LocalProblem` — the conic standard form cvxpy
 builds for the agent's own DPP problem at this period's parameters (linear
 rows, one second-order cone for the squared terms, bounds, binary columns)

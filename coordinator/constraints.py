@@ -1,4 +1,4 @@
-"""The coupling constraints of one period over the MPC horizon (DESIGN.md §4).
+"""The coupling constraints of one period over the MPC horizon (docs/coordination.md).
 
 Everything is written in the agents' energy vectors ``e_a[t] = B u_a[t]``
 [GJ per period], t = 0..N-1, the ADMM coupling variable.

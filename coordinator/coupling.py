@@ -1,6 +1,6 @@
 """Coupling figures reported with every decision (pure functions).
 
-These measure the two coupling constraints of DESIGN.md §4 for a set of
+These measure the two coupling constraints of docs/coordination.md for a set of
 plans; the default algorithm only reports them, an enforcing algorithm
 (ADMM, ...) drives them to their limits.
 

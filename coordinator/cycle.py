@@ -1,4 +1,4 @@
-"""The coordinator's period cycle (DESIGN.md §3), independent of the transport.
+"""The coordinator's period cycle (docs/protocol.md), independent of the transport.
 
 For each period k:
 

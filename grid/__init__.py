@@ -2,7 +2,7 @@
 the launcher, the recorder, replay, Rerun views and the ``grid`` command.
 
 ``grid`` is what every other package depends on; it never imports
-``agents``, ``coordinator`` or ``aquifer`` (see DESIGN.md, dependency rule).
+``agents``, ``coordinator`` or ``aquifer`` (the dependency rule, README).
 """
 
 __version__ = "0.1.0"

@@ -249,7 +249,7 @@ class ZenohBus(_BusBase):
 
     def query(self, selector: str, payload: bytes = b"", timeout_s: float = 5.0) -> list[tuple[str, bytes]]:
         # Replies come on each replier's own key; no consolidation so that several
-        # repliers on one wildcard are all kept (REFERENCES: Zenoh trap).
+        # repliers on one wildcard are all kept (Zenoh merges replies given on one wildcard key).
         out = []
         kwargs = dict(timeout=timeout_s, consolidation=self._zenoh.ConsolidationMode.NONE)
         if payload:

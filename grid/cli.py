@@ -3,7 +3,7 @@
 Sub-commands are registered by the packages that own them through the
 ``grid.commands`` entry-point group (see ``pyproject.toml``): each entry
 point names a ``register(subparsers)`` function that adds one sub-parser and
-sets ``func`` on it. This keeps the dependency rule of DESIGN.md: ``grid``
+sets ``func`` on it. This keeps the dependency rule (README, Layout): ``grid``
 never imports ``agents``, ``coordinator`` or ``aquifer`` by name.
 
 Sub-commands of the ``grid`` package itself are listed in

@@ -1,6 +1,6 @@
 """An agent's local optimisation problem in solver-neutral conic standard form.
 
-The coordinator must never import the agents' code (DESIGN.md §2), yet in
+The coordinator must never import the agents' code (README, Layout), yet in
 centralized mode it solves all buildings' MIQPs as one problem, and the ADMM
 finish solves their fixed-binary remainder. So an agent ships its problem as
 *data*: the canonical matrices cvxpy itself hands to a conic solver, taken

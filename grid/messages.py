@@ -1,4 +1,4 @@
-"""Every message of the platform, defined once (DESIGN.md §3).
+"""Every message of the platform, defined once (docs/protocol.md).
 
 All processes import these classes; nothing builds message dicts by hand.
 Each message is a pydantic model that

@@ -1,6 +1,6 @@
 """Replay an MCAP log: into a Rerun recording / viewer, or back onto Zenoh.
 
-The MCAP files follow the recorder's convention (DESIGN.md §3,
+The MCAP files follow the recorder's convention (docs/protocol.md,
 ``docs/observability.md``): one channel per key expression, ``json``
 message encoding, one ``jsonschema`` schema per message type, ``log_time`` =
 receive time, ``publish_time`` = the message's ``wall_time_ns``.

@@ -209,7 +209,7 @@ SECTIONS: dict[str, dict[str, _F]] = {
         "finish_greedy_max_agents": _F(int, 12, 0, 1000),
     },
     "ghg": {
-        # emission factors (REFERENCES.md ranges); scenario parameters by design
+        # emission factors (natural gas 0.18-0.20, Dutch grid 0.3-0.45 kg CO2/kWh); scenario parameters by design
         "gas_kg_co2_per_kwh": _F(float, 0.185, 0.0, 2.0),
         "electricity_kg_co2_per_kwh": _F(float, 0.35, 0.0, 2.0),
         "boiler_efficiency": _F(float, 0.92, 0.0, 1.0, low_open=True),

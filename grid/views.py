@@ -121,7 +121,7 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
 )
 
 #: Default half-width of the ΔT colour scale [K]: warm wells near +5 K, cold
-#: wells near −5 K over a 12 °C ambient (REFERENCES.md, typical Dutch ATES).
+#: wells near −5 K over a 12 °C ambient (typical Dutch ATES).
 DEFAULT_FIELD_SCALE_K = 6.0
 
 WARM_RGBA = (214, 39, 40, 90)
@@ -183,8 +183,8 @@ def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
 class GhgFactors:
     """Emission factors of the GHG accounting: the scenario's ``[ghg]`` section.
 
-    The field names and defaults are those of ``grid.scenario`` (REFERENCES.md
-    ranges); a replay or live view reads the run's ``scenario.json`` beside
+    The field names and defaults are those of ``grid.scenario``; a replay
+    or live view reads the run's ``scenario.json`` beside
     its files when there is one (:meth:`from_run_dir`). The accounting itself
     is :func:`grid.kpis.ghg_t`, the same as the run's ``kpis.csv``: the
     conventional reference serves heat with a gas boiler and cold with an
@@ -301,7 +301,7 @@ def ghg_kg(demand_gj: float, backup_gj: float, electricity_gj: float, f: GhgFact
 
 
 def building_mode(s_h: int, s_n: int) -> str:
-    """The ATES mode name of the binaries (DESIGN.md §4): heating, cooling or storing."""
+    """The ATES mode name of the binaries (docs/coordination.md): heating, cooling or storing."""
     if s_h:
         return "heating"
     if s_n:

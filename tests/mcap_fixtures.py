@@ -1,7 +1,7 @@
 """MCAP files for the replay/inspect/views tests and the replay benchmark.
 
 :func:`synthetic_run` produces the message sequence of a grid run from real
-:mod:`grid.messages` objects (the lockstep cycle of DESIGN.md §3: clock,
+:mod:`grid.messages` objects (the lockstep cycle of docs/protocol.md: clock,
 plans, rounds with re-plans, decision, applied, aquifer state and field),
 with permits as in the Section 3 city: every building asks for a doublet
 before period 0 and is granted, except the last one (``late_from_period``),

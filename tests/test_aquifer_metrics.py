@@ -13,7 +13,7 @@ from aquifer import metrics as m
 
 
 def test_thermal_radius_matches_the_worked_values():
-    # REFERENCES.md: c_w 4.2, c_aq 2.8 MJ/(m³ K), L = 20 m -> 48.9 m and 77.3 m
+    # worked values (Bloemendal et al.): c_w 4.2, c_aq 2.8 MJ/(m³ K), L = 20 m -> 48.9 m and 77.3 m
     r1 = m.thermal_radius_from_volume(100_000.0, 20.0, 4.2e6, 2.8e6)
     r2 = m.thermal_radius_from_volume(250_000.0, 20.0, 4.2e6, 2.8e6)
     assert r1 == pytest.approx(48.9, abs=0.05)
