@@ -104,10 +104,11 @@ class AdmmSettings:
     #: also solve each finished period's centralized MIQP from the same state
     #: (the optimality gap of the distributed answer, measured)
     reference: bool = False
-    #: the finish's greedy pass (each agent's other binary set tried alone, one convex joint
-    #: solve each) runs only when at most this many agents have two candidate sets; beyond
-    #: it only the two whole sets are compared (two solves). Each solve of a 10-building
-    #: city costs 0.1-0.3 s, so the greedy pass was most of a coordinated period's time.
+    #: the finish's choice of binaries (the two whole sets, then each agent's other set tried
+    #: alone, one convex joint solve each) runs only when at most this many agents have two
+    #: candidate sets; beyond it the last ADMM answers go to the finish as they are. Each
+    #: solve of a 10-building city costs 0.1-0.3 s plus compiling the screen, so the choice
+    #: was most of a coordinated period's time.
     greedy_max_agents: int = 12
 
     def __post_init__(self) -> None:
@@ -344,6 +345,9 @@ class AdmmCoordination:
                     own[a] = b
         if not own:
             return last, "the last ADMM answers"
+        if len(own) > self.settings.greedy_max_agents:
+            # no screen at all: compiling and solving it costs more than the finish itself
+            return last, f"the last ADMM answers (no per-agent choice for {len(own)} agents)"
         screen = BinaryScreen(problems, self.coupling, fixed)
         starts = [(last, "last"), ({**last, **own}, "own")]
         costs = [(screen.cost(c), c, name) for c, name in starts]
@@ -352,7 +356,7 @@ class AdmmCoordination:
             return last, "the last ADMM answers (no set feasible)"
         best_cost, combo, _ = min(feasible, key=lambda t: t[0])
         combo = dict(combo)
-        for a in (own if len(own) <= self.settings.greedy_max_agents else ()):
+        for a in own:
             trial = dict(combo)
             trial[a] = own[a] if np.array_equal(combo[a], last[a]) else last[a]
             c = screen.cost(trial)
