@@ -86,3 +86,31 @@ def test_stored_volume_never_negative():
 def test_subsurface_use_fraction_threshold():
     field = np.array([[0.0, 0.49, -0.51], [0.6, -3.0, 0.5]])
     assert m.subsurface_use_fraction(field) == pytest.approx(3 / 6)
+
+
+def test_recovery_efficiency_is_signed_relative_to_ambient():
+    """A warm well that gives back water colder than ambient (a neighbour's cold plume) has
+    recovered negative heat; a cold well that works has a positive efficiency too."""
+    amb = 12.0
+    # warm well: 1000 m3 in at 16 C, 1000 m3 out at 10 C
+    assert m.recovery_efficiency([10.0], [1000.0], [16.0], [1000.0], amb) == pytest.approx(-0.5)
+    assert m.recovery_efficiency([14.0], [1000.0], [16.0], [1000.0], amb) == pytest.approx(0.5)
+    # cold well: in at 8 C, out at 10 C
+    assert m.recovery_efficiency([10.0], [1000.0], [8.0], [1000.0], amb) == pytest.approx(0.5)
+
+
+def test_system_efficiency_counts_warm_and_cold_wells_with_their_signs():
+    amb = 12.0
+    n = 104
+    summer = np.where(np.arange(n) % 52 < 26, 1000.0, 0.0)  # m3 per period
+    winter = 1000.0 - summer
+    # (sign, T_out, V_out, T_in, V_in): the warm well stores in summer, the cold well in winter
+    warm = (1, np.full(n, 15.0), winter, np.full(n, 16.0), summer)
+    cold = (-1, np.full(n, 9.0), summer, np.full(n, 8.0), winter)
+    # warm gives back 3 K of 4 K, cold 3 K of 4 K: 0.75 so far and over the last full year
+    assert m.system_efficiency([warm, cold], amb, "so_far") == pytest.approx(0.75)
+    assert m.system_efficiency([warm, cold], amb, "year") == pytest.approx(0.75)
+    # the cold plume of a neighbour at the warm well: it gives back 11 C water
+    plumed = (1, np.full(n, 11.0), warm[2], warm[3], warm[4])
+    assert m.system_efficiency([plumed, cold], amb, "so_far") < 0.5
+    assert math.isnan(m.system_efficiency([], amb))
