@@ -635,6 +635,33 @@ class SteppingAquifer:
     def max_energy_balance_error(self) -> float:
         return self._max_balance_error
 
+    def _end_period(self, flows: Mapping[str, float], temps: Mapping[str, float], temp_sum: Mapping[str, float],
+                    period_h: float, d_storage: float, e_well: float, e_bound: float, gross: float,
+                    iterations: int, t0: float) -> StepResult:
+        """Close a period both backends stepped the same way: the balance error (relative to
+        the gross energy turnover, at least 1 J), each well's history (``temp_sum``: the sum of
+        its cell temperatures over the substeps, as dT), the :class:`StepResult`, the clock."""
+        amb = self._spec.properties.ambient_temp_c
+        err = abs(d_storage - (e_well - e_bound)) / max(gross, 1.0)
+        self._max_balance_error = max(self._max_balance_error, err)
+        well_temp = {}
+        for wid, ws in self._wells.items():
+            q_h = flows.get(wid, 0.0)
+            ws.history_flow_m3_per_h.append(q_h)
+            ws.history_temp_in_c.append(temps.get(wid, math.nan) if q_h > 0 else math.nan)
+            ws.history_temp_out_c.append(amb + temp_sum[wid] / self.substeps)
+            ws.history_period_h.append(period_h)
+            well_temp[wid] = amb + float(np.dot(ws.weights, self.theta[ws.cells]))
+        result = StepResult(
+            period=self.period, time_h=self.time_h + period_h, period_h=period_h, well_temp_c=well_temp,
+            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells}, energy_balance_error=err,
+            storage_change_j=d_storage, well_energy_in_j=e_well, boundary_energy_out_j=e_bound,
+            substeps=self.substeps, solver_iterations=iterations, wall_time_s=time.perf_counter() - t0,
+        )
+        self.period += 1
+        self.time_h += period_h
+        return result
+
     def _check_inputs(
         self, flows_m3_per_h: Mapping[str, float], inj_temp_c: Mapping[str, float] | None
     ) -> tuple[dict[str, float], dict[str, float]]:
@@ -934,35 +961,9 @@ class EmbeddedAquifer(SteppingAquifer):
         self.theta = theta
         if self._attr is not None:
             self._step_attribution(mat, s_dt, flow, flows, temps, amb)
-        residual = d_storage - (e_well - e_bound)
-        # relative to the gross energy turnover of the period, at least 1 J
-        err = abs(residual) / max(gross, 1.0)
-        self._max_balance_error = max(self._max_balance_error, err)
-        well_temp = {}
-        for wid, ws in self._wells.items():
-            q_h = flows.get(wid, 0.0)
-            ws.history_flow_m3_per_h.append(q_h)
-            ws.history_temp_in_c.append(temps.get(wid, math.nan) if q_h > 0 else math.nan)
-            ws.history_temp_out_c.append(amb + temp_sum[wid] / self.substeps)
-            ws.history_period_h.append(period_h)
-            well_temp[wid] = amb + float(np.dot(ws.weights, theta[ws.cells]))
-        result = StepResult(
-            period=self.period,
-            time_h=self.time_h + period_h,
-            period_h=period_h,
-            well_temp_c=well_temp,
-            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells},
-            energy_balance_error=err,
-            storage_change_j=d_storage,
-            well_energy_in_j=e_well,
-            boundary_energy_out_j=e_bound,
-            substeps=self.substeps,
-            solver_iterations=iterations,
-            wall_time_s=time.perf_counter() - t0,
-        )
-        self.period += 1
-        self.time_h += period_h
-        log.debug("period %d: balance error %.2e, %d iterations, %.1f ms", result.period, err, iterations, 1e3 * result.wall_time_s)
+        result = self._end_period(flows, temps, temp_sum, period_h, d_storage, e_well, e_bound, gross, iterations, t0)
+        log.debug("period %d: balance error %.2e, %d iterations, %.1f ms", result.period,
+                  result.energy_balance_error, iterations, 1e3 * result.wall_time_s)
         return result
 
     def _make_solver(self, mat: sp.csr_matrix):

@@ -35,7 +35,6 @@ cell temperature), relative to the gross turnover.
 from __future__ import annotations
 
 import logging
-import math
 import shutil
 import tempfile
 import threading
@@ -318,33 +317,9 @@ class Mf6Aquifer(SteppingAquifer):
         self.head = np.asarray(self._x_gwf, dtype=float)[self._node_of]
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(self.head))):
             raise AquiferError(f"MODFLOW 6 returned non-finite temperatures or heads in period {self.period}")
-        err = abs(d_storage - (e_well - e_bound)) / max(gross, 1.0)
-        self._max_balance_error = max(self._max_balance_error, err)
-        well_temp = {}
-        for wid, ws in self._wells.items():
-            q_h = flows.get(wid, 0.0)
-            ws.history_flow_m3_per_h.append(q_h)
-            ws.history_temp_in_c.append(temps.get(wid, math.nan) if q_h > 0 else math.nan)
-            ws.history_temp_out_c.append(amb + temp_sum[wid] / self.substeps)
-            ws.history_period_h.append(period_h)
-            well_temp[wid] = amb + float(np.dot(ws.weights, theta[ws.cells]))
-        result = StepResult(
-            period=self.period,
-            time_h=self.time_h + period_h,
-            period_h=period_h,
-            well_temp_c=well_temp,
-            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells},
-            energy_balance_error=err,
-            storage_change_j=d_storage,
-            well_energy_in_j=e_well,
-            boundary_energy_out_j=e_bound,
-            substeps=self.substeps,
-            solver_iterations=0,
-            wall_time_s=time.perf_counter() - t0,
-        )
-        self.period += 1
-        self.time_h += period_h
+        result = self._end_period(flows, temps, temp_sum, period_h, d_storage, e_well, e_bound, gross, 0, t0)
         if self.period >= self.n_periods:
             self.close()
-        log.debug("period %d: balance error %.2e, %.0f ms", result.period, err, 1e3 * result.wall_time_s)
+        log.debug("period %d: balance error %.2e, %.0f ms", result.period, result.energy_balance_error,
+                  1e3 * result.wall_time_s)
         return result
