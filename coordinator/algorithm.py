@@ -52,6 +52,9 @@ class Interaction:
     building_ids: tuple[str, ...]
     kinds: tuple[str, ...]
     g_k_per_gj: np.ndarray
+    #: per well, the disturbance the simulated field shows beyond the linear model [K]
+    #: (coordinator.correction); added to every step's modelled disturbance
+    offset_k: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)

@@ -152,10 +152,13 @@ class WellSet:
     kinds: tuple[str, ...]
     #: |G[j, i]| where i is another building's well of the opposite kind, else 0 [K/GJ]
     g_opposite_k_per_gj: np.ndarray
+    #: per well, disturbance already in the simulated field beyond the model [K] (not part of the
+    #: structure: a Parameter of the coupling set, re-valued every period)
+    offset_k: np.ndarray | None = None
 
     @classmethod
     def from_interaction(cls, well_ids: Sequence[str], building_ids: Sequence[str], kinds: Sequence[str],
-                         g_k_per_gj, agents: Sequence[str]) -> "WellSet":
+                         g_k_per_gj, agents: Sequence[str], offset_k: Sequence[float] | None = None) -> "WellSet":
         """Keep the wells of ``agents`` (a lost agent's wells leave the coupling set)."""
         g = np.asarray(g_k_per_gj, dtype=float)
         n = len(well_ids)
@@ -175,7 +178,10 @@ class WellSet:
         count = collections.Counter(zip(b.tolist(), k.tolist()))
         share = np.asarray([1.0 / count[(bi, ki)] for bi, ki in zip(b.tolist(), k.tolist())])
         gk = np.abs(g[np.ix_(keep, keep)]) * mask * (share[None, :] if keep else 1.0)
-        return cls(tuple(well_ids[i] for i in keep), tuple(b.tolist()), tuple(k.tolist()), gk)
+        off = None
+        if offset_k is not None:
+            off = np.maximum(require_finite_array("offset_k", offset_k, n)[keep], 0.0)
+        return cls(tuple(well_ids[i] for i in keep), tuple(b.tolist()), tuple(k.tolist()), gk, off)
 
     @property
     def key(self) -> tuple:
@@ -265,6 +271,9 @@ class CouplingSet:
         self._held0 = np.zeros(nw)
         self._mask = np.zeros((rows, N))
         self._history = np.zeros(rows)
+        self._offset = np.zeros(nw)
+        if self.wells is not None and self.wells.offset_k is not None:
+            self.set_offset(self.wells.offset_k)
 
     @property
     def key(self) -> tuple:
@@ -315,9 +324,20 @@ class CouplingSet:
         if self._par is not None:
             self._set_parameters()
 
+    def set_offset(self, offset_k: Sequence[float] | None) -> None:
+        """Per well, the disturbance the simulated field already shows beyond the model [K]
+        (added to the modelled disturbance of every step; zero without a correction)."""
+        off = np.zeros(self.n_wells) if offset_k is None else np.maximum(
+            require_finite_array("offset_k", offset_k, self.n_wells), 0.0)
+        self._offset = off
+        if self._par is not None and "offset" in self._par:
+            self._par["offset"].value = off
+
     def _set_parameters(self) -> None:
         par = self._par
         par["loss"].value = self._loss
+        if "offset" in par:
+            par["offset"].value = self._offset
         if "held_start" in par:
             owner = [self.index[b] for b in self.wells.building_ids]
             par["held_start"].value = self._loss[owner] * self._held0
@@ -334,6 +354,7 @@ class CouplingSet:
             if nw:
                 #: A * held energy at t = 0, per well [GJ]
                 par["held_start"] = cp.Parameter(nw, nonneg=True, name="held_start")
+                par["offset"] = cp.Parameter(nw, nonneg=True, name="interaction_offset")
             if rows:
                 par["mask"] = cp.Parameter((rows, N), name="balance_mask")
                 par["history"] = cp.Parameter(rows, name="balance_history")
@@ -374,7 +395,8 @@ class CouplingSet:
                 cons.append(held[j, 0] >= par["held_start"][j] + share * energy[b][0])
                 if N > 1:
                     cons.append(held[j, 1:] >= par["loss"][i] * held[j, :N - 1] + share * energy[b][1:])
-            dist = self.wells.g_opposite_k_per_gj @ held
+            offset = cp.reshape(par["offset"], (self.n_wells, 1), order="C") @ np.ones((1, N))
+            dist = self.wells.g_opposite_k_per_gj @ held + offset
             limit = s.interaction_limit_k * (1.0 - margin_rel)
             if slack:
                 sl = cp.Variable((self.n_wells, N), nonneg=True, name="interaction_slack")
@@ -422,7 +444,7 @@ class CouplingSet:
                                       self._held0[j] if kind == "warm" else 0.0,
                                       self._held0[j] if kind == "cold" else 0.0)
                 held[j] = (w if kind == "warm" else c)[1:]
-            dist = self.wells.g_opposite_k_per_gj @ held
+            dist = self.wells.g_opposite_k_per_gj @ held + self._offset[:, None]
             j, t = np.unravel_index(int(np.argmax(dist)), dist.shape)
             dmax = float(dist[j, t])
             well, step = self.wells.well_ids[j], int(t) + 1

@@ -13,10 +13,23 @@ field) and scales row j of G by a factor
 
 (counted only where the model predicts at least ``min_model_k``, so noise
 around zero does not set it; capped at ``max_factor``). The factor only
-grows: a margin calibrated from the field, conservative by construction,
-so the limit the coordinator enforces on the corrected model holds in the
-simulated field too. Both figures are reported side by side per period
-(``max_planned_disturbance_k`` and ``simulated_disturbance_k``).
+grows: a margin calibrated from the field, conservative by construction.
+
+A ratio cannot correct a model that predicts almost nothing where the field
+shows a lot: in a dense city (d = 2.25) the linear model gave 0.005 K at a
+well whose simulated disturbance was 0.52 K — years of neighbours' plumes
+drifting in, which one season's unit response does not hold. So each well
+also carries an offset, the disturbance the field shows beyond the
+corrected model at the last step,
+
+    b_j = max(0, simulated_j - c_j * modelled_j),
+
+added to every planned step of that well (a cvxpy Parameter of the coupling
+set: new values each period, no rebuild). With both, the limit the
+coordinator enforces on the corrected model holds in the simulated field
+as far as the last period predicts the next. Both figures are reported side
+by side per period (``max_planned_disturbance_k`` and
+``simulated_disturbance_k``).
 """
 
 from __future__ import annotations
@@ -55,24 +68,30 @@ class InteractionCorrection:
     max_factor: float = 3.0
     factors: dict[str, float] = field(default_factory=dict)
     last_ratio: dict[str, float] = field(default_factory=dict)
+    offsets: dict[str, float] = field(default_factory=dict)
 
     def update(self, modelled_k: Mapping[str, float], simulated_k: Mapping[str, float]) -> None:
         for wid, pred in modelled_k.items():
             sim = simulated_k.get(wid)
-            if sim is None or pred < self.min_model_k:
+            if sim is None:
                 continue
-            ratio = sim / pred
-            self.last_ratio[wid] = ratio
-            want = min(self.max_factor, max(1.0, ratio * self.margin))
-            if want > self.factors.get(wid, 1.0):
-                self.factors[wid] = want
+            if pred >= self.min_model_k:
+                ratio = sim / pred
+                self.last_ratio[wid] = ratio
+                want = min(self.max_factor, max(1.0, ratio * self.margin))
+                if want > self.factors.get(wid, 1.0):
+                    self.factors[wid] = want
+            self.offsets[wid] = max(0.0, sim * self.margin - self.factors.get(wid, 1.0) * pred)
 
     @property
     def max_factor_seen(self) -> float:
         return max(self.factors.values(), default=1.0)
 
+    @property
+    def max_offset_k(self) -> float:
+        return max(self.offsets.values(), default=0.0)
+
     def apply(self, it: Interaction) -> Interaction:
-        if not self.factors:
-            return it
         c = np.asarray([self.factors.get(w, 1.0) for w in it.well_ids])
-        return dataclasses.replace(it, g_k_per_gj=np.asarray(it.g_k_per_gj) * c[:, None])
+        off = tuple(float(self.offsets.get(w, 0.0)) for w in it.well_ids)
+        return dataclasses.replace(it, g_k_per_gj=np.asarray(it.g_k_per_gj) * c[:, None], offset_k=off)

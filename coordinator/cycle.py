@@ -553,6 +553,7 @@ class Coordinator:
             reference_ms=round(out.reference_ms, 3), stage_cost=round(stage_cost, 6), note=out.note[:512],
             simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
             active_wells=len(self.active_well_ids), model_correction_max=round(self.correction.max_factor_seen, 4),
+            model_offset_max_k=round(self.correction.max_offset_k, 4),
             permits=self.permits.counts(),
         ))
         if not stop.is_set():
@@ -632,7 +633,7 @@ class Coordinator:
             permits=self.permits.counts(),
             wells=[dataclasses.asdict(w) for w in self.permits.wells],
             interaction_queries=self.interaction_queries,
-            model_correction=dict(self.correction.factors),
+            model_correction=dict(factors=dict(self.correction.factors), offsets_k=dict(self.correction.offsets)),
             outcome=self.outcome(),
         )
 

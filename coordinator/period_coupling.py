@@ -62,7 +62,8 @@ class CouplingCache:
         wells = None
         if ctx.interaction is not None and settings.interaction:
             it = ctx.interaction
-            wells = WellSet.from_interaction(it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, ctx.agents)
+            wells = WellSet.from_interaction(it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, ctx.agents,
+                                             offset_k=it.offset_k)
         cand = (tuple(ctx.agents), wells.key if wells is not None else None, ctx.horizon, settings)
         if self.coupling is None or self.coupling.key != cand:
             self.coupling = CouplingSet(ctx.agents, wells, ctx.horizon, settings)
@@ -70,6 +71,8 @@ class CouplingCache:
             self.rebuilds += 1
             log.info("coupling set: %d agents, %d wells, N = %d, %d balance rows", len(ctx.agents),
                      self.coupling.n_wells, ctx.horizon, self.coupling.n_balance_rows)
+        if wells is not None and self.coupling.wells is not None:
+            self.coupling.set_offset(wells.offset_k)  # values, not structure: no rebuild
         return self.coupling
 
     @property

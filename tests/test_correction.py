@@ -20,8 +20,11 @@ G = np.array([[0.0, -0.1, 0.2, -0.3],
 
 def test_the_correction_only_grows_needs_a_real_signal_and_scales_rows():
     c = InteractionCorrection(min_model_k=0.05, margin=1.05, max_factor=3.0)
-    c.update({"a-warm": 0.4, "b-cold": 0.01}, {"a-warm": 0.44, "b-cold": 0.05})
-    assert c.factors == {"a-warm": pytest.approx(1.1 * 1.05)}  # b-cold's model value is noise
+    c.update({"a-warm": 0.4, "b-cold": 0.01}, {"a-warm": 0.44, "b-cold": 0.3})
+    assert c.factors == {"a-warm": pytest.approx(1.1 * 1.05)}  # b-cold's model value is too small for a ratio
+    # ... but what the field shows beyond the model is an offset
+    assert c.offsets["b-cold"] == pytest.approx(0.3 * 1.05 - 0.01)
+    assert c.offsets["a-warm"] == pytest.approx(0.0, abs=1e-12)
     c.update({"a-warm": 0.4}, {"a-warm": 0.3})  # a smaller ratio later does not lower it
     assert c.factors["a-warm"] == pytest.approx(1.155)
     c.update({"a-warm": 0.1}, {"a-warm": 1.0})
@@ -29,6 +32,28 @@ def test_the_correction_only_grows_needs_a_real_signal_and_scales_rows():
     it = c.apply(Interaction(IDS, BLD, KINDS, G))
     np.testing.assert_allclose(it.g_k_per_gj[0], 3.0 * G[0])
     np.testing.assert_allclose(it.g_k_per_gj[1:], G[1:])
+    assert it.offset_k[3] == pytest.approx(c.offsets["b-cold"])
+
+
+def test_the_offset_tightens_the_coupling_set_without_a_rebuild():
+    """Planned disturbance = model + offset: an offset at the limit leaves no room for more."""
+    from coordinator.constraints import CouplingSet, CouplingSettings
+
+    ws = WellSet.from_interaction(IDS, BLD, KINDS, G, ["a", "b"], offset_k=[0.0, 0.45, 0.0, 0.0])
+    cs = CouplingSet(["a", "b"], ws, 4, CouplingSettings(balance=False))
+    cs.set_period(1, {"a": 0.99, "b": 0.99}, {"a": [0.0], "b": [0.0]})
+    e = {"a": np.zeros(4), "b": np.full(4, 2.0)}  # b stores a little heat: a-cold sees it
+    rep = cs.evaluate(e)
+    assert rep.max_disturbance_well == "a-cold" and rep.max_disturbance_k > 0.45
+    assert rep.interaction_violation_k > 0  # 0.45 K from the field + what b adds > 0.5 K
+    cs.set_offset(None)
+    assert cs.evaluate(e).interaction_violation_k == 0.0
+    # and the projection respects it
+    from coordinator.constraints import Projection
+
+    cs.set_offset([0.0, 0.45, 0.0, 0.0])
+    z = Projection(cs).project(e)
+    assert cs.evaluate(z).interaction_violation_k <= 1e-6
 
 
 def test_model_disturbance_from_applied_energy():
