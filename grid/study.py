@@ -848,6 +848,51 @@ def _fmt_duration(s: float) -> str:
     return f"{s / 3600:.1f} h"
 
 
+def _mpi_worker_init(models: Any) -> None:
+    """MPI worker: the workbench's experiment runner for its ``run_experiment_mpi`` (no log forwarding)."""
+    _workbench()  # imports it without its "ipyparallel not installed" warning
+    from ema_workbench.em_framework import futures_mpi
+    from ema_workbench.em_framework.experiment_runner import ExperimentRunner
+    from ema_workbench.em_framework.model import AbstractModel
+    from ema_workbench.em_framework.util import NamedObjectMap
+
+    msis = NamedObjectMap(AbstractModel)
+    msis.extend(models)
+    futures_mpi.experiment_runner = ExperimentRunner(msis)
+
+
+def _mpi_evaluator_class() -> type:
+    """The workbench's MPIEvaluator without its log-forwarding server.
+
+    ema-workbench 2.5 forwards the workers' log records through an
+    ``MPI.Publish_name`` / ``Accept`` server thread. With mpi4py 4 the call
+    has another argument order (a TypeError, then a hang), and with MPICH a
+    blocking ``Accept`` in one thread dead-locks the ``MPI_Comm_spawn`` of the
+    pool in another. This subclass starts the same ``MPIPoolExecutor`` and
+    runs the experiments with the workbench's own ``run_experiment_mpi``
+    (``evaluate_experiments`` is inherited); the workers' logs go to their
+    stderr, which mpiexec forwards.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from ema_workbench.em_framework.futures_mpi import MPIEvaluator
+
+    class GridMPIEvaluator(MPIEvaluator):
+        def initialize(self):
+            from mpi4py.futures import MPIPoolExecutor
+
+            # main=False: the workers do not import `python -m grid`'s __main__ (it would run the CLI)
+            self._pool = MPIPoolExecutor(max_workers=self.n_processes, main=False, initializer=_mpi_worker_init,
+                                         initargs=(self._msis,))
+            log.info("MPI pool with %s workers", self._pool._max_workers)
+            return self
+
+        def finalize(self):
+            self._pool.shutdown()
+
+    return GridMPIEvaluator
+
+
 def make_evaluator(kind: str, model: Any, jobs: int) -> Any:
     ema, _ = _workbench()
     if kind == "auto":
@@ -862,8 +907,8 @@ def make_evaluator(kind: str, model: Any, jobs: int) -> Any:
         except ImportError:
             raise ConfigError("--evaluator", "mpi", "needs mpi4py (pip install mpi4py) and an MPI library") from None
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)
-            return ema.MPIEvaluator(model)
+            warnings.simplefilter("ignore", FutureWarning)  # "the MPIEvaluator is experimental"
+            return _mpi_evaluator_class()(model, n_processes=jobs)
     raise ConfigError("--evaluator", kind, "one of auto, sequential, multiprocessing, mpi")
 
 
