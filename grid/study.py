@@ -604,7 +604,11 @@ def run_experiment(study_dir: str, session: str, main_pid: int, **values: Any) -
     folder.mkdir(parents=True)
     t0 = time.monotonic()
     started = time.time()
-    status, reason, exit_code, run_s = _execute(sdir, folder, exp, design)
+    try:
+        status, reason, exit_code, run_s = _execute(sdir, folder, exp, design)
+    except Exception as exc:  # noqa: BLE001 - recorded as this experiment's failure; the study goes on
+        log.exception("experiment %s", exp["folder"])
+        status, reason, exit_code, run_s = "failed", f"{type(exc).__name__}: {exc}", None, None
     wall_s = time.monotonic() - t0
     if status == "interrupted":
         return empty_outcomes(periods)
@@ -902,10 +906,10 @@ def make_evaluator(kind: str, model: Any, jobs: int) -> Any:
     if kind == "multiprocessing":
         return ema.MultiprocessingEvaluator(model, n_processes=jobs)
     if kind == "mpi":
-        try:
-            import mpi4py  # noqa: F401
-        except ImportError:
-            raise ConfigError("--evaluator", "mpi", "needs mpi4py (pip install mpi4py) and an MPI library") from None
+        import importlib.util
+
+        if importlib.util.find_spec("mpi4py") is None:
+            raise ConfigError("--evaluator", "mpi", "needs mpi4py and an MPI library (pip install -e '.[mpi]')")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # "the MPIEvaluator is experimental"
             return _mpi_evaluator_class()(model, n_processes=jobs)
@@ -966,7 +970,7 @@ def run_study(study: Study, opts: StudyOptions) -> int:
     n_ok = sum(r["status"] == "ok" for r in rows)
     n_failed = sum(r["status"] == "failed" for r in rows)
     n_missing = total - n_ok - n_failed
-    if interrupted.is_set() or n_missing:
+    if n_missing:
         (out / STOP_FILE).unlink(missing_ok=True)
         opts.progress(f"interrupted: {n_ok + n_failed} of {total} experiments finished ({n_failed} failed) in "
                       f"{wall_s:.0f} s; study.csv written; `grid study ... --out {out} --resume` runs the "

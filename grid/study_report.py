@@ -239,7 +239,8 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
     order = checks.get("paper_ordering_uncoordinated", {})
     for name, c in order.items():
         if isinstance(c, dict) and "fraction" in c:
-            lines.append(f"paper ordering ({c['claim']}): holds in {c['holds']} of {c['n']} seeds")
+            held = f"holds in {c['holds']} of {c['n']} seeds" if c["n"] else f"no data ({name} not in the runs' outputs)"
+            lines.append(f"paper ordering ({c['claim']}): {held}")
     for mode, s in checks.get("specific_ghg_savings", {}).items():
         if isinstance(s, dict) and "gain_pct" in s:
             g = s["gain_pct"]
