@@ -255,3 +255,17 @@ def test_checks_count_the_seeds_where_the_paper_ordering_holds_and_pair_the_mode
 
 def test_checks_are_skipped_without_the_fig5_levers():
     assert "skipped" in fig5_checks([], ["interaction_limit_k"])
+
+
+def test_grid_study_is_registered_and_keeps_the_dependency_rule():
+    from grid.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert "study" in sub.choices
+    # (grid.cli.build_parser loads the other packages' registered sub-commands by design; the study does not)
+    code = ("import sys, grid.study, grid.study_report, grid.study_outcomes, grid.study_cli; "
+            "grid.study._workbench(); "
+            "print([m for m in sys.modules if m.split('.')[0] in ('agents', 'coordinator', 'aquifer')])")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]"
