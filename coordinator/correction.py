@@ -22,7 +22,7 @@ drifting in, which one season's unit response does not hold. So each well
 also carries an offset, the disturbance the field shows beyond the
 corrected model at the last step,
 
-    b_j = max(0, simulated_j - c_j * modelled_j),
+    b_j = min(0.8 dT_max, max(0, 1.05 simulated_j - c_j * modelled_j)),
 
 added to every planned step of that well (a cvxpy Parameter of the coupling
 set: new values each period, no rebuild). With both, the limit the
@@ -66,6 +66,11 @@ class InteractionCorrection:
     min_model_k: float = 0.05
     margin: float = 1.05
     max_factor: float = 3.0
+    #: offsets are capped at this fraction of the limit: an offset at the limit would leave the
+    #: coupling set empty (nothing the agents plan can undo heat already in the ground), and the
+    #: least-violating finish would then trade the balance for it
+    max_offset_frac: float = 0.8
+    limit_k: float = 0.5
     factors: dict[str, float] = field(default_factory=dict)
     last_ratio: dict[str, float] = field(default_factory=dict)
     offsets: dict[str, float] = field(default_factory=dict)
@@ -81,7 +86,8 @@ class InteractionCorrection:
                 want = min(self.max_factor, max(1.0, ratio * self.margin))
                 if want > self.factors.get(wid, 1.0):
                     self.factors[wid] = want
-            self.offsets[wid] = max(0.0, sim * self.margin - self.factors.get(wid, 1.0) * pred)
+            self.offsets[wid] = min(self.max_offset_frac * self.limit_k,
+                                    max(0.0, sim * self.margin - self.factors.get(wid, 1.0) * pred))
 
     @property
     def max_factor_seen(self) -> float:

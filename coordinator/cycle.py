@@ -142,7 +142,7 @@ class Coordinator:
         self.raw_interaction: Interaction | None = None
         self.active_well_ids: tuple[str, ...] = ()
         self.interaction_queries = 0
-        self.correction = InteractionCorrection()
+        self.correction = InteractionCorrection(limit_k=scenario.coordination.interaction_limit_k)
 
     # ------------------------------------------------------------------ transport
     def _on_sample(self, key: str, payload: bytes) -> None:
