@@ -141,10 +141,12 @@ def _series(rows: list[dict[str, str]], column: str, periods: int) -> np.ndarray
 
 
 def allocated_volume_m3(design_volume_m3: float, wells: float) -> float:
-    """Σ π R_th² H over ``wells`` wells of the design volume (R_th from grid.scenario)."""
-    from grid.scenario import thermal_radius_m
+    """Σ π R_th² H over ``wells`` wells of the design volume (R_th from :mod:`grid.physics`, the
+    default aquifer's heat capacity); only for runs without summary.json's ``city``."""
+    from grid import physics
 
-    r = thermal_radius_m(design_volume_m3, SCREEN_LENGTH_M)
+    c_aq = physics.aquifer_heat_capacity_j_per_m3_k(0.3, 2640.0, 710.0)
+    r = physics.thermal_radius_m(design_volume_m3, SCREEN_LENGTH_M, c_aq)
     return wells * math.pi * r * r * SCREEN_LENGTH_M
 
 

@@ -26,11 +26,12 @@ WINDOW = 6  # one balancing window that ends inside the run (and inside the firs
 
 def short_binding(folder) -> str:
     """binding.toml, shortened: 6 weeks, horizon 12, a 6-week balancing window, and
-    dT_max 0.2 K (a 12-week horizon in spring plans ~0.27 K; the year-long run plans 1.5 K)."""
+    dT_max 0.1 K (a 12-week horizon in spring plans ~0.2 K: new wells give the measured 4 K of
+    ambient water, not the nominal 8 K, so the storage model moves half the energy per m3)."""
     text = scenario_path("binding").read_text()
     for pat, rep in ((r"(?m)^periods = \d+", f"periods = {PERIODS}"), (r"(?m)^horizon = \d+", "horizon = 12"),
                      (r'(?m)^balance_window = "year"', f'balance_window = "custom"\nbalance_window_periods = {WINDOW}'),
-                     (r"(?m)^interaction_limit_k = 0.5", "interaction_limit_k = 0.2")):
+                     (r"(?m)^interaction_limit_k = 0.5", "interaction_limit_k = 0.1")):
         text, n = re.subn(pat, rep, text)
         assert n == 1, pat
     path = folder / "binding_short.toml"
