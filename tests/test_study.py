@@ -213,7 +213,7 @@ def test_reader_tolerates_todays_outputs_and_derives_what_it_can(tmp_path):
     # no permits: 3 buildings x 2 wells x pi R_th^2 H = 6 x (c_w / c_aq) x 100000 m3
     c_ratio = 4.18e6 / (0.3 * 4.18e6 + 0.7 * 2640.0 * 710.0)
     assert out["allocated_subsurface_m3"] == pytest.approx(6 * c_ratio * 100_000.0)
-    assert out["specific_ghg_saved_t_per_m3"] == pytest.approx(12.0 / 900_000.0)
+    assert out["specific_ghg_saved_t_per_m3"] == pytest.approx(12.0 / (6 * c_ratio * 100_000.0))
 
 
 def test_reader_of_an_empty_folder_is_all_nan(tmp_path):
