@@ -25,7 +25,7 @@ from grid.errors import GridError
 from grid.logsetup import configure_logging
 
 #: ``module:function`` of the register functions of grid's own sub-commands.
-BUILTIN_COMMANDS: tuple[str, ...] = ("grid.run_cli:register", "grid.replay_cli:register")
+BUILTIN_COMMANDS: tuple[str, ...] = ("grid.run_cli:register", "grid.replay_cli:register", "grid.certs_cli:register")
 
 
 def _load(target: str) -> Callable[[argparse._SubParsersAction], None]:

@@ -1,0 +1,79 @@
+"""grid certs, the generated access-control policy and the [security] scenario section (no processes)."""
+
+from __future__ import annotations
+
+import json
+import stat
+from pathlib import Path
+
+import pytest
+
+from grid import security
+from grid.cli import main as grid_main
+from grid.errors import ConfigError
+from grid.scenario import load_scenario, parse_scenario, scenario_path
+
+import tomllib
+
+
+def test_grid_certs_makes_a_ca_a_certificate_per_role_and_credentials(tmp_path: Path, capsys):
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    out = tmp_path / "certs"
+    assert grid_main(["certs", str(out), "--scenario", "smoke", "--run-id", "r1"]) == 0
+    roles = ["router", "coordinator", "aquifer", "recorder", "live_view", "launcher", "b01", "b02", "b03"]
+    ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
+    for role in roles:
+        cert = x509.load_pem_x509_certificate((out / f"{role}.pem").read_bytes())
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == role
+        cert.verify_directly_issued_by(ca)
+        assert stat.S_IMODE((out / f"{role}.key").stat().st_mode) == 0o600
+    assert stat.S_IMODE((out / "ca.key").stat().st_mode) == 0o600
+    creds = dict(line.split(":", 1) for line in (out / "credentials.txt").read_text().split())
+    assert sorted(creds) == sorted(r for r in roles if r != "router")
+    assert len(set(creds.values())) == len(creds) and all(len(p) >= 24 for p in creds.values())
+    assert stat.S_IMODE((out / "credentials.txt").stat().st_mode) == 0o600
+    b01 = json.loads((out / "zenoh" / "b01.json5").read_text())
+    assert b01["transport"]["auth"]["usrpwd"] == {"user": "b01", "password": creds["b01"]}
+    assert b01["transport"]["link"]["tls"]["connect_certificate"].endswith("b01.pem")
+    assert stat.S_IMODE((out / "zenoh" / "b01.json5").stat().st_mode) == 0o600
+    router = json.loads((out / "zenoh" / "router.json5").read_text())
+    assert router["access_control"]["default_permission"] == "deny"
+    assert router["transport"]["link"]["tls"]["enable_mtls"] is True
+
+
+def test_the_policy_lets_a_building_put_only_on_its_own_keys():
+    acl = security.acl_policy(["coordinator", "aquifer", "recorder", "b01", "b02"], "r1")
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert rules["b01:put"]["key_exprs"] == ["ates/r1/agents/b01/**", "ates/r1/permits/b01/request",
+                                             "ates/r1/notice/b01"]
+    assert rules["b01:put"]["flows"] == ["ingress"]
+    assert "ates/r1/permits/b01/reply" in rules["b01:subscribe"]["key_exprs"]
+    assert not any("b02" in k for k in rules["b01:subscribe"]["key_exprs"])
+    assert "recorder:put" not in rules and "ates/r1/**" in rules["recorder:subscribe"]["key_exprs"]
+    assert "ates/r1/coord/**" in rules["coordinator:put"]["key_exprs"]
+    assert rules["aquifer:queryable"]["key_exprs"] == ["ates/r1/aquifer/interaction"]
+    assert rules["coordinator:query"]["key_exprs"][0] == "ates/r1/aquifer/interaction"
+    subj = {s["id"]: s for s in acl["subjects"]}
+    assert subj["subject:b01"] == {"id": "subject:b01", "usernames": ["b01"], "cert_common_names": ["b01"]}
+    pol = {p["id"]: p for p in acl["policies"]}
+    assert all(r.startswith("b01:") for r in pol["policy:b01"]["rules"])
+
+
+def test_security_section_off_in_smoke_on_in_secure():
+    assert load_scenario("smoke").security.enabled is False
+    sec = load_scenario("secure")
+    assert (sec.security.enabled, sec.security.tls, sec.security.auth, sec.security.access_control) == (True,) * 4
+    smoke = tomllib.loads(scenario_path("smoke").read_text())
+    secure = tomllib.loads(scenario_path("secure").read_text())
+    for k in ("name", "description", "security"):
+        smoke.pop(k), secure.pop(k)
+    assert smoke == secure  # a copy of smoke, security aside
+
+
+def test_security_section_rejects_unknown_keys():
+    raw = tomllib.loads(scenario_path("smoke").read_text())
+    raw["security"] = {"enabled": True, "tsl": True}
+    with pytest.raises(ConfigError, match="security.tsl"):
+        parse_scenario(raw)
