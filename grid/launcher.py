@@ -125,7 +125,12 @@ class Launcher:
         self.run_id = self.opts.run_id or new_run_id(self.scenario.name)
         self.out = Path(self.opts.out) if self.opts.out else Path("logs") / self.run_id
         self.port = self.opts.port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.security = self.scenario.security
+        self.secure = bool(self.security.enabled)
+        scheme = "tls" if self.secure and self.security.tls else "tcp"
+        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
+        #: role -> its Zenoh configuration file (security on)
+        self.zenoh_configs: dict[str, Path] = {}
         self.keys = m.Keys(self.run_id)
         self.stop_requested: int | None = None
         self.peak_rss_mb = 0.0
@@ -142,7 +147,33 @@ class Launcher:
     def _common(self, name: str) -> list[str]:
         stats = self.out / "proc" / f"{name}.json"
         return ["--connect", self.endpoint, "--run-id", self.run_id, "--stats-file", str(stats),
-                "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level]
+                "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level, *self._zenoh_arg(name)]
+
+    def _zenoh_arg(self, name: str) -> list[str]:
+        """``--zenoh-config FILE`` of the process's role (an agent's role is its building id)."""
+        role = name.removeprefix("agent-")
+        return ["--zenoh-config", str(self.zenoh_configs[role])] if role in self.zenoh_configs else []
+
+    def _setup_security(self) -> None:
+        """Certificates (fresh in ``DIR/security`` unless ``security.certs_dir``) and the Zenoh configurations."""
+        if not self.secure:
+            return
+        from grid import security
+
+        sec = self.security
+        roles = security.scenario_roles(self.scenario.building_ids)
+        folder = self.out / "security"
+        if sec.certs_dir:
+            certs = security.CertSet(Path(sec.certs_dir), tuple(roles))
+            missing = [str(p) for r in roles for p in (certs.cert(r), certs.key(r)) if not p.exists()]
+            if missing or not certs.credentials.exists():
+                raise ConfigError("security.certs_dir", sec.certs_dir,
+                                  "a folder made by `grid certs` for these roles (missing: "
+                                  + ", ".join(missing[:4] or [security.CREDENTIALS]) + ")")
+        else:
+            certs = security.make_certs(folder, roles)
+        self.zenoh_configs = security.write_configs(certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth,
+                                                    access_control=sec.access_control)
 
     #: processes that only observe the run get a lower CPU priority, so that on a
     #: small machine they do not delay the agents' solves inside a round
@@ -179,14 +210,17 @@ class Launcher:
         if scen_arg.endswith(".toml") or "/" in scen_arg:
             scen_arg = str(Path(scen_arg).resolve())
         (self.out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
+        self._setup_security()
         # 2. router
         self._spawn("router", "grid.router", ["--listen", self.endpoint, "--parent-pid", str(os.getpid()),
-                                              "--log-level", self.opts.log_level], "router")
+                                              "--log-level", self.opts.log_level, *self._zenoh_arg("router")],
+                    "router")
         if not wait_port("127.0.0.1", self.port, 20.0):
             raise GridError(f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})")
         from grid.bus import open_bus
 
-        self.bus = open_bus([self.endpoint], "launcher")
+        cfg = self.zenoh_configs.get("launcher")
+        self.bus = open_bus([self.endpoint], "launcher", str(cfg) if cfg else None)
         self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
         self.bus.subscribe(self.keys.run_end, lambda k, p: self.events.put(("end", p)))
         self.bus.subscribe(f"{self.keys.root}/notice/*", lambda k, p: self.events.put(("notice", p)))
@@ -384,6 +418,9 @@ class Launcher:
             "end_reason": coord.get("end_reason", "coordinator gone" if coord_rc not in (0, None) else ""),
             "interrupted": self.stop_requested is not None,
             "endpoint": self.endpoint,
+            "security": ({"enabled": True, "tls": self.security.tls, "auth": self.security.auth,
+                          "access_control": self.security.access_control,
+                          "configs": str(self.out / "security" / "zenoh")} if self.secure else {"enabled": False}),
             "processes": {n: c.pid for n, c in self.children.items()},
             "exit_codes": {n: c.returncode for n, c in self.children.items()},
             "published": published,

@@ -208,6 +208,17 @@ SECTIONS: dict[str, dict[str, _F]] = {
         # the ADMM finish tries agents' other binaries one by one only up to this many agents
         "finish_greedy_max_agents": _F(int, 12, 0, 1000),
     },
+    "security": {
+        # TLS on every link (mutual where the role has a certificate), user/password per role and a
+        # default-deny access-control policy generated from the roles (docs/security.md)
+        "enabled": _F(bool, False),
+        "tls": _F(bool, True),
+        "auth": _F(bool, True),
+        "access_control": _F(bool, True),
+        # an existing folder made by `grid certs` (CA, role certificates, credentials.txt);
+        # "" = `grid run` makes a fresh set in the run folder
+        "certs_dir": _F(str, ""),
+    },
     "ghg": {
         # emission factors (natural gas 0.18-0.20, Dutch grid 0.3-0.45 kg CO2/kWh); scenario parameters by design
         "gas_kg_co2_per_kwh": _F(float, 0.185, 0.0, 2.0),
@@ -287,6 +298,7 @@ class Scenario:
     coordination: Section
     ghg: Section
     adoption: Section
+    security: Section
     sites: tuple[BuildingSite, ...]
     source: str = ""
     sha256: str = ""
