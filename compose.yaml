@@ -6,6 +6,18 @@
 #
 # Outputs (traffic.mcap, per-process statistics) land in ./logs/$RUN_ID/.
 # Each building replica claims a free building id of the scenario (--id auto).
+#
+# Secure variant (profile "secure", docs/security.md): TLS with mutual
+# authentication, one user/password per role and a default-deny access-control
+# policy in the router. Make the files first, then start the profile:
+#
+#   grid certs ./certs --scenario default --run-id demo --host router-secure --path-root /certs
+#   RUN_ID=demo docker compose --profile secure up --build
+#
+# Each service mounts only its own key, certificate and Zenoh config, plus the
+# CA certificate; the router also mounts credentials.txt. A building's
+# credentials name its id, so secure buildings are one service per id
+# (b01-secure below; copy it for b02 ... bNN).
 
 services:
   router:
@@ -59,3 +71,80 @@ services:
     command: ["python", "-m", "agents", "--id", "auto", "--connect", "tcp/router:7447", "--run-id", "${RUN_ID:-compose}", "--scenario", "${SCENARIO:-default}", "--stats-file", "/logs/${RUN_ID:-compose}/proc/agent-{id}.json"]
     deploy:
       replicas: 10
+
+  router-secure:
+    profiles: ["secure"]
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/certs/zenoh/router.json5", "--listen", "tls/[::]:7448", "--no-multicast-scouting"]
+    ports:
+      - "7448:7448"
+    volumes:
+      - ./certs/zenoh/router.json5:/certs/zenoh/router.json5:ro
+      - ./certs/router.key:/certs/router.key:ro
+      - ./certs/router.pem:/certs/router.pem:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+      - ./certs/credentials.txt:/certs/credentials.txt:ro
+
+  recorder-secure:
+    profiles: ["secure"]
+    build: .
+    image: ates-grid:0.1.0
+    environment:
+      PYTHONUNBUFFERED: "1"
+    volumes:
+      - ./logs:/logs
+      - ./certs/zenoh/recorder.json5:/certs/zenoh/recorder.json5:ro
+      - ./certs/recorder.key:/certs/recorder.key:ro
+      - ./certs/recorder.pem:/certs/recorder.pem:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+    depends_on:
+      - router-secure
+    command: ["python", "-m", "grid.recorder", "--connect", "tls/router-secure:7448", "--zenoh-config", "/certs/zenoh/recorder.json5", "--run-id", "${RUN_ID:-compose}", "--out", "/logs/${RUN_ID:-compose}/traffic.mcap", "--stats-file", "/logs/${RUN_ID:-compose}/proc/recorder.json"]
+
+  aquifer-secure:
+    profiles: ["secure"]
+    build: .
+    image: ates-grid:0.1.0
+    environment:
+      PYTHONUNBUFFERED: "1"
+    volumes:
+      - ./logs:/logs
+      - ./certs/zenoh/aquifer.json5:/certs/zenoh/aquifer.json5:ro
+      - ./certs/aquifer.key:/certs/aquifer.key:ro
+      - ./certs/aquifer.pem:/certs/aquifer.pem:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+    depends_on:
+      - router-secure
+    command: ["python", "-m", "aquifer", "--connect", "tls/router-secure:7448", "--zenoh-config", "/certs/zenoh/aquifer.json5", "--run-id", "${RUN_ID:-compose}", "--scenario", "${SCENARIO:-default}", "--stats-file", "/logs/${RUN_ID:-compose}/proc/aquifer.json"]
+
+  coordinator-secure:
+    profiles: ["secure"]
+    build: .
+    image: ates-grid:0.1.0
+    environment:
+      PYTHONUNBUFFERED: "1"
+    volumes:
+      - ./logs:/logs
+      - ./certs/zenoh/coordinator.json5:/certs/zenoh/coordinator.json5:ro
+      - ./certs/coordinator.key:/certs/coordinator.key:ro
+      - ./certs/coordinator.pem:/certs/coordinator.pem:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+    depends_on:
+      - router-secure
+    command: ["python", "-m", "coordinator", "--connect", "tls/router-secure:7448", "--zenoh-config", "/certs/zenoh/coordinator.json5", "--run-id", "${RUN_ID:-compose}", "--scenario", "${SCENARIO:-default}", "--wait-for", "aquifer", "--wait-for", "recorder", "--stats-file", "/logs/${RUN_ID:-compose}/proc/coordinator.json"]
+
+  b01-secure:
+    profiles: ["secure"]
+    build: .
+    image: ates-grid:0.1.0
+    environment:
+      PYTHONUNBUFFERED: "1"
+    volumes:
+      - ./logs:/logs
+      - ./certs/zenoh/b01.json5:/certs/zenoh/b01.json5:ro
+      - ./certs/b01.key:/certs/b01.key:ro
+      - ./certs/b01.pem:/certs/b01.pem:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+    depends_on:
+      - router-secure
+    command: ["python", "-m", "agents", "--id", "b01", "--connect", "tls/router-secure:7448", "--zenoh-config", "/certs/zenoh/b01.json5", "--run-id", "${RUN_ID:-compose}", "--scenario", "${SCENARIO:-default}", "--stats-file", "/logs/${RUN_ID:-compose}/proc/agent-b01.json"]

@@ -77,3 +77,37 @@ def test_security_section_rejects_unknown_keys():
     raw["security"] = {"enabled": True, "tsl": True}
     with pytest.raises(ConfigError, match="security.tsl"):
         parse_scenario(raw)
+
+
+def test_compose_secure_services_mount_only_their_own_key(tmp_path: Path):
+    import importlib
+
+    from tests.test_compose import ROOT, load_yaml
+
+    services = load_yaml((ROOT / "compose.yaml").read_text())["services"]
+    secure = {n: s for n, s in services.items() if n.endswith("-secure")}
+    assert set(secure) == {"router-secure", "recorder-secure", "aquifer-secure", "coordinator-secure", "b01-secure"}
+    for name, svc in secure.items():
+        role = name.removesuffix("-secure")
+        keys = [v for v in svc["volumes"] if v.split(":")[0].endswith(".key")]
+        assert keys == [f"./certs/{role}.key:/certs/{role}.key:ro"], name
+        assert any(v.startswith("./certs/ca.pem:") for v in svc["volumes"])
+        cmd = svc["command"]
+        conf = cmd[cmd.index("-c" if role == "router" else "--zenoh-config") + 1]
+        assert conf == f"/certs/zenoh/{role}.json5"
+        if role != "router":
+            module = cmd[2]
+            main_mod = module if module.startswith("grid.") else f"{module}.__main__"
+            args = importlib.import_module(main_mod).build_parser().parse_args(
+                [a.replace("${RUN_ID:-compose}", "compose").replace("${SCENARIO:-default}", "default") for a in cmd[3:]])
+            assert args.connect == ["tls/router-secure:7448"]
+    # the files the services mount are what `grid certs` writes (paths under --path-root /certs)
+    assert grid_main(["certs", str(tmp_path), "--scenario", "default", "--run-id", "demo",
+                      "--host", "router-secure", "--path-root", "/certs"]) == 0
+    for name, svc in secure.items():
+        for v in svc["volumes"]:
+            src = v.split(":")[0]
+            if src.startswith("./certs/"):
+                assert (tmp_path / src.removeprefix("./certs/")).exists(), src
+    conf = json.loads((tmp_path / "zenoh" / "b01.json5").read_text())
+    assert conf["transport"]["link"]["tls"]["connect_private_key"] == "/certs/b01.key"
