@@ -57,6 +57,7 @@ import numpy as np
 
 from grid import messages as m
 from grid.bus import Bus
+from grid.checks import MessageChecks
 from grid.errors import ConfigError, GridError, MessageError, SolverError
 from grid.proc import StopFlag, write_stats
 from grid.scenario import BuildingSite, Scenario
@@ -220,6 +221,9 @@ class BuildingAgent:
         self.local_reason = ""
         self.ended = False
         self.dropped_invalid: dict[str, int] = {}
+        self.checks = MessageChecks(scenario, run_id)
+        #: an early RunEnd (fewer periods than the scenario's) ends the agent only once the coordinator is gone
+        self.end_pending: m.RunEnd | None = None
         self.solve_failures = 0
         self.last_coord_msg = time.monotonic()
         self.timing: list[tuple[float, float, float]] = []
@@ -476,6 +480,12 @@ class BuildingAgent:
         except MessageError as exc:
             self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
             log.warning("%s: dropped invalid message on %s: %s", self.id, key, exc)
+            self.checks.count_invalid(exc)
+            return
+        why = self.checks.reason(key, msg)
+        if why:  # grid.checks: sender, run, period, bounds, horizon
+            self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
+            self.checks.drop(key, why, self.id)
             return
         if isinstance(msg, m.AquiferState):
             self.well_temps_c.update({w.well_id: w.temp_c for w in msg.wells if w.building_id == self.id})
@@ -508,6 +518,11 @@ class BuildingAgent:
             self.apply(msg.period, msg.accepted_u_m3_per_h[self.id], local_only=False)
             self.write_stats()
         elif isinstance(msg, m.RunEnd):
+            if msg.periods_completed < self.sc.periods and self.coord_alive:
+                # an early end is final once the coordinator's token is gone (a forged one is not)
+                log.info("%s: early run end (%s); waiting for the coordinator to leave", self.id, msg.reason)
+                self.end_pending = msg
+                return
             log.info("%s: run ended (%s) after %d periods", self.id, msg.reason, msg.periods_completed)
             self.ended = True
 
@@ -592,8 +607,9 @@ class BuildingAgent:
             if coord_gone_at is not None and not self.ended:
                 if time.monotonic() - coord_gone_at < COORD_GONE_GRACE_S:
                     continue
-                if self.applied_through >= self.sc.periods - 1:
-                    log.info("%s: coordinator gone after the last period; done", self.id)
+                if self.applied_through >= self.sc.periods - 1 or self.end_pending is not None:
+                    log.info("%s: coordinator gone after the %s; done", self.id,
+                             "last period" if self.end_pending is None else "run end")
                     break
                 self.go_local(f"coordinator gone (liveliness token lost) after period {self.applied_through}")
                 continue
@@ -620,6 +636,7 @@ class BuildingAgent:
     def stats(self) -> dict[str, Any]:
         return dict(process=f"agent-{self.id}", agent=self.id, run_id=self.run_id, pid=os.getpid(),
                     published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
+                    dropped_by_reason=dict(self.checks.dropped),
                     applied_through=self.applied_through, local_mode=self.local_mode,
                     local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj,
                     doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from)

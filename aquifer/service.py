@@ -42,6 +42,7 @@ import numpy as np
 
 from grid import messages as m
 from grid.bus import Bus
+from grid.checks import MessageChecks
 from grid.errors import AquiferError, ConfigError, MessageError
 from grid.proc import StopFlag, write_stats
 from grid.scenario import Scenario, periods_per_year
@@ -148,6 +149,8 @@ class AquiferService:
         self.coord_seen = False
         self.ended = False
         self.dropped_invalid: collections.Counter = collections.Counter()
+        self.checks = MessageChecks(scenario, run_id)
+        self.end_pending = False
         self.step_ms: list[float] = []
         self.idle_wells: dict[int, list[str]] = {}
         self._interaction: m.InteractionReply | None = None
@@ -219,6 +222,8 @@ class AquiferService:
                 self.coord_alive = self.coord_seen = True
             elif self.coord_alive:
                 self.coord_alive = False
+                if self.end_pending:
+                    self.ended = True  # the early RunEnd was the coordinator's: it has left
                 if self.ended or self.stepped >= self.sc.periods - 1:
                     return  # the run is over; the coordinator simply left
                 log.warning("coordinator gone: stepping on the agents' local moves")
@@ -240,7 +245,14 @@ class AquiferService:
                     raise MessageError(f"{msg.agent_id} pumps wells before they are built: {early}")
         except MessageError as exc:
             self.dropped_invalid[key] += 1
+            self.checks.count_invalid(exc)
             log.warning("dropped invalid message on %s: %s", key, exc)
+            return
+        why = self.checks.reason(key, msg, doublets=len(self.wells_of[msg.agent_id]) // 2
+                                 if isinstance(msg, m.Applied) else None)
+        if why:  # grid.checks: sender, run, period, bounds, horizon
+            self.dropped_invalid[key] += 1
+            self.checks.drop(key, why, SENDER)
             return
         if isinstance(msg, m.Applied):
             if msg.period > self.stepped:
@@ -253,6 +265,9 @@ class AquiferService:
         elif isinstance(msg, m.PermitReply):
             self.add_doublet(msg)
         elif isinstance(msg, m.RunEnd):
+            if msg.periods_completed < self.sc.periods and self.coord_alive:
+                self.end_pending = True  # an early end is final once the coordinator is gone (a forged one is not)
+                return
             self.ended = True
 
     def ready(self, k: int, now: float) -> bool:
@@ -417,7 +432,8 @@ class AquiferService:
     def stats(self) -> dict[str, Any]:
         st = sorted(self.step_ms)
         return dict(process="aquifer", run_id=self.run_id, pid=os.getpid(), published=dict(self.bus.published),
-                    dropped_invalid=dict(self.dropped_invalid), periods_stepped=self.stepped + 1,
+                    dropped_invalid=dict(self.dropped_invalid), dropped_by_reason=dict(self.checks.dropped),
+                    periods_stepped=self.stepped + 1,
                     build_s=round(self.build_s, 3),
                     step_ms_median=st[len(st) // 2] if st else None, step_ms_max=st[-1] if st else None,
                     idle_agents={str(k): v for k, v in self.idle_wells.items()},

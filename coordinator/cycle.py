@@ -54,6 +54,7 @@ from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
 from grid import messages as m
 from grid.bus import Bus
+from grid.checks import MessageChecks
 from grid.errors import GridError, MessageError
 from grid.proc import StopFlag, write_stats
 from grid.scenario import Scenario
@@ -138,6 +139,7 @@ class Coordinator:
         self.started_wall_ns = time.time_ns()
         self.end_reason = ""
         self.permits = PermitAuthority(scenario)
+        self.checks = MessageChecks(scenario, run_id)
         #: G of every well the aquifer knows (active or not yet built), and the active set of this period
         self.raw_interaction: Interaction | None = None
         self.active_well_ids: tuple[str, ...] = ()
@@ -199,9 +201,18 @@ class Coordinator:
                 raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
         except MessageError as exc:
             self.st.dropped_invalid[key] += 1
+            self.checks.count_invalid(exc)
             log.warning("dropped invalid message on %s: %s", key, exc)
             if m.expected_type(key) == "PermitRequest":
                 self._deny_unreadable(key, str(exc))
+            return
+        why = self.checks.reason(key, msg, doublets=self.permits.doublets_of(msg.agent_id)
+                                 if isinstance(msg, (m.Plan, m.Applied)) else None)
+        if why:  # grid.checks: sender, run, period, bounds, horizon
+            self.st.dropped_invalid[key] += 1
+            self.checks.drop(key, why, SENDER)
+            if isinstance(msg, m.PermitRequest):
+                self._deny_unreadable(key, why)
             return
         if isinstance(msg, m.Plan):
             self.st.plans[(msg.period, msg.round)][msg.agent_id] = (msg, t_recv)
@@ -328,6 +339,9 @@ class Coordinator:
         for key, payload in replies:
             try:
                 rep = m.decode(payload, expected=m.InteractionReply)
+                why = self.checks.reason(key, rep)
+                if why:
+                    raise MessageError(why)
             except MessageError as exc:
                 self.st.dropped_invalid[key] += 1
                 log.warning("invalid interaction reply: %s", exc)
@@ -626,7 +640,8 @@ class Coordinator:
             process="coordinator", run_id=self.run_id, algorithm=self.algorithm.name,
             periods_total=self.periods_total, periods_completed=self.periods_completed,
             end_reason=self.end_reason, published=dict(self.bus.published),
-            dropped_invalid=dict(self.st.dropped_invalid), lost_agents=list(self.st.lost),
+            dropped_invalid=dict(self.st.dropped_invalid), dropped_by_reason=dict(self.checks.dropped),
+            lost_agents=list(self.st.lost),
             periods=self.period_figures,
             interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,
             permits=self.permits.counts(),
