@@ -636,7 +636,7 @@ class BuildingAgent:
     def stats(self) -> dict[str, Any]:
         return dict(process=f"agent-{self.id}", agent=self.id, run_id=self.run_id, pid=os.getpid(),
                     published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
-                    dropped_by_reason=dict(self.checks.dropped),
+                    dropped_by_reason=self.checks.counts(self.bus),
                     applied_through=self.applied_through, local_mode=self.local_mode,
                     local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj,
                     doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from)

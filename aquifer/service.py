@@ -432,7 +432,7 @@ class AquiferService:
     def stats(self) -> dict[str, Any]:
         st = sorted(self.step_ms)
         return dict(process="aquifer", run_id=self.run_id, pid=os.getpid(), published=dict(self.bus.published),
-                    dropped_invalid=dict(self.dropped_invalid), dropped_by_reason=dict(self.checks.dropped),
+                    dropped_invalid=dict(self.dropped_invalid), dropped_by_reason=self.checks.counts(self.bus),
                     periods_stepped=self.stepped + 1,
                     build_s=round(self.build_s, 3),
                     step_ms_median=st[len(st) // 2] if st else None, step_ms_max=st[-1] if st else None,

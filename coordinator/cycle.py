@@ -640,7 +640,7 @@ class Coordinator:
             process="coordinator", run_id=self.run_id, algorithm=self.algorithm.name,
             periods_total=self.periods_total, periods_completed=self.periods_completed,
             end_reason=self.end_reason, published=dict(self.bus.published),
-            dropped_invalid=dict(self.st.dropped_invalid), dropped_by_reason=dict(self.checks.dropped),
+            dropped_invalid=dict(self.st.dropped_invalid), dropped_by_reason=self.checks.counts(self.bus),
             lost_agents=list(self.st.lost),
             periods=self.period_figures,
             interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,

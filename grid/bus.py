@@ -28,6 +28,7 @@ import collections
 import fnmatch
 import json
 import logging
+import os
 import re
 import threading
 from dataclasses import dataclass, field
@@ -42,12 +43,27 @@ log = logging.getLogger(__name__)
 
 #: callback(key, payload)
 SampleCallback = Callable[[str, bytes], None]
+#: on_oversize(key, size_bytes): a sample larger than the bus's limit was dropped before parsing
+OversizeCallback = Callable[[str, int], None]
 #: callback(key, alive)
 LivelinessCallback = Callable[[str, bool], None]
 #: handler(key, payload) -> list of (reply_key, payload)
 QueryHandler = Callable[[str, bytes], list[tuple[str, bytes]]]
 
 DEFAULT_PORT = 7447
+
+
+def max_payload_bytes() -> int:
+    """The largest payload a process accepts [bytes]: ``$GRID_MAX_PAYLOAD_BYTES`` or 32 MiB.
+
+    Larger samples are dropped before they are parsed (a receiver never holds
+    the JSON of a huge forged message), counted per key and logged. The largest
+    honest messages are interaction replies of big cities (wells² coefficients).
+    """
+    try:
+        return max(1024, int(os.environ.get("GRID_MAX_PAYLOAD_BYTES", 32 * 2**20)))
+    except ValueError:
+        return 32 * 2**20
 
 
 @dataclass(frozen=True)
@@ -113,7 +129,8 @@ class Bus(Protocol):
 
     def publish(self, key: str, msg: Message) -> None: ...
     def publish_raw(self, key: str, payload: bytes) -> None: ...
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> None: ...
+    def subscribe(self, key_expr: str, callback: SampleCallback,
+                  on_oversize: OversizeCallback | None = None) -> None: ...
     def declare_token(self, key: str) -> None: ...
     def undeclare_token(self, key: str) -> None: ...
     def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback, history: bool = True) -> None: ...
@@ -127,7 +144,18 @@ class _BusBase:
     def __init__(self, name: str) -> None:
         self.name = name
         self.published: collections.Counter = collections.Counter()
+        #: samples dropped before parsing because they were larger than ``max_payload`` (key -> count)
+        self.dropped_oversize: collections.Counter = collections.Counter()
+        self.max_payload = max_payload_bytes()
         self._lock = threading.Lock()
+
+    def _oversize(self, key: str, size: int, on_oversize: "OversizeCallback | None") -> None:
+        with self._lock:
+            self.dropped_oversize[key] += 1
+        log.warning("%s: dropped a %d-byte sample on %s before parsing (limit %d bytes)", self.name, size, key,
+                    self.max_payload)
+        if on_oversize is not None:
+            on_oversize(key, size)
 
     def _count(self, key: str) -> None:
         with self._lock:
@@ -191,9 +219,13 @@ class ZenohBus(_BusBase):
             self._publishers[key] = pub
         pub.put(payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> None:
+    def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:
         def _on_sample(sample) -> None:
             try:
+                size = len(sample.payload)
+                if size > self.max_payload:  # before parsing, before even copying it
+                    self._oversize(str(sample.key_expr), size, on_oversize)
+                    return
                 callback(str(sample.key_expr), sample.payload.to_bytes())
             except Exception:  # a callback must never kill the transport thread
                 log.exception("%s: subscriber callback failed on %s", self.name, sample.key_expr)
@@ -256,6 +288,10 @@ class ZenohBus(_BusBase):
             kwargs["payload"] = payload
         for reply in self.session.get(selector, **kwargs):
             if reply.ok is not None:
+                size = len(reply.ok.payload)
+                if size > self.max_payload:
+                    self._oversize(str(reply.ok.key_expr), size, None)
+                    continue
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
             else:
                 log.warning("%s: query %s: error reply %s", self.name, selector,
@@ -355,13 +391,19 @@ class InProcessBus(_BusBase):
             raise BusError(f"{self.name}: publish on a closed session ({key})")
         with self.hub.lock:
             self.hub.trace.append((key, payload))
-            targets = [cb for kx, cb, bus in self.hub.subscribers if not bus._closed and key_matches(kx, key)]
-        for cb in targets:
+            targets = [(cb, bus) for kx, cb, bus in self.hub.subscribers if not bus._closed and key_matches(kx, key)]
+        for cb, bus in targets:
             cb(key, payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> None:
+    def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:
+        def _limited(key: str, payload: bytes) -> None:
+            if len(payload) > self.max_payload:
+                self._oversize(key, len(payload), on_oversize)
+                return
+            callback(key, payload)
+
         with self.hub.lock:
-            self.hub.subscribers.append((key_expr, callback, self))
+            self.hub.subscribers.append((key_expr, _limited, self))
 
     def _live_event(self, key: str, alive: bool) -> None:
         with self.hub.lock:

@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 PRESET_U_MAX_M3_PER_H = {"paper2016": 5.0, "physical": 100.0}
 
 #: reasons a message is dropped (the keys of MessageChecks.dropped)
-REASONS = ("schema", "run_id", "sender", "unknown_building", "period", "clock", "horizon", "bounds")
+REASONS = ("oversize", "schema", "run_id", "sender", "unknown_building", "period", "clock", "horizon", "bounds")
 
 
 def _close(a: float, b: float) -> bool:
@@ -76,6 +76,14 @@ class MessageChecks:
         """Count a drop under the reason's category (the text before the first colon) and log it."""
         self.dropped[why.split(":", 1)[0]] += 1
         log.warning("%sdropped message on %s: %s", f"{who}: " if who else "", key, why)
+
+    def counts(self, bus: Any = None) -> dict[str, int]:
+        """Drops by reason, with the samples ``bus`` dropped before parsing as ``oversize``."""
+        out = dict(self.dropped)
+        big = sum(getattr(bus, "dropped_oversize", {}).values())
+        if big:
+            out["oversize"] = out.get("oversize", 0) + big
+        return out
 
     def count_invalid(self, exc: Exception) -> None:
         """Count a message :func:`grid.messages.decode_on_key` refused (another run's, or not well formed)."""

@@ -430,6 +430,7 @@ class Launcher:
             "dropped_invalid": int(sum((rec.get("dropped_invalid") or {}).values())),
             "dropped_invalid_by_key": rec.get("dropped_invalid", {}),
             "dropped_invalid_by_process": dropped_by_process,
+            "dropped_oversize": rec.get("dropped_oversize", {}),
             "dropped_by_reason": {n: st["dropped_by_reason"] for n, st in stats.items() if st.get("dropped_by_reason")},
             "lost_agents": lost,
             "local_control": local,

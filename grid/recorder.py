@@ -18,6 +18,10 @@ each message as it arrives. The MCAP convention (read by ``grid.replay`` /
   not written as a message: it is counted per key in ``dropped_invalid``,
   kept as an MCAP attachment named ``invalid/<key>`` (media type
   ``application/octet-stream``) and logged;
+* a sample larger than the bus's limit (:func:`grid.bus.max_payload_bytes`) is
+  dropped before parsing: counted per key in ``dropped_oversize`` and kept as
+  an attachment ``oversize/<key>`` holding only its size, the limit and the
+  reason (JSON), never the payload;
 * at the end, a metadata record ``ates.recorder`` holds ``run_id``,
   ``recorded`` and ``dropped_invalid`` (JSON strings, key -> count).
 
@@ -64,6 +68,14 @@ def _compression():
         return CompressionType.NONE
 
 
+@dataclass(frozen=True)
+class Oversize:
+    """Stands for a sample the bus dropped before parsing (larger than its limit)."""
+
+    size: int
+    limit: int
+
+
 @dataclass
 class McapLog:
     """Writes messages with the platform's MCAP convention (see module doc)."""
@@ -73,6 +85,7 @@ class McapLog:
     chunk_size: int = CHUNK_SIZE
     recorded: collections.Counter = field(default_factory=collections.Counter)
     dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
+    dropped_oversize: collections.Counter = field(default_factory=collections.Counter)
     invalid_reasons: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -98,8 +111,20 @@ class McapLog:
             self._channels[key] = cid
         return cid
 
+    def write_oversize(self, key: str, size: int, limit: int, recv_ns: int) -> None:
+        """A sample the bus dropped before parsing: its size and the reason, never its payload."""
+        self.dropped_oversize[key] += 1
+        note = {"key": key, "size_bytes": int(size), "limit_bytes": int(limit),
+                "reason": "payload larger than the limit; dropped before parsing"}
+        self.writer.add_attachment(recv_ns, recv_ns, f"oversize/{key}", "application/json",
+                                   json.dumps(note, sort_keys=True).encode())
+        self._dirty = True
+
     def write(self, key: str, payload: bytes, recv_ns: int) -> bool:
         """Validate and write one message; False (and counted) when invalid."""
+        if isinstance(payload, Oversize):
+            self.write_oversize(key, payload.size, payload.limit, recv_ns)
+            return False
         try:
             msg = m.decode_on_key(key, payload)
         except MessageError as exc:
@@ -132,6 +157,7 @@ class McapLog:
             "run_id": self.run_id,
             "recorded": json.dumps(dict(self.recorded), sort_keys=True),
             "dropped_invalid": json.dumps(dict(self.dropped_invalid), sort_keys=True),
+            "dropped_oversize": json.dumps(dict(self.dropped_oversize), sort_keys=True),
         })
         self.writer.finish()
 
@@ -139,6 +165,7 @@ class McapLog:
         return {
             "recorded": dict(self.recorded),
             "dropped_invalid": dict(self.dropped_invalid),
+            "dropped_oversize": dict(self.dropped_oversize),
             "invalid_reasons": list(self.invalid_reasons),
             "messages": sum(self.recorded.values()),
         }
@@ -160,11 +187,14 @@ class Recorder:
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.inbox.put((time.time_ns(), key, payload))
 
+    def _on_oversize(self, key: str, size: int) -> None:
+        self.inbox.put((time.time_ns(), key, Oversize(size, self.bus.max_payload)))
+
     def run(self, stop: StopFlag) -> dict:
         self.out.parent.mkdir(parents=True, exist_ok=True)
         with open(self.out, "wb") as f:
             mlog = McapLog(f, self.keys.run_id)
-            self.bus.subscribe(self.keys.all, self._on_sample)
+            self.bus.subscribe(self.keys.all, self._on_sample, on_oversize=self._on_oversize)
             self.bus.declare_token(f"{self.keys.root}/recorder/alive")
             log.info("recording %s to %s", self.keys.all, self.out)
             last_msg = time.monotonic()
