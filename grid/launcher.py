@@ -131,6 +131,10 @@ class Launcher:
         self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
         #: role -> its Zenoh configuration file (security on)
         self.zenoh_configs: dict[str, Path] = {}
+        if self.secure and self.security.certs_dir:  # checked before any process starts
+            from grid import security
+
+            security.check_cert_folder(self.security.certs_dir, security.scenario_roles(self.scenario.building_ids))
         self.keys = m.Keys(self.run_id)
         self.stop_requested: int | None = None
         self.peak_rss_mb = 0.0
@@ -164,14 +168,9 @@ class Launcher:
         roles = security.scenario_roles(self.scenario.building_ids)
         folder = self.out / "security"
         if sec.certs_dir:
-            certs = security.CertSet(Path(sec.certs_dir), tuple(roles))
-            missing = [str(p) for r in roles for p in (certs.cert(r), certs.key(r)) if not p.exists()]
-            if missing or not certs.credentials.exists():
-                raise ConfigError("security.certs_dir", sec.certs_dir,
-                                  "a folder made by `grid certs` for these roles (missing: "
-                                  + ", ".join(missing[:4] or [security.CREDENTIALS]) + ")")
-        else:
-            certs = security.make_certs(folder, roles)
+            certs = security.check_cert_folder(sec.certs_dir, roles)
+        else:  # a throw-away CA for this run: its private key is never written
+            certs = security.make_certs(folder, roles, keep_ca_key=False)
         self.zenoh_configs = security.write_configs(certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth,
                                                     access_control=sec.access_control)
 

@@ -132,6 +132,17 @@ class CertSet:
         return out
 
 
+def check_cert_folder(folder: str | os.PathLike, roles: Iterable[str]) -> CertSet:
+    """A folder made by ``grid certs`` holding every role's key and certificate, or a ConfigError."""
+    certs = CertSet(Path(folder), tuple(dict.fromkeys(("router", *roles))))
+    need = [certs.ca_cert, certs.credentials] + [p for r in certs.roles for p in (certs.cert(r), certs.key(r))]
+    missing = [p.name for p in need if not p.exists()]
+    if missing:
+        raise ConfigError("security.certs_dir", str(folder), "a folder made by `grid certs` for the scenario's "
+                          "roles (missing: " + ", ".join(missing[:5]) + ("…" if len(missing) > 5 else "") + ")")
+    return certs
+
+
 def check_role(role: str) -> str:
     if not role or len(role) > 64 or not all(c.isalnum() or c in "_.-" for c in role):
         raise ConfigError("role", role, "1-64 characters of A-Z a-z 0-9 _ . -")
@@ -139,8 +150,12 @@ def check_role(role: str) -> str:
 
 
 def make_certs(folder: str | os.PathLike, roles: Iterable[str], hosts: Iterable[str] = ("127.0.0.1", "localhost"),
-               days: int = 365, ca_name: str = "ates-grid CA") -> CertSet:
-    """A CA and one certificate per role (common name = role); ``router``'s names ``hosts``."""
+               days: int = 365, ca_name: str = "ates-grid CA", keep_ca_key: bool = True) -> CertSet:
+    """A CA and one certificate per role (common name = role); ``router``'s names ``hosts``.
+
+    Without ``keep_ca_key`` the CA's private key is never written (a throw-away CA
+    for one run: nobody can issue another certificate it trusts).
+    """
     from cryptography.hazmat.primitives import serialization
 
     folder = Path(folder)
@@ -149,7 +164,8 @@ def make_certs(folder: str | os.PathLike, roles: Iterable[str], hosts: Iterable[
     ca_key = _key()
     ca = _cert(ca_name, ca_key, ca_name, ca_key, ca=True, days=days)
     (folder / f"{CA_NAME}.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
-    _write_secret(folder / f"{CA_NAME}.key", _pem_key(ca_key))
+    if keep_ca_key:
+        _write_secret(folder / f"{CA_NAME}.key", _pem_key(ca_key))
     lines = []
     for role in roles:
         key = _key()

@@ -163,3 +163,18 @@ def test_the_attacked_run_completes_with_published_equal_recorded(attacked_run):
     n = s["published"].get(notice_b01, 0)
     assert s["count_mismatch"] == {notice_b01: [n, n + 1]}, s["count_mismatch"]
     assert sum(s["published"].values()) + 1 == sum(s["recorded"].values())
+
+
+def test_no_secret_in_the_summary_or_the_logs(attacked_run):
+    run, s, res = attacked_run
+    sec = run.out / "security"
+    passwords = [line.split(":", 1)[1] for line in (sec / "credentials.txt").read_text().split()]
+    assert len(passwords) == 8  # coordinator, aquifer, recorder, live_view, launcher, b01..b03 (not the router)
+    assert not (sec / "ca.key").exists()  # a throw-away CA: nobody can issue another certificate it trusts
+    files = [run.out / n for n in ("summary.json", "processes.json", "scenario.json")]
+    files += sorted((run.out / "proc").glob("*"))
+    for f in files:
+        text = f.read_text(errors="replace")
+        assert "PRIVATE KEY" not in text, f
+        assert not [p for p in passwords if p in text], f
+    assert "stdout" not in s and all(p not in run.stdout for p in passwords)
