@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from grid import messages as m
+from grid.checks import MessageChecks
 from grid.errors import ConfigError, GridError
 from grid.mf6_locate import require_mf6
 from grid.proc import read_stats
@@ -136,6 +137,7 @@ class Launcher:
 
             security.check_cert_folder(self.security.certs_dir, security.scenario_roles(self.scenario.building_ids))
         self.keys = m.Keys(self.run_id)
+        self.checks = MessageChecks(self.scenario, self.run_id)
         self.stop_requested: int | None = None
         self.peak_rss_mb = 0.0
         self._rss_stop = threading.Event()
@@ -297,6 +299,9 @@ class Launcher:
             try:
                 msg = m.decode(payload)
             except GridError:
+                continue
+            key = {"decision": self.keys.decision, "end": self.keys.run_end}.get(kind, self.keys.notice(msg.sender))
+            if self.checks.reason(key, msg):  # a forged message is not progress
                 continue
             if kind == "decision" and isinstance(msg, m.Decision):
                 extra = ""

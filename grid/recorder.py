@@ -28,7 +28,9 @@ each message as it arrives. The MCAP convention (read by ``grid.replay`` /
 The recorder declares the liveliness token ``ates/<run>/recorder/alive`` only
 after its subscriber is in place, so a coordinator that waits for it knows
 nothing it publishes afterwards is missed. It stops by itself once the run's
-``RunEnd`` was recorded and no message came for ``--linger-s`` seconds.
+``RunEnd`` was recorded, the coordinator's liveliness token is gone (a forged
+``RunEnd`` does not end the recording of a running grid) and no message came
+for ``--linger-s`` seconds.
 """
 
 from __future__ import annotations
@@ -183,9 +185,15 @@ class Recorder:
         self.linger_s = linger_s
         self.inbox: queue.Queue = queue.Queue()
         self.saw_end = False
+        #: the coordinator's liveliness token: a RunEnd ends the recording only once it is gone
+        #: (a forged RunEnd while the coordinator runs on does not stop the recorder)
+        self.coord_alive = False
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.inbox.put((time.time_ns(), key, payload))
+
+    def _on_coord(self, key: str, alive: bool) -> None:
+        self.coord_alive = alive
 
     def _on_oversize(self, key: str, size: int) -> None:
         self.inbox.put((time.time_ns(), key, Oversize(size, self.bus.max_payload)))
@@ -195,6 +203,7 @@ class Recorder:
         with open(self.out, "wb") as f:
             mlog = McapLog(f, self.keys.run_id)
             self.bus.subscribe(self.keys.all, self._on_sample, on_oversize=self._on_oversize)
+            self.bus.subscribe_liveliness(f"{self.keys.root}/coord/alive", self._on_coord)
             self.bus.declare_token(f"{self.keys.root}/recorder/alive")
             log.info("recording %s to %s", self.keys.all, self.out)
             last_msg = time.monotonic()
@@ -208,7 +217,7 @@ class Recorder:
                         idle = time.monotonic() - last_msg
                         if stop.is_set():
                             break
-                        if self.saw_end and idle >= self.linger_s:
+                        if self.saw_end and idle >= self.linger_s and not self.coord_alive:
                             log.info("run ended; no message for %.1f s: finishing", idle)
                             break
                         continue
