@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from grid import messages as m
+from grid.checks import MessageChecks
 from grid.errors import ConfigError, GridError
 from grid.mf6_locate import require_mf6
 from grid.proc import read_stats
@@ -125,8 +126,18 @@ class Launcher:
         self.run_id = self.opts.run_id or new_run_id(self.scenario.name)
         self.out = Path(self.opts.out) if self.opts.out else Path("logs") / self.run_id
         self.port = self.opts.port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.security = self.scenario.security
+        self.secure = bool(self.security.enabled)
+        scheme = "tls" if self.secure and self.security.tls else "tcp"
+        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
+        #: role -> its Zenoh configuration file (security on)
+        self.zenoh_configs: dict[str, Path] = {}
+        if self.secure and self.security.certs_dir:  # checked before any process starts
+            from grid import security
+
+            security.check_cert_folder(self.security.certs_dir, security.scenario_roles(self.scenario.building_ids))
         self.keys = m.Keys(self.run_id)
+        self.checks = MessageChecks(self.scenario, self.run_id)
         self.stop_requested: int | None = None
         self.peak_rss_mb = 0.0
         self._rss_stop = threading.Event()
@@ -142,7 +153,28 @@ class Launcher:
     def _common(self, name: str) -> list[str]:
         stats = self.out / "proc" / f"{name}.json"
         return ["--connect", self.endpoint, "--run-id", self.run_id, "--stats-file", str(stats),
-                "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level]
+                "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level, *self._zenoh_arg(name)]
+
+    def _zenoh_arg(self, name: str) -> list[str]:
+        """``--zenoh-config FILE`` of the process's role (an agent's role is its building id)."""
+        role = name.removeprefix("agent-")
+        return ["--zenoh-config", str(self.zenoh_configs[role])] if role in self.zenoh_configs else []
+
+    def _setup_security(self) -> None:
+        """Certificates (fresh in ``DIR/security`` unless ``security.certs_dir``) and the Zenoh configurations."""
+        if not self.secure:
+            return
+        from grid import security
+
+        sec = self.security
+        roles = security.scenario_roles(self.scenario.building_ids)
+        folder = self.out / "security"
+        if sec.certs_dir:
+            certs = security.check_cert_folder(sec.certs_dir, roles)
+        else:  # a throw-away CA for this run: its private key is never written
+            certs = security.make_certs(folder, roles, keep_ca_key=False)
+        self.zenoh_configs = security.write_configs(certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth,
+                                                    access_control=sec.access_control)
 
     #: processes that only observe the run get a lower CPU priority, so that on a
     #: small machine they do not delay the agents' solves inside a round
@@ -179,14 +211,17 @@ class Launcher:
         if scen_arg.endswith(".toml") or "/" in scen_arg:
             scen_arg = str(Path(scen_arg).resolve())
         (self.out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
+        self._setup_security()
         # 2. router
         self._spawn("router", "grid.router", ["--listen", self.endpoint, "--parent-pid", str(os.getpid()),
-                                              "--log-level", self.opts.log_level], "router")
+                                              "--log-level", self.opts.log_level, *self._zenoh_arg("router")],
+                    "router")
         if not wait_port("127.0.0.1", self.port, 20.0):
             raise GridError(f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})")
         from grid.bus import open_bus
 
-        self.bus = open_bus([self.endpoint], "launcher")
+        cfg = self.zenoh_configs.get("launcher")
+        self.bus = open_bus([self.endpoint], "launcher", str(cfg) if cfg else None)
         self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
         self.bus.subscribe(self.keys.run_end, lambda k, p: self.events.put(("end", p)))
         self.bus.subscribe(f"{self.keys.root}/notice/*", lambda k, p: self.events.put(("notice", p)))
@@ -264,6 +299,9 @@ class Launcher:
             try:
                 msg = m.decode(payload)
             except GridError:
+                continue
+            key = {"decision": self.keys.decision, "end": self.keys.run_end}.get(kind, self.keys.notice(msg.sender))
+            if self.checks.reason(key, msg):  # a forged message is not progress
                 continue
             if kind == "decision" and isinstance(msg, m.Decision):
                 extra = ""
@@ -384,6 +422,9 @@ class Launcher:
             "end_reason": coord.get("end_reason", "coordinator gone" if coord_rc not in (0, None) else ""),
             "interrupted": self.stop_requested is not None,
             "endpoint": self.endpoint,
+            "security": ({"enabled": True, "tls": self.security.tls, "auth": self.security.auth,
+                          "access_control": self.security.access_control,
+                          "configs": str(self.out / "security" / "zenoh")} if self.secure else {"enabled": False}),
             "processes": {n: c.pid for n, c in self.children.items()},
             "exit_codes": {n: c.returncode for n, c in self.children.items()},
             "published": published,
@@ -393,6 +434,8 @@ class Launcher:
             "dropped_invalid": int(sum((rec.get("dropped_invalid") or {}).values())),
             "dropped_invalid_by_key": rec.get("dropped_invalid", {}),
             "dropped_invalid_by_process": dropped_by_process,
+            "dropped_oversize": rec.get("dropped_oversize", {}),
+            "dropped_by_reason": {n: st["dropped_by_reason"] for n, st in stats.items() if st.get("dropped_by_reason")},
             "lost_agents": lost,
             "local_control": local,
             "coordinator_lost": coord_rc not in (0, None) or not coord,
