@@ -74,3 +74,20 @@ def run_pids(out: Path) -> dict[str, int]:
         return json.loads((out / "processes.json").read_text())["processes"]
     except (OSError, ValueError, KeyError):
         return {}
+
+
+def run_grid(args: list[str], out: Path, timeout_s: float) -> tuple[int, str]:
+    """``python -m grid ARGS`` to its end, bounded by ``timeout_s``; stdout and stderr joined.
+
+    Whatever happens, every process of the run (by the pids in ``out/processes.json``)
+    and the launcher itself are killed before this returns or raises.
+    """
+    proc = subprocess.Popen([sys.executable, "-m", "grid", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        stdout, _ = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            kill_tree([proc.pid, *run_pids(out).values()])
+            proc.wait(timeout=10)
+    return proc.returncode, stdout

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,7 +10,7 @@ import pytest
 from grid.scenario import scenario_path
 
 from tests.mcap_fixtures import rrd_entity_paths
-from tests.procutil import kill_tree, run_pids
+from tests.procutil import run_grid
 
 pytestmark = [pytest.mark.processes, pytest.mark.mf6]
 
@@ -23,15 +21,8 @@ def test_smoke_run_with_the_mf6_backend(tmp_path):
     scenario = tmp_path / "smoke_mf6.toml"
     scenario.write_text(text.replace('backend = "embedded"', 'backend = "mf6"').replace('name = "smoke"', 'name = "smoke_mf6"'))
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "grid", "run", str(scenario), "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        stdout, _ = proc.communicate(timeout=150)
-    finally:
-        if proc.poll() is None:
-            kill_tree([proc.pid, *run_pids(out).values()])
-            proc.wait(timeout=10)
-    assert proc.returncode == 0, stdout
+    rc, stdout = run_grid(["run", str(scenario), "--out", str(out)], out, 150)
+    assert rc == 0, stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["periods_completed"] == 8 and "done: 8/8 periods" in stdout
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]

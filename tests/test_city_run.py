@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from collections import defaultdict
 
 import pytest
@@ -19,11 +17,10 @@ from grid import messages as m
 from grid.recorder import iter_messages
 from grid.scenario import scenario_path
 
-from tests.procutil import kill_tree, run_pids
+from tests.procutil import run_grid
 
 pytestmark = pytest.mark.processes
 
-GRID = [sys.executable, "-m", "grid"]
 BACKUP_GJ = 400.0
 
 
@@ -35,19 +32,12 @@ def city_run(tmp_path_factory):
     path = tmp / "city.toml"
     path.write_text(text.replace("\n[buildings]\n", f"\n[buildings]\nbackup_capacity_gj = {BACKUP_GJ}\n"))
     out = tmp / "run"
-    proc = subprocess.Popen([*GRID, "run", str(path), "--out", str(out), "--no-live-view"], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        stdout, _ = proc.communicate(timeout=150)
-    finally:
-        if proc.poll() is None:
-            kill_tree([proc.pid, *run_pids(out).values()])
-            proc.wait(timeout=10)
+    rc, stdout = run_grid(["run", str(path), "--out", str(out), "--no-live-view"], out, 150)
     msgs = defaultdict(list)
     for topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
         if schema in ("PermitRequest", "PermitReply", "Applied", "AquiferState"):
             msgs[schema].append(m.decode(data))
-    return out, proc.returncode, stdout, msgs
+    return out, rc, stdout, msgs
 
 
 def test_the_city_runs_to_the_end_with_nothing_lost(city_run):

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from collections import Counter
 
 import pytest
@@ -15,11 +13,10 @@ from grid import messages as m
 from grid.recorder import iter_messages
 from grid.scenario import load_scenario, scenario_path
 
-from tests.procutil import kill_tree, run_pids
+from tests.procutil import run_grid
 
 pytestmark = pytest.mark.processes
 
-GRID = [sys.executable, "-m", "grid"]
 PERIODS = 6
 WINDOW = 6  # one balancing window that ends inside the run (and inside the first horizon)
 
@@ -41,16 +38,9 @@ def short_binding(folder) -> str:
 
 
 def grid_run(scenario: str, algorithm: str, out) -> tuple[int, str, dict]:
-    proc = subprocess.Popen([*GRID, "run", scenario, "--algorithm", algorithm, "--out", str(out), "--no-live-view"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        stdout, _ = proc.communicate(timeout=150)
-    finally:
-        if proc.poll() is None:
-            kill_tree([proc.pid, *run_pids(out).values()])
-            proc.wait(timeout=10)
+    rc, stdout = run_grid(["run", scenario, "--algorithm", algorithm, "--out", str(out), "--no-live-view"], out, 150)
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-    return proc.returncode, stdout, summary
+    return rc, stdout, summary
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from collections import Counter
 
 import pytest
@@ -14,25 +12,17 @@ from grid import messages as m
 from grid.recorder import iter_messages
 from grid.scenario import load_scenario
 
-from tests.procutil import kill_tree, run_pids
+from tests.procutil import run_grid
 
 pytestmark = pytest.mark.processes
 
-GRID = [sys.executable, "-m", "grid"]
 
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke") / "run"
-    proc = subprocess.Popen([*GRID, "run", "smoke", "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        stdout, _ = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            kill_tree([proc.pid, *run_pids(out).values()])
-            proc.wait(timeout=10)
-    return out, proc.returncode, stdout
+    rc, stdout = run_grid(["run", "smoke", "--out", str(out)], out, 90)
+    return out, rc, stdout
 
 
 def test_run_completes_and_shows_progress(smoke_run):
