@@ -316,7 +316,7 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
                 ax.fill_between(weeks, lo, hi, color=cmap(ci % 10), alpha=0.12, linewidth=0)
                 drawn = True
         if not drawn:
-            ax.text(0.5, 0.5, f"no data: kpis.csv of these runs has no\ncolumn '{SERIES_COLUMNS[name]}'",
+            ax.text(0.5, 0.5, f"no data: kpis.csv column '{SERIES_COLUMNS[name]}'\nis missing or empty in every run",
                     ha="center", va="center", transform=ax.transAxes, fontsize=9, color="0.4")
         ax.set_xlabel("week")
         ax.set_ylabel(ylabel)
