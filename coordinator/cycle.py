@@ -312,7 +312,8 @@ class Coordinator:
         if it is None:
             self.interaction = None
             return
-        keep = [i for i, w in enumerate(it.well_ids) if w in set(self.active_well_ids)]
+        built = set(self.active_well_ids)
+        keep = [i for i, w in enumerate(it.well_ids) if w in built]
         if not keep:
             self.interaction = None
             return
