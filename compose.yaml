@@ -35,7 +35,7 @@ services:
       - ./logs:/logs
     depends_on:
       - router
-    command: ["python", "-m", "grid.recorder", "--connect", "tcp/router:7447", "--run-id", "${RUN_ID:-compose}", "--out", "/logs/${RUN_ID:-compose}/traffic.mcap", "--stats-file", "/logs/${RUN_ID:-compose}/proc/recorder.json"]
+    command: ["python", "-m", "grid.record.recorder", "--connect", "tcp/router:7447", "--run-id", "${RUN_ID:-compose}", "--out", "/logs/${RUN_ID:-compose}/traffic.mcap", "--stats-file", "/logs/${RUN_ID:-compose}/proc/recorder.json"]
 
   aquifer:
     build: .
@@ -99,7 +99,7 @@ services:
       - ./certs/ca.pem:/certs/ca.pem:ro
     depends_on:
       - router-secure
-    command: ["python", "-m", "grid.recorder", "--connect", "tls/router-secure:7448", "--zenoh-config", "/certs/zenoh/recorder.json5", "--run-id", "${RUN_ID:-compose}", "--out", "/logs/${RUN_ID:-compose}/traffic.mcap", "--stats-file", "/logs/${RUN_ID:-compose}/proc/recorder.json"]
+    command: ["python", "-m", "grid.record.recorder", "--connect", "tls/router-secure:7448", "--zenoh-config", "/certs/zenoh/recorder.json5", "--run-id", "${RUN_ID:-compose}", "--out", "/logs/${RUN_ID:-compose}/traffic.mcap", "--stats-file", "/logs/${RUN_ID:-compose}/proc/recorder.json"]
 
   aquifer-secure:
     profiles: ["secure"]

@@ -11,7 +11,7 @@ import argparse
 import logging
 import sys
 
-from grid.proc import add_common_args, run_scenario_process
+from grid.runtime.proc import add_common_args, run_scenario_process
 
 log = logging.getLogger("agents")
 
@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def serve(bus, sc, stop) -> int:
-        from grid import messages as m
+        from grid.protocol import messages as m
 
         from agents.process import BuildingAgent, claim_building_id
 

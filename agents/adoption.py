@@ -41,7 +41,6 @@ from agents.ates_model import AtesParams
 
 __all__ = ["PayBackInputs", "yearly_saving_eur", "payback_years", "wants_doublet"]
 
-KWH_PER_GJ = 1e9 / 3.6e6
 
 
 @dataclass(frozen=True)
@@ -71,7 +70,7 @@ def yearly_saving_eur(demand_year_gj, doublets: int, params: AtesParams, x: PayB
     conventional = (heat_served / x.boiler_efficiency * x.gas_price_eur_per_gj
                     + cold_served / x.chiller_eer * x.electricity_price_eur_per_gj)
     pumped_m3 = (heat_served / alpha + cold_served) / ground_per_m3
-    pump_gj = params.eta_p_kwh_per_m3_m * params.screen_length_m * pumped_m3 / KWH_PER_GJ
+    pump_gj = params.eta_p_kwh_per_m3_m * params.screen_length_m * pumped_m3 / physics.KWH_PER_GJ
     ates = (heat_served / alpha / (params.cop - 1.0) + pump_gj) * x.electricity_price_eur_per_gj
     return conventional - ates
 

@@ -1,6 +1,6 @@
 """``grid mpc``: the single-building MPC reproduction (paper Section 2.3, Fig. 3).
 
-Registered through the ``grid.commands`` entry point; ``grid.cli`` turns a
+Registered through the ``grid.commands`` entry point; ``grid.cli.main`` turns a
 :class:`grid.errors.ConfigError` into a one-line message and exit status 2.
 
 Writes into ``--out``: ``trajectory.csv`` (one row per week), ``summary.json``

@@ -386,7 +386,7 @@ class MpcController:
 
     def local_problem(self):
         """The MIQP of the last :meth:`solve` without a coupling term, as a
-        solver-neutral :class:`grid.local_problem.LocalProblem` (what the
+        solver-neutral :class:`grid.protocol.local_problem.LocalProblem` (what the
         coordinator stacks in centralized mode and in the ADMM finish), with
         the binaries of the last MIQP solution. See :mod:`agents.standard_form`."""
         from agents.standard_form import export

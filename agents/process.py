@@ -55,12 +55,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from grid import messages as m
-from grid.bus import Bus
-from grid.checks import MessageChecks
+from grid.protocol import messages as m
+from grid.runtime.bus import Bus
+from grid.protocol.checks import MessageChecks
 from grid.errors import ConfigError, GridError, MessageError, SolverError
-from grid.proc import StopFlag, write_stats
-from grid.scenario import BuildingSite, Scenario
+from grid.runtime.proc import StopFlag, write_stats
+from grid.protocol.scenario import BuildingSite, Scenario
 
 log = logging.getLogger("agents.process")
 
@@ -183,7 +183,7 @@ def _binary(values) -> list[int]:
 
 
 class BuildingAgent:
-    """The agent's logic on a :class:`grid.bus.Bus` (Zenoh or in-process)."""
+    """The agent's logic on a :class:`grid.runtime.bus.Bus` (Zenoh or in-process)."""
 
     def __init__(self, bus: Bus, scenario: Scenario, building_id: str, run_id: str, *,
                  controller: Any = None, stats_file: str | None = None) -> None:
@@ -483,7 +483,7 @@ class BuildingAgent:
             self.checks.count_invalid(exc)
             return
         why = self.checks.reason(key, msg)
-        if why:  # grid.checks: sender, run, period, bounds, horizon
+        if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
             self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
             self.checks.drop(key, why, self.id)
             return

@@ -1,4 +1,4 @@
-"""Export an agent's period MIQP as a :class:`grid.local_problem.LocalProblem`.
+"""Export an agent's period MIQP as a :class:`grid.protocol.local_problem.LocalProblem`.
 
 The coordinator solves the joint problem of all buildings (centralized mode)
 and the fixed-binary remainder of the ADMM finish from what the agents ship,
@@ -18,7 +18,7 @@ from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 
 from grid.errors import SolverError
-from grid.local_problem import LocalProblem, from_conic_data
+from grid.protocol.local_problem import LocalProblem, from_conic_data
 
 
 def export(prob, horizon: int, params) -> LocalProblem:

@@ -9,7 +9,7 @@ import argparse
 import logging
 import sys
 
-from grid.proc import add_common_args, run_scenario_process
+from grid.runtime.proc import add_common_args, run_scenario_process
 
 log = logging.getLogger("aquifer")
 

@@ -39,7 +39,7 @@ import numpy as np
 from aquifer.embedded import DEFAULT_SUBSTEPS, build_geometry, well_cells
 from aquifer.model import HOURS_PER_DAY, SECONDS_PER_DAY, AquiferSpec, Schedule, Well
 from grid.errors import AquiferError
-from grid.mf6_locate import INSTALL_HINT, locate_mf6
+from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
 
 if TYPE_CHECKING:  # pragma: no cover
     import flopy
@@ -55,7 +55,7 @@ CHD_NAME = "chd"
 
 
 def mf6_available() -> str | None:
-    """Path of the ``mf6`` executable (``MF6_EXE``, else PATH), or None (:mod:`grid.mf6_locate`)."""
+    """Path of the ``mf6`` executable (``MF6_EXE``, else PATH), or None (:mod:`grid.runtime.mf6_locate`)."""
     return locate_mf6().exe
 
 

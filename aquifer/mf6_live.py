@@ -47,7 +47,7 @@ import numpy as np
 from aquifer.embedded import DEFAULT_SUBSTEPS, StepResult, SteppingAquifer, build_geometry
 from aquifer.model import HOURS_PER_DAY, AquiferSpec, Well
 from grid.errors import AquiferError, ConfigError, require_range
-from grid.mf6_locate import INSTALL_HINT, locate_mf6
+from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
 
 __all__ = ["Mf6Aquifer"]
 
@@ -73,7 +73,7 @@ class Mf6Aquifer(SteppingAquifer):
     period (as the embedded backend's implicit substeps). ``workspace``:
     folder for the MODFLOW files (default: a temporary folder, removed by
     :meth:`close`). ``exe`` / ``lib``: paths of ``mf6`` / ``libmf6`` (default:
-    :func:`grid.mf6_locate.locate_mf6`).
+    :func:`grid.runtime.mf6_locate.locate_mf6`).
     """
 
     backend = "mf6"

@@ -40,12 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from grid import messages as m
-from grid.bus import Bus
-from grid.checks import MessageChecks
+from grid.protocol import messages as m
+from grid.runtime.bus import Bus
+from grid.protocol.checks import MessageChecks
 from grid.errors import AquiferError, ConfigError, MessageError
-from grid.proc import StopFlag, write_stats
-from grid.scenario import Scenario, periods_per_year
+from grid.runtime.proc import StopFlag, write_stats
+from grid.protocol.scenario import Scenario, periods_per_year
 
 log = logging.getLogger("aquifer.service")
 
@@ -250,7 +250,7 @@ class AquiferService:
             return
         why = self.checks.reason(key, msg, doublets=len(self.wells_of[msg.agent_id]) // 2
                                  if isinstance(msg, m.Applied) else None)
-        if why:  # grid.checks: sender, run, period, bounds, horizon
+        if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
             self.dropped_invalid[key] += 1
             self.checks.drop(key, why, SENDER)
             return

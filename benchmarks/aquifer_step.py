@@ -8,7 +8,7 @@ peak 80 m³/h per doublet), on 100 x 100 cells (10 m) and 200 x 200 cells
     python benchmarks/aquifer_step.py [--weeks N] [--substeps S] [--solver direct|krylov]
 
 It also times the interaction matrix of the 20 wells (stderr) and, when
-MODFLOW 6 is installed (:mod:`grid.mf6_locate`), the live MODFLOW 6 backend
+MODFLOW 6 is installed (:mod:`grid.runtime.mf6_locate`), the live MODFLOW 6 backend
 (:class:`aquifer.mf6_live.Mf6Aquifer`) on the 100 x 100 model in the same
 run (``--mf6-weeks`` timed periods; skipped with a message otherwise). The
 last line printed is one JSON object:
@@ -28,7 +28,7 @@ import time
 from aquifer.embedded import DEFAULT_SUBSTEPS, EmbeddedAquifer
 from aquifer.interaction import interaction_matrix
 from aquifer.model import Well, paper_aquifer
-from grid.mf6_locate import INSTALL_HINT, locate_mf6
+from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
 
 
 def doublets(n: int = 10, spacing_m: float = 150.0) -> list[Well]:

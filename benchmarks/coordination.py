@@ -46,8 +46,8 @@ import re
 import tempfile
 from pathlib import Path
 
-from grid.launcher import RunOptions, run
-from grid.scenario import scenario_path
+from grid.runtime.launcher import RunOptions, run
+from grid.protocol.scenario import scenario_path
 
 
 def scenario_file(name: str, periods: int | None, folder: Path, compare: bool = False) -> str:

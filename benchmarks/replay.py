@@ -2,7 +2,7 @@
 
     python benchmarks/replay.py [FILE.mcap] [--synthetic]
 
-Measures :func:`grid.replay.replay_to_rerun` (the code behind ``grid replay
+Measures :func:`grid.record.replay.replay_to_rerun` (the code behind ``grid replay
 FILE --rrd OUT``) on
 
 * FILE.mcap if given, else the newest ``logs/*/traffic.mcap`` whose
@@ -79,7 +79,7 @@ def default_run_mcap() -> Path | None:
 def cold_replay_s(source: Path, rrd: Path) -> float:
     """Wall time of one replay in a fresh interpreter (imports included)."""
     code = ("import sys, time; t = time.perf_counter(); "
-            "from grid.replay import replay_to_rerun; "
+            "from grid.record.replay import replay_to_rerun; "
             f"replay_to_rerun({str(source)!r}, {str(rrd)!r}); "
             "print(time.perf_counter() - t)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=ROOT)
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
-    from grid.replay import replay_to_rerun
+    from grid.record.replay import replay_to_rerun
 
     fx = _fixtures()
     with tempfile.TemporaryDirectory(prefix="replay-bench-") as tmp:
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
               f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
               f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}")
         # calibration, same run: only parsing the payloads with the standard library's json
-        from grid.replay import read_mcap
+        from grid.record.replay import read_mcap
 
         payloads = [raw.data for raw in read_mcap(source)]
         parse = []

@@ -41,7 +41,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from grid.messages import AquiferState, Plan
+from grid.protocol.messages import AquiferState, Plan
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,7 @@ class RoundInput:
 
 @dataclass(frozen=True)
 class RoundRequest:
-    """Ask the agents to re-solve (ADMM sharing form, see grid.messages.Round)."""
+    """Ask the agents to re-solve (ADMM sharing form, see grid.protocol.messages.Round)."""
 
     rho: float
     targets_gj: dict[str, list[float]] = field(default_factory=dict)

@@ -2,7 +2,7 @@
 
 How the coordinator gets the buildings' problems without importing the
 agents (README, Layout): each agent ships its period MIQP as data, a
-:class:`grid.local_problem.LocalProblem` — the conic standard form cvxpy
+:class:`grid.protocol.local_problem.LocalProblem` — the conic standard form cvxpy
 builds for the agent's own DPP problem at this period's parameters (linear
 rows, one second-order cone for the squared terms, bounds, binary columns)
 with the columns of its pump flows. The coordinator stacks these blocks
@@ -57,7 +57,7 @@ from coordinator.period_coupling import (
     safe_fallback,
 )
 from grid.errors import ConfigError, GridError, SolverError
-from grid.local_problem import LocalProblem, ProblemArrays
+from grid.protocol.local_problem import LocalProblem, ProblemArrays
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from coordinator.algorithm import Interaction
-from grid.messages import Plan
+from grid.protocol.messages import Plan
 
 
 def well_energies_gj(interaction: Interaction, plans: dict[str, Plan]) -> np.ndarray:

@@ -21,7 +21,7 @@ a ``Notice``) and is not waited for; an agent whose token (re)appears takes
 part from the next clock. Every received payload is validated; invalid ones
 are dropped, counted per key and logged.
 
-Works on any :class:`grid.bus.Bus` (Zenoh, or the in-process hub in tests).
+Works on any :class:`grid.runtime.bus.Bus` (Zenoh, or the in-process hub in tests).
 """
 
 from __future__ import annotations
@@ -52,12 +52,12 @@ from coordinator.correction import InteractionCorrection, model_disturbance_k
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
 from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
-from grid import messages as m
-from grid.bus import Bus
-from grid.checks import MessageChecks
+from grid.protocol import messages as m
+from grid.runtime.bus import Bus
+from grid.protocol.checks import MessageChecks
 from grid.errors import GridError, MessageError
-from grid.proc import StopFlag, write_stats
-from grid.scenario import Scenario
+from grid.runtime.proc import StopFlag, write_stats
+from grid.protocol.scenario import Scenario
 
 log = logging.getLogger("coordinator.cycle")
 
@@ -208,7 +208,7 @@ class Coordinator:
             return
         why = self.checks.reason(key, msg, doublets=self.permits.doublets_of(msg.agent_id)
                                  if isinstance(msg, (m.Plan, m.Applied)) else None)
-        if why:  # grid.checks: sender, run, period, bounds, horizon
+        if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
             self.st.dropped_invalid[key] += 1
             self.checks.drop(key, why, SENDER)
             if isinstance(msg, m.PermitRequest):

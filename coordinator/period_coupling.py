@@ -22,7 +22,7 @@ import numpy as np
 from coordinator.algorithm import DecisionDraft, PeriodContext
 from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection, WellSet
 from grid.errors import ConfigError, GridError, require_finite_array
-from grid.messages import Plan
+from grid.protocol.messages import Plan
 
 log = logging.getLogger(__name__)
 

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grid import messages as m
-from grid.scenario import AQUIFER_SIZE_M, Scenario
+from grid.protocol import messages as m
+from grid.protocol.scenario import AQUIFER_SIZE_M, Scenario
 
 #: Largest design volume a request may ask for [m³ per well and season].
 MAX_DESIGN_VOLUME_M3 = 1e7

@@ -1,5 +1,5 @@
 import sys
 
-from grid.cli import main
+from grid.cli.main import main
 
 sys.exit(main())

@@ -29,6 +29,8 @@ __all__ = [
     "WATER_SPECIFIC_HEAT_J_PER_KG_K",
     "WATER_HEAT_CAPACITY_J_PER_M3_K",
     "J_PER_GJ",
+    "J_PER_KWH",
+    "KWH_PER_GJ",
     "aquifer_heat_capacity_j_per_m3_k",
     "thermal_radius_m",
     "water_energy_gj",
@@ -41,6 +43,9 @@ WATER_SPECIFIC_HEAT_J_PER_KG_K = 4180.0
 #: rho_w c_w [J/(m³ K)].
 WATER_HEAT_CAPACITY_J_PER_M3_K = WATER_DENSITY_KG_PER_M3 * WATER_SPECIFIC_HEAT_J_PER_KG_K
 J_PER_GJ = 1e9
+#: 1 kWh = 3.6 MJ.
+J_PER_KWH = 3.6e6
+KWH_PER_GJ = J_PER_GJ / J_PER_KWH
 
 
 def aquifer_heat_capacity_j_per_m3_k(porosity: float, solid_density_kg_per_m3: float,

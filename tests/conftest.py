@@ -1,7 +1,7 @@
 """Test set-up: MODFLOW 6 discovery for the tests marked ``mf6``.
 
 MODFLOW 6 is on no package registry. When ``mf6`` / ``libmf6`` are not found
-(:func:`grid.mf6_locate.locate_mf6`: ``MF6_EXE`` / ``LIBMF6``, PATH) and a
+(:func:`grid.runtime.mf6_locate.locate_mf6`: ``MF6_EXE`` / ``LIBMF6``, PATH) and a
 build sits in ``../shared/tools/mf6`` next to the repository, its ``bin`` goes
 on PATH and its library into ``LIBMF6`` (inherited by the processes tests
 start). Tests marked ``mf6`` are skipped, with the reason, when MODFLOW 6 is
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from grid.mf6_locate import ENV_LIB, locate_mf6
+from grid.runtime.mf6_locate import ENV_LIB, locate_mf6
 
 _SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "tools" / "mf6"
 

@@ -17,7 +17,7 @@ from agents import ates_model as am
 from agents.mpc import CouplingTerms, MpcController, stage_cost
 from agents.process import apply_move
 from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundInput, RoundRequest
-from grid import messages as m
+from grid.protocol import messages as m
 from grid.errors import SolverError
 
 

@@ -1,7 +1,7 @@
 """MCAP files for the replay/inspect/views tests and the replay benchmark.
 
 :func:`synthetic_run` produces the message sequence of a grid run from real
-:mod:`grid.messages` objects (the lockstep cycle of docs/protocol.md: clock,
+:mod:`grid.protocol.messages` objects (the lockstep cycle of docs/protocol.md: clock,
 plans, rounds with re-plans, decision, applied, aquifer state and field),
 with permits as in the Section 3 city: every building asks for a doublet
 before period 0 and is granted, except the last one (``late_from_period``),
@@ -22,7 +22,7 @@ from typing import Iterator
 
 import numpy as np
 
-from grid import messages as m
+from grid.protocol import messages as m
 
 #: Start of the synthetic wall clock (2026-01-01T00:00:00Z) [ns].
 T0_NS = 1_767_225_600_000_000_000
@@ -34,8 +34,8 @@ DENIAL_REASON = "no site among 40 tried keeps the spacing policy (d = 3, d_same 
 
 
 def replay_cli(argv: list[str]) -> int:
-    """``grid replay|inspect ...`` through the sub-parsers :mod:`grid.replay_cli` registers; the CLI's exit code."""
-    from grid import replay_cli as cli
+    """``grid replay|inspect ...`` through the sub-parsers :mod:`grid.cli.replay` registers; the CLI's exit code."""
+    from grid.cli import replay as cli
     from grid.errors import GridError
 
     parser = argparse.ArgumentParser(prog="grid")
@@ -282,7 +282,7 @@ def _stats_section(path: Path | str, title: str) -> list[str]:
 
 def rrd_entity_paths(path: Path | str, roots: tuple[str, ...] | None = None) -> set[str]:
     """Entity paths ``rerun rrd stats`` lists under the views' roots (blueprint and properties left out)."""
-    from grid.views import ROOTS
+    from grid.viewer.views import ROOTS
 
     roots = roots or ROOTS
     return {p for p in _stats_section(path, "Num chunks per entity") if p.lstrip("/").split("/")[0] in roots}

@@ -47,7 +47,7 @@ def router(port: int | None = None) -> Iterator[str]:
     """A Python Zenoh router on 127.0.0.1:port (free port when None)."""
     port = port or free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "grid.router", "--listen", ep],
+    proc = subprocess.Popen([sys.executable, "-m", "grid.runtime.router", "--listen", ep],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         def listening():

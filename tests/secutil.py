@@ -6,7 +6,7 @@ import json
 import re
 from pathlib import Path
 
-from grid.scenario import scenario_path
+from grid.protocol.scenario import scenario_path
 
 
 def secure_scenario(tmp: Path, name: str, periods: int, **security) -> Path:

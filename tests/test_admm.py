@@ -12,9 +12,9 @@ from agents.ates_model import PHYSICAL
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits, DecisionDraft, RoundInput, RoundRequest
 from coordinator.centralized import solve_joint
-from grid import messages as m
+from grid.protocol import messages as m
 from grid.errors import ConfigError
-from grid.local_problem import LocalProblem
+from grid.protocol.local_problem import LocalProblem
 from tests.inprocess_grid import LocalAgent, context, interaction_of, run_period
 
 N = 12

@@ -7,8 +7,8 @@ import threading
 import pytest
 
 from agents.process import claim_building_id
-from grid import messages as m
-from grid.bus import BusConfig, ZenohBus
+from grid.protocol import messages as m
+from grid.runtime.bus import BusConfig, ZenohBus
 
 from tests.procutil import router
 

@@ -36,7 +36,7 @@ def test_missing_library_is_a_typed_error_naming_the_fix(tmp_path, monkeypatch):
     """No process is started and no file written when libmf6 is missing: the error
     names the variable, the missing file and how to install MODFLOW 6."""
     from aquifer.mf6_live import Mf6Aquifer
-    from grid.mf6_locate import require_mf6
+    from grid.runtime.mf6_locate import require_mf6
 
     monkeypatch.setenv("LIBMF6", str(tmp_path / "nope" / "libmf6.so"))
     monkeypatch.setenv("MF6_EXE", str(tmp_path / "nope" / "mf6"))

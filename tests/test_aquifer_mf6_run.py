@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from grid.scenario import scenario_path
+from grid.protocol.scenario import scenario_path
 
 from tests.mcap_fixtures import rrd_entity_paths
 from tests.procutil import run_grid

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from grid import messages as m
-from grid import security
-from grid.recorder import iter_messages
+from grid.protocol import messages as m
+from grid.runtime import security
+from grid.record.recorder import iter_messages
 
 from tests.secutil import open_session, put_and_flush, secure_scenario
 from tests.test_failures import Run

@@ -1,12 +1,12 @@
-"""grid.checks: what a message may say (no processes)."""
+"""grid.protocol.checks: what a message may say (no processes)."""
 
 from __future__ import annotations
 
 import pytest
 
-from grid import messages as m
-from grid.checks import PRESET_U_MAX_M3_PER_H, MessageChecks
-from grid.scenario import load_scenario
+from grid.protocol import messages as m
+from grid.protocol.checks import PRESET_U_MAX_M3_PER_H, MessageChecks
+from grid.protocol.scenario import load_scenario
 
 RUN = "r1"
 KEYS = m.Keys(RUN)

@@ -13,9 +13,9 @@ from collections import defaultdict
 
 import pytest
 
-from grid import messages as m
-from grid.recorder import iter_messages
-from grid.scenario import scenario_path
+from grid.protocol import messages as m
+from grid.record.recorder import iter_messages
+from grid.protocol.scenario import scenario_path
 
 from tests.procutil import run_grid
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from grid.cli import build_parser
+from grid.cli.main import build_parser
 from grid.errors import ConfigError, require_range
 
 

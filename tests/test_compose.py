@@ -61,7 +61,7 @@ def compose():
     return load_yaml((ROOT / "compose.yaml").read_text())
 
 
-ENTRY = {"aquifer": "aquifer", "coordinator": "coordinator", "recorder": "grid.recorder", "building": "agents"}
+ENTRY = {"aquifer": "aquifer", "coordinator": "coordinator", "recorder": "grid.record.recorder", "building": "agents"}
 
 
 def test_router_is_the_official_image_pinned(compose):
@@ -99,7 +99,7 @@ def test_each_command_is_a_real_entry_point_that_accepts_its_arguments(compose, 
     assert args.connect == ["tcp/router:7447"]  # explicit endpoint: the router service
     assert args.run_id == "compose"
     if hasattr(args, "scenario"):
-        from grid.scenario import load_scenario
+        from grid.protocol.scenario import load_scenario
 
         assert load_scenario(args.scenario).name == "default"
     assert svc["build"] == "." and "router" in svc["depends_on"]

@@ -9,9 +9,9 @@ from collections import Counter
 
 import pytest
 
-from grid import messages as m
-from grid.recorder import iter_messages
-from grid.scenario import load_scenario, scenario_path
+from grid.protocol import messages as m
+from grid.record.recorder import iter_messages
+from grid.protocol.scenario import load_scenario, scenario_path
 
 from tests.procutil import run_grid
 

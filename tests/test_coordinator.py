@@ -1,6 +1,6 @@
 """The coordinator's period cycle on the in-process bus, with real agents and aquifer.
 
-No sockets: every process's logic runs in a thread over grid.bus.InProcessHub
+No sockets: every process's logic runs in a thread over grid.runtime.bus.InProcessHub
 (DESIGN: transport behind a small interface).
 """
 
@@ -16,10 +16,10 @@ from agents.process import BuildingAgent, apply_move, well_flows
 from aquifer.service import AquiferService
 from coordinator.algorithm import AcceptPlans, DecisionDraft, RoundRequest, accept_as_is
 from coordinator.cycle import Coordinator
-from grid import messages as m
-from grid.bus import InProcessHub
-from grid.proc import StopFlag
-from grid.scenario import parse_scenario, scenario_path
+from grid.protocol import messages as m
+from grid.runtime.bus import InProcessHub
+from grid.runtime.proc import StopFlag
+from grid.protocol.scenario import parse_scenario, scenario_path
 
 RUN = "t1"
 

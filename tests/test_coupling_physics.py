@@ -10,9 +10,9 @@ from agents.plant import Doublet, plant_step
 from aquifer.embedded import EmbeddedAquifer
 from aquifer.model import Well, box_aquifer
 from aquifer.service import AquiferService, source_group
-from grid import messages as m
-from grid.bus import InProcessHub
-from grid.scenario import load_scenario
+from grid.protocol import messages as m
+from grid.runtime.bus import InProcessHub
+from grid.protocol.scenario import load_scenario
 
 KW = dict(warm_inj_c=16.0, cold_inj_c=8.0, ambient_c=12.0)
 

@@ -20,10 +20,10 @@ import psutil
 import pytest
 from mcap.reader import make_reader
 
-from grid import messages as m
-from grid.bus import BusConfig, ZenohBus
-from grid.recorder import iter_messages
-from grid.scenario import scenario_path
+from grid.protocol import messages as m
+from grid.runtime.bus import BusConfig, ZenohBus
+from grid.record.recorder import iter_messages
+from grid.protocol.scenario import scenario_path
 
 from tests.procutil import kill_tree, run_pids, wait_until
 

@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from grid import messages as m
-from grid.bus import BusConfig, ZenohBus
-from grid.recorder import iter_messages
+from grid.protocol import messages as m
+from grid.runtime.bus import BusConfig, ZenohBus
+from grid.record.recorder import iter_messages
 
 from tests.test_failures import Run, _scenario
 

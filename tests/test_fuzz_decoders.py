@@ -8,10 +8,10 @@ import json
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from grid import messages as m
-from grid.checks import MessageChecks
+from grid.protocol import messages as m
+from grid.protocol.checks import MessageChecks
 from grid.errors import MessageError
-from grid.scenario import load_scenario
+from grid.protocol.scenario import load_scenario
 
 RUN = "r1"
 KEYS = m.Keys(RUN)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from grid import messages as m
+from grid.protocol import messages as m
 from grid.errors import MessageError
 
 ENV = dict(sender="b01", run_id="r1", period=3, sim_time_h=504.0)

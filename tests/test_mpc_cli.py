@@ -10,7 +10,7 @@ from importlib.metadata import entry_points
 
 import pytest
 
-import grid.cli as grid_cli
+import grid.cli.main as grid_cli
 
 REQUIRED_COLUMNS = ["week", "demand", "q_s", "q_th", "u", "s_h", "s_n", "status", "solve_ms"]
 REQUIRED_SUMMARY = [
@@ -30,7 +30,7 @@ REQUIRED_SUMMARY = [
 
 @pytest.fixture
 def mpc_only(monkeypatch):
-    """grid.cli with only this package's sub-command registered (the other
+    """grid.cli.main with only this package's sub-command registered (the other
     packages' commands are not under test here)."""
     real = entry_points
 

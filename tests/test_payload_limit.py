@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from grid import messages as m
-from grid.bus import BusConfig, InProcessHub, ZenohBus
+from grid.protocol import messages as m
+from grid.runtime.bus import BusConfig, InProcessHub, ZenohBus
 
 from tests.procutil import kill_tree, router, wait_until
 
@@ -40,7 +40,7 @@ def test_recorder_stores_size_and_reason_of_an_oversize_payload_not_the_payload(
     out = tmp_path / "traffic.mcap"
     with router() as ep:
         env = dict(os.environ, GRID_MAX_PAYLOAD_BYTES="4096")
-        rec = subprocess.Popen([sys.executable, "-m", "grid.recorder", "--connect", ep, "--run-id", run_id,
+        rec = subprocess.Popen([sys.executable, "-m", "grid.record.recorder", "--connect", ep, "--run-id", run_id,
                                 "--out", str(out), "--stats-file", str(tmp_path / "recorder.json")],
                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
         try:

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from coordinator.permits import PermitAuthority, PlacedWell, check_site, doublet_well_ids
-from grid import messages as m
-from grid.scenario import load_scenario, parse_scenario
+from grid.protocol import messages as m
+from grid.protocol.scenario import load_scenario, parse_scenario
 
 ENV = dict(sender="coordinator", run_id="t", period=3, sim_time_h=504.0)
 

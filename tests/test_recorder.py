@@ -12,10 +12,10 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from grid import messages as m
-from grid.bus import BusConfig, ZenohBus
+from grid.protocol import messages as m
+from grid.runtime.bus import BusConfig, ZenohBus
 from grid.errors import LogFileError
-from grid.recorder import McapLog, count_messages, iter_messages, read_metadata
+from grid.record.recorder import McapLog, count_messages, iter_messages, read_metadata
 
 from tests.procutil import kill_tree, router, wait_until
 
@@ -84,7 +84,7 @@ def test_recorder_process_records_everything_and_finishes_on_sigterm(tmp_path):
     out = tmp_path / "traffic.mcap"
     keys = m.Keys("r1")
     with router() as ep:
-        proc = subprocess.Popen([sys.executable, "-m", "grid.recorder", "--connect", ep, "--run-id", "r1",
+        proc = subprocess.Popen([sys.executable, "-m", "grid.record.recorder", "--connect", ep, "--run-id", "r1",
                                  "--out", str(out), "--stats-file", str(tmp_path / "rec.json")],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
         bus = ZenohBus(BusConfig.client(ep), "pub")

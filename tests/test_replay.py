@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from grid import messages as m
-from grid import replay
+from grid.protocol import messages as m
+from grid.record import replay
 from grid.errors import GridError, LogFileError
 
 from tests.mcap_fixtures import (building_ids, replay_cli, rrd_entity_paths, rrd_verify, synthetic_run, truncate,
@@ -118,7 +118,7 @@ def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
 
 
 def test_replay_draws_plots_and_spacing_rings_from_the_runs_scenario_json(tmp_path):
-    from grid.scenario import load_scenario
+    from grid.protocol.scenario import load_scenario
 
     run = tmp_path / "run"
     run.mkdir()
@@ -144,7 +144,7 @@ def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog, chunked
                         chunked=chunked)
     total = sum(counts.values())
     size = truncate(path, 0.7)
-    with caplog.at_level(logging.WARNING, logger="grid.replay"):
+    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
         res = replay.replay_to_rerun(path, tmp_path / "killed.rrd")
     assert not res.status.complete
     assert 0 < res.messages < total and res.invalid == 0
@@ -159,7 +159,7 @@ def test_file_cut_inside_the_header_recovers_nothing_but_does_not_crash(tmp_path
     path = tmp_path / "stub.mcap"
     write_mcap(path, synthetic_run("r1", buildings=1, periods=1))
     truncate(path, 0.002)
-    with caplog.at_level(logging.WARNING, logger="grid.replay"):
+    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
         assert list(replay.read_mcap(path)) == []
     assert "recovered 0 messages" in caplog.text
 
@@ -208,7 +208,7 @@ class _Counter:
     """A subscriber on ``ates/<run>/**`` that counts what arrives (probe samples aside)."""
 
     def __init__(self, ep: str, run_id: str) -> None:
-        from grid.bus import BusConfig, ZenohBus
+        from grid.runtime.bus import BusConfig, ZenohBus
 
         self.got: list[tuple[str, bytes]] = []
         self.probes = 0
@@ -286,7 +286,7 @@ def test_republish_keeps_relative_timing_scaled_by_speed(tmp_path):
 def _grid_run_available() -> bool:
     import importlib.util
 
-    return importlib.util.find_spec("grid.launcher") is not None and importlib.util.find_spec("grid.recorder") is not None
+    return importlib.util.find_spec("grid.runtime.launcher") is not None and importlib.util.find_spec("grid.record.recorder") is not None
 
 
 @pytest.fixture(scope="module")
@@ -370,14 +370,14 @@ def test_republished_smoke_run_delivers_as_many_messages_as_recorded(smoke_run):
 def test_live_view_process_saves_its_recording_on_sigterm(tmp_path):
     import signal
 
-    from grid.bus import BusConfig, ZenohBus
+    from grid.runtime.bus import BusConfig, ZenohBus
 
     rrd = tmp_path / "recording.rrd"
     with router() as ep:
         pub = ZenohBus(BusConfig.client(ep), "test-publisher")
         seen = []
         pub.subscribe_liveliness("ates/lv/*/alive", lambda k, alive: seen.append((k, alive)))
-        proc = subprocess.Popen([sys.executable, "-m", "grid.live_view", "--connect", ep, "--run-id", "lv",
+        proc = subprocess.Popen([sys.executable, "-m", "grid.viewer.live_view", "--connect", ep, "--run-id", "lv",
                                  "--rrd", str(rrd), "--log-level", "WARNING"], cwd=REPO, start_new_session=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         try:
@@ -413,7 +413,7 @@ def test_damaged_chunk_stops_the_read_there_with_a_warning(tmp_path, caplog):
     data[victim:victim + 64] = bytes(64)
     path.write_bytes(bytes(data))
     status = replay.ReadStatus(path)
-    with caplog.at_level(logging.WARNING, logger="grid.replay"):
+    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
         got = list(replay.read_mcap(path, status))
     assert not status.complete and status.error
     assert 0 < len(got) == status.messages < sum(counts.values())

@@ -10,7 +10,7 @@ import pytest
 
 from grid.errors import ConfigError
 from grid import physics
-from grid.scenario import load_scenario, parse_scenario, scenario_path, shipped_scenarios
+from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path, shipped_scenarios
 
 
 def test_shipped_scenarios_load():

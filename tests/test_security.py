@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from grid import security
-from grid.cli import main as grid_main
+from grid.runtime import security
+from grid.cli.main import main as grid_main
 from grid.errors import ConfigError
-from grid.scenario import load_scenario, parse_scenario, scenario_path
+from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
 
 import tomllib
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from grid.errors import ConfigError
-from grid.study import (build_design, default_jobs, load_study_spec, parse_study_spec, prepare_folder,
+from grid.study.design import (build_design, default_jobs, load_study_spec, parse_study_spec, prepare_folder,
                         resolve_study, shipped_studies)
-from grid.study_outcomes import SCALAR_OUTCOMES, SERIES_OUTCOMES, read_outcomes
-from grid.study_report import fig5_checks
+from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_OUTCOMES, read_outcomes
+from grid.study.report import fig5_checks
 
 GRID = [sys.executable, "-m", "grid"]
 
@@ -259,13 +259,13 @@ def test_checks_are_skipped_without_the_fig5_levers():
 
 
 def test_grid_study_is_registered_and_keeps_the_dependency_rule():
-    from grid.cli import build_parser
+    from grid.cli.main import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert "study" in sub.choices
-    # (grid.cli.build_parser loads the other packages' registered sub-commands by design; the study does not)
-    code = ("import sys, grid.study, grid.study_report, grid.study_outcomes, grid.study_cli; "
-            "grid.study._workbench(); "
+    # (grid.cli.main.build_parser loads the other packages' registered sub-commands by design; the study does not)
+    code = ("import sys, grid.study.design, grid.study.report, grid.study.outcomes, grid.cli.study; "
+            "grid.study.design._workbench(); "
             "print([m for m in sys.modules if m.split('.')[0] in ('agents', 'coordinator', 'aquifer')])")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 
-from grid import security
-from grid.proc import read_stats
-from grid.recorder import count_messages
-from grid.scenario import load_scenario
+from grid.runtime import security
+from grid.runtime.proc import read_stats
+from grid.record.recorder import count_messages
+from grid.protocol.scenario import load_scenario
 
 from tests.procutil import kill_tree, wait_until
 
@@ -79,7 +79,7 @@ def test_a_run_spread_over_two_hosts_over_tls_completes_with_nothing_lost(two_na
 
     def start(name: str, ns: str, module: str, *args: str, role: str | None = None) -> None:
         argv = ["ip", "netns", "exec", ns, sys.executable, "-m", module, *args]
-        if module != "grid.router":
+        if module != "grid.runtime.router":
             argv += ["--connect", ep, "--run-id", run_id, "--stats-file", str(stats / f"{name}.json"),
                      "--zenoh-config", str(conf[role or name])]
         log = open(stats / f"{name}.log", "wb")
@@ -89,9 +89,9 @@ def test_a_run_spread_over_two_hosts_over_tls_completes_with_nothing_lost(two_na
         log.close()
 
     try:
-        start("router", ns_a, "grid.router", "--listen", ep, "--zenoh-config", str(conf["router"]))
+        start("router", ns_a, "grid.runtime.router", "--listen", ep, "--zenoh-config", str(conf["router"]))
         wait_until(lambda: b"listening" in (stats / "router.log").read_bytes(), 20.0, what="router up")
-        start("recorder", ns_a, "grid.recorder", "--out", str(tmp_path / "traffic.mcap"))
+        start("recorder", ns_a, "grid.record.recorder", "--out", str(tmp_path / "traffic.mcap"))
         wait_until(lambda: (tmp_path / "traffic.mcap").exists(), 30.0, what="recorder file")
         start("aquifer", ns_a, "aquifer", "--scenario", SCENARIO)
         start("coordinator", ns_a, "coordinator", "--scenario", SCENARIO, "--wait-for", "aquifer",

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grid import messages as m
-from grid import views as v
-from grid.kpis import ghg_t
+from grid.protocol import messages as m
+from grid.viewer import views as v
+from grid.ghg import GhgFactors, ghg_kg, ghg_t
 
 from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_indexes, rrd_verify, synthetic_run
 
@@ -44,21 +44,21 @@ def test_diverging_scale_runs_blue_white_red_and_clips():
 
 
 def test_ghg_accounting_is_the_runs_kpi_accounting():
-    f = v.GhgFactors()
+    f = GhgFactors()
     for demand, backup, elec in [(10.0, 2.0, 1.5), (-8.0, 1.0, 0.5), (0.0, 0.0, 0.0)]:
-        ates_kg, ref_kg = v.ghg_kg(demand, backup, elec, f)
+        ates_kg, ref_kg = ghg_kg(demand, backup, elec, f)
         emitted_t, reference_t = ghg_t(demand, backup, elec, f)
         assert ates_kg == pytest.approx(1000 * emitted_t) and ref_kg == pytest.approx(1000 * reference_t)
     # heat from a 0.92 boiler on gas at 0.185 kg/kWh: 1 GJ = 277.8 kWh of heat
-    _, ref_kg = v.ghg_kg(1.0, 0.0, 0.0, f)
+    _, ref_kg = ghg_kg(1.0, 0.0, 0.0, f)
     assert ref_kg == pytest.approx(1e9 / 3.6e6 / 0.92 * 0.185)
 
 
 def test_ghg_factors_come_from_scenario_json(tmp_path):
     (tmp_path / "scenario.json").write_text('{"ghg": {"electricity_kg_co2_per_kwh": 0.5, "chiller_eer": 4}}')
-    f = v.GhgFactors.from_run_dir(tmp_path)
+    f = GhgFactors.from_run_dir(tmp_path)
     assert f.electricity_kg_co2_per_kwh == 0.5 and f.chiller_eer == 4.0 and f.gas_kg_co2_per_kwh == 0.185
-    assert v.GhgFactors.from_run_dir(tmp_path / "missing") == v.GhgFactors()
+    assert GhgFactors.from_run_dir(tmp_path / "missing") == GhgFactors()
 
 
 def test_ghg_reduction_is_cumulative_per_period(views):
@@ -71,7 +71,7 @@ def test_ghg_reduction_is_cumulative_per_period(views):
     views._emit_ghg(before=None)
     # 3 equal reference periods-building, 2 of them fully saved
     assert views.buffered("kpi/ghg_reduction_pct")[-1] == (1, pytest.approx(100.0 * 2 / 3))
-    _, ref_kg = v.ghg_kg(10.0, 0.0, 0.0)
+    _, ref_kg = ghg_kg(10.0, 0.0, 0.0)
     assert views.buffered("kpi/ghg_saved_t")[-1] == (1, pytest.approx(2 * ref_kg / 1000))
 
 
@@ -283,8 +283,8 @@ def test_documented_entity_paths_cover_what_is_logged():
 def test_live_view_logs_valid_samples_drops_invalid_ones_and_ends_after_run_end(tmp_path):
     import queue
 
-    from grid.live_view import run_view
-    from grid.proc import StopFlag
+    from grid.viewer.live_view import run_view
+    from grid.runtime.proc import StopFlag
 
     inbox: queue.Queue = queue.Queue()
     items = list(synthetic_run("live1", buildings=2, periods=2))
@@ -306,7 +306,7 @@ def test_live_view_logs_valid_samples_drops_invalid_ones_and_ends_after_run_end(
 
 
 def test_compacting_a_broken_rrd_keeps_the_original(tmp_path):
-    from grid.live_view import compact_rrd
+    from grid.viewer.live_view import compact_rrd
 
     bad = tmp_path / "recording.rrd"
     bad.write_bytes(b"not an rrd at all")
@@ -437,7 +437,7 @@ def test_a_well_built_mid_run_is_on_the_map_from_then_on_and_only_once(tmp_path)
 
 def test_a_well_listed_twice_is_drawn_and_counted_once(views, caplog):
     w = _well("b01-warm", "b01", "warm", 100.0, 100.0, thermal_radius_m=30.0)
-    with caplog.at_level("WARNING", logger="grid.views"):
+    with caplog.at_level("WARNING", logger="grid.viewer.views"):
         views.log(_state(0, [w, w, _well("b01-cold", "b01", "cold", 300.0, 100.0)]))
         assert views.buffered("kpi/active_wells") == [(0, 2)]
     assert views._rows["aquifer/map/wells"].fields["positions"] == [(100.0, 100.0), (300.0, 100.0)]
@@ -473,7 +473,7 @@ def test_without_the_scenario_there_are_no_rings_or_plots(views, tmp_path):
 def test_run_layout_comes_from_the_runs_scenario_json(tmp_path):
     import json
 
-    from grid.scenario import load_scenario
+    from grid.protocol.scenario import load_scenario
 
     sc = load_scenario("city-smoke")
     (tmp_path / "scenario.json").write_text(json.dumps(sc.to_dict()))

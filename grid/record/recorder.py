@@ -1,15 +1,15 @@
 """The recorder: every message of a run into one MCAP file.
 
-``python -m grid.recorder --connect tcp/127.0.0.1:7447 --run-id RUN --out traffic.mcap``
+``python -m grid.record.recorder --connect tcp/127.0.0.1:7447 --run-id RUN --out traffic.mcap``
 
 It subscribes to the run's whole key space ``ates/<run_id>/**`` and writes
-each message as it arrives. The MCAP convention (read by ``grid.replay`` /
-``grid.inspect`` / the Rerun views — see ``docs/protocol.md``):
+each message as it arrives. The MCAP convention (read by ``grid.record.replay`` /
+``grid.record.inspect`` / the Rerun views — see ``docs/protocol.md``):
 
 * one channel per key expression: topic = the full key
   (``ates/<run>/agents/b01/plan``), ``message_encoding = "json"``;
 * one schema per message type: schema name = the message TYPE (``Plan``),
-  encoding ``jsonschema``, data = :func:`grid.messages.json_schema_bytes`;
+  encoding ``jsonschema``, data = :func:`grid.protocol.messages.json_schema_bytes`;
 * ``log_time`` = receive time [ns since the epoch], ``publish_time`` = the
   message's ``wall_time_ns``, ``sequence`` = per-channel counter from 1;
 * small chunks (128 KiB) and a flush at least every 2 s, so a killed recorder
@@ -18,7 +18,7 @@ each message as it arrives. The MCAP convention (read by ``grid.replay`` /
   not written as a message: it is counted per key in ``dropped_invalid``,
   kept as an MCAP attachment named ``invalid/<key>`` (media type
   ``application/octet-stream``) and logged;
-* a sample larger than the bus's limit (:func:`grid.bus.max_payload_bytes`) is
+* a sample larger than the bus's limit (:func:`grid.runtime.bus.max_payload_bytes`) is
   dropped before parsing: counted per key in ``dropped_oversize`` and kept as
   an attachment ``oversize/<key>`` holding only its size, the limit and the
   reason (JSON), never the payload;
@@ -46,13 +46,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Iterator
 
-from grid import messages as m
-from grid.bus import Bus, open_bus
+from grid.protocol import messages as m
+from grid.runtime.bus import Bus, open_bus
 from grid.errors import BusError, LogFileError, MessageError
-from grid.logsetup import configure_logging
-from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
+from grid.runtime.logsetup import configure_logging
+from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
 
-log = logging.getLogger("grid.recorder")
+log = logging.getLogger("grid.record.recorder")
 
 CHUNK_SIZE = 128 * 1024
 FLUSH_EVERY_S = 2.0
@@ -327,7 +327,7 @@ def read_metadata(path: str | Path) -> dict[str, str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m grid.recorder", description="Record a run's messages to MCAP.")
+    p = argparse.ArgumentParser(prog="python -m grid.record.recorder", description="Record a run's messages to MCAP.")
     add_common_args(p)
     p.add_argument("--out", required=True, help="MCAP file to write")
     p.add_argument("--linger-s", type=float, default=1.5,

@@ -29,7 +29,7 @@ from grid.errors import ConfigError
 
 __all__ = ["Mf6Paths", "locate_mf6", "require_mf6", "INSTALL_HINT", "ENV_EXE", "ENV_LIB"]
 
-log = logging.getLogger("grid.mf6_locate")
+log = logging.getLogger("grid.runtime.mf6_locate")
 
 ENV_EXE = "MF6_EXE"
 ENV_LIB = "LIBMF6"

@@ -1,7 +1,7 @@
 """Rerun views of a grid run: one mapping from messages to entities.
 
-The same :class:`GridViews` serves the live viewer (``grid.live_view``) and
-the replay of an MCAP log (``grid.replay``), so a live ``recording.rrd`` and
+The same :class:`GridViews` serves the live viewer (``grid.viewer.live_view``) and
+the replay of an MCAP log (``grid.record.replay``), so a live ``recording.rrd`` and
 a replayed one hold the same entity paths and the same values.
 
 Everything is placed on the ``week`` sequence timeline (the message's
@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING, Any, Iterable
 
 import numpy as np
 
-from grid import messages as m
+from grid.ghg import GhgFactors, ghg_kg
+from grid.protocol import messages as m
 
 if TYPE_CHECKING:  # pragma: no cover
     import rerun as rr
@@ -176,44 +177,7 @@ def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
     return np.take(_LUT, t.astype(np.uint8), axis=0)
 
 
-# --------------------------------------------------------------------------- GHG accounting
-
-
-@dataclass(frozen=True)
-class GhgFactors:
-    """Emission factors of the GHG accounting: the scenario's ``[ghg]`` section.
-
-    The field names and defaults are those of ``grid.scenario``; a replay
-    or live view reads the run's ``scenario.json`` beside
-    its files when there is one (:meth:`from_run_dir`). The accounting itself
-    is :func:`grid.kpis.ghg_t`, the same as the run's ``kpis.csv``: the
-    conventional reference serves heat with a gas boiler and cold with an
-    electric chiller; the ATES system emits for its electricity and for the
-    backup energy, served by that boiler (heat) or chiller (cold).
-    """
-
-    gas_kg_co2_per_kwh: float = 0.185
-    electricity_kg_co2_per_kwh: float = 0.35
-    boiler_efficiency: float = 0.92
-    chiller_eer: float = 3.5
-
-    @classmethod
-    def from_mapping(cls, values: dict[str, Any]) -> "GhgFactors":
-        names = {f for f in cls.__dataclass_fields__}
-        return cls(**{k: float(v) for k, v in values.items() if k in names})
-
-    @classmethod
-    def from_run_dir(cls, folder: Any) -> "GhgFactors":
-        """The ``ghg`` section of ``folder/scenario.json`` if present and readable, else the defaults."""
-        import json
-        from pathlib import Path
-
-        path = Path(folder) / "scenario.json"
-        try:
-            section = json.loads(path.read_text()).get("ghg") or {}
-            return cls.from_mapping(section)
-        except (OSError, ValueError, TypeError, AttributeError):
-            return cls()
+# --------------------------------------------------------------------------- run layout
 
 
 def _scenario_json(folder: Any) -> dict[str, Any] | None:
@@ -290,14 +254,6 @@ class RunLayout:
         """From ``folder/scenario.json`` if present and readable, else unknown (no rings, no plots)."""
         data = _scenario_json(folder)
         return cls() if data is None else cls.from_scenario(data)
-
-
-def ghg_kg(demand_gj: float, backup_gj: float, electricity_gj: float, f: GhgFactors = GhgFactors()) -> tuple[float, float]:
-    """(ATES system, conventional reference) kg CO2 of one agent-period (see :class:`GhgFactors`)."""
-    from grid.kpis import ghg_t
-
-    emitted_t, reference_t = ghg_t(demand_gj, backup_gj, electricity_gj, f)
-    return emitted_t * 1000.0, reference_t * 1000.0
 
 
 def building_mode(s_h: int, s_n: int) -> str:

@@ -1,6 +1,6 @@
 """Scenario files (TOML): what a run simulates.
 
-A scenario is one TOML file (shipped ones live in ``grid/scenarios/`` and are
+A scenario is one TOML file (shipped ones live in ``grid/protocol/scenarios/`` and are
 addressed by name, e.g. ``default`` or ``smoke``). Loading it
 
 * rejects every unknown key (a typo is an error naming the key),
@@ -358,7 +358,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
             raise ConfigError("scenario", text, "an existing .toml file or a shipped scenario name: "
                               + ", ".join(shipped_scenarios()))
         return p
-    p = Path(str(resources.files("grid") / "scenarios" / f"{text}.toml"))
+    p = Path(str(resources.files("grid.protocol") / "scenarios" / f"{text}.toml"))
     if not p.is_file():
         raise ConfigError("scenario", text, "a shipped scenario name (" + ", ".join(shipped_scenarios())
                           + ") or a path to a .toml file")
@@ -366,7 +366,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
 
 
 def shipped_scenarios() -> list[str]:
-    folder = Path(str(resources.files("grid") / "scenarios"))
+    folder = Path(str(resources.files("grid.protocol") / "scenarios"))
     return sorted(p.stem for p in folder.glob("*.toml"))
 
 

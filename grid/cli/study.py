@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from grid.study import StudyOptions, default_jobs, load_study_spec, resolve_study, run_study
+    from grid.study.design import StudyOptions, default_jobs, load_study_spec, resolve_study, run_study
 
     if args.jobs is not None and args.jobs < 1:
         raise ConfigError("--jobs", args.jobs, "an integer >= 1")

@@ -1,4 +1,4 @@
-"""A Zenoh router in a Python process: ``python -m grid.router --listen tcp/127.0.0.1:7447``.
+"""A Zenoh router in a Python process: ``python -m grid.runtime.router --listen tcp/127.0.0.1:7447``.
 
 The platform's processes are Zenoh clients that reach each other through
 this router (or through the official ``eclipse/zenoh`` router image in
@@ -15,16 +15,16 @@ import argparse
 import logging
 import sys
 
-from grid.bus import BusConfig, ZenohBus
+from grid.runtime.bus import BusConfig, ZenohBus
 from grid.errors import BusError
-from grid.logsetup import configure_logging
-from grid.proc import StopFlag, watch_parent
+from grid.runtime.logsetup import configure_logging
+from grid.runtime.proc import StopFlag, watch_parent
 
-log = logging.getLogger("grid.router")
+log = logging.getLogger("grid.runtime.router")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m grid.router", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m grid.runtime.router", description=__doc__.splitlines()[0])
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable); default tcp/127.0.0.1:7447")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",

@@ -1,6 +1,6 @@
 """``grid study``: many ``grid run`` experiments over levers and uncertainties, on the EMA Workbench.
 
-A study file (TOML, shipped ones in ``grid/studies/``) names a base scenario,
+A study file (TOML, shipped ones in ``grid/study/studies/``) names a base scenario,
 the levers (policies: e.g. the well-spacing factor d and coordination on/off)
 and the uncertainties (at least the scenario ``seed``). The design is the
 workbench's: policies from a full factorial (or Latin hypercube) over the
@@ -12,7 +12,7 @@ Each experiment is one real multi-process ``grid run`` (a subprocess) of the
 base scenario with the lever and uncertainty values applied: the derived
 scenario is written to ``experiments/<name>/scenario.toml`` and run with
 ``--out experiments/<name>``. Its outcomes are read back from that folder
-(:mod:`grid.study_outcomes`). ``experiment.json`` in the folder marks it
+(:mod:`grid.study.outcomes`). ``experiment.json`` in the folder marks it
 finished (status ``ok`` or ``failed`` with the reason), which is what
 ``--resume`` skips. This module never imports the ``agents``,
 ``coordinator`` or ``aquifer`` packages.
@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from grid.errors import ConfigError
-from grid.study_outcomes import (SCALAR_OUTCOMES, SERIES_OUTCOMES, STATUS_OUTCOMES, empty_outcomes,
+from grid.study.outcomes import (SCALAR_OUTCOMES, SERIES_OUTCOMES, STATUS_OUTCOMES, empty_outcomes,
                                  read_outcomes)
 
 log = logging.getLogger(__name__)
@@ -132,7 +132,7 @@ class StudySpec(BaseModel):
 def shipped_studies() -> list[str]:
     from importlib import resources
 
-    folder = Path(str(resources.files("grid") / "studies"))
+    folder = Path(str(resources.files("grid.study") / "studies"))
     return sorted(p.stem for p in folder.glob("*.toml"))
 
 
@@ -145,7 +145,7 @@ def study_path(name_or_path: str | Path) -> Path:
         return p
     from importlib import resources
 
-    p = Path(str(resources.files("grid") / "studies" / f"{text}.toml"))
+    p = Path(str(resources.files("grid.study") / "studies" / f"{text}.toml"))
     if not p.is_file():
         raise ConfigError("study", text, "a shipped study (" + ", ".join(shipped_studies()) + ") or a .toml path")
     return p
@@ -224,7 +224,7 @@ def _plain(v: Any) -> Any:
 
 def field_spec(key: str) -> Any:
     """The scenario field spec of a dotted key (``seed``, ``buildings.spacing_factor``), or None."""
-    from grid.scenario import SECTIONS, TOP
+    from grid.protocol.scenario import SECTIONS, TOP
 
     if "." not in key:
         return TOP.get(key)
@@ -355,7 +355,7 @@ class Study:
 def resolve_study(spec: StudySpec, *, spec_path: Path | None = None, seeds: int | None = None,
                   quick: bool = False) -> Study:
     """Check every lever, uncertainty and override against the scenario schema (ConfigError naming the key)."""
-    from grid.scenario import parse_scenario, scenario_path
+    from grid.protocol.scenario import parse_scenario, scenario_path
 
     if seeds is not None and (isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1):
         raise ConfigError("--seeds", seeds, "an integer >= 1")
@@ -647,7 +647,7 @@ def _execute(sdir: Path, folder: Path, exp: dict[str, Any], design: dict[str, An
     """Write the derived scenario and run it; (status, reason, exit code, subprocess wall s)."""
     import tomli_w
 
-    from grid.scenario import parse_scenario
+    from grid.protocol.scenario import parse_scenario
 
     raw = copy.deepcopy(design["base_raw"])
     for key, value in exp["scenario_values"].items():
@@ -922,7 +922,7 @@ def run_study(study: Study, opts: StudyOptions) -> int:
     Returns 0 (all experiments ok), 1 (finished, some failed), 130 (interrupted;
     the finished experiments are kept and ``--resume`` runs the rest).
     """
-    from grid import study_report
+    from grid.study import report as study_report
 
     out = Path(opts.out)
     design, done = prepare_folder(study, out, opts.resume)

@@ -194,7 +194,7 @@ class Permissions:
 
 
 def role_permissions(role: str) -> Permissions:
-    """The keys each process of the platform uses (grid.messages.Keys and the process modules)."""
+    """The keys each process of the platform uses (grid.protocol.messages.Keys and the process modules)."""
     if role == "coordinator":
         return Permissions(
             put=("clock", "coord/**", "notice/coordinator", "permits/*/reply"),

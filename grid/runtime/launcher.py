@@ -4,10 +4,10 @@ Order of start (each step waits for the previous one to be ready):
 
 1. the scenario is loaded and validated — an invalid file stops here, before
    any process exists;
-2. the router (``python -m grid.router``) on a free loopback port;
-3. the recorder (``python -m grid.recorder``), ready when its liveliness
+2. the router (``python -m grid.runtime.router``) on a free loopback port;
+3. the recorder (``python -m grid.record.recorder``), ready when its liveliness
    token is seen (its subscriber is then in place);
-4. the live Rerun view (``python -m grid.live_view``) when that module exists;
+4. the live Rerun view (``python -m grid.viewer.live_view``) when that module exists;
 5. the aquifer, the coordinator and one ``python -m agents`` per building.
 
 ``DIR/processes.json`` lists the pids as soon as all are started. Progress
@@ -40,14 +40,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
-from grid import messages as m
-from grid.checks import MessageChecks
+from grid.protocol import messages as m
+from grid.protocol.checks import MessageChecks
 from grid.errors import ConfigError, GridError
-from grid.mf6_locate import require_mf6
-from grid.proc import read_stats
-from grid.scenario import ALGORITHMS, Scenario, load_scenario
+from grid.runtime.mf6_locate import require_mf6
+from grid.runtime.proc import read_stats
+from grid.protocol.scenario import ALGORITHMS, Scenario, load_scenario
 
-log = logging.getLogger("grid.launcher")
+log = logging.getLogger("grid.runtime.launcher")
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -82,7 +82,7 @@ class RunOptions:
     log_level: str = "INFO"
     #: progress lines go here (None: silent)
     progress: TextIO | None = sys.stdout
-    #: the live Rerun view: None = when grid.live_view exists, False = never
+    #: the live Rerun view: None = when grid.viewer.live_view exists, False = never
     live_view: bool | None = None
     #: coordination algorithm instead of the scenario's (e.g. "centralized", "accept")
     algorithm: str | None = None
@@ -133,7 +133,7 @@ class Launcher:
         #: role -> its Zenoh configuration file (security on)
         self.zenoh_configs: dict[str, Path] = {}
         if self.secure and self.security.certs_dir:  # checked before any process starts
-            from grid import security
+            from grid.runtime import security
 
             security.check_cert_folder(self.security.certs_dir, security.scenario_roles(self.scenario.building_ids))
         self.keys = m.Keys(self.run_id)
@@ -164,7 +164,7 @@ class Launcher:
         """Certificates (fresh in ``DIR/security`` unless ``security.certs_dir``) and the Zenoh configurations."""
         if not self.secure:
             return
-        from grid import security
+        from grid.runtime import security
 
         sec = self.security
         roles = security.scenario_roles(self.scenario.building_ids)
@@ -213,12 +213,12 @@ class Launcher:
         (self.out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
         self._setup_security()
         # 2. router
-        self._spawn("router", "grid.router", ["--listen", self.endpoint, "--parent-pid", str(os.getpid()),
+        self._spawn("router", "grid.runtime.router", ["--listen", self.endpoint, "--parent-pid", str(os.getpid()),
                                               "--log-level", self.opts.log_level, *self._zenoh_arg("router")],
                     "router")
         if not wait_port("127.0.0.1", self.port, 20.0):
             raise GridError(f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})")
-        from grid.bus import open_bus
+        from grid.runtime.bus import open_bus
 
         cfg = self.zenoh_configs.get("launcher")
         self.bus = open_bus([self.endpoint], "launcher", str(cfg) if cfg else None)
@@ -234,7 +234,7 @@ class Launcher:
 
         self.bus.subscribe_liveliness(f"{self.keys.root}/*/alive", on_live)
         # 3. recorder
-        self._spawn("recorder", "grid.recorder", [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
+        self._spawn("recorder", "grid.record.recorder", [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
                     "recorder")
         deadline = time.monotonic() + 30.0
         while f"{self.keys.root}/recorder/alive" not in live:
@@ -243,11 +243,11 @@ class Launcher:
             time.sleep(0.05)
         # 4. live view (optional)
         want_view = self.opts.live_view if self.opts.live_view is not None else True
-        if want_view and importlib.util.find_spec("grid.live_view") is not None:
+        if want_view and importlib.util.find_spec("grid.viewer.live_view") is not None:
             args = [*self._common("live_view"), "--rrd", str(self.out / "recording.rrd")]
             if self.opts.viewer:
                 args.append("--spawn")
-            self._spawn("live_view", "grid.live_view", args, "view")
+            self._spawn("live_view", "grid.viewer.live_view", args, "view")
             deadline = time.monotonic() + 30.0
             while f"{self.keys.root}/live_view/alive" not in live:
                 if time.monotonic() > deadline or not self.children["live_view"].alive():
@@ -255,7 +255,7 @@ class Launcher:
                     break
                 time.sleep(0.05)
         elif self.opts.viewer:
-            self._progress("note: grid.live_view is not installed; no live viewer")
+            self._progress("note: grid.viewer.live_view is not installed; no live viewer")
         # 5. aquifer, coordinator, agents
         self._spawn("aquifer", "aquifer", [*self._common("aquifer"), "--scenario", scen_arg], "aquifer")
         self._spawn("coordinator", "coordinator", [*self._common("coordinator"), "--scenario", scen_arg,
@@ -389,7 +389,7 @@ class Launcher:
 
     # ------------------------------------------------------------------ results
     def summary(self) -> dict[str, Any]:
-        from grid.recorder import count_messages
+        from grid.record.recorder import count_messages
 
         stats = {n: read_stats(c.stats_path) or {} for n, c in self.children.items() if c.stats_path}
         published: dict[str, int] = {}
@@ -451,7 +451,7 @@ class Launcher:
         }
 
     def finish(self) -> dict[str, Any]:
-        from grid.kpis import city_figures, write_kpis
+        from grid.record.kpis import city_figures, write_kpis
 
         summ = self.summary()
         mcap = self.out / "traffic.mcap"

@@ -22,11 +22,11 @@ from importlib.metadata import entry_points
 from typing import Callable, Sequence
 
 from grid.errors import GridError
-from grid.logsetup import configure_logging
+from grid.runtime.logsetup import configure_logging
 
 #: ``module:function`` of the register functions of grid's own sub-commands.
-BUILTIN_COMMANDS: tuple[str, ...] = ("grid.run_cli:register", "grid.replay_cli:register", "grid.study_cli:register",
-                                     "grid.certs_cli:register")
+BUILTIN_COMMANDS: tuple[str, ...] = ("grid.cli.run:register", "grid.cli.replay:register", "grid.cli.study:register",
+                                     "grid.cli.certs:register")
 
 
 def _load(target: str) -> Callable[[argparse._SubParsersAction], None]:

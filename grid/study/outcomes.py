@@ -80,7 +80,7 @@ TOTALS_REFERENCE = "ghg_reference_t"
 SCENARIO_BUILDINGS = "buildings"
 SCENARIO_COUNT = "count"
 SCENARIO_DESIGN_VOLUME = "design_volume_m3"
-#: aquifer screen length used for the design thermal radius (grid.scenario: 20 m)
+#: aquifer screen length used for the design thermal radius (grid.protocol.scenario: 20 m)
 SCREEN_LENGTH_M = 20.0
 
 #: Status outcomes every experiment reports (1 = ok; the run's own figures).

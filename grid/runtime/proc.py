@@ -132,10 +132,10 @@ def run_scenario_process(name: str, args: argparse.Namespace, serve: Callable[[A
     A :class:`grid.errors.GridError` anywhere prints ``<name>: error: ...`` on
     one line and gives exit status 2; the bus is closed in every case.
     """
-    from grid.bus import open_bus
+    from grid.runtime.bus import open_bus
     from grid.errors import GridError
-    from grid.logsetup import configure_logging
-    from grid.scenario import load_scenario
+    from grid.runtime.logsetup import configure_logging
+    from grid.protocol.scenario import load_scenario
 
     configure_logging(args.log_level, process_name=name)
     stop = StopFlag().install()

@@ -33,7 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from grid.errors import MessageError
-from grid.local_problem import LocalProblem
+from grid.protocol.local_problem import LocalProblem
 
 #: Version of the message contract. Bumped on any incompatible change.
 SCHEMA_VERSION = 1

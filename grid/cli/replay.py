@@ -1,4 +1,4 @@
-"""``grid replay`` and ``grid inspect``: the command-line face of :mod:`grid.replay` and :mod:`grid.inspect`.
+"""``grid replay`` and ``grid inspect``: the command-line face of :mod:`grid.record.replay` and :mod:`grid.record.inspect`.
 
 Nothing heavy is imported at registration: ``rerun``, ``mcap`` and ``zenoh``
 load only when a command runs.
@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 from grid.errors import ConfigError
-from grid.proc import connect_endpoints
+from grid.runtime.proc import connect_endpoints
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from grid import replay
+    from grid.record import replay
 
     if not args.speed >= 0:
         raise ConfigError("--speed", args.speed, "a number >= 0 (0 = as fast as possible)")
@@ -76,7 +76,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from grid.inspect import format_report, inspect_mcap
+    from grid.record.inspect import format_report, inspect_mcap
 
     report = inspect_mcap(args.file, validate=args.validate)
     if args.json:

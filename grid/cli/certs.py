@@ -34,13 +34,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _certs(args: argparse.Namespace) -> int:
-    from grid import security
+    from grid.runtime import security
     from grid.errors import ConfigError
 
     if args.roles:
         roles = [r.strip() for r in args.roles.split(",") if r.strip()]
     else:
-        from grid.scenario import load_scenario
+        from grid.protocol.scenario import load_scenario
 
         roles = security.scenario_roles(load_scenario(args.scenario).building_ids)
     if args.days < 1:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from grid.scenario import ALGORITHMS
+    from grid.protocol.scenario import ALGORITHMS
 
     p = subparsers.add_parser(
         "run", help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from grid.launcher import RunOptions, run
+    from grid.runtime.launcher import RunOptions, run
 
     opts = RunOptions(scenario=args.scenario, out=args.out, viewer=args.viewer, run_id=args.run_id,
                       port=args.port, log_level=args.log_level or "INFO",

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from grid.study import (COORDINATION_LEVER, EXPERIMENT_JSON, EXPERIMENTS_DIR, SPACING_LEVER, UNCOORDINATED,
+from grid.study.design import (COORDINATION_LEVER, EXPERIMENT_JSON, EXPERIMENTS_DIR, SPACING_LEVER, UNCOORDINATED,
                         Study)
-from grid.study_outcomes import SCALAR_OUTCOMES, SERIES_COLUMNS
+from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_COLUMNS
 
 log = logging.getLogger(__name__)
 

@@ -55,14 +55,13 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from grid import messages as m
+from grid.ghg import ghg_t
+from grid.protocol import messages as m
 from grid.physics import WATER_HEAT_CAPACITY_J_PER_M3_K
-from grid.recorder import iter_messages
-from grid.scenario import Scenario
+from grid.record.recorder import iter_messages
+from grid.protocol.scenario import Scenario
 
 log = logging.getLogger(__name__)
-
-KWH_PER_GJ = 1e9 / 3.6e6
 
 COLUMNS = [
     "period", "agents_applied", "demand_gj", "ates_delivered_gj", "backup_gj", "demand_met_frac", "unmet_gj",
@@ -72,20 +71,6 @@ COLUMNS = [
     "ghg_reduction_t", "ghg_reduction_pct", "mean_efficiency", "ground_per_nominal", "subsurface_use_fraction",
     "planned_disturbance_k", "simulated_disturbance_k",
 ]
-
-
-def ghg_t(demand_gj: float, backup_gj: float, electricity_gj: float, ghg) -> tuple[float, float]:
-    """(emitted, reference) tonnes CO2 of one agent-period."""
-    el = ghg.electricity_kg_co2_per_kwh
-    gas = ghg.gas_kg_co2_per_kwh
-    if demand_gj > 0:  # heat: backup from a gas boiler
-        backup_kg = backup_gj * KWH_PER_GJ / ghg.boiler_efficiency * gas
-        ref_kg = demand_gj * KWH_PER_GJ / ghg.boiler_efficiency * gas
-    else:  # surplus heat / cooling: backup from an electric chiller
-        backup_kg = backup_gj * KWH_PER_GJ / ghg.chiller_eer * el
-        ref_kg = -demand_gj * KWH_PER_GJ / ghg.chiller_eer * el
-    emitted = electricity_gj * KWH_PER_GJ * el + backup_kg
-    return emitted / 1000.0, ref_kg / 1000.0
 
 
 def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: list[dict] | None = None) -> list[dict[str, Any]]:

@@ -1,6 +1,6 @@
 """What a message may say: the semantic checks every receiver runs before acting on a message.
 
-The schema (:func:`grid.messages.decode_on_key`) says a message is well formed;
+The schema (:func:`grid.protocol.messages.decode_on_key`) says a message is well formed;
 these checks say it is plausible for *this* run (docs/security.md):
 
 * the sender matches the key's role (``clock`` and ``coord/*`` come from the
@@ -31,7 +31,7 @@ import logging
 import math
 from typing import Any
 
-from grid import messages as m
+from grid.protocol import messages as m
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +86,7 @@ class MessageChecks:
         return out
 
     def count_invalid(self, exc: Exception) -> None:
-        """Count a message :func:`grid.messages.decode_on_key` refused (another run's, or not well formed)."""
+        """Count a message :func:`grid.protocol.messages.decode_on_key` refused (another run's, or not well formed)."""
         self.dropped["run_id" if "is not this run's" in str(exc) else "schema"] += 1
 
     def flow_bound(self, doublets: int | None) -> float:

@@ -26,7 +26,7 @@ from typing import Callable, Iterator, NamedTuple
 
 from pydantic import ValidationError
 
-from grid import messages as m
+from grid.protocol import messages as m
 from grid.errors import GridError, LogFileError, MessageError
 
 log = logging.getLogger(__name__)
@@ -322,7 +322,7 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     With ``strict=False``, the types of :data:`SUMMARY_MODELS` are validated
     on the fields the views use only; every other type is always validated
     whole, by its own model (a record of an unknown schema by its
-    ``msg_type``, :func:`grid.messages.decode`).
+    ``msg_type``, :func:`grid.protocol.messages.decode`).
     """
     if raw.message_encoding != "json":
         raise MessageError(f"{raw.topic}: message encoding {raw.message_encoding!r}, expected 'json'")
@@ -394,7 +394,7 @@ def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | N
     """
     import rerun as rr
 
-    from grid.views import new_recording
+    from grid.viewer.views import new_recording
 
     if rrd is None and not spawn:
         raise ValueError("need an .rrd path or spawn=True")
@@ -433,13 +433,14 @@ def replay_to_rerun(
     """Build a Rerun recording from an MCAP log alone (to ``rrd`` and/or a spawned viewer).
 
     ``strict``: validate every message whole (see :func:`decode_raw`).
-    ``ghg``: emission factors (:class:`grid.views.GhgFactors`); by default those
+    ``ghg``: emission factors (:class:`grid.ghg.GhgFactors`); by default those
     of the run's ``scenario.json`` beside the file, else the scenario defaults.
     ``layout``: building plots and spacing policy on the map
-    (:class:`grid.views.RunLayout`); by default from the same ``scenario.json``,
+    (:class:`grid.viewer.views.RunLayout`); by default from the same ``scenario.json``,
     else none.
     """
-    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews, RunLayout
+    from grid.ghg import GhgFactors
+    from grid.viewer.views import DEFAULT_FIELD_SCALE_K, GridViews, RunLayout
 
     import gc
 
@@ -520,13 +521,13 @@ def republish(
 ) -> RepublishResult:
     """Put the recorded messages back on Zenoh under a new run id.
 
-    A client session to ``connect`` (a router; :mod:`grid.bus`). Order is the
+    A client session to ``connect`` (a router; :mod:`grid.runtime.bus`). Order is the
     file's order; the gaps between ``log_time`` stamps are kept, divided by
     ``speed`` (``speed <= 0`` or infinite: as fast as possible). Every
     message's ``run_id`` field is rewritten with its key; a record that fails
     validation is republished byte for byte under the new key.
     """
-    from grid.bus import open_bus
+    from grid.runtime.bus import open_bus
 
     p = check_mcap(path)
     status = ReadStatus(p)
@@ -559,6 +560,6 @@ def republish(
             bus.publish_raw(rekey(raw.topic, result.run_id), payload)
             result.messages += 1
     finally:
-        bus.close()  # flushes first: nothing still queued is dropped (grid.bus)
+        bus.close()  # flushes first: nothing still queued is dropped (grid.runtime.bus)
     result.seconds = time.perf_counter() - t_start
     return result

@@ -1,13 +1,13 @@
 """The live Rerun view of a run.
 
-``python -m grid.live_view --connect tcp/127.0.0.1:7447 --run-id RUN --rrd logs/RUN/recording.rrd [--spawn]``
+``python -m grid.viewer.live_view --connect tcp/127.0.0.1:7447 --run-id RUN --rrd logs/RUN/recording.rrd [--spawn]``
 
 ``grid run`` starts it beside the recorder. It subscribes to the run's whole
 key space ``ates/<run>/**`` over Zenoh (a client session with an explicit
-endpoint, multicast scouting off — :mod:`grid.bus`), decodes each sample
-with :func:`grid.messages.decode` against the type its key carries (an
+endpoint, multicast scouting off — :mod:`grid.runtime.bus`), decodes each sample
+with :func:`grid.protocol.messages.decode` against the type its key carries (an
 invalid one is dropped, counted and logged, never a crash), and logs it
-through :class:`grid.views.GridViews` — the same views a replay uses — into
+through :class:`grid.viewer.views.GridViews` — the same views a replay uses — into
 ``--rrd`` and, with ``--spawn``, a Rerun viewer it starts.
 The run's ``scenario.json`` beside ``--rrd`` (written by the launcher before
 it starts this process) gives the GHG factors, the building plots and the
@@ -39,12 +39,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from grid import messages as m
+from grid.protocol import messages as m
 from grid.errors import BusError, MessageError
-from grid.logsetup import configure_logging
-from grid.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
+from grid.runtime.logsetup import configure_logging
+from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
 
-log = logging.getLogger("grid.live_view")
+log = logging.getLogger("grid.viewer.live_view")
 
 #: Flush buffered series to the viewer / file at least this often [s].
 FLUSH_INTERVAL_S = 1.0
@@ -55,7 +55,7 @@ def compact_rrd(path: Path, timeout_s: float = 20.0) -> bool:
     import os
     import subprocess
 
-    from grid.replay import rerun_executable
+    from grid.record.replay import rerun_executable
 
     exe = rerun_executable()
     if exe is None or not path.exists():
@@ -101,8 +101,9 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
              spawn: bool = False, linger_s: float = 1.0, stats_file: str | None = None,
              field_scale_k: float | None = None, optimize_timeout_s: float = 20.0) -> LiveStats:
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
-    from grid.replay import open_recording
-    from grid.views import DEFAULT_FIELD_SCALE_K, GhgFactors, GridViews, RunLayout
+    from grid.record.replay import open_recording
+    from grid.ghg import GhgFactors
+    from grid.viewer.views import DEFAULT_FIELD_SCALE_K, GridViews, RunLayout
 
     keys = m.Keys(run_id)
     stats = LiveStats()
@@ -178,7 +179,7 @@ def _handle(views, stats: LiveStats, key: str, payload: bytes) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m grid.live_view", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m grid.viewer.live_view", description=__doc__.splitlines()[0])
     add_common_args(p)
     p.add_argument("--rrd", required=True, type=Path, help="the .rrd file to save (e.g. logs/RUN/recording.rrd)")
     p.add_argument("--spawn", action="store_true", help="also start a Rerun viewer and stream to it")
@@ -197,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag().install()
     if args.parent_pid:
         watch_parent(stop, args.parent_pid)
-    from grid.bus import open_bus
+    from grid.runtime.bus import open_bus
 
     inbox: queue.Queue = queue.Queue()
     try:

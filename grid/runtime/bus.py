@@ -2,7 +2,7 @@
 
 Every process talks through a :class:`Bus`:
 
-* :meth:`Bus.publish` sends one validated message (:mod:`grid.messages`) and
+* :meth:`Bus.publish` sends one validated message (:mod:`grid.protocol.messages`) and
   counts it per key expression (the sender's ``published`` figure of the run
   summary);
 * :meth:`Bus.subscribe` delivers ``(key, payload)`` to a callback — callbacks
@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Callable, Iterable, Protocol
 from grid.errors import BusError
 
 if TYPE_CHECKING:  # the router process does not need numpy / pydantic
-    from grid.messages import Message
+    from grid.protocol.messages import Message
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +71,7 @@ class BusConfig:
     """How to open a session.
 
     ``mode`` is ``client`` for every platform process (they reach each other
-    through a router), ``router`` for :mod:`grid.router`, ``peer`` only for
+    through a router), ``router`` for :mod:`grid.runtime.router`, ``peer`` only for
     special set-ups. Endpoints look like ``tcp/127.0.0.1:7447``.
     """
 

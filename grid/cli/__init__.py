@@ -1,0 +1,1 @@
+"""The ``grid`` command and its built-in sub-commands."""
