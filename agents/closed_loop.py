@@ -5,8 +5,10 @@
 3. apply the first move u_0 (with its modes) to the plant, eq. (3);
 4. measure the new state and the next forecast window; go to 2.
 
-The plant is the same control model (:mod:`agents.ates_model`) with a
-perfect forecast, as in the paper's Section 2.3. When a solve fails
+The plan step is :func:`agents.step.solve_plan` and the plant step
+:func:`agents.plant.apply_flow` -- the same two functions the building
+process uses -- with the control model itself as the plant and a perfect
+forecast, as in the paper's Section 2.3. When a solve fails
 (:class:`grid.errors.SolverError`, including infeasibility) the loop applies
 the safe fallback move -- storing mode, u = 0, the backup covers the week's
 demand -- and the row's ``status`` reads ``fallback:<solver status>``.
@@ -16,17 +18,19 @@ from __future__ import annotations
 
 import csv
 import logging
-import time
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from grid.errors import ConfigError, SolverError, require_finite_array
+from grid.errors import ConfigError, require_finite_array
 
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.mpc import CostWeights, MpcController
+from agents.plant import apply_flow
+from agents.step import solve_plan
 
 log = logging.getLogger(__name__)
 
@@ -197,29 +201,21 @@ def run_closed_loop(
     for t in range(weeks):
         forecast = d_all[t : t + N]
         d_t = float(forecast[0])
-        t0 = time.perf_counter()
-        try:
-            plan = controller.solve(q, forecast)
-            u, s_h, s_n = float(plan.u_m3_per_h[0]), float(plan.s_h[0]), float(plan.s_n[0])
-            cols["cost"][t] = plan.cost
-            cols["ms"][t] = plan.solve_ms
-            cols["sms"][t] = plan.solver_ms
-            status.append(plan.status)
-        except SolverError as exc:
-            log.warning("week %d: %s; applying the storing-mode fallback", t, exc)
-            u, s_h, s_n = 0.0, 0.0, 0.0
-            cols["cost"][t] = np.nan
-            cols["ms"][t] = (time.perf_counter() - t0) * 1e3  # time spent failing
-            cols["sms"][t] = np.nan
-            status.append(f"fallback:{exc.status}")
-        q_th = float(am.thermal_output(q, u, s_h, s_n, p))
+        plan = solve_plan(controller, q, forecast, label=f"week {t}")
+        u, s_h, s_n = float(plan.u_m3_per_h[0]), plan.s_h[0], plan.s_n[0]
+        cols["cost"][t] = math.nan if plan.failed else plan.cost
+        cols["ms"][t] = plan.solve_ms  # for a failed solve: the time spent failing
+        cols["sms"][t] = plan.solver_ms
+        status.append(plan.status)
+        out = apply_flow(p, q, u, d_t, modes=(s_h, s_n))
         cols["q_s"][t] = q
-        cols["q_th"][t] = q_th
-        cols["u"][t], cols["s_h"][t], cols["s_n"][t] = u, s_h, s_n
-        cols["e_in"][t] = float(am.aquifer_energy_gj(u, p))
-        cols["backup"][t] = d_t + q_th
-        cols["elec"][t] = float(am.heat_pump_electricity_gj(q, u, s_h, p) + am.pump_electricity_gj(u, p))
-        q = float(am.next_state(q, u, p))
+        cols["q_th"][t] = out.thermal_output_gj
+        cols["u"][t], cols["s_h"][t], cols["s_n"][t] = out.u_m3_per_h, out.s_h, out.s_n
+        cols["e_in"][t] = out.energy_in_gj
+        # the paper's mismatch Q_b = d + Q_th (signed like the demand; < 0 is an oversupply)
+        cols["backup"][t] = d_t + out.thermal_output_gj
+        cols["elec"][t] = out.electricity_gj
+        q = out.q_next_gj
     return ClosedLoopResult(
         params=p,
         weights=controller.weights,

@@ -37,9 +37,11 @@ from dataclasses import dataclass, field
 
 from grid import physics
 
+from agents import ates_model as am
 from agents.ates_model import AtesParams, pump_electricity_gj
 
-__all__ = ["Doublet", "WellFlowOut", "PlantOutcome", "plant_step", "conventional_step", "measured_delta_t_k"]
+__all__ = ["Doublet", "WellFlowOut", "PlantOutcome", "apply_flow", "model_step", "plant_step", "conventional_step",
+           "measured_delta_t_k"]
 
 #: A doublet whose usable temperature difference is below this is not pumped [K].
 MIN_DELTA_T_K = 0.1
@@ -78,6 +80,9 @@ class PlantOutcome:
     ground_energy_gj: float
     clamped_gj: float
     wells: tuple[WellFlowOut, ...] = field(default_factory=tuple)
+    #: Q_th, the thermal output with the sign convention of the ATES model (opposite to the demand it
+    #: serves: < 0 heat to the building, > 0 heat taken from it) [GJ]
+    thermal_output_gj: float = 0.0
 
 
 def _backup(need_gj: float, capacity_gj: float) -> tuple[float, float]:
@@ -89,6 +94,51 @@ def conventional_step(q_s_gj: float, demand_gj: float, loss_a: float, backup_cap
     """No ATES (yet): the conventional boiler / chiller serves the demand up to its capacity."""
     backup, unmet = _backup(abs(demand_gj), backup_capacity_gj)
     return PlantOutcome(0.0, 0.0, loss_a * q_s_gj, 0, 0, 0.0, 0.0, backup, unmet, 0.0, 0.0, 0.0)
+
+
+def model_step(params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: float,
+               s_h: int, s_n: int) -> PlantOutcome:
+    """Apply one pump flow for one period with the ATES model itself (paper eq. 1-3).
+
+    The plant of the single-building closed loop and of an uncoupled grid.
+    With the ``flow`` output model the modes follow the flow's sign (u < 0
+    heating with the heat pump, u > 0 cooling / storing surplus, 0 storing),
+    so an accepted move that differs from the agent's own plan stays
+    consistent; with the ``stored`` model the given modes are used. The ATES
+    serves at most the demand; the rest is backup (boiler for heat, chiller
+    for surplus); electricity is heat pump + groundwater pump.
+    """
+    u = float(u_m3_per_h)
+    if params.output_model == "flow":
+        s_h, s_n = (1, 0) if u < 0 else ((0, 1) if u > 0 else (0, 0))
+    q_th = float(am.thermal_output(q_s_gj, u, s_h, s_n, params))
+    d = float(demand_gj)
+    # Q_th carries the opposite sign of the demand it serves
+    served = min(abs(d), max(0.0, -(1.0 if d > 0 else -1.0) * q_th)) if d != 0 else 0.0
+    backup = abs(d) - served
+    elec = float(am.heat_pump_electricity_gj(q_s_gj, u, s_h, params)) + float(am.pump_electricity_gj(u, params))
+    return PlantOutcome(
+        u_m3_per_h=u, energy_in_gj=float(am.aquifer_energy_gj(u, params)),
+        q_next_gj=float(am.next_state(q_s_gj, u, params)), s_h=int(s_h), s_n=int(s_n),
+        delivered_heat_gj=served if d > 0 else 0.0, delivered_cold_gj=served if d < 0 else 0.0,
+        backup_gj=backup, unmet_gj=0.0, electricity_gj=elec, ground_energy_gj=0.0, clamped_gj=0.0,
+        thermal_output_gj=q_th)
+
+
+def apply_flow(params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: float, *,
+               modes: tuple[int, int] = (0, 0), doublets: list[Doublet] | None = None,
+               well_temps_c: dict[str, float] | None = None, warm_inj_c: float = 0.0, cold_inj_c: float = 0.0,
+               ambient_c: float = 0.0, backup_capacity_gj: float = float("inf")) -> PlantOutcome:
+    """The one plant step: the accepted flow applied for one period.
+
+    Without ``doublets`` the plant is the ATES model itself (:func:`model_step`,
+    with the plan's ``modes``); with them (a two-way coupled grid) it is
+    :func:`plant_step` on the wells' measured temperatures.
+    """
+    if doublets is None:
+        return model_step(params, q_s_gj, u_m3_per_h, demand_gj, *modes)
+    return plant_step(params, doublets, q_s_gj, u_m3_per_h, demand_gj, well_temps_c or {}, warm_inj_c=warm_inj_c,
+                      cold_inj_c=cold_inj_c, ambient_c=ambient_c, backup_capacity_gj=backup_capacity_gj)
 
 
 def measured_delta_t_k(doublets: list[Doublet], well_temps_c: dict[str, float], heating: bool,
@@ -179,4 +229,5 @@ def plant_step(params: AtesParams, doublets: list[Doublet], q_s_gj: float, u_m3_
     return PlantOutcome(
         u_m3_per_h=u_applied, energy_in_gj=energy_in, q_next_gj=params.loss_a * q_s_gj + energy_in,
         s_h=s_h, s_n=s_n, delivered_heat_gj=heat, delivered_cold_gj=cold, backup_gj=backup, unmet_gj=unmet,
-        electricity_gj=elec, ground_energy_gj=ground, clamped_gj=clamped, wells=tuple(wells))
+        electricity_gj=elec, ground_energy_gj=ground, clamped_gj=clamped, wells=tuple(wells),
+        thermal_output_gj=-heat if heating else cold)

@@ -50,7 +50,6 @@ import os
 import queue
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -58,7 +57,7 @@ import numpy as np
 from grid.protocol import messages as m
 from grid.runtime.bus import Bus
 from grid.protocol.checks import MessageChecks
-from grid.errors import ConfigError, GridError, MessageError, SolverError
+from grid.errors import GridError, MessageError, SolverError
 from grid.runtime.proc import StopFlag, write_stats
 from grid.protocol.scenario import BuildingSite, Scenario
 
@@ -106,50 +105,6 @@ def demand_series_gj(sc: Scenario, site: BuildingSite, weeks: int | None = None)
                                 noise_rel=d.noise_rel, seed=site.seed)
 
 
-@dataclass(frozen=True)
-class Outcome:
-    """One applied period (all energies in GJ, >= 0 unless signed in the name)."""
-
-    u_m3_per_h: float
-    energy_in_gj: float
-    q_next_gj: float
-    s_h: int
-    s_n: int
-    delivered_heat_gj: float
-    delivered_cold_gj: float
-    backup_gj: float
-    electricity_gj: float
-
-
-def apply_move(params, q_s_gj: float, u_m3_per_h: float, demand_gj: float, s_h: int, s_n: int) -> Outcome:
-    """Apply one pump flow for one period with the ATES model (paper eq. 1-3).
-
-    With the ``flow`` output model the modes follow the flow's sign (u < 0
-    heating with the heat pump, u > 0 cooling / storing surplus, 0 storing),
-    so an accepted move that differs from the agent's own plan stays
-    consistent. With the ``stored`` model the plan's modes are used.
-    The ATES serves at most the demand; the rest is backup (boiler for heat,
-    chiller for surplus); electricity is heat pump + groundwater pump.
-    """
-    from agents import ates_model as am
-
-    u = float(u_m3_per_h)
-    if params.output_model == "flow":
-        s_h, s_n = (1, 0) if u < 0 else ((0, 1) if u > 0 else (0, 0))
-    q_th = float(am.thermal_output(q_s_gj, u, s_h, s_n, params))
-    d = float(demand_gj)
-    # Q_th carries the opposite sign of the demand it serves
-    served = min(abs(d), max(0.0, -np.sign(d) * q_th)) if d != 0 else 0.0
-    backup = abs(d) - served
-    elec = float(am.heat_pump_electricity_gj(q_s_gj, u, s_h, params)) + float(am.pump_electricity_gj(u, params))
-    return Outcome(
-        u_m3_per_h=u, energy_in_gj=float(am.aquifer_energy_gj(u, params)),
-        q_next_gj=float(am.next_state(q_s_gj, u, params)), s_h=int(s_h), s_n=int(s_n),
-        delivered_heat_gj=served if d > 0 else 0.0, delivered_cold_gj=served if d < 0 else 0.0,
-        backup_gj=backup, electricity_gj=elec,
-    )
-
-
 def well_flows(site: BuildingSite, u_m3_per_h: float, warm_temp_c: float, cold_temp_c: float,
                ambient_temp_c: float) -> list[m.WellFlow]:
     """The doublet's two well flows for a pump flow u (docs/runtime.md).
@@ -173,10 +128,6 @@ def _medians(rows: list[tuple[float, float, float]]) -> dict[str, float] | None:
     a = np.median(np.asarray(rows), axis=0)
     return {"queue_ms": round(float(a[0]), 3), "outside_solver_ms": round(float(a[1]), 3),
             "publish_ms": round(float(a[2]), 3)}
-
-
-def _binary(values) -> list[int]:
-    return [int(float(v) >= 0.5) for v in np.asarray(values, dtype=float).ravel()]
 
 
 # --------------------------------------------------------------------------- the agent
@@ -379,41 +330,18 @@ class BuildingAgent:
     def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None, want_problem: bool = False) -> m.Plan:
         """Solve and build the plan; with ``want_problem`` the plan carries the
         period's MIQP in standard form (binaries of the last MIQP answer)."""
+        from agents.step import conventional_plan, plan_message, solve_plan
+
         d = self.forecast(k)
-        t0 = time.perf_counter()
         if self.coupled and not self.active_doublets(k):
-            n = self.sc.horizon
-            loss = self.base_params.loss_a
-            q = [self.q_s_gj * loss ** t for t in range(n + 1)]
-            self.plan = m.Plan(**self._env(k), agent_id=self.id, round=rnd, u_m3_per_h=[0.0] * n,
-                               energy_in_gj=[0.0] * n, q_s_gj=q, demand_gj=[float(x) for x in d], s_h=[0] * n,
-                               s_n=[0] * n, cost=0.0, status="conventional", solve_ms=0.0, loss_a=loss, local_cost=0.0)
+            res = conventional_plan(self.q_s_gj, self.sc.horizon, self.base_params.loss_a)
+            self.plan = plan_message(res, self._env(k), self.id, rnd, d, self.base_params.loss_a)
             return self.plan
-        try:
-            res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed_modes)
-            self.last_mpc = res
-            local = float(res.cost) - (coupling.penalty(res.energy_in_gj) if coupling is not None else 0.0)
-            plan = m.Plan(
-                **self._env(k), agent_id=self.id, round=rnd,
-                u_m3_per_h=[float(x) for x in res.u_m3_per_h], energy_in_gj=[float(x) for x in res.energy_in_gj],
-                q_s_gj=[float(x) for x in res.q_s_gj], demand_gj=[float(x) for x in d],
-                s_h=_binary(res.s_h), s_n=_binary(res.s_n), cost=float(res.cost),
-                status=str(res.status)[:64], solve_ms=float(res.solve_ms), solver_ms=float(res.solver_ms or 0.0),
-                loss_a=self.params.loss_a, local_cost=local,
-            )
-        except (SolverError, ConfigError, MessageError, ValueError) as exc:
-            # safe fallback: storing mode, no flow, the backup covers the demand
+        res = solve_plan(self.ctrl, self.q_s_gj, d, coupling=coupling, fixed_modes=fixed_modes,
+                         label=f"{self.id}: period {k} round {rnd}")
+        if res.failed:
             self.solve_failures += 1
-            log.warning("%s: period %d round %d: MPC failed (%s); fallback plan", self.id, k, rnd, exc)
-            n = self.sc.horizon
-            q = [self.q_s_gj]
-            for _ in range(n):
-                q.append(self.params.loss_a * q[-1])
-            status = getattr(exc, "status", type(exc).__name__)
-            plan = m.Plan(**self._env(k), agent_id=self.id, round=rnd, u_m3_per_h=[0.0] * n,
-                          energy_in_gj=[0.0] * n, q_s_gj=q, demand_gj=[float(x) for x in d],
-                          s_h=[0] * n, s_n=[0] * n, cost=0.0, status=f"fallback:{status}"[:64],
-                          solve_ms=(time.perf_counter() - t0) * 1000.0, loss_a=self.params.loss_a)
+        plan = plan_message(res, self._env(k), self.id, rnd, d, self.params.loss_a)
         if want_problem:
             plan = self._with_problem(plan)
         self.plan = plan
@@ -434,12 +362,12 @@ class BuildingAgent:
         d = float(self.demand[k])
         warm_c, cold_c, amb_c = self.temps
         extra: dict[str, Any] = {}
-        if self.coupled:
-            from agents.plant import plant_step
+        from agents.plant import apply_flow
 
+        if self.coupled:
             active = self.active_doublets(k)
-            out = plant_step(self.params, active, self.q_s_gj, u, d, self.well_temps_c, warm_inj_c=warm_c,
-                             cold_inj_c=cold_c, ambient_c=amb_c,
+            out = apply_flow(self.params, self.q_s_gj, u, d, doublets=active, well_temps_c=self.well_temps_c,
+                             warm_inj_c=warm_c, cold_inj_c=cold_c, ambient_c=amb_c,
                              backup_capacity_gj=self.sc.buildings.backup_capacity_gj)
             wells = [m.WellFlow(well_id=w.well_id, kind=w.kind, flow_m3_per_h=w.flow_m3_per_h,
                                 inj_temp_c=w.inj_temp_c, extract_temp_c=w.extract_temp_c) for w in out.wells]
@@ -453,7 +381,7 @@ class BuildingAgent:
                          self.id, k, u, out.u_m3_per_h, out.clamped_gj)
             self.backup_history.append((out.backup_gj + out.unmet_gj, abs(d)))
         else:
-            out = apply_move(self.params, self.q_s_gj, u, d, s_h, s_n)
+            out = apply_flow(self.params, self.q_s_gj, u, d, modes=(s_h, s_n))
             wells = well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c)
         from agents.mpc import stage_cost
 

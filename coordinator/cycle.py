@@ -39,17 +39,15 @@ import numpy as np
 from coordinator.algorithm import (
     CoordinationAlgorithm,
     CouplingLimits,
-    DecisionDraft,
     Interaction,
     PeriodContext,
-    RoundInput,
     RoundRequest,
-    accept_as_is,
     make_algorithm,
 )
 from coordinator.constraints import CouplingReport, CouplingSettings, WellSet, held_energy_gj
 from coordinator.correction import InteractionCorrection, model_disturbance_k
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
+from coordinator.period import Decided, PeriodRecord, accepted_moves, decide
 from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
 from grid.protocol import messages as m
@@ -125,7 +123,8 @@ class Coordinator:
         self.known = set(scenario.building_ids)
         self.events: queue.Queue = queue.Queue()
         self.st = _State()
-        self.period_figures: list[dict[str, Any]] = []
+        self.period_records: list[PeriodRecord] = []
+        self._round_t0 = time.perf_counter()
         self.periods_completed = 0
         self.interaction: Interaction | None = None
         self.cumulative_net_energy_gj = 0.0
@@ -453,80 +452,128 @@ class Coordinator:
                       cost=0.0, status="substitute-zero", solve_ms=0.0)
 
     def run_period(self, k: int, agents: list[str], stop: StopFlag) -> None:
-        c = self.sc.coordination
-        self.current_period = k
+        """One period: begin (wells, clock) -> rounds -> decision -> applied -> aquifer -> record."""
         t_period = time.perf_counter()
+        ctx = self._begin_period(k, agents)
+        rounds: list[RoundFigures] = []
+        decided = decide(self.algorithm, ctx, lambda r: self._round_plans(k, r, agents, rounds, stop),
+                         lambda r, req: self._send_round(k, r, req), stopped=stop.is_set)
+        decision, coupling = self._publish_decision(ctx, decided)
+        t_decision = time.perf_counter()
+        got, stage_cost = self._collect_applied(k, [a for a in agents if a not in decided.missing], stop)
+        t_applied = time.perf_counter()
+        aquifer_ok = self._wait_aquifer(k, stop)
+        t_end = time.perf_counter()
+        c = self.sc.coordination
+        out = decided.draft
+        self.period_records.append(PeriodRecord(
+            period=k, agents=agents, rounds=decided.rounds_used, round_figures=[f.as_dict() for f in rounds],
+            missing=sorted(decided.missing), lost=[x["agent"] for x in self.st.lost if x["period"] == k],
+            applied=sorted(got),
+            wall_ms=round((t_end - t_period) * 1000.0, 3),
+            decision_ms=round((t_decision - t_period) * 1000.0, 3),
+            applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
+            aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
+            aquifer_state=aquifer_ok,
+            max_planned_disturbance_k=round(coupling.disturbance_k, 6),
+            coupling_residual_k=round(interaction_residual_k(coupling.disturbance_k, c.interaction_limit_k), 6),
+            cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
+            balance_residual_gj=round(balance_residual_gj(self.cumulative_net_energy_gj, c.balance_tolerance_gj), 6),
+            primal_residual_gj=round(out.primal_residual, 6),
+            interaction_violation_k=coupling.violation_k, balance_violation_gj=coupling.violation_gj,
+            planned_window_net_gj=[round(v, 6) for v in coupling.windows_gj],
+            coupling_feasible=coupling.feasible, fallback=decision.fallback, least_violating=out.least_violating,
+            planned_cost=out.planned_cost, reference_cost=out.reference_cost,
+            reference_ms=round(out.reference_ms, 3), stage_cost=round(stage_cost, 6), note=out.note[:512],
+            simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
+            active_wells=len(self.active_well_ids), model_correction_max=round(self.correction.max_factor_seen, 4),
+            model_offset_max_k=round(self.correction.max_offset_k, 4),
+            permits=self.permits.counts(),
+        ))
+        if not stop.is_set():
+            self.periods_completed = k + 1
+        log.info("period %d/%d: %d agents, %d rounds, %.0f ms%s", k + 1, self.periods_total, len(agents),
+                 decided.rounds_used, (t_end - t_period) * 1000.0,
+                 f", missing {sorted(decided.missing)}" if decided.missing else "")
+        write_stats(self.stats_file, self.stats())
+        for key in [x for x in self.st.plans if x[0] < k]:  # forget old plans
+            del self.st.plans[key]
+
+    # -- the phases of a period
+    def _begin_period(self, k: int, agents: list[str]) -> PeriodContext:
+        """Built wells join, the algorithm gets the period's context, the clock goes out."""
+        self.current_period = k
         self._refresh_wells(k, agents)
         ctx = self._ctx(k, agents)
         self.algorithm.start_period(ctx)
-        env = self._envelope(k)
-        self.bus.publish(self.keys.clock, m.Clock(**env, period_h=self.sc.period_h, horizon=self.sc.horizon,
-                                                  agents=agents, periods_total=self.periods_total,
-                                                  want_problem=bool(getattr(self.algorithm, "wants_problems_at_clock",
-                                                                            False))))
-        t0 = time.perf_counter()
-        rounds: list[RoundFigures] = []
-        r = 0
-        missing_all: set[str] = set()
-        while True:
-            fig = self._collect(k, r, agents, t0, stop)
-            rounds.append(fig)
-            missing = set(fig.missing)
-            missing_all |= missing
-            plans: dict[str, m.Plan] = {}
-            for a in agents:
-                got = self.st.plans.get((k, r), {}).get(a)
-                if got is not None:
-                    plans[a] = got[0]
-                else:  # this round's answer missing: the latest one of this period, else a substitute
-                    earlier = [self.st.plans[(k, rr)][a][0] for rr in range(r - 1, -1, -1)
-                               if a in self.st.plans.get((k, rr), {})]
-                    plans[a] = earlier[0] if earlier else self._substitute(a, k)
-            final = r >= c.max_rounds or stop.is_set()
-            out = self.algorithm.on_plans(RoundInput(r, plans, frozenset(missing), final))
-            if isinstance(out, RoundRequest) and not final:
-                r += 1
-                self.bus.publish(self.keys.round, m.Round(
-                    **env, round=r, rho=out.rho, targets_gj=out.targets_gj, duals_gj=out.duals_gj,
-                    fix_binaries=out.fix_binaries, primal_residual=out.primal_residual,
-                    dual_residual=out.dual_residual, deadline_ms=c.round_deadline_ms, want_problem=out.want_problem))
-                t0 = time.perf_counter()
-                continue
-            if not isinstance(out, DecisionDraft):
-                out = accept_as_is(plans, note="round limit reached; plans accepted as they are")
-            break
-        accepted = {a: out.accepted_u_m3_per_h.get(a, 0.0) for a in agents}
-        accepted_energy = {a: list(out.accepted_energy_gj.get(a) or plans[a].energy_in_gj) for a in agents}
+        want_problem = bool(getattr(self.algorithm, "wants_problems_at_clock", False))
+        self.bus.publish(self.keys.clock, m.Clock(**self._envelope(k), period_h=self.sc.period_h,
+                                                  horizon=self.sc.horizon, agents=agents,
+                                                  periods_total=self.periods_total, want_problem=want_problem))
+        self._round_t0 = time.perf_counter()
+        return ctx
+
+    def _round_plans(self, k: int, r: int, agents: list[str], rounds: list[RoundFigures],
+                     stop: StopFlag) -> tuple[dict[str, m.Plan], frozenset[str]]:
+        """Collect round r under its deadline; a missing answer is replaced by the agent's latest
+        plan of this period, else a substitute (:meth:`_substitute`)."""
+        fig = self._collect(k, r, agents, self._round_t0, stop)
+        rounds.append(fig)
+        plans: dict[str, m.Plan] = {}
+        for a in agents:
+            got = self.st.plans.get((k, r), {}).get(a)
+            if got is not None:
+                plans[a] = got[0]
+            else:
+                earlier = [self.st.plans[(k, rr)][a][0] for rr in range(r - 1, -1, -1)
+                           if a in self.st.plans.get((k, rr), {})]
+                plans[a] = earlier[0] if earlier else self._substitute(a, k)
+        return plans, frozenset(fig.missing)
+
+    def _send_round(self, k: int, r: int, req: RoundRequest) -> None:
+        c = self.sc.coordination
+        self.bus.publish(self.keys.round, m.Round(
+            **self._envelope(k), round=r, rho=req.rho, targets_gj=req.targets_gj, duals_gj=req.duals_gj,
+            fix_binaries=req.fix_binaries, primal_residual=req.primal_residual,
+            dual_residual=req.dual_residual, deadline_ms=c.round_deadline_ms, want_problem=req.want_problem))
+        self._round_t0 = time.perf_counter()
+
+    def _publish_decision(self, ctx: PeriodContext, decided: Decided) -> tuple[m.Decision, "_CouplingFigures"]:
+        """The accepted plans measured against both coupling constraints, and the ``Decision``."""
+        c = self.sc.coordination
+        k, agents, out, plans = ctx.period, list(ctx.agents), decided.draft, decided.plans
+        accepted, accepted_energy = accepted_moves(decided, agents)
         planned_net = self.cumulative_net_energy_gj + sum(accepted_energy[a][0] for a in agents)
         report = self._evaluate(ctx, plans, accepted_energy)
         if report is not None:
-            disturbance_k = report.max_disturbance_k
-            binding = _binding(report)
-            violation_k, violation_gj = report.interaction_violation_k, report.balance_violation_gj
-            windows = [v for _, v in report.balance_values_gj]
+            fig = _CouplingFigures(report.max_disturbance_k, report.interaction_violation_k,
+                                   report.balance_violation_gj, [v for _, v in report.balance_values_gj],
+                                   _binding(report))
         else:  # no storage model from the agents: the plans' peak stored energies (coordinator.coupling)
             disturbance_k, at_well = planned_disturbance_k(self.interaction, plans)
             binding = [m.ConstraintReport(name=f"interaction at {at_well}", value=disturbance_k,
                                           limit=c.interaction_limit_k, unit="K")] if at_well else []
-            violation_k, violation_gj, windows = interaction_residual_k(disturbance_k, c.interaction_limit_k), 0.0, []
-        feasible = out.coupling_feasible and violation_k <= 1e-6 and violation_gj <= 1e-6
+            fig = _CouplingFigures(disturbance_k, interaction_residual_k(disturbance_k, c.interaction_limit_k),
+                                   0.0, [], binding)
+        fig.feasible = out.coupling_feasible and fig.violation_k <= 1e-6 and fig.violation_gj <= 1e-6
         decision = m.Decision(
-            **env, rounds_used=r, accepted_u_m3_per_h=accepted, accepted_energy_gj=accepted_energy,
-            missing_agents=sorted(missing_all), primal_residual=out.primal_residual,
-            dual_residual=out.dual_residual, coupling_feasible=feasible,
-            fallback=bool(missing_all) or out.fallback, note=out.note[:512], max_planned_disturbance_k=disturbance_k,
-            cumulative_net_energy_gj=planned_net, binding=binding, algorithm=self.algorithm.name[:32],
-            interaction_violation_k=violation_k, balance_violation_gj=violation_gj, planned_window_net_gj=windows,
+            **self._envelope(k), rounds_used=decided.rounds_used, accepted_u_m3_per_h=accepted,
+            accepted_energy_gj=accepted_energy, missing_agents=sorted(decided.missing),
+            primal_residual=out.primal_residual, dual_residual=out.dual_residual, coupling_feasible=fig.feasible,
+            fallback=bool(decided.missing) or out.fallback, note=out.note[:512],
+            max_planned_disturbance_k=fig.disturbance_k, cumulative_net_energy_gj=planned_net, binding=fig.binding,
+            algorithm=self.algorithm.name[:32], interaction_violation_k=fig.violation_k,
+            balance_violation_gj=fig.violation_gj, planned_window_net_gj=fig.windows_gj,
             least_violating=out.least_violating, planned_cost=out.planned_cost, reference_cost=out.reference_cost)
         self.bus.publish(self.keys.decision, decision)
-        t_decision = time.perf_counter()
+        return decision, fig
 
-        # applied moves (for the balance) and the aquifer step
-        expect = [a for a in agents if a not in missing_all]
-        applied_deadline = t_decision + c.applied_deadline_ms / 1000.0
+    def _collect_applied(self, k: int, expect: list[str], stop: StopFlag) -> tuple[dict[str, m.Applied], float]:
+        """The agents' ``Applied`` (applied deadline): the balance and the stage cost move on."""
+        deadline = time.perf_counter() + self.sc.coordination.applied_deadline_ms / 1000.0
         while not stop.is_set():
             got = self.st.applied.get(k, {})
-            if all(a in got or a not in self.st.alive for a in expect) or time.perf_counter() >= applied_deadline:
+            if all(a in got or a not in self.st.alive for a in expect) or time.perf_counter() >= deadline:
                 break
             self._pump(0.05)
         got = self.st.applied.get(k, {})
@@ -537,48 +584,24 @@ class Coordinator:
             self.cumulative_net_energy_gj += ap.energy_in_gj
             stage_cost += ap.stage_cost or 0.0
         self.total_stage_cost += stage_cost
-        t_applied = time.perf_counter()
-        aq_deadline = t_applied + c.aquifer_deadline_ms / 1000.0
+        return got, stage_cost
+
+    def _wait_aquifer(self, k: int, stop: StopFlag) -> bool:
+        """Wait (aquifer deadline) for the aquifer's state of period k; True when it came."""
+        deadline = time.perf_counter() + self.sc.coordination.aquifer_deadline_ms / 1000.0
         while not stop.is_set() and k not in self.st.aquifer:
-            if "aquifer" not in self.st.services or time.perf_counter() >= aq_deadline:
+            if "aquifer" not in self.st.services or time.perf_counter() >= deadline:
                 break
             self._pump(0.05)
-        aquifer_ok = k in self.st.aquifer
-        if not aquifer_ok and "aquifer" in self.wait_for:
+        ok = k in self.st.aquifer
+        if not ok and "aquifer" in self.wait_for:
             log.warning("no aquifer state for period %d", k)
-        t_end = time.perf_counter()
-        lost_now = [x["agent"] for x in self.st.lost if x["period"] == k]
-        self.period_figures.append(dict(
-            period=k, agents=agents, rounds=r, round_figures=[f.as_dict() for f in rounds],
-            missing=sorted(missing_all), lost=lost_now, applied=sorted(got),
-            wall_ms=round((t_end - t_period) * 1000.0, 3),
-            decision_ms=round((t_decision - t_period) * 1000.0, 3),
-            applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
-            aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
-            aquifer_state=aquifer_ok,
-            max_planned_disturbance_k=round(disturbance_k, 6),
-            coupling_residual_k=round(interaction_residual_k(disturbance_k, c.interaction_limit_k), 6),
-            cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
-            balance_residual_gj=round(balance_residual_gj(self.cumulative_net_energy_gj, c.balance_tolerance_gj), 6),
-            primal_residual_gj=round(out.primal_residual, 6),
-            interaction_violation_k=violation_k, balance_violation_gj=violation_gj,
-            planned_window_net_gj=[round(v, 6) for v in windows],
-            coupling_feasible=feasible, fallback=decision.fallback, least_violating=out.least_violating,
-            planned_cost=out.planned_cost, reference_cost=out.reference_cost,
-            reference_ms=round(out.reference_ms, 3), stage_cost=round(stage_cost, 6), note=out.note[:512],
-            simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
-            active_wells=len(self.active_well_ids), model_correction_max=round(self.correction.max_factor_seen, 4),
-            model_offset_max_k=round(self.correction.max_offset_k, 4),
-            permits=self.permits.counts(),
-        ))
-        if not stop.is_set():
-            self.periods_completed = k + 1
-        log.info("period %d/%d: %d agents, %d rounds, %.0f ms%s", k + 1, self.periods_total, len(agents), r,
-                 (t_end - t_period) * 1000.0, f", missing {sorted(missing_all)}" if missing_all else "")
-        write_stats(self.stats_file, self.stats())
-        # forget old plans
-        for key in [x for x in self.st.plans if x[0] < k]:
-            del self.st.plans[key]
+        return ok
+
+    @property
+    def period_figures(self) -> list[dict[str, Any]]:
+        """The per-period records as dicts (the stats file and ``summary.json``)."""
+        return [r.as_dict() for r in self.period_records]
 
     def outcome(self) -> dict[str, Any]:
         """Run-wide coordination figures (summary.json ``outcome``, docs/coordination.md)."""
@@ -652,6 +675,18 @@ class Coordinator:
             model_correction=dict(factors=dict(self.correction.factors), offsets_k=dict(self.correction.offsets)),
             outcome=self.outcome(),
         )
+
+
+@dataclass
+class _CouplingFigures:
+    """The accepted plans against the coupling constraints (K, GJ)."""
+
+    disturbance_k: float
+    violation_k: float
+    violation_gj: float
+    windows_gj: list[float]
+    binding: list[m.ConstraintReport]
+    feasible: bool = True
 
 
 def _optimality_gap(figs: list[dict[str, Any]]) -> dict[str, Any]:

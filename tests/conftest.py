@@ -42,3 +42,20 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "mf6" in item.keywords:
             item.add_marker(skip)
+
+
+class SmokeRun:
+    """One ``grid run smoke`` shared by every test that needs one (its folder, exit code, output)."""
+
+    def __init__(self, out: Path, rc: int, stdout: str) -> None:
+        self.out, self.rc, self.stdout = out, rc, stdout
+
+
+@pytest.fixture(scope="session")
+def smoke_run_once(tmp_path_factory) -> SmokeRun:
+    """``grid run smoke`` once per test session (real processes on loopback, bounded, cleaned up by pid)."""
+    from tests.procutil import run_grid
+
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    rc, stdout = run_grid(["run", "smoke", "--out", str(out)], out, 180)
+    return SmokeRun(out, rc, stdout)

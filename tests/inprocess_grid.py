@@ -1,10 +1,11 @@
 """In-process buildings and a period loop for coordination tests (no bus, no processes).
 
-:class:`LocalAgent` answers clocks and rounds like ``agents.process.BuildingAgent``
-does (own MPC, ``CouplingTerms`` from the round, fixed modes on
-``fix_binaries``, its standard form on ``want_problem``), driven directly
-with an :class:`agents.mpc.MpcController`. :func:`run_period` plays the
-coordinator's cycle for one period against any coordination algorithm.
+Nothing here re-implements the agent or the cycle: :class:`LocalAgent` plans
+with :func:`agents.step.solve_plan` / :func:`agents.step.plan_message` and
+applies with :func:`agents.plant.apply_flow` (what ``agents.process.BuildingAgent``
+does), and :func:`run_period` runs :func:`coordinator.period.decide` (what
+``coordinator.cycle.Coordinator`` does), only with direct calls in place of
+Zenoh and deadlines.
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ import numpy as np
 
 from agents import ates_model as am
 from agents.mpc import CouplingTerms, MpcController, stage_cost
-from agents.process import apply_move
-from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundInput, RoundRequest
+from agents.plant import apply_flow
+from agents.step import plan_message, solve_plan
+from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundRequest
+from coordinator.period import decide
 from grid.protocol import messages as m
-from grid.errors import SolverError
 
 
 @dataclass
@@ -42,25 +44,10 @@ class LocalAgent:
 
     def solve(self, k: int, rnd: int, coupling=None, fixed=None, want_problem=False) -> m.Plan:
         d = self.forecast(k)
-        try:
-            res = self.ctrl.solve(self.q_s_gj, d, coupling=coupling, fixed_modes=fixed)
-            u, e, q, s_h, s_n, cost, status = (res.u_m3_per_h, res.energy_in_gj, res.q_s_gj, res.s_h, res.s_n,
-                                               res.cost, res.status)
-            local = cost - (coupling.penalty(e) if coupling is not None else 0.0)
-        except SolverError as exc:
-            n = self.horizon
-            u = e = np.zeros(n)
-            q = am.simulate(self.q_s_gj, u, self.params)
-            s_h = s_n = np.zeros(n)
-            cost, status = 0.0, f"fallback:{exc.status}"
-            local = 0.0
+        res = solve_plan(self.ctrl, self.q_s_gj, d, coupling=coupling, fixed_modes=fixed, label=self.agent_id)
         problem = self.ctrl.local_problem() if want_problem else None
-        self.plan = m.Plan(
-            sender=self.agent_id, run_id="test", period=k, sim_time_h=k * 168.0, agent_id=self.agent_id, round=rnd,
-            u_m3_per_h=[float(x) for x in u], energy_in_gj=[float(x) for x in e], q_s_gj=[float(x) for x in q],
-            demand_gj=[float(x) for x in d], s_h=[int(x >= 0.5) for x in s_h], s_n=[int(x >= 0.5) for x in s_n],
-            cost=float(cost), status=status[:64], solve_ms=0.0, loss_a=self.params.loss_a, local_cost=float(local),
-            problem=problem)
+        env = dict(sender=self.agent_id, run_id="test", period=k, sim_time_h=k * 168.0)
+        self.plan = plan_message(res, env, self.agent_id, rnd, d, self.params.loss_a, problem=problem)
         return self.plan
 
     def answer(self, k: int, req: RoundRequest, rnd: int) -> m.Plan:
@@ -74,7 +61,7 @@ class LocalAgent:
         return self.solve(k, rnd, coupling=coupling, fixed=fixed, want_problem=req.want_problem)
 
     def apply(self, k: int, u: float) -> float:
-        out = apply_move(self.params, self.q_s_gj, u, float(self.demand_gj[k]), 0, 0)
+        out = apply_flow(self.params, self.q_s_gj, u, float(self.demand_gj[k]))
         self.stage_costs.append(stage_cost(self.ctrl.weights, self.params, out.backup_gj, self.q_s_gj, u, out.s_h))
         self.q_s_gj = out.q_next_gj
         self.applied.append(out.energy_in_gj)
@@ -102,23 +89,24 @@ def context(k: int, agents: list[LocalAgent], limits: CouplingLimits, interactio
 
 
 def run_period(algorithm, k: int, agents: list[LocalAgent], limits: CouplingLimits,
-               interaction: Interaction | None, max_rounds: int = 10, apply: bool = True):
+               interaction: Interaction | None, max_rounds: int = 10,
+               apply: bool = True) -> tuple[DecisionDraft, int, dict[str, m.Plan]]:
     """One period of the cycle; returns (decision draft, rounds used, plans of the last round)."""
     ctx = context(k, agents, limits, interaction, max_rounds)
     algorithm.start_period(ctx)
     want0 = bool(getattr(algorithm, "wants_problems_at_clock", False))
-    plans = {a.agent_id: a.solve(k, 0, want_problem=want0) for a in agents}
-    r = 0
-    while True:
-        out = algorithm.on_plans(RoundInput(r, plans, frozenset(), r >= max_rounds))
-        if isinstance(out, DecisionDraft):
-            break
-        r += 1
-        plans = {a.agent_id: a.answer(k, out, r) for a in agents}
+    requests: dict[int, RoundRequest] = {}
+
+    def collect(r: int) -> tuple[dict[str, m.Plan], frozenset[str]]:
+        if r == 0:
+            return {a.agent_id: a.solve(k, 0, want_problem=want0) for a in agents}, frozenset()
+        return {a.agent_id: a.answer(k, requests[r], r) for a in agents}, frozenset()
+
+    decided = decide(algorithm, ctx, collect, lambda r, req: requests.__setitem__(r, req))
     if apply:
         for a in agents:
-            a.apply(k, out.accepted_u_m3_per_h[a.agent_id])
-    return out, r, plans
+            a.apply(k, decided.draft.accepted_u_m3_per_h[a.agent_id])
+    return decided.draft, decided.rounds_used, decided.plans
 
 
 __all__ = ["LocalAgent", "interaction_of", "context", "run_period"]

@@ -12,7 +12,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from agents.process import BuildingAgent, apply_move, well_flows
+from agents.plant import model_step
+from agents.process import BuildingAgent, well_flows
 from aquifer.service import AquiferService
 from coordinator.algorithm import AcceptPlans, DecisionDraft, RoundRequest, accept_as_is
 from coordinator.cycle import Coordinator
@@ -228,16 +229,16 @@ def test_agent_goes_local_when_the_coordinator_disappears():
     assert notices and "local MPC" in notices[0].text and agent.local_mode
 
 
-def test_apply_move_and_well_flows():
+def test_model_step_and_well_flows():
     from agents.ates_model import get_preset
 
     p = get_preset("physical")
-    out = apply_move(p, 100.0, -20.0, 150.0, 1, 0)  # heating with the heat pump
+    out = model_step(p, 100.0, -20.0, 150.0, 1, 0)  # heating with the heat pump
     assert out.s_h == 1 and out.energy_in_gj == pytest.approx(-20.0 * p.b_gj_h_per_m3)
     served = min(150.0, p.alpha * 20.0 * p.b_gj_h_per_m3)
     assert out.delivered_heat_gj == pytest.approx(served) and out.backup_gj == pytest.approx(150.0 - served)
     assert out.q_next_gj == pytest.approx(p.loss_a * 100.0 + out.energy_in_gj)
-    none = apply_move(p, 100.0, 0.0, -80.0, 0, 0)
+    none = model_step(p, 100.0, 0.0, -80.0, 0, 0)
     assert none.backup_gj == pytest.approx(80.0) and none.delivered_cold_gj == 0.0
     sc = smoke()
     warm, cold = well_flows(sc.sites[0], 30.0, 16.0, 8.0, 12.0)

@@ -18,7 +18,7 @@ from grid.errors import GridError, LogFileError
 
 from tests.mcap_fixtures import (building_ids, replay_cli, rrd_entity_paths, rrd_verify, synthetic_run, truncate,
                                  write_mcap)
-from tests.procutil import kill_tree, router, run_pids, wait_until
+from tests.procutil import kill_tree, router, wait_until
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -289,23 +289,13 @@ def _grid_run_available() -> bool:
     return importlib.util.find_spec("grid.runtime.launcher") is not None and importlib.util.find_spec("grid.record.recorder") is not None
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    """``grid run smoke`` once for this module: its folder (traffic.mcap, recording.rrd, summary.json)."""
+@pytest.fixture
+def smoke_run(smoke_run_once):
+    """The session's ``grid run smoke`` (tests/conftest.py): its folder (traffic.mcap, recording.rrd, summary.json)."""
     if not _grid_run_available():
         pytest.skip("grid run not available")
-    out = tmp_path_factory.mktemp("smoke") / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "grid", "--log-level", "WARNING", "run", "smoke", "--out", str(out)],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        output, _ = proc.communicate(timeout=180)
-    except subprocess.TimeoutExpired:
-        kill_tree([proc.pid, *run_pids(out).values()])
-        proc.communicate(timeout=10)
-        pytest.fail("grid run smoke did not finish within 180 s")
-    finally:
-        kill_tree(list(run_pids(out).values()))  # nothing may outlive the run
-    assert proc.returncode == 0, output.decode(errors="replace")[-3000:]
+    assert smoke_run_once.rc == 0, smoke_run_once.stdout[-3000:]
+    out = smoke_run_once.out
     assert (out / "traffic.mcap").exists() and (out / "summary.json").exists()
     return out
 

@@ -12,17 +12,13 @@ from grid.protocol import messages as m
 from grid.record.recorder import iter_messages
 from grid.protocol.scenario import load_scenario
 
-from tests.procutil import run_grid
-
 pytestmark = pytest.mark.processes
 
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("smoke") / "run"
-    rc, stdout = run_grid(["run", "smoke", "--out", str(out)], out, 90)
-    return out, rc, stdout
+@pytest.fixture
+def smoke_run(smoke_run_once):
+    return smoke_run_once.out, smoke_run_once.rc, smoke_run_once.stdout
 
 
 def test_run_completes_and_shows_progress(smoke_run):

@@ -1,0 +1,94 @@
+"""One agent step: the building process and the single-building closed loop plan and apply alike.
+
+The process (:class:`agents.process.BuildingAgent`, here under local control
+on the in-process hub) and :func:`agents.closed_loop.run_closed_loop` both
+plan with :func:`agents.step.solve_plan` and apply with
+:func:`agents.plant.apply_flow`; this checks that what each feeds them (the
+forecast window, the measured state, the plan's first move and modes) is the
+same, so the two give the same trajectory.
+"""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from agents.ates_model import get_preset
+from agents.closed_loop import run_closed_loop
+from agents.plant import apply_flow, model_step, plant_step, Doublet
+from agents.process import BuildingAgent
+from agents.step import conventional_plan, fallback_plan, solve_plan
+from grid.errors import SolverError
+from grid.protocol import messages as m
+from grid.protocol.scenario import parse_scenario, scenario_path
+from grid.runtime.bus import InProcessHub
+from grid.runtime.proc import StopFlag
+
+RUN = "step"
+PERIODS = 10
+
+
+def _scenario():
+    raw = tomllib.loads(scenario_path("smoke").read_text())
+    raw["periods"] = PERIODS
+    raw.setdefault("mpc", {})["preset"] = "paper2016"
+    return parse_scenario(raw)
+
+
+def test_process_and_closed_loop_give_the_same_trajectory():
+    sc = _scenario()
+    hub = InProcessHub()
+    coord = hub.session("coordinator")
+    coord.declare_token(f"ates/{RUN}/coord/alive")
+    agent = BuildingAgent(hub.session("b01"), sc, "b01", RUN)
+    agent.attach()
+    coord.close()  # no coordinator: the agent runs every period under local control
+    agent.run(StopFlag(), startup_timeout_s=5.0)
+    applied = [m.decode(p) for k, p in hub.trace if k.endswith("/applied")]
+    assert [a.period for a in applied] == list(range(PERIODS))
+
+    loop = run_closed_loop(get_preset("paper2016"), agent.demand, PERIODS, horizon=sc.horizon,
+                           mip_gap=sc.mpc.mip_gap, time_limit_s=sc.mpc.time_limit_s)
+    assert [a.q_s_gj for a in applied] == pytest.approx(list(loop.q_s_gj), rel=1e-6, abs=1e-6)
+    assert [a.u_m3_per_h for a in applied] == pytest.approx(list(loop.u_m3_per_h), rel=1e-6, abs=1e-6)
+    assert [a.electricity_gj for a in applied] == pytest.approx(list(loop.electricity_gj), rel=1e-6, abs=1e-6)
+    assert [a.energy_in_gj for a in applied] == pytest.approx(list(loop.energy_in_gj), rel=1e-6, abs=1e-6)
+    # the process reports backup >= 0 (what the boiler/chiller served); the closed loop the paper's
+    # signed mismatch d + Q_th: equal in size wherever the ATES does not oversupply
+    for a, mismatch in zip(applied, loop.backup_gj):
+        if np.sign(mismatch) == np.sign(a.demand_gj) or abs(mismatch) < 1e-9:
+            assert a.backup_gj == pytest.approx(abs(mismatch), abs=1e-6)
+    assert any(abs(u) > 0 for u in loop.u_m3_per_h)  # the case is not trivial
+
+
+def test_apply_flow_is_the_model_without_doublets_and_the_plant_with_them():
+    p = get_preset("physical")
+    assert apply_flow(p, 50.0, -10.0, 120.0, modes=(1, 0)) == model_step(p, 50.0, -10.0, 120.0, 1, 0)
+    dbl = [Doublet("w", "c", 0)]
+    temps = {"w": 17.0, "c": 8.0}
+    kw = dict(warm_inj_c=18.0, cold_inj_c=7.0, ambient_c=12.0)
+    assert apply_flow(p, 50.0, -10.0, 120.0, doublets=dbl, well_temps_c=temps, **kw) == \
+        plant_step(p, dbl, 50.0, -10.0, 120.0, temps, **kw)
+    heat = model_step(p, 50.0, -10.0, 120.0, 1, 0)
+    assert heat.thermal_output_gj < 0 and heat.delivered_heat_gj == pytest.approx(-heat.thermal_output_gj)
+
+
+class _Failing:
+    horizon = 4
+
+    class params:
+        loss_a = 0.9
+
+    def solve(self, *a, **kw):
+        raise SolverError("infeasible", "no solution")
+
+
+def test_a_failed_solve_is_the_storing_fallback_and_conventional_plans_pump_nothing():
+    res = solve_plan(_Failing(), 10.0, np.ones(4))
+    assert res.failed and res.status == "fallback:infeasible" and not np.any(res.u_m3_per_h)
+    assert res.q_s_gj == pytest.approx([10.0, 9.0, 8.1, 7.29, 6.561])
+    assert fallback_plan(10.0, 4, 0.9, "x").status == "fallback:x"
+    conv = conventional_plan(10.0, 4, 0.9)
+    assert conv.status == "conventional" and not conv.failed and conv.q_s_gj[-1] == pytest.approx(6.561)
