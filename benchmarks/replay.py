@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
               f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
               f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}")
         # calibration, same run: only parsing the payloads with the standard library's json
-        from grid.record.replay import read_mcap
+        from grid.record.mcap_reader import read_mcap
 
         payloads = [raw.data for raw in read_mcap(source)]
         parse = []

@@ -20,7 +20,7 @@ import pytest
 
 from grid.protocol import messages as m
 from grid.runtime import security
-from grid.record.recorder import iter_messages
+from grid.record.mcap_reader import iter_messages
 
 from tests.secutil import open_session, put_and_flush, secure_scenario
 from tests.test_failures import Run

@@ -10,7 +10,7 @@ from collections import Counter
 import pytest
 
 from grid.protocol import messages as m
-from grid.record.recorder import iter_messages
+from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import load_scenario, scenario_path
 
 from tests.procutil import run_grid

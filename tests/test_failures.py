@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from grid.protocol import messages as m
 from grid.runtime.bus import BusConfig, ZenohBus
-from grid.record.recorder import iter_messages
+from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import scenario_path
 
 from tests.procutil import kill_tree, run_pids, wait_until

@@ -16,7 +16,7 @@ import pytest
 
 from grid.protocol import messages as m
 from grid.runtime.bus import BusConfig, ZenohBus
-from grid.record.recorder import iter_messages
+from grid.record.mcap_reader import iter_messages
 
 from tests.test_failures import Run, _scenario
 

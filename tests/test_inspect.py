@@ -96,7 +96,7 @@ def test_truncated_file_is_inspected_as_far_as_readable(tmp_path, caplog):
     path = tmp_path / "killed.mcap"
     counts = write_mcap(path, synthetic_run("r1", buildings=2, periods=5), chunk_size=4096, finish=False)
     truncate(path, 0.6)
-    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
+    with caplog.at_level(logging.WARNING, logger="grid.record.mcap_reader"):
         report = inspect_mcap(path)
     assert not report.status.complete and 0 < report.messages < sum(counts.values())
     assert "TRUNCATED" in format_report(report)

@@ -15,7 +15,8 @@ from mcap.reader import make_reader
 from grid.protocol import messages as m
 from grid.runtime.bus import BusConfig, ZenohBus
 from grid.errors import LogFileError
-from grid.record.recorder import McapLog, count_messages, iter_messages, read_metadata
+from grid.record.mcap_reader import count_messages, iter_messages, read_metadata
+from grid.record.recorder import McapLog
 
 from tests.procutil import kill_tree, router, wait_until
 

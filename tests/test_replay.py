@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from grid.protocol import messages as m
-from grid.record import replay
+from grid.record import mcap_reader, replay
 from grid.errors import GridError, LogFileError
 
 from tests.mcap_fixtures import (building_ids, replay_cli, rrd_entity_paths, rrd_verify, synthetic_run, truncate,
@@ -51,7 +51,7 @@ def test_read_order_and_records_match_the_seeking_reader(tmp_path, compression, 
     counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=4, max_rounds=2), compression=compression,
                         chunked=chunked)
     ours = [(r.topic, r.schema_name, r.log_time_ns, r.publish_time_ns, r.sequence, r.data)
-            for r in replay.read_mcap(path)]
+            for r in mcap_reader.read_mcap(path)]
     with open(path, "rb") as f:
         theirs = [(c.topic, s.name, msg.log_time, msg.publish_time, msg.sequence, msg.data)
                   for s, c, msg in make_reader(f).iter_messages(log_time_order=False)]
@@ -78,21 +78,21 @@ def test_invalid_records_are_skipped_and_counted(tmp_path):
 
 def test_summary_decoding_checks_the_fields_it_shows():
     plan = next(msg for _, msg in synthetic_run("r1", buildings=1, periods=1) if msg.TYPE == "Plan")
-    raw = replay.RawMessage("ates/r1/agents/b01/plan", "Plan", "json", 1, 1, 1, plan.to_bytes())
-    light = replay.decode_raw(raw, strict=False)
+    raw = mcap_reader.RawMessage("ates/r1/agents/b01/plan", "Plan", "json", 1, 1, 1, plan.to_bytes())
+    light = mcap_reader.decode_raw(raw, strict=False)
     assert light.TYPE == "Plan" and light.solve_ms == plan.solve_ms and not hasattr(light, "u_m3_per_h")
     bad = json.loads(plan.to_bytes())
     bad["solve_ms"] = -1.0
     raw_bad = raw._replace(data=json.dumps(bad).encode())
     with pytest.raises(GridError):
-        replay.decode_raw(raw_bad, strict=False)
-    assert replay.decode_raw(raw) == plan  # strict is the full message
+        mcap_reader.decode_raw(raw_bad, strict=False)
+    assert mcap_reader.decode_raw(raw) == plan  # strict is the full message
 
 
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
     items = list(synthetic_run("r1", buildings=2, periods=4, late_from_period=2))
     applied = next(msg for _, msg in items if msg.TYPE == "Applied" and any(w.extract_temp_c for w in msg.wells))
-    light = replay.decode_raw(replay.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
+    light = mcap_reader.decode_raw(mcap_reader.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
                                                 applied.to_bytes()), strict=False)
     assert [(w.well_id, w.kind, w.extract_temp_c) for w in light.wells] == \
         [(w.well_id, w.kind, w.extract_temp_c) for w in applied.wells]
@@ -103,9 +103,9 @@ def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
     signed = state.model_copy(update={"wells": [w.model_copy(update={"recovery_efficiency": -0.4,
                                                                      "recovery_efficiency_year": -0.2})
                                                 for w in state.wells]})
-    raw = replay.RawMessage("ates/r1/aquifer/state", "AquiferState", "json", 1, 1, 1, signed.to_bytes())
+    raw = mcap_reader.RawMessage("ates/r1/aquifer/state", "AquiferState", "json", 1, 1, 1, signed.to_bytes())
     for strict in (False, True):
-        got = replay.decode_raw(raw, strict=strict)
+        got = mcap_reader.decode_raw(raw, strict=strict)
         assert [w.recovery_efficiency for w in got.wells] == [-0.4] * len(state.wells)
         assert [w.recovery_efficiency_year for w in got.wells] == [-0.2] * len(state.wells)
         assert [(x.building_id, x.doublets, x.recovery_efficiency) for x in got.systems] == \
@@ -113,7 +113,7 @@ def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
     bad = json.loads(applied.to_bytes())
     bad["wells"][0]["extract_temp_c"] = 500.0  # out of the contract's range: a shown field is checked
     with pytest.raises(GridError):
-        replay.decode_raw(replay.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
+        mcap_reader.decode_raw(mcap_reader.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
                                             json.dumps(bad).encode()), strict=False)
 
 
@@ -144,7 +144,7 @@ def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog, chunked
                         chunked=chunked)
     total = sum(counts.values())
     size = truncate(path, 0.7)
-    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
+    with caplog.at_level(logging.WARNING, logger="grid.record.mcap_reader"):
         res = replay.replay_to_rerun(path, tmp_path / "killed.rrd")
     assert not res.status.complete
     assert 0 < res.messages < total and res.invalid == 0
@@ -159,8 +159,8 @@ def test_file_cut_inside_the_header_recovers_nothing_but_does_not_crash(tmp_path
     path = tmp_path / "stub.mcap"
     write_mcap(path, synthetic_run("r1", buildings=1, periods=1))
     truncate(path, 0.002)
-    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
-        assert list(replay.read_mcap(path)) == []
+    with caplog.at_level(logging.WARNING, logger="grid.record.mcap_reader"):
+        assert list(mcap_reader.read_mcap(path)) == []
     assert "recovered 0 messages" in caplog.text
 
 
@@ -175,7 +175,7 @@ def test_not_mcap_is_a_clear_error(tmp_path, content):
 
 def test_missing_file_is_a_log_file_error(tmp_path):
     with pytest.raises(LogFileError, match="no such file"):
-        list(replay.read_mcap(tmp_path / "nope.mcap"))
+        list(mcap_reader.read_mcap(tmp_path / "nope.mcap"))
 
 
 def test_cli_replay_defaults_to_an_rrd_beside_the_file(small_log, capsys):
@@ -392,19 +392,19 @@ def test_damaged_chunk_stops_the_read_there_with_a_warning(tmp_path, caplog):
     path = tmp_path / "damaged.mcap"
     counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096)
     data = bytearray(path.read_bytes())
-    pos, chunks = len(replay.MCAP_MAGIC), []
+    pos, chunks = len(mcap_reader.MCAP_MAGIC), []
     while pos + 9 <= len(data):
-        op, length = replay._REC_HEAD.unpack_from(data, pos)
-        if op == replay._OP_CHUNK:
+        op, length = mcap_reader._REC_HEAD.unpack_from(data, pos)
+        if op == mcap_reader._OP_CHUNK:
             chunks.append(pos)
         pos += 9 + length
     assert len(chunks) > 4
-    victim = chunks[3] + 9 + replay._CHUNK_HEAD.size + 4 + 8 + 30  # inside the third chunk's zstd frame
+    victim = chunks[3] + 9 + mcap_reader._CHUNK_HEAD.size + 4 + 8 + 30  # inside the third chunk's zstd frame
     data[victim:victim + 64] = bytes(64)
     path.write_bytes(bytes(data))
-    status = replay.ReadStatus(path)
-    with caplog.at_level(logging.WARNING, logger="grid.record.replay"):
-        got = list(replay.read_mcap(path, status))
+    status = mcap_reader.ReadStatus(path)
+    with caplog.at_level(logging.WARNING, logger="grid.record.mcap_reader"):
+        got = list(mcap_reader.read_mcap(path, status))
     assert not status.complete and status.error
     assert 0 < len(got) == status.messages < sum(counts.values())
     assert status.readable_bytes == chunks[3]  # everything before the damaged chunk, nothing of it

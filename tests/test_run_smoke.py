@@ -9,7 +9,7 @@ from collections import Counter
 import pytest
 
 from grid.protocol import messages as m
-from grid.record.recorder import iter_messages
+from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import load_scenario
 
 pytestmark = pytest.mark.processes

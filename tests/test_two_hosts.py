@@ -20,7 +20,7 @@ import pytest
 
 from grid.runtime import security
 from grid.runtime.proc import read_stats
-from grid.record.recorder import count_messages
+from grid.record.mcap_reader import count_messages
 from grid.protocol.scenario import load_scenario
 
 from tests.procutil import kill_tree, wait_until

@@ -46,13 +46,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from grid.record import replay
+    from grid.record import mcap_reader, replay
 
     if not args.speed >= 0:
         raise ConfigError("--speed", args.speed, "a number >= 0 (0 = as fast as possible)")
     if args.field_scale_k is not None and not args.field_scale_k > 0:
         raise ConfigError("--field-scale-k", args.field_scale_k, "a number > 0")
-    replay.check_mcap(args.file)
+    mcap_reader.check_mcap(args.file)
     rrd = args.rrd
     if rrd is None and not args.spawn and not args.republish:
         rrd = args.file.with_suffix(".rrd")

@@ -6,7 +6,7 @@ the invalid payloads the recorder kept as ``invalid/<key>`` attachments, and
 — when the run's ``summary.json`` is beside the file — the run's own counts:
 published vs recorded, dropped invalid messages, lost agents. A truncated
 file is inspected as far as it is readable (with the recovery warning of
-:func:`grid.record.replay.read_mcap`); a file that is not MCAP raises
+:func:`grid.record.mcap_reader.read_mcap`); a file that is not MCAP raises
 :class:`grid.errors.LogFileError`.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from grid.errors import MessageError
-from grid.record.replay import ReadStatus, check_mcap, decode_raw, read_mcap
+from grid.record.mcap_reader import ReadStatus, check_mcap, decode_raw, read_mcap
 
 log = logging.getLogger(__name__)
 

@@ -58,7 +58,7 @@ from typing import Any
 from grid.ghg import ghg_t
 from grid.protocol import messages as m
 from grid.physics import WATER_HEAT_CAPACITY_J_PER_M3_K
-from grid.record.recorder import iter_messages
+from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import Scenario
 
 log = logging.getLogger(__name__)

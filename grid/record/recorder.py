@@ -44,11 +44,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 from grid.protocol import messages as m
+from grid.record.mcap_reader import RECORDER_METADATA
 from grid.runtime.bus import Bus, open_bus
-from grid.errors import BusError, LogFileError, MessageError
+from grid.errors import BusError, MessageError
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
 
@@ -56,7 +57,7 @@ log = logging.getLogger("grid.record.recorder")
 
 CHUNK_SIZE = 128 * 1024
 FLUSH_EVERY_S = 2.0
-METADATA_NAME = "ates.recorder"
+METADATA_NAME = RECORDER_METADATA
 
 
 def _compression():
@@ -253,74 +254,6 @@ class Recorder:
         out.update(process="recorder", run_id=self.keys.run_id, out=str(self.out),
                    published=dict(self.bus.published))
         return out
-
-
-# --------------------------------------------------------------------------- reading back
-
-
-def iter_messages(path: str | Path) -> Iterator[tuple[str, str, int, int, bytes]]:
-    """Yield ``(topic, schema_name, log_time, publish_time, data)`` in file order.
-
-    Uses the seeking reader for a finished file and falls back to the stream
-    reader (which recovers every complete chunk) for one whose writer was
-    killed before ``finish()``.
-    """
-    from mcap.reader import make_reader
-
-    p = Path(path)
-    if not p.is_file():
-        raise LogFileError(f"{p}: no such MCAP file")
-    try:
-        with open(p, "rb") as f:
-            reader = make_reader(f)
-            for schema, channel, msg in reader.iter_messages(log_time_order=False):
-                yield channel.topic, schema.name if schema else "", msg.log_time, msg.publish_time, msg.data
-        return
-    except Exception as exc:  # the seeking reader refuses unfinished files
-        log.info("%s: seeking read failed (%s); recovering with the stream reader", p, exc)
-    yield from _recover(p)
-
-
-def _recover(p: Path) -> Iterator[tuple[str, str, int, int, bytes]]:
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, int]] = {}
-    with open(p, "rb") as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, rec.schema_id)
-                elif isinstance(rec, Message):
-                    topic, sid = channels.get(rec.channel_id, ("?", 0))
-                    yield topic, schemas.get(sid, ""), rec.log_time, rec.publish_time, rec.data
-        except Exception as exc:  # truncated tail: everything before it was yielded
-            log.info("%s: stream ends early (%s)", p, exc)
-
-
-def count_messages(path: str | Path) -> dict[str, int]:
-    """Messages per topic as written to the MCAP file."""
-    counts: collections.Counter = collections.Counter()
-    for topic, *_ in iter_messages(path):
-        counts[topic] += 1
-    return dict(counts)
-
-
-def read_metadata(path: str | Path) -> dict[str, str]:
-    """The recorder's ``ates.recorder`` metadata (empty if the file is unfinished)."""
-    from mcap.reader import make_reader
-
-    try:
-        with open(path, "rb") as f:
-            for md in make_reader(f).iter_metadata():
-                if md.name == METADATA_NAME:
-                    return dict(md.metadata)
-    except Exception:
-        pass
-    return {}
 
 
 # --------------------------------------------------------------------------- main

@@ -389,7 +389,7 @@ class Launcher:
 
     # ------------------------------------------------------------------ results
     def summary(self) -> dict[str, Any]:
-        from grid.record.recorder import count_messages
+        from grid.record.mcap_reader import count_messages
 
         stats = {n: read_stats(c.stats_path) or {} for n, c in self.children.items() if c.stats_path}
         published: dict[str, int] = {}
