@@ -317,7 +317,7 @@ class BuildingAgent:
         k = self.keys
         for kx in (k.clock, k.round, k.decision, k.run_end, k.aquifer_state, k.permit_reply(self.id)):
             self.bus.subscribe(kx, self._on_sample)
-        self.bus.subscribe_liveliness(f"{k.root}/coord/alive", self._on_coord_live)
+        self.bus.subscribe_liveliness(k.service_alive("coord"), self._on_coord_live)
         self.bus.declare_token(k.alive(self.id))
 
     def _env(self, period: int) -> dict[str, Any]:
@@ -595,12 +595,12 @@ def claim_building_id(bus: Bus, keys: m.Keys, candidates: list[str], settle_s: f
     for cand in candidates:
         if bus.alive(keys.alive(cand), timeout_s=settle_s):
             continue
-        if bus.alive(f"{keys.root}/claims/{cand}/*", timeout_s=settle_s):
+        if bus.alive(keys.claims(cand), timeout_s=settle_s):
             continue  # someone claimed it before us (the winner keeps its claim token)
-        mine = f"{keys.root}/claims/{cand}/{nonce}"
+        mine = keys.claim(cand, nonce)
         bus.declare_token(mine)
         sleep(settle_s)
-        claims = bus.alive(f"{keys.root}/claims/{cand}/*", timeout_s=settle_s)
+        claims = bus.alive(keys.claims(cand), timeout_s=settle_s)
         holders = sorted(k.rsplit("/", 1)[-1] for k in claims)
         alive_now = bus.alive(keys.alive(cand), timeout_s=settle_s)
         if holders and holders[0] == nonce and not alive_now:

@@ -176,11 +176,11 @@ class AquiferService:
 
     def attach(self) -> None:
         k = self.keys
-        for kx in (k.applied_all, k.decision, k.clock, k.run_end, f"{k.root}/permits/*/reply"):
+        for kx in (k.applied_all, k.decision, k.clock, k.run_end, k.permit_reply_all):
             self.bus.subscribe(kx, self._on_sample)
-        self.bus.subscribe_liveliness(f"{k.root}/coord/alive", self._on_coord)
+        self.bus.subscribe_liveliness(k.service_alive("coord"), self._on_coord)
         self.bus.declare_queryable(k.aquifer_interaction, self._on_query)
-        self.bus.declare_token(f"{k.root}/aquifer/alive")
+        self.bus.declare_token(k.service_alive("aquifer"))
 
     def _env(self, period: int) -> dict[str, Any]:
         return dict(sender=SENDER, run_id=self.run_id, period=period, sim_time_h=max(period, 0) * self.sc.period_h)

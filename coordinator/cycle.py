@@ -155,11 +155,11 @@ class Coordinator:
     def attach(self) -> None:
         """Subscribe (plans, applied, aquifer state, liveliness) and declare our token."""
         k = self.keys
-        for kx in (k.plan_all, k.applied_all, k.aquifer_state, f"{k.root}/permits/*/request"):
+        for kx in (k.plan_all, k.applied_all, k.aquifer_state, k.permit_request_all):
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(k.alive_all, self._on_live)
-        self.bus.subscribe_liveliness(f"{k.root}/*/alive", self._on_live)
-        self.bus.declare_token(f"{k.root}/coord/alive")
+        self.bus.subscribe_liveliness(k.services_alive, self._on_live)
+        self.bus.declare_token(k.service_alive("coord"))
 
     def _envelope(self, period: int) -> dict[str, Any]:
         return dict(sender=SENDER, run_id=self.run_id, period=period,

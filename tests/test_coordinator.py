@@ -255,7 +255,7 @@ def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
     coord.attach()
     keys = m.Keys(RUN)
     replies = []
-    hub.session("watch").subscribe(f"{keys.root}/permits/*/reply", lambda k, p: replies.append(m.decode(p)))
+    hub.session("watch").subscribe(keys.permit_reply_all, lambda k, p: replies.append(m.decode(p)))
     app = hub.session("b01")
 
     def ask(agent, no, payload=None):

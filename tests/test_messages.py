@@ -78,3 +78,34 @@ def test_keys_map_to_their_message_types():
     assert m.expected_type(keys.clock) == "Clock"
     assert m.expected_type("ates/r1/agents/b07/unknown") is None
     assert m.expected_type("other/r1/clock") is None
+
+
+def test_every_key_comes_from_the_one_builder():
+    """Keys builds every key expression; each typed key maps back to its message type."""
+    k = m.Keys("r1")
+    typed = {k.clock: "Clock", k.round: "Round", k.decision: "Decision", k.run_end: "RunEnd",
+             k.plan("b01"): "Plan", k.applied("b01"): "Applied", k.notice("coordinator"): "Notice",
+             k.permit_request("b01"): "PermitRequest", k.permit_reply("b01"): "PermitReply",
+             k.aquifer_state: "AquiferState", k.aquifer_field: "AquiferField",
+             k.aquifer_interaction: "InteractionReply"}
+    assert {m.expected_type(key): t for key, t in typed.items()} == {t: t for t in typed.values()}
+    assert set(typed.values()) == set(m.KEY_TYPES.values())
+    assert k.service_alive("coord") == "ates/r1/coord/alive" and k.alive("b01") == "ates/r1/agents/b01/alive"
+    assert k.claim("b01", "ab") == "ates/r1/claims/b01/ab" and k.claims("b01") == "ates/r1/claims/b01/*"
+    assert m.expected_type(k.service_alive("aquifer")) is None
+
+
+def test_no_hand_built_key_expressions_outside_the_builder():
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    pattern = re.compile(r"""f["']\{[\w.()]*root\}/|["']ates/\{""")
+    hits = []
+    for pkg in ("grid", "agents", "coordinator", "aquifer"):
+        for path in (root / pkg).rglob("*.py"):
+            if path.name == "messages.py" or path.name == "security.py":  # the builder; the ACL's rule patterns
+                continue
+            hits += [f"{path.relative_to(root)}:{i}" for i, line in enumerate(path.read_text().splitlines(), 1)
+                     if pattern.search(line)]
+    assert hits == []

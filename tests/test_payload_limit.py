@@ -46,7 +46,7 @@ def test_recorder_stores_size_and_reason_of_an_oversize_payload_not_the_payload(
         try:
             probe = ZenohBus(BusConfig.client(ep), "probe")
             try:
-                wait_until(lambda: probe.alive(f"{keys.root}/recorder/alive"), 30.0, what="recorder token")
+                wait_until(lambda: probe.alive(keys.service_alive("recorder")), 30.0, what="recorder token")
                 probe.publish_raw(keys.clock, b"{" + b" " * 20_000 + b"}")
                 probe.publish(keys.notice("probe"), m.Notice(sender="probe", run_id=run_id, period=0,
                                                              sim_time_h=0.0, text="small"))

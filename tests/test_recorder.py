@@ -90,7 +90,7 @@ def test_recorder_process_records_everything_and_finishes_on_sigterm(tmp_path):
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
         bus = ZenohBus(BusConfig.client(ep), "pub")
         try:
-            wait_until(lambda: bus.alive(f"{keys.root}/recorder/alive"), 20.0, what="recorder token")
+            wait_until(lambda: bus.alive(keys.service_alive("recorder")), 20.0, what="recorder token")
             for k in range(200):
                 bus.publish(keys.plan(f"b0{k % 3 + 1}"), _plan(f"b0{k % 3 + 1}", k))
             bus.publish_raw(keys.plan("b01"), b"not json")

@@ -533,6 +533,34 @@ class Keys:
     def permit_reply(self, agent_id: str) -> str:
         return f"{self.root}/permits/{agent_id}/reply"
 
+    @property
+    def permit_request_all(self) -> str:
+        return f"{self.root}/permits/*/request"
+
+    @property
+    def permit_reply_all(self) -> str:
+        return f"{self.root}/permits/*/reply"
+
+    @property
+    def notice_all(self) -> str:
+        return f"{self.root}/notice/*"
+
+    def service_alive(self, service: str) -> str:
+        """Liveliness token of a service process: ``coord``, ``aquifer``, ``recorder``, ``live_view``."""
+        return f"{self.root}/{service}/alive"
+
+    @property
+    def services_alive(self) -> str:
+        """Every service's liveliness token (``ates/<run>/*/alive``; agents' tokens are one level deeper)."""
+        return f"{self.root}/*/alive"
+
+    def claim(self, agent_id: str, nonce: str) -> str:
+        """A replica's claim on a building id (``--id auto``)."""
+        return f"{self.root}/claims/{agent_id}/{nonce}"
+
+    def claims(self, agent_id: str) -> str:
+        return f"{self.root}/claims/{agent_id}/*"
+
 
 #: Which message type travels on which key (pattern with the run root removed).
 KEY_TYPES: dict[str, str] = {

@@ -204,8 +204,8 @@ class Recorder:
         with open(self.out, "wb") as f:
             mlog = McapLog(f, self.keys.run_id)
             self.bus.subscribe(self.keys.all, self._on_sample, on_oversize=self._on_oversize)
-            self.bus.subscribe_liveliness(f"{self.keys.root}/coord/alive", self._on_coord)
-            self.bus.declare_token(f"{self.keys.root}/recorder/alive")
+            self.bus.subscribe_liveliness(self.keys.service_alive("coord"), self._on_coord)
+            self.bus.declare_token(self.keys.service_alive("recorder"))
             log.info("recording %s to %s", self.keys.all, self.out)
             last_msg = time.monotonic()
             last_stats = 0.0
@@ -233,7 +233,7 @@ class Recorder:
                     if stop.is_set() and self.inbox.empty():
                         break
                 # drain what is already queued (a stop request does not lose it)
-                self.bus.undeclare_token(f"{self.keys.root}/recorder/alive")
+                self.bus.undeclare_token(self.keys.service_alive("recorder"))
                 deadline = time.monotonic() + 2.0
                 while time.monotonic() < deadline:
                     try:

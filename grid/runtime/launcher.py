@@ -224,7 +224,7 @@ class Launcher:
         self.bus = open_bus([self.endpoint], "launcher", str(cfg) if cfg else None)
         self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
         self.bus.subscribe(self.keys.run_end, lambda k, p: self.events.put(("end", p)))
-        self.bus.subscribe(f"{self.keys.root}/notice/*", lambda k, p: self.events.put(("notice", p)))
+        self.bus.subscribe(self.keys.notice_all, lambda k, p: self.events.put(("notice", p)))
         live = set()
         live_lock = threading.Lock()
 
@@ -232,12 +232,12 @@ class Launcher:
             with live_lock:
                 (live.add if alive else live.discard)(key)
 
-        self.bus.subscribe_liveliness(f"{self.keys.root}/*/alive", on_live)
+        self.bus.subscribe_liveliness(self.keys.services_alive, on_live)
         # 3. recorder
         self._spawn("recorder", "grid.record.recorder", [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
                     "recorder")
         deadline = time.monotonic() + 30.0
-        while f"{self.keys.root}/recorder/alive" not in live:
+        while self.keys.service_alive("recorder") not in live:
             if time.monotonic() > deadline or not self.children["recorder"].alive():
                 raise GridError(f"recorder not ready (see {self.out / 'proc/recorder.log'})")
             time.sleep(0.05)
@@ -249,7 +249,7 @@ class Launcher:
                 args.append("--spawn")
             self._spawn("live_view", "grid.viewer.live_view", args, "view")
             deadline = time.monotonic() + 30.0
-            while f"{self.keys.root}/live_view/alive" not in live:
+            while self.keys.service_alive("live_view") not in live:
                 if time.monotonic() > deadline or not self.children["live_view"].alive():
                     self._progress("warning: the live view is not ready; going on without waiting for it")
                     break

@@ -94,7 +94,7 @@ class LiveStats:
 
 
 def token_key(run_id: str) -> str:
-    return f"{m.Keys(run_id).root}/live_view/alive"
+    return m.Keys(run_id).service_alive("live_view")
 
 
 def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: str, rrd: Path, *,
