@@ -282,7 +282,7 @@ def _stats_section(path: Path | str, title: str) -> list[str]:
 
 def rrd_entity_paths(path: Path | str, roots: tuple[str, ...] | None = None) -> set[str]:
     """Entity paths ``rerun rrd stats`` lists under the views' roots (blueprint and properties left out)."""
-    from grid.viewer.views import ROOTS
+    from grid.viewer.catalogue import ROOTS
 
     roots = roots or ROOTS
     return {p for p in _stats_section(path, "Num chunks per entity") if p.lstrip("/").split("/")[0] in roots}

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from grid.protocol import messages as m
+from grid.viewer import blueprint, catalogue, colours, layout
 from grid.viewer import views as v
 from grid.ghg import GhgFactors, ghg_kg, ghg_t
 
@@ -14,7 +15,7 @@ from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_indexes, rrd
 ENV = dict(run_id="r1", sim_time_h=0.0)
 
 #: A run's plots and spacing policy, as a scenario.json would give them.
-_LAYOUT = v.RunLayout(spacing_factor=3.0, same_kind_factor=1.0, design_radius_m=50.9,
+_LAYOUT = layout.RunLayout(spacing_factor=3.0, same_kind_factor=1.0, design_radius_m=50.9,
                       plots_m=(("b01", (0.0, 500.0, 0.0, 1000.0)), ("b02", (500.0, 1000.0, 0.0, 1000.0))))
 
 
@@ -28,19 +29,19 @@ def _applied(bid: str, period: int, **kw) -> m.Applied:
 
 @pytest.fixture()
 def views():
-    rec = v.new_recording()  # no sink: logging goes nowhere, the buffers are inspected
+    rec = blueprint.new_recording()  # no sink: logging goes nowhere, the buffers are inspected
     return v.GridViews(rec, send_blueprint=False)
 
 
 def test_diverging_scale_runs_blue_white_red_and_clips():
-    rgb = v.diverging_rgb(np.array([[-100.0, -6.0, 0.0, 6.0, 100.0]]), 6.0)
+    rgb = colours.diverging_rgb(np.array([[-100.0, -6.0, 0.0, 6.0, 100.0]]), 6.0)
     assert rgb.shape == (1, 5, 3) and rgb.dtype == np.uint8
     cold, neg, mid, pos, hot = rgb[0].astype(int)
     assert (cold == neg).all() and (hot == pos).all()  # clipped at the scale
     assert cold[2] > cold[0] and hot[0] > hot[2]  # blue end, red end
     assert mid.min() > 230  # near white at 0 K
     with pytest.raises(ValueError):
-        v.diverging_rgb(np.zeros(3), 0.0)
+        colours.diverging_rgb(np.zeros(3), 0.0)
 
 
 def test_ghg_accounting_is_the_runs_kpi_accounting():
@@ -86,7 +87,7 @@ def test_applied_becomes_per_building_series_and_states(views):
 
 
 def test_modes_follow_the_binaries():
-    assert [v.building_mode(1, 0), v.building_mode(0, 1), v.building_mode(0, 0)] == ["heating", "cooling", "storing"]
+    assert [layout.building_mode(1, 0), layout.building_mode(0, 1), layout.building_mode(0, 0)] == ["heating", "cooling", "storing"]
 
 
 def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
@@ -102,7 +103,7 @@ def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
     rows = views._rows["aquifer/map/wells"]
     assert rows.fields["positions"] == [(100, 200), (300, 200)]
     assert rows.fields["radii"] == [48.9, 1.0]  # a zero radius is drawn at 1 m
-    assert rows.fields["colors"] == [v.WARM_RGBA, v.COLD_RGBA]
+    assert rows.fields["colors"] == [colours.WARM_RGBA, colours.COLD_RGBA]
     assert rows.fields["labels"] == ["b01-warm", "b02 w2"]
     assert views.buffered("kpi/active_wells") == [(2, 2)]
     assert views.buffered("kpi/subsurface_use_fraction") == [(2, 0.1)]
@@ -166,7 +167,7 @@ def _component(archetypes, name):
 
 
 def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
-    rec = v.new_recording()
+    rec = blueprint.new_recording()
     out = tmp_path / "field.rrd"
     rec.save(str(out))
     spy = _Spy(rec)
@@ -187,8 +188,8 @@ def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
     assert (fmt["width"], fmt["height"]) == (20, 10)
     (buffer,), = image["Image:buffer"]
     pixels = np.frombuffer(bytes(buffer), dtype=np.uint8).reshape(10, 20, 3)
-    assert tuple(pixels[0, 0]) == tuple(v.diverging_rgb(np.array(3.0), v.DEFAULT_FIELD_SCALE_K))
-    assert tuple(pixels[5, 5]) == tuple(v.diverging_rgb(np.array(0.0), v.DEFAULT_FIELD_SCALE_K))
+    assert tuple(pixels[0, 0]) == tuple(colours.diverging_rgb(np.array(3.0), colours.DEFAULT_FIELD_SCALE_K))
+    assert tuple(pixels[5, 5]) == tuple(colours.diverging_rgb(np.array(0.0), colours.DEFAULT_FIELD_SCALE_K))
     # the map is y-flipped (north up); the colour bar then runs from -scale at y_min to +scale at y_max
     (_, flip, static), = [x for x in spy.logged if x[0] == "aquifer/map"]
     assert static and _component(flip, "scale") == [[1.0, -1.0, 1.0]]
@@ -207,7 +208,7 @@ def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
 
 
 def test_a_whole_run_makes_a_verified_recording_with_every_entity(tmp_path):
-    rec = v.new_recording()
+    rec = blueprint.new_recording()
     out = tmp_path / "run.rrd"
     rec.save(str(out))
     views = v.GridViews(rec)
@@ -229,7 +230,7 @@ def test_a_whole_run_makes_a_verified_recording_with_every_entity(tmp_path):
 
 
 def test_data_lives_on_the_messages_own_timelines(tmp_path):
-    rec = v.new_recording()
+    rec = blueprint.new_recording()
     out = tmp_path / "t.rrd"
     rec.save(str(out))
     views = v.GridViews(rec, send_blueprint=False)  # the blueprint store has its own timelines
@@ -248,7 +249,7 @@ def _views_of(container):
 
 
 def test_blueprint_shows_every_building_at_once():
-    bp = v.default_blueprint(["b01", "b02"])
+    bp = blueprint.default_blueprint(["b01", "b02"])
     views = list(_views_of(bp.root_container))
     by_name = {str(view.name): view for view in views}
     demand = next(view for name, view in by_name.items() if name.startswith("Demand"))
@@ -260,8 +261,8 @@ def test_blueprint_shows_every_building_at_once():
 
 
 def test_documented_entity_paths_cover_what_is_logged():
-    documented = {p for p, _ in v.ENTITY_PATHS}
-    views = v.GridViews(v.new_recording(), send_blueprint=False, layout=_LAYOUT)
+    documented = {p for p, _ in catalogue.ENTITY_PATHS}
+    views = v.GridViews(blueprint.new_recording(), send_blueprint=False, layout=_LAYOUT)
     views.log_many(msg for _, msg in synthetic_run(buildings=2, periods=3, max_rounds=2))
     views._emit_ghg(before=None)
     assert {"aquifer/map/plots", "aquifer/map/spacing_opposite", "buildings/b01/extract_temp_c/b01-cold"} <= views.entities
@@ -274,7 +275,7 @@ def test_documented_entity_paths_cover_what_is_logged():
                 parts[3] = "<w>"
             generic = "/".join(parts)
         assert generic in documented, path
-        assert parts[0] in v.ROOTS
+        assert parts[0] in catalogue.ROOTS
 
 
 # --------------------------------------------------------------------------- the live view's consumer loop
@@ -316,7 +317,7 @@ def test_compacting_a_broken_rrd_keeps_the_original(tmp_path):
 
 
 def test_field_placement_is_logged_again_only_when_the_grid_changes():
-    spy = _Spy(v.new_recording())
+    spy = _Spy(blueprint.new_recording())
     views = v.GridViews(spy, send_blueprint=False)
     for k, extent in enumerate([(0.0, 100.0, 0.0, 100.0)] * 3 + [(0.0, 200.0, 0.0, 100.0)]):
         views.log(m.AquiferField.from_array(np.zeros((4, 4)), extent, sender="aquifer", period=k, **ENV))
@@ -338,11 +339,11 @@ def _snapshot(views: v.GridViews) -> dict:
 def test_batched_mapping_equals_one_message_at_a_time():
     """Plans, Applied and AquiferState are mapped in batches; draining after every message gives the same."""
     items = [msg for _, msg in synthetic_run(buildings=3, periods=4, max_rounds=2, seed=5)]
-    one_by_one = v.GridViews(v.new_recording(), send_blueprint=False)
+    one_by_one = v.GridViews(blueprint.new_recording(), send_blueprint=False)
     for msg in items:
         one_by_one.log(msg)
         one_by_one._drain()
-    batched = v.GridViews(v.new_recording(), send_blueprint=False)
+    batched = v.GridViews(blueprint.new_recording(), send_blueprint=False)
     batched.log_many(items)
     assert _snapshot(batched) == _snapshot(one_by_one)
     assert batched.counts == one_by_one.counts and batched.counts["Applied"] == 12
@@ -360,8 +361,8 @@ def test_fast_columns_equal_rerun_archetype_columns():
     assert ours.component_descriptor() == theirs.component_descriptor()
     assert ours.as_arrow_array().equals(theirs.as_arrow_array())
     week, wall = v._time_columns(weeks, walls)
-    ref_week = rr.TimeColumn(v.TIMELINE_WEEK, sequence=weeks)
-    ref_wall = rr.TimeColumn(v.TIMELINE_WALL, timestamp=np.array(walls, dtype="datetime64[ns]"))
+    ref_week = rr.TimeColumn(catalogue.TIMELINE_WEEK, sequence=weeks)
+    ref_wall = rr.TimeColumn(catalogue.TIMELINE_WALL, timestamp=np.array(walls, dtype="datetime64[ns]"))
     assert (week.timeline_name(), wall.timeline_name()) == (ref_week.timeline_name(), ref_wall.timeline_name())
     assert week.as_arrow_array().equals(ref_week.as_arrow_array())
     assert wall.as_arrow_array().equals(ref_wall.as_arrow_array())
@@ -370,8 +371,8 @@ def test_fast_columns_equal_rerun_archetype_columns():
 def test_packed_rows_keep_values_and_colour_bytes():
     xy = v._packed("positions", [(1.0, 2.0), (3.5, -4.0)])
     assert xy.dtype == np.float32 and xy.tolist() == [[1.0, 2.0], [3.5, -4.0]]
-    rgba = v._packed("colors", [v.WARM_RGBA, v.COLD_RGBA])
-    assert rgba.dtype == np.uint8 and rgba.tolist() == [list(v.WARM_RGBA), list(v.COLD_RGBA)]
+    rgba = v._packed("colors", [colours.WARM_RGBA, colours.COLD_RGBA])
+    assert rgba.dtype == np.uint8 and rgba.tolist() == [list(colours.WARM_RGBA), list(colours.COLD_RGBA)]
     assert v._packed("labels", ["a", "b"]) == ["a", "b"]
     assert v._packed("colors", [(1, 2, 3), (1, 2, 3, 4)]) == [(1, 2, 3), (1, 2, 3, 4)]
 
@@ -406,7 +407,7 @@ def _latest_at(rows: dict[int, list], week: int) -> list | None:
 
 
 def test_a_well_built_mid_run_is_on_the_map_from_then_on_and_only_once(tmp_path):
-    rec = v.new_recording()
+    rec = blueprint.new_recording()
     out = tmp_path / "late.rrd"
     rec.save(str(out))
     spy = _Spy(rec)
@@ -446,7 +447,7 @@ def test_a_well_listed_twice_is_drawn_and_counted_once(views, caplog):
 
 
 def test_spacing_rings_use_the_policy_and_the_granted_design_radius():
-    views = v.GridViews(v.new_recording(), send_blueprint=False, layout=_LAYOUT)
+    views = v.GridViews(blueprint.new_recording(), send_blueprint=False, layout=_LAYOUT)
     views.log(m.PermitReply(sender="coord", period=0, agent_id="b01", request_no=0, granted=True,
                             warm_well_id="b01-warm", cold_well_id="b01-cold", warm_xy_m=(100.0, 100.0),
                             cold_xy_m=(300.0, 100.0), thermal_radius_m=40.0, active_from_period=1, **ENV))
@@ -457,13 +458,13 @@ def test_spacing_rings_use_the_policy_and_the_granted_design_radius():
     assert opp.weeks == [1] and opp.fields["centers"] == [(100.0, 100.0), (300.0, 100.0), (900.0, 900.0)]
     assert opp.fields["half_sizes"] == [(120.0, 120.0), (120.0, 120.0), (pytest.approx(152.7), pytest.approx(152.7))]
     # around a warm well the ring of the cold-well rule (cold colour), around a cold well the warm colour
-    assert [c[:3] for c in opp.fields["colors"]] == [v.COLD_RGBA[:3], v.WARM_RGBA[:3], v.COLD_RGBA[:3]]
+    assert [c[:3] for c in opp.fields["colors"]] == [colours.COLD_RGBA[:3], colours.WARM_RGBA[:3], colours.COLD_RGBA[:3]]
     assert same.fields["half_sizes"][:2] == [(40.0, 40.0)] * 2  # d_same = 1
-    assert [c[:3] for c in same.fields["colors"]] == [v.WARM_RGBA[:3], v.COLD_RGBA[:3], v.WARM_RGBA[:3]]
+    assert [c[:3] for c in same.fields["colors"]] == [colours.WARM_RGBA[:3], colours.COLD_RGBA[:3], colours.WARM_RGBA[:3]]
 
 
 def test_without_the_scenario_there_are_no_rings_or_plots(views, tmp_path):
-    assert v.RunLayout.from_run_dir(tmp_path) == v.RunLayout()
+    assert layout.RunLayout.from_run_dir(tmp_path) == layout.RunLayout()
     views.log(_state(0, [_well("b01-warm", "b01", "warm", 100.0, 100.0, thermal_radius_m=30.0)]))
     views.flush()
     assert "aquifer/map/wells" in views.entities
@@ -477,17 +478,17 @@ def test_run_layout_comes_from_the_runs_scenario_json(tmp_path):
 
     sc = load_scenario("city-smoke")
     (tmp_path / "scenario.json").write_text(json.dumps(sc.to_dict()))
-    lay = v.RunLayout.from_run_dir(tmp_path)
+    lay = layout.RunLayout.from_run_dir(tmp_path)
     assert lay.spacing_factor == sc.buildings.spacing_factor and lay.same_kind_factor == sc.buildings.same_kind_factor
     assert lay.design_radius_m == pytest.approx(sc.design_radius_m)
     assert [bid for bid, _ in lay.plots_m] == sc.building_ids
     assert [box for _, box in lay.plots_m] == [tuple(s.plot_m) for s in sc.sites]
     (tmp_path / "scenario.json").write_text("{not json")
-    assert v.RunLayout.from_run_dir(tmp_path) == v.RunLayout()
+    assert layout.RunLayout.from_run_dir(tmp_path) == layout.RunLayout()
 
 
 def test_plots_are_drawn_as_closed_rectangles(tmp_path):
-    spy = _Spy(v.new_recording())
+    spy = _Spy(blueprint.new_recording())
     views = v.GridViews(spy, send_blueprint=False, layout=_LAYOUT)
     views.log(m.Clock(sender="coord", period=0, period_h=168.0, horizon=4, agents=["b01", "b02"], periods_total=4,
                       **ENV))
@@ -555,14 +556,14 @@ def _matches(filters: list[str], path: str) -> bool:
 
 
 def test_blueprint_has_separate_well_temperature_extraction_and_radius_views():
-    views = v.GridViews(v.new_recording(), send_blueprint=False)
+    views = v.GridViews(blueprint.new_recording(), send_blueprint=False)
     views.log_many(msg for _, msg in synthetic_run(buildings=3, periods=4, late_from_period=2))
     views._drain()
-    bp = v.default_blueprint(views.buildings)
+    bp = blueprint.default_blueprint(views.buildings)
     by_name = {str(view.name): list(view.contents) for view in _views_of(bp.root_container)}
-    temps = by_name[v.WELL_TEMP_VIEW]
-    drawn = by_name[v.EXTRACT_TEMP_VIEW]
-    radii = by_name[v.RADIUS_VIEW]
+    temps = by_name[blueprint.WELL_TEMP_VIEW]
+    drawn = by_name[blueprint.EXTRACT_TEMP_VIEW]
+    radii = by_name[blueprint.RADIUS_VIEW]
     kinds = {"well_temp_c": temps, "extract_temp_c": drawn, "thermal_radius_m": radii}
     per_well = [p for p in views.entities if p.startswith("buildings/") and p.count("/") == 3]
     assert {p.split("/")[2] for p in per_well} >= set(kinds)

@@ -78,7 +78,7 @@ def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | N
     """
     import rerun as rr
 
-    from grid.viewer.views import new_recording
+    from grid.viewer.blueprint import new_recording
 
     if rrd is None and not spawn:
         raise ValueError("need an .rrd path or spawn=True")
@@ -120,11 +120,13 @@ def replay_to_rerun(
     ``ghg``: emission factors (:class:`grid.ghg.GhgFactors`); by default those
     of the run's ``scenario.json`` beside the file, else the scenario defaults.
     ``layout``: building plots and spacing policy on the map
-    (:class:`grid.viewer.views.RunLayout`); by default from the same ``scenario.json``,
+    (:class:`grid.viewer.layout.RunLayout`); by default from the same ``scenario.json``,
     else none.
     """
     from grid.ghg import GhgFactors
-    from grid.viewer.views import DEFAULT_FIELD_SCALE_K, GridViews, RunLayout
+    from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
+    from grid.viewer.layout import RunLayout
+    from grid.viewer.views import GridViews
 
     import gc
 

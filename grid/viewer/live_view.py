@@ -103,7 +103,9 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
     from grid.record.replay import open_recording
     from grid.ghg import GhgFactors
-    from grid.viewer.views import DEFAULT_FIELD_SCALE_K, GridViews, RunLayout
+    from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
+    from grid.viewer.layout import RunLayout
+    from grid.viewer.views import GridViews
 
     keys = m.Keys(run_id)
     stats = LiveStats()

@@ -8,14 +8,14 @@ Everything is placed on the ``week`` sequence timeline (the message's
 ``period``) and on a ``wall_time`` timestamp timeline (the message's
 ``wall_time_ns``), never on the time of logging, so replaying a file gives
 the recording that was seen live. The entity paths are listed in
-:data:`ENTITY_PATHS` and in ``docs/observability.md``.
+:data:`grid.viewer.catalogue.ENTITY_PATHS` and in ``docs/observability.md``;
+colours, the map's layout and the blueprint are in the sibling modules.
 
 Scalar series, state lanes, text logs, well points and ellipses are buffered
 and sent in columns (``send_columns``) on :meth:`GridViews.flush`; that is
 what makes replay of a long run fast. Field images are logged as they come.
 
-``rerun`` is imported lazily: the pure functions here (colour map, GHG
-accounting) can be used by processes that do not pay for it.
+``rerun`` is imported lazily, when the first view is made.
 """
 
 from __future__ import annotations
@@ -32,242 +32,17 @@ import numpy as np
 
 from grid.ghg import GhgFactors, ghg_kg
 from grid.protocol import messages as m
+from grid.viewer.blueprint import default_blueprint
+from grid.viewer.catalogue import TIMELINE_ROUND, TIMELINE_WALL, TIMELINE_WEEK
+from grid.viewer.colours import (COLD_RGBA, DEFAULT_FIELD_SCALE_K, LABEL_RGB, LUT_SIZE, MODE_COLORS, MODE_STATES,
+                                 NOTICE_LEVELS, PALETTE, PLOT_LINE_PT, PLOT_RGBA, RING_ALPHA, RING_LINE_PT,
+                                 SAME_RING_ALPHA, SAME_RING_LINE_PT, WARM_RGBA, diverging_rgb)
+from grid.viewer.layout import RunLayout, building_mode, well_label
 
 if TYPE_CHECKING:  # pragma: no cover
     import rerun as rr
-    import rerun.blueprint as rrb
 
 log = logging.getLogger(__name__)
-
-#: Application id of every recording the platform writes.
-APP_ID = "ates_grid"
-
-#: The sequence timeline: the period index ``k`` of the message.
-TIMELINE_WEEK = "week"
-#: Timestamp timeline: the message's own ``wall_time_ns``.
-TIMELINE_WALL = "wall_time"
-#: Sequence timeline of coordination rounds, counted over the whole run.
-TIMELINE_ROUND = "coord_round"
-
-#: Top-level entity roots the views write under (anything else in an .rrd,
-#: e.g. ``/view/<uuid>`` or ``/__properties``, is Rerun's own).
-ROOTS: tuple[str, ...] = ("aquifer", "buildings", "coordinator", "kpi", "log")
-
-#: Every entity path the views write; ``<b>`` is a building (agent) id,
-#: ``<w>`` a well id.
-ENTITY_PATHS: tuple[tuple[str, str], ...] = (
-    ("aquifer/map/field", "Image: ΔT = T − T_ambient [K], colour-mapped, placed in world metres"),
-    ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
-    ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
-    ("aquifer/map", "Transform3D: y flipped, so the map has north (+y) up in Rerun's y-down 2-D view (static)"),
-    ("aquifer/map/plots", "LineStrips2D: the buildings' plots, light rectangles, '<b>' on hover (static; layout \"plots\")"),
-    ("aquifer/map/wells", "Points2D: built wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
-    ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (a row when the well set changes)"),
-    ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
-    ("aquifer/map/spacing_opposite", "Ellipses2D: ring of d·R_th around each well in the opposite kind's colour: "
-     "no well of the other kind may be inside (a row when the well set changes)"),
-    ("aquifer/map/spacing_same", "Ellipses2D: fainter ring of d_same·R_th in the well's own colour (same-kind rule, when d_same > 0)"),
-    ("aquifer/delta_t_max_k", "Scalars: largest ΔT in the field snapshot [K]"),
-    ("aquifer/delta_t_min_k", "Scalars: smallest ΔT in the field snapshot [K]"),
-    ("aquifer/max_interaction_k", "Scalars: largest ΔT at a well caused by other buildings' opposite wells [K]"),
-    ("aquifer/energy_balance_error", "Scalars: the aquifer solver's relative energy balance error [-]"),
-    ("aquifer/step_ms", "Scalars: aquifer step time [ms]"),
-    ("buildings/<b>/demand_gj", "Scalars: heat (+) / cold (−) demand of the period [GJ]"),
-    ("buildings/<b>/delivered_heat_gj", "Scalars: heat delivered by the ATES [GJ]"),
-    ("buildings/<b>/delivered_cold_gj", "Scalars: cold delivered by the ATES [GJ]"),
-    ("buildings/<b>/backup_gj", "Scalars: backup boiler/chiller energy [GJ]"),
-    ("buildings/<b>/electricity_gj", "Scalars: heat pump and pump electricity [GJ]"),
-    ("buildings/<b>/stored_energy_gj", "Scalars: stored energy Q_s at the start of the period [GJ]"),
-    ("buildings/<b>/pump_flow_m3_per_h", "Scalars: applied pump flow u (> 0 charges) [m³/h]"),
-    ("buildings/<b>/ground_energy_gj", "Scalars: heat exchanged with the aquifer in the period [GJ]"),
-    ("buildings/<b>/unmet_gj", "Scalars: demand neither the ATES nor the backup met [GJ]"),
-    ("buildings/<b>/clamped_gj", "Scalars: energy of the accepted move beyond what the building had (clamped away) [GJ]"),
-    ("buildings/<b>/doublets", "Scalars: active doublets of the building (0: conventional system alone)"),
-    ("buildings/<b>/system_recovery_efficiency", "Scalars: signed recovery efficiency of the building's ATES system so far [-]"),
-    ("buildings/<b>/system_recovery_efficiency_year", "Scalars: signed recovery efficiency over the last full year [-]"),
-    ("buildings/<b>/solve_ms", "Scalars: MPC solve time of the applied plan [ms]"),
-    ("buildings/<b>/plan_solve_ms", "Scalars: solve time of every plan (one per round) [ms]"),
-    ("buildings/<b>/mode", "StateChange: heating / cooling / storing"),
-    ("buildings/<b>/solver_status", "StateChange: solver status of the applied plan"),
-    ("buildings/<b>/well_temp_c/<w>", "Scalars: well temperature from the aquifer [°C]"),
-    ("buildings/<b>/extract_temp_c/<w>", "Scalars: temperature of the water an extracting well drew [°C] (periods it extracted)"),
-    ("buildings/<b>/thermal_radius_m/<w>", "Scalars: thermal radius from stored volume [m]"),
-    ("buildings/<b>/recovery_efficiency/<w>", "Scalars: signed recovery efficiency of the well so far [-] (when defined)"),
-    ("buildings/<b>/recovery_efficiency_year/<w>", "Scalars: signed recovery efficiency over the last full year [-] (when defined)"),
-    ("coordinator/agents", "Scalars: number of agents taking part in the period"),
-    ("coordinator/rounds_used", "Scalars: coordination rounds used in the period"),
-    ("coordinator/primal_residual", "Scalars: final primal residual of the period"),
-    ("coordinator/dual_residual", "Scalars: final dual residual of the period"),
-    ("coordinator/rounds/primal_residual", "Scalars: primal residual of every round (also on coord_round)"),
-    ("coordinator/rounds/dual_residual", "Scalars: dual residual of every round (also on coord_round)"),
-    ("coordinator/rounds/rho", "Scalars: ADMM penalty of every round"),
-    ("coordinator/max_disturbance_k", "Scalars: largest planned interaction ΔT [K]"),
-    ("coordinator/net_energy_gj", "Scalars: cumulative net energy of the balancing window [GJ]"),
-    ("coordinator/missing_agents", "Scalars: agents without a plan by the deadline"),
-    ("coordinator/interaction_violation_k", "Scalars: accepted plans' excess over the interaction limit [K]"),
-    ("coordinator/balance_violation_gj", "Scalars: accepted plans' excess over the energy-balance tolerance [GJ]"),
-    ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
-    ("coordinator/tightest", "Scalars, one per rank: |value|/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
-    ("kpi/active_wells", "Scalars: wells built in the aquifer"),
-    ("kpi/pumping_wells", "Scalars: wells with a non-zero flow in the period"),
-    ("kpi/subsurface_use_fraction", "Scalars: fraction of the aquifer area in use [-]"),
-    ("kpi/ghg_reduction_pct", "Scalars: cumulative GHG reduction against the conventional reference [%]"),
-    ("kpi/ghg_saved_t", "Scalars: cumulative GHG saved [t CO2]"),
-    ("kpi/ghg_reference_t", "Scalars: cumulative GHG of the conventional reference [t CO2]"),
-    ("kpi/mean_recovery_efficiency", "Scalars: mean signed recovery efficiency over the wells that report one [-]"),
-    ("log/coordinator", "TextLog: each decision with the tightest constraints by name"),
-    ("log/notices", "TextLog: notices of every process"),
-    ("log/permits", "TextLog: permit requests (volume) and replies: granted (wells, sites, R_th, first period) or denied (reason)"),
-    ("log/run", "TextLog: run start (with the spacing policy), interaction refreshes and the end of the run"),
-)
-
-#: Default half-width of the ΔT colour scale [K]: warm wells near +5 K, cold
-#: wells near −5 K over a 12 °C ambient (typical Dutch ATES).
-DEFAULT_FIELD_SCALE_K = 6.0
-
-WARM_RGBA = (214, 39, 40, 90)
-COLD_RGBA = (31, 119, 180, 90)
-#: Spacing rings: the opposite-kind ring (d·R_th) is drawn in the other kind's colour, the
-#: same-kind ring (d_same·R_th) fainter in the well's own; line widths in UI points.
-_RING_ALPHA, _SAME_RING_ALPHA = 200, 110
-_RING_LINE_PT, _SAME_RING_LINE_PT = 1.0, 0.75
-#: Building plots: light grey outlines.
-_PLOT_RGBA = (210, 210, 210, 120)
-_PLOT_LINE_PT = 0.75
-#: Colour of map labels (well ids, colour-bar ticks): light, readable on the viewer's dark label boxes.
-_LABEL_RGB = (235, 235, 235)
-
-#: ColorBrewer RdBu (11 classes), from −scale (blue) to +scale (red).
-_RDBU_R = np.array(
-    [
-        (0x05, 0x30, 0x61), (0x21, 0x66, 0xAC), (0x43, 0x93, 0xC3), (0x92, 0xC5, 0xDE),
-        (0xD1, 0xE5, 0xF0), (0xF7, 0xF7, 0xF7), (0xFD, 0xDB, 0xC7), (0xF4, 0xA5, 0x82),
-        (0xD6, 0x60, 0x4D), (0xB2, 0x18, 0x2B), (0x67, 0x00, 0x1F),
-    ],
-    dtype=np.float64,
-)
-_LUT_SIZE = 256
-_LUT = np.stack(
-    [
-        np.interp(np.linspace(0.0, 1.0, _LUT_SIZE), np.linspace(0.0, 1.0, len(_RDBU_R)), _RDBU_R[:, c])
-        for c in range(3)
-    ],
-    axis=1,
-).round().astype(np.uint8)
-
-#: Colours of the building series (Tableau 10).
-_PALETTE = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
-)
-
-_MODE_STATES = ("heating", "cooling", "storing")
-_MODE_COLORS = ((214, 39, 40), (31, 119, 180), (160, 160, 160))
-_NOTICE_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
-
-def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
-    """Map ΔT [K] to RGB (blue −scale … white 0 … red +scale), clipped at ±scale; shape (..., 3) uint8."""
-    if not scale_k > 0:
-        raise ValueError(f"scale_k must be > 0, got {scale_k}")
-    half = (_LUT_SIZE - 1) / 2.0
-    t = np.array(delta_t_k, dtype=np.float32)  # a copy, also for 0-d input
-    t *= np.float32(half / scale_k)
-    t += np.float32(half + 0.5)
-    np.clip(t, 0, _LUT_SIZE - 1, out=t)
-    return np.take(_LUT, t.astype(np.uint8), axis=0)
-
-
-# --------------------------------------------------------------------------- run layout
-
-
-def _scenario_json(folder: Any) -> dict[str, Any] | None:
-    """``folder/scenario.json`` (written by the launcher) as a dict, or None when missing or unreadable."""
-    import json
-    from pathlib import Path
-
-    path = Path(folder) / "scenario.json"
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError) as exc:
-        log.warning("cannot read %s (%s): no building plots or spacing rings on the map", path, exc)
-        return None
-    return data if isinstance(data, dict) else None
-
-
-@dataclass(frozen=True)
-class RunLayout:
-    """What the map draws from the run's scenario besides the messages.
-
-    ``spacing_factor`` (d) and ``same_kind_factor`` (d_same) are the permit
-    authority's spacing policy (``buildings`` section): a new well must be at
-    least d·R_th from every well of the opposite kind and d_same·R_th from
-    every well of its own kind of another doublet. ``design_radius_m`` is the
-    R_th of ``buildings.design_volume_m3``, the radius of wells whose permit
-    reply was not seen (pre-placed doublets). ``plots_m`` are the buildings'
-    plots (``sites[].plot_m``, layout "plots"). Unknown values (no
-    ``scenario.json``) leave the map without rings and plots.
-    """
-
-    spacing_factor: float | None = None
-    same_kind_factor: float | None = None
-    design_radius_m: float | None = None
-    plots_m: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
-
-    @classmethod
-    def from_scenario(cls, scenario: dict[str, Any]) -> "RunLayout":
-        """From a scenario as ``Scenario.to_dict()`` writes it; missing or bad parts are left unknown."""
-        from grid import physics
-
-        def num(section: Any, name: str) -> float | None:
-            try:
-                value = float(section[name])
-            except (KeyError, TypeError, ValueError):
-                return None
-            return value if np.isfinite(value) else None
-
-        b = scenario.get("buildings") if isinstance(scenario.get("buildings"), dict) else {}
-        a = scenario.get("aquifer") if isinstance(scenario.get("aquifer"), dict) else {}
-        d, d_same = num(b, "spacing_factor"), num(b, "same_kind_factor")
-        radius = None
-        volume, thickness = num(b, "design_volume_m3"), num(a, "thickness_m")
-        porosity, rho_s, c_s = (num(a, k) for k in ("porosity", "solid_density_kg_per_m3", "solid_heat_capacity_j_per_kg_k"))
-        if None not in (volume, thickness, porosity, rho_s, c_s) and thickness > 0:
-            c_aq = physics.aquifer_heat_capacity_j_per_m3_k(porosity, rho_s, c_s)
-            if c_aq > 0:
-                radius = physics.thermal_radius_m(volume, thickness, c_aq)
-        plots = []
-        for site in scenario.get("sites") or []:
-            box = site.get("plot_m") if isinstance(site, dict) else None
-            try:
-                x0, x1, y0, y1 = (float(v) for v in box)
-            except (TypeError, ValueError):
-                continue
-            plots.append((str(site.get("building_id", "")), (x0, x1, y0, y1)))
-        return cls(spacing_factor=d if d is not None and d > 0 else None,
-                   same_kind_factor=d_same if d_same is not None and d_same > 0 else None,
-                   design_radius_m=radius or None, plots_m=tuple(plots))
-
-    @classmethod
-    def from_run_dir(cls, folder: Any) -> "RunLayout":
-        """From ``folder/scenario.json`` if present and readable, else unknown (no rings, no plots)."""
-        data = _scenario_json(folder)
-        return cls() if data is None else cls.from_scenario(data)
-
-
-def building_mode(s_h: int, s_n: int) -> str:
-    """The ATES mode name of the binaries (docs/coordination.md): heating, cooling or storing."""
-    if s_h:
-        return "heating"
-    if s_n:
-        return "cooling"
-    return "storing"
-
-
-def well_label(building_id: str, well_id: str) -> str:
-    return well_id if well_id.startswith(building_id) else f"{building_id} {well_id}"
-
 
 # --------------------------------------------------------------------------- the views
 
@@ -569,9 +344,9 @@ class GridViews:
             strips.append([(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
             labels.append(bid)
         self.rec.log("aquifer/map/plots", rr.LineStrips2D(
-            strips, radii=rr.components.Radius.ui_points([_PLOT_LINE_PT] * len(strips)),
+            strips, radii=rr.components.Radius.ui_points([PLOT_LINE_PT] * len(strips)),
             # labelled for hover only: at the plot's centre a label would sit on the wells' labels
-            colors=[_PLOT_RGBA] * len(strips), labels=labels, show_labels=False, draw_order=5.0), static=True)
+            colors=[PLOT_RGBA] * len(strips), labels=labels, show_labels=False, draw_order=5.0), static=True)
         self.entities.add("aquifer/map/plots")
 
     def _building(self, bid: str) -> int:
@@ -586,7 +361,7 @@ class GridViews:
         path = f"buildings/{bid}/{quantity}"
         col = self._columns.get(path)
         if col is None:
-            col = self._series(path, bid, _PALETTE[self._building(bid) % len(_PALETTE)])
+            col = self._series(path, bid, PALETTE[self._building(bid) % len(PALETTE)])
         return col
 
     def _kscalar(self, path: str, name: str, msg: Any, value: float, *, round_index: int | None = None) -> None:
@@ -686,8 +461,8 @@ class GridViews:
             mode_path = f"buildings/{bid}/mode"
             if mode_path not in self._styled:
                 self._styled.add(mode_path)
-                self.rec.log(mode_path, self.rr.StateConfiguration(values=list(_MODE_STATES),
-                                                                   colors=list(_MODE_COLORS)), static=True)
+                self.rec.log(mode_path, self.rr.StateConfiguration(values=list(MODE_STATES),
+                                                                   colors=list(MODE_COLORS)), static=True)
             self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
             self._extend(self._col(f"buildings/{bid}/solver_status", "state"), weeks, walls,
                          [x.status + " (local only)" if x.local_only else x.status for x in msgs])
@@ -840,7 +615,7 @@ class GridViews:
         self._well_set_key = key
         self._row("aquifer/map/well_labels", x, rr.Points2D,
                   lambda: rr.Points2D.from_fields(show_labels=True, draw_order=40.0),
-                  positions=xy, radii=[0.5] * len(xy), colors=[_LABEL_RGB] * len(xy), labels=labels)
+                  positions=xy, radii=[0.5] * len(xy), colors=[LABEL_RGB] * len(xy), labels=labels)
         self._map_rings(x, wells)
 
     def _ring_base_m(self, well_id: str) -> float | None:
@@ -852,8 +627,8 @@ class GridViews:
         rr = self.rr
         lay = self.layout
         for path, factor, same, alpha, line_pt in (
-            ("aquifer/map/spacing_opposite", lay.spacing_factor, False, _RING_ALPHA, _RING_LINE_PT),
-            ("aquifer/map/spacing_same", lay.same_kind_factor, True, _SAME_RING_ALPHA, _SAME_RING_LINE_PT),
+            ("aquifer/map/spacing_opposite", lay.spacing_factor, False, RING_ALPHA, RING_LINE_PT),
+            ("aquifer/map/spacing_same", lay.same_kind_factor, True, SAME_RING_ALPHA, SAME_RING_LINE_PT),
         ):
             if factor is None:
                 continue
@@ -922,24 +697,24 @@ class GridViews:
         bar_x0 = x1 + 0.04 * width
         bar_w = 0.04 * width
         # World y points north (the map is flipped, see _map): row 0 of the bar, at y0, is −scale.
-        values = np.linspace(-self.field_scale_k, self.field_scale_k, _LUT_SIZE, dtype=np.float32)
+        values = np.linspace(-self.field_scale_k, self.field_scale_k, LUT_SIZE, dtype=np.float32)
         bar = diverging_rgb(values.reshape(-1, 1), self.field_scale_k)
         self.rec.log("aquifer/map/legend",
                      rr.Image(bar, draw_order=1.0),
-                     rr.Transform3D(translation=[bar_x0, y0, 0.0], scale=[bar_w, height / _LUT_SIZE, 1.0]),
+                     rr.Transform3D(translation=[bar_x0, y0, 0.0], scale=[bar_w, height / LUT_SIZE, 1.0]),
                      static=True)
         ticks = np.linspace(self.field_scale_k, -self.field_scale_k, 5)
         ys = y0 + (ticks + self.field_scale_k) / (2 * self.field_scale_k) * height
         self.rec.log("aquifer/map/legend_labels",
                      rr.Points2D([(bar_x0 + bar_w * 2.2, y) for y in ys], radii=[0.002 * width] * len(ys),
-                                 colors=[_LABEL_RGB] * len(ys), labels=[f"{t:+.1f} K" for t in ticks],
+                                 colors=[LABEL_RGB] * len(ys), labels=[f"{t:+.1f} K" for t in ticks],
                                  show_labels=True, draw_order=2.0),
                      static=True)
         self.entities.update(("aquifer/map/legend", "aquifer/map/legend_labels"))
         self._legend_done = True
 
     def _on_notice(self, msg: m.Notice) -> None:
-        self._text("log/notices", msg, f"[{msg.sender}] {msg.text}", _NOTICE_LEVELS.get(msg.level, "INFO"))
+        self._text("log/notices", msg, f"[{msg.sender}] {msg.text}", NOTICE_LEVELS.get(msg.level, "INFO"))
 
     def _on_permit_request(self, msg: m.PermitRequest) -> None:
         self._building(msg.agent_id)
@@ -1092,135 +867,3 @@ def _by_key(batch: list[Any], attr: str) -> dict[str, list[Any]]:
             got = groups[key] = []
         got.append(x)
     return groups
-
-
-# --------------------------------------------------------------------------- blueprint
-
-#: Names of the per-well views of the default blueprint (short: four plots share a row).
-WELL_TEMP_VIEW = "Well T [°C]"
-EXTRACT_TEMP_VIEW = "Drawn T [°C]"
-RADIUS_VIEW = "R_th [m]"
-
-
-def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
-    """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
-
-    Everything is visible at once on a 1920x1080 window (no tabs): the map and
-    the grid KPIs on the left; to the right, the per-building series (4x3:
-    energies, then well temperatures, extraction temperatures and thermal
-    radii in views of their own) next to the coordinator's plots, and below
-    them the state timelines (mode, solver status, coordination) and the
-    Events log. Rerun's entity filters only accept a ``/**`` suffix, so the
-    per-quantity views list the buildings by id (per-well series are
-    ``buildings/<b>/<quantity>/<w>``, one ``/**`` per building, so a well
-    built during the run needs no new blueprint); :class:`GridViews` re-sends
-    the blueprint when a building appears.
-    A building has the same colour in every building plot, so only one of them
-    ("Solve time", whose upper part is empty) shows the legend.
-    """
-    import rerun.blueprint as rrb
-
-    bids = list(buildings)
-    no_legend = rrb.PlotLegend(visible=False)
-
-    def per_building(quantity: str) -> list[str]:
-        return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
-
-    def per_well(quantity: str) -> list[str]:
-        # quantity first (buildings/<b>/<quantity>/<w>): one `/**` per building takes its wells
-        return [f"+ /buildings/{b}/{quantity}/**" for b in bids] or ["+ /buildings/**"]
-
-    def series(name: str, quantity: str, legend: bool = False) -> "rrb.TimeSeriesView":
-        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity),
-                                  plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend)
-
-    def wells(name: str, quantity: str) -> "rrb.TimeSeriesView":
-        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend)
-
-    aquifer = rrb.Vertical(
-        # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
-        rrb.Spatial2DView(name="Aquifer ΔT [K], wells, spacing rings (x, y in m)", origin="/aquifer",
-                          contents=["+ /aquifer/map/**"]),
-        rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"],
-                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
-        rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"],
-                           plot_legend=no_legend),
-        rrb.TimeSeriesView(name="Subsurface use, recovery eff. [-]",
-                           contents=["+ /kpi/subsurface_use_fraction", "+ /kpi/mean_recovery_efficiency"],
-                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
-        row_shares=[3, 1, 1, 1],
-        name="Aquifer and grid",
-    )
-    buildings_grid = rrb.Grid(
-        series("Demand [GJ] (+ heat, − cold)", "demand_gj"),
-        series("ATES heat [GJ]", "delivered_heat_gj"),
-        series("ATES cold [GJ]", "delivered_cold_gj"),
-        series("Backup [GJ]", "backup_gj"),
-        series("Electricity [GJ]", "electricity_gj"),
-        series("Ground [GJ]", "ground_energy_gj"),
-        series("Stored [GJ]", "stored_energy_gj"),
-        series("Pump flow [m³/h]", "pump_flow_m3_per_h"),
-        wells(WELL_TEMP_VIEW, "well_temp_c"),
-        wells(EXTRACT_TEMP_VIEW, "extract_temp_c"),
-        wells(RADIUS_VIEW, "thermal_radius_m"),
-        series("Solve [ms]", "solve_ms", legend=True),
-        grid_columns=4,
-        name="Buildings",
-    )
-    coordinator = rrb.Vertical(
-        rrb.Horizontal(
-            rrb.TimeSeriesView(name="Rounds per period",
-                               contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]),
-            rrb.TimeSeriesView(name="Residuals",
-                               contents=["+ /coordinator/primal_residual", "+ /coordinator/dual_residual",
-                                         "+ /coordinator/rounds/primal_residual",
-                                         "+ /coordinator/rounds/dual_residual"]),
-        ),
-        rrb.Horizontal(
-            rrb.TimeSeriesView(name="Interaction ΔT [K]",
-                               contents=["+ /coordinator/max_disturbance_k", "+ /aquifer/max_interaction_k",
-                                         "+ /coordinator/interaction_violation_k"]),
-            rrb.TimeSeriesView(name="Energy balance [GJ]",
-                               contents=["+ /coordinator/net_energy_gj", "+ /coordinator/balance_violation_gj"]),
-        ),
-        rrb.TimeSeriesView(name="Tightest constraints (|value| / limit; names in Events)",
-                           contents=["+ /coordinator/tightest"]),
-        name="Coordinator",
-    )
-    states = rrb.Horizontal(
-        rrb.StateTimelineView(name="Mode", origin="/buildings", contents=per_building("mode")),
-        rrb.StateTimelineView(name="Solver status", origin="/buildings", contents=per_building("solver_status")),
-        rrb.Vertical(
-            rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
-            rrb.TextLogView(name="Events", origin="/log",
-                            columns=rrb.TextLogColumns(text_log_columns=[
-                                rrb.encodings.TextLogColumn("LogLevel"),
-                                rrb.encodings.TextLogColumn("Body"),
-                                rrb.encodings.TextLogColumn("EntityPath", visible=False),
-                            ])),
-            row_shares=[1, 3.5],
-        ),
-        column_shares=[3, 1.7, 5.3],
-        name="States and events",
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            aquifer,
-            rrb.Vertical(rrb.Horizontal(buildings_grid, coordinator, column_shares=[3.6, 2]), states,
-                         row_shares=[1.2, 1]),
-            column_shares=[1, 3.4],
-        ),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=TIMELINE_WEEK, state="collapsed"),
-        collapse_panels=False,
-    )
-
-
-def new_recording(recording_id: str | None = None) -> "rr.RecordingStream":
-    """A recording stream of this application, with log time/tick off."""
-    rr = _rr()
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    rec.set_log_time_enabled(False)
-    rec.set_log_tick_enabled(False)
-    return rec

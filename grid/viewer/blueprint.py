@@ -1,0 +1,150 @@
+"""The default Rerun blueprint of a run and the recording stream of this application.
+
+``rerun`` is imported only when a blueprint or a recording is made.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Iterable
+
+from grid.viewer.catalogue import APP_ID, TIMELINE_WEEK
+
+if TYPE_CHECKING:  # pragma: no cover
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+
+def _rr() -> Any:
+    import rerun
+
+    return rerun
+
+
+#: Names of the per-well views of the default blueprint (short: four plots share a row).
+WELL_TEMP_VIEW = "Well T [°C]"
+EXTRACT_TEMP_VIEW = "Drawn T [°C]"
+RADIUS_VIEW = "R_th [m]"
+
+
+def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
+    """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
+
+    Everything is visible at once on a 1920x1080 window (no tabs): the map and
+    the grid KPIs on the left; to the right, the per-building series (4x3:
+    energies, then well temperatures, extraction temperatures and thermal
+    radii in views of their own) next to the coordinator's plots, and below
+    them the state timelines (mode, solver status, coordination) and the
+    Events log. Rerun's entity filters only accept a ``/**`` suffix, so the
+    per-quantity views list the buildings by id (per-well series are
+    ``buildings/<b>/<quantity>/<w>``, one ``/**`` per building, so a well
+    built during the run needs no new blueprint); :class:`GridViews` re-sends
+    the blueprint when a building appears.
+    A building has the same colour in every building plot, so only one of them
+    ("Solve time", whose upper part is empty) shows the legend.
+    """
+    import rerun.blueprint as rrb
+
+    bids = list(buildings)
+    no_legend = rrb.PlotLegend(visible=False)
+
+    def per_building(quantity: str) -> list[str]:
+        return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
+
+    def per_well(quantity: str) -> list[str]:
+        # quantity first (buildings/<b>/<quantity>/<w>): one `/**` per building takes its wells
+        return [f"+ /buildings/{b}/{quantity}/**" for b in bids] or ["+ /buildings/**"]
+
+    def series(name: str, quantity: str, legend: bool = False) -> "rrb.TimeSeriesView":
+        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity),
+                                  plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend)
+
+    def wells(name: str, quantity: str) -> "rrb.TimeSeriesView":
+        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend)
+
+    aquifer = rrb.Vertical(
+        # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
+        rrb.Spatial2DView(name="Aquifer ΔT [K], wells, spacing rings (x, y in m)", origin="/aquifer",
+                          contents=["+ /aquifer/map/**"]),
+        rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"],
+                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
+        rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"],
+                           plot_legend=no_legend),
+        rrb.TimeSeriesView(name="Subsurface use, recovery eff. [-]",
+                           contents=["+ /kpi/subsurface_use_fraction", "+ /kpi/mean_recovery_efficiency"],
+                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
+        row_shares=[3, 1, 1, 1],
+        name="Aquifer and grid",
+    )
+    buildings_grid = rrb.Grid(
+        series("Demand [GJ] (+ heat, − cold)", "demand_gj"),
+        series("ATES heat [GJ]", "delivered_heat_gj"),
+        series("ATES cold [GJ]", "delivered_cold_gj"),
+        series("Backup [GJ]", "backup_gj"),
+        series("Electricity [GJ]", "electricity_gj"),
+        series("Ground [GJ]", "ground_energy_gj"),
+        series("Stored [GJ]", "stored_energy_gj"),
+        series("Pump flow [m³/h]", "pump_flow_m3_per_h"),
+        wells(WELL_TEMP_VIEW, "well_temp_c"),
+        wells(EXTRACT_TEMP_VIEW, "extract_temp_c"),
+        wells(RADIUS_VIEW, "thermal_radius_m"),
+        series("Solve [ms]", "solve_ms", legend=True),
+        grid_columns=4,
+        name="Buildings",
+    )
+    coordinator = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Rounds per period",
+                               contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]),
+            rrb.TimeSeriesView(name="Residuals",
+                               contents=["+ /coordinator/primal_residual", "+ /coordinator/dual_residual",
+                                         "+ /coordinator/rounds/primal_residual",
+                                         "+ /coordinator/rounds/dual_residual"]),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Interaction ΔT [K]",
+                               contents=["+ /coordinator/max_disturbance_k", "+ /aquifer/max_interaction_k",
+                                         "+ /coordinator/interaction_violation_k"]),
+            rrb.TimeSeriesView(name="Energy balance [GJ]",
+                               contents=["+ /coordinator/net_energy_gj", "+ /coordinator/balance_violation_gj"]),
+        ),
+        rrb.TimeSeriesView(name="Tightest constraints (|value| / limit; names in Events)",
+                           contents=["+ /coordinator/tightest"]),
+        name="Coordinator",
+    )
+    states = rrb.Horizontal(
+        rrb.StateTimelineView(name="Mode", origin="/buildings", contents=per_building("mode")),
+        rrb.StateTimelineView(name="Solver status", origin="/buildings", contents=per_building("solver_status")),
+        rrb.Vertical(
+            rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
+            rrb.TextLogView(name="Events", origin="/log",
+                            columns=rrb.TextLogColumns(text_log_columns=[
+                                rrb.encodings.TextLogColumn("LogLevel"),
+                                rrb.encodings.TextLogColumn("Body"),
+                                rrb.encodings.TextLogColumn("EntityPath", visible=False),
+                            ])),
+            row_shares=[1, 3.5],
+        ),
+        column_shares=[3, 1.7, 5.3],
+        name="States and events",
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            aquifer,
+            rrb.Vertical(rrb.Horizontal(buildings_grid, coordinator, column_shares=[3.6, 2]), states,
+                         row_shares=[1.2, 1]),
+            column_shares=[1, 3.4],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE_WEEK, state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def new_recording(recording_id: str | None = None) -> "rr.RecordingStream":
+    """A recording stream of this application, with log time/tick off."""
+    rr = _rr()
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    return rec

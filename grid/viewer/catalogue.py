@@ -1,0 +1,89 @@
+"""What the Rerun views write: the application id, the timelines and every entity path.
+
+``docs/observability.md`` lists the same paths; a test checks that a
+replayed recording holds exactly these.
+"""
+
+from __future__ import annotations
+
+#: Application id of every recording the platform writes.
+APP_ID = "ates_grid"
+
+#: The sequence timeline: the period index ``k`` of the message.
+TIMELINE_WEEK = "week"
+#: Timestamp timeline: the message's own ``wall_time_ns``.
+TIMELINE_WALL = "wall_time"
+#: Sequence timeline of coordination rounds, counted over the whole run.
+TIMELINE_ROUND = "coord_round"
+
+#: Top-level entity roots the views write under (anything else in an .rrd,
+#: e.g. ``/view/<uuid>`` or ``/__properties``, is Rerun's own).
+ROOTS: tuple[str, ...] = ("aquifer", "buildings", "coordinator", "kpi", "log")
+
+#: Every entity path the views write; ``<b>`` is a building (agent) id,
+#: ``<w>`` a well id.
+ENTITY_PATHS: tuple[tuple[str, str], ...] = (
+    ("aquifer/map/field", "Image: ΔT = T − T_ambient [K], colour-mapped, placed in world metres"),
+    ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
+    ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
+    ("aquifer/map", "Transform3D: y flipped, so the map has north (+y) up in Rerun's y-down 2-D view (static)"),
+    ("aquifer/map/plots", "LineStrips2D: the buildings' plots, light rectangles, '<b>' on hover (static; layout \"plots\")"),
+    ("aquifer/map/wells", "Points2D: built wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
+    ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (a row when the well set changes)"),
+    ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
+    ("aquifer/map/spacing_opposite", "Ellipses2D: ring of d·R_th around each well in the opposite kind's colour: "
+     "no well of the other kind may be inside (a row when the well set changes)"),
+    ("aquifer/map/spacing_same", "Ellipses2D: fainter ring of d_same·R_th in the well's own colour (same-kind rule, when d_same > 0)"),
+    ("aquifer/delta_t_max_k", "Scalars: largest ΔT in the field snapshot [K]"),
+    ("aquifer/delta_t_min_k", "Scalars: smallest ΔT in the field snapshot [K]"),
+    ("aquifer/max_interaction_k", "Scalars: largest ΔT at a well caused by other buildings' opposite wells [K]"),
+    ("aquifer/energy_balance_error", "Scalars: the aquifer solver's relative energy balance error [-]"),
+    ("aquifer/step_ms", "Scalars: aquifer step time [ms]"),
+    ("buildings/<b>/demand_gj", "Scalars: heat (+) / cold (−) demand of the period [GJ]"),
+    ("buildings/<b>/delivered_heat_gj", "Scalars: heat delivered by the ATES [GJ]"),
+    ("buildings/<b>/delivered_cold_gj", "Scalars: cold delivered by the ATES [GJ]"),
+    ("buildings/<b>/backup_gj", "Scalars: backup boiler/chiller energy [GJ]"),
+    ("buildings/<b>/electricity_gj", "Scalars: heat pump and pump electricity [GJ]"),
+    ("buildings/<b>/stored_energy_gj", "Scalars: stored energy Q_s at the start of the period [GJ]"),
+    ("buildings/<b>/pump_flow_m3_per_h", "Scalars: applied pump flow u (> 0 charges) [m³/h]"),
+    ("buildings/<b>/ground_energy_gj", "Scalars: heat exchanged with the aquifer in the period [GJ]"),
+    ("buildings/<b>/unmet_gj", "Scalars: demand neither the ATES nor the backup met [GJ]"),
+    ("buildings/<b>/clamped_gj", "Scalars: energy of the accepted move beyond what the building had (clamped away) [GJ]"),
+    ("buildings/<b>/doublets", "Scalars: active doublets of the building (0: conventional system alone)"),
+    ("buildings/<b>/system_recovery_efficiency", "Scalars: signed recovery efficiency of the building's ATES system so far [-]"),
+    ("buildings/<b>/system_recovery_efficiency_year", "Scalars: signed recovery efficiency over the last full year [-]"),
+    ("buildings/<b>/solve_ms", "Scalars: MPC solve time of the applied plan [ms]"),
+    ("buildings/<b>/plan_solve_ms", "Scalars: solve time of every plan (one per round) [ms]"),
+    ("buildings/<b>/mode", "StateChange: heating / cooling / storing"),
+    ("buildings/<b>/solver_status", "StateChange: solver status of the applied plan"),
+    ("buildings/<b>/well_temp_c/<w>", "Scalars: well temperature from the aquifer [°C]"),
+    ("buildings/<b>/extract_temp_c/<w>", "Scalars: temperature of the water an extracting well drew [°C] (periods it extracted)"),
+    ("buildings/<b>/thermal_radius_m/<w>", "Scalars: thermal radius from stored volume [m]"),
+    ("buildings/<b>/recovery_efficiency/<w>", "Scalars: signed recovery efficiency of the well so far [-] (when defined)"),
+    ("buildings/<b>/recovery_efficiency_year/<w>", "Scalars: signed recovery efficiency over the last full year [-] (when defined)"),
+    ("coordinator/agents", "Scalars: number of agents taking part in the period"),
+    ("coordinator/rounds_used", "Scalars: coordination rounds used in the period"),
+    ("coordinator/primal_residual", "Scalars: final primal residual of the period"),
+    ("coordinator/dual_residual", "Scalars: final dual residual of the period"),
+    ("coordinator/rounds/primal_residual", "Scalars: primal residual of every round (also on coord_round)"),
+    ("coordinator/rounds/dual_residual", "Scalars: dual residual of every round (also on coord_round)"),
+    ("coordinator/rounds/rho", "Scalars: ADMM penalty of every round"),
+    ("coordinator/max_disturbance_k", "Scalars: largest planned interaction ΔT [K]"),
+    ("coordinator/net_energy_gj", "Scalars: cumulative net energy of the balancing window [GJ]"),
+    ("coordinator/missing_agents", "Scalars: agents without a plan by the deadline"),
+    ("coordinator/interaction_violation_k", "Scalars: accepted plans' excess over the interaction limit [K]"),
+    ("coordinator/balance_violation_gj", "Scalars: accepted plans' excess over the energy-balance tolerance [GJ]"),
+    ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
+    ("coordinator/tightest", "Scalars, one per rank: |value|/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
+    ("kpi/active_wells", "Scalars: wells built in the aquifer"),
+    ("kpi/pumping_wells", "Scalars: wells with a non-zero flow in the period"),
+    ("kpi/subsurface_use_fraction", "Scalars: fraction of the aquifer area in use [-]"),
+    ("kpi/ghg_reduction_pct", "Scalars: cumulative GHG reduction against the conventional reference [%]"),
+    ("kpi/ghg_saved_t", "Scalars: cumulative GHG saved [t CO2]"),
+    ("kpi/ghg_reference_t", "Scalars: cumulative GHG of the conventional reference [t CO2]"),
+    ("kpi/mean_recovery_efficiency", "Scalars: mean signed recovery efficiency over the wells that report one [-]"),
+    ("log/coordinator", "TextLog: each decision with the tightest constraints by name"),
+    ("log/notices", "TextLog: notices of every process"),
+    ("log/permits", "TextLog: permit requests (volume) and replies: granted (wells, sites, R_th, first period) or denied (reason)"),
+    ("log/run", "TextLog: run start (with the spacing policy), interaction refreshes and the end of the run"),
+)
