@@ -31,6 +31,11 @@ __all__ = [
     "J_PER_GJ",
     "J_PER_KWH",
     "KWH_PER_GJ",
+    "SAND_POROSITY",
+    "SAND_SOLID_DENSITY_KG_PER_M3",
+    "SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K",
+    "SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K",
+    "REFERENCE_AQUIFER_THICKNESS_M",
     "aquifer_heat_capacity_j_per_m3_k",
     "thermal_radius_m",
     "water_energy_gj",
@@ -54,6 +59,19 @@ def aquifer_heat_capacity_j_per_m3_k(porosity: float, solid_density_kg_per_m3: f
     """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)]."""
     n = porosity
     return n * water_heat_capacity_j_per_m3_k + (1.0 - n) * solid_density_kg_per_m3 * solid_heat_capacity_j_per_kg_k
+
+
+#: The reference aquifer (saturated sand, see the module doc): porosity n [-].
+SAND_POROSITY = 0.3
+#: rho_s of the sand grains [kg/m³].
+SAND_SOLID_DENSITY_KG_PER_M3 = 2640.0
+#: c_s of the sand grains [J/(kg K)].
+SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K = 710.0
+#: Thickness (screen length) of the reference aquifer [m] (the paper's Section 3 aquifer).
+REFERENCE_AQUIFER_THICKNESS_M = 20.0
+#: c_aq of the reference aquifer, 2.566 MJ/(m³ K).
+SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K = aquifer_heat_capacity_j_per_m3_k(
+    SAND_POROSITY, SAND_SOLID_DENSITY_KG_PER_M3, SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K)
 
 
 def thermal_radius_m(volume_m3, length_m: float, aquifer_heat_capacity: float,

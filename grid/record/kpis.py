@@ -57,7 +57,7 @@ from typing import Any
 
 from grid.ghg import ghg_t
 from grid.protocol import messages as m
-from grid.physics import WATER_HEAT_CAPACITY_J_PER_M3_K
+from grid.physics import water_energy_gj
 from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import Scenario
 
@@ -106,7 +106,7 @@ def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: lis
     cum_saved = cum_ref = 0.0
     permits = collections.Counter()
     a = scenario.aquifer
-    nominal_gj_per_m3 = WATER_HEAT_CAPACITY_J_PER_M3_K * (a.warm_injection_temp_c - a.cold_injection_temp_c) / 1e9
+    nominal_gj_per_m3 = water_energy_gj(1.0, a.warm_injection_temp_c - a.cold_injection_temp_c)
     for k in sorted(set(applied) | set(decisions)):
         aps = applied.get(k, [])
         demand = sum(abs(a.demand_gj) for a in aps)

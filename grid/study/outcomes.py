@@ -80,8 +80,6 @@ TOTALS_REFERENCE = "ghg_reference_t"
 SCENARIO_BUILDINGS = "buildings"
 SCENARIO_COUNT = "count"
 SCENARIO_DESIGN_VOLUME = "design_volume_m3"
-#: aquifer screen length used for the design thermal radius (grid.protocol.scenario: 20 m)
-SCREEN_LENGTH_M = 20.0
 
 #: Status outcomes every experiment reports (1 = ok; the run's own figures).
 STATUS_OUTCOMES = ("ok", "periods_completed", "run_wall_s")
@@ -145,9 +143,9 @@ def allocated_volume_m3(design_volume_m3: float, wells: float) -> float:
     default aquifer's heat capacity); only for runs without summary.json's ``city``."""
     from grid import physics
 
-    c_aq = physics.aquifer_heat_capacity_j_per_m3_k(0.3, 2640.0, 710.0)
-    r = physics.thermal_radius_m(design_volume_m3, SCREEN_LENGTH_M, c_aq)
-    return wells * math.pi * r * r * SCREEN_LENGTH_M
+    length_m = physics.REFERENCE_AQUIFER_THICKNESS_M
+    r = physics.thermal_radius_m(design_volume_m3, length_m, physics.SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K)
+    return wells * math.pi * r * r * length_m
 
 
 def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dict[str, str]]:
