@@ -1,3 +1,75 @@
 """The hierarchical coordinator: period cycle, coupling constraints
 (thermal interaction, net-zero balance), coordination algorithm, well permits
-and the coordinator process. Depends on ``grid`` only."""
+and the coordinator process. Depends on ``grid`` only.
+
+Exported here (see ``__all__``), for using the algorithms as a library:
+
+* the coordination algorithms and their settings: :class:`AcceptPlans`
+  (:mod:`coordinator.algorithm`), :class:`AdmmCoordination`,
+  :class:`AdmmSettings`, :class:`PeriodOutcome` (:mod:`coordinator.admm`),
+  :class:`CentralizedCoordination`, :func:`solve_joint`,
+  :class:`JointSolution` (:mod:`coordinator.centralized`),
+  :func:`make_algorithm` (by the scenario's name);
+* what an algorithm sees and answers (:mod:`coordinator.algorithm`):
+  :class:`CoordinationAlgorithm` (the protocol), :class:`PeriodContext`,
+  :class:`CouplingLimits`, :class:`Interaction`, :class:`RoundInput`,
+  :class:`RoundRequest`, :class:`DecisionDraft`;
+* the coupling constraints (:mod:`coordinator.constraints`):
+  :class:`CouplingSet`, :class:`CouplingSettings`, :class:`CouplingReport`,
+  :class:`Projection`;
+* array-facing helpers (:mod:`coordinator.arrays`): :func:`plan_from_arrays`,
+  :func:`plan_from_solution`, :func:`interaction_from_pairs`,
+  :func:`period_context`, :func:`run_period`, :class:`PeriodRun`.
+
+The exports are imported on first use (PEP 562): ``import coordinator``
+loads neither numpy nor cvxpy until a name that needs them is touched.
+"""
+
+from __future__ import annotations
+
+#: ``typing`` costs more to import than this whole package; type checkers treat
+#: any name ``TYPE_CHECKING`` as true.
+TYPE_CHECKING = False
+
+from grid import __version__
+
+_ALGORITHM = ("AcceptPlans", "make_algorithm", "CoordinationAlgorithm", "PeriodContext", "CouplingLimits",
+              "Interaction", "RoundInput", "RoundRequest", "DecisionDraft")
+_ARRAYS = ("plan_from_arrays", "plan_from_solution", "interaction_from_pairs", "period_context", "run_period",
+           "PeriodRun")
+
+#: public name -> the module that defines it (imported on first access)
+_EXPORTS: dict[str, str] = {
+    **dict.fromkeys(_ALGORITHM, "coordinator.algorithm"),
+    **dict.fromkeys(("AdmmCoordination", "AdmmSettings", "PeriodOutcome"), "coordinator.admm"),
+    **dict.fromkeys(("CentralizedCoordination", "solve_joint", "JointSolution"), "coordinator.centralized"),
+    **dict.fromkeys(("CouplingSet", "CouplingSettings", "CouplingReport", "Projection"), "coordinator.constraints"),
+    **dict.fromkeys(_ARRAYS, "coordinator.arrays"),
+}
+
+__all__ = list(_EXPORTS)
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from coordinator.admm import AdmmCoordination, AdmmSettings, PeriodOutcome
+    from coordinator.algorithm import (AcceptPlans, CoordinationAlgorithm, CouplingLimits, DecisionDraft,
+                                       Interaction, PeriodContext, RoundInput, RoundRequest, make_algorithm)
+    from coordinator.arrays import (PeriodRun, interaction_from_pairs, period_context, plan_from_arrays,
+                                    plan_from_solution, run_period)
+    from coordinator.centralized import CentralizedCoordination, JointSolution, solve_joint
+    from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    from importlib import import_module
+
+    value = getattr(import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
