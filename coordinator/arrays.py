@@ -17,7 +17,8 @@ process:
 * :func:`period_context` — the context of one period;
 * :func:`run_period` — one period: round 0, then as many rounds as the
   algorithm asks for, each answered by a callback (the buildings' re-solve),
-  until the algorithm decides.
+  until the algorithm decides (the round loop is :func:`coordinator.period.decide`,
+  the coordinator process's own).
 
 Units as everywhere: energies in GJ per period, flows in m3/h, G in K per GJ.
 """
@@ -31,8 +32,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from coordinator.algorithm import (CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundInput,
-                                   RoundRequest, accept_as_is)
+from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundRequest
+from coordinator.period import decide
 from grid.errors import ConfigError, require_finite_array
 from grid.protocol.messages import Plan
 
@@ -176,28 +177,23 @@ def run_period(algorithm: Any, ctx: PeriodContext, respond: Responder) -> Period
     as they are, as the cycle does.
     """
     algorithm.start_period(ctx)
-    request = RoundRequest(rho=0.0, want_problem=bool(getattr(algorithm, "wants_problems_at_clock", False)))
-    requests: list[RoundRequest] = [request]
+    requests: list[RoundRequest] = [
+        RoundRequest(rho=0.0, want_problem=bool(getattr(algorithm, "wants_problems_at_clock", False)))]
     history: list[dict[str, Plan]] = []
-    plans: dict[str, Plan] = {}
-    round_no = 0
-    while True:
-        answer = dict(respond(request, round_no))
+
+    def collect(round_no: int) -> tuple[dict[str, Plan], frozenset[str]]:
+        answer = dict(respond(requests[round_no], round_no))
         missing = frozenset(a for a in ctx.agents if a not in answer)
         if round_no == 0 and missing:
             raise ConfigError("round 0 plans", sorted(missing), "a plan from every agent of the period")
-        plans = {a: answer.get(a, plans.get(a)) for a in ctx.agents}
+        before = history[-1] if history else {}
+        plans = {a: answer[a] if a in answer else before[a] for a in ctx.agents}
         history.append(plans)
-        final = round_no >= ctx.max_rounds
-        out = algorithm.on_plans(RoundInput(round_no, plans, missing, final))
-        if final and not isinstance(out, DecisionDraft):
-            out = accept_as_is(plans, note="round limit reached; plans accepted as they are")
-        if isinstance(out, DecisionDraft):
-            log.debug("period %d decided after %d rounds", ctx.period, round_no)
-            return PeriodRun(out, tuple(history), tuple(requests))
-        request = out
-        requests.append(request)
-        round_no += 1
+        return plans, missing
+
+    decided = decide(algorithm, ctx, collect, lambda round_no, request: requests.append(request))
+    log.debug("period %d decided after %d rounds", ctx.period, decided.rounds_used)
+    return PeriodRun(decided.draft, tuple(history), tuple(requests))
 
 
 __all__ = ["plan_from_arrays", "plan_from_solution", "interaction_from_pairs", "period_context", "run_period",

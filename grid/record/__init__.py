@@ -4,11 +4,12 @@ Rerun or onto Zenoh, ``grid inspect`` and the KPI tables.
 Exported here (see ``__all__``; imported on first use, so ``import
 grid.record`` loads neither MCAP, Zenoh nor Rerun):
 
-* reading a log (:mod:`grid.record.replay`): :func:`read_mcap` (raw
+* reading a log (:mod:`grid.record.mcap_reader`): :func:`read_mcap` (raw
   messages, damage counted in a :class:`ReadStatus`), :func:`decode_raw`,
-  :func:`check_mcap`, :class:`RawMessage`; :func:`replay_to_rerun`;
-* :func:`iter_messages`, :func:`count_messages`, :func:`read_metadata` and
-  the writer :class:`McapLog` (:mod:`grid.record.recorder`);
+  :func:`check_mcap`, :class:`RawMessage`, :func:`iter_messages`,
+  :func:`count_messages`, :func:`read_metadata`;
+* :func:`replay_to_rerun` (:mod:`grid.record.replay`) and the writer
+  :class:`McapLog` (:mod:`grid.record.recorder`);
 * :func:`inspect_mcap`, :func:`format_report`, :class:`LogReport`
   (:mod:`grid.record.inspect`);
 * :func:`kpi_rows`, :func:`write_kpis` (:mod:`grid.record.kpis`).
@@ -22,9 +23,10 @@ TYPE_CHECKING = False
 
 #: public name -> the module that defines it (imported on first access)
 _EXPORTS: dict[str, str] = {
-    **dict.fromkeys(("read_mcap", "decode_raw", "check_mcap", "RawMessage", "ReadStatus", "replay_to_rerun"),
-                    "grid.record.replay"),
-    **dict.fromkeys(("iter_messages", "count_messages", "read_metadata", "McapLog"), "grid.record.recorder"),
+    **dict.fromkeys(("read_mcap", "decode_raw", "check_mcap", "RawMessage", "ReadStatus", "iter_messages",
+                     "count_messages", "read_metadata"), "grid.record.mcap_reader"),
+    "replay_to_rerun": "grid.record.replay",
+    "McapLog": "grid.record.recorder",
     **dict.fromkeys(("inspect_mcap", "format_report", "LogReport"), "grid.record.inspect"),
     **dict.fromkeys(("kpi_rows", "write_kpis"), "grid.record.kpis"),
 }
@@ -34,8 +36,10 @@ __all__ = list(_EXPORTS)
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from grid.record.inspect import LogReport, format_report, inspect_mcap
     from grid.record.kpis import kpi_rows, write_kpis
-    from grid.record.recorder import McapLog, count_messages, iter_messages, read_metadata
-    from grid.record.replay import RawMessage, ReadStatus, check_mcap, decode_raw, read_mcap, replay_to_rerun
+    from grid.record.mcap_reader import (RawMessage, ReadStatus, check_mcap, count_messages, decode_raw,
+                                         iter_messages, read_mcap, read_metadata)
+    from grid.record.recorder import McapLog
+    from grid.record.replay import replay_to_rerun
 
 
 def __getattr__(name: str) -> Any:
