@@ -1,35 +1,48 @@
 """Scenario files (TOML): what a run simulates.
 
 A scenario is one TOML file (shipped ones live in ``grid/protocol/scenarios/`` and are
-addressed by name, e.g. ``default`` or ``smoke``). Loading it
+addressed by name, e.g. ``default`` or ``smoke``). It is validated by the pydantic
+models below: :class:`ScenarioFile` (the whole file) with one model per section
+(:class:`MpcSection`, :class:`DemandSection`, ...). Loading it
 
 * rejects every unknown key (a typo is an error naming the key),
 * range-checks every value; every error is a :class:`grid.errors.ConfigError`
-  of the form ``section.key = value: allowed range [lo, hi]``,
+  of the form ``section.key = value: allowed range [lo, hi]``
+  (pydantic's errors are translated in one place, :func:`_config_error`),
 * derives everything random from the one ``seed``: the doublet positions
   (``layout = "random"``), each building's demand scale, the weather series
   and the demand noise. The same file gives the same run.
 
-Every process of a run loads the same scenario (by name, or by path on one
-host), so they agree on the buildings, wells and timing without exchanging
-them. See ``docs/runtime.md`` for the field list with units.
+:func:`scenario_json_schema` is the JSON Schema of a file (``grid scenario schema``),
+for editors. Every process of a run loads the same scenario (by name, or by path
+on one host), so they agree on the buildings, wells and timing without
+exchanging them. See ``docs/scenarios.md`` for the sections and keys with units.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
+import logging
 import math
 import tomllib
+import typing
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
+from pydantic.fields import FieldInfo
+from pydantic_core import PydanticCustomError
 
 from grid import physics
 from grid.errors import ConfigError, require_range
+from grid.ghg import GhgFactors
+
+log = logging.getLogger(__name__)
 
 #: MPC presets the agents know (validated again by the agent against agents.ates_model).
 MPC_PRESETS = ("paper2016", "physical")
@@ -44,212 +57,556 @@ BALANCE_SCOPES = ("area", "building")
 LAYOUTS = ("random", "explicit", "plots")
 
 AQUIFER_SIZE_M = 1000.0  # the paper's 1000 m x 1000 m domain (Section 3)
+#: a year of periods (grid.physics has no calendar constants)
+HOURS_PER_YEAR = 8760.0
+#: the longest string value (name, description, ids, folders)
+MAX_TEXT_CHARS = 200
+
+# Literal types built from the tuples above, so the names stay the one list of choices.
+MpcPreset = Literal[MPC_PRESETS]  # type: ignore[valid-type]
+DemandModel = Literal[DEMAND_MODELS]  # type: ignore[valid-type]
+AquiferBackend = Literal[AQUIFER_BACKENDS]  # type: ignore[valid-type]
+Algorithm = Literal[ALGORITHMS]  # type: ignore[valid-type]
+BalanceWindow = Literal[BALANCE_WINDOWS]  # type: ignore[valid-type]
+BalanceScope = Literal[BALANCE_SCOPES]  # type: ignore[valid-type]
+Layout = Literal[LAYOUTS]  # type: ignore[valid-type]
+
+_GHG = GhgFactors()
 
 
-# --------------------------------------------------------------------------- field specs
-
-
-@dataclass(frozen=True)
-class _F:
-    """One scalar field: type, default, allowed range or choices."""
-
-    kind: type
-    default: Any
-    low: float | None = None
-    high: float | None = None
-    choices: tuple[str, ...] | None = None
-    low_open: bool = False
-
-    def check(self, key: str, value: Any) -> Any:
-        if self.kind is str:
-            if not isinstance(value, str):
-                raise ConfigError(key, value, "a string")
-            if self.choices is not None and value not in self.choices:
-                raise ConfigError(key, value, "one of " + ", ".join(self.choices))
-            if len(value) > 200:
-                raise ConfigError(key, value[:40] + "...", "at most 200 characters")
-            return value
-        if self.kind is bool:
-            if not isinstance(value, bool):
-                raise ConfigError(key, value, "true or false")
-            return value
-        if self.kind is int:
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(key, value, f"an integer in [{_fmt(self.low)}, {_fmt(self.high)}]")
-            require_range(key, value, self.low, self.high)
-            return int(value)
-        # float: ints are accepted
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(key, value, f"a number in {_interval(self)}")
-        return require_range(key, value, self.low, self.high, low_open=self.low_open)
+# --------------------------------------------------------------------------- field helpers
 
 
 def _fmt(x: float | None) -> str:
     return "-inf" if x is None else f"{x:g}"
 
 
-def _interval(f: _F) -> str:
-    left = "(" if f.low_open or f.low is None else "["
-    return f"{left}{_fmt(f.low)}, {_fmt(f.high) if f.high is not None else 'inf'}]"
+def _interval(low: float | None, high: float | None, low_open: bool = False) -> str:
+    """``[lo, hi]`` / ``(lo, hi]`` as the error texts spell a range."""
+    left = "(" if low_open or low is None else "["
+    return f"{left}{_fmt(low)}, {_fmt(high) if high is not None else 'inf'}]"
 
 
-TOP = {
-    "name": _F(str, "unnamed"),
-    "description": _F(str, ""),
-    "seed": _F(int, 0, 0, 2**32 - 1),
-    "periods": _F(int, 180, 1, 5000),
-    "period_h": _F(float, 168.0, 0.0, 8760.0, low_open=True),
-    "horizon": _F(int, 45, 1, 260),
+def _describe(text: str, unit: str, low: float, high: float, low_open: bool, default: Any) -> str:
+    """A key's schema description: what it is, its unit, range and default (integers written out in full)."""
+    unit_txt = f" [{unit}]" if unit else ""
+    num = str if isinstance(default, int) else "{:g}".format
+    rng = f"{'(' if low_open else '['}{num(low)}, {num(high)}]"
+    return f"{text}{unit_txt}. Range {rng}, default {num(default)}."
+
+
+def _num(default: float, low: float, high: float, text: str, unit: str = "", *, low_open: bool = False) -> Any:
+    """A float key in [low, high] (``(low, high]`` if low_open); ints are accepted and stored as floats."""
+    bound = {"gt": low} if low_open else {"ge": low}
+    return Field(default, **bound, le=high, description=_describe(text, unit, low, high, low_open, default))
+
+
+def _int(default: int, low: int, high: int, text: str, unit: str = "") -> Any:
+    return Field(default, ge=low, le=high, description=_describe(text, unit, low, high, False, default))
+
+
+def _pick(default: str, text: str) -> Any:
+    """A key with fixed choices (its Literal type carries them into the schema's enum)."""
+    return Field(default, description=f"{text}. Default {default!r}.")
+
+
+def _flag(default: bool, text: str) -> Any:
+    return Field(default, description=f"{text}. Default {str(default).lower()}.")
+
+
+def _text(default: str, text: str) -> Any:
+    return Field(default, max_length=MAX_TEXT_CHARS,
+                 description=f"{text}. At most {MAX_TEXT_CHARS} characters, default {default!r}.")
+
+
+def _invalid(field: str, value: Any, allowed: str) -> PydanticCustomError:
+    """A check pydantic cannot state as a constraint, in ConfigError terms (see :func:`_config_error`).
+
+    ``field`` is relative to the model that raises it (``scale_max`` in ``[demand]``).
+    """
+    return PydanticCustomError("scenario", "{field} = {value}: {allowed}",
+                               {"field": field, "value": value, "allowed": allowed})
+
+
+class _Table(BaseModel):
+    """A TOML table: unknown keys rejected, no type coercion (3.0 is not an integer, 1 not true), finite numbers."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+    #: how the error of a non-table value names what is expected ({key}: its dotted key)
+    TABLE_TEXT: ClassVar[str] = "a table [{key}]"
+    #: unknown-key errors list the allowed keys sorted (the site table lists them in file order)
+    SORTED_KEYS: ClassVar[bool] = True
+
+
+# --------------------------------------------------------------------------- sections
+
+
+class MpcSection(_Table):
+    """[mpc]: each building's model-predictive controller."""
+
+    preset: MpcPreset = _pick("physical", "Parameter set of the ATES model (agents.ates_model)")
+    time_limit_s: float = _num(10.0, 0.0, 600.0, "Solver time limit per MPC solve", "s", low_open=True)
+    mip_gap: float = _num(1e-3, 0.0, 1.0, "Relative MIP gap of the MPC solve")
+
+
+class DemandSection(_Table):
+    """[demand]: the buildings' heat and cold demand and the weather that drives it."""
+
+    model: DemandModel = _pick("degree_day", "Demand model: degree days of the weather, or the paper's profile")
+    # degree-day model; each building draws a scale in [scale_min, scale_max]
+    heat_gj_per_kd: float = _num(2.5, 0.0, 1000.0, "Heat demand per heating degree-day", "GJ/(K day)")
+    cool_gj_per_kd: float = _num(6.0, 0.0, 1000.0, "Cold demand per cooling degree-day", "GJ/(K day)")
+    heating_base_c: float = _num(14.0, -30.0, 40.0, "Heating base temperature", "°C")
+    cooling_base_c: float = _num(16.0, -30.0, 40.0, "Cooling base temperature (>= heating_base_c)", "°C")
+    # paper profile
+    heat_peak_gj: float = _num(200.0, 0.0, 1e5, "Paper profile: weekly heat demand peak", "GJ")
+    surplus_peak_gj: float = _num(150.0, 0.0, 1e5, "Paper profile: weekly heat surplus peak", "GJ")
+    scale_min: float = _num(0.7, 0.0, 100.0, "Smallest building demand scale (drawn per building from the seed)")
+    scale_max: float = _num(1.3, 0.0, 100.0, "Largest building demand scale (>= scale_min)")
+    noise_rel: float = _num(0.05, 0.0, 1.0, "Relative demand noise (per building, from its seed)")
+    weather_mean_c: float = _num(10.5, -30.0, 40.0, "Mean outdoor temperature", "°C")
+    weather_amplitude_k: float = _num(7.5, 0.0, 40.0, "Seasonal amplitude of the outdoor temperature", "K")
+    weather_noise_k: float = _num(1.5, 0.0, 20.0, "Weekly noise of the outdoor temperature", "K")
+    start_week: int = _int(0, 0, 51, "Week of the year of period 0")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "DemandSection":
+        if self.scale_max < self.scale_min:
+            raise _invalid("scale_max", self.scale_max,
+                           f"allowed range [{self.scale_min:g}, 100] (>= demand.scale_min)")
+        if self.cooling_base_c < self.heating_base_c:
+            raise _invalid("cooling_base_c", self.cooling_base_c,
+                           f"allowed range [{self.heating_base_c:g}, 40] (>= demand.heating_base_c)")
+        return self
+
+
+class BuildingsSection(_Table):
+    """[buildings]: how many buildings and where their doublets or plots are."""
+
+    count: int = _int(10, 1, 200, "Number of buildings")
+    layout: Layout = _pick("random", 'Doublets placed at random, listed in [[buildings.site]] ("explicit"), '
+                                     'or one plot per building with doublets from permits ("plots")')
+    spacing_factor: float = _num(3.0, 0.5, 10.0, "Minimum distance between wells of opposite type "
+                                                 "(paper: 2.25, 2.75, 3)", "design thermal radii R_th")
+    same_kind_factor: float = _num(1.0, 0.0, 10.0, "Minimum distance between wells of the same type of "
+                                                   "different buildings", "design thermal radii R_th")
+    design_volume_m3: float = _num(100_000.0, 1.0, 1e8, "Stored volume per well and season of the design "
+                                                        "thermal radius", "m³")
+    margin_m: float = _num(60.0, 0.0, 400.0, "No well closer than this to the aquifer's boundary "
+                                             "(>= aquifer.cell_size_m)", "m")
+    plot_columns: int = _int(0, 0, 200, 'Layout "plots": columns of the plot grid (0 = ceil(sqrt(count)))')
+    backup_capacity_gj: float = _num(1e6, 0.0, 1e9, "Heat or cold the backup boiler / chiller of a building "
+                                                    "can supply per period (the rest is unmet)", "GJ")
+
+
+class SiteSpec(_Table):
+    """[[buildings.site]]: one building's pre-placed doublet (layout "explicit")."""
+
+    TABLE_TEXT: ClassVar[str] = "a table with id, warm_xy_m, cold_xy_m"
+    SORTED_KEYS: ClassVar[bool] = False
+
+    id: str = Field("", max_length=MAX_TEXT_CHARS,
+                    description="Building id: 1-40 letters, digits, '_', '.', '-'. Default b01, b02, ... by position.")
+    # float | int, not float: an integer coordinate stays an int, so an error shows it as written
+    warm_xy_m: list[float | int] = Field(min_length=2, max_length=2, description=(
+        "Warm well [x, y] [m], inside the margin: [buildings.margin_m, 1000 - buildings.margin_m]."))
+    cold_xy_m: list[float | int] = Field(min_length=2, max_length=2, description=(
+        "Cold well [x, y] [m], inside the margin: [buildings.margin_m, 1000 - buildings.margin_m]."))
+    demand_scale: float = _num(1.0, 0.0, 100.0, "This building's demand scale")
+
+    @field_validator("id")
+    @classmethod
+    def _id_chars(cls, value: str) -> str:
+        # by hand, not a regex pattern: str.isalnum() takes any Unicode letter or digit, as before
+        if not value or len(value) > 40 or not all(c.isalnum() or c in "_.-" for c in value):
+            raise _invalid("", value, "1-40 letters, digits, '_', '.', '-'")
+        return value
+
+
+class BuildingsTable(BuildingsSection):
+    """[buildings] as written: the section's keys and the [[buildings.site]] list (layout "explicit")."""
+
+    site: list[SiteSpec] = Field(default_factory=list, description=(
+        'Pre-placed doublets, exactly buildings.count of them; only with layout = "explicit".'))
+
+
+class AdoptionSection(_Table):
+    """[adoption]: buildings adopt ATES (and add doublets) during the run; needs buildings.layout = "plots"."""
+
+    enabled: bool = _flag(False, 'Buildings adopt ATES during the run (needs buildings.layout = "plots")')
+    hazard_per_period: float = _num(0.05, 0.0, 1.0, "Per-period probability that a building whose payback "
+                                                    "rule says yes asks for a permit")
+    first_period: int = _int(0, 0, 5000, "No decisions before this period")
+    capex_eur_per_doublet: float = _num(400_000.0, 0.0, 1e9, "Investment per doublet of the payback rule", "EUR")
+    gas_price_eur_per_gj: float = _num(30.0, 0.0, 1e4, "Gas price of the payback rule", "EUR/GJ")
+    electricity_price_eur_per_gj: float = _num(60.0, 0.0, 1e4, "Electricity price of the payback rule", "EUR/GJ")
+    max_payback_years: float = _num(15.0, 0.0, 200.0, "Longest acceptable payback time", "years")
+    construction_delay_periods: int = _int(4, 0, 520, "Periods from the grant until the doublet pumps")
+    max_doublets: int = _int(3, 1, 20, "Doublets one building may own")
+    expand_backup_share: float = _num(0.3, 0.0, 1.0, "A building with this share of its demand (last "
+                                                     "expand_window_periods) on backup asks for another doublet")
+    expand_window_periods: int = _int(26, 1, 520, "Window of expand_backup_share", "periods")
+    max_denials: int = _int(3, 0, 100, "Denials a building accepts before it gives up")
+    retry_after_periods: int = _int(8, 1, 520, "Wait after a denial before asking again", "periods")
+    site_tries: int = _int(40, 1, 10_000, "Random sites the permit authority tries inside the plot (K)")
+
+
+class AquiferSection(_Table):
+    """[aquifer]: the 1000 m x 1000 m confined aquifer model."""
+
+    backend: AquiferBackend = _pick("embedded", "Aquifer model: the embedded solver or MODFLOW 6 (flopy)")
+    cell_size_m: float = _num(10.0, 2.0, 250.0, "Grid cell size, a divisor of 1000 m", "m")
+    field_every: int = _int(4, 1, 10_000, "Publish the temperature field every this many periods")
+    warm_injection_temp_c: float = _num(16.0, 0.0, 100.0, "Injection temperature of the warm wells "
+                                                          "(> ambient_temp_c)", "°C")
+    cold_injection_temp_c: float = _num(8.0, 0.0, 100.0, "Injection temperature of the cold wells "
+                                                         "(< ambient_temp_c)", "°C")
+    ambient_temp_c: float = _num(12.0, 0.0, 100.0, "Undisturbed aquifer temperature", "°C")
+    regional_gradient: float = _num(0.0, 0.0, 0.1, "Regional hydraulic gradient", "m/m")
+    thickness_m: float = _num(20.0, 1.0, 500.0, "Aquifer thickness (= well screen length)", "m")
+    porosity: float = _num(0.3, 0.01, 0.9, "Porosity n")
+    solid_density_kg_per_m3: float = _num(2640.0, 500.0, 5000.0, "Density of the solid rho_s", "kg/m³")
+    solid_heat_capacity_j_per_kg_k: float = _num(710.0, 100.0, 5000.0, "Specific heat of the solid c_s", "J/(kg K)")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "AquiferSection":
+        n = AQUIFER_SIZE_M / self.cell_size_m
+        if abs(n - round(n)) > 1e-9 or round(n) < 3:
+            raise _invalid("cell_size_m", self.cell_size_m, "a divisor of 1000 m (e.g. 5, 10, 20, 25, 50)")
+        if self.warm_injection_temp_c <= self.ambient_temp_c:
+            raise _invalid("warm_injection_temp_c", self.warm_injection_temp_c,
+                           f"allowed range ({self.ambient_temp_c:g}, 100] (above aquifer.ambient_temp_c)")
+        if self.cold_injection_temp_c >= self.ambient_temp_c:
+            raise _invalid("cold_injection_temp_c", self.cold_injection_temp_c,
+                           f"allowed range [0, {self.ambient_temp_c:g}) (below aquifer.ambient_temp_c)")
+        return self
+
+    @property
+    def heat_capacity_j_per_m3_k(self) -> float:
+        """c_aq of the saturated aquifer (:func:`grid.physics.aquifer_heat_capacity_j_per_m3_k`)."""
+        return physics.aquifer_heat_capacity_j_per_m3_k(self.porosity, self.solid_density_kg_per_m3,
+                                                        self.solid_heat_capacity_j_per_kg_k)
+
+    def thermal_radius_m(self, volume_m3: float) -> float:
+        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
+        return physics.thermal_radius_m(volume_m3, self.thickness_m, self.heat_capacity_j_per_m3_k)
+
+
+class CoordinationSection(_Table):
+    """[coordination]: the coordinator's algorithm, deadlines and coupling limits (docs/coordination.md)."""
+
+    algorithm: Algorithm = _pick("accept", "Coordination algorithm (accept = off)")
+    max_rounds: int = _int(10, 0, 1000, "Negotiation rounds per period")
+    round_deadline_ms: float = _num(20_000.0, 10.0, 600_000.0, "Deadline of one round's plans", "ms")
+    applied_deadline_ms: float = _num(5_000.0, 10.0, 600_000.0, "Deadline of the applied moves", "ms")
+    aquifer_deadline_ms: float = _num(60_000.0, 10.0, 3_600_000.0, "Deadline of the aquifer's step", "ms")
+    startup_timeout_s: float = _num(120.0, 0.1, 3600.0, "Wait for every process at the start", "s")
+    coordinator_timeout_s: float = _num(60.0, 0.1, 3600.0, "Agents switch to local control after this long "
+                                                           "without the coordinator (>= round + applied deadline)",
+                                        "s")
+    interaction_limit_k: float = _num(0.5, 0.0, 100.0, "dT_max at every well from other buildings' opposite "
+                                                       "wells", "K", low_open=True)
+    balance_window: BalanceWindow = _pick("custom", 'Balancing window: balance_window_periods ("custom"), '
+                                                    'one year, or five years ("legal", Dutch law)')
+    balance_window_periods: int = _int(52, 1, 5000, 'Balancing window when balance_window = "custom"', "periods")
+    balance_tolerance_gj: float = _num(100.0, 0.0, 1e9, "Allowed net energy over each balancing window", "GJ")
+    balance_scope: BalanceScope = _pick("area", "Net-zero balance of the whole area or of each building")
+    enforce_interaction: bool = _flag(True, "Enforce the interaction limit")
+    enforce_balance: bool = _flag(True, "Enforce the net-zero balance")
+    rho: float = _num(0.02, 0.0, 1e6, "ADMM: initial penalty", "cost units per GJ²", low_open=True)
+    fix_binaries_after: int = _int(8, 1, 1000, "ADMM: rounds with the MIQP before the binaries are fixed")
+    central_mip_gap: float = _num(1e-3, 0.0, 1.0, "Centralized mode: relative gap of the joint MIQP")
+    central_time_limit_s: float = _num(20.0, 0.0, 3600.0, "Centralized mode: time limit of the joint MIQP per "
+                                                          "period, at most coordinator_timeout_s / 3 (default: "
+                                                          "min(20, coordinator_timeout_s / 3))", "s", low_open=True)
+    compare_centralized: bool = _flag(False, "ADMM also solves each period's centralized MIQP (the optimality gap)")
+    finish_greedy_max_agents: int = _int(12, 0, 1000, "The ADMM finish tries agents' other binaries one by one "
+                                                      "only up to this many agents")
+
+    @model_validator(mode="after")
+    def _timeouts(self) -> "CoordinationSection":
+        need_s = (self.round_deadline_ms + self.applied_deadline_ms) / 1000.0
+        if self.coordinator_timeout_s < need_s:
+            raise _invalid("coordinator_timeout_s", self.coordinator_timeout_s,
+                           f"allowed range [{need_s:g}, 3600] (at least round + applied deadline, or agents "
+                           "would give up on a coordinator that is only waiting for a slow agent)")
+        # a joint MIQP (centralized mode, and its least-violating stages) must end well before the
+        # agents give up on a silent coordinator; an unset limit is derived to fit (resolve_coordination)
+        limit_s = self.central_time_limit_s
+        if "central_time_limit_s" in self.model_fields_set and 3 * limit_s > self.coordinator_timeout_s:
+            raise _invalid("central_time_limit_s", limit_s,
+                           f"allowed range (0, {self.coordinator_timeout_s / 3:g}] (a third of "
+                           "coordination.coordinator_timeout_s: the agents would go local during a long solve)")
+        return self
+
+
+class SecuritySection(_Table):
+    """[security]: TLS, per-role credentials and default-deny access control (docs/security.md)."""
+
+    enabled: bool = _flag(False, "Secure every link (TLS, user/password per role, access control)")
+    tls: bool = _flag(True, "TLS on every link (mutual where the role has a certificate)")
+    auth: bool = _flag(True, "User/password per role")
+    access_control: bool = _flag(True, "A default-deny access-control policy generated from the roles")
+    certs_dir: str = _text("", 'An existing folder made by `grid certs`; "" = `grid run` makes a fresh set '
+                               "in the run folder")
+
+
+class GhgSection(_Table):
+    """[ghg]: emission factors of the GHG accounting (defaults: grid.ghg.GhgFactors)."""
+
+    gas_kg_co2_per_kwh: float = _num(_GHG.gas_kg_co2_per_kwh, 0.0, 2.0,
+                                     "Natural gas emission factor (0.18-0.20)", "kg CO2/kWh")
+    electricity_kg_co2_per_kwh: float = _num(_GHG.electricity_kg_co2_per_kwh, 0.0, 2.0,
+                                             "Electricity grid emission factor (Dutch grid 0.3-0.45)", "kg CO2/kWh")
+    boiler_efficiency: float = _num(_GHG.boiler_efficiency, 0.0, 1.0, "Efficiency of the gas boiler", low_open=True)
+    chiller_eer: float = _num(_GHG.chiller_eer, 0.0, 50.0, "Energy efficiency ratio of the electric chiller",
+                              low_open=True)
+
+
+# --------------------------------------------------------------------------- the file
+
+
+class ScenarioFile(_Table):
+    """A scenario file of the ATES smart thermal grid (grid run SCENARIO).
+
+    Top-level keys and one table per section; every key is optional (docs/scenarios.md).
+    """
+
+    model_config = ConfigDict(title="grid scenario")
+
+    name: str = _text("unnamed", "Scenario name")
+    description: str = _text("", "One-line description")
+    seed: int = _int(0, 0, 2**32 - 1, "The one seed of every random draw (layout, demand scales, weather, noise)")
+    periods: int = _int(180, 1, 5000, "Periods to simulate")
+    period_h: float = _num(168.0, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
+    horizon: int = _int(45, 1, 260, "MPC prediction horizon", "periods")
+    mpc: MpcSection = Field(default_factory=MpcSection, description="Each building's MPC controller.")
+    demand: DemandSection = Field(default_factory=DemandSection, description="Demand and weather.")
+    buildings: BuildingsTable = Field(default_factory=BuildingsTable,
+                                      description="The buildings, their layout and doublet spacing.")
+    adoption: AdoptionSection = Field(default_factory=AdoptionSection,
+                                      description='ATES adoption during the run (layout "plots").')
+    aquifer: AquiferSection = Field(default_factory=AquiferSection, description="The aquifer model.")
+    coordination: CoordinationSection = Field(default_factory=CoordinationSection,
+                                              description="The coordinator: algorithm, deadlines, limits.")
+    security: SecuritySection = Field(default_factory=SecuritySection, description="TLS, credentials, ACL.")
+    ghg: GhgSection = Field(default_factory=GhgSection, description="Emission factors of the GHG KPI.")
+
+    @model_validator(mode="after")
+    def _across_sections(self) -> "ScenarioFile":
+        b, a = self.buildings, self.aquifer
+        if b.margin_m < a.cell_size_m:
+            raise _invalid("buildings.margin_m", b.margin_m, f"allowed range [{a.cell_size_m:g}, 400] "
+                           "(at least one cell: wells may not sit on the boundary)")
+        if self.adoption.enabled and b.layout != "plots":
+            raise _invalid("adoption.enabled", True, 'false unless buildings.layout = "plots" '
+                           "(pre-placed doublets exist from the start)")
+        if b.layout == "plots" and not self.adoption.enabled:
+            raise _invalid("buildings.layout", "plots", '"random" or "explicit" unless adoption.enabled = true '
+                           "(buildings on plots get their wells only through permits)")
+        return self
+
+
+#: the value sections of a resolved scenario, in file (and ``to_dict``) order
+SECTION_MODELS: dict[str, type[_Table]] = {
+    "mpc": MpcSection, "demand": DemandSection, "buildings": BuildingsSection, "adoption": AdoptionSection,
+    "aquifer": AquiferSection, "coordination": CoordinationSection, "security": SecuritySection, "ghg": GhgSection,
 }
+TOP_KEYS: tuple[str, ...] = tuple(k for k in ScenarioFile.model_fields if k not in SECTION_MODELS)
 
-SECTIONS: dict[str, dict[str, _F]] = {
-    "mpc": {
-        "preset": _F(str, "physical", choices=MPC_PRESETS),
-        "time_limit_s": _F(float, 10.0, 0.0, 600.0, low_open=True),
-        "mip_gap": _F(float, 1e-3, 0.0, 1.0),
-    },
-    "demand": {
-        "model": _F(str, "degree_day", choices=DEMAND_MODELS),
-        # degree-day model [GJ per K*day]; each building draws a scale in [scale_min, scale_max]
-        "heat_gj_per_kd": _F(float, 2.5, 0.0, 1000.0),
-        "cool_gj_per_kd": _F(float, 6.0, 0.0, 1000.0),
-        "heating_base_c": _F(float, 14.0, -30.0, 40.0),
-        "cooling_base_c": _F(float, 16.0, -30.0, 40.0),
-        # paper profile [GJ per week]
-        "heat_peak_gj": _F(float, 200.0, 0.0, 1e5),
-        "surplus_peak_gj": _F(float, 150.0, 0.0, 1e5),
-        "scale_min": _F(float, 0.7, 0.0, 100.0),
-        "scale_max": _F(float, 1.3, 0.0, 100.0),
-        "noise_rel": _F(float, 0.05, 0.0, 1.0),
-        "weather_mean_c": _F(float, 10.5, -30.0, 40.0),
-        "weather_amplitude_k": _F(float, 7.5, 0.0, 40.0),
-        "weather_noise_k": _F(float, 1.5, 0.0, 20.0),
-        "start_week": _F(int, 0, 0, 51),
-    },
-    "buildings": {
-        "count": _F(int, 10, 1, 200),
-        "layout": _F(str, "random", choices=LAYOUTS),
-        # minimum distance between wells of opposite type, in design thermal radii (paper: 2.25, 2.75, 3)
-        "spacing_factor": _F(float, 3.0, 0.5, 10.0),
-        # minimum distance between wells of the same type of different buildings [R_th]
-        "same_kind_factor": _F(float, 1.0, 0.0, 10.0),
-        # stored volume per well and season used for the design thermal radius [m3]
-        "design_volume_m3": _F(float, 100_000.0, 1.0, 1e8),
-        "margin_m": _F(float, 60.0, 0.0, 400.0),
-        # layout "plots": columns of the plot grid (0 = ceil(sqrt(count)))
-        "plot_columns": _F(int, 0, 0, 200),
-        # heat the backup boiler / chiller of a building can supply per period [GJ]; the rest is unmet
-        "backup_capacity_gj": _F(float, 1e6, 0.0, 1e9),
-    },
-    "adoption": {
-        # buildings adopt ATES (and add doublets) during the run; needs buildings.layout = "plots"
-        "enabled": _F(bool, False),
-        # per-period probability that a building whose payback rule says yes asks for a permit
-        "hazard_per_period": _F(float, 0.05, 0.0, 1.0),
-        # no decisions before this period
-        "first_period": _F(int, 0, 0, 5000),
-        # investment per doublet [EUR] and energy prices [EUR/GJ] of the payback rule
-        "capex_eur_per_doublet": _F(float, 400_000.0, 0.0, 1e9),
-        "gas_price_eur_per_gj": _F(float, 30.0, 0.0, 1e4),
-        "electricity_price_eur_per_gj": _F(float, 60.0, 0.0, 1e4),
-        "max_payback_years": _F(float, 15.0, 0.0, 200.0),
-        # periods from the grant until the doublet pumps
-        "construction_delay_periods": _F(int, 4, 0, 520),
-        "max_doublets": _F(int, 3, 1, 20),
-        # a building with this share of its demand (last expand_window_periods) on backup asks for another doublet
-        "expand_backup_share": _F(float, 0.3, 0.0, 1.0),
-        "expand_window_periods": _F(int, 26, 1, 520),
-        # denials a building accepts before it gives up, and the wait before it asks again
-        "max_denials": _F(int, 3, 0, 100),
-        "retry_after_periods": _F(int, 8, 1, 520),
-        # random sites the permit authority tries inside the plot (K)
-        "site_tries": _F(int, 40, 1, 10_000),
-    },
-    "aquifer": {
-        "backend": _F(str, "embedded", choices=AQUIFER_BACKENDS),
-        "cell_size_m": _F(float, 10.0, 2.0, 250.0),
-        "field_every": _F(int, 4, 1, 10_000),
-        "warm_injection_temp_c": _F(float, 16.0, 0.0, 100.0),
-        "cold_injection_temp_c": _F(float, 8.0, 0.0, 100.0),
-        "ambient_temp_c": _F(float, 12.0, 0.0, 100.0),
-        "regional_gradient": _F(float, 0.0, 0.0, 0.1),
-        # aquifer thickness (= well screen length) and the solid's properties (heat capacity c_aq)
-        "thickness_m": _F(float, 20.0, 1.0, 500.0),
-        "porosity": _F(float, 0.3, 0.01, 0.9),
-        "solid_density_kg_per_m3": _F(float, 2640.0, 500.0, 5000.0),
-        "solid_heat_capacity_j_per_kg_k": _F(float, 710.0, 100.0, 5000.0),
-    },
-    "coordination": {
-        "algorithm": _F(str, "accept", choices=ALGORITHMS),
-        "max_rounds": _F(int, 10, 0, 1000),
-        "round_deadline_ms": _F(float, 20_000.0, 10.0, 600_000.0),
-        "applied_deadline_ms": _F(float, 5_000.0, 10.0, 600_000.0),
-        "aquifer_deadline_ms": _F(float, 60_000.0, 10.0, 3_600_000.0),
-        "startup_timeout_s": _F(float, 120.0, 0.1, 3600.0),
-        # agents switch to local control after this long without the coordinator
-        "coordinator_timeout_s": _F(float, 60.0, 0.1, 3600.0),
-        # coupling limits (docs/coordination.md): dT_max at every well from other buildings'
-        # opposite wells [K], and the net-zero balance over each balancing window [GJ]
-        "interaction_limit_k": _F(float, 0.5, 0.0, 100.0, low_open=True),
-        "balance_window": _F(str, "custom", choices=BALANCE_WINDOWS),
-        "balance_window_periods": _F(int, 52, 1, 5000),
-        "balance_tolerance_gj": _F(float, 100.0, 0.0, 1e9),
-        "balance_scope": _F(str, "area", choices=BALANCE_SCOPES),
-        "enforce_interaction": _F(bool, True),
-        "enforce_balance": _F(bool, True),
-        # ADMM: initial penalty [cost units per GJ^2], rounds with the MIQP before the binaries are fixed
-        "rho": _F(float, 0.02, 0.0, 1e6, low_open=True),
-        "fix_binaries_after": _F(int, 8, 1, 1000),
-        # centralized mode: the joint MIQP's relative gap and time limit per period
-        "central_mip_gap": _F(float, 1e-3, 0.0, 1.0),
-        "central_time_limit_s": _F(float, 20.0, 0.0, 3600.0, low_open=True),
-        # ADMM also solves each period's centralized MIQP from the same state (the optimality gap)
-        "compare_centralized": _F(bool, False),
-        # the ADMM finish tries agents' other binaries one by one only up to this many agents
-        "finish_greedy_max_agents": _F(int, 12, 0, 1000),
-    },
-    "security": {
-        # TLS on every link (mutual where the role has a certificate), user/password per role and a
-        # default-deny access-control policy generated from the roles (docs/security.md)
-        "enabled": _F(bool, False),
-        "tls": _F(bool, True),
-        "auth": _F(bool, True),
-        "access_control": _F(bool, True),
-        # an existing folder made by `grid certs` (CA, role certificates, credentials.txt);
-        # "" = `grid run` makes a fresh set in the run folder
-        "certs_dir": _F(str, ""),
-    },
-    "ghg": {
-        # emission factors (natural gas 0.18-0.20, Dutch grid 0.3-0.45 kg CO2/kWh); scenario parameters by design
-        "gas_kg_co2_per_kwh": _F(float, 0.185, 0.0, 2.0),
-        "electricity_kg_co2_per_kwh": _F(float, 0.35, 0.0, 2.0),
-        "boiler_efficiency": _F(float, 0.92, 0.0, 1.0, low_open=True),
-        "chiller_eer": _F(float, 3.5, 0.0, 50.0, low_open=True),
-    },
-}
 
-SITE = {
-    "id": _F(str, ""),
-    "warm_xy_m": None,  # [x, y]
-    "cold_xy_m": None,
-    "demand_scale": _F(float, 1.0, 0.0, 100.0),
+def scenario_json_schema() -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of a scenario file, with units and ranges in the descriptions."""
+    schema = ScenarioFile.model_json_schema()
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}
+
+
+# --------------------------------------------------------------------------- pydantic errors -> ConfigError
+
+
+def _config_error(exc: ValidationError, at: tuple[str | int, ...] = ()) -> ConfigError:
+    """The one place a pydantic ``ValidationError`` becomes a :class:`ConfigError`.
+
+    Pydantic reports every error with its own wording; a scenario error names one
+    key, its value and the allowed range or choices. So this picks the error the
+    checks used to meet first (unknown top-level keys, then each value in file
+    order, then the cross-field checks, then [[buildings.site]]) and spells
+    it from the field's constraints. ``at`` is the location of a single value
+    validated on its own (:meth:`FieldSpec.check`).
+    """
+    errors = exc.errors()
+    err = min(errors, key=lambda e: _rank(at + tuple(e["loc"]), e["type"]))
+    loc = at + tuple(err["loc"])
+    if err["type"] == "scenario":
+        ctx = err["ctx"]
+        field = ".".join(p for p in (_key(loc), ctx["field"]) if p)
+        return ConfigError(field, ctx["value"], ctx["allowed"])
+    model, name, rest = _resolve(loc)
+    value = None if err["type"] == "missing" else err.get("input")
+    if name is None:
+        return _table_error(err["type"], loc, model, value, err.get("msg", ""))
+    if rest:  # inside a point [x, y]: keep the index, drop pydantic's union-member tag ("float", "int")
+        loc = loc[:len(loc) - len(rest)] + tuple(p for p in rest if isinstance(p, int))
+    allowed = _allowed(err["type"], model.model_fields[name], rest, value)
+    if allowed is None:
+        log.debug("untranslated validation error %s at %s", err["type"], loc)
+        allowed = err.get("msg", "")
+    if err["type"] == "string_too_long":
+        value = value[:40] + "..."
+    return ConfigError(_key(loc), value, allowed)
+
+
+def _rank(loc: tuple[str | int, ...], kind: str) -> tuple[int, int, int]:
+    """Sort key of an error: phase, then top-level position, unknown keys before values."""
+    top = list(ScenarioFile.model_fields)
+    if kind == "extra_forbidden" and len(loc) == 1:
+        return (0, 0, 0)
+    if loc[:2] == ("buildings", "site"):
+        phase = 3
+    else:
+        phase = 2 if kind == "scenario" else 1
+    position = top.index(loc[0]) if loc and loc[0] in top else len(top)
+    return (phase, position, 0 if kind in ("extra_forbidden", "model_type") else 1)
+
+
+def _key(loc: tuple[str | int, ...]) -> str:
+    """``("buildings", "site", 1, "cold_xy_m", 0)`` -> ``buildings.site[1].cold_xy_m[0]``."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else part)
+    return out
+
+
+def _resolve(loc: tuple[str | int, ...]) -> tuple[type[BaseModel], str | None, tuple[str | int, ...]]:
+    """(model, field name, location inside the field) of an error; name None: the model itself or an unknown key."""
+    model: type[BaseModel] = ScenarioFile
+    parts = list(loc)
+    while parts:
+        part = parts.pop(0)
+        if isinstance(part, int):  # an entry of a list of tables ([[buildings.site]])
+            continue
+        field = model.model_fields.get(part)
+        if field is None:
+            return model, None, ()
+        inner = _table_model(field.annotation)
+        if inner is None:
+            return model, part, tuple(parts)
+        if not parts:
+            return inner, None, ()
+        model = inner
+    return model, None, ()
+
+
+def _table_model(annotation: Any) -> type[BaseModel] | None:
+    """The model of a table field (``SomeSection`` or ``list[SiteSpec]``), else None."""
+    candidates = typing.get_args(annotation) if typing.get_origin(annotation) is list else (annotation,)
+    for candidate in candidates:
+        if isinstance(candidate, type) and issubclass(candidate, BaseModel):
+            return candidate
+    return None
+
+
+def _table_error(kind: str, loc: tuple[str | int, ...], model: type[BaseModel], value: Any, msg: str) -> ConfigError:
+    key = _key(loc)
+    if kind == "extra_forbidden":
+        names = list(model.model_fields)
+        if getattr(model, "SORTED_KEYS", True):
+            names.sort()
+        return ConfigError(key, value, "unknown key; allowed: " + ", ".join(names))
+    if kind == "model_type":
+        return ConfigError(key, value, getattr(model, "TABLE_TEXT", "a table").format(key=key))
+    if kind == "list_type":
+        return ConfigError(key, value, f"a list of [[{key}]] tables")
+    return ConfigError(key or "scenario", value, msg)
+
+
+def _allowed(kind: str, field: FieldInfo, rest: tuple[str | int, ...], value: Any) -> str | None:
+    """The allowed-values text of a failed scalar value (None: no translation known)."""
+    if typing.get_origin(field.annotation) is list:  # a point [x, y]
+        return "a finite number" if rest else "a list [x, y] in metres"
+    low, high, low_open = _bounds(field)
+    choices = typing.get_args(field.annotation) if typing.get_origin(field.annotation) is Literal else ()
+    texts = {
+        "bool_type": "true or false",
+        "string_type": "a string",
+        "literal_error": ("one of " + ", ".join(choices)) if isinstance(value, str) else "a string",
+        "string_too_long": f"at most {MAX_TEXT_CHARS} characters",
+        "int_type": f"an integer in [{_fmt(low)}, {_fmt(high)}]",
+        "float_type": f"a number in {_interval(low, high, low_open)}",
+        "finite_number": "a finite number",
+    }
+    if kind in texts:
+        return texts[kind]
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        return "allowed range " + _interval(low, high, low_open)
+    return None
+
+
+def _bounds(field: FieldInfo) -> tuple[float | None, float | None, bool]:
+    low = high = None
+    low_open = False
+    for m in field.metadata:  # pydantic keeps ge= / gt= / le= as annotated-types objects
+        if getattr(m, "ge", None) is not None:
+            low = m.ge
+        elif getattr(m, "gt", None) is not None:
+            low, low_open = m.gt, True
+        elif getattr(m, "le", None) is not None:
+            high = m.le
+    return low, high, low_open
+
+
+# --------------------------------------------------------------------------- keys as grid.study sees them
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One scenario key (top-level or ``section.key``): its type, default and a check of one value.
+
+    Derived from the models; :mod:`grid.study.design` reads ``TOP`` / ``SECTIONS``
+    to check study overrides and lever values key by key.
+    """
+
+    model: type[BaseModel]
+    name: str
+    loc: tuple[str, ...]
+
+    @property
+    def info(self) -> FieldInfo:
+        return self.model.model_fields[self.name]
+
+    @property
+    def kind(self) -> type:
+        """int, float, str or bool (a key with choices is a str)."""
+        ann = self.info.annotation
+        return str if typing.get_origin(ann) is Literal else ann
+
+    @property
+    def default(self) -> Any:
+        return self.info.get_default(call_default_factory=True)
+
+    def check(self, key: str, value: Any) -> Any:
+        """The validated value, or the :class:`ConfigError` a scenario file with this value gets (named ``key``)."""
+        try:
+            return _value_adapter(self.model, self.name).validate_python(value)
+        except ValidationError as exc:
+            err = _config_error(exc, at=self.loc)
+            raise ConfigError(key, err.value, err.allowed) from None
+
+
+@functools.cache
+def _value_adapter(model: type[BaseModel], name: str) -> TypeAdapter:
+    field = model.model_fields[name]
+    return TypeAdapter(Annotated[field.annotation, field], config=ConfigDict(strict=True, allow_inf_nan=False))
+
+
+TOP: dict[str, FieldSpec] = {k: FieldSpec(ScenarioFile, k, (k,)) for k in TOP_KEYS}
+SECTIONS: dict[str, dict[str, FieldSpec]] = {
+    sec: {k: FieldSpec(model, k, (sec, k)) for k in model.model_fields} for sec, model in SECTION_MODELS.items()
 }
 
 
 # --------------------------------------------------------------------------- result types
-
-
-@dataclass(frozen=True)
-class Section:
-    """Values of one section as attributes (frozen)."""
-
-    values: dict[str, Any]
-
-    def __getattr__(self, name: str) -> Any:
-        try:
-            return self.__dict__["values"][name]
-        except KeyError:
-            raise AttributeError(name) from None
 
 
 @dataclass(frozen=True)
@@ -285,20 +642,22 @@ class BuildingSite:
 
 @dataclass(frozen=True)
 class Scenario:
+    """A validated, resolved scenario: the sections' values, derived defaults filled in, the sites placed."""
+
     name: str
     description: str
     seed: int
     periods: int
     period_h: float
     horizon: int
-    mpc: Section
-    demand: Section
-    buildings: Section
-    aquifer: Section
-    coordination: Section
-    ghg: Section
-    adoption: Section
-    security: Section
+    mpc: MpcSection
+    demand: DemandSection
+    buildings: BuildingsSection
+    aquifer: AquiferSection
+    coordination: CoordinationSection
+    ghg: GhgSection
+    adoption: AdoptionSection
+    security: SecuritySection
     sites: tuple[BuildingSite, ...]
     source: str = ""
     sha256: str = ""
@@ -315,13 +674,11 @@ class Scenario:
 
     @property
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
-        a = self.aquifer
-        return physics.aquifer_heat_capacity_j_per_m3_k(a.porosity, a.solid_density_kg_per_m3,
-                                                        a.solid_heat_capacity_j_per_kg_k)
+        return self.aquifer.heat_capacity_j_per_m3_k
 
     def thermal_radius_m(self, volume_m3: float) -> float:
         """R_th of a stored volume in this scenario's aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return physics.thermal_radius_m(volume_m3, self.aquifer.thickness_m, self.aquifer_heat_capacity_j_per_m3_k)
+        return self.aquifer.thermal_radius_m(volume_m3)
 
     @property
     def design_radius_m(self) -> float:
@@ -329,16 +686,13 @@ class Scenario:
         return self.thermal_radius_m(self.buildings.design_volume_m3)
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {k: getattr(self, k) for k in TOP}
-        for sec in SECTIONS:
-            out[sec] = dict(getattr(self, sec).values)
+        out: dict[str, Any] = {k: getattr(self, k) for k in TOP_KEYS}
+        for sec in SECTION_MODELS:
+            out[sec] = getattr(self, sec).model_dump()
         out["sites"] = [dataclasses.asdict(s) for s in self.sites]
         out["source"] = self.source
         out["sha256"] = self.sha256
         return out
-
-
-# --------------------------------------------------------------------------- physics helpers
 
 
 def building_id(index: int, count: int) -> str:
@@ -379,139 +733,87 @@ def load_scenario(name_or_path: str | Path = "default") -> Scenario:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError("scenario", str(path), f"valid TOML ({exc})") from None
     sc = parse_scenario(data)
+    log.debug("scenario %s: %d buildings, %d periods", name_or_path, len(sc.sites), sc.periods)
     return dataclasses.replace(sc, source=str(name_or_path), sha256=hashlib.sha256(raw_bytes).hexdigest())
+
+
+def validate_scenario(data: Any) -> ScenarioFile:
+    """Validate a parsed TOML document against :class:`ScenarioFile` (every error a :class:`ConfigError`)."""
+    if not isinstance(data, dict):
+        raise ConfigError("scenario", type(data).__name__, "a TOML table")
+    try:
+        return ScenarioFile.model_validate(data)
+    except ValidationError as exc:
+        raise _config_error(exc) from None
 
 
 def parse_scenario(data: dict[str, Any]) -> Scenario:
     """Validate a parsed TOML document (a dict) into a :class:`Scenario`."""
-    if not isinstance(data, dict):
-        raise ConfigError("scenario", type(data).__name__, "a TOML table")
-    allowed = set(TOP) | set(SECTIONS)
-    for key in data:
-        if key not in allowed:
-            raise ConfigError(key, data[key], "unknown key; allowed: " + ", ".join(sorted(allowed)))
-    top = {k: f.check(k, data.get(k, f.default)) for k, f in TOP.items()}
-    sections: dict[str, Section] = {}
-    raw_sites: list[Any] = []
-    for sec, fields in SECTIONS.items():
-        raw = data.get(sec, {})
-        if not isinstance(raw, dict):
-            raise ConfigError(sec, raw, "a table [" + sec + "]")
-        extra = {"site"} if sec == "buildings" else set()
-        for key in raw:
-            if key not in fields and key not in extra:
-                raise ConfigError(f"{sec}.{key}", raw[key],
-                                  "unknown key; allowed: " + ", ".join(sorted(set(fields) | extra)))
-        values = {k: f.check(f"{sec}.{k}", raw.get(k, f.default)) for k, f in fields.items()}
-        sections[sec] = Section(values)
-        if sec == "buildings":
-            raw_sites = raw.get("site", [])
-    c = sections["coordination"]
-    if "central_time_limit_s" not in data.get("coordination", {}):
-        # default: 20 s, at most a third of the agents' patience with a silent coordinator
-        c = Section(dict(c.values, central_time_limit_s=min(c.central_time_limit_s, c.coordinator_timeout_s / 3)))
-    sections["coordination"] = c
-    _cross_checks(top, sections)
-    sections["coordination"] = _resolve_window(top, sections["coordination"])
-    sites = _sites(top, sections, raw_sites)
-    return Scenario(**top, **sections, sites=tuple(sites))
-
-
-def _cross_checks(top: dict[str, Any], s: dict[str, Section]) -> None:
-    d = s["demand"]
-    if d.scale_max < d.scale_min:
-        raise ConfigError("demand.scale_max", d.scale_max, f"allowed range [{d.scale_min:g}, 100] (>= demand.scale_min)")
-    if d.cooling_base_c < d.heating_base_c:
-        raise ConfigError("demand.cooling_base_c", d.cooling_base_c,
-                          f"allowed range [{d.heating_base_c:g}, 40] (>= demand.heating_base_c)")
-    a = s["aquifer"]
-    n = AQUIFER_SIZE_M / a.cell_size_m
-    if abs(n - round(n)) > 1e-9 or round(n) < 3:
-        raise ConfigError("aquifer.cell_size_m", a.cell_size_m, "a divisor of 1000 m (e.g. 5, 10, 20, 25, 50)")
-    if a.warm_injection_temp_c <= a.ambient_temp_c:
-        raise ConfigError("aquifer.warm_injection_temp_c", a.warm_injection_temp_c,
-                          f"allowed range ({a.ambient_temp_c:g}, 100] (above aquifer.ambient_temp_c)")
-    if a.cold_injection_temp_c >= a.ambient_temp_c:
-        raise ConfigError("aquifer.cold_injection_temp_c", a.cold_injection_temp_c,
-                          f"allowed range [0, {a.ambient_temp_c:g}) (below aquifer.ambient_temp_c)")
-    c = s["coordination"]
-    need_s = (c.round_deadline_ms + c.applied_deadline_ms) / 1000.0
-    if c.coordinator_timeout_s < need_s:
-        raise ConfigError("coordination.coordinator_timeout_s", c.coordinator_timeout_s,
-                          f"allowed range [{need_s:g}, 3600] (at least round + applied deadline, or agents "
-                          "would give up on a coordinator that is only waiting for a slow agent)")
-    # a joint MIQP (centralized mode, and its least-violating stages) must end well before the
-    # agents give up on a silent coordinator
-    if 3 * c.central_time_limit_s > c.coordinator_timeout_s:
-        raise ConfigError("coordination.central_time_limit_s", c.central_time_limit_s,
-                          f"allowed range (0, {c.coordinator_timeout_s / 3:g}] (a third of "
-                          "coordination.coordinator_timeout_s: the agents would go local during a long solve)")
-    b = s["buildings"]
-    if b.margin_m < a.cell_size_m:
-        raise ConfigError("buildings.margin_m", b.margin_m,
-                          f"allowed range [{a.cell_size_m:g}, 400] (at least one cell: wells may not sit on the boundary)")
-    if s["adoption"].enabled and b.layout != "plots":
-        raise ConfigError("adoption.enabled", True, 'false unless buildings.layout = "plots" '
-                          "(pre-placed doublets exist from the start)")
-    if b.layout == "plots" and not s["adoption"].enabled:
-        raise ConfigError("buildings.layout", "plots", '"random" or "explicit" unless adoption.enabled = true '
-                          "(buildings on plots get their wells only through permits)")
+    file = validate_scenario(data)
+    coordination = resolve_coordination(file.coordination, file.period_h)
+    buildings = BuildingsSection(**file.buildings.model_dump(exclude={"site"}))
+    sites = _sites(file.seed, buildings, file.demand, file.aquifer, file.buildings.site)
+    return Scenario(**{k: getattr(file, k) for k in TOP_KEYS}, mpc=file.mpc, demand=file.demand,
+                    buildings=buildings, aquifer=file.aquifer, coordination=coordination, ghg=file.ghg,
+                    adoption=file.adoption, security=file.security, sites=tuple(sites))
 
 
 def periods_per_year(period_h: float) -> int:
     """Whole periods in a year of 8760 h (52 for weeks)."""
-    return max(1, int(8760.0 // period_h))
+    return max(1, int(HOURS_PER_YEAR // period_h))
 
 
-def _resolve_window(top: dict[str, Any], c: Section) -> Section:
-    """``balance_window = "year" | "legal"`` sets ``balance_window_periods`` (1 or 5 years)."""
+def resolve_coordination(c: CoordinationSection, period_h: float) -> CoordinationSection:
+    """The derived values: an unset ``central_time_limit_s``, and the window of ``balance_window``.
+
+    * ``central_time_limit_s`` not given: 20 s, at most a third of the agents'
+      patience with a silent coordinator;
+    * ``balance_window = "year" | "legal"`` sets ``balance_window_periods`` (1 or 5 years).
+    """
+    update: dict[str, Any] = {}
+    if "central_time_limit_s" not in c.model_fields_set:
+        update["central_time_limit_s"] = min(c.central_time_limit_s, c.coordinator_timeout_s / 3)
     years = {"year": 1, "legal": 5}.get(c.balance_window)
-    if years is None:
-        return c
-    return Section(dict(c.values, balance_window_periods=years * periods_per_year(top["period_h"])))
+    if years is not None:
+        update["balance_window_periods"] = years * periods_per_year(period_h)
+    return c.model_copy(update=update) if update else c
 
 
-def _sites(top: dict[str, Any], s: dict[str, Section], raw_sites: Any) -> list[BuildingSite]:
-    b = s["buildings"]
+# --------------------------------------------------------------------------- sites
+
+
+def _sites(seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection,
+           specs: list[SiteSpec]) -> list[BuildingSite]:
     count = b.count
-    seed = top["seed"]
     if b.layout == "explicit":
-        if not isinstance(raw_sites, list) or len(raw_sites) != count:
-            n = len(raw_sites) if isinstance(raw_sites, list) else 0
-            raise ConfigError("buildings.site", f"{n} entries", f"exactly buildings.count = {count} [[buildings.site]] tables")
-        sites = []
-        for i, raw in enumerate(raw_sites):
-            sites.append(_explicit_site(i, raw, count, seed, s))
+        if len(specs) != count:
+            raise ConfigError("buildings.site", f"{len(specs)} entries",
+                              f"exactly buildings.count = {count} [[buildings.site]] tables")
+        sites = [_explicit_site(i, spec, count, seed, b) for i, spec in enumerate(specs)]
         ids = [x.building_id for x in sites]
         if len(set(ids)) != len(ids):
             raise ConfigError("buildings.site.id", ids, "unique ids")
     else:
-        if raw_sites:
-            raise ConfigError("buildings.site", f"{len(raw_sites)} entries", 'only with buildings.layout = "explicit"')
-        sites = _plot_sites(count, seed, s) if b.layout == "plots" else _random_sites(count, seed, s)
-    _check_spacing(sites, s)
+        if specs:
+            raise ConfigError("buildings.site", f"{len(specs)} entries", 'only with buildings.layout = "explicit"')
+        sites = _plot_sites(count, seed, b, d, a) if b.layout == "plots" else _random_sites(count, seed, b, d, a)
+    _check_spacing(sites, a.cell_size_m)
     return sites
 
 
-def _design_radius(s: dict[str, Section]) -> float:
-    a = s["aquifer"]
-    c_aq = physics.aquifer_heat_capacity_j_per_m3_k(a.porosity, a.solid_density_kg_per_m3, a.solid_heat_capacity_j_per_kg_k)
-    return physics.thermal_radius_m(s["buildings"].design_volume_m3, a.thickness_m, c_aq)
-
-
-def _plot_sites(count: int, seed: int, s: dict[str, Section]) -> list[BuildingSite]:
+def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
+                a: AquiferSection) -> list[BuildingSite]:
     """Buildings on a regular grid of plots over the aquifer (inside the margin), no wells yet.
 
     ``plot_columns`` columns (0: ceil(sqrt(count))), as many rows as needed;
     plots are filled row by row from the south-west; each building's demand
     scale is drawn from the scenario seed.
     """
-    b, d = s["buildings"], s["demand"]
     cols = b.plot_columns or math.ceil(math.sqrt(count))
     rows = math.ceil(count / cols)
     lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
     w, h = (hi - lo) / cols, (hi - lo) / rows
-    r_th = _design_radius(s)
+    r_th = a.thermal_radius_m(b.design_volume_m3)
     if min(w, h) < b.spacing_factor * r_th:
         raise ConfigError("buildings.plot_columns", b.plot_columns,
                           f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
@@ -531,37 +833,29 @@ def _building_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
-def _point(key: str, value: Any, lo: float, hi: float) -> tuple[float, float]:
-    if not isinstance(value, list) or len(value) != 2:
-        raise ConfigError(key, value, "a list [x, y] in metres")
+def _point(key: str, value: list[float | int], lo: float, hi: float) -> tuple[float, float]:
+    # by hand, not a Field constraint: the range depends on buildings.margin_m
     x = require_range(key + "[0]", value[0], lo, hi)
     y = require_range(key + "[1]", value[1], lo, hi)
     return (x, y)
 
 
-def _explicit_site(i: int, raw: Any, count: int, seed: int, s: dict[str, Section]) -> BuildingSite:
+def _explicit_site(i: int, spec: SiteSpec, count: int, seed: int, b: BuildingsSection) -> BuildingSite:
     key = f"buildings.site[{i}]"
-    if not isinstance(raw, dict):
-        raise ConfigError(key, raw, "a table with id, warm_xy_m, cold_xy_m")
-    for k in raw:
-        if k not in SITE:
-            raise ConfigError(f"{key}.{k}", raw[k], "unknown key; allowed: " + ", ".join(SITE))
-    lo = s["buildings"].margin_m
+    lo = b.margin_m
     hi = AQUIFER_SIZE_M - lo
-    bid = SITE["id"].check(f"{key}.id", raw.get("id", building_id(i, count)))
-    if not bid or not all(c.isalnum() or c in "_.-" for c in bid) or len(bid) > 40:
-        raise ConfigError(f"{key}.id", bid, "1-40 letters, digits, '_', '.', '-'")
     return BuildingSite(
-        building_id=bid,
+        building_id=spec.id if "id" in spec.model_fields_set else building_id(i, count),
         index=i,
-        warm_xy_m=_point(f"{key}.warm_xy_m", raw.get("warm_xy_m"), lo, hi),
-        cold_xy_m=_point(f"{key}.cold_xy_m", raw.get("cold_xy_m"), lo, hi),
-        demand_scale=SITE["demand_scale"].check(f"{key}.demand_scale", raw.get("demand_scale", 1.0)),
+        warm_xy_m=_point(f"{key}.warm_xy_m", spec.warm_xy_m, lo, hi),
+        cold_xy_m=_point(f"{key}.cold_xy_m", spec.cold_xy_m, lo, hi),
+        demand_scale=spec.demand_scale,
         seed=_building_seed(seed, i),
     )
 
 
-def _random_sites(count: int, seed: int, s: dict[str, Section]) -> list[BuildingSite]:
+def _random_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
+                  a: AquiferSection) -> list[BuildingSite]:
     """Place doublets uniformly at random under the spacing policy (seeded).
 
     Each doublet's warm and cold wells are ``d * R_th`` to ``1.5 d * R_th``
@@ -570,10 +864,8 @@ def _random_sites(count: int, seed: int, s: dict[str, Section]) -> list[Building
     ``same_kind_factor * R_th``. Rejection sampling with a bounded number of
     tries; a policy that does not fit is a ConfigError.
     """
-    b = s["buildings"]
-    d = s["demand"]
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA7E5]))
-    r_th = _design_radius(s)
+    r_th = a.thermal_radius_m(b.design_volume_m3)
     opp = b.spacing_factor * r_th
     same = b.same_kind_factor * r_th
     lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
@@ -614,9 +906,8 @@ def _random_sites(count: int, seed: int, s: dict[str, Section]) -> list[Building
     return sites
 
 
-def _check_spacing(sites: list[BuildingSite], s: dict[str, Section]) -> None:
+def _check_spacing(sites: list[BuildingSite], cell: float) -> None:
     """Explicit layouts must also respect the minimum cell distance between wells."""
-    cell = s["aquifer"].cell_size_m
     placed = [x for x in sites if x.preplaced]
     pts = [(x.building_id, "warm", x.warm_xy_m) for x in placed] + [(x.building_id, "cold", x.cold_xy_m) for x in placed]
     for i in range(len(pts)):
