@@ -26,7 +26,7 @@ from grid.runtime.logsetup import configure_logging
 
 #: ``module:function`` of the register functions of grid's own sub-commands.
 BUILTIN_COMMANDS: tuple[str, ...] = ("grid.cli.run:register", "grid.cli.replay:register", "grid.cli.study:register",
-                                     "grid.cli.certs:register")
+                                     "grid.cli.certs:register", "grid.cli.scenario:register")
 
 
 def _load(target: str) -> Callable[[argparse._SubParsersAction], None]:
