@@ -167,7 +167,7 @@ class DemandSection(_Table):
     noise_rel: float = _num(0.05, 0.0, 1.0, "Relative demand noise (per building, from its seed)")
     weather_mean_c: float = _num(10.5, -30.0, 40.0, "Mean outdoor temperature", "°C")
     weather_amplitude_k: float = _num(7.5, 0.0, 40.0, "Seasonal amplitude of the outdoor temperature", "K")
-    weather_noise_k: float = _num(1.5, 0.0, 20.0, "Weekly noise of the outdoor temperature", "K")
+    weather_noise_k: float = _num(1.5, 0.0, 20.0, "Noise of the outdoor temperature per period", "K")
     start_week: int = _int(0, 0, 51, "Week of the year of period 0")
 
     @model_validator(mode="after")
