@@ -36,6 +36,7 @@ __all__ = [
     "SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K",
     "SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K",
     "REFERENCE_AQUIFER_THICKNESS_M",
+    "HOURS_PER_YEAR",
     "aquifer_heat_capacity_j_per_m3_k",
     "thermal_radius_m",
     "water_energy_gj",
@@ -48,6 +49,8 @@ WATER_SPECIFIC_HEAT_J_PER_KG_K = 4180.0
 #: rho_w c_w [J/(m³ K)].
 WATER_HEAT_CAPACITY_J_PER_M3_K = WATER_DENSITY_KG_PER_M3 * WATER_SPECIFIC_HEAT_J_PER_KG_K
 J_PER_GJ = 1e9
+#: A calendar year of 365 days [h] (the periods of a year: 52 weeks of 168 h).
+HOURS_PER_YEAR = 8760.0
 #: 1 kWh = 3.6 MJ.
 J_PER_KWH = 3.6e6
 KWH_PER_GJ = J_PER_GJ / J_PER_KWH

@@ -54,7 +54,7 @@ def test_grid_mpc_figures_unchanged(baseline, tmp_path):
 
 
 def test_grid_aquifer_demo_figures_unchanged(baseline, tmp_path):
-    _grid(["aquifer", "demo", "--out", str(tmp_path)])
+    _grid(["aquifer", "demo", "--no-mf6", "--out", str(tmp_path)])  # the embedded figures; MODFLOW 6 has its own tests
     assert _differences(baseline["aquifer_demo"], figures_of_aquifer_demo(tmp_path)) == []
 
 

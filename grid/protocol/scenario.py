@@ -57,8 +57,7 @@ BALANCE_SCOPES = ("area", "building")
 LAYOUTS = ("random", "explicit", "plots")
 
 AQUIFER_SIZE_M = 1000.0  # the paper's 1000 m x 1000 m domain (Section 3)
-#: a year of periods (grid.physics has no calendar constants)
-HOURS_PER_YEAR = 8760.0
+HOURS_PER_YEAR = physics.HOURS_PER_YEAR
 #: the longest string value (name, description, ids, folders)
 MAX_TEXT_CHARS = 200
 
@@ -264,10 +263,12 @@ class AquiferSection(_Table):
                                                          "(< ambient_temp_c)", "°C")
     ambient_temp_c: float = _num(12.0, 0.0, 100.0, "Undisturbed aquifer temperature", "°C")
     regional_gradient: float = _num(0.0, 0.0, 0.1, "Regional hydraulic gradient", "m/m")
-    thickness_m: float = _num(20.0, 1.0, 500.0, "Aquifer thickness (= well screen length)", "m")
-    porosity: float = _num(0.3, 0.01, 0.9, "Porosity n")
-    solid_density_kg_per_m3: float = _num(2640.0, 500.0, 5000.0, "Density of the solid rho_s", "kg/m³")
-    solid_heat_capacity_j_per_kg_k: float = _num(710.0, 100.0, 5000.0, "Specific heat of the solid c_s", "J/(kg K)")
+    thickness_m: float = _num(physics.REFERENCE_AQUIFER_THICKNESS_M, 1.0, 500.0, "Aquifer thickness (= well screen length)", "m")
+    porosity: float = _num(physics.SAND_POROSITY, 0.01, 0.9, "Porosity n")
+    solid_density_kg_per_m3: float = _num(physics.SAND_SOLID_DENSITY_KG_PER_M3, 500.0, 5000.0,
+                                          "Density of the solid rho_s", "kg/m³")
+    solid_heat_capacity_j_per_kg_k: float = _num(physics.SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K, 100.0, 5000.0,
+                                                 "Specific heat of the solid c_s", "J/(kg K)")
 
     @model_validator(mode="after")
     def _consistent(self) -> "AquiferSection":
