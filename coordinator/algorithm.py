@@ -41,6 +41,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from coordinator.constraints import CouplingSettings
+from grid.protocol.algorithms import ALGORITHM_NAMES
 from grid.protocol.messages import AquiferState, Plan
 
 
@@ -57,19 +59,9 @@ class Interaction:
     offset_k: tuple[float, ...] | None = None
 
 
-@dataclass(frozen=True)
-class CouplingLimits:
-    """The scenario's coupling constraints (see coordinator.constraints)."""
-
-    interaction_limit_k: float
-    balance_window_periods: int
-    balance_tolerance_gj: float
-    balance_scope: str = "area"
-    interaction: bool = True
-    balance: bool = True
-    #: share of B*u held warm / cold relative to the ambient aquifer
-    warm_share: float = 0.5
-    cold_share: float = 0.5
+#: The scenario's coupling limits are the constraint settings themselves (one
+#: class, validated there); the old name stays for the callers that use it.
+CouplingLimits = CouplingSettings
 
 
 @dataclass(frozen=True)
@@ -80,7 +72,7 @@ class PeriodContext:
     horizon: int
     agents: tuple[str, ...]
     max_rounds: int
-    limits: CouplingLimits
+    limits: CouplingSettings
     interaction: Interaction | None = None
     aquifer: AquiferState | None = None
     #: sum over agents and past periods of the applied B*u [GJ]
@@ -188,8 +180,8 @@ def _centralized(coordination) -> CoordinationAlgorithm:
                                    time_limit_s=coordination.central_time_limit_s)
 
 
-#: name -> factory(coordination section or None); cvxpy is imported only by the
-#: algorithms that solve something
+#: name (grid.protocol.algorithms.ALGORITHM_NAMES) -> factory(coordination section
+#: or None) of its class; cvxpy is imported only by the algorithms that solve something
 ALGORITHMS = {"accept": lambda coordination: AcceptPlans(), "admm": _admm, "centralized": _centralized}
 
 
@@ -201,5 +193,5 @@ def make_algorithm(name: str, coordination=None) -> CoordinationAlgorithm:
     try:
         factory = ALGORITHMS[name]
     except KeyError:
-        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(ALGORITHMS))) from None
+        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(ALGORITHM_NAMES))) from None
     return factory(coordination)

@@ -35,17 +35,7 @@ FEAS_TOL_GJ = 1e-7
 
 def coupling_settings(ctx: PeriodContext) -> CouplingSettings:
     """The coupling settings of the period (limits from the scenario via the context)."""
-    lim = ctx.limits
-    return CouplingSettings(
-        interaction_limit_k=lim.interaction_limit_k,
-        balance_window_periods=lim.balance_window_periods,
-        balance_tolerance_gj=lim.balance_tolerance_gj,
-        balance_scope=lim.balance_scope,
-        interaction=lim.interaction,
-        balance=lim.balance,
-        warm_share=lim.warm_share,
-        cold_share=lim.cold_share,
-    )
+    return ctx.limits
 
 
 class CouplingCache:

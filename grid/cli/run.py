@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from grid.protocol.scenario import ALGORITHMS
+    from grid.protocol.algorithms import ALGORITHM_NAMES
 
     p = subparsers.add_parser(
         "run", help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
@@ -23,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     alg.add_argument("--centralized", action="store_true",
                      help="solve all buildings and the coupling constraints as one MIQP in the coordinator each "
                           "period (same as --algorithm centralized)")
-    alg.add_argument("--algorithm", default=None, choices=ALGORITHMS,
+    alg.add_argument("--algorithm", default=None, choices=ALGORITHM_NAMES,
                      help="coordination algorithm instead of the scenario's (accept = coordination off)")
     p.set_defaults(func=_run)
 

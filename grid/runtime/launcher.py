@@ -45,7 +45,8 @@ from grid.protocol.checks import MessageChecks
 from grid.errors import ConfigError, GridError
 from grid.runtime.mf6_locate import require_mf6
 from grid.runtime.proc import read_stats
-from grid.protocol.scenario import ALGORITHMS, Scenario, load_scenario
+from grid.protocol.algorithms import ALGORITHM_NAMES
+from grid.protocol.scenario import Scenario, load_scenario
 
 log = logging.getLogger("grid.runtime.launcher")
 
@@ -118,8 +119,8 @@ class Launcher:
     def __post_init__(self) -> None:
         # 1. validate before anything starts
         self.scenario = load_scenario(self.opts.scenario)
-        if self.opts.algorithm is not None and self.opts.algorithm not in ALGORITHMS:
-            raise ConfigError("algorithm", self.opts.algorithm, "one of " + ", ".join(ALGORITHMS))
+        if self.opts.algorithm is not None and self.opts.algorithm not in ALGORITHM_NAMES:
+            raise ConfigError("algorithm", self.opts.algorithm, "one of " + ", ".join(ALGORITHM_NAMES))
         self.algorithm = self.opts.algorithm or self.scenario.coordination.algorithm
         if self.scenario.aquifer.backend == "mf6":
             require_mf6()  # ConfigError naming what is missing, before any process starts
