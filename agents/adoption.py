@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from grid import physics
 
@@ -54,7 +55,7 @@ class PayBackInputs:
     max_payback_years: float
 
 
-def yearly_saving_eur(demand_year_gj, doublets: int, params: AtesParams, x: PayBackInputs,
+def yearly_saving_eur(demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs,
                       nominal_delta_t_k: float) -> float:
     """Yearly cost saving of ``doublets`` doublets against the conventional system [EUR]."""
     d = np.asarray(demand_year_gj, dtype=float)
@@ -75,7 +76,7 @@ def yearly_saving_eur(demand_year_gj, doublets: int, params: AtesParams, x: PayB
     return conventional - ates
 
 
-def payback_years(demand_year_gj, doublets: int, params: AtesParams, x: PayBackInputs,
+def payback_years(demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs,
                   nominal_delta_t_k: float) -> float:
     """Payback of the ``doublets``-th doublet [years] (inf when it saves nothing)."""
     gain = (yearly_saving_eur(demand_year_gj, doublets, params, x, nominal_delta_t_k)

@@ -45,9 +45,10 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
@@ -183,11 +184,11 @@ class AtesParams:
         """A typical energy of one period, B * max|u| [GJ] (objective scaling)."""
         return self.b_gj_h_per_m3 * max(self.u_max_m3_per_h, -self.u_min_m3_per_h)
 
-    def replace(self, **changes) -> "AtesParams":
+    def replace(self, **changes: Any) -> "AtesParams":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """Fields plus the derived B and alpha, for summaries."""
         out = dataclasses.asdict(self)
         out["b_gj_h_per_m3"] = self.b_gj_h_per_m3
@@ -195,7 +196,7 @@ class AtesParams:
         return out
 
 
-def require_int(field: str, value, low: int) -> int:
+def require_int(field: str, value: Any, low: int) -> int:
     """``value`` as int if it is an integer >= ``low`` (bools refused), else ConfigError."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise ConfigError(field, value, f"an integer >= {low}")
@@ -291,19 +292,19 @@ def heat_pump_alpha(cop: float) -> float:
     return cop / (cop - 1.0)
 
 
-def aquifer_energy_gj(u_m3_per_h, params: AtesParams):
+def aquifer_energy_gj(u_m3_per_h: ArrayLike, params: AtesParams) -> NDArray[np.float64]:
     """Eq. (2): Q_aq = B u, the energy a period's flow puts into storage [GJ]."""
-    return params.b_gj_h_per_m3 * np.asarray(u_m3_per_h, dtype=float)
+    return params.b_gj_h_per_m3 * np.asarray(u_m3_per_h, dtype=np.float64)
 
 
-def next_state(q_s_gj, u_m3_per_h, params: AtesParams):
+def next_state(q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, params: AtesParams) -> NDArray[np.float64]:
     """Eq. (1)/(3a): Q_s[k+1] = A Q_s[k] + B u[k] [GJ]."""
-    return params.loss_a * np.asarray(q_s_gj, dtype=float) + aquifer_energy_gj(u_m3_per_h, params)
+    return params.loss_a * np.asarray(q_s_gj, dtype=np.float64) + aquifer_energy_gj(u_m3_per_h, params)
 
 
-def simulate(q_s0_gj: float, u_m3_per_h, params: AtesParams) -> np.ndarray:
+def simulate(q_s0_gj: float, u_m3_per_h: ArrayLike, params: AtesParams) -> np.ndarray:
     """Stored energy over a flow sequence: array of len(u) + 1 starting at q_s0."""
-    u = np.asarray(u_m3_per_h, dtype=float).ravel()
+    u = np.asarray(u_m3_per_h, dtype=np.float64).ravel()
     q = np.empty(u.size + 1)
     q[0] = q_s0_gj
     for k, uk in enumerate(u):
@@ -311,58 +312,63 @@ def simulate(q_s0_gj: float, u_m3_per_h, params: AtesParams) -> np.ndarray:
     return q
 
 
-def thermal_output(q_s_gj, u_m3_per_h, s_h, s_n, params: AtesParams):
+def thermal_output(q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike, s_n: ArrayLike,
+                   params: AtesParams) -> NDArray[np.float64]:
     """Eq. (3b): the period's output Q_th [GJ] (sign opposite to the demand).
 
     ``"stored"``: (alpha s_h + s_n) Q_s. ``"flow"``: (alpha s_h + s_n) B u.
     """
-    gain = params.alpha * np.asarray(s_h, dtype=float) + np.asarray(s_n, dtype=float)
+    gain = params.alpha * np.asarray(s_h, dtype=np.float64) + np.asarray(s_n, dtype=np.float64)
     if params.output_model == "stored":
-        return gain * np.asarray(q_s_gj, dtype=float)
+        return gain * np.asarray(q_s_gj, dtype=np.float64)
     return gain * aquifer_energy_gj(u_m3_per_h, params)
 
 
-def heat_pump_electricity_gj(q_s_gj, u_m3_per_h, s_h, params: AtesParams):
+def heat_pump_electricity_gj(q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike,
+                             params: AtesParams) -> NDArray[np.float64]:
     """P_hp = (heat drawn from the aquifer) / (COP - 1) while heating [GJ], >= 0.
 
     ``"stored"``: |Q_s| s_h / (COP - 1) (paper); ``"flow"``: |B u| s_h / (COP - 1).
     """
     drawn = q_s_gj if params.output_model == "stored" else aquifer_energy_gj(u_m3_per_h, params)
-    return np.abs(np.asarray(drawn, dtype=float)) * np.asarray(s_h, dtype=float) / (params.cop - 1.0)
+    magnitude: NDArray[np.float64] = np.abs(np.asarray(drawn, dtype=np.float64))
+    return magnitude * np.asarray(s_h, dtype=np.float64) / (params.cop - 1.0)
 
 
-def pump_electricity_gj(u_m3_per_h, params: AtesParams):
+def pump_electricity_gj(u_m3_per_h: ArrayLike, params: AtesParams) -> NDArray[np.float64]:
     """P_s = eta_p h_p tau |u| [GJ per period], >= 0 (paper Section 2.2)."""
-    return params.pump_gj_per_m3_per_h * np.abs(np.asarray(u_m3_per_h, dtype=float))
+    magnitude: NDArray[np.float64] = np.abs(np.asarray(u_m3_per_h, dtype=np.float64))
+    return params.pump_gj_per_m3_per_h * magnitude
 
 
-def storing_mask(demand_gj, params: AtesParams) -> np.ndarray:
+def storing_mask(demand_gj: ArrayLike, params: AtesParams) -> np.ndarray:
     """True where |demand| is below the dead band: storing mode (Table 1)."""
-    d = np.asarray(demand_gj, dtype=float)
-    return np.abs(d) < params.demand_deadband_gj
+    d = np.asarray(demand_gj, dtype=np.float64)
+    mask: np.ndarray = np.abs(d) < params.demand_deadband_gj
+    return mask
 
 
-def modes_from_demand(demand_gj, params: AtesParams) -> tuple[np.ndarray, np.ndarray]:
+def modes_from_demand(demand_gj: ArrayLike, params: AtesParams) -> tuple[np.ndarray, np.ndarray]:
     """Table 1: (s_h, s_n) as 0/1 floats from the demand's sign.
 
     Heat demand above the dead band -> s_h = 1; surplus below minus the dead
     band -> s_n = 1; otherwise storing (both 0). Never both at once.
     """
-    d = np.asarray(demand_gj, dtype=float)
+    d = np.asarray(demand_gj, dtype=np.float64)
     band = params.demand_deadband_gj
     return (d >= band).astype(float), (d <= -band).astype(float)
 
 
-def stored_volume_m3(q_s_gj, params: AtesParams):
+def stored_volume_m3(q_s_gj: ArrayLike, params: AtesParams) -> NDArray[np.float64]:
     """Net volume-equivalent of the stored energy, Q_s / (rho_w c_w dT_aq) [m3].
 
     Positive: that much more water sits in the warm well than at balance;
     negative: in the cold well.
     """
-    return np.asarray(q_s_gj, dtype=float) / params.energy_per_m3_gj
+    return np.asarray(q_s_gj, dtype=np.float64) / params.energy_per_m3_gj
 
 
-def well_volumes_m3(q_s_gj, params: AtesParams) -> tuple[np.ndarray, np.ndarray]:
+def well_volumes_m3(q_s_gj: ArrayLike, params: AtesParams) -> tuple[np.ndarray, np.ndarray]:
     """(warm, cold) well volumes [m3] for stored energy Q_s.
 
     A doublet moves water between its wells, so warm + cold stays

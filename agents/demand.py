@@ -15,7 +15,10 @@ zero = storing mode.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from grid.errors import ConfigError, require_finite_array, require_range
 
@@ -60,7 +63,7 @@ def paper_year_gj(
     )
 
 
-def paper_profile(weeks: int, *, start_week: int = 0, **year_kwargs) -> np.ndarray:
+def paper_profile(weeks: int, *, start_week: int = 0, **year_kwargs: Any) -> np.ndarray:
     """The artificial profile repeated year after year, ``weeks`` values [GJ/week]."""
     weeks = require_int("weeks", weeks, 1)
     year = paper_year_gj(**year_kwargs)
@@ -101,7 +104,8 @@ def synthetic_outdoor_temperature_c(
     return base + noise
 
 
-def degree_days(temp_c, heating_base_c: float = 14.0, cooling_base_c: float = 16.0):
+def degree_days(temp_c: ArrayLike, heating_base_c: float = 14.0,
+                cooling_base_c: float = 16.0) -> tuple[np.ndarray, np.ndarray]:
     """(HDD, CDD) per week [K*day] from weekly mean temperatures [deg C].
 
     HDD = 7 * max(0, T_heat_base - T), CDD = 7 * max(0, T - T_cool_base).
@@ -115,7 +119,7 @@ def degree_days(temp_c, heating_base_c: float = 14.0, cooling_base_c: float = 16
 
 
 def degree_day_demand(
-    temp_c,
+    temp_c: ArrayLike,
     *,
     heat_gj_per_kd: float = 0.8,
     cool_gj_per_kd: float = 2.0,
@@ -139,7 +143,8 @@ def degree_day_demand(
     hdd, cdd = degree_days(temp_c, heating_base_c, cooling_base_c)
     rng = np.random.default_rng(seed)
     factor = np.exp(rng.normal(-0.5 * noise_rel**2, noise_rel, size=hdd.size))
-    return (heat_gj_per_kd * hdd - cool_gj_per_kd * cdd) * factor
+    demand_gj: np.ndarray = (heat_gj_per_kd * hdd - cool_gj_per_kd * cdd) * factor
+    return demand_gj
 
 
 __all__ = [

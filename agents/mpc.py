@@ -37,15 +37,20 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cvxpy as cp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from grid.errors import ConfigError, InfeasibleError, SolverError, require_finite_array, require_range
 
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.scip_dpp import PersistentScip
+
+if TYPE_CHECKING:
+    from grid.protocol.local_problem import LocalProblem
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +106,7 @@ class CouplingTerms:
     dual_gj: np.ndarray
     rho: float
 
-    def penalty(self, energy_in_gj) -> float:
+    def penalty(self, energy_in_gj: ArrayLike) -> float:
         """The term's value (rho/2) ||energy_in - target + dual||^2 [cost units]."""
         r = np.asarray(energy_in_gj, dtype=float) - np.asarray(self.target_gj, dtype=float) + np.asarray(self.dual_gj, dtype=float)
         return 0.5 * float(self.rho) * float(r @ r)
@@ -158,6 +163,9 @@ class _Problem:
         self.d = cp.Parameter(N, name="demand")
         self.sqrt_half_rho = cp.Parameter(nonneg=True, name="sqrt_half_rho", value=0.0)
         self.w = cp.Parameter(N, name="coupling_offset", value=np.zeros(N))
+        # the modes: parameters of the fixed-mode QP, (partly binary) variables of the MIQP
+        self.s_h: cp.Parameter | cp.Expression
+        self.s_n: cp.Parameter | cp.Expression
         if fixed:
             self.s_h = cp.Parameter(N, nonneg=True, name="s_h")
             self.s_n = cp.Parameter(N, nonneg=True, name="s_n")
@@ -265,8 +273,14 @@ class _Problem:
         self.problem = cp.Problem(cp.Minimize(objective / self.scale2), cons)
         self.n_binary = 0 if fixed else n_binary
 
+    def set_fixed_modes(self, s_h: np.ndarray, s_n: np.ndarray) -> None:
+        """The modes of the fixed-mode QP (its parameters)."""
+        if not (isinstance(self.s_h, cp.Parameter) and isinstance(self.s_n, cp.Parameter)):
+            raise TypeError("the modes of the MIQP are variables, not parameters")
+        self.s_h.value, self.s_n.value = s_h, s_n
+
     @staticmethod
-    def _mode_variables(N: int, n_binary: int):
+    def _mode_variables(N: int, n_binary: int) -> tuple[cp.Expression, cp.Expression]:
         if n_binary >= N:
             return cp.Variable(N, boolean=True, name="s_h"), cp.Variable(N, boolean=True, name="s_n")
         parts = []
@@ -276,7 +290,7 @@ class _Problem:
             parts.append(cp.hstack([sb, sr]))
         return parts[0], parts[1]
 
-    def _bilinear(self, s, cons: list, N: int, p: AtesParams):
+    def _bilinear(self, s: cp.Expression, cons: list[cp.Constraint], N: int, p: AtesParams) -> cp.Variable:
         """z = s * q exactly: step 0 with the measured state, steps 1.. by big-M from (4d)."""
         z = cp.Variable(N, name="z")
         qmin, qmax = p.q_min_gj, p.q_max_gj
@@ -349,9 +363,9 @@ class MpcController:
     def solve(
         self,
         q_s0_gj: float,
-        demand_forecast_gj,
+        demand_forecast_gj: ArrayLike,
         coupling: CouplingTerms | None = None,
-        fixed_modes: tuple | None = None,
+        fixed_modes: tuple[ArrayLike, ArrayLike] | None = None,
     ) -> MpcPlan:
         """Solve one period's problem. Raises ConfigError on bad input (before
         any solver runs), InfeasibleError / SolverError when no usable optimum
@@ -369,7 +383,7 @@ class MpcController:
             if self._qp is None:
                 self._qp = _Problem(p, N, self.weights, fixed=True, n_binary=0)
             prob = self._qp
-            prob.s_h.value, prob.s_n.value = s_h, s_n
+            prob.set_fixed_modes(s_h, s_n)
         prob.q0.value = q0
         prob.d.value = d
         if hasattr(prob, "d_pos"):
@@ -384,7 +398,7 @@ class MpcController:
         plan.solve_ms = (time.perf_counter() - t0) * 1e3
         return plan
 
-    def local_problem(self):
+    def local_problem(self) -> LocalProblem:
         """The MIQP of the last :meth:`solve` without a coupling term, as a
         solver-neutral :class:`grid.protocol.local_problem.LocalProblem` (what the
         coordinator stacks in centralized mode and in the ADMM finish), with
@@ -394,7 +408,7 @@ class MpcController:
         return export(self._miqp, self.horizon, self.params)
 
     # -- internals --------------------------------------------------------------
-    def _coupling_values(self, coupling: CouplingTerms | None):
+    def _coupling_values(self, coupling: CouplingTerms | None) -> tuple[float, np.ndarray]:
         N = self.horizon
         if coupling is None:
             return 0.0, np.zeros(N)
@@ -413,7 +427,8 @@ class MpcController:
         if prob.storing_guard:
             prob.heat_ok.value, prob.cool_ok.value = _mode_allowed(d_mode, p)
 
-    def _check_fixed_modes(self, fixed_modes, d: np.ndarray):
+    def _check_fixed_modes(self, fixed_modes: tuple[ArrayLike, ArrayLike],
+                           d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         N, p = self.horizon, self.params
         try:
             s_h_in, s_n_in = fixed_modes
@@ -439,7 +454,7 @@ class MpcController:
                 )
         return s_h, s_n
 
-    def _run(self, prob: _Problem):
+    def _run(self, prob: _Problem) -> tuple[str, str, float]:
         problem = prob.problem
         try:
             if prob.fixed:
@@ -471,7 +486,8 @@ class MpcController:
             ours = f"inaccurate:{solver_status}"
         return ours, solver_status, solver_ms
 
-    def _extract(self, prob: _Problem, q0: float, d: np.ndarray, status: str, solver_status: str, solver_ms: float):
+    def _extract(self, prob: _Problem, q0: float, d: np.ndarray, status: str, solver_status: str,
+                 solver_ms: float) -> MpcPlan:
         p = self.params
         u = np.asarray(prob.u.value, dtype=float).copy()
         if prob.fixed:
@@ -529,7 +545,8 @@ def stage_cost(weights: CostWeights, params: AtesParams, backup_gj: float, q_s_g
                        np.array([s_h]), params)
 
 
-def _local_cost(w: CostWeights, gap, q_s, u, s_h, p: AtesParams) -> float:
+def _local_cost(w: CostWeights, gap: np.ndarray, q_s: np.ndarray, u: np.ndarray, s_h: np.ndarray,
+                p: AtesParams) -> float:
     """(4a) (+ backup term) evaluated on a plan, without the coupling term."""
     p_hp = am.heat_pump_electricity_gj(q_s, u, s_h, p)
     p_s = am.pump_electricity_gj(u, p)

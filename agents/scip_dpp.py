@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,15 +37,18 @@ import cvxpy.settings as s
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP, STATUS_MAP
 
+if TYPE_CHECKING:
+    from pyscipopt import Constraint, Model, Variable
+
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class _State:
-    key: tuple
-    model: Any
-    x: list  # SCIP variables of cvxpy's x, in column order
-    conss: list  # one constraint per row of A (None for rows built empty)
+    key: tuple[object, ...]
+    model: Model
+    x: list[Variable]  # SCIP variables of cvxpy's x, in column order
+    conss: list[Constraint | None]  # one constraint per row of A (None for rows built empty)
     n_eq: int
     n_lin: int  # eq + leq rows
     A: sp.csr_matrix
@@ -72,7 +75,11 @@ class PersistentScip(SCIP):
 
     # cvxpy calls apply() then solve_via_data(); apply() is the stock one.
 
-    def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts, solver_cache=None):
+    # cvxpy's SCIP.solve_via_data is annotated `-> Solution` but returns (and its
+    # invert() takes) the raw result dict, as this one does
+    def solve_via_data(  # type: ignore[override]
+            self, data: dict[str, Any], warm_start: bool, verbose: bool, solver_opts: dict[str, Any] | None,
+            solver_cache: dict[str, Any] | None = None) -> dict[str, Any]:
         A = sp.csr_matrix(data[s.A])
         A.sum_duplicates()
         A.sort_indices()
@@ -100,7 +107,8 @@ class PersistentScip(SCIP):
         return self._optimize(st, data, dims)
 
     # -- building -----------------------------------------------------------------
-    def _build(self, key, data, A: sp.csr_matrix, b, c, dims) -> _State:
+    def _build(self, key: tuple[object, ...], data: dict[str, Any], A: sp.csr_matrix, b: np.ndarray,
+               c: np.ndarray, dims: dict[str, Any]) -> _State:
         from pyscipopt import Model, quicksum
 
         self.builds += 1
@@ -109,7 +117,9 @@ class PersistentScip(SCIP):
         model.hideOutput(True)
         lb_arr = data.get(s.LOWER_BOUNDS)
         ub_arr = data.get(s.UPPER_BOUNDS)
-        x = []
+        x: list[Variable] = []
+        lo: float | None
+        hi: float | None
         for j, obj in enumerate(c):
             vtype = _vtype(j, data)
             if vtype == "BINARY":
@@ -123,7 +133,7 @@ class PersistentScip(SCIP):
 
         n_eq, n_leq = dims[s.EQ_DIM], dims[s.LEQ_DIM]
         n_lin = n_eq + n_leq
-        conss: list = []
+        conss: list[Constraint | None] = []
         indptr, indices, vals = A.indptr, A.indices, A.data
         for i in range(n_lin):
             lo_, hi_ = indptr[i], indptr[i + 1]
@@ -147,7 +157,7 @@ class PersistentScip(SCIP):
             start += size
         return _State(key=key, model=model, x=x, conss=conss, n_eq=n_eq, n_lin=n_lin, A=A.copy(), b=b.copy(), c=c.copy())
 
-    def _update(self, st: _State, A: sp.csr_matrix, b, c) -> bool:
+    def _update(self, st: _State, A: sp.csr_matrix, b: np.ndarray, c: np.ndarray) -> bool:
         """Apply the changed numbers to the kept model; False if it must be rebuilt."""
         model = st.model
         t0 = time.perf_counter()
@@ -196,14 +206,14 @@ class PersistentScip(SCIP):
         return True
 
     # -- solving ------------------------------------------------------------------
-    def _optimize(self, st: _State, data, dims) -> dict:
+    def _optimize(self, st: _State, data: dict[str, Any], dims: dict[str, Any]) -> dict[str, Any]:
         model = st.model
         try:
             model.optimize()
         except Exception as exc:  # pragma: no cover - SCIP internal failure
             log.warning("SCIP failed: %s", exc)
         status = model.getStatus()
-        solution: dict = {
+        solution: dict[str, Any] = {
             s.SOLVE_TIME: model.getSolvingTime(),
             s.NUM_ITERS: model.getNLPIterations(),
             "scip_status": status,
@@ -212,7 +222,8 @@ class PersistentScip(SCIP):
         has_sol = max(model.getNSols(), model.getNCountedSols()) > 0
         if has_sol:
             sol = model.getBestSol()
-            solution["primal"] = np.array([sol[v] for v in st.x])
+            if sol is not None:  # there is one (has_sol)
+                solution["primal"] = np.array([sol[v] for v in st.x])
             solution["value"] = np.nan if status == "timelimit" else model.getObjVal()
         mapped = STATUS_MAP.get(status, s.SOLVER_ERROR)
         if mapped == s.SOLVER_ERROR and has_sol:
@@ -223,7 +234,7 @@ class PersistentScip(SCIP):
         return solution
 
 
-def _vtype(j: int, data) -> str:
+def _vtype(j: int, data: dict[str, Any]) -> str:
     if j in data[s.BOOL_IDX]:
         return "BINARY"
     if j in data[s.INT_IDX]:

@@ -12,6 +12,8 @@ only in :mod:`agents.mpc`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import cvxpy.settings as s
 from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
@@ -20,8 +22,12 @@ from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_d
 from grid.errors import SolverError
 from grid.protocol.local_problem import LocalProblem, from_conic_data
 
+if TYPE_CHECKING:
+    from agents.ates_model import AtesParams
+    from agents.mpc import _Problem
 
-def export(prob, horizon: int, params) -> LocalProblem:
+
+def export(prob: _Problem, horizon: int, params: AtesParams) -> LocalProblem:
     """The standard form of the MIQP ``prob`` (an ``agents.mpc._Problem``) as last prepared.
 
     Used through :meth:`agents.mpc.MpcController.local_problem`, after an

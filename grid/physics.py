@@ -21,8 +21,10 @@ Pure functions of floats or numpy arrays; no state.
 from __future__ import annotations
 
 import math
+from typing import overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "WATER_DENSITY_KG_PER_M3",
@@ -56,8 +58,18 @@ def aquifer_heat_capacity_j_per_m3_k(porosity: float, solid_density_kg_per_m3: f
     return n * water_heat_capacity_j_per_m3_k + (1.0 - n) * solid_density_kg_per_m3 * solid_heat_capacity_j_per_kg_k
 
 
-def thermal_radius_m(volume_m3, length_m: float, aquifer_heat_capacity: float,
-                     water_heat_capacity: float = WATER_HEAT_CAPACITY_J_PER_M3_K):
+@overload
+def thermal_radius_m(volume_m3: float, length_m: float, aquifer_heat_capacity: float,
+                     water_heat_capacity: float = ...) -> float: ...
+
+
+@overload
+def thermal_radius_m(volume_m3: np.ndarray, length_m: float, aquifer_heat_capacity: float,
+                     water_heat_capacity: float = ...) -> np.ndarray: ...
+
+
+def thermal_radius_m(volume_m3: float | np.ndarray, length_m: float, aquifer_heat_capacity: float,
+                     water_heat_capacity: float = WATER_HEAT_CAPACITY_J_PER_M3_K) -> float | np.ndarray:
     """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero.
 
     Heat capacities in J/(m³ K); a float for a float, an array for an array.
@@ -67,6 +79,8 @@ def thermal_radius_m(volume_m3, length_m: float, aquifer_heat_capacity: float,
     return float(r) if r.ndim == 0 else r
 
 
-def water_energy_gj(volume_m3, delta_t_k):
+def water_energy_gj(volume_m3: ArrayLike, delta_t_k: ArrayLike) -> np.ndarray | float:
     """Heat a volume of water carries over a temperature difference, c_w V dT [GJ]."""
-    return WATER_HEAT_CAPACITY_J_PER_M3_K * np.asarray(volume_m3, dtype=float) * np.asarray(delta_t_k, dtype=float) / J_PER_GJ
+    energy_gj: np.ndarray | float = (WATER_HEAT_CAPACITY_J_PER_M3_K * np.asarray(volume_m3, dtype=float)
+                                     * np.asarray(delta_t_k, dtype=float) / J_PER_GJ)
+    return energy_gj
