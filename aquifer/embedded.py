@@ -32,7 +32,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 import scipy.sparse as sp
@@ -44,6 +44,7 @@ from aquifer.model import (
     SECONDS_PER_DAY,
     TEMP_RANGE_C,
     AquiferSpec,
+    Schedule,
     Well,
     validate_well,
 )
@@ -308,7 +309,8 @@ def dispersion_conductance(geom: Geometry, flow: np.ndarray) -> np.ndarray:
     qabs = np.sqrt(qn * qn + qt2)
     with np.errstate(invalid="ignore", divide="ignore"):
         dnn = np.where(qabs > 0, (geom.disp_long_m * qn * qn + geom.disp_trans_m * qt2) / qabs, 0.0)
-    return geom.rho_c_w * dnn * geom.face_area / geom.face_dist
+    conductance: np.ndarray = geom.rho_c_w * dnn * geom.face_area / geom.face_dist
+    return conductance
 
 
 class TransportOperator:
@@ -588,8 +590,19 @@ class SteppingAquifer:
     period: int
     time_h: float
     _max_balance_error: float
+    #: implicit time steps per period
+    substeps: int
     #: which model produced the results ("embedded", "mf6")
     backend: str = ""
+
+    def step(
+        self,
+        flows_m3_per_h: Mapping[str, float],
+        inj_temp_c: Mapping[str, float] | None = None,
+        period_h: float = 168.0,
+    ) -> StepResult:
+        """Advance one period with the applied flows (> 0 injection) [m³/h] (the backend's)."""
+        raise NotImplementedError
 
     # -- wells ------------------------------------------------------------
     def _register(self, well: Well) -> None:
@@ -609,14 +622,13 @@ class SteppingAquifer:
         if not isinstance(well, Well):
             raise ConfigError("well", well, "a Well")
         self._register(well)
-        if getattr(self, "_attr", None) is not None:  # the embedded backend's source attribution
-            label = group or ""
-            if label not in self._attr_groups:
-                self._attr_groups = self._attr_groups + (label,)
-                self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
-            self._attr_of[well.well_id] = self._attr_groups.index(label)
+        self._attribute_well(well.well_id, group or "")
         self._spec = dataclasses.replace(self._spec, wells=self._spec.wells + (well,), schedule=None)
         log.info("well %s (%s, %s) added at (%.1f, %.1f) m before period %d", well.well_id, well.building_id, well.kind, well.x_m, well.y_m, self.period)
+
+    def _attribute_well(self, well_id: str, label: str) -> None:
+        """Source attribution of a new well's injections to group ``label`` (a backend
+        without attribution ignores it)."""
 
     @property
     def spec(self) -> AquiferSpec:
@@ -682,7 +694,7 @@ class SteppingAquifer:
         return flows, temps
 
 
-    def run(self, schedule=None) -> list[StepResult]:
+    def run(self, schedule: Schedule | None = None) -> list[StepResult]:
         """Run every period of ``schedule`` (default: the spec's)."""
         schedule = schedule or self._spec.schedule
         if schedule is None:
@@ -869,6 +881,14 @@ class EmbeddedAquifer(SteppingAquifer):
         self._attr_of = {wid: labels.index(groups.get(wid, "")) for wid in self._wells}
         self._attr = np.zeros((len(labels), self.geom.n))
 
+    def _attribute_well(self, well_id: str, label: str) -> None:
+        if self._attr is None:
+            return
+        if label not in self._attr_groups:
+            self._attr_groups = self._attr_groups + (label,)
+            self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
+        self._attr_of[well_id] = self._attr_groups.index(label)
+
     def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
         """ΔT at a well [K] by source group (empty without attribution)."""
         if self._attr is None:
@@ -877,7 +897,10 @@ class EmbeddedAquifer(SteppingAquifer):
         parts = self._attr[:, ws.cells] @ ws.weights
         return {g: float(v) for g, v in zip(self._attr_groups, parts)}
 
-    def _step_attribution(self, mat, s_dt, flow, flows, temps, amb) -> None:
+    def _step_attribution(self, mat: sp.csr_matrix, s_dt: np.ndarray, flow: np.ndarray,
+                          flows: Mapping[str, float], temps: Mapping[str, float], amb: float) -> None:
+        if self._attr is None:
+            return
         geom = self.geom
         src = np.zeros_like(self._attr)
         for wid, q_h in flows.items():
@@ -966,7 +989,7 @@ class EmbeddedAquifer(SteppingAquifer):
                   result.energy_balance_error, iterations, 1e3 * result.wall_time_s)
         return result
 
-    def _make_solver(self, mat: sp.csr_matrix):
+    def _make_solver(self, mat: sp.csr_matrix) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, int]]:
         if self.solver == "direct":
             lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A")
             return lambda rhs, x0: (lu.solve(rhs), 1)

@@ -13,9 +13,10 @@
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from typing import Iterable, Sequence, overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from grid.physics import WATER_HEAT_CAPACITY_J_PER_M3_K, aquifer_heat_capacity_j_per_m3_k
 from grid.physics import thermal_radius_m as _thermal_radius_m
@@ -42,12 +43,24 @@ USE_THRESHOLD_K = 0.5
 AQUIFER_HEAT_CAPACITY_J_PER_M3_K = aquifer_heat_capacity_j_per_m3_k(0.3, 2640.0, 710.0)
 
 
+@overload
+def thermal_radius_from_volume(volume_m3: float, screen_length_m: float,
+                               water_heat_capacity_j_per_m3_k: float = ...,
+                               aquifer_heat_capacity_j_per_m3_k: float = ...) -> float: ...
+
+
+@overload
+def thermal_radius_from_volume(volume_m3: np.ndarray, screen_length_m: float,
+                               water_heat_capacity_j_per_m3_k: float = ...,
+                               aquifer_heat_capacity_j_per_m3_k: float = ...) -> np.ndarray: ...
+
+
 def thermal_radius_from_volume(
-    volume_m3,
+    volume_m3: float | np.ndarray,
     screen_length_m: float,
     water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
     aquifer_heat_capacity_j_per_m3_k: float = AQUIFER_HEAT_CAPACITY_J_PER_M3_K,
-):
+) -> float | np.ndarray:
     """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero (:func:`grid.physics.thermal_radius_m`)."""
     return _thermal_radius_m(volume_m3, screen_length_m, aquifer_heat_capacity_j_per_m3_k, water_heat_capacity_j_per_m3_k)
 
@@ -82,11 +95,13 @@ def thermal_radius_from_field(
     return math.sqrt(float(hot.sum()) * dx * dy / math.pi)
 
 
-def thermal_energy_gj(volume_m3, temp_c, ambient_temp_c: float, water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K):
+def thermal_energy_gj(volume_m3: ArrayLike, temp_c: ArrayLike, ambient_temp_c: float,
+                      water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K) -> np.ndarray:
     """c_w V |T - T_amb| in GJ, element-wise."""
     v = np.asarray(volume_m3, dtype=float)
     t = np.asarray(temp_c, dtype=float)
-    return water_heat_capacity_j_per_m3_k * v * np.abs(t - ambient_temp_c) / 1e9
+    energy_gj: np.ndarray = water_heat_capacity_j_per_m3_k * v * np.abs(t - ambient_temp_c) / 1e9
+    return energy_gj
 
 
 def stored_volume_m3(volumes_m3: Sequence[float]) -> float:
@@ -102,7 +117,8 @@ def stored_volume_m3(volumes_m3: Sequence[float]) -> float:
     return s
 
 
-def recovery_efficiency(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> float:
+def recovery_efficiency(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike,
+                        ambient_temp_c: float) -> float:
     """eta = sum (T_out - T_amb) V_out / sum (T_in - T_amb) V_in, signed; nan if nothing was injected.
 
     Signed relative to ambient (Bloemendal & Hartog, Geothermics 71, 2018):
@@ -121,7 +137,7 @@ def _first_injection(vol_in_m3: np.ndarray) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def storage_cycles(vol_out_m3, vol_in_m3) -> list[tuple[int, int]]:
+def storage_cycles(vol_out_m3: ArrayLike, vol_in_m3: ArrayLike) -> list[tuple[int, int]]:
     """Period ranges [a, b) of a well's storage cycles: an injection season,
     then the extraction season after it.
 
@@ -147,7 +163,8 @@ def storage_cycles(vol_out_m3, vol_in_m3) -> list[tuple[int, int]]:
     return cycles
 
 
-def efficiency_by_season(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> tuple[float, ...]:
+def efficiency_by_season(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike,
+                         ambient_temp_c: float) -> tuple[float, ...]:
     """Recovery efficiency of each storage cycle (see :func:`storage_cycles`)."""
     t_out, v_out = np.asarray(temp_out_c, float), np.asarray(vol_out_m3, float)
     t_in, v_in = np.asarray(temp_in_c, float), np.asarray(vol_in_m3, float)
@@ -157,7 +174,8 @@ def efficiency_by_season(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_t
     )
 
 
-def efficiency_so_far(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float) -> float:
+def efficiency_so_far(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike,
+                      ambient_temp_c: float) -> float:
     """Recovery efficiency over all storage cycles whose extraction has begun.
 
     An injection season not yet followed by extraction is left out, so the
@@ -175,7 +193,8 @@ def efficiency_so_far(temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp
 
 
 def efficiency_by_year(
-    temp_out_c, vol_out_m3, temp_in_c, vol_in_m3, ambient_temp_c: float, periods_per_year: int = 52
+    temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike, ambient_temp_c: float,
+    periods_per_year: int = 52,
 ) -> tuple[float, ...]:
     """Efficiency of each complete year of a well's operation.
 
@@ -196,13 +215,14 @@ def efficiency_by_year(
     return tuple(out)
 
 
-def subsurface_use_fraction(delta_t_k, threshold_k: float = USE_THRESHOLD_K) -> float:
+def subsurface_use_fraction(delta_t_k: ArrayLike, threshold_k: float = USE_THRESHOLD_K) -> float:
     """Share of cells with |ΔT| > ``threshold_k`` (default 0.5 K)."""
     a = np.asarray(delta_t_k, dtype=float)
     return float(np.count_nonzero(np.abs(a) > threshold_k)) / a.size if a.size else 0.0
 
 
-def signed_energy_ranges(vol_out_m3, vol_in_m3, periods_per_year: int = 52) -> tuple[tuple[int, int] | None, tuple[int, int] | None]:
+def signed_energy_ranges(vol_out_m3: Sequence[float] | np.ndarray, vol_in_m3: Sequence[float] | np.ndarray,
+                         periods_per_year: int = 52) -> tuple[tuple[int, int] | None, tuple[int, int] | None]:
     """Period ranges [a, b) of a well's efficiency so far (its storage cycles whose recovery
     has begun, as :func:`efficiency_so_far`) and of its last complete year (as :func:`efficiency_by_year`)."""
     cycles = storage_cycles(vol_out_m3, vol_in_m3)

@@ -234,9 +234,10 @@ class Mf6Aquifer(SteppingAquifer):
         return self._root
 
     # -- wells --------------------------------------------------------------------
-    def add_well(self, well: Well) -> None:
-        """Add a well between periods: the simulation restarts at this period boundary (module doc)."""
-        super().add_well(well)
+    def add_well(self, well: Well, group: str | None = None) -> None:
+        """Add a well between periods: the simulation restarts at this period boundary (module doc).
+        No source attribution here: ``group`` is accepted and ignored."""
+        super().add_well(well, group)
         if self._api is not None:
             self.close()
             self.restarts += 1

@@ -530,4 +530,5 @@ def seasonal_schedule(
             q = flow_m3_per_h[w.well_id] if isinstance(flow_m3_per_h, Mapping) else flow_m3_per_h
             flows[w.well_id].append(s * q * w.sign)
             temps[w.well_id].append(warm_temp_c if w.kind == "warm" else cold_temp_c)
-    return Schedule(flows_m3_per_h=flows, inj_temp_c=temps, period_h=period_h)
+    return Schedule(flows_m3_per_h={w: tuple(q) for w, q in flows.items()},
+                    inj_temp_c={w: tuple(t) for w, t in temps.items()}, period_h=period_h)
