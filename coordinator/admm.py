@@ -59,6 +59,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -78,6 +79,8 @@ from coordinator.period_coupling import (
     safe_fallback,
 )
 from grid.errors import ConfigError, GridError, require_range
+from grid.protocol.local_problem import LocalProblem
+from grid.protocol.messages import Plan
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +153,7 @@ class PeriodOutcome:
 # --------------------------------------------------------------------------- the algorithm
 
 
-def _local_cost(plan) -> float:
+def _local_cost(plan: Plan) -> float:
     return float(plan.local_cost if plan.local_cost is not None else plan.cost)
 
 
@@ -175,7 +178,8 @@ class AdmmCoordination:
         self._prev_agents: tuple[str, ...] = ()
         self.phase = "local"
         self.fix_at = 1
-        self._own: dict = {}
+        #: the agents' own plans of the period (round 0)
+        self._own: dict[str, Plan] = {}
 
     # -- protocol ----------------------------------------------------------------
     def start_period(self, ctx: PeriodContext) -> None:
@@ -185,15 +189,22 @@ class AdmmCoordination:
         self.outcomes.append(self.outcome)
         self.phase = "local"
         self.z, self.w = {}, {}
-        self._own: dict = {}
+        self._own = {}
         # ADMM rounds 1..fix_at, then the finish round (at most round max_rounds)
         self.fix_at = max(0, min(self.settings.fix_round, ctx.max_rounds - 1))
 
+    def _period(self) -> tuple[PeriodContext, CouplingSet, PeriodOutcome]:
+        """The period's context, coupling set and outcome (set by :meth:`start_period`)."""
+        if self.ctx is None or self.coupling is None or self.outcome is None:
+            raise RuntimeError("on_plans() before start_period()")
+        return self.ctx, self.coupling, self.outcome
+
     def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
+        ctx, _, _ = self._period()
         try:
             out = self._on_plans(rnd)
         except GridError as exc:
-            log.warning("period %d round %d: %s", self.ctx.period, rnd.round, exc)
+            log.warning("period %d round %d: %s", ctx.period, rnd.round, exc)
             out = self._safe_fallback(rnd, f"coordination failed ({exc})")
         if isinstance(out, DecisionDraft):
             self._end_period(out)
@@ -201,15 +212,15 @@ class AdmmCoordination:
 
     # -- steps ----------------------------------------------------------------------
     def _on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
-        ctx, oc = self.ctx, self.outcome
+        ctx, coupling, oc = self._period()
         agents = ctx.agents
         oc.rounds = rnd.round
         if rnd.round == 0:
             self._own = dict(rnd.plans)
             loss = {a: plan_loss_a(rnd.plans[a], self.settings.loss_a) for a in agents}
-            self.coupling.set_period(ctx.period, loss, applied_history(ctx))
+            coupling.set_period(ctx.period, loss, applied_history(ctx))
             x = energies(rnd.plans, agents)
-            rep = self.coupling.evaluate(x)
+            rep = coupling.evaluate(x)
             oc.report = rep
             if rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
                 oc.planned_cost = sum(_local_cost(rnd.plans[a]) for a in agents)
@@ -230,8 +241,8 @@ class AdmmCoordination:
             return self._finish(rnd)
         return self._safe_fallback(rnd, f"unexpected round {rnd.round} in phase {self.phase}")
 
-    def _init_duals(self, agents) -> None:
-        N = self.ctx.horizon
+    def _init_duals(self, agents: Sequence[str]) -> None:
+        N = self._period()[0].horizon
         self.w = {}
         for a in agents:
             prev = self._prev_w.get(a) if self.settings.warm_start and set(agents) == set(self._prev_agents) else None
@@ -241,7 +252,8 @@ class AdmmCoordination:
                 self.w[a] = np.zeros(N)
 
     def _admm_step(self, rnd: RoundInput, x: dict[str, np.ndarray], first: bool) -> RoundRequest | DecisionDraft:
-        s, oc, agents = self.settings, self.outcome, self.ctx.agents
+        ctx, _, oc = self._period()
+        s, agents = self.settings, ctx.agents
         proj = self.cache.projection
         z_new = proj.project({a: x[a] + self.w[a] for a in agents})
         for a in agents:
@@ -249,7 +261,7 @@ class AdmmCoordination:
         r = math.sqrt(sum(float(np.sum((x[a] - z_new[a]) ** 2)) for a in agents))
         sd = math.inf if first else self.rho * math.sqrt(sum(float(np.sum((z_new[a] - self.z[a]) ** 2)) for a in agents))
         self.z = z_new
-        n = len(agents) * self.ctx.horizon
+        n = len(agents) * ctx.horizon
         xn = math.sqrt(sum(float(np.sum(x[a] ** 2)) for a in agents))
         zn = math.sqrt(sum(float(np.sum(z_new[a] ** 2)) for a in agents))
         wn = self.rho * math.sqrt(sum(float(np.sum(self.w[a] ** 2)) for a in agents))
@@ -283,23 +295,25 @@ class AdmmCoordination:
                 self.w[a] = self.w[a] * (old / self.rho)
 
     def _request(self, fix: bool, r: float, sd: float) -> RoundRequest:
+        agents = self._period()[0].agents
         return RoundRequest(
-            rho=self.rho, targets_gj={a: [float(v) for v in self.z[a]] for a in self.ctx.agents},
-            duals_gj={a: [float(v) for v in self.w[a]] for a in self.ctx.agents}, fix_binaries=fix,
+            rho=self.rho, targets_gj={a: [float(v) for v in self.z[a]] for a in agents},
+            duals_gj={a: [float(v) for v in self.w[a]] for a in agents}, fix_binaries=fix,
             primal_residual=r, dual_residual=sd, want_problem=fix)
 
     def _finish(self, rnd: RoundInput) -> DecisionDraft:
-        oc, agents = self.outcome, self.ctx.agents
+        ctx, coupling, oc = self._period()
+        agents = ctx.agents
         oc.phase = "finish"
-        problems = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
-        problems = {a: p for a, p in problems.items() if p is not None}
+        shipped = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
+        problems = {a: p for a, p in shipped.items() if p is not None}
         if not problems:
             return self._safe_fallback(rnd, "no agent shipped its problem for the finish")
         fixed = {a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in agents if a not in problems}
         fixed_u = {a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in agents if a not in problems}
         binaries, which = self._choose_binaries(problems, fixed)
         try:
-            sol = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
+            sol = solve_joint(problems, coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
                               fix_binaries=True, binaries=binaries, mip_gap=self.settings.mip_gap,
                               time_limit_s=self.settings.time_limit_s)
         except GridError as exc:
@@ -327,7 +341,8 @@ class AdmmCoordination:
                                 planned_cost=sol.total_cost, reference_cost=oc.reference_cost,
                                 reference_ms=oc.reference_ms, note="; ".join(parts))
 
-    def _choose_binaries(self, problems, fixed) -> tuple[dict[str, np.ndarray], str]:
+    def _choose_binaries(self, problems: Mapping[str, LocalProblem],
+                         fixed: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray], str]:
         """Each agent's binaries for the finish: its last ADMM answer or its own first plan.
 
         Both whole sets are tried on the fixed-binary joint problem; from the
@@ -336,8 +351,9 @@ class AdmmCoordination:
         problem). Without any feasible set the last answers go to the finish,
         which then returns the least-violating plans.
         """
+        _, coupling, oc = self._period()
         last = {a: np.asarray(p.bool_values, dtype=float) for a, p in problems.items()}
-        own = {}
+        own: dict[str, np.ndarray] = {}
         for a, p in problems.items():
             if a in self._own:
                 b = p.binaries_of({"s_h": self._own[a].s_h, "s_n": self._own[a].s_n})
@@ -348,7 +364,7 @@ class AdmmCoordination:
         if len(own) > self.settings.greedy_max_agents:
             # no screen at all: compiling and solving it costs more than the finish itself
             return last, f"the last ADMM answers (no per-agent choice for {len(own)} agents)"
-        screen = BinaryScreen(problems, self.coupling, fixed)
+        screen = BinaryScreen(problems, coupling, fixed)
         starts = [(last, "last"), ({**last, **own}, "own")]
         costs = [(screen.cost(c), c, name) for c, name in starts]
         feasible = [(c, b, name) for c, b, name in costs if c is not None]
@@ -363,42 +379,44 @@ class AdmmCoordination:
             if c is not None and c < best_cost - 1e-9 * max(1.0, abs(best_cost)):
                 best_cost, combo = c, trial
         n_own = sum(1 for a in own if np.array_equal(combo[a], own[a]))
-        self.outcome.history.append(dict(finish_solves=screen.solves, finish_own=n_own))
+        oc.history.append(dict(finish_solves=screen.solves, finish_own=n_own))
         if n_own == 0:
             return combo, "the last ADMM answers"
         if n_own == len(problems):
             return combo, "the agents' own first plans"
         return combo, f"the last ADMM answers ({n_own} of {len(problems)} agents: their own first plans)"
 
-    def _reference(self, problems, fixed, fixed_u) -> None:
+    def _reference(self, problems: Mapping[str, LocalProblem], fixed: Mapping[str, np.ndarray],
+                   fixed_u: Mapping[str, np.ndarray]) -> None:
         """The centralized MIQP of the same period (same problems, same coupling set)."""
-        oc = self.outcome
+        ctx, coupling, oc = self._period()
         t0 = time.perf_counter()
         try:
-            ref = solve_joint(problems, self.coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
+            ref = solve_joint(problems, coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
                               fix_binaries=False, mip_gap=self.settings.mip_gap,
                               time_limit_s=self.settings.time_limit_s)
             oc.reference_cost = ref.total_cost if not ref.least_violating else None
         except GridError as exc:
-            log.warning("period %d: reference solve failed: %s", self.ctx.period, exc)
+            log.warning("period %d: reference solve failed: %s", ctx.period, exc)
         oc.reference_ms = (time.perf_counter() - t0) * 1e3
 
     def _safe_fallback(self, rnd: RoundInput, reason: str) -> DecisionDraft:
-        self.outcome.fallback = True
-        draft, rep = safe_fallback(self.coupling, self.ctx.horizon, rnd.plans, self.ctx.agents, reason)
+        ctx, coupling, oc = self._period()
+        oc.fallback = True
+        draft, rep = safe_fallback(coupling, ctx.horizon, rnd.plans, ctx.agents, reason)
         if rep is not None:
-            self.outcome.report = rep
+            oc.report = rep
         return draft
 
     def _end_period(self, out: DecisionDraft) -> None:
-        oc = self.outcome
+        ctx, _, oc = self._period()
         oc.coupling_feasible = out.coupling_feasible
         oc.note = out.note
         oc.rho = self.rho
         if self.w:
             self._prev_w = {a: v.copy() for a, v in self.w.items()}
-            self._prev_agents = tuple(self.ctx.agents)
-        log.info("period %d: %s", self.ctx.period, out.note)
+            self._prev_agents = tuple(ctx.agents)
+        log.info("period %d: %s", ctx.period, out.note)
 
 
 __all__ = ["AdmmCoordination", "AdmmSettings", "PeriodOutcome"]

@@ -37,7 +37,7 @@ the round-0 plans (``Clock.want_problem``); a :class:`RoundRequest` with
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -159,7 +159,32 @@ class AcceptPlans:
         return accept_as_is(rnd.plans)
 
 
-def _admm(coordination) -> CoordinationAlgorithm:
+class CoordinationSection(Protocol):
+    """The settings of the scenario's ``[coordination]`` section an algorithm reads."""
+
+    @property
+    def rho(self) -> float: ...
+    @property
+    def fix_binaries_after(self) -> int: ...
+    @property
+    def central_mip_gap(self) -> float: ...
+    @property
+    def central_time_limit_s(self) -> float: ...
+    @property
+    def compare_centralized(self) -> bool: ...
+    @property
+    def finish_greedy_max_agents(self) -> int: ...
+
+
+#: builds an algorithm from the scenario's coordination settings (None: its defaults)
+AlgorithmFactory = Callable[[CoordinationSection | None], CoordinationAlgorithm]
+
+
+def _accept(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
+    return AcceptPlans()
+
+
+def _admm(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
     from coordinator.admm import AdmmCoordination, AdmmSettings
 
     if coordination is None:
@@ -171,7 +196,7 @@ def _admm(coordination) -> CoordinationAlgorithm:
                                          greedy_max_agents=coordination.finish_greedy_max_agents))
 
 
-def _centralized(coordination) -> CoordinationAlgorithm:
+def _centralized(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
     from coordinator.centralized import CentralizedCoordination
 
     if coordination is None:
@@ -182,10 +207,10 @@ def _centralized(coordination) -> CoordinationAlgorithm:
 
 #: name (grid.protocol.algorithms.ALGORITHM_NAMES) -> factory(coordination section
 #: or None) of its class; cvxpy is imported only by the algorithms that solve something
-ALGORITHMS = {"accept": lambda coordination: AcceptPlans(), "admm": _admm, "centralized": _centralized}
+ALGORITHMS: dict[str, AlgorithmFactory] = {"accept": _accept, "admm": _admm, "centralized": _centralized}
 
 
-def make_algorithm(name: str, coordination=None) -> CoordinationAlgorithm:
+def make_algorithm(name: str, coordination: CoordinationSection | None = None) -> CoordinationAlgorithm:
     """The algorithm named in the scenario's ``coordination.algorithm``, with the
     settings of that section (``Scenario.coordination``) when given."""
     from grid.errors import ConfigError

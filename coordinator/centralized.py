@@ -34,7 +34,7 @@ import logging
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import cvxpy as cp
 import cvxpy.settings as s
@@ -59,6 +59,9 @@ from coordinator.period_coupling import (
 from grid.errors import ConfigError, GridError, SolverError
 from grid.protocol.local_problem import LocalProblem, ProblemArrays
 
+if TYPE_CHECKING:
+    from pyscipopt import Expr, Model, Variable
+
 log = logging.getLogger(__name__)
 
 #: Coupling limits are tightened by this fraction in the joint solves, so
@@ -77,7 +80,7 @@ class JointSolution:
     u_m3_per_h: dict[str, np.ndarray]
     energy_gj: dict[str, np.ndarray]
     local_cost: dict[str, float]
-    report: CouplingReport | None
+    report: CouplingReport
     solve_ms: float = 0.0
     solver_status: str = ""
     note: str = ""
@@ -91,7 +94,7 @@ class JointSolution:
 class _Block:
     """One agent's standard form as cvxpy objects (binaries fixed at ``binaries`` when given)."""
 
-    def __init__(self, agent: str, pa: ProblemArrays, binaries: np.ndarray | None) -> None:
+    def __init__(self, agent: str, pa: ProblemArrays, binaries: np.ndarray | cp.Parameter | None) -> None:
         self.agent = agent
         self.pa = pa
         n = pa.n_cols
@@ -126,7 +129,8 @@ class _Block:
 
     def binaries(self) -> np.ndarray:
         """The binary columns' values (rounded)."""
-        return (np.asarray(self.x.value, dtype=float)[self.pa.bool_cols] >= 0.5).astype(float)
+        on: np.ndarray = np.asarray(self.x.value, dtype=float)[self.pa.bool_cols] >= 0.5
+        return on.astype(float)
 
     def values(self) -> tuple[np.ndarray, np.ndarray, float]:
         x = np.asarray(self.x.value, dtype=float)
@@ -303,7 +307,11 @@ class DisaggregatedScip(SCIP):
     def name(self) -> str:
         return "SCIP_DISAGGREGATED"
 
-    def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts, solver_cache=None):
+    # cvxpy's SCIP.solve_via_data is annotated `-> Solution` but returns (as this one
+    # does) the dict of its own SCIP._solve
+    def solve_via_data(  # type: ignore[override]
+            self, data: dict[str, Any], warm_start: bool, verbose: bool, solver_opts: dict[str, Any] | None,
+            solver_cache: dict[str, Any] | None = None) -> dict[str, Any]:
         from pyscipopt import Model
 
         model = Model()
@@ -319,15 +327,16 @@ class DisaggregatedScip(SCIP):
         return self._solve(model, variables, [], data, dims)
 
 
-def _expr(a: sp.csr_matrix, b: np.ndarray, i: int, x: list, sign: float = -1.0):
+def _expr(a: sp.csr_matrix, b: np.ndarray, i: int, x: list[Variable], sign: float = -1.0) -> Expr:
     """b[i] + sign * (A[i] @ x) as a SCIP expression."""
     from pyscipopt import quicksum
 
     lo, hi = a.indptr[i], a.indptr[i + 1]
-    return float(b[i]) + quicksum(sign * float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
+    expr: Expr = float(b[i]) + quicksum(sign * float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
+    return expr
 
 
-def _add_rows(model, x: list, a: sp.csr_matrix, b: np.ndarray, dims) -> None:
+def _add_rows(model: Model, x: list[Variable], a: sp.csr_matrix, b: np.ndarray, dims: dict[str, Any]) -> None:
     from pyscipopt import quicksum
 
     n_eq, n_leq = dims[s.EQ_DIM], dims[s.LEQ_DIM]
@@ -401,7 +410,7 @@ class CentralizedCoordination:
         self.ctx: PeriodContext | None = None
         self.coupling: CouplingSet | None = None
         self.last: JointSolution | None = None
-        self.outcomes: list[dict] = []
+        self.outcomes: list[dict[str, Any]] = []
 
     def start_period(self, ctx: PeriodContext) -> None:
         self.ctx = ctx
@@ -409,22 +418,24 @@ class CentralizedCoordination:
         self.last = None
 
     def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
-        ctx, agents = self.ctx, self.ctx.agents
+        if self.ctx is None or self.coupling is None:
+            raise RuntimeError("on_plans() before start_period()")
+        ctx, agents, coupling = self.ctx, self.ctx.agents, self.coupling
         t0 = time.perf_counter()
         try:
             loss = {a: plan_loss_a(rnd.plans[a], self.loss_a) for a in agents}
-            self.coupling.set_period(ctx.period, loss, applied_history(ctx))
-            local = self.coupling.evaluate(energies(rnd.plans, agents))
-            problems = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
-            problems = {a: p for a, p in problems.items() if p is not None}
+            coupling.set_period(ctx.period, loss, applied_history(ctx))
+            local = coupling.evaluate(energies(rnd.plans, agents))
+            shipped = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
+            problems = {a: p for a, p in shipped.items() if p is not None}
             held = [a for a in agents if a not in problems]
-            sol = solve_joint(problems, self.coupling,
+            sol = solve_joint(problems, coupling,
                               fixed_energy_gj={a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in held},
                               fixed_u_m3_per_h={a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in held},
                               fix_binaries=False, mip_gap=self.mip_gap, time_limit_s=self.time_limit_s)
         except GridError as exc:
             log.warning("period %d: centralized solve failed: %s", ctx.period, exc)
-            draft, _ = safe_fallback(self.coupling, ctx.horizon, rnd.plans, agents, f"centralized solve failed ({exc})")
+            draft, _ = safe_fallback(coupling, ctx.horizon, rnd.plans, agents, f"centralized solve failed ({exc})")
             self.outcomes.append(dict(period=ctx.period, fallback=True, note=draft.note))
             return draft
         self.last = sol

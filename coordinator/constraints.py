@@ -51,14 +51,20 @@ coordinator step, the Euclidean projection onto the coupling set.
 from __future__ import annotations
 
 import collections
+import functools
 import logging
+import operator
 import time
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Literal, Mapping, Sequence, overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from grid.errors import ConfigError, SolverError, require_finite_array, require_range
+
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +100,7 @@ class CouplingSettings:
         require_range("cold_share", self.cold_share, 0.0, 1.0)
 
     @classmethod
-    def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw) -> "CouplingSettings":
+    def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw: Any) -> "CouplingSettings":
         """Shares from the injection and ambient temperatures (warm > ambient > cold)."""
         if not (warm_c > ambient_c > cold_c):
             raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
@@ -105,7 +111,7 @@ class CouplingSettings:
 # --------------------------------------------------------------------------- pure functions
 
 
-def held_energy_gj(energy_in_gj, loss_a: float, warm_share: float, cold_share: float,
+def held_energy_gj(energy_in_gj: ArrayLike, loss_a: float, warm_share: float, cold_share: float,
                    warm0_gj: float = 0.0, cold0_gj: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(warm, cold) held energy [GJ], len(e) + 1 values each, starting at (warm0, cold0)."""
     e = require_finite_array("energy_in_gj", energy_in_gj)
@@ -158,7 +164,8 @@ class WellSet:
 
     @classmethod
     def from_interaction(cls, well_ids: Sequence[str], building_ids: Sequence[str], kinds: Sequence[str],
-                         g_k_per_gj, agents: Sequence[str], offset_k: Sequence[float] | None = None) -> "WellSet":
+                         g_k_per_gj: ArrayLike, agents: Sequence[str],
+                         offset_k: ArrayLike | None = None) -> "WellSet":
         """Keep the wells of ``agents`` (a lost agent's wells leave the coupling set)."""
         g = np.asarray(g_k_per_gj, dtype=float)
         n = len(well_ids)
@@ -166,9 +173,9 @@ class WellSet:
             raise ConfigError("interaction", g.shape, f"G of shape ({n}, {n}) with one building and kind per well")
         if not np.all(np.isfinite(g)):
             raise ConfigError("interaction.g_k_per_gj", "NaN/inf", "finite coefficients")
-        for k in kinds:
-            if k not in ("warm", "cold"):
-                raise ConfigError("interaction.kinds", k, "'warm' or 'cold'")
+        for kind in kinds:
+            if kind not in ("warm", "cold"):
+                raise ConfigError("interaction.kinds", kind, "'warm' or 'cold'")
         keep = [i for i in range(n) if building_ids[i] in set(agents)]
         b = np.asarray([building_ids[i] for i in keep])
         k = np.asarray([kinds[i] for i in keep])
@@ -184,7 +191,7 @@ class WellSet:
         return cls(tuple(well_ids[i] for i in keep), tuple(b.tolist()), tuple(k.tolist()), gk, off)
 
     @property
-    def key(self) -> tuple:
+    def key(self) -> tuple[object, ...]:
         return (self.well_ids, self.building_ids, self.kinds, self.g_opposite_k_per_gj.tobytes())
 
 
@@ -263,7 +270,7 @@ class CouplingSet:
         self.n_balance_rows = rows
         #: cvxpy Parameters, made on the first call of constraints(): evaluating
         #: plans (the cycle, for every algorithm) does not import cvxpy
-        self._par: dict | None = None
+        self._par: dict[str, cp.Parameter] | None = None
         self._labels: list[str] = [""] * rows
         self._period_set = False
         # numpy copies of the values (for evaluate)
@@ -276,7 +283,7 @@ class CouplingSet:
             self.set_offset(self.wells.offset_k)
 
     @property
-    def key(self) -> tuple:
+    def key(self) -> tuple[object, ...]:
         return (self.agents, self.wells.key if self.wells is not None else None, self.N, self.settings)
 
     # -- per-period values ----------------------------------------------------
@@ -307,24 +314,24 @@ class CouplingSet:
         labels = [""] * self.n_balance_rows
         if self.n_balance_rows:
             W = s.balance_window_periods
-            for r, (w, t0, t1) in enumerate(balance_windows(period, self.N, W)):
-                start = w * W
+            for r, (window, t0, t1) in enumerate(balance_windows(period, self.N, W)):
+                start = window * W
                 if s.balance_scope == "area":
                     mask[r, t0:t1 + 1] = 1.0
                     history[r] = sum(float(np.sum(h[start:period])) for h in hist.values()) if t0 == 0 else 0.0
-                    labels[r] = f"net balance, window {w} (periods {start}-{start + W - 1})"
+                    labels[r] = f"net balance, window {window} (periods {start}-{start + W - 1})"
                 else:
                     for i, a in enumerate(self.agents):
                         row = r * len(self.agents) + i
                         mask[row, t0:t1 + 1] = 1.0
                         history[row] = float(np.sum(hist[a][start:period])) if t0 == 0 else 0.0
-                        labels[row] = f"net balance of {a}, window {w} (periods {start}-{start + W - 1})"
+                        labels[row] = f"net balance of {a}, window {window} (periods {start}-{start + W - 1})"
         self._loss, self._held0, self._mask, self._history, self._labels = loss, held0, mask, history, labels
         self._period_set = True
         if self._par is not None:
-            self._set_parameters()
+            self._set_parameters(self._par)
 
-    def set_offset(self, offset_k: Sequence[float] | None) -> None:
+    def set_offset(self, offset_k: ArrayLike | None) -> None:
         """Per well, the disturbance the simulated field already shows beyond the model [K]
         (added to the modelled disturbance of every step; zero without a correction)."""
         off = np.zeros(self.n_wells) if offset_k is None else np.maximum(
@@ -333,19 +340,18 @@ class CouplingSet:
         if self._par is not None and "offset" in self._par:
             self._par["offset"].value = off
 
-    def _set_parameters(self) -> None:
-        par = self._par
+    def _set_parameters(self, par: dict[str, cp.Parameter]) -> None:
         par["loss"].value = self._loss
         if "offset" in par:
             par["offset"].value = self._offset
-        if "held_start" in par:
+        if "held_start" in par and self.wells is not None:
             owner = [self.index[b] for b in self.wells.building_ids]
             par["held_start"].value = self._loss[owner] * self._held0
         if "mask" in par:
             par["mask"].value = self._mask
             par["history"].value = self._history
 
-    def _parameters(self) -> dict:
+    def _parameters(self) -> dict[str, cp.Parameter]:
         if self._par is None:
             import cvxpy as cp
 
@@ -359,7 +365,7 @@ class CouplingSet:
                 par["mask"] = cp.Parameter((rows, N), name="balance_mask")
                 par["history"] = cp.Parameter(rows, name="balance_history")
             self._par = par
-            self._set_parameters()
+            self._set_parameters(par)
         return self._par
 
     @property
@@ -371,8 +377,16 @@ class CouplingSet:
         return [r for r in range(self.n_balance_rows) if self._labels[r]]
 
     # -- constraints on cvxpy expressions ------------------------------------
-    def constraints(self, energy: Mapping[str, "cp.Expression"], slack: bool = False,
-                    margin_rel: float = 0.0) -> tuple[list, "cp.Expression | None"]:
+    @overload
+    def constraints(self, energy: Mapping[str, cp.Expression], slack: Literal[False] = ...,
+                    margin_rel: float = ...) -> tuple[list[cp.Constraint], None]: ...
+
+    @overload
+    def constraints(self, energy: Mapping[str, cp.Expression], slack: Literal[True],
+                    margin_rel: float = ...) -> tuple[list[cp.Constraint], cp.Expression]: ...
+
+    def constraints(self, energy: Mapping[str, cp.Expression], slack: bool = False,
+                    margin_rel: float = 0.0) -> tuple[list[cp.Constraint], cp.Expression | None]:
         """Constraints on ``energy[a]`` (affine, length N) and, with ``slack``,
         the normalized violation to minimise (else None).
 
@@ -384,8 +398,8 @@ class CouplingSet:
         s = self.settings
         N = self.N
         par = self._parameters()
-        cons: list = []
-        viol = []
+        cons: list[cp.Constraint] = []
+        viol: list[cp.Expression] = []
         if self.wells is not None and self.n_wells:
             held = cp.Variable((self.n_wells, N), nonneg=True, name="held")
             for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
@@ -424,11 +438,12 @@ class CouplingSet:
                 viol.append(cp.sum(sl) / max(s.balance_tolerance_gj, 1.0))
             else:
                 cons += [value <= tol, value >= -tol]
-        violation = (sum(viol) if viol else cp.Constant(0.0)) if slack else None
+        # 0 + e is e in cvxpy: the same expression as sum(viol)
+        violation = (functools.reduce(operator.add, viol) if viol else cp.Constant(0.0)) if slack else None
         return cons, violation
 
     # -- exact evaluation --------------------------------------------------------
-    def evaluate(self, energies: Mapping[str, Sequence[float]], top: int = 3) -> CouplingReport:
+    def evaluate(self, energies: Mapping[str, ArrayLike], top: int = 3) -> CouplingReport:
         """The constraint values of these energy vectors (numpy, exact recursion)."""
         if not self._period_set:
             raise ConfigError("coupling set", "no period values", "set_period() before evaluate()")
@@ -445,9 +460,9 @@ class CouplingSet:
                                       self._held0[j] if kind == "cold" else 0.0)
                 held[j] = (w if kind == "warm" else c)[1:]
             dist = self.wells.g_opposite_k_per_gj @ held + self._offset[:, None]
-            j, t = np.unravel_index(int(np.argmax(dist)), dist.shape)
-            dmax = float(dist[j, t])
-            well, step = self.wells.well_ids[j], int(t) + 1
+            j_max, t_max = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            dmax = float(dist[j_max, t_max])
+            well, step = self.wells.well_ids[j_max], int(t_max) + 1
             per_well = dist.max(axis=1)
             for jj in np.argsort(-per_well)[:top]:
                 if per_well[jj] >= s.interaction_limit_k * (1.0 - BINDING_REL):
@@ -515,7 +530,7 @@ class Projection:
         self.last_feasible = True
         self.last_ms = 0.0
 
-    def project(self, v: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
+    def project(self, v: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
         """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
         import cvxpy as cp
 
@@ -543,7 +558,9 @@ class Projection:
         else:
             raise SolverError(str(status), "projection onto the coupling set failed")
         self.last_ms = (time.perf_counter() - t0) * 1e3
-        return {a: scale * np.asarray(z[i], dtype=float) for i, a in enumerate(c.agents)}
+        if z is None:
+            raise SolverError(str(status), "the projection's solver gave no point")
+        return {a: scale * np.asarray(z[i], dtype=np.float64) for i, a in enumerate(c.agents)}
 
 
 #: Clarabel tolerances tighter than its defaults (1e-8): the projections and
@@ -551,7 +568,7 @@ class Projection:
 CLARABEL_OPTS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}
 
 
-def _solve(problem, solver: str) -> str:
+def _solve(problem: cp.Problem, solver: str) -> str:
     import cvxpy as cp
 
     try:
@@ -559,7 +576,8 @@ def _solve(problem, solver: str) -> str:
     except cp.error.SolverError as exc:
         log.warning("%s failed: %s", solver, exc)
         return "solver_error"
-    return problem.status
+    status: str = problem.status
+    return status
 
 
 __all__ = [

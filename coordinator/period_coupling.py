@@ -15,14 +15,18 @@ plans, and the decisions they can fall back to.
 from __future__ import annotations
 
 import logging
-from typing import Mapping
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext
 from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection, WellSet
 from grid.errors import ConfigError, GridError, require_finite_array
+from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan
+
+if TYPE_CHECKING:
+    from coordinator.centralized import JointSolution
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +72,8 @@ class CouplingCache:
     @property
     def projection(self) -> Projection:
         if self._projection is None:
+            if self.coupling is None:
+                raise ConfigError("coupling set", None, "for_period() before the projection")
             self._projection = Projection(self.coupling)
         return self._projection
 
@@ -84,26 +90,26 @@ def plan_loss_a(plan: Plan, default: float | None) -> float:
     return float(a)
 
 
-def plan_problem(plan: Plan):
+def plan_problem(plan: Plan) -> LocalProblem | None:
     return plan.problem
 
 
-def energies(plans: Mapping[str, Plan], agents) -> dict[str, np.ndarray]:
+def energies(plans: Mapping[str, Plan], agents: Sequence[str]) -> dict[str, np.ndarray]:
     return {a: require_finite_array(f"plan[{a}].energy_in_gj", plans[a].energy_in_gj) for a in agents}
 
 
-def draft_from_plans(plans: Mapping[str, Plan], agents, **kw) -> DecisionDraft:
+def draft_from_plans(plans: Mapping[str, Plan], agents: Sequence[str], **kw: Any) -> DecisionDraft:
     return DecisionDraft(accepted_u_m3_per_h={a: float(plans[a].u_m3_per_h[0]) for a in agents},
                          accepted_energy_gj={a: [float(x) for x in plans[a].energy_in_gj] for a in agents}, **kw)
 
 
-def draft_from_joint(sol, **kw) -> DecisionDraft:
+def draft_from_joint(sol: JointSolution, **kw: Any) -> DecisionDraft:
     """From a :class:`coordinator.centralized.JointSolution`."""
     return DecisionDraft(accepted_u_m3_per_h={a: float(u[0]) for a, u in sol.u_m3_per_h.items()},
                          accepted_energy_gj={a: [float(x) for x in e] for a, e in sol.energy_gj.items()}, **kw)
 
 
-def safe_fallback(coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan], agents,
+def safe_fallback(coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan], agents: Sequence[str],
                   reason: str) -> tuple[DecisionDraft, CouplingReport | None]:
     """The safe decision when no coordinated one can be made (see module doc)."""
     try:

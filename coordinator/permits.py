@@ -32,11 +32,12 @@ from __future__ import annotations
 import collections
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from grid.protocol import messages as m
-from grid.protocol.scenario import AQUIFER_SIZE_M, Scenario
+from grid.protocol.scenario import AQUIFER_SIZE_M, BuildingSite, Scenario
 
 #: Largest design volume a request may ask for [m³ per well and season].
 MAX_DESIGN_VOLUME_M3 = 1e7
@@ -99,16 +100,17 @@ class PermitAuthority:
     requested: int = 0
     granted: int = 0
     denied: int = 0
-    denied_by_reason: collections.Counter = field(default_factory=collections.Counter)
+    denied_by_reason: collections.Counter[str] = field(default_factory=collections.Counter)
     decided: set[tuple[str, int]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         r = self.scenario.design_radius_m
         if not self.wells:
             for s in self.scenario.sites:
-                if s.preplaced:
-                    self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", *s.warm_xy_m, radius_m=r))
-                    self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", *s.cold_xy_m, radius_m=r))
+                if s.warm_xy_m is not None and s.cold_xy_m is not None:  # pre-placed
+                    (wx, wy), (cx, cy) = s.warm_xy_m, s.cold_xy_m
+                    self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", wx, wy, radius_m=r))
+                    self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", cx, cy, radius_m=r))
         self.index = {s.building_id: s for s in self.scenario.sites}
 
     # -- queries
@@ -123,19 +125,19 @@ class PermitAuthority:
                     denied_by_reason=dict(self.denied_by_reason))
 
     # -- decisions
-    def deny_invalid(self, agent_id: str, reason: str, envelope: dict) -> m.PermitReply:
+    def deny_invalid(self, agent_id: str, reason: str, envelope: dict[str, Any]) -> m.PermitReply:
         """The answer to a request that did not even parse (counted as requested and denied)."""
         self.requested += 1
         return self._deny(agent_id, -1, "invalid", f"invalid request: {reason}", envelope, 0)
 
-    def _deny(self, agent_id: str, request_no: int, category: str, reason: str, envelope: dict,
+    def _deny(self, agent_id: str, request_no: int, category: str, reason: str, envelope: dict[str, Any],
               tried: int) -> m.PermitReply:
         self.denied += 1
         self.denied_by_reason[category] += 1
         return m.PermitReply(**envelope, agent_id=agent_id, request_no=request_no, granted=False,
                              reason=reason[:256], sites_tried=tried)
 
-    def decide(self, req: m.PermitRequest, envelope: dict, period: int | None = None,
+    def decide(self, req: m.PermitRequest, envelope: dict[str, Any], period: int | None = None,
                warm_xy_m: tuple[float, float] | None = None,
                cold_xy_m: tuple[float, float] | None = None) -> m.PermitReply:
         """Grant or deny one request at ``period`` (default: the envelope's period).
@@ -173,7 +175,7 @@ class PermitAuthority:
                 if not inside(xy, aquifer_box):
                     return self._deny(aid, no, "outside", f"{kind} well ({xy[0]:.0f}, {xy[1]:.0f}) m is outside "
                                       f"the aquifer's usable area [{lo:g}, {hi:g}] m", envelope, 1)
-            candidates = [(tuple(warm_xy_m), tuple(cold_xy_m))]
+            candidates = [((warm_xy_m[0], warm_xy_m[1]), (cold_xy_m[0], cold_xy_m[1]))]
         else:
             candidates = self._candidates(site, radius, d, no)
         last = "no site tried"
@@ -196,7 +198,7 @@ class PermitAuthority:
         return self._deny(aid, no, "spacing", f"no site among {len(candidates)} tried keeps the spacing policy "
                           f"(d = {d:g}, d_same = {d_same:g} R_th); last: {last}", envelope, len(candidates))
 
-    def _candidates(self, site, radius: float, d: float, request_no: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    def _candidates(self, site: BuildingSite, radius: float, d: float, request_no: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """K seeded random doublet sites inside the building's plot."""
         sc = self.scenario
         lo, hi = sc.buildings.margin_m, AQUIFER_SIZE_M - sc.buildings.margin_m
