@@ -208,7 +208,7 @@ def _build(
         save_flows=True,
     )
     chd_rows = [
-        (_cellid(spec, cell), float(geom.chd_head[cell]), amb) for cell in np.flatnonzero(geom.chd)
+        (_cellid(spec, cell), float(geom.chd_head[cell]), amb) for cell in np.flatnonzero(geom.chd).tolist()
     ]
     flopy.mf6.ModflowGwfchd(
         gwf,

@@ -40,7 +40,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -119,7 +119,8 @@ class Mf6Aquifer(SteppingAquifer):
         self._own_ws = workspace is None
         self._root = Path(tempfile.mkdtemp(prefix="aquifer-mf6-")) if workspace is None else Path(workspace)
         self._root.mkdir(parents=True, exist_ok=True)
-        self._api = None
+        #: the running simulation's modflowapi.ModflowApi (untyped library), None between segments
+        self._api: Any = None
         self._segment = 0
         self.restarts = 0
         self.write_s = 0.0

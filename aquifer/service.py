@@ -57,7 +57,7 @@ def scenario_wells(sc: Scenario):
 
     wells = []
     for s in sc.sites:
-        if not s.preplaced:
+        if s.warm_xy_m is None or s.cold_xy_m is None:  # not pre-placed
             continue
         wells.append(Well(s.warm_well_id, s.building_id, s.warm_xy_m[0], s.warm_xy_m[1], kind="warm"))
         wells.append(Well(s.cold_well_id, s.building_id, s.cold_xy_m[0], s.cold_xy_m[1], kind="cold"))
@@ -289,9 +289,11 @@ class AquiferService:
             return
         if rep.warm_well_id in self.active_from or rep.cold_well_id in self.active_from:
             return  # a repeated reply
-        from aquifer.model import Well
+        from aquifer.model import Well, WellKind
 
-        for wid, kind, xy in ((rep.warm_well_id, "warm", rep.warm_xy_m), (rep.cold_well_id, "cold", rep.cold_xy_m)):
+        doublet: tuple[tuple[str, WellKind, tuple[float, float] | None], ...] = (
+            (rep.warm_well_id, "warm", rep.warm_xy_m), (rep.cold_well_id, "cold", rep.cold_xy_m))
+        for wid, kind, xy in doublet:
             if xy is None:
                 return
             try:

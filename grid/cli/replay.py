@@ -57,21 +57,22 @@ def _replay(args: argparse.Namespace) -> int:
     if rrd is None and not args.spawn and not args.republish:
         rrd = args.file.with_suffix(".rrd")
     if rrd is not None or args.spawn:
-        res = replay.replay_to_rerun(args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k,
-                                     strict=args.strict)
-        where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if res.viewer else "") if x)
-        rate = res.messages / res.seconds if res.seconds > 0 else 0.0
-        print(f"replayed {res.messages} messages of run {res.run_id or '?'} into {where} in {res.seconds:.2f} s "
-              f"({rate:.0f} msg/s; {res.setup_s:.2f} s before that to open the recording); "
-              f"{res.invalid} invalid skipped"
-              + ("" if res.status.complete else f"; file truncated, {res.status.messages} messages recovered"))
+        played = replay.replay_to_rerun(args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k,
+                                        strict=args.strict)
+        where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if played.viewer else "") if x)
+        rate = played.messages / played.seconds if played.seconds > 0 else 0.0
+        status = played.status
+        print(f"replayed {played.messages} messages of run {played.run_id or '?'} into {where} in {played.seconds:.2f} s "
+              f"({rate:.0f} msg/s; {played.setup_s:.2f} s before that to open the recording); "
+              f"{played.invalid} invalid skipped"
+              + ("" if status is None or status.complete else f"; file truncated, {status.messages} messages recovered"))
     if args.republish:
-        res = replay.republish(args.file, connect=connect_endpoints(args), run_id=args.run_id, speed=args.speed,
-                               zenoh_config=args.zenoh_config)
-        print(f"republished {res.messages} messages of run {res.source_run_id} as run {res.run_id} "
-              f"in {res.seconds:.2f} s (speed {args.speed:g})"
-              + (f"; {res.invalid_unchanged} invalid sent unchanged" if res.invalid_unchanged else "")
-              + ("" if res.status.complete else "; file truncated"))
+        sent = replay.republish(args.file, connect=connect_endpoints(args), run_id=args.run_id, speed=args.speed,
+                                zenoh_config=args.zenoh_config)
+        print(f"republished {sent.messages} messages of run {sent.source_run_id} as run {sent.run_id} "
+              f"in {sent.seconds:.2f} s (speed {args.speed:g})"
+              + (f"; {sent.invalid_unchanged} invalid sent unchanged" if sent.invalid_unchanged else "")
+              + ("" if sent.status is None or sent.status.complete else "; file truncated"))
     return 0
 
 

@@ -114,8 +114,9 @@ class MessageChecks:
             bid = rest[1]
             if bid not in self.buildings and not isinstance(msg, m.PermitRequest):  # the authority denies those
                 return f"unknown_building: {bid!r} is not a building of the scenario"
-            if getattr(msg, "agent_id", bid) != bid:
-                return f"sender: agent_id {msg.agent_id!r} on {bid!r}'s key"
+            agent_id = getattr(msg, "agent_id", bid)
+            if agent_id != bid:
+                return f"sender: agent_id {agent_id!r} on {bid!r}'s key"
             want = "coordinator" if rest[0] == "permits" and rest[2] == "reply" else bid
         if want is not None and msg.sender != want:
             return f"sender: {msg.sender!r} on a key of {want!r}"
@@ -179,9 +180,9 @@ class MessageChecks:
             if msg.doublets > self.max_doublets:
                 return f"bounds: {msg.doublets} doublets (at most {self.max_doublets})"
             well_lim = self.flow_bound(1)
-            over = [w.well_id for w in msg.wells if abs(w.flow_m3_per_h) > well_lim]
-            if over:
-                return f"bounds: well flows of {over} beyond {well_lim:.6g} m3/h"
+            over_wells = [w.well_id for w in msg.wells if abs(w.flow_m3_per_h) > well_lim]
+            if over_wells:
+                return f"bounds: well flows of {over_wells} beyond {well_lim:.6g} m3/h"
         elif isinstance(msg, m.InteractionReply):
             w = len(msg.well_ids)
             if len(msg.building_ids) != w or len(msg.kinds) != w or len(msg.g_k_per_gj) != w \

@@ -36,7 +36,7 @@ from grid.errors import MessageError
 from grid.protocol.local_problem import LocalProblem
 
 #: Version of the message contract. Bumped on any incompatible change.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 
 #: Root of every key expression: ``ates/<run_id>/...``.
 KEY_ROOT = "ates"
@@ -366,7 +366,7 @@ class AquiferField(Message):
         return cls(
             ny=arr.shape[0],
             nx=arr.shape[1],
-            extent_m=tuple(float(v) for v in extent_m),
+            extent_m=(float(extent_m[0]), float(extent_m[1]), float(extent_m[2]), float(extent_m[3])),
             data_b64=base64.b64encode(arr.tobytes()).decode("ascii"),
             **envelope,
         )

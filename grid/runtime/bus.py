@@ -32,7 +32,7 @@ import os
 import re
 import threading
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Iterable, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Protocol
 
 from grid.errors import BusError
 
@@ -184,6 +184,12 @@ class _BusBase:
         raise NotImplementedError
 
 
+class _Declared(Protocol):
+    """A Zenoh entity that is undeclared on close (publisher, subscriber, queryable, token)."""
+
+    def undeclare(self) -> None: ...
+
+
 class ZenohBus(_BusBase):
     """A Zenoh session with the platform's conventions (see module doc)."""
 
@@ -198,9 +204,9 @@ class ZenohBus(_BusBase):
         except Exception as exc:
             raise BusError(f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, "
                            f"listen={list(cfg.listen)}): {exc}") from None
-        self._publishers: dict[str, object] = {}
-        self._entities: list[object] = []
-        self._tokens: dict[str, object] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._entities: list[_Declared] = []
+        self._tokens: dict[str, _Declared] = {}
         self._closed = False
         log.debug("%s: session %s open (%s)", name, self.session.zid(), cfg.mode)
 
@@ -283,7 +289,7 @@ class ZenohBus(_BusBase):
         # Replies come on each replier's own key; no consolidation so that several
         # repliers on one wildcard are all kept (Zenoh merges replies given on one wildcard key).
         out = []
-        kwargs = dict(timeout=timeout_s, consolidation=self._zenoh.ConsolidationMode.NONE)
+        kwargs: dict[str, Any] = dict(timeout=timeout_s, consolidation=self._zenoh.ConsolidationMode.NONE)
         if payload:
             kwargs["payload"] = payload
         for reply in self.session.get(selector, **kwargs):

@@ -38,7 +38,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, TextIO
+from typing import TYPE_CHECKING, Any, Callable, TextIO
 
 from grid.protocol import messages as m
 from grid.protocol.checks import MessageChecks
@@ -47,6 +47,9 @@ from grid.runtime.mf6_locate import require_mf6
 from grid.runtime.proc import read_stats
 from grid.protocol.algorithms import ALGORITHM_NAMES
 from grid.protocol.scenario import Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from grid.runtime.bus import ZenohBus
 
 log = logging.getLogger("grid.runtime.launcher")
 
@@ -143,7 +146,7 @@ class Launcher:
         self.peak_rss_mb = 0.0
         self._rss_stop = threading.Event()
         self.events: queue.Queue = queue.Queue()
-        self.bus = None
+        self.bus: ZenohBus | None = None
         self.t0 = time.monotonic()
 
     # ------------------------------------------------------------------ processes
@@ -226,7 +229,7 @@ class Launcher:
         self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
         self.bus.subscribe(self.keys.run_end, lambda k, p: self.events.put(("end", p)))
         self.bus.subscribe(f"{self.keys.root}/notice/*", lambda k, p: self.events.put(("notice", p)))
-        live = set()
+        live: set[str] = set()
         live_lock = threading.Lock()
 
         def on_live(key: str, alive: bool) -> None:
@@ -347,7 +350,7 @@ class Launcher:
 
     def _terminate(self, children: list[Child], timeout_s: float = 10.0) -> None:
         for c in children:
-            if c.alive():
+            if c.popen is not None and c.alive():
                 try:
                     os.kill(c.pid, signal.SIGCONT)  # a stopped process cannot handle SIGTERM
                     c.popen.send_signal(signal.SIGTERM)
@@ -370,14 +373,14 @@ class Launcher:
         for kind in order:
             self._terminate([c for c in self.children.values() if c.kind == kind])
         rec = self.children.get("recorder")
-        if rec is not None and rec.alive():
+        if rec is not None and rec.popen is not None and rec.alive():
             # the recorder ends by itself after RunEnd; give it its linger time, then ask
             try:
                 rec.popen.wait(timeout=3.0)
             except subprocess.TimeoutExpired:
                 self._terminate([rec], timeout_s=15.0)
         view = [c for c in self.children.values() if c.kind == "view"]
-        if view:
+        if view and view[0].popen is not None:
             try:
                 view[0].popen.wait(timeout=5.0)
             except subprocess.TimeoutExpired:

@@ -51,7 +51,7 @@ def _write_secret(path: Path, data: bytes) -> None:
 def _names(hosts: Iterable[str]):
     from cryptography import x509
 
-    out = []
+    out: list[x509.GeneralName] = []
     for h in hosts:
         try:
             out.append(x509.IPAddress(ipaddress.ip_address(h)))
@@ -292,7 +292,7 @@ def client_config(certs: CertSet, role: str, *, tls: bool = True, auth: bool = T
     at = (lambda p: f"{path_root}/{p.name}") if path_root else (lambda p: str(p.resolve()))
     conf: dict = {"transport": {}}
     if tls:
-        tls_conf = {"root_ca_certificate": at(certs.ca_cert)}
+        tls_conf: dict[str, str | bool] = {"root_ca_certificate": at(certs.ca_cert)}
         if mtls and certs.cert(role).exists():
             tls_conf.update(connect_private_key=at(certs.key(role)), connect_certificate=at(certs.cert(role)),
                             enable_mtls=True)

@@ -378,11 +378,12 @@ def resolve_study(spec: StudySpec, *, spec_path: Path | None = None, seeds: int 
     lever_specs = dict(spec.levers)
     timeout_s = spec.timeout_s
     n_seeds = spec.seeds
-    if quick:
-        overrides.update(spec.quick.overrides)
-        lever_specs.update(spec.quick.levers)
-        timeout_s = spec.quick.timeout_s or timeout_s
-        n_seeds = spec.quick.seeds or n_seeds
+    quick_spec = spec.quick if quick else None  # present when quick (checked above)
+    if quick_spec is not None:
+        overrides.update(quick_spec.overrides)
+        lever_specs.update(quick_spec.levers)
+        timeout_s = quick_spec.timeout_s or timeout_s
+        n_seeds = quick_spec.seeds or n_seeds
     if seeds is not None:
         n_seeds = seeds
     for key, value in overrides.items():
@@ -465,6 +466,8 @@ def workbench_parameters(study: Study) -> tuple[list[Any], list[Any]]:
             return ema.IntegerParameter(p.name, study.spec.seed, study.spec.seed + max(study.seeds - 1, 1))
         if p.values is not None:
             return ema.CategoricalParameter(p.name, list(p.values))
+        if p.low is None or p.high is None:
+            raise ConfigError(p.name, None, "a range (low, high) or a list of values")
         if p.integer:
             return ema.IntegerParameter(p.name, int(p.low), int(p.high))
         return ema.RealParameter(p.name, p.low, p.high)
@@ -482,6 +485,7 @@ def build_design(study: Study) -> dict[str, Any]:
     state = np.random.get_state()
     np.random.seed(study.spec.seed % 2**32)  # the workbench's samplers draw from numpy's global generator
     try:
+        lever_designs: list[Any]
         if not lever_params:
             lever_designs = [{}]
         elif study.lever_design == "latin_hypercube":
@@ -499,12 +503,12 @@ def build_design(study: Study) -> dict[str, Any]:
     seed_param = next(p for p in study.uncertainties if p.is_seed)
     lever_names = [p.name for p in study.levers]
     unc_names = [p.name for p in study.uncertainties]
-    policies = []
+    policies: list[dict[str, Any]] = []
     for j, pol in enumerate(lever_designs):
         values = {n: (fixed[n] if n in fixed else _plain(pol[n])) for n in lever_names}
         label = "-".join(_fmt_value(values[n]) for n in lever_names)
         policies.append({"name": _safe(f"p{j:02d}-{label}"), "levers": values})
-    scenarios = []
+    scenarios: list[dict[str, Any]] = []
     for i in range(study.seeds):
         values = {seed_param.name: study.spec.seed + i}
         design = other_designs[i]

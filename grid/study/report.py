@@ -127,18 +127,19 @@ def fig5_checks(rows: list[dict[str, Any]], lever_names: list[str]) -> dict[str,
         dmin, dmax = ds[0], ds[-1]
         w_h = w_n = g_h = g_n = e_h = e_n = 0
         for k in keys:
-            wells = [fin(cell.get((k, d, UNCOORDINATED)), "active_wells") for d in ds]
-            if all(w is not None for w in wells):
+            maybe_wells = [fin(cell.get((k, d, UNCOORDINATED)), "active_wells") for d in ds]
+            wells = [w for w in maybe_wells if w is not None]
+            if len(wells) == len(maybe_wells):
                 w_n += 1
                 w_h += all(wells[i] >= wells[i + 1] for i in range(len(wells) - 1))
-            g = [fin(cell.get((k, d, UNCOORDINATED)), "ghg_reduction_pct") for d in (dmin, dmax)]
-            if None not in g:
+            g0, g1 = (fin(cell.get((k, d, UNCOORDINATED)), "ghg_reduction_pct") for d in (dmin, dmax))
+            if g0 is not None and g1 is not None:
                 g_n += 1
-                g_h += g[0] > g[1]
-            e = [fin(cell.get((k, d, UNCOORDINATED)), "mean_efficiency") for d in (dmin, dmax)]
-            if None not in e:
+                g_h += g0 > g1
+            e0, e1 = (fin(cell.get((k, d, UNCOORDINATED)), "mean_efficiency") for d in (dmin, dmax))
+            if e0 is not None and e1 is not None:
                 e_n += 1
-                e_h += e[1] > e[0]
+                e_h += e1 > e0
         levels = " >= ".join(f"{d:g}" for d in ds)
         out["paper_ordering_uncoordinated"] = {
             "active_wells": frac(w_h, w_n, claim=f"wells(d={levels}) non-increasing in d"),
@@ -321,7 +322,8 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
         ax.set_xlabel("week")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    handles, labels = [], []
+    handles: list[Any] = []
+    labels: list[str] = []
     for ax in axes:
         h, lab = ax.get_legend_handles_labels()
         if len(h) > len(handles):
