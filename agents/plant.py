@@ -34,6 +34,7 @@ All energies in GJ per period, flows in m³/h, temperatures in °C.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from grid import physics
 
@@ -59,7 +60,7 @@ class Doublet:
 @dataclass(frozen=True)
 class WellFlowOut:
     well_id: str
-    kind: str
+    kind: Literal["warm", "cold"]
     flow_m3_per_h: float
     inj_temp_c: float
     extract_temp_c: float | None

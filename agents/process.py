@@ -474,7 +474,7 @@ class BuildingAgent:
         fixed = None
         if rnd.fix_binaries and self.plan is not None:
             fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
-        if coupling is None and fixed is None:
+        if coupling is None and fixed is None and self.plan is not None:
             # nothing asked of this agent: repeat the plan under the new round number
             plan = self.plan.model_copy(update=dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0,
                                                     wall_time_ns=time.time_ns()))

@@ -25,9 +25,7 @@ neither numpy nor scipy, and FloPy only when an MF6 function runs.
 
 from __future__ import annotations
 
-#: ``typing`` costs more to import than this whole package; type checkers treat
-#: any name ``TYPE_CHECKING`` as true.
-TYPE_CHECKING = False
+from typing import TYPE_CHECKING, Any
 
 from grid import __version__
 

@@ -171,10 +171,10 @@ class AquiferProperties:
 
     hydraulic_conductivity_m_per_d: float = 35.0
     vertical_conductivity_m_per_d: float = 7.0
-    porosity: float = 0.3
+    porosity: float = physics.SAND_POROSITY
     specific_storage_per_m: float = 1.0e-5
-    solid_density_kg_per_m3: float = 2640.0
-    solid_heat_capacity_j_per_kg_k: float = 710.0
+    solid_density_kg_per_m3: float = physics.SAND_SOLID_DENSITY_KG_PER_M3
+    solid_heat_capacity_j_per_kg_k: float = physics.SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K
     water_density_kg_per_m3: float = physics.WATER_DENSITY_KG_PER_M3
     water_heat_capacity_j_per_kg_k: float = physics.WATER_SPECIFIC_HEAT_J_PER_KG_K
     thermal_conductivity_solid_w_per_m_k: float = 2.0
@@ -530,4 +530,5 @@ def seasonal_schedule(
             q = flow_m3_per_h[w.well_id] if isinstance(flow_m3_per_h, Mapping) else flow_m3_per_h
             flows[w.well_id].append(s * q * w.sign)
             temps[w.well_id].append(warm_temp_c if w.kind == "warm" else cold_temp_c)
-    return Schedule(flows_m3_per_h=flows, inj_temp_c=temps, period_h=period_h)
+    return Schedule(flows_m3_per_h={w: tuple(q) for w, q in flows.items()},
+                    inj_temp_c={w: tuple(t) for w, t in temps.items()}, period_h=period_h)

@@ -27,9 +27,7 @@ loads neither numpy nor cvxpy until a name that needs them is touched.
 
 from __future__ import annotations
 
-#: ``typing`` costs more to import than this whole package; type checkers treat
-#: any name ``TYPE_CHECKING`` as true.
-TYPE_CHECKING = False
+from typing import TYPE_CHECKING, Any
 
 from grid import __version__
 

@@ -37,10 +37,12 @@ the round-0 plans (``Clock.want_problem``); a :class:`RoundRequest` with
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from coordinator.constraints import CouplingSettings
+from grid.protocol.algorithms import ALGORITHM_NAMES
 from grid.protocol.messages import AquiferState, Plan
 
 
@@ -57,19 +59,9 @@ class Interaction:
     offset_k: tuple[float, ...] | None = None
 
 
-@dataclass(frozen=True)
-class CouplingLimits:
-    """The scenario's coupling constraints (see coordinator.constraints)."""
-
-    interaction_limit_k: float
-    balance_window_periods: int
-    balance_tolerance_gj: float
-    balance_scope: str = "area"
-    interaction: bool = True
-    balance: bool = True
-    #: share of B*u held warm / cold relative to the ambient aquifer
-    warm_share: float = 0.5
-    cold_share: float = 0.5
+#: The scenario's coupling limits are the constraint settings themselves (one
+#: class, validated there); the old name stays for the callers that use it.
+CouplingLimits = CouplingSettings
 
 
 @dataclass(frozen=True)
@@ -80,7 +72,7 @@ class PeriodContext:
     horizon: int
     agents: tuple[str, ...]
     max_rounds: int
-    limits: CouplingLimits
+    limits: CouplingSettings
     interaction: Interaction | None = None
     aquifer: AquiferState | None = None
     #: sum over agents and past periods of the applied B*u [GJ]
@@ -167,7 +159,32 @@ class AcceptPlans:
         return accept_as_is(rnd.plans)
 
 
-def _admm(coordination) -> CoordinationAlgorithm:
+class CoordinationSection(Protocol):
+    """The settings of the scenario's ``[coordination]`` section an algorithm reads."""
+
+    @property
+    def rho(self) -> float: ...
+    @property
+    def fix_binaries_after(self) -> int: ...
+    @property
+    def central_mip_gap(self) -> float: ...
+    @property
+    def central_time_limit_s(self) -> float: ...
+    @property
+    def compare_centralized(self) -> bool: ...
+    @property
+    def finish_greedy_max_agents(self) -> int: ...
+
+
+#: builds an algorithm from the scenario's coordination settings (None: its defaults)
+AlgorithmFactory = Callable[[CoordinationSection | None], CoordinationAlgorithm]
+
+
+def _accept(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
+    return AcceptPlans()
+
+
+def _admm(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
     from coordinator.admm import AdmmCoordination, AdmmSettings
 
     if coordination is None:
@@ -179,7 +196,7 @@ def _admm(coordination) -> CoordinationAlgorithm:
                                          greedy_max_agents=coordination.finish_greedy_max_agents))
 
 
-def _centralized(coordination) -> CoordinationAlgorithm:
+def _centralized(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
     from coordinator.centralized import CentralizedCoordination
 
     if coordination is None:
@@ -188,12 +205,12 @@ def _centralized(coordination) -> CoordinationAlgorithm:
                                    time_limit_s=coordination.central_time_limit_s)
 
 
-#: name -> factory(coordination section or None); cvxpy is imported only by the
-#: algorithms that solve something
-ALGORITHMS = {"accept": lambda coordination: AcceptPlans(), "admm": _admm, "centralized": _centralized}
+#: name (grid.protocol.algorithms.ALGORITHM_NAMES) -> factory(coordination section
+#: or None) of its class; cvxpy is imported only by the algorithms that solve something
+ALGORITHMS: dict[str, AlgorithmFactory] = {"accept": _accept, "admm": _admm, "centralized": _centralized}
 
 
-def make_algorithm(name: str, coordination=None) -> CoordinationAlgorithm:
+def make_algorithm(name: str, coordination: CoordinationSection | None = None) -> CoordinationAlgorithm:
     """The algorithm named in the scenario's ``coordination.algorithm``, with the
     settings of that section (``Scenario.coordination``) when given."""
     from grid.errors import ConfigError
@@ -201,5 +218,5 @@ def make_algorithm(name: str, coordination=None) -> CoordinationAlgorithm:
     try:
         factory = ALGORITHMS[name]
     except KeyError:
-        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(ALGORITHMS))) from None
+        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(ALGORITHM_NAMES))) from None
     return factory(coordination)

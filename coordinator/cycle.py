@@ -165,7 +165,7 @@ class Coordinator:
         return dict(sender=SENDER, run_id=self.run_id, period=period,
                     sim_time_h=max(period, 0) * self.sc.period_h)
 
-    def _notice(self, period: int, text: str, level: str = "warning") -> None:
+    def _notice(self, period: int, text: str, level: m.NoticeLevel = "warning") -> None:
         log.warning(text) if level in ("warning", "error") else log.info(text)
         self.bus.publish(self.keys.notice(SENDER), m.Notice(**self._envelope(period), level=level, text=text[:1024]))
 
@@ -237,7 +237,7 @@ class Coordinator:
         self._permit_notice(reply)
 
     def _permit_notice(self, reply: m.PermitReply) -> None:
-        if reply.granted:
+        if reply.granted and reply.warm_xy_m is not None and reply.cold_xy_m is not None:
             text = (f"permit granted to {reply.agent_id}: doublet {reply.warm_well_id} / {reply.cold_well_id} at "
                     f"({reply.warm_xy_m[0]:.0f}, {reply.warm_xy_m[1]:.0f}) / ({reply.cold_xy_m[0]:.0f}, "
                     f"{reply.cold_xy_m[1]:.0f}) m, R_th {reply.thermal_radius_m:.0f} m, pumps from period "
@@ -339,6 +339,8 @@ class Coordinator:
         for key, payload in replies:
             try:
                 rep = m.decode(payload, expected=m.InteractionReply)
+                if not isinstance(rep, m.InteractionReply):
+                    raise MessageError(f"{rep.TYPE} on the interaction queryable")
                 why = self.checks.reason(key, rep)
                 if why:
                     raise MessageError(why)
@@ -402,8 +404,9 @@ class Coordinator:
                   energy: dict[str, list[float]]) -> CouplingReport | None:
         """The accepted plans against both coupling constraints (whatever the algorithm enforces)."""
         for a in ctx.agents:
-            if plans[a].loss_a is not None:
-                self.loss_a[a] = plans[a].loss_a
+            loss_a = plans[a].loss_a
+            if loss_a is not None:
+                self.loss_a[a] = loss_a
         if any(a not in self.loss_a for a in ctx.agents):
             return None  # plans without a storage model (none seen yet for some agent)
         lim = dataclasses.replace(ctx.limits, interaction=True, balance=True)
@@ -625,14 +628,14 @@ class Coordinator:
                 width = max(len(x) for x in rows)
                 h = np.vstack([np.pad(x, (0, width - len(x))) for x in rows])
                 realized_k = float((cs.wells.g_opposite_k_per_gj @ h).max(initial=0.0))
-        windows = []
+        windows: list[dict[str, Any]] = []
         W = c.balance_window_periods
         n_done = len(next(iter(self.applied_energy.values()), []))
         for w in range(n_done // W):
             parts = {a: float(sum(h[w * W:(w + 1) * W])) for a, h in self.applied_energy.items()}
             windows.append(dict(window=w, periods=[w * W, (w + 1) * W - 1], net_gj=round(sum(parts.values()), 6),
                                 by_building_gj={a: round(v, 6) for a, v in parts.items()}))
-        scope_values = [x["net_gj"] for x in windows] if c.balance_scope == "area" else \
+        scope_values: list[float] = [x["net_gj"] for x in windows] if c.balance_scope == "area" else \
             [v for x in windows for v in x["by_building_gj"].values()]
         return dict(
             algorithm=self.algorithm.name,

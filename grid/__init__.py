@@ -25,9 +25,7 @@ that needs them is touched.
 
 from __future__ import annotations
 
-#: ``typing`` costs more to import than this whole package; type checkers treat
-#: any name ``TYPE_CHECKING`` as true.
-TYPE_CHECKING = False
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 

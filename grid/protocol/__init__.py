@@ -18,9 +18,7 @@ grid.protocol`` loads neither numpy nor pydantic):
 
 from __future__ import annotations
 
-#: ``typing`` costs more to import than this whole package; type checkers treat
-#: any name ``TYPE_CHECKING`` as true.
-TYPE_CHECKING = False
+from typing import TYPE_CHECKING, Any
 
 _SCENARIO = ("load_scenario", "parse_scenario", "shipped_scenarios", "scenario_path", "Scenario", "BuildingSite")
 _MESSAGES = ("Keys", "Message", "Clock", "Round", "Plan", "Decision", "Applied", "RunEnd", "Notice",

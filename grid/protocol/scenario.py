@@ -96,7 +96,7 @@ def _describe(text: str, unit: str, low: float, high: float, low_open: bool, def
 
 def _num(default: float, low: float, high: float, text: str, unit: str = "", *, low_open: bool = False) -> Any:
     """A float key in [low, high] (``(low, high]`` if low_open); ints are accepted and stored as floats."""
-    bound = {"gt": low} if low_open else {"ge": low}
+    bound: dict[str, Any] = {"gt": low} if low_open else {"ge": low}
     return Field(default, **bound, le=high, description=_describe(text, unit, low, high, low_open, default))
 
 
@@ -453,7 +453,7 @@ def _config_error(exc: ValidationError, at: tuple[str | int, ...] = ()) -> Confi
     if allowed is None:
         log.debug("untranslated validation error %s at %s", err["type"], loc)
         allowed = err.get("msg", "")
-    if err["type"] == "string_too_long":
+    if err["type"] == "string_too_long" and isinstance(value, str):
         value = value[:40] + "..."
     return ConfigError(_key(loc), value, allowed)
 
@@ -580,7 +580,9 @@ class FieldSpec:
     def kind(self) -> type:
         """int, float, str or bool (a key with choices is a str)."""
         ann = self.info.annotation
-        return str if typing.get_origin(ann) is Literal else ann
+        if typing.get_origin(ann) is Literal or not isinstance(ann, type):
+            return str
+        return ann
 
     @property
     def default(self) -> Any:
@@ -598,7 +600,8 @@ class FieldSpec:
 @functools.cache
 def _value_adapter(model: type[BaseModel], name: str) -> TypeAdapter:
     field = model.model_fields[name]
-    return TypeAdapter(Annotated[field.annotation, field], config=ConfigDict(strict=True, allow_inf_nan=False))
+    annotated: Any = Annotated[field.annotation, field]  # a type built at run time
+    return TypeAdapter(annotated, config=ConfigDict(strict=True, allow_inf_nan=False))
 
 
 TOP: dict[str, FieldSpec] = {k: FieldSpec(ScenarioFile, k, (k,)) for k in TOP_KEYS}
@@ -909,8 +912,8 @@ def _random_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
 
 def _check_spacing(sites: list[BuildingSite], cell: float) -> None:
     """Explicit layouts must also respect the minimum cell distance between wells."""
-    placed = [x for x in sites if x.preplaced]
-    pts = [(x.building_id, "warm", x.warm_xy_m) for x in placed] + [(x.building_id, "cold", x.cold_xy_m) for x in placed]
+    pts = [(x.building_id, kind, xy) for x in sites if x.preplaced
+           for kind, xy in (("warm", x.warm_xy_m), ("cold", x.cold_xy_m)) if xy is not None]
     for i in range(len(pts)):
         for j in range(i + 1, len(pts)):
             dist = math.dist(pts[i][2], pts[j][2])

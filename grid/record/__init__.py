@@ -17,9 +17,7 @@ grid.record`` loads neither MCAP, Zenoh nor Rerun):
 
 from __future__ import annotations
 
-#: ``typing`` costs more to import than this whole package; type checkers treat
-#: any name ``TYPE_CHECKING`` as true.
-TYPE_CHECKING = False
+from typing import TYPE_CHECKING, Any
 
 #: public name -> the module that defines it (imported on first access)
 _EXPORTS: dict[str, str] = {

@@ -191,7 +191,8 @@ def format_report(report: LogReport) -> str:
         if report.validated:
             line += f"  {c.invalid:>7}"
         lines.append(line)
-    span = (report.last_ns - report.first_ns) / 1e9 if report.first_ns is not None else 0.0
+    span = (report.last_ns - report.first_ns) / 1e9 \
+        if report.first_ns is not None and report.last_ns is not None else 0.0
     lines.append(f"{len(report.channels)} channels, {report.messages} messages, "
                  f"{_ts(report.first_ns)} .. {_ts(report.last_ns)} UTC ({span:.3f} s)")
     if report.validated:

@@ -104,9 +104,9 @@ def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: lis
     rows = []
     net = 0.0
     cum_saved = cum_ref = 0.0
-    permits = collections.Counter()
-    a = scenario.aquifer
-    nominal_gj_per_m3 = water_energy_gj(1.0, a.warm_injection_temp_c - a.cold_injection_temp_c)
+    permits: collections.Counter[str] = collections.Counter()
+    aq = scenario.aquifer
+    nominal_gj_per_m3 = water_energy_gj(1.0, aq.warm_injection_temp_c - aq.cold_injection_temp_c)
     for k in sorted(set(applied) | set(decisions)):
         aps = applied.get(k, [])
         demand = sum(abs(a.demand_gj) for a in aps)

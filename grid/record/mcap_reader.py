@@ -23,9 +23,9 @@ import logging
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, NamedTuple
+from typing import Any, Iterator, NamedTuple, cast
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from grid.errors import LogFileError, MessageError
 from grid.protocol import messages as m
@@ -210,7 +210,7 @@ def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
         import zstandard
 
         out = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
-            frames, decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes), threads=2)
+            list[bytes | bytearray | memoryview](frames), decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes), threads=2)
         ready = {body: out[i].tobytes() for i, body in enumerate(bodies)}
     except Exception:  # noqa: BLE001 - a damaged chunk: the one-by-one path reports it
         return {}, pos
@@ -271,7 +271,8 @@ def _records(buf, pos: int, end: int | None, schemas: dict[int, str],
             schemas[sid] = name
 
 
-def _summary_model(cls: type, fields: tuple[str, ...], *, envelope: bool = True, **nested: type):
+def _summary_model(cls: type[BaseModel], fields: tuple[str, ...], *, envelope: bool = True,
+                   **nested: type[BaseModel]) -> type[BaseModel]:
     """A model of ``cls`` that validates only ``fields`` (same types and ranges) and ignores the rest.
 
     ``nested`` replaces a list field's item model (``wells=WellSummary``).
@@ -279,15 +280,16 @@ def _summary_model(cls: type, fields: tuple[str, ...], *, envelope: bool = True,
     from pydantic import ConfigDict, create_model
 
     head = ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns") if envelope else ()
-    defs = {}
+    defs: dict[str, Any] = {}
     for name in head + fields:
         if name not in cls.model_fields:  # not (yet) in the contract: the views read it with a default
             continue
         info = cls.model_fields[name]
-        defs[name] = (list[nested[name]] if name in nested else info.annotation, info)
+        item: Any = nested.get(name)
+        defs[name] = (list[item] if item is not None else info.annotation, info)
     model = create_model(f"{getattr(cls, 'TYPE', '') or cls.__name__}Summary",
                          __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True), **defs)
-    model.TYPE = getattr(cls, "TYPE", "")
+    setattr(model, "TYPE", getattr(cls, "TYPE", ""))
     return model
 
 
@@ -302,7 +304,7 @@ _WELL_FLOW_SUMMARY = _summary_model(m.WellFlow, ("well_id", "kind", "flow_m3_per
 #: Applied's well flows, the extraction temperatures are); ``strict`` validates them
 #: whole. The recorder writes only messages that passed full validation on
 #: receipt, so for its files the two agree.
-SUMMARY_MODELS: dict[str, type] = {
+SUMMARY_MODELS: dict[str, type[BaseModel]] = {
     "Plan": _summary_model(m.Plan, ("agent_id", "round", "status", "solve_ms")),
     "Round": _summary_model(m.Round, ("round", "rho", "primal_residual", "dual_residual")),
     "Decision": _summary_model(m.Decision, (
@@ -329,13 +331,13 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     """
     if raw.message_encoding != "json":
         raise MessageError(f"{raw.topic}: message encoding {raw.message_encoding!r}, expected 'json'")
-    model = None if strict else SUMMARY_MODELS.get(raw.schema_name)
+    model: type[BaseModel] | None = None if strict else SUMMARY_MODELS.get(raw.schema_name)
     if model is None:
         model = m.MESSAGE_TYPES.get(raw.schema_name)
         if model is None:
             return m.decode(raw.data)
     try:
-        return model.model_validate_json(raw.data)
+        return cast(m.Message, model.model_validate_json(raw.data))
     except ValidationError as exc:
         raise m.invalid_message(exc) from None
 

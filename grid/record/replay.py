@@ -13,7 +13,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
@@ -83,7 +83,7 @@ def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | N
     if rrd is None and not spawn:
         raise ValueError("need an .rrd path or spawn=True")
     rec = new_recording(recording_id)
-    sinks = []
+    sinks: list[Any] = []
     if spawn:
         exe = rerun_executable()
         if exe is None:

@@ -68,13 +68,16 @@ class RunLayout:
         radius = None
         volume, thickness = num(b, "design_volume_m3"), num(a, "thickness_m")
         porosity, rho_s, c_s = (num(a, k) for k in ("porosity", "solid_density_kg_per_m3", "solid_heat_capacity_j_per_kg_k"))
-        if None not in (volume, thickness, porosity, rho_s, c_s) and thickness > 0:
+        if volume is not None and thickness is not None and porosity is not None and rho_s is not None \
+                and c_s is not None and thickness > 0:
             c_aq = physics.aquifer_heat_capacity_j_per_m3_k(porosity, rho_s, c_s)
             if c_aq > 0:
                 radius = physics.thermal_radius_m(volume, thickness, c_aq)
         plots = []
         for site in scenario.get("sites") or []:
             box = site.get("plot_m") if isinstance(site, dict) else None
+            if box is None:
+                continue
             try:
                 x0, x1, y0, y1 = (float(v) for v in box)
             except (TypeError, ValueError):

@@ -26,7 +26,7 @@ import operator
 import time
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -433,7 +433,7 @@ class GridViews:
         level = "WARN" if (msg.fallback or not msg.coupling_feasible or msg.missing_agents) else "INFO"
         self._text("log/coordinator", msg, " | ".join(parts), level)
 
-    def _extend(self, col: _Column, weeks: list[int], walls: list[int], values: list[Any]) -> None:
+    def _extend(self, col: _Column, weeks: Sequence[int], walls: Sequence[int], values: Sequence[Any]) -> None:
         col.weeks.extend(weeks)
         col.walls.extend(walls)
         col.values.extend(values)
@@ -558,12 +558,13 @@ class GridViews:
             ("aquifer/step_ms", "aquifer step [ms]", [x.step_ms for x in batch]),
         ):
             self._extend(self._series(path, name), weeks, walls, values)
-        effs = [(x.period, x.wall_time_ns, [w.recovery_efficiency for w in ws if w.recovery_efficiency is not None])
-                for x, ws in zip(batch, built)]
-        effs = [(k, t, float(np.mean(e))) for k, t, e in effs if e]
+        per_state = [(x.period, x.wall_time_ns,
+                      [w.recovery_efficiency for w in ws if w.recovery_efficiency is not None])
+                     for x, ws in zip(batch, built)]
+        effs = [(k, t, float(np.mean(e))) for k, t, e in per_state if e]
         if effs:
-            k, t, v = zip(*effs)
-            self._extend(self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"), k, t, v)
+            self._extend(self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"),
+                         [e[0] for e in effs], [e[1] for e in effs], [e[2] for e in effs])
         # per well and per building system: their rows over the batch, (well or building) -> [(stamp, state)]
         rows: dict[tuple[str, str], list[tuple[int, int, Any]]] = {}
         systems: dict[str, list[tuple[int, int, Any]]] = {}
@@ -578,14 +579,14 @@ class GridViews:
                 picked = [(k, t, getattr(w, attr, None)) for k, t, w in got]
                 picked = [p for p in picked if p[2] is not None]  # efficiencies: once a cycle is complete
                 if picked:
-                    k, t, values = (list(z) for z in zip(*picked))
-                    self._extend(self._well_series(bid, wid, kind, quantity), k, t, values)
+                    self._extend(self._well_series(bid, wid, kind, quantity), [p[0] for p in picked],
+                                 [p[1] for p in picked], [p[2] for p in picked])
         for bid, got in systems.items():
             for attr in ("recovery_efficiency", "recovery_efficiency_year"):
                 picked = [(k, t, getattr(sys_, attr)) for k, t, sys_ in got if getattr(sys_, attr) is not None]
                 if picked:
-                    k, t, values = (list(z) for z in zip(*picked))
-                    self._extend(self._bseries(bid, f"system_{attr}"), k, t, values)
+                    self._extend(self._bseries(bid, f"system_{attr}"), [p[0] for p in picked], [p[1] for p in picked],
+                                 [p[2] for p in picked])
         for x, ws in zip(batch, built):
             self._map_wells(x, ws)
 
@@ -669,7 +670,8 @@ class GridViews:
             minima.append(float(arr.min()))
             if not self._legend_done or self.field_extent_m != msg.extent_m:
                 self._log_legend(msg.extent_m)
-            self.field_extent_m = tuple(msg.extent_m)
+            x0, x1, y0, y1 = msg.extent_m
+            self.field_extent_m = (x0, x1, y0, y1)
         weeks, walls = list(map(_PERIOD, batch)), list(map(_WALL, batch))
         self._extend(self._series("aquifer/delta_t_max_k", "max ΔT [K]"), weeks, walls, maxima)
         self._extend(self._series("aquifer/delta_t_min_k", "min ΔT [K]"), weeks, walls, minima)
@@ -782,7 +784,7 @@ def _utilisation(c: m.ConstraintReport) -> float:
 
 #: message TYPE -> handler (by name, so replay's field-subset models of
 #: Plan and Round take the same path as the full messages).
-_HANDLERS = {
+_HANDLERS: dict[str, Callable[[GridViews, Any], None]] = {
     "Clock": GridViews._on_clock,
     "Round": GridViews._on_round,
     "Decision": GridViews._on_decision,
@@ -795,7 +797,7 @@ _HANDLERS = {
 
 
 #: message TYPE -> handler of a batch of them (queued by ``log``, mapped on ``_drain``)
-_BATCH_HANDLERS = {
+_BATCH_HANDLERS: dict[str, Callable[[GridViews, list[Any]], None]] = {
     "Plan": GridViews._on_plans,
     "Applied": GridViews._on_applied,
     "AquiferState": GridViews._on_aquifer_states,
@@ -834,7 +836,7 @@ class _ArrowBatch:
         return self.array
 
 
-def _time_columns(weeks: list[int], walls: list[int]) -> list[Any]:
+def _time_columns(weeks: Sequence[int], walls: Sequence[int]) -> list[Any]:
     """The ``week`` and ``wall_time`` index columns of buffered rows."""
     import pyarrow as pa
 
