@@ -28,9 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def serve(bus, sc, stop) -> int:
-        from grid.protocol import messages as m
-
         from agents.process import BuildingAgent, claim_building_id
+        from grid.protocol import messages as m
 
         bid = args.id
         if bid == "auto":

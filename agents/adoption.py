@@ -36,12 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from agents.ates_model import AtesParams
 from grid import physics
 
-from agents.ates_model import AtesParams
-
 __all__ = ["PayBackInputs", "yearly_saving_eur", "payback_years", "wants_doublet"]
-
 
 
 @dataclass(frozen=True)
@@ -55,8 +53,9 @@ class PayBackInputs:
     max_payback_years: float
 
 
-def yearly_saving_eur(demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs,
-                      nominal_delta_t_k: float) -> float:
+def yearly_saving_eur(
+    demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs, nominal_delta_t_k: float
+) -> float:
     """Yearly cost saving of ``doublets`` doublets against the conventional system [EUR]."""
     d = np.asarray(demand_year_gj, dtype=float)
     heat, cold = np.maximum(d, 0.0), np.maximum(-d, 0.0)
@@ -68,24 +67,36 @@ def yearly_saving_eur(demand_year_gj: ArrayLike, doublets: int, params: AtesPara
     alpha = params.alpha
     heat_served = min(float(np.minimum(heat, alpha * week_gj).sum()), alpha * season_gj)
     cold_served = min(float(np.minimum(cold, week_gj).sum()), season_gj)
-    conventional = (heat_served / x.boiler_efficiency * x.gas_price_eur_per_gj
-                    + cold_served / x.chiller_eer * x.electricity_price_eur_per_gj)
+    conventional = (
+        heat_served / x.boiler_efficiency * x.gas_price_eur_per_gj
+        + cold_served / x.chiller_eer * x.electricity_price_eur_per_gj
+    )
     pumped_m3 = (heat_served / alpha + cold_served) / ground_per_m3
     pump_gj = params.eta_p_kwh_per_m3_m * params.screen_length_m * pumped_m3 / physics.KWH_PER_GJ
     ates = (heat_served / alpha / (params.cop - 1.0) + pump_gj) * x.electricity_price_eur_per_gj
     return conventional - ates
 
 
-def payback_years(demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs,
-                  nominal_delta_t_k: float) -> float:
+def payback_years(
+    demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs, nominal_delta_t_k: float
+) -> float:
     """Payback of the ``doublets``-th doublet [years] (inf when it saves nothing)."""
-    gain = (yearly_saving_eur(demand_year_gj, doublets, params, x, nominal_delta_t_k)
-            - yearly_saving_eur(demand_year_gj, doublets - 1, params, x, nominal_delta_t_k))
+    gain = yearly_saving_eur(demand_year_gj, doublets, params, x, nominal_delta_t_k) - yearly_saving_eur(
+        demand_year_gj, doublets - 1, params, x, nominal_delta_t_k
+    )
     return x.capex_eur_per_doublet / gain if gain > 0 else float("inf")
 
 
-def wants_doublet(*, draw: float, hazard: float, payback: float, max_payback_years: float,
-                  backup_share: float | None, expand_backup_share: float, has_doublets: bool) -> bool:
+def wants_doublet(
+    *,
+    draw: float,
+    hazard: float,
+    payback: float,
+    max_payback_years: float,
+    backup_share: float | None,
+    expand_backup_share: float,
+    has_doublets: bool,
+) -> bool:
     """The period's decision: willing (payback), in need (no system yet, or too much backup), and
     this period's hazard draw below the hazard rate."""
     if payback > max_payback_years:

@@ -160,9 +160,7 @@ class AtesParams:
     @property
     def b_gj_h_per_m3(self) -> float:
         """B = rho_w c_w dT_aq tau [GJ per (m3/h) per period]."""
-        return b_coefficient_gj_h_per_m3(
-            self.rho_w_kg_per_m3, self.c_w_j_per_kg_k, self.delta_t_aq_k, self.tau_h
-        )
+        return b_coefficient_gj_h_per_m3(self.rho_w_kg_per_m3, self.c_w_j_per_kg_k, self.delta_t_aq_k, self.tau_h)
 
     @property
     def alpha(self) -> float:
@@ -184,7 +182,7 @@ class AtesParams:
         """A typical energy of one period, B * max|u| [GJ] (objective scaling)."""
         return self.b_gj_h_per_m3 * max(self.u_max_m3_per_h, -self.u_min_m3_per_h)
 
-    def replace(self, **changes: Any) -> "AtesParams":
+    def replace(self, **changes: Any) -> AtesParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
@@ -312,8 +310,9 @@ def simulate(q_s0_gj: float, u_m3_per_h: ArrayLike, params: AtesParams) -> np.nd
     return q
 
 
-def thermal_output(q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike, s_n: ArrayLike,
-                   params: AtesParams) -> NDArray[np.float64]:
+def thermal_output(
+    q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike, s_n: ArrayLike, params: AtesParams
+) -> NDArray[np.float64]:
     """Eq. (3b): the period's output Q_th [GJ] (sign opposite to the demand).
 
     ``"stored"``: (alpha s_h + s_n) Q_s. ``"flow"``: (alpha s_h + s_n) B u.
@@ -324,8 +323,9 @@ def thermal_output(q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike, s_n
     return gain * aquifer_energy_gj(u_m3_per_h, params)
 
 
-def heat_pump_electricity_gj(q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike,
-                             params: AtesParams) -> NDArray[np.float64]:
+def heat_pump_electricity_gj(
+    q_s_gj: ArrayLike, u_m3_per_h: ArrayLike, s_h: ArrayLike, params: AtesParams
+) -> NDArray[np.float64]:
     """P_hp = (heat drawn from the aquifer) / (COP - 1) while heating [GJ], >= 0.
 
     ``"stored"``: |Q_s| s_h / (COP - 1) (paper); ``"flow"``: |B u| s_h / (COP - 1).

@@ -24,13 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from grid.errors import ConfigError, require_finite_array
-
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.mpc import CostWeights, MpcController
 from agents.plant import apply_flow
 from agents.step import solve_plan
+from grid.errors import ConfigError, require_finite_array
 
 log = logging.getLogger(__name__)
 
@@ -196,7 +195,9 @@ def run_closed_loop(
         raise ConfigError("len(demand_gj)", d_all.size, f">= weeks + horizon - 1 = {need}")
     q = require_finite_array("q_s0_gj", [q_s0_gj], 1)[0]
 
-    cols = {k: np.zeros(weeks) for k in ("q_s", "q_th", "u", "s_h", "s_n", "e_in", "backup", "elec", "cost", "ms", "sms")}
+    cols = {
+        k: np.zeros(weeks) for k in ("q_s", "q_th", "u", "s_h", "s_n", "e_in", "backup", "elec", "cost", "ms", "sms")
+    }
     status: list[str] = []
     for t in range(weeks):
         forecast = d_all[t : t + N]

@@ -20,9 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from grid.errors import ConfigError, require_finite_array, require_range
-
 from agents.ates_model import require_int
+from grid.errors import ConfigError, require_finite_array, require_range
 
 WEEKS_PER_YEAR = 52
 DAYS_PER_WEEK = 7.0
@@ -58,9 +57,7 @@ def paper_year_gj(
         return np.sin(np.pi * (np.arange(n) + 0.5) / n)
 
     zero = np.zeros(storing_weeks)
-    return np.concatenate(
-        [zero, -surplus_peak_gj * half_sine(warm_weeks), zero, heat_peak_gj * half_sine(cold_weeks)]
-    )
+    return np.concatenate([zero, -surplus_peak_gj * half_sine(warm_weeks), zero, heat_peak_gj * half_sine(cold_weeks)])
 
 
 def paper_profile(weeks: int, *, start_week: int = 0, **year_kwargs: Any) -> np.ndarray:
@@ -104,8 +101,9 @@ def synthetic_outdoor_temperature_c(
     return base + noise
 
 
-def degree_days(temp_c: ArrayLike, heating_base_c: float = 14.0,
-                cooling_base_c: float = 16.0) -> tuple[np.ndarray, np.ndarray]:
+def degree_days(
+    temp_c: ArrayLike, heating_base_c: float = 14.0, cooling_base_c: float = 16.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(HDD, CDD) per week [K*day] from weekly mean temperatures [deg C].
 
     HDD = 7 * max(0, T_heat_base - T), CDD = 7 * max(0, T - T_cool_base).

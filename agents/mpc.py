@@ -43,11 +43,10 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike
 
-from grid.errors import ConfigError, InfeasibleError, SolverError, require_finite_array, require_range
-
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.scip_dpp import PersistentScip
+from grid.errors import ConfigError, InfeasibleError, SolverError, require_finite_array, require_range
 
 if TYPE_CHECKING:
     from grid.protocol.local_problem import LocalProblem
@@ -108,7 +107,11 @@ class CouplingTerms:
 
     def penalty(self, energy_in_gj: ArrayLike) -> float:
         """The term's value (rho/2) ||energy_in - target + dual||^2 [cost units]."""
-        r = np.asarray(energy_in_gj, dtype=float) - np.asarray(self.target_gj, dtype=float) + np.asarray(self.dual_gj, dtype=float)
+        r = (
+            np.asarray(energy_in_gj, dtype=float)
+            - np.asarray(self.target_gj, dtype=float)
+            + np.asarray(self.dual_gj, dtype=float)
+        )
         return 0.5 * float(self.rho) * float(r @ r)
 
 
@@ -254,9 +257,7 @@ class _Problem:
         # twice as fast (measured; docs/mpc.md).
         gap = self.d + q_th
         squares = [
-            math.sqrt(wt) * term
-            for wt, term in ((weights.c1, gap), (weights.c2, p_hp), (weights.c3, p_s))
-            if wt > 0
+            math.sqrt(wt) * term for wt, term in ((weights.c1, gap), (weights.c2, p_hp), (weights.c3, p_s)) if wt > 0
         ]
         squares.append(cp.multiply(self.sqrt_half_rho, b * u) - self.w)  # coupling
         objective = cp.sum_squares(cp.hstack(squares))
@@ -353,7 +354,12 @@ class MpcController:
         t0 = time.perf_counter()
         self.storing_guard = bool(storing_guard)
         self._miqp = _Problem(
-            params, self.horizon, self.weights, fixed=False, n_binary=self.binary_steps, storing_guard=self.storing_guard
+            params,
+            self.horizon,
+            self.weights,
+            fixed=False,
+            n_binary=self.binary_steps,
+            storing_guard=self.storing_guard,
         )
         self._qp: _Problem | None = None
         self.build_ms = (time.perf_counter() - t0) * 1e3
@@ -427,8 +433,9 @@ class MpcController:
         if prob.storing_guard:
             prob.heat_ok.value, prob.cool_ok.value = _mode_allowed(d_mode, p)
 
-    def _check_fixed_modes(self, fixed_modes: tuple[ArrayLike, ArrayLike],
-                           d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _check_fixed_modes(
+        self, fixed_modes: tuple[ArrayLike, ArrayLike], d: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         N, p = self.horizon, self.params
         try:
             s_h_in, s_n_in = fixed_modes
@@ -486,8 +493,9 @@ class MpcController:
             ours = f"inaccurate:{solver_status}"
         return ours, solver_status, solver_ms
 
-    def _extract(self, prob: _Problem, q0: float, d: np.ndarray, status: str, solver_status: str,
-                 solver_ms: float) -> MpcPlan:
+    def _extract(
+        self, prob: _Problem, q0: float, d: np.ndarray, status: str, solver_status: str, solver_ms: float
+    ) -> MpcPlan:
         p = self.params
         u = np.asarray(prob.u.value, dtype=float).copy()
         if prob.fixed:
@@ -538,15 +546,18 @@ class MpcController:
         )
 
 
-def stage_cost(weights: CostWeights, params: AtesParams, backup_gj: float, q_s_gj: float, u_m3_per_h: float,
-               s_h: float) -> float:
+def stage_cost(
+    weights: CostWeights, params: AtesParams, backup_gj: float, q_s_gj: float, u_m3_per_h: float, s_h: float
+) -> float:
     """The objective's terms (4a) + backup for one applied period [cost units]."""
-    return _local_cost(weights, np.array([backup_gj]), np.array([q_s_gj]), np.array([u_m3_per_h]),
-                       np.array([s_h]), params)
+    return _local_cost(
+        weights, np.array([backup_gj]), np.array([q_s_gj]), np.array([u_m3_per_h]), np.array([s_h]), params
+    )
 
 
-def _local_cost(w: CostWeights, gap: np.ndarray, q_s: np.ndarray, u: np.ndarray, s_h: np.ndarray,
-                p: AtesParams) -> float:
+def _local_cost(
+    w: CostWeights, gap: np.ndarray, q_s: np.ndarray, u: np.ndarray, s_h: np.ndarray, p: AtesParams
+) -> float:
     """(4a) (+ backup term) evaluated on a plan, without the coupling term."""
     p_hp = am.heat_pump_electricity_gj(q_s, u, s_h, p)
     p_s = am.pump_electricity_gj(u, p)
@@ -576,5 +587,12 @@ def _deadbanded(d: np.ndarray, params: AtesParams) -> np.ndarray:
     return np.where(am.storing_mask(d, params), 0.0, d)
 
 
-__all__ = ["MpcController", "MpcPlan", "CostWeights", "CouplingTerms", "DEFAULT_WEIGHTS", "default_weights",
-           "stage_cost"]
+__all__ = [
+    "MpcController",
+    "MpcPlan",
+    "CostWeights",
+    "CouplingTerms",
+    "DEFAULT_WEIGHTS",
+    "default_weights",
+    "stage_cost",
+]

@@ -36,13 +36,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from grid import physics
-
 from agents import ates_model as am
 from agents.ates_model import AtesParams, pump_electricity_gj
+from grid import physics
 
-__all__ = ["Doublet", "WellFlowOut", "PlantOutcome", "apply_flow", "model_step", "plant_step", "conventional_step",
-           "measured_delta_t_k"]
+__all__ = [
+    "Doublet",
+    "WellFlowOut",
+    "PlantOutcome",
+    "apply_flow",
+    "model_step",
+    "plant_step",
+    "conventional_step",
+    "measured_delta_t_k",
+]
 
 #: A doublet whose usable temperature difference is below this is not pumped [K].
 MIN_DELTA_T_K = 0.1
@@ -97,8 +104,9 @@ def conventional_step(q_s_gj: float, demand_gj: float, loss_a: float, backup_cap
     return PlantOutcome(0.0, 0.0, loss_a * q_s_gj, 0, 0, 0.0, 0.0, backup, unmet, 0.0, 0.0, 0.0)
 
 
-def model_step(params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: float,
-               s_h: int, s_n: int) -> PlantOutcome:
+def model_step(
+    params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: float, s_h: int, s_n: int
+) -> PlantOutcome:
     """Apply one pump flow for one period with the ATES model itself (paper eq. 1-3).
 
     The plant of the single-building closed loop and of an uncoupled grid.
@@ -119,17 +127,36 @@ def model_step(params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: 
     backup = abs(d) - served
     elec = float(am.heat_pump_electricity_gj(q_s_gj, u, s_h, params)) + float(am.pump_electricity_gj(u, params))
     return PlantOutcome(
-        u_m3_per_h=u, energy_in_gj=float(am.aquifer_energy_gj(u, params)),
-        q_next_gj=float(am.next_state(q_s_gj, u, params)), s_h=int(s_h), s_n=int(s_n),
-        delivered_heat_gj=served if d > 0 else 0.0, delivered_cold_gj=served if d < 0 else 0.0,
-        backup_gj=backup, unmet_gj=0.0, electricity_gj=elec, ground_energy_gj=0.0, clamped_gj=0.0,
-        thermal_output_gj=q_th)
+        u_m3_per_h=u,
+        energy_in_gj=float(am.aquifer_energy_gj(u, params)),
+        q_next_gj=float(am.next_state(q_s_gj, u, params)),
+        s_h=int(s_h),
+        s_n=int(s_n),
+        delivered_heat_gj=served if d > 0 else 0.0,
+        delivered_cold_gj=served if d < 0 else 0.0,
+        backup_gj=backup,
+        unmet_gj=0.0,
+        electricity_gj=elec,
+        ground_energy_gj=0.0,
+        clamped_gj=0.0,
+        thermal_output_gj=q_th,
+    )
 
 
-def apply_flow(params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: float, *,
-               modes: tuple[int, int] = (0, 0), doublets: list[Doublet] | None = None,
-               well_temps_c: dict[str, float] | None = None, warm_inj_c: float = 0.0, cold_inj_c: float = 0.0,
-               ambient_c: float = 0.0, backup_capacity_gj: float = float("inf")) -> PlantOutcome:
+def apply_flow(
+    params: AtesParams,
+    q_s_gj: float,
+    u_m3_per_h: float,
+    demand_gj: float,
+    *,
+    modes: tuple[int, int] = (0, 0),
+    doublets: list[Doublet] | None = None,
+    well_temps_c: dict[str, float] | None = None,
+    warm_inj_c: float = 0.0,
+    cold_inj_c: float = 0.0,
+    ambient_c: float = 0.0,
+    backup_capacity_gj: float = float("inf"),
+) -> PlantOutcome:
     """The one plant step: the accepted flow applied for one period.
 
     Without ``doublets`` the plant is the ATES model itself (:func:`model_step`,
@@ -138,12 +165,28 @@ def apply_flow(params: AtesParams, q_s_gj: float, u_m3_per_h: float, demand_gj: 
     """
     if doublets is None:
         return model_step(params, q_s_gj, u_m3_per_h, demand_gj, *modes)
-    return plant_step(params, doublets, q_s_gj, u_m3_per_h, demand_gj, well_temps_c or {}, warm_inj_c=warm_inj_c,
-                      cold_inj_c=cold_inj_c, ambient_c=ambient_c, backup_capacity_gj=backup_capacity_gj)
+    return plant_step(
+        params,
+        doublets,
+        q_s_gj,
+        u_m3_per_h,
+        demand_gj,
+        well_temps_c or {},
+        warm_inj_c=warm_inj_c,
+        cold_inj_c=cold_inj_c,
+        ambient_c=ambient_c,
+        backup_capacity_gj=backup_capacity_gj,
+    )
 
 
-def measured_delta_t_k(doublets: list[Doublet], well_temps_c: dict[str, float], heating: bool,
-                       warm_inj_c: float, cold_inj_c: float, ambient_c: float) -> float:
+def measured_delta_t_k(
+    doublets: list[Doublet],
+    well_temps_c: dict[str, float],
+    heating: bool,
+    warm_inj_c: float,
+    cold_inj_c: float,
+    ambient_c: float,
+) -> float:
     """Mean usable temperature difference over the doublets [K] (heating: T_warm - T_cold,inj;
     cooling: T_warm,inj - T_cold); a well the aquifer has not reported yet is at ambient."""
     if not doublets:
@@ -155,9 +198,19 @@ def measured_delta_t_k(doublets: list[Doublet], well_temps_c: dict[str, float], 
     return max(0.0, sum(vals) / len(vals))
 
 
-def plant_step(params: AtesParams, doublets: list[Doublet], q_s_gj: float, u_m3_per_h: float, demand_gj: float,
-               well_temps_c: dict[str, float], *, warm_inj_c: float, cold_inj_c: float, ambient_c: float,
-               backup_capacity_gj: float = float("inf")) -> PlantOutcome:
+def plant_step(
+    params: AtesParams,
+    doublets: list[Doublet],
+    q_s_gj: float,
+    u_m3_per_h: float,
+    demand_gj: float,
+    well_temps_c: dict[str, float],
+    *,
+    warm_inj_c: float,
+    cold_inj_c: float,
+    ambient_c: float,
+    backup_capacity_gj: float = float("inf"),
+) -> PlantOutcome:
     """Apply one accepted pump flow for one period (see the module doc).
 
     ``params`` are the building's storage-model parameters (flow bounds for
@@ -228,7 +281,18 @@ def plant_step(params: AtesParams, doublets: list[Doublet], q_s_gj: float, u_m3_
     backup, unmet = _backup(abs(d) - served, backup_capacity_gj)
     elec = hp_elec + float(pump_electricity_gj(u_applied, params))
     return PlantOutcome(
-        u_m3_per_h=u_applied, energy_in_gj=energy_in, q_next_gj=params.loss_a * q_s_gj + energy_in,
-        s_h=s_h, s_n=s_n, delivered_heat_gj=heat, delivered_cold_gj=cold, backup_gj=backup, unmet_gj=unmet,
-        electricity_gj=elec, ground_energy_gj=ground, clamped_gj=clamped, wells=tuple(wells),
-        thermal_output_gj=-heat if heating else cold)
+        u_m3_per_h=u_applied,
+        energy_in_gj=energy_in,
+        q_next_gj=params.loss_a * q_s_gj + energy_in,
+        s_h=s_h,
+        s_n=s_n,
+        delivered_heat_gj=heat,
+        delivered_cold_gj=cold,
+        backup_gj=backup,
+        unmet_gj=unmet,
+        electricity_gj=elec,
+        ground_energy_gj=ground,
+        clamped_gj=clamped,
+        wells=tuple(wells),
+        thermal_output_gj=-heat if heating else cold,
+    )

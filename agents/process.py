@@ -50,16 +50,17 @@ import os
 import queue
 import sys
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from grid.protocol import messages as m
-from grid.runtime.bus import Bus
-from grid.protocol.checks import MessageChecks
 from grid.errors import GridError, MessageError, SolverError
-from grid.runtime.proc import StopFlag, write_stats
+from grid.protocol import messages as m
+from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import BuildingSite, Scenario
+from grid.runtime.bus import Bus
+from grid.runtime.proc import StopFlag, write_stats
 
 log = logging.getLogger("agents.process")
 
@@ -95,18 +96,30 @@ def demand_series_gj(sc: Scenario, site: BuildingSite, weeks: int | None = None)
     n = weeks if weeks is not None else sc.periods + sc.horizon + 1
     s = site.demand_scale
     if d.model == "paper":
-        return dm.paper_profile(n, start_week=d.start_week,
-                                heat_peak_gj=d.heat_peak_gj * s, surplus_peak_gj=d.surplus_peak_gj * s)
-    temp = dm.synthetic_outdoor_temperature_c(n + d.start_week, mean_c=d.weather_mean_c,
-                                              amplitude_k=d.weather_amplitude_k,
-                                              noise_k=d.weather_noise_k, seed=sc.seed)[d.start_week:]
-    return dm.degree_day_demand(temp, heat_gj_per_kd=d.heat_gj_per_kd * s, cool_gj_per_kd=d.cool_gj_per_kd * s,
-                                heating_base_c=d.heating_base_c, cooling_base_c=d.cooling_base_c,
-                                noise_rel=d.noise_rel, seed=site.seed)
+        return dm.paper_profile(
+            n, start_week=d.start_week, heat_peak_gj=d.heat_peak_gj * s, surplus_peak_gj=d.surplus_peak_gj * s
+        )
+    temp = dm.synthetic_outdoor_temperature_c(
+        n + d.start_week,
+        mean_c=d.weather_mean_c,
+        amplitude_k=d.weather_amplitude_k,
+        noise_k=d.weather_noise_k,
+        seed=sc.seed,
+    )[d.start_week :]
+    return dm.degree_day_demand(
+        temp,
+        heat_gj_per_kd=d.heat_gj_per_kd * s,
+        cool_gj_per_kd=d.cool_gj_per_kd * s,
+        heating_base_c=d.heating_base_c,
+        cooling_base_c=d.cooling_base_c,
+        noise_rel=d.noise_rel,
+        seed=site.seed,
+    )
 
 
-def well_flows(site: BuildingSite, u_m3_per_h: float, warm_temp_c: float, cold_temp_c: float,
-               ambient_temp_c: float) -> list[m.WellFlow]:
+def well_flows(
+    site: BuildingSite, u_m3_per_h: float, warm_temp_c: float, cold_temp_c: float, ambient_temp_c: float
+) -> list[m.WellFlow]:
     """The doublet's two well flows for a pump flow u (docs/runtime.md).
 
     u > 0 (charging): the cold well extracts |u| and the warm well injects
@@ -115,10 +128,12 @@ def well_flows(site: BuildingSite, u_m3_per_h: float, warm_temp_c: float, cold_t
     aquifer; it is set to the ambient temperature.
     """
     u = float(u_m3_per_h)
-    warm = m.WellFlow(well_id=site.warm_well_id, kind="warm", flow_m3_per_h=u,
-                      inj_temp_c=warm_temp_c if u > 0 else ambient_temp_c)
-    cold = m.WellFlow(well_id=site.cold_well_id, kind="cold", flow_m3_per_h=-u,
-                      inj_temp_c=cold_temp_c if u < 0 else ambient_temp_c)
+    warm = m.WellFlow(
+        well_id=site.warm_well_id, kind="warm", flow_m3_per_h=u, inj_temp_c=warm_temp_c if u > 0 else ambient_temp_c
+    )
+    cold = m.WellFlow(
+        well_id=site.cold_well_id, kind="cold", flow_m3_per_h=-u, inj_temp_c=cold_temp_c if u < 0 else ambient_temp_c
+    )
     return [warm, cold]
 
 
@@ -126,8 +141,11 @@ def _medians(rows: list[tuple[float, float, float]]) -> dict[str, float] | None:
     if not rows:
         return None
     a = np.median(np.asarray(rows), axis=0)
-    return {"queue_ms": round(float(a[0]), 3), "outside_solver_ms": round(float(a[1]), 3),
-            "publish_ms": round(float(a[2]), 3)}
+    return {
+        "queue_ms": round(float(a[0]), 3),
+        "outside_solver_ms": round(float(a[1]), 3),
+        "publish_ms": round(float(a[2]), 3),
+    }
 
 
 # --------------------------------------------------------------------------- the agent
@@ -136,8 +154,16 @@ def _medians(rows: list[tuple[float, float, float]]) -> dict[str, float] | None:
 class BuildingAgent:
     """The agent's logic on a :class:`grid.runtime.bus.Bus` (Zenoh or in-process)."""
 
-    def __init__(self, bus: Bus, scenario: Scenario, building_id: str, run_id: str, *,
-                 controller: Any = None, stats_file: str | None = None) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        scenario: Scenario,
+        building_id: str,
+        run_id: str,
+        *,
+        controller: Any = None,
+        stats_file: str | None = None,
+    ) -> None:
         from agents.ates_model import get_preset
         from agents.plant import Doublet
 
@@ -151,8 +177,9 @@ class BuildingAgent:
         self.params = self.base_params
         #: two-way coupling: the flow output model's plant uses the measured well temperatures
         self.coupled = self.base_params.output_model == "flow"
-        self.doublets: list[Doublet] = ([Doublet(self.site.warm_well_id, self.site.cold_well_id, 0)]
-                                        if self.site.preplaced else [])
+        self.doublets: list[Doublet] = (
+            [Doublet(self.site.warm_well_id, self.site.cold_well_id, 0)] if self.site.preplaced else []
+        )
         self.well_temps_c: dict[str, float] = {}
         self._controllers: dict[tuple[int, float], Any] = {}
         self._fixed_controller = controller is not None
@@ -162,7 +189,7 @@ class BuildingAgent:
         self.stats_file = stats_file
         self.events: queue.Queue = queue.Queue()
         self.q_s_gj = 0.0
-        self.period = -1           # the period whose clock we last answered
+        self.period = -1  # the period whose clock we last answered
         self.applied_through = -1  # last period we applied
         self.plan: m.Plan | None = None
         self.last_mpc = None
@@ -202,10 +229,14 @@ class BuildingAgent:
         p = self.base_params
         if not self.coupled or n <= 0:
             return p
-        return p.replace(u_min_m3_per_h=p.u_min_m3_per_h * n, u_max_m3_per_h=p.u_max_m3_per_h * n,
-                         q_min_gj=p.q_min_gj * n, q_max_gj=p.q_max_gj * n,
-                         well_volume_m3=None if p.well_volume_m3 is None else p.well_volume_m3 * n,
-                         delta_t_aq_k=delta_t_k)
+        return p.replace(
+            u_min_m3_per_h=p.u_min_m3_per_h * n,
+            u_max_m3_per_h=p.u_max_m3_per_h * n,
+            q_min_gj=p.q_min_gj * n,
+            q_max_gj=p.q_max_gj * n,
+            well_volume_m3=None if p.well_volume_m3 is None else p.well_volume_m3 * n,
+            delta_t_aq_k=delta_t_k,
+        )
 
     def _update_model(self, k: int) -> None:
         """Pick (or build) the MPC for the active doublets and the measured dT of period k."""
@@ -228,8 +259,9 @@ class BuildingAgent:
             from agents.mpc import MpcController
 
             params = self._model_params(n, dt)
-            self._controllers[key] = MpcController(params, horizon=self.sc.horizon, mip_gap=self.sc.mpc.mip_gap,
-                                                   time_limit_s=self.sc.mpc.time_limit_s)
+            self._controllers[key] = MpcController(
+                params, horizon=self.sc.horizon, mip_gap=self.sc.mpc.mip_gap, time_limit_s=self.sc.mpc.time_limit_s
+            )
             self.totals["model_rebuilds"] += 1
             if len(self._controllers) > 8:  # keep the cache small: drop the oldest other model
                 old = next(x for x in self._controllers if x != key)
@@ -260,9 +292,16 @@ class BuildingAgent:
 
         b, g = self.sc.buildings, self.sc.ghg
         warm_c, cold_c, _ = self.temps
-        inputs = PayBackInputs(ad.capex_eur_per_doublet, ad.gas_price_eur_per_gj, ad.electricity_price_eur_per_gj,
-                               g.boiler_efficiency, g.chiller_eer, b.design_volume_m3, ad.max_payback_years)
-        year = self.demand[k:k + 52]
+        inputs = PayBackInputs(
+            ad.capex_eur_per_doublet,
+            ad.gas_price_eur_per_gj,
+            ad.electricity_price_eur_per_gj,
+            g.boiler_efficiency,
+            g.chiller_eer,
+            b.design_volume_m3,
+            ad.max_payback_years,
+        )
+        year = self.demand[k : k + 52]
         payback = payback_years(year, len(self.doublets) + 1, self.base_params, inputs, warm_c - cold_c)
         share = None
         W = ad.expand_window_periods
@@ -270,18 +309,32 @@ class BuildingAgent:
             recent = self.backup_history[-W:]
             need = sum(x[1] for x in recent)
             share = sum(x[0] for x in recent) / need if need > 0 else 0.0
-        if wants_doublet(draw=draw, hazard=ad.hazard_per_period, payback=payback,
-                         max_payback_years=ad.max_payback_years, backup_share=share,
-                         expand_backup_share=ad.expand_backup_share, has_doublets=bool(self.doublets)):
-            req = m.PermitRequest(**self._env(k), agent_id=self.id, request_no=self.request_no,
-                                  design_volume_m3=b.design_volume_m3)
+        if wants_doublet(
+            draw=draw,
+            hazard=ad.hazard_per_period,
+            payback=payback,
+            max_payback_years=ad.max_payback_years,
+            backup_share=share,
+            expand_backup_share=ad.expand_backup_share,
+            has_doublets=bool(self.doublets),
+        ):
+            req = m.PermitRequest(
+                **self._env(k), agent_id=self.id, request_no=self.request_no, design_volume_m3=b.design_volume_m3
+            )
             self.pending_request = (self.request_no, k)
             self.request_no += 1
-            self.permit_log.append(dict(period=k, request_no=req.request_no, payback_years=round(payback, 2),
-                                        backup_share=None if share is None else round(share, 3)))
+            self.permit_log.append(
+                dict(
+                    period=k,
+                    request_no=req.request_no,
+                    payback_years=round(payback, 2),
+                    backup_share=None if share is None else round(share, 3),
+                )
+            )
             self.bus.publish(self.keys.permit_request(self.id), req)
-            log.info("%s: asks for doublet %d in period %d (payback %.1f years)", self.id, len(self.doublets) + 1,
-                     k, payback)
+            log.info(
+                "%s: asks for doublet %d in period %d (payback %.1f years)", self.id, len(self.doublets) + 1, k, payback
+            )
 
     def on_permit_reply(self, rep: m.PermitReply) -> None:
         from agents.plant import Doublet
@@ -295,8 +348,13 @@ class BuildingAgent:
         if rep.granted and rep.warm_well_id and rep.cold_well_id:
             self.doublets.append(Doublet(rep.warm_well_id, rep.cold_well_id, rep.active_from_period))
             entry["active_from_period"] = rep.active_from_period
-            log.info("%s: doublet %s/%s granted, pumps from period %d", self.id, rep.warm_well_id,
-                     rep.cold_well_id, rep.active_from_period)
+            log.info(
+                "%s: doublet %s/%s granted, pumps from period %d",
+                self.id,
+                rep.warm_well_id,
+                rep.cold_well_id,
+                rep.active_from_period,
+            )
         else:
             self.denials += 1
             self.next_request_period = k + self.sc.adoption.retry_after_periods
@@ -324,7 +382,7 @@ class BuildingAgent:
         return dict(sender=self.id, run_id=self.run_id, period=period, sim_time_h=max(period, 0) * self.sc.period_h)
 
     def forecast(self, k: int) -> np.ndarray:
-        return np.asarray(self.demand[k:k + self.sc.horizon], dtype=float)
+        return np.asarray(self.demand[k : k + self.sc.horizon], dtype=float)
 
     # -- solving
     def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None, want_problem: bool = False) -> m.Plan:
@@ -337,8 +395,14 @@ class BuildingAgent:
             res = conventional_plan(self.q_s_gj, self.sc.horizon, self.base_params.loss_a)
             self.plan = plan_message(res, self._env(k), self.id, rnd, d, self.base_params.loss_a)
             return self.plan
-        res = solve_plan(self.ctrl, self.q_s_gj, d, coupling=coupling, fixed_modes=fixed_modes,
-                         label=f"{self.id}: period {k} round {rnd}")
+        res = solve_plan(
+            self.ctrl,
+            self.q_s_gj,
+            d,
+            coupling=coupling,
+            fixed_modes=fixed_modes,
+            label=f"{self.id}: period {k} round {rnd}",
+        )
         if res.failed:
             self.solve_failures += 1
         plan = plan_message(res, self._env(k), self.id, rnd, d, self.params.loss_a)
@@ -366,19 +430,46 @@ class BuildingAgent:
 
         if self.coupled:
             active = self.active_doublets(k)
-            out = apply_flow(self.params, self.q_s_gj, u, d, doublets=active, well_temps_c=self.well_temps_c,
-                             warm_inj_c=warm_c, cold_inj_c=cold_c, ambient_c=amb_c,
-                             backup_capacity_gj=self.sc.buildings.backup_capacity_gj)
-            wells = [m.WellFlow(well_id=w.well_id, kind=w.kind, flow_m3_per_h=w.flow_m3_per_h,
-                                inj_temp_c=w.inj_temp_c, extract_temp_c=w.extract_temp_c) for w in out.wells]
-            extra = dict(ground_energy_gj=out.ground_energy_gj, clamped_gj=out.clamped_gj, unmet_gj=out.unmet_gj,
-                         doublets=len(active),
-                         model_delta_t_k=self.params.delta_t_aq_k if active else None)
+            out = apply_flow(
+                self.params,
+                self.q_s_gj,
+                u,
+                d,
+                doublets=active,
+                well_temps_c=self.well_temps_c,
+                warm_inj_c=warm_c,
+                cold_inj_c=cold_c,
+                ambient_c=amb_c,
+                backup_capacity_gj=self.sc.buildings.backup_capacity_gj,
+            )
+            wells = [
+                m.WellFlow(
+                    well_id=w.well_id,
+                    kind=w.kind,
+                    flow_m3_per_h=w.flow_m3_per_h,
+                    inj_temp_c=w.inj_temp_c,
+                    extract_temp_c=w.extract_temp_c,
+                )
+                for w in out.wells
+            ]
+            extra = dict(
+                ground_energy_gj=out.ground_energy_gj,
+                clamped_gj=out.clamped_gj,
+                unmet_gj=out.unmet_gj,
+                doublets=len(active),
+                model_delta_t_k=self.params.delta_t_aq_k if active else None,
+            )
             for name in ("clamped_gj", "unmet_gj", "ground_energy_gj"):
                 self.totals[name] += extra[name]
             if out.clamped_gj > 1e-9:
-                log.info("%s: period %d: accepted flow %.1f m3/h clamped to %.1f (%.1f GJ the building could not use)",
-                         self.id, k, u, out.u_m3_per_h, out.clamped_gj)
+                log.info(
+                    "%s: period %d: accepted flow %.1f m3/h clamped to %.1f (%.1f GJ the building could not use)",
+                    self.id,
+                    k,
+                    u,
+                    out.u_m3_per_h,
+                    out.clamped_gj,
+                )
             self.backup_history.append((out.backup_gj + out.unmet_gj, abs(d)))
         else:
             out = apply_flow(self.params, self.q_s_gj, u, d, modes=(s_h, s_n))
@@ -386,15 +477,30 @@ class BuildingAgent:
         from agents.mpc import stage_cost
 
         weights = self.ctrl.weights if self.ctrl is not None else None
-        cost = stage_cost(weights, self.params, out.backup_gj, self.q_s_gj, out.u_m3_per_h, out.s_h) \
-            if weights is not None else None
+        cost = (
+            stage_cost(weights, self.params, out.backup_gj, self.q_s_gj, out.u_m3_per_h, out.s_h)
+            if weights is not None
+            else None
+        )
         applied = m.Applied(
-            **self._env(k), agent_id=self.id, u_m3_per_h=out.u_m3_per_h, wells=wells, demand_gj=d,
-            delivered_heat_gj=out.delivered_heat_gj, delivered_cold_gj=out.delivered_cold_gj,
-            backup_gj=out.backup_gj, electricity_gj=out.electricity_gj, q_s_gj=self.q_s_gj,
-            energy_in_gj=out.energy_in_gj, s_h=out.s_h, s_n=out.s_n,
-            status=(plan.status if plan else "no-plan")[:64], solve_ms=plan.solve_ms if plan else 0.0,
-            local_only=local_only, stage_cost=cost, **extra,
+            **self._env(k),
+            agent_id=self.id,
+            u_m3_per_h=out.u_m3_per_h,
+            wells=wells,
+            demand_gj=d,
+            delivered_heat_gj=out.delivered_heat_gj,
+            delivered_cold_gj=out.delivered_cold_gj,
+            backup_gj=out.backup_gj,
+            electricity_gj=out.electricity_gj,
+            q_s_gj=self.q_s_gj,
+            energy_in_gj=out.energy_in_gj,
+            s_h=out.s_h,
+            s_n=out.s_n,
+            status=(plan.status if plan else "no-plan")[:64],
+            solve_ms=plan.solve_ms if plan else 0.0,
+            local_only=local_only,
+            stage_cost=cost,
+            **extra,
         )
         self.bus.publish(self.keys.applied(self.id), applied)
         self.q_s_gj = out.q_next_gj
@@ -458,8 +564,9 @@ class BuildingAgent:
         """Agent-side time of a round outside the MPC solve (diagnostics in the stats)."""
         t_pub = time.perf_counter()
         t_recv = getattr(self, "_t_recv", t_handle)
-        self.timing.append(((t_handle - min(t_recv, t_handle)) * 1e3,
-                            (t_solved - t_handle) * 1e3 - solve_ms, (t_pub - t_solved) * 1e3))
+        self.timing.append(
+            ((t_handle - min(t_recv, t_handle)) * 1e3, (t_solved - t_handle) * 1e3 - solve_ms, (t_pub - t_solved) * 1e3)
+        )
 
     def resolve(self, rnd: m.Round) -> m.Plan:
         """Answer a coordination round: coupling terms, or fixed binaries."""
@@ -476,8 +583,9 @@ class BuildingAgent:
             fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
         if coupling is None and fixed is None and self.plan is not None:
             # nothing asked of this agent: repeat the plan under the new round number
-            plan = self.plan.model_copy(update=dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0,
-                                                    wall_time_ns=time.time_ns()))
+            plan = self.plan.model_copy(
+                update=dict(round=rnd.round, solve_ms=0.0, solver_ms=0.0, wall_time_ns=time.time_ns())
+            )
             self.plan = self._with_problem(plan) if rnd.want_problem else plan
             return self.plan
         return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed, want_problem=rnd.want_problem)
@@ -536,8 +644,11 @@ class BuildingAgent:
                 if time.monotonic() - coord_gone_at < COORD_GONE_GRACE_S:
                     continue
                 if self.applied_through >= self.sc.periods - 1 or self.end_pending is not None:
-                    log.info("%s: coordinator gone after the %s; done", self.id,
-                             "last period" if self.end_pending is None else "run end")
+                    log.info(
+                        "%s: coordinator gone after the %s; done",
+                        self.id,
+                        "last period" if self.end_pending is None else "run end",
+                    )
                     break
                 self.go_local(f"coordinator gone (liveliness token lost) after period {self.applied_through}")
                 continue
@@ -562,17 +673,27 @@ class BuildingAgent:
                 self.handle(key, value)
 
     def stats(self) -> dict[str, Any]:
-        return dict(process=f"agent-{self.id}", agent=self.id, run_id=self.run_id, pid=os.getpid(),
-                    published=dict(self.bus.published), dropped_invalid=dict(self.dropped_invalid),
-                    dropped_by_reason=self.checks.counts(self.bus),
-                    applied_through=self.applied_through, local_mode=self.local_mode,
-                    local_reason=self.local_reason, solve_failures=self.solve_failures, q_s_gj=self.q_s_gj,
-                    doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from)
-                              for d in self.doublets],
-                    permits=self.permit_log, denials=self.denials, gave_up=self.gave_up,
-                    totals={k: round(v, 6) for k, v in self.totals.items()},
-                    round_timing_ms_median=_medians(self.timing),
-                    heavy_modules=sorted({n.split(".")[0] for n in list(sys.modules)} & HEAVY_MODULES))
+        return dict(
+            process=f"agent-{self.id}",
+            agent=self.id,
+            run_id=self.run_id,
+            pid=os.getpid(),
+            published=dict(self.bus.published),
+            dropped_invalid=dict(self.dropped_invalid),
+            dropped_by_reason=self.checks.counts(self.bus),
+            applied_through=self.applied_through,
+            local_mode=self.local_mode,
+            local_reason=self.local_reason,
+            solve_failures=self.solve_failures,
+            q_s_gj=self.q_s_gj,
+            doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from) for d in self.doublets],
+            permits=self.permit_log,
+            denials=self.denials,
+            gave_up=self.gave_up,
+            totals={k: round(v, 6) for k, v in self.totals.items()},
+            round_timing_ms_median=_medians(self.timing),
+            heavy_modules=sorted({n.split(".")[0] for n in list(sys.modules)} & HEAVY_MODULES),
+        )
 
     def write_stats(self) -> None:
         write_stats(self.stats_file, self.stats())
@@ -581,8 +702,9 @@ class BuildingAgent:
 # --------------------------------------------------------------------------- id claim
 
 
-def claim_building_id(bus: Bus, keys: m.Keys, candidates: list[str], settle_s: float = 0.5,
-                      sleep: Callable[[float], None] = time.sleep) -> str:
+def claim_building_id(
+    bus: Bus, keys: m.Keys, candidates: list[str], settle_s: float = 0.5, sleep: Callable[[float], None] = time.sleep
+) -> str:
     """Pick a free building id for ``--id auto`` (scaled compose replicas).
 
     For each candidate that is neither alive nor already claimed, declare

@@ -30,10 +30,9 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import cvxpy.settings as s
 import numpy as np
 import scipy.sparse as sp
-
-import cvxpy.settings as s
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP, STATUS_MAP
 
@@ -78,8 +77,13 @@ class PersistentScip(SCIP):
     # cvxpy's SCIP.solve_via_data is annotated `-> Solution` but returns (and its
     # invert() takes) the raw result dict, as this one does
     def solve_via_data(  # type: ignore[override]
-            self, data: dict[str, Any], warm_start: bool, verbose: bool, solver_opts: dict[str, Any] | None,
-            solver_cache: dict[str, Any] | None = None) -> dict[str, Any]:
+        self,
+        data: dict[str, Any],
+        warm_start: bool,
+        verbose: bool,
+        solver_opts: dict[str, Any] | None,
+        solver_cache: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
         A = sp.csr_matrix(data[s.A])
         A.sum_duplicates()
         A.sort_indices()
@@ -107,8 +111,15 @@ class PersistentScip(SCIP):
         return self._optimize(st, data, dims)
 
     # -- building -----------------------------------------------------------------
-    def _build(self, key: tuple[object, ...], data: dict[str, Any], A: sp.csr_matrix, b: np.ndarray,
-               c: np.ndarray, dims: dict[str, Any]) -> _State:
+    def _build(
+        self,
+        key: tuple[object, ...],
+        data: dict[str, Any],
+        A: sp.csr_matrix,
+        b: np.ndarray,
+        c: np.ndarray,
+        dims: dict[str, Any],
+    ) -> _State:
         from pyscipopt import Model, quicksum
 
         self.builds += 1
@@ -155,7 +166,9 @@ class PersistentScip(SCIP):
                 conss.append(model.addCons(expr == float(b[i])))
             model.addCons(quicksum(v * v for v in t[1:]) <= t[0] * t[0])
             start += size
-        return _State(key=key, model=model, x=x, conss=conss, n_eq=n_eq, n_lin=n_lin, A=A.copy(), b=b.copy(), c=c.copy())
+        return _State(
+            key=key, model=model, x=x, conss=conss, n_eq=n_eq, n_lin=n_lin, A=A.copy(), b=b.copy(), c=c.copy()
+        )
 
     def _update(self, st: _State, A: sp.csr_matrix, b: np.ndarray, c: np.ndarray) -> bool:
         """Apply the changed numbers to the kept model; False if it must be rebuilt."""
@@ -164,9 +177,7 @@ class PersistentScip(SCIP):
         model.freeTransform()
         self.free_ms = (time.perf_counter() - t0) * 1e3
         same_pattern = (
-            A.nnz == st.A.nnz
-            and np.array_equal(A.indptr, st.A.indptr)
-            and np.array_equal(A.indices, st.A.indices)
+            A.nnz == st.A.nnz and np.array_equal(A.indptr, st.A.indptr) and np.array_equal(A.indices, st.A.indices)
         )
         if same_pattern:
             k = np.flatnonzero(A.data != st.A.data)

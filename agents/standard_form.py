@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
 import cvxpy.settings as s
+import numpy as np
 from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 
@@ -51,9 +51,9 @@ def export(prob: _Problem, horizon: int, params: AtesParams) -> LocalProblem:
         if var.id in offsets:
             k = offsets[var.id]
             # the binary blocks are s_h_int / s_n_int: column k + i is mode s_h / s_n of step i
-            names[k:k + var.size] = [f"{var.name().removesuffix('_int')}[{i}]" for i in range(var.size)]
+            names[k : k + var.size] = [f"{var.name().removesuffix('_int')}[{i}]" for i in range(var.size)]
             if var.value is not None:
-                x[k:k + var.size] = np.asarray(var.value, dtype=float).ravel(order="F")
+                x[k : k + var.size] = np.asarray(var.value, dtype=float).ravel(order="F")
     bool_cols = sorted(int(j) for j in data[s.BOOL_IDX])
     if data[s.INT_IDX]:
         raise SolverError("unsupported", "integer (non-binary) columns in the local problem")
@@ -62,9 +62,22 @@ def export(prob: _Problem, horizon: int, params: AtesParams) -> LocalProblem:
         raise SolverError("no_solution", "no MIQP solution to take the binaries from")
     flow_cols = offsets[prob.u.id] + np.arange(horizon)
     return from_conic_data(
-        data[s.A], data[s.B], data[s.C], float(offset), dims[s.EQ_DIM], dims[s.LEQ_DIM], dims[s.SOC_DIM],
-        data.get(s.LOWER_BOUNDS), data.get(s.UPPER_BOUNDS), bool_cols, np.clip(np.round(values), 0, 1),
-        flow_cols, params.b_gj_h_per_m3, objective_scale=prob.scale2, bool_labels=[names[j] for j in bool_cols])
+        data[s.A],
+        data[s.B],
+        data[s.C],
+        float(offset),
+        dims[s.EQ_DIM],
+        dims[s.LEQ_DIM],
+        dims[s.SOC_DIM],
+        data.get(s.LOWER_BOUNDS),
+        data.get(s.UPPER_BOUNDS),
+        bool_cols,
+        np.clip(np.round(values), 0, 1),
+        flow_cols,
+        params.b_gj_h_per_m3,
+        objective_scale=prob.scale2,
+        bool_labels=[names[j] for j in bool_cols],
+    )
 
 
 __all__ = ["export"]

@@ -69,19 +69,37 @@ def _decaying_store(q_s_gj: float, horizon: int, loss_a: float) -> np.ndarray:
 def fallback_plan(q_s_gj: float, horizon: int, loss_a: float, status: str, solve_ms: float = 0.0) -> PlanResult:
     """The safe fallback: storing mode, no flow, the backup covers the demand."""
     zeros = np.zeros(horizon)
-    return PlanResult(zeros, zeros.copy(), _decaying_store(q_s_gj, horizon, loss_a), [0] * horizon, [0] * horizon,
-                      0.0, math.nan, f"fallback:{status}"[:64], solve_ms, math.nan, failed=True)
+    return PlanResult(
+        zeros,
+        zeros.copy(),
+        _decaying_store(q_s_gj, horizon, loss_a),
+        [0] * horizon,
+        [0] * horizon,
+        0.0,
+        math.nan,
+        f"fallback:{status}"[:64],
+        solve_ms,
+        math.nan,
+        failed=True,
+    )
 
 
 def conventional_plan(q_s_gj: float, horizon: int, loss_a: float) -> PlanResult:
     """A building without an active doublet: nothing to pump, the conventional system serves."""
     zeros = np.zeros(horizon)
-    q = np.asarray([q_s_gj * loss_a ** t for t in range(horizon + 1)])
+    q = np.asarray([q_s_gj * loss_a**t for t in range(horizon + 1)])
     return PlanResult(zeros, zeros.copy(), q, [0] * horizon, [0] * horizon, 0.0, 0.0, "conventional", 0.0, 0.0)
 
 
-def solve_plan(controller: Any, q_s_gj: float, forecast_gj: np.ndarray, *, coupling: Any = None,
-               fixed_modes: tuple[np.ndarray, np.ndarray] | None = None, label: str = "") -> PlanResult:
+def solve_plan(
+    controller: Any,
+    q_s_gj: float,
+    forecast_gj: np.ndarray,
+    *,
+    coupling: Any = None,
+    fixed_modes: tuple[np.ndarray, np.ndarray] | None = None,
+    label: str = "",
+) -> PlanResult:
     """Solve the MPC (``agents.mpc.MpcController``) from the measured state over the forecast.
 
     A :class:`SolverError` (infeasible, time limit without a solution, ...)
@@ -94,22 +112,51 @@ def solve_plan(controller: Any, q_s_gj: float, forecast_gj: np.ndarray, *, coupl
     except (SolverError, ConfigError, MessageError, ValueError) as exc:
         log.warning("%sMPC failed (%s); fallback plan", f"{label}: " if label else "", exc)
         status = getattr(exc, "status", type(exc).__name__)
-        return fallback_plan(q_s_gj, controller.horizon, controller.params.loss_a, str(status),
-                             (time.perf_counter() - t0) * 1000.0)
+        return fallback_plan(
+            q_s_gj, controller.horizon, controller.params.loss_a, str(status), (time.perf_counter() - t0) * 1000.0
+        )
     local = float(res.cost) - (coupling.penalty(res.energy_in_gj) if coupling is not None else 0.0)
-    return PlanResult(np.asarray(res.u_m3_per_h, dtype=float), np.asarray(res.energy_in_gj, dtype=float),
-                      np.asarray(res.q_s_gj, dtype=float), binary(res.s_h), binary(res.s_n), float(res.cost), local,
-                      str(res.status)[:64], float(res.solve_ms), float(res.solver_ms or 0.0))
+    return PlanResult(
+        np.asarray(res.u_m3_per_h, dtype=float),
+        np.asarray(res.energy_in_gj, dtype=float),
+        np.asarray(res.q_s_gj, dtype=float),
+        binary(res.s_h),
+        binary(res.s_n),
+        float(res.cost),
+        local,
+        str(res.status)[:64],
+        float(res.solve_ms),
+        float(res.solver_ms or 0.0),
+    )
 
 
-def plan_message(result: PlanResult, envelope: dict[str, Any], agent_id: str, round_no: int,
-                 forecast_gj: np.ndarray, loss_a: float, problem: Any = None) -> m.Plan:
+def plan_message(
+    result: PlanResult,
+    envelope: dict[str, Any],
+    agent_id: str,
+    round_no: int,
+    forecast_gj: np.ndarray,
+    loss_a: float,
+    problem: Any = None,
+) -> m.Plan:
     """The wire ``Plan`` of a result (``envelope``: sender, run_id, period, sim_time_h)."""
     local = None if math.isnan(result.local_cost) else result.local_cost
     solver_ms = 0.0 if math.isnan(result.solver_ms) else result.solver_ms
-    return m.Plan(**envelope, agent_id=agent_id, round=round_no,
-                  u_m3_per_h=[float(x) for x in result.u_m3_per_h],
-                  energy_in_gj=[float(x) for x in result.energy_in_gj], q_s_gj=[float(x) for x in result.q_s_gj],
-                  demand_gj=[float(x) for x in forecast_gj], s_h=list(result.s_h), s_n=list(result.s_n),
-                  cost=result.cost, status=result.status, solve_ms=result.solve_ms, solver_ms=solver_ms,
-                  loss_a=loss_a, local_cost=local, problem=problem)
+    return m.Plan(
+        **envelope,
+        agent_id=agent_id,
+        round=round_no,
+        u_m3_per_h=[float(x) for x in result.u_m3_per_h],
+        energy_in_gj=[float(x) for x in result.energy_in_gj],
+        q_s_gj=[float(x) for x in result.q_s_gj],
+        demand_gj=[float(x) for x in forecast_gj],
+        s_h=list(result.s_h),
+        s_n=list(result.s_n),
+        cost=result.cost,
+        status=result.status,
+        solve_ms=result.solve_ms,
+        solver_ms=solver_ms,
+        loss_a=loss_a,
+        local_cost=local,
+        problem=problem,
+    )

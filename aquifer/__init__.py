@@ -29,8 +29,19 @@ from typing import TYPE_CHECKING, Any
 
 from grid import __version__
 
-_MODEL = ("AquiferSpec", "GridSpec", "AquiferProperties", "BoundarySpec", "ConfiningBeds", "Well", "Schedule",
-          "paper_aquifer", "box_aquifer", "seasonal_schedule", "WELL_KINDS")
+_MODEL = (
+    "AquiferSpec",
+    "GridSpec",
+    "AquiferProperties",
+    "BoundarySpec",
+    "ConfiningBeds",
+    "Well",
+    "Schedule",
+    "paper_aquifer",
+    "box_aquifer",
+    "seasonal_schedule",
+    "WELL_KINDS",
+)
 _EMBEDDED = ("EmbeddedAquifer", "StepResult", "AquiferMetrics", "WellMetrics")
 
 #: public name -> the module that defines it (imported on first access)
@@ -49,8 +60,19 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from aquifer.flopy_backend import mf6_available, run_mf6, to_flopy
     from aquifer.interaction import interaction_matrix
     from aquifer.mf6_live import Mf6Aquifer
-    from aquifer.model import (WELL_KINDS, AquiferProperties, AquiferSpec, BoundarySpec, ConfiningBeds, GridSpec,
-                               Schedule, Well, box_aquifer, paper_aquifer, seasonal_schedule)
+    from aquifer.model import (
+        WELL_KINDS,
+        AquiferProperties,
+        AquiferSpec,
+        BoundarySpec,
+        ConfiningBeds,
+        GridSpec,
+        Schedule,
+        Well,
+        box_aquifer,
+        paper_aquifer,
+        seasonal_schedule,
+    )
 
 
 def __getattr__(name: str) -> Any:

@@ -29,8 +29,12 @@ def main(argv: list[str] | None = None) -> int:
 
         service = AquiferService(bus, sc, args.run_id, stats_file=args.stats_file)
         service.attach()
-        log.info("aquifer ready: %d wells, %s backend (built in %.2f s)", 2 * len(sc.sites),
-                 sc.aquifer.backend, service.build_s)
+        log.info(
+            "aquifer ready: %d wells, %s backend (built in %.2f s)",
+            2 * len(sc.sites),
+            sc.aquifer.backend,
+            service.build_s,
+        )
         service.run(stop)
 
     return run_scenario_process("aquifer", args, serve)

@@ -45,5 +45,13 @@ def _demo(args: argparse.Namespace) -> int:
             w["max_thermal_radius_field_m"],
         )
     log.info("largest energy-balance error %.2e; files in %s", summary["max_energy_balance_error"], args.out)
-    print(json.dumps({"out": str(args.out), "backend": summary["backend"], "max_energy_balance_error": summary["max_energy_balance_error"]}))
+    print(
+        json.dumps(
+            {
+                "out": str(args.out),
+                "backend": summary["backend"],
+                "max_energy_balance_error": summary["max_energy_balance_error"],
+            }
+        )
+    )
     return 0

@@ -108,8 +108,14 @@ def _plot(path: Path, panels: list[tuple[str, np.ndarray]], aq: EmbeddedAquifer)
             *aq.cell_centres_m(), field2d, levels=[-0.5, 0.5], colors="0.35", linewidths=0.6, linestyles="dashed"
         )
         for w in aq.wells:
-            ax.plot(w.x_m, w.y_m, marker="^" if w.kind == "warm" else "v", color="darkred" if w.kind == "warm" else "navy",
-                    markersize=7, markeredgecolor="white")
+            ax.plot(
+                w.x_m,
+                w.y_m,
+                marker="^" if w.kind == "warm" else "v",
+                color="darkred" if w.kind == "warm" else "navy",
+                markersize=7,
+                markeredgecolor="white",
+            )
             ax.annotate(w.well_id, (w.x_m, w.y_m), xytext=(5, 5), textcoords="offset points", fontsize=8)
         ax.set_title(title)
         ax.set_xlabel("x [m]")

@@ -31,8 +31,8 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 import numpy as np
 import scipy.sparse as sp
@@ -125,7 +125,10 @@ def build_geometry(spec: AquiferSpec) -> Geometry:
 
     rho_c_w = p.water_heat_capacity_j_per_m3_k
     c_aq_conf = c.porosity * rho_c_w + (1.0 - c.porosity) * c.solid_density_kg_per_m3 * c.solid_heat_capacity_j_per_kg_k
-    lam_conf = c.porosity * p.thermal_conductivity_water_w_per_m_k + (1.0 - c.porosity) * c.thermal_conductivity_solid_w_per_m_k
+    lam_conf = (
+        c.porosity * p.thermal_conductivity_water_w_per_m_k
+        + (1.0 - c.porosity) * c.thermal_conductivity_solid_w_per_m_k
+    )
     c_lay = np.where(aq, p.aquifer_heat_capacity_j_per_m3_k, c_aq_conf)
     lam_lay = np.where(aq, p.bulk_thermal_conductivity_w_per_m_k, lam_conf) * SECONDS_PER_DAY  # J/(d m K)
     kh_lay = np.where(aq, p.hydraulic_conductivity_m_per_d, 0.0)
@@ -152,7 +155,9 @@ def build_geometry(spec: AquiferSpec) -> Geometry:
     cond_x = lam_lay[kx] * area_x / dx
     cond_y = lam_lay[ky] * area_y / dx
     # harmonic series of the two half cells
-    cond_z = area_z / (0.5 * dz[kz] / np.maximum(lam_lay[kz], 1e-300) + 0.5 * dz[kz + 1] / np.maximum(lam_lay[kz + 1], 1e-300))
+    cond_z = area_z / (
+        0.5 * dz[kz] / np.maximum(lam_lay[kz], 1e-300) + 0.5 * dz[kz + 1] / np.maximum(lam_lay[kz + 1], 1e-300)
+    )
 
     fc_x = kh_lay[kx] * area_x / dx
     fc_y = kh_lay[ky] * area_y / dx
@@ -301,7 +306,9 @@ def dispersion_conductance(geom: Geometry, flow: np.ndarray) -> np.ndarray:
     for d in range(3):
         sel = geom.face_dir == d
         w = 0.5 * qn[sel]
-        qc[d] = np.bincount(geom.face_a[sel], weights=w, minlength=n) + np.bincount(geom.face_b[sel], weights=w, minlength=n)
+        qc[d] = np.bincount(geom.face_a[sel], weights=w, minlength=n) + np.bincount(
+            geom.face_b[sel], weights=w, minlength=n
+        )
     qt2 = np.zeros_like(qn)
     for d in range(3):
         comp = 0.5 * (qc[d][geom.face_a] + qc[d][geom.face_b])
@@ -398,7 +405,9 @@ class TransportOperator:
         corr = geom.rho_c_w * flow * kappa * (parts[:, down] - parts[:, up])
         out = np.zeros_like(parts)
         for g in range(parts.shape[0]):
-            out[g] = np.bincount(b, weights=corr[g], minlength=geom.n) - np.bincount(a, weights=corr[g], minlength=geom.n)
+            out[g] = np.bincount(b, weights=corr[g], minlength=geom.n) - np.bincount(
+                a, weights=corr[g], minlength=geom.n
+            )
         return out
 
 
@@ -586,7 +595,7 @@ class SteppingAquifer:
     geom: Geometry
     theta: np.ndarray
     head: np.ndarray
-    _wells: dict[str, "_WellState"]
+    _wells: dict[str, _WellState]
     period: int
     time_h: float
     _max_balance_error: float
@@ -624,7 +633,15 @@ class SteppingAquifer:
         self._register(well)
         self._attribute_well(well.well_id, group or "")
         self._spec = dataclasses.replace(self._spec, wells=self._spec.wells + (well,), schedule=None)
-        log.info("well %s (%s, %s) added at (%.1f, %.1f) m before period %d", well.well_id, well.building_id, well.kind, well.x_m, well.y_m, self.period)
+        log.info(
+            "well %s (%s, %s) added at (%.1f, %.1f) m before period %d",
+            well.well_id,
+            well.building_id,
+            well.kind,
+            well.x_m,
+            well.y_m,
+            self.period,
+        )
 
     def _attribute_well(self, well_id: str, label: str) -> None:
         """Source attribution of a new well's injections to group ``label`` (a backend
@@ -647,9 +664,19 @@ class SteppingAquifer:
     def max_energy_balance_error(self) -> float:
         return self._max_balance_error
 
-    def _end_period(self, flows: Mapping[str, float], temps: Mapping[str, float], temp_sum: Mapping[str, float],
-                    period_h: float, d_storage: float, e_well: float, e_bound: float, gross: float,
-                    iterations: int, t0: float) -> StepResult:
+    def _end_period(
+        self,
+        flows: Mapping[str, float],
+        temps: Mapping[str, float],
+        temp_sum: Mapping[str, float],
+        period_h: float,
+        d_storage: float,
+        e_well: float,
+        e_bound: float,
+        gross: float,
+        iterations: int,
+        t0: float,
+    ) -> StepResult:
         """Close a period both backends stepped the same way: the balance error (relative to
         the gross energy turnover, at least 1 J), each well's history (``temp_sum``: the sum of
         its cell temperatures over the substeps, as dT), the :class:`StepResult`, the clock."""
@@ -665,10 +692,18 @@ class SteppingAquifer:
             ws.history_period_h.append(period_h)
             well_temp[wid] = amb + float(np.dot(ws.weights, self.theta[ws.cells]))
         result = StepResult(
-            period=self.period, time_h=self.time_h + period_h, period_h=period_h, well_temp_c=well_temp,
-            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells}, energy_balance_error=err,
-            storage_change_j=d_storage, well_energy_in_j=e_well, boundary_energy_out_j=e_bound,
-            substeps=self.substeps, solver_iterations=iterations, wall_time_s=time.perf_counter() - t0,
+            period=self.period,
+            time_h=self.time_h + period_h,
+            period_h=period_h,
+            well_temp_c=well_temp,
+            well_flow_m3_per_h={wid: flows.get(wid, 0.0) for wid in self._wells},
+            energy_balance_error=err,
+            storage_change_j=d_storage,
+            well_energy_in_j=e_well,
+            boundary_energy_out_j=e_bound,
+            substeps=self.substeps,
+            solver_iterations=iterations,
+            wall_time_s=time.perf_counter() - t0,
         )
         self.period += 1
         self.time_h += period_h
@@ -690,9 +725,12 @@ class SteppingAquifer:
             temps[wid] = require_range(f"inj_temp_c[{wid}]", t, *TEMP_RANGE_C)
         for wid, q in flows.items():
             if q > 0 and wid not in temps:
-                raise ConfigError(f"inj_temp_c[{wid}]", None, f"an injection temperature in [{TEMP_RANGE_C[0]:g}, {TEMP_RANGE_C[1]:g}] °C for an injecting well")
+                raise ConfigError(
+                    f"inj_temp_c[{wid}]",
+                    None,
+                    f"an injection temperature in [{TEMP_RANGE_C[0]:g}, {TEMP_RANGE_C[1]:g}] °C for an injecting well",
+                )
         return flows, temps
-
 
     def run(self, schedule: Schedule | None = None) -> list[StepResult]:
         """Run every period of ``schedule`` (default: the spec's)."""
@@ -793,7 +831,9 @@ class SteppingAquifer:
                 extracted_energy_gj=float(e_out.sum()),
                 stored_energy_gj=float(e_in.sum() - e_out.sum()),
                 recovery_efficiency=_metrics.efficiency_so_far(t_out, v_out, t_in, v_in, amb),
-                recovery_efficiency_by_year=_metrics.efficiency_by_year(t_out, v_out, t_in, v_in, amb, periods_per_year),
+                recovery_efficiency_by_year=_metrics.efficiency_by_year(
+                    t_out, v_out, t_in, v_in, amb, periods_per_year
+                ),
                 recovery_efficiency_by_season=_metrics.efficiency_by_season(t_out, v_out, t_in, v_in, amb),
             )
         aq_theta = self.theta.reshape(self.geom.nlay, -1)[self.geom.aquifer_layer]
@@ -897,8 +937,15 @@ class EmbeddedAquifer(SteppingAquifer):
         parts = self._attr[:, ws.cells] @ ws.weights
         return {g: float(v) for g, v in zip(self._attr_groups, parts)}
 
-    def _step_attribution(self, mat: sp.csr_matrix, s_dt: np.ndarray, flow: np.ndarray,
-                          flows: Mapping[str, float], temps: Mapping[str, float], amb: float) -> None:
+    def _step_attribution(
+        self,
+        mat: sp.csr_matrix,
+        s_dt: np.ndarray,
+        flow: np.ndarray,
+        flows: Mapping[str, float],
+        temps: Mapping[str, float],
+        amb: float,
+    ) -> None:
         if self._attr is None:
             return
         geom = self.geom
@@ -977,7 +1024,9 @@ class EmbeddedAquifer(SteppingAquifer):
             # cell-wise storage turnover (MODFLOW-style 'storage in' + 'storage out'),
             # so a week without wells, where conduction only moves heat between
             # cells, is judged against the heat it moved, not against its ~0 net.
-            gross += float(_dot(geom.storage, np.abs(new - theta))) + float(np.abs(src).sum()) * dt_d + abs(ext) + abs(bnd)
+            gross += (
+                float(_dot(geom.storage, np.abs(new - theta))) + float(np.abs(src).sum()) * dt_d + abs(ext) + abs(bnd)
+            )
             theta = new
             for wid, ws in self._wells.items():
                 temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
@@ -985,8 +1034,13 @@ class EmbeddedAquifer(SteppingAquifer):
         if self._attr is not None:
             self._step_attribution(mat, s_dt, flow, flows, temps, amb)
         result = self._end_period(flows, temps, temp_sum, period_h, d_storage, e_well, e_bound, gross, iterations, t0)
-        log.debug("period %d: balance error %.2e, %d iterations, %.1f ms", result.period,
-                  result.energy_balance_error, iterations, 1e3 * result.wall_time_s)
+        log.debug(
+            "period %d: balance error %.2e, %d iterations, %.1f ms",
+            result.period,
+            result.energy_balance_error,
+            iterations,
+            1e3 * result.wall_time_s,
+        )
         return result
 
     def _make_solver(self, mat: sp.csr_matrix) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, int]]:

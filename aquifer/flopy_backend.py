@@ -30,9 +30,10 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -84,7 +85,7 @@ def to_flopy(
     period_h: float = 168.0,
     strt_temp_c: np.ndarray | None = None,
     strt_head_m: np.ndarray | None = None,
-) -> "flopy.mf6.MFSimulation":
+) -> flopy.mf6.MFSimulation:
     """Build (and by default write) the MODFLOW 6 GWF + GWE simulation of ``spec``.
 
     ``schedule`` defaults to ``spec.schedule``. Without a schedule the
@@ -118,8 +119,18 @@ def to_flopy(
                 rows.append((_cellid(spec, cell), q_h * HOURS_PER_DAY * float(frac), float(t_in), w.well_id))
         wel_spd[per] = rows
     strt = amb if strt_temp_c is None else _mf6_array(spec, strt_temp_c, "strt_temp_c")
-    sim, _ = _build(spec, workspace, n_per, per_h, substeps, wel_spd, ["TEMPERATURE"], [(GWE_NAME, "TEMPERATURE", strt)],
-                    exe_name=exe_name, strt_head=None if strt_head_m is None else _mf6_array(spec, strt_head_m, "strt_head_m"))
+    sim, _ = _build(
+        spec,
+        workspace,
+        n_per,
+        per_h,
+        substeps,
+        wel_spd,
+        ["TEMPERATURE"],
+        [(GWE_NAME, "TEMPERATURE", strt)],
+        exe_name=exe_name,
+        strt_head=None if strt_head_m is None else _mf6_array(spec, strt_head_m, "strt_head_m"),
+    )
     if write:
         sim.write_simulation(silent=True)
         log.info("wrote MODFLOW 6 simulation %s (%d periods, %d cells) to %s", spec.name, n_per, geom.n, workspace)
@@ -147,7 +158,7 @@ def _build(
     *,
     exe_name: str = "mf6",
     strt_head: Any = None,
-) -> tuple["flopy.mf6.MFSimulation", Any]:
+) -> tuple[flopy.mf6.MFSimulation, Any]:
     """One GWF and one GWE per ``gwe_models`` entry (name, WEL auxiliary its SSM
     reads, initial temperature), all GWE models in one IMS solution."""
     import flopy  # lazy: slow to import
@@ -207,9 +218,7 @@ def _build(
         steady_state={0: True},
         save_flows=True,
     )
-    chd_rows = [
-        (_cellid(spec, cell), float(geom.chd_head[cell]), amb) for cell in np.flatnonzero(geom.chd).tolist()
-    ]
+    chd_rows = [(_cellid(spec, cell), float(geom.chd_head[cell]), amb) for cell in np.flatnonzero(geom.chd).tolist()]
     flopy.mf6.ModflowGwfchd(
         gwf,
         pname=CHD_NAME,
@@ -250,7 +259,9 @@ def _build(
             atv=p.dispersivity_trans_m,
             ktw=p.thermal_conductivity_water_w_per_m_k * SECONDS_PER_DAY,
             kts=_layer_values(
-                spec, p.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY, c.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY
+                spec,
+                p.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY,
+                c.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY,
             ),
         )
         flopy.mf6.ModflowGweest(

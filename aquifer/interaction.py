@@ -31,8 +31,8 @@ from __future__ import annotations
 import logging
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import scipy.sparse.linalg as spla
@@ -130,8 +130,14 @@ def interaction_matrix(
     return ids, g
 
 
-def _interaction_mf6(spec: AquiferSpec, wells: Sequence[Well], volume_m3: float, season_h: float, steps: int,
-                     workspace: str | Path | None) -> tuple[list[str], np.ndarray]:
+def _interaction_mf6(
+    spec: AquiferSpec,
+    wells: Sequence[Well],
+    volume_m3: float,
+    season_h: float,
+    steps: int,
+    workspace: str | Path | None,
+) -> tuple[list[str], np.ndarray]:
     """G from MODFLOW 6 unit-response runs (one simulation per season kind)."""
     from aquifer.flopy_backend import unit_responses_mf6  # lazy: flopy
 
@@ -146,8 +152,9 @@ def _interaction_mf6(spec: AquiferSpec, wells: Sequence[Well], volume_m3: float,
     with tempfile.TemporaryDirectory(prefix="aquifer-g-mf6-") as tmp:
         root = Path(workspace) if workspace is not None else Path(tmp)
         for kind in WELL_KINDS:
-            resp = unit_responses_mf6(spec, wells, kind, q_m3_per_h=q_h, season_h=season_h, steps=steps,
-                                      workspace=root / kind)
+            resp = unit_responses_mf6(
+                spec, wells, kind, q_m3_per_h=q_h, season_h=season_h, steps=steps, workspace=root / kind
+            )
             sign = 1.0 if kind == "warm" else -1.0
             for i, w in enumerate(wells):
                 if w.well_id not in resp:

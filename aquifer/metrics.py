@@ -13,7 +13,8 @@
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence, overload
+from collections.abc import Iterable, Sequence
+from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,15 +45,21 @@ AQUIFER_HEAT_CAPACITY_J_PER_M3_K = SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K
 
 
 @overload
-def thermal_radius_from_volume(volume_m3: float, screen_length_m: float,
-                               water_heat_capacity_j_per_m3_k: float = ...,
-                               aquifer_heat_capacity_j_per_m3_k: float = ...) -> float: ...
+def thermal_radius_from_volume(
+    volume_m3: float,
+    screen_length_m: float,
+    water_heat_capacity_j_per_m3_k: float = ...,
+    aquifer_heat_capacity_j_per_m3_k: float = ...,
+) -> float: ...
 
 
 @overload
-def thermal_radius_from_volume(volume_m3: np.ndarray, screen_length_m: float,
-                               water_heat_capacity_j_per_m3_k: float = ...,
-                               aquifer_heat_capacity_j_per_m3_k: float = ...) -> np.ndarray: ...
+def thermal_radius_from_volume(
+    volume_m3: np.ndarray,
+    screen_length_m: float,
+    water_heat_capacity_j_per_m3_k: float = ...,
+    aquifer_heat_capacity_j_per_m3_k: float = ...,
+) -> np.ndarray: ...
 
 
 def thermal_radius_from_volume(
@@ -62,7 +69,9 @@ def thermal_radius_from_volume(
     aquifer_heat_capacity_j_per_m3_k: float = AQUIFER_HEAT_CAPACITY_J_PER_M3_K,
 ) -> float | np.ndarray:
     """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero (:func:`grid.physics.thermal_radius_m`)."""
-    return _thermal_radius_m(volume_m3, screen_length_m, aquifer_heat_capacity_j_per_m3_k, water_heat_capacity_j_per_m3_k)
+    return _thermal_radius_m(
+        volume_m3, screen_length_m, aquifer_heat_capacity_j_per_m3_k, water_heat_capacity_j_per_m3_k
+    )
 
 
 def thermal_radius_from_field(
@@ -95,8 +104,12 @@ def thermal_radius_from_field(
     return math.sqrt(float(hot.sum()) * dx * dy / math.pi)
 
 
-def thermal_energy_gj(volume_m3: ArrayLike, temp_c: ArrayLike, ambient_temp_c: float,
-                      water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K) -> np.ndarray:
+def thermal_energy_gj(
+    volume_m3: ArrayLike,
+    temp_c: ArrayLike,
+    ambient_temp_c: float,
+    water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
+) -> np.ndarray:
     """c_w V |T - T_amb| in GJ, element-wise."""
     v = np.asarray(volume_m3, dtype=float)
     t = np.asarray(temp_c, dtype=float)
@@ -117,8 +130,9 @@ def stored_volume_m3(volumes_m3: Sequence[float]) -> float:
     return s
 
 
-def recovery_efficiency(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike,
-                        ambient_temp_c: float) -> float:
+def recovery_efficiency(
+    temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike, ambient_temp_c: float
+) -> float:
     """eta = sum (T_out - T_amb) V_out / sum (T_in - T_amb) V_in, signed; nan if nothing was injected.
 
     Signed relative to ambient (Bloemendal & Hartog, Geothermics 71, 2018):
@@ -163,8 +177,9 @@ def storage_cycles(vol_out_m3: ArrayLike, vol_in_m3: ArrayLike) -> list[tuple[in
     return cycles
 
 
-def efficiency_by_season(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike,
-                         ambient_temp_c: float) -> tuple[float, ...]:
+def efficiency_by_season(
+    temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike, ambient_temp_c: float
+) -> tuple[float, ...]:
     """Recovery efficiency of each storage cycle (see :func:`storage_cycles`)."""
     t_out, v_out = np.asarray(temp_out_c, float), np.asarray(vol_out_m3, float)
     t_in, v_in = np.asarray(temp_in_c, float), np.asarray(vol_in_m3, float)
@@ -174,8 +189,9 @@ def efficiency_by_season(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c
     )
 
 
-def efficiency_so_far(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike,
-                      ambient_temp_c: float) -> float:
+def efficiency_so_far(
+    temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike, ambient_temp_c: float
+) -> float:
     """Recovery efficiency over all storage cycles whose extraction has begun.
 
     An injection season not yet followed by extraction is left out, so the
@@ -187,13 +203,20 @@ def efficiency_so_far(temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: A
         return math.nan
     a, b = cycles[0][0], cycles[-1][1]
     return recovery_efficiency(
-        np.asarray(temp_out_c, float)[a:b], np.asarray(vol_out_m3, float)[a:b],
-        np.asarray(temp_in_c, float)[a:b], np.asarray(vol_in_m3, float)[a:b], ambient_temp_c,
+        np.asarray(temp_out_c, float)[a:b],
+        np.asarray(vol_out_m3, float)[a:b],
+        np.asarray(temp_in_c, float)[a:b],
+        np.asarray(vol_in_m3, float)[a:b],
+        ambient_temp_c,
     )
 
 
 def efficiency_by_year(
-    temp_out_c: ArrayLike, vol_out_m3: ArrayLike, temp_in_c: ArrayLike, vol_in_m3: ArrayLike, ambient_temp_c: float,
+    temp_out_c: ArrayLike,
+    vol_out_m3: ArrayLike,
+    temp_in_c: ArrayLike,
+    vol_in_m3: ArrayLike,
+    ambient_temp_c: float,
     periods_per_year: int = 52,
 ) -> tuple[float, ...]:
     """Efficiency of each complete year of a well's operation.
@@ -221,8 +244,9 @@ def subsurface_use_fraction(delta_t_k: ArrayLike, threshold_k: float = USE_THRES
     return float(np.count_nonzero(np.abs(a) > threshold_k)) / a.size if a.size else 0.0
 
 
-def signed_energy_ranges(vol_out_m3: Sequence[float] | np.ndarray, vol_in_m3: Sequence[float] | np.ndarray,
-                         periods_per_year: int = 52) -> tuple[tuple[int, int] | None, tuple[int, int] | None]:
+def signed_energy_ranges(
+    vol_out_m3: Sequence[float] | np.ndarray, vol_in_m3: Sequence[float] | np.ndarray, periods_per_year: int = 52
+) -> tuple[tuple[int, int] | None, tuple[int, int] | None]:
     """Period ranges [a, b) of a well's efficiency so far (its storage cycles whose recovery
     has begun, as :func:`efficiency_so_far`) and of its last complete year (as :func:`efficiency_by_year`)."""
     cycles = storage_cycles(vol_out_m3, vol_in_m3)
@@ -237,8 +261,12 @@ def signed_energy_ranges(vol_out_m3: Sequence[float] | np.ndarray, vol_in_m3: Se
     return so_far, year
 
 
-def system_efficiency(wells: Sequence[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]], ambient_temp_c: float,
-                      which: str = "so_far", periods_per_year: int = 52) -> float:
+def system_efficiency(
+    wells: Sequence[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    ambient_temp_c: float,
+    which: str = "so_far",
+    periods_per_year: int = 52,
+) -> float:
     """Signed recovery efficiency of one building's ATES system (all its wells).
 
     ``wells``: per well ``(sign, temp_out_c, vol_out_m3, temp_in_c, vol_in_m3)``,

@@ -39,12 +39,13 @@ import shutil
 import tempfile
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-from aquifer.embedded import DEFAULT_SUBSTEPS, StepResult, SteppingAquifer, build_geometry
+from aquifer.embedded import DEFAULT_SUBSTEPS, SteppingAquifer, StepResult, build_geometry
 from aquifer.model import HOURS_PER_DAY, AquiferSpec, Well
 from grid.errors import AquiferError, ConfigError, require_range
 from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
@@ -54,14 +55,16 @@ __all__ = ["Mf6Aquifer"]
 log = logging.getLogger("aquifer.mf6_live")
 
 _LIVE_LOCK = threading.Lock()
-_LIVE: list["Mf6Aquifer"] = []  # the one instance whose simulation is initialised in libmf6
+_LIVE: list[Mf6Aquifer] = []  # the one instance whose simulation is initialised in libmf6
 
 
 def _load_api():
     try:
         from modflowapi import ModflowApi
     except ImportError as exc:  # pragma: no cover - a dependency of the project
-        raise AquiferError(f"aquifer backend 'mf6' needs the Python package modflowapi ({exc}); pip install modflowapi") from None
+        raise AquiferError(
+            f"aquifer backend 'mf6' needs the Python package modflowapi ({exc}); pip install modflowapi"
+        ) from None
     return ModflowApi
 
 
@@ -91,7 +94,9 @@ class Mf6Aquifer(SteppingAquifer):
         if not isinstance(spec, AquiferSpec):
             raise ConfigError("spec", spec, "an AquiferSpec")
         if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
-            raise ConfigError("periods", periods, "an integer >= 1 (MODFLOW 6 TDIS needs the number of periods up front)")
+            raise ConfigError(
+                "periods", periods, "an integer >= 1 (MODFLOW 6 TDIS needs the number of periods up front)"
+            )
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ConfigError("substeps", substeps, "an integer >= 1")
         self.period_h = require_range("period_h", period_h, 0.0, 8760.0, low_open=True)
@@ -130,8 +135,14 @@ class Mf6Aquifer(SteppingAquifer):
         i, j = np.divmod(rest, g.nx)
         self._node_of = (k * g.ny + (g.ny - 1 - i)) * g.nx + j
         self._chd_cells = np.flatnonzero(g.chd)  # in to_flopy's CHD order
-        log.info("MODFLOW 6 backend: %d cells, %d periods of %g h, %d time steps each, lib %s",
-                 g.n, periods, self.period_h, substeps, self._lib)
+        log.info(
+            "MODFLOW 6 backend: %d cells, %d periods of %g h, %d time steps each, lib %s",
+            g.n,
+            periods,
+            self.period_h,
+            substeps,
+            self._lib,
+        )
 
     # -- simulation lifecycle ---------------------------------------------------
     def _start(self) -> None:
@@ -143,8 +154,10 @@ class Mf6Aquifer(SteppingAquifer):
             raise AquiferError(f"all {self.n_periods} periods of the MODFLOW 6 simulation are done (TDIS has no more)")
         with _LIVE_LOCK:
             if _LIVE and _LIVE[0] is not self:
-                raise AquiferError("one live MODFLOW 6 simulation per process (libmf6 keeps its model in global memory); "
-                                   "close() the other Mf6Aquifer first")
+                raise AquiferError(
+                    "one live MODFLOW 6 simulation per process (libmf6 keeps its model in global memory); "
+                    "close() the other Mf6Aquifer first"
+                )
             _LIVE[:] = [self]
         t0 = time.perf_counter()
         ws = self._root / f"run{self._segment:02d}"
@@ -152,9 +165,16 @@ class Mf6Aquifer(SteppingAquifer):
             shutil.rmtree(ws)
         g = self.geom
         amb = self._spec.properties.ambient_temp_c
-        to_flopy(self._spec, ws, schedule=None, n_periods=remaining, period_h=self.period_h, substeps=self.substeps,
-                 strt_temp_c=(amb + self.theta).reshape(g.nlay, g.ny, g.nx),
-                 strt_head_m=self.head.reshape(g.nlay, g.ny, g.nx) if self.period else None)
+        to_flopy(
+            self._spec,
+            ws,
+            schedule=None,
+            n_periods=remaining,
+            period_h=self.period_h,
+            substeps=self.substeps,
+            strt_temp_c=(amb + self.theta).reshape(g.nlay, g.ny, g.nx),
+            strt_head_m=self.head.reshape(g.nlay, g.ny, g.nx) if self.period else None,
+        )
         self.write_s += time.perf_counter() - t0
         api = self._api_cls(self._lib, working_directory=str(ws))
         try:
@@ -162,13 +182,21 @@ class Mf6Aquifer(SteppingAquifer):
         except Exception as exc:
             with _LIVE_LOCK:
                 _LIVE.clear()
-            raise AquiferError(f"MODFLOW 6 could not initialise the simulation in {ws}: {exc} (see {ws}/mfsim.lst)") from None
+            raise AquiferError(
+                f"MODFLOW 6 could not initialise the simulation in {ws}: {exc} (see {ws}/mfsim.lst)"
+            ) from None
         self._api = api
         self._steps_done = 0
         self._segment += 1
 
-        log.info("MODFLOW 6 simulation %d started at period %d (%d periods left, %d wells) in %.2f s",
-                 self._segment, self.period, remaining, len(self._wells), time.perf_counter() - t0)
+        log.info(
+            "MODFLOW 6 simulation %d started at period %d (%d periods left, %d wells) in %.2f s",
+            self._segment,
+            self.period,
+            remaining,
+            len(self._wells),
+            time.perf_counter() - t0,
+        )
 
     def _bind(self) -> None:
         """Pointers into libmf6 memory (after the first prepare_time_step: the period's lists are read then)."""
@@ -216,7 +244,7 @@ class Mf6Aquifer(SteppingAquifer):
         if getattr(self, "_own_ws", False) and self.period >= getattr(self, "n_periods", 0):
             shutil.rmtree(self._root, ignore_errors=True)
 
-    def __enter__(self) -> "Mf6Aquifer":
+    def __enter__(self) -> Mf6Aquifer:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -256,7 +284,9 @@ class Mf6Aquifer(SteppingAquifer):
         flows, temps = self._check_inputs(flows_m3_per_h, inj_temp_c)
         period_h = require_range("period_h", period_h, 0.0, 8760.0, low_open=True)
         if abs(period_h - self.period_h) > 1e-9 * self.period_h:
-            raise ConfigError("period_h", period_h, f"{self.period_h:g} h, the period length of the MODFLOW 6 simulation (TDIS)")
+            raise ConfigError(
+                "period_h", period_h, f"{self.period_h:g} h, the period length of the MODFLOW 6 simulation (TDIS)"
+            )
         if self.period >= self.n_periods:
             raise AquiferError(f"all {self.n_periods} periods of the MODFLOW 6 simulation are done (TDIS has no more)")
         if self._api is None:
@@ -296,11 +326,15 @@ class Mf6Aquifer(SteppingAquifer):
                 if not self._steps_done:
                     layout_ok = self._layout_ok()
             except Exception as exc:
-                raise AquiferError(f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)") from None
+                raise AquiferError(
+                    f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)"
+                ) from None
             self._steps_done += 1
             if not layout_ok:
                 self.close()
-                raise AquiferError("MODFLOW 6 WEL / CHD entries are not in the order written (unexpected libmf6 memory layout)")
+                raise AquiferError(
+                    "MODFLOW 6 WEL / CHD entries are not in the order written (unexpected libmf6 memory layout)"
+                )
             dt_d = float(self._delt[0])
             new = np.asarray(self._x_gwe)[self._node_of] - amb
             out_chd = np.maximum(-np.asarray(self._chd_q, dtype=float), 0.0)  # m³/d leaving through the ring
@@ -322,6 +356,10 @@ class Mf6Aquifer(SteppingAquifer):
         result = self._end_period(flows, temps, temp_sum, period_h, d_storage, e_well, e_bound, gross, 0, t0)
         if self.period >= self.n_periods:
             self.close()
-        log.debug("period %d: balance error %.2e, %.0f ms", result.period, result.energy_balance_error,
-                  1e3 * result.wall_time_s)
+        log.debug(
+            "period %d: balance error %.2e, %.0f ms",
+            result.period,
+            result.energy_balance_error,
+            1e3 * result.wall_time_s,
+        )
         return result

@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Iterable, Literal, Mapping
+from typing import Any, Literal
 
 from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
@@ -207,9 +208,12 @@ class AquiferProperties:
     @property
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
         """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)] (Bloemendal et al.)."""
-        return physics.aquifer_heat_capacity_j_per_m3_k(self.porosity, self.solid_density_kg_per_m3,
-                                                        self.solid_heat_capacity_j_per_kg_k,
-                                                        self.water_heat_capacity_j_per_m3_k)
+        return physics.aquifer_heat_capacity_j_per_m3_k(
+            self.porosity,
+            self.solid_density_kg_per_m3,
+            self.solid_heat_capacity_j_per_kg_k,
+            self.water_heat_capacity_j_per_m3_k,
+        )
 
     @property
     def bulk_thermal_conductivity_w_per_m_k(self) -> float:
@@ -420,7 +424,9 @@ class AquiferSpec:
         if self.schedule is not None:
             unknown = (set(self.schedule.flows_m3_per_h) | set(self.schedule.inj_temp_c)) - seen
             if unknown:
-                raise ConfigError("schedule.flows_m3_per_h", sorted(unknown)[0], f"a well id of the spec ({', '.join(sorted(seen))})")
+                raise ConfigError(
+                    "schedule.flows_m3_per_h", sorted(unknown)[0], f"a well id of the spec ({', '.join(sorted(seen))})"
+                )
         if not self.name.isidentifier():
             raise ConfigError("name", self.name, "an identifier (letters, digits, underscore)")
 
@@ -437,8 +443,9 @@ class AquiferSpec:
         """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
         p = self.properties
         length = self.grid.thickness_m if screen_length_m is None else screen_length_m
-        return physics.thermal_radius_m(volume_m3, length, p.aquifer_heat_capacity_j_per_m3_k,
-                                        p.water_heat_capacity_j_per_m3_k)
+        return physics.thermal_radius_m(
+            volume_m3, length, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k
+        )
 
 
 def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
@@ -471,7 +478,9 @@ def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: 
             prop_kw[key] = value
         else:
             allowed = sorted(spec_fields | grid_fields | prop_fields)
-            raise ConfigError(key, value, "a field of AquiferSpec, GridSpec or AquiferProperties: " + ", ".join(allowed))
+            raise ConfigError(
+                key, value, "a field of AquiferSpec, GridSpec or AquiferProperties: " + ", ".join(allowed)
+            )
     if "grid" not in spec_kw:
         spec_kw["grid"] = GridSpec(**grid_kw)
     elif len(grid_kw) > n_base:
@@ -530,5 +539,8 @@ def seasonal_schedule(
             q = flow_m3_per_h[w.well_id] if isinstance(flow_m3_per_h, Mapping) else flow_m3_per_h
             flows[w.well_id].append(s * q * w.sign)
             temps[w.well_id].append(warm_temp_c if w.kind == "warm" else cold_temp_c)
-    return Schedule(flows_m3_per_h={w: tuple(q) for w, q in flows.items()},
-                    inj_temp_c={w: tuple(t) for w, t in temps.items()}, period_h=period_h)
+    return Schedule(
+        flows_m3_per_h={w: tuple(q) for w, q in flows.items()},
+        inj_temp_c={w: tuple(t) for w, t in temps.items()},
+        period_h=period_h,
+    )

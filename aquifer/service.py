@@ -40,12 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from grid.protocol import messages as m
-from grid.runtime.bus import Bus
-from grid.protocol.checks import MessageChecks
 from grid.errors import AquiferError, ConfigError, MessageError
-from grid.runtime.proc import StopFlag, write_stats
+from grid.protocol import messages as m
+from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import Scenario, periods_per_year
+from grid.runtime.bus import Bus
+from grid.runtime.proc import StopFlag, write_stats
 
 log = logging.getLogger("aquifer.service")
 
@@ -69,11 +69,16 @@ def scenario_spec(sc: Scenario):
     from aquifer.model import BoundarySpec, paper_aquifer
 
     a = sc.aquifer
-    return paper_aquifer(cell_size_m=a.cell_size_m, wells=tuple(scenario_wells(sc)),
-                         ambient_temp_c=a.ambient_temp_c, layer_thickness_m=(a.thickness_m,),
-                         porosity=a.porosity, solid_density_kg_per_m3=a.solid_density_kg_per_m3,
-                         solid_heat_capacity_j_per_kg_k=a.solid_heat_capacity_j_per_kg_k,
-                         boundary=BoundarySpec(regional_gradient=a.regional_gradient))
+    return paper_aquifer(
+        cell_size_m=a.cell_size_m,
+        wells=tuple(scenario_wells(sc)),
+        ambient_temp_c=a.ambient_temp_c,
+        layer_thickness_m=(a.thickness_m,),
+        porosity=a.porosity,
+        solid_density_kg_per_m3=a.solid_density_kg_per_m3,
+        solid_heat_capacity_j_per_kg_k=a.solid_heat_capacity_j_per_kg_k,
+        boundary=BoundarySpec(regional_gradient=a.regional_gradient),
+    )
 
 
 def make_model(sc: Scenario):
@@ -109,8 +114,11 @@ def field_disturbance_k(model) -> dict[str, float] | None:
         if not parts:
             return None
         opposite = "cold" if w.kind == "warm" else "warm"
-        out[w.well_id] = abs(sum(v for g, v in parts.items()
-                                 if g.endswith(":" + opposite) and g != source_group(w.building_id, opposite)))
+        out[w.well_id] = abs(
+            sum(
+                v for g, v in parts.items() if g.endswith(":" + opposite) and g != source_group(w.building_id, opposite)
+            )
+        )
     return out
 
 
@@ -129,8 +137,9 @@ def _takes_group(model) -> bool:
 
 
 class AquiferService:
-    def __init__(self, bus: Bus, scenario: Scenario, run_id: str, *, stats_file: str | None = None,
-                 model: Any = None) -> None:
+    def __init__(
+        self, bus: Bus, scenario: Scenario, run_id: str, *, stats_file: str | None = None, model: Any = None
+    ) -> None:
         self.bus = bus
         self.sc = scenario
         self.run_id = run_id
@@ -195,8 +204,9 @@ class AquiferService:
 
                 t0 = time.perf_counter()
                 if not wells:
-                    self._interaction = m.InteractionReply(**self._env(-1), well_ids=[], building_ids=[], kinds=[],
-                                                           g_k_per_gj=[])
+                    self._interaction = m.InteractionReply(
+                        **self._env(-1), well_ids=[], building_ids=[], kinds=[], g_k_per_gj=[]
+                    )
                     self._g_abs = np.zeros((0, 0))
                     return self._interaction
                 ids, g = interaction_matrix(self.model.spec, wells, backend=self.sc.aquifer.backend)
@@ -205,8 +215,12 @@ class AquiferService:
                 if not np.all(np.isfinite(g)):
                     raise AquiferError("interaction coefficients hold NaN or infinite values")
                 self._interaction = m.InteractionReply(
-                    **self._env(-1), well_ids=list(ids), building_ids=[by_id[i].building_id for i in ids],
-                    kinds=[by_id[i].kind for i in ids], g_k_per_gj=g.tolist())
+                    **self._env(-1),
+                    well_ids=list(ids),
+                    building_ids=[by_id[i].building_id for i in ids],
+                    kinds=[by_id[i].kind for i in ids],
+                    g_k_per_gj=g.tolist(),
+                )
                 self._g_abs = np.abs(g)
                 log.info("interaction coefficients of %d wells in %.2f s", len(ids), time.perf_counter() - t0)
             return self._interaction
@@ -227,9 +241,14 @@ class AquiferService:
                 if self.ended or self.stepped >= self.sc.periods - 1:
                     return  # the run is over; the coordinator simply left
                 log.warning("coordinator gone: stepping on the agents' local moves")
-                self.bus.publish(self.keys.notice(SENDER), m.Notice(
-                    **self._env(self.stepped + 1), level="warning",
-                    text="coordinator gone; the aquifer steps on the agents' local moves"))
+                self.bus.publish(
+                    self.keys.notice(SENDER),
+                    m.Notice(
+                        **self._env(self.stepped + 1),
+                        level="warning",
+                        text="coordinator gone; the aquifer steps on the agents' local moves",
+                    ),
+                )
             return
         try:
             msg = m.decode_on_key(key, value, self.run_id)
@@ -248,8 +267,9 @@ class AquiferService:
             self.checks.count_invalid(exc)
             log.warning("dropped invalid message on %s: %s", key, exc)
             return
-        why = self.checks.reason(key, msg, doublets=len(self.wells_of[msg.agent_id]) // 2
-                                 if isinstance(msg, m.Applied) else None)
+        why = self.checks.reason(
+            key, msg, doublets=len(self.wells_of[msg.agent_id]) // 2 if isinstance(msg, m.Applied) else None
+        )
         if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
             self.dropped_invalid[key] += 1
             self.checks.drop(key, why, SENDER)
@@ -292,23 +312,41 @@ class AquiferService:
         from aquifer.model import Well, WellKind
 
         doublet: tuple[tuple[str, WellKind, tuple[float, float] | None], ...] = (
-            (rep.warm_well_id, "warm", rep.warm_xy_m), (rep.cold_well_id, "cold", rep.cold_xy_m))
+            (rep.warm_well_id, "warm", rep.warm_xy_m),
+            (rep.cold_well_id, "cold", rep.cold_xy_m),
+        )
         for wid, kind, xy in doublet:
             if xy is None:
                 return
             try:
-                self.model.add_well(Well(wid, rep.agent_id, float(xy[0]), float(xy[1]), kind=kind),
-                                    **({"group": source_group(rep.agent_id, kind)} if _takes_group(self.model) else {}))
+                self.model.add_well(
+                    Well(wid, rep.agent_id, float(xy[0]), float(xy[1]), kind=kind),
+                    **({"group": source_group(rep.agent_id, kind)} if _takes_group(self.model) else {}),
+                )
             except ConfigError as exc:
                 self.dropped_invalid[self.keys.permit_reply(rep.agent_id)] += 1
                 log.warning("permit reply for %s: well %s not added: %s", rep.agent_id, wid, exc)
                 return
             self.wells_of[rep.agent_id].add(wid)
             self.active_from[wid] = rep.active_from_period
-            self.wells_added.append(dict(well_id=wid, building_id=rep.agent_id, kind=kind, x_m=xy[0], y_m=xy[1],
-                                         active_from_period=rep.active_from_period, added_after_period=self.stepped))
-        log.info("doublet %s / %s of %s added (pumps from period %d)", rep.warm_well_id, rep.cold_well_id,
-                 rep.agent_id, rep.active_from_period)
+            self.wells_added.append(
+                dict(
+                    well_id=wid,
+                    building_id=rep.agent_id,
+                    kind=kind,
+                    x_m=xy[0],
+                    y_m=xy[1],
+                    active_from_period=rep.active_from_period,
+                    added_after_period=self.stepped,
+                )
+            )
+        log.info(
+            "doublet %s / %s of %s added (pumps from period %d)",
+            rep.warm_well_id,
+            rep.cold_well_id,
+            rep.agent_id,
+            rep.active_from_period,
+        )
 
     def systems(self) -> list[m.SystemState]:
         """Each building's signed recovery efficiency over all its wells (so far and last full year)."""
@@ -326,11 +364,18 @@ class AquiferService:
                 v_in, v_out = np.where(vol > 0, vol, 0.0), np.where(vol < 0, -vol, 0.0)
                 t_in = np.where(vol > 0, h["temp_in_c"], amb)
                 series.append((w.sign, h["temp_out_c"], v_out, t_in, v_in))
-            out.append(m.SystemState(
-                building_id=b, doublets=sum(1 for wid in self.wells_of[b] if self.active_from[wid] <= self.stepped + 1
-                                            and wid.endswith("-warm")),
-                recovery_efficiency=_finite(system_efficiency(series, amb, "so_far", ppy)),
-                recovery_efficiency_year=_finite(system_efficiency(series, amb, "year", ppy))))
+            out.append(
+                m.SystemState(
+                    building_id=b,
+                    doublets=sum(
+                        1
+                        for wid in self.wells_of[b]
+                        if self.active_from[wid] <= self.stepped + 1 and wid.endswith("-warm")
+                    ),
+                    recovery_efficiency=_finite(system_efficiency(series, amb, "so_far", ppy)),
+                    recovery_efficiency_year=_finite(system_efficiency(series, amb, "year", ppy)),
+                )
+            )
         return out
 
     # -- stepping
@@ -361,17 +406,25 @@ class AquiferService:
             if self.active_from.get(wid, 0) > k:
                 continue  # permitted, not built yet
             stored[wid] = abs(float(wm.stored_energy_gj))
-            wells.append(m.WellState(
-                well_id=wid, building_id=wm.building_id, kind=wm.kind,
-                x_m=self.model.spec.well(wid).x_m, y_m=self.model.spec.well(wid).y_m,
-                temp_c=float(wm.temp_c), flow_m3_per_h=float(res.well_flow_m3_per_h.get(wid, 0.0)),
-                stored_volume_m3=float(wm.stored_volume_m3),
-                thermal_radius_m=max(0.0, float(wm.thermal_radius_volume_m)),
-                thermal_radius_field_m=max(0.0, float(wm.thermal_radius_field_m)),
-                recovery_efficiency=_finite(wm.recovery_efficiency),
-                recovery_efficiency_year=_finite(wm.recovery_efficiency_by_year[-1]
-                                                 if wm.recovery_efficiency_by_year else None),
-                disturbance_k=field.get(wid, 0.0) if field else 0.0))
+            wells.append(
+                m.WellState(
+                    well_id=wid,
+                    building_id=wm.building_id,
+                    kind=wm.kind,
+                    x_m=self.model.spec.well(wid).x_m,
+                    y_m=self.model.spec.well(wid).y_m,
+                    temp_c=float(wm.temp_c),
+                    flow_m3_per_h=float(res.well_flow_m3_per_h.get(wid, 0.0)),
+                    stored_volume_m3=float(wm.stored_volume_m3),
+                    thermal_radius_m=max(0.0, float(wm.thermal_radius_volume_m)),
+                    thermal_radius_field_m=max(0.0, float(wm.thermal_radius_field_m)),
+                    recovery_efficiency=_finite(wm.recovery_efficiency),
+                    recovery_efficiency_year=_finite(
+                        wm.recovery_efficiency_by_year[-1] if wm.recovery_efficiency_by_year else None
+                    ),
+                    disturbance_k=field.get(wid, 0.0) if field else 0.0,
+                )
+            )
         linear = self._disturbance(stored)
         self.max_linear_estimate_k = max(self.max_linear_estimate_k, linear)
         if field:
@@ -379,20 +432,29 @@ class AquiferService:
             self.max_simulated_disturbance_k = max(self.max_simulated_disturbance_k, simulated)
             self.disturbance_from_field = True
         state = m.AquiferState(
-            **self._env(k), wells=wells,
+            **self._env(k),
+            wells=wells,
             subsurface_use_fraction=min(1.0, max(0.0, float(met.subsurface_use_fraction))),
             energy_balance_error=abs(float(res.energy_balance_error)),
-            ambient_temp_c=self.sc.aquifer.ambient_temp_c, step_ms=step_ms,
-            max_interaction_disturbance_k=simulated if field else linear, disturbance_from_field=bool(field),
-            systems=self.systems())
+            ambient_temp_c=self.sc.aquifer.ambient_temp_c,
+            step_ms=step_ms,
+            max_interaction_disturbance_k=simulated if field else linear,
+            disturbance_from_field=bool(field),
+            systems=self.systems(),
+        )
         self.bus.publish(self.keys.aquifer_state, state)
         if (k + 1) % self.sc.aquifer.field_every == 0 or k == self.sc.periods - 1:
             fld = m.AquiferField.from_array(self.model.delta_t_field_k(), self.model.extent_m, **self._env(k))
             self.bus.publish(self.keys.aquifer_field, fld)
         self.stepped = k
         self.decisions.pop(k, None)
-        log.info("period %d stepped in %.0f ms (%d wells flowing%s)", k, step_ms, len(flows),
-                 f", idle: {', '.join(idle)}" if idle else "")
+        log.info(
+            "period %d stepped in %.0f ms (%d wells flowing%s)",
+            k,
+            step_ms,
+            len(flows),
+            f", idle: {', '.join(idle)}" if idle else "",
+        )
         return state
 
     def _disturbance(self, stored_gj: dict[str, float]) -> float:
@@ -433,16 +495,23 @@ class AquiferService:
 
     def stats(self) -> dict[str, Any]:
         st = sorted(self.step_ms)
-        return dict(process="aquifer", run_id=self.run_id, pid=os.getpid(), published=dict(self.bus.published),
-                    dropped_invalid=dict(self.dropped_invalid), dropped_by_reason=self.checks.counts(self.bus),
-                    periods_stepped=self.stepped + 1,
-                    build_s=round(self.build_s, 3),
-                    step_ms_median=st[len(st) // 2] if st else None, step_ms_max=st[-1] if st else None,
-                    idle_agents={str(k): v for k, v in self.idle_wells.items()},
-                    max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)),
-                    max_simulated_disturbance_k=self.max_simulated_disturbance_k if self.disturbance_from_field else None,
-                    max_linear_disturbance_estimate_k=self.max_linear_estimate_k,
-                    max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)),
-                    wells_added=self.wells_added,
-                    backend=getattr(self.model, "backend", None),
-                    interaction_backend=self.sc.aquifer.backend if self._interaction is not None else None)
+        return dict(
+            process="aquifer",
+            run_id=self.run_id,
+            pid=os.getpid(),
+            published=dict(self.bus.published),
+            dropped_invalid=dict(self.dropped_invalid),
+            dropped_by_reason=self.checks.counts(self.bus),
+            periods_stepped=self.stepped + 1,
+            build_s=round(self.build_s, 3),
+            step_ms_median=st[len(st) // 2] if st else None,
+            step_ms_max=st[-1] if st else None,
+            idle_agents={str(k): v for k, v in self.idle_wells.items()},
+            max_energy_balance_error=float(getattr(self.model, "max_energy_balance_error", 0.0)),
+            max_simulated_disturbance_k=self.max_simulated_disturbance_k if self.disturbance_from_field else None,
+            max_linear_disturbance_estimate_k=self.max_linear_estimate_k,
+            max_attribution_error_k=float(getattr(self.model, "max_attribution_error_k", 0.0)),
+            wells_added=self.wells_added,
+            backend=getattr(self.model, "backend", None),
+            interaction_backend=self.sc.aquifer.backend if self._interaction is not None else None,
+        )

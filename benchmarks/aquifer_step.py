@@ -55,8 +55,9 @@ def seasonal_flows(wells: list[Well], week: int, peak_m3_per_h: float = 80.0) ->
     return flows, temps
 
 
-def ms_per_period(cell_size_m: float, weeks: int, warmup: int, substeps: int, solver: str,
-                  backend: str = "embedded") -> tuple[float, float]:
+def ms_per_period(
+    cell_size_m: float, weeks: int, warmup: int, substeps: int, solver: str, backend: str = "embedded"
+) -> tuple[float, float]:
     wells = doublets()
     spec = paper_aquifer(cell_size_m, wells=tuple(wells))
     if backend == "mf6":
@@ -91,8 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     out = {}
     for n, cell in ((100, 10.0), (200, 5.0)):
         ms, err = ms_per_period(cell, args.weeks, args.warmup, args.substeps, args.solver)
-        print(f"{n} x {n} cells ({cell:g} m), 20 wells, {args.substeps} substeps, solver {args.solver}: "
-              f"median {ms:.1f} ms per weekly period, largest balance error {err:.1e}", file=sys.stderr)
+        print(
+            f"{n} x {n} cells ({cell:g} m), 20 wells, {args.substeps} substeps, solver {args.solver}: "
+            f"median {ms:.1f} ms per weekly period, largest balance error {err:.1e}",
+            file=sys.stderr,
+        )
         out[f"ms_per_period_{n}"] = round(ms, 1)
         t0 = time.perf_counter()
         interaction_matrix(paper_aquifer(cell, wells=tuple(doublets())))
@@ -104,8 +108,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"MODFLOW 6 backend: skipped ({paths.lib_problem or paths.exe_problem}; {INSTALL_HINT})", file=sys.stderr)
     else:
         ms, err = ms_per_period(10.0, args.mf6_weeks, 1, args.substeps, args.solver, backend="mf6")
-        print(f"100 x 100 cells (10 m), 20 wells, {args.substeps} time steps, MODFLOW 6 live (libmf6): "
-              f"median {ms:.1f} ms per weekly period, largest balance error {err:.1e}", file=sys.stderr)
+        print(
+            f"100 x 100 cells (10 m), 20 wells, {args.substeps} time steps, MODFLOW 6 live (libmf6): "
+            f"median {ms:.1f} ms per weekly period, largest balance error {err:.1e}",
+            file=sys.stderr,
+        )
         out["mf6_ms_per_period_100"] = round(ms, 1)
         out["mf6_over_embedded_100"] = round(ms / out["ms_per_period_100"], 1)
     print(json.dumps(out))

@@ -46,8 +46,8 @@ import re
 import tempfile
 from pathlib import Path
 
-from grid.runtime.launcher import RunOptions, run
 from grid.protocol.scenario import scenario_path
+from grid.runtime.launcher import RunOptions, run
 
 
 def scenario_file(name: str, periods: int | None, folder: Path, compare: bool = False) -> str:
@@ -98,20 +98,34 @@ def main(argv: list[str] | None = None) -> int:
     scen_compare = scenario_file(args.scenario, args.periods, base, compare=True)
     runs = {}
     for alg in ("accept", "admm", "centralized"):
-        summ = run(RunOptions(scenario=scen_compare if alg == "admm" else scen, out=base / alg, algorithm=alg,
-                              live_view=False, progress=None, log_level="WARNING"))
+        summ = run(
+            RunOptions(
+                scenario=scen_compare if alg == "admm" else scen,
+                out=base / alg,
+                algorithm=alg,
+                live_view=False,
+                progress=None,
+                log_level="WARNING",
+            )
+        )
         if summ["periods_completed"] != summ["scenario"]["periods"]:
             raise SystemExit(f"{alg} run ended after {summ['periods_completed']} periods ({summ['end_reason']})")
         runs[alg] = summ
         oc = summ["outcome"]
-        print(f"{alg:>12}: {summ['wall_s']:7.1f} s, cost {oc['total_cost']:10.2f}, rounds median "
-              f"{oc['rounds_median']:g} (max {oc['rounds_max']}), violations {violations(oc)}, "
-              f"net energy {oc['cumulative_net_energy_gj']:.1f} GJ, fallbacks {oc['periods_fallback']}, "
-              f"least-violating {oc['periods_least_violating']}", flush=True)
-        print(f"{'':>12}  disturbance: planned {oc['max_planned_disturbance_k']:.4f} K, planned model on the "
-              f"applied flows {oc['max_realized_model_disturbance_k']:.4f} K, simulated field "
-              f"{oc['max_simulated_disturbance_k'] if oc['max_simulated_disturbance_k'] is not None else 'n/a'} K "
-              f"(limit {oc['interaction_limit_k']:g} K)", flush=True)
+        print(
+            f"{alg:>12}: {summ['wall_s']:7.1f} s, cost {oc['total_cost']:10.2f}, rounds median "
+            f"{oc['rounds_median']:g} (max {oc['rounds_max']}), violations {violations(oc)}, "
+            f"net energy {oc['cumulative_net_energy_gj']:.1f} GJ, fallbacks {oc['periods_fallback']}, "
+            f"least-violating {oc['periods_least_violating']}",
+            flush=True,
+        )
+        print(
+            f"{'':>12}  disturbance: planned {oc['max_planned_disturbance_k']:.4f} K, planned model on the "
+            f"applied flows {oc['max_realized_model_disturbance_k']:.4f} K, simulated field "
+            f"{oc['max_simulated_disturbance_k'] if oc['max_simulated_disturbance_k'] is not None else 'n/a'} K "
+            f"(limit {oc['interaction_limit_k']:g} K)",
+            flush=True,
+        )
     dist, cen, unc = (runs[a]["outcome"] for a in ("admm", "centralized", "accept"))
     v_dist, v_cen, v_unc = violations(dist), violations(cen), violations(unc)
     planned = {a: [p.get("planned_cost") for p in runs[a]["coordination"]] for a in ("admm", "centralized")}

@@ -81,10 +81,14 @@ def main() -> int:
     period_ms = [p["wall_ms"] for p in summ["coordination"]]
     for line in tail:
         print(line)
-    print(f"scenario {args.scenario}: exit {rc}, {summ['periods_completed']} periods, "
-          f"{len(summ['processes'])} processes, published == recorded: {summ['published_equals_recorded']}")
-    print(f"per period: median {statistics.median(period_ms):.0f} ms; slowest agent solve per round: "
-          f"median {statistics.median(solve):.0f} ms; rounds measured: {len(overhead)}")
+    print(
+        f"scenario {args.scenario}: exit {rc}, {summ['periods_completed']} periods, "
+        f"{len(summ['processes'])} processes, published == recorded: {summ['published_equals_recorded']}"
+    )
+    print(
+        f"per period: median {statistics.median(period_ms):.0f} ms; slowest agent solve per round: "
+        f"median {statistics.median(solve):.0f} ms; rounds measured: {len(overhead)}"
+    )
     print(f"launcher's own peak RSS figure: {summ['peak_rss_mb']:.0f} MB; outputs in {out}")
     result = {
         "default_wall_s": round(wall, 1),
@@ -93,7 +97,8 @@ def main() -> int:
         "periods_completed": summ["periods_completed"],
         "published_equals_recorded": summ["published_equals_recorded"],
         "default_rounds_median": statistics.median([p["rounds"] for p in summ["coordination"]])
-        if summ["coordination"] else None,
+        if summ["coordination"]
+        else None,
         "default_active_wells_final": (summ.get("city") or {}).get("active_wells"),
     }
     print(json.dumps(result))

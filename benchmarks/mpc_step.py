@@ -121,17 +121,23 @@ def main() -> None:
     res["weeks"] = args.weeks
 
     print(f"paper2016, {args.weeks} closed-loop weeks, N = 45")
-    print(f"  (a)  MIQP, DPP + persistent SCIP model : median {res['miqp_ms_median']:.1f} ms, p90 {np.percentile(pr['a'], 90):.1f} ms")
+    print(
+        f"  (a)  MIQP, DPP + persistent SCIP model : median {res['miqp_ms_median']:.1f} ms, p90 {np.percentile(pr['a'], 90):.1f} ms"
+    )
     print(f"  (a') of which inside SCIP              : median {res['miqp_solver_ms_median']:.1f} ms")
     print(f"       modelling overhead (a - a')       : median {res['miqp_overhead_ms_median']:.1f} ms")
     print(f"  (b)  MIQP rebuilt every step           : median {res['rebuild_ms_median']:.1f} ms")
     print(f"  (c)  fixed-mode QP (Clarabel)          : median {res['qp_ms_median']:.1f} ms")
     print(f"       MIQP vs QP optimum, max rel diff  : {pr['max_rel_diff_qp_vs_miqp']:.2e}")
-    print(f"  ref  MIQP via cvxpy's stock SCIP path  : median {res['miqp_stock_interface_ms_median']:.1f} ms "
-          f"(SCIP {res['miqp_stock_interface_solver_ms_median']:.1f} ms)")
+    print(
+        f"  ref  MIQP via cvxpy's stock SCIP path  : median {res['miqp_stock_interface_ms_median']:.1f} ms "
+        f"(SCIP {res['miqp_stock_interface_solver_ms_median']:.1f} ms)"
+    )
     print(f"physical, {args.weeks} weeks, binaries on the first {ph['binary_steps']} steps")
-    print(f"  (d)  MIQP                              : median {res['physical_miqp_ms_median']:.1f} ms "
-          f"(SCIP {res['physical_miqp_solver_ms_median']:.1f} ms), weeks with backup {ph['backup_weeks']}")
+    print(
+        f"  (d)  MIQP                              : median {res['physical_miqp_ms_median']:.1f} ms "
+        f"(SCIP {res['physical_miqp_solver_ms_median']:.1f} ms), weeks with backup {ph['backup_weeks']}"
+    )
     targets = {
         "miqp_ms_median<=100": res["miqp_ms_median"] <= 100,
         "overhead<=15": res["miqp_overhead_ms_median"] <= 15,
@@ -139,8 +145,10 @@ def main() -> None:
         "physical_miqp_ms_median<=300": res["physical_miqp_ms_median"] <= 300,
     }
     print("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in targets.items()))
-    print(f"total benchmark time {time.perf_counter() - t0:.1f} s; "
-          f"1-min load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after ({os.cpu_count()} cores)")
+    print(
+        f"total benchmark time {time.perf_counter() - t0:.1f} s; "
+        f"1-min load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after ({os.cpu_count()} cores)"
+    )
     print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()}))
 
 

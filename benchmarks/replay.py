@@ -78,10 +78,12 @@ def default_run_mcap() -> Path | None:
 
 def cold_replay_s(source: Path, rrd: Path) -> float:
     """Wall time of one replay in a fresh interpreter (imports included)."""
-    code = ("import sys, time; t = time.perf_counter(); "
-            "from grid.record.replay import replay_to_rerun; "
-            f"replay_to_rerun({str(source)!r}, {str(rrd)!r}); "
-            "print(time.perf_counter() - t)")
+    code = (
+        "import sys, time; t = time.perf_counter(); "
+        "from grid.record.replay import replay_to_rerun; "
+        f"replay_to_rerun({str(source)!r}, {str(rrd)!r}); "
+        "print(time.perf_counter() - t)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=ROOT)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-2000:])
@@ -104,9 +106,13 @@ def main(argv: list[str] | None = None) -> int:
         source = args.mcap if args.mcap else (None if args.synthetic else default_run_mcap())
         if source is None:
             source = tmpdir / "synthetic-default.mcap"
-            counts = fx.write_mcap(source, fx.synthetic_run(
-                "bench", buildings=10, periods=180, horizon=45, max_rounds=8, field_every=1,
-                field_shape=(100, 100)), chunk_size=128 * 1024)
+            counts = fx.write_mcap(
+                source,
+                fx.synthetic_run(
+                    "bench", buildings=10, periods=180, horizon=45, max_rounds=8, field_every=1, field_shape=(100, 100)
+                ),
+                chunk_size=128 * 1024,
+            )
             kind = "synthetic"
             what = "a synthetic default-size log (10 buildings, 180 periods, rounds, every message type)"
             print(f"wrote {sum(counts.values())} messages to {what} ({source.stat().st_size / 1e6:.1f} MB)")
@@ -127,9 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             cpu.append(time.process_time() - c0)
         replay_s = statistics.median(times)
         cpu_s = statistics.median(cpu)
-        print(f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
-              f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
-              f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}")
+        print(
+            f"replayed {result.messages} messages ({result.invalid} invalid) of {what} "
+            f"into a {rrd.stat().st_size / 1e6:.1f} MB .rrd: median {replay_s:.2f} s of {args.repeat} "
+            f"(min {min(times):.2f} s, max {max(times):.2f} s); load average {os.getloadavg()[0]:.2f}"
+        )
         # calibration, same run: only parsing the payloads with the standard library's json
         from grid.record.mcap_reader import read_mcap
 
@@ -142,8 +150,10 @@ def main(argv: list[str] | None = None) -> int:
             parse.append(time.perf_counter() - t0)
         json_s = statistics.median(parse)
         mb = sum(len(d) for d in payloads) / 1e6
-        print(f"json.loads alone over the same {len(payloads)} payloads ({mb:.1f} MB of JSON): median {json_s:.2f} s "
-              f"-> the replay runs at {json_s / replay_s:.2f}x the speed of merely parsing them")
+        print(
+            f"json.loads alone over the same {len(payloads)} payloads ({mb:.1f} MB of JSON): median {json_s:.2f} s "
+            f"-> the replay runs at {json_s / replay_s:.2f}x the speed of merely parsing them"
+        )
         cold_s = cold_replay_s(source, tmpdir / "cold.rrd")
         print(f"the same replay in a fresh interpreter, imports included: {cold_s:.2f} s")
         out = {

@@ -42,9 +42,15 @@ def one_run(scenario: str, out: Path, live_view: bool) -> dict:
             first = time.monotonic() - t0
     rc = proc.wait(timeout=600)
     summ = json.loads((out / "summary.json").read_text())
-    return dict(rc=rc, startup_s=first, wall_s=time.monotonic() - t0,
-                overhead_ms=summ.get("round_overhead_ms_median"), equal=summ["published_equals_recorded"],
-                periods=summ["periods_completed"], secure=summ.get("security", {}).get("enabled", False))
+    return dict(
+        rc=rc,
+        startup_s=first,
+        wall_s=time.monotonic() - t0,
+        overhead_ms=summ.get("round_overhead_ms_median"),
+        equal=summ["published_equals_recorded"],
+        periods=summ["periods_completed"],
+        secure=summ.get("security", {}).get("enabled", False),
+    )
 
 
 def main() -> int:

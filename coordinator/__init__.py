@@ -31,10 +31,25 @@ from typing import TYPE_CHECKING, Any
 
 from grid import __version__
 
-_ALGORITHM = ("AcceptPlans", "make_algorithm", "CoordinationAlgorithm", "PeriodContext", "CouplingLimits",
-              "Interaction", "RoundInput", "RoundRequest", "DecisionDraft")
-_ARRAYS = ("plan_from_arrays", "plan_from_solution", "interaction_from_pairs", "period_context", "run_period",
-           "PeriodRun")
+_ALGORITHM = (
+    "AcceptPlans",
+    "make_algorithm",
+    "CoordinationAlgorithm",
+    "PeriodContext",
+    "CouplingLimits",
+    "Interaction",
+    "RoundInput",
+    "RoundRequest",
+    "DecisionDraft",
+)
+_ARRAYS = (
+    "plan_from_arrays",
+    "plan_from_solution",
+    "interaction_from_pairs",
+    "period_context",
+    "run_period",
+    "PeriodRun",
+)
 
 #: public name -> the module that defines it (imported on first access)
 _EXPORTS: dict[str, str] = {
@@ -49,10 +64,25 @@ __all__ = list(_EXPORTS)
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from coordinator.admm import AdmmCoordination, AdmmSettings, PeriodOutcome
-    from coordinator.algorithm import (AcceptPlans, CoordinationAlgorithm, CouplingLimits, DecisionDraft,
-                                       Interaction, PeriodContext, RoundInput, RoundRequest, make_algorithm)
-    from coordinator.arrays import (PeriodRun, interaction_from_pairs, period_context, plan_from_arrays,
-                                    plan_from_solution, run_period)
+    from coordinator.algorithm import (
+        AcceptPlans,
+        CoordinationAlgorithm,
+        CouplingLimits,
+        DecisionDraft,
+        Interaction,
+        PeriodContext,
+        RoundInput,
+        RoundRequest,
+        make_algorithm,
+    )
+    from coordinator.arrays import (
+        PeriodRun,
+        interaction_from_pairs,
+        period_context,
+        plan_from_arrays,
+        plan_from_solution,
+        run_period,
+    )
     from coordinator.centralized import CentralizedCoordination, JointSolution, solve_joint
     from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection
 

@@ -18,14 +18,20 @@ log = logging.getLogger("coordinator")
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m coordinator", description="The grid coordinator (period cycle).")
     p.add_argument("--scenario", default="default", help="shipped scenario name or TOML path")
-    p.add_argument("--wait-for", action="append", default=None, metavar="SERVICE",
-                   help="wait for this service's liveliness token (ates/<run>/SERVICE/alive) before "
-                        "the first period (repeatable; default: aquifer and recorder)")
-    p.add_argument("--no-interaction", action="store_true",
-                   help="do not query the aquifer's interaction coefficients")
-    p.add_argument("--algorithm", default=None,
-                   help="coordination algorithm instead of the scenario's coordination.algorithm "
-                        "(accept, admm, centralized)")
+    p.add_argument(
+        "--wait-for",
+        action="append",
+        default=None,
+        metavar="SERVICE",
+        help="wait for this service's liveliness token (ates/<run>/SERVICE/alive) before "
+        "the first period (repeatable; default: aquifer and recorder)",
+    )
+    p.add_argument("--no-interaction", action="store_true", help="do not query the aquifer's interaction coefficients")
+    p.add_argument(
+        "--algorithm",
+        default=None,
+        help="coordination algorithm instead of the scenario's coordination.algorithm (accept, admm, centralized)",
+    )
     add_common_args(p)
     return p
 
@@ -38,8 +44,15 @@ def main(argv: list[str] | None = None) -> int:
         from coordinator.cycle import Coordinator
 
         algorithm = make_algorithm(args.algorithm, sc.coordination) if args.algorithm else None
-        coord = Coordinator(bus, sc, args.run_id, algorithm, wait_for=tuple(args.wait_for or ("aquifer", "recorder")),
-                            query_interaction=not args.no_interaction, stats_file=args.stats_file)
+        coord = Coordinator(
+            bus,
+            sc,
+            args.run_id,
+            algorithm,
+            wait_for=tuple(args.wait_for or ("aquifer", "recorder")),
+            query_interaction=not args.no_interaction,
+            stats_file=args.stats_file,
+        )
         coord.attach()
         coord.run(stop)
 

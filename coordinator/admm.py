@@ -58,8 +58,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -226,10 +226,15 @@ class AdmmCoordination:
                 oc.planned_cost = sum(_local_cost(rnd.plans[a]) for a in agents)
                 # the agents' own optima are jointly feasible: together they are the joint optimum
                 oc.reference_cost = oc.planned_cost if self.settings.reference else None
-                return draft_from_plans(rnd.plans, agents, coupling_feasible=True, planned_cost=oc.planned_cost,
-                                        reference_cost=oc.reference_cost,
-                                        note="first plans satisfy every coupling constraint",
-                                        max_planned_disturbance_k=rep.max_disturbance_k)
+                return draft_from_plans(
+                    rnd.plans,
+                    agents,
+                    coupling_feasible=True,
+                    planned_cost=oc.planned_cost,
+                    reference_cost=oc.reference_cost,
+                    note="first plans satisfy every coupling constraint",
+                    max_planned_disturbance_k=rep.max_disturbance_k,
+                )
             if ctx.max_rounds < 1 or rnd.final:
                 return self._safe_fallback(rnd, "no coordination round allowed (round limit 0)")
             self._init_duals(agents)
@@ -259,7 +264,9 @@ class AdmmCoordination:
         for a in agents:
             self.w[a] = self.w[a] + x[a] - z_new[a]
         r = math.sqrt(sum(float(np.sum((x[a] - z_new[a]) ** 2)) for a in agents))
-        sd = math.inf if first else self.rho * math.sqrt(sum(float(np.sum((z_new[a] - self.z[a]) ** 2)) for a in agents))
+        sd = (
+            math.inf if first else self.rho * math.sqrt(sum(float(np.sum((z_new[a] - self.z[a]) ** 2)) for a in agents))
+        )
         self.z = z_new
         n = len(agents) * ctx.horizon
         xn = math.sqrt(sum(float(np.sum(x[a] ** 2)) for a in agents))
@@ -271,9 +278,18 @@ class AdmmCoordination:
         # settle the binaries: agreement (primal residual) is what ends it.
         converged = (not first) and r <= eps_pri
         oc.primal_residual_gj, oc.dual_residual_gj = r, (0.0 if math.isinf(sd) else sd)
-        oc.history.append(dict(round=rnd.round, primal_gj=r, dual_gj=oc.dual_residual_gj, rho=self.rho,
-                               eps_pri=eps_pri, eps_dual=eps_dual, projection_ms=proj.last_ms,
-                               set_nonempty=float(proj.last_feasible)))
+        oc.history.append(
+            dict(
+                round=rnd.round,
+                primal_gj=r,
+                dual_gj=oc.dual_residual_gj,
+                rho=self.rho,
+                eps_pri=eps_pri,
+                eps_dual=eps_dual,
+                projection_ms=proj.last_ms,
+                set_nonempty=float(proj.last_feasible),
+            )
+        )
         oc.converged = converged
         if converged or rnd.round >= self.fix_at:
             self.phase = "finish"
@@ -297,9 +313,14 @@ class AdmmCoordination:
     def _request(self, fix: bool, r: float, sd: float) -> RoundRequest:
         agents = self._period()[0].agents
         return RoundRequest(
-            rho=self.rho, targets_gj={a: [float(v) for v in self.z[a]] for a in agents},
-            duals_gj={a: [float(v) for v in self.w[a]] for a in agents}, fix_binaries=fix,
-            primal_residual=r, dual_residual=sd, want_problem=fix)
+            rho=self.rho,
+            targets_gj={a: [float(v) for v in self.z[a]] for a in agents},
+            duals_gj={a: [float(v) for v in self.w[a]] for a in agents},
+            fix_binaries=fix,
+            primal_residual=r,
+            dual_residual=sd,
+            want_problem=fix,
+        )
 
     def _finish(self, rnd: RoundInput) -> DecisionDraft:
         ctx, coupling, oc = self._period()
@@ -313,9 +334,16 @@ class AdmmCoordination:
         fixed_u = {a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in agents if a not in problems}
         binaries, which = self._choose_binaries(problems, fixed)
         try:
-            sol = solve_joint(problems, coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
-                              fix_binaries=True, binaries=binaries, mip_gap=self.settings.mip_gap,
-                              time_limit_s=self.settings.time_limit_s)
+            sol = solve_joint(
+                problems,
+                coupling,
+                fixed_energy_gj=fixed,
+                fixed_u_m3_per_h=fixed_u,
+                fix_binaries=True,
+                binaries=binaries,
+                mip_gap=self.settings.mip_gap,
+                time_limit_s=self.settings.time_limit_s,
+            )
         except GridError as exc:
             return self._safe_fallback(rnd, f"the finish found no answer ({exc})")
         if self.settings.reference:
@@ -325,24 +353,37 @@ class AdmmCoordination:
         oc.least_violating = sol.least_violating
         oc.planned_cost = sol.total_cost
         if oc.converged:
-            parts = [f"ADMM converged in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ); "
-                     f"binaries of {which} fixed, convex remainder finished"]
+            parts = [
+                f"ADMM converged in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ); "
+                f"binaries of {which} fixed, convex remainder finished"
+            ]
         else:
             oc.fallback = True
-            parts = [f"ADMM did not converge in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ): "
-                     f"safe fallback = binaries of {which} fixed, convex remainder finished"]
+            parts = [
+                f"ADMM did not converge in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ): "
+                f"safe fallback = binaries of {which} fixed, convex remainder finished"
+            ]
         if sol.fixed_agents:
             parts.append("held at their last plans: " + ", ".join(sol.fixed_agents))
         if sol.least_violating:
             parts.append(sol.note)
-        return draft_from_joint(sol, coupling_feasible=sol.coupling_feasible, primal_residual=oc.primal_residual_gj,
-                                dual_residual=oc.dual_residual_gj, max_planned_disturbance_k=sol.report.max_disturbance_k,
-                                fallback=oc.fallback, least_violating=sol.least_violating,
-                                planned_cost=sol.total_cost, reference_cost=oc.reference_cost,
-                                reference_ms=oc.reference_ms, note="; ".join(parts))
+        return draft_from_joint(
+            sol,
+            coupling_feasible=sol.coupling_feasible,
+            primal_residual=oc.primal_residual_gj,
+            dual_residual=oc.dual_residual_gj,
+            max_planned_disturbance_k=sol.report.max_disturbance_k,
+            fallback=oc.fallback,
+            least_violating=sol.least_violating,
+            planned_cost=sol.total_cost,
+            reference_cost=oc.reference_cost,
+            reference_ms=oc.reference_ms,
+            note="; ".join(parts),
+        )
 
-    def _choose_binaries(self, problems: Mapping[str, LocalProblem],
-                         fixed: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray], str]:
+    def _choose_binaries(
+        self, problems: Mapping[str, LocalProblem], fixed: Mapping[str, np.ndarray]
+    ) -> tuple[dict[str, np.ndarray], str]:
         """Each agent's binaries for the finish: its last ADMM answer or its own first plan.
 
         Both whole sets are tried on the fixed-binary joint problem; from the
@@ -386,15 +427,22 @@ class AdmmCoordination:
             return combo, "the agents' own first plans"
         return combo, f"the last ADMM answers ({n_own} of {len(problems)} agents: their own first plans)"
 
-    def _reference(self, problems: Mapping[str, LocalProblem], fixed: Mapping[str, np.ndarray],
-                   fixed_u: Mapping[str, np.ndarray]) -> None:
+    def _reference(
+        self, problems: Mapping[str, LocalProblem], fixed: Mapping[str, np.ndarray], fixed_u: Mapping[str, np.ndarray]
+    ) -> None:
         """The centralized MIQP of the same period (same problems, same coupling set)."""
         ctx, coupling, oc = self._period()
         t0 = time.perf_counter()
         try:
-            ref = solve_joint(problems, coupling, fixed_energy_gj=fixed, fixed_u_m3_per_h=fixed_u,
-                              fix_binaries=False, mip_gap=self.settings.mip_gap,
-                              time_limit_s=self.settings.time_limit_s)
+            ref = solve_joint(
+                problems,
+                coupling,
+                fixed_energy_gj=fixed,
+                fixed_u_m3_per_h=fixed_u,
+                fix_binaries=False,
+                mip_gap=self.settings.mip_gap,
+                time_limit_s=self.settings.time_limit_s,
+            )
             oc.reference_cost = ref.total_cost if not ref.least_violating else None
         except GridError as exc:
             log.warning("period %d: reference solve failed: %s", ctx.period, exc)

@@ -36,8 +36,9 @@ the round-0 plans (``Clock.want_problem``); a :class:`RoundRequest` with
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -189,11 +190,16 @@ def _admm(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
 
     if coordination is None:
         return AdmmCoordination()
-    return AdmmCoordination(AdmmSettings(rho=coordination.rho, fix_round=coordination.fix_binaries_after,
-                                         mip_gap=coordination.central_mip_gap,
-                                         time_limit_s=coordination.central_time_limit_s,
-                                         reference=coordination.compare_centralized,
-                                         greedy_max_agents=coordination.finish_greedy_max_agents))
+    return AdmmCoordination(
+        AdmmSettings(
+            rho=coordination.rho,
+            fix_round=coordination.fix_binaries_after,
+            mip_gap=coordination.central_mip_gap,
+            time_limit_s=coordination.central_time_limit_s,
+            reference=coordination.compare_centralized,
+            greedy_max_agents=coordination.finish_greedy_max_agents,
+        )
+    )
 
 
 def _centralized(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
@@ -201,8 +207,7 @@ def _centralized(coordination: CoordinationSection | None) -> CoordinationAlgori
 
     if coordination is None:
         return CentralizedCoordination()
-    return CentralizedCoordination(mip_gap=coordination.central_mip_gap,
-                                   time_limit_s=coordination.central_time_limit_s)
+    return CentralizedCoordination(mip_gap=coordination.central_mip_gap, time_limit_s=coordination.central_time_limit_s)
 
 
 #: name (grid.protocol.algorithms.ALGORITHM_NAMES) -> factory(coordination section

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -86,14 +87,38 @@ def plan_from_arrays(
     d = np.zeros(n) if demand_gj is None else require_finite_array("demand_gj", demand_gj, n)
     h = (u < 0) if s_h is None else require_finite_array("s_h", s_h, n) >= 0.5
     c = (u > 0) if s_n is None else require_finite_array("s_n", s_n, n) >= 0.5
-    return Plan(sender=agent_id, run_id=RUN_ID, period=period, sim_time_h=period * period_h, agent_id=agent_id,
-                round=round_no, u_m3_per_h=u.tolist(), energy_in_gj=e.tolist(), q_s_gj=q.tolist(),
-                demand_gj=d.tolist(), s_h=[int(x) for x in h], s_n=[int(x) for x in c], cost=float(cost),
-                status=status[:64], solve_ms=0.0, loss_a=loss_a, local_cost=local_cost, problem=problem)
+    return Plan(
+        sender=agent_id,
+        run_id=RUN_ID,
+        period=period,
+        sim_time_h=period * period_h,
+        agent_id=agent_id,
+        round=round_no,
+        u_m3_per_h=u.tolist(),
+        energy_in_gj=e.tolist(),
+        q_s_gj=q.tolist(),
+        demand_gj=d.tolist(),
+        s_h=[int(x) for x in h],
+        s_n=[int(x) for x in c],
+        cost=float(cost),
+        status=status[:64],
+        solve_ms=0.0,
+        loss_a=loss_a,
+        local_cost=local_cost,
+        problem=problem,
+    )
 
 
-def plan_from_solution(agent_id: str, solution: Any, *, loss_a: float | None = None, problem: Any = None,
-                       period: int = 0, round_no: int = 0, period_h: float = 168.0) -> Plan:
+def plan_from_solution(
+    agent_id: str,
+    solution: Any,
+    *,
+    loss_a: float | None = None,
+    problem: Any = None,
+    period: int = 0,
+    round_no: int = 0,
+    period_h: float = 168.0,
+) -> Plan:
     """A :class:`Plan` from an MPC answer (``agents.mpc.MpcPlan`` or anything with its arrays).
 
     ``local_cost`` is the answer's cost without the coordination term when it
@@ -104,14 +129,27 @@ def plan_from_solution(agent_id: str, solution: Any, *, loss_a: float | None = N
     cost = float(solution.cost)
     demand = getattr(solution, "demand_gj", None)
     return plan_from_arrays(
-        agent_id, solution.u_m3_per_h, solution.energy_in_gj, q_s_gj=solution.q_s_gj,
-        demand_gj=demand if demand is not None and len(demand) else None, s_h=solution.s_h, s_n=solution.s_n,
-        cost=cost, local_cost=local if math.isfinite(local) else cost, loss_a=loss_a, problem=problem,
-        period=period, round_no=round_no, period_h=period_h, status=str(getattr(solution, "status", "optimal")))
+        agent_id,
+        solution.u_m3_per_h,
+        solution.energy_in_gj,
+        q_s_gj=solution.q_s_gj,
+        demand_gj=demand if demand is not None and len(demand) else None,
+        s_h=solution.s_h,
+        s_n=solution.s_n,
+        cost=cost,
+        local_cost=local if math.isfinite(local) else cost,
+        loss_a=loss_a,
+        problem=problem,
+        period=period,
+        round_no=round_no,
+        period_h=period_h,
+        status=str(getattr(solution, "status", "optimal")),
+    )
 
 
-def interaction_from_pairs(building_ids: Sequence[str],
-                           g_pairs_k_per_gj: Mapping[tuple[str, str], float]) -> Interaction:
+def interaction_from_pairs(
+    building_ids: Sequence[str], g_pairs_k_per_gj: Mapping[tuple[str, str], float]
+) -> Interaction:
     """Two wells per building; ``g_pairs_k_per_gj[(target_well, source_well)] = |G|`` [K per GJ].
 
     Well ids are ``<building>-warm`` and ``<building>-cold``; the sign of each
@@ -131,16 +169,31 @@ def interaction_from_pairs(building_ids: Sequence[str],
     return Interaction(tuple(ids), tuple(b for b in building_ids for _ in range(2)), kinds, g)
 
 
-def period_context(agents: Sequence[str], horizon: int, limits: CouplingLimits, *,
-                   interaction: Interaction | None = None, period: int = 0, period_h: float = 168.0,
-                   max_rounds: int = 10, applied_energy_gj: Mapping[str, Sequence[float]] | None = None
-                   ) -> PeriodContext:
+def period_context(
+    agents: Sequence[str],
+    horizon: int,
+    limits: CouplingLimits,
+    *,
+    interaction: Interaction | None = None,
+    period: int = 0,
+    period_h: float = 168.0,
+    max_rounds: int = 10,
+    applied_energy_gj: Mapping[str, Sequence[float]] | None = None,
+) -> PeriodContext:
     """The :class:`PeriodContext` of one period; ``applied_energy_gj`` per agent, oldest period first."""
     applied = {a: [float(x) for x in (applied_energy_gj or {}).get(a, [])] for a in agents}
-    return PeriodContext(period=period, sim_time_h=period * period_h, period_h=period_h, horizon=horizon,
-                         agents=tuple(agents), max_rounds=max_rounds, limits=limits, interaction=interaction,
-                         cumulative_net_energy_gj=float(sum(sum(v) for v in applied.values())),
-                         applied_energy_gj=applied)
+    return PeriodContext(
+        period=period,
+        sim_time_h=period * period_h,
+        period_h=period_h,
+        horizon=horizon,
+        agents=tuple(agents),
+        max_rounds=max_rounds,
+        limits=limits,
+        interaction=interaction,
+        cumulative_net_energy_gj=float(sum(sum(v) for v in applied.values())),
+        applied_energy_gj=applied,
+    )
 
 
 @dataclass(frozen=True)
@@ -178,7 +231,8 @@ def run_period(algorithm: Any, ctx: PeriodContext, respond: Responder) -> Period
     """
     algorithm.start_period(ctx)
     requests: list[RoundRequest] = [
-        RoundRequest(rho=0.0, want_problem=bool(getattr(algorithm, "wants_problems_at_clock", False)))]
+        RoundRequest(rho=0.0, want_problem=bool(getattr(algorithm, "wants_problems_at_clock", False)))
+    ]
     history: list[dict[str, Plan]] = []
 
     def collect(round_no: int) -> tuple[dict[str, Plan], frozenset[str]]:
@@ -196,5 +250,13 @@ def run_period(algorithm: Any, ctx: PeriodContext, respond: Responder) -> Period
     return PeriodRun(decided.draft, tuple(history), tuple(requests))
 
 
-__all__ = ["plan_from_arrays", "plan_from_solution", "interaction_from_pairs", "period_context", "run_period",
-           "PeriodRun", "Responder", "RUN_ID"]
+__all__ = [
+    "plan_from_arrays",
+    "plan_from_solution",
+    "interaction_from_pairs",
+    "period_context",
+    "run_period",
+    "PeriodRun",
+    "Responder",
+    "RUN_ID",
+]

@@ -33,8 +33,9 @@ from __future__ import annotations
 import logging
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any
 
 import cvxpy as cp
 import cvxpy.settings as s
@@ -99,18 +100,19 @@ class _Block:
         self.pa = pa
         n = pa.n_cols
         self.integer = binaries is None and pa.bool_cols.size > 0
-        self.x = cp.Variable(n, boolean=[tuple(int(j) for j in pa.bool_cols)] if self.integer else False,
-                             name=f"x_{agent}")
+        self.x = cp.Variable(
+            n, boolean=[tuple(int(j) for j in pa.bool_cols)] if self.integer else False, name=f"x_{agent}"
+        )
         a, b, x = pa.a, pa.b, self.x
         ne, nl = pa.n_eq, pa.n_leq
         cons = []
         if ne:
             cons.append(a[:ne] @ x == b[:ne])
         if nl:
-            cons.append(a[ne:ne + nl] @ x <= b[ne:ne + nl])
+            cons.append(a[ne : ne + nl] @ x <= b[ne : ne + nl])
         r = ne + nl
         for m in pa.soc_dims:
-            cons.append(cp.SOC(b[r] - a[r] @ x, b[r + 1:r + m] - a[r + 1:r + m] @ x))
+            cons.append(cp.SOC(b[r] - a[r] @ x, b[r + 1 : r + m] - a[r + 1 : r + m] @ x))
             r += m
         lo = np.flatnonzero(np.isfinite(pa.lb))
         hi = np.flatnonzero(np.isfinite(pa.ub))
@@ -120,8 +122,9 @@ class _Block:
             cons.append(x[hi] <= pa.ub[hi])
         if binaries is not None and pa.bool_cols.size:
             if binaries.size != pa.bool_cols.size:
-                raise ConfigError(f"problem[{agent}].bool_values", binaries.size,
-                                  f"{pa.bool_cols.size} values to fix the binaries")
+                raise ConfigError(
+                    f"problem[{agent}].bool_values", binaries.size, f"{pa.bool_cols.size} values to fix the binaries"
+                )
             cons.append(x[pa.bool_cols] == binaries)
         self.constraints = cons
         self.energy = pa.energy_per_flow_gj * x[pa.flow_cols]
@@ -156,9 +159,15 @@ class _Attempt:
     note: str
 
 
-def _attempt(arrays: Mapping[str, ProblemArrays], coupling: CouplingSet, energy_fixed: Mapping[str, np.ndarray],
-             binaries: Mapping[str, np.ndarray] | None, mip_gap: float, time_limit_s: float,
-             margin_rel: float) -> _Attempt:
+def _attempt(
+    arrays: Mapping[str, ProblemArrays],
+    coupling: CouplingSet,
+    energy_fixed: Mapping[str, np.ndarray],
+    binaries: Mapping[str, np.ndarray] | None,
+    mip_gap: float,
+    time_limit_s: float,
+    margin_rel: float,
+) -> _Attempt:
     """Stack, solve; when the coupling makes it infeasible, the least-violating answer."""
     blocks = {a: _Block(a, pa, None if binaries is None else binaries[a]) for a, pa in arrays.items()}
     energy: dict[str, cp.Expression] = {a: b.energy for a, b in blocks.items()}
@@ -179,16 +188,26 @@ def _attempt(arrays: Mapping[str, ProblemArrays], coupling: CouplingSet, energy_
     p2 = cp.Problem(cp.Minimize(objective), local_cons + coup_s + [viol <= best * (1 + 1e-6) + 1e-9])
     status, solver_status = _run(p2, integer, mip_gap, time_limit_s)
     what = "binaries" if binaries is not None else "local problems"
-    return _Attempt(blocks, status, solver_status, True,
-                    f"coupling infeasible with these {what}: least-violating plans (normalized violation {best:.4g})")
+    return _Attempt(
+        blocks,
+        status,
+        solver_status,
+        True,
+        f"coupling infeasible with these {what}: least-violating plans (normalized violation {best:.4g})",
+    )
 
 
 class BinaryScreen:
     """The stacked fixed-binary problem with the binaries as Parameters: compiled once,
     re-solved per candidate set of binaries (the ADMM finish compares several)."""
 
-    def __init__(self, problems: Mapping[str, LocalProblem], coupling: CouplingSet,
-                 fixed_energy_gj: Mapping[str, np.ndarray] | None = None, margin_rel: float = MARGIN_REL) -> None:
+    def __init__(
+        self,
+        problems: Mapping[str, LocalProblem],
+        coupling: CouplingSet,
+        fixed_energy_gj: Mapping[str, np.ndarray] | None = None,
+        margin_rel: float = MARGIN_REL,
+    ) -> None:
         arrays = {a: problems[a].arrays() for a in coupling.agents if a in problems}
         self.params = {a: cp.Parameter(pa.bool_cols.size, nonneg=True, name=f"bin_{a}") for a, pa in arrays.items()}
         blocks = {a: _Block(a, pa, self.params[a]) for a, pa in arrays.items()}
@@ -260,8 +279,9 @@ def solve_joint(
         mip = _attempt(arrays, coupling, held, None, mip_gap, time_limit_s, margin_rel)
         if not _ok(mip):
             raise SolverError(str(mip.status), f"joint MIQP: {mip.solver_status}")
-        att = _attempt(arrays, coupling, held, {a: b.binaries() for a, b in mip.blocks.items()}, mip_gap,
-                       time_limit_s, margin_rel)
+        att = _attempt(
+            arrays, coupling, held, {a: b.binaries() for a, b in mip.blocks.items()}, mip_gap, time_limit_s, margin_rel
+        )
         if not _ok(att):
             log.warning("polishing the joint MIQP answer failed (%s); SCIP's answer is used", att.status)
             att = mip
@@ -283,9 +303,17 @@ def solve_joint(
     solve_ms = (time.perf_counter() - t0) * 1e3
     return JointSolution(
         status="least_violating" if att.least_violating else "optimal",
-        coupling_feasible=report.feasible(1e-6, 1e-6), least_violating=att.least_violating, u_m3_per_h=u_out,
-        energy_gj=e_out, local_cost=costs, report=report, solve_ms=solve_ms, solver_status=att.solver_status,
-        note=att.note, fixed_agents=sorted(held))
+        coupling_feasible=report.feasible(1e-6, 1e-6),
+        least_violating=att.least_violating,
+        u_m3_per_h=u_out,
+        energy_gj=e_out,
+        local_cost=costs,
+        report=report,
+        solve_ms=solve_ms,
+        solver_status=att.solver_status,
+        note=att.note,
+        fixed_agents=sorted(held),
+    )
 
 
 class DisaggregatedScip(SCIP):
@@ -310,8 +338,13 @@ class DisaggregatedScip(SCIP):
     # cvxpy's SCIP.solve_via_data is annotated `-> Solution` but returns (as this one
     # does) the dict of its own SCIP._solve
     def solve_via_data(  # type: ignore[override]
-            self, data: dict[str, Any], warm_start: bool, verbose: bool, solver_opts: dict[str, Any] | None,
-            solver_cache: dict[str, Any] | None = None) -> dict[str, Any]:
+        self,
+        data: dict[str, Any],
+        warm_start: bool,
+        verbose: bool,
+        solver_opts: dict[str, Any] | None,
+        solver_cache: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
         from pyscipopt import Model
 
         model = Model()
@@ -375,8 +408,9 @@ def _run(problem: cp.Problem, integer: bool, mip_gap: float, time_limit_s: float
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             if integer:
-                problem.solve(solver=DisaggregatedScip(),
-                              scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s})
+                problem.solve(
+                    solver=DisaggregatedScip(), scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s}
+                )
             else:
                 problem.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
     except cp.error.SolverError as exc:
@@ -429,10 +463,15 @@ class CentralizedCoordination:
             shipped = {a: plan_problem(rnd.plans[a]) for a in agents if a not in rnd.missing}
             problems = {a: p for a, p in shipped.items() if p is not None}
             held = [a for a in agents if a not in problems]
-            sol = solve_joint(problems, coupling,
-                              fixed_energy_gj={a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in held},
-                              fixed_u_m3_per_h={a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in held},
-                              fix_binaries=False, mip_gap=self.mip_gap, time_limit_s=self.time_limit_s)
+            sol = solve_joint(
+                problems,
+                coupling,
+                fixed_energy_gj={a: np.asarray(rnd.plans[a].energy_in_gj, dtype=float) for a in held},
+                fixed_u_m3_per_h={a: np.asarray(rnd.plans[a].u_m3_per_h, dtype=float) for a in held},
+                fix_binaries=False,
+                mip_gap=self.mip_gap,
+                time_limit_s=self.time_limit_s,
+            )
         except GridError as exc:
             log.warning("period %d: centralized solve failed: %s", ctx.period, exc)
             draft, _ = safe_fallback(coupling, ctx.horizon, rnd.plans, agents, f"centralized solve failed ({exc})")
@@ -446,11 +485,23 @@ class CentralizedCoordination:
             parts.append("held at their plans: " + ", ".join(sol.fixed_agents))
         if sol.least_violating:
             parts.append(sol.note)
-        self.outcomes.append(dict(period=ctx.period, fallback=False, cost=sol.total_cost,
-                                  wall_ms=(time.perf_counter() - t0) * 1e3, least_violating=sol.least_violating))
-        return draft_from_joint(sol, coupling_feasible=sol.coupling_feasible, least_violating=sol.least_violating,
-                                planned_cost=sol.total_cost, max_planned_disturbance_k=sol.report.max_disturbance_k,
-                                note="; ".join(parts))
+        self.outcomes.append(
+            dict(
+                period=ctx.period,
+                fallback=False,
+                cost=sol.total_cost,
+                wall_ms=(time.perf_counter() - t0) * 1e3,
+                least_violating=sol.least_violating,
+            )
+        )
+        return draft_from_joint(
+            sol,
+            coupling_feasible=sol.coupling_feasible,
+            least_violating=sol.least_violating,
+            planned_cost=sol.total_cost,
+            max_planned_disturbance_k=sol.report.max_disturbance_k,
+            note="; ".join(parts),
+        )
 
 
 __all__ = ["JointSolution", "solve_joint", "BinaryScreen", "MARGIN_REL", "CentralizedCoordination"]

@@ -55,8 +55,9 @@ import functools
 import logging
 import operator
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal, Mapping, Sequence, overload
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -90,8 +91,11 @@ class CouplingSettings:
 
     def __post_init__(self) -> None:
         require_range("interaction_limit_k", self.interaction_limit_k, 0.0, None, low_open=True)
-        if isinstance(self.balance_window_periods, bool) or not isinstance(self.balance_window_periods, int) \
-                or self.balance_window_periods < 1:
+        if (
+            isinstance(self.balance_window_periods, bool)
+            or not isinstance(self.balance_window_periods, int)
+            or self.balance_window_periods < 1
+        ):
             raise ConfigError("balance_window_periods", self.balance_window_periods, "an integer >= 1")
         require_range("balance_tolerance_gj", self.balance_tolerance_gj, 0.0, None)
         if self.balance_scope not in SCOPES:
@@ -100,7 +104,7 @@ class CouplingSettings:
         require_range("cold_share", self.cold_share, 0.0, 1.0)
 
     @classmethod
-    def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw: Any) -> "CouplingSettings":
+    def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw: Any) -> CouplingSettings:
         """Shares from the injection and ambient temperatures (warm > ambient > cold)."""
         if not (warm_c > ambient_c > cold_c):
             raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
@@ -111,8 +115,14 @@ class CouplingSettings:
 # --------------------------------------------------------------------------- pure functions
 
 
-def held_energy_gj(energy_in_gj: ArrayLike, loss_a: float, warm_share: float, cold_share: float,
-                   warm0_gj: float = 0.0, cold0_gj: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def held_energy_gj(
+    energy_in_gj: ArrayLike,
+    loss_a: float,
+    warm_share: float,
+    cold_share: float,
+    warm0_gj: float = 0.0,
+    cold0_gj: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """(warm, cold) held energy [GJ], len(e) + 1 values each, starting at (warm0, cold0)."""
     e = require_finite_array("energy_in_gj", energy_in_gj)
     w = np.empty(e.size + 1)
@@ -163,9 +173,15 @@ class WellSet:
     offset_k: np.ndarray | None = None
 
     @classmethod
-    def from_interaction(cls, well_ids: Sequence[str], building_ids: Sequence[str], kinds: Sequence[str],
-                         g_k_per_gj: ArrayLike, agents: Sequence[str],
-                         offset_k: ArrayLike | None = None) -> "WellSet":
+    def from_interaction(
+        cls,
+        well_ids: Sequence[str],
+        building_ids: Sequence[str],
+        kinds: Sequence[str],
+        g_k_per_gj: ArrayLike,
+        agents: Sequence[str],
+        offset_k: ArrayLike | None = None,
+    ) -> WellSet:
         """Keep the wells of ``agents`` (a lost agent's wells leave the coupling set)."""
         g = np.asarray(g_k_per_gj, dtype=float)
         n = len(well_ids)
@@ -234,8 +250,9 @@ class CouplingReport:
     @property
     def normalized_violation(self) -> float:
         """Violations over their limits, summed (dimensionless)."""
-        return (self.interaction_violation_k / self.interaction_limit_k
-                + self.balance_violation_gj / max(self.balance_tolerance_gj, 1.0))
+        return self.interaction_violation_k / self.interaction_limit_k + self.balance_violation_gj / max(
+            self.balance_tolerance_gj, 1.0
+        )
 
 
 # --------------------------------------------------------------------------- the coupling set
@@ -249,8 +266,7 @@ class CouplingSet:
     values (loss factors, held energies at t = 0, balance rows).
     """
 
-    def __init__(self, agents: Sequence[str], wells: WellSet | None, horizon: int,
-                 settings: CouplingSettings) -> None:
+    def __init__(self, agents: Sequence[str], wells: WellSet | None, horizon: int, settings: CouplingSettings) -> None:
         self.agents = tuple(agents)
         if not self.agents:
             raise ConfigError("agents", agents, "at least one agent")
@@ -317,13 +333,13 @@ class CouplingSet:
             for r, (window, t0, t1) in enumerate(balance_windows(period, self.N, W)):
                 start = window * W
                 if s.balance_scope == "area":
-                    mask[r, t0:t1 + 1] = 1.0
+                    mask[r, t0 : t1 + 1] = 1.0
                     history[r] = sum(float(np.sum(h[start:period])) for h in hist.values()) if t0 == 0 else 0.0
                     labels[r] = f"net balance, window {window} (periods {start}-{start + W - 1})"
                 else:
                     for i, a in enumerate(self.agents):
                         row = r * len(self.agents) + i
-                        mask[row, t0:t1 + 1] = 1.0
+                        mask[row, t0 : t1 + 1] = 1.0
                         history[row] = float(np.sum(hist[a][start:period])) if t0 == 0 else 0.0
                         labels[row] = f"net balance of {a}, window {window} (periods {start}-{start + W - 1})"
         self._loss, self._held0, self._mask, self._history, self._labels = loss, held0, mask, history, labels
@@ -334,8 +350,11 @@ class CouplingSet:
     def set_offset(self, offset_k: ArrayLike | None) -> None:
         """Per well, the disturbance the simulated field already shows beyond the model [K]
         (added to the modelled disturbance of every step; zero without a correction)."""
-        off = np.zeros(self.n_wells) if offset_k is None else np.maximum(
-            require_finite_array("offset_k", offset_k, self.n_wells), 0.0)
+        off = (
+            np.zeros(self.n_wells)
+            if offset_k is None
+            else np.maximum(require_finite_array("offset_k", offset_k, self.n_wells), 0.0)
+        )
         self._offset = off
         if self._par is not None and "offset" in self._par:
             self._par["offset"].value = off
@@ -378,15 +397,18 @@ class CouplingSet:
 
     # -- constraints on cvxpy expressions ------------------------------------
     @overload
-    def constraints(self, energy: Mapping[str, cp.Expression], slack: Literal[False] = ...,
-                    margin_rel: float = ...) -> tuple[list[cp.Constraint], None]: ...
+    def constraints(
+        self, energy: Mapping[str, cp.Expression], slack: Literal[False] = ..., margin_rel: float = ...
+    ) -> tuple[list[cp.Constraint], None]: ...
 
     @overload
-    def constraints(self, energy: Mapping[str, cp.Expression], slack: Literal[True],
-                    margin_rel: float = ...) -> tuple[list[cp.Constraint], cp.Expression]: ...
+    def constraints(
+        self, energy: Mapping[str, cp.Expression], slack: Literal[True], margin_rel: float = ...
+    ) -> tuple[list[cp.Constraint], cp.Expression]: ...
 
-    def constraints(self, energy: Mapping[str, cp.Expression], slack: bool = False,
-                    margin_rel: float = 0.0) -> tuple[list[cp.Constraint], cp.Expression | None]:
+    def constraints(
+        self, energy: Mapping[str, cp.Expression], slack: bool = False, margin_rel: float = 0.0
+    ) -> tuple[list[cp.Constraint], cp.Expression | None]:
         """Constraints on ``energy[a]`` (affine, length N) and, with ``slack``,
         the normalized violation to minimise (else None).
 
@@ -408,7 +430,7 @@ class CouplingSet:
                 # step 1 from the known start (A * held0 is one parameter: DPP), then the recursion
                 cons.append(held[j, 0] >= par["held_start"][j] + share * energy[b][0])
                 if N > 1:
-                    cons.append(held[j, 1:] >= par["loss"][i] * held[j, :N - 1] + share * energy[b][1:])
+                    cons.append(held[j, 1:] >= par["loss"][i] * held[j, : N - 1] + share * energy[b][1:])
             offset = cp.reshape(par["offset"], (self.n_wells, 1), order="C") @ np.ones((1, N))
             dist = self.wells.g_opposite_k_per_gj @ held + offset
             limit = s.interaction_limit_k * (1.0 - margin_rel)
@@ -455,9 +477,14 @@ class CouplingSet:
             held = np.zeros((self.n_wells, N))
             for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
                 a_loss = self._loss[self.index[b]]
-                w, c = held_energy_gj(e[b], a_loss, s.warm_share, s.cold_share,
-                                      self._held0[j] if kind == "warm" else 0.0,
-                                      self._held0[j] if kind == "cold" else 0.0)
+                w, c = held_energy_gj(
+                    e[b],
+                    a_loss,
+                    s.warm_share,
+                    s.cold_share,
+                    self._held0[j] if kind == "warm" else 0.0,
+                    self._held0[j] if kind == "cold" else 0.0,
+                )
                 held[j] = (w if kind == "warm" else c)[1:]
             dist = self.wells.g_opposite_k_per_gj @ held + self._offset[:, None]
             j_max, t_max = np.unravel_index(int(np.argmax(dist)), dist.shape)
@@ -466,8 +493,11 @@ class CouplingSet:
             per_well = dist.max(axis=1)
             for jj in np.argsort(-per_well)[:top]:
                 if per_well[jj] >= s.interaction_limit_k * (1.0 - BINDING_REL):
-                    binding.append(Binding(f"interaction at {self.wells.well_ids[jj]}", float(per_well[jj]),
-                                           s.interaction_limit_k, "K"))
+                    binding.append(
+                        Binding(
+                            f"interaction at {self.wells.well_ids[jj]}", float(per_well[jj]), s.interaction_limit_k, "K"
+                        )
+                    )
         else:
             dist = np.zeros((0, N))
             dmax, well, step = 0.0, "", 0
@@ -485,11 +515,18 @@ class CouplingSet:
                 if abs(v) >= s.balance_tolerance_gj * (1.0 - BINDING_REL):
                     binding.append(Binding(self._labels[r][:128], v, s.balance_tolerance_gj, "GJ"))
         return CouplingReport(
-            disturbance_k=dist, well_ids=self.wells.well_ids if self.wells is not None else (),
-            max_disturbance_k=dmax, max_disturbance_well=well, max_disturbance_step=step,
-            interaction_violation_k=max(0.0, dmax - s.interaction_limit_k), balance_values_gj=bal,
-            balance_violation_gj=max(0.0, bviol), interaction_limit_k=s.interaction_limit_k,
-            balance_tolerance_gj=s.balance_tolerance_gj, binding=binding)
+            disturbance_k=dist,
+            well_ids=self.wells.well_ids if self.wells is not None else (),
+            max_disturbance_k=dmax,
+            max_disturbance_well=well,
+            max_disturbance_step=step,
+            interaction_violation_k=max(0.0, dmax - s.interaction_limit_k),
+            balance_values_gj=bal,
+            balance_violation_gj=max(0.0, bviol),
+            interaction_limit_k=s.interaction_limit_k,
+            balance_tolerance_gj=s.balance_tolerance_gj,
+            binding=binding,
+        )
 
 
 # --------------------------------------------------------------------------- the projection (ADMM z-step)
@@ -520,8 +557,9 @@ class Projection:
         self._z = z
         self._hard = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons)
         z2 = cp.Variable((n, N), name="z_lv_scaled")
-        cons2, viol = coupling.constraints({a: self.scale * z2[i, :] for i, a in enumerate(coupling.agents)},
-                                           slack=True)
+        cons2, viol = coupling.constraints(
+            {a: self.scale * z2[i, :] for i, a in enumerate(coupling.agents)}, slack=True
+        )
         self._z2 = z2
         self._viol_min = cp.Problem(cp.Minimize(viol), cons2)
         self.viol_cap = cp.Parameter(nonneg=True, name="violation_cap", value=0.0)

@@ -35,8 +35,8 @@ by side per period (``max_planned_disturbance_k`` and
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
@@ -46,8 +46,13 @@ from coordinator.constraints import WellSet, held_energy_gj
 __all__ = ["InteractionCorrection", "model_disturbance_k"]
 
 
-def model_disturbance_k(wells: WellSet, applied_gj: Mapping[str, list[float]], loss_a: Mapping[str, float],
-                        warm_share: float, cold_share: float) -> dict[str, float]:
+def model_disturbance_k(
+    wells: WellSet,
+    applied_gj: Mapping[str, list[float]],
+    loss_a: Mapping[str, float],
+    warm_share: float,
+    cold_share: float,
+) -> dict[str, float]:
     """The linear model's dT at every well now, from the applied energies [K]."""
     held = np.zeros(len(wells.well_ids))
     cache: dict[str, tuple[float, float]] = {}
@@ -86,8 +91,9 @@ class InteractionCorrection:
                 want = min(self.max_factor, max(1.0, ratio * self.margin))
                 if want > self.factors.get(wid, 1.0):
                     self.factors[wid] = want
-            self.offsets[wid] = min(self.max_offset_frac * self.limit_k,
-                                    max(0.0, sim * self.margin - self.factors.get(wid, 1.0) * pred))
+            self.offsets[wid] = min(
+                self.max_offset_frac * self.limit_k, max(0.0, sim * self.margin - self.factors.get(wid, 1.0) * pred)
+            )
 
     @property
     def max_factor_seen(self) -> float:

@@ -50,12 +50,12 @@ from coordinator.coupling import balance_residual_gj, interaction_residual_k, pl
 from coordinator.period import Decided, PeriodRecord, accepted_moves, decide
 from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
-from grid.protocol import messages as m
-from grid.runtime.bus import Bus
-from grid.protocol.checks import MessageChecks
 from grid.errors import GridError, MessageError
-from grid.runtime.proc import StopFlag, write_stats
+from grid.protocol import messages as m
+from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import Scenario
+from grid.runtime.bus import Bus
+from grid.runtime.proc import StopFlag, write_stats
 
 log = logging.getLogger("coordinator.cycle")
 
@@ -78,9 +78,14 @@ class RoundFigures:
         return max(0.0, self.wall_ms - self.max_solve_ms)
 
     def as_dict(self) -> dict[str, Any]:
-        return dict(round=self.round, wall_ms=round(self.wall_ms, 3), max_solve_ms=round(self.max_solve_ms, 3),
-                    overhead_ms=None if self.overhead_ms is None else round(self.overhead_ms, 3),
-                    answered=self.answered, missing=self.missing)
+        return dict(
+            round=self.round,
+            wall_ms=round(self.wall_ms, 3),
+            max_solve_ms=round(self.max_solve_ms, 3),
+            overhead_ms=None if self.overhead_ms is None else round(self.overhead_ms, 3),
+            answered=self.answered,
+            missing=self.missing,
+        )
 
 
 @dataclass
@@ -88,7 +93,9 @@ class _State:
     alive: set[str] = field(default_factory=set)
     services: set[str] = field(default_factory=set)
     lost: list[dict[str, Any]] = field(default_factory=list)
-    plans: dict[tuple[int, int], dict[str, tuple[m.Plan, float]]] = field(default_factory=lambda: collections.defaultdict(dict))
+    plans: dict[tuple[int, int], dict[str, tuple[m.Plan, float]]] = field(
+        default_factory=lambda: collections.defaultdict(dict)
+    )
     last_plan: dict[str, m.Plan] = field(default_factory=dict)
     applied: dict[int, dict[str, m.Applied]] = field(default_factory=lambda: collections.defaultdict(dict))
     aquifer: dict[int, m.AquiferState] = field(default_factory=dict)
@@ -162,8 +169,7 @@ class Coordinator:
         self.bus.declare_token(k.service_alive("coord"))
 
     def _envelope(self, period: int) -> dict[str, Any]:
-        return dict(sender=SENDER, run_id=self.run_id, period=period,
-                    sim_time_h=max(period, 0) * self.sc.period_h)
+        return dict(sender=SENDER, run_id=self.run_id, period=period, sim_time_h=max(period, 0) * self.sc.period_h)
 
     def _notice(self, period: int, text: str, level: m.NoticeLevel = "warning") -> None:
         log.warning(text) if level in ("warning", "error") else log.info(text)
@@ -205,8 +211,9 @@ class Coordinator:
             if m.expected_type(key) == "PermitRequest":
                 self._deny_unreadable(key, str(exc))
             return
-        why = self.checks.reason(key, msg, doublets=self.permits.doublets_of(msg.agent_id)
-                                 if isinstance(msg, (m.Plan, m.Applied)) else None)
+        why = self.checks.reason(
+            key, msg, doublets=self.permits.doublets_of(msg.agent_id) if isinstance(msg, (m.Plan, m.Applied)) else None
+        )
         if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
             self.st.dropped_invalid[key] += 1
             self.checks.drop(key, why, SENDER)
@@ -238,10 +245,12 @@ class Coordinator:
 
     def _permit_notice(self, reply: m.PermitReply) -> None:
         if reply.granted and reply.warm_xy_m is not None and reply.cold_xy_m is not None:
-            text = (f"permit granted to {reply.agent_id}: doublet {reply.warm_well_id} / {reply.cold_well_id} at "
-                    f"({reply.warm_xy_m[0]:.0f}, {reply.warm_xy_m[1]:.0f}) / ({reply.cold_xy_m[0]:.0f}, "
-                    f"{reply.cold_xy_m[1]:.0f}) m, R_th {reply.thermal_radius_m:.0f} m, pumps from period "
-                    f"{reply.active_from_period} (site {reply.sites_tried} tried)")
+            text = (
+                f"permit granted to {reply.agent_id}: doublet {reply.warm_well_id} / {reply.cold_well_id} at "
+                f"({reply.warm_xy_m[0]:.0f}, {reply.warm_xy_m[1]:.0f}) / ({reply.cold_xy_m[0]:.0f}, "
+                f"{reply.cold_xy_m[1]:.0f}) m, R_th {reply.thermal_radius_m:.0f} m, pumps from period "
+                f"{reply.active_from_period} (site {reply.sites_tried} tried)"
+            )
         else:
             text = f"permit denied to {reply.agent_id} (request {reply.request_no}): {reply.reason}"
         self._notice(max(self.current_period, 0), text, "info")
@@ -257,15 +266,19 @@ class Coordinator:
                 if agent not in self.st.alive:
                     log.info("agent %s is alive", agent)
                     if any(x["agent"] == agent for x in self.st.lost):
-                        self._notice(self.current_period, f"agent {agent} is back; it rejoins at the next clock", "info")
+                        self._notice(
+                            self.current_period, f"agent {agent} is back; it rejoins at the next clock", "info"
+                        )
                 self.st.alive.add(agent)
             elif agent in self.st.alive:
                 self.st.alive.discard(agent)
                 if self.current_period >= 0 and self.periods_completed < self.periods_total:
-                    self.st.lost.append(dict(agent=agent, period=self.current_period,
-                                             wall_time_ns=time.time_ns()))
-                    self._notice(self.current_period, f"agent {agent} lost (liveliness token gone) in period "
-                                 f"{self.current_period}; the run goes on without it")
+                    self.st.lost.append(dict(agent=agent, period=self.current_period, wall_time_ns=time.time_ns()))
+                    self._notice(
+                        self.current_period,
+                        f"agent {agent} lost (liveliness token gone) in period "
+                        f"{self.current_period}; the run goes on without it",
+                    )
         elif len(parts) == 4:  # ates/<run>/<service>/alive
             service = parts[2]
             if service in ("agents", "coord"):
@@ -316,13 +329,18 @@ class Coordinator:
         if not keep:
             self.interaction = None
             return
-        sub = Interaction(tuple(it.well_ids[i] for i in keep), tuple(it.building_ids[i] for i in keep),
-                          tuple(it.kinds[i] for i in keep), np.asarray(it.g_k_per_gj)[np.ix_(keep, keep)])
+        sub = Interaction(
+            tuple(it.well_ids[i] for i in keep),
+            tuple(it.building_ids[i] for i in keep),
+            tuple(it.kinds[i] for i in keep),
+            np.asarray(it.g_k_per_gj)[np.ix_(keep, keep)],
+        )
         state = self.st.aquifer.get(k - 1)
         if state is not None and state.disturbance_from_field and self.loss_a:
             lim = self.limits()
-            ws = WellSet.from_interaction(sub.well_ids, sub.building_ids, sub.kinds, sub.g_k_per_gj,
-                                          [a for a in agents if a in self.loss_a])
+            ws = WellSet.from_interaction(
+                sub.well_ids, sub.building_ids, sub.kinds, sub.g_k_per_gj, [a for a in agents if a in self.loss_a]
+            )
             modelled = model_disturbance_k(ws, self.applied_energy, self.loss_a, lim.warm_share, lim.cold_share)
             self.correction.update(modelled, {w.well_id: w.disturbance_k for w in state.wells})
         self.interaction = self.correction.apply(sub)
@@ -331,8 +349,9 @@ class Coordinator:
         self.interaction_queries += 1
         t0 = time.monotonic()
         try:
-            replies = self.bus.query(self.keys.aquifer_interaction,
-                                     timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0)
+            replies = self.bus.query(
+                self.keys.aquifer_interaction, timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0
+            )
         except Exception as exc:
             log.warning("interaction query failed: %s", exc)
             replies = []
@@ -349,8 +368,9 @@ class Coordinator:
                 log.warning("invalid interaction reply: %s", exc)
                 continue
             log.info("interaction coefficients for %d wells in %.2f s", len(rep.well_ids), time.monotonic() - t0)
-            return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds),
-                               np.asarray(rep.g_k_per_gj, dtype=float))
+            return Interaction(
+                tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), np.asarray(rep.g_k_per_gj, dtype=float)
+            )
         if not quiet:
             self._notice(-1, "no interaction coefficients from the aquifer; interaction residuals are not reported")
         return None
@@ -375,8 +395,11 @@ class Coordinator:
             else:
                 self.end_reason = "done"
         finally:
-            end = m.RunEnd(**self._envelope(self.periods_completed), periods_completed=self.periods_completed,
-                           reason=self.end_reason or "stopped")
+            end = m.RunEnd(
+                **self._envelope(self.periods_completed),
+                periods_completed=self.periods_completed,
+                reason=self.end_reason or "stopped",
+            )
             self.bus.publish(self.keys.run_end, end)
             write_stats(self.stats_file, self.stats())
         return self.stats()
@@ -384,24 +407,37 @@ class Coordinator:
     def limits(self) -> CouplingLimits:
         """The scenario's coupling limits (held-energy shares from the injection temperatures)."""
         c, a = self.sc.coordination, self.sc.aquifer
-        shares = CouplingSettings.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c,
-                                                    a.ambient_temp_c)
-        return CouplingLimits(c.interaction_limit_k, c.balance_window_periods, c.balance_tolerance_gj,
-                              balance_scope=c.balance_scope, interaction=c.enforce_interaction,
-                              balance=c.enforce_balance, warm_share=shares.warm_share, cold_share=shares.cold_share)
+        shares = CouplingSettings.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
+        return CouplingLimits(
+            c.interaction_limit_k,
+            c.balance_window_periods,
+            c.balance_tolerance_gj,
+            balance_scope=c.balance_scope,
+            interaction=c.enforce_interaction,
+            balance=c.enforce_balance,
+            warm_share=shares.warm_share,
+            cold_share=shares.cold_share,
+        )
 
     def _ctx(self, k: int, agents: list[str]) -> PeriodContext:
         c = self.sc.coordination
         return PeriodContext(
-            period=k, sim_time_h=k * self.sc.period_h, period_h=self.sc.period_h, horizon=self.sc.horizon,
-            agents=tuple(agents), max_rounds=c.max_rounds, limits=self.limits(),
-            interaction=self.interaction, aquifer=self.st.aquifer.get(k - 1),
+            period=k,
+            sim_time_h=k * self.sc.period_h,
+            period_h=self.sc.period_h,
+            horizon=self.sc.horizon,
+            agents=tuple(agents),
+            max_rounds=c.max_rounds,
+            limits=self.limits(),
+            interaction=self.interaction,
+            aquifer=self.st.aquifer.get(k - 1),
             cumulative_net_energy_gj=self.cumulative_net_energy_gj,
             applied_energy_gj={a: list(v) for a, v in self.applied_energy.items()},
         )
 
-    def _evaluate(self, ctx: PeriodContext, plans: dict[str, m.Plan],
-                  energy: dict[str, list[float]]) -> CouplingReport | None:
+    def _evaluate(
+        self, ctx: PeriodContext, plans: dict[str, m.Plan], energy: dict[str, list[float]]
+    ) -> CouplingReport | None:
         """The accepted plans against both coupling constraints (whatever the algorithm enforces)."""
         for a in ctx.agents:
             loss_a = plans[a].loss_a
@@ -444,23 +480,49 @@ class Coordinator:
             s = k - last.period
             pad = lambda xs, v=0.0: (list(xs[s:]) + [v] * n)[: len(xs)]  # noqa: E731
             q = list(last.q_s_gj[s:]) + [last.q_s_gj[-1]] * n
-            return m.Plan(**env, agent_id=agent, round=0, u_m3_per_h=pad(last.u_m3_per_h),
-                          energy_in_gj=pad(last.energy_in_gj), q_s_gj=q[: len(last.q_s_gj)],
-                          demand_gj=pad(last.demand_gj), s_h=pad(last.s_h, 0), s_n=pad(last.s_n, 0),
-                          cost=0.0, status="substitute-shifted", solve_ms=0.0)
+            return m.Plan(
+                **env,
+                agent_id=agent,
+                round=0,
+                u_m3_per_h=pad(last.u_m3_per_h),
+                energy_in_gj=pad(last.energy_in_gj),
+                q_s_gj=q[: len(last.q_s_gj)],
+                demand_gj=pad(last.demand_gj),
+                s_h=pad(last.s_h, 0),
+                s_n=pad(last.s_n, 0),
+                cost=0.0,
+                status="substitute-shifted",
+                solve_ms=0.0,
+            )
         if last is not None and last.period == k:
             return last
-        return m.Plan(**env, agent_id=agent, round=0, u_m3_per_h=[0.0] * n, energy_in_gj=[0.0] * n,
-                      q_s_gj=[0.0] * (n + 1), demand_gj=[0.0] * n, s_h=[0] * n, s_n=[0] * n,
-                      cost=0.0, status="substitute-zero", solve_ms=0.0)
+        return m.Plan(
+            **env,
+            agent_id=agent,
+            round=0,
+            u_m3_per_h=[0.0] * n,
+            energy_in_gj=[0.0] * n,
+            q_s_gj=[0.0] * (n + 1),
+            demand_gj=[0.0] * n,
+            s_h=[0] * n,
+            s_n=[0] * n,
+            cost=0.0,
+            status="substitute-zero",
+            solve_ms=0.0,
+        )
 
     def run_period(self, k: int, agents: list[str], stop: StopFlag) -> None:
         """One period: begin (wells, clock) -> rounds -> decision -> applied -> aquifer -> record."""
         t_period = time.perf_counter()
         ctx = self._begin_period(k, agents)
         rounds: list[RoundFigures] = []
-        decided = decide(self.algorithm, ctx, lambda r: self._round_plans(k, r, agents, rounds, stop),
-                         lambda r, req: self._send_round(k, r, req), stopped=stop.is_set)
+        decided = decide(
+            self.algorithm,
+            ctx,
+            lambda r: self._round_plans(k, r, agents, rounds, stop),
+            lambda r, req: self._send_round(k, r, req),
+            stopped=stop.is_set,
+        )
         decision, coupling = self._publish_decision(ctx, decided)
         t_decision = time.perf_counter()
         got, stage_cost = self._collect_applied(k, [a for a in agents if a not in decided.missing], stop)
@@ -469,35 +531,56 @@ class Coordinator:
         t_end = time.perf_counter()
         c = self.sc.coordination
         out = decided.draft
-        self.period_records.append(PeriodRecord(
-            period=k, agents=agents, rounds=decided.rounds_used, round_figures=[f.as_dict() for f in rounds],
-            missing=sorted(decided.missing), lost=[x["agent"] for x in self.st.lost if x["period"] == k],
-            applied=sorted(got),
-            wall_ms=round((t_end - t_period) * 1000.0, 3),
-            decision_ms=round((t_decision - t_period) * 1000.0, 3),
-            applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
-            aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
-            aquifer_state=aquifer_ok,
-            max_planned_disturbance_k=round(coupling.disturbance_k, 6),
-            coupling_residual_k=round(interaction_residual_k(coupling.disturbance_k, c.interaction_limit_k), 6),
-            cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
-            balance_residual_gj=round(balance_residual_gj(self.cumulative_net_energy_gj, c.balance_tolerance_gj), 6),
-            primal_residual_gj=round(out.primal_residual, 6),
-            interaction_violation_k=coupling.violation_k, balance_violation_gj=coupling.violation_gj,
-            planned_window_net_gj=[round(v, 6) for v in coupling.windows_gj],
-            coupling_feasible=coupling.feasible, fallback=decision.fallback, least_violating=out.least_violating,
-            planned_cost=out.planned_cost, reference_cost=out.reference_cost,
-            reference_ms=round(out.reference_ms, 3), stage_cost=round(stage_cost, 6), note=out.note[:512],
-            simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
-            active_wells=len(self.active_well_ids), model_correction_max=round(self.correction.max_factor_seen, 4),
-            model_offset_max_k=round(self.correction.max_offset_k, 4),
-            permits=self.permits.counts(),
-        ))
+        self.period_records.append(
+            PeriodRecord(
+                period=k,
+                agents=agents,
+                rounds=decided.rounds_used,
+                round_figures=[f.as_dict() for f in rounds],
+                missing=sorted(decided.missing),
+                lost=[x["agent"] for x in self.st.lost if x["period"] == k],
+                applied=sorted(got),
+                wall_ms=round((t_end - t_period) * 1000.0, 3),
+                decision_ms=round((t_decision - t_period) * 1000.0, 3),
+                applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
+                aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
+                aquifer_state=aquifer_ok,
+                max_planned_disturbance_k=round(coupling.disturbance_k, 6),
+                coupling_residual_k=round(interaction_residual_k(coupling.disturbance_k, c.interaction_limit_k), 6),
+                cumulative_net_energy_gj=round(self.cumulative_net_energy_gj, 6),
+                balance_residual_gj=round(
+                    balance_residual_gj(self.cumulative_net_energy_gj, c.balance_tolerance_gj), 6
+                ),
+                primal_residual_gj=round(out.primal_residual, 6),
+                interaction_violation_k=coupling.violation_k,
+                balance_violation_gj=coupling.violation_gj,
+                planned_window_net_gj=[round(v, 6) for v in coupling.windows_gj],
+                coupling_feasible=coupling.feasible,
+                fallback=decision.fallback,
+                least_violating=out.least_violating,
+                planned_cost=out.planned_cost,
+                reference_cost=out.reference_cost,
+                reference_ms=round(out.reference_ms, 3),
+                stage_cost=round(stage_cost, 6),
+                note=out.note[:512],
+                simulated_disturbance_k=(self.st.aquifer[k].max_interaction_disturbance_k if aquifer_ok else None),
+                active_wells=len(self.active_well_ids),
+                model_correction_max=round(self.correction.max_factor_seen, 4),
+                model_offset_max_k=round(self.correction.max_offset_k, 4),
+                permits=self.permits.counts(),
+            )
+        )
         if not stop.is_set():
             self.periods_completed = k + 1
-        log.info("period %d/%d: %d agents, %d rounds, %.0f ms%s", k + 1, self.periods_total, len(agents),
-                 decided.rounds_used, (t_end - t_period) * 1000.0,
-                 f", missing {sorted(decided.missing)}" if decided.missing else "")
+        log.info(
+            "period %d/%d: %d agents, %d rounds, %.0f ms%s",
+            k + 1,
+            self.periods_total,
+            len(agents),
+            decided.rounds_used,
+            (t_end - t_period) * 1000.0,
+            f", missing {sorted(decided.missing)}" if decided.missing else "",
+        )
         write_stats(self.stats_file, self.stats())
         for key in [x for x in self.st.plans if x[0] < k]:  # forget old plans
             del self.st.plans[key]
@@ -510,14 +593,23 @@ class Coordinator:
         ctx = self._ctx(k, agents)
         self.algorithm.start_period(ctx)
         want_problem = bool(getattr(self.algorithm, "wants_problems_at_clock", False))
-        self.bus.publish(self.keys.clock, m.Clock(**self._envelope(k), period_h=self.sc.period_h,
-                                                  horizon=self.sc.horizon, agents=agents,
-                                                  periods_total=self.periods_total, want_problem=want_problem))
+        self.bus.publish(
+            self.keys.clock,
+            m.Clock(
+                **self._envelope(k),
+                period_h=self.sc.period_h,
+                horizon=self.sc.horizon,
+                agents=agents,
+                periods_total=self.periods_total,
+                want_problem=want_problem,
+            ),
+        )
         self._round_t0 = time.perf_counter()
         return ctx
 
-    def _round_plans(self, k: int, r: int, agents: list[str], rounds: list[RoundFigures],
-                     stop: StopFlag) -> tuple[dict[str, m.Plan], frozenset[str]]:
+    def _round_plans(
+        self, k: int, r: int, agents: list[str], rounds: list[RoundFigures], stop: StopFlag
+    ) -> tuple[dict[str, m.Plan], frozenset[str]]:
         """Collect round r under its deadline; a missing answer is replaced by the agent's latest
         plan of this period, else a substitute (:meth:`_substitute`)."""
         fig = self._collect(k, r, agents, self._round_t0, stop)
@@ -528,20 +620,32 @@ class Coordinator:
             if got is not None:
                 plans[a] = got[0]
             else:
-                earlier = [self.st.plans[(k, rr)][a][0] for rr in range(r - 1, -1, -1)
-                           if a in self.st.plans.get((k, rr), {})]
+                earlier = [
+                    self.st.plans[(k, rr)][a][0] for rr in range(r - 1, -1, -1) if a in self.st.plans.get((k, rr), {})
+                ]
                 plans[a] = earlier[0] if earlier else self._substitute(a, k)
         return plans, frozenset(fig.missing)
 
     def _send_round(self, k: int, r: int, req: RoundRequest) -> None:
         c = self.sc.coordination
-        self.bus.publish(self.keys.round, m.Round(
-            **self._envelope(k), round=r, rho=req.rho, targets_gj=req.targets_gj, duals_gj=req.duals_gj,
-            fix_binaries=req.fix_binaries, primal_residual=req.primal_residual,
-            dual_residual=req.dual_residual, deadline_ms=c.round_deadline_ms, want_problem=req.want_problem))
+        self.bus.publish(
+            self.keys.round,
+            m.Round(
+                **self._envelope(k),
+                round=r,
+                rho=req.rho,
+                targets_gj=req.targets_gj,
+                duals_gj=req.duals_gj,
+                fix_binaries=req.fix_binaries,
+                primal_residual=req.primal_residual,
+                dual_residual=req.dual_residual,
+                deadline_ms=c.round_deadline_ms,
+                want_problem=req.want_problem,
+            ),
+        )
         self._round_t0 = time.perf_counter()
 
-    def _publish_decision(self, ctx: PeriodContext, decided: Decided) -> tuple[m.Decision, "_CouplingFigures"]:
+    def _publish_decision(self, ctx: PeriodContext, decided: Decided) -> tuple[m.Decision, _CouplingFigures]:
         """The accepted plans measured against both coupling constraints, and the ``Decision``."""
         c = self.sc.coordination
         k, agents, out, plans = ctx.period, list(ctx.agents), decided.draft, decided.plans
@@ -549,25 +653,50 @@ class Coordinator:
         planned_net = self.cumulative_net_energy_gj + sum(accepted_energy[a][0] for a in agents)
         report = self._evaluate(ctx, plans, accepted_energy)
         if report is not None:
-            fig = _CouplingFigures(report.max_disturbance_k, report.interaction_violation_k,
-                                   report.balance_violation_gj, [v for _, v in report.balance_values_gj],
-                                   _binding(report))
+            fig = _CouplingFigures(
+                report.max_disturbance_k,
+                report.interaction_violation_k,
+                report.balance_violation_gj,
+                [v for _, v in report.balance_values_gj],
+                _binding(report),
+            )
         else:  # no storage model from the agents: the plans' peak stored energies (coordinator.coupling)
             disturbance_k, at_well = planned_disturbance_k(self.interaction, plans)
-            binding = [m.ConstraintReport(name=f"interaction at {at_well}", value=disturbance_k,
-                                          limit=c.interaction_limit_k, unit="K")] if at_well else []
-            fig = _CouplingFigures(disturbance_k, interaction_residual_k(disturbance_k, c.interaction_limit_k),
-                                   0.0, [], binding)
+            binding = (
+                [
+                    m.ConstraintReport(
+                        name=f"interaction at {at_well}", value=disturbance_k, limit=c.interaction_limit_k, unit="K"
+                    )
+                ]
+                if at_well
+                else []
+            )
+            fig = _CouplingFigures(
+                disturbance_k, interaction_residual_k(disturbance_k, c.interaction_limit_k), 0.0, [], binding
+            )
         fig.feasible = out.coupling_feasible and fig.violation_k <= 1e-6 and fig.violation_gj <= 1e-6
         decision = m.Decision(
-            **self._envelope(k), rounds_used=decided.rounds_used, accepted_u_m3_per_h=accepted,
-            accepted_energy_gj=accepted_energy, missing_agents=sorted(decided.missing),
-            primal_residual=out.primal_residual, dual_residual=out.dual_residual, coupling_feasible=fig.feasible,
-            fallback=bool(decided.missing) or out.fallback, note=out.note[:512],
-            max_planned_disturbance_k=fig.disturbance_k, cumulative_net_energy_gj=planned_net, binding=fig.binding,
-            algorithm=self.algorithm.name[:32], interaction_violation_k=fig.violation_k,
-            balance_violation_gj=fig.violation_gj, planned_window_net_gj=fig.windows_gj,
-            least_violating=out.least_violating, planned_cost=out.planned_cost, reference_cost=out.reference_cost)
+            **self._envelope(k),
+            rounds_used=decided.rounds_used,
+            accepted_u_m3_per_h=accepted,
+            accepted_energy_gj=accepted_energy,
+            missing_agents=sorted(decided.missing),
+            primal_residual=out.primal_residual,
+            dual_residual=out.dual_residual,
+            coupling_feasible=fig.feasible,
+            fallback=bool(decided.missing) or out.fallback,
+            note=out.note[:512],
+            max_planned_disturbance_k=fig.disturbance_k,
+            cumulative_net_energy_gj=planned_net,
+            binding=fig.binding,
+            algorithm=self.algorithm.name[:32],
+            interaction_violation_k=fig.violation_k,
+            balance_violation_gj=fig.violation_gj,
+            planned_window_net_gj=fig.windows_gj,
+            least_violating=out.least_violating,
+            planned_cost=out.planned_cost,
+            reference_cost=out.reference_cost,
+        )
         self.bus.publish(self.keys.decision, decision)
         return decision, fig
 
@@ -623,8 +752,10 @@ class Coordinator:
                 if a in self.loss_a and hist:
                     held[a] = held_energy_gj(hist, self.loss_a[a], s.warm_share, s.cold_share)
             if held:
-                rows = [held[b][0 if kind == "warm" else 1] if b in held else np.zeros(1)
-                        for b, kind in zip(cs.wells.building_ids, cs.wells.kinds)]
+                rows = [
+                    held[b][0 if kind == "warm" else 1] if b in held else np.zeros(1)
+                    for b, kind in zip(cs.wells.building_ids, cs.wells.kinds)
+                ]
                 width = max(len(x) for x in rows)
                 h = np.vstack([np.pad(x, (0, width - len(x))) for x in rows])
                 realized_k = float((cs.wells.g_opposite_k_per_gj @ h).max(initial=0.0))
@@ -632,11 +763,20 @@ class Coordinator:
         W = c.balance_window_periods
         n_done = len(next(iter(self.applied_energy.values()), []))
         for w in range(n_done // W):
-            parts = {a: float(sum(h[w * W:(w + 1) * W])) for a, h in self.applied_energy.items()}
-            windows.append(dict(window=w, periods=[w * W, (w + 1) * W - 1], net_gj=round(sum(parts.values()), 6),
-                                by_building_gj={a: round(v, 6) for a, v in parts.items()}))
-        scope_values: list[float] = [x["net_gj"] for x in windows] if c.balance_scope == "area" else \
-            [v for x in windows for v in x["by_building_gj"].values()]
+            parts = {a: float(sum(h[w * W : (w + 1) * W])) for a, h in self.applied_energy.items()}
+            windows.append(
+                dict(
+                    window=w,
+                    periods=[w * W, (w + 1) * W - 1],
+                    net_gj=round(sum(parts.values()), 6),
+                    by_building_gj={a: round(v, 6) for a, v in parts.items()},
+                )
+            )
+        scope_values: list[float] = (
+            [x["net_gj"] for x in windows]
+            if c.balance_scope == "area"
+            else [v for x in windows for v in x["by_building_gj"].values()]
+        )
         return dict(
             algorithm=self.algorithm.name,
             periods=len(figs),
@@ -665,10 +805,15 @@ class Coordinator:
 
     def stats(self) -> dict[str, Any]:
         return dict(
-            process="coordinator", run_id=self.run_id, algorithm=self.algorithm.name,
-            periods_total=self.periods_total, periods_completed=self.periods_completed,
-            end_reason=self.end_reason, published=dict(self.bus.published),
-            dropped_invalid=dict(self.st.dropped_invalid), dropped_by_reason=self.checks.counts(self.bus),
+            process="coordinator",
+            run_id=self.run_id,
+            algorithm=self.algorithm.name,
+            periods_total=self.periods_total,
+            periods_completed=self.periods_completed,
+            end_reason=self.end_reason,
+            published=dict(self.bus.published),
+            dropped_invalid=dict(self.st.dropped_invalid),
+            dropped_by_reason=self.checks.counts(self.bus),
             lost_agents=list(self.st.lost),
             periods=self.period_figures,
             interaction_wells=len(self.interaction.well_ids) if self.interaction else 0,
@@ -695,14 +840,21 @@ class _CouplingFigures:
 def _optimality_gap(figs: list[dict[str, Any]]) -> dict[str, Any]:
     """Sum over periods of the accepted plans' cost against the centralized optimum of the
     same period (when the algorithm computed it: ``coordination.compare_centralized``)."""
-    both = [(f["planned_cost"], f["reference_cost"]) for f in figs
-            if f.get("planned_cost") is not None and f.get("reference_cost") is not None]
+    both = [
+        (f["planned_cost"], f["reference_cost"])
+        for f in figs
+        if f.get("planned_cost") is not None and f.get("reference_cost") is not None
+    ]
     if not both:
         return {}
     planned, ref = sum(p for p, _ in both), sum(r for _, r in both)
     worst = max((p - r) / abs(r) for p, r in both if r)
-    return dict(optimality_gap=(planned - ref) / abs(ref), optimality_gap_worst_period=worst,
-                reference_periods=len(both), reference_s=round(sum(f.get("reference_ms", 0.0) for f in figs) / 1e3, 3))
+    return dict(
+        optimality_gap=(planned - ref) / abs(ref),
+        optimality_gap_worst_period=worst,
+        reference_periods=len(both),
+        reference_s=round(sum(f.get("reference_ms", 0.0) for f in figs) / 1e3, 3),
+    )
 
 
 def _binding(report: CouplingReport) -> list[m.ConstraintReport]:
@@ -710,8 +862,14 @@ def _binding(report: CouplingReport) -> list[m.ConstraintReport]:
     out = [m.ConstraintReport(name=b.name[:128], value=b.value, limit=b.limit, unit=b.unit) for b in report.binding]
     names = {b.name for b in out}
     if report.max_disturbance_well and f"interaction at {report.max_disturbance_well}" not in names:
-        out.append(m.ConstraintReport(name=f"interaction at {report.max_disturbance_well}",
-                                      value=report.max_disturbance_k, limit=report.interaction_limit_k, unit="K"))
+        out.append(
+            m.ConstraintReport(
+                name=f"interaction at {report.max_disturbance_well}",
+                value=report.max_disturbance_k,
+                limit=report.interaction_limit_k,
+                unit="K",
+            )
+        )
     for label, value in report.balance_values_gj:
         if label[:128] not in names:
             out.append(m.ConstraintReport(name=label[:128], value=value, limit=report.balance_tolerance_gj, unit="GJ"))

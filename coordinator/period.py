@@ -21,11 +21,18 @@ functions directly in tests.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
-from coordinator.algorithm import CoordinationAlgorithm, DecisionDraft, PeriodContext, RoundInput, RoundRequest, \
-    accept_as_is
+from coordinator.algorithm import (
+    CoordinationAlgorithm,
+    DecisionDraft,
+    PeriodContext,
+    RoundInput,
+    RoundRequest,
+    accept_as_is,
+)
 from grid.protocol import messages as m
 
 __all__ = ["Decided", "decide", "accepted_moves", "PeriodRecord", "ROUND_LIMIT_NOTE"]
@@ -51,8 +58,14 @@ class Decided:
     missing: frozenset[str]
 
 
-def decide(algorithm: CoordinationAlgorithm, ctx: PeriodContext, collect: Collect, send_round: SendRound, *,
-           stopped: Callable[[], bool] = lambda: False) -> Decided:
+def decide(
+    algorithm: CoordinationAlgorithm,
+    ctx: PeriodContext,
+    collect: Collect,
+    send_round: SendRound,
+    *,
+    stopped: Callable[[], bool] = lambda: False,
+) -> Decided:
     """The round loop of one period (see the module doc); ``start_period`` must have been called."""
     r = 0
     missing_all: set[str] = set()

@@ -15,7 +15,8 @@ plans, and the decisions they can fall back to.
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,7 +35,6 @@ log = logging.getLogger(__name__)
 #: plans are checked as they come (agents' own plans, no margin).
 FEAS_TOL_K = 1e-9
 FEAS_TOL_GJ = 1e-7
-
 
 
 def coupling_settings(ctx: PeriodContext) -> CouplingSettings:
@@ -56,15 +56,21 @@ class CouplingCache:
         wells = None
         if ctx.interaction is not None and settings.interaction:
             it = ctx.interaction
-            wells = WellSet.from_interaction(it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, ctx.agents,
-                                             offset_k=it.offset_k)
+            wells = WellSet.from_interaction(
+                it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, ctx.agents, offset_k=it.offset_k
+            )
         cand = (tuple(ctx.agents), wells.key if wells is not None else None, ctx.horizon, settings)
         if self.coupling is None or self.coupling.key != cand:
             self.coupling = CouplingSet(ctx.agents, wells, ctx.horizon, settings)
             self._projection = None
             self.rebuilds += 1
-            log.info("coupling set: %d agents, %d wells, N = %d, %d balance rows", len(ctx.agents),
-                     self.coupling.n_wells, ctx.horizon, self.coupling.n_balance_rows)
+            log.info(
+                "coupling set: %d agents, %d wells, N = %d, %d balance rows",
+                len(ctx.agents),
+                self.coupling.n_wells,
+                ctx.horizon,
+                self.coupling.n_balance_rows,
+            )
         if wells is not None and self.coupling.wells is not None:
             self.coupling.set_offset(wells.offset_k)  # values, not structure: no rebuild
         return self.coupling
@@ -80,7 +86,7 @@ class CouplingCache:
 
 def applied_history(ctx: PeriodContext) -> dict[str, list[float]]:
     """Applied energy per agent, one entry per past period (see PeriodContext)."""
-    return {a: list(v)[-ctx.period:] if ctx.period else [] for a, v in ctx.applied_energy_gj.items()}
+    return {a: list(v)[-ctx.period :] if ctx.period else [] for a, v in ctx.applied_energy_gj.items()}
 
 
 def plan_loss_a(plan: Plan, default: float | None) -> float:
@@ -99,38 +105,64 @@ def energies(plans: Mapping[str, Plan], agents: Sequence[str]) -> dict[str, np.n
 
 
 def draft_from_plans(plans: Mapping[str, Plan], agents: Sequence[str], **kw: Any) -> DecisionDraft:
-    return DecisionDraft(accepted_u_m3_per_h={a: float(plans[a].u_m3_per_h[0]) for a in agents},
-                         accepted_energy_gj={a: [float(x) for x in plans[a].energy_in_gj] for a in agents}, **kw)
+    return DecisionDraft(
+        accepted_u_m3_per_h={a: float(plans[a].u_m3_per_h[0]) for a in agents},
+        accepted_energy_gj={a: [float(x) for x in plans[a].energy_in_gj] for a in agents},
+        **kw,
+    )
 
 
 def draft_from_joint(sol: JointSolution, **kw: Any) -> DecisionDraft:
     """From a :class:`coordinator.centralized.JointSolution`."""
-    return DecisionDraft(accepted_u_m3_per_h={a: float(u[0]) for a, u in sol.u_m3_per_h.items()},
-                         accepted_energy_gj={a: [float(x) for x in e] for a, e in sol.energy_gj.items()}, **kw)
+    return DecisionDraft(
+        accepted_u_m3_per_h={a: float(u[0]) for a, u in sol.u_m3_per_h.items()},
+        accepted_energy_gj={a: [float(x) for x in e] for a, e in sol.energy_gj.items()},
+        **kw,
+    )
 
 
-def safe_fallback(coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan], agents: Sequence[str],
-                  reason: str) -> tuple[DecisionDraft, CouplingReport | None]:
+def safe_fallback(
+    coupling: CouplingSet, horizon: int, plans: Mapping[str, Plan], agents: Sequence[str], reason: str
+) -> tuple[DecisionDraft, CouplingReport | None]:
     """The safe decision when no coordinated one can be made (see module doc)."""
     try:
         rep = coupling.evaluate(energies(plans, agents))
     except GridError:
         rep = None
     if rep is not None and rep.feasible(FEAS_TOL_K, FEAS_TOL_GJ):
-        return draft_from_plans(plans, agents, coupling_feasible=True, fallback=True,
-                                max_planned_disturbance_k=rep.max_disturbance_k,
-                                note=f"safe fallback ({reason}): the agents' last plans satisfy the coupling"), rep
+        return draft_from_plans(
+            plans,
+            agents,
+            coupling_feasible=True,
+            fallback=True,
+            max_planned_disturbance_k=rep.max_disturbance_k,
+            note=f"safe fallback ({reason}): the agents' last plans satisfy the coupling",
+        ), rep
     note = f"safe fallback ({reason}): zero flow for every agent this period (storing mode, backup covers the demand)"
     try:
         rep0 = coupling.evaluate({a: np.zeros(horizon) for a in agents})
     except GridError:
         rep0 = None
-    return DecisionDraft(accepted_u_m3_per_h={a: 0.0 for a in agents},
-                         accepted_energy_gj={a: [0.0] * horizon for a in agents}, fallback=True,
-                         coupling_feasible=rep0 is not None and rep0.feasible(FEAS_TOL_K, FEAS_TOL_GJ),
-                         max_planned_disturbance_k=rep0.max_disturbance_k if rep0 is not None else 0.0,
-                         note=note), rep0
+    return DecisionDraft(
+        accepted_u_m3_per_h={a: 0.0 for a in agents},
+        accepted_energy_gj={a: [0.0] * horizon for a in agents},
+        fallback=True,
+        coupling_feasible=rep0 is not None and rep0.feasible(FEAS_TOL_K, FEAS_TOL_GJ),
+        max_planned_disturbance_k=rep0.max_disturbance_k if rep0 is not None else 0.0,
+        note=note,
+    ), rep0
 
 
-__all__ = ["CouplingCache", "coupling_settings", "applied_history", "plan_loss_a", "plan_problem", "energies",
-           "draft_from_plans", "draft_from_joint", "safe_fallback", "FEAS_TOL_K", "FEAS_TOL_GJ"]
+__all__ = [
+    "CouplingCache",
+    "coupling_settings",
+    "applied_history",
+    "plan_loss_a",
+    "plan_problem",
+    "energies",
+    "draft_from_plans",
+    "draft_from_joint",
+    "safe_fallback",
+    "FEAS_TOL_K",
+    "FEAS_TOL_GJ",
+]

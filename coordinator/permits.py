@@ -62,8 +62,14 @@ def doublet_well_ids(building_id: str, doublet_no: int) -> tuple[str, str]:
     return f"{stem}-warm", f"{stem}-cold"
 
 
-def check_site(existing: list[PlacedWell], warm_xy_m: tuple[float, float], cold_xy_m: tuple[float, float],
-               radius_m: float, spacing_factor: float, same_kind_factor: float) -> tuple[bool, str]:
+def check_site(
+    existing: list[PlacedWell],
+    warm_xy_m: tuple[float, float],
+    cold_xy_m: tuple[float, float],
+    radius_m: float,
+    spacing_factor: float,
+    same_kind_factor: float,
+) -> tuple[bool, str]:
     """(ok, reason) for a new doublet under the spacing policy (pure function).
 
     Every pair (new well, other well) of opposite kinds must be at least
@@ -73,8 +79,10 @@ def check_site(existing: list[PlacedWell], warm_xy_m: tuple[float, float], cold_
     """
     own = math.dist(warm_xy_m, cold_xy_m)
     if own < spacing_factor * radius_m:
-        return False, (f"own warm and cold wells {own:.0f} m apart, policy needs "
-                       f"{spacing_factor * radius_m:.0f} m ({spacing_factor:g} R_th)")
+        return False, (
+            f"own warm and cold wells {own:.0f} m apart, policy needs "
+            f"{spacing_factor * radius_m:.0f} m ({spacing_factor:g} R_th)"
+        )
     for w in existing:
         r_mean = 0.5 * (radius_m + w.radius_m)
         for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
@@ -82,8 +90,10 @@ def check_site(existing: list[PlacedWell], warm_xy_m: tuple[float, float], cold_
             need = factor * r_mean
             dist = math.dist(xy, (w.x_m, w.y_m))
             if dist < need:
-                return False, (f"{kind} well {dist:.0f} m from {w.kind} well {w.well_id}, policy needs "
-                               f"{need:.0f} m ({factor:g} R_th)")
+                return False, (
+                    f"{kind} well {dist:.0f} m from {w.kind} well {w.well_id}, policy needs "
+                    f"{need:.0f} m ({factor:g} R_th)"
+                )
     return True, ""
 
 
@@ -121,8 +131,12 @@ class PermitAuthority:
         return sum(1 for w in self.wells if w.building_id == building_id and w.kind == "warm")
 
     def counts(self) -> dict[str, object]:
-        return dict(requested=self.requested, granted=self.granted, denied=self.denied,
-                    denied_by_reason=dict(self.denied_by_reason))
+        return dict(
+            requested=self.requested,
+            granted=self.granted,
+            denied=self.denied,
+            denied_by_reason=dict(self.denied_by_reason),
+        )
 
     # -- decisions
     def deny_invalid(self, agent_id: str, reason: str, envelope: dict[str, Any]) -> m.PermitReply:
@@ -130,16 +144,23 @@ class PermitAuthority:
         self.requested += 1
         return self._deny(agent_id, -1, "invalid", f"invalid request: {reason}", envelope, 0)
 
-    def _deny(self, agent_id: str, request_no: int, category: str, reason: str, envelope: dict[str, Any],
-              tried: int) -> m.PermitReply:
+    def _deny(
+        self, agent_id: str, request_no: int, category: str, reason: str, envelope: dict[str, Any], tried: int
+    ) -> m.PermitReply:
         self.denied += 1
         self.denied_by_reason[category] += 1
-        return m.PermitReply(**envelope, agent_id=agent_id, request_no=request_no, granted=False,
-                             reason=reason[:256], sites_tried=tried)
+        return m.PermitReply(
+            **envelope, agent_id=agent_id, request_no=request_no, granted=False, reason=reason[:256], sites_tried=tried
+        )
 
-    def decide(self, req: m.PermitRequest, envelope: dict[str, Any], period: int | None = None,
-               warm_xy_m: tuple[float, float] | None = None,
-               cold_xy_m: tuple[float, float] | None = None) -> m.PermitReply:
+    def decide(
+        self,
+        req: m.PermitRequest,
+        envelope: dict[str, Any],
+        period: int | None = None,
+        warm_xy_m: tuple[float, float] | None = None,
+        cold_xy_m: tuple[float, float] | None = None,
+    ) -> m.PermitReply:
         """Grant or deny one request at ``period`` (default: the envelope's period).
 
         ``warm_xy_m`` / ``cold_xy_m``: check exactly these sites instead of
@@ -159,12 +180,24 @@ class PermitAuthority:
         self.decided.add((aid, no))
         vol = req.design_volume_m3
         if not (math.isfinite(vol) and 0.0 < vol <= MAX_DESIGN_VOLUME_M3):
-            return self._deny(aid, no, "invalid", f"design_volume_m3 = {vol}: allowed range (0, {MAX_DESIGN_VOLUME_M3:g}]",
-                              envelope, 0)
+            return self._deny(
+                aid,
+                no,
+                "invalid",
+                f"design_volume_m3 = {vol}: allowed range (0, {MAX_DESIGN_VOLUME_M3:g}]",
+                envelope,
+                0,
+            )
         n = self.doublets_of(aid)
         if n >= ad.max_doublets:
-            return self._deny(aid, no, "limit", f"{aid} has {n} doublets, the limit is adoption.max_doublets = "
-                              f"{ad.max_doublets}", envelope, 0)
+            return self._deny(
+                aid,
+                no,
+                "limit",
+                f"{aid} has {n} doublets, the limit is adoption.max_doublets = {ad.max_doublets}",
+                envelope,
+                0,
+            )
         radius = sc.thermal_radius_m(vol)
         d, d_same = b.spacing_factor, b.same_kind_factor
         site = self.index[aid]
@@ -173,8 +206,15 @@ class PermitAuthority:
         if warm_xy_m is not None and cold_xy_m is not None:
             for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
                 if not inside(xy, aquifer_box):
-                    return self._deny(aid, no, "outside", f"{kind} well ({xy[0]:.0f}, {xy[1]:.0f}) m is outside "
-                                      f"the aquifer's usable area [{lo:g}, {hi:g}] m", envelope, 1)
+                    return self._deny(
+                        aid,
+                        no,
+                        "outside",
+                        f"{kind} well ({xy[0]:.0f}, {xy[1]:.0f}) m is outside "
+                        f"the aquifer's usable area [{lo:g}, {hi:g}] m",
+                        envelope,
+                        1,
+                    )
             candidates = [((warm_xy_m[0], warm_xy_m[1]), (cold_xy_m[0], cold_xy_m[1]))]
         else:
             candidates = self._candidates(site, radius, d, no)
@@ -191,14 +231,33 @@ class PermitAuthority:
                 self.wells.append(PlacedWell(warm_id, aid, "warm", w[0], w[1], radius, start))
                 self.wells.append(PlacedWell(cold_id, aid, "cold", c[0], c[1], radius, start))
                 self.granted += 1
-                return m.PermitReply(**envelope, agent_id=aid, request_no=no, granted=True,
-                                     warm_well_id=warm_id, cold_well_id=cold_id, warm_xy_m=w, cold_xy_m=c,
-                                     thermal_radius_m=radius, active_from_period=start, sites_tried=t)
+                return m.PermitReply(
+                    **envelope,
+                    agent_id=aid,
+                    request_no=no,
+                    granted=True,
+                    warm_well_id=warm_id,
+                    cold_well_id=cold_id,
+                    warm_xy_m=w,
+                    cold_xy_m=c,
+                    thermal_radius_m=radius,
+                    active_from_period=start,
+                    sites_tried=t,
+                )
             last = why
-        return self._deny(aid, no, "spacing", f"no site among {len(candidates)} tried keeps the spacing policy "
-                          f"(d = {d:g}, d_same = {d_same:g} R_th); last: {last}", envelope, len(candidates))
+        return self._deny(
+            aid,
+            no,
+            "spacing",
+            f"no site among {len(candidates)} tried keeps the spacing policy "
+            f"(d = {d:g}, d_same = {d_same:g} R_th); last: {last}",
+            envelope,
+            len(candidates),
+        )
 
-    def _candidates(self, site: BuildingSite, radius: float, d: float, request_no: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    def _candidates(
+        self, site: BuildingSite, radius: float, d: float, request_no: int
+    ) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """K seeded random doublet sites inside the building's plot."""
         sc = self.scenario
         lo, hi = sc.buildings.margin_m, AQUIFER_SIZE_M - sc.buildings.margin_m
@@ -212,6 +271,9 @@ class PermitAuthority:
         out = []
         for i in range(K):
             w = (round(float(wx[i]), 2), round(float(wy[i]), 2))
-            c = (round(float(wx[i] + dist[i] * math.cos(ang[i])), 2), round(float(wy[i] + dist[i] * math.sin(ang[i])), 2))
+            c = (
+                round(float(wx[i] + dist[i] * math.cos(ang[i])), 2),
+                round(float(wy[i] + dist[i] * math.sin(ang[i])), 2),
+            )
             out.append((w, c))
         return out

@@ -30,11 +30,16 @@ demand_gj = paper_profile(WEEKS + HORIZON_WEEKS - 1)
 result = run_closed_loop(PAPER2016, demand_gj, WEEKS, controller=controller)
 s = result.summary()
 
-print(f"preset={s['preset']} weeks={s['weeks']} horizon={s['horizon']} "
-      f"warm_weeks={s['warm_weeks']} cold_weeks={s['cold_weeks']}")
-print(f"warm_season_rel_gap={s['warm_season_rel_gap']:.4g} "
-      f"cold_season_rel_gap_qth={s['cold_season_rel_gap_qth']:.4g}")
-print(f"backup_total_gj={s['backup_total_gj']:.4g} electricity_total_gj={s['electricity_total_gj']:.4g} "
-      f"q_s_final_gj={s['q_s_final_gj']:.4g}")
-print(f"solve_ms_median={s['solve_ms_median']:.1f} status_counts={s['status_counts']} "
-      f"wall_s={time.perf_counter() - t0:.1f}")
+print(
+    f"preset={s['preset']} weeks={s['weeks']} horizon={s['horizon']} "
+    f"warm_weeks={s['warm_weeks']} cold_weeks={s['cold_weeks']}"
+)
+print(f"warm_season_rel_gap={s['warm_season_rel_gap']:.4g} cold_season_rel_gap_qth={s['cold_season_rel_gap_qth']:.4g}")
+print(
+    f"backup_total_gj={s['backup_total_gj']:.4g} electricity_total_gj={s['electricity_total_gj']:.4g} "
+    f"q_s_final_gj={s['q_s_final_gj']:.4g}"
+)
+print(
+    f"solve_ms_median={s['solve_ms_median']:.1f} status_counts={s['status_counts']} "
+    f"wall_s={time.perf_counter() - t0:.1f}"
+)

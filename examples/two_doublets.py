@@ -24,8 +24,12 @@ SUMMER_WEEKS, WINTER_WEEKS = 26, 13
 FLOW_A_M3_PER_H, FLOW_B_M3_PER_H = 25.0, 35.0
 WARM_C, COLD_C = 16.0, 8.0
 
-wells = (Well("A-warm", "A", 400.0, 500.0, kind="warm"), Well("A-cold", "A", 400.0, 340.0, kind="cold"),
-         Well("B-cold", "B", 490.0, 500.0, kind="cold"), Well("B-warm", "B", 490.0, 660.0, kind="warm"))
+wells = (
+    Well("A-warm", "A", 400.0, 500.0, kind="warm"),
+    Well("A-cold", "A", 400.0, 340.0, kind="cold"),
+    Well("B-cold", "B", 490.0, 500.0, kind="cold"),
+    Well("B-warm", "B", 490.0, 660.0, kind="warm"),
+)
 spec = paper_aquifer(10.0, wells=wells)
 model = EmbeddedAquifer(spec)
 model.set_attribution({w.well_id: w.building_id for w in wells})
@@ -44,14 +48,19 @@ for week in range(SUMMER_WEEKS + WINTER_WEEKS):
     worst["B at A-warm"] = max(worst["B at A-warm"], b_at_a, key=abs)
     if (week + 1) % 4 == 0:
         print(f"week {week + 1}: disturbance_A_at_B_cold_k={a_at_b:.4g} disturbance_B_at_A_warm_k={b_at_a:.4g}")
-print(f"max_disturbance_A_at_B_cold_k={worst['A at B-cold']:.4g} "
-      f"max_disturbance_B_at_A_warm_k={worst['B at A-warm']:.4g}")
-print(f"max_energy_balance_error={model.max_energy_balance_error:.2e} "
-      f"max_attribution_error_k={model.max_attribution_error_k:.2e}")
+print(
+    f"max_disturbance_A_at_B_cold_k={worst['A at B-cold']:.4g} max_disturbance_B_at_A_warm_k={worst['B at A-warm']:.4g}"
+)
+print(
+    f"max_energy_balance_error={model.max_energy_balance_error:.2e} "
+    f"max_attribution_error_k={model.max_attribution_error_k:.2e}"
+)
 # the coordinator's linear model: G [K per GJ] from unit-response runs, times the energy A stored
 volume_a_m3 = FLOW_A_M3_PER_H * SUMMER_WEEKS * 168.0
 ids, g = interaction_matrix(spec, volume_m3=volume_a_m3, season_h=SUMMER_WEEKS * 168.0)
 p = spec.properties
 energy_a_gj = p.water_heat_capacity_j_per_m3_k * volume_a_m3 * (WARM_C - p.ambient_temp_c) / 1e9
-print(f"linear_model: G_B_cold_A_warm_k_per_gj={g[ids.index('B-cold'), ids.index('A-warm')]:.4g} "
-      f"energy_A_gj={energy_a_gj:.4g} disturbance_k={g[ids.index('B-cold'), ids.index('A-warm')] * energy_a_gj:.4g}")
+print(
+    f"linear_model: G_B_cold_A_warm_k_per_gj={g[ids.index('B-cold'), ids.index('A-warm')]:.4g} "
+    f"energy_A_gj={energy_a_gj:.4g} disturbance_k={g[ids.index('B-cold'), ids.index('A-warm')] * energy_a_gj:.4g}"
+)

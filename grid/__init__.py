@@ -29,12 +29,39 @@ from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-_ERRORS = ("GridError", "ConfigError", "SolverError", "InfeasibleError", "MessageError", "AquiferError",
-           "BusError", "LogFileError")
+_ERRORS = (
+    "GridError",
+    "ConfigError",
+    "SolverError",
+    "InfeasibleError",
+    "MessageError",
+    "AquiferError",
+    "BusError",
+    "LogFileError",
+)
 _SCENARIO = ("load_scenario", "parse_scenario", "shipped_scenarios", "Scenario", "BuildingSite")
-_MESSAGES = ("Keys", "Message", "Clock", "Round", "Plan", "Decision", "Applied", "RunEnd", "Notice",
-             "PermitRequest", "PermitReply", "AquiferState", "AquiferField", "InteractionReply",
-             "WellFlow", "WellState", "SystemState", "ConstraintReport", "decode", "SCHEMA_VERSION")
+_MESSAGES = (
+    "Keys",
+    "Message",
+    "Clock",
+    "Round",
+    "Plan",
+    "Decision",
+    "Applied",
+    "RunEnd",
+    "Notice",
+    "PermitRequest",
+    "PermitReply",
+    "AquiferState",
+    "AquiferField",
+    "InteractionReply",
+    "WellFlow",
+    "WellState",
+    "SystemState",
+    "ConstraintReport",
+    "decode",
+    "SCHEMA_VERSION",
+)
 
 #: public name -> the module that defines it (imported on first access)
 _EXPORTS: dict[str, str] = {
@@ -46,12 +73,38 @@ _EXPORTS: dict[str, str] = {
 __all__ = list(_EXPORTS)
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from grid.errors import (AquiferError, BusError, ConfigError, GridError, InfeasibleError, LogFileError,
-                             MessageError, SolverError)
-    from grid.protocol.messages import (SCHEMA_VERSION, Applied, AquiferField, AquiferState, Clock,
-                                        ConstraintReport, Decision, InteractionReply, Keys, Message, Notice,
-                                        PermitReply, PermitRequest, Plan, Round, RunEnd, SystemState, WellFlow,
-                                        WellState, decode)
+    from grid.errors import (
+        AquiferError,
+        BusError,
+        ConfigError,
+        GridError,
+        InfeasibleError,
+        LogFileError,
+        MessageError,
+        SolverError,
+    )
+    from grid.protocol.messages import (
+        SCHEMA_VERSION,
+        Applied,
+        AquiferField,
+        AquiferState,
+        Clock,
+        ConstraintReport,
+        Decision,
+        InteractionReply,
+        Keys,
+        Message,
+        Notice,
+        PermitReply,
+        PermitRequest,
+        Plan,
+        Round,
+        RunEnd,
+        SystemState,
+        WellFlow,
+        WellState,
+        decode,
+    )
     from grid.protocol.scenario import BuildingSite, Scenario, load_scenario, parse_scenario, shipped_scenarios
 
 

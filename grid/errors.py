@@ -82,7 +82,7 @@ def require_finite(field: str, value: float) -> float:
     return x
 
 
-def require_finite_array(field: str, values: Any, length: int | None = None) -> "np.ndarray":
+def require_finite_array(field: str, values: Any, length: int | None = None) -> np.ndarray:
     """A 1-D float array with no NaN/inf (else :class:`ConfigError` naming the index); ``length`` if given."""
     import numpy as np
 

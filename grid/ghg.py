@@ -48,12 +48,12 @@ class GhgFactors:
     chiller_eer: float = 3.5
 
     @classmethod
-    def from_mapping(cls, values: dict[str, Any]) -> "GhgFactors":
+    def from_mapping(cls, values: dict[str, Any]) -> GhgFactors:
         names = {f.name for f in fields(cls)}
         return cls(**{k: float(v) for k, v in values.items() if k in names})
 
     @classmethod
-    def from_run_dir(cls, folder: str | Path) -> "GhgFactors":
+    def from_run_dir(cls, folder: str | Path) -> GhgFactors:
         """The ``ghg`` section of ``folder/scenario.json`` if present and readable, else the defaults."""
         path = Path(folder) / "scenario.json"
         try:
@@ -63,8 +63,9 @@ class GhgFactors:
             return cls()
 
 
-def ghg_t(demand_gj: float, backup_gj: float, electricity_gj: float,
-          factors: EmissionFactors = GhgFactors()) -> tuple[float, float]:
+def ghg_t(
+    demand_gj: float, backup_gj: float, electricity_gj: float, factors: EmissionFactors = GhgFactors()
+) -> tuple[float, float]:
     """(ATES system, conventional reference) tonnes CO2 of one agent-period.
 
     ``demand_gj`` > 0 is heat demand (backup and reference: the gas boiler),
@@ -82,8 +83,9 @@ def ghg_t(demand_gj: float, backup_gj: float, electricity_gj: float,
     return emitted / 1000.0, ref_kg / 1000.0
 
 
-def ghg_kg(demand_gj: float, backup_gj: float, electricity_gj: float,
-           factors: EmissionFactors = GhgFactors()) -> tuple[float, float]:
+def ghg_kg(
+    demand_gj: float, backup_gj: float, electricity_gj: float, factors: EmissionFactors = GhgFactors()
+) -> tuple[float, float]:
     """:func:`ghg_t` in kg CO2."""
     emitted_t, reference_t = ghg_t(demand_gj, backup_gj, electricity_gj, factors)
     return emitted_t * 1000.0, reference_t * 1000.0

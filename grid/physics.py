@@ -58,9 +58,12 @@ J_PER_KWH = 3.6e6
 KWH_PER_GJ = J_PER_GJ / J_PER_KWH
 
 
-def aquifer_heat_capacity_j_per_m3_k(porosity: float, solid_density_kg_per_m3: float,
-                                     solid_heat_capacity_j_per_kg_k: float,
-                                     water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K) -> float:
+def aquifer_heat_capacity_j_per_m3_k(
+    porosity: float,
+    solid_density_kg_per_m3: float,
+    solid_heat_capacity_j_per_kg_k: float,
+    water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
+) -> float:
     """c_aq = n c_w + (1 - n) rho_s c_s [J/(m³ K)]."""
     n = porosity
     return n * water_heat_capacity_j_per_m3_k + (1.0 - n) * solid_density_kg_per_m3 * solid_heat_capacity_j_per_kg_k
@@ -76,21 +79,28 @@ SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K = 710.0
 REFERENCE_AQUIFER_THICKNESS_M = 20.0
 #: c_aq of the reference aquifer, 2.566 MJ/(m³ K).
 SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K = aquifer_heat_capacity_j_per_m3_k(
-    SAND_POROSITY, SAND_SOLID_DENSITY_KG_PER_M3, SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K)
+    SAND_POROSITY, SAND_SOLID_DENSITY_KG_PER_M3, SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K
+)
 
 
 @overload
-def thermal_radius_m(volume_m3: float, length_m: float, aquifer_heat_capacity: float,
-                     water_heat_capacity: float = ...) -> float: ...
+def thermal_radius_m(
+    volume_m3: float, length_m: float, aquifer_heat_capacity: float, water_heat_capacity: float = ...
+) -> float: ...
 
 
 @overload
-def thermal_radius_m(volume_m3: np.ndarray, length_m: float, aquifer_heat_capacity: float,
-                     water_heat_capacity: float = ...) -> np.ndarray: ...
+def thermal_radius_m(
+    volume_m3: np.ndarray, length_m: float, aquifer_heat_capacity: float, water_heat_capacity: float = ...
+) -> np.ndarray: ...
 
 
-def thermal_radius_m(volume_m3: float | np.ndarray, length_m: float, aquifer_heat_capacity: float,
-                     water_heat_capacity: float = WATER_HEAT_CAPACITY_J_PER_M3_K) -> float | np.ndarray:
+def thermal_radius_m(
+    volume_m3: float | np.ndarray,
+    length_m: float,
+    aquifer_heat_capacity: float,
+    water_heat_capacity: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
+) -> float | np.ndarray:
     """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero.
 
     Heat capacities in J/(m³ K); a float for a float, an array for an array.
@@ -102,6 +112,10 @@ def thermal_radius_m(volume_m3: float | np.ndarray, length_m: float, aquifer_hea
 
 def water_energy_gj(volume_m3: ArrayLike, delta_t_k: ArrayLike) -> np.ndarray | float:
     """Heat a volume of water carries over a temperature difference, c_w V dT [GJ]."""
-    energy_gj: np.ndarray | float = (WATER_HEAT_CAPACITY_J_PER_M3_K * np.asarray(volume_m3, dtype=float)
-                                     * np.asarray(delta_t_k, dtype=float) / J_PER_GJ)
+    energy_gj: np.ndarray | float = (
+        WATER_HEAT_CAPACITY_J_PER_M3_K
+        * np.asarray(volume_m3, dtype=float)
+        * np.asarray(delta_t_k, dtype=float)
+        / J_PER_GJ
+    )
     return energy_gj

@@ -40,7 +40,7 @@ class LocalAgent:
             self.ctrl = MpcController(self.params, horizon=self.horizon)
 
     def forecast(self, k: int) -> np.ndarray:
-        return np.asarray(self.demand_gj[k:k + self.horizon], dtype=float)
+        return np.asarray(self.demand_gj[k : k + self.horizon], dtype=float)
 
     def solve(self, k: int, rnd: int, coupling=None, fixed=None, want_problem=False) -> m.Plan:
         d = self.forecast(k)
@@ -53,8 +53,11 @@ class LocalAgent:
     def answer(self, k: int, req: RoundRequest, rnd: int) -> m.Plan:
         coupling = None
         if self.agent_id in req.targets_gj:
-            coupling = CouplingTerms(np.asarray(req.targets_gj[self.agent_id]),
-                                     np.asarray(req.duals_gj.get(self.agent_id, [0.0] * self.horizon)), req.rho)
+            coupling = CouplingTerms(
+                np.asarray(req.targets_gj[self.agent_id]),
+                np.asarray(req.duals_gj.get(self.agent_id, [0.0] * self.horizon)),
+                req.rho,
+            )
         fixed = None
         if req.fix_binaries and self.plan is not None:
             fixed = (np.asarray(self.plan.s_h, dtype=float), np.asarray(self.plan.s_n, dtype=float))
@@ -78,19 +81,33 @@ def interaction_of(agents: list[str], g_pairs: dict[tuple[str, str], float]) -> 
     return Interaction(tuple(ids), tuple(a for a in agents for _ in range(2)), ("warm", "cold") * len(agents), g)
 
 
-def context(k: int, agents: list[LocalAgent], limits: CouplingLimits, interaction: Interaction | None,
-            max_rounds: int = 10) -> PeriodContext:
+def context(
+    k: int, agents: list[LocalAgent], limits: CouplingLimits, interaction: Interaction | None, max_rounds: int = 10
+) -> PeriodContext:
     ids = tuple(a.agent_id for a in agents)
     return PeriodContext(
-        period=k, sim_time_h=k * 168.0, period_h=168.0, horizon=agents[0].horizon, agents=ids,
-        max_rounds=max_rounds, limits=limits, interaction=interaction,
+        period=k,
+        sim_time_h=k * 168.0,
+        period_h=168.0,
+        horizon=agents[0].horizon,
+        agents=ids,
+        max_rounds=max_rounds,
+        limits=limits,
+        interaction=interaction,
         cumulative_net_energy_gj=float(sum(sum(a.applied) for a in agents)),
-        applied_energy_gj={a.agent_id: list(a.applied) for a in agents})
+        applied_energy_gj={a.agent_id: list(a.applied) for a in agents},
+    )
 
 
-def run_period(algorithm, k: int, agents: list[LocalAgent], limits: CouplingLimits,
-               interaction: Interaction | None, max_rounds: int = 10,
-               apply: bool = True) -> tuple[DecisionDraft, int, dict[str, m.Plan]]:
+def run_period(
+    algorithm,
+    k: int,
+    agents: list[LocalAgent],
+    limits: CouplingLimits,
+    interaction: Interaction | None,
+    max_rounds: int = 10,
+    apply: bool = True,
+) -> tuple[DecisionDraft, int, dict[str, m.Plan]]:
     """One period of the cycle; returns (decision draft, rounds used, plans of the last round)."""
     ctx = context(k, agents, limits, interaction, max_rounds)
     algorithm.start_period(ctx)

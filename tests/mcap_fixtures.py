@@ -17,8 +17,8 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -81,64 +81,123 @@ def synthetic_run(
 
     def env(sender: str, period: int) -> dict:
         clock[0] += step_ns
-        return dict(sender=sender, run_id=run_id, period=period, sim_time_h=168.0 * max(period, 0),
-                    wall_time_ns=clock[0])
+        return dict(
+            sender=sender, run_id=run_id, period=period, sim_time_h=168.0 * max(period, 0), wall_time_ns=clock[0]
+        )
 
     x0, x1, y0, y1 = extent_m
-    pos = {b: (x0 + (x1 - x0) * (0.15 + 0.7 * (i % 4) / 3), y0 + (y1 - y0) * (0.2 + 0.6 * (i // 4) / 2))
-           for i, b in enumerate(bids)}
+    pos = {
+        b: (x0 + (x1 - x0) * (0.15 + 0.7 * (i % 4) / 3), y0 + (y1 - y0) * (0.2 + 0.6 * (i // 4) / 2))
+        for i, b in enumerate(bids)
+    }
     late = bids[-1] if late_from_period is not None and 1 <= late_from_period < periods and len(bids) > 1 else None
     active_from = {b: (late_from_period if b == late else 0) for b in bids}
 
     def grant(b: str, period: int, request_no: int):
         bx, by = pos[b]
-        yield keys.permit_request(b), m.PermitRequest(**env(b, period), agent_id=b, request_no=request_no,
-                                                      design_volume_m3=DESIGN_VOLUME_M3)
-        yield keys.permit_reply(b), m.PermitReply(
-            **env("coord", period), agent_id=b, request_no=request_no, granted=True, warm_well_id=f"{b}-warm",
-            cold_well_id=f"{b}-cold", warm_xy_m=(bx, by), cold_xy_m=(bx + 150.0, by),
-            thermal_radius_m=DESIGN_RADIUS_M, active_from_period=active_from[b], sites_tried=2)
+        yield (
+            keys.permit_request(b),
+            m.PermitRequest(**env(b, period), agent_id=b, request_no=request_no, design_volume_m3=DESIGN_VOLUME_M3),
+        )
+        yield (
+            keys.permit_reply(b),
+            m.PermitReply(
+                **env("coord", period),
+                agent_id=b,
+                request_no=request_no,
+                granted=True,
+                warm_well_id=f"{b}-warm",
+                cold_well_id=f"{b}-cold",
+                warm_xy_m=(bx, by),
+                cold_xy_m=(bx + 150.0, by),
+                thermal_radius_m=DESIGN_RADIUS_M,
+                active_from_period=active_from[b],
+                sites_tried=2,
+            ),
+        )
 
     for b in bids:
         if b == late:
-            yield keys.permit_request(b), m.PermitRequest(**env(b, -1), agent_id=b, request_no=0,
-                                                          design_volume_m3=DESIGN_VOLUME_M3)
-            yield keys.permit_reply(b), m.PermitReply(**env("coord", -1), agent_id=b, request_no=0, granted=False,
-                                                      reason=DENIAL_REASON, sites_tried=40)
+            yield (
+                keys.permit_request(b),
+                m.PermitRequest(**env(b, -1), agent_id=b, request_no=0, design_volume_m3=DESIGN_VOLUME_M3),
+            )
+            yield (
+                keys.permit_reply(b),
+                m.PermitReply(
+                    **env("coord", -1), agent_id=b, request_no=0, granted=False, reason=DENIAL_REASON, sites_tried=40
+                ),
+            )
         else:
             yield from grant(b, -1, 0)
-    yield keys.notice("coord"), m.Notice(**env("coord", -1), level="info",
-                                         text=f"{len(bids) - (late is not None)} permits granted")
+    yield (
+        keys.notice("coord"),
+        m.Notice(**env("coord", -1), level="info", text=f"{len(bids) - (late is not None)} permits granted"),
+    )
 
     q_s = {b: 0.0 for b in bids}
     vol = {b: 0.0 for b in bids}
     for k in range(periods):
         season = math.cos(2 * math.pi * k / 52.0)
-        yield keys.clock, m.Clock(**env("coord", k), period_h=168.0, horizon=horizon, agents=bids, periods_total=periods)
+        yield (
+            keys.clock,
+            m.Clock(**env("coord", k), period_h=168.0, horizon=horizon, agents=bids, periods_total=periods),
+        )
         if late is not None and k == late_from_period - 1:
             yield from grant(late, k, 1)
         built = [b for b in bids if active_from[b] <= k]
         rounds = int(rng.integers(0, max_rounds + 1))
         for r in range(rounds + 1):
             if r > 0:
-                yield keys.round, m.Round(
-                    **env("coord", k), round=r, rho=1.0,
-                    targets_gj={b: [0.0] * horizon for b in bids}, duals_gj={b: [0.0] * horizon for b in bids},
-                    primal_residual=1.0 / r, dual_residual=0.5 / r, fix_binaries=(r == rounds))
+                yield (
+                    keys.round,
+                    m.Round(
+                        **env("coord", k),
+                        round=r,
+                        rho=1.0,
+                        targets_gj={b: [0.0] * horizon for b in bids},
+                        duals_gj={b: [0.0] * horizon for b in bids},
+                        primal_residual=1.0 / r,
+                        dual_residual=0.5 / r,
+                        fix_binaries=(r == rounds),
+                    ),
+                )
             for b in bids:
                 u = (rng.normal(0.0, 30.0, horizon)).round(3).tolist()
                 e = [0.01 * x for x in u]
-                yield keys.plan(b), m.Plan(
-                    **env(b, k), agent_id=b, round=r, u_m3_per_h=u, energy_in_gj=e,
-                    q_s_gj=[q_s[b]] + list(np.cumsum(e) + q_s[b]), demand_gj=[5.0 * season] * horizon,
-                    s_h=[int(season > 0)] * horizon, s_n=[int(season <= 0)] * horizon,
-                    cost=float(rng.random()), status="optimal", solve_ms=float(rng.uniform(20, 200)))
-        yield keys.decision, m.Decision(
-            **env("coord", k), rounds_used=rounds, accepted_u_m3_per_h={b: 10.0 for b in bids},
-            primal_residual=0.01, dual_residual=0.02, max_planned_disturbance_k=0.3 + 0.1 * season,
-            cumulative_net_energy_gj=2.0 * season,
-            binding=[m.ConstraintReport(name=f"dT {b}-cold", value=0.2 + 0.05 * i, limit=1.0, unit="K")
-                     for i, b in enumerate(bids[:3])])
+                yield (
+                    keys.plan(b),
+                    m.Plan(
+                        **env(b, k),
+                        agent_id=b,
+                        round=r,
+                        u_m3_per_h=u,
+                        energy_in_gj=e,
+                        q_s_gj=[q_s[b]] + list(np.cumsum(e) + q_s[b]),
+                        demand_gj=[5.0 * season] * horizon,
+                        s_h=[int(season > 0)] * horizon,
+                        s_n=[int(season <= 0)] * horizon,
+                        cost=float(rng.random()),
+                        status="optimal",
+                        solve_ms=float(rng.uniform(20, 200)),
+                    ),
+                )
+        yield (
+            keys.decision,
+            m.Decision(
+                **env("coord", k),
+                rounds_used=rounds,
+                accepted_u_m3_per_h={b: 10.0 for b in bids},
+                primal_residual=0.01,
+                dual_residual=0.02,
+                max_planned_disturbance_k=0.3 + 0.1 * season,
+                cumulative_net_energy_gj=2.0 * season,
+                binding=[
+                    m.ConstraintReport(name=f"dT {b}-cold", value=0.2 + 0.05 * i, limit=1.0, unit="K")
+                    for i, b in enumerate(bids[:3])
+                ],
+            ),
+        )
         for i, b in enumerate(bids):
             demand = 5.0 * season + 0.5 * i
             has = b in built
@@ -146,36 +205,101 @@ def synthetic_run(
             heat = max(demand, 0.0) * 0.8 if has else 0.0
             cold = max(-demand, 0.0) * 0.8 if has else 0.0
             # u > 0 charges: warm injects, cold extracts (and draws its stored temperature)
-            wells = [m.WellFlow(well_id=f"{b}-warm", kind="warm", flow_m3_per_h=u, inj_temp_c=16.0,
-                                extract_temp_c=None if u >= 0 else 15.0 - 0.1 * k),
-                     m.WellFlow(well_id=f"{b}-cold", kind="cold", flow_m3_per_h=-u, inj_temp_c=8.0,
-                                extract_temp_c=9.0 + 0.1 * k if u > 0 else None)] if has else []
-            yield keys.applied(b), m.Applied(
-                **env(b, k), agent_id=b, u_m3_per_h=u, wells=wells,
-                demand_gj=demand, delivered_heat_gj=heat, delivered_cold_gj=cold,
-                backup_gj=abs(demand) - heat - cold, electricity_gj=(heat + cold) * 0.25, q_s_gj=q_s[b],
-                s_h=int(season > 0), s_n=int(season <= 0), status="optimal", solve_ms=50.0,
-                ground_energy_gj=0.75 * (heat + cold), doublets=int(has))
+            wells = (
+                [
+                    m.WellFlow(
+                        well_id=f"{b}-warm",
+                        kind="warm",
+                        flow_m3_per_h=u,
+                        inj_temp_c=16.0,
+                        extract_temp_c=None if u >= 0 else 15.0 - 0.1 * k,
+                    ),
+                    m.WellFlow(
+                        well_id=f"{b}-cold",
+                        kind="cold",
+                        flow_m3_per_h=-u,
+                        inj_temp_c=8.0,
+                        extract_temp_c=9.0 + 0.1 * k if u > 0 else None,
+                    ),
+                ]
+                if has
+                else []
+            )
+            yield (
+                keys.applied(b),
+                m.Applied(
+                    **env(b, k),
+                    agent_id=b,
+                    u_m3_per_h=u,
+                    wells=wells,
+                    demand_gj=demand,
+                    delivered_heat_gj=heat,
+                    delivered_cold_gj=cold,
+                    backup_gj=abs(demand) - heat - cold,
+                    electricity_gj=(heat + cold) * 0.25,
+                    q_s_gj=q_s[b],
+                    s_h=int(season > 0),
+                    s_n=int(season <= 0),
+                    status="optimal",
+                    solve_ms=50.0,
+                    ground_energy_gj=0.75 * (heat + cold),
+                    doublets=int(has),
+                ),
+            )
             q_s[b] += 0.01 * u
             vol[b] += abs(u) * 168.0
         wells = []
         for b in built:
             bx, by = pos[b]
             r_th = math.sqrt(4.2 * max(vol[b], 1.0) / (2.8 * math.pi * 20.0))
-            wells.append(m.WellState(well_id=f"{b}-warm", building_id=b, kind="warm", x_m=bx, y_m=by,
-                                     temp_c=12.0 + 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=40.0 * season,
-                                     stored_volume_m3=vol[b], thermal_radius_m=r_th,
-                                     thermal_radius_field_m=0.9 * r_th, recovery_efficiency=0.7 if k > 1 else None))
-            wells.append(m.WellState(well_id=f"{b}-cold", building_id=b, kind="cold", x_m=bx + 150.0, y_m=by,
-                                     temp_c=12.0 - 4.0 * min(1.0, vol[b] / 1e5), flow_m3_per_h=-40.0 * season,
-                                     stored_volume_m3=vol[b], thermal_radius_m=r_th,
-                                     thermal_radius_field_m=0.9 * r_th))
-        systems = [m.SystemState(building_id=b, doublets=int(b in built),
-                                 recovery_efficiency=-0.1 if b in built and k > 1 else None) for b in bids]
-        yield keys.aquifer_state, m.AquiferState(
-            **env("aquifer", k), wells=wells, subsurface_use_fraction=min(1.0, 0.01 * (k + 1)),
-            energy_balance_error=1e-6, ambient_temp_c=12.0, step_ms=30.0, max_interaction_disturbance_k=0.1,
-            systems=systems)
+            wells.append(
+                m.WellState(
+                    well_id=f"{b}-warm",
+                    building_id=b,
+                    kind="warm",
+                    x_m=bx,
+                    y_m=by,
+                    temp_c=12.0 + 4.0 * min(1.0, vol[b] / 1e5),
+                    flow_m3_per_h=40.0 * season,
+                    stored_volume_m3=vol[b],
+                    thermal_radius_m=r_th,
+                    thermal_radius_field_m=0.9 * r_th,
+                    recovery_efficiency=0.7 if k > 1 else None,
+                )
+            )
+            wells.append(
+                m.WellState(
+                    well_id=f"{b}-cold",
+                    building_id=b,
+                    kind="cold",
+                    x_m=bx + 150.0,
+                    y_m=by,
+                    temp_c=12.0 - 4.0 * min(1.0, vol[b] / 1e5),
+                    flow_m3_per_h=-40.0 * season,
+                    stored_volume_m3=vol[b],
+                    thermal_radius_m=r_th,
+                    thermal_radius_field_m=0.9 * r_th,
+                )
+            )
+        systems = [
+            m.SystemState(
+                building_id=b, doublets=int(b in built), recovery_efficiency=-0.1 if b in built and k > 1 else None
+            )
+            for b in bids
+        ]
+        yield (
+            keys.aquifer_state,
+            m.AquiferState(
+                **env("aquifer", k),
+                wells=wells,
+                subsurface_use_fraction=min(1.0, 0.01 * (k + 1)),
+                energy_balance_error=1e-6,
+                ambient_temp_c=12.0,
+                step_ms=30.0,
+                max_interaction_disturbance_k=0.1,
+                systems=systems,
+            ),
+        )
         if field_every and k % field_every == 0:
             ny, nx = field_shape
             yy, xx = np.mgrid[0:ny, 0:nx]
@@ -190,8 +314,16 @@ def synthetic_run(
     yield keys.run_end, m.RunEnd(**env("coord", periods), periods_completed=periods)
 
 
-def write_mcap(path: Path | str, items, *, chunk_size: int = 16 * 1024, finish: bool = True,
-               receive_delay_ns: int = 50_000, compression: str = "zstd", chunked: bool = True) -> dict[str, int]:
+def write_mcap(
+    path: Path | str,
+    items,
+    *,
+    chunk_size: int = 16 * 1024,
+    finish: bool = True,
+    receive_delay_ns: int = 50_000,
+    compression: str = "zstd",
+    chunked: bool = True,
+) -> dict[str, int]:
     """Write ``(key, message)`` items by the recorder's convention; return counts per topic.
 
     ``finish=False`` leaves the file as a killed recorder would (no summary,
@@ -203,21 +335,27 @@ def write_mcap(path: Path | str, items, *, chunk_size: int = 16 * 1024, finish: 
 
     counts: dict[str, int] = {}
     with open(path, "wb") as f:
-        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType[compression.upper()],
-                        use_chunking=chunked)
+        writer = Writer(
+            f, chunk_size=chunk_size, compression=CompressionType[compression.upper()], use_chunking=chunked
+        )
         writer.start(profile="", library="ates-grid tests")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}
         for key, msg in items:
             if msg.TYPE not in schemas:
                 schemas[msg.TYPE] = writer.register_schema(
-                    name=msg.TYPE, encoding="jsonschema", data=m.json_schema_bytes(msg.TYPE))
+                    name=msg.TYPE, encoding="jsonschema", data=m.json_schema_bytes(msg.TYPE)
+                )
             if key not in channels:
-                channels[key] = writer.register_channel(topic=key, message_encoding="json",
-                                                        schema_id=schemas[msg.TYPE])
+                channels[key] = writer.register_channel(topic=key, message_encoding="json", schema_id=schemas[msg.TYPE])
             seq = counts.get(key, 0)
-            writer.add_message(channels[key], log_time=msg.wall_time_ns + receive_delay_ns,
-                               data=msg.to_bytes(), publish_time=msg.wall_time_ns, sequence=seq)
+            writer.add_message(
+                channels[key],
+                log_time=msg.wall_time_ns + receive_delay_ns,
+                data=msg.to_bytes(),
+                publish_time=msg.wall_time_ns,
+                sequence=seq,
+            )
             counts[key] = seq + 1
         if finish:
             writer.finish()

@@ -8,9 +8,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator
 
 
 def free_port() -> int:
@@ -47,15 +47,21 @@ def router(port: int | None = None) -> Iterator[str]:
     """A Python Zenoh router on 127.0.0.1:port (free port when None)."""
     port = port or free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "grid.runtime.router", "--listen", ep],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "grid.runtime.router", "--listen", ep],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
+
         def listening():
             try:
                 with socket.create_connection(("127.0.0.1", port), timeout=0.2):
                     return True
             except OSError:
                 return False
+
         wait_until(listening, 20.0, what="router listening")
         yield ep
     finally:
@@ -82,8 +88,13 @@ def run_grid(args: list[str], out: Path, timeout_s: float) -> tuple[int, str]:
     Whatever happens, every process of the run (by the pids in ``out/processes.json``)
     and the launcher itself are killed before this returns or raises.
     """
-    proc = subprocess.Popen([sys.executable, "-m", "grid", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "grid", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
         stdout, _ = proc.communicate(timeout=timeout_s)
     finally:

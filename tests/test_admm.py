@@ -12,15 +12,20 @@ from agents.ates_model import PHYSICAL
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits, DecisionDraft, RoundInput, RoundRequest
 from coordinator.centralized import solve_joint
-from grid.protocol import messages as m
 from grid.errors import ConfigError
+from grid.protocol import messages as m
 from grid.protocol.local_problem import LocalProblem
 from tests.inprocess_grid import LocalAgent, context, interaction_of, run_period
 
 N = 12
 IDS = ["A", "B", "C"]
 #: A's warm well next to B's cold well, B's warm well next to C's cold well
-G_PAIRS = {("B-cold", "A-warm"): 1e-3, ("A-warm", "B-cold"): 1e-3, ("C-cold", "B-warm"): 8e-4, ("B-warm", "C-cold"): 8e-4}
+G_PAIRS = {
+    ("B-cold", "A-warm"): 1e-3,
+    ("A-warm", "B-cold"): 1e-3,
+    ("C-cold", "B-warm"): 8e-4,
+    ("B-warm", "C-cold"): 8e-4,
+}
 BINDING = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=10, balance_tolerance_gj=500.0)
 LOOSE = CouplingLimits(interaction_limit_k=50.0, balance_window_periods=10, balance_tolerance_gj=1e6)
 
@@ -32,10 +37,24 @@ def summer_agents(n_weeks: int = 30) -> list[LocalAgent]:
 
 def fake_plan(agent: str, energy: list[float], rnd: int = 0, period: int = 0) -> m.Plan:
     n = len(energy)
-    return m.Plan(sender=agent, run_id="test", period=period, sim_time_h=0.0, agent_id=agent, round=rnd,
-                    u_m3_per_h=[e / 5.0 for e in energy], energy_in_gj=energy, q_s_gj=[0.0] * (n + 1),
-                    demand_gj=[0.0] * n, s_h=[0] * n, s_n=[0] * n, cost=0.0, status="optimal", solve_ms=0.0,
-                    loss_a=0.9)
+    return m.Plan(
+        sender=agent,
+        run_id="test",
+        period=period,
+        sim_time_h=0.0,
+        agent_id=agent,
+        round=rnd,
+        u_m3_per_h=[e / 5.0 for e in energy],
+        energy_in_gj=energy,
+        q_s_gj=[0.0] * (n + 1),
+        demand_gj=[0.0] * n,
+        s_h=[0] * n,
+        s_n=[0] * n,
+        cost=0.0,
+        status="optimal",
+        solve_ms=0.0,
+        loss_a=0.9,
+    )
 
 
 # --------------------------------------------------------------------------- the ADMM step by hand
@@ -103,7 +122,9 @@ def test_admm_finish_meets_the_coupling_exactly_and_matches_centralized():
     assert rep.max_disturbance_k == pytest.approx(out.max_planned_disturbance_k)
     # the accepted first moves are what the finish planned
     for a in IDS:
-        assert out.accepted_energy_gj[a][0] == pytest.approx(PHYSICAL.b_gj_h_per_m3 * out.accepted_u_m3_per_h[a], rel=1e-3)
+        assert out.accepted_energy_gj[a][0] == pytest.approx(
+            PHYSICAL.b_gj_h_per_m3 * out.accepted_u_m3_per_h[a], rel=1e-3
+        )
     # the centralized MIQP on the same period: the distributed cost within 0.5 %
     problems = {a: plans[a].problem for a in IDS}
     cen = solve_joint(problems, coupling, fix_binaries=False)

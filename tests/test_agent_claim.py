@@ -9,7 +9,6 @@ import pytest
 from agents.process import claim_building_id
 from grid.protocol import messages as m
 from grid.runtime.bus import BusConfig, ZenohBus
-
 from tests.procutil import router
 
 pytestmark = pytest.mark.processes

@@ -17,7 +17,7 @@ import pytest
 
 from agents.ates_model import get_preset
 from agents.closed_loop import run_closed_loop
-from agents.plant import apply_flow, model_step, plant_step, Doublet
+from agents.plant import Doublet, apply_flow, model_step, plant_step
 from agents.process import BuildingAgent
 from agents.step import conventional_plan, fallback_plan, solve_plan
 from grid.errors import SolverError
@@ -49,8 +49,14 @@ def test_process_and_closed_loop_give_the_same_trajectory():
     applied = [m.decode(p) for k, p in hub.trace if k.endswith("/applied")]
     assert [a.period for a in applied] == list(range(PERIODS))
 
-    loop = run_closed_loop(get_preset("paper2016"), agent.demand, PERIODS, horizon=sc.horizon,
-                           mip_gap=sc.mpc.mip_gap, time_limit_s=sc.mpc.time_limit_s)
+    loop = run_closed_loop(
+        get_preset("paper2016"),
+        agent.demand,
+        PERIODS,
+        horizon=sc.horizon,
+        mip_gap=sc.mpc.mip_gap,
+        time_limit_s=sc.mpc.time_limit_s,
+    )
     assert [a.q_s_gj for a in applied] == pytest.approx(list(loop.q_s_gj), rel=1e-6, abs=1e-6)
     assert [a.u_m3_per_h for a in applied] == pytest.approx(list(loop.u_m3_per_h), rel=1e-6, abs=1e-6)
     assert [a.electricity_gj for a in applied] == pytest.approx(list(loop.electricity_gj), rel=1e-6, abs=1e-6)
@@ -69,8 +75,9 @@ def test_apply_flow_is_the_model_without_doublets_and_the_plant_with_them():
     dbl = [Doublet("w", "c", 0)]
     temps = {"w": 17.0, "c": 8.0}
     kw = dict(warm_inj_c=18.0, cold_inj_c=7.0, ambient_c=12.0)
-    assert apply_flow(p, 50.0, -10.0, 120.0, doublets=dbl, well_temps_c=temps, **kw) == \
-        plant_step(p, dbl, 50.0, -10.0, 120.0, temps, **kw)
+    assert apply_flow(p, 50.0, -10.0, 120.0, doublets=dbl, well_temps_c=temps, **kw) == plant_step(
+        p, dbl, 50.0, -10.0, 120.0, temps, **kw
+    )
     heat = model_step(p, 50.0, -10.0, 120.0, 1, 0)
     assert heat.thermal_output_gj < 0 and heat.delivered_heat_gj == pytest.approx(-heat.thermal_output_gj)
 

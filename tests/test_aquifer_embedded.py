@@ -38,7 +38,9 @@ def test_a_field_thermal_radius_within_10_percent_of_formula(cell_size_m):
         aq.step({"w": volume / (13 * 168.0)}, {"w": 16.0})
     wm = aq.metrics().wells["w"]
     p = spec.properties
-    r_formula = thermal_radius_from_volume(volume, 20.0, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k)
+    r_formula = thermal_radius_from_volume(
+        volume, 20.0, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
+    )
     assert wm.stored_volume_m3 == pytest.approx(volume)
     assert wm.thermal_radius_volume_m == pytest.approx(r_formula)
     assert abs(wm.thermal_radius_field_m / r_formula - 1.0) < 0.10
@@ -68,7 +70,9 @@ def test_b_energy_is_conserved_every_period(solver, overrides):
     boundary energies (relative 1e-8). 300 m box, 20 m cells; the last case
     has two aquifer layers and confining beds (3-D, 6 layers)."""
     wells = (Well("w", "b1", 110.0, 150.0, kind="warm"), Well("c", "b1", 190.0, 150.0, kind="cold"))
-    spec = box_aquifer(300.0, 20.0, wells=wells, boundary=BoundarySpec(regional_gradient=1e-3, flow_direction_deg=30.0), **overrides)
+    spec = box_aquifer(
+        300.0, 20.0, wells=wells, boundary=BoundarySpec(regional_gradient=1e-3, flow_direction_deg=30.0), **overrides
+    )
     aq = EmbeddedAquifer(spec, solver=solver)
     added = Well("x", "b2", 150.0, 230.0, kind="warm", screen_top_m=-5.0, screen_bottom_m=-20.0)
     total = 0.0
@@ -82,7 +86,9 @@ def test_b_energy_is_conserved_every_period(solver, overrides):
         res = aq.step(flows, temps, period_h=168.0)
         assert res.energy_balance_error < 1e-8
         total += res.well_energy_in_j - res.boundary_energy_out_j
-        assert res.storage_change_j == pytest.approx(res.well_energy_in_j - res.boundary_energy_out_j, rel=1e-8, abs=1.0)
+        assert res.storage_change_j == pytest.approx(
+            res.well_energy_in_j - res.boundary_energy_out_j, rel=1e-8, abs=1.0
+        )
     assert _energy_j(aq) == pytest.approx(total, rel=1e-8)
     assert aq.max_energy_balance_error < 1e-8
     assert _energy_j(aq) != 0.0  # something happened
@@ -122,7 +128,10 @@ def _doublet_efficiency(cell_size_m: float, volume_m3: float) -> float:
 
 @pytest.fixture(scope="module")
 def efficiencies() -> dict[tuple[float, float], float]:
-    return {(c, v): _doublet_efficiency(c, v) for c, v in ((10.0, 50_000.0), (10.0, 150_000.0), (10.0, 100_000.0), (5.0, 100_000.0))}
+    return {
+        (c, v): _doublet_efficiency(c, v)
+        for c, v in ((10.0, 50_000.0), (10.0, 150_000.0), (10.0, 100_000.0), (5.0, 100_000.0))
+    }
 
 
 def test_c_seasonal_doublet_efficiency_in_range_and_grows_with_volume(efficiencies):
@@ -150,7 +159,11 @@ def test_d_halving_the_cell_size_moves_efficiency_less_than_5_points(efficiencie
 def test_stepping_api_and_add_well_without_rebuild():
     """300 m box, 10 m cells: flow sign, extraction temperature = cell
     temperature, field shape, add_well keeps the factorised flow matrix."""
-    spec = box_aquifer(300.0, 10.0, wells=(Well("b01_w", "b01", 100.0, 150.0, kind="warm"), Well("b01_c", "b01", 200.0, 150.0, kind="cold")))
+    spec = box_aquifer(
+        300.0,
+        10.0,
+        wells=(Well("b01_w", "b01", 100.0, 150.0, kind="warm"), Well("b01_c", "b01", 200.0, 150.0, kind="cold")),
+    )
     aq = EmbeddedAquifer(spec)
     assert aq.extent_m == (0.0, 300.0, 0.0, 300.0)
     assert aq.well_temperatures_c() == {"b01_w": 12.0, "b01_c": 12.0}

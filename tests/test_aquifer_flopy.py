@@ -41,7 +41,10 @@ def test_f_written_files_load_back_with_gwf_and_gwe(tmp_path):
     sim = _load(tmp_path / "mf6")
     gwf, gwe = sim.get_model("gwf"), sim.get_model("gwe")
     assert (gwf.model_type, gwe.model_type) == ("gwf6", "gwe6")
-    for model, packages in ((gwf, ("dis", "npf", "ic", "sto", "chd", "wel", "oc")), (gwe, ("dis", "ic", "adv", "cnd", "est", "ssm", "oc"))):
+    for model, packages in (
+        (gwf, ("dis", "npf", "ic", "sto", "chd", "wel", "oc")),
+        (gwe, ("dis", "ic", "adv", "cnd", "est", "ssm", "oc")),
+    ):
         for name in packages:
             assert model.get_package(name) is not None, (model.name, name)
     exchanges = [tuple(str(v) for v in row) for row in sim.name_file.exchanges.get_data().tolist()]

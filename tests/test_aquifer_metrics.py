@@ -19,13 +19,17 @@ def test_thermal_radius_matches_the_worked_values():
     assert r1 == pytest.approx(48.9, abs=0.05)
     assert r2 == pytest.approx(77.3, abs=0.05)
     assert m.thermal_radius_from_volume(-5.0, 20.0) == 0.0
-    np.testing.assert_allclose(m.thermal_radius_from_volume(np.array([0.0, 4.0e5]), 20.0), [0.0, 2 * m.thermal_radius_from_volume(1.0e5, 20.0)])
+    np.testing.assert_allclose(
+        m.thermal_radius_from_volume(np.array([0.0, 4.0e5]), 20.0), [0.0, 2 * m.thermal_radius_from_volume(1.0e5, 20.0)]
+    )
 
 
 @given(v=st.floats(1.0, 1e7), k=st.floats(1.01, 100.0))
 @settings(max_examples=30, deadline=None)
 def test_thermal_radius_scales_with_square_root_of_volume(v, k):
-    assert m.thermal_radius_from_volume(k * v, 20.0) == pytest.approx(math.sqrt(k) * m.thermal_radius_from_volume(v, 20.0))
+    assert m.thermal_radius_from_volume(k * v, 20.0) == pytest.approx(
+        math.sqrt(k) * m.thermal_radius_from_volume(v, 20.0)
+    )
 
 
 def test_field_radius_of_a_synthetic_disc():

@@ -147,8 +147,11 @@ def test_interacting_doublets_disturbance_at_the_victim_well():
     n = 26
     sched = seasonal_schedule(wells, n_periods=n, flow_m3_per_h=25.0, periods_per_year=2 * n)
     spec = box_aquifer(540.0, 10.0, wells=wells, schedule=sched)
-    alone_sched = Schedule({w: q for w, q in sched.flows_m3_per_h.items() if w.startswith("a_")},
-                           {w: t for w, t in sched.inj_temp_c.items() if w.startswith("a_")}, sched.period_h)
+    alone_sched = Schedule(
+        {w: q for w, q in sched.flows_m3_per_h.items() if w.startswith("a_")},
+        {w: t for w, t in sched.inj_temp_c.items() if w.startswith("a_")},
+        sched.period_h,
+    )
     dist = {}
     for name, make in (("mf6", lambda s: _mf6(s, n)), ("embedded", EmbeddedAquifer)):
         both = make(spec).run(sched)[-1].well_temp_c["a_c"]
@@ -192,7 +195,9 @@ def test_well_added_mid_run_restarts_exactly(tmp_path):
     late = (Well("x_w", "x", 110.0, 230.0, kind="warm"), Well("x_c", "x", 190.0, 230.0, kind="cold"))
     n, k_add = 12, 6
     base = seasonal_schedule(DOUBLET, n_periods=n, flow_m3_per_h=25.0, periods_per_year=n)
-    flows = dict(base.flows_m3_per_h, x_w=(0.0,) * k_add + (30.0,) * (n - k_add), x_c=(0.0,) * k_add + (-30.0,) * (n - k_add))
+    flows = dict(
+        base.flows_m3_per_h, x_w=(0.0,) * k_add + (30.0,) * (n - k_add), x_c=(0.0,) * k_add + (-30.0,) * (n - k_add)
+    )
     temps = dict(base.inj_temp_c, x_w=(16.0,) * n, x_c=(8.0,) * n)
     sched = Schedule(flows, temps, 168.0)  # the late doublet stores heat once it is there
     spec0 = box_aquifer(300.0, 10.0, wells=DOUBLET)
@@ -210,8 +215,7 @@ def test_well_added_mid_run_restarts_exactly(tmp_path):
         out_live.append(live.step(flows, temps, 168.0))
         out_emb.append(emb.step(flows, temps, 168.0))
     assert live.restarts == 1 and len(live.wells) == 4
-    ref = run_mf6(box_aquifer(300.0, 10.0, wells=DOUBLET + late), tmp_path / "ref",
-                  schedule=sched)
+    ref = run_mf6(box_aquifer(300.0, 10.0, wells=DOUBLET + late), tmp_path / "ref", schedule=sched)
     for wid in ("w", "c", "x_w", "x_c"):
         got = np.array([r.well_temp_c[wid] for r in out_live[k_add:]])
         assert np.abs(got - ref.well_temp_c[wid][k_add:]).max() < 1e-5, wid

@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 
 from grid.protocol.scenario import scenario_path
-
 from tests.mcap_fixtures import rrd_entity_paths
 from tests.procutil import run_grid
 
@@ -19,7 +18,9 @@ def test_smoke_run_with_the_mf6_backend(tmp_path):
     text = Path(scenario_path("smoke")).read_text()
     assert 'backend = "embedded"' in text
     scenario = tmp_path / "smoke_mf6.toml"
-    scenario.write_text(text.replace('backend = "embedded"', 'backend = "mf6"').replace('name = "smoke"', 'name = "smoke_mf6"'))
+    scenario.write_text(
+        text.replace('backend = "embedded"', 'backend = "mf6"').replace('name = "smoke"', 'name = "smoke_mf6"')
+    )
     out = tmp_path / "run"
     rc, stdout = run_grid(["run", str(scenario), "--out", str(out)], out, 150)
     assert rc == 0, stdout

@@ -74,12 +74,27 @@ def _small(**kw) -> AquiferSpec:
         (lambda: _small(porosity=1.0), "properties.porosity", "1.0", "allowed range (0, 1)"),
         (lambda: _small(porosity=1.3), "properties.porosity", "1.3", "allowed range (0, 1)"),
         (lambda: _small(layer_thickness_m=(0.0,)), "grid.layer_thickness_m[0]", "0.0", "allowed range (0, inf)"),
-        (lambda: _small(hydraulic_conductivity_m_per_d=-1.0), "properties.hydraulic_conductivity_m_per_d", "-1.0", "allowed range [0, inf)"),
-        (lambda: _small(thermal_conductivity_solid_w_per_m_k=-2.0), "properties.thermal_conductivity_solid_w_per_m_k", "-2.0", "allowed range [0, inf)"),
+        (
+            lambda: _small(hydraulic_conductivity_m_per_d=-1.0),
+            "properties.hydraulic_conductivity_m_per_d",
+            "-1.0",
+            "allowed range [0, inf)",
+        ),
+        (
+            lambda: _small(thermal_conductivity_solid_w_per_m_k=-2.0),
+            "properties.thermal_conductivity_solid_w_per_m_k",
+            "-2.0",
+            "allowed range [0, inf)",
+        ),
         (lambda: _small(porosity=math.nan), "properties.porosity", "nan", "a finite number"),
         (lambda: GridSpec(cell_size_m=0.0), "grid.cell_size_m", "0.0", "allowed range (0, inf)"),
         (lambda: Well("w1", "b", 1.0, 1.0, kind="hot"), "wells[w1].kind", "'hot'", "one of warm, cold"),
-        (lambda: Well("w1", "b", 1.0, 1.0, screen_top_m=-10.0, screen_bottom_m=-5.0), "wells[w1].screen_bottom_m", "-5.0", "allowed range (-inf, -10)"),
+        (
+            lambda: Well("w1", "b", 1.0, 1.0, screen_top_m=-10.0, screen_bottom_m=-5.0),
+            "wells[w1].screen_bottom_m",
+            "-5.0",
+            "allowed range (-inf, -10)",
+        ),
         (lambda: paper_aquifer(7.0), "cell_size_m", "7.0", "a divisor of 1000 m"),
         (lambda: paper_aquifer(porosty=0.3), "porosty", "0.3", "a field of AquiferSpec"),
     ],
@@ -145,7 +160,11 @@ def test_other_bad_step_inputs(small_model):
 
 def test_bad_solver_settings():
     spec = _small()
-    for kw, field in (({"substeps": 0}, "substeps"), ({"solver": "magic"}, "solver"), ({"advection": "fancy"}, "advection")):
+    for kw, field in (
+        ({"substeps": 0}, "substeps"),
+        ({"solver": "magic"}, "solver"),
+        ({"advection": "fancy"}, "advection"),
+    ):
         with pytest.raises(ConfigError) as info:
             EmbeddedAquifer(spec, **kw)
         assert info.value.field == field

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,10 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from grid.errors import ConfigError, require_finite_array
-
 from agents import ates_model as am
 from agents.ates_model import PRESETS, AtesParams, get_preset
+from grid.errors import ConfigError, require_finite_array
 
 PAPER = get_preset("paper2016")
 PHYS = get_preset("physical")
@@ -167,6 +167,6 @@ def test_validate_series_names_the_bad_index():
 
 
 def test_params_are_frozen():
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         PAPER.loss_a = 0.5  # type: ignore[misc]
     assert isinstance(PAPER, AtesParams)

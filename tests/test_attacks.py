@@ -19,9 +19,8 @@ from pathlib import Path
 import pytest
 
 from grid.protocol import messages as m
-from grid.runtime import security
 from grid.record.mcap_reader import iter_messages
-
+from grid.runtime import security
 from tests.secutil import open_session, put_and_flush, secure_scenario
 from tests.test_failures import Run
 
@@ -65,8 +64,9 @@ def attacked_run(tmp_path_factory):
         del cert_no_pwd["transport"]["auth"]
         other = security.make_certs(tmp / "other-ca", ["b01"])
         foreign = json.loads(json.dumps(b01))  # the right password, a certificate of another CA
-        foreign["transport"]["link"]["tls"].update(connect_private_key=str(other.key("b01")),
-                                                   connect_certificate=str(other.cert("b01")))
+        foreign["transport"]["link"]["tls"].update(
+            connect_private_key=str(other.key("b01")), connect_certificate=str(other.cert("b01"))
+        )
         attempts = {
             "no credentials (TLS, CA only)": ({"transport": {"link": {"tls": {"root_ca_certificate": ca}}}}, ep),
             "no credentials (plain TCP)": ({}, ep.replace("tls/", "tcp/")),
@@ -81,27 +81,70 @@ def attacked_run(tmp_path_factory):
         # -- authenticated sessions putting outside their policy
         env = dict(run_id=run_id, period=run.coord_periods() + 1, sim_time_h=0.0)
         forged = {
-            "b01: plan on b02's key": ("b01", keys.plan("b02"), m.Plan(
-                sender="b02", agent_id="b02", round=0, u_m3_per_h=[MARK] * 12, energy_in_gj=[1.0] * 12,
-                q_s_gj=[0.0] * 13, demand_gj=[0.0] * 12, s_h=[1] * 12, s_n=[0] * 12, cost=0.0, status="optimal",
-                solve_ms=1.0, **env)),
-            "b01: decision on coord/decision": ("b01", keys.decision, m.Decision(
-                sender="coordinator", rounds_used=0, accepted_u_m3_per_h={"b01": MARK, "b02": MARK, "b03": MARK},
-                **env)),
-            "b01: clock tick": ("b01", keys.clock, m.Clock(
-                sender="coordinator", period_h=168.0, horizon=12, agents=["b01", "b02", "b03"], periods_total=40,
-                **dict(env, period=99999))),
-            "recorder: clock tick": ("recorder", keys.clock, m.Clock(
-                sender="coordinator", period_h=168.0, horizon=12, agents=["b01"], periods_total=40,
-                **dict(env, period=99998))),
-            "recorder: notice": ("recorder", keys.notice("recorder"), m.Notice(
-                sender="recorder", text="forged by the recorder's credentials", **env)),
+            "b01: plan on b02's key": (
+                "b01",
+                keys.plan("b02"),
+                m.Plan(
+                    sender="b02",
+                    agent_id="b02",
+                    round=0,
+                    u_m3_per_h=[MARK] * 12,
+                    energy_in_gj=[1.0] * 12,
+                    q_s_gj=[0.0] * 13,
+                    demand_gj=[0.0] * 12,
+                    s_h=[1] * 12,
+                    s_n=[0] * 12,
+                    cost=0.0,
+                    status="optimal",
+                    solve_ms=1.0,
+                    **env,
+                ),
+            ),
+            "b01: decision on coord/decision": (
+                "b01",
+                keys.decision,
+                m.Decision(
+                    sender="coordinator",
+                    rounds_used=0,
+                    accepted_u_m3_per_h={"b01": MARK, "b02": MARK, "b03": MARK},
+                    **env,
+                ),
+            ),
+            "b01: clock tick": (
+                "b01",
+                keys.clock,
+                m.Clock(
+                    sender="coordinator",
+                    period_h=168.0,
+                    horizon=12,
+                    agents=["b01", "b02", "b03"],
+                    periods_total=40,
+                    **dict(env, period=99999),
+                ),
+            ),
+            "recorder: clock tick": (
+                "recorder",
+                keys.clock,
+                m.Clock(
+                    sender="coordinator",
+                    period_h=168.0,
+                    horizon=12,
+                    agents=["b01"],
+                    periods_total=40,
+                    **dict(env, period=99998),
+                ),
+            ),
+            "recorder: notice": (
+                "recorder",
+                keys.notice("recorder"),
+                m.Notice(sender="recorder", text="forged by the recorder's credentials", **env),
+            ),
         }
         # a control: b01 on its own notice key must arrive (the attacker's session really is connected)
         control = m.Notice(sender="b01", text="attack control: b01 on its own key", **env)
         sessions = {role: open_session(_conf(run.out, role), ep) for role in ("b01", "recorder")}
         try:
-            for name, (role, key, msg) in forged.items():
+            for _name, (role, key, msg) in forged.items():
                 put_and_flush(sessions[role], key, msg.to_bytes())
             put_and_flush(sessions["b01"], keys.notice("b01"), control.to_bytes())
             time.sleep(0.5)
@@ -125,7 +168,7 @@ def attacked_run(tmp_path_factory):
 def _reached(run: Run, msg: m.Message) -> int:
     """Messages in the MCAP equal to ``msg`` (same wall_time_ns and content)."""
     n = 0
-    for topic, schema, *_, data in iter_messages(run.out / "traffic.mcap"):
+    for _topic, _schema, *_, data in iter_messages(run.out / "traffic.mcap"):
         if data == msg.to_bytes():
             n += 1
     return n
@@ -145,7 +188,7 @@ def test_forged_messages_from_authenticated_roles_are_dropped_by_the_router(atta
     reached = {name: _reached(run, msg) for name, (_, _, msg) in res["forged"].items()}
     assert reached == {name: 0 for name in reached}
     # and nobody acted on them: no plan, decision or applied move with the forged flow
-    for topic, schema, *_, data in iter_messages(run.out / "traffic.mcap"):
+    for _topic, _schema, *_, data in iter_messages(run.out / "traffic.mcap"):
         msg = m.decode(data)
         if isinstance(msg, m.Applied):
             assert msg.u_m3_per_h != MARK

@@ -43,8 +43,13 @@ def baseline() -> dict[str, Any]:
 
 
 def _grid(args: list[str]) -> None:
-    proc = subprocess.run([sys.executable, "-m", "grid", "--log-level", "WARNING", *args], cwd=REPO,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "grid", "--log-level", "WARNING", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
@@ -68,4 +73,5 @@ def test_the_comparison_can_fail(baseline):
     changed = json.loads(json.dumps(baseline["mpc"]))
     changed["backup_total_gj"] *= 1.001
     assert _differences(baseline["mpc"], changed) == [
-        f".backup_total_gj: {changed['backup_total_gj']!r}, want {baseline['mpc']['backup_total_gj']!r}"]
+        f".backup_total_gj: {changed['backup_total_gj']!r}, want {baseline['mpc']['backup_total_gj']!r}"
+    ]

@@ -8,10 +8,9 @@ import time
 
 import pytest
 
+from grid.errors import BusError
 from grid.protocol import messages as m
 from grid.runtime.bus import BusConfig, InProcessHub, ZenohBus, key_matches, zenoh_config
-from grid.errors import BusError
-
 from tests.procutil import router, wait_until
 
 pytestmark = pytest.mark.processes

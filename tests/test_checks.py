@@ -19,9 +19,23 @@ def checks():
 
 def _plan(**kw):
     n = kw.pop("n", 12)
-    base = dict(sender="b02", agent_id="b02", run_id=RUN, period=3, sim_time_h=504.0, round=0,
-                u_m3_per_h=[10.0] * n, energy_in_gj=[1.0] * n, q_s_gj=[0.0] * (n + 1), demand_gj=[0.0] * n,
-                s_h=[1] * n, s_n=[0] * n, cost=0.0, status="optimal", solve_ms=1.0)
+    base = dict(
+        sender="b02",
+        agent_id="b02",
+        run_id=RUN,
+        period=3,
+        sim_time_h=504.0,
+        round=0,
+        u_m3_per_h=[10.0] * n,
+        energy_in_gj=[1.0] * n,
+        q_s_gj=[0.0] * (n + 1),
+        demand_gj=[0.0] * n,
+        s_h=[1] * n,
+        s_n=[0] * n,
+        cost=0.0,
+        status="optimal",
+        solve_ms=1.0,
+    )
     base.update(kw)
     return m.Plan(**base)
 
@@ -57,10 +71,12 @@ def test_clock_decision_and_run_end(checks):
     dec = dict(rounds_used=0, accepted_u_m3_per_h={"b01": 50.0})
     assert checks.reason(KEYS.decision, m.Decision(**env, **dec)) is None
     assert checks.reason(KEYS.decision, m.Decision(**dict(env, period=99999), **dec)).startswith("period")
-    assert checks.reason(KEYS.decision, m.Decision(**env, rounds_used=0,
-                                                   accepted_u_m3_per_h={"b01": 1e6})).startswith("bounds")
-    assert checks.reason(KEYS.decision, m.Decision(**env, rounds_used=0, accepted_u_m3_per_h={},
-                                                   accepted_energy_gj={"b01": [1.0]})).startswith("horizon")
+    assert checks.reason(KEYS.decision, m.Decision(**env, rounds_used=0, accepted_u_m3_per_h={"b01": 1e6})).startswith(
+        "bounds"
+    )
+    assert checks.reason(
+        KEYS.decision, m.Decision(**env, rounds_used=0, accepted_u_m3_per_h={}, accepted_energy_gj={"b01": [1.0]})
+    ).startswith("horizon")
     assert checks.reason(KEYS.run_end, m.RunEnd(**env, periods_completed=8)) is None
     assert checks.reason(KEYS.run_end, m.RunEnd(**env, periods_completed=99999)).startswith("period")
 

@@ -14,9 +14,8 @@ from collections import defaultdict
 import pytest
 
 from grid.protocol import messages as m
-from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import scenario_path
-
+from grid.record.mcap_reader import iter_messages
 from tests.procutil import run_grid
 
 pytestmark = pytest.mark.processes
@@ -34,7 +33,7 @@ def city_run(tmp_path_factory):
     out = tmp / "run"
     rc, stdout = run_grid(["run", str(path), "--out", str(out), "--no-live-view"], out, 150)
     msgs = defaultdict(list)
-    for topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
+    for _topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
         if schema in ("PermitRequest", "PermitReply", "Applied", "AquiferState"):
             msgs[schema].append(m.decode(data))
     return out, rc, stdout, msgs
@@ -55,8 +54,13 @@ def test_a_granted_permit_makes_wells_that_then_pump(city_run):
     assert grants, [r.reason for r in msgs["PermitReply"]]
     assert len(msgs["PermitRequest"]) == len(msgs["PermitReply"])
     for g in grants:
-        pumped = [(a.period, w) for a in msgs["Applied"] if a.agent_id == g.agent_id for w in a.wells
-                  if w.well_id in (g.warm_well_id, g.cold_well_id) and w.flow_m3_per_h != 0.0]
+        pumped = [
+            (a.period, w)
+            for a in msgs["Applied"]
+            if a.agent_id == g.agent_id
+            for w in a.wells
+            if w.well_id in (g.warm_well_id, g.cold_well_id) and w.flow_m3_per_h != 0.0
+        ]
         if g.active_from_period >= 15:
             continue  # built too late in this short run to pump
         assert pumped, f"{g.warm_well_id} never pumped"

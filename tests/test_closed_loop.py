@@ -7,13 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from grid.errors import ConfigError, SolverError
-
 from agents import ates_model as am
 from agents.ates_model import get_preset
 from agents.closed_loop import CSV_COLUMNS, rel_gap, run_closed_loop
 from agents.demand import paper_profile
 from agents.mpc import MpcController
+from grid.errors import ConfigError, SolverError
 
 PAPER = get_preset("paper2016")
 

@@ -32,8 +32,11 @@ def load_yaml(text: str):
         return yaml.safe_load(text)
     except ImportError:
         pass
-    lines = [(len(l) - len(l.lstrip(" ")), l.strip()) for l in text.splitlines()
-             if l.strip() and not l.lstrip().startswith("#")]
+    lines = [
+        (len(line) - len(line.lstrip(" ")), line.strip())
+        for line in text.splitlines()
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
 
     def block(i: int, indent: int):
         if lines[i][1].startswith("- "):

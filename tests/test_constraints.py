@@ -20,7 +20,9 @@ from grid.errors import ConfigError
 
 
 def exchange(tol: float, agents=("a", "b"), horizon: int = 1, window: int = 1, scope: str = "area"):
-    s = CouplingSettings(balance_window_periods=window, balance_tolerance_gj=tol, interaction=False, balance_scope=scope)
+    s = CouplingSettings(
+        balance_window_periods=window, balance_tolerance_gj=tol, interaction=False, balance_scope=scope
+    )
     cs = CouplingSet(list(agents), None, horizon, s)
     cs.set_period(0, {a: 0.9 for a in agents}, {})
     return cs
@@ -60,8 +62,8 @@ def test_held_energy_rejects_nan():
 
 
 def test_balance_windows_inside_the_horizon():
-    assert balance_windows(50, 10, 52) == [(0, 0, 1)]          # window 0 ends at period 51 = step 1
-    assert balance_windows(3, 10, 52) == []                    # its end is beyond the horizon
+    assert balance_windows(50, 10, 52) == [(0, 0, 1)]  # window 0 ends at period 51 = step 1
+    assert balance_windows(3, 10, 52) == []  # its end is beyond the horizon
     assert balance_windows(3, 10, 4) == [(0, 0, 0), (1, 1, 4), (2, 5, 8)]
     assert max_balance_rows(10, 4) == 3 and max_balance_rows(45, 52) == 1
 
@@ -87,8 +89,13 @@ def test_well_set_keeps_only_other_buildings_opposite_wells():
     g = ws.g_opposite_k_per_gj
     assert g[3, 0] == 0.01 and g[0, 3] == 0.01
     assert np.count_nonzero(g) == 2  # own wells and same-kind pairs dropped
-    lost = WellSet.from_interaction(["A-warm", "A-cold", "B-warm", "B-cold"], ["A", "A", "B", "B"],
-                                    ["warm", "cold", "warm", "cold"], np.eye(4), ["B"])
+    lost = WellSet.from_interaction(
+        ["A-warm", "A-cold", "B-warm", "B-cold"],
+        ["A", "A", "B", "B"],
+        ["warm", "cold", "warm", "cold"],
+        np.eye(4),
+        ["B"],
+    )
     assert lost.well_ids == ("B-warm", "B-cold")  # a lost agent's wells leave the set
 
 
@@ -96,8 +103,13 @@ def test_well_set_rejects_nan_coefficients():
     g = np.zeros((4, 4))
     g[1, 2] = np.nan
     with pytest.raises(ConfigError, match="g_k_per_gj"):
-        WellSet.from_interaction(["A-warm", "A-cold", "B-warm", "B-cold"], ["A", "A", "B", "B"],
-                                 ["warm", "cold", "warm", "cold"], g, ["A", "B"])
+        WellSet.from_interaction(
+            ["A-warm", "A-cold", "B-warm", "B-cold"],
+            ["A", "A", "B", "B"],
+            ["warm", "cold", "warm", "cold"],
+            g,
+            ["A", "B"],
+        )
 
 
 def test_evaluate_interaction_by_hand():

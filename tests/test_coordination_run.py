@@ -10,9 +10,8 @@ from collections import Counter
 import pytest
 
 from grid.protocol import messages as m
-from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import load_scenario, scenario_path
-
+from grid.record.mcap_reader import iter_messages
 from tests.procutil import run_grid
 
 pytestmark = pytest.mark.processes
@@ -26,9 +25,12 @@ def short_binding(folder) -> str:
     dT_max 0.1 K (a 12-week horizon in spring plans ~0.2 K: new wells give the measured 4 K of
     ambient water, not the nominal 8 K, so the storage model moves half the energy per m3)."""
     text = scenario_path("binding").read_text()
-    for pat, rep in ((r"(?m)^periods = \d+", f"periods = {PERIODS}"), (r"(?m)^horizon = \d+", "horizon = 12"),
-                     (r'(?m)^balance_window = "year"', f'balance_window = "custom"\nbalance_window_periods = {WINDOW}'),
-                     (r"(?m)^interaction_limit_k = 0.5", "interaction_limit_k = 0.1")):
+    for pat, rep in (
+        (r"(?m)^periods = \d+", f"periods = {PERIODS}"),
+        (r"(?m)^horizon = \d+", "horizon = 12"),
+        (r'(?m)^balance_window = "year"', f'balance_window = "custom"\nbalance_window_periods = {WINDOW}'),
+        (r"(?m)^interaction_limit_k = 0.5", "interaction_limit_k = 0.1"),
+    ):
         text, n = re.subn(pat, rep, text)
         assert n == 1, pat
     path = folder / "binding_short.toml"
@@ -79,8 +81,13 @@ def test_admm_keeps_both_constraints_planned_and_realized(runs):
     per = s["coordination"]
     assert len(per) == PERIODS
     for p in per:
-        assert {"rounds", "primal_residual_gj", "max_planned_disturbance_k", "cumulative_net_energy_gj",
-                "simulated_disturbance_k"} <= set(p)
+        assert {
+            "rounds",
+            "primal_residual_gj",
+            "max_planned_disturbance_k",
+            "cumulative_net_energy_gj",
+            "simulated_disturbance_k",
+        } <= set(p)
     # coordination costs something: the uncoordinated run is cheaper, as it should be
     assert oc["total_cost"] > runs["accept"][3]["outcome"]["total_cost"]
 
@@ -90,7 +97,7 @@ def test_trace_shows_rounds_finish_and_decisions(runs):
     types = Counter()
     finish_rounds = problems = 0
     decisions = []
-    for topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
+    for _topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
         msg = m.decode(data)
         types[schema] += 1
         if isinstance(msg, m.Round) and msg.fix_binaries:

@@ -18,9 +18,9 @@ from aquifer.service import AquiferService
 from coordinator.algorithm import AcceptPlans, DecisionDraft, RoundRequest, accept_as_is
 from coordinator.cycle import Coordinator
 from grid.protocol import messages as m
+from grid.protocol.scenario import parse_scenario, scenario_path
 from grid.runtime.bus import InProcessHub
 from grid.runtime.proc import StopFlag
-from grid.protocol.scenario import parse_scenario, scenario_path
 
 RUN = "t1"
 
@@ -40,8 +40,14 @@ class Grid:
         self.hub = InProcessHub()
         self.sc = sc
         self.stop = StopFlag()
-        self.coord = Coordinator(self.hub.session("coordinator"), sc, RUN, algorithm,
-                                 wait_for=("aquifer",) if with_aquifer else (), query_interaction=False)
+        self.coord = Coordinator(
+            self.hub.session("coordinator"),
+            sc,
+            RUN,
+            algorithm,
+            wait_for=("aquifer",) if with_aquifer else (),
+            query_interaction=False,
+        )
         ids = sc.building_ids if agents is None else agents
         self.agents = {a: BuildingAgent(self.hub.session(a), sc, a, RUN) for a in ids}
         self.aquifer = AquiferService(self.hub.session("aquifer"), sc, RUN) if with_aquifer else None
@@ -123,8 +129,11 @@ class ScriptedAdmm:
             return RoundRequest(rho=50.0, targets_gj=targets, duals_gj={}, primal_residual=1.0)
         if rnd.round == 1:
             return RoundRequest(rho=50.0, targets_gj={}, fix_binaries=True)
-        return DecisionDraft(accepted_u_m3_per_h={a: p.u_m3_per_h[0] for a, p in rnd.plans.items()},
-                             primal_residual=0.25, note="scripted")
+        return DecisionDraft(
+            accepted_u_m3_per_h={a: p.u_m3_per_h[0] for a, p in rnd.plans.items()},
+            primal_residual=0.25,
+            note="scripted",
+        )
 
 
 def test_round_machinery_drives_agents_through_coupling_and_fixed_binaries():
@@ -134,7 +143,12 @@ def test_round_machinery_drives_agents_through_coupling_and_fixed_binaries():
     stats = g.run()
     assert stats["periods_completed"] == 2
     rounds = g.messages("Round")
-    assert [(r.period, r.round, r.fix_binaries) for r in rounds] == [(0, 1, False), (0, 2, True), (1, 1, False), (1, 2, True)]
+    assert [(r.period, r.round, r.fix_binaries) for r in rounds] == [
+        (0, 1, False),
+        (0, 2, True),
+        (1, 1, False),
+        (1, 2, True),
+    ]
     # every agent answered every round with that round's number
     assert [s[1] for s in algo.seen] == [0, 1, 2, 0, 1, 2]
     assert all(set(rs.values()) == {s[1]} for s in algo.seen for rs in [s[2]])
@@ -176,8 +190,12 @@ def test_round_limit_ends_the_period():
 
 
 def test_silent_agent_gets_a_substitute_plan_after_the_deadline():
-    sc = smoke(periods=2, coordination__round_deadline_ms=1500.0, coordination__applied_deadline_ms=500.0,
-               coordination__coordinator_timeout_s=2.0)
+    sc = smoke(
+        periods=2,
+        coordination__round_deadline_ms=1500.0,
+        coordination__applied_deadline_ms=500.0,
+        coordination__coordinator_timeout_s=2.0,
+    )
     g = Grid(sc, agents=["b01", "b02"])
     ghost = g.hub.session("b03")
     ghost.declare_token(m.Keys(RUN).alive("b03"))  # alive but never answers
@@ -263,8 +281,10 @@ def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
         if payload is not None:
             app.publish_raw(keys.permit_request(agent), payload)
         else:
-            app.publish(keys.permit_request(agent), m.PermitRequest(
-                **env, agent_id=agent, request_no=no, design_volume_m3=sc.buildings.design_volume_m3))
+            app.publish(
+                keys.permit_request(agent),
+                m.PermitRequest(**env, agent_id=agent, request_no=no, design_volume_m3=sc.buildings.design_volume_m3),
+            )
         coord._pump(0.1)
         return replies[-1]
 
@@ -277,5 +297,3 @@ def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
     counts = coord.permits.counts()
     assert counts["requested"] == 4 and counts["denied"] + counts["granted"] == 4
     assert counts["denied_by_reason"]["duplicate"] == 1 and counts["denied_by_reason"]["invalid"] == 1
-
-

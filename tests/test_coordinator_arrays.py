@@ -5,8 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator import (AcceptPlans, CouplingLimits, RoundRequest, interaction_from_pairs, period_context,
-                         plan_from_arrays, plan_from_solution, run_period)
+from coordinator import (
+    AcceptPlans,
+    CouplingLimits,
+    RoundRequest,
+    interaction_from_pairs,
+    period_context,
+    plan_from_arrays,
+    plan_from_solution,
+    run_period,
+)
 from grid.errors import ConfigError
 
 LIMITS = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=10, balance_tolerance_gj=500.0)

@@ -12,10 +12,7 @@ from coordinator.correction import InteractionCorrection, model_disturbance_k
 IDS = ("a-warm", "a-cold", "b-warm", "b-cold")
 BLD = ("a", "a", "b", "b")
 KINDS = ("warm", "cold", "warm", "cold")
-G = np.array([[0.0, -0.1, 0.2, -0.3],
-              [0.1, 0.0, 0.05, -0.2],
-              [0.2, -0.3, 0.0, -0.1],
-              [0.05, -0.02, 0.1, 0.0]])
+G = np.array([[0.0, -0.1, 0.2, -0.3], [0.1, 0.0, 0.05, -0.2], [0.2, -0.3, 0.0, -0.1], [0.05, -0.02, 0.1, 0.0]])
 
 
 def test_the_correction_only_grows_needs_a_real_signal_and_scales_rows():

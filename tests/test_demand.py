@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from grid.errors import ConfigError
-
 from agents import demand as dm
+from grid.errors import ConfigError
 
 
 def test_paper_profile_seasons_and_peaks():

@@ -40,7 +40,9 @@ def test_no_doc_points_outside_the_repository():
         for mo in _REF.finditer(doc.read_text()):
             ref = mo.group(1) or mo.group(2)
             base = doc.parent if mo.group(2) else REPO
-            absolute = ref.startswith("/") and (mo.group(2) or ref.split("/")[1] in ("home", "work", "tmp", "opt", "root"))
+            absolute = ref.startswith("/") and (
+                mo.group(2) or ref.split("/")[1] in ("home", "work", "tmp", "opt", "root")
+            )
             if absolute or (ref.startswith("..") and not (base / ref).resolve().is_relative_to(REPO)):
                 if not ref.startswith("../lib"):  # libmf6 beside the mf6 executable, not a repository path
                     outside.append(f"{doc.relative_to(REPO)}: {ref}")

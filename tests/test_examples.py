@@ -14,8 +14,9 @@ TIMEOUT_S = 180
 
 
 def run_example(name: str, tmp_path: Path) -> str:
-    proc = subprocess.run([sys.executable, str(EXAMPLES / name)], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=TIMEOUT_S)
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / name)], cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT_S
+    )
     assert proc.returncode == 0, proc.stderr
     assert not list(tmp_path.iterdir()), "an example wrote files"
     return proc.stdout

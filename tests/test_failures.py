@@ -21,10 +21,9 @@ import pytest
 from mcap.reader import make_reader
 
 from grid.protocol import messages as m
-from grid.runtime.bus import BusConfig, ZenohBus
-from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import scenario_path
-
+from grid.record.mcap_reader import iter_messages
+from grid.runtime.bus import BusConfig, ZenohBus
 from tests.procutil import kill_tree, run_pids, wait_until
 
 pytestmark = pytest.mark.processes
@@ -48,9 +47,13 @@ def _scenario(tmp: Path, name: str, **top) -> Path:
 class Run:
     def __init__(self, scenario: Path | str, out: Path):
         self.out = out
-        self.proc = subprocess.Popen([*GRID, "run", str(scenario), "--out", str(out), "--no-live-view"],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            [*GRID, "run", str(scenario), "--out", str(out), "--no-live-view"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
         self.stdout = ""
 
     def pids(self) -> dict[str, int]:
@@ -145,7 +148,7 @@ def test_coordinator_gone_agents_go_on_locally_and_say_so(tmp_path):
     assert set(s["local_control"]) == {"agent-b01", "agent-b02", "agent-b03"}
     assert all("coordinator gone" in why for why in s["local_control"].values())
     notices, local = [], set()
-    for topic, schema, *_, data in iter_messages(run.out / "traffic.mcap"):
+    for _topic, _schema, *_, data in iter_messages(run.out / "traffic.mcap"):
         msg = m.decode(data)
         if isinstance(msg, m.Notice) and "local MPC" in msg.text:
             notices.append(msg.sender)

@@ -15,9 +15,8 @@ import time
 import pytest
 
 from grid.protocol import messages as m
-from grid.runtime.bus import BusConfig, ZenohBus
 from grid.record.mcap_reader import iter_messages
-
+from grid.runtime.bus import BusConfig, ZenohBus
 from tests.test_failures import Run, _scenario
 
 pytestmark = pytest.mark.processes
@@ -31,35 +30,98 @@ def forgeries(run_id: str, k: int) -> dict[str, tuple[str, m.Message]]:
     env = dict(run_id=run_id, period=k, sim_time_h=k * 168.0)
     all3 = ["b01", "b02", "b03"]
     n = 12
-    plan = dict(round=0, energy_in_gj=[1.0] * n, q_s_gj=[0.0] * (n + 1), demand_gj=[0.0] * n, s_h=[1] * n,
-                s_n=[0] * n, cost=0.0, status="optimal", solve_ms=1.0)
+    plan = dict(
+        round=0,
+        energy_in_gj=[1.0] * n,
+        q_s_gj=[0.0] * (n + 1),
+        demand_gj=[0.0] * n,
+        s_h=[1] * n,
+        s_n=[0] * n,
+        cost=0.0,
+        status="optimal",
+        solve_ms=1.0,
+    )
     return {
-        "decision for period 99999": (keys.decision, m.Decision(
-            sender="coordinator", rounds_used=0, accepted_u_m3_per_h={a: 50.0 for a in all3},
-            **dict(env, period=99999, sim_time_h=0.0))),
-        "clock for period 99999": (keys.clock, m.Clock(
-            sender="coordinator", period_h=168.0, horizon=n, agents=all3, periods_total=PERIODS,
-            **dict(env, period=99999, sim_time_h=99999 * 168.0))),
+        "decision for period 99999": (
+            keys.decision,
+            m.Decision(
+                sender="coordinator",
+                rounds_used=0,
+                accepted_u_m3_per_h={a: 50.0 for a in all3},
+                **dict(env, period=99999, sim_time_h=0.0),
+            ),
+        ),
+        "clock for period 99999": (
+            keys.clock,
+            m.Clock(
+                sender="coordinator",
+                period_h=168.0,
+                horizon=n,
+                agents=all3,
+                periods_total=PERIODS,
+                **dict(env, period=99999, sim_time_h=99999 * 168.0),
+            ),
+        ),
         "run end after 2 periods": (keys.run_end, m.RunEnd(sender="coordinator", periods_completed=2, **env)),
-        "run end after 99999 periods": (keys.run_end, m.RunEnd(sender="coordinator", periods_completed=99999,
-                                                               **env)),
-        "plan for b02, u = 123.456": (keys.plan("b02"), m.Plan(
-            sender="b02", agent_id="b02", u_m3_per_h=[MARK] * n, **plan, **env)),
-        "plan for b02, 3 steps": (keys.plan("b02"), m.Plan(
-            sender="b02", agent_id="b02", **dict(plan, energy_in_gj=[1.0] * 3, q_s_gj=[0.0] * 4, demand_gj=[0.0] * 3,
-                                                 s_h=[1] * 3, s_n=[0] * 3), u_m3_per_h=[1.0] * 3, **env)),
-        "decision sent by b01": (keys.decision, m.Decision(
-            sender="b01", rounds_used=0, accepted_u_m3_per_h={a: MARK for a in all3}, **env)),
-        "decision with u = 1e6": (keys.decision, m.Decision(
-            sender="coordinator", rounds_used=0, accepted_u_m3_per_h={a: 1e6 for a in all3},
-            **dict(env, period=k + 1, sim_time_h=(k + 1) * 168.0))),
-        "clock with horizon 3": (keys.clock, m.Clock(
-            sender="coordinator", period_h=168.0, horizon=3, agents=all3, periods_total=PERIODS,
-            **dict(env, period=k + 1, sim_time_h=(k + 1) * 168.0))),
-        "applied of another run": (keys.applied("b01"), m.Applied(
-            sender="b01", agent_id="b01", u_m3_per_h=MARK, wells=[], demand_gj=0.0, delivered_heat_gj=0.0,
-            delivered_cold_gj=0.0, backup_gj=0.0, electricity_gj=0.0, q_s_gj=0.0, s_h=0, s_n=0, status="x",
-            solve_ms=0.0, **dict(env, run_id="another-run"))),
+        "run end after 99999 periods": (keys.run_end, m.RunEnd(sender="coordinator", periods_completed=99999, **env)),
+        "plan for b02, u = 123.456": (
+            keys.plan("b02"),
+            m.Plan(sender="b02", agent_id="b02", u_m3_per_h=[MARK] * n, **plan, **env),
+        ),
+        "plan for b02, 3 steps": (
+            keys.plan("b02"),
+            m.Plan(
+                sender="b02",
+                agent_id="b02",
+                **dict(plan, energy_in_gj=[1.0] * 3, q_s_gj=[0.0] * 4, demand_gj=[0.0] * 3, s_h=[1] * 3, s_n=[0] * 3),
+                u_m3_per_h=[1.0] * 3,
+                **env,
+            ),
+        ),
+        "decision sent by b01": (
+            keys.decision,
+            m.Decision(sender="b01", rounds_used=0, accepted_u_m3_per_h={a: MARK for a in all3}, **env),
+        ),
+        "decision with u = 1e6": (
+            keys.decision,
+            m.Decision(
+                sender="coordinator",
+                rounds_used=0,
+                accepted_u_m3_per_h={a: 1e6 for a in all3},
+                **dict(env, period=k + 1, sim_time_h=(k + 1) * 168.0),
+            ),
+        ),
+        "clock with horizon 3": (
+            keys.clock,
+            m.Clock(
+                sender="coordinator",
+                period_h=168.0,
+                horizon=3,
+                agents=all3,
+                periods_total=PERIODS,
+                **dict(env, period=k + 1, sim_time_h=(k + 1) * 168.0),
+            ),
+        ),
+        "applied of another run": (
+            keys.applied("b01"),
+            m.Applied(
+                sender="b01",
+                agent_id="b01",
+                u_m3_per_h=MARK,
+                wells=[],
+                demand_gj=0.0,
+                delivered_heat_gj=0.0,
+                delivered_cold_gj=0.0,
+                backup_gj=0.0,
+                electricity_gj=0.0,
+                q_s_gj=0.0,
+                s_h=0,
+                s_n=0,
+                status="x",
+                solve_ms=0.0,
+                **dict(env, run_id="another-run"),
+            ),
+        ),
     }
 
 
@@ -94,7 +156,7 @@ def test_forgeries_crash_nobody_and_the_run_completes(forged_run):
     assert all(rc == 0 for n, rc in s["exit_codes"].items() if n != "router"), s["exit_codes"]
     assert s["aquifer"]["periods_stepped"] == PERIODS
     applied = {}
-    for topic, schema, *_, data in iter_messages(run.out / "traffic.mcap"):
+    for _topic, _schema, *_, data in iter_messages(run.out / "traffic.mcap"):
         msg = m.decode(data)
         if isinstance(msg, m.Applied) and msg.run_id == s["run_id"]:
             assert abs(msg.u_m3_per_h) <= 100.0 + 1e-3  # nobody applied a forged move
@@ -117,6 +179,6 @@ def test_forgeries_are_dropped_and_counted_by_reason(forged_run):
     # the recorder stores what is well formed; each forged message once more than published
     mismatch = s["count_mismatch"]
     per_key: dict[str, int] = {}
-    for key, msg in forged.values():
+    for key, _msg in forged.values():
         per_key[key] = per_key.get(key, 0) + 1
     assert {k: r - p for k, (p, r) in mismatch.items()} == per_key

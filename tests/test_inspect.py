@@ -7,10 +7,9 @@ import logging
 
 import pytest
 
-from grid.protocol import messages as m
 from grid.errors import LogFileError
+from grid.protocol import messages as m
 from grid.record.inspect import format_report, inspect_mcap
-
 from tests.mcap_fixtures import T0_NS, replay_cli, synthetic_run, truncate, write_mcap
 
 
@@ -53,9 +52,13 @@ def test_table_and_json_output(log_file, capsys):
 def test_summary_json_beside_the_file_gives_dropped_counts(log_file):
     path, items, counts = log_file
     summary = {
-        "run_id": "r9", "scenario": {"name": "smoke"}, "periods_completed": 3,
-        "published": {k: n for k, n in counts.items()}, "recorded": dict(counts),
-        "dropped_invalid": 4, "dropped_invalid_by_process": {"recorder": 4, "coordinator": 0},
+        "run_id": "r9",
+        "scenario": {"name": "smoke"},
+        "periods_completed": 3,
+        "published": {k: n for k, n in counts.items()},
+        "recorded": dict(counts),
+        "dropped_invalid": 4,
+        "dropped_invalid_by_process": {"recorder": 4, "coordinator": 0},
         "lost_agents": [{"agent": "b02", "period": 1}],
     }
     (path.parent / "summary.json").write_text(json.dumps(summary))

@@ -7,17 +7,25 @@ import json
 import numpy as np
 import pytest
 
-from grid.protocol import messages as m
 from grid.errors import MessageError
+from grid.protocol import messages as m
 
 ENV = dict(sender="b01", run_id="r1", period=3, sim_time_h=504.0)
 
 
 def _plan(**kw):
     base = dict(
-        agent_id="b01", round=0, u_m3_per_h=[1.0, 2.0], energy_in_gj=[0.1, 0.2],
-        q_s_gj=[0.0, 0.1, 0.3], demand_gj=[-1.0, -1.0], s_h=[0, 0], s_n=[1, 1],
-        cost=1.5, status="optimal", solve_ms=12.0,
+        agent_id="b01",
+        round=0,
+        u_m3_per_h=[1.0, 2.0],
+        energy_in_gj=[0.1, 0.2],
+        q_s_gj=[0.0, 0.1, 0.3],
+        demand_gj=[-1.0, -1.0],
+        s_h=[0, 0],
+        s_n=[1, 1],
+        cost=1.5,
+        status="optimal",
+        solve_ms=12.0,
     )
     base.update(kw)
     return m.Plan(**ENV, **base)
@@ -83,11 +91,20 @@ def test_keys_map_to_their_message_types():
 def test_every_key_comes_from_the_one_builder():
     """Keys builds every key expression; each typed key maps back to its message type."""
     k = m.Keys("r1")
-    typed = {k.clock: "Clock", k.round: "Round", k.decision: "Decision", k.run_end: "RunEnd",
-             k.plan("b01"): "Plan", k.applied("b01"): "Applied", k.notice("coordinator"): "Notice",
-             k.permit_request("b01"): "PermitRequest", k.permit_reply("b01"): "PermitReply",
-             k.aquifer_state: "AquiferState", k.aquifer_field: "AquiferField",
-             k.aquifer_interaction: "InteractionReply"}
+    typed = {
+        k.clock: "Clock",
+        k.round: "Round",
+        k.decision: "Decision",
+        k.run_end: "RunEnd",
+        k.plan("b01"): "Plan",
+        k.applied("b01"): "Applied",
+        k.notice("coordinator"): "Notice",
+        k.permit_request("b01"): "PermitRequest",
+        k.permit_reply("b01"): "PermitReply",
+        k.aquifer_state: "AquiferState",
+        k.aquifer_field: "AquiferField",
+        k.aquifer_interaction: "InteractionReply",
+    }
     assert {m.expected_type(key): t for key, t in typed.items()} == {t: t for t in typed.values()}
     assert set(typed.values()) == set(m.KEY_TYPES.values())
     assert k.service_alive("coord") == "ates/r1/coord/alive" and k.alive("b01") == "ates/r1/agents/b01/alive"
@@ -106,6 +123,9 @@ def test_no_hand_built_key_expressions_outside_the_builder():
         for path in (root / pkg).rglob("*.py"):
             if path.name == "messages.py" or path.name == "security.py":  # the builder; the ACL's rule patterns
                 continue
-            hits += [f"{path.relative_to(root)}:{i}" for i, line in enumerate(path.read_text().splitlines(), 1)
-                     if pattern.search(line)]
+            hits += [
+                f"{path.relative_to(root)}:{i}"
+                for i, line in enumerate(path.read_text().splitlines(), 1)
+                if pattern.search(line)
+            ]
     assert hits == []

@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from grid.errors import ConfigError, InfeasibleError, SolverError
-
 from agents import ates_model as am
 from agents.ates_model import get_preset
 from agents.demand import paper_profile
 from agents.mpc import CostWeights, CouplingTerms, MpcController, MpcPlan
+from grid.errors import ConfigError, InfeasibleError, SolverError
 
 PAPER = get_preset("paper2016")
 PHYS = get_preset("physical")

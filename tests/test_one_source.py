@@ -34,8 +34,7 @@ def _literals(path: Path) -> list[tuple[int, float]]:
     tree = ast.parse(path.read_text(), filename=str(path))
     out = []
     for node in ast.walk(tree):
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) \
-                and not isinstance(node.value, bool):
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
             for value in CONSTANTS:
                 if abs(float(node.value) - value) <= 1e-12 * max(1.0, abs(value)):
                     out.append((node.lineno, value))
@@ -49,8 +48,7 @@ def test_physical_constants_have_one_home():
             rel = path.relative_to(REPO).as_posix()
             if rel in HOMES:
                 continue
-            hits += [f"{rel}:{line}: {CONSTANTS[v]} ({v:g})" for line, v in _literals(path)
-                     if (rel, v) not in ALLOWED]
+            hits += [f"{rel}:{line}: {CONSTANTS[v]} ({v:g})" for line, v in _literals(path) if (rel, v) not in ALLOWED]
     assert hits == [], "a second copy of a physical constant:\n" + "\n".join(hits)
 
 

@@ -14,7 +14,6 @@ import pytest
 
 from grid.protocol import messages as m
 from grid.runtime.bus import BusConfig, InProcessHub, ZenohBus
-
 from tests.procutil import kill_tree, router, wait_until
 
 
@@ -40,16 +39,34 @@ def test_recorder_stores_size_and_reason_of_an_oversize_payload_not_the_payload(
     out = tmp_path / "traffic.mcap"
     with router() as ep:
         env = dict(os.environ, GRID_MAX_PAYLOAD_BYTES="4096")
-        rec = subprocess.Popen([sys.executable, "-m", "grid.record.recorder", "--connect", ep, "--run-id", run_id,
-                                "--out", str(out), "--stats-file", str(tmp_path / "recorder.json")],
-                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+        rec = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "grid.record.recorder",
+                "--connect",
+                ep,
+                "--run-id",
+                run_id,
+                "--out",
+                str(out),
+                "--stats-file",
+                str(tmp_path / "recorder.json"),
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         try:
             probe = ZenohBus(BusConfig.client(ep), "probe")
             try:
                 wait_until(lambda: probe.alive(keys.service_alive("recorder")), 30.0, what="recorder token")
                 probe.publish_raw(keys.clock, b"{" + b" " * 20_000 + b"}")
-                probe.publish(keys.notice("probe"), m.Notice(sender="probe", run_id=run_id, period=0,
-                                                             sim_time_h=0.0, text="small"))
+                probe.publish(
+                    keys.notice("probe"),
+                    m.Notice(sender="probe", run_id=run_id, period=0, sim_time_h=0.0, text="small"),
+                )
                 probe.flush()
                 time.sleep(0.5)
             finally:

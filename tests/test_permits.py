@@ -14,8 +14,17 @@ ENV = dict(sender="coordinator", run_id="t", period=3, sim_time_h=504.0)
 
 
 def request(agent: str, no: int, volume: float = 100_000.0, warm=None, cold=None) -> m.PermitRequest:
-    return m.PermitRequest(sender=agent, run_id="t", period=3, sim_time_h=504.0, agent_id=agent, request_no=no,
-                           design_volume_m3=volume, warm_xy_m=warm, cold_xy_m=cold)
+    return m.PermitRequest(
+        sender=agent,
+        run_id="t",
+        period=3,
+        sim_time_h=504.0,
+        agent_id=agent,
+        request_no=no,
+        design_volume_m3=volume,
+        warm_xy_m=warm,
+        cold_xy_m=cold,
+    )
 
 
 @pytest.fixture()
@@ -62,19 +71,22 @@ def test_random_sites_are_seeded_inside_the_plot_and_keep_the_policy(city):
     granted = [w for w in pa.wells if w.building_id == "b01"]
     assert granted and all(plot[0] <= w.x_m <= plot[1] and plot[2] <= w.y_m <= plot[3] for w in granted)
     for i, w in enumerate(granted):
-        for v in granted[i + 1:]:
+        for v in granted[i + 1 :]:
             factor = city.buildings.spacing_factor if v.kind != w.kind else city.buildings.same_kind_factor
             assert math.dist((w.x_m, w.y_m), (v.x_m, v.y_m)) >= factor * 0.5 * (w.radius_m + v.radius_m) - 1e-6
     assert doublet_well_ids("b01", 2) == ("b01-2-warm", "b01-2-cold")
 
 
-@pytest.mark.parametrize("req, category", [
-    (request("b01", 0, volume=-5.0), "invalid"),
-    (request("b01", 0, volume=float("nan")), "invalid"),
-    (request("b01", 0, volume=float("inf")), "invalid"),
-    (request("b77", 0), "unknown"),
-    (request("b01", 0, warm=(2000.0, 500.0), cold=(2000.0, 800.0)), "outside"),
-])
+@pytest.mark.parametrize(
+    "req, category",
+    [
+        (request("b01", 0, volume=-5.0), "invalid"),
+        (request("b01", 0, volume=float("nan")), "invalid"),
+        (request("b01", 0, volume=float("inf")), "invalid"),
+        (request("b77", 0), "unknown"),
+        (request("b01", 0, warm=(2000.0, 500.0), cold=(2000.0, 800.0)), "outside"),
+    ],
+)
 def test_bad_requests_get_a_denial_with_the_reason_and_are_counted(city, req, category):
     pa = PermitAuthority(city)
     rep = pa.decide(req, ENV)
@@ -95,10 +107,15 @@ def test_duplicates_and_the_doublet_limit(city):
 
 def test_tighter_spacing_grants_more_wells():
     """The policy lever itself: the same requests under d = 2.25 get more sites than under d = 3."""
+
     def wells_granted(d: float) -> int:
-        sc = parse_scenario({"seed": 2016, "buildings": {"count": 10, "layout": "plots", "plot_columns": 5,
-                                                          "spacing_factor": d},
-                             "adoption": {"enabled": True, "max_doublets": 4, "site_tries": 40}})
+        sc = parse_scenario(
+            {
+                "seed": 2016,
+                "buildings": {"count": 10, "layout": "plots", "plot_columns": 5, "spacing_factor": d},
+                "adoption": {"enabled": True, "max_doublets": 4, "site_tries": 40},
+            }
+        )
         pa = PermitAuthority(sc)
         for no in range(4):
             for s in sc.sites:

@@ -47,8 +47,9 @@ def test_a_neighbours_cold_plume_at_the_warm_well_costs_heat_and_raises_backup()
 def test_cooling_and_two_doublets_recompute_from_the_wells():
     d2 = Doublet("b-2-warm", "b-2-cold")
     temps = {"b-cold": 9.0, "b-2-cold": 10.0}
-    out = plant_step(PHYSICAL.replace(u_max_m3_per_h=200.0, u_min_m3_per_h=-200.0), [D1, d2], 0.0, 120.0,
-                     -2000.0, temps, **KW)
+    out = plant_step(
+        PHYSICAL.replace(u_max_m3_per_h=200.0, u_min_m3_per_h=-200.0), [D1, d2], 0.0, 120.0, -2000.0, temps, **KW
+    )
     # 60 m3/h through each: (16 - 9) and (16 - 10) K
     assert out.ground_energy_gj == pytest.approx(C_W_GJ * 60 * 168 * (7 + 6))
     assert out.delivered_cold_gj == pytest.approx(out.ground_energy_gj)

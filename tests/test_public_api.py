@@ -25,8 +25,15 @@ DISTRIBUTION = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["
 REQUIRED = {
     "grid": {"ConfigError", "GridError", "load_scenario", "Keys", "Plan", "Round", "Decision", "Scenario"},
     "agents": {"MpcController", "AtesParams", "PAPER2016", "PHYSICAL", "PRESETS", "get_preset", "run_closed_loop"},
-    "coordinator": {"AdmmCoordination", "AdmmSettings", "AcceptPlans", "CentralizedCoordination", "CouplingLimits",
-                    "plan_from_arrays", "run_period"},
+    "coordinator": {
+        "AdmmCoordination",
+        "AdmmSettings",
+        "AcceptPlans",
+        "CentralizedCoordination",
+        "CouplingLimits",
+        "plan_from_arrays",
+        "run_period",
+    },
     "aquifer": {"EmbeddedAquifer", "AquiferSpec", "GridSpec", "AquiferProperties", "Well", "paper_aquifer"},
 }
 
@@ -46,7 +53,7 @@ def test_every_exported_name_is_public_and_importable(package):
     assert set(names) <= set(ns)
     assert REQUIRED.get(package, set()) <= set(names)
     with pytest.raises(AttributeError):
-        getattr(mod, "no_such_name")
+        _ = mod.no_such_name
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -54,17 +61,24 @@ def test_type_checkers_see_the_same_names(package):
     """The lazy exports are mirrored by imports under ``if TYPE_CHECKING:`` (what mypy and IDEs read)."""
     path = ROOT / (package.replace(".", "/") + "/__init__.py")
     tree = ast.parse(path.read_text())
-    blocks = [n for n in tree.body if isinstance(n, ast.If) and isinstance(n.test, ast.Name)
-              and n.test.id == "TYPE_CHECKING"]
+    blocks = [
+        n for n in tree.body if isinstance(n, ast.If) and isinstance(n.test, ast.Name) and n.test.id == "TYPE_CHECKING"
+    ]
     assert len(blocks) == 1
-    imported = {alias.asname or alias.name for node in ast.walk(blocks[0]) if isinstance(node, ast.ImportFrom)
-                for alias in node.names}
+    imported = {
+        alias.asname or alias.name
+        for node in ast.walk(blocks[0])
+        if isinstance(node, ast.ImportFrom)
+        for alias in node.names
+    }
     assert imported == set(importlib.import_module(package).__all__)
 
 
 def test_importing_the_packages_loads_no_heavy_library():
-    code = ("import sys, json; import " + ", ".join(PACKAGES) + "; "
-            f"print(json.dumps(sorted(m for m in {list(HEAVY)!r} if m in sys.modules)))")
+    code = (
+        "import sys, json; import " + ", ".join(PACKAGES) + "; "
+        f"print(json.dumps(sorted(m for m in {list(HEAVY)!r} if m in sys.modules)))"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert json.loads(proc.stdout) == []
 

@@ -12,21 +12,33 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from grid.protocol import messages as m
-from grid.runtime.bus import BusConfig, ZenohBus
 from grid.errors import LogFileError
+from grid.protocol import messages as m
 from grid.record.mcap_reader import count_messages, iter_messages, read_metadata
 from grid.record.recorder import McapLog
-
+from grid.runtime.bus import BusConfig, ZenohBus
 from tests.procutil import kill_tree, router, wait_until
 
 ENV = dict(run_id="r1", sim_time_h=0.0)
 
 
 def _plan(agent="b01", period=0):
-    return m.Plan(sender=agent, period=period, agent_id=agent, round=0, u_m3_per_h=[1.0], energy_in_gj=[0.5],
-                  q_s_gj=[0.0, 0.5], demand_gj=[-1.0], s_h=[0], s_n=[1], cost=1.0, status="optimal",
-                  solve_ms=3.0, **ENV)
+    return m.Plan(
+        sender=agent,
+        period=period,
+        agent_id=agent,
+        round=0,
+        u_m3_per_h=[1.0],
+        energy_in_gj=[0.5],
+        q_s_gj=[0.0, 0.5],
+        demand_gj=[-1.0],
+        s_h=[0],
+        s_n=[1],
+        cost=1.0,
+        status="optimal",
+        solve_ms=3.0,
+        **ENV,
+    )
 
 
 def test_convention_channels_schemas_times_sequences(tmp_path):
@@ -53,8 +65,11 @@ def test_convention_channels_schemas_times_sequences(tmp_path):
         assert schemas["Plan"].encoding == "jsonschema"
         assert json.loads(schemas["Plan"].data) == m.json_schema("Plan")
         msgs = [(c.topic, x.log_time, x.publish_time, x.sequence) for _, c, x in reader.iter_messages()]
-        assert msgs == [(keys.plan("b01"), 111, p1.wall_time_ns, 1), (keys.plan("b01"), 222, p2.wall_time_ns, 2),
-                        (keys.clock, 333, clock.wall_time_ns, 1)]
+        assert msgs == [
+            (keys.plan("b01"), 111, p1.wall_time_ns, 1),
+            (keys.plan("b01"), 222, p2.wall_time_ns, 2),
+            (keys.clock, 333, clock.wall_time_ns, 1),
+        ]
         names = [a.name for a in reader.iter_attachments()]
         assert names == [f"invalid/{keys.plan('b02')}", f"invalid/{keys.clock}"]
     meta = read_metadata(path)
@@ -72,7 +87,7 @@ def test_unfinished_file_is_recovered_up_to_the_open_chunk(tmp_path):
     data = buf.getvalue()  # never finished: no summary, no footer
     path = tmp_path / "cut.mcap"
     path.write_bytes(data)
-    with open(path, "rb") as f, pytest.raises(Exception):
+    with open(path, "rb") as f, pytest.raises(Exception):  # noqa: B017 - the mcap library's own error types vary
         list(make_reader(f).iter_messages())
     got = [t for t, *_ in iter_messages(path)]
     assert 20 <= len(got) < 40 and set(got) == {keys.plan("b01")}
@@ -85,9 +100,24 @@ def test_recorder_process_records_everything_and_finishes_on_sigterm(tmp_path):
     out = tmp_path / "traffic.mcap"
     keys = m.Keys("r1")
     with router() as ep:
-        proc = subprocess.Popen([sys.executable, "-m", "grid.record.recorder", "--connect", ep, "--run-id", "r1",
-                                 "--out", str(out), "--stats-file", str(tmp_path / "rec.json")],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "grid.record.recorder",
+                "--connect",
+                ep,
+                "--run-id",
+                "r1",
+                "--out",
+                str(out),
+                "--stats-file",
+                str(tmp_path / "rec.json"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         bus = ZenohBus(BusConfig.client(ep), "pub")
         try:
             wait_until(lambda: bus.alive(keys.service_alive("recorder")), 20.0, what="recorder token")

@@ -12,12 +12,18 @@ from pathlib import Path
 
 import pytest
 
+from grid.errors import GridError, LogFileError
 from grid.protocol import messages as m
 from grid.record import mcap_reader, replay
-from grid.errors import GridError, LogFileError
-
-from tests.mcap_fixtures import (building_ids, replay_cli, rrd_entity_paths, rrd_verify, synthetic_run, truncate,
-                                 write_mcap)
+from tests.mcap_fixtures import (
+    building_ids,
+    replay_cli,
+    rrd_entity_paths,
+    rrd_verify,
+    synthetic_run,
+    truncate,
+    write_mcap,
+)
 from tests.procutil import kill_tree, router, wait_until
 
 REPO = Path(__file__).resolve().parent.parent
@@ -48,13 +54,18 @@ def test_read_order_and_records_match_the_seeking_reader(tmp_path, compression, 
     from mcap.reader import make_reader
 
     path = tmp_path / "traffic.mcap"
-    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=4, max_rounds=2), compression=compression,
-                        chunked=chunked)
-    ours = [(r.topic, r.schema_name, r.log_time_ns, r.publish_time_ns, r.sequence, r.data)
-            for r in mcap_reader.read_mcap(path)]
+    counts = write_mcap(
+        path, synthetic_run("r1", buildings=3, periods=4, max_rounds=2), compression=compression, chunked=chunked
+    )
+    ours = [
+        (r.topic, r.schema_name, r.log_time_ns, r.publish_time_ns, r.sequence, r.data)
+        for r in mcap_reader.read_mcap(path)
+    ]
     with open(path, "rb") as f:
-        theirs = [(c.topic, s.name, msg.log_time, msg.publish_time, msg.sequence, msg.data)
-                  for s, c, msg in make_reader(f).iter_messages(log_time_order=False)]
+        theirs = [
+            (c.topic, s.name, msg.log_time, msg.publish_time, msg.sequence, msg.data)
+            for s, c, msg in make_reader(f).iter_messages(log_time_order=False)
+        ]
     assert ours == theirs and len(ours) == sum(counts.values())
 
 
@@ -92,29 +103,40 @@ def test_summary_decoding_checks_the_fields_it_shows():
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
     items = list(synthetic_run("r1", buildings=2, periods=4, late_from_period=2))
     applied = next(msg for _, msg in items if msg.TYPE == "Applied" and any(w.extract_temp_c for w in msg.wells))
-    light = mcap_reader.decode_raw(mcap_reader.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
-                                                applied.to_bytes()), strict=False)
-    assert [(w.well_id, w.kind, w.extract_temp_c) for w in light.wells] == \
-        [(w.well_id, w.kind, w.extract_temp_c) for w in applied.wells]
+    light = mcap_reader.decode_raw(
+        mcap_reader.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1, applied.to_bytes()),
+        strict=False,
+    )
+    assert [(w.well_id, w.kind, w.extract_temp_c) for w in light.wells] == [
+        (w.well_id, w.kind, w.extract_temp_c) for w in applied.wells
+    ]
     assert not hasattr(light.wells[0], "inj_temp_c")  # not drawn, not decoded
     for name in ("ground_energy_gj", "clamped_gj", "unmet_gj", "doublets"):
         assert getattr(light, name) == getattr(applied, name), name
     state = next(msg for _, msg in items if msg.TYPE == "AquiferState" and msg.period == 3)
-    signed = state.model_copy(update={"wells": [w.model_copy(update={"recovery_efficiency": -0.4,
-                                                                     "recovery_efficiency_year": -0.2})
-                                                for w in state.wells]})
+    signed = state.model_copy(
+        update={
+            "wells": [
+                w.model_copy(update={"recovery_efficiency": -0.4, "recovery_efficiency_year": -0.2})
+                for w in state.wells
+            ]
+        }
+    )
     raw = mcap_reader.RawMessage("ates/r1/aquifer/state", "AquiferState", "json", 1, 1, 1, signed.to_bytes())
     for strict in (False, True):
         got = mcap_reader.decode_raw(raw, strict=strict)
         assert [w.recovery_efficiency for w in got.wells] == [-0.4] * len(state.wells)
         assert [w.recovery_efficiency_year for w in got.wells] == [-0.2] * len(state.wells)
-        assert [(x.building_id, x.doublets, x.recovery_efficiency) for x in got.systems] == \
-            [(x.building_id, x.doublets, x.recovery_efficiency) for x in state.systems]
+        assert [(x.building_id, x.doublets, x.recovery_efficiency) for x in got.systems] == [
+            (x.building_id, x.doublets, x.recovery_efficiency) for x in state.systems
+        ]
     bad = json.loads(applied.to_bytes())
     bad["wells"][0]["extract_temp_c"] = 500.0  # out of the contract's range: a shown field is checked
     with pytest.raises(GridError):
-        mcap_reader.decode_raw(mcap_reader.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1,
-                                            json.dumps(bad).encode()), strict=False)
+        mcap_reader.decode_raw(
+            mcap_reader.RawMessage("ates/r1/agents/b01/applied", "Applied", "json", 1, 1, 1, json.dumps(bad).encode()),
+            strict=False,
+        )
 
 
 def test_replay_draws_plots_and_spacing_rings_from_the_runs_scenario_json(tmp_path):
@@ -130,18 +152,26 @@ def test_replay_draws_plots_and_spacing_rings_from_the_runs_scenario_json(tmp_pa
     (run / "scenario.json").write_text(json.dumps(load_scenario("city-smoke").to_dict()))
     out = tmp_path / "out.rrd"
     res = replay.replay_to_rerun(path, out)
-    assert {"aquifer/map/plots", "aquifer/map/spacing_opposite", "aquifer/map/spacing_same",
-            "log/permits"} <= res.entities
+    assert {
+        "aquifer/map/plots",
+        "aquifer/map/spacing_opposite",
+        "aquifer/map/spacing_same",
+        "log/permits",
+    } <= res.entities
     rrd_verify(out)
-    assert {"/aquifer/map/plots", "/aquifer/map/spacing_opposite", "/buildings/b03/extract_temp_c/b03-cold"} \
-        <= rrd_entity_paths(out)
+    assert {
+        "/aquifer/map/plots",
+        "/aquifer/map/spacing_opposite",
+        "/buildings/b03/extract_temp_c/b03-cold",
+    } <= rrd_entity_paths(out)
 
 
 @pytest.mark.parametrize("chunked", [True, False])
 def test_truncated_file_is_replayed_as_far_as_readable(tmp_path, caplog, chunked):
     path = tmp_path / "killed.mcap"
-    counts = write_mcap(path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096, finish=False,
-                        chunked=chunked)
+    counts = write_mcap(
+        path, synthetic_run("r1", buildings=3, periods=6), chunk_size=4096, finish=False, chunked=chunked
+    )
     total = sum(counts.values())
     size = truncate(path, 0.7)
     with caplog.at_level(logging.WARNING, logger="grid.record.mcap_reader"):
@@ -219,10 +249,12 @@ class _Counter:
         # the subscription is routed once a probe from another session comes back
         probe = ZenohBus(BusConfig.client(ep), "test-probe")
         try:
+
             def routed() -> bool:
                 probe.publish_raw(self.probe_key, b"probe")
                 time.sleep(0.05)
                 return self.probes > 0
+
             wait_until(routed, 10.0, what="subscription routed")
         finally:
             probe.close()
@@ -264,8 +296,15 @@ def test_republish_delivers_every_message_in_order_under_a_new_run_id(tmp_path):
 def test_republish_keeps_relative_timing_scaled_by_speed(tmp_path):
     path = tmp_path / "slow.mcap"
     base = 1_767_225_600_000_000_000
-    notices = [("ates/old/notice/x", m.Notice(sender="x", run_id="old", period=0, sim_time_h=0.0,
-                                              wall_time_ns=base + i * 100_000_000, text=f"n{i}")) for i in range(6)]
+    notices = [
+        (
+            "ates/old/notice/x",
+            m.Notice(
+                sender="x", run_id="old", period=0, sim_time_h=0.0, wall_time_ns=base + i * 100_000_000, text=f"n{i}"
+            ),
+        )
+        for i in range(6)
+    ]
     write_mcap(path, notices, receive_delay_ns=0)  # log_time 0, 0.1, ..., 0.5 s
     with router() as ep:
         sub = _Counter(ep, "new2")
@@ -286,7 +325,10 @@ def test_republish_keeps_relative_timing_scaled_by_speed(tmp_path):
 def _grid_run_available() -> bool:
     import importlib.util
 
-    return importlib.util.find_spec("grid.runtime.launcher") is not None and importlib.util.find_spec("grid.record.recorder") is not None
+    return (
+        importlib.util.find_spec("grid.runtime.launcher") is not None
+        and importlib.util.find_spec("grid.record.recorder") is not None
+    )
 
 
 @pytest.fixture
@@ -309,14 +351,29 @@ def test_recorded_smoke_run_replays_to_a_verified_rrd_with_every_entity(smoke_ru
     assert res.messages == sum(summary["recorded"].values())
     rrd_verify(out)
     paths = rrd_entity_paths(out)
-    assert {"/aquifer/map/field", "/aquifer/map/legend", "/aquifer/map/wells", "/kpi/active_wells",
-            "/kpi/ghg_reduction_pct", "/coordinator/rounds_used", "/coordinator/primal_residual"} <= paths
+    assert {
+        "/aquifer/map/field",
+        "/aquifer/map/legend",
+        "/aquifer/map/wells",
+        "/kpi/active_wells",
+        "/kpi/ghg_reduction_pct",
+        "/coordinator/rounds_used",
+        "/coordinator/primal_residual",
+    } <= paths
     buildings = json.loads((smoke_run / "scenario.json").read_text())["sites"]
     assert len(buildings) == summary["scenario"]["buildings"] > 0
     for site in buildings:
         b = site["building_id"]
-        for q in ("demand_gj", "delivered_heat_gj", "backup_gj", "stored_energy_gj", "pump_flow_m3_per_h",
-                  "mode", "solver_status", "solve_ms"):
+        for q in (
+            "demand_gj",
+            "delivered_heat_gj",
+            "backup_gj",
+            "stored_energy_gj",
+            "pump_flow_m3_per_h",
+            "mode",
+            "solver_status",
+            "solve_ms",
+        ):
             assert f"/buildings/{b}/{q}" in paths, (b, q)
 
 
@@ -333,7 +390,7 @@ def test_live_recording_and_replay_hold_the_same_entity_paths(smoke_run, tmp_pat
     replay.replay_to_rerun(smoke_run / "traffic.mcap", out)
     live_paths, replay_paths = rrd_entity_paths(live), rrd_entity_paths(out)
     assert len(live_paths) > 30
-    assert live_paths == replay_paths, (sorted(live_paths ^ replay_paths))
+    assert live_paths == replay_paths, sorted(live_paths ^ replay_paths)
 
 
 @pytest.mark.processes
@@ -351,7 +408,9 @@ def test_republished_smoke_run_delivers_as_many_messages_as_recorded(smoke_run):
             for k, _ in sub.got:
                 per_key[k] = per_key.get(k, 0) + 1
             old = summary["run_id"]
-            assert per_key == {k.replace(f"ates/{old}/", "ates/smoke-again/"): n for k, n in summary["recorded"].items()}
+            assert per_key == {
+                k.replace(f"ates/{old}/", "ates/smoke-again/"): n for k, n in summary["recorded"].items()
+            }
         finally:
             sub.bus.close()
 
@@ -367,9 +426,25 @@ def test_live_view_process_saves_its_recording_on_sigterm(tmp_path):
         pub = ZenohBus(BusConfig.client(ep), "test-publisher")
         seen = []
         pub.subscribe_liveliness("ates/lv/*/alive", lambda k, alive: seen.append((k, alive)))
-        proc = subprocess.Popen([sys.executable, "-m", "grid.viewer.live_view", "--connect", ep, "--run-id", "lv",
-                                 "--rrd", str(rrd), "--log-level", "WARNING"], cwd=REPO, start_new_session=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "grid.viewer.live_view",
+                "--connect",
+                ep,
+                "--run-id",
+                "lv",
+                "--rrd",
+                str(rrd),
+                "--log-level",
+                "WARNING",
+            ],
+            cwd=REPO,
+            start_new_session=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
         try:
             wait_until(lambda: ("ates/lv/live_view/alive", True) in seen, 20.0, what="live view token")
             for key, msg in synthetic_run("lv", buildings=2, periods=2):
@@ -400,7 +475,7 @@ def test_damaged_chunk_stops_the_read_there_with_a_warning(tmp_path, caplog):
         pos += 9 + length
     assert len(chunks) > 4
     victim = chunks[3] + 9 + mcap_reader._CHUNK_HEAD.size + 4 + 8 + 30  # inside the third chunk's zstd frame
-    data[victim:victim + 64] = bytes(64)
+    data[victim : victim + 64] = bytes(64)
     path.write_bytes(bytes(data))
     status = mcap_reader.ReadStatus(path)
     with caplog.at_level(logging.WARNING, logger="grid.record.mcap_reader"):

@@ -9,11 +9,10 @@ from collections import Counter
 import pytest
 
 from grid.protocol import messages as m
-from grid.record.mcap_reader import iter_messages
 from grid.protocol.scenario import load_scenario
+from grid.record.mcap_reader import iter_messages
 
 pytestmark = pytest.mark.processes
-
 
 
 @pytest.fixture
@@ -70,8 +69,15 @@ def test_kpi_table_has_one_row_per_period(smoke_run):
     with open(out / "kpis.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["period"]) for r in rows] == list(range(8))
-    for col in ("demand_met_frac", "backup_gj", "electricity_gj", "ghg_emitted_t", "max_coupling_residual_k",
-                "rounds", "wall_ms"):
+    for col in (
+        "demand_met_frac",
+        "backup_gj",
+        "electricity_gj",
+        "ghg_emitted_t",
+        "max_coupling_residual_k",
+        "rounds",
+        "wall_ms",
+    ):
         assert col in rows[0]
     assert all(float(r["demand_met_frac"]) == pytest.approx(1.0) for r in rows if float(r["demand_gj"]) > 0)
     assert sum(float(r["ghg_reference_t"]) for r in rows) > sum(float(r["ghg_emitted_t"]) for r in rows) > 0

@@ -8,8 +8,8 @@ from itertools import combinations
 
 import pytest
 
-from grid.errors import ConfigError
 from grid import physics
+from grid.errors import ConfigError
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path, shipped_scenarios
 
 
@@ -43,7 +43,7 @@ def test_design_radius_matches_the_worked_values():
     assert physics.thermal_radius_m(250_000, 20.0, c_aq) == pytest.approx(80.4, abs=0.15)  # c_aq 2.566, not 2.57
     assert load_scenario("default").design_radius_m == pytest.approx(50.9, abs=0.1)
     thick = parse_scenario({"aquifer": {"thickness_m": 40.0}})
-    assert thick.design_radius_m == pytest.approx(50.9 / 2 ** 0.5, abs=0.1)
+    assert thick.design_radius_m == pytest.approx(50.9 / 2**0.5, abs=0.1)
 
 
 def test_plot_layout_tiles_the_aquifer_without_wells():
@@ -64,7 +64,9 @@ def test_adoption_needs_plots_and_plots_need_adoption():
     with pytest.raises(ConfigError, match="buildings.layout"):
         parse_scenario({"buildings": {"layout": "plots"}})
     with pytest.raises(ConfigError, match="buildings.plot_columns"):
-        parse_scenario({"buildings": {"layout": "plots", "count": 10, "plot_columns": 10}, "adoption": {"enabled": True}})
+        parse_scenario(
+            {"buildings": {"layout": "plots", "count": 10, "plot_columns": 10}, "adoption": {"enabled": True}}
+        )
 
 
 def test_random_layout_respects_the_spacing_policy():
@@ -88,12 +90,15 @@ def test_same_seed_same_run_other_seed_other_layout():
     assert parse_scenario(raw).sites != a.sites
 
 
-@pytest.mark.parametrize("doc, key", [
-    ({"periods": 8, "perods": 3}, "perods"),
-    ({"mpc": {"preset": "physical", "horizn": 4}}, "mpc.horizn"),
-    ({"buildings": {"cout": 3}}, "buildings.cout"),
-    ({"nonsense": {}}, "nonsense"),
-])
+@pytest.mark.parametrize(
+    "doc, key",
+    [
+        ({"periods": 8, "perods": 3}, "perods"),
+        ({"mpc": {"preset": "physical", "horizn": 4}}, "mpc.horizn"),
+        ({"buildings": {"cout": 3}}, "buildings.cout"),
+        ({"nonsense": {}}, "nonsense"),
+    ],
+)
 def test_unknown_keys_are_rejected_naming_the_key(doc, key):
     with pytest.raises(ConfigError) as exc:
         parse_scenario(doc)
@@ -101,21 +106,24 @@ def test_unknown_keys_are_rejected_naming_the_key(doc, key):
     assert "unknown key" in str(exc.value)
 
 
-@pytest.mark.parametrize("doc, key, text", [
-    ({"periods": 0}, "periods", "[1, 5000]"),
-    ({"period_h": -1.0}, "period_h", "(0, 8760]"),
-    ({"buildings": {"count": 500}}, "buildings.count", "[1, 200]"),
-    ({"aquifer": {"cell_size_m": 7.0}}, "aquifer.cell_size_m", "divisor of 1000"),
-    ({"coordination": {"round_deadline_ms": 1.0}}, "coordination.round_deadline_ms", "[10, 600000]"),
-    ({"mpc": {"preset": "fancy"}}, "mpc.preset", "paper2016"),
-    ({"ghg": {"chiller_eer": 0}}, "ghg.chiller_eer", "(0, 50]"),
-    ({"seed": 1.5}, "seed", "integer"),
-    ({"demand": {"scale_min": 2.0, "scale_max": 1.0}}, "demand.scale_max", ">= demand.scale_min"),
-    ({"aquifer": {"warm_injection_temp_c": 10.0}}, "aquifer.warm_injection_temp_c", "above"),
-    ({"adoption": {"hazard_per_period": 1.5}}, "adoption.hazard_per_period", "[0, 1]"),
-    ({"adoption": {"site_tries": 0}}, "adoption.site_tries", "[1, 10000]"),
-    ({"aquifer": {"porosity": 0.0}}, "aquifer.porosity", "[0.01, 0.9]"),
-])
+@pytest.mark.parametrize(
+    "doc, key, text",
+    [
+        ({"periods": 0}, "periods", "[1, 5000]"),
+        ({"period_h": -1.0}, "period_h", "(0, 8760]"),
+        ({"buildings": {"count": 500}}, "buildings.count", "[1, 200]"),
+        ({"aquifer": {"cell_size_m": 7.0}}, "aquifer.cell_size_m", "divisor of 1000"),
+        ({"coordination": {"round_deadline_ms": 1.0}}, "coordination.round_deadline_ms", "[10, 600000]"),
+        ({"mpc": {"preset": "fancy"}}, "mpc.preset", "paper2016"),
+        ({"ghg": {"chiller_eer": 0}}, "ghg.chiller_eer", "(0, 50]"),
+        ({"seed": 1.5}, "seed", "integer"),
+        ({"demand": {"scale_min": 2.0, "scale_max": 1.0}}, "demand.scale_max", ">= demand.scale_min"),
+        ({"aquifer": {"warm_injection_temp_c": 10.0}}, "aquifer.warm_injection_temp_c", "above"),
+        ({"adoption": {"hazard_per_period": 1.5}}, "adoption.hazard_per_period", "[0, 1]"),
+        ({"adoption": {"site_tries": 0}}, "adoption.site_tries", "[1, 10000]"),
+        ({"aquifer": {"porosity": 0.0}}, "aquifer.porosity", "[0.01, 0.9]"),
+    ],
+)
 def test_out_of_range_values_name_key_value_and_range(doc, key, text):
     with pytest.raises(ConfigError) as exc:
         parse_scenario(doc)
@@ -129,10 +137,16 @@ def test_policy_that_does_not_fit_is_an_error():
 
 
 def test_explicit_layout():
-    doc = {"buildings": {"count": 2, "layout": "explicit", "site": [
-        {"id": "north", "warm_xy_m": [200, 800], "cold_xy_m": [400, 800]},
-        {"id": "south", "warm_xy_m": [200, 200], "cold_xy_m": [400, 200], "demand_scale": 2.0},
-    ]}}
+    doc = {
+        "buildings": {
+            "count": 2,
+            "layout": "explicit",
+            "site": [
+                {"id": "north", "warm_xy_m": [200, 800], "cold_xy_m": [400, 800]},
+                {"id": "south", "warm_xy_m": [200, 200], "cold_xy_m": [400, 200], "demand_scale": 2.0},
+            ],
+        }
+    }
     sc = parse_scenario(doc)
     assert sc.building_ids == ["north", "south"] and sc.site("south").demand_scale == 2.0
     doc["buildings"]["site"][1]["cold_xy_m"] = [2000, 200]

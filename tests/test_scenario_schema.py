@@ -13,9 +13,18 @@ import pytest
 from grid.cli.main import main
 from grid.errors import ConfigError
 from grid.ghg import GhgFactors
-from grid.protocol.scenario import (SECTION_MODELS, TOP_KEYS, ScenarioFile, SiteSpec, load_scenario,
-                                    parse_scenario, scenario_json_schema, scenario_path, shipped_scenarios,
-                                    validate_scenario)
+from grid.protocol.scenario import (
+    SECTION_MODELS,
+    TOP_KEYS,
+    ScenarioFile,
+    SiteSpec,
+    load_scenario,
+    parse_scenario,
+    scenario_json_schema,
+    scenario_path,
+    shipped_scenarios,
+    validate_scenario,
+)
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
 JSON_TYPES = {"object", "array", "string", "number", "integer", "boolean", "null"}
@@ -36,10 +45,14 @@ def _schema_errors(schema: dict[str, Any], node: dict[str, Any], value: Any, whe
         options = [_schema_errors(schema, n, value, where) for n in node["anyOf"]]
         return [] if any(not o for o in options) else [f"{where}: no anyOf option fits"]
     kind = node.get("type")
-    checks = {"object": isinstance(value, dict), "array": isinstance(value, list), "string": isinstance(value, str),
-              "boolean": isinstance(value, bool),
-              "integer": isinstance(value, int) and not isinstance(value, bool),
-              "number": isinstance(value, (int, float)) and not isinstance(value, bool)}
+    checks = {
+        "object": isinstance(value, dict),
+        "array": isinstance(value, list),
+        "string": isinstance(value, str),
+        "boolean": isinstance(value, bool),
+        "integer": isinstance(value, int) and not isinstance(value, bool),
+        "number": isinstance(value, (int, float)) and not isinstance(value, bool),
+    }
     if kind is not None and not checks[kind]:
         return [f"{where}: not {kind}"]
     errors = []
@@ -111,7 +124,8 @@ def test_schema_is_json_schema_with_every_section_and_key():
 def test_schema_descriptions_carry_units_and_ranges():
     d = scenario_json_schema()["$defs"]
     assert d["DemandSection"]["properties"]["heat_gj_per_kd"]["description"] == (
-        "Heat demand per heating degree-day [GJ/(K day)]. Range [0, 1000], default 2.5.")
+        "Heat demand per heating degree-day [GJ/(K day)]. Range [0, 1000], default 2.5."
+    )
     assert "[kg CO2/kWh]" in d["GhgSection"]["properties"]["gas_kg_co2_per_kwh"]["description"]
     assert "Range (0, 50]" in d["GhgSection"]["properties"]["chiller_eer"]["description"]
     assert d["MpcSection"]["properties"]["preset"]["enum"] == ["paper2016", "physical"]
@@ -124,11 +138,19 @@ def test_every_shipped_scenario_fits_the_schema_and_the_models(name):
     validate_scenario(doc)
 
 
-@pytest.mark.parametrize("doc", [
-    {"periods": 0}, {"perods": 3}, {"mpc": {"preset": "fancy"}}, {"ghg": {"chiller_eer": 0}},
-    {"buildings": {"count": 2.0}}, {"buildings": {"site": [{"warm_xy_m": [1, 2]}]}},
-    {"security": {"enabled": 1}}, {"name": "x" * 201},
-])
+@pytest.mark.parametrize(
+    "doc",
+    [
+        {"periods": 0},
+        {"perods": 3},
+        {"mpc": {"preset": "fancy"}},
+        {"ghg": {"chiller_eer": 0}},
+        {"buildings": {"count": 2.0}},
+        {"buildings": {"site": [{"warm_xy_m": [1, 2]}]}},
+        {"security": {"enabled": 1}},
+        {"name": "x" * 201},
+    ],
+)
 def test_schema_and_models_reject_the_same_simple_mistakes(doc):
     assert _schema_errors(scenario_json_schema(), scenario_json_schema(), doc, "")
     with pytest.raises(ConfigError):
@@ -145,31 +167,60 @@ def test_ghg_defaults_are_the_accounting_defaults():
 # --------------------------------------------------------------------------- error texts
 
 
-@pytest.mark.parametrize("doc, text", [
-    ({"periods": 2.0}, "periods = 2.0: an integer in [1, 5000]"),
-    ({"period_h": True}, "period_h = True: a number in (0, 8760]"),
-    ({"period_h": float("nan")}, "period_h = nan: a finite number"),
-    ({"demand": {"noise_rel": 2.0}}, "demand.noise_rel = 2.0: allowed range [0, 1]"),
-    ({"mpc": {"preset": "fancy"}}, "mpc.preset = 'fancy': one of paper2016, physical"),
-    ({"security": {"enabled": 1}}, "security.enabled = 1: true or false"),
-    ({"name": 5}, "name = 5: a string"),
-    ({"name": "x" * 201}, f"name = '{'x' * 40}...': at most 200 characters"),
-    ({"mpc": 3}, "mpc = 3: a table [mpc]"),
-    ({"mpc": {"horizn": 4}}, "mpc.horizn = 4: unknown key; allowed: mip_gap, preset, time_limit_s"),
-    ({"buildings": {"count": 1, "layout": "explicit", "site": [{"warm_xy_m": [200, 200]}]}},
-     "buildings.site[0].cold_xy_m = None: a list [x, y] in metres"),
-    ({"buildings": {"count": 1, "layout": "explicit", "site": [{"warm_xy_m": [200, 200], "cold_xy_m": [400, "a"]}]}},
-     "buildings.site[0].cold_xy_m[1] = 'a': a finite number"),
-    ({"buildings": {"count": 1, "layout": "explicit", "site": [{"warm_xy_m": [200, 200], "cold_xy_m": [400, 200],
-                                                                 "colour": "red"}]}},
-     "buildings.site[0].colour = 'red': unknown key; allowed: id, warm_xy_m, cold_xy_m, demand_scale"),
-    ({"buildings": {"count": 1, "layout": "explicit", "site": [{"id": "a b", "warm_xy_m": [200, 200],
-                                                                 "cold_xy_m": [400, 200]}]}},
-     "buildings.site[0].id = 'a b': 1-40 letters, digits, '_', '.', '-'"),
-    ({"coordination": {"central_time_limit_s": 30.0}},
-     "coordination.central_time_limit_s = 30.0: allowed range (0, 20]"),
-    ({"periods": 0, "perods": 3}, "perods = 3: unknown key"),
-])
+@pytest.mark.parametrize(
+    "doc, text",
+    [
+        ({"periods": 2.0}, "periods = 2.0: an integer in [1, 5000]"),
+        ({"period_h": True}, "period_h = True: a number in (0, 8760]"),
+        ({"period_h": float("nan")}, "period_h = nan: a finite number"),
+        ({"demand": {"noise_rel": 2.0}}, "demand.noise_rel = 2.0: allowed range [0, 1]"),
+        ({"mpc": {"preset": "fancy"}}, "mpc.preset = 'fancy': one of paper2016, physical"),
+        ({"security": {"enabled": 1}}, "security.enabled = 1: true or false"),
+        ({"name": 5}, "name = 5: a string"),
+        ({"name": "x" * 201}, f"name = '{'x' * 40}...': at most 200 characters"),
+        ({"mpc": 3}, "mpc = 3: a table [mpc]"),
+        ({"mpc": {"horizn": 4}}, "mpc.horizn = 4: unknown key; allowed: mip_gap, preset, time_limit_s"),
+        (
+            {"buildings": {"count": 1, "layout": "explicit", "site": [{"warm_xy_m": [200, 200]}]}},
+            "buildings.site[0].cold_xy_m = None: a list [x, y] in metres",
+        ),
+        (
+            {
+                "buildings": {
+                    "count": 1,
+                    "layout": "explicit",
+                    "site": [{"warm_xy_m": [200, 200], "cold_xy_m": [400, "a"]}],
+                }
+            },
+            "buildings.site[0].cold_xy_m[1] = 'a': a finite number",
+        ),
+        (
+            {
+                "buildings": {
+                    "count": 1,
+                    "layout": "explicit",
+                    "site": [{"warm_xy_m": [200, 200], "cold_xy_m": [400, 200], "colour": "red"}],
+                }
+            },
+            "buildings.site[0].colour = 'red': unknown key; allowed: id, warm_xy_m, cold_xy_m, demand_scale",
+        ),
+        (
+            {
+                "buildings": {
+                    "count": 1,
+                    "layout": "explicit",
+                    "site": [{"id": "a b", "warm_xy_m": [200, 200], "cold_xy_m": [400, 200]}],
+                }
+            },
+            "buildings.site[0].id = 'a b': 1-40 letters, digits, '_', '.', '-'",
+        ),
+        (
+            {"coordination": {"central_time_limit_s": 30.0}},
+            "coordination.central_time_limit_s = 30.0: allowed range (0, 20]",
+        ),
+        ({"periods": 0, "perods": 3}, "perods = 3: unknown key"),
+    ],
+)
 def test_errors_name_key_value_and_allowed_values(doc, text):
     with pytest.raises(ConfigError) as exc:
         parse_scenario(doc)

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import json
 import stat
+import tomllib
 from pathlib import Path
 
 import pytest
 
-from grid.runtime import security
 from grid.cli.main import main as grid_main
 from grid.errors import ConfigError
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
-
-import tomllib
+from grid.runtime import security
 
 
 def test_grid_certs_makes_a_ca_a_certificate_per_role_and_credentials(tmp_path: Path, capsys):
@@ -46,8 +45,11 @@ def test_grid_certs_makes_a_ca_a_certificate_per_role_and_credentials(tmp_path: 
 def test_the_policy_lets_a_building_put_only_on_its_own_keys():
     acl = security.acl_policy(["coordinator", "aquifer", "recorder", "b01", "b02"], "r1")
     rules = {r["id"]: r for r in acl["rules"]}
-    assert rules["b01:put"]["key_exprs"] == ["ates/r1/agents/b01/**", "ates/r1/permits/b01/request",
-                                             "ates/r1/notice/b01"]
+    assert rules["b01:put"]["key_exprs"] == [
+        "ates/r1/agents/b01/**",
+        "ates/r1/permits/b01/request",
+        "ates/r1/notice/b01",
+    ]
     assert rules["b01:put"]["flows"] == ["ingress"]
     assert "ates/r1/permits/b01/reply" in rules["b01:subscribe"]["key_exprs"]
     assert not any("b02" in k for k in rules["b01:subscribe"]["key_exprs"])
@@ -98,13 +100,36 @@ def test_compose_secure_services_mount_only_their_own_key(tmp_path: Path):
         if role != "router":
             module = cmd[2]
             main_mod = module if module.startswith("grid.") else f"{module}.__main__"
-            args = importlib.import_module(main_mod).build_parser().parse_args(
-                [a.replace("${RUN_ID:-compose}", "compose").replace("${SCENARIO:-default}", "default") for a in cmd[3:]])
+            args = (
+                importlib.import_module(main_mod)
+                .build_parser()
+                .parse_args(
+                    [
+                        a.replace("${RUN_ID:-compose}", "compose").replace("${SCENARIO:-default}", "default")
+                        for a in cmd[3:]
+                    ]
+                )
+            )
             assert args.connect == ["tls/router-secure:7448"]
     # the files the services mount are what `grid certs` writes (paths under --path-root /certs)
-    assert grid_main(["certs", str(tmp_path), "--scenario", "default", "--run-id", "demo",
-                      "--host", "router-secure", "--path-root", "/certs"]) == 0
-    for name, svc in secure.items():
+    assert (
+        grid_main(
+            [
+                "certs",
+                str(tmp_path),
+                "--scenario",
+                "default",
+                "--run-id",
+                "demo",
+                "--host",
+                "router-secure",
+                "--path-root",
+                "/certs",
+            ]
+        )
+        == 0
+    )
+    for svc in secure.values():
         for v in svc["volumes"]:
             src = v.split(":")[0]
             if src.startswith("./certs/"):

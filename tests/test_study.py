@@ -13,8 +13,15 @@ import numpy as np
 import pytest
 
 from grid.errors import ConfigError
-from grid.study.design import (build_design, default_jobs, load_study_spec, parse_study_spec, prepare_folder,
-                        resolve_study, shipped_studies)
+from grid.study.design import (
+    build_design,
+    default_jobs,
+    load_study_spec,
+    parse_study_spec,
+    prepare_folder,
+    resolve_study,
+    shipped_studies,
+)
 from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_OUTCOMES, read_outcomes
 from grid.study.report import fig5_checks
 
@@ -22,9 +29,13 @@ GRID = [sys.executable, "-m", "grid"]
 
 
 def _spec(**extra):
-    data = {"name": "t", "base": "smoke", "seeds": 2,
-            "levers": {"spacing_factor": {"values": [2.25, 3.0]}, "coordination": {"values": ["off", "admm"]}},
-            "uncertainties": {"seed": {}}}
+    data = {
+        "name": "t",
+        "base": "smoke",
+        "seeds": 2,
+        "levers": {"spacing_factor": {"values": [2.25, 3.0]}, "coordination": {"values": ["off", "admm"]}},
+        "uncertainties": {"seed": {}},
+    }
     data.update(extra)
     return parse_study_spec(data)
 
@@ -88,20 +99,27 @@ def test_latin_hypercube_uncertainties_are_deterministic_in_the_study_seed_and_s
 # --------------------------------------------------------------------------- bad input
 
 
-@pytest.mark.parametrize("extra, field", [
-    ({"levers": {"spacing": {"values": [2.0]}}}, "levers.spacing"),
-    ({"levers": {"x": {"key": "buildings.spacingg", "values": [2.0]}}}, "levers.x.key"),
-    ({"uncertainties": {"seed": {}, "rain": {"low": 0, "high": 1}}}, "uncertainties.rain"),
-    ({"levers": {"spacing_factor": {"values": []}}}, "levers.spacing_factor.values"),
-    ({"uncertainties": {"seed": {}, "demand_scale": {"low": 1.2, "high": 1.2}}}, "uncertainties.demand_scale.high"),
-    ({"levers": {"spacing_factor": {"values": [2.25, 99.0]}}}, "levers.spacing_factor.values[1]"),
-    ({"levers": {"coordination": {"values": ["off", "magic"]}}}, "levers.coordination.values"),
-    ({"overrides": {"buildings.cnt": 3}}, "overrides.buildings.cnt"),
-    ({"uncertainties": {"demand_scale": {"low": 0.8, "high": 1.2}}}, "uncertainties"),
-])
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        ({"levers": {"spacing": {"values": [2.0]}}}, "levers.spacing"),
+        ({"levers": {"x": {"key": "buildings.spacingg", "values": [2.0]}}}, "levers.x.key"),
+        ({"uncertainties": {"seed": {}, "rain": {"low": 0, "high": 1}}}, "uncertainties.rain"),
+        ({"levers": {"spacing_factor": {"values": []}}}, "levers.spacing_factor.values"),
+        ({"uncertainties": {"seed": {}, "demand_scale": {"low": 1.2, "high": 1.2}}}, "uncertainties.demand_scale.high"),
+        ({"levers": {"spacing_factor": {"values": [2.25, 99.0]}}}, "levers.spacing_factor.values[1]"),
+        ({"levers": {"coordination": {"values": ["off", "magic"]}}}, "levers.coordination.values"),
+        ({"overrides": {"buildings.cnt": 3}}, "overrides.buildings.cnt"),
+        ({"uncertainties": {"demand_scale": {"low": 0.8, "high": 1.2}}}, "uncertainties"),
+    ],
+)
 def test_bad_levers_and_uncertainties_name_the_key(extra, field):
-    data = {"name": "t", "base": "smoke", "levers": {"spacing_factor": {"values": [3.0]}},
-            "uncertainties": {"seed": {}}}
+    data = {
+        "name": "t",
+        "base": "smoke",
+        "levers": {"spacing_factor": {"values": [3.0]}},
+        "uncertainties": {"seed": {}},
+    }
     data.update(extra)
     err = _err(lambda: resolve_study(parse_study_spec(data)))
     assert err.field == field, str(err)
@@ -139,15 +157,18 @@ def test_output_folder_of_another_study_or_other_files_is_refused(tmp_path):
 
 def test_cli_prints_the_key_and_exits_2_before_any_run(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = "bad"\nbase = "smoke"\n[levers.spacing_factor]\nvalues = [3.0]\n'
-                   '[levers.wellz]\nvalues = [1]\n[uncertainties.seed]\n')
+    bad.write_text(
+        'name = "bad"\nbase = "smoke"\n[levers.spacing_factor]\nvalues = [3.0]\n'
+        "[levers.wellz]\nvalues = [1]\n[uncertainties.seed]\n"
+    )
     out = tmp_path / "out"
     p = subprocess.run([*GRID, "study", str(bad), "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stderr
     assert "levers.wellz" in p.stderr and "unknown lever name" in p.stderr
     assert not out.exists()
-    p = subprocess.run([*GRID, "study", "fig5", "--seeds", "0", "--out", str(out)], capture_output=True, text=True,
-                       timeout=60)
+    p = subprocess.run(
+        [*GRID, "study", "fig5", "--seeds", "0", "--out", str(out)], capture_output=True, text=True, timeout=60
+    )
     assert p.returncode == 2 and "--seeds = 0" in p.stderr
     assert not out.exists()
 
@@ -174,13 +195,26 @@ def _write_run(folder: Path, *, city: bool, periods: int = 4) -> None:
             if city:
                 row += [2 * (k + 1), 10.0 * k, "" if k < 2 else 0.5 + 0.1 * k, 0.01 * k]
             w.writerow(row)
-    summary = {"periods_completed": periods, "wall_s": 3.5,
-               "outcome": {"total_cost": 12.5, "max_interaction_violation_k": 0.0, "max_balance_violation_gj": 1.5,
-                           "max_simulated_disturbance_k": 0.25}}
+    summary = {
+        "periods_completed": periods,
+        "wall_s": 3.5,
+        "outcome": {
+            "total_cost": 12.5,
+            "max_interaction_violation_k": 0.0,
+            "max_balance_violation_gj": 1.5,
+            "max_simulated_disturbance_k": 0.25,
+        },
+    }
     if city:
-        summary["city"] = {"active_wells": 8, "permits_denied": 1, "mean_efficiency": 0.8,
-                           "allocated_subsurface_m3": 2e6, "specific_ghg_saved_t_per_m3": 5e-6,
-                           "total_cost": 99.0, "ghg_reduction_t": 10.0}
+        summary["city"] = {
+            "active_wells": 8,
+            "permits_denied": 1,
+            "mean_efficiency": 0.8,
+            "allocated_subsurface_m3": 2e6,
+            "specific_ghg_saved_t_per_m3": 5e-6,
+            "total_cost": 99.0,
+            "ghg_reduction_t": 10.0,
+        }
     (folder / "summary.json").write_text(json.dumps(summary))
     (folder / "kpis_totals.json").write_text(json.dumps({"ghg_saved_t": 12.0, "ghg_reference_t": 16.0}))
     (folder / "scenario.json").write_text(json.dumps({"buildings": {"count": 3, "design_volume_m3": 100000.0}}))
@@ -192,7 +226,8 @@ def test_reader_takes_the_city_contract_when_present(tmp_path):
     assert out["active_wells"] == 8 and src["active_wells"] == "summary.json:city.active_wells"
     assert out["total_cost"] == 99.0  # city wins over outcome
     assert out["max_simulated_disturbance_k"] == 0.25 and src["max_simulated_disturbance_k"].endswith(
-        "outcome.max_simulated_disturbance_k")
+        "outcome.max_simulated_disturbance_k"
+    )
     assert out["specific_ghg_saved_t_per_m3"] == 5e-6
     assert list(out["series_active_wells"][:4]) == [2, 4, 6, 8] and math.isnan(out["series_active_wells"][4])
     eff = out["series_mean_efficiency"]
@@ -226,17 +261,29 @@ def test_reader_of_an_empty_folder_is_all_nan(tmp_path):
 
 
 def _row(scn, d, mode, wells, ghg, eff, spec=1.0, status="ok"):
-    return {"scenario": scn, "policy": f"{d}-{mode}", "spacing_factor": d, "coordination": mode,
-            "status": status, "active_wells": wells, "ghg_reduction_pct": ghg, "mean_efficiency": eff,
-            "max_simulated_disturbance_k": 0.1, "total_cost": 10.0, "specific_ghg_saved_t_per_m3": spec}
+    return {
+        "scenario": scn,
+        "policy": f"{d}-{mode}",
+        "spacing_factor": d,
+        "coordination": mode,
+        "status": status,
+        "active_wells": wells,
+        "ghg_reduction_pct": ghg,
+        "mean_efficiency": eff,
+        "max_simulated_disturbance_k": 0.1,
+        "total_cost": 10.0,
+        "specific_ghg_saved_t_per_m3": spec,
+    }
 
 
 def test_checks_count_the_seeds_where_the_paper_ordering_holds_and_pair_the_modes():
     levers = ["spacing_factor", "coordination"]
     rows = []
     # seed A: ordering holds everywhere; seed B: wells and efficiency break it; seed C: failed at 3.0
-    for scn, w, g, e in (("A", (10, 8, 6), (30, 25, 20), (0.5, 0.6, 0.7)),
-                         ("B", (6, 8, 6), (30, 25, 20), (0.8, 0.6, 0.7))):
+    for scn, w, g, e in (
+        ("A", (10, 8, 6), (30, 25, 20), (0.5, 0.6, 0.7)),
+        ("B", (6, 8, 6), (30, 25, 20), (0.8, 0.6, 0.7)),
+    ):
         for d, wi, gi, ei in zip((2.25, 2.75, 3.0), w, g, e):
             rows.append(_row(scn, d, "off", wi, gi, ei, spec=1.0))
             rows.append(_row(scn, d, "admm", wi, gi + 1.0, ei + 0.05, spec=1.5 if d == 2.25 else 1.0))
@@ -264,9 +311,11 @@ def test_grid_study_is_registered_and_keeps_the_dependency_rule():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert "study" in sub.choices
     # (grid.cli.main.build_parser loads the other packages' registered sub-commands by design; the study does not)
-    code = ("import sys, grid.study.design, grid.study.report, grid.study.outcomes, grid.cli.study; "
-            "grid.study.design._workbench(); "
-            "print([m for m in sys.modules if m.split('.')[0] in ('agents', 'coordinator', 'aquifer')])")
+    code = (
+        "import sys, grid.study.design, grid.study.report, grid.study.outcomes, grid.cli.study; "
+        "grid.study.design._workbench(); "
+        "print([m for m in sys.modules if m.split('.')[0] in ('agents', 'coordinator', 'aquifer')])"
+    )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"

@@ -36,15 +36,31 @@ def _mpiexec() -> str | None:
     return str(beside) if beside.is_file() else shutil.which("mpiexec")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mpi4py") is None, reason="mpi4py is not installed (pip install mpi4py mpich)")
+@pytest.mark.skipif(
+    importlib.util.find_spec("mpi4py") is None, reason="mpi4py is not installed (pip install mpi4py mpich)"
+)
 @pytest.mark.skipif(_mpiexec() is None, reason="no mpiexec on PATH or beside the Python executable (pip install mpich)")
 def test_study_on_the_mpi_evaluator(tmp_path):
     study = tmp_path / "tiny.toml"
     study.write_text(STUDY)
     out = tmp_path / "study"
     # one MPI process; the pool spawns its two workers (MPI_Comm_spawn), each runs grid runs
-    cmd = [_mpiexec(), "-n", "1", sys.executable, "-m", "grid", "study", str(study), "--evaluator", "mpi",
-           "--jobs", "2", "--out", str(out)]
+    cmd = [
+        _mpiexec(),
+        "-n",
+        "1",
+        sys.executable,
+        "-m",
+        "grid",
+        "study",
+        str(study),
+        "--evaluator",
+        "mpi",
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         stdout, _ = proc.communicate(timeout=180)

@@ -64,8 +64,9 @@ def test_failed_experiment_interrupt_and_resume(tmp_path):
     try:
         # the 200-building experiment fails at once; interrupt while the 3-building run is under way
         failed = wait_until(lambda: next(iter(exp_dir.glob("p00-*/experiment.json")), None), 60, what="first record")
-        running = wait_until(lambda: next(iter(exp_dir.glob("p01-*/processes.json")), None), 60,
-                             what="second run started")
+        running = wait_until(
+            lambda: next(iter(exp_dir.glob("p01-*/processes.json")), None), 60, what="second run started"
+        )
         started = _pids_of(running.parent) + _descendants(proc.pid)
         os.kill(proc.pid, signal.SIGINT)
         stdout, _ = proc.communicate(timeout=90)
@@ -79,8 +80,11 @@ def test_failed_experiment_interrupt_and_resume(tmp_path):
     assert rec["status"] == "failed" and "doublets fit" in rec["reason"], rec
     assert not (running.parent / "experiment.json").exists()
     # every process of the interrupted run has ended
-    wait_until(lambda: not any(psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE
-                               for p in started), 30, what="interrupted run's processes gone")
+    wait_until(
+        lambda: not any(psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE for p in started),
+        30,
+        what="interrupted run's processes gone",
+    )
     rows = list(csv.DictReader(open(out / "study.csv")))
     assert [r["status"] for r in rows] == ["failed", "not run"]
     assert not (out / "results.tar.gz").exists()
@@ -123,6 +127,7 @@ def test_failed_experiment_interrupt_and_resume(tmp_path):
     # a second study into the same folder is refused before anything runs
     other = tmp_path / "other.toml"
     other.write_text(STUDY.replace("seeds = 1", "seeds = 2"))
-    p = subprocess.run([*GRID, "study", str(other), "--out", str(out), "--resume"], capture_output=True, text=True,
-                       timeout=60)
+    p = subprocess.run(
+        [*GRID, "study", str(other), "--out", str(out), "--resume"], capture_output=True, text=True, timeout=60
+    )
     assert p.returncode == 2 and "--out" in p.stderr and "another study" in p.stderr

@@ -18,11 +18,10 @@ from pathlib import Path
 
 import pytest
 
+from grid.protocol.scenario import load_scenario
+from grid.record.mcap_reader import count_messages
 from grid.runtime import security
 from grid.runtime.proc import read_stats
-from grid.record.mcap_reader import count_messages
-from grid.protocol.scenario import load_scenario
-
 from tests.procutil import kill_tree, wait_until
 
 pytestmark = pytest.mark.processes
@@ -56,8 +55,12 @@ def two_namespaces():
             _ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
             _ip("-n", ns, "link", "set", dev, "up")
             _ip("-n", ns, "link", "set", "lo", "up")
-        ping = subprocess.run(["ip", "netns", "exec", ns_b, "ping", "-c", "1", "-W", "2", ADDR_A],
-                              capture_output=True, text=True, timeout=10)
+        ping = subprocess.run(
+            ["ip", "netns", "exec", ns_b, "ping", "-c", "1", "-W", "2", ADDR_A],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         if shutil.which("ping") and ping.returncode != 0:
             pytest.fail(f"the veth pair does not carry traffic: {ping.stdout} {ping.stderr}")
         yield ns_a, ns_b
@@ -80,12 +83,27 @@ def test_a_run_spread_over_two_hosts_over_tls_completes_with_nothing_lost(two_na
     def start(name: str, ns: str, module: str, *args: str, role: str | None = None) -> None:
         argv = ["ip", "netns", "exec", ns, sys.executable, "-m", module, *args]
         if module != "grid.runtime.router":
-            argv += ["--connect", ep, "--run-id", run_id, "--stats-file", str(stats / f"{name}.json"),
-                     "--zenoh-config", str(conf[role or name])]
+            argv += [
+                "--connect",
+                ep,
+                "--run-id",
+                run_id,
+                "--stats-file",
+                str(stats / f"{name}.json"),
+                "--zenoh-config",
+                str(conf[role or name]),
+            ]
         log = open(stats / f"{name}.log", "wb")
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       env=env, start_new_session=True, cwd=Path(__file__).resolve().parent.parent)
+        procs[name] = subprocess.Popen(
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
+            cwd=Path(__file__).resolve().parent.parent,
+        )
         log.close()
 
     try:
@@ -94,8 +112,17 @@ def test_a_run_spread_over_two_hosts_over_tls_completes_with_nothing_lost(two_na
         start("recorder", ns_a, "grid.record.recorder", "--out", str(tmp_path / "traffic.mcap"))
         wait_until(lambda: (tmp_path / "traffic.mcap").exists(), 30.0, what="recorder file")
         start("aquifer", ns_a, "aquifer", "--scenario", SCENARIO)
-        start("coordinator", ns_a, "coordinator", "--scenario", SCENARIO, "--wait-for", "aquifer",
-              "--wait-for", "recorder")
+        start(
+            "coordinator",
+            ns_a,
+            "coordinator",
+            "--scenario",
+            SCENARIO,
+            "--wait-for",
+            "aquifer",
+            "--wait-for",
+            "recorder",
+        )
         for bid in sc.building_ids:  # the other host
             start(f"agent-{bid}", ns_b, "agents", "--id", bid, "--scenario", SCENARIO, role=bid)
         workers = [n for n in procs if n not in ("router", "recorder")]

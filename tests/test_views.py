@@ -5,24 +5,42 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from grid.ghg import GhgFactors, ghg_kg, ghg_t
 from grid.protocol import messages as m
 from grid.viewer import blueprint, catalogue, colours, layout
 from grid.viewer import views as v
-from grid.ghg import GhgFactors, ghg_kg, ghg_t
-
 from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_indexes, rrd_verify, synthetic_run
 
 ENV = dict(run_id="r1", sim_time_h=0.0)
 
 #: A run's plots and spacing policy, as a scenario.json would give them.
-_LAYOUT = layout.RunLayout(spacing_factor=3.0, same_kind_factor=1.0, design_radius_m=50.9,
-                      plots_m=(("b01", (0.0, 500.0, 0.0, 1000.0)), ("b02", (500.0, 1000.0, 0.0, 1000.0))))
+_LAYOUT = layout.RunLayout(
+    spacing_factor=3.0,
+    same_kind_factor=1.0,
+    design_radius_m=50.9,
+    plots_m=(("b01", (0.0, 500.0, 0.0, 1000.0)), ("b02", (500.0, 1000.0, 0.0, 1000.0))),
+)
 
 
 def _applied(bid: str, period: int, **kw) -> m.Applied:
-    base = dict(sender=bid, period=period, agent_id=bid, u_m3_per_h=10.0, wells=[], demand_gj=10.0,
-                delivered_heat_gj=8.0, delivered_cold_gj=0.0, backup_gj=2.0, electricity_gj=2.0, q_s_gj=1.0,
-                s_h=1, s_n=0, status="optimal", solve_ms=5.0, wall_time_ns=1_000 + period)
+    base = dict(
+        sender=bid,
+        period=period,
+        agent_id=bid,
+        u_m3_per_h=10.0,
+        wells=[],
+        demand_gj=10.0,
+        delivered_heat_gj=8.0,
+        delivered_cold_gj=0.0,
+        backup_gj=2.0,
+        electricity_gj=2.0,
+        q_s_gj=1.0,
+        s_h=1,
+        s_n=0,
+        status="optimal",
+        solve_ms=5.0,
+        wall_time_ns=1_000 + period,
+    )
     base.update(kw)
     return m.Applied(**ENV, **base)
 
@@ -87,18 +105,38 @@ def test_applied_becomes_per_building_series_and_states(views):
 
 
 def test_modes_follow_the_binaries():
-    assert [layout.building_mode(1, 0), layout.building_mode(0, 1), layout.building_mode(0, 0)] == ["heating", "cooling", "storing"]
+    assert [layout.building_mode(1, 0), layout.building_mode(0, 1), layout.building_mode(0, 0)] == [
+        "heating",
+        "cooling",
+        "storing",
+    ]
 
 
 def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
     wells = [
-        m.WellState(well_id="b01-warm", building_id="b01", kind="warm", x_m=100, y_m=200, temp_c=16,
-                    thermal_radius_m=48.9, thermal_radius_field_m=40.0),
-        m.WellState(well_id="w2", building_id="b02", kind="cold", x_m=300, y_m=200, temp_c=8,
-                    thermal_radius_m=0.0),
+        m.WellState(
+            well_id="b01-warm",
+            building_id="b01",
+            kind="warm",
+            x_m=100,
+            y_m=200,
+            temp_c=16,
+            thermal_radius_m=48.9,
+            thermal_radius_field_m=40.0,
+        ),
+        m.WellState(well_id="w2", building_id="b02", kind="cold", x_m=300, y_m=200, temp_c=8, thermal_radius_m=0.0),
     ]
-    views.log(m.AquiferState(sender="aquifer", period=2, wells=wells, subsurface_use_fraction=0.1,
-                             energy_balance_error=0.0, ambient_temp_c=12.0, **ENV))
+    views.log(
+        m.AquiferState(
+            sender="aquifer",
+            period=2,
+            wells=wells,
+            subsurface_use_fraction=0.1,
+            energy_balance_error=0.0,
+            ambient_temp_c=12.0,
+            **ENV,
+        )
+    )
     assert views.buffered("kpi/active_wells") == [(2, 2)]  # maps the queued batch
     rows = views._rows["aquifer/map/wells"]
     assert rows.fields["positions"] == [(100, 200), (300, 200)]
@@ -113,12 +151,22 @@ def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
 
 def test_decision_gives_rounds_residuals_and_tightest_constraints(views):
     binding = [m.ConstraintReport(name=f"c{i}", value=float(i), limit=10.0, unit="K") for i in range(7)]
-    views.log(m.Decision(sender="coord", period=4, rounds_used=3, accepted_u_m3_per_h={"b01": 1.0},
-                         primal_residual=0.2, dual_residual=0.1, binding=binding, **ENV))
+    views.log(
+        m.Decision(
+            sender="coord",
+            period=4,
+            rounds_used=3,
+            accepted_u_m3_per_h={"b01": 1.0},
+            primal_residual=0.2,
+            dual_residual=0.1,
+            binding=binding,
+            **ENV,
+        )
+    )
     assert views.buffered("coordinator/rounds_used") == [(4, 3)]
     assert views.buffered("coordinator/primal_residual") == [(4, 0.2)]
     assert views.buffered("coordinator/tightest") == [(4, [0.6, 0.5, 0.4, 0.3, 0.2])]
-    (week, (text, level)), = views.buffered("log/coordinator")
+    ((week, (text, level)),) = views.buffered("log/coordinator")
     assert week == 4 and "c6 6/10 K" in text and "c1" not in text and level == "INFO"
 
 
@@ -178,25 +226,25 @@ def test_field_is_placed_in_world_metres_with_a_legend(tmp_path):
     assert views.buffered("aquifer/delta_t_max_k") == [(0, 3.0)]
     assert views.field_extent_m == (0.0, 1000.0, -500.0, 0.0)
     views.flush()
-    (_, placement, _), = [x for x in spy.logged if x[0] == "aquifer/map/field" and not x[2]]
+    ((_, placement, _),) = [x for x in spy.logged if x[0] == "aquifer/map/field" and not x[2]]
     # pixel (c, r) -> (x_min + c * 50 m, y_min + r * 50 m): 20 x 10 cells over 1000 m x 500 m
     assert _component(placement, "translation") == [[0.0, -500.0, 0.0]]
     assert _component(placement, "scale") == [[50.0, 50.0, 1.0]]
-    (_, image), = [x for x in spy.sent if x[0] == "aquifer/map/field"]
+    ((_, image),) = [x for x in spy.sent if x[0] == "aquifer/map/field"]
     assert image["week"] == [0]
-    (fmt,), = image["Image:format"]
+    ((fmt,),) = image["Image:format"]
     assert (fmt["width"], fmt["height"]) == (20, 10)
-    (buffer,), = image["Image:buffer"]
+    ((buffer,),) = image["Image:buffer"]
     pixels = np.frombuffer(bytes(buffer), dtype=np.uint8).reshape(10, 20, 3)
     assert tuple(pixels[0, 0]) == tuple(colours.diverging_rgb(np.array(3.0), colours.DEFAULT_FIELD_SCALE_K))
     assert tuple(pixels[5, 5]) == tuple(colours.diverging_rgb(np.array(0.0), colours.DEFAULT_FIELD_SCALE_K))
     # the map is y-flipped (north up); the colour bar then runs from -scale at y_min to +scale at y_max
-    (_, flip, static), = [x for x in spy.logged if x[0] == "aquifer/map"]
+    ((_, flip, static),) = [x for x in spy.logged if x[0] == "aquifer/map"]
     assert static and _component(flip, "scale") == [[1.0, -1.0, 1.0]]
-    (_, bar, _), = [x for x in spy.logged if x[0] == "aquifer/map/legend"]
+    ((_, bar, _),) = [x for x in spy.logged if x[0] == "aquifer/map/legend"]
     bar_pixels = np.frombuffer(bytes(_component(bar, "buffer")[0]), dtype=np.uint8).reshape(-1, 3)
     assert bar_pixels[0][2] > bar_pixels[0][0] and bar_pixels[-1][0] > bar_pixels[-1][2]  # blue at y_min, red at y_max
-    (_, legend, static), = [x for x in spy.logged if x[0] == "aquifer/map/legend_labels"]
+    ((_, legend, static),) = [x for x in spy.logged if x[0] == "aquifer/map/legend_labels"]
     labels, positions = _component(legend, "labels"), _component(legend, "positions")
     assert static and labels[0] == "+6.0 K" and labels[-1] == "-6.0 K"
     assert positions[0][1] == pytest.approx(0.0) and positions[-1][1] == pytest.approx(-500.0)
@@ -218,13 +266,34 @@ def test_a_whole_run_makes_a_verified_recording_with_every_entity(tmp_path):
     assert n > 50 and views.counts["Applied"] == 12
     rrd_verify(out)
     paths = rrd_entity_paths(out)
-    expected = {"/aquifer/map/field", "/aquifer/map/wells", "/aquifer/map/reach", "/kpi/active_wells",
-                "/kpi/ghg_reduction_pct", "/kpi/subsurface_use_fraction", "/coordinator/rounds_used",
-                "/coordinator/primal_residual", "/coordinator/tightest", "/log/permits", "/log/run"}
+    expected = {
+        "/aquifer/map/field",
+        "/aquifer/map/wells",
+        "/aquifer/map/reach",
+        "/kpi/active_wells",
+        "/kpi/ghg_reduction_pct",
+        "/kpi/subsurface_use_fraction",
+        "/coordinator/rounds_used",
+        "/coordinator/primal_residual",
+        "/coordinator/tightest",
+        "/log/permits",
+        "/log/run",
+    }
     for b in building_ids(4):
-        expected |= {f"/buildings/{b}/{q}" for q in ("demand_gj", "delivered_heat_gj", "delivered_cold_gj",
-                                                      "backup_gj", "stored_energy_gj", "pump_flow_m3_per_h",
-                                                      "mode", "solver_status", "solve_ms")}
+        expected |= {
+            f"/buildings/{b}/{q}"
+            for q in (
+                "demand_gj",
+                "delivered_heat_gj",
+                "delivered_cold_gj",
+                "backup_gj",
+                "stored_energy_gj",
+                "pump_flow_m3_per_h",
+                "mode",
+                "solver_status",
+                "solve_ms",
+            )
+        }
     assert expected <= paths, sorted(expected - paths)
     assert paths == {"/" + p for p in views.entities}
 
@@ -265,7 +334,11 @@ def test_documented_entity_paths_cover_what_is_logged():
     views = v.GridViews(blueprint.new_recording(), send_blueprint=False, layout=_LAYOUT)
     views.log_many(msg for _, msg in synthetic_run(buildings=2, periods=3, max_rounds=2))
     views._emit_ghg(before=None)
-    assert {"aquifer/map/plots", "aquifer/map/spacing_opposite", "buildings/b01/extract_temp_c/b01-cold"} <= views.entities
+    assert {
+        "aquifer/map/plots",
+        "aquifer/map/spacing_opposite",
+        "buildings/b01/extract_temp_c/b01-cold",
+    } <= views.entities
     for path in views.entities:
         generic = path
         parts = path.split("/")
@@ -284,8 +357,8 @@ def test_documented_entity_paths_cover_what_is_logged():
 def test_live_view_logs_valid_samples_drops_invalid_ones_and_ends_after_run_end(tmp_path):
     import queue
 
-    from grid.viewer.live_view import run_view
     from grid.runtime.proc import StopFlag
+    from grid.viewer.live_view import run_view
 
     inbox: queue.Queue = queue.Queue()
     items = list(synthetic_run("live1", buildings=2, periods=2))
@@ -322,10 +395,11 @@ def test_field_placement_is_logged_again_only_when_the_grid_changes():
     for k, extent in enumerate([(0.0, 100.0, 0.0, 100.0)] * 3 + [(0.0, 200.0, 0.0, 100.0)]):
         views.log(m.AquiferField.from_array(np.zeros((4, 4)), extent, sender="aquifer", period=k, **ENV))
     views.flush()
-    placements = [_component(arch, "scale") for path, arch, static in spy.logged
-                  if path == "aquifer/map/field" and not static]
+    placements = [
+        _component(arch, "scale") for path, arch, static in spy.logged if path == "aquifer/map/field" and not static
+    ]
     assert placements == [[[25.0, 25.0, 1.0]], [[50.0, 25.0, 1.0]]]
-    (_, images), = [x for x in spy.sent if x[0] == "aquifer/map/field"]
+    ((_, images),) = [x for x in spy.sent if x[0] == "aquifer/map/field"]
     assert images["week"] == [0, 1, 2, 3]  # every snapshot, one column
 
 
@@ -385,8 +459,17 @@ def _well(wid: str, bid: str, kind: str, x: float, y: float, **kw) -> m.WellStat
 
 
 def _state(period: int, wells: list[m.WellState], **kw) -> m.AquiferState:
-    return m.AquiferState(sender="aquifer", period=period, wells=wells, subsurface_use_fraction=0.0,
-                          energy_balance_error=0.0, ambient_temp_c=12.0, wall_time_ns=10_000 + period, **ENV, **kw)
+    return m.AquiferState(
+        sender="aquifer",
+        period=period,
+        wells=wells,
+        subsurface_use_fraction=0.0,
+        energy_balance_error=0.0,
+        ambient_temp_c=12.0,
+        wall_time_ns=10_000 + period,
+        **ENV,
+        **kw,
+    )
 
 
 def _rows_by_week(spy: _Spy, path: str, component: str) -> dict[int, list]:
@@ -413,8 +496,13 @@ def test_a_well_built_mid_run_is_on_the_map_from_then_on_and_only_once(tmp_path)
     spy = _Spy(rec)
     views = v.GridViews(spy, layout=_LAYOUT)
     items = [msg for _, msg in synthetic_run(buildings=3, periods=5, late_from_period=2)]
-    late_positions = {(round(w.x_m, 1), round(w.y_m, 1)) for x in items if x.TYPE == "AquiferState" for w in x.wells
-                      if w.building_id == "b03"}
+    late_positions = {
+        (round(w.x_m, 1), round(w.y_m, 1))
+        for x in items
+        if x.TYPE == "AquiferState"
+        for w in x.wells
+        if w.building_id == "b03"
+    }
     assert len(late_positions) == 2
     views.log_many(items)
     views.close()
@@ -448,19 +536,48 @@ def test_a_well_listed_twice_is_drawn_and_counted_once(views, caplog):
 
 def test_spacing_rings_use_the_policy_and_the_granted_design_radius():
     views = v.GridViews(blueprint.new_recording(), send_blueprint=False, layout=_LAYOUT)
-    views.log(m.PermitReply(sender="coord", period=0, agent_id="b01", request_no=0, granted=True,
-                            warm_well_id="b01-warm", cold_well_id="b01-cold", warm_xy_m=(100.0, 100.0),
-                            cold_xy_m=(300.0, 100.0), thermal_radius_m=40.0, active_from_period=1, **ENV))
-    views.log(_state(1, [_well("b01-warm", "b01", "warm", 100.0, 100.0), _well("b01-cold", "b01", "cold", 300.0, 100.0),
-                         _well("x-warm", "b09", "warm", 900.0, 900.0)]))  # no reply seen: the scenario's design R_th
+    views.log(
+        m.PermitReply(
+            sender="coord",
+            period=0,
+            agent_id="b01",
+            request_no=0,
+            granted=True,
+            warm_well_id="b01-warm",
+            cold_well_id="b01-cold",
+            warm_xy_m=(100.0, 100.0),
+            cold_xy_m=(300.0, 100.0),
+            thermal_radius_m=40.0,
+            active_from_period=1,
+            **ENV,
+        )
+    )
+    views.log(
+        _state(
+            1,
+            [
+                _well("b01-warm", "b01", "warm", 100.0, 100.0),
+                _well("b01-cold", "b01", "cold", 300.0, 100.0),
+                _well("x-warm", "b09", "warm", 900.0, 900.0),
+            ],
+        )
+    )  # no reply seen: the scenario's design R_th
     views._drain()
     opp, same = views._rows["aquifer/map/spacing_opposite"], views._rows["aquifer/map/spacing_same"]
     assert opp.weeks == [1] and opp.fields["centers"] == [(100.0, 100.0), (300.0, 100.0), (900.0, 900.0)]
     assert opp.fields["half_sizes"] == [(120.0, 120.0), (120.0, 120.0), (pytest.approx(152.7), pytest.approx(152.7))]
     # around a warm well the ring of the cold-well rule (cold colour), around a cold well the warm colour
-    assert [c[:3] for c in opp.fields["colors"]] == [colours.COLD_RGBA[:3], colours.WARM_RGBA[:3], colours.COLD_RGBA[:3]]
+    assert [c[:3] for c in opp.fields["colors"]] == [
+        colours.COLD_RGBA[:3],
+        colours.WARM_RGBA[:3],
+        colours.COLD_RGBA[:3],
+    ]
     assert same.fields["half_sizes"][:2] == [(40.0, 40.0)] * 2  # d_same = 1
-    assert [c[:3] for c in same.fields["colors"]] == [colours.WARM_RGBA[:3], colours.COLD_RGBA[:3], colours.WARM_RGBA[:3]]
+    assert [c[:3] for c in same.fields["colors"]] == [
+        colours.WARM_RGBA[:3],
+        colours.COLD_RGBA[:3],
+        colours.WARM_RGBA[:3],
+    ]
 
 
 def test_without_the_scenario_there_are_no_rings_or_plots(views, tmp_path):
@@ -490,26 +607,60 @@ def test_run_layout_comes_from_the_runs_scenario_json(tmp_path):
 def test_plots_are_drawn_as_closed_rectangles(tmp_path):
     spy = _Spy(blueprint.new_recording())
     views = v.GridViews(spy, send_blueprint=False, layout=_LAYOUT)
-    views.log(m.Clock(sender="coord", period=0, period_h=168.0, horizon=4, agents=["b01", "b02"], periods_total=4,
-                      **ENV))
-    (_, plots, static), = [x for x in spy.logged if x[0] == "aquifer/map/plots"]
+    views.log(
+        m.Clock(sender="coord", period=0, period_h=168.0, horizon=4, agents=["b01", "b02"], periods_total=4, **ENV)
+    )
+    ((_, plots, static),) = [x for x in spy.logged if x[0] == "aquifer/map/plots"]
     strips = _component(plots, "strips")
     assert static and _component(plots, "labels") == ["b01", "b02"]
     assert strips[0] == [[0.0, 0.0], [500.0, 0.0], [500.0, 1000.0], [0.0, 1000.0], [0.0, 0.0]]
-    (_, (policy, _)), = [row for row in views.buffered("log/run") if "spacing policy" in row[1][0]]
+    ((_, (policy, _)),) = [row for row in views.buffered("log/run") if "spacing policy" in row[1][0]]
     assert "d = 3" in policy and "d_same = 1" in policy and "153 m (opposite kind)" in policy
 
 
 def test_permit_requests_grants_and_denials_show_in_the_event_log(views):
     views.log(m.PermitRequest(sender="b03", period=0, agent_id="b03", request_no=0, design_volume_m3=100_000.0, **ENV))
-    views.log(m.PermitReply(sender="coord", period=0, agent_id="b03", request_no=0, granted=False,
-                            reason="no site among 40 tried keeps the spacing policy", sites_tried=40, **ENV))
-    views.log(m.PermitRequest(sender="b03", period=6, agent_id="b03", request_no=1, design_volume_m3=80_000.0,
-                              warm_xy_m=(700.0, 450.0), cold_xy_m=(790.0, 285.0), **ENV))
-    views.log(m.PermitReply(sender="coord", period=6, agent_id="b03", request_no=1, granted=True,
-                            warm_well_id="b03-2-warm", cold_well_id="b03-2-cold", warm_xy_m=(705.15, 446.91),
-                            cold_xy_m=(792.26, 285.38), thermal_radius_m=50.917, active_from_period=8,
-                            sites_tried=1, **ENV))
+    views.log(
+        m.PermitReply(
+            sender="coord",
+            period=0,
+            agent_id="b03",
+            request_no=0,
+            granted=False,
+            reason="no site among 40 tried keeps the spacing policy",
+            sites_tried=40,
+            **ENV,
+        )
+    )
+    views.log(
+        m.PermitRequest(
+            sender="b03",
+            period=6,
+            agent_id="b03",
+            request_no=1,
+            design_volume_m3=80_000.0,
+            warm_xy_m=(700.0, 450.0),
+            cold_xy_m=(790.0, 285.0),
+            **ENV,
+        )
+    )
+    views.log(
+        m.PermitReply(
+            sender="coord",
+            period=6,
+            agent_id="b03",
+            request_no=1,
+            granted=True,
+            warm_well_id="b03-2-warm",
+            cold_well_id="b03-2-cold",
+            warm_xy_m=(705.15, 446.91),
+            cold_xy_m=(792.26, 285.38),
+            thermal_radius_m=50.917,
+            active_from_period=8,
+            sites_tried=1,
+            **ENV,
+        )
+    )
     (w0, (ask, l0)), (w1, (denied, l1)), (w2, (ask2, _)), (w3, (granted, l3)) = views.buffered("log/permits")
     assert [w0, w1, w2, w3] == [0, 0, 6, 6]
     assert "b03" in ask and "100000 m³" in ask and "request 0" in ask and l0 == "INFO"
@@ -521,9 +672,11 @@ def test_permit_requests_grants_and_denials_show_in_the_event_log(views):
 
 
 def test_extraction_temperatures_ground_energy_and_doublets_are_logged(views):
-    wells = [m.WellFlow(well_id="b01-warm", kind="warm", flow_m3_per_h=-50.0, inj_temp_c=12.0, extract_temp_c=15.5),
-             m.WellFlow(well_id="b01-cold", kind="cold", flow_m3_per_h=50.0, inj_temp_c=8.0),
-             m.WellFlow(well_id="b01-2-warm", kind="warm", flow_m3_per_h=-50.0, inj_temp_c=12.0, extract_temp_c=14.0)]
+    wells = [
+        m.WellFlow(well_id="b01-warm", kind="warm", flow_m3_per_h=-50.0, inj_temp_c=12.0, extract_temp_c=15.5),
+        m.WellFlow(well_id="b01-cold", kind="cold", flow_m3_per_h=50.0, inj_temp_c=8.0),
+        m.WellFlow(well_id="b01-2-warm", kind="warm", flow_m3_per_h=-50.0, inj_temp_c=12.0, extract_temp_c=14.0),
+    ]
     views.log(_applied("b01", 3, wells=wells, ground_energy_gj=280.9, unmet_gj=1.5, doublets=2))
     views.log(_applied("b01", 4, wells=wells[:1], ground_energy_gj=0.0, doublets=2))
     assert views.buffered("buildings/b01/extract_temp_c/b01-warm") == [(3, 15.5), (4, 15.5)]
@@ -536,8 +689,16 @@ def test_extraction_temperatures_ground_energy_and_doublets_are_logged(views):
 
 def test_signed_recovery_efficiencies_of_wells_and_systems_are_logged(views):
     w = _well("b01-warm", "b01", "warm", 100.0, 100.0, recovery_efficiency=-0.25, recovery_efficiency_year=0.4)
-    views.log(_state(5, [w], systems=[m.SystemState(building_id="b01", doublets=1, recovery_efficiency=-0.1),
-                                      m.SystemState(building_id="b02", doublets=0)]))
+    views.log(
+        _state(
+            5,
+            [w],
+            systems=[
+                m.SystemState(building_id="b01", doublets=1, recovery_efficiency=-0.1),
+                m.SystemState(building_id="b02", doublets=0),
+            ],
+        )
+    )
     assert views.buffered("buildings/b01/recovery_efficiency/b01-warm") == [(5, -0.25)]
     assert views.buffered("buildings/b01/recovery_efficiency_year/b01-warm") == [(5, 0.4)]
     assert views.buffered("buildings/b01/system_recovery_efficiency") == [(5, -0.1)]

@@ -18,15 +18,20 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
-from typing import Callable, Sequence
 
 from grid.errors import GridError
 from grid.runtime.logsetup import configure_logging
 
 #: ``module:function`` of the register functions of grid's own sub-commands.
-BUILTIN_COMMANDS: tuple[str, ...] = ("grid.cli.run:register", "grid.cli.replay:register", "grid.cli.study:register",
-                                     "grid.cli.certs:register", "grid.cli.scenario:register")
+BUILTIN_COMMANDS: tuple[str, ...] = (
+    "grid.cli.run:register",
+    "grid.cli.replay:register",
+    "grid.cli.study:register",
+    "grid.cli.certs:register",
+    "grid.cli.scenario:register",
+)
 
 
 def _load(target: str) -> Callable[[argparse._SubParsersAction], None]:

@@ -16,29 +16,47 @@ from grid.runtime.proc import connect_endpoints
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "replay", help="replay an MCAP log into a Rerun recording / viewer, or back onto Zenoh",
+        "replay",
+        help="replay an MCAP log into a Rerun recording / viewer, or back onto Zenoh",
         description="Build a Rerun recording from an MCAP log alone (--rrd, --spawn), and/or put its messages "
-                    "back on Zenoh under a new run id (--republish), in the recorded order and timing scaled "
-                    "by --speed. With none of --rrd/--spawn/--republish, writes FILE with the suffix .rrd.")
+        "back on Zenoh under a new run id (--republish), in the recorded order and timing scaled "
+        "by --speed. With none of --rrd/--spawn/--republish, writes FILE with the suffix .rrd.",
+    )
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--rrd", type=Path, default=None, metavar="OUT.rrd", help="save the Rerun recording here")
     p.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream the recording to it")
-    p.add_argument("--strict", action="store_true",
-                   help="validate Plan, Round and Decision messages whole, not only the fields the views show")
-    p.add_argument("--field-scale-k", type=float, default=None, help="half-width of the ΔT colour scale [K] (default 6)")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="validate Plan, Round and Decision messages whole, not only the fields the views show",
+    )
+    p.add_argument(
+        "--field-scale-k", type=float, default=None, help="half-width of the ΔT colour scale [K] (default 6)"
+    )
     p.add_argument("--republish", action="store_true", help="publish the messages on Zenoh under a new run id")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="with --republish: time scale, 2 = twice as fast, 0 = as fast as possible (default 1)")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="with --republish: time scale, 2 = twice as fast, 0 = as fast as possible (default 1)",
+    )
     p.add_argument("--run-id", default=None, help="with --republish: the new run id (default <old>-replay-<time>)")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="with --republish: router endpoint (repeatable; default $GRID_CONNECT or tcp/127.0.0.1:7447)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="with --republish: router endpoint (repeatable; default $GRID_CONNECT or tcp/127.0.0.1:7447)",
+    )
     p.add_argument("--zenoh-config", default=None, metavar="FILE", help="with --republish: a Zenoh JSON5 config file")
     p.set_defaults(func=_replay)
 
     q = subparsers.add_parser(
-        "inspect", help="list an MCAP log's channels, counts, time span and dropped messages",
+        "inspect",
+        help="list an MCAP log's channels, counts, time span and dropped messages",
         description="Channels with schema, message counts and time span; the run's dropped/invalid counts "
-                    "from summary.json when it is beside the file.")
+        "from summary.json when it is beside the file.",
+    )
     q.add_argument("file", type=Path, metavar="FILE.mcap")
     q.add_argument("--validate", action="store_true", help="also decode every message and count invalid ones")
     q.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
@@ -57,22 +75,32 @@ def _replay(args: argparse.Namespace) -> int:
     if rrd is None and not args.spawn and not args.republish:
         rrd = args.file.with_suffix(".rrd")
     if rrd is not None or args.spawn:
-        played = replay.replay_to_rerun(args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k,
-                                        strict=args.strict)
+        played = replay.replay_to_rerun(
+            args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k, strict=args.strict
+        )
         where = " and ".join(x for x in (str(rrd) if rrd else "", "a viewer" if played.viewer else "") if x)
         rate = played.messages / played.seconds if played.seconds > 0 else 0.0
         status = played.status
-        print(f"replayed {played.messages} messages of run {played.run_id or '?'} into {where} in {played.seconds:.2f} s "
-              f"({rate:.0f} msg/s; {played.setup_s:.2f} s before that to open the recording); "
-              f"{played.invalid} invalid skipped"
-              + ("" if status is None or status.complete else f"; file truncated, {status.messages} messages recovered"))
+        print(
+            f"replayed {played.messages} messages of run {played.run_id or '?'} into {where} in {played.seconds:.2f} s "
+            f"({rate:.0f} msg/s; {played.setup_s:.2f} s before that to open the recording); "
+            f"{played.invalid} invalid skipped"
+            + ("" if status is None or status.complete else f"; file truncated, {status.messages} messages recovered")
+        )
     if args.republish:
-        sent = replay.republish(args.file, connect=connect_endpoints(args), run_id=args.run_id, speed=args.speed,
-                                zenoh_config=args.zenoh_config)
-        print(f"republished {sent.messages} messages of run {sent.source_run_id} as run {sent.run_id} "
-              f"in {sent.seconds:.2f} s (speed {args.speed:g})"
-              + (f"; {sent.invalid_unchanged} invalid sent unchanged" if sent.invalid_unchanged else "")
-              + ("" if sent.status is None or sent.status.complete else "; file truncated"))
+        sent = replay.republish(
+            args.file,
+            connect=connect_endpoints(args),
+            run_id=args.run_id,
+            speed=args.speed,
+            zenoh_config=args.zenoh_config,
+        )
+        print(
+            f"republished {sent.messages} messages of run {sent.source_run_id} as run {sent.run_id} "
+            f"in {sent.seconds:.2f} s (speed {args.speed:g})"
+            + (f"; {sent.invalid_unchanged} invalid sent unchanged" if sent.invalid_unchanged else "")
+            + ("" if sent.status is None or sent.status.complete else "; file truncated")
+        )
     return 0
 
 

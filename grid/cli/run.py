@@ -10,56 +10,79 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from grid.protocol.algorithms import ALGORITHM_NAMES
 
     p = subparsers.add_parser(
-        "run", help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
+        "run",
+        help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
         description="Run a scenario (shipped name or TOML path) as separate OS processes over Zenoh on "
-                    "loopback; writes traffic.mcap, summary.json, kpis.csv and KPI plots into DIR.")
-    p.add_argument("scenario", nargs="?", default="default", help="shipped scenario name or .toml path (default: default)")
+        "loopback; writes traffic.mcap, summary.json, kpis.csv and KPI plots into DIR.",
+    )
+    p.add_argument(
+        "scenario", nargs="?", default="default", help="shipped scenario name or .toml path (default: default)"
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (default logs/<run_id>/)")
     p.add_argument("--viewer", action="store_true", help="also open the Rerun viewer (live view --spawn)")
     p.add_argument("--run-id", default=None, help="run identifier (default <scenario>-<time>-<random>)")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--no-live-view", action="store_true", help="do not start the Rerun live view process")
     alg = p.add_mutually_exclusive_group()
-    alg.add_argument("--centralized", action="store_true",
-                     help="solve all buildings and the coupling constraints as one MIQP in the coordinator each "
-                          "period (same as --algorithm centralized)")
-    alg.add_argument("--algorithm", default=None, choices=ALGORITHM_NAMES,
-                     help="coordination algorithm instead of the scenario's (accept = coordination off)")
+    alg.add_argument(
+        "--centralized",
+        action="store_true",
+        help="solve all buildings and the coupling constraints as one MIQP in the coordinator each "
+        "period (same as --algorithm centralized)",
+    )
+    alg.add_argument(
+        "--algorithm",
+        default=None,
+        choices=ALGORITHM_NAMES,
+        help="coordination algorithm instead of the scenario's (accept = coordination off)",
+    )
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     from grid.runtime.launcher import RunOptions, run
 
-    opts = RunOptions(scenario=args.scenario, out=args.out, viewer=args.viewer, run_id=args.run_id,
-                      port=args.port, log_level=args.log_level or "INFO",
-                      live_view=False if args.no_live_view else None,
-                      algorithm="centralized" if args.centralized else args.algorithm)
+    opts = RunOptions(
+        scenario=args.scenario,
+        out=args.out,
+        viewer=args.viewer,
+        run_id=args.run_id,
+        port=args.port,
+        log_level=args.log_level or "INFO",
+        live_view=False if args.no_live_view else None,
+        algorithm="centralized" if args.centralized else args.algorithm,
+    )
     summ = run(opts)
     out = Path(opts.out) if opts.out else Path("logs") / summ["run_id"]
     pub = sum(summ["published"].values())
     rec = sum(summ["recorded"].values())
     lost = ", ".join(f"{x['agent']}@{x['period']}" for x in summ["lost_agents"]) or "none"
-    print(f"done: {summ['periods_completed']}/{summ['scenario']['periods']} periods in {summ['wall_s']:.1f} s; "
-          f"published {pub}, recorded {rec} ({'equal' if summ['published_equals_recorded'] else 'MISMATCH'}); "
-          f"dropped invalid {summ['dropped_invalid']}; lost agents {lost}; peak RSS {summ['peak_rss_mb']:.0f} MB")
+    print(
+        f"done: {summ['periods_completed']}/{summ['scenario']['periods']} periods in {summ['wall_s']:.1f} s; "
+        f"published {pub}, recorded {rec} ({'equal' if summ['published_equals_recorded'] else 'MISMATCH'}); "
+        f"dropped invalid {summ['dropped_invalid']}; lost agents {lost}; peak RSS {summ['peak_rss_mb']:.0f} MB"
+    )
     oc = summ.get("outcome") or {}
     if oc:
         sim = oc.get("max_simulated_disturbance_k")
-        print(f"coordination ({summ.get('algorithm')}): rounds median {oc['rounds_median']:g}; largest planned "
-              f"disturbance {oc['max_planned_disturbance_k']:.3f} K, simulated "
-              f"{'n/a' if sim is None else f'{sim:.3f} K'} (limit {oc['interaction_limit_k']:g} K); violations "
-              f"{oc['max_interaction_violation_k']:.3g} K, {oc['max_balance_violation_gj']:.3g} GJ; "
-              f"net energy {oc['cumulative_net_energy_gj']:.1f} GJ; cost {oc['total_cost']:.1f}")
+        print(
+            f"coordination ({summ.get('algorithm')}): rounds median {oc['rounds_median']:g}; largest planned "
+            f"disturbance {oc['max_planned_disturbance_k']:.3f} K, simulated "
+            f"{'n/a' if sim is None else f'{sim:.3f} K'} (limit {oc['interaction_limit_k']:g} K); violations "
+            f"{oc['max_interaction_violation_k']:.3g} K, {oc['max_balance_violation_gj']:.3g} GJ; "
+            f"net energy {oc['cumulative_net_energy_gj']:.1f} GJ; cost {oc['total_cost']:.1f}"
+        )
     city = summ.get("city") or {}
     if city:
         eff = city.get("mean_efficiency")
         pct = city.get("ghg_reduction_pct")
-        print(f"city: {city['active_wells'] or 0:.0f} active wells of {city['permitted_wells']} permitted, "
-              f"{city['adopted_buildings']} buildings with ATES; permits {city['permits_granted']} granted / "
-              f"{city['permits_denied']} denied; GHG reduction {city['ghg_reduction_t']:.0f} t "
-              f"({'n/a' if pct is None else f'{pct:.1f} %'}); mean efficiency "
-              f"{'n/a' if eff is None else f'{eff:.3f}'}")
+        print(
+            f"city: {city['active_wells'] or 0:.0f} active wells of {city['permitted_wells']} permitted, "
+            f"{city['adopted_buildings']} buildings with ATES; permits {city['permits_granted']} granted / "
+            f"{city['permits_denied']} denied; GHG reduction {city['ghg_reduction_t']:.0f} t "
+            f"({'n/a' if pct is None else f'{pct:.1f} %'}); mean efficiency "
+            f"{'n/a' if eff is None else f'{eff:.3f}'}"
+        )
     print(f"outputs: {out}/summary.json, traffic.mcap, kpis.csv, kpis.png")
     if summ["interrupted"]:
         return 130

@@ -20,16 +20,24 @@ log = logging.getLogger(__name__)
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "scenario", help="scenario files: their JSON Schema, or check one",
-        description=__doc__.splitlines()[0].replace("``", ""))
+        "scenario",
+        help="scenario files: their JSON Schema, or check one",
+        description=__doc__.splitlines()[0].replace("``", ""),
+    )
     sub = parser.add_subparsers(dest="scenario_command", metavar="SUBCOMMAND")
     sub.required = True
-    schema = sub.add_parser("schema", help="write the JSON Schema of a scenario file",
-                            description="Write the JSON Schema (draft 2020-12) of a scenario file to stdout or FILE.")
+    schema = sub.add_parser(
+        "schema",
+        help="write the JSON Schema of a scenario file",
+        description="Write the JSON Schema (draft 2020-12) of a scenario file to stdout or FILE.",
+    )
     schema.add_argument("--out", type=Path, default=None, metavar="FILE", help="write here instead of stdout")
     schema.set_defaults(func=_schema)
-    check = sub.add_parser("check", help="validate a scenario (name or .toml path) as grid run would",
-                           description="Load and validate a scenario; print OK or the error (exit status 2).")
+    check = sub.add_parser(
+        "check",
+        help="validate a scenario (name or .toml path) as grid run would",
+        description="Load and validate a scenario; print OK or the error (exit status 2).",
+    )
     check.add_argument("scenario", help="shipped scenario name or .toml path")
     check.set_defaults(func=_check)
 
@@ -55,6 +63,8 @@ def _check(args: argparse.Namespace) -> int:
     from grid.protocol.scenario import load_scenario
 
     sc = load_scenario(args.scenario)  # a ConfigError ends the command with its text, exit status 2
-    print(f"OK {args.scenario}: {sc.name!r}, {len(sc.sites)} buildings ({sc.buildings.layout}), "
-          f"{sc.periods} periods of {sc.period_h:g} h, sha256 {sc.sha256[:12]}")
+    print(
+        f"OK {args.scenario}: {sc.name!r}, {len(sc.sites)} buildings ({sc.buildings.layout}), "
+        f"{sc.periods} periods of {sc.period_h:g} h, sha256 {sc.sha256[:12]}"
+    )
     return 0

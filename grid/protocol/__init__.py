@@ -21,10 +21,31 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 _SCENARIO = ("load_scenario", "parse_scenario", "shipped_scenarios", "scenario_path", "Scenario", "BuildingSite")
-_MESSAGES = ("Keys", "Message", "Clock", "Round", "Plan", "Decision", "Applied", "RunEnd", "Notice",
-             "PermitRequest", "PermitReply", "AquiferState", "AquiferField", "InteractionReply",
-             "WellFlow", "WellState", "SystemState", "ConstraintReport", "decode", "decode_on_key",
-             "json_schema", "SCHEMA_VERSION", "KEY_ROOT")
+_MESSAGES = (
+    "Keys",
+    "Message",
+    "Clock",
+    "Round",
+    "Plan",
+    "Decision",
+    "Applied",
+    "RunEnd",
+    "Notice",
+    "PermitRequest",
+    "PermitReply",
+    "AquiferState",
+    "AquiferField",
+    "InteractionReply",
+    "WellFlow",
+    "WellState",
+    "SystemState",
+    "ConstraintReport",
+    "decode",
+    "decode_on_key",
+    "json_schema",
+    "SCHEMA_VERSION",
+    "KEY_ROOT",
+)
 
 #: public name -> the module that defines it (imported on first access)
 _EXPORTS: dict[str, str] = {
@@ -40,12 +61,39 @@ __all__ = list(_EXPORTS)
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from grid.protocol.checks import MessageChecks
     from grid.protocol.local_problem import LocalProblem, ProblemArrays
-    from grid.protocol.messages import (KEY_ROOT, SCHEMA_VERSION, Applied, AquiferField, AquiferState, Clock,
-                                        ConstraintReport, Decision, InteractionReply, Keys, Message, Notice,
-                                        PermitReply, PermitRequest, Plan, Round, RunEnd, SystemState, WellFlow,
-                                        WellState, decode, decode_on_key, json_schema)
-    from grid.protocol.scenario import (BuildingSite, Scenario, load_scenario, parse_scenario, scenario_path,
-                                        shipped_scenarios)
+    from grid.protocol.messages import (
+        KEY_ROOT,
+        SCHEMA_VERSION,
+        Applied,
+        AquiferField,
+        AquiferState,
+        Clock,
+        ConstraintReport,
+        Decision,
+        InteractionReply,
+        Keys,
+        Message,
+        Notice,
+        PermitReply,
+        PermitRequest,
+        Plan,
+        Round,
+        RunEnd,
+        SystemState,
+        WellFlow,
+        WellState,
+        decode,
+        decode_on_key,
+        json_schema,
+    )
+    from grid.protocol.scenario import (
+        BuildingSite,
+        Scenario,
+        load_scenario,
+        parse_scenario,
+        scenario_path,
+        shipped_scenarios,
+    )
 
 
 def __getattr__(name: str) -> Any:

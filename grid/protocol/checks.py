@@ -124,8 +124,10 @@ class MessageChecks:
 
     def _period(self, key: str, msg: m.Message, doublets) -> str | None:
         k = msg.period
-        if isinstance(msg, (m.RunEnd, m.Notice, m.InteractionReply, m.PermitRequest, m.PermitReply,
-                            m.AquiferState, m.AquiferField)):
+        if isinstance(
+            msg,
+            (m.RunEnd, m.Notice, m.InteractionReply, m.PermitRequest, m.PermitReply, m.AquiferState, m.AquiferField),
+        ):
             ok = -1 <= k <= self.periods
         else:
             ok = 0 <= k < self.periods
@@ -139,16 +141,23 @@ class MessageChecks:
         n = self.horizon
         if isinstance(msg, m.Clock):
             if msg.horizon != n or msg.periods_total != self.periods or not _close(msg.period_h, self.sc.period_h):
-                return (f"clock: horizon {msg.horizon}, {msg.periods_total} periods of {msg.period_h} h "
-                        f"(the scenario: {n}, {self.periods} of {self.sc.period_h} h)")
+                return (
+                    f"clock: horizon {msg.horizon}, {msg.periods_total} periods of {msg.period_h} h "
+                    f"(the scenario: {n}, {self.periods} of {self.sc.period_h} h)"
+                )
             if not set(msg.agents) <= self.buildings:
                 return f"unknown_building: {sorted(set(msg.agents) - self.buildings)} in the clock"
             if not _close(msg.sim_time_h, msg.period * self.sc.period_h):
                 return f"clock: simulated time {msg.sim_time_h} h is not period {msg.period}'s"
         elif isinstance(msg, m.Plan):
-            lens = {"u_m3_per_h": len(msg.u_m3_per_h), "energy_in_gj": len(msg.energy_in_gj),
-                    "demand_gj": len(msg.demand_gj), "s_h": len(msg.s_h), "s_n": len(msg.s_n),
-                    "q_s_gj": len(msg.q_s_gj) - 1}
+            lens = {
+                "u_m3_per_h": len(msg.u_m3_per_h),
+                "energy_in_gj": len(msg.energy_in_gj),
+                "demand_gj": len(msg.demand_gj),
+                "s_h": len(msg.s_h),
+                "s_n": len(msg.s_n),
+                "q_s_gj": len(msg.q_s_gj) - 1,
+            }
             bad = {f: v for f, v in lens.items() if v != n}
             if bad:
                 return f"horizon: plan arrays {bad} (horizon {n}; q_s_gj has {n + 1})"
@@ -185,7 +194,11 @@ class MessageChecks:
                 return f"bounds: well flows of {over_wells} beyond {well_lim:.6g} m3/h"
         elif isinstance(msg, m.InteractionReply):
             w = len(msg.well_ids)
-            if len(msg.building_ids) != w or len(msg.kinds) != w or len(msg.g_k_per_gj) != w \
-                    or any(len(row) != w for row in msg.g_k_per_gj):
+            if (
+                len(msg.building_ids) != w
+                or len(msg.kinds) != w
+                or len(msg.g_k_per_gj) != w
+                or any(len(row) != w for row in msg.g_k_per_gj)
+            ):
                 return f"horizon: interaction arrays are not {w} x {w}"
         return None

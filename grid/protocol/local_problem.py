@@ -68,7 +68,7 @@ class LocalProblem(BaseModel):
     energy_per_flow_gj: Annotated[float, Field(gt=0.0)]
 
     @model_validator(mode="after")
-    def _shapes(self) -> "LocalProblem":
+    def _shapes(self) -> LocalProblem:
         rows = len(self.b)
         if len(self.a_indptr) != rows + 1:
             raise ValueError(f"a_indptr has {len(self.a_indptr)} entries, expected len(b) + 1 = {rows + 1}")
@@ -77,8 +77,9 @@ class LocalProblem(BaseModel):
         if any(q < p for p, q in zip(self.a_indptr, self.a_indptr[1:])):
             raise ValueError("a_indptr is not non-decreasing")
         if self.n_eq + self.n_leq + sum(self.soc_dims) != rows:
-            raise ValueError(f"n_eq + n_leq + sum(soc_dims) = {self.n_eq + self.n_leq + sum(self.soc_dims)} "
-                             f"!= {rows} rows")
+            raise ValueError(
+                f"n_eq + n_leq + sum(soc_dims) = {self.n_eq + self.n_leq + sum(self.soc_dims)} != {rows} rows"
+            )
         if len(self.c) != self.n_cols:
             raise ValueError(f"c has {len(self.c)} entries, expected n_cols = {self.n_cols}")
         for name in ("a_indices", "lb_cols", "ub_cols", "bool_cols", "flow_cols"):
@@ -111,10 +112,16 @@ class LocalProblem(BaseModel):
             out[i] = 1.0 if float(values[int(k)]) >= 0.5 else 0.0
         return out
 
-    def arrays(self) -> "ProblemArrays":
+    def arrays(self) -> ProblemArrays:
         """The numpy / scipy view (validated again: finite, consistent)."""
-        a = sp.csr_matrix((np.asarray(self.a_data, dtype=float), np.asarray(self.a_indices, dtype=np.int64),
-                           np.asarray(self.a_indptr, dtype=np.int64)), shape=(len(self.b), self.n_cols))
+        a = sp.csr_matrix(
+            (
+                np.asarray(self.a_data, dtype=float),
+                np.asarray(self.a_indices, dtype=np.int64),
+                np.asarray(self.a_indptr, dtype=np.int64),
+            ),
+            shape=(len(self.b), self.n_cols),
+        )
         lb = np.full(self.n_cols, -np.inf)
         ub = np.full(self.n_cols, np.inf)
         lb[np.asarray(self.lb_cols, dtype=np.int64)] = self.lb_vals
@@ -123,11 +130,21 @@ class LocalProblem(BaseModel):
             k = int(np.flatnonzero(lb > ub)[0])
             raise MessageError(f"local problem: column {k} has lower bound {lb[k]} > upper bound {ub[k]}")
         return ProblemArrays(
-            a=a, b=np.asarray(self.b, dtype=float), c=np.asarray(self.c, dtype=float), offset=float(self.offset),
-            objective_scale=float(self.objective_scale), n_eq=self.n_eq, n_leq=self.n_leq,
-            soc_dims=tuple(self.soc_dims), lb=lb, ub=ub, bool_cols=np.asarray(self.bool_cols, dtype=np.int64),
-            bool_values=np.asarray(self.bool_values, dtype=float), flow_cols=np.asarray(self.flow_cols, dtype=np.int64),
-            energy_per_flow_gj=float(self.energy_per_flow_gj))
+            a=a,
+            b=np.asarray(self.b, dtype=float),
+            c=np.asarray(self.c, dtype=float),
+            offset=float(self.offset),
+            objective_scale=float(self.objective_scale),
+            n_eq=self.n_eq,
+            n_leq=self.n_leq,
+            soc_dims=tuple(self.soc_dims),
+            lb=lb,
+            ub=ub,
+            bool_cols=np.asarray(self.bool_cols, dtype=np.int64),
+            bool_values=np.asarray(self.bool_values, dtype=float),
+            flow_cols=np.asarray(self.flow_cols, dtype=np.int64),
+            energy_per_flow_gj=float(self.energy_per_flow_gj),
+        )
 
 
 @dataclass(frozen=True)
@@ -154,9 +171,23 @@ class ProblemArrays:
         return int(self.c.size)
 
 
-def from_conic_data(a, b, c, offset: float, n_eq: int, n_leq: int, soc_dims, lb, ub, bool_cols, bool_values,
-                    flow_cols, energy_per_flow_gj: float, objective_scale: float = 1.0,
-                    bool_labels=()) -> LocalProblem:
+def from_conic_data(
+    a,
+    b,
+    c,
+    offset: float,
+    n_eq: int,
+    n_leq: int,
+    soc_dims,
+    lb,
+    ub,
+    bool_cols,
+    bool_values,
+    flow_cols,
+    energy_per_flow_gj: float,
+    objective_scale: float = 1.0,
+    bool_labels=(),
+) -> LocalProblem:
     """Build the message part from conic solver data (dense bounds with +-inf allowed)."""
     a = sp.csr_matrix(a)
     a.sum_duplicates()
@@ -168,14 +199,27 @@ def from_conic_data(a, b, c, offset: float, n_eq: int, n_leq: int, soc_dims, lb,
     hi = np.flatnonzero(np.isfinite(ub))
     bool_cols = [int(j) for j in bool_cols]
     return LocalProblem(
-        n_cols=n, a_indptr=a.indptr.tolist(), a_indices=a.indices.tolist(), a_data=a.data.tolist(),
-        b=np.asarray(b, dtype=float).tolist(), c=np.asarray(c, dtype=float).tolist(), offset=float(offset),
-        objective_scale=float(objective_scale), n_eq=int(n_eq), n_leq=int(n_leq),
-        soc_dims=[int(s) for s in soc_dims], lb_cols=lo.tolist(), lb_vals=lb[lo].tolist(),
-        ub_cols=hi.tolist(), ub_vals=ub[hi].tolist(), bool_cols=bool_cols,
-        bool_values=[int(round(float(v))) for v in bool_values], bool_labels=list(bool_labels),
+        n_cols=n,
+        a_indptr=a.indptr.tolist(),
+        a_indices=a.indices.tolist(),
+        a_data=a.data.tolist(),
+        b=np.asarray(b, dtype=float).tolist(),
+        c=np.asarray(c, dtype=float).tolist(),
+        offset=float(offset),
+        objective_scale=float(objective_scale),
+        n_eq=int(n_eq),
+        n_leq=int(n_leq),
+        soc_dims=[int(s) for s in soc_dims],
+        lb_cols=lo.tolist(),
+        lb_vals=lb[lo].tolist(),
+        ub_cols=hi.tolist(),
+        ub_vals=ub[hi].tolist(),
+        bool_cols=bool_cols,
+        bool_values=[int(round(float(v))) for v in bool_values],
+        bool_labels=list(bool_labels),
         flow_cols=[int(j) for j in flow_cols],
-        energy_per_flow_gj=float(energy_per_flow_gj))
+        energy_per_flow_gj=float(energy_per_flow_gj),
+    )
 
 
 __all__ = ["LocalProblem", "ProblemArrays", "from_conic_data"]

@@ -27,7 +27,7 @@ from __future__ import annotations
 import base64
 import json
 import time
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
@@ -77,8 +77,9 @@ class Clock(Message):
     horizon: Annotated[int, Field(ge=1)]
     agents: list[_Id]
     periods_total: Annotated[int, Field(ge=1)]
-    want_problem: bool = Field(default=False, description="agents attach their local problem to the plan "
-                                                          "(centralized mode)")
+    want_problem: bool = Field(
+        default=False, description="agents attach their local problem to the plan (centralized mode)"
+    )
 
 
 class Round(Message):
@@ -122,9 +123,7 @@ class Decision(Message):
     TYPE: ClassVar[str] = "Decision"
     msg_type: Literal["Decision"] = "Decision"
     rounds_used: Annotated[int, Field(ge=0)]
-    accepted_u_m3_per_h: dict[_Id, float] = Field(
-        description="first move each agent shall apply"
-    )
+    accepted_u_m3_per_h: dict[_Id, float] = Field(description="first move each agent shall apply")
     accepted_energy_gj: dict[_Id, list[float]] = Field(default_factory=dict)
     missing_agents: list[_Id] = Field(default_factory=list, description="no plan by the deadline")
     primal_residual: _NonNeg = 0.0
@@ -360,7 +359,9 @@ class AquiferField(Message):
     data_b64: str
 
     @classmethod
-    def from_array(cls, delta_t_k: np.ndarray, extent_m: tuple[float, float, float, float], **envelope: Any) -> "AquiferField":
+    def from_array(
+        cls, delta_t_k: np.ndarray, extent_m: tuple[float, float, float, float], **envelope: Any
+    ) -> AquiferField:
         arr = np.ascontiguousarray(delta_t_k, dtype="<f4")
         if arr.ndim != 2:
             raise MessageError(f"field must be 2-D, got shape {arr.shape}")
@@ -399,10 +400,18 @@ class InteractionReply(Message):
 # --------------------------------------------------------------------------- registry
 
 AnyMessage = Annotated[
-    Union[
-        Clock, Round, Decision, RunEnd, Plan, Applied, Notice,
-        PermitRequest, PermitReply, AquiferState, AquiferField, InteractionReply,
-    ],
+    Clock
+    | Round
+    | Decision
+    | RunEnd
+    | Plan
+    | Applied
+    | Notice
+    | PermitRequest
+    | PermitReply
+    | AquiferState
+    | AquiferField
+    | InteractionReply,
     Field(discriminator="msg_type"),
 ]
 
@@ -410,8 +419,18 @@ AnyMessage = Annotated[
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (
-        Clock, Round, Decision, RunEnd, Plan, Applied, Notice,
-        PermitRequest, PermitReply, AquiferState, AquiferField, InteractionReply,
+        Clock,
+        Round,
+        Decision,
+        RunEnd,
+        Plan,
+        Applied,
+        Notice,
+        PermitRequest,
+        PermitReply,
+        AquiferState,
+        AquiferField,
+        InteractionReply,
     )
 }
 

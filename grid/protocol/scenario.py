@@ -114,8 +114,11 @@ def _flag(default: bool, text: str) -> Any:
 
 
 def _text(default: str, text: str) -> Any:
-    return Field(default, max_length=MAX_TEXT_CHARS,
-                 description=f"{text}. At most {MAX_TEXT_CHARS} characters, default {default!r}.")
+    return Field(
+        default,
+        max_length=MAX_TEXT_CHARS,
+        description=f"{text}. At most {MAX_TEXT_CHARS} characters, default {default!r}.",
+    )
 
 
 def _invalid(field: str, value: Any, allowed: str) -> PydanticCustomError:
@@ -123,8 +126,9 @@ def _invalid(field: str, value: Any, allowed: str) -> PydanticCustomError:
 
     ``field`` is relative to the model that raises it (``scale_max`` in ``[demand]``).
     """
-    return PydanticCustomError("scenario", "{field} = {value}: {allowed}",
-                               {"field": field, "value": value, "allowed": allowed})
+    return PydanticCustomError(
+        "scenario", "{field} = {value}: {allowed}", {"field": field, "value": value, "allowed": allowed}
+    )
 
 
 class _Table(BaseModel):
@@ -170,13 +174,17 @@ class DemandSection(_Table):
     start_week: int = _int(0, 0, 51, "Week of the year of period 0")
 
     @model_validator(mode="after")
-    def _ordered(self) -> "DemandSection":
+    def _ordered(self) -> DemandSection:
         if self.scale_max < self.scale_min:
-            raise _invalid("scale_max", self.scale_max,
-                           f"allowed range [{self.scale_min:g}, 100] (>= demand.scale_min)")
+            raise _invalid(
+                "scale_max", self.scale_max, f"allowed range [{self.scale_min:g}, 100] (>= demand.scale_min)"
+            )
         if self.cooling_base_c < self.heating_base_c:
-            raise _invalid("cooling_base_c", self.cooling_base_c,
-                           f"allowed range [{self.heating_base_c:g}, 40] (>= demand.heating_base_c)")
+            raise _invalid(
+                "cooling_base_c",
+                self.cooling_base_c,
+                f"allowed range [{self.heating_base_c:g}, 40] (>= demand.heating_base_c)",
+            )
         return self
 
 
@@ -184,19 +192,39 @@ class BuildingsSection(_Table):
     """[buildings]: how many buildings and where their doublets or plots are."""
 
     count: int = _int(10, 1, 200, "Number of buildings")
-    layout: Layout = _pick("random", 'Doublets placed at random, listed in [[buildings.site]] ("explicit"), '
-                                     'or one plot per building with doublets from permits ("plots")')
-    spacing_factor: float = _num(3.0, 0.5, 10.0, "Minimum distance between wells of opposite type "
-                                                 "(paper: 2.25, 2.75, 3)", "design thermal radii R_th")
-    same_kind_factor: float = _num(1.0, 0.0, 10.0, "Minimum distance between wells of the same type of "
-                                                   "different buildings", "design thermal radii R_th")
-    design_volume_m3: float = _num(100_000.0, 1.0, 1e8, "Stored volume per well and season of the design "
-                                                        "thermal radius", "m³")
-    margin_m: float = _num(60.0, 0.0, 400.0, "No well closer than this to the aquifer's boundary "
-                                             "(>= aquifer.cell_size_m)", "m")
+    layout: Layout = _pick(
+        "random",
+        'Doublets placed at random, listed in [[buildings.site]] ("explicit"), '
+        'or one plot per building with doublets from permits ("plots")',
+    )
+    spacing_factor: float = _num(
+        3.0,
+        0.5,
+        10.0,
+        "Minimum distance between wells of opposite type (paper: 2.25, 2.75, 3)",
+        "design thermal radii R_th",
+    )
+    same_kind_factor: float = _num(
+        1.0,
+        0.0,
+        10.0,
+        "Minimum distance between wells of the same type of different buildings",
+        "design thermal radii R_th",
+    )
+    design_volume_m3: float = _num(
+        100_000.0, 1.0, 1e8, "Stored volume per well and season of the design thermal radius", "m³"
+    )
+    margin_m: float = _num(
+        60.0, 0.0, 400.0, "No well closer than this to the aquifer's boundary (>= aquifer.cell_size_m)", "m"
+    )
     plot_columns: int = _int(0, 0, 200, 'Layout "plots": columns of the plot grid (0 = ceil(sqrt(count)))')
-    backup_capacity_gj: float = _num(1e6, 0.0, 1e9, "Heat or cold the backup boiler / chiller of a building "
-                                                    "can supply per period (the rest is unmet)", "GJ")
+    backup_capacity_gj: float = _num(
+        1e6,
+        0.0,
+        1e9,
+        "Heat or cold the backup boiler / chiller of a building can supply per period (the rest is unmet)",
+        "GJ",
+    )
 
 
 class SiteSpec(_Table):
@@ -205,13 +233,22 @@ class SiteSpec(_Table):
     TABLE_TEXT: ClassVar[str] = "a table with id, warm_xy_m, cold_xy_m"
     SORTED_KEYS: ClassVar[bool] = False
 
-    id: str = Field("", max_length=MAX_TEXT_CHARS,
-                    description="Building id: 1-40 letters, digits, '_', '.', '-'. Default b01, b02, ... by position.")
+    id: str = Field(
+        "",
+        max_length=MAX_TEXT_CHARS,
+        description="Building id: 1-40 letters, digits, '_', '.', '-'. Default b01, b02, ... by position.",
+    )
     # float | int, not float: an integer coordinate stays an int, so an error shows it as written
-    warm_xy_m: list[float | int] = Field(min_length=2, max_length=2, description=(
-        "Warm well [x, y] [m], inside the margin: [buildings.margin_m, 1000 - buildings.margin_m]."))
-    cold_xy_m: list[float | int] = Field(min_length=2, max_length=2, description=(
-        "Cold well [x, y] [m], inside the margin: [buildings.margin_m, 1000 - buildings.margin_m]."))
+    warm_xy_m: list[float | int] = Field(
+        min_length=2,
+        max_length=2,
+        description=("Warm well [x, y] [m], inside the margin: [buildings.margin_m, 1000 - buildings.margin_m]."),
+    )
+    cold_xy_m: list[float | int] = Field(
+        min_length=2,
+        max_length=2,
+        description=("Cold well [x, y] [m], inside the margin: [buildings.margin_m, 1000 - buildings.margin_m]."),
+    )
     demand_scale: float = _num(1.0, 0.0, 100.0, "This building's demand scale")
 
     @field_validator("id")
@@ -226,16 +263,19 @@ class SiteSpec(_Table):
 class BuildingsTable(BuildingsSection):
     """[buildings] as written: the section's keys and the [[buildings.site]] list (layout "explicit")."""
 
-    site: list[SiteSpec] = Field(default_factory=list, description=(
-        'Pre-placed doublets, exactly buildings.count of them; only with layout = "explicit".'))
+    site: list[SiteSpec] = Field(
+        default_factory=list,
+        description=('Pre-placed doublets, exactly buildings.count of them; only with layout = "explicit".'),
+    )
 
 
 class AdoptionSection(_Table):
     """[adoption]: buildings adopt ATES (and add doublets) during the run; needs buildings.layout = "plots"."""
 
     enabled: bool = _flag(False, 'Buildings adopt ATES during the run (needs buildings.layout = "plots")')
-    hazard_per_period: float = _num(0.05, 0.0, 1.0, "Per-period probability that a building whose payback "
-                                                    "rule says yes asks for a permit")
+    hazard_per_period: float = _num(
+        0.05, 0.0, 1.0, "Per-period probability that a building whose payback rule says yes asks for a permit"
+    )
     first_period: int = _int(0, 0, 5000, "No decisions before this period")
     capex_eur_per_doublet: float = _num(400_000.0, 0.0, 1e9, "Investment per doublet of the payback rule", "EUR")
     gas_price_eur_per_gj: float = _num(30.0, 0.0, 1e4, "Gas price of the payback rule", "EUR/GJ")
@@ -243,8 +283,12 @@ class AdoptionSection(_Table):
     max_payback_years: float = _num(15.0, 0.0, 200.0, "Longest acceptable payback time", "years")
     construction_delay_periods: int = _int(4, 0, 520, "Periods from the grant until the doublet pumps")
     max_doublets: int = _int(3, 1, 20, "Doublets one building may own")
-    expand_backup_share: float = _num(0.3, 0.0, 1.0, "A building with this share of its demand (last "
-                                                     "expand_window_periods) on backup asks for another doublet")
+    expand_backup_share: float = _num(
+        0.3,
+        0.0,
+        1.0,
+        "A building with this share of its demand (last expand_window_periods) on backup asks for another doublet",
+    )
     expand_window_periods: int = _int(26, 1, 520, "Window of expand_backup_share", "periods")
     max_denials: int = _int(3, 0, 100, "Denials a building accepts before it gives up")
     retry_after_periods: int = _int(8, 1, 520, "Wait after a denial before asking again", "periods")
@@ -257,37 +301,50 @@ class AquiferSection(_Table):
     backend: AquiferBackend = _pick("embedded", "Aquifer model: the embedded solver or MODFLOW 6 (flopy)")
     cell_size_m: float = _num(10.0, 2.0, 250.0, "Grid cell size, a divisor of 1000 m", "m")
     field_every: int = _int(4, 1, 10_000, "Publish the temperature field every this many periods")
-    warm_injection_temp_c: float = _num(16.0, 0.0, 100.0, "Injection temperature of the warm wells "
-                                                          "(> ambient_temp_c)", "°C")
-    cold_injection_temp_c: float = _num(8.0, 0.0, 100.0, "Injection temperature of the cold wells "
-                                                         "(< ambient_temp_c)", "°C")
+    warm_injection_temp_c: float = _num(
+        16.0, 0.0, 100.0, "Injection temperature of the warm wells (> ambient_temp_c)", "°C"
+    )
+    cold_injection_temp_c: float = _num(
+        8.0, 0.0, 100.0, "Injection temperature of the cold wells (< ambient_temp_c)", "°C"
+    )
     ambient_temp_c: float = _num(12.0, 0.0, 100.0, "Undisturbed aquifer temperature", "°C")
     regional_gradient: float = _num(0.0, 0.0, 0.1, "Regional hydraulic gradient", "m/m")
-    thickness_m: float = _num(physics.REFERENCE_AQUIFER_THICKNESS_M, 1.0, 500.0, "Aquifer thickness (= well screen length)", "m")
+    thickness_m: float = _num(
+        physics.REFERENCE_AQUIFER_THICKNESS_M, 1.0, 500.0, "Aquifer thickness (= well screen length)", "m"
+    )
     porosity: float = _num(physics.SAND_POROSITY, 0.01, 0.9, "Porosity n")
-    solid_density_kg_per_m3: float = _num(physics.SAND_SOLID_DENSITY_KG_PER_M3, 500.0, 5000.0,
-                                          "Density of the solid rho_s", "kg/m³")
-    solid_heat_capacity_j_per_kg_k: float = _num(physics.SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K, 100.0, 5000.0,
-                                                 "Specific heat of the solid c_s", "J/(kg K)")
+    solid_density_kg_per_m3: float = _num(
+        physics.SAND_SOLID_DENSITY_KG_PER_M3, 500.0, 5000.0, "Density of the solid rho_s", "kg/m³"
+    )
+    solid_heat_capacity_j_per_kg_k: float = _num(
+        physics.SAND_SOLID_HEAT_CAPACITY_J_PER_KG_K, 100.0, 5000.0, "Specific heat of the solid c_s", "J/(kg K)"
+    )
 
     @model_validator(mode="after")
-    def _consistent(self) -> "AquiferSection":
+    def _consistent(self) -> AquiferSection:
         n = AQUIFER_SIZE_M / self.cell_size_m
         if abs(n - round(n)) > 1e-9 or round(n) < 3:
             raise _invalid("cell_size_m", self.cell_size_m, "a divisor of 1000 m (e.g. 5, 10, 20, 25, 50)")
         if self.warm_injection_temp_c <= self.ambient_temp_c:
-            raise _invalid("warm_injection_temp_c", self.warm_injection_temp_c,
-                           f"allowed range ({self.ambient_temp_c:g}, 100] (above aquifer.ambient_temp_c)")
+            raise _invalid(
+                "warm_injection_temp_c",
+                self.warm_injection_temp_c,
+                f"allowed range ({self.ambient_temp_c:g}, 100] (above aquifer.ambient_temp_c)",
+            )
         if self.cold_injection_temp_c >= self.ambient_temp_c:
-            raise _invalid("cold_injection_temp_c", self.cold_injection_temp_c,
-                           f"allowed range [0, {self.ambient_temp_c:g}) (below aquifer.ambient_temp_c)")
+            raise _invalid(
+                "cold_injection_temp_c",
+                self.cold_injection_temp_c,
+                f"allowed range [0, {self.ambient_temp_c:g}) (below aquifer.ambient_temp_c)",
+            )
         return self
 
     @property
     def heat_capacity_j_per_m3_k(self) -> float:
         """c_aq of the saturated aquifer (:func:`grid.physics.aquifer_heat_capacity_j_per_m3_k`)."""
-        return physics.aquifer_heat_capacity_j_per_m3_k(self.porosity, self.solid_density_kg_per_m3,
-                                                        self.solid_heat_capacity_j_per_kg_k)
+        return physics.aquifer_heat_capacity_j_per_m3_k(
+            self.porosity, self.solid_density_kg_per_m3, self.solid_heat_capacity_j_per_kg_k
+        )
 
     def thermal_radius_m(self, volume_m3: float) -> float:
         """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
@@ -303,13 +360,19 @@ class CoordinationSection(_Table):
     applied_deadline_ms: float = _num(5_000.0, 10.0, 600_000.0, "Deadline of the applied moves", "ms")
     aquifer_deadline_ms: float = _num(60_000.0, 10.0, 3_600_000.0, "Deadline of the aquifer's step", "ms")
     startup_timeout_s: float = _num(120.0, 0.1, 3600.0, "Wait for every process at the start", "s")
-    coordinator_timeout_s: float = _num(60.0, 0.1, 3600.0, "Agents switch to local control after this long "
-                                                           "without the coordinator (>= round + applied deadline)",
-                                        "s")
-    interaction_limit_k: float = _num(0.5, 0.0, 100.0, "dT_max at every well from other buildings' opposite "
-                                                       "wells", "K", low_open=True)
-    balance_window: BalanceWindow = _pick("custom", 'Balancing window: balance_window_periods ("custom"), '
-                                                    'one year, or five years ("legal", Dutch law)')
+    coordinator_timeout_s: float = _num(
+        60.0,
+        0.1,
+        3600.0,
+        "Agents switch to local control after this long without the coordinator (>= round + applied deadline)",
+        "s",
+    )
+    interaction_limit_k: float = _num(
+        0.5, 0.0, 100.0, "dT_max at every well from other buildings' opposite wells", "K", low_open=True
+    )
+    balance_window: BalanceWindow = _pick(
+        "custom", 'Balancing window: balance_window_periods ("custom"), one year, or five years ("legal", Dutch law)'
+    )
     balance_window_periods: int = _int(52, 1, 5000, 'Balancing window when balance_window = "custom"', "periods")
     balance_tolerance_gj: float = _num(100.0, 0.0, 1e9, "Allowed net energy over each balancing window", "GJ")
     balance_scope: BalanceScope = _pick("area", "Net-zero balance of the whole area or of each building")
@@ -318,27 +381,41 @@ class CoordinationSection(_Table):
     rho: float = _num(0.02, 0.0, 1e6, "ADMM: initial penalty", "cost units per GJ²", low_open=True)
     fix_binaries_after: int = _int(8, 1, 1000, "ADMM: rounds with the MIQP before the binaries are fixed")
     central_mip_gap: float = _num(1e-3, 0.0, 1.0, "Centralized mode: relative gap of the joint MIQP")
-    central_time_limit_s: float = _num(20.0, 0.0, 3600.0, "Centralized mode: time limit of the joint MIQP per "
-                                                          "period, at most coordinator_timeout_s / 3 (default: "
-                                                          "min(20, coordinator_timeout_s / 3))", "s", low_open=True)
+    central_time_limit_s: float = _num(
+        20.0,
+        0.0,
+        3600.0,
+        "Centralized mode: time limit of the joint MIQP per "
+        "period, at most coordinator_timeout_s / 3 (default: "
+        "min(20, coordinator_timeout_s / 3))",
+        "s",
+        low_open=True,
+    )
     compare_centralized: bool = _flag(False, "ADMM also solves each period's centralized MIQP (the optimality gap)")
-    finish_greedy_max_agents: int = _int(12, 0, 1000, "The ADMM finish tries agents' other binaries one by one "
-                                                      "only up to this many agents")
+    finish_greedy_max_agents: int = _int(
+        12, 0, 1000, "The ADMM finish tries agents' other binaries one by one only up to this many agents"
+    )
 
     @model_validator(mode="after")
-    def _timeouts(self) -> "CoordinationSection":
+    def _timeouts(self) -> CoordinationSection:
         need_s = (self.round_deadline_ms + self.applied_deadline_ms) / 1000.0
         if self.coordinator_timeout_s < need_s:
-            raise _invalid("coordinator_timeout_s", self.coordinator_timeout_s,
-                           f"allowed range [{need_s:g}, 3600] (at least round + applied deadline, or agents "
-                           "would give up on a coordinator that is only waiting for a slow agent)")
+            raise _invalid(
+                "coordinator_timeout_s",
+                self.coordinator_timeout_s,
+                f"allowed range [{need_s:g}, 3600] (at least round + applied deadline, or agents "
+                "would give up on a coordinator that is only waiting for a slow agent)",
+            )
         # a joint MIQP (centralized mode, and its least-violating stages) must end well before the
         # agents give up on a silent coordinator; an unset limit is derived to fit (resolve_coordination)
         limit_s = self.central_time_limit_s
         if "central_time_limit_s" in self.model_fields_set and 3 * limit_s > self.coordinator_timeout_s:
-            raise _invalid("central_time_limit_s", limit_s,
-                           f"allowed range (0, {self.coordinator_timeout_s / 3:g}] (a third of "
-                           "coordination.coordinator_timeout_s: the agents would go local during a long solve)")
+            raise _invalid(
+                "central_time_limit_s",
+                limit_s,
+                f"allowed range (0, {self.coordinator_timeout_s / 3:g}] (a third of "
+                "coordination.coordinator_timeout_s: the agents would go local during a long solve)",
+            )
         return self
 
 
@@ -349,20 +426,28 @@ class SecuritySection(_Table):
     tls: bool = _flag(True, "TLS on every link (mutual where the role has a certificate)")
     auth: bool = _flag(True, "User/password per role")
     access_control: bool = _flag(True, "A default-deny access-control policy generated from the roles")
-    certs_dir: str = _text("", 'An existing folder made by `grid certs`; "" = `grid run` makes a fresh set '
-                               "in the run folder")
+    certs_dir: str = _text(
+        "", 'An existing folder made by `grid certs`; "" = `grid run` makes a fresh set in the run folder'
+    )
 
 
 class GhgSection(_Table):
     """[ghg]: emission factors of the GHG accounting (defaults: grid.ghg.GhgFactors)."""
 
-    gas_kg_co2_per_kwh: float = _num(_GHG.gas_kg_co2_per_kwh, 0.0, 2.0,
-                                     "Natural gas emission factor (0.18-0.20)", "kg CO2/kWh")
-    electricity_kg_co2_per_kwh: float = _num(_GHG.electricity_kg_co2_per_kwh, 0.0, 2.0,
-                                             "Electricity grid emission factor (Dutch grid 0.3-0.45)", "kg CO2/kWh")
+    gas_kg_co2_per_kwh: float = _num(
+        _GHG.gas_kg_co2_per_kwh, 0.0, 2.0, "Natural gas emission factor (0.18-0.20)", "kg CO2/kWh"
+    )
+    electricity_kg_co2_per_kwh: float = _num(
+        _GHG.electricity_kg_co2_per_kwh,
+        0.0,
+        2.0,
+        "Electricity grid emission factor (Dutch grid 0.3-0.45)",
+        "kg CO2/kWh",
+    )
     boiler_efficiency: float = _num(_GHG.boiler_efficiency, 0.0, 1.0, "Efficiency of the gas boiler", low_open=True)
-    chiller_eer: float = _num(_GHG.chiller_eer, 0.0, 50.0, "Energy efficiency ratio of the electric chiller",
-                              low_open=True)
+    chiller_eer: float = _num(
+        _GHG.chiller_eer, 0.0, 50.0, "Energy efficiency ratio of the electric chiller", low_open=True
+    )
 
 
 # --------------------------------------------------------------------------- the file
@@ -384,35 +469,54 @@ class ScenarioFile(_Table):
     horizon: int = _int(45, 1, 260, "MPC prediction horizon", "periods")
     mpc: MpcSection = Field(default_factory=MpcSection, description="Each building's MPC controller.")
     demand: DemandSection = Field(default_factory=DemandSection, description="Demand and weather.")
-    buildings: BuildingsTable = Field(default_factory=BuildingsTable,
-                                      description="The buildings, their layout and doublet spacing.")
-    adoption: AdoptionSection = Field(default_factory=AdoptionSection,
-                                      description='ATES adoption during the run (layout "plots").')
+    buildings: BuildingsTable = Field(
+        default_factory=BuildingsTable, description="The buildings, their layout and doublet spacing."
+    )
+    adoption: AdoptionSection = Field(
+        default_factory=AdoptionSection, description='ATES adoption during the run (layout "plots").'
+    )
     aquifer: AquiferSection = Field(default_factory=AquiferSection, description="The aquifer model.")
-    coordination: CoordinationSection = Field(default_factory=CoordinationSection,
-                                              description="The coordinator: algorithm, deadlines, limits.")
+    coordination: CoordinationSection = Field(
+        default_factory=CoordinationSection, description="The coordinator: algorithm, deadlines, limits."
+    )
     security: SecuritySection = Field(default_factory=SecuritySection, description="TLS, credentials, ACL.")
     ghg: GhgSection = Field(default_factory=GhgSection, description="Emission factors of the GHG KPI.")
 
     @model_validator(mode="after")
-    def _across_sections(self) -> "ScenarioFile":
+    def _across_sections(self) -> ScenarioFile:
         b, a = self.buildings, self.aquifer
         if b.margin_m < a.cell_size_m:
-            raise _invalid("buildings.margin_m", b.margin_m, f"allowed range [{a.cell_size_m:g}, 400] "
-                           "(at least one cell: wells may not sit on the boundary)")
+            raise _invalid(
+                "buildings.margin_m",
+                b.margin_m,
+                f"allowed range [{a.cell_size_m:g}, 400] (at least one cell: wells may not sit on the boundary)",
+            )
         if self.adoption.enabled and b.layout != "plots":
-            raise _invalid("adoption.enabled", True, 'false unless buildings.layout = "plots" '
-                           "(pre-placed doublets exist from the start)")
+            raise _invalid(
+                "adoption.enabled",
+                True,
+                'false unless buildings.layout = "plots" (pre-placed doublets exist from the start)',
+            )
         if b.layout == "plots" and not self.adoption.enabled:
-            raise _invalid("buildings.layout", "plots", '"random" or "explicit" unless adoption.enabled = true '
-                           "(buildings on plots get their wells only through permits)")
+            raise _invalid(
+                "buildings.layout",
+                "plots",
+                '"random" or "explicit" unless adoption.enabled = true '
+                "(buildings on plots get their wells only through permits)",
+            )
         return self
 
 
 #: the value sections of a resolved scenario, in file (and ``to_dict``) order
 SECTION_MODELS: dict[str, type[_Table]] = {
-    "mpc": MpcSection, "demand": DemandSection, "buildings": BuildingsSection, "adoption": AdoptionSection,
-    "aquifer": AquiferSection, "coordination": CoordinationSection, "security": SecuritySection, "ghg": GhgSection,
+    "mpc": MpcSection,
+    "demand": DemandSection,
+    "buildings": BuildingsSection,
+    "adoption": AdoptionSection,
+    "aquifer": AquiferSection,
+    "coordination": CoordinationSection,
+    "security": SecuritySection,
+    "ghg": GhgSection,
 }
 TOP_KEYS: tuple[str, ...] = tuple(k for k in ScenarioFile.model_fields if k not in SECTION_MODELS)
 
@@ -448,7 +552,7 @@ def _config_error(exc: ValidationError, at: tuple[str | int, ...] = ()) -> Confi
     if name is None:
         return _table_error(err["type"], loc, model, value, err.get("msg", ""))
     if rest:  # inside a point [x, y]: keep the index, drop pydantic's union-member tag ("float", "int")
-        loc = loc[:len(loc) - len(rest)] + tuple(p for p in rest if isinstance(p, int))
+        loc = loc[: len(loc) - len(rest)] + tuple(p for p in rest if isinstance(p, int))
     allowed = _allowed(err["type"], model.model_fields[name], rest, value)
     if allowed is None:
         log.debug("untranslated validation error %s at %s", err["type"], loc)
@@ -713,13 +817,17 @@ def scenario_path(name_or_path: str | Path) -> Path:
     if text.endswith(".toml") or "/" in text or Path(text).exists():
         p = Path(text)
         if not p.is_file():
-            raise ConfigError("scenario", text, "an existing .toml file or a shipped scenario name: "
-                              + ", ".join(shipped_scenarios()))
+            raise ConfigError(
+                "scenario", text, "an existing .toml file or a shipped scenario name: " + ", ".join(shipped_scenarios())
+            )
         return p
     p = Path(str(resources.files("grid.protocol") / "scenarios" / f"{text}.toml"))
     if not p.is_file():
-        raise ConfigError("scenario", text, "a shipped scenario name (" + ", ".join(shipped_scenarios())
-                          + ") or a path to a .toml file")
+        raise ConfigError(
+            "scenario",
+            text,
+            "a shipped scenario name (" + ", ".join(shipped_scenarios()) + ") or a path to a .toml file",
+        )
     return p
 
 
@@ -757,9 +865,18 @@ def parse_scenario(data: dict[str, Any]) -> Scenario:
     coordination = resolve_coordination(file.coordination, file.period_h)
     buildings = BuildingsSection(**file.buildings.model_dump(exclude={"site"}))
     sites = _sites(file.seed, buildings, file.demand, file.aquifer, file.buildings.site)
-    return Scenario(**{k: getattr(file, k) for k in TOP_KEYS}, mpc=file.mpc, demand=file.demand,
-                    buildings=buildings, aquifer=file.aquifer, coordination=coordination, ghg=file.ghg,
-                    adoption=file.adoption, security=file.security, sites=tuple(sites))
+    return Scenario(
+        **{k: getattr(file, k) for k in TOP_KEYS},
+        mpc=file.mpc,
+        demand=file.demand,
+        buildings=buildings,
+        aquifer=file.aquifer,
+        coordination=coordination,
+        ghg=file.ghg,
+        adoption=file.adoption,
+        security=file.security,
+        sites=tuple(sites),
+    )
 
 
 def periods_per_year(period_h: float) -> int:
@@ -786,13 +903,17 @@ def resolve_coordination(c: CoordinationSection, period_h: float) -> Coordinatio
 # --------------------------------------------------------------------------- sites
 
 
-def _sites(seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection,
-           specs: list[SiteSpec]) -> list[BuildingSite]:
+def _sites(
+    seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection, specs: list[SiteSpec]
+) -> list[BuildingSite]:
     count = b.count
     if b.layout == "explicit":
         if len(specs) != count:
-            raise ConfigError("buildings.site", f"{len(specs)} entries",
-                              f"exactly buildings.count = {count} [[buildings.site]] tables")
+            raise ConfigError(
+                "buildings.site",
+                f"{len(specs)} entries",
+                f"exactly buildings.count = {count} [[buildings.site]] tables",
+            )
         sites = [_explicit_site(i, spec, count, seed, b) for i, spec in enumerate(specs)]
         ids = [x.building_id for x in sites]
         if len(set(ids)) != len(ids):
@@ -805,8 +926,7 @@ def _sites(seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection,
     return sites
 
 
-def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
-                a: AquiferSection) -> list[BuildingSite]:
+def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection) -> list[BuildingSite]:
     """Buildings on a regular grid of plots over the aquifer (inside the margin), no wells yet.
 
     ``plot_columns`` columns (0: ceil(sqrt(count))), as many rows as needed;
@@ -819,17 +939,29 @@ def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
     w, h = (hi - lo) / cols, (hi - lo) / rows
     r_th = a.thermal_radius_m(b.design_volume_m3)
     if min(w, h) < b.spacing_factor * r_th:
-        raise ConfigError("buildings.plot_columns", b.plot_columns,
-                          f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
-                          f"(spacing_factor x R_th) along a side; use fewer columns or buildings")
+        raise ConfigError(
+            "buildings.plot_columns",
+            b.plot_columns,
+            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
+            f"(spacing_factor x R_th) along a side; use fewer columns or buildings",
+        )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB10C]))
     sites = []
     for i in range(count):
         r, c = divmod(i, cols)
         plot = (round(lo + c * w, 3), round(lo + (c + 1) * w, 3), round(lo + r * h, 3), round(lo + (r + 1) * h, 3))
         scale = float(rng.uniform(d.scale_min, d.scale_max))
-        sites.append(BuildingSite(building_id=building_id(i, count), index=i, warm_xy_m=None, cold_xy_m=None,
-                                  demand_scale=round(scale, 4), seed=_building_seed(seed, i), plot_m=plot))
+        sites.append(
+            BuildingSite(
+                building_id=building_id(i, count),
+                index=i,
+                warm_xy_m=None,
+                cold_xy_m=None,
+                demand_scale=round(scale, 4),
+                seed=_building_seed(seed, i),
+                plot_m=plot,
+            )
+        )
     return sites
 
 
@@ -858,8 +990,9 @@ def _explicit_site(i: int, spec: SiteSpec, count: int, seed: int, b: BuildingsSe
     )
 
 
-def _random_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
-                  a: AquiferSection) -> list[BuildingSite]:
+def _random_sites(
+    count: int, seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection
+) -> list[BuildingSite]:
     """Place doublets uniformly at random under the spacing policy (seeded).
 
     Each doublet's warm and cold wells are ``d * R_th`` to ``1.5 d * R_th``
@@ -894,29 +1027,44 @@ def _random_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection,
                 found = (w[idx[0]], c[idx[0]])
                 break
         if found is None:
-            raise ConfigError("buildings.count", count,
-                              f"at most {i} doublets fit with spacing_factor {b.spacing_factor:g} "
-                              f"(R_th = {r_th:.1f} m) in this seed's random placement")
+            raise ConfigError(
+                "buildings.count",
+                count,
+                f"at most {i} doublets fit with spacing_factor {b.spacing_factor:g} "
+                f"(R_th = {r_th:.1f} m) in this seed's random placement",
+            )
         w, c = found
         warm.append(w)
         cold.append(c)
         scale = float(rng.uniform(d.scale_min, d.scale_max))
-        sites.append(BuildingSite(
-            building_id=building_id(i, count), index=i,
-            warm_xy_m=(round(float(w[0]), 2), round(float(w[1]), 2)),
-            cold_xy_m=(round(float(c[0]), 2), round(float(c[1]), 2)),
-            demand_scale=round(scale, 4), seed=_building_seed(seed, i),
-        ))
+        sites.append(
+            BuildingSite(
+                building_id=building_id(i, count),
+                index=i,
+                warm_xy_m=(round(float(w[0]), 2), round(float(w[1]), 2)),
+                cold_xy_m=(round(float(c[0]), 2), round(float(c[1]), 2)),
+                demand_scale=round(scale, 4),
+                seed=_building_seed(seed, i),
+            )
+        )
     return sites
 
 
 def _check_spacing(sites: list[BuildingSite], cell: float) -> None:
     """Explicit layouts must also respect the minimum cell distance between wells."""
-    pts = [(x.building_id, kind, xy) for x in sites if x.preplaced
-           for kind, xy in (("warm", x.warm_xy_m), ("cold", x.cold_xy_m)) if xy is not None]
+    pts = [
+        (x.building_id, kind, xy)
+        for x in sites
+        if x.preplaced
+        for kind, xy in (("warm", x.warm_xy_m), ("cold", x.cold_xy_m))
+        if xy is not None
+    ]
     for i in range(len(pts)):
         for j in range(i + 1, len(pts)):
             dist = math.dist(pts[i][2], pts[j][2])
             if dist < 2 * cell:
-                raise ConfigError(f"buildings.site[{pts[j][0]}].{pts[j][1]}_xy_m", list(pts[j][2]),
-                                  f"at least {2 * cell:g} m (two cells) from well {pts[i][0]}-{pts[i][1]}")
+                raise ConfigError(
+                    f"buildings.site[{pts[j][0]}].{pts[j][1]}_xy_m",
+                    list(pts[j][2]),
+                    f"at least {2 * cell:g} m (two cells) from well {pts[i][0]}-{pts[i][1]}",
+                )

@@ -21,8 +21,19 @@ from typing import TYPE_CHECKING, Any
 
 #: public name -> the module that defines it (imported on first access)
 _EXPORTS: dict[str, str] = {
-    **dict.fromkeys(("read_mcap", "decode_raw", "check_mcap", "RawMessage", "ReadStatus", "iter_messages",
-                     "count_messages", "read_metadata"), "grid.record.mcap_reader"),
+    **dict.fromkeys(
+        (
+            "read_mcap",
+            "decode_raw",
+            "check_mcap",
+            "RawMessage",
+            "ReadStatus",
+            "iter_messages",
+            "count_messages",
+            "read_metadata",
+        ),
+        "grid.record.mcap_reader",
+    ),
     "replay_to_rerun": "grid.record.replay",
     "McapLog": "grid.record.recorder",
     **dict.fromkeys(("inspect_mcap", "format_report", "LogReport"), "grid.record.inspect"),
@@ -34,8 +45,16 @@ __all__ = list(_EXPORTS)
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from grid.record.inspect import LogReport, format_report, inspect_mcap
     from grid.record.kpis import kpi_rows, write_kpis
-    from grid.record.mcap_reader import (RawMessage, ReadStatus, check_mcap, count_messages, decode_raw,
-                                         iter_messages, read_mcap, read_metadata)
+    from grid.record.mcap_reader import (
+        RawMessage,
+        ReadStatus,
+        check_mcap,
+        count_messages,
+        decode_raw,
+        iter_messages,
+        read_mcap,
+        read_metadata,
+    )
     from grid.record.recorder import McapLog
     from grid.record.replay import replay_to_rerun
 

@@ -16,7 +16,7 @@ import collections
 import json
 import logging
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -77,9 +77,17 @@ class LogReport:
             "first_log_time_ns": self.first_ns,
             "last_log_time_ns": self.last_ns,
             "channels": [
-                {"topic": c.topic, "schema": c.schema, "message_encoding": c.message_encoding, "count": c.count,
-                 "first_log_time_ns": c.first_ns, "last_log_time_ns": c.last_ns, "span_s": c.span_s,
-                 "bytes": c.bytes, **({"invalid": c.invalid} if self.validated else {})}
+                {
+                    "topic": c.topic,
+                    "schema": c.schema,
+                    "message_encoding": c.message_encoding,
+                    "count": c.count,
+                    "first_log_time_ns": c.first_ns,
+                    "last_log_time_ns": c.last_ns,
+                    "span_s": c.span_s,
+                    "bytes": c.bytes,
+                    **({"invalid": c.invalid} if self.validated else {}),
+                }
                 for c in self.channels
             ],
             "invalid_attachments": self.invalid_attachments,
@@ -126,9 +134,9 @@ def _invalid_attachments(p: Path) -> dict[str, int]:
     try:
         with open(p, "rb") as f:
             summary = make_reader(f).get_summary()
-        for idx in (summary.attachment_indexes if summary else []):
+        for idx in summary.attachment_indexes if summary else []:
             if idx.name.startswith("invalid/"):
-                counts[idx.name[len("invalid/"):]] += 1
+                counts[idx.name[len("invalid/") :]] += 1
     except Exception as exc:  # the summary is optional in MCAP; without it there is nothing to count
         log.debug("%s: no attachment index (%s)", p, exc)
     return dict(counts)
@@ -171,14 +179,16 @@ def _summary_counts(s: dict[str, Any]) -> dict[str, Any]:
 def _ts(ns: int | None) -> str:
     if ns is None:
         return "-"
-    return datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    return datetime.fromtimestamp(ns / 1e9, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
 
 
 def format_report(report: LogReport) -> str:
     """The human-readable table ``grid inspect`` prints."""
     st = report.status
-    lines = [f"{report.path}: {st.size_bytes} bytes, "
-             + ("complete" if st.complete else f"TRUNCATED (readable up to byte {st.readable_bytes})")]
+    lines = [
+        f"{report.path}: {st.size_bytes} bytes, "
+        + ("complete" if st.complete else f"TRUNCATED (readable up to byte {st.readable_bytes})")
+    ]
     width = max([len(c.topic) for c in report.channels] + [5])
     swidth = max([len(c.schema) for c in report.channels] + [6])
     head = f"{'topic':<{width}}  {'schema':<{swidth}}  {'enc':<4}  {'count':>7}  {'first (UTC)':<23}  {'last (UTC)':<23}  {'span s':>9}"
@@ -186,15 +196,20 @@ def format_report(report: LogReport) -> str:
         head += f"  {'invalid':>7}"
     lines += [head, "-" * len(head)]
     for c in report.channels:
-        line = (f"{c.topic:<{width}}  {c.schema:<{swidth}}  {c.message_encoding:<4}  {c.count:>7}  "
-                f"{_ts(c.first_ns):<23}  {_ts(c.last_ns):<23}  {c.span_s:>9.3f}")
+        line = (
+            f"{c.topic:<{width}}  {c.schema:<{swidth}}  {c.message_encoding:<4}  {c.count:>7}  "
+            f"{_ts(c.first_ns):<23}  {_ts(c.last_ns):<23}  {c.span_s:>9.3f}"
+        )
         if report.validated:
             line += f"  {c.invalid:>7}"
         lines.append(line)
-    span = (report.last_ns - report.first_ns) / 1e9 \
-        if report.first_ns is not None and report.last_ns is not None else 0.0
-    lines.append(f"{len(report.channels)} channels, {report.messages} messages, "
-                 f"{_ts(report.first_ns)} .. {_ts(report.last_ns)} UTC ({span:.3f} s)")
+    span = (
+        (report.last_ns - report.first_ns) / 1e9 if report.first_ns is not None and report.last_ns is not None else 0.0
+    )
+    lines.append(
+        f"{len(report.channels)} channels, {report.messages} messages, "
+        f"{_ts(report.first_ns)} .. {_ts(report.last_ns)} UTC ({span:.3f} s)"
+    )
     if report.validated:
         lines.append(f"invalid on decoding: {sum(c.invalid for c in report.channels)}")
     if report.invalid_attachments:
@@ -204,9 +219,11 @@ def format_report(report: LogReport) -> str:
         lines.append("no summary.json beside the file: the run's dropped/invalid counts are unknown")
     else:
         s = _summary_counts(report.summary)
-        lines.append(f"run {s['run_id']} ({s['scenario']}): periods completed {s['periods_completed']}, "
-                     f"published {s['published']}, recorded {s['recorded']}, "
-                     f"dropped invalid {s['dropped_invalid']}")
+        lines.append(
+            f"run {s['run_id']} ({s['scenario']}): periods completed {s['periods_completed']}, "
+            f"published {s['published']}, recorded {s['recorded']}, "
+            f"dropped invalid {s['dropped_invalid']}"
+        )
         if s["dropped_invalid_by_process"] and any(s["dropped_invalid_by_process"].values()):
             by = ", ".join(f"{k}: {v}" for k, v in sorted(s["dropped_invalid_by_process"].items()) if v)
             lines.append(f"  dropped invalid by process: {by}")

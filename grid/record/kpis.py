@@ -56,31 +56,56 @@ from pathlib import Path
 from typing import Any
 
 from grid.ghg import ghg_t
-from grid.protocol import messages as m
 from grid.physics import water_energy_gj
-from grid.record.mcap_reader import iter_messages
+from grid.protocol import messages as m
 from grid.protocol.scenario import Scenario
+from grid.record.mcap_reader import iter_messages
 
 log = logging.getLogger(__name__)
 
 COLUMNS = [
-    "period", "agents_applied", "demand_gj", "ates_delivered_gj", "backup_gj", "demand_met_frac", "unmet_gj",
-    "ates_share", "electricity_gj", "ghg_emitted_t", "ghg_reference_t", "max_coupling_residual_k", "net_energy_gj",
-    "rounds", "missing_agents", "local_only", "wall_ms",
-    "active_wells", "permits_requested", "permits_granted", "permits_denied", "adopted_buildings",
-    "ghg_reduction_t", "ghg_reduction_pct", "mean_efficiency", "ground_per_nominal", "subsurface_use_fraction",
-    "planned_disturbance_k", "simulated_disturbance_k",
+    "period",
+    "agents_applied",
+    "demand_gj",
+    "ates_delivered_gj",
+    "backup_gj",
+    "demand_met_frac",
+    "unmet_gj",
+    "ates_share",
+    "electricity_gj",
+    "ghg_emitted_t",
+    "ghg_reference_t",
+    "max_coupling_residual_k",
+    "net_energy_gj",
+    "rounds",
+    "missing_agents",
+    "local_only",
+    "wall_ms",
+    "active_wells",
+    "permits_requested",
+    "permits_granted",
+    "permits_denied",
+    "adopted_buildings",
+    "ghg_reduction_t",
+    "ghg_reduction_pct",
+    "mean_efficiency",
+    "ground_per_nominal",
+    "subsurface_use_fraction",
+    "planned_disturbance_k",
+    "simulated_disturbance_k",
 ]
 
 
-def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: list[dict] | None = None) -> list[dict[str, Any]]:
+def kpi_rows(
+    mcap_path: str | Path, scenario: Scenario, coordinator_periods: list[dict] | None = None
+) -> list[dict[str, Any]]:
     applied: dict[int, list[m.Applied]] = collections.defaultdict(list)
     decisions: dict[int, m.Decision] = {}
     states: dict[int, m.AquiferState] = {}
     replies: dict[int, list[m.PermitReply]] = collections.defaultdict(list)
     clocks: dict[int, int] = {}
     end_ns = None
-    for topic, schema, log_time, publish_time, data in iter_messages(mcap_path):
+    for _topic, schema, _log_time, _publish_time, data in iter_messages(mcap_path):
         if schema not in ("Applied", "Decision", "Clock", "RunEnd", "AquiferState", "PermitReply"):
             continue
         try:
@@ -135,27 +160,39 @@ def kpi_rows(mcap_path: str | Path, scenario: Scenario, coordinator_periods: lis
         if wall is None and k in clocks:
             nxt = clocks.get(k + 1, end_ns)
             wall = (nxt - clocks[k]) / 1e6 if nxt else float("nan")
-        rows.append(dict(
-            period=k, agents_applied=len(aps), demand_gj=demand, ates_delivered_gj=delivered, backup_gj=backup,
-            demand_met_frac=(delivered + backup) / demand if demand > 0 else 1.0, unmet_gj=unmet,
-            ates_share=delivered / demand if demand > 0 else 0.0,
-            electricity_gj=elec, ghg_emitted_t=emitted, ghg_reference_t=ref,
-            max_coupling_residual_k=max(0.0, dec.max_planned_disturbance_k - limit) if dec else 0.0,
-            net_energy_gj=net, rounds=dec.rounds_used if dec else 0,
-            missing_agents=" ".join(dec.missing_agents) if dec else "",
-            local_only=sum(1 for a in aps if a.local_only),
-            wall_ms=wall if wall is not None else float("nan"),
-            active_wells=len(st.wells) if st else float("nan"),
-            permits_requested=permits["requested"], permits_granted=permits["granted"],
-            permits_denied=permits["denied"],
-            adopted_buildings=sum(1 for a in aps if a.doublets > 0),
-            ghg_reduction_t=cum_saved, ghg_reduction_pct=100.0 * cum_saved / cum_ref if cum_ref > 0 else 0.0,
-            mean_efficiency=sum(effs) / len(effs) if effs else float("nan"),
-            ground_per_nominal=ground / (pumped_m3 * nominal_gj_per_m3) if pumped_m3 > 0 else float("nan"),
-            subsurface_use_fraction=st.subsurface_use_fraction if st else float("nan"),
-            planned_disturbance_k=dec.max_planned_disturbance_k if dec else float("nan"),
-            simulated_disturbance_k=st.max_interaction_disturbance_k if st else float("nan"),
-        ))
+        rows.append(
+            dict(
+                period=k,
+                agents_applied=len(aps),
+                demand_gj=demand,
+                ates_delivered_gj=delivered,
+                backup_gj=backup,
+                demand_met_frac=(delivered + backup) / demand if demand > 0 else 1.0,
+                unmet_gj=unmet,
+                ates_share=delivered / demand if demand > 0 else 0.0,
+                electricity_gj=elec,
+                ghg_emitted_t=emitted,
+                ghg_reference_t=ref,
+                max_coupling_residual_k=max(0.0, dec.max_planned_disturbance_k - limit) if dec else 0.0,
+                net_energy_gj=net,
+                rounds=dec.rounds_used if dec else 0,
+                missing_agents=" ".join(dec.missing_agents) if dec else "",
+                local_only=sum(1 for a in aps if a.local_only),
+                wall_ms=wall if wall is not None else float("nan"),
+                active_wells=len(st.wells) if st else float("nan"),
+                permits_requested=permits["requested"],
+                permits_granted=permits["granted"],
+                permits_denied=permits["denied"],
+                adopted_buildings=sum(1 for a in aps if a.doublets > 0),
+                ghg_reduction_t=cum_saved,
+                ghg_reduction_pct=100.0 * cum_saved / cum_ref if cum_ref > 0 else 0.0,
+                mean_efficiency=sum(effs) / len(effs) if effs else float("nan"),
+                ground_per_nominal=ground / (pumped_m3 * nominal_gj_per_m3) if pumped_m3 > 0 else float("nan"),
+                subsurface_use_fraction=st.subsurface_use_fraction if st else float("nan"),
+                planned_disturbance_k=dec.max_planned_disturbance_k if dec else float("nan"),
+                simulated_disturbance_k=st.max_interaction_disturbance_k if st else float("nan"),
+            )
+        )
     return rows
 
 
@@ -167,7 +204,9 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
-def plot(rows: list[dict[str, Any]], path: str | Path, title: str = "", interaction_limit_k: float | None = None) -> None:
+def plot(
+    rows: list[dict[str, Any]], path: str | Path, title: str = "", interaction_limit_k: float | None = None
+) -> None:
     """One PNG with the KPI panels (matplotlib, Agg); the top row is the paper's Fig. 5
     (active wells, GHG reduction, individual efficiency over time)."""
     import matplotlib
@@ -183,43 +222,57 @@ def plot(rows: list[dict[str, Any]], path: str | Path, title: str = "", interact
     a.plot(k, col("active_wells"), color="tab:blue", label="active wells")
     a.plot(k, col("permits_granted") * 2, color="tab:blue", ls=":", label="permitted wells")
     a.plot(k, col("permits_denied"), color="tab:red", ls="--", label="permits denied")
-    a.set_ylabel("wells / permits"); a.set_title("active wells (Fig. 5a)"); a.legend()
+    a.set_ylabel("wells / permits")
+    a.set_title("active wells (Fig. 5a)")
+    a.legend()
     a = ax[0, 1]
     a.plot(k, col("ghg_reduction_pct"), color="tab:green")
-    a.set_ylabel("% of the conventional reference (cumulative)"); a.set_title("GHG reduction (Fig. 5b)")
+    a.set_ylabel("% of the conventional reference (cumulative)")
+    a.set_title("GHG reduction (Fig. 5b)")
     a2 = a.twinx()
     a2.plot(k, col("ghg_reduction_t"), color="tab:gray", ls=":")
     a2.set_ylabel("t CO2 saved (dotted)")
     a = ax[0, 2]
     a.plot(k, col("mean_efficiency"), color="tab:purple", label="recovery efficiency, last full year")
     a.plot(k, col("ground_per_nominal"), color="tab:orange", alpha=0.6, label="ground energy per m³ / nominal")
-    a.set_ylim(-0.2, 1.2); a.set_title("individual efficiency (Fig. 5c)"); a.legend()
+    a.set_ylim(-0.2, 1.2)
+    a.set_title("individual efficiency (Fig. 5c)")
+    a.legend()
     a = ax[1, 0]
     a.plot(k, col("demand_gj"), label="|demand|")
     a.plot(k, col("ates_delivered_gj"), label="ATES delivered")
     a.plot(k, col("backup_gj"), label="backup")
     if col("unmet_gj").any():
         a.plot(k, col("unmet_gj"), label="unmet", color="tab:red")
-    a.set_ylabel("GJ per period"); a.set_title("demand met"); a.legend()
+    a.set_ylabel("GJ per period")
+    a.set_title("demand met")
+    a.legend()
     a = ax[1, 1]
     a.plot(k, col("electricity_gj"), color="tab:purple")
-    a.set_ylabel("GJ per period"); a.set_title("electricity (heat pumps + pumps)")
+    a.set_ylabel("GJ per period")
+    a.set_title("electricity (heat pumps + pumps)")
     a = ax[1, 2]
     a.plot(k, np.cumsum(col("ghg_emitted_t")), label="ATES grid")
     a.plot(k, np.cumsum(col("ghg_reference_t")), label="conventional")
-    a.set_ylabel("t CO2 (cumulative)"); a.set_title("GHG emitted"); a.legend()
+    a.set_ylabel("t CO2 (cumulative)")
+    a.set_title("GHG emitted")
+    a.legend()
     a = ax[2, 0]
     a.plot(k, col("planned_disturbance_k"), label="planned (coordinator's model)")
     a.plot(k, col("simulated_disturbance_k"), label="simulated (aquifer field)")
     if interaction_limit_k is not None:
         a.axhline(interaction_limit_k, color="tab:red", ls="--", label="limit")
-    a.set_ylabel("K"); a.set_title("largest interaction disturbance"); a.legend()
+    a.set_ylabel("K")
+    a.set_title("largest interaction disturbance")
+    a.legend()
     a = ax[2, 1]
     a.plot(k, col("net_energy_gj"), color="tab:gray")
-    a.set_ylabel("GJ"); a.set_title("cumulative net energy of the area")
+    a.set_ylabel("GJ")
+    a.set_title("cumulative net energy of the area")
     a = ax[2, 2]
     a.step(k, col("rounds"), where="mid")
-    a.set_title("coordination rounds"); a.set_ylabel("rounds")
+    a.set_title("coordination rounds")
+    a.set_ylabel("rounds")
     for a in ax.ravel():
         a.set_xlabel("period")
     if title:
@@ -232,8 +285,12 @@ def totals(rows: list[dict[str, Any]]) -> dict[str, float]:
     s = lambda name: float(sum(r[name] for r in rows))  # noqa: E731
     demand = s("demand_gj")
     return dict(
-        demand_gj=demand, ates_delivered_gj=s("ates_delivered_gj"), backup_gj=s("backup_gj"),
-        electricity_gj=s("electricity_gj"), ghg_emitted_t=s("ghg_emitted_t"), ghg_reference_t=s("ghg_reference_t"),
+        demand_gj=demand,
+        ates_delivered_gj=s("ates_delivered_gj"),
+        backup_gj=s("backup_gj"),
+        electricity_gj=s("electricity_gj"),
+        ghg_emitted_t=s("ghg_emitted_t"),
+        ghg_reference_t=s("ghg_reference_t"),
         ghg_saved_t=s("ghg_reference_t") - s("ghg_emitted_t"),
         ates_share=s("ates_delivered_gj") / demand if demand else 0.0,
         unmet_gj=s("unmet_gj"),
@@ -241,8 +298,9 @@ def totals(rows: list[dict[str, Any]]) -> dict[str, float]:
     )
 
 
-def city_figures(rows: list[dict[str, Any]], scenario: Scenario, wells: list[dict[str, Any]],
-                 outcome: dict[str, Any]) -> dict[str, Any]:
+def city_figures(
+    rows: list[dict[str, Any]], scenario: Scenario, wells: list[dict[str, Any]], outcome: dict[str, Any]
+) -> dict[str, Any]:
     """The run's end figures of the city (summary.json ``city``): the last row's KPIs, the
     subsurface allocated to the permitted wells (sum pi R_th^2 H) and the GHG saved per m³ of it."""
     import math
@@ -261,21 +319,32 @@ def city_figures(rows: list[dict[str, Any]], scenario: Scenario, wells: list[dic
         return None if math.isnan(v) else v
 
     return dict(
-        active_wells=num(last.get("active_wells")), permits_requested=int(last.get("permits_requested", 0)),
-        permits_granted=int(last.get("permits_granted", 0)), permits_denied=int(last.get("permits_denied", 0)),
-        adopted_buildings=int(last.get("adopted_buildings", 0)), ghg_reduction_t=saved,
-        ghg_reduction_pct=num(last.get("ghg_reduction_pct")), mean_efficiency=num(eff),
+        active_wells=num(last.get("active_wells")),
+        permits_requested=int(last.get("permits_requested", 0)),
+        permits_granted=int(last.get("permits_granted", 0)),
+        permits_denied=int(last.get("permits_denied", 0)),
+        adopted_buildings=int(last.get("adopted_buildings", 0)),
+        ghg_reduction_t=saved,
+        ghg_reduction_pct=num(last.get("ghg_reduction_pct")),
+        mean_efficiency=num(eff),
         max_simulated_disturbance_k=max(sims, default=None),
         subsurface_use_fraction=num(last.get("subsurface_use_fraction")),
-        permitted_wells=len(wells), allocated_subsurface_m3=allocated,
+        permitted_wells=len(wells),
+        allocated_subsurface_m3=allocated,
         specific_ghg_saved_t_per_m3=saved / allocated if allocated > 0 else None,
-        total_cost=outcome.get("total_cost"), interaction_violation_k=outcome.get("max_interaction_violation_k"),
+        total_cost=outcome.get("total_cost"),
+        interaction_violation_k=outcome.get("max_interaction_violation_k"),
         balance_violation_gj=outcome.get("max_balance_violation_gj"),
     )
 
 
-def write_kpis(mcap_path: str | Path, scenario: Scenario, out_dir: str | Path,
-               coordinator_periods: list[dict] | None = None, title: str = "") -> tuple[dict[str, Any], list[dict[str, Any]]]:
+def write_kpis(
+    mcap_path: str | Path,
+    scenario: Scenario,
+    out_dir: str | Path,
+    coordinator_periods: list[dict] | None = None,
+    title: str = "",
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """kpis.csv + kpis.png into ``out_dir``; returns the totals and the rows."""
     out = Path(out_dir)
     rows = kpi_rows(mcap_path, scenario, coordinator_periods)

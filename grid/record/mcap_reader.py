@@ -21,9 +21,10 @@ from __future__ import annotations
 import collections
 import logging
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, NamedTuple, cast
+from typing import Any, NamedTuple, cast
 
 from pydantic import BaseModel, ValidationError
 
@@ -170,13 +171,13 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     """(compression, uncompressed size, compressed records) of the chunk whose body spans ``buf[body:end]``."""
     _, _, size, _, n = _CHUNK_HEAD.unpack_from(buf, body)
     q = body + _CHUNK_HEAD.size
-    compression = bytes(buf[q:q + n]).decode("ascii")
+    compression = bytes(buf[q : q + n]).decode("ascii")
     q += n
     (length,) = _U64.unpack_from(buf, q)
     q += 8
     if q + length > end:
         raise ValueError("chunk records run past the end of the chunk")
-    return compression, size, buf[q:q + length]
+    return compression, size, buf[q : q + length]
 
 
 def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
@@ -210,7 +211,10 @@ def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
         import zstandard
 
         out = zstandard.ZstdDecompressor().multi_decompress_to_buffer(
-            list[bytes | bytearray | memoryview](frames), decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes), threads=2)
+            list[bytes | bytearray | memoryview](frames),
+            decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes),
+            threads=2,
+        )
         ready = {body: out[i].tobytes() for i, body in enumerate(bodies)}
     except Exception:  # noqa: BLE001 - a damaged chunk: the one-by-one path reports it
         return {}, pos
@@ -240,11 +244,12 @@ def _chunk_bytes(buf, body: int, end: int) -> bytes:
 def _string(buf, pos: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(buf, pos)
     pos += 4
-    return bytes(buf[pos:pos + n]).decode("utf-8"), pos + n
+    return bytes(buf[pos : pos + n]).decode("utf-8"), pos + n
 
 
-def _records(buf, pos: int, end: int | None, schemas: dict[int, str],
-             channels: dict[int, tuple[str, str, str]]) -> Iterator[RawMessage]:
+def _records(
+    buf, pos: int, end: int | None, schemas: dict[int, str], channels: dict[int, tuple[str, str, str]]
+) -> Iterator[RawMessage]:
     """The messages among the records in ``buf[pos:end]``; schemas and channels met on the way are registered."""
     end = len(buf) if end is None else end
     head, mhead = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
@@ -258,7 +263,7 @@ def _records(buf, pos: int, end: int | None, schemas: dict[int, str],
             channel_id, sequence, log_time, publish_time = mhead(buf, body)
             ch = channels.get(channel_id)
             if ch is not None:
-                yield RawMessage(ch[0], ch[1], ch[2], log_time, publish_time, sequence, bytes(buf[body + 22:pos]))
+                yield RawMessage(ch[0], ch[1], ch[2], log_time, publish_time, sequence, bytes(buf[body + 22 : pos]))
         elif op == _OP_CHANNEL:
             (cid,) = _U16.unpack_from(buf, body)
             (sid,) = _U16.unpack_from(buf, body + 2)
@@ -271,15 +276,18 @@ def _records(buf, pos: int, end: int | None, schemas: dict[int, str],
             schemas[sid] = name
 
 
-def _summary_model(cls: type[BaseModel], fields: tuple[str, ...], *, envelope: bool = True,
-                   **nested: type[BaseModel]) -> type[BaseModel]:
+def _summary_model(
+    cls: type[BaseModel], fields: tuple[str, ...], *, envelope: bool = True, **nested: type[BaseModel]
+) -> type[BaseModel]:
     """A model of ``cls`` that validates only ``fields`` (same types and ranges) and ignores the rest.
 
     ``nested`` replaces a list field's item model (``wells=WellSummary``).
     """
     from pydantic import ConfigDict, create_model
 
-    head = ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns") if envelope else ()
+    head = (
+        ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns") if envelope else ()
+    )
     defs: dict[str, Any] = {}
     for name in head + fields:
         if name not in cls.model_fields:  # not (yet) in the contract: the views read it with a default
@@ -287,17 +295,33 @@ def _summary_model(cls: type[BaseModel], fields: tuple[str, ...], *, envelope: b
         info = cls.model_fields[name]
         item: Any = nested.get(name)
         defs[name] = (list[item] if item is not None else info.annotation, info)
-    model = create_model(f"{getattr(cls, 'TYPE', '') or cls.__name__}Summary",
-                         __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True), **defs)
-    setattr(model, "TYPE", getattr(cls, "TYPE", ""))
+    model = create_model(
+        f"{getattr(cls, 'TYPE', '') or cls.__name__}Summary",
+        __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True),
+        **defs,
+    )
+    setattr(model, "TYPE", getattr(cls, "TYPE", ""))  # noqa: B010 - a class attribute pydantic does not declare
     return model
 
 
-_WELL_SUMMARY = _summary_model(m.WellState, (
-    "well_id", "building_id", "kind", "x_m", "y_m", "temp_c", "flow_m3_per_h", "thermal_radius_m",
-    "thermal_radius_field_m", "recovery_efficiency", "recovery_efficiency_year"), envelope=False)
-_WELL_FLOW_SUMMARY = _summary_model(m.WellFlow, ("well_id", "kind", "flow_m3_per_h", "extract_temp_c"),
-                                    envelope=False)
+_WELL_SUMMARY = _summary_model(
+    m.WellState,
+    (
+        "well_id",
+        "building_id",
+        "kind",
+        "x_m",
+        "y_m",
+        "temp_c",
+        "flow_m3_per_h",
+        "thermal_radius_m",
+        "thermal_radius_field_m",
+        "recovery_efficiency",
+        "recovery_efficiency_year",
+    ),
+    envelope=False,
+)
+_WELL_FLOW_SUMMARY = _summary_model(m.WellFlow, ("well_id", "kind", "flow_m3_per_h", "extract_temp_c"), envelope=False)
 
 #: Replay checks these messages only on the fields the views show (horizon
 #: vectors, injection temperatures and the like are not drawn; of an
@@ -307,17 +331,59 @@ _WELL_FLOW_SUMMARY = _summary_model(m.WellFlow, ("well_id", "kind", "flow_m3_per
 SUMMARY_MODELS: dict[str, type[BaseModel]] = {
     "Plan": _summary_model(m.Plan, ("agent_id", "round", "status", "solve_ms")),
     "Round": _summary_model(m.Round, ("round", "rho", "primal_residual", "dual_residual")),
-    "Decision": _summary_model(m.Decision, (
-        "rounds_used", "missing_agents", "primal_residual", "dual_residual", "coupling_feasible", "fallback",
-        "note", "max_planned_disturbance_k", "cumulative_net_energy_gj", "binding",
-        "interaction_violation_k", "balance_violation_gj")),
-    "Applied": _summary_model(m.Applied, (
-        "agent_id", "u_m3_per_h", "demand_gj", "delivered_heat_gj", "delivered_cold_gj", "backup_gj",
-        "electricity_gj", "q_s_gj", "s_h", "s_n", "status", "solve_ms", "local_only", "wells",
-        "ground_energy_gj", "clamped_gj", "unmet_gj", "doublets"), wells=_WELL_FLOW_SUMMARY),
-    "AquiferState": _summary_model(m.AquiferState, (
-        "wells", "subsurface_use_fraction", "energy_balance_error", "step_ms", "max_interaction_disturbance_k",
-        "systems"), wells=_WELL_SUMMARY),
+    "Decision": _summary_model(
+        m.Decision,
+        (
+            "rounds_used",
+            "missing_agents",
+            "primal_residual",
+            "dual_residual",
+            "coupling_feasible",
+            "fallback",
+            "note",
+            "max_planned_disturbance_k",
+            "cumulative_net_energy_gj",
+            "binding",
+            "interaction_violation_k",
+            "balance_violation_gj",
+        ),
+    ),
+    "Applied": _summary_model(
+        m.Applied,
+        (
+            "agent_id",
+            "u_m3_per_h",
+            "demand_gj",
+            "delivered_heat_gj",
+            "delivered_cold_gj",
+            "backup_gj",
+            "electricity_gj",
+            "q_s_gj",
+            "s_h",
+            "s_n",
+            "status",
+            "solve_ms",
+            "local_only",
+            "wells",
+            "ground_energy_gj",
+            "clamped_gj",
+            "unmet_gj",
+            "doublets",
+        ),
+        wells=_WELL_FLOW_SUMMARY,
+    ),
+    "AquiferState": _summary_model(
+        m.AquiferState,
+        (
+            "wells",
+            "subsurface_use_fraction",
+            "energy_balance_error",
+            "step_ms",
+            "max_interaction_disturbance_k",
+            "systems",
+        ),
+        wells=_WELL_SUMMARY,
+    ),
 }
 
 

@@ -46,10 +46,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from grid.errors import BusError, MessageError
 from grid.protocol import messages as m
 from grid.record.mcap_reader import RECORDER_METADATA
 from grid.runtime.bus import Bus, open_bus
-from grid.errors import BusError, MessageError
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
 
@@ -117,10 +117,15 @@ class McapLog:
     def write_oversize(self, key: str, size: int, limit: int, recv_ns: int) -> None:
         """A sample the bus dropped before parsing: its size and the reason, never its payload."""
         self.dropped_oversize[key] += 1
-        note = {"key": key, "size_bytes": int(size), "limit_bytes": int(limit),
-                "reason": "payload larger than the limit; dropped before parsing"}
-        self.writer.add_attachment(recv_ns, recv_ns, f"oversize/{key}", "application/json",
-                                   json.dumps(note, sort_keys=True).encode())
+        note = {
+            "key": key,
+            "size_bytes": int(size),
+            "limit_bytes": int(limit),
+            "reason": "payload larger than the limit; dropped before parsing",
+        }
+        self.writer.add_attachment(
+            recv_ns, recv_ns, f"oversize/{key}", "application/json", json.dumps(note, sort_keys=True).encode()
+        )
         self._dirty = True
 
     def write(self, key: str, payload: bytes, recv_ns: int) -> bool:
@@ -140,8 +145,9 @@ class McapLog:
             return False
         cid = self._channel(key, msg.TYPE)
         self._sequence[key] += 1
-        self.writer.add_message(cid, log_time=recv_ns, data=bytes(payload),
-                                publish_time=int(msg.wall_time_ns), sequence=self._sequence[key])
+        self.writer.add_message(
+            cid, log_time=recv_ns, data=bytes(payload), publish_time=int(msg.wall_time_ns), sequence=self._sequence[key]
+        )
         self.recorded[key] += 1
         self._dirty = True
         return True
@@ -156,12 +162,15 @@ class McapLog:
         if self._finished:
             return
         self._finished = True
-        self.writer.add_metadata(METADATA_NAME, {
-            "run_id": self.run_id,
-            "recorded": json.dumps(dict(self.recorded), sort_keys=True),
-            "dropped_invalid": json.dumps(dict(self.dropped_invalid), sort_keys=True),
-            "dropped_oversize": json.dumps(dict(self.dropped_oversize), sort_keys=True),
-        })
+        self.writer.add_metadata(
+            METADATA_NAME,
+            {
+                "run_id": self.run_id,
+                "recorded": json.dumps(dict(self.recorded), sort_keys=True),
+                "dropped_invalid": json.dumps(dict(self.dropped_invalid), sort_keys=True),
+                "dropped_oversize": json.dumps(dict(self.dropped_oversize), sort_keys=True),
+            },
+        )
         self.writer.finish()
 
     def stats(self) -> dict:
@@ -177,8 +186,7 @@ class McapLog:
 class Recorder:
     """Subscribes to a run and feeds an :class:`McapLog` from one thread."""
 
-    def __init__(self, bus: Bus, run_id: str, out: Path, stats_file: str | None = None,
-                 linger_s: float = 1.5) -> None:
+    def __init__(self, bus: Bus, run_id: str, out: Path, stats_file: str | None = None, linger_s: float = 1.5) -> None:
         self.bus = bus
         self.keys = m.Keys(run_id)
         self.out = Path(out)
@@ -245,14 +253,17 @@ class Recorder:
                 mlog.finish()
                 stats = self._stats(mlog)
                 write_stats(self.stats_file, stats)
-        log.info("recorded %d messages (%d invalid dropped) to %s",
-                 sum(mlog.recorded.values()), sum(mlog.dropped_invalid.values()), self.out)
+        log.info(
+            "recorded %d messages (%d invalid dropped) to %s",
+            sum(mlog.recorded.values()),
+            sum(mlog.dropped_invalid.values()),
+            self.out,
+        )
         return stats
 
     def _stats(self, mlog: McapLog) -> dict:
         out = mlog.stats()
-        out.update(process="recorder", run_id=self.keys.run_id, out=str(self.out),
-                   published=dict(self.bus.published))
+        out.update(process="recorder", run_id=self.keys.run_id, out=str(self.out), published=dict(self.bus.published))
         return out
 
 
@@ -263,8 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m grid.record.recorder", description="Record a run's messages to MCAP.")
     add_common_args(p)
     p.add_argument("--out", required=True, help="MCAP file to write")
-    p.add_argument("--linger-s", type=float, default=1.5,
-                   help="after RunEnd, finish once no message came for this long")
+    p.add_argument(
+        "--linger-s", type=float, default=1.5, help="after RunEnd, finish once no message came for this long"
+    )
     return p
 
 

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
@@ -68,8 +69,7 @@ def _port_open(host: str, port: int, timeout_s: float) -> bool:
             time.sleep(0.1)
 
 
-def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | None = None,
-                   name: str | None = None):
+def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | None = None, name: str | None = None):
     """``(recording, viewer)``: a stream that saves to ``rrd`` and/or streams to a spawned viewer.
 
     ``viewer`` says whether the spawned viewer is up; when it does not come up
@@ -123,12 +123,12 @@ def replay_to_rerun(
     (:class:`grid.viewer.layout.RunLayout`); by default from the same ``scenario.json``,
     else none.
     """
+    import gc
+
     from grid.ghg import GhgFactors
     from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
     from grid.viewer.layout import RunLayout
     from grid.viewer.views import GridViews
-
-    import gc
 
     p = check_mcap(path)
     t0 = time.perf_counter()
@@ -142,9 +142,12 @@ def replay_to_rerun(
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
-                          ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent),
-                          layout=layout if layout is not None else RunLayout.from_run_dir(p.parent))
+        views = GridViews(
+            rec,
+            field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
+            ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent),
+            layout=layout if layout is not None else RunLayout.from_run_dir(p.parent),
+        )
         for raw in read_mcap(p, result.status):
             result.messages += 1
             try:

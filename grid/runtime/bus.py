@@ -31,8 +31,9 @@ import logging
 import os
 import re
 import threading
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from grid.errors import BusError
 
@@ -95,7 +96,7 @@ class BusConfig:
             raise BusError("a client session needs at least one --connect endpoint (no scouting)")
 
     @classmethod
-    def client(cls, *connect: str, config_file: str | None = None) -> "BusConfig":
+    def client(cls, *connect: str, config_file: str | None = None) -> BusConfig:
         return cls(connect=tuple(connect), mode="client", config_file=config_file)
 
 
@@ -131,8 +132,9 @@ class Bus(Protocol):
 
     def publish(self, key: str, msg: Message) -> None: ...
     def publish_raw(self, key: str, payload: bytes) -> None: ...
-    def subscribe(self, key_expr: str, callback: SampleCallback,
-                  on_oversize: OversizeCallback | None = None) -> None: ...
+    def subscribe(
+        self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None
+    ) -> None: ...
     def declare_token(self, key: str) -> None: ...
     def undeclare_token(self, key: str) -> None: ...
     def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback, history: bool = True) -> None: ...
@@ -151,11 +153,12 @@ class _BusBase:
         self.max_payload = max_payload_bytes()
         self._lock = threading.Lock()
 
-    def _oversize(self, key: str, size: int, on_oversize: "OversizeCallback | None") -> None:
+    def _oversize(self, key: str, size: int, on_oversize: OversizeCallback | None) -> None:
         with self._lock:
             self.dropped_oversize[key] += 1
-        log.warning("%s: dropped a %d-byte sample on %s before parsing (limit %d bytes)", self.name, size, key,
-                    self.max_payload)
+        log.warning(
+            "%s: dropped a %d-byte sample on %s before parsing (limit %d bytes)", self.name, size, key, self.max_payload
+        )
         if on_oversize is not None:
             on_oversize(key, size)
 
@@ -204,8 +207,9 @@ class ZenohBus(_BusBase):
         try:
             self.session = zenoh.open(zenoh_config(cfg))
         except Exception as exc:
-            raise BusError(f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, "
-                           f"listen={list(cfg.listen)}): {exc}") from None
+            raise BusError(
+                f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, listen={list(cfg.listen)}): {exc}"
+            ) from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._entities: list[_Declared] = []
         self._tokens: dict[str, _Declared] = {}
@@ -221,9 +225,7 @@ class ZenohBus(_BusBase):
             # BLOCK: never drop under load (recorded must equal published).
             # Not express: with eclipse-zenoh 1.10 express publishers lost most of a
             # burst in a test here (74 of 3000 samples arrived), batched ones none.
-            pub = self.session.declare_publisher(
-                key, congestion_control=self._zenoh.CongestionControl.BLOCK
-            )
+            pub = self.session.declare_publisher(key, congestion_control=self._zenoh.CongestionControl.BLOCK)
             self._publishers[key] = pub
         pub.put(payload)
 
@@ -258,9 +260,7 @@ class ZenohBus(_BusBase):
             except Exception:
                 log.exception("%s: liveliness callback failed on %s", self.name, sample.key_expr)
 
-        self._entities.append(
-            self.session.liveliness().declare_subscriber(key_expr, _on_sample, history=history)
-        )
+        self._entities.append(self.session.liveliness().declare_subscriber(key_expr, _on_sample, history=history))
 
     def alive(self, key_expr: str, timeout_s: float = 1.0) -> list[str]:
         keys = []
@@ -302,8 +302,7 @@ class ZenohBus(_BusBase):
                     continue
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
             else:
-                log.warning("%s: query %s: error reply %s", self.name, selector,
-                            reply.err.payload.to_bytes()[:200])
+                log.warning("%s: query %s: error reply %s", self.name, selector, reply.err.payload.to_bytes()[:200])
         return out
 
     def flush(self, timeout_s: float = 5.0) -> None:
@@ -373,7 +372,7 @@ def key_matches(key_expr: str, key: str) -> bool:
 class InProcessHub:
     """A bus inside one process: delivers every publish synchronously."""
 
-    subscribers: list[tuple[str, SampleCallback, "InProcessBus"]] = field(default_factory=list)
+    subscribers: list[tuple[str, SampleCallback, InProcessBus]] = field(default_factory=list)
     live_subscribers: list[tuple[str, LivelinessCallback]] = field(default_factory=list)
     tokens: dict[str, int] = field(default_factory=dict)
     queryables: list[tuple[str, QueryHandler]] = field(default_factory=list)
@@ -381,7 +380,7 @@ class InProcessHub:
     #: every (key, payload) ever published, in order — for test assertions
     trace: list[tuple[str, bytes]] = field(default_factory=list)
 
-    def session(self, name: str) -> "InProcessBus":
+    def session(self, name: str) -> InProcessBus:
         return InProcessBus(self, name)
 
 
@@ -400,7 +399,7 @@ class InProcessBus(_BusBase):
         with self.hub.lock:
             self.hub.trace.append((key, payload))
             targets = [(cb, bus) for kx, cb, bus in self.hub.subscribers if not bus._closed and key_matches(kx, key)]
-        for cb, bus in targets:
+        for cb, _bus in targets:
             cb(key, payload)
 
     def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:

@@ -36,17 +36,18 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
-from grid.protocol import messages as m
-from grid.protocol.checks import MessageChecks
 from grid.errors import ConfigError, GridError
+from grid.protocol import messages as m
+from grid.protocol.algorithms import ALGORITHM_NAMES
+from grid.protocol.checks import MessageChecks
+from grid.protocol.scenario import Scenario, load_scenario
 from grid.runtime.mf6_locate import require_mf6
 from grid.runtime.proc import read_stats
-from grid.protocol.algorithms import ALGORITHM_NAMES
-from grid.protocol.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:
     from grid.runtime.bus import ZenohBus
@@ -156,8 +157,19 @@ class Launcher:
 
     def _common(self, name: str) -> list[str]:
         stats = self.out / "proc" / f"{name}.json"
-        return ["--connect", self.endpoint, "--run-id", self.run_id, "--stats-file", str(stats),
-                "--parent-pid", str(os.getpid()), "--log-level", self.opts.log_level, *self._zenoh_arg(name)]
+        return [
+            "--connect",
+            self.endpoint,
+            "--run-id",
+            self.run_id,
+            "--stats-file",
+            str(stats),
+            "--parent-pid",
+            str(os.getpid()),
+            "--log-level",
+            self.opts.log_level,
+            *self._zenoh_arg(name),
+        ]
 
     def _zenoh_arg(self, name: str) -> list[str]:
         """``--zenoh-config FILE`` of the process's role (an agent's role is its building id)."""
@@ -177,8 +189,9 @@ class Launcher:
             certs = security.check_cert_folder(sec.certs_dir, roles)
         else:  # a throw-away CA for this run: its private key is never written
             certs = security.make_certs(folder, roles, keep_ca_key=False)
-        self.zenoh_configs = security.write_configs(certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth,
-                                                    access_control=sec.access_control)
+        self.zenoh_configs = security.write_configs(
+            certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth, access_control=sec.access_control
+        )
 
     #: processes that only observe the run get a lower CPU priority, so that on a
     #: small machine they do not delay the agents' solves inside a round
@@ -195,8 +208,9 @@ class Launcher:
             env.setdefault(var, "1")
         fh = open(log_path, "ab")
         try:
-            ch.popen = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        env=env, start_new_session=True)
+            ch.popen = subprocess.Popen(
+                argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, start_new_session=True
+            )
         finally:
             fh.close()
         self.children[name] = ch
@@ -217,11 +231,24 @@ class Launcher:
         (self.out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
         self._setup_security()
         # 2. router
-        self._spawn("router", "grid.runtime.router", ["--listen", self.endpoint, "--parent-pid", str(os.getpid()),
-                                              "--log-level", self.opts.log_level, *self._zenoh_arg("router")],
-                    "router")
+        self._spawn(
+            "router",
+            "grid.runtime.router",
+            [
+                "--listen",
+                self.endpoint,
+                "--parent-pid",
+                str(os.getpid()),
+                "--log-level",
+                self.opts.log_level,
+                *self._zenoh_arg("router"),
+            ],
+            "router",
+        )
         if not wait_port("127.0.0.1", self.port, 20.0):
-            raise GridError(f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})")
+            raise GridError(
+                f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})"
+            )
         from grid.runtime.bus import open_bus
 
         cfg = self.zenoh_configs.get("launcher")
@@ -238,8 +265,12 @@ class Launcher:
 
         self.bus.subscribe_liveliness(self.keys.services_alive, on_live)
         # 3. recorder
-        self._spawn("recorder", "grid.record.recorder", [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
-                    "recorder")
+        self._spawn(
+            "recorder",
+            "grid.record.recorder",
+            [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
+            "recorder",
+        )
         deadline = time.monotonic() + 30.0
         while self.keys.service_alive("recorder") not in live:
             if time.monotonic() > deadline or not self.children["recorder"].alive():
@@ -262,18 +293,41 @@ class Launcher:
             self._progress("note: grid.viewer.live_view is not installed; no live viewer")
         # 5. aquifer, coordinator, agents
         self._spawn("aquifer", "aquifer", [*self._common("aquifer"), "--scenario", scen_arg], "aquifer")
-        self._spawn("coordinator", "coordinator", [*self._common("coordinator"), "--scenario", scen_arg,
-                                                   "--wait-for", "aquifer", "--wait-for", "recorder",
-                                                   "--algorithm", self.algorithm], "coordinator")
+        self._spawn(
+            "coordinator",
+            "coordinator",
+            [
+                *self._common("coordinator"),
+                "--scenario",
+                scen_arg,
+                "--wait-for",
+                "aquifer",
+                "--wait-for",
+                "recorder",
+                "--algorithm",
+                self.algorithm,
+            ],
+            "coordinator",
+        )
         for bid in sc.building_ids:
-            self._spawn(f"agent-{bid}", "agents", [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg],
-                        "agent")
-        (self.out / "processes.json").write_text(json.dumps(
-            {"run_id": self.run_id, "endpoint": self.endpoint, "launcher": os.getpid(),
-             "processes": {n: c.pid for n, c in self.children.items()}}, indent=1))
+            self._spawn(
+                f"agent-{bid}", "agents", [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg], "agent"
+            )
+        (self.out / "processes.json").write_text(
+            json.dumps(
+                {
+                    "run_id": self.run_id,
+                    "endpoint": self.endpoint,
+                    "launcher": os.getpid(),
+                    "processes": {n: c.pid for n, c in self.children.items()},
+                },
+                indent=1,
+            )
+        )
         threading.Thread(target=self._sample_rss, name="rss", daemon=True).start()
-        self._progress(f"run {self.run_id}: scenario {sc.name}, {len(sc.sites)} buildings, {sc.periods} periods "
-                       f"-> {self.out}")
+        self._progress(
+            f"run {self.run_id}: scenario {sc.name}, {len(sc.sites)} buildings, {sc.periods} periods -> {self.out}"
+        )
 
     def _sample_rss(self) -> None:
         import psutil
@@ -311,8 +365,10 @@ class Launcher:
                 extra = ""
                 if msg.missing_agents:
                     extra += f"  missing {','.join(msg.missing_agents)}"
-                self._progress(f"period {msg.period + 1:>4}/{self.scenario.periods}  agents {len(msg.accepted_u_m3_per_h):>3}"
-                               f"  rounds {msg.rounds_used}  t {time.monotonic() - self.t0:7.1f} s{extra}")
+                self._progress(
+                    f"period {msg.period + 1:>4}/{self.scenario.periods}  agents {len(msg.accepted_u_m3_per_h):>3}"
+                    f"  rounds {msg.rounds_used}  t {time.monotonic() - self.t0:7.1f} s{extra}"
+                )
             elif kind == "notice" and isinstance(msg, m.Notice) and msg.level in ("warning", "error"):
                 self._progress(f"  {msg.sender}: {msg.text}")
             elif kind == "end" and isinstance(msg, m.RunEnd):
@@ -413,22 +469,38 @@ class Launcher:
         local = {n: st.get("local_reason", "") for n, st in stats.items() if st.get("local_mode")}
         coord_rc = self.children["coordinator"].returncode
         all_keys = sorted(set(published) | set(recorded))
-        mismatch = {k: [published.get(k, 0), recorded.get(k, 0)] for k in all_keys
-                    if published.get(k, 0) != recorded.get(k, 0)}
+        mismatch = {
+            k: [published.get(k, 0), recorded.get(k, 0)] for k in all_keys if published.get(k, 0) != recorded.get(k, 0)
+        }
         periods = coord.get("periods", [])
-        overhead = [r["overhead_ms"] for p in periods for r in p.get("round_figures", []) if r.get("overhead_ms") is not None]
+        overhead = [
+            r["overhead_ms"] for p in periods for r in p.get("round_figures", []) if r.get("overhead_ms") is not None
+        ]
         return {
             "run_id": self.run_id,
-            "scenario": {"name": self.scenario.name, "source": self.scenario.source, "sha256": self.scenario.sha256,
-                         "buildings": len(self.scenario.sites), "periods": self.scenario.periods},
+            "scenario": {
+                "name": self.scenario.name,
+                "source": self.scenario.source,
+                "sha256": self.scenario.sha256,
+                "buildings": len(self.scenario.sites),
+                "periods": self.scenario.periods,
+            },
             "algorithm": self.algorithm,
             "periods_completed": int(coord.get("periods_completed", 0)),
             "end_reason": coord.get("end_reason", "coordinator gone" if coord_rc not in (0, None) else ""),
             "interrupted": self.stop_requested is not None,
             "endpoint": self.endpoint,
-            "security": ({"enabled": True, "tls": self.security.tls, "auth": self.security.auth,
-                          "access_control": self.security.access_control,
-                          "configs": str(self.out / "security" / "zenoh")} if self.secure else {"enabled": False}),
+            "security": (
+                {
+                    "enabled": True,
+                    "tls": self.security.tls,
+                    "auth": self.security.auth,
+                    "access_control": self.security.access_control,
+                    "configs": str(self.out / "security" / "zenoh"),
+                }
+                if self.secure
+                else {"enabled": False}
+            ),
             "processes": {n: c.pid for n, c in self.children.items()},
             "exit_codes": {n: c.returncode for n, c in self.children.items()},
             "published": published,
@@ -461,8 +533,9 @@ class Launcher:
         mcap = self.out / "traffic.mcap"
         if mcap.exists():
             try:
-                summ["kpi_totals"], rows = write_kpis(mcap, self.scenario, self.out, summ["coordination"],
-                                                      title=f"{self.scenario.name} — {self.run_id}")
+                summ["kpi_totals"], rows = write_kpis(
+                    mcap, self.scenario, self.out, summ["coordination"], title=f"{self.scenario.name} — {self.run_id}"
+                )
                 summ["city"] = city_figures(rows, self.scenario, summ.get("wells", []), summ["outcome"])
             except GridError as exc:
                 log.error("KPIs failed: %s", exc)

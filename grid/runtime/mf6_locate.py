@@ -90,6 +90,8 @@ def require_mf6(*, exe: bool = True, lib: bool = True, field: str = "aquifer.bac
     paths = locate_mf6()
     missing = [p for need, p in ((exe, paths.exe_problem), (lib, paths.lib_problem)) if need and p]
     if missing:
-        raise ConfigError(field, "mf6", "'embedded', or 'mf6' with MODFLOW 6 installed", "; ".join(missing) + "; " + INSTALL_HINT)
+        raise ConfigError(
+            field, "mf6", "'embedded', or 'mf6' with MODFLOW 6 installed", "; ".join(missing) + "; " + INSTALL_HINT
+        )
     log.debug("MODFLOW 6: exe %s, lib %s", paths.exe, paths.lib)
     return paths

@@ -25,8 +25,9 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +39,7 @@ class StopFlag:
         self._event = threading.Event()
         self.signal: int | None = None
 
-    def install(self) -> "StopFlag":
+    def install(self) -> StopFlag:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
         return self
@@ -94,20 +95,36 @@ def read_stats(path: str | os.PathLike) -> dict[str, Any] | None:
 
 
 def add_common_args(parser: argparse.ArgumentParser, *, need_run_id: bool = True) -> None:
-    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable); default "
-                             "from $GRID_CONNECT or tcp/127.0.0.1:7447")
-    parser.add_argument("--zenoh-config", default=None, metavar="FILE",
-                        help="a Zenoh JSON5 config file (TLS, auth, access control); "
-                             "endpoints and scouting set here are applied on top")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable); default from $GRID_CONNECT or tcp/127.0.0.1:7447",
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="a Zenoh JSON5 config file (TLS, auth, access control); "
+        "endpoints and scouting set here are applied on top",
+    )
     if need_run_id:
-        parser.add_argument("--run-id", default=os.environ.get("GRID_RUN_ID"),
-                            required=os.environ.get("GRID_RUN_ID") is None,
-                            help="run identifier (the ates/<run_id>/ key space); default $GRID_RUN_ID")
-    parser.add_argument("--stats-file", default=None, metavar="PATH",
-                        help="write this process's counters (JSON) here after each period and at exit")
-    parser.add_argument("--parent-pid", type=int, default=None,
-                        help="exit when this parent process is gone (set by the launcher)")
+        parser.add_argument(
+            "--run-id",
+            default=os.environ.get("GRID_RUN_ID"),
+            required=os.environ.get("GRID_RUN_ID") is None,
+            help="run identifier (the ates/<run_id>/ key space); default $GRID_RUN_ID",
+        )
+    parser.add_argument(
+        "--stats-file",
+        default=None,
+        metavar="PATH",
+        help="write this process's counters (JSON) here after each period and at exit",
+    )
+    parser.add_argument(
+        "--parent-pid", type=int, default=None, help="exit when this parent process is gone (set by the launcher)"
+    )
     parser.add_argument("--log-level", default=None)
 
 
@@ -132,10 +149,10 @@ def run_scenario_process(name: str, args: argparse.Namespace, serve: Callable[[A
     A :class:`grid.errors.GridError` anywhere prints ``<name>: error: ...`` on
     one line and gives exit status 2; the bus is closed in every case.
     """
-    from grid.runtime.bus import open_bus
     from grid.errors import GridError
-    from grid.runtime.logsetup import configure_logging
     from grid.protocol.scenario import load_scenario
+    from grid.runtime.bus import open_bus
+    from grid.runtime.logsetup import configure_logging
 
     configure_logging(args.log_level, process_name=name)
     stop = StopFlag().install()

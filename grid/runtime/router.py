@@ -15,8 +15,8 @@ import argparse
 import logging
 import sys
 
-from grid.runtime.bus import BusConfig, ZenohBus
 from grid.errors import BusError
+from grid.runtime.bus import BusConfig, ZenohBus
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, watch_parent
 
@@ -25,10 +25,16 @@ log = logging.getLogger("grid.runtime.router")
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m grid.runtime.router", description=__doc__.splitlines()[0])
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable); default tcp/127.0.0.1:7447")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="another router to connect to (multi-host)")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable); default tcp/127.0.0.1:7447",
+    )
+    p.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT", help="another router to connect to (multi-host)"
+    )
     p.add_argument("--zenoh-config", default=None, metavar="FILE")
     p.add_argument("--parent-pid", type=int, default=None)
     p.add_argument("--log-level", default=None)

@@ -24,9 +24,9 @@ import ipaddress
 import json
 import os
 import secrets
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 from grid.errors import ConfigError
 
@@ -69,33 +69,46 @@ def _key():
 def _pem_key(key) -> bytes:
     from cryptography.hazmat.primitives import serialization
 
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
 
 
-def _cert(subject_cn: str, key, issuer_cn: str, issuer_key, *, ca: bool, hosts: Iterable[str] = (),
-          days: int = 365):
+def _cert(subject_cn: str, key, issuer_cn: str, issuer_key, *, ca: bool, hosts: Iterable[str] = (), days: int = 365):
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-    now = _dt.datetime.now(_dt.timezone.utc)
-    b = (x509.CertificateBuilder()
-         .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn)]))
-         .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer_cn)]))
-         .public_key(key.public_key())
-         .serial_number(x509.random_serial_number())
-         .not_valid_before(now - _dt.timedelta(minutes=5))
-         .not_valid_after(now + _dt.timedelta(days=days))
-         .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True))
+    now = _dt.datetime.now(_dt.UTC)
+    b = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn)]))
+        .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer_cn)]))
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - _dt.timedelta(minutes=5))
+        .not_valid_after(now + _dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
+    )
     if ca:
-        b = b.add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                          content_commitment=False, key_encipherment=False,
-                                          data_encipherment=False, key_agreement=False,
-                                          encipher_only=False, decipher_only=False), critical=True)
+        b = b.add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
     else:
-        b = b.add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                   ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        b = b.add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False
+        )
         names = _names(hosts)
         if names:
             b = b.add_extension(x509.SubjectAlternativeName(names), critical=False)
@@ -138,8 +151,12 @@ def check_cert_folder(folder: str | os.PathLike, roles: Iterable[str]) -> CertSe
     need = [certs.ca_cert, certs.credentials] + [p for r in certs.roles for p in (certs.cert(r), certs.key(r))]
     missing = [p.name for p in need if not p.exists()]
     if missing:
-        raise ConfigError("security.certs_dir", str(folder), "a folder made by `grid certs` for the scenario's "
-                          "roles (missing: " + ", ".join(missing[:5]) + ("…" if len(missing) > 5 else "") + ")")
+        raise ConfigError(
+            "security.certs_dir",
+            str(folder),
+            "a folder made by `grid certs` for the scenario's "
+            "roles (missing: " + ", ".join(missing[:5]) + ("…" if len(missing) > 5 else "") + ")",
+        )
     return certs
 
 
@@ -149,8 +166,14 @@ def check_role(role: str) -> str:
     return role
 
 
-def make_certs(folder: str | os.PathLike, roles: Iterable[str], hosts: Iterable[str] = ("127.0.0.1", "localhost"),
-               days: int = 365, ca_name: str = "ates-grid CA", keep_ca_key: bool = True) -> CertSet:
+def make_certs(
+    folder: str | os.PathLike,
+    roles: Iterable[str],
+    hosts: Iterable[str] = ("127.0.0.1", "localhost"),
+    days: int = 365,
+    ca_name: str = "ates-grid CA",
+    keep_ca_key: bool = True,
+) -> CertSet:
     """A CA and one certificate per role (common name = role); ``router``'s names ``hosts``.
 
     Without ``keep_ca_key`` the CA's private key is never written (a throw-away CA
@@ -199,13 +222,18 @@ def role_permissions(role: str) -> Permissions:
         return Permissions(
             put=("clock", "coord/**", "notice/coordinator", "permits/*/reply"),
             subscribe=("agents/*/plan", "agents/*/applied", "aquifer/state", "permits/*/request"),
-            tokens=("coord/alive",), watch=("agents/*/alive", "*/alive"),
-            query=("aquifer/interaction",))
+            tokens=("coord/alive",),
+            watch=("agents/*/alive", "*/alive"),
+            query=("aquifer/interaction",),
+        )
     if role == "aquifer":
         return Permissions(
             put=("aquifer/**", "notice/aquifer"),
             subscribe=("agents/*/applied", "coord/decision", "clock", "coord/end", "permits/*/reply"),
-            tokens=("aquifer/alive",), watch=("coord/alive",), queryable=("aquifer/interaction",))
+            tokens=("aquifer/alive",),
+            watch=("coord/alive",),
+            queryable=("aquifer/interaction",),
+        )
     if role in OBSERVERS:
         return Permissions(subscribe=("**",), tokens=(f"{role}/alive",), watch=("**",))
     if role == "router":
@@ -216,7 +244,8 @@ def role_permissions(role: str) -> Permissions:
         put=(f"agents/{b}/**", f"permits/{b}/request", f"notice/{b}"),
         subscribe=("clock", "coord/round", "coord/decision", "coord/end", "aquifer/state", f"permits/{b}/reply"),
         tokens=(f"agents/{b}/alive", f"claims/{b}/*"),
-        watch=("coord/alive", f"agents/{b}/alive", f"claims/{b}/*"))
+        watch=("coord/alive", f"agents/{b}/alive", f"claims/{b}/*"),
+    )
 
 
 def _keys(root: str, rel: Iterable[str]) -> list[str]:
@@ -238,11 +267,19 @@ def acl_policy(roles: Iterable[str], run_id: str | None = None, *, mtls: bool = 
         p = role_permissions(role)
         ids = []
 
+        # called only inside this iteration, so binding role and ids late is correct
         def rule(name: str, flow: str, messages: list[str], keys: list[str]) -> None:
             if keys:
-                rules.append({"id": f"{role}:{name}", "permission": "allow", "flows": [flow],
-                              "messages": messages, "key_exprs": keys})
-                ids.append(f"{role}:{name}")
+                rules.append(
+                    {
+                        "id": f"{role}:{name}",  # noqa: B023
+                        "permission": "allow",
+                        "flows": [flow],
+                        "messages": messages,
+                        "key_exprs": keys,
+                    }
+                )
+                ids.append(f"{role}:{name}")  # noqa: B023
 
         flush = ["ates/_flush/**"]
         rule("put", "ingress", ["put", "delete"], _keys(root, p.put))
@@ -263,23 +300,35 @@ def acl_policy(roles: Iterable[str], run_id: str | None = None, *, mtls: bool = 
             subj["cert_common_names"] = [role]
         subjects.append(subj)
         policies.append({"id": f"policy:{role}", "rules": ids, "subjects": [subj["id"]]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 # --------------------------------------------------------------------------- zenoh configuration files
 
 
-def router_config(certs: CertSet, roles: Iterable[str], run_id: str | None, *, tls: bool = True,
-                  auth: bool = True, access_control: bool = True, path_root: str | None = None,
-                  mtls: bool = True) -> dict:
+def router_config(
+    certs: CertSet,
+    roles: Iterable[str],
+    run_id: str | None,
+    *,
+    tls: bool = True,
+    auth: bool = True,
+    access_control: bool = True,
+    path_root: str | None = None,
+    mtls: bool = True,
+) -> dict:
     """The router's Zenoh configuration (endpoints are given on its command line)."""
     at = (lambda p: f"{path_root}/{p.name}") if path_root else (lambda p: str(p.resolve()))
     conf: dict = {"transport": {}}
     if tls:
-        conf["transport"]["link"] = {"tls": {
-            "listen_private_key": at(certs.key("router")), "listen_certificate": at(certs.cert("router")),
-            "root_ca_certificate": at(certs.ca_cert), "enable_mtls": bool(mtls)}}
+        conf["transport"]["link"] = {
+            "tls": {
+                "listen_private_key": at(certs.key("router")),
+                "listen_certificate": at(certs.cert("router")),
+                "root_ca_certificate": at(certs.ca_cert),
+                "enable_mtls": bool(mtls),
+            }
+        }
     if auth:
         conf["transport"]["auth"] = {"usrpwd": {"dictionary_file": at(certs.credentials)}}
     if access_control:
@@ -287,15 +336,24 @@ def router_config(certs: CertSet, roles: Iterable[str], run_id: str | None, *, t
     return conf
 
 
-def client_config(certs: CertSet, role: str, *, tls: bool = True, auth: bool = True,
-                  path_root: str | None = None, password: str | None = None, mtls: bool = True) -> dict:
+def client_config(
+    certs: CertSet,
+    role: str,
+    *,
+    tls: bool = True,
+    auth: bool = True,
+    path_root: str | None = None,
+    password: str | None = None,
+    mtls: bool = True,
+) -> dict:
     at = (lambda p: f"{path_root}/{p.name}") if path_root else (lambda p: str(p.resolve()))
     conf: dict = {"transport": {}}
     if tls:
         tls_conf: dict[str, str | bool] = {"root_ca_certificate": at(certs.ca_cert)}
         if mtls and certs.cert(role).exists():
-            tls_conf.update(connect_private_key=at(certs.key(role)), connect_certificate=at(certs.cert(role)),
-                            enable_mtls=True)
+            tls_conf.update(
+                connect_private_key=at(certs.key(role)), connect_certificate=at(certs.cert(role)), enable_mtls=True
+            )
         conf["transport"]["link"] = {"tls": tls_conf}
     if auth:
         pwd = password if password is not None else certs.passwords()[role]
@@ -303,23 +361,36 @@ def client_config(certs: CertSet, role: str, *, tls: bool = True, auth: bool = T
     return conf
 
 
-def write_configs(certs: CertSet, run_id: str | None, out: str | os.PathLike | None = None, *,
-                  tls: bool = True, auth: bool = True, access_control: bool = True,
-                  path_root: str | None = None, mtls: bool = True) -> dict[str, Path]:
+def write_configs(
+    certs: CertSet,
+    run_id: str | None,
+    out: str | os.PathLike | None = None,
+    *,
+    tls: bool = True,
+    auth: bool = True,
+    access_control: bool = True,
+    path_root: str | None = None,
+    mtls: bool = True,
+) -> dict[str, Path]:
     """``router.json5`` and ``<role>.json5`` for every other role into ``out`` (default: the cert folder)."""
     out = Path(out) if out else certs.folder
     out.mkdir(parents=True, exist_ok=True)
     files = {}
-    rc = router_config(certs, certs.roles, run_id, tls=tls, auth=auth, access_control=access_control,
-                       path_root=path_root, mtls=mtls)
+    rc = router_config(
+        certs, certs.roles, run_id, tls=tls, auth=auth, access_control=access_control, path_root=path_root, mtls=mtls
+    )
     files["router"] = out / "router.json5"
     _write_secret(files["router"], json.dumps(rc, indent=1).encode())
     for role in certs.roles:
         if role == "router":
             continue
         files[role] = out / f"{role}.json5"
-        _write_secret(files[role], json.dumps(client_config(certs, role, tls=tls, auth=auth, path_root=path_root,
-                                                            mtls=mtls), indent=1).encode())
+        _write_secret(
+            files[role],
+            json.dumps(
+                client_config(certs, role, tls=tls, auth=auth, path_root=path_root, mtls=mtls), indent=1
+            ).encode(),
+        )
     return files
 
 

@@ -37,15 +37,15 @@ import time
 import tomllib
 import uuid
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from grid.errors import ConfigError
-from grid.study.outcomes import (SCALAR_OUTCOMES, SERIES_OUTCOMES, STATUS_OUTCOMES, empty_outcomes,
-                                 read_outcomes)
+from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_OUTCOMES, STATUS_OUTCOMES, empty_outcomes, read_outcomes
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +62,10 @@ RUN_LOG = "grid_run.log"
 #: ``map``: study value -> scenario value; ``scale``: the value multiplies the base scenario's.
 KNOWN_LEVERS: dict[str, dict[str, Any]] = {
     "spacing_factor": {"key": "buildings.spacing_factor"},
-    "coordination": {"key": "coordination.algorithm",
-                     "map": {"off": "accept", "admm": "admm", "centralized": "centralized"}},
+    "coordination": {
+        "key": "coordination.algorithm",
+        "map": {"off": "accept", "admm": "admm", "centralized": "centralized"},
+    },
     "interaction_limit_k": {"key": "coordination.interaction_limit_k"},
     "balance_window": {"key": "coordination.balance_window"},
     "same_kind_factor": {"key": "buildings.same_kind_factor"},
@@ -141,7 +143,9 @@ def study_path(name_or_path: str | Path) -> Path:
     if text.endswith(".toml") or "/" in text or Path(text).is_file():
         p = Path(text)
         if not p.is_file():
-            raise ConfigError("study", text, "an existing .toml file or a shipped study: " + ", ".join(shipped_studies()))
+            raise ConfigError(
+                "study", text, "an existing .toml file or a shipped study: " + ", ".join(shipped_studies())
+            )
         return p
     from importlib import resources
 
@@ -287,8 +291,11 @@ def _resolve_param(name: str, spec: ParamSpec, role: str, base: dict[str, Any]) 
         if role != "uncertainty":
             raise ConfigError(where, name, "the seed is an uncertainty (uncertainties.seed), not a lever")
         if values is not None or low is not None or high is not None:
-            raise ConfigError(where, values if values is not None else [low, high],
-                              "no values or range: the seeds are seed, seed + 1, ... (study seed and --seeds)")
+            raise ConfigError(
+                where,
+                values if values is not None else [low, high],
+                "no values or range: the seeds are seed, seed + 1, ... (study seed and --seeds)",
+            )
         return Param(name, role, keys, None, None, None, True, None, None, False)
     if values is not None:
         if low is not None or high is not None:
@@ -341,19 +348,28 @@ class Study:
     @property
     def identity(self) -> dict[str, Any]:
         """What makes two studies the same (stored in study.json, compared on --resume)."""
-        return {"format": STUDY_FORMAT, "name": self.name, "quick": self.quick, "seed": self.spec.seed,
-                "seeds": self.seeds, "base_sha256": self.base_sha256, "base_raw": self.base_raw,
-                "levers": [dataclasses.asdict(p) for p in self.levers],
-                "uncertainties": [dataclasses.asdict(p) for p in self.uncertainties],
-                "lever_design": self.lever_design, "lever_samples": self.lever_samples}
+        return {
+            "format": STUDY_FORMAT,
+            "name": self.name,
+            "quick": self.quick,
+            "seed": self.spec.seed,
+            "seeds": self.seeds,
+            "base_sha256": self.base_sha256,
+            "base_raw": self.base_raw,
+            "levers": [dataclasses.asdict(p) for p in self.levers],
+            "uncertainties": [dataclasses.asdict(p) for p in self.uncertainties],
+            "lever_design": self.lever_design,
+            "lever_samples": self.lever_samples,
+        }
 
     @property
     def identity_sha256(self) -> str:
         return hashlib.sha256(json.dumps(self.identity, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def resolve_study(spec: StudySpec, *, spec_path: Path | None = None, seeds: int | None = None,
-                  quick: bool = False) -> Study:
+def resolve_study(
+    spec: StudySpec, *, spec_path: Path | None = None, seeds: int | None = None, quick: bool = False
+) -> Study:
     """Check every lever, uncertainty and override against the scenario schema (ConfigError naming the key)."""
     from grid.protocol.scenario import parse_scenario, scenario_path
 
@@ -363,7 +379,7 @@ def resolve_study(spec: StudySpec, *, spec_path: Path | None = None, seeds: int 
         raise ConfigError("--quick", True, f"a study with a [quick] table (study {spec.name!r} has none)")
     base_ref = spec.base
     if spec_path is not None and (base_ref.endswith(".toml") or "/" in base_ref):
-        candidate = (spec_path.parent / base_ref)
+        candidate = spec_path.parent / base_ref
         base_ref = str(candidate) if candidate.is_file() else base_ref
     try:
         bpath = scenario_path(base_ref)
@@ -397,30 +413,52 @@ def resolve_study(spec: StudySpec, *, spec_path: Path | None = None, seeds: int 
     levers = [_resolve_param(n, p, "lever", base_raw) for n, p in lever_specs.items()]
     uncertainties = [_resolve_param(n, p, "uncertainty", base_raw) for n, p in spec.uncertainties.items()]
     if sum(p.is_seed for p in uncertainties) != 1:
-        raise ConfigError("uncertainties", list(spec.uncertainties), "exactly one seed uncertainty ([uncertainties.seed])")
+        raise ConfigError(
+            "uncertainties", list(spec.uncertainties), "exactly one seed uncertainty ([uncertainties.seed])"
+        )
     seen: dict[str, str] = {}
     for p in levers + uncertainties:
         for key in p.keys:
             if key in seen:
-                raise ConfigError(f"{'levers' if p.role == 'lever' else 'uncertainties'}.{p.name}.key", key,
-                                  f"a key no other lever or uncertainty sets (also set by {seen[key]})")
+                raise ConfigError(
+                    f"{'levers' if p.role == 'lever' else 'uncertainties'}.{p.name}.key",
+                    key,
+                    f"a key no other lever or uncertainty sets (also set by {seen[key]})",
+                )
             seen[key] = p.name
     if spec.lever_design == "latin_hypercube":
         if spec.lever_samples < 1:
-            raise ConfigError("lever_samples", spec.lever_samples, "an integer >= 1 with lever_design = latin_hypercube")
+            raise ConfigError(
+                "lever_samples", spec.lever_samples, "an integer >= 1 with lever_design = latin_hypercube"
+            )
     else:
         for p in levers:
             if p.values is None and p.levels is None:
-                raise ConfigError(f"levers.{p.name}.levels", None,
-                                  "an integer >= 1 for a range lever in a full factorial design (or give values)")
+                raise ConfigError(
+                    f"levers.{p.name}.levels",
+                    None,
+                    "an integer >= 1 for a range lever in a full factorial design (or give values)",
+                )
     try:
         sc = parse_scenario(copy.deepcopy(base_raw))
     except ConfigError as exc:
         raise ConfigError(f"base ({spec.base} with the overrides): {exc.field}", exc.value, exc.allowed) from None
-    return Study(spec=spec, name=spec.name + ("-quick" if quick else ""), quick=quick, seeds=n_seeds,
-                 timeout_s=timeout_s, base_name=spec.base, base_sha256=hashlib.sha256(raw_bytes).hexdigest(),
-                 base_raw=base_raw, periods=sc.periods, buildings=sc.buildings.count, levers=levers,
-                 uncertainties=uncertainties, lever_design=spec.lever_design, lever_samples=spec.lever_samples)
+    return Study(
+        spec=spec,
+        name=spec.name + ("-quick" if quick else ""),
+        quick=quick,
+        seeds=n_seeds,
+        timeout_s=timeout_s,
+        base_name=spec.base,
+        base_sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        base_raw=base_raw,
+        periods=sc.periods,
+        buildings=sc.buildings.count,
+        levers=levers,
+        uncertainties=uncertainties,
+        lever_design=spec.lever_design,
+        lever_samples=spec.lever_samples,
+    )
 
 
 # --------------------------------------------------------------------------- the design
@@ -451,8 +489,11 @@ def _workbench():
 
 def fixed_values(study: Study) -> dict[str, Any]:
     """Levers and uncertainties with a single value: workbench constants, not parameters."""
-    return {p.name: _plain(p.values[0]) for p in study.levers + study.uncertainties
-            if p.values is not None and len(p.values) == 1}
+    return {
+        p.name: _plain(p.values[0])
+        for p in study.levers + study.uncertainties
+        if p.values is not None and len(p.values) == 1
+    }
 
 
 def workbench_parameters(study: Study) -> tuple[list[Any], list[Any]]:
@@ -472,8 +513,10 @@ def workbench_parameters(study: Study) -> tuple[list[Any], list[Any]]:
             return ema.IntegerParameter(p.name, int(p.low), int(p.high))
         return ema.RealParameter(p.name, p.low, p.high)
 
-    return ([make(p) for p in study.uncertainties if p.name not in fixed],
-            [make(p) for p in study.levers if p.name not in fixed])
+    return (
+        [make(p) for p in study.uncertainties if p.name not in fixed],
+        [make(p) for p in study.levers if p.name not in fixed],
+    )
 
 
 def build_design(study: Study) -> dict[str, Any]:
@@ -489,15 +532,20 @@ def build_design(study: Study) -> dict[str, Any]:
         if not lever_params:
             lever_designs = [{}]
         elif study.lever_design == "latin_hypercube":
-            lever_designs = list(samplers.sample_parameters(lever_params, study.lever_samples,
-                                                            samplers.LHSSampler(), ema.Policy))
+            lever_designs = list(
+                samplers.sample_parameters(lever_params, study.lever_samples, samplers.LHSSampler(), ema.Policy)
+            )
         else:
             levels = max([p.levels or 1 for p in study.levers])
-            lever_designs = list(samplers.sample_parameters(lever_params, levels,
-                                                            samplers.FullFactorialSampler(), ema.Policy))
+            lever_designs = list(
+                samplers.sample_parameters(lever_params, levels, samplers.FullFactorialSampler(), ema.Policy)
+            )
         others = [u for u in unc_params if u.name != seed_name]
-        other_designs = (list(samplers.sample_parameters(others, study.seeds, samplers.LHSSampler(), ema.Scenario))
-                         if others else [{} for _ in range(study.seeds)])
+        other_designs = (
+            list(samplers.sample_parameters(others, study.seeds, samplers.LHSSampler(), ema.Scenario))
+            if others
+            else [{} for _ in range(study.seeds)]
+        )
     finally:
         np.random.set_state(state)
     seed_param = next(p for p in study.uncertainties if p.is_seed)
@@ -525,14 +573,30 @@ def build_design(study: Study) -> dict[str, Any]:
             scenario_values: dict[str, Any] = {}
             for n, v in values.items():
                 scenario_values.update(params[n].scenario_values(v, study.base_raw))
-            experiments.append({"folder": f"{pol['name']}_{scn['name']}", "policy": pol["name"],
-                                "scenario": scn["name"], "levers": pol["levers"],
-                                "uncertainties": scn["uncertainties"], "scenario_values": scenario_values,
-                                "key": canon(values)})
-    return {"format": STUDY_FORMAT, "study": study.name, "identity_sha256": study.identity_sha256,
-            "periods": study.periods, "timeout_s": study.timeout_s, "lever_names": lever_names,
-            "uncertainty_names": unc_names, "base_raw": study.base_raw, "policies": policies,
-            "scenarios": scenarios, "experiments": experiments}
+            experiments.append(
+                {
+                    "folder": f"{pol['name']}_{scn['name']}",
+                    "policy": pol["name"],
+                    "scenario": scn["name"],
+                    "levers": pol["levers"],
+                    "uncertainties": scn["uncertainties"],
+                    "scenario_values": scenario_values,
+                    "key": canon(values),
+                }
+            )
+    return {
+        "format": STUDY_FORMAT,
+        "study": study.name,
+        "identity_sha256": study.identity_sha256,
+        "periods": study.periods,
+        "timeout_s": study.timeout_s,
+        "lever_names": lever_names,
+        "uncertainty_names": unc_names,
+        "base_raw": study.base_raw,
+        "policies": policies,
+        "scenarios": scenarios,
+        "experiments": experiments,
+    }
 
 
 # --------------------------------------------------------------------------- one experiment
@@ -619,13 +683,24 @@ def run_experiment(study_dir: str, session: str, main_pid: int, **values: Any) -
     outcomes, sources = read_outcomes(folder, periods)
     if status == "ok" and not (outcomes["periods_completed"] == periods):
         status, reason = "failed", f"summary.json: periods_completed = {outcomes['periods_completed']} of {periods}"
-    record = {"folder": exp["folder"], "policy": exp["policy"], "scenario": exp["scenario"],
-              "levers": exp["levers"], "uncertainties": exp["uncertainties"],
-              "scenario_values": exp["scenario_values"], "status": status, "reason": reason,
-              "exit_code": exit_code, "wall_s": round(wall_s, 3), "subprocess_wall_s": run_s,
-              "started_unix": round(started, 3), "session": session, "pid": os.getpid(),
-              "scalars": _finite_or_none({k: outcomes[k] for k in SCALAR_OUTCOMES + ("periods_completed", "run_wall_s")}),
-              "sources": sources}
+    record = {
+        "folder": exp["folder"],
+        "policy": exp["policy"],
+        "scenario": exp["scenario"],
+        "levers": exp["levers"],
+        "uncertainties": exp["uncertainties"],
+        "scenario_values": exp["scenario_values"],
+        "status": status,
+        "reason": reason,
+        "exit_code": exit_code,
+        "wall_s": round(wall_s, 3),
+        "subprocess_wall_s": run_s,
+        "started_unix": round(started, 3),
+        "session": session,
+        "pid": os.getpid(),
+        "scalars": _finite_or_none({k: outcomes[k] for k in SCALAR_OUTCOMES + ("periods_completed", "run_wall_s")}),
+        "sources": sources,
+    }
     _write_json_atomic(folder / EXPERIMENT_JSON, record)
     return _outcomes_of(folder, record, periods, outcomes)
 
@@ -638,8 +713,9 @@ def _read_record(folder: Path) -> dict[str, Any] | None:
     return rec if isinstance(rec, dict) and rec.get("status") in ("ok", "failed") else None
 
 
-def _outcomes_of(folder: Path, record: dict[str, Any], periods: int,
-                 outcomes: dict[str, Any] | None = None) -> dict[str, Any]:
+def _outcomes_of(
+    folder: Path, record: dict[str, Any], periods: int, outcomes: dict[str, Any] | None = None
+) -> dict[str, Any]:
     if outcomes is None:
         outcomes, _ = read_outcomes(folder, periods)
     outcomes = dict(outcomes)
@@ -647,7 +723,9 @@ def _outcomes_of(folder: Path, record: dict[str, Any], periods: int,
     return outcomes
 
 
-def _execute(sdir: Path, folder: Path, exp: dict[str, Any], design: dict[str, Any]) -> tuple[str, str, int | None, float | None]:
+def _execute(
+    sdir: Path, folder: Path, exp: dict[str, Any], design: dict[str, Any]
+) -> tuple[str, str, int | None, float | None]:
     """Write the derived scenario and run it; (status, reason, exit code, subprocess wall s)."""
     import tomli_w
 
@@ -657,23 +735,42 @@ def _execute(sdir: Path, folder: Path, exp: dict[str, Any], design: dict[str, An
     for key, value in exp["scenario_values"].items():
         set_key(raw, key, value)
     toml_path = folder / "scenario.toml"
-    toml_path.write_text(f"# experiment {exp['folder']} of study {design['study']}: the base scenario with\n"
-                         f"# {json.dumps(exp['scenario_values'])}\n" + tomli_w.dumps(raw))
+    toml_path.write_text(
+        f"# experiment {exp['folder']} of study {design['study']}: the base scenario with\n"
+        f"# {json.dumps(exp['scenario_values'])}\n" + tomli_w.dumps(raw)
+    )
     try:
         parse_scenario(copy.deepcopy(raw))
     except ConfigError as exc:
         return "failed", f"invalid scenario: {exc}", None, None
     run_id = _safe(f"{design['study']}-{exp['folder']}")[:80]
-    cmd = [sys.executable, "-m", "grid", "--log-level", "WARNING", "run", str(toml_path), "--out", str(folder),
-           "--no-live-view", "--run-id", run_id]
+    cmd = [
+        sys.executable,
+        "-m",
+        "grid",
+        "--log-level",
+        "WARNING",
+        "run",
+        str(toml_path),
+        "--out",
+        str(folder),
+        "--no-live-view",
+        "--run-id",
+        run_id,
+    ]
     timeout_s = float(design["timeout_s"])
     stop = sdir / STOP_FILE
     t0 = time.monotonic()
     with open(folder / RUN_LOG, "wb") as logf:
         try:
-            proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True,
-                                    preexec_fn=_set_parent_death_signal if sys.platform.startswith("linux") else None)
+            proc = subprocess.Popen(
+                cmd,
+                stdout=logf,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                preexec_fn=_set_parent_death_signal if sys.platform.startswith("linux") else None,
+            )
         except OSError as exc:
             return "failed", f"could not start grid run: {exc}", None, None
         why = ""
@@ -766,24 +863,44 @@ def prepare_folder(study: Study, out: Path, resume: bool) -> tuple[dict[str, Any
         except ValueError:
             held = {}
         if held.get("identity_sha256") != study.identity_sha256:
-            raise ConfigError("--out", str(out), f"a new folder or one holding this same study: it holds another study "
-                              f"({held.get('name', '?')!r}, {held.get('seeds', '?')} seeds"
-                              f"{', quick' if held.get('quick') else ''})")
+            raise ConfigError(
+                "--out",
+                str(out),
+                f"a new folder or one holding this same study: it holds another study "
+                f"({held.get('name', '?')!r}, {held.get('seeds', '?')} seeds"
+                f"{', quick' if held.get('quick') else ''})",
+            )
         if not resume:
-            raise ConfigError("--resume", False, f"given to continue the study in {out} (it holds this study "
-                              "already), or another --out")
+            raise ConfigError(
+                "--resume",
+                False,
+                f"given to continue the study in {out} (it holds this study already), or another --out",
+            )
         design = json.loads((out / DESIGN_JSON).read_text())
     else:
         if out.is_dir() and any(out.iterdir()):
-            raise ConfigError("--out", str(out), "a new or empty folder, or one holding this same study "
-                              "(it holds other files and no study.json)")
+            raise ConfigError(
+                "--out",
+                str(out),
+                "a new or empty folder, or one holding this same study (it holds other files and no study.json)",
+            )
         out.mkdir(parents=True, exist_ok=True)
         design = build_design(study)
         _write_json_atomic(out / DESIGN_JSON, design)
-        _write_json_atomic(sj, {"name": study.name, "description": study.spec.description, "quick": study.quick,
-                                "seeds": study.seeds, "seed": study.spec.seed, "base": study.base_name,
-                                "identity_sha256": study.identity_sha256, "identity": study.identity,
-                                "experiments": len(design["experiments"])})
+        _write_json_atomic(
+            sj,
+            {
+                "name": study.name,
+                "description": study.spec.description,
+                "quick": study.quick,
+                "seeds": study.seeds,
+                "seed": study.spec.seed,
+                "base": study.base_name,
+                "identity_sha256": study.identity_sha256,
+                "identity": study.identity,
+                "experiments": len(design["experiments"]),
+            },
+        )
     (out / STOP_FILE).unlink(missing_ok=True)
     done = sum(1 for e in design["experiments"] if _read_record(out / EXPERIMENTS_DIR / e["folder"]) is not None)
     return design, done
@@ -795,8 +912,11 @@ def workbench_model(study: Study, out: Path, session: str) -> Any:
     unc, lev = workbench_parameters(study)
     model.uncertainties = unc
     model.levers = lev
-    model.constants = [ema.Constant("study_dir", str(Path(out).resolve())), ema.Constant("session", session),
-                       ema.Constant("main_pid", os.getpid())]
+    model.constants = [
+        ema.Constant("study_dir", str(Path(out).resolve())),
+        ema.Constant("session", session),
+        ema.Constant("main_pid", os.getpid()),
+    ]
     model.constants += [ema.Constant(n, v) for n, v in fixed_values(study).items()]
     outs = [ema.ScalarOutcome(n) for n in SCALAR_OUTCOMES + STATUS_OUTCOMES]
     outs += [ema.TimeSeriesOutcome(n) for n in SERIES_OUTCOMES]
@@ -804,8 +924,9 @@ def workbench_model(study: Study, out: Path, session: str) -> Any:
     return model
 
 
-def _progress_callback(out: Path, design: dict[str, Any], fixed: dict[str, Any], session: str, jobs: int,
-                       progress: Callable[[str], None]):
+def _progress_callback(
+    out: Path, design: dict[str, Any], fixed: dict[str, Any], session: str, jobs: int, progress: Callable[[str], None]
+):
     from ema_workbench.em_framework.callbacks import DefaultCallback
 
     by_key = {e["key"]: e for e in design["experiments"]}
@@ -825,8 +946,16 @@ def _progress_callback(out: Path, design: dict[str, Any], fixed: dict[str, Any],
             self.i += 1
             self._store_case(experiment)
             self._store_outcomes(experiment.experiment_id, outcomes)
-            values = {n: (fixed[n] if n in fixed else experiment.policy[n] if n in design["lever_names"]
-                          else experiment.scenario[n]) for n in names}
+            values = {
+                n: (
+                    fixed[n]
+                    if n in fixed
+                    else experiment.policy[n]
+                    if n in design["lever_names"]
+                    else experiment.scenario[n]
+                )
+                for n in names
+            }
             exp = by_key.get(canon(values))
             rec = _read_record(out / EXPERIMENTS_DIR / exp["folder"]) if exp else None
             label = ", ".join(f"{n}={_fmt_value(_plain(values[n]))}" for n in names)
@@ -841,8 +970,10 @@ def _progress_callback(out: Path, design: dict[str, Any], fixed: dict[str, Any],
             left = total - self.i
             eta = left * float(np.mean(self.run_walls)) / max(1, jobs)
             what = "ok" if rec["status"] == "ok" else f"FAILED: {rec.get('reason', '')}"
-            progress(f"[{self.i}/{total}] {label}: {what} in {rec['wall_s']:.1f} s; {left} left, "
-                     f"about {_fmt_duration(eta)} to go")
+            progress(
+                f"[{self.i}/{total}] {label}: {what} in {rec['wall_s']:.1f} s; {left} left, "
+                f"about {_fmt_duration(eta)} to go"
+            )
 
     return Progress
 
@@ -890,8 +1021,9 @@ def _mpi_evaluator_class() -> type:
             from mpi4py.futures import MPIPoolExecutor
 
             # main=False: the workers do not import `python -m grid`'s __main__ (it would run the CLI)
-            self._pool = MPIPoolExecutor(max_workers=self.n_processes, main=False, initializer=_mpi_worker_init,
-                                         initargs=(self._msis,))
+            self._pool = MPIPoolExecutor(
+                max_workers=self.n_processes, main=False, initializer=_mpi_worker_init, initargs=(self._msis,)
+            )
             log.info("MPI pool with %s workers", getattr(self._pool, "_max_workers", self.n_processes))
             return self
 
@@ -936,16 +1068,21 @@ def run_study(study: Study, opts: StudyOptions) -> int:
     session = uuid.uuid4().hex
     total = len(design["experiments"])
     kind = opts.evaluator if opts.evaluator != "auto" else ("sequential" if opts.jobs <= 1 else "multiprocessing")
-    opts.progress(f"study {study.name}: {len(design['policies'])} policies x {len(design['scenarios'])} scenarios = "
-                  f"{total} experiments ({done} finished earlier, {total - done} to run) of {study.base_name} "
-                  f"({study.buildings} buildings, {study.periods} periods); evaluator {kind}"
-                  f"{f' with {opts.jobs} jobs' if kind == 'multiprocessing' else ''}; folder {out}")
+    opts.progress(
+        f"study {study.name}: {len(design['policies'])} policies x {len(design['scenarios'])} scenarios = "
+        f"{total} experiments ({done} finished earlier, {total - done} to run) of {study.base_name} "
+        f"({study.buildings} buildings, {study.periods} periods); evaluator {kind}"
+        f"{f' with {opts.jobs} jobs' if kind == 'multiprocessing' else ''}; folder {out}"
+    )
     model = workbench_model(study, out, session)
     fixed = fixed_values(study)
-    scenarios = [ema.Scenario(s["name"], **{k: v for k, v in s["uncertainties"].items() if k not in fixed})
-                 for s in design["scenarios"]]
-    policies = [ema.Policy(p["name"], **{k: v for k, v in p["levers"].items() if k not in fixed})
-                for p in design["policies"]]
+    scenarios = [
+        ema.Scenario(s["name"], **{k: v for k, v in s["uncertainties"].items() if k not in fixed})
+        for s in design["scenarios"]
+    ]
+    policies = [
+        ema.Policy(p["name"], **{k: v for k, v in p["levers"].items() if k not in fixed}) for p in design["policies"]
+    ]
     interrupted = threading.Event()
     old = None
 
@@ -954,8 +1091,10 @@ def run_study(study: Study, opts: StudyOptions) -> int:
             raise KeyboardInterrupt
         interrupted.set()
         (out / STOP_FILE).write_text(f"{time.time()}\n")
-        opts.progress("interrupt: stopping the running experiments (again to abort at once); "
-                      "the finished ones are kept, --resume runs the rest")
+        opts.progress(
+            "interrupt: stopping the running experiments (again to abort at once); "
+            "the finished ones are kept, --resume runs the rest"
+        )
 
     if threading.current_thread() is threading.main_thread():
         old = signal.signal(signal.SIGINT, on_sigint)
@@ -976,9 +1115,11 @@ def run_study(study: Study, opts: StudyOptions) -> int:
     n_missing = total - n_ok - n_failed
     if n_missing:
         (out / STOP_FILE).unlink(missing_ok=True)
-        opts.progress(f"interrupted: {n_ok + n_failed} of {total} experiments finished ({n_failed} failed) in "
-                      f"{wall_s:.0f} s; study.csv written; `grid study ... --out {out} --resume` runs the "
-                      f"other {n_missing}")
+        opts.progress(
+            f"interrupted: {n_ok + n_failed} of {total} experiments finished ({n_failed} failed) in "
+            f"{wall_s:.0f} s; study.csv written; `grid study ... --out {out} --resume` runs the "
+            f"other {n_missing}"
+        )
         return 130
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "still to be tested" of TimeSeriesOutcome.to_disk
@@ -989,6 +1130,8 @@ def run_study(study: Study, opts: StudyOptions) -> int:
     study_report.plot_tradeoff(rows, design, out / "tradeoff.png")
     for line in study_report.summary_lines(summary):
         opts.progress(line)
-    opts.progress(f"study {study.name}: {total} experiments ({n_ok} ok, {n_failed} failed) in {wall_s:.0f} s; "
-                  f"outputs: {out}/results.tar.gz, study.csv, summary.json, fig5.png, tradeoff.png")
+    opts.progress(
+        f"study {study.name}: {total} experiments ({n_ok} ok, {n_failed} failed) in {wall_s:.0f} s; "
+        f"outputs: {out}/results.tar.gz, study.csv, summary.json, fig5.png, tradeoff.png"
+    )
     return 0 if n_failed == 0 else 1

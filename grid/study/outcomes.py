@@ -51,16 +51,19 @@ SCALAR_SOURCES: dict[str, list[tuple[str, str]]] = {
     "ghg_reduction_t": [("summary", "city.ghg_reduction_t"), ("totals", "ghg_saved_t")],
     "ghg_reduction_pct": [("summary", "city.ghg_reduction_pct")],
     "mean_efficiency": [("summary", "city.mean_efficiency")],
-    "max_simulated_disturbance_k": [("summary", "city.max_simulated_disturbance_k"),
-                                    ("summary", "outcome.max_simulated_disturbance_k")],
+    "max_simulated_disturbance_k": [
+        ("summary", "city.max_simulated_disturbance_k"),
+        ("summary", "outcome.max_simulated_disturbance_k"),
+    ],
     "subsurface_use_fraction": [("summary", "city.subsurface_use_fraction")],
     "allocated_subsurface_m3": [("summary", "city.allocated_subsurface_m3")],
     "specific_ghg_saved_t_per_m3": [("summary", "city.specific_ghg_saved_t_per_m3")],
     "total_cost": [("summary", "city.total_cost"), ("summary", "outcome.total_cost")],
-    "interaction_violation_k": [("summary", "city.interaction_violation_k"),
-                                ("summary", "outcome.max_interaction_violation_k")],
-    "balance_violation_gj": [("summary", "city.balance_violation_gj"),
-                             ("summary", "outcome.max_balance_violation_gj")],
+    "interaction_violation_k": [
+        ("summary", "city.interaction_violation_k"),
+        ("summary", "outcome.max_interaction_violation_k"),
+    ],
+    "balance_violation_gj": [("summary", "city.balance_violation_gj"), ("summary", "outcome.max_balance_violation_gj")],
 }
 
 #: Scalars that fall back to the last finite value of a time series.
@@ -179,8 +182,9 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
         with np.errstate(invalid="ignore", divide="ignore"):
             pct = np.where(cum_ref > 0, 100.0 * np.cumsum(ref - emitted) / cum_ref, np.nan)
         out["series_ghg_reduction_pct"] = np.where(present, pct, np.nan)
-        src["series_ghg_reduction_pct"] = (f"derived: 100*cumsum({KPI_GHG_REFERENCE}-{KPI_GHG_EMITTED})"
-                                           f"/cumsum({KPI_GHG_REFERENCE}) of kpis.csv")
+        src["series_ghg_reduction_pct"] = (
+            f"derived: 100*cumsum({KPI_GHG_REFERENCE}-{KPI_GHG_EMITTED})/cumsum({KPI_GHG_REFERENCE}) of kpis.csv"
+        )
 
     for name, candidates in SCALAR_SOURCES.items():
         value, where = math.nan, "missing"
@@ -209,8 +213,9 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
         vol = _num(_dig(sc, f"{SCENARIO_BUILDINGS}.{SCENARIO_DESIGN_VOLUME}"))
         if math.isfinite(count) and math.isfinite(vol):
             out["allocated_subsurface_m3"] = allocated_volume_m3(vol, 2 * count)
-            src["allocated_subsurface_m3"] = ("derived: no permits in this run, every building's two wells "
-                                              "(pi R_th^2 H each, scenario.json)")
+            src["allocated_subsurface_m3"] = (
+                "derived: no permits in this run, every building's two wells (pi R_th^2 H each, scenario.json)"
+            )
     if src["specific_ghg_saved_t_per_m3"] == "missing":
         saved, vol = out["ghg_reduction_t"], out["allocated_subsurface_m3"]
         if math.isfinite(saved) and math.isfinite(vol) and vol > 0:

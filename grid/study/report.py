@@ -19,19 +19,25 @@ from typing import Any
 
 import numpy as np
 
-from grid.study.design import (COORDINATION_LEVER, EXPERIMENT_JSON, EXPERIMENTS_DIR, SPACING_LEVER, UNCOORDINATED,
-                        Study)
+from grid.study.design import COORDINATION_LEVER, EXPERIMENT_JSON, EXPERIMENTS_DIR, SPACING_LEVER, UNCOORDINATED, Study
 from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_COLUMNS
 
 log = logging.getLogger(__name__)
 
 #: outcomes compared with and without coordination (paired over the same seeds)
-EFFECT_OUTCOMES = ("mean_efficiency", "ghg_reduction_pct", "max_simulated_disturbance_k", "total_cost",
-                   "specific_ghg_saved_t_per_m3")
+EFFECT_OUTCOMES = (
+    "mean_efficiency",
+    "ghg_reduction_pct",
+    "max_simulated_disturbance_k",
+    "total_cost",
+    "specific_ghg_saved_t_per_m3",
+)
 #: fig5.png panels: (time-series outcome, axis label)
-FIG5_PANELS = (("series_active_wells", "active wells"),
-               ("series_ghg_reduction_pct", "cumulative GHG reduction [%]"),
-               ("series_mean_efficiency", "mean individual efficiency [-]"))
+FIG5_PANELS = (
+    ("series_active_wells", "active wells"),
+    ("series_ghg_reduction_pct", "cumulative GHG reduction [%]"),
+    ("series_mean_efficiency", "mean individual efficiency [-]"),
+)
 
 
 # --------------------------------------------------------------------------- rows
@@ -71,8 +77,13 @@ def collect_rows(out: Path, design: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def csv_columns(design: dict[str, Any]) -> list[str]:
-    return (["experiment", "policy", "scenario"] + design["lever_names"] + design["uncertainty_names"]
-            + list(SCALAR_OUTCOMES) + ["periods_completed", "status", "reason", "wall_s", "run_wall_s"])
+    return (
+        ["experiment", "policy", "scenario"]
+        + design["lever_names"]
+        + design["uncertainty_names"]
+        + list(SCALAR_OUTCOMES)
+        + ["periods_completed", "status", "reason", "wall_s", "run_wall_s"]
+    )
 
 
 def write_csv(rows: list[dict[str, Any]], design: dict[str, Any], path: Path) -> None:
@@ -147,8 +158,9 @@ def fig5_checks(rows: list[dict[str, Any]], lever_names: list[str]) -> dict[str,
             "mean_efficiency": frac(e_h, e_n, claim=f"mean efficiency at d={dmax:g} > at d={dmin:g}"),
         }
     else:
-        out["paper_ordering_uncoordinated"] = {"skipped": f"needs {COORDINATION_LEVER} = {UNCOORDINATED!r} "
-                                                          "and at least two spacing levels"}
+        out["paper_ordering_uncoordinated"] = {
+            "skipped": f"needs {COORDINATION_LEVER} = {UNCOORDINATED!r} and at least two spacing levels"
+        }
     effects: dict[str, Any] = {}
     if UNCOORDINATED in modes:
         for mode in (m for m in modes if m != UNCOORDINATED):
@@ -169,8 +181,10 @@ def fig5_checks(rows: list[dict[str, Any]], lever_names: list[str]) -> dict[str,
                     per_out[name] = s
                 per_d[f"{d:g}"] = per_out
             effects[mode] = per_d
-    out["coordination_effect"] = {"definition": f"paired differences <mode> - {UNCOORDINATED} over the same seeds",
-                                  **effects}
+    out["coordination_effect"] = {
+        "definition": f"paired differences <mode> - {UNCOORDINATED} over the same seeds",
+        **effects,
+    }
     spec: dict[str, Any] = {}
     if UNCOORDINATED in modes and ds:
         dmin, dmax = ds[0], ds[-1]
@@ -187,18 +201,27 @@ def fig5_checks(rows: list[dict[str, Any]], lever_names: list[str]) -> dict[str,
                     pct.append(100.0 * (a / b - 1.0))
             s = stats(pct)
             ma, mb = stats(a_all)["median"], stats(b_all)["median"]
-            spec[mode] = {"coordinated_d": dmin, "uncoordinated_d": dmax,
-                          "gain_pct": s, "fraction_higher": (sum(x > 0 for x in pct) / len(pct)) if pct else None,
-                          "median_coordinated_t_per_m3": ma, "median_uncoordinated_t_per_m3": mb,
-                          "ratio_of_medians": (ma / mb) if (ma is not None and mb) else None}
-    out["specific_ghg_savings"] = {"definition": "GHG saved [t] per m3 of allocated subsurface; gain_pct = paired "
-                                                 "100 * (coordinated at the smallest d / uncoordinated at the "
-                                                 "largest d - 1)", **spec}
+            spec[mode] = {
+                "coordinated_d": dmin,
+                "uncoordinated_d": dmax,
+                "gain_pct": s,
+                "fraction_higher": (sum(x > 0 for x in pct) / len(pct)) if pct else None,
+                "median_coordinated_t_per_m3": ma,
+                "median_uncoordinated_t_per_m3": mb,
+                "ratio_of_medians": (ma / mb) if (ma is not None and mb) else None,
+            }
+    out["specific_ghg_savings"] = {
+        "definition": "GHG saved [t] per m3 of allocated subsurface; gain_pct = paired "
+        "100 * (coordinated at the smallest d / uncoordinated at the "
+        "largest d - 1)",
+        **spec,
+    }
     return out
 
 
-def summarize(rows: list[dict[str, Any]], design: dict[str, Any], study: Study, *, wall_s: float,
-              evaluator: str, jobs: int) -> dict[str, Any]:
+def summarize(
+    rows: list[dict[str, Any]], design: dict[str, Any], study: Study, *, wall_s: float, evaluator: str, jobs: int
+) -> dict[str, Any]:
     lever_names = design["lever_names"]
     by_policy: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
@@ -207,8 +230,15 @@ def summarize(rows: list[dict[str, Any]], design: dict[str, Any], study: Study, 
     for pol in design["policies"]:
         rs = by_policy[pol["name"]]
         ok = [r for r in rs if r["status"] == "ok"]
-        policies.append({"policy": pol["name"], "levers": pol["levers"], "experiments": len(rs), "ok": len(ok),
-                         "outcomes": {n: stats([r[n] for r in ok]) for n in SCALAR_OUTCOMES}})
+        policies.append(
+            {
+                "policy": pol["name"],
+                "levers": pol["levers"],
+                "experiments": len(rs),
+                "ok": len(ok),
+                "outcomes": {n: stats([r[n] for r in ok]) for n in SCALAR_OUTCOMES},
+            }
+        )
     sources: dict[str, dict[str, int]] = {n: defaultdict(int) for n in list(SCALAR_OUTCOMES) + list(SERIES_COLUMNS)}
     for r in rows:
         if r["status"] == "ok":
@@ -217,11 +247,21 @@ def summarize(rows: list[dict[str, Any]], design: dict[str, Any], study: Study, 
     failed = [{"experiment": r["experiment"], "reason": r["reason"]} for r in rows if r["status"] == "failed"]
     run_walls = [r["wall_s"] for r in rows if math.isfinite(r["wall_s"])]
     return {
-        "study": study.name, "description": study.spec.description, "base": study.base_name,
-        "buildings": study.buildings, "periods": study.periods, "seeds": study.seeds, "seed": study.spec.seed,
-        "levers": lever_names, "uncertainties": design["uncertainty_names"],
-        "experiments": len(rows), "ok": sum(r["status"] == "ok" for r in rows), "failed": failed,
-        "wall_s": round(wall_s, 3), "evaluator": evaluator, "jobs": jobs,
+        "study": study.name,
+        "description": study.spec.description,
+        "base": study.base_name,
+        "buildings": study.buildings,
+        "periods": study.periods,
+        "seeds": study.seeds,
+        "seed": study.spec.seed,
+        "levers": lever_names,
+        "uncertainties": design["uncertainty_names"],
+        "experiments": len(rows),
+        "ok": sum(r["status"] == "ok" for r in rows),
+        "failed": failed,
+        "wall_s": round(wall_s, 3),
+        "evaluator": evaluator,
+        "jobs": jobs,
         "experiment_wall_s": stats(run_walls),
         "policies": policies,
         "checks": fig5_checks(rows, lever_names),
@@ -240,14 +280,18 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
     order = checks.get("paper_ordering_uncoordinated", {})
     for name, c in order.items():
         if isinstance(c, dict) and "fraction" in c:
-            held = f"holds in {c['holds']} of {c['n']} seeds" if c["n"] else f"no data ({name} not in the runs' outputs)"
+            held = (
+                f"holds in {c['holds']} of {c['n']} seeds" if c["n"] else f"no data ({name} not in the runs' outputs)"
+            )
             lines.append(f"paper ordering ({c['claim']}): {held}")
     for mode, s in checks.get("specific_ghg_savings", {}).items():
         if isinstance(s, dict) and "gain_pct" in s:
             g = s["gain_pct"]
-            lines.append(f"specific GHG savings, {mode} at d={s['coordinated_d']:g} against off at "
-                         f"d={s['uncoordinated_d']:g}: median {_fmt(g['median'], '+.1f')} % "
-                         f"(10-90 %: {_fmt(g['p10'], '+.1f')} .. {_fmt(g['p90'], '+.1f')}, {g['n']} seeds)")
+            lines.append(
+                f"specific GHG savings, {mode} at d={s['coordinated_d']:g} against off at "
+                f"d={s['uncoordinated_d']:g}: median {_fmt(g['median'], '+.1f')} % "
+                f"(10-90 %: {_fmt(g['p10'], '+.1f')} .. {_fmt(g['p90'], '+.1f')}, {g['n']} seeds)"
+            )
     missing = [n for n, src in summary.get("outcome_sources", {}).items() if set(src) == {"missing"}]
     if missing:
         lines.append("not in these runs' outputs (NaN): " + ", ".join(missing))
@@ -301,9 +345,14 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
         drawn = False
         for ci, c in enumerate(cvals):
             for si, s in enumerate(svals):
-                idx = [index[(r["policy"], r["scenario"])] for r in rows
-                       if r["status"] == "ok" and (r["policy"], r["scenario"]) in index
-                       and (not colour or _same(r[colour], c)) and (not style or str(r[style]) == s)]
+                idx = [
+                    index[(r["policy"], r["scenario"])]
+                    for r in rows
+                    if r["status"] == "ok"
+                    and (r["policy"], r["scenario"]) in index
+                    and (not colour or _same(r[colour], c))
+                    and (not style or str(r[style]) == s)
+                ]
                 sel = np.zeros(len(data), dtype=bool)
                 sel[idx] = True
                 block = data[sel]
@@ -313,12 +362,22 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
                     med = np.nanmedian(block, axis=0)
                     lo = np.nanpercentile(block, 10, axis=0)
                     hi = np.nanpercentile(block, 90, axis=0)
-                ax.plot(weeks, med, color=cmap(ci % 10), linestyle=linestyles[si % 4], label=_label(colour, c, style, s))
+                ax.plot(
+                    weeks, med, color=cmap(ci % 10), linestyle=linestyles[si % 4], label=_label(colour, c, style, s)
+                )
                 ax.fill_between(weeks, lo, hi, color=cmap(ci % 10), alpha=0.12, linewidth=0)
                 drawn = True
         if not drawn:
-            ax.text(0.5, 0.5, f"no data: kpis.csv column '{SERIES_COLUMNS[name]}'\nis missing or empty in every run",
-                    ha="center", va="center", transform=ax.transAxes, fontsize=9, color="0.4")
+            ax.text(
+                0.5,
+                0.5,
+                f"no data: kpis.csv column '{SERIES_COLUMNS[name]}'\nis missing or empty in every run",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+                fontsize=9,
+                color="0.4",
+            )
         ax.set_xlabel("week")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
@@ -331,7 +390,9 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
     if handles:
         fig.legend(handles, labels, loc="lower center", ncol=min(6, len(handles)), fontsize=8, frameon=False)
     n_seeds = len(design["scenarios"])
-    fig.suptitle(f"{design['study']}: median and 10-90 % over {n_seeds} seed(s); solid uncoordinated, dashed coordinated")
+    fig.suptitle(
+        f"{design['study']}: median and 10-90 % over {n_seeds} seed(s); solid uncoordinated, dashed coordinated"
+    )
     fig.tight_layout(rect=(0, 0.08, 1, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -370,18 +431,40 @@ def plot_tradeoff(rows: list[dict[str, Any]], design: dict[str, Any], path: Path
     drawn = 0
     for ci, c in enumerate(cvals):
         for si, s in enumerate(svals):
-            pts = [(r["mean_efficiency"], r["ghg_reduction_pct"]) for r in rows if r["status"] == "ok"
-                   and (not colour or _same(r[colour], c)) and (not style or str(r[style]) == s)
-                   and math.isfinite(r["mean_efficiency"]) and math.isfinite(r["ghg_reduction_pct"])]
+            pts = [
+                (r["mean_efficiency"], r["ghg_reduction_pct"])
+                for r in rows
+                if r["status"] == "ok"
+                and (not colour or _same(r[colour], c))
+                and (not style or str(r[style]) == s)
+                and math.isfinite(r["mean_efficiency"])
+                and math.isfinite(r["ghg_reduction_pct"])
+            ]
             if not pts:
                 continue
             x, y = zip(*pts)
-            ax.scatter(x, y, color=cmap(ci % 10), marker=markers[si % 4], label=_label(colour, c, style, s),
-                       alpha=0.8, edgecolor="k", linewidth=0.4)
+            ax.scatter(
+                x,
+                y,
+                color=cmap(ci % 10),
+                marker=markers[si % 4],
+                label=_label(colour, c, style, s),
+                alpha=0.8,
+                edgecolor="k",
+                linewidth=0.4,
+            )
             drawn += len(pts)
     if not drawn:
-        ax.text(0.5, 0.5, "no data: these runs report no\nmean efficiency and GHG reduction", ha="center",
-                va="center", transform=ax.transAxes, fontsize=9, color="0.4")
+        ax.text(
+            0.5,
+            0.5,
+            "no data: these runs report no\nmean efficiency and GHG reduction",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+            fontsize=9,
+            color="0.4",
+        )
     else:
         ax.legend(fontsize=8)
     ax.set_xlabel("mean individual efficiency at the end [-]")

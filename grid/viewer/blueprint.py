@@ -5,7 +5,8 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Iterable
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any
 
 from grid.viewer.catalogue import APP_ID, TIMELINE_WEEK
 
@@ -26,7 +27,7 @@ EXTRACT_TEMP_VIEW = "Drawn T [°C]"
 RADIUS_VIEW = "R_th [m]"
 
 
-def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
+def default_blueprint(buildings: Iterable[str] = ()) -> rrb.Blueprint:
     """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
 
     Everything is visible at once on a 1920x1080 window (no tabs): the map and
@@ -54,24 +55,33 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
         # quantity first (buildings/<b>/<quantity>/<w>): one `/**` per building takes its wells
         return [f"+ /buildings/{b}/{quantity}/**" for b in bids] or ["+ /buildings/**"]
 
-    def series(name: str, quantity: str, legend: bool = False) -> "rrb.TimeSeriesView":
-        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_building(quantity),
-                                  plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend)
+    def series(name: str, quantity: str, legend: bool = False) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(
+            name=name,
+            origin="/buildings",
+            contents=per_building(quantity),
+            plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend,
+        )
 
-    def wells(name: str, quantity: str) -> "rrb.TimeSeriesView":
+    def wells(name: str, quantity: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend)
 
     aquifer = rrb.Vertical(
         # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
-        rrb.Spatial2DView(name="Aquifer ΔT [K], wells, spacing rings (x, y in m)", origin="/aquifer",
-                          contents=["+ /aquifer/map/**"]),
-        rrb.TimeSeriesView(name="Wells", contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"],
-                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
-        rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"],
-                           plot_legend=no_legend),
-        rrb.TimeSeriesView(name="Subsurface use, recovery eff. [-]",
-                           contents=["+ /kpi/subsurface_use_fraction", "+ /kpi/mean_recovery_efficiency"],
-                           plot_legend=rrb.PlotLegend(corner="LeftBottom")),
+        rrb.Spatial2DView(
+            name="Aquifer ΔT [K], wells, spacing rings (x, y in m)", origin="/aquifer", contents=["+ /aquifer/map/**"]
+        ),
+        rrb.TimeSeriesView(
+            name="Wells",
+            contents=["+ /kpi/active_wells", "+ /kpi/pumping_wells"],
+            plot_legend=rrb.PlotLegend(corner="LeftBottom"),
+        ),
+        rrb.TimeSeriesView(name="GHG reduction [%]", contents=["+ /kpi/ghg_reduction_pct"], plot_legend=no_legend),
+        rrb.TimeSeriesView(
+            name="Subsurface use, recovery eff. [-]",
+            contents=["+ /kpi/subsurface_use_fraction", "+ /kpi/mean_recovery_efficiency"],
+            plot_legend=rrb.PlotLegend(corner="LeftBottom"),
+        ),
         row_shares=[3, 1, 1, 1],
         name="Aquifer and grid",
     )
@@ -93,22 +103,36 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     )
     coordinator = rrb.Vertical(
         rrb.Horizontal(
-            rrb.TimeSeriesView(name="Rounds per period",
-                               contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]),
-            rrb.TimeSeriesView(name="Residuals",
-                               contents=["+ /coordinator/primal_residual", "+ /coordinator/dual_residual",
-                                         "+ /coordinator/rounds/primal_residual",
-                                         "+ /coordinator/rounds/dual_residual"]),
+            rrb.TimeSeriesView(
+                name="Rounds per period", contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]
+            ),
+            rrb.TimeSeriesView(
+                name="Residuals",
+                contents=[
+                    "+ /coordinator/primal_residual",
+                    "+ /coordinator/dual_residual",
+                    "+ /coordinator/rounds/primal_residual",
+                    "+ /coordinator/rounds/dual_residual",
+                ],
+            ),
         ),
         rrb.Horizontal(
-            rrb.TimeSeriesView(name="Interaction ΔT [K]",
-                               contents=["+ /coordinator/max_disturbance_k", "+ /aquifer/max_interaction_k",
-                                         "+ /coordinator/interaction_violation_k"]),
-            rrb.TimeSeriesView(name="Energy balance [GJ]",
-                               contents=["+ /coordinator/net_energy_gj", "+ /coordinator/balance_violation_gj"]),
+            rrb.TimeSeriesView(
+                name="Interaction ΔT [K]",
+                contents=[
+                    "+ /coordinator/max_disturbance_k",
+                    "+ /aquifer/max_interaction_k",
+                    "+ /coordinator/interaction_violation_k",
+                ],
+            ),
+            rrb.TimeSeriesView(
+                name="Energy balance [GJ]",
+                contents=["+ /coordinator/net_energy_gj", "+ /coordinator/balance_violation_gj"],
+            ),
         ),
-        rrb.TimeSeriesView(name="Tightest constraints (|value| / limit; names in Events)",
-                           contents=["+ /coordinator/tightest"]),
+        rrb.TimeSeriesView(
+            name="Tightest constraints (|value| / limit; names in Events)", contents=["+ /coordinator/tightest"]
+        ),
         name="Coordinator",
     )
     states = rrb.Horizontal(
@@ -116,12 +140,17 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
         rrb.StateTimelineView(name="Solver status", origin="/buildings", contents=per_building("solver_status")),
         rrb.Vertical(
             rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
-            rrb.TextLogView(name="Events", origin="/log",
-                            columns=rrb.TextLogColumns(text_log_columns=[
-                                rrb.encodings.TextLogColumn("LogLevel"),
-                                rrb.encodings.TextLogColumn("Body"),
-                                rrb.encodings.TextLogColumn("EntityPath", visible=False),
-                            ])),
+            rrb.TextLogView(
+                name="Events",
+                origin="/log",
+                columns=rrb.TextLogColumns(
+                    text_log_columns=[
+                        rrb.encodings.TextLogColumn("LogLevel"),
+                        rrb.encodings.TextLogColumn("Body"),
+                        rrb.encodings.TextLogColumn("EntityPath", visible=False),
+                    ]
+                ),
+            ),
             row_shares=[1, 3.5],
         ),
         column_shares=[3, 1.7, 5.3],
@@ -130,8 +159,9 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     return rrb.Blueprint(
         rrb.Horizontal(
             aquifer,
-            rrb.Vertical(rrb.Horizontal(buildings_grid, coordinator, column_shares=[3.6, 2]), states,
-                         row_shares=[1.2, 1]),
+            rrb.Vertical(
+                rrb.Horizontal(buildings_grid, coordinator, column_shares=[3.6, 2]), states, row_shares=[1.2, 1]
+            ),
             column_shares=[1, 3.4],
         ),
         rrb.BlueprintPanel(state="collapsed"),
@@ -141,7 +171,7 @@ def default_blueprint(buildings: Iterable[str] = ()) -> "rrb.Blueprint":
     )
 
 
-def new_recording(recording_id: str | None = None) -> "rr.RecordingStream":
+def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
     """A recording stream of this application, with log time/tick off."""
     rr = _rr()
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)

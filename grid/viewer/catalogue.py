@@ -27,13 +27,25 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
     ("aquifer/map/legend_labels", "Points2D: the colour bar's tick labels in K (static)"),
     ("aquifer/map", "Transform3D: y flipped, so the map has north (+y) up in Rerun's y-down 2-D view (static)"),
-    ("aquifer/map/plots", "LineStrips2D: the buildings' plots, light rectangles, '<b>' on hover (static; layout \"plots\")"),
-    ("aquifer/map/wells", "Points2D: built wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'"),
+    (
+        "aquifer/map/plots",
+        "LineStrips2D: the buildings' plots, light rectangles, '<b>' on hover (static; layout \"plots\")",
+    ),
+    (
+        "aquifer/map/wells",
+        "Points2D: built wells, radius = thermal radius from stored volume [m], red warm / blue cold, labelled '<b> <w>'",
+    ),
     ("aquifer/map/well_labels", "Points2D: the wells' labels, drawn above the map (a row when the well set changes)"),
     ("aquifer/map/reach", "Ellipses2D: thermal radius measured in the field [m]"),
-    ("aquifer/map/spacing_opposite", "Ellipses2D: ring of d·R_th around each well in the opposite kind's colour: "
-     "no well of the other kind may be inside (a row when the well set changes)"),
-    ("aquifer/map/spacing_same", "Ellipses2D: fainter ring of d_same·R_th in the well's own colour (same-kind rule, when d_same > 0)"),
+    (
+        "aquifer/map/spacing_opposite",
+        "Ellipses2D: ring of d·R_th around each well in the opposite kind's colour: "
+        "no well of the other kind may be inside (a row when the well set changes)",
+    ),
+    (
+        "aquifer/map/spacing_same",
+        "Ellipses2D: fainter ring of d_same·R_th in the well's own colour (same-kind rule, when d_same > 0)",
+    ),
     ("aquifer/delta_t_max_k", "Scalars: largest ΔT in the field snapshot [K]"),
     ("aquifer/delta_t_min_k", "Scalars: smallest ΔT in the field snapshot [K]"),
     ("aquifer/max_interaction_k", "Scalars: largest ΔT at a well caused by other buildings' opposite wells [K]"),
@@ -48,19 +60,37 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("buildings/<b>/pump_flow_m3_per_h", "Scalars: applied pump flow u (> 0 charges) [m³/h]"),
     ("buildings/<b>/ground_energy_gj", "Scalars: heat exchanged with the aquifer in the period [GJ]"),
     ("buildings/<b>/unmet_gj", "Scalars: demand neither the ATES nor the backup met [GJ]"),
-    ("buildings/<b>/clamped_gj", "Scalars: energy of the accepted move beyond what the building had (clamped away) [GJ]"),
+    (
+        "buildings/<b>/clamped_gj",
+        "Scalars: energy of the accepted move beyond what the building had (clamped away) [GJ]",
+    ),
     ("buildings/<b>/doublets", "Scalars: active doublets of the building (0: conventional system alone)"),
-    ("buildings/<b>/system_recovery_efficiency", "Scalars: signed recovery efficiency of the building's ATES system so far [-]"),
-    ("buildings/<b>/system_recovery_efficiency_year", "Scalars: signed recovery efficiency over the last full year [-]"),
+    (
+        "buildings/<b>/system_recovery_efficiency",
+        "Scalars: signed recovery efficiency of the building's ATES system so far [-]",
+    ),
+    (
+        "buildings/<b>/system_recovery_efficiency_year",
+        "Scalars: signed recovery efficiency over the last full year [-]",
+    ),
     ("buildings/<b>/solve_ms", "Scalars: MPC solve time of the applied plan [ms]"),
     ("buildings/<b>/plan_solve_ms", "Scalars: solve time of every plan (one per round) [ms]"),
     ("buildings/<b>/mode", "StateChange: heating / cooling / storing"),
     ("buildings/<b>/solver_status", "StateChange: solver status of the applied plan"),
     ("buildings/<b>/well_temp_c/<w>", "Scalars: well temperature from the aquifer [°C]"),
-    ("buildings/<b>/extract_temp_c/<w>", "Scalars: temperature of the water an extracting well drew [°C] (periods it extracted)"),
+    (
+        "buildings/<b>/extract_temp_c/<w>",
+        "Scalars: temperature of the water an extracting well drew [°C] (periods it extracted)",
+    ),
     ("buildings/<b>/thermal_radius_m/<w>", "Scalars: thermal radius from stored volume [m]"),
-    ("buildings/<b>/recovery_efficiency/<w>", "Scalars: signed recovery efficiency of the well so far [-] (when defined)"),
-    ("buildings/<b>/recovery_efficiency_year/<w>", "Scalars: signed recovery efficiency over the last full year [-] (when defined)"),
+    (
+        "buildings/<b>/recovery_efficiency/<w>",
+        "Scalars: signed recovery efficiency of the well so far [-] (when defined)",
+    ),
+    (
+        "buildings/<b>/recovery_efficiency_year/<w>",
+        "Scalars: signed recovery efficiency over the last full year [-] (when defined)",
+    ),
     ("coordinator/agents", "Scalars: number of agents taking part in the period"),
     ("coordinator/rounds_used", "Scalars: coordination rounds used in the period"),
     ("coordinator/primal_residual", "Scalars: final primal residual of the period"),
@@ -74,7 +104,10 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("coordinator/interaction_violation_k", "Scalars: accepted plans' excess over the interaction limit [K]"),
     ("coordinator/balance_violation_gj", "Scalars: accepted plans' excess over the energy-balance tolerance [GJ]"),
     ("coordinator/status", "StateChange: coupled / coupling infeasible / fallback"),
-    ("coordinator/tightest", "Scalars, one per rank: |value|/limit of the 5 tightest coupling constraints (names in log/coordinator)"),
+    (
+        "coordinator/tightest",
+        "Scalars, one per rank: |value|/limit of the 5 tightest coupling constraints (names in log/coordinator)",
+    ),
     ("kpi/active_wells", "Scalars: wells built in the aquifer"),
     ("kpi/pumping_wells", "Scalars: wells with a non-zero flow in the period"),
     ("kpi/subsurface_use_fraction", "Scalars: fraction of the aquifer area in use [-]"),
@@ -84,6 +117,9 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("kpi/mean_recovery_efficiency", "Scalars: mean signed recovery efficiency over the wells that report one [-]"),
     ("log/coordinator", "TextLog: each decision with the tightest constraints by name"),
     ("log/notices", "TextLog: notices of every process"),
-    ("log/permits", "TextLog: permit requests (volume) and replies: granted (wells, sites, R_th, first period) or denied (reason)"),
+    (
+        "log/permits",
+        "TextLog: permit requests (volume) and replies: granted (wells, sites, R_th, first period) or denied (reason)",
+    ),
     ("log/run", "TextLog: run start (with the spacing policy), interaction refreshes and the end of the run"),
 )

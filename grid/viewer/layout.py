@@ -51,7 +51,7 @@ class RunLayout:
     plots_m: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
 
     @classmethod
-    def from_scenario(cls, scenario: dict[str, Any]) -> "RunLayout":
+    def from_scenario(cls, scenario: dict[str, Any]) -> RunLayout:
         """From a scenario as ``Scenario.to_dict()`` writes it; missing or bad parts are left unknown."""
         from grid import physics
 
@@ -67,9 +67,17 @@ class RunLayout:
         d, d_same = num(b, "spacing_factor"), num(b, "same_kind_factor")
         radius = None
         volume, thickness = num(b, "design_volume_m3"), num(a, "thickness_m")
-        porosity, rho_s, c_s = (num(a, k) for k in ("porosity", "solid_density_kg_per_m3", "solid_heat_capacity_j_per_kg_k"))
-        if volume is not None and thickness is not None and porosity is not None and rho_s is not None \
-                and c_s is not None and thickness > 0:
+        porosity, rho_s, c_s = (
+            num(a, k) for k in ("porosity", "solid_density_kg_per_m3", "solid_heat_capacity_j_per_kg_k")
+        )
+        if (
+            volume is not None
+            and thickness is not None
+            and porosity is not None
+            and rho_s is not None
+            and c_s is not None
+            and thickness > 0
+        ):
             c_aq = physics.aquifer_heat_capacity_j_per_m3_k(porosity, rho_s, c_s)
             if c_aq > 0:
                 radius = physics.thermal_radius_m(volume, thickness, c_aq)
@@ -83,12 +91,15 @@ class RunLayout:
             except (TypeError, ValueError):
                 continue
             plots.append((str(site.get("building_id", "")), (x0, x1, y0, y1)))
-        return cls(spacing_factor=d if d is not None and d > 0 else None,
-                   same_kind_factor=d_same if d_same is not None and d_same > 0 else None,
-                   design_radius_m=radius or None, plots_m=tuple(plots))
+        return cls(
+            spacing_factor=d if d is not None and d > 0 else None,
+            same_kind_factor=d_same if d_same is not None and d_same > 0 else None,
+            design_radius_m=radius or None,
+            plots_m=tuple(plots),
+        )
 
     @classmethod
-    def from_run_dir(cls, folder: Any) -> "RunLayout":
+    def from_run_dir(cls, folder: Any) -> RunLayout:
         """From ``folder/scenario.json`` if present and readable, else unknown (no rings, no plots)."""
         data = _scenario_json(folder)
         return cls() if data is None else cls.from_scenario(data)

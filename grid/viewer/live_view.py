@@ -39,8 +39,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from grid.protocol import messages as m
 from grid.errors import BusError, MessageError
+from grid.protocol import messages as m
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
 
@@ -63,12 +63,19 @@ def compact_rrd(path: Path, timeout_s: float = 20.0) -> bool:
     tmp = path.with_name(path.name + ".optimizing")
     before = path.stat().st_size
     try:
-        done = subprocess.run([exe, "rrd", "optimize", str(path), "-o", str(tmp)], capture_output=True,
-                              timeout=timeout_s, env=dict(os.environ, RERUN_ANALYTICS="0"))
+        done = subprocess.run(
+            [exe, "rrd", "optimize", str(path), "-o", str(tmp)],
+            capture_output=True,
+            timeout=timeout_s,
+            env=dict(os.environ, RERUN_ANALYTICS="0"),
+        )
         ok = done.returncode == 0 and tmp.exists() and tmp.stat().st_size > 0
         if not ok:
-            log.warning("rrd optimize failed (%s); keeping %s as written",
-                        done.stderr.decode(errors="replace").strip()[-300:], path)
+            log.warning(
+                "rrd optimize failed (%s); keeping %s as written",
+                done.stderr.decode(errors="replace").strip()[-300:],
+                path,
+            )
             return False
         os.replace(tmp, path)
     except (OSError, subprocess.TimeoutExpired) as exc:
@@ -88,21 +95,37 @@ class LiveStats:
     dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
 
     def to_dict(self, run_id: str, rrd: Path) -> dict:
-        return {"process": "live_view", "run_id": run_id, "rrd": str(rrd), "received": self.received,
-                "logged": self.logged, "ignored": self.ignored, "dropped_invalid": dict(self.dropped_invalid),
-                "published": {}}
+        return {
+            "process": "live_view",
+            "run_id": run_id,
+            "rrd": str(rrd),
+            "received": self.received,
+            "logged": self.logged,
+            "ignored": self.ignored,
+            "dropped_invalid": dict(self.dropped_invalid),
+            "published": {},
+        }
 
 
 def token_key(run_id: str) -> str:
     return m.Keys(run_id).service_alive("live_view")
 
 
-def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: str, rrd: Path, *,
-             spawn: bool = False, linger_s: float = 1.0, stats_file: str | None = None,
-             field_scale_k: float | None = None, optimize_timeout_s: float = 20.0) -> LiveStats:
+def run_view(
+    inbox: queue.Queue[tuple[str, bytes]],
+    stop: StopFlag,
+    run_id: str,
+    rrd: Path,
+    *,
+    spawn: bool = False,
+    linger_s: float = 1.0,
+    stats_file: str | None = None,
+    field_scale_k: float | None = None,
+    optimize_timeout_s: float = 20.0,
+) -> LiveStats:
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
-    from grid.record.replay import open_recording
     from grid.ghg import GhgFactors
+    from grid.record.replay import open_recording
     from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
     from grid.viewer.layout import RunLayout
     from grid.viewer.views import GridViews
@@ -111,9 +134,13 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
     stats = LiveStats()
     rec, viewer = open_recording(rrd, spawn=spawn, recording_id=run_id, name=f"{run_id} (live)")
     run_dir = Path(rrd).parent  # the launcher's run folder: scenario.json is beside the .rrd
-    views = GridViews(rec, field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
-                      ghg=GhgFactors.from_run_dir(run_dir), layout=RunLayout.from_run_dir(run_dir),
-                      flush_interval_s=FLUSH_INTERVAL_S)
+    views = GridViews(
+        rec,
+        field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
+        ghg=GhgFactors.from_run_dir(run_dir),
+        layout=RunLayout.from_run_dir(run_dir),
+        flush_interval_s=FLUSH_INTERVAL_S,
+    )
     log.info("live view of %s -> %s%s", keys.all, rrd, " and a spawned viewer" if viewer else "")
     ended_at: float | None = None
     last_sample = time.monotonic()
@@ -152,8 +179,14 @@ def run_view(inbox: "queue.Queue[tuple[str, bytes]]", stop: StopFlag, run_id: st
         rec.flush()
         rec.disconnect()
         write_stats(stats_file, stats.to_dict(run_id, rrd))
-    log.info("live view: %d samples, %d logged, %d invalid dropped, %d ignored; saved %s",
-             stats.received, stats.logged, sum(stats.dropped_invalid.values()), stats.ignored, rrd)
+    log.info(
+        "live view: %d samples, %d logged, %d invalid dropped, %d ignored; saved %s",
+        stats.received,
+        stats.logged,
+        sum(stats.dropped_invalid.values()),
+        stats.ignored,
+        rrd,
+    )
     if optimize_timeout_s > 0:
         compact_rrd(Path(rrd), optimize_timeout_s)
     return stats
@@ -185,12 +218,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(p)
     p.add_argument("--rrd", required=True, type=Path, help="the .rrd file to save (e.g. logs/RUN/recording.rrd)")
     p.add_argument("--spawn", action="store_true", help="also start a Rerun viewer and stream to it")
-    p.add_argument("--linger-s", type=float, default=1.0,
-                   help="after RunEnd, finish once no sample came for this long [s]")
-    p.add_argument("--field-scale-k", type=float, default=None,
-                   help="half-width of the ΔT colour scale [K] (default 6)")
-    p.add_argument("--optimize-timeout-s", type=float, default=20.0,
-                   help="compact the saved .rrd at the end within this time (0: do not) [s]")
+    p.add_argument(
+        "--linger-s", type=float, default=1.0, help="after RunEnd, finish once no sample came for this long [s]"
+    )
+    p.add_argument(
+        "--field-scale-k", type=float, default=None, help="half-width of the ΔT colour scale [K] (default 6)"
+    )
+    p.add_argument(
+        "--optimize-timeout-s",
+        type=float,
+        default=20.0,
+        help="compact the saved .rrd at the end within this time (0: do not) [s]",
+    )
     return p
 
 
@@ -211,9 +250,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         bus.subscribe(m.Keys(args.run_id).all, lambda key, payload: inbox.put((key, payload)))
         bus.declare_token(token_key(args.run_id))
-        run_view(inbox, stop, args.run_id, args.rrd, spawn=args.spawn, linger_s=args.linger_s,
-                 stats_file=args.stats_file, field_scale_k=args.field_scale_k,
-                 optimize_timeout_s=args.optimize_timeout_s)
+        run_view(
+            inbox,
+            stop,
+            args.run_id,
+            args.rrd,
+            spawn=args.spawn,
+            linger_s=args.linger_s,
+            stats_file=args.stats_file,
+            field_scale_k=args.field_scale_k,
+            optimize_timeout_s=args.optimize_timeout_s,
+        )
     finally:
         bus.close()
     return 0

@@ -25,8 +25,9 @@ import logging
 import operator
 import time
 from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,9 +35,24 @@ from grid.ghg import GhgFactors, ghg_kg
 from grid.protocol import messages as m
 from grid.viewer.blueprint import default_blueprint
 from grid.viewer.catalogue import TIMELINE_ROUND, TIMELINE_WALL, TIMELINE_WEEK
-from grid.viewer.colours import (COLD_RGBA, DEFAULT_FIELD_SCALE_K, LABEL_RGB, LUT_SIZE, MODE_COLORS, MODE_STATES,
-                                 NOTICE_LEVELS, PALETTE, PLOT_LINE_PT, PLOT_RGBA, RING_ALPHA, RING_LINE_PT,
-                                 SAME_RING_ALPHA, SAME_RING_LINE_PT, WARM_RGBA, diverging_rgb)
+from grid.viewer.colours import (
+    COLD_RGBA,
+    DEFAULT_FIELD_SCALE_K,
+    LABEL_RGB,
+    LUT_SIZE,
+    MODE_COLORS,
+    MODE_STATES,
+    NOTICE_LEVELS,
+    PALETTE,
+    PLOT_LINE_PT,
+    PLOT_RGBA,
+    RING_ALPHA,
+    RING_LINE_PT,
+    SAME_RING_ALPHA,
+    SAME_RING_LINE_PT,
+    WARM_RGBA,
+    diverging_rgb,
+)
 from grid.viewer.layout import RunLayout, building_mode, well_label
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -96,11 +112,11 @@ class GridViews:
 
     def __init__(
         self,
-        recording: "rr.RecordingStream",
+        recording: rr.RecordingStream,
         *,
         field_scale_k: float = DEFAULT_FIELD_SCALE_K,
-        ghg: GhgFactors = GhgFactors(),
-        layout: RunLayout = RunLayout(),
+        ghg: GhgFactors = GhgFactors(),  # noqa: B008 - frozen, immutable default
+        layout: RunLayout = RunLayout(),  # noqa: B008 - frozen, immutable default
         flush_interval_s: float | None = None,
         max_buffered_rows: int = 200_000,
         send_blueprint: bool = True,
@@ -248,7 +264,7 @@ class GridViews:
         out, start = [], 0
         first = next(iter(rows.fields.values()))
         for week, n in zip(rows.weeks, rows.lengths):
-            out.append((week, first[start:start + n]))
+            out.append((week, first[start : start + n]))
             start += n
         return out
 
@@ -269,8 +285,9 @@ class GridViews:
             self.entities.add(path)
         return col
 
-    def _series(self, path: str, name: str, color: tuple[int, int, int] | None = None,
-                with_round: bool = False) -> _Column:
+    def _series(
+        self, path: str, name: str, color: tuple[int, int, int] | None = None, with_round: bool = False
+    ) -> _Column:
         """The column of a scalar series, styled (name, colour) when it is first used."""
         col = self._columns.get(path)
         if col is None:
@@ -278,7 +295,8 @@ class GridViews:
             style = self._styles.get((name, color))
             if style is None:
                 style = self._styles[(name, color)] = self.rr.SeriesLines(
-                    names=[name], colors=None if color is None else [color])
+                    names=[name], colors=None if color is None else [color]
+                )
             self.rec.log(path, style, static=True)
         return col
 
@@ -343,10 +361,19 @@ class GridViews:
         for bid, (x0, x1, y0, y1) in self.layout.plots_m:
             strips.append([(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
             labels.append(bid)
-        self.rec.log("aquifer/map/plots", rr.LineStrips2D(
-            strips, radii=rr.components.Radius.ui_points([PLOT_LINE_PT] * len(strips)),
-            # labelled for hover only: at the plot's centre a label would sit on the wells' labels
-            colors=[PLOT_RGBA] * len(strips), labels=labels, show_labels=False, draw_order=5.0), static=True)
+        self.rec.log(
+            "aquifer/map/plots",
+            rr.LineStrips2D(
+                strips,
+                radii=rr.components.Radius.ui_points([PLOT_LINE_PT] * len(strips)),
+                # labelled for hover only: at the plot's centre a label would sit on the wells' labels
+                colors=[PLOT_RGBA] * len(strips),
+                labels=labels,
+                show_labels=False,
+                draw_order=5.0,
+            ),
+            static=True,
+        )
         self.entities.add("aquifer/map/plots")
 
     def _building(self, bid: str) -> int:
@@ -378,8 +405,12 @@ class GridViews:
         self._round_base = self._rounds_total
         self._kscalar("coordinator/agents", "agents", msg, len(msg.agents))
         if msg.period <= 0:
-            self._text("log/run", msg, f"run {msg.run_id}: {msg.periods_total} periods of {msg.period_h:g} h, "
-                       f"horizon {msg.horizon}, agents {', '.join(msg.agents)}")
+            self._text(
+                "log/run",
+                msg,
+                f"run {msg.run_id}: {msg.periods_total} periods of {msg.period_h:g} h, "
+                f"horizon {msg.horizon}, agents {', '.join(msg.agents)}",
+            )
         if not self._policy_logged:
             self._policy_logged = True
             lay = self.layout
@@ -389,8 +420,9 @@ class GridViews:
                 r = lay.design_radius_m
                 text = f"spacing policy: d = {lay.spacing_factor:g}, d_same = {lay.same_kind_factor or 0:g}"
                 if r is not None:
-                    text += (f"; design R_th {r:.0f} m: rings at {lay.spacing_factor * r:.0f} m (opposite kind)"
-                             + (f", {lay.same_kind_factor * r:.0f} m (same kind)" if lay.same_kind_factor else ""))
+                    text += f"; design R_th {r:.0f} m: rings at {lay.spacing_factor * r:.0f} m (opposite kind)" + (
+                        f", {lay.same_kind_factor * r:.0f} m (same kind)" if lay.same_kind_factor else ""
+                    )
                 self._text("log/run", msg, text)
 
     def _on_round(self, msg: m.Round) -> None:
@@ -398,7 +430,9 @@ class GridViews:
         # the run-wide index is the number of rounds so far.
         index = self._round_base + msg.round
         self._rounds_total = max(self._rounds_total, index)
-        self._kscalar("coordinator/rounds/primal_residual", "primal (round)", msg, msg.primal_residual, round_index=index)
+        self._kscalar(
+            "coordinator/rounds/primal_residual", "primal (round)", msg, msg.primal_residual, round_index=index
+        )
         self._kscalar("coordinator/rounds/dual_residual", "dual (round)", msg, msg.dual_residual, round_index=index)
         self._kscalar("coordinator/rounds/rho", "rho", msg, msg.rho, round_index=index)
 
@@ -410,8 +444,10 @@ class GridViews:
         self._kscalar("coordinator/max_disturbance_k", "max planned ΔT [K]", msg, msg.max_planned_disturbance_k)
         self._kscalar("coordinator/net_energy_gj", "cumulative net energy [GJ]", msg, msg.cumulative_net_energy_gj)
         # the accepted plans' violations of the coupling constraints (fields of newer contracts)
-        for attr, path, name in (("interaction_violation_k", "coordinator/interaction_violation_k", "interaction violation [K]"),
-                                 ("balance_violation_gj", "coordinator/balance_violation_gj", "balance violation [GJ]")):
+        for attr, path, name in (
+            ("interaction_violation_k", "coordinator/interaction_violation_k", "interaction violation [K]"),
+            ("balance_violation_gj", "coordinator/balance_violation_gj", "balance violation [GJ]"),
+        ):
             value = getattr(msg, attr, None)
             if value is not None:
                 self._kscalar(path, name, msg, value)
@@ -420,10 +456,16 @@ class GridViews:
         self._state("coordinator/status", msg, status)
         tight = sorted(msg.binding, key=_utilisation, reverse=True)[:_TIGHTEST]
         if tight:
-            self._row("coordinator/tightest", msg, rr.Scalars,
-                      lambda: rr.SeriesLines(names=[_ordinal(i + 1) for i in range(_TIGHTEST)]),
-                      scalars=[_utilisation(c) for c in tight])
-        parts = [f"period {msg.period}: {msg.rounds_used} rounds, primal {msg.primal_residual:.3g}, dual {msg.dual_residual:.3g}"]
+            self._row(
+                "coordinator/tightest",
+                msg,
+                rr.Scalars,
+                lambda: rr.SeriesLines(names=[_ordinal(i + 1) for i in range(_TIGHTEST)]),
+                scalars=[_utilisation(c) for c in tight],
+            )
+        parts = [
+            f"period {msg.period}: {msg.rounds_used} rounds, primal {msg.primal_residual:.3g}, dual {msg.dual_residual:.3g}"
+        ]
         if tight:
             parts.append("tightest: " + "; ".join(f"{c.name} {c.value:.3g}/{c.limit:.3g} {c.unit}" for c in tight))
         if msg.missing_agents:
@@ -441,15 +483,25 @@ class GridViews:
 
     def _on_plans(self, batch: list[m.Plan]) -> None:
         for bid, msgs in _by_key(batch, "agent_id").items():
-            self._extend(self._bseries(bid, "plan_solve_ms"), list(map(_PERIOD, msgs)), list(map(_WALL, msgs)),
-                         [x.solve_ms for x in msgs])
+            self._extend(
+                self._bseries(bid, "plan_solve_ms"),
+                list(map(_PERIOD, msgs)),
+                list(map(_WALL, msgs)),
+                [x.solve_ms for x in msgs],
+            )
 
     _APPLIED_SERIES = (
-        ("demand_gj", "demand_gj"), ("delivered_heat_gj", "delivered_heat_gj"),
-        ("delivered_cold_gj", "delivered_cold_gj"), ("backup_gj", "backup_gj"),
-        ("electricity_gj", "electricity_gj"), ("stored_energy_gj", "q_s_gj"),
-        ("pump_flow_m3_per_h", "u_m3_per_h"), ("solve_ms", "solve_ms"),
-        ("ground_energy_gj", "ground_energy_gj"), ("unmet_gj", "unmet_gj"), ("clamped_gj", "clamped_gj"),
+        ("demand_gj", "demand_gj"),
+        ("delivered_heat_gj", "delivered_heat_gj"),
+        ("delivered_cold_gj", "delivered_cold_gj"),
+        ("backup_gj", "backup_gj"),
+        ("electricity_gj", "electricity_gj"),
+        ("stored_energy_gj", "q_s_gj"),
+        ("pump_flow_m3_per_h", "u_m3_per_h"),
+        ("solve_ms", "solve_ms"),
+        ("ground_energy_gj", "ground_energy_gj"),
+        ("unmet_gj", "unmet_gj"),
+        ("clamped_gj", "clamped_gj"),
         ("doublets", "doublets"),
     )
 
@@ -461,11 +513,18 @@ class GridViews:
             mode_path = f"buildings/{bid}/mode"
             if mode_path not in self._styled:
                 self._styled.add(mode_path)
-                self.rec.log(mode_path, self.rr.StateConfiguration(values=list(MODE_STATES),
-                                                                   colors=list(MODE_COLORS)), static=True)
+                self.rec.log(
+                    mode_path,
+                    self.rr.StateConfiguration(values=list(MODE_STATES), colors=list(MODE_COLORS)),
+                    static=True,
+                )
             self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
-            self._extend(self._col(f"buildings/{bid}/solver_status", "state"), weeks, walls,
-                         [x.status + " (local only)" if x.local_only else x.status for x in msgs])
+            self._extend(
+                self._col(f"buildings/{bid}/solver_status", "state"),
+                weeks,
+                walls,
+                [x.status + " (local only)" if x.local_only else x.status for x in msgs],
+            )
             # what each extracting well drew, per well (a well appears once it extracts)
             drawn: dict[str, tuple[str, list[int], list[int], list[float]]] = {}
             for x in msgs:
@@ -514,13 +573,17 @@ class GridViews:
             self._kscalar("kpi/ghg_saved_t", "GHG saved [t CO2]", stamp, saved / 1000.0)
             self._kscalar("kpi/ghg_reference_t", "reference GHG [t CO2]", stamp, self._ghg_ref_total_kg / 1000.0)
             if self._ghg_ref_total_kg > 0:
-                self._kscalar("kpi/ghg_reduction_pct", "GHG reduction [%]", stamp,
-                              100.0 * saved / self._ghg_ref_total_kg)
+                self._kscalar(
+                    "kpi/ghg_reduction_pct", "GHG reduction [%]", stamp, 100.0 * saved / self._ghg_ref_total_kg
+                )
 
     #: per-well series from the aquifer: entity quantity, WellState attribute
-    _WELL_SERIES = (("well_temp_c", "temp_c"), ("thermal_radius_m", "thermal_radius_m"),
-                    ("recovery_efficiency", "recovery_efficiency"),
-                    ("recovery_efficiency_year", "recovery_efficiency_year"))
+    _WELL_SERIES = (
+        ("well_temp_c", "temp_c"),
+        ("thermal_radius_m", "thermal_radius_m"),
+        ("recovery_efficiency", "recovery_efficiency"),
+        ("recovery_efficiency_year", "recovery_efficiency_year"),
+    )
 
     def _well_series(self, bid: str, wid: str, kind: str, quantity: str) -> _Column:
         """``buildings/<b>/<quantity>/<w>``, coloured by the well's kind (quantity first, so a view takes ``/**``)."""
@@ -539,8 +602,9 @@ class GridViews:
             if w.well_id in seen:
                 if w.well_id not in self._duplicate_wells_warned:
                     self._duplicate_wells_warned.add(w.well_id)
-                    log.warning("AquiferState of period %d lists well %s more than once; drawn once",
-                                state.period, w.well_id)
+                    log.warning(
+                        "AquiferState of period %d lists well %s more than once; drawn once", state.period, w.well_id
+                    )
                 continue
             seen.add(w.well_id)
             out.append(w)
@@ -558,13 +622,18 @@ class GridViews:
             ("aquifer/step_ms", "aquifer step [ms]", [x.step_ms for x in batch]),
         ):
             self._extend(self._series(path, name), weeks, walls, values)
-        per_state = [(x.period, x.wall_time_ns,
-                      [w.recovery_efficiency for w in ws if w.recovery_efficiency is not None])
-                     for x, ws in zip(batch, built)]
+        per_state = [
+            (x.period, x.wall_time_ns, [w.recovery_efficiency for w in ws if w.recovery_efficiency is not None])
+            for x, ws in zip(batch, built)
+        ]
         effs = [(k, t, float(np.mean(e))) for k, t, e in per_state if e]
         if effs:
-            self._extend(self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"),
-                         [e[0] for e in effs], [e[1] for e in effs], [e[2] for e in effs])
+            self._extend(
+                self._series("kpi/mean_recovery_efficiency", "mean recovery efficiency"),
+                [e[0] for e in effs],
+                [e[1] for e in effs],
+                [e[2] for e in effs],
+            )
         # per well and per building system: their rows over the batch, (well or building) -> [(stamp, state)]
         rows: dict[tuple[str, str], list[tuple[int, int, Any]]] = {}
         systems: dict[str, list[tuple[int, int, Any]]] = {}
@@ -579,14 +648,22 @@ class GridViews:
                 picked = [(k, t, getattr(w, attr, None)) for k, t, w in got]
                 picked = [p for p in picked if p[2] is not None]  # efficiencies: once a cycle is complete
                 if picked:
-                    self._extend(self._well_series(bid, wid, kind, quantity), [p[0] for p in picked],
-                                 [p[1] for p in picked], [p[2] for p in picked])
+                    self._extend(
+                        self._well_series(bid, wid, kind, quantity),
+                        [p[0] for p in picked],
+                        [p[1] for p in picked],
+                        [p[2] for p in picked],
+                    )
         for bid, got in systems.items():
             for attr in ("recovery_efficiency", "recovery_efficiency_year"):
                 picked = [(k, t, getattr(sys_, attr)) for k, t, sys_ in got if getattr(sys_, attr) is not None]
                 if picked:
-                    self._extend(self._bseries(bid, f"system_{attr}"), [p[0] for p in picked], [p[1] for p in picked],
-                                 [p[2] for p in picked])
+                    self._extend(
+                        self._bseries(bid, f"system_{attr}"),
+                        [p[0] for p in picked],
+                        [p[1] for p in picked],
+                        [p[2] for p in picked],
+                    )
         for x, ws in zip(batch, built):
             self._map_wells(x, ws)
 
@@ -604,19 +681,40 @@ class GridViews:
         xy = [(w.x_m, w.y_m) for w in wells]
         colors = [WARM_RGBA if w.kind == "warm" else COLD_RGBA for w in wells]
         labels = [well_label(w.building_id, w.well_id) for w in wells]
-        self._row("aquifer/map/wells", x, rr.Points2D,
-                  lambda: rr.Points2D.from_fields(show_labels=False, draw_order=30.0),
-                  positions=xy, radii=[max(w.thermal_radius_m, 1.0) for w in wells], colors=colors, labels=labels)
+        self._row(
+            "aquifer/map/wells",
+            x,
+            rr.Points2D,
+            lambda: rr.Points2D.from_fields(show_labels=False, draw_order=30.0),
+            positions=xy,
+            radii=[max(w.thermal_radius_m, 1.0) for w in wells],
+            colors=colors,
+            labels=labels,
+        )
         reach = [max(w.thermal_radius_field_m, 0.0) for w in wells]
-        self._row("aquifer/map/reach", x, rr.Ellipses2D, lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
-                  centers=xy, half_sizes=[(r, r) for r in reach], colors=[c[:3] for c in colors])
+        self._row(
+            "aquifer/map/reach",
+            x,
+            rr.Ellipses2D,
+            lambda: rr.Ellipses2D.from_fields(draw_order=31.0),
+            centers=xy,
+            half_sizes=[(r, r) for r in reach],
+            colors=[c[:3] for c in colors],
+        )
         key = tuple((w.well_id, w.x_m, w.y_m) for w in wells)
         if key == self._well_set_key:
             return
         self._well_set_key = key
-        self._row("aquifer/map/well_labels", x, rr.Points2D,
-                  lambda: rr.Points2D.from_fields(show_labels=True, draw_order=40.0),
-                  positions=xy, radii=[0.5] * len(xy), colors=[LABEL_RGB] * len(xy), labels=labels)
+        self._row(
+            "aquifer/map/well_labels",
+            x,
+            rr.Points2D,
+            lambda: rr.Points2D.from_fields(show_labels=True, draw_order=40.0),
+            positions=xy,
+            radii=[0.5] * len(xy),
+            colors=[LABEL_RGB] * len(xy),
+            labels=labels,
+        )
         self._map_rings(x, wells)
 
     def _ring_base_m(self, well_id: str) -> float | None:
@@ -644,10 +742,17 @@ class GridViews:
                 colors.append((*(WARM_RGBA if warm_ring else COLD_RGBA)[:3], alpha))
             if not centers and path not in self._rows:
                 continue
-            self._row(path, x, rr.Ellipses2D,
-                      lambda line_pt=line_pt: rr.Ellipses2D.from_fields(
-                          line_radii=rr.components.Radius.ui_points(line_pt), draw_order=20.0),
-                      centers=centers, half_sizes=sizes, colors=colors)
+            self._row(
+                path,
+                x,
+                rr.Ellipses2D,
+                lambda line_pt=line_pt: rr.Ellipses2D.from_fields(
+                    line_radii=rr.components.Radius.ui_points(line_pt), draw_order=20.0
+                ),
+                centers=centers,
+                half_sizes=sizes,
+                colors=colors,
+            )
 
     def _on_fields(self, batch: list[m.AquiferField]) -> None:
         rr = self.rr
@@ -663,8 +768,9 @@ class GridViews:
                 dx, dy = (x1 - x0) / msg.nx, (y1 - y0) / msg.ny
                 self._log_now("aquifer/map/field", msg, rr.Transform3D(translation=[x0, y0, 0.0], scale=[dx, dy, 1.0]))
                 self._field_geometry = geometry
-            self._images.append((msg.period, msg.wall_time_ns, diverging_rgb(arr, self.field_scale_k).tobytes(),
-                                 msg.nx, msg.ny))
+            self._images.append(
+                (msg.period, msg.wall_time_ns, diverging_rgb(arr, self.field_scale_k).tobytes(), msg.nx, msg.ny)
+            )
             self._buffered += _IMAGE_ROWS
             maxima.append(float(arr.max()))
             minima.append(float(arr.min()))
@@ -689,8 +795,11 @@ class GridViews:
         for (nx, ny), rows in by_size.items():
             weeks, walls, buffers = zip(*rows)
             fmt = rr.components.ImageFormat(width=nx, height=ny, color_model="RGB", channel_datatype="U8")
-            self.rec.send_columns("aquifer/map/field", indexes=_time_columns(weeks, walls),
-                                  columns=rr.Image.columns(buffer=list(buffers), format=[fmt] * len(buffers)))
+            self.rec.send_columns(
+                "aquifer/map/field",
+                indexes=_time_columns(weeks, walls),
+                columns=rr.Image.columns(buffer=list(buffers), format=[fmt] * len(buffers)),
+            )
 
     def _log_legend(self, extent_m: tuple[float, float, float, float]) -> None:
         rr = self.rr
@@ -701,17 +810,26 @@ class GridViews:
         # World y points north (the map is flipped, see _map): row 0 of the bar, at y0, is −scale.
         values = np.linspace(-self.field_scale_k, self.field_scale_k, LUT_SIZE, dtype=np.float32)
         bar = diverging_rgb(values.reshape(-1, 1), self.field_scale_k)
-        self.rec.log("aquifer/map/legend",
-                     rr.Image(bar, draw_order=1.0),
-                     rr.Transform3D(translation=[bar_x0, y0, 0.0], scale=[bar_w, height / LUT_SIZE, 1.0]),
-                     static=True)
+        self.rec.log(
+            "aquifer/map/legend",
+            rr.Image(bar, draw_order=1.0),
+            rr.Transform3D(translation=[bar_x0, y0, 0.0], scale=[bar_w, height / LUT_SIZE, 1.0]),
+            static=True,
+        )
         ticks = np.linspace(self.field_scale_k, -self.field_scale_k, 5)
         ys = y0 + (ticks + self.field_scale_k) / (2 * self.field_scale_k) * height
-        self.rec.log("aquifer/map/legend_labels",
-                     rr.Points2D([(bar_x0 + bar_w * 2.2, y) for y in ys], radii=[0.002 * width] * len(ys),
-                                 colors=[LABEL_RGB] * len(ys), labels=[f"{t:+.1f} K" for t in ticks],
-                                 show_labels=True, draw_order=2.0),
-                     static=True)
+        self.rec.log(
+            "aquifer/map/legend_labels",
+            rr.Points2D(
+                [(bar_x0 + bar_w * 2.2, y) for y in ys],
+                radii=[0.002 * width] * len(ys),
+                colors=[LABEL_RGB] * len(ys),
+                labels=[f"{t:+.1f} K" for t in ticks],
+                show_labels=True,
+                draw_order=2.0,
+            ),
+            static=True,
+        )
         self.entities.update(("aquifer/map/legend", "aquifer/map/legend_labels"))
         self._legend_done = True
 
@@ -720,8 +838,9 @@ class GridViews:
 
     def _on_permit_request(self, msg: m.PermitRequest) -> None:
         self._building(msg.agent_id)
-        text = (f"{msg.agent_id} request {msg.request_no}: a doublet of {msg.design_volume_m3:.0f} m³ per well "
-                f"and season")
+        text = (
+            f"{msg.agent_id} request {msg.request_no}: a doublet of {msg.design_volume_m3:.0f} m³ per well and season"
+        )
         sites = [f"{kind} {_xy(xy)}" for kind, xy in (("warm", msg.warm_xy_m), ("cold", msg.cold_xy_m)) if xy]
         text += f" at {', '.join(sites)}" if sites else " on its plot"
         self._text("log/permits", msg, text)
@@ -730,9 +849,13 @@ class GridViews:
         self._building(msg.agent_id)
         no = f"request {msg.request_no}" if msg.request_no >= 0 else "request"
         if msg.granted:
-            wells = [f"{wid or kind} at {_xy(xy)}" if xy else (wid or kind)
-                     for kind, wid, xy in (("warm", msg.warm_well_id, msg.warm_xy_m),
-                                           ("cold", msg.cold_well_id, msg.cold_xy_m))]
+            wells = [
+                f"{wid or kind} at {_xy(xy)}" if xy else (wid or kind)
+                for kind, wid, xy in (
+                    ("warm", msg.warm_well_id, msg.warm_xy_m),
+                    ("cold", msg.cold_well_id, msg.cold_xy_m),
+                )
+            ]
             text = f"{msg.agent_id} {no} granted: {', '.join(wells)}"
             if msg.thermal_radius_m > 0:
                 text += f", R_th {msg.thermal_radius_m:.0f} m"
@@ -840,8 +963,10 @@ def _time_columns(weeks: Sequence[int], walls: Sequence[int]) -> list[Any]:
     """The ``week`` and ``wall_time`` index columns of buffered rows."""
     import pyarrow as pa
 
-    return [_TimeIndex(TIMELINE_WEEK, pa.array(np.array(weeks, dtype=np.int64), pa.int64())),
-            _TimeIndex(TIMELINE_WALL, pa.array(np.array(walls, dtype=np.int64), pa.timestamp("ns")))]
+    return [
+        _TimeIndex(TIMELINE_WEEK, pa.array(np.array(weeks, dtype=np.int64), pa.int64())),
+        _TimeIndex(TIMELINE_WALL, pa.array(np.array(walls, dtype=np.int64), pa.timestamp("ns"))),
+    ]
 
 
 def _packed(name: str, values: list[Any]) -> Any:
