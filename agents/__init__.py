@@ -22,9 +22,10 @@ neither numpy nor cvxpy until a name that needs them is touched.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from grid import __version__
+from grid.lazy import lazy_exports
 
 _MPC = ("MpcController", "MpcPlan", "CostWeights", "CouplingTerms", "DEFAULT_WEIGHTS", "default_weights")
 _MODEL = ("AtesParams", "PAPER2016", "PHYSICAL", "PRESETS", "get_preset", "simulate")
@@ -48,17 +49,4 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from agents.mpc import DEFAULT_WEIGHTS, CostWeights, CouplingTerms, MpcController, MpcPlan, default_weights
 
 
-def __getattr__(name: str) -> Any:
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    from importlib import import_module
-
-    value = getattr(import_module(module), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

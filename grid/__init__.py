@@ -25,7 +25,9 @@ that needs them is touched.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from grid.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -108,17 +110,4 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from grid.protocol.scenario import BuildingSite, Scenario, load_scenario, parse_scenario, shipped_scenarios
 
 
-def __getattr__(name: str) -> Any:
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    from importlib import import_module
-
-    value = getattr(import_module(module), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -33,7 +33,7 @@ def figure(out: str, name: str) -> float:
 def test_each_example_is_short_and_documented(name):
     text = (EXAMPLES / name).read_text()
     assert text.startswith('"""'), "module docstring first"
-    assert len(text.splitlines()) <= 70
+    assert len(text.splitlines()) <= 90  # formatted by ruff (one argument per line where a call is long)
     for heavy in ("zenoh", "rerun", "grid.runtime", "subprocess", "multiprocessing"):
         assert heavy not in text
 
