@@ -26,13 +26,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--cell-size", type=float, default=10.0, help="cell size [m], a divisor of 1000 (default 10)")
     demo.add_argument("--weeks", type=int, default=104, help="weekly periods (default 104 = two years)")
     demo.add_argument("--no-mf6", action="store_true", help="do not write the MODFLOW 6 files")
+    demo.add_argument(
+        "--no-mf6-run", action="store_true", help="write the MODFLOW 6 files but do not run them (when mf6 is found)"
+    )
     demo.set_defaults(func=_demo)
 
 
 def _demo(args: argparse.Namespace) -> int:
     from aquifer.demo import DemoConfig, run_demo
 
-    config = DemoConfig(cell_size_m=args.cell_size, weeks=args.weeks, write_mf6=not args.no_mf6)
+    config = DemoConfig(
+        cell_size_m=args.cell_size, weeks=args.weeks, write_mf6=not args.no_mf6, run_mf6=not args.no_mf6_run
+    )
     summary = run_demo(args.out, config)
     for wid, w in summary["wells"].items():
         log.info(

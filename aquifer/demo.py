@@ -58,6 +58,8 @@ class DemoConfig:
     warm_temp_c: float = 16.0
     cold_temp_c: float = 8.0
     write_mf6: bool = True
+    #: run the written MODFLOW 6 model and compare it with the embedded one (when mf6 is found)
+    run_mf6: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.weeks, bool) or not isinstance(self.weeks, int) or not 1 <= self.weeks <= 520:
@@ -227,19 +229,22 @@ def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict:
         "mf6": None,
     }
     if config.write_mf6:
-        summary["mf6"] = _mf6_part(spec, out / "mf6", aq, end_temps)
+        summary["mf6"] = _mf6_part(spec, out / "mf6", aq, end_temps, run=config.run_mf6)
     summary["wall_time_s"] = round(time.perf_counter() - t0, 2)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     log.info("demo written to %s in %.1f s", out, summary["wall_time_s"])
     return summary
 
 
-def _mf6_part(spec: AquiferSpec, ws: Path, aq: EmbeddedAquifer, end_temps: dict[str, list[float]]) -> dict:
+def _mf6_part(
+    spec: AquiferSpec, ws: Path, aq: EmbeddedAquifer, end_temps: dict[str, list[float]], *, run: bool = True
+) -> dict:
     from aquifer import flopy_backend
 
-    if flopy_backend.mf6_available() is None:
+    if not run or flopy_backend.mf6_available() is None:
         flopy_backend.to_flopy(spec, ws, substeps=aq.substeps)
-        return {"input": "mf6/mfsim.nam", "ran": False, "reason": "mf6 executable not on PATH"}
+        reason = "not asked to run (--no-mf6-run)" if not run else "mf6 executable not on PATH"
+        return {"input": "mf6/mfsim.nam", "ran": False, "reason": reason}
     res = flopy_backend.run_mf6(spec, ws, substeps=aq.substeps)
     diffs = {
         wid: round(float(np.max(np.abs(res.well_temp_c[wid] - np.asarray(series)))), 4)

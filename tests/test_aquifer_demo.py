@@ -17,7 +17,8 @@ from aquifer.demo import CSV_COLUMNS
 def demo_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("aqdemo")
     proc = subprocess.run(
-        [sys.executable, "-m", "grid", "aquifer", "demo", "--out", str(out)],
+        # the MODFLOW 6 run of the same model is tests/test_aquifer_mf6.py's (on 20 m cells)
+        [sys.executable, "-m", "grid", "aquifer", "demo", "--no-mf6-run", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=300,
