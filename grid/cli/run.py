@@ -39,8 +39,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+def describe_losses(losses: dict) -> str:
+    """One line per kind of loss (empty when nothing was lost)."""
+    parts = []
+    if "ended_early" in losses:
+        x = losses["ended_early"]
+        parts.append(f"ended early after {x['periods_completed']} of {x['periods']} periods")
+    if "periods_without_physics" in losses:
+        x = losses["periods_without_physics"]
+        parts.append(f"{x['count']} periods without an aquifer step (first {x['periods'][0]})")
+    if "messages_lost" in losses:
+        x = losses["messages_lost"]
+        parts.append(f"{x['count']} messages published but not recorded on {len(x['by_key'])} keys")
+    if "periods_uncoordinated" in losses:
+        x = losses["periods_uncoordinated"]
+        parts.append(f"{x['count']} agent-periods not coordinated ({', '.join(sorted(x['by_agent']))})")
+    return "; ".join(parts)
+
+
 def _run(args: argparse.Namespace) -> int:
-    from grid.runtime.launcher import RunOptions, run
+    from grid.runtime.launcher import RunOptions, run, safe_print
+
+    print = safe_print  # noqa: A001 - a closed stdout must not end the command
 
     opts = RunOptions(
         scenario=args.scenario,
@@ -84,6 +104,9 @@ def _run(args: argparse.Namespace) -> int:
             f"{'n/a' if eff is None else f'{eff:.3f}'}"
         )
     print(f"outputs: {out}/summary.json, traffic.mcap, kpis.csv, kpis.png")
-    if summ["interrupted"]:
-        return 130
-    return 0 if summ["periods_completed"] == summ["scenario"]["periods"] else 1
+    lost_text = describe_losses(summ["losses"])
+    print(
+        f"{summ['end_reason']}: exit status {summ['exit_status']}"
+        + (f"; LOST: {lost_text}" if lost_text else "; nothing lost")
+    )
+    return int(summ["exit_status"])

@@ -14,6 +14,12 @@ cut-off chunk) is read as far as it is readable; :func:`read_mcap` then
 logs one warning saying how much was recovered. A file that is not MCAP
 raises :class:`LogFileError`. Replay, ``grid inspect``, the KPI tables and
 the launcher's message counts all read through here.
+
+A run folder may hold several *segments*: ``traffic.mcap``, then
+``traffic.1.mcap``, ``traffic.2.mcap``, ... (a recorder restarted by the
+launcher writes the next one). :func:`run_segments` lists a folder's
+segments in order and :func:`read_run` reads them as one log; every function
+here that takes a path takes a run folder too.
 """
 
 from __future__ import annotations
@@ -72,6 +78,74 @@ class ReadStatus:
             f"{self.messages} messages from the first {self.readable_bytes} of {self.size_bytes} bytes "
             f"({pct:.1f} %); the rest is lost"
         )
+
+
+#: the first segment of a run folder; the n-th restart of the recorder writes ``traffic.<n>.mcap``
+SEGMENT_NAME = "traffic.mcap"
+
+
+def segment_path(folder: Path | str, index: int) -> Path:
+    """``traffic.mcap`` for index 0, ``traffic.<index>.mcap`` after that."""
+    return Path(folder) / (SEGMENT_NAME if index == 0 else f"traffic.{index}.mcap")
+
+
+def segment_index(path: Path | str) -> int | None:
+    """0 for ``traffic.mcap``, n for ``traffic.<n>.mcap``, None for any other name."""
+    name = Path(path).name
+    if name == SEGMENT_NAME:
+        return 0
+    parts = name.split(".")
+    if len(parts) == 3 and parts[0] == "traffic" and parts[2] == "mcap" and parts[1].isdigit():
+        return int(parts[1])
+    return None
+
+
+def run_segments(path: Path | str) -> list[Path]:
+    """The MCAP files of ``path``: a file alone, or a run folder's segments in recording order.
+
+    A folder without any segment raises :class:`LogFileError`; each segment
+    is checked with :func:`check_mcap`.
+    """
+    p = Path(path)
+    if p.is_dir():
+        found = sorted(
+            ((i, f) for f in p.iterdir() if f.is_file() and (i := segment_index(f)) is not None), key=lambda x: x[0]
+        )
+        if not found:
+            raise LogFileError(f"{p}: a folder without {SEGMENT_NAME} (or traffic.<n>.mcap segments)")
+        return [check_mcap(f) for _, f in found]
+    return [check_mcap(p)]
+
+
+def run_dir_of(path: Path | str) -> Path:
+    """The run folder of a log: the path itself when it is a folder, else the file's folder."""
+    p = Path(path)
+    return p if p.is_dir() else p.parent
+
+
+def read_run(
+    path: Path | str | list[Path], status: ReadStatus | None = None, *, warn: bool = True
+) -> Iterator[RawMessage]:
+    """Every readable message of a file or of a run folder's segments, segment after segment.
+
+    ``status`` sums the segments: sizes, readable bytes and messages add up;
+    ``complete`` only when every segment is complete; ``error`` names the
+    first damaged segment.
+    """
+    segs = list(path) if isinstance(path, list) else run_segments(path)
+    st = status if status is not None else ReadStatus(segs[0])
+    st.path = Path(path) if not isinstance(path, list) else segs[0]
+    st.size_bytes = st.readable_bytes = st.messages = 0
+    st.complete, st.error = True, ""
+    for seg in segs:
+        sub = ReadStatus(seg)
+        yield from read_mcap(seg, sub, warn=warn)
+        st.size_bytes += sub.size_bytes
+        st.readable_bytes += sub.readable_bytes
+        st.messages += sub.messages
+        if not sub.complete:
+            st.complete = False
+            st.error = st.error or f"{seg.name}: {sub.error or 'no footer'}"
 
 
 def check_mcap(path: Path | str) -> Path:
@@ -418,16 +492,16 @@ def iter_messages(path: str | Path) -> Iterator[tuple[str, str, int, int, bytes]
     finished is read as far as it is readable (one warning says how much).
     """
     p = Path(path)
-    if not p.is_file():
+    if not p.is_file() and not p.is_dir():
         raise LogFileError(f"{p}: no such MCAP file")
-    for raw in read_mcap(p):
+    for raw in read_run(p):
         yield raw.topic, raw.schema_name, raw.log_time_ns, raw.publish_time_ns, raw.data
 
 
 def count_messages(path: str | Path) -> dict[str, int]:
-    """Messages per topic as written to the MCAP file."""
+    """Messages per topic as written to the MCAP file (or to all segments of a run folder)."""
     counts: collections.Counter[str] = collections.Counter()
-    for raw in read_mcap(path):
+    for raw in read_run(path):
         counts[raw.topic] += 1
     return dict(counts)
 

@@ -17,14 +17,27 @@ published ``RunEnd`` and every process has exited; without a coordinator
 the agents finish their periods locally. SIGINT / SIGTERM to the launcher end
 every process in order (agents, coordinator, aquifer, then the recorder,
 which finalizes ``traffic.mcap``, then the router); stragglers are killed.
+SIGHUP (the terminal closed) is handled the same way, and a closed standard
+output (``grid run | head``) does not stop the run: progress always goes to
+``DIR/run.log`` and to stdout only while stdout is open.
+
+``DIR`` is refused when it already holds a run (``summary.json``,
+``processes.json`` or a ``traffic*.mcap``) or is locked by a live run
+(``DIR/run.lock``: an exclusive ``flock`` held for the run's life, with the
+launcher's pid in it). A ``--port`` that is taken is refused before any
+process starts; without ``--port`` the router binds port 0 and reports the
+port the operating system gave it (no race between choosing and binding).
 
 Afterwards the launcher writes ``summary.json``, ``kpis.csv`` and the KPI
 plot from the processes' statistics files (``DIR/proc/*.json``) and the MCAP
-file read back.
+file read back. The summary's ``losses`` and ``exit_status`` say what the run
+lost (see :data:`EXIT_STATUS`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import importlib.util
 import json
 import logging
@@ -53,6 +66,53 @@ if TYPE_CHECKING:
     from grid.runtime.bus import ZenohBus
 
 log = logging.getLogger("grid.runtime.launcher")
+
+
+#: exit status of ``grid run`` per kind of loss (docs/runtime.md); after a signal N it is 128 + N.
+#: When several kinds happened, the first in this order wins (all are listed in ``losses``).
+EXIT_STATUS = {
+    "complete": 0,
+    "ended_early": 1,
+    "invalid_input": 2,
+    "periods_without_physics": 3,
+    "messages_lost": 4,
+    "periods_uncoordinated": 5,
+}
+LOSS_ORDER = ("ended_early", "periods_without_physics", "messages_lost", "periods_uncoordinated")
+
+#: the signals that end a run cleanly (summary written)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+#: files that mean "this folder already holds a run"
+RUN_MARKERS = ("summary.json", "processes.json", "traffic.mcap")
+
+
+def port_taken(port: int, host: str = "127.0.0.1") -> bool:
+    """Is ``host:port`` already bound by someone (a listener or any other socket)?"""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def safe_print(text: str, stream: TextIO | None = None) -> bool:
+    """Print one line; on a closed pipe, point the stream's descriptor at /dev/null and return False.
+
+    A reader that went away (``grid run | head -3``) must not end the run, nor
+    make the interpreter's final flush fail.
+    """
+    stream = sys.stdout if stream is None else stream
+    try:
+        print(text, file=stream, flush=True)
+        return True
+    except (BrokenPipeError, ValueError, OSError):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, stream.fileno())
+            os.close(null)
+        return False
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -130,11 +190,17 @@ class Launcher:
             require_mf6()  # ConfigError naming what is missing, before any process starts
         self.run_id = self.opts.run_id or new_run_id(self.scenario.name)
         self.out = Path(self.opts.out) if self.opts.out else Path("logs") / self.run_id
-        self.port = self.opts.port or free_port()
+        if self.opts.port is not None:
+            if not 0 < int(self.opts.port) < 65536:
+                raise ConfigError("--port", self.opts.port, "a TCP port in [1, 65535]")
+            if port_taken(int(self.opts.port)):
+                raise ConfigError("--port", self.opts.port, "a free port on 127.0.0.1 (this one is taken)")
+        #: 0 until the router reported the port it bound
+        self.port = int(self.opts.port or 0)
         self.security = self.scenario.security
         self.secure = bool(self.security.enabled)
-        scheme = "tls" if self.secure and self.security.tls else "tcp"
-        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
+        self.scheme = "tls" if self.secure and self.security.tls else "tcp"
+        self.endpoint = f"{self.scheme}/127.0.0.1:{self.port}"
         #: role -> its Zenoh configuration file (security on)
         self.zenoh_configs: dict[str, Path] = {}
         if self.secure and self.security.certs_dir:  # checked before any process starts
@@ -144,16 +210,66 @@ class Launcher:
         self.keys = m.Keys(self.run_id)
         self.checks = MessageChecks(self.scenario, self.run_id)
         self.stop_requested: int | None = None
+        self.stop_wall_ns: int | None = None
+        self._lock_fd: int | None = None
+        self._claim_out()
+        self._run_log: TextIO | None = None
         self.peak_rss_mb = 0.0
         self._rss_stop = threading.Event()
         self.events: queue.Queue = queue.Queue()
         self.bus: ZenohBus | None = None
         self.t0 = time.monotonic()
 
+    # ------------------------------------------------------------------ the output folder
+    def _claim_out(self) -> None:
+        """Lock ``DIR/run.lock`` (flock, pid inside); refuse a folder in use or holding a run."""
+        out = self.out
+        if out.exists() and not out.is_dir():
+            raise ConfigError("--out", str(out), "a folder (this is a file)")
+        out.mkdir(parents=True, exist_ok=True)
+        lock = out / "run.lock"
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise ConfigError(
+                "--out", str(out), f"a folder no live run uses (run.lock is held by the run of pid {holder})"
+            ) from None
+        held = [n for n in RUN_MARKERS if (out / n).exists()] + sorted(p.name for p in out.glob("traffic.*.mcap"))
+        if held:
+            os.close(fd)
+            raise ConfigError("--out", str(out), f"a new or empty folder (it holds a run: {', '.join(held)})")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._lock_fd = fd
+
+    def release_out(self) -> None:
+        """Remove and unlock ``DIR/run.lock`` (the folder now holds a finished run)."""
+        if self._lock_fd is None:
+            return
+        with contextlib.suppress(OSError):
+            (self.out / "run.lock").unlink()
+        os.close(self._lock_fd)
+        self._lock_fd = None
+        if self._run_log is not None:
+            self._run_log.close()
+            self._run_log = None
+
     # ------------------------------------------------------------------ processes
     def _progress(self, text: str) -> None:
-        if self.opts.progress is not None:
-            print(text, file=self.opts.progress, flush=True)
+        """One progress line: into ``DIR/run.log`` always, onto stdout while it is open."""
+        if self._run_log is None:
+            with contextlib.suppress(OSError):
+                self._run_log = open(self.out / "run.log", "a", encoding="utf-8")
+        if self._run_log is not None:
+            with contextlib.suppress(OSError):
+                self._run_log.write(text + "\n")
+                self._run_log.flush()
+        if self.opts.progress is not None and not safe_print(text, self.opts.progress):
+            log.info("standard output closed; progress goes on in %s", self.out / "run.log")
+            self.opts.progress = None
 
     def _common(self, name: str) -> list[str]:
         stats = self.out / "proc" / f"{name}.json"
@@ -222,6 +338,44 @@ class Launcher:
         log.debug("started %s (pid %d): %s", name, ch.pid, " ".join(argv))
         return ch
 
+    def _start_router(self) -> Child:
+        """The router on ``self.port`` (0: a port the OS picks), ready when it reported what it bound."""
+        ready = self.out / "proc" / "router.ready"
+        with contextlib.suppress(OSError):
+            ready.unlink()
+        ch = self._spawn(
+            "router",
+            "grid.runtime.router",
+            [
+                "--listen",
+                f"{self.scheme}/127.0.0.1:{self.port}",
+                "--ready-file",
+                str(ready),
+                "--parent-pid",
+                str(os.getpid()),
+                "--log-level",
+                self.opts.log_level,
+                *self._zenoh_arg("router"),
+            ],
+            "router",
+        )
+        deadline = time.monotonic() + 20.0
+        while not ready.exists():
+            rc = ch.returncode
+            if rc is not None:
+                from grid.runtime.router import EXIT_PORT_TAKEN
+
+                if rc == EXIT_PORT_TAKEN:
+                    raise ConfigError("--port", self.port, "a free port on 127.0.0.1 (it was taken meanwhile)")
+                raise GridError(f"router ended with status {rc} (see {self.out / 'proc/router.log'})")
+            if time.monotonic() > deadline:
+                raise GridError(f"router not ready within 20 s (see {self.out / 'proc/router.log'})")
+            time.sleep(0.05)
+        info = json.loads(ready.read_text())
+        self.endpoint = info["endpoints"][0]
+        self.port = int(self.endpoint.rsplit(":", 1)[1])
+        return ch
+
     def start(self) -> None:
         sc = self.scenario
         (self.out / "proc").mkdir(parents=True, exist_ok=True)
@@ -231,24 +385,7 @@ class Launcher:
         (self.out / "scenario.json").write_text(json.dumps(sc.to_dict(), indent=1))
         self._setup_security()
         # 2. router
-        self._spawn(
-            "router",
-            "grid.runtime.router",
-            [
-                "--listen",
-                self.endpoint,
-                "--parent-pid",
-                str(os.getpid()),
-                "--log-level",
-                self.opts.log_level,
-                *self._zenoh_arg("router"),
-            ],
-            "router",
-        )
-        if not wait_port("127.0.0.1", self.port, 20.0):
-            raise GridError(
-                f"router did not listen on {self.endpoint} within 20 s (see {self.out / 'proc/router.log'})"
-            )
+        self._start_router()
         from grid.runtime.bus import open_bus
 
         cfg = self.zenoh_configs.get("launcher")
@@ -346,7 +483,9 @@ class Launcher:
 
     # ------------------------------------------------------------------ monitoring
     def _on_signal(self, signum, frame) -> None:  # noqa: ARG002
-        self.stop_requested = signum
+        if self.stop_requested is None:
+            self.stop_requested = signum
+            self.stop_wall_ns = time.time_ns()
 
     def _handle_events(self) -> None:
         while True:
@@ -424,8 +563,10 @@ class Launcher:
                 c.popen.wait(timeout=5)
 
     def shutdown(self) -> None:
-        """End every process in order (the recorder last but one, the router last)."""
-        order = ["agent", "coordinator", "aquifer"]
+        """End every process in order (coordinator, agents, aquifer; the recorder last but one, the router last)."""
+        # the coordinator first: it publishes RunEnd and leaves, so the agents ended after it
+        # are not counted as lost
+        order = ["coordinator", "agent", "aquifer"]
         for kind in order:
             self._terminate([c for c in self.children.values() if c.kind == kind])
         rec = self.children.get("recorder")
@@ -448,30 +589,112 @@ class Launcher:
         self._rss_stop.set()
 
     # ------------------------------------------------------------------ results
-    def summary(self) -> dict[str, Any]:
-        from grid.record.mcap_reader import count_messages
+    def _scan_log(self) -> dict[str, Any]:
+        """One pass over every segment: messages per key, the periods the aquifer stepped, the
+        periods each agent applied (and which of them locally)."""
+        from grid.record.mcap_reader import read_run
 
+        recorded: dict[str, int] = {}
+        stepped: set[int] = set()
+        applied: dict[str, dict[int, bool]] = {}
+        state_key, applied_suffix = self.keys.aquifer_state, "/applied"
+        try:
+            for raw in read_run(self.out):
+                recorded[raw.topic] = recorded.get(raw.topic, 0) + 1
+                if raw.topic == state_key or raw.topic.endswith(applied_suffix):
+                    try:
+                        d = json.loads(raw.data)
+                        if raw.topic == state_key:
+                            stepped.add(int(d["period"]))
+                        else:
+                            applied.setdefault(str(d["agent_id"]), {})[int(d["period"])] = bool(d.get("local_only"))
+                    except (ValueError, KeyError, TypeError):
+                        continue
+        except GridError as exc:
+            log.error("cannot read the run's log in %s: %s", self.out, exc)
+        return dict(recorded=recorded, stepped=stepped, applied=applied)
+
+    def losses(
+        self,
+        coord: dict[str, Any],
+        scan: dict[str, Any],
+        published: dict[str, int],
+        lost: list[dict[str, Any]],
+    ) -> dict[str, Any]:
+        """What the run lost, by kind (the keys of :data:`EXIT_STATUS`), each with where and when."""
+        total = self.scenario.periods
+        done = int(coord.get("periods_completed", 0))
+        recorded = scan["recorded"]
+        out: dict[str, Any] = {}
+        if done < total:
+            out["ended_early"] = {"periods_completed": done, "periods": total}
+        # physics: every period that was run (coordinated, or applied by an agent) must have an aquifer state
+        applied_periods = {k for per in scan["applied"].values() for k in per}
+        ran = max(done, max(applied_periods, default=-1) + 1)
+        aq_ok = {int(r["period"]) for r in coord.get("periods", []) if r.get("aquifer_state")}
+        no_physics = sorted(k for k in range(ran) if k not in scan["stepped"] and k not in aq_ok)
+        if no_physics:
+            out["periods_without_physics"] = {"count": len(no_physics), "periods": no_physics}
+        lost_keys = {k: published[k] - recorded.get(k, 0) for k in published if published[k] > recorded.get(k, 0)}
+        if lost_keys:
+            out["messages_lost"] = {"count": sum(lost_keys.values()), "by_key": lost_keys}
+        # coordination: an agent of the scenario that was missing (substituted), lost, or applied locally
+        unco: dict[str, set[int]] = {}
+        for r in coord.get("periods", []):
+            for a in set(r.get("missing", [])) | set(r.get("lost", [])):
+                unco.setdefault(a, set()).add(int(r["period"]))
+        for x in lost:
+            unco.setdefault(str(x["agent"]), set()).add(int(x["period"]))
+        for a, per in scan["applied"].items():
+            for k, local in per.items():
+                if local:
+                    unco.setdefault(a, set()).add(k)
+        if unco:
+            out["periods_uncoordinated"] = {
+                "count": sum(len(v) for v in unco.values()),
+                "by_agent": {a: sorted(v) for a, v in sorted(unco.items())},
+            }
+        return out
+
+    def exit_status(self, losses: dict[str, Any]) -> int:
+        """128 + N after signal N; else the status of the first kind of loss in :data:`LOSS_ORDER`; else 0."""
+        if self.stop_requested is not None:
+            return 128 + int(self.stop_requested)
+        for kind in LOSS_ORDER:
+            if kind in losses:
+                return EXIT_STATUS[kind]
+        return 0
+
+    def summary(self) -> dict[str, Any]:
         stats = {n: read_stats(c.stats_path) or {} for n, c in self.children.items() if c.stats_path}
         published: dict[str, int] = {}
         for st in stats.values():
             for key, n in (st.get("published") or {}).items():
                 published[key] = published.get(key, 0) + int(n)
-        mcap = self.out / "traffic.mcap"
-        try:
-            recorded = count_messages(mcap)
-        except GridError as exc:
-            log.error("cannot read %s: %s", mcap, exc)
-            recorded = {}
+        scan = self._scan_log()
+        recorded = scan["recorded"]
         coord = stats.get("coordinator", {})
         rec = stats.get("recorder", {})
         dropped_by_process = {n: sum((st.get("dropped_invalid") or {}).values()) for n, st in stats.items()}
         lost = list(coord.get("lost_agents", []))
+        if self.stop_wall_ns is not None:  # agents ended by the stop are not lost
+            lost = [x for x in lost if int(x.get("wall_time_ns", 0)) < self.stop_wall_ns]
         local = {n: st.get("local_reason", "") for n, st in stats.items() if st.get("local_mode")}
         coord_rc = self.children["coordinator"].returncode
         all_keys = sorted(set(published) | set(recorded))
         mismatch = {
             k: [published.get(k, 0), recorded.get(k, 0)] for k in all_keys if published.get(k, 0) != recorded.get(k, 0)
         }
+        losses = self.losses(coord, scan, published, lost)
+        end_reason = coord.get("end_reason") or ""
+        if self.stop_requested is not None and end_reason in ("", "stopped"):
+            end_reason = f"interrupted by {signal.Signals(self.stop_requested).name}"
+        elif not end_reason:
+            end_reason = (
+                f"coordinator lost (exit status {coord_rc}) after period {int(coord.get('periods_completed', 0))}"
+                if coord_rc not in (0, None)
+                else "coordinator ended without a reason"
+            )
         periods = coord.get("periods", [])
         overhead = [
             r["overhead_ms"] for p in periods for r in p.get("round_figures", []) if r.get("overhead_ms") is not None
@@ -487,8 +710,11 @@ class Launcher:
             },
             "algorithm": self.algorithm,
             "periods_completed": int(coord.get("periods_completed", 0)),
-            "end_reason": coord.get("end_reason", "coordinator gone" if coord_rc not in (0, None) else ""),
+            "end_reason": end_reason,
             "interrupted": self.stop_requested is not None,
+            "signal": signal.Signals(self.stop_requested).name if self.stop_requested is not None else None,
+            "exit_status": self.exit_status(losses),
+            "losses": losses,
             "endpoint": self.endpoint,
             "security": (
                 {
@@ -534,7 +760,11 @@ class Launcher:
         if mcap.exists():
             try:
                 summ["kpi_totals"], rows = write_kpis(
-                    mcap, self.scenario, self.out, summ["coordination"], title=f"{self.scenario.name} — {self.run_id}"
+                    self.out,
+                    self.scenario,
+                    self.out,
+                    summ["coordination"],
+                    title=f"{self.scenario.name} — {self.run_id}",
                 )
                 summ["city"] = city_figures(rows, self.scenario, summ.get("wells", []), summ["outcome"])
             except GridError as exc:
@@ -554,7 +784,7 @@ def _median(xs: list[float]) -> float | None:
 def run(opts: RunOptions, on_started: Callable[[Launcher], None] | None = None) -> dict[str, Any]:
     """Launch, wait, shut down, summarize. Raises ConfigError before any process starts."""
     la = Launcher(opts)
-    old = {s: signal.signal(s, la._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, la._on_signal) for s in STOP_SIGNALS}
     try:
         try:
             la.start()
@@ -567,6 +797,7 @@ def run(opts: RunOptions, on_started: Callable[[Launcher], None] | None = None) 
             la._progress(f"interrupted (signal {la.stop_requested}); every process ended")
         summ = la.finish()
     finally:
+        la.release_out()
         for s, h in old.items():
             signal.signal(s, h)
     return summ
