@@ -17,6 +17,12 @@ log = logging.getLogger("aquifer")
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m aquifer", description="The aquifer model on the bus.")
     p.add_argument("--scenario", default="default", help="shipped scenario name or TOML path")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="PATH",
+        help="write the aquifer's state here after every period; resume from it when it exists",
+    )
     add_common_args(p)
     return p
 
@@ -27,13 +33,14 @@ def main(argv: list[str] | None = None) -> int:
     def serve(bus, sc, stop) -> None:
         from aquifer.service import AquiferService
 
-        service = AquiferService(bus, sc, args.run_id, stats_file=args.stats_file)
+        service = AquiferService(bus, sc, args.run_id, stats_file=args.stats_file, checkpoint=args.checkpoint)
         service.attach()
         log.info(
-            "aquifer ready: %d wells, %s backend (built in %.2f s)",
+            "aquifer ready: %d wells, %s backend (built in %.2f s)%s",
             2 * len(sc.sites),
             sc.aquifer.backend,
             service.build_s,
+            "" if service.restored_from_period is None else f", resumed after period {service.restored_from_period}",
         )
         service.run(stop)
 

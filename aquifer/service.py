@@ -22,6 +22,15 @@
   (``disturbance_k``) and ``AquiferState.max_interaction_disturbance_k`` is
   their largest (``disturbance_from_field``); without attribution (mf6) it
   is the linear estimate sum |G| * stored energy.
+* Checkpoints: with ``checkpoint`` (``--checkpoint PATH``; the launcher uses
+  ``DIR/aquifer.ckpt``) its whole state — the stepping model with its
+  temperature field, history and attribution, the wells added by permits,
+  its counters — is written atomically after every period; a service started
+  with an existing checkpoint of the same run and scenario resumes from it,
+  and its subscribers take the publishers' cache (``history``), so the
+  ``Decision`` / ``Applied`` messages of the periods it missed still reach it.
+  The field after a restart equals the field without one. The MODFLOW 6
+  backend cannot be checkpointed (its state lives in libmf6): it runs without.
 * Answers interaction queries on ``ates/<run>/aquifer/interaction`` with an
   ``InteractionReply`` (G[j, i], K per GJ), computed once from unit-response
   runs (:func:`aquifer.interaction.interaction_matrix`) and cached.
@@ -30,12 +39,15 @@
 from __future__ import annotations
 
 import collections
+import io
 import logging
 import math
 import os
+import pickle
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -136,9 +148,47 @@ def _takes_group(model) -> bool:
     return "group" in inspect.signature(model.add_well).parameters
 
 
+#: version of the checkpoint's layout
+CHECKPOINT_VERSION = 1
+#: the service's attributes a checkpoint holds (besides the model)
+_CHECKPOINTED = (
+    "stepped",
+    "wells_of",
+    "active_from",
+    "wells_added",
+    "step_ms",
+    "idle_wells",
+    "max_simulated_disturbance_k",
+    "max_linear_estimate_k",
+    "disturbance_from_field",
+    "clock_agents",
+    "_interaction",
+    "_g_abs",
+)
+
+
+class _Pickler(pickle.Pickler):
+    """Pickles a model whose flow solver holds a SuperLU factorisation: the solver is rebuilt from
+    its geometry on load (the same factorisation, so the same numbers)."""
+
+    def reducer_override(self, obj: Any) -> Any:
+        from aquifer.embedded import FlowSolver
+
+        if type(obj) is FlowSolver:
+            return (FlowSolver, (obj.geom,))
+        return NotImplemented
+
+
 class AquiferService:
     def __init__(
-        self, bus: Bus, scenario: Scenario, run_id: str, *, stats_file: str | None = None, model: Any = None
+        self,
+        bus: Bus,
+        scenario: Scenario,
+        run_id: str,
+        *,
+        stats_file: str | None = None,
+        model: Any = None,
+        checkpoint: str | os.PathLike | None = None,
     ) -> None:
         self.bus = bus
         self.sc = scenario
@@ -175,6 +225,47 @@ class AquiferService:
             self.wells_of[w.building_id].add(w.well_id)
         self.active_from: dict[str, int] = {w.well_id: 0 for w in self.model.wells}
         self.wells_added: list[dict[str, Any]] = []
+        self.checkpoint = Path(checkpoint) if checkpoint else None
+        self.checkpoint_ms: list[float] = []
+        self.restored_from_period: int | None = None
+        if self.checkpoint is not None and self.checkpoint.exists():
+            self.restore(self.checkpoint)
+
+    # -- checkpoint / restart
+    def save_checkpoint(self) -> None:
+        """The whole state after period ``stepped``, written atomically (no-op without a checkpoint path)."""
+        if self.checkpoint is None:
+            return
+        t0 = time.perf_counter()
+        state = {name: getattr(self, name) for name in _CHECKPOINTED}
+        head = dict(version=CHECKPOINT_VERSION, run_id=self.run_id, scenario_sha256=self.sc.sha256)
+        buf = io.BytesIO()
+        try:
+            _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump((head, self.model, state))
+        except Exception as exc:  # e.g. a backend holding C state (libmf6)
+            log.warning("the %s model cannot be checkpointed (%s); going on without", self.sc.aquifer.backend, exc)
+            self.checkpoint = None
+            return
+        tmp = self.checkpoint.with_name(self.checkpoint.name + f".tmp{os.getpid()}")
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_bytes(buf.getvalue())
+        os.replace(tmp, self.checkpoint)
+        self.checkpoint_ms.append((time.perf_counter() - t0) * 1000.0)
+
+    def restore(self, path: Path) -> None:
+        """Resume from a checkpoint of this run and scenario (else :class:`ConfigError`)."""
+        try:
+            head, model, state = pickle.loads(path.read_bytes())
+        except Exception as exc:
+            raise ConfigError("--checkpoint", str(path), f"a readable aquifer checkpoint ({exc})") from None
+        want = dict(version=CHECKPOINT_VERSION, run_id=self.run_id, scenario_sha256=self.sc.sha256)
+        if head != want:
+            raise ConfigError("--checkpoint", str(path), f"a checkpoint of run {self.run_id} with this scenario")
+        self.model = model
+        for name, value in state.items():
+            setattr(self, name, value)
+        self.restored_from_period = self.stepped
+        log.info("resumed from the checkpoint of period %d (%s)", self.stepped, path)
 
     # -- transport
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -186,7 +277,8 @@ class AquiferService:
     def attach(self) -> None:
         k = self.keys
         for kx in (k.applied_all, k.decision, k.clock, k.run_end, k.permit_reply_all):
-            self.bus.subscribe(kx, self._on_sample)
+            # history: a restarted aquifer still gets what was sent while it was down (publisher cache)
+            self.bus.subscribe(kx, self._on_sample, history=True)
         self.bus.subscribe_liveliness(k.service_alive("coord"), self._on_coord)
         self.bus.declare_queryable(k.aquifer_interaction, self._on_query)
         self.bus.declare_token(k.service_alive("aquifer"))
@@ -448,6 +540,7 @@ class AquiferService:
             self.bus.publish(self.keys.aquifer_field, fld)
         self.stepped = k
         self.decisions.pop(k, None)
+        self.save_checkpoint()
         log.info(
             "period %d stepped in %.0f ms (%d wells flowing%s)",
             k,
@@ -514,4 +607,9 @@ class AquiferService:
             wells_added=self.wells_added,
             backend=getattr(self.model, "backend", None),
             interaction_backend=self.sc.aquifer.backend if self._interaction is not None else None,
+            checkpoint=str(self.checkpoint) if self.checkpoint else None,
+            checkpoint_ms_median=sorted(self.checkpoint_ms)[len(self.checkpoint_ms) // 2]
+            if self.checkpoint_ms
+            else None,
+            restored_from_period=self.restored_from_period,
         )

@@ -14,6 +14,12 @@ For each period k:
    aquifer's ``AquiferState`` of period k (aquifer deadline) before the next
    period begins.
 
+An aquifer whose token disappears is waited for (bounded by
+:data:`AQUIFER_RETURN_S`): the launcher restarts it from its checkpoint and
+it steps the period it missed; one that does not come back ends the run
+(``end_reason`` "aquifer lost in period k") instead of going on without
+physics.
+
 After the last period it publishes ``RunEnd``. The agent set is tracked
 through liveliness tokens (``ates/<run>/agents/<id>/alive``): an agent whose
 token disappears is *lost* (named with the period in the statistics and in
@@ -60,6 +66,9 @@ from grid.runtime.proc import StopFlag, write_stats
 log = logging.getLogger("coordinator.cycle")
 
 SENDER = "coordinator"
+
+#: how long a gone aquifer is waited for (restart from its checkpoint) before the run ends [s]
+AQUIFER_RETURN_S = 60.0
 
 
 @dataclass
@@ -151,6 +160,11 @@ class Coordinator:
         self.active_well_ids: tuple[str, ...] = ()
         self.interaction_queries = 0
         self.correction = InteractionCorrection(limit_k=scenario.coordination.interaction_limit_k)
+        self.aquifer_seen = False
+        #: the aquifer went away and did not come back within AQUIFER_RETURN_S
+        self.aquifer_lost = False
+        #: (period, seconds waited) for every period in which the aquifer was gone for a while
+        self.aquifer_gaps: list[dict[str, Any]] = []
 
     # ------------------------------------------------------------------ transport
     def _on_sample(self, key: str, payload: bytes) -> None:
@@ -284,6 +298,9 @@ class Coordinator:
             if service in ("agents", "coord"):
                 return
             if alive:
+                if service == "aquifer" and self.aquifer_seen and service not in self.st.services:
+                    log.info("the aquifer is back")
+                self.aquifer_seen = self.aquifer_seen or service == "aquifer"
                 self.st.services.add(service)
             else:
                 self.st.services.discard(service)
@@ -391,6 +408,10 @@ class Coordinator:
                 self.run_period(k, agents, stop)
                 if stop.is_set() and self.periods_completed <= k:
                     self.end_reason = "stopped"
+                    break
+                if self.aquifer_lost:
+                    self.end_reason = f"aquifer lost in period {k}"
+                    self._notice(k, f"the aquifer did not come back within {AQUIFER_RETURN_S:.0f} s; ending", "error")
                     break
             else:
                 self.end_reason = "done"
@@ -720,12 +741,29 @@ class Coordinator:
 
     def _wait_aquifer(self, k: int, stop: StopFlag) -> bool:
         """Wait (aquifer deadline) for the aquifer's state of period k; True when it came."""
-        deadline = time.perf_counter() + self.sc.coordination.aquifer_deadline_ms / 1000.0
+        wait_s = self.sc.coordination.aquifer_deadline_ms / 1000.0
+        deadline = time.perf_counter() + wait_s
+        gone_at: float | None = None
+        was_gone = False
+        t0 = time.perf_counter()
         while not stop.is_set() and k not in self.st.aquifer:
-            if "aquifer" not in self.st.services or time.perf_counter() >= deadline:
+            now = time.perf_counter()
+            if "aquifer" not in self.st.services:
+                if not (self.aquifer_seen and "aquifer" in self.wait_for):
+                    break
+                # gone: the launcher restarts it from its checkpoint; wait (bounded) for it
+                gone_at, was_gone = gone_at or now, True
+                if now - gone_at > AQUIFER_RETURN_S:
+                    self.aquifer_lost = True
+                    break
+            elif gone_at is not None:  # back: a full deadline for the period it missed
+                gone_at, deadline = None, now + wait_s
+            elif now >= deadline:
                 break
             self._pump(0.05)
         ok = k in self.st.aquifer
+        if was_gone:
+            self.aquifer_gaps.append(dict(period=k, waited_s=round(time.perf_counter() - t0, 3), state=ok))
         if not ok and "aquifer" in self.wait_for:
             log.warning("no aquifer state for period %d", k)
         return ok
@@ -820,6 +858,7 @@ class Coordinator:
             permits=self.permits.counts(),
             wells=[dataclasses.asdict(w) for w in self.permits.wells],
             interaction_queries=self.interaction_queries,
+            aquifer_gaps=list(self.aquifer_gaps),
             model_correction=dict(factors=dict(self.correction.factors), offsets_k=dict(self.correction.offsets)),
             outcome=self.outcome(),
         )

@@ -36,10 +36,11 @@ def scenario(tmp: Path, name: str, periods: int) -> Path:
     return path
 
 
-def start(scen: Path, out: Path, *extra: str, stdout=subprocess.PIPE) -> subprocess.Popen:
+def start(scen: Path, out: Path, *extra: str, env: dict[str, str] | None = None) -> subprocess.Popen:
     return subprocess.Popen(
         [*GRID, "run", str(scen), "--out", str(out), "--no-live-view", *extra],
-        stdout=stdout,
+        env=dict(os.environ, **(env or {})),
+        stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,

@@ -22,7 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "back on Zenoh under a new run id (--republish), in the recorded order and timing scaled "
         "by --speed. With none of --rrd/--spawn/--republish, writes FILE with the suffix .rrd.",
     )
-    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument(
+        "file", type=Path, metavar="FILE.mcap|RUN_DIR", help="an MCAP file, or a run folder (its segments read as one)"
+    )
     p.add_argument("--rrd", type=Path, default=None, metavar="OUT.rrd", help="save the Rerun recording here")
     p.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream the recording to it")
     p.add_argument(
@@ -57,7 +59,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Channels with schema, message counts and time span; the run's dropped/invalid counts "
         "from summary.json when it is beside the file.",
     )
-    q.add_argument("file", type=Path, metavar="FILE.mcap")
+    q.add_argument(
+        "file", type=Path, metavar="FILE.mcap|RUN_DIR", help="an MCAP file, or a run folder (its segments read as one)"
+    )
     q.add_argument("--validate", action="store_true", help="also decode every message and count invalid ones")
     q.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     q.set_defaults(func=_inspect)
@@ -70,10 +74,10 @@ def _replay(args: argparse.Namespace) -> int:
         raise ConfigError("--speed", args.speed, "a number >= 0 (0 = as fast as possible)")
     if args.field_scale_k is not None and not args.field_scale_k > 0:
         raise ConfigError("--field-scale-k", args.field_scale_k, "a number > 0")
-    mcap_reader.check_mcap(args.file)
+    mcap_reader.run_segments(args.file)  # LogFileError before anything starts
     rrd = args.rrd
     if rrd is None and not args.spawn and not args.republish:
-        rrd = args.file.with_suffix(".rrd")
+        rrd = args.file / "replay.rrd" if args.file.is_dir() else args.file.with_suffix(".rrd")
     if rrd is not None or args.spawn:
         played = replay.replay_to_rerun(
             args.file, rrd, spawn=args.spawn, field_scale_k=args.field_scale_k, strict=args.strict

@@ -1,4 +1,7 @@
-"""``grid inspect FILE.mcap``: what a run's log holds.
+"""``grid inspect FILE.mcap`` / ``grid inspect RUN_DIR``: what a run's log holds.
+
+A run folder is read as one log: its segments ``traffic.mcap``,
+``traffic.1.mcap``, ... in order (:func:`grid.record.mcap_reader.run_segments`).
 
 Prints one line per channel (topic, schema, message encoding, message
 count, first and last ``log_time`` and the span between them), the totals,
@@ -21,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from grid.errors import MessageError
-from grid.record.mcap_reader import ReadStatus, check_mcap, decode_raw, read_mcap
+from grid.record.mcap_reader import ReadStatus, decode_raw, read_run, run_dir_of, run_segments
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +55,8 @@ class LogReport:
     invalid_attachments: dict[str, int] = field(default_factory=dict)
     summary: dict[str, Any] | None = None
     validated: bool = False
+    #: the files read, in order (one, or a run folder's segments)
+    segments: list[str] = field(default_factory=list)
 
     @property
     def messages(self) -> int:
@@ -70,6 +75,7 @@ class LogReport:
     def to_dict(self) -> dict[str, Any]:
         return {
             "path": str(self.path),
+            "segments": self.segments,
             "complete": self.status.complete,
             "size_bytes": self.status.size_bytes,
             "readable_bytes": self.status.readable_bytes,
@@ -101,10 +107,11 @@ def inspect_mcap(path: Path | str, *, validate: bool = False) -> LogReport:
     ``validate`` also decodes every message against its schema's message
     type and counts the invalid ones per channel.
     """
-    p = check_mcap(path)
+    segs = run_segments(path)
+    p = Path(path) if Path(path).is_dir() else segs[0]
     status = ReadStatus(p)
     channels: dict[str, ChannelInfo] = {}
-    for raw in read_mcap(p, status):
+    for raw in read_run(segs, status):
         ch = channels.get(raw.topic)
         if ch is None:
             ch = channels[raw.topic] = ChannelInfo(raw.topic, raw.schema_name, raw.message_encoding)
@@ -120,9 +127,14 @@ def inspect_mcap(path: Path | str, *, validate: bool = False) -> LogReport:
                 decode_raw(raw)
             except MessageError:
                 ch.invalid += 1
+    status.path = p
     report = LogReport(p, status, sorted(channels.values(), key=lambda c: c.topic), validated=validate)
-    report.invalid_attachments = _invalid_attachments(p) if status.complete else {}
-    report.summary = _read_summary(p.parent / "summary.json")
+    report.segments = [str(x) for x in segs]
+    if status.complete:
+        for seg in segs:
+            for k, n in _invalid_attachments(seg).items():
+                report.invalid_attachments[k] = report.invalid_attachments.get(k, 0) + n
+    report.summary = _read_summary(run_dir_of(path) / "summary.json")
     return report
 
 
@@ -189,6 +201,10 @@ def format_report(report: LogReport) -> str:
         f"{report.path}: {st.size_bytes} bytes, "
         + ("complete" if st.complete else f"TRUNCATED (readable up to byte {st.readable_bytes})")
     ]
+    if len(report.segments) > 1:
+        lines.append(
+            f"{len(report.segments)} segments read as one: " + ", ".join(Path(x).name for x in report.segments)
+        )
     width = max([len(c.topic) for c in report.channels] + [5])
     swidth = max([len(c.schema) for c in report.channels] + [6])
     head = f"{'topic':<{width}}  {'schema':<{swidth}}  {'enc':<4}  {'count':>7}  {'first (UTC)':<23}  {'last (UTC)':<23}  {'span s':>9}"

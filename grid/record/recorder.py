@@ -25,6 +25,14 @@ each message as it arrives. The MCAP convention (read by ``grid.record.replay`` 
 * at the end, a metadata record ``ates.recorder`` holds ``run_id``,
   ``recorded`` and ``dropped_invalid`` (JSON strings, key -> count).
 
+Segments: a recorder restarted by the launcher writes the next segment of
+the run folder (``traffic.1.mcap``, ``traffic.2.mcap``, ...; see
+:func:`grid.record.mcap_reader.run_segments`). Its subscriber is declared
+with ``history`` (:mod:`grid.runtime.bus`: Zenoh's publisher cache), so at
+start it receives what the publishers still hold of the messages sent while
+no recorder ran; a message already in an earlier segment of the folder (same
+key, same payload) is skipped and counted in ``duplicates_skipped``.
+
 The recorder declares the liveliness token ``ates/<run>/recorder/alive`` only
 after its subscriber is in place, so a coordinator that waits for it knows
 nothing it publishes afterwards is missed. It stops by itself once the run's
@@ -37,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import hashlib
 import json
 import logging
 import queue
@@ -46,9 +55,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from grid.errors import BusError, MessageError
+from grid.errors import BusError, GridError, MessageError
 from grid.protocol import messages as m
-from grid.record.mcap_reader import RECORDER_METADATA
+from grid.record.mcap_reader import RECORDER_METADATA, read_mcap, run_segments, segment_index
 from grid.runtime.bus import Bus, open_bus
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
@@ -194,6 +203,10 @@ class Recorder:
         self.linger_s = linger_s
         self.inbox: queue.Queue = queue.Queue()
         self.saw_end = False
+        #: (key, payload digest) of every message in the earlier segments and in this one
+        self.seen: set[tuple[str, bytes]] = set()
+        self.duplicates_skipped = 0
+        self.segment = segment_index(self.out) or 0
         #: the coordinator's liveliness token: a RunEnd ends the recording only once it is gone
         #: (a forged RunEnd while the coordinator runs on does not stop the recorder)
         self.coord_alive = False
@@ -207,11 +220,34 @@ class Recorder:
     def _on_oversize(self, key: str, size: int) -> None:
         self.inbox.put((time.time_ns(), key, Oversize(size, self.bus.max_payload)))
 
+    def _load_earlier_segments(self) -> None:
+        """Remember the messages of the folder's earlier segments (a restarted recorder skips them)."""
+        if self.segment == 0 or not self.out.parent.is_dir():
+            return
+        try:
+            earlier = [p for p in run_segments(self.out.parent) if (segment_index(p) or 0) < self.segment]
+        except GridError:
+            return
+        for seg in earlier:
+            for raw in read_mcap(seg, warn=False):
+                self.seen.add((raw.topic, _digest(raw.data)))
+        log.info("segment %d: %d messages already in %d earlier segments", self.segment, len(self.seen), len(earlier))
+
+    def _write(self, mlog: McapLog, key: str, payload, recv_ns: int) -> None:
+        if not isinstance(payload, Oversize):
+            d = (key, _digest(payload))
+            if d in self.seen:
+                self.duplicates_skipped += 1
+                return
+            self.seen.add(d)
+        mlog.write(key, payload, recv_ns)
+
     def run(self, stop: StopFlag) -> dict:
         self.out.parent.mkdir(parents=True, exist_ok=True)
+        self._load_earlier_segments()
         with open(self.out, "wb") as f:
             mlog = McapLog(f, self.keys.run_id)
-            self.bus.subscribe(self.keys.all, self._on_sample, on_oversize=self._on_oversize)
+            self.bus.subscribe(self.keys.all, self._on_sample, on_oversize=self._on_oversize, history=True)
             self.bus.subscribe_liveliness(self.keys.service_alive("coord"), self._on_coord)
             self.bus.declare_token(self.keys.service_alive("recorder"))
             log.info("recording %s to %s", self.keys.all, self.out)
@@ -231,7 +267,7 @@ class Recorder:
                             break
                         continue
                     last_msg = time.monotonic()
-                    mlog.write(key, payload, recv_ns)
+                    self._write(mlog, key, payload, recv_ns)
                     if key == self.keys.run_end:
                         self.saw_end = True
                     mlog.maybe_flush()
@@ -248,7 +284,7 @@ class Recorder:
                         recv_ns, key, payload = self.inbox.get(timeout=0.3)
                     except queue.Empty:
                         break
-                    mlog.write(key, payload, recv_ns)
+                    self._write(mlog, key, payload, recv_ns)
             finally:
                 mlog.finish()
                 stats = self._stats(mlog)
@@ -263,8 +299,19 @@ class Recorder:
 
     def _stats(self, mlog: McapLog) -> dict:
         out = mlog.stats()
-        out.update(process="recorder", run_id=self.keys.run_id, out=str(self.out), published=dict(self.bus.published))
+        out.update(
+            process="recorder",
+            run_id=self.keys.run_id,
+            out=str(self.out),
+            segment=self.segment,
+            duplicates_skipped=self.duplicates_skipped,
+            published=dict(self.bus.published),
+        )
         return out
+
+
+def _digest(payload: bytes) -> bytes:
+    return hashlib.blake2b(bytes(payload), digest_size=12).digest()
 
 
 # --------------------------------------------------------------------------- main

@@ -18,7 +18,7 @@ from typing import Any
 
 from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
-from grid.record.mcap_reader import ReadStatus, check_mcap, decode_raw, read_mcap
+from grid.record.mcap_reader import ReadStatus, decode_raw, read_run, run_dir_of, run_segments
 
 log = logging.getLogger(__name__)
 
@@ -130,10 +130,12 @@ def replay_to_rerun(
     from grid.viewer.layout import RunLayout
     from grid.viewer.views import GridViews
 
-    p = check_mcap(path)
+    segs = run_segments(path)  # a file, or a run folder's segments read as one
+    p = segs[0]
+    run_dir = run_dir_of(path)
     t0 = time.perf_counter()
     result = ReplayResult(status=ReadStatus(p))
-    rec, result.viewer = open_recording(rrd, spawn=spawn, name=f"{p.parent.name}/{p.name} (replay)")
+    rec, result.viewer = open_recording(rrd, spawn=spawn, name=f"{run_dir.name}/{p.name} (replay)")
     result.setup_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     # Replay allocates many short-lived objects and no reference cycles to
@@ -145,10 +147,10 @@ def replay_to_rerun(
         views = GridViews(
             rec,
             field_scale_k=field_scale_k or DEFAULT_FIELD_SCALE_K,
-            ghg=ghg if ghg is not None else GhgFactors.from_run_dir(p.parent),
-            layout=layout if layout is not None else RunLayout.from_run_dir(p.parent),
+            ghg=ghg if ghg is not None else GhgFactors.from_run_dir(run_dir),
+            layout=layout if layout is not None else RunLayout.from_run_dir(run_dir),
         )
-        for raw in read_mcap(p, result.status):
+        for raw in read_run(segs, result.status):
             result.messages += 1
             try:
                 msg = decode_raw(raw, strict=strict)
@@ -218,15 +220,15 @@ def republish(
     """
     from grid.runtime.bus import open_bus
 
-    p = check_mcap(path)
-    status = ReadStatus(p)
+    segs = run_segments(path)  # a file, or a run folder's segments read as one
+    status = ReadStatus(segs[0])
     result = RepublishResult(status=status)
     paced = 0 < speed < float("inf")
     first_log_ns: int | None = None
     bus = open_bus(connect, "replay", zenoh_config)
     t_start = time.perf_counter()
     try:
-        for raw in read_mcap(p, status):
+        for raw in read_run(segs, status):
             try:
                 msg = decode_raw(raw)
             except MessageError:

@@ -20,6 +20,16 @@ the coordination logic can be unit-tested without sockets (like httpx's
 Security options (TLS, user/password, access control) are plain Zenoh
 configuration: pass a JSON5 file as ``config_file``; the endpoints and the
 scouting switch given here are applied on top of it.
+
+Gaps in a subscriber's life (a recorder restarted by the launcher) are
+bridged by Zenoh's publisher cache: without a ``config_file`` every publisher
+is a Zenoh *advanced publisher* that keeps its last
+:func:`publisher_cache_samples` samples per key, and a subscriber declared
+with ``history=True`` (the recorder) is an advanced subscriber that, when it
+starts and whenever a publisher appears, fetches what the publishers still
+hold. Timestamping is switched on for that (the cache needs it). With a
+``config_file`` (security on: the access-control policy would have to allow
+the cache's ``@adv`` key space) publishers and subscribers are plain.
 """
 
 from __future__ import annotations
@@ -54,6 +64,17 @@ QueryHandler = Callable[[str, bytes], list[tuple[str, bytes]]]
 DEFAULT_PORT = 7447
 
 
+def publisher_cache_samples() -> int:
+    """Samples each publisher keeps per key for late or restarted subscribers: ``$GRID_PUBLISHER_CACHE`` or 128.
+
+    0 switches the cache off (plain publishers).
+    """
+    try:
+        return max(0, int(os.environ.get("GRID_PUBLISHER_CACHE", 128)))
+    except ValueError:
+        return 128
+
+
 def max_payload_bytes() -> int:
     """The largest payload a process accepts [bytes]: ``$GRID_MAX_PAYLOAD_BYTES`` or 32 MiB.
 
@@ -86,6 +107,11 @@ class BusConfig:
     #: process's resident memory.
     shared_memory: bool = False
 
+    @property
+    def uses_cache(self) -> bool:
+        """Advanced publishers / subscribers (publisher cache), see the module doc."""
+        return self.config_file is None and self.mode != "router" and publisher_cache_samples() > 0
+
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
             raise BusError(f"mode = {self.mode!r}: one of client, peer, router")
@@ -116,6 +142,8 @@ def zenoh_config(cfg: BusConfig):
     conf.insert_json5("transport/shared_memory/enabled", "true" if cfg.shared_memory else "false")
     if cfg.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    if cfg.uses_cache:
+        conf.insert_json5("timestamping/enabled", "true")
     if cfg.mode == "client":
         # keep retrying the router for a while instead of failing at once
         conf.insert_json5("connect/timeout_ms", "10000")
@@ -133,7 +161,11 @@ class Bus(Protocol):
     def publish(self, key: str, msg: Message) -> None: ...
     def publish_raw(self, key: str, payload: bytes) -> None: ...
     def subscribe(
-        self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        on_oversize: OversizeCallback | None = None,
+        history: bool = False,
     ) -> None: ...
     def declare_token(self, key: str) -> None: ...
     def undeclare_token(self, key: str) -> None: ...
@@ -210,7 +242,7 @@ class ZenohBus(_BusBase):
             raise BusError(
                 f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, listen={list(cfg.listen)}): {exc}"
             ) from None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[str, Any] = {}
         self._entities: list[_Declared] = []
         self._tokens: dict[str, _Declared] = {}
         self._closed = False
@@ -225,11 +257,32 @@ class ZenohBus(_BusBase):
             # BLOCK: never drop under load (recorded must equal published).
             # Not express: with eclipse-zenoh 1.10 express publishers lost most of a
             # burst in a test here (74 of 3000 samples arrived), batched ones none.
-            pub = self.session.declare_publisher(key, congestion_control=self._zenoh.CongestionControl.BLOCK)
+            block = self._zenoh.CongestionControl.BLOCK
+            if self.cfg.uses_cache:
+                import zenoh.ext as zext
+
+                pub = zext.declare_advanced_publisher(
+                    self.session,
+                    key,
+                    congestion_control=block,
+                    cache=zext.CacheConfig(publisher_cache_samples()),
+                    publisher_detection=True,
+                )
+            else:
+                pub = self.session.declare_publisher(key, congestion_control=block)
             self._publishers[key] = pub
         pub.put(payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:
+    def subscribe(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        on_oversize: OversizeCallback | None = None,
+        history: bool = False,
+    ) -> None:
+        """Deliver every sample on ``key_expr``; with ``history`` (and the cache on) also what the
+        publishers still hold when this subscriber starts or a publisher appears."""
+
         def _on_sample(sample) -> None:
             try:
                 size = len(sample.payload)
@@ -240,6 +293,19 @@ class ZenohBus(_BusBase):
             except Exception:  # a callback must never kill the transport thread
                 log.exception("%s: subscriber callback failed on %s", self.name, sample.key_expr)
 
+        if history and self.cfg.uses_cache:
+            import zenoh.ext as zext
+
+            self._entities.append(
+                zext.declare_advanced_subscriber(
+                    self.session,
+                    key_expr,
+                    _on_sample,
+                    history=zext.HistoryConfig(detect_late_publishers=True),
+                    subscriber_detection=True,
+                )
+            )
+            return
         self._entities.append(self.session.declare_subscriber(key_expr, _on_sample))
 
     # -- liveliness
@@ -402,7 +468,13 @@ class InProcessBus(_BusBase):
         for cb, _bus in targets:
             cb(key, payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:
+    def subscribe(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        on_oversize: OversizeCallback | None = None,
+        history: bool = False,
+    ) -> None:
         def _limited(key: str, payload: bytes) -> None:
             if len(payload) > self.max_payload:
                 self._oversize(key, len(payload), on_oversize)

@@ -218,6 +218,13 @@ class Launcher:
         self._rss_stop = threading.Event()
         self.events: queue.Queue = queue.Queue()
         self.bus: ZenohBus | None = None
+        #: liveliness tokens of the services (ates/<run>/<service>/alive) seen alive now
+        self.live: set[str] = set()
+        #: every restart of a service: which, why, when, how long until it was back
+        self.restarts: list[dict[str, Any]] = []
+        self._pending: dict[str, dict[str, Any]] = {}
+        #: why the launcher ended the run itself (a service that cannot be kept running)
+        self.fatal: str | None = None
         self.t0 = time.monotonic()
 
     # ------------------------------------------------------------------ the output folder
@@ -393,7 +400,7 @@ class Launcher:
         self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
         self.bus.subscribe(self.keys.run_end, lambda k, p: self.events.put(("end", p)))
         self.bus.subscribe(self.keys.notice_all, lambda k, p: self.events.put(("notice", p)))
-        live: set[str] = set()
+        live = self.live
         live_lock = threading.Lock()
 
         def on_live(key: str, alive: bool) -> None:
@@ -429,7 +436,8 @@ class Launcher:
         elif self.opts.viewer:
             self._progress("note: grid.viewer.live_view is not installed; no live viewer")
         # 5. aquifer, coordinator, agents
-        self._spawn("aquifer", "aquifer", [*self._common("aquifer"), "--scenario", scen_arg], "aquifer")
+        self.scen_arg = scen_arg
+        self._spawn_aquifer("aquifer")
         self._spawn(
             "coordinator",
             "coordinator",
@@ -450,21 +458,23 @@ class Launcher:
             self._spawn(
                 f"agent-{bid}", "agents", [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg], "agent"
             )
-        (self.out / "processes.json").write_text(
-            json.dumps(
-                {
-                    "run_id": self.run_id,
-                    "endpoint": self.endpoint,
-                    "launcher": os.getpid(),
-                    "processes": {n: c.pid for n, c in self.children.items()},
-                },
-                indent=1,
-            )
-        )
+        self._write_processes()
         threading.Thread(target=self._sample_rss, name="rss", daemon=True).start()
         self._progress(
             f"run {self.run_id}: scenario {sc.name}, {len(sc.sites)} buildings, {sc.periods} periods -> {self.out}"
         )
+
+    def _write_processes(self) -> None:
+        """``DIR/processes.json``: every process started so far (restarted services included)."""
+        info = {
+            "run_id": self.run_id,
+            "endpoint": self.endpoint,
+            "launcher": os.getpid(),
+            "processes": {n: c.pid for n, c in self.children.items()},
+        }
+        tmp = self.out / "processes.json.tmp"
+        tmp.write_text(json.dumps(info, indent=1))
+        os.replace(tmp, self.out / "processes.json")
 
     def _sample_rss(self) -> None:
         import psutil
@@ -513,17 +523,111 @@ class Launcher:
             elif kind == "end" and isinstance(msg, m.RunEnd):
                 self._progress(f"run end: {msg.periods_completed} periods ({msg.reason})")
 
+    # ------------------------------------------------------------------ supervision
+    #: a service that fails this many times within RESTART_WINDOW_S is not restarted again
+    MAX_RESTARTS = 5
+    RESTART_WINDOW_S = 30.0
+
+    def current(self, kind: str) -> Child | None:
+        """The newest child of a kind (a restarted service replaces the one before)."""
+        found = [c for c in self.children.values() if c.kind == kind]
+        return found[-1] if found else None
+
+    def _run_going(self) -> bool:
+        coord = self.current("coordinator")
+        return (coord is not None and coord.alive()) or any(
+            c.alive() for c in self.children.values() if c.kind == "agent"
+        )
+
+    def _coord_period(self) -> int:
+        coord = self.current("coordinator")
+        st = read_stats(coord.stats_path) if coord is not None and coord.stats_path else None
+        return int((st or {}).get("periods_completed", 0))
+
+    def _may_restart(self, kind: str) -> bool:
+        now = time.monotonic()
+        recent = [r for r in self.restarts if r["service"] == kind and now - r["t_monotonic"] < self.RESTART_WINDOW_S]
+        return len(recent) < self.MAX_RESTARTS
+
+    def _note_restart(self, kind: str, dead: Child, new: Child, t_detected: float) -> dict[str, Any]:
+        entry = {
+            "service": kind,
+            "process": new.name,
+            "replaces": dead.name,
+            "exit_status": dead.returncode,
+            "after_period": self._coord_period(),
+            "wall_time_ns": time.time_ns(),
+            "t_monotonic": t_detected,
+            "spawned_after_s": round(time.monotonic() - t_detected, 3),
+            "recovery_s": None,
+        }
+        self.restarts.append(entry)
+        self._pending[kind] = entry
+        self._write_processes()
+        self._progress(
+            f"  launcher: {kind} {dead.name} ended (status {dead.returncode}) after period {entry['after_period']}; "
+            f"restarted as {new.name}"
+        )
+        return entry
+
+    def _restart_recorder(self, dead: Child, t_detected: float) -> None:
+        from grid.record.mcap_reader import segment_path
+
+        n = sum(1 for c in self.children.values() if c.kind == "recorder")
+        name = f"recorder.{n}"
+        new = self._spawn(
+            name, "grid.record.recorder", [*self._common(name), "--out", str(segment_path(self.out, n))], "recorder"
+        )
+        self._note_restart("recorder", dead, new, t_detected)["segment"] = segment_path(self.out, n).name
+
+    #: a second aquifer failure within this time ends the run [s]
+    AQUIFER_FAIL_WINDOW_S = 60.0
+
+    def _spawn_aquifer(self, name: str) -> Child:
+        """The aquifer, checkpointing into ``DIR/aquifer.ckpt`` (a restarted one resumes from it)."""
+        args = [*self._common(name), "--scenario", self.scen_arg, "--checkpoint", str(self.out / "aquifer.ckpt")]
+        return self._spawn(name, "aquifer", args, "aquifer")
+
+    def _restart_aquifer(self, dead: Child, t_detected: float) -> None:
+        earlier = [r for r in self.restarts if r["service"] == "aquifer"]
+        if earlier and t_detected - earlier[-1]["t_monotonic"] < self.AQUIFER_FAIL_WINDOW_S:
+            self.fatal = (
+                f"aquifer failed again {t_detected - earlier[-1]['t_monotonic']:.0f} s after its restart "
+                f"(status {dead.returncode}, after period {self._coord_period()}); the run ends without physics"
+            )
+            self._progress(f"  launcher: {self.fatal}")
+            return
+        n = sum(1 for c in self.children.values() if c.kind == "aquifer")
+        new = self._spawn_aquifer(f"aquifer.{n}")
+        self._note_restart("aquifer", dead, new, t_detected)
+
+    def _supervise(self) -> None:
+        """Restart a failed recorder or aquifer; note when a restarted service is back (its token)."""
+        for kind, entry in list(self._pending.items()):
+            if self.keys.service_alive(kind) in self.live:
+                entry["recovery_s"] = round(time.monotonic() - entry["t_monotonic"], 3)
+                del self._pending[kind]
+        if self.stop_requested is not None or not self._run_going():
+            return
+        rec = self.current("recorder")
+        if rec is not None and not rec.alive() and rec.returncode != 0 and self._may_restart("recorder"):
+            self._restart_recorder(rec, time.monotonic())
+        aq = self.current("aquifer")
+        if aq is not None and not aq.alive() and aq.returncode != 0 and self.fatal is None:
+            self._restart_aquifer(aq, time.monotonic())
+
     def wait(self) -> None:
         """Until every process (but the router) has ended, or a stop signal came."""
-        workers = [c for c in self.children.values() if c.kind in ("agent", "coordinator", "aquifer")]
-        agents = [c for c in workers if c.kind == "agent"]
+        agents = [c for c in self.children.values() if c.kind == "agent"]
         coord = self.children["coordinator"]
-        aquifer = self.children["aquifer"]
         t_agents_done = None
         t_coord_done = None
         grace_s = self.scenario.coordination.applied_deadline_ms / 1000 + 10.0
-        while self.stop_requested is None:
+        while self.stop_requested is None and self.fatal is None:
             self._handle_events()
+            self._supervise()
+            aquifer = self.current("aquifer") or coord
+            workers = [*agents, coord, aquifer]
             if not any(c.alive() for c in workers):
                 break
             if not coord.alive() and coord.returncode == 0:
@@ -569,7 +673,7 @@ class Launcher:
         order = ["coordinator", "agent", "aquifer"]
         for kind in order:
             self._terminate([c for c in self.children.values() if c.kind == kind])
-        rec = self.children.get("recorder")
+        rec = self.current("recorder")
         if rec is not None and rec.popen is not None and rec.alive():
             # the recorder ends by itself after RunEnd; give it its linger time, then ask
             try:
@@ -674,7 +778,7 @@ class Launcher:
         scan = self._scan_log()
         recorded = scan["recorded"]
         coord = stats.get("coordinator", {})
-        rec = stats.get("recorder", {})
+        rec = _merge_counts([stats.get(n, {}) for n, c in self.children.items() if c.kind == "recorder"])
         dropped_by_process = {n: sum((st.get("dropped_invalid") or {}).values()) for n, st in stats.items()}
         lost = list(coord.get("lost_agents", []))
         if self.stop_wall_ns is not None:  # agents ended by the stop are not lost
@@ -686,8 +790,12 @@ class Launcher:
             k: [published.get(k, 0), recorded.get(k, 0)] for k in all_keys if published.get(k, 0) != recorded.get(k, 0)
         }
         losses = self.losses(coord, scan, published, lost)
+        aq = self.current("aquifer")
+        aq_name = aq.name if aq is not None else "aquifer"
         end_reason = coord.get("end_reason") or ""
-        if self.stop_requested is not None and end_reason in ("", "stopped"):
+        if self.fatal is not None:
+            end_reason = self.fatal
+        elif self.stop_requested is not None and end_reason in ("", "stopped"):
             end_reason = f"interrupted by {signal.Signals(self.stop_requested).name}"
         elif not end_reason:
             end_reason = (
@@ -739,6 +847,8 @@ class Launcher:
             "dropped_oversize": rec.get("dropped_oversize", {}),
             "dropped_by_reason": {n: st["dropped_by_reason"] for n, st in stats.items() if st.get("dropped_by_reason")},
             "lost_agents": lost,
+            "restarts": [{k: v for k, v in r.items() if k != "t_monotonic"} for r in self.restarts],
+            "segments": [c.name for c in self.children.values() if c.kind == "recorder"],
             "local_control": local,
             "coordinator_lost": coord_rc not in (0, None) or not coord,
             "wall_s": round(time.monotonic() - self.t0, 3),
@@ -749,7 +859,8 @@ class Launcher:
             "permits": coord.get("permits", {}),
             "wells": coord.get("wells", []),
             "model_correction": coord.get("model_correction", {}),
-            "aquifer": {k: v for k, v in stats.get("aquifer", {}).items() if k not in ("published",)},
+            # the newest aquifer's figures (a restarted one resumed the state of the one before)
+            "aquifer": {k: v for k, v in stats.get(aq_name, {}).items() if k not in ("published",)},
         }
 
     def finish(self) -> dict[str, Any]:
@@ -771,6 +882,17 @@ class Launcher:
                 log.error("KPIs failed: %s", exc)
         (self.out / "summary.json").write_text(json.dumps(summ, indent=1, default=str))
         return summ
+
+
+def _merge_counts(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The recorders' counters of every segment, summed per key."""
+    out: dict[str, Any] = {"dropped_invalid": {}, "dropped_oversize": {}, "duplicates_skipped": 0}
+    for st in parts:
+        for name in ("dropped_invalid", "dropped_oversize"):
+            for k, v in (st.get(name) or {}).items():
+                out[name][k] = out[name].get(k, 0) + int(v)
+        out["duplicates_skipped"] += int(st.get("duplicates_skipped", 0))
+    return out
 
 
 def _median(xs: list[float]) -> float | None:

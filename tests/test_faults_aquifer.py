@@ -1,0 +1,132 @@
+"""A killed aquifer (issue: no silent data loss): checkpoint every period, restart from it.
+
+The in-process test steps one service straight through and another that is
+replaced by a fresh one from its checkpoint halfway; their fields are equal.
+The process tests kill the aquifer of a real run: the launcher restarts it,
+the coordinator waits, every period has its physics, and the field equals that
+of a run without the fault; a second failure soon after ends the run.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from aquifer.service import AquiferService
+from grid.errors import ConfigError
+from grid.protocol import messages as m
+from grid.protocol.scenario import load_scenario
+from grid.record.mcap_reader import read_run
+from grid.runtime.bus import InProcessHub
+from tests.procutil import run_pids, wait_until
+from tests.test_faults_launcher import coord_periods, finish, scenario, start
+
+
+def _applied(sc, k: int, b: str, u: float) -> m.Applied:
+    site = sc.site(b)
+    return m.Applied(
+        sender=b,
+        run_id="t",
+        period=k,
+        sim_time_h=k * sc.period_h,
+        agent_id=b,
+        u_m3_per_h=u,
+        wells=[
+            m.WellFlow(well_id=site.warm_well_id, kind="warm", flow_m3_per_h=u, inj_temp_c=16.0 if u > 0 else 12.0),
+            m.WellFlow(well_id=site.cold_well_id, kind="cold", flow_m3_per_h=-u, inj_temp_c=8.0 if u < 0 else 12.0),
+        ],
+        demand_gj=0.0,
+        delivered_heat_gj=0.0,
+        delivered_cold_gj=0.0,
+        backup_gj=0.0,
+        electricity_gj=0.0,
+        q_s_gj=0.0,
+        s_h=0,
+        s_n=0,
+        status="optimal",
+        solve_ms=1.0,
+    )
+
+
+def test_the_field_after_a_restart_from_the_checkpoint_equals_the_field_without_one(tmp_path):
+    sc = load_scenario("smoke")
+    hub = InProcessHub()
+    ckpt = tmp_path / "aquifer.ckpt"
+    straight = AquiferService(hub.session("a"), sc, "t")
+    interrupted = AquiferService(hub.session("b"), sc, "t", checkpoint=ckpt)
+    rng = np.random.default_rng(3)
+    flows = [{b: float(rng.uniform(-80, 80)) for b in sc.building_ids} for _ in range(sc.periods)]
+    for k in range(sc.periods):
+        if k == 4:  # the process dies after period 3; a new one resumes from the checkpoint
+            assert ckpt.exists()
+            interrupted = AquiferService(hub.session("c"), sc, "t", checkpoint=ckpt)
+            assert interrupted.restored_from_period == 3 and interrupted.stepped == 3
+        for svc in (straight, interrupted):
+            svc.applied[k] = {b: _applied(sc, k, b, u) for b, u in flows[k].items()}
+        a, b = straight.step(k), interrupted.step(k)
+        assert [w.temp_c for w in a.wells] == [w.temp_c for w in b.wells]
+    field_a, field_b = straight.model.delta_t_field_k(), interrupted.model.delta_t_field_k()
+    assert np.abs(field_a).max() > 0.1
+    assert np.array_equal(field_a, field_b)
+    assert interrupted.stats()["periods_stepped"] == sc.periods
+
+
+def test_a_checkpoint_of_another_run_is_refused(tmp_path):
+    sc = load_scenario("smoke")
+    hub = InProcessHub()
+    ckpt = tmp_path / "aquifer.ckpt"
+    svc = AquiferService(hub.session("a"), sc, "t", checkpoint=ckpt)
+    svc.applied[0] = {}
+    svc.step(0)
+    with pytest.raises(ConfigError, match="--checkpoint"):
+        AquiferService(hub.session("b"), sc, "other-run", checkpoint=ckpt)
+
+
+def _last_field(out) -> np.ndarray:
+    last = None
+    for raw in read_run(out):
+        if raw.topic.endswith("/aquifer/field"):
+            last = json.loads(raw.data)
+    assert last is not None
+    return np.frombuffer(base64.b64decode(last["data_b64"]), dtype="<f4")
+
+
+def _run(tmp_path, name: str, kills: list[int]):
+    out = tmp_path / name
+    proc = start(scenario(tmp_path, "aq", 14), out)
+    try:
+        for i, period in enumerate(kills):
+            wait_until(lambda k=period: coord_periods(out) >= k, 120.0, what=f"period {period}")
+            name_i = "aquifer" if i == 0 else f"aquifer.{i}"
+            pid = wait_until(lambda n=name_i: run_pids(out).get(n), 60.0, what=name_i)
+            os.kill(pid, signal.SIGKILL)
+    finally:
+        rc, stdout = finish(proc, out, 180.0)
+    return out, rc, stdout, json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.processes
+def test_a_killed_aquifer_is_restarted_from_its_checkpoint_and_no_period_lacks_physics(tmp_path):
+    out, rc, stdout, s = _run(tmp_path, "faulty", [5])
+    (restart,) = [r for r in s["restarts"] if r["service"] == "aquifer"]
+    assert restart["exit_status"] == -signal.SIGKILL and restart["recovery_s"] is not None
+    assert rc == 0 == s["exit_status"], (stdout, s["losses"])
+    assert s["periods_completed"] == 14 and "periods_without_physics" not in s["losses"]
+    assert all(p["aquifer_state"] for p in s["coordination"])
+    assert s["aquifer"]["restored_from_period"] is not None
+    clean_out, clean_rc, _, clean = _run(tmp_path, "clean", [])
+    assert clean_rc == 0 and clean["restarts"] == []
+    assert np.array_equal(_last_field(out), _last_field(clean_out))  # the same physics as without the fault
+
+
+@pytest.mark.processes
+def test_a_second_aquifer_failure_soon_after_ends_the_run_with_the_reason(tmp_path):
+    out, rc, stdout, s = _run(tmp_path, "twice", [3, 4])
+    assert s["end_reason"].startswith("aquifer failed again"), s["end_reason"]
+    assert rc != 0 and s["exit_status"] == rc, stdout
+    assert s["periods_completed"] < 14
