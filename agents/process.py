@@ -36,8 +36,22 @@ demand), reported in the plan's status.
 Without a coordinator — its token disappears, or no clock arrives within
 ``coordination.coordinator_timeout_s`` — the agent says so (a ``Notice`` and
 a log line) and goes on alone: each remaining period it solves its local MPC
-(local constraints only), applies the first move and publishes ``Applied``
-with ``local_only = true``, until the scenario's last period.
+(local constraints only), applies the first move and publishes ``Plan`` and
+``Applied`` with ``local_only = true``, until the scenario's last period.
+Local control is for a coordinator that is really gone: while the agent's
+own link to the router is down (a router restart), for
+:data:`RECONNECT_GRACE_S` after it came back, or while a liveliness query
+still finds the coordinator's token, the agent waits instead; a router gone
+for longer than ``coordinator_timeout_s`` does mean local control.
+
+Rejoining (an agent that was paused, partitioned or cut off): the messages
+that queued up meanwhile are read as one batch, and a ``Clock``, ``Round``
+or ``Decision`` of a period older than the newest ``Clock`` in it is
+skipped (counted in ``stale_skipped``): the agent never plans or applies a
+period that has passed. It answers the newest clock and announces the
+rejoin with a ``Notice`` naming the periods it missed. An agent under local
+control that sees a live coordinator's clock of a period it has not applied
+yet leaves local control there (also with a ``Notice``).
 
 This module imports numpy, cvxpy/SCIP (through :mod:`agents.mpc`), pydantic
 and zenoh only: no flopy, no rerun, no mcap (measured: numpy, cvxpy, SCIP and zenoh import in about 1 s and 120 MB; flopy, mcap and rerun add 3 s and 140 MB).
@@ -59,7 +73,7 @@ from grid.errors import GridError, MessageError, SolverError
 from grid.protocol import messages as m
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import BuildingSite, Scenario
-from grid.runtime.bus import Bus
+from grid.runtime.bus import Bus, bus_connected, bus_link_losses
 from grid.runtime.proc import StopFlag, write_stats
 
 log = logging.getLogger("agents.process")
@@ -69,6 +83,8 @@ HEAVY_MODULES = frozenset({"flopy", "rerun", "mcap", "matplotlib"})
 
 #: After the coordinator's token disappears, wait this long for its RunEnd [s].
 COORD_GONE_GRACE_S = 0.5
+#: After the router link came back, the tokens of the others take this long to reappear [s].
+RECONNECT_GRACE_S = 5.0
 
 #: The storage model's dT is the measured one rounded to this step [K] (a new model at most
 #: when the wells' temperatures moved by about this much).
@@ -204,6 +220,12 @@ class BuildingAgent:
         self.end_pending: m.RunEnd | None = None
         self.solve_failures = 0
         self.last_coord_msg = time.monotonic()
+        #: the newest valid Clock's period seen (older clocks, rounds and decisions are stale)
+        self.newest_clock = -1
+        self.stale_skipped = 0
+        self.rejoins: list[dict[str, Any]] = []
+        self._link_up_since: float | None = time.monotonic()
+        self._losses_seen = 0
         self.timing: list[tuple[float, float, float]] = []
         a = scenario.aquifer
         self.temps = (a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
@@ -532,20 +554,32 @@ class BuildingAgent:
         self.coord_seen = True
         if self.local_mode:
             return
+        if isinstance(msg, (m.Clock, m.Round, m.Decision)) and self._stale(msg):
+            self.stale_skipped += 1  # a period that has passed: never planned or applied
+            return
         if isinstance(msg, m.Clock):
             if self.id not in msg.agents or msg.period <= self.applied_through:
                 return
+            if self.period >= 0 and msg.period > self.period + 1:
+                self._rejoin(msg.period, f"missed periods {self.period + 1}..{msg.period - 1}")
             self.period = msg.period
             self.begin_period(msg.period)
             t_handle = time.perf_counter()
             plan = self.solve(msg.period, 0, want_problem=msg.want_problem)
             t_solved = time.perf_counter()
+            if self._stale(msg):  # the process was held up while solving: the period has passed
+                self.stale_skipped += 1
+                return
             self.bus.publish(self.keys.plan(self.id), plan)
             self._timing(t_handle, t_solved, plan.solve_ms)
         elif isinstance(msg, m.Round):
             if msg.period != self.period or self.plan is None:
                 return
-            self.bus.publish(self.keys.plan(self.id), self.resolve(msg))
+            plan = self.resolve(msg)
+            if self._stale(msg):
+                self.stale_skipped += 1
+                return
+            self.bus.publish(self.keys.plan(self.id), plan)
         elif isinstance(msg, m.Decision):
             if msg.period <= self.applied_through or self.id not in msg.accepted_u_m3_per_h:
                 return
@@ -590,6 +624,59 @@ class BuildingAgent:
             return self.plan
         return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed, want_problem=rnd.want_problem)
 
+    def _stale(self, msg: m.Clock | m.Round | m.Decision) -> bool:
+        """Older than the newest clock, or older than its deadline (the coordinator or the aquifer
+        has gone on without us: a paused process reads its queue late). Host clocks are assumed
+        to agree within the deadlines."""
+        if msg.period < self.newest_clock:
+            return True
+        c = self.sc.coordination
+        limit_ms = c.applied_deadline_ms if isinstance(msg, m.Decision) else c.round_deadline_ms
+        return (time.time_ns() - msg.wall_time_ns) / 1e6 > limit_ms
+
+    def _rejoin(self, k: int, why: str) -> None:
+        text = f"{self.id} rejoins at period {k} ({why})"
+        log.warning(text)
+        self.rejoins.append(dict(period=k, why=why))
+        self.bus.publish(self.keys.notice(self.id), m.Notice(**self._env(k), level="warning", text=text[:1024]))
+
+    def _note_clocks(self, batch: list[tuple]) -> None:
+        """The newest valid clock among the queued events (a forged one fails the checks)."""
+        for kind, key, value in batch:
+            if kind != "msg" or key != self.keys.clock:
+                continue
+            try:
+                msg = m.decode_on_key(key, value, self.run_id)
+            except MessageError:
+                continue
+            if isinstance(msg, m.Clock) and not self.checks.reason(key, msg):
+                self.newest_clock = max(self.newest_clock, msg.period)
+
+    def coordinator_really_gone(self, since: float) -> bool:
+        """Local control only for a coordinator that is really gone (see the module doc)."""
+        now = time.monotonic()
+        timeout_s = self.sc.coordination.coordinator_timeout_s
+        losses = bus_link_losses(self.bus)
+        if losses != self._losses_seen:  # the link was lost meanwhile: the grace starts again
+            self._losses_seen, self._link_up_since = losses, now
+            return False
+        if not bus_connected(self.bus):
+            self._link_up_since = None
+            return now - since > timeout_s  # no router for that long: the building needs control
+        if self._link_up_since is None:
+            self._link_up_since = now
+        if now - self._link_up_since < RECONNECT_GRACE_S or self.coord_alive:
+            return False
+        try:
+            alive = self.bus.alive(self.keys.service_alive("coord"), timeout_s=1.0)
+        except Exception:  # a failed query is no proof
+            return False
+        if alive:
+            self.coord_alive = True
+            self.last_coord_msg = time.monotonic()
+            return False
+        return True
+
     def go_local(self, reason: str) -> None:
         self.local_mode = True
         self.local_reason = reason
@@ -605,7 +692,8 @@ class BuildingAgent:
             return False
         self.period = k
         self.begin_period(k)
-        plan = self.solve(k, 0)
+        plan = self.solve(k, 0).model_copy(update=dict(local_only=True))
+        self.plan = plan
         self.bus.publish(self.keys.plan(self.id), plan)
         self.apply(k, plan.u_m3_per_h[0], local_only=True)
         self.write_stats()
@@ -624,10 +712,18 @@ class BuildingAgent:
                 self._drain()
                 continue
             try:
-                ev = self.events.get(timeout=0.2)
+                first = self.events.get(timeout=0.2)
             except queue.Empty:
-                ev = None
-            if ev is not None:
+                first = None
+            ev = first
+            batch = [first] if first is not None else []
+            while first is not None:  # whatever queued up meanwhile: one batch (stale periods skipped)
+                try:
+                    batch.append(self.events.get_nowait())
+                except queue.Empty:
+                    break
+            self._note_clocks(batch)
+            for ev in batch:
                 kind, key, value = ev
                 if kind == "msg":
                     self.handle(key, value)
@@ -640,6 +736,8 @@ class BuildingAgent:
                         # the token and a final RunEnd travel separately: wait a moment for the latter
                         self.coord_alive = False
                         coord_gone_at = time.monotonic()
+                if self.ended:
+                    break
             if coord_gone_at is not None and not self.ended:
                 if time.monotonic() - coord_gone_at < COORD_GONE_GRACE_S:
                     continue
@@ -650,6 +748,9 @@ class BuildingAgent:
                         "last period" if self.end_pending is None else "run end",
                     )
                     break
+                if not self.coordinator_really_gone(coord_gone_at):
+                    continue
+                coord_gone_at = None
                 self.go_local(f"coordinator gone (liveliness token lost) after period {self.applied_through}")
                 continue
             if ev is not None:
@@ -658,7 +759,12 @@ class BuildingAgent:
             silent = time.monotonic() - self.last_coord_msg
             if not self.coord_seen and time.monotonic() - t_start > startup:
                 self.go_local(f"no coordinator within {startup:.0f} s")
-            elif self.coord_seen and silent > c.coordinator_timeout_s and self.applied_through < self.sc.periods - 1:
+            elif (
+                self.coord_seen
+                and silent > c.coordinator_timeout_s
+                and self.applied_through < self.sc.periods - 1
+                and self.coordinator_really_gone(self.last_coord_msg)
+            ):
                 self.go_local(f"no message from the coordinator for {silent:.0f} s")
         self.write_stats()
         return self.stats()
@@ -669,8 +775,27 @@ class BuildingAgent:
                 kind, key, value = self.events.get_nowait()
             except queue.Empty:
                 return
-            if kind == "msg" and key in (self.keys.run_end, self.keys.aquifer_state, self.keys.permit_reply(self.id)):
+            if kind == "coord":
+                self.coord_alive = bool(value)
+            elif kind == "msg" and key == self.keys.clock and self.coord_alive:
+                self._maybe_leave_local(key, value)
+            elif kind == "msg" and key in (self.keys.run_end, self.keys.aquifer_state, self.keys.permit_reply(self.id)):
                 self.handle(key, value)
+
+    def _maybe_leave_local(self, key: str, payload: bytes) -> None:
+        """A live coordinator's clock of a period not applied yet: back under coordination from there."""
+        try:
+            msg = m.decode_on_key(key, payload, self.run_id)
+        except MessageError:
+            return
+        if not isinstance(msg, m.Clock) or self.checks.reason(key, msg) or self.id not in msg.agents:
+            return
+        if msg.period <= self.applied_through:
+            return
+        self.local_mode = False
+        self.newest_clock = max(self.newest_clock, msg.period)
+        self._rejoin(msg.period, "back from local control: the coordinator is alive")
+        self.handle(key, payload)
 
     def stats(self) -> dict[str, Any]:
         return dict(
@@ -684,6 +809,8 @@ class BuildingAgent:
             applied_through=self.applied_through,
             local_mode=self.local_mode,
             local_reason=self.local_reason,
+            stale_skipped=self.stale_skipped,
+            rejoins=self.rejoins,
             solve_failures=self.solve_failures,
             q_s_gj=self.q_s_gj,
             doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from) for d in self.doublets],

@@ -20,6 +20,16 @@ it steps the period it missed; one that does not come back ends the run
 (``end_reason`` "aquifer lost in period k") instead of going on without
 physics.
 
+Rejoin and router failures: a ``Plan`` with ``local_only`` (planned under
+local control) is never taken as an answer, and an ``Applied`` with
+``local_only`` never counts as a coordinated move of the period (its energy
+still counts: it went into the ground). While the coordinator's own link to
+the router is down, agents whose tokens vanish are not marked lost; before
+the next clock it waits (bounded by :data:`ROUTER_RETURN_S`) for the link
+and for the agents' tokens to come back (:data:`RECONNECT_GRACE_S`). A
+period in which the link was lost before the ``Decision`` and agents went
+missing starts again from its ``Clock`` once (no agent has applied it yet).
+
 After the last period it publishes ``RunEnd``. The agent set is tracked
 through liveliness tokens (``ates/<run>/agents/<id>/alive``): an agent whose
 token disappears is *lost* (named with the period in the statistics and in
@@ -60,7 +70,7 @@ from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import Scenario
-from grid.runtime.bus import Bus
+from grid.runtime.bus import Bus, bus_connected, bus_link_losses
 from grid.runtime.proc import StopFlag, write_stats
 
 log = logging.getLogger("coordinator.cycle")
@@ -69,6 +79,12 @@ SENDER = "coordinator"
 
 #: how long a gone aquifer is waited for (restart from its checkpoint) before the run ends [s]
 AQUIFER_RETURN_S = 60.0
+#: how long a lost router link is waited for before the next clock [s]
+ROUTER_RETURN_S = 60.0
+#: after the link came back, how long the agents' tokens may take to reappear [s]
+RECONNECT_GRACE_S = 5.0
+#: a vanished agent token counts as a loss after this long without a router link loss [s]
+LOSS_CONFIRM_S = 1.0
 
 
 @dataclass
@@ -110,6 +126,8 @@ class _State:
     aquifer: dict[int, m.AquiferState] = field(default_factory=dict)
     dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
     stale: collections.Counter = field(default_factory=collections.Counter)
+    #: plans made under local control (never an answer), per agent
+    local_plans: collections.Counter = field(default_factory=collections.Counter)
 
 
 class Coordinator:
@@ -160,6 +178,14 @@ class Coordinator:
         self.active_well_ids: tuple[str, ...] = ()
         self.interaction_queries = 0
         self.correction = InteractionCorrection(limit_k=scenario.coordination.interaction_limit_k)
+        #: agents whose tokens vanished while our router link was down (not lost)
+        self.link_gone: set[str] = set()
+        #: agent -> (period, wall time, monotonic time, link losses) of a vanished token, not yet confirmed
+        self._pending_lost: dict[str, tuple[int, int, float, int]] = {}
+        #: link losses already waited for (a newer one explains vanished tokens)
+        self._losses_handled = 0
+        #: periods in which the router link was lost, and how long the coordinator waited for it
+        self.link_gaps: list[dict[str, Any]] = []
         self.aquifer_seen = False
         #: the aquifer went away and did not come back within AQUIFER_RETURN_S
         self.aquifer_lost = False
@@ -207,7 +233,9 @@ class Coordinator:
                 except queue.Empty:
                     break
                 self._handle(ev)
+            self._confirm_losses()
             return
+        self._confirm_losses()
 
     def _handle(self, ev: tuple) -> None:
         kind, key, value, t_recv = ev
@@ -235,6 +263,9 @@ class Coordinator:
                 self._deny_unreadable(key, why)
             return
         if isinstance(msg, m.Plan):
+            if msg.local_only:  # planned without a coordinator: never counted as coordinated
+                self.st.local_plans[msg.agent_id] += 1
+                return
             self.st.plans[(msg.period, msg.round)][msg.agent_id] = (msg, t_recv)
             self.st.last_plan[msg.agent_id] = msg
         elif isinstance(msg, m.Applied):
@@ -246,6 +277,20 @@ class Coordinator:
             reply = self.permits.decide(msg, self._envelope(k), period=k)
             self.bus.publish(self.keys.permit_reply(msg.agent_id), reply)
             self._permit_notice(reply)
+
+    def _confirm_losses(self, final: bool = False) -> None:
+        """Agents whose tokens vanished: lost, or gone with our router link (see :meth:`_handle_live`)."""
+        for agent, (period, wall_ns, t, losses) in list(self._pending_lost.items()):
+            if bus_link_losses(self.bus) != losses or not bus_connected(self.bus):
+                self.link_gone.add(agent)
+            elif final or time.monotonic() - t >= LOSS_CONFIRM_S:
+                self.st.lost.append(dict(agent=agent, period=period, wall_time_ns=wall_ns))
+                self._notice(
+                    period, f"agent {agent} lost (liveliness token gone) in period {period}; the run goes on without it"
+                )
+            else:
+                continue
+            del self._pending_lost[agent]
 
     def _deny_unreadable(self, key: str, reason: str) -> None:
         """A permit request that failed validation still gets an answer (a denial with the reason)."""
@@ -286,12 +331,18 @@ class Coordinator:
                 self.st.alive.add(agent)
             elif agent in self.st.alive:
                 self.st.alive.discard(agent)
+                if not bus_connected(self.bus) or bus_link_losses(self.bus) > self._losses_handled:
+                    # our own router link is (or was just) down: the token vanished with it
+                    self.link_gone.add(agent)
+                    return
                 if self.current_period >= 0 and self.periods_completed < self.periods_total:
-                    self.st.lost.append(dict(agent=agent, period=self.current_period, wall_time_ns=time.time_ns()))
-                    self._notice(
+                    # confirmed after LOSS_CONFIRM_S unless our own router link turns out to be lost
+                    # meanwhile (a router failure takes every token with it)
+                    self._pending_lost[agent] = (
                         self.current_period,
-                        f"agent {agent} lost (liveliness token gone) in period "
-                        f"{self.current_period}; the run goes on without it",
+                        time.time_ns(),
+                        time.monotonic(),
+                        bus_link_losses(self.bus),
                     )
         elif len(parts) == 4:  # ates/<run>/<service>/alive
             service = parts[2]
@@ -400,6 +451,7 @@ class Coordinator:
                 if stop.is_set():
                     self.end_reason = "stopped"
                     break
+                self._await_link(k, stop)
                 agents = sorted(self.st.alive & self.known)
                 if not agents:
                     self.end_reason = "no agents left"
@@ -424,6 +476,27 @@ class Coordinator:
             self.bus.publish(self.keys.run_end, end)
             write_stats(self.stats_file, self.stats())
         return self.stats()
+
+    def _await_link(self, k: int, stop: StopFlag) -> None:
+        """Before a clock: if the router link is down, wait for it (bounded), then for the agents'
+        tokens to come back (a grace period)."""
+        if bus_connected(self.bus) and not self.link_gone and bus_link_losses(self.bus) == self._losses_handled:
+            return
+        t0 = time.monotonic()
+        while not bus_connected(self.bus) and not stop.is_set() and time.monotonic() - t0 < ROUTER_RETURN_S:
+            self._pump(0.1)
+        t1 = time.monotonic()
+        while self.link_gone - self.st.alive and not stop.is_set() and time.monotonic() - t1 < RECONNECT_GRACE_S:
+            self._pump(0.1)
+        back = sorted(self.link_gone & self.st.alive)
+        self.link_gaps.append(
+            dict(period=k, waited_s=round(time.monotonic() - t0, 3), back=back, connected=bus_connected(self.bus))
+        )
+        for agent in sorted(self.link_gone - self.st.alive):  # gone for real
+            self.st.lost.append(dict(agent=agent, period=k, wall_time_ns=time.time_ns()))
+        self.link_gone.clear()
+        self._losses_handled = bus_link_losses(self.bus)
+        self._notice(k, f"router link back after {time.monotonic() - t0:.1f} s; agents back: {', '.join(back)}", "info")
 
     def limits(self) -> CouplingLimits:
         """The scenario's coupling limits (held-energy shares from the injection temperatures)."""
@@ -532,9 +605,10 @@ class Coordinator:
             solve_ms=0.0,
         )
 
-    def run_period(self, k: int, agents: list[str], stop: StopFlag) -> None:
+    def run_period(self, k: int, agents: list[str], stop: StopFlag, *, again: bool = False) -> None:
         """One period: begin (wells, clock) -> rounds -> decision -> applied -> aquifer -> record."""
         t_period = time.perf_counter()
+        losses = bus_link_losses(self.bus)
         ctx = self._begin_period(k, agents)
         rounds: list[RoundFigures] = []
         decided = decide(
@@ -544,6 +618,14 @@ class Coordinator:
             lambda r, req: self._send_round(k, r, req),
             stopped=stop.is_set,
         )
+        if not again and decided.missing and bus_link_losses(self.bus) != losses and not stop.is_set():
+            # the router went away before the decision: nobody applied period k, so it starts again
+            self._notice(k, f"router link lost in period {k} before the decision; the period starts again")
+            self._await_link(k, stop)
+            for key in [x for x in self.st.plans if x[0] == k]:
+                del self.st.plans[key]
+            self.run_period(k, sorted(self.st.alive & self.known) or agents, stop, again=True)
+            return
         decision, coupling = self._publish_decision(ctx, decided)
         t_decision = time.perf_counter()
         got, stage_cost = self._collect_applied(k, [a for a in agents if a not in decided.missing], stop)
@@ -560,7 +642,7 @@ class Coordinator:
                 round_figures=[f.as_dict() for f in rounds],
                 missing=sorted(decided.missing),
                 lost=[x["agent"] for x in self.st.lost if x["period"] == k],
-                applied=sorted(got),
+                applied=sorted(a for a, ap in got.items() if not ap.local_only),
                 wall_ms=round((t_end - t_period) * 1000.0, 3),
                 decision_ms=round((t_decision - t_period) * 1000.0, 3),
                 applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
@@ -842,6 +924,8 @@ class Coordinator:
         )
 
     def stats(self) -> dict[str, Any]:
+        if self.end_reason:
+            self._confirm_losses(final=True)
         return dict(
             process="coordinator",
             run_id=self.run_id,
@@ -859,6 +943,8 @@ class Coordinator:
             wells=[dataclasses.asdict(w) for w in self.permits.wells],
             interaction_queries=self.interaction_queries,
             aquifer_gaps=list(self.aquifer_gaps),
+            link_gaps=list(self.link_gaps),
+            local_plans_ignored=dict(self.st.local_plans),
             model_correction=dict(factors=dict(self.correction.factors), offsets_k=dict(self.correction.offsets)),
             outcome=self.outcome(),
         )

@@ -182,6 +182,8 @@ class Plan(Message):
     local_cost: float | None = None
     #: the agent's local problem in standard form, when the coordinator asked for it
     problem: LocalProblem | None = None
+    #: planned under local control (no coordinator): never an answer to a coordinator's round
+    local_only: bool = Field(default=False, description="planned under local control, not for the coordinator")
 
 
 class WellFlow(BaseModel):

@@ -30,6 +30,15 @@ starts and whenever a publisher appears, fetches what the publishers still
 hold. Timestamping is switched on for that (the cache needs it). With a
 ``config_file`` (security on: the access-control policy would have to allow
 the cache's ``@adv`` key space) publishers and subscribers are plain.
+
+A client session that loses its router keeps retrying the listed
+``connect`` endpoints (``connect/exit_on_failure`` off; retry after 200 ms,
+doubling up to 1 s), and once the router is back on the same endpoint it
+redeclares its subscribers, queryables and liveliness tokens by itself
+(measured with eclipse-zenoh 1.10: messages flow again within a retry
+period). :meth:`ZenohBus.connected` says whether a router is reachable now
+and :attr:`ZenohBus.link_losses` counts the losses of the router link, so a
+process can tell "the router is gone" from "the coordinator is gone".
 """
 
 from __future__ import annotations
@@ -145,8 +154,13 @@ def zenoh_config(cfg: BusConfig):
     if cfg.uses_cache:
         conf.insert_json5("timestamping/enabled", "true")
     if cfg.mode == "client":
-        # keep retrying the router for a while instead of failing at once
+        # keep retrying the router for a while instead of failing at once, and reconnect
+        # (same endpoint) whenever the link to it is lost
         conf.insert_json5("connect/timeout_ms", "10000")
+        conf.insert_json5("connect/exit_on_failure", "false")
+        conf.insert_json5(
+            "connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
+        )
     return conf
 
 
@@ -246,7 +260,31 @@ class ZenohBus(_BusBase):
         self._entities: list[_Declared] = []
         self._tokens: dict[str, _Declared] = {}
         self._closed = False
+        #: losses of a router link (transport closed) since the session opened
+        self.link_losses = 0
+        self._listener: Any = None
+        if cfg.mode == "client":
+            delete = zenoh.SampleKind.DELETE
+
+            def _on_transport(ev: Any) -> None:
+                if ev.kind == delete:
+                    self.link_losses += 1
+                    log.warning("%s: the link to the router is lost; reconnecting", self.name)
+
+            try:
+                self._listener = self.session.info.declare_transport_events_listener(_on_transport)
+            except Exception:  # an older zenoh without transport events: connected() still works
+                log.debug("%s: no transport events listener", name, exc_info=True)
         log.debug("%s: session %s open (%s)", name, self.session.zid(), cfg.mode)
+
+    def connected(self) -> bool:
+        """Is a router reachable now? (always True for a router session)"""
+        if self.cfg.mode == "router" or self._closed:
+            return not self._closed
+        try:
+            return bool(self.session.info.routers_zid())
+        except Exception:
+            return False
 
     # -- pub/sub
     def _put(self, key: str, payload: bytes) -> None:
@@ -399,6 +437,9 @@ class ZenohBus(_BusBase):
             except Exception:
                 pass
         self._tokens.clear()
+        if self._listener is not None:
+            self._entities.append(self._listener)
+            self._listener = None
         for ent in self._entities + list(self._publishers.values()):
             try:
                 ent.undeclare()
@@ -458,6 +499,10 @@ class InProcessBus(_BusBase):
         self.hub = hub
         self._my_tokens: list[str] = []
         self._closed = False
+        self.link_losses = 0
+
+    def connected(self) -> bool:
+        return not self._closed
 
     def _put(self, key: str, payload: bytes) -> None:
         if self._closed:
@@ -537,6 +582,17 @@ class InProcessBus(_BusBase):
         for key in list(self._my_tokens):
             self.undeclare_token(key)
         self._closed = True
+
+
+def bus_connected(bus: Any) -> bool:
+    """``bus.connected()`` for a bus that has it (Zenoh, in-process), else True."""
+    fn = getattr(bus, "connected", None)
+    return bool(fn()) if callable(fn) else True
+
+
+def bus_link_losses(bus: Any) -> int:
+    """How often the bus lost its router link (0 for a bus that cannot tell)."""
+    return int(getattr(bus, "link_losses", 0))
 
 
 def open_bus(connect: Iterable[str], name: str, config_file: str | None = None) -> ZenohBus:

@@ -345,13 +345,13 @@ class Launcher:
         log.debug("started %s (pid %d): %s", name, ch.pid, " ".join(argv))
         return ch
 
-    def _start_router(self) -> Child:
+    def _start_router(self, name: str = "router") -> Child:
         """The router on ``self.port`` (0: a port the OS picks), ready when it reported what it bound."""
-        ready = self.out / "proc" / "router.ready"
+        ready = self.out / "proc" / f"{name}.ready"
         with contextlib.suppress(OSError):
             ready.unlink()
         ch = self._spawn(
-            "router",
+            name,
             "grid.runtime.router",
             [
                 "--listen",
@@ -601,14 +601,30 @@ class Launcher:
         new = self._spawn_aquifer(f"aquifer.{n}")
         self._note_restart("aquifer", dead, new, t_detected)
 
+    def _restart_router(self, dead: Child, t_detected: float) -> None:
+        """The router again on the same endpoint; every client session reconnects to it by itself."""
+        n = sum(1 for c in self.children.values() if c.kind == "router")
+        try:
+            new = self._start_router(f"router.{n}")
+        except GridError as exc:
+            self.fatal = f"router failed (status {dead.returncode}) and could not be restarted: {exc}"
+            self._progress(f"  launcher: {self.fatal}")
+            return
+        entry = self._note_restart("router", dead, new, t_detected)
+        entry["recovery_s"] = round(time.monotonic() - t_detected, 3)  # listening again
+        self._pending.pop("router", None)
+
     def _supervise(self) -> None:
-        """Restart a failed recorder or aquifer; note when a restarted service is back (its token)."""
+        """Restart a failed router, recorder or aquifer; note when a restarted service is back (its token)."""
         for kind, entry in list(self._pending.items()):
             if self.keys.service_alive(kind) in self.live:
                 entry["recovery_s"] = round(time.monotonic() - entry["t_monotonic"], 3)
                 del self._pending[kind]
         if self.stop_requested is not None or not self._run_going():
             return
+        router = self.current("router")
+        if router is not None and not router.alive() and self._may_restart("router"):
+            self._restart_router(router, time.monotonic())
         rec = self.current("recorder")
         if rec is not None and not rec.alive() and rec.returncode != 0 and self._may_restart("recorder"):
             self._restart_recorder(rec, time.monotonic())

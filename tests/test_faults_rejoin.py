@@ -1,0 +1,81 @@
+"""A killed router and a paused agent (issue: no silent data loss), with real processes.
+
+The router comes back on the same endpoint and every client reconnects; the
+run completes. A paused agent is lost while it is away, rejoins at a clock
+when it resumes, and never plans or applies a period that has passed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import pytest
+
+from grid.protocol import messages as m
+from grid.record.mcap_reader import read_run
+from tests.procutil import run_pids, wait_until
+from tests.test_faults_launcher import coord_periods, finish, scenario, start
+
+pytestmark = pytest.mark.processes
+
+
+def test_a_killed_router_is_restarted_on_its_endpoint_and_every_client_reconnects(tmp_path):
+    out = tmp_path / "run"
+    proc = start(scenario(tmp_path, "router", 30), out)
+    try:
+        pids = wait_until(lambda: run_pids(out), 60.0, what="processes.json")
+        endpoint = json.loads((out / "processes.json").read_text())["endpoint"]
+        wait_until(lambda: coord_periods(out) >= 8, 90.0, what="period 8")
+        os.kill(pids["router"], signal.SIGKILL)
+    finally:
+        rc, stdout = finish(proc, out, 150.0)
+    s = json.loads((out / "summary.json").read_text())
+    (restart,) = [r for r in s["restarts"] if r["service"] == "router"]
+    assert restart["exit_status"] == -signal.SIGKILL and restart["spawned_after_s"] < 5.0
+    assert s["endpoint"] == endpoint  # the same endpoint
+    assert s["periods_completed"] == 30 and s["end_reason"] == "done", stdout
+    assert s["lost_agents"] == [], s["lost_agents"]  # the router's loss is not the agents'
+    assert s["local_control"] == {}
+    # whatever did not make it through the gap is counted, never silently missing
+    gap = sum(s["published"].values()) - sum(s["recorded"].values())
+    assert s["losses"].get("messages_lost", {}).get("count", 0) == max(gap, 0)
+    assert rc == s["exit_status"] and rc in (0, 4), (stdout, s["losses"])
+
+
+def test_a_paused_agent_rejoins_at_a_clock_and_never_uses_a_passed_period(tmp_path):
+    out = tmp_path / "run"
+    proc = start(scenario(tmp_path, "pause", 200), out)
+    try:
+        pids = wait_until(lambda: run_pids(out), 60.0, what="processes.json")
+        wait_until(lambda: coord_periods(out) >= 5, 90.0, what="period 5")
+        os.kill(pids["agent-b02"], signal.SIGSTOP)
+        time.sleep(15.0)  # longer than the 10 s lease: the router drops it
+        os.kill(pids["agent-b02"], signal.SIGCONT)
+    finally:
+        rc, stdout = finish(proc, out, 180.0)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["periods_completed"] == 200, stdout
+    assert [x["agent"] for x in s["lost_agents"]] == ["b02"]
+    b02 = json.loads((out / "proc" / "agent-b02.json").read_text())
+    assert not b02["local_mode"] and b02["rejoins"], b02  # back under coordination, announced
+    rejoined_at = b02["rejoins"][0]["period"]
+    missed = s["losses"]["periods_uncoordinated"]["by_agent"]["b02"]
+    decisions: dict[int, m.Decision] = {}
+    late_plans, late_applied, local = [], [], []
+    for raw in read_run(out):
+        msg = m.decode(raw.data)
+        if isinstance(msg, m.Decision):
+            decisions[msg.period] = msg
+        elif isinstance(msg, m.Plan) and msg.agent_id == "b02":
+            if msg.period in decisions and msg.wall_time_ns > decisions[msg.period].wall_time_ns:
+                late_plans.append(msg.period)  # a plan for a period already decided
+            local += [msg.period] if msg.local_only else []
+        elif isinstance(msg, m.Applied) and msg.agent_id == "b02" and min(missed) <= msg.period < rejoined_at:
+            late_applied.append(msg.period)  # a period that passed while it was paused
+    assert late_plans == [] and late_applied == [] and local == []
+    # the periods it missed are counted, and it took part again from its rejoin on
+    assert missed == list(range(min(missed), max(missed) + 1)) and max(missed) < rejoined_at < 199
+    assert rc == 5 == s["exit_status"], stdout
