@@ -1,8 +1,14 @@
 """Soak run: `grid run` with a seeded random fault every N periods, every loss accounted for.
 
-    python benchmarks/faults.py [--scenario default] [--seed 1] [--every 20] [--pause-s 15] [--out DIR]
+    python benchmarks/faults.py [--scenario default] [--periods N] [--seed 1] [--every 20] [--pause-s 15] [--out DIR]
 
-Runs ``grid run SCENARIO --no-live-view`` as a child process and, every
+Runs ``grid run SCENARIO --no-live-view`` as a child process on a copy of
+the scenario with ``[security] enabled = false`` (Zenoh's publisher cache,
+which fills a restarted recorder's and aquifer's gap, needs the ``@adv`` key
+space that the access-control policy does not grant; with security on a
+recorder's gap is only counted, and an aquifer restart cannot get the
+messages of the period it missed) and, with ``--periods``, fewer periods.
+Every
 ``--every`` periods (from the coordinator's statistics file), injects one
 fault drawn with the seed from: agent kill (``kill -9`` of an agent not hit
 before), agent pause (``SIGSTOP`` for ``--pause-s`` seconds, then
@@ -58,9 +64,29 @@ def _newest(procs: dict[str, int], kind: str) -> tuple[str, int] | None:
     return name, procs[name]
 
 
+def _scenario_copy(name: str, periods: int | None, folder: Path) -> Path:
+    """The scenario's TOML with security off and (optionally) another number of periods."""
+    import tomllib
+
+    import tomli_w
+
+    from grid.protocol.scenario import scenario_path
+
+    src = Path(name) if name.endswith(".toml") else scenario_path(name)
+    raw = tomllib.loads(src.read_text())
+    raw.setdefault("security", {})["enabled"] = False
+    if periods is not None:
+        raw["periods"] = int(periods)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{raw.get('name', 'scenario')}-faults.toml"
+    path.write_text(tomli_w.dumps(raw))
+    return path
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="default")
+    ap.add_argument("--periods", type=int, default=None, help="run this many periods (default: the scenario's)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--every", type=int, default=20, help="periods between faults")
     ap.add_argument("--pause-s", type=float, default=15.0, help="how long a paused agent stays stopped [s]")
@@ -68,9 +94,10 @@ def main() -> int:
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="grid-faults-")) / "run"
     rng = random.Random(args.seed)
+    scenario = _scenario_copy(args.scenario, args.periods, out.parent)
     t0 = time.monotonic()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "grid", "run", args.scenario, "--out", str(out), "--no-live-view"],
+        [sys.executable, "-m", "grid", "run", str(scenario), "--out", str(out), "--no-live-view"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
