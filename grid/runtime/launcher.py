@@ -761,6 +761,8 @@ class Launcher:
         # coordination: an agent of the scenario that was missing (substituted), lost, or applied locally
         unco: dict[str, set[int]] = {}
         for r in coord.get("periods", []):
+            if int(r["period"]) >= done:  # a period cut short by the end: counted in ended_early
+                continue
             for a in set(r.get("missing", [])) | set(r.get("lost", [])):
                 unco.setdefault(a, set()).add(int(r["period"]))
         for x in lost:
