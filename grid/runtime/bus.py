@@ -20,6 +20,25 @@ the coordination logic can be unit-tested without sockets (like httpx's
 Security options (TLS, user/password, access control) are plain Zenoh
 configuration: pass a JSON5 file as ``config_file``; the endpoints and the
 scouting switch given here are applied on top of it.
+
+Gaps in a subscriber's life (a recorder restarted by the launcher) are
+bridged by Zenoh's publisher cache: without a ``config_file`` every publisher
+is a Zenoh *advanced publisher* that keeps its last
+:func:`publisher_cache_samples` samples per key, and a subscriber declared
+with ``history=True`` (the recorder) is an advanced subscriber that, when it
+starts and whenever a publisher appears, fetches what the publishers still
+hold. Timestamping is switched on for that (the cache needs it). With a
+``config_file`` (security on: the access-control policy would have to allow
+the cache's ``@adv`` key space) publishers and subscribers are plain.
+
+A client session that loses its router keeps retrying the listed
+``connect`` endpoints (``connect/exit_on_failure`` off; retry after 200 ms,
+doubling up to 1 s), and once the router is back on the same endpoint it
+redeclares its subscribers, queryables and liveliness tokens by itself
+(measured with eclipse-zenoh 1.10: messages flow again within a retry
+period). :meth:`ZenohBus.connected` says whether a router is reachable now
+and :attr:`ZenohBus.link_losses` counts the losses of the router link, so a
+process can tell "the router is gone" from "the coordinator is gone".
 """
 
 from __future__ import annotations
@@ -54,6 +73,17 @@ QueryHandler = Callable[[str, bytes], list[tuple[str, bytes]]]
 DEFAULT_PORT = 7447
 
 
+def publisher_cache_samples() -> int:
+    """Samples each publisher keeps per key for late or restarted subscribers: ``$GRID_PUBLISHER_CACHE`` or 128.
+
+    0 switches the cache off (plain publishers).
+    """
+    try:
+        return max(0, int(os.environ.get("GRID_PUBLISHER_CACHE", 128)))
+    except ValueError:
+        return 128
+
+
 def max_payload_bytes() -> int:
     """The largest payload a process accepts [bytes]: ``$GRID_MAX_PAYLOAD_BYTES`` or 32 MiB.
 
@@ -86,6 +116,11 @@ class BusConfig:
     #: process's resident memory.
     shared_memory: bool = False
 
+    @property
+    def uses_cache(self) -> bool:
+        """Advanced publishers / subscribers (publisher cache), see the module doc."""
+        return self.config_file is None and self.mode != "router" and publisher_cache_samples() > 0
+
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
             raise BusError(f"mode = {self.mode!r}: one of client, peer, router")
@@ -116,9 +151,16 @@ def zenoh_config(cfg: BusConfig):
     conf.insert_json5("transport/shared_memory/enabled", "true" if cfg.shared_memory else "false")
     if cfg.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    if cfg.uses_cache:
+        conf.insert_json5("timestamping/enabled", "true")
     if cfg.mode == "client":
-        # keep retrying the router for a while instead of failing at once
+        # keep retrying the router for a while instead of failing at once, and reconnect
+        # (same endpoint) whenever the link to it is lost
         conf.insert_json5("connect/timeout_ms", "10000")
+        conf.insert_json5("connect/exit_on_failure", "false")
+        conf.insert_json5(
+            "connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
+        )
     return conf
 
 
@@ -133,7 +175,11 @@ class Bus(Protocol):
     def publish(self, key: str, msg: Message) -> None: ...
     def publish_raw(self, key: str, payload: bytes) -> None: ...
     def subscribe(
-        self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        on_oversize: OversizeCallback | None = None,
+        history: bool = False,
     ) -> None: ...
     def declare_token(self, key: str) -> None: ...
     def undeclare_token(self, key: str) -> None: ...
@@ -210,11 +256,35 @@ class ZenohBus(_BusBase):
             raise BusError(
                 f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, listen={list(cfg.listen)}): {exc}"
             ) from None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[str, Any] = {}
         self._entities: list[_Declared] = []
         self._tokens: dict[str, _Declared] = {}
         self._closed = False
+        #: losses of a router link (transport closed) since the session opened
+        self.link_losses = 0
+        self._listener: Any = None
+        if cfg.mode == "client":
+            delete = zenoh.SampleKind.DELETE
+
+            def _on_transport(ev: Any) -> None:
+                if ev.kind == delete:
+                    self.link_losses += 1
+                    log.warning("%s: the link to the router is lost; reconnecting", self.name)
+
+            try:
+                self._listener = self.session.info.declare_transport_events_listener(_on_transport)
+            except Exception:  # an older zenoh without transport events: connected() still works
+                log.debug("%s: no transport events listener", name, exc_info=True)
         log.debug("%s: session %s open (%s)", name, self.session.zid(), cfg.mode)
+
+    def connected(self) -> bool:
+        """Is a router reachable now? (always True for a router session)"""
+        if self.cfg.mode == "router" or self._closed:
+            return not self._closed
+        try:
+            return bool(self.session.info.routers_zid())
+        except Exception:
+            return False
 
     # -- pub/sub
     def _put(self, key: str, payload: bytes) -> None:
@@ -225,11 +295,32 @@ class ZenohBus(_BusBase):
             # BLOCK: never drop under load (recorded must equal published).
             # Not express: with eclipse-zenoh 1.10 express publishers lost most of a
             # burst in a test here (74 of 3000 samples arrived), batched ones none.
-            pub = self.session.declare_publisher(key, congestion_control=self._zenoh.CongestionControl.BLOCK)
+            block = self._zenoh.CongestionControl.BLOCK
+            if self.cfg.uses_cache:
+                import zenoh.ext as zext
+
+                pub = zext.declare_advanced_publisher(
+                    self.session,
+                    key,
+                    congestion_control=block,
+                    cache=zext.CacheConfig(publisher_cache_samples()),
+                    publisher_detection=True,
+                )
+            else:
+                pub = self.session.declare_publisher(key, congestion_control=block)
             self._publishers[key] = pub
         pub.put(payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:
+    def subscribe(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        on_oversize: OversizeCallback | None = None,
+        history: bool = False,
+    ) -> None:
+        """Deliver every sample on ``key_expr``; with ``history`` (and the cache on) also what the
+        publishers still hold when this subscriber starts or a publisher appears."""
+
         def _on_sample(sample) -> None:
             try:
                 size = len(sample.payload)
@@ -240,6 +331,19 @@ class ZenohBus(_BusBase):
             except Exception:  # a callback must never kill the transport thread
                 log.exception("%s: subscriber callback failed on %s", self.name, sample.key_expr)
 
+        if history and self.cfg.uses_cache:
+            import zenoh.ext as zext
+
+            self._entities.append(
+                zext.declare_advanced_subscriber(
+                    self.session,
+                    key_expr,
+                    _on_sample,
+                    history=zext.HistoryConfig(detect_late_publishers=True),
+                    subscriber_detection=True,
+                )
+            )
+            return
         self._entities.append(self.session.declare_subscriber(key_expr, _on_sample))
 
     # -- liveliness
@@ -333,6 +437,9 @@ class ZenohBus(_BusBase):
             except Exception:
                 pass
         self._tokens.clear()
+        if self._listener is not None:
+            self._entities.append(self._listener)
+            self._listener = None
         for ent in self._entities + list(self._publishers.values()):
             try:
                 ent.undeclare()
@@ -392,6 +499,10 @@ class InProcessBus(_BusBase):
         self.hub = hub
         self._my_tokens: list[str] = []
         self._closed = False
+        self.link_losses = 0
+
+    def connected(self) -> bool:
+        return not self._closed
 
     def _put(self, key: str, payload: bytes) -> None:
         if self._closed:
@@ -402,7 +513,13 @@ class InProcessBus(_BusBase):
         for cb, _bus in targets:
             cb(key, payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback, on_oversize: OversizeCallback | None = None) -> None:
+    def subscribe(
+        self,
+        key_expr: str,
+        callback: SampleCallback,
+        on_oversize: OversizeCallback | None = None,
+        history: bool = False,
+    ) -> None:
         def _limited(key: str, payload: bytes) -> None:
             if len(payload) > self.max_payload:
                 self._oversize(key, len(payload), on_oversize)
@@ -465,6 +582,17 @@ class InProcessBus(_BusBase):
         for key in list(self._my_tokens):
             self.undeclare_token(key)
         self._closed = True
+
+
+def bus_connected(bus: Any) -> bool:
+    """``bus.connected()`` for a bus that has it (Zenoh, in-process), else True."""
+    fn = getattr(bus, "connected", None)
+    return bool(fn()) if callable(fn) else True
+
+
+def bus_link_losses(bus: Any) -> int:
+    """How often the bus lost its router link (0 for a bus that cannot tell)."""
+    return int(getattr(bus, "link_losses", 0))
 
 
 def open_bus(connect: Iterable[str], name: str, config_file: str | None = None) -> ZenohBus:
