@@ -2,7 +2,9 @@
 
 One building agent per process (see :mod:`agents.process`). ``--id auto``
 claims the first free building id of the scenario (for scaled compose
-replicas).
+replicas). ``--ids b001-b050`` (or a list, ``b01,b02``) starts an agent host
+instead (:mod:`agents.host`): the heavy modules are imported once and one
+process per building is forked, each with its own Zenoh session.
 """
 
 from __future__ import annotations
@@ -18,7 +20,22 @@ log = logging.getLogger("agents")
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agents", description="One building agent (MPC) on the bus.")
-    p.add_argument("--id", required=True, help="building id of the scenario (e.g. b03), or 'auto'")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", help="building id of the scenario (e.g. b03), or 'auto'")
+    who.add_argument(
+        "--ids",
+        help="an agent host: these buildings (b001-b050, or b01,b02), one forked process each (agents.host)",
+    )
+    p.add_argument("--name", default=None, help="agent host: its name in log lines (default agent-host-<pid>)")
+    p.add_argument(
+        "--agent-stats-file",
+        default=None,
+        metavar="PATH",
+        help="agent host: each building's statistics file, {id} replaced (default agent-{id}.json beside --stats-file)",
+    )
+    p.add_argument(
+        "--agent-log-dir", default=None, metavar="DIR", help="agent host: each building logs to DIR/agent-<id>.log"
+    )
     p.add_argument("--scenario", default="default", help="shipped scenario name or TOML path")
     add_common_args(p)
     return p
@@ -26,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.ids is not None:
+        from agents.host import run_host
+
+        return run_host(args)
 
     def serve(bus, sc, stop) -> int:
         from agents.process import BuildingAgent, claim_building_id

@@ -66,11 +66,13 @@ def scenario_wells(sc: Scenario):
 
 def scenario_spec(sc: Scenario):
     """The scenario's :class:`aquifer.model.AquiferSpec` (wells included)."""
-    from aquifer.model import BoundarySpec, paper_aquifer
+    from aquifer.model import BoundarySpec, box_aquifer
 
     a = sc.aquifer
-    return paper_aquifer(
-        cell_size_m=a.cell_size_m,
+    return box_aquifer(
+        a.size_m,  # sized to the city (the paper's 1000 m by default)
+        a.cell_size_m,
+        name="paper2016" if a.size_m == 1000.0 else f"city-{a.size_m:g}m",
         wells=tuple(scenario_wells(sc)),
         ambient_temp_c=a.ambient_temp_c,
         layer_thickness_m=(a.thickness_m,),

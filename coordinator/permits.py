@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from grid.protocol import messages as m
-from grid.protocol.scenario import AQUIFER_SIZE_M, BuildingSite, Scenario
+from grid.protocol.scenario import BuildingSite, Scenario
 
 #: Largest design volume a request may ask for [m³ per well and season].
 MAX_DESIGN_VOLUME_M3 = 1e7
@@ -201,7 +201,7 @@ class PermitAuthority:
         radius = sc.thermal_radius_m(vol)
         d, d_same = b.spacing_factor, b.same_kind_factor
         site = self.index[aid]
-        lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
+        lo, hi = b.margin_m, sc.aquifer.size_m - b.margin_m
         aquifer_box = (lo, hi, lo, hi)
         if warm_xy_m is not None and cold_xy_m is not None:
             for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
@@ -260,7 +260,7 @@ class PermitAuthority:
     ) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """K seeded random doublet sites inside the building's plot."""
         sc = self.scenario
-        lo, hi = sc.buildings.margin_m, AQUIFER_SIZE_M - sc.buildings.margin_m
+        lo, hi = sc.buildings.margin_m, sc.aquifer.size_m - sc.buildings.margin_m
         x0, x1, y0, y1 = site.plot_m or (lo, hi, lo, hi)
         rng = np.random.default_rng(np.random.SeedSequence([sc.seed, 0x9E41, site.index, request_no]))
         K = sc.adoption.site_tries

@@ -23,6 +23,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--run-id", default=None, help="run identifier (default <scenario>-<time>-<random>)")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--no-live-view", action="store_true", help="do not start the Rerun live view process")
+    p.add_argument(
+        "--per-host",
+        type=int,
+        default=None,
+        metavar="N",
+        help="buildings per agent host process instead of the scenario's buildings.per_host (1 = one process "
+        "per building; more: each host imports once and forks one process per building)",
+    )
     alg = p.add_mutually_exclusive_group()
     alg.add_argument(
         "--centralized",
@@ -51,6 +59,7 @@ def _run(args: argparse.Namespace) -> int:
         log_level=args.log_level or "INFO",
         live_view=False if args.no_live_view else None,
         algorithm="centralized" if args.centralized else args.algorithm,
+        buildings_per_host=args.per_host,
     )
     summ = run(opts)
     out = Path(opts.out) if opts.out else Path("logs") / summ["run_id"]

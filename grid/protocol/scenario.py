@@ -218,6 +218,13 @@ class BuildingsSection(_Table):
         60.0, 0.0, 400.0, "No well closer than this to the aquifer's boundary (>= aquifer.cell_size_m)", "m"
     )
     plot_columns: int = _int(0, 0, 200, 'Layout "plots": columns of the plot grid (0 = ceil(sqrt(count)))')
+    per_host: int = _int(
+        1,
+        1,
+        200,
+        "grid run: buildings per agent host process (each building still its own forked process with its own "
+        "Zenoh session; 1 = one python -m agents per building)",
+    )
     backup_capacity_gj: float = _num(
         1e6,
         0.0,
@@ -296,10 +303,22 @@ class AdoptionSection(_Table):
 
 
 class AquiferSection(_Table):
-    """[aquifer]: the 1000 m x 1000 m confined aquifer model."""
+    """[aquifer]: the confined aquifer model (the paper's 1000 m x 1000 m unless ``size_m`` says otherwise)."""
 
     backend: AquiferBackend = _pick("embedded", "Aquifer model: the embedded solver or MODFLOW 6 (flopy)")
-    cell_size_m: float = _num(10.0, 2.0, 250.0, "Grid cell size, a divisor of 1000 m", "m")
+    cell_size_m: float = _num(10.0, 2.0, 250.0, "Grid cell size, a divisor of size_m", "m")
+    size_m: float = _num(
+        AQUIFER_SIZE_M, 100.0, 20_000.0, "Side of the square aquifer (sized to the city; the paper's 1000 m)", "m"
+    )
+    interaction_reach_factor: float = _num(
+        0.0,
+        0.0,
+        100.0,
+        "Interaction coefficients: thermal reach in design thermal radii R_th, beyond which a well's "
+        "coefficient is exactly zero and each unit response is computed on a window of that half-width "
+        "(0 = the whole aquifer, dense)",
+        "design thermal radii R_th",
+    )
     field_every: int = _int(4, 1, 10_000, "Publish the temperature field every this many periods")
     warm_injection_temp_c: float = _num(
         16.0, 0.0, 100.0, "Injection temperature of the warm wells (> ambient_temp_c)", "°C"
@@ -322,9 +341,11 @@ class AquiferSection(_Table):
 
     @model_validator(mode="after")
     def _consistent(self) -> AquiferSection:
-        n = AQUIFER_SIZE_M / self.cell_size_m
+        n = self.size_m / self.cell_size_m
         if abs(n - round(n)) > 1e-9 or round(n) < 3:
-            raise _invalid("cell_size_m", self.cell_size_m, "a divisor of 1000 m (e.g. 5, 10, 20, 25, 50)")
+            raise _invalid(
+                "cell_size_m", self.cell_size_m, f"a divisor of aquifer.size_m = {self.size_m:g} m (e.g. 5, 10, 20, 25)"
+            )
         if self.warm_injection_temp_c <= self.ambient_temp_c:
             raise _invalid(
                 "warm_injection_temp_c",
@@ -914,7 +935,7 @@ def _sites(
                 f"{len(specs)} entries",
                 f"exactly buildings.count = {count} [[buildings.site]] tables",
             )
-        sites = [_explicit_site(i, spec, count, seed, b) for i, spec in enumerate(specs)]
+        sites = [_explicit_site(i, spec, count, seed, b, a.size_m) for i, spec in enumerate(specs)]
         ids = [x.building_id for x in sites]
         if len(set(ids)) != len(ids):
             raise ConfigError("buildings.site.id", ids, "unique ids")
@@ -935,7 +956,7 @@ def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection, a:
     """
     cols = b.plot_columns or math.ceil(math.sqrt(count))
     rows = math.ceil(count / cols)
-    lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
+    lo, hi = b.margin_m, a.size_m - b.margin_m
     w, h = (hi - lo) / cols, (hi - lo) / rows
     r_th = a.thermal_radius_m(b.design_volume_m3)
     if min(w, h) < b.spacing_factor * r_th:
@@ -976,10 +997,12 @@ def _point(key: str, value: list[float | int], lo: float, hi: float) -> tuple[fl
     return (x, y)
 
 
-def _explicit_site(i: int, spec: SiteSpec, count: int, seed: int, b: BuildingsSection) -> BuildingSite:
+def _explicit_site(
+    i: int, spec: SiteSpec, count: int, seed: int, b: BuildingsSection, size_m: float = AQUIFER_SIZE_M
+) -> BuildingSite:
     key = f"buildings.site[{i}]"
     lo = b.margin_m
-    hi = AQUIFER_SIZE_M - lo
+    hi = size_m - lo
     return BuildingSite(
         building_id=spec.id if "id" in spec.model_fields_set else building_id(i, count),
         index=i,
@@ -1005,7 +1028,7 @@ def _random_sites(
     r_th = a.thermal_radius_m(b.design_volume_m3)
     opp = b.spacing_factor * r_th
     same = b.same_kind_factor * r_th
-    lo, hi = b.margin_m, AQUIFER_SIZE_M - b.margin_m
+    lo, hi = b.margin_m, a.size_m - b.margin_m
     warm: list[np.ndarray] = []
     cold: list[np.ndarray] = []
     sites = []

@@ -91,6 +91,8 @@ class RunOptions:
     live_view: bool | None = None
     #: coordination algorithm instead of the scenario's (e.g. "centralized", "accept")
     algorithm: str | None = None
+    #: buildings per agent host instead of the scenario's ``buildings.per_host`` (1 = one process each)
+    buildings_per_host: int | None = None
 
 
 @dataclass
@@ -309,10 +311,41 @@ class Launcher:
             ],
             "coordinator",
         )
-        for bid in sc.building_ids:
-            self._spawn(
-                f"agent-{bid}", "agents", [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg], "agent"
-            )
+        per_host = self.opts.buildings_per_host or sc.buildings.per_host
+        if per_host <= 1:
+            for bid in sc.building_ids:
+                self._spawn(
+                    f"agent-{bid}",
+                    "agents",
+                    [*self._common(f"agent-{bid}"), "--id", bid, "--scenario", scen_arg],
+                    "agent",
+                )
+        else:  # agent hosts: one import, one forked process per building (agents/host.py)
+            from grid.runtime.hosts import HostedProcess, host_groups, wait_host_pids
+
+            proc_dir = self.out / "proc"
+            hosts = []
+            for h, group in enumerate(host_groups(sc.building_ids, per_host)):
+                name = f"agent-host-{h:02d}"
+                args = [*self._common(name), "--ids", ",".join(group), "--name", name, "--scenario", scen_arg]
+                args += ["--agent-stats-file", str(proc_dir / "agent-{id}.json"), "--agent-log-dir", str(proc_dir)]
+                if group[0] in self.zenoh_configs:  # security: each building its own role's configuration
+                    args += ["--zenoh-config", str(self.zenoh_configs[group[0]].parent / "{id}.json5")]
+                hosts.append((self._spawn(name, "agents", args, "agent"), group))
+            for host, group in hosts:
+                assert host.popen is not None and host.stats_path is not None
+                pids = wait_host_pids(host.stats_path, group, host.popen, timeout_s=120.0)
+                if pids is None:
+                    raise GridError(f"{host.name} did not start its buildings (see {host.log_path})")
+                for bid, pid in pids.items():
+                    self.children[f"agent-{bid}"] = Child(
+                        f"agent-{bid}",
+                        host.argv,
+                        popen=HostedProcess(pid, bid, host.popen, host.stats_path),  # type: ignore[arg-type]
+                        log_path=proc_dir / f"agent-{bid}.log",
+                        stats_path=proc_dir / f"agent-{bid}.json",
+                        kind="hosted",
+                    )
         (self.out / "processes.json").write_text(
             json.dumps(
                 {
