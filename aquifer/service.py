@@ -166,6 +166,10 @@ class AquiferService:
         self.idle_wells: dict[int, list[str]] = {}
         self._interaction: m.InteractionReply | None = None
         self._interaction_lock = threading.Lock()
+        #: the sparse, incremental coefficients (aquifer.interaction_reach_factor > 0)
+        self._sparse: Any = None
+        self.interaction_columns_computed = 0
+        self.interaction_s = 0.0
         self._g_abs: np.ndarray | None = None
         self.max_simulated_disturbance_k = 0.0
         self.max_linear_estimate_k = 0.0
@@ -211,7 +215,19 @@ class AquiferService:
                     )
                     self._g_abs = np.zeros((0, 0))
                     return self._interaction
-                ids, g = interaction_matrix(self.model.spec, wells, backend=self.sc.aquifer.backend)
+                reach = self.sc.aquifer.interaction_reach_factor * self.sc.design_radius_m
+                if reach > 0 and self.sc.aquifer.backend == "embedded":
+                    # sparse and incremental: only the columns whose neighbourhood changed
+                    from aquifer.interaction import SparseInteraction
+
+                    if self._sparse is None:
+                        self._sparse = SparseInteraction(self.model.spec.with_wells(()), reach)
+                    ids, g = [w.well_id for w in wells], self._sparse.update(wells)
+                    self.interaction_columns_computed = self._sparse.columns_computed
+                else:
+                    ids, g = interaction_matrix(self.model.spec, wells, backend=self.sc.aquifer.backend)
+                    self.interaction_columns_computed += len(ids)
+                self.interaction_s += time.perf_counter() - t0
                 by_id = {w.well_id: w for w in wells}
                 g = np.asarray(g, dtype=float)
                 if not np.all(np.isfinite(g)):
@@ -516,4 +532,6 @@ class AquiferService:
             wells_added=self.wells_added,
             backend=getattr(self.model, "backend", None),
             interaction_backend=self.sc.aquifer.backend if self._interaction is not None else None,
+            interaction_columns_computed=self.interaction_columns_computed,
+            interaction_s=round(self.interaction_s, 3),
         )

@@ -66,6 +66,7 @@ from grid.errors import ConfigError, SolverError, require_finite_array, require_
 
 if TYPE_CHECKING:
     import cvxpy as cp
+    import scipy.sparse as sps
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,13 @@ SCOPES = ("area", "building")
 
 #: Constraint values within this fraction of their limit count as binding.
 BINDING_REL = 1e-6
+
+#: From this many wells on, the interaction constraints use G as a sparse matrix and the
+#: held-energy recursion is vectorised (two expressions instead of two per well): the
+#: projection and the finish then grow with the coefficients within reach, linearly in
+#: the buildings for a fixed neighbourhood. Below it the per-well form of before (the
+#: shipped 10-building city has at most about 60 wells).
+SPARSE_MIN_WELLS = 64
 
 
 @dataclass(frozen=True)
@@ -209,6 +217,17 @@ class WellSet:
     @property
     def key(self) -> tuple[object, ...]:
         return (self.well_ids, self.building_ids, self.kinds, self.g_opposite_k_per_gj.tobytes())
+
+    def g_sparse(self) -> sps.csr_matrix:
+        """``g_opposite_k_per_gj`` as a sparse matrix (made once; the coupling constraints of large
+        sets use it, so their size grows with the coefficients within reach, not with wells²)."""
+        cached = self.__dict__.get("_g_sparse")
+        if cached is None:
+            import scipy.sparse as sps
+
+            cached = sps.csr_matrix(self.g_opposite_k_per_gj)
+            object.__setattr__(self, "_g_sparse", cached)
+        return cached
 
 
 # --------------------------------------------------------------------------- report
@@ -424,15 +443,20 @@ class CouplingSet:
         viol: list[cp.Expression] = []
         if self.wells is not None and self.n_wells:
             held = cp.Variable((self.n_wells, N), nonneg=True, name="held")
-            for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
-                i = self.index[b]
-                share = s.warm_share if kind == "warm" else -s.cold_share
-                # step 1 from the known start (A * held0 is one parameter: DPP), then the recursion
-                cons.append(held[j, 0] >= par["held_start"][j] + share * energy[b][0])
-                if N > 1:
-                    cons.append(held[j, 1:] >= par["loss"][i] * held[j, : N - 1] + share * energy[b][1:])
+            large = self.n_wells >= SPARSE_MIN_WELLS
+            if large:
+                cons += self._held_recursion_sparse(held, energy, par)
+            else:
+                for j, (b, kind) in enumerate(zip(self.wells.building_ids, self.wells.kinds)):
+                    i = self.index[b]
+                    share = s.warm_share if kind == "warm" else -s.cold_share
+                    # step 1 from the known start (A * held0 is one parameter: DPP), then the recursion
+                    cons.append(held[j, 0] >= par["held_start"][j] + share * energy[b][0])
+                    if N > 1:
+                        cons.append(held[j, 1:] >= par["loss"][i] * held[j, : N - 1] + share * energy[b][1:])
             offset = cp.reshape(par["offset"], (self.n_wells, 1), order="C") @ np.ones((1, N))
-            dist = self.wells.g_opposite_k_per_gj @ held + offset
+            g = self.wells.g_sparse() if large else self.wells.g_opposite_k_per_gj
+            dist = g @ held + offset
             limit = s.interaction_limit_k * (1.0 - margin_rel)
             if slack:
                 sl = cp.Variable((self.n_wells, N), nonneg=True, name="interaction_slack")
@@ -464,6 +488,31 @@ class CouplingSet:
         violation = (functools.reduce(operator.add, viol) if viol else cp.Constant(0.0)) if slack else None
         return cons, violation
 
+    def _held_recursion_sparse(
+        self, held: cp.Variable, energy: Mapping[str, cp.Expression], par: dict[str, cp.Parameter]
+    ) -> list[cp.Constraint]:
+        """The held-energy recursion of every well as two vectorised constraints (large sets).
+
+        The same inequalities as the per-well loop, written with a sparse
+        wells x agents share matrix, so that building the problem costs a
+        constant number of cvxpy expressions instead of two per well.
+        """
+        import cvxpy as cp
+        import scipy.sparse as sps
+
+        assert self.wells is not None
+        s, N, nw, n = self.settings, self.N, self.n_wells, len(self.agents)
+        owner = np.asarray([self.index[b] for b in self.wells.building_ids])
+        share = np.asarray([s.warm_share if k == "warm" else -s.cold_share for k in self.wells.kinds])
+        p_share = sps.csr_matrix((share, (np.arange(nw), owner)), shape=(nw, n))
+        p_owner = sps.csr_matrix((np.ones(nw), (np.arange(nw), owner)), shape=(nw, n))
+        e = cp.vstack([cp.reshape(energy[a], (1, N), order="C") for a in self.agents])
+        cons = [held[:, 0] >= par["held_start"] + p_share @ e[:, 0]]
+        if N > 1:
+            loss_w = cp.reshape(p_owner @ par["loss"], (nw, 1), order="C") @ np.ones((1, N - 1))
+            cons.append(held[:, 1:] >= cp.multiply(loss_w, held[:, : N - 1]) + p_share @ e[:, 1:])
+        return cons
+
     # -- exact evaluation --------------------------------------------------------
     def evaluate(self, energies: Mapping[str, ArrayLike], top: int = 3) -> CouplingReport:
         """The constraint values of these energy vectors (numpy, exact recursion)."""
@@ -486,7 +535,8 @@ class CouplingSet:
                     self._held0[j] if kind == "cold" else 0.0,
                 )
                 held[j] = (w if kind == "warm" else c)[1:]
-            dist = self.wells.g_opposite_k_per_gj @ held + self._offset[:, None]
+            g = self.wells.g_sparse() if self.n_wells >= SPARSE_MIN_WELLS else self.wells.g_opposite_k_per_gj
+            dist = g @ held + self._offset[:, None]
             j_max, t_max = np.unravel_index(int(np.argmax(dist)), dist.shape)
             dmax = float(dist[j_max, t_max])
             well, step = self.wells.well_ids[j_max], int(t_max) + 1

@@ -344,7 +344,7 @@ class AquiferSection(_Table):
         n = self.size_m / self.cell_size_m
         if abs(n - round(n)) > 1e-9 or round(n) < 3:
             raise _invalid(
-                "cell_size_m", self.cell_size_m, f"a divisor of aquifer.size_m = {self.size_m:g} m (e.g. 5, 10, 20, 25)"
+                "cell_size_m", self.cell_size_m, f"a divisor of {self.size_m:g} m (aquifer.size_m; e.g. 5, 10, 20, 25)"
             )
         if self.warm_injection_temp_c <= self.ambient_temp_c:
             raise _invalid(
