@@ -72,6 +72,40 @@ services:
     deploy:
       replicas: 10
 
+  # Agent hosts (profile "hosts", docs/scaling.md): one service per machine. Each imports
+  # the agent's modules once and forks one process per building (each its own Zenoh
+  # session, log and statistics). On several machines each machine runs its own router,
+  # meshed with the first (router-b below), and its host connects to its own router:
+  #
+  #   RUN_ID=demo docker compose --profile hosts up --build router recorder aquifer coordinator router-b agent-host-a agent-host-b
+  agent-host-a:
+    profiles: ["hosts"]
+    build: .
+    image: ates-grid:0.1.0
+    environment:
+      PYTHONUNBUFFERED: "1"
+    volumes:
+      - ./logs:/logs
+    depends_on:
+      - router
+    command: ["python", "-m", "agents", "--ids", "b01-b05", "--name", "agent-host-a", "--connect", "tcp/router:7447", "--run-id", "${RUN_ID:-compose}", "--scenario", "${SCENARIO:-default}", "--stats-file", "/logs/${RUN_ID:-compose}/proc/agent-host-a.json", "--agent-log-dir", "/logs/${RUN_ID:-compose}/proc"]
+  router-b:
+    profiles: ["hosts"]
+    image: eclipse/zenoh:1.10.2
+    command: ["--listen", "tcp/[::]:7447", "--connect", "tcp/router:7447", "--no-multicast-scouting"]
+    depends_on:
+      - router
+  agent-host-b:
+    profiles: ["hosts"]
+    build: .
+    image: ates-grid:0.1.0
+    environment:
+      PYTHONUNBUFFERED: "1"
+    volumes:
+      - ./logs:/logs
+    depends_on:
+      - router-b
+    command: ["python", "-m", "agents", "--ids", "b06-b10", "--name", "agent-host-b", "--connect", "tcp/router-b:7447", "--run-id", "${RUN_ID:-compose}", "--scenario", "${SCENARIO:-default}", "--stats-file", "/logs/${RUN_ID:-compose}/proc/agent-host-b.json", "--agent-log-dir", "/logs/${RUN_ID:-compose}/proc"]
   router-secure:
     profiles: ["secure"]
     image: eclipse/zenoh:1.10.2

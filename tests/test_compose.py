@@ -114,3 +114,30 @@ def test_dockerfile_installs_the_project():
     for pkg in ("grid", "agents", "coordinator", "aquifer"):
         assert re.search(rf"^COPY {pkg} ", text, re.M), pkg
     assert "pip install" in text
+
+
+def test_one_agent_host_per_machine_each_on_its_own_meshed_router(compose):
+    from agents.__main__ import build_parser
+    from agents.host import parse_ids
+    from grid.protocol.scenario import load_scenario
+
+    services = compose["services"]
+    hosts = {n: s for n, s in services.items() if n.startswith("agent-host-")}
+    assert len(hosts) >= 2
+    ids: list[str] = []
+    routers = set()
+    for svc in hosts.values():
+        cmd = [_expand(a) for a in svc["command"]]
+        assert cmd[:3] == ["python", "-m", "agents"]
+        args = build_parser().parse_args(cmd[3:])
+        assert args.id is None and args.ids
+        ids += parse_ids(args.ids, load_scenario(args.scenario).building_ids)
+        (endpoint,) = args.connect
+        router = endpoint.split("/")[1].split(":")[0]
+        assert router in services and router in svc["depends_on"]
+        routers.add(router)
+    assert sorted(ids) == load_scenario("default").building_ids  # every building once
+    assert len(routers) == len(hosts)  # one router per machine
+    for name in routers - {"router"}:
+        cmd = services[name]["command"]
+        assert "--no-multicast-scouting" in cmd and cmd[cmd.index("--connect") + 1] == "tcp/router:7447"

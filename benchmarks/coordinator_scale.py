@@ -1,0 +1,238 @@
+"""The coordinator's algorithm alone at city size: ADMM on synthetic plans for 100, 300 and 1 000 buildings.
+
+One process, no Zenoh, no agents: the cost of a coordination round as the
+number of buildings grows, measured rather than guessed. The plans are
+synthetic but shaped like the city's:
+
+* each building owns one doublet on a square lattice of plots (the Section 3
+  city's spacing); G couples each well to the opposite wells of its lattice
+  neighbours within 2 plots (a fixed neighbourhood, as the sparse
+  interaction coefficients give it), |G| = 4e-5 K/GJ at one plot and
+  1e-5 K/GJ at two, so the 0.5 K limit binds on a store of about 10^4 GJ;
+* four template buildings (degree-day demand of early summer, scales 0.7 to
+  1.3) are solved once with the real MPC (``agents.MpcController``,
+  ``physical`` preset, horizon 45), and building i carries template i mod 4's
+  plan and local problem (the finish solves the joint problem of all
+  buildings with their binaries fixed);
+* the area's yearly balance tolerance is 2 % of the plans' net energy, so
+  the balance binds too; ADMM settings as the city scenarios (4 rounds, the
+  binaries fixed after round 3);
+* a round's "agent answer" moves each plan half-way to its ADMM target
+  (x = (x_own + z - w) / 2), which is what an agent's re-solve does for a
+  convex local cost; the time of the agents' re-solves is not counted.
+
+Printed per size (each size in its own process, bounded by ``--timeout-s``;
+a size not done in time is reported as such, with the bound): the coupling
+set's build, the evaluation of a set of plans, the projection's build, its
+first solve (which compiles the problem) and its solve in a second round,
+the dual and residual updates, and the coordinator's CPU per round
+(projection + evaluation + updates). With ``--finish`` also a whole period
+(ADMM rounds, then the finish's joint convex solve). Then the growth
+exponent of the CPU per round against buildings.
+
+    python benchmarks/coordinator_scale.py [--sizes 100,300,1000] [--timeout-s 900] [--finish]
+
+The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from typing import Any
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+
+from agents import PHYSICAL, MpcController  # noqa: E402
+from coordinator import AdmmCoordination, AdmmSettings, CouplingLimits, period_context, run_period  # noqa: E402
+from coordinator.algorithm import Interaction  # noqa: E402
+from coordinator.arrays import plan_from_arrays, plan_from_solution  # noqa: E402
+
+HORIZON = 45
+TEMPLATES = 4
+G_NEAR_K_PER_GJ = 4e-5
+G_FAR_K_PER_GJ = 1e-5
+
+
+def templates() -> list[tuple[object, object]]:
+    """(MPC answer, local problem) of the template buildings (summer: heat to store)."""
+    from agents.demand import degree_day_demand, synthetic_outdoor_temperature_c
+
+    temp = synthetic_outdoor_temperature_c(HORIZON + 20, seed=2016)[8 : 8 + HORIZON]
+    out = []
+    for k in range(TEMPLATES):
+        scale = 0.7 + 0.6 * k / max(TEMPLATES - 1, 1)
+        d = degree_day_demand(temp, heat_gj_per_kd=8.0 * scale, cool_gj_per_kd=110.0 * scale, seed=k)
+        params = PHYSICAL.replace(
+            u_min_m3_per_h=PHYSICAL.u_min_m3_per_h * 3, u_max_m3_per_h=PHYSICAL.u_max_m3_per_h * 3
+        )
+        ctrl = MpcController(params, horizon=HORIZON)
+        sol = ctrl.solve(0.0, d)
+        out.append((sol, ctrl.local_problem()))
+    return out
+
+
+def lattice_interaction(n: int) -> Interaction:
+    side = math.ceil(math.sqrt(n))
+    ids, owners, kinds = [], [], []
+    for i in range(n):
+        b = f"b{i + 1:04d}"
+        ids += [f"{b}-warm", f"{b}-cold"]
+        owners += [b, b]
+        kinds += ["warm", "cold"]
+    g = np.zeros((2 * n, 2 * n))
+    pos = [(i % side, i // side) for i in range(n)]
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            d = max(abs(pos[i][0] - pos[j][0]), abs(pos[i][1] - pos[j][1]))
+            if d > 2:
+                continue
+            v = G_NEAR_K_PER_GJ if d == 1 else G_FAR_K_PER_GJ
+            # building j's cold well cools i's warm well and j's warm well heats i's cold well
+            g[2 * i, 2 * j + 1] = -v
+            g[2 * i + 1, 2 * j] = v
+    return Interaction(tuple(ids), tuple(owners), tuple(kinds), g)
+
+
+def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool) -> dict[str, Any]:
+    """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period)."""
+    from coordinator.constraints import CouplingSet, CouplingSettings, Projection, WellSet
+
+    agents = [f"b{i + 1:04d}" for i in range(n)]
+    own = {a: plan_from_solution(a, tmpl[i % TEMPLATES][0], loss_a=PHYSICAL.loss_a) for i, a in enumerate(agents)}
+    problems = {a: tmpl[i % TEMPLATES][1] for i, a in enumerate(agents)}
+    net = abs(sum(sum(p.energy_in_gj) for p in own.values()))
+    limits = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=52, balance_tolerance_gj=0.02 * net)
+    out: dict[str, Any] = dict(buildings=n, wells=2 * n)
+    t = time.perf_counter()
+    it = lattice_interaction(n)
+    ws = WellSet.from_interaction(it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, agents)
+    settings = CouplingSettings(
+        interaction_limit_k=0.5, balance_window_periods=52, balance_tolerance_gj=limits.balance_tolerance_gj
+    )
+    cs = CouplingSet(agents, ws, HORIZON, settings)
+    cs.set_period(0, {a: PHYSICAL.loss_a for a in agents}, {})
+    out["coupling_set_s"] = round(time.perf_counter() - t, 3)
+    x = {a: np.asarray(own[a].energy_in_gj) for a in agents}
+    t = time.perf_counter()
+    cs.evaluate(x)
+    out["evaluate_ms"] = round((time.perf_counter() - t) * 1e3, 2)
+    w = {a: np.zeros(HORIZON) for a in agents}
+    t = time.perf_counter()
+    proj = Projection(cs)
+    out["projection_build_s"] = round(time.perf_counter() - t, 3)
+    c0 = time.process_time()
+    z = proj.project({a: x[a] + w[a] for a in agents})
+    out["projection_first_s"] = round(time.process_time() - c0, 3)  # compiles the problem once
+    # a second round: the agents moved half-way to their targets
+    x2 = {a: 0.5 * (x[a] + z[a] - w[a]) for a in agents}
+    c0 = time.process_time()
+    z2 = proj.project({a: x2[a] + w[a] for a in agents})
+    out["projection_round_s"] = round(time.process_time() - c0, 3)
+    c0 = time.process_time()
+    for a in agents:  # the dual and residual updates of one round (coordinator/admm.py)
+        w[a] = w[a] + x2[a] - z2[a]
+    r = math.sqrt(sum(float(np.sum((x2[a] - z2[a]) ** 2)) for a in agents))
+    sd = math.sqrt(sum(float(np.sum((z2[a] - z[a]) ** 2)) for a in agents))
+    out["dual_update_ms"] = round((time.process_time() - c0) * 1e3, 3)
+    out["primal_residual_gj"] = round(r, 3)
+    out["dual_residual_gj"] = round(sd, 3)
+    out["cpu_per_round_s"] = round(out["projection_round_s"] + (out["evaluate_ms"] + out["dual_update_ms"]) / 1e3, 3)
+    if finish:
+        ctx = period_context(agents, HORIZON, limits, interaction=it, max_rounds=4)
+        admm = AdmmCoordination(AdmmSettings(rho=0.02, fix_round=3, greedy_max_agents=3, loss_a=PHYSICAL.loss_a))
+        last = dict(own)
+
+        def respond(request: Any, round_no: int) -> dict[str, Any]:
+            for a in agents:
+                x0 = np.asarray(own[a].energy_in_gj)
+                if a in request.targets_gj:
+                    xa = 0.5 * (x0 + np.asarray(request.targets_gj[a]) - np.asarray(request.duals_gj[a]))
+                else:
+                    xa = x0
+                p = own[a]
+                last[a] = plan_from_arrays(
+                    a,
+                    p.u_m3_per_h,
+                    xa.tolist(),
+                    s_h=p.s_h,
+                    s_n=p.s_n,
+                    cost=p.cost,
+                    loss_a=PHYSICAL.loss_a,
+                    problem=problems[a] if request.want_problem else None,
+                    round_no=round_no,
+                )
+            return dict(last)
+
+        c0 = time.process_time()
+        run = run_period(admm, ctx, respond)
+        out["period_with_finish_cpu_s"] = round(time.process_time() - c0, 2)
+        out["period_rounds"] = run.rounds
+        out["period_note"] = run.decision.note[:90]
+    return out
+
+
+def child(n: int, finish: bool) -> None:
+    """One size in this process; prints its figures as JSON."""
+    print(json.dumps(one_size(n, templates(), finish)), flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="100,300,1000")
+    ap.add_argument("--timeout-s", type=float, default=900.0, help="per size; a size not done in time is reported so")
+    ap.add_argument("--finish", action="store_true", help="also play a whole period (rounds and the finish)")
+    ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one is not None:
+        child(args.one, args.finish)
+        return
+    sizes = [int(x) for x in args.sizes.split(",")]
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}", flush=True)
+    rows: list[dict[str, Any]] = []
+    for n in sizes:
+        cmd = [sys.executable, __file__, "--one", str(n)] + (["--finish"] if args.finish else [])
+        t0 = time.perf_counter()
+        try:
+            res = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout_s)
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+        except subprocess.TimeoutExpired:
+            r = dict(buildings=n, wells=2 * n, timeout_s=args.timeout_s, cpu_per_round_s=None)
+        except (ValueError, IndexError):
+            r = dict(buildings=n, wells=2 * n, error=res.stderr[-300:], cpu_per_round_s=None)
+        r["wall_s"] = round(time.perf_counter() - t0, 1)
+        r["load_1min"] = round(os.getloadavg()[0], 1)
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+    ok = [r for r in rows if r.get("cpu_per_round_s")]
+    exponent = None
+    if len(ok) >= 2:
+        xs = np.log([r["buildings"] for r in ok])
+        ys = np.log([r["cpu_per_round_s"] for r in ok])
+        exponent = round(float(np.polyfit(xs, ys, 1)[0]), 3)
+    by = {r["buildings"]: r for r in rows}
+    print(
+        json.dumps(
+            {
+                "cpu_per_round_s": {str(n): by[n].get("cpu_per_round_s") for n in by},
+                "projection_round_s": {str(n): by[n].get("projection_round_s") for n in by},
+                "cpu_per_round_s_1000": by.get(1000, {}).get("cpu_per_round_s"),
+                "timed_out": [n for n in by if "timeout_s" in by[n]],
+                "growth_exponent_cpu_per_round": exponent,
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

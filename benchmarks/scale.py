@@ -1,0 +1,244 @@
+"""Cost curves of the city at 10, 30 and 100 buildings (52 weeks, ADMM on), one ``grid run`` each.
+
+The cities are ``city-100`` (grid/protocol/scenarios/city-100.toml) at the
+given number of buildings, on an aquifer whose side grows with the square
+root of the buildings (3000 m at 100, so the density, the plots' size and
+every rule stay the same), with the agents in hosts of ``--per-host``
+buildings (default 50: one host up to 50 buildings).
+
+Per size it prints the wall time, seconds per period (after the first
+period), the median of coordination rounds, the start-up time (from starting
+``grid run`` to its first period line), the peak of the total PSS and RSS of
+the run's process tree (PSS, the proportional set size, divides each shared
+page among the processes that map it: the copy-on-write pages of the agent
+hosts' forks count once; RSS counts them in every process), the
+coordinator's CPU per round (its CPU time over every round of the run,
+round 0 included), the aquifer's median step [ms], the messages recorded per
+period and the MCAP file's size. Then the growth exponent of seconds per
+period against buildings (least squares in log-log) and ``scale.png``.
+
+    python benchmarks/scale.py [--sizes 10,30,100] [--periods 52] [--per-host 50] [--out DIR] [--no-live-view]
+
+The machine's load average is printed with the figures. The last line
+printed is one JSON object: ``wall_s_100``, ``pss_mb_100``, ``startup_s_10``,
+``startup_s_100``, ``growth_exponent`` (figures of sizes not run are null).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import psutil
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from grid.protocol.scenario import scenario_path  # noqa: E402
+
+PERIOD_LINE = re.compile(r"^period\s+(\d+)/")
+
+
+def city_toml(n: int, periods: int, per_host: int, out: Path) -> Path:
+    """city-100 with n buildings on an aquifer of side ~ 3000 m * sqrt(n / 100) (20 m cells)."""
+    text = scenario_path("city-100").read_text()
+    cols = max(1, round(math.sqrt(n)))
+    size = max(1000.0, round(3000.0 * math.sqrt(n / 100.0) / (20.0 * cols)) * 20.0 * cols)
+    repl = {
+        r"^name = .*$": f'name = "city-{n}"',
+        r"^periods = .*$": f"periods = {periods}",
+        r"^count = .*$": f"count = {n}",
+        r"^plot_columns = .*$": f"plot_columns = {cols}",
+        r"^per_host = .*$": f"per_host = {per_host}",
+        r"^size_m = .*$": f"size_m = {size:.1f}",
+        r"^balance_tolerance_gj = .*$": f"balance_tolerance_gj = {2000.0 * n:.1f}",
+    }
+    for pat, new in repl.items():
+        text = re.sub(pat, new, text, count=1, flags=re.M)
+    path = out / f"city-{n}.toml"
+    path.write_text(text)
+    return path
+
+
+class TreeSampler:
+    """Peak of the summed PSS and RSS over a process and its descendants, and the coordinator's CPU."""
+
+    def __init__(self, pid: int, every_s: float = 2.0) -> None:
+        self.root = psutil.Process(pid)
+        self.every_s = every_s
+        self.peak_pss_mb = 0.0
+        self.peak_rss_mb = 0.0
+        self.coord_cpu_s = 0.0
+        self.samples = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sampler", daemon=True)
+
+    def start(self) -> TreeSampler:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            try:
+                procs = [self.root, *self.root.children(recursive=True)]
+            except psutil.NoSuchProcess:
+                return
+            pss = rss = 0.0
+            for p in procs:
+                try:
+                    mem = p.memory_full_info()
+                    pss += mem.pss
+                    rss += mem.rss
+                    cmd = p.cmdline()
+                    if "coordinator" in cmd and "-m" in cmd:
+                        t = p.cpu_times()
+                        self.coord_cpu_s = max(self.coord_cpu_s, t.user + t.system)
+                except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+                    continue
+            self.samples += 1
+            self.peak_pss_mb = max(self.peak_pss_mb, pss / 2**20)
+            self.peak_rss_mb = max(self.peak_rss_mb, rss / 2**20)
+
+
+def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
+    toml = city_toml(n, args.periods, args.per_host, root)
+    out = root / f"run-{n}"
+    cmd = [sys.executable, "-m", "grid", "run", str(toml), "--out", str(out)]
+    if args.no_live_view:
+        cmd.append("--no-live-view")
+    load0 = os.getloadavg()[0]
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    sampler = TreeSampler(proc.pid).start()
+    first_period_s = None
+    lines: list[str] = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append(line)
+        if first_period_s is None and PERIOD_LINE.match(line.strip()):
+            first_period_s = time.monotonic() - t0
+    rc = proc.wait()
+    wall = time.monotonic() - t0
+    sampler.stop()
+    try:
+        summ = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        print("".join(lines[-30:]))
+        raise
+    periods = summ["coordination"]
+    done = int(summ["periods_completed"])
+    rounds = [int(p.get("rounds", 0)) for p in periods]
+    all_rounds = sum(r + 1 for r in rounds)
+    mcap = out / "traffic.mcap"
+    recorded = sum(summ.get("recorded", {}).values())
+    aquifer = summ.get("aquifer", {})
+    s_per_period = (wall - (first_period_s or 0.0)) / max(done - 1, 1)
+    rounds_sorted = sorted(rounds)
+    return dict(
+        buildings=n,
+        exit_code=rc,
+        periods_completed=done,
+        wall_s=round(wall, 1),
+        s_per_period=round(s_per_period, 3),
+        rounds_median=rounds_sorted[len(rounds_sorted) // 2] if rounds_sorted else None,
+        startup_s=None if first_period_s is None else round(first_period_s, 2),
+        pss_mb=round(sampler.peak_pss_mb, 0),
+        rss_mb=round(sampler.peak_rss_mb, 0),
+        coordinator_cpu_per_round_s=round(sampler.coord_cpu_s / max(all_rounds, 1), 3),
+        aquifer_step_ms_median=aquifer.get("step_ms_median"),
+        interaction_s=aquifer.get("interaction_s"),
+        messages_per_period=round(recorded / max(done, 1), 1),
+        mcap_mb=round(mcap.stat().st_size / 2**20, 1) if mcap.exists() else None,
+        published_equals_recorded=summ.get("published_equals_recorded"),
+        wells_final=(summ.get("city") or {}).get("active_wells"),
+        lost_agents=len(summ.get("lost_agents", [])),
+        load_before=round(load0, 1),
+        load_after=round(os.getloadavg()[0], 1),
+        out=str(out),
+    )
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["buildings"] for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    ax[0].loglog(n, [r["s_per_period"] for r in rows], "o-")
+    ax[0].set(xlabel="buildings", ylabel="s per period", title="period time")
+    ax[1].plot(n, [r["pss_mb"] for r in rows], "o-", label="PSS")
+    ax[1].plot(n, [r["rss_mb"] for r in rows], "s--", label="RSS")
+    ax[1].set(xlabel="buildings", ylabel="MB (peak, whole run)", title="memory")
+    ax[1].legend()
+    ax[2].plot(n, [r["startup_s"] or 0 for r in rows], "o-")
+    ax[2].set(xlabel="buildings", ylabel="s", title="start-up (to the first period)")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="10,30,100")
+    ap.add_argument("--periods", type=int, default=52)
+    ap.add_argument("--per-host", type=int, default=50)
+    ap.add_argument("--out", type=Path, default=REPO / "logs" / f"scale-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--no-live-view", action="store_true")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()}", flush=True)
+    rows = []
+    for n in [int(x) for x in args.sizes.split(",")]:
+        r = one_run(n, args, args.out)
+        rows.append(r)
+        print(
+            f"{n:>4} buildings: wall {r['wall_s']} s, {r['s_per_period']} s/period, rounds median "
+            f"{r['rounds_median']}, start-up {r['startup_s']} s, PSS {r['pss_mb']:.0f} MB, RSS {r['rss_mb']:.0f} MB, "
+            f"coordinator CPU/round {r['coordinator_cpu_per_round_s']} s, aquifer step {r['aquifer_step_ms_median']} ms,"
+            f" {r['messages_per_period']} messages/period, MCAP {r['mcap_mb']} MB, periods {r['periods_completed']}, "
+            f"exit {r['exit_code']}, load {r['load_before']} -> {r['load_after']}",
+            flush=True,
+        )
+        (args.out / "scale.json").write_text(json.dumps(rows, indent=1))
+    exponent = None
+    ok = [r for r in rows if r["s_per_period"] > 0]
+    if len(ok) >= 2:
+        xs = [math.log(r["buildings"]) for r in ok]
+        ys = [math.log(r["s_per_period"]) for r in ok]
+        mx, my = sum(xs) / len(xs), sum(ys) / len(ys)
+        exponent = sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sum((x - mx) ** 2 for x in xs)
+    plot(rows, args.out / "scale.png")
+    print(f"growth exponent of s/period vs buildings: {exponent if exponent is None else round(exponent, 3)}")
+    print(f"figures: {args.out / 'scale.json'}, plot: {args.out / 'scale.png'}")
+    by = {r["buildings"]: r for r in rows}
+    print(
+        json.dumps(
+            {
+                "wall_s_100": by.get(100, {}).get("wall_s"),
+                "pss_mb_100": by.get(100, {}).get("pss_mb"),
+                "startup_s_10": by.get(10, {}).get("startup_s"),
+                "startup_s_100": by.get(100, {}).get("startup_s"),
+                "growth_exponent": None if exponent is None else round(exponent, 3),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
