@@ -21,6 +21,21 @@ def _rr() -> Any:
     return rerun
 
 
+#: The per-building views show at most this many buildings: beyond it (a city of 100) they
+#: show an evenly spaced selection, named in each view's title ("12 of 100"), and the
+#: city's aggregates stay in the KPI views (the recording holds every building's series).
+MAX_BUILDINGS_SHOWN = 12
+
+
+def shown_buildings(buildings: Iterable[str], limit: int = MAX_BUILDINGS_SHOWN) -> list[str]:
+    """The buildings of the per-building views: all up to ``limit``, else ``limit`` evenly spaced ones."""
+    bids = list(buildings)
+    if len(bids) <= limit:
+        return bids
+    step = len(bids) / limit
+    return [bids[int(k * step)] for k in range(limit)]
+
+
 #: Names of the per-well views of the default blueprint (short: four plots share a row).
 WELL_TEMP_VIEW = "Well T [°C]"
 EXTRACT_TEMP_VIEW = "Drawn T [°C]"
@@ -45,7 +60,10 @@ def default_blueprint(buildings: Iterable[str] = ()) -> rrb.Blueprint:
     """
     import rerun.blueprint as rrb
 
-    bids = list(buildings)
+    every = list(buildings)
+    bids = shown_buildings(every)
+    # "12 of 100" in the titles when the views show a selection
+    of = f" ({len(bids)} of {len(every)})" if len(bids) < len(every) else ""
     no_legend = rrb.PlotLegend(visible=False)
 
     def per_building(quantity: str) -> list[str]:
@@ -57,14 +75,16 @@ def default_blueprint(buildings: Iterable[str] = ()) -> rrb.Blueprint:
 
     def series(name: str, quantity: str, legend: bool = False) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(
-            name=name,
+            name=name + of,
             origin="/buildings",
             contents=per_building(quantity),
             plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend,
         )
 
     def wells(name: str, quantity: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend)
+        return rrb.TimeSeriesView(
+            name=name + of, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend
+        )
 
     aquifer = rrb.Vertical(
         # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
@@ -136,8 +156,8 @@ def default_blueprint(buildings: Iterable[str] = ()) -> rrb.Blueprint:
         name="Coordinator",
     )
     states = rrb.Horizontal(
-        rrb.StateTimelineView(name="Mode", origin="/buildings", contents=per_building("mode")),
-        rrb.StateTimelineView(name="Solver status", origin="/buildings", contents=per_building("solver_status")),
+        rrb.StateTimelineView(name="Mode" + of, origin="/buildings", contents=per_building("mode")),
+        rrb.StateTimelineView(name="Solver status" + of, origin="/buildings", contents=per_building("solver_status")),
         rrb.Vertical(
             rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
             rrb.TextLogView(

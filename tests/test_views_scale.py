@@ -1,0 +1,34 @@
+"""The Rerun blueprint of a city of 100 buildings: per-building views show a named selection."""
+
+from __future__ import annotations
+
+from grid.viewer import blueprint
+
+
+def _views_of(container):
+    for part in container.contents:
+        if hasattr(part, "contents") and not hasattr(part, "origin"):
+            yield from _views_of(part)
+        else:
+            yield part
+
+
+def test_per_building_views_show_an_evenly_spaced_selection_of_a_large_city():
+    bids = [f"b{i:03d}" for i in range(1, 101)]
+    shown = blueprint.shown_buildings(bids)
+    assert len(shown) == blueprint.MAX_BUILDINGS_SHOWN
+    assert shown[0] == "b001" and shown[-1] > "b090" and len(set(shown)) == len(shown)
+    bp = blueprint.default_blueprint(bids)
+    views = {str(v.name): v for v in _views_of(bp.root_container) if hasattr(v, "contents")}
+    demand = next(v for n, v in views.items() if n.startswith("Demand"))
+    assert f"({len(shown)} of 100)" in str(demand.name)
+    assert list(demand.contents) == [f"+ /buildings/{b}/demand_gj" for b in shown]
+    # the city's aggregates are in views of their own
+    assert any("/kpi/active_wells" in str(c) for v in views.values() for c in v.contents)
+
+
+def test_a_small_city_shows_every_building():
+    bids = [f"b{i:02d}" for i in range(1, 11)]
+    assert blueprint.shown_buildings(bids) == bids
+    names = [str(v.name) for v in _views_of(blueprint.default_blueprint(bids).root_container)]
+    assert not any(" of 10)" in n for n in names)
