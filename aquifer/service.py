@@ -72,7 +72,7 @@ def scenario_spec(sc: Scenario):
     return box_aquifer(
         a.size_m,  # sized to the city (the paper's 1000 m by default)
         a.cell_size_m,
-        name="paper2016" if a.size_m == 1000.0 else f"city-{a.size_m:g}m",
+        name="paper2016" if a.size_m == 1000.0 else f"city_{a.size_m:.0f}m",
         wells=tuple(scenario_wells(sc)),
         ambient_temp_c=a.ambient_temp_c,
         layer_thickness_m=(a.thickness_m,),

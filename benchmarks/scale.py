@@ -18,6 +18,11 @@ period and the MCAP file's size. Then the growth exponent of seconds per
 period against buildings (least squares in log-log) and ``scale.png``.
 
     python benchmarks/scale.py [--sizes 10,30,100] [--periods 52] [--per-host 50] [--out DIR] [--no-live-view]
+                               [--max-wall-s 7200]
+
+A run that reaches ``--max-wall-s`` is ended with SIGINT (every process ends in
+order, the launcher still writes its summary); its row then says
+``cut_short`` and its figures cover the periods it completed.
 
 The machine's load average is printed with the figures. The last line
 printed is one JSON object: ``wall_s_100``, ``pss_mb_100``, ``startup_s_10``,
@@ -31,6 +36,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -123,6 +129,11 @@ def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     sampler = TreeSampler(proc.pid).start()
+    # a bound on the run: SIGINT ends every process in order and the launcher still writes
+    # summary.json, so a run cut short gives its figures over the periods it completed
+    timer = threading.Timer(args.max_wall_s, lambda: proc.poll() is None and proc.send_signal(signal.SIGINT))
+    timer.daemon = True
+    timer.start()
     first_period_s = None
     lines: list[str] = []
     assert proc.stdout is not None
@@ -131,6 +142,7 @@ def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
         if first_period_s is None and PERIOD_LINE.match(line.strip()):
             first_period_s = time.monotonic() - t0
     rc = proc.wait()
+    timer.cancel()
     wall = time.monotonic() - t0
     sampler.stop()
     try:
@@ -152,6 +164,7 @@ def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
         exit_code=rc,
         periods_completed=done,
         wall_s=round(wall, 1),
+        cut_short=done < args.periods,
         s_per_period=round(s_per_period, 3),
         rounds_median=rounds_sorted[len(rounds_sorted) // 2] if rounds_sorted else None,
         startup_s=None if first_period_s is None else round(first_period_s, 2),
@@ -200,6 +213,12 @@ def main() -> None:
     ap.add_argument("--per-host", type=int, default=50)
     ap.add_argument("--out", type=Path, default=REPO / "logs" / f"scale-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--no-live-view", action="store_true")
+    ap.add_argument(
+        "--max-wall-s",
+        type=float,
+        default=7200.0,
+        help="end a run after this long (SIGINT; its figures then cover the periods it completed)",
+    )
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()}", flush=True)
@@ -212,12 +231,13 @@ def main() -> None:
             f"{r['rounds_median']}, start-up {r['startup_s']} s, PSS {r['pss_mb']:.0f} MB, RSS {r['rss_mb']:.0f} MB, "
             f"coordinator CPU/round {r['coordinator_cpu_per_round_s']} s, aquifer step {r['aquifer_step_ms_median']} ms,"
             f" {r['messages_per_period']} messages/period, MCAP {r['mcap_mb']} MB, periods {r['periods_completed']}, "
-            f"exit {r['exit_code']}, load {r['load_before']} -> {r['load_after']}",
+            f"exit {r['exit_code']}{' (cut short)' if r['cut_short'] else ''}, load {r['load_before']} -> "
+            f"{r['load_after']}",
             flush=True,
         )
         (args.out / "scale.json").write_text(json.dumps(rows, indent=1))
     exponent = None
-    ok = [r for r in rows if r["s_per_period"] > 0]
+    ok = [r for r in rows if r["s_per_period"] > 0 and r["periods_completed"] > 1]
     if len(ok) >= 2:
         xs = [math.log(r["buildings"]) for r in ok]
         ys = [math.log(r["s_per_period"]) for r in ok]

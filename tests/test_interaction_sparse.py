@@ -99,3 +99,16 @@ def test_a_window_covering_the_aquifer_is_the_dense_computation() -> None:
     _, dense = interaction_matrix(spec, wells)
     _, whole = interaction_matrix(spec, wells, reach_m=3000.0)
     np.testing.assert_allclose(whole, dense, rtol=1e-12, atol=0.0)  # one right-hand side vs a batch: rounding
+
+
+def test_city_100_aquifer_is_sized_to_the_city_and_sparse() -> None:
+    from aquifer.service import scenario_spec
+    from grid.protocol.scenario import load_scenario
+
+    sc = load_scenario("city-100")
+    spec = scenario_spec(sc)
+    assert spec.grid.extent_m == (0.0, 3000.0, 0.0, 3000.0)
+    assert (spec.grid.nx, spec.grid.ny) == (150, 150)
+    assert sc.aquifer.interaction_reach_factor * sc.design_radius_m > 250.0
+    plots = [s.plot_m for s in sc.sites]
+    assert len(sc.sites) == 100 and all(p is not None and p[1] <= 3000.0 - 60.0 for p in plots)
