@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import logging
 import os
 import re
@@ -194,6 +195,10 @@ class AgentHost:
         if threads != 1:  # a thread would not exist in the children: never fork with one running
             raise ConfigError("agent host threads", threads, "1 (no thread may run before the fork)")
         host_pid = os.getpid()
+        # the collector writes into every tracked object's header: without this a child's
+        # first collection copies most of the host's shared pages (copy-on-write)
+        gc.collect()
+        gc.freeze()
         for bid in self.ids:
             sys.stdout.flush()
             sys.stderr.flush()
