@@ -78,11 +78,13 @@ def scenario_wells(sc: Scenario):
 
 def scenario_spec(sc: Scenario):
     """The scenario's :class:`aquifer.model.AquiferSpec` (wells included)."""
-    from aquifer.model import BoundarySpec, paper_aquifer
+    from aquifer.model import BoundarySpec, box_aquifer
 
     a = sc.aquifer
-    return paper_aquifer(
-        cell_size_m=a.cell_size_m,
+    return box_aquifer(
+        a.size_m,  # sized to the city (the paper's 1000 m by default)
+        a.cell_size_m,
+        name="paper2016" if a.size_m == 1000.0 else f"city_{a.size_m:.0f}m",
         wells=tuple(scenario_wells(sc)),
         ambient_temp_c=a.ambient_temp_c,
         layer_thickness_m=(a.thickness_m,),
@@ -214,6 +216,10 @@ class AquiferService:
         self.idle_wells: dict[int, list[str]] = {}
         self._interaction: m.InteractionReply | None = None
         self._interaction_lock = threading.Lock()
+        #: the sparse, incremental coefficients (aquifer.interaction_reach_factor > 0)
+        self._sparse: Any = None
+        self.interaction_columns_computed = 0
+        self.interaction_s = 0.0
         self._g_abs: np.ndarray | None = None
         self.max_simulated_disturbance_k = 0.0
         self.max_linear_estimate_k = 0.0
@@ -301,7 +307,19 @@ class AquiferService:
                     )
                     self._g_abs = np.zeros((0, 0))
                     return self._interaction
-                ids, g = interaction_matrix(self.model.spec, wells, backend=self.sc.aquifer.backend)
+                reach = self.sc.aquifer.interaction_reach_factor * self.sc.design_radius_m
+                if reach > 0 and self.sc.aquifer.backend == "embedded":
+                    # sparse and incremental: only the columns whose neighbourhood changed
+                    from aquifer.interaction import SparseInteraction
+
+                    if self._sparse is None:
+                        self._sparse = SparseInteraction(self.model.spec.with_wells(()), reach)
+                    ids, g = [w.well_id for w in wells], self._sparse.update(wells)
+                    self.interaction_columns_computed = self._sparse.columns_computed
+                else:
+                    ids, g = interaction_matrix(self.model.spec, wells, backend=self.sc.aquifer.backend)
+                    self.interaction_columns_computed += len(ids)
+                self.interaction_s += time.perf_counter() - t0
                 by_id = {w.well_id: w for w in wells}
                 g = np.asarray(g, dtype=float)
                 if not np.all(np.isfinite(g)):
@@ -612,4 +630,6 @@ class AquiferService:
             if self.checkpoint_ms
             else None,
             restored_from_period=self.restored_from_period,
+            interaction_columns_computed=self.interaction_columns_computed,
+            interaction_s=round(self.interaction_s, 3),
         )
