@@ -65,16 +65,17 @@ import queue
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from grid.errors import GridError, MessageError, SolverError
+from grid.errors import ConfigError, GridError, MessageError, SolverError
 from grid.protocol import messages as m
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import BuildingSite, Scenario
 from grid.runtime.bus import Bus, bus_connected, bus_link_losses
-from grid.runtime.proc import StopFlag, write_stats
+from grid.runtime.proc import StopFlag, read_stats, write_stats
 
 log = logging.getLogger("agents.process")
 
@@ -93,6 +94,18 @@ DELTA_T_STEP_K = 0.5
 MIN_MODEL_DELTA_T_K = 1.0
 #: A permit request unanswered this many periods is given up (and may be asked again).
 PERMIT_TIMEOUT_PERIODS = 2
+
+
+#: Version of the agent checkpoint file (``proc/agent-<id>.ckpt.json``).
+CHECKPOINT_FORMAT = 1
+
+
+def checkpoint_path(stats_file: str | os.PathLike[str] | None) -> Path | None:
+    """The checkpoint beside an agent's statistics file (``agent-b03.json`` -> ``agent-b03.ckpt.json``)."""
+    if not stats_file:
+        return None
+    p = Path(stats_file)
+    return p.with_name(p.stem + ".ckpt.json")
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -240,7 +253,78 @@ class BuildingAgent:
         self.permit_log: list[dict[str, Any]] = []
         self.backup_history: list[tuple[float, float]] = []  # (backup + unmet, |demand|) per applied period
         self.totals = dict(clamped_gj=0.0, unmet_gj=0.0, ground_energy_gj=0.0, model_rebuilds=0)
-        self._update_model(0)
+        #: the building's state after its last applied period, beside the statistics file
+        self.checkpoint_file = checkpoint_path(stats_file)
+        self.resumed_from: int | None = None
+        self._restore()
+        self._update_model(max(self.applied_through + 1, 0))
+
+    # -- the building's state across a restart
+    def _state(self) -> dict[str, Any]:
+        """What the building carries from period to period (all JSON)."""
+        bitgen = self.rng.bit_generator.state
+        return dict(
+            format=CHECKPOINT_FORMAT,
+            run_id=self.run_id,
+            agent_id=self.id,
+            applied_through=self.applied_through,
+            q_s_gj=self.q_s_gj,
+            doublets=[[d.warm_well_id, d.cold_well_id, d.active_from] for d in self.doublets],
+            well_temps_c=self.well_temps_c,
+            rng=bitgen,
+            begun=self._begun,
+            request_no=self.request_no,
+            pending_request=list(self.pending_request) if self.pending_request else None,
+            denials=self.denials,
+            next_request_period=self.next_request_period,
+            gave_up=self.gave_up,
+            permit_log=self.permit_log,
+            backup_history=[list(x) for x in self.backup_history],
+            totals=self.totals,
+        )
+
+    def _save_checkpoint(self) -> None:
+        if self.checkpoint_file is not None:
+            write_stats(self.checkpoint_file, self._state())
+
+    def _restore(self) -> None:
+        """A restarted agent (``python -m agents --id ...`` again, same run and statistics file)
+        resumes its building's state from the checkpoint of its last applied period."""
+        from agents.plant import Doublet
+
+        path = self.checkpoint_file
+        st = read_stats(path) if path is not None and path.exists() else None
+        if not st:
+            return
+        if st.get("format") != CHECKPOINT_FORMAT or st.get("run_id") != self.run_id or st.get("agent_id") != self.id:
+            log.warning("%s: checkpoint %s is of another run or building; starting fresh", self.id, path)
+            return
+        if st.get("applied_through") == self.sc.periods - 1:  # that run finished: a new run under the same id
+            log.info("%s: checkpoint %s is of a finished run; starting fresh", self.id, path)
+            return
+        try:
+            self.applied_through = int(st["applied_through"])
+            self.q_s_gj = float(st["q_s_gj"])
+            self.doublets = [Doublet(str(w), str(c), int(k)) for w, c, k in st["doublets"]]
+            self.well_temps_c = {str(k): float(v) for k, v in st["well_temps_c"].items()}
+            self.rng.bit_generator.state = st["rng"]
+            self._begun = int(st["begun"])
+            self.request_no = int(st["request_no"])
+            pending = st["pending_request"]
+            self.pending_request = (int(pending[0]), int(pending[1])) if pending else None
+            self.denials = int(st["denials"])
+            self.next_request_period = int(st["next_request_period"])
+            self.gave_up = bool(st["gave_up"])
+            self.permit_log = list(st["permit_log"])
+            self.backup_history = [(float(a), float(b)) for a, b in st["backup_history"]]
+            self.totals.update({k: float(v) for k, v in st["totals"].items()})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError("checkpoint", str(path), f"a readable agent checkpoint ({exc})") from None
+        if not np.isfinite(self.q_s_gj):
+            raise ConfigError("checkpoint q_s_gj", self.q_s_gj, "a finite number")
+        self.period = self.applied_through
+        self.resumed_from = self.applied_through
+        log.info("%s: resumes after period %d from %s", self.id, self.applied_through, path)
 
     # -- the building's systems
     def active_doublets(self, k: int) -> list:
@@ -527,6 +611,7 @@ class BuildingAgent:
         self.bus.publish(self.keys.applied(self.id), applied)
         self.q_s_gj = out.q_next_gj
         self.applied_through = k
+        self._save_checkpoint()
         return applied
 
     # -- message handling
@@ -811,6 +896,7 @@ class BuildingAgent:
             local_reason=self.local_reason,
             stale_skipped=self.stale_skipped,
             rejoins=self.rejoins,
+            resumed_from_period=self.resumed_from,
             solve_failures=self.solve_failures,
             q_s_gj=self.q_s_gj,
             doublets=[dict(warm=d.warm_well_id, cold=d.cold_well_id, active_from=d.active_from) for d in self.doublets],
