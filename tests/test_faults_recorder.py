@@ -18,14 +18,16 @@ import pytest
 from grid.record.inspect import inspect_mcap
 from grid.record.mcap_reader import count_messages, run_segments
 from tests.procutil import run_pids, wait_until
+from tests.secutil import secure_scenario
 from tests.test_faults_launcher import coord_periods, finish, scenario, start
 
 pytestmark = pytest.mark.processes
 
 
-def _kill_recorder_at(tmp_path, period: int, env: dict[str, str] | None = None):
+def _kill_recorder_at(tmp_path, period: int, env: dict[str, str] | None = None, secure: bool = False):
     out = tmp_path / "run"
-    proc = start(scenario(tmp_path, "rec", 30), out, env=env)
+    scen = secure_scenario(tmp_path, "rec", 30) if secure else scenario(tmp_path, "rec", 30)
+    proc = start(scen, out, env=env)
     try:
         pids = wait_until(lambda: run_pids(out), 60.0, what="processes.json")
         wait_until(lambda: coord_periods(out) >= period, 90.0, what=f"period {period}")
@@ -37,6 +39,17 @@ def _kill_recorder_at(tmp_path, period: int, env: dict[str, str] | None = None):
 
 def test_a_killed_recorder_is_restarted_into_the_next_segment_and_nothing_is_lost(tmp_path):
     out, rc, stdout, s = _kill_recorder_at(tmp_path, 8)
+    _assert_nothing_lost(out, rc, stdout, s)
+
+
+def test_with_security_on_the_cache_fills_the_gap_too(tmp_path):
+    """TLS, passwords and the default-deny policy: the policy grants the cache's ``@adv`` keys."""
+    out, rc, stdout, s = _kill_recorder_at(tmp_path, 8, secure=True)
+    assert json.loads((out / "processes.json").read_text())["endpoint"].startswith("tls/")
+    _assert_nothing_lost(out, rc, stdout, s)
+
+
+def _assert_nothing_lost(out, rc, stdout, s) -> None:
     (restart,) = [r for r in s["restarts"] if r["service"] == "recorder"]
     assert restart["exit_status"] == -signal.SIGKILL and restart["segment"] == "traffic.1.mcap"
     assert restart["spawned_after_s"] < 1.0 and restart["recovery_s"] is not None

@@ -27,9 +27,9 @@ is a Zenoh *advanced publisher* that keeps its last
 :func:`publisher_cache_samples` samples per key, and a subscriber declared
 with ``history=True`` (the recorder) is an advanced subscriber that, when it
 starts and whenever a publisher appears, fetches what the publishers still
-hold. Timestamping is switched on for that (the cache needs it). With a
-``config_file`` (security on: the access-control policy would have to allow
-the cache's ``@adv`` key space) publishers and subscribers are plain.
+hold. Timestamping is switched on for that (the cache needs it). With
+security on, the access-control policy (:func:`grid.runtime.security.acl_policy`)
+grants each role the cache's ``<key>/@adv/**`` key space of its own keys only.
 
 A client session that loses its router keeps retrying the listed
 ``connect`` endpoints (``connect/exit_on_failure`` off; retry after 200 ms,
@@ -119,7 +119,7 @@ class BusConfig:
     @property
     def uses_cache(self) -> bool:
         """Advanced publishers / subscribers (publisher cache), see the module doc."""
-        return self.config_file is None and self.mode != "router" and publisher_cache_samples() > 0
+        return self.mode != "router" and publisher_cache_samples() > 0
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):

@@ -297,8 +297,9 @@ class Launcher:
         ]
 
     def _zenoh_arg(self, name: str) -> list[str]:
-        """``--zenoh-config FILE`` of the process's role (an agent's role is its building id)."""
-        role = name.removeprefix("agent-")
+        """``--zenoh-config FILE`` of the process's role (an agent's role is its building id; a
+        restarted service, ``recorder.1`` or ``aquifer.2``, keeps its service's role)."""
+        role = name.removeprefix("agent-").split(".", 1)[0]
         return ["--zenoh-config", str(self.zenoh_configs[role])] if role in self.zenoh_configs else []
 
     def _setup_security(self) -> None:

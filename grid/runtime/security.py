@@ -295,6 +295,26 @@ def acl_policy(roles: Iterable[str], run_id: str | None = None, *, mtls: bool = 
         rule("query-replies", "egress", ["reply", "declare_queryable"], _keys(root, p.query) + flush)
         rule("queryable", "ingress", ["declare_queryable", "reply"], _keys(root, p.queryable))
         rule("queries-in", "egress", ["query"], _keys(root, p.queryable))
+        # Zenoh's advanced publishers and subscribers (the publisher cache that bridges a
+        # restarted recorder, grid.runtime.bus) talk under ``<key>/@adv/...``, which no
+        # wildcard of the rules above matches (a chunk starting with "@" is verbatim).
+        # A publisher serves the cache of its own keys only: it declares the cache's
+        # queryable and its detection token there and answers the queries that reach it.
+        # A subscriber with history (the observers) queries the caches of what it may receive.
+        own_adv = [f"{k}/@adv/**" for k in _keys(root, p.put)]
+        heard_adv = [f"{k}/@adv/**" for k in _keys(root, p.subscribe)]
+        rule("cache", "ingress", ["declare_queryable", "reply", "liveliness_token"], own_adv)
+        rule("cache-in", "egress", ["query", "liveliness_token", "reply"], own_adv)
+        # the cache's replies carry the samples under their own keys
+        rule("cache-replies", "ingress", ["reply"], _keys(root, p.put))
+        # a subscriber's history query is one wildcard (``<its key expr>/@adv/**``): the rule
+        # must include it; what is answered is still limited to the own keys' caches above
+        rule("cache-queries", "egress", ["query"], [f"{root}/**/@adv/**"] if p.put else [])
+        rule("cache-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], own_adv)
+        rule("history", "ingress", ["query", "liveliness_token"], heard_adv)
+        rule("history-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], heard_adv)
+        rule("history-in", "egress", ["reply", "liveliness_token", "declare_queryable"], heard_adv)
+        rule("history-replies", "egress", ["reply"], _keys(root, p.subscribe))
         subj = {"id": f"subject:{role}", "usernames": [role]}
         if mtls:
             subj["cert_common_names"] = [role]
