@@ -1,15 +1,13 @@
 """Soak run: `grid run` with a seeded random fault every N periods, every loss accounted for.
 
-    python benchmarks/faults.py [--scenario default] [--periods N] [--seed 1] [--every 20] [--pause-s 15] [--out DIR]
+    python benchmarks/faults.py [--scenario default] [--periods N] [--seed 1] [--every 20] [--pause-s 15]
+                                [--out DIR] [--no-security]
 
 Runs ``grid run SCENARIO --no-live-view`` as a child process on a copy of
-the scenario with ``[security] enabled = false`` (Zenoh's publisher cache,
-which fills a restarted recorder's and aquifer's gap, needs the ``@adv`` key
-space that the access-control policy does not grant; with security on a
-recorder's gap is only counted, and an aquifer restart cannot get the
-messages of the period it missed) and, with ``--periods``, fewer periods.
-Every
-``--every`` periods (from the coordinator's statistics file), injects one
+the scenario (security as the scenario has it: on in ``default``, TLS, user
+and password, access control; ``--no-security`` switches it off) and, with
+``--periods``, fewer periods. Every ``--every`` periods (from the
+coordinator's statistics file), injects one
 fault drawn with the seed from: agent kill (``kill -9`` of an agent not hit
 before), agent pause (``SIGSTOP`` for ``--pause-s`` seconds, then
 ``SIGCONT``), recorder kill, aquifer kill (never within 70 s of the last one:
@@ -64,8 +62,8 @@ def _newest(procs: dict[str, int], kind: str) -> tuple[str, int] | None:
     return name, procs[name]
 
 
-def _scenario_copy(name: str, periods: int | None, folder: Path) -> Path:
-    """The scenario's TOML with security off and (optionally) another number of periods."""
+def _scenario_copy(name: str, periods: int | None, folder: Path, security: bool) -> Path:
+    """The scenario's TOML, with security off unless ``security``, and (optionally) another number of periods."""
     import tomllib
 
     import tomli_w
@@ -74,7 +72,8 @@ def _scenario_copy(name: str, periods: int | None, folder: Path) -> Path:
 
     src = Path(name) if name.endswith(".toml") else scenario_path(name)
     raw = tomllib.loads(src.read_text())
-    raw.setdefault("security", {})["enabled"] = False
+    if not security:
+        raw.setdefault("security", {})["enabled"] = False
     if periods is not None:
         raw["periods"] = int(periods)
     folder.mkdir(parents=True, exist_ok=True)
@@ -91,10 +90,11 @@ def main() -> int:
     ap.add_argument("--every", type=int, default=20, help="periods between faults")
     ap.add_argument("--pause-s", type=float, default=15.0, help="how long a paused agent stays stopped [s]")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--no-security", action="store_true", help="switch the scenario's [security] off")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="grid-faults-")) / "run"
     rng = random.Random(args.seed)
-    scenario = _scenario_copy(args.scenario, args.periods, out.parent)
+    scenario = _scenario_copy(args.scenario, args.periods, out.parent, security=not args.no_security)
     t0 = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "grid", "run", str(scenario), "--out", str(out), "--no-live-view"],
@@ -219,6 +219,7 @@ def main() -> int:
                 "exit_status": s.get("exit_status"),
                 "end_reason": s.get("end_reason"),
                 "periods_completed": s.get("periods_completed"),
+                "security": str(_json(out / "processes.json").get("endpoint", "")).startswith("tls/"),
             }
         )
     )

@@ -63,6 +63,26 @@ def test_the_policy_lets_a_building_put_only_on_its_own_keys():
     assert all(r.startswith("b01:") for r in pol["policy:b01"]["rules"])
 
 
+def test_the_policy_lets_a_building_serve_the_publisher_cache_of_its_own_keys_only():
+    """Zenoh's ``@adv`` key space (publisher cache): what b01 may declare, answer and receive."""
+    acl = security.acl_policy(["coordinator", "recorder", "b01", "b02"], "r1")
+    allowed: dict[tuple[str, str], set[str]] = {}
+    for r in acl["rules"]:
+        role = r["id"].split(":")[0]
+        for msg in r["messages"]:
+            for flow in r["flows"]:
+                allowed.setdefault((role, f"{flow}:{msg}"), set()).update(r["key_exprs"])
+    b01_queryables = allowed[("b01", "ingress:declare_queryable")]
+    assert "ates/r1/agents/b01/**/@adv/**" in b01_queryables
+    assert not any("b02" in k for k in b01_queryables | allowed[("b01", "ingress:reply")])
+    assert "ates/r1/agents/b01/**" in allowed[("b01", "ingress:reply")]  # the cache's replies
+    # the recorder asks every cache with one wildcard; each publisher must be allowed to receive it
+    assert "ates/r1/**/@adv/**" in allowed[("recorder", "ingress:query")]
+    assert "ates/r1/**/@adv/**" in allowed[("b01", "egress:query")]
+    assert ("recorder", "ingress:declare_queryable") not in allowed
+    assert ("recorder", "ingress:reply") not in allowed
+
+
 def test_security_section_off_in_smoke_on_in_secure():
     assert load_scenario("smoke").security.enabled is False
     sec = load_scenario("secure")
