@@ -795,7 +795,13 @@ def _execute(
     if code == 0:
         return "ok", "", code, run_s
     tail = _last_line(folder / RUN_LOG)
-    meaning = {1: "the run ended early", 2: "invalid scenario", 130: "the run was interrupted"}.get(code, "error")
+    from grid.runtime.launcher import EXIT_STATUS
+
+    # a run that lost physics, messages or coordination fails its experiment: its outcomes
+    # would mix coordinated and uncoordinated periods, or miss data (docs/runtime.md)
+    meanings = {status: kind.replace("_", " ") for kind, status in EXIT_STATUS.items()}
+    meanings.update({1: "the run ended early", 2: "invalid scenario"})
+    meaning = meanings.get(code) or (f"ended by signal {code - 128}" if code is not None and code > 128 else "error")
     return "failed", f"grid run exit {code} ({meaning}): {tail}", code, run_s
 
 
