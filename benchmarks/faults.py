@@ -1,7 +1,7 @@
 """Soak run: `grid run` with a seeded random fault every N periods, every loss accounted for.
 
     python benchmarks/faults.py [--scenario default] [--periods N] [--seed 1] [--every 20] [--pause-s 15]
-                                [--out DIR] [--no-security]
+                                [--out DIR] [--no-security] [--sequence F1,F2,...]
 
 Runs ``grid run SCENARIO --no-live-view`` as a child process on a copy of
 the scenario (security as the scenario has it: on in ``default``, TLS, user
@@ -11,7 +11,9 @@ coordinator's statistics file), injects one
 fault drawn with the seed from: agent kill (``kill -9`` of an agent not hit
 before), agent pause (``SIGSTOP`` for ``--pause-s`` seconds, then
 ``SIGCONT``), recorder kill, aquifer kill (never within 70 s of the last one:
-a second aquifer failure within 60 s ends a run by design), router kill.
+a second aquifer failure within 60 s ends a run by design), router kill;
+or, with ``--sequence``, the given faults in that order (the agent still
+drawn with the seed).
 
 The last line printed is one JSON object:
 
@@ -91,9 +93,18 @@ def main() -> int:
     ap.add_argument("--pause-s", type=float, default=15.0, help="how long a paused agent stays stopped [s]")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--no-security", action="store_true", help="switch the scenario's [security] off")
+    ap.add_argument(
+        "--sequence",
+        default=None,
+        help="comma-separated faults to inject in this order instead of random draws (e.g. recorder_kill,router_kill)",
+    )
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="grid-faults-")) / "run"
     rng = random.Random(args.seed)
+    sequence = [f.strip() for f in args.sequence.split(",")] if args.sequence else None
+    unknown = sorted(set(sequence or ()) - set(FAULTS))
+    if unknown:
+        ap.error(f"--sequence: unknown fault(s) {', '.join(unknown)}; allowed: {', '.join(FAULTS)}")
     scenario = _scenario_copy(args.scenario, args.periods, out.parent, security=not args.no_security)
     t0 = time.monotonic()
     proc = subprocess.Popen(
@@ -124,7 +135,14 @@ def main() -> int:
                 choices.remove("aquifer_kill")
             if len(agents) < 2:  # keep at least one agent for the run
                 choices = [c for c in choices if not c.startswith("agent_")]
-            fault = rng.choice(choices)
+            if sequence is not None:
+                if len(injected) >= len(sequence):
+                    continue
+                fault = sequence[len(injected)]
+                if fault not in choices:  # an aquifer kill too soon after the last one: wait
+                    continue
+            else:
+                fault = rng.choice(choices)
             target: tuple[str, int] | None
             if fault.startswith("agent_"):
                 name = rng.choice(agents)
