@@ -37,6 +37,7 @@ import math
 import os
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import threading
@@ -49,7 +50,7 @@ import psutil
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from grid.protocol.scenario import scenario_path  # noqa: E402
+from grid.protocol.scenario import load_scenario, scenario_path  # noqa: E402
 
 PERIOD_LINE = re.compile(r"^period\s+(\d+)/")
 
@@ -75,8 +76,56 @@ def city_toml(n: int, periods: int, per_host: int, out: Path) -> Path:
     return path
 
 
+ROLES = ("launcher", "router", "recorder", "live_view", "aquifer", "coordinator", "hosts", "buildings", "other")
+
+
+def smaps_mb(pid: int) -> tuple[float, float] | None:
+    """(PSS, RSS) of a process [MB] from ``/proc/<pid>/smaps_rollup``; None when unreadable."""
+    try:
+        text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return None
+    vals: dict[str, float] = {}
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[0] in ("Rss:", "Pss:"):
+            vals[parts[0][:-1]] = float(parts[1]) / 1024.0
+    if "Pss" not in vals or "Rss" not in vals:
+        return None
+    return vals["Pss"], vals["Rss"]
+
+
+def role_of(cmd: list[str], parent_role: str | None) -> str:
+    """The run role of a process from its command line (a forked building has its host's)."""
+    if parent_role == "hosts":  # a building forked by an agent host (same command line)
+        return "buildings"
+    if parent_role in ("live_view", "recorder", "aquifer", "coordinator", "router"):
+        return parent_role  # e.g. the Rerun viewer or `rerun rrd optimize` the live view starts
+    mod = cmd[cmd.index("-m") + 1] if "-m" in cmd[:-1] else ""
+    if mod == "grid" and "run" in cmd:
+        return "launcher"
+    if mod == "grid.runtime.router":
+        return "router"
+    if mod == "grid.record.recorder":
+        return "recorder"
+    if mod == "grid.viewer.live_view":
+        return "live_view"
+    if mod == "aquifer":
+        return "aquifer"
+    if mod == "coordinator":
+        return "coordinator"
+    if mod == "agents":
+        return "hosts" if "--ids" in cmd else "buildings"
+    return "other"
+
+
 class TreeSampler:
-    """Peak of the summed PSS and RSS over a process and its descendants, and the coordinator's CPU."""
+    """Peak PSS and RSS of a process tree, in total and per role, and the coordinator's CPU.
+
+    Memory comes from ``/proc/<pid>/smaps_rollup`` (cheap: one summary per process).
+    A role's figure is the peak over the samples of the sum over its processes;
+    ``total`` is the peak of the sum over the whole tree (not the sum of the roles' peaks).
+    """
 
     def __init__(self, pid: int, every_s: float = 2.0) -> None:
         self.root = psutil.Process(pid)
@@ -85,6 +134,13 @@ class TreeSampler:
         self.peak_rss_mb = 0.0
         self.coord_cpu_s = 0.0
         self.samples = 0
+        #: role -> peak of the role's summed PSS / RSS [MB], most processes seen at once
+        self.role_pss_mb: dict[str, float] = {}
+        self.role_rss_mb: dict[str, float] = {}
+        self.role_procs: dict[str, int] = {}
+        #: pid -> (role, peak PSS [MB], peak RSS [MB])
+        self.per_pid: dict[int, tuple[str, float, float]] = {}
+        self._roles: dict[int, str] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sampler", daemon=True)
 
@@ -94,7 +150,16 @@ class TreeSampler:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=10)
+        self._thread.join(timeout=30)
+
+    def _role(self, p: psutil.Process, tree: dict[int, psutil.Process]) -> str:
+        role = self._roles.get(p.pid)
+        if role is None:
+            parent = tree.get(p.ppid())
+            parent_role = None if parent is None else self._role(parent, tree)
+            role = role_of(p.cmdline(), parent_role)
+            self._roles[p.pid] = role
+        return role
 
     def _run(self) -> None:
         while not self._stop.wait(self.every_s):
@@ -102,26 +167,68 @@ class TreeSampler:
                 procs = [self.root, *self.root.children(recursive=True)]
             except psutil.NoSuchProcess:
                 return
+            tree = {p.pid: p for p in procs}
             pss = rss = 0.0
+            by_pss: dict[str, float] = {}
+            by_rss: dict[str, float] = {}
+            count: dict[str, int] = {}
             for p in procs:
                 try:
-                    mem = p.memory_full_info()
-                    pss += mem.pss
-                    rss += mem.rss
-                    cmd = p.cmdline()
-                    if "coordinator" in cmd and "-m" in cmd:
+                    role = self._role(p, tree)
+                    mem = smaps_mb(p.pid)
+                    if mem is None:
+                        continue
+                    if role == "coordinator" and self._roles.get(p.ppid()) != "coordinator":  # not a child of it
                         t = p.cpu_times()
                         self.coord_cpu_s = max(self.coord_cpu_s, t.user + t.system)
                 except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                     continue
+                pss += mem[0]
+                rss += mem[1]
+                by_pss[role] = by_pss.get(role, 0.0) + mem[0]
+                by_rss[role] = by_rss.get(role, 0.0) + mem[1]
+                count[role] = count.get(role, 0) + 1
+                old = self.per_pid.get(p.pid, (role, 0.0, 0.0))
+                self.per_pid[p.pid] = (role, max(old[1], mem[0]), max(old[2], mem[1]))
             self.samples += 1
-            self.peak_pss_mb = max(self.peak_pss_mb, pss / 2**20)
-            self.peak_rss_mb = max(self.peak_rss_mb, rss / 2**20)
+            self.peak_pss_mb = max(self.peak_pss_mb, pss)
+            self.peak_rss_mb = max(self.peak_rss_mb, rss)
+            for role in by_pss:
+                self.role_pss_mb[role] = max(self.role_pss_mb.get(role, 0.0), by_pss[role])
+                self.role_rss_mb[role] = max(self.role_rss_mb.get(role, 0.0), by_rss[role])
+                self.role_procs[role] = max(self.role_procs.get(role, 0), count[role])
+
+    def by_role(self) -> dict[str, dict[str, Any]]:
+        """Per role: processes, peak summed PSS and RSS [MB], the largest and the median process PSS [MB]."""
+        out: dict[str, dict[str, Any]] = {}
+        for role in ROLES:
+            if role not in self.role_pss_mb:
+                continue
+            each = sorted(v[1] for v in self.per_pid.values() if v[0] == role)
+            out[role] = dict(
+                processes=self.role_procs[role],
+                pss_mb=round(self.role_pss_mb[role], 1),
+                rss_mb=round(self.role_rss_mb[role], 1),
+                max_process_pss_mb=round(each[-1], 1) if each else None,
+                median_process_pss_mb=round(each[len(each) // 2], 1) if each else None,
+            )
+        return out
 
 
-def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
-    toml = city_toml(n, args.periods, args.per_host, root)
-    out = root / f"run-{n}"
+def print_roles(n: int, roles: dict[str, dict[str, Any]]) -> None:
+    print(f"{n:>4} buildings, memory by role (peaks over the run; a role's processes summed):")
+    print(f"  {'role':<12} {'procs':>5} {'PSS MB':>9} {'RSS MB':>9} {'largest PSS':>11} {'median PSS':>10}")
+    for role, r in roles.items():
+        print(
+            f"  {role:<12} {r['processes']:>5} {r['pss_mb']:>9.0f} {r['rss_mb']:>9.0f} "
+            f"{r['max_process_pss_mb'] or 0:>11.0f} {r['median_process_pss_mb'] or 0:>10.0f}",
+            flush=True,
+        )
+
+
+def one_run(n: int, args: argparse.Namespace, root: Path, repeat: int = 0) -> dict[str, Any]:
+    toml = args.scenario or city_toml(n, args.periods, args.per_host, root)
+    out = root / (f"run-{n}" if repeat == 0 else f"run-{n}.{repeat}")
     cmd = [sys.executable, "-m", "grid", "run", str(toml), "--out", str(out)]
     if args.no_live_view:
         cmd.append("--no-live-view")
@@ -135,12 +242,17 @@ def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
     timer.daemon = True
     timer.start()
     first_period_s = None
+    period_lines = 0
     lines: list[str] = []
     assert proc.stdout is not None
     for line in proc.stdout:
         lines.append(line)
-        if first_period_s is None and PERIOD_LINE.match(line.strip()):
-            first_period_s = time.monotonic() - t0
+        if PERIOD_LINE.match(line.strip()):
+            period_lines += 1
+            if first_period_s is None:
+                first_period_s = time.monotonic() - t0
+            if args.stop_after_periods and period_lines == args.stop_after_periods and proc.poll() is None:
+                proc.send_signal(signal.SIGINT)  # the same clean end as --max-wall-s
     rc = proc.wait()
     timer.cancel()
     wall = time.monotonic() - t0
@@ -150,6 +262,7 @@ def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
     except (OSError, ValueError):
         print("".join(lines[-30:]))
         raise
+    roles = sampler.by_role()
     periods = summ["coordination"]
     done = int(summ["periods_completed"])
     rounds = [int(p.get("rounds", 0)) for p in periods]
@@ -164,12 +277,13 @@ def one_run(n: int, args: argparse.Namespace, root: Path) -> dict[str, Any]:
         exit_code=rc,
         periods_completed=done,
         wall_s=round(wall, 1),
-        cut_short=done < args.periods,
+        cut_short=done < summ["scenario"]["periods"],
         s_per_period=round(s_per_period, 3),
         rounds_median=rounds_sorted[len(rounds_sorted) // 2] if rounds_sorted else None,
         startup_s=None if first_period_s is None else round(first_period_s, 2),
         pss_mb=round(sampler.peak_pss_mb, 0),
         rss_mb=round(sampler.peak_rss_mb, 0),
+        memory_by_role=roles,
         coordinator_cpu_per_round_s=round(sampler.coord_cpu_s / max(all_rounds, 1), 3),
         aquifer_step_ms_median=aquifer.get("step_ms_median"),
         interaction_s=aquifer.get("interaction_s"),
@@ -219,23 +333,52 @@ def main() -> None:
         default=7200.0,
         help="end a run after this long (SIGINT; its figures then cover the periods it completed)",
     )
+    ap.add_argument(
+        "--stop-after-periods",
+        type=int,
+        default=0,
+        help="end each run with SIGINT after this many periods (1: the start-up only; 0: never)",
+    )
+    ap.add_argument(
+        "--scenario",
+        default=None,
+        help="run this scenario (a shipped name or a TOML file) as it is instead of city-100 at --sizes",
+    )
+    ap.add_argument("--repeat", type=int, default=1, help="runs per size (the figures are then medians)")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()}", flush=True)
+    if args.scenario is not None:
+        sizes = [len(load_scenario(args.scenario).sites)]
+    else:
+        sizes = [int(x) for x in args.sizes.split(",")]
+    all_rows: list[dict[str, Any]] = []
     rows = []
-    for n in [int(x) for x in args.sizes.split(",")]:
-        r = one_run(n, args, args.out)
-        rows.append(r)
-        print(
-            f"{n:>4} buildings: wall {r['wall_s']} s, {r['s_per_period']} s/period, rounds median "
-            f"{r['rounds_median']}, start-up {r['startup_s']} s, PSS {r['pss_mb']:.0f} MB, RSS {r['rss_mb']:.0f} MB, "
-            f"coordinator CPU/round {r['coordinator_cpu_per_round_s']} s, aquifer step {r['aquifer_step_ms_median']} ms,"
-            f" {r['messages_per_period']} messages/period, MCAP {r['mcap_mb']} MB, periods {r['periods_completed']}, "
-            f"exit {r['exit_code']}{' (cut short)' if r['cut_short'] else ''}, load {r['load_before']} -> "
-            f"{r['load_after']}",
-            flush=True,
-        )
-        (args.out / "scale.json").write_text(json.dumps(rows, indent=1))
+    for n in sizes:
+        runs = []
+        for i in range(max(1, args.repeat)):
+            r = one_run(n, args, args.out, i)
+            runs.append(r)
+            all_rows.append(r)
+            print(
+                f"{n:>4} buildings: wall {r['wall_s']} s, {r['s_per_period']} s/period, rounds median "
+                f"{r['rounds_median']}, start-up {r['startup_s']} s, PSS {r['pss_mb']:.0f} MB, RSS "
+                f"{r['rss_mb']:.0f} MB, coordinator CPU/round {r['coordinator_cpu_per_round_s']} s, aquifer step "
+                f"{r['aquifer_step_ms_median']} ms, {r['messages_per_period']} messages/period, MCAP {r['mcap_mb']} MB,"
+                f" periods {r['periods_completed']}, exit {r['exit_code']}{' (cut short)' if r['cut_short'] else ''}, "
+                f"load {r['load_before']} -> {r['load_after']}",
+                flush=True,
+            )
+            print_roles(n, r["memory_by_role"])
+            (args.out / "scale.json").write_text(json.dumps(all_rows, indent=1))
+        starts = [r["startup_s"] for r in runs if r["startup_s"] is not None]
+        # the run of median start-up carries the other figures
+        row = dict(sorted(runs, key=lambda r: r["startup_s"] or math.inf)[len(runs) // 2])
+        row["startup_s"] = statistics.median(starts) if starts else None
+        row["startup_s_runs"] = [r["startup_s"] for r in runs]
+        if len(runs) > 1:
+            print(f"{n:>4} buildings: start-up median {row['startup_s']} s over {row['startup_s_runs']}", flush=True)
+        rows.append(row)
     exponent = None
     ok = [r for r in rows if r["s_per_period"] > 0 and r["periods_completed"] > 1]
     if len(ok) >= 2:
@@ -255,6 +398,10 @@ def main() -> None:
                 "startup_s_10": by.get(10, {}).get("startup_s"),
                 "startup_s_100": by.get(100, {}).get("startup_s"),
                 "growth_exponent": None if exponent is None else round(exponent, 3),
+                "pss_mb_by_role_100": {k: v["pss_mb"] for k, v in by.get(100, {}).get("memory_by_role", {}).items()}
+                or None,
+                "rss_mb_by_role_100": {k: v["rss_mb"] for k, v in by.get(100, {}).get("memory_by_role", {}).items()}
+                or None,
             }
         )
     )
