@@ -1,14 +1,22 @@
 """``grid run``: every process of a run as its own OS process on loopback.
 
-Order of start (each step waits for the previous one to be ready):
+Order of start:
 
 1. the scenario is loaded and validated — an invalid file stops here, before
    any process exists;
-2. the router (``python -m grid.runtime.router``) on a free loopback port;
-3. the recorder (``python -m grid.record.recorder``), ready when its liveliness
-   token is seen (its subscriber is then in place);
-4. the live Rerun view (``python -m grid.viewer.live_view``) when that module exists;
-5. the aquifer, the coordinator and one ``python -m agents`` per building.
+2. the router (``python -m grid.runtime.router``) on a free loopback port, ready
+   when it reported the port it bound;
+3. at once, without waiting for each other: the recorder
+   (``python -m grid.record.recorder``), the live Rerun view
+   (``python -m grid.viewer.live_view``, when that module exists), the aquifer,
+   the coordinator and one ``python -m agents`` per building (or per agent host).
+   The observers import while the others do; each declares its liveliness token
+   once its subscriber is in place, and the coordinator is started with
+   ``--wait-for`` the aquifer, the recorder and the live view, so its first clock
+   (and so every message of the run) comes after both observers subscribed;
+4. the launcher waits for the recorder's token (not seen within 30 s: the run
+   stops) and the live view's (not seen: a warning), then lowers their priority
+   (:data:`Launcher.NICE`).
 
 ``DIR/processes.json`` lists the pids as soon as all are started. Progress
 is shown per period (from the coordinator's ``Decision`` messages, seen over
@@ -318,8 +326,9 @@ class Launcher:
             certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth, access_control=sec.access_control
         )
 
-    #: processes that only observe the run get a lower CPU priority, so that on a
-    #: small machine they do not delay the agents' solves inside a round
+    #: processes that only observe the run get a lower CPU priority once they are
+    #: subscribed (their token seen), so that on a small machine they do not delay the
+    #: agents' solves inside a round
     NICE = {"recorder": 10, "view": 10}
 
     def _spawn(self, name: str, module: str, args: list[str], kind: str) -> Child:
@@ -339,11 +348,6 @@ class Launcher:
         finally:
             fh.close()
         self.children[name] = ch
-        if kind in self.NICE:
-            try:
-                os.setpriority(os.PRIO_PROCESS, ch.pid, self.NICE[kind])
-            except OSError:
-                pass
         log.debug("started %s (pid %d): %s", name, ch.pid, " ".join(argv))
         return ch
 
@@ -410,36 +414,29 @@ class Launcher:
                 (live.add if alive else live.discard)(key)
 
         self.bus.subscribe_liveliness(self.keys.services_alive, on_live)
-        # 3. recorder
+        # 3. every other process at once: the observers (recorder, live view) import while the
+        # aquifer, the coordinator and the agents do. The coordinator waits for the observers'
+        # tokens (each declared once its subscriber is in place) before its first clock, so
+        # nothing published is missed (published = recorded); the launcher waits for them below.
         self._spawn(
             "recorder",
             "grid.record.recorder",
             [*self._common("recorder"), "--out", str(self.out / "traffic.mcap")],
             "recorder",
         )
-        deadline = time.monotonic() + 30.0
-        while self.keys.service_alive("recorder") not in live:
-            if time.monotonic() > deadline or not self.children["recorder"].alive():
-                raise GridError(f"recorder not ready (see {self.out / 'proc/recorder.log'})")
-            time.sleep(0.05)
-        # 4. live view (optional)
         want_view = self.opts.live_view if self.opts.live_view is not None else True
-        if want_view and importlib.util.find_spec("grid.viewer.live_view") is not None:
+        view = want_view and importlib.util.find_spec("grid.viewer.live_view") is not None
+        if view:
             args = [*self._common("live_view"), "--rrd", str(self.out / "recording.rrd")]
             if self.opts.viewer:
                 args.append("--spawn")
             self._spawn("live_view", "grid.viewer.live_view", args, "view")
-            deadline = time.monotonic() + 30.0
-            while self.keys.service_alive("live_view") not in live:
-                if time.monotonic() > deadline or not self.children["live_view"].alive():
-                    self._progress("warning: the live view is not ready; going on without waiting for it")
-                    break
-                time.sleep(0.05)
         elif self.opts.viewer:
             self._progress("note: grid.viewer.live_view is not installed; no live viewer")
-        # 5. aquifer, coordinator, agents
+        # 4. aquifer, coordinator, agents
         self.scen_arg = scen_arg
         self._spawn_aquifer("aquifer")
+        waits = ["aquifer", "recorder", *(["live_view"] if view else [])]
         self._spawn(
             "coordinator",
             "coordinator",
@@ -447,16 +444,14 @@ class Launcher:
                 *self._common("coordinator"),
                 "--scenario",
                 scen_arg,
-                "--wait-for",
-                "aquifer",
-                "--wait-for",
-                "recorder",
+                *[a for w in waits for a in ("--wait-for", w)],
                 "--algorithm",
                 self.algorithm,
             ],
             "coordinator",
         )
         per_host = self.opts.buildings_per_host or sc.buildings.per_host
+        hosts: list[tuple[Child, list[str]]] = []
         if per_host <= 1:
             for bid in sc.building_ids:
                 self._spawn(
@@ -466,10 +461,9 @@ class Launcher:
                     "agent",
                 )
         else:  # agent hosts: one import, one forked process per building (agents/host.py)
-            from grid.runtime.hosts import HostedProcess, host_groups, wait_host_pids
+            from grid.runtime.hosts import host_groups
 
             proc_dir = self.out / "proc"
-            hosts = []
             for h, group in enumerate(host_groups(sc.building_ids, per_host)):
                 name = f"agent-host-{h:02d}"
                 args = [*self._common(name), "--ids", ",".join(group), "--name", name, "--scenario", scen_arg]
@@ -477,25 +471,69 @@ class Launcher:
                 if group[0] in self.zenoh_configs:  # security: each building its own role's configuration
                     args += ["--zenoh-config", str(self.zenoh_configs[group[0]].parent / "{id}.json5")]
                 hosts.append((self._spawn(name, "agents", args, "agent"), group))
-            for host, group in hosts:
-                assert host.popen is not None and host.stats_path is not None
-                pids = wait_host_pids(host.stats_path, group, host.popen, timeout_s=120.0)
-                if pids is None:
-                    raise GridError(f"{host.name} did not start its buildings (see {host.log_path})")
-                for bid, pid in pids.items():
-                    self.children[f"agent-{bid}"] = Child(
-                        f"agent-{bid}",
-                        host.argv,
-                        popen=HostedProcess(pid, bid, host.popen, host.stats_path),  # type: ignore[arg-type]
-                        log_path=proc_dir / f"agent-{bid}.log",
-                        stats_path=proc_dir / f"agent-{bid}.json",
-                        kind="hosted",
-                    )
+        # 5. the observers ready (their tokens), then their lower priority
+        self._wait_observer("recorder", required=True)
+        if view:
+            self._wait_observer("live_view", required=False)
+        if hosts:
+            self._adopt_hosted(hosts)
         self._write_processes()
         threading.Thread(target=self._sample_rss, name="rss", daemon=True).start()
         self._progress(
             f"run {self.run_id}: scenario {sc.name}, {len(sc.sites)} buildings, {sc.periods} periods -> {self.out}"
         )
+
+    #: how long the launcher waits for an observer's token (the recorder's, the live view's) [s]
+    OBSERVER_READY_S = 30.0
+
+    def _wait_observer(self, name: str, required: bool) -> None:
+        """Until ``name``'s liveliness token is seen (its subscriber is in place), then lower its priority.
+
+        The observers start at the normal priority: the coordinator's first clock waits
+        for their tokens, so on a small machine busy with the agents' imports a niced
+        observer would delay the run's start. Once subscribed they only follow the run
+        and get :data:`NICE` (they must not delay the agents' solves inside a round).
+        """
+        ch = self.children[name]
+        deadline = time.monotonic() + self.OBSERVER_READY_S
+        while self.keys.service_alive(name) not in self.live:
+            if time.monotonic() > deadline or not ch.alive():
+                if required:
+                    raise GridError(f"{name} not ready (see {self.out / 'proc' / (name + '.log')})")
+                self._progress(
+                    f"warning: the {name.replace('_', ' ')} is not ready; the coordinator waits for it up to "
+                    f"coordination.startup_timeout_s = {self.scenario.coordination.startup_timeout_s:g} s"
+                )
+                return
+            time.sleep(0.02)
+        self._renice(ch)
+
+    def _renice(self, ch: Child) -> None:
+        if ch.kind in self.NICE:
+            try:
+                os.setpriority(os.PRIO_PROCESS, ch.pid, self.NICE[ch.kind])
+            except OSError:
+                pass
+
+    def _adopt_hosted(self, hosts: list[tuple[Child, list[str]]]) -> None:
+        """Each building of each host as a child of its own (pid from the host's statistics)."""
+        from grid.runtime.hosts import HostedProcess, wait_host_pids
+
+        proc_dir = self.out / "proc"
+        for host, group in hosts:
+            assert host.popen is not None and host.stats_path is not None
+            pids = wait_host_pids(host.stats_path, group, host.popen, timeout_s=120.0)
+            if pids is None:
+                raise GridError(f"{host.name} did not start its buildings (see {host.log_path})")
+            for bid, pid in pids.items():
+                self.children[f"agent-{bid}"] = Child(
+                    f"agent-{bid}",
+                    host.argv,
+                    popen=HostedProcess(pid, bid, host.popen, host.stats_path),  # type: ignore[arg-type]
+                    log_path=proc_dir / f"agent-{bid}.log",
+                    stats_path=proc_dir / f"agent-{bid}.json",
+                    kind="hosted",
+                )
 
     def _write_processes(self) -> None:
         """``DIR/processes.json``: every process started so far (restarted services included)."""
@@ -653,6 +691,9 @@ class Launcher:
             if self.keys.service_alive(kind) in self.live:
                 entry["recovery_s"] = round(time.monotonic() - entry["t_monotonic"], 3)
                 del self._pending[kind]
+                back = self.current(kind)
+                if back is not None:
+                    self._renice(back)  # a restarted recorder: the observers' priority once it is back
         if self.stop_requested is not None or not self._run_going():
             return
         router = self.current("router")
