@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from grid.lazy import import_cvxpy
+
+    import_cvxpy()  # before agents.mpc imports it: cvxpy without scipy.stats (0.7 s of CPU less per process)
     if args.ids is not None:
         from agents.host import run_host
 
