@@ -90,6 +90,12 @@ RECONNECT_GRACE_S = 5.0
 #: The storage model's dT is the measured one rounded to this step [K] (a new model at most
 #: when the wells' temperatures moved by about this much).
 DELTA_T_STEP_K = 0.5
+#: MPC models (one per number of doublets and dT step) an agent keeps. Each costs about
+#: 8 MB (its cvxpy problem and SCIP model) and about 60 ms of CPU to build and solve
+#: first (measured); at 100 buildings a cache of 8 held up to 75 MB per building
+#: (3.7 GB of the run's PSS after 23 weeks), while returning to a dropped model
+#: costs one rebuild
+MODEL_CACHE_SIZE = 2
 #: Smallest dT the storage model uses [K] (a B of zero would make the MPC's flow free).
 MIN_MODEL_DELTA_T_K = 1.0
 #: A permit request unanswered this many periods is given up (and may be asked again).
@@ -369,9 +375,11 @@ class BuildingAgent:
                 params, horizon=self.sc.horizon, mip_gap=self.sc.mpc.mip_gap, time_limit_s=self.sc.mpc.time_limit_s
             )
             self.totals["model_rebuilds"] += 1
-            if len(self._controllers) > 8:  # keep the cache small: drop the oldest other model
+            while len(self._controllers) > MODEL_CACHE_SIZE:  # drop the least recently used other model
                 old = next(x for x in self._controllers if x != key)
                 del self._controllers[old]
+        else:  # most recently used last
+            self._controllers[key] = self._controllers.pop(key)
         self.model_key = key
         self.ctrl = self._controllers[key]
         self.params = self.ctrl.params
