@@ -18,15 +18,28 @@ period and the MCAP file's size. Then the growth exponent of seconds per
 period against buildings (least squares in log-log) and ``scale.png``.
 
     python benchmarks/scale.py [--sizes 10,30,100] [--periods 52] [--per-host 50] [--out DIR] [--no-live-view]
-                               [--max-wall-s 7200]
+                               [--max-wall-s 7200] [--stop-after-periods N] [--scenario NAME] [--repeat K]
 
 A run that reaches ``--max-wall-s`` is ended with SIGINT (every process ends in
 order, the launcher still writes its summary); its row then says
 ``cut_short`` and its figures cover the periods it completed.
+``--stop-after-periods 1`` ends each run the same way after its first period
+line (the start-up only); ``--scenario default`` runs a scenario as it is
+instead of city-100 at ``--sizes``; ``--repeat K`` runs each size K times and
+reports the median start-up.
+
+Memory is also sampled per process from ``/proc/<pid>/smaps_rollup`` and
+summed per role: launcher, router, recorder, live view (with any Rerun
+process it starts), aquifer, coordinator, agent hosts and buildings (a forked
+building by its parent, a ``python -m agents --id`` by its command line). Per
+role it prints the processes, the peak of the role's summed PSS and RSS and
+its largest and median process PSS, and, per run, the CPU time each role
+spent until the first period.
 
 The machine's load average is printed with the figures. The last line
 printed is one JSON object: ``wall_s_100``, ``pss_mb_100``, ``startup_s_10``,
-``startup_s_100``, ``growth_exponent`` (figures of sizes not run are null).
+``startup_s_100``, ``growth_exponent``, ``pss_mb_by_role_100`` and
+``rss_mb_by_role_100`` (figures of sizes not run are null).
 """
 
 from __future__ import annotations
@@ -198,6 +211,23 @@ class TreeSampler:
                 self.role_rss_mb[role] = max(self.role_rss_mb.get(role, 0.0), by_rss[role])
                 self.role_procs[role] = max(self.role_procs.get(role, 0), count[role])
 
+    def cpu_by_role(self) -> dict[str, float]:
+        """CPU time [s] (user + system) spent so far by each role's live processes (e.g. at the first period)."""
+        out: dict[str, float] = {}
+        try:
+            procs = [self.root, *self.root.children(recursive=True)]
+        except psutil.NoSuchProcess:
+            return out
+        tree = {p.pid: p for p in procs}
+        for p in procs:
+            try:
+                role = self._role(p, tree)
+                t = p.cpu_times()
+            except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+                continue
+            out[role] = round(out.get(role, 0.0) + t.user + t.system, 2)
+        return out
+
     def by_role(self) -> dict[str, dict[str, Any]]:
         """Per role: processes, peak summed PSS and RSS [MB], the largest and the median process PSS [MB]."""
         out: dict[str, dict[str, Any]] = {}
@@ -242,6 +272,7 @@ def one_run(n: int, args: argparse.Namespace, root: Path, repeat: int = 0) -> di
     timer.daemon = True
     timer.start()
     first_period_s = None
+    startup_cpu: dict[str, float] = {}
     period_lines = 0
     lines: list[str] = []
     assert proc.stdout is not None
@@ -251,6 +282,7 @@ def one_run(n: int, args: argparse.Namespace, root: Path, repeat: int = 0) -> di
             period_lines += 1
             if first_period_s is None:
                 first_period_s = time.monotonic() - t0
+                startup_cpu = sampler.cpu_by_role()
             if args.stop_after_periods and period_lines == args.stop_after_periods and proc.poll() is None:
                 proc.send_signal(signal.SIGINT)  # the same clean end as --max-wall-s
     rc = proc.wait()
@@ -281,6 +313,8 @@ def one_run(n: int, args: argparse.Namespace, root: Path, repeat: int = 0) -> di
         s_per_period=round(s_per_period, 3),
         rounds_median=rounds_sorted[len(rounds_sorted) // 2] if rounds_sorted else None,
         startup_s=None if first_period_s is None else round(first_period_s, 2),
+        startup_cpu_s_by_role=startup_cpu,
+        startup_cpu_s=round(sum(startup_cpu.values()), 2),
         pss_mb=round(sampler.peak_pss_mb, 0),
         rss_mb=round(sampler.peak_rss_mb, 0),
         memory_by_role=roles,
@@ -368,6 +402,9 @@ def main() -> None:
                 f" periods {r['periods_completed']}, exit {r['exit_code']}{' (cut short)' if r['cut_short'] else ''}, "
                 f"load {r['load_before']} -> {r['load_after']}",
                 flush=True,
+            )
+            print(
+                f"{n:>4} buildings: CPU until the first period [s] {r['startup_cpu_s']}: {r['startup_cpu_s_by_role']}"
             )
             print_roles(n, r["memory_by_role"])
             (args.out / "scale.json").write_text(json.dumps(all_rows, indent=1))
