@@ -429,3 +429,63 @@ def rrd_entity_paths(path: Path | str, roots: tuple[str, ...] | None = None) -> 
 def rrd_indexes(path: Path | str) -> set[str]:
     """Timelines ``rerun rrd stats`` lists."""
     return set(_stats_section(path, "Num chunks per index"))
+
+
+#: A cell holding more values than this is compared by digest (image buffers).
+_DIGEST_OVER = 64
+
+
+def _cell(value):
+    if isinstance(value, list) and len(value) > _DIGEST_OVER:
+        import hashlib
+        import json
+
+        return {"values": len(value), "sha256": hashlib.sha256(json.dumps(value).encode()).hexdigest()}
+    return value
+
+
+def rrd_content(path: Path | str) -> dict[str, dict[str, dict[str, list]]]:
+    """What a recording holds, read back from the .rrd with Rerun's own reader (``rerun.chunk.RrdReader``).
+
+    ``{entity: {component: {"static": [cell, ...], "temporal": [[[timeline, time], ..., cell], ...]}}}``:
+    static cells in the order they were written (the last one is what the
+    viewer shows), temporal rows sorted; chunk and row ids, the recording's
+    properties (``/__properties``) and the blueprint are left out, so two
+    recordings compare equal when they hold the same values at the same
+    times on the same entities, however they were cut into chunks.
+    """
+    import json
+
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict[str, dict[str, list]]] = {}
+    for chunk in RrdReader(path).stream():
+        entity = chunk.entity_path
+        if entity.startswith("/__"):
+            continue
+        batch = chunk.to_record_batch()
+        indexes, data = [], []
+        for i, f in enumerate(batch.schema):
+            kind = (f.metadata or {}).get(b"rerun:kind")
+            if kind == b"index":
+                col = batch.column(i)
+                if pa.types.is_timestamp(col.type):
+                    col = col.cast(pa.int64())
+                indexes.append((f.name, col.to_pylist()))
+            elif kind == b"data":
+                data.append((f.metadata[b"rerun:component"].decode(), batch.column(i).to_pylist()))
+        indexes.sort()
+        for component, cells in data:
+            rows = out.setdefault(entity, {}).setdefault(component, {"static": [], "temporal": []})
+            for r, cell in enumerate(cells):
+                if cell is None:  # no value of this component in this row
+                    continue
+                if indexes:
+                    rows["temporal"].append([[name, times[r]] for name, times in indexes] + [_cell(cell)])
+                else:
+                    rows["static"].append(_cell(cell))
+    for components in out.values():
+        for rows in components.values():
+            rows["temporal"].sort(key=json.dumps)
+    return out
