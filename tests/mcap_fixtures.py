@@ -447,7 +447,7 @@ def _cell(value):
 def rrd_content(path: Path | str) -> dict[str, dict[str, dict[str, list]]]:
     """What a recording holds, read back from the .rrd with Rerun's own reader (``rerun.chunk.RrdReader``).
 
-    ``{entity: {component: {"static": [cell, ...], "temporal": [[[timeline, time], ..., cell], ...]}}}``:
+    ``{entity: {component: {"type": arrow type, "static": [cell, ...], "temporal": [[[timeline, time], ..., cell], ...]}}}``:
     static cells in the order they were written (the last one is what the
     viewer shows), temporal rows sorted; chunk and row ids, the recording's
     properties (``/__properties``) and the blueprint are left out, so two
@@ -474,11 +474,15 @@ def rrd_content(path: Path | str) -> dict[str, dict[str, dict[str, list]]]:
                     col = col.cast(pa.int64())
                 indexes.append((f.name, col.to_pylist()))
             elif kind == b"data":
-                data.append((f.metadata[b"rerun:component"].decode(), batch.column(i).to_pylist()))
+                data.append((f.metadata[b"rerun:component"].decode(), batch.column(i)))
         indexes.sort()
-        for component, cells in data:
-            rows = out.setdefault(entity, {}).setdefault(component, {"static": [], "temporal": []})
-            for r, cell in enumerate(cells):
+        for component, column in data:
+            rows = out.setdefault(entity, {}).setdefault(
+                component, {"type": str(column.type), "static": [], "temporal": []}
+            )
+            if rows["type"] != str(column.type):
+                rows["type"] += f" | {column.type}"
+            for r, cell in enumerate(column.to_pylist()):
                 if cell is None:  # no value of this component in this row
                     continue
                 if indexes:
