@@ -294,9 +294,7 @@ class GridViews:
             col = self._col(path, "scalar", with_round)
             style = self._styles.get((name, color))
             if style is None:
-                style = self._styles[(name, color)] = self.rr.SeriesLines(
-                    names=[name], colors=None if color is None else [color]
-                )
+                style = self._styles[(name, color)] = _series_style(self.rr, name, color)
             self.rec.log(path, style, static=True)
         return col
 
@@ -508,8 +506,10 @@ class GridViews:
     def _on_applied(self, batch: list[m.Applied]) -> None:
         for bid, msgs in _by_key(batch, "agent_id").items():
             weeks, walls = list(map(_PERIOD, msgs)), list(map(_WALL, msgs))
-            for quantity, attr in self._APPLIED_SERIES:
-                self._extend(self._bseries(bid, quantity), weeks, walls, [getattr(x, attr) for x in msgs])
+            # one pass over the messages for all the series (columns of the rows' values)
+            series = zip(*map(_APPLIED_VALUES, msgs))
+            for (quantity, _), values in zip(self._APPLIED_SERIES, series):
+                self._extend(self._bseries(bid, quantity), weeks, walls, values)
             mode_path = f"buildings/{bid}/mode"
             if mode_path not in self._styled:
                 self._styled.add(mode_path)
@@ -959,6 +959,26 @@ class _ArrowBatch:
         return self.array
 
 
+def _series_style(rr: Any, name: str, color: tuple[int, ...] | None) -> list[Any]:
+    """``rr.SeriesLines(names=[name], colors=[color])`` as ready component batches.
+
+    The same Arrow arrays the archetype makes (a test compares the
+    recordings), without its converters: a run of 100 buildings styles
+    some 2 000 series, and the archetype's construction was a tenth of
+    the replay's time.
+    """
+    import pyarrow as pa
+
+    batches = [rr.DescribedComponentBatch(_ArrowBatch(pa.array([name], pa.utf8())), rr.SeriesLines.descriptor_names())]
+    if color is not None:
+        r, g, b, *alpha = color
+        rgba = (int(r) << 24) | (int(g) << 16) | (int(b) << 8) | (int(alpha[0]) if alpha else 255)
+        batches.append(
+            rr.DescribedComponentBatch(_ArrowBatch(pa.array([rgba], pa.uint32())), rr.SeriesLines.descriptor_colors())
+        )
+    return batches
+
+
 def _time_columns(weeks: Sequence[int], walls: Sequence[int]) -> list[Any]:
     """The ``week`` and ``wall_time`` index columns of buffered rows."""
     import pyarrow as pa
@@ -981,6 +1001,8 @@ def _packed(name: str, values: list[Any]) -> Any:
 
 
 _PERIOD = operator.attrgetter("period")
+#: an Applied's values of GridViews._APPLIED_SERIES, in that order
+_APPLIED_VALUES = operator.attrgetter(*(attr for _, attr in GridViews._APPLIED_SERIES))
 _WALL = operator.attrgetter("wall_time_ns")
 
 
