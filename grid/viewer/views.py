@@ -20,6 +20,7 @@ what makes replay of a long run fast. Field images are logged as they come.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import operator
@@ -211,7 +212,8 @@ class GridViews:
 
         self._drain()
         rr = self.rr
-        scalars = rr.Scalars.descriptor_scalars()
+        scalars, states = rr.Scalars.descriptor_scalars(), rr.StateChange.descriptor_state()
+        text_text, text_level = rr.TextLog.descriptor_text(), rr.TextLog.descriptor_level()
         # the series of one message type share their stamps (a building's eight Applied series, ...)
         shared: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Any]] = {}
         for path, col in self._columns.items():
@@ -224,13 +226,17 @@ class GridViews:
             indexes = list(indexes)
             if col.rounds is not None:
                 indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
+            n = len(col.values)
             if col.kind == "scalar":
-                columns = [rr.ComponentColumn(scalars, _ArrowBatch(pa.array(np.array(col.values, dtype=np.float64))))]
+                columns = [_UnitColumn(scalars, pa.array(np.array(col.values, dtype=np.float64)), n)]
             elif col.kind == "state":
-                columns = rr.StateChange.columns(state=col.values)
+                columns = [_UnitColumn(states, pa.array(col.values, pa.utf8()), n)]
             else:
                 texts, levels = zip(*col.values)
-                columns = rr.TextLog.columns(text=list(texts), level=list(levels))
+                columns = [
+                    _UnitColumn(text_text, pa.array(texts, pa.utf8()), n),
+                    _UnitColumn(text_level, pa.array(levels, pa.utf8()), n),
+                ]
             self.rec.send_columns(path, indexes=indexes, columns=columns)
             col.weeks, col.walls, col.values = [], [], []
             if col.rounds is not None:
@@ -957,6 +963,37 @@ class _ArrowBatch:
 
     def as_arrow_array(self) -> Any:
         return self.array
+
+
+class _UnitColumn:
+    """A component column of one value per row (Rerun's ``ComponentColumn`` interface) from a ready Arrow array.
+
+    ``rr.ComponentColumn`` and the archetypes' ``columns()`` make the same
+    list array (a test compares the recordings) at several times the cost
+    per entity: their converters, and the offsets rebuilt for every column.
+    """
+
+    __slots__ = ("descriptor", "array")
+
+    def __init__(self, descriptor: Any, values: Any, n: int) -> None:
+        import pyarrow as pa
+
+        self.descriptor = descriptor
+        self.array = pa.ListArray.from_arrays(_unit_offsets(n), values)
+
+    def component_descriptor(self) -> Any:
+        return self.descriptor
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+@functools.lru_cache(maxsize=256)
+def _unit_offsets(n: int) -> Any:
+    """``0, 1, ..., n`` as an Arrow int32 array (the offsets of a column of ``n`` one-value rows)."""
+    import pyarrow as pa
+
+    return pa.array(np.arange(n + 1, dtype=np.int32))
 
 
 def _series_style(rr: Any, name: str, color: tuple[int, ...] | None) -> list[Any]:
