@@ -227,6 +227,7 @@ class GridViews:
             if col.rounds is not None:
                 indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
             n = len(col.values)
+            columns: list[Any]  # Rerun's ComponentColumn interface (send_columns reads descriptor and array only)
             if col.kind == "scalar":
                 columns = [_UnitColumn(scalars, pa.array(np.array(col.values, dtype=np.float64)), n)]
             elif col.kind == "state":
