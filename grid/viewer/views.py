@@ -20,6 +20,7 @@ what makes replay of a long run fast. Field images are logged as they come.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import operator
@@ -211,7 +212,8 @@ class GridViews:
 
         self._drain()
         rr = self.rr
-        scalars = rr.Scalars.descriptor_scalars()
+        scalars, states = rr.Scalars.descriptor_scalars(), rr.StateChange.descriptor_state()
+        text_text, text_level = rr.TextLog.descriptor_text(), rr.TextLog.descriptor_level()
         # the series of one message type share their stamps (a building's eight Applied series, ...)
         shared: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Any]] = {}
         for path, col in self._columns.items():
@@ -224,13 +226,18 @@ class GridViews:
             indexes = list(indexes)
             if col.rounds is not None:
                 indexes.append(rr.TimeColumn(TIMELINE_ROUND, sequence=np.array(col.rounds, dtype=np.int64)))
+            n = len(col.values)
+            columns: list[Any]  # Rerun's ComponentColumn interface (send_columns reads descriptor and array only)
             if col.kind == "scalar":
-                columns = [rr.ComponentColumn(scalars, _ArrowBatch(pa.array(np.array(col.values, dtype=np.float64))))]
+                columns = [_UnitColumn(scalars, pa.array(np.array(col.values, dtype=np.float64)), n)]
             elif col.kind == "state":
-                columns = rr.StateChange.columns(state=col.values)
+                columns = [_UnitColumn(states, pa.array(col.values, pa.utf8()), n)]
             else:
                 texts, levels = zip(*col.values)
-                columns = rr.TextLog.columns(text=list(texts), level=list(levels))
+                columns = [
+                    _UnitColumn(text_text, pa.array(texts, pa.utf8()), n),
+                    _UnitColumn(text_level, pa.array(levels, pa.utf8()), n),
+                ]
             self.rec.send_columns(path, indexes=indexes, columns=columns)
             col.weeks, col.walls, col.values = [], [], []
             if col.rounds is not None:
@@ -294,9 +301,7 @@ class GridViews:
             col = self._col(path, "scalar", with_round)
             style = self._styles.get((name, color))
             if style is None:
-                style = self._styles[(name, color)] = self.rr.SeriesLines(
-                    names=[name], colors=None if color is None else [color]
-                )
+                style = self._styles[(name, color)] = _series_style(self.rr, name, color)
             self.rec.log(path, style, static=True)
         return col
 
@@ -508,8 +513,10 @@ class GridViews:
     def _on_applied(self, batch: list[m.Applied]) -> None:
         for bid, msgs in _by_key(batch, "agent_id").items():
             weeks, walls = list(map(_PERIOD, msgs)), list(map(_WALL, msgs))
-            for quantity, attr in self._APPLIED_SERIES:
-                self._extend(self._bseries(bid, quantity), weeks, walls, [getattr(x, attr) for x in msgs])
+            # one pass over the messages for all the series (columns of the rows' values)
+            series = zip(*map(_APPLIED_VALUES, msgs))
+            for (quantity, _), values in zip(self._APPLIED_SERIES, series):
+                self._extend(self._bseries(bid, quantity), weeks, walls, values)
             mode_path = f"buildings/{bid}/mode"
             if mode_path not in self._styled:
                 self._styled.add(mode_path)
@@ -959,6 +966,57 @@ class _ArrowBatch:
         return self.array
 
 
+class _UnitColumn:
+    """A component column of one value per row (Rerun's ``ComponentColumn`` interface) from a ready Arrow array.
+
+    ``rr.ComponentColumn`` and the archetypes' ``columns()`` make the same
+    list array (a test compares the recordings) at several times the cost
+    per entity: their converters, and the offsets rebuilt for every column.
+    """
+
+    __slots__ = ("descriptor", "array")
+
+    def __init__(self, descriptor: Any, values: Any, n: int) -> None:
+        import pyarrow as pa
+
+        self.descriptor = descriptor
+        self.array = pa.ListArray.from_arrays(_unit_offsets(n), values)
+
+    def component_descriptor(self) -> Any:
+        return self.descriptor
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+@functools.lru_cache(maxsize=256)
+def _unit_offsets(n: int) -> Any:
+    """``0, 1, ..., n`` as an Arrow int32 array (the offsets of a column of ``n`` one-value rows)."""
+    import pyarrow as pa
+
+    return pa.array(np.arange(n + 1, dtype=np.int32))
+
+
+def _series_style(rr: Any, name: str, color: tuple[int, ...] | None) -> list[Any]:
+    """``rr.SeriesLines(names=[name], colors=[color])`` as ready component batches.
+
+    The same Arrow arrays the archetype makes (a test compares the
+    recordings), without its converters: a run of 100 buildings styles
+    some 2 000 series, and the archetype's construction was a tenth of
+    the replay's time.
+    """
+    import pyarrow as pa
+
+    batches = [rr.DescribedComponentBatch(_ArrowBatch(pa.array([name], pa.utf8())), rr.SeriesLines.descriptor_names())]
+    if color is not None:
+        r, g, b, *alpha = color
+        rgba = (int(r) << 24) | (int(g) << 16) | (int(b) << 8) | (int(alpha[0]) if alpha else 255)
+        batches.append(
+            rr.DescribedComponentBatch(_ArrowBatch(pa.array([rgba], pa.uint32())), rr.SeriesLines.descriptor_colors())
+        )
+    return batches
+
+
 def _time_columns(weeks: Sequence[int], walls: Sequence[int]) -> list[Any]:
     """The ``week`` and ``wall_time`` index columns of buffered rows."""
     import pyarrow as pa
@@ -981,6 +1039,8 @@ def _packed(name: str, values: list[Any]) -> Any:
 
 
 _PERIOD = operator.attrgetter("period")
+#: an Applied's values of GridViews._APPLIED_SERIES, in that order
+_APPLIED_VALUES = operator.attrgetter(*(attr for _, attr in GridViews._APPLIED_SERIES))
 _WALL = operator.attrgetter("wall_time_ns")
 
 
