@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from grid.lazy import import_cvxpy
+
+    import_cvxpy()  # before the algorithms import it: cvxpy without scipy.stats (0.7 s of CPU less)
 
     def serve(bus, sc, stop) -> None:
         from coordinator.algorithm import make_algorithm
