@@ -39,6 +39,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from aquifer import metrics as _metrics
+from aquifer.attribution import AttributedWell, WindowedAttribution
 from aquifer.model import (
     HOURS_PER_DAY,
     SECONDS_PER_DAY,
@@ -848,6 +849,10 @@ class EmbeddedAquifer(SteppingAquifer):
     from the previous temperatures) or "direct" (SuperLU factorisation once
     a period, reused by the substeps). ``substeps``: implicit steps per
     period; ``rtol``: relative residual of the Krylov solves.
+    ``attribution``: source groups of the wells (:meth:`set_attribution`);
+    ``attribution_reach_m``: carry each group's part only on a window of the
+    grid within this distance (plus a margin) of the group's wells
+    (:mod:`aquifer.attribution`); None: on the whole grid.
     """
 
     backend = "embedded"
@@ -862,6 +867,7 @@ class EmbeddedAquifer(SteppingAquifer):
         tvd_iterations: int = DEFAULT_TVD_ITERATIONS,
         rtol: float = 1e-10,
         attribution: Mapping[str, str] | None = None,
+        attribution_reach_m: float | None = None,
     ) -> None:
         if not isinstance(spec, AquiferSpec):
             raise ConfigError("spec", spec, "an AquiferSpec")
@@ -895,6 +901,12 @@ class EmbeddedAquifer(SteppingAquifer):
         self._attr_groups: tuple[str, ...] = ()
         self._attr_of: dict[str, int] = {}
         self._attr: np.ndarray | None = None
+        self._win: WindowedAttribution | None = None
+        self.attribution_reach_m = (
+            None
+            if attribution_reach_m is None
+            else require_range("attribution_reach_m", attribution_reach_m, 0.0, None, low_open=True)
+        )
         self.max_attribution_error_k = 0.0
         if attribution is not None:
             self.set_attribution(attribution)
@@ -913,24 +925,49 @@ class EmbeddedAquifer(SteppingAquifer):
         the field (``max_attribution_error_k``: the largest gap at a well,
         solver tolerance). The parts start at zero: call this before the
         first step.
+
+        With ``attribution_reach_m`` (the model's argument) each group's part
+        is carried only on a window of the grid around the group's wells
+        (:class:`aquifer.attribution.WindowedAttribution`): exactly zero at
+        the wells beyond the reach, linear in the groups;
+        ``max_attribution_error_k`` then also holds the heat of parts that
+        left their windows (see docs/aquifer.md).
         """
         if self.period:
             raise ConfigError("attribution", "after stepping", "set before the first period")
         labels = sorted(set(groups.values()) | {""})
         self._attr_groups = tuple(labels)
         self._attr_of = {wid: labels.index(groups.get(wid, "")) for wid in self._wells}
-        self._attr = np.zeros((len(labels), self.geom.n))
+        if self.attribution_reach_m is None:
+            self._attr = np.zeros((len(labels), self.geom.n))
+            return
+        xs, ys = self.cell_centres_m()
+        self._win = WindowedAttribution(
+            self._op, xs, ys, self.attribution_reach_m, self._attr_groups, self._attributed_wells()
+        )
+
+    def _attributed_wells(self) -> dict[str, AttributedWell]:
+        return {
+            wid: AttributedWell(ws.well.x_m, ws.well.y_m, ws.cells, ws.weights, self._attr_of[wid])
+            for wid, ws in self._wells.items()
+        }
 
     def _attribute_well(self, well_id: str, label: str) -> None:
-        if self._attr is None:
+        if self._attr is None and self._win is None:
             return
         if label not in self._attr_groups:
             self._attr_groups = self._attr_groups + (label,)
-            self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
+            if self._attr is not None:
+                self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
         self._attr_of[well_id] = self._attr_groups.index(label)
+        if self._win is not None:
+            self._win.update(self._attr_groups, self._attributed_wells())
 
     def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
-        """ΔT at a well [K] by source group (empty without attribution)."""
+        """ΔT at a well [K] by source group (empty without attribution; with windows, 0 for
+        the groups whose window does not hold the well)."""
+        if self._win is not None:
+            return {g: float(v) for g, v in zip(self._attr_groups, self._win.at_well(well_id))}
         if self._attr is None:
             return {}
         ws = self._wells[well_id]
@@ -946,6 +983,20 @@ class EmbeddedAquifer(SteppingAquifer):
         temps: Mapping[str, float],
         amb: float,
     ) -> None:
+        if self._win is not None:
+            self._win.step(
+                self._op,
+                mat,
+                s_dt,
+                flow,
+                flows,
+                temps,
+                amb,
+                self.substeps,
+                self.tvd_iterations if self.advection == "tvd" else 0,
+            )
+            self._record_attribution_gap(self._win.total())
+            return
         if self._attr is None:
             return
         geom = self.geom
@@ -964,7 +1015,10 @@ class EmbeddedAquifer(SteppingAquifer):
                 new = lu.solve((rhs + self._op.tvd_source_split(flow, new)).T).T
             parts = new
         self._attr = parts
-        gap = parts.sum(axis=0) - self.theta
+        self._record_attribution_gap(parts.sum(axis=0))
+
+    def _record_attribution_gap(self, total: np.ndarray) -> None:
+        gap = total - self.theta
         err = max((abs(float(gap[ws.cells] @ ws.weights)) for ws in self._wells.values()), default=0.0)
         self.max_attribution_error_k = max(self.max_attribution_error_k, err)
 
@@ -1031,7 +1085,7 @@ class EmbeddedAquifer(SteppingAquifer):
             for wid, ws in self._wells.items():
                 temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
         self.theta = theta
-        if self._attr is not None:
+        if self._attr is not None or self._win is not None:
             self._step_attribution(mat, s_dt, flow, flows, temps, amb)
         result = self._end_period(flows, temps, temp_sum, period_h, d_storage, e_well, e_bound, gross, iterations, t0)
         log.debug(

@@ -106,8 +106,14 @@ def make_model(sc: Scenario):
     from aquifer.embedded import EmbeddedAquifer
 
     # the field split by source (building and kind of the injecting well): the simulated
-    # disturbance at a well from other buildings' opposite wells (docs/coordination.md)
-    return EmbeddedAquifer(spec, attribution={w.well_id: source_group(w.building_id, w.kind) for w in spec.wells})
+    # disturbance at a well from other buildings' opposite wells (docs/coordination.md);
+    # with a thermal reach each group's part is carried only on a window around its wells
+    reach = sc.aquifer.interaction_reach_factor * sc.design_radius_m
+    return EmbeddedAquifer(
+        spec,
+        attribution={w.well_id: source_group(w.building_id, w.kind) for w in spec.wells},
+        attribution_reach_m=reach if reach > 0 else None,
+    )
 
 
 def source_group(building_id: str, kind: str) -> str:

@@ -1,0 +1,326 @@
+"""The source-attributed ΔT field on windows: each source group carried only near its wells.
+
+:class:`aquifer.embedded.EmbeddedAquifer` can split its ΔT field by where the
+heat came from (one *source group* per building and well kind in the
+service). Carried on the whole grid, that is one transport right-hand side
+of every cell per group: groups x cells, quadratic in the city's size. With
+a thermal reach (``aquifer.interaction_reach_factor`` x R_th, the reach of
+:class:`aquifer.interaction.SparseInteraction`), only the wells within the
+reach of a group's wells can be disturbed by it, so :class:`WindowedAttribution`
+carries a group's part only on its *window*: every cell (all layers) whose
+column is within ``reach_m`` + :data:`WindowedAttribution.MARGIN_CELLS`
+cells of the column of one of the group's wells (a disc around each well,
+clipped to the grid). Every well within the reach of a group's well lies
+inside that group's window.
+
+Each part obeys the same implicit transport as the field (the same matrix,
+restricted to the window; the part is zero outside it, so heat of the part
+that reaches the window's edge leaves it), with the TVD limiter evaluated on
+the summed parts and split over them exactly as
+:meth:`aquifer.embedded.TransportOperator.tvd_source_split` does. The
+windows of all groups are solved as one block-diagonal system: one sparse LU
+per period (a fill-reducing ordering computed when the windows change, i.e.
+when wells are added), reused by every substep and TVD pass. Its cost is
+linear in the groups for a fixed reach. When every window covers the whole
+grid, the parts equal the full attribution's to rounding.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+from aquifer.model import HOURS_PER_DAY
+from grid.errors import ConfigError, require_range
+
+if TYPE_CHECKING:
+    from aquifer.embedded import Geometry, TransportOperator
+
+__all__ = ["WindowedAttribution", "AttributedWell"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AttributedWell:
+    """What the windows need of a well: its position [m], cells, flow split and source group index."""
+
+    x_m: float
+    y_m: float
+    cells: np.ndarray
+    weights: np.ndarray
+    group: int
+
+
+class WindowedAttribution:
+    """The parts of the ΔT field by source group, each on its window (see the module doc).
+
+    ``op``: the field's transport operator (its grid and its fixed CSR
+    pattern); ``x_centres_m`` (nx,) and ``y_centres_m`` (ny,): the grid's cell
+    centres; ``groups``: the group labels (index = group); ``wells``: every well.
+    """
+
+    #: cells added around the reach (as :attr:`aquifer.interaction.SparseInteraction.WINDOW_MARGIN_CELLS`)
+    MARGIN_CELLS = 2
+
+    def __init__(
+        self,
+        op: TransportOperator,
+        x_centres_m: np.ndarray,
+        y_centres_m: np.ndarray,
+        reach_m: float,
+        groups: Sequence[str],
+        wells: Mapping[str, AttributedWell],
+    ) -> None:
+        self.geom: Geometry = op.geom
+        self._pattern = (np.asarray(op._indptr, dtype=np.int64), np.asarray(op._indices, dtype=np.int64))
+        self.reach_m = require_range("attribution_reach_m", reach_m, 0.0, None, low_open=True)
+        self._xc = np.asarray(x_centres_m, dtype=float)
+        self._yc = np.asarray(y_centres_m, dtype=float)
+        self.groups: tuple[str, ...] = ()
+        self.wells: dict[str, AttributedWell] = {}
+        # layout (natural order): gidx[r] global cell of local cell r, blk[r] its group
+        self._keys = np.zeros(0, dtype=np.int64)
+        self.x = np.zeros(0)  # the parts, stored in the solver's order (self._pos)
+        self.last_layout_s = 0.0
+        self.layouts = 0
+        self.update(groups, wells)
+
+    # -- layout -------------------------------------------------------------
+    @property
+    def cells(self) -> int:
+        """Cells carried over all windows (the size of the block system)."""
+        return int(self.gidx.size)
+
+    def update(self, groups: Sequence[str], wells: Mapping[str, AttributedWell]) -> None:
+        """New groups or wells: recompute the windows, keeping each part's values inside its new window.
+
+        Groups keep their index (new ones are appended). A window only grows
+        when wells are added, so no value is dropped.
+        """
+        groups = tuple(groups)
+        if groups[: len(self.groups)] != self.groups:
+            raise ConfigError("groups", groups, f"the previous groups {self.groups} followed by new ones")
+        for wid, w in wells.items():
+            if not 0 <= w.group < len(groups):
+                raise ConfigError(f"wells[{wid}].group", w.group, f"a group index below {len(groups)}")
+        old_keys = self._keys
+        old_nat = self.x[self._pos] if old_keys.size else np.zeros(0)
+        self.groups = groups
+        self.wells = dict(wells)
+        t0 = time.perf_counter()
+        self._layout()
+        nat = np.zeros(self._keys.size)
+        if old_keys.size:
+            at = np.minimum(np.searchsorted(old_keys, self._keys), old_keys.size - 1)
+            hit = old_keys[at] == self._keys
+            nat[hit] = old_nat[at[hit]]
+        self.x = np.zeros_like(nat)
+        self.x[self._pos] = nat
+        self.last_layout_s = time.perf_counter() - t0
+        self.layouts += 1
+        log.debug(
+            "attribution windows: %d groups on %d cells (%.1f x the grid) in %.3f s",
+            len(groups),
+            self.cells,
+            self.cells / max(self.geom.n, 1),
+            self.last_layout_s,
+        )
+
+    def _window_columns(self, members: list[AttributedWell]) -> np.ndarray:
+        """Sorted 2-D column indices (i * nx + j) of the window of a group's wells."""
+        g = self.geom
+        if not members:
+            return np.zeros(0, dtype=np.int64)
+        rad = self.reach_m + self.MARGIN_CELLS * g.dx
+        cols = np.zeros(g.ny * g.nx, dtype=bool)
+        for w in members:
+            # the disc around the well's column (integer offsets: every window of an
+            # unclipped single well has the same shape)
+            wj = int(np.clip(np.searchsorted(self._xc + 0.5 * g.dx, w.x_m), 0, g.nx - 1))
+            wi = int(np.clip(np.searchsorted(self._yc + 0.5 * g.dx, w.y_m), 0, g.ny - 1))
+            span = int(math.ceil(rad / g.dx))
+            i0, i1 = max(0, wi - span), min(g.ny, wi + span + 1)
+            j0, j1 = max(0, wj - span), min(g.nx, wj + span + 1)
+            di = (np.arange(i0, i1) - wi)[:, None]
+            dj = (np.arange(j0, j1) - wj)[None, :]
+            inside = (di * di + dj * dj) * g.dx * g.dx <= rad * rad
+            block = cols.reshape(g.ny, g.nx)[i0:i1, j0:j1]
+            block |= inside
+        return np.flatnonzero(cols)
+
+    def _layout(self) -> None:
+        g = self.geom
+        n, nxy = g.n, g.ny * g.nx
+        members: list[list[AttributedWell]] = [[] for _ in self.groups]
+        for w in self.wells.values():
+            members[w.group].append(w)
+        per_group = []
+        for k in range(len(self.groups)):
+            c2 = self._window_columns(members[k])
+            per_group.append((np.arange(g.nlay)[:, None] * nxy + c2[None, :]).ravel())
+        sizes = np.array([c.size for c in per_group], dtype=np.int64)
+        gidx = np.concatenate(per_group) if per_group else np.zeros(0, dtype=np.int64)
+        blk = np.repeat(np.arange(len(self.groups), dtype=np.int64), sizes)
+        self.gidx = gidx.astype(np.int64)
+        self.blk = blk
+        self._keys = blk * n + self.gidx  # ascending: groups in order, cells sorted within a group
+        nw = gidx.size
+
+        def local(b: np.ndarray, cell: np.ndarray) -> np.ndarray:
+            key = b * n + cell
+            at = np.minimum(np.searchsorted(self._keys, key), max(nw - 1, 0))
+            ok = (self._keys[at] == key) if nw else np.zeros(key.shape, dtype=bool)
+            return np.where(ok, at, -1)
+
+        # the transport matrix's fixed CSR pattern restricted to each window
+        indptr, indices = self._pattern
+        starts, counts = indptr[gidx], indptr[gidx + 1] - indptr[gidx]
+        row = np.repeat(np.arange(nw, dtype=np.int64), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        entry = np.repeat(starts, counts) + (np.arange(row.size) - first)
+        col = local(blk[row], indices[entry])
+        keep = col >= 0
+        row, col, entry = row[keep], col[keep], entry[keep]
+        # faces with both cells in the same window (TVD correction)
+        fa, fb = g.face_a, g.face_b
+        order = np.argsort(fa, kind="stable")
+        fptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(fa, minlength=n), out=fptr[1:])
+        fstarts, fcounts = fptr[gidx], fptr[gidx + 1] - fptr[gidx]
+        frow = np.repeat(np.arange(nw, dtype=np.int64), fcounts)
+        ffirst = np.repeat(np.cumsum(fcounts) - fcounts, fcounts)
+        face = order[np.repeat(fstarts, fcounts) + (np.arange(frow.size) - ffirst)]
+        fbl = local(blk[frow], fb[face])
+        fkeep = fbl >= 0
+        face, fal, fbl = face[fkeep], frow[fkeep], fbl[fkeep]
+        # a fill-reducing order of the block system (its pattern is fixed until wells change)
+        pat = sp.csr_matrix((np.ones(row.size), (row, col)), shape=(nw, nw))
+        perm = reverse_cuthill_mckee(pat, symmetric_mode=True) if nw else np.zeros(0, dtype=np.int32)
+        pos = np.empty(nw, dtype=np.int64)
+        pos[perm] = np.arange(nw)
+        self._pos = pos  # natural local index -> stored (solver) index
+        # everything below in the solver's order
+        self.gidx = self.gidx[perm]
+        self.blk = self.blk[perm]
+        row, col = pos[row], pos[col]
+        marker = np.arange(row.size, dtype=float) + 1.0
+        csc = sp.csc_matrix((marker, (row, col)), shape=(nw, nw))
+        self._mat_src = entry[csc.data.astype(np.int64) - 1]  # index into the global matrix's data
+        self._mat_indices, self._mat_indptr = csc.indices, csc.indptr
+        self._face, self._face_a, self._face_b = face, pos[fal], pos[fbl]
+        # readout: every (well, window containing it) pair
+        read_w, read_b, read_loc, read_wt = [], [], [], []
+        wids = list(self.wells)
+        self._well_index = {wid: k for k, wid in enumerate(wids)}
+        groups_all = np.arange(len(self.groups), dtype=np.int64)
+        for k, wid in enumerate(wids):
+            w = self.wells[wid]
+            for c, wt in zip(w.cells, w.weights):
+                loc = local(groups_all, np.full(groups_all.shape, c, dtype=np.int64))
+                ok = loc >= 0
+                read_w.append(np.full(int(ok.sum()), k, dtype=np.int64))
+                read_b.append(groups_all[ok])
+                read_loc.append(pos[loc[ok]])
+                read_wt.append(np.full(int(ok.sum()), float(wt)))
+        cat = np.concatenate if read_w else (lambda _: np.zeros(0))
+        self._read_w = cat(read_w).astype(np.int64)
+        self._read_b = cat(read_b).astype(np.int64)
+        self._read_loc = cat(read_loc).astype(np.int64)
+        self._read_wt = cat(read_wt).astype(float)
+        # source cells of each well in its own group's window
+        self._src_loc = {}
+        for wid, w in self.wells.items():
+            loc = local(np.full(w.cells.shape, w.group, dtype=np.int64), w.cells.astype(np.int64))
+            if np.any(loc < 0):  # pragma: no cover - a window always holds its own wells
+                raise ConfigError("wells", wid, "a well inside its group's window")
+            self._src_loc[wid] = pos[loc]
+
+    # -- stepping -----------------------------------------------------------
+    def step(
+        self,
+        op: TransportOperator,
+        mat: sp.csr_matrix,
+        s_dt: np.ndarray,
+        flow: np.ndarray,
+        flows: Mapping[str, float],
+        temps: Mapping[str, float],
+        amb: float,
+        substeps: int,
+        tvd_iterations: int,
+    ) -> None:
+        """Advance every part one period (the matrix and S/dt of the field's step)."""
+        geom = self.geom
+        nw = self.cells
+        if nw == 0:
+            return
+        src = np.zeros(nw)
+        for wid, q_h in flows.items():
+            if q_h > 0 and wid in self.wells:
+                w = self.wells[wid]
+                np.add.at(src, self._src_loc[wid], geom.rho_c_w * q_h * HOURS_PER_DAY * w.weights * (temps[wid] - amb))
+        block = sp.csc_matrix((mat.data[self._mat_src], self._mat_indices, self._mat_indptr), shape=(nw, nw))
+        lu = spla.splu(block, permc_spec="NATURAL", diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+        s_w = s_dt[self.gidx]
+        x = self.x
+        for _ in range(substeps):
+            rhs = s_w * x + src
+            new = lu.solve(rhs)
+            for _ in range(tvd_iterations):
+                new = lu.solve(rhs + self._tvd_split(op, flow, new))
+            x = new
+        self.x = x
+
+    def _tvd_split(self, op: TransportOperator, flow: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """:meth:`TransportOperator.tvd_source_split` on the windows (faces inside a window)."""
+        geom = self.geom
+        _, _, num, den = op._tvd_differences(flow, self.total(x))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            kappa = np.where(num * den > 0, num / (num + den), 0.0)
+        f = self._face
+        fw = flow[f]
+        pos = fw > 0
+        up = np.where(pos, self._face_a, self._face_b)
+        down = np.where(pos, self._face_b, self._face_a)
+        corr = geom.rho_c_w * fw * kappa[f] * (x[down] - x[up])
+        nw = self.cells
+        out: np.ndarray = np.bincount(self._face_b, weights=corr, minlength=nw) - np.bincount(
+            self._face_a, weights=corr, minlength=nw
+        )
+        return out
+
+    # -- views --------------------------------------------------------------
+    def total(self, x: np.ndarray | None = None) -> np.ndarray:
+        """The sum of the parts on the grid [K]."""
+        out: np.ndarray = np.bincount(self.gidx, weights=self.x if x is None else x, minlength=self.geom.n)
+        return out
+
+    def part(self, group: int) -> np.ndarray:
+        """One group's part on the whole grid (zero outside its window) [K]."""
+        sel = self.blk == group
+        out = np.zeros(self.geom.n)
+        out[self.gidx[sel]] = self.x[sel]
+        return out
+
+    def at_wells(self) -> np.ndarray:
+        """ΔT [K] at every well (rows, in ``wells`` order) by group (columns)."""
+        out = np.zeros((len(self._well_index), len(self.groups)))
+        np.add.at(out, (self._read_w, self._read_b), self._read_wt * self.x[self._read_loc])
+        return out
+
+    def at_well(self, well_id: str) -> np.ndarray:
+        """ΔT [K] at one well by group (zero for the groups whose window does not hold it)."""
+        k = self._well_index[well_id]
+        sel = self._read_w == k
+        return np.bincount(
+            self._read_b[sel], weights=self._read_wt[sel] * self.x[self._read_loc[sel]], minlength=len(self.groups)
+        )
