@@ -317,10 +317,13 @@ class WindowedAttribution:
         np.add.at(out, (self._read_w, self._read_b), self._read_wt * self.x[self._read_loc])
         return out
 
-    def at_well(self, well_id: str) -> np.ndarray:
-        """ΔT [K] at one well by group (zero for the groups whose window does not hold it)."""
+    def at_well(self, well_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """(groups whose window holds the well, their ΔT there [K]); every other group's is exactly 0."""
         k = self._well_index[well_id]
         sel = self._read_w == k
-        return np.bincount(
-            self._read_b[sel], weights=self._read_wt[sel] * self.x[self._read_loc[sel]], minlength=len(self.groups)
+        groups = self._read_b[sel]
+        values = np.bincount(
+            groups, weights=self._read_wt[sel] * self.x[self._read_loc[sel]], minlength=len(self.groups)
         )
+        held = np.unique(groups)
+        return held, values[held]

@@ -794,7 +794,23 @@ class SteppingAquifer:
         temps_now = self.well_temperatures_c()
         wells = list(self._wells.values())
         out: dict[str, WellMetrics] = {}
+        thresholds = []
         for ws in wells:
+            h = self.well_history(ws.well.well_id)
+            vol = h["flow_m3_per_h"] * h["period_h"]
+            v_in = np.where(vol > 0, vol, 0.0)
+            t_in = np.where(vol > 0, h["temp_in_c"], amb)
+            thresholds.append(0.5 * (float(np.sum(np.abs(t_in - amb) * v_in) / v_in.sum()) if v_in.sum() > 0 else 0.0))
+        # every well's zone against the other wells of its kind, in one pass
+        radii = _metrics.thermal_radii_from_field(
+            field2d,
+            xs,
+            ys,
+            [(ws.well.x_m, ws.well.y_m) for ws in wells],
+            signs=[ws.well.sign for ws in wells],
+            thresholds_k=thresholds,
+        )
+        for ws, r_field in zip(wells, radii):
             w = ws.well
             h = self.well_history(w.well_id)
             vol = h["flow_m3_per_h"] * h["period_h"]  # m³ per period, signed
@@ -809,17 +825,6 @@ class SteppingAquifer:
             r_vol = _metrics.thermal_radius_from_volume(
                 stored_v, length, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
             )
-            dt_inj = float(np.sum(np.abs(t_in - amb) * v_in) / v_in.sum()) if v_in.sum() > 0 else 0.0
-            same_kind = [o.well for o in wells if o.well.kind == w.kind]
-            r_field = _metrics.thermal_radius_from_field(
-                field2d,
-                xs,
-                ys,
-                (w.x_m, w.y_m),
-                sign=w.sign,
-                threshold_k=0.5 * dt_inj,
-                others_xy=[(o.x_m, o.y_m) for o in same_kind if o.well_id != w.well_id],
-            )
             out[w.well_id] = WellMetrics(
                 well_id=w.well_id,
                 building_id=w.building_id,
@@ -827,7 +832,7 @@ class SteppingAquifer:
                 temp_c=temps_now[w.well_id],
                 stored_volume_m3=stored_v,
                 thermal_radius_volume_m=r_vol,
-                thermal_radius_field_m=r_field,
+                thermal_radius_field_m=float(r_field),
                 injected_energy_gj=float(e_in.sum()),
                 extracted_energy_gj=float(e_out.sum()),
                 stored_energy_gj=float(e_in.sum() - e_out.sum()),
@@ -964,10 +969,11 @@ class EmbeddedAquifer(SteppingAquifer):
             self._win.update(self._attr_groups, self._attributed_wells())
 
     def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
-        """ΔT at a well [K] by source group (empty without attribution; with windows, 0 for
-        the groups whose window does not hold the well)."""
+        """ΔT at a well [K] by source group (empty without attribution; with windows, only the
+        groups whose window holds the well: every other group's part is exactly 0 there)."""
         if self._win is not None:
-            return {g: float(v) for g, v in zip(self._attr_groups, self._win.at_well(well_id))}
+            held, values = self._win.at_well(well_id)
+            return {self._attr_groups[int(g)]: float(v) for g, v in zip(held, values)}
         if self._attr is None:
             return {}
         ws = self._wells[well_id]

@@ -25,6 +25,7 @@ from grid.physics import thermal_radius_m as _thermal_radius_m
 __all__ = [
     "thermal_radius_from_volume",
     "thermal_radius_from_field",
+    "thermal_radii_from_field",
     "thermal_energy_gj",
     "stored_volume_m3",
     "recovery_efficiency",
@@ -102,6 +103,59 @@ def thermal_radius_from_field(
     for ox, oy in others_xy:
         hot &= d2 <= (xx - ox) ** 2 + (yy - oy) ** 2
     return math.sqrt(float(hot.sum()) * dx * dy / math.pi)
+
+
+def thermal_radii_from_field(
+    delta_t_k: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    wells_xy: Sequence[tuple[float, float]],
+    *,
+    signs: Sequence[int],
+    thresholds_k: Sequence[float],
+) -> np.ndarray:
+    """:func:`thermal_radius_from_field` of many wells at once [m], equal to it well by well.
+
+    Each well's zone is taken against every other well of the same sign
+    (its ``others_xy``). Only the cells that pass some well's threshold are
+    looked at, and a cell is closer to well k than to every other well of its
+    sign when its distance to k is at most the smallest distance to the
+    others, so the cost is wells x (cells within a zone), not wells² x cells.
+    """
+    m = len(wells_xy)
+    out = np.zeros(m)
+    if m == 0:
+        return out
+    dx = float(x_m[1] - x_m[0]) if len(x_m) > 1 else 1.0
+    dy = float(y_m[1] - y_m[0]) if len(y_m) > 1 else 1.0
+    xx, yy = np.meshgrid(x_m, y_m)
+    field = np.asarray(delta_t_k)
+    xy = np.asarray(wells_xy, dtype=float).reshape(m, 2)
+    sg = np.asarray(signs, dtype=int)
+    thr = np.asarray(thresholds_k, dtype=float)
+    for sign in np.unique(sg):
+        kind = np.flatnonzero(sg == sign)
+        live = kind[thr[kind] > 0]  # NaN thresholds compare false: radius 0, as the single-well form
+        if live.size == 0:
+            continue
+        signed = sign * field
+        cand = signed >= thr[live].min()
+        cx, cy, cval = xx[cand], yy[cand], signed[cand]
+        if cval.size == 0:
+            continue
+        # the same expression as the single-well form, so the comparisons are bit for bit its own
+        d2 = (cx[None, :] - xy[kind, 0][:, None]) ** 2 + (cy[None, :] - xy[kind, 1][:, None]) ** 2
+        if kind.size > 1:
+            first = d2.argmin(axis=0)
+            low = np.partition(d2, 1, axis=0)
+            min1, min2 = low[0], low[1]
+        for k in live:
+            row = int(np.searchsorted(kind, k))
+            hot = cval >= thr[k]
+            if kind.size > 1:
+                hot &= d2[row] <= np.where(first == row, min2, min1)
+            out[k] = math.sqrt(float(hot.sum()) * dx * dy / math.pi)
+    return out
 
 
 def thermal_energy_gj(

@@ -118,3 +118,25 @@ def test_system_efficiency_counts_warm_and_cold_wells_with_their_signs():
     plumed = (1, np.full(n, 11.0), warm[2], warm[3], warm[4])
     assert m.system_efficiency([plumed, cold], amb, "so_far") < 0.5
     assert math.isnan(m.system_efficiency([], amb))
+
+
+def test_thermal_radii_from_field_equal_the_single_well_form():
+    """The all-wells form gives each well exactly the single-well radius against the
+    other wells of its sign, ties (two wells on one spot), zero and NaN thresholds included."""
+    from aquifer.metrics import thermal_radii_from_field, thermal_radius_from_field
+
+    rng = np.random.default_rng(7)
+    xs, ys = np.arange(50) * 10.0 + 5.0, np.arange(40) * 10.0 + 5.0
+    for _ in range(20):
+        field = rng.normal(0.0, 2.0, (40, 50))
+        m = int(rng.integers(1, 8))
+        xy = [(float(rng.choice(xs)), float(rng.choice(ys))) for _ in range(m)]
+        if m > 2:
+            xy[1] = xy[0]
+        signs = [int(s) for s in rng.choice([-1, 1], m)]
+        thr = [float(t) for t in rng.choice([0.0, 0.5, 1.0, float("nan")], m)]
+        radii = thermal_radii_from_field(field, xs, ys, xy, signs=signs, thresholds_k=thr)
+        for k in range(m):
+            others = [xy[o] for o in range(m) if o != k and signs[o] == signs[k]]
+            one = thermal_radius_from_field(field, xs, ys, xy[k], sign=signs[k], threshold_k=thr[k], others_xy=others)
+            assert radii[k] == one
