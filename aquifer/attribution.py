@@ -19,8 +19,8 @@ that reaches the window's edge leaves it), with the TVD limiter evaluated on
 the summed parts and split over them exactly as
 :meth:`aquifer.embedded.TransportOperator.tvd_source_split` does. The
 windows of all groups are solved as one block-diagonal system: one sparse LU
-per period (a fill-reducing ordering computed when the windows change, i.e.
-when wells are added), reused by every substep and TVD pass. Its cost is
+per period (each block in its minimum-degree order, computed when the
+windows change, i.e. when wells are added, once per distinct window shape), reused by every substep and TVD pass. Its cost is
 linear in the groups for a fixed reach. When every window covers the whole
 grid, the parts equal the full attribution's to rounding.
 """
@@ -37,7 +37,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from aquifer.model import HOURS_PER_DAY
 from grid.errors import ConfigError, require_range
@@ -71,6 +70,8 @@ class WindowedAttribution:
 
     #: cells added around the reach (as :attr:`aquifer.interaction.SparseInteraction.WINDOW_MARGIN_CELLS`)
     MARGIN_CELLS = 2
+    #: distinct block patterns whose order is kept
+    MAX_ORDERS = 256
 
     def __init__(
         self,
@@ -93,6 +94,7 @@ class WindowedAttribution:
         self.x = np.zeros(0)  # the parts, stored in the solver's order (self._pos)
         self.last_layout_s = 0.0
         self.layouts = 0
+        self._orders: dict[tuple[int, int, int], np.ndarray] = {}
         self.update(groups, wells)
 
     # -- layout -------------------------------------------------------------
@@ -204,8 +206,7 @@ class WindowedAttribution:
         fkeep = fbl >= 0
         face, fal, fbl = face[fkeep], frow[fkeep], fbl[fkeep]
         # a fill-reducing order of the block system (its pattern is fixed until wells change)
-        pat = sp.csr_matrix((np.ones(row.size), (row, col)), shape=(nw, nw))
-        perm = reverse_cuthill_mckee(pat, symmetric_mode=True) if nw else np.zeros(0, dtype=np.int32)
+        perm = self._order(row, col, np.concatenate([[0], np.cumsum(sizes)]))
         pos = np.empty(nw, dtype=np.int64)
         pos[perm] = np.arange(nw)
         self._pos = pos  # natural local index -> stored (solver) index
@@ -244,6 +245,33 @@ class WindowedAttribution:
             if np.any(loc < 0):  # pragma: no cover - a window always holds its own wells
                 raise ConfigError("wells", wid, "a well inside its group's window")
             self._src_loc[wid] = pos[loc]
+
+    def _order(self, row: np.ndarray, col: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Minimum-degree order of each block (SuperLU's MMD on A^T + A), blocks kept in place.
+
+        The order depends on a block's pattern only, so it is computed once per distinct
+        pattern (every unclipped window of a single well has the same one) and cached.
+        """
+        perm = np.arange(offsets[-1], dtype=np.int64)
+        cuts = np.searchsorted(row, offsets)  # entries are sorted by row, rows by block
+        for k in range(offsets.size - 1):
+            o0, o1 = int(offsets[k]), int(offsets[k + 1])
+            if o1 - o0 < 2:
+                continue
+            r, c = row[cuts[k] : cuts[k + 1]] - o0, col[cuts[k] : cuts[k + 1]] - o0
+            # (any order of a block is exact; a hash collision could only cost fill)
+            key = (o1 - o0, hash(r.tobytes()), hash(c.tobytes()))
+            order = self._orders.get(key)
+            if order is None:
+                size = o1 - o0
+                # a diagonally dominant matrix of the pattern, only for SuperLU's ordering
+                m = sp.csc_matrix((np.where(r == c, 10.0, -1.0), (r, c)), shape=(size, size))
+                order = np.argsort(spla.splu(m, permc_spec="MMD_AT_PLUS_A").perm_c)
+                if len(self._orders) >= self.MAX_ORDERS:
+                    self._orders.clear()
+                self._orders[key] = order
+            perm[o0:o1] = o0 + order
+        return perm
 
     # -- stepping -----------------------------------------------------------
     def step(
