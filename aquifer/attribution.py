@@ -91,16 +91,53 @@ class WindowedAttribution:
         self.wells: dict[str, AttributedWell] = {}
         # layout (natural order): gidx[r] global cell of local cell r, blk[r] its group
         self._keys = np.zeros(0, dtype=np.int64)
+        self._pos = np.zeros(0, dtype=np.int64)
+        self._dirty = True
         self.x = np.zeros(0)  # the parts, stored in the solver's order (self._pos)
         self.last_layout_s = 0.0
         self.layouts = 0
         self._orders: dict[tuple[int, int, int], np.ndarray] = {}
         self.update(groups, wells)
 
+    # -- pickling (the service's checkpoint) ----------------------------------
+    #: what the layout derives from the groups and wells (rebuilt after unpickling)
+    _DERIVED = (
+        "gidx",
+        "blk",
+        "_mat_src",
+        "_mat_indices",
+        "_mat_indptr",
+        "_face",
+        "_face_a",
+        "_face_b",
+        "_read_w",
+        "_read_b",
+        "_read_loc",
+        "_read_wt",
+        "_src_loc",
+        "_well_index",
+        "_orders",
+    )
+
+    def __getstate__(self) -> dict:
+        """The parts in the natural order of their windows, without the derived layout (the
+        next use lays the same windows out again, so the values come back exactly)."""
+        state = {k: v for k, v in self.__dict__.items() if k not in self._DERIVED}
+        if not self._dirty:
+            state["x"] = self.x[self._pos]
+            state["_pos"] = np.arange(self._keys.size, dtype=np.int64)
+        state["_dirty"] = True
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._orders = {}
+
     # -- layout -------------------------------------------------------------
     @property
     def cells(self) -> int:
         """Cells carried over all windows (the size of the block system)."""
+        self._ensure_layout()
         return int(self.gidx.size)
 
     def update(self, groups: Sequence[str], wells: Mapping[str, AttributedWell]) -> None:
@@ -115,10 +152,15 @@ class WindowedAttribution:
         for wid, w in wells.items():
             if not 0 <= w.group < len(groups):
                 raise ConfigError(f"wells[{wid}].group", w.group, f"a group index below {len(groups)}")
-        old_keys = self._keys
-        old_nat = self.x[self._pos] if old_keys.size else np.zeros(0)
         self.groups = groups
         self.wells = dict(wells)
+        self._dirty = True  # laid out when next needed: a doublet's two wells, or a city's, at once
+
+    def _ensure_layout(self) -> None:
+        if not self._dirty:
+            return
+        old_keys = self._keys
+        old_nat = self.x[self._pos] if old_keys.size else np.zeros(0)
         t0 = time.perf_counter()
         self._layout()
         nat = np.zeros(self._keys.size)
@@ -128,13 +170,14 @@ class WindowedAttribution:
             nat[hit] = old_nat[at[hit]]
         self.x = np.zeros_like(nat)
         self.x[self._pos] = nat
+        self._dirty = False
         self.last_layout_s = time.perf_counter() - t0
         self.layouts += 1
         log.debug(
             "attribution windows: %d groups on %d cells (%.1f x the grid) in %.3f s",
-            len(groups),
-            self.cells,
-            self.cells / max(self.geom.n, 1),
+            len(self.groups),
+            self.gidx.size,
+            self.gidx.size / max(self.geom.n, 1),
             self.last_layout_s,
         )
 
@@ -288,7 +331,7 @@ class WindowedAttribution:
     ) -> None:
         """Advance every part one period (the matrix and S/dt of the field's step)."""
         geom = self.geom
-        nw = self.cells
+        nw = self.cells  # lays the windows out if wells were added
         if nw == 0:
             return
         src = np.zeros(nw)
@@ -329,11 +372,13 @@ class WindowedAttribution:
     # -- views --------------------------------------------------------------
     def total(self, x: np.ndarray | None = None) -> np.ndarray:
         """The sum of the parts on the grid [K]."""
+        self._ensure_layout()
         out: np.ndarray = np.bincount(self.gidx, weights=self.x if x is None else x, minlength=self.geom.n)
         return out
 
     def part(self, group: int) -> np.ndarray:
         """One group's part on the whole grid (zero outside its window) [K]."""
+        self._ensure_layout()
         sel = self.blk == group
         out = np.zeros(self.geom.n)
         out[self.gidx[sel]] = self.x[sel]
@@ -341,12 +386,14 @@ class WindowedAttribution:
 
     def at_wells(self) -> np.ndarray:
         """ΔT [K] at every well (rows, in ``wells`` order) by group (columns)."""
+        self._ensure_layout()
         out = np.zeros((len(self._well_index), len(self.groups)))
         np.add.at(out, (self._read_w, self._read_b), self._read_wt * self.x[self._read_loc])
         return out
 
     def at_well(self, well_id: str) -> tuple[np.ndarray, np.ndarray]:
         """(groups whose window holds the well, their ΔT there [K]); every other group's is exactly 0."""
+        self._ensure_layout()
         k = self._well_index[well_id]
         sel = self._read_w == k
         groups = self._read_b[sel]
