@@ -18,11 +18,14 @@ restricted to the window; the part is zero outside it, so heat of the part
 that reaches the window's edge leaves it), with the TVD limiter evaluated on
 the summed parts and split over them exactly as
 :meth:`aquifer.embedded.TransportOperator.tvd_source_split` does. The
-windows of all groups are solved as one block-diagonal system: one sparse LU
-per period (each block in its minimum-degree order, computed when the
-windows change, i.e. when wells are added, once per distinct window shape), reused by every substep and TVD pass. Its cost is
+windows of all groups are solved as one block-diagonal system, with the
+field's solver: Jacobi-preconditioned BiCGSTAB started from the parts'
+previous values (the default, "krylov"), or one sparse LU per period (each
+block in its minimum-degree order, computed when the windows change, i.e.
+when wells are added, once per distinct window shape, reused by every
+substep and TVD pass; "direct"). Its cost is
 linear in the groups for a fixed reach. When every window covers the whole
-grid, the parts equal the full attribution's to rounding.
+grid, the parts equal the full attribution's to the solver's tolerance.
 """
 
 from __future__ import annotations
@@ -328,28 +331,54 @@ class WindowedAttribution:
         amb: float,
         substeps: int,
         tvd_iterations: int,
-    ) -> None:
-        """Advance every part one period (the matrix and S/dt of the field's step)."""
+        solver: str = "krylov",
+        rtol: float = 1e-10,
+    ) -> int:
+        """Advance every part one period (the matrix and S/dt of the field's step).
+
+        ``solver``: "krylov" (the field's Jacobi-preconditioned BiCGSTAB on the
+        block system, started from the parts before the substep, ``rtol`` its
+        relative residual) or "direct" (one SuperLU factorisation of the block
+        system, reused by every solve). Returns the Krylov iterations (1 per
+        solve when direct).
+        """
         geom = self.geom
         nw = self.cells  # lays the windows out if wells were added
         if nw == 0:
-            return
+            return 0
         src = np.zeros(nw)
         for wid, q_h in flows.items():
             if q_h > 0 and wid in self.wells:
                 w = self.wells[wid]
                 np.add.at(src, self._src_loc[wid], geom.rho_c_w * q_h * HOURS_PER_DAY * w.weights * (temps[wid] - amb))
         block = sp.csc_matrix((mat.data[self._mat_src], self._mat_indices, self._mat_indptr), shape=(nw, nw))
-        lu = spla.splu(block, permc_spec="NATURAL", diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+        if solver == "direct":
+            lu = spla.splu(block, permc_spec="NATURAL", diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+
+            def solve(rhs: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int]:
+                return lu.solve(rhs), 1
+        else:
+            from aquifer.embedded import bicgstab_jacobi  # the field's solver (embedded imports this module)
+
+            csr = block.tocsr()
+            inv_diag = 1.0 / csr.diagonal()
+
+            def solve(rhs: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int]:
+                return bicgstab_jacobi(csr, inv_diag, rhs, x0, rtol)
+
         s_w = s_dt[self.gidx]
         x = self.x
+        iterations = 0
         for _ in range(substeps):
             rhs = s_w * x + src
-            new = lu.solve(rhs)
+            new, its = solve(rhs, x)
+            iterations += its
             for _ in range(tvd_iterations):
-                new = lu.solve(rhs + self._tvd_split(op, flow, new))
+                new, its = solve(rhs + self._tvd_split(op, flow, new), new)
+                iterations += its
             x = new
         self.x = x
+        return iterations
 
     def _tvd_split(self, op: TransportOperator, flow: np.ndarray, x: np.ndarray) -> np.ndarray:
         """:meth:`TransportOperator.tvd_source_split` on the windows (faces inside a window)."""

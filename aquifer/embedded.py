@@ -1000,6 +1000,8 @@ class EmbeddedAquifer(SteppingAquifer):
                 amb,
                 self.substeps,
                 self.tvd_iterations if self.advection == "tvd" else 0,
+                solver=self.solver,
+                rtol=self.rtol,
             )
             self._record_attribution_gap(self._win.total())
             return

@@ -28,9 +28,10 @@ PERIODS = 30
 CELL_M = 15.0
 #: |windowed - full| at any well for any source group [K]. 1e-4 K is 1/5000 of the 0.5 K
 #: interaction limit, the threshold the sparse interaction coefficients are held to
-#: (docs/scaling.md). Measured on this layout (30 periods, parts of up to 4 K): 3e-13 K at
-#: a reach of 6 R_th (the full parts beyond the windows are below 1e-19 K), 9e-8 K at
-#: 3 R_th, 1.1e-3 K at 2 R_th and 0.89 K at 1 R_th.
+#: (docs/scaling.md). Measured on this layout (30 periods, parts of up to 4 K): 4e-9 K at
+#: a reach of 6 R_th (the Krylov solves' tolerance: the full attribution's own gap to the
+#: field is 5e-9 K; the full parts beyond the windows are below 1e-19 K), 9e-8 K at 3 R_th,
+#: 1.1e-3 K at 2 R_th and 0.89 K at 1 R_th.
 WINDOW_TOLERANCE_K = 1e-4
 
 
@@ -63,10 +64,10 @@ def _reach_m(spec) -> float:
     return 6.0 * float(r_th)
 
 
-def _run(reach_m: float | None, periods: int = PERIODS, cell_size_m: float = CELL_M, **spec_kw):
+def _run(reach_m: float | None, periods: int = PERIODS, cell_size_m: float = CELL_M, solver: str = "krylov", **spec_kw):
     wells = _wells()
     spec = box_aquifer(600.0, cell_size_m, wells=tuple(wells), **spec_kw)
-    aq = EmbeddedAquifer(spec, attribution=_groups(wells), attribution_reach_m=reach_m)
+    aq = EmbeddedAquifer(spec, attribution=_groups(wells), attribution_reach_m=reach_m, solver=solver)
     results = [aq.step(*_flows(wells, k)) for k in range(periods)]
     return aq, results
 
@@ -133,14 +134,16 @@ def test_a_too_small_window_is_caught():
     assert aq_small.max_attribution_error_k > 10 * WINDOW_TOLERANCE_K
 
 
-def test_windows_covering_the_grid_equal_the_full_attribution_two_layers():
+@pytest.mark.parametrize("solver, tolerance_k", [("krylov", 1e-8), ("direct", 1e-10)])
+def test_windows_covering_the_grid_equal_the_full_attribution_two_layers(solver, tolerance_k):
     """A reach beyond the aquifer: every window is the whole grid (both layers, 20 m cells),
-    and the parts equal the full attribution to rounding."""
-    kw = dict(layer_thickness_m=(10.0, 10.0), cell_size_m=20.0)
+    and the parts equal the full attribution to the solver's tolerance (Krylov: the full
+    attribution's own gap to the field is of the same order, 5e-9 K; direct: to rounding)."""
+    kw = dict(layer_thickness_m=(10.0, 10.0), cell_size_m=20.0, solver=solver)
     aq_full, _ = _run(None, periods=8, **kw)
     aq_win, _ = _run(5000.0, periods=8, **kw)
     assert aq_win._win is not None and aq_win._win.cells == len(aq_win._attr_groups[1:]) * aq_win.geom.n
-    assert _largest_gap(_parts(aq_full), _parts(aq_win)) < 1e-10
+    assert _largest_gap(_parts(aq_full), _parts(aq_win)) < tolerance_k
 
 
 def test_windowed_attribution_with_wells_added_and_a_checkpoint():
