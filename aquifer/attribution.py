@@ -68,7 +68,8 @@ class WindowedAttribution:
 
     ``op``: the field's transport operator (its grid and its fixed CSR
     pattern); ``x_centres_m`` (nx,) and ``y_centres_m`` (ny,): the grid's cell
-    centres; ``groups``: the group labels (index = group); ``wells``: every well.
+    centres; ``groups``: the group labels (index = group); ``wells``: every well;
+    ``solver``: "krylov" or "direct" (the field's, see :meth:`step`).
     """
 
     #: cells added around the reach (as :attr:`aquifer.interaction.SparseInteraction.WINDOW_MARGIN_CELLS`)
@@ -84,7 +85,12 @@ class WindowedAttribution:
         reach_m: float,
         groups: Sequence[str],
         wells: Mapping[str, AttributedWell],
+        *,
+        solver: str = "krylov",
     ) -> None:
+        if solver not in ("direct", "krylov"):
+            raise ConfigError("solver", solver, "one of direct, krylov")
+        self.solver = solver
         self.geom: Geometry = op.geom
         self._pattern = (np.asarray(op._indptr, dtype=np.int64), np.asarray(op._indices, dtype=np.int64))
         self.reach_m = require_range("attribution_reach_m", reach_m, 0.0, None, low_open=True)
@@ -251,8 +257,12 @@ class WindowedAttribution:
         fbl = local(blk[frow], fb[face])
         fkeep = fbl >= 0
         face, fal, fbl = face[fkeep], frow[fkeep], fbl[fkeep]
-        # a fill-reducing order of the block system (its pattern is fixed until wells change)
-        perm = self._order(row, col, np.concatenate([[0], np.cumsum(sizes)]))
+        # a fill-reducing order of the block system for its LU (its pattern is fixed until
+        # wells change); BiCGSTAB with a Jacobi preconditioner does not depend on the order
+        if self.solver == "direct":
+            perm = self._order(row, col, np.concatenate([[0], np.cumsum(sizes)]))
+        else:
+            perm = np.arange(nw, dtype=np.int64)
         pos = np.empty(nw, dtype=np.int64)
         pos[perm] = np.arange(nw)
         self._pos = pos  # natural local index -> stored (solver) index
@@ -261,9 +271,9 @@ class WindowedAttribution:
         self.blk = self.blk[perm]
         row, col = pos[row], pos[col]
         marker = np.arange(row.size, dtype=float) + 1.0
-        csc = sp.csc_matrix((marker, (row, col)), shape=(nw, nw))
-        self._mat_src = entry[csc.data.astype(np.int64) - 1]  # index into the global matrix's data
-        self._mat_indices, self._mat_indptr = csc.indices, csc.indptr
+        csr = sp.csr_matrix((marker, (row, col)), shape=(nw, nw))
+        self._mat_src = entry[csr.data.astype(np.int64) - 1]  # index into the global matrix's data
+        self._mat_indices, self._mat_indptr = csr.indices, csr.indptr
         self._face, self._face_a, self._face_b = face, pos[fal], pos[fbl]
         # readout: every (well, window containing it) pair
         read_w, read_b, read_loc, read_wt = [], [], [], []
@@ -331,15 +341,14 @@ class WindowedAttribution:
         amb: float,
         substeps: int,
         tvd_iterations: int,
-        solver: str = "krylov",
         rtol: float = 1e-10,
     ) -> int:
         """Advance every part one period (the matrix and S/dt of the field's step).
 
-        ``solver``: "krylov" (the field's Jacobi-preconditioned BiCGSTAB on the
-        block system, started from the parts before the substep, ``rtol`` its
-        relative residual) or "direct" (one SuperLU factorisation of the block
-        system, reused by every solve). Returns the Krylov iterations (1 per
+        With ``solver`` "krylov": the field's Jacobi-preconditioned BiCGSTAB on
+        the block system, started from the parts before the substep, ``rtol``
+        its relative residual; "direct": one SuperLU factorisation of the block
+        system, reused by every solve. Returns the Krylov iterations (1 per
         solve when direct).
         """
         geom = self.geom
@@ -351,20 +360,19 @@ class WindowedAttribution:
             if q_h > 0 and wid in self.wells:
                 w = self.wells[wid]
                 np.add.at(src, self._src_loc[wid], geom.rho_c_w * q_h * HOURS_PER_DAY * w.weights * (temps[wid] - amb))
-        block = sp.csc_matrix((mat.data[self._mat_src], self._mat_indices, self._mat_indptr), shape=(nw, nw))
-        if solver == "direct":
-            lu = spla.splu(block, permc_spec="NATURAL", diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
+        block = sp.csr_matrix((mat.data[self._mat_src], self._mat_indices, self._mat_indptr), shape=(nw, nw))
+        if self.solver == "direct":
+            lu = spla.splu(block.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.1, options=dict(SymmetricMode=True))
 
             def solve(rhs: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int]:
                 return lu.solve(rhs), 1
         else:
             from aquifer.embedded import bicgstab_jacobi  # the field's solver (embedded imports this module)
 
-            csr = block.tocsr()
-            inv_diag = 1.0 / csr.diagonal()
+            inv_diag = 1.0 / block.diagonal()
 
             def solve(rhs: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int]:
-                return bicgstab_jacobi(csr, inv_diag, rhs, x0, rtol)
+                return bicgstab_jacobi(block, inv_diag, rhs, x0, rtol)
 
         s_w = s_dt[self.gidx]
         x = self.x

@@ -948,7 +948,7 @@ class EmbeddedAquifer(SteppingAquifer):
             return
         xs, ys = self.cell_centres_m()
         self._win = WindowedAttribution(
-            self._op, xs, ys, self.attribution_reach_m, self._attr_groups, self._attributed_wells()
+            self._op, xs, ys, self.attribution_reach_m, self._attr_groups, self._attributed_wells(), solver=self.solver
         )
 
     def _attributed_wells(self) -> dict[str, AttributedWell]:
@@ -1000,7 +1000,6 @@ class EmbeddedAquifer(SteppingAquifer):
                 amb,
                 self.substeps,
                 self.tvd_iterations if self.advection == "tvd" else 0,
-                solver=self.solver,
                 rtol=self.rtol,
             )
             self._record_attribution_gap(self._win.total())
