@@ -29,7 +29,9 @@ and disturbances the service publishes, and the checkpoint pickle.
 
 The last line printed is one JSON object:
 {"ms_per_period_100": ..., "ms_per_period_200": ..., "mf6_ms_per_period_100": ..., "mf6_over_embedded_100": ...,
- "city": {"100": {"full": {"step_ms": ..., "peak_rss_mb": ..., ...}, "windowed": {...}}, ...}}
+ "city": {"100": {"full": {"step_ms": ..., "peak_rss_mb": ..., ...}, "windowed": {...}}, ...},
+ "city_full_step_ms_100": ..., "city_windowed_step_ms_100": ..., "city_windowed_peak_rss_mb_100": ..., ...,
+ "load_average_end": ...}
 Targets (issue #3, 2-core machine): <= 50 ms and <= 300 ms (embedded); the
 city's windowed step at 100 buildings <= 500 ms.
 """
@@ -252,6 +254,17 @@ def city_runs(sizes: list[int], weeks: int, full_weeks: int, warmup: int) -> dic
     return out
 
 
+def city_summary(city: dict) -> dict:
+    """The city runs' headline figures as flat keys: city_<path>_step_ms_<n>, city_<path>_peak_rss_mb_<n>."""
+    out = {}
+    for n, paths in city.items():
+        for path in ("full", "windowed"):
+            if path in paths:
+                out[f"city_{path}_step_ms_{n}"] = paths[path]["step_ms"]
+                out[f"city_{path}_peak_rss_mb_{n}"] = paths[path]["peak_rss_mb"]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weeks", type=int, default=26, help="timed periods per grid (default 26)")
@@ -276,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [int(x) for x in args.city_sizes.split(",") if x.strip()]
     if sizes:
         out["city"] = city_runs(sizes, args.city_weeks, args.city_full_weeks, max(args.warmup, 1))
+        out.update(city_summary(out["city"]))
     out["load_average_end"] = round(os.getloadavg()[0], 1)
     print(json.dumps(out))
     return 0
