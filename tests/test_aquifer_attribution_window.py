@@ -185,3 +185,14 @@ def test_service_model_uses_windows_only_with_a_reach():
     model = make_model(city)
     assert model._win is not None
     assert model.attribution_reach_m == pytest.approx(city.aquifer.interaction_reach_factor * city.design_radius_m)
+
+
+def test_service_disturbance_from_windows_equals_the_full_one(full, windowed):
+    """What the service publishes from the parts (each well's disturbance from other
+    buildings' opposite wells) is the same on windows, within the tolerance."""
+    from aquifer.service import field_disturbance_k
+
+    d_full, d_win = field_disturbance_k(full[0]), field_disturbance_k(windowed[0])
+    assert d_full is not None and d_win is not None and d_full.keys() == d_win.keys()
+    assert max(d_full.values()) > 1e-3  # the neighbours do disturb each other
+    assert max(abs(d_full[w] - d_win[w]) for w in d_full) < WINDOW_TOLERANCE_K
