@@ -39,6 +39,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from aquifer import metrics as _metrics
+from aquifer.attribution import AttributedWell, WindowedAttribution
 from aquifer.model import (
     HOURS_PER_DAY,
     SECONDS_PER_DAY,
@@ -793,7 +794,23 @@ class SteppingAquifer:
         temps_now = self.well_temperatures_c()
         wells = list(self._wells.values())
         out: dict[str, WellMetrics] = {}
+        thresholds = []
         for ws in wells:
+            h = self.well_history(ws.well.well_id)
+            vol = h["flow_m3_per_h"] * h["period_h"]
+            v_in = np.where(vol > 0, vol, 0.0)
+            t_in = np.where(vol > 0, h["temp_in_c"], amb)
+            thresholds.append(0.5 * (float(np.sum(np.abs(t_in - amb) * v_in) / v_in.sum()) if v_in.sum() > 0 else 0.0))
+        # every well's zone against the other wells of its kind, in one pass
+        radii = _metrics.thermal_radii_from_field(
+            field2d,
+            xs,
+            ys,
+            [(ws.well.x_m, ws.well.y_m) for ws in wells],
+            signs=[ws.well.sign for ws in wells],
+            thresholds_k=thresholds,
+        )
+        for ws, r_field in zip(wells, radii):
             w = ws.well
             h = self.well_history(w.well_id)
             vol = h["flow_m3_per_h"] * h["period_h"]  # m³ per period, signed
@@ -808,17 +825,6 @@ class SteppingAquifer:
             r_vol = _metrics.thermal_radius_from_volume(
                 stored_v, length, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
             )
-            dt_inj = float(np.sum(np.abs(t_in - amb) * v_in) / v_in.sum()) if v_in.sum() > 0 else 0.0
-            same_kind = [o.well for o in wells if o.well.kind == w.kind]
-            r_field = _metrics.thermal_radius_from_field(
-                field2d,
-                xs,
-                ys,
-                (w.x_m, w.y_m),
-                sign=w.sign,
-                threshold_k=0.5 * dt_inj,
-                others_xy=[(o.x_m, o.y_m) for o in same_kind if o.well_id != w.well_id],
-            )
             out[w.well_id] = WellMetrics(
                 well_id=w.well_id,
                 building_id=w.building_id,
@@ -826,7 +832,7 @@ class SteppingAquifer:
                 temp_c=temps_now[w.well_id],
                 stored_volume_m3=stored_v,
                 thermal_radius_volume_m=r_vol,
-                thermal_radius_field_m=r_field,
+                thermal_radius_field_m=float(r_field),
                 injected_energy_gj=float(e_in.sum()),
                 extracted_energy_gj=float(e_out.sum()),
                 stored_energy_gj=float(e_in.sum() - e_out.sum()),
@@ -848,6 +854,10 @@ class EmbeddedAquifer(SteppingAquifer):
     from the previous temperatures) or "direct" (SuperLU factorisation once
     a period, reused by the substeps). ``substeps``: implicit steps per
     period; ``rtol``: relative residual of the Krylov solves.
+    ``attribution``: source groups of the wells (:meth:`set_attribution`);
+    ``attribution_reach_m``: carry each group's part only on a window of the
+    grid within this distance (plus a margin) of the group's wells
+    (:mod:`aquifer.attribution`); None: on the whole grid.
     """
 
     backend = "embedded"
@@ -862,6 +872,7 @@ class EmbeddedAquifer(SteppingAquifer):
         tvd_iterations: int = DEFAULT_TVD_ITERATIONS,
         rtol: float = 1e-10,
         attribution: Mapping[str, str] | None = None,
+        attribution_reach_m: float | None = None,
     ) -> None:
         if not isinstance(spec, AquiferSpec):
             raise ConfigError("spec", spec, "an AquiferSpec")
@@ -895,6 +906,12 @@ class EmbeddedAquifer(SteppingAquifer):
         self._attr_groups: tuple[str, ...] = ()
         self._attr_of: dict[str, int] = {}
         self._attr: np.ndarray | None = None
+        self._win: WindowedAttribution | None = None
+        self.attribution_reach_m = (
+            None
+            if attribution_reach_m is None
+            else require_range("attribution_reach_m", attribution_reach_m, 0.0, None, low_open=True)
+        )
         self.max_attribution_error_k = 0.0
         if attribution is not None:
             self.set_attribution(attribution)
@@ -913,24 +930,50 @@ class EmbeddedAquifer(SteppingAquifer):
         the field (``max_attribution_error_k``: the largest gap at a well,
         solver tolerance). The parts start at zero: call this before the
         first step.
+
+        With ``attribution_reach_m`` (the model's argument) each group's part
+        is carried only on a window of the grid around the group's wells
+        (:class:`aquifer.attribution.WindowedAttribution`): exactly zero at
+        the wells beyond the reach, linear in the groups;
+        ``max_attribution_error_k`` then also holds the heat of parts that
+        left their windows (see docs/aquifer.md).
         """
         if self.period:
             raise ConfigError("attribution", "after stepping", "set before the first period")
         labels = sorted(set(groups.values()) | {""})
         self._attr_groups = tuple(labels)
         self._attr_of = {wid: labels.index(groups.get(wid, "")) for wid in self._wells}
-        self._attr = np.zeros((len(labels), self.geom.n))
+        if self.attribution_reach_m is None:
+            self._attr = np.zeros((len(labels), self.geom.n))
+            return
+        xs, ys = self.cell_centres_m()
+        self._win = WindowedAttribution(
+            self._op, xs, ys, self.attribution_reach_m, self._attr_groups, self._attributed_wells(), solver=self.solver
+        )
+
+    def _attributed_wells(self) -> dict[str, AttributedWell]:
+        return {
+            wid: AttributedWell(ws.well.x_m, ws.well.y_m, ws.cells, ws.weights, self._attr_of[wid])
+            for wid, ws in self._wells.items()
+        }
 
     def _attribute_well(self, well_id: str, label: str) -> None:
-        if self._attr is None:
+        if self._attr is None and self._win is None:
             return
         if label not in self._attr_groups:
             self._attr_groups = self._attr_groups + (label,)
-            self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
+            if self._attr is not None:
+                self._attr = np.vstack([self._attr, np.zeros((1, self.geom.n))])
         self._attr_of[well_id] = self._attr_groups.index(label)
+        if self._win is not None:
+            self._win.update(self._attr_groups, self._attributed_wells())
 
     def attributed_delta_t_k(self, well_id: str) -> dict[str, float]:
-        """ΔT at a well [K] by source group (empty without attribution)."""
+        """ΔT at a well [K] by source group (empty without attribution; with windows, only the
+        groups whose window holds the well: every other group's part is exactly 0 there)."""
+        if self._win is not None:
+            held, values = self._win.at_well(well_id)
+            return {self._attr_groups[int(g)]: float(v) for g, v in zip(held, values)}
         if self._attr is None:
             return {}
         ws = self._wells[well_id]
@@ -946,6 +989,21 @@ class EmbeddedAquifer(SteppingAquifer):
         temps: Mapping[str, float],
         amb: float,
     ) -> None:
+        if self._win is not None:
+            self._win.step(
+                self._op,
+                mat,
+                s_dt,
+                flow,
+                flows,
+                temps,
+                amb,
+                self.substeps,
+                self.tvd_iterations if self.advection == "tvd" else 0,
+                rtol=self.rtol,
+            )
+            self._record_attribution_gap(self._win.total())
+            return
         if self._attr is None:
             return
         geom = self.geom
@@ -964,7 +1022,10 @@ class EmbeddedAquifer(SteppingAquifer):
                 new = lu.solve((rhs + self._op.tvd_source_split(flow, new)).T).T
             parts = new
         self._attr = parts
-        gap = parts.sum(axis=0) - self.theta
+        self._record_attribution_gap(parts.sum(axis=0))
+
+    def _record_attribution_gap(self, total: np.ndarray) -> None:
+        gap = total - self.theta
         err = max((abs(float(gap[ws.cells] @ ws.weights)) for ws in self._wells.values()), default=0.0)
         self.max_attribution_error_k = max(self.max_attribution_error_k, err)
 
@@ -1031,7 +1092,7 @@ class EmbeddedAquifer(SteppingAquifer):
             for wid, ws in self._wells.items():
                 temp_sum[wid] += float(np.dot(ws.weights, theta[ws.cells]))
         self.theta = theta
-        if self._attr is not None:
+        if self._attr is not None or self._win is not None:
             self._step_attribution(mat, s_dt, flow, flows, temps, amb)
         result = self._end_period(flows, temps, temp_sum, period_h, d_storage, e_well, e_bound, gross, iterations, t0)
         log.debug(
