@@ -26,7 +26,9 @@ a size not done in time is reported as such, with the bound): the coupling
 set's build, the evaluation of a set of plans, the projection's build, its
 first solve (which compiles the problem) and its solve in a second round,
 the dual and residual updates, and the coordinator's CPU per round
-(projection + evaluation + updates). With ``--finish`` also a whole period
+(projection + evaluation + updates). The round's projection is also split
+into the solver's own time (Clarabel's clock) and the rest (cvxpy re-using
+the compiled DPP problem, unpacking), with the solver's iterations. With ``--finish`` also a whole period
 (ADMM rounds, then the finish's joint convex solve). Then the growth
 exponent of the CPU per round against buildings.
 
@@ -137,8 +139,18 @@ def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool) -> dict[st
     # a second round: the agents moved half-way to their targets
     x2 = {a: 0.5 * (x[a] + z[a] - w[a]) for a in agents}
     c0 = time.process_time()
+    w0 = time.perf_counter()
     z2 = proj.project({a: x2[a] + w[a] for a in agents})
     out["projection_round_s"] = round(time.process_time() - c0, 3)
+    # where a round's projection goes: the solver itself (Clarabel's own clock, wall) against
+    # cvxpy's re-use of the compiled problem and the unpacking (the rest of the round's wall time)
+    stats = proj._hard.solver_stats
+    wall = time.perf_counter() - w0
+    solver_s = float(stats.solve_time) if stats is not None and stats.solve_time is not None else None
+    out["projection_round_wall_s"] = round(wall, 3)
+    out["projection_solver_wall_s"] = round(solver_s, 3) if solver_s is not None else None
+    out["projection_cvxpy_wall_s"] = round(wall - solver_s, 3) if solver_s is not None else None
+    out["projection_solver_iterations"] = stats.num_iters if stats is not None else None
     c0 = time.process_time()
     for a in agents:  # the dual and residual updates of one round (coordinator/admm.py)
         w[a] = w[a] + x2[a] - z2[a]
