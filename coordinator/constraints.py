@@ -417,23 +417,39 @@ class CouplingSet:
     # -- constraints on cvxpy expressions ------------------------------------
     @overload
     def constraints(
-        self, energy: Mapping[str, cp.Expression], slack: Literal[False] = ..., margin_rel: float = ...
+        self,
+        energy: Mapping[str, cp.Expression],
+        slack: Literal[False] = ...,
+        margin_rel: float = ...,
+        interaction_rows: np.ndarray | None = ...,
     ) -> tuple[list[cp.Constraint], None]: ...
 
     @overload
     def constraints(
-        self, energy: Mapping[str, cp.Expression], slack: Literal[True], margin_rel: float = ...
+        self,
+        energy: Mapping[str, cp.Expression],
+        slack: Literal[True],
+        margin_rel: float = ...,
+        interaction_rows: np.ndarray | None = ...,
     ) -> tuple[list[cp.Constraint], cp.Expression]: ...
 
     def constraints(
-        self, energy: Mapping[str, cp.Expression], slack: bool = False, margin_rel: float = 0.0
+        self,
+        energy: Mapping[str, cp.Expression],
+        slack: bool = False,
+        margin_rel: float = 0.0,
+        interaction_rows: np.ndarray | None = None,
     ) -> tuple[list[cp.Constraint], cp.Expression | None]:
         """Constraints on ``energy[a]`` (affine, length N) and, with ``slack``,
         the normalized violation to minimise (else None).
 
         ``margin_rel`` tightens each limit by that fraction of its scale (the
-        exact finish keeps a solver-tolerance margin).
+        exact finish keeps a solver-tolerance margin). ``interaction_rows``
+        (flat indices ``well * N + step``, hard constraints only) keeps only
+        those interaction rows (:class:`ActiveSetProjection`); None keeps all.
         """
+        if interaction_rows is not None and slack:
+            raise ConfigError("interaction_rows", "with slack", "a row selection of the hard constraints only")
         import cvxpy as cp
 
         s = self.settings
@@ -458,7 +474,11 @@ class CouplingSet:
             g = self.wells.g_sparse() if large else self.wells.g_opposite_k_per_gj
             dist = g @ held + offset
             limit = s.interaction_limit_k * (1.0 - margin_rel)
-            if slack:
+            if interaction_rows is not None:
+                rows = np.asarray(interaction_rows, dtype=int)
+                if rows.size:
+                    cons.append(cp.vec(dist, order="C")[rows] <= limit)
+            elif slack:
                 sl = cp.Variable((self.n_wells, N), nonneg=True, name="interaction_slack")
                 cons.append(dist <= limit + sl)
                 viol.append(cp.sum(sl) / s.interaction_limit_k)
@@ -651,6 +671,111 @@ class Projection:
         return {a: scale * np.asarray(z[i], dtype=np.float64) for i, a in enumerate(c.agents)}
 
 
+#: From this many wells on, :class:`coordinator.period_coupling.CouplingCache` projects with
+#: :class:`ActiveSetProjection`; below it with :class:`Projection` (the shipped 10-building
+#: scenarios and the 30-building city are below it).
+ACTIVE_SET_MIN_WELLS = 128
+
+#: an interaction row within this fraction of the limit is kept in the next solve
+ACTIVE_NEAR_REL = 1e-2
+
+
+class ActiveSetProjection:
+    """The projection of :class:`Projection` by constraint generation (large sets).
+
+    At a city's optimum only a few per cent of the interaction rows (well,
+    step) are at their limit, and the interior-point solver's cost is the
+    factorisation of the whole space x time graph the rows make. This
+    projection solves the QP with only the rows that were within
+    ``ACTIVE_NEAR_REL`` of the limit (in the previous round's answer, or in
+    ``v`` itself at the first round), checks every row exactly with
+    :meth:`CouplingSet.evaluate`, adds the violated ones and solves again
+    until none is violated (``FEAS_TOL_K``). The answer of a relaxation that
+    satisfies every row is the projection onto the whole set: the same point
+    as :class:`Projection`, to the solver's tolerance. When a pass is not
+    optimal (an empty set, a solver failure), the whole problem is solved by
+    :class:`Projection` as before (its least-violating point included).
+    """
+
+    #: rows violated by more than this count as violated [K]
+    FEAS_TOL_K = 1e-9
+
+    def __init__(
+        self, coupling: CouplingSet, solver: str = "CLARABEL", energy_scale_gj: float = 100.0, max_passes: int = 8
+    ) -> None:
+        import cvxpy as cp
+
+        self.coupling = coupling
+        self.solver = solver
+        self.scale = float(require_range("energy_scale_gj", energy_scale_gj, 0.0, None, low_open=True))
+        self.max_passes = int(max_passes)
+        n, N = len(coupling.agents), coupling.N
+        self.v = cp.Parameter((n, N), name="v_scaled", value=np.zeros((n, N)))
+        self._rows: np.ndarray | None = None
+        self._full: Projection | None = None
+        self.build_ms = 0.0
+        self.last_feasible = True
+        self.last_ms = 0.0
+        self.last_passes = 0
+        self.last_rows = 0
+        self.fallbacks = 0
+
+    def _near(self, energies: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Flat indices of the rows within ACTIVE_NEAR_REL of the limit for these energies."""
+        rep = self.coupling.evaluate(energies)
+        limit = self.coupling.settings.interaction_limit_k
+        return np.flatnonzero(rep.disturbance_k.ravel() >= limit * (1.0 - ACTIVE_NEAR_REL))
+
+    def _fall_back(self, v: Mapping[str, ArrayLike], reason: str) -> dict[str, np.ndarray]:
+        self.fallbacks += 1
+        log.info("active-set projection: %s; the whole problem instead", reason)
+        if self._full is None:
+            self._full = Projection(self.coupling, self.solver, self.scale)
+        out = self._full.project(v)
+        self.last_feasible = self._full.last_feasible
+        self._rows = None
+        return out
+
+    def project(self, v: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
+        """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
+        import cvxpy as cp
+
+        c = self.coupling
+        vals = np.vstack([require_finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
+        t0 = time.perf_counter()
+        self.v.value = vals / self.scale
+        given = {a: vals[i] for i, a in enumerate(c.agents)}
+        rows = self._near(given)
+        if self._rows is not None:
+            rows = np.union1d(rows, self._rows)
+        limit = c.settings.interaction_limit_k
+        out: dict[str, np.ndarray] | None = None
+        for k in range(1, self.max_passes + 1):
+            z = cp.Variable(vals.shape, name="z_scaled")
+            cons, _ = c.constraints({a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, interaction_rows=rows)
+            problem = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons)
+            status = _solve(problem, self.solver)
+            if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
+                out = self._fall_back(v, f"pass {k} with {rows.size} rows: {status}")
+                break
+            cand = {a: self.scale * np.asarray(z.value[i], dtype=np.float64) for i, a in enumerate(c.agents)}
+            rep = c.evaluate(cand)
+            dist = rep.disturbance_k.ravel()
+            violated = np.setdiff1d(np.flatnonzero(dist > limit + self.FEAS_TOL_K), rows)
+            self.last_passes, self.last_rows = k, int(rows.size)
+            if violated.size == 0:
+                self.last_feasible = True
+                self._rows = np.union1d(rows, np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
+                out = cand
+                break
+            rows = np.union1d(np.union1d(rows, violated), np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
+        if out is None:
+            out = self._fall_back(v, f"rows still violated after {self.max_passes} passes")
+        self.last_ms = (time.perf_counter() - t0) * 1e3
+        log.debug("active-set projection: %d passes, %d of %d rows", self.last_passes, self.last_rows, c.n_wells * c.N)
+        return out
+
+
 #: Clarabel tolerances tighter than its defaults (1e-8): the projections and
 #: finishes are small, and their answers are compared at 1e-6.
 CLARABEL_OPTS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}
@@ -675,6 +800,8 @@ __all__ = [
     "Binding",
     "WellSet",
     "Projection",
+    "ActiveSetProjection",
+    "ACTIVE_SET_MIN_WELLS",
     "held_energy_gj",
     "balance_windows",
     "max_balance_rows",

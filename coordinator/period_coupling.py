@@ -21,7 +21,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext
-from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection, WellSet
+from coordinator.constraints import (
+    ACTIVE_SET_MIN_WELLS,
+    ActiveSetProjection,
+    CouplingReport,
+    CouplingSet,
+    CouplingSettings,
+    Projection,
+    WellSet,
+)
 from grid.errors import ConfigError, GridError, require_finite_array
 from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan
@@ -48,7 +56,7 @@ class CouplingCache:
 
     def __init__(self) -> None:
         self.coupling: CouplingSet | None = None
-        self._projection: Projection | None = None
+        self._projection: Projection | ActiveSetProjection | None = None
         self.rebuilds = 0
 
     def for_period(self, ctx: PeriodContext) -> CouplingSet:
@@ -76,11 +84,16 @@ class CouplingCache:
         return self.coupling
 
     @property
-    def projection(self) -> Projection:
+    def projection(self) -> Projection | ActiveSetProjection:
+        """The ADMM projection: the whole QP below ``ACTIVE_SET_MIN_WELLS`` wells, by
+        constraint generation from there on (the same point, fewer rows per solve)."""
         if self._projection is None:
             if self.coupling is None:
                 raise ConfigError("coupling set", None, "for_period() before the projection")
-            self._projection = Projection(self.coupling)
+            if self.coupling.n_wells >= ACTIVE_SET_MIN_WELLS:
+                self._projection = ActiveSetProjection(self.coupling)
+            else:
+                self._projection = Projection(self.coupling)
         return self._projection
 
 
