@@ -26,9 +26,13 @@ a size not done in time is reported as such, with the bound): the coupling
 set's build, the evaluation of a set of plans, the projection's build, its
 first solve (which compiles the problem) and its solve in a second round,
 the dual and residual updates, and the coordinator's CPU per round
-(projection + evaluation + updates). The round's projection is also split
-into the solver's own time (Clarabel's clock) and the rest (cvxpy re-using
-the compiled DPP problem, unpacking), with the solver's iterations. With ``--finish`` also a whole period
+(projection + evaluation + updates). The projection is the one the
+coordinator uses at that size (from ``ACTIVE_SET_MIN_WELLS`` wells on
+:class:`coordinator.constraints.ActiveSetProjection`, with its passes and
+rows); up to ``--old-max-buildings`` also the whole QP of before (first and
+second solve, the second split into the solver's own time and the rest:
+cvxpy re-using the compiled DPP problem, unpacking) and the largest
+difference between the two answers. With ``--finish`` also a whole period
 (ADMM rounds, then the finish's joint convex solve). Then the growth
 exponent of the CPU per round against buildings.
 
@@ -106,9 +110,9 @@ def lattice_interaction(n: int) -> Interaction:
     return Interaction(tuple(ids), tuple(owners), tuple(kinds), g)
 
 
-def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool) -> dict[str, Any]:
+def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: int) -> dict[str, Any]:
     """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period)."""
-    from coordinator.constraints import CouplingSet, CouplingSettings, Projection, WellSet
+    from coordinator.constraints import ActiveSetProjection, CouplingSet, CouplingSettings, Projection, WellSet
 
     agents = [f"b{i + 1:04d}" for i in range(n)]
     own = {a: plan_from_solution(a, tmpl[i % TEMPLATES][0], loss_a=PHYSICAL.loss_a) for i, a in enumerate(agents)}
@@ -130,27 +134,47 @@ def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool) -> dict[st
     cs.evaluate(x)
     out["evaluate_ms"] = round((time.perf_counter() - t) * 1e3, 2)
     w = {a: np.zeros(HORIZON) for a in agents}
-    t = time.perf_counter()
-    proj = Projection(cs)
-    out["projection_build_s"] = round(time.perf_counter() - t, 3)
+    # the path the coordinator takes from ACTIVE_SET_MIN_WELLS wells on: constraint generation
+    active = ActiveSetProjection(cs)
     c0 = time.process_time()
-    z = proj.project({a: x[a] + w[a] for a in agents})
-    out["projection_first_s"] = round(time.process_time() - c0, 3)  # compiles the problem once
+    z = active.project({a: x[a] + w[a] for a in agents})
+    out["active_first_s"] = round(time.process_time() - c0, 3)
+    out["active_first_passes"], out["active_first_rows"] = active.last_passes, active.last_rows
     # a second round: the agents moved half-way to their targets
     x2 = {a: 0.5 * (x[a] + z[a] - w[a]) for a in agents}
     c0 = time.process_time()
-    w0 = time.perf_counter()
-    z2 = proj.project({a: x2[a] + w[a] for a in agents})
-    out["projection_round_s"] = round(time.process_time() - c0, 3)
-    # where a round's projection goes: the solver itself (Clarabel's own clock, wall) against
-    # cvxpy's re-use of the compiled problem and the unpacking (the rest of the round's wall time)
-    stats = proj._hard.solver_stats
-    wall = time.perf_counter() - w0
-    solver_s = float(stats.solve_time) if stats is not None and stats.solve_time is not None else None
-    out["projection_round_wall_s"] = round(wall, 3)
-    out["projection_solver_wall_s"] = round(solver_s, 3) if solver_s is not None else None
-    out["projection_cvxpy_wall_s"] = round(wall - solver_s, 3) if solver_s is not None else None
-    out["projection_solver_iterations"] = stats.num_iters if stats is not None else None
+    z2 = active.project({a: x2[a] + w[a] for a in agents})
+    out["active_round_s"] = round(time.process_time() - c0, 3)
+    out["active_round_passes"], out["active_round_rows"] = active.last_passes, active.last_rows
+    out["interaction_rows"] = cs.n_wells * HORIZON
+    out["active_fallbacks"] = active.fallbacks
+    out["projection_round_s"] = out["active_round_s"]
+    # the whole QP (the path of before, and of small cities), up to --old-max-buildings
+    if n <= old_max:
+        t = time.perf_counter()
+        proj = Projection(cs)
+        out["projection_build_s"] = round(time.perf_counter() - t, 3)
+        c0 = time.process_time()
+        z_old = proj.project({a: x[a] + w[a] for a in agents})
+        out["old_first_s"] = round(time.process_time() - c0, 3)  # compiles the problem once
+        c0 = time.process_time()
+        w0 = time.perf_counter()
+        z2_old = proj.project({a: x2[a] + w[a] for a in agents})
+        out["old_round_s"] = round(time.process_time() - c0, 3)
+        # where a round's projection goes: the solver itself (Clarabel's own clock, wall) against
+        # cvxpy's re-use of the compiled problem and the unpacking (the rest of the round's wall time)
+        stats = proj._hard.solver_stats
+        wall = time.perf_counter() - w0
+        solver_s = float(stats.solve_time) if stats is not None and stats.solve_time is not None else None
+        out["old_round_wall_s"] = round(wall, 3)
+        out["old_solver_wall_s"] = round(solver_s, 3) if solver_s is not None else None
+        out["old_cvxpy_wall_s"] = round(wall - solver_s, 3) if solver_s is not None else None
+        out["old_solver_iterations"] = stats.num_iters if stats is not None else None
+        diff = max(float(np.max(np.abs(z_old[a] - z[a]))) for a in agents)
+        diff2 = max(float(np.max(np.abs(z2_old[a] - z2[a]))) for a in agents)
+        out["active_vs_old_max_abs_gj"] = float(f"{max(diff, diff2):.3g}")
+    else:
+        out["old_round_s"] = None
     c0 = time.process_time()
     for a in agents:  # the dual and residual updates of one round (coordinator/admm.py)
         w[a] = w[a] + x2[a] - z2[a]
@@ -194,9 +218,9 @@ def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool) -> dict[st
     return out
 
 
-def child(n: int, finish: bool) -> None:
+def child(n: int, finish: bool, old_max: int) -> None:
     """One size in this process; prints its figures as JSON."""
-    print(json.dumps(one_size(n, templates(), finish)), flush=True)
+    print(json.dumps(one_size(n, templates(), finish, old_max)), flush=True)
 
 
 def main() -> None:
@@ -204,16 +228,20 @@ def main() -> None:
     ap.add_argument("--sizes", default="100,300,1000")
     ap.add_argument("--timeout-s", type=float, default=900.0, help="per size; a size not done in time is reported so")
     ap.add_argument("--finish", action="store_true", help="also play a whole period (rounds and the finish)")
+    ap.add_argument(
+        "--old-max-buildings", type=int, default=300, help="also time the whole QP (the old path) up to this size"
+    )
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        child(args.one, args.finish)
+        child(args.one, args.finish, args.old_max_buildings)
         return
     sizes = [int(x) for x in args.sizes.split(",")]
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}", flush=True)
     rows: list[dict[str, Any]] = []
     for n in sizes:
-        cmd = [sys.executable, __file__, "--one", str(n)] + (["--finish"] if args.finish else [])
+        cmd = [sys.executable, __file__, "--one", str(n), "--old-max-buildings", str(args.old_max_buildings)]
+        cmd += ["--finish"] if args.finish else []
         t0 = time.perf_counter()
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout_s)
@@ -232,15 +260,23 @@ def main() -> None:
         xs = np.log([r["buildings"] for r in ok])
         ys = np.log([r["cpu_per_round_s"] for r in ok])
         exponent = round(float(np.polyfit(xs, ys, 1)[0]), 3)
+    ok_old = [r for r in rows if r.get("old_round_s")]
+    exponent_old = None
+    if len(ok_old) >= 2:
+        xs = np.log([r["buildings"] for r in ok_old])
+        ys = np.log([r["old_round_s"] for r in ok_old])
+        exponent_old = round(float(np.polyfit(xs, ys, 1)[0]), 3)
     by = {r["buildings"]: r for r in rows}
     print(
         json.dumps(
             {
                 "cpu_per_round_s": {str(n): by[n].get("cpu_per_round_s") for n in by},
                 "projection_round_s": {str(n): by[n].get("projection_round_s") for n in by},
+                "old_projection_round_s": {str(n): by[n].get("old_round_s") for n in by},
                 "cpu_per_round_s_1000": by.get(1000, {}).get("cpu_per_round_s"),
                 "timed_out": [n for n in by if "timeout_s" in by[n]],
                 "growth_exponent_cpu_per_round": exponent,
+                "growth_exponent_old_projection": exponent_old,
             }
         )
     )
