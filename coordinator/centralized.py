@@ -176,17 +176,18 @@ def _attempt(
     local_cons = [c for b in blocks.values() for c in b.constraints]
     integer = any(b.integer for b in blocks.values())
     coup, _ = coupling.constraints(energy, margin_rel=margin_rel)
-    status, solver_status = _run(cp.Problem(cp.Minimize(objective), local_cons + coup), integer, mip_gap, time_limit_s)
+    problem = cp.Problem(cp.Minimize(objective), local_cons + coup)
+    status, solver_status = _run(problem, integer, mip_gap, time_limit_s, once=True)
     if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return _Attempt(blocks, status, solver_status, False, "")
     coup_s, viol = coupling.constraints(energy, slack=True, margin_rel=margin_rel)
     p1 = cp.Problem(cp.Minimize(viol), local_cons + coup_s)
-    st1, ss1 = _run(p1, integer, mip_gap, time_limit_s)
+    st1, ss1 = _run(p1, integer, mip_gap, time_limit_s, once=True)
     if st1 not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         return _Attempt(blocks, st1, f"least-violation stage: {ss1}", True, "")
     best = max(0.0, float(p1.value))
     p2 = cp.Problem(cp.Minimize(objective), local_cons + coup_s + [viol <= best * (1 + 1e-6) + 1e-9])
-    status, solver_status = _run(p2, integer, mip_gap, time_limit_s)
+    status, solver_status = _run(p2, integer, mip_gap, time_limit_s, once=True)
     what = "binaries" if binaries is not None else "local problems"
     return _Attempt(
         blocks,
@@ -403,16 +404,25 @@ def _add_rows(model: Model, x: list[Variable], a: sp.csr_matrix, b: np.ndarray, 
         r += m
 
 
-def _run(problem: cp.Problem, integer: bool, mip_gap: float, time_limit_s: float) -> tuple[str, str]:
+def _run(
+    problem: cp.Problem, integer: bool, mip_gap: float, time_limit_s: float, *, once: bool = False
+) -> tuple[str, str]:
+    """Solve; ``once`` for a problem solved a single time: its Parameters (the coupling set's
+    per-period values) are taken as constants (``ignore_dpp``). Compiling the parametrised
+    form is only worth it for a re-solve, and for the joint problem of a city it is what
+    costs memory: at 30 buildings the fixed-binary finish peaked at 686 MB compiled with its
+    Parameters against 248 MB as constants; at 100 buildings the coordinator reached 12 GB."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             if integer:
                 problem.solve(
-                    solver=DisaggregatedScip(), scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s}
+                    solver=DisaggregatedScip(),
+                    ignore_dpp=once,
+                    scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s},
                 )
             else:
-                problem.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
+                problem.solve(solver=cp.CLARABEL, ignore_dpp=once, **CLARABEL_OPTS)
     except cp.error.SolverError as exc:
         log.warning("joint problem: solver failed: %s", exc)
         return "solver_error", str(exc)[:200]
