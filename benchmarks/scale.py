@@ -94,18 +94,10 @@ ROLES = ("launcher", "router", "recorder", "live_view", "aquifer", "coordinator"
 
 def smaps_mb(pid: int) -> tuple[float, float] | None:
     """(PSS, RSS) of a process [MB] from ``/proc/<pid>/smaps_rollup``; None when unreadable."""
-    try:
-        text = Path(f"/proc/{pid}/smaps_rollup").read_text()
-    except OSError:
-        return None
-    vals: dict[str, float] = {}
-    for line in text.splitlines():
-        parts = line.split()
-        if len(parts) >= 2 and parts[0] in ("Rss:", "Pss:"):
-            vals[parts[0][:-1]] = float(parts[1]) / 1024.0
-    if "Pss" not in vals or "Rss" not in vals:
-        return None
-    return vals["Pss"], vals["Rss"]
+    from agents.host import memory_mb  # the agent host's own reading (RSS, PSS)
+
+    mem = memory_mb(pid)
+    return None if mem is None else (mem[1], mem[0])
 
 
 def role_of(cmd: list[str], parent_role: str | None) -> str:
