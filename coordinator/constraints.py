@@ -445,11 +445,10 @@ class CouplingSet:
 
         ``margin_rel`` tightens each limit by that fraction of its scale (the
         exact finish keeps a solver-tolerance margin). ``interaction_rows``
-        (flat indices ``well * N + step``, hard constraints only) keeps only
-        those interaction rows (:class:`ActiveSetProjection`); None keeps all.
+        (flat indices ``well * N + step``) keeps only those interaction rows
+        (:class:`ActiveSetProjection`; with ``slack`` each kept row has its own
+        slack); None keeps all.
         """
-        if interaction_rows is not None and slack:
-            raise ConfigError("interaction_rows", "with slack", "a row selection of the hard constraints only")
         import cvxpy as cp
 
         s = self.settings
@@ -476,7 +475,11 @@ class CouplingSet:
             limit = s.interaction_limit_k * (1.0 - margin_rel)
             if interaction_rows is not None:
                 rows = np.asarray(interaction_rows, dtype=int)
-                if rows.size:
+                if rows.size and slack:
+                    sl = cp.Variable(rows.size, nonneg=True, name="interaction_slack")
+                    cons.append(cp.vec(dist, order="C")[rows] <= limit + sl)
+                    viol.append(cp.sum(sl) / s.interaction_limit_k)
+                elif rows.size:
                     cons.append(cp.vec(dist, order="C")[rows] <= limit)
             elif slack:
                 sl = cp.Variable((self.n_wells, N), nonneg=True, name="interaction_slack")
@@ -692,13 +695,22 @@ class ActiveSetProjection:
     :meth:`CouplingSet.evaluate`, adds the violated ones and solves again
     until none is violated (``FEAS_TOL_K``). The answer of a relaxation that
     satisfies every row is the projection onto the whole set: the same point
-    as :class:`Projection`, to the solver's tolerance. When a pass is not
-    optimal (an empty set, a solver failure), the whole problem is solved by
-    :class:`Projection` as before (its least-violating point included).
+    as :class:`Projection`, to the solver's tolerance. When the kept rows (or
+    the balance, whose rows are always kept) cannot all hold, the same rows
+    are solved with a slack each, in :class:`Projection`'s two stages (least
+    normalized violation, then the closest point with it), and rows left out
+    are added while the answer violates them: a left-out row that holds at the
+    relaxation's answer needs no slack, so that answer is the whole problem's
+    least-violating point. Each pass builds its problem anew, compiled with
+    its Parameters as constants. When a pass fails otherwise (a solver
+    failure), the whole problem is solved by :class:`Projection` as before.
     """
 
     #: rows violated by more than this count as violated [K]
     FEAS_TOL_K = 1e-9
+    #: an empty set whose least-violating point needs more than this share of the rows is
+    #: solved whole (its passes would cost more than the whole problem)
+    RELAXED_MAX_ROW_SHARE = 0.5
 
     def __init__(
         self, coupling: CouplingSet, solver: str = "CLARABEL", energy_scale_gj: float = 100.0, max_passes: int = 8
@@ -736,6 +748,43 @@ class ActiveSetProjection:
         self._rows = None
         return out
 
+    def _point(self, z: cp.Variable) -> dict[str, np.ndarray]:
+        value = np.asarray(z.value, dtype=np.float64)
+        return {a: self.scale * value[i] for i, a in enumerate(self.coupling.agents)}
+
+    def _closest(self, rows: np.ndarray) -> dict[str, np.ndarray] | str:
+        """The closest point meeting the kept rows and the balance, or the solver's status."""
+        import cvxpy as cp
+
+        c = self.coupling
+        z = cp.Variable(self.v.shape, name="z_scaled")
+        cons, _ = c.constraints({a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, interaction_rows=rows)
+        status = _solve(cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons), self.solver, once=True)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
+            return status
+        return self._point(z)
+
+    def _least_violating(self, rows: np.ndarray) -> dict[str, np.ndarray] | str:
+        """:class:`Projection`'s two stages on the kept rows: the smallest normalized violation,
+        then the closest point with it; or the failing stage's status."""
+        import cvxpy as cp
+
+        c = self.coupling
+        z = cp.Variable(self.v.shape, name="z_lv_scaled")
+        cons, viol = c.constraints(
+            {a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, slack=True, interaction_rows=rows
+        )
+        first = cp.Problem(cp.Minimize(viol), cons)
+        status = _solve(first, self.solver, once=True)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return f"least violation: {status}"
+        cap = max(0.0, float(first.value)) * (1.0 + 1e-6) + 1e-9
+        second = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons + [viol <= cap])
+        status = _solve(second, self.solver, once=True)
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
+            return f"closest least-violating point: {status}"
+        return self._point(z)
+
     def project(self, v: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
         """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
         import cvxpy as cp
@@ -750,23 +799,36 @@ class ActiveSetProjection:
             rows = np.union1d(rows, self._rows)
         limit = c.settings.interaction_limit_k
         out: dict[str, np.ndarray] | None = None
+        relaxed = False  # the kept rows (or the balance) cannot all hold: the least-violating point
         for k in range(1, self.max_passes + 1):
-            z = cp.Variable(vals.shape, name="z_scaled")
-            cons, _ = c.constraints({a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, interaction_rows=rows)
-            problem = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons)
-            status = _solve(problem, self.solver)
-            if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
-                out = self._fall_back(v, f"pass {k} with {rows.size} rows: {status}")
+            if relaxed and rows.size > self.RELAXED_MAX_ROW_SHARE * c.n_wells * c.N:
+                # most rows violated at the least-violating point: the whole problem is cheaper
+                out = self._fall_back(v, f"pass {k}: least-violating point needs {rows.size} rows")
                 break
-            cand = {a: self.scale * np.asarray(z.value[i], dtype=np.float64) for i, a in enumerate(c.agents)}
+            if relaxed:
+                cand_or_status = self._least_violating(rows)
+            else:
+                cand_or_status = self._closest(rows)
+            if isinstance(cand_or_status, str):
+                if not relaxed and cand_or_status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+                    relaxed = True  # the same rows again, each with its slack
+                    cand_or_status = self._least_violating(rows)
+                if isinstance(cand_or_status, str):
+                    out = self._fall_back(v, f"pass {k} with {rows.size} rows: {cand_or_status}")
+                    break
+            cand = cand_or_status
             rep = c.evaluate(cand)
             dist = rep.disturbance_k.ravel()
             violated = np.setdiff1d(np.flatnonzero(dist > limit + self.FEAS_TOL_K), rows)
             self.last_passes, self.last_rows = k, int(rows.size)
             if violated.size == 0:
-                self.last_feasible = True
+                # every row left out holds: the point of the whole problem (the kept rows'
+                # problem is a relaxation of it, and its answer is feasible for the whole)
+                self.last_feasible = not relaxed
                 self._rows = np.union1d(rows, np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
                 out = cand
+                if relaxed:
+                    log.info("coupling set empty this period: least-violating projection (%d rows kept)", rows.size)
                 break
             rows = np.union1d(np.union1d(rows, violated), np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
         if out is None:
@@ -781,11 +843,13 @@ class ActiveSetProjection:
 CLARABEL_OPTS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}
 
 
-def _solve(problem: cp.Problem, solver: str) -> str:
+def _solve(problem: cp.Problem, solver: str, once: bool = False) -> str:
+    """Solve; ``once`` for a problem built for a single solve: its Parameters are taken as
+    constants (``ignore_dpp``), which compiles faster and in far less memory."""
     import cvxpy as cp
 
     try:
-        problem.solve(solver=solver, **(CLARABEL_OPTS if solver == "CLARABEL" else {}))
+        problem.solve(solver=solver, ignore_dpp=once, **(CLARABEL_OPTS if solver == "CLARABEL" else {}))
     except cp.error.SolverError as exc:
         log.warning("%s failed: %s", solver, exc)
         return "solver_error"

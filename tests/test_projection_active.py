@@ -117,13 +117,48 @@ def test_history_and_offsets() -> None:
 
 
 def test_empty_coupling_set_gives_the_least_violating_point_as_before() -> None:
+    """Offsets above the limit: no point meets every row; the same least-violating point,
+    found on the kept rows with a slack each (no fall-back to the whole problem)."""
     cs, v = _city(n=16, seed=3, offset_k=0.6)
     active = ActiveSetProjection(cs)
     z = active.project(v)
     ref = Projection(cs)
     zr = ref.project(v)
-    assert active.fallbacks == 1 and not active.last_feasible and not ref.last_feasible
-    assert _max_diff_gj(z, zr) <= 1e-9
+    assert active.fallbacks == 0 and not active.last_feasible and not ref.last_feasible
+    assert _max_diff_gj(z, zr) <= TOL_GJ
+    assert all(np.all(np.isfinite(x)) for x in z.values())
+
+
+def _least_violation_objective(cs: CouplingSet, z: dict[str, np.ndarray]) -> float:
+    """The first stage's objective: every row's violation over its limit, summed."""
+    rep = cs.evaluate(z)
+    limit, tol = cs.settings.interaction_limit_k, cs.settings.balance_tolerance_gj
+    inter = float(np.clip(rep.disturbance_k - limit, 0.0, None).sum()) / limit
+    return inter + sum(max(0.0, abs(x) - tol) for _, x in rep.balance_values_gj) / max(tol, 1.0)
+
+
+def _distance(z: dict[str, np.ndarray], v: dict[str, np.ndarray]) -> float:
+    return float(sum(np.sum((z[a] - v[a]) ** 2) for a in v))
+
+
+@pytest.mark.parametrize("limit_k", [0.5, 5.0])
+def test_a_balance_beyond_repair_gives_a_least_violating_point_as_good_as_the_whole_problem(limit_k) -> None:
+    """The yearly balance's history far beyond its tolerance (the city-100 case: the first
+    pass is infeasible with the balance rows alone). The least-violating point is defined up
+    to the solver's tolerance on a flat optimal face (the two answers can lie hundreds of GJ
+    apart with the same violation), so the test compares the two stages' objectives: the
+    violation within 1e-3 of the whole problem's, the distance no larger than 1e-3 above."""
+    cs, v = _city(n=30, seed=4, limit_k=limit_k)
+    cs.set_period(5, {a: 0.99 for a in cs.agents}, {a: [20000.0] * 5 for a in cs.agents})
+    ref = Projection(cs)
+    zr = ref.project(v)
+    active = ActiveSetProjection(cs)
+    z = active.project(v)
+    assert not ref.last_feasible and not active.last_feasible
+    best = _least_violation_objective(cs, zr)
+    assert best > 1.0  # really beyond repair
+    assert _least_violation_objective(cs, z) <= best * (1 + 1e-3)
+    assert _distance(z, v) <= _distance(zr, v) * (1 + 1e-3)
     assert all(np.all(np.isfinite(x)) for x in z.values())
 
 
