@@ -218,6 +218,16 @@ def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: i
     return out
 
 
+def growth_exponent(rows: list[dict[str, Any]], key: str) -> float | None:
+    """Slope of log(rows[key]) against log(buildings) over the sizes that have it (None below two)."""
+    ok = [r for r in rows if r.get(key)]
+    if len(ok) < 2:
+        return None
+    xs = np.log([r["buildings"] for r in ok])
+    ys = np.log([r[key] for r in ok])
+    return round(float(np.polyfit(xs, ys, 1)[0]), 3)
+
+
 def child(n: int, finish: bool, old_max: int) -> None:
     """One size in this process; prints its figures as JSON."""
     print(json.dumps(one_size(n, templates(), finish, old_max)), flush=True)
@@ -254,18 +264,8 @@ def main() -> None:
         r["load_1min"] = round(os.getloadavg()[0], 1)
         rows.append(r)
         print(json.dumps(r), flush=True)
-    ok = [r for r in rows if r.get("cpu_per_round_s")]
-    exponent = None
-    if len(ok) >= 2:
-        xs = np.log([r["buildings"] for r in ok])
-        ys = np.log([r["cpu_per_round_s"] for r in ok])
-        exponent = round(float(np.polyfit(xs, ys, 1)[0]), 3)
-    ok_old = [r for r in rows if r.get("old_round_s")]
-    exponent_old = None
-    if len(ok_old) >= 2:
-        xs = np.log([r["buildings"] for r in ok_old])
-        ys = np.log([r["old_round_s"] for r in ok_old])
-        exponent_old = round(float(np.polyfit(xs, ys, 1)[0]), 3)
+    exponent = growth_exponent(rows, "cpu_per_round_s")
+    exponent_old = growth_exponent(rows, "old_round_s")
     by = {r["buildings"]: r for r in rows}
     print(
         json.dumps(
