@@ -33,7 +33,10 @@ rows); up to ``--old-max-buildings`` also the whole QP of before (first and
 second solve, the second split into the solver's own time and the rest:
 cvxpy re-using the compiled DPP problem, unpacking) and the largest
 difference between the two answers. With ``--finish`` also a whole period
-(ADMM rounds, then the finish's joint convex solve). Then the growth
+(ADMM rounds, then the finish's joint convex solve), and the finish alone on
+the last round's plans by constraint generation and (up to
+``--old-max-buildings``) as the whole problem, CPU, cost and whether the plans
+are least-violating. Then the growth
 exponent of the CPU per round against buildings.
 
     python benchmarks/coordinator_scale.py [--sizes 100,300,1000] [--timeout-s 900] [--finish]
@@ -112,6 +115,7 @@ def lattice_interaction(n: int) -> Interaction:
 
 def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: int) -> dict[str, Any]:
     """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period)."""
+    from coordinator.centralized import solve_joint
     from coordinator.constraints import ActiveSetProjection, CouplingSet, CouplingSettings, Projection, WellSet
 
     agents = [f"b{i + 1:04d}" for i in range(n)]
@@ -215,6 +219,22 @@ def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: i
         out["period_with_finish_cpu_s"] = round(time.process_time() - c0, 2)
         out["period_rounds"] = run.rounds
         out["period_note"] = run.decision.note[:90]
+        # the finish alone on the last round's plans: by constraint generation (the path from
+        # ACTIVE_SET_MIN_WELLS wells on) and, up to --old-max-buildings, the whole problem
+        coupling = admm.coupling
+        assert coupling is not None
+        start = {a: np.asarray(last[a].energy_in_gj) for a in agents}
+        for name, generate in (("finish_generated", True), ("finish_whole", False)):
+            if not generate and n > old_max:
+                out[f"{name}_s"] = None
+                continue
+            c0 = time.process_time()
+            sol = solve_joint(
+                problems, coupling, fix_binaries=True, start_energy_gj=start, constraint_generation=generate
+            )
+            out[f"{name}_s"] = round(time.process_time() - c0, 2)
+            out[f"{name}_cost"] = round(sol.total_cost, 4)
+            out[f"{name}_least_violating"] = sol.least_violating
     return out
 
 

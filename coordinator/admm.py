@@ -343,6 +343,7 @@ class AdmmCoordination:
                 binaries=binaries,
                 mip_gap=self.settings.mip_gap,
                 time_limit_s=self.settings.time_limit_s,
+                start_energy_gj={a: np.asarray(p.energy_in_gj, dtype=float) for a, p in rnd.plans.items()},
             )
         except GridError as exc:
             return self._safe_fallback(rnd, f"the finish found no answer ({exc})")

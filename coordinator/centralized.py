@@ -45,7 +45,14 @@ from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_d
 from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
-from coordinator.constraints import CLARABEL_OPTS, CouplingReport, CouplingSet
+from coordinator.constraints import (
+    ACTIVE_NEAR_REL,
+    ACTIVE_SET_MIN_WELLS,
+    CLARABEL_OPTS,
+    ActiveSetProjection,
+    CouplingReport,
+    CouplingSet,
+)
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
@@ -167,20 +174,23 @@ def _attempt(
     mip_gap: float,
     time_limit_s: float,
     margin_rel: float,
+    interaction_rows: np.ndarray | None = None,
 ) -> _Attempt:
-    """Stack, solve; when the coupling makes it infeasible, the least-violating answer."""
+    """Stack, solve; when the coupling makes it infeasible, the least-violating answer.
+
+    ``interaction_rows`` keeps only those interaction rows (:func:`_attempt_generated`)."""
     blocks = {a: _Block(a, pa, None if binaries is None else binaries[a]) for a, pa in arrays.items()}
     energy: dict[str, cp.Expression] = {a: b.energy for a, b in blocks.items()}
     energy.update({a: cp.Constant(np.asarray(e, dtype=float)) for a, e in energy_fixed.items()})
     objective = sum((b.pa.objective_scale / OBJECTIVE_UNIT) * b.objective for b in blocks.values())
     local_cons = [c for b in blocks.values() for c in b.constraints]
     integer = any(b.integer for b in blocks.values())
-    coup, _ = coupling.constraints(energy, margin_rel=margin_rel)
+    coup, _ = coupling.constraints(energy, margin_rel=margin_rel, interaction_rows=interaction_rows)
     problem = cp.Problem(cp.Minimize(objective), local_cons + coup)
     status, solver_status = _run(problem, integer, mip_gap, time_limit_s, once=True)
     if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return _Attempt(blocks, status, solver_status, False, "")
-    coup_s, viol = coupling.constraints(energy, slack=True, margin_rel=margin_rel)
+    coup_s, viol = coupling.constraints(energy, slack=True, margin_rel=margin_rel, interaction_rows=interaction_rows)
     p1 = cp.Problem(cp.Minimize(viol), local_cons + coup_s)
     st1, ss1 = _run(p1, integer, mip_gap, time_limit_s, once=True)
     if st1 not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
@@ -196,6 +206,56 @@ def _attempt(
         True,
         f"coupling infeasible with these {what}: least-violating plans (normalized violation {best:.4g})",
     )
+
+
+#: passes of the finish's constraint generation before the whole problem is solved
+FINISH_MAX_PASSES = 6
+
+
+def _attempt_generated(
+    arrays: Mapping[str, ProblemArrays],
+    coupling: CouplingSet,
+    energy_fixed: Mapping[str, np.ndarray],
+    binaries: Mapping[str, np.ndarray],
+    time_limit_s: float,
+    margin_rel: float,
+    start_energy_gj: Mapping[str, np.ndarray] | None,
+) -> _Attempt:
+    """:func:`_attempt` with binaries fixed, by constraint generation on the interaction rows.
+
+    The way :class:`coordinator.constraints.ActiveSetProjection` projects: solve with
+    the interaction rows within ``ACTIVE_NEAR_REL`` of the limit at ``start_energy_gj``
+    (the round's plans) only, check every row of the answer exactly, add the violated
+    ones and solve again. A relaxation's answer that meets every row left out is the
+    whole problem's answer: the cheapest plans when the rows can hold; when they cannot,
+    the kept rows' least violation is the whole problem's (every left-out row has none
+    at that point) and the cheapest plans with it are the whole problem's too. After
+    ``FINISH_MAX_PASSES`` passes, or when a pass fails, the whole problem is solved.
+    """
+    limit = coupling.settings.interaction_limit_k
+    tight = limit * (1.0 - margin_rel)
+    n_rows = coupling.n_wells * coupling.N
+    rows = np.zeros(0, dtype=int)
+    if start_energy_gj is not None and all(a in start_energy_gj for a in coupling.agents):
+        dist0 = coupling.evaluate(start_energy_gj).disturbance_k.ravel()
+        rows = np.flatnonzero(dist0 >= limit * (1.0 - ACTIVE_NEAR_REL))
+    for k in range(1, FINISH_MAX_PASSES + 1):
+        if rows.size > ActiveSetProjection.RELAXED_MAX_ROW_SHARE * n_rows:
+            break
+        att = _attempt(arrays, coupling, energy_fixed, binaries, 0.0, time_limit_s, margin_rel, interaction_rows=rows)
+        if not _ok(att):
+            log.info("finish by constraint generation: pass %d (%d rows) %s", k, rows.size, att.status)
+            break
+        energies = {a: b.values()[1] for a, b in att.blocks.items()}
+        energies.update({a: np.asarray(e, dtype=float) for a, e in energy_fixed.items()})
+        dist = coupling.evaluate(energies).disturbance_k.ravel()
+        violated = np.setdiff1d(np.flatnonzero(dist > tight + ActiveSetProjection.FEAS_TOL_K), rows)
+        if violated.size == 0:
+            log.info("finish by constraint generation: %d passes, %d of %d interaction rows", k, rows.size, n_rows)
+            return att
+        rows = np.union1d(np.union1d(rows, violated), np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
+    log.info("finish by constraint generation: the whole problem instead (%d of %d rows)", rows.size, n_rows)
+    return _attempt(arrays, coupling, energy_fixed, binaries, 0.0, time_limit_s, margin_rel)
 
 
 class BinaryScreen:
@@ -245,6 +305,8 @@ def solve_joint(
     mip_gap: float = 1e-4,
     time_limit_s: float = 60.0,
     margin_rel: float = MARGIN_REL,
+    start_energy_gj: Mapping[str, np.ndarray] | None = None,
+    constraint_generation: bool | None = None,
 ) -> JointSolution:
     """Solve the stacked problem (see module doc).
 
@@ -255,7 +317,12 @@ def solve_joint(
     energy vector (an agent that missed the round: its last plan is kept as
     it is). The MIQP answer (SCIP) is polished: its binaries are fixed and
     the convex remainder solved again with Clarabel, whose answer meets the
-    coupling rows to ~1e-9 where SCIP's tolerances allow ~1e-4 GJ. Raises
+    coupling rows to ~1e-9 where SCIP's tolerances allow ~1e-4 GJ. From
+    ``ACTIVE_SET_MIN_WELLS`` wells on, the fixed-binary problem is solved by
+    constraint generation (:func:`_attempt_generated`), starting from the rows near
+    their limit at ``start_energy_gj`` (every agent's energy, e.g. the round's plans);
+    ``constraint_generation`` True / False takes that path / the whole problem at any
+    size. Raises
     :class:`SolverError` when no answer comes back at all.
     """
     fixed_energy_gj = dict(fixed_energy_gj or {})
@@ -275,7 +342,11 @@ def solve_joint(
     held = {a: fixed_energy_gj[a] for a in coupling.agents if a not in arrays}
     if fix_binaries:
         fixed = {a: np.asarray((binaries or {}).get(a, pa.bool_values), dtype=float) for a, pa in arrays.items()}
-        att = _attempt(arrays, coupling, held, fixed, mip_gap, time_limit_s, margin_rel)
+        generate = coupling.n_wells >= ACTIVE_SET_MIN_WELLS if constraint_generation is None else constraint_generation
+        if generate and coupling.n_wells:
+            att = _attempt_generated(arrays, coupling, held, fixed, time_limit_s, margin_rel, start_energy_gj)
+        else:
+            att = _attempt(arrays, coupling, held, fixed, mip_gap, time_limit_s, margin_rel)
     else:
         mip = _attempt(arrays, coupling, held, None, mip_gap, time_limit_s, margin_rel)
         if not _ok(mip):

@@ -456,7 +456,12 @@ class CouplingSet:
         par = self._parameters()
         cons: list[cp.Constraint] = []
         viol: list[cp.Expression] = []
-        if self.wells is not None and self.n_wells:
+        if self.wells is not None and self.n_wells and interaction_rows is not None:
+            limit = s.interaction_limit_k * (1.0 - margin_rel)
+            kept_cons, kept_viol = self._kept_rows(energy, par, np.asarray(interaction_rows, dtype=int), limit, slack)
+            cons += kept_cons
+            viol += kept_viol
+        elif self.wells is not None and self.n_wells:
             held = cp.Variable((self.n_wells, N), nonneg=True, name="held")
             large = self.n_wells >= SPARSE_MIN_WELLS
             if large:
@@ -473,15 +478,7 @@ class CouplingSet:
             g = self.wells.g_sparse() if large else self.wells.g_opposite_k_per_gj
             dist = g @ held + offset
             limit = s.interaction_limit_k * (1.0 - margin_rel)
-            if interaction_rows is not None:
-                rows = np.asarray(interaction_rows, dtype=int)
-                if rows.size and slack:
-                    sl = cp.Variable(rows.size, nonneg=True, name="interaction_slack")
-                    cons.append(cp.vec(dist, order="C")[rows] <= limit + sl)
-                    viol.append(cp.sum(sl) / s.interaction_limit_k)
-                elif rows.size:
-                    cons.append(cp.vec(dist, order="C")[rows] <= limit)
-            elif slack:
+            if slack:
                 sl = cp.Variable((self.n_wells, N), nonneg=True, name="interaction_slack")
                 cons.append(dist <= limit + sl)
                 viol.append(cp.sum(sl) / s.interaction_limit_k)
@@ -511,10 +508,68 @@ class CouplingSet:
         violation = (functools.reduce(operator.add, viol) if viol else cp.Constant(0.0)) if slack else None
         return cons, violation
 
+    def _kept_rows(
+        self,
+        energy: Mapping[str, cp.Expression],
+        par: dict[str, cp.Parameter],
+        rows: np.ndarray,
+        limit_k: float,
+        slack: bool,
+    ) -> tuple[list[cp.Constraint], list[cp.Expression]]:
+        """Only the interaction rows ``rows`` (flat ``well * N + step``), and only the held
+        energy they read.
+
+        A kept row (j, t) reads the held energy of the wells i with G[j, i] != 0 up to step t;
+        every other well's held energy appears in no other constraint and can always follow
+        its recursion, so it is left out, and so are the steps after the last kept one. The
+        rows are written as one sparse matrix on the kept wells' held energies. The same set
+        of points as the whole recursion with these rows; with no row kept there is no held
+        energy at all (the balance alone).
+        """
+        import cvxpy as cp
+        import scipy.sparse as sps
+
+        assert self.wells is not None
+        s, N = self.settings, self.N
+        if rows.size == 0:
+            return [], []
+        if rows.min() < 0 or rows.max() >= self.n_wells * N:
+            raise ConfigError("interaction_rows", (int(rows.min()), int(rows.max())), f"in [0, {self.n_wells * N})")
+        j_r, t_r = np.divmod(rows, N)
+        sub = self.wells.g_sparse()[j_r].tocoo()
+        sub.eliminate_zeros()
+        wells = np.unique(sub.col)
+        offset = par["offset"][j_r]
+        cons: list[cp.Constraint] = []
+        if wells.size:
+            steps = int(t_r.max()) + 1
+            held = cp.Variable((wells.size, steps), nonneg=True, name="held")
+            cons += self._held_recursion_sparse(held, energy, par, wells)
+            pos = np.full(self.n_wells, -1)
+            pos[wells] = np.arange(wells.size)
+            # held is (wells, steps); vec(held, order="C") has the column well * steps + step
+            coef = sps.csr_matrix(
+                (sub.data, (sub.row, pos[sub.col] * steps + t_r[sub.row])), shape=(rows.size, wells.size * steps)
+            )
+            dist = coef @ cp.vec(held, order="C") + offset
+        else:
+            dist = offset
+        if slack:
+            sl = cp.Variable(rows.size, nonneg=True, name="interaction_slack")
+            cons.append(dist <= limit_k + sl)
+            return cons, [cp.sum(sl) / s.interaction_limit_k]
+        cons.append(dist <= limit_k)
+        return cons, []
+
     def _held_recursion_sparse(
-        self, held: cp.Variable, energy: Mapping[str, cp.Expression], par: dict[str, cp.Parameter]
+        self,
+        held: cp.Variable,
+        energy: Mapping[str, cp.Expression],
+        par: dict[str, cp.Parameter],
+        wells: np.ndarray | None = None,
     ) -> list[cp.Constraint]:
-        """The held-energy recursion of every well as two vectorised constraints (large sets).
+        """The held-energy recursion of every well (or of ``wells``, indices into the well set,
+        for the steps ``held`` has) as two vectorised constraints (large sets).
 
         The same inequalities as the per-well loop, written with a sparse
         wells x agents share matrix, so that building the problem costs a
@@ -524,16 +579,24 @@ class CouplingSet:
         import scipy.sparse as sps
 
         assert self.wells is not None
-        s, N, nw, n = self.settings, self.N, self.n_wells, len(self.agents)
-        owner = np.asarray([self.index[b] for b in self.wells.building_ids])
-        share = np.asarray([s.warm_share if k == "warm" else -s.cold_share for k in self.wells.kinds])
+        s, n = self.settings, len(self.agents)
+        idx = np.arange(self.n_wells) if wells is None else np.asarray(wells, dtype=int)
+        nw, steps = int(held.shape[0]), int(held.shape[1])
+        owner = np.asarray([self.index[self.wells.building_ids[j]] for j in idx])
+        share = np.asarray([s.warm_share if self.wells.kinds[j] == "warm" else -s.cold_share for j in idx])
         p_share = sps.csr_matrix((share, (np.arange(nw), owner)), shape=(nw, n))
         p_owner = sps.csr_matrix((np.ones(nw), (np.arange(nw), owner)), shape=(nw, n))
-        e = cp.vstack([cp.reshape(energy[a], (1, N), order="C") for a in self.agents])
-        cons = [held[:, 0] >= par["held_start"] + p_share @ e[:, 0]]
-        if N > 1:
-            loss_w = cp.reshape(p_owner @ par["loss"], (nw, 1), order="C") @ np.ones((1, N - 1))
-            cons.append(held[:, 1:] >= cp.multiply(loss_w, held[:, : N - 1]) + p_share @ e[:, 1:])
+        e = cp.vstack(
+            [
+                cp.reshape(energy[a] if steps == self.N else energy[a][:steps], (1, steps), order="C")
+                for a in self.agents
+            ]
+        )
+        start = par["held_start"] if wells is None else par["held_start"][idx]
+        cons = [held[:, 0] >= start + p_share @ e[:, 0]]
+        if steps > 1:
+            loss_w = cp.reshape(p_owner @ par["loss"], (nw, 1), order="C") @ np.ones((1, steps - 1))
+            cons.append(held[:, 1:] >= cp.multiply(loss_w, held[:, : steps - 1]) + p_share @ e[:, 1:])
         return cons
 
     # -- exact evaluation --------------------------------------------------------
@@ -866,6 +929,7 @@ __all__ = [
     "Projection",
     "ActiveSetProjection",
     "ACTIVE_SET_MIN_WELLS",
+    "ACTIVE_NEAR_REL",
     "held_energy_gj",
     "balance_windows",
     "max_balance_rows",
