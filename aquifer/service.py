@@ -32,8 +32,9 @@
   The field after a restart equals the field without one. The MODFLOW 6
   backend cannot be checkpointed (its state lives in libmf6): it runs without.
 * Answers interaction queries on ``ates/<run>/aquifer/interaction`` with an
-  ``InteractionReply`` (G[j, i], K per GJ), computed once from unit-response
-  runs (:func:`aquifer.interaction.interaction_matrix`) and cached.
+  ``InteractionReply`` (G[j, i], K per GJ, its nonzeros in coordinate form),
+  computed once from unit-response runs (:func:`aquifer.interaction.interaction_matrix`)
+  and cached.
 """
 
 from __future__ import annotations
@@ -330,15 +331,21 @@ class AquiferService:
                 g = np.asarray(g, dtype=float)
                 if not np.all(np.isfinite(g)):
                     raise AquiferError("interaction coefficients hold NaN or infinite values")
-                self._interaction = m.InteractionReply(
-                    **self._env(-1),
+                # on the wire sparse: the coefficients beyond the thermal reach are exactly zero
+                self._interaction = m.InteractionReply.from_matrix(
+                    g,
                     well_ids=list(ids),
                     building_ids=[by_id[i].building_id for i in ids],
                     kinds=[by_id[i].kind for i in ids],
-                    g_k_per_gj=g.tolist(),
+                    **self._env(-1),
                 )
                 self._g_abs = np.abs(g)
-                log.info("interaction coefficients of %d wells in %.2f s", len(ids), time.perf_counter() - t0)
+                log.info(
+                    "interaction coefficients of %d wells (%d nonzero) in %.2f s",
+                    len(ids),
+                    len(self._interaction.g_k_per_gj),
+                    time.perf_counter() - t0,
+                )
             return self._interaction
 
     def _on_query(self, key: str, payload: bytes) -> list[tuple[str, bytes]]:

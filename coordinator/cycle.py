@@ -436,9 +436,7 @@ class Coordinator:
                 log.warning("invalid interaction reply: %s", exc)
                 continue
             log.info("interaction coefficients for %d wells in %.2f s", len(rep.well_ids), time.monotonic() - t0)
-            return Interaction(
-                tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), np.asarray(rep.g_k_per_gj, dtype=float)
-            )
+            return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), rep.g_dense_k_per_gj())
         if not quiet:
             self._notice(-1, "no interaction coefficients from the aquifer; interaction residuals are not reported")
         return None

@@ -193,12 +193,11 @@ class MessageChecks:
             if over_wells:
                 return f"bounds: well flows of {over_wells} beyond {well_lim:.6g} m3/h"
         elif isinstance(msg, m.InteractionReply):
+            # the coefficients' coordinates (lengths, indices within well_ids, no pair twice) are the schema's
             w = len(msg.well_ids)
-            if (
-                len(msg.building_ids) != w
-                or len(msg.kinds) != w
-                or len(msg.g_k_per_gj) != w
-                or any(len(row) != w for row in msg.g_k_per_gj)
-            ):
-                return f"horizon: interaction arrays are not {w} x {w}"
+            if len(msg.building_ids) != w or len(msg.kinds) != w:
+                return (
+                    f"horizon: interaction has {len(msg.building_ids)} building_ids and {len(msg.kinds)} kinds "
+                    f"for {w} well_ids"
+                )
         return None

@@ -30,13 +30,23 @@ import time
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from grid.errors import MessageError
 from grid.protocol.local_problem import LocalProblem
 
-#: Version of the message contract. Bumped on any incompatible change.
-SCHEMA_VERSION: Literal[1] = 1
+#: Version of the message contract, the one written. Bumped on any incompatible change.
+#: Version 1 messages are still decoded (version 1 sent ``InteractionReply`` dense; docs/protocol.md).
+SCHEMA_VERSION: Literal[2] = 2
 
 #: Root of every key expression: ``ates/<run_id>/...``.
 KEY_ROOT = "ates"
@@ -54,7 +64,7 @@ class Message(BaseModel):
     #: The message type's name, also the MCAP schema name.
     TYPE: ClassVar[str] = ""
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Literal[1, 2] = SCHEMA_VERSION
     sender: _Id
     run_id: _Id
     period: Annotated[int, Field(ge=-1)] = Field(description="period index k (-1 before the first)")
@@ -385,10 +395,19 @@ class AquiferField(Message):
 
 
 class InteractionReply(Message):
-    """aquifer (queryable) -> coordinator: interaction coefficients.
+    """aquifer (queryable) -> coordinator: interaction coefficients, sparse.
 
-    ``g_k_per_gj[j][i]`` = temperature change at well ``well_ids[j]`` per GJ
-    stored at well ``well_ids[i]``.
+    G[j, i] = temperature change at well ``well_ids[j]`` per GJ stored at well
+    ``well_ids[i]`` [K/GJ], in coordinate form: ``g_k_per_gj[n]`` is
+    G[``rows[n]``, ``cols[n]``]; every coefficient not listed is exactly zero
+    (the wells beyond the thermal reach). The schema rejects arrays of
+    different lengths, indices outside ``well_ids``, non-finite values and a
+    (row, col) pair listed twice. :meth:`g_dense_k_per_gj` and
+    :meth:`g_sparse_k_per_gj` give the matrix.
+
+    Schema version 1 sent G dense (``g_k_per_gj`` a list of ``len(well_ids)``
+    rows, no ``rows`` / ``cols``); that form is still accepted and converted on
+    validation, so old logs replay (docs/protocol.md).
     """
 
     TYPE: ClassVar[str] = "InteractionReply"
@@ -396,7 +415,134 @@ class InteractionReply(Message):
     well_ids: list[_Id]
     building_ids: list[_Id]
     kinds: list[Literal["warm", "cold"]]
-    g_k_per_gj: list[list[float]]
+    rows: list[Annotated[int, Field(ge=0)]] = Field(
+        default_factory=list, description="index j into well_ids of the well whose temperature changes"
+    )
+    cols: list[Annotated[int, Field(ge=0)]] = Field(
+        default_factory=list, description="index i into well_ids of the well that stores the energy"
+    )
+    g_k_per_gj: list[float] = Field(
+        default_factory=list, description="G[rows[n], cols[n]]: K at well j per GJ stored at well i (nonzeros)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _dense_v1(cls, data: Any) -> Any:
+        """The dense form of schema version 1 (``g_k_per_gj[j][i]``) to coordinates."""
+        if not isinstance(data, dict):
+            return data
+        g = data.get("g_k_per_gj")
+        if not isinstance(g, list) or not g or not isinstance(g[0], list):
+            return data
+        if "rows" in data or "cols" in data:
+            raise ValueError("g_k_per_gj: a dense matrix (list of rows) given with rows / cols")
+        ids = data.get("well_ids")
+        w = len(ids) if isinstance(ids, list) else -1
+        if len(g) != w or any(not isinstance(row, list) or len(row) != w for row in g):
+            raise ValueError(f"g_k_per_gj: the dense form is not {w} x {w} (one row and column per well)")
+        if any(type(x) not in (int, float) for row in g for x in row):  # no strings, booleans or nulls
+            raise ValueError("g_k_per_gj: the dense form holds an entry that is not a number")
+        try:
+            dense = np.array(g, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"g_k_per_gj: the dense form is not a matrix of numbers ({exc})") from None
+        if dense.shape != (w, w):
+            raise ValueError(f"g_k_per_gj: the dense form has shape {dense.shape}, not {w} x {w}")
+        j, i = np.nonzero(dense)  # NaN counts as nonzero: the float validation rejects it
+        return {**data, "rows": j.tolist(), "cols": i.tolist(), "g_k_per_gj": dense[j, i].tolist()}
+
+    @field_validator("rows", "cols")
+    @classmethod
+    def _index_in_range(cls, v: list[int], info: ValidationInfo) -> list[int]:
+        ids = info.data.get("well_ids")
+        if ids is not None and v and max(v) >= len(ids):
+            raise ValueError(f"{info.field_name}: index {max(v)} outside the {len(ids)} well_ids")
+        return v
+
+    @field_validator("g_k_per_gj")
+    @classmethod
+    def _coordinates(cls, v: list[float], info: ValidationInfo) -> list[float]:
+        rows, cols = info.data.get("rows"), info.data.get("cols")
+        if rows is None or cols is None:  # their own errors are reported
+            return v
+        if not len(rows) == len(cols) == len(v):
+            raise ValueError(
+                f"g_k_per_gj: rows, cols and g_k_per_gj must have equal lengths, got {len(rows)}, {len(cols)}, {len(v)}"
+            )
+        if v:
+            pairs = np.asarray(rows, dtype=np.int64) * (max(cols) + 1) + np.asarray(cols, dtype=np.int64)
+            uniq, counts = np.unique(pairs, return_counts=True)
+            if len(uniq) != len(pairs):
+                dup = int(uniq[np.argmax(counts > 1)])
+                jj, ii = divmod(dup, max(cols) + 1)
+                raise ValueError(f"g_k_per_gj: (row, col) = ({jj}, {ii}) listed more than once")
+        return v
+
+    @classmethod
+    def from_matrix(
+        cls,
+        g_k_per_gj: Any,
+        *,
+        well_ids: list[str],
+        building_ids: list[str],
+        kinds: list[str],
+        **envelope: Any,
+    ) -> InteractionReply:
+        """The reply of G (a dense array or a scipy.sparse matrix, wells x wells): its nonzeros."""
+        import scipy.sparse as sps
+
+        w = len(well_ids)
+        if sps.issparse(g_k_per_gj):
+            coo = sps.coo_matrix(g_k_per_gj)
+            coo.sum_duplicates()
+            shape, j, i, v = coo.shape, coo.row, coo.col, np.asarray(coo.data, dtype=float)
+            nz = v != 0.0
+            j, i, v = j[nz], i[nz], v[nz]
+        else:
+            g = np.asarray(g_k_per_gj, dtype=float)
+            if w == 0 and g.size == 0:
+                g = g.reshape(0, 0)
+            shape = g.shape
+            j, i = np.nonzero(g)
+            v = g[j, i]
+        if shape != (w, w):
+            raise MessageError(f"g_k_per_gj: shape {shape}, expected {w} x {w} (one row and column per well)")
+        if not np.all(np.isfinite(v)):
+            raise MessageError("g_k_per_gj: NaN or infinite coefficients")
+        return cls(
+            well_ids=list(well_ids),
+            building_ids=list(building_ids),
+            kinds=list(kinds),  # type: ignore[arg-type]  # validated by the model
+            rows=[int(x) for x in j],
+            cols=[int(x) for x in i],
+            g_k_per_gj=[float(x) for x in v],
+            **envelope,
+        )
+
+    @property
+    def n_wells(self) -> int:
+        return len(self.well_ids)
+
+    def g_dense_k_per_gj(self) -> np.ndarray:
+        """G as a dense ``wells x wells`` array [K/GJ] (zeros where no coefficient is listed)."""
+        w = self.n_wells
+        g = np.zeros((w, w))
+        if self.g_k_per_gj:
+            g[np.asarray(self.rows, dtype=np.intp), np.asarray(self.cols, dtype=np.intp)] = self.g_k_per_gj
+        return g
+
+    def g_sparse_k_per_gj(self) -> Any:
+        """G as a ``scipy.sparse.csr_matrix`` [K/GJ]."""
+        import scipy.sparse as sps
+
+        w = self.n_wells
+        return sps.csr_matrix(
+            (
+                np.asarray(self.g_k_per_gj, dtype=float),
+                (np.asarray(self.rows, dtype=np.intp), np.asarray(self.cols, dtype=np.intp)),
+            ),
+            shape=(w, w),
+        )
 
 
 # --------------------------------------------------------------------------- registry

@@ -879,9 +879,13 @@ class GridViews:
         self._text("log/permits", msg, text, level)
 
     def _on_interaction(self, msg: m.InteractionReply) -> None:
-        g = np.asarray(msg.g_k_per_gj, dtype=np.float64)
+        g = np.asarray(msg.g_k_per_gj, dtype=np.float64)  # the nonzero coefficients (the rest are exactly 0)
         peak = float(np.abs(g).max()) if g.size else 0.0
-        self._text("log/run", msg, f"interaction coefficients for {len(msg.well_ids)} wells, max |G| {peak:.3g} K/GJ")
+        self._text(
+            "log/run",
+            msg,
+            f"interaction coefficients for {len(msg.well_ids)} wells ({g.size} nonzero), max |G| {peak:.3g} K/GJ",
+        )
 
     def _on_run_end(self, msg: m.RunEnd) -> None:
         self._text("log/run", msg, f"run ended after {msg.periods_completed} periods: {msg.reason}")
