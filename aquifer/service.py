@@ -277,6 +277,11 @@ class AquiferService:
         self.model = model
         for name, value in state.items():
             setattr(self, name, value)
+        if self._interaction is not None:
+            # validated again: a checkpoint written before schema version 2 holds the reply with G dense
+            self._interaction = m.InteractionReply.model_validate(
+                {**self._interaction.__dict__, "schema_version": m.SCHEMA_VERSION}
+            )
         self.restored_from_period = self.stepped
         log.info("resumed from the checkpoint of period %d (%s)", self.stepped, path)
 
