@@ -88,3 +88,14 @@ def test_drops_are_counted_by_reason():
     c.count_invalid(Exception("run_id 'x' is not this run's"))
     c.count_invalid(Exception("invalid message at u: not a number"))
     assert c.dropped == {"bounds": 2, "run_id": 1, "schema": 1}
+
+
+def test_an_interaction_reply_lists_one_building_and_kind_per_well(checks):
+    import numpy as np
+
+    env = dict(sender="aquifer", run_id=RUN, period=-1, sim_time_h=0.0)
+    ids = dict(well_ids=["b01-warm", "b01-cold"], building_ids=["b01", "b01"], kinds=["warm", "cold"])
+    g = np.array([[2e-3, 0.0], [-1e-4, 2e-3]])
+    assert checks.reason(KEYS.aquifer_interaction, m.InteractionReply.from_matrix(g, **ids, **env)) is None
+    short = m.InteractionReply.from_matrix(g, **{**ids, "kinds": ["warm"]}, **env)
+    assert checks.reason(KEYS.aquifer_interaction, short).startswith("horizon")

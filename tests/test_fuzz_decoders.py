@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -91,6 +92,8 @@ def test_random_bytes_are_rejected_cleanly(key, payload):
                 "periods_completed",
                 "round",
                 "g_k_per_gj",
+                "rows",
+                "cols",
                 "well_ids",
                 "sender",
                 "run_id",
@@ -145,6 +148,16 @@ def test_schema_valid_messages_never_make_the_checks_raise(period, horizon, n, u
             ),
         ),
         (KEYS.run_end, m.RunEnd(**env, periods_completed=max(period, 0))),
+        (
+            KEYS.aquifer_interaction,
+            m.InteractionReply.from_matrix(
+                np.diag([u] * len(agents)),
+                well_ids=[f"{a}-{i}" for i, a in enumerate(agents)],
+                building_ids=agents,
+                kinds=["warm"] * len(agents),
+                **dict(env, sender="aquifer"),
+            ),
+        ),
     ]
     for key, msg in msgs:
         why = CHECKS.reason(key, m.decode_on_key(key, msg.to_bytes(), RUN), doublets=n % 3)
