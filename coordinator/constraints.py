@@ -738,9 +738,12 @@ class Projection:
 
 
 #: From this many wells on, :class:`coordinator.period_coupling.CouplingCache` projects with
-#: :class:`ActiveSetProjection`; below it with :class:`Projection` (the shipped 10-building
-#: scenarios and the 30-building city are below it).
-ACTIVE_SET_MIN_WELLS = 128
+#: :class:`ActiveSetProjection` and the ADMM finish generates its interaction rows too
+#: (:func:`coordinator.centralized.solve_joint`); below it the whole problems. The same
+#: threshold as the sparse form: the shipped 10-building scenarios stay below it (at most
+#: about 60 wells); the 30-building city crosses it in its second half. (It was 128: at 64-80
+#: wells the 30-building city's whole finish took about 11 s of a 14 s coordinated period.)
+ACTIVE_SET_MIN_WELLS = SPARSE_MIN_WELLS
 
 #: an interaction row within this fraction of the limit is kept in the next solve
 ACTIVE_NEAR_REL = 1e-2
