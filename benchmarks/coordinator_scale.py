@@ -113,7 +113,9 @@ def lattice_interaction(n: int) -> Interaction:
     return Interaction(tuple(ids), tuple(owners), tuple(kinds), g)
 
 
-def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: int) -> dict[str, Any]:
+def one_size(
+    n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: int, limit_k: float = 0.5
+) -> dict[str, Any]:
     """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period)."""
     from coordinator.centralized import solve_joint
     from coordinator.constraints import ActiveSetProjection, CouplingSet, CouplingSettings, Projection, WellSet
@@ -122,13 +124,13 @@ def one_size(n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: i
     own = {a: plan_from_solution(a, tmpl[i % TEMPLATES][0], loss_a=PHYSICAL.loss_a) for i, a in enumerate(agents)}
     problems = {a: tmpl[i % TEMPLATES][1] for i, a in enumerate(agents)}
     net = abs(sum(sum(p.energy_in_gj) for p in own.values()))
-    limits = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=52, balance_tolerance_gj=0.02 * net)
-    out: dict[str, Any] = dict(buildings=n, wells=2 * n)
+    limits = CouplingLimits(interaction_limit_k=limit_k, balance_window_periods=52, balance_tolerance_gj=0.02 * net)
+    out: dict[str, Any] = dict(buildings=n, wells=2 * n, interaction_limit_k=limit_k)
     t = time.perf_counter()
     it = lattice_interaction(n)
     ws = WellSet.from_interaction(it.well_ids, it.building_ids, it.kinds, it.g_k_per_gj, agents)
     settings = CouplingSettings(
-        interaction_limit_k=0.5, balance_window_periods=52, balance_tolerance_gj=limits.balance_tolerance_gj
+        interaction_limit_k=limit_k, balance_window_periods=52, balance_tolerance_gj=limits.balance_tolerance_gj
     )
     cs = CouplingSet(agents, ws, HORIZON, settings)
     cs.set_period(0, {a: PHYSICAL.loss_a for a in agents}, {})
@@ -248,9 +250,9 @@ def growth_exponent(rows: list[dict[str, Any]], key: str) -> float | None:
     return round(float(np.polyfit(xs, ys, 1)[0]), 3)
 
 
-def child(n: int, finish: bool, old_max: int) -> None:
+def child(n: int, finish: bool, old_max: int, limit_k: float) -> None:
     """One size in this process; prints its figures as JSON."""
-    print(json.dumps(one_size(n, templates(), finish, old_max)), flush=True)
+    print(json.dumps(one_size(n, templates(), finish, old_max, limit_k)), flush=True)
 
 
 def main() -> None:
@@ -261,16 +263,24 @@ def main() -> None:
     ap.add_argument(
         "--old-max-buildings", type=int, default=300, help="also time the whole QP (the old path) up to this size"
     )
+    ap.add_argument(
+        "--limit-k",
+        type=float,
+        default=0.5,
+        help="interaction limit [K]: 0.5 binds widely (a quarter of the rows near it); "
+        "a higher one leaves few rows near it, as in the city runs",
+    )
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        child(args.one, args.finish, args.old_max_buildings)
+        child(args.one, args.finish, args.old_max_buildings, args.limit_k)
         return
     sizes = [int(x) for x in args.sizes.split(",")]
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}", flush=True)
     rows: list[dict[str, Any]] = []
     for n in sizes:
         cmd = [sys.executable, __file__, "--one", str(n), "--old-max-buildings", str(args.old_max_buildings)]
+        cmd += ["--limit-k", str(args.limit_k)]
         cmd += ["--finish"] if args.finish else []
         t0 = time.perf_counter()
         try:
