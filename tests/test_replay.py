@@ -18,6 +18,7 @@ from grid.record import mcap_reader, replay
 from tests.mcap_fixtures import (
     building_ids,
     replay_cli,
+    rrd_content,
     rrd_entity_paths,
     rrd_verify,
     synthetic_run,
@@ -45,8 +46,9 @@ def test_replay_builds_a_verified_recording_from_the_file_alone(small_log, tmp_p
     rrd_verify(out)
     paths = rrd_entity_paths(out)
     assert {"/aquifer/map/field", "/aquifer/map/wells", "/coordinator/rounds_used", "/kpi/ghg_reduction_pct"} <= paths
+    assert "/buildings/demand_gj" in paths  # every building's series, one instance each
     for b in building_ids(3):
-        assert f"/buildings/{b}/demand_gj" in paths and f"/buildings/{b}/mode" in paths
+        assert f"/buildings/{b}/mode" in paths
 
 
 @pytest.mark.parametrize("compression, chunked", [("zstd", True), ("lz4", True), ("none", True), ("none", False)])
@@ -162,7 +164,7 @@ def test_replay_draws_plots_and_spacing_rings_from_the_runs_scenario_json(tmp_pa
     assert {
         "/aquifer/map/plots",
         "/aquifer/map/spacing_opposite",
-        "/buildings/b03/extract_temp_c/b03-cold",
+        "/wells/extract_temp_c",
     } <= rrd_entity_paths(out)
 
 
@@ -362,18 +364,14 @@ def test_recorded_smoke_run_replays_to_a_verified_rrd_with_every_entity(smoke_ru
     } <= paths
     buildings = json.loads((smoke_run / "scenario.json").read_text())["sites"]
     assert len(buildings) == summary["scenario"]["buildings"] > 0
+    content = rrd_content(out)
+    for q in ("demand_gj", "delivered_heat_gj", "backup_gj", "stored_energy_gj", "pump_flow_m3_per_h", "solve_ms"):
+        # one entity per quantity, a series named by each building
+        names = content[f"/buildings/{q}"]["SeriesLines:names"]["static"][-1]
+        assert sorted(names) == sorted(site["building_id"] for site in buildings), q
     for site in buildings:
         b = site["building_id"]
-        for q in (
-            "demand_gj",
-            "delivered_heat_gj",
-            "backup_gj",
-            "stored_energy_gj",
-            "pump_flow_m3_per_h",
-            "mode",
-            "solver_status",
-            "solve_ms",
-        ):
+        for q in ("mode", "solver_status"):
             assert f"/buildings/{b}/{q}" in paths, (b, q)
 
 
@@ -459,7 +457,7 @@ def test_live_view_process_saves_its_recording_on_sigterm(tmp_path):
             kill_tree([proc.pid])
             pub.close()
     rrd_verify(rrd)
-    assert {"/buildings/b01/demand_gj", "/aquifer/map/wells"} <= rrd_entity_paths(rrd)
+    assert {"/buildings/demand_gj", "/buildings/b01/mode", "/aquifer/map/wells"} <= rrd_entity_paths(rrd)
 
 
 def test_damaged_chunk_stops_the_read_there_with_a_warning(tmp_path, caplog):

@@ -9,7 +9,7 @@ from grid.ghg import GhgFactors, ghg_kg, ghg_t
 from grid.protocol import messages as m
 from grid.viewer import blueprint, catalogue, colours, layout
 from grid.viewer import views as v
-from tests.mcap_fixtures import building_ids, rrd_entity_paths, rrd_indexes, rrd_verify, synthetic_run
+from tests.mcap_fixtures import building_ids, rrd_content, rrd_entity_paths, rrd_indexes, rrd_verify, synthetic_run
 
 ENV = dict(run_id="r1", sim_time_h=0.0)
 
@@ -96,9 +96,9 @@ def test_ghg_reduction_is_cumulative_per_period(views):
 
 def test_applied_becomes_per_building_series_and_states(views):
     views.log(_applied("b07", 3, s_h=0, s_n=1, demand_gj=-4.0, status="optimal", local_only=True))
-    assert views.buffered("buildings/b07/demand_gj") == [(3, -4.0)]
-    assert views.buffered("buildings/b07/pump_flow_m3_per_h") == [(3, 10.0)]
-    assert views.buffered("buildings/b07/stored_energy_gj") == [(3, 1.0)]
+    assert views.buffered_series("buildings/demand_gj", "b07") == [(3, -4.0)]
+    assert views.buffered_series("buildings/pump_flow_m3_per_h", "b07") == [(3, 10.0)]
+    assert views.buffered_series("buildings/stored_energy_gj", "b07") == [(3, 1.0)]
     assert views.buffered("buildings/b07/mode") == [(3, "cooling")]
     assert views.buffered("buildings/b07/solver_status") == [(3, "optimal (local only)")]
     assert views.buildings == ["b07"]
@@ -145,8 +145,8 @@ def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
     assert rows.fields["labels"] == ["b01-warm", "b02 w2"]
     assert views.buffered("kpi/active_wells") == [(2, 2)]
     assert views.buffered("kpi/subsurface_use_fraction") == [(2, 0.1)]
-    assert views.buffered("buildings/b01/well_temp_c/b01-warm") == [(2, 16.0)]
-    assert views.buffered("buildings/b01/thermal_radius_m/b01-warm") == [(2, 48.9)]
+    assert views.buffered_series("wells/well_temp_c", "b01-warm") == [(2, 16.0)]
+    assert views.buffered_series("wells/thermal_radius_m", "b01-warm") == [(2, 48.9)]
 
 
 def test_decision_gives_rounds_residuals_and_tightest_constraints(views):
@@ -279,23 +279,29 @@ def test_a_whole_run_makes_a_verified_recording_with_every_entity(tmp_path):
         "/log/permits",
         "/log/run",
     }
+    expected |= {
+        f"/buildings/{q}"
+        for q in (
+            "demand_gj",
+            "delivered_heat_gj",
+            "delivered_cold_gj",
+            "backup_gj",
+            "stored_energy_gj",
+            "pump_flow_m3_per_h",
+            "solve_ms",
+        )
+    }
+    expected |= {"/wells/well_temp_c", "/wells/thermal_radius_m"}
     for b in building_ids(4):
-        expected |= {
-            f"/buildings/{b}/{q}"
-            for q in (
-                "demand_gj",
-                "delivered_heat_gj",
-                "delivered_cold_gj",
-                "backup_gj",
-                "stored_energy_gj",
-                "pump_flow_m3_per_h",
-                "mode",
-                "solver_status",
-                "solve_ms",
-            )
-        }
+        expected |= {f"/buildings/{b}/mode", f"/buildings/{b}/solver_status"}  # state lanes: one per building
     assert expected <= paths, sorted(expected - paths)
     assert paths == {"/" + p for p in views.entities}
+    # one series per building in the multi-instance entities, named by the building
+    content = rrd_content(out)
+    assert content["/buildings/demand_gj"]["SeriesLines:names"]["static"][-1] == building_ids(4)
+    rows = content["/buildings/demand_gj"]["Scalars:scalars"]["temporal"]
+    assert [dict((k, t) for k, t in row[:-1])["week"] for row in rows] == [0, 1, 2]
+    assert all(len(row[-1]) == 4 for row in rows)
 
 
 def test_data_lives_on_the_messages_own_timelines(tmp_path):
@@ -322,7 +328,8 @@ def test_blueprint_shows_every_building_at_once():
     views = list(_views_of(bp.root_container))
     by_name = {str(view.name): view for view in views}
     demand = next(view for name, view in by_name.items() if name.startswith("Demand"))
-    assert list(demand.contents) == ["+ /buildings/b01/demand_gj", "+ /buildings/b02/demand_gj"]
+    assert list(demand.contents) == ["+ /buildings/demand_gj"]
+    assert not demand.visualizer_overrides  # every building's line is visible
     kinds = {type(view).__name__ for view in views}
     assert {"Spatial2DView", "TimeSeriesView", "StateTimelineView", "TextLogView"} <= kinds
     origins = {str(view.origin) for view in views}
@@ -337,15 +344,15 @@ def test_documented_entity_paths_cover_what_is_logged():
     assert {
         "aquifer/map/plots",
         "aquifer/map/spacing_opposite",
-        "buildings/b01/extract_temp_c/b01-cold",
+        "wells/extract_temp_c",
+        "buildings/demand_gj",
+        "buildings/b01/mode",
     } <= views.entities
     for path in views.entities:
         generic = path
         parts = path.split("/")
-        if parts[0] == "buildings":
+        if parts[0] == "buildings" and len(parts) == 3:  # buildings/<b>/<state>
             parts[1] = "<b>"
-            if len(parts) > 3:  # buildings/<b>/<quantity>/<w>
-                parts[3] = "<w>"
             generic = "/".join(parts)
         assert generic in documented, path
         assert parts[0] in catalogue.ROOTS
@@ -376,7 +383,7 @@ def test_live_view_logs_valid_samples_drops_invalid_ones_and_ends_after_run_end(
     saved = __import__("json").loads((tmp_path / "live.json").read_text())
     assert saved["logged"] == len(items) and saved["dropped_invalid"] == {"ates/live1/agents/b01/plan": 2}
     rrd_verify(rrd)
-    assert "/buildings/b02/demand_gj" in rrd_entity_paths(rrd)
+    assert {"/buildings/demand_gj", "/buildings/b02/mode"} <= rrd_entity_paths(rrd)
 
 
 def test_compacting_a_broken_rrd_keeps_the_original(tmp_path):
@@ -407,7 +414,8 @@ def _snapshot(views: v.GridViews) -> dict:
     views._emit_ghg(before=None)
     cols = {p: (c.weeks, c.walls, c.values, c.rounds) for p, c in views._columns.items()}
     rows = {p: (r.weeks, r.walls, r.lengths, r.fields) for p, r in views._rows.items()}
-    return {"columns": cols, "rows": rows, "buildings": views.buildings}
+    multi = {p: x.rows for p, x in views._multi.items()}
+    return {"columns": cols, "rows": rows, "multi": multi, "buildings": views.buildings, "wells": views.wells}
 
 
 def test_batched_mapping_equals_one_message_at_a_time():
@@ -530,7 +538,7 @@ def test_a_well_listed_twice_is_drawn_and_counted_once(views, caplog):
         views.log(_state(0, [w, w, _well("b01-cold", "b01", "cold", 300.0, 100.0)]))
         assert views.buffered("kpi/active_wells") == [(0, 2)]
     assert views._rows["aquifer/map/wells"].fields["positions"] == [(100.0, 100.0), (300.0, 100.0)]
-    assert views.buffered("buildings/b01/well_temp_c/b01-warm") == [(0, 12.0)]
+    assert views.buffered_series("wells/well_temp_c", "b01-warm") == [(0, 12.0)]
     assert "b01-warm" in caplog.text
 
 
@@ -679,12 +687,12 @@ def test_extraction_temperatures_ground_energy_and_doublets_are_logged(views):
     ]
     views.log(_applied("b01", 3, wells=wells, ground_energy_gj=280.9, unmet_gj=1.5, doublets=2))
     views.log(_applied("b01", 4, wells=wells[:1], ground_energy_gj=0.0, doublets=2))
-    assert views.buffered("buildings/b01/extract_temp_c/b01-warm") == [(3, 15.5), (4, 15.5)]
-    assert views.buffered("buildings/b01/extract_temp_c/b01-2-warm") == [(3, 14.0)]
-    assert views.buffered("buildings/b01/extract_temp_c/b01-cold") == []  # injecting: nothing drawn
-    assert views.buffered("buildings/b01/ground_energy_gj") == [(3, 280.9), (4, 0.0)]
-    assert views.buffered("buildings/b01/unmet_gj") == [(3, 1.5), (4, 0.0)]
-    assert views.buffered("buildings/b01/doublets") == [(3, 2), (4, 2)]
+    assert views.buffered_series("wells/extract_temp_c", "b01-warm") == [(3, 15.5), (4, 15.5)]
+    assert views.buffered_series("wells/extract_temp_c", "b01-2-warm") == [(3, 14.0)]
+    assert views.buffered_series("wells/extract_temp_c", "b01-cold") == []  # injecting: nothing drawn
+    assert views.buffered_series("buildings/ground_energy_gj", "b01") == [(3, 280.9), (4, 0.0)]
+    assert views.buffered_series("buildings/unmet_gj", "b01") == [(3, 1.5), (4, 0.0)]
+    assert views.buffered_series("buildings/doublets", "b01") == [(3, 2), (4, 2)]
 
 
 def test_signed_recovery_efficiencies_of_wells_and_systems_are_logged(views):
@@ -699,10 +707,10 @@ def test_signed_recovery_efficiencies_of_wells_and_systems_are_logged(views):
             ],
         )
     )
-    assert views.buffered("buildings/b01/recovery_efficiency/b01-warm") == [(5, -0.25)]
-    assert views.buffered("buildings/b01/recovery_efficiency_year/b01-warm") == [(5, 0.4)]
-    assert views.buffered("buildings/b01/system_recovery_efficiency") == [(5, -0.1)]
-    assert views.buffered("buildings/b02/system_recovery_efficiency") == []
+    assert views.buffered_series("wells/recovery_efficiency", "b01-warm") == [(5, -0.25)]
+    assert views.buffered_series("wells/recovery_efficiency_year", "b01-warm") == [(5, 0.4)]
+    assert views.buffered_series("buildings/system_recovery_efficiency", "b01") == [(5, -0.1)]
+    assert views.buffered_series("buildings/system_recovery_efficiency", "b02") == []
     assert views.buffered("kpi/mean_recovery_efficiency") == [(5, -0.25)]
 
 
@@ -726,12 +734,12 @@ def test_blueprint_has_separate_well_temperature_extraction_and_radius_views():
     drawn = by_name[blueprint.EXTRACT_TEMP_VIEW]
     radii = by_name[blueprint.RADIUS_VIEW]
     kinds = {"well_temp_c": temps, "extract_temp_c": drawn, "thermal_radius_m": radii}
-    per_well = [p for p in views.entities if p.startswith("buildings/") and p.count("/") == 3]
-    assert {p.split("/")[2] for p in per_well} >= set(kinds)
+    per_well = [p for p in views.entities if p.startswith("wells/")]
+    assert {p.split("/")[1] for p in per_well} >= set(kinds)
     for path in per_well:
-        quantity = path.split("/")[2]
+        quantity = path.split("/")[1]
         for name, filters in kinds.items():
-            # each per-well series is in the view of its quantity and in no other of the three
+            # each per-well entity is in the view of its quantity and in no other of the three
             assert _matches(filters, path) == (name == quantity), (path, name)
-    assert not any(_matches(radii, f"buildings/{b}/well_temp_c/x") for b in views.buildings)
+    assert not any(_matches(radii, p) for p in views.entities if not p.startswith("wells/thermal_radius_m"))
     assert len(by_name) == len(list(_views_of(bp.root_container)))  # view names are unique

@@ -22,9 +22,32 @@ def test_per_building_views_show_an_evenly_spaced_selection_of_a_large_city():
     views = {str(v.name): v for v in _views_of(bp.root_container) if hasattr(v, "contents")}
     demand = next(v for n, v in views.items() if n.startswith("Demand"))
     assert f"({len(shown)} of 100)" in str(demand.name)
-    assert list(demand.contents) == [f"+ /buildings/{b}/demand_gj" for b in shown]
+    assert list(demand.contents) == ["+ /buildings/demand_gj"]
+    # one entity holds every building; the view shows the selected buildings' lines only
+    assert _visible_series(demand, "/buildings/demand_gj") == [b in shown for b in bids]
+    mode = next(v for n, v in views.items() if n.startswith("Mode"))
+    assert list(mode.contents) == [f"+ /buildings/{b}/mode" for b in shown]  # state lanes: one entity per building
     # the city's aggregates are in views of their own
     assert any("/kpi/active_wells" in str(c) for v in views.values() for c in v.contents)
+
+
+def test_per_well_views_of_a_large_city_show_the_wells_of_the_selected_buildings():
+    bids = [f"b{i:03d}" for i in range(1, 101)]
+    well_buildings = [b for b in bids for _ in range(2)] + ["b001"]  # a doublet each, a second warm well in b001
+    shown = set(blueprint.shown_buildings(bids))
+    bp = blueprint.default_blueprint(bids, well_buildings)
+    views = {str(v.name): v for v in _views_of(bp.root_container) if hasattr(v, "contents")}
+    temps = next(v for n, v in views.items() if n.startswith(blueprint.WELL_TEMP_VIEW))
+    visible = _visible_series(temps, "/wells/well_temp_c")
+    assert visible == [b in shown for b in well_buildings]
+    assert sum(visible) == 2 * len(shown) + 1
+
+
+def _visible_series(view, path: str) -> list[bool]:
+    (batch,) = [
+        b for b in view.visualizer_overrides[path].overrides if "visible_series" in str(b.component_descriptor())
+    ]
+    return batch.as_arrow_array().to_pylist()
 
 
 def test_a_small_city_shows_every_building():

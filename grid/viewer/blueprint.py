@@ -23,7 +23,8 @@ def _rr() -> Any:
 
 #: The per-building views show at most this many buildings: beyond it (a city of 100) they
 #: show an evenly spaced selection, named in each view's title ("12 of 100"), and the
-#: city's aggregates stay in the KPI views (the recording holds every building's series).
+#: city's aggregates stay in the KPI views (the recording holds every building's series:
+#: the others are hidden by the view's ``visible_series``, listed in its legend).
 MAX_BUILDINGS_SHOWN = 12
 
 
@@ -42,7 +43,7 @@ EXTRACT_TEMP_VIEW = "Drawn T [°C]"
 RADIUS_VIEW = "R_th [m]"
 
 
-def default_blueprint(buildings: Iterable[str] = ()) -> rrb.Blueprint:
+def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[str] = ()) -> rrb.Blueprint:
     """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
 
     Everything is visible at once on a 1920x1080 window (no tabs): the map and
@@ -50,41 +51,54 @@ def default_blueprint(buildings: Iterable[str] = ()) -> rrb.Blueprint:
     energies, then well temperatures, extraction temperatures and thermal
     radii in views of their own) next to the coordinator's plots, and below
     them the state timelines (mode, solver status, coordination) and the
-    Events log. Rerun's entity filters only accept a ``/**`` suffix, so the
-    per-quantity views list the buildings by id (per-well series are
-    ``buildings/<b>/<quantity>/<w>``, one ``/**`` per building, so a well
-    built during the run needs no new blueprint); :class:`GridViews` re-sends
-    the blueprint when a building appears.
+    Events log.
+
+    A per-building series is one entity per quantity, ``buildings/<quantity>``,
+    with every building as an instance in the order of ``buildings``; a
+    per-well one is ``wells/<quantity>``, with every well as an instance,
+    ``well_buildings`` naming each well's building in instance order. Each
+    view shows one such entity; with more buildings than
+    :data:`MAX_BUILDINGS_SHOWN`, an override of ``SeriesLines.visible_series``
+    shows the selected buildings' lines (wells) only, and the title says so.
+    The state timelines stay one entity per building, listed by id.
+    :class:`GridViews` re-sends the blueprint when a building or a well appears.
     A building has the same colour in every building plot, so only one of them
-    ("Solve time", whose upper part is empty) shows the legend.
+    ("Solve time", whose upper part is empty) shows the legend, and only
+    when it shows every building (the legend lists the hidden series too).
     """
+    import rerun as rr
     import rerun.blueprint as rrb
 
     every = list(buildings)
     bids = shown_buildings(every)
+    selected = len(bids) < len(every)
     # "12 of 100" in the titles when the views show a selection
-    of = f" ({len(bids)} of {len(every)})" if len(bids) < len(every) else ""
+    of = f" ({len(bids)} of {len(every)})" if selected else ""
     no_legend = rrb.PlotLegend(visible=False)
+    shown = set(bids)
+    building_visible = [b in shown for b in every]
+    well_visible = [b in shown for b in well_buildings]
 
     def per_building(quantity: str) -> list[str]:
         return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
 
-    def per_well(quantity: str) -> list[str]:
-        # quantity first (buildings/<b>/<quantity>/<w>): one `/**` per building takes its wells
-        return [f"+ /buildings/{b}/{quantity}/**" for b in bids] or ["+ /buildings/**"]
-
-    def series(name: str, quantity: str, legend: bool = False) -> rrb.TimeSeriesView:
+    def one_entity(path: str, visible: list[bool], name: str, legend: bool) -> rrb.TimeSeriesView:
+        overrides: dict[Any, Any] | None = None
+        if selected and visible:
+            overrides = {path: rr.SeriesLines.from_fields(visible_series=visible).visualizer()}
         return rrb.TimeSeriesView(
             name=name + of,
-            origin="/buildings",
-            contents=per_building(quantity),
-            plot_legend=rrb.PlotLegend(corner="RightTop") if legend else no_legend,
+            origin=path,
+            contents=[f"+ {path}"],
+            overrides=overrides,
+            plot_legend=rrb.PlotLegend(corner="RightTop") if legend and not selected else no_legend,
         )
 
+    def series(name: str, quantity: str, legend: bool = False) -> rrb.TimeSeriesView:
+        return one_entity(f"/buildings/{quantity}", building_visible, name, legend)
+
     def wells(name: str, quantity: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(
-            name=name + of, origin="/buildings", contents=per_well(quantity), plot_legend=no_legend
-        )
+        return one_entity(f"/wells/{quantity}", well_visible, name, False)
 
     aquifer = rrb.Vertical(
         # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies

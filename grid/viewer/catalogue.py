@@ -18,10 +18,14 @@ TIMELINE_ROUND = "coord_round"
 
 #: Top-level entity roots the views write under (anything else in an .rrd,
 #: e.g. ``/view/<uuid>`` or ``/__properties``, is Rerun's own).
-ROOTS: tuple[str, ...] = ("aquifer", "buildings", "coordinator", "kpi", "log")
+ROOTS: tuple[str, ...] = ("aquifer", "buildings", "coordinator", "kpi", "log", "wells")
 
-#: Every entity path the views write; ``<b>`` is a building (agent) id,
-#: ``<w>`` a well id.
+#: Every entity path the views write; ``<b>`` is a building (agent) id.
+#: ``buildings/<quantity>`` holds every building as one instance of a
+#: multi-instance ``Scalars`` (named by the building id, in the order the
+#: buildings appear), ``wells/<quantity>`` every well (named '<b> <w>', or the
+#: well id when it starts with the building's); an instance without a value in
+#: a period is NaN.
 ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("aquifer/map/field", "Image: ΔT = T − T_ambient [K], colour-mapped, placed in world metres"),
     ("aquifer/map/legend", "Image: the colour bar of the field's fixed scale (static)"),
@@ -51,45 +55,45 @@ ENTITY_PATHS: tuple[tuple[str, str], ...] = (
     ("aquifer/max_interaction_k", "Scalars: largest ΔT at a well caused by other buildings' opposite wells [K]"),
     ("aquifer/energy_balance_error", "Scalars: the aquifer solver's relative energy balance error [-]"),
     ("aquifer/step_ms", "Scalars: aquifer step time [ms]"),
-    ("buildings/<b>/demand_gj", "Scalars: heat (+) / cold (−) demand of the period [GJ]"),
-    ("buildings/<b>/delivered_heat_gj", "Scalars: heat delivered by the ATES [GJ]"),
-    ("buildings/<b>/delivered_cold_gj", "Scalars: cold delivered by the ATES [GJ]"),
-    ("buildings/<b>/backup_gj", "Scalars: backup boiler/chiller energy [GJ]"),
-    ("buildings/<b>/electricity_gj", "Scalars: heat pump and pump electricity [GJ]"),
-    ("buildings/<b>/stored_energy_gj", "Scalars: stored energy Q_s at the start of the period [GJ]"),
-    ("buildings/<b>/pump_flow_m3_per_h", "Scalars: applied pump flow u (> 0 charges) [m³/h]"),
-    ("buildings/<b>/ground_energy_gj", "Scalars: heat exchanged with the aquifer in the period [GJ]"),
-    ("buildings/<b>/unmet_gj", "Scalars: demand neither the ATES nor the backup met [GJ]"),
+    ("buildings/demand_gj", "Scalars, one per building: heat (+) / cold (−) demand of the period [GJ]"),
+    ("buildings/delivered_heat_gj", "Scalars, one per building: heat delivered by the ATES [GJ]"),
+    ("buildings/delivered_cold_gj", "Scalars, one per building: cold delivered by the ATES [GJ]"),
+    ("buildings/backup_gj", "Scalars, one per building: backup boiler/chiller energy [GJ]"),
+    ("buildings/electricity_gj", "Scalars, one per building: heat pump and pump electricity [GJ]"),
+    ("buildings/stored_energy_gj", "Scalars, one per building: stored energy Q_s at the start of the period [GJ]"),
+    ("buildings/pump_flow_m3_per_h", "Scalars, one per building: applied pump flow u (> 0 charges) [m³/h]"),
+    ("buildings/ground_energy_gj", "Scalars, one per building: heat exchanged with the aquifer in the period [GJ]"),
+    ("buildings/unmet_gj", "Scalars, one per building: demand neither the ATES nor the backup met [GJ]"),
     (
-        "buildings/<b>/clamped_gj",
-        "Scalars: energy of the accepted move beyond what the building had (clamped away) [GJ]",
+        "buildings/clamped_gj",
+        "Scalars, one per building: energy of the accepted move beyond what the building had (clamped away) [GJ]",
     ),
-    ("buildings/<b>/doublets", "Scalars: active doublets of the building (0: conventional system alone)"),
+    ("buildings/doublets", "Scalars, one per building: active doublets of the building (0: conventional system alone)"),
     (
-        "buildings/<b>/system_recovery_efficiency",
-        "Scalars: signed recovery efficiency of the building's ATES system so far [-]",
+        "buildings/system_recovery_efficiency",
+        "Scalars, one per building: signed recovery efficiency of the building's ATES system so far [-]",
     ),
     (
-        "buildings/<b>/system_recovery_efficiency_year",
-        "Scalars: signed recovery efficiency over the last full year [-]",
+        "buildings/system_recovery_efficiency_year",
+        "Scalars, one per building: signed recovery efficiency over the last full year [-]",
     ),
-    ("buildings/<b>/solve_ms", "Scalars: MPC solve time of the applied plan [ms]"),
-    ("buildings/<b>/plan_solve_ms", "Scalars: solve time of every plan (one per round) [ms]"),
+    ("buildings/solve_ms", "Scalars, one per building: MPC solve time of the applied plan [ms]"),
+    ("buildings/plan_solve_ms", "Scalars, one per building: solve time of every plan (one per round) [ms]"),
     ("buildings/<b>/mode", "StateChange: heating / cooling / storing"),
     ("buildings/<b>/solver_status", "StateChange: solver status of the applied plan"),
-    ("buildings/<b>/well_temp_c/<w>", "Scalars: well temperature from the aquifer [°C]"),
+    ("wells/well_temp_c", "Scalars, one per well: well temperature from the aquifer [°C]"),
     (
-        "buildings/<b>/extract_temp_c/<w>",
-        "Scalars: temperature of the water an extracting well drew [°C] (periods it extracted)",
+        "wells/extract_temp_c",
+        "Scalars, one per well: temperature of the water an extracting well drew [°C] (periods it extracted)",
     ),
-    ("buildings/<b>/thermal_radius_m/<w>", "Scalars: thermal radius from stored volume [m]"),
+    ("wells/thermal_radius_m", "Scalars, one per well: thermal radius from stored volume [m]"),
     (
-        "buildings/<b>/recovery_efficiency/<w>",
-        "Scalars: signed recovery efficiency of the well so far [-] (when defined)",
+        "wells/recovery_efficiency",
+        "Scalars, one per well: signed recovery efficiency of the well so far [-] (when defined)",
     ),
     (
-        "buildings/<b>/recovery_efficiency_year/<w>",
-        "Scalars: signed recovery efficiency over the last full year [-] (when defined)",
+        "wells/recovery_efficiency_year",
+        "Scalars, one per well: signed recovery efficiency over the last full year [-] (when defined)",
     ),
     ("coordinator/agents", "Scalars: number of agents taking part in the period"),
     ("coordinator/rounds_used", "Scalars: coordination rounds used in the period"),

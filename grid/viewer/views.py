@@ -15,6 +15,14 @@ Scalar series, state lanes, text logs, well points and ellipses are buffered
 and sent in columns (``send_columns``) on :meth:`GridViews.flush`; that is
 what makes replay of a long run fast. Field images are logged as they come.
 
+The per-building and per-well series are one entity per quantity
+(``buildings/<quantity>``, ``wells/<quantity>``) holding every building (well)
+as one instance of a multi-instance ``Scalars`` row per period, named by a
+static ``SeriesLines``: a Rerun entity costs the replay more than its values
+do, and a city of 100 buildings had some 2 250 of them. A period's row is
+sent once the period is complete (a message of a later period has arrived,
+or the views close), so the live view and the replay cut it the same way.
+
 ``rerun`` is imported lazily, when the first view is made.
 """
 
@@ -96,6 +104,55 @@ class _Column:
         self.rounds: list[int] | None = None
 
 
+class _Multi:
+    """Rows of one multi-instance series entity waiting for ``send_columns``.
+
+    ``instances`` is ``"buildings"`` or ``"wells"``: instance ``i`` of a row is
+    the ``i``-th building (well) the views have seen. A row is keyed by
+    ``(period, n)``: the ``n``-th value of an instance in that period (a
+    building's plans of one period are one row per round); its wall time is
+    the latest of its values'. Instances without a value in a row are NaN.
+    """
+
+    __slots__ = ("instances", "rows", "seen", "styled")
+
+    def __init__(self, instances: str) -> None:
+        self.instances = instances
+        #: (period, n) -> [wall_time_ns, {instance: value}], in order of first value
+        self.rows: dict[tuple[int, int], list[Any]] = {}
+        #: (period, instance) -> values buffered so far
+        self.seen: dict[tuple[int, int], int] = {}
+        #: instances whose names and colours were logged (the static SeriesLines)
+        self.styled = 0
+
+    def put(self, inst: int, weeks: Sequence[int], walls: Sequence[int], values: Iterable[Any]) -> None:
+        rows, seen = self.rows, self.seen
+        for week, wall, value in zip(weeks, walls, values):
+            key = (week, inst)
+            n = seen.get(key, 0)
+            seen[key] = n + 1
+            row = rows.get((week, n))
+            if row is None:
+                rows[(week, n)] = [wall, {inst: value}]
+            else:
+                if wall > row[0]:
+                    row[0] = wall
+                row[1][inst] = value
+
+    def take(self, before: int | None) -> list[tuple[int, int, dict[int, Any]]]:
+        """``(period, wall, {instance: value})`` of the rows of periods before ``before`` (all with ``None``), removed."""
+        out, keep = [], {}
+        for key, (wall, values) in self.rows.items():
+            if before is None or key[0] < before:
+                out.append((key[0], wall, values))
+            else:
+                keep[key] = [wall, values]
+        if out:
+            self.rows = keep
+            self.seen = {k: n for k, n in self.seen.items() if before is not None and k[0] >= before}
+        return out
+
+
 class GridViews:
     """Map grid messages to a Rerun recording.
 
@@ -134,12 +191,16 @@ class GridViews:
         self._send_bp = send_blueprint
         self._columns: dict[str, _Column] = {}
         self._rows: dict[str, _Rows] = {}
+        self._multi: dict[str, _Multi] = {}
         self._buffered = 0
         self._last_flush = time.monotonic()
         self._styled: set[str] = set()
         self._styles: dict[tuple[str, Any], Any] = {}
         self.buildings: list[str] = []
         self._building_index: dict[str, int] = {}
+        #: the wells of the per-well series, in instance order: (building, well id, kind)
+        self.wells: list[tuple[str, str, str]] = []
+        self._well_index: dict[tuple[str, str], int] = {}
         self._blueprint_dirty = True  # sent on the first flush, again when a building appears
         self._legend_done = False
         self.field_extent_m: tuple[float, float, float, float] | None = None
@@ -184,6 +245,7 @@ class GridViews:
         if pending is not None:
             pending.append(msg)
             self._buffered += 1
+            self._register(kind, msg)
         else:
             handler = _HANDLERS.get(kind)
             if handler is not None:
@@ -192,6 +254,28 @@ class GridViews:
             self.flush()
         elif self._buffered >= self.max_buffered_rows:
             self.flush()
+
+    def _register(self, kind: str, msg: Any) -> None:
+        """Give a queued message's building and wells their instances now, in message order.
+
+        The instances of the multi-instance series are numbered in the order
+        buildings and wells appear in the messages, whatever batches the
+        messages are mapped in (the live view flushes every few seconds).
+        """
+        if kind == "Applied":
+            bid = msg.agent_id
+            if bid not in self._building_index:
+                self._building(bid)
+            for w in msg.wells:
+                if w.extract_temp_c is not None and (bid, w.well_id) not in self._well_index:
+                    self._add_well(bid, w.well_id, w.kind)
+        elif kind == "Plan":
+            if msg.agent_id not in self._building_index:
+                self._building(msg.agent_id)
+        elif kind == "AquiferState":
+            for w in msg.wells:
+                if (w.building_id, w.well_id) not in self._well_index:
+                    self._add_well(w.building_id, w.well_id, w.kind)
 
     def log_many(self, messages: Iterable[m.Message]) -> int:
         n = 0
@@ -203,11 +287,17 @@ class GridViews:
     def flush(self) -> None:
         """Send the buffered columns (and the blueprint, if it changed).
 
+        The rows of the multi-instance series are sent for complete periods
+        only (before the latest period seen); :meth:`close` sends the rest.
+
         Scalar columns go to ``send_columns`` as Arrow arrays built here
         (through Rerun's ``TimeColumnLike`` and ``ComponentBatchLike``
         interfaces), which halves the per-entity cost of ``rr.Scalars.columns``;
         a test checks the arrays equal the archetype API's.
         """
+        self._flush(final=False)
+
+    def _flush(self, final: bool) -> None:
         import pyarrow as pa
 
         self._drain()
@@ -251,13 +341,63 @@ class GridViews:
             self.rec.send_columns(path, indexes=indexes, columns=columns)
             rows.weeks, rows.walls, rows.lengths = [], [], []
             rows.fields = {name: [] for name in rows.fields}
+        self._send_multi(None if final else self._latest_period)
         if self._images:
             self._send_images()
         self._buffered = 0
         self._last_flush = time.monotonic()
         if self._blueprint_dirty and self._send_bp:
-            self.rec.send_blueprint(default_blueprint(self.buildings), make_active=True, make_default=True)
+            self.rec.send_blueprint(
+                default_blueprint(self.buildings, [bid for bid, _, _ in self.wells]),
+                make_active=True,
+                make_default=True,
+            )
             self._blueprint_dirty = False
+
+    def _send_multi(self, before: int | None) -> None:
+        """The multi-instance series' rows of the periods before ``before`` (all with ``None``), one column each."""
+        import pyarrow as pa
+
+        scalars = self.rr.Scalars.descriptor_scalars()
+        for path, multi in self._multi.items():
+            rows = multi.take(before)
+            if not rows:
+                continue
+            width = 1 + max(max(values) for _, _, values in rows)
+            data = np.full((len(rows), width), np.nan)
+            for r, (_, _, values) in enumerate(rows):
+                data[r, list(values)] = list(values.values())
+            if width > multi.styled:
+                self.rec.log(path, self._multi_style(multi.instances), static=True)
+                multi.styled = len(self.buildings if multi.instances == "buildings" else self.wells)
+            offsets = pa.array(np.arange(0, len(rows) * width + 1, width, dtype=np.int32))
+            # Rerun's ComponentColumn interface (send_columns reads descriptor and array only)
+            columns: list[Any] = [_ArrowColumn(scalars, pa.ListArray.from_arrays(offsets, pa.array(data.ravel())))]
+            self.rec.send_columns(
+                path, indexes=_time_columns([r[0] for r in rows], [r[1] for r in rows]), columns=columns
+            )
+
+    def _multi_style(self, instances: str) -> list[Any]:
+        """The names and colours of every building (well) seen so far, as a ``SeriesLines``'s batches."""
+        if instances == "buildings":
+            names = list(self.buildings)
+            colors = [PALETTE[i % len(PALETTE)] for i in range(len(names))]
+        else:
+            names = [well_label(bid, wid) for bid, wid, _ in self.wells]
+            colors = [(WARM_RGBA if kind == "warm" else COLD_RGBA)[:3] for _, _, kind in self.wells]
+        return _series_style(self.rr, names, colors)
+
+    def buffered_series(self, path: str, name: str) -> list[tuple[int, Any]]:
+        """``(week, value)`` of the instance named ``name`` (a building, a well's label) of ``path`` not yet sent."""
+        self._drain()
+        multi = self._multi.get(path)
+        if multi is None:
+            return []
+        if multi.instances == "buildings":
+            inst = self._building_index.get(name)
+        else:
+            inst = next((i for i, (b, w, _) in enumerate(self.wells) if well_label(b, w) == name), None)
+        return [(week, values[inst]) for (week, _), (_, values) in multi.rows.items() if inst in values]
 
     def buffered(self, path: str) -> list[tuple[int, Any]]:
         """``(week, value)`` rows of ``path`` not yet flushed (inspection and tests)."""
@@ -278,7 +418,7 @@ class GridViews:
     def close(self) -> None:
         """Emit the last KPIs, flush everything, and flush the recording's sinks."""
         self._emit_ghg(before=None)
-        self.flush()
+        self._flush(final=True)
         self.rec.flush()
 
     # ------------------------------------------------------------------ buffering helpers
@@ -388,13 +528,20 @@ class GridViews:
             self._blueprint_dirty = True
         return self._building_index[bid]
 
-    def _bseries(self, bid: str, quantity: str) -> _Column:
-        """A building's series, coloured by the building."""
-        path = f"buildings/{bid}/{quantity}"
-        col = self._columns.get(path)
-        if col is None:
-            col = self._series(path, bid, PALETTE[self._building(bid) % len(PALETTE)])
-        return col
+    def _multi_of(self, path: str, instances: str) -> _Multi:
+        multi = self._multi.get(path)
+        if multi is None:
+            multi = self._multi[path] = _Multi(instances)
+            self.entities.add(path)
+        return multi
+
+    def _bseries(
+        self, bid: str, quantity: str, weeks: Sequence[int], walls: Sequence[int], values: Iterable[Any]
+    ) -> None:
+        """Values of a building's series: its instance of ``buildings/<quantity>``, coloured by the building."""
+        inst = self._building(bid)
+        self._multi_of(f"buildings/{quantity}", "buildings").put(inst, weeks, walls, values)
+        self._buffered += len(weeks)
 
     def _kscalar(self, path: str, name: str, msg: Any, value: float, *, round_index: int | None = None) -> None:
         col = self._series(path, name, with_round=round_index is not None)
@@ -488,11 +635,8 @@ class GridViews:
 
     def _on_plans(self, batch: list[m.Plan]) -> None:
         for bid, msgs in _by_key(batch, "agent_id").items():
-            self._extend(
-                self._bseries(bid, "plan_solve_ms"),
-                list(map(_PERIOD, msgs)),
-                list(map(_WALL, msgs)),
-                [x.solve_ms for x in msgs],
+            self._bseries(
+                bid, "plan_solve_ms", list(map(_PERIOD, msgs)), list(map(_WALL, msgs)), [x.solve_ms for x in msgs]
             )
 
     _APPLIED_SERIES = (
@@ -516,7 +660,7 @@ class GridViews:
             # one pass over the messages for all the series (columns of the rows' values)
             series = zip(*map(_APPLIED_VALUES, msgs))
             for (quantity, _), values in zip(self._APPLIED_SERIES, series):
-                self._extend(self._bseries(bid, quantity), weeks, walls, values)
+                self._bseries(bid, quantity, weeks, walls, values)
             mode_path = f"buildings/{bid}/mode"
             if mode_path not in self._styled:
                 self._styled.add(mode_path)
@@ -545,7 +689,7 @@ class GridViews:
                     got[2].append(x.wall_time_ns)
                     got[3].append(w.extract_temp_c)
             for wid, (kind, k, t, temps) in drawn.items():
-                self._extend(self._well_series(bid, wid, kind, "extract_temp_c"), k, t, temps)
+                self._well_series(bid, wid, kind, "extract_temp_c", k, t, temps)
         pending, pending_wall, f = self._ghg_pending, self._ghg_pending_wall, self.ghg
         for x in batch:
             ates_kg, reference_kg = ghg_kg(x.demand_gj, x.backup_gj, x.electricity_gj, f)
@@ -592,14 +736,30 @@ class GridViews:
         ("recovery_efficiency_year", "recovery_efficiency_year"),
     )
 
-    def _well_series(self, bid: str, wid: str, kind: str, quantity: str) -> _Column:
-        """``buildings/<b>/<quantity>/<w>``, coloured by the well's kind (quantity first, so a view takes ``/**``)."""
-        path = f"buildings/{bid}/{quantity}/{wid}"
-        col = self._columns.get(path)
-        if col is None:
-            self._building(bid)
-            col = self._series(path, well_label(bid, wid), WARM_RGBA[:3] if kind == "warm" else COLD_RGBA[:3])
-        return col
+    def _well_series(
+        self,
+        bid: str,
+        wid: str,
+        kind: str,
+        quantity: str,
+        weeks: Sequence[int],
+        walls: Sequence[int],
+        values: Iterable[Any],
+    ) -> None:
+        """Values of a well's series: its instance of ``wells/<quantity>``, coloured by the well's kind."""
+        inst = self._well_index.get((bid, wid))
+        if inst is None:
+            inst = self._add_well(bid, wid, kind)
+        self._multi_of(f"wells/{quantity}", "wells").put(inst, weeks, walls, values)
+        self._buffered += len(weeks)
+
+    def _add_well(self, bid: str, wid: str, kind: str) -> int:
+        """The instance of a new well in the per-well series."""
+        self._building(bid)
+        inst = self._well_index[(bid, wid)] = len(self.wells)
+        self.wells.append((bid, wid, kind))
+        self._blueprint_dirty = True  # the per-well views show the selected buildings' wells
+        return inst
 
     def _built_wells(self, state: m.AquiferState) -> list[Any]:
         """The state's wells, each once (a well id listed twice is drawn once, with a warning)."""
@@ -655,21 +815,15 @@ class GridViews:
                 picked = [(k, t, getattr(w, attr, None)) for k, t, w in got]
                 picked = [p for p in picked if p[2] is not None]  # efficiencies: once a cycle is complete
                 if picked:
-                    self._extend(
-                        self._well_series(bid, wid, kind, quantity),
-                        [p[0] for p in picked],
-                        [p[1] for p in picked],
-                        [p[2] for p in picked],
+                    self._well_series(
+                        bid, wid, kind, quantity, [p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked]
                     )
         for bid, got in systems.items():
             for attr in ("recovery_efficiency", "recovery_efficiency_year"):
                 picked = [(k, t, getattr(sys_, attr)) for k, t, sys_ in got if getattr(sys_, attr) is not None]
                 if picked:
-                    self._extend(
-                        self._bseries(bid, f"system_{attr}"),
-                        [p[0] for p in picked],
-                        [p[1] for p in picked],
-                        [p[2] for p in picked],
+                    self._bseries(
+                        bid, f"system_{attr}", [p[0] for p in picked], [p[1] for p in picked], [p[2] for p in picked]
                     )
         for x, ws in zip(batch, built):
             self._map_wells(x, ws)
@@ -989,6 +1143,22 @@ class _UnitColumn:
         return self.array
 
 
+class _ArrowColumn:
+    """A component column (Rerun's ``ComponentColumn`` interface) from a ready Arrow list array."""
+
+    __slots__ = ("descriptor", "array")
+
+    def __init__(self, descriptor: Any, array: Any) -> None:
+        self.descriptor = descriptor
+        self.array = array
+
+    def component_descriptor(self) -> Any:
+        return self.descriptor
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
 @functools.lru_cache(maxsize=256)
 def _unit_offsets(n: int) -> Any:
     """``0, 1, ..., n`` as an Arrow int32 array (the offsets of a column of ``n`` one-value rows)."""
@@ -997,22 +1167,24 @@ def _unit_offsets(n: int) -> Any:
     return pa.array(np.arange(n + 1, dtype=np.int32))
 
 
-def _series_style(rr: Any, name: str, color: tuple[int, ...] | None) -> list[Any]:
-    """``rr.SeriesLines(names=[name], colors=[color])`` as ready component batches.
+def _series_style(rr: Any, names: str | list[str], colors: Any = None) -> list[Any]:
+    """``rr.SeriesLines(names=names, colors=colors)`` as ready component batches.
 
     The same Arrow arrays the archetype makes (a test compares the
-    recordings), without its converters: a run of 100 buildings styles
-    some 2 000 series, and the archetype's construction was a tenth of
-    the replay's time.
+    recordings), without its converters. ``names``: one series' name, or
+    one per instance; ``colors``: one RGB(A) tuple, one per instance, or ``None``.
     """
     import pyarrow as pa
 
-    batches = [rr.DescribedComponentBatch(_ArrowBatch(pa.array([name], pa.utf8())), rr.SeriesLines.descriptor_names())]
-    if color is not None:
-        r, g, b, *alpha = color
-        rgba = (int(r) << 24) | (int(g) << 16) | (int(b) << 8) | (int(alpha[0]) if alpha else 255)
+    if isinstance(names, str):
+        names, colors = [names], None if colors is None else [colors]
+    batches = [rr.DescribedComponentBatch(_ArrowBatch(pa.array(names, pa.utf8())), rr.SeriesLines.descriptor_names())]
+    if colors is not None:
+        packed = []
+        for r, g, b, *alpha in colors:
+            packed.append((int(r) << 24) | (int(g) << 16) | (int(b) << 8) | (int(alpha[0]) if alpha else 255))
         batches.append(
-            rr.DescribedComponentBatch(_ArrowBatch(pa.array([rgba], pa.uint32())), rr.SeriesLines.descriptor_colors())
+            rr.DescribedComponentBatch(_ArrowBatch(pa.array(packed, pa.uint32())), rr.SeriesLines.descriptor_colors())
         )
     return batches
 
