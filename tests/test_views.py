@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -414,7 +416,9 @@ def _snapshot(views: v.GridViews) -> dict:
     views._emit_ghg(before=None)
     cols = {p: (c.weeks, c.walls, c.values, c.rounds) for p, c in views._columns.items()}
     rows = {p: (r.weeks, r.walls, r.lengths, r.fields) for p, r in views._rows.items()}
-    multi = {p: x.rows for p, x in views._multi.items()}
+    # the rows the multi-instance series would send (periods, wall times, values by instance; NaN as None)
+    multi = {p: [a.tolist() for a in x.take(None)] for p, x in views._multi.items()}
+    multi = {p: (k, t, [[None if math.isnan(c) else c for c in r] for r in d]) for p, (k, t, d) in multi.items()}
     return {"columns": cols, "rows": rows, "multi": multi, "buildings": views.buildings, "wells": views.wells}
 
 

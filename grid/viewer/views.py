@@ -105,52 +105,74 @@ class _Column:
 
 
 class _Multi:
-    """Rows of one multi-instance series entity waiting for ``send_columns``.
+    """Values of one multi-instance series entity waiting for ``send_columns``.
 
     ``instances`` is ``"buildings"`` or ``"wells"``: instance ``i`` of a row is
-    the ``i``-th building (well) the views have seen. A row is keyed by
-    ``(period, n)``: the ``n``-th value of an instance in that period (a
-    building's plans of one period are one row per round); its wall time is
-    the latest of its values'. Instances without a value in a row are NaN.
+    the ``i``-th building (well) the views have seen. The values are kept as
+    they come, ``(period, wall time, instance, value)``, and made into rows
+    when sent: a row per period and ``n``, holding the ``n``-th value of each
+    instance in that period (a building's plans of one period are one row
+    per round), its wall time the latest of its values'; instances without
+    a value in a row are NaN.
     """
 
-    __slots__ = ("instances", "rows", "seen", "styled")
+    __slots__ = ("instances", "weeks", "walls", "insts", "values", "styled")
 
     def __init__(self, instances: str) -> None:
         self.instances = instances
-        #: (period, n) -> [wall_time_ns, {instance: value}], in order of first value
-        self.rows: dict[tuple[int, int], list[Any]] = {}
-        #: (period, instance) -> values buffered so far
-        self.seen: dict[tuple[int, int], int] = {}
+        self.weeks: list[int] = []
+        self.walls: list[int] = []
+        self.insts: list[int] = []
+        self.values: list[Any] = []
         #: instances whose names and colours were logged (the static SeriesLines)
         self.styled = 0
 
-    def put(self, inst: int, weeks: Sequence[int], walls: Sequence[int], values: Iterable[Any]) -> None:
-        rows, seen = self.rows, self.seen
-        for week, wall, value in zip(weeks, walls, values):
-            key = (week, inst)
-            n = seen.get(key, 0)
-            seen[key] = n + 1
-            row = rows.get((week, n))
-            if row is None:
-                rows[(week, n)] = [wall, {inst: value}]
-            else:
-                if wall > row[0]:
-                    row[0] = wall
-                row[1][inst] = value
+    def put(self, inst: int, weeks: Sequence[int], walls: Sequence[int], values: Sequence[Any]) -> None:
+        self.weeks.extend(weeks)
+        self.walls.extend(walls)
+        self.insts.extend(itertools.repeat(inst, len(weeks)))
+        self.values.extend(values)
 
-    def take(self, before: int | None) -> list[tuple[int, int, dict[int, Any]]]:
-        """``(period, wall, {instance: value})`` of the rows of periods before ``before`` (all with ``None``), removed."""
-        out, keep = [], {}
-        for key, (wall, values) in self.rows.items():
-            if before is None or key[0] < before:
-                out.append((key[0], wall, values))
+    def take(self, before: int | None) -> tuple[Any, Any, Any] | None:
+        """``(periods, wall times, values [row, instance])`` of the periods before ``before`` (all with ``None``), removed."""
+        if not self.weeks:
+            return None
+        weeks = np.array(self.weeks, dtype=np.int64)
+        walls = np.array(self.walls, dtype=np.int64)
+        insts = np.array(self.insts, dtype=np.int64)
+        values = np.array(self.values, dtype=np.float64)
+        if before is not None:
+            later = weeks >= before
+            if later.all():
+                return None
+            if later.any():
+                keep = np.flatnonzero(later)
+                self.weeks, self.walls = weeks[keep].tolist(), walls[keep].tolist()
+                self.insts, self.values = insts[keep].tolist(), [self.values[i] for i in keep]
+                done = ~later
+                weeks, walls, insts, values = weeks[done], walls[done], insts[done], values[done]
             else:
-                keep[key] = [wall, values]
-        if out:
-            self.rows = keep
-            self.seen = {k: n for k, n in self.seen.items() if before is not None and k[0] >= before}
-        return out
+                self.weeks, self.walls, self.insts, self.values = [], [], [], []
+        else:
+            self.weeks, self.walls, self.insts, self.values = [], [], [], []
+        # n: how many values of the same instance and period came before (a stable sort keeps arrival order)
+        width = int(insts.max()) + 1
+        base = int(weeks.min())
+        span = weeks - base
+        order = np.argsort(span * width + insts, kind="stable")
+        cell = (span * width + insts)[order]
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = cell[1:] != cell[:-1]
+        starts = np.flatnonzero(first)
+        n = np.empty(len(order), dtype=np.int64)
+        n[order] = np.arange(len(order)) - starts[np.cumsum(first) - 1]
+        # rows: (period, n), in that order
+        keys, row = np.unique(span * (int(n.max()) + 1) + n, return_inverse=True)
+        data = np.full((len(keys), width), np.nan)
+        data[row, insts] = values
+        row_walls = np.zeros(len(keys), dtype=np.int64)
+        np.maximum.at(row_walls, row, walls)
+        return keys // (int(n.max()) + 1) + base, row_walls, data
 
 
 class GridViews:
@@ -196,6 +218,7 @@ class GridViews:
         self._last_flush = time.monotonic()
         self._styled: set[str] = set()
         self._styles: dict[tuple[str, Any], Any] = {}
+        self._mode_style: Any = None
         self.buildings: list[str] = []
         self._building_index: dict[str, int] = {}
         #: the wells of the per-well series, in instance order: (building, well id, kind)
@@ -360,22 +383,22 @@ class GridViews:
 
         scalars = self.rr.Scalars.descriptor_scalars()
         for path, multi in self._multi.items():
-            rows = multi.take(before)
-            if not rows:
+            taken = multi.take(before)
+            if taken is None:
                 continue
-            width = 1 + max(max(values) for _, _, values in rows)
-            data = np.full((len(rows), width), np.nan)
-            for r, (_, _, values) in enumerate(rows):
-                data[r, list(values)] = list(values.values())
+            weeks, walls, data = taken
+            rows, width = data.shape
             if width > multi.styled:
                 self.rec.log(path, self._multi_style(multi.instances), static=True)
                 multi.styled = len(self.buildings if multi.instances == "buildings" else self.wells)
-            offsets = pa.array(np.arange(0, len(rows) * width + 1, width, dtype=np.int32))
+            offsets = pa.array(np.arange(0, rows * width + 1, width, dtype=np.int32))
             # Rerun's ComponentColumn interface (send_columns reads descriptor and array only)
             columns: list[Any] = [_ArrowColumn(scalars, pa.ListArray.from_arrays(offsets, pa.array(data.ravel())))]
-            self.rec.send_columns(
-                path, indexes=_time_columns([r[0] for r in rows], [r[1] for r in rows]), columns=columns
-            )
+            indexes = [
+                _TimeIndex(TIMELINE_WEEK, pa.array(weeks, pa.int64())),
+                _TimeIndex(TIMELINE_WALL, pa.array(walls, pa.timestamp("ns"))),
+            ]
+            self.rec.send_columns(path, indexes=indexes, columns=columns)
 
     def _multi_style(self, instances: str) -> list[Any]:
         """The names and colours of every building (well) seen so far, as a ``SeriesLines``'s batches."""
@@ -397,7 +420,7 @@ class GridViews:
             inst = self._building_index.get(name)
         else:
             inst = next((i for i, (b, w, _) in enumerate(self.wells) if well_label(b, w) == name), None)
-        return [(week, values[inst]) for (week, _), (_, values) in multi.rows.items() if inst in values]
+        return [(week, value) for week, i, value in zip(multi.weeks, multi.insts, multi.values) if i == inst]
 
     def buffered(self, path: str) -> list[tuple[int, Any]]:
         """``(week, value)`` rows of ``path`` not yet flushed (inspection and tests)."""
@@ -664,11 +687,9 @@ class GridViews:
             mode_path = f"buildings/{bid}/mode"
             if mode_path not in self._styled:
                 self._styled.add(mode_path)
-                self.rec.log(
-                    mode_path,
-                    self.rr.StateConfiguration(values=list(MODE_STATES), colors=list(MODE_COLORS)),
-                    static=True,
-                )
+                if self._mode_style is None:  # made once: the same for every building
+                    self._mode_style = self.rr.StateConfiguration(values=list(MODE_STATES), colors=list(MODE_COLORS))
+                self.rec.log(mode_path, self._mode_style, static=True)
             self._extend(self._col(mode_path, "state"), weeks, walls, [building_mode(x.s_h, x.s_n) for x in msgs])
             self._extend(
                 self._col(f"buildings/{bid}/solver_status", "state"),
