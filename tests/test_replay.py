@@ -102,6 +102,36 @@ def test_summary_decoding_checks_the_fields_it_shows():
     assert mcap_reader.decode_raw(raw) == plan  # strict is the full message
 
 
+def test_summary_decoding_of_a_plan_reads_up_to_its_problem_only_when_that_gives_the_same_summary():
+    plan = next(msg for _, msg in synthetic_run("r1", buildings=1, periods=1) if msg.TYPE == "Plan")
+    plan = plan.model_copy(update={"solve_ms": 7.25})
+    data = plan.to_bytes()
+    end = mcap_reader.SUMMARY_ENDS["Plan"]
+    assert data.count(end) == 1
+    model = mcap_reader.SUMMARY_MODELS["Plan"]
+    whole = model.model_validate_json(data)
+    raw = mcap_reader.RawMessage("ates/r1/agents/b01/plan", "Plan", "json", 1, 1, 1, data)
+    assert mcap_reader._decode_head(model, data, end) == whole  # the shortcut is taken
+    assert mcap_reader.decode_raw(raw, strict=False) == whole
+    fields = json.loads(data)
+    # a field of the summary after the problem: the whole object is read
+    later = {k: v for k, v in fields.items() if k != "solve_ms"} | {"solve_ms": 12.5}
+    later_data = json.dumps(later, separators=(",", ":")).encode()
+    assert mcap_reader._decode_head(model, later_data, end) is None
+    assert mcap_reader.decode_raw(raw._replace(data=later_data), strict=False).solve_ms == 12.5
+    # ... and one with a default (the wall time's is now): not the default, the message's
+    stamp = {k: v for k, v in fields.items() if k != "wall_time_ns"} | {"wall_time_ns": 123}
+    stamp_data = json.dumps(stamp, separators=(",", ":")).encode()
+    assert mcap_reader._decode_head(model, stamp_data, end) is None
+    assert mcap_reader.decode_raw(raw._replace(data=stamp_data), strict=False).wall_time_ns == 123
+    # a nested key of that name first: not a place to cut
+    nested = {"schema_version": fields["schema_version"], "extra": {"a": 1, "problem": 2}} | fields
+    nested_data = json.dumps(nested, separators=(",", ":")).encode()
+    assert nested_data.index(end) < nested_data.index(b'"agent_id"')
+    assert mcap_reader._decode_head(model, nested_data, end) is None
+    assert mcap_reader.decode_raw(raw._replace(data=nested_data), strict=False) == whole
+
+
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
     items = list(synthetic_run("r1", buildings=2, periods=4, late_from_period=2))
     applied = next(msg for _, msg in items if msg.TYPE == "Applied" and any(w.extract_temp_c for w in msg.wells))

@@ -461,6 +461,33 @@ SUMMARY_MODELS: dict[str, type[BaseModel]] = {
 }
 
 
+#: The first key of a type's JSON after which the summary model needs nothing (as the
+#: platform writes it): a Plan's ``problem``, the LP data, is most of its bytes.
+#: :func:`decode_raw` validates the object up to that key when it is a top-level
+#: key and every field of the summary came before it, else the whole object.
+SUMMARY_ENDS: dict[str, bytes] = {"Plan": b',"problem":'}
+
+
+def _decode_head(model: type[BaseModel], data: bytes, end: bytes) -> BaseModel | None:
+    """``model`` from the JSON object ``data`` cut before its key ``end``, if that gives the same model.
+
+    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma, at
+    some depth: cut there and closed with one ``}``, the text is valid JSON
+    only if the key is a top-level one, and then it holds every top-level key
+    before it as written. The model is the whole object's when each of its
+    fields was given by those keys (pydantic's ``model_fields_set``: no default
+    stands in for a field that comes later); else ``None``.
+    """
+    cut = data.find(end)
+    if cut <= 0:
+        return None
+    try:
+        head = model.model_validate_json(data[:cut] + b"}")
+    except ValidationError:
+        return None
+    return head if len(head.model_fields_set) == len(type(head).model_fields) else None
+
+
 def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
     """Decode one record with the schema it was recorded under; :class:`MessageError` if invalid.
 
@@ -476,6 +503,11 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
         model = m.MESSAGE_TYPES.get(raw.schema_name)
         if model is None:
             return m.decode(raw.data)
+    end = None if strict else SUMMARY_ENDS.get(raw.schema_name)
+    if end is not None:
+        head = _decode_head(model, raw.data, end)
+        if head is not None:
+            return cast(m.Message, head)
     try:
         return cast(m.Message, model.model_validate_json(raw.data))
     except ValidationError as exc:
