@@ -559,7 +559,7 @@ class GridViews:
         return multi
 
     def _bseries(
-        self, bid: str, quantity: str, weeks: Sequence[int], walls: Sequence[int], values: Iterable[Any]
+        self, bid: str, quantity: str, weeks: Sequence[int], walls: Sequence[int], values: Sequence[Any]
     ) -> None:
         """Values of a building's series: its instance of ``buildings/<quantity>``, coloured by the building."""
         inst = self._building(bid)
@@ -765,7 +765,7 @@ class GridViews:
         quantity: str,
         weeks: Sequence[int],
         walls: Sequence[int],
-        values: Iterable[Any],
+        values: Sequence[Any],
     ) -> None:
         """Values of a well's series: its instance of ``wells/<quantity>``, coloured by the well's kind."""
         inst = self._well_index.get((bid, wid))
