@@ -102,34 +102,59 @@ def test_summary_decoding_checks_the_fields_it_shows():
     assert mcap_reader.decode_raw(raw) == plan  # strict is the full message
 
 
-def test_summary_decoding_of_a_plan_reads_up_to_its_problem_only_when_that_gives_the_same_summary():
+def test_summary_decoding_of_a_plan_skips_what_it_does_not_draw_only_when_that_gives_the_same_summary():
     plan = next(msg for _, msg in synthetic_run("r1", buildings=1, periods=1) if msg.TYPE == "Plan")
-    plan = plan.model_copy(update={"solve_ms": 7.25})
+    plan = plan.model_copy(update={"solve_ms": 7.25, "status": "optimal"})
     data = plan.to_bytes()
-    end = mcap_reader.SUMMARY_ENDS["Plan"]
-    assert data.count(end) == 1
+    cut = mcap_reader.SUMMARY_CUTS["Plan"]
+    assert all(data.count(key) == 1 for key in cut)
     model = mcap_reader.SUMMARY_MODELS["Plan"]
     whole = model.model_validate_json(data)
     raw = mcap_reader.RawMessage("ates/r1/agents/b01/plan", "Plan", "json", 1, 1, 1, data)
-    assert mcap_reader._decode_head(model, data, end) == whole  # the shortcut is taken
+    assert mcap_reader._decode_cut(model, data, cut) == whole  # the shortcut is taken
     assert mcap_reader.decode_raw(raw, strict=False) == whole
     fields = json.loads(data)
-    # a field of the summary after the problem: the whole object is read
-    later = {k: v for k, v in fields.items() if k != "solve_ms"} | {"solve_ms": 12.5}
-    later_data = json.dumps(later, separators=(",", ":")).encode()
-    assert mcap_reader._decode_head(model, later_data, end) is None
-    assert mcap_reader.decode_raw(raw._replace(data=later_data), strict=False).solve_ms == 12.5
-    # ... and one with a default (the wall time's is now): not the default, the message's
-    stamp = {k: v for k, v in fields.items() if k != "wall_time_ns"} | {"wall_time_ns": 123}
-    stamp_data = json.dumps(stamp, separators=(",", ":")).encode()
-    assert mcap_reader._decode_head(model, stamp_data, end) is None
-    assert mcap_reader.decode_raw(raw._replace(data=stamp_data), strict=False).wall_time_ns == 123
-    # a nested key of that name first: not a place to cut
+
+    def moved(name: str, value) -> bytes:
+        """The plan with field ``name`` (set to ``value``) written last, after the problem."""
+        out = {k: v for k, v in fields.items() if k != name} | {name: value}
+        return json.dumps(out, separators=(",", ":")).encode()
+
+    # a field of the summary after the problem, or in the skipped span: the whole object is read
+    for name, value in (("solve_ms", 12.5), ("wall_time_ns", 123)):  # the wall time has a default (now)
+        text = moved(name, value)
+        assert mcap_reader._decode_cut(model, text, cut) is None, name
+        assert getattr(mcap_reader.decode_raw(raw._replace(data=text), strict=False), name) == value
+    keys = [k for k in fields if k != "status"]
+    keys.insert(keys.index("u_m3_per_h") + 1, "status")  # the status inside the skipped span
+    text = json.dumps({k: fields[k] for k in keys}, separators=(",", ":")).encode()
+    assert mcap_reader._decode_cut(model, text, cut) is None
+    assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole
+    # the keys in another order, or a nested key of a cut's name first: not places to cut
+    reordered = {"cost": fields["cost"]} | {k: v for k, v in fields.items() if k != "cost"}
     nested = {"schema_version": fields["schema_version"], "extra": {"a": 1, "problem": 2}} | fields
-    nested_data = json.dumps(nested, separators=(",", ":")).encode()
-    assert nested_data.index(end) < nested_data.index(b'"agent_id"')
-    assert mcap_reader._decode_head(model, nested_data, end) is None
-    assert mcap_reader.decode_raw(raw._replace(data=nested_data), strict=False) == whole
+    for other in (reordered, nested):
+        text = json.dumps(other, separators=(",", ":")).encode()
+        assert mcap_reader._decode_cut(model, text, cut) is None
+        assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole
+
+
+def test_a_plan_has_no_field_that_is_an_object_before_its_problem():
+    """What makes the cut keys of a Plan top-level ones in any Plan its model accepts."""
+    import typing
+
+    from pydantic import BaseModel
+
+    def objects(tp) -> bool:
+        if tp is dict or typing.get_origin(tp) is dict or (isinstance(tp, type) and issubclass(tp, BaseModel)):
+            return True
+        return any(objects(a) for a in typing.get_args(tp))
+
+    names = list(m.Plan.model_fields)
+    assert names.index("u_m3_per_h") < names.index("cost") < names.index("problem")
+    before = names[: names.index("problem")]
+    assert not [n for n in before if objects(m.Plan.model_fields[n].annotation)]
+    assert objects(m.Plan.model_fields["problem"].annotation)  # the check sees an object
 
 
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():

@@ -461,28 +461,34 @@ SUMMARY_MODELS: dict[str, type[BaseModel]] = {
 }
 
 
-#: The first key of a type's JSON after which the summary model needs nothing (as the
-#: platform writes it): a Plan's ``problem``, the LP data, is most of its bytes.
-#: :func:`decode_raw` validates the object up to that key when it is a top-level
-#: key and every field of the summary came before it, else the whole object.
-SUMMARY_ENDS: dict[str, bytes] = {"Plan": b',"problem":'}
+#: Top-level keys of a type's JSON (as the platform writes it) that bound what its
+#: summary model needs: the object up to the first, from the second on, ending
+#: before the last. A Plan's horizon vectors (``u_m3_per_h`` up to ``cost``) and
+#: its ``problem`` (the LP data, most of its bytes) are not drawn.
+#: :func:`decode_raw` validates the object so cut when that gives every field of
+#: the summary, else the whole object.
+SUMMARY_CUTS: dict[str, tuple[bytes, bytes, bytes]] = {"Plan": (b',"u_m3_per_h":', b',"cost":', b',"problem":')}
 
 
-def _decode_head(model: type[BaseModel], data: bytes, end: bytes) -> BaseModel | None:
-    """``model`` from the JSON object ``data`` cut before its key ``end``, if that gives the same model.
+def _decode_cut(model: type[BaseModel], data: bytes, cut: tuple[bytes, bytes, bytes]) -> BaseModel | None:
+    """``model`` from the JSON object ``data`` without the members from key ``cut[0]`` to ``cut[1]`` and from ``cut[2]`` on.
 
-    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma, at
-    some depth: cut there and closed with one ``}``, the text is valid JSON
-    only if the key is a top-level one, and then it holds every top-level key
-    before it as written. The model is the whole object's when each of its
-    fields was given by those keys (pydantic's ``model_fields_set``: no default
-    stands in for a field that comes later); else ``None``.
+    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma,
+    at some depth. When the three keys are top-level ones, the object cut
+    there and closed with one ``}`` holds exactly the top-level members
+    outside the cut, as written; a Plan has no field that is an object
+    before its ``problem``, so in any Plan its model accepts they are (a test
+    checks the model). Cut anywhere else the text is, but for a nested object
+    holding the same three keys in that order, not valid JSON. The model is the
+    whole object's when each of its fields was given by the kept members
+    (pydantic's ``model_fields_set``: no default stands in for a field
+    that comes later); else ``None``.
     """
-    cut = data.find(end)
-    if cut <= 0:
+    a, b, e = data.find(cut[0]), data.find(cut[1]), data.find(cut[2])
+    if not 0 < a < b < e:
         return None
     try:
-        head = model.model_validate_json(data[:cut] + b"}")
+        head = model.model_validate_json(data[:a] + data[b:e] + b"}")
     except ValidationError:
         return None
     return head if len(head.model_fields_set) == len(type(head).model_fields) else None
@@ -503,9 +509,9 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
         model = m.MESSAGE_TYPES.get(raw.schema_name)
         if model is None:
             return m.decode(raw.data)
-    end = None if strict else SUMMARY_ENDS.get(raw.schema_name)
-    if end is not None:
-        head = _decode_head(model, raw.data, end)
+    cut = None if strict else SUMMARY_CUTS.get(raw.schema_name)
+    if cut is not None:
+        head = _decode_cut(model, raw.data, cut)
         if head is not None:
             return cast(m.Message, head)
     try:
