@@ -279,22 +279,18 @@ class GridViews:
             self.flush()
 
     def _register(self, kind: str, msg: Any) -> None:
-        """Give a queued message's building and wells their instances now, in message order.
+        """Give a queued message's wells their instances now, in message order.
 
-        The instances of the multi-instance series are numbered in the order
-        buildings and wells appear in the messages, whatever batches the
-        messages are mapped in (the live view flushes every few seconds).
+        The wells of the per-well series are numbered in the order they appear
+        in the messages, whatever batches the messages are mapped in (the live
+        view flushes every few seconds). Buildings are numbered as before: as
+        the Clock, the permits and the mapped messages name them.
         """
         if kind == "Applied":
             bid = msg.agent_id
-            if bid not in self._building_index:
-                self._building(bid)
             for w in msg.wells:
                 if w.extract_temp_c is not None and (bid, w.well_id) not in self._well_index:
                     self._add_well(bid, w.well_id, w.kind)
-        elif kind == "Plan":
-            if msg.agent_id not in self._building_index:
-                self._building(msg.agent_id)
         elif kind == "AquiferState":
             for w in msg.wells:
                 if (w.building_id, w.well_id) not in self._well_index:
