@@ -18,6 +18,7 @@ from grid.record import mcap_reader, replay
 from tests.mcap_fixtures import (
     building_ids,
     replay_cli,
+    rrd_content,
     rrd_entity_paths,
     rrd_verify,
     synthetic_run,
@@ -45,8 +46,9 @@ def test_replay_builds_a_verified_recording_from_the_file_alone(small_log, tmp_p
     rrd_verify(out)
     paths = rrd_entity_paths(out)
     assert {"/aquifer/map/field", "/aquifer/map/wells", "/coordinator/rounds_used", "/kpi/ghg_reduction_pct"} <= paths
+    assert "/buildings/demand_gj" in paths  # every building's series, one instance each
     for b in building_ids(3):
-        assert f"/buildings/{b}/demand_gj" in paths and f"/buildings/{b}/mode" in paths
+        assert f"/buildings/{b}/mode" in paths
 
 
 @pytest.mark.parametrize("compression, chunked", [("zstd", True), ("lz4", True), ("none", True), ("none", False)])
@@ -98,6 +100,61 @@ def test_summary_decoding_checks_the_fields_it_shows():
     with pytest.raises(GridError):
         mcap_reader.decode_raw(raw_bad, strict=False)
     assert mcap_reader.decode_raw(raw) == plan  # strict is the full message
+
+
+def test_summary_decoding_of_a_plan_skips_what_it_does_not_draw_only_when_that_gives_the_same_summary():
+    plan = next(msg for _, msg in synthetic_run("r1", buildings=1, periods=1) if msg.TYPE == "Plan")
+    plan = plan.model_copy(update={"solve_ms": 7.25, "status": "optimal"})
+    data = plan.to_bytes()
+    cut = mcap_reader.SUMMARY_CUTS["Plan"]
+    assert all(data.count(key) == 1 for key in cut)
+    model = mcap_reader.SUMMARY_MODELS["Plan"]
+    whole = model.model_validate_json(data)
+    raw = mcap_reader.RawMessage("ates/r1/agents/b01/plan", "Plan", "json", 1, 1, 1, data)
+    assert mcap_reader._decode_cut(model, data, cut) == whole  # the shortcut is taken
+    assert mcap_reader.decode_raw(raw, strict=False) == whole
+    fields = json.loads(data)
+
+    def moved(name: str, value) -> bytes:
+        """The plan with field ``name`` (set to ``value``) written last, after the problem."""
+        out = {k: v for k, v in fields.items() if k != name} | {name: value}
+        return json.dumps(out, separators=(",", ":")).encode()
+
+    # a field of the summary after the problem, or in the skipped span: the whole object is read
+    for name, value in (("solve_ms", 12.5), ("wall_time_ns", 123)):  # the wall time has a default (now)
+        text = moved(name, value)
+        assert mcap_reader._decode_cut(model, text, cut) is None, name
+        assert getattr(mcap_reader.decode_raw(raw._replace(data=text), strict=False), name) == value
+    keys = [k for k in fields if k != "status"]
+    keys.insert(keys.index("u_m3_per_h") + 1, "status")  # the status inside the skipped span
+    text = json.dumps({k: fields[k] for k in keys}, separators=(",", ":")).encode()
+    assert mcap_reader._decode_cut(model, text, cut) is None
+    assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole
+    # the keys in another order, or a nested key of a cut's name first: not places to cut
+    reordered = {"cost": fields["cost"]} | {k: v for k, v in fields.items() if k != "cost"}
+    nested = {"schema_version": fields["schema_version"], "extra": {"a": 1, "problem": 2}} | fields
+    for other in (reordered, nested):
+        text = json.dumps(other, separators=(",", ":")).encode()
+        assert mcap_reader._decode_cut(model, text, cut) is None
+        assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole
+
+
+def test_a_plan_has_no_field_that_is_an_object_before_its_problem():
+    """What makes the cut keys of a Plan top-level ones in any Plan its model accepts."""
+    import typing
+
+    from pydantic import BaseModel
+
+    def objects(tp) -> bool:
+        if tp is dict or typing.get_origin(tp) is dict or (isinstance(tp, type) and issubclass(tp, BaseModel)):
+            return True
+        return any(objects(a) for a in typing.get_args(tp))
+
+    names = list(m.Plan.model_fields)
+    assert names.index("u_m3_per_h") < names.index("cost") < names.index("problem")
+    before = names[: names.index("problem")]
+    assert not [n for n in before if objects(m.Plan.model_fields[n].annotation)]
+    assert objects(m.Plan.model_fields["problem"].annotation)  # the check sees an object
 
 
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
@@ -162,7 +219,7 @@ def test_replay_draws_plots_and_spacing_rings_from_the_runs_scenario_json(tmp_pa
     assert {
         "/aquifer/map/plots",
         "/aquifer/map/spacing_opposite",
-        "/buildings/b03/extract_temp_c/b03-cold",
+        "/wells/extract_temp_c",
     } <= rrd_entity_paths(out)
 
 
@@ -362,18 +419,14 @@ def test_recorded_smoke_run_replays_to_a_verified_rrd_with_every_entity(smoke_ru
     } <= paths
     buildings = json.loads((smoke_run / "scenario.json").read_text())["sites"]
     assert len(buildings) == summary["scenario"]["buildings"] > 0
+    content = rrd_content(out)
+    for q in ("demand_gj", "delivered_heat_gj", "backup_gj", "stored_energy_gj", "pump_flow_m3_per_h", "solve_ms"):
+        # one entity per quantity, a series named by each building
+        names = content[f"/buildings/{q}"]["SeriesLines:names"]["static"][-1]
+        assert sorted(names) == sorted(site["building_id"] for site in buildings), q
     for site in buildings:
         b = site["building_id"]
-        for q in (
-            "demand_gj",
-            "delivered_heat_gj",
-            "backup_gj",
-            "stored_energy_gj",
-            "pump_flow_m3_per_h",
-            "mode",
-            "solver_status",
-            "solve_ms",
-        ):
+        for q in ("mode", "solver_status"):
             assert f"/buildings/{b}/{q}" in paths, (b, q)
 
 
@@ -459,7 +512,7 @@ def test_live_view_process_saves_its_recording_on_sigterm(tmp_path):
             kill_tree([proc.pid])
             pub.close()
     rrd_verify(rrd)
-    assert {"/buildings/b01/demand_gj", "/aquifer/map/wells"} <= rrd_entity_paths(rrd)
+    assert {"/buildings/demand_gj", "/buildings/b01/mode", "/aquifer/map/wells"} <= rrd_entity_paths(rrd)
 
 
 def test_damaged_chunk_stops_the_read_there_with_a_warning(tmp_path, caplog):
