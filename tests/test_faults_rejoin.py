@@ -29,6 +29,7 @@ def test_a_killed_router_is_restarted_on_its_endpoint_and_every_client_reconnect
         pids = wait_until(lambda: run_pids(out), 60.0, what="processes.json")
         endpoint = json.loads((out / "processes.json").read_text())["endpoint"]
         wait_until(lambda: coord_periods(out) >= 8, 90.0, what="period 8")
+        in_flight = coord_periods(out)  # the period under way when the router dies
         os.kill(pids["router"], signal.SIGKILL)
     finally:
         rc, stdout = finish(proc, out, 150.0)
@@ -42,7 +43,14 @@ def test_a_killed_router_is_restarted_on_its_endpoint_and_every_client_reconnect
     # whatever did not make it through the gap is counted, never silently missing
     gap = sum(s["published"].values()) - sum(s["recorded"].values())
     assert s["losses"].get("messages_lost", {}).get("count", 0) == max(gap, 0)
-    assert rc == s["exit_status"] and rc in (0, 4), (stdout, s["losses"])
+    assert rc == s["exit_status"] and rc in (0, 4, 5), (stdout, s["losses"])
+    # A plan in flight when the router dies can miss its round while the links are back
+    # before the coordinator notices: that agent is held at its last plan for that one
+    # period, counted (exit 5), never silent. Nothing else may be lost.
+    assert set(s["losses"]) <= {"messages_lost", "periods_uncoordinated"}, s["losses"]
+    unco = s["losses"].get("periods_uncoordinated", {}).get("by_agent", {})
+    assert all(set(per) <= {in_flight, in_flight + 1} for per in unco.values()), (in_flight, unco)
+    assert (rc == 5) == bool(unco)
 
 
 def test_a_paused_agent_rejoins_at_a_clock_and_never_uses_a_passed_period(tmp_path):
