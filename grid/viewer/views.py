@@ -338,14 +338,14 @@ class GridViews:
             n = len(col.values)
             columns: list[Any]  # Rerun's ComponentColumn interface (send_columns reads descriptor and array only)
             if col.kind == "scalar":
-                columns = [_UnitColumn(scalars, pa.array(np.array(col.values, dtype=np.float64)), n)]
+                columns = [_unit_column(scalars, pa.array(np.array(col.values, dtype=np.float64)), n)]
             elif col.kind == "state":
-                columns = [_UnitColumn(states, pa.array(col.values, pa.utf8()), n)]
+                columns = [_unit_column(states, pa.array(col.values, pa.utf8()), n)]
             else:
                 texts, levels = zip(*col.values)
                 columns = [
-                    _UnitColumn(text_text, pa.array(texts, pa.utf8()), n),
-                    _UnitColumn(text_level, pa.array(levels, pa.utf8()), n),
+                    _unit_column(text_text, pa.array(texts, pa.utf8()), n),
+                    _unit_column(text_level, pa.array(levels, pa.utf8()), n),
                 ]
             self.rec.send_columns(path, indexes=indexes, columns=columns)
             col.weeks, col.walls, col.values = [], [], []
@@ -1141,29 +1141,6 @@ class _ArrowBatch:
         return self.array
 
 
-class _UnitColumn:
-    """A component column of one value per row (Rerun's ``ComponentColumn`` interface) from a ready Arrow array.
-
-    ``rr.ComponentColumn`` and the archetypes' ``columns()`` make the same
-    list array (a test compares the recordings) at several times the cost
-    per entity: their converters, and the offsets rebuilt for every column.
-    """
-
-    __slots__ = ("descriptor", "array")
-
-    def __init__(self, descriptor: Any, values: Any, n: int) -> None:
-        import pyarrow as pa
-
-        self.descriptor = descriptor
-        self.array = pa.ListArray.from_arrays(_unit_offsets(n), values)
-
-    def component_descriptor(self) -> Any:
-        return self.descriptor
-
-    def as_arrow_array(self) -> Any:
-        return self.array
-
-
 class _ArrowColumn:
     """A component column (Rerun's ``ComponentColumn`` interface) from a ready Arrow list array."""
 
@@ -1178,6 +1155,18 @@ class _ArrowColumn:
 
     def as_arrow_array(self) -> Any:
         return self.array
+
+
+def _unit_column(descriptor: Any, values: Any, n: int) -> _ArrowColumn:
+    """A component column of one value per row from a ready Arrow array.
+
+    ``rr.ComponentColumn`` and the archetypes' ``columns()`` make the same
+    list array (a test compares the recordings) at several times the cost
+    per entity: their converters, and the offsets rebuilt for every column.
+    """
+    import pyarrow as pa
+
+    return _ArrowColumn(descriptor, pa.ListArray.from_arrays(_unit_offsets(n), values))
 
 
 @functools.lru_cache(maxsize=256)
