@@ -92,6 +92,16 @@ def city_toml(n: int, periods: int, per_host: int, out: Path) -> Path:
 ROLES = ("launcher", "router", "recorder", "live_view", "aquifer", "coordinator", "hosts", "buildings", "other")
 
 
+#: the role of a service started as ``python -m <module>``
+ROLE_OF_MODULE = {
+    "grid.runtime.router": "router",
+    "grid.record.recorder": "recorder",
+    "grid.viewer.live_view": "live_view",
+    "aquifer": "aquifer",
+    "coordinator": "coordinator",
+}
+
+
 def smaps_mb(pid: int) -> tuple[float, float] | None:
     """(PSS, RSS) of a process [MB] from ``/proc/<pid>/smaps_rollup``; None when unreadable."""
     from agents.host import memory_mb  # the agent host's own reading (RSS, PSS)
@@ -109,19 +119,9 @@ def role_of(cmd: list[str], parent_role: str | None) -> str:
     mod = cmd[cmd.index("-m") + 1] if "-m" in cmd[:-1] else ""
     if mod == "grid" and "run" in cmd:
         return "launcher"
-    if mod == "grid.runtime.router":
-        return "router"
-    if mod == "grid.record.recorder":
-        return "recorder"
-    if mod == "grid.viewer.live_view":
-        return "live_view"
-    if mod == "aquifer":
-        return "aquifer"
-    if mod == "coordinator":
-        return "coordinator"
     if mod == "agents":
         return "hosts" if "--ids" in cmd else "buildings"
-    return "other"
+    return ROLE_OF_MODULE.get(mod, "other")
 
 
 class TreeSampler:
