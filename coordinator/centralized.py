@@ -46,12 +46,12 @@ from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
 from coordinator.constraints import (
-    ACTIVE_NEAR_REL,
     ACTIVE_SET_MIN_WELLS,
     CLARABEL_OPTS,
     ActiveSetProjection,
     CouplingReport,
     CouplingSet,
+    rows_near_limit,
 )
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
@@ -238,7 +238,7 @@ def _attempt_generated(
     rows = np.zeros(0, dtype=int)
     if start_energy_gj is not None and all(a in start_energy_gj for a in coupling.agents):
         dist0 = coupling.evaluate(start_energy_gj).disturbance_k.ravel()
-        rows = np.flatnonzero(dist0 >= limit * (1.0 - ACTIVE_NEAR_REL))
+        rows = rows_near_limit(dist0, limit)
     for k in range(1, FINISH_MAX_PASSES + 1):
         if rows.size > ActiveSetProjection.RELAXED_MAX_ROW_SHARE * n_rows:
             break
@@ -253,7 +253,7 @@ def _attempt_generated(
         if violated.size == 0:
             log.info("finish by constraint generation: %d passes, %d of %d interaction rows", k, rows.size, n_rows)
             return att
-        rows = np.union1d(np.union1d(rows, violated), np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
+        rows = np.union1d(np.union1d(rows, violated), rows_near_limit(dist, limit))
     log.info("finish by constraint generation: the whole problem instead (%d of %d rows)", rows.size, n_rows)
     return _attempt(arrays, coupling, energy_fixed, binaries, 0.0, time_limit_s, margin_rel)
 

@@ -749,6 +749,13 @@ ACTIVE_SET_MIN_WELLS = SPARSE_MIN_WELLS
 ACTIVE_NEAR_REL = 1e-2
 
 
+def rows_near_limit(disturbance_k: np.ndarray, limit_k: float) -> np.ndarray:
+    """Flat indices (``well * N + step``) of the interaction rows within ``ACTIVE_NEAR_REL`` of
+    the limit: the rows a constraint-generation pass keeps (:class:`ActiveSetProjection`, the
+    finish of :func:`coordinator.centralized.solve_joint`)."""
+    return np.flatnonzero(np.ravel(disturbance_k) >= limit_k * (1.0 - ACTIVE_NEAR_REL))
+
+
 class ActiveSetProjection:
     """The projection of :class:`Projection` by constraint generation (large sets).
 
@@ -802,7 +809,7 @@ class ActiveSetProjection:
         """Flat indices of the rows within ACTIVE_NEAR_REL of the limit for these energies."""
         rep = self.coupling.evaluate(energies)
         limit = self.coupling.settings.interaction_limit_k
-        return np.flatnonzero(rep.disturbance_k.ravel() >= limit * (1.0 - ACTIVE_NEAR_REL))
+        return rows_near_limit(rep.disturbance_k, limit)
 
     def _fall_back(self, v: Mapping[str, ArrayLike], reason: str) -> dict[str, np.ndarray]:
         self.fallbacks += 1
@@ -891,12 +898,12 @@ class ActiveSetProjection:
                 # every row left out holds: the point of the whole problem (the kept rows'
                 # problem is a relaxation of it, and its answer is feasible for the whole)
                 self.last_feasible = not relaxed
-                self._rows = np.union1d(rows, np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
+                self._rows = np.union1d(rows, rows_near_limit(dist, limit))
                 out = cand
                 if relaxed:
                     log.info("coupling set empty this period: least-violating projection (%d rows kept)", rows.size)
                 break
-            rows = np.union1d(np.union1d(rows, violated), np.flatnonzero(dist >= limit * (1.0 - ACTIVE_NEAR_REL)))
+            rows = np.union1d(np.union1d(rows, violated), rows_near_limit(dist, limit))
         if out is None:
             out = self._fall_back(v, f"rows still violated after {self.max_passes} passes")
         self.last_ms = (time.perf_counter() - t0) * 1e3
@@ -933,6 +940,7 @@ __all__ = [
     "ActiveSetProjection",
     "ACTIVE_SET_MIN_WELLS",
     "ACTIVE_NEAR_REL",
+    "rows_near_limit",
     "held_energy_gj",
     "balance_windows",
     "max_balance_rows",
