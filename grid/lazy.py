@@ -43,7 +43,8 @@ def import_cvxpy() -> None:
     takes ``entropy`` from ``scipy.stats`` at import time: loading
     ``scipy.stats`` is about 0.7 s of CPU of cvxpy's 1.1 s (measured on 2
     cores), paid by every process that solves an MPC, for an atom the platform
-    never uses. While cvxpy imports, ``sys.modules["scipy.stats"]`` holds a
+    never uses (cvxpy 1.9.4 dropped that import; with it the stand-in is never
+    asked for anything and this costs nothing). While cvxpy imports, ``sys.modules["scipy.stats"]`` holds a
     stand-in whose ``entropy`` calls the real function (imported on that call)
     and whose every other name loads the real module; afterwards the stand-in
     is removed, so a later ``import scipy.stats`` gets the real module.

@@ -1,5 +1,6 @@
 """``grid.lazy.import_cvxpy``: cvxpy without ``scipy.stats`` (the agent process's start-up),
-the one name cvxpy takes from it still working, and the real module afterwards."""
+the one name cvxpy takes from it still working (versions before 1.9.4; from 1.9.4
+cvxpy imports no ``scipy.stats`` at all), and the real module afterwards."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from grid.lazy import import_cvxpy
 import_cvxpy()
 assert "cvxpy" in sys.modules and "scipy.stats" not in sys.modules
 q = sys.modules["cvxpy.atoms.quantum_rel_entr"]
-assert abs(q.entropy([0.5, 0.5]) - 0.6931471805599453) < 1e-12  # loads the real scipy.stats
+if hasattr(q, "entropy"):  # cvxpy < 1.9.4 takes entropy from scipy.stats; the stand-in's must work
+    assert abs(q.entropy([0.5, 0.5]) - 0.6931471805599453) < 1e-12  # loads the real scipy.stats
 import scipy.stats
 assert type(scipy.stats).__name__ == "module" and scipy.stats.norm.cdf(0.0) == 0.5
 import_cvxpy()  # a second call does nothing
