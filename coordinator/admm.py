@@ -19,6 +19,14 @@ residuals r = ||e - z|| (primal) and s = rho ||z - z_prev|| (dual), both in
 GJ; rho adapts by residual balancing (Boyd et al. 2011, §3.4.1) and the
 scaled duals are rescaled with it.
 
+With ``neighbourhood_buildings`` > 0 (a city larger than that) the z-step is
+split: C is the intersection of one set per neighbourhood and one for the
+balance, each with its own copies z^m and duals w^m of the agents it reads,
+and the agents are sent the weighted consensus of those
+(:mod:`coordinator.neighbourhoods`; the residuals are the weighted sums over
+the copies). A round then costs linear in the buildings, but the consensus
+needs more rounds than one projection to agree (docs/scaling.md).
+
 Schedule of a period:
 
 * round 0: the agents' own plans. If they satisfy every coupling
@@ -58,7 +66,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +74,7 @@ import numpy as np
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
 from coordinator.centralized import BinaryScreen, solve_joint
 from coordinator.constraints import CouplingReport, CouplingSet
+from coordinator.neighbourhoods import Block
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
@@ -113,11 +122,18 @@ class AdmmSettings:
     #: solve of a 10-building city costs 0.1-0.3 s plus compiling the screen, so the choice
     #: was most of a coordinated period's time.
     greedy_max_agents: int = 12
+    #: > 0: the projection is split into neighbourhoods of at most this many buildings (a
+    #: consensus over the neighbourhoods and the balance, coordinator.neighbourhoods) when a
+    #: period has more agents than that; 0: one projection of the whole coupling set
+    neighbourhood_buildings: int = 0
 
     def __post_init__(self) -> None:
         require_range("rho", self.rho, 0.0, None, low_open=True)
         if isinstance(self.fix_round, bool) or not isinstance(self.fix_round, int) or self.fix_round < 1:
             raise ConfigError("fix_round", self.fix_round, "an integer >= 1")
+        k = self.neighbourhood_buildings
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ConfigError("neighbourhood_buildings", k, "an integer >= 0 (0: no split)")
         require_range("eps_abs_gj", self.eps_abs_gj, 0.0, None, low_open=True)
         require_range("eps_rel", self.eps_rel, 0.0, 1.0)
         require_range("rho_mu", self.rho_mu, 1.0, None, low_open=True)
@@ -166,16 +182,21 @@ class AdmmCoordination:
 
     def __init__(self, settings: AdmmSettings | None = None) -> None:
         self.settings = settings or AdmmSettings()
-        self.cache = CouplingCache()
+        self.cache = CouplingCache(self.settings.neighbourhood_buildings)
         self.ctx: PeriodContext | None = None
         self.coupling: CouplingSet | None = None
         self.outcome: PeriodOutcome | None = None
         self.outcomes: list[PeriodOutcome] = []
         self.rho = self.settings.rho
+        #: per agent, the target and the scaled dual sent to it (their consensus over the sets)
         self.z: dict[str, np.ndarray] = {}
         self.w: dict[str, np.ndarray] = {}
-        self._prev_w: dict[str, np.ndarray] = {}
+        #: per set of the consensus (CouplingCache.blocks; one when not split), its copies and duals
+        self.zb: list[dict[str, np.ndarray]] = []
+        self.wb: list[dict[str, np.ndarray]] = []
+        self._prev_w: list[dict[str, np.ndarray]] = []
         self._prev_agents: tuple[str, ...] = ()
+        self._prev_sets: tuple[frozenset[str], ...] = ()
         self.phase = "local"
         self.fix_at = 1
         #: the agents' own plans of the period (round 0)
@@ -189,6 +210,7 @@ class AdmmCoordination:
         self.outcomes.append(self.outcome)
         self.phase = "local"
         self.z, self.w = {}, {}
+        self.zb, self.wb = [], []
         self._own = {}
         # ADMM rounds 1..fix_at, then the finish round (at most round max_rounds)
         self.fix_at = max(0, min(self.settings.fix_round, ctx.max_rounds - 1))
@@ -218,7 +240,7 @@ class AdmmCoordination:
         if rnd.round == 0:
             self._own = dict(rnd.plans)
             loss = {a: plan_loss_a(rnd.plans[a], self.settings.loss_a) for a in agents}
-            coupling.set_period(ctx.period, loss, applied_history(ctx))
+            self.cache.set_period(ctx.period, loss, applied_history(ctx))
             x = energies(rnd.plans, agents)
             rep = coupling.evaluate(x)
             oc.report = rep
@@ -248,30 +270,45 @@ class AdmmCoordination:
 
     def _init_duals(self, agents: Sequence[str]) -> None:
         N = self._period()[0].horizon
-        self.w = {}
-        for a in agents:
-            prev = self._prev_w.get(a) if self.settings.warm_start and set(agents) == set(self._prev_agents) else None
-            if prev is not None and prev.size == N:
-                self.w[a] = np.concatenate([prev[1:], prev[-1:]])
-            else:
-                self.w[a] = np.zeros(N)
+        blocks = self.cache.blocks
+        sets = tuple(frozenset(b.agents) for b in blocks)
+        warm = self.settings.warm_start and set(agents) == set(self._prev_agents) and sets == self._prev_sets
+        self.wb = []
+        for m, b in enumerate(blocks):
+            wm: dict[str, np.ndarray] = {}
+            for a in b.agents:
+                prev = self._prev_w[m].get(a) if warm else None
+                wm[a] = np.concatenate([prev[1:], prev[-1:]]) if prev is not None and prev.size == N else np.zeros(N)
+            self.wb.append(wm)
+        self.w = _consensus(blocks, self.wb, N)
 
     def _admm_step(self, rnd: RoundInput, x: dict[str, np.ndarray], first: bool) -> RoundRequest | DecisionDraft:
         ctx, _, oc = self._period()
         s, agents = self.settings, ctx.agents
-        proj = self.cache.projection
-        z_new = proj.project({a: x[a] + self.w[a] for a in agents})
-        for a in agents:
-            self.w[a] = self.w[a] + x[a] - z_new[a]
-        r = math.sqrt(sum(float(np.sum((x[a] - z_new[a]) ** 2)) for a in agents))
+        blocks = self.cache.blocks
+        zb: list[dict[str, np.ndarray]] = []
+        projection_ms, nonempty = 0.0, True
+        for b, wm in zip(blocks, self.wb):
+            zm = b.projection.project({a: x[a] + wm[a] for a in b.agents})
+            for a in b.agents:
+                wm[a] = wm[a] + x[a] - zm[a]
+            zb.append(zm)
+            projection_ms += b.projection.last_ms
+            nonempty = nonempty and b.projection.last_feasible
+        r = math.sqrt(_weighted_sum(blocks, lambda m, a: float(np.sum((x[a] - zb[m][a]) ** 2))))
         sd = (
-            math.inf if first else self.rho * math.sqrt(sum(float(np.sum((z_new[a] - self.z[a]) ** 2)) for a in agents))
+            math.inf
+            if first
+            else self.rho
+            * math.sqrt(_weighted_sum(blocks, lambda m, a: float(np.sum((zb[m][a] - self.zb[m][a]) ** 2))))
         )
-        self.z = z_new
+        self.zb = zb
+        self.z = _consensus(blocks, zb, ctx.horizon)
+        self.w = _consensus(blocks, self.wb, ctx.horizon)
         n = len(agents) * ctx.horizon
         xn = math.sqrt(sum(float(np.sum(x[a] ** 2)) for a in agents))
-        zn = math.sqrt(sum(float(np.sum(z_new[a] ** 2)) for a in agents))
-        wn = self.rho * math.sqrt(sum(float(np.sum(self.w[a] ** 2)) for a in agents))
+        zn = math.sqrt(sum(float(np.sum(self.z[a] ** 2)) for a in agents))
+        wn = self.rho * math.sqrt(_weighted_sum(blocks, lambda m, a: float(np.sum(self.wb[m][a] ** 2))))
         eps_pri = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * max(xn, zn)
         eps_dual = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * wn
         # The finish solves the convex remainder exactly, so ADMM only has to
@@ -286,8 +323,8 @@ class AdmmCoordination:
                 rho=self.rho,
                 eps_pri=eps_pri,
                 eps_dual=eps_dual,
-                projection_ms=proj.last_ms,
-                set_nonempty=float(proj.last_feasible),
+                projection_ms=projection_ms,
+                set_nonempty=float(nonempty),
             )
         )
         oc.converged = converged
@@ -307,8 +344,10 @@ class AdmmCoordination:
         elif sd > s.rho_mu * r:
             self.rho = old / s.rho_tau
         if self.rho != old:
-            for a in self.w:
-                self.w[a] = self.w[a] * (old / self.rho)
+            for wm in self.wb:
+                for a in wm:
+                    wm[a] = wm[a] * (old / self.rho)
+            self.w = _consensus(self.cache.blocks, self.wb, self._period()[0].horizon)
 
     def _request(self, fix: bool, r: float, sd: float) -> RoundRequest:
         agents = self._period()[0].agents
@@ -462,10 +501,35 @@ class AdmmCoordination:
         oc.coupling_feasible = out.coupling_feasible
         oc.note = out.note
         oc.rho = self.rho
-        if self.w:
-            self._prev_w = {a: v.copy() for a, v in self.w.items()}
+        if self.wb:
+            self._prev_w = [{a: v.copy() for a, v in wm.items()} for wm in self.wb]
             self._prev_agents = tuple(ctx.agents)
+            self._prev_sets = tuple(frozenset(b.agents) for b in self.cache.blocks)
         log.info("period %d: %s", ctx.period, out.note)
+
+
+def _weighted_sum(blocks: Sequence[Block], term: Callable[[int, str], float]) -> float:
+    """sum over the sets m and their agents a of omega_{m,a} * term(m, a) (omega 1 unsplit)."""
+    return sum(
+        (1.0 if b.weights is None else float(b.weights[i])) * term(m, a)
+        for m, b in enumerate(blocks)
+        for i, a in enumerate(b.agents)
+    )
+
+
+def _consensus(
+    blocks: Sequence[Block], per_set: Sequence[Mapping[str, np.ndarray]], horizon: int
+) -> dict[str, np.ndarray]:
+    """Per agent, sum_m omega_{m,a} v^m_a: what the agent is sent (the one set's own vectors
+    when the projection is not split)."""
+    if len(blocks) == 1 and blocks[0].weights is None:
+        return dict(per_set[0])
+    out: dict[str, np.ndarray] = {}
+    for b, vm in zip(blocks, per_set):
+        assert b.weights is not None
+        for a, om in zip(b.agents, b.weights):
+            out[a] = out.get(a, np.zeros(horizon)) + om * vm[a]
+    return out
 
 
 __all__ = ["AdmmCoordination", "AdmmSettings", "PeriodOutcome"]

@@ -175,6 +175,8 @@ class CoordinationSection(Protocol):
     def compare_centralized(self) -> bool: ...
     @property
     def finish_greedy_max_agents(self) -> int: ...
+    @property
+    def neighbourhood_buildings(self) -> int: ...
 
 
 #: builds an algorithm from the scenario's coordination settings (None: its defaults)
@@ -198,6 +200,7 @@ def _admm(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
             time_limit_s=coordination.central_time_limit_s,
             reference=coordination.compare_centralized,
             greedy_max_agents=coordination.finish_greedy_max_agents,
+            neighbourhood_buildings=coordination.neighbourhood_buildings,
         )
     )
 

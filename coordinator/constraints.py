@@ -411,6 +411,11 @@ class CouplingSet:
         return self._held0.copy()
 
     @property
+    def offset_k(self) -> np.ndarray:
+        """Per well, the offset of :meth:`set_offset` [K] (a copy)."""
+        return self._offset.copy()
+
+    @property
     def active_balance_rows(self) -> list[int]:
         return [r for r in range(self.n_balance_rows) if self._labels[r]]
 
@@ -669,19 +674,28 @@ class CouplingSet:
 
 
 class Projection:
-    """z = argmin sum_a ||z_a - v_a||^2 over the coupling set (Clarabel).
+    """z = argmin sum_a w_a ||z_a - v_a||^2 over the coupling set (Clarabel).
 
-    Built once per :class:`CouplingSet` with ``v`` a Parameter. When the set
-    is empty (the history already violates a limit beyond repair), the
-    least-violating point is returned instead: first the smallest normalized
-    violation, then the closest point with that violation.
+    Built once per :class:`CouplingSet` with ``v`` a Parameter. ``weights``
+    (one positive number per agent, None: all 1) weigh the agents' distances
+    (a neighbourhood's share of a consensus, :mod:`coordinator.neighbourhoods`).
+    When the set is empty (the history already violates a limit beyond
+    repair), the least-violating point is returned instead: first the
+    smallest normalized violation, then the closest point with that violation.
     """
 
-    def __init__(self, coupling: CouplingSet, solver: str = "CLARABEL", energy_scale_gj: float = 100.0) -> None:
+    def __init__(
+        self,
+        coupling: CouplingSet,
+        solver: str = "CLARABEL",
+        energy_scale_gj: float = 100.0,
+        weights: ArrayLike | None = None,
+    ) -> None:
         import cvxpy as cp
 
         self.coupling = coupling
         n, N = len(coupling.agents), coupling.N
+        self.weights = _agent_weights(weights, n)
         self.solver = solver
         # solved in units of `energy_scale_gj` (about the size of a period's
         # energy) so that the solver's tolerances are small in GJ as well
@@ -691,7 +705,7 @@ class Projection:
         z = cp.Variable((n, N), name="z_scaled")
         cons, _ = coupling.constraints({a: self.scale * z[i, :] for i, a in enumerate(coupling.agents)})
         self._z = z
-        self._hard = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons)
+        self._hard = cp.Problem(cp.Minimize(squared_distance(z, self.v, self.weights)), cons)
         z2 = cp.Variable((n, N), name="z_lv_scaled")
         cons2, viol = coupling.constraints(
             {a: self.scale * z2[i, :] for i, a in enumerate(coupling.agents)}, slack=True
@@ -699,7 +713,9 @@ class Projection:
         self._z2 = z2
         self._viol_min = cp.Problem(cp.Minimize(viol), cons2)
         self.viol_cap = cp.Parameter(nonneg=True, name="violation_cap", value=0.0)
-        self._closest = cp.Problem(cp.Minimize(cp.sum_squares(z2 - self.v)), cons2 + [viol <= self.viol_cap])
+        self._closest = cp.Problem(
+            cp.Minimize(squared_distance(z2, self.v, self.weights)), cons2 + [viol <= self.viol_cap]
+        )
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self.last_feasible = True
         self.last_ms = 0.0
@@ -786,12 +802,18 @@ class ActiveSetProjection:
     RELAXED_MAX_ROW_SHARE = 0.5
 
     def __init__(
-        self, coupling: CouplingSet, solver: str = "CLARABEL", energy_scale_gj: float = 100.0, max_passes: int = 8
+        self,
+        coupling: CouplingSet,
+        solver: str = "CLARABEL",
+        energy_scale_gj: float = 100.0,
+        max_passes: int = 8,
+        weights: ArrayLike | None = None,
     ) -> None:
         import cvxpy as cp
 
         self.coupling = coupling
         self.solver = solver
+        self.weights = _agent_weights(weights, len(coupling.agents))
         self.scale = float(require_range("energy_scale_gj", energy_scale_gj, 0.0, None, low_open=True))
         self.max_passes = int(max_passes)
         n, N = len(coupling.agents), coupling.N
@@ -815,7 +837,7 @@ class ActiveSetProjection:
         self.fallbacks += 1
         log.info("active-set projection: %s; the whole problem instead", reason)
         if self._full is None:
-            self._full = Projection(self.coupling, self.solver, self.scale)
+            self._full = Projection(self.coupling, self.solver, self.scale, self.weights)
         out = self._full.project(v)
         self.last_feasible = self._full.last_feasible
         self._rows = None
@@ -832,7 +854,9 @@ class ActiveSetProjection:
         c = self.coupling
         z = cp.Variable(self.v.shape, name="z_scaled")
         cons, _ = c.constraints({a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, interaction_rows=rows)
-        status = _solve(cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons), self.solver, once=True)
+        status = _solve(
+            cp.Problem(cp.Minimize(squared_distance(z, self.v, self.weights)), cons), self.solver, once=True
+        )
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
             return status
         return self._point(z)
@@ -852,7 +876,7 @@ class ActiveSetProjection:
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return f"least violation: {status}"
         cap = max(0.0, float(first.value)) * (1.0 + 1e-6) + 1e-9
-        second = cp.Problem(cp.Minimize(cp.sum_squares(z - self.v)), cons + [viol <= cap])
+        second = cp.Problem(cp.Minimize(squared_distance(z, self.v, self.weights)), cons + [viol <= cap])
         status = _solve(second, self.solver, once=True)
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
             return f"closest least-violating point: {status}"
@@ -909,6 +933,26 @@ class ActiveSetProjection:
         self.last_ms = (time.perf_counter() - t0) * 1e3
         log.debug("active-set projection: %d passes, %d of %d rows", self.last_passes, self.last_rows, c.n_wells * c.N)
         return out
+
+
+def _agent_weights(weights: ArrayLike | None, n: int) -> np.ndarray | None:
+    """Validated per-agent weights of a projection's distance (None: all 1)."""
+    if weights is None:
+        return None
+    w = require_finite_array("weights", weights, n)
+    if np.any(w <= 0):
+        raise ConfigError("weights", w.tolist(), "positive numbers, one per agent")
+    return w
+
+
+def squared_distance(z: cp.Expression, v: cp.Expression, weights: np.ndarray | None) -> cp.Expression:
+    """sum_a weights[a] ||z[a, :] - v[a, :]||^2 (rows are agents); the plain sum of squares
+    without weights."""
+    import cvxpy as cp
+
+    diff = z - v if weights is None else cp.multiply(np.sqrt(weights)[:, None], z - v)
+    out: cp.Expression = cp.sum_squares(diff)
+    return out
 
 
 #: Clarabel tolerances tighter than its defaults (1e-8): the projections and

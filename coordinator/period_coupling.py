@@ -22,7 +22,6 @@ import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext
 from coordinator.constraints import (
-    ACTIVE_SET_MIN_WELLS,
     ActiveSetProjection,
     CouplingReport,
     CouplingSet,
@@ -30,6 +29,7 @@ from coordinator.constraints import (
     Projection,
     WellSet,
 )
+from coordinator.neighbourhoods import Block, NeighbourhoodSplit, projection_for
 from grid.errors import ConfigError, GridError, require_finite_array
 from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan
@@ -52,11 +52,18 @@ def coupling_settings(ctx: PeriodContext) -> CouplingSettings:
 
 class CouplingCache:
     """The period's :class:`CouplingSet` (and its projection), rebuilt only when
-    the structure changes (agent set, wells, horizon, settings)."""
+    the structure changes (agent set, wells, horizon, settings).
 
-    def __init__(self) -> None:
+    ``neighbourhood_buildings`` > 0 splits the ADMM projection into neighbourhoods of at
+    most that many buildings (:mod:`coordinator.neighbourhoods`) when the set has more
+    agents than that; 0 keeps one projection.
+    """
+
+    def __init__(self, neighbourhood_buildings: int = 0) -> None:
         self.coupling: CouplingSet | None = None
         self._projection: Projection | ActiveSetProjection | None = None
+        self._split: NeighbourhoodSplit | None = None
+        self.neighbourhood_buildings = int(neighbourhood_buildings)
         self.rebuilds = 0
 
     def for_period(self, ctx: PeriodContext) -> CouplingSet:
@@ -71,6 +78,7 @@ class CouplingCache:
         if self.coupling is None or self.coupling.key != cand:
             self.coupling = CouplingSet(ctx.agents, wells, ctx.horizon, settings)
             self._projection = None
+            self._split = None
             self.rebuilds += 1
             log.info(
                 "coupling set: %d agents, %d wells, N = %d, %d balance rows",
@@ -90,11 +98,39 @@ class CouplingCache:
         if self._projection is None:
             if self.coupling is None:
                 raise ConfigError("coupling set", None, "for_period() before the projection")
-            if self.coupling.n_wells >= ACTIVE_SET_MIN_WELLS:
-                self._projection = ActiveSetProjection(self.coupling)
-            else:
-                self._projection = Projection(self.coupling)
+            self._projection = projection_for(self.coupling)
         return self._projection
+
+    @property
+    def split(self) -> bool:
+        """Whether the ADMM projection is split by neighbourhood this period."""
+        c = self.coupling
+        k = self.neighbourhood_buildings
+        return c is not None and c.wells is not None and k > 0 and len(c.agents) > k
+
+    @property
+    def blocks(self) -> list[Block]:
+        """The sets of the ADMM consensus: the neighbourhoods and the balance when
+        :attr:`split`, else the whole set with :attr:`projection` (weights 1)."""
+        if self.coupling is None:
+            raise ConfigError("coupling set", None, "for_period() before the projection")
+        if not self.split:
+            return [Block(self.coupling.agents, self.coupling, self.projection)]
+        return self._neighbourhoods(self.coupling).blocks
+
+    def _neighbourhoods(self, coupling: CouplingSet) -> NeighbourhoodSplit:
+        if self._split is None:
+            self._split = NeighbourhoodSplit(coupling, self.neighbourhood_buildings)
+        return self._split
+
+    def set_period(self, period: int, loss_a: Mapping[str, float], applied_gj: Mapping[str, Sequence[float]]) -> None:
+        """The period's values (:meth:`CouplingSet.set_period`) in the whole set and, when
+        split, in every neighbourhood."""
+        if self.coupling is None:
+            raise ConfigError("coupling set", None, "for_period() before set_period()")
+        self.coupling.set_period(period, loss_a, applied_gj)
+        if self.split:
+            self._neighbourhoods(self.coupling).set_period(period, loss_a, applied_gj)
 
 
 def applied_history(ctx: PeriodContext) -> dict[str, list[float]]:

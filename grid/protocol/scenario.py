@@ -416,6 +416,12 @@ class CoordinationSection(_Table):
     finish_greedy_max_agents: int = _int(
         12, 0, 1000, "The ADMM finish tries agents' other binaries one by one only up to this many agents"
     )
+    neighbourhood_buildings: int = _int(
+        0,
+        0,
+        100_000,
+        "ADMM: split the projection into neighbourhoods of at most this many buildings (0: one projection)",
+    )
 
     @model_validator(mode="after")
     def _timeouts(self) -> CoordinationSection:
