@@ -113,10 +113,81 @@ def lattice_interaction(n: int) -> Interaction:
     return Interaction(tuple(ids), tuple(owners), tuple(kinds), g)
 
 
-def one_size(
-    n: int, tmpl: list[tuple[object, object]], finish: bool, old_max: int, limit_k: float = 0.5
+def split_rounds(
+    n: int,
+    own: dict[str, Any],
+    it: Interaction,
+    limits: Any,
+    size: int,
+    rounds: int,
+    optimum: dict[str, np.ndarray] | None,
 ) -> dict[str, Any]:
-    """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period)."""
+    """ADMM rounds with the projection split into neighbourhoods of ``size`` buildings
+    (``size`` 0: one projection), the agents emulated by a convex local cost, until the
+    ADMM converges or ``rounds`` rounds are played.
+
+    Agent a's cost is ``rho0/2 ||e - x_own||^2`` (rho0 the initial rho), so its answer to a
+    target z and dual w is ``(rho0 x_own + rho (z - w)) / (rho0 + rho)`` and the period's
+    optimum is the projection of the own plans onto the coupling set (``optimum``, when
+    given). Per round: the coordinator's CPU, the primal residual, the largest disturbance
+    and balance violation of the agents' answers, and their largest distance to the optimum.
+    """
+    from coordinator.algorithm import RoundInput, RoundRequest
+
+    agents = list(own)
+    rho0 = 0.02
+    ctx = period_context(agents, HORIZON, limits, interaction=it, max_rounds=rounds + 2)
+    admm = AdmmCoordination(
+        AdmmSettings(rho=rho0, fix_round=rounds + 1, loss_a=PHYSICAL.loss_a, neighbourhood_buildings=size)
+    )
+    admm.start_period(ctx)
+    plans = dict(own)
+    c0 = time.process_time()
+    req = admm.on_plans(RoundInput(round=0, plans=plans, missing=frozenset(), final=False))
+    out: dict[str, Any] = dict(neighbourhood_buildings=size, round_cpu_s=[round(time.process_time() - c0, 3)])
+    out["sets"] = len(admm.cache.blocks)
+    x_own = {a: np.asarray(own[a].energy_in_gj) for a in agents}
+    for key in ("primal_gj", "max_disturbance_k", "balance_violation_gj", "from_optimum_gj"):
+        out[key] = []
+    for r in range(1, rounds + 1):
+        if not isinstance(req, RoundRequest):
+            break
+        if admm.phase != "admm":  # converged: the next round is the finish (nothing shipped here)
+            out["converged_round"] = r - 1
+            break
+        for a in agents:
+            target = np.asarray(req.targets_gj[a]) - np.asarray(req.duals_gj[a])
+            xa = (rho0 * x_own[a] + req.rho * target) / (rho0 + req.rho)
+            p = own[a]
+            plans[a] = plan_from_arrays(
+                a, p.u_m3_per_h, xa.tolist(), s_h=p.s_h, s_n=p.s_n, cost=p.cost, loss_a=PHYSICAL.loss_a, round_no=r
+            )
+        x = {a: np.asarray(plans[a].energy_in_gj) for a in agents}
+        assert admm.coupling is not None
+        rep = admm.coupling.evaluate(x)
+        out["max_disturbance_k"].append(round(rep.max_disturbance_k, 4))
+        out["balance_violation_gj"].append(round(rep.balance_violation_gj, 2))
+        if optimum is not None:
+            out["from_optimum_gj"].append(round(max(float(np.max(np.abs(x[a] - optimum[a]))) for a in agents), 2))
+        c0 = time.process_time()
+        req = admm.on_plans(RoundInput(round=r, plans=plans, missing=frozenset(), final=r == rounds))
+        out["round_cpu_s"].append(round(time.process_time() - c0, 3))
+        assert admm.outcome is not None
+        out["primal_gj"].append(round(admm.outcome.history[-1]["primal_gj"], 2))
+    return out
+
+
+def one_size(
+    n: int,
+    tmpl: list[tuple[object, object]],
+    finish: bool,
+    old_max: int,
+    limit_k: float = 0.5,
+    split: int = 0,
+    rounds: int = 0,
+) -> dict[str, Any]:
+    """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period;
+    with ``split``, the rounds of :func:`split_rounds`)."""
     from coordinator.centralized import solve_joint
     from coordinator.constraints import ActiveSetProjection, CouplingSet, CouplingSettings, Projection, WellSet
 
@@ -140,6 +211,18 @@ def one_size(
     cs.evaluate(x)
     out["evaluate_ms"] = round((time.perf_counter() - t) * 1e3, 2)
     w = {a: np.zeros(HORIZON) for a in agents}
+    if split:
+        # the split and, up to --old-max-buildings, one projection, both played for --rounds
+        # rounds; the optimum of the emulated period is the projection of the own plans
+        optimum = ActiveSetProjection(cs).project(x) if n <= old_max else None
+        whole = split_rounds(n, own, it, limits, 0, rounds, optimum) if optimum is not None else None
+        out["split"] = split_rounds(n, own, it, limits, split, rounds, optimum)
+        out["one_projection"] = whole
+        # CPU per round: the median of the rounds after round 0 (which builds the sets and compiles)
+        out["cpu_per_round_s"] = float(np.median(out["split"]["round_cpu_s"][1:]))
+        if whole is not None:
+            out["one_projection_cpu_per_round_s"] = float(np.median(whole["round_cpu_s"][1:]))
+        return out
     # the path the coordinator takes from ACTIVE_SET_MIN_WELLS wells on: constraint generation
     active = ActiveSetProjection(cs)
     c0 = time.process_time()
@@ -250,9 +333,9 @@ def growth_exponent(rows: list[dict[str, Any]], key: str) -> float | None:
     return round(float(np.polyfit(xs, ys, 1)[0]), 3)
 
 
-def child(n: int, finish: bool, old_max: int, limit_k: float) -> None:
+def child(n: int, finish: bool, old_max: int, limit_k: float, split: int, rounds: int) -> None:
     """One size in this process; prints its figures as JSON."""
-    print(json.dumps(one_size(n, templates(), finish, old_max, limit_k)), flush=True)
+    print(json.dumps(one_size(n, templates(), finish, old_max, limit_k, split, rounds)), flush=True)
 
 
 def main() -> None:
@@ -270,17 +353,25 @@ def main() -> None:
         help="interaction limit [K]: 0.5 binds widely (a quarter of the rows near it); "
         "a higher one leaves few rows near it, as in the city runs",
     )
+    ap.add_argument(
+        "--split",
+        type=int,
+        default=0,
+        help="play --rounds ADMM rounds with the projection split into neighbourhoods of this many "
+        "buildings (and, up to --old-max-buildings, with one projection), agents emulated by a convex cost",
+    )
+    ap.add_argument("--rounds", type=int, default=6, help="ADMM rounds with --split")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        child(args.one, args.finish, args.old_max_buildings, args.limit_k)
+        child(args.one, args.finish, args.old_max_buildings, args.limit_k, args.split, args.rounds)
         return
     sizes = [int(x) for x in args.sizes.split(",")]
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}", flush=True)
     rows: list[dict[str, Any]] = []
     for n in sizes:
         cmd = [sys.executable, __file__, "--one", str(n), "--old-max-buildings", str(args.old_max_buildings)]
-        cmd += ["--limit-k", str(args.limit_k)]
+        cmd += ["--limit-k", str(args.limit_k), "--split", str(args.split), "--rounds", str(args.rounds)]
         cmd += ["--finish"] if args.finish else []
         t0 = time.perf_counter()
         try:
@@ -307,6 +398,7 @@ def main() -> None:
                 "timed_out": [n for n in by if "timeout_s" in by[n]],
                 "growth_exponent_cpu_per_round": exponent,
                 "growth_exponent_old_projection": exponent_old,
+                "neighbourhood_buildings": args.split,
             }
         )
     )
