@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from coordinator.admm import AdmmCoordination, AdmmSettings
-from coordinator.algorithm import CouplingLimits, DecisionDraft
+from coordinator.algorithm import DecisionDraft
 from coordinator.constraints import CouplingSet, CouplingSettings, Projection, WellSet
 from coordinator.neighbourhoods import NeighbourhoodSplit, building_graph, neighbourhoods
 from grid.errors import ConfigError
-from tests.inprocess_grid import LocalAgent, interaction_of, run_period
+from tests.inprocess_grid import interaction_of, run_period
+from tests.test_admm import BINDING, G_PAIRS, IDS, summer_agents
 
 N = 12
 LOSS = 0.97
@@ -148,18 +149,12 @@ def test_the_consensus_reaches_the_projection():
 
 
 def test_one_set_is_the_admm_of_before():
-    """neighbourhood_buildings larger than the agents: no split, one set with weights 1."""
-    ids = ["A", "B", "C"]
-    inter = interaction_of(ids, {("B-cold", "A-warm"): 1e-3, ("A-warm", "B-cold"): 1e-3})
-    limits = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=10, balance_tolerance_gj=500.0)
-
-    def agents() -> list[LocalAgent]:
-        return [LocalAgent(a, -np.linspace(500.0, 200.0, 30) * (1 + 0.2 * i), horizon=N) for i, a in enumerate(ids)]
-
+    """neighbourhood_buildings at least the agents: no split, one set with weights 1."""
+    inter = interaction_of(IDS, G_PAIRS)
     plain = AdmmCoordination(AdmmSettings(rho=0.005))
     wide = AdmmCoordination(AdmmSettings(rho=0.005, neighbourhood_buildings=3))
-    out_plain, rounds_plain, _ = run_period(plain, 0, agents(), limits, inter, apply=False)
-    out_wide, rounds_wide, _ = run_period(wide, 0, agents(), limits, inter, apply=False)
+    out_plain, rounds_plain, _ = run_period(plain, 0, summer_agents(), BINDING, inter, apply=False)
+    out_wide, rounds_wide, _ = run_period(wide, 0, summer_agents(), BINDING, inter, apply=False)
     assert not wide.cache.split and len(wide.cache.blocks) == 1
     assert rounds_wide == rounds_plain
     assert out_wide.accepted_energy_gj == out_plain.accepted_energy_gj
@@ -171,31 +166,19 @@ def test_one_set_is_the_admm_of_before():
 
 
 def test_the_split_admm_finishes_a_period_within_the_coupling():
-    """Three buildings in a chain, one building per neighbourhood: every round projects three
-    neighbourhoods and the balance; the period ends within both limits, at a cost close to
-    the ADMM without the split."""
-    ids = ["A", "B", "C"]
-    g = {
-        ("B-cold", "A-warm"): 1e-3,
-        ("A-warm", "B-cold"): 1e-3,
-        ("C-cold", "B-warm"): 8e-4,
-        ("B-warm", "C-cold"): 8e-4,
-    }
-    inter = interaction_of(ids, g)
-    limits = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=10, balance_tolerance_gj=500.0)
-
-    def agents() -> list[LocalAgent]:
-        return [LocalAgent(a, -np.linspace(500.0, 200.0, 30) * (1 + 0.2 * i), horizon=N) for i, a in enumerate(ids)]
-
+    """Three buildings in a chain (tests/test_admm.py), one building per neighbourhood: every
+    round projects three neighbourhoods and the balance; the period ends within both limits,
+    at a cost close to the ADMM without the split."""
+    inter = interaction_of(IDS, G_PAIRS)
     split = AdmmCoordination(AdmmSettings(rho=0.005, neighbourhood_buildings=1))
-    out, rounds, _ = run_period(split, 0, agents(), limits, inter, apply=False)
+    out, rounds, _ = run_period(split, 0, summer_agents(), BINDING, inter, apply=False)
     blocks = split.cache.blocks
-    assert split.cache.split and [b.agents for b in blocks] == [("A", "B"), ("A", "B", "C"), ("B", "C"), tuple(ids)]
+    assert split.cache.split and [b.agents for b in blocks] == [("A", "B"), ("A", "B", "C"), ("B", "C"), tuple(IDS)]
     assert isinstance(out, DecisionDraft) and rounds >= 2 and out.coupling_feasible
     rep = split.coupling.evaluate(out.accepted_energy_gj)
     assert rep.interaction_violation_k <= 1e-6 and rep.balance_violation_gj <= 1e-6
     plain = AdmmCoordination(AdmmSettings(rho=0.005))
-    run_period(plain, 0, agents(), limits, inter, apply=False)
+    run_period(plain, 0, summer_agents(), BINDING, inter, apply=False)
     cost_split, cost_plain = split.outcomes[-1].planned_cost, plain.outcomes[-1].planned_cost
     assert abs(cost_split - cost_plain) <= 0.01 * abs(cost_plain), (cost_split, cost_plain)
 
