@@ -186,7 +186,7 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     st.size_bytes = size = p.stat().st_size
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
-    ready: dict[int, bytes] = {}  # chunk body offset -> its records, decompressed ahead
+    ready: dict[int, memoryview] = {}  # chunk body offset -> its records, decompressed ahead
     ahead_until = 0  # the last look-ahead covered the file up to here (tried once, even if it failed)
     with open(p, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         pos = len(MCAP_MAGIC)
@@ -202,7 +202,7 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
                 break
             try:
                 if op == _OP_CHUNK:
-                    data = ready.pop(body, None)
+                    data: bytes | memoryview | None = ready.pop(body, None)
                     if data is None and pos >= ahead_until:
                         ready, ahead_until = _decompress_ahead(buf, pos, size)
                         data = ready.pop(body, None)
@@ -254,7 +254,7 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     return compression, size, buf[q : q + length]
 
 
-def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
+def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, memoryview], int]:
     """The zstd chunks from ``pos`` on (up to :data:`_AHEAD_BYTES`), decompressed in one threaded call.
 
     Returns them by body offset, and the offset up to which the file was
@@ -289,7 +289,9 @@ def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
             decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes),
             threads=2,
         )
-        ready = {body: out[i].tobytes() for i, body in enumerate(bodies)}
+        # read in place: a message's bytes are copied out of its chunk once, by _records
+        # (a BufferSegment is a buffer; zstandard's type stubs do not say so)
+        ready = {body: memoryview(cast(Any, out[i])) for i, body in enumerate(bodies)}
     except Exception:  # noqa: BLE001 - a damaged chunk: the one-by-one path reports it
         return {}, pos
     if any(len(ready[b]) != n for b, n in zip(bodies, sizes)):
