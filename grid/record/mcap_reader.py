@@ -25,6 +25,7 @@ here that takes a path takes a run folder too.
 from __future__ import annotations
 
 import collections
+import functools
 import logging
 import struct
 from collections.abc import Iterator
@@ -490,10 +491,21 @@ def _decode_cut(model: type[BaseModel], data: bytes, cut: tuple[bytes, bytes, by
     if not 0 < a < b < e:
         return None
     try:
-        head = model.model_validate_json(data[:a] + data[b:e] + b"}")
+        head = _validate_json(model, data[:a] + data[b:e] + b"}")
     except ValidationError:
         return None
-    return head if len(head.model_fields_set) == len(type(head).model_fields) else None
+    return head if len(head.model_fields_set) == _field_count(model) else None
+
+
+def _validate_json(model: type[BaseModel], data: bytes) -> BaseModel:
+    """``model.model_validate_json(data)``, by the model's validator itself (the same call, less overhead)."""
+    return cast(BaseModel, model.__pydantic_validator__.validate_json(data))
+
+
+@functools.cache
+def _field_count(model: type[BaseModel]) -> int:
+    """How many fields ``model`` has (pydantic's ``model_fields`` is costly to read per message)."""
+    return len(model.model_fields)
 
 
 def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
@@ -517,7 +529,7 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
         if head is not None:
             return cast(m.Message, head)
     try:
-        return cast(m.Message, model.model_validate_json(raw.data))
+        return cast(m.Message, _validate_json(model, raw.data))
     except ValidationError as exc:
         raise m.invalid_message(exc) from None
 
