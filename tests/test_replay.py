@@ -157,6 +157,90 @@ def test_a_plan_has_no_field_that_is_an_object_before_its_problem():
     assert objects(m.Plan.model_fields["problem"].annotation)  # the check sees an object
 
 
+def _round_and_decision() -> list[m.Message]:
+    """A Round and a Decision of a synthetic run, with values of their own in the fields the views show."""
+    items = [msg for _, msg in synthetic_run("r1", buildings=3, periods=2, max_rounds=2)]
+    rnd = next(msg for msg in items if msg.TYPE == "Round")
+    decision = next(msg for msg in items if msg.TYPE == "Decision")
+    return [
+        rnd.model_copy(update={"rho": 2.5, "primal_residual": 0.125, "dual_residual": 0.0625}),
+        decision.model_copy(update={"note": "a note, with a comma", "missing_agents": ["b02"]}),
+    ]
+
+
+@pytest.mark.parametrize("msg", _round_and_decision(), ids=lambda msg: msg.TYPE)
+def test_summary_decoding_of_a_round_or_decision_skips_the_per_agent_vectors_only_when_that_gives_the_same_summary(
+    msg,
+):
+    data = msg.to_bytes()
+    cut = mcap_reader.SUMMARY_CUTS[msg.TYPE]
+    assert cut.end is None and data.count(cut.start) == data.count(cut.resume) == 1
+    model = mcap_reader.SUMMARY_MODELS[msg.TYPE]
+    whole = model.model_validate_json(data)
+    raw = mcap_reader.RawMessage(f"ates/r1/coordinator/{msg.TYPE.lower()}", msg.TYPE, "json", 1, 1, 1, data)
+    assert mcap_reader._decode_cut(model, data, cut) == whole  # the shortcut is taken
+    assert mcap_reader.decode_raw(raw, strict=False) == whole
+    fields = json.loads(data)
+    start, resume = (key.strip(b',":').decode() for key in (cut.start, cut.resume))
+    agents = fields[start]
+
+    def written(out: dict) -> bytes:
+        return json.dumps(out, separators=(",", ":")).encode()
+
+    # a field of the summary inside the skipped span: the whole object is read
+    names = [name for name in model.model_fields if name in fields and name != resume]  # (that one moves the cut)
+    for name in names:
+        keys = [k for k in fields if k != name]
+        keys.insert(keys.index(start) + 1, name)
+        text = written({k: fields[k] for k in keys})
+        assert mcap_reader._decode_cut(model, text, cut) is None, name
+        assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole, name
+    # the keys in another order, or nested: where the cut is not the top-level one's, the whole object is read
+    some = agents[next(iter(agents))]
+    reordered = {resume: fields[resume]} | {k: v for k, v in fields.items() if k != resume}
+    late = {k: v for k, v in fields.items() if k != start} | {start: {start: some, resume: some}}
+    for other in (reordered, late):
+        assert mcap_reader._decode_cut(model, written(other), cut) is None
+        assert mcap_reader.decode_raw(raw._replace(data=written(other)), strict=False) == whole
+    # agents named after the cut's keys, or an unknown member holding both: the summary is the same
+    named = fields | {start: {**agents, start: some, resume: some}}
+    merged = {k: v for k, v in fields.items() if k != start} | {"extra": {"a": 1, start: 2, resume: 3}}
+    for other in (named, merged):
+        assert mcap_reader._decode_cut(model, written(other), cut) == whole
+        assert mcap_reader.decode_raw(raw._replace(data=written(other)), strict=False) == whole
+    # a damaged summary field after the cut is still seen
+    bad = fields | {"primal_residual": -1.0}
+    with pytest.raises(GridError):
+        mcap_reader.decode_raw(raw._replace(data=written(bad)), strict=False)
+
+
+def test_the_summaries_cut_to_the_end_read_no_field_that_may_hold_a_cut_key():
+    """What makes a nested cut of a Round or a Decision leave the fields its summary reads as written."""
+    import typing
+
+    from pydantic import BaseModel
+
+    def may_hold(tp, names: set[str]) -> bool:
+        if tp is dict or typing.get_origin(tp) is dict:
+            return True  # any key
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            if tp.model_config.get("extra") != "forbid" or names & set(tp.model_fields):
+                return True
+            return any(may_hold(f.annotation, names) for f in tp.model_fields.values())
+        return any(may_hold(a, names) for a in typing.get_args(tp))
+
+    tails = {name: cut for name, cut in mcap_reader.SUMMARY_CUTS.items() if cut.end is None}
+    assert set(tails) == {"Round", "Decision"}
+    for name, cut in tails.items():
+        keys = {key.strip(b',":').decode() for key in (cut.start, cut.resume)}
+        model, full = mcap_reader.SUMMARY_MODELS[name], m.MESSAGE_TYPES[name]
+        order = list(full.model_fields)
+        first, last = order.index(cut.start.strip(b',":').decode()), order.index(cut.resume.strip(b',":').decode())
+        assert not set(order[first:last]) & set(model.model_fields), name  # the skipped members are not read
+        assert not [f for f, info in model.model_fields.items() if may_hold(info.annotation, keys)], name
+        assert may_hold(full.model_fields[order[first]].annotation, keys)  # the check sees a dict
+
+
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():
     items = list(synthetic_run("r1", buildings=2, periods=4, late_from_period=2))
     applied = next(msg for _, msg in items if msg.TYPE == "Applied" and any(w.extract_temp_c for w in msg.wells))

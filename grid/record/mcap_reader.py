@@ -464,37 +464,80 @@ SUMMARY_MODELS: dict[str, type[BaseModel]] = {
 }
 
 
-#: Top-level keys of a type's JSON (as the platform writes it) that bound what its
-#: summary model needs: the object up to the first, from the second on, ending
-#: before the last. A Plan's horizon vectors (``u_m3_per_h`` up to ``cost``) and
-#: its ``problem`` (the LP data, most of its bytes) are not drawn.
-#: :func:`decode_raw` validates the object so cut when that gives every field of
-#: the summary, else the whole object.
-SUMMARY_CUTS: dict[str, tuple[bytes, bytes, bytes]] = {"Plan": (b',"u_m3_per_h":', b',"cost":', b',"problem":')}
+class Cut(NamedTuple):
+    """Top-level keys of a type's JSON, as the platform writes it, that bound the members a summary needs.
+
+    The members from ``start`` up to ``resume`` are not read, nor, with an
+    ``end``, those from ``end`` on.
+    """
+
+    start: bytes
+    resume: bytes
+    end: bytes | None = None
 
 
-def _decode_cut(model: type[BaseModel], data: bytes, cut: tuple[bytes, bytes, bytes]) -> BaseModel | None:
-    """``model`` from the JSON object ``data`` without the members from key ``cut[0]`` to ``cut[1]`` and from ``cut[2]`` on.
+#: Where :func:`decode_raw` cuts a type's JSON before validating it with its
+#: summary model, when that gives every field of the summary (else it reads
+#: the whole object). A Plan's horizon vectors (``u_m3_per_h`` up to ``cost``)
+#: and its ``problem`` (the LP data, most of its bytes), a Round's per-agent
+#: targets and duals over the horizon (nearly all of its bytes) and a
+#: Decision's accepted moves and energies per agent are not drawn.
+SUMMARY_CUTS: dict[str, Cut] = {
+    "Plan": Cut(b',"u_m3_per_h":', b',"cost":', b',"problem":'),
+    "Round": Cut(b',"targets_gj":', b',"fix_binaries":'),
+    "Decision": Cut(b',"accepted_u_m3_per_h":', b',"missing_agents":'),
+}
+
+
+def _decode_cut(model: type[BaseModel], data: bytes, cut: Cut) -> BaseModel | None:
+    """``model`` from the JSON object ``data`` without the members ``cut`` leaves out; ``None`` where it cannot tell.
 
     In valid JSON the bytes ``,"<key>":`` can only be a key after a comma,
-    at some depth. When the three keys are top-level ones, the object cut
-    there and closed with one ``}`` holds exactly the top-level members
-    outside the cut, as written; a Plan has no field that is an object
-    before its ``problem``, so in any Plan its model accepts they are (a test
-    checks the model). Cut anywhere else the text is, but for a nested object
-    holding the same three keys in that order, not valid JSON. The model is the
+    at some depth (a ``"`` inside a string is escaped). The model is the
     whole object's when each of its fields was given by the kept members
     (pydantic's ``model_fields_set``: no default stands in for a field
-    that comes later); else ``None``.
+    that comes later), and the kept text is what :func:`_cut_text` says;
+    else ``None``. Either way, an object with a key twice may read otherwise
+    than whole (pydantic keeps the last); the platform never writes one.
     """
-    a, b, e = data.find(cut[0]), data.find(cut[1]), data.find(cut[2])
-    if not 0 < a < b < e:
+    text = _cut_text(data, cut)
+    if text is None:
         return None
     try:
-        head = _validate_json(model, data[:a] + data[b:e] + b"}")
+        head = _validate_json(model, text)
     except ValidationError:
         return None
     return head if len(head.model_fields_set) == _field_count(model) else None
+
+
+def _cut_text(data: bytes, cut: Cut) -> bytes | None:
+    """``data`` without the members from ``cut.start`` to ``cut.resume`` (and from ``cut.end`` on), if in that order.
+
+    With an ``end``: the first occurrence of each key. When the three keys are
+    top-level ones, the object cut there and closed with one ``}`` holds
+    exactly the top-level members outside the cut, as written; a Plan has no
+    field that is an object before its ``problem``, so in any Plan its model
+    accepts they are (a test checks the model). Cut anywhere else the text
+    is, but for a nested object holding the same three keys in that order,
+    not valid JSON.
+
+    Without an end: from the first ``start`` to the last ``resume`` (the
+    members after it are few and short). The text so cut is valid JSON only
+    where the two keys sit at the same depth. At the top level it holds
+    exactly the top-level members outside the cut, as written. Nested, it
+    keeps the top-level members before the one holding ``start`` and after
+    the one holding ``resume`` as written, and puts a merge of the two
+    values under the first one's key; in a message its summary model accepts,
+    that is a member the summary does not read, because no field the summary
+    reads holds an object that may have either key (a test checks the
+    models).
+    """
+    a = data.find(cut.start)
+    if cut.end is None:
+        b = data.rfind(cut.resume)
+        return data[:a] + data[b:] if 0 < a < b else None
+    b, e = data.find(cut.resume), data.find(cut.end)
+    return data[:a] + data[b:e] + b"}" if 0 < a < b < e else None
 
 
 def _validate_json(model: type[BaseModel], data: bytes) -> BaseModel:
