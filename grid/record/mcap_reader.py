@@ -490,15 +490,13 @@ SUMMARY_CUTS: dict[str, Cut] = {
 
 
 def _decode_cut(model: type[BaseModel], data: bytes, cut: Cut) -> BaseModel | None:
-    """``model`` from the JSON object ``data`` without the members ``cut`` leaves out; ``None`` where it cannot tell.
+    """``model`` from the JSON object ``data`` without the members ``cut`` leaves out (:func:`_cut_text`), or ``None``.
 
-    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma,
-    at some depth (a ``"`` inside a string is escaped). The model is the
-    whole object's when each of its fields was given by the kept members
-    (pydantic's ``model_fields_set``: no default stands in for a field
-    that comes later), and the kept text is what :func:`_cut_text` says;
-    else ``None``. Either way, an object with a key twice may read otherwise
-    than whole (pydantic keeps the last); the platform never writes one.
+    The result is the whole object's when each field of the model was given
+    by the kept members (pydantic's ``model_fields_set``: no default stands
+    in for a field that comes later); else it is ``None`` and the caller
+    reads the whole object. An object with a key twice may read otherwise
+    than whole (pydantic keeps the last value); the platform never writes one.
     """
     text = _cut_text(data, cut)
     if text is None:
@@ -512,6 +510,9 @@ def _decode_cut(model: type[BaseModel], data: bytes, cut: Cut) -> BaseModel | No
 
 def _cut_text(data: bytes, cut: Cut) -> bytes | None:
     """``data`` without the members from ``cut.start`` to ``cut.resume`` (and from ``cut.end`` on), if in that order.
+
+    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma,
+    at some depth (a ``"`` inside a string is escaped).
 
     With an ``end``: the first occurrence of each key. When the three keys are
     top-level ones, the object cut there and closed with one ``}`` holds
