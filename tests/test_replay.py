@@ -137,10 +137,14 @@ def test_summary_decoding_of_a_plan_skips_what_it_does_not_draw_only_when_that_g
         text = json.dumps(other, separators=(",", ":")).encode()
         assert mcap_reader._decode_cut(model, text, cut) is None
         assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole
+    # a brace in a string before the cut's end: the shortcut is not taken, the summary is the whole one
+    text = json.dumps(fields | {"status": "optimal {x}"}, separators=(",", ":")).encode()
+    assert mcap_reader._decode_cut(model, text, cut) is None
+    assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == model.model_validate_json(text)
 
 
 def test_a_plan_has_no_field_that_is_an_object_before_its_problem():
-    """What makes the cut keys of a Plan top-level ones in any Plan its model accepts."""
+    """What makes the shortcut apply to every Plan written (no object opens before the cut's end)."""
     import typing
 
     from pydantic import BaseModel
@@ -195,50 +199,44 @@ def test_summary_decoding_of_a_round_or_decision_skips_the_per_agent_vectors_onl
         text = written({k: fields[k] for k in keys})
         assert mcap_reader._decode_cut(model, text, cut) is None, name
         assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole, name
-    # the keys in another order, or nested: where the cut is not the top-level one's, the whole object is read
+    # the keys in another order, an object before the start, the last resume key nested: the whole object is read
     some = agents[next(iter(agents))]
     reordered = {resume: fields[resume]} | {k: v for k, v in fields.items() if k != resume}
     late = {k: v for k, v in fields.items() if k != start} | {start: {start: some, resume: some}}
-    for other in (reordered, late):
+    extra = {k: v for k, v in fields.items() if k != start} | {"extra": {"a": 1, start: 2, resume: 3}}
+    nested = reordered | {start: {**agents, resume: some}}  # the top-level resume key first, a nested one last
+    for other in (reordered, late, extra, nested):
         assert mcap_reader._decode_cut(model, written(other), cut) is None
         assert mcap_reader.decode_raw(raw._replace(data=written(other)), strict=False) == whole
-    # agents named after the cut's keys, or an unknown member holding both: the summary is the same
+    # agents named after the cut's keys: the shortcut is taken, the summary is the same
     named = fields | {start: {**agents, start: some, resume: some}}
-    merged = {k: v for k, v in fields.items() if k != start} | {"extra": {"a": 1, start: 2, resume: 3}}
-    for other in (named, merged):
-        assert mcap_reader._decode_cut(model, written(other), cut) == whole
-        assert mcap_reader.decode_raw(raw._replace(data=written(other)), strict=False) == whole
+    assert mcap_reader._decode_cut(model, written(named), cut) == whole
     # a damaged summary field after the cut is still seen
     bad = fields | {"primal_residual": -1.0}
     with pytest.raises(GridError):
         mcap_reader.decode_raw(raw._replace(data=written(bad)), strict=False)
 
 
-def test_the_summaries_cut_to_the_end_read_no_field_that_may_hold_a_cut_key():
-    """What makes a nested cut of a Round or a Decision leave the fields its summary reads as written."""
+@pytest.mark.parametrize("name", ["Round", "Decision"])
+def test_a_round_or_decision_has_no_field_that_is_an_object_before_its_cut(name):
+    """What makes the shortcut apply to every Round and Decision written (no object opens before the cut's start)."""
     import typing
 
     from pydantic import BaseModel
 
-    def may_hold(tp, names: set[str]) -> bool:
-        if tp is dict or typing.get_origin(tp) is dict:
-            return True  # any key
-        if isinstance(tp, type) and issubclass(tp, BaseModel):
-            if tp.model_config.get("extra") != "forbid" or names & set(tp.model_fields):
-                return True
-            return any(may_hold(f.annotation, names) for f in tp.model_fields.values())
-        return any(may_hold(a, names) for a in typing.get_args(tp))
+    def objects(tp) -> bool:
+        if tp is dict or typing.get_origin(tp) is dict or (isinstance(tp, type) and issubclass(tp, BaseModel)):
+            return True
+        return any(objects(a) for a in typing.get_args(tp))
 
-    tails = {name: cut for name, cut in mcap_reader.SUMMARY_CUTS.items() if cut.end is None}
-    assert set(tails) == {"Round", "Decision"}
-    for name, cut in tails.items():
-        keys = {key.strip(b',":').decode() for key in (cut.start, cut.resume)}
-        model, full = mcap_reader.SUMMARY_MODELS[name], m.MESSAGE_TYPES[name]
-        order = list(full.model_fields)
-        first, last = order.index(cut.start.strip(b',":').decode()), order.index(cut.resume.strip(b',":').decode())
-        assert not set(order[first:last]) & set(model.model_fields), name  # the skipped members are not read
-        assert not [f for f, info in model.model_fields.items() if may_hold(info.annotation, keys)], name
-        assert may_hold(full.model_fields[order[first]].annotation, keys)  # the check sees a dict
+    cut = mcap_reader.SUMMARY_CUTS[name]
+    full, model = m.MESSAGE_TYPES[name], mcap_reader.SUMMARY_MODELS[name]
+    names = list(full.model_fields)
+    start, resume = (names.index(key.strip(b',":').decode()) for key in (cut.start, cut.resume))
+    assert cut.end is None and start < resume
+    assert not [n for n in names[:start] if objects(full.model_fields[n].annotation)]
+    assert not set(names[start:resume]) & set(model.model_fields)  # the skipped members are not read
+    assert objects(full.model_fields[names[start]].annotation)  # the check sees an object
 
 
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():

@@ -509,36 +509,38 @@ def _decode_cut(model: type[BaseModel], data: bytes, cut: Cut) -> BaseModel | No
 
 
 def _cut_text(data: bytes, cut: Cut) -> bytes | None:
-    """``data`` without the members from ``cut.start`` to ``cut.resume`` (and from ``cut.end`` on), if in that order.
+    """``data`` without the members from ``cut.start`` to ``cut.resume`` (and from ``cut.end`` on); ``None`` unless that can be told.
 
-    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma,
-    at some depth (a ``"`` inside a string is escaped).
+    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma (a
+    ``"`` inside a string is escaped), and a top-level one when no other
+    object opens before it: no ``{`` after the first byte (one inside a
+    string only makes this function give up). The text left out is not
+    parsed.
 
-    With an ``end``: the first occurrence of each key. When the three keys are
-    top-level ones, the object cut there and closed with one ``}`` holds
-    exactly the top-level members outside the cut, as written; a Plan has no
-    field that is an object before its ``problem``, so in any Plan its model
-    accepts they are (a test checks the model). Cut anywhere else the text
-    is, but for a nested object holding the same three keys in that order,
-    not valid JSON.
+    With an ``end``: ``start``, the next ``resume`` and the next ``end``,
+    with no ``{`` before the last. The object cut there and closed with one
+    ``}`` holds exactly the top-level members outside the cut, as written.
 
-    Without an end: from the first ``start`` to the last ``resume`` (the
-    members after it are few and short). The text so cut is valid JSON only
-    where the two keys sit at the same depth. At the top level it holds
-    exactly the top-level members outside the cut, as written. Nested, it
-    keeps the top-level members before the one holding ``start`` and after
-    the one holding ``resume`` as written, and puts a merge of the two
-    values under the first one's key; in a message its summary model accepts,
-    that is a member the summary does not read, because no field the summary
-    reads holds an object that may have either key (a test checks the
-    models).
+    Without an end: the first ``start``, with no ``{`` before it, and the
+    last ``resume`` (the members after it are few and short). The text so
+    cut is valid JSON only if ``resume`` is a top-level key too (the rest of
+    the text after a key nested deeper closes more than the one object left
+    open), and then it holds exactly the top-level members outside the cut,
+    as written.
     """
     a = data.find(cut.start)
+    if a <= 0:
+        return None
     if cut.end is None:
         b = data.rfind(cut.resume)
-        return data[:a] + data[b:] if 0 < a < b else None
-    b, e = data.find(cut.resume), data.find(cut.end)
-    return data[:a] + data[b:e] + b"}" if 0 < a < b < e else None
+        if b < a or data.find(b"{", 1, a) >= 0:
+            return None
+        return data[:a] + data[b:]
+    b = data.find(cut.resume, a)
+    e = data.find(cut.end, b) if b > 0 else -1
+    if e < 0 or data.find(b"{", 1, e) >= 0:
+        return None
+    return data[:a] + data[b:e] + b"}"
 
 
 def _validate_json(model: type[BaseModel], data: bytes) -> BaseModel:
