@@ -137,10 +137,14 @@ def test_summary_decoding_of_a_plan_skips_what_it_does_not_draw_only_when_that_g
         text = json.dumps(other, separators=(",", ":")).encode()
         assert mcap_reader._decode_cut(model, text, cut) is None
         assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole
+    # a brace in a string before the cut's end: the shortcut is not taken, the summary is the whole one
+    text = json.dumps(fields | {"status": "optimal {x}"}, separators=(",", ":")).encode()
+    assert mcap_reader._decode_cut(model, text, cut) is None
+    assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == model.model_validate_json(text)
 
 
 def test_a_plan_has_no_field_that_is_an_object_before_its_problem():
-    """What makes the cut keys of a Plan top-level ones in any Plan its model accepts."""
+    """What makes the shortcut apply to every Plan written (no object opens before the cut's end)."""
     import typing
 
     from pydantic import BaseModel
@@ -155,6 +159,84 @@ def test_a_plan_has_no_field_that_is_an_object_before_its_problem():
     before = names[: names.index("problem")]
     assert not [n for n in before if objects(m.Plan.model_fields[n].annotation)]
     assert objects(m.Plan.model_fields["problem"].annotation)  # the check sees an object
+
+
+def _round_and_decision() -> list[m.Message]:
+    """A Round and a Decision of a synthetic run, with values of their own in the fields the views show."""
+    items = [msg for _, msg in synthetic_run("r1", buildings=3, periods=2, max_rounds=2)]
+    rnd = next(msg for msg in items if msg.TYPE == "Round")
+    decision = next(msg for msg in items if msg.TYPE == "Decision")
+    return [
+        rnd.model_copy(update={"rho": 2.5, "primal_residual": 0.125, "dual_residual": 0.0625}),
+        decision.model_copy(update={"note": "a note, with a comma", "missing_agents": ["b02"]}),
+    ]
+
+
+@pytest.mark.parametrize("msg", _round_and_decision(), ids=lambda msg: msg.TYPE)
+def test_summary_decoding_of_a_round_or_decision_skips_the_per_agent_vectors_only_when_that_gives_the_same_summary(
+    msg,
+):
+    data = msg.to_bytes()
+    cut = mcap_reader.SUMMARY_CUTS[msg.TYPE]
+    assert cut.end is None and data.count(cut.start) == data.count(cut.resume) == 1
+    model = mcap_reader.SUMMARY_MODELS[msg.TYPE]
+    whole = model.model_validate_json(data)
+    raw = mcap_reader.RawMessage(f"ates/r1/coordinator/{msg.TYPE.lower()}", msg.TYPE, "json", 1, 1, 1, data)
+    assert mcap_reader._decode_cut(model, data, cut) == whole  # the shortcut is taken
+    assert mcap_reader.decode_raw(raw, strict=False) == whole
+    fields = json.loads(data)
+    start, resume = (key.strip(b',":').decode() for key in (cut.start, cut.resume))
+    agents = fields[start]
+
+    def written(out: dict) -> bytes:
+        return json.dumps(out, separators=(",", ":")).encode()
+
+    # a field of the summary inside the skipped span: the whole object is read
+    names = [name for name in model.model_fields if name in fields and name != resume]  # (that one moves the cut)
+    for name in names:
+        keys = [k for k in fields if k != name]
+        keys.insert(keys.index(start) + 1, name)
+        text = written({k: fields[k] for k in keys})
+        assert mcap_reader._decode_cut(model, text, cut) is None, name
+        assert mcap_reader.decode_raw(raw._replace(data=text), strict=False) == whole, name
+    # the keys in another order, an object before the start, the last resume key nested: the whole object is read
+    some = agents[next(iter(agents))]
+    reordered = {resume: fields[resume]} | {k: v for k, v in fields.items() if k != resume}
+    late = {k: v for k, v in fields.items() if k != start} | {start: {start: some, resume: some}}
+    extra = {k: v for k, v in fields.items() if k != start} | {"extra": {"a": 1, start: 2, resume: 3}}
+    nested = reordered | {start: {**agents, resume: some}}  # the top-level resume key first, a nested one last
+    for other in (reordered, late, extra, nested):
+        assert mcap_reader._decode_cut(model, written(other), cut) is None
+        assert mcap_reader.decode_raw(raw._replace(data=written(other)), strict=False) == whole
+    # agents named after the cut's keys: the shortcut is taken, the summary is the same
+    named = fields | {start: {**agents, start: some, resume: some}}
+    assert mcap_reader._decode_cut(model, written(named), cut) == whole
+    # a damaged summary field after the cut is still seen
+    bad = fields | {"primal_residual": -1.0}
+    with pytest.raises(GridError):
+        mcap_reader.decode_raw(raw._replace(data=written(bad)), strict=False)
+
+
+@pytest.mark.parametrize("name", ["Round", "Decision"])
+def test_a_round_or_decision_has_no_field_that_is_an_object_before_its_cut(name):
+    """What makes the shortcut apply to every Round and Decision written (no object opens before the cut's start)."""
+    import typing
+
+    from pydantic import BaseModel
+
+    def objects(tp) -> bool:
+        if tp is dict or typing.get_origin(tp) is dict or (isinstance(tp, type) and issubclass(tp, BaseModel)):
+            return True
+        return any(objects(a) for a in typing.get_args(tp))
+
+    cut = mcap_reader.SUMMARY_CUTS[name]
+    full, model = m.MESSAGE_TYPES[name], mcap_reader.SUMMARY_MODELS[name]
+    names = list(full.model_fields)
+    start, resume = (names.index(key.strip(b',":').decode()) for key in (cut.start, cut.resume))
+    assert cut.end is None and start < resume
+    assert not [n for n in names[:start] if objects(full.model_fields[n].annotation)]
+    assert not set(names[start:resume]) & set(model.model_fields)  # the skipped members are not read
+    assert objects(full.model_fields[names[start]].annotation)  # the check sees an object
 
 
 def test_summary_decoding_keeps_the_new_applied_and_aquifer_fields():

@@ -25,6 +25,7 @@ here that takes a path takes a run folder too.
 from __future__ import annotations
 
 import collections
+import functools
 import logging
 import struct
 from collections.abc import Iterator
@@ -186,7 +187,7 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     st.size_bytes = size = p.stat().st_size
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
-    ready: dict[int, bytes] = {}  # chunk body offset -> its records, decompressed ahead
+    ready: dict[int, memoryview] = {}  # chunk body offset -> its records, decompressed ahead
     ahead_until = 0  # the last look-ahead covered the file up to here (tried once, even if it failed)
     with open(p, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         pos = len(MCAP_MAGIC)
@@ -202,7 +203,7 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
                 break
             try:
                 if op == _OP_CHUNK:
-                    data = ready.pop(body, None)
+                    data: bytes | memoryview | None = ready.pop(body, None)
                     if data is None and pos >= ahead_until:
                         ready, ahead_until = _decompress_ahead(buf, pos, size)
                         data = ready.pop(body, None)
@@ -254,7 +255,7 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     return compression, size, buf[q : q + length]
 
 
-def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
+def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, memoryview], int]:
     """The zstd chunks from ``pos`` on (up to :data:`_AHEAD_BYTES`), decompressed in one threaded call.
 
     Returns them by body offset, and the offset up to which the file was
@@ -289,7 +290,9 @@ def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, bytes], int]:
             decompressed_sizes=struct.pack(f"<{len(sizes)}Q", *sizes),
             threads=2,
         )
-        ready = {body: out[i].tobytes() for i, body in enumerate(bodies)}
+        # read in place: a message's bytes are copied out of its chunk once, by _records
+        # (a BufferSegment is a buffer; zstandard's type stubs do not say so)
+        ready = {body: memoryview(cast(Any, out[i])) for i, body in enumerate(bodies)}
     except Exception:  # noqa: BLE001 - a damaged chunk: the one-by-one path reports it
         return {}, pos
     if any(len(ready[b]) != n for b, n in zip(bodies, sizes)):
@@ -461,37 +464,94 @@ SUMMARY_MODELS: dict[str, type[BaseModel]] = {
 }
 
 
-#: Top-level keys of a type's JSON (as the platform writes it) that bound what its
-#: summary model needs: the object up to the first, from the second on, ending
-#: before the last. A Plan's horizon vectors (``u_m3_per_h`` up to ``cost``) and
-#: its ``problem`` (the LP data, most of its bytes) are not drawn.
-#: :func:`decode_raw` validates the object so cut when that gives every field of
-#: the summary, else the whole object.
-SUMMARY_CUTS: dict[str, tuple[bytes, bytes, bytes]] = {"Plan": (b',"u_m3_per_h":', b',"cost":', b',"problem":')}
+class Cut(NamedTuple):
+    """Top-level keys of a type's JSON, as the platform writes it, that bound the members a summary needs.
 
-
-def _decode_cut(model: type[BaseModel], data: bytes, cut: tuple[bytes, bytes, bytes]) -> BaseModel | None:
-    """``model`` from the JSON object ``data`` without the members from key ``cut[0]`` to ``cut[1]`` and from ``cut[2]`` on.
-
-    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma,
-    at some depth. When the three keys are top-level ones, the object cut
-    there and closed with one ``}`` holds exactly the top-level members
-    outside the cut, as written; a Plan has no field that is an object
-    before its ``problem``, so in any Plan its model accepts they are (a test
-    checks the model). Cut anywhere else the text is, but for a nested object
-    holding the same three keys in that order, not valid JSON. The model is the
-    whole object's when each of its fields was given by the kept members
-    (pydantic's ``model_fields_set``: no default stands in for a field
-    that comes later); else ``None``.
+    The members from ``start`` up to ``resume`` are not read, nor, with an
+    ``end``, those from ``end`` on.
     """
-    a, b, e = data.find(cut[0]), data.find(cut[1]), data.find(cut[2])
-    if not 0 < a < b < e:
+
+    start: bytes
+    resume: bytes
+    end: bytes | None = None
+
+
+#: Where :func:`decode_raw` cuts a type's JSON before validating it with its
+#: summary model, when that gives every field of the summary (else it reads
+#: the whole object). A Plan's horizon vectors (``u_m3_per_h`` up to ``cost``)
+#: and its ``problem`` (the LP data, most of its bytes), a Round's per-agent
+#: targets and duals over the horizon (nearly all of its bytes) and a
+#: Decision's accepted moves and energies per agent are not drawn.
+SUMMARY_CUTS: dict[str, Cut] = {
+    "Plan": Cut(b',"u_m3_per_h":', b',"cost":', b',"problem":'),
+    "Round": Cut(b',"targets_gj":', b',"fix_binaries":'),
+    "Decision": Cut(b',"accepted_u_m3_per_h":', b',"missing_agents":'),
+}
+
+
+def _decode_cut(model: type[BaseModel], data: bytes, cut: Cut) -> BaseModel | None:
+    """``model`` from the JSON object ``data`` without the members ``cut`` leaves out (:func:`_cut_text`), or ``None``.
+
+    The result is the whole object's when each field of the model was given
+    by the kept members (pydantic's ``model_fields_set``: no default stands
+    in for a field that comes later); else it is ``None`` and the caller
+    reads the whole object. An object with a key twice may read otherwise
+    than whole (pydantic keeps the last value); the platform never writes one.
+    """
+    text = _cut_text(data, cut)
+    if text is None:
         return None
     try:
-        head = model.model_validate_json(data[:a] + data[b:e] + b"}")
+        head = _validate_json(model, text)
     except ValidationError:
         return None
-    return head if len(head.model_fields_set) == len(type(head).model_fields) else None
+    return head if len(head.model_fields_set) == _field_count(model) else None
+
+
+def _cut_text(data: bytes, cut: Cut) -> bytes | None:
+    """``data`` without the members from ``cut.start`` to ``cut.resume`` (and from ``cut.end`` on); ``None`` unless that can be told.
+
+    In valid JSON the bytes ``,"<key>":`` can only be a key after a comma (a
+    ``"`` inside a string is escaped), and a top-level one when no other
+    object opens before it: no ``{`` after the first byte (one inside a
+    string only makes this function give up). The text left out is not
+    parsed.
+
+    With an ``end``: ``start``, the next ``resume`` and the next ``end``,
+    with no ``{`` before the last. The object cut there and closed with one
+    ``}`` holds exactly the top-level members outside the cut, as written.
+
+    Without an end: the first ``start``, with no ``{`` before it, and the
+    last ``resume`` (the members after it are few and short). The text so
+    cut is valid JSON only if ``resume`` is a top-level key too (the rest of
+    the text after a key nested deeper closes more than the one object left
+    open), and then it holds exactly the top-level members outside the cut,
+    as written.
+    """
+    a = data.find(cut.start)
+    if a <= 0:
+        return None
+    if cut.end is None:
+        b = data.rfind(cut.resume)
+        if b < a or data.find(b"{", 1, a) >= 0:
+            return None
+        return data[:a] + data[b:]
+    b = data.find(cut.resume, a)
+    e = data.find(cut.end, b) if b > 0 else -1
+    if e < 0 or data.find(b"{", 1, e) >= 0:
+        return None
+    return data[:a] + data[b:e] + b"}"
+
+
+def _validate_json(model: type[BaseModel], data: bytes) -> BaseModel:
+    """``model.model_validate_json(data)``, by the model's validator itself (the same call, less overhead)."""
+    return cast(BaseModel, model.__pydantic_validator__.validate_json(data))
+
+
+@functools.cache
+def _field_count(model: type[BaseModel]) -> int:
+    """How many fields ``model`` has (pydantic's ``model_fields`` is costly to read per message)."""
+    return len(model.model_fields)
 
 
 def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
@@ -515,7 +575,7 @@ def decode_raw(raw: RawMessage, *, strict: bool = True) -> m.Message:
         if head is not None:
             return cast(m.Message, head)
     try:
-        return cast(m.Message, model.model_validate_json(raw.data))
+        return cast(m.Message, _validate_json(model, raw.data))
     except ValidationError as exc:
         raise m.invalid_message(exc) from None
 
