@@ -174,6 +174,16 @@ def split_rounds(
         out["round_cpu_s"].append(round(time.process_time() - c0, 3))
         assert admm.outcome is not None
         out["primal_gj"].append(round(admm.outcome.history[-1]["primal_gj"], 2))
+    # the last round's projections, per set: the neighbourhoods' (median, largest) and the balance's
+    blocks = admm.cache.blocks
+    hood_ms = [b.projection.last_ms for b in blocks if b.well_index is not None]
+    if hood_ms and len(blocks) > 1:
+        out["neighbourhood_projection_ms"] = dict(median=round(float(np.median(hood_ms))), max=round(max(hood_ms)))
+        out["neighbourhood_agents"] = dict(
+            median=float(np.median([len(b.agents) for b in blocks if b.well_index is not None])),
+            max=max(len(b.agents) for b in blocks if b.well_index is not None),
+        )
+        out["balance_projection_ms"] = [round(b.projection.last_ms) for b in blocks if b.well_index is None]
     return out
 
 
