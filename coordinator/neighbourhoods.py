@@ -109,8 +109,11 @@ DENSE_EIGEN_MAX = 2500
 
 
 def _fiedler_order(adj: np.ndarray) -> np.ndarray:
-    """The nodes ordered along the graph Laplacian's second eigenvector (ties by index), its
-    sign fixed so that the order does not depend on the eigensolver's."""
+    """The nodes ordered along the graph Laplacian's second eigenvector (ties by index).
+
+    Its sign is fixed (the first nonzero entry negative). Where the second eigenvalue is
+    degenerate, as on a square lattice of plots, which vector of its space comes out is
+    the eigensolver's (the same for the same library and input)."""
     import scipy.sparse as sps
     from scipy.sparse.csgraph import laplacian
 
@@ -124,7 +127,8 @@ def _fiedler_order(adj: np.ndarray) -> np.ndarray:
         from scipy.sparse.linalg import eigsh
 
         lap_sparse = laplacian(sps.csr_matrix(adj, dtype=float))
-        vec = eigsh(lap_sparse, k=2, sigma=-1e-3, which="LM")[1][:, 1]
+        values, vectors = eigsh(lap_sparse, k=2, sigma=-1e-3, which="LM")
+        vec = vectors[:, int(np.argsort(values)[1])]
     vec = np.where(np.abs(vec) < 1e-12, 0.0, vec)
     first = np.flatnonzero(vec)
     if first.size and vec[first[0]] > 0:

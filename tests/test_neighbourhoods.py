@@ -13,7 +13,7 @@ import pytest
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import DecisionDraft
 from coordinator.constraints import CouplingSet, CouplingSettings, Projection, WellSet
-from coordinator.neighbourhoods import NeighbourhoodSplit, building_graph, neighbourhoods
+from coordinator.neighbourhoods import DENSE_EIGEN_MAX, NeighbourhoodSplit, building_graph, neighbourhoods
 from grid.errors import ConfigError
 from tests.inprocess_grid import interaction_of, run_period
 from tests.test_admm import BINDING, G_PAIRS, IDS, summer_agents
@@ -85,6 +85,22 @@ def test_the_partition_covers_every_building_once_in_parts_of_the_size():
     assert max(len(p) for p in odd) <= 8 and sum(len(p) for p in odd) == 30
     with pytest.raises(ConfigError, match="neighbourhood_buildings"):
         neighbourhoods(adj, 0)
+
+
+@pytest.mark.parametrize("n", [60, DENSE_EIGEN_MAX + 40])
+def test_a_path_of_buildings_is_cut_along_the_path(n: int):
+    """Buildings in a row, numbered at random: each part is a stretch of the row (the sparse
+    eigensolver above DENSE_EIGEN_MAX as well as the dense one below)."""
+    order = np.random.default_rng(7).permutation(n)
+    adj = np.zeros((n, n), dtype=bool)
+    adj[order[:-1], order[1:]] = adj[order[1:], order[:-1]] = True
+    position = np.empty(n, dtype=int)
+    position[order] = np.arange(n)
+    parts = neighbourhoods(adj, math.ceil(n / 4))
+    assert len(parts) == 4 and sum(len(p) for p in parts) == n
+    for p in parts:
+        stretch = np.sort(position[p])
+        assert stretch[-1] - stretch[0] == len(p) - 1, "a part is not one stretch of the row"
 
 
 def test_the_sets_intersect_to_the_coupling_set():
