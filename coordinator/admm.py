@@ -188,10 +188,8 @@ class AdmmCoordination:
         self.outcome: PeriodOutcome | None = None
         self.outcomes: list[PeriodOutcome] = []
         self.rho = self.settings.rho
-        #: per agent, the target and the scaled dual sent to it (their consensus over the sets)
-        self.z: dict[str, np.ndarray] = {}
-        self.w: dict[str, np.ndarray] = {}
-        #: per set of the consensus (CouplingCache.blocks; one when not split), its copies and duals
+        #: per set of the consensus (CouplingCache.blocks; one when not split), its copies and
+        #: duals; an agent is sent their consensus over the sets (_request)
         self.zb: list[dict[str, np.ndarray]] = []
         self.wb: list[dict[str, np.ndarray]] = []
         self._prev_w: list[dict[str, np.ndarray]] = []
@@ -209,7 +207,6 @@ class AdmmCoordination:
         self.outcome = PeriodOutcome(period=ctx.period)
         self.outcomes.append(self.outcome)
         self.phase = "local"
-        self.z, self.w = {}, {}
         self.zb, self.wb = [], []
         self._own = {}
         # ADMM rounds 1..fix_at, then the finish round (at most round max_rounds)
@@ -280,7 +277,6 @@ class AdmmCoordination:
                 prev = self._prev_w[m].get(a) if warm else None
                 wm[a] = np.concatenate([prev[1:], prev[-1:]]) if prev is not None and prev.size == N else np.zeros(N)
             self.wb.append(wm)
-        self.w = _consensus(blocks, self.wb, N)
 
     def _admm_step(self, rnd: RoundInput, x: dict[str, np.ndarray], first: bool) -> RoundRequest | DecisionDraft:
         ctx, _, oc = self._period()
@@ -303,11 +299,10 @@ class AdmmCoordination:
             * math.sqrt(_weighted_sum(blocks, lambda m, a: float(np.sum((zb[m][a] - self.zb[m][a]) ** 2))))
         )
         self.zb = zb
-        self.z = _consensus(blocks, zb, ctx.horizon)
-        self.w = _consensus(blocks, self.wb, ctx.horizon)
+        z = _consensus(blocks, zb, ctx.horizon)
         n = len(agents) * ctx.horizon
         xn = math.sqrt(sum(float(np.sum(x[a] ** 2)) for a in agents))
-        zn = math.sqrt(sum(float(np.sum(self.z[a] ** 2)) for a in agents))
+        zn = math.sqrt(sum(float(np.sum(z[a] ** 2)) for a in agents))
         wn = self.rho * math.sqrt(_weighted_sum(blocks, lambda m, a: float(np.sum(self.wb[m][a] ** 2))))
         eps_pri = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * max(xn, zn)
         eps_dual = math.sqrt(n) * s.eps_abs_gj + s.eps_rel * wn
@@ -347,14 +342,15 @@ class AdmmCoordination:
             for wm in self.wb:
                 for a in wm:
                     wm[a] = wm[a] * (old / self.rho)
-            self.w = _consensus(self.cache.blocks, self.wb, self._period()[0].horizon)
 
     def _request(self, fix: bool, r: float, sd: float) -> RoundRequest:
-        agents = self._period()[0].agents
+        ctx = self._period()[0]
+        blocks = self.cache.blocks
+        z, w = _consensus(blocks, self.zb, ctx.horizon), _consensus(blocks, self.wb, ctx.horizon)
         return RoundRequest(
             rho=self.rho,
-            targets_gj={a: [float(v) for v in self.z[a]] for a in agents},
-            duals_gj={a: [float(v) for v in self.w[a]] for a in agents},
+            targets_gj={a: [float(v) for v in z[a]] for a in ctx.agents},
+            duals_gj={a: [float(v) for v in w[a]] for a in ctx.agents},
             fix_binaries=fix,
             primal_residual=r,
             dual_residual=sd,

@@ -205,18 +205,14 @@ class NeighbourhoodSplit:
         if self._balance is not None:
             weights = 1.0 / count
             self.blocks.append(Block(agents, self._balance, Projection(self._balance, weights=weights), weights))
-        self.halo_share = sum(len(b.agents) for b in self.blocks[: len(parts)]) / max(len(agents), 1) - 1.0
+        halo_share = sum(len(b.agents) for b in self.blocks[: len(parts)]) / max(len(agents), 1) - 1.0
         log.info(
             "projection split: %d neighbourhoods of at most %d buildings (halo %.0f %% more), balance %s",
             len(parts),
             self.size,
-            100 * self.halo_share,
+            100 * halo_share,
             "a set of its own" if self._balance is not None else "not enforced",
         )
-
-    @property
-    def neighbourhood_count(self) -> int:
-        return len(self.blocks) - (1 if self._balance is not None else 0)
 
     def set_period(self, period: int, loss_a: Mapping[str, float], applied_gj: Mapping[str, Sequence[float]]) -> None:
         """The period's values in every set (after the whole set's ``set_period``), and the whole
