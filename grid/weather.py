@@ -25,6 +25,7 @@ seed given to :func:`extend_years`; no NaN leaves this module.
 from __future__ import annotations
 
 import csv
+import functools
 import logging
 import math
 import warnings
@@ -114,8 +115,13 @@ def _try_table(path: Path) -> tuple[list[str], np.ndarray]:
     raise ConfigError("weather.region", path.name, "a DWD TRY file (no '***' line after the header)")
 
 
+@functools.lru_cache(maxsize=4)
 def read_try2010(region: int = 1) -> HourlyWeather:
-    """The TRY2010 of ``region``: hourly temperature (demandlib's reader) and global radiation B + D [W/m²]."""
+    """The TRY2010 of ``region``: hourly temperature (demandlib's reader) and global radiation B + D [W/m²].
+
+    Read once per process (an agent reads it for its demand and its
+    climatology); the arrays are read-only, since every caller shares them.
+    """
     from demandlib.vdi.dwd_try import read_dwd_weather_file
 
     path = try2010_path(region)
@@ -132,7 +138,10 @@ def read_try2010(region: int = 1) -> HourlyWeather:
         raise ConfigError("weather.region", region, "a TRY file whose temperatures demandlib's reader reads alike")
     radiation = table[:, col["B"]] + table[:, col["D"]]
     log.debug("TRY2010 region %d: mean %.2f C, mean radiation %.1f W/m2", region, temp_c.mean(), radiation.mean())
-    return HourlyWeather(temp_c, np.maximum(radiation, 0.0), f"TRY2010 region {region}")
+    radiation = np.maximum(radiation, 0.0)
+    temp_c.setflags(write=False)
+    radiation.setflags(write=False)
+    return HourlyWeather(temp_c, radiation, f"TRY2010 region {region}")
 
 
 # --------------------------------------------------------------------------- a user's CSV

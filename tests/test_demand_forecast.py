@@ -168,7 +168,7 @@ def test_scenario_key_and_defaults(tmp_path):
     # the schema's default keeps today's behaviour; the city scenarios choose the blend explicitly
     for name in ("smoke", "binding", "secure"):
         assert load_scenario(name).mpc.forecast == "perfect"
-    for name in ("default", "city-smoke", "city-d2.25", "city-d2.75", "city-d3", "city-100", "city-weather"):
+    for name in ("default", "city-smoke", "city-d2.25", "city-d2.75", "city-d3", "city-100", "city-degree-day"):
         sc = load_scenario(name)
         assert (sc.mpc.forecast, sc.mpc.forecast_tau_periods, sc.mpc.forecast_memory_periods) == ("blend", 2.0, 1)
     for name in ("city-dense", "city-dense-predicted"):

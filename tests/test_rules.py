@@ -245,7 +245,7 @@ def test_standard_profile_demand_carries_its_weathers_period_means_and_peak_hour
     from agents.process import building_demand_detail, scenario_weather
     from grid.protocol.scenario import load_scenario
 
-    sc = load_scenario("city-weather")
+    sc = load_scenario("default")
     det = building_demand_detail(sc, sc.sites[0], 4)
     assert det.heat_peak_gj_per_h is not None and det.cool_peak_gj_per_h is not None and det.hourly_net_gj is not None
     # the peak hour is the largest hour of the period: at least the period's mean hour

@@ -195,21 +195,27 @@ def test_agent_demand_on_the_try():
     assert cool[1] < 0.4 * cool[0]
 
 
-def test_city_weather_is_the_default_city_on_measured_weather():
+def test_the_shipped_cities_run_on_measured_weather_and_city_degree_day_keeps_the_synthetic_demand():
     import tomllib
     from pathlib import Path
 
     folder = Path(scn.__file__).parent / "scenarios"
+    cities = ["default", "city-d2.25", "city-d2.75", "city-d3", "city-dense", "city-dense-predicted", "city-100"]
+    for name in [*cities, "city-smoke"]:
+        doc = tomllib.loads((folder / f"{name}.toml").read_text())
+        assert doc["demand"]["model"] == "standard_profiles", name
+        assert doc["weather"] == {"source": "try2010", "region": 1}, name
+        assert sorted(set(doc["demand"]["building_types"])) == sorted(dm.BUILDING_TYPES), name
+    # the test scenarios keep the synthetic model (and perfect foresight)
+    for name in ("smoke", "binding", "secure"):
+        assert tomllib.loads((folder / f"{name}.toml").read_text())["demand"]["model"] == "degree_day", name
+    # city-degree-day is the default city on the synthetic demand, nothing else changed
     default = tomllib.loads((folder / "default.toml").read_text())
-    weather = tomllib.loads((folder / "city-weather.toml").read_text())
-    assert weather["demand"]["model"] == "standard_profiles" and weather["weather"] == {
-        "source": "try2010",
-        "region": 1,
-    }
-    assert sorted(set(weather["demand"]["building_types"])) == sorted(dm.BUILDING_TYPES)
+    synthetic = tomllib.loads((folder / "city-degree-day.toml").read_text())
+    assert synthetic["demand"]["model"] == "degree_day" and "weather" not in synthetic
     for key in ("name", "description", "demand", "weather"):
         default.pop(key, None)
-        weather.pop(key)
-    assert default == weather
-    sc = scn.load_scenario("city-weather")
+        synthetic.pop(key, None)
+    assert default == synthetic
+    sc = scn.load_scenario("default")
     assert [sc.building_type(s) for s in sc.sites][:5] == ["office", "retail", "hotel", "apartments", "services"]
