@@ -414,6 +414,8 @@ class BuildingAgent:
         #: the newest valid Decision's period seen in a batch (its clock and rounds have passed)
         self.newest_decided = -1
         self.stale_skipped = 0
+        #: router-link losses when the message being handled arrived (stamped on receipt)
+        self._losses_at_receipt = 0
         self.rejoins: list[dict[str, Any]] = []
         self._link_up_since: float | None = time.monotonic()
         self._losses_seen = 0
@@ -735,11 +737,13 @@ class BuildingAgent:
 
     # -- transport
     def _on_sample(self, key: str, payload: bytes) -> None:
-        self.events.put(("msg", key, payload))
+        # stamped with the router-link losses so far: a message that arrived before a loss may be
+        # all that made it through of its period (see _clock_is_current)
+        self.events.put(("msg", key, payload, bus_link_losses(self.bus)))
         self._t_recv = time.perf_counter()
 
     def _on_coord_live(self, key: str, alive: bool) -> None:
-        self.events.put(("coord", key, alive))
+        self.events.put(("coord", key, alive, bus_link_losses(self.bus)))
 
     def attach(self) -> None:
         k = self.keys
@@ -968,6 +972,9 @@ class BuildingAgent:
             if self.id not in msg.agents or msg.period <= self.applied_through:
                 return
             if self.period >= 0 and msg.period > self.period + 1:
+                if not self._clock_is_current(msg):
+                    self.stale_skipped += 1  # it rejoins at a clock it can trust to be current
+                    return
                 self._rejoin(msg.period, f"missed periods {self.period + 1}..{msg.period - 1}")
             self.period = msg.period
             self.begin_period(msg.period)
@@ -1043,6 +1050,29 @@ class BuildingAgent:
         limit_ms = c.applied_deadline_ms if isinstance(msg, m.Decision) else c.round_deadline_ms
         return (time.time_ns() - msg.wall_time_ns) / 1e6 > limit_ms
 
+    def _clock_is_current(self, msg: m.Clock) -> bool:
+        """Whether a clock after missed periods is the coordinator's current one.
+
+        An agent that was away (paused, partitioned) reads what queued up before
+        its session was dropped; what the coordinator published after that (the
+        clock's Decision, newer clocks) never reached it, and its own process may
+        notice the lost link only after reading the queue. So before it answers
+        such a clock it makes a round trip to the router (a liveliness query for
+        the coordinator's token), which brings in a lost link and anything queued
+        behind the clock, and answers only if the coordinator answered, the link
+        was not lost since the clock arrived, and no newer clock or decision has
+        come in. Otherwise it waits for the next clock.
+        """
+        try:
+            alive = self.bus.alive(self.keys.service_alive("coord"), timeout_s=1.0)
+        except Exception:  # a failed query is no proof that the clock is current
+            alive = []
+        with self.events.mutex:
+            queued = list(self.events.queue)
+        self._note_clocks(queued)
+        lost = bus_link_losses(self.bus) != self._losses_at_receipt
+        return bool(alive) and not lost and not self._stale(msg)
+
     def _rejoin(self, k: int, why: str) -> None:
         text = f"{self.id} rejoins at period {k} ({why})"
         log.warning(text)
@@ -1052,7 +1082,7 @@ class BuildingAgent:
     def _note_clocks(self, batch: list[tuple]) -> None:
         """The newest valid clock and the newest valid decision among the queued events (a forged
         one fails the checks): a period whose Decision is already queued has passed too."""
-        for kind, key, value in batch:
+        for kind, key, value, _losses in batch:
             if kind != "msg" or key not in (self.keys.clock, self.keys.decision):
                 continue
             try:
@@ -1138,7 +1168,7 @@ class BuildingAgent:
                     break
             self._note_clocks(batch)
             for ev in batch:
-                kind, key, value = ev
+                kind, key, value, self._losses_at_receipt = ev
                 if kind == "msg":
                     self.handle(key, value)
                 elif kind == "coord":
@@ -1186,7 +1216,7 @@ class BuildingAgent:
     def _drain(self) -> None:
         while True:
             try:
-                kind, key, value = self.events.get_nowait()
+                kind, key, value, self._losses_at_receipt = self.events.get_nowait()
             except queue.Empty:
                 return
             if kind == "coord":

@@ -117,9 +117,47 @@ def test_a_period_whose_decision_is_queued_has_passed():
         return m.Clock(**env(k), period_h=sc.period_h, horizon=sc.horizon, agents=["b01"], periods_total=PERIODS)
 
     decision = m.Decision(**env(3), rounds_used=0, accepted_u_m3_per_h={"b01": 0.0})
-    batch = [("msg", keys.clock, clock(3).to_bytes()), ("msg", keys.decision, decision.to_bytes())]
+    batch = [("msg", keys.clock, clock(3).to_bytes(), 0), ("msg", keys.decision, decision.to_bytes(), 0)]
     assert not agent._stale(clock(3))
     agent._note_clocks(batch)
     assert agent._stale(clock(3))
     assert not agent._stale(decision)
     assert not agent._stale(clock(4))
+
+
+def test_a_clock_after_missed_periods_is_answered_only_when_it_is_current():
+    """An agent back from a pause may hold a clock that arrived before its session was dropped, whose
+    Decision never reached it: it answers a clock after missed periods only if the coordinator's token
+    answers a query, its router link was not lost since the clock arrived and nothing newer is queued."""
+    sc = _scenario()
+    hub = InProcessHub()
+    agent = BuildingAgent(hub.session("b01"), sc, "b01", RUN)
+    keys = m.Keys(RUN)
+    coord = hub.session("coordinator")
+    plans: list[int] = []
+    coord.subscribe(keys.plan("b01"), lambda _k, p: plans.append(m.decode(p).period))
+
+    def clock(k: int) -> bytes:
+        env = dict(sender="coordinator", run_id=RUN, period=k, sim_time_h=k * sc.period_h)
+        return m.Clock(
+            **env, period_h=sc.period_h, horizon=sc.horizon, agents=["b01"], periods_total=PERIODS
+        ).to_bytes()
+
+    agent.period = agent.applied_through = 1  # it took part up to period 1, then was away
+    # no coordinator token: nothing proves the clock current
+    agent._losses_at_receipt = 0
+    agent.handle(keys.clock, clock(4))
+    assert plans == [] and agent.rejoins == [] and agent.stale_skipped == 1
+    coord.declare_token(keys.service_alive("coord"))
+    # the link was lost after the clock arrived (noticed on the round trip): it waits for the next
+    agent.bus.link_losses = 1
+    agent.handle(keys.clock, clock(5))
+    assert plans == [] and agent.stale_skipped == 2
+    # a newer clock queued behind it: that one is answered, not this
+    agent._losses_at_receipt = 1
+    agent.events.put(("msg", keys.clock, clock(7), 1))
+    agent.handle(keys.clock, clock(6))
+    assert plans == [] and agent.stale_skipped == 3
+    # the coordinator's token is there, the link held and nothing newer is queued: it rejoins here
+    agent.handle(keys.clock, clock(7))
+    assert plans == [7] and [r["period"] for r in agent.rejoins] == [7]
