@@ -96,6 +96,24 @@ def test_latin_hypercube_uncertainties_are_deterministic_in_the_study_seed_and_s
     assert exp["scenario_values"]["demand.heat_gj_per_kd"] == pytest.approx(base_heat * x)
 
 
+def test_the_demand_scale_moves_the_base_scenarios_own_demand_model_and_an_inert_key_is_refused():
+    """On a standard-profile city (default) the demand scale multiplies demand.annual_heat_gj; the
+    degree-day model's synthetic weather is not that city's, so an uncertainty on it is an error."""
+    extra = {"base": "default", "uncertainties": {"seed": {}, "demand_scale": {"low": 0.8, "high": 1.2}}}
+    d = build_design(resolve_study(_spec(**extra), seeds=2))
+    assert d["base_raw"]["demand"]["model"] == "standard_profiles"
+    exp = d["experiments"][0]
+    x = exp["uncertainties"]["demand_scale"]
+    assert exp["scenario_values"]["demand.annual_heat_gj"] == pytest.approx(
+        d["base_raw"]["demand"]["annual_heat_gj"] * x
+    )
+    inert = {"base": "default", "uncertainties": {"seed": {}, "weather_noise_k": {"low": 0.5, "high": 2.0}}}
+    err = _err(lambda: resolve_study(_spec(**inert), seeds=2))
+    assert err.field == "uncertainties.weather_noise_k.key" and "standard_profiles" in str(err)
+    # on a degree-day base the same uncertainty is taken
+    resolve_study(_spec(uncertainties={"seed": {}, "weather_noise_k": {"low": 0.5, "high": 2.0}}), seeds=2)
+
+
 # --------------------------------------------------------------------------- bad input
 
 

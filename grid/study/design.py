@@ -83,11 +83,38 @@ KNOWN_LEVERS: dict[str, dict[str, Any]] = {
 }
 KNOWN_UNCERTAINTIES: dict[str, dict[str, Any]] = {
     "seed": {"key": "seed"},
-    "demand_scale": {"key": ["demand.heat_gj_per_kd", "demand.cool_gj_per_kd"], "scale": True},
+    # every demand model's size keys: each model reads its own and ignores the others'
+    "demand_scale": {
+        "key": [
+            "demand.heat_gj_per_kd",
+            "demand.cool_gj_per_kd",
+            "demand.annual_heat_gj",
+            "demand.heat_peak_gj",
+            "demand.surplus_peak_gj",
+        ],
+        "scale": True,
+    },
     "regional_gradient": {"key": "aquifer.regional_gradient"},
     "ambient_temp_c": {"key": "aquifer.ambient_temp_c"},
     "weather_noise_k": {"key": "demand.weather_noise_k"},
     "noise_rel": {"key": "demand.noise_rel"},
+}
+#: the demand keys that only one demand model reads (a lever or uncertainty on none of the base's is an error)
+DEMAND_MODEL_KEYS: dict[str, frozenset[str]] = {
+    "degree_day": frozenset(
+        f"demand.{k}"
+        for k in (
+            "heat_gj_per_kd",
+            "cool_gj_per_kd",
+            "heating_base_c",
+            "cooling_base_c",
+            "weather_mean_c",
+            "weather_amplitude_k",
+            "weather_noise_k",
+        )
+    ),
+    "paper": frozenset({"demand.heat_peak_gj", "demand.surplus_peak_gj"}),
+    "standard_profiles": frozenset({"demand.annual_heat_gj", "demand.building_types"}),
 }
 #: names the workbench's experiments table (and study.csv) holds itself: no lever or uncertainty may take them
 RESERVED_NAMES = ("model", "policy", "scenario")
@@ -284,6 +311,18 @@ def _check_value(where: str, key: str, value: Any) -> None:
         raise ConfigError(where, value, f"{exc.allowed} (scenario key {key})") from None
 
 
+def _check_demand_model(where: str, keys: tuple[str, ...], base: dict[str, Any]) -> None:
+    """A parameter whose keys are all demand keys of models other than the base's would change nothing."""
+    model = str(base.get("demand", {}).get("model", "degree_day"))
+    others = set().union(*(ks for m, ks in DEMAND_MODEL_KEYS.items() if m != model))
+    if keys and all(k in others for k in keys):
+        raise ConfigError(
+            f"{where}.key",
+            list(keys) if len(keys) > 1 else keys[0],
+            f"a key the base scenario's demand model reads (demand.model = {model!r} ignores it; docs/demand.md)",
+        )
+
+
 def _resolve_param(name: str, spec: ParamSpec, role: str, base: dict[str, Any]) -> Param:
     section = "levers" if role == "lever" else "uncertainties"
     where = f"{section}.{name}"
@@ -301,6 +340,7 @@ def _resolve_param(name: str, spec: ParamSpec, role: str, base: dict[str, Any]) 
     for key in keys:
         if field_spec(key) is None:
             raise ConfigError(f"{where}.key", key, f"a scenario key such as {_example_keys()}")
+    _check_demand_model(where, keys, base)
     values = merged.get("values")
     low, high = merged.get("low"), merged.get("high")
     mapping = merged.get("map")
