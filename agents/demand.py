@@ -294,7 +294,8 @@ def calendar_year(year_index: int) -> int:
     raise AssertionError("no non-leap year for weekday")  # pragma: no cover
 
 
-@functools.lru_cache(maxsize=64)
+# five types over 10-15 weather years each (a run's and its climatology's): about 70 kB an entry
+@functools.lru_cache(maxsize=256)
 def _bdew_year(slp_type: str, building_class: int, year: int, temp_bytes: bytes) -> tuple[np.ndarray, float]:
     """demandlib's normalised BDEW heat profile of one year (sums to 1) and the year's sum of daily factors."""
     import pandas as pd

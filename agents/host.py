@@ -116,8 +116,15 @@ def _death_signal(sig: int) -> None:
         pass
 
 
-def _warm_up(scenario: Any) -> None:
-    """Import the agent's modules and solve one MPC once, before any fork."""
+def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
+    """Import the agent's modules and solve one MPC once, before any fork.
+
+    With ``demand.model = "standard_profiles"`` it also computes the demand and
+    the climatology of one building of each type among ``ids``: demandlib's BDEW
+    profile of a type and weather year (about 0.07 s each, 10-15 per building)
+    is the same for every building of that type, and the forked children find
+    it in the inherited cache instead of computing it again each.
+    """
     import numpy as np
 
     import agents.adoption
@@ -134,6 +141,14 @@ def _warm_up(scenario: Any) -> None:
         ctrl.solve(0.0, np.zeros(scenario.horizon))
     except Exception as exc:  # a warm-up only: the child solves (and reports) for real
         log.debug("warm-up solve failed: %s", exc)
+    if scenario.demand.model == "standard_profiles":
+        first_of_type: dict[str, Any] = {}
+        for bid in ids or []:
+            site = scenario.site(bid)
+            first_of_type.setdefault(scenario.building_type(site), site)
+        for site in first_of_type.values():
+            agents.process.building_demand_detail(scenario, site)
+            agents.process.building_climatology(scenario, site)
 
 
 def _child(bid: str, args: argparse.Namespace, scenario: Any, host_pid: int) -> int:
@@ -327,8 +342,8 @@ def run_host(args: argparse.Namespace) -> int:
     if args.agent_log_dir:
         Path(args.agent_log_dir).mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    _warm_up(scenario)
-    log.info("modules imported and one MPC solved in %.2f s", time.monotonic() - t0)
+    _warm_up(scenario, ids)
+    log.info("modules imported, one MPC solved and the demand profiles cached in %.2f s", time.monotonic() - t0)
     host = AgentHost(args, scenario, ids)
     try:
         host.fork_all()

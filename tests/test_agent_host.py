@@ -132,3 +132,23 @@ def test_a_killed_host_takes_its_buildings_down_and_they_are_reported_lost(tmp_p
     assert sorted(x["agent"] for x in summ["lost_agents"]) == [f"b0{i}" for i in range(1, 6)]
     assert summ["periods_completed"] < PERIODS
     assert summ["exit_codes"]["agent-host-00"] == -signal.SIGKILL
+
+
+def test_the_hosts_warm_up_leaves_every_building_types_profiles_to_its_forked_children() -> None:
+    """With the standard load profiles the host computes one building of each type before it forks:
+    every building's demand and climatology then come from the cache (no new BDEW profile)."""
+    from agents import demand as dm
+    from agents import process as ap
+    from agents.host import _warm_up
+    from grid.protocol.scenario import load_scenario
+
+    sc = load_scenario("city-smoke")
+    assert sc.demand.model == "standard_profiles"
+    dm._bdew_year.cache_clear()
+    _warm_up(sc, sc.building_ids)
+    warm = dm._bdew_year.cache_info()
+    assert warm.currsize > 0
+    for bid in sc.building_ids:
+        ap.building_demand_detail(sc, sc.site(bid))
+        ap.building_climatology(sc, sc.site(bid))
+    assert dm._bdew_year.cache_info().misses == warm.misses  # nothing computed again

@@ -74,6 +74,8 @@ if TYPE_CHECKING:
     from grid.runtime.bus import ZenohBus
 
 log = logging.getLogger("grid.runtime.launcher")
+#: how long the launcher waits for a process it killed (SIGKILL) before it goes on [s]
+KILL_WAIT_S = 60.0
 
 
 #: exit status of ``grid run`` per kind of loss (docs/runtime.md); after a signal N it is 128 + N.
@@ -755,7 +757,12 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 log.warning("%s (pid %d) did not end; killing it", c.name, c.pid)
                 c.popen.kill()
-                c.popen.wait(timeout=5)
+                try:
+                    # a killed process with a large address space can take its time to go on a
+                    # loaded machine (seen: an agent host of 50 buildings at load 180)
+                    c.popen.wait(timeout=KILL_WAIT_S)
+                except subprocess.TimeoutExpired:
+                    log.error("%s (pid %d) still there %.0f s after SIGKILL; going on", c.name, c.pid, KILL_WAIT_S)
 
     def shutdown(self) -> None:
         """End every process in order (coordinator, agents, aquifer; the recorder last but one, the router last)."""
