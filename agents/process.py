@@ -4,16 +4,19 @@
 
 The agent
 
-* subscribes to the run's ``clock``, ``coord/round``, ``coord/decision`` and
-  ``coord/end`` keys and to the coordinator's liveliness token, then
-  declares its own token ``ates/<run>/agents/<id>/alive``;
+* subscribes to the run's ``clock``, its own ``coord/round/<id>``,
+  ``coord/decision/<id>`` and ``aquifer/wells/<id>``, the public
+  ``coord/summary`` and ``coord/end`` (with ``security.per_building_keys =
+  false`` the broadcast ``coord/round``, ``coord/decision`` and
+  ``aquifer/state``, of which it reads its own part) and to the coordinator's
+  liveliness token, then declares its own token ``ates/<run>/agents/<id>/alive``;
 * on ``Clock`` (when it is in the agent set) solves its MPC over the horizon
   from its measured state and its demand forecast and publishes a ``Plan``
   (round 0);
-* on ``Round`` re-solves with the coordinator's coupling terms
+* on its ``BuildingRound`` re-solves with the coordinator's coupling terms
   (``CouplingTerms(target, dual, rho)``) or, with ``fix_binaries``, with its
   last modes fixed, and publishes the plan with that round number;
-* on ``Decision`` applies its accepted first move (Algorithm 1, step 3),
+* on its ``BuildingDecision`` applies its accepted first move (Algorithm 1, step 3),
   advances its state with the ATES model, and publishes ``Applied`` with the
   two well flows (see :func:`well_flows`);
 * on ``RunEnd`` exits.
@@ -80,6 +83,7 @@ import numpy as np
 from grid import physics
 from grid.errors import ConfigError, GridError, MessageError, SolverError, require_finite_array
 from grid.protocol import messages as m
+from grid.protocol import privacy
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import BuildingSite, Scenario, periods_per_year
 from grid.runtime.bus import Bus, bus_connected, bus_link_losses
@@ -741,9 +745,20 @@ class BuildingAgent:
     def _on_coord_live(self, key: str, alive: bool) -> None:
         self.events.put(("coord", key, alive))
 
+    @property
+    def own_keys(self) -> tuple[str, str, str]:
+        """The keys of this building's round, decision and wells: its own (``security.per_building_keys``),
+        or the broadcast ones every building receives."""
+        k = self.keys
+        if self.sc.security.per_building_keys:
+            return k.round_of(self.id), k.decision_of(self.id), k.wells_of(self.id)
+        return k.round, k.decision, k.aquifer_state
+
     def attach(self) -> None:
         k = self.keys
-        for kx in (k.clock, k.round, k.decision, k.run_end, k.aquifer_state, k.permit_reply(self.id)):
+        rnd, dec, wells = self.own_keys
+        public = (k.decision_summary,) if self.sc.security.per_building_keys else ()
+        for kx in (k.clock, rnd, dec, *public, k.run_end, wells, k.permit_reply(self.id)):
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(k.service_alive("coord"), self._on_coord_live)
         self.bus.declare_token(k.alive(self.id))
@@ -950,7 +965,10 @@ class BuildingAgent:
             self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
             self.checks.drop(key, why, self.id)
             return
-        if isinstance(msg, m.AquiferState):
+        msg = self._own_part(msg)
+        if msg is None:
+            return
+        if isinstance(msg, m.BuildingWells):
             self.well_temps_c.update({w.well_id: w.temp_c for w in msg.wells if w.building_id == self.id})
             return
         if isinstance(msg, m.PermitReply):
@@ -961,7 +979,7 @@ class BuildingAgent:
         self.coord_seen = True
         if self.local_mode:
             return
-        if isinstance(msg, (m.Clock, m.Round, m.Decision)) and self._stale(msg):
+        if isinstance(msg, (m.Clock, m.BuildingRound, m.BuildingDecision)) and self._stale(msg):
             self.stale_skipped += 1  # a period that has passed: never planned or applied
             return
         if isinstance(msg, m.Clock):
@@ -979,18 +997,18 @@ class BuildingAgent:
                 return
             self.bus.publish(self.keys.plan(self.id), plan)
             self._timing(t_handle, t_solved, plan.solve_ms)
-        elif isinstance(msg, m.Round):
-            if msg.period != self.period or self.plan is None:
+        elif isinstance(msg, m.BuildingRound):
+            if msg.agent_id != self.id or msg.period != self.period or self.plan is None:
                 return
             plan = self.resolve(msg)
             if self._stale(msg):
                 self.stale_skipped += 1
                 return
             self.bus.publish(self.keys.plan(self.id), plan)
-        elif isinstance(msg, m.Decision):
-            if msg.period <= self.applied_through or self.id not in msg.accepted_u_m3_per_h:
+        elif isinstance(msg, m.BuildingDecision):
+            if msg.period <= self.applied_through or msg.agent_id != self.id:
                 return
-            self.apply(msg.period, msg.accepted_u_m3_per_h[self.id], local_only=False)
+            self.apply(msg.period, msg.accepted_u_m3_per_h, local_only=False)
             self.write_stats()
         elif isinstance(msg, m.RunEnd):
             if msg.periods_completed < self.sc.periods and self.coord_alive:
@@ -1009,15 +1027,31 @@ class BuildingAgent:
             ((t_handle - min(t_recv, t_handle)) * 1e3, (t_solved - t_handle) * 1e3 - solve_ms, (t_pub - t_solved) * 1e3)
         )
 
-    def resolve(self, rnd: m.Round) -> m.Plan:
+    def _own_part(self, msg: m.Message) -> m.Message | None:
+        """A broadcast round, decision or aquifer state as this building's own part (the same cut the
+        coordinator and the aquifer make for per-building keys, grid.protocol.privacy); None: nothing of
+        ours (a decision without our move) or a public summary (its period is decided: see _note_clocks)."""
+        if isinstance(msg, m.Round):
+            return privacy.round_for(msg, self.id)
+        if isinstance(msg, m.Decision):
+            return privacy.decision_for(msg, self.id, {})
+        if isinstance(msg, m.AquiferState):
+            return privacy.wells_for(msg, self.id)
+        if isinstance(msg, m.DecisionSummary):
+            self.last_coord_msg = time.monotonic()
+            self.coord_seen = True
+            return None
+        return msg
+
+    def resolve(self, rnd: m.BuildingRound) -> m.Plan:
         """Answer a coordination round: coupling terms, or fixed binaries."""
         from agents.mpc import CouplingTerms
 
         coupling = None
-        if self.id in rnd.targets_gj:
+        if rnd.target_gj is not None:
             n = self.sc.horizon
-            target = np.asarray(rnd.targets_gj[self.id], dtype=float)
-            dual = np.asarray(rnd.duals_gj.get(self.id, [0.0] * n), dtype=float)
+            target = np.asarray(rnd.target_gj, dtype=float)
+            dual = np.asarray(rnd.dual_gj if rnd.dual_gj is not None else [0.0] * n, dtype=float)
             coupling = CouplingTerms(target_gj=target, dual_gj=dual, rho=float(rnd.rho))
         fixed = None
         if rnd.fix_binaries and self.plan is not None:
@@ -1031,16 +1065,16 @@ class BuildingAgent:
             return self.plan
         return self.solve(rnd.period, rnd.round, coupling=coupling, fixed_modes=fixed, want_problem=rnd.want_problem)
 
-    def _stale(self, msg: m.Clock | m.Round | m.Decision) -> bool:
+    def _stale(self, msg: m.Clock | m.BuildingRound | m.BuildingDecision) -> bool:
         """Older than the newest clock, or older than its deadline (the coordinator or the aquifer
         has gone on without us: a paused process reads its queue late). Host clocks are assumed
         to agree within the deadlines."""
         if msg.period < self.newest_clock:
             return True
-        if not isinstance(msg, m.Decision) and msg.period <= self.newest_decided:
+        if not isinstance(msg, m.BuildingDecision) and msg.period <= self.newest_decided:
             return True  # its Decision is queued behind it (a paused process reads its queue late)
         c = self.sc.coordination
-        limit_ms = c.applied_deadline_ms if isinstance(msg, m.Decision) else c.round_deadline_ms
+        limit_ms = c.applied_deadline_ms if isinstance(msg, m.BuildingDecision) else c.round_deadline_ms
         return (time.time_ns() - msg.wall_time_ns) / 1e6 > limit_ms
 
     def _rejoin(self, k: int, why: str) -> None:
@@ -1053,7 +1087,7 @@ class BuildingAgent:
         """The newest valid clock and the newest valid decision among the queued events (a forged
         one fails the checks): a period whose Decision is already queued has passed too."""
         for kind, key, value in batch:
-            if kind != "msg" or key not in (self.keys.clock, self.keys.decision):
+            if kind != "msg" or key not in (self.keys.clock, self.own_keys[1], self.keys.decision_summary):
                 continue
             try:
                 msg = m.decode_on_key(key, value, self.run_id)
@@ -1063,7 +1097,7 @@ class BuildingAgent:
                 continue
             if isinstance(msg, m.Clock):
                 self.newest_clock = max(self.newest_clock, msg.period)
-            elif isinstance(msg, m.Decision):
+            elif isinstance(msg, (m.Decision, m.BuildingDecision, m.DecisionSummary)):
                 self.newest_decided = max(self.newest_decided, msg.period)
 
     def coordinator_really_gone(self, since: float) -> bool:
@@ -1193,7 +1227,7 @@ class BuildingAgent:
                 self.coord_alive = bool(value)
             elif kind == "msg" and key == self.keys.clock and self.coord_alive:
                 self._maybe_leave_local(key, value)
-            elif kind == "msg" and key in (self.keys.run_end, self.keys.aquifer_state, self.keys.permit_reply(self.id)):
+            elif kind == "msg" and key in (self.keys.run_end, self.own_keys[2], self.keys.permit_reply(self.id)):
                 self.handle(key, value)
 
     def _maybe_leave_local(self, key: str, payload: bytes) -> None:

@@ -66,6 +66,7 @@ import numpy as np
 
 from grid.errors import AquiferError, ConfigError, MessageError
 from grid.protocol import messages as m
+from grid.protocol import privacy
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import Scenario, periods_per_year
 from grid.runtime.bus import Bus
@@ -687,6 +688,12 @@ class AquiferService:
             disturbed_subsurface_m3=max(0.0, float(met.disturbed_volume_m3)),
             forecast_follows=self.forecast_expected(k),
         )
+        if self.sc.security.per_building_keys:
+            # each building its own wells, the public the area's figures (grid.protocol.privacy); first, so
+            # a building has its wells before the coordinator, which waits for the full state, goes on
+            for b in sorted(set(self.site_of) | set(self.wells_of)):
+                self.bus.publish(self.keys.wells_of(b), privacy.wells_for(state, b))
+            self.bus.publish(self.keys.aquifer_summary, privacy.aquifer_summary(state))
         self.bus.publish(self.keys.aquifer_state, state)
         if (k + 1) % self.sc.aquifer.field_every == 0 or k == self.sc.periods - 1:
             fld = m.AquiferField.from_array(self.model.delta_t_field_k(), self.model.extent_m, **self._env(k))

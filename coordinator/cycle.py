@@ -70,6 +70,7 @@ from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
 from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
+from grid.protocol import privacy
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import Scenario
 from grid.runtime.bus import Bus, bus_connected, bus_link_losses
@@ -159,6 +160,10 @@ class Coordinator:
         self.stats_file = stats_file
         self.periods_total = periods or scenario.periods
         self.known = set(scenario.building_ids)
+        #: each building its own round and decision (coord/round/<id>, coord/decision/<id>; docs/security.md)
+        self.per_building_keys = scenario.security.per_building_keys
+        #: the buildings of the period being coordinated (each gets its part of every round)
+        self.round_agents: list[str] = []
         self.events: queue.Queue = queue.Queue()
         self.st = _State()
         self.period_records: list[PeriodRecord] = []
@@ -694,6 +699,7 @@ class Coordinator:
         t_period = time.perf_counter()
         losses = bus_link_losses(self.bus)
         ctx = self._begin_period(k, agents)
+        self.round_agents = list(agents)
         rounds: list[RoundFigures] = []
         decided = decide(
             self.algorithm,
@@ -871,22 +877,36 @@ class Coordinator:
 
     def _send_round(self, k: int, r: int, req: RoundRequest) -> None:
         c = self.sc.coordination
-        self.bus.publish(
-            self.keys.round,
-            m.Round(
-                **self._envelope(k),
-                round=r,
-                rho=req.rho,
-                targets_gj=req.targets_gj,
-                duals_gj=req.duals_gj,
-                fix_binaries=req.fix_binaries,
-                primal_residual=req.primal_residual,
-                dual_residual=req.dual_residual,
-                deadline_ms=c.round_deadline_ms,
-                want_problem=req.want_problem,
-            ),
+        rnd = m.Round(
+            **self._envelope(k),
+            round=r,
+            rho=req.rho,
+            targets_gj=req.targets_gj,
+            duals_gj=req.duals_gj,
+            fix_binaries=req.fix_binaries,
+            primal_residual=req.primal_residual,
+            dual_residual=req.dual_residual,
+            deadline_ms=c.round_deadline_ms,
+            want_problem=req.want_problem,
         )
+        if self.per_building_keys:  # each building its own target and dual (grid.protocol.privacy)
+            for a in self.round_agents:
+                self.bus.publish(self.keys.round_of(a), privacy.round_for(rnd, a))
+        # the full round: every building's targets, for the observers (and the buildings of a broadcast grid)
+        self.bus.publish(self.keys.round, rnd)
         self._round_t0 = time.perf_counter()
+
+    def _publish_decision_msg(self, decision: m.Decision) -> None:
+        """The full decision (the aquifer and the observers; every building of a broadcast grid), and with
+        per-building keys each building's own move and the public summary."""
+        if self.per_building_keys:
+            owner = {w.well_id: w.building_id for w in self.permits.wells}
+            for a in sorted(decision.accepted_u_m3_per_h):
+                part = privacy.decision_for(decision, a, owner)
+                if part is not None:
+                    self.bus.publish(self.keys.decision_of(a), part)
+            self.bus.publish(self.keys.decision_summary, privacy.decision_summary(decision))
+        self.bus.publish(self.keys.decision, decision)
 
     def _publish_decision(self, ctx: PeriodContext, decided: Decided) -> tuple[m.Decision, _CouplingFigures]:
         """The accepted plans measured against both coupling constraints, and the ``Decision``."""
@@ -960,7 +980,7 @@ class Coordinator:
                 + (f" at {fig.binding[0].name.removeprefix('interaction at ')}" if fig.binding else "")
                 + "); applied the least violating plans",
             )
-        self.bus.publish(self.keys.decision, decision)
+        self._publish_decision_msg(decision)
         return decision, fig
 
     def _collect_applied(self, k: int, expect: list[str], stop: StopFlag) -> tuple[dict[str, m.Applied], float]:

@@ -22,6 +22,7 @@ from agents.process import BuildingAgent
 from agents.step import conventional_plan, fallback_plan, solve_plan
 from grid.errors import SolverError
 from grid.protocol import messages as m
+from grid.protocol import privacy
 from grid.protocol.scenario import parse_scenario, scenario_path
 from grid.runtime.bus import InProcessHub
 from grid.runtime.proc import StopFlag
@@ -116,10 +117,21 @@ def test_a_period_whose_decision_is_queued_has_passed():
     def clock(k: int) -> m.Clock:
         return m.Clock(**env(k), period_h=sc.period_h, horizon=sc.horizon, agents=["b01"], periods_total=PERIODS)
 
-    decision = m.Decision(**env(3), rounds_used=0, accepted_u_m3_per_h={"b01": 0.0})
-    batch = [("msg", keys.clock, clock(3).to_bytes()), ("msg", keys.decision, decision.to_bytes())]
+    decision = m.BuildingDecision(**env(3), agent_id="b01", rounds_used=0, accepted_u_m3_per_h=0.0)
+    batch = [("msg", keys.clock, clock(3).to_bytes()), ("msg", keys.decision_of("b01"), decision.to_bytes())]
     assert not agent._stale(clock(3))
     agent._note_clocks(batch)
     assert agent._stale(clock(3))
     assert not agent._stale(decision)
     assert not agent._stale(clock(4))
+    # the public summary says so too (a building the decision gives no move); another building's
+    # decision key is not ours, and the broadcast decision is not read with per-building keys
+    summary = privacy.decision_summary(m.Decision(**env(4), rounds_used=0, accepted_u_m3_per_h={"b02": 1.0}))
+    other = m.BuildingDecision(**env(5), agent_id="b02", rounds_used=0, accepted_u_m3_per_h=1.0)
+    broadcast = m.Decision(**env(5), rounds_used=0, accepted_u_m3_per_h={"b01": 1.0})
+    agent._note_clocks(
+        [("msg", keys.decision_of("b02"), other.to_bytes()), ("msg", keys.decision, broadcast.to_bytes())]
+    )
+    assert not agent._stale(clock(4))
+    agent._note_clocks([("msg", keys.decision_summary, summary.to_bytes())])
+    assert agent._stale(clock(4)) and not agent._stale(clock(5))

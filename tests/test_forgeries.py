@@ -17,6 +17,7 @@ import time
 import pytest
 
 from grid.protocol import messages as m
+from grid.protocol import privacy
 from grid.record.mcap_reader import iter_messages
 from grid.runtime.bus import BusConfig, ZenohBus
 from tests.test_failures import Run, _scenario
@@ -43,7 +44,7 @@ def forgeries(run_id: str, k: int) -> dict[str, tuple[str, m.Message]]:
         status="optimal",
         solve_ms=1.0,
     )
-    return {
+    out: dict[str, tuple[str, m.Message]] = {
         "decision for period 99999": (
             keys.decision,
             m.Decision(
@@ -125,6 +126,16 @@ def forgeries(run_id: str, k: int) -> dict[str, tuple[str, m.Message]]:
             ),
         ),
     }
+    # each building receives its own decision key (security.per_building_keys): the same three forged
+    # decisions there, one per building
+    for name in ("decision for period 99999", "decision sent by b01", "decision with u = 1e6"):
+        _key, dec = out[name]
+        assert isinstance(dec, m.Decision)
+        for a in all3:
+            part = privacy.decision_for(dec, a, {})
+            assert part is not None
+            out[f"{name}, on {a}'s key"] = (keys.decision_of(a), part)
+    return out
 
 
 @pytest.fixture(scope="module")

@@ -106,12 +106,23 @@ def test_every_key_comes_from_the_one_builder():
         k.aquifer_forecast: "Forecast",
         k.aquifer_interaction: "InteractionReply",
         k.aquifer_permit_check: "PermitCheckReply",
+        k.round_of("b01"): "BuildingRound",
+        k.decision_of("b01"): "BuildingDecision",
+        k.decision_summary: "DecisionSummary",
+        k.wells_of("b01"): "BuildingWells",
+        k.aquifer_summary: "AquiferSummary",
     }
     assert {m.expected_type(key): t for key, t in typed.items()} == {t: t for t in typed.values()}
     assert set(typed.values()) == set(m.KEY_TYPES.values())
     assert k.service_alive("coord") == "ates/r1/coord/alive" and k.alive("b01") == "ates/r1/agents/b01/alive"
     assert k.claim("b01", "ab") == "ates/r1/claims/b01/ab" and k.claims("b01") == "ates/r1/claims/b01/*"
     assert m.expected_type(k.service_alive("aquifer")) is None
+    assert m.expected_type(k.service_alive("coord")) is None
+    assert (k.round_all, k.decision_all, k.wells_all) == (
+        "ates/r1/coord/round/*",
+        "ates/r1/coord/decision/*",
+        "ates/r1/aquifer/wells/*",
+    )
 
 
 def test_no_hand_built_key_expressions_outside_the_builder():

@@ -29,7 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated roles (default: router, coordinator, aquifer, recorder, live_view, "
         "launcher and the building ids of --scenario)",
     )
-    p.add_argument("--scenario", default="default", help="scenario whose building ids become roles (default: default)")
+    p.add_argument(
+        "--scenario",
+        default="default",
+        help="scenario whose building ids become roles and whose security.per_building_keys the policy follows (default: default)",
+    )
     p.add_argument(
         "--host",
         action="append",
@@ -50,19 +54,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _certs(args: argparse.Namespace) -> int:
     from grid.errors import ConfigError
+    from grid.protocol.scenario import load_scenario
     from grid.runtime import security
 
+    sc = load_scenario(args.scenario)
     if args.roles:
         roles = [r.strip() for r in args.roles.split(",") if r.strip()]
     else:
-        from grid.protocol.scenario import load_scenario
-
-        roles = security.scenario_roles(load_scenario(args.scenario).building_ids)
+        roles = security.scenario_roles(sc.building_ids)
     if args.days < 1:
         raise ConfigError("--days", args.days, "at least 1")
     certs = security.make_certs(args.dir, roles, hosts=args.host or ("127.0.0.1", "localhost"), days=args.days)
     files = security.write_configs(
-        certs, args.run_id, args.dir / "zenoh", path_root=args.path_root, mtls=not args.no_mtls
+        certs,
+        args.run_id,
+        args.dir / "zenoh",
+        path_root=args.path_root,
+        mtls=not args.no_mtls,
+        per_building_keys=sc.security.per_building_keys,
     )
     print(f"CA and {len(certs.roles)} certificates ({', '.join(certs.roles)}) in {args.dir}")
     print(

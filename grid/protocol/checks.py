@@ -105,6 +105,13 @@ class MessageChecks:
     def _sender(self, key: str, msg: m.Message, doublets) -> str | None:
         rest = key.split("/")[2:]
         want: str | None = None
+        if rest[0] in ("coord", "aquifer") and len(rest) == 3 and rest[1] in ("round", "decision", "wells"):
+            # one building's own key (coord/round/<id>, coord/decision/<id>, aquifer/wells/<id>)
+            bid = rest[2]
+            if bid not in self.buildings:
+                return f"unknown_building: {bid!r} is not a building of the scenario"
+            if getattr(msg, "agent_id", None) != bid:
+                return f"sender: agent_id {getattr(msg, 'agent_id', None)!r} on {bid!r}'s key"
         if rest[0] in ("clock", "coord"):
             want = "coordinator"
         elif rest[0] == "aquifer":
@@ -135,6 +142,8 @@ class MessageChecks:
                 m.PermitRequest,
                 m.PermitReply,
                 m.AquiferState,
+                m.BuildingWells,
+                m.AquiferSummary,
                 m.AquiferField,
                 m.Forecast,
                 m.PermitCheck,
@@ -186,6 +195,25 @@ class MessageChecks:
                 bad = {a: len(v) for a, v in table.items() if len(v) != n}
                 if bad:
                     return f"horizon: {name} lengths {bad} (horizon {n})"
+        elif isinstance(msg, m.BuildingRound):
+            bad = {
+                f: len(v)
+                for f, v in (("target_gj", msg.target_gj), ("dual_gj", msg.dual_gj))
+                if v is not None and len(v) != n
+            }
+            if bad:
+                return f"horizon: {bad} (horizon {n})"
+        elif isinstance(msg, m.BuildingDecision):
+            if msg.accepted_energy_gj and len(msg.accepted_energy_gj) != n:
+                return f"horizon: accepted_energy_gj length {len(msg.accepted_energy_gj)} (horizon {n})"
+            lim = self.flow_bound(None)
+            if abs(msg.accepted_u_m3_per_h) > lim:
+                return f"bounds: accepted flow {msg.accepted_u_m3_per_h:g} m3/h beyond {lim:.6g} m3/h"
+        elif isinstance(msg, m.BuildingWells):
+            well_lim = self.flow_bound(1)
+            over_wells = [w.well_id for w in msg.wells if abs(w.flow_m3_per_h) > well_lim]
+            if over_wells:
+                return f"bounds: well flows of {over_wells} beyond {well_lim:.6g} m3/h"
         elif isinstance(msg, m.Decision):
             names = set(msg.accepted_u_m3_per_h) | set(msg.accepted_energy_gj) | set(msg.missing_agents)
             if not names <= self.buildings:

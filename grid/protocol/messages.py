@@ -45,8 +45,11 @@ from grid.errors import MessageError
 from grid.protocol.local_problem import LocalProblem
 
 #: Version of the message contract, the one written. Bumped on any incompatible change.
-#: Version 1 messages are still decoded (version 1 sent ``InteractionReply`` dense; docs/protocol.md).
-SCHEMA_VERSION: Literal[2] = 2
+#: Version 1 and 2 messages are still decoded (version 1 sent ``InteractionReply`` dense; version 3
+#: added the per-building keys and their messages, :class:`BuildingDecision`, :class:`BuildingRound`,
+#: :class:`BuildingWells`, and the public :class:`DecisionSummary` and :class:`AquiferSummary`;
+#: docs/protocol.md).
+SCHEMA_VERSION: Literal[3] = 3
 
 #: Root of every key expression: ``ates/<run_id>/...``.
 KEY_ROOT = "ates"
@@ -64,7 +67,7 @@ class Message(BaseModel):
     #: The message type's name, also the MCAP schema name.
     TYPE: ClassVar[str] = ""
 
-    schema_version: Literal[1, 2] = SCHEMA_VERSION
+    schema_version: Literal[1, 2, 3] = SCHEMA_VERSION
     sender: _Id
     run_id: _Id
     period: Annotated[int, Field(ge=-1)] = Field(description="period index k (-1 before the first)")
@@ -171,6 +174,84 @@ class RunEnd(Message):
     msg_type: Literal["RunEnd"] = "RunEnd"
     periods_completed: Annotated[int, Field(ge=0)]
     reason: str = Field(default="done", max_length=256)
+
+
+# --------------------------------------------------------------------------- per-building and public forms
+#
+# Schema version 3: what is one building's travels on a key of its own
+# (``coord/round/<id>``, ``coord/decision/<id>``, ``aquifer/wells/<id>``), which
+# the access-control policy lets only that building (and the roles that need
+# everything) receive; the public keys (``coord/summary``, ``aquifer/summary``)
+# carry no figure of any one building (docs/security.md, "Who learns what").
+
+
+class BuildingRound(Message):
+    """coordinator -> one building: its target and dual of a coordination round (``coord/round/<id>``).
+
+    ``target_gj`` / ``dual_gj`` are None when the round asks nothing of the
+    building's energy (it repeats its plan, or re-solves with fixed binaries).
+    """
+
+    TYPE: ClassVar[str] = "BuildingRound"
+    msg_type: Literal["BuildingRound"] = "BuildingRound"
+    agent_id: _Id
+    round: Annotated[int, Field(ge=0)]
+    rho: _NonNeg
+    target_gj: list[float] | None = None
+    dual_gj: list[float] | None = None
+    fix_binaries: bool = False
+    primal_residual: _NonNeg = 0.0
+    dual_residual: _NonNeg = 0.0
+    deadline_ms: Annotated[float, Field(gt=0)] = 5000.0
+    want_problem: bool = False
+
+
+class BuildingDecision(Message):
+    """coordinator -> one building: its accepted move of period k (``coord/decision/<id>``)."""
+
+    TYPE: ClassVar[str] = "BuildingDecision"
+    msg_type: Literal["BuildingDecision"] = "BuildingDecision"
+    agent_id: _Id
+    rounds_used: Annotated[int, Field(ge=0)]
+    accepted_u_m3_per_h: float = Field(description="the first move the building shall apply")
+    accepted_energy_gj: list[float] = Field(default_factory=list, description="its accepted B*u over the horizon")
+    #: its accepted pump flows over the horizon [m³/h]
+    planned_flow_m3_per_h: list[float] = Field(default_factory=list)
+    #: its own wells' predicted disturbance, steps h = 1..H [K] (as ``Decision.predicted_disturbance_k``)
+    predicted_disturbance_k: dict[_Id, list[float]] = Field(default_factory=dict)
+    #: no plan of the building by the deadline: the move is its substitute's
+    missing: bool = False
+    coupling_feasible: bool = True
+    fallback: bool = False
+    algorithm: str = Field(default="", max_length=32)
+    note: str = Field(default="", max_length=512)
+
+
+class DecisionSummary(Message):
+    """coordinator -> all (public, ``coord/summary``): period k is decided; the area's figures only.
+
+    No building's move, energy, cost or well appears here; ``agents`` and
+    ``missing`` are counts.
+    """
+
+    TYPE: ClassVar[str] = "DecisionSummary"
+    msg_type: Literal["DecisionSummary"] = "DecisionSummary"
+    rounds_used: Annotated[int, Field(ge=0)]
+    agents: Annotated[int, Field(ge=0)] = Field(description="buildings given a move")
+    missing: Annotated[int, Field(ge=0)] = Field(default=0, description="buildings without a plan by the deadline")
+    primal_residual: _NonNeg = 0.0
+    dual_residual: _NonNeg = 0.0
+    coupling_feasible: bool = True
+    fallback: bool = False
+    algorithm: str = Field(default="", max_length=32)
+    max_planned_disturbance_k: _NonNeg = 0.0
+    #: the area's planned net stored energy after this period [GJ]
+    cumulative_net_energy_gj: float = 0.0
+    interaction_violation_k: _NonNeg = 0.0
+    balance_violation_gj: _NonNeg = 0.0
+    #: the area's planned net energy of each balancing window that ends inside the horizon [GJ]
+    planned_window_net_gj: list[float] = Field(default_factory=list)
+    least_violating: bool = False
 
 
 # --------------------------------------------------------------------------- agents
@@ -467,6 +548,47 @@ class AquiferState(Message):
     )
 
 
+class BuildingWells(Message):
+    """aquifer -> one building: its wells after advancing period k (``aquifer/wells/<id>``)."""
+
+    TYPE: ClassVar[str] = "BuildingWells"
+    msg_type: Literal["BuildingWells"] = "BuildingWells"
+    agent_id: _Id
+    wells: list[WellState] = Field(default_factory=list)
+    system: SystemState | None = None
+    ambient_temp_c: float
+
+    @model_validator(mode="after")
+    def _own(self) -> BuildingWells:
+        others = sorted({w.building_id for w in self.wells} - {self.agent_id})
+        if others or (self.system is not None and self.system.building_id != self.agent_id):
+            raise ValueError(f"wells or system of {others or [self.system.building_id]} in {self.agent_id}'s message")  # type: ignore[union-attr]
+        return self
+
+
+class AquiferSummary(Message):
+    """aquifer -> all (public, ``aquifer/summary``): the area's aquifer after advancing period k.
+
+    The area's figures only: no well's or building's temperature, flow, volume
+    or position.
+    """
+
+    TYPE: ClassVar[str] = "AquiferSummary"
+    msg_type: Literal["AquiferSummary"] = "AquiferSummary"
+    #: wells built and in the model, and buildings with at least one active doublet
+    wells: Annotated[int, Field(ge=0)]
+    systems: Annotated[int, Field(ge=0)] = 0
+    subsurface_use_fraction: Annotated[float, Field(ge=0.0, le=1.0)]
+    energy_balance_error: _NonNeg
+    ambient_temp_c: float
+    step_ms: _NonNeg = 0.0
+    #: the largest simulated ΔT at any well from other buildings' opposite wells (which well: not said) [K]
+    max_interaction_disturbance_k: _NonNeg = 0.0
+    disturbance_from_field: bool = False
+    #: volume of the aquifer cells with |ΔT| > 0.5 K [m³]
+    disturbed_subsurface_m3: _NonNeg | None = None
+
+
 class ForecastSource(BaseModel):
     """One source group's part of the forecast field at one well."""
 
@@ -718,7 +840,12 @@ AnyMessage = Annotated[
     | Forecast
     | InteractionReply
     | PermitCheck
-    | PermitCheckReply,
+    | PermitCheckReply
+    | BuildingRound
+    | BuildingDecision
+    | DecisionSummary
+    | BuildingWells
+    | AquiferSummary,
     Field(discriminator="msg_type"),
 ]
 
@@ -741,6 +868,11 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         InteractionReply,
         PermitCheck,
         PermitCheckReply,
+        BuildingRound,
+        BuildingDecision,
+        DecisionSummary,
+        BuildingWells,
+        AquiferSummary,
     )
 }
 
@@ -819,6 +951,27 @@ class Keys:
     def decision(self) -> str:
         return f"{self.root}/coord/decision"
 
+    def round_of(self, agent_id: str) -> str:
+        """One building's targets and duals (``BuildingRound``)."""
+        return f"{self.root}/coord/round/{agent_id}"
+
+    @property
+    def round_all(self) -> str:
+        return f"{self.root}/coord/round/*"
+
+    def decision_of(self, agent_id: str) -> str:
+        """One building's accepted move (``BuildingDecision``)."""
+        return f"{self.root}/coord/decision/{agent_id}"
+
+    @property
+    def decision_all(self) -> str:
+        return f"{self.root}/coord/decision/*"
+
+    @property
+    def decision_summary(self) -> str:
+        """The public summary of a period's decision (``DecisionSummary``)."""
+        return f"{self.root}/coord/summary"
+
     @property
     def run_end(self) -> str:
         return f"{self.root}/coord/end"
@@ -850,6 +1003,19 @@ class Keys:
     @property
     def aquifer_state(self) -> str:
         return f"{self.root}/aquifer/state"
+
+    def wells_of(self, agent_id: str) -> str:
+        """One building's wells after a step (``BuildingWells``)."""
+        return f"{self.root}/aquifer/wells/{agent_id}"
+
+    @property
+    def wells_all(self) -> str:
+        return f"{self.root}/aquifer/wells/*"
+
+    @property
+    def aquifer_summary(self) -> str:
+        """The public summary of the aquifer after a step (``AquiferSummary``)."""
+        return f"{self.root}/aquifer/summary"
 
     @property
     def aquifer_field(self) -> str:
@@ -908,6 +1074,9 @@ KEY_TYPES: dict[str, str] = {
     "clock": "Clock",
     "coord/round": "Round",
     "coord/decision": "Decision",
+    "coord/round/*": "BuildingRound",
+    "coord/decision/*": "BuildingDecision",
+    "coord/summary": "DecisionSummary",
     "coord/end": "RunEnd",
     "agents/*/plan": "Plan",
     "agents/*/applied": "Applied",
@@ -915,6 +1084,8 @@ KEY_TYPES: dict[str, str] = {
     "permits/*/request": "PermitRequest",
     "permits/*/reply": "PermitReply",
     "aquifer/state": "AquiferState",
+    "aquifer/wells/*": "BuildingWells",
+    "aquifer/summary": "AquiferSummary",
     "aquifer/field": "AquiferField",
     "aquifer/forecast": "Forecast",
     "aquifer/interaction": "InteractionReply",

@@ -617,6 +617,12 @@ class SecuritySection(_Table):
     certs_dir: str = _text(
         "", 'An existing folder made by `grid certs`; "" = `grid run` makes a fresh set in the run folder'
     )
+    per_building_keys: bool = _flag(
+        True,
+        "Each building receives only its own round, decision and wells (coord/round/<id>, coord/decision/<id>, "
+        "aquifer/wells/<id>) and the public summaries; false = every building receives the broadcast "
+        "coord/round, coord/decision and aquifer/state (security on or off; the policy follows)",
+    )
 
 
 class GhgSection(_Table):

@@ -324,7 +324,13 @@ class Launcher:
         else:  # a throw-away CA for this run: its private key is never written
             certs = security.make_certs(folder, roles, keep_ca_key=False)
         self.zenoh_configs = security.write_configs(
-            certs, self.run_id, folder / "zenoh", tls=sec.tls, auth=sec.auth, access_control=sec.access_control
+            certs,
+            self.run_id,
+            folder / "zenoh",
+            tls=sec.tls,
+            auth=sec.auth,
+            access_control=sec.access_control,
+            per_building_keys=sec.per_building_keys,
         )
 
     #: processes that only observe the run get a lower CPU priority once they are

@@ -216,8 +216,15 @@ class Permissions:
     queryable: tuple[str, ...] = ()
 
 
-def role_permissions(role: str) -> Permissions:
-    """The keys each process of the platform uses (grid.protocol.messages.Keys and the process modules)."""
+def role_permissions(role: str, *, per_building_keys: bool = True) -> Permissions:
+    """The keys each process of the platform uses (grid.protocol.messages.Keys and the process modules).
+
+    With ``per_building_keys`` (``security.per_building_keys``, the default) a building may receive
+    only its own ``coord/round/<id>``, ``coord/decision/<id>`` and ``aquifer/wells/<id>`` and the public
+    ``clock``, ``coord/summary``, ``aquifer/summary`` and ``coord/end``: the full ``coord/round``,
+    ``coord/decision`` and ``aquifer/state`` (every building's figures) go only to the roles that need
+    them (docs/security.md, "Who learns what"). Without, every building receives the broadcast forms.
+    """
     if role == "coordinator":
         return Permissions(
             put=("clock", "coord/**", "notice/coordinator", "permits/*/reply"),
@@ -240,9 +247,13 @@ def role_permissions(role: str) -> Permissions:
         return Permissions()
     # a building
     b = role
+    if per_building_keys:
+        own = (f"coord/round/{b}", f"coord/decision/{b}", f"aquifer/wells/{b}", "coord/summary", "aquifer/summary")
+    else:
+        own = ("coord/round", "coord/decision", "aquifer/state")
     return Permissions(
         put=(f"agents/{b}/**", f"permits/{b}/request", f"notice/{b}"),
-        subscribe=("clock", "coord/round", "coord/decision", "coord/end", "aquifer/state", f"permits/{b}/reply"),
+        subscribe=("clock", *own, "coord/end", f"permits/{b}/reply"),
         tokens=(f"agents/{b}/alive", f"claims/{b}/*"),
         watch=("coord/alive", f"agents/{b}/alive", f"claims/{b}/*"),
     )
@@ -252,7 +263,9 @@ def _keys(root: str, rel: Iterable[str]) -> list[str]:
     return [f"{root}/{r}" for r in rel]
 
 
-def acl_policy(roles: Iterable[str], run_id: str | None = None, *, mtls: bool = True) -> dict:
+def acl_policy(
+    roles: Iterable[str], run_id: str | None = None, *, mtls: bool = True, per_building_keys: bool = True
+) -> dict:
     """The router's ``access_control`` section: default deny, one subject and policy per role.
 
     Ingress (client -> router) limits what a role may send or declare; egress
@@ -264,7 +277,7 @@ def acl_policy(roles: Iterable[str], run_id: str | None = None, *, mtls: bool = 
     for role in roles:
         if role == "router":
             continue
-        p = role_permissions(role)
+        p = role_permissions(role, per_building_keys=per_building_keys)
         ids = []
 
         # called only inside this iteration, so binding role and ids late is correct
@@ -336,6 +349,7 @@ def router_config(
     access_control: bool = True,
     path_root: str | None = None,
     mtls: bool = True,
+    per_building_keys: bool = True,
 ) -> dict:
     """The router's Zenoh configuration (endpoints are given on its command line)."""
     at = (lambda p: f"{path_root}/{p.name}") if path_root else (lambda p: str(p.resolve()))
@@ -352,7 +366,7 @@ def router_config(
     if auth:
         conf["transport"]["auth"] = {"usrpwd": {"dictionary_file": at(certs.credentials)}}
     if access_control:
-        conf["access_control"] = acl_policy(roles, run_id, mtls=tls and mtls)
+        conf["access_control"] = acl_policy(roles, run_id, mtls=tls and mtls, per_building_keys=per_building_keys)
     return conf
 
 
@@ -391,13 +405,22 @@ def write_configs(
     access_control: bool = True,
     path_root: str | None = None,
     mtls: bool = True,
+    per_building_keys: bool = True,
 ) -> dict[str, Path]:
     """``router.json5`` and ``<role>.json5`` for every other role into ``out`` (default: the cert folder)."""
     out = Path(out) if out else certs.folder
     out.mkdir(parents=True, exist_ok=True)
     files = {}
     rc = router_config(
-        certs, certs.roles, run_id, tls=tls, auth=auth, access_control=access_control, path_root=path_root, mtls=mtls
+        certs,
+        certs.roles,
+        run_id,
+        tls=tls,
+        auth=auth,
+        access_control=access_control,
+        path_root=path_root,
+        mtls=mtls,
+        per_building_keys=per_building_keys,
     )
     files["router"] = out / "router.json5"
     _write_secret(files["router"], json.dumps(rc, indent=1).encode())
