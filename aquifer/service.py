@@ -264,6 +264,10 @@ class AquiferService:
         self.checkpoint = Path(checkpoint) if checkpoint else None
         self.checkpoint_ms: list[float] = []
         self.restored_from_period: int | None = None
+        #: the published counts taken over from the checkpoint (the incarnations before this one)
+        self.published_inherited: dict[str, int] = {}
+        #: the last step's messages, (key, payload), until they are sent
+        self._outbox: list[tuple[str, bytes]] = []
         if self.checkpoint is not None and self.checkpoint.exists():
             self.restore(self.checkpoint)
 
@@ -274,6 +278,12 @@ class AquiferService:
             return
         t0 = time.perf_counter()
         state = {name: getattr(self, name) for name in _CHECKPOINTED}
+        # what this service has published so far (this incarnation and those before it): a restarted
+        # one counts on from there, so published = recorded holds across the restart
+        published = collections.Counter(self.bus.published)
+        published.update(key for key, _ in self._outbox)  # counted here, sent right after the checkpoint
+        state["published"] = dict(published)
+        state["outbox"] = list(self._outbox)
         head = dict(version=CHECKPOINT_VERSION, run_id=self.run_id, scenario_sha256=self.sc.sha256)
         buf = io.BytesIO()
         try:
@@ -298,8 +308,12 @@ class AquiferService:
         if head != want:
             raise ConfigError("--checkpoint", str(path), f"a checkpoint of run {self.run_id} with this scenario")
         self.model = model
+        inherited = state.pop("published", {})
+        self._outbox = state.pop("outbox", [])  # sent again (uncounted) once attached: run()
         for name, value in state.items():
             setattr(self, name, value)
+        self.bus.published.update(inherited)
+        self.published_inherited = dict(inherited)
         if self._interaction is not None:
             # validated again: a checkpoint written before schema version 2 holds the reply with G dense
             self._interaction = m.InteractionReply.model_validate(
@@ -688,20 +702,28 @@ class AquiferService:
             disturbed_subsurface_m3=max(0.0, float(met.disturbed_volume_m3)),
             forecast_follows=self.forecast_expected(k),
         )
+        out: list[tuple[str, m.Message]] = []
         if self.sc.security.per_building_keys:
             # each building its own wells, the public the area's figures (grid.protocol.privacy); first, so
             # a building has its wells before the coordinator, which waits for the full state, goes on
             for b in sorted(set(self.site_of) | set(self.wells_of)):
-                self.bus.publish(self.keys.wells_of(b), privacy.wells_for(state, b))
-            self.bus.publish(self.keys.aquifer_summary, privacy.aquifer_summary(state))
-        self.bus.publish(self.keys.aquifer_state, state)
+                out.append((self.keys.wells_of(b), privacy.wells_for(state, b)))
+            out.append((self.keys.aquifer_summary, privacy.aquifer_summary(state)))
+        out.append((self.keys.aquifer_state, state))
         if (k + 1) % self.sc.aquifer.field_every == 0 or k == self.sc.periods - 1:
             fld = m.AquiferField.from_array(self.model.delta_t_field_k(), self.model.extent_m, **self._env(k))
-            self.bus.publish(self.keys.aquifer_field, fld)
+            out.append((self.keys.aquifer_field, fld))
         self.stepped = k
-        self._publish_forecast(k)
+        fc = self._forecast_or_none(k)
+        if fc is not None:
+            out.append((self.keys.aquifer_forecast, fc))
         self.decisions.pop(k, None)
+        # exactly once across a restart: the period's messages go into the checkpoint, counted, before
+        # they are sent; a successor resumed from it sends them again, byte for byte, uncounted (the
+        # recorder keeps one of two equal messages on a key, the receivers take a period's state once)
+        self._outbox = [(key, msg.to_bytes()) for key, msg in out]
         self.save_checkpoint()
+        self._send_outbox(count=True)
         log.info(
             "period %d stepped in %.0f ms (%d wells flowing%s)",
             k,
@@ -803,14 +825,22 @@ class AquiferService:
             compute_ms=fc.compute_ms,
         )
 
-    def _publish_forecast(self, k: int) -> None:
+    def _forecast_or_none(self, k: int) -> m.Forecast | None:
         try:
-            fc = self.forecast(k)
+            return self.forecast(k)
         except (ConfigError, AquiferError) as exc:
             log.warning("period %d: no forecast: %s", k + 1, exc)
-            return
-        if fc is not None:
-            self.bus.publish(self.keys.aquifer_forecast, fc)
+            return None
+
+    def _send_outbox(self, *, count: bool) -> None:
+        """Send the last step's messages (:meth:`step`); ``count=False``: a resumed service sends what its
+        checkpoint holds again, already counted there."""
+        for key, payload in self._outbox:
+            self.bus.publish_raw(key, payload)
+            if not count:
+                self.bus.published[key] -= 1
+        self._outbox = []
+        write_stats(self.stats_file, self.stats())
 
     def _disturbance(self, stored_gj: dict[str, float]) -> float:
         """Largest |G| * E estimate at a well from other buildings' opposite wells [K]."""
@@ -825,6 +855,11 @@ class AquiferService:
 
     def run(self, stop: StopFlag) -> dict[str, Any]:
         last_stats = 0.0
+        if self._outbox:  # resumed: the checkpointed step's messages may not all have gone out
+            log.info(
+                "sending the %d messages of period %d again (from the checkpoint)", len(self._outbox), self.stepped
+            )
+            self._send_outbox(count=False)
         while not stop.is_set():
             try:
                 ev = self.events.get(timeout=0.05)
@@ -855,6 +890,7 @@ class AquiferService:
             run_id=self.run_id,
             pid=os.getpid(),
             published=dict(self.bus.published),
+            published_inherited=dict(self.published_inherited),
             dropped_invalid=dict(self.dropped_invalid),
             dropped_by_reason=self.checks.counts(self.bus),
             periods_stepped=self.stepped + 1,

@@ -44,3 +44,34 @@ def put_and_flush(session, key: str, payload: bytes) -> None:
     for _ in session.get(f"ates/_flush/{session.zid()}", timeout=3.0):
         pass
     pub.undeclare()
+
+
+def names_of_others(payload: bytes | str, others: set[str]) -> list[str]:
+    """Where a message names another building (its id, or a well id ``<id>-...``): the JSON paths of
+    every such dict key or string value, the sender included. A ``Clock``'s ``agents`` (who takes
+    part, public) do not count. An unreadable payload is one finding of its own."""
+    try:
+        doc = json.loads(payload)
+    except ValueError:
+        return ["<not JSON>"]
+
+    def other(s: str) -> bool:
+        return any(s == b or s.startswith(b + "-") for b in others)
+
+    hits: list[str] = []
+
+    def walk(x, path: str) -> None:
+        if isinstance(x, dict):
+            for k, v in x.items():
+                if other(str(k)):
+                    hits.append(f"{path}/{k} (key)")
+                walk(v, f"{path}/{k}")
+        elif isinstance(x, list):
+            for i, v in enumerate(x):
+                walk(v, f"{path}/{i}")
+        elif isinstance(x, str) and other(x):
+            if not (isinstance(doc, dict) and doc.get("msg_type") == "Clock" and path.startswith("/agents/")):
+                hits.append(path)
+
+    walk(doc, "")
+    return hits

@@ -23,6 +23,7 @@ from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario
 from grid.record.mcap_reader import read_run
 from grid.runtime.bus import InProcessHub
+from grid.runtime.proc import StopFlag
 from tests.procutil import run_pids, wait_until
 from tests.test_faults_launcher import coord_periods, finish, scenario, start
 
@@ -76,6 +77,34 @@ def test_the_field_after_a_restart_from_the_checkpoint_equals_the_field_without_
     assert interrupted.stats()["periods_stepped"] == sc.periods
 
 
+def test_a_resumed_aquifer_sends_the_checkpointed_period_again_byte_for_byte_and_uncounted(tmp_path):
+    """The period's messages are in the checkpoint, counted, before they go out: a successor sends
+    them again (the dead one may have died before sending them) without counting them twice."""
+    sc = load_scenario("smoke")
+    hub = InProcessHub()
+    ckpt = tmp_path / "aquifer.ckpt"
+    first = AquiferService(hub.session("a"), sc, "t", checkpoint=ckpt)
+    for k in range(2):
+        first.applied[k] = {b: _applied(sc, k, b, 10.0 * (k + 1)) for b in sc.building_ids}
+        hub.trace.clear()
+        first.step(k)
+    sent = list(hub.trace)  # period 1's messages (and the forecast for period 2)
+    keys = m.Keys("t")
+    assert {k for k, _ in sent} >= {keys.aquifer_state, keys.aquifer_summary, keys.wells_of("b02")}
+    assert {json.loads(p)["period"] for k, p in sent if k != keys.aquifer_forecast} == {1}
+    counts = dict(first.bus.published)
+    assert counts[keys.aquifer_state] == 2
+    hub.trace.clear()
+    second = AquiferService(hub.session("b"), sc, "t", checkpoint=ckpt)
+    assert dict(second.bus.published) == counts == second.published_inherited
+    stop = StopFlag()
+    stop.set()
+    second.run(stop)
+    assert hub.trace == sent  # the same bytes on the same keys, in the same order
+    assert dict(second.bus.published) == counts
+    assert second.stepped == 1 and second.stats()["published"] == counts
+
+
 def test_a_checkpoint_of_another_run_is_refused(tmp_path):
     sc = load_scenario("smoke")
     hub = InProcessHub()
@@ -96,7 +125,9 @@ def _last_field(out) -> np.ndarray:
     return np.frombuffer(base64.b64decode(last["data_b64"]), dtype="<f4")
 
 
-def _run(tmp_path, name: str, kills: list[int]):
+def _run(tmp_path, name: str, kills: list[int], *, lose_stats: bool = False):
+    """A 14-period run whose aquifer is killed at the given periods; with ``lose_stats`` the killed
+    incarnation's statistics file goes with it (as for a process killed before it first wrote it)."""
     out = tmp_path / name
     proc = start(scenario(tmp_path, "aq", 14), out)
     try:
@@ -105,9 +136,39 @@ def _run(tmp_path, name: str, kills: list[int]):
             name_i = "aquifer" if i == 0 else f"aquifer.{i}"
             pid = wait_until(lambda n=name_i: run_pids(out).get(n), 60.0, what=name_i)
             os.kill(pid, signal.SIGKILL)
+            if lose_stats:
+                wait_until(lambda p=pid: not _alive(p), 30.0, what=f"{name_i} gone")
+                (out / "proc" / f"{name_i}.json").unlink()
     finally:
         rc, stdout = finish(proc, out, 180.0)
     return out, rc, stdout, json.loads((out / "summary.json").read_text())
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (not reaped yet) is gone too
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _assert_counts_exact(s: dict, out) -> None:
+    """published = recorded on every key, exactly; each period's state at least once (a period the
+    killed aquifer published but had not checkpointed yet is stepped and published again: both
+    incarnations count it, and the log holds both)."""
+    assert s["published_equals_recorded"], s["count_mismatch"]
+    assert "messages_lost" not in s["losses"] and "messages_unaccounted" not in s["losses"], s["losses"]
+    keys = m.Keys(s["run_id"])
+    periods: dict[str, set[int]] = {}
+    for raw in read_run(out):
+        periods.setdefault(raw.topic, set()).add(int(json.loads(raw.data)["period"]))
+    for key in (keys.aquifer_state, keys.aquifer_summary, keys.wells_of("b01"), keys.wells_of("b03")):
+        assert s["published"][key] == s["recorded"][key] >= 14, (key, s["published"].get(key), s["recorded"][key])
+        assert periods[key] == set(range(14)), key
 
 
 @pytest.mark.processes
@@ -119,6 +180,8 @@ def test_a_killed_aquifer_is_restarted_from_its_checkpoint_and_no_period_lacks_p
     assert s["periods_completed"] == 14 and "periods_without_physics" not in s["losses"]
     assert all(p["aquifer_state"] for p in s["coordination"])
     assert s["aquifer"]["restored_from_period"] is not None
+    _assert_counts_exact(s, out)
+    assert "nothing lost" in stdout.splitlines()[-1]
     clean_out, clean_rc, _, clean = _run(tmp_path, "clean", [])
     assert clean_rc == 0 and clean["restarts"] == []
     assert np.array_equal(_last_field(out), _last_field(clean_out))  # the same physics as without the fault
@@ -130,3 +193,18 @@ def test_a_second_aquifer_failure_soon_after_ends_the_run_with_the_reason(tmp_pa
     assert s["end_reason"].startswith("aquifer failed again"), s["end_reason"]
     assert rc != 0 and s["exit_status"] == rc, stdout
     assert s["periods_completed"] < 14
+
+
+@pytest.mark.processes
+def test_a_restarted_aquifer_counts_on_from_its_checkpoint(tmp_path):
+    """The killed incarnation's statistics are gone: what it published up to its checkpoint comes
+    with the checkpoint, so the counts still equal the recorded ones exactly (before, the dead
+    incarnation's counts were lost with it and published < recorded went unnoticed)."""
+    out, rc, stdout, s = _run(tmp_path, "lost-stats", [6], lose_stats=True)
+    assert not (out / "proc" / "aquifer.json").exists()
+    restored = s["aquifer"]["restored_from_period"]
+    assert (
+        restored is not None and s["aquifer"]["published_inherited"][m.Keys(s["run_id"]).aquifer_state] == restored + 1
+    )
+    _assert_counts_exact(s, out)
+    assert rc == 0 == s["exit_status"], (stdout, s["losses"])

@@ -126,8 +126,9 @@ def test_an_output_folder_in_use_or_holding_a_run_is_refused(tmp_path):
         rc, stdout = finish(first, out)
     assert rc == 0, stdout
     s = json.loads((out / "summary.json").read_text())
-    # 77 messages of the 8-period smoke run, and the aquifer's 7 forecasts (one after every state but the last)
-    assert sum(count_messages(out / "traffic.mcap").values()) == sum(s["published"].values()) == 84
+    # 77 messages of the 8-period smoke run, the aquifer's 7 forecasts (one after every state but the
+    # last), and per period each building's own decision and wells and the two public summaries (8 x 8)
+    assert sum(count_messages(out / "traffic.mcap").values()) == sum(s["published"].values()) == 148
     third = subprocess.run(
         [*GRID, "run", str(scen), "--out", str(out), "--no-live-view"], capture_output=True, text=True, timeout=60
     )

@@ -15,6 +15,7 @@ import sys
 
 import pytest
 
+from grid.protocol import messages as m
 from grid.record.inspect import inspect_mcap
 from grid.record.mcap_reader import count_messages, run_segments
 from tests.procutil import run_pids, wait_until
@@ -59,6 +60,11 @@ def _assert_nothing_lost(out, rc, stdout, s) -> None:
     assert "messages_lost" not in s["losses"] and rc == 0 == s["exit_status"], stdout
     total = sum(s["published"].values())
     assert sum(count_messages(out).values()) == total
+    # exactly, key by key: each period's state, each building's own wells and decision, once
+    assert s["published"] == s["recorded"] == count_messages(out)
+    keys = m.Keys(s["run_id"])
+    for key in (keys.aquifer_state, keys.aquifer_summary, keys.wells_of("b02"), keys.decision_of("b02")):
+        assert s["recorded"][key] == 30, (key, s["recorded"].get(key))
     report = inspect_mcap(out)
     assert report.messages == total and len(report.segments) == 2
     res = subprocess.run(

@@ -47,6 +47,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+def _counts(loss: dict, most: int = 4) -> str:
+    """``key published P, recorded R`` for the first few keys of a count loss (the run root left out)."""
+    pairs = loss.get("published_recorded") or {}
+    shown = [f"{k.split('/', 2)[-1]} published {p}, recorded {r}" for k, (p, r) in sorted(pairs.items())[:most]]
+    more = len(pairs) - len(shown)
+    return "; ".join(shown) + (f"; {more} more keys in summary.json" if more > 0 else "")
+
+
 def describe_losses(losses: dict) -> str:
     """One line per kind of loss (empty when nothing was lost)."""
     parts = []
@@ -58,7 +66,10 @@ def describe_losses(losses: dict) -> str:
         parts.append(f"{x['count']} periods without an aquifer step (first {x['periods'][0]})")
     if "messages_lost" in losses:
         x = losses["messages_lost"]
-        parts.append(f"{x['count']} messages published but not recorded on {len(x['by_key'])} keys")
+        parts.append(f"{x['count']} messages published but not recorded on {len(x['by_key'])} keys ({_counts(x)})")
+    if "messages_unaccounted" in losses:
+        x = losses["messages_unaccounted"]
+        parts.append(f"{x['count']} messages recorded but not published on {len(x['by_key'])} keys ({_counts(x)})")
     if "periods_uncoordinated" in losses:
         x = losses["periods_uncoordinated"]
         parts.append(f"{x['count']} agent-periods not coordinated ({', '.join(sorted(x['by_agent']))})")

@@ -85,8 +85,15 @@ EXIT_STATUS = {
     "periods_without_physics": 3,
     "messages_lost": 4,
     "periods_uncoordinated": 5,
+    "messages_unaccounted": 6,
 }
-LOSS_ORDER = ("ended_early", "periods_without_physics", "messages_lost", "periods_uncoordinated")
+LOSS_ORDER = (
+    "ended_early",
+    "periods_without_physics",
+    "messages_lost",
+    "messages_unaccounted",
+    "periods_uncoordinated",
+)
 
 #: the signals that end a run cleanly (summary written)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -606,6 +613,14 @@ class Launcher:
     MAX_RESTARTS = 5
     RESTART_WINDOW_S = 30.0
 
+    def _chains(self) -> list[list[Child]]:
+        """The run's services, each as its incarnations in start order: a restarted service's
+        (router, recorder, aquifer) are one chain; every other process is one of its own."""
+        chains: dict[str, list[Child]] = {}
+        for c in self.children.values():
+            chains.setdefault(c.kind if c.kind in ("router", "recorder", "aquifer") else c.name, []).append(c)
+        return list(chains.values())
+
     def current(self, kind: str) -> Child | None:
         """The newest child of a kind (a restarted service replaces the one before)."""
         found = [c for c in self.children.values() if c.kind == kind]
@@ -838,7 +853,20 @@ class Launcher:
             out["periods_without_physics"] = {"count": len(no_physics), "periods": no_physics}
         lost_keys = {k: published[k] - recorded.get(k, 0) for k in published if published[k] > recorded.get(k, 0)}
         if lost_keys:
-            out["messages_lost"] = {"count": sum(lost_keys.values()), "by_key": lost_keys}
+            out["messages_lost"] = {
+                "count": sum(lost_keys.values()),
+                "by_key": lost_keys,
+                "published_recorded": {k: [published[k], recorded.get(k, 0)] for k in lost_keys},
+            }
+        # more recorded than published: a message nobody of the run says it sent (a forgery that got
+        # through, or a restarted service whose counts did not carry on)
+        extra = {k: n - published.get(k, 0) for k, n in recorded.items() if n > published.get(k, 0)}
+        if extra:
+            out["messages_unaccounted"] = {
+                "count": sum(extra.values()),
+                "by_key": extra,
+                "published_recorded": {k: [published.get(k, 0), recorded[k]] for k in extra},
+            }
         # coordination: an agent of the scenario that was missing (substituted), lost, or applied locally
         unco: dict[str, set[int]] = {}
         for r in coord.get("periods", []):
@@ -870,10 +898,7 @@ class Launcher:
 
     def summary(self) -> dict[str, Any]:
         stats = {n: read_stats(c.stats_path) or {} for n, c in self.children.items() if c.stats_path}
-        published: dict[str, int] = {}
-        for st in stats.values():
-            for key, n in (st.get("published") or {}).items():
-                published[key] = published.get(key, 0) + int(n)
+        published = published_counts([[stats.get(c.name, {}) for c in chain] for chain in self._chains()])
         scan = self._scan_log()
         recorded = scan["recorded"]
         coord = stats.get("coordinator", {})
@@ -994,6 +1019,29 @@ class Launcher:
                 log.error("KPIs failed: %s", exc)
         (self.out / "summary.json").write_text(json.dumps(summ, indent=1, default=str))
         return summ
+
+
+def published_counts(chains: list[list[dict[str, Any]]]) -> dict[str, int]:
+    """Messages published per key by every process of the run: ``chains`` holds, per service, the
+    statistics of its incarnations in start order (one for a process that was never restarted).
+
+    Each incarnation's ``published`` counts everything since the service's start; a restarted one
+    that resumed a checkpoint took over the counts saved with it (``published_inherited``). Up to
+    that checkpoint those are the dead incarnation's exact counts, and its own statistics (written
+    every second) may be older, so each incarnation contributes the larger of its statistics and
+    what its successor took over, less what it took over itself.
+    """
+    out: dict[str, int] = {}
+    for chain in chains:
+        for i, st in enumerate(chain):
+            own = st.get("published") or {}
+            took = st.get("published_inherited") or {}
+            nxt = (chain[i + 1].get("published_inherited") or {}) if i + 1 < len(chain) else {}
+            for key in set(own) | set(nxt):
+                n = max(int(own.get(key, 0)), int(nxt.get(key, 0))) - int(took.get(key, 0))
+                if n:
+                    out[key] = out.get(key, 0) + n
+    return out
 
 
 def _merge_counts(parts: list[dict[str, Any]]) -> dict[str, Any]:
