@@ -965,9 +965,10 @@ class BuildingAgent:
             self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
             self.checks.drop(key, why, self.id)
             return
-        msg = self._own_part(msg)
-        if msg is None:
+        own = self._own_part(msg)
+        if own is None:
             return
+        msg = own
         if isinstance(msg, m.BuildingWells):
             self.well_temps_c.update({w.well_id: w.temp_c for w in msg.wells if w.building_id == self.id})
             return

@@ -247,6 +247,7 @@ def role_permissions(role: str, *, per_building_keys: bool = True) -> Permission
         return Permissions()
     # a building
     b = role
+    own: tuple[str, ...]
     if per_building_keys:
         own = (f"coord/round/{b}", f"coord/decision/{b}", f"aquifer/wells/{b}", "coord/summary", "aquifer/summary")
     else:
