@@ -27,6 +27,7 @@ broadcast), one after the other in each repeat:
   overhead (round wall time - the slowest agent's solve); ``_all_rounds``
   the same with the rounds 0 (a ``Clock`` starts them) too;
 * ``ratio_median``: the median over the pairs of per_building / broadcast;
+  ``round_wall_ms_*``: the rounds' whole wall time (the solves included), for scale;
 * ``bytes_to_b01_per_period_*``: the payload bytes b01 receives per period
   (its keys, or the broadcast ones, and the clock and public summaries), read
   from the recording; ``messages_per_period_*``: every message recorded.
@@ -115,6 +116,7 @@ def keys_figures(out: Path, per_building_keys: bool) -> dict:
     return dict(
         overhead_ms=statistics.median(later) if later else None,
         overhead_all_ms=statistics.median([f["overhead_ms"] for f in figs]) if figs else None,
+        round_wall_ms=statistics.median([f["wall_ms"] for f in figs if f["round"] >= 1]) if later else None,
         rounds=len(later),
         bytes_to_b01_per_period=round(n_bytes / periods, 1),
         messages_per_period=round(n_msgs / periods, 2),
@@ -152,6 +154,8 @@ def per_building_keys_overhead(root: Path, repeat: int, periods: int, live_view:
         "ratios": [round(x, 3) for x in ratios],
         "round_overhead_ms_all_rounds_per_building": med("per_building", "overhead_all_ms"),
         "round_overhead_ms_all_rounds_broadcast": med("broadcast", "overhead_all_ms"),
+        "round_wall_ms_per_building": med("per_building", "round_wall_ms"),
+        "round_wall_ms_broadcast": med("broadcast", "round_wall_ms"),
         "rounds_per_run_median": med("per_building", "rounds"),
         "bytes_to_b01_per_period_per_building": med("per_building", "bytes_to_b01_per_period"),
         "bytes_to_b01_per_period_broadcast": med("broadcast", "bytes_to_b01_per_period"),

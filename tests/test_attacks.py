@@ -217,6 +217,9 @@ def test_the_attacked_run_completes_with_published_equal_recorded(attacked_run):
     notice_b01 = m.Keys(s["run_id"]).notice("b01")
     n = s["published"].get(notice_b01, 0)
     assert s["count_mismatch"] == {notice_b01: [n, n + 1]}, s["count_mismatch"]
+    # recorded, but published by no process of the run: named with both numbers, and not "nothing lost"
+    assert s["losses"]["messages_unaccounted"]["published_recorded"] == {notice_b01: [n, n + 1]}
+    assert s["exit_status"] == 6 and not s["published_equals_recorded"]
     assert sum(s["published"].values()) + 1 == sum(s["recorded"].values())
 
 

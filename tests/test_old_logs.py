@@ -26,9 +26,10 @@ from pathlib import Path
 import pytest
 
 from grid.protocol import messages as m
+from grid.protocol import privacy
 from grid.record import replay
 from grid.record.mcap_reader import read_run
-from tests.mcap_fixtures import replay_cli, rrd_content
+from tests.mcap_fixtures import replay_cli, rrd_content, synthetic_run, write_mcap
 
 DATA = Path(__file__).parent / "data" / "schema2"
 LOGS = ("smoke-run", "synthetic-rounds")
@@ -63,3 +64,38 @@ def test_replay_writes_what_it_wrote_before(name, tmp_path):
     assert sorted(now) == sorted(before)
     for entity, columns in before.items():
         assert now[entity] == columns, entity
+
+
+def _with_parts(items):
+    """A synthetic log as a grid with per-building keys records it: the per-building and public messages
+    (grid.protocol.privacy) beside each full Round, Decision and AquiferState."""
+    for key, msg in items:
+        keys = m.Keys(msg.run_id)
+        if isinstance(msg, m.Round):
+            for a in sorted(msg.targets_gj):
+                yield keys.round_of(a), privacy.round_for(msg, a)
+        elif isinstance(msg, m.Decision):
+            for a in sorted(msg.accepted_u_m3_per_h):
+                part = privacy.decision_for(msg, a, {})
+                assert part is not None
+                yield keys.decision_of(a), part
+            yield keys.decision_summary, privacy.decision_summary(msg)
+        elif isinstance(msg, m.AquiferState):
+            for b in sorted({w.building_id for w in msg.wells}):
+                yield keys.wells_of(b), privacy.wells_for(msg, b)
+            yield keys.aquifer_summary, privacy.aquifer_summary(msg)
+        yield key, msg
+
+
+def test_a_log_with_per_building_keys_replays_as_the_same_log_without_them(tmp_path):
+    """The views read the full forms: the parts and summaries beside them change nothing drawn."""
+    items = list(synthetic_run("pb", buildings=3, periods=3, horizon=4, max_rounds=2, field_every=3))
+    plain, parted = tmp_path / "plain.mcap", tmp_path / "parted.mcap"
+    write_mcap(plain, items)
+    counts = write_mcap(parted, list(_with_parts(items)))
+    assert counts["ates/pb/coord/decision/b02"] == 3 and counts["ates/pb/aquifer/wells/b01"] == 3
+    out = {}
+    for path in (plain, parted):
+        replay.replay_to_rerun(path, tmp_path / f"{path.stem}.rrd")
+        out[path.stem] = json.loads(json.dumps(rrd_content(tmp_path / f"{path.stem}.rrd"), sort_keys=True, default=str))
+    assert out["parted"] == out["plain"]
