@@ -63,6 +63,34 @@ def test_the_policy_lets_a_building_put_only_on_its_own_keys():
     assert all(r.startswith("b01:") for r in pol["policy:b01"]["rules"])
 
 
+def test_the_policy_lets_a_building_receive_only_its_own_keys_and_the_public_ones():
+    acl = security.acl_policy(["coordinator", "aquifer", "recorder", "b01", "b02"], "r1")
+    rules = {r["id"]: r for r in acl["rules"]}
+    root = "ates/r1/"
+    got = {k.removeprefix(root) for k in rules["b01:receive"]["key_exprs"]}
+    assert got == {
+        "clock",
+        "coord/round/b01",
+        "coord/decision/b01",
+        "aquifer/wells/b01",
+        "coord/summary",
+        "aquifer/summary",
+        "coord/end",
+        "permits/b01/reply",
+    }
+    assert rules["b01:receive"]["flows"] == ["egress"] and rules["b01:subscribe"]["flows"] == ["ingress"]
+    # the full forms, every building's figures, go only to the roles that need them
+    assert "ates/r1/coord/decision" in rules["aquifer:receive"]["key_exprs"]
+    assert "ates/r1/aquifer/state" in rules["coordinator:receive"]["key_exprs"]
+    for role in ("b01", "b02"):
+        assert not {"ates/r1/coord/decision", "ates/r1/coord/round", "ates/r1/aquifer/state"} & set(
+            rules[f"{role}:receive"]["key_exprs"] + rules[f"{role}:history-replies"]["key_exprs"]
+        )
+    # the broadcast of before (per_building_keys = false), for comparing
+    old = {r["id"]: r for r in security.acl_policy(["b01"], "r1", per_building_keys=False)["rules"]}
+    assert {"ates/r1/coord/decision", "ates/r1/aquifer/state"} <= set(old["b01:receive"]["key_exprs"])
+
+
 def test_the_policy_lets_a_building_serve_the_publisher_cache_of_its_own_keys_only():
     """Zenoh's ``@adv`` key space (publisher cache): what b01 may declare, answer and receive."""
     acl = security.acl_policy(["coordinator", "recorder", "b01", "b02"], "r1")
