@@ -25,8 +25,14 @@ from grid.runtime.proc import StopFlag
 RUN = "t1"
 
 
+#: round deadline of these tests unless one needs a short one: only there to stop a hang, never
+#: reached by an agent that answers, however loaded the machine (the smoke file's 3 s was, at load 180)
+GENEROUS_ROUND_DEADLINE_MS = 20_000.0
+
+
 def smoke(**changes):
     raw = tomllib.loads(scenario_path("smoke").read_text())
+    raw.setdefault("coordination", {})["round_deadline_ms"] = GENEROUS_ROUND_DEADLINE_MS
     for dotted, value in changes.items():
         sec, _, key = dotted.rpartition("__")
         (raw.setdefault(sec, {}) if sec else raw)[key] = value
@@ -201,9 +207,11 @@ def test_silent_agent_gets_a_substitute_plan_after_the_deadline():
     ghost.declare_token(m.Keys(RUN).alive("b03"))  # alive but never answers
     stats = g.run()
     decisions = g.messages("Decision")
-    assert [d.missing_agents for d in decisions] == [["b03"], ["b03"]]
+    # b03 is missing in every period; whether b01 and b02 made the 1.5 s deadline too depends on
+    # the machine's load, which this test is not about
+    assert len(decisions) == 2 and all("b03" in d.missing_agents for d in decisions)
     assert all(d.accepted_u_m3_per_h["b03"] == 0.0 and d.fallback for d in decisions)
-    assert stats["periods"][0]["round_figures"][0]["missing"] == ["b03"]
+    assert "b03" in stats["periods"][0]["round_figures"][0]["missing"]
     assert len(g.messages("AquiferState")) == 2  # the aquifer stepped without b03's Applied
 
 
