@@ -34,10 +34,15 @@ Schedule of a period:
 * ADMM rounds 1..K (K = ``fix_round``, at most the scenario's round limit
   minus one): the agents re-solve their MIQP with the augmented term, until
   the primal residual falls below its tolerance (the agents agree with the
-  coupling set; the exact finish takes care of the rest).
-* then the finish round: the agents fix their binaries at their last
-  MIQP answer and ship their problem (``fix_binaries`` + ``want_problem``);
-  the coordinator solves the remaining convex problem of all agents with
+  coupling set; the exact finish takes care of the rest). Every round asks
+  for the agents' problems (``want_problem``): each plan carries the MIQP it
+  was solved from in standard form, its binaries those of the answer.
+* then the finish, on the plans of the round that ended ADMM (no round of
+  its own: a finish round would only have the agents fix their binaries at
+  that same answer and ship the same problem; with round limit 1, K = 0, the
+  round-0 plans carry no problem and a finish round ``fix_binaries`` +
+  ``want_problem`` is still sent). The coordinator solves the remaining
+  convex problem of all agents with
   the coupling rows exactly (:func:`coordinator.centralized.solve_joint`
   with the binaries fixed). Each agent's binaries are those of its last
   ADMM answer or of its own first plan (read off the round-0 plan through
@@ -209,7 +214,7 @@ class AdmmCoordination:
         self.phase = "local"
         self.zb, self.wb = [], []
         self._own = {}
-        # ADMM rounds 1..fix_at, then the finish round (at most round max_rounds)
+        # ADMM rounds 1..fix_at, the finish on the last one's plans (a finish round only when fix_at = 0)
         self.fix_at = max(0, min(self.settings.fix_round, ctx.max_rounds - 1))
 
     def _period(self) -> tuple[PeriodContext, CouplingSet, PeriodOutcome]:
@@ -262,7 +267,7 @@ class AdmmCoordination:
             x = energies(rnd.plans, agents)
             return self._admm_step(rnd, x, first=False)
         if self.phase == "finish":
-            return self._finish(rnd)
+            return self._finish(rnd, admm_rounds=rnd.round - 1)
         return self._safe_fallback(rnd, f"unexpected round {rnd.round} in phase {self.phase}")
 
     def _init_duals(self, agents: Sequence[str]) -> None:
@@ -325,6 +330,10 @@ class AdmmCoordination:
         oc.converged = converged
         if converged or rnd.round >= self.fix_at:
             self.phase = "finish"
+            if not first:
+                # this round's plans carry the agents' problems (every ADMM round asks for them):
+                # the finish needs no round of its own
+                return self._finish(rnd, admm_rounds=rnd.round)
             return self._request(fix=True, r=r, sd=oc.dual_residual_gj)
         self.phase = "admm"
         if s.adaptive_rho and not first:
@@ -354,10 +363,15 @@ class AdmmCoordination:
             fix_binaries=fix,
             primal_residual=r,
             dual_residual=sd,
-            want_problem=fix,
+            # every ADMM round ships the problems, so that the round that converges (or the
+            # last one) goes straight to the finish (the shipped MIQP is the same one a finish
+            # round would ship: the agent's last MIQP, its binaries those of that answer)
+            want_problem=True,
         )
 
-    def _finish(self, rnd: RoundInput) -> DecisionDraft:
+    def _finish(self, rnd: RoundInput, admm_rounds: int) -> DecisionDraft:
+        """The exact convex finish on the problems the plans of ``rnd`` carry (``admm_rounds``:
+        the ADMM rounds before it, for the note)."""
         ctx, coupling, oc = self._period()
         agents = ctx.agents
         oc.phase = "finish"
@@ -385,13 +399,13 @@ class AdmmCoordination:
         oc.planned_cost = sol.total_cost
         if oc.converged:
             parts = [
-                f"ADMM converged in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ); "
+                f"ADMM converged in {admm_rounds} rounds (primal {oc.primal_residual_gj:.3g} GJ); "
                 f"binaries of {which} fixed, convex remainder finished"
             ]
         else:
             oc.fallback = True
             parts = [
-                f"ADMM did not converge in {rnd.round - 1} rounds (primal {oc.primal_residual_gj:.3g} GJ): "
+                f"ADMM did not converge in {admm_rounds} rounds (primal {oc.primal_residual_gj:.3g} GJ): "
                 f"safe fallback = binaries of {which} fixed, convex remainder finished"
             ]
         if sol.fixed_agents:

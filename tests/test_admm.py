@@ -164,7 +164,7 @@ def test_admm_stopped_early_still_finishes_and_says_so():
     agents = summer_agents()
     alg = AdmmCoordination(AdmmSettings(fix_round=1))
     out, rounds, _ = run_period(alg, 0, agents, BINDING, interaction_of(IDS, G_PAIRS))
-    assert rounds == 2  # one ADMM round, then the finish
+    assert rounds == 1  # one ADMM round; its plans carry the problems, the finish needs no round
     assert "did not converge" in out.note and "safe fallback" in out.note and alg.outcomes[-1].finished
     assert out.fallback
     assert out.coupling_feasible
@@ -195,12 +195,12 @@ def test_missing_agent_is_held_at_its_plan_in_the_finish():
     alg.start_period(ctx)
     plans = {a.agent_id: a.solve(0, 0) for a in agents}
     req = alg.on_plans(RoundInput(0, plans, frozenset(), False))
-    plans = {a.agent_id: a.answer(0, req, 1) for a in agents}
-    req = alg.on_plans(RoundInput(1, plans, frozenset(), False))
-    assert req.fix_binaries
-    answers = {a.agent_id: a.answer(0, req, 2) for a in agents}
-    answers["C"] = plans["C"]  # C missed the finish round: its round-1 plan stands in
-    out = alg.on_plans(RoundInput(2, answers, frozenset({"C"}), True))
+    assert isinstance(req, RoundRequest) and req.want_problem and not req.fix_binaries
+    answers = {a.agent_id: a.answer(0, req, 1) for a in agents}
+    assert all(p.problem is not None for p in answers.values())
+    answers["C"] = plans["C"]  # C missed the last ADMM round: its round-0 plan (no problem) stands in
+    out = alg.on_plans(RoundInput(1, answers, frozenset({"C"}), False))
+    assert isinstance(out, DecisionDraft)  # the finish right after the last ADMM round
     assert out.accepted_energy_gj["C"] == pytest.approx(list(plans["C"].energy_in_gj))
     assert "held at their last plans: C" in out.note
 

@@ -105,14 +105,15 @@ def test_admm_keeps_both_constraints_planned_and_realized(runs):
 def test_trace_shows_rounds_finish_and_decisions(runs):
     out, _, _, s = runs["admm"]
     types = Counter()
-    finish_rounds = problems = 0
+    admm_rounds = problems = 0
     decisions = []
     for _topic, schema, _, _, data in iter_messages(out / "traffic.mcap"):
         msg = m.decode(data)
         types[schema] += 1
-        if isinstance(msg, m.Round) and msg.fix_binaries:
-            finish_rounds += 1
-            assert msg.want_problem and msg.targets_gj and msg.duals_gj
+        if isinstance(msg, m.Round):
+            # every ADMM round asks for the problems: the finish follows its last round directly
+            admm_rounds += 1
+            assert msg.want_problem and not msg.fix_binaries and msg.targets_gj and msg.duals_gj
         elif isinstance(msg, m.Plan) and msg.problem is not None:
             problems += 1
             assert msg.loss_a is not None and msg.problem.horizon == 12
@@ -122,7 +123,10 @@ def test_trace_shows_rounds_finish_and_decisions(runs):
     assert all(d.algorithm == "admm" and d.coupling_feasible for d in decisions)
     assert all(d.interaction_violation_k <= 1e-6 and d.balance_violation_gj <= 1e-6 for d in decisions)
     assert any(d.binding for d in decisions)
-    # every period with rounds ended with the finish, where all six agents shipped their problem
+    # every period with rounds ended with the finish on its last round's plans, in which all six
+    # agents shipped their problem (as in every round): no round of its own for the finish
     with_rounds = [d for d in decisions if d.rounds_used > 0]
-    assert finish_rounds == len(with_rounds) >= 1 and problems == 6 * finish_rounds
+    assert len(with_rounds) >= 1 and admm_rounds == sum(d.rounds_used for d in with_rounds)
+    assert problems == 6 * admm_rounds
+    assert all("convex remainder finished" in d.note for d in with_rounds)
     assert s["published"] == s["recorded"]
