@@ -142,12 +142,32 @@ class _Block:
         on: np.ndarray = np.asarray(self.x.value, dtype=float)[self.pa.bool_cols] >= 0.5
         return on.astype(float)
 
+    @property
+    def solved(self) -> bool:
+        return self.x.value is not None
+
     def values(self) -> tuple[np.ndarray, np.ndarray, float]:
-        x = np.asarray(self.x.value, dtype=float)
-        u = x[self.pa.flow_cols].copy()
-        u[np.abs(u) < 1e-7] = 0.0
-        cost = self.pa.objective_scale * (float(self.pa.c @ x) + self.pa.offset)
-        return u, self.pa.energy_per_flow_gj * u, cost
+        return _values(self.pa, np.asarray(self.x.value, dtype=float))
+
+
+def _values(pa: ProblemArrays, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """An agent's flows [m3/h], energies [GJ] and local cost at its columns ``x``."""
+    u = x[pa.flow_cols].copy()
+    u[np.abs(u) < 1e-7] = 0.0
+    cost = pa.objective_scale * (float(pa.c @ x) + pa.offset)
+    return u, pa.energy_per_flow_gj * u, cost
+
+
+class _Point:
+    """An agent's answer as numbers (the direct finish, :mod:`coordinator.direct_finish`)."""
+
+    solved = True
+
+    def __init__(self, pa: ProblemArrays, x: np.ndarray) -> None:
+        self.pa, self.x = pa, x
+
+    def values(self) -> tuple[np.ndarray, np.ndarray, float]:
+        return _values(self.pa, self.x)
 
 
 #: The stacked objective is written in units of this many cost units. Left in
@@ -159,7 +179,7 @@ OBJECTIVE_UNIT = 1e3
 
 @dataclass
 class _Attempt:
-    blocks: dict[str, _Block]
+    blocks: Mapping[str, _Block | _Point]
     status: str
     solver_status: str
     least_violating: bool
@@ -291,7 +311,26 @@ class BinaryScreen:
 
 
 def _ok(att: _Attempt) -> bool:
-    return att.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and all(b.x.value is not None for b in att.blocks.values())
+    return att.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and all(b.solved for b in att.blocks.values())
+
+
+def _attempt_direct(
+    arrays: Mapping[str, ProblemArrays],
+    coupling: CouplingSet,
+    energy_fixed: Mapping[str, np.ndarray],
+    binaries: Mapping[str, np.ndarray],
+    margin_rel: float,
+) -> _Attempt | None:
+    """The fixed-binary problem on the whole coupling set as stacked conic data
+    (:func:`coordinator.direct_finish.solve_direct`: the coupling rows compiled once per set);
+    None when that gives no optimum (then :func:`_attempt`, with its least-violating stages)."""
+    from coordinator.direct_finish import solve_direct
+
+    ans = solve_direct(arrays, coupling, energy_fixed, binaries, margin_rel, OBJECTIVE_UNIT)
+    if ans is None:
+        return None
+    points = {a: _Point(arrays[a], ans.x[a]) for a in arrays}
+    return _Attempt(points, ans.status, ans.status, False, "")
 
 
 def solve_joint(
@@ -307,6 +346,7 @@ def solve_joint(
     margin_rel: float = MARGIN_REL,
     start_energy_gj: Mapping[str, np.ndarray] | None = None,
     constraint_generation: bool | None = None,
+    direct_finish: bool = True,
 ) -> JointSolution:
     """Solve the stacked problem (see module doc).
 
@@ -322,7 +362,9 @@ def solve_joint(
     constraint generation (:func:`_attempt_generated`), starting from the rows near
     their limit at ``start_energy_gj`` (every agent's energy, e.g. the round's plans);
     ``constraint_generation`` True / False takes that path / the whole problem at any
-    size. Raises
+    size. The whole fixed-binary problem goes to Clarabel as stacked conic data, its coupling
+    rows compiled once per coupling set (:mod:`coordinator.direct_finish`); when that gives
+    no optimum, or with ``direct_finish=False``, it is built and solved through cvxpy. Raises
     :class:`SolverError` when no answer comes back at all.
     """
     fixed_energy_gj = dict(fixed_energy_gj or {})
@@ -346,14 +388,14 @@ def solve_joint(
         if generate and coupling.n_wells:
             att = _attempt_generated(arrays, coupling, held, fixed, time_limit_s, margin_rel, start_energy_gj)
         else:
-            att = _attempt(arrays, coupling, held, fixed, mip_gap, time_limit_s, margin_rel)
+            direct = _attempt_direct(arrays, coupling, held, fixed, margin_rel) if direct_finish else None
+            att = direct or _attempt(arrays, coupling, held, fixed, mip_gap, time_limit_s, margin_rel)
     else:
         mip = _attempt(arrays, coupling, held, None, mip_gap, time_limit_s, margin_rel)
         if not _ok(mip):
             raise SolverError(str(mip.status), f"joint MIQP: {mip.solver_status}")
-        att = _attempt(
-            arrays, coupling, held, {a: b.binaries() for a, b in mip.blocks.items()}, mip_gap, time_limit_s, margin_rel
-        )
+        mip_binaries = {a: b.binaries() for a, b in mip.blocks.items() if isinstance(b, _Block)}
+        att = _attempt(arrays, coupling, held, mip_binaries, mip_gap, time_limit_s, margin_rel)
         if not _ok(att):
             log.warning("polishing the joint MIQP answer failed (%s); SCIP's answer is used", att.status)
             att = mip
