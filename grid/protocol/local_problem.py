@@ -28,13 +28,15 @@ each binary column after the plan field and step it is, e.g. ``"s_h[0]"``
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
-import scipy.sparse as sp
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from grid.errors import MessageError
+
+if TYPE_CHECKING:  # imported where used: a building process needs scipy only once it ships a problem
+    import scipy.sparse as sp
 
 _Count = Annotated[int, Field(ge=0)]
 _Col = Annotated[int, Field(ge=0)]
@@ -114,6 +116,8 @@ class LocalProblem(BaseModel):
 
     def arrays(self) -> ProblemArrays:
         """The numpy / scipy view (validated again: finite, consistent)."""
+        import scipy.sparse as sp
+
         a = sp.csr_matrix(
             (
                 np.asarray(self.a_data, dtype=float),
@@ -189,6 +193,8 @@ def from_conic_data(
     bool_labels=(),
 ) -> LocalProblem:
     """Build the message part from conic solver data (dense bounds with +-inf allowed)."""
+    import scipy.sparse as sp
+
     a = sp.csr_matrix(a)
     a.sum_duplicates()
     a.sort_indices()
