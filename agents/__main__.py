@@ -43,12 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    # a building process imports cvxpy when it first needs an MPC (agents.process._mpc); a host
-    # warms up with an MPC before it forks
-    if args.ids is not None:
-        from grid.lazy import import_cvxpy
+    from grid.lazy import import_cvxpy
 
-        import_cvxpy()  # before agents.mpc imports it: cvxpy without scipy.stats
+    import_cvxpy()  # before agents.mpc imports it: cvxpy without scipy.stats (0.7 s of CPU less per process)
+    if args.ids is not None:
         from agents.host import run_host
 
         return run_host(args)

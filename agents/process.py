@@ -58,10 +58,8 @@ rejoin with a ``Notice`` naming the periods it missed. An agent under local
 control that sees a live coordinator's clock of a period it has not applied
 yet leaves local control there (also with a ``Notice``).
 
-This module imports numpy, pydantic and zenoh, and cvxpy/SCIP (through
-:mod:`agents.mpc`) only once the building has a doublet pumping (before that its
-plans are the conventional ones: the start-up of a city whose buildings start
-without ATES imports no solver); no flopy, no rerun, no mcap (measured: numpy, cvxpy, SCIP and zenoh import in about 1 s and 120 MB; flopy, mcap and rerun add 3 s and 140 MB).
+This module imports numpy, cvxpy/SCIP (through :mod:`agents.mpc`), pydantic
+and zenoh only: no flopy, no rerun, no mcap (measured: numpy, cvxpy, SCIP and zenoh import in about 1 s and 120 MB; flopy, mcap and rerun add 3 s and 140 MB).
 """
 
 from __future__ import annotations
@@ -120,18 +118,6 @@ PERMIT_TIMEOUT_PERIODS = 2
 #: still read: its doublets get the scenario's design volume, its storage year counts start at 0).
 CHECKPOINT_FORMAT = 2
 CHECKPOINT_FORMATS_READ = (1, 2)
-
-
-def _mpc() -> Any:
-    """:mod:`agents.mpc`, imported on first use: cvxpy (without ``scipy.stats``,
-    :func:`grid.lazy.import_cvxpy`) and SCIP cost about 0.5-0.9 s of CPU a process, and a
-    building with no doublet pumping plans without them."""
-    from grid.lazy import import_cvxpy
-
-    import_cvxpy()
-    import agents.mpc
-
-    return agents.mpc
 
 
 def checkpoint_path(stats_file: str | os.PathLike[str] | None) -> Path | None:
@@ -593,7 +579,7 @@ class BuildingAgent:
         The building's flow is split equally over its doublets, so the doublet
         with the least left bounds the building: n times that is what all its
         warm (cold) wells may still take together."""
-        VolumeCap = _mpc().VolumeCap
+        from agents.mpc import VolumeCap
 
         active = [d for d in self.active_doublets(k) if d.volume_m3 is not None]
         if not self.coupled or not active or len(active) != len(self.active_doublets(k)):
@@ -626,16 +612,10 @@ class BuildingAgent:
             )
             dt = min(max(round(measured / DELTA_T_STEP_K) * DELTA_T_STEP_K, MIN_MODEL_DELTA_T_K), warm_c - cold_c)
         key = (n, float(dt))
-        if self.coupled and not n:
-            # no doublet pumps yet: the plans are the conventional ones (solve) and need no MPC,
-            # so cvxpy and SCIP are not imported before the first doublet (start-up)
-            self.model_key, self.ctrl = key, None
-            self.params = self._model_params(n, dt)
-            return
         if key == self.model_key and self.ctrl is not None:
             return
         if key not in self._controllers:
-            MpcController = _mpc().MpcController
+            from agents.mpc import MpcController
 
             params = self._model_params(n, dt)
             self._controllers[key] = MpcController(
@@ -893,8 +873,8 @@ class BuildingAgent:
         else:
             out = apply_flow(self.params, self.q_s_gj, u, d, modes=(s_h, s_n))
             wells = well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c)
-        from agents.costs import default_weights, stage_cost
         from agents.forecast import unforeseen_gj
+        from agents.mpc import stage_cost
         from agents.plant import injection_temp_violations
 
         too_warm = injection_temp_violations(wells, self.max_injection_temp_c)
@@ -911,8 +891,7 @@ class BuildingAgent:
         unplanned = min(out.backup_gj, unforeseen_gj(d, fc))
         self.totals["forecast_error_gj"] += abs(d - fc)
         self.totals["unplanned_backup_gj"] += unplanned
-        # an MPC's own weights, else (no doublet yet, no MPC built) the preset's, which an MPC would take
-        weights = self.ctrl.weights if self.ctrl is not None else default_weights(self.params)
+        weights = self.ctrl.weights if self.ctrl is not None else None
         cost = (
             stage_cost(weights, self.params, out.backup_gj, self.q_s_gj, out.u_m3_per_h, out.s_h)
             if weights is not None
@@ -1032,7 +1011,7 @@ class BuildingAgent:
 
     def resolve(self, rnd: m.Round) -> m.Plan:
         """Answer a coordination round: coupling terms, or fixed binaries."""
-        CouplingTerms = _mpc().CouplingTerms
+        from agents.mpc import CouplingTerms
 
         coupling = None
         if self.id in rnd.targets_gj:
