@@ -35,6 +35,19 @@ def summer_agents(n_weeks: int = 30) -> list[LocalAgent]:
     return [LocalAgent(a, -np.linspace(500.0, 200.0, n_weeks) * (1 + 0.2 * i), horizon=N) for i, a in enumerate(IDS)]
 
 
+def summer_first_round(limits: CouplingLimits) -> tuple[AdmmCoordination, dict[str, m.Plan], dict[str, LocalProblem]]:
+    """The three summer buildings' round-0 plans and problems in period 0, with the ADMM
+    coordination's coupling set at held energies 0.99 (the finish tests' common start)."""
+    agents = summer_agents()
+    alg = AdmmCoordination()
+    alg.start_period(context(0, agents, limits, interaction_of(IDS, G_PAIRS)))
+    plans = {a.agent_id: a.solve(0, 0, want_problem=True) for a in agents}
+    assert alg.coupling is not None
+    alg.coupling.set_period(0, {a: 0.99 for a in IDS}, {})
+    problems = {a: p.problem for a, p in plans.items() if p.problem is not None}
+    return alg, plans, problems
+
+
 def fake_plan(agent: str, energy: list[float], rnd: int = 0, period: int = 0) -> m.Plan:
     n = len(energy)
     return m.Plan(

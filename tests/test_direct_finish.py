@@ -7,25 +7,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator.admm import AdmmCoordination
 from coordinator.algorithm import CouplingLimits
 from coordinator.centralized import JointSolution, solve_joint
 from coordinator.direct_finish import coupling_form, solve_direct
-from tests.inprocess_grid import context, interaction_of
-from tests.test_admm import G_PAIRS, IDS, summer_agents
+from tests.test_admm import IDS, summer_first_round
 
 
 def _setup(limits: CouplingLimits):
-    agents = summer_agents()
-    alg = AdmmCoordination()
-    alg.start_period(context(0, agents, limits, interaction_of(IDS, G_PAIRS)))
-    plans = {a.agent_id: a.solve(0, 0, want_problem=True) for a in agents}
-    coupling = alg.coupling
-    assert coupling is not None
-    coupling.set_period(0, {a: 0.99 for a in IDS}, {})
-    problems = {a: p.problem for a, p in plans.items() if p.problem is not None}
-    assert set(problems) == set(IDS)
-    return coupling, problems, plans
+    alg, plans, problems = summer_first_round(limits)
+    assert set(problems) == set(IDS) and alg.coupling is not None
+    return alg.coupling, problems, plans
 
 
 def _agree(direct: JointSolution, slow: JointSolution) -> None:

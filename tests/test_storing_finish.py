@@ -11,27 +11,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator.admm import AdmmCoordination
 from coordinator.algorithm import CouplingLimits
 from coordinator.centralized import solve_joint
-from tests.inprocess_grid import context, interaction_of
-from tests.test_admm import G_PAIRS, IDS, summer_agents
+from tests.test_admm import summer_first_round
 
 
 def _first_plans(limit_k: float):
     """The three summer buildings' round-0 problems and their own binaries, and the finish
     with those binaries fixed."""
     limits = CouplingLimits(interaction_limit_k=limit_k, balance_window_periods=10, balance_tolerance_gj=1e6)
-    agents = summer_agents()
-    alg = AdmmCoordination()
-    alg.start_period(context(0, agents, limits, interaction_of(IDS, G_PAIRS)))
-    plans = {a.agent_id: a.solve(0, 0, want_problem=True) for a in agents}
-    coupling = alg.coupling
-    assert coupling is not None
-    coupling.set_period(0, {a: 0.99 for a in IDS}, {})
-    problems = {a: p.problem for a, p in plans.items() if p.problem is not None}
+    alg, _plans, problems = summer_first_round(limits)
+    assert alg.coupling is not None
     own = {a: np.asarray(p.bool_values, dtype=float) for a, p in problems.items()}
-    return alg, problems, own, solve_joint(problems, coupling, fix_binaries=True, binaries=own)
+    return alg, problems, own, solve_joint(problems, alg.coupling, fix_binaries=True, binaries=own)
 
 
 @pytest.mark.parametrize("limit_k", [0.05, 0.01])
