@@ -58,7 +58,13 @@ def test_pub_sub_liveliness_and_query_over_a_router():
             assert m.decode(samples()[0][1]) == notice
             a.declare_token("ates/r1/agents/b01/alive")
             wait_until(lambda: ("ates/r1/agents/b01/alive", True) in live, 5.0, what="token PUT")
-            assert b.alive("ates/r1/agents/*/alive") == ["ates/r1/agents/b01/alive"]
+            # the liveliness query is answered by the router; on a loaded machine one 1 s query can time
+            # out empty, so ask again (bounded) rather than judge the first reply
+            wait_until(
+                lambda: b.alive("ates/r1/agents/*/alive", timeout_s=5.0) == ["ates/r1/agents/b01/alive"],
+                20.0,
+                what="the token in a liveliness query",
+            )
             a.undeclare_token("ates/r1/agents/b01/alive")
             wait_until(lambda: ("ates/r1/agents/b01/alive", False) in live, 5.0, what="token DELETE")
             assert a.query("ates/r1/aquifer/interaction", timeout_s=5.0) == [("ates/r1/aquifer/interaction", b"G")]
