@@ -368,7 +368,14 @@ class BuildingAgent:
         self.coupled = self.base_params.output_model == "flow"
         b = scenario.buildings
         self.doublets: list[Doublet] = (
-            [Doublet(self.site.warm_well_id, self.site.cold_well_id, 0, b.design_volume_m3)]
+            [
+                Doublet(
+                    self.site.warm_well_id,
+                    self.site.cold_well_id,
+                    0,
+                    min(self.site.existing_volume_m3) or b.design_volume_m3,
+                )
+            ]
             if self.site.preplaced
             else []
         )

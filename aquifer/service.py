@@ -102,6 +102,7 @@ def scenario_spec(sc: Scenario):
         ambient_temp_c=a.ambient_temp_c,
         layer_thickness_m=(a.thickness_m,),
         porosity=a.porosity,
+        hydraulic_conductivity_m_per_d=a.hydraulic_conductivity_m_per_d,
         solid_density_kg_per_m3=a.solid_density_kg_per_m3,
         solid_heat_capacity_j_per_kg_k=a.solid_heat_capacity_j_per_kg_k,
         boundary=BoundarySpec(regional_gradient=a.regional_gradient),

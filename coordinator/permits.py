@@ -178,8 +178,10 @@ class PermitAuthority:
             for s in self.scenario.sites:
                 if s.warm_xy_m is not None and s.cold_xy_m is not None:  # pre-placed
                     (wx, wy), (cx, cy) = s.warm_xy_m, s.cold_xy_m
-                    self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", wx, wy, r, 0, v))
-                    self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", cx, cy, r, 0, v))
+                    vw, vc = (x or v for x in s.existing_volume_m3)  # an area's existing wells: their own volumes
+                    rw, rc = (self.scenario.thermal_radius_m(x) if x != v else r for x in (vw, vc))
+                    self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", wx, wy, rw, 0, vw))
+                    self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", cx, cy, rc, 0, vc))
         self.index = {s.building_id: s for s in self.scenario.sites}
         if self.rule is None:
             self.rule = self.scenario.buildings.permit_rule
@@ -293,7 +295,7 @@ class PermitAuthority:
             named = warm_xy_m is not None and cold_xy_m is not None
             return self._decide_predicted(req, envelope, k, candidates, radius, box, named)
         for t, (w, c) in enumerate(candidates, start=1):
-            if warm_xy_m is None and not (inside(w, box) and inside(c, box)):
+            if warm_xy_m is None and not (inside(w, box) and inside(c, box) and site.in_plot(w) and site.in_plot(c)):
                 last = "site outside the plot"
                 continue
             ok, why = check_site(self.wells, w, c, radius, d, d_same)
@@ -488,6 +490,8 @@ class PermitAuthority:
         K = sc.adoption.site_tries
         wx = rng.uniform(x0, x1, K)
         wy = rng.uniform(y0, y1, K)
+        if site.plot_ring_m is not None:  # an area's plot polygon: warm wells drawn inside it, not its box
+            wx, wy = _inside_ring(rng, site, (x0, x1, y0, y1), wx, wy)
         ang = rng.uniform(0.0, 2.0 * math.pi, K)
         dist = rng.uniform(d * radius, 1.5 * d * radius, K)
         out = []
@@ -499,6 +503,28 @@ class PermitAuthority:
             )
             out.append((w, c))
         return out
+
+
+def _inside_ring(
+    rng: np.random.Generator,
+    site: BuildingSite,
+    box: tuple[float, float, float, float],
+    wx: np.ndarray,
+    wy: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The K points of (wx, wy) inside the site's plot polygon, the ones outside redrawn in its box (bounded)."""
+    x0, x1, y0, y1 = box
+    K = len(wx)
+    keep = [(float(x), float(y)) for x, y in zip(wx, wy) if site.in_plot((float(x), float(y)))]
+    for _ in range(20):
+        if len(keep) >= K:
+            break
+        more = rng.uniform((x0, y0), (x1, y1), size=(4 * K, 2))
+        keep += [(float(x), float(y)) for x, y in more if site.in_plot((float(x), float(y)))]
+    if not keep:  # a sliver: the box's points, the plot test denies them
+        return wx, wy
+    keep = (keep * (K // len(keep) + 1))[:K]
+    return np.array([p[0] for p in keep]), np.array([p[1] for p in keep])
 
 
 def first_doublet_grants(scenario: Scenario, order: list[str] | None = None) -> list[str]:

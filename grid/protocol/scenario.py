@@ -42,6 +42,9 @@ from grid import physics
 from grid.errors import ConfigError, require_range
 from grid.ghg import GhgFactors
 
+if typing.TYPE_CHECKING:
+    from grid.protocol.area import Area
+
 log = logging.getLogger(__name__)
 
 #: MPC presets the agents know (validated again by the agent against agents.ates_model).
@@ -299,6 +302,17 @@ class BuildingsSection(_Table):
         60.0, 0.0, 400.0, "No well closer than this to the aquifer's boundary (>= aquifer.cell_size_m)", "m"
     )
     plot_columns: int = _int(0, 0, 200, 'Layout "plots": columns of the plot grid (0 = ceil(sqrt(count)))')
+    area: str = _text(
+        "",
+        "A GeoJSON area (relative to the scenario file): its buildings, plots, existing wells and aquifer replace "
+        "the plot grid; the sections not in the scenario take the default city's values (docs/planning.md)",
+    )
+    area_epsg: int = _int(
+        0,
+        0,
+        999_999,
+        "EPSG code of the area's projected CRS in metres when the file has no crs member (0 = the file's)",
+    )
     per_host: int = _int(
         1,
         1,
@@ -464,6 +478,9 @@ class AquiferSection(_Table):
         physics.REFERENCE_AQUIFER_THICKNESS_M, 1.0, 500.0, "Aquifer thickness (= well screen length)", "m"
     )
     porosity: float = _num(physics.SAND_POROSITY, 0.01, 0.9, "Porosity n")
+    hydraulic_conductivity_m_per_d: float = _num(
+        35.0, 0.0, 1e4, "Horizontal hydraulic conductivity of the aquifer", "m/d", low_open=True
+    )
     solid_density_kg_per_m3: float = _num(
         physics.SAND_SOLID_DENSITY_KG_PER_M3, 500.0, 5000.0, "Density of the solid rho_s", "kg/m³"
     )
@@ -724,7 +741,11 @@ class ScenarioFile(_Table):
                 True,
                 'false unless buildings.layout = "plots" (pre-placed doublets exist from the start)',
             )
-        if b.layout == "plots" and not self.adoption.enabled:
+        if b.area and b.layout != "plots":
+            raise _invalid(
+                "buildings.layout", b.layout, '"plots" with buildings.area (the area gives each building its plot)'
+            )
+        if b.layout == "plots" and not self.adoption.enabled and not b.area:
             raise _invalid(
                 "buildings.layout",
                 "plots",
@@ -967,10 +988,24 @@ class BuildingSite:
     demand_scale: float
     seed: int
     plot_m: tuple[float, float, float, float] | None = None
+    #: a GeoJSON area's plot: its ring (``plot_m`` is the ring's bounding box); permits stay inside it
+    plot_ring_m: tuple[tuple[float, float], ...] | None = None
+    #: a GeoJSON area's building type ("" = demand.building_types in turn)
+    building_type: str = ""
+    #: a GeoJSON area's existing doublet: the permitted volume of its (warm, cold) well [m³] (0 = design volume)
+    existing_volume_m3: tuple[float, float] = (0.0, 0.0)
 
     @property
     def preplaced(self) -> bool:
         return self.warm_xy_m is not None and self.cold_xy_m is not None
+
+    def in_plot(self, xy: tuple[float, float]) -> bool:
+        """Whether ``xy`` is inside the building's plot polygon (True without one: the box decides)."""
+        if self.plot_ring_m is None:
+            return True
+        from grid.protocol.area import point_in_ring
+
+        return point_in_ring(xy, self.plot_ring_m)
 
     @property
     def warm_well_id(self) -> str:
@@ -1003,9 +1038,13 @@ class Scenario:
     weather: WeatherSection = WeatherSection()
     source: str = ""
     sha256: str = ""
+    #: the GeoJSON area of ``buildings.area`` (None: the plot grid or placed doublets)
+    area: Area | None = None
 
     def building_type(self, site: BuildingSite) -> str:
         """The building type of ``site`` in the standard-profile model (``demand.building_types`` in turn)."""
+        if site.building_type:
+            return site.building_type
         types = self.demand.building_types
         return types[site.index % len(types)]
 
@@ -1039,6 +1078,8 @@ class Scenario:
         out["sites"] = [dataclasses.asdict(s) for s in self.sites]
         out["source"] = self.source
         out["sha256"] = self.sha256
+        if self.area is not None:
+            out["area"] = self.area.to_dict()
         return out
 
 
@@ -1083,7 +1124,7 @@ def load_scenario(name_or_path: str | Path = "default") -> Scenario:
         data = tomllib.loads(raw_bytes.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError("scenario", str(path), f"valid TOML ({exc})") from None
-    sc = parse_scenario(data)
+    sc = parse_scenario(data, base=path.parent)
     sc = _with_weather_file(sc, path)
     log.debug("scenario %s: %d buildings, %d periods", name_or_path, len(sc.sites), sc.periods)
     return dataclasses.replace(sc, source=str(name_or_path), sha256=hashlib.sha256(raw_bytes).hexdigest())
@@ -1107,18 +1148,31 @@ def validate_scenario(data: Any) -> ScenarioFile:
     """Validate a parsed TOML document against :class:`ScenarioFile` (every error a :class:`ConfigError`)."""
     if not isinstance(data, dict):
         raise ConfigError("scenario", type(data).__name__, "a TOML table")
+    from grid.protocol.area_scenario import with_default_city
+
+    data = with_default_city(data)
     try:
         return ScenarioFile.model_validate(data)
     except ValidationError as exc:
         raise _config_error(exc) from None
 
 
-def parse_scenario(data: dict[str, Any]) -> Scenario:
-    """Validate a parsed TOML document (a dict) into a :class:`Scenario`."""
+def parse_scenario(data: dict[str, Any], base: Path | None = None) -> Scenario:
+    """Validate a parsed TOML document (a dict) into a :class:`Scenario`.
+
+    ``base``: the folder ``buildings.area`` is relative to (default: the working directory).
+    """
     file = validate_scenario(data)
     coordination = resolve_coordination(file.coordination, file.period_h)
     buildings = BuildingsSection(**file.buildings.model_dump(exclude={"site"}))
-    sites = _sites(file.seed, buildings, file.demand, file.aquifer, file.buildings.site)
+    area = None
+    if buildings.area:
+        from grid.protocol.area_scenario import area_sites
+
+        area, buildings, aquifer, sites = area_sites(data, file, buildings, base or Path.cwd())
+        file = file.model_copy(update={"aquifer": aquifer})
+    else:
+        sites = _sites(file.seed, buildings, file.demand, file.aquifer, file.buildings.site)
     return Scenario(
         **{k: getattr(file, k) for k in TOP_KEYS},
         mpc=file.mpc,
@@ -1131,6 +1185,7 @@ def parse_scenario(data: dict[str, Any]) -> Scenario:
         security=file.security,
         sites=tuple(sites),
         weather=file.weather,
+        area=area,
     )
 
 
