@@ -31,6 +31,8 @@ BUILTIN_COMMANDS: tuple[str, ...] = (
     "grid.cli.study:register",
     "grid.cli.certs:register",
     "grid.cli.scenario:register",
+    "grid.cli.report:register",
+    "grid.cli.view:register",
 )
 
 
