@@ -14,10 +14,12 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.parse
 from pathlib import Path
@@ -108,22 +110,24 @@ def _view(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if not 0 <= value <= 65535:
             raise ConfigError(f"--{name.replace('_', '-')}", value, "a port in [0, 65535] (0 = a free one)")
-    from grid.record.replay import rerun_executable
-
-    exe = rerun_executable()
+    exe = server_executable()
     if exe is None:
         raise GridError("cannot serve the web viewer: no `rerun` executable found (rerun-sdk)")
     rrd = recording_of(run_dir)
     port = args.port or _free_port(args.bind)
     grpc_port = args.grpc_port or _free_port(args.bind)
     cmd = [exe, "--serve-web", str(rrd), "--bind", args.bind, "--web-viewer-port", str(port), "--port", str(grpc_port)]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # the server's log goes to a file, not a pipe: a pipe nobody reads would fill and stall it
+    errors = tempfile.TemporaryFile()
+    # its own session: Ctrl-C reaches grid view, which ends the server
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=errors, stderr=errors, start_new_session=True)
     probe = "127.0.0.1" if args.bind in ("0.0.0.0", "::") else args.bind
     deadline = time.monotonic() + START_TIMEOUT_S
     while not _answers(probe, port):
         if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            err = proc.communicate(timeout=5)[1].decode(errors="replace").strip().splitlines()
+            _stop(proc)
+            errors.seek(0)
+            err = errors.read().decode(errors="replace").strip().splitlines()
             raise GridError(f"the web viewer did not start on {args.bind}:{port}: " + (err[-1] if err else "no output"))
         time.sleep(0.2)
     print(f"serving {rrd.name} of {run_dir} on {args.bind} (ports {port}, {grpc_port}); open:", flush=True)
@@ -140,11 +144,36 @@ def _view(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+        _stop(proc)
+        errors.close()
     return 0
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """End the server: SIGTERM, then SIGKILL after 10 s."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+def server_executable() -> str | None:
+    """The viewer binary of rerun-sdk (``rerun_cli/rerun``), not its Python launcher, else ``rerun`` on PATH.
+
+    The launcher (``bin/rerun``) starts the binary as its child and does not pass SIGTERM on: ending the
+    launcher would leave the server running.
+    """
+    import importlib.util
+
+    from grid.record.replay import rerun_executable
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        binary = Path(spec.origin).parent / "rerun"
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return str(binary)
+    return rerun_executable()
