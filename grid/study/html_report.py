@@ -339,7 +339,8 @@ def _run_answer(summary: dict[str, Any], sc: dict[str, Any]) -> str:
         f"{_fmt(c.get('adopted_buildings'), '.0f')} of {len(sc['sites'])} buildings had ATES by the end "
         f"({_fmt(c.get('active_wells'), '.0f')} active wells; {p.get('granted', 0)} permits granted, "
         f"{p.get('denied', 0)} denied), saving {_fmt(c.get('ghg_reduction_pct'), '.1f')} % of the reference "
-        f"GHG emissions; {held} ({_fmt(dist, '.2f')} K at the worst well)."
+        f"GHG emissions; {held} ({_fmt(dist, '.2f')} K from other buildings' wells at the worst well, "
+        f"limit {_fmt(limit, 'g')} K)."
     )
 
 
