@@ -453,6 +453,9 @@ def resolve_study(
         base_raw = tomllib.loads(raw_bytes.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError("base", spec.base, f"a valid TOML scenario ({exc})") from None
+    area = base_raw.get("buildings", {}).get("area") if isinstance(base_raw.get("buildings"), dict) else None
+    if isinstance(area, str) and area and not Path(area).is_absolute():  # the experiments' files live elsewhere
+        base_raw["buildings"]["area"] = str((bpath.parent / area).resolve())
     overrides = dict(spec.overrides)
     lever_specs = dict(spec.levers)
     timeout_s = spec.timeout_s
