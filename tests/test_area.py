@@ -164,3 +164,13 @@ def test_an_unpaired_well_an_unknown_role_and_a_conflicting_key(tmp_path):
     text = _error(tmp_path, _doc(), "[aquifer]\nthickness_m = 30.0\n")
     assert "aquifer.thickness_m = 30.0: unset with buildings.area" in text
     assert math.isfinite(load_scenario(_scenario(tmp_path, _doc())).aquifer.size_m)
+
+
+def test_a_study_on_the_area_finds_it_from_the_experiments_folders():
+    from grid.study.design import load_study_spec, resolve_study
+
+    spec, path = load_study_spec(ROOT / "examples" / "areas" / "city-block-study.toml")
+    study = resolve_study(spec, spec_path=path, quick=True)
+    assert study.buildings == 25
+    area = Path(study.base_raw["buildings"]["area"])
+    assert area.is_absolute() and area == EXAMPLE

@@ -100,6 +100,8 @@ def _fmt(v: Any, spec: str = ".3g", unit: str = "") -> str:
     x = _num(v)
     if x is None:
         return "n/a"
+    if abs(x) < 1e-9:  # rounding noise of a difference of equal outcomes
+        x = 0.0
     return format(x, spec) + (f" {unit}" if unit else "")
 
 
@@ -478,9 +480,10 @@ def _study_sentences(rows: list[dict[str, str]], levers: list[str], limit_k: flo
             (_num(r.get("max_simulated_disturbance_k")) or 0.0) <= (limit_k or math.inf) + 0.02 for r in here.values()
         ]
         ref_txt = f"d = {dmax:g}" + ("" if ref_mode == mode else " without coordination")
+        amount = "as many wells as" if round(g) == 0 else f"{abs(g):.0f} % {'more' if g > 0 else 'fewer'} wells than"
         out.append(
-            f"With {_mode(mode)} at d = {dmin:g}, {abs(g):.0f} % {'more' if g >= 0 else 'fewer'} wells than "
-            f"{ref_txt} (median over {len(gains)} paired seeds)"
+            f"With {_mode(mode)} at d = {dmin:g}, {amount} {ref_txt} (median over {len(gains)} paired "
+            f"seed{'s' if len(gains) != 1 else ''})"
             + (f" and the limit of {limit_k:g} K held in {sum(held)} of {len(held)} seeds." if limit_k else ".")
         )
     return out
@@ -509,19 +512,47 @@ def _effects(summary: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _study_command(study_dir: Path) -> str:
+    """The ``grid study`` command of the folder (its study.json: name, --quick, seeds)."""
+    from grid.study.design import STUDY_JSON, shipped_studies
+
+    try:
+        st = json.loads((study_dir / STUDY_JSON).read_text())
+    except (OSError, ValueError):
+        st = {}
+    name = str(st.get("name", study_dir.name))
+    quick = bool(st.get("quick"))
+    stem = name.removesuffix("-quick") if quick else name
+    spec = stem if stem in shipped_studies() else f"STUDY.toml (the file of study {stem!r})"
+    seeds = f" --seeds {st['seeds']}" if "seeds" in st else ""
+    return f"grid study {spec}{' --quick' if quick else ''}{seeds} --out {study_dir.name}"
+
+
+def _study_limit(study_dir: Path, rows: list[dict[str, str]], base: str) -> float | None:
+    """The interaction limit of the study's runs: an experiment's scenario.json, else the base scenario's."""
+    from grid.study.design import EXPERIMENTS_DIR
+
+    for r in rows:
+        try:
+            sc = json.loads((study_dir / EXPERIMENTS_DIR / r["experiment"] / "scenario.json").read_text())
+            return float(sc["coordination"]["interaction_limit_k"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    try:
+        from grid.protocol.scenario import load_scenario
+
+        return load_scenario(base).coordination.interaction_limit_k
+    except Exception:  # noqa: BLE001 - a base that no longer loads: the sentence goes without the limit
+        return None
+
+
 def study_context(study_dir: Path, out: Path) -> dict[str, Any]:
     from grid.study.report import summary_lines
 
     summary = _json(study_dir / "summary.json")
     rows = _rows(study_dir / "study.csv")
     levers = list(summary.get("levers", []))
-    limit = None
-    try:
-        from grid.protocol.scenario import load_scenario
-
-        limit = load_scenario(summary.get("base", "default")).coordination.interaction_limit_k
-    except Exception:  # noqa: BLE001 - a base scenario that no longer loads: the sentence goes without the limit
-        limit = None
+    limit = _study_limit(study_dir, rows, str(summary.get("base", "default")))
     name = summary.get("study", study_dir.name)
     return {
         "kind": "study",
@@ -531,7 +562,7 @@ def study_context(study_dir: Path, out: Path) -> dict[str, Any]:
         "run_id": name,
         "date": _date(study_dir / "summary.json"),
         "commit": _commit(),
-        "commands": [f"grid study {name} --out {study_dir.name}", f"grid report {study_dir.name} --out {out.name}"],
+        "commands": [_study_command(study_dir), f"grid report {study_dir.name} --out {out.name}"],
         "area": None,
         "answer": " ".join(_study_sentences(rows, levers, limit)) or "",
         "seeds": summary.get("seeds"),
