@@ -412,7 +412,8 @@ class PermitAuthority:
         last = "no site tried"
         outside_plot = too_close = 0
         for t, (w, c) in enumerate(candidates, start=1):
-            if not named and not (inside(w, box) and inside(c, box)):
+            plot = self.index[aid]
+            if not named and not (inside(w, box) and inside(c, box) and plot.in_plot(w) and plot.in_plot(c)):
                 outside_plot += 1
                 continue
             ok, why = check_site(self.wells, w, c, radius, f, f)

@@ -174,3 +174,31 @@ def test_a_study_on_the_area_finds_it_from_the_experiments_folders():
     assert study.buildings == 25
     area = Path(study.base_raw["buildings"]["area"])
     assert area.is_absolute() and area == EXAMPLE
+
+
+def test_the_predicted_rule_also_keeps_sites_inside_the_plot_polygon(monkeypatch):
+    import dataclasses
+
+    from coordinator.permits import PermitAuthority
+    from grid.protocol import messages as m
+
+    sc = load_scenario(EXAMPLE_SCENARIO)
+    sc = dataclasses.replace(sc, buildings=sc.buildings.model_copy(update={"permit_rule": "predicted"}))
+    site = sc.site("B01")
+    x0, x1, y0, y1 = site.plot_m
+    grid = [(x0 + (x1 - x0) * i / 20, y0 + (y1 - y0) * j / 20) for i in range(21) for j in range(21)]
+    outside = [p for p in grid if not site.in_plot(p)]
+    inside = [p for p in grid if site.in_plot(p)]
+    assert outside and inside  # an irregular plot: its box holds points outside it
+    # one site with its cold well in the plot's box but outside the polygon, one inside
+    w_in = max(inside, key=lambda p: math.dist(p, outside[0]))  # far enough from its cold well to pass screening
+    far = max(inside, key=lambda p: math.dist(p, w_in))
+    cands = [(w_in, outside[0]), (w_in, far)]
+    sent: list[m.PermitCheck] = []
+    pa = PermitAuthority(sc, check=lambda msg: sent.append(msg))
+    monkeypatch.setattr(pa, "_candidates", lambda *a: cands)
+    env = dict(sender="coordinator", run_id="t", period=0, sim_time_h=0.0)
+    req = m.PermitRequest(**{**env, "sender": "B01"}, agent_id="B01", request_no=0, design_volume_m3=1e5)
+    pa.decide(req, env)
+    checked = [tuple((w.x_m, w.y_m) for w in msg.candidates) for msg in sent]
+    assert checked == [(w_in, far)]

@@ -50,3 +50,17 @@ def test_the_request_check_sees_a_request(tmp_path):
     page = browser.render(page_file.as_uri(), "document.body.textContent")
     assert "control" in page.value
     assert [u for u in page.requests if not u.startswith(LOCAL)] == ["http://127.0.0.1:9/x.png"]
+
+
+@pytest.mark.processes
+def test_the_report_of_a_real_run_renders_in_chromium(tmp_path, smoke_run_once):
+    """`grid run smoke` (3 buildings, 8 weeks, real processes) and its report in the browser."""
+    assert smoke_run_once.rc == 0, smoke_run_once.stdout[-3000:]
+    report = write_report(smoke_run_once.out, tmp_path / "smoke.html")
+    page = browser.render(report.resolve().as_uri(), PROBE)
+    dom = json.loads(page.value)
+    sites = json.loads((smoke_run_once.out / "scenario.json").read_text())["sites"]
+    assert not browser.is_blank(page.png)
+    assert dom["kpiRows"] >= 10 and dom["map"] and dom["wells"] == 2 * len(sites)
+    assert dom["buildings"] == [s["building_id"] for s in sites]
+    assert [u for u in page.requests if not u.startswith(LOCAL)] == []
