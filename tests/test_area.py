@@ -202,3 +202,13 @@ def test_the_predicted_rule_also_keeps_sites_inside_the_plot_polygon(monkeypatch
     pa.decide(req, env)
     checked = [tuple((w.x_m, w.y_m) for w in msg.candidates) for msg in sent]
     assert checked == [(w_in, far)]
+
+
+def test_the_viewer_draws_the_plot_polygons():
+    from grid.viewer.layout import RunLayout
+
+    sc = load_scenario(EXAMPLE_SCENARIO)
+    layout = RunLayout.from_scenario(json.loads(json.dumps(sc.to_dict())))
+    rings = dict(layout.plot_rings_m)
+    assert len(layout.plots_m) == 25 and set(rings) == set(sc.building_ids)
+    assert rings["B01"] == sc.site("B01").plot_ring_m

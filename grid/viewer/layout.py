@@ -49,6 +49,8 @@ class RunLayout:
     same_kind_factor: float | None = None
     design_radius_m: float | None = None
     plots_m: tuple[tuple[str, tuple[float, float, float, float]], ...] = ()
+    #: a GeoJSON area's plot polygons (``sites[].plot_ring_m``), drawn instead of their boxes
+    plot_rings_m: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = ()
 
     @classmethod
     def from_scenario(cls, scenario: dict[str, Any]) -> RunLayout:
@@ -81,7 +83,7 @@ class RunLayout:
             c_aq = physics.aquifer_heat_capacity_j_per_m3_k(porosity, rho_s, c_s)
             if c_aq > 0:
                 radius = physics.thermal_radius_m(volume, thickness, c_aq)
-        plots = []
+        plots, rings = [], []
         for site in scenario.get("sites") or []:
             box = site.get("plot_m") if isinstance(site, dict) else None
             if box is None:
@@ -91,11 +93,18 @@ class RunLayout:
             except (TypeError, ValueError):
                 continue
             plots.append((str(site.get("building_id", "")), (x0, x1, y0, y1)))
+            try:
+                ring = tuple((float(x), float(y)) for x, y in site.get("plot_ring_m") or ())
+            except (TypeError, ValueError):
+                ring = ()
+            if len(ring) >= 3:
+                rings.append((str(site.get("building_id", "")), ring))
         return cls(
             spacing_factor=d if d is not None and d > 0 else None,
             same_kind_factor=d_same if d_same is not None and d_same > 0 else None,
             design_radius_m=radius or None,
             plots_m=tuple(plots),
+            plot_rings_m=tuple(rings),
         )
 
     @classmethod

@@ -524,8 +524,10 @@ class GridViews:
         """The buildings' plots as light rectangles (static: plots do not change during a run)."""
         rr = self.rr
         strips, labels = [], []
+        rings = dict(self.layout.plot_rings_m)  # a GeoJSON area's polygons instead of their boxes
         for bid, (x0, x1, y0, y1) in self.layout.plots_m:
-            strips.append([(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
+            ring = rings.get(bid)
+            strips.append([*ring, ring[0]] if ring else [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
             labels.append(bid)
         self.rec.log(
             "aquifer/map/plots",
