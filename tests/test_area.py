@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -212,3 +213,15 @@ def test_the_viewer_draws_the_plot_polygons():
     rings = dict(layout.plot_rings_m)
     assert len(layout.plots_m) == 25 and set(rings) == set(sc.building_ids)
     assert rings["B01"] == sc.site("B01").plot_ring_m
+
+
+def test_a_missing_file_a_layout_and_a_count_that_contradict_the_area(tmp_path):
+    path = _scenario(tmp_path, _doc())
+    path.write_text(path.read_text().replace('area = "area.geojson"', 'area = "nowhere.geojson"'))
+    with pytest.raises(ConfigError, match="nowhere.geojson': an existing GeoJSON file"):
+        load_scenario(path)
+    for extra, key in (('layout = "random"', "buildings.layout = 'random'"), ("count = 3", "buildings.count = 3")):
+        path = _scenario(tmp_path, _doc())
+        path.write_text(path.read_text() + extra + "\n")
+        with pytest.raises(ConfigError, match=re.escape(key)):
+            load_scenario(path)

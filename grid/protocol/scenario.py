@@ -735,15 +735,15 @@ class ScenarioFile(_Table):
             )
         if self.weather.source == "csv" and not self.weather.csv_file:
             raise _invalid("weather.csv_file", "", 'a CSV file with weather.source = "csv"')
+        if b.area and b.layout != "plots":
+            raise _invalid(
+                "buildings.layout", b.layout, '"plots" with buildings.area (the area gives each building its plot)'
+            )
         if self.adoption.enabled and b.layout != "plots":
             raise _invalid(
                 "adoption.enabled",
                 True,
                 'false unless buildings.layout = "plots" (pre-placed doublets exist from the start)',
-            )
-        if b.area and b.layout != "plots":
-            raise _invalid(
-                "buildings.layout", b.layout, '"plots" with buildings.area (the area gives each building its plot)'
             )
         if b.layout == "plots" and not self.adoption.enabled and not b.area:
             raise _invalid(
