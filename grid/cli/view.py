@@ -23,6 +23,7 @@ import tempfile
 import time
 import urllib.parse
 from pathlib import Path
+from typing import Any
 
 from grid.errors import ConfigError, GridError
 
@@ -53,6 +54,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_view)
 
 
+def _replay() -> Any:
+    """The replay module (MCAP log into Rerun), imported when a command runs: rerun is heavy."""
+    from grid.record import replay
+
+    return replay
+
+
 def _free_port(host: str) -> int:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
@@ -70,8 +78,9 @@ def _answers(host: str, port: int) -> bool:
 
 def recording_of(run_dir: Path) -> Path:
     """The run's ``replay.rrd``, built from its MCAP log when missing or older than the log."""
-    from grid.record import mcap_reader, replay
+    from grid.record import mcap_reader
 
+    replay = _replay()
     rrd = run_dir / "replay.rrd"
     segs = []
     try:
@@ -97,9 +106,7 @@ def _view(args: argparse.Namespace) -> int:
     if not run_dir.is_dir():
         raise ConfigError("RUN_DIR", str(run_dir), "a grid run output folder")
     if not args.web:
-        from grid.record import replay
-
-        played = replay.replay_to_rerun(run_dir, None, spawn=True)
+        played = _replay().replay_to_rerun(run_dir, None, spawn=True)
         print(f"sent {played.messages} messages of run {played.run_id or '?'} to the Rerun viewer")
         return 0
     try:
@@ -169,11 +176,9 @@ def server_executable() -> str | None:
     """
     import importlib.util
 
-    from grid.record.replay import rerun_executable
-
     spec = importlib.util.find_spec("rerun_cli")
     if spec is not None and spec.origin:
         binary = Path(spec.origin).parent / "rerun"
         if binary.is_file() and os.access(binary, os.X_OK):
             return str(binary)
-    return rerun_executable()
+    return _replay().rerun_executable()

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,7 +35,6 @@ from grid.errors import ConfigError
 
 if TYPE_CHECKING:
     from grid.protocol.area import Area
-    from grid.protocol.scenario import AquiferSection, BuildingSite, BuildingsSection, ScenarioFile
 
 #: the shipped scenario whose values a scenario on an area starts from
 DEFAULT_CITY = "default"
@@ -75,8 +75,7 @@ def with_default_city(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _scale(rng: np.random.Generator, heat: float | None, file: ScenarioFile, label: str) -> float:
-    d = file.demand
+def _scale(rng: np.random.Generator, heat: float | None, d: Any, label: str) -> float:
     drawn = float(rng.uniform(d.scale_min, d.scale_max))  # drawn always: one stream whatever the file gives
     if heat is None:
         return round(drawn, 4)
@@ -94,23 +93,45 @@ def _scale(rng: np.random.Generator, heat: float | None, file: ScenarioFile, lab
     return round(scale, 4)
 
 
-def area_sites(
-    data: dict[str, Any], file: ScenarioFile, buildings: BuildingsSection, base: Path
-) -> tuple[Area, BuildingsSection, AquiferSection, list[BuildingSite]]:
-    """The area of ``buildings.area`` (relative to ``base``) and the scenario's sites, buildings and aquifer on it."""
+@dataclass(frozen=True)
+class AreaLayout:
+    """What a scenario takes from its area: the buildings' count, the [aquifer] values, one site per building.
+
+    ``sites`` are the keyword arguments of :class:`grid.protocol.scenario.BuildingSite` but ``index``
+    and ``seed`` (this module does not import the scenario module: it is imported by it).
+    """
+
+    area: Area
+    count: int
+    aquifer_update: dict[str, float]
+    sites: list[dict[str, Any]]
+
+
+def area_layout(
+    data: dict[str, Any],
+    seed: int,
+    demand: Any,
+    aquifer: Any,
+    buildings: Any,
+    base: Path,
+    building_types: tuple[str, ...],
+) -> AreaLayout:
+    """The area of ``buildings.area`` (relative to ``base``) as the scenario's sites, count and aquifer.
+
+    ``data``: the scenario file as written (a key it sets that the area gives too is an error);
+    ``demand``, ``aquifer``, ``buildings``: its validated sections.
+    """
     from grid.protocol.area import load_area
-    from grid.protocol.scenario import BUILDING_TYPES, BuildingSite, _building_seed, _check_spacing
 
     path = Path(buildings.area)
     if not path.is_absolute():
         path = (base / path).resolve()
-    a = file.aquifer
     area = load_area(
         path,
         epsg=buildings.area_epsg,
         margin_m=buildings.margin_m,
-        cell_size_m=a.cell_size_m,
-        building_types=BUILDING_TYPES,
+        cell_size_m=aquifer.cell_size_m,
+        building_types=building_types,
     )
     raw_b = data.get("buildings", {})
     count = len(area.buildings)
@@ -129,13 +150,12 @@ def area_sites(
         if k in raw_a:
             what = "its extent" if k == "size_m" else f"the aquifer feature's {AREA_AQUIFER_KEYS[k]}"
             raise ConfigError(f"aquifer.{k}", raw_a[k], f"unset with buildings.area (the area gives {what})")
-    aquifer = a.model_copy(update=update)
     wells: dict[str, dict[str, Any]] = {}
     for w in area.wells:
         wells.setdefault(w.building_id, {})[w.kind] = w
-    rng = np.random.default_rng(np.random.SeedSequence([file.seed, 0xB10C]))
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB10C]))
     sites = []
-    for i, ab in enumerate(area.buildings):
+    for ab in area.buildings:
         ring = area.plots.get(ab.id)
         box = None
         if ring is not None:
@@ -144,18 +164,15 @@ def area_sites(
         own = wells.get(ab.id, {})
         warm, cold = own.get("warm"), own.get("cold")
         sites.append(
-            BuildingSite(
+            dict(
                 building_id=ab.id,
-                index=i,
                 warm_xy_m=warm.xy_m if warm else None,
                 cold_xy_m=cold.xy_m if cold else None,
-                demand_scale=_scale(rng, ab.annual_heat_gj, file, f"buildings.area: building {ab.id!r}"),
-                seed=_building_seed(file.seed, i),
+                demand_scale=_scale(rng, ab.annual_heat_gj, demand, f"buildings.area: building {ab.id!r}"),
                 plot_m=box,
                 plot_ring_m=ring,
                 building_type=ab.type,
                 existing_volume_m3=(warm.volume_m3, cold.volume_m3) if warm and cold else (0.0, 0.0),
             )
         )
-    _check_spacing(sites, a.cell_size_m)
-    return area, buildings.model_copy(update={"count": count}), aquifer, sites
+    return AreaLayout(area, count, update, sites)

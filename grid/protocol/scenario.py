@@ -1167,10 +1167,14 @@ def parse_scenario(data: dict[str, Any], base: Path | None = None) -> Scenario:
     buildings = BuildingsSection(**file.buildings.model_dump(exclude={"site"}))
     area = None
     if buildings.area:
-        from grid.protocol.area_scenario import area_sites
+        from grid.protocol.area_scenario import area_layout
 
-        area, buildings, aquifer, sites = area_sites(data, file, buildings, base or Path.cwd())
-        file = file.model_copy(update={"aquifer": aquifer})
+        lay = area_layout(data, file.seed, file.demand, file.aquifer, buildings, base or Path.cwd(), BUILDING_TYPES)
+        area = lay.area
+        buildings = buildings.model_copy(update={"count": lay.count})
+        file = file.model_copy(update={"aquifer": file.aquifer.model_copy(update=lay.aquifer_update)})
+        sites = [BuildingSite(index=i, seed=_building_seed(file.seed, i), **s) for i, s in enumerate(lay.sites)]
+        _check_spacing(sites, file.aquifer.cell_size_m)
     else:
         sites = _sites(file.seed, buildings, file.demand, file.aquifer, file.buildings.site)
     return Scenario(
