@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike
 from agents.ates_model import AtesParams
 from grid import physics
 
-__all__ = ["PayBackInputs", "yearly_saving_eur", "payback_years", "wants_doublet"]
+__all__ = ["PayBackInputs", "expected_season_volumes_m3", "yearly_saving_eur", "payback_years", "wants_doublet"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,36 @@ def yearly_saving_eur(
     pump_gj = params.eta_p_kwh_per_m3_m * params.screen_length_m * pumped_m3 / physics.KWH_PER_GJ
     ates = (heat_served / alpha / (params.cop - 1.0) + pump_gj) * x.electricity_price_eur_per_gj
     return conventional - ates
+
+
+def expected_season_volumes_m3(
+    demand_year_gj: ArrayLike,
+    doublets: int,
+    params: AtesParams,
+    year_limit_m3: float,
+    nominal_delta_t_k: float,
+) -> tuple[float, float]:
+    """What each of ``doublets`` doublets is expected to move in a year: (storage season, cold -> warm
+    for the cold served; recovery season, warm -> cold for the heat served) [m³].
+
+    The same served energies as :func:`yearly_saving_eur` (each week at most the doublets' peak
+    flow, the year at most ``year_limit_m3`` per doublet and season), turned into volumes at the
+    nominal temperature difference: the heat pump takes 1 / alpha of the heat from the ground.
+    A heat-dominated building's recovery volume exceeds its storage volume; the permit check
+    (rule "predicted") carries the field forward with these instead of the symmetric design volume.
+    """
+    d = np.asarray(demand_year_gj, dtype=float)
+    if doublets <= 0 or d.size == 0:
+        return 0.0, 0.0
+    heat, cold = np.maximum(d, 0.0), np.maximum(-d, 0.0)
+    ground_per_m3 = physics.WATER_HEAT_CAPACITY_J_PER_M3_K * nominal_delta_t_k / physics.J_PER_GJ
+    season_gj = doublets * year_limit_m3 * ground_per_m3
+    week_gj = doublets * params.u_max_m3_per_h * params.tau_h * ground_per_m3
+    alpha = params.alpha
+    heat_served = min(float(np.minimum(heat, alpha * week_gj).sum()), alpha * season_gj)
+    cold_served = min(float(np.minimum(cold, week_gj).sum()), season_gj)
+    per = doublets * ground_per_m3
+    return cold_served / per, heat_served / alpha / per
 
 
 def payback_years(

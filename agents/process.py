@@ -659,7 +659,7 @@ class BuildingAgent:
             self.pending_request = None
         if k < ad.first_period or k < self.next_request_period or len(self.doublets) >= ad.max_doublets:
             return
-        from agents.adoption import PayBackInputs, payback_years, wants_doublet
+        from agents.adoption import PayBackInputs, expected_season_volumes_m3, payback_years, wants_doublet
 
         b, g = self.sc.buildings, self.sc.ghg
         warm_c, cold_c, _ = self.temps
@@ -691,8 +691,20 @@ class BuildingAgent:
             expand_backup_share=ad.expand_backup_share,
             has_doublets=bool(self.doublets),
         ):
+            storage_m3, recovery_m3 = expected_season_volumes_m3(
+                year,
+                len(self.doublets) + 1,
+                self.base_params,
+                physics.yearly_volume_limit_m3(b.design_volume_m3, b.design_volume_tolerance),
+                warm_c - cold_c,
+            )
             req = m.PermitRequest(
-                **self._env(k), agent_id=self.id, request_no=self.request_no, design_volume_m3=b.design_volume_m3
+                **self._env(k),
+                agent_id=self.id,
+                request_no=self.request_no,
+                design_volume_m3=b.design_volume_m3,
+                storage_volume_m3=round(storage_m3, 1),
+                recovery_volume_m3=round(recovery_m3, 1),
             )
             self.pending_request = (self.request_no, k)
             self.request_no += 1

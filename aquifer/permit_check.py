@@ -16,7 +16,12 @@ year the warm wells inject at ``aquifer.warm_injection_temp_c`` and the cold
 wells extract, the second half the reverse at ``aquifer.cold_injection_temp_c``;
 each well at the flow that moves its design volume in one season
 (Q = V / (26 x 168 h) for weeks). A well pumps from the step in which it is
-built (``active_from_period``).
+built (``active_from_period``). Where the permit request said what its
+building's doublets are expected to move in each season (``storage_volume_m3``,
+``recovery_volume_m3``, from the building's own demand year), the seasons move
+those volumes instead: a heat-dominated building gives its cold well more water
+in winter than it takes back in summer, and the cold plume grows from year to
+year, which the symmetric design schedule cannot show.
 
 Method (:func:`predict_disturbance`). It starts from the model's source-
 attributed field and steps it with the model's flow solver and transport
@@ -91,6 +96,15 @@ class DesignWell:
     volume_m3: float
     active_from_period: int = 0
     candidate: bool = False
+    #: what its doublet moves in the storage season (cold -> warm) and in the recovery season
+    #: (warm -> cold) of each year [m³]; None: ``volume_m3`` (the symmetric design schedule)
+    storage_volume_m3: float | None = None
+    recovery_volume_m3: float | None = None
+
+    def season_volume_m3(self, sign: int) -> float:
+        """What the doublet moves in a storage (``sign`` +1) or recovery (-1) season [m³]."""
+        v = self.storage_volume_m3 if sign > 0 else self.recovery_volume_m3
+        return self.volume_m3 if v is None else v
 
 
 @dataclass(frozen=True)
@@ -243,6 +257,10 @@ def predict_disturbance(
             raise ConfigError(f"wells[{w.well_id}].kind", w.kind, "one of warm, cold")
         if not (math.isfinite(w.volume_m3) and w.volume_m3 > 0):
             raise ConfigError(f"wells[{w.well_id}].volume_m3", w.volume_m3, "a finite number > 0")
+        for name in ("storage_volume_m3", "recovery_volume_m3"):
+            v = getattr(w, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"wells[{w.well_id}].{name}", v, "None or a finite number >= 0")
     geom, spec = snap.geom, snap.spec
     amb = spec.properties.ambient_temp_c
     placed: list[tuple[np.ndarray, np.ndarray]] = []
@@ -301,7 +319,7 @@ def predict_disturbance(
         q_h = []
         for w in wells:
             built = w.active_from_period <= step.end_period
-            q = w.volume_m3 / (step.season_periods * period_h) if built else 0.0
+            q = w.season_volume_m3(step.sign) / (step.season_periods * period_h) if built else 0.0
             q_h.append(q * step.sign * (1 if w.kind == "warm" else -1))
         q_cell, sink = well_terms(geom.n, placed, [q * HOURS_PER_DAY for q in q_h])
         src = np.zeros((geom.n, ncol))

@@ -423,13 +423,23 @@ class AquiferService:
                 with self._model_lock:
                     snap = FieldSnapshot.of(self.model, flow_solver=self._check_flow)
                     first = int(self.model.period)  # the periods stepped so far: the next one's index
+                cand_ids = {c.well_id for c in req.candidates}
                 wells = [
-                    DesignWell(w.well_id, w.building_id, w.kind, w.x_m, w.y_m, w.volume_m3, w.active_from_period)
-                    for w in req.wells
-                    if w.well_id not in {c.well_id for c in req.candidates}
-                ] + [
-                    DesignWell(w.well_id, w.building_id, w.kind, w.x_m, w.y_m, w.volume_m3, w.active_from_period, True)
-                    for w in req.candidates
+                    DesignWell(
+                        w.well_id,
+                        w.building_id,
+                        w.kind,
+                        w.x_m,
+                        w.y_m,
+                        w.volume_m3,
+                        w.active_from_period,
+                        candidate,
+                        w.storage_volume_m3,
+                        w.recovery_volume_m3,
+                    )
+                    for ws, candidate in ((req.wells, False), (req.candidates, True))
+                    for w in ws
+                    if candidate or w.well_id not in cand_ids
                 ]
                 ppy = periods_per_year(self.sc.period_h)
                 schedule = design_schedule(

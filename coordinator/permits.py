@@ -39,7 +39,12 @@ the aquifer's forecast instead of the spacing circles:
   first :data:`PREDICTED_MAX_CHECKS` are sent one by one to the aquifer as a
   ``PermitCheck`` (the ``check`` function: a query on ``aquifer/permit_check``
   in the running system, a stub in tests), with every permitted well and its
-  design volume;
+  design volume, and each building's expected season volumes where its
+  request gave them (``storage_volume_m3`` / ``recovery_volume_m3``: what each
+  of its doublets moves for cooling and for heating in a year, from its own
+  demand, clipped to the permit's yearly volume; the latest request of a
+  building sets them for all its doublets, which share its flow; pre-placed
+  doublets keep the symmetric design schedule);
 * the first site at which no well is predicted above
   ``coordination.interaction_limit_k`` over :data:`PREDICTION_YEARS` years is
   granted. A well counts when it is one of the candidate's, or when the
@@ -61,6 +66,7 @@ under the spacing rule, whatever ``permit_rule`` says).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -69,6 +75,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import BuildingSite, Scenario
 
@@ -105,6 +112,9 @@ class PlacedWell:
     active_from: int = 0
     #: the yearly volume its permit grants [m³ per storage year] (the volume of ``radius_m``)
     volume_m3: float = 0.0
+    #: what its doublet is expected to move in the storage / recovery season [m³]; None: ``volume_m3``
+    storage_volume_m3: float | None = None
+    recovery_volume_m3: float | None = None
 
 
 def doublet_well_ids(building_id: str, doublet_no: int) -> tuple[str, str]:
@@ -257,6 +267,10 @@ class PermitAuthority:
                 envelope,
                 0,
             )
+        for name in ("storage_volume_m3", "recovery_volume_m3"):
+            v = getattr(req, name)
+            if v is not None and not (math.isfinite(v) and v >= 0.0):
+                return self._deny(aid, no, "invalid", f"{name} = {v}: allowed None or a number >= 0", envelope, 0)
         n = self.doublets_of(aid)
         if n >= ad.max_doublets:
             return self._deny(
@@ -323,8 +337,17 @@ class PermitAuthority:
         aid, vol = req.agent_id, req.design_volume_m3
         warm_id, cold_id = doublet_well_ids(aid, self.doublets_of(aid) + 1)
         start = k + 1 + self.scenario.adoption.construction_delay_periods
+        store, recover = self.expected_volumes_m3(req)
         self.wells.append(PlacedWell(warm_id, aid, "warm", w[0], w[1], radius, start, vol))
         self.wells.append(PlacedWell(cold_id, aid, "cold", c[0], c[1], radius, start, vol))
+        if req.storage_volume_m3 is not None or req.recovery_volume_m3 is not None:
+            # the building's doublets share its flow: the latest expectation holds for all of them
+            self.wells = [
+                dataclasses.replace(x, storage_volume_m3=store, recovery_volume_m3=recover)
+                if x.building_id == aid
+                else x
+                for x in self.wells
+            ]
         self.granted += 1
         return m.PermitReply(
             **envelope,
@@ -339,6 +362,14 @@ class PermitAuthority:
             design_volume_m3=vol,
             active_from_period=start,
             sites_tried=tried,
+        )
+
+    def expected_volumes_m3(self, req: m.PermitRequest) -> tuple[float | None, float | None]:
+        """The request's expected (storage, recovery) season volumes of each doublet, clipped to the
+        permit's yearly volume (the MPC keeps a well within it); None where the request gave none."""
+        limit = physics.yearly_volume_limit_m3(req.design_volume_m3, self.scenario.buildings.design_volume_tolerance)
+        return tuple(  # type: ignore[return-value]
+            None if v is None else min(float(v), limit) for v in (req.storage_volume_m3, req.recovery_volume_m3)
         )
 
     def clearance(self, building_id: str, w: tuple[float, float], c: tuple[float, float], radius: float) -> float:
@@ -364,24 +395,39 @@ class PermitAuthority:
             (warm_id, "warm", w),
             (cold_id, "cold", c),
         )
+        store, recover = self.expected_volumes_m3(req)
+        expects = store is not None or recover is not None
         cands = [
             m.PermitWell(
-                well_id=i, building_id=aid, kind=kind, x_m=xy[0], y_m=xy[1], volume_m3=vol, active_from_period=start
+                well_id=i,
+                building_id=aid,
+                kind=kind,
+                x_m=xy[0],
+                y_m=xy[1],
+                volume_m3=vol,
+                active_from_period=start,
+                storage_volume_m3=store,
+                recovery_volume_m3=recover,
             )
             for i, kind, xy in doublet
         ]
-        wells = [
-            m.PermitWell(
-                well_id=x.well_id,
-                building_id=x.building_id,
-                kind=x.kind,  # type: ignore[arg-type]
-                x_m=x.x_m,
-                y_m=x.y_m,
-                volume_m3=x.volume_m3 if x.volume_m3 > 0 else default_v,
-                active_from_period=x.active_from,
+        wells = []
+        for x in self.wells:
+            # the asking building's doublets will share its flow with the new one
+            mine = expects and x.building_id == aid
+            wells.append(
+                m.PermitWell(
+                    well_id=x.well_id,
+                    building_id=x.building_id,
+                    kind=x.kind,  # type: ignore[arg-type]
+                    x_m=x.x_m,
+                    y_m=x.y_m,
+                    volume_m3=x.volume_m3 if x.volume_m3 > 0 else default_v,
+                    active_from_period=x.active_from,
+                    storage_volume_m3=store if mine else x.storage_volume_m3,
+                    recovery_volume_m3=recover if mine else x.recovery_volume_m3,
+                )
             )
-            for x in self.wells
-        ]
         return m.PermitCheck(
             **envelope,
             agent_id=aid,

@@ -5,6 +5,7 @@ between the coordinator and the aquifer over the in-process bus (no processes)."
 from __future__ import annotations
 
 import copy
+import dataclasses
 import tomllib
 
 import numpy as np
@@ -111,6 +112,30 @@ def test_a_site_next_to_a_neighbours_opposite_well_is_over_the_limit_a_far_one_i
     assert (model.period, [w.well_id for w in model.wells]) == before[2:]
 
 
+def test_a_heat_dominated_neighbour_is_predicted_to_harm_more_than_its_design_schedule_says():
+    """b takes back in summer a seventh of what it gives its cold well in winter (an apartment
+    block's year: 15 000 against 110 000 m³): its cold plume grows year on year, and a's warm well
+    130 m away sees more than on the symmetric design schedule (measured 0.76 against 0.20 K)."""
+    model, design = neighbour_model()
+
+    def b(storage=None, recovery=None):
+        return [
+            dataclasses.replace(w, storage_volume_m3=storage, recovery_volume_m3=recovery)
+            for w in candidate((300.0, 630.0), (300.0, 830.0))
+        ]
+
+    symmetric = check(model, design + b())
+    heat_dominated = check(model, design + b(15_000.0, 110_000.0))
+    at = lambda rep: dict(zip(rep.well_ids, rep.max_disturbance_k))["a-warm"]  # noqa: E731
+    assert at(heat_dominated) > at(symmetric) + 0.1
+    assert at(symmetric) < 0.5 < at(heat_dominated)  # a site the design schedule grants is over the limit
+    # the same volumes in both seasons give the symmetric schedule's answer
+    same = check(model, design + b(V, V))
+    assert at(same) == pytest.approx(at(symmetric), abs=1e-9)
+    with pytest.raises(ConfigError, match="recovery_volume_m3"):
+        check(model, design + b(V, float("nan")))
+
+
 def test_coarse_steps_stay_close_to_weekly_steps():
     """4-week steps against 1-week steps, candidate cold well 100 m from the neighbour's warm well
     (near the limit): measured 0.48 against 0.42 K (docs/city.md); the test allows 0.1 K."""
@@ -180,6 +205,38 @@ def test_the_authority_grants_under_the_limit_and_denies_naming_the_harmed_well(
     granted = pa.decide(request("b01", 1, warm=(500.0, 900.0), cold=(800.0, 800.0)), ENV)
     assert granted.granted and granted.warm_well_id == "b01-warm" and pa.granted == 1
     assert {w.well_id for w in pa.wells} >= {"b01-warm", "b01-cold"}
+
+
+def test_the_requests_expected_volumes_reach_the_check_clipped_and_for_all_the_buildings_doublets():
+    sc = predicted_city()
+    sent: list[m.PermitCheck] = []
+
+    def stub(req: m.PermitCheck) -> m.PermitCheckReply:
+        sent.append(req)
+        return reply_for(req, {w.well_id: (0.1, 0.1) for w in req.candidates})
+
+    pa = PermitAuthority(sc, check=stub)
+    pa.wells.append(PlacedWell("b02-warm", "b02", "warm", 500.0, 500.0, radius_m=50.9, volume_m3=V))
+    limit = V * (1.0 + sc.buildings.design_volume_tolerance)
+    first = request("b01", 0, warm=(200.0, 800.0), cold=(200.0, 600.0)).model_copy(
+        update=dict(storage_volume_m3=20_000.0, recovery_volume_m3=5 * V)
+    )
+    assert pa.decide(first, ENV).granted
+    assert {(w.storage_volume_m3, w.recovery_volume_m3) for w in sent[-1].candidates} == {(20_000.0, limit)}
+    assert [w.storage_volume_m3 for w in sent[-1].wells] == [None]  # b02 gave no expectation
+    # a second doublet's request sets the expectation of both of b01's doublets (they share its flow)
+    second = request("b01", 1, warm=(800.0, 800.0), cold=(800.0, 600.0)).model_copy(
+        update=dict(storage_volume_m3=10_000.0, recovery_volume_m3=50_000.0)
+    )
+    assert pa.decide(second, ENV).granted
+    checked = {w.well_id: (w.storage_volume_m3, w.recovery_volume_m3) for w in sent[-1].wells}
+    assert checked["b01-warm"] == checked["b01-cold"] == (10_000.0, 50_000.0)
+    assert {(w.storage_volume_m3, w.recovery_volume_m3) for w in pa.wells if w.building_id == "b01"} == {
+        (10_000.0, 50_000.0)
+    }
+    bad = request("b01", 2).model_copy(update=dict(recovery_volume_m3=float("nan")))
+    rep = pa.decide(bad, ENV)
+    assert not rep.granted and "recovery_volume_m3" in rep.reason and pa.denied_by_reason["invalid"] == 1
 
 
 def test_a_well_over_the_limit_that_the_site_does_not_raise_does_not_block_it():

@@ -384,6 +384,12 @@ class PermitRequest(Message):
     #: sites the building asks for; None: the authority draws K random sites on the building's plot
     warm_xy_m: tuple[float, float] | None = None
     cold_xy_m: tuple[float, float] | None = None
+    #: what each of the building's doublets (the new one included) is expected to move per storage
+    #: year, from the building's own demand: in the storage season (cold -> warm well, for cooling)
+    #: and in the recovery season (warm -> cold well, for heating) [m³]; None: the design volume in
+    #: both (rule "predicted" checks the field with these; checked by the authority, like the volume)
+    storage_volume_m3: Annotated[float, Field(allow_inf_nan=True)] | None = None
+    recovery_volume_m3: Annotated[float, Field(allow_inf_nan=True)] | None = None
 
 
 class PermitReply(Message):
@@ -424,6 +430,10 @@ class PermitWell(BaseModel):
     volume_m3: Annotated[float, Field(gt=0.0, le=1e8)]
     #: first period it pumps
     active_from_period: Annotated[int, Field(ge=0)] = 0
+    #: what its doublet is expected to move in the storage season (cold -> warm) and in the recovery
+    #: season (warm -> cold) of each year [m³]; None: ``volume_m3``
+    storage_volume_m3: Annotated[float, Field(ge=0.0, le=1e8)] | None = None
+    recovery_volume_m3: Annotated[float, Field(ge=0.0, le=1e8)] | None = None
 
 
 class PermitCheck(Message):
