@@ -33,6 +33,7 @@ from agents.ates_model import AtesParams
 from agents.forecast import PERFECT, ForecastSpec, forecast_window, unforeseen_gj
 from agents.mpc import CostWeights, MpcController
 from agents.plant import apply_flow
+from agents.scenario_mpc import ScenarioMpcController
 from agents.step import solve_plan
 from grid.errors import ConfigError, require_finite_array
 
@@ -196,7 +197,7 @@ def run_closed_loop(
     q_s0_gj: float = 0.0,
     horizon: int | None = None,
     weights: CostWeights | None = None,
-    controller: MpcController | None = None,
+    controller: MpcController | ScenarioMpcController | None = None,
     forecast: ForecastSpec = PERFECT,
     climatology_gj=None,
     **controller_kwargs,
@@ -234,6 +235,9 @@ def run_closed_loop(
     for t in range(weeks):
         window = forecast_window(forecast, t, N, actual_gj=d_all, climatology_gj=clim)
         d_t = float(d_all[t])  # the plant serves the actual demand
+        new_period = getattr(controller, "new_period", None)
+        if new_period is not None:  # the scenario MPC draws this period's scenarios (agents.scenario_mpc)
+            new_period(t)
         plan = solve_plan(controller, q, window, label=f"week {t}")
         u, s_h, s_n = float(plan.u_m3_per_h[0]), plan.s_h[0], plan.s_n[0]
         cols["cost"][t] = math.nan if plan.failed else plan.cost

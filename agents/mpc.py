@@ -312,15 +312,17 @@ class _Problem:
             math.sqrt(wt) * term for wt, term in ((weights.c1, gap), (weights.c2, p_hp), (weights.c3, p_s)) if wt > 0
         ]
         squares.append(cp.multiply(self.sqrt_half_rho, b * u) - self.w)  # coupling
-        objective = cp.sum_squares(cp.hstack(squares))
+        #: the objective's two parts, for problems built from several copies (agents.scenario_mpc)
+        self.squares: cp.Expression = cp.hstack(squares)
+        self.linear: cp.Expression | None = None
+        objective = cp.sum_squares(self.squares)
         if weights.c_backup > 0:
             if p.output_model == "flow":
                 # no over-delivery => |gap| = |Q_b| + sign(Q_b) Q_th, linear
-                objective = objective + weights.c_backup * cp.sum(
-                    self.d_pos + self.d_neg + cp.multiply(self.sign, q_th)
-                )
+                self.linear = weights.c_backup * cp.sum(self.d_pos + self.d_neg + cp.multiply(self.sign, q_th))
             else:
-                objective = objective + weights.c_backup * cp.sum(cp.abs(gap))
+                self.linear = weights.c_backup * cp.sum(cp.abs(gap))
+            objective = objective + self.linear
         self.scale2 = scale * scale
         if hasattr(self, "year_mask"):
             self.set_volume_cap(None)
@@ -456,23 +458,13 @@ class MpcController:
             raise ConfigError("volume_cap", volume_cap, "None unless output_model = 'flow'")
         if fixed_modes is None:
             prob = self._miqp
-            self._set_mode_data(prob, d)
         else:
             s_h, s_n = self._check_fixed_modes(fixed_modes, d)
             if self._qp is None:
                 self._qp = _Problem(p, N, self.weights, fixed=True, n_binary=0, year_periods=self.year_periods)
             prob = self._qp
             prob.set_fixed_modes(s_h, s_n)
-        if hasattr(prob, "year_mask"):
-            prob.set_volume_cap(volume_cap)
-        prob.q0.value = q0
-        prob.d.value = d
-        if hasattr(prob, "d_pos"):
-            d_mode = _deadbanded(d, p)
-            prob.d_pos.value = np.maximum(d_mode, 0.0)
-            prob.d_neg.value = np.maximum(-d_mode, 0.0)
-            prob.sign.value = np.sign(d_mode)
-        prob.sqrt_half_rho.value, prob.w.value = coup
+        self._set_parameters(prob, q0, d, coup, volume_cap)
 
         status, solver_status, solver_ms = self._run(prob)
         plan = self._extract(prob, q0, d, status, solver_status, solver_ms)
@@ -489,6 +481,30 @@ class MpcController:
         return export(self._miqp, self.horizon, self.params)
 
     # -- internals --------------------------------------------------------------
+    def _set_parameters(
+        self,
+        prob: _Problem,
+        q0: float,
+        d: np.ndarray,
+        coup: tuple[float, np.ndarray],
+        volume_cap: VolumeCap | None,
+    ) -> None:
+        """One solve's parameter values of ``prob``: state, demand and the mode data from it
+        (MIQP), volume cap, coupling (inputs already checked finite)."""
+        p = self.params
+        if not prob.fixed:
+            self._set_mode_data(prob, d)
+        if hasattr(prob, "year_mask"):
+            prob.set_volume_cap(volume_cap)
+        prob.q0.value = q0
+        prob.d.value = d
+        if hasattr(prob, "d_pos"):
+            d_mode = _deadbanded(d, p)
+            prob.d_pos.value = np.maximum(d_mode, 0.0)
+            prob.d_neg.value = np.maximum(-d_mode, 0.0)
+            prob.sign.value = np.sign(d_mode)
+        prob.sqrt_half_rho.value, prob.w.value = coup
+
     def _coupling_values(self, coupling: CouplingTerms | None) -> tuple[float, np.ndarray]:
         N = self.horizon
         if coupling is None:
@@ -569,8 +585,17 @@ class MpcController:
         return ours, solver_status, solver_ms
 
     def _extract(
-        self, prob: _Problem, q0: float, d: np.ndarray, status: str, solver_status: str, solver_ms: float
+        self,
+        prob: _Problem,
+        q0: float,
+        d: np.ndarray,
+        status: str,
+        solver_status: str,
+        solver_ms: float,
+        total: float | None = None,
     ) -> MpcPlan:
+        """The plan of ``prob``'s solution; ``total``: its objective value when ``prob`` is one
+        part of a larger problem (default: the solved problem's value)."""
         p = self.params
         u = np.asarray(prob.u.value, dtype=float).copy()
         if prob.fixed:
@@ -600,7 +625,8 @@ class MpcController:
         q_th = am.thermal_output(q_s[:-1], u, s_h, s_n, p)
         energy_in = am.aquifer_energy_gj(u, p)
         elec = am.heat_pump_electricity_gj(q_s[:-1], u, s_h, p) + am.pump_electricity_gj(u, p)
-        total = float(prob.problem.value) * prob.scale2
+        if total is None:
+            total = float(prob.problem.value) * prob.scale2
         local = _local_cost(self.weights, d + q_th, q_s[:-1], u, s_h, p)
         return MpcPlan(
             u_m3_per_h=u,

@@ -111,6 +111,10 @@ DELTA_T_STEP_K = 0.5
 #: (3.7 GB of the run's PSS after 23 weeks), while returning to a dropped model
 #: costs one rebuild
 MODEL_CACHE_SIZE = 2
+#: ``mpc.mode = "scenario"``: the scenario draws' stream of the scenario seed (per building, per period)
+SCENARIO_STREAM = 0x5CE7
+#: ... and the forecasts whose residuals fit the error model: those of the last this many periods
+ERROR_MODEL_LOOKBACK_PERIODS = 52
 #: Smallest dT the storage model uses [K] (a B of zero would make the MPC's flow free).
 MIN_MODEL_DELTA_T_K = 1.0
 #: A permit request unanswered this many periods is given up (and may be asked again).
@@ -433,6 +437,12 @@ class BuildingAgent:
         check_injection_temps(a.warm_injection_temp_c, a.cold_injection_temp_c, a.max_injection_temp_c)
         # adoption and permits
         self.rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0xAD07, self.site.index]))
+        #: mpc.mode = "scenario": the seed of the scenario draws (agents.scenario_mpc), from the scenario's
+        #: seed on a stream of its own, so the adoption draws above stay those of a deterministic run
+        self.scenario_seed = int(
+            np.random.SeedSequence([scenario.seed, SCENARIO_STREAM, self.site.index]).generate_state(1)[0]
+        )
+        self._error_model_of: tuple[int, Any] | None = None
         self._begun = -1
         self.request_no = 0
         self.pending_request: tuple[int, int] | None = None  # (request_no, period asked)
@@ -624,13 +634,26 @@ class BuildingAgent:
             from agents.mpc import MpcController
 
             params = self._model_params(n, dt)
-            self._controllers[key] = MpcController(
-                params,
+            kwargs: dict[str, Any] = dict(
                 horizon=self.sc.horizon,
                 mip_gap=self.sc.mpc.mip_gap,
                 time_limit_s=self.sc.mpc.time_limit_s,
                 year_periods=self.year_periods,
             )
+            if self.sc.mpc.mode == "scenario":
+                from agents.scenario_mpc import ScenarioMpcController, ScenarioSpec
+
+                spec = ScenarioSpec.of(self.sc.mpc)
+                self._controllers[key] = ScenarioMpcController(
+                    params,
+                    scenarios=spec.scenarios,
+                    epsilon=spec.epsilon,
+                    beta=spec.beta,
+                    seed=self.scenario_seed,
+                    **kwargs,
+                )
+            else:
+                self._controllers[key] = MpcController(params, **kwargs)
             self.totals["model_rebuilds"] += 1
             while len(self._controllers) > MODEL_CACHE_SIZE:  # drop the least recently used other model
                 old = next(x for x in self._controllers if x != key)
@@ -801,6 +824,7 @@ class BuildingAgent:
             res = conventional_plan(self.q_s_gj, self.sc.horizon, self.base_params.loss_a)
             self.plan = plan_message(res, self._env(k), self.id, rnd, d, self.base_params.loss_a)
             return self.plan
+        self._draw_scenarios(k)
         res = solve_plan(
             self.ctrl,
             self.q_s_gj,
@@ -817,6 +841,19 @@ class BuildingAgent:
             plan = self._with_problem(plan)
         self.plan = plan
         return plan
+
+    def _draw_scenarios(self, k: int) -> None:
+        """The scenario MPC's draws of period k (the same in every round): the error model fitted
+        to the residuals of the building's own forecasts so far (none yet: zero errors)."""
+        new_period = getattr(self.ctrl, "new_period", None)
+        if new_period is None:
+            return
+        from agents.scenario_mpc import ForecastErrorModel, forecast_residuals
+
+        if self._error_model_of is None or self._error_model_of[0] != k:
+            res = forecast_residuals(self.forecast, self.demand, k, ERROR_MODEL_LOOKBACK_PERIODS)
+            self._error_model_of = (k, ForecastErrorModel.fit(res, self.sc.horizon))
+        new_period(k, self._error_model_of[1])
 
     def _with_problem(self, plan: m.Plan) -> m.Plan:
         """The plan with the period's MIQP attached (standard form); unchanged if none can be made."""

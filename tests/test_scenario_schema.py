@@ -181,8 +181,8 @@ def test_ghg_defaults_are_the_accounting_defaults():
         ({"mpc": 3}, "mpc = 3: a table [mpc]"),
         (
             {"mpc": {"horizn": 4}},
-            "mpc.horizn = 4: unknown key; allowed: forecast, forecast_memory_periods, forecast_tau_periods, mip_gap, "
-            "preset, time_limit_s",
+            "mpc.horizn = 4: unknown key; allowed: beta, epsilon, forecast, forecast_memory_periods, "
+            "forecast_tau_periods, mip_gap, mode, preset, scenarios, time_limit_s",
         ),
         (
             {"buildings": {"count": 1, "layout": "explicit", "site": [{"warm_xy_m": [200, 200]}]}},

@@ -49,6 +49,9 @@ MPC_PRESETS = ("paper2016", "physical")
 #: what the MPC plans on: the actual demand, its climatology, or climatology blended with persistence
 #: (agents.forecast.FORECAST_KINDS; a test keeps the two equal)
 FORECAST_KINDS = ("perfect", "climatology", "blend")
+#: how each building's MPC plans: on the forecast alone, or on S demand scenarios drawn from the
+#: forecast's error model with a shared first stage (agents.scenario_mpc; docs/mpc.md)
+MPC_MODES = ("deterministic", "scenario")
 DEMAND_MODELS = ("degree_day", "paper", "standard_profiles")
 #: building types of the standard-profile model (agents.demand.BUILDING_TYPES; a test keeps the two equal)
 BUILDING_TYPES = ("office", "retail", "hotel", "apartments", "services")
@@ -74,6 +77,7 @@ MAX_TEXT_CHARS = 200
 # Literal types built from the tuples above, so the names stay the one list of choices.
 MpcPreset = Literal[MPC_PRESETS]  # type: ignore[valid-type]
 ForecastKind = Literal[FORECAST_KINDS]  # type: ignore[valid-type]
+MpcMode = Literal[MPC_MODES]  # type: ignore[valid-type]
 DemandModel = Literal[DEMAND_MODELS]  # type: ignore[valid-type]
 BuildingTypeName = Literal[BUILDING_TYPES]  # type: ignore[valid-type]
 WeatherSource = Literal[WEATHER_SOURCES]  # type: ignore[valid-type]
@@ -186,6 +190,36 @@ class MpcSection(_Table):
     forecast_memory_periods: int = _int(
         1, 1, 52, "Blend forecast: the anomaly is the mean of the last this many periods' (actual - climatology)"
     )
+    mode: MpcMode = _pick(
+        "deterministic",
+        "How the MPC plans: on the forecast alone, or on mpc.scenarios demand scenarios drawn from the "
+        "forecast's error model, the first period's decisions shared by all (docs/mpc.md)",
+    )
+    scenarios: int = _int(10, 1, 100, 'Scenario MPC: demand scenarios S per solve (mpc.mode = "scenario")')
+    epsilon: float = _num(
+        0.25, 0.0, 0.5, "Scenario MPC: violation level of the first period's demand-dependent bounds", low_open=True
+    )
+    beta: float = _num(
+        0.1,
+        0.0,
+        0.5,
+        "Scenario MPC: confidence parameter; S must reach the scenario approach's sample size for "
+        "epsilon and beta, ceil(ln beta / ln(1 - epsilon)) (docs/mpc.md)",
+        low_open=True,
+    )
+
+    @model_validator(mode="after")
+    def _enough_scenarios(self) -> MpcSection:
+        # Campi & Garatti (2008) with one support constraint: (1 - epsilon)^S <= beta (agents.scenario_mpc)
+        need = math.ceil(math.log(self.beta) / math.log(1.0 - self.epsilon) - 1e-9)
+        if self.mode == "scenario" and self.scenarios < need:
+            raise _invalid(
+                "scenarios",
+                self.scenarios,
+                f"allowed range [{need}, 100] (the scenario approach's sample size for mpc.epsilon = "
+                f"{self.epsilon:g} and mpc.beta = {self.beta:g})",
+            )
+        return self
 
 
 class DemandSection(_Table):
