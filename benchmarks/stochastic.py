@@ -120,8 +120,8 @@ def speed(sc: Scenario, periods: int, S: int, horizon: int = 45) -> dict[str, An
     p = one_doublet(sc)
     det = MpcController(p, horizon, mip_gap=sc.mpc.mip_gap, time_limit_s=sc.mpc.time_limit_s)
     kw = dict(scenarios=S, seed=sc.seed, mip_gap=sc.mpc.mip_gap, time_limit_s=sc.mpc.time_limit_s)
-    scen = ScenarioMpcController(p, horizon, **kw)  # type: ignore[arg-type]
-    binrec = ScenarioMpcController(p, horizon, recourse_binary_steps=p.binary_steps, **kw)  # type: ignore[arg-type]
+    scen = ScenarioMpcController(p, horizon, **kw)
+    binrec = ScenarioMpcController(p, horizon, recourse_binary_steps=p.binary_steps, **kw)
     rows: dict[str, list[tuple[float, float]]] = {"det": [], "scen": [], "binrec": []}
     u0_gap: list[float] = []  # |first move, relaxed recourse - binary recourse| [m3/h]
     q = 0.0
@@ -215,13 +215,13 @@ def closed_loop(name: str, seeds: list[int], periods: int, S: int) -> dict[str, 
             clim = None if spec.perfect else building_climatology(sc, site, periods + N)
             fc = functools.partial(_window, spec, N, actual, clim)
             kw = dict(mip_gap=sc.mpc.mip_gap, time_limit_s=sc.mpc.time_limit_s)
-            det = MpcController(p, N, **kw)  # type: ignore[arg-type]
+            det = MpcController(p, N, **kw)
             # the agent's seed of its scenario draws (agents.process)
             draws = int(np.random.SeedSequence([seed, SCENARIO_STREAM, site.index]).generate_state(1)[0])
-            inner = ScenarioMpcController(p, N, scenarios=S, seed=draws, **kw)  # type: ignore[arg-type]
+            inner = ScenarioMpcController(p, N, scenarios=S, seed=draws, **kw)
             scen = OnlineErrors(inner, fc, actual)
             for mode, ctrl in (("deterministic", det), ("scenario", scen)):
-                r = run_closed_loop(p, actual, periods, controller=ctrl, forecast=spec, climatology_gj=clim)  # type: ignore[arg-type]
+                r = run_closed_loop(p, actual, periods, controller=ctrl, forecast=spec, climatology_gj=clim)
                 fig = figures(r, p, sc)
                 acc = tot.setdefault(mode, {})
                 for k, v in fig.items():
