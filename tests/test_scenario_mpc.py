@@ -289,3 +289,26 @@ def test_scenario_agents_coordinate_with_admm_to_a_binding_limit():
     for a in agents:  # each plan: the shared first stage and the scenarios' mean after it
         assert a.ctrl.last is not None
         assert len(a.ctrl.last.plans) == 3
+
+
+def test_the_scenario_files_sample_size_is_the_controllers():
+    raw = tomllib.loads(scenario_path("smoke").read_text())
+    for eps in (0.01, 0.05, 0.1, 0.2, 0.25, 0.3, 0.5):
+        for beta in (1e-3, 0.01, 0.05, 0.1, 0.5):
+            need = sample_size(eps, beta)
+            if need > 100:
+                continue
+            raw["mpc"] = dict(raw["mpc"], mode="scenario", scenarios=need, epsilon=eps, beta=beta)
+            assert parse_scenario(raw).mpc.scenarios == need
+            if need > 1:
+                raw["mpc"]["scenarios"] = need - 1
+                with pytest.raises(ConfigError, match=f"allowed range \\[{need}, 100\\]"):
+                    parse_scenario(raw)
+
+
+def test_a_scenario_file_refuses_the_scenario_mode_with_the_paper_preset():
+    raw = tomllib.loads(scenario_path("smoke").read_text())
+    raw["mpc"] = dict(raw["mpc"], mode="scenario", preset="paper2016")
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(raw)
+    assert str(err.value).startswith("mpc.mode = 'scenario': 'deterministic' with mpc.preset = 'paper2016'")

@@ -212,6 +212,13 @@ class MpcSection(_Table):
     def _enough_scenarios(self) -> MpcSection:
         # Campi & Garatti (2008) with one support constraint: (1 - epsilon)^S <= beta (agents.scenario_mpc)
         need = math.ceil(math.log(self.beta) / math.log(1.0 - self.epsilon) - 1e-9)
+        if self.mode == "scenario" and self.preset == "paper2016":
+            raise _invalid(
+                "mode",
+                self.mode,
+                "'deterministic' with mpc.preset = 'paper2016' (its mode rule forces the modes from each "
+                "scenario's demand sign: a shared first stage is infeasible when they disagree)",
+            )
         if self.mode == "scenario" and self.scenarios < need:
             raise _invalid(
                 "scenarios",
