@@ -650,6 +650,8 @@ class BuildingAgent:
                     epsilon=spec.epsilon,
                     beta=spec.beta,
                     seed=self.scenario_seed,
+                    # its first period plans deterministically while the S copies compile (seconds)
+                    background_compile=True,
                     **kwargs,
                 )
             else:

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -271,8 +272,12 @@ class ScenarioMpcController:
     rest relaxed to [0, 1], as the deterministic MPC relaxes its steps from ``binary_steps``
     on). Default: 1 -- only the shared first stage, the one the plant applies, is binary; the
     later modes are predictions (binary recourse on the physical preset's 4 steps solves
-    about twice as slowly at S = 10, docs/mpc.md). With S = 1 the default is the
+    about 1.5 times as slowly at S = 10, docs/mpc.md). With S = 1 the default is the
     deterministic ``binary_steps``: one scenario is the deterministic problem.
+
+    ``background_compile``: compile the S copies in a thread from construction on (the first
+    solve's cvxpy compile takes seconds at S = 10); every solve of the first period passed to
+    :meth:`new_period` is then the deterministic MPC's, and later solves wait for the compile.
     """
 
     def __init__(
@@ -287,6 +292,7 @@ class ScenarioMpcController:
         error_model: ForecastErrorModel | None = None,
         seed: int = 0,
         recourse_binary_steps: int | None = None,
+        background_compile: bool = False,
         **mpc_kwargs: Any,
     ) -> None:
         t0 = time.perf_counter()
@@ -341,6 +347,13 @@ class ScenarioMpcController:
             problem = cp.Problem(cp.Minimize(objective / (S * first.scale2)), cons)
         self._joint = _Joint(problem, PersistentScip(), first.u)
         self.last: ScenarioPlan | None = None
+        #: background compile: the period of the first new_period (planned deterministically)
+        self._period: int | None = None
+        self._first_period: int | None = None
+        self._compiler: threading.Thread | None = None
+        if background_compile:
+            self._compiler = threading.Thread(target=self._compile, name="scenario-mpc-compile", daemon=True)
+            self._compiler.start()
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
     # -- scenarios ----------------------------------------------------------------
@@ -352,6 +365,9 @@ class ScenarioMpcController:
         """Draw this period's S error trajectories (S x N) from ``error_model`` (kept for later
         periods; default the one held) with ``default_rng(SeedSequence([seed, period]))``."""
         k = am.require_int("period", period, 0)
+        self._period = k
+        if self._first_period is None:
+            self._first_period = k
         if error_model is not None:
             self._check_model(error_model)
             self.error_model = error_model
@@ -379,8 +395,10 @@ class ScenarioMpcController:
         With ``fixed_modes`` (the coordinator's fixed-binary finish) the deterministic
         fixed-mode QP on the forecast answers: the modes of every step are then given.
         """
-        if fixed_modes is not None:
+        if fixed_modes is not None or self.compiling_period:
             return self.nominal.solve(q_s0_gj, demand_forecast_gj, coupling, fixed_modes, volume_cap)
+        if self._compiler is not None:
+            self._compiler.join()  # the compile started with the model (background_compile)
         t0 = time.perf_counter()
         nom, N, p = self.nominal, self.horizon, self.params
         q0 = require_finite_array("q_s0_gj", [q_s0_gj], 1)[0]
@@ -410,6 +428,25 @@ class ScenarioMpcController:
         return export(self.parts[0], self.horizon, self.params)
 
     # -- internals ------------------------------------------------------------------
+    @property
+    def compiling_period(self) -> bool:
+        """True in the first period of a model built with ``background_compile``: its plans are
+        the deterministic MPC's while the S copies compile (whatever the compile's progress, so
+        the plans never depend on the machine's speed)."""
+        return self._compiler is not None and self._period is not None and self._period == self._first_period
+
+    def _compile(self) -> None:
+        """cvxpy's compile of the scenario problem (what its first solve does), into the
+        problem's cache, on placeholder parameter values (the solves set their own)."""
+        try:
+            nom, N = self.nominal, self.horizon
+            zero = np.zeros(N)
+            for part in self.parts:
+                nom._set_parameters(part, 0.0, zero, (0.0, zero), None)
+            self._joint.problem.get_problem_data(solver=self._joint.scip)
+        except Exception as exc:  # pragma: no cover - the first solve compiles again and reports it
+            log.warning("scenario MPC: background compile failed (%s); the first solve compiles", exc)
+
     @staticmethod
     def _part_cost(part: _Problem) -> float:
         sq = np.asarray(part.squares.value, dtype=float)

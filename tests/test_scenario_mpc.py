@@ -312,3 +312,25 @@ def test_a_scenario_file_refuses_the_scenario_mode_with_the_paper_preset():
     with pytest.raises(ConfigError) as err:
         parse_scenario(raw)
     assert str(err.value).startswith("mpc.mode = 'scenario': 'deterministic' with mpc.preset = 'paper2016'")
+
+
+def test_a_model_compiled_in_the_background_plans_deterministically_in_its_first_period_only():
+    N = 6
+    d = _demand(20)
+    em = ForecastErrorModel(np.full(N, 60.0), 0.5)
+    det = MpcController(PHYSICAL, N)
+    sc = ScenarioMpcController(PHYSICAL, N, scenarios=3, error_model=em, seed=4, background_compile=True)
+    ref = ScenarioMpcController(PHYSICAL, N, scenarios=3, error_model=em, seed=4)
+    sc.new_period(7)
+    assert sc.compiling_period
+    for _rnd in range(2):  # every round of the first period: the deterministic MPC's plan
+        a, b = det.solve(100.0, d[7 : 7 + N]), sc.solve(100.0, d[7 : 7 + N])
+        np.testing.assert_array_equal(b.u_m3_per_h, a.u_m3_per_h)
+        assert sc.last is None
+    sc.new_period(8)
+    ref.new_period(8)
+    assert not sc.compiling_period
+    b, c = sc.solve(100.0, d[8 : 8 + N]), ref.solve(100.0, d[8 : 8 + N])
+    assert sc.last is not None and sc._compiler is not None and not sc._compiler.is_alive()
+    np.testing.assert_allclose(b.u_m3_per_h, c.u_m3_per_h, atol=1e-6)
+    assert b.cost == pytest.approx(c.cost, rel=1e-9)
