@@ -46,8 +46,8 @@ import re
 import tempfile
 from pathlib import Path
 
+from grid.launch.launcher import RunOptions, run
 from grid.protocol.scenario import scenario_path
-from grid.runtime.launcher import RunOptions, run
 
 
 def scenario_file(name: str, periods: int | None, folder: Path, compare: bool = False) -> str:

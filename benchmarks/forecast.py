@@ -35,10 +35,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from grid.launch.launcher import RunOptions, run
 from grid.protocol import messages as m
 from grid.protocol.scenario import scenario_path
 from grid.record.mcap_reader import iter_messages
-from grid.runtime.launcher import RunOptions, run
 
 KINDS = ("perfect", "climatology", "blend")
 

@@ -3,7 +3,7 @@
     python benchmarks/replay.py [LOG ...] [--synthetic] [--log-100 LOG]
 
 A LOG is an MCAP file or a run folder (its ``traffic.mcap`` segments read as
-one). Measures :func:`grid.record.replay.replay_to_rerun` (the code behind
+one). Measures :func:`grid.viewer.replay.replay_to_rerun` (the code behind
 ``grid replay LOG --rrd OUT``) on
 
 * each LOG given, else the newest ``logs/*/traffic.mcap`` whose
@@ -90,7 +90,7 @@ def cold_replay(source: Path, rrd: Path) -> tuple[float, float]:
     """Wall and CPU time [s] of one replay in a fresh interpreter (imports included)."""
     code = (
         "import sys, time; t, c = time.perf_counter(), time.process_time(); "
-        "from grid.record.replay import replay_to_rerun; "
+        "from grid.viewer.replay import replay_to_rerun; "
         f"replay_to_rerun({str(source)!r}, {str(rrd)!r}); "
         "print(time.perf_counter() - t, time.process_time() - c)"
     )
@@ -110,7 +110,7 @@ def log_mb(source: Path) -> float:
 
 def measure(source: Path, tmpdir: Path, repeat: int, label: str) -> dict:
     """Warm (median of ``repeat``) and cold replay of one log; prints its line."""
-    from grid.record.replay import replay_to_rerun
+    from grid.viewer.replay import replay_to_rerun
 
     rrd = tmpdir / "replay.rrd"
     times, cpu = [], []
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
-    from grid.record.replay import replay_to_rerun
+    from grid.viewer.replay import replay_to_rerun
 
     fx = _fixtures()
     with tempfile.TemporaryDirectory(prefix="replay-bench-") as tmp:

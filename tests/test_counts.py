@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from grid.cli.run import describe_losses
-from grid.runtime.launcher import EXIT_STATUS, published_counts
+from grid.launch.launcher import EXIT_STATUS, published_counts
 
 S = "ates/r/aquifer/state"
 F = "ates/r/aquifer/forecast"

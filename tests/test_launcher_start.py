@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from grid.runtime import launcher as la
+from grid.launch import launcher as la
 
 
 class FakeBus:
@@ -51,7 +51,7 @@ def start_without_processes(tmp_path: Path, monkeypatch, **opts: Any) -> tuple[l
     monkeypatch.setattr(launcher, "_start_router", start_router)
     monkeypatch.setattr(launcher, "_wait_observer", lambda name, required: events.append(("wait", name)))
     monkeypatch.setattr(launcher, "_write_processes", lambda: None)
-    monkeypatch.setattr("grid.runtime.bus.open_bus", lambda *a, **k: FakeBus())
+    monkeypatch.setattr(la, "open_bus", lambda *a, **k: FakeBus())
     try:
         launcher.start()
     finally:

@@ -27,8 +27,8 @@ import pytest
 
 from grid.protocol import messages as m
 from grid.protocol import privacy
-from grid.record import replay
 from grid.record.mcap_reader import read_run
+from grid.viewer import replay
 from tests.mcap_fixtures import replay_cli, rrd_content, synthetic_run, write_mcap
 
 DATA = Path(__file__).parent / "data" / "schema2"

@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TOP = ("grid", "agents", "coordinator", "aquifer")
-PACKAGES = TOP + ("grid.protocol", "grid.record")
+PACKAGES = TOP + ("grid.protocol", "grid.record", "grid.viewer")
 #: must not be loaded by importing the packages (seconds to import, or optional at runtime)
 HEAVY = ("rerun", "zenoh", "flopy", "matplotlib", "cvxpy", "pyscipopt")
 DISTRIBUTION = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["name"]

@@ -14,7 +14,8 @@ import pytest
 
 from grid.errors import GridError, LogFileError
 from grid.protocol import messages as m
-from grid.record import mcap_reader, replay
+from grid.record import mcap_reader, republish
+from grid.viewer import replay
 from tests.mcap_fixtures import (
     building_ids,
     replay_cli,
@@ -365,9 +366,9 @@ def test_cli_errors_exit_2_with_one_line(tmp_path, small_log, capsys):
 
 
 def test_rekey_moves_a_topic_to_the_new_run():
-    assert replay.rekey("ates/old/agents/b01/plan", "new") == "ates/new/agents/b01/plan"
-    assert replay.rekey("other/topic", "new") == "other/topic"
-    assert len(replay.new_run_id("x" * 64)) <= 64
+    assert republish.rekey("ates/old/agents/b01/plan", "new") == "ates/new/agents/b01/plan"
+    assert republish.rekey("other/topic", "new") == "other/topic"
+    assert len(republish.new_run_id("x" * 64)) <= 64
 
 
 # --------------------------------------------------------------------------- republish over a real router
@@ -418,7 +419,7 @@ def test_republish_delivers_every_message_in_order_under_a_new_run_id(tmp_path):
     with router() as ep:
         sub = _Counter(ep, "new1")
         try:
-            res = replay.republish(path, connect=[ep], run_id="new1", speed=0)
+            res = republish.republish(path, connect=[ep], run_id="new1", speed=0)
             wait_until(lambda: len(sub) >= len(items), 10.0, what="every republished message")
             time.sleep(0.2)
             assert res.messages == len(sub) == len(items) and res.source_run_id == "old"
@@ -461,11 +462,11 @@ def test_republish_keeps_relative_timing_scaled_by_speed(tmp_path, monkeypatch):
             cls.now += s
             cls.released.append(cls.now)
 
-    monkeypatch.setattr(replay, "time", Clock)
+    monkeypatch.setattr(republish, "time", Clock)
     with router() as ep:
         sub = _Counter(ep, "new2")
         try:
-            res = replay.republish(path, connect=[ep], run_id="new2", speed=2.0, sleep=Clock.sleep)
+            res = republish.republish(path, connect=[ep], run_id="new2", speed=2.0, sleep=Clock.sleep)
             wait_until(lambda: len(sub) == 6, 5.0, what="6 notices")
             assert res.messages == 6
             # 0.5 s of log time at twice the speed: each notice waits for its log time / 2
@@ -483,7 +484,7 @@ def _grid_run_available() -> bool:
     import importlib.util
 
     return (
-        importlib.util.find_spec("grid.runtime.launcher") is not None
+        importlib.util.find_spec("grid.launch.launcher") is not None
         and importlib.util.find_spec("grid.record.recorder") is not None
     )
 
@@ -553,7 +554,7 @@ def test_republished_smoke_run_delivers_as_many_messages_as_recorded(smoke_run):
     with router() as ep:
         sub = _Counter(ep, "smoke-again")
         try:
-            res = replay.republish(smoke_run / "traffic.mcap", connect=[ep], run_id="smoke-again", speed=0)
+            res = republish.republish(smoke_run / "traffic.mcap", connect=[ep], run_id="smoke-again", speed=0)
             wait_until(lambda: len(sub) >= recorded, 20.0, what=f"{recorded} republished messages")
             time.sleep(0.2)
             assert res.messages == len(sub) == recorded, (res.messages, len(sub), recorded)

@@ -1,6 +1,6 @@
 """The recording a replay writes holds the same entities, times and values as before its speed-up.
 
-``tests/data/replay_content.json`` is what :func:`grid.record.replay.replay_to_rerun`
+``tests/data/replay_content.json`` is what :func:`grid.viewer.replay.replay_to_rerun`
 wrote for two synthetic logs before the replay was batched into chunks, read
 back from the .rrd with Rerun's own reader (:func:`tests.mcap_fixtures.rrd_content`),
 when every building's (well's) series was an entity of its own,
@@ -26,7 +26,7 @@ from typing import Any
 
 import pytest
 
-from grid.record import replay
+from grid.viewer import replay
 from tests.mcap_fixtures import rrd_content, synthetic_run, write_mcap
 
 GOLDEN = Path(__file__).parent / "data" / "replay_content.json"

@@ -1,4 +1,4 @@
-"""``grid replay`` and ``grid inspect``: the command-line face of :mod:`grid.record.replay` and :mod:`grid.record.inspect`.
+"""``grid replay`` and ``grid inspect``: the command-line face of :mod:`grid.viewer.replay`, :mod:`grid.record.republish` and :mod:`grid.record.inspect`.
 
 Nothing heavy is imported at registration: ``rerun``, ``mcap`` and ``zenoh``
 load only when a command runs.
@@ -68,7 +68,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from grid.record import mcap_reader, replay
+    from grid.record import mcap_reader, republish
+    from grid.viewer import replay
 
     if not args.speed >= 0:
         raise ConfigError("--speed", args.speed, "a number >= 0 (0 = as fast as possible)")
@@ -92,7 +93,7 @@ def _replay(args: argparse.Namespace) -> int:
             + ("" if status is None or status.complete else f"; file truncated, {status.messages} messages recovered")
         )
     if args.republish:
-        sent = replay.republish(
+        sent = republish.republish(
             args.file,
             connect=connect_endpoints(args),
             run_id=args.run_id,

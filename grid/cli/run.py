@@ -77,7 +77,7 @@ def describe_losses(losses: dict) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from grid.runtime.launcher import RunOptions, run, safe_print
+    from grid.launch.launcher import RunOptions, run, safe_print
 
     print = safe_print  # noqa: A001 - a closed stdout must not end the command
 

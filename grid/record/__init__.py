@@ -1,5 +1,6 @@
-"""Recording and reading back: the MCAP recorder and reader, replay into
-Rerun or onto Zenoh, ``grid inspect`` and the KPI tables.
+"""Recording and reading back: the MCAP recorder and reader, replay back
+onto Zenoh, ``grid inspect`` and the KPI tables (replay into Rerun is
+:mod:`grid.viewer.replay`, a layer up).
 
 Exported here (see ``__all__``; imported on first use, so ``import
 grid.record`` loads neither MCAP, Zenoh nor Rerun):
@@ -8,8 +9,7 @@ grid.record`` loads neither MCAP, Zenoh nor Rerun):
   messages, damage counted in a :class:`ReadStatus`), :func:`decode_raw`,
   :func:`check_mcap`, :class:`RawMessage`, :func:`iter_messages`,
   :func:`count_messages`, :func:`read_metadata`;
-* :func:`replay_to_rerun` (:mod:`grid.record.replay`) and the writer
-  :class:`McapLog` (:mod:`grid.record.recorder`);
+* the writer :class:`McapLog` (:mod:`grid.record.recorder`);
 * :func:`inspect_mcap`, :func:`format_report`, :class:`LogReport`
   (:mod:`grid.record.inspect`);
 * :func:`kpi_rows`, :func:`write_kpis` (:mod:`grid.record.kpis`).
@@ -36,7 +36,6 @@ _EXPORTS: dict[str, str] = {
         ),
         "grid.record.mcap_reader",
     ),
-    "replay_to_rerun": "grid.record.replay",
     "McapLog": "grid.record.recorder",
     **dict.fromkeys(("inspect_mcap", "format_report", "LogReport"), "grid.record.inspect"),
     **dict.fromkeys(("kpi_rows", "write_kpis"), "grid.record.kpis"),
@@ -58,7 +57,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         read_metadata,
     )
     from grid.record.recorder import McapLog
-    from grid.record.replay import replay_to_rerun
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

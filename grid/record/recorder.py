@@ -3,7 +3,7 @@
 ``python -m grid.record.recorder --connect tcp/127.0.0.1:7447 --run-id RUN --out traffic.mcap``
 
 It subscribes to the run's whole key space ``ates/<run_id>/**`` and writes
-each message as it arrives. The MCAP convention (read by ``grid.record.replay`` /
+each message as it arrives. The MCAP convention (read by ``grid.viewer.replay`` /
 ``grid.record.inspect`` / the Rerun views — see ``docs/protocol.md``):
 
 * one channel per key expression: topic = the full key

@@ -1,3 +1,4 @@
-"""Running a grid: the Zenoh bus and router, process helpers and logging,
-security (certificates, credentials, access policy), MODFLOW 6 discovery and
-the launcher that starts one OS process per role."""
+"""The machinery of a running grid: the Zenoh bus and router, process helpers
+and logging, agent hosts, security (certificates, credentials, access policy)
+and MODFLOW 6 discovery. The launcher that starts one OS process per role
+builds on these and on :mod:`grid.record`, a layer up: :mod:`grid.launch`."""

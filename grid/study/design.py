@@ -858,7 +858,7 @@ def _execute(
     if code == 0:
         return "ok", "", code, run_s
     tail = _last_line(folder / RUN_LOG)
-    from grid.runtime.launcher import EXIT_STATUS
+    from grid.launch.launcher import EXIT_STATUS
 
     # a run that lost physics, messages or coordination fails its experiment: its outcomes
     # would mix coordinated and uncoordinated periods, or miss data (docs/runtime.md)

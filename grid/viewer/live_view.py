@@ -55,7 +55,7 @@ def compact_rrd(path: Path, timeout_s: float = 20.0) -> bool:
     import os
     import subprocess
 
-    from grid.record.replay import rerun_executable
+    from grid.viewer.replay import rerun_executable
 
     exe = rerun_executable()
     if exe is None or not path.exists():
@@ -125,9 +125,9 @@ def run_view(
 ) -> LiveStats:
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
     from grid.ghg import GhgFactors
-    from grid.record.replay import open_recording
     from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
     from grid.viewer.layout import RunLayout
+    from grid.viewer.replay import open_recording
     from grid.viewer.views import GridViews
 
     keys = m.Keys(run_id)

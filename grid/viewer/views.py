@@ -1,7 +1,7 @@
 """Rerun views of a grid run: one mapping from messages to entities.
 
 The same :class:`GridViews` serves the live viewer (``grid.viewer.live_view``) and
-the replay of an MCAP log (``grid.record.replay``), so a live ``recording.rrd`` and
+the replay of an MCAP log (``grid.viewer.replay``), so a live ``recording.rrd`` and
 a replayed one hold the same entity paths and the same values.
 
 Everything is placed on the ``week`` sequence timeline (the message's

@@ -60,20 +60,23 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import Any, TextIO
 
 from grid.errors import ConfigError, GridError
 from grid.protocol import messages as m
 from grid.protocol.algorithms import ALGORITHM_NAMES
 from grid.protocol.checks import MessageChecks
 from grid.protocol.scenario import Scenario, load_scenario
+from grid.record.kpis import city_figures, forecast_figures, read_trace, rules_figures, well_volume_figures, write_kpis
+from grid.record.mcap_reader import read_run, segment_path
+from grid.runtime import security
+from grid.runtime.bus import ZenohBus, open_bus
+from grid.runtime.hosts import HostedProcess, host_groups, wait_host_pids
 from grid.runtime.mf6_locate import require_mf6
 from grid.runtime.proc import read_stats
+from grid.runtime.router import EXIT_PORT_TAKEN
 
-if TYPE_CHECKING:
-    from grid.runtime.bus import ZenohBus
-
-log = logging.getLogger("grid.runtime.launcher")
+log = logging.getLogger("grid.launch.launcher")
 #: how long the launcher waits for a process it killed (SIGKILL) before it goes on [s]
 KILL_WAIT_S = 60.0
 
@@ -223,8 +226,6 @@ class Launcher:
         #: role -> its Zenoh configuration file (security on)
         self.zenoh_configs: dict[str, Path] = {}
         if self.secure and self.security.certs_dir:  # checked before any process starts
-            from grid.runtime import security
-
             security.check_cert_folder(self.security.certs_dir, security.scenario_roles(self.scenario.building_ids))
         self.keys = m.Keys(self.run_id)
         self.checks = MessageChecks(self.scenario, self.run_id)
@@ -323,8 +324,6 @@ class Launcher:
         """Certificates (fresh in ``DIR/security`` unless ``security.certs_dir``) and the Zenoh configurations."""
         if not self.secure:
             return
-        from grid.runtime import security
-
         sec = self.security
         roles = security.scenario_roles(self.scenario.building_ids)
         folder = self.out / "security"
@@ -392,8 +391,6 @@ class Launcher:
         while not ready.exists():
             rc = ch.returncode
             if rc is not None:
-                from grid.runtime.router import EXIT_PORT_TAKEN
-
                 if rc == EXIT_PORT_TAKEN:
                     raise ConfigError("--port", self.port, "a free port on 127.0.0.1 (it was taken meanwhile)")
                 raise GridError(f"router ended with status {rc} (see {self.out / 'proc/router.log'})")
@@ -415,8 +412,6 @@ class Launcher:
         self._setup_security()
         # 2. router
         self._start_router()
-        from grid.runtime.bus import open_bus
-
         cfg = self.zenoh_configs.get("launcher")
         self.bus = open_bus([self.endpoint], "launcher", str(cfg) if cfg else None)
         self.bus.subscribe(self.keys.decision, lambda k, p: self.events.put(("decision", p)))
@@ -477,8 +472,6 @@ class Launcher:
                     "agent",
                 )
         else:  # agent hosts: one import, one forked process per building (agents/host.py)
-            from grid.runtime.hosts import host_groups
-
             proc_dir = self.out / "proc"
             for h, group in enumerate(host_groups(sc.building_ids, per_host)):
                 name = f"agent-host-{h:02d}"
@@ -533,8 +526,6 @@ class Launcher:
 
     def _adopt_hosted(self, hosts: list[tuple[Child, list[str]]]) -> None:
         """Each building of each host as a child of its own (pid from the host's statistics)."""
-        from grid.runtime.hosts import HostedProcess, wait_host_pids
-
         proc_dir = self.out / "proc"
         for host, group in hosts:
             assert host.popen is not None and host.stats_path is not None
@@ -666,8 +657,6 @@ class Launcher:
         return entry
 
     def _restart_recorder(self, dead: Child, t_detected: float) -> None:
-        from grid.record.mcap_reader import segment_path
-
         n = sum(1 for c in self.children.values() if c.kind == "recorder")
         name = f"recorder.{n}"
         new = self._spawn(
@@ -815,8 +804,6 @@ class Launcher:
     def _scan_log(self) -> dict[str, Any]:
         """One pass over every segment: messages per key, the periods the aquifer stepped, the
         periods each agent applied (and which of them locally)."""
-        from grid.record.mcap_reader import read_run
-
         recorded: dict[str, int] = {}
         stepped: set[int] = set()
         applied: dict[str, dict[int, bool]] = {}
@@ -995,15 +982,6 @@ class Launcher:
         }
 
     def finish(self) -> dict[str, Any]:
-        from grid.record.kpis import (
-            city_figures,
-            forecast_figures,
-            read_trace,
-            rules_figures,
-            well_volume_figures,
-            write_kpis,
-        )
-
         summ = self.summary()
         mcap = self.out / "traffic.mcap"
         if mcap.exists():
