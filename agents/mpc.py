@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.scip_dpp import PersistentScip
+from agents.standard_form import export
 from grid.errors import ConfigError, InfeasibleError, SolverError, require_finite_array, require_range
 
 if TYPE_CHECKING:
@@ -484,8 +485,6 @@ class MpcController:
         solver-neutral :class:`grid.protocol.local_problem.LocalProblem` (what the
         coordinator stacks in centralized mode and in the ADMM finish), with
         the binaries of the last MIQP solution. See :mod:`agents.standard_form`."""
-        from agents.standard_form import export
-
         return export(self._miqp, self.horizon, self.params)
 
     # -- internals --------------------------------------------------------------

@@ -12,22 +12,35 @@ only in :mod:`agents.mpc`.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
+import cvxpy as cp
 import cvxpy.settings as s
 import numpy as np
 from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 
+from agents.ates_model import AtesParams
+from agents.scip_dpp import PersistentScip
 from grid.errors import SolverError
 from grid.protocol.local_problem import LocalProblem, from_conic_data
 
-if TYPE_CHECKING:
-    from agents.ates_model import AtesParams
-    from agents.mpc import _Problem
+
+class PeriodProblem(Protocol):
+    """What :func:`export` reads of an agent's period problem (``agents.mpc._Problem`` has these)."""
+
+    #: the coupling term's parameters, switched off for the export
+    sqrt_half_rho: cp.Parameter
+    w: cp.Parameter
+    #: the pump flows, whose columns the coordinator needs (energy_in = B u)
+    u: cp.Variable
+    problem: cp.Problem
+    scip: PersistentScip
+    #: the objective's divisor (energy scale squared)
+    scale2: float
 
 
-def export(prob: _Problem, horizon: int, params: AtesParams) -> LocalProblem:
+def export(prob: PeriodProblem, horizon: int, params: AtesParams) -> LocalProblem:
     """The standard form of the MIQP ``prob`` (an ``agents.mpc._Problem``) as last prepared.
 
     Used through :meth:`agents.mpc.MpcController.local_problem`, after an
@@ -80,4 +93,4 @@ def export(prob: _Problem, horizon: int, params: AtesParams) -> LocalProblem:
     )
 
 
-__all__ = ["export"]
+__all__ = ["PeriodProblem", "export"]
