@@ -17,7 +17,7 @@ Each part obeys the same implicit transport as the field (the same matrix,
 restricted to the window; the part is zero outside it, so heat of the part
 that reaches the window's edge leaves it), with the TVD limiter evaluated on
 the summed parts and split over them exactly as
-:meth:`aquifer.embedded.TransportOperator.tvd_source_split` does. The
+:meth:`aquifer.transport.TransportOperator.tvd_source_split` does. The
 windows of all groups are solved as one block-diagonal system, with the
 field's solver: Jacobi-preconditioned BiCGSTAB started from the parts'
 previous values (the default, "krylov"), or one sparse LU per period (each
@@ -41,11 +41,12 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from aquifer.linsolve import bicgstab_jacobi
 from aquifer.model import HOURS_PER_DAY
 from grid.errors import ConfigError, require_range
 
 if TYPE_CHECKING:
-    from aquifer.embedded import Geometry, TransportOperator
+    from aquifer.transport import Geometry, TransportOperator
 
 __all__ = ["WindowedAttribution", "AttributedWell"]
 
@@ -367,8 +368,6 @@ class WindowedAttribution:
             def solve(rhs: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int]:
                 return lu.solve(rhs), 1
         else:
-            from aquifer.embedded import bicgstab_jacobi  # the field's solver (embedded imports this module)
-
             inv_diag = 1.0 / block.diagonal()
 
             def solve(rhs: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int]:
