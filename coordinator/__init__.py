@@ -7,9 +7,10 @@ Exported here (see ``__all__``), for using the algorithms as a library:
 * the coordination algorithms and their settings: :class:`AcceptPlans`
   (:mod:`coordinator.algorithm`), :class:`AdmmCoordination`,
   :class:`AdmmSettings`, :class:`PeriodOutcome` (:mod:`coordinator.admm`),
-  :class:`CentralizedCoordination`, :func:`solve_joint`,
-  :class:`JointSolution` (:mod:`coordinator.centralized`),
-  :func:`make_algorithm` (by the scenario's name);
+  :class:`CentralizedCoordination`, :func:`solve_joint`
+  (:mod:`coordinator.centralized`), :class:`JointSolution`
+  (:mod:`coordinator.period_coupling`), :func:`make_algorithm` (by the
+  scenario's name, :mod:`coordinator.registry`);
 * what an algorithm sees and answers (:mod:`coordinator.algorithm`):
   :class:`CoordinationAlgorithm` (the protocol), :class:`PeriodContext`,
   :class:`CouplingLimits`, :class:`Interaction`, :class:`RoundInput`,
@@ -34,7 +35,6 @@ from grid.lazy import lazy_exports
 
 _ALGORITHM = (
     "AcceptPlans",
-    "make_algorithm",
     "CoordinationAlgorithm",
     "PeriodContext",
     "CouplingLimits",
@@ -56,7 +56,9 @@ _ARRAYS = (
 _EXPORTS: dict[str, str] = {
     **dict.fromkeys(_ALGORITHM, "coordinator.algorithm"),
     **dict.fromkeys(("AdmmCoordination", "AdmmSettings", "PeriodOutcome"), "coordinator.admm"),
-    **dict.fromkeys(("CentralizedCoordination", "solve_joint", "JointSolution"), "coordinator.centralized"),
+    **dict.fromkeys(("CentralizedCoordination", "solve_joint"), "coordinator.centralized"),
+    "JointSolution": "coordinator.period_coupling",
+    "make_algorithm": "coordinator.registry",
     **dict.fromkeys(("CouplingSet", "CouplingSettings", "CouplingReport", "Projection"), "coordinator.constraints"),
     **dict.fromkeys(_ARRAYS, "coordinator.arrays"),
 }
@@ -74,7 +76,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         PeriodContext,
         RoundInput,
         RoundRequest,
-        make_algorithm,
     )
     from coordinator.arrays import (
         PeriodRun,
@@ -84,8 +85,10 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         plan_from_solution,
         run_period,
     )
-    from coordinator.centralized import CentralizedCoordination, JointSolution, solve_joint
+    from coordinator.centralized import CentralizedCoordination, solve_joint
     from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection
+    from coordinator.period_coupling import JointSolution
+    from coordinator.registry import make_algorithm
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

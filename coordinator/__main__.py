@@ -43,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     import_cvxpy()  # before the algorithms import it: cvxpy without scipy.stats (0.7 s of CPU less)
 
     def serve(bus, sc, stop) -> None:
-        from coordinator.algorithm import make_algorithm
         from coordinator.cycle import Coordinator
+        from coordinator.registry import make_algorithm
 
         algorithm = make_algorithm(args.algorithm, sc.coordination) if args.algorithm else None
         coord = Coordinator(

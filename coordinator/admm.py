@@ -77,13 +77,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
-from coordinator.centralized import BinaryScreen, JointSolution, solve_joint
+from coordinator.centralized import BinaryScreen, solve_joint
 from coordinator.constraints import CouplingReport, CouplingSet
 from coordinator.neighbourhoods import Block
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
     CouplingCache,
+    JointSolution,
     applied_history,
     draft_from_joint,
     draft_from_plans,

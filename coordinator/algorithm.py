@@ -28,7 +28,8 @@ plan, and listed in ``rnd.missing``.
 :class:`AcceptPlans` is the default: accept the agents' plans as they are
 (no coupling enforcement). ``admm`` (:mod:`coordinator.admm`) and
 ``centralized`` (:mod:`coordinator.centralized`) enforce the coupling
-constraints (docs/coordination.md). An algorithm with a true
+constraints (docs/coordination.md); :mod:`coordinator.registry` makes one by
+its name. An algorithm with a true
 ``wants_problems_at_clock`` attribute gets every agent's local problem with
 the round-0 plans (``Clock.want_problem``); a :class:`RoundRequest` with
 ``want_problem`` asks for it in that round.
@@ -36,14 +37,12 @@ the round-0 plans (``Clock.want_problem``); a :class:`RoundRequest` with
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from coordinator.constraints import CouplingSettings, HeldState
-from grid.protocol.algorithms import ALGORITHM_NAMES
 from grid.protocol.messages import AquiferState, Plan
 
 
@@ -183,54 +182,3 @@ class CoordinationSection(Protocol):
     def finish_greedy_max_agents(self) -> int: ...
     @property
     def neighbourhood_buildings(self) -> int: ...
-
-
-#: builds an algorithm from the scenario's coordination settings (None: its defaults)
-AlgorithmFactory = Callable[[CoordinationSection | None], CoordinationAlgorithm]
-
-
-def _accept(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
-    return AcceptPlans()
-
-
-def _admm(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
-    from coordinator.admm import AdmmCoordination, AdmmSettings
-
-    if coordination is None:
-        return AdmmCoordination()
-    return AdmmCoordination(
-        AdmmSettings(
-            rho=coordination.rho,
-            fix_round=coordination.fix_binaries_after,
-            mip_gap=coordination.central_mip_gap,
-            time_limit_s=coordination.central_time_limit_s,
-            reference=coordination.compare_centralized,
-            greedy_max_agents=coordination.finish_greedy_max_agents,
-            neighbourhood_buildings=coordination.neighbourhood_buildings,
-        )
-    )
-
-
-def _centralized(coordination: CoordinationSection | None) -> CoordinationAlgorithm:
-    from coordinator.centralized import CentralizedCoordination
-
-    if coordination is None:
-        return CentralizedCoordination()
-    return CentralizedCoordination(mip_gap=coordination.central_mip_gap, time_limit_s=coordination.central_time_limit_s)
-
-
-#: name (grid.protocol.algorithms.ALGORITHM_NAMES) -> factory(coordination section
-#: or None) of its class; cvxpy is imported only by the algorithms that solve something
-ALGORITHMS: dict[str, AlgorithmFactory] = {"accept": _accept, "admm": _admm, "centralized": _centralized}
-
-
-def make_algorithm(name: str, coordination: CoordinationSection | None = None) -> CoordinationAlgorithm:
-    """The algorithm named in the scenario's ``coordination.algorithm``, with the
-    settings of that section (``Scenario.coordination``) when given."""
-    from grid.errors import ConfigError
-
-    try:
-        factory = ALGORITHMS[name]
-    except KeyError:
-        raise ConfigError("coordination.algorithm", name, "one of " + ", ".join(sorted(ALGORITHM_NAMES))) from None
-    return factory(coordination)

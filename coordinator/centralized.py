@@ -34,7 +34,7 @@ import logging
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import cvxpy as cp
@@ -48,7 +48,6 @@ from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, Roun
 from coordinator.constraints import (
     ACTIVE_SET_MIN_WELLS,
     ActiveSetProjection,
-    CouplingReport,
     CouplingSet,
     rows_near_limit,
     solve_clarabel,
@@ -57,6 +56,7 @@ from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
     CouplingCache,
+    JointSolution,
     applied_history,
     draft_from_joint,
     energies,
@@ -75,28 +75,6 @@ log = logging.getLogger(__name__)
 #: Coupling limits are tightened by this fraction in the joint solves, so
 #: that the solver's feasibility tolerance stays inside the true limits.
 MARGIN_REL = 1e-7
-
-
-@dataclass
-class JointSolution:
-    """Answer of :func:`solve_joint` (energies GJ, flows m3/h, costs in the agents' cost units)."""
-
-    status: str
-    #: True when the coupling constraints hold (within the solver's margin)
-    coupling_feasible: bool
-    least_violating: bool
-    u_m3_per_h: dict[str, np.ndarray]
-    energy_gj: dict[str, np.ndarray]
-    local_cost: dict[str, float]
-    report: CouplingReport
-    solve_ms: float = 0.0
-    solver_status: str = ""
-    note: str = ""
-    fixed_agents: list[str] = field(default_factory=list)
-
-    @property
-    def total_cost(self) -> float:
-        return float(sum(self.local_cost.values()))
 
 
 class _Block:

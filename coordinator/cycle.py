@@ -58,7 +58,6 @@ from coordinator.algorithm import (
     Interaction,
     PeriodContext,
     RoundRequest,
-    make_algorithm,
 )
 from coordinator.constraints import CouplingReport, CouplingSettings, HeldState, WellSet, held_energy_gj
 from coordinator.correction import InteractionCorrection, model_disturbance_k
@@ -68,6 +67,7 @@ from coordinator.held import measured_shares, model_delta_t_k, update_held
 from coordinator.period import Decided, PeriodRecord, accepted_moves, decide
 from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
+from coordinator.registry import make_algorithm
 from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
 from grid.protocol import privacy

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -35,15 +36,34 @@ from grid.errors import ConfigError, GridError, require_finite_array
 from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan
 
-if TYPE_CHECKING:
-    from coordinator.centralized import JointSolution
-
 log = logging.getLogger(__name__)
 
 #: Coupling values within these of their limits count as satisfied when
 #: plans are checked as they come (agents' own plans, no margin).
 FEAS_TOL_K = 1e-9
 FEAS_TOL_GJ = 1e-7
+
+
+@dataclass
+class JointSolution:
+    """Answer of :func:`coordinator.centralized.solve_joint` (energies GJ, flows m3/h, costs in the agents' cost units)."""
+
+    status: str
+    #: True when the coupling constraints hold (within the solver's margin)
+    coupling_feasible: bool
+    least_violating: bool
+    u_m3_per_h: dict[str, np.ndarray]
+    energy_gj: dict[str, np.ndarray]
+    local_cost: dict[str, float]
+    report: CouplingReport
+    solve_ms: float = 0.0
+    solver_status: str = ""
+    note: str = ""
+    fixed_agents: list[str] = field(default_factory=list)
+
+    @property
+    def total_cost(self) -> float:
+        return float(sum(self.local_cost.values()))
 
 
 def coupling_settings(ctx: PeriodContext) -> CouplingSettings:
@@ -175,7 +195,7 @@ def draft_from_plans(plans: Mapping[str, Plan], agents: Sequence[str], **kw: Any
 
 
 def draft_from_joint(sol: JointSolution, **kw: Any) -> DecisionDraft:
-    """From a :class:`coordinator.centralized.JointSolution`."""
+    """From a :class:`JointSolution`."""
     return DecisionDraft(
         accepted_u_m3_per_h={a: float(u[0]) for a, u in sol.u_m3_per_h.items()},
         accepted_energy_gj={a: [float(x) for x in e] for a, e in sol.energy_gj.items()},
@@ -216,6 +236,7 @@ def safe_fallback(
 
 
 __all__ = [
+    "JointSolution",
     "CouplingCache",
     "coupling_settings",
     "applied_history",

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from coordinator.algorithm import ALGORITHMS, CouplingLimits, make_algorithm
+from coordinator.algorithm import CouplingLimits
 from coordinator.constraints import CouplingSettings
+from coordinator.registry import ALGORITHMS, make_algorithm
 from grid.errors import ConfigError
 from grid.protocol.algorithms import ALGORITHM_NAMES
 

@@ -3,7 +3,7 @@
 ``grid`` does not import ``coordinator`` (the dependency rule, README), so the
 names live here: the scenario's ``coordination.algorithm``, ``grid run
 --algorithm`` and the launcher check against :data:`ALGORITHM_NAMES`, and
-``coordinator.algorithm.ALGORITHMS`` maps each of them to its class (a test
+``coordinator.registry.ALGORITHMS`` maps each of them to its class (a test
 keeps the two in step).
 """
 
