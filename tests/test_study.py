@@ -15,15 +15,14 @@ import pytest
 from grid.errors import ConfigError
 from grid.study.design import (
     build_design,
-    default_jobs,
     load_study_spec,
     parse_study_spec,
-    prepare_folder,
     resolve_study,
     shipped_studies,
 )
 from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_OUTCOMES, read_outcomes
 from grid.study.report import fig5_checks
+from grid.study.runner import default_jobs, prepare_folder
 
 GRID = [sys.executable, "-m", "grid"]
 
@@ -359,8 +358,8 @@ def test_grid_study_is_registered_and_keeps_the_dependency_rule():
     assert "study" in sub.choices
     # (grid.cli.main.build_parser loads the other packages' registered sub-commands by design; the study does not)
     code = (
-        "import sys, grid.study.design, grid.study.report, grid.study.outcomes, grid.cli.study; "
-        "grid.study.design._workbench(); "
+        "import sys, grid.study.design, grid.study.report, grid.study.runner, grid.study.outcomes, grid.cli.study; "
+        "grid.study.design.workbench(); "
         "print([m for m in sys.modules if m.split('.')[0] in ('agents', 'coordinator', 'aquifer')])"
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

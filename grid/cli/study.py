@@ -41,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from grid.study.design import StudyOptions, default_jobs, load_study_spec, resolve_study, run_study
+    from grid.study.design import load_study_spec, resolve_study
+    from grid.study.runner import StudyOptions, default_jobs, run_study
 
     if args.jobs is not None and args.jobs < 1:
         raise ConfigError("--jobs", args.jobs, "an integer >= 1")
