@@ -80,7 +80,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agents import demand as dm
+from agents.adoption import PayBackInputs, payback_years, wants_doublet
+from agents.ates_model import get_preset
+from agents.demand import HOURS_PER_YEAR, PERIOD0_DAY_OF_YEAR
+from agents.forecast import ForecastSpec, forecast_window, unforeseen_gj
+from agents.mpc import CouplingTerms, MpcController, VolumeCap, stage_cost
+from agents.plant import Doublet, apply_flow, check_injection_temps, injection_temp_violations, measured_delta_t_k
+from agents.step import conventional_plan, plan_message, solve_plan
 from grid import physics
+from grid import weather as wx
 from grid.errors import ConfigError, GridError, MessageError, SolverError, require_finite_array
 from grid.protocol import messages as m
 from grid.protocol import privacy
@@ -181,8 +190,6 @@ def building_demand(sc: Scenario, site: BuildingSite, weeks: int | None = None) 
 
 def building_demand_detail(sc: Scenario, site: BuildingSite, weeks: int | None = None) -> BuildingDemand:
     """The building's demand with its outdoor temperature and peak hours (:class:`BuildingDemand`)."""
-    from agents import demand as dm
-
     d = sc.demand
     n = weeks if weeks is not None else sc.periods + sc.horizon + 1
     s = site.demand_scale
@@ -250,9 +257,6 @@ def building_climatology(sc: Scenario, site: BuildingSite, weeks: int | None = N
     The paper's profile has no weather: its climatology is the profile.
     Scaled by the building's ``demand_scale``, as its demand.
     """
-    from agents import demand as dm
-    from grid import weather as wx
-
     d = sc.demand
     n = weeks if weeks is not None else sc.periods + sc.horizon + 1
     s = site.demand_scale
@@ -288,17 +292,12 @@ def building_climatology(sc: Scenario, site: BuildingSite, weeks: int | None = N
 
 def measured_weather(sc: Scenario) -> HourlyWeather:
     """The scenario's measured hourly weather: the TRY2010 of ``weather.region`` or the CSV file."""
-    from grid import weather as wx
-
     w = sc.weather
     return wx.read_try2010(w.region) if w.source == "try2010" else wx.read_weather_csv(w.csv_file)
 
 
 def scenario_weather(sc: Scenario, periods: int) -> HourlyWeather:
     """The area's hourly weather for ``periods`` periods: the measured years, then generated ones (seeded)."""
-    from agents.demand import HOURS_PER_YEAR, PERIOD0_DAY_OF_YEAR
-    from grid import weather as wx
-
     w = sc.weather
     measured = measured_weather(sc)
     end_h = 24 * PERIOD0_DAY_OF_YEAR + 168 * sc.demand.start_week + periods * int(round(sc.period_h))
@@ -353,9 +352,6 @@ class BuildingAgent:
         controller: Any = None,
         stats_file: str | None = None,
     ) -> None:
-        from agents.ates_model import get_preset
-        from agents.plant import Doublet
-
         self.bus = bus
         self.sc = scenario
         self.site = scenario.site(building_id)
@@ -381,7 +377,6 @@ class BuildingAgent:
         self._fixed_controller = controller is not None
         self.model_key: tuple[int, float] | None = None
         self.ctrl = controller
-        from agents.forecast import ForecastSpec
 
         #: the actual demand (what the plant serves) and the forecast the MPC plans on (docs/demand.md)
         detail = building_demand_detail(scenario, self.site)
@@ -427,7 +422,6 @@ class BuildingAgent:
         a = scenario.aquifer
         self.temps = (a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
         #: every flow the MPC plans injects at these temperatures: refused above the limit (Dutch rules)
-        from agents.plant import check_injection_temps
 
         self.max_injection_temp_c = a.max_injection_temp_c
         check_injection_temps(a.warm_injection_temp_c, a.cold_injection_temp_c, a.max_injection_temp_c)
@@ -490,8 +484,6 @@ class BuildingAgent:
     def _restore(self) -> None:
         """A restarted agent (``python -m agents --id ...`` again, same run and statistics file)
         resumes its building's state from the checkpoint of its last applied period."""
-        from agents.plant import Doublet
-
         path = self.checkpoint_file
         st = read_stats(path) if path is not None and path.exists() else None
         if not st:
@@ -585,8 +577,6 @@ class BuildingAgent:
         The building's flow is split equally over its doublets, so the doublet
         with the least left bounds the building: n times that is what all its
         warm (cold) wells may still take together."""
-        from agents.mpc import VolumeCap
-
         active = [d for d in self.active_doublets(k) if d.volume_m3 is not None]
         if not self.coupled or not active or len(active) != len(self.active_doublets(k)):
             return None
@@ -605,7 +595,6 @@ class BuildingAgent:
         """Pick (or build) the MPC for the active doublets and the measured dT of period k."""
         if self._fixed_controller:
             return
-        from agents.plant import measured_delta_t_k
 
         active = self.active_doublets(k)
         n = len(active)
@@ -621,8 +610,6 @@ class BuildingAgent:
         if key == self.model_key and self.ctrl is not None:
             return
         if key not in self._controllers:
-            from agents.mpc import MpcController
-
             params = self._model_params(n, dt)
             self._controllers[key] = MpcController(
                 params,
@@ -659,7 +646,6 @@ class BuildingAgent:
             self.pending_request = None
         if k < ad.first_period or k < self.next_request_period or len(self.doublets) >= ad.max_doublets:
             return
-        from agents.adoption import PayBackInputs, payback_years, wants_doublet
 
         b, g = self.sc.buildings, self.sc.ghg
         warm_c, cold_c, _ = self.temps
@@ -710,8 +696,6 @@ class BuildingAgent:
             )
 
     def on_permit_reply(self, rep: m.PermitReply) -> None:
-        from agents.plant import Doublet
-
         if self.pending_request is None or rep.request_no != self.pending_request[0]:
             log.warning("%s: permit reply to request %d not pending; ignored", self.id, rep.request_no)
             return
@@ -772,8 +756,6 @@ class BuildingAgent:
 
     def forecast(self, k: int) -> np.ndarray:
         """The demand forecast of periods k..k+N-1 made at the start of period k (``mpc.forecast``)."""
-        from agents.forecast import forecast_window
-
         return forecast_window(
             self.forecast_spec, k, self.sc.horizon, actual_gj=self.demand, climatology_gj=self.climatology
         )
@@ -782,8 +764,6 @@ class BuildingAgent:
     def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None, want_problem: bool = False) -> m.Plan:
         """Solve and build the plan; with ``want_problem`` the plan carries the
         period's MIQP in standard form (binaries of the last MIQP answer)."""
-        from agents.step import conventional_plan, plan_message, solve_plan
-
         d = self.forecast(k)
         if self.coupled and not self.active_doublets(k):
             res = conventional_plan(self.q_s_gj, self.sc.horizon, self.base_params.loss_a)
@@ -822,7 +802,6 @@ class BuildingAgent:
         fc = float(plan.forecast_gj[0]) if plan is not None and plan.forecast_gj else float(self.forecast(k)[0])
         warm_c, cold_c, amb_c = self.temps
         extra: dict[str, Any] = {}
-        from agents.plant import apply_flow
 
         if self.coupled:
             active = self.active_doublets(k)
@@ -892,9 +871,6 @@ class BuildingAgent:
         else:
             out = apply_flow(self.params, self.q_s_gj, u, d, modes=(s_h, s_n))
             wells = well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c)
-        from agents.forecast import unforeseen_gj
-        from agents.mpc import stage_cost
-        from agents.plant import injection_temp_violations
 
         too_warm = injection_temp_violations(wells, self.max_injection_temp_c)
         if too_warm:
@@ -1053,8 +1029,6 @@ class BuildingAgent:
 
     def resolve(self, rnd: m.BuildingRound) -> m.Plan:
         """Answer a coordination round: coupling terms, or fixed binaries."""
-        from agents.mpc import CouplingTerms
-
         coupling = None
         if rnd.target_gj is not None:
             n = self.sc.horizon

@@ -51,6 +51,7 @@
 from __future__ import annotations
 
 import collections
+import inspect
 import io
 import logging
 import math
@@ -64,6 +65,12 @@ from typing import Any
 
 import numpy as np
 
+from aquifer.embedded import EmbeddedAquifer, FlowSolver
+from aquifer.forecast import Forecaster, opposite_parts
+from aquifer.interaction import SparseInteraction, interaction_matrix
+from aquifer.metrics import system_efficiency
+from aquifer.model import BoundarySpec, Well, WellKind, box_aquifer
+from aquifer.permit_check import DesignWell, FieldSnapshot, design_schedule, predict_disturbance
 from grid.errors import AquiferError, ConfigError, MessageError
 from grid.protocol import messages as m
 from grid.protocol import privacy
@@ -78,8 +85,6 @@ SENDER = "aquifer"
 
 
 def scenario_wells(sc: Scenario):
-    from aquifer.model import Well
-
     wells = []
     for s in sc.sites:
         if s.warm_xy_m is None or s.cold_xy_m is None:  # not pre-placed
@@ -91,8 +96,6 @@ def scenario_wells(sc: Scenario):
 
 def scenario_spec(sc: Scenario):
     """The scenario's :class:`aquifer.model.AquiferSpec` (wells included)."""
-    from aquifer.model import BoundarySpec, box_aquifer
-
     a = sc.aquifer
     return box_aquifer(
         a.size_m,  # sized to the city (the paper's 1000 m by default)
@@ -121,7 +124,6 @@ def make_model(sc: Scenario):
         # MODFLOW 6 TDIS needs the number and length of the periods up front; the split by
         # source is carried by a shadow embedded model on the whole grid (aquifer.shadow)
         return Mf6Aquifer(spec, sc.periods, period_h=sc.period_h, attribution=groups)
-    from aquifer.embedded import EmbeddedAquifer
 
     # with a thermal reach each group's part is carried only on a window around its wells
     reach = sc.aquifer.interaction_reach_factor * sc.design_radius_m
@@ -163,8 +165,6 @@ def _finite(x: float | None) -> float | None:
 
 def _takes_group(model) -> bool:
     """Does the model's add_well take an attribution group (both stepping backends do)?"""
-    import inspect
-
     return "group" in inspect.signature(model.add_well).parameters
 
 
@@ -195,8 +195,6 @@ class _Pickler(pickle.Pickler):
     its geometry on load (the same factorisation, so the same numbers)."""
 
     def reducer_override(self, obj: Any) -> Any:
-        from aquifer.embedded import FlowSolver
-
         if type(obj) is FlowSolver:
             return (FlowSolver, (obj.geom,))
         return NotImplemented
@@ -348,8 +346,6 @@ class AquiferService:
         with self._interaction_lock:
             wells = list(self.model.wells)
             if self._interaction is None or list(self._interaction.well_ids) != [w.well_id for w in wells]:
-                from aquifer.interaction import interaction_matrix
-
                 t0 = time.perf_counter()
                 if not wells:
                     self._interaction = m.InteractionReply(
@@ -360,7 +356,6 @@ class AquiferService:
                 reach = self.sc.aquifer.interaction_reach_factor * self.sc.design_radius_m
                 if reach > 0 and self.sc.aquifer.backend == "embedded":
                     # sparse and incremental: only the columns whose neighbourhood changed
-                    from aquifer.interaction import SparseInteraction
 
                     if self._sparse is None:
                         self._sparse = SparseInteraction(
@@ -405,8 +400,6 @@ class AquiferService:
     def permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply:
         """The predicted disturbance of ``req``'s candidate doublet (aquifer.permit_check), or a
         reply with the error that kept it from one."""
-        from aquifer.permit_check import DesignWell, FieldSnapshot, design_schedule, predict_disturbance
-
         env = self._env(max(self.stepped, -1))
         base = dict(**env, agent_id=req.agent_id, request_no=req.request_no)
         if not hasattr(self.model, "_attr_groups"):
@@ -417,8 +410,6 @@ class AquiferService:
             t0 = time.perf_counter()
             try:
                 if self._check_flow is None:
-                    from aquifer.embedded import FlowSolver
-
                     self._check_flow = FlowSolver(self.model.geom)
                 with self._model_lock:
                     snap = FieldSnapshot.of(self.model, flow_solver=self._check_flow)
@@ -565,7 +556,6 @@ class AquiferService:
             return
         if rep.warm_well_id in self.active_from or rep.cold_well_id in self.active_from:
             return  # a repeated reply
-        from aquifer.model import Well, WellKind
 
         doublet: tuple[tuple[str, WellKind, tuple[float, float] | None], ...] = (
             (rep.warm_well_id, "warm", rep.warm_xy_m),
@@ -607,8 +597,6 @@ class AquiferService:
 
     def systems(self) -> list[m.SystemState]:
         """Each building's signed recovery efficiency over all its wells (so far and last full year)."""
-        from aquifer.metrics import system_efficiency
-
         amb = self.sc.aquifer.ambient_temp_c
         ppy = periods_per_year(self.sc.period_h)
         out = []
@@ -776,7 +764,6 @@ class AquiferService:
         MODFLOW 6's field split by its shadow (``attributed_model``, aquifer.shadow)."""
         if not self.forecast_expected(k):
             return None
-        from aquifer.forecast import Forecaster, opposite_parts
 
         # the whole forecast horizon, also where it reaches past the run's end (the plans do too): the
         # coupling set keeps one shape

@@ -52,6 +52,7 @@ from coordinator.constraints import (
     rows_near_limit,
     solve_clarabel,
 )
+from coordinator.direct_finish import solve_direct
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
@@ -302,8 +303,6 @@ def _attempt_direct(
     """The fixed-binary problem on the whole coupling set as stacked conic data
     (:func:`coordinator.direct_finish.solve_direct`: the coupling rows compiled once per set);
     None when that gives no optimum (then :func:`_attempt`, with its least-violating stages)."""
-    from coordinator.direct_finish import solve_direct
-
     ans = solve_direct(arrays, coupling, energy_fixed, binaries, margin_rel, OBJECTIVE_UNIT)
     if ans is None:
         return None

@@ -8,6 +8,8 @@ makes whole modules lazy, not single names.
 
 from __future__ import annotations
 
+import sys
+import types
 from collections.abc import Callable
 from importlib import import_module
 from typing import Any
@@ -51,9 +53,6 @@ def import_cvxpy() -> None:
     Does nothing when cvxpy or ``scipy.stats`` is already imported. Call it
     before the first ``import cvxpy`` of a process.
     """
-    import sys
-    import types
-
     if "cvxpy" in sys.modules or "scipy.stats" in sys.modules:
         return
 

@@ -36,10 +36,10 @@ def test_the_agent_keeps_the_most_recently_used_models(monkeypatch):
             self.params = params
             built.append(params.delta_t_aq_k)
 
-    monkeypatch.setattr("agents.mpc.MpcController", Fake)
+    monkeypatch.setattr("agents.process.MpcController", Fake)
     assert agent.active_doublets(0)  # smoke's buildings start with a doublet: dT is measured
     for dt in [1.5, 2.0, 1.5, 3.0, 1.5, 2.0]:  # the measured dT of each period
-        monkeypatch.setattr("agents.plant.measured_delta_t_k", lambda *a, dt=dt: dt)
+        monkeypatch.setattr("agents.process.measured_delta_t_k", lambda *a, dt=dt: dt)
         agent._update_model(0)
         assert agent.params.delta_t_aq_k == dt and len(agent._controllers) <= MODEL_CACHE_SIZE
     # 1.5 and 2 built; 1.5 kept; 3 built (2, the least recently used, dropped); 1.5 kept; 2 built again

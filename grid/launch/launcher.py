@@ -62,6 +62,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+import psutil
+
 from grid.errors import ConfigError, GridError
 from grid.protocol import messages as m
 from grid.protocol.algorithms import ALGORITHM_NAMES
@@ -555,8 +557,6 @@ class Launcher:
         os.replace(tmp, self.out / "processes.json")
 
     def _sample_rss(self) -> None:
-        import psutil
-
         procs: dict[int, Any] = {}
         while not self._rss_stop.wait(0.25):
             total = 0

@@ -41,6 +41,7 @@ from pydantic_core import PydanticCustomError
 from grid import physics
 from grid.errors import ConfigError, require_range
 from grid.ghg import GhgFactors
+from grid.weather import read_weather_csv
 
 log = logging.getLogger(__name__)
 
@@ -1097,7 +1098,6 @@ def _with_weather_file(sc: Scenario, path: Path) -> Scenario:
     csv_path = Path(w.csv_file)
     if not csv_path.is_absolute():
         csv_path = (path.parent / csv_path).resolve()
-    from grid.weather import read_weather_csv
 
     read_weather_csv(csv_path)
     return dataclasses.replace(sc, weather=w.model_copy(update={"csv_file": str(csv_path)}))

@@ -76,6 +76,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from grid.ghg import ghg_t
 from grid.physics import (
     LEGAL_BALANCE_YEARS,
@@ -289,7 +291,6 @@ def plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     k = np.array([r["period"] for r in rows])
     col = lambda name: np.array([float(r[name]) for r in rows])  # noqa: E731
@@ -446,8 +447,6 @@ def season_end_periods(periods: list[int], periods_per_season: int) -> list[int]
 def disturbed_at_season_ends(rows: list[dict[str, Any]], periods_per_season: int) -> dict[int, float]:
     """Period -> disturbed subsurface [m³] (kpis.csv ``disturbed_subsurface_m3``) at the
     :func:`season_end_periods` of the rows that carry it."""
-    import math
-
     have = {
         int(r["period"]): float(r["disturbed_subsurface_m3"])
         for r in rows
@@ -472,8 +471,6 @@ def city_figures(
     and the permits' volumes: each well's realised against its design thermal radius and the
     well-years over their yearly volume.
     """
-    import math
-
     last = rows[-1] if rows else {}
     sims = [r["simulated_disturbance_k"] for r in rows if not math.isnan(float(r["simulated_disturbance_k"]))]
     radii = [float(w.get("radius_m", 0.0)) for w in wells]

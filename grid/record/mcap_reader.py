@@ -27,13 +27,14 @@ from __future__ import annotations
 import collections
 import functools
 import logging
+import mmap
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, create_model
 
 from grid.errors import LogFileError, MessageError
 from grid.protocol import messages as m
@@ -179,8 +180,6 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     (several times faster than :mod:`mcap`'s reader objects; a test checks
     the two agree). Index and summary records are skipped: replay needs none.
     """
-    import mmap
-
     p = check_mcap(path)
     st = status if status is not None else ReadStatus(p)
     st.path = p
@@ -360,8 +359,6 @@ def _summary_model(
 
     ``nested`` replaces a list field's item model (``wells=WellSummary``).
     """
-    from pydantic import ConfigDict, create_model
-
     head = (
         ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns") if envelope else ()
     )

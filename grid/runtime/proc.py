@@ -29,6 +29,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from grid.errors import GridError
+from grid.runtime.bus import open_bus
+from grid.runtime.logsetup import configure_logging
+
 log = logging.getLogger(__name__)
 
 
@@ -149,10 +153,9 @@ def run_scenario_process(name: str, args: argparse.Namespace, serve: Callable[[A
     A :class:`grid.errors.GridError` anywhere prints ``<name>: error: ...`` on
     one line and gives exit status 2; the bus is closed in every case.
     """
-    from grid.errors import GridError
+    # here, not at the top: the router and the recorder import this module and never read a
+    # scenario (pydantic and numpy would add to their start-up, which the launcher waits for)
     from grid.protocol.scenario import load_scenario
-    from grid.runtime.bus import open_bus
-    from grid.runtime.logsetup import configure_logging
 
     configure_logging(args.log_level, process_name=name)
     stop = StopFlag().install()

@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+import psutil
+
 from grid.errors import BusError
 from grid.runtime.bus import BusConfig, ZenohBus
 from grid.runtime.logsetup import configure_logging
@@ -64,8 +66,6 @@ EXIT_PORT_TAKEN = 3
 
 def _listening_ports(timeout_s: float = 5.0) -> set[int]:
     """The TCP ports this process listens on (psutil); waits a little for the listeners to appear."""
-    import psutil
-
     deadline = time.monotonic() + timeout_s
     while True:
         try:

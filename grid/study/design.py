@@ -29,6 +29,7 @@ import logging
 import math
 import tomllib
 import warnings
+from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
@@ -36,6 +37,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from grid.errors import ConfigError
+from grid.protocol.scenario import SECTIONS, TOP, parse_scenario, scenario_path
 
 log = logging.getLogger(__name__)
 
@@ -161,8 +163,6 @@ class StudySpec(BaseModel):
 
 
 def shipped_studies() -> list[str]:
-    from importlib import resources
-
     folder = Path(str(resources.files("grid.study") / "studies"))
     return sorted(p.stem for p in folder.glob("*.toml"))
 
@@ -176,7 +176,6 @@ def study_path(name_or_path: str | Path) -> Path:
                 "study", text, "an existing .toml file or a shipped study: " + ", ".join(shipped_studies())
             )
         return p
-    from importlib import resources
 
     p = Path(str(resources.files("grid.study") / "studies" / f"{text}.toml"))
     if not p.is_file():
@@ -259,8 +258,6 @@ def plain(v: Any) -> Any:
 
 def field_spec(key: str) -> Any:
     """The scenario field spec of a dotted key (``seed``, ``buildings.spacing_factor``), or None."""
-    from grid.protocol.scenario import SECTIONS, TOP
-
     if "." not in key:
         return TOP.get(key)
     sec, _, k = key.partition(".")
@@ -420,8 +417,6 @@ def resolve_study(
     spec: StudySpec, *, spec_path: Path | None = None, seeds: int | None = None, quick: bool = False
 ) -> Study:
     """Check every lever, uncertainty and override against the scenario schema (ConfigError naming the key)."""
-    from grid.protocol.scenario import parse_scenario, scenario_path
-
     if seeds is not None and (isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1):
         raise ConfigError("--seeds", seeds, "an integer >= 1")
     if quick and spec.quick is None:

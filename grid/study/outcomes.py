@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from grid import physics
+
 log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------- the contract
@@ -166,8 +168,6 @@ def design_thermal_volume_m3(design_volume_m3: float, wells: float) -> float:
     """Σ π R_th² H over ``wells`` wells of the design volume (R_th from :mod:`grid.physics`, the
     default aquifer's heat capacity); only for runs without summary.json's ``city``. The spacing
     rule's allocated volume is (d / 2)² times it."""
-    from grid import physics
-
     length_m = physics.REFERENCE_AQUIFER_THICKNESS_M
     r = physics.thermal_radius_m(design_volume_m3, length_m, physics.SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K)
     return wells * math.pi * r * r * length_m

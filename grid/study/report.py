@@ -14,6 +14,7 @@ import csv
 import json
 import logging
 import math
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -618,8 +619,6 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
 
 class _quiet:
     def __enter__(self):
-        import warnings
-
         self._w = warnings.catch_warnings()
         self._w.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)

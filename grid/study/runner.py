@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import ctypes
 import dataclasses
+import importlib.util
 import json
 import logging
 import math
@@ -29,8 +30,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import psutil
+import tomli_w
 
 from grid.errors import ConfigError
+from grid.launch.launcher import EXIT_STATUS
+from grid.protocol.scenario import parse_scenario
 from grid.study import report as study_report
 from grid.study.design import (
     DESIGN_JSON,
@@ -187,10 +192,6 @@ def _execute(
     sdir: Path, folder: Path, exp: dict[str, Any], design: dict[str, Any]
 ) -> tuple[str, str, int | None, float | None]:
     """Write the derived scenario and run it; (status, reason, exit code, subprocess wall s)."""
-    import tomli_w
-
-    from grid.protocol.scenario import parse_scenario
-
     raw = copy.deepcopy(design["base_raw"])
     for key, value in exp["scenario_values"].items():
         set_key(raw, key, value)
@@ -255,7 +256,6 @@ def _execute(
     if code == 0:
         return "ok", "", code, run_s
     tail = _last_line(folder / RUN_LOG)
-    from grid.launch.launcher import EXIT_STATUS
 
     # a run that lost physics, messages or coordination fails its experiment: its outcomes
     # would mix coordinated and uncoordinated periods, or miss data (docs/runtime.md)
@@ -310,8 +310,6 @@ def default_jobs(buildings: int, cores: int | None = None, available_mb: float |
         except AttributeError:  # pragma: no cover - not Linux
             cores = os.cpu_count() or 1
     if available_mb is None:
-        import psutil
-
         available_mb = psutil.virtual_memory().available / 2**20
     per_run_mb = RUN_BASE_RSS_MB + AGENT_RSS_MB * buildings
     return max(1, min(int(cores), int(0.8 * available_mb // per_run_mb)))
@@ -508,8 +506,6 @@ def make_evaluator(kind: str, model: Any, jobs: int) -> Any:
     if kind == "multiprocessing":
         return ema.MultiprocessingEvaluator(model, n_processes=jobs)
     if kind == "mpi":
-        import importlib.util
-
         if importlib.util.find_spec("mpi4py") is None:
             raise ConfigError("--evaluator", "mpi", "needs mpi4py and an MPI library (pip install -e '.[mpi]')")
         with warnings.catch_warnings():

@@ -6,20 +6,21 @@ a missing or unreadable file leaves the map without plots and rings.
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from grid import physics
 
 log = logging.getLogger(__name__)
 
 
 def _scenario_json(folder: Any) -> dict[str, Any] | None:
     """``folder/scenario.json`` (written by the launcher) as a dict, or None when missing or unreadable."""
-    import json
-    from pathlib import Path
-
     path = Path(folder) / "scenario.json"
     try:
         data = json.loads(path.read_text())
@@ -53,7 +54,6 @@ class RunLayout:
     @classmethod
     def from_scenario(cls, scenario: dict[str, Any]) -> RunLayout:
         """From a scenario as ``Scenario.to_dict()`` writes it; missing or bad parts are left unknown."""
-        from grid import physics
 
         def num(section: Any, name: str) -> float | None:
             try:

@@ -33,16 +33,24 @@ from __future__ import annotations
 import argparse
 import collections
 import logging
+import os
 import queue
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from grid.errors import BusError, MessageError
+from grid.ghg import GhgFactors
 from grid.protocol import messages as m
+from grid.runtime.bus import open_bus
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, add_common_args, connect_endpoints, watch_parent, write_stats
+from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
+from grid.viewer.layout import RunLayout
+from grid.viewer.replay import open_recording, rerun_executable
+from grid.viewer.views import GridViews
 
 log = logging.getLogger("grid.viewer.live_view")
 
@@ -52,11 +60,6 @@ FLUSH_INTERVAL_S = 1.0
 
 def compact_rrd(path: Path, timeout_s: float = 20.0) -> bool:
     """Rewrite ``path`` with ``rerun rrd optimize`` (compacted chunks); False (original kept) on any failure."""
-    import os
-    import subprocess
-
-    from grid.viewer.replay import rerun_executable
-
     exe = rerun_executable()
     if exe is None or not path.exists():
         return False
@@ -124,12 +127,6 @@ def run_view(
     optimize_timeout_s: float = 20.0,
 ) -> LiveStats:
     """Consume ``(key, payload)`` samples from ``inbox`` into a recording until the run ends."""
-    from grid.ghg import GhgFactors
-    from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
-    from grid.viewer.layout import RunLayout
-    from grid.viewer.replay import open_recording
-    from grid.viewer.views import GridViews
-
     keys = m.Keys(run_id)
     stats = LiveStats()
     rec, viewer = open_recording(rrd, spawn=spawn, recording_id=run_id, name=f"{run_id} (live)")
@@ -239,7 +236,6 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag().install()
     if args.parent_pid:
         watch_parent(stop, args.parent_pid)
-    from grid.runtime.bus import open_bus
 
     inbox: queue.Queue = queue.Queue()
     try:
