@@ -46,7 +46,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from grid.errors import ConfigError
+from grid.errors import ConfigError, GridError
+from grid.runtime.bus import open_bus
+from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, connect_endpoints, watch_parent, write_stats
 
 log = logging.getLogger("agents.host")
@@ -132,7 +134,6 @@ def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
     import agents.plant
     import agents.process
     import agents.step  # noqa: F401
-    import grid.runtime.bus  # noqa: F401  (imports zenoh; opens nothing)
     from agents.ates_model import get_preset
     from agents.mpc import MpcController
 
@@ -162,9 +163,6 @@ def _child(bid: str, args: argparse.Namespace, scenario: Any, host_pid: int) -> 
         os.dup2(fd, 1)
         os.dup2(fd, 2)
         os.close(fd)
-    from grid.errors import GridError
-    from grid.runtime.bus import open_bus
-    from grid.runtime.logsetup import configure_logging
 
     name = f"agent-{bid}"
     configure_logging(args.log_level, process_name=name)
@@ -325,9 +323,7 @@ def run_host(args: argparse.Namespace) -> int:
     """``python -m agents --ids ...``: validate, warm up, fork, reap."""
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # before numpy is imported: no BLAS thread pool to fork
-    from grid.errors import GridError
-    from grid.protocol.scenario import load_scenario
-    from grid.runtime.logsetup import configure_logging
+    from grid.protocol.scenario import load_scenario  # here, after the variables: it imports numpy
 
     name = args.name or f"agent-host-{os.getpid()}"
     configure_logging(args.log_level, process_name=name)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from grid.protocol.algorithms import ALGORITHM_NAMES
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from grid.protocol.algorithms import ALGORITHM_NAMES
-
     p = subparsers.add_parser(
         "run",
         help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
