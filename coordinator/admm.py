@@ -93,7 +93,7 @@ from coordinator.period_coupling import (
     plan_problem,
     safe_fallback,
 )
-from grid.errors import ConfigError, GridError, require_range
+from grid.errors import CallOrderError, ConfigError, GridError, require_range
 from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan
 
@@ -221,7 +221,7 @@ class AdmmCoordination:
     def _period(self) -> tuple[PeriodContext, CouplingSet, PeriodOutcome]:
         """The period's context, coupling set and outcome (set by :meth:`start_period`)."""
         if self.ctx is None or self.coupling is None or self.outcome is None:
-            raise RuntimeError("on_plans() before start_period()")
+            raise CallOrderError("on_plans() before start_period()")
         return self.ctx, self.coupling, self.outcome
 
     def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:

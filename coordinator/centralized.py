@@ -65,7 +65,7 @@ from coordinator.period_coupling import (
     plan_problem,
     safe_fallback,
 )
-from grid.errors import ConfigError, GridError, SolverError
+from grid.errors import CallOrderError, ConfigError, GridError, SolverError
 from grid.protocol.local_problem import LocalProblem, ProblemArrays
 
 if TYPE_CHECKING:
@@ -561,7 +561,7 @@ class CentralizedCoordination:
 
     def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
         if self.ctx is None or self.coupling is None:
-            raise RuntimeError("on_plans() before start_period()")
+            raise CallOrderError("on_plans() before start_period()")
         ctx, agents, coupling = self.ctx, self.ctx.agents, self.coupling
         t0 = time.perf_counter()
         try:

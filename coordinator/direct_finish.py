@@ -37,6 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from coordinator.constraints import CLARABEL_OPTS, CLARABEL_RETRY_OPTS, CouplingSet
+from grid.errors import SolverError
 from grid.protocol.local_problem import ProblemArrays
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,7 @@ class CouplingForm:
         cons, _ = coupling.constraints(dict(self._energy), margin_rel=self.margin_rel)
         self.problem = cp.Problem(cp.Minimize(0), cons)
         if not self.problem.is_dpp():
-            raise ValueError("the coupling rows are not DPP")
+            raise SolverError("unsupported", "the coupling rows are not DPP")
 
     def rows(self) -> CouplingRows:
         import cvxpy as cp
@@ -88,7 +89,7 @@ class CouplingForm:
         data, chain, inverse = self.problem.get_problem_data(solver=cp.CLARABEL)
         dims = data[ConicSolver.DIMS]
         if dims.exp or dims.psd or dims.p3d or getattr(dims, "pnd", None):
-            raise ValueError(f"unexpected cones in the coupling rows: {dims}")
+            raise SolverError("unsupported", f"unexpected cones in the coupling rows: {dims}")
         stuffing = next(i for i, r in enumerate(chain.reductions) if isinstance(r, ConeMatrixStuffing))
         offsets = inverse[stuffing].var_offsets
         n_cols = int(np.asarray(data[cp.settings.C]).size)
@@ -174,7 +175,7 @@ def solve_direct(
 
     try:
         rows = coupling_form(coupling, margin_rel).rows()
-    except ValueError as exc:
+    except (SolverError, ValueError) as exc:  # ValueError: cvxpy's own, on rows it cannot compile
         log.info("direct finish not possible (%s): the cvxpy path instead", exc)
         return None
     agents = [a for a in coupling.agents if a in arrays]

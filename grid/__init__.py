@@ -9,7 +9,7 @@ Exported here (see ``__all__``), for using the platform as a library:
 * the exceptions of :mod:`grid.errors`: :class:`GridError` (the base of every
   error raised on purpose), :class:`ConfigError`, :class:`SolverError`,
   :class:`InfeasibleError`, :class:`MessageError`, :class:`AquiferError`,
-  :class:`BusError`, :class:`LogFileError`;
+  :class:`BusError`, :class:`LogFileError`, :class:`CallOrderError`;
 * the scenario files (:mod:`grid.protocol.scenario`): :func:`load_scenario`,
   :func:`parse_scenario`, :func:`shipped_scenarios`, :class:`Scenario`,
   :class:`BuildingSite`;
@@ -40,6 +40,7 @@ _ERRORS = (
     "AquiferError",
     "BusError",
     "LogFileError",
+    "CallOrderError",
 )
 _SCENARIO = ("load_scenario", "parse_scenario", "shipped_scenarios", "Scenario", "BuildingSite")
 _MESSAGES = (
@@ -78,6 +79,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from grid.errors import (
         AquiferError,
         BusError,
+        CallOrderError,
         ConfigError,
         GridError,
         InfeasibleError,

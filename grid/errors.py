@@ -13,6 +13,9 @@ caller can tell bad input from a runtime fault:
 * :class:`AquiferError` — the aquifer model could not be built or advanced.
 * :class:`BusError` — the Zenoh transport could not be opened or used.
 * :class:`LogFileError` — an MCAP log could not be read.
+* :class:`CallOrderError` — an object was used out of order (a bug in the
+  caller, e.g. a coordination algorithm's ``on_plans()`` before its
+  ``start_period()``).
 """
 
 from __future__ import annotations
@@ -85,6 +88,10 @@ class BusError(GridError, RuntimeError):
 
 class LogFileError(GridError, ValueError):
     """An MCAP log file is missing, not MCAP, or unreadable."""
+
+
+class CallOrderError(GridError, RuntimeError):
+    """An object was used out of order: a bug in the caller, not bad input."""
 
 
 def require_finite(field: str, value: float) -> float:

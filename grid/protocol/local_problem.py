@@ -73,27 +73,27 @@ class LocalProblem(BaseModel):
     def _shapes(self) -> LocalProblem:
         rows = len(self.b)
         if len(self.a_indptr) != rows + 1:
-            raise ValueError(f"a_indptr has {len(self.a_indptr)} entries, expected len(b) + 1 = {rows + 1}")
+            raise MessageError(f"a_indptr has {len(self.a_indptr)} entries, expected len(b) + 1 = {rows + 1}")
         if self.a_indptr[0] != 0 or self.a_indptr[-1] != len(self.a_indices) or len(self.a_indices) != len(self.a_data):
-            raise ValueError("a_indptr / a_indices / a_data do not describe one CSR matrix")
+            raise MessageError("a_indptr / a_indices / a_data do not describe one CSR matrix")
         if any(q < p for p, q in zip(self.a_indptr, self.a_indptr[1:])):
-            raise ValueError("a_indptr is not non-decreasing")
+            raise MessageError("a_indptr is not non-decreasing")
         if self.n_eq + self.n_leq + sum(self.soc_dims) != rows:
-            raise ValueError(
+            raise MessageError(
                 f"n_eq + n_leq + sum(soc_dims) = {self.n_eq + self.n_leq + sum(self.soc_dims)} != {rows} rows"
             )
         if len(self.c) != self.n_cols:
-            raise ValueError(f"c has {len(self.c)} entries, expected n_cols = {self.n_cols}")
+            raise MessageError(f"c has {len(self.c)} entries, expected n_cols = {self.n_cols}")
         for name in ("a_indices", "lb_cols", "ub_cols", "bool_cols", "flow_cols"):
             cols = getattr(self, name)
             if cols and max(cols) >= self.n_cols:
-                raise ValueError(f"{name} holds a column >= n_cols = {self.n_cols}")
+                raise MessageError(f"{name} holds a column >= n_cols = {self.n_cols}")
         for cols, vals in (("lb_cols", "lb_vals"), ("ub_cols", "ub_vals")):
             if len(getattr(self, cols)) != len(getattr(self, vals)):
-                raise ValueError(f"{cols} and {vals} differ in length")
+                raise MessageError(f"{cols} and {vals} differ in length")
         for name in ("bool_values", "bool_labels"):
             if getattr(self, name) and len(getattr(self, name)) != len(self.bool_cols):
-                raise ValueError(f"{name} must be empty or match bool_cols")
+                raise MessageError(f"{name} must be empty or match bool_cols")
         return self
 
     @property

@@ -476,7 +476,7 @@ class PermitCheckReply(Message):
     def _shapes(self) -> PermitCheckReply:
         n = len(self.well_ids)
         if not len(self.max_disturbance_k) == len(self.added_k) == len(self.at_period) == n:
-            raise ValueError(
+            raise MessageError(
                 f"{len(self.max_disturbance_k)} max_disturbance_k, {len(self.added_k)} added_k and "
                 f"{len(self.at_period)} at_period for {n} well_ids"
             )
@@ -562,7 +562,7 @@ class BuildingWells(Message):
     def _own(self) -> BuildingWells:
         others = sorted({w.building_id for w in self.wells} - {self.agent_id})
         if others or (self.system is not None and self.system.building_id != self.agent_id):
-            raise ValueError(f"wells or system of {others or [self.system.building_id]} in {self.agent_id}'s message")  # type: ignore[union-attr]
+            raise MessageError(f"wells or system of {others or [self.system.building_id]} in {self.agent_id}'s message")  # type: ignore[union-attr]
         return self
 
 
@@ -624,13 +624,13 @@ class Forecast(Message):
     @model_validator(mode="after")
     def _shapes(self) -> Forecast:
         if len(self.disturbance_k) != len(self.well_ids):
-            raise ValueError(f"disturbance_k has {len(self.disturbance_k)} rows for {len(self.well_ids)} wells")
+            raise MessageError(f"disturbance_k has {len(self.disturbance_k)} rows for {len(self.well_ids)} wells")
         for row in self.disturbance_k:
             if len(row) != self.steps:
-                raise ValueError(f"a disturbance_k row has {len(row)} values, steps is {self.steps}")
+                raise MessageError(f"a disturbance_k row has {len(row)} values, steps is {self.steps}")
         for src in self.sources:
             if src.well >= len(self.well_ids) or len(src.part_k) != self.steps:
-                raise ValueError(f"source of {src.building_id}:{src.kind}: well {src.well} or length out of range")
+                raise MessageError(f"source of {src.building_id}:{src.kind}: well {src.well} or length out of range")
         return self
 
 
@@ -713,19 +713,19 @@ class InteractionReply(Message):
         if not isinstance(g, list) or not g or not isinstance(g[0], list):
             return data
         if "rows" in data or "cols" in data:
-            raise ValueError("g_k_per_gj: a dense matrix (list of rows) given with rows / cols")
+            raise MessageError("g_k_per_gj: a dense matrix (list of rows) given with rows / cols")
         ids = data.get("well_ids")
         w = len(ids) if isinstance(ids, list) else -1
         if len(g) != w or any(not isinstance(row, list) or len(row) != w for row in g):
-            raise ValueError(f"g_k_per_gj: the dense form is not {w} x {w} (one row and column per well)")
+            raise MessageError(f"g_k_per_gj: the dense form is not {w} x {w} (one row and column per well)")
         if any(type(x) not in (int, float) for row in g for x in row):  # no strings, booleans or nulls
-            raise ValueError("g_k_per_gj: the dense form holds an entry that is not a number")
+            raise MessageError("g_k_per_gj: the dense form holds an entry that is not a number")
         try:
             dense = np.array(g, dtype=float)
         except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError(f"g_k_per_gj: the dense form is not a matrix of numbers ({exc})") from None
+            raise MessageError(f"g_k_per_gj: the dense form is not a matrix of numbers ({exc})") from None
         if dense.shape != (w, w):
-            raise ValueError(f"g_k_per_gj: the dense form has shape {dense.shape}, not {w} x {w}")
+            raise MessageError(f"g_k_per_gj: the dense form has shape {dense.shape}, not {w} x {w}")
         j, i = np.nonzero(dense)  # NaN counts as nonzero: the float validation rejects it
         return {**data, "rows": j.tolist(), "cols": i.tolist(), "g_k_per_gj": dense[j, i].tolist()}
 
@@ -734,7 +734,7 @@ class InteractionReply(Message):
     def _index_in_range(cls, v: list[int], info: ValidationInfo) -> list[int]:
         ids = info.data.get("well_ids")
         if ids is not None and v and max(v) >= len(ids):
-            raise ValueError(f"{info.field_name}: index {max(v)} outside the {len(ids)} well_ids")
+            raise MessageError(f"{info.field_name}: index {max(v)} outside the {len(ids)} well_ids")
         return v
 
     @field_validator("g_k_per_gj")
@@ -744,7 +744,7 @@ class InteractionReply(Message):
         if rows is None or cols is None:  # their own errors are reported
             return v
         if not len(rows) == len(cols) == len(v):
-            raise ValueError(
+            raise MessageError(
                 f"g_k_per_gj: rows, cols and g_k_per_gj must have equal lengths, got {len(rows)}, {len(cols)}, {len(v)}"
             )
         if v:
@@ -753,7 +753,7 @@ class InteractionReply(Message):
             if len(uniq) != len(pairs):
                 dup = int(uniq[np.argmax(counts > 1)])
                 jj, ii = divmod(dup, max(cols) + 1)
-                raise ValueError(f"g_k_per_gj: (row, col) = ({jj}, {ii}) listed more than once")
+                raise MessageError(f"g_k_per_gj: (row, col) = ({jj}, {ii}) listed more than once")
         return v
 
     @classmethod

@@ -250,7 +250,7 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     (length,) = _U64.unpack_from(buf, q)
     q += 8
     if q + length > end:
-        raise ValueError("chunk records run past the end of the chunk")
+        raise LogFileError("chunk records run past the end of the chunk")
     return compression, size, buf[q : q + length]
 
 
@@ -313,7 +313,7 @@ def _chunk_bytes(buf, body: int, end: int) -> bytes:
     elif compression != "":
         raise LogFileError(f"unsupported chunk compression {compression!r}")
     if len(data) != size:
-        raise ValueError(f"chunk holds {len(data)} bytes, expected {size}")
+        raise LogFileError(f"chunk holds {len(data)} bytes, expected {size}")
     return data
 
 
@@ -334,7 +334,7 @@ def _records(
         body = pos + 9
         pos = body + length
         if pos > end:
-            raise ValueError("record runs past the end of its chunk")
+            raise LogFileError("record runs past the end of its chunk")
         if op == _OP_MESSAGE:
             channel_id, sequence, log_time, publish_time = mhead(buf, body)
             ch = channels.get(channel_id)

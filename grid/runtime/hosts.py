@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from grid.errors import ConfigError
 from grid.runtime.proc import read_stats
 
 __all__ = ["HostedProcess", "host_groups", "wait_host_pids"]
@@ -25,7 +26,7 @@ __all__ = ["HostedProcess", "host_groups", "wait_host_pids"]
 def host_groups(ids: list[str], per_host: int) -> list[list[str]]:
     """``ids`` in consecutive groups of at most ``per_host`` (as even as possible)."""
     if per_host < 1:
-        raise ValueError("per_host must be >= 1")
+        raise ConfigError("per_host", per_host, "an integer >= 1")
     n_hosts = -(-len(ids) // per_host)
     size = -(-len(ids) // max(n_hosts, 1))
     return [ids[i : i + size] for i in range(0, len(ids), size)]

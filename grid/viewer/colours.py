@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from grid.errors import ConfigError
+
 #: Default half-width of the ΔT colour scale [K]: warm wells near +5 K, cold
 #: wells near −5 K over a 12 °C ambient (typical Dutch ATES).
 DEFAULT_FIELD_SCALE_K = 6.0
@@ -75,7 +77,7 @@ NOTICE_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "
 def diverging_rgb(delta_t_k: np.ndarray, scale_k: float) -> np.ndarray:
     """Map ΔT [K] to RGB (blue −scale … white 0 … red +scale), clipped at ±scale; shape (..., 3) uint8."""
     if not scale_k > 0:
-        raise ValueError(f"scale_k must be > 0, got {scale_k}")
+        raise ConfigError("scale_k", scale_k, "a number > 0")
     half = (LUT_SIZE - 1) / 2.0
     t = np.array(delta_t_k, dtype=np.float32)  # a copy, also for 0-d input
     t *= np.float32(half / scale_k)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from grid.errors import GridError, MessageError
+from grid.errors import ConfigError, GridError, MessageError
 from grid.ghg import GhgFactors
 from grid.record.mcap_reader import ReadStatus, decode_raw, read_run, run_dir_of, run_segments
 from grid.viewer.blueprint import new_recording
@@ -79,7 +79,7 @@ def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | N
     import rerun as rr
 
     if rrd is None and not spawn:
-        raise ValueError("need an .rrd path or spawn=True")
+        raise ConfigError("rrd", rrd, "an .rrd path, or spawn=True")
     rec = new_recording(recording_id)
     sinks: list[Any] = []
     if spawn:

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from grid.errors import ConfigError
 from grid.ghg import GhgFactors, ghg_kg
 from grid.protocol import messages as m
 from grid.viewer.blueprint import default_blueprint
@@ -202,7 +203,7 @@ class GridViews:
         send_blueprint: bool = True,
     ) -> None:
         if not field_scale_k > 0:
-            raise ValueError(f"field_scale_k must be > 0, got {field_scale_k}")
+            raise ConfigError("field_scale_k", field_scale_k, "a number > 0")
         self.rr = _rr()
         self.rec = recording
         self.field_scale_k = float(field_scale_k)
