@@ -1074,7 +1074,7 @@ class BuildingAgent:
         """
         try:
             alive = self.bus.alive(self.keys.service_alive("coord"), timeout_s=1.0)
-        except Exception:  # a failed query is no proof that the clock is current
+        except Exception:  # a failed query (each Bus raises its own errors) is no proof that the clock is current
             alive = []
         with self.events.mutex:
             queued = list(self.events.queue)
@@ -1122,7 +1122,7 @@ class BuildingAgent:
             return False
         try:
             alive = self.bus.alive(self.keys.service_alive("coord"), timeout_s=1.0)
-        except Exception:  # a failed query is no proof
+        except Exception:  # a failed query (each Bus raises its own errors) is no proof
             return False
         if alive:
             self.coord_alive = True

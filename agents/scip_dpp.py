@@ -221,7 +221,7 @@ class PersistentScip(SCIP):
         model = st.model
         try:
             model.optimize()
-        except Exception as exc:  # pragma: no cover - SCIP internal failure
+        except Exception as exc:  # pragma: no cover - pyscipopt raises plain Exception for SCIP's error codes
             log.warning("SCIP failed: %s", exc)
         status = model.getStatus()
         solution: dict[str, Any] = {

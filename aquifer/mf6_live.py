@@ -194,7 +194,7 @@ class Mf6Aquifer(SteppingAquifer):
         api = self._api_cls(self._lib, working_directory=str(ws))
         try:
             api.initialize()
-        except Exception as exc:
+        except Exception as exc:  # anything libmf6 or modflowapi raise: an AquiferError naming the listing
             with _LIVE_LOCK:
                 _LIVE.clear()
             raise AquiferError(
@@ -270,7 +270,7 @@ class Mf6Aquifer(SteppingAquifer):
     def __del__(self) -> None:  # pragma: no cover - best effort
         try:
             self.close()
-        except Exception:
+        except Exception:  # a destructor must not raise
             pass
 
     @property
@@ -342,7 +342,7 @@ class Mf6Aquifer(SteppingAquifer):
                 api.finalize_time_step()
                 if not self._steps_done:
                     layout_ok = self._layout_ok()
-            except Exception as exc:
+            except Exception as exc:  # anything libmf6, modflowapi or their arrays raise: an AquiferError
                 raise AquiferError(
                     f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)"
                 ) from None

@@ -286,7 +286,9 @@ class AquiferService:
         buf = io.BytesIO()
         try:
             _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump((head, self.model, state))
-        except Exception as exc:  # e.g. a backend holding C state (libmf6)
+        # pickling raises whatever an object's reduction raises (e.g. a backend holding C state,
+        # libmf6): any failure only turns checkpoints off
+        except Exception as exc:
             log.warning("the %s model cannot be checkpointed (%s); going on without", self.sc.aquifer.backend, exc)
             self.checkpoint = None
             return
@@ -300,7 +302,7 @@ class AquiferService:
         """Resume from a checkpoint of this run and scenario (else :class:`ConfigError`)."""
         try:
             head, model, state = pickle.loads(path.read_bytes())
-        except Exception as exc:
+        except Exception as exc:  # unpickling a damaged or foreign file can raise anything: a bad --checkpoint
             raise ConfigError("--checkpoint", str(path), f"a readable aquifer checkpoint ({exc})") from None
         want = dict(version=CHECKPOINT_VERSION, run_id=self.run_id, scenario_sha256=self.sc.sha256)
         if head != want:

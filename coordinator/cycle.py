@@ -459,7 +459,7 @@ class Coordinator:
             replies = self.bus.query(
                 key, payload=req.to_bytes(), timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0
             )
-        except Exception as exc:
+        except Exception as exc:  # each Bus raises its own errors; a failed query is answered as no reply
             log.warning("permit check query failed: %s", exc)
             replies = []
         for rkey, payload in replies:
@@ -486,7 +486,7 @@ class Coordinator:
             replies = self.bus.query(
                 self.keys.aquifer_interaction, timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0
             )
-        except Exception as exc:
+        except Exception as exc:  # each Bus raises its own errors; a failed query is answered as no reply
             log.warning("interaction query failed: %s", exc)
             replies = []
         for key, payload in replies:

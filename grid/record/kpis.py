@@ -78,6 +78,7 @@ from typing import Any
 
 import numpy as np
 
+from grid.errors import MessageError
 from grid.ghg import ghg_t
 from grid.physics import (
     LEGAL_BALANCE_YEARS,
@@ -155,7 +156,7 @@ def read_trace(mcap_path: str | Path) -> Trace:
             continue
         try:
             msg = m.decode(data)
-        except Exception:
+        except MessageError:
             continue
         if isinstance(msg, m.Applied):
             t.applied[msg.period].append(msg)

@@ -141,7 +141,7 @@ def zenoh_config(cfg: BusConfig):
 
     try:
         conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
-    except Exception as exc:  # zenoh raises its own ZError
+    except zenoh.ZError as exc:  # a missing or malformed file
         raise BusError(f"cannot read Zenoh config {cfg.config_file!r}: {exc}") from None
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -252,7 +252,7 @@ class ZenohBus(_BusBase):
         self.cfg = cfg
         try:
             self.session = zenoh.open(zenoh_config(cfg))
-        except Exception as exc:
+        except zenoh.ZError as exc:
             raise BusError(
                 f"cannot open Zenoh session ({cfg.mode}, connect={list(cfg.connect)}, listen={list(cfg.listen)}): {exc}"
             ) from None
@@ -273,7 +273,7 @@ class ZenohBus(_BusBase):
 
             try:
                 self._listener = self.session.info.declare_transport_events_listener(_on_transport)
-            except Exception:  # an older zenoh without transport events: connected() still works
+            except (AttributeError, zenoh.ZError):  # an older zenoh without transport events: connected() still works
                 log.debug("%s: no transport events listener", name, exc_info=True)
         log.debug("%s: session %s open (%s)", name, self.session.zid(), cfg.mode)
 
@@ -283,7 +283,7 @@ class ZenohBus(_BusBase):
             return not self._closed
         try:
             return bool(self.session.info.routers_zid())
-        except Exception:
+        except Exception:  # a predicate asked from any thread, also while the session closes: never raises
             return False
 
     # -- pub/sub
@@ -361,7 +361,7 @@ class ZenohBus(_BusBase):
         def _on_sample(sample) -> None:
             try:
                 callback(str(sample.key_expr), sample.kind == put)
-            except Exception:
+            except Exception:  # a callback must never kill the transport thread
                 log.exception("%s: liveliness callback failed on %s", self.name, sample.key_expr)
 
         self._entities.append(self.session.liveliness().declare_subscriber(key_expr, _on_sample, history=history))
@@ -380,11 +380,11 @@ class ZenohBus(_BusBase):
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 for reply_key, data in handler(str(query.selector.key_expr), payload):
                     query.reply(reply_key, data)
-            except Exception as exc:
+            except Exception as exc:  # a handler must never kill the transport thread: the querier gets the error
                 log.exception("%s: queryable %s failed", self.name, key)
                 try:
                     query.reply_err(str(exc).encode())
-                except Exception:
+                except Exception:  # the querier may be gone; still in the transport thread
                     pass
             finally:
                 query.drop()
@@ -422,7 +422,7 @@ class ZenohBus(_BusBase):
         try:
             for _ in self.session.get(f"ates/_flush/{self.session.zid()}", timeout=timeout_s):
                 pass
-        except Exception:
+        except Exception:  # best effort before close(), which must go on whatever happens
             log.debug("%s: flush query failed", self.name, exc_info=True)
 
     def close(self) -> None:
@@ -434,7 +434,7 @@ class ZenohBus(_BusBase):
         for tok in list(self._tokens.values()):
             try:
                 tok.undeclare()
-            except Exception:
+            except Exception:  # closing goes on whatever one entity raises (the session may be half gone)
                 pass
         self._tokens.clear()
         if self._listener is not None:
@@ -443,13 +443,13 @@ class ZenohBus(_BusBase):
         for ent in self._entities + list(self._publishers.values()):
             try:
                 ent.undeclare()
-            except Exception:
+            except Exception:  # closing goes on whatever one entity raises (the session may be half gone)
                 pass
         self._entities.clear()
         self._publishers.clear()
         try:
             self.session.close()
-        except Exception:
+        except Exception:  # the last step of close(): reported, never raised
             log.debug("%s: session close raised", self.name, exc_info=True)
 
 
