@@ -100,7 +100,7 @@ def block_bicgstab_jacobi(
 ) -> np.ndarray:
     """Jacobi-preconditioned BiCGSTAB on every column of ``rhs`` (n, m) at once.
 
-    The same iteration as :func:`aquifer.embedded.bicgstab_jacobi`, one independent
+    The same iteration as :func:`aquifer.linsolve.bicgstab_jacobi`, one independent
     system per column with its own scalars, so that a step costs two sparse products
     with an (n, m) block instead of m pairs of products (or one LU factorisation, which
     measured slower here); the columns still iterating are kept together and a column
