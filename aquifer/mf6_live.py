@@ -243,6 +243,14 @@ class Mf6Aquifer(SteppingAquifer):
 
     def close(self) -> None:
         """Finalise the simulation in libmf6 (idempotent); removes a temporary workspace."""
+        self._finalize_segment()
+        # a temporary workspace goes with the simulation, finished or not (nothing can resume from
+        # it: its name is random), unless MODFLOW 6 failed and its listing file explains why
+        if getattr(self, "_own_ws", False) and not getattr(self, "_keep_workspace", False):
+            shutil.rmtree(self._root, ignore_errors=True)
+
+    def _finalize_segment(self) -> None:
+        """Finalise the running simulation in libmf6 (idempotent); the workspace stays."""
         api, self._api = getattr(self, "_api", None), None
         if api is not None:
             try:
@@ -256,16 +264,12 @@ class Mf6Aquifer(SteppingAquifer):
                 with _LIVE_LOCK:
                     if _LIVE and _LIVE[0] is self:
                         _LIVE.clear()
-        if getattr(self, "_own_ws", False) and self.period >= getattr(self, "n_periods", 0):
-            shutil.rmtree(self._root, ignore_errors=True)
 
     def __enter__(self) -> Mf6Aquifer:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-        if self._own_ws:
-            shutil.rmtree(self._root, ignore_errors=True)
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         try:
@@ -285,7 +289,7 @@ class Mf6Aquifer(SteppingAquifer):
         if self._shadow is not None:
             self._shadow.add_well(well, group)
         if self._api is not None:
-            self.close()
+            self._finalize_segment()
             self.restarts += 1
             log.info("MODFLOW 6 restarts at period %d with %d wells", self.period, len(self._wells))
 
@@ -343,11 +347,13 @@ class Mf6Aquifer(SteppingAquifer):
                 if not self._steps_done:
                     layout_ok = self._layout_ok()
             except Exception as exc:
+                self._keep_workspace = True  # the listing file is the diagnosis: close() leaves it
                 raise AquiferError(
                     f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)"
                 ) from None
             self._steps_done += 1
             if not layout_ok:
+                self._keep_workspace = True
                 self.close()
                 raise AquiferError(
                     "MODFLOW 6 WEL / CHD entries are not in the order written (unexpected libmf6 memory layout)"

@@ -890,8 +890,12 @@ class AquiferService:
                 break
             if self.stepped >= self.sc.periods - 1 and not self.coord_alive:
                 break
-        write_stats(self.stats_file, self.stats())
-        return self.stats()
+        stats = self.stats()
+        write_stats(self.stats_file, stats)
+        close = getattr(self.model, "close", None)
+        if callable(close):
+            close()  # MODFLOW 6: finalised, and its temporary workspace removed
+        return stats
 
     def stats(self) -> dict[str, Any]:
         st = sorted(self.step_ms)
