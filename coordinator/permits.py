@@ -16,7 +16,8 @@ well may take (``design_volume_m3``, the volume of the wells' design R_th):
   ``d_same * R̄`` away, R̄ being the mean of the two wells' design thermal
   radii (:func:`grid.physics.thermal_radius_m` of their design volumes),
   ``d = buildings.spacing_factor`` and ``d_same = buildings.same_kind_factor``
-  (the policy lever of the paper's Fig. 5);
+  (the policy lever of the paper's Fig. 5): the spacing rule of
+  :mod:`grid.siting`, which the scenario's random placement uses too;
 * a request that names its sites (``warm_xy_m`` / ``cold_xy_m``) is checked
   at those sites only (a site outside the aquifer is denied);
 * a denial says why: no site out of K, bad volume, unknown building,
@@ -71,6 +72,7 @@ import numpy as np
 
 from grid.protocol import messages as m
 from grid.protocol.scenario import BuildingSite, Scenario
+from grid.siting import PAIR_SPREAD, PlacedWell, check_site, cold_wells_xy, inside
 
 log = logging.getLogger("coordinator.permits")
 
@@ -92,64 +94,10 @@ PREDICTION_PERIODS_PER_STEP = 4
 PermitCheckFn = Callable[[m.PermitCheck], "m.PermitCheckReply | None"]
 
 
-@dataclass(frozen=True)
-class PlacedWell:
-    well_id: str
-    building_id: str
-    kind: str
-    x_m: float
-    y_m: float
-    #: design thermal radius [m]
-    radius_m: float = 0.0
-    #: first period the well pumps
-    active_from: int = 0
-    #: the yearly volume its permit grants [m³ per storage year] (the volume of ``radius_m``)
-    volume_m3: float = 0.0
-
-
 def doublet_well_ids(building_id: str, doublet_no: int) -> tuple[str, str]:
     """(warm, cold) well ids of a building's n-th doublet (1-based): ``b01-warm``, ``b01-2-warm``, ..."""
     stem = building_id if doublet_no <= 1 else f"{building_id}-{doublet_no}"
     return f"{stem}-warm", f"{stem}-cold"
-
-
-def check_site(
-    existing: list[PlacedWell],
-    warm_xy_m: tuple[float, float],
-    cold_xy_m: tuple[float, float],
-    radius_m: float,
-    spacing_factor: float,
-    same_kind_factor: float,
-) -> tuple[bool, str]:
-    """(ok, reason) for a new doublet under the spacing policy (pure function).
-
-    Every pair (new well, other well) of opposite kinds must be at least
-    ``spacing_factor * R̄`` apart and every pair of the same kind at least
-    ``same_kind_factor * R̄``, with R̄ the mean of the two wells' design radii.
-    The new doublet's own warm-cold pair counts as opposite (R̄ = radius_m).
-    """
-    own = math.dist(warm_xy_m, cold_xy_m)
-    if own < spacing_factor * radius_m:
-        return False, (
-            f"own warm and cold wells {own:.0f} m apart, policy needs "
-            f"{spacing_factor * radius_m:.0f} m ({spacing_factor:g} R_th)"
-        )
-    for w in existing:
-        r_mean = 0.5 * (radius_m + w.radius_m)
-        for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
-            factor = spacing_factor if kind != w.kind else same_kind_factor
-            need = factor * r_mean
-            dist = math.dist(xy, (w.x_m, w.y_m))
-            if dist < need:
-                return False, (
-                    f"{kind} well {dist:.0f} m from {w.kind} well {w.well_id}, policy needs "
-                    f"{need:.0f} m ({factor:g} R_th)"
-                )
-    return True, ""
-
-
-def inside(xy: tuple[float, float], box: tuple[float, float, float, float]) -> bool:
-    return box[0] <= xy[0] <= box[1] and box[2] <= xy[1] <= box[3]
 
 
 @dataclass
@@ -489,14 +437,12 @@ class PermitAuthority:
         wx = rng.uniform(x0, x1, K)
         wy = rng.uniform(y0, y1, K)
         ang = rng.uniform(0.0, 2.0 * math.pi, K)
-        dist = rng.uniform(d * radius, 1.5 * d * radius, K)
+        dist = rng.uniform(d * radius, PAIR_SPREAD * d * radius, K)
+        cold = cold_wells_xy(np.stack([wx, wy], axis=1), ang, dist)
         out = []
         for i in range(K):
             w = (round(float(wx[i]), 2), round(float(wy[i]), 2))
-            c = (
-                round(float(wx[i] + dist[i] * math.cos(ang[i])), 2),
-                round(float(wy[i] + dist[i] * math.sin(ang[i])), 2),
-            )
+            c = (round(float(cold[i, 0]), 2), round(float(cold[i, 1]), 2))
             out.append((w, c))
         return out
 

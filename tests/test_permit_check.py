@@ -19,13 +19,13 @@ from coordinator.permits import (
     PREDICTED_ADDED_TOL_K,
     PREDICTED_MAX_CHECKS,
     PermitAuthority,
-    PlacedWell,
     first_doublet_grants,
 )
 from grid.errors import ConfigError
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
 from grid.runtime.bus import InProcessHub
+from grid.siting import PlacedWell
 from tests.test_permits import request as permit_request
 
 ENV = dict(sender="coordinator", run_id="t", period=3, sim_time_h=504.0)

@@ -8,9 +8,10 @@ import tomllib
 
 import pytest
 
-from coordinator.permits import PermitAuthority, PlacedWell, check_site, doublet_well_ids, first_doublet_grants
+from coordinator.permits import PermitAuthority, doublet_well_ids, first_doublet_grants
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
+from grid.siting import PlacedWell, check_site
 
 ENV = dict(sender="coordinator", run_id="t", period=3, sim_time_h=504.0)
 

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticCustomError
 
-from grid import physics
+from grid import physics, siting
 from grid.errors import ConfigError, require_range
 from grid.ghg import GhgFactors
 
@@ -1250,18 +1250,19 @@ def _explicit_site(
 def _random_sites(
     count: int, seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection
 ) -> list[BuildingSite]:
-    """Place doublets uniformly at random under the spacing policy (seeded).
+    """Place doublets uniformly at random under the spacing policy (:mod:`grid.siting`, seeded).
 
     Each doublet's warm and cold wells are ``d * R_th`` to ``1.5 d * R_th``
     apart; every pair of opposite wells (any buildings) is at least
     ``d * R_th`` apart and same-kind wells of different buildings at least
-    ``same_kind_factor * R_th``. Rejection sampling with a bounded number of
-    tries; a policy that does not fit is a ConfigError.
+    ``same_kind_factor * R_th``, every well on the design radius. Rejection
+    sampling with a bounded number of tries; a policy that does not fit is a
+    ConfigError.
     """
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA7E5]))
     r_th = a.thermal_radius_m(b.design_volume_m3)
-    opp = b.spacing_factor * r_th
-    same = b.same_kind_factor * r_th
+    opp = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
+    same = siting.required_distance_m(True, r_th, r_th, b.spacing_factor, b.same_kind_factor)
     lo, hi = b.margin_m, a.size_m - b.margin_m
     warm: list[np.ndarray] = []
     cold: list[np.ndarray] = []
@@ -1271,14 +1272,11 @@ def _random_sites(
         for _batch in range(10):  # up to 10 x 2000 candidate doublets per building
             w = rng.uniform(lo, hi, size=(2000, 2))
             ang = rng.uniform(0.0, 2 * math.pi, size=2000)
-            dist = rng.uniform(opp, 1.5 * opp, size=2000)
-            c = w + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            dist = rng.uniform(opp, siting.PAIR_SPREAD * opp, size=2000)
+            c = siting.cold_wells_xy(w, ang, dist)
             ok = np.all((c >= lo) & (c <= hi), axis=1)
             for own, others, limit in ((w, cold, opp), (c, warm, opp), (w, warm, same), (c, cold, same)):
-                if others:
-                    o = np.asarray(others)
-                    dmin = np.min(np.hypot(own[:, None, 0] - o[None, :, 0], own[:, None, 1] - o[None, :, 1]), axis=1)
-                    ok &= dmin >= limit
+                ok &= siting.clear_of(own, others, limit)
             idx = np.flatnonzero(ok)
             if idx.size:
                 found = (w[idx[0]], c[idx[0]])
