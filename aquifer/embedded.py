@@ -49,6 +49,7 @@ from aquifer.model import (
     Well,
     validate_well,
 )
+from grid import physics
 from grid.errors import AquiferError, ConfigError, require_finite, require_range
 
 __all__ = [
@@ -830,8 +831,8 @@ class SteppingAquifer:
             e_out = _metrics.thermal_energy_gj(v_out, t_out, amb, p.water_heat_capacity_j_per_m3_k)
             stored_v = _metrics.stored_volume_m3(vol)
             length = w.screen_length_m(spec.grid)
-            r_vol = _metrics.thermal_radius_from_volume(
-                stored_v, length, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
+            r_vol = physics.thermal_radius_m(
+                stored_v, length, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k
             )
             out[w.well_id] = WellMetrics(
                 well_id=w.well_id,

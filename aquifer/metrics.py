@@ -1,7 +1,7 @@
 """Thermal metrics of ATES wells: pure functions on arrays.
 
-* :func:`thermal_radius_from_volume` — R_th = sqrt(c_w V / (c_aq pi L))
-  (Bloemendal et al.).
+* R_th from a stored volume, sqrt(c_w V / (c_aq pi L)) (Bloemendal et al.), is
+  :func:`grid.physics.thermal_radius_m`.
 * :func:`thermal_radius_from_field` — radius of the area around a well whose
   ΔT reaches half the well's mean injection ΔT, R = sqrt(A / pi).
 * :func:`recovery_efficiency` — eta = sum (T_out - T_amb) V_out /
@@ -15,16 +15,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from grid.physics import SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K, WATER_HEAT_CAPACITY_J_PER_M3_K
-from grid.physics import thermal_radius_m as _thermal_radius_m
 
 __all__ = [
-    "thermal_radius_from_volume",
     "thermal_radius_from_field",
     "thermal_radii_from_field",
     "thermal_energy_gj",
@@ -45,36 +42,6 @@ __all__ = [
 USE_THRESHOLD_K = 0.5
 #: Aquifer volumetric heat capacity of the reference sand (grid.physics) [J/(m³ K)].
 AQUIFER_HEAT_CAPACITY_J_PER_M3_K = SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K
-
-
-@overload
-def thermal_radius_from_volume(
-    volume_m3: float,
-    screen_length_m: float,
-    water_heat_capacity_j_per_m3_k: float = ...,
-    aquifer_heat_capacity_j_per_m3_k: float = ...,
-) -> float: ...
-
-
-@overload
-def thermal_radius_from_volume(
-    volume_m3: np.ndarray,
-    screen_length_m: float,
-    water_heat_capacity_j_per_m3_k: float = ...,
-    aquifer_heat_capacity_j_per_m3_k: float = ...,
-) -> np.ndarray: ...
-
-
-def thermal_radius_from_volume(
-    volume_m3: float | np.ndarray,
-    screen_length_m: float,
-    water_heat_capacity_j_per_m3_k: float = WATER_HEAT_CAPACITY_J_PER_M3_K,
-    aquifer_heat_capacity_j_per_m3_k: float = AQUIFER_HEAT_CAPACITY_J_PER_M3_K,
-) -> float | np.ndarray:
-    """R_th = sqrt(c_w V / (c_aq pi L)) [m]; negative volumes count as zero (:func:`grid.physics.thermal_radius_m`)."""
-    return _thermal_radius_m(
-        volume_m3, screen_length_m, aquifer_heat_capacity_j_per_m3_k, water_heat_capacity_j_per_m3_k
-    )
 
 
 def thermal_radius_from_field(

@@ -439,14 +439,6 @@ class AquiferSpec:
     def with_wells(self, wells: Iterable[Well], schedule: Schedule | None = None) -> AquiferSpec:
         return dataclasses.replace(self, wells=tuple(wells), schedule=schedule)
 
-    def thermal_radius_m(self, volume_m3: float, screen_length_m: float | None = None) -> float:
-        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        p = self.properties
-        length = self.grid.thickness_m if screen_length_m is None else screen_length_m
-        return physics.thermal_radius_m(
-            volume_m3, length, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k
-        )
-
 
 def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
     """A square confined aquifer of ``size_m`` x ``size_m`` with the paper's properties.

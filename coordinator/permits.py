@@ -70,6 +70,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import BuildingSite, Scenario
 from grid.siting import PAIR_SPREAD, PlacedWell, check_site, cold_wells_xy, inside
@@ -215,7 +216,7 @@ class PermitAuthority:
                 envelope,
                 0,
             )
-        radius = sc.thermal_radius_m(vol)
+        radius = physics.thermal_radius_m(vol, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k)
         d, d_same = b.spacing_factor, b.same_kind_factor
         site = self.index[aid]
         lo, hi = b.margin_m, sc.aquifer.size_m - b.margin_m

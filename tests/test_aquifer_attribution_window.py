@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from aquifer.embedded import EmbeddedAquifer
-from aquifer.metrics import thermal_radius_from_volume
 from aquifer.model import Well, box_aquifer
 from aquifer.service import _Pickler
+from grid import physics
 
 PERIODS = 30
 CELL_M = 15.0
@@ -58,9 +58,7 @@ def _groups(wells: list[Well]) -> dict[str, str]:
 def _reach_m(spec) -> float:
     p = spec.properties
     volume = 20.0 * 168.0 * 13.0  # about a season's volume at the sine's mean
-    r_th = thermal_radius_from_volume(
-        volume, 20.0, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
-    )
+    r_th = physics.thermal_radius_m(volume, 20.0, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k)
     return 6.0 * float(r_th)
 
 

@@ -16,8 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aquifer.embedded import EmbeddedAquifer
-from aquifer.metrics import thermal_radius_from_volume
 from aquifer.model import BoundarySpec, Well, box_aquifer, seasonal_schedule
+from grid import physics
 
 SEASON_H = 26 * 168.0
 
@@ -38,8 +38,8 @@ def test_a_field_thermal_radius_within_10_percent_of_formula(cell_size_m):
         aq.step({"w": volume / (13 * 168.0)}, {"w": 16.0})
     wm = aq.metrics().wells["w"]
     p = spec.properties
-    r_formula = thermal_radius_from_volume(
-        volume, 20.0, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
+    r_formula = physics.thermal_radius_m(
+        volume, 20.0, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k
     )
     assert wm.stored_volume_m3 == pytest.approx(volume)
     assert wm.thermal_radius_volume_m == pytest.approx(r_formula)

@@ -8,10 +8,16 @@ import pytest
 from aquifer.embedded import EmbeddedAquifer
 from aquifer.interaction import DEFAULT_VOLUME_M3, interaction_matrix
 from aquifer.model import Well, box_aquifer
+from grid import physics
 from grid.errors import ConfigError
 
 SPEC = box_aquifer(700.0, 10.0)  # 700 m box, 10 m cells
-R_TH = SPEC.thermal_radius_m(DEFAULT_VOLUME_M3)  # 50.9 m for 100 000 m³
+R_TH = physics.thermal_radius_m(
+    DEFAULT_VOLUME_M3,
+    SPEC.grid.thickness_m,
+    SPEC.properties.aquifer_heat_capacity_j_per_m3_k,
+    SPEC.properties.water_heat_capacity_j_per_m3_k,
+)  # 50.9 m for 100 000 m³
 E_4K_GJ = SPEC.properties.water_heat_capacity_j_per_m3_k * DEFAULT_VOLUME_M3 * 4.0 / 1e9
 
 

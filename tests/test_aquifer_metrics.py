@@ -10,25 +10,29 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aquifer import metrics as m
+from grid import physics
+
+C_AQ = physics.SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K
 
 
 def test_thermal_radius_matches_the_worked_values():
     # worked values (Bloemendal et al.): c_w 4.2, c_aq 2.8 MJ/(m³ K), L = 20 m -> 48.9 m and 77.3 m
-    r1 = m.thermal_radius_from_volume(100_000.0, 20.0, 4.2e6, 2.8e6)
-    r2 = m.thermal_radius_from_volume(250_000.0, 20.0, 4.2e6, 2.8e6)
+    r1 = physics.thermal_radius_m(100_000.0, 20.0, 2.8e6, 4.2e6)
+    r2 = physics.thermal_radius_m(250_000.0, 20.0, 2.8e6, 4.2e6)
     assert r1 == pytest.approx(48.9, abs=0.05)
     assert r2 == pytest.approx(77.3, abs=0.05)
-    assert m.thermal_radius_from_volume(-5.0, 20.0) == 0.0
+    assert physics.thermal_radius_m(-5.0, 20.0, C_AQ) == 0.0
     np.testing.assert_allclose(
-        m.thermal_radius_from_volume(np.array([0.0, 4.0e5]), 20.0), [0.0, 2 * m.thermal_radius_from_volume(1.0e5, 20.0)]
+        physics.thermal_radius_m(np.array([0.0, 4.0e5]), 20.0, C_AQ),
+        [0.0, 2 * physics.thermal_radius_m(1.0e5, 20.0, C_AQ)],
     )
 
 
 @given(v=st.floats(1.0, 1e7), k=st.floats(1.01, 100.0))
 @settings(max_examples=30, deadline=None)
 def test_thermal_radius_scales_with_square_root_of_volume(v, k):
-    assert m.thermal_radius_from_volume(k * v, 20.0) == pytest.approx(
-        math.sqrt(k) * m.thermal_radius_from_volume(v, 20.0)
+    assert physics.thermal_radius_m(k * v, 20.0, C_AQ) == pytest.approx(
+        math.sqrt(k) * physics.thermal_radius_m(v, 20.0, C_AQ)
     )
 
 

@@ -10,6 +10,7 @@ import tomllib
 import pytest
 
 from coordinator.permits import PermitAuthority
+from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import parse_scenario, scenario_path
 from grid.record.kpis import COLUMNS, city_figures, season_end_periods
@@ -52,7 +53,10 @@ def _rows(saved_t: float, disturbed_m3: dict[int, float]) -> list[dict]:
 def test_the_three_subsurface_volumes_and_the_ghg_saved_per_m3_of_each():
     sc = _city()
     pa = PermitAuthority(sc)
-    r_small, r_big = sc.thermal_radius_m(100_000.0), sc.thermal_radius_m(250_000.0)
+    r_small, r_big = (
+        physics.thermal_radius_m(100_000.0, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k),
+        physics.thermal_radius_m(250_000.0, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k),
+    )
     # two buildings' doublets, far enough apart under d = 2.5 for either radius
     _grant(pa, "b01", 0, (150.0, 200.0), (150.0, 500.0), 100_000.0)
     _grant(pa, "b03", 0, (800.0, 200.0), (800.0, 600.0), 250_000.0)
@@ -104,7 +108,7 @@ def test_the_predicted_rule_allocates_the_distance_each_well_keeps():
     doc["buildings"].update(spacing_factor=D, permit_rule="predicted")
     doc["aquifer"]["thickness_m"] = 25.0
     sc = parse_scenario(doc)
-    r = sc.thermal_radius_m(100_000.0)
+    r = physics.thermal_radius_m(100_000.0, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k)
     h = 25.0
 
     def well(wid: str, b: str, kind: str, x: float, y: float) -> dict:

@@ -11,6 +11,7 @@ import pytest
 
 from aquifer.interaction import interaction_matrix
 from aquifer.model import Well, box_aquifer
+from grid import physics
 from grid.errors import MessageError
 from grid.protocol import messages as m
 
@@ -22,7 +23,12 @@ REACH_FACTOR = 6.0
 def _lattice(n_side: int) -> tuple[list[Well], object, float]:
     """n_side² doublets on a square lattice (3.5 R_th apart), the cold well half a pitch off the warm one."""
     spec = box_aquifer(2000.0, 20.0)
-    r = spec.thermal_radius_m(100_000.0)
+    r = physics.thermal_radius_m(
+        100_000.0,
+        spec.grid.thickness_m,
+        spec.properties.aquifer_heat_capacity_j_per_m3_k,
+        spec.properties.water_heat_capacity_j_per_m3_k,
+    )
     pitch = 3.5 * r
     wells: list[Well] = []
     for a in range(n_side):

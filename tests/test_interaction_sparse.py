@@ -7,6 +7,7 @@ import pytest
 
 from aquifer.interaction import SparseInteraction, interaction_matrix
 from aquifer.model import Well, box_aquifer
+from grid import physics
 
 #: No coefficient of the dense matrix above this may change by more than REL_TOL, and
 #: none below it by more than this [K/GJ]. The largest coefficient (a well on itself)
@@ -24,7 +25,12 @@ REACH_FACTOR = 6.0
 def _city(n_doublets: int, seed: int = 3) -> tuple[list[Well], object]:
     """Doublets placed at random under the paper's policy (opposite kinds >= 3 R_th, same kind >= 1 R_th)."""
     spec = box_aquifer(1400.0, 20.0)
-    r = spec.thermal_radius_m(100_000.0)
+    r = physics.thermal_radius_m(
+        100_000.0,
+        spec.grid.thickness_m,
+        spec.properties.aquifer_heat_capacity_j_per_m3_k,
+        spec.properties.water_heat_capacity_j_per_m3_k,
+    )
     rng = np.random.default_rng(seed)
     wells: list[Well] = []
     tries = 0
@@ -56,7 +62,12 @@ def city():
 
 def test_sparsity_changes_no_coefficient_above_the_threshold(city) -> None:
     wells, spec = city
-    reach = REACH_FACTOR * spec.thermal_radius_m(100_000.0)
+    reach = REACH_FACTOR * physics.thermal_radius_m(
+        100_000.0,
+        spec.grid.thickness_m,
+        spec.properties.aquifer_heat_capacity_j_per_m3_k,
+        spec.properties.water_heat_capacity_j_per_m3_k,
+    )
     _, dense = interaction_matrix(spec, wells)
     _, sparse = interaction_matrix(spec, wells, reach_m=reach)
     dropped = (sparse == 0.0) & (dense != 0.0)
@@ -75,7 +86,12 @@ def test_sparsity_changes_no_coefficient_above_the_threshold(city) -> None:
 
 def test_incremental_equals_full_recomputation(city) -> None:
     wells, spec = city
-    reach = REACH_FACTOR * spec.thermal_radius_m(100_000.0)
+    reach = REACH_FACTOR * physics.thermal_radius_m(
+        100_000.0,
+        spec.grid.thickness_m,
+        spec.properties.aquifer_heat_capacity_j_per_m3_k,
+        spec.properties.water_heat_capacity_j_per_m3_k,
+    )
     inc = SparseInteraction(spec, reach)
     inc.update(wells[:10])
     assert len(inc.last_computed) == 10

@@ -9,6 +9,7 @@ import pytest
 
 from agents.process import BuildingAgent
 from coordinator.permits import PermitAuthority
+from grid import physics
 from grid.physics import storage_year, yearly_volume_limit_m3
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
@@ -29,7 +30,9 @@ def test_a_permit_answer_carries_the_yearly_volume_and_the_building_keeps_it():
     pa = PermitAuthority(city)
     rep = pa.decide(_request("b01", 0, 80_000.0), ENV)
     assert rep.granted and rep.design_volume_m3 == 80_000.0
-    assert rep.thermal_radius_m == pytest.approx(city.thermal_radius_m(80_000.0))  # the radius is that volume's
+    assert rep.thermal_radius_m == pytest.approx(
+        physics.thermal_radius_m(80_000.0, city.aquifer.thickness_m, city.aquifer.heat_capacity_j_per_m3_k)
+    )  # the radius is that volume's
     assert all(w.volume_m3 == 80_000.0 for w in pa.wells)
     back = m.decode(rep.to_bytes())
     assert isinstance(back, m.PermitReply) and back.design_volume_m3 == 80_000.0
@@ -107,10 +110,16 @@ def test_the_summary_reports_realised_against_design_radius_and_the_well_years_o
     warm = next(r for r in out["wells"] if r["well_id"] == "b01-warm")
     assert warm["year_volumes_m3"] == {"0": pytest.approx(50_400.0), "1": pytest.approx(60_480.0)}
     assert warm["years_over_volume"] == 1 and warm["years_over_design_volume"] == 2
-    assert warm["design_radius_m"] == pytest.approx(sc.thermal_radius_m(v))
-    assert warm["realised_radius_m"] == pytest.approx(sc.thermal_radius_m(60_480.0))
+    assert warm["design_radius_m"] == pytest.approx(
+        physics.thermal_radius_m(v, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k)
+    )
+    assert warm["realised_radius_m"] == pytest.approx(
+        physics.thermal_radius_m(60_480.0, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k)
+    )
     city = out["city"]
     assert city["well_years"] == 3 and city["well_years_over_volume"] == 1
     assert city["clamped_volume_m3"] == pytest.approx(60.0)
-    assert city["realised_thermal_radius_m_max"] == pytest.approx(sc.thermal_radius_m(60_480.0))
+    assert city["realised_thermal_radius_m_max"] == pytest.approx(
+        physics.thermal_radius_m(60_480.0, sc.aquifer.thickness_m, sc.aquifer.heat_capacity_j_per_m3_k)
+    )
     assert city["year_volume_m3_median_cold"] == pytest.approx(40 * 168.0)

@@ -9,6 +9,7 @@ import tomllib
 import pytest
 
 from coordinator.permits import PermitAuthority, doublet_well_ids, first_doublet_grants
+from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
 from grid.siting import PlacedWell, check_site
@@ -39,8 +40,10 @@ def test_a_site_one_metre_inside_the_policy_is_denied_one_metre_outside_granted(
     """d * R̄ - 1 m from another building's well of the opposite kind: denied; + 1 m: granted."""
     pa = PermitAuthority(city)
     d = city.buildings.spacing_factor
-    r_new = city.thermal_radius_m(100_000.0)
-    r_old = city.thermal_radius_m(250_000.0)  # a bigger neighbour: R̄ is the mean of the two radii
+    r_new = physics.thermal_radius_m(100_000.0, city.aquifer.thickness_m, city.aquifer.heat_capacity_j_per_m3_k)
+    r_old = physics.thermal_radius_m(
+        250_000.0, city.aquifer.thickness_m, city.aquifer.heat_capacity_j_per_m3_k
+    )  # a bigger neighbour: R̄ is the mean of the two radii
     pa.wells.append(PlacedWell("b02-warm", "b02", "warm", 500.0, 500.0, radius_m=r_old))
     need = d * 0.5 * (r_new + r_old)
     own = d * r_new + 5.0

@@ -506,10 +506,6 @@ class AquiferSection(_Table):
             self.porosity, self.solid_density_kg_per_m3, self.solid_heat_capacity_j_per_kg_k
         )
 
-    def thermal_radius_m(self, volume_m3: float) -> float:
-        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return physics.thermal_radius_m(volume_m3, self.thickness_m, self.heat_capacity_j_per_m3_k)
-
 
 class CoordinationSection(_Table):
     """[coordination]: the coordinator's algorithm, deadlines and coupling limits (docs/coordination.md)."""
@@ -1023,14 +1019,12 @@ class Scenario:
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
         return self.aquifer.heat_capacity_j_per_m3_k
 
-    def thermal_radius_m(self, volume_m3: float) -> float:
-        """R_th of a stored volume in this scenario's aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return self.aquifer.thermal_radius_m(volume_m3)
-
     @property
     def design_radius_m(self) -> float:
-        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in."""
-        return self.thermal_radius_m(self.buildings.design_volume_m3)
+        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in
+        (:func:`grid.physics.thermal_radius_m` in this scenario's aquifer)."""
+        a = self.aquifer
+        return physics.thermal_radius_m(self.buildings.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {k: getattr(self, k) for k in TOP_KEYS}
@@ -1192,12 +1186,13 @@ def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection, a:
     rows = math.ceil(count / cols)
     lo, hi = b.margin_m, a.size_m - b.margin_m
     w, h = (hi - lo) / cols, (hi - lo) / rows
-    r_th = a.thermal_radius_m(b.design_volume_m3)
-    if min(w, h) < b.spacing_factor * r_th:
+    r_th = physics.thermal_radius_m(b.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
+    need = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
+    if min(w, h) < need:
         raise ConfigError(
             "buildings.plot_columns",
             b.plot_columns,
-            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
+            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {need:.0f} m "
             f"(spacing_factor x R_th) along a side; use fewer columns or buildings",
         )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB10C]))
@@ -1260,7 +1255,7 @@ def _random_sites(
     ConfigError.
     """
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA7E5]))
-    r_th = a.thermal_radius_m(b.design_volume_m3)
+    r_th = physics.thermal_radius_m(b.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
     opp = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
     same = siting.required_distance_m(True, r_th, r_th, b.spacing_factor, b.same_kind_factor)
     lo, hi = b.margin_m, a.size_m - b.margin_m

@@ -83,6 +83,7 @@ from grid.physics import (
     kept_distance_volume_m3,
     spacing_volume_m3,
     storage_year,
+    thermal_radius_m,
     water_energy_gj,
     yearly_volume_limit_m3,
 )
@@ -561,7 +562,7 @@ def well_volume_figures(trace: Trace, scenario: Scenario, wells: list[dict[str, 
 
     Returns ``{"wells": [one dict per well], "city": {figures for summary.json's city}}``.
     """
-    b = scenario.buildings
+    b, aq = scenario.buildings, scenario.aquifer
     ppy = periods_per_year(scenario.period_h)
     permit: dict[str, float] = {}
     for reps in trace.replies.values():
@@ -603,10 +604,10 @@ def well_volume_figures(trace: Trace, scenario: Scenario, wells: list[dict[str, 
                 well_id=wid,
                 kind=kinds.get(wid, ""),
                 design_volume_m3=volume,
-                design_radius_m=scenario.thermal_radius_m(volume),
+                design_radius_m=thermal_radius_m(volume, aq.thickness_m, aq.heat_capacity_j_per_m3_k),
                 year_volumes_m3={str(y): round(v, 3) for y, v in sorted(years.items())},
                 max_year_volume_m3=largest,
-                realised_radius_m=scenario.thermal_radius_m(largest),
+                realised_radius_m=thermal_radius_m(largest, aq.thickness_m, aq.heat_capacity_j_per_m3_k),
                 aquifer_radius_max_m=aquifer_radius.get(wid),
                 years_over_volume=sum(1 for v in years.values() if v > limit * (1 + 1e-9)),
                 years_over_design_volume=sum(1 for v in years.values() if v > volume * (1 + 1e-9)),
