@@ -53,6 +53,7 @@ __all__ = [
     "HOURS_PER_YEAR",
     "aquifer_heat_capacity_j_per_m3_k",
     "thermal_radius_m",
+    "thermal_volume_m3",
     "design_thermal_volume_m3",
     "spacing_volume_m3",
     "kept_distance_volume_m3",
@@ -136,10 +137,26 @@ def thermal_radius_m(
     return float(r) if r.ndim == 0 else r
 
 
+@overload
+def thermal_volume_m3(radius_m: float, length_m: float) -> float: ...
+
+
+@overload
+def thermal_volume_m3(radius_m: np.ndarray, length_m: float) -> np.ndarray: ...
+
+
+def thermal_volume_m3(radius_m: float | np.ndarray, length_m: float) -> float | np.ndarray:
+    """pi R² L [m³]: the aquifer volume within ``radius_m`` of a well screened over ``length_m``
+    (the thermal volume of a well of thermal radius R; the one home of pi R² H, which the
+    volumes below sum). A float for a float, an array for an array."""
+    v = math.pi * radius_m * radius_m * length_m
+    return v
+
+
 def design_thermal_volume_m3(radius_m: ArrayLike, length_m: float) -> float:
     """Σ pi R_th² L over the wells' design thermal radii ``radius_m`` [m³]."""
     r = np.asarray(radius_m, dtype=float)
-    return float(np.sum(math.pi * r * r * length_m))
+    return float(np.sum(thermal_volume_m3(r, length_m)))
 
 
 def spacing_volume_m3(radius_m: ArrayLike, spacing_factor: float, length_m: float) -> float:
@@ -147,7 +164,7 @@ def spacing_volume_m3(radius_m: ArrayLike, spacing_factor: float, length_m: floa
     a spacing rule of d R_th between wells of opposite temperature reserves for each well, its
     share (the circle of radius d R_th / 2) of the distance it must keep."""
     r = 0.5 * spacing_factor * np.asarray(radius_m, dtype=float)
-    return float(np.sum(math.pi * r * r * length_m))
+    return float(np.sum(thermal_volume_m3(r, length_m)))
 
 
 def kept_distance_volume_m3(
@@ -174,7 +191,7 @@ def kept_distance_volume_m3(
     other = (kind[:, None] != kind[None, :]) & (owner[:, None] != owner[None, :])
     nearest = np.where(other, dist, np.inf).min(axis=1, initial=np.inf)
     s = np.minimum(nearest, spacing_factor * r)
-    return float(np.sum(math.pi * (0.5 * s) ** 2 * length_m))
+    return float(np.sum(thermal_volume_m3(0.5 * s, length_m)))
 
 
 def water_energy_gj(volume_m3: ArrayLike, delta_t_k: ArrayLike) -> np.ndarray | float:

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from grid import physics
+
 log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------- the contract
@@ -162,17 +164,6 @@ def _series(rows: list[dict[str, str]], column: str, periods: int) -> np.ndarray
     return out
 
 
-def design_thermal_volume_m3(design_volume_m3: float, wells: float) -> float:
-    """Σ π R_th² H over ``wells`` wells of the design volume (R_th from :mod:`grid.physics`, the
-    default aquifer's heat capacity); only for runs without summary.json's ``city``. The spacing
-    rule's allocated volume is (d / 2)² times it."""
-    from grid import physics
-
-    length_m = physics.REFERENCE_AQUIFER_THICKNESS_M
-    r = physics.thermal_radius_m(design_volume_m3, length_m, physics.SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K)
-    return wells * math.pi * r * r * length_m
-
-
 def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dict[str, str]]:
     """Scalar and time-series outcomes of one run folder, and where each came from.
 
@@ -238,7 +229,10 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
         count = _num(_dig(sc, f"{SCENARIO_BUILDINGS}.{SCENARIO_COUNT}"))
         vol = _num(_dig(sc, f"{SCENARIO_BUILDINGS}.{SCENARIO_DESIGN_VOLUME}"))
         if math.isfinite(count) and math.isfinite(vol):
-            out["design_thermal_subsurface_m3"] = design_thermal_volume_m3(vol, 2 * count)
+            # the default aquifer's thickness and heat capacity: scenario.json of such runs has no more
+            length_m = physics.REFERENCE_AQUIFER_THICKNESS_M
+            r = physics.thermal_radius_m(vol, length_m, physics.SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K)
+            out["design_thermal_subsurface_m3"] = 2 * count * physics.thermal_volume_m3(r, length_m)
             src["design_thermal_subsurface_m3"] = (
                 "derived: no permits in this run, every building's two wells (pi R_th^2 H each, scenario.json)"
             )
