@@ -80,7 +80,7 @@ class AtesParams:
     #: Temperature difference between warm and cold wells dT_aq [K].
     delta_t_aq_k: float = 10.0
     #: Sampling period tau [h].
-    tau_h: float = 168.0
+    tau_h: float = physics.PERIOD_H
     #: Heat-pump coefficient of performance, dimensionless, > 1: the nominal COP the MPC plans with
     #: (alpha = COP / (COP - 1)), reached with source water at ``hp_source_temp_c`` and supply at
     #: ``hp_supply_temp_c``.
@@ -240,7 +240,7 @@ PAPER2016 = AtesParams(
     rho_w_kg_per_m3=1000.0,
     c_w_j_per_kg_k=4200.0,
     delta_t_aq_k=10.0,
-    tau_h=168.0,
+    tau_h=physics.PERIOD_H,
     cop=4.0,
     q_min_gj=-1000.0,
     q_max_gj=1000.0,
@@ -273,7 +273,7 @@ PHYSICAL = AtesParams(
     rho_w_kg_per_m3=physics.WATER_DENSITY_KG_PER_M3,
     c_w_j_per_kg_k=physics.WATER_SPECIFIC_HEAT_J_PER_KG_K,
     delta_t_aq_k=8.0,
-    tau_h=168.0,
+    tau_h=physics.PERIOD_H,
     cop=4.0,
     q_min_gj=-3344.0,
     q_max_gj=3344.0,

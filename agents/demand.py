@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike
 
 from agents.ates_model import require_int
 from grid.errors import ConfigError, require_finite_array, require_range
+from grid.physics import HOURS_PER_WEEK
 
 if TYPE_CHECKING:  # pragma: no cover
     from grid.weather import HourlyWeather
@@ -424,7 +425,7 @@ def standard_profile_demand(
     annual_heat_gj: float,
     *,
     periods: int,
-    period_h: int = 168,
+    period_h: int = HOURS_PER_WEEK,
     start_week: int = 0,
     noise_rel: float = 0.0,
     seed: int | None = 0,
@@ -441,7 +442,7 @@ def standard_profile_demand(
     periods = require_int("periods", periods, 1)
     period_h = require_int("period_h", period_h, 1)
     require_range("noise_rel", noise_rel, 0.0, 1.0)
-    start = 24 * PERIOD0_DAY_OF_YEAR + 168 * int(start_week)
+    start = 24 * PERIOD0_DAY_OF_YEAR + HOURS_PER_WEEK * int(start_week)
     end = start + periods * period_h
     if end > weather.temp_c.size:
         raise ConfigError("weather years", weather.years, f"at least {-(-end // HOURS_PER_YEAR)} for {periods} periods")
@@ -453,14 +454,14 @@ def standard_profile_demand(
 
 
 def period_outdoor_temp_c(
-    weather: HourlyWeather, *, periods: int, period_h: int = 168, start_week: int = 0
+    weather: HourlyWeather, *, periods: int, period_h: int = HOURS_PER_WEEK, start_week: int = 0
 ) -> np.ndarray:
     """The mean outdoor temperature of each period [°C] of the hourly ``weather``, the periods
     starting where :func:`standard_profile_demand` starts them (the views' and kpis' outdoor
     temperature of a standard-profile run)."""
     periods = require_int("periods", periods, 1)
     period_h = require_int("period_h", period_h, 1)
-    start = 24 * PERIOD0_DAY_OF_YEAR + 168 * int(start_week)
+    start = 24 * PERIOD0_DAY_OF_YEAR + HOURS_PER_WEEK * int(start_week)
     end = start + periods * period_h
     if end > weather.temp_c.size:
         raise ConfigError("weather years", weather.years, f"at least {-(-end // HOURS_PER_YEAR)} for {periods} periods")
@@ -474,7 +475,7 @@ def standard_profile_climatology(
     annual_heat_gj: float,
     *,
     periods: int,
-    period_h: int = 168,
+    period_h: int = HOURS_PER_WEEK,
     start_week: int = 0,
 ) -> np.ndarray:
     """The standard-profile model's expected net demand per period [GJ], its climatology.
@@ -491,7 +492,7 @@ def standard_profile_climatology(
     period_h = require_int("period_h", period_h, 1)
     net = bdew_heat_hourly_gj(weather, kind, annual_heat_gj) - cooling_hourly_gj(weather, kind, annual_heat_gj)
     mean_year = net.reshape(weather.years, HOURS_PER_YEAR).mean(axis=0)
-    start = 24 * PERIOD0_DAY_OF_YEAR + 168 * int(start_week)
+    start = 24 * PERIOD0_DAY_OF_YEAR + HOURS_PER_WEEK * int(start_week)
     hours = (start + np.arange(periods * period_h)) % HOURS_PER_YEAR
     clim: np.ndarray = mean_year[hours].reshape(periods, period_h).sum(axis=1)
     return clim

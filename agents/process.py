@@ -301,7 +301,7 @@ def scenario_weather(sc: Scenario, periods: int) -> HourlyWeather:
 
     w = sc.weather
     measured = measured_weather(sc)
-    end_h = 24 * PERIOD0_DAY_OF_YEAR + 168 * sc.demand.start_week + periods * int(round(sc.period_h))
+    end_h = 24 * PERIOD0_DAY_OF_YEAR + physics.HOURS_PER_WEEK * sc.demand.start_week + periods * int(round(sc.period_h))
     years = max(measured.years, -(-end_h // HOURS_PER_YEAR))
     return wx.extend_years(measured, years, sc.seed, block_days=w.block_days, shift_days=w.shift_days)
 

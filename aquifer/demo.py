@@ -29,6 +29,7 @@ from aquifer.embedded import EmbeddedAquifer
 from aquifer.interaction import interaction_matrix
 from aquifer.model import AquiferSpec, Schedule, Well, paper_aquifer, seasonal_schedule
 from grid.errors import ConfigError
+from grid.physics import PERIOD_H
 
 __all__ = ["demo_spec", "run_demo", "DemoConfig", "CSV_COLUMNS"]
 
@@ -79,7 +80,7 @@ def demo_wells() -> tuple[Well, ...]:
 
 def demo_spec(config: DemoConfig = DemoConfig()) -> AquiferSpec:
     wells = demo_wells()
-    season_h = 26 * 168.0
+    season_h = 26 * PERIOD_H
     q = {
         w.well_id: (config.volume_b01_m3 if w.building_id == "b01" else config.volume_b02_m3) / season_h for w in wells
     }

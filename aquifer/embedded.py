@@ -51,6 +51,7 @@ from aquifer.model import (
 )
 from grid import physics
 from grid.errors import AquiferError, ConfigError, require_finite, require_range
+from grid.physics import PERIOD_H
 
 __all__ = [
     "SteppingAquifer",
@@ -613,7 +614,7 @@ class SteppingAquifer:
         self,
         flows_m3_per_h: Mapping[str, float],
         inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
     ) -> StepResult:
         """Advance one period with the applied flows (> 0 injection) [m³/h] (the backend's)."""
         raise NotImplementedError
@@ -1051,7 +1052,7 @@ class EmbeddedAquifer(SteppingAquifer):
         self,
         flows_m3_per_h: Mapping[str, float],
         inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
     ) -> StepResult:
         """Advance one period with the applied flows (> 0 injection) [m³/h].
 

@@ -40,6 +40,7 @@ import numpy as np
 from aquifer.embedded import DEFAULT_SUBSTEPS, build_geometry, well_cells
 from aquifer.model import HOURS_PER_DAY, SECONDS_PER_DAY, AquiferSpec, Schedule, Well
 from grid.errors import AquiferError
+from grid.physics import PERIOD_H
 from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -82,7 +83,7 @@ def to_flopy(
     write: bool = True,
     exe_name: str = "mf6",
     n_periods: int | None = None,
-    period_h: float = 168.0,
+    period_h: float = PERIOD_H,
     strt_temp_c: np.ndarray | None = None,
     strt_head_m: np.ndarray | None = None,
 ) -> flopy.mf6.MFSimulation:

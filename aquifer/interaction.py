@@ -43,6 +43,7 @@ import scipy.sparse.linalg as spla
 from aquifer.embedded import FlowSolver, TransportOperator, build_geometry, well_cells, well_terms
 from aquifer.model import HOURS_PER_DAY, WELL_KINDS, AquiferSpec, Well
 from grid.errors import ConfigError, require_range
+from grid.physics import PERIOD_H
 
 __all__ = ["interaction_matrix", "SparseInteraction", "DEFAULT_VOLUME_M3", "DEFAULT_SEASON_H", "BACKENDS"]
 
@@ -51,7 +52,7 @@ log = logging.getLogger(__name__)
 #: Reference storage volume per well and season [m³] (order of Dutch systems, Bloemendal & Hartog 2018).
 DEFAULT_VOLUME_M3 = 100_000.0
 #: Storage season: 26 weekly periods [h].
-DEFAULT_SEASON_H = 26 * 168.0
+DEFAULT_SEASON_H = 26 * PERIOD_H
 #: Models that can compute G.
 BACKENDS = ("embedded", "mf6")
 

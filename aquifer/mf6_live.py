@@ -57,6 +57,7 @@ from aquifer.embedded import DEFAULT_SUBSTEPS, EmbeddedAquifer, SteppingAquifer,
 from aquifer.model import HOURS_PER_DAY, AquiferSpec, Well
 from aquifer.shadow import ShadowAttribution
 from grid.errors import AquiferError, ConfigError, require_range
+from grid.physics import PERIOD_H
 from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
 
 __all__ = ["Mf6Aquifer"]
@@ -97,7 +98,7 @@ class Mf6Aquifer(SteppingAquifer):
         spec: AquiferSpec,
         periods: int,
         *,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
         substeps: int = DEFAULT_SUBSTEPS,
         workspace: str | Path | None = None,
         lib: str | None = None,
@@ -294,7 +295,7 @@ class Mf6Aquifer(SteppingAquifer):
         self,
         flows_m3_per_h: Mapping[str, float],
         inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
     ) -> StepResult:
         """Advance one period with the applied flows (> 0 injection) [m³/h] (see EmbeddedAquifer.step)."""
         t0 = time.perf_counter()

@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
+from grid.physics import PERIOD_H
 
 __all__ = [
     "GridSpec",
@@ -364,7 +365,7 @@ class Schedule:
 
     flows_m3_per_h: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     inj_temp_c: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
-    period_h: float = 168.0
+    period_h: float = PERIOD_H
 
     def __post_init__(self) -> None:
         require_range("schedule.period_h", self.period_h, 0.0, 8760.0, low_open=True)
@@ -502,7 +503,7 @@ def seasonal_schedule(
     flow_m3_per_h: float | Mapping[str, float],
     warm_temp_c: float = 16.0,
     cold_temp_c: float = 8.0,
-    period_h: float = 168.0,
+    period_h: float = PERIOD_H,
     periods_per_year: int = 52,
     shape: Literal["block", "sine"] = "block",
 ) -> Schedule:

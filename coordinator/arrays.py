@@ -36,6 +36,7 @@ import numpy as np
 from coordinator.algorithm import CouplingLimits, DecisionDraft, Interaction, PeriodContext, RoundRequest
 from coordinator.period import decide
 from grid.errors import ConfigError, require_finite_array
+from grid.physics import PERIOD_H
 from grid.protocol.messages import Plan
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,7 @@ def plan_from_arrays(
     problem: Any = None,
     period: int = 0,
     round_no: int = 0,
-    period_h: float = 168.0,
+    period_h: float = PERIOD_H,
     status: str = "optimal",
 ) -> Plan:
     """A :class:`Plan` over the horizon ``len(u_m3_per_h)``.
@@ -117,7 +118,7 @@ def plan_from_solution(
     problem: Any = None,
     period: int = 0,
     round_no: int = 0,
-    period_h: float = 168.0,
+    period_h: float = PERIOD_H,
 ) -> Plan:
     """A :class:`Plan` from an MPC answer (``agents.mpc.MpcPlan`` or anything with its arrays).
 
@@ -176,7 +177,7 @@ def period_context(
     *,
     interaction: Interaction | None = None,
     period: int = 0,
-    period_h: float = 168.0,
+    period_h: float = PERIOD_H,
     max_rounds: int = 10,
     applied_energy_gj: Mapping[str, Sequence[float]] | None = None,
 ) -> PeriodContext:

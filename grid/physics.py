@@ -51,6 +51,8 @@ __all__ = [
     "SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K",
     "REFERENCE_AQUIFER_THICKNESS_M",
     "HOURS_PER_YEAR",
+    "HOURS_PER_WEEK",
+    "PERIOD_H",
     "aquifer_heat_capacity_j_per_m3_k",
     "thermal_radius_m",
     "thermal_volume_m3",
@@ -80,6 +82,12 @@ WATER_HEAT_CAPACITY_J_PER_M3_K = WATER_DENSITY_KG_PER_M3 * WATER_SPECIFIC_HEAT_J
 J_PER_GJ = 1e9
 #: A calendar year of 365 days [h] (the periods of a year: 52 weeks of 168 h).
 HOURS_PER_YEAR = 8760.0
+#: A week [h]: the period of the paper's model and of every shipped scenario.
+HOURS_PER_WEEK = 168
+#: The default period length [h]: one week. The scenario's ``period_h`` and every model that
+#: steps in periods (the agents' ATES model, the aquifer back-ends, the coordinator's arrays)
+#: default to it.
+PERIOD_H = float(HOURS_PER_WEEK)
 #: 1 kWh = 3.6 MJ.
 J_PER_KWH = 3.6e6
 KWH_PER_GJ = J_PER_GJ / J_PER_KWH

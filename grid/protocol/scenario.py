@@ -655,7 +655,7 @@ class ScenarioFile(_Table):
     description: str = _text("", "One-line description")
     seed: int = _int(0, 0, 2**32 - 1, "The one seed of every random draw (layout, demand scales, weather, noise)")
     periods: int = _int(180, 1, 5000, "Periods to simulate")
-    period_h: float = _num(168.0, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
+    period_h: float = _num(physics.PERIOD_H, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
     horizon: int = _int(45, 1, 260, "MPC prediction horizon", "periods")
     mpc: MpcSection = Field(default_factory=MpcSection, description="Each building's MPC controller.")
     demand: DemandSection = Field(default_factory=DemandSection, description="Demand and weather.")
