@@ -64,6 +64,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from grid.errors import ConfigError, SolverError, require_finite_array, require_range
+from grid.protocol.scenario import BALANCE_SCOPES, AquiferSection, CoordinationSection
 
 if TYPE_CHECKING:
     import cvxpy as cp
@@ -71,7 +72,32 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SCOPES = ("area", "building")
+SCOPES = BALANCE_SCOPES
+
+#: The scenario's defaults ([coordination], [aquifer]): the one set of coupling defaults, which
+#: :class:`CouplingSettings` takes its own from.
+_COORDINATION = CoordinationSection()
+_AQUIFER = AquiferSection()
+
+
+def _held_shares(warm_c: float, cold_c: float, ambient_c: float) -> tuple[float, float]:
+    """(warm, cold) share of B*u held relative to the ambient aquifer (warm > ambient > cold)."""
+    if not (warm_c > ambient_c > cold_c):
+        raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
+    span = warm_c - cold_c
+    return (warm_c - ambient_c) / span, (ambient_c - cold_c) / span
+
+
+#: CouplingSettings field -> its [coordination] key
+_FROM_COORDINATION = {
+    "interaction_limit_k": "interaction_limit_k",
+    "balance_window_periods": "balance_window_periods",
+    "balance_tolerance_gj": "balance_tolerance_gj",
+    "balance_scope": "balance_scope",
+    "interaction": "enforce_interaction",
+    "balance": "enforce_balance",
+}
+_DEFAULT_SHARES = _held_shares(_AQUIFER.warm_injection_temp_c, _AQUIFER.cold_injection_temp_c, _AQUIFER.ambient_temp_c)
 
 #: Constraint values within this fraction of their limit count as binding.
 BINDING_REL = 1e-6
@@ -86,17 +112,21 @@ SPARSE_MIN_WELLS = 64
 
 @dataclass(frozen=True)
 class CouplingSettings:
-    """Limits of the two coupling constraints (units in the names)."""
+    """Limits of the two coupling constraints (units in the names).
 
-    interaction_limit_k: float = 0.5
-    balance_window_periods: int = 52
-    balance_tolerance_gj: float = 100.0
-    balance_scope: str = "area"
-    interaction: bool = True
-    balance: bool = True
+    The defaults are the scenario's (``[coordination]``, and the shares of ``[aquifer]``'s
+    injection temperatures); :meth:`from_scenario` takes a scenario's own.
+    """
+
+    interaction_limit_k: float = _COORDINATION.interaction_limit_k
+    balance_window_periods: int = _COORDINATION.balance_window_periods
+    balance_tolerance_gj: float = _COORDINATION.balance_tolerance_gj
+    balance_scope: str = _COORDINATION.balance_scope
+    interaction: bool = _COORDINATION.enforce_interaction
+    balance: bool = _COORDINATION.enforce_balance
     #: share of B*u held warm / cold relative to the ambient aquifer
-    warm_share: float = 0.5
-    cold_share: float = 0.5
+    warm_share: float = _DEFAULT_SHARES[0]
+    cold_share: float = _DEFAULT_SHARES[1]
 
     def __post_init__(self) -> None:
         require_range("interaction_limit_k", self.interaction_limit_k, 0.0, None, low_open=True)
@@ -115,10 +145,15 @@ class CouplingSettings:
     @classmethod
     def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw: Any) -> CouplingSettings:
         """Shares from the injection and ambient temperatures (warm > ambient > cold)."""
-        if not (warm_c > ambient_c > cold_c):
-            raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
-        span = warm_c - cold_c
-        return cls(warm_share=(warm_c - ambient_c) / span, cold_share=(ambient_c - cold_c) / span, **kw)
+        warm, cold = _held_shares(warm_c, cold_c, ambient_c)
+        return cls(warm_share=warm, cold_share=cold, **kw)
+
+    @classmethod
+    def from_scenario(cls, coordination: CoordinationSection, aquifer: AquiferSection) -> CouplingSettings:
+        """A scenario's limits (``[coordination]``, resolved) and held-energy shares (``[aquifer]``)."""
+        a = aquifer
+        limits = {name: getattr(coordination, key) for name, key in _FROM_COORDINATION.items()}
+        return cls.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c, **limits)
 
 
 # --------------------------------------------------------------------------- pure functions

@@ -60,7 +60,7 @@ from coordinator.algorithm import (
     RoundRequest,
     make_algorithm,
 )
-from coordinator.constraints import CouplingReport, CouplingSettings, HeldState, WellSet, held_energy_gj
+from coordinator.constraints import CouplingReport, HeldState, WellSet, held_energy_gj
 from coordinator.correction import InteractionCorrection, model_disturbance_k
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
 from coordinator.forecast import PredictionScores, baseline_energy, coupling_from_forecast, planned_flows
@@ -564,18 +564,7 @@ class Coordinator:
 
     def limits(self) -> CouplingLimits:
         """The scenario's coupling limits (held-energy shares from the injection temperatures)."""
-        c, a = self.sc.coordination, self.sc.aquifer
-        shares = CouplingSettings.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
-        return CouplingLimits(
-            c.interaction_limit_k,
-            c.balance_window_periods,
-            c.balance_tolerance_gj,
-            balance_scope=c.balance_scope,
-            interaction=c.enforce_interaction,
-            balance=c.enforce_balance,
-            warm_share=shares.warm_share,
-            cold_share=shares.cold_share,
-        )
+        return CouplingLimits.from_scenario(self.sc.coordination, self.sc.aquifer)
 
     def _ctx(self, k: int, agents: list[str], held: HeldState | None) -> PeriodContext:
         c = self.sc.coordination
