@@ -47,8 +47,8 @@ from numpy.typing import ArrayLike
 
 from agents import ates_model as am
 from agents.ates_model import AtesParams
-from agents.scip_dpp import PersistentScip
 from grid.errors import ConfigError, InfeasibleError, SolverError, require_finite_array, require_range
+from grid.scip import ScipAdapter
 
 if TYPE_CHECKING:
     from grid.protocol.local_problem import LocalProblem
@@ -324,7 +324,7 @@ class _Problem:
         self.scale2 = scale * scale
         if hasattr(self, "year_mask"):
             self.set_volume_cap(None)
-        self.scip = PersistentScip()
+        self.scip = ScipAdapter(persistent=True)
         self.problem = cp.Problem(cp.Minimize(objective / self.scale2), cons)
         self.n_binary = 0 if fixed else n_binary
 
@@ -379,7 +379,7 @@ class MpcController:
     rest to [0, 1]. ``mip_gap`` and ``time_limit_s`` go to SCIP as
     ``limits/gap`` and ``limits/time``; ``qp_solver`` solves the fixed-mode QP.
     ``scip_interface="persistent"`` (default) keeps one SCIP model between
-    re-solves (:mod:`agents.scip_dpp`); ``"stock"`` uses cvxpy's own SCIP
+    re-solves (:class:`grid.scip.ScipAdapter`); ``"stock"`` uses cvxpy's own SCIP
     interface, which rebuilds the SCIP model every call. ``storing_guard=False``
     drops the storing-mode rows and the dead band (only to demonstrate the
     eps trap; never in production). ``year_periods`` is the length of a

@@ -35,14 +35,10 @@ import time
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cvxpy as cp
-import cvxpy.settings as s
 import numpy as np
-import scipy.sparse as sp
-from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
-from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
 from coordinator.constraints import (
@@ -66,9 +62,7 @@ from coordinator.period_coupling import (
 )
 from grid.errors import ConfigError, GridError, SolverError
 from grid.protocol.local_problem import LocalProblem, ProblemArrays
-
-if TYPE_CHECKING:
-    from pyscipopt import Expr, Model, Variable
+from grid.scip import ScipAdapter
 
 log = logging.getLogger(__name__)
 
@@ -438,93 +432,6 @@ def solve_joint(
     )
 
 
-class DisaggregatedScip(SCIP):
-    """cvxpy's SCIP interface with the agents' squared-cost cones disaggregated.
-
-    Each agent's objective reaches the solver as one second-order cone of
-    dimension ~180 (``t >= sum_i z_i^2`` through cvxpy's quad_over_lin,
-    rows ``(1 + t, 1 - t, 2 z)``). SCIP outer-approximates a cone with
-    tangent planes; in that dimension they are weak and the joint MIQP of six
-    buildings ran into its time limit with an incumbent 0.3 % worse than the
-    ADMM answer. The extended formulation ``v_i = z_i, v_i^2 <= y_i,
-    sum_i y_i <= t`` (Vielma, Dunning, Huchette, Lubin, Math. Prog. Comp.
-    2017) is exact and each 1-D square is approximated well: the same period
-    was proven within the 1e-3 gap in 2.7 s (build and polish included) at a
-    0.31 % lower cost. Cones of any other shape are passed as they are. Rows
-    are built from the CSR matrix (cvxpy's interface walks a dok_array).
-    """
-
-    def name(self) -> str:
-        return "SCIP_DISAGGREGATED"
-
-    # cvxpy's SCIP.solve_via_data is annotated `-> Solution` but returns (as this one
-    # does) the dict of its own SCIP._solve
-    def solve_via_data(  # type: ignore[override]
-        self,
-        data: dict[str, Any],
-        warm_start: bool,
-        verbose: bool,
-        solver_opts: dict[str, Any] | None,
-        solver_cache: dict[str, Any] | None = None,
-    ) -> dict[str, Any]:
-        from pyscipopt import Model
-
-        model = Model()
-        model.redirectOutput()
-        a = sp.csr_matrix(data[s.A])
-        a.sum_duplicates()
-        b = np.asarray(data[s.B], dtype=float)
-        c = np.asarray(data[s.C], dtype=float)
-        dims = dims_to_solver_dict(data[s.DIMS])
-        variables = self._create_variables(model, data, c)
-        _add_rows(model, variables, a, b, dims)
-        self._set_params(model, verbose, dict(solver_opts or {}), data, dims)
-        return self._solve(model, variables, [], data, dims)
-
-
-def _expr(a: sp.csr_matrix, b: np.ndarray, i: int, x: list[Variable], sign: float = -1.0) -> Expr:
-    """b[i] + sign * (A[i] @ x) as a SCIP expression."""
-    from pyscipopt import quicksum
-
-    lo, hi = a.indptr[i], a.indptr[i + 1]
-    expr: Expr = float(b[i]) + quicksum(sign * float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
-    return expr
-
-
-def _add_rows(model: Model, x: list[Variable], a: sp.csr_matrix, b: np.ndarray, dims: dict[str, Any]) -> None:
-    from pyscipopt import quicksum
-
-    n_eq, n_leq = dims[s.EQ_DIM], dims[s.LEQ_DIM]
-    for i in range(n_eq + n_leq):
-        lo, hi = a.indptr[i], a.indptr[i + 1]
-        if lo == hi:
-            continue
-        row = quicksum(float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
-        model.addCons(row == float(b[i]) if i < n_eq else row <= float(b[i]))
-    r = n_eq + n_leq
-    for m in dims[s.SOC_DIM]:
-        # s - A x in SOC: rows r (t), r+1.. (w). quad_over_lin shape: rows r and r+1 are
-        # (c0 - q) and (c1 + q) with c0 + c1 = k > 0, so ||w_rest||^2 <= k (t - w_0), t - w_0 affine
-        row0, row1 = a[r], a[r + 1] if m > 1 else None
-        k = float(b[r] + b[r + 1]) if m > 1 else 0.0
-        if m > 2 and (row0 + row1).nnz == 0 and k > 0:
-            lin = _expr(a, b, r, x) - _expr(a, b, r + 1, x)  # t - w_0
-            ys = []
-            for i in range(r + 2, r + m):
-                v = model.addVar(lb=None, ub=None)
-                y = model.addVar(lb=0.0, ub=None)
-                model.addCons(v == _expr(a, b, i, x))
-                model.addCons(v * v <= y)
-                ys.append(y)
-            model.addCons(quicksum(ys) <= k * lin)
-        else:
-            t = [model.addVar(lb=(0.0 if j == 0 else None), ub=None) for j in range(m)]
-            for j in range(m):
-                model.addCons(t[j] == _expr(a, b, r + j, x))
-            model.addCons(quicksum(v * v for v in t[1:]) <= t[0] * t[0])
-        r += m
-
-
 def _run(
     problem: cp.Problem, integer: bool, mip_gap: float, time_limit_s: float, *, once: bool = False
 ) -> tuple[str, str]:
@@ -540,7 +447,7 @@ def _run(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             problem.solve(
-                solver=DisaggregatedScip(),
+                solver=ScipAdapter(disaggregate_cones=True),
                 ignore_dpp=once,
                 scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s},
             )

@@ -1,11 +1,13 @@
-"""A cvxpy solver interface that keeps one SCIP model alive across DPP re-solves.
+"""The one SCIP adapter of the packages: :class:`ScipAdapter`, SCIP through cvxpy with what
+cvxpy's own SCIP interface does not offer (hand-written for that reason: neither cvxpy nor
+PySCIPOpt has either mode, and cvxpy's interface is the base class).
 
-cvxpy's stock SCIP interface builds a fresh PySCIPOpt model on every
-``solve()``: for the paper's MIQP that Python-side construction (one
-``quicksum`` per row) costs ~30 ms per period, more than half the solve.
-With DPP the problem's *structure* never changes between periods, only the
-numbers do. :class:`PersistentScip` therefore builds the SCIP model on the
-first call and afterwards only
+``ScipAdapter(persistent=True)`` — the agents' MPC (:mod:`agents.mpc`) keeps one SCIP model
+alive across DPP re-solves. cvxpy's stock SCIP interface builds a fresh PySCIPOpt model on
+every ``solve()``: for the paper's MIQP that Python-side construction (one ``quicksum`` per
+row) costs ~30 ms per period, more than half the solve. With DPP the problem's *structure*
+never changes between periods, only the numbers do. The adapter therefore builds the SCIP
+model on the first call and afterwards only
 
 * returns the model to its problem stage (``freeTransform``),
 * changes the linear coefficients, sides and objective entries that differ
@@ -17,10 +19,25 @@ variable bounds rebuilds the model. SCIP restarts from scratch each time
 start. ``solver_stats.solve_time`` is SCIP's own solving time, as with the
 stock interface.
 
-The model it builds is row-for-row the one cvxpy's SCIP interface builds
-(linear rows, then each second-order cone as auxiliary variables ``t_i =
-b_i - A_i x`` with ``sum t_i^2 <= t_0^2, t_0 >= 0``); tests check both give
-the same optimum.
+``ScipAdapter(disaggregate_cones=True)`` — the coordinator's joint MIQP
+(:mod:`coordinator.centralized`) gets the agents' squared-cost cones disaggregated. Each
+agent's objective reaches the solver as one second-order cone of dimension ~180 (``t >=
+sum_i z_i^2`` through cvxpy's quad_over_lin, rows ``(1 + t, 1 - t, 2 z)``). SCIP
+outer-approximates a cone with tangent planes; in that dimension they are weak and the
+joint MIQP of six buildings ran into its time limit with an incumbent 0.3 % worse than the
+ADMM answer. The extended formulation ``v_i = z_i, v_i^2 <= y_i, sum_i y_i <= t`` (Vielma,
+Dunning, Huchette, Lubin, Math. Prog. Comp. 2017) is exact and each 1-D square is
+approximated well: the same period was proven within the 1e-3 gap in 2.7 s (build and
+polish included) at a 0.31 % lower cost. Cones of any other shape are passed as they are.
+The model is built afresh on every call.
+
+Both modes build the model the same way otherwise: the variables, the linear rows from the
+CSR matrix (cvxpy's interface walks a dok_array) and every other cone row-for-row as cvxpy's
+interface does (auxiliary variables ``t_i = b_i - A_i x`` with ``sum t_i^2 <= t_0^2, t_0 >=
+0``; tests check both give the same optimum), infinite bounds as SCIP's infinity. They read
+SCIP's answer the same way (:meth:`ScipAdapter._optimize`), as cvxpy's interface does but
+for one case: a solver-error status with a solution counts as optimal_inaccurate whether
+or not SCIP counted that solution.
 """
 
 from __future__ import annotations
@@ -36,8 +53,10 @@ import scipy.sparse as sp
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP, STATUS_MAP
 
+from grid.errors import ConfigError
+
 if TYPE_CHECKING:
-    from pyscipopt import Constraint, Model, Variable
+    from pyscipopt import Constraint, Expr, Model, Variable
 
 log = logging.getLogger(__name__)
 
@@ -55,22 +74,32 @@ class _State:
     c: np.ndarray
 
 
-class PersistentScip(SCIP):
-    """SCIP through cvxpy with the model kept between DPP re-solves.
+class ScipAdapter(SCIP):
+    """SCIP through cvxpy, the model kept between DPP re-solves (``persistent``) or the
+    squared-cost cones disaggregated (``disaggregate_cones``); see the module doc.
 
-    Use one instance per cvxpy problem: ``prob.solve(solver=PersistentScip())``
-    (cvxpy accepts solver instances). Options as for ``cp.SCIP``
-    (``scip_params={...}``).
+    Use one instance per cvxpy problem: ``prob.solve(solver=ScipAdapter(persistent=True))``
+    (cvxpy accepts solver instances). Options as for ``cp.SCIP`` (``scip_params={...}``).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, persistent: bool = False, disaggregate_cones: bool = False) -> None:
         super().__init__()
+        if persistent and disaggregate_cones:
+            raise ConfigError(
+                "ScipAdapter",
+                "persistent and disaggregate_cones",
+                "one of them (a kept model updates stock cones only)",
+            )
+        self.persistent = persistent
+        self.disaggregate_cones = disaggregate_cones
         self._state: _State | None = None
         self.builds = 0
         self.free_ms = 0.0
 
     def name(self) -> str:
-        return "SCIP_PERSISTENT"
+        if self.persistent:
+            return "SCIP_PERSISTENT"
+        return "SCIP_DISAGGREGATED" if self.disaggregate_cones else "SCIP_ADAPTER"
 
     # cvxpy calls apply() then solve_via_data(); apply() is the stock one.
 
@@ -102,9 +131,11 @@ class PersistentScip(SCIP):
             None if lb is None else np.asarray(lb, dtype=float).tobytes(),
             None if ub is None else np.asarray(ub, dtype=float).tobytes(),
         )
-        st = self._state
+        st = self._state if self.persistent else None
         if st is None or st.key != key or not self._update(st, A, b, c):
-            st = self._state = self._build(key, data, A, b, c, dims)
+            st = self._build(key, data, A, b, c, dims)
+            if self.persistent:
+                self._state = st
         model = st.model
         opts = dict(solver_opts or {})
         self._set_params(model, verbose, opts, data, dims)
@@ -155,16 +186,8 @@ class PersistentScip(SCIP):
             conss.append(model.addCons(expr == float(b[i]) if i < n_eq else expr <= float(b[i])))
         start = n_lin
         for size in dims[s.SOC_DIM]:
-            t = [
-                model.addVar(name=f"soc_t_{start + r}", vtype="CONTINUOUS", lb=(0 if r == 0 else None), ub=None)
-                for r in range(size)
-            ]
-            for r in range(size):
-                i = start + r
-                lo_, hi_ = indptr[i], indptr[i + 1]
-                expr = t[r] + quicksum(float(vals[k]) * x[indices[k]] for k in range(lo_, hi_))
-                conss.append(model.addCons(expr == float(b[i])))
-            model.addCons(quicksum(v * v for v in t[1:]) <= t[0] * t[0])
+            if not (self.disaggregate_cones and _disaggregated_cone(model, x, A, b, start, size)):
+                conss += _stock_cone(model, x, A, b, start, size)
             start += size
         return _State(
             key=key, model=model, x=x, conss=conss, n_eq=n_eq, n_lin=n_lin, A=A.copy(), b=b.copy(), c=c.copy()
@@ -245,6 +268,63 @@ class PersistentScip(SCIP):
         return solution
 
 
+def _stock_cone(
+    model: Model, x: list[Variable], A: sp.csr_matrix, b: np.ndarray, start: int, size: int
+) -> list[Constraint | None]:
+    """The cone of rows ``start`` .. ``start + size - 1`` as cvxpy's interface builds it:
+    ``t_r + A_r x = b_r`` and ``sum t_r^2 <= t_0^2``, ``t_0 >= 0``; returns the rows' constraints."""
+    from pyscipopt import quicksum
+
+    indptr, indices, vals = A.indptr, A.indices, A.data
+    t = [
+        model.addVar(name=f"soc_t_{start + r}", vtype="CONTINUOUS", lb=(0 if r == 0 else None), ub=None)
+        for r in range(size)
+    ]
+    conss: list[Constraint | None] = []
+    for r in range(size):
+        i = start + r
+        lo_, hi_ = indptr[i], indptr[i + 1]
+        expr = t[r] + quicksum(float(vals[k]) * x[indices[k]] for k in range(lo_, hi_))
+        conss.append(model.addCons(expr == float(b[i])))
+    model.addCons(quicksum(v * v for v in t[1:]) <= t[0] * t[0])
+    return conss
+
+
+def _disaggregated_cone(model: Model, x: list[Variable], a: sp.csr_matrix, b: np.ndarray, r: int, m: int) -> bool:
+    """The cone of rows ``r`` .. ``r + m - 1`` disaggregated when it has quad_over_lin's shape
+    (see the module doc); False (nothing added) for any other cone.
+
+    ``s - A x`` in SOC: rows r (t), r+1.. (w). quad_over_lin shape: rows r and r+1 are
+    (c0 - q) and (c1 + q) with c0 + c1 = k > 0, so ||w_rest||^2 <= k (t - w_0), t - w_0 affine.
+    """
+    from pyscipopt import quicksum
+
+    if m <= 2:
+        return False
+    k = float(b[r] + b[r + 1])
+    if (a[r] + a[r + 1]).nnz != 0 or not k > 0:
+        return False
+    lin = _expr(a, b, r, x) - _expr(a, b, r + 1, x)  # t - w_0
+    ys = []
+    for i in range(r + 2, r + m):
+        v = model.addVar(lb=None, ub=None)
+        y = model.addVar(lb=0.0, ub=None)
+        model.addCons(v == _expr(a, b, i, x))
+        model.addCons(v * v <= y)
+        ys.append(y)
+    model.addCons(quicksum(ys) <= k * lin)
+    return True
+
+
+def _expr(a: sp.csr_matrix, b: np.ndarray, i: int, x: list[Variable], sign: float = -1.0) -> Expr:
+    """b[i] + sign * (A[i] @ x) as a SCIP expression."""
+    from pyscipopt import quicksum
+
+    lo, hi = a.indptr[i], a.indptr[i + 1]
+    expr: Expr = float(b[i]) + quicksum(sign * float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
+    return expr
+
+
 def _vtype(j: int, data: dict[str, Any]) -> str:
     if j in data[s.BOOL_IDX]:
         return "BINARY"
@@ -253,4 +333,4 @@ def _vtype(j: int, data: dict[str, Any]) -> str:
     return "CONTINUOUS"
 
 
-__all__ = ["PersistentScip"]
+__all__ = ["ScipAdapter"]
