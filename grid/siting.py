@@ -52,6 +52,9 @@ class PlacedWell:
     active_from: int = 0
     #: the yearly volume its permit grants [m³ per storage year] (the volume of ``radius_m``)
     volume_m3: float = 0.0
+    #: what its doublet is expected to move in the storage / recovery season [m³]; None: ``volume_m3``
+    storage_volume_m3: float | None = None
+    recovery_volume_m3: float | None = None
 
 
 def required_distance_m(
