@@ -102,6 +102,12 @@ _DEFAULT_SHARES = _held_shares(_AQUIFER.warm_injection_temp_c, _AQUIFER.cold_inj
 #: Constraint values within this fraction of their limit count as binding.
 BINDING_REL = 1e-6
 
+#: A least violation (the slack form's normalised sum, :meth:`CouplingSet.constraints`) at most
+#: this counts as a point of the coupling set.
+FEASIBLE_VIOLATION = 1e-6
+#: cvxpy's statuses of an empty constraint set (cvxpy.INFEASIBLE, cvxpy.INFEASIBLE_INACCURATE)
+_INFEASIBLE = ("infeasible", "infeasible_inaccurate")
+
 #: From this many wells on, the interaction constraints use G as a sparse matrix and the
 #: held-energy recursion is vectorised (two expressions instead of two per well): the
 #: projection and the finish then grow with the coefficients within reach, linearly in
@@ -1005,20 +1011,27 @@ class Projection:
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             self.last_feasible = True
             z = self._z.value
-        elif status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            self.last_feasible = False
+        else:
+            # infeasible, or the interior-point method stopped (Clarabel's 'solver_error' on a
+            # coupling set that is empty or nearly so, measured at d = 2.25): the slack form
+            # is always feasible, so its least violation says which of the two it was
             st = _solve(self._viol_min, self.solver)
             if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                raise SolverError(str(st), "least-violation projection failed")
+                what = "projection onto the coupling set" if status not in _INFEASIBLE else "least-violation projection"
+                raise SolverError(f"{status}, then {st}", f"{what} failed")
             best = max(0.0, float(self._viol_min.value))
             self.viol_cap.value = best * (1.0 + 1e-6) + 1e-9
             st = _solve(self._closest, self.solver)
             if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
                 raise SolverError(str(st), "closest least-violating projection failed")
             z = self._z2.value
-            log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
-        else:
-            raise SolverError(str(status), "projection onto the coupling set failed")
+            self.last_feasible = best <= FEASIBLE_VIOLATION
+            if status in _INFEASIBLE:
+                log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
+            else:
+                log.warning(
+                    "projection solver status %s: solved in slack form instead (least violation %.3g)", status, best
+                )
         self.last_ms = (time.perf_counter() - t0) * 1e3
         if z is None:
             raise SolverError(str(status), "the projection's solver gave no point")

@@ -16,7 +16,7 @@ from coordinator.constraints import (
     held_energy_gj,
     max_balance_rows,
 )
-from grid.errors import ConfigError
+from grid.errors import ConfigError, SolverError
 
 
 def exchange(tol: float, agents=("a", "b"), horizon: int = 1, window: int = 1, scope: str = "area"):
@@ -207,6 +207,31 @@ def test_projection_of_an_empty_set_is_least_violating():
     assert z["A"] == pytest.approx([49.0], abs=1e-3)
     z = proj.project({"A": [-100.0], "B": [0.0]})
     assert z["A"] == pytest.approx([-47.02], abs=1e-3)
+
+
+def test_a_stopped_solver_is_answered_in_slack_form(monkeypatch):
+    """Clarabel's 'solver_error' on the hard projection (seen at d = 2.25) is not a failure of the
+    period: the slack form answers, feasible where the least violation is zero."""
+    import coordinator.constraints as cons
+
+    real = cons._solve
+
+    def first_stops(problem, solver, once=False):
+        return "solver_error" if problem is proj._hard else real(problem, solver, once)
+
+    proj = Projection(interaction_set(pair(), loss=0.5))
+    monkeypatch.setattr(cons, "_solve", first_stops)
+    z = proj.project({"A": [300.0], "B": [0.0]})
+    assert z["A"] == pytest.approx([100.0], abs=1e-4) and proj.last_feasible  # as the hard form's answer
+    # the empty set of the test above: least-violating, and said so
+    ws = pair(g=0.02, extra={("B-warm", "A-cold"): -0.02, ("A-cold", "B-warm"): 0.02})
+    proj = Projection(interaction_set(ws, loss=0.99, history={"A": [200.0, -100.0], "B": [0.0, 0.0]}))
+    z = proj.project({"A": [150.0], "B": [0.0]})
+    assert z["A"] == pytest.approx([49.0], abs=1e-3) and not proj.last_feasible
+    # both forms stopped: an error naming the projection
+    monkeypatch.setattr(cons, "_solve", lambda problem, solver, once=False: "solver_error")
+    with pytest.raises(SolverError, match="projection onto the coupling set failed"):
+        proj.project({"A": [150.0], "B": [0.0]})
 
 
 def test_projection_rejects_nan_before_the_solver():
