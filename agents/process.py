@@ -81,7 +81,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from agents import demand as dm
-from agents.adoption import PayBackInputs, payback_years, wants_doublet
+from agents.adoption import PayBackInputs, expected_season_volumes_m3, payback_years, wants_doublet
 from agents.ates_model import get_preset
 from agents.demand import HOURS_PER_YEAR, PERIOD0_DAY_OF_YEAR
 from agents.forecast import ForecastSpec, forecast_window, unforeseen_gj
@@ -300,7 +300,7 @@ def scenario_weather(sc: Scenario, periods: int) -> HourlyWeather:
     """The area's hourly weather for ``periods`` periods: the measured years, then generated ones (seeded)."""
     w = sc.weather
     measured = measured_weather(sc)
-    end_h = 24 * PERIOD0_DAY_OF_YEAR + 168 * sc.demand.start_week + periods * int(round(sc.period_h))
+    end_h = 24 * PERIOD0_DAY_OF_YEAR + physics.HOURS_PER_WEEK * sc.demand.start_week + periods * int(round(sc.period_h))
     years = max(measured.years, -(-end_h // HOURS_PER_YEAR))
     return wx.extend_years(measured, years, sc.seed, block_days=w.block_days, shift_days=w.shift_days)
 
@@ -677,8 +677,20 @@ class BuildingAgent:
             expand_backup_share=ad.expand_backup_share,
             has_doublets=bool(self.doublets),
         ):
+            storage_m3, recovery_m3 = expected_season_volumes_m3(
+                year,
+                len(self.doublets) + 1,
+                self.base_params,
+                physics.yearly_volume_limit_m3(b.design_volume_m3, b.design_volume_tolerance),
+                warm_c - cold_c,
+            )
             req = m.PermitRequest(
-                **self._env(k), agent_id=self.id, request_no=self.request_no, design_volume_m3=b.design_volume_m3
+                **self._env(k),
+                agent_id=self.id,
+                request_no=self.request_no,
+                design_volume_m3=b.design_volume_m3,
+                storage_volume_m3=round(storage_m3, 1),
+                recovery_volume_m3=round(recovery_m3, 1),
             )
             self.pending_request = (self.request_no, k)
             self.request_no += 1

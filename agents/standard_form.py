@@ -21,9 +21,9 @@ from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ConeMatrixStuffing
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 
 from agents.ates_model import AtesParams
-from agents.scip_dpp import PersistentScip
 from grid.errors import SolverError
 from grid.protocol.local_problem import LocalProblem, from_conic_data
+from grid.scip import ScipAdapter
 
 
 class PeriodProblem(Protocol):
@@ -35,7 +35,7 @@ class PeriodProblem(Protocol):
     #: the pump flows, whose columns the coordinator needs (energy_in = B u)
     u: cp.Variable
     problem: cp.Problem
-    scip: PersistentScip
+    scip: ScipAdapter
     #: the objective's divisor (energy scale squared)
     scale2: float
 

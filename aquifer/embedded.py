@@ -52,7 +52,9 @@ from aquifer.model import (
     validate_well,
 )
 from aquifer.transport import FlowSolver, Geometry, TransportOperator, build_geometry
+from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
+from grid.physics import PERIOD_H
 
 __all__ = [
     "SteppingAquifer",
@@ -225,7 +227,7 @@ class SteppingAquifer:
         self,
         flows_m3_per_h: Mapping[str, float],
         inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
     ) -> StepResult:
         """Advance one period with the applied flows (> 0 injection) [m³/h] (the backend's)."""
         raise NotImplementedError
@@ -443,8 +445,8 @@ class SteppingAquifer:
             e_out = _metrics.thermal_energy_gj(v_out, t_out, amb, p.water_heat_capacity_j_per_m3_k)
             stored_v = _metrics.stored_volume_m3(vol)
             length = w.screen_length_m(spec.grid)
-            r_vol = _metrics.thermal_radius_from_volume(
-                stored_v, length, p.water_heat_capacity_j_per_m3_k, p.aquifer_heat_capacity_j_per_m3_k
+            r_vol = physics.thermal_radius_m(
+                stored_v, length, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k
             )
             out[w.well_id] = WellMetrics(
                 well_id=w.well_id,
@@ -663,7 +665,7 @@ class EmbeddedAquifer(SteppingAquifer):
         self,
         flows_m3_per_h: Mapping[str, float],
         inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
     ) -> StepResult:
         """Advance one period with the applied flows (> 0 injection) [m³/h].
 

@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 from grid import physics
 from grid.errors import ConfigError, require_finite, require_range
+from grid.physics import PERIOD_H
 
 __all__ = [
     "GridSpec",
@@ -364,7 +365,7 @@ class Schedule:
 
     flows_m3_per_h: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     inj_temp_c: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
-    period_h: float = 168.0
+    period_h: float = PERIOD_H
 
     def __post_init__(self) -> None:
         require_range("schedule.period_h", self.period_h, 0.0, 8760.0, low_open=True)
@@ -439,14 +440,6 @@ class AquiferSpec:
     def with_wells(self, wells: Iterable[Well], schedule: Schedule | None = None) -> AquiferSpec:
         return dataclasses.replace(self, wells=tuple(wells), schedule=schedule)
 
-    def thermal_radius_m(self, volume_m3: float, screen_length_m: float | None = None) -> float:
-        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        p = self.properties
-        length = self.grid.thickness_m if screen_length_m is None else screen_length_m
-        return physics.thermal_radius_m(
-            volume_m3, length, p.aquifer_heat_capacity_j_per_m3_k, p.water_heat_capacity_j_per_m3_k
-        )
-
 
 def box_aquifer(size_m: float = 1000.0, cell_size_m: float = 10.0, **overrides: Any) -> AquiferSpec:
     """A square confined aquifer of ``size_m`` x ``size_m`` with the paper's properties.
@@ -510,7 +503,7 @@ def seasonal_schedule(
     flow_m3_per_h: float | Mapping[str, float],
     warm_temp_c: float = 16.0,
     cold_temp_c: float = 8.0,
-    period_h: float = 168.0,
+    period_h: float = PERIOD_H,
     periods_per_year: int = 52,
     shape: Literal["block", "sine"] = "block",
 ) -> Schedule:

@@ -64,6 +64,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from grid.errors import ConfigError, SolverError, require_finite_array, require_range
+from grid.protocol.scenario import BALANCE_SCOPES, AquiferSection, CoordinationSection
 
 if TYPE_CHECKING:
     import cvxpy as cp
@@ -71,10 +72,41 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SCOPES = ("area", "building")
+SCOPES = BALANCE_SCOPES
+
+#: The scenario's defaults ([coordination], [aquifer]): the one set of coupling defaults, which
+#: :class:`CouplingSettings` takes its own from.
+_COORDINATION = CoordinationSection()
+_AQUIFER = AquiferSection()
+
+
+def _held_shares(warm_c: float, cold_c: float, ambient_c: float) -> tuple[float, float]:
+    """(warm, cold) share of B*u held relative to the ambient aquifer (warm > ambient > cold)."""
+    if not (warm_c > ambient_c > cold_c):
+        raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
+    span = warm_c - cold_c
+    return (warm_c - ambient_c) / span, (ambient_c - cold_c) / span
+
+
+#: CouplingSettings field -> its [coordination] key
+_FROM_COORDINATION = {
+    "interaction_limit_k": "interaction_limit_k",
+    "balance_window_periods": "balance_window_periods",
+    "balance_tolerance_gj": "balance_tolerance_gj",
+    "balance_scope": "balance_scope",
+    "interaction": "enforce_interaction",
+    "balance": "enforce_balance",
+}
+_DEFAULT_SHARES = _held_shares(_AQUIFER.warm_injection_temp_c, _AQUIFER.cold_injection_temp_c, _AQUIFER.ambient_temp_c)
 
 #: Constraint values within this fraction of their limit count as binding.
 BINDING_REL = 1e-6
+
+#: A least violation (the slack form's normalised sum, :meth:`CouplingSet.constraints`) at most
+#: this counts as a point of the coupling set.
+FEASIBLE_VIOLATION = 1e-6
+#: cvxpy's statuses of an empty constraint set (cvxpy.INFEASIBLE, cvxpy.INFEASIBLE_INACCURATE)
+_INFEASIBLE = ("infeasible", "infeasible_inaccurate")
 
 #: From this many wells on, the interaction constraints use G as a sparse matrix and the
 #: held-energy recursion is vectorised (two expressions instead of two per well): the
@@ -86,17 +118,21 @@ SPARSE_MIN_WELLS = 64
 
 @dataclass(frozen=True)
 class CouplingSettings:
-    """Limits of the two coupling constraints (units in the names)."""
+    """Limits of the two coupling constraints (units in the names).
 
-    interaction_limit_k: float = 0.5
-    balance_window_periods: int = 52
-    balance_tolerance_gj: float = 100.0
-    balance_scope: str = "area"
-    interaction: bool = True
-    balance: bool = True
+    The defaults are the scenario's (``[coordination]``, and the shares of ``[aquifer]``'s
+    injection temperatures); :meth:`from_scenario` takes a scenario's own.
+    """
+
+    interaction_limit_k: float = _COORDINATION.interaction_limit_k
+    balance_window_periods: int = _COORDINATION.balance_window_periods
+    balance_tolerance_gj: float = _COORDINATION.balance_tolerance_gj
+    balance_scope: str = _COORDINATION.balance_scope
+    interaction: bool = _COORDINATION.enforce_interaction
+    balance: bool = _COORDINATION.enforce_balance
     #: share of B*u held warm / cold relative to the ambient aquifer
-    warm_share: float = 0.5
-    cold_share: float = 0.5
+    warm_share: float = _DEFAULT_SHARES[0]
+    cold_share: float = _DEFAULT_SHARES[1]
 
     def __post_init__(self) -> None:
         require_range("interaction_limit_k", self.interaction_limit_k, 0.0, None, low_open=True)
@@ -115,10 +151,15 @@ class CouplingSettings:
     @classmethod
     def from_temperatures(cls, warm_c: float, cold_c: float, ambient_c: float, **kw: Any) -> CouplingSettings:
         """Shares from the injection and ambient temperatures (warm > ambient > cold)."""
-        if not (warm_c > ambient_c > cold_c):
-            raise ConfigError("temperatures", (warm_c, ambient_c, cold_c), "warm > ambient > cold")
-        span = warm_c - cold_c
-        return cls(warm_share=(warm_c - ambient_c) / span, cold_share=(ambient_c - cold_c) / span, **kw)
+        warm, cold = _held_shares(warm_c, cold_c, ambient_c)
+        return cls(warm_share=warm, cold_share=cold, **kw)
+
+    @classmethod
+    def from_scenario(cls, coordination: CoordinationSection, aquifer: AquiferSection) -> CouplingSettings:
+        """A scenario's limits (``[coordination]``, resolved) and held-energy shares (``[aquifer]``)."""
+        a = aquifer
+        limits = {name: getattr(coordination, key) for name, key in _FROM_COORDINATION.items()}
+        return cls.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c, **limits)
 
 
 # --------------------------------------------------------------------------- pure functions
@@ -970,20 +1011,27 @@ class Projection:
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             self.last_feasible = True
             z = self._z.value
-        elif status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            self.last_feasible = False
+        else:
+            # infeasible, or the interior-point method stopped (Clarabel's 'solver_error' on a
+            # coupling set that is empty or nearly so, measured at d = 2.25): the slack form
+            # is always feasible, so its least violation says which of the two it was
             st = _solve(self._viol_min, self.solver)
             if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                raise SolverError(str(st), "least-violation projection failed")
+                what = "projection onto the coupling set" if status not in _INFEASIBLE else "least-violation projection"
+                raise SolverError(f"{status}, then {st}", f"{what} failed")
             best = max(0.0, float(self._viol_min.value))
             self.viol_cap.value = best * (1.0 + 1e-6) + 1e-9
             st = _solve(self._closest, self.solver)
             if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
                 raise SolverError(str(st), "closest least-violating projection failed")
             z = self._z2.value
-            log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
-        else:
-            raise SolverError(str(status), "projection onto the coupling set failed")
+            self.last_feasible = best <= FEASIBLE_VIOLATION
+            if status in _INFEASIBLE:
+                log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
+            else:
+                log.warning(
+                    "projection solver status %s: solved in slack form instead (least violation %.3g)", status, best
+                )
         self.last_ms = (time.perf_counter() - t0) * 1e3
         if z is None:
             raise SolverError(str(status), "the projection's solver gave no point")

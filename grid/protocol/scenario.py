@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticCustomError
 
-from grid import physics
+from grid import physics, siting
 from grid.errors import ConfigError, require_range
 from grid.ghg import GhgFactors
 from grid.weather import read_weather_csv
@@ -507,10 +507,6 @@ class AquiferSection(_Table):
             self.porosity, self.solid_density_kg_per_m3, self.solid_heat_capacity_j_per_kg_k
         )
 
-    def thermal_radius_m(self, volume_m3: float) -> float:
-        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return physics.thermal_radius_m(volume_m3, self.thickness_m, self.heat_capacity_j_per_m3_k)
-
 
 class CoordinationSection(_Table):
     """[coordination]: the coordinator's algorithm, deadlines and coupling limits (docs/coordination.md)."""
@@ -660,7 +656,7 @@ class ScenarioFile(_Table):
     description: str = _text("", "One-line description")
     seed: int = _int(0, 0, 2**32 - 1, "The one seed of every random draw (layout, demand scales, weather, noise)")
     periods: int = _int(180, 1, 5000, "Periods to simulate")
-    period_h: float = _num(168.0, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
+    period_h: float = _num(physics.PERIOD_H, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
     horizon: int = _int(45, 1, 260, "MPC prediction horizon", "periods")
     mpc: MpcSection = Field(default_factory=MpcSection, description="Each building's MPC controller.")
     demand: DemandSection = Field(default_factory=DemandSection, description="Demand and weather.")
@@ -1024,14 +1020,12 @@ class Scenario:
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
         return self.aquifer.heat_capacity_j_per_m3_k
 
-    def thermal_radius_m(self, volume_m3: float) -> float:
-        """R_th of a stored volume in this scenario's aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return self.aquifer.thermal_radius_m(volume_m3)
-
     @property
     def design_radius_m(self) -> float:
-        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in."""
-        return self.thermal_radius_m(self.buildings.design_volume_m3)
+        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in
+        (:func:`grid.physics.thermal_radius_m` in this scenario's aquifer)."""
+        a = self.aquifer
+        return physics.thermal_radius_m(self.buildings.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {k: getattr(self, k) for k in TOP_KEYS}
@@ -1192,12 +1186,13 @@ def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection, a:
     rows = math.ceil(count / cols)
     lo, hi = b.margin_m, a.size_m - b.margin_m
     w, h = (hi - lo) / cols, (hi - lo) / rows
-    r_th = a.thermal_radius_m(b.design_volume_m3)
-    if min(w, h) < b.spacing_factor * r_th:
+    r_th = physics.thermal_radius_m(b.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
+    need = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
+    if min(w, h) < need:
         raise ConfigError(
             "buildings.plot_columns",
             b.plot_columns,
-            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
+            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {need:.0f} m "
             f"(spacing_factor x R_th) along a side; use fewer columns or buildings",
         )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB10C]))
@@ -1250,18 +1245,19 @@ def _explicit_site(
 def _random_sites(
     count: int, seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection
 ) -> list[BuildingSite]:
-    """Place doublets uniformly at random under the spacing policy (seeded).
+    """Place doublets uniformly at random under the spacing policy (:mod:`grid.siting`, seeded).
 
     Each doublet's warm and cold wells are ``d * R_th`` to ``1.5 d * R_th``
     apart; every pair of opposite wells (any buildings) is at least
     ``d * R_th`` apart and same-kind wells of different buildings at least
-    ``same_kind_factor * R_th``. Rejection sampling with a bounded number of
-    tries; a policy that does not fit is a ConfigError.
+    ``same_kind_factor * R_th``, every well on the design radius. Rejection
+    sampling with a bounded number of tries; a policy that does not fit is a
+    ConfigError.
     """
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA7E5]))
-    r_th = a.thermal_radius_m(b.design_volume_m3)
-    opp = b.spacing_factor * r_th
-    same = b.same_kind_factor * r_th
+    r_th = physics.thermal_radius_m(b.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
+    opp = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
+    same = siting.required_distance_m(True, r_th, r_th, b.spacing_factor, b.same_kind_factor)
     lo, hi = b.margin_m, a.size_m - b.margin_m
     warm: list[np.ndarray] = []
     cold: list[np.ndarray] = []
@@ -1271,14 +1267,11 @@ def _random_sites(
         for _batch in range(10):  # up to 10 x 2000 candidate doublets per building
             w = rng.uniform(lo, hi, size=(2000, 2))
             ang = rng.uniform(0.0, 2 * math.pi, size=2000)
-            dist = rng.uniform(opp, 1.5 * opp, size=2000)
-            c = w + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            dist = rng.uniform(opp, siting.PAIR_SPREAD * opp, size=2000)
+            c = siting.cold_wells_xy(w, ang, dist)
             ok = np.all((c >= lo) & (c <= hi), axis=1)
             for own, others, limit in ((w, cold, opp), (c, warm, opp), (w, warm, same), (c, cold, same)):
-                if others:
-                    o = np.asarray(others)
-                    dmin = np.min(np.hypot(own[:, None, 0] - o[None, :, 0], own[:, None, 1] - o[None, :, 1]), axis=1)
-                    ok &= dmin >= limit
+                ok &= siting.clear_of(own, others, limit)
             idx = np.flatnonzero(ok)
             if idx.size:
                 found = (w[idx[0]], c[idx[0]])
