@@ -73,8 +73,8 @@ from numpy.typing import ArrayLike
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.mpc import CostWeights, CouplingTerms, MpcController, MpcPlan, VolumeCap, _Problem
-from agents.scip_dpp import PersistentScip
 from grid.errors import ConfigError, require_finite_array, require_range
+from grid.scip import ScipAdapter
 
 if TYPE_CHECKING:
     from grid.protocol.local_problem import LocalProblem
@@ -246,7 +246,7 @@ class _Joint:
     """The scenario problem as :meth:`agents.mpc.MpcController._run` sees one (problem, solver, u)."""
 
     problem: cp.Problem
-    scip: PersistentScip
+    scip: ScipAdapter
     u: cp.Variable
     fixed: bool = False
 
@@ -345,7 +345,7 @@ class ScenarioMpcController:
             for lin in linear:
                 objective = objective + lin
             problem = cp.Problem(cp.Minimize(objective / (S * first.scale2)), cons)
-        self._joint = _Joint(problem, PersistentScip(), first.u)
+        self._joint = _Joint(problem, ScipAdapter(persistent=True), first.u)
         self.last: ScenarioPlan | None = None
         #: background compile: the period of the first new_period (planned deterministically)
         self._period: int | None = None

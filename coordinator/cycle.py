@@ -58,9 +58,8 @@ from coordinator.algorithm import (
     Interaction,
     PeriodContext,
     RoundRequest,
-    make_algorithm,
 )
-from coordinator.constraints import CouplingReport, CouplingSettings, HeldState, WellSet, held_energy_gj
+from coordinator.constraints import CouplingReport, HeldState, WellSet, held_energy_gj
 from coordinator.correction import InteractionCorrection, model_disturbance_k
 from coordinator.coupling import balance_residual_gj, interaction_residual_k, planned_disturbance_k
 from coordinator.forecast import PredictionScores, baseline_energy, coupling_from_forecast, planned_flows
@@ -68,6 +67,7 @@ from coordinator.held import measured_shares, model_delta_t_k, update_held
 from coordinator.period import Decided, PeriodRecord, accepted_moves, decide
 from coordinator.period_coupling import CouplingCache
 from coordinator.permits import PermitAuthority
+from coordinator.registry import make_algorithm
 from grid.errors import GridError, MessageError
 from grid.protocol import messages as m
 from grid.protocol import privacy
@@ -459,7 +459,7 @@ class Coordinator:
             replies = self.bus.query(
                 key, payload=req.to_bytes(), timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0
             )
-        except Exception as exc:
+        except Exception as exc:  # each Bus raises its own errors; a failed query is answered as no reply
             log.warning("permit check query failed: %s", exc)
             replies = []
         for rkey, payload in replies:
@@ -486,7 +486,7 @@ class Coordinator:
             replies = self.bus.query(
                 self.keys.aquifer_interaction, timeout_s=self.sc.coordination.aquifer_deadline_ms / 1000.0
             )
-        except Exception as exc:
+        except Exception as exc:  # each Bus raises its own errors; a failed query is answered as no reply
             log.warning("interaction query failed: %s", exc)
             replies = []
         for key, payload in replies:
@@ -564,18 +564,7 @@ class Coordinator:
 
     def limits(self) -> CouplingLimits:
         """The scenario's coupling limits (held-energy shares from the injection temperatures)."""
-        c, a = self.sc.coordination, self.sc.aquifer
-        shares = CouplingSettings.from_temperatures(a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
-        return CouplingLimits(
-            c.interaction_limit_k,
-            c.balance_window_periods,
-            c.balance_tolerance_gj,
-            balance_scope=c.balance_scope,
-            interaction=c.enforce_interaction,
-            balance=c.enforce_balance,
-            warm_share=shares.warm_share,
-            cold_share=shares.cold_share,
-        )
+        return CouplingLimits.from_scenario(self.sc.coordination, self.sc.aquifer)
 
     def _ctx(self, k: int, agents: list[str], held: HeldState | None) -> PeriodContext:
         c = self.sc.coordination

@@ -27,13 +27,14 @@ from __future__ import annotations
 import collections
 import functools
 import logging
+import mmap
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, cast
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, create_model
 
 from grid.errors import LogFileError, MessageError
 from grid.protocol import messages as m
@@ -179,8 +180,6 @@ def read_mcap(path: Path | str, status: ReadStatus | None = None, *, warn: bool 
     (several times faster than :mod:`mcap`'s reader objects; a test checks
     the two agree). Index and summary records are skipped: replay needs none.
     """
-    import mmap
-
     p = check_mcap(path)
     st = status if status is not None else ReadStatus(p)
     st.path = p
@@ -251,7 +250,7 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     (length,) = _U64.unpack_from(buf, q)
     q += 8
     if q + length > end:
-        raise ValueError("chunk records run past the end of the chunk")
+        raise LogFileError("chunk records run past the end of the chunk")
     return compression, size, buf[q : q + length]
 
 
@@ -314,7 +313,7 @@ def _chunk_bytes(buf, body: int, end: int) -> bytes:
     elif compression != "":
         raise LogFileError(f"unsupported chunk compression {compression!r}")
     if len(data) != size:
-        raise ValueError(f"chunk holds {len(data)} bytes, expected {size}")
+        raise LogFileError(f"chunk holds {len(data)} bytes, expected {size}")
     return data
 
 
@@ -335,7 +334,7 @@ def _records(
         body = pos + 9
         pos = body + length
         if pos > end:
-            raise ValueError("record runs past the end of its chunk")
+            raise LogFileError("record runs past the end of its chunk")
         if op == _OP_MESSAGE:
             channel_id, sequence, log_time, publish_time = mhead(buf, body)
             ch = channels.get(channel_id)
@@ -360,8 +359,6 @@ def _summary_model(
 
     ``nested`` replaces a list field's item model (``wells=WellSummary``).
     """
-    from pydantic import ConfigDict, create_model
-
     head = (
         ("msg_type", "schema_version", "sender", "run_id", "period", "sim_time_h", "wall_time_ns") if envelope else ()
     )
