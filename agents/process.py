@@ -80,7 +80,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agents import demand as dm
+from agents.adoption import PayBackInputs, expected_season_volumes_m3, payback_years, wants_doublet
+from agents.ates_model import get_preset
+from agents.demand import HOURS_PER_YEAR, PERIOD0_DAY_OF_YEAR
+from agents.forecast import ForecastSpec, forecast_window, unforeseen_gj
+from agents.mpc import CouplingTerms, MpcController, VolumeCap, stage_cost
+from agents.plant import Doublet, apply_flow, check_injection_temps, injection_temp_violations, measured_delta_t_k
+from agents.step import conventional_plan, plan_message, solve_plan
 from grid import physics
+from grid import weather as wx
 from grid.errors import ConfigError, GridError, MessageError, SolverError, require_finite_array
 from grid.protocol import messages as m
 from grid.protocol import privacy
@@ -111,6 +120,10 @@ DELTA_T_STEP_K = 0.5
 #: (3.7 GB of the run's PSS after 23 weeks), while returning to a dropped model
 #: costs one rebuild
 MODEL_CACHE_SIZE = 2
+#: ``mpc.mode = "scenario"``: the scenario draws' stream of the scenario seed (per building, per period)
+SCENARIO_STREAM = 0x5CE7
+#: ... and the forecasts whose residuals fit the error model: those of the last this many periods
+ERROR_MODEL_LOOKBACK_PERIODS = 52
 #: Smallest dT the storage model uses [K] (a B of zero would make the MPC's flow free).
 MIN_MODEL_DELTA_T_K = 1.0
 #: A permit request unanswered this many periods is given up (and may be asked again).
@@ -181,8 +194,6 @@ def building_demand(sc: Scenario, site: BuildingSite, weeks: int | None = None) 
 
 def building_demand_detail(sc: Scenario, site: BuildingSite, weeks: int | None = None) -> BuildingDemand:
     """The building's demand with its outdoor temperature and peak hours (:class:`BuildingDemand`)."""
-    from agents import demand as dm
-
     d = sc.demand
     n = weeks if weeks is not None else sc.periods + sc.horizon + 1
     s = site.demand_scale
@@ -250,9 +261,6 @@ def building_climatology(sc: Scenario, site: BuildingSite, weeks: int | None = N
     The paper's profile has no weather: its climatology is the profile.
     Scaled by the building's ``demand_scale``, as its demand.
     """
-    from agents import demand as dm
-    from grid import weather as wx
-
     d = sc.demand
     n = weeks if weeks is not None else sc.periods + sc.horizon + 1
     s = site.demand_scale
@@ -288,20 +296,15 @@ def building_climatology(sc: Scenario, site: BuildingSite, weeks: int | None = N
 
 def measured_weather(sc: Scenario) -> HourlyWeather:
     """The scenario's measured hourly weather: the TRY2010 of ``weather.region`` or the CSV file."""
-    from grid import weather as wx
-
     w = sc.weather
     return wx.read_try2010(w.region) if w.source == "try2010" else wx.read_weather_csv(w.csv_file)
 
 
 def scenario_weather(sc: Scenario, periods: int) -> HourlyWeather:
     """The area's hourly weather for ``periods`` periods: the measured years, then generated ones (seeded)."""
-    from agents.demand import HOURS_PER_YEAR, PERIOD0_DAY_OF_YEAR
-    from grid import weather as wx
-
     w = sc.weather
     measured = measured_weather(sc)
-    end_h = 24 * PERIOD0_DAY_OF_YEAR + 168 * sc.demand.start_week + periods * int(round(sc.period_h))
+    end_h = 24 * PERIOD0_DAY_OF_YEAR + physics.HOURS_PER_WEEK * sc.demand.start_week + periods * int(round(sc.period_h))
     years = max(measured.years, -(-end_h // HOURS_PER_YEAR))
     return wx.extend_years(measured, years, sc.seed, block_days=w.block_days, shift_days=w.shift_days)
 
@@ -353,9 +356,6 @@ class BuildingAgent:
         controller: Any = None,
         stats_file: str | None = None,
     ) -> None:
-        from agents.ates_model import get_preset
-        from agents.plant import Doublet
-
         self.bus = bus
         self.sc = scenario
         self.site = scenario.site(building_id)
@@ -388,7 +388,6 @@ class BuildingAgent:
         self._fixed_controller = controller is not None
         self.model_key: tuple[int, float] | None = None
         self.ctrl = controller
-        from agents.forecast import ForecastSpec
 
         #: the actual demand (what the plant serves) and the forecast the MPC plans on (docs/demand.md)
         detail = building_demand_detail(scenario, self.site)
@@ -434,12 +433,17 @@ class BuildingAgent:
         a = scenario.aquifer
         self.temps = (a.warm_injection_temp_c, a.cold_injection_temp_c, a.ambient_temp_c)
         #: every flow the MPC plans injects at these temperatures: refused above the limit (Dutch rules)
-        from agents.plant import check_injection_temps
 
         self.max_injection_temp_c = a.max_injection_temp_c
         check_injection_temps(a.warm_injection_temp_c, a.cold_injection_temp_c, a.max_injection_temp_c)
         # adoption and permits
         self.rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0xAD07, self.site.index]))
+        #: mpc.mode = "scenario": the seed of the scenario draws (agents.scenario_mpc), from the scenario's
+        #: seed on a stream of its own, so the adoption draws above stay those of a deterministic run
+        self.scenario_seed = int(
+            np.random.SeedSequence([scenario.seed, SCENARIO_STREAM, self.site.index]).generate_state(1)[0]
+        )
+        self._error_model_of: tuple[int, Any] | None = None
         self._begun = -1
         self.request_no = 0
         self.pending_request: tuple[int, int] | None = None  # (request_no, period asked)
@@ -497,8 +501,6 @@ class BuildingAgent:
     def _restore(self) -> None:
         """A restarted agent (``python -m agents --id ...`` again, same run and statistics file)
         resumes its building's state from the checkpoint of its last applied period."""
-        from agents.plant import Doublet
-
         path = self.checkpoint_file
         st = read_stats(path) if path is not None and path.exists() else None
         if not st:
@@ -592,8 +594,6 @@ class BuildingAgent:
         The building's flow is split equally over its doublets, so the doublet
         with the least left bounds the building: n times that is what all its
         warm (cold) wells may still take together."""
-        from agents.mpc import VolumeCap
-
         active = [d for d in self.active_doublets(k) if d.volume_m3 is not None]
         if not self.coupled or not active or len(active) != len(self.active_doublets(k)):
             return None
@@ -612,7 +612,6 @@ class BuildingAgent:
         """Pick (or build) the MPC for the active doublets and the measured dT of period k."""
         if self._fixed_controller:
             return
-        from agents.plant import measured_delta_t_k
 
         active = self.active_doublets(k)
         n = len(active)
@@ -628,16 +627,29 @@ class BuildingAgent:
         if key == self.model_key and self.ctrl is not None:
             return
         if key not in self._controllers:
-            from agents.mpc import MpcController
-
             params = self._model_params(n, dt)
-            self._controllers[key] = MpcController(
-                params,
+            kwargs: dict[str, Any] = dict(
                 horizon=self.sc.horizon,
                 mip_gap=self.sc.mpc.mip_gap,
                 time_limit_s=self.sc.mpc.time_limit_s,
                 year_periods=self.year_periods,
             )
+            if self.sc.mpc.mode == "scenario":
+                from agents.scenario_mpc import ScenarioMpcController, ScenarioSpec
+
+                spec = ScenarioSpec.of(self.sc.mpc)
+                self._controllers[key] = ScenarioMpcController(
+                    params,
+                    scenarios=spec.scenarios,
+                    epsilon=spec.epsilon,
+                    beta=spec.beta,
+                    seed=self.scenario_seed,
+                    # its first period plans deterministically while the S copies compile (seconds)
+                    background_compile=True,
+                    **kwargs,
+                )
+            else:
+                self._controllers[key] = MpcController(params, **kwargs)
             self.totals["model_rebuilds"] += 1
             while len(self._controllers) > MODEL_CACHE_SIZE:  # drop the least recently used other model
                 old = next(x for x in self._controllers if x != key)
@@ -666,7 +678,6 @@ class BuildingAgent:
             self.pending_request = None
         if k < ad.first_period or k < self.next_request_period or len(self.doublets) >= ad.max_doublets:
             return
-        from agents.adoption import PayBackInputs, payback_years, wants_doublet
 
         b, g = self.sc.buildings, self.sc.ghg
         warm_c, cold_c, _ = self.temps
@@ -698,8 +709,20 @@ class BuildingAgent:
             expand_backup_share=ad.expand_backup_share,
             has_doublets=bool(self.doublets),
         ):
+            storage_m3, recovery_m3 = expected_season_volumes_m3(
+                year,
+                len(self.doublets) + 1,
+                self.base_params,
+                physics.yearly_volume_limit_m3(b.design_volume_m3, b.design_volume_tolerance),
+                warm_c - cold_c,
+            )
             req = m.PermitRequest(
-                **self._env(k), agent_id=self.id, request_no=self.request_no, design_volume_m3=b.design_volume_m3
+                **self._env(k),
+                agent_id=self.id,
+                request_no=self.request_no,
+                design_volume_m3=b.design_volume_m3,
+                storage_volume_m3=round(storage_m3, 1),
+                recovery_volume_m3=round(recovery_m3, 1),
             )
             self.pending_request = (self.request_no, k)
             self.request_no += 1
@@ -717,8 +740,6 @@ class BuildingAgent:
             )
 
     def on_permit_reply(self, rep: m.PermitReply) -> None:
-        from agents.plant import Doublet
-
         if self.pending_request is None or rep.request_no != self.pending_request[0]:
             log.warning("%s: permit reply to request %d not pending; ignored", self.id, rep.request_no)
             return
@@ -779,8 +800,6 @@ class BuildingAgent:
 
     def forecast(self, k: int) -> np.ndarray:
         """The demand forecast of periods k..k+N-1 made at the start of period k (``mpc.forecast``)."""
-        from agents.forecast import forecast_window
-
         return forecast_window(
             self.forecast_spec, k, self.sc.horizon, actual_gj=self.demand, climatology_gj=self.climatology
         )
@@ -789,13 +808,12 @@ class BuildingAgent:
     def solve(self, k: int, rnd: int, coupling=None, fixed_modes=None, want_problem: bool = False) -> m.Plan:
         """Solve and build the plan; with ``want_problem`` the plan carries the
         period's MIQP in standard form (binaries of the last MIQP answer)."""
-        from agents.step import conventional_plan, plan_message, solve_plan
-
         d = self.forecast(k)
         if self.coupled and not self.active_doublets(k):
             res = conventional_plan(self.q_s_gj, self.sc.horizon, self.base_params.loss_a)
             self.plan = plan_message(res, self._env(k), self.id, rnd, d, self.base_params.loss_a)
             return self.plan
+        self._draw_scenarios(k)
         res = solve_plan(
             self.ctrl,
             self.q_s_gj,
@@ -813,6 +831,19 @@ class BuildingAgent:
         self.plan = plan
         return plan
 
+    def _draw_scenarios(self, k: int) -> None:
+        """The scenario MPC's draws of period k (the same in every round): the error model fitted
+        to the residuals of the building's own forecasts so far (none yet: zero errors)."""
+        new_period = getattr(self.ctrl, "new_period", None)
+        if new_period is None:
+            return
+        from agents.scenario_mpc import ForecastErrorModel, forecast_residuals
+
+        if self._error_model_of is None or self._error_model_of[0] != k:
+            res = forecast_residuals(self.forecast, self.demand, k, ERROR_MODEL_LOOKBACK_PERIODS)
+            self._error_model_of = (k, ForecastErrorModel.fit(res, self.sc.horizon))
+        new_period(k, self._error_model_of[1])
+
     def _with_problem(self, plan: m.Plan) -> m.Plan:
         """The plan with the period's MIQP attached (standard form); unchanged if none can be made."""
         try:
@@ -829,7 +860,6 @@ class BuildingAgent:
         fc = float(plan.forecast_gj[0]) if plan is not None and plan.forecast_gj else float(self.forecast(k)[0])
         warm_c, cold_c, amb_c = self.temps
         extra: dict[str, Any] = {}
-        from agents.plant import apply_flow
 
         if self.coupled:
             active = self.active_doublets(k)
@@ -899,9 +929,6 @@ class BuildingAgent:
         else:
             out = apply_flow(self.params, self.q_s_gj, u, d, modes=(s_h, s_n))
             wells = well_flows(self.site, out.u_m3_per_h, warm_c, cold_c, amb_c)
-        from agents.forecast import unforeseen_gj
-        from agents.mpc import stage_cost
-        from agents.plant import injection_temp_violations
 
         too_warm = injection_temp_violations(wells, self.max_injection_temp_c)
         if too_warm:
@@ -1060,8 +1087,6 @@ class BuildingAgent:
 
     def resolve(self, rnd: m.BuildingRound) -> m.Plan:
         """Answer a coordination round: coupling terms, or fixed binaries."""
-        from agents.mpc import CouplingTerms
-
         coupling = None
         if rnd.target_gj is not None:
             n = self.sc.horizon
@@ -1107,7 +1132,7 @@ class BuildingAgent:
         """
         try:
             alive = self.bus.alive(self.keys.service_alive("coord"), timeout_s=1.0)
-        except Exception:  # a failed query is no proof that the clock is current
+        except Exception:  # a failed query (each Bus raises its own errors) is no proof that the clock is current
             alive = []
         with self.events.mutex:
             queued = list(self.events.queue)
@@ -1155,7 +1180,7 @@ class BuildingAgent:
             return False
         try:
             alive = self.bus.alive(self.keys.service_alive("coord"), timeout_s=1.0)
-        except Exception:  # a failed query is no proof
+        except Exception:  # a failed query (each Bus raises its own errors) is no proof
             return False
         if alive:
             self.coord_alive = True

@@ -57,6 +57,7 @@ from aquifer.embedded import DEFAULT_SUBSTEPS, EmbeddedAquifer, SteppingAquifer,
 from aquifer.model import HOURS_PER_DAY, AquiferSpec, Well
 from aquifer.shadow import ShadowAttribution
 from grid.errors import AquiferError, ConfigError, require_range
+from grid.physics import PERIOD_H
 from grid.runtime.mf6_locate import INSTALL_HINT, locate_mf6
 
 __all__ = ["Mf6Aquifer"]
@@ -97,7 +98,7 @@ class Mf6Aquifer(SteppingAquifer):
         spec: AquiferSpec,
         periods: int,
         *,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
         substeps: int = DEFAULT_SUBSTEPS,
         workspace: str | Path | None = None,
         lib: str | None = None,
@@ -194,7 +195,7 @@ class Mf6Aquifer(SteppingAquifer):
         api = self._api_cls(self._lib, working_directory=str(ws))
         try:
             api.initialize()
-        except Exception as exc:
+        except Exception as exc:  # anything libmf6 or modflowapi raise: an AquiferError naming the listing
             with _LIVE_LOCK:
                 _LIVE.clear()
             raise AquiferError(
@@ -243,6 +244,14 @@ class Mf6Aquifer(SteppingAquifer):
 
     def close(self) -> None:
         """Finalise the simulation in libmf6 (idempotent); removes a temporary workspace."""
+        self._finalize_segment()
+        # a temporary workspace goes with the simulation, finished or not (nothing can resume from
+        # it: its name is random), unless MODFLOW 6 failed and its listing file explains why
+        if getattr(self, "_own_ws", False) and not getattr(self, "_keep_workspace", False):
+            shutil.rmtree(self._root, ignore_errors=True)
+
+    def _finalize_segment(self) -> None:
+        """Finalise the running simulation in libmf6 (idempotent); the workspace stays."""
         api, self._api = getattr(self, "_api", None), None
         if api is not None:
             try:
@@ -256,21 +265,17 @@ class Mf6Aquifer(SteppingAquifer):
                 with _LIVE_LOCK:
                     if _LIVE and _LIVE[0] is self:
                         _LIVE.clear()
-        if getattr(self, "_own_ws", False) and self.period >= getattr(self, "n_periods", 0):
-            shutil.rmtree(self._root, ignore_errors=True)
 
     def __enter__(self) -> Mf6Aquifer:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-        if self._own_ws:
-            shutil.rmtree(self._root, ignore_errors=True)
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         try:
             self.close()
-        except Exception:
+        except Exception:  # a destructor must not raise
             pass
 
     @property
@@ -285,7 +290,7 @@ class Mf6Aquifer(SteppingAquifer):
         if self._shadow is not None:
             self._shadow.add_well(well, group)
         if self._api is not None:
-            self.close()
+            self._finalize_segment()
             self.restarts += 1
             log.info("MODFLOW 6 restarts at period %d with %d wells", self.period, len(self._wells))
 
@@ -294,7 +299,7 @@ class Mf6Aquifer(SteppingAquifer):
         self,
         flows_m3_per_h: Mapping[str, float],
         inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = 168.0,
+        period_h: float = PERIOD_H,
     ) -> StepResult:
         """Advance one period with the applied flows (> 0 injection) [m³/h] (see EmbeddedAquifer.step)."""
         t0 = time.perf_counter()
@@ -342,12 +347,14 @@ class Mf6Aquifer(SteppingAquifer):
                 api.finalize_time_step()
                 if not self._steps_done:
                     layout_ok = self._layout_ok()
-            except Exception as exc:
+            except Exception as exc:  # anything libmf6, modflowapi or their arrays raise: an AquiferError
+                self._keep_workspace = True  # the listing file is the diagnosis: close() leaves it
                 raise AquiferError(
                     f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)"
                 ) from None
             self._steps_done += 1
             if not layout_ok:
+                self._keep_workspace = True
                 self.close()
                 raise AquiferError(
                     "MODFLOW 6 WEL / CHD entries are not in the order written (unexpected libmf6 memory layout)"

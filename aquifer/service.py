@@ -51,6 +51,7 @@
 from __future__ import annotations
 
 import collections
+import inspect
 import io
 import logging
 import math
@@ -64,6 +65,12 @@ from typing import Any
 
 import numpy as np
 
+from aquifer.embedded import EmbeddedAquifer, FlowSolver
+from aquifer.forecast import Forecaster, opposite_parts
+from aquifer.interaction import SparseInteraction, interaction_matrix
+from aquifer.metrics import system_efficiency
+from aquifer.model import BoundarySpec, Well, WellKind, box_aquifer
+from aquifer.permit_check import DesignWell, FieldSnapshot, design_schedule, predict_disturbance
 from grid.errors import AquiferError, ConfigError, MessageError
 from grid.protocol import messages as m
 from grid.protocol import privacy
@@ -78,8 +85,6 @@ SENDER = "aquifer"
 
 
 def scenario_wells(sc: Scenario):
-    from aquifer.model import Well
-
     wells = []
     for s in sc.sites:
         if s.warm_xy_m is None or s.cold_xy_m is None:  # not pre-placed
@@ -91,8 +96,6 @@ def scenario_wells(sc: Scenario):
 
 def scenario_spec(sc: Scenario):
     """The scenario's :class:`aquifer.model.AquiferSpec` (wells included)."""
-    from aquifer.model import BoundarySpec, box_aquifer
-
     a = sc.aquifer
     return box_aquifer(
         a.size_m,  # sized to the city (the paper's 1000 m by default)
@@ -122,7 +125,6 @@ def make_model(sc: Scenario):
         # MODFLOW 6 TDIS needs the number and length of the periods up front; the split by
         # source is carried by a shadow embedded model on the whole grid (aquifer.shadow)
         return Mf6Aquifer(spec, sc.periods, period_h=sc.period_h, attribution=groups)
-    from aquifer.embedded import EmbeddedAquifer
 
     # with a thermal reach each group's part is carried only on a window around its wells
     reach = sc.aquifer.interaction_reach_factor * sc.design_radius_m
@@ -164,8 +166,6 @@ def _finite(x: float | None) -> float | None:
 
 def _takes_group(model) -> bool:
     """Does the model's add_well take an attribution group (both stepping backends do)?"""
-    import inspect
-
     return "group" in inspect.signature(model.add_well).parameters
 
 
@@ -196,8 +196,6 @@ class _Pickler(pickle.Pickler):
     its geometry on load (the same factorisation, so the same numbers)."""
 
     def reducer_override(self, obj: Any) -> Any:
-        from aquifer.embedded import FlowSolver
-
         if type(obj) is FlowSolver:
             return (FlowSolver, (obj.geom,))
         return NotImplemented
@@ -289,7 +287,9 @@ class AquiferService:
         buf = io.BytesIO()
         try:
             _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump((head, self.model, state))
-        except Exception as exc:  # e.g. a backend holding C state (libmf6)
+        # pickling raises whatever an object's reduction raises (e.g. a backend holding C state,
+        # libmf6): any failure only turns checkpoints off
+        except Exception as exc:
             log.warning("the %s model cannot be checkpointed (%s); going on without", self.sc.aquifer.backend, exc)
             self.checkpoint = None
             return
@@ -303,7 +303,7 @@ class AquiferService:
         """Resume from a checkpoint of this run and scenario (else :class:`ConfigError`)."""
         try:
             head, model, state = pickle.loads(path.read_bytes())
-        except Exception as exc:
+        except Exception as exc:  # unpickling a damaged or foreign file can raise anything: a bad --checkpoint
             raise ConfigError("--checkpoint", str(path), f"a readable aquifer checkpoint ({exc})") from None
         want = dict(version=CHECKPOINT_VERSION, run_id=self.run_id, scenario_sha256=self.sc.sha256)
         if head != want:
@@ -349,8 +349,6 @@ class AquiferService:
         with self._interaction_lock:
             wells = list(self.model.wells)
             if self._interaction is None or list(self._interaction.well_ids) != [w.well_id for w in wells]:
-                from aquifer.interaction import interaction_matrix
-
                 t0 = time.perf_counter()
                 if not wells:
                     self._interaction = m.InteractionReply(
@@ -361,7 +359,6 @@ class AquiferService:
                 reach = self.sc.aquifer.interaction_reach_factor * self.sc.design_radius_m
                 if reach > 0 and self.sc.aquifer.backend == "embedded":
                     # sparse and incremental: only the columns whose neighbourhood changed
-                    from aquifer.interaction import SparseInteraction
 
                     if self._sparse is None:
                         self._sparse = SparseInteraction(
@@ -406,8 +403,6 @@ class AquiferService:
     def permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply:
         """The predicted disturbance of ``req``'s candidate doublet (aquifer.permit_check), or a
         reply with the error that kept it from one."""
-        from aquifer.permit_check import DesignWell, FieldSnapshot, design_schedule, predict_disturbance
-
         env = self._env(max(self.stepped, -1))
         base = dict(**env, agent_id=req.agent_id, request_no=req.request_no)
         if not hasattr(self.model, "_attr_groups"):
@@ -418,19 +413,27 @@ class AquiferService:
             t0 = time.perf_counter()
             try:
                 if self._check_flow is None:
-                    from aquifer.embedded import FlowSolver
-
                     self._check_flow = FlowSolver(self.model.geom)
                 with self._model_lock:
                     snap = FieldSnapshot.of(self.model, flow_solver=self._check_flow)
                     first = int(self.model.period)  # the periods stepped so far: the next one's index
+                cand_ids = {c.well_id for c in req.candidates}
                 wells = [
-                    DesignWell(w.well_id, w.building_id, w.kind, w.x_m, w.y_m, w.volume_m3, w.active_from_period)
-                    for w in req.wells
-                    if w.well_id not in {c.well_id for c in req.candidates}
-                ] + [
-                    DesignWell(w.well_id, w.building_id, w.kind, w.x_m, w.y_m, w.volume_m3, w.active_from_period, True)
-                    for w in req.candidates
+                    DesignWell(
+                        w.well_id,
+                        w.building_id,
+                        w.kind,
+                        w.x_m,
+                        w.y_m,
+                        w.volume_m3,
+                        w.active_from_period,
+                        candidate,
+                        w.storage_volume_m3,
+                        w.recovery_volume_m3,
+                    )
+                    for ws, candidate in ((req.wells, False), (req.candidates, True))
+                    for w in ws
+                    if candidate or w.well_id not in cand_ids
                 ]
                 ppy = periods_per_year(self.sc.period_h)
                 schedule = design_schedule(
@@ -566,7 +569,6 @@ class AquiferService:
             return
         if rep.warm_well_id in self.active_from or rep.cold_well_id in self.active_from:
             return  # a repeated reply
-        from aquifer.model import Well, WellKind
 
         doublet: tuple[tuple[str, WellKind, tuple[float, float] | None], ...] = (
             (rep.warm_well_id, "warm", rep.warm_xy_m),
@@ -608,8 +610,6 @@ class AquiferService:
 
     def systems(self) -> list[m.SystemState]:
         """Each building's signed recovery efficiency over all its wells (so far and last full year)."""
-        from aquifer.metrics import system_efficiency
-
         amb = self.sc.aquifer.ambient_temp_c
         ppy = periods_per_year(self.sc.period_h)
         out = []
@@ -777,7 +777,6 @@ class AquiferService:
         MODFLOW 6's field split by its shadow (``attributed_model``, aquifer.shadow)."""
         if not self.forecast_expected(k):
             return None
-        from aquifer.forecast import Forecaster, opposite_parts
 
         # the whole forecast horizon, also where it reaches past the run's end (the plans do too): the
         # coupling set keeps one shape
@@ -881,8 +880,12 @@ class AquiferService:
                 break
             if self.stepped >= self.sc.periods - 1 and not self.coord_alive:
                 break
-        write_stats(self.stats_file, self.stats())
-        return self.stats()
+        stats = self.stats()
+        write_stats(self.stats_file, stats)
+        close = getattr(self.model, "close", None)
+        if callable(close):
+            close()  # MODFLOW 6: finalised, and its temporary workspace removed
+        return stats
 
     def stats(self) -> dict[str, Any]:
         st = sorted(self.step_ms)

@@ -77,13 +77,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
-from coordinator.centralized import BinaryScreen, JointSolution, solve_joint
+from coordinator.centralized import BinaryScreen, solve_joint
 from coordinator.constraints import CouplingReport, CouplingSet
 from coordinator.neighbourhoods import Block
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
     CouplingCache,
+    JointSolution,
     applied_history,
     draft_from_joint,
     draft_from_plans,
@@ -92,7 +93,7 @@ from coordinator.period_coupling import (
     plan_problem,
     safe_fallback,
 )
-from grid.errors import ConfigError, GridError, require_range
+from grid.errors import CallOrderError, ConfigError, GridError, require_range
 from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan
 
@@ -220,7 +221,7 @@ class AdmmCoordination:
     def _period(self) -> tuple[PeriodContext, CouplingSet, PeriodOutcome]:
         """The period's context, coupling set and outcome (set by :meth:`start_period`)."""
         if self.ctx is None or self.coupling is None or self.outcome is None:
-            raise RuntimeError("on_plans() before start_period()")
+            raise CallOrderError("on_plans() before start_period()")
         return self.ctx, self.coupling, self.outcome
 
     def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:

@@ -34,29 +34,26 @@ import logging
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
-import cvxpy.settings as s
 import numpy as np
-import scipy.sparse as sp
-from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
-from cvxpy.reductions.solvers.conic_solvers.scip_conif import SCIP
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
 from coordinator.constraints import (
     ACTIVE_SET_MIN_WELLS,
     ActiveSetProjection,
-    CouplingReport,
     CouplingSet,
     rows_near_limit,
     solve_clarabel,
 )
+from coordinator.direct_finish import solve_direct
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
     FEAS_TOL_K,
     CouplingCache,
+    JointSolution,
     applied_history,
     draft_from_joint,
     energies,
@@ -64,39 +61,15 @@ from coordinator.period_coupling import (
     plan_problem,
     safe_fallback,
 )
-from grid.errors import ConfigError, GridError, SolverError
+from grid.errors import CallOrderError, ConfigError, GridError, SolverError
 from grid.protocol.local_problem import LocalProblem, ProblemArrays
-
-if TYPE_CHECKING:
-    from pyscipopt import Expr, Model, Variable
+from grid.scip import ScipAdapter
 
 log = logging.getLogger(__name__)
 
 #: Coupling limits are tightened by this fraction in the joint solves, so
 #: that the solver's feasibility tolerance stays inside the true limits.
 MARGIN_REL = 1e-7
-
-
-@dataclass
-class JointSolution:
-    """Answer of :func:`solve_joint` (energies GJ, flows m3/h, costs in the agents' cost units)."""
-
-    status: str
-    #: True when the coupling constraints hold (within the solver's margin)
-    coupling_feasible: bool
-    least_violating: bool
-    u_m3_per_h: dict[str, np.ndarray]
-    energy_gj: dict[str, np.ndarray]
-    local_cost: dict[str, float]
-    report: CouplingReport
-    solve_ms: float = 0.0
-    solver_status: str = ""
-    note: str = ""
-    fixed_agents: list[str] = field(default_factory=list)
-
-    @property
-    def total_cost(self) -> float:
-        return float(sum(self.local_cost.values()))
 
 
 class _Block:
@@ -324,8 +297,6 @@ def _attempt_direct(
     """The fixed-binary problem on the whole coupling set as stacked conic data
     (:func:`coordinator.direct_finish.solve_direct`: the coupling rows compiled once per set);
     None when that gives no optimum (then :func:`_attempt`, with its least-violating stages)."""
-    from coordinator.direct_finish import solve_direct
-
     ans = solve_direct(arrays, coupling, energy_fixed, binaries, margin_rel, OBJECTIVE_UNIT)
     if ans is None:
         return None
@@ -438,93 +409,6 @@ def solve_joint(
     )
 
 
-class DisaggregatedScip(SCIP):
-    """cvxpy's SCIP interface with the agents' squared-cost cones disaggregated.
-
-    Each agent's objective reaches the solver as one second-order cone of
-    dimension ~180 (``t >= sum_i z_i^2`` through cvxpy's quad_over_lin,
-    rows ``(1 + t, 1 - t, 2 z)``). SCIP outer-approximates a cone with
-    tangent planes; in that dimension they are weak and the joint MIQP of six
-    buildings ran into its time limit with an incumbent 0.3 % worse than the
-    ADMM answer. The extended formulation ``v_i = z_i, v_i^2 <= y_i,
-    sum_i y_i <= t`` (Vielma, Dunning, Huchette, Lubin, Math. Prog. Comp.
-    2017) is exact and each 1-D square is approximated well: the same period
-    was proven within the 1e-3 gap in 2.7 s (build and polish included) at a
-    0.31 % lower cost. Cones of any other shape are passed as they are. Rows
-    are built from the CSR matrix (cvxpy's interface walks a dok_array).
-    """
-
-    def name(self) -> str:
-        return "SCIP_DISAGGREGATED"
-
-    # cvxpy's SCIP.solve_via_data is annotated `-> Solution` but returns (as this one
-    # does) the dict of its own SCIP._solve
-    def solve_via_data(  # type: ignore[override]
-        self,
-        data: dict[str, Any],
-        warm_start: bool,
-        verbose: bool,
-        solver_opts: dict[str, Any] | None,
-        solver_cache: dict[str, Any] | None = None,
-    ) -> dict[str, Any]:
-        from pyscipopt import Model
-
-        model = Model()
-        model.redirectOutput()
-        a = sp.csr_matrix(data[s.A])
-        a.sum_duplicates()
-        b = np.asarray(data[s.B], dtype=float)
-        c = np.asarray(data[s.C], dtype=float)
-        dims = dims_to_solver_dict(data[s.DIMS])
-        variables = self._create_variables(model, data, c)
-        _add_rows(model, variables, a, b, dims)
-        self._set_params(model, verbose, dict(solver_opts or {}), data, dims)
-        return self._solve(model, variables, [], data, dims)
-
-
-def _expr(a: sp.csr_matrix, b: np.ndarray, i: int, x: list[Variable], sign: float = -1.0) -> Expr:
-    """b[i] + sign * (A[i] @ x) as a SCIP expression."""
-    from pyscipopt import quicksum
-
-    lo, hi = a.indptr[i], a.indptr[i + 1]
-    expr: Expr = float(b[i]) + quicksum(sign * float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
-    return expr
-
-
-def _add_rows(model: Model, x: list[Variable], a: sp.csr_matrix, b: np.ndarray, dims: dict[str, Any]) -> None:
-    from pyscipopt import quicksum
-
-    n_eq, n_leq = dims[s.EQ_DIM], dims[s.LEQ_DIM]
-    for i in range(n_eq + n_leq):
-        lo, hi = a.indptr[i], a.indptr[i + 1]
-        if lo == hi:
-            continue
-        row = quicksum(float(a.data[k]) * x[a.indices[k]] for k in range(lo, hi))
-        model.addCons(row == float(b[i]) if i < n_eq else row <= float(b[i]))
-    r = n_eq + n_leq
-    for m in dims[s.SOC_DIM]:
-        # s - A x in SOC: rows r (t), r+1.. (w). quad_over_lin shape: rows r and r+1 are
-        # (c0 - q) and (c1 + q) with c0 + c1 = k > 0, so ||w_rest||^2 <= k (t - w_0), t - w_0 affine
-        row0, row1 = a[r], a[r + 1] if m > 1 else None
-        k = float(b[r] + b[r + 1]) if m > 1 else 0.0
-        if m > 2 and (row0 + row1).nnz == 0 and k > 0:
-            lin = _expr(a, b, r, x) - _expr(a, b, r + 1, x)  # t - w_0
-            ys = []
-            for i in range(r + 2, r + m):
-                v = model.addVar(lb=None, ub=None)
-                y = model.addVar(lb=0.0, ub=None)
-                model.addCons(v == _expr(a, b, i, x))
-                model.addCons(v * v <= y)
-                ys.append(y)
-            model.addCons(quicksum(ys) <= k * lin)
-        else:
-            t = [model.addVar(lb=(0.0 if j == 0 else None), ub=None) for j in range(m)]
-            for j in range(m):
-                model.addCons(t[j] == _expr(a, b, r + j, x))
-            model.addCons(quicksum(v * v for v in t[1:]) <= t[0] * t[0])
-        r += m
-
-
 def _run(
     problem: cp.Problem, integer: bool, mip_gap: float, time_limit_s: float, *, once: bool = False
 ) -> tuple[str, str]:
@@ -540,7 +424,7 @@ def _run(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             problem.solve(
-                solver=DisaggregatedScip(),
+                solver=ScipAdapter(disaggregate_cones=True),
                 ignore_dpp=once,
                 scip_params={"limits/gap": mip_gap, "limits/time": time_limit_s},
             )
@@ -584,7 +468,7 @@ class CentralizedCoordination:
 
     def on_plans(self, rnd: RoundInput) -> RoundRequest | DecisionDraft:
         if self.ctx is None or self.coupling is None:
-            raise RuntimeError("on_plans() before start_period()")
+            raise CallOrderError("on_plans() before start_period()")
         ctx, agents, coupling = self.ctx, self.ctx.agents, self.coupling
         t0 = time.perf_counter()
         try:

@@ -16,7 +16,8 @@ well may take (``design_volume_m3``, the volume of the wells' design R_th):
   ``d_same * R̄`` away, R̄ being the mean of the two wells' design thermal
   radii (:func:`grid.physics.thermal_radius_m` of their design volumes),
   ``d = buildings.spacing_factor`` and ``d_same = buildings.same_kind_factor``
-  (the policy lever of the paper's Fig. 5);
+  (the policy lever of the paper's Fig. 5): the spacing rule of
+  :mod:`grid.siting`, which the scenario's random placement uses too;
 * a request that names its sites (``warm_xy_m`` / ``cold_xy_m``) is checked
   at those sites only (a site outside the aquifer is denied);
 * a denial says why: no site out of K, bad volume, unknown building,
@@ -39,7 +40,12 @@ the aquifer's forecast instead of the spacing circles:
   first :data:`PREDICTED_MAX_CHECKS` are sent one by one to the aquifer as a
   ``PermitCheck`` (the ``check`` function: a query on ``aquifer/permit_check``
   in the running system, a stub in tests), with every permitted well and its
-  design volume;
+  design volume, and each building's expected season volumes where its
+  request gave them (``storage_volume_m3`` / ``recovery_volume_m3``: what each
+  of its doublets moves for cooling and for heating in a year, from its own
+  demand, clipped to the permit's yearly volume; the latest request of a
+  building sets them for all its doublets, which share its flow; pre-placed
+  doublets keep the symmetric design schedule);
 * the first site at which no well is predicted above
   ``coordination.interaction_limit_k`` over :data:`PREDICTION_YEARS` years is
   granted. A well counts when it is one of the candidate's, or when the
@@ -61,6 +67,7 @@ under the spacing rule, whatever ``permit_rule`` says).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -69,8 +76,10 @@ from typing import Any, Literal
 
 import numpy as np
 
+from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import BuildingSite, Scenario
+from grid.siting import PAIR_SPREAD, PlacedWell, check_site, cold_wells_xy, inside
 
 log = logging.getLogger("coordinator.permits")
 
@@ -92,64 +101,10 @@ PREDICTION_PERIODS_PER_STEP = 4
 PermitCheckFn = Callable[[m.PermitCheck], "m.PermitCheckReply | None"]
 
 
-@dataclass(frozen=True)
-class PlacedWell:
-    well_id: str
-    building_id: str
-    kind: str
-    x_m: float
-    y_m: float
-    #: design thermal radius [m]
-    radius_m: float = 0.0
-    #: first period the well pumps
-    active_from: int = 0
-    #: the yearly volume its permit grants [m³ per storage year] (the volume of ``radius_m``)
-    volume_m3: float = 0.0
-
-
 def doublet_well_ids(building_id: str, doublet_no: int) -> tuple[str, str]:
     """(warm, cold) well ids of a building's n-th doublet (1-based): ``b01-warm``, ``b01-2-warm``, ..."""
     stem = building_id if doublet_no <= 1 else f"{building_id}-{doublet_no}"
     return f"{stem}-warm", f"{stem}-cold"
-
-
-def check_site(
-    existing: list[PlacedWell],
-    warm_xy_m: tuple[float, float],
-    cold_xy_m: tuple[float, float],
-    radius_m: float,
-    spacing_factor: float,
-    same_kind_factor: float,
-) -> tuple[bool, str]:
-    """(ok, reason) for a new doublet under the spacing policy (pure function).
-
-    Every pair (new well, other well) of opposite kinds must be at least
-    ``spacing_factor * R̄`` apart and every pair of the same kind at least
-    ``same_kind_factor * R̄``, with R̄ the mean of the two wells' design radii.
-    The new doublet's own warm-cold pair counts as opposite (R̄ = radius_m).
-    """
-    own = math.dist(warm_xy_m, cold_xy_m)
-    if own < spacing_factor * radius_m:
-        return False, (
-            f"own warm and cold wells {own:.0f} m apart, policy needs "
-            f"{spacing_factor * radius_m:.0f} m ({spacing_factor:g} R_th)"
-        )
-    for w in existing:
-        r_mean = 0.5 * (radius_m + w.radius_m)
-        for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
-            factor = spacing_factor if kind != w.kind else same_kind_factor
-            need = factor * r_mean
-            dist = math.dist(xy, (w.x_m, w.y_m))
-            if dist < need:
-                return False, (
-                    f"{kind} well {dist:.0f} m from {w.kind} well {w.well_id}, policy needs "
-                    f"{need:.0f} m ({factor:g} R_th)"
-                )
-    return True, ""
-
-
-def inside(xy: tuple[float, float], box: tuple[float, float, float, float]) -> bool:
-    return box[0] <= xy[0] <= box[1] and box[2] <= xy[1] <= box[3]
 
 
 @dataclass
@@ -179,12 +134,17 @@ class PermitAuthority:
                 if s.warm_xy_m is not None and s.cold_xy_m is not None:  # pre-placed
                     (wx, wy), (cx, cy) = s.warm_xy_m, s.cold_xy_m
                     vw, vc = (x or v for x in s.existing_volume_m3)  # an area's existing wells: their own volumes
-                    rw, rc = (self.scenario.thermal_radius_m(x) if x != v else r for x in (vw, vc))
+                    rw, rc = (self._radius_m(x) if x != v else r for x in (vw, vc))
                     self.wells.append(PlacedWell(s.warm_well_id, s.building_id, "warm", wx, wy, rw, 0, vw))
                     self.wells.append(PlacedWell(s.cold_well_id, s.building_id, "cold", cx, cy, rc, 0, vc))
         self.index = {s.building_id: s for s in self.scenario.sites}
         if self.rule is None:
             self.rule = self.scenario.buildings.permit_rule
+
+    def _radius_m(self, volume_m3: float) -> float:
+        """The design thermal radius of a well of ``volume_m3`` in this scenario's aquifer [m]."""
+        a = self.scenario.aquifer
+        return physics.thermal_radius_m(volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
 
     # -- queries
     def active_wells(self, period: int) -> list[PlacedWell]:
@@ -259,6 +219,10 @@ class PermitAuthority:
                 envelope,
                 0,
             )
+        for name in ("storage_volume_m3", "recovery_volume_m3"):
+            v = getattr(req, name)
+            if v is not None and not (math.isfinite(v) and v >= 0.0):
+                return self._deny(aid, no, "invalid", f"{name} = {v}: allowed None or a number >= 0", envelope, 0)
         n = self.doublets_of(aid)
         if n >= ad.max_doublets:
             return self._deny(
@@ -269,7 +233,7 @@ class PermitAuthority:
                 envelope,
                 0,
             )
-        radius = sc.thermal_radius_m(vol)
+        radius = self._radius_m(vol)
         d, d_same = b.spacing_factor, b.same_kind_factor
         site = self.index[aid]
         lo, hi = b.margin_m, sc.aquifer.size_m - b.margin_m
@@ -325,8 +289,17 @@ class PermitAuthority:
         aid, vol = req.agent_id, req.design_volume_m3
         warm_id, cold_id = doublet_well_ids(aid, self.doublets_of(aid) + 1)
         start = k + 1 + self.scenario.adoption.construction_delay_periods
+        store, recover = self.expected_volumes_m3(req)
         self.wells.append(PlacedWell(warm_id, aid, "warm", w[0], w[1], radius, start, vol))
         self.wells.append(PlacedWell(cold_id, aid, "cold", c[0], c[1], radius, start, vol))
+        if req.storage_volume_m3 is not None or req.recovery_volume_m3 is not None:
+            # the building's doublets share its flow: the latest expectation holds for all of them
+            self.wells = [
+                dataclasses.replace(x, storage_volume_m3=store, recovery_volume_m3=recover)
+                if x.building_id == aid
+                else x
+                for x in self.wells
+            ]
         self.granted += 1
         return m.PermitReply(
             **envelope,
@@ -341,6 +314,14 @@ class PermitAuthority:
             design_volume_m3=vol,
             active_from_period=start,
             sites_tried=tried,
+        )
+
+    def expected_volumes_m3(self, req: m.PermitRequest) -> tuple[float | None, float | None]:
+        """The request's expected (storage, recovery) season volumes of each doublet, clipped to the
+        permit's yearly volume (the MPC keeps a well within it); None where the request gave none."""
+        limit = physics.yearly_volume_limit_m3(req.design_volume_m3, self.scenario.buildings.design_volume_tolerance)
+        return tuple(  # type: ignore[return-value]
+            None if v is None else min(float(v), limit) for v in (req.storage_volume_m3, req.recovery_volume_m3)
         )
 
     def clearance(self, building_id: str, w: tuple[float, float], c: tuple[float, float], radius: float) -> float:
@@ -366,24 +347,39 @@ class PermitAuthority:
             (warm_id, "warm", w),
             (cold_id, "cold", c),
         )
+        store, recover = self.expected_volumes_m3(req)
+        expects = store is not None or recover is not None
         cands = [
             m.PermitWell(
-                well_id=i, building_id=aid, kind=kind, x_m=xy[0], y_m=xy[1], volume_m3=vol, active_from_period=start
+                well_id=i,
+                building_id=aid,
+                kind=kind,
+                x_m=xy[0],
+                y_m=xy[1],
+                volume_m3=vol,
+                active_from_period=start,
+                storage_volume_m3=store,
+                recovery_volume_m3=recover,
             )
             for i, kind, xy in doublet
         ]
-        wells = [
-            m.PermitWell(
-                well_id=x.well_id,
-                building_id=x.building_id,
-                kind=x.kind,  # type: ignore[arg-type]
-                x_m=x.x_m,
-                y_m=x.y_m,
-                volume_m3=x.volume_m3 if x.volume_m3 > 0 else default_v,
-                active_from_period=x.active_from,
+        wells = []
+        for x in self.wells:
+            # the asking building's doublets will share its flow with the new one
+            mine = expects and x.building_id == aid
+            wells.append(
+                m.PermitWell(
+                    well_id=x.well_id,
+                    building_id=x.building_id,
+                    kind=x.kind,  # type: ignore[arg-type]
+                    x_m=x.x_m,
+                    y_m=x.y_m,
+                    volume_m3=x.volume_m3 if x.volume_m3 > 0 else default_v,
+                    active_from_period=x.active_from,
+                    storage_volume_m3=store if mine else x.storage_volume_m3,
+                    recovery_volume_m3=recover if mine else x.recovery_volume_m3,
+                )
             )
-            for x in self.wells
-        ]
         return m.PermitCheck(
             **envelope,
             agent_id=aid,
@@ -494,14 +490,12 @@ class PermitAuthority:
         if site.plot_ring_m is not None:  # an area's plot polygon: warm wells drawn inside it, not its box
             wx, wy = _inside_ring(rng, site, (x0, x1, y0, y1), wx, wy)
         ang = rng.uniform(0.0, 2.0 * math.pi, K)
-        dist = rng.uniform(d * radius, 1.5 * d * radius, K)
+        dist = rng.uniform(d * radius, PAIR_SPREAD * d * radius, K)
+        cold = cold_wells_xy(np.stack([wx, wy], axis=1), ang, dist)
         out = []
         for i in range(K):
             w = (round(float(wx[i]), 2), round(float(wy[i]), 2))
-            c = (
-                round(float(wx[i] + dist[i] * math.cos(ang[i])), 2),
-                round(float(wy[i] + dist[i] * math.sin(ang[i])), 2),
-            )
+            c = (round(float(cold[i, 0]), 2), round(float(cold[i, 1]), 2))
             out.append((w, c))
         return out
 

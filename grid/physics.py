@@ -51,8 +51,11 @@ __all__ = [
     "SAND_AQUIFER_HEAT_CAPACITY_J_PER_M3_K",
     "REFERENCE_AQUIFER_THICKNESS_M",
     "HOURS_PER_YEAR",
+    "HOURS_PER_WEEK",
+    "PERIOD_H",
     "aquifer_heat_capacity_j_per_m3_k",
     "thermal_radius_m",
+    "thermal_volume_m3",
     "design_thermal_volume_m3",
     "spacing_volume_m3",
     "kept_distance_volume_m3",
@@ -79,6 +82,12 @@ WATER_HEAT_CAPACITY_J_PER_M3_K = WATER_DENSITY_KG_PER_M3 * WATER_SPECIFIC_HEAT_J
 J_PER_GJ = 1e9
 #: A calendar year of 365 days [h] (the periods of a year: 52 weeks of 168 h).
 HOURS_PER_YEAR = 8760.0
+#: A week [h]: the period of the paper's model and of every shipped scenario.
+HOURS_PER_WEEK = 168
+#: The default period length [h]: one week. The scenario's ``period_h`` and every model that
+#: steps in periods (the agents' ATES model, the aquifer back-ends, the coordinator's arrays)
+#: default to it.
+PERIOD_H = float(HOURS_PER_WEEK)
 #: 1 kWh = 3.6 MJ.
 J_PER_KWH = 3.6e6
 KWH_PER_GJ = J_PER_GJ / J_PER_KWH
@@ -136,10 +145,26 @@ def thermal_radius_m(
     return float(r) if r.ndim == 0 else r
 
 
+@overload
+def thermal_volume_m3(radius_m: float, length_m: float) -> float: ...
+
+
+@overload
+def thermal_volume_m3(radius_m: np.ndarray, length_m: float) -> np.ndarray: ...
+
+
+def thermal_volume_m3(radius_m: float | np.ndarray, length_m: float) -> float | np.ndarray:
+    """pi R² L [m³]: the aquifer volume within ``radius_m`` of a well screened over ``length_m``
+    (the thermal volume of a well of thermal radius R; the one home of pi R² H, which the
+    volumes below sum). A float for a float, an array for an array."""
+    v = math.pi * radius_m * radius_m * length_m
+    return v
+
+
 def design_thermal_volume_m3(radius_m: ArrayLike, length_m: float) -> float:
     """Σ pi R_th² L over the wells' design thermal radii ``radius_m`` [m³]."""
     r = np.asarray(radius_m, dtype=float)
-    return float(np.sum(math.pi * r * r * length_m))
+    return float(np.sum(thermal_volume_m3(r, length_m)))
 
 
 def spacing_volume_m3(radius_m: ArrayLike, spacing_factor: float, length_m: float) -> float:
@@ -147,7 +172,7 @@ def spacing_volume_m3(radius_m: ArrayLike, spacing_factor: float, length_m: floa
     a spacing rule of d R_th between wells of opposite temperature reserves for each well, its
     share (the circle of radius d R_th / 2) of the distance it must keep."""
     r = 0.5 * spacing_factor * np.asarray(radius_m, dtype=float)
-    return float(np.sum(math.pi * r * r * length_m))
+    return float(np.sum(thermal_volume_m3(r, length_m)))
 
 
 def kept_distance_volume_m3(
@@ -174,7 +199,7 @@ def kept_distance_volume_m3(
     other = (kind[:, None] != kind[None, :]) & (owner[:, None] != owner[None, :])
     nearest = np.where(other, dist, np.inf).min(axis=1, initial=np.inf)
     s = np.minimum(nearest, spacing_factor * r)
-    return float(np.sum(math.pi * (0.5 * s) ** 2 * length_m))
+    return float(np.sum(thermal_volume_m3(0.5 * s, length_m)))
 
 
 def water_energy_gj(volume_m3: ArrayLike, delta_t_k: ArrayLike) -> np.ndarray | float:

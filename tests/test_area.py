@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from grid import physics
 from grid.errors import ConfigError
 from grid.protocol.area import point_in_ring
 from grid.protocol.scenario import load_scenario
@@ -82,7 +83,10 @@ def test_permit_sites_lie_inside_the_plot_polygon():
         assert sc.site(bid).in_plot(rep.warm_xy_m) and sc.site(bid).in_plot(rep.cold_xy_m)
     # the existing wells hold their own design radii
     radii = {w.well_id: w.radius_m for w in pa.wells if w.building_id == "B07"}
-    assert radii["B07-warm"] == pytest.approx(sc.thermal_radius_m(120_000.0))
+    a = sc.aquifer
+    assert radii["B07-warm"] == pytest.approx(
+        physics.thermal_radius_m(120_000.0, a.thickness_m, a.heat_capacity_j_per_m3_k)
+    )
 
 
 def test_point_in_ring():

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from grid.protocol.algorithms import ALGORITHM_NAMES
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from grid.protocol.algorithms import ALGORITHM_NAMES
-
     p = subparsers.add_parser(
         "run",
         help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
@@ -77,7 +77,7 @@ def describe_losses(losses: dict) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from grid.runtime.launcher import RunOptions, run, safe_print
+    from grid.launch.launcher import RunOptions, run, safe_print
 
     print = safe_print  # noqa: A001 - a closed stdout must not end the command
 

@@ -56,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _replay() -> Any:
     """The replay module (MCAP log into Rerun), imported when a command runs: rerun is heavy."""
-    from grid.record import replay
+    from grid.viewer import replay
 
     return replay
 

@@ -38,9 +38,10 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticCustomError
 
-from grid import physics
+from grid import physics, siting
 from grid.errors import ConfigError, require_range
 from grid.ghg import GhgFactors
+from grid.weather import read_weather_csv
 
 if typing.TYPE_CHECKING:
     from grid.protocol.area import Area
@@ -52,6 +53,9 @@ MPC_PRESETS = ("paper2016", "physical")
 #: what the MPC plans on: the actual demand, its climatology, or climatology blended with persistence
 #: (agents.forecast.FORECAST_KINDS; a test keeps the two equal)
 FORECAST_KINDS = ("perfect", "climatology", "blend")
+#: how each building's MPC plans: on the forecast alone, or on S demand scenarios drawn from the
+#: forecast's error model with a shared first stage (agents.scenario_mpc; docs/mpc.md)
+MPC_MODES = ("deterministic", "scenario")
 DEMAND_MODELS = ("degree_day", "paper", "standard_profiles")
 #: building types of the standard-profile model (agents.demand.BUILDING_TYPES; a test keeps the two equal)
 BUILDING_TYPES = ("office", "retail", "hotel", "apartments", "services")
@@ -77,6 +81,7 @@ MAX_TEXT_CHARS = 200
 # Literal types built from the tuples above, so the names stay the one list of choices.
 MpcPreset = Literal[MPC_PRESETS]  # type: ignore[valid-type]
 ForecastKind = Literal[FORECAST_KINDS]  # type: ignore[valid-type]
+MpcMode = Literal[MPC_MODES]  # type: ignore[valid-type]
 DemandModel = Literal[DEMAND_MODELS]  # type: ignore[valid-type]
 BuildingTypeName = Literal[BUILDING_TYPES]  # type: ignore[valid-type]
 WeatherSource = Literal[WEATHER_SOURCES]  # type: ignore[valid-type]
@@ -189,6 +194,43 @@ class MpcSection(_Table):
     forecast_memory_periods: int = _int(
         1, 1, 52, "Blend forecast: the anomaly is the mean of the last this many periods' (actual - climatology)"
     )
+    mode: MpcMode = _pick(
+        "deterministic",
+        "How the MPC plans: on the forecast alone, or on mpc.scenarios demand scenarios drawn from the "
+        "forecast's error model, the first period's decisions shared by all (docs/mpc.md)",
+    )
+    scenarios: int = _int(10, 1, 100, 'Scenario MPC: demand scenarios S per solve (mpc.mode = "scenario")')
+    epsilon: float = _num(
+        0.25, 0.0, 0.5, "Scenario MPC: violation level of the first period's demand-dependent bounds", low_open=True
+    )
+    beta: float = _num(
+        0.1,
+        0.0,
+        0.5,
+        "Scenario MPC: confidence parameter; S must reach the scenario approach's sample size for "
+        "epsilon and beta, ceil(ln beta / ln(1 - epsilon)) (docs/mpc.md)",
+        low_open=True,
+    )
+
+    @model_validator(mode="after")
+    def _enough_scenarios(self) -> MpcSection:
+        # Campi & Garatti (2008) with one support constraint: (1 - epsilon)^S <= beta (agents.scenario_mpc)
+        need = math.ceil(math.log(self.beta) / math.log(1.0 - self.epsilon) - 1e-9)
+        if self.mode == "scenario" and self.preset == "paper2016":
+            raise _invalid(
+                "mode",
+                self.mode,
+                "'deterministic' with mpc.preset = 'paper2016' (its mode rule forces the modes from each "
+                "scenario's demand sign: a shared first stage is infeasible when they disagree)",
+            )
+        if self.mode == "scenario" and self.scenarios < need:
+            raise _invalid(
+                "scenarios",
+                self.scenarios,
+                f"allowed range [{need}, 100] (the scenario approach's sample size for mpc.epsilon = "
+                f"{self.epsilon:g} and mpc.beta = {self.beta:g})",
+            )
+        return self
 
 
 class DemandSection(_Table):
@@ -523,10 +565,6 @@ class AquiferSection(_Table):
             self.porosity, self.solid_density_kg_per_m3, self.solid_heat_capacity_j_per_kg_k
         )
 
-    def thermal_radius_m(self, volume_m3: float) -> float:
-        """R_th of a stored volume in this aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return physics.thermal_radius_m(volume_m3, self.thickness_m, self.heat_capacity_j_per_m3_k)
-
 
 class CoordinationSection(_Table):
     """[coordination]: the coordinator's algorithm, deadlines and coupling limits (docs/coordination.md)."""
@@ -676,7 +714,7 @@ class ScenarioFile(_Table):
     description: str = _text("", "One-line description")
     seed: int = _int(0, 0, 2**32 - 1, "The one seed of every random draw (layout, demand scales, weather, noise)")
     periods: int = _int(180, 1, 5000, "Periods to simulate")
-    period_h: float = _num(168.0, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
+    period_h: float = _num(physics.PERIOD_H, 0.0, HOURS_PER_YEAR, "Length of a period", "h", low_open=True)
     horizon: int = _int(45, 1, 260, "MPC prediction horizon", "periods")
     mpc: MpcSection = Field(default_factory=MpcSection, description="Each building's MPC controller.")
     demand: DemandSection = Field(default_factory=DemandSection, description="Demand and weather.")
@@ -1062,14 +1100,12 @@ class Scenario:
     def aquifer_heat_capacity_j_per_m3_k(self) -> float:
         return self.aquifer.heat_capacity_j_per_m3_k
 
-    def thermal_radius_m(self, volume_m3: float) -> float:
-        """R_th of a stored volume in this scenario's aquifer (:func:`grid.physics.thermal_radius_m`)."""
-        return self.aquifer.thermal_radius_m(volume_m3)
-
     @property
     def design_radius_m(self) -> float:
-        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in."""
-        return self.thermal_radius_m(self.buildings.design_volume_m3)
+        """R_th of ``buildings.design_volume_m3``, the radius the spacing policy is stated in
+        (:func:`grid.physics.thermal_radius_m` in this scenario's aquifer)."""
+        a = self.aquifer
+        return physics.thermal_radius_m(self.buildings.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {k: getattr(self, k) for k in TOP_KEYS}
@@ -1138,7 +1174,6 @@ def _with_weather_file(sc: Scenario, path: Path) -> Scenario:
     csv_path = Path(w.csv_file)
     if not csv_path.is_absolute():
         csv_path = (path.parent / csv_path).resolve()
-    from grid.weather import read_weather_csv
 
     read_weather_csv(csv_path)
     return dataclasses.replace(sc, weather=w.model_copy(update={"csv_file": str(csv_path)}))
@@ -1251,12 +1286,13 @@ def _plot_sites(count: int, seed: int, b: BuildingsSection, d: DemandSection, a:
     rows = math.ceil(count / cols)
     lo, hi = b.margin_m, a.size_m - b.margin_m
     w, h = (hi - lo) / cols, (hi - lo) / rows
-    r_th = a.thermal_radius_m(b.design_volume_m3)
-    if min(w, h) < b.spacing_factor * r_th:
+    r_th = physics.thermal_radius_m(b.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
+    need = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
+    if min(w, h) < need:
         raise ConfigError(
             "buildings.plot_columns",
             b.plot_columns,
-            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {b.spacing_factor * r_th:.0f} m "
+            f"plots of {w:.0f} m x {h:.0f} m: a doublet needs {need:.0f} m "
             f"(spacing_factor x R_th) along a side; use fewer columns or buildings",
         )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB10C]))
@@ -1309,18 +1345,19 @@ def _explicit_site(
 def _random_sites(
     count: int, seed: int, b: BuildingsSection, d: DemandSection, a: AquiferSection
 ) -> list[BuildingSite]:
-    """Place doublets uniformly at random under the spacing policy (seeded).
+    """Place doublets uniformly at random under the spacing policy (:mod:`grid.siting`, seeded).
 
     Each doublet's warm and cold wells are ``d * R_th`` to ``1.5 d * R_th``
     apart; every pair of opposite wells (any buildings) is at least
     ``d * R_th`` apart and same-kind wells of different buildings at least
-    ``same_kind_factor * R_th``. Rejection sampling with a bounded number of
-    tries; a policy that does not fit is a ConfigError.
+    ``same_kind_factor * R_th``, every well on the design radius. Rejection
+    sampling with a bounded number of tries; a policy that does not fit is a
+    ConfigError.
     """
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA7E5]))
-    r_th = a.thermal_radius_m(b.design_volume_m3)
-    opp = b.spacing_factor * r_th
-    same = b.same_kind_factor * r_th
+    r_th = physics.thermal_radius_m(b.design_volume_m3, a.thickness_m, a.heat_capacity_j_per_m3_k)
+    opp = siting.required_distance_m(False, r_th, r_th, b.spacing_factor, b.same_kind_factor)
+    same = siting.required_distance_m(True, r_th, r_th, b.spacing_factor, b.same_kind_factor)
     lo, hi = b.margin_m, a.size_m - b.margin_m
     warm: list[np.ndarray] = []
     cold: list[np.ndarray] = []
@@ -1330,14 +1367,11 @@ def _random_sites(
         for _batch in range(10):  # up to 10 x 2000 candidate doublets per building
             w = rng.uniform(lo, hi, size=(2000, 2))
             ang = rng.uniform(0.0, 2 * math.pi, size=2000)
-            dist = rng.uniform(opp, 1.5 * opp, size=2000)
-            c = w + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            dist = rng.uniform(opp, siting.PAIR_SPREAD * opp, size=2000)
+            c = siting.cold_wells_xy(w, ang, dist)
             ok = np.all((c >= lo) & (c <= hi), axis=1)
             for own, others, limit in ((w, cold, opp), (c, warm, opp), (w, warm, same), (c, cold, same)):
-                if others:
-                    o = np.asarray(others)
-                    dmin = np.min(np.hypot(own[:, None, 0] - o[None, :, 0], own[:, None, 1] - o[None, :, 1]), axis=1)
-                    ok &= dmin >= limit
+                ok &= siting.clear_of(own, others, limit)
             idx = np.flatnonzero(ok)
             if idx.size:
                 found = (w[idx[0]], c[idx[0]])

@@ -76,6 +76,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from grid.errors import MessageError
 from grid.ghg import ghg_t
 from grid.physics import (
     LEGAL_BALANCE_YEARS,
@@ -83,6 +86,7 @@ from grid.physics import (
     kept_distance_volume_m3,
     spacing_volume_m3,
     storage_year,
+    thermal_radius_m,
     water_energy_gj,
     yearly_volume_limit_m3,
 )
@@ -153,7 +157,7 @@ def read_trace(mcap_path: str | Path) -> Trace:
             continue
         try:
             msg = m.decode(data)
-        except Exception:
+        except MessageError:
             continue
         if isinstance(msg, m.Applied):
             t.applied[msg.period].append(msg)
@@ -289,7 +293,6 @@ def plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     k = np.array([r["period"] for r in rows])
     col = lambda name: np.array([float(r[name]) for r in rows])  # noqa: E731
@@ -446,8 +449,6 @@ def season_end_periods(periods: list[int], periods_per_season: int) -> list[int]
 def disturbed_at_season_ends(rows: list[dict[str, Any]], periods_per_season: int) -> dict[int, float]:
     """Period -> disturbed subsurface [m³] (kpis.csv ``disturbed_subsurface_m3``) at the
     :func:`season_end_periods` of the rows that carry it."""
-    import math
-
     have = {
         int(r["period"]): float(r["disturbed_subsurface_m3"])
         for r in rows
@@ -472,8 +473,6 @@ def city_figures(
     and the permits' volumes: each well's realised against its design thermal radius and the
     well-years over their yearly volume.
     """
-    import math
-
     last = rows[-1] if rows else {}
     sims = [r["simulated_disturbance_k"] for r in rows if not math.isnan(float(r["simulated_disturbance_k"]))]
     radii = [float(w.get("radius_m", 0.0)) for w in wells]
@@ -561,7 +560,7 @@ def well_volume_figures(trace: Trace, scenario: Scenario, wells: list[dict[str, 
 
     Returns ``{"wells": [one dict per well], "city": {figures for summary.json's city}}``.
     """
-    b = scenario.buildings
+    b, aq = scenario.buildings, scenario.aquifer
     ppy = periods_per_year(scenario.period_h)
     permit: dict[str, float] = {}
     for reps in trace.replies.values():
@@ -603,10 +602,10 @@ def well_volume_figures(trace: Trace, scenario: Scenario, wells: list[dict[str, 
                 well_id=wid,
                 kind=kinds.get(wid, ""),
                 design_volume_m3=volume,
-                design_radius_m=scenario.thermal_radius_m(volume),
+                design_radius_m=thermal_radius_m(volume, aq.thickness_m, aq.heat_capacity_j_per_m3_k),
                 year_volumes_m3={str(y): round(v, 3) for y, v in sorted(years.items())},
                 max_year_volume_m3=largest,
-                realised_radius_m=scenario.thermal_radius_m(largest),
+                realised_radius_m=thermal_radius_m(largest, aq.thickness_m, aq.heat_capacity_j_per_m3_k),
                 aquifer_radius_max_m=aquifer_radius.get(wid),
                 years_over_volume=sum(1 for v in years.values() if v > limit * (1 + 1e-9)),
                 years_over_design_volume=sum(1 for v in years.values() if v > volume * (1 + 1e-9)),

@@ -1,7 +1,7 @@
 """Rerun views of a grid run: one mapping from messages to entities.
 
 The same :class:`GridViews` serves the live viewer (``grid.viewer.live_view``) and
-the replay of an MCAP log (``grid.record.replay``), so a live ``recording.rrd`` and
+the replay of an MCAP log (``grid.viewer.replay``), so a live ``recording.rrd`` and
 a replayed one hold the same entity paths and the same values.
 
 Everything is placed on the ``week`` sequence timeline (the message's
@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from grid.errors import ConfigError
 from grid.ghg import GhgFactors, ghg_kg
 from grid.protocol import messages as m
 from grid.viewer.blueprint import default_blueprint
@@ -202,7 +203,7 @@ class GridViews:
         send_blueprint: bool = True,
     ) -> None:
         if not field_scale_k > 0:
-            raise ValueError(f"field_scale_k must be > 0, got {field_scale_k}")
+            raise ConfigError("field_scale_k", field_scale_k, "a number > 0")
         self.rr = _rr()
         self.rec = recording
         self.field_scale_k = float(field_scale_k)
