@@ -372,13 +372,18 @@ def cooling_driver_k(weather: HourlyWeather, kind: BuildingType) -> np.ndarray:
     return driver
 
 
-def cooling_hourly_gj(weather: HourlyWeather, kind: BuildingType, annual_heat_gj: float) -> np.ndarray:
-    """Hourly cooling demand [GJ/h]: the driver scaled so the reference year's cooling is ``cooling_ratio`` x heat."""
+def cooling_hourly_gj(
+    weather: HourlyWeather, kind: BuildingType, annual_heat_gj: float, annual_cool_gj: float | None = None
+) -> np.ndarray:
+    """Hourly cooling demand [GJ/h]: the driver scaled so the reference year's cooling is
+    ``annual_cool_gj`` (a building's own figure, e.g. from a GeoJSON area), else ``cooling_ratio`` x heat."""
     driver = cooling_driver_k(weather, kind)
     ref = float(driver[:HOURS_PER_YEAR].sum())
     if ref <= 0.0:
         return np.zeros_like(driver)
-    cool: np.ndarray = driver * (kind.cooling_ratio * annual_heat_gj / ref)
+    target = kind.cooling_ratio * annual_heat_gj if annual_cool_gj is None else annual_cool_gj
+    require_range("annual_cool_gj", target, 0.0, None)
+    cool: np.ndarray = driver * (target / ref)
     return cool
 
 
@@ -429,6 +434,7 @@ def standard_profile_demand(
     start_week: int = 0,
     noise_rel: float = 0.0,
     seed: int | None = 0,
+    annual_cool_gj: float | None = None,
 ) -> PeriodDemand:
     """A building's demand per period on measured weather (docs/demand.md).
 
@@ -436,7 +442,8 @@ def standard_profile_demand(
     ``start_week`` weeks; ``weather`` must cover ``periods`` periods from
     there (:func:`grid.weather.extend_years`). ``noise_rel`` multiplies each
     period's hours by one lognormal factor (as :func:`degree_day_demand`),
-    seeded by the building's ``seed``.
+    seeded by the building's ``seed``. ``annual_cool_gj``: the reference year's
+    cooling (None: the type's ``cooling_ratio`` x ``annual_heat_gj``).
     """
     kind = building_type(kind) if isinstance(kind, str) else kind
     periods = require_int("periods", periods, 1)
@@ -447,7 +454,7 @@ def standard_profile_demand(
     if end > weather.temp_c.size:
         raise ConfigError("weather years", weather.years, f"at least {-(-end // HOURS_PER_YEAR)} for {periods} periods")
     heat = bdew_heat_hourly_gj(weather, kind, annual_heat_gj)[start:end]
-    cool = cooling_hourly_gj(weather, kind, annual_heat_gj)[start:end]
+    cool = cooling_hourly_gj(weather, kind, annual_heat_gj, annual_cool_gj)[start:end]
     rng = np.random.default_rng(seed)
     factor = np.repeat(np.exp(rng.normal(-0.5 * noise_rel**2, noise_rel, size=periods)), period_h)
     return period_demand(heat * factor, cool * factor, period_h)
@@ -477,6 +484,7 @@ def standard_profile_climatology(
     periods: int,
     period_h: int = HOURS_PER_WEEK,
     start_week: int = 0,
+    annual_cool_gj: float | None = None,
 ) -> np.ndarray:
     """The standard-profile model's expected net demand per period [GJ], its climatology.
 
@@ -490,7 +498,9 @@ def standard_profile_climatology(
     kind = building_type(kind) if isinstance(kind, str) else kind
     periods = require_int("periods", periods, 1)
     period_h = require_int("period_h", period_h, 1)
-    net = bdew_heat_hourly_gj(weather, kind, annual_heat_gj) - cooling_hourly_gj(weather, kind, annual_heat_gj)
+    net = bdew_heat_hourly_gj(weather, kind, annual_heat_gj) - cooling_hourly_gj(
+        weather, kind, annual_heat_gj, annual_cool_gj
+    )
     mean_year = net.reshape(weather.years, HOURS_PER_YEAR).mean(axis=0)
     start = 24 * PERIOD0_DAY_OF_YEAR + HOURS_PER_WEEK * int(start_week)
     hours = (start + np.arange(periods * period_h)) % HOURS_PER_YEAR

@@ -215,6 +215,7 @@ def building_demand_detail(sc: Scenario, site: BuildingSite, weeks: int | None =
             start_week=d.start_week,
             noise_rel=d.noise_rel,
             seed=site.seed,
+            annual_cool_gj=site.annual_cool_gj,
         )
         return BuildingDemand(
             out.net_gj,
@@ -280,6 +281,7 @@ def building_climatology(sc: Scenario, site: BuildingSite, weeks: int | None = N
             periods=n,
             period_h=int(round(sc.period_h)),
             start_week=d.start_week,
+            annual_cool_gj=site.annual_cool_gj,
         )
     return dm.expected_degree_day_demand(
         n,

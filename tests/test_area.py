@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from grid import physics
@@ -63,6 +65,33 @@ def test_the_example_area_is_illustrative_and_loads_with_the_default_city():
     b01 = next(f for f in doc["features"] if f["properties"].get("id") == "B01")
     assert sc.sites[0].demand_scale == pytest.approx(b01["properties"]["annual_heat_gj"] / 13000.0, abs=1e-4)
     assert sc.building_type(sc.sites[0]) == b01["properties"]["type"]
+
+
+def test_a_buildings_annual_cooling_sets_its_cooling_year(tmp_path):
+    from agents import demand as dm
+    from agents.process import building_demand_detail, scenario_weather
+
+    doc = _doc()
+    sc = load_scenario(EXAMPLE_SCENARIO)
+    b01 = next(f for f in doc["features"] if f["properties"].get("id") == "B01")["properties"]
+    site = sc.sites[0]
+    assert site.annual_cool_gj == pytest.approx(b01["annual_cool_gj"])
+    # the reference year's cooling is the building's own figure, not its type's ratio to heat
+    weather = scenario_weather(sc, 60)
+    kind = dm.building_type(sc.building_type(site))
+    heat = sc.demand.annual_heat_gj * site.demand_scale
+    cool = dm.cooling_hourly_gj(weather, kind, heat, site.annual_cool_gj)
+    assert cool[: dm.HOURS_PER_YEAR].sum() == pytest.approx(b01["annual_cool_gj"], rel=1e-9)
+    assert dm.cooling_hourly_gj(weather, kind, heat)[: dm.HOURS_PER_YEAR].sum() == pytest.approx(
+        kind.cooling_ratio * heat, rel=1e-9
+    )
+    with_own = building_demand_detail(sc, site, weeks=52).net_gj
+    without = building_demand_detail(sc, dataclasses.replace(site, annual_cool_gj=None), weeks=52).net_gj
+    assert not np.allclose(with_own, without)
+    bad = copy.deepcopy(doc)
+    bad["features"][_index(bad, "building")]["properties"]["annual_cool_gj"] = 1e9
+    with pytest.raises(ConfigError, match="annual_cool_gj"):
+        load_scenario(_scenario(tmp_path, bad))
 
 
 def test_permit_sites_lie_inside_the_plot_polygon():

@@ -13,7 +13,9 @@ shipped ``default`` scenario (section by section, the file's keys win), and
   features, pumping from period 0, with their permitted volumes;
 * its demand scale ``annual_heat_gj / demand.annual_heat_gj`` when the
   feature gives ``annual_heat_gj`` (the standard-profile model), else drawn
-  from the seed as on the plot grid;
+  from the seed as on the plot grid; its reference year's cooling when it
+  gives ``annual_cool_gj`` (the standard-profile model; else the building
+  type's ``cooling_ratio`` times its heat);
 * the aquifer's size from the area (its polygon with ``buildings.margin_m``
   around it), its thickness and, when given, porosity, hydraulic
   conductivity and regional gradient from the ``"aquifer"`` feature; setting
@@ -91,6 +93,23 @@ def _scale(rng: np.random.Generator, heat: float | None, d: Any, label: str) -> 
             f"allowed range [0, {100 * d.annual_heat_gj:g}] (at most 100 x demand.annual_heat_gj)",
         )
     return round(scale, 4)
+
+
+def _cooling(cool: float | None, d: Any, label: str) -> float | None:
+    """A building's own yearly cooling [GJ], checked as its heat is (:func:`_scale`)."""
+    if cool is None:
+        return None
+    if d.model != "standard_profiles":
+        raise ConfigError(
+            f"{label}.properties.annual_cool_gj", cool, 'only with demand.model = "standard_profiles" (the default)'
+        )
+    if not 0.0 <= cool <= 100 * d.annual_heat_gj:
+        raise ConfigError(
+            f"{label}.properties.annual_cool_gj",
+            cool,
+            f"allowed range [0, {100 * d.annual_heat_gj:g}] (at most 100 x demand.annual_heat_gj)",
+        )
+    return float(cool)
 
 
 @dataclass(frozen=True)
@@ -173,6 +192,7 @@ def area_layout(
                 plot_ring_m=ring,
                 building_type=ab.type,
                 existing_volume_m3=(warm.volume_m3, cold.volume_m3) if warm and cold else (0.0, 0.0),
+                annual_cool_gj=_cooling(ab.annual_cool_gj, demand, f"buildings.area: building {ab.id!r}"),
             )
         )
     return AreaLayout(area, count, update, sites)

@@ -1032,6 +1032,8 @@ class BuildingSite:
     building_type: str = ""
     #: a GeoJSON area's existing doublet: the permitted volume of its (warm, cold) well [m³] (0 = design volume)
     existing_volume_m3: tuple[float, float] = (0.0, 0.0)
+    #: a GeoJSON area's yearly cooling [GJ] (None: the building type's cooling_ratio x its heat)
+    annual_cool_gj: float | None = None
 
     @property
     def preplaced(self) -> bool:
