@@ -665,6 +665,7 @@ class Coordinator:
                 cost=0.0,
                 status="substitute-shifted",
                 solve_ms=0.0,
+                loss_a=last.loss_a,  # the coupling's storage model needs it (None stopped ADMM)
             )
         if last is not None and last.period == k:
             return last
@@ -681,6 +682,8 @@ class Coordinator:
             cost=0.0,
             status="substitute-zero",
             solve_ms=0.0,
+            # zero flow from zero storage stays zero whatever the loss factor: any A in [0, 1) is exact
+            loss_a=last.loss_a if last is not None else 0.0,
         )
 
     def run_period(self, k: int, agents: list[str], stop: StopFlag, *, again: bool = False) -> None:

@@ -215,6 +215,24 @@ def test_silent_agent_gets_a_substitute_plan_after_the_deadline():
     assert len(g.messages("AquiferState")) == 2  # the aquifer stepped without b03's Applied
 
 
+def test_substitute_plans_carry_a_storage_loss_factor():
+    """A substitute for a late agent keeps its last plan's loss factor: the coupling's storage model
+    needs one, and a substitute without it stopped ADMM for every agent (plan_loss_a raised)."""
+    from coordinator.period_coupling import plan_loss_a
+
+    sc = smoke(periods=3)
+    g = Grid(sc, agents=["b01"], with_aquifer=False)
+    zero = g.coord._substitute("b01", 0)
+    assert zero.status == "substitute-zero" and plan_loss_a(zero, None) == 0.0
+    n = sc.horizon
+    g.coord.st.last_plan["b01"] = zero.model_copy(
+        update=dict(period=0, u_m3_per_h=[5.0] * n, q_s_gj=[10.0] * (n + 1), loss_a=0.97)
+    )
+    shifted = g.coord._substitute("b01", 2)
+    assert shifted.status == "substitute-shifted" and plan_loss_a(shifted, None) == 0.97
+    assert shifted.u_m3_per_h[: n - 2] == [5.0] * (n - 2) and shifted.u_m3_per_h[n - 2 :] == [0.0, 0.0]
+
+
 def test_lost_agent_and_invalid_plan_are_handled():
     sc = smoke(periods=4)
     g = Grid(sc)
