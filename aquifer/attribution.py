@@ -35,7 +35,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -129,7 +129,7 @@ class WindowedAttribution:
         "_orders",
     )
 
-    def __getstate__(self) -> dict:
+    def __getstate__(self) -> dict[str, Any]:
         """The parts in the natural order of their windows, without the derived layout (the
         next use lays the same windows out again, so the values come back exactly)."""
         state = {k: v for k, v in self.__dict__.items() if k not in self._DERIVED}
@@ -139,7 +139,7 @@ class WindowedAttribution:
         state["_dirty"] = True
         return state
 
-    def __setstate__(self, state: dict) -> None:
+    def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._orders = {}
 

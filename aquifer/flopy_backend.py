@@ -108,7 +108,7 @@ def to_flopy(
         raise AquiferError(f"a MODFLOW 6 simulation needs at least one period (got {n_per})")
     geom = build_geometry(spec)
     cells = {w.well_id: well_cells(spec, geom, w) for w in spec.wells}
-    wel_spd: dict[int, list] = {}
+    wel_spd: dict[int, list[Any]] = {}
     for per in range(n_per if schedule is not None else 1):
         flows, temps = schedule.period(per) if schedule is not None else ({}, {})
         rows = []
@@ -153,7 +153,7 @@ def _build(
     n_per: int,
     period_h: float,
     substeps: int,
-    wel_spd: Mapping[int, list],
+    wel_spd: Mapping[int, list[Any]],
     wel_aux: list[str],
     gwe_models: list[tuple[str, str, Any]],
     *,

@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "certs",
         help="make a CA, per-role certificates, credentials and Zenoh configs for a secure grid",

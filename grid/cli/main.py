@@ -36,10 +36,13 @@ BUILTIN_COMMANDS: tuple[str, ...] = (
 )
 
 
-def _load(target: str) -> Callable[[argparse._SubParsersAction], None]:
+def _load(target: str) -> Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]:
     module_name, _, attr = target.partition(":")
     module = importlib.import_module(module_name)
-    return getattr(module, attr or "register")
+    register: Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None] = getattr(
+        module, attr or "register"
+    )
+    return register
 
 
 def build_parser() -> argparse.ArgumentParser:

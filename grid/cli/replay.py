@@ -14,7 +14,7 @@ from grid.errors import ConfigError
 from grid.runtime.proc import connect_endpoints
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "replay",
         help="replay an MCAP log into a Rerun recording / viewer, or back onto Zenoh",

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from grid.protocol.algorithms import ALGORITHM_NAMES
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "run",
         help="run a grid scenario: router, recorder, aquifer, coordinator and agents as processes",
@@ -47,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
-def _counts(loss: dict, most: int = 4) -> str:
+def _counts(loss: dict[str, Any], most: int = 4) -> str:
     """``key published P, recorded R`` for the first few keys of a count loss (the run root left out)."""
     pairs = loss.get("published_recorded") or {}
     shown = [f"{k.split('/', 2)[-1]} published {p}, recorded {r}" for k, (p, r) in sorted(pairs.items())[:most]]
@@ -55,7 +56,7 @@ def _counts(loss: dict, most: int = 4) -> str:
     return "; ".join(shown) + (f"; {more} more keys in summary.json" if more > 0 else "")
 
 
-def describe_losses(losses: dict) -> str:
+def describe_losses(losses: dict[str, Any]) -> str:
     """One line per kind of loss (empty when nothing was lost)."""
     parts = []
     if "ended_early" in losses:

@@ -8,7 +8,7 @@ from pathlib import Path
 from grid.errors import ConfigError
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "study",
         help="a policy study over many seeds: one grid run per experiment, on the EMA Workbench",

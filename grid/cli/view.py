@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 START_TIMEOUT_S = 30.0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "view",
         help="open a run's recording in the Rerun viewer (native, or --web in a browser)",
@@ -156,7 +156,7 @@ def _view(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stop(proc: subprocess.Popen) -> None:
+def _stop(proc: subprocess.Popen[bytes]) -> None:
     """End the server: SIGTERM, then SIGKILL after 10 s."""
     if proc.poll() is not None:
         return
@@ -181,4 +181,5 @@ def server_executable() -> str | None:
         binary = Path(spec.origin).parent / "rerun"
         if binary.is_file() and os.access(binary, os.X_OK):
             return str(binary)
-    return _replay().rerun_executable()
+    found: str | None = _replay().rerun_executable()
+    return found

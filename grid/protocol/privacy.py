@@ -22,11 +22,12 @@ false``) cuts its own part from the broadcast with the same functions.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 from grid.protocol import messages as m
 
 
-def _envelope(msg: m.Message) -> dict:
+def _envelope(msg: m.Message) -> dict[str, Any]:
     return dict(
         sender=msg.sender,
         run_id=msg.run_id,

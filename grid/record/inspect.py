@@ -142,7 +142,7 @@ def _invalid_attachments(p: Path) -> dict[str, int]:
     """Counts of the recorder's ``invalid/<key>`` attachments (finished files only)."""
     from mcap.reader import make_reader
 
-    counts: collections.Counter = collections.Counter()
+    counts: collections.Counter[str] = collections.Counter()
     try:
         with open(p, "rb") as f:
             summary = make_reader(f).get_summary()

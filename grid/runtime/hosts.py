@@ -52,7 +52,9 @@ class _HostStats:
         return dict(self.data.get("buildings") or {})
 
 
-def wait_host_pids(stats_path: Path, ids: list[str], host: subprocess.Popen, timeout_s: float) -> dict[str, int] | None:
+def wait_host_pids(
+    stats_path: Path, ids: list[str], host: subprocess.Popen[bytes], timeout_s: float
+) -> dict[str, int] | None:
     """The pids of a host's buildings once it forked them all; None when the host ended or time ran out."""
     st = _HostStats(stats_path)
     deadline = time.monotonic() + timeout_s
@@ -79,7 +81,7 @@ def _pid_alive(pid: int) -> bool:
 class HostedProcess:
     """A ``subprocess.Popen`` look-alike for a building forked by an agent host."""
 
-    def __init__(self, pid: int, building_id: str, host: subprocess.Popen, host_stats: Path) -> None:
+    def __init__(self, pid: int, building_id: str, host: subprocess.Popen[bytes], host_stats: Path) -> None:
         self.pid = pid
         self.building_id = building_id
         self.host = host

@@ -228,7 +228,7 @@ class GridViews:
         self._blueprint_dirty = True  # sent on the first flush, again when a building appears
         self._legend_done = False
         self.field_extent_m: tuple[float, float, float, float] | None = None
-        self._field_geometry: tuple | None = None
+        self._field_geometry: tuple[Any, ...] | None = None
         # coordination rounds over the run
         self._round_base = 0
         self._rounds_total = 0
@@ -243,7 +243,7 @@ class GridViews:
         self._pending: dict[str, list[Any]] = {name: [] for name in _BATCH_HANDLERS}
         self._images: list[tuple[int, int, bytes, int, int]] = []
         self._map_flipped = False
-        self._well_set_key: tuple | None = None
+        self._well_set_key: tuple[Any, ...] | None = None
         #: design thermal radius of each permitted well [m], from the grants
         self._design_radius_m: dict[str, float] = {}
         self._duplicate_wells_warned: set[str] = set()
