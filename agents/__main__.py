@@ -12,8 +12,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
 
 from grid.runtime.proc import add_common_args, run_scenario_process
+
+if TYPE_CHECKING:
+    from grid.protocol.scenario import Scenario
+    from grid.runtime.bus import Bus
+    from grid.runtime.proc import StopFlag
 
 log = logging.getLogger("agents")
 
@@ -51,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return run_host(args)
 
-    def serve(bus, sc, stop) -> int:
+    def serve(bus: Bus, sc: Scenario, stop: StopFlag) -> int:
         from agents.process import BuildingAgent, claim_building_id
         from grid.protocol import messages as m
 

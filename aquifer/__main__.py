@@ -8,8 +8,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
 
 from grid.runtime.proc import add_common_args, run_scenario_process
+
+if TYPE_CHECKING:
+    from grid.protocol.scenario import Scenario
+    from grid.runtime.bus import Bus
+    from grid.runtime.proc import StopFlag
 
 log = logging.getLogger("aquifer")
 
@@ -30,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
-    def serve(bus, sc, stop) -> None:
+    def serve(bus: Bus, sc: Scenario, stop: StopFlag) -> None:
         from aquifer.service import AquiferService
 
         service = AquiferService(bus, sc, args.run_id, stats_file=args.stats_file, checkpoint=args.checkpoint)

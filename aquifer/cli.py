@@ -11,7 +11,7 @@ __all__ = ["register"]
 log = logging.getLogger(__name__)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``aquifer`` command with its ``demo`` sub-command."""
     parser = subparsers.add_parser("aquifer", help="aquifer model: demo run, MODFLOW 6 files", description=__doc__)
     sub = parser.add_subparsers(dest="aquifer_command", metavar="SUBCOMMAND")

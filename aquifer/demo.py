@@ -22,6 +22,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,7 +140,7 @@ def _finite(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), 6)
 
 
-def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict:
+def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict[str, Any]:
     """Run the demo and write its files into ``out_dir``; returns the summary."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -209,7 +210,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict:
             "injected_energy_gj": round(wm.injected_energy_gj, 3),
             "extracted_energy_gj": round(wm.extracted_energy_gj, 3),
         }
-    summary: dict = {
+    summary: dict[str, Any] = {
         "backend": "embedded",
         "weeks": schedule.n_periods,
         "period_h": schedule.period_h,
@@ -239,7 +240,7 @@ def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict:
 
 def _mf6_part(
     spec: AquiferSpec, ws: Path, aq: EmbeddedAquifer, end_temps: dict[str, list[float]], *, run: bool = True
-) -> dict:
+) -> dict[str, Any]:
     from aquifer import flopy_backend
 
     if not run or flopy_backend.mf6_available() is None:

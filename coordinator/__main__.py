@@ -9,8 +9,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
 
 from grid.runtime.proc import add_common_args, run_scenario_process
+
+if TYPE_CHECKING:
+    from grid.protocol.scenario import Scenario
+    from grid.runtime.bus import Bus
+    from grid.runtime.proc import StopFlag
 
 log = logging.getLogger("coordinator")
 
@@ -42,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import_cvxpy()  # before the algorithms import it: cvxpy without scipy.stats (0.7 s of CPU less)
 
-    def serve(bus, sc, stop) -> None:
+    def serve(bus: Bus, sc: Scenario, stop: StopFlag) -> None:
         from coordinator.cycle import Coordinator
         from coordinator.registry import make_algorithm
 

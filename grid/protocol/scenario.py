@@ -994,7 +994,7 @@ class FieldSpec:
 
 
 @functools.cache
-def _value_adapter(model: type[BaseModel], name: str) -> TypeAdapter:
+def _value_adapter(model: type[BaseModel], name: str) -> TypeAdapter[Any]:
     field = model.model_fields[name]
     annotated: Any = Annotated[field.annotation, field]  # a type built at run time
     return TypeAdapter(annotated, config=ConfigDict(strict=True, allow_inf_nan=False))
