@@ -81,7 +81,8 @@ def split_field(parts_k: np.ndarray, field_k: np.ndarray, rest: int, floor_k: fl
     out[:, down] = -neg[:, down] * scale_down[down]
     # what no part can take: cells below the floor, a field with no part of its sign
     out[rest] += field - out.sum(axis=0)
-    return out
+    split: np.ndarray = out
+    return split
 
 
 class ShadowAttribution:

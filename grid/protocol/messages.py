@@ -904,7 +904,8 @@ def decode(payload: bytes | bytearray | memoryview | str, expected: type[Message
         raise MessageError(f"not a JSON message: {exc}") from None
     if expected is not None and not isinstance(msg, expected):
         raise MessageError(f"expected {expected.TYPE}, got {msg.TYPE}")
-    return msg
+    decoded: Message = msg
+    return decoded
 
 
 def decode_on_key(key: str, payload: bytes | bytearray | memoryview | str, run_id: str | None = None) -> Message:

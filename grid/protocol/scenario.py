@@ -1086,7 +1086,8 @@ class Scenario:
         if site.building_type:
             return site.building_type
         types = self.demand.building_types
-        return types[site.index % len(types)]
+        kind: str = types[site.index % len(types)]
+        return kind
 
     @property
     def building_ids(self) -> list[str]:

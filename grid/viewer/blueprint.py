@@ -211,8 +211,8 @@ def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[st
 
 def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
     """A recording stream of this application, with log time/tick off."""
-    rr = _rr()
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rerun_sdk = _rr()
+    rec: rr.RecordingStream = rerun_sdk.RecordingStream(APP_ID, recording_id=recording_id)
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
     return rec
