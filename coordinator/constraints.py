@@ -1025,7 +1025,9 @@ class Projection:
             if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
                 raise SolverError(str(st), "closest least-violating projection failed")
             z = self._z2.value
-            self.last_feasible = best <= FEASIBLE_VIOLATION
+            # an empty set stays reported as empty, as before; a stopped solver's answer is a point
+            # of the set when its least violation is nil
+            self.last_feasible = status not in _INFEASIBLE and best <= FEASIBLE_VIOLATION
             if status in _INFEASIBLE:
                 log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
             else:
