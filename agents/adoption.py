@@ -53,20 +53,33 @@ class PayBackInputs:
     max_payback_years: float
 
 
-def yearly_saving_eur(
-    demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs, nominal_delta_t_k: float
-) -> float:
-    """Yearly cost saving of ``doublets`` doublets against the conventional system [EUR]."""
+def _served_gj(
+    demand_year_gj: ArrayLike, doublets: int, params: AtesParams, season_volume_m3: float, nominal_delta_t_k: float
+) -> tuple[float, float, float]:
+    """(heat served, cold served [GJ], ground energy per m³ [GJ/m³]) of ``doublets`` doublets over the
+    year: each week at most the doublets' peak flow, each season at most ``season_volume_m3`` per
+    doublet (c_w V dT_nominal of ground energy, times alpha for heat)."""
     d = np.asarray(demand_year_gj, dtype=float)
     heat, cold = np.maximum(d, 0.0), np.maximum(-d, 0.0)
-    if doublets <= 0:
-        return 0.0
     ground_per_m3 = physics.WATER_HEAT_CAPACITY_J_PER_M3_K * nominal_delta_t_k / physics.J_PER_GJ
-    season_gj = doublets * x.design_volume_m3 * ground_per_m3
+    season_gj = doublets * season_volume_m3 * ground_per_m3
     week_gj = doublets * params.u_max_m3_per_h * params.tau_h * ground_per_m3
     alpha = params.alpha
     heat_served = min(float(np.minimum(heat, alpha * week_gj).sum()), alpha * season_gj)
     cold_served = min(float(np.minimum(cold, week_gj).sum()), season_gj)
+    return heat_served, cold_served, ground_per_m3
+
+
+def yearly_saving_eur(
+    demand_year_gj: ArrayLike, doublets: int, params: AtesParams, x: PayBackInputs, nominal_delta_t_k: float
+) -> float:
+    """Yearly cost saving of ``doublets`` doublets against the conventional system [EUR]."""
+    if doublets <= 0:
+        return 0.0
+    heat_served, cold_served, ground_per_m3 = _served_gj(
+        demand_year_gj, doublets, params, x.design_volume_m3, nominal_delta_t_k
+    )
+    alpha = params.alpha
     conventional = (
         heat_served / x.boiler_efficiency * x.gas_price_eur_per_gj
         + cold_served / x.chiller_eer * x.electricity_price_eur_per_gj
@@ -87,24 +100,19 @@ def expected_season_volumes_m3(
     """What each of ``doublets`` doublets is expected to move in a year: (storage season, cold -> warm
     for the cold served; recovery season, warm -> cold for the heat served) [m³].
 
-    The same served energies as :func:`yearly_saving_eur` (each week at most the doublets' peak
+    The served energies of :func:`yearly_saving_eur` (:func:`_served_gj`: each week at most the doublets' peak
     flow, the year at most ``year_limit_m3`` per doublet and season), turned into volumes at the
     nominal temperature difference: the heat pump takes 1 / alpha of the heat from the ground.
     A heat-dominated building's recovery volume exceeds its storage volume; the permit check
     (rule "predicted") carries the field forward with these instead of the symmetric design volume.
     """
-    d = np.asarray(demand_year_gj, dtype=float)
-    if doublets <= 0 or d.size == 0:
+    if doublets <= 0 or np.asarray(demand_year_gj).size == 0:
         return 0.0, 0.0
-    heat, cold = np.maximum(d, 0.0), np.maximum(-d, 0.0)
-    ground_per_m3 = physics.WATER_HEAT_CAPACITY_J_PER_M3_K * nominal_delta_t_k / physics.J_PER_GJ
-    season_gj = doublets * year_limit_m3 * ground_per_m3
-    week_gj = doublets * params.u_max_m3_per_h * params.tau_h * ground_per_m3
-    alpha = params.alpha
-    heat_served = min(float(np.minimum(heat, alpha * week_gj).sum()), alpha * season_gj)
-    cold_served = min(float(np.minimum(cold, week_gj).sum()), season_gj)
+    heat_served, cold_served, ground_per_m3 = _served_gj(
+        demand_year_gj, doublets, params, year_limit_m3, nominal_delta_t_k
+    )
     per = doublets * ground_per_m3
-    return cold_served / per, heat_served / alpha / per
+    return cold_served / per, heat_served / params.alpha / per
 
 
 def payback_years(

@@ -77,14 +77,17 @@ def with_default_city(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _require_standard_profiles(d: Any, key: str, value: float) -> None:
+    """A building's own yearly figure is a size of the standard-profile model only."""
+    if d.model != "standard_profiles":
+        raise ConfigError(key, value, 'only with demand.model = "standard_profiles" (the default)')
+
+
 def _scale(rng: np.random.Generator, heat: float | None, d: Any, label: str) -> float:
     drawn = float(rng.uniform(d.scale_min, d.scale_max))  # drawn always: one stream whatever the file gives
     if heat is None:
         return round(drawn, 4)
-    if d.model != "standard_profiles":
-        raise ConfigError(
-            f"{label}.properties.annual_heat_gj", heat, 'only with demand.model = "standard_profiles" (the default)'
-        )
+    _require_standard_profiles(d, f"{label}.properties.annual_heat_gj", heat)
     scale = heat / d.annual_heat_gj if d.annual_heat_gj > 0 else 0.0
     if scale > 100.0:
         raise ConfigError(
@@ -99,10 +102,7 @@ def _cooling(cool: float | None, d: Any, label: str) -> float | None:
     """A building's own yearly cooling [GJ], checked as its heat is (:func:`_scale`)."""
     if cool is None:
         return None
-    if d.model != "standard_profiles":
-        raise ConfigError(
-            f"{label}.properties.annual_cool_gj", cool, 'only with demand.model = "standard_profiles" (the default)'
-        )
+    _require_standard_profiles(d, f"{label}.properties.annual_cool_gj", cool)
     if not 0.0 <= cool <= 100 * d.annual_heat_gj:
         raise ConfigError(
             f"{label}.properties.annual_cool_gj",
