@@ -38,8 +38,10 @@ the aquifer's forecast instead of the spacing circles:
 * the screened sites are ranked by their clearance (the smallest distance to
   another building's opposite-kind well, in R̄; ties in draw order) and the
   first :data:`PREDICTED_MAX_CHECKS` are sent one by one to the aquifer as a
-  ``PermitCheck`` (the ``check`` function: a query on ``aquifer/permit_check``
-  in the running system, a stub in tests), with every permitted well and its
+  ``PermitCheck`` (:meth:`PermitAuthority.begin` and :meth:`~PermitAuthority.resume`
+  hand each check out as a :class:`PredictedCheck` and take its answer;
+  :meth:`~PermitAuthority.decide` asks the ``check`` function: a query on
+  ``aquifer/permit_check`` in the running system, a stub in tests), with every permitted well and its
   design volume, and each building's expected season volumes where its
   request gave them (``storage_volume_m3`` / ``recovery_volume_m3``: what each
   of its doublets moves for cooling and for heating in a year, from its own
@@ -105,6 +107,30 @@ def doublet_well_ids(building_id: str, doublet_no: int) -> tuple[str, str]:
     """(warm, cold) well ids of a building's n-th doublet (1-based): ``b01-warm``, ``b01-2-warm``, ..."""
     stem = building_id if doublet_no <= 1 else f"{building_id}-{doublet_no}"
     return f"{stem}-warm", f"{stem}-cold"
+
+
+@dataclass(frozen=True)
+class PredictedCheck:
+    """A request under rule "predicted" waiting for the aquifer's answer to ``query`` (the check of
+    one site); :meth:`PermitAuthority.resume` goes on with the answer."""
+
+    req: m.PermitRequest
+    envelope: dict[str, Any]
+    period: int
+    radius_m: float
+    #: the ranked sites still to check after this one: (site number, warm, cold)
+    sites: list[tuple[int, tuple[float, float], tuple[float, float]]]
+    #: how many sites were drawn (the denial's sites tried)
+    n_candidates: int
+    #: the site asked about, and its wells
+    site_no: int
+    warm_xy_m: tuple[float, float]
+    cold_xy_m: tuple[float, float]
+    query: m.PermitCheck
+    #: the checks sent for this request, this one included
+    checked: int
+    #: (value, well, period, site) of the best site's worst well so far
+    closest: tuple[float, str, int, int] | None
 
 
 @dataclass
@@ -192,18 +218,86 @@ class PermitAuthority:
         warm_xy_m: tuple[float, float] | None = None,
         cold_xy_m: tuple[float, float] | None = None,
     ) -> m.PermitReply:
-        """Grant or deny one request at ``period`` (default: the envelope's period).
+        """Grant or deny one request at ``period`` (default: the envelope's period), asking
+        :attr:`check` for every site rule "predicted" sends to the aquifer.
 
         ``warm_xy_m`` / ``cold_xy_m``: check exactly these sites instead of
         drawing K random ones (hand-placed wells, tests).
         """
+        out = self.begin(req, envelope, period, warm_xy_m, cold_xy_m)
+        while isinstance(out, PredictedCheck):
+            out = self.resume(out, self.check(out.query) if self.check is not None else None)
+        return out
+
+    def begin(
+        self,
+        req: m.PermitRequest,
+        envelope: dict[str, Any],
+        period: int | None = None,
+        warm_xy_m: tuple[float, float] | None = None,
+        cold_xy_m: tuple[float, float] | None = None,
+    ) -> m.PermitReply | PredictedCheck:
+        """:meth:`decide` up to the first question to the aquifer: the reply, or (rule
+        "predicted") the :class:`PredictedCheck` whose ``query`` the aquifer must answer
+        (:meth:`resume` goes on with its answer)."""
         self.requested += 1
         sc = self.scenario
-        b, ad = sc.buildings, sc.adoption
+        b = sc.buildings
         k = max(int(envelope.get("period", 0)) if period is None else period, 0)
         aid, no = req.agent_id, req.request_no
         if warm_xy_m is None and req.warm_xy_m is not None and req.cold_xy_m is not None:
             warm_xy_m, cold_xy_m = req.warm_xy_m, req.cold_xy_m
+        refused = self._refuse(req, envelope)
+        if refused is not None:
+            return refused
+        radius = self._radius_m(req.design_volume_m3)
+        d, d_same = b.spacing_factor, b.same_kind_factor
+        site = self.index[aid]
+        lo, hi = b.margin_m, sc.aquifer.size_m - b.margin_m
+        aquifer_box = (lo, hi, lo, hi)
+        if warm_xy_m is not None and cold_xy_m is not None:
+            for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
+                if not inside(xy, aquifer_box):
+                    return self._deny(
+                        aid,
+                        no,
+                        "outside",
+                        f"{kind} well ({xy[0]:.0f}, {xy[1]:.0f}) m is outside "
+                        f"the aquifer's usable area [{lo:g}, {hi:g}] m",
+                        envelope,
+                        1,
+                    )
+            candidates = [((warm_xy_m[0], warm_xy_m[1]), (cold_xy_m[0], cold_xy_m[1]))]
+        else:
+            candidates = self._candidates(site, radius, d, no)
+        last = "no site tried"
+        box = site.plot_m or aquifer_box
+        if self.rule == "predicted":
+            named = warm_xy_m is not None and cold_xy_m is not None
+            return self._begin_predicted(req, envelope, k, candidates, radius, box, named)
+        for t, (w, c) in enumerate(candidates, start=1):
+            if warm_xy_m is None and not (inside(w, box) and inside(c, box) and site.in_plot(w) and site.in_plot(c)):
+                last = "site outside the plot"
+                continue
+            ok, why = check_site(self.wells, w, c, radius, d, d_same)
+            if ok:
+                return self._grant(req, envelope, k, w, c, radius, t)
+            last = why
+        return self._deny(
+            aid,
+            no,
+            "spacing",
+            f"no site among {len(candidates)} tried keeps the spacing policy "
+            f"(d = {d:g}, d_same = {d_same:g} R_th); last: {last}",
+            envelope,
+            len(candidates),
+        )
+
+    def _refuse(self, req: m.PermitRequest, envelope: dict[str, Any]) -> m.PermitReply | None:
+        """The denial of a request no site can help (unknown building, duplicate number, bad
+        volumes, the doublet limit), or None; a request that is not a duplicate is marked decided."""
+        sc, ad = self.scenario, self.scenario.adoption
+        aid, no = req.agent_id, req.request_no
         if aid not in self.index:
             return self._deny(aid, no, "unknown", f"unknown building {aid!r} (not in scenario {sc.name})", envelope, 0)
         if (aid, no) in self.decided:
@@ -233,48 +327,7 @@ class PermitAuthority:
                 envelope,
                 0,
             )
-        radius = self._radius_m(vol)
-        d, d_same = b.spacing_factor, b.same_kind_factor
-        site = self.index[aid]
-        lo, hi = b.margin_m, sc.aquifer.size_m - b.margin_m
-        aquifer_box = (lo, hi, lo, hi)
-        if warm_xy_m is not None and cold_xy_m is not None:
-            for kind, xy in (("warm", warm_xy_m), ("cold", cold_xy_m)):
-                if not inside(xy, aquifer_box):
-                    return self._deny(
-                        aid,
-                        no,
-                        "outside",
-                        f"{kind} well ({xy[0]:.0f}, {xy[1]:.0f}) m is outside "
-                        f"the aquifer's usable area [{lo:g}, {hi:g}] m",
-                        envelope,
-                        1,
-                    )
-            candidates = [((warm_xy_m[0], warm_xy_m[1]), (cold_xy_m[0], cold_xy_m[1]))]
-        else:
-            candidates = self._candidates(site, radius, d, no)
-        last = "no site tried"
-        box = site.plot_m or aquifer_box
-        if self.rule == "predicted":
-            named = warm_xy_m is not None and cold_xy_m is not None
-            return self._decide_predicted(req, envelope, k, candidates, radius, box, named)
-        for t, (w, c) in enumerate(candidates, start=1):
-            if warm_xy_m is None and not (inside(w, box) and inside(c, box) and site.in_plot(w) and site.in_plot(c)):
-                last = "site outside the plot"
-                continue
-            ok, why = check_site(self.wells, w, c, radius, d, d_same)
-            if ok:
-                return self._grant(req, envelope, k, w, c, radius, t)
-            last = why
-        return self._deny(
-            aid,
-            no,
-            "spacing",
-            f"no site among {len(candidates)} tried keeps the spacing policy "
-            f"(d = {d:g}, d_same = {d_same:g} R_th); last: {last}",
-            envelope,
-            len(candidates),
-        )
+        return None
 
     def _grant(
         self,
@@ -390,7 +443,7 @@ class PermitAuthority:
             periods_per_step=PREDICTION_PERIODS_PER_STEP,
         )
 
-    def _decide_predicted(
+    def _begin_predicted(
         self,
         req: m.PermitRequest,
         envelope: dict[str, Any],
@@ -399,11 +452,10 @@ class PermitAuthority:
         radius: float,
         box: tuple[float, float, float, float],
         named: bool,
-    ) -> m.PermitReply:
-        """Rule "predicted" (see the module doc)."""
+    ) -> m.PermitReply | PredictedCheck:
+        """Rule "predicted" (see the module doc): screen and rank the sites, then the first check."""
         aid, no = req.agent_id, req.request_no
         f = PREDICTED_MIN_SPACING_FACTOR
-        limit = self.scenario.coordination.interaction_limit_k
         screened: list[tuple[float, int, tuple[float, float], tuple[float, float]]] = []
         last = "no site tried"
         outside_plot = too_close = 0
@@ -429,40 +481,61 @@ class PermitAuthority:
                 len(candidates),
             )
         screened.sort()
-        closest: tuple[float, str, int, int] | None = None  # (value, well, period, site) of the best site's worst well
-        checked = 0
-        for _, t, w, c in screened[:PREDICTED_MAX_CHECKS]:
-            creq = self.check_request(req, envelope, k, w, c)
-            self.checks_sent += 1
-            checked += 1
-            rep = self.check(creq) if self.check is not None else None
-            if rep is None:
-                return self._deny(
-                    aid,
-                    no,
-                    "unchecked",
-                    f"the aquifer did not answer the permit check of site {t}: no permit without a prediction",
-                    envelope,
-                    t,
-                )
-            if rep.error:
-                return self._deny(
-                    aid, no, "unchecked", f"the aquifer could not check site {t}: {rep.error}", envelope, t
-                )
-            mine = {p.well_id for p in creq.candidates}
-            harmed = [
-                (v, wid, at)
-                for wid, v, added, at in zip(rep.well_ids, rep.max_disturbance_k, rep.added_k, rep.at_period)
-                if v > limit and (wid in mine or added > PREDICTED_ADDED_TOL_K)
-            ]
-            if not harmed:
-                log.info("permit check of %s request %d: site %d keeps every well within %g K", aid, no, t, limit)
-                return self._grant(req, envelope, k, w, c, radius, t)
-            v, wid, at = max(harmed)
-            log.info("permit check of %s request %d: site %d: %s would see %.3f K", aid, no, t, wid, v)
-            if closest is None or v < closest[0]:
-                closest = (v, wid, at, t)
-        assert closest is not None
+        sites = [(t, w, c) for _, t, w, c in screened[:PREDICTED_MAX_CHECKS]]
+        return self._check_next(req, envelope, k, radius, sites, len(candidates), 0, None)
+
+    def _check_next(
+        self,
+        req: m.PermitRequest,
+        envelope: dict[str, Any],
+        k: int,
+        radius: float,
+        sites: list[tuple[int, tuple[float, float], tuple[float, float]]],
+        n_candidates: int,
+        checked: int,
+        closest: tuple[float, str, int, int] | None,
+    ) -> PredictedCheck:
+        """The check of the first of ``sites`` (counted as sent)."""
+        t, w, c = sites[0]
+        query = self.check_request(req, envelope, k, w, c)
+        self.checks_sent += 1
+        return PredictedCheck(req, envelope, k, radius, sites[1:], n_candidates, t, w, c, query, checked + 1, closest)
+
+    def resume(self, pending: PredictedCheck, rep: m.PermitCheckReply | None) -> m.PermitReply | PredictedCheck:
+        """Rule "predicted" with the aquifer's answer to ``pending.query`` (None: no valid answer
+        came): the grant, the next site's check, or the denial."""
+        p = pending
+        aid, no, t = p.req.agent_id, p.req.request_no, p.site_no
+        limit = self.scenario.coordination.interaction_limit_k
+        if rep is None:
+            return self._deny(
+                aid,
+                no,
+                "unchecked",
+                f"the aquifer did not answer the permit check of site {t}: no permit without a prediction",
+                p.envelope,
+                t,
+            )
+        if rep.error:
+            return self._deny(aid, no, "unchecked", f"the aquifer could not check site {t}: {rep.error}", p.envelope, t)
+        mine = {x.well_id for x in p.query.candidates}
+        harmed = [
+            (v, wid, at)
+            for wid, v, added, at in zip(rep.well_ids, rep.max_disturbance_k, rep.added_k, rep.at_period)
+            if v > limit and (wid in mine or added > PREDICTED_ADDED_TOL_K)
+        ]
+        if not harmed:
+            log.info("permit check of %s request %d: site %d keeps every well within %g K", aid, no, t, limit)
+            return self._grant(p.req, p.envelope, p.period, p.warm_xy_m, p.cold_xy_m, p.radius_m, t)
+        v, wid, at = max(harmed)
+        log.info("permit check of %s request %d: site %d: %s would see %.3f K", aid, no, t, wid, v)
+        closest = p.closest
+        if closest is None or v < closest[0]:
+            closest = (v, wid, at, t)
+        if p.sites:
+            return self._check_next(
+                p.req, p.envelope, p.period, p.radius_m, p.sites, p.n_candidates, p.checked, closest
+            )
         v, wid, at, t = closest
         self.harmed[wid] += 1
         self.harmed_max_k[wid] = max(self.harmed_max_k.get(wid, 0.0), v)
@@ -470,10 +543,10 @@ class PermitAuthority:
             aid,
             no,
             "predicted",
-            f"no site among {checked} checked keeps every well within {limit:g} K for {PREDICTION_YEARS} years; "
+            f"no site among {p.checked} checked keeps every well within {limit:g} K for {PREDICTION_YEARS} years; "
             f"best (site {t}): well {wid} would see {v:.2f} K by period {at}",
-            envelope,
-            len(candidates),
+            p.envelope,
+            p.n_candidates,
         )
 
     def _candidates(
