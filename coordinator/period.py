@@ -7,6 +7,8 @@ run the same code:
   coordination algorithm; while it asks for another round (and the round
   limit allows) send that request and collect the next round; at the round
   limit a request is overridden by accepting the plans as they are;
+* :func:`round_step` is one turn of it (the coordinator's transition
+  :func:`coordinator.rounds.close_round` calls it once per round);
 * :func:`accepted_moves` reads the accepted first moves and horizons of
   every agent from the algorithm's draft (a plan's own horizon where the
   draft has none);
@@ -35,7 +37,7 @@ from coordinator.algorithm import (
 )
 from grid.protocol import messages as m
 
-__all__ = ["Decided", "decide", "accepted_moves", "PeriodRecord", "ROUND_LIMIT_NOTE"]
+__all__ = ["Decided", "decide", "round_step", "accepted_moves", "PeriodRecord", "ROUND_LIMIT_NOTE"]
 
 ROUND_LIMIT_NOTE = "round limit reached; plans accepted as they are"
 
@@ -72,15 +74,33 @@ def decide(
     while True:
         plans, missing = collect(r)
         missing_all |= missing
-        final = r >= ctx.max_rounds or stopped()
-        out = algorithm.on_plans(RoundInput(r, plans, frozenset(missing), final))
-        if isinstance(out, RoundRequest) and not final:
+        out = round_step(algorithm, ctx, r, plans, missing, stopped=stopped)
+        if isinstance(out, RoundRequest):
             r += 1
             send_round(r, out)
             continue
-        if not isinstance(out, DecisionDraft):
-            out = accept_as_is(plans, note=ROUND_LIMIT_NOTE)
         return Decided(out, r, plans, frozenset(missing_all))
+
+
+def round_step(
+    algorithm: CoordinationAlgorithm,
+    ctx: PeriodContext,
+    r: int,
+    plans: dict[str, m.Plan],
+    missing: frozenset[str],
+    *,
+    stopped: Callable[[], bool] = lambda: False,
+) -> RoundRequest | DecisionDraft:
+    """One turn of the round loop: the algorithm's answer to round r's plans, another round or
+    the draft; at the round limit (or once ``stopped``) a request is overridden by accepting the
+    plans as they are."""
+    final = r >= ctx.max_rounds or stopped()
+    out = algorithm.on_plans(RoundInput(r, plans, frozenset(missing), final))
+    if isinstance(out, RoundRequest) and not final:
+        return out
+    if not isinstance(out, DecisionDraft):
+        out = accept_as_is(plans, note=ROUND_LIMIT_NOTE)
+    return out
 
 
 def accepted_moves(decided: Decided, agents: list[str]) -> tuple[dict[str, float], dict[str, list[float]]]:

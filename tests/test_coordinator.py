@@ -17,6 +17,7 @@ from agents.process import BuildingAgent, well_flows
 from aquifer.service import AquiferService
 from coordinator.algorithm import AcceptPlans, DecisionDraft, RoundRequest, accept_as_is
 from coordinator.cycle import Coordinator
+from coordinator.rounds import substitute
 from grid.protocol import messages as m
 from grid.protocol.scenario import parse_scenario, scenario_path
 from grid.runtime.bus import InProcessHub
@@ -222,13 +223,13 @@ def test_substitute_plans_carry_a_storage_loss_factor():
 
     sc = smoke(periods=3)
     g = Grid(sc, agents=["b01"], with_aquifer=False)
-    zero = g.coord._substitute("b01", 0)
+    zero = substitute(g.coord.state, "b01", 0)
     assert zero.status == "substitute-zero" and plan_loss_a(zero, None) == 0.0
     n = sc.horizon
-    g.coord.st.last_plan["b01"] = zero.model_copy(
+    g.coord.state.inbox.last_plan["b01"] = zero.model_copy(
         update=dict(period=0, u_m3_per_h=[5.0] * n, q_s_gj=[10.0] * (n + 1), loss_a=0.97)
     )
-    shifted = g.coord._substitute("b01", 2)
+    shifted = substitute(g.coord.state, "b01", 2)
     assert shifted.status == "substitute-shifted" and plan_loss_a(shifted, None) == 0.97
     assert shifted.u_m3_per_h[: n - 2] == [5.0] * (n - 2) and shifted.u_m3_per_h[n - 2 :] == [0.0, 0.0]
 
@@ -242,7 +243,7 @@ def test_lost_agent_and_invalid_plan_are_handled():
         import time
 
         deadline = time.monotonic() + 30
-        while grid.coord.periods_completed < 1 and time.monotonic() < deadline:
+        while grid.coord.state.ledger.periods_completed < 1 and time.monotonic() < deadline:
             time.sleep(0.01)
         grid.hub.session("intruder").publish_raw(keys.plan("b02"), b'{"msg_type": "Plan", "u_m3_per_h": [1e999]}')
         grid.agents["b03"].bus.close()  # its token disappears: lost
@@ -320,6 +321,6 @@ def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
     assert "unknown building" in ask("b99", 0).reason
     bad = ask("b02", 0, b'{"msg_type": "PermitRequest", "design_volume_m3": "lots"}')
     assert not bad.granted and "invalid request" in bad.reason
-    counts = coord.permits.counts()
+    counts = coord.state.permits.counts()
     assert counts["requested"] == 4 and counts["denied"] + counts["granted"] == 4
     assert counts["denied_by_reason"]["duplicate"] == 1 and counts["denied_by_reason"]["invalid"] == 1
