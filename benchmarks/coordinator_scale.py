@@ -28,7 +28,7 @@ first solve (which compiles the problem) and its solve in a second round,
 the dual and residual updates, and the coordinator's CPU per round
 (projection + evaluation + updates). The projection is the one the
 coordinator uses at that size (from ``ACTIVE_SET_MIN_WELLS`` wells on
-:class:`coordinator.constraints.ActiveSetProjection`, with its passes and
+:class:`coordinator.projection.ActiveSetProjection`, with its passes and
 rows); up to ``--old-max-buildings`` also the whole QP of before (first and
 second solve, the second split into the solver's own time and the rest:
 cvxpy re-using the compiled DPP problem, unpacking) and the largest
@@ -199,7 +199,8 @@ def one_size(
     """The parts of one ADMM round at n buildings (and, with ``finish``, a whole period;
     with ``split``, the rounds of :func:`split_rounds`)."""
     from coordinator.centralized import solve_joint
-    from coordinator.constraints import ActiveSetProjection, CouplingSet, CouplingSettings, Projection, WellSet
+    from coordinator.constraints import CouplingSet, CouplingSettings, WellSet
+    from coordinator.projection import ActiveSetProjection, Projection
 
     agents = [f"b{i + 1:04d}" for i in range(n)]
     own = {a: plan_from_solution(a, tmpl[i % TEMPLATES][0], loss_a=PHYSICAL.loss_a) for i, a in enumerate(agents)}

@@ -16,8 +16,8 @@ Exported here (see ``__all__``), for using the algorithms as a library:
   :class:`CouplingLimits`, :class:`Interaction`, :class:`RoundInput`,
   :class:`RoundRequest`, :class:`DecisionDraft`;
 * the coupling constraints (:mod:`coordinator.constraints`):
-  :class:`CouplingSet`, :class:`CouplingSettings`, :class:`CouplingReport`,
-  :class:`Projection`;
+  :class:`CouplingSet`, :class:`CouplingSettings`, :class:`CouplingReport`;
+  the projection onto them (:mod:`coordinator.projection`): :class:`Projection`;
 * array-facing helpers (:mod:`coordinator.arrays`): :func:`plan_from_arrays`,
   :func:`plan_from_solution`, :func:`interaction_from_pairs`,
   :func:`period_context`, :func:`run_period`, :class:`PeriodRun`.
@@ -59,7 +59,8 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("CentralizedCoordination", "solve_joint"), "coordinator.centralized"),
     "JointSolution": "coordinator.period_coupling",
     "make_algorithm": "coordinator.registry",
-    **dict.fromkeys(("CouplingSet", "CouplingSettings", "CouplingReport", "Projection"), "coordinator.constraints"),
+    **dict.fromkeys(("CouplingSet", "CouplingSettings", "CouplingReport"), "coordinator.constraints"),
+    "Projection": "coordinator.projection",
     **dict.fromkeys(_ARRAYS, "coordinator.arrays"),
 }
 
@@ -86,8 +87,9 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         run_period,
     )
     from coordinator.centralized import CentralizedCoordination, solve_joint
-    from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, Projection
+    from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings
     from coordinator.period_coupling import JointSolution
+    from coordinator.projection import Projection
     from coordinator.registry import make_algorithm
 
 

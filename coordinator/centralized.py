@@ -41,13 +41,7 @@ import cvxpy as cp
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext, RoundInput, RoundRequest
-from coordinator.constraints import (
-    ACTIVE_SET_MIN_WELLS,
-    ActiveSetProjection,
-    CouplingSet,
-    rows_near_limit,
-    solve_clarabel,
-)
+from coordinator.constraints import CouplingSet
 from coordinator.direct_finish import solve_direct
 from coordinator.period_coupling import (
     FEAS_TOL_GJ,
@@ -61,6 +55,7 @@ from coordinator.period_coupling import (
     plan_problem,
     safe_fallback,
 )
+from coordinator.projection import ACTIVE_SET_MIN_WELLS, ActiveSetProjection, rows_near_limit, solve_clarabel
 from grid.errors import CallOrderError, ConfigError, GridError, SolverError
 from grid.protocol.local_problem import LocalProblem, ProblemArrays
 from grid.scip import ScipAdapter
@@ -216,7 +211,7 @@ def _attempt_generated(
 ) -> _Attempt:
     """:func:`_attempt` with binaries fixed, by constraint generation on the interaction rows.
 
-    The way :class:`coordinator.constraints.ActiveSetProjection` projects: solve with
+    The way :class:`coordinator.projection.ActiveSetProjection` projects: solve with
     the interaction rows within ``ACTIVE_NEAR_REL`` of the limit at ``start_energy_gj``
     (the round's plans) only, check every row of the answer exactly, add the violated
     ones and solve again. A relaxation's answer that meets every row left out is the
@@ -387,7 +382,7 @@ def solve_joint(
     report = coupling.evaluate(e_out)
     if not att.least_violating and report.interaction_violation_k > 1e-6:
         # rows that no plan can move (heat already in the ground) are not in the program
-        # (CouplingSet._step_rows): the plans chosen around them are the least violating ones
+        # (coordinator.coupling_rows.step_rows): the plans chosen around them are the least violating ones
         att.least_violating = True
         att.note = (
             f"no plans keep {report.max_disturbance_well} within the limit (heat already in the ground, "

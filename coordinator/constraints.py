@@ -44,8 +44,9 @@ storage does).
 :class:`CouplingSet` holds the constraint data of a fixed structure (agents,
 wells, horizon) as cvxpy ``Parameter``s, so problems built on it are built
 once and only re-valued per period; :meth:`CouplingSet.evaluate` measures a
-set of energy vectors exactly in numpy; :class:`Projection` is the ADMM
-coordinator step, the Euclidean projection onto the coupling set.
+set of energy vectors exactly in numpy. The cvxpy rows themselves are written by
+:mod:`coordinator.coupling_rows`; the ADMM coordinator step, the Euclidean
+projection onto the coupling set, is :mod:`coordinator.projection`.
 """
 
 from __future__ import annotations
@@ -54,8 +55,6 @@ import collections
 import functools
 import logging
 import operator
-import time
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, overload
@@ -63,7 +62,8 @@ from typing import TYPE_CHECKING, Any, Literal, overload
 import numpy as np
 from numpy.typing import ArrayLike
 
-from grid.errors import ConfigError, SolverError, require_finite_array, require_range
+from coordinator.coupling_rows import balance_constraints, interaction_constraints
+from grid.errors import ConfigError, require_finite_array, require_range
 from grid.protocol.scenario import BALANCE_SCOPES, AquiferSection, CoordinationSection
 
 if TYPE_CHECKING:
@@ -105,8 +105,6 @@ BINDING_REL = 1e-6
 #: A least violation (the slack form's normalised sum, :meth:`CouplingSet.constraints`) at most
 #: this counts as a point of the coupling set.
 FEASIBLE_VIOLATION = 1e-6
-#: cvxpy's statuses of an empty constraint set (cvxpy.INFEASIBLE, cvxpy.INFEASIBLE_INACCURATE)
-_INFEASIBLE = ("infeasible", "infeasible_inaccurate")
 
 #: From this many wells on, the interaction constraints use G as a sparse matrix and the
 #: held-energy recursion is vectorised (two expressions instead of two per well): the
@@ -658,160 +656,24 @@ class CouplingSet:
         ``margin_rel`` tightens each limit by that fraction of its scale (the
         exact finish keeps a solver-tolerance margin). ``interaction_rows``
         (flat indices ``well * N + step``) keeps only those interaction rows
-        (:class:`ActiveSetProjection`; with ``slack`` each kept row has its own
+        (:class:`coordinator.projection.ActiveSetProjection`; with ``slack`` each kept row has its own
         slack); None keeps all.
         """
         import cvxpy as cp
 
-        s = self.settings
-        N = self.N
         par = self._parameters()
         cons: list[cp.Constraint] = []
         viol: list[cp.Expression] = []
-        if self.wells is not None and self.n_wells and interaction_rows is not None:
-            limit = s.interaction_limit_k * (1.0 - margin_rel)
-            kept_cons, kept_viol = self._kept_rows(energy, par, np.asarray(interaction_rows, dtype=int), limit, slack)
-            cons += kept_cons
-            viol += kept_viol
-        elif self.wells is not None and self.n_wells:
-            held = cp.Variable((self.n_wells, N), nonneg=True, name="held")
+        if self.wells is not None and self.n_wells:
             large = self.n_wells >= SPARSE_MIN_WELLS
-            if large:
-                cons += self._held_recursion_sparse(held, energy, par)
-            else:
-                plus, plus_cons = self._positive_parts(energy, N)
-                cons += plus_cons
-                for j, b in enumerate(self.wells.building_ids):
-                    i = self.index[b]
-                    # slopes on e and on e+ (HeldShares: intake and give-back of measured temperatures)
-                    gain = par["coef_e"][j] * energy[b] + par["coef_p"][j] * plus[i, :]
-                    # step 1 from the known start (A * held0 is one parameter: DPP), then the recursion
-                    cons.append(held[j, 0] >= par["held_start"][j] + gain[0])
-                    if N > 1:
-                        cons.append(held[j, 1:] >= par["loss"][i] * held[j, : N - 1] + gain[1:])
-            if self.wells.g_steps_k_per_gj is None:
-                g = self.wells.g_sparse() if large else self.wells.g_opposite_k_per_gj
-                # a well no other well reaches has constant rows (its offset): left out, see _step_rows
-                reached = np.flatnonzero(np.asarray(abs(g).sum(axis=1)).ravel() > 0)
-                dist = g[reached] @ held + par["offset"][reached, :] if reached.size else None
-            else:  # per-step sensitivities: one sparse matrix on vec(held), rows (well, step < H)
-                dist = self._step_rows(held, par)
-            limit = s.interaction_limit_k * (1.0 - margin_rel)
-            if dist is None:
-                pass
-            elif slack:
-                sl = cp.Variable(dist.shape, nonneg=True, name="interaction_slack")
-                cons.append(dist <= limit + sl)
-                viol.append(cp.sum(sl) / s.interaction_limit_k)
-            else:
-                cons.append(dist <= limit)
+            cons, viol = interaction_constraints(self, energy, par, slack, margin_rel, interaction_rows, large)
         if self.n_balance_rows:
-            if s.balance_scope == "area":
-                total = sum(energy[a] for a in self.agents)
-                value = par["history"] + par["mask"] @ total
-            else:
-                n = len(self.agents)
-                parts = []
-                for r in range(self.R):
-                    for i, a in enumerate(self.agents):
-                        row = r * n + i
-                        parts.append(par["mask"][row, :] @ energy[a])
-                value = par["history"] + cp.hstack(parts)
-            tol = s.balance_tolerance_gj - margin_rel * max(s.balance_tolerance_gj, 1.0)
-            tol = max(tol, 0.0)
-            if slack:
-                sl = cp.Variable(self.n_balance_rows, nonneg=True, name="balance_slack")
-                cons += [value <= tol + sl, value >= -tol - sl]
-                viol.append(cp.sum(sl) / max(s.balance_tolerance_gj, 1.0))
-            else:
-                cons += [value <= tol, value >= -tol]
+            more, more_viol = balance_constraints(self, energy, par, slack, margin_rel)
+            cons += more
+            viol += more_viol
         # 0 + e is e in cvxpy: the same expression as sum(viol)
         violation = (functools.reduce(operator.add, viol) if viol else cp.Constant(0.0)) if slack else None
         return cons, violation
-
-    def _kept_rows(
-        self,
-        energy: Mapping[str, cp.Expression],
-        par: dict[str, cp.Parameter],
-        rows: np.ndarray,
-        limit_k: float,
-        slack: bool,
-    ) -> tuple[list[cp.Constraint], list[cp.Expression]]:
-        """Only the interaction rows ``rows`` (flat ``well * N + step``), and only the held
-        energy they read.
-
-        A kept row (j, t) reads the held energy of the wells i with G[j, i] != 0 up to step t;
-        every other well's held energy appears in no other constraint and can always follow
-        its recursion, so it is left out, and so are the steps after the last kept one. The
-        rows are written as one sparse matrix on the kept wells' held energies. The same set
-        of points as the whole recursion with these rows; with no row kept there is no held
-        energy at all (the balance alone).
-        """
-        import cvxpy as cp
-        import scipy.sparse as sps
-
-        assert self.wells is not None
-        s, N = self.settings, self.N
-        if rows.size == 0:
-            return [], []
-        if rows.min() < 0 or rows.max() >= self.n_wells * N:
-            raise ConfigError("interaction_rows", (int(rows.min()), int(rows.max())), f"in [0, {self.n_wells * N})")
-        j_r, t_r = np.divmod(rows, N)
-        if self.H < N:  # rows beyond the forecast's horizon are not constrained
-            keep = t_r < self.H
-            rows, j_r, t_r = rows[keep], j_r[keep], t_r[keep]
-            if rows.size == 0:
-                return [], []
-        sub = self.wells.row_coefficients(j_r, t_r)
-        moved = np.unique(sub.row)  # a row no plan can move is left out (see _step_rows)
-        if moved.size < rows.size:
-            remap = np.full(rows.size, -1)
-            remap[moved] = np.arange(moved.size)
-            rows, j_r, t_r = rows[moved], j_r[moved], t_r[moved]
-            sub = sps.coo_matrix((sub.data, (remap[sub.row], sub.col)), shape=(moved.size, sub.shape[1]))
-            if rows.size == 0:
-                return [], []
-        wells = np.unique(sub.col)
-        offset = cp.vec(par["offset"], order="C")[rows]
-        steps = int(t_r.max()) + 1
-        held = cp.Variable((wells.size, steps), nonneg=True, name="held")
-        cons: list[cp.Constraint] = self._held_recursion_sparse(held, energy, par, wells)
-        pos = np.full(self.n_wells, -1)
-        pos[wells] = np.arange(wells.size)
-        # held is (wells, steps); vec(held, order="C") has the column well * steps + step
-        coef = sps.csr_matrix(
-            (sub.data, (sub.row, pos[sub.col] * steps + t_r[sub.row])), shape=(rows.size, wells.size * steps)
-        )
-        dist = coef @ cp.vec(held, order="C") + offset
-        if slack:
-            sl = cp.Variable(rows.size, nonneg=True, name="interaction_slack")
-            cons.append(dist <= limit_k + sl)
-            return cons, [cp.sum(sl) / s.interaction_limit_k]
-        cons.append(dist <= limit_k)
-        return cons, []
-
-    def _step_rows(self, held: cp.Variable, par: dict[str, cp.Parameter]) -> cp.Expression | None:
-        """dT_j[t] for the wells j and steps t < H that some plan can move, with per-step
-        sensitivities: one sparse matrix on ``vec(held)`` plus the offsets (None: no such row).
-
-        A row with no coefficient is its offset, whatever the plans: no plan can make it hold
-        or break it, and as an empty row of the cone program it stalled the interior-point
-        solver (Clarabel NumericalError on the dense city's finish), so it is left out. The
-        report (:meth:`evaluate`) still scores every row, so a plume already in the ground
-        shows as a violation of the plans that were chosen around it."""
-        import cvxpy as cp
-        import scipy.sparse as sps
-
-        assert self.wells is not None and self.wells.g_steps_k_per_gj is not None
-        nw, N, H = self.n_wells, self.N, self.H
-        j_r, t_r = np.divmod(np.arange(nw * H), H)
-        sub = self.wells.row_coefficients(j_r, t_r)
-        coef = sps.csr_matrix((sub.data, (sub.row, sub.col * N + t_r[sub.row])), shape=(nw * H, nw * N))
-        moved = np.flatnonzero(np.diff(coef.indptr) > 0)
-        if moved.size == 0:
-            return None
-        rows: cp.Expression = coef[moved] @ cp.vec(held, order="C") + cp.vec(par["offset"][:, :H], order="C")[moved]
-        return rows
 
     def disturbance_of_held(self, held: np.ndarray) -> np.ndarray:
         """dT [K] of every well and step (shape (wells, N)) for held energies ``held`` (wells, N):
@@ -826,59 +688,6 @@ class CouplingSet:
         dist = np.zeros((self.n_wells, self.N))
         dist[:, :H] = np.einsum("tji,it->jt", self.wells.g_steps_k_per_gj[:H], held[:, :H]) + self._offset[:, :H]
         return dist
-
-    def _held_recursion_sparse(
-        self,
-        held: cp.Variable,
-        energy: Mapping[str, cp.Expression],
-        par: dict[str, cp.Parameter],
-        wells: np.ndarray | None = None,
-    ) -> list[cp.Constraint]:
-        """The held-energy recursion of every well (or of ``wells``, indices into the well set,
-        for the steps ``held`` has) as two vectorised constraints (large sets).
-
-        The same inequalities as the per-well loop, written with a sparse
-        wells x agents share matrix, so that building the problem costs a
-        constant number of cvxpy expressions instead of two per well.
-        """
-        import cvxpy as cp
-        import scipy.sparse as sps
-
-        assert self.wells is not None
-        n = len(self.agents)
-        idx = np.arange(self.n_wells) if wells is None else np.asarray(wells, dtype=int)
-        nw, steps = int(held.shape[0]), int(held.shape[1])
-        owner = np.asarray([self.index[self.wells.building_ids[j]] for j in idx])
-        p_owner = sps.csr_matrix((np.ones(nw), (np.arange(nw), owner)), shape=(nw, n))
-        e = cp.vstack(
-            [
-                cp.reshape(energy[a] if steps == self.N else energy[a][:steps], (1, steps), order="C")
-                for a in self.agents
-            ]
-        )
-        start = par["held_start"] if wells is None else par["held_start"][idx]
-        plus, cons = self._positive_parts(energy, steps)
-        ones = np.ones((1, steps))
-        ce = cp.reshape(par["coef_e"][idx], (nw, 1), order="C") @ ones
-        cp_ = cp.reshape(par["coef_p"][idx], (nw, 1), order="C") @ ones
-        # slopes on e and on e+ of each well's owner (HeldShares), (wells, steps)
-        gain = cp.multiply(ce, p_owner @ e) + cp.multiply(cp_, p_owner @ plus)
-        cons.append(held[:, 0] >= start + gain[:, 0])
-        if steps > 1:
-            loss_w = cp.reshape(p_owner @ par["loss"], (nw, 1), order="C") @ np.ones((1, steps - 1))
-            cons.append(held[:, 1:] >= cp.multiply(loss_w, held[:, : steps - 1]) + gain[:, 1:])
-        return cons
-
-    def _positive_parts(
-        self, energy: Mapping[str, cp.Expression], steps: int
-    ) -> tuple[cp.Variable, list[cp.Constraint]]:
-        """e+ >= max(e, 0) of every agent's first ``steps`` steps, (agents, steps): the held energy
-        reads it with a non-negative slope, so its smallest value, max(e, 0), is the one that counts."""
-        import cvxpy as cp
-
-        plus = cp.Variable((len(self.agents), steps), nonneg=True, name="energy_plus")
-        cons = [plus[i, :] >= (energy[a] if steps == self.N else energy[a][:steps]) for i, a in enumerate(self.agents)]
-        return plus, cons
 
     # -- exact evaluation --------------------------------------------------------
     def evaluate(self, energies: Mapping[str, ArrayLike], top: int = 3) -> CouplingReport:
@@ -948,363 +757,12 @@ class CouplingSet:
         )
 
 
-# --------------------------------------------------------------------------- the projection (ADMM z-step)
-
-
-class Projection:
-    """z = argmin sum_a w_a ||z_a - v_a||^2 over the coupling set (Clarabel).
-
-    Built once per :class:`CouplingSet` with ``v`` a Parameter. ``weights``
-    (one positive number per agent, None: all 1) weigh the agents' distances
-    (a neighbourhood's share of a consensus, :mod:`coordinator.neighbourhoods`).
-    When the set is empty (the history already violates a limit beyond
-    repair), the least-violating point is returned instead: first the
-    smallest normalized violation, then the closest point with that violation.
-    """
-
-    def __init__(
-        self,
-        coupling: CouplingSet,
-        solver: str = "CLARABEL",
-        energy_scale_gj: float = 100.0,
-        weights: ArrayLike | None = None,
-    ) -> None:
-        import cvxpy as cp
-
-        self.coupling = coupling
-        n, N = len(coupling.agents), coupling.N
-        self.weights = _agent_weights(weights, n)
-        self.solver = solver
-        # solved in units of `energy_scale_gj` (about the size of a period's
-        # energy) so that the solver's tolerances are small in GJ as well
-        self.scale = float(require_range("energy_scale_gj", energy_scale_gj, 0.0, None, low_open=True))
-        self.v = cp.Parameter((n, N), name="v_scaled", value=np.zeros((n, N)))
-        t0 = time.perf_counter()
-        z = cp.Variable((n, N), name="z_scaled")
-        cons, _ = coupling.constraints({a: self.scale * z[i, :] for i, a in enumerate(coupling.agents)})
-        self._z = z
-        self._hard = cp.Problem(cp.Minimize(squared_distance(z, self.v, self.weights)), cons)
-        z2 = cp.Variable((n, N), name="z_lv_scaled")
-        cons2, viol = coupling.constraints(
-            {a: self.scale * z2[i, :] for i, a in enumerate(coupling.agents)}, slack=True
-        )
-        self._z2 = z2
-        self._viol_min = cp.Problem(cp.Minimize(viol), cons2)
-        self.viol_cap = cp.Parameter(nonneg=True, name="violation_cap", value=0.0)
-        self._closest = cp.Problem(
-            cp.Minimize(squared_distance(z2, self.v, self.weights)), cons2 + [viol <= self.viol_cap]
-        )
-        self.build_ms = (time.perf_counter() - t0) * 1e3
-        self.last_feasible = True
-        self.last_ms = 0.0
-
-    def project(self, v: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
-        """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
-        import cvxpy as cp
-
-        c = self.coupling
-        vals = np.vstack([require_finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
-        scale = self.scale
-        self.v.value = vals / scale
-        t0 = time.perf_counter()
-        status = _solve(self._hard, self.solver)
-        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            self.last_feasible = True
-            z = self._z.value
-        else:
-            # infeasible, or the interior-point method stopped (Clarabel's 'solver_error' on a
-            # coupling set that is empty or nearly so, measured at d = 2.25): the slack form
-            # is always feasible, so its least violation says which of the two it was
-            st = _solve(self._viol_min, self.solver)
-            if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                what = "projection onto the coupling set" if status not in _INFEASIBLE else "least-violation projection"
-                raise SolverError(f"{status}, then {st}", f"{what} failed")
-            best = max(0.0, float(self._viol_min.value))
-            self.viol_cap.value = best * (1.0 + 1e-6) + 1e-9
-            st = _solve(self._closest, self.solver)
-            if st not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                raise SolverError(str(st), "closest least-violating projection failed")
-            z = self._z2.value
-            # an empty set stays reported as empty, as before; a stopped solver's answer is a point
-            # of the set when its least violation is nil
-            self.last_feasible = status not in _INFEASIBLE and best <= FEASIBLE_VIOLATION
-            if status in _INFEASIBLE:
-                log.info("coupling set empty this period: least-violating projection (violation %.3g)", best)
-            else:
-                log.warning(
-                    "projection solver status %s: solved in slack form instead (least violation %.3g)", status, best
-                )
-        self.last_ms = (time.perf_counter() - t0) * 1e3
-        if z is None:
-            raise SolverError(str(status), "the projection's solver gave no point")
-        return {a: scale * np.asarray(z[i], dtype=np.float64) for i, a in enumerate(c.agents)}
-
-
-#: From this many wells on, :class:`coordinator.period_coupling.CouplingCache` projects with
-#: :class:`ActiveSetProjection` and the ADMM finish generates its interaction rows too
-#: (:func:`coordinator.centralized.solve_joint`); below it the whole problems. The same
-#: threshold as the sparse form: the shipped 10-building scenarios stay below it (at most
-#: about 60 wells); the 30-building city crosses it in its second half. (It was 128: at 64-80
-#: wells the 30-building city's whole finish took about 11 s of a 14 s coordinated period.)
-ACTIVE_SET_MIN_WELLS = SPARSE_MIN_WELLS
-
-#: an interaction row within this fraction of the limit is kept in the next solve
-ACTIVE_NEAR_REL = 1e-2
-
-
-def rows_near_limit(disturbance_k: np.ndarray, limit_k: float) -> np.ndarray:
-    """Flat indices (``well * N + step``) of the interaction rows within ``ACTIVE_NEAR_REL`` of
-    the limit: the rows a constraint-generation pass keeps (:class:`ActiveSetProjection`, the
-    finish of :func:`coordinator.centralized.solve_joint`)."""
-    return np.flatnonzero(np.ravel(disturbance_k) >= limit_k * (1.0 - ACTIVE_NEAR_REL))
-
-
-class ActiveSetProjection:
-    """The projection of :class:`Projection` by constraint generation (large sets).
-
-    At a city's optimum only a few per cent of the interaction rows (well,
-    step) are at their limit, and the interior-point solver's cost is the
-    factorisation of the whole space x time graph the rows make. This
-    projection solves the QP with only the rows that were within
-    ``ACTIVE_NEAR_REL`` of the limit (in the previous round's answer, or in
-    ``v`` itself at the first round), checks every row exactly with
-    :meth:`CouplingSet.evaluate`, adds the violated ones and solves again
-    until none is violated (``FEAS_TOL_K``). The answer of a relaxation that
-    satisfies every row is the projection onto the whole set: the same point
-    as :class:`Projection`, to the solver's tolerance. When the kept rows (or
-    the balance, whose rows are always kept) cannot all hold, the same rows
-    are solved with a slack each, in :class:`Projection`'s two stages (least
-    normalized violation, then the closest point with it), and rows left out
-    are added while the answer violates them: a left-out row that holds at the
-    relaxation's answer needs no slack, so that answer is the whole problem's
-    least-violating point. Each pass builds its problem anew, compiled with
-    its Parameters as constants. When a pass fails otherwise (a solver
-    failure), the whole problem is solved by :class:`Projection` as before.
-    """
-
-    #: rows violated by more than this count as violated [K]
-    FEAS_TOL_K = 1e-9
-    #: an empty set whose least-violating point needs more than this share of the rows is
-    #: solved whole (its passes would cost more than the whole problem)
-    RELAXED_MAX_ROW_SHARE = 0.5
-
-    def __init__(
-        self,
-        coupling: CouplingSet,
-        solver: str = "CLARABEL",
-        energy_scale_gj: float = 100.0,
-        max_passes: int = 8,
-        weights: ArrayLike | None = None,
-    ) -> None:
-        import cvxpy as cp
-
-        self.coupling = coupling
-        self.solver = solver
-        self.weights = _agent_weights(weights, len(coupling.agents))
-        self.scale = float(require_range("energy_scale_gj", energy_scale_gj, 0.0, None, low_open=True))
-        self.max_passes = int(max_passes)
-        n, N = len(coupling.agents), coupling.N
-        self.v = cp.Parameter((n, N), name="v_scaled", value=np.zeros((n, N)))
-        self._rows: np.ndarray | None = None
-        self._full: Projection | None = None
-        self.build_ms = 0.0
-        self.last_feasible = True
-        self.last_ms = 0.0
-        self.last_passes = 0
-        self.last_rows = 0
-        self.fallbacks = 0
-
-    def _near(self, energies: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Flat indices of the rows within ACTIVE_NEAR_REL of the limit for these energies."""
-        rep = self.coupling.evaluate(energies)
-        limit = self.coupling.settings.interaction_limit_k
-        return rows_near_limit(rep.disturbance_k, limit)
-
-    def _fall_back(self, v: Mapping[str, ArrayLike], reason: str) -> dict[str, np.ndarray]:
-        self.fallbacks += 1
-        log.info("active-set projection: %s; the whole problem instead", reason)
-        if self._full is None:
-            self._full = Projection(self.coupling, self.solver, self.scale, self.weights)
-        out = self._full.project(v)
-        self.last_feasible = self._full.last_feasible
-        self._rows = None
-        return out
-
-    def _point(self, z: cp.Variable) -> dict[str, np.ndarray]:
-        value = np.asarray(z.value, dtype=np.float64)
-        return {a: self.scale * value[i] for i, a in enumerate(self.coupling.agents)}
-
-    def _closest(self, rows: np.ndarray) -> dict[str, np.ndarray] | str:
-        """The closest point meeting the kept rows and the balance, or the solver's status."""
-        import cvxpy as cp
-
-        c = self.coupling
-        z = cp.Variable(self.v.shape, name="z_scaled")
-        cons, _ = c.constraints({a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, interaction_rows=rows)
-        status = _solve(
-            cp.Problem(cp.Minimize(squared_distance(z, self.v, self.weights)), cons), self.solver, once=True
-        )
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
-            return status
-        return self._point(z)
-
-    def _least_violating(self, rows: np.ndarray) -> dict[str, np.ndarray] | str:
-        """:class:`Projection`'s two stages on the kept rows: the smallest normalized violation,
-        then the closest point with it; or the failing stage's status."""
-        import cvxpy as cp
-
-        c = self.coupling
-        z = cp.Variable(self.v.shape, name="z_lv_scaled")
-        cons, viol = c.constraints(
-            {a: self.scale * z[i, :] for i, a in enumerate(c.agents)}, slack=True, interaction_rows=rows
-        )
-        first = cp.Problem(cp.Minimize(viol), cons)
-        status = _solve(first, self.solver, once=True)
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return f"least violation: {status}"
-        cap = max(0.0, float(first.value)) * (1.0 + 1e-6) + 1e-9
-        second = cp.Problem(cp.Minimize(squared_distance(z, self.v, self.weights)), cons + [viol <= cap])
-        status = _solve(second, self.solver, once=True)
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
-            return f"closest least-violating point: {status}"
-        return self._point(z)
-
-    def project(self, v: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
-        """Projection of the per-agent vectors ``v`` (after ``coupling.set_period``)."""
-        import cvxpy as cp
-
-        c = self.coupling
-        vals = np.vstack([require_finite_array(f"v[{a}]", v[a], c.N) for a in c.agents])
-        t0 = time.perf_counter()
-        self.v.value = vals / self.scale
-        given = {a: vals[i] for i, a in enumerate(c.agents)}
-        rows = self._near(given)
-        if self._rows is not None:
-            rows = np.union1d(rows, self._rows)
-        limit = c.settings.interaction_limit_k
-        out: dict[str, np.ndarray] | None = None
-        relaxed = False  # the kept rows (or the balance) cannot all hold: the least-violating point
-        for k in range(1, self.max_passes + 1):
-            if relaxed and rows.size > self.RELAXED_MAX_ROW_SHARE * c.n_wells * c.N:
-                # most rows violated at the least-violating point: the whole problem is cheaper
-                out = self._fall_back(v, f"pass {k}: least-violating point needs {rows.size} rows")
-                break
-            if relaxed:
-                cand_or_status = self._least_violating(rows)
-            else:
-                cand_or_status = self._closest(rows)
-            if isinstance(cand_or_status, str):
-                if not relaxed and cand_or_status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-                    relaxed = True  # the same rows again, each with its slack
-                    cand_or_status = self._least_violating(rows)
-                if isinstance(cand_or_status, str):
-                    out = self._fall_back(v, f"pass {k} with {rows.size} rows: {cand_or_status}")
-                    break
-            cand = cand_or_status
-            rep = c.evaluate(cand)
-            dist = rep.disturbance_k.ravel()
-            violated = np.setdiff1d(np.flatnonzero(dist > limit + self.FEAS_TOL_K), rows)
-            self.last_passes, self.last_rows = k, int(rows.size)
-            if violated.size == 0:
-                # every row left out holds: the point of the whole problem (the kept rows'
-                # problem is a relaxation of it, and its answer is feasible for the whole)
-                self.last_feasible = not relaxed
-                self._rows = np.union1d(rows, rows_near_limit(dist, limit))
-                out = cand
-                if relaxed:
-                    log.info("coupling set empty this period: least-violating projection (%d rows kept)", rows.size)
-                break
-            rows = np.union1d(np.union1d(rows, violated), rows_near_limit(dist, limit))
-        if out is None:
-            out = self._fall_back(v, f"rows still violated after {self.max_passes} passes")
-        self.last_ms = (time.perf_counter() - t0) * 1e3
-        log.debug("active-set projection: %d passes, %d of %d rows", self.last_passes, self.last_rows, c.n_wells * c.N)
-        return out
-
-
-def _agent_weights(weights: ArrayLike | None, n: int) -> np.ndarray | None:
-    """Validated per-agent weights of a projection's distance (None: all 1)."""
-    if weights is None:
-        return None
-    w = require_finite_array("weights", weights, n)
-    if np.any(w <= 0):
-        raise ConfigError("weights", w.tolist(), "positive numbers, one per agent")
-    return w
-
-
-def squared_distance(z: cp.Expression, v: cp.Expression, weights: np.ndarray | None) -> cp.Expression:
-    """sum_a weights[a] ||z[a, :] - v[a, :]||^2 (rows are agents); the plain sum of squares
-    without weights."""
-    import cvxpy as cp
-
-    diff = z - v if weights is None else cp.multiply(np.sqrt(weights)[:, None], z - v)
-    out: cp.Expression = cp.sum_squares(diff)
-    return out
-
-
-#: Clarabel tolerances tighter than its defaults (1e-8): the projections and
-#: finishes are small, and their answers are compared at 1e-6.
-CLARABEL_OPTS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9}
-
-
-#: Clarabel's second try when the first stalls (NumericalError, InsufficientProgress or its
-#: iteration limit): ten times its default static regularisation of the KKT system. On the
-#: dense city's finishes that failed it came back AlmostSolved (cvxpy: optimal_inaccurate) in
-#: 40 iterations where the first try stalled at 93; the answer is then scored exactly by the
-#: coupling report like any other.
-CLARABEL_RETRY_OPTS = dict(CLARABEL_OPTS, static_regularization_constant=1e-7)
-
-
-def solve_clarabel(problem: cp.Problem, once: bool = False) -> str:
-    """Solve with Clarabel at :data:`CLARABEL_OPTS`, once more at :data:`CLARABEL_RETRY_OPTS`
-    when that stalls; the status (``"solver_error"`` when both raise). ``once`` for a problem
-    built for a single solve: its Parameters are taken as constants (``ignore_dpp``), which
-    compiles faster and in far less memory."""
-    import cvxpy as cp
-
-    status = "solver_error"
-    for opts in (CLARABEL_OPTS, CLARABEL_RETRY_OPTS):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # optimal_inaccurate is said by the status
-                problem.solve(solver=cp.CLARABEL, ignore_dpp=once, **opts)
-        except cp.error.SolverError as exc:
-            log.warning("Clarabel failed (%s): %s", "first try" if opts is CLARABEL_OPTS else "retry", exc)
-            status = "solver_error"
-            continue
-        status = problem.status
-        if status != cp.USER_LIMIT:
-            break
-    return status
-
-
-def _solve(problem: cp.Problem, solver: str, once: bool = False) -> str:
-    """Solve; ``once``: see :func:`solve_clarabel`."""
-    import cvxpy as cp
-
-    if solver == "CLARABEL":
-        return solve_clarabel(problem, once)
-    try:
-        problem.solve(solver=solver, ignore_dpp=once)
-    except cp.error.SolverError as exc:
-        log.warning("%s failed: %s", solver, exc)
-        return "solver_error"
-    status: str = problem.status
-    return status
-
-
 __all__ = [
     "CouplingSettings",
     "CouplingSet",
     "CouplingReport",
     "Binding",
     "WellSet",
-    "Projection",
-    "ActiveSetProjection",
-    "ACTIVE_SET_MIN_WELLS",
-    "ACTIVE_NEAR_REL",
-    "rows_near_limit",
-    "solve_clarabel",
     "held_energy_gj",
     "balance_windows",
     "max_balance_rows",

@@ -71,6 +71,7 @@ from coordinator.period_start import (
     wells_to_query,
 )
 from coordinator.permit_requests import on_permit_check_reply, on_unreadable_permit
+from coordinator.queries import query_interaction, query_permit_check
 from coordinator.registry import make_algorithm
 from coordinator.rounds import RoundClosed, close_round
 from coordinator.state import SENDER, CoordinatorState, new_state, notice
@@ -219,64 +220,15 @@ class Coordinator:
     def _permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply | None:
         """Ask the aquifer to predict a permit's site (rule "predicted"; blocks for at most the
         aquifer deadline); None when no valid answer came (the authority then denies)."""
-        st = self.state
-        if "aquifer" not in st.members.services:
-            log.warning("permit check of %s: the aquifer is not there", req.agent_id)
-            return None
-        key = st.keys.aquifer_permit_check
-        try:
-            replies = self.bus.query(
-                key, payload=req.to_bytes(), timeout_s=st.scenario.coordination.aquifer_deadline_ms / 1000.0
-            )
-        except Exception as exc:  # each Bus raises its own errors; a failed query is answered as no reply
-            log.warning("permit check query failed: %s", exc)
-            replies = []
-        for rkey, payload in replies:
-            try:
-                rep = m.decode_on_key(rkey, payload, st.run_id)
-                if not isinstance(rep, m.PermitCheckReply):
-                    raise MessageError(f"{rep.TYPE} on the permit check queryable")
-                why = self.checks.reason(rkey, rep)
-                if why:
-                    raise MessageError(why)
-                if (rep.agent_id, rep.request_no) != (req.agent_id, req.request_no):
-                    raise MessageError(f"a reply for {rep.agent_id} request {rep.request_no}")
-            except MessageError as exc:
-                self.dropped_invalid[rkey] += 1
-                log.warning("invalid permit check reply: %s", exc)
-                continue
-            return rep
-        return None
+        return query_permit_check(self.bus, self.state, self.checks, self.dropped_invalid, req)
 
     def _query_interaction(self, quiet: bool = False) -> Interaction | None:
         """The aquifer's interaction coefficients of every well it knows (None: no valid answer)."""
-        st = self.state
         self.interaction_queries += 1
-        t0 = time.monotonic()
-        try:
-            replies = self.bus.query(
-                st.keys.aquifer_interaction, timeout_s=st.scenario.coordination.aquifer_deadline_ms / 1000.0
-            )
-        except Exception as exc:  # each Bus raises its own errors; a failed query is answered as no reply
-            log.warning("interaction query failed: %s", exc)
-            replies = []
-        for key, payload in replies:
-            try:
-                rep = m.decode(payload, expected=m.InteractionReply)
-                if not isinstance(rep, m.InteractionReply):
-                    raise MessageError(f"{rep.TYPE} on the interaction queryable")
-                why = self.checks.reason(key, rep)
-                if why:
-                    raise MessageError(why)
-            except MessageError as exc:
-                self.dropped_invalid[key] += 1
-                log.warning("invalid interaction reply: %s", exc)
-                continue
-            log.info("interaction coefficients for %d wells in %.2f s", len(rep.well_ids), time.monotonic() - t0)
-            return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), rep.g_dense_k_per_gj())
-        if not quiet:
+        raw = query_interaction(self.bus, self.state, self.checks, self.dropped_invalid)
+        if raw is None and not quiet:
             self._notice(-1, "no interaction coefficients from the aquifer; interaction residuals are not reported")
-        return None
+        return raw
 
     # ------------------------------------------------------------------ start-up
     def wait_ready(self, stop: StopFlag) -> None:

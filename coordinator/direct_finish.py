@@ -15,9 +15,9 @@ docs/scaling.md). Here
 * the agents' blocks are stacked as sparse matrices, block-diagonal, with the fixed
   binaries and the bounds as rows and one linking row ``E_a[t] - B x_a[flow_t] = 0`` per
   agent and step (an agent held at its plan: ``E_a[t] = e_a[t]``);
-* Clarabel solves that at the same settings as :func:`coordinator.constraints.solve_clarabel`
-  (:data:`~coordinator.constraints.CLARABEL_OPTS`, once more at
-  :data:`~coordinator.constraints.CLARABEL_RETRY_OPTS` when it stalls).
+* Clarabel solves that at the same settings as :func:`coordinator.projection.solve_clarabel`
+  (:data:`~coordinator.projection.CLARABEL_OPTS`, once more at
+  :data:`~coordinator.projection.CLARABEL_RETRY_OPTS` when it stalls).
 
 The problem is the one the cvxpy path builds (same rows, same margin, same objective in
 kilo-cost-units), so the answer is the same to the solver's tolerance
@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from coordinator.constraints import CLARABEL_OPTS, CLARABEL_RETRY_OPTS, CouplingSet
+from coordinator.constraints import CouplingSet
+from coordinator.projection import CLARABEL_OPTS, CLARABEL_RETRY_OPTS
 from grid.errors import SolverError
 from grid.protocol.local_problem import ProblemArrays
 

@@ -50,14 +50,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coordinator.constraints import (
-    ACTIVE_SET_MIN_WELLS,
-    ActiveSetProjection,
-    CouplingSet,
-    HeldState,
-    Projection,
-    WellSet,
-)
+from coordinator.constraints import CouplingSet, HeldState, WellSet
+from coordinator.projection import ACTIVE_SET_MIN_WELLS, ActiveSetProjection, Projection
 from grid.errors import ConfigError
 
 log = logging.getLogger(__name__)

@@ -22,16 +22,9 @@ from typing import Any
 import numpy as np
 
 from coordinator.algorithm import DecisionDraft, PeriodContext
-from coordinator.constraints import (
-    ActiveSetProjection,
-    CouplingReport,
-    CouplingSet,
-    CouplingSettings,
-    HeldState,
-    Projection,
-    WellSet,
-)
+from coordinator.constraints import CouplingReport, CouplingSet, CouplingSettings, HeldState, WellSet
 from coordinator.neighbourhoods import Block, NeighbourhoodSplit, projection_for
+from coordinator.projection import ActiveSetProjection, Projection
 from grid.errors import ConfigError, GridError, require_finite_array
 from grid.protocol.local_problem import LocalProblem
 from grid.protocol.messages import Plan

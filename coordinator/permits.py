@@ -392,56 +392,13 @@ class PermitAuthority:
         self, req: m.PermitRequest, envelope: dict[str, Any], k: int, w: tuple[float, float], c: tuple[float, float]
     ) -> m.PermitCheck:
         """The ``PermitCheck`` of one site: the candidate doublet and every permitted well on its design volume."""
-        aid, vol = req.agent_id, req.design_volume_m3
-        default_v = self.scenario.buildings.design_volume_m3
-        warm_id, cold_id = doublet_well_ids(aid, self.doublets_of(aid) + 1)
+        warm_id, cold_id = doublet_well_ids(req.agent_id, self.doublets_of(req.agent_id) + 1)
         start = k + 1 + self.scenario.adoption.construction_delay_periods
         doublet: tuple[tuple[str, Literal["warm", "cold"], tuple[float, float]], ...] = (
             (warm_id, "warm", w),
             (cold_id, "cold", c),
         )
-        store, recover = self.expected_volumes_m3(req)
-        expects = store is not None or recover is not None
-        cands = [
-            m.PermitWell(
-                well_id=i,
-                building_id=aid,
-                kind=kind,
-                x_m=xy[0],
-                y_m=xy[1],
-                volume_m3=vol,
-                active_from_period=start,
-                storage_volume_m3=store,
-                recovery_volume_m3=recover,
-            )
-            for i, kind, xy in doublet
-        ]
-        wells = []
-        for x in self.wells:
-            # the asking building's doublets will share its flow with the new one
-            mine = expects and x.building_id == aid
-            wells.append(
-                m.PermitWell(
-                    well_id=x.well_id,
-                    building_id=x.building_id,
-                    kind=x.kind,  # type: ignore[arg-type]
-                    x_m=x.x_m,
-                    y_m=x.y_m,
-                    volume_m3=x.volume_m3 if x.volume_m3 > 0 else default_v,
-                    active_from_period=x.active_from,
-                    storage_volume_m3=store if mine else x.storage_volume_m3,
-                    recovery_volume_m3=recover if mine else x.recovery_volume_m3,
-                )
-            )
-        return m.PermitCheck(
-            **envelope,
-            agent_id=aid,
-            request_no=req.request_no,
-            candidates=cands,
-            wells=wells,
-            years=PREDICTION_YEARS,
-            periods_per_step=PREDICTION_PERIODS_PER_STEP,
-        )
+        return permit_check(req, envelope, doublet, start, self.wells, self.expected_volumes_m3(req), self.scenario)
 
     def _begin_predicted(
         self,
@@ -571,6 +528,65 @@ class PermitAuthority:
             c = (round(float(cold[i, 0]), 2), round(float(cold[i, 1]), 2))
             out.append((w, c))
         return out
+
+
+def permit_check(
+    req: m.PermitRequest,
+    envelope: dict[str, Any],
+    doublet: tuple[tuple[str, Literal["warm", "cold"], tuple[float, float]], ...],
+    start: int,
+    permitted: list[PlacedWell],
+    expected_m3: tuple[float | None, float | None],
+    scenario: Scenario,
+) -> m.PermitCheck:
+    """The ``PermitCheck`` of a candidate ``doublet`` (id, kind, site) pumping from period
+    ``start``, with every ``permitted`` well on its design volume; ``expected_m3``: the
+    request's expected (storage, recovery) season volumes (the asking building's doublets
+    take them too)."""
+    aid, vol = req.agent_id, req.design_volume_m3
+    default_v = scenario.buildings.design_volume_m3
+    store, recover = expected_m3
+    expects = store is not None or recover is not None
+    cands = [
+        m.PermitWell(
+            well_id=i,
+            building_id=aid,
+            kind=kind,
+            x_m=xy[0],
+            y_m=xy[1],
+            volume_m3=vol,
+            active_from_period=start,
+            storage_volume_m3=store,
+            recovery_volume_m3=recover,
+        )
+        for i, kind, xy in doublet
+    ]
+    wells = []
+    for x in permitted:
+        # the asking building's doublets will share its flow with the new one
+        mine = expects and x.building_id == aid
+        wells.append(
+            m.PermitWell(
+                well_id=x.well_id,
+                building_id=x.building_id,
+                kind=x.kind,  # type: ignore[arg-type]
+                x_m=x.x_m,
+                y_m=x.y_m,
+                volume_m3=x.volume_m3 if x.volume_m3 > 0 else default_v,
+                active_from_period=x.active_from,
+                storage_volume_m3=store if mine else x.storage_volume_m3,
+                recovery_volume_m3=recover if mine else x.recovery_volume_m3,
+            )
+        )
+    return m.PermitCheck(
+        **envelope,
+        agent_id=aid,
+        request_no=req.request_no,
+        candidates=cands,
+        wells=wells,
+        years=PREDICTION_YEARS,
+        periods_per_step=PREDICTION_PERIODS_PER_STEP,
+    )
 
 
 def _inside_ring(

@@ -10,12 +10,12 @@ import pytest
 from coordinator.constraints import (
     CouplingSet,
     CouplingSettings,
-    Projection,
     WellSet,
     balance_windows,
     held_energy_gj,
     max_balance_rows,
 )
+from coordinator.projection import Projection
 from grid.errors import ConfigError, SolverError
 
 

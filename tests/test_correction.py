@@ -46,7 +46,7 @@ def test_the_offset_tightens_the_coupling_set_without_a_rebuild():
     cs.set_offset(None)
     assert cs.evaluate(e).interaction_violation_k == 0.0
     # and the projection respects it
-    from coordinator.constraints import Projection
+    from coordinator.projection import Projection
 
     cs.set_offset([0.0, 0.45, 0.0, 0.0])
     z = Projection(cs).project(e)

@@ -16,7 +16,8 @@ import pytest
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits
 from coordinator.centralized import JointSolution, solve_joint
-from coordinator.constraints import ACTIVE_SET_MIN_WELLS, CouplingSet
+from coordinator.constraints import CouplingSet
+from coordinator.projection import ACTIVE_SET_MIN_WELLS
 from grid.protocol.local_problem import LocalProblem
 from tests.inprocess_grid import context, interaction_of, run_period
 from tests.test_admm import BINDING, G_PAIRS, IDS, summer_agents

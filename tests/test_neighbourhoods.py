@@ -12,8 +12,9 @@ import pytest
 
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import DecisionDraft
-from coordinator.constraints import CouplingSet, CouplingSettings, Projection, WellSet
+from coordinator.constraints import CouplingSet, CouplingSettings, WellSet
 from coordinator.neighbourhoods import DENSE_EIGEN_MAX, NeighbourhoodSplit, building_graph, neighbourhoods
+from coordinator.projection import Projection
 from grid.errors import ConfigError
 from tests.inprocess_grid import interaction_of, run_period
 from tests.test_admm import BINDING, G_PAIRS, IDS, summer_agents

@@ -1,4 +1,4 @@
-"""The projection by constraint generation (coordinator.constraints.ActiveSetProjection)
+"""The projection by constraint generation (coordinator.projection.ActiveSetProjection)
 against the projection of the whole QP, on a city-like synthetic case.
 
 30 buildings (60 wells) on a 6 x 6 lattice of plots, G coupling each well to
@@ -19,15 +19,9 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.constraints import (
-    ACTIVE_SET_MIN_WELLS,
-    ActiveSetProjection,
-    CouplingSet,
-    CouplingSettings,
-    Projection,
-    WellSet,
-)
+from coordinator.constraints import CouplingSet, CouplingSettings, WellSet
 from coordinator.period_coupling import CouplingCache
+from coordinator.projection import ACTIVE_SET_MIN_WELLS, ActiveSetProjection, Projection
 from grid.errors import GridError
 
 HORIZON = 45

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from coordinator.algorithm import Interaction
-from coordinator.constraints import CouplingSet, CouplingSettings, Projection, WellSet
+from coordinator.constraints import CouplingSet, CouplingSettings, WellSet
 from coordinator.forecast import MIN_SENSITIVITY_K_PER_GJ, baseline_energy, coupling_from_forecast
+from coordinator.projection import Projection
 from grid.protocol import messages as m
 
 IDS = ("a-warm", "a-cold", "b-warm", "b-cold")
