@@ -534,27 +534,7 @@ class AdmmCoordination:
         if len(own) > self.settings.greedy_max_agents:
             # no screen at all: compiling and solving it costs more than the finish itself
             return last, f"the last ADMM answers (no per-agent choice for {len(own)} agents)"
-        screen = BinaryScreen(problems, coupling, fixed)
-        starts = [(last, "last"), ({**last, **own}, "own")]
-        costs = [(screen.cost(c), c, name) for c, name in starts]
-        feasible = [(c, b, name) for c, b, name in costs if c is not None]
-        if not feasible:
-            return last, "the last ADMM answers (no set feasible)"
-        best_cost, combo, _ = min(feasible, key=lambda t: t[0])
-        combo = dict(combo)
-        for a in own:
-            trial = dict(combo)
-            trial[a] = own[a] if np.array_equal(combo[a], last[a]) else last[a]
-            c = screen.cost(trial)
-            if c is not None and c < best_cost - 1e-9 * max(1.0, abs(best_cost)):
-                best_cost, combo = c, trial
-        n_own = sum(1 for a in own if np.array_equal(combo[a], own[a]))
-        oc.history.append(dict(finish_solves=screen.solves, finish_own=n_own))
-        if n_own == 0:
-            return combo, "the last ADMM answers"
-        if n_own == len(problems):
-            return combo, "the agents' own first plans"
-        return combo, f"the last ADMM answers ({n_own} of {len(problems)} agents: their own first plans)"
+        return _screened_binaries(problems, coupling, fixed, last, own, oc)
 
     def _reference(
         self, problems: Mapping[str, LocalProblem], fixed: Mapping[str, np.ndarray], fixed_u: Mapping[str, np.ndarray]
@@ -595,6 +575,40 @@ class AdmmCoordination:
             self._prev_agents = tuple(ctx.agents)
             self._prev_sets = tuple(frozenset(b.agents) for b in self.cache.blocks)
         log.info("period %d: %s", ctx.period, out.note)
+
+
+def _screened_binaries(
+    problems: Mapping[str, LocalProblem],
+    coupling: CouplingSet,
+    fixed: Mapping[str, np.ndarray],
+    last: dict[str, np.ndarray],
+    own: dict[str, np.ndarray],
+    oc: PeriodOutcome,
+) -> tuple[dict[str, np.ndarray], str]:
+    """The greedy pass of :meth:`AdmmCoordination._choose_binaries`: the cheaper feasible whole
+    set (``last`` or ``own`` where an agent has one), then each agent switched when that lowers
+    the joint cost; the choice and what it is."""
+    screen = BinaryScreen(problems, coupling, fixed)
+    starts = [(last, "last"), ({**last, **own}, "own")]
+    costs = [(screen.cost(c), c, name) for c, name in starts]
+    feasible = [(c, b, name) for c, b, name in costs if c is not None]
+    if not feasible:
+        return last, "the last ADMM answers (no set feasible)"
+    best_cost, combo, _ = min(feasible, key=lambda t: t[0])
+    combo = dict(combo)
+    for a in own:
+        trial = dict(combo)
+        trial[a] = own[a] if np.array_equal(combo[a], last[a]) else last[a]
+        c = screen.cost(trial)
+        if c is not None and c < best_cost - 1e-9 * max(1.0, abs(best_cost)):
+            best_cost, combo = c, trial
+    n_own = sum(1 for a in own if np.array_equal(combo[a], own[a]))
+    oc.history.append(dict(finish_solves=screen.solves, finish_own=n_own))
+    if n_own == 0:
+        return combo, "the last ADMM answers"
+    if n_own == len(problems):
+        return combo, "the agents' own first plans"
+    return combo, f"the last ADMM answers ({n_own} of {len(problems)} agents: their own first plans)"
 
 
 def _weighted_sum(blocks: Sequence[Block], term: Callable[[int, str], float]) -> float:

@@ -336,17 +336,7 @@ def solve_joint(
     fixed_energy_gj = dict(fixed_energy_gj or {})
     fixed_u = dict(fixed_u_m3_per_h or {})
     t0 = time.perf_counter()
-    arrays: dict[str, ProblemArrays] = {}
-    for a in coupling.agents:
-        if a in problems:
-            pa = problems[a].arrays()
-            if pa.flow_cols.size != coupling.N:
-                raise ConfigError(f"problem[{a}].flow_cols", pa.flow_cols.size, f"the horizon N = {coupling.N}")
-            arrays[a] = pa
-        elif a not in fixed_energy_gj:
-            raise ConfigError("problems", a, "a local problem or a fixed energy vector for every coupled agent")
-    if not arrays:
-        raise ConfigError("problems", "none", "at least one agent's local problem")
+    arrays = _problem_arrays(problems, coupling, fixed_energy_gj)
     held = {a: fixed_energy_gj[a] for a in coupling.agents if a not in arrays}
     if fix_binaries:
         fixed = {a: np.asarray((binaries or {}).get(a, pa.bool_values), dtype=float) for a, pa in arrays.items()}
@@ -370,6 +360,38 @@ def solve_joint(
         att.note = mip.note or att.note
     if not _ok(att):
         raise SolverError(str(att.status), f"joint problem: {att.solver_status}")
+    return _joint_solution(att, coupling, fixed_energy_gj, fixed_u, sorted(held), t0)
+
+
+def _problem_arrays(
+    problems: Mapping[str, LocalProblem], coupling: CouplingSet, fixed_energy_gj: Mapping[str, np.ndarray]
+) -> dict[str, ProblemArrays]:
+    """The conic arrays of every coupled agent's problem; each coupled agent needs a problem or
+    a fixed energy vector, and at least one a problem (:class:`ConfigError` otherwise)."""
+    arrays: dict[str, ProblemArrays] = {}
+    for a in coupling.agents:
+        if a in problems:
+            pa = problems[a].arrays()
+            if pa.flow_cols.size != coupling.N:
+                raise ConfigError(f"problem[{a}].flow_cols", pa.flow_cols.size, f"the horizon N = {coupling.N}")
+            arrays[a] = pa
+        elif a not in fixed_energy_gj:
+            raise ConfigError("problems", a, "a local problem or a fixed energy vector for every coupled agent")
+    if not arrays:
+        raise ConfigError("problems", "none", "at least one agent's local problem")
+    return arrays
+
+
+def _joint_solution(
+    att: _Attempt,
+    coupling: CouplingSet,
+    fixed_energy_gj: Mapping[str, np.ndarray],
+    fixed_u: Mapping[str, np.ndarray],
+    held: list[str],
+    t0: float,
+) -> JointSolution:
+    """The answer of a successful attempt, measured against the coupling set (``held``: the
+    agents kept at their fixed energies; ``t0``: when the solve began, perf_counter)."""
     u_out: dict[str, np.ndarray] = {}
     e_out: dict[str, np.ndarray] = {}
     costs: dict[str, float] = {}
@@ -400,7 +422,7 @@ def solve_joint(
         solve_ms=solve_ms,
         solver_status=att.solver_status,
         note=att.note,
-        fixed_agents=sorted(held),
+        fixed_agents=held,
     )
 
 

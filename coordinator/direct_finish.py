@@ -172,8 +172,6 @@ def solve_direct(
     coupling set, by Clarabel on stacked conic data. None when the answer is not optimal
     (the caller then solves it through cvxpy, least-violating stages included) or when the
     coupling rows cannot be written this way."""
-    import clarabel  # type: ignore[import-untyped]
-
     try:
         rows = coupling_form(coupling, margin_rel).rows()
     except (SolverError, ValueError) as exc:  # ValueError: cvxpy's own, on rows it cannot compile
@@ -185,9 +183,48 @@ def solve_direct(
     for a in agents:
         col0[a] = n
         n += arrays[a].n_cols
-    # The coupling rows read the energies E_a: written on the agents' flows (E_a = B x_a[flow]),
-    # or moved into b for an agent held at its energies, as cvxpy's path substitutes them. Their
-    # other columns (held energies, positive parts, ...) follow the agents' columns.
+    on_columns = _coupling_on_columns(rows, coupling, arrays, energy_fixed, col0, n)
+    if on_columns is None:
+        return None
+    coup_a, coup_b, n_total = on_columns
+    zero, nonneg = _Rows(), _Rows()
+    socs: list[tuple[_Rows, int]] = []
+    q = np.zeros(n_total)
+    if not _agent_rows(arrays, agents, col0, binaries, objective_unit, q, zero, nonneg, socs):
+        return None
+    split = np.cumsum([rows.n_zero, rows.n_nonneg, *rows.soc_dims])
+    parts = np.split(np.arange(coup_a.shape[0]), split[:-1]) if coup_a.shape[0] else []
+    if rows.n_zero:
+        zero.add(coup_a[parts[0]], 0, coup_b[parts[0]])
+    if rows.n_nonneg:
+        nonneg.add(coup_a[parts[1]], 0, coup_b[parts[1]])
+    for kk, m in enumerate(rows.soc_dims):
+        idx = parts[2 + kk]
+        blk = _Rows()
+        blk.add(coup_a[idx], 0, coup_b[idx])
+        socs.append((blk, m))
+    status, it, x = _solve_stacked(q, zero, nonneg, socs, n_total)
+    if status not in _OK or x is None or not np.all(np.isfinite(x)):
+        log.info("direct finish: Clarabel %s; the cvxpy path instead", status)
+        return None
+    out = {a: x[col0[a] : col0[a] + arrays[a].n_cols] for a in agents}
+    return DirectAnswer(out, _OK[status], status, it)
+
+
+def _coupling_on_columns(
+    rows: CouplingRows,
+    coupling: CouplingSet,
+    arrays: Mapping[str, ProblemArrays],
+    energy_fixed: Mapping[str, np.ndarray],
+    col0: Mapping[str, int],
+    n: int,
+) -> tuple[sp.csr_matrix, np.ndarray, int] | None:
+    """The coupling rows on the stacked columns: (A, b, column count); None when an agent has
+    neither a problem nor fixed energies.
+
+    The coupling rows read the energies E_a: written on the agents' flows (E_a = B x_a[flow]),
+    or moved into b for an agent held at its energies, as cvxpy's path substitutes them. Their
+    other columns (held energies, positive parts, ...) follow the agents' ``n`` columns."""
     aux = np.ones(rows.n_cols, dtype=bool)
     const = np.zeros(rows.n_cols)
     m_r: list[np.ndarray] = []
@@ -217,9 +254,22 @@ def solve_direct(
     )
     coup_a = sp.csr_matrix(rows.a @ to_cols)
     coup_b = rows.b - rows.a @ const
-    zero, nonneg = _Rows(), _Rows()
-    socs: list[tuple[_Rows, int]] = []
-    q = np.zeros(n_total)
+    return coup_a, coup_b, n_total
+
+
+def _agent_rows(
+    arrays: Mapping[str, ProblemArrays],
+    agents: list[str],
+    col0: Mapping[str, int],
+    binaries: Mapping[str, np.ndarray],
+    objective_unit: float,
+    q: np.ndarray,
+    zero: _Rows,
+    nonneg: _Rows,
+    socs: list[tuple[_Rows, int]],
+) -> bool:
+    """Each agent's objective (into ``q``), rows, bounds and fixed binaries into the cones'
+    rows; False when an agent's binaries do not fit its problem."""
     for a in agents:
         pa, o = arrays[a], col0[a]
         ne, nl = pa.n_eq, pa.n_leq
@@ -244,19 +294,18 @@ def solve_direct(
         if bc.size:
             vals = np.asarray(binaries[a], dtype=float)
             if vals.size != bc.size:
-                return None
+                return False
             zero.add_coords(np.arange(bc.size), bc + o, np.ones(bc.size), bc.size, vals)
-    split = np.cumsum([rows.n_zero, rows.n_nonneg, *rows.soc_dims])
-    parts = np.split(np.arange(coup_a.shape[0]), split[:-1]) if coup_a.shape[0] else []
-    if rows.n_zero:
-        zero.add(coup_a[parts[0]], 0, coup_b[parts[0]])
-    if rows.n_nonneg:
-        nonneg.add(coup_a[parts[1]], 0, coup_b[parts[1]])
-    for kk, m in enumerate(rows.soc_dims):
-        idx = parts[2 + kk]
-        blk = _Rows()
-        blk.add(coup_a[idx], 0, coup_b[idx])
-        socs.append((blk, m))
+    return True
+
+
+def _solve_stacked(
+    q: np.ndarray, zero: _Rows, nonneg: _Rows, socs: list[tuple[_Rows, int]], n_total: int
+) -> tuple[str, int, np.ndarray | None]:
+    """Clarabel on the stacked rows (zero cone, non-negative cone, second-order cones, in that
+    order), once more at the retry settings when it stalls: (status, iterations, x)."""
+    import clarabel  # type: ignore[import-untyped]
+
     blocks = [zero, nonneg] + [blk for blk, _ in socs]
     r_all, c_all, v_all, b_all = [], [], [], []
     shift = 0
@@ -292,11 +341,7 @@ def solve_direct(
         x = np.asarray(sol.x, dtype=float) if sol.x is not None else None
         if status not in _RETRY:
             break
-    if status not in _OK or x is None or not np.all(np.isfinite(x)):
-        log.info("direct finish: Clarabel %s; the cvxpy path instead", status)
-        return None
-    out = {a: x[col0[a] : col0[a] + arrays[a].n_cols] for a in agents}
-    return DirectAnswer(out, _OK[status], status, it)
+    return status, it, x
 
 
 __all__ = ["CouplingForm", "CouplingRows", "DirectAnswer", "coupling_form", "solve_direct"]

@@ -117,24 +117,7 @@ def coupling_from_forecast(
     pos = {w: j for j, w in enumerate(ids)}
     bld, kinds = np.asarray(base.building_ids), np.asarray(base.kinds)
     mask = (bld[:, None] != bld[None, :]) & (kinds[:, None] != kinds[None, :])
-    # what each well's group holds along the baseline, (n, H); index t: after step t + 1
-    held = np.zeros((n, H))
-    for b in set(base.building_ids):
-        loss = loss_a.get(b, 0.99)
-        if held_state is not None and b in held_state.held0_gj:
-            w0, c0 = held_state.held0_gj[b]
-        else:
-            w, c = held_energy_gj(applied_gj.get(b, ()), loss, warm_share, cold_share)
-            w0, c0 = w[-1], c[-1]
-        sh = held_state.of(b) if held_state is not None else None
-        e = np.asarray(baseline_gj.get(b, np.zeros(H)), dtype=float)[:H]
-        e = np.concatenate([e, np.zeros(H - e.size)])
-        if sh is None:
-            wb, cb = held_energy_gj(e, loss, warm_share, cold_share, w0, c0)
-        else:
-            wb, cb = held_energy_gj(e, loss, sh.warm_in, sh.cold_in, w0, c0, sh.warm_out, sh.cold_out)
-        held[(bld == b) & (kinds == "warm")] = wb[1 : H + 1]
-        held[(bld == b) & (kinds == "cold")] = cb[1 : H + 1]
+    held = _baseline_held(base, applied_gj, baseline_gj, loss_a, warm_share, cold_share, H, held_state)
     fc_row = {wid: r for r, wid in enumerate(fc.well_ids)}
     static_cols = 0
     if sensitivities is not None and sensitivities.shape == (H, n, n):
@@ -181,6 +164,38 @@ def coupling_from_forecast(
         g_steps_k_per_gj=steps,
     )
     return ForecastCoupling(it, free, static_cols)
+
+
+def _baseline_held(
+    base: Interaction,
+    applied_gj: Mapping[str, Sequence[float]],
+    baseline_gj: Mapping[str, np.ndarray],
+    loss_a: Mapping[str, float],
+    warm_share: float,
+    cold_share: float,
+    H: int,
+    held_state: HeldState | None,
+) -> np.ndarray:
+    """What each well's group holds along the baseline [GJ], (wells, H); index t: after step t + 1."""
+    bld, kinds = np.asarray(base.building_ids), np.asarray(base.kinds)
+    held = np.zeros((len(base.well_ids), H))
+    for b in set(base.building_ids):
+        loss = loss_a.get(b, 0.99)
+        if held_state is not None and b in held_state.held0_gj:
+            w0, c0 = held_state.held0_gj[b]
+        else:
+            w, c = held_energy_gj(applied_gj.get(b, ()), loss, warm_share, cold_share)
+            w0, c0 = w[-1], c[-1]
+        sh = held_state.of(b) if held_state is not None else None
+        e = np.asarray(baseline_gj.get(b, np.zeros(H)), dtype=float)[:H]
+        e = np.concatenate([e, np.zeros(H - e.size)])
+        if sh is None:
+            wb, cb = held_energy_gj(e, loss, warm_share, cold_share, w0, c0)
+        else:
+            wb, cb = held_energy_gj(e, loss, sh.warm_in, sh.cold_in, w0, c0, sh.warm_out, sh.cold_out)
+        held[(bld == b) & (kinds == "warm")] = wb[1 : H + 1]
+        held[(bld == b) & (kinds == "cold")] = cb[1 : H + 1]
+    return held
 
 
 def planned_flows(plans: Mapping[str, m.Plan], accepted_gj: Mapping[str, Sequence[float]]) -> dict[str, list[float]]:

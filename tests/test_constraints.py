@@ -212,7 +212,7 @@ def test_projection_of_an_empty_set_is_least_violating():
 def test_a_stopped_solver_is_answered_in_slack_form(monkeypatch):
     """Clarabel's 'solver_error' on the hard projection (seen at d = 2.25) is not a failure of the
     period: the slack form answers, feasible where the least violation is zero."""
-    import coordinator.constraints as cons
+    import coordinator.projection as cons
 
     real = cons._solve
 
