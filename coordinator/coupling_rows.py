@@ -18,7 +18,7 @@ once and re-valued every period.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -26,8 +26,7 @@ from grid.errors import ConfigError
 
 if TYPE_CHECKING:
     import cvxpy as cp
-
-    from coordinator.constraints import CouplingSet
+    import scipy.sparse as sps
 
 __all__ = [
     "interaction_constraints",
@@ -37,6 +36,54 @@ __all__ = [
     "held_recursion_sparse",
     "positive_parts",
 ]
+
+
+class _Wells(Protocol):
+    """What the rows read of a :class:`coordinator.constraints.WellSet`."""
+
+    @property
+    def building_ids(self) -> tuple[str, ...]: ...
+    @property
+    def g_opposite_k_per_gj(self) -> np.ndarray: ...
+    @property
+    def g_steps_k_per_gj(self) -> np.ndarray | None: ...
+    def g_sparse(self) -> sps.csr_matrix: ...
+    def row_coefficients(self, wells: np.ndarray, steps: np.ndarray) -> sps.coo_matrix: ...
+
+
+class _Settings(Protocol):
+    """What the rows read of a :class:`coordinator.constraints.CouplingSettings`."""
+
+    @property
+    def interaction_limit_k(self) -> float: ...
+    @property
+    def balance_tolerance_gj(self) -> float: ...
+    @property
+    def balance_scope(self) -> str: ...
+
+
+class CouplingSet(Protocol):
+    """What the rows read of a :class:`coordinator.constraints.CouplingSet` (its structure;
+    named here as a protocol, so that this module needs nothing of the one that uses it)."""
+
+    @property
+    def agents(self) -> tuple[str, ...]: ...
+    @property
+    def index(self) -> dict[str, int]: ...
+    @property
+    def N(self) -> int: ...
+    @property
+    def H(self) -> int: ...
+    @property
+    def R(self) -> int: ...
+    @property
+    def n_wells(self) -> int: ...
+    @property
+    def n_balance_rows(self) -> int: ...
+    @property
+    def wells(self) -> _Wells | None: ...
+    @property
+    def settings(self) -> _Settings: ...
 
 
 def interaction_constraints(
