@@ -57,6 +57,10 @@ from typing import TYPE_CHECKING, Any, Protocol
 from grid.errors import BusError
 
 if TYPE_CHECKING:  # the router process does not need numpy / pydantic
+    from typing import Self
+
+    import zenoh
+
     from grid.protocol.messages import Message
 
 log = logging.getLogger(__name__)
@@ -135,7 +139,7 @@ class BusConfig:
         return cls(connect=tuple(connect), mode="client", config_file=config_file)
 
 
-def zenoh_config(cfg: BusConfig):
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     """Build a :class:`zenoh.Config` from a :class:`BusConfig`."""
     import zenoh
 
@@ -193,9 +197,9 @@ class Bus(Protocol):
 class _BusBase:
     def __init__(self, name: str) -> None:
         self.name = name
-        self.published: collections.Counter = collections.Counter()
+        self.published: collections.Counter[str] = collections.Counter()
         #: samples dropped before parsing because they were larger than ``max_payload`` (key -> count)
-        self.dropped_oversize: collections.Counter = collections.Counter()
+        self.dropped_oversize: collections.Counter[str] = collections.Counter()
         self.max_payload = max_payload_bytes()
         self._lock = threading.Lock()
 
@@ -225,14 +229,19 @@ class _BusBase:
     def _put(self, key: str, payload: bytes) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+def _call_unannotated(method: Callable[[], object]) -> None:
+    """Call a Zenoh method its type stubs leave unannotated (``Query.drop``, ``Session.close``)."""
+    method()
 
 
 class _Declared(Protocol):
@@ -321,7 +330,7 @@ class ZenohBus(_BusBase):
         """Deliver every sample on ``key_expr``; with ``history`` (and the cache on) also what the
         publishers still hold when this subscriber starts or a publisher appears."""
 
-        def _on_sample(sample) -> None:
+        def _on_sample(sample: zenoh.Sample) -> None:
             try:
                 size = len(sample.payload)
                 if size > self.max_payload:  # before parsing, before even copying it
@@ -358,7 +367,7 @@ class ZenohBus(_BusBase):
     def subscribe_liveliness(self, key_expr: str, callback: LivelinessCallback, history: bool = True) -> None:
         put = self._zenoh.SampleKind.PUT
 
-        def _on_sample(sample) -> None:
+        def _on_sample(sample: zenoh.Sample) -> None:
             try:
                 callback(str(sample.key_expr), sample.kind == put)
             except Exception:  # a callback must never kill the transport thread
@@ -375,7 +384,7 @@ class ZenohBus(_BusBase):
 
     # -- queries
     def declare_queryable(self, key: str, handler: QueryHandler) -> None:
-        def _on_query(query) -> None:
+        def _on_query(query: zenoh.Query) -> None:
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 for reply_key, data in handler(str(query.selector.key_expr), payload):
@@ -387,7 +396,7 @@ class ZenohBus(_BusBase):
                 except Exception:  # the querier may be gone; still in the transport thread
                     pass
             finally:
-                query.drop()
+                _call_unannotated(query.drop)
 
         self._entities.append(self.session.declare_queryable(key, _on_query))
 
@@ -448,7 +457,7 @@ class ZenohBus(_BusBase):
         self._entities.clear()
         self._publishers.clear()
         try:
-            self.session.close()
+            _call_unannotated(self.session.close)
         except Exception:  # the last step of close(): reported, never raised
             log.debug("%s: session close raised", self.name, exc_info=True)
 

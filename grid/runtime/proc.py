@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from grid.errors import GridError
@@ -48,7 +49,7 @@ class StopFlag:
             signal.signal(sig, self._handler)
         return self
 
-    def _handler(self, signum, frame) -> None:  # noqa: ARG002
+    def _handler(self, signum: int, frame: FrameType | None) -> None:  # noqa: ARG002
         self.signal = signum
         self._event.set()
 
@@ -80,7 +81,7 @@ def watch_parent(stop: StopFlag, parent_pid: int, poll_s: float = 1.0) -> thread
     return t
 
 
-def write_stats(path: str | os.PathLike | None, stats: dict[str, Any]) -> None:
+def write_stats(path: str | os.PathLike[str] | None, stats: dict[str, Any]) -> None:
     """Write ``stats`` as JSON to ``path`` atomically (no-op without a path)."""
     if not path:
         return
@@ -91,11 +92,12 @@ def write_stats(path: str | os.PathLike | None, stats: dict[str, Any]) -> None:
     os.replace(tmp, p)
 
 
-def read_stats(path: str | os.PathLike) -> dict[str, Any] | None:
+def read_stats(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     try:
-        return json.loads(Path(path).read_text())
+        stats: dict[str, Any] | None = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
+    return stats
 
 
 def add_common_args(parser: argparse.ArgumentParser, *, need_run_id: bool = True) -> None:

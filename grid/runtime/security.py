@@ -24,11 +24,19 @@ import ipaddress
 import json
 import os
 import secrets
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from grid.errors import ConfigError
+
+if TYPE_CHECKING:
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric.ec import EllipticCurvePrivateKey
+
+#: one Zenoh configuration file's content (JSON5 written as JSON)
+ZenohConfig = dict[str, Any]
 
 #: the platform's service roles (each building id is a role of its own too)
 SERVICE_ROLES = ("router", "coordinator", "aquifer", "recorder", "live_view", "launcher")
@@ -48,7 +56,7 @@ def _write_secret(path: Path, data: bytes) -> None:
     os.chmod(path, 0o600)
 
 
-def _names(hosts: Iterable[str]):
+def _names(hosts: Iterable[str]) -> list[x509.GeneralName]:
     from cryptography import x509
 
     out: list[x509.GeneralName] = []
@@ -60,13 +68,13 @@ def _names(hosts: Iterable[str]):
     return out
 
 
-def _key():
+def _key() -> EllipticCurvePrivateKey:
     from cryptography.hazmat.primitives.asymmetric import ec
 
     return ec.generate_private_key(ec.SECP256R1())
 
 
-def _pem_key(key) -> bytes:
+def _pem_key(key: EllipticCurvePrivateKey) -> bytes:
     from cryptography.hazmat.primitives import serialization
 
     return key.private_bytes(
@@ -74,7 +82,16 @@ def _pem_key(key) -> bytes:
     )
 
 
-def _cert(subject_cn: str, key, issuer_cn: str, issuer_key, *, ca: bool, hosts: Iterable[str] = (), days: int = 365):
+def _cert(
+    subject_cn: str,
+    key: EllipticCurvePrivateKey,
+    issuer_cn: str,
+    issuer_key: EllipticCurvePrivateKey,
+    *,
+    ca: bool,
+    hosts: Iterable[str] = (),
+    days: int = 365,
+) -> x509.Certificate:
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -137,7 +154,7 @@ class CertSet:
         return self.folder / CREDENTIALS
 
     def passwords(self) -> dict[str, str]:
-        out = {}
+        out: dict[str, str] = {}
         for line in self.credentials.read_text().splitlines():
             user, _, pwd = line.partition(":")
             if user:
@@ -145,7 +162,7 @@ class CertSet:
         return out
 
 
-def check_cert_folder(folder: str | os.PathLike, roles: Iterable[str]) -> CertSet:
+def check_cert_folder(folder: str | os.PathLike[str], roles: Iterable[str]) -> CertSet:
     """A folder made by ``grid certs`` holding every role's key and certificate, or a ConfigError."""
     certs = CertSet(Path(folder), tuple(dict.fromkeys(("router", *roles))))
     need = [certs.ca_cert, certs.credentials] + [p for r in certs.roles for p in (certs.cert(r), certs.key(r))]
@@ -167,7 +184,7 @@ def check_role(role: str) -> str:
 
 
 def make_certs(
-    folder: str | os.PathLike,
+    folder: str | os.PathLike[str],
     roles: Iterable[str],
     hosts: Iterable[str] = ("127.0.0.1", "localhost"),
     days: int = 365,
@@ -266,7 +283,7 @@ def _keys(root: str, rel: Iterable[str]) -> list[str]:
 
 def acl_policy(
     roles: Iterable[str], run_id: str | None = None, *, mtls: bool = True, per_building_keys: bool = True
-) -> dict:
+) -> ZenohConfig:
     """The router's ``access_control`` section: default deny, one subject and policy per role.
 
     Ingress (client -> router) limits what a role may send or declare; egress
@@ -274,12 +291,14 @@ def acl_policy(
     needs both the user name and the certificate's common name.
     """
     root = f"ates/{run_id or '*'}"
-    rules, subjects, policies = [], [], []
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
     for role in roles:
         if role == "router":
             continue
         p = role_permissions(role, per_building_keys=per_building_keys)
-        ids = []
+        ids: list[str] = []
 
         # called only inside this iteration, so binding role and ids late is correct
         def rule(name: str, flow: str, messages: list[str], keys: list[str]) -> None:
@@ -329,7 +348,7 @@ def acl_policy(
         rule("history-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], heard_adv)
         rule("history-in", "egress", ["reply", "liveliness_token", "declare_queryable"], heard_adv)
         rule("history-replies", "egress", ["reply"], _keys(root, p.subscribe))
-        subj = {"id": f"subject:{role}", "usernames": [role]}
+        subj: dict[str, Any] = {"id": f"subject:{role}", "usernames": [role]}
         if mtls:
             subj["cert_common_names"] = [role]
         subjects.append(subj)
@@ -338,6 +357,13 @@ def acl_policy(
 
 
 # --------------------------------------------------------------------------- zenoh configuration files
+
+
+def _path_writer(path_root: str | None) -> Callable[[Path], str]:
+    """How a configuration names a file: under ``path_root`` (another machine's folder) or absolute here."""
+    if path_root:
+        return lambda p: f"{path_root}/{p.name}"
+    return lambda p: str(p.resolve())
 
 
 def router_config(
@@ -351,10 +377,10 @@ def router_config(
     path_root: str | None = None,
     mtls: bool = True,
     per_building_keys: bool = True,
-) -> dict:
+) -> ZenohConfig:
     """The router's Zenoh configuration (endpoints are given on its command line)."""
-    at = (lambda p: f"{path_root}/{p.name}") if path_root else (lambda p: str(p.resolve()))
-    conf: dict = {"transport": {}}
+    at = _path_writer(path_root)
+    conf: ZenohConfig = {"transport": {}}
     if tls:
         conf["transport"]["link"] = {
             "tls": {
@@ -380,9 +406,9 @@ def client_config(
     path_root: str | None = None,
     password: str | None = None,
     mtls: bool = True,
-) -> dict:
-    at = (lambda p: f"{path_root}/{p.name}") if path_root else (lambda p: str(p.resolve()))
-    conf: dict = {"transport": {}}
+) -> ZenohConfig:
+    at = _path_writer(path_root)
+    conf: ZenohConfig = {"transport": {}}
     if tls:
         tls_conf: dict[str, str | bool] = {"root_ca_certificate": at(certs.ca_cert)}
         if mtls and certs.cert(role).exists():
@@ -399,7 +425,7 @@ def client_config(
 def write_configs(
     certs: CertSet,
     run_id: str | None,
-    out: str | os.PathLike | None = None,
+    out: str | os.PathLike[str] | None = None,
     *,
     tls: bool = True,
     auth: bool = True,
@@ -411,7 +437,7 @@ def write_configs(
     """``router.json5`` and ``<role>.json5`` for every other role into ``out`` (default: the cert folder)."""
     out = Path(out) if out else certs.folder
     out.mkdir(parents=True, exist_ok=True)
-    files = {}
+    files: dict[str, Path] = {}
     rc = router_config(
         certs,
         certs.roles,

@@ -40,6 +40,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from grid.errors import BusError, MessageError
 from grid.ghg import GhgFactors
@@ -95,9 +96,9 @@ class LiveStats:
     received: int = 0
     logged: int = 0
     ignored: int = 0
-    dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
+    dropped_invalid: collections.Counter[str] = field(default_factory=collections.Counter)
 
-    def to_dict(self, run_id: str, rrd: Path) -> dict:
+    def to_dict(self, run_id: str, rrd: Path) -> dict[str, Any]:
         return {
             "process": "live_view",
             "run_id": run_id,
@@ -189,7 +190,7 @@ def run_view(
     return stats
 
 
-def _handle(views, stats: LiveStats, key: str, payload: bytes) -> None:
+def _handle(views: GridViews, stats: LiveStats, key: str, payload: bytes) -> None:
     stats.received += 1
     type_name = m.expected_type(key)
     if type_name is None:
@@ -237,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.parent_pid:
         watch_parent(stop, args.parent_pid)
 
-    inbox: queue.Queue = queue.Queue()
+    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
     try:
         bus = open_bus(connect_endpoints(args), "live_view", args.zenoh_config)
     except BusError as exc:

@@ -17,7 +17,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from grid.errors import ConfigError, GridError, MessageError
 from grid.ghg import GhgFactors
@@ -26,6 +26,9 @@ from grid.viewer.blueprint import new_recording
 from grid.viewer.colours import DEFAULT_FIELD_SCALE_K
 from grid.viewer.layout import RunLayout
 from grid.viewer.views import GridViews
+
+if TYPE_CHECKING:  # pragma: no cover
+    import rerun as rr
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +72,9 @@ def _port_open(host: str, port: int, timeout_s: float) -> bool:
             time.sleep(0.1)
 
 
-def open_recording(rrd: Path | str | None, *, spawn: bool, recording_id: str | None = None, name: str | None = None):
+def open_recording(
+    rrd: Path | str | None, *, spawn: bool, recording_id: str | None = None, name: str | None = None
+) -> tuple[rr.RecordingStream, bool]:
     """``(recording, viewer)``: a stream that saves to ``rrd`` and/or streams to a spawned viewer.
 
     ``viewer`` says whether the spawned viewer is up; when it does not come up
@@ -109,8 +114,8 @@ def replay_to_rerun(
     spawn: bool = False,
     field_scale_k: float | None = None,
     strict: bool = False,
-    ghg=None,
-    layout=None,
+    ghg: GhgFactors | None = None,
+    layout: RunLayout | None = None,
 ) -> ReplayResult:
     """Build a Rerun recording from an MCAP log alone (to ``rrd`` and/or a spawned viewer).
 
