@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from grid.cli.run import describe_losses
-from grid.launch.launcher import EXIT_STATUS, published_counts
+from grid.launch.losses import EXIT_STATUS
+from grid.launch.summary import published_counts
 
 S = "ates/r/aquifer/state"
 F = "ates/r/aquifer/forecast"

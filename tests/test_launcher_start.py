@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from grid.launch import launcher as la
+from grid.launch.processes import Child
 
 
 class FakeBus:
@@ -37,13 +38,13 @@ def start_without_processes(tmp_path: Path, monkeypatch, **opts: Any) -> tuple[l
     events: list[tuple[str, Any]] = []
     launcher = la.Launcher(la.RunOptions(out=tmp_path / "run", progress=None, **opts))
 
-    def spawn(name: str, module: str, args: list[str], kind: str) -> la.Child:
-        ch = la.Child(name, [module, *args], popen=FakePopen(), kind=kind)  # type: ignore[arg-type]
+    def spawn(name: str, module: str, args: list[str], kind: str) -> Child:
+        ch = Child(name, [module, *args], popen=FakePopen(), kind=kind)  # type: ignore[arg-type]
         launcher.children[name] = ch
         events.append(("spawn", (name, args)))
         return ch
 
-    def start_router(name: str = "router") -> la.Child:
+    def start_router(name: str = "router") -> Child:
         launcher.endpoint = "tcp/127.0.0.1:1"
         return spawn(name, "grid.runtime.router", [], "router")
 
@@ -55,7 +56,7 @@ def start_without_processes(tmp_path: Path, monkeypatch, **opts: Any) -> tuple[l
     try:
         launcher.start()
     finally:
-        launcher._rss_stop.set()  # the memory sampler's thread ends at once
+        launcher.rss.stop.set()  # the memory sampler's thread ends at once
         launcher.release_out()
     return launcher, events
 
