@@ -9,7 +9,7 @@ import pytest
 
 from grid.ghg import GhgFactors, ghg_kg, ghg_t
 from grid.protocol import messages as m
-from grid.viewer import blueprint, catalogue, colours, layout
+from grid.viewer import arrow_columns, blueprint, catalogue, colours, layout
 from grid.viewer import views as v
 from tests.mcap_fixtures import building_ids, rrd_content, rrd_entity_paths, rrd_indexes, rrd_verify, synthetic_run
 
@@ -140,7 +140,7 @@ def test_wells_are_points_with_thermal_radius_and_kind_colour(views):
         )
     )
     assert views.buffered("kpi/active_wells") == [(2, 2)]  # maps the queued batch
-    rows = views._rows["aquifer/map/wells"]
+    rows = views.buf.rows["aquifer/map/wells"]
     assert rows.fields["positions"] == [(100, 200), (300, 200)]
     assert rows.fields["radii"] == [48.9, 1.0]  # a zero radius is drawn at 1 m
     assert rows.fields["colors"] == [colours.WARM_RGBA, colours.COLD_RGBA]
@@ -181,7 +181,7 @@ def test_round_residuals_carry_a_run_wide_round_index(views):
 
     for msg in (clock(0), rnd(0, 1), rnd(0, 2), clock(1), rnd(1, 1)):
         views.log(msg)
-    col = views._columns["coordinator/rounds/primal_residual"]
+    col = views.buf.columns["coordinator/rounds/primal_residual"]
     assert col.weeks == [0, 0, 1] and col.rounds == [1, 2, 3]
 
 
@@ -414,10 +414,10 @@ def test_field_placement_is_logged_again_only_when_the_grid_changes():
 
 def _snapshot(views: v.GridViews) -> dict:
     views._emit_ghg(before=None)
-    cols = {p: (c.weeks, c.walls, c.values, c.rounds) for p, c in views._columns.items()}
-    rows = {p: (r.weeks, r.walls, r.lengths, r.fields) for p, r in views._rows.items()}
+    cols = {p: (c.weeks, c.walls, c.values, c.rounds) for p, c in views.buf.columns.items()}
+    rows = {p: (r.weeks, r.walls, r.lengths, r.fields) for p, r in views.buf.rows.items()}
     # the rows the multi-instance series would send (periods, wall times, values by instance; NaN as None)
-    multi = {p: [a.tolist() for a in x.take(None)] for p, x in views._multi.items()}
+    multi = {p: [a.tolist() for a in x.take(None)] for p, x in views.buf.multi.items()}
     multi = {p: (k, t, [[None if math.isnan(c) else c for c in r] for r in d]) for p, (k, t, d) in multi.items()}
     return {"columns": cols, "rows": rows, "multi": multi, "buildings": views.buildings, "wells": views.wells}
 
@@ -442,11 +442,11 @@ def test_fast_columns_equal_rerun_archetype_columns():
 
     values = [0.5, -1.0, 2.25]
     weeks, walls = [3, 4, 5], [1_797_174_002_971_451_602, 1_797_174_002_971_451_700, 1_797_174_002_971_452_000]
-    ours = rr.ComponentColumn(rr.Scalars.descriptor_scalars(), v._ArrowBatch(pa.array(np.array(values))))
+    ours = rr.ComponentColumn(rr.Scalars.descriptor_scalars(), arrow_columns.ArrowBatch(pa.array(np.array(values))))
     (theirs,) = list(rr.Scalars.columns(scalars=np.array(values)))
     assert ours.component_descriptor() == theirs.component_descriptor()
     assert ours.as_arrow_array().equals(theirs.as_arrow_array())
-    week, wall = v._time_columns(weeks, walls)
+    week, wall = arrow_columns.time_columns(weeks, walls)
     ref_week = rr.TimeColumn(catalogue.TIMELINE_WEEK, sequence=weeks)
     ref_wall = rr.TimeColumn(catalogue.TIMELINE_WALL, timestamp=np.array(walls, dtype="datetime64[ns]"))
     assert (week.timeline_name(), wall.timeline_name()) == (ref_week.timeline_name(), ref_wall.timeline_name())
@@ -455,12 +455,12 @@ def test_fast_columns_equal_rerun_archetype_columns():
 
 
 def test_packed_rows_keep_values_and_colour_bytes():
-    xy = v._packed("positions", [(1.0, 2.0), (3.5, -4.0)])
+    xy = arrow_columns.packed("positions", [(1.0, 2.0), (3.5, -4.0)])
     assert xy.dtype == np.float32 and xy.tolist() == [[1.0, 2.0], [3.5, -4.0]]
-    rgba = v._packed("colors", [colours.WARM_RGBA, colours.COLD_RGBA])
+    rgba = arrow_columns.packed("colors", [colours.WARM_RGBA, colours.COLD_RGBA])
     assert rgba.dtype == np.uint8 and rgba.tolist() == [list(colours.WARM_RGBA), list(colours.COLD_RGBA)]
-    assert v._packed("labels", ["a", "b"]) == ["a", "b"]
-    assert v._packed("colors", [(1, 2, 3), (1, 2, 3, 4)]) == [(1, 2, 3), (1, 2, 3, 4)]
+    assert arrow_columns.packed("labels", ["a", "b"]) == ["a", "b"]
+    assert arrow_columns.packed("colors", [(1, 2, 3), (1, 2, 3, 4)]) == [(1, 2, 3), (1, 2, 3, 4)]
 
 
 # --------------------------------------------------------------------------- wells built during the run, permits
@@ -538,10 +538,10 @@ def test_a_well_built_mid_run_is_on_the_map_from_then_on_and_only_once(tmp_path)
 
 def test_a_well_listed_twice_is_drawn_and_counted_once(views, caplog):
     w = _well("b01-warm", "b01", "warm", 100.0, 100.0, thermal_radius_m=30.0)
-    with caplog.at_level("WARNING", logger="grid.viewer.views"):
+    with caplog.at_level("WARNING", logger="grid.viewer.aquifer_panel"):
         views.log(_state(0, [w, w, _well("b01-cold", "b01", "cold", 300.0, 100.0)]))
         assert views.buffered("kpi/active_wells") == [(0, 2)]
-    assert views._rows["aquifer/map/wells"].fields["positions"] == [(100.0, 100.0), (300.0, 100.0)]
+    assert views.buf.rows["aquifer/map/wells"].fields["positions"] == [(100.0, 100.0), (300.0, 100.0)]
     assert views.buffered_series("wells/well_temp_c", "b01-warm") == [(0, 12.0)]
     assert "b01-warm" in caplog.text
 
@@ -575,7 +575,7 @@ def test_spacing_rings_use_the_policy_and_the_granted_design_radius():
         )
     )  # no reply seen: the scenario's design R_th
     views._drain()
-    opp, same = views._rows["aquifer/map/spacing_opposite"], views._rows["aquifer/map/spacing_same"]
+    opp, same = views.buf.rows["aquifer/map/spacing_opposite"], views.buf.rows["aquifer/map/spacing_same"]
     assert opp.weeks == [1] and opp.fields["centers"] == [(100.0, 100.0), (300.0, 100.0), (900.0, 900.0)]
     assert opp.fields["half_sizes"] == [(120.0, 120.0), (120.0, 120.0), (pytest.approx(152.7), pytest.approx(152.7))]
     # around a warm well the ring of the cold-well rule (cold colour), around a cold well the warm colour
