@@ -43,64 +43,52 @@ EXTRACT_TEMP_VIEW = "Drawn T [°C]"
 RADIUS_VIEW = "R_th [m]"
 
 
-def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[str] = ()) -> rrb.Blueprint:
-    """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
+class _Selection:
+    """The buildings the per-building views show, and the views of one per-building or per-well entity."""
 
-    Everything is visible at once on a 1920x1080 window (no tabs): the map and
-    the grid KPIs on the left; to the right, the per-building series (4x3:
-    energies, then well temperatures, extraction temperatures and thermal
-    radii in views of their own) next to the coordinator's plots, and below
-    them the state timelines (mode, solver status, coordination) and the
-    Events log.
+    def __init__(self, buildings: Iterable[str], well_buildings: Iterable[str]) -> None:
+        import rerun.blueprint as rrb
 
-    A per-building series is one entity per quantity, ``buildings/<quantity>``,
-    with every building as an instance in the order of ``buildings``; a
-    per-well one is ``wells/<quantity>``, with every well as an instance,
-    ``well_buildings`` naming each well's building in instance order. Each
-    view shows one such entity; with more buildings than
-    :data:`MAX_BUILDINGS_SHOWN`, an override of ``SeriesLines.visible_series``
-    shows the selected buildings' lines (wells) only, and the title says so.
-    The state timelines stay one entity per building, listed by id.
-    :class:`GridViews` re-sends the blueprint when a building or a well appears.
-    A building has the same colour in every building plot, so only one of them
-    ("Solve time", whose upper part is empty) shows the legend, and only
-    when it shows every building (the legend lists the hidden series too).
-    """
-    import rerun as rr
-    import rerun.blueprint as rrb
+        every = list(buildings)
+        self.bids = shown_buildings(every)
+        self.selected = len(self.bids) < len(every)
+        #: "(12 of 100)" in the titles when the views show a selection
+        self.of = f" ({len(self.bids)} of {len(every)})" if self.selected else ""
+        self.no_legend = rrb.PlotLegend(visible=False)
+        shown = set(self.bids)
+        self.building_visible = [b in shown for b in every]
+        self.well_visible = [b in shown for b in well_buildings]
 
-    every = list(buildings)
-    bids = shown_buildings(every)
-    selected = len(bids) < len(every)
-    # "12 of 100" in the titles when the views show a selection
-    of = f" ({len(bids)} of {len(every)})" if selected else ""
-    no_legend = rrb.PlotLegend(visible=False)
-    shown = set(bids)
-    building_visible = [b in shown for b in every]
-    well_visible = [b in shown for b in well_buildings]
+    def per_building(self, quantity: str) -> list[str]:
+        return [f"+ /buildings/{b}/{quantity}" for b in self.bids] or ["+ /buildings/**"]
 
-    def per_building(quantity: str) -> list[str]:
-        return [f"+ /buildings/{b}/{quantity}" for b in bids] or ["+ /buildings/**"]
+    def one_entity(self, path: str, visible: list[bool], name: str, legend: bool) -> rrb.TimeSeriesView:
+        import rerun as rr
+        import rerun.blueprint as rrb
 
-    def one_entity(path: str, visible: list[bool], name: str, legend: bool) -> rrb.TimeSeriesView:
         overrides: dict[Any, Any] | None = None
-        if selected and visible:
+        if self.selected and visible:
             overrides = {path: rr.SeriesLines.from_fields(visible_series=visible).visualizer()}
         return rrb.TimeSeriesView(
-            name=name + of,
+            name=name + self.of,
             origin=path,
             contents=[f"+ {path}"],
             overrides=overrides,
-            plot_legend=rrb.PlotLegend(corner="RightTop") if legend and not selected else no_legend,
+            plot_legend=rrb.PlotLegend(corner="RightTop") if legend and not self.selected else self.no_legend,
         )
 
-    def series(name: str, quantity: str, legend: bool = False) -> rrb.TimeSeriesView:
-        return one_entity(f"/buildings/{quantity}", building_visible, name, legend)
+    def series(self, name: str, quantity: str, legend: bool = False) -> rrb.TimeSeriesView:
+        return self.one_entity(f"/buildings/{quantity}", self.building_visible, name, legend)
 
-    def wells(name: str, quantity: str) -> rrb.TimeSeriesView:
-        return one_entity(f"/wells/{quantity}", well_visible, name, False)
+    def wells(self, name: str, quantity: str) -> rrb.TimeSeriesView:
+        return self.one_entity(f"/wells/{quantity}", self.well_visible, name, False)
 
-    aquifer = rrb.Vertical(
+
+def _aquifer_column(no_legend: rrb.PlotLegend) -> rrb.Vertical:
+    """The map and the grid KPIs (left)."""
+    import rerun.blueprint as rrb
+
+    return rrb.Vertical(
         # origin = parent of /aquifer/map, so a transform on /aquifer/map (y-flip) applies
         rrb.Spatial2DView(
             name="Aquifer ΔT [K], wells, spacing rings (x, y in m)", origin="/aquifer", contents=["+ /aquifer/map/**"]
@@ -119,7 +107,14 @@ def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[st
         row_shares=[3, 1, 1, 1],
         name="Aquifer and grid",
     )
-    buildings_grid = rrb.Grid(
+
+
+def _buildings_grid(sel: _Selection) -> rrb.Grid:
+    """The per-building and per-well series, 4 across."""
+    import rerun.blueprint as rrb
+
+    series, wells = sel.series, sel.wells
+    return rrb.Grid(
         series("Demand [GJ] (+ heat, − cold)", "demand_gj"),
         series("Forecast demand [GJ]", "forecast_gj"),
         series("ATES heat [GJ]", "delivered_heat_gj"),
@@ -133,13 +128,21 @@ def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[st
         wells(EXTRACT_TEMP_VIEW, "extract_temp_c"),
         wells(RADIUS_VIEW, "thermal_radius_m"),
         series("Solve [ms]", "solve_ms", legend=True),
-        rrb.TimeSeriesView(name="Outdoor temperature [°C]", contents=["+ /kpi/outdoor_temp_c"], plot_legend=no_legend),
+        rrb.TimeSeriesView(
+            name="Outdoor temperature [°C]", contents=["+ /kpi/outdoor_temp_c"], plot_legend=sel.no_legend
+        ),
         series("Peak heating hour [GJ/h]", "heat_peak_gj_per_h"),
         series("Peak cooling hour [GJ/h]", "cool_peak_gj_per_h"),
         grid_columns=4,
         name="Buildings",
     )
-    coordinator = rrb.Vertical(
+
+
+def _coordinator_column() -> rrb.Vertical:
+    """Rounds, residuals, the coupling constraints' figures and the tightest constraints."""
+    import rerun.blueprint as rrb
+
+    return rrb.Vertical(
         rrb.Horizontal(
             rrb.TimeSeriesView(
                 name="Rounds per period", contents=["+ /coordinator/rounds_used", "+ /coordinator/missing_agents"]
@@ -173,9 +176,17 @@ def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[st
         ),
         name="Coordinator",
     )
-    states = rrb.Horizontal(
-        rrb.StateTimelineView(name="Mode" + of, origin="/buildings", contents=per_building("mode")),
-        rrb.StateTimelineView(name="Solver status" + of, origin="/buildings", contents=per_building("solver_status")),
+
+
+def _states_row(sel: _Selection) -> rrb.Horizontal:
+    """The state timelines (mode, solver status, coordination) and the Events log."""
+    import rerun.blueprint as rrb
+
+    return rrb.Horizontal(
+        rrb.StateTimelineView(name="Mode" + sel.of, origin="/buildings", contents=sel.per_building("mode")),
+        rrb.StateTimelineView(
+            name="Solver status" + sel.of, origin="/buildings", contents=sel.per_building("solver_status")
+        ),
         rrb.Vertical(
             rrb.StateTimelineView(name="Coordination", contents=["+ /coordinator/status"]),
             rrb.TextLogView(
@@ -194,11 +205,41 @@ def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[st
         column_shares=[3, 1.7, 5.3],
         name="States and events",
     )
+
+
+def default_blueprint(buildings: Iterable[str] = (), well_buildings: Iterable[str] = ()) -> rrb.Blueprint:
+    """The layout a new user sees: aquifer map and KPIs, buildings, coordinator.
+
+    Everything is visible at once on a 1920x1080 window (no tabs): the map and
+    the grid KPIs on the left; to the right, the per-building series (4x3:
+    energies, then well temperatures, extraction temperatures and thermal
+    radii in views of their own) next to the coordinator's plots, and below
+    them the state timelines (mode, solver status, coordination) and the
+    Events log.
+
+    A per-building series is one entity per quantity, ``buildings/<quantity>``,
+    with every building as an instance in the order of ``buildings``; a
+    per-well one is ``wells/<quantity>``, with every well as an instance,
+    ``well_buildings`` naming each well's building in instance order. Each
+    view shows one such entity; with more buildings than
+    :data:`MAX_BUILDINGS_SHOWN`, an override of ``SeriesLines.visible_series``
+    shows the selected buildings' lines (wells) only, and the title says so.
+    The state timelines stay one entity per building, listed by id.
+    :class:`GridViews` re-sends the blueprint when a building or a well appears.
+    A building has the same colour in every building plot, so only one of them
+    ("Solve time", whose upper part is empty) shows the legend, and only
+    when it shows every building (the legend lists the hidden series too).
+    """
+    import rerun.blueprint as rrb
+
+    sel = _Selection(buildings, well_buildings)
     return rrb.Blueprint(
         rrb.Horizontal(
-            aquifer,
+            _aquifer_column(sel.no_legend),
             rrb.Vertical(
-                rrb.Horizontal(buildings_grid, coordinator, column_shares=[3.6, 2]), states, row_shares=[1.2, 1]
+                rrb.Horizontal(_buildings_grid(sel), _coordinator_column(), column_shares=[3.6, 2]),
+                _states_row(sel),
+                row_shares=[1.2, 1],
             ),
             column_shares=[1, 3.4],
         ),
