@@ -134,8 +134,8 @@ def test_no_hand_built_key_expressions_outside_the_builder():
     hits = []
     for pkg in ("grid", "agents", "coordinator", "aquifer"):
         for path in (root / pkg).rglob("*.py"):
-            if path.name == "messages.py" or path.name == "security.py":  # the builder; the ACL's rule patterns
-                continue
+            if path.relative_to(root).as_posix() in ("grid/protocol/keys.py", "grid/runtime/security.py"):
+                continue  # the builder; the ACL's rule patterns
             hits += [
                 f"{path.relative_to(root)}:{i}"
                 for i, line in enumerate(path.read_text().splitlines(), 1)
