@@ -68,7 +68,7 @@ _LIVE_LOCK = threading.Lock()
 _LIVE: list[Mf6Aquifer] = []  # the one instance whose simulation is initialised in libmf6
 
 
-def _load_api():
+def _load_api() -> Any:
     try:
         from modflowapi import ModflowApi
     except ImportError as exc:  # pragma: no cover - a dependency of the project
@@ -218,7 +218,7 @@ class Mf6Aquifer(SteppingAquifer):
         """Pointers into libmf6 memory (after the first prepare_time_step: the period's lists are read then)."""
         api = self._api
 
-        def ptr(name, comp, sub=""):
+        def ptr(name: str, comp: str, sub: str = "") -> Any:
             return api.get_value_ptr(api.get_var_address(name, comp, sub) if sub else api.get_var_address(name, comp))
 
         self._x_gwe = ptr("X", "GWE")
@@ -269,7 +269,7 @@ class Mf6Aquifer(SteppingAquifer):
     def __enter__(self) -> Mf6Aquifer:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def __del__(self) -> None:  # pragma: no cover - best effort

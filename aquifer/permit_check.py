@@ -6,7 +6,7 @@ if every doublet — the permitted ones and the candidate — runs its design
 schedule (Rostampour et al., Applied Energy 242, 2019: manage the interaction
 instead of fixing a distance). The answer is, at every well near the
 candidate, the largest disturbance from other buildings' wells of the
-opposite kind (what ``aquifer.service.field_disturbance_k`` measures) over
+opposite kind (what ``aquifer.scenario_model.field_disturbance_k`` measures) over
 those years, and how much of it the candidate adds.
 
 Design schedule (:func:`design_schedule`): the storage year starts with the

@@ -19,7 +19,7 @@ root of the buildings as in ``benchmarks/scale.py``: 1000 m, 1680 m, 3000 m of
 20 m cells), one doublet per building in its plot (warm and cold 3 R_th
 apart), every well pumping a seasonal sine (peak 36 m³/h, about the design
 volume per season), with the source-attributed field of the service
-(:func:`aquifer.service.make_model`: one group per building and kind) carried
+(:func:`aquifer.scenario_model.make_model`: one group per building and kind) carried
 on the whole grid (*full*, the path of a scenario without a thermal reach) and
 on the windows within 6 R_th (*windowed*, ``city-100``'s
 ``interaction_reach_factor``). Each size and path runs in a process of its
@@ -115,7 +115,7 @@ def city_model(n: int, windowed: bool):
     from scale import city_toml  # benchmarks/scale.py: the city at n buildings
 
     from aquifer.model import Well
-    from aquifer.service import make_model, source_group
+    from aquifer.scenario_model import make_model, source_group
     from grid.protocol.scenario import load_scenario
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -171,7 +171,8 @@ class _PssSampler(threading.Thread):
 
 def one_city(n: int, path: str, weeks: int, warmup: int) -> dict:
     """Time the city's model at n buildings on one path, in this process (see the module doc)."""
-    from aquifer.service import _Pickler, field_disturbance_k
+    from aquifer.checkpoint import ModelPickler
+    from aquifer.scenario_model import field_disturbance_k
 
     sampler = _PssSampler()
     sampler.start()
@@ -193,7 +194,7 @@ def one_city(n: int, path: str, weeks: int, warmup: int) -> dict:
         field_disturbance_k(model)
         t2 = time.perf_counter()
         buf = io.BytesIO()
-        _Pickler(buf, protocol=-1).dump(model)
+        ModelPickler(buf, protocol=-1).dump(model)
         t3 = time.perf_counter()
         worst = max(worst, res.energy_balance_error)
         if week >= warmup:

@@ -26,7 +26,7 @@ import numpy as np
 from aquifer.embedded import EmbeddedAquifer
 from aquifer.model import Well, box_aquifer
 from aquifer.permit_check import DesignWell, FieldSnapshot, design_schedule, predict_disturbance
-from aquifer.service import field_disturbance_k, make_model
+from aquifer.scenario_model import field_disturbance_k, make_model
 from grid.protocol.scenario import load_scenario
 
 V = 100_000.0

@@ -19,9 +19,9 @@ import pickle
 import numpy as np
 import pytest
 
+from aquifer.checkpoint import ModelPickler
 from aquifer.embedded import EmbeddedAquifer
 from aquifer.model import Well, box_aquifer
-from aquifer.service import _Pickler
 from grid import physics
 
 PERIODS = 30
@@ -164,7 +164,7 @@ def test_windowed_attribution_with_wells_added_and_a_checkpoint():
     assert _largest_gap(_parts(full), _parts(win)) < WINDOW_TOLERANCE_K
     assert "b0:warm" in win.attributed_delta_t_k("b0-warm2")
     buf = io.BytesIO()
-    _Pickler(buf).dump(win)  # the service's checkpoint pickler
+    ModelPickler(buf).dump(win)  # the service's checkpoint pickler
     copy = pickle.loads(buf.getvalue())
     for aq in (win, copy):
         aq.step(*_flows(present, 20))
@@ -174,7 +174,7 @@ def test_windowed_attribution_with_wells_added_and_a_checkpoint():
 def test_service_model_uses_windows_only_with_a_reach():
     """The service's model carries windows when aquifer.interaction_reach_factor > 0
     (city-100) and the full attribution otherwise (smoke, whose figures are the baseline)."""
-    from aquifer.service import make_model
+    from aquifer.scenario_model import make_model
     from grid.protocol.scenario import load_scenario
 
     smoke = make_model(load_scenario("smoke"))
@@ -188,7 +188,7 @@ def test_service_model_uses_windows_only_with_a_reach():
 def test_service_disturbance_from_windows_equals_the_full_one(full, windowed):
     """What the service publishes from the parts (each well's disturbance from other
     buildings' opposite wells) is the same on windows, within the tolerance."""
-    from aquifer.service import field_disturbance_k
+    from aquifer.scenario_model import field_disturbance_k
 
     d_full, d_win = field_disturbance_k(full[0]), field_disturbance_k(windowed[0])
     assert d_full is not None and d_win is not None and d_full.keys() == d_win.keys()

@@ -9,7 +9,9 @@ from agents.ates_model import PHYSICAL
 from agents.plant import Doublet, plant_step
 from aquifer.embedded import EmbeddedAquifer
 from aquifer.model import Well, box_aquifer
-from aquifer.service import AquiferService, source_group
+from aquifer.scenario_model import source_group
+from aquifer.service import AquiferService
+from aquifer.service_inputs import add_doublet
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario
 from grid.runtime.bus import InProcessHub
@@ -72,8 +74,8 @@ def test_wells_added_through_permits_keep_the_balance_and_the_attribution():
     flows = lambda q: {"b01-warm": q, "b01-cold": -q}  # noqa: E731
     for k in range(6):
         if k == 1:
-            svc.add_doublet(rep)
-            svc.add_doublet(rep)  # a repeated reply adds nothing
+            add_doublet(svc.state, rep)
+            add_doublet(svc.state, rep)  # a repeated reply adds nothing
         f = flows(50.0) if k >= 2 else {}
         res = svc.model.step(f, {"b01-warm": 16.0} if f else {}, period_h=168.0)
         assert res.energy_balance_error < 1e-8
@@ -81,7 +83,7 @@ def test_wells_added_through_permits_keep_the_balance_and_the_attribution():
     parts = svc.model.attributed_delta_t_k("b01-warm")
     assert parts[source_group("b01", "warm")] > 1.0
     assert sum(parts.values()) == pytest.approx(svc.model.well_temperatures_c()["b01-warm"] - 12.0, abs=1e-6)
-    assert svc.active_from["b01-warm"] == 2 and svc.wells_of["b01"] == {"b01-warm", "b01-cold"}
+    assert svc.state.active_from["b01-warm"] == 2 and svc.state.wells_of["b01"] == {"b01-warm", "b01-cold"}
     # an Applied that pumps the wells before they are built is dropped
     early = m.Applied(
         sender="b01",
@@ -104,4 +106,4 @@ def test_wells_added_through_permits_keep_the_balance_and_the_attribution():
     )
     key = m.Keys("t").applied("b01")
     svc.handle(("msg", key, early.to_bytes(), 0.0))
-    assert svc.dropped_invalid[key] == 1 and not svc.applied
+    assert svc.state.dropped_invalid[key] == 1 and not svc.state.applied

@@ -66,9 +66,9 @@ def test_the_field_after_a_restart_from_the_checkpoint_equals_the_field_without_
         if k == 4:  # the process dies after period 3; a new one resumes from the checkpoint
             assert ckpt.exists()
             interrupted = AquiferService(hub.session("c"), sc, "t", checkpoint=ckpt)
-            assert interrupted.restored_from_period == 3 and interrupted.stepped == 3
+            assert interrupted.restored_from_period == 3 and interrupted.state.stepped == 3
         for svc in (straight, interrupted):
-            svc.applied[k] = {b: _applied(sc, k, b, u) for b, u in flows[k].items()}
+            svc.state.applied[k] = {b: _applied(sc, k, b, u) for b, u in flows[k].items()}
         a, b = straight.step(k), interrupted.step(k)
         assert [w.temp_c for w in a.wells] == [w.temp_c for w in b.wells]
     field_a, field_b = straight.model.delta_t_field_k(), interrupted.model.delta_t_field_k()
@@ -85,7 +85,7 @@ def test_a_resumed_aquifer_sends_the_checkpointed_period_again_byte_for_byte_and
     ckpt = tmp_path / "aquifer.ckpt"
     first = AquiferService(hub.session("a"), sc, "t", checkpoint=ckpt)
     for k in range(2):
-        first.applied[k] = {b: _applied(sc, k, b, 10.0 * (k + 1)) for b in sc.building_ids}
+        first.state.applied[k] = {b: _applied(sc, k, b, 10.0 * (k + 1)) for b in sc.building_ids}
         hub.trace.clear()
         first.step(k)
     sent = list(hub.trace)  # period 1's messages (and the forecast for period 2)
@@ -102,7 +102,7 @@ def test_a_resumed_aquifer_sends_the_checkpointed_period_again_byte_for_byte_and
     second.run(stop)
     assert hub.trace == sent  # the same bytes on the same keys, in the same order
     assert dict(second.bus.published) == counts
-    assert second.stepped == 1 and second.stats()["published"] == counts
+    assert second.state.stepped == 1 and second.stats()["published"] == counts
 
 
 def test_a_checkpoint_of_another_run_is_refused(tmp_path):
@@ -110,7 +110,7 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path):
     hub = InProcessHub()
     ckpt = tmp_path / "aquifer.ckpt"
     svc = AquiferService(hub.session("a"), sc, "t", checkpoint=ckpt)
-    svc.applied[0] = {}
+    svc.state.applied[0] = {}
     svc.step(0)
     with pytest.raises(ConfigError, match="--checkpoint"):
         AquiferService(hub.session("b"), sc, "other-run", checkpoint=ckpt)

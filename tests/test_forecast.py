@@ -17,7 +17,7 @@ import pytest
 from aquifer.embedded import EmbeddedAquifer
 from aquifer.forecast import Forecaster, forecast_field, opposite_parts
 from aquifer.model import Well, box_aquifer
-from aquifer.service import field_disturbance_k, source_group
+from aquifer.scenario_model import field_disturbance_k, source_group
 from coordinator.algorithm import Interaction
 from coordinator.constraints import CouplingSet, CouplingSettings, WellSet
 from coordinator.forecast import PredictionScores, baseline_energy, coupling_from_forecast, prediction_errors

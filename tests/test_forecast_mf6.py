@@ -53,7 +53,7 @@ def test_the_shadow_carries_another_models_field_split_by_source_also_with_a_wel
     10 % of the one the field's own model attributes (-1.606 K)."""
     from aquifer.embedded import EmbeddedAquifer
     from aquifer.model import Well, box_aquifer
-    from aquifer.service import source_group
+    from aquifer.scenario_model import source_group
     from aquifer.shadow import ShadowAttribution
 
     first = (Well("a-warm", "a", 210.0, 300.0, kind="warm"), Well("a-cold", "a", 90.0, 300.0, kind="cold"))
@@ -168,7 +168,8 @@ def test_the_mf6_backends_forecast_against_the_field_mf6_then_shows():
     from aquifer.embedded import EmbeddedAquifer
     from aquifer.forecast import forecast_field
     from aquifer.mf6_live import Mf6Aquifer
-    from aquifer.service import AquiferService, field_disturbance_k, scenario_spec, source_group
+    from aquifer.scenario_model import field_disturbance_k, scenario_spec, source_group
+    from aquifer.service import AquiferService
     from coordinator.forecast import prediction_errors
     from grid.protocol import messages as m
     from grid.runtime.bus import InProcessHub
@@ -191,7 +192,7 @@ def test_the_mf6_backends_forecast_against_the_field_mf6_then_shows():
     split_gap = 0.0
     for k in range(PERIODS):
         plans = {b: [_u(b, k + h) for h in range(H + 1)] for b in SITES}
-        svc.decisions[k] = (
+        svc.state.decisions[k] = (
             m.Decision(
                 sender="coordinator",
                 run_id="t",
@@ -204,7 +205,7 @@ def test_the_mf6_backends_forecast_against_the_field_mf6_then_shows():
             0.0,
         )
         applied = {b: _applied(b, k, sc) for b in SITES}
-        svc.applied[k] = dict(applied)
+        svc.state.applied[k] = dict(applied)
         if k in (8, 20):
             # the state after period k - 1 carried H periods forward with the model's own numerics
             fc = forecast_field(
@@ -227,7 +228,7 @@ def test_the_mf6_backends_forecast_against_the_field_mf6_then_shows():
         parts = {w.well_id: model.attributed_delta_t_k(w.well_id) for w in model.wells}
         assert max(abs(sum(p.values()) - totals[k][w]) for w, p in parts.items()) < 1e-9  # the split is MF6's field
 
-    forecasts = [m.decode(p, m.Forecast) for key, p in hub.trace if key == svc.keys.aquifer_forecast]
+    forecasts = [m.decode(p, m.Forecast) for key, p in hub.trace if key == svc.state.keys.aquifer_forecast]
     assert len(forecasts) == PERIODS - 1  # one before every period but the first
     for fc_msg in forecasts:
         assert isinstance(fc_msg, m.Forecast)

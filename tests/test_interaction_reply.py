@@ -181,7 +181,8 @@ def test_from_matrix_refuses_a_matrix_of_another_shape_or_non_finite():
 
 
 def test_the_aquifer_service_sends_the_sparse_form_of_its_g(tmp_path):
-    from aquifer.service import AquiferService, _Pickler
+    from aquifer.checkpoint import ModelPickler
+    from aquifer.service import AquiferService
     from grid.protocol.scenario import load_scenario
     from grid.runtime.bus import InProcessHub
 
@@ -203,9 +204,9 @@ def test_the_aquifer_service_sends_the_sparse_form_of_its_g(tmp_path):
     old = m.InteractionReply.model_construct(**{**d, "schema_version": 1, "g_k_per_gj": g.tolist()})
     for name in ("rows", "cols"):  # not fields of version 1
         old.__dict__.pop(name)
-    state["_interaction"] = old
+    state["interaction"] = old
     buf = io.BytesIO()
-    _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump((head, model, state))
+    ModelPickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump((head, model, state))
     (tmp_path / "aquifer.ckpt").write_bytes(buf.getvalue())
     resumed = AquiferService(InProcessHub().session("aquifer"), sc, "t", checkpoint=tmp_path / "aquifer.ckpt")
     again = resumed.interaction()

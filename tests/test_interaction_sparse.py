@@ -118,7 +118,7 @@ def test_a_window_covering_the_aquifer_is_the_dense_computation() -> None:
 
 
 def test_city_100_aquifer_is_sized_to_the_city_and_sparse() -> None:
-    from aquifer.service import scenario_spec
+    from aquifer.scenario_model import scenario_spec
     from grid.protocol.scenario import load_scenario
 
     sc = load_scenario("city-100")

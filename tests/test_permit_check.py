@@ -331,7 +331,7 @@ def test_the_aquifer_service_check_decides_hand_placed_sites():
     assert max(pa.harmed_max_k.values()) > limit
     granted = pa.decide(request("b01", 1, warm=(200.0, 850.0), cold=(200.0, 650.0)), ENV)
     assert granted.granted, granted.reason
-    assert svc.permit_checks == 2 and svc.stats()["permit_check_ms_median"] > 0
+    assert svc.state.permit_checks == 2 and svc.stats()["permit_check_ms_median"] > 0
 
 
 def test_the_coordinator_asks_the_aquifer_over_the_bus_and_bad_queries_are_dropped():
@@ -343,13 +343,13 @@ def test_the_coordinator_asks_the_aquifer_over_the_bus_and_bad_queries_are_dropp
     coord.st.services.add("aquifer")
     rep = coord.permits.decide(request("b01", 0), ENV)
     assert rep.granted, rep.reason  # an empty aquifer: the first ranked site passes
-    assert svc.permit_checks == 1 and coord.permits.checks_sent == 1
+    assert svc.state.permit_checks == 1 and coord.permits.checks_sent == 1
     key = m.Keys("t").aquifer_permit_check
     bus = hub.session("x")
     assert bus.query(key, payload=b"{not json") == []
     forged = coord.permits.check_request(request("b02", 0), {**ENV, "sender": "b02"}, 3, (500.0, 500.0), (700.0, 500.0))
     assert bus.query(key, payload=forged.to_bytes()) == []  # a building may not ask: sender checked
-    assert svc.dropped_invalid[key] == 2 and svc.permit_checks == 1
+    assert svc.state.dropped_invalid[key] == 2 and svc.state.permit_checks == 1
     coord.st.services.discard("aquifer")  # gone: denied at once, not after the deadline
     gone = coord.permits.decide(request("b02", 0), ENV)
     assert not gone.granted and coord.permits.denied_by_reason["unchecked"] == 1

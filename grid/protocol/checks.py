@@ -58,7 +58,7 @@ class MessageChecks:
         self.periods = int(scenario.periods)
         self.u_max = PRESET_U_MAX_M3_PER_H.get(scenario.mpc.preset, max(PRESET_U_MAX_M3_PER_H.values()))
         self.max_doublets = int(scenario.adoption.max_doublets) if scenario.adoption.enabled else 1
-        self.dropped: collections.Counter = collections.Counter()
+        self.dropped: collections.Counter[str] = collections.Counter()
 
     # ------------------------------------------------------------------ public
     def reason(self, key: str, msg: m.Message, doublets: int | None = None) -> str | None:
@@ -96,13 +96,13 @@ class MessageChecks:
         return self.u_max * n * (1 + 1e-4) + 1e-3
 
     # ------------------------------------------------------------------ the checks
-    def _run(self, key: str, msg: m.Message, doublets) -> str | None:
+    def _run(self, key: str, msg: m.Message, doublets: int | None) -> str | None:
         parts = key.split("/")
         if msg.run_id != self.run_id or len(parts) < 3 or parts[1] != self.run_id:
             return f"run_id: {msg.run_id!r} on {key!r} is not run {self.run_id!r}"
         return None
 
-    def _sender(self, key: str, msg: m.Message, doublets) -> str | None:
+    def _sender(self, key: str, msg: m.Message, doublets: int | None) -> str | None:
         rest = key.split("/")[2:]
         want: str | None = None
         if rest[0] in ("coord", "aquifer") and len(rest) == 3 and rest[1] in ("round", "decision", "wells"):
@@ -131,7 +131,7 @@ class MessageChecks:
             return f"sender: {msg.sender!r} on a key of {want!r}"
         return None
 
-    def _period(self, key: str, msg: m.Message, doublets) -> str | None:
+    def _period(self, key: str, msg: m.Message, doublets: int | None) -> str | None:
         k = msg.period
         if isinstance(
             msg,
@@ -159,7 +159,7 @@ class MessageChecks:
             return f"period: {msg.periods_completed} periods completed of {self.periods}"
         return None
 
-    def _content(self, key: str, msg: m.Message, doublets) -> str | None:
+    def _content(self, key: str, msg: m.Message, doublets: int | None) -> str | None:
         n = self.horizon
         if isinstance(msg, m.Clock):
             if msg.horizon != n or msg.periods_total != self.periods or not _close(msg.period_h, self.sc.period_h):

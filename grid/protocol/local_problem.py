@@ -27,10 +27,12 @@ each binary column after the plan field and step it is, e.g. ``"s_h[0]"``
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from grid.errors import MessageError
@@ -176,21 +178,21 @@ class ProblemArrays:
 
 
 def from_conic_data(
-    a,
-    b,
-    c,
+    a: Any,
+    b: ArrayLike,
+    c: ArrayLike,
     offset: float,
     n_eq: int,
     n_leq: int,
-    soc_dims,
-    lb,
-    ub,
-    bool_cols,
-    bool_values,
-    flow_cols,
+    soc_dims: Iterable[int],
+    lb: ArrayLike | None,
+    ub: ArrayLike | None,
+    bool_cols: Iterable[int],
+    bool_values: Iterable[float],
+    flow_cols: Iterable[int],
     energy_per_flow_gj: float,
     objective_scale: float = 1.0,
-    bool_labels=(),
+    bool_labels: Iterable[str] = (),
 ) -> LocalProblem:
     """Build the message part from conic solver data (dense bounds with +-inf allowed)."""
     import scipy.sparse as sp
@@ -203,7 +205,7 @@ def from_conic_data(
     ub = np.full(n, np.inf) if ub is None else np.asarray(ub, dtype=float)
     lo = np.flatnonzero(np.isfinite(lb))
     hi = np.flatnonzero(np.isfinite(ub))
-    bool_cols = [int(j) for j in bool_cols]
+    bool_ids = [int(j) for j in bool_cols]
     return LocalProblem(
         n_cols=n,
         a_indptr=a.indptr.tolist(),
@@ -220,7 +222,7 @@ def from_conic_data(
         lb_vals=lb[lo].tolist(),
         ub_cols=hi.tolist(),
         ub_vals=ub[hi].tolist(),
-        bool_cols=bool_cols,
+        bool_cols=bool_ids,
         bool_values=[int(round(float(v))) for v in bool_values],
         bool_labels=list(bool_labels),
         flow_cols=[int(j) for j in flow_cols],
