@@ -230,12 +230,7 @@ class WindowedAttribution:
         self.blk = blk
         self._keys = blk * n + self.gidx  # ascending: groups in order, cells sorted within a group
         nw = gidx.size
-
-        def local(b: np.ndarray, cell: np.ndarray) -> np.ndarray:
-            key = b * n + cell
-            at = np.minimum(np.searchsorted(self._keys, key), max(nw - 1, 0))
-            ok = (self._keys[at] == key) if nw else np.zeros(key.shape, dtype=bool)
-            return np.where(ok, at, -1)
+        local = self._local
 
         # the transport matrix's fixed CSR pattern restricted to each window
         indptr, indices = self._pattern
@@ -276,6 +271,20 @@ class WindowedAttribution:
         self._mat_src = entry[csr.data.astype(np.int64) - 1]  # index into the global matrix's data
         self._mat_indices, self._mat_indptr = csr.indices, csr.indptr
         self._face, self._face_a, self._face_b = face, pos[fal], pos[fbl]
+        self._layout_readout(pos)
+
+    def _local(self, b: np.ndarray, cell: np.ndarray) -> np.ndarray:
+        """The natural local index of global ``cell`` in group ``b``'s window (-1: outside it)."""
+        n, nw = self.geom.n, self._keys.size
+        key = b * n + cell
+        at = np.minimum(np.searchsorted(self._keys, key), max(nw - 1, 0))
+        ok = (self._keys[at] == key) if nw else np.zeros(key.shape, dtype=bool)
+        return np.where(ok, at, -1)
+
+    def _layout_readout(self, pos: np.ndarray) -> None:
+        """Where each well is read in every window holding it, and where its sources go in its own
+        group's (``pos``: natural local index -> stored index)."""
+        local = self._local
         # readout: every (well, window containing it) pair
         read_w, read_b, read_loc, read_wt = [], [], [], []
         wids = list(self.wells)

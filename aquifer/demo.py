@@ -140,18 +140,15 @@ def _finite(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), 6)
 
 
-def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict[str, Any]:
-    """Run the demo and write its files into ``out_dir``; returns the summary."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    spec = demo_spec(config)
-    schedule: Schedule = spec.schedule  # type: ignore[assignment]
-    aq = EmbeddedAquifer(spec)
+def _simulate(
+    aq: EmbeddedAquifer, schedule: Schedule
+) -> tuple[list[tuple[Any, ...]], float, dict[str, list[float]], tuple[int, np.ndarray] | None]:
+    """The schedule stepped on ``aq``: the CSV rows, the largest subsurface use, each well's
+    temperature after every period [°C] and (week, ΔT field) at the end of the last storage summer."""
+    spec = aq.spec
     rows = []
     max_use = 0.0
-    last_store_field = None
-    last_store_week = 0
+    last_store: tuple[int, np.ndarray] | None = None
     end_temps: dict[str, list[float]] = {w.well_id: [] for w in spec.wells}
     for k in range(schedule.n_periods):
         flows, temps = schedule.period(k)
@@ -178,24 +175,12 @@ def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict[str
         warm = [w.well_id for w in aq.wells if w.kind == "warm"]
         nxt = schedule.period(k + 1)[0] if k + 1 < schedule.n_periods else None
         if nxt is not None and any(flows.get(w, 0) > 0 for w in warm) and all(nxt.get(w, 0) <= 0 for w in warm):
-            last_store_field = aq.delta_t_field_k().copy()
-            last_store_week = k + 1
-    with open(out / "wells.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(CSV_COLUMNS)
-        writer.writerows(rows)
+            last_store = (k + 1, aq.delta_t_field_k().copy())
+    return rows, max_use, end_temps, last_store
 
-    panels = []
-    if last_store_field is not None:
-        panels.append((f"end of storage summer, week {last_store_week}", last_store_field))
-    panels.append((f"end of run, week {schedule.n_periods}", aq.delta_t_field_k()))
-    _plot(out / "field.png", panels, aq)
 
-    t_int = time.perf_counter()
-    ids, g = interaction_matrix(spec)
-    t_int = time.perf_counter() - t_int
-
-    m = aq.metrics()
+def _wells_summary(m: Any, rows: list[tuple[Any, ...]]) -> dict[str, dict[str, Any]]:
+    """Per well: its recovery efficiencies, largest thermal radii and energies (``m``: the metrics at the end)."""
     wells_summary = {}
     for wid, wm in m.wells.items():
         hist_r = [r[7] for r in rows if r[1] == wid]
@@ -210,6 +195,34 @@ def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict[str
             "injected_energy_gj": round(wm.injected_energy_gj, 3),
             "extracted_energy_gj": round(wm.extracted_energy_gj, 3),
         }
+    return wells_summary
+
+
+def run_demo(out_dir: str | Path, config: DemoConfig = DemoConfig()) -> dict[str, Any]:
+    """Run the demo and write its files into ``out_dir``; returns the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    spec = demo_spec(config)
+    schedule: Schedule = spec.schedule  # type: ignore[assignment]
+    aq = EmbeddedAquifer(spec)
+    rows, max_use, end_temps, last_store = _simulate(aq, schedule)
+    with open(out / "wells.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(CSV_COLUMNS)
+        writer.writerows(rows)
+
+    panels = []
+    if last_store is not None:
+        panels.append((f"end of storage summer, week {last_store[0]}", last_store[1]))
+    panels.append((f"end of run, week {schedule.n_periods}", aq.delta_t_field_k()))
+    _plot(out / "field.png", panels, aq)
+
+    t_int = time.perf_counter()
+    ids, g = interaction_matrix(spec)
+    t_int = time.perf_counter() - t_int
+
+    wells_summary = _wells_summary(aq.metrics(), rows)
     summary: dict[str, Any] = {
         "backend": "embedded",
         "weeks": schedule.n_periods,

@@ -164,29 +164,22 @@ def _build(
     reads, initial temperature), all GWE models in one IMS solution."""
     import flopy  # lazy: slow to import
 
-    g, p, c = spec.grid, spec.properties, spec.confining
     ws = Path(workspace)
     ws.mkdir(parents=True, exist_ok=True)
-    geom = build_geometry(spec)
-    amb = p.ambient_temp_c
     periods = [(period_h / HOURS_PER_DAY, substeps, 1.0)] * n_per
 
     sim = flopy.mf6.MFSimulation(sim_name=spec.name, sim_ws=str(ws), exe_name=exe_name, verbosity_level=0)
     flopy.mf6.ModflowTdis(sim, time_units="days", nper=n_per, perioddata=periods)
+    dis_kw = _dis_kw(spec)
+    _build_flow(sim, spec, dis_kw, wel_spd, wel_aux, strt_head)
+    wells = any(wel_spd.values())
+    gwes = [_build_heat(sim, spec, dis_kw, name, aux, strt, wells) for name, aux, strt in gwe_models]
+    return sim, gwes
 
-    # ---- flow ------------------------------------------------------------
-    gwf = flopy.mf6.ModflowGwf(sim, modelname=GWF_NAME, save_flows=True)
-    ims_gwf = flopy.mf6.ModflowIms(
-        sim,
-        filename=f"{GWF_NAME}.ims",
-        complexity="SIMPLE",
-        linear_acceleration="CG",
-        inner_dvclose=1e-8,
-        outer_dvclose=1e-8,
-        inner_maximum=300,
-        outer_maximum=50,
-    )
-    sim.register_ims_package(ims_gwf, [GWF_NAME])
+
+def _dis_kw(spec: AquiferSpec) -> dict[str, Any]:
+    """The discretisation of the flow and the heat models (one DIS package each)."""
+    g = spec.grid
     tops = g.layer_tops_m()
     botm = [t - dz for t, dz in zip(tops, g.layer_thicknesses_m())]
     dis_kw: dict[str, Any] = dict(
@@ -201,6 +194,35 @@ def _build(
         xorigin=g.x_min_m,
         yorigin=g.y_min_m,
     )
+    return dis_kw
+
+
+def _build_flow(
+    sim: Any,
+    spec: AquiferSpec,
+    dis_kw: dict[str, Any],
+    wel_spd: Mapping[int, list[Any]],
+    wel_aux: list[str],
+    strt_head: Any,
+) -> Any:
+    """The GWF model: discretisation, conductivity, storage, the constant heads and the wells."""
+    import flopy  # lazy: slow to import
+
+    p, c = spec.properties, spec.confining
+    geom = build_geometry(spec)
+    amb = p.ambient_temp_c
+    gwf = flopy.mf6.ModflowGwf(sim, modelname=GWF_NAME, save_flows=True)
+    ims_gwf = flopy.mf6.ModflowIms(
+        sim,
+        filename=f"{GWF_NAME}.ims",
+        complexity="SIMPLE",
+        linear_acceleration="CG",
+        inner_dvclose=1e-8,
+        outer_dvclose=1e-8,
+        inner_maximum=300,
+        outer_maximum=50,
+    )
+    sim.register_ims_package(ims_gwf, [GWF_NAME])
     flopy.mf6.ModflowGwfdis(gwf, **dis_kw)
     flopy.mf6.ModflowGwfnpf(
         gwf,
@@ -243,62 +265,69 @@ def _build(
         budget_filerecord=f"{GWF_NAME}.cbc",
         saverecord=[("HEAD", save), ("BUDGET", save)],
     )
+    return gwf
 
-    # ---- heat ------------------------------------------------------------
-    gwes = []
-    for name, aux, strt in gwe_models:
-        gwe = flopy.mf6.ModflowGwe(sim, modelname=name, save_flows=True)
-        flopy.mf6.ModflowGwedis(gwe, **dis_kw)
-        flopy.mf6.ModflowGweic(gwe, strt=strt)
-        flopy.mf6.ModflowGweadv(gwe, scheme="TVD")
-        flopy.mf6.ModflowGwecnd(
-            gwe,
-            alh=p.dispersivity_long_m,
-            alv=p.dispersivity_long_m,
-            ath1=p.dispersivity_trans_m,
-            ath2=p.dispersivity_trans_m,
-            atv=p.dispersivity_trans_m,
-            ktw=p.thermal_conductivity_water_w_per_m_k * SECONDS_PER_DAY,
-            kts=_layer_values(
-                spec,
-                p.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY,
-                c.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY,
-            ),
-        )
-        flopy.mf6.ModflowGweest(
-            gwe,
-            porosity=_layer_values(spec, p.porosity, c.porosity),
-            heat_capacity_solid=_layer_values(spec, p.solid_heat_capacity_j_per_kg_k, c.solid_heat_capacity_j_per_kg_k),
-            density_solid=_layer_values(spec, p.solid_density_kg_per_m3, c.solid_density_kg_per_m3),
-            heat_capacity_water=p.water_heat_capacity_j_per_kg_k,
-            density_water=p.water_density_kg_per_m3,
-        )
-        sources = [(CHD_NAME, "AUX", "TEMPERATURE")]
-        if any(wel_spd.values()):
-            sources.append((WEL_NAME, "AUX", aux))
-        flopy.mf6.ModflowGwessm(gwe, sources=sources)
-        flopy.mf6.ModflowGweoc(
-            gwe,
-            temperature_filerecord=f"{name}.ucn",
-            budget_filerecord=f"{name}.cbc",
-            saverecord=[("TEMPERATURE", save), ("BUDGET", save)],
-        )
-        flopy.mf6.ModflowGwfgwe(sim, exgtype="GWF6-GWE6", exgmnamea=GWF_NAME, exgmnameb=name, filename=f"{name}.gwfgwe")
-        # one IMS per GWE model (FloPy 3.11 writes only the first model of a
-        # solution registered with several; separate solutions are as exact)
-        ims_gwe = flopy.mf6.ModflowIms(
-            sim,
-            filename=f"{name}.ims",
-            complexity="MODERATE",
-            linear_acceleration="BICGSTAB",
-            inner_dvclose=1e-8,
-            outer_dvclose=1e-8,
-            inner_maximum=300,
-            outer_maximum=50,
-        )
-        sim.register_ims_package(ims_gwe, [name])
-        gwes.append(gwe)
-    return sim, gwes
+
+def _build_heat(
+    sim: Any, spec: AquiferSpec, dis_kw: dict[str, Any], name: str, aux: str, strt: Any, wells: bool
+) -> Any:
+    """One GWE model (``aux``: the WEL auxiliary its SSM reads, when there are ``wells``), its exchange
+    with the flow and its own IMS solution."""
+    import flopy  # lazy: slow to import
+
+    p, c = spec.properties, spec.confining
+    save = "LAST"
+    gwe = flopy.mf6.ModflowGwe(sim, modelname=name, save_flows=True)
+    flopy.mf6.ModflowGwedis(gwe, **dis_kw)
+    flopy.mf6.ModflowGweic(gwe, strt=strt)
+    flopy.mf6.ModflowGweadv(gwe, scheme="TVD")
+    flopy.mf6.ModflowGwecnd(
+        gwe,
+        alh=p.dispersivity_long_m,
+        alv=p.dispersivity_long_m,
+        ath1=p.dispersivity_trans_m,
+        ath2=p.dispersivity_trans_m,
+        atv=p.dispersivity_trans_m,
+        ktw=p.thermal_conductivity_water_w_per_m_k * SECONDS_PER_DAY,
+        kts=_layer_values(
+            spec,
+            p.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY,
+            c.thermal_conductivity_solid_w_per_m_k * SECONDS_PER_DAY,
+        ),
+    )
+    flopy.mf6.ModflowGweest(
+        gwe,
+        porosity=_layer_values(spec, p.porosity, c.porosity),
+        heat_capacity_solid=_layer_values(spec, p.solid_heat_capacity_j_per_kg_k, c.solid_heat_capacity_j_per_kg_k),
+        density_solid=_layer_values(spec, p.solid_density_kg_per_m3, c.solid_density_kg_per_m3),
+        heat_capacity_water=p.water_heat_capacity_j_per_kg_k,
+        density_water=p.water_density_kg_per_m3,
+    )
+    sources = [(CHD_NAME, "AUX", "TEMPERATURE")]
+    if wells:
+        sources.append((WEL_NAME, "AUX", aux))
+    flopy.mf6.ModflowGwessm(gwe, sources=sources)
+    flopy.mf6.ModflowGweoc(
+        gwe,
+        temperature_filerecord=f"{name}.ucn",
+        budget_filerecord=f"{name}.cbc",
+        saverecord=[("TEMPERATURE", save), ("BUDGET", save)],
+    )
+    flopy.mf6.ModflowGwfgwe(sim, exgtype="GWF6-GWE6", exgmnamea=GWF_NAME, exgmnameb=name, filename=f"{name}.gwfgwe")
+    # one IMS per GWE model (FloPy 3.11 writes only the first model of a
+    # solution registered with several; separate solutions are as exact)
+    ims_gwe = flopy.mf6.ModflowIms(
+        sim,
+        filename=f"{name}.ims",
+        complexity="MODERATE",
+        linear_acceleration="BICGSTAB",
+        inner_dvclose=1e-8,
+        outer_dvclose=1e-8,
+        inner_maximum=300,
+        outer_maximum=50,
+    )
+    sim.register_ims_package(ims_gwe, [name])
+    return gwe
 
 
 @dataclass(frozen=True)

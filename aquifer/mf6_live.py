@@ -295,15 +295,8 @@ class Mf6Aquifer(SteppingAquifer):
             log.info("MODFLOW 6 restarts at period %d with %d wells", self.period, len(self._wells))
 
     # -- stepping -----------------------------------------------------------------
-    def step(
-        self,
-        flows_m3_per_h: Mapping[str, float],
-        inj_temp_c: Mapping[str, float] | None = None,
-        period_h: float = PERIOD_H,
-    ) -> StepResult:
-        """Advance one period with the applied flows (> 0 injection) [m³/h] (see EmbeddedAquifer.step)."""
-        t0 = time.perf_counter()
-        flows, temps = self._check_inputs(flows_m3_per_h, inj_temp_c)
+    def _check_period(self, period_h: float) -> float:
+        """``period_h`` checked: the simulation's period length, and a period left in TDIS."""
         period_h = require_range("period_h", period_h, 0.0, 8760.0, low_open=True)
         if abs(period_h - self.period_h) > 1e-9 * self.period_h:
             raise ConfigError(
@@ -311,14 +304,18 @@ class Mf6Aquifer(SteppingAquifer):
             )
         if self.period >= self.n_periods:
             raise AquiferError(f"all {self.n_periods} periods of the MODFLOW 6 simulation are done (TDIS has no more)")
-        if self._api is None:
-            self._start()
-        api = self._api
+        return period_h
+
+    def _well_entries(
+        self, flows: Mapping[str, float], temps: Mapping[str, float]
+    ) -> tuple[dict[str, np.ndarray], dict[str, float], float, np.ndarray]:
+        """Per well its WEL entries' flows [m³/d] and inflow temperature [°C]; the heat injected
+        [J/d above ambient] and the flow leaving through wells per cell [m³/d]."""
         geom = self.geom
         rc = geom.rho_c_w
         amb = self._spec.properties.ambient_temp_c
-        q_entry = {}
-        t_entry = {}
+        q_entry: dict[str, np.ndarray] = {}
+        t_entry: dict[str, float] = {}
         src_j_per_d = 0.0
         sink = np.zeros(geom.n)  # m³/d leaving through wells at the cell temperature
         for wid, ws in self._wells.items():
@@ -330,35 +327,58 @@ class Mf6Aquifer(SteppingAquifer):
                 src_j_per_d += rc * q_d * (t_in - amb)
             else:
                 np.add.at(sink, ws.cells, -q_d * ws.weights)
+        return q_entry, t_entry, src_j_per_d, sink
+
+    def _time_step(self, q_entry: Mapping[str, np.ndarray], t_entry: Mapping[str, float]) -> None:
+        """One MODFLOW 6 time step with these WEL flows and temperatures (its failure an AquiferError)."""
+        api = self._api
+        layout_ok = True
+        try:
+            api.prepare_time_step(0.0)
+            if not self._steps_done:
+                self._bind()
+            for wid, e in self._entries.items():
+                self._wel_q[e] = q_entry[wid]
+                for aux in self._wel_aux:
+                    aux[e, 0] = t_entry[wid]
+            api.do_time_step()
+            api.finalize_time_step()
+            if not self._steps_done:
+                layout_ok = self._layout_ok()
+        except Exception as exc:  # anything libmf6, modflowapi or their arrays raise: an AquiferError
+            self._keep_workspace = True  # the listing file is the diagnosis: close() leaves it
+            raise AquiferError(
+                f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)"
+            ) from None
+        self._steps_done += 1
+        if not layout_ok:
+            self._keep_workspace = True
+            self.close()
+            raise AquiferError(
+                "MODFLOW 6 WEL / CHD entries are not in the order written (unexpected libmf6 memory layout)"
+            )
+
+    def step(
+        self,
+        flows_m3_per_h: Mapping[str, float],
+        inj_temp_c: Mapping[str, float] | None = None,
+        period_h: float = PERIOD_H,
+    ) -> StepResult:
+        """Advance one period with the applied flows (> 0 injection) [m³/h] (see EmbeddedAquifer.step)."""
+        t0 = time.perf_counter()
+        flows, temps = self._check_inputs(flows_m3_per_h, inj_temp_c)
+        period_h = self._check_period(period_h)
+        if self._api is None:
+            self._start()
+        geom = self.geom
+        rc = geom.rho_c_w
+        amb = self._spec.properties.ambient_temp_c
+        q_entry, t_entry, src_j_per_d, sink = self._well_entries(flows, temps)
         theta = self.theta
         d_storage = e_well = e_bound = gross = 0.0
         temp_sum = {wid: 0.0 for wid in self._wells}
-        layout_ok = True
         for _ in range(self.substeps):
-            try:
-                api.prepare_time_step(0.0)
-                if not self._steps_done:
-                    self._bind()
-                for wid, e in self._entries.items():
-                    self._wel_q[e] = q_entry[wid]
-                    for aux in self._wel_aux:
-                        aux[e, 0] = t_entry[wid]
-                api.do_time_step()
-                api.finalize_time_step()
-                if not self._steps_done:
-                    layout_ok = self._layout_ok()
-            except Exception as exc:  # anything libmf6, modflowapi or their arrays raise: an AquiferError
-                self._keep_workspace = True  # the listing file is the diagnosis: close() leaves it
-                raise AquiferError(
-                    f"MODFLOW 6 failed in period {self.period}: {exc} (see {self._root}/run{self._segment - 1:02d}/mfsim.lst)"
-                ) from None
-            self._steps_done += 1
-            if not layout_ok:
-                self._keep_workspace = True
-                self.close()
-                raise AquiferError(
-                    "MODFLOW 6 WEL / CHD entries are not in the order written (unexpected libmf6 memory layout)"
-                )
+            self._time_step(q_entry, t_entry)
             dt_d = float(self._delt[0])
             new = np.asarray(self._x_gwe)[self._node_of] - amb
             out_chd = np.maximum(-np.asarray(self._chd_q, dtype=float), 0.0)  # m³/d leaving through the ring

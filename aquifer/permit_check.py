@@ -218,6 +218,125 @@ def _opposite(kind: str) -> str:
     return "cold" if kind == "warm" else "warm"
 
 
+def _candidate_building(wells: Sequence[DesignWell], period_h: float) -> str:
+    """The one building of the candidate wells, the list and ``period_h`` checked (else :class:`ConfigError`)."""
+    cand = [w for w in wells if w.candidate]
+    if not cand:
+        raise ConfigError("wells", "no candidate", "at least one candidate well")
+    cand_b = {w.building_id for w in cand}
+    if len(cand_b) != 1:
+        raise ConfigError("wells", sorted(cand_b), "candidate wells of one building")
+    bc = cand_b.pop()
+    ids = [w.well_id for w in wells]
+    if len(set(ids)) != len(ids):
+        raise ConfigError("wells", "a repeated well id", "distinct well ids")
+    if not math.isfinite(period_h) or period_h <= 0:
+        raise ConfigError("period_h", period_h, "a finite number > 0")
+    for w in wells:
+        if w.kind not in ("warm", "cold"):
+            raise ConfigError(f"wells[{w.well_id}].kind", w.kind, "one of warm, cold")
+        if not (math.isfinite(w.volume_m3) and w.volume_m3 > 0):
+            raise ConfigError(f"wells[{w.well_id}].volume_m3", w.volume_m3, "a finite number > 0")
+        for name in ("storage_volume_m3", "recovery_volume_m3"):
+            v = getattr(w, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"wells[{w.well_id}].{name}", v, "None or a finite number >= 0")
+    return bc
+
+
+def _placed(snap: FieldSnapshot, wells: Sequence[DesignWell]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each well's (cells, weights): the model's own for its wells, placed on the grid for the others."""
+    geom, spec = snap.geom, snap.spec
+    placed: list[tuple[np.ndarray, np.ndarray]] = []
+    for w in wells:
+        if w.well_id in snap.cells and not w.candidate:
+            placed.append(snap.cells[w.well_id])
+        else:
+            well = validate_well(spec.grid, Well(w.well_id, w.building_id, float(w.x_m), float(w.y_m), kind=w.kind))  # type: ignore[arg-type]
+            placed.append(well_cells(spec, geom, well))
+    return placed
+
+
+def _columns(
+    snap: FieldSnapshot, wells: Sequence[DesignWell], report: list[int]
+) -> tuple[dict[tuple[str, str], int], np.ndarray, list[list[int]]]:
+    """The field's columns (0 all warm, 1 all cold, 2 unattributed, 3 candidate warm, 4 candidate cold,
+    then each reported well's own building's opposite kind), their initial values and, per well, the
+    columns its injection feeds."""
+    own: dict[tuple[str, str], int] = {}
+    for i in report:
+        key = (wells[i].building_id, _opposite(wells[i].kind))
+        own.setdefault(key, 5 + len(own))
+    ncol = 5 + len(own)
+    x0 = np.zeros((snap.geom.n, ncol))
+    for g, label in enumerate(snap.groups):
+        b, _, kind = label.rpartition(":")
+        row = snap.parts_k[g]
+        if kind in ("warm", "cold"):
+            x0[:, 0 if kind == "warm" else 1] += row
+            if (b, kind) in own:
+                x0[:, own[(b, kind)]] += row
+        else:
+            x0[:, 2] += row
+    feeds = []
+    for w in wells:
+        cols = [0 if w.kind == "warm" else 1]
+        if (w.building_id, w.kind) in own:
+            cols.append(own[(w.building_id, w.kind)])
+        if w.candidate:
+            cols.append(3 if w.kind == "warm" else 4)
+        feeds.append(cols)
+    return own, x0, feeds
+
+
+def _advance(
+    snap: FieldSnapshot,
+    wells: Sequence[DesignWell],
+    placed: list[tuple[np.ndarray, np.ndarray]],
+    feeds: list[list[int]],
+    step: DesignStep,
+    x: np.ndarray,
+    *,
+    period_h: float,
+    inj_temps_c: tuple[float, float],
+    tvd: bool,
+    rtol: float,
+    dtype: type,
+) -> np.ndarray:
+    """The field's columns ``x`` carried over one design step (every built well at its season's flow)."""
+    geom = snap.geom
+    amb = snap.spec.properties.ambient_temp_c
+    rc = geom.rho_c_w
+    warm_inj_temp_c, cold_inj_temp_c = inj_temps_c
+    dt_h = step.periods * period_h
+    q_h = []
+    for w in wells:
+        built = w.active_from_period <= step.end_period
+        q = w.season_volume_m3(step.sign) / (step.season_periods * period_h) if built else 0.0
+        q_h.append(q * step.sign * (1 if w.kind == "warm" else -1))
+    q_cell, sink = well_terms(geom.n, placed, [q * HOURS_PER_DAY for q in q_h])
+    src = np.zeros((geom.n, x.shape[1]))
+    for w, (cells, weights), q, cols in zip(wells, placed, q_h, feeds):
+        if q > 0:
+            t_inj = warm_inj_temp_c if w.kind == "warm" else cold_inj_temp_c
+            amount = rc * q * HOURS_PER_DAY * weights * (t_inj - amb)
+            for c in cols:
+                np.add.at(src[:, c], cells, amount)
+    _, flow, q_chd = snap.flow.solve(q_cell)
+    mat, s_dt = snap.op.matrix(dt_h / HOURS_PER_DAY, flow, sink + np.maximum(-q_chd, 0.0))
+    inv_diag = 1.0 / mat.diagonal()
+    mat_t = mat.astype(dtype)
+    rhs = s_dt.astype(dtype)[:, None] * x + src.astype(dtype)
+    x = block_bicgstab_jacobi(mat_t, inv_diag, rhs, x, rtol)
+    if tvd:
+        cols64 = x.T.astype(np.float64)
+        corr = snap.op.tvd_source_split(flow, cols64, total=cols64[0] + cols64[1] + cols64[2])
+        x = block_bicgstab_jacobi(mat_t, inv_diag, rhs + corr.T.astype(dtype), x, rtol)
+    if not np.all(np.isfinite(x)):
+        raise AquiferError(f"permit check: the field is not finite after period {step.end_period}")
+    return x
+
+
 def predict_disturbance(
     snap: FieldSnapshot,
     wells: Sequence[DesignWell],
@@ -240,68 +359,17 @@ def predict_disturbance(
     :class:`AquiferError` when a transport solve does not converge.
     """
     t0 = time.perf_counter()
-    cand = [w for w in wells if w.candidate]
-    if not cand:
-        raise ConfigError("wells", "no candidate", "at least one candidate well")
-    cand_b = {w.building_id for w in cand}
-    if len(cand_b) != 1:
-        raise ConfigError("wells", sorted(cand_b), "candidate wells of one building")
-    bc = cand_b.pop()
-    ids = [w.well_id for w in wells]
-    if len(set(ids)) != len(ids):
-        raise ConfigError("wells", "a repeated well id", "distinct well ids")
-    if not math.isfinite(period_h) or period_h <= 0:
-        raise ConfigError("period_h", period_h, "a finite number > 0")
-    for w in wells:
-        if w.kind not in ("warm", "cold"):
-            raise ConfigError(f"wells[{w.well_id}].kind", w.kind, "one of warm, cold")
-        if not (math.isfinite(w.volume_m3) and w.volume_m3 > 0):
-            raise ConfigError(f"wells[{w.well_id}].volume_m3", w.volume_m3, "a finite number > 0")
-        for name in ("storage_volume_m3", "recovery_volume_m3"):
-            v = getattr(w, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"wells[{w.well_id}].{name}", v, "None or a finite number >= 0")
-    geom, spec = snap.geom, snap.spec
-    amb = spec.properties.ambient_temp_c
-    placed: list[tuple[np.ndarray, np.ndarray]] = []
-    for w in wells:
-        if w.well_id in snap.cells and not w.candidate:
-            placed.append(snap.cells[w.well_id])
-        else:
-            well = validate_well(spec.grid, Well(w.well_id, w.building_id, float(w.x_m), float(w.y_m), kind=w.kind))  # type: ignore[arg-type]
-            placed.append(well_cells(spec, geom, well))
+    bc = _candidate_building(wells, period_h)
+    placed = _placed(snap, wells)
     # the wells reported: the candidates and the wells within reach of one
-    cand_xy = [(w.x_m, w.y_m) for w in cand]
+    cand_xy = [(w.x_m, w.y_m) for w in wells if w.candidate]
     report = [
         i
         for i, w in enumerate(wells)
         if w.candidate or reach_m is None or min(math.dist((w.x_m, w.y_m), c) for c in cand_xy) <= reach_m
     ]
-    # the columns: 0 all warm, 1 all cold, 2 unattributed, 3 candidate warm, 4 candidate cold, then own parts
-    own: dict[tuple[str, str], int] = {}
-    for i in report:
-        key = (wells[i].building_id, _opposite(wells[i].kind))
-        own.setdefault(key, 5 + len(own))
-    ncol = 5 + len(own)
-    x0 = np.zeros((geom.n, ncol))
-    for g, label in enumerate(snap.groups):
-        b, _, kind = label.rpartition(":")
-        row = snap.parts_k[g]
-        if kind in ("warm", "cold"):
-            x0[:, 0 if kind == "warm" else 1] += row
-            if (b, kind) in own:
-                x0[:, own[(b, kind)]] += row
-        else:
-            x0[:, 2] += row
-    # per well: the columns its injection feeds
-    feeds = []
-    for w in wells:
-        cols = [0 if w.kind == "warm" else 1]
-        if (w.building_id, w.kind) in own:
-            cols.append(own[(w.building_id, w.kind)])
-        if w.candidate:
-            cols.append(3 if w.kind == "warm" else 4)
-        feeds.append(cols)
+    own, x0, feeds = _columns(snap, wells, report)
+    ncol = x0.shape[1]
     # per reported well: the column of the opposite kind, its own building's, and the candidate's
     opp = np.array([1 if wells[i].kind == "warm" else 0 for i in report])
     own_col = np.array([own[(wells[i].building_id, _opposite(wells[i].kind))] for i in report])
@@ -313,34 +381,11 @@ def predict_disturbance(
     best_without = np.zeros(n_rep)
     at = np.zeros(n_rep, dtype=np.int64)
     x: np.ndarray = np.ascontiguousarray(x0, dtype=dtype)
-    rc = geom.rho_c_w
+    temps = (warm_inj_temp_c, cold_inj_temp_c)
     for step in schedule:
-        dt_h = step.periods * period_h
-        q_h = []
-        for w in wells:
-            built = w.active_from_period <= step.end_period
-            q = w.season_volume_m3(step.sign) / (step.season_periods * period_h) if built else 0.0
-            q_h.append(q * step.sign * (1 if w.kind == "warm" else -1))
-        q_cell, sink = well_terms(geom.n, placed, [q * HOURS_PER_DAY for q in q_h])
-        src = np.zeros((geom.n, ncol))
-        for w, (cells, weights), q, cols in zip(wells, placed, q_h, feeds):
-            if q > 0:
-                t_inj = warm_inj_temp_c if w.kind == "warm" else cold_inj_temp_c
-                amount = rc * q * HOURS_PER_DAY * weights * (t_inj - amb)
-                for c in cols:
-                    np.add.at(src[:, c], cells, amount)
-        _, flow, q_chd = snap.flow.solve(q_cell)
-        mat, s_dt = snap.op.matrix(dt_h / HOURS_PER_DAY, flow, sink + np.maximum(-q_chd, 0.0))
-        inv_diag = 1.0 / mat.diagonal()
-        mat_t = mat.astype(dtype)
-        rhs = s_dt.astype(dtype)[:, None] * x + src.astype(dtype)
-        x = block_bicgstab_jacobi(mat_t, inv_diag, rhs, x, rtol)
-        if tvd:
-            cols64 = x.T.astype(np.float64)
-            corr = snap.op.tvd_source_split(flow, cols64, total=cols64[0] + cols64[1] + cols64[2])
-            x = block_bicgstab_jacobi(mat_t, inv_diag, rhs + corr.T.astype(dtype), x, rtol)
-        if not np.all(np.isfinite(x)):
-            raise AquiferError(f"permit check: the field is not finite after period {step.end_period}")
+        x = _advance(
+            snap, wells, placed, feeds, step, x, period_h=period_h, inj_temps_c=temps, tvd=tvd, rtol=rtol, dtype=dtype
+        )
         vals = np.array([x[placed[i][0]].T.astype(np.float64) @ placed[i][1] for i in report]).reshape(n_rep, ncol)
         r = np.arange(n_rep)
         signed = vals[r, opp] - vals[r, own_col]

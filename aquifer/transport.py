@@ -66,14 +66,10 @@ class Geometry:
         return (k * self.ny + i) * self.nx + j
 
 
-def build_geometry(spec: AquiferSpec) -> Geometry:
-    """Faces, conductances, storage and boundary cells of ``spec``'s grid."""
-    g, p, c = spec.grid, spec.properties, spec.confining
-    nlay, ny, nx, dx = g.nlay, g.ny, g.nx, g.cell_size_m
-    dz = np.asarray(g.layer_thicknesses_m(), dtype=float)
-    aq = np.zeros(nlay, dtype=bool)
-    aq[list(g.aquifer_layers)] = True
-
+def _layer_properties(spec: AquiferSpec, aq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per layer (``aq``: the aquifer layers, else confining beds): the heat capacity [J/(m³ K)], the
+    thermal conductivity [J/(d m K)] and the horizontal and vertical hydraulic conductivity [m/d]."""
+    p, c = spec.properties, spec.confining
     rho_c_w = p.water_heat_capacity_j_per_m3_k
     c_aq_conf = c.porosity * rho_c_w + (1.0 - c.porosity) * c.solid_density_kg_per_m3 * c.solid_heat_capacity_j_per_kg_k
     lam_conf = (
@@ -84,6 +80,65 @@ def build_geometry(spec: AquiferSpec) -> Geometry:
     lam_lay = np.where(aq, p.bulk_thermal_conductivity_w_per_m_k, lam_conf) * SECONDS_PER_DAY  # J/(d m K)
     kh_lay = np.where(aq, p.hydraulic_conductivity_m_per_d, 0.0)
     kv_lay = np.where(aq, p.vertical_conductivity_m_per_d, 0.0)
+    return c_lay, lam_lay, kh_lay, kv_lay
+
+
+def _second_upstream(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per face (x, y, z faces in order), the second-upstream cells for the TVD correction: a - stride
+    and b + stride (-1 beyond the grid)."""
+    nlay, ny, nx = idx.shape
+    m1 = np.full((nlay, ny, nx), -1, dtype=np.int64)
+    ax_up = m1.copy()
+    ax_up[:, :, 1:] = idx[:, :, :-1]
+    ay_up = m1.copy()
+    ay_up[:, 1:, :] = idx[:, :-1, :]
+    az_up = m1.copy()
+    az_up[1:, :, :] = idx[:-1, :, :]
+    bx_dn = m1.copy()
+    bx_dn[:, :, :-1] = idx[:, :, 1:]
+    by_dn = m1.copy()
+    by_dn[:, :-1, :] = idx[:, 1:, :]
+    bz_dn = m1.copy()
+    bz_dn[:-1, :, :] = idx[1:, :, :]
+    face_a_up = np.concatenate([ax_up[:, :, :-1].ravel(), ay_up[:, :-1, :].ravel(), az_up[:-1].ravel()])
+    face_b_down = np.concatenate([bx_dn[:, :, 1:].ravel(), by_dn[:, 1:, :].ravel(), bz_dn[1:].ravel()])
+    return face_a_up, face_b_down
+
+
+def _boundary_heads(spec: AquiferSpec, shape: tuple[int, ...]) -> np.ndarray:
+    """The head of every cell under the regional gradient (the constant heads of the boundary ring) [m]."""
+    g = spec.grid
+    nx, ny, dx = g.nx, g.ny, g.cell_size_m
+    xc = g.x_min_m + (np.arange(nx) + 0.5) * dx
+    yc = g.y_min_m + (np.arange(ny) + 0.5) * dx
+    b = spec.boundary
+    a = math.radians(b.flow_direction_deg)
+    xm, ym = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
+    head2d = b.head_m - b.regional_gradient * ((xc[None, :] - xm) * math.cos(a) + (yc[:, None] - ym) * math.sin(a))
+    chd_head = np.broadcast_to(head2d, shape).ravel().copy()
+    return chd_head
+
+
+def _flow_cells(aq: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The cells that carry flow (the aquifer layers') and, of them, the constant-head boundary ring."""
+    _, ny, nx = shape
+    ring = np.zeros((ny, nx), dtype=bool)
+    ring[0, :] = ring[-1, :] = ring[:, 0] = ring[:, -1] = True
+    flow_cell = np.broadcast_to(aq[:, None, None], shape).ravel().copy()
+    chd = (np.broadcast_to(ring, shape).ravel()) & flow_cell
+    return flow_cell, chd
+
+
+def build_geometry(spec: AquiferSpec) -> Geometry:
+    """Faces, conductances, storage and boundary cells of ``spec``'s grid."""
+    g, p = spec.grid, spec.properties
+    nlay, ny, nx, dx = g.nlay, g.ny, g.nx, g.cell_size_m
+    dz = np.asarray(g.layer_thicknesses_m(), dtype=float)
+    aq = np.zeros(nlay, dtype=bool)
+    aq[list(g.aquifer_layers)] = True
+
+    rho_c_w = p.water_heat_capacity_j_per_m3_k
+    c_lay, lam_lay, kh_lay, kv_lay = _layer_properties(spec, aq)
 
     idx = np.arange(nlay * ny * nx).reshape(nlay, ny, nx)
     kk = np.broadcast_to(np.arange(nlay)[:, None, None], idx.shape)
@@ -117,40 +172,16 @@ def build_geometry(spec: AquiferSpec) -> Geometry:
     fc_z[both] = area_z[both] / (0.5 * dz[kz][both] / kv_lay[kz][both] + 0.5 * dz[kz + 1][both] / kv_lay[kz + 1][both])
 
     face_a = np.concatenate([ax, ay, az])
-    # second-upstream cells for the TVD correction: a - stride and b + stride
-    m1 = np.full((nlay, ny, nx), -1, dtype=np.int64)
-    ax_up = m1.copy()
-    ax_up[:, :, 1:] = idx[:, :, :-1]
-    ay_up = m1.copy()
-    ay_up[:, 1:, :] = idx[:, :-1, :]
-    az_up = m1.copy()
-    az_up[1:, :, :] = idx[:-1, :, :]
-    bx_dn = m1.copy()
-    bx_dn[:, :, :-1] = idx[:, :, 1:]
-    by_dn = m1.copy()
-    by_dn[:, :-1, :] = idx[:, 1:, :]
-    bz_dn = m1.copy()
-    bz_dn[:-1, :, :] = idx[1:, :, :]
-    face_a_up = np.concatenate([ax_up[:, :, :-1].ravel(), ay_up[:, :-1, :].ravel(), az_up[:-1].ravel()])
-    face_b_down = np.concatenate([bx_dn[:, :, 1:].ravel(), by_dn[:, 1:, :].ravel(), bz_dn[1:].ravel()])
+    face_a_up, face_b_down = _second_upstream(idx)
     face_b = np.concatenate([bx, by, bz])
     face_dir = np.concatenate([np.zeros_like(ax), np.ones_like(ay), np.full_like(az, 2)]).astype(np.int8)
 
     volume = (dx * dx * dz)[kk.ravel()]
     storage = c_lay[kk.ravel()] * volume
 
-    ring = np.zeros((ny, nx), dtype=bool)
-    ring[0, :] = ring[-1, :] = ring[:, 0] = ring[:, -1] = True
-    flow_cell = np.broadcast_to(aq[:, None, None], idx.shape).ravel().copy()
-    chd = (np.broadcast_to(ring, idx.shape).ravel()) & flow_cell
+    flow_cell, chd = _flow_cells(aq, idx.shape)
 
-    xc = g.x_min_m + (np.arange(nx) + 0.5) * dx
-    yc = g.y_min_m + (np.arange(ny) + 0.5) * dx
-    b = spec.boundary
-    a = math.radians(b.flow_direction_deg)
-    xm, ym = 0.5 * (g.x_min_m + g.x_max_m), 0.5 * (g.y_min_m + g.y_max_m)
-    head2d = b.head_m - b.regional_gradient * ((xc[None, :] - xm) * math.cos(a) + (yc[:, None] - ym) * math.sin(a))
-    chd_head = np.broadcast_to(head2d, idx.shape).ravel().copy()
+    chd_head = _boundary_heads(spec, idx.shape)
 
     return Geometry(
         nlay=nlay,

@@ -252,16 +252,17 @@ def _ring(geom: Any, origin: tuple[float, float]) -> Ring:
     return tuple((round(x - origin[0], 3), round(y - origin[1], 3)) for x, y in coords)
 
 
-def load_area(
-    path: Path,
-    *,
-    key: str = "buildings.area",
-    epsg: int = 0,
-    margin_m: float,
-    cell_size_m: float,
-    building_types: tuple[str, ...] = (),
-) -> Area:
-    """Read and validate the GeoJSON area at ``path`` (see the module doc)."""
+#: the geometry types each role's features may have
+_ROLE_SHAPES = {
+    "building": ("Polygon", "Point"),
+    "plot": ("Polygon",),
+    "well": ("Point",),
+    "aquifer": ("Polygon",),
+}
+
+
+def _features_by_role(path: Path, key: str, epsg: int) -> tuple[int, dict[str, list[tuple[_Feature, Any]]]]:
+    """The file's EPSG code and its features, with their shapes, by role."""
     if not path.is_file():
         raise ConfigError(key, str(path), "an existing GeoJSON file (relative to the scenario file's folder)")
     try:
@@ -275,28 +276,23 @@ def load_area(
     if not isinstance(features, list) or not features:
         raise ConfigError(f"{key}: features", features, "a non-empty list of Features")
     by_role: dict[str, list[tuple[_Feature, Any]]] = {r: [] for r in ROLES}
-    kinds = {
-        "building": ("Polygon", "Point"),
-        "plot": ("Polygon",),
-        "well": ("Point",),
-        "aquifer": ("Polygon",),
-    }
     for i, raw in enumerate(features):
         f = _Feature(key, i, raw)
         role = f.props.get("role")
         if role not in ROLES:
             raise f.err("properties.role", role, "one of " + ", ".join(f'"{r}"' for r in ROLES))
-        by_role[role].append((f, f.shape(kinds[role])))
-
+        by_role[role].append((f, f.shape(_ROLE_SHAPES[role])))
     if len(by_role["aquifer"]) != 1:
         raise ConfigError(
             f"{key}: aquifer", f"{len(by_role['aquifer'])} features", 'exactly one feature with role "aquifer"'
         )
-    fa, aquifer = by_role["aquifer"][0]
-    thickness = fa.number("thickness_m", 1.0, 500.0, required=True)
-    porosity = fa.number("porosity", 0.01, 0.9)
-    conductivity = fa.number("conductivity_m_per_d", 0.0, 1e4, low_open=True)
-    gradient = fa.number("regional_gradient", 0.0, 0.1)
+    return code, by_role
+
+
+def _extent(
+    fa: _Feature, aquifer: Any, code: int, margin_m: float, cell_size_m: float
+) -> tuple[tuple[int, int], float]:
+    """The model's origin (the aquifer's south-west corner less the margin) and its size [m]."""
     x0, y0, x1, y1 = aquifer.bounds
     if max(x1 - x0, y1 - y0) < 10.0 and -180 <= x0 and x1 <= 180 and -90 <= y0 and y1 <= 90:
         raise fa.err(
@@ -309,14 +305,21 @@ def load_area(
     size = max(100.0, math.ceil(span / cell_size_m) * cell_size_m)
     if size > 20_000.0:
         raise fa.err("geometry.coordinates", f"{span:.0f} m across", "at most 20000 m across (aquifer.size_m)")
+    return origin, size
 
-    def inside_aquifer(f: _Feature, geom: Any, what: str) -> None:
-        if not aquifer.covers(geom):
-            raise f.err("geometry", what, 'inside the aquifer polygon (the feature with role "aquifer")')
 
+def _inside_aquifer(aquifer: Any, f: _Feature, geom: Any, what: str) -> None:
+    if not aquifer.covers(geom):
+        raise f.err("geometry", what, 'inside the aquifer polygon (the feature with role "aquifer")')
+
+
+def _buildings(
+    key: str, features: list[tuple[_Feature, Any]], origin: tuple[int, int], building_types: tuple[str, ...]
+) -> tuple[list[AreaBuilding], dict[str, int]]:
+    """The buildings, and each id's feature index."""
     buildings: list[AreaBuilding] = []
     seen: dict[str, int] = {}
-    for f, geom in by_role["building"]:
+    for f, geom in features:
         bid = f.text("id", required=True, ident=True)
         if bid in seen:
             raise f.err("properties.id", bid, f"unique (features[{seen[bid]}] has it too)")
@@ -343,21 +346,33 @@ def load_area(
         raise ConfigError(f"{key}: buildings", "0 features", 'at least one feature with role "building"')
     if len(buildings) > 200:
         raise ConfigError(f"{key}: buildings", f"{len(buildings)} features", "at most 200 (buildings.count)")
+    return buildings, seen
 
+
+def _plots(
+    features: list[tuple[_Feature, Any]], seen: dict[str, int], aquifer: Any, origin: tuple[int, int]
+) -> dict[str, Ring]:
+    """Each building's plot (at most one)."""
     plots: dict[str, Ring] = {}
-    for f, geom in by_role["plot"]:
+    for f, geom in features:
         bid = f.text("building_id", required=True)
         if bid not in seen:
             raise f.err("properties.building_id", bid, 'the id of a feature with role "building"')
         if bid in plots:
             raise f.err("properties.building_id", bid, "one plot per building (this building has one already)")
-        inside_aquifer(f, geom, "the plot")
+        _inside_aquifer(aquifer, f, geom, "the plot")
         plots[bid] = _ring(geom, origin)
+    return plots
 
+
+def _wells(
+    features: list[tuple[_Feature, Any]], seen: dict[str, int], aquifer: Any, origin: tuple[int, int]
+) -> list[AreaWell]:
+    """The existing wells, a warm and a cold one per building that has any."""
     wells: list[AreaWell] = []
     well_ids: set[str] = set()
     per_building: dict[str, dict[str, _Feature]] = {}
-    for f, geom in by_role["well"]:
+    for f, geom in features:
         wid = f.text("id", required=True, ident=True)
         if wid in well_ids:
             raise f.err("properties.id", wid, "unique among the wells")
@@ -370,7 +385,7 @@ def load_area(
             raise f.err("properties.kind", kind, '"warm" or "cold"')
         volume = f.number("volume_m3", 0.0, 1e8, required=True, low_open=True)
         assert volume is not None
-        inside_aquifer(f, geom, f"({geom.x:.1f}, {geom.y:.1f})")
+        _inside_aquifer(aquifer, f, geom, f"({geom.x:.1f}, {geom.y:.1f})")
         own = per_building.setdefault(bid, {})
         if kind in own:
             raise f.err(
@@ -385,6 +400,29 @@ def load_area(
             (f,) = own.values()
             missing = "cold" if "warm" in own else "warm"
             raise f.err("properties.building_id", bid, f"a doublet: building {bid} also needs a {missing} well")
+    return wells
+
+
+def load_area(
+    path: Path,
+    *,
+    key: str = "buildings.area",
+    epsg: int = 0,
+    margin_m: float,
+    cell_size_m: float,
+    building_types: tuple[str, ...] = (),
+) -> Area:
+    """Read and validate the GeoJSON area at ``path`` (see the module doc)."""
+    code, by_role = _features_by_role(path, key, epsg)
+    fa, aquifer = by_role["aquifer"][0]
+    thickness = fa.number("thickness_m", 1.0, 500.0, required=True)
+    porosity = fa.number("porosity", 0.01, 0.9)
+    conductivity = fa.number("conductivity_m_per_d", 0.0, 1e4, low_open=True)
+    gradient = fa.number("regional_gradient", 0.0, 0.1)
+    origin, size = _extent(fa, aquifer, code, margin_m, cell_size_m)
+    buildings, seen = _buildings(key, by_role["building"], origin, building_types)
+    plots = _plots(by_role["plot"], seen, aquifer, origin)
+    wells = _wells(by_role["well"], seen, aquifer, origin)
     return Area(
         path=str(path),
         epsg=code,

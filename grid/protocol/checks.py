@@ -159,36 +159,65 @@ class MessageChecks:
             return f"period: {msg.periods_completed} periods completed of {self.periods}"
         return None
 
+    def _clock_content(self, msg: m.Clock) -> str | None:
+        """A clock of this scenario: its horizon, periods and period length, its buildings and time."""
+        n = self.horizon
+        if msg.horizon != n or msg.periods_total != self.periods or not _close(msg.period_h, self.sc.period_h):
+            return (
+                f"clock: horizon {msg.horizon}, {msg.periods_total} periods of {msg.period_h} h "
+                f"(the scenario: {n}, {self.periods} of {self.sc.period_h} h)"
+            )
+        if not set(msg.agents) <= self.buildings:
+            return f"unknown_building: {sorted(set(msg.agents) - self.buildings)} in the clock"
+        if not _close(msg.sim_time_h, msg.period * self.sc.period_h):
+            return f"clock: simulated time {msg.sim_time_h} h is not period {msg.period}'s"
+        return None
+
+    def _plan_content(self, msg: m.Plan, doublets: int | None) -> str | None:
+        """A plan's arrays over the horizon, its flows within the building's pump limit."""
+        n = self.horizon
+        lens = {
+            "u_m3_per_h": len(msg.u_m3_per_h),
+            "energy_in_gj": len(msg.energy_in_gj),
+            "demand_gj": len(msg.demand_gj),
+            "s_h": len(msg.s_h),
+            "s_n": len(msg.s_n),
+            "q_s_gj": len(msg.q_s_gj) - 1,
+        }
+        if msg.forecast_gj is not None:
+            lens["forecast_gj"] = len(msg.forecast_gj)
+        bad = {f: v for f, v in lens.items() if v != n}
+        if bad:
+            return f"horizon: plan arrays {bad} (horizon {n}; q_s_gj has {n + 1})"
+        lim = self.flow_bound(doublets)
+        if max(abs(u) for u in msg.u_m3_per_h) > lim:
+            return f"bounds: plan flow {max(msg.u_m3_per_h, key=abs):g} m3/h beyond {lim:.6g} m3/h"
+        return None
+
+    def _decision_content(self, msg: m.Decision) -> str | None:
+        """A decision of the scenario's buildings, over the horizon, its flows within the pump limit."""
+        n = self.horizon
+        names = set(msg.accepted_u_m3_per_h) | set(msg.accepted_energy_gj) | set(msg.missing_agents)
+        if not names <= self.buildings:
+            return f"unknown_building: {sorted(names - self.buildings)} in the decision"
+        bad = {a: len(v) for a, v in msg.accepted_energy_gj.items() if len(v) != n}
+        if bad:
+            return f"horizon: accepted_energy_gj lengths {bad} (horizon {n})"
+        lim = self.flow_bound(None)
+        over = {a: u for a, u in msg.accepted_u_m3_per_h.items() if abs(u) > lim}
+        if over:
+            return f"bounds: accepted flows {over} beyond {lim:.6g} m3/h"
+        return None
+
     def _content(self, key: str, msg: m.Message, doublets: int | None) -> str | None:
         n = self.horizon
         if isinstance(msg, m.Clock):
-            if msg.horizon != n or msg.periods_total != self.periods or not _close(msg.period_h, self.sc.period_h):
-                return (
-                    f"clock: horizon {msg.horizon}, {msg.periods_total} periods of {msg.period_h} h "
-                    f"(the scenario: {n}, {self.periods} of {self.sc.period_h} h)"
-                )
-            if not set(msg.agents) <= self.buildings:
-                return f"unknown_building: {sorted(set(msg.agents) - self.buildings)} in the clock"
-            if not _close(msg.sim_time_h, msg.period * self.sc.period_h):
-                return f"clock: simulated time {msg.sim_time_h} h is not period {msg.period}'s"
-        elif isinstance(msg, m.Plan):
-            lens = {
-                "u_m3_per_h": len(msg.u_m3_per_h),
-                "energy_in_gj": len(msg.energy_in_gj),
-                "demand_gj": len(msg.demand_gj),
-                "s_h": len(msg.s_h),
-                "s_n": len(msg.s_n),
-                "q_s_gj": len(msg.q_s_gj) - 1,
-            }
-            if msg.forecast_gj is not None:
-                lens["forecast_gj"] = len(msg.forecast_gj)
-            bad = {f: v for f, v in lens.items() if v != n}
-            if bad:
-                return f"horizon: plan arrays {bad} (horizon {n}; q_s_gj has {n + 1})"
-            lim = self.flow_bound(doublets)
-            if max(abs(u) for u in msg.u_m3_per_h) > lim:
-                return f"bounds: plan flow {max(msg.u_m3_per_h, key=abs):g} m3/h beyond {lim:.6g} m3/h"
-        elif isinstance(msg, m.Round):
+            return self._clock_content(msg)
+        if isinstance(msg, m.Plan):
+            return self._plan_content(msg, doublets)
+        if isinstance(msg, m.Decision):
+            return self._decision_content(msg)
+        if isinstance(msg, m.Round):
             for name, table in (("targets_gj", msg.targets_gj), ("duals_gj", msg.duals_gj)):
                 if not set(table) <= self.buildings:
                     return f"unknown_building: {sorted(set(table) - self.buildings)} in {name}"
@@ -214,17 +243,6 @@ class MessageChecks:
             over_wells = [w.well_id for w in msg.wells if abs(w.flow_m3_per_h) > well_lim]
             if over_wells:
                 return f"bounds: well flows of {over_wells} beyond {well_lim:.6g} m3/h"
-        elif isinstance(msg, m.Decision):
-            names = set(msg.accepted_u_m3_per_h) | set(msg.accepted_energy_gj) | set(msg.missing_agents)
-            if not names <= self.buildings:
-                return f"unknown_building: {sorted(names - self.buildings)} in the decision"
-            bad = {a: len(v) for a, v in msg.accepted_energy_gj.items() if len(v) != n}
-            if bad:
-                return f"horizon: accepted_energy_gj lengths {bad} (horizon {n})"
-            lim = self.flow_bound(None)
-            over = {a: u for a, u in msg.accepted_u_m3_per_h.items() if abs(u) > lim}
-            if over:
-                return f"bounds: accepted flows {over} beyond {lim:.6g} m3/h"
         elif isinstance(msg, m.Applied):
             lim = self.flow_bound(doublets)
             if abs(msg.u_m3_per_h) > lim:
