@@ -26,7 +26,7 @@ CONSTANTS = {
 HOMES = {"grid/physics.py", "grid/ghg.py"}
 #: deliberate second values, with the reason
 ALLOWED: dict[tuple[str, float], str] = {
-    ("grid/protocol/scenario.py", 3.6e6): "an hour in ms (a deadline bound), not J per kWh",
+    ("grid/protocol/scenario_sections.py", 3.6e6): "an hour in ms (a deadline bound), not J per kWh",
 }
 
 
