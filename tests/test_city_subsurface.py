@@ -13,7 +13,8 @@ from coordinator.permits import PermitAuthority
 from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import parse_scenario, scenario_path
-from grid.record.kpis import COLUMNS, city_figures, season_end_periods
+from grid.record.city import city_figures, season_end_periods
+from grid.record.kpis import COLUMNS
 
 ENV = dict(sender="coordinator", run_id="t", period=0, sim_time_h=0.0)
 D = 2.5  # not the shipped 3: the allocated volume must follow the scenario's d

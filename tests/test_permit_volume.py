@@ -94,7 +94,8 @@ def _applied(k: int, flow_warm: float, clamped_m3: float = 0.0) -> m.Applied:
 
 
 def test_the_summary_reports_realised_against_design_radius_and_the_well_years_over_volume():
-    from grid.record.kpis import Trace, well_volume_figures
+    from grid.record.city import well_volume_figures
+    from grid.record.trace import Trace
 
     sc = load_scenario("city-smoke")
     v = 50_000.0

@@ -15,7 +15,9 @@ from grid import physics
 from grid.errors import ConfigError
 from grid.protocol import messages as m
 from grid.protocol.scenario import parse_scenario
-from grid.record.kpis import COLUMNS, Trace, kpi_rows, rules_figures, system_balance, write_kpis
+from grid.record.kpis import COLUMNS, kpi_rows, write_kpis
+from grid.record.rules import rules_figures, system_balance
+from grid.record.trace import Trace
 
 D1 = Doublet("b-warm", "b-cold")
 

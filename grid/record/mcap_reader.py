@@ -236,12 +236,15 @@ _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, len
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 
 
+#: what records are read from: the mapped file, or a chunk's decompressed records
+_Records = bytes | memoryview | mmap.mmap
+
 #: How much decompressed data one look-ahead may hold [bytes] (zstd chunks are
 #: decompressed in batches on two threads, the GIL released).
 _AHEAD_BYTES = 64 * 1024 * 1024
 
 
-def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
+def _chunk_parts(buf: mmap.mmap, body: int, end: int) -> tuple[str, int, bytes]:
     """(compression, uncompressed size, compressed records) of the chunk whose body spans ``buf[body:end]``."""
     _, _, size, _, n = _CHUNK_HEAD.unpack_from(buf, body)
     q = body + _CHUNK_HEAD.size
@@ -254,7 +257,7 @@ def _chunk_parts(buf, body: int, end: int) -> tuple[str, int, bytes]:
     return compression, size, buf[q : q + length]
 
 
-def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, memoryview], int]:
+def _decompress_ahead(buf: mmap.mmap, pos: int, size: int) -> tuple[dict[int, memoryview], int]:
     """The zstd chunks from ``pos`` on (up to :data:`_AHEAD_BYTES`), decompressed in one threaded call.
 
     Returns them by body offset, and the offset up to which the file was
@@ -299,7 +302,7 @@ def _decompress_ahead(buf, pos: int, size: int) -> tuple[dict[int, memoryview], 
     return ready, pos
 
 
-def _chunk_bytes(buf, body: int, end: int) -> bytes:
+def _chunk_bytes(buf: mmap.mmap, body: int, end: int) -> bytes:
     """The uncompressed records of the chunk record whose body spans ``buf[body:end]``."""
     compression, size, data = _chunk_parts(buf, body, end)
     if compression == "zstd":
@@ -317,14 +320,14 @@ def _chunk_bytes(buf, body: int, end: int) -> bytes:
     return data
 
 
-def _string(buf, pos: int) -> tuple[str, int]:
+def _string(buf: _Records, pos: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(buf, pos)
     pos += 4
     return bytes(buf[pos : pos + n]).decode("utf-8"), pos + n
 
 
 def _records(
-    buf, pos: int, end: int | None, schemas: dict[int, str], channels: dict[int, tuple[str, str, str]]
+    buf: _Records, pos: int, end: int | None, schemas: dict[int, str], channels: dict[int, tuple[str, str, str]]
 ) -> Iterator[RawMessage]:
     """The messages among the records in ``buf[pos:end]``; schemas and channels met on the way are registered."""
     end = len(buf) if end is None else end
@@ -369,7 +372,7 @@ def _summary_model(
         info = cls.model_fields[name]
         item: Any = nested.get(name)
         defs[name] = (list[item] if item is not None else info.annotation, info)
-    model = create_model(
+    model: type[BaseModel] = create_model(
         f"{getattr(cls, 'TYPE', '') or cls.__name__}Summary",
         __config__=ConfigDict(extra="ignore", allow_inf_nan=False, frozen=True),
         **defs,

@@ -53,7 +53,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 from grid.errors import BusError, GridError, MessageError
 from grid.protocol import messages as m
@@ -69,7 +69,33 @@ FLUSH_EVERY_S = 2.0
 METADATA_NAME = RECORDER_METADATA
 
 
-def _compression():
+if TYPE_CHECKING:  # mcap is imported when a log is written
+    from mcap.writer import CompressionType
+
+
+class McapWriter(Protocol):
+    """The methods of ``mcap.writer.Writer`` a log calls (the library leaves some unannotated)."""
+
+    def start(self, profile: str = ..., library: str = ...) -> None: ...
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int: ...
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int: ...
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None: ...
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = ...
+    ) -> None: ...
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None: ...
+
+    def flush(self) -> None: ...
+
+    def finish(self) -> None: ...
+
+
+def _compression() -> CompressionType:
     from mcap.writer import CompressionType
 
     try:
@@ -95,19 +121,19 @@ class McapLog:
     stream: IO[bytes]
     run_id: str
     chunk_size: int = CHUNK_SIZE
-    recorded: collections.Counter = field(default_factory=collections.Counter)
-    dropped_invalid: collections.Counter = field(default_factory=collections.Counter)
-    dropped_oversize: collections.Counter = field(default_factory=collections.Counter)
+    recorded: collections.Counter[str] = field(default_factory=collections.Counter)
+    dropped_invalid: collections.Counter[str] = field(default_factory=collections.Counter)
+    dropped_oversize: collections.Counter[str] = field(default_factory=collections.Counter)
     invalid_reasons: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         from mcap.writer import Writer
 
-        self.writer = Writer(self.stream, chunk_size=self.chunk_size, compression=_compression())
+        self.writer: McapWriter = Writer(self.stream, chunk_size=self.chunk_size, compression=_compression())
         self.writer.start(profile="", library="ates-grid recorder")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._sequence: collections.Counter = collections.Counter()
+        self._sequence: collections.Counter[str] = collections.Counter()
         self._last_flush = time.monotonic()
         self._dirty = False
         self._finished = False
@@ -137,7 +163,7 @@ class McapLog:
         )
         self._dirty = True
 
-    def write(self, key: str, payload: bytes, recv_ns: int) -> bool:
+    def write(self, key: str, payload: bytes | Oversize, recv_ns: int) -> bool:
         """Validate and write one message; False (and counted) when invalid."""
         if isinstance(payload, Oversize):
             self.write_oversize(key, payload.size, payload.limit, recv_ns)
@@ -182,7 +208,7 @@ class McapLog:
         )
         self.writer.finish()
 
-    def stats(self) -> dict:
+    def stats(self) -> dict[str, Any]:
         return {
             "recorded": dict(self.recorded),
             "dropped_invalid": dict(self.dropped_invalid),
@@ -201,7 +227,8 @@ class Recorder:
         self.out = Path(out)
         self.stats_file = stats_file
         self.linger_s = linger_s
-        self.inbox: queue.Queue = queue.Queue()
+        #: (receive time [ns], key, payload or the note of a dropped oversized one)
+        self.inbox: queue.Queue[tuple[int, str, bytes | Oversize]] = queue.Queue()
         self.saw_end = False
         #: (key, payload digest) of every message in the earlier segments and in this one
         self.seen: set[tuple[str, bytes]] = set()
@@ -233,7 +260,7 @@ class Recorder:
                 self.seen.add((raw.topic, _digest(raw.data)))
         log.info("segment %d: %d messages already in %d earlier segments", self.segment, len(self.seen), len(earlier))
 
-    def _write(self, mlog: McapLog, key: str, payload, recv_ns: int) -> None:
+    def _write(self, mlog: McapLog, key: str, payload: bytes | Oversize, recv_ns: int) -> None:
         if not isinstance(payload, Oversize):
             d = (key, _digest(payload))
             if d in self.seen:
@@ -242,7 +269,7 @@ class Recorder:
             self.seen.add(d)
         mlog.write(key, payload, recv_ns)
 
-    def run(self, stop: StopFlag) -> dict:
+    def run(self, stop: StopFlag) -> dict[str, Any]:
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self._load_earlier_segments()
         with open(self.out, "wb") as f:
@@ -297,7 +324,7 @@ class Recorder:
         )
         return stats
 
-    def _stats(self, mlog: McapLog) -> dict:
+    def _stats(self, mlog: McapLog) -> dict[str, Any]:
         out = mlog.stats()
         out.update(
             process="recorder",
