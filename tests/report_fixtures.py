@@ -91,7 +91,7 @@ def area_run_dir(folder: Path) -> Path:
 
 
 def fig5_study_dir(folder: Path) -> Path:
-    from grid.study.report import fig5_checks
+    from grid.study.fig5_checks import fig5_checks
 
     folder.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -20,8 +20,8 @@ from grid.study.design import (
     resolve_study,
     shipped_studies,
 )
+from grid.study.fig5_checks import fig5_checks
 from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_OUTCOMES, read_outcomes
-from grid.study.report import fig5_checks
 from grid.study.runner import default_jobs, prepare_folder
 
 GRID = [sys.executable, "-m", "grid"]

@@ -7,9 +7,11 @@ import json
 import pytest
 
 from grid.errors import ConfigError
+from grid.study.dense_checks import dense_checks
 from grid.study.design import build_design, load_study_spec, parse_study_spec, resolve_study
+from grid.study.fig5_checks import fig5_checks
 from grid.study.outcomes import read_outcomes
-from grid.study.report import dense_checks, fig5_checks, summary_lines
+from grid.study.report import summary_lines
 
 LEVERS = ["permit_policy", "coordination"]
 

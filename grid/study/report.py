@@ -2,25 +2,29 @@
 
 Everything here is computed from the experiments' own records
 (``experiments/*/experiment.json``) and the workbench results; nothing is
-asserted. The Fig. 5 checks (Rostampour et al. 2016, Section 3) need the
-levers ``spacing_factor`` and ``coordination`` (with the value ``off``); the
-dense-city checks (:func:`dense_checks`) the levers ``permit_policy`` and
-``coordination``; other studies get the per-policy statistics only.
+asserted. The Fig. 5 checks (:mod:`grid.study.fig5_checks`; Rostampour et al.
+2016, Section 3) need the levers ``spacing_factor`` and ``coordination`` (with
+the value ``off``); the dense-city checks (:mod:`grid.study.dense_checks`) the
+levers ``permit_policy`` and ``coordination``; other studies get the
+per-policy statistics only.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
 import math
 import warnings
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from grid.study.dense_checks import DENSE_REFERENCE_POLICY, dense_checks
 from grid.study.design import (
     COORDINATION_LEVER,
     EXPERIMENT_JSON,
@@ -30,43 +34,12 @@ from grid.study.design import (
     UNCOORDINATED,
     Study,
 )
+from grid.study.fig5_checks import fig5_checks
 from grid.study.outcomes import SCALAR_OUTCOMES, SERIES_COLUMNS
+from grid.study.seed_stats import stats
 
 log = logging.getLogger(__name__)
 
-#: outcomes compared with and without coordination (paired over the same seeds)
-EFFECT_OUTCOMES = (
-    "mean_efficiency",
-    "ghg_reduction_pct",
-    "max_simulated_disturbance_k",
-    "total_cost",
-    "specific_ghg_saved_t_per_m3_allocated",
-)
-#: the specific GHG savings the Fig. 5 check compares (per m³ the spacing rule allocates)
-SPECIFIC_SAVINGS = "specific_ghg_saved_t_per_m3_allocated"
-#: the dense-city checks (``permit_policy`` lever): the reference is this policy without coordination
-DENSE_REFERENCE_POLICY = "d3"
-#: the field's largest simulated disturbance may exceed the limit by this much [K]
-LIMIT_TOLERANCE_K = 0.02
-#: a coordinated dense policy's mean efficiency may be this much below the reference's [-]
-EFFICIENCY_TOLERANCE = 0.02
-#: the goal of the paired gain in GHG saved per m³ allocated against the reference [%]
-SPECIFIC_GAIN_GOAL_PCT = 40.0
-#: (outcome, goal of its paired gain [%] or None) of the dense-city specific-savings check
-DENSE_SPECIFIC = (
-    ("specific_ghg_saved_t_per_m3_allocated", SPECIFIC_GAIN_GOAL_PCT),
-    ("specific_ghg_saved_t_per_m3_disturbed", None),
-)
-#: the dense-city table: outcomes per policy (median and 10-90 %)
-DENSE_TABLE = (
-    "adopted_buildings",
-    "active_wells",
-    "ghg_reduction_pct",
-    "mean_efficiency",
-    "max_simulated_disturbance_k",
-    "specific_ghg_saved_t_per_m3_allocated",
-    "specific_ghg_saved_t_per_m3_disturbed",
-)
 #: fig5.png panels: (time-series outcome, axis label)
 FIG5_PANELS = (
     ("series_active_wells", "active wells"),
@@ -112,13 +85,15 @@ def collect_rows(out: Path, design: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def csv_columns(design: dict[str, Any]) -> list[str]:
-    return (
+    """study.csv's columns: the experiment, its levers and uncertainties, the outcomes and its status."""
+    columns: list[str] = (
         ["experiment", "policy", "scenario"]
         + design["lever_names"]
         + design["uncertainty_names"]
         + list(SCALAR_OUTCOMES)
         + ["periods_completed", "status", "reason", "wall_s", "run_wall_s"]
     )
+    return columns
 
 
 def write_csv(rows: list[dict[str, Any]], design: dict[str, Any], path: Path) -> None:
@@ -131,281 +106,6 @@ def write_csv(rows: list[dict[str, Any]], design: dict[str, Any], path: Path) ->
 
 
 # --------------------------------------------------------------------------- statistics
-
-
-def stats(values: list[float]) -> dict[str, Any]:
-    """Median and 10-90 % range over the finite values (None when there are none)."""
-    x = np.asarray([v for v in values if isinstance(v, (int, float)) and math.isfinite(v)], dtype=float)
-    if x.size == 0:
-        return {"median": None, "p10": None, "p90": None, "n": 0}
-    p10, med, p90 = np.percentile(x, [10, 50, 90])
-    return {"median": float(med), "p10": float(p10), "p90": float(p90), "n": int(x.size)}
-
-
-def _pair_key(row: dict[str, Any], lever_names: list[str]) -> tuple:
-    others = tuple((n, row[n]) for n in lever_names if n not in (SPACING_LEVER, COORDINATION_LEVER))
-    return (row["scenario"],) + others
-
-
-def fig5_checks(rows: list[dict[str, Any]], lever_names: list[str]) -> dict[str, Any]:
-    """The paper's ordering and coordination's effect, over the seeds (ok experiments only)."""
-    if SPACING_LEVER not in lever_names or COORDINATION_LEVER not in lever_names:
-        return {"skipped": f"needs the levers {SPACING_LEVER} and {COORDINATION_LEVER}"}
-    ok = [r for r in rows if r["status"] == "ok"]
-    ds = sorted({float(r[SPACING_LEVER]) for r in rows})
-    modes = sorted({str(r[COORDINATION_LEVER]) for r in rows})
-    cell: dict[tuple, dict[str, Any]] = {}
-    for r in ok:
-        cell[(_pair_key(r, lever_names), float(r[SPACING_LEVER]), str(r[COORDINATION_LEVER]))] = r
-    keys = sorted({_pair_key(r, lever_names) for r in rows}, key=str)
-    out: dict[str, Any] = {"spacing_levels": ds, "modes": modes}
-
-    def fin(r: dict[str, Any] | None, name: str) -> float | None:
-        if r is None:
-            return None
-        v = r.get(name)
-        return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
-
-    def frac(holds: int, n: int, **extra: Any) -> dict[str, Any]:
-        return {"holds": holds, "n": n, "fraction": (holds / n) if n else None, **extra}
-
-    if UNCOORDINATED in modes and len(ds) >= 2:
-        dmin, dmax = ds[0], ds[-1]
-        w_h = w_n = g_h = g_n = e_h = e_n = 0
-        for k in keys:
-            maybe_wells = [fin(cell.get((k, d, UNCOORDINATED)), "active_wells") for d in ds]
-            wells = [w for w in maybe_wells if w is not None]
-            if len(wells) == len(maybe_wells):
-                w_n += 1
-                w_h += all(wells[i] >= wells[i + 1] for i in range(len(wells) - 1))
-            g0, g1 = (fin(cell.get((k, d, UNCOORDINATED)), "ghg_reduction_pct") for d in (dmin, dmax))
-            if g0 is not None and g1 is not None:
-                g_n += 1
-                g_h += g0 > g1
-            e0, e1 = (fin(cell.get((k, d, UNCOORDINATED)), "mean_efficiency") for d in (dmin, dmax))
-            if e0 is not None and e1 is not None:
-                e_n += 1
-                e_h += e1 > e0
-        levels = " >= ".join(f"{d:g}" for d in ds)
-        out["paper_ordering_uncoordinated"] = {
-            "active_wells": frac(w_h, w_n, claim=f"wells(d={levels}) non-increasing in d"),
-            "ghg_reduction_pct": frac(g_h, g_n, claim=f"GHG reduction at d={dmin:g} > at d={dmax:g}"),
-            "mean_efficiency": frac(e_h, e_n, claim=f"mean efficiency at d={dmax:g} > at d={dmin:g}"),
-        }
-    else:
-        out["paper_ordering_uncoordinated"] = {
-            "skipped": f"needs {COORDINATION_LEVER} = {UNCOORDINATED!r} and at least two spacing levels"
-        }
-    effects: dict[str, Any] = {}
-    if UNCOORDINATED in modes:
-        for mode in (m for m in modes if m != UNCOORDINATED):
-            per_d: dict[str, Any] = {}
-            for d in ds:
-                per_out: dict[str, Any] = {}
-                for name in EFFECT_OUTCOMES:
-                    diffs, rel = [], []
-                    for k in keys:
-                        a, b = fin(cell.get((k, d, mode)), name), fin(cell.get((k, d, UNCOORDINATED)), name)
-                        if a is not None and b is not None:
-                            diffs.append(a - b)
-                            if b != 0:
-                                rel.append(100.0 * (a - b) / abs(b))
-                    s = stats(diffs)
-                    s["fraction_positive"] = (sum(x > 0 for x in diffs) / len(diffs)) if diffs else None
-                    s["relative_median_pct"] = stats(rel)["median"]
-                    per_out[name] = s
-                per_d[f"{d:g}"] = per_out
-            effects[mode] = per_d
-    out["coordination_effect"] = {
-        "definition": f"paired differences <mode> - {UNCOORDINATED} over the same seeds",
-        **effects,
-    }
-    spec: dict[str, Any] = {}
-    if UNCOORDINATED in modes and ds:
-        dmin, dmax = ds[0], ds[-1]
-        for mode in (m for m in modes if m != UNCOORDINATED):
-            pct, a_all, b_all = [], [], []
-            for k in keys:
-                a = fin(cell.get((k, dmin, mode)), SPECIFIC_SAVINGS)
-                b = fin(cell.get((k, dmax, UNCOORDINATED)), SPECIFIC_SAVINGS)
-                if a is not None:
-                    a_all.append(a)
-                if b is not None:
-                    b_all.append(b)
-                if a is not None and b is not None and b > 0:
-                    pct.append(100.0 * (a / b - 1.0))
-            s = stats(pct)
-            ma, mb = stats(a_all)["median"], stats(b_all)["median"]
-            spec[mode] = {
-                "coordinated_d": dmin,
-                "uncoordinated_d": dmax,
-                "gain_pct": s,
-                "fraction_higher": (sum(x > 0 for x in pct) / len(pct)) if pct else None,
-                "median_coordinated_t_per_m3": ma,
-                "median_uncoordinated_t_per_m3": mb,
-                "ratio_of_medians": (ma / mb) if (ma is not None and mb) else None,
-            }
-    out["specific_ghg_savings"] = {
-        "definition": "GHG saved [t] per m3 of allocated subsurface (what the spacing rule reserves, "
-        "sum pi (d R_th / 2)^2 H); gain_pct = paired "
-        "100 * (coordinated at the smallest d / uncoordinated at the "
-        "largest d - 1)",
-        **spec,
-    }
-    return out
-
-
-def _fin(r: dict[str, Any] | None, name: str) -> float | None:
-    if r is None:
-        return None
-    v = r.get(name)
-    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
-
-
-def dense_checks(rows: list[dict[str, Any]], lever_names: list[str]) -> dict[str, Any]:
-    """The dense-city checks: each coordinated permit policy against uncoordinated d = 3 R_th.
-
-    Needs the levers ``permit_policy`` and ``coordination`` (with the value ``off``). Paired over
-    the same seeds (and the same values of any other lever); ok experiments only, except
-    that the limit check also counts the coordinated experiments that failed.
-    """
-    if POLICY_LEVER not in lever_names or COORDINATION_LEVER not in lever_names:
-        return {"skipped": f"needs the levers {POLICY_LEVER} and {COORDINATION_LEVER}"}
-    ref_pol, ref_mode = DENSE_REFERENCE_POLICY, UNCOORDINATED
-
-    def pair_key(r: dict[str, Any]) -> tuple:
-        return (r["scenario"],) + tuple((n, r[n]) for n in lever_names if n not in (POLICY_LEVER, COORDINATION_LEVER))
-
-    ok = [r for r in rows if r["status"] == "ok"]
-    cell = {(pair_key(r), str(r[POLICY_LEVER]), str(r[COORDINATION_LEVER])): r for r in ok}
-    keys = sorted({pair_key(r) for r in rows}, key=str)
-    pols = sorted({str(r[POLICY_LEVER]) for r in rows})
-    modes = sorted({str(r[COORDINATION_LEVER]) for r in rows})
-    coordinated = [(p, m) for m in modes if m != UNCOORDINATED for p in pols]
-    out: dict[str, Any] = {
-        "reference": {POLICY_LEVER: ref_pol, COORDINATION_LEVER: ref_mode},
-        "policies": pols,
-        "modes": modes,
-    }
-
-    # the limit in the field, per coordinated experiment
-    per_exp, failed = [], []
-    for r in rows:
-        if str(r[COORDINATION_LEVER]) == UNCOORDINATED:
-            continue
-        if r["status"] != "ok":
-            failed.append(r["experiment"])
-            continue
-        sim, lim, over = (
-            _fin(r, n) for n in ("max_simulated_disturbance_k", "interaction_limit_k", "well_weeks_over_limit")
-        )
-        holds = sim is not None and lim is not None and sim <= lim + LIMIT_TOLERANCE_K and over == 0
-        per_exp.append(
-            {
-                "experiment": r["experiment"],
-                POLICY_LEVER: str(r[POLICY_LEVER]),
-                COORDINATION_LEVER: str(r[COORDINATION_LEVER]),
-                "max_simulated_disturbance_k": sim,
-                "interaction_limit_k": lim,
-                "well_weeks_over_limit": over,
-                "holds": bool(holds),
-            }
-        )
-    n_hold = sum(e["holds"] for e in per_exp)
-    out["limit_held_coordinated"] = {
-        "claim": f"every coordinated experiment: largest simulated disturbance <= limit + {LIMIT_TOLERANCE_K:g} K "
-        "and well_weeks_over_limit = 0",
-        "tolerance_k": LIMIT_TOLERANCE_K,
-        "holds": n_hold,
-        "n": len(per_exp),
-        "failed_experiments": failed,
-        "passed": bool(per_exp) and n_hold == len(per_exp) and not failed,
-        "experiments": per_exp,
-    }
-
-    # mean efficiency of each coordinated dense policy against the reference
-    ref_eff = [_fin(cell.get((k, ref_pol, ref_mode)), "mean_efficiency") for k in keys]
-    ref_med = stats([x for x in ref_eff if x is not None])["median"]
-    eff: dict[str, Any] = {}
-    for pol, mode in coordinated:
-        if pol == ref_pol:
-            continue
-        vals, diffs = [], []
-        for k, b in zip(keys, ref_eff):
-            a = _fin(cell.get((k, pol, mode)), "mean_efficiency")
-            if a is not None:
-                vals.append(a)
-                if b is not None:
-                    diffs.append(a - b)
-        med = stats(vals)["median"]
-        eff[f"{pol}-{mode}"] = {
-            POLICY_LEVER: pol,
-            COORDINATION_LEVER: mode,
-            "median": med,
-            "reference_median": ref_med,
-            "goal": None if ref_med is None else ref_med - EFFICIENCY_TOLERANCE,
-            "paired_difference": stats(diffs),
-            "seeds_within_tolerance": sum(d >= -EFFICIENCY_TOLERANCE for d in diffs),
-            "passed": None if med is None or ref_med is None else bool(med >= ref_med - EFFICIENCY_TOLERANCE),
-        }
-    out["efficiency_vs_uncoordinated_d3"] = {
-        "claim": f"median mean efficiency of each coordinated dense policy >= that of {ref_pol} {ref_mode} "
-        f"minus {EFFICIENCY_TOLERANCE:g}",
-        "tolerance": EFFICIENCY_TOLERANCE,
-        **eff,
-    }
-
-    # GHG saved per m³ allocated and per m³ disturbed, paired per seed against the reference
-    spec: dict[str, Any] = {}
-    for name, goal in DENSE_SPECIFIC:
-        per_pol: dict[str, Any] = {}
-        ref = [_fin(cell.get((k, ref_pol, ref_mode)), name) for k in keys]
-        for pol, mode in coordinated:
-            pct, a_all = [], []
-            for k, b in zip(keys, ref):
-                a = _fin(cell.get((k, pol, mode)), name)
-                if a is not None:
-                    a_all.append(a)
-                    if b is not None and b > 0:
-                        pct.append(100.0 * (a / b - 1.0))
-            g = stats(pct)
-            ma, mb = stats(a_all)["median"], stats([x for x in ref if x is not None])["median"]
-            # the goal is on the dense policies; coordinated d = 3 is reported (coordination alone)
-            goal_here = goal if pol != ref_pol else None
-            per_pol[f"{pol}-{mode}"] = {
-                POLICY_LEVER: pol,
-                COORDINATION_LEVER: mode,
-                "gain_pct": g,
-                "goal_gain_pct": goal_here,
-                "seeds_at_goal": None if goal_here is None else sum(x >= goal_here for x in pct),
-                "median_t_per_m3": ma,
-                "reference_median_t_per_m3": mb,
-                "ratio_of_medians": (ma / mb) if (ma is not None and mb) else None,
-                "passed": None if goal_here is None or g["median"] is None else bool(g["median"] >= goal_here),
-            }
-        spec[name] = {"goal_gain_pct": goal, **per_pol}
-    out["specific_savings_vs_uncoordinated_d3"] = {
-        "definition": f"gain_pct = paired 100 * (coordinated policy / {ref_pol} {ref_mode} - 1) per seed; "
-        f"the goal is on the median gain per m3 allocated (+{SPECIFIC_GAIN_GOAL_PCT:g} %) of each coordinated "
-        f"dense policy (not {ref_pol} itself: coordination alone)",
-        **spec,
-    }
-
-    # the table: per policy and mode
-    table = []
-    for mode in modes:
-        for pol in pols:
-            rs = [r for r in ok if str(r[POLICY_LEVER]) == pol and str(r[COORDINATION_LEVER]) == mode]
-            table.append(
-                {
-                    POLICY_LEVER: pol,
-                    COORDINATION_LEVER: mode,
-                    "ok": len(rs),
-                    **{n: stats([r[n] for r in rs]) for n in DENSE_TABLE},
-                }
-            )
-    out["table"] = table
-    return out
 
 
 def summarize(
@@ -527,10 +227,15 @@ def _style_keys(design: dict[str, Any]) -> tuple[str | None, str | None]:
     return colour, style
 
 
-def _groups(rows: list[dict[str, Any]], design: dict[str, Any]):
+def _groups(
+    rows: list[dict[str, Any]], design: dict[str, Any]
+) -> tuple[str | None, str | None, list[Any], list[str | None]]:
+    """The figures' grouping: (colour lever, line-style lever, the colour values, the style values)."""
     colour, style = _style_keys(design)
-    cvals = sorted({r[colour] for r in rows}, key=str) if colour else [None]
-    svals = sorted({str(r[style]) for r in rows}, key=lambda v: (v != UNCOORDINATED, v)) if style else [None]
+    cvals: list[Any] = sorted({r[colour] for r in rows}, key=str) if colour else [None]
+    svals: list[str | None] = (
+        list(sorted({str(r[style]) for r in rows}, key=lambda v: (v != UNCOORDINATED, v))) if style else [None]
+    )
     return colour, style, cvals, svals
 
 
@@ -617,14 +322,12 @@ def plot_fig5(out: Path, design: dict[str, Any], rows: list[dict[str, Any]], res
     plt.close(fig)
 
 
-class _quiet:
-    def __enter__(self):
-        self._w = warnings.catch_warnings()
-        self._w.__enter__()
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """No RuntimeWarnings (the medians of all-NaN columns) inside."""
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *exc):
-        self._w.__exit__(*exc)
+        yield
 
 
 def _same(a: Any, b: Any) -> bool:
