@@ -25,6 +25,7 @@ import io
 import json
 import math
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -150,30 +151,55 @@ def _colourbar_png() -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+@dataclass(frozen=True)
+class MapFrame:
+    """The map's page pixels: the area's metres ``x, y`` (y up) to page pixels (y down)."""
+
+    size_m: float
+    #: page pixels per metre
+    scale: float
+
+    def px(self, x: float, y: float) -> tuple[float, float]:
+        return (round(x * self.scale, 2), round((self.size_m - y) * self.scale, 2))
+
+    def points(self, ring: list[list[float]]) -> str:
+        """An SVG ``points`` attribute of a ring of (x, y) [m]."""
+        return " ".join("{},{}".format(*self.px(p[0], p[1])) for p in ring)
+
+
 def run_map(sc: dict[str, Any], summary: dict[str, Any], field: Any) -> dict[str, Any]:
     """The map's shapes in page pixels (y up in the area, down on the page), in the area's coordinates."""
     size = float(sc["aquifer"]["size_m"])
     area = sc.get("area")
     ox, oy = area["origin"] if area else (0.0, 0.0)
-    s = MAP_PX / size
-
-    def px(x: float, y: float) -> tuple[float, float]:
-        return (round(x * s, 2), round((size - y) * s, 2))
-
-    def pts(ring: list[list[float]]) -> str:
-        return " ".join("{},{}".format(*px(p[0], p[1])) for p in ring)
-
+    frame = MapFrame(size, MAP_PX / size)
+    pts = frame.points
     b = sc["buildings"]
     d = float(b["spacing_factor"])
-    out: dict[str, Any] = {"px": MAP_PX, "unit_m": round(s, 5), "d": d, "same": float(b["same_kind_factor"])}
+    out: dict[str, Any] = {"px": MAP_PX, "unit_m": round(frame.scale, 5), "d": d, "same": float(b["same_kind_factor"])}
     out["aquifer"] = pts(area["aquifer_m"]) if area else pts([[0, 0], [size, 0], [size, size], [0, size]])
     margin = float(b["margin_m"])
     out["usable"] = pts(
         [[margin, margin], [size - margin, margin], [size - margin, size - margin], [margin, size - margin]]
     )
+    out["plots"], out["buildings"] = map_plots_and_buildings(sc["sites"], area, frame)
+    out["wells"] = map_wells(summary, d, frame)
+    out["ticks_x"], out["ticks_y"] = map_ticks(ox, oy, frame)
+    out["crs"] = f"EPSG:{area['epsg']}" if area else "model coordinates"
+    if field is not None:
+        out["field"] = map_field(field, frame)
+    return out
+
+
+def map_plots_and_buildings(
+    sites: list[dict[str, Any]], area: dict[str, Any] | None, frame: MapFrame
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The sites' plots (ring or box) and buildings (the area's footprint, else the plot's or the
+    doublet's centre); a site with neither has no building on the map."""
+    pts = frame.points
     plots, buildings = [], []
     area_b = {x["id"]: x for x in area["buildings"]} if area else {}
-    for site in sc["sites"]:
+    for site in sites:
         bid = site["building_id"]
         ring = site.get("plot_ring_m")
         box = site.get("plot_m")
@@ -193,13 +219,18 @@ def run_map(sc: dict[str, Any], summary: dict[str, Any], field: Any) -> dict[str
             cx, cy, foot = (wx + kx) / 2, (wy + ky) / 2, ""
         else:
             continue
-        x, y = px(cx, cy)
+        x, y = frame.px(cx, cy)
         buildings.append({"id": bid, "x": x, "y": y, "footprint": foot, "name": ab["name"] if ab else ""})
-    out["plots"], out["buildings"] = plots, buildings
+    return plots, buildings
+
+
+def map_wells(summary: dict[str, Any], d: float, frame: MapFrame) -> list[dict[str, Any]]:
+    """The permitted wells with their design and realised thermal radii and spacing rings [px]."""
+    s = frame.scale
     realised = {w["well_id"]: _num(w.get("realised_radius_m")) for w in summary.get("well_volumes", [])}
     wells = []
     for w in summary.get("wells", []):
-        x, y = px(float(w["x_m"]), float(w["y_m"]))
+        x, y = frame.px(float(w["x_m"]), float(w["y_m"]))
         r = float(w.get("radius_m") or 0.0)
         rr = realised.get(w["well_id"]) or 0.0
         wells.append(
@@ -216,8 +247,12 @@ def run_map(sc: dict[str, Any], summary: dict[str, Any], field: Any) -> dict[str
                 f"realised {rr:.0f} m, from period {w.get('active_from', 0)}",
             }
         )
-    out["wells"] = wells
-    # ticks in the area's own coordinates, every round step
+    return wells
+
+
+def map_ticks(ox: float, oy: float, frame: MapFrame) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The axes' ticks in the area's own coordinates (origin ``ox, oy``), every round step."""
+    size, s = frame.size_m, frame.scale
     step = 10 ** math.floor(math.log10(size / 3))
     step *= 2 if size / step > 8 else 1
     ticks_x = []
@@ -231,27 +266,28 @@ def run_map(sc: dict[str, Any], summary: dict[str, Any], field: Any) -> dict[str
     while v <= oy + size:
         ticks_y.append({"pos": round((size - (v - oy)) * s, 1), "label": f"{v:,.0f}".replace(",", " ")})
         v += step
-    out["ticks_x"], out["ticks_y"] = ticks_x, ticks_y
-    out["crs"] = f"EPSG:{area['epsg']}" if area else "model coordinates"
-    if field is not None:
-        arr, (x0, x1, y0, y1), period = field
-        import numpy as np
+    return ticks_x, ticks_y
 
-        peak = float(np.max(np.abs(arr))) if arr.size else 0.0
-        scale = max(0.5, math.ceil(peak * 2) / 2)
-        tl = px(x0, y1)
-        out["field"] = {
-            "png": _field_png(arr, scale),
-            "x": tl[0],
-            "y": tl[1],
-            "w": round((x1 - x0) * s, 2),
-            "h": round((y1 - y0) * s, 2),
-            "scale_k": scale,
-            "peak_k": peak,
-            "period": period,
-            "colourbar": _colourbar_png(),
-        }
-    return out
+
+def map_field(field: tuple[Any, tuple[float, float, float, float], int], frame: MapFrame) -> dict[str, Any]:
+    """The disturbance field (:func:`last_field`) as an image placed on the map, with its colour scale."""
+    import numpy as np
+
+    arr, (x0, x1, y0, y1), period = field
+    peak = float(np.max(np.abs(arr))) if arr.size else 0.0
+    scale = max(0.5, math.ceil(peak * 2) / 2)
+    tl = frame.px(x0, y1)
+    return {
+        "png": _field_png(arr, scale),
+        "x": tl[0],
+        "y": tl[1],
+        "w": round((x1 - x0) * frame.scale, 2),
+        "h": round((y1 - y0) * frame.scale, 2),
+        "scale_k": scale,
+        "peak_k": peak,
+        "period": period,
+        "colourbar": _colourbar_png(),
+    }
 
 
 # --------------------------------------------------------------------------- a run

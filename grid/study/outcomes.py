@@ -175,11 +175,26 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
     folder = Path(folder)
     summary = _load_json(folder / "summary.json")
     totals = _load_json(folder / "kpis_totals.json")
-    files = {"summary": summary, "totals": totals}
     out: dict[str, Any] = {}
     src: dict[str, str] = {}
+    _read_series(folder / "kpis.csv", periods, out, src)
+    _read_scalars({"summary": summary, "totals": totals}, out, src)
+    _scalars_derived(totals, out, src)
+    _subsurface_derived(folder, summary, out, src)
+    _specific_derived(out, src)
+    out["periods_completed"] = _num(_dig(summary, SUMMARY_PERIODS_COMPLETED))
+    out["run_wall_s"] = _num(_dig(summary, SUMMARY_WALL_S))
+    return out, src
 
-    columns, rows = _read_kpis(folder / "kpis.csv")
+
+# Each step below fills ``out`` (outcome name -> value) and ``src`` (outcome name -> where it came
+# from) for its outcomes; a later step derives what an earlier one left "missing".
+
+
+def _read_series(kpis_csv: Path, periods: int, out: dict[str, Any], src: dict[str, str]) -> None:
+    """The time series of kpis.csv; the GHG reduction derived from the emitted and reference columns
+    when the csv has no ``ghg_reduction_pct``."""
+    columns, rows = _read_kpis(kpis_csv)
     for name, column in SERIES_COLUMNS.items():
         if column in columns:
             out[name] = _series(rows, column, periods)
@@ -199,6 +214,9 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
             f"derived: 100*cumsum({KPI_GHG_REFERENCE}-{KPI_GHG_EMITTED})/cumsum({KPI_GHG_REFERENCE}) of kpis.csv"
         )
 
+
+def _read_scalars(files: dict[str, dict[str, Any] | None], out: dict[str, Any], src: dict[str, str]) -> None:
+    """Each scalar from the first of its :data:`SCALAR_SOURCES` that holds a finite value."""
     for name, candidates in SCALAR_SOURCES.items():
         value, where = math.nan, "missing"
         for file, key in candidates:
@@ -208,6 +226,9 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
                 break
         out[name], src[name] = value, where
 
+
+def _scalars_derived(totals: dict[str, Any] | None, out: dict[str, Any], src: dict[str, str]) -> None:
+    """Missing scalars from the last finite value of their series, the GHG reduction [%] from the totals."""
     for name, series in SCALAR_FROM_SERIES.items():
         if src[name] == "missing" and src[series] != "missing":
             finite = out[series][np.isfinite(out[series])]
@@ -219,6 +240,10 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
             out["ghg_reduction_pct"] = 100.0 * saved / ref
             src["ghg_reduction_pct"] = f"derived: 100*{TOTALS_SAVED}/{TOTALS_REFERENCE} of kpis_totals.json"
 
+
+def _subsurface_derived(folder: Path, summary: dict[str, Any] | None, out: dict[str, Any], src: dict[str, str]) -> None:
+    """The design thermal and allocated subsurface of runs without permits (every building's doublet
+    from the start, from scenario.json) and of older runs (whose allocated volume was the design one)."""
     sc: dict[str, Any] | None = None
     if summary is not None and (SUMMARY_CITY not in summary or src["design_thermal_subsurface_m3"] == "missing"):
         sc = _load_json(folder / "scenario.json")
@@ -252,16 +277,16 @@ def read_outcomes(folder: str | Path, periods: int) -> tuple[dict[str, Any], dic
             if math.isfinite(share)
             else "missing"
         )
+
+
+def _specific_derived(out: dict[str, Any], src: dict[str, str]) -> None:
+    """The GHG saved per m³ of each volume, where summary.json does not give it."""
     for name, volume in SPECIFIC_OUTCOMES:
         if src[name] == "missing":
             saved, vol = out["ghg_reduction_t"], out[volume]
             if math.isfinite(saved) and math.isfinite(vol) and vol > 0:
                 out[name] = saved / vol
                 src[name] = f"derived: ghg_reduction_t / {volume}"
-
-    out["periods_completed"] = _num(_dig(summary, SUMMARY_PERIODS_COMPLETED))
-    out["run_wall_s"] = _num(_dig(summary, SUMMARY_WALL_S))
-    return out, src
 
 
 def empty_outcomes(periods: int) -> dict[str, Any]:
