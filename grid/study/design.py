@@ -421,6 +421,58 @@ def resolve_study(
         raise ConfigError("--seeds", seeds, "an integer >= 1")
     if quick and spec.quick is None:
         raise ConfigError("--quick", True, f"a study with a [quick] table (study {spec.name!r} has none)")
+    base_raw, raw_bytes = _read_base(spec, spec_path)
+    overrides = dict(spec.overrides)
+    lever_specs = dict(spec.levers)
+    timeout_s = spec.timeout_s
+    n_seeds = spec.seeds
+    quick_spec = spec.quick if quick else None  # present when quick (checked above)
+    if quick_spec is not None:
+        overrides.update(quick_spec.overrides)
+        lever_specs.update(quick_spec.levers)
+        timeout_s = quick_spec.timeout_s or timeout_s
+        n_seeds = quick_spec.seeds or n_seeds
+    if seeds is not None:
+        n_seeds = seeds
+    quick_keys = spec.quick.overrides if quick and spec.quick else {}
+    for key, value in overrides.items():
+        where = f"{'quick.' if key in quick_keys else ''}overrides.{key}"
+        if field_spec(key) is None:
+            raise ConfigError(where, value, f"a scenario key such as {_example_keys()}")
+        _check_value(where, key, value)
+        set_key(base_raw, key, value)
+    if not lever_specs:
+        raise ConfigError("levers", {}, "at least one lever (e.g. [levers.spacing_factor])")
+    levers = [_resolve_param(n, p, "lever", base_raw) for n, p in lever_specs.items()]
+    uncertainties = [_resolve_param(n, p, "uncertainty", base_raw) for n, p in spec.uncertainties.items()]
+    _check_params(spec, levers, uncertainties)
+    try:
+        sc = parse_scenario(copy.deepcopy(base_raw))
+    except ConfigError as exc:
+        raise ConfigError(f"base ({spec.base} with the overrides): {exc.field}", exc.value, exc.allowed) from None
+    return Study(
+        spec=spec,
+        name=spec.name + ("-quick" if quick else ""),
+        quick=quick,
+        seeds=n_seeds,
+        timeout_s=timeout_s,
+        base_name=spec.base,
+        base_sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        base_raw=base_raw,
+        periods=sc.periods,
+        buildings=sc.buildings.count,
+        levers=levers,
+        uncertainties=uncertainties,
+        lever_design=spec.lever_design,
+        lever_samples=spec.lever_samples,
+    )
+
+
+def _read_base(spec: StudySpec, spec_path: Path | None) -> tuple[dict[str, Any], bytes]:
+    """The study's base scenario as raw TOML data (its area file made absolute), and its bytes.
+
+    A base given as a path is looked up beside the study file first.
+    """
     base_ref = spec.base
     if spec_path is not None and (base_ref.endswith(".toml") or "/" in base_ref):
         candidate = spec_path.parent / base_ref
@@ -437,28 +489,11 @@ def resolve_study(
     area = base_raw.get("buildings", {}).get("area") if isinstance(base_raw.get("buildings"), dict) else None
     if isinstance(area, str) and area and not Path(area).is_absolute():  # the experiments' files live elsewhere
         base_raw["buildings"]["area"] = str((bpath.parent / area).resolve())
-    overrides = dict(spec.overrides)
-    lever_specs = dict(spec.levers)
-    timeout_s = spec.timeout_s
-    n_seeds = spec.seeds
-    quick_spec = spec.quick if quick else None  # present when quick (checked above)
-    if quick_spec is not None:
-        overrides.update(quick_spec.overrides)
-        lever_specs.update(quick_spec.levers)
-        timeout_s = quick_spec.timeout_s or timeout_s
-        n_seeds = quick_spec.seeds or n_seeds
-    if seeds is not None:
-        n_seeds = seeds
-    for key, value in overrides.items():
-        where = f"{'quick.' if key in (spec.quick.overrides if quick and spec.quick else {}) else ''}overrides.{key}"
-        if field_spec(key) is None:
-            raise ConfigError(where, value, f"a scenario key such as {_example_keys()}")
-        _check_value(where, key, value)
-        set_key(base_raw, key, value)
-    if not lever_specs:
-        raise ConfigError("levers", {}, "at least one lever (e.g. [levers.spacing_factor])")
-    levers = [_resolve_param(n, p, "lever", base_raw) for n, p in lever_specs.items()]
-    uncertainties = [_resolve_param(n, p, "uncertainty", base_raw) for n, p in spec.uncertainties.items()]
+    return base_raw, raw_bytes
+
+
+def _check_params(spec: StudySpec, levers: list[Param], uncertainties: list[Param]) -> None:
+    """One seed uncertainty, no scenario key set twice, and what the lever design needs of the levers."""
     if sum(p.is_seed for p in uncertainties) != 1:
         raise ConfigError(
             "uncertainties", list(spec.uncertainties), "exactly one seed uncertainty ([uncertainties.seed])"
@@ -486,26 +521,6 @@ def resolve_study(
                     None,
                     "an integer >= 1 for a range lever in a full factorial design (or give values)",
                 )
-    try:
-        sc = parse_scenario(copy.deepcopy(base_raw))
-    except ConfigError as exc:
-        raise ConfigError(f"base ({spec.base} with the overrides): {exc.field}", exc.value, exc.allowed) from None
-    return Study(
-        spec=spec,
-        name=spec.name + ("-quick" if quick else ""),
-        quick=quick,
-        seeds=n_seeds,
-        timeout_s=timeout_s,
-        base_name=spec.base,
-        base_sha256=hashlib.sha256(raw_bytes).hexdigest(),
-        base_raw=base_raw,
-        periods=sc.periods,
-        buildings=sc.buildings.count,
-        levers=levers,
-        uncertainties=uncertainties,
-        lever_design=spec.lever_design,
-        lever_samples=spec.lever_samples,
-    )
 
 
 # --------------------------------------------------------------------------- the design
@@ -526,7 +541,8 @@ def canon(values: dict[str, Any]) -> str:
     return json.dumps({k: plain(v) for k, v in sorted(values.items())}, sort_keys=True)
 
 
-def workbench():
+def workbench() -> tuple[Any, Any]:
+    """ema_workbench and its samplers, imported without the workbench's import-time warnings."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import ema_workbench  # noqa: F401

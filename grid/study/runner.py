@@ -9,6 +9,7 @@ is what ``--resume`` skips.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import ctypes
 import dataclasses
@@ -25,7 +26,7 @@ import threading
 import time
 import uuid
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -265,7 +266,7 @@ def _execute(
     return "failed", f"grid run exit {code} ({meaning}): {tail}", code, run_s
 
 
-def _stop(proc: subprocess.Popen) -> int:
+def _stop(proc: subprocess.Popen[bytes]) -> int:
     """SIGINT (grid run stops every process in order), then SIGKILL of its process group after 60 s."""
     try:
         proc.send_signal(signal.SIGINT)
@@ -390,14 +391,14 @@ def workbench_model(study: Study, out: Path, session: str) -> Any:
 
 def _progress_callback(
     out: Path, design: dict[str, Any], fixed: dict[str, Any], session: str, jobs: int, progress: Callable[[str], None]
-):
+) -> type[Any]:
     from ema_workbench.em_framework.callbacks import DefaultCallback
 
     by_key = {e["key"]: e for e in design["experiments"]}
     total = len(design["experiments"])
     names = design["lever_names"] + design["uncertainty_names"]
 
-    class Progress(DefaultCallback):
+    class Progress(DefaultCallback):  # type: ignore[misc]  # ema_workbench ships no types: its classes are Any
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             kwargs["log_progress"] = True  # no tqdm bar: one line per experiment
             super().__init__(*args, **kwargs)
@@ -480,8 +481,8 @@ def _mpi_evaluator_class() -> type:
         warnings.simplefilter("ignore")
         from ema_workbench.em_framework.futures_mpi import MPIEvaluator
 
-    class GridMPIEvaluator(MPIEvaluator):
-        def initialize(self):
+    class GridMPIEvaluator(MPIEvaluator):  # type: ignore[misc]  # ema_workbench ships no types: its classes are Any
+        def initialize(self) -> GridMPIEvaluator:
             from mpi4py.futures import MPIPoolExecutor
 
             # main=False: the workers do not import `python -m grid`'s __main__ (it would run the CLI)
@@ -491,7 +492,7 @@ def _mpi_evaluator_class() -> type:
             log.info("MPI pool with %s workers", getattr(self._pool, "_max_workers", self.n_processes))
             return self
 
-        def finalize(self):
+        def finalize(self) -> None:
             self._pool.shutdown()
 
     return GridMPIEvaluator
@@ -543,6 +544,20 @@ def run_study(study: Study, opts: StudyOptions) -> int:
     policies = [
         ema.Policy(p["name"], **{k: v for k, v in p["levers"].items() if k not in fixed}) for p in design["policies"]
     ]
+    with _stop_on_sigint(out, opts.progress):
+        t0 = time.monotonic()
+        evaluator = make_evaluator(opts.evaluator, model, opts.jobs)
+        callback = _progress_callback(out, design, fixed, session, opts.jobs, opts.progress)
+        with evaluator:
+            results = evaluator.perform_experiments(scenarios=scenarios, policies=policies, callback=callback)
+    wall_s = time.monotonic() - t0
+    return _write_study_outputs(study, opts, design, results, wall_s, kind)
+
+
+@contextlib.contextmanager
+def _stop_on_sigint(out: Path, progress: Callable[[str], None]) -> Iterator[None]:
+    """Inside: a first SIGINT writes the stop file (the running experiments stop, the finished ones are
+    kept), a second one aborts at once (KeyboardInterrupt). Only in the main thread."""
     interrupted = threading.Event()
     old = None
 
@@ -551,23 +566,30 @@ def run_study(study: Study, opts: StudyOptions) -> int:
             raise KeyboardInterrupt
         interrupted.set()
         (out / STOP_FILE).write_text(f"{time.time()}\n")
-        opts.progress(
+        progress(
             "interrupt: stopping the running experiments (again to abort at once); "
             "the finished ones are kept, --resume runs the rest"
         )
 
     if threading.current_thread() is threading.main_thread():
         old = signal.signal(signal.SIGINT, on_sigint)
-    t0 = time.monotonic()
     try:
-        evaluator = make_evaluator(opts.evaluator, model, opts.jobs)
-        callback = _progress_callback(out, design, fixed, session, opts.jobs, opts.progress)
-        with evaluator:
-            results = evaluator.perform_experiments(scenarios=scenarios, policies=policies, callback=callback)
+        yield
     finally:
         if old is not None:
             signal.signal(signal.SIGINT, old)
-    wall_s = time.monotonic() - t0
+
+
+def _write_study_outputs(
+    study: Study, opts: StudyOptions, design: dict[str, Any], results: Any, wall_s: float, kind: str
+) -> int:
+    """study.csv always; when every experiment finished, results.tar.gz, summary.json and the figures.
+
+    Returns :func:`run_study`'s exit status.
+    """
+    ema, _ = workbench()
+    out = Path(opts.out)
+    total = len(design["experiments"])
     rows = study_report.collect_rows(out, design)
     study_report.write_csv(rows, design, out / "study.csv")
     n_ok = sum(r["status"] == "ok" for r in rows)
