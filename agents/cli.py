@@ -14,8 +14,14 @@ import json
 import logging
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from grid.errors import ConfigError, require_finite, require_range
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+
+    from agents.ates_model import AtesParams
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +33,7 @@ DEMAND_MODELS = ("paper", "degree-days")
 DEFAULT_DEMAND_SCALE = {"paper2016": 1.0, "physical": 8.0}
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``mpc`` sub-command."""
     p = subparsers.add_parser(
         "mpc",
@@ -48,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_mpc_command)
 
 
-def _demand(args, params, n: int):
+def _demand(args: argparse.Namespace, params: AtesParams, n: int) -> np.ndarray:
     from agents import demand as dm
 
     scale = args.demand_scale
@@ -113,7 +119,7 @@ def _lt(a: float, b: float) -> bool | None:
     return None if (math.isnan(a) or math.isnan(b)) else bool(a < b)
 
 
-def _finite_or_null(obj):
+def _finite_or_null(obj: Any) -> Any:
     """NaN/inf -> None (null in JSON), recursively."""
     if isinstance(obj, dict):
         return {k: _finite_or_null(v) for k, v in obj.items()}
@@ -124,7 +130,7 @@ def _finite_or_null(obj):
     return obj
 
 
-def _json_default(obj):
+def _json_default(obj: Any) -> float | str:
     try:
         return float(obj)
     except (TypeError, ValueError):

@@ -25,16 +25,18 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.forecast import PERFECT, ForecastSpec, forecast_window, unforeseen_gj
 from agents.mpc import CostWeights, MpcController
-from agents.plant import apply_flow
+from agents.plant import PlantOutcome, apply_flow
 from agents.scenario_mpc import ScenarioMpcController
-from agents.step import solve_plan
+from agents.step import PlanResult, solve_plan
 from grid.errors import ConfigError, require_finite_array
 
 log = logging.getLogger(__name__)
@@ -92,7 +94,7 @@ class ClosedLoopResult:
     def weeks(self) -> int:
         return int(self.demand_gj.size)
 
-    def rows(self) -> list[dict]:
+    def rows(self) -> list[dict[str, Any]]:
         """One dict per period with the :data:`CSV_COLUMNS` keys (plus well volumes
         when the preset models them)."""
         out = []
@@ -136,7 +138,7 @@ class ClosedLoopResult:
                 writer.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
         return path
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """The reproduction figures (paper Section 2.3) and run statistics."""
         p = self.params
         statuses: dict[str, int] = {}
@@ -180,7 +182,7 @@ class ClosedLoopResult:
         }
 
 
-def rel_gap(demand_gj, supplied_gj, mask) -> float:
+def rel_gap(demand_gj: ArrayLike, supplied_gj: ArrayLike, mask: np.ndarray) -> float:
     """mean |demand + supplied| / mean |demand| over the masked periods (NaN if none)."""
     d = np.asarray(demand_gj, dtype=float)[mask]
     if d.size == 0 or not np.any(d):
@@ -189,9 +191,54 @@ def rel_gap(demand_gj, supplied_gj, mask) -> float:
     return float(np.mean(np.abs(d + x)) / np.mean(np.abs(d)))
 
 
+#: the closed loop's per-period columns (names of :func:`_record` and :func:`_result`)
+_COLUMNS = ("q_s", "q_th", "u", "s_h", "s_n", "e_in", "backup", "elec", "cost", "ms", "sms", "fc", "dlv", "unp")
+
+
+def _checked_inputs(
+    demand_gj: ArrayLike,
+    q_s0_gj: float,
+    need: int,
+    forecast: ForecastSpec,
+    climatology_gj: ArrayLike | None,
+) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """The demand, the initial state and the climatology, checked (``need`` periods of each)."""
+    d_all = require_finite_array("demand_gj", demand_gj)
+    if d_all.size < need:
+        raise ConfigError("len(demand_gj)", d_all.size, f">= weeks + horizon - 1 = {need}")
+    q = require_finite_array("q_s0_gj", [q_s0_gj], 1)[0]
+    clim = None
+    if not forecast.perfect:
+        if climatology_gj is None:
+            raise ConfigError("climatology_gj", None, f"a climatology for forecast {forecast.kind!r}")
+        clim = require_finite_array("climatology_gj", climatology_gj)
+        if clim.size < need:
+            raise ConfigError("len(climatology_gj)", clim.size, f">= weeks + horizon - 1 = {need}")
+    return d_all, float(q), clim
+
+
+def _record(
+    cols: dict[str, np.ndarray], t: int, q: float, d_t: float, window: np.ndarray, plan: PlanResult, out: PlantOutcome
+) -> None:
+    """Period t's row: the measured state, the plan's solve and what the plant did."""
+    cols["cost"][t] = math.nan if plan.failed else plan.cost
+    cols["ms"][t] = plan.solve_ms  # for a failed solve: the time spent failing
+    cols["sms"][t] = plan.solver_ms
+    cols["q_s"][t] = q
+    cols["q_th"][t] = out.thermal_output_gj
+    cols["u"][t], cols["s_h"][t], cols["s_n"][t] = out.u_m3_per_h, out.s_h, out.s_n
+    cols["e_in"][t] = out.energy_in_gj
+    # the paper's mismatch Q_b = d + Q_th (signed like the demand; < 0 is an oversupply)
+    cols["backup"][t] = d_t + out.thermal_output_gj
+    cols["elec"][t] = out.electricity_gj
+    cols["fc"][t] = window[0]
+    cols["dlv"][t] = out.delivered_heat_gj + out.delivered_cold_gj
+    cols["unp"][t] = min(out.backup_gj, unforeseen_gj(d_t, window[0]))
+
+
 def run_closed_loop(
     params: AtesParams,
-    demand_gj,
+    demand_gj: ArrayLike,
     weeks: int,
     *,
     q_s0_gj: float = 0.0,
@@ -199,8 +246,8 @@ def run_closed_loop(
     weights: CostWeights | None = None,
     controller: MpcController | ScenarioMpcController | None = None,
     forecast: ForecastSpec = PERFECT,
-    climatology_gj=None,
-    **controller_kwargs,
+    climatology_gj: ArrayLike | None = None,
+    **controller_kwargs: Any,
 ) -> ClosedLoopResult:
     """Run Algorithm 1 for ``weeks`` periods.
 
@@ -214,23 +261,8 @@ def run_closed_loop(
     if controller is None:
         controller = MpcController(params, horizon=horizon, weights=weights, **controller_kwargs)
     p, N = controller.params, controller.horizon
-    d_all = require_finite_array("demand_gj", demand_gj)
-    need = weeks + N - 1
-    if d_all.size < need:
-        raise ConfigError("len(demand_gj)", d_all.size, f">= weeks + horizon - 1 = {need}")
-    q = require_finite_array("q_s0_gj", [q_s0_gj], 1)[0]
-    clim = None
-    if not forecast.perfect:
-        if climatology_gj is None:
-            raise ConfigError("climatology_gj", None, f"a climatology for forecast {forecast.kind!r}")
-        clim = require_finite_array("climatology_gj", climatology_gj)
-        if clim.size < need:
-            raise ConfigError("len(climatology_gj)", clim.size, f">= weeks + horizon - 1 = {need}")
-
-    cols = {
-        k: np.zeros(weeks)
-        for k in ("q_s", "q_th", "u", "s_h", "s_n", "e_in", "backup", "elec", "cost", "ms", "sms", "fc", "dlv", "unp")
-    }
+    d_all, q, clim = _checked_inputs(demand_gj, q_s0_gj, weeks + N - 1, forecast, climatology_gj)
+    cols = {k: np.zeros(weeks) for k in _COLUMNS}
     status: list[str] = []
     for t in range(weeks):
         window = forecast_window(forecast, t, N, actual_gj=d_all, climatology_gj=clim)
@@ -239,22 +271,9 @@ def run_closed_loop(
         if new_period is not None:  # the scenario MPC draws this period's scenarios (agents.scenario_mpc)
             new_period(t)
         plan = solve_plan(controller, q, window, label=f"week {t}")
-        u, s_h, s_n = float(plan.u_m3_per_h[0]), plan.s_h[0], plan.s_n[0]
-        cols["cost"][t] = math.nan if plan.failed else plan.cost
-        cols["ms"][t] = plan.solve_ms  # for a failed solve: the time spent failing
-        cols["sms"][t] = plan.solver_ms
         status.append(plan.status)
-        out = apply_flow(p, q, u, d_t, modes=(s_h, s_n))
-        cols["q_s"][t] = q
-        cols["q_th"][t] = out.thermal_output_gj
-        cols["u"][t], cols["s_h"][t], cols["s_n"][t] = out.u_m3_per_h, out.s_h, out.s_n
-        cols["e_in"][t] = out.energy_in_gj
-        # the paper's mismatch Q_b = d + Q_th (signed like the demand; < 0 is an oversupply)
-        cols["backup"][t] = d_t + out.thermal_output_gj
-        cols["elec"][t] = out.electricity_gj
-        cols["fc"][t] = window[0]
-        cols["dlv"][t] = out.delivered_heat_gj + out.delivered_cold_gj
-        cols["unp"][t] = min(out.backup_gj, unforeseen_gj(d_t, window[0]))
+        out = apply_flow(p, q, float(plan.u_m3_per_h[0]), d_t, modes=(plan.s_h[0], plan.s_n[0]))
+        _record(cols, t, q, d_t, window, plan, out)
         q = out.q_next_gj
     return ClosedLoopResult(
         params=p,

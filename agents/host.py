@@ -130,6 +130,7 @@ def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
     import numpy as np
 
     import agents.adoption
+    import agents.building_demand
     import agents.demand
     import agents.plant
     import agents.process
@@ -148,8 +149,8 @@ def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
             site = scenario.site(bid)
             first_of_type.setdefault(scenario.building_type(site), site)
         for site in first_of_type.values():
-            agents.process.building_demand_detail(scenario, site)
-            agents.process.building_climatology(scenario, site)
+            agents.building_demand.building_demand_detail(scenario, site)
+            agents.building_demand.building_climatology(scenario, site)
 
 
 def _child(bid: str, args: argparse.Namespace, scenario: Any, host_pid: int) -> int:

@@ -199,29 +199,52 @@ class _Problem:
         storing_guard: bool = True,
         year_periods: int = 52,
     ):
-        p, N = params, horizon
         self.params, self.N = params, horizon
         self.fixed = fixed
         self.storing_guard = storing_guard
-        b, alpha, cop = p.b_gj_h_per_m3, p.alpha, p.cop
-        scale = p.energy_scale_gj
+        self._parameters(weights, n_binary)
+        # -- variables and dynamics (4b), bounds (4d) -----------------------
+        p, N = params, horizon
+        self.u = cp.Variable(N, name="u")
+        self.q = cp.Variable(N + 1, name="q_s")
+        q, u = self.q, self.u
+        cons = [
+            q[0] == self.q0,
+            q[1:] == p.loss_a * q[:-1] + p.b_gj_h_per_m3 * u,
+            q[1:] >= p.q_min_gj,
+            q[1:] <= p.q_max_gj,
+        ]
+        if p.output_model == "stored":
+            q_th, p_hp, p_s = self._stored_output(cons)
+        else:
+            q_th, p_hp, p_s = self._flow_output(cons, year_periods)
+        if not fixed:
+            cons += self._mode_rows()
+        objective = self._objective(weights, q_th, p_hp, p_s)
+        if hasattr(self, "year_mask"):
+            self.set_volume_cap(None)
+        self.scip = ScipAdapter(persistent=True)
+        self.problem = cp.Problem(cp.Minimize(objective / self.scale2), cons)
+        self.n_binary = 0 if fixed else n_binary
 
-        # -- parameters --------------------------------------------------
+    def _parameters(self, weights: CostWeights, n_binary: int) -> None:
+        """The problem's parameters; the modes: parameters of the fixed-mode QP, (partly binary)
+        variables of the MIQP."""
+        p, N = self.params, self.N
         self.q0 = cp.Parameter(name="q0")
         self.d = cp.Parameter(N, name="demand")
         self.sqrt_half_rho = cp.Parameter(nonneg=True, name="sqrt_half_rho", value=0.0)
         self.w = cp.Parameter(N, name="coupling_offset", value=np.zeros(N))
-        # the modes: parameters of the fixed-mode QP, (partly binary) variables of the MIQP
         self.s_h: cp.Parameter | cp.Expression
         self.s_n: cp.Parameter | cp.Expression
-        if fixed:
+        if self.fixed:
             self.s_h = cp.Parameter(N, nonneg=True, name="s_h")
             self.s_n = cp.Parameter(N, nonneg=True, name="s_n")
         else:
             self.d_mode = cp.Parameter(N, name="demand_mode")
             self.big_m = cp.Parameter(nonneg=True, name="M")
             self.small_m = cp.Parameter(nonpos=True, name="m")
-            if storing_guard:
+            if self.storing_guard:
                 self.heat_ok = cp.Parameter(N, nonneg=True, name="heat_ok")
                 self.cool_ok = cp.Parameter(N, nonneg=True, name="cool_ok")
             self.s_h, self.s_n = self._mode_variables(N, n_binary)
@@ -230,93 +253,101 @@ class _Problem:
             self.d_neg = cp.Parameter(N, nonneg=True, name="demand_neg")
             self.sign = cp.Parameter(N, name="demand_sign")
 
-        # -- variables and dynamics (4b), bounds (4d) -----------------------
-        self.u = cp.Variable(N, name="u")
-        self.q = cp.Variable(N + 1, name="q_s")
+    def _stored_output(self, cons: list[cp.Constraint]) -> tuple[cp.Expression, cp.Expression, cp.Expression]:
+        """Q_th, heat-pump and pump electricity of the ``stored`` output model, with its flow bounds."""
+        p, N = self.params, self.N
         q, u, s_h, s_n = self.q, self.u, self.s_h, self.s_n
-        cons = [
-            q[0] == self.q0,
-            q[1:] == p.loss_a * q[:-1] + b * u,
-            q[1:] >= p.q_min_gj,
-            q[1:] <= p.q_max_gj,
-        ]
-
-        # -- output and flow bounds ------------------------------------------
-        if p.output_model == "stored":
-            if fixed:
-                gain = alpha * s_h + s_n
-                q_th = cp.multiply(gain, q[:-1])
-                p_hp = cp.multiply(s_h, q[:-1]) / (cop - 1.0)
-            else:
-                z_h = self._bilinear(s_h, cons, N, p)
-                z_n = self._bilinear(s_n, cons, N, p)
-                q_th = alpha * z_h + z_n
-                p_hp = z_h / (cop - 1.0)
-            on = s_h + s_n
-            cons += [u >= p.u_min_m3_per_h * on, u <= p.u_max_m3_per_h * on]
-            p_s = p.pump_gj_per_m3_per_h * u
+        if self.fixed:
+            q_th = cp.multiply(p.alpha * s_h + s_n, q[:-1])
+            p_hp = cp.multiply(s_h, q[:-1]) / (p.cop - 1.0)
         else:
-            self.u_h = cp.Variable(N, name="u_heat")
-            self.u_n = cp.Variable(N, name="u_cool")
-            u_run = p.u_run_min_m3_per_h
-            cons += [
-                u == self.u_h + self.u_n,
-                self.u_h >= p.u_min_m3_per_h * s_h,
-                self.u_h <= -u_run * s_h,
-                self.u_n >= u_run * s_n,
-                self.u_n <= p.u_max_m3_per_h * s_n,
-                # no over-delivery: the ATES serves at most the demand
-                -alpha * b * self.u_h <= self.d_pos,
-                b * self.u_n <= self.d_neg,
-            ]
-            q_th = b * (alpha * self.u_h + self.u_n)
-            p_hp = b * self.u_h / (cop - 1.0)
-            p_s = p.pump_gj_per_m3_per_h * (self.u_n - self.u_h)
-            # the permits' yearly volumes: one row per storage year in the horizon and well kind
-            self.year_periods = year_periods
-            self.year_slots = 1 + math.ceil(max(N - 1, 0) / year_periods)
-            Y = self.year_slots
-            self.year_mask = cp.Parameter((Y, N), nonneg=True, name="year_mask")
-            self.warm_left = cp.Parameter(Y, nonneg=True, name="warm_volume_left")
-            self.cold_left = cp.Parameter(Y, nonneg=True, name="cold_volume_left")
-            cons += [self.year_mask @ self.u_n <= self.warm_left, self.year_mask @ (-self.u_h) <= self.cold_left]
+            z_h = self._bilinear(s_h, cons, N, p)
+            z_n = self._bilinear(s_n, cons, N, p)
+            q_th = p.alpha * z_h + z_n
+            p_hp = z_h / (p.cop - 1.0)
+        on = s_h + s_n
+        cons += [u >= p.u_min_m3_per_h * on, u <= p.u_max_m3_per_h * on]
+        return q_th, p_hp, p.pump_gj_per_m3_per_h * u
 
-        # -- mode logic (4c) + storing / exclusivity --------------------------
-        if not fixed:
-            eps = p.eps_gj
-            dm, M, m = self.d_mode, self.big_m, self.small_m
-            if p.mode_rule == "paper":
-                cons += [
-                    -dm + (M - eps) * s_h >= -eps,
-                    dm - (m + eps) * s_n >= -eps,
-                ]
-            cons += [
-                dm + (eps - m) * (1 - s_h) >= eps,
-                dm - (eps + M) * (1 - s_n) <= -eps,
-            ]
-            if storing_guard:
-                # eps = 1e-6 sits inside SCIP's feasibility tolerance: without
-                # these rows a zero-demand week can come back with both modes
-                # on (and twice the flow bound in 4e). Storing is storing.
-                cons += [
-                    s_h + s_n <= 1,
-                    s_h <= self.heat_ok,
-                    s_n <= self.cool_ok,
-                ]
+    def _flow_output(
+        self, cons: list[cp.Constraint], year_periods: int
+    ) -> tuple[cp.Expression, cp.Expression, cp.Expression]:
+        """Q_th, heat-pump and pump electricity of the ``flow`` output model: its heating and cooling
+        flows, no over-delivery, and the permits' yearly volumes (one row per storage year in the
+        horizon and well kind)."""
+        p, N = self.params, self.N
+        b, alpha = p.b_gj_h_per_m3, p.alpha
+        s_h, s_n = self.s_h, self.s_n
+        self.u_h = cp.Variable(N, name="u_heat")
+        self.u_n = cp.Variable(N, name="u_cool")
+        u_run = p.u_run_min_m3_per_h
+        cons += [
+            self.u == self.u_h + self.u_n,
+            self.u_h >= p.u_min_m3_per_h * s_h,
+            self.u_h <= -u_run * s_h,
+            self.u_n >= u_run * s_n,
+            self.u_n <= p.u_max_m3_per_h * s_n,
+            # no over-delivery: the ATES serves at most the demand
+            -alpha * b * self.u_h <= self.d_pos,
+            b * self.u_n <= self.d_neg,
+        ]
+        q_th = b * (alpha * self.u_h + self.u_n)
+        p_hp = b * self.u_h / (p.cop - 1.0)
+        p_s = p.pump_gj_per_m3_per_h * (self.u_n - self.u_h)
+        self.year_periods = year_periods
+        self.year_slots = 1 + math.ceil(max(N - 1, 0) / year_periods)
+        Y = self.year_slots
+        self.year_mask = cp.Parameter((Y, N), nonneg=True, name="year_mask")
+        self.warm_left = cp.Parameter(Y, nonneg=True, name="warm_volume_left")
+        self.cold_left = cp.Parameter(Y, nonneg=True, name="cold_volume_left")
+        cons += [self.year_mask @ self.u_n <= self.warm_left, self.year_mask @ (-self.u_h) <= self.cold_left]
+        return q_th, p_hp, p_s
 
-        # -- objective (scaled by 1/scale^2 for the solver) ------------------
-        # All squared terms go into ONE sum_squares: cvxpy hands SCIP one
-        # second-order cone instead of one per term, which SCIP solves about
-        # twice as fast (measured; docs/mpc.md).
+    def _mode_rows(self) -> list[cp.Constraint]:
+        """The mode logic (4c) of the MIQP, with the storing / exclusivity rows."""
+        p, s_h, s_n = self.params, self.s_h, self.s_n
+        eps = p.eps_gj
+        dm, M, m = self.d_mode, self.big_m, self.small_m
+        cons: list[cp.Constraint] = []
+        if p.mode_rule == "paper":
+            cons += [
+                -dm + (M - eps) * s_h >= -eps,
+                dm - (m + eps) * s_n >= -eps,
+            ]
+        cons += [
+            dm + (eps - m) * (1 - s_h) >= eps,
+            dm - (eps + M) * (1 - s_n) <= -eps,
+        ]
+        if self.storing_guard:
+            # eps = 1e-6 sits inside SCIP's feasibility tolerance: without
+            # these rows a zero-demand week can come back with both modes
+            # on (and twice the flow bound in 4e). Storing is storing.
+            cons += [
+                s_h + s_n <= 1,
+                s_h <= self.heat_ok,
+                s_n <= self.cool_ok,
+            ]
+        return cons
+
+    def _objective(
+        self, weights: CostWeights, q_th: cp.Expression, p_hp: cp.Expression, p_s: cp.Expression
+    ) -> cp.Expression:
+        """The objective, unscaled (the problem divides it by ``scale2``).
+
+        All squared terms go into ONE sum_squares: cvxpy hands SCIP one
+        second-order cone instead of one per term, which SCIP solves about
+        twice as fast (measured; docs/mpc.md).
+        """
+        p = self.params
         gap = self.d + q_th
         squares = [
             math.sqrt(wt) * term for wt, term in ((weights.c1, gap), (weights.c2, p_hp), (weights.c3, p_s)) if wt > 0
         ]
-        squares.append(cp.multiply(self.sqrt_half_rho, b * u) - self.w)  # coupling
+        squares.append(cp.multiply(self.sqrt_half_rho, p.b_gj_h_per_m3 * self.u) - self.w)  # coupling
         #: the objective's two parts, for problems built from several copies (agents.scenario_mpc)
         self.squares: cp.Expression = cp.hstack(squares)
         self.linear: cp.Expression | None = None
-        objective = cp.sum_squares(self.squares)
+        objective: cp.Expression = cp.sum_squares(self.squares)
         if weights.c_backup > 0:
             if p.output_model == "flow":
                 # no over-delivery => |gap| = |Q_b| + sign(Q_b) Q_th, linear
@@ -324,12 +355,9 @@ class _Problem:
             else:
                 self.linear = weights.c_backup * cp.sum(cp.abs(gap))
             objective = objective + self.linear
+        scale = p.energy_scale_gj
         self.scale2 = scale * scale
-        if hasattr(self, "year_mask"):
-            self.set_volume_cap(None)
-        self.scip = ScipAdapter(persistent=True)
-        self.problem = cp.Problem(cp.Minimize(objective / self.scale2), cons)
-        self.n_binary = 0 if fixed else n_binary
+        return objective
 
     def set_volume_cap(self, cap: VolumeCap | None) -> None:
         """The cap's parameters (flow model); None: a cap that never binds."""

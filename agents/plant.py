@@ -289,6 +289,159 @@ def peak_capacity_gj_per_h(
     return sum(c_w * cap_m3_per_h * dt * g for q, dt, g in zip(flows, dts, gains) if q > 0)
 
 
+@dataclass(frozen=True)
+class _DoubletTerms:
+    """Per doublet of a period: the extraction temperature [°C], usable dT [K], heat delivered per GJ
+    of ground heat, heat-pump electricity per GJ of ground heat, and the flow it may take [m³/h]."""
+
+    t_ex_c: list[float]
+    dts_k: list[float]
+    gains: list[float]
+    hp_per_gj: list[float]
+    flows_m3_per_h: list[float]
+
+
+def _doublet_terms(
+    params: AtesParams,
+    doublets: list[Doublet],
+    u: float,
+    well_temps_c: dict[str, float],
+    *,
+    warm_inj_c: float,
+    cold_inj_c: float,
+    ambient_c: float,
+    supply_c: float,
+    free_cooling_limit_c: float,
+) -> _DoubletTerms:
+    """What each doublet draws and gives for the flow u split equally (unusable wells get no flow)."""
+    heating = u < 0
+    q_each = abs(u) / len(doublets)
+    out = _DoubletTerms([], [], [], [], [])
+    for db in doublets:
+        if heating:
+            t = well_temps_c.get(db.warm_well_id, ambient_c)
+            dt = t - cold_inj_c
+            usable = dt > 0.0  # the heat pump cools the water to the cold injection temperature
+            cop = params.heat_pump_cop(t, supply_c)
+            out.gains.append(cop / (cop - 1.0))
+            out.hp_per_gj.append(1.0 / (cop - 1.0))
+        else:
+            t = well_temps_c.get(db.cold_well_id, ambient_c)
+            dt = warm_inj_c - t
+            usable = dt > 0.0 and t < free_cooling_limit_c  # free cooling only with cold enough water
+            out.gains.append(1.0)
+            out.hp_per_gj.append(0.0)
+        out.t_ex_c.append(t)
+        out.dts_k.append(dt)
+        out.flows_m3_per_h.append(q_each if usable and u != 0 else 0.0)
+    return out
+
+
+def _ground_gj(flows: list[float], dts: list[float], tau_h: float) -> list[float]:
+    """The ground heat each doublet moves at its flow [GJ]."""
+    c_w = physics.WATER_HEAT_CAPACITY_J_PER_M3_K / physics.J_PER_GJ  # GJ per m³ K
+    return [c_w * q * tau_h * dt if q > 0 else 0.0 for q, dt in zip(flows, dts)]
+
+
+def _clamp_to_demand(
+    params: AtesParams,
+    terms: _DoubletTerms,
+    heating: bool,
+    demand_gj: float,
+    hourly_demand_gj: Sequence[float] | None,
+) -> tuple[list[float], float]:
+    """The flows scaled to what the building can take (heat up to its heat demand, cold up to its
+    surplus, the hours' share above the doublets' capacity excepted) and the ground energy clamped [GJ]."""
+    flows, dts, gains = terms.flows_m3_per_h, terms.dts_k, terms.gains
+    ground = _ground_gj(flows, dts, params.tau_h)
+    useful = sum(g * a for g, a in zip(ground, gains))
+    room = max(demand_gj, 0.0) if heating else max(-demand_gj, 0.0)
+    if hourly_demand_gj is not None and room > 0:
+        room = max(
+            0.0,
+            room
+            - peak_excess_gj(hourly_demand_gj, peak_capacity_gj_per_h(params, heating, flows, dts, gains), heating),
+        )
+    scale = 1.0 if useful <= room or useful == 0 else room / useful
+    return [q * scale for q in flows], sum(ground) * (1.0 - scale)
+
+
+def _clamp_to_permit(
+    doublets: list[Doublet], flows: list[float], heating: bool, volume_left_m3: Mapping[str, float], tau_h: float
+) -> tuple[list[float], float]:
+    """The flows with no injecting well taking more than its yearly volume leaves, and the volume clamped [m³]."""
+    flows = list(flows)
+    clamped_m3 = 0.0
+    for i, db in enumerate(doublets):
+        inj = db.cold_well_id if heating else db.warm_well_id
+        if flows[i] > 0 and inj in volume_left_m3:
+            cap = max(float(volume_left_m3[inj]), 0.0) / tau_h
+            if flows[i] > cap:
+                clamped_m3 += (flows[i] - cap) * tau_h
+                flows[i] = cap
+    return flows, clamped_m3
+
+
+def _wells_out(
+    doublets: list[Doublet],
+    t_ex: list[float],
+    flows: list[float],
+    heating: bool,
+    *,
+    warm_inj_c: float,
+    cold_inj_c: float,
+    ambient_c: float,
+) -> tuple[WellFlowOut, ...]:
+    """The two wells of every doublet at its applied flow (an extracting well's inj_temp_c is ambient)."""
+    wells = []
+    for db, t, q in zip(doublets, t_ex, flows):
+        if heating:
+            wells.append(WellFlowOut(db.warm_well_id, "warm", -q, ambient_c, t if q else None))
+            wells.append(WellFlowOut(db.cold_well_id, "cold", q, cold_inj_c if q else ambient_c, None))
+        else:
+            wells.append(WellFlowOut(db.warm_well_id, "warm", q, warm_inj_c if q else ambient_c, None))
+            wells.append(WellFlowOut(db.cold_well_id, "cold", -q, ambient_c, t if q else None))
+    return tuple(wells)
+
+
+def _pump_off(params: AtesParams, flows: list[float], ground: list[float]) -> tuple[list[float], list[float], float]:
+    """The flows and ground energies with the pump off below its minimum running flow (that ground
+    energy clamped [GJ]) or when the flows move no ground energy."""
+    n, off_gj = len(flows), 0.0
+    if 0 < sum(flows) < params.u_run_min_m3_per_h - 1e-9:
+        off_gj = sum(ground)
+        flows, ground = [0.0] * n, [0.0] * n
+    if sum(ground) <= 0.0:
+        flows, ground = [0.0] * n, [0.0] * n
+    return flows, ground, off_gj
+
+
+@dataclass(frozen=True)
+class _Delivered:
+    """The modes, heat and cold delivered [GJ], heat-pump electricity [GJ], COP and signed ground energy [GJ]."""
+
+    s_h: int
+    s_n: int
+    heat_gj: float
+    cold_gj: float
+    hp_elec_gj: float
+    cop: float | None
+    energy_in_gj: float
+
+
+def _delivered(heating: bool, ground: list[float], terms: _DoubletTerms) -> _Delivered:
+    """What the ground energy of the applied flows gives the building (heat through the heat pump,
+    cold as free cooling)."""
+    g_total = sum(ground)
+    if heating and g_total > 0:
+        heat = sum(g * a for g, a in zip(ground, terms.gains))
+        hp_elec = sum(g * e for g, e in zip(ground, terms.hp_per_gj))
+        return _Delivered(1, 0, heat, 0.0, hp_elec, heat / hp_elec, -g_total)
+    if g_total > 0:
+        return _Delivered(0, 1, 0.0, g_total, 0.0, None, g_total)
+    return _Delivered(0, 0, 0.0, 0.0, 0.0, None, 0.0)
+
+
 def plant_step(
     params: AtesParams,
     doublets: list[Doublet],
@@ -328,119 +481,42 @@ def plant_step(
         out = conventional_step(q_s_gj, demand_gj, params.loss_a, backup_capacity_gj)
         return _with_chiller(out, demand_gj, chiller_eer)
     u = min(max(float(u_m3_per_h), params.u_min_m3_per_h), params.u_max_m3_per_h)
-    d = float(demand_gj)
-    tau_h = params.tau_h
-    c_w = physics.WATER_HEAT_CAPACITY_J_PER_M3_K / physics.J_PER_GJ  # GJ per m³ K
-    heating = u < 0
+    d, tau_h, heating = float(demand_gj), params.tau_h, u < 0
     supply_c = params.hp_supply_temp_c if heating_supply_temp_c is None else float(heating_supply_temp_c)
-    q_each = abs(u) / n
-    # per doublet: extraction temperature, usable dT, heat per GJ of ground heat, the injecting well
-    t_ex: list[float] = []
-    dts: list[float] = []
-    gains: list[float] = []
-    hp_per_gj: list[float] = []
-    flows: list[float] = []
-    for db in doublets:
-        if heating:
-            t = well_temps_c.get(db.warm_well_id, ambient_c)
-            dt = t - cold_inj_c
-            usable = dt > 0.0  # the heat pump cools the water to the cold injection temperature
-            cop = params.heat_pump_cop(t, supply_c)
-            gains.append(cop / (cop - 1.0))
-            hp_per_gj.append(1.0 / (cop - 1.0))
-        else:
-            t = well_temps_c.get(db.cold_well_id, ambient_c)
-            dt = warm_inj_c - t
-            usable = dt > 0.0 and t < free_cooling_limit_c  # free cooling only with cold enough water
-            gains.append(1.0)
-            hp_per_gj.append(0.0)
-        t_ex.append(t)
-        dts.append(dt)
-        flows.append(q_each if usable and u != 0 else 0.0)
-
-    def ground_of(qs: list[float]) -> list[float]:
-        return [c_w * q * tau_h * dt if q > 0 else 0.0 for q, dt in zip(qs, dts)]
-
-    ground = ground_of(flows)
-    # what the building can take: heat up to its heat demand, cold up to its surplus
-    useful = sum(g * a for g, a in zip(ground, gains))
-    room = max(d, 0.0) if heating else max(-d, 0.0)
-    if hourly_demand_gj is not None and room > 0:
-        room = max(
-            0.0,
-            room
-            - peak_excess_gj(hourly_demand_gj, peak_capacity_gj_per_h(params, heating, flows, dts, gains), heating),
-        )
-    scale = 1.0 if useful <= room or useful == 0 else room / useful
-    clamped = sum(ground) * (1.0 - scale)
-    flows = [q * scale for q in flows]
-    # the permit: no well takes more than its yearly volume (the injecting well of each doublet)
+    temps = dict(warm_inj_c=warm_inj_c, cold_inj_c=cold_inj_c, ambient_c=ambient_c)
+    terms = _doublet_terms(
+        params, doublets, u, well_temps_c, **temps, supply_c=supply_c, free_cooling_limit_c=free_cooling_limit_c
+    )
+    flows, clamped = _clamp_to_demand(params, terms, heating, d, hourly_demand_gj)
     clamped_m3 = 0.0
-    if volume_left_m3 is not None:
-        for i, db in enumerate(doublets):
-            inj = db.cold_well_id if heating else db.warm_well_id
-            if flows[i] > 0 and inj in volume_left_m3:
-                cap = max(float(volume_left_m3[inj]), 0.0) / tau_h
-                if flows[i] > cap:
-                    clamped_m3 += (flows[i] - cap) * tau_h
-                    flows[i] = cap
-    ground = ground_of(flows)
-    total_q = sum(flows)
-    if 0 < total_q < params.u_run_min_m3_per_h - 1e-9:
-        clamped += sum(ground)  # below the pump's minimum running flow: off
-        flows = [0.0] * n
-        ground = [0.0] * n
+    if volume_left_m3 is not None:  # the permit: no well takes more than its yearly volume
+        flows, clamped_m3 = _clamp_to_permit(doublets, flows, heating, volume_left_m3, tau_h)
+    flows, ground, off_gj = _pump_off(params, flows, _ground_gj(flows, terms.dts_k, tau_h))
+    clamped += off_gj
     g_total = sum(ground)
-    if g_total <= 0.0:
-        flows = [0.0] * n
-        ground = [0.0] * n
-        g_total = 0.0
-    total_q = sum(flows)
-    u_applied = -total_q if heating else total_q
-    wells = []
-    for db, t, q in zip(doublets, t_ex, flows):
-        if heating:
-            wells.append(WellFlowOut(db.warm_well_id, "warm", -q, ambient_c, t if q else None))
-            wells.append(WellFlowOut(db.cold_well_id, "cold", q, cold_inj_c if q else ambient_c, None))
-        else:
-            wells.append(WellFlowOut(db.warm_well_id, "warm", q, warm_inj_c if q else ambient_c, None))
-            wells.append(WellFlowOut(db.cold_well_id, "cold", -q, ambient_c, t if q else None))
-    cop_applied: float | None = None
-    if heating and g_total > 0:
-        s_h, s_n = 1, 0
-        heat, cold = sum(g * a for g, a in zip(ground, gains)), 0.0
-        hp_elec = sum(g * e for g, e in zip(ground, hp_per_gj))
-        cop_applied = heat / hp_elec
-        energy_in = -g_total
-    elif g_total > 0:
-        s_h, s_n = 0, 1
-        heat, cold = 0.0, g_total
-        hp_elec = 0.0
-        energy_in = g_total
-    else:
-        s_h = s_n = 0
-        heat = cold = hp_elec = energy_in = 0.0
-    served = heat if d > 0 else cold
+    u_applied = -sum(flows) if heating else sum(flows)
+    wells = _wells_out(doublets, terms.t_ex_c, flows, heating, **temps)
+    got = _delivered(heating, ground, terms)
+    served = got.heat_gj if d > 0 else got.cold_gj
     backup, unmet = _backup(abs(d) - served, backup_capacity_gj)
-    elec = hp_elec + float(pump_electricity_gj(u_applied, params))
     return PlantOutcome(
         u_m3_per_h=u_applied,
-        energy_in_gj=energy_in,
-        q_next_gj=params.loss_a * q_s_gj + energy_in,
-        s_h=s_h,
-        s_n=s_n,
-        delivered_heat_gj=heat,
-        delivered_cold_gj=cold,
+        energy_in_gj=got.energy_in_gj,
+        q_next_gj=params.loss_a * q_s_gj + got.energy_in_gj,
+        s_h=got.s_h,
+        s_n=got.s_n,
+        delivered_heat_gj=got.heat_gj,
+        delivered_cold_gj=got.cold_gj,
         backup_gj=backup,
         unmet_gj=unmet,
-        electricity_gj=elec,
+        electricity_gj=got.hp_elec_gj + float(pump_electricity_gj(u_applied, params)),
         ground_energy_gj=g_total,
         clamped_gj=clamped,
-        wells=tuple(wells),
-        thermal_output_gj=-heat if heating else cold,
+        wells=wells,
+        thermal_output_gj=-got.heat_gj if heating else got.cold_gj,
         backup_electricity_gj=backup / chiller_eer if d < 0 else 0.0,
         clamped_volume_m3=clamped_m3,
-        cop=cop_applied,
+        cop=got.cop,
         injection_temp_violations=injection_temp_violations(wells, max_injection_temp_c),
     )
 

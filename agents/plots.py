@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from agents.closed_loop import ClosedLoopResult
 
 log = logging.getLogger(__name__)
 
 
-def plot_fig3(result, path: str | Path, *, title: str | None = None) -> Path:
+def plot_fig3(result: ClosedLoopResult, path: str | Path, *, title: str | None = None) -> Path:
     """Write the four panels of the paper's Fig. 3 (a)-(d) to ``path`` (PNG).
 
     (a) stored energy Q_s and the period's charge/discharge energy L_s = B u;

@@ -456,7 +456,10 @@ class ScenarioMpcController:
     def _expected(self, plans: list[MpcPlan], q0: float, demand: np.ndarray, cost: float) -> MpcPlan:
         """The shared first stage, then the scenarios' mean."""
         p = self.params
-        mean = lambda name: np.mean([getattr(x, name) for x in plans], axis=0)  # noqa: E731
+
+        def mean(name: str) -> np.ndarray:
+            return np.asarray(np.mean([getattr(x, name) for x in plans], axis=0))
+
         u = mean("u_m3_per_h")
         u[0] = plans[0].u_m3_per_h[0]
         s_h, s_n = mean("s_h"), mean("s_n")

@@ -53,10 +53,11 @@ from typing import Any
 import numpy as np
 
 from agents.ates_model import AtesParams, get_preset
+from agents.building_demand import building_climatology, building_demand
+from agents.building_state import SCENARIO_STREAM
 from agents.closed_loop import ClosedLoopResult, run_closed_loop
 from agents.forecast import ForecastSpec, forecast_window
 from agents.mpc import MpcController, stage_cost
-from agents.process import SCENARIO_STREAM, building_climatology, building_demand
 from agents.scenario_mpc import ForecastErrorModel, ScenarioMpcController, ScenarioSpec, forecast_residuals
 from grid.ghg import ghg_t
 from grid.protocol.scenario import Scenario, parse_scenario, scenario_path
@@ -81,7 +82,7 @@ def load(name: str, seed: int | None = None, periods: int | None = None) -> Scen
 
 
 def one_doublet(sc: Scenario) -> AtesParams:
-    """The agent's storage model of one doublet at the design volume (agents.process, n = 1, nominal dT)."""
+    """The agent's storage model of one doublet at the design volume (agents.building_state.model_params, n = 1, nominal dT)."""
     p = get_preset(sc.mpc.preset)
     volume = sc.buildings.design_volume_m3
     scale = volume / p.well_volume_m3 if p.well_volume_m3 else 1.0
@@ -90,7 +91,7 @@ def one_doublet(sc: Scenario) -> AtesParams:
 
 class OnlineErrors:
     """A scenario controller whose draws each period come from the error model fitted to the
-    building's forecast residuals so far (what agents.process does), for run_closed_loop."""
+    building's forecast residuals so far (what agents.building_models.draw_scenarios does), for run_closed_loop."""
 
     def __init__(self, inner: ScenarioMpcController, forecast, actual: np.ndarray) -> None:
         self.inner, self.forecast, self.actual = inner, forecast, actual
@@ -216,7 +217,7 @@ def closed_loop(name: str, seeds: list[int], periods: int, S: int) -> dict[str, 
             fc = functools.partial(_window, spec, N, actual, clim)
             kw = dict(mip_gap=sc.mpc.mip_gap, time_limit_s=sc.mpc.time_limit_s)
             det = MpcController(p, N, **kw)
-            # the agent's seed of its scenario draws (agents.process)
+            # the agent's seed of its scenario draws (agents.building_state.BuildingSetup)
             draws = int(np.random.SeedSequence([seed, SCENARIO_STREAM, site.index]).generate_state(1)[0])
             inner = ScenarioMpcController(p, N, scenarios=S, seed=draws, **kw)
             scen = OnlineErrors(inner, fc, actual)

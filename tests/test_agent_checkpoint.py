@@ -7,7 +7,8 @@ import tomllib
 
 import pytest
 
-from agents.process import BuildingAgent, checkpoint_path
+from agents.building_checkpoint import checkpoint_path
+from agents.process import BuildingAgent
 from grid.errors import ConfigError
 from grid.protocol import messages as m
 from grid.protocol.scenario import parse_scenario, scenario_path
@@ -27,7 +28,7 @@ class _KilledAfterPeriod2(BuildingAgent):
     """The same agent, its process ending (as if killed) once period 2 is applied."""
 
     def local_step(self) -> bool:
-        return self.applied_through < 2 and super().local_step()
+        return self.state.applied_through < 2 and super().local_step()
 
 
 def _run_local(sc, stats_file, cls=BuildingAgent):
@@ -55,7 +56,7 @@ def test_a_restarted_agent_continues_where_it_stopped(tmp_path):
     assert [a.u_m3_per_h for a in resumed] == pytest.approx([a.u_m3_per_h for a in applied_whole], abs=1e-9)
     # the run is finished: the same id and folder again is a new run, from the start
     fresh = BuildingAgent(InProcessHub().session("b01"), _scenario(6), "b01", RUN, stats_file=str(stats))
-    assert fresh.resumed_from is None and fresh.applied_through == -1
+    assert fresh.resumed_from is None and fresh.state.applied_through == -1
 
 
 def test_a_checkpoint_of_another_run_is_ignored_and_a_damaged_one_is_an_error(tmp_path):
@@ -63,7 +64,7 @@ def test_a_checkpoint_of_another_run_is_ignored_and_a_damaged_one_is_an_error(tm
     ckpt = checkpoint_path(stats)
     ckpt.write_text(json.dumps({"format": 1, "run_id": "other", "agent_id": "b01", "applied_through": 4}))
     agent = BuildingAgent(InProcessHub().session("b01"), _scenario(4), "b01", RUN, stats_file=str(stats))
-    assert agent.resumed_from is None and agent.applied_through == -1
+    assert agent.resumed_from is None and agent.state.applied_through == -1
     ckpt.write_text(json.dumps({"format": 1, "run_id": RUN, "agent_id": "b01", "applied_through": "x"}))
     with pytest.raises(ConfigError, match="checkpoint"):
         BuildingAgent(InProcessHub().session("b01"), _scenario(4), "b01", RUN, stats_file=str(stats))

@@ -137,8 +137,8 @@ def test_a_killed_host_takes_its_buildings_down_and_they_are_reported_lost(tmp_p
 def test_the_hosts_warm_up_leaves_every_building_types_profiles_to_its_forked_children() -> None:
     """With the standard load profiles the host computes one building of each type before it forks:
     every building's demand and climatology then come from the cache (no new BDEW profile)."""
+    from agents import building_demand as ap
     from agents import demand as dm
-    from agents import process as ap
     from agents.host import _warm_up
     from grid.protocol.scenario import load_scenario
 

@@ -1,4 +1,4 @@
-"""The agent's cache of MPC models (agents.process.MODEL_CACHE_SIZE): a model dropped from the
+"""The agent's cache of MPC models (agents.building_models.MODEL_CACHE_SIZE): a model dropped from the
 cache and built again plans exactly as the one that was kept would have, so the cache's
 size changes memory and CPU, never a plan."""
 
@@ -7,8 +7,10 @@ from __future__ import annotations
 import numpy as np
 
 from agents.ates_model import get_preset
+from agents.building_models import MODEL_CACHE_SIZE, select_model
+from agents.building_state import active_doublets
 from agents.mpc import MpcController
-from agents.process import MODEL_CACHE_SIZE, BuildingAgent
+from agents.process import BuildingAgent
 from grid.protocol.scenario import load_scenario
 from grid.runtime.bus import InProcessHub
 
@@ -36,11 +38,11 @@ def test_the_agent_keeps_the_most_recently_used_models(monkeypatch):
             self.params = params
             built.append(params.delta_t_aq_k)
 
-    monkeypatch.setattr("agents.process.MpcController", Fake)
-    assert agent.active_doublets(0)  # smoke's buildings start with a doublet: dT is measured
+    monkeypatch.setattr("agents.building_models.MpcController", Fake)
+    assert active_doublets(agent.state, 0)  # smoke's buildings start with a doublet: dT is measured
     for dt in [1.5, 2.0, 1.5, 3.0, 1.5, 2.0]:  # the measured dT of each period
-        monkeypatch.setattr("agents.process.measured_delta_t_k", lambda *a, dt=dt: dt)
-        agent._update_model(0)
-        assert agent.params.delta_t_aq_k == dt and len(agent._controllers) <= MODEL_CACHE_SIZE
+        monkeypatch.setattr("agents.building_models.measured_delta_t_k", lambda *a, dt=dt: dt)
+        agent.state = select_model(agent.setup, agent.state, agent.models, 0)
+        assert agent.state.model_params.delta_t_aq_k == dt and len(agent.models.controllers) <= MODEL_CACHE_SIZE
     # 1.5 and 2 built; 1.5 kept; 3 built (2, the least recently used, dropped); 1.5 kept; 2 built again
     assert built == [1.5, 2.0, 3.0, 2.0]

@@ -52,7 +52,7 @@ def test_process_and_closed_loop_give_the_same_trajectory():
 
     loop = run_closed_loop(
         get_preset("paper2016"),
-        agent.demand,
+        agent.setup.demand_gj,
         PERIODS,
         horizon=sc.horizon,
         mip_gap=sc.mpc.mip_gap,
@@ -155,21 +155,21 @@ def test_a_clock_after_missed_periods_is_answered_only_when_it_is_current():
             **env, period_h=sc.period_h, horizon=sc.horizon, agents=["b01"], periods_total=PERIODS
         ).to_bytes()
 
-    agent.period = agent.applied_through = 1  # it took part up to period 1, then was away
+    agent.state = agent.state.replace(period=1, applied_through=1)  # it took part up to period 1, then was away
     # no coordinator token: nothing proves the clock current
     agent._losses_at_receipt = 0
     agent.handle(keys.clock, clock(4))
-    assert plans == [] and agent.rejoins == [] and agent.stale_skipped == 1
+    assert plans == [] and agent.rejoins == [] and agent.state.stale_skipped == 1
     coord.declare_token(keys.service_alive("coord"))
     # the link was lost after the clock arrived (noticed on the round trip): it waits for the next
     agent.bus.link_losses = 1
     agent.handle(keys.clock, clock(5))
-    assert plans == [] and agent.stale_skipped == 2
+    assert plans == [] and agent.state.stale_skipped == 2
     # a newer clock queued behind it: that one is answered, not this
     agent._losses_at_receipt = 1
     agent.events.put(("msg", keys.clock, clock(7), 1))
     agent.handle(keys.clock, clock(6))
-    assert plans == [] and agent.stale_skipped == 3
+    assert plans == [] and agent.state.stale_skipped == 3
     # the coordinator's token is there, the link held and nothing newer is queued: it rejoins here
     agent.handle(keys.clock, clock(7))
     assert plans == [7] and [r["period"] for r in agent.rejoins] == [7]

@@ -69,7 +69,7 @@ def test_the_example_area_is_illustrative_and_loads_with_the_default_city():
 
 def test_a_buildings_annual_cooling_sets_its_cooling_year(tmp_path):
     from agents import demand as dm
-    from agents.process import building_demand_detail, scenario_weather
+    from agents.building_demand import building_demand_detail, scenario_weather
 
     doc = _doc()
     sc = load_scenario(EXAMPLE_SCENARIO)

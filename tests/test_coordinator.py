@@ -12,8 +12,9 @@ import tomllib
 import numpy as np
 import pytest
 
+from agents.building_apply import well_flows
 from agents.plant import model_step
-from agents.process import BuildingAgent, well_flows
+from agents.process import BuildingAgent
 from aquifer.service import AquiferService
 from coordinator.algorithm import AcceptPlans, DecisionDraft, RoundRequest, accept_as_is
 from coordinator.cycle import Coordinator
@@ -111,7 +112,9 @@ def test_default_cycle_accepts_the_agents_plans():
         assert warm.flow_m3_per_h == pytest.approx(-cold.flow_m3_per_h) == pytest.approx(a.u_m3_per_h)
     # the agents' stored energy follows the ATES model from the applied moves
     b01 = [a for a in applied if a.agent_id == "b01"]
-    assert b01[1].q_s_gj == pytest.approx(g.agents["b01"].params.loss_a * b01[0].q_s_gj + b01[0].energy_in_gj)
+    assert b01[1].q_s_gj == pytest.approx(
+        g.agents["b01"].state.model_params.loss_a * b01[0].q_s_gj + b01[0].energy_in_gj
+    )
     figs = stats["periods"][0]["round_figures"][0]
     assert figs["answered"] == sc.building_ids and figs["overhead_ms"] is not None
     assert g.messages("RunEnd")[0].periods_completed == 3

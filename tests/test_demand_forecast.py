@@ -176,7 +176,7 @@ def test_scenario_key_and_defaults(tmp_path):
 
 
 def test_the_agents_climatology_and_forecast():
-    from agents.process import building_climatology, building_demand
+    from agents.building_demand import building_climatology, building_demand
 
     sc = load_scenario("city-smoke")
     site = sc.sites[0]
@@ -215,7 +215,7 @@ def _agent_run(tmp_path, forecast: str, periods: int = 4):
 
 
 def test_the_agent_plans_on_the_forecast_and_its_plant_serves_the_actual_demand(tmp_path):
-    from agents.process import building_climatology, building_demand
+    from agents.building_demand import building_climatology, building_demand
 
     sc, agent, plans, applied = _agent_run(tmp_path, "climatology")
     actual = building_demand(sc, sc.site("b01"))[0]
@@ -230,15 +230,17 @@ def test_the_agent_plans_on_the_forecast_and_its_plant_serves_the_actual_demand(
         served = a.delivered_heat_gj + a.delivered_cold_gj
         assert served + a.backup_gj + a.unmet_gj == pytest.approx(abs(a.demand_gj))
         assert a.unplanned_backup_gj == pytest.approx(min(a.backup_gj, unforeseen_gj(a.demand_gj, a.forecast_gj)))
-    assert agent.totals["forecast_error_gj"] == pytest.approx(sum(abs(a.demand_gj - a.forecast_gj) for a in applied))
-    assert agent.totals["forecast_error_gj"] > 0
+    assert agent.state.totals["forecast_error_gj"] == pytest.approx(
+        sum(abs(a.demand_gj - a.forecast_gj) for a in applied)
+    )
+    assert agent.state.totals["forecast_error_gj"] > 0
 
 
 def test_perfect_foresight_is_todays_agent(tmp_path):
-    from agents.process import building_demand
+    from agents.building_demand import building_demand
 
     sc, agent, plans, applied = _agent_run(tmp_path, "perfect")
-    assert agent.climatology is None
+    assert agent.setup.climatology_gj is None
     actual = building_demand(sc, sc.site("b01"))[0]
     for p in plans:  # exactly the actual demand of the horizon, as before forecasts
         assert p.forecast_gj == p.demand_gj == [float(x) for x in actual[p.period : p.period + sc.horizon]]

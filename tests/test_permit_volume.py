@@ -7,6 +7,8 @@ import tomllib
 
 import pytest
 
+from agents.building_state import volume_cap, volume_left_m3
+from agents.building_step import on_permit_reply
 from agents.process import BuildingAgent
 from coordinator.permits import PermitAuthority
 from grid import physics
@@ -40,19 +42,19 @@ def test_a_permit_answer_carries_the_yearly_volume_and_the_building_keeps_it():
     assert not denied.granted and denied.design_volume_m3 == 0.0
     # the building holds the granted volume and plans within it from the doublet's first period
     agent = BuildingAgent(InProcessHub().session("b01"), city, "b01", "t")
-    agent.pending_request = (0, 3)
-    agent.on_permit_reply(rep)
-    assert agent.doublets[-1].volume_m3 == 80_000.0
+    setup = agent.setup
+    state = on_permit_reply(setup, agent.state.replace(pending_request=(0, 3)), rep).state
+    assert state.doublets[-1].volume_m3 == 80_000.0
     k = rep.active_from_period
     limit = yearly_volume_limit_m3(80_000.0, city.buildings.design_volume_tolerance)
-    cap = agent.volume_cap(k)
+    cap = volume_cap(setup, state, k)
     assert cap is not None and cap.warm_left_m3 == pytest.approx(limit) and cap.year_m3 == pytest.approx(limit)
     assert cap.first_year_steps == 52 - k % 52
-    agent.injected_m3["b01-warm"] = 30_000.0
-    assert agent.volume_left_m3(k)["b01-warm"] == pytest.approx(limit - 30_000.0)
+    state = state.replace(injected_m3={"b01-warm": 30_000.0})
+    assert volume_left_m3(setup, state, k)["b01-warm"] == pytest.approx(limit - 30_000.0)
     # a new storage year starts the count afresh
     assert storage_year(52, 52) == storage_year(0, 52) + 1
-    assert agent.volume_left_m3(52 + k)["b01-warm"] == pytest.approx(limit)
+    assert volume_left_m3(setup, state, 52 + k)["b01-warm"] == pytest.approx(limit)
 
 
 def _injected(volume_m3: float, tmp_path) -> dict[str, float]:

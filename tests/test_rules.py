@@ -207,7 +207,7 @@ def test_kpis_carry_outdoor_temperature_forecast_and_peaks_and_the_png_has_their
 
 def test_the_outdoor_temperature_is_the_demand_models_weather():
     from agents import demand as dm
-    from agents.process import building_demand, building_demand_detail
+    from agents.building_demand import building_demand, building_demand_detail
 
     sc = parse_scenario({"periods": 10})
     site = sc.sites[0]
@@ -242,7 +242,7 @@ def test_period_outdoor_temperature_of_hourly_weather_by_hand():
 
 
 def test_standard_profile_demand_carries_its_weathers_period_means_and_peak_hours():
-    from agents.process import building_demand_detail, scenario_weather
+    from agents.building_demand import building_demand_detail, scenario_weather
     from grid.protocol.scenario import load_scenario
 
     sc = load_scenario("default")

@@ -238,6 +238,7 @@ def test_the_scenario_mpc_in_closed_loop_never_over_delivers_more_than_the_mpc_o
 
 
 def test_the_agent_plans_on_scenarios_fitted_to_its_own_residuals(tmp_path):
+    from agents.building_models import draw_scenarios
     from agents.process import BuildingAgent
     from grid.runtime.bus import InProcessHub
     from grid.runtime.proc import StopFlag
@@ -254,15 +255,15 @@ def test_the_agent_plans_on_scenarios_fitted_to_its_own_residuals(tmp_path):
     agent.attach()
     coord.close()
     agent.run(StopFlag(), startup_timeout_s=5.0)
-    assert agent.applied_through == 3 and agent.solve_failures == 0
+    assert agent.state.applied_through == 3 and agent.state.solve_failures == 0
     # at period 3 three forecasts' residuals are known: the draws are not zero, and the same again
-    agent._draw_scenarios(3)
+    draw_scenarios(agent.setup, agent.ctrl, agent.models, 3)
     e3 = agent.ctrl.errors.copy()
     assert np.any(e3 != 0)
-    agent._error_model_of = None
-    agent._draw_scenarios(3)
+    agent.models.error_model_of = None
+    draw_scenarios(agent.setup, agent.ctrl, agent.models, 3)
     np.testing.assert_array_equal(agent.ctrl.errors, e3)
-    agent._draw_scenarios(0)
+    draw_scenarios(agent.setup, agent.ctrl, agent.models, 0)
     np.testing.assert_array_equal(agent.ctrl.errors, 0.0)  # nothing measured yet: the forecast alone
 
 

@@ -172,7 +172,7 @@ def test_scenario_csv_is_relative_to_the_file_and_checked_at_load(tmp_path):
 
 
 def test_agent_demand_on_the_try():
-    from agents.process import building_demand
+    from agents.building_demand import building_demand
 
     sc = scn.parse_scenario(
         {
