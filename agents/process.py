@@ -18,7 +18,7 @@ The agent
   last modes fixed, and publishes the plan with that round number;
 * on its ``BuildingDecision`` applies its accepted first move (Algorithm 1, step 3),
   advances its state with the ATES model, and publishes ``Applied`` with the
-  two well flows (see :func:`well_flows`);
+  two well flows (see :func:`agents.building_apply.well_flows`);
 * on ``RunEnd`` exits.
 
 In a two-way coupled city (``[adoption]``) the building starts on its
@@ -34,7 +34,7 @@ plant step (:mod:`agents.plant`) uses the well temperatures of the last
 ``AquiferState`` (the heat pump's COP follows the warm well's), and the MPC's
 storage model is rebuilt for the doublets the building has and for the
 measured temperature difference between its wells (B = rho_w c_w dT tau
-with dT measured, rounded to :data:`DELTA_T_STEP_K`; see docs/runtime.md).
+with dT measured, rounded to :data:`agents.building_models.DELTA_T_STEP_K`; see docs/runtime.md).
 
 A solver failure inside the agent is a typed :class:`grid.errors.SolverError`
 and gives the safe fallback plan (storing mode, zero flow, backup covers the
