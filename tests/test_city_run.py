@@ -16,7 +16,7 @@ import pytest
 from grid.protocol import messages as m
 from grid.protocol.scenario import scenario_path
 from grid.record.mcap_reader import iter_messages
-from tests.procutil import run_grid
+from tests.procutil import generous_deadlines, run_grid
 
 pytestmark = pytest.mark.processes
 
@@ -29,7 +29,10 @@ def city_run(tmp_path_factory):
     text = scenario_path("city-smoke").read_text()
     assert "\n[buildings]\n" in text
     path = tmp / "city.toml"
-    path.write_text(text.replace("\n[buildings]\n", f"\n[buildings]\nbackup_capacity_gj = {BACKUP_GJ}\n"))
+    # generous deadlines: the first doublet's period builds its MPC, which on a loaded machine can
+    # take longer than the scenario's 3 s round; nothing here tests a deadline
+    text = generous_deadlines(text.replace("\n[buildings]\n", f"\n[buildings]\nbackup_capacity_gj = {BACKUP_GJ}\n"))
+    path.write_text(text)
     out = tmp / "run"
     rc, stdout = run_grid(["run", str(path), "--out", str(out), "--no-live-view"], out, 150)
     msgs = defaultdict(list)
