@@ -20,7 +20,10 @@ from grid.errors import GridError
 from grid.launch.log_scan import LogScan
 from grid.launch.losses import exit_status, run_losses
 from grid.protocol.scenario import Scenario
-from grid.record.kpis import city_figures, forecast_figures, read_trace, rules_figures, well_volume_figures, write_kpis
+from grid.record.city import city_figures, well_volume_figures
+from grid.record.kpis import forecast_figures, write_kpis
+from grid.record.rules import rules_figures
+from grid.record.trace import read_trace
 
 log = logging.getLogger("grid.launch.summary")
 

@@ -77,17 +77,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-# city_figures, well_volume_figures, rules_figures and read_trace are imported from here by the launcher
 from grid.ghg import ghg_t
 from grid.physics import water_energy_gj
 from grid.protocol import messages as m
 from grid.protocol.scenario import Scenario
-from grid.record.city import city_figures as city_figures
-from grid.record.city import well_volume_figures as well_volume_figures
 from grid.record.kpi_plot import plot
-from grid.record.rules import rules_figures as rules_figures
-from grid.record.trace import Trace
-from grid.record.trace import read_trace as read_trace
+from grid.record.trace import Trace, read_trace
 
 log = logging.getLogger(__name__)
 
