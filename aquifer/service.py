@@ -73,19 +73,10 @@ import numpy as np
 from aquifer.checkpoint import checkpoint_bytes, checkpoint_head, read_checkpoint, write_atomically
 from aquifer.embedded import FlowSolver
 from aquifer.period_end import period_end, period_inputs, step_model
-from aquifer.permit_check import FieldSnapshot
 from aquifer.scenario_model import make_model
 from aquifer.service_inputs import on_coordinator, on_sample, ready
-from aquifer.service_queries import (
-    decode_permit_check,
-    interaction_reply,
-    permit_check_error,
-    permit_check_refusal,
-    permit_check_reply,
-    permit_prediction,
-)
+from aquifer.service_queries import check_permit, decode_permit_check, interaction_reply
 from aquifer.service_state import CHECKPOINTED, ServiceState, new_state
-from grid.errors import AquiferError, ConfigError
 from grid.protocol import messages as m
 from grid.protocol.outbox import Step
 from grid.protocol.scenario import Scenario
@@ -226,24 +217,9 @@ class AquiferService:
     def permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply:
         """The predicted disturbance of ``req``'s candidate doublet (aquifer.permit_check), or a
         reply with the error that kept it from one."""
-        period = max(self.state.stepped, -1)
-        refusal = permit_check_refusal(self.state, req, period)
-        if refusal is not None:
-            return refusal
         with self._check_lock:
-            t0 = time.perf_counter()
-            try:
-                if self._check_flow is None:
-                    self._check_flow = FlowSolver(self.state.model.geom)
-                with self._model_lock:
-                    snap = FieldSnapshot.of(self.state.model, flow_solver=self._check_flow)
-                    first = int(self.state.model.period)  # the periods stepped so far: the next one's index
-                pred = permit_prediction(self.state, req, snap, first)
-            except (ConfigError, AquiferError) as exc:
-                log.warning("permit check of %s request %d: %s", req.agent_id, req.request_no, exc)
-                return permit_check_error(self.state, req, period, str(exc))
-            ms = (time.perf_counter() - t0) * 1e3
-        return permit_check_reply(self.state, req, period, pred, ms)
+            reply, self._check_flow = check_permit(self.state, req, self._check_flow, self._model_lock)
+        return reply
 
     def _on_permit_check(self, key: str, payload: bytes) -> list[tuple[str, bytes]]:
         req = decode_permit_check(self.state, payload)

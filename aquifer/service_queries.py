@@ -9,7 +9,8 @@
   :func:`decode_permit_check` (an invalid query is dropped and counted, not
   answered), :func:`permit_check_refusal` (a model without attribution cannot
   predict), :func:`permit_prediction` on a :class:`FieldSnapshot` the driver
-  copied beside the running model, and :func:`permit_check_reply`.
+  copied beside the running model, and :func:`permit_check_reply`;
+  :func:`check_permit` is all of it for one query.
 
 Pure functions of the :class:`~aquifer.service_state.ServiceState`: the driver
 holds the locks and measures the compute times.
@@ -18,14 +19,17 @@ holds the locks and measures the compute times.
 from __future__ import annotations
 
 import logging
+import time
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any
 
 import numpy as np
 
+from aquifer.embedded import FlowSolver
 from aquifer.interaction import SparseInteraction, interaction_matrix
 from aquifer.permit_check import DesignWell, FieldSnapshot, PermitPrediction, design_schedule, predict_disturbance
 from aquifer.service_state import SENDER, ServiceState, env
-from grid.errors import AquiferError, MessageError
+from grid.errors import AquiferError, ConfigError, MessageError
 from grid.protocol import messages as m
 from grid.protocol.scenario import periods_per_year
 
@@ -174,3 +178,34 @@ def permit_check_reply(
         steps=pred.steps,
         compute_ms=ms,
     )
+
+
+def check_permit(
+    state: ServiceState,
+    req: m.PermitCheck,
+    flow_solver: FlowSolver | None,
+    model_lock: AbstractContextManager[Any] | None = None,
+) -> tuple[m.PermitCheckReply, FlowSolver | None]:
+    """The answer to a permit check, and the flow solver the checks re-use (made on the first).
+
+    The refusal of a model that cannot predict, or the prediction on a snapshot
+    of the field (taken under ``model_lock`` when the model runs beside it), or
+    the error that kept it from one. The time it took is measured into the reply.
+    """
+    period = max(state.stepped, -1)
+    refusal = permit_check_refusal(state, req, period)
+    if refusal is not None:
+        return refusal, flow_solver
+    t0 = time.perf_counter()
+    try:
+        if flow_solver is None:
+            flow_solver = FlowSolver(state.model.geom)
+        with model_lock or nullcontext():
+            snap = FieldSnapshot.of(state.model, flow_solver=flow_solver)
+            first = int(state.model.period)  # the periods stepped so far: the next one's index
+        pred = permit_prediction(state, req, snap, first)
+    except (ConfigError, AquiferError) as exc:
+        log.warning("permit check of %s request %d: %s", req.agent_id, req.request_no, exc)
+        return permit_check_error(state, req, period, str(exc)), flow_solver
+    ms = (time.perf_counter() - t0) * 1e3
+    return permit_check_reply(state, req, period, pred, ms), flow_solver

@@ -1,6 +1,6 @@
 """Wall time, peak memory and round overhead of `grid run` on the default scenario.
 
-    python benchmarks/grid_run.py [--scenario default] [--out DIR] [--no-live-view] [--suite]
+    python benchmarks/grid_run.py [--scenario default] [--out DIR] [--no-live-view] [--suite] [--inprocess]
 
 Runs ``grid run SCENARIO`` as a child process and samples, every 0.25 s, the
 resident memory summed over that process and all its descendants (router,
@@ -24,7 +24,15 @@ recorder, live view, aquifer, coordinator, agents) with psutil.
   process, the permits, the interaction query and the first period's rounds);
 * ``suite_s`` (only with ``--suite``, else None): wall time of the whole test
   suite, ``python -m pytest -q -n 2 --dist loadfile`` as the README runs it, after the grid run;
-  ``suite_exit`` its exit status.
+  ``suite_exit`` its exit status;
+* ``inprocess_wall_s`` (only with ``--inprocess``, else None): the same
+  scenario played in this process by :class:`grid.launch.inprocess.InProcessGrid`
+  (the same transitions, no Zenoh, one core), after the grid run;
+  ``inprocess_period_ms_median`` and ``inprocess_coordinated_period_ms_median``
+  its periods' wall times; ``inprocess_kpis_equal``: whether its KPI totals
+  equal the grid run's to 1e-9 relative (a process run in which nothing was
+  late); ``process_over_inprocess`` the ratio of the two wall times, measured
+  in one run of this script.
 
 The last line printed is one JSON object. Targets (2 cores): default_wall_s
 <= 180 (goal 60), default_peak_rss_mb <= 4000, published = recorded.
@@ -34,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -91,12 +100,46 @@ def suite_wall_s() -> tuple[float, int]:
     return wall, proc.returncode
 
 
+def in_process_figures(scenario: str, process_totals: dict[str, float]) -> dict[str, object]:
+    """``scenario`` played by the in-process driver: its wall time, period times and KPI totals."""
+    from grid.launch.inprocess import InProcessGrid
+    from grid.protocol import messages as m
+    from grid.protocol.scenario import load_scenario
+    from grid.record.kpis import kpi_rows, totals
+    from grid.record.trace import Trace, add_message
+
+    sc = load_scenario(scenario)
+    t0 = time.perf_counter()
+    grid = InProcessGrid(sc).run()
+    wall = time.perf_counter() - t0
+    trace = Trace()
+    for msg in grid.messages():
+        add_message(trace, msg)
+    got = totals(kpi_rows(trace, sc))
+    equal = got.keys() == process_totals.keys() and all(
+        math.isclose(got[k], process_totals[k], rel_tol=1e-9, abs_tol=1e-12) for k in got
+    )
+    coordinated = {o.message.period for o in grid.sent if isinstance(o.message, m.Round)}
+    coordinated_ms = [ms for k, ms in enumerate(grid.period_ms) if k in coordinated]
+    print(
+        f"in process: {wall:.1f} s, {len(grid.period_ms)} periods, median {statistics.median(grid.period_ms):.0f} ms, "
+        f"{len(coordinated_ms)} with rounds; KPI totals equal to the grid run's: {equal}"
+    )
+    return {
+        "wall_s": round(wall, 1),
+        "period_ms_median": round(statistics.median(grid.period_ms), 1),
+        "coordinated_period_ms_median": round(statistics.median(coordinated_ms), 1) if coordinated_ms else None,
+        "kpis_equal": equal,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="default")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--no-live-view", action="store_true")
     ap.add_argument("--suite", action="store_true", help="also time the whole test suite (suite_s)")
+    ap.add_argument("--inprocess", action="store_true", help="also play the scenario in process (inprocess_wall_s)")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="grid-bench-")) / "run"
     cmd = [sys.executable, "-m", "grid", "run", args.scenario, "--out", str(out)]
@@ -142,6 +185,7 @@ def main() -> int:
     )
     print(f"launcher's own peak RSS figure: {summ['peak_rss_mb']:.0f} MB; outputs in {out}")
     suite_s, suite_rc = suite_wall_s() if args.suite else (None, None)
+    inproc = in_process_figures(args.scenario, summ.get("kpi_totals") or {}) if args.inprocess else {}
     result = {
         "default_wall_s": round(wall, 1),
         "default_peak_rss_mb": round(peak[0], 1),
@@ -157,6 +201,11 @@ def main() -> int:
         "startup_s": round(startup_s, 2) if startup_s is not None else None,
         "suite_s": round(suite_s, 1) if suite_s is not None else None,
         "suite_exit": suite_rc,
+        "inprocess_wall_s": inproc.get("wall_s"),
+        "inprocess_period_ms_median": inproc.get("period_ms_median"),
+        "inprocess_coordinated_period_ms_median": inproc.get("coordinated_period_ms_median"),
+        "inprocess_kpis_equal": inproc.get("kpis_equal"),
+        "process_over_inprocess": round(wall / inproc["wall_s"], 3) if inproc else None,
     }
     print(json.dumps(result))
     return 0 if rc == 0 and suite_rc in (None, 0) else 1

@@ -5,8 +5,9 @@ next to B's cold well, B's warm well next to C's cold well (G given by hand,
 K per GJ stored). The buildings' own MPC plans break the 0.5 K interaction
 limit and the net-zero balance. :class:`coordinator.AdmmCoordination` asks
 for rounds; each building re-solves its MPC with the round's targets and
-scaled prices (``respond`` below; the agent process does it over Zenoh in a
-real run), then a finish round fixes the binaries and solves the rest exactly.
+scaled prices (:class:`agents.period_building.PeriodBuilding`, played by
+:func:`grid.launch.inprocess.coordinated_period`; the agent process does it
+over Zenoh in a real run), then a finish round fixes the binaries and solves the rest exactly.
 
 Prints the primal / dual residual [GJ] and rho of each ADMM round, the
 coupling figures of the own and the accepted plans, and the accepted first
@@ -15,16 +16,9 @@ flows [m3/h]. Runs in a few seconds.
 
 import numpy as np
 
-from agents import PHYSICAL, CouplingTerms, MpcController
-from coordinator import (
-    AdmmCoordination,
-    AdmmSettings,
-    CouplingLimits,
-    interaction_from_pairs,
-    period_context,
-    plan_from_solution,
-    run_period,
-)
+from agents.period_building import PeriodBuilding
+from coordinator import AdmmCoordination, AdmmSettings, CouplingLimits, interaction_from_pairs
+from grid.launch.inprocess import coordinated_period
 
 HORIZON = 12  # weeks
 BUILDINGS = ("A", "B", "C")
@@ -38,28 +32,12 @@ G_K_PER_GJ = {
 }
 LIMITS = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=10, balance_tolerance_gj=500.0)
 
-controllers = {b: MpcController(PHYSICAL, horizon=HORIZON) for b in BUILDINGS}
-last_plans = {}
-
-
-def respond(request, round_no):
-    """Every building's answer to one round: its MPC re-solved with the round's terms."""
-    for b, mpc in controllers.items():
-        coupling = None
-        if b in request.targets_gj:
-            coupling = CouplingTerms(np.array(request.targets_gj[b]), np.array(request.duals_gj[b]), request.rho)
-        fixed = (last_plans[b].s_h, last_plans[b].s_n) if request.fix_binaries else None
-        solution = mpc.solve(0.0, DEMAND_GJ[b], coupling=coupling, fixed_modes=fixed)
-        problem = mpc.local_problem() if request.want_problem else None
-        last_plans[b] = plan_from_solution(b, solution, loss_a=PHYSICAL.loss_a, problem=problem, round_no=round_no)
-    return dict(last_plans)
-
-
+# each building answers a round with its own MPC, as its process does over Zenoh
+buildings = [PeriodBuilding(b, DEMAND_GJ[b], horizon=HORIZON) for b in BUILDINGS]
 admm = AdmmCoordination(AdmmSettings(rho=0.005, fix_round=12))
-ctx = period_context(
-    BUILDINGS, HORIZON, LIMITS, interaction=interaction_from_pairs(BUILDINGS, G_K_PER_GJ), max_rounds=14
+run = coordinated_period(
+    admm, 0, buildings, LIMITS, interaction_from_pairs(BUILDINGS, G_K_PER_GJ), max_rounds=14, apply=False
 )
-run = run_period(admm, ctx, respond)
 
 for h in admm.outcomes[-1].history:
     if "primal_gj" in h:

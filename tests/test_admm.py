@@ -9,13 +9,15 @@ import numpy as np
 import pytest
 
 from agents.ates_model import PHYSICAL
+from agents.period_building import PeriodBuilding
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits, DecisionDraft, RoundInput, RoundRequest
+from coordinator.arrays import interaction_from_pairs, period_context
 from coordinator.centralized import solve_joint
 from grid.errors import ConfigError
+from grid.launch.inprocess import coordinated_period
 from grid.protocol import messages as m
 from grid.protocol.local_problem import LocalProblem
-from tests.inprocess_grid import LocalAgent, context, interaction_of, run_period
 
 N = 12
 IDS = ["A", "B", "C"]
@@ -30,9 +32,11 @@ BINDING = CouplingLimits(interaction_limit_k=0.5, balance_window_periods=10, bal
 LOOSE = CouplingLimits(interaction_limit_k=50.0, balance_window_periods=10, balance_tolerance_gj=1e6)
 
 
-def summer_agents(n_weeks: int = 30) -> list[LocalAgent]:
+def summer_agents(n_weeks: int = 30) -> list[PeriodBuilding]:
     """Three buildings with surplus heat to store (different sizes)."""
-    return [LocalAgent(a, -np.linspace(500.0, 200.0, n_weeks) * (1 + 0.2 * i), horizon=N) for i, a in enumerate(IDS)]
+    return [
+        PeriodBuilding(a, -np.linspace(500.0, 200.0, n_weeks) * (1 + 0.2 * i), horizon=N) for i, a in enumerate(IDS)
+    ]
 
 
 def summer_first_round(limits: CouplingLimits) -> tuple[AdmmCoordination, dict[str, m.Plan], dict[str, LocalProblem]]:
@@ -40,7 +44,7 @@ def summer_first_round(limits: CouplingLimits) -> tuple[AdmmCoordination, dict[s
     coordination's coupling set at held energies 0.99 (the finish tests' common start)."""
     agents = summer_agents()
     alg = AdmmCoordination()
-    alg.start_period(context(0, agents, limits, interaction_of(IDS, G_PAIRS)))
+    alg.start_period(period_context(IDS, N, limits, interaction=interaction_from_pairs(IDS, G_PAIRS)))
     plans = {a.agent_id: a.solve(0, 0, want_problem=True) for a in agents}
     assert alg.coupling is not None
     alg.coupling.set_period(0, {a: 0.99 for a in IDS}, {})
@@ -77,7 +81,7 @@ def test_projection_and_scaled_dual_update_by_hand():
     """One agent, horizon 1, every period ends a window with tolerance 0: the coupling set is {0}."""
     alg = AdmmCoordination(AdmmSettings(rho=0.5, adaptive_rho=False, fix_round=5, warm_start=False))
     limits = CouplingLimits(interaction_limit_k=1.0, balance_window_periods=1, balance_tolerance_gj=0.0)
-    ctx = context(0, [LocalAgent("A", np.zeros(4), horizon=1)], limits, None)
+    ctx = period_context(("A",), 1, limits)
     alg.start_period(ctx)
     # round 0: x = 4 -> z = Proj(4 + 0) = 0, w = 0 + 4 - 0 = 4
     req = alg.on_plans(RoundInput(0, {"A": fake_plan("A", [4.0])}, frozenset(), False))
@@ -97,7 +101,7 @@ def test_projection_and_scaled_dual_update_by_hand():
 def test_adaptive_rho_rescales_the_scaled_duals():
     alg = AdmmCoordination(AdmmSettings(rho=1.0, rho_mu=10.0, rho_tau=2.0, fix_round=5, warm_start=False))
     limits = CouplingLimits(interaction_limit_k=1.0, balance_window_periods=1, balance_tolerance_gj=0.0)
-    alg.start_period(context(0, [LocalAgent("A", np.zeros(4), horizon=1)], limits, None))
+    alg.start_period(period_context(("A",), 1, limits))
     alg.on_plans(RoundInput(0, {"A": fake_plan("A", [4.0])}, frozenset(), False))  # w = 4
     # x = 30: r = 30 > 10 * s = 0 -> rho doubles, w = (4 + 30) / 2
     req = alg.on_plans(RoundInput(1, {"A": fake_plan("A", [30.0], rnd=1)}, frozenset(), False))
@@ -111,17 +115,19 @@ def test_adaptive_rho_rescales_the_scaled_duals():
 def test_no_rounds_when_the_first_plans_satisfy_the_coupling():
     agents = summer_agents()
     alg = AdmmCoordination()
-    out, rounds, _ = run_period(alg, 0, agents, LOOSE, interaction_of(IDS, G_PAIRS))
+    run = coordinated_period(alg, 0, agents, LOOSE, interaction_from_pairs(IDS, G_PAIRS))
+    out, rounds = run.decision, run.rounds
     assert rounds == 0 and out.coupling_feasible
     assert "first plans" in out.note
 
 
 def test_admm_finish_meets_the_coupling_exactly_and_matches_centralized():
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     agents = summer_agents()
     alg = AdmmCoordination(AdmmSettings(rho=0.005))
     local = {a.agent_id: a.solve(0, 0).energy_in_gj for a in agents}
-    out, rounds, plans = run_period(alg, 0, agents, BINDING, inter, apply=False)
+    run = coordinated_period(alg, 0, agents, BINDING, inter, apply=False)
+    out, rounds, plans = run.decision, run.rounds, run.last_plans
     oc = alg.outcomes[-1]
     # uncoordinated, both constraints are violated
     coupling = alg.coupling
@@ -148,12 +154,13 @@ def test_admm_finish_meets_the_coupling_exactly_and_matches_centralized():
 
 def test_distributed_matches_centralized_period_by_period():
     """Closed loop over three periods; in each, the centralized MIQP from the same state."""
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     agents = summer_agents()
     alg = AdmmCoordination(AdmmSettings(rho=0.005))
     gaps = []
     for k in range(3):
-        out, rounds, plans = run_period(alg, k, agents, BINDING, inter, apply=False)
+        run = coordinated_period(alg, k, agents, BINDING, inter, apply=False)
+        out, plans = run.decision, run.last_plans
         assert out.coupling_feasible, (k, out.note)
         problems = {a: plans[a].problem for a in IDS}
         assert all(p is not None for p in problems.values()), "every binding period ends with the finish"
@@ -167,7 +174,8 @@ def test_distributed_matches_centralized_period_by_period():
 def test_round_limit_zero_gives_the_safe_fallback():
     agents = summer_agents()
     alg = AdmmCoordination()
-    out, rounds, _ = run_period(alg, 0, agents, BINDING, interaction_of(IDS, G_PAIRS), max_rounds=0)
+    run = coordinated_period(alg, 0, agents, BINDING, interaction_from_pairs(IDS, G_PAIRS), max_rounds=0)
+    out, rounds = run.decision, run.rounds
     assert rounds == 0 and alg.outcomes[-1].fallback
     assert "safe fallback" in out.note and "zero flow" in out.note
     assert out.accepted_u_m3_per_h == {a: 0.0 for a in IDS}
@@ -176,7 +184,8 @@ def test_round_limit_zero_gives_the_safe_fallback():
 def test_admm_stopped_early_still_finishes_and_says_so():
     agents = summer_agents()
     alg = AdmmCoordination(AdmmSettings(fix_round=1))
-    out, rounds, _ = run_period(alg, 0, agents, BINDING, interaction_of(IDS, G_PAIRS))
+    run = coordinated_period(alg, 0, agents, BINDING, interaction_from_pairs(IDS, G_PAIRS))
+    out, rounds = run.decision, run.rounds
     assert rounds == 1  # one ADMM round; its plans carry the problems, the finish needs no round
     assert "did not converge" in out.note and "safe fallback" in out.note and alg.outcomes[-1].finished
     assert out.fallback
@@ -186,10 +195,10 @@ def test_admm_stopped_early_still_finishes_and_says_so():
 def test_finish_with_infeasible_binaries_is_least_violating():
     """The agents' own binaries run every pump at least at its minimum flow: with a tight
     balance that cannot be met; the finish says so and returns the least-violating plans."""
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     agents = summer_agents()
     alg = AdmmCoordination()
-    alg.start_period(context(0, agents, BINDING, inter))
+    alg.start_period(period_context(IDS, N, BINDING, interaction=inter))
     plans = {a.agent_id: a.solve(0, 0, want_problem=True) for a in agents}
     alg.coupling.set_period(0, {a: 0.99 for a in IDS}, {})
     sol = solve_joint({a: p.problem for a, p in plans.items()}, alg.coupling, fix_binaries=True)
@@ -201,10 +210,10 @@ def test_finish_with_infeasible_binaries_is_least_violating():
 
 
 def test_missing_agent_is_held_at_its_plan_in_the_finish():
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     agents = summer_agents()
     alg = AdmmCoordination(AdmmSettings(fix_round=1))
-    ctx = context(0, agents, BINDING, inter)
+    ctx = period_context(IDS, N, BINDING, interaction=inter)
     alg.start_period(ctx)
     plans = {a.agent_id: a.solve(0, 0) for a in agents}
     req = alg.on_plans(RoundInput(0, plans, frozenset(), False))
@@ -219,12 +228,12 @@ def test_missing_agent_is_held_at_its_plan_in_the_finish():
 
 
 def test_lost_agent_leaves_the_coupling_set():
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     agents = summer_agents()
     alg = AdmmCoordination()
-    run_period(alg, 0, agents, BINDING, inter)
+    coordinated_period(alg, 0, agents, BINDING, inter)
     assert alg.coupling.n_wells == 6
-    run_period(alg, 1, agents[:2], BINDING, inter)  # C is gone
+    coordinated_period(alg, 1, agents[:2], BINDING, inter)  # C is gone
     assert alg.coupling.agents == ("A", "B") and alg.coupling.n_wells == 4
     assert "C-cold" not in alg.coupling.wells.well_ids
 

@@ -72,3 +72,11 @@ def test_admm_period(tmp_path):
     assert figure(accepted, "balance_violation_gj") <= 1e-6
     assert figure(accepted, "max_disturbance_k") <= 0.5 + 1e-6
     assert "coupling_feasible=True" in out
+
+
+def test_inprocess_grid(tmp_path):
+    out = run_example("inprocess_grid.py", tmp_path)
+    assert "8 Clock" in out and "1 RunEnd" in out  # the smoke city's 8 periods, then the run's end
+    assert figure(out, "ates_delivered_gj") > 0.0
+    assert figure(out, "ghg_saved_t") > 0.0
+    assert 0.999 <= figure(out, "demand_met_frac") <= 1.001

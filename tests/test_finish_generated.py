@@ -15,12 +15,13 @@ import pytest
 
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import CouplingLimits
+from coordinator.arrays import interaction_from_pairs, period_context
 from coordinator.centralized import JointSolution, solve_joint
 from coordinator.constraints import CouplingSet
 from coordinator.projection import ACTIVE_SET_MIN_WELLS
+from grid.launch.inprocess import coordinated_period
 from grid.protocol.local_problem import LocalProblem
-from tests.inprocess_grid import context, interaction_of, run_period
-from tests.test_admm import BINDING, G_PAIRS, IDS, summer_agents
+from tests.test_admm import BINDING, G_PAIRS, IDS, N, summer_agents
 
 #: the interaction limit binds (the balance is loose): the generation needs a second pass
 TIGHT = CouplingLimits(interaction_limit_k=0.3, balance_window_periods=10, balance_tolerance_gj=1e5)
@@ -54,9 +55,10 @@ def _max_diff_gj(a: JointSolution, b: JointSolution) -> float:
 def test_generated_finish_is_the_whole_finish_when_the_coupling_binds(
     limits: CouplingLimits,
 ) -> None:
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     alg = AdmmCoordination(AdmmSettings(rho=0.005))
-    _, _, plans = run_period(alg, 0, summer_agents(), limits, inter, apply=False)
+    run = coordinated_period(alg, 0, summer_agents(), limits, inter, apply=False)
+    plans = run.last_plans
     problems = {a: p.problem for a, p in plans.items() if p.problem is not None}
     assert set(problems) == set(IDS)
     coupling = alg.coupling
@@ -76,10 +78,10 @@ def test_generated_finish_is_the_whole_finish_when_the_coupling_binds(
 def test_generated_finish_finds_the_same_least_violation() -> None:
     """The agents' own binaries cannot meet the tight balance (test_admm): both finishes
     return least-violating plans with the same violation and cost."""
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     agents = summer_agents()
     alg = AdmmCoordination()
-    alg.start_period(context(0, agents, BINDING, inter))
+    alg.start_period(period_context(IDS, N, BINDING, interaction=inter))
     plans = {a.agent_id: a.solve(0, 0, want_problem=True) for a in agents}
     coupling = alg.coupling
     assert coupling is not None

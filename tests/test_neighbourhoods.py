@@ -12,11 +12,12 @@ import pytest
 
 from coordinator.admm import AdmmCoordination, AdmmSettings
 from coordinator.algorithm import DecisionDraft
+from coordinator.arrays import interaction_from_pairs
 from coordinator.constraints import CouplingSet, CouplingSettings, WellSet
 from coordinator.neighbourhoods import DENSE_EIGEN_MAX, NeighbourhoodSplit, building_graph, neighbourhoods
 from coordinator.projection import Projection
 from grid.errors import ConfigError
-from tests.inprocess_grid import interaction_of, run_period
+from grid.launch.inprocess import coordinated_period
 from tests.test_admm import BINDING, G_PAIRS, IDS, summer_agents
 
 N = 12
@@ -167,11 +168,13 @@ def test_the_consensus_reaches_the_projection():
 
 def test_one_set_is_the_admm_of_before():
     """neighbourhood_buildings at least the agents: no split, one set with weights 1."""
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     plain = AdmmCoordination(AdmmSettings(rho=0.005))
     wide = AdmmCoordination(AdmmSettings(rho=0.005, neighbourhood_buildings=3))
-    out_plain, rounds_plain, _ = run_period(plain, 0, summer_agents(), BINDING, inter, apply=False)
-    out_wide, rounds_wide, _ = run_period(wide, 0, summer_agents(), BINDING, inter, apply=False)
+    run = coordinated_period(plain, 0, summer_agents(), BINDING, inter, apply=False)
+    out_plain, rounds_plain = run.decision, run.rounds
+    run = coordinated_period(wide, 0, summer_agents(), BINDING, inter, apply=False)
+    out_wide, rounds_wide = run.decision, run.rounds
     assert not wide.cache.split and len(wide.cache.blocks) == 1
     assert rounds_wide == rounds_plain
     assert out_wide.accepted_energy_gj == out_plain.accepted_energy_gj
@@ -186,16 +189,17 @@ def test_the_split_admm_finishes_a_period_within_the_coupling():
     """Three buildings in a chain (tests/test_admm.py), one building per neighbourhood: every
     round projects three neighbourhoods and the balance; the period ends within both limits,
     at a cost close to the ADMM without the split."""
-    inter = interaction_of(IDS, G_PAIRS)
+    inter = interaction_from_pairs(IDS, G_PAIRS)
     split = AdmmCoordination(AdmmSettings(rho=0.005, neighbourhood_buildings=1))
-    out, rounds, _ = run_period(split, 0, summer_agents(), BINDING, inter, apply=False)
+    run = coordinated_period(split, 0, summer_agents(), BINDING, inter, apply=False)
+    out, rounds = run.decision, run.rounds
     blocks = split.cache.blocks
     assert split.cache.split and [b.agents for b in blocks] == [("A", "B"), ("A", "B", "C"), ("B", "C"), tuple(IDS)]
     assert isinstance(out, DecisionDraft) and rounds >= 2 and out.coupling_feasible
     rep = split.coupling.evaluate(out.accepted_energy_gj)
     assert rep.interaction_violation_k <= 1e-6 and rep.balance_violation_gj <= 1e-6
     plain = AdmmCoordination(AdmmSettings(rho=0.005))
-    run_period(plain, 0, summer_agents(), BINDING, inter, apply=False)
+    coordinated_period(plain, 0, summer_agents(), BINDING, inter, apply=False)
     cost_split, cost_plain = split.outcomes[-1].planned_cost, plain.outcomes[-1].planned_cost
     assert abs(cost_split - cost_plain) <= 0.01 * abs(cost_plain), (cost_split, cost_plain)
 

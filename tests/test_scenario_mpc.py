@@ -270,9 +270,11 @@ def test_the_agent_plans_on_scenarios_fitted_to_its_own_residuals(tmp_path):
 def test_scenario_agents_coordinate_with_admm_to_a_binding_limit():
     """Three summer buildings plan on scenarios; ADMM (coupling terms on every scenario, the fixed-mode
     finish, the shipped local problems) meets a binding interaction limit as with deterministic agents."""
+    from agents.period_building import PeriodBuilding
     from coordinator.admm import AdmmCoordination, AdmmSettings
-    from tests.inprocess_grid import LocalAgent, run_period
-    from tests.test_admm import BINDING, G_PAIRS, IDS, N, interaction_of
+    from coordinator.arrays import interaction_from_pairs
+    from grid.launch.inprocess import coordinated_period
+    from tests.test_admm import BINDING, G_PAIRS, IDS, N
 
     agents = []
     for i, a in enumerate(IDS):
@@ -280,10 +282,11 @@ def test_scenario_agents_coordinate_with_admm_to_a_binding_limit():
             PHYSICAL, N, scenarios=3, error_model=ForecastErrorModel(np.full(N, 40.0), 0.5), seed=i
         )
         ctrl.new_period(0)
-        agents.append(LocalAgent(a, -np.linspace(500.0, 200.0, 30) * (1 + 0.2 * i), horizon=N, ctrl=ctrl))
-    out, rounds, plans = run_period(
-        AdmmCoordination(AdmmSettings(rho=0.005)), 0, agents, BINDING, interaction_of(IDS, G_PAIRS)
+        agents.append(PeriodBuilding(a, -np.linspace(500.0, 200.0, 30) * (1 + 0.2 * i), horizon=N, ctrl=ctrl))
+    run = coordinated_period(
+        AdmmCoordination(AdmmSettings(rho=0.005)), 0, agents, BINDING, interaction_from_pairs(IDS, G_PAIRS)
     )
+    out, rounds, plans = run.decision, run.rounds, run.last_plans
     assert out.coupling_feasible
     assert rounds >= 1
     assert not any(p.status.startswith("fallback") for p in plans.values())
