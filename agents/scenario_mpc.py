@@ -73,6 +73,7 @@ from numpy.typing import ArrayLike
 from agents import ates_model as am
 from agents.ates_model import AtesParams
 from agents.mpc import CostWeights, CouplingTerms, MpcController, MpcPlan, VolumeCap, _Problem
+from agents.standard_form import export
 from grid.errors import ConfigError, require_finite_array, require_range
 from grid.scip import ScipAdapter
 
@@ -423,8 +424,6 @@ class ScenarioMpcController:
     def local_problem(self) -> LocalProblem:
         """The first scenario's copy of the last MIQP (its demand, the shared first stage's
         binaries) in standard form, for the coordinator's centralized mode and ADMM finish."""
-        from agents.standard_form import export
-
         return export(self.parts[0], self.horizon, self.params)
 
     # -- internals ------------------------------------------------------------------

@@ -12,6 +12,7 @@ The command prints the URL to open and serves until it is interrupted.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import ipaddress
 import logging
 import os
@@ -174,8 +175,6 @@ def server_executable() -> str | None:
     The launcher (``bin/rerun``) starts the binary as its child and does not pass SIGTERM on: ending the
     launcher would leave the server running.
     """
-    import importlib.util
-
     spec = importlib.util.find_spec("rerun_cli")
     if spec is not None and spec.origin:
         binary = Path(spec.origin).parent / "rerun"

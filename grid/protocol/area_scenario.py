@@ -29,14 +29,12 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from grid.errors import ConfigError
-
-if TYPE_CHECKING:
-    from grid.protocol.area import Area
+from grid.protocol.area import Area, load_area
 
 #: the shipped scenario whose values a scenario on an area starts from
 DEFAULT_CITY = "default"
@@ -140,8 +138,6 @@ def area_layout(
     ``data``: the scenario file as written (a key it sets that the area gives too is an error);
     ``demand``, ``aquifer``, ``buildings``: its validated sections.
     """
-    from grid.protocol.area import load_area
-
     path = Path(buildings.area)
     if not path.is_absolute():
         path = (base / path).resolve()

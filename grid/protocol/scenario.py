@@ -40,6 +40,7 @@ from grid.weather import read_weather_csv
 
 if typing.TYPE_CHECKING:
     from grid.protocol.area import Area
+from grid.protocol.area_scenario import area_layout, with_default_city
 from grid.protocol.scenario_schema import (
     SECTION_MODELS,
     SECTIONS,
@@ -284,8 +285,6 @@ def validate_scenario(data: Any) -> ScenarioFile:
     """Validate a parsed TOML document against :class:`ScenarioFile` (every error a :class:`ConfigError`)."""
     if not isinstance(data, dict):
         raise ConfigError("scenario", type(data).__name__, "a TOML table")
-    from grid.protocol.area_scenario import with_default_city
-
     data = with_default_city(data)
     try:
         return ScenarioFile.model_validate(data)
@@ -303,8 +302,6 @@ def parse_scenario(data: dict[str, Any], base: Path | None = None) -> Scenario:
     buildings = BuildingsSection(**file.buildings.model_dump(exclude={"site"}))
     area = None
     if buildings.area:
-        from grid.protocol.area_scenario import area_layout
-
         lay = area_layout(data, file.seed, file.demand, file.aquifer, buildings, base or Path.cwd(), BUILDING_TYPES)
         area = lay.area
         buildings = buildings.model_copy(update={"count": lay.count})

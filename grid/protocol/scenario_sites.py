@@ -12,6 +12,7 @@ import numpy as np
 
 from grid import physics, siting
 from grid.errors import ConfigError, require_range
+from grid.protocol.area import point_in_ring
 
 if typing.TYPE_CHECKING:
     pass
@@ -60,8 +61,6 @@ class BuildingSite:
         """Whether ``xy`` is inside the building's plot polygon (True without one: the box decides)."""
         if self.plot_ring_m is None:
             return True
-        from grid.protocol.area import point_in_ring
-
         return point_in_ring(xy, self.plot_ring_m)
 
     @property

@@ -29,7 +29,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+import grid
 from grid.errors import ConfigError
+from grid.protocol import messages as m
+from grid.protocol.scenario import load_scenario
+from grid.record import mcap_reader
+from grid.study.design import EXPERIMENTS_DIR, STUDY_JSON, shipped_studies
+from grid.study.report import summary_lines
 
 TEMPLATE = "report.html.j2"
 #: the map's width in the page [px]
@@ -68,8 +76,6 @@ def _png(path: Path) -> str | None:
 
 def _commit() -> str:
     """The commit of the code that writes the report (a git checkout), else the package version."""
-    import grid
-
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(
@@ -111,9 +117,6 @@ def _fmt(v: Any, spec: str = ".3g", unit: str = "") -> str:
 
 def last_field(run_dir: Path) -> tuple[Any, tuple[float, float, float, float], int] | None:
     """The last recorded disturbance field (array [K], extent, period), or None when the log holds none."""
-    from grid.protocol import messages as m
-    from grid.record import mcap_reader
-
     last = None
     try:
         for raw in mcap_reader.read_run(run_dir, warn=False):
@@ -144,7 +147,6 @@ def _colourbar_png() -> str:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     buf = io.BytesIO()
     plt.imsave(buf, np.linspace(-1, 1, 256)[None, :].repeat(8, axis=0), cmap="RdBu_r", vmin=-1, vmax=1, format="png")
@@ -271,8 +273,6 @@ def map_ticks(ox: float, oy: float, frame: MapFrame) -> tuple[list[dict[str, Any
 
 def map_field(field: tuple[Any, tuple[float, float, float, float], int], frame: MapFrame) -> dict[str, Any]:
     """The disturbance field (:func:`last_field`) as an image placed on the map, with its colour scale."""
-    import numpy as np
-
     arr, (x0, x1, y0, y1), period = field
     peak = float(np.max(np.abs(arr))) if arr.size else 0.0
     scale = max(0.5, math.ceil(peak * 2) / 2)
@@ -448,8 +448,6 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def _policy_table(rows: list[dict[str, str]], levers: list[str]) -> list[dict[str, Any]]:
-    import numpy as np
-
     out = []
     policies: dict[str, list[dict[str, str]]] = {}
     for r in rows:
@@ -510,8 +508,6 @@ def _study_sentences(rows: list[dict[str, str]], levers: list[str], limit_k: flo
         ]
         if not gains:
             continue
-        import numpy as np
-
         g = float(np.median(gains))
         held = [
             (_num(r.get("max_simulated_disturbance_k")) or 0.0) <= (limit_k or math.inf) + 0.02 for r in here.values()
@@ -551,8 +547,6 @@ def _effects(summary: dict[str, Any]) -> list[dict[str, Any]]:
 
 def _study_command(study_dir: Path) -> str:
     """The ``grid study`` command of the folder (its study.json: name, --quick, seeds)."""
-    from grid.study.design import STUDY_JSON, shipped_studies
-
     try:
         st = json.loads((study_dir / STUDY_JSON).read_text())
     except (OSError, ValueError):
@@ -567,8 +561,6 @@ def _study_command(study_dir: Path) -> str:
 
 def _study_limit(study_dir: Path, rows: list[dict[str, str]], base: str) -> float | None:
     """The interaction limit of the study's runs: an experiment's scenario.json, else the base scenario's."""
-    from grid.study.design import EXPERIMENTS_DIR
-
     for r in rows:
         try:
             sc = json.loads((study_dir / EXPERIMENTS_DIR / r["experiment"] / "scenario.json").read_text())
@@ -576,16 +568,12 @@ def _study_limit(study_dir: Path, rows: list[dict[str, str]], base: str) -> floa
         except (OSError, ValueError, KeyError, TypeError):
             continue
     try:
-        from grid.protocol.scenario import load_scenario
-
         return load_scenario(base).coordination.interaction_limit_k
     except Exception:  # noqa: BLE001 - a base that no longer loads: the sentence goes without the limit
         return None
 
 
 def study_context(study_dir: Path, out: Path) -> dict[str, Any]:
-    from grid.study.report import summary_lines
-
     summary = _json(study_dir / "summary.json")
     rows = _rows(study_dir / "study.csv")
     levers = list(summary.get("levers", []))
