@@ -316,12 +316,7 @@ class Coordinator:
         t_applied = time.perf_counter()
         aquifer_ok = self._wait_aquifer(k, stop)
         t_end = time.perf_counter()
-        times = PeriodTimes(
-            wall_ms=round((t_end - t_period) * 1000.0, 3),
-            decision_ms=round((t_decision - t_period) * 1000.0, 3),
-            applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
-            aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
-        )
+        times = PeriodTimes.between(t_period, t_decision, t_applied, t_end)
         self._publish(end_period(st, times, aquifer_ok, stopped=stop.is_set()))
         log.info(
             "period %d/%d: %d agents, %d rounds, %.0f ms%s",

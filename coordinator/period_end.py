@@ -34,6 +34,17 @@ class PeriodTimes:
     applied_wait_ms: float
     aquifer_wait_ms: float
 
+    @classmethod
+    def between(cls, start_s: float, decision_s: float, applied_s: float, end_s: float) -> PeriodTimes:
+        """The phases from the driver's clock readings [s]: the period's start, its decision sent,
+        the applied moves booked, the aquifer's state in."""
+        return cls(
+            wall_ms=round((end_s - start_s) * 1000.0, 3),
+            decision_ms=round((decision_s - start_s) * 1000.0, 3),
+            applied_wait_ms=round((applied_s - decision_s) * 1000.0, 3),
+            aquifer_wait_ms=round((end_s - applied_s) * 1000.0, 3),
+        )
+
 
 def close_applied(state: CoordinatorState) -> Step[CoordinatorState]:
     """The applied deadline passed (or every expected agent applied): book what came."""

@@ -282,12 +282,7 @@ class InProcessGrid:
         aquifer_ok = self._step_aquifer(k)
         self._pump()
         t_end = time.perf_counter()
-        times = PeriodTimes(
-            wall_ms=round((t_end - t0) * 1000.0, 3),
-            decision_ms=round((t_decision - t0) * 1000.0, 3),
-            applied_wait_ms=round((t_applied - t_decision) * 1000.0, 3),
-            aquifer_wait_ms=round((t_end - t_applied) * 1000.0, 3),
-        )
+        times = PeriodTimes.between(t0, t_decision, t_applied, t_end)
         self.period_ms.append(times.wall_ms)
         self._send(end_period(st, times, aquifer_ok))
 
