@@ -181,6 +181,7 @@ class InProcessGrid:
         self.aquifer: ServiceState = new_aquifer_state(sc, self.run_id, make_model(sc))
         self._check_flow: Any = None
         self._for_coordinator: deque[tuple[str, bytes]] = deque()
+        self._routes: dict[str, tuple[bool, tuple[_Building, ...], bool]] = {}
         self.keys = self.coordinator.keys
         self.period_ms: list[float] = []
         self._join()
@@ -201,13 +202,25 @@ class InProcessGrid:
             out = queue.popleft()
             self.sent.append(out)
             payload = out.message.to_bytes()
-            if any(key_matches(kx, out.key) for kx in _coordinator_keys(self.keys)):
+            to_coordinator, buildings, to_aquifer = self._route(out.key)
+            if to_coordinator:
                 self._for_coordinator.append((out.key, payload))
-            for b in self.buildings.values():
-                if any(key_matches(kx, out.key) for kx in b.subscriptions()):
-                    queue.extend(b.take(out.key, payload))
-            if any(key_matches(kx, out.key) for kx in _aquifer_keys(self.keys)):
+            for b in buildings:
+                queue.extend(b.take(out.key, payload))
+            if to_aquifer:
                 queue.extend(on_sample(self.aquifer, out.key, payload, time.perf_counter()).send)
+
+    def _route(self, key: str) -> tuple[bool, tuple[_Building, ...], bool]:
+        """Who subscribes to ``key``: the coordinator, which buildings, the aquifer (kept per key)."""
+        route = self._routes.get(key)
+        if route is None:
+            route = (
+                any(key_matches(kx, key) for kx in _coordinator_keys(self.keys)),
+                tuple(b for b in self.buildings.values() if any(key_matches(kx, key) for kx in b.subscriptions())),
+                any(key_matches(kx, key) for kx in _aquifer_keys(self.keys)),
+            )
+            self._routes[key] = route
+        return route
 
     def _pump(self) -> None:
         """The coordinator reads what has come in (``Coordinator._handle``), until nothing is left."""
