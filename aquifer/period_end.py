@@ -188,7 +188,9 @@ def aquifer_state(state: ServiceState, k: int, stepped: ModelStep, step_ms: floa
 
 def period_end(state: ServiceState, k: int, stepped: ModelStep, step_ms: float) -> Step[ServiceState]:
     """Period k stepped (``stepped``, in ``step_ms`` on the driver's clock): the state moves on to k
-    and the step carries the period's messages, in the order they go out."""
+    and the step carries the period's messages, in the order they go out. The forecast from the
+    end of k is the next step (:func:`period_forecast`): the state goes out first, so that the
+    next period's clock and the buildings' first plans do not wait for the forecast."""
     state.step_ms.append(step_ms)
     aq = aquifer_state(state, k, stepped, step_ms)
     keys = state.keys
@@ -204,8 +206,19 @@ def period_end(state: ServiceState, k: int, stepped: ModelStep, step_ms: float) 
         fld = m.AquiferField.from_array(state.model.delta_t_field_k(), state.model.extent_m, **env(state, k))
         out.append(Outgoing(keys.aquifer_field, fld))
     state.stepped = k
-    fc = forecast_or_none(state, k)
-    if fc is not None:
-        out.append(Outgoing(keys.aquifer_forecast, fc))
-    state.decisions.pop(k, None)
     return Step(state, tuple(out))
+
+
+def period_forecast(state: ServiceState, k: int) -> Step[ServiceState]:
+    """The field carried forward from the end of period k (:func:`forecast_or_none`), sent after the
+    period's state (its ``forecast_follows`` says whether to wait for it); made once per period, after
+    which the period's decision is dropped."""
+    state.forecasted = k
+    fc = forecast_or_none(state, k)  # under period k's decision: the plans it carries the field with
+    state.decisions.pop(k, None)
+    return Step(state, () if fc is None else (Outgoing(state.keys.aquifer_forecast, fc),))
+
+
+def forecast_due(state: ServiceState) -> bool:
+    """The last period stepped still owes its forecast (a service resumed between the two steps)."""
+    return state.stepped >= 0 and state.forecasted < state.stepped and forecast_expected(state, state.stepped)

@@ -24,8 +24,10 @@
   ``AquiferState.max_interaction_disturbance_k`` is their largest
   (``disturbance_from_field``); a model without attribution reports the
   linear estimate sum |G| * stored energy.
-* Before each period it publishes a ``Forecast``: the attributed field
-  carried forward under the latest accepted plans (:mod:`aquifer.forecast`).
+* After each period's state it publishes a ``Forecast`` for the next: the
+  attributed field carried forward under the latest accepted plans
+  (:mod:`aquifer.forecast`), as a step of its own, so that the next clock and
+  the buildings' round-0 plans go on while it is made.
 * Checkpoints: with ``checkpoint`` (``--checkpoint PATH``; the launcher uses
   ``DIR/aquifer.ckpt``) its whole state — the stepping model with its
   temperature field, history and attribution, the wells added by permits,
@@ -72,7 +74,7 @@ import numpy as np
 
 from aquifer.checkpoint import checkpoint_bytes, checkpoint_head, read_checkpoint, write_atomically
 from aquifer.embedded import FlowSolver
-from aquifer.period_end import period_end, period_inputs, step_model
+from aquifer.period_end import forecast_due, period_end, period_forecast, period_inputs, step_model
 from aquifer.scenario_model import make_model
 from aquifer.service_inputs import on_coordinator, on_sample, ready
 from aquifer.service_queries import check_permit, decode_permit_check, interaction_reply
@@ -133,8 +135,11 @@ class AquiferService:
         return self.state.model
 
     # -- checkpoint / restart
-    def save_checkpoint(self) -> None:
-        """The whole state after period ``stepped``, written atomically (no-op without a checkpoint path)."""
+    def save_checkpoint(self, counted: list[tuple[str, bytes]] | None = None) -> None:
+        """The whole state after period ``stepped``, written atomically (no-op without a checkpoint path).
+
+        Its outbox is what a successor sends again; ``counted``: the part of it not sent yet, counted
+        here (default: all of it)."""
         if self.checkpoint is None:
             return
         t0 = time.perf_counter()
@@ -142,7 +147,7 @@ class AquiferService:
         # what this service has published so far (this incarnation and those before it): a restarted
         # one counts on from there, so published = recorded holds across the restart
         published = collections.Counter(self.bus.published)
-        published.update(key for key, _ in self._outbox)  # counted here, sent right after the checkpoint
+        published.update(key for key, _ in (self._outbox if counted is None else counted))  # sent right after
         fields["published"] = dict(published)
         fields["outbox"] = list(self._outbox)
         try:
@@ -249,9 +254,7 @@ class AquiferService:
         # exactly once across a restart: the period's messages go into the checkpoint, counted, before
         # they are sent; a successor resumed from it sends them again, byte for byte, uncounted (the
         # recorder keeps one of two equal messages on a key, the receivers take a period's state once)
-        self._outbox = [(o.key, o.message.to_bytes()) for o in out.send]
-        self.save_checkpoint()
-        self._send_outbox(count=True)
+        period_msgs = self._checkpoint_and_send(out)
         idle = inputs.idle
         log.info(
             "period %d stepped in %.0f ms (%d wells flowing%s)",
@@ -262,7 +265,27 @@ class AquiferService:
         )
         state = next(o.message for o in out.send if o.key == self.state.keys.aquifer_state)
         assert isinstance(state, m.AquiferState)
+        # the forecast after the state: the next clock and the buildings' first plans go on meanwhile
+        self._checkpoint_and_send(period_forecast(self.state, k), sent_before=period_msgs)
         return state
+
+    def _checkpoint_and_send(
+        self, step: Step[ServiceState], sent_before: list[tuple[str, bytes]] | None = None
+    ) -> list[tuple[str, bytes]]:
+        """Exactly once across a restart: a step's messages go into the checkpoint, counted, before
+        they are sent; a successor resumed from it sends them again, byte for byte, uncounted (the
+        recorder keeps one of two equal messages on a key, the receivers take a period's state once).
+        ``sent_before``: the period's messages already sent, kept in the checkpoint's outbox too, so
+        that a successor sends the whole period again. Returns the period's messages so far."""
+        new = [(o.key, o.message.to_bytes()) for o in step.send]
+        before = list(sent_before or [])
+        if not new:
+            return before
+        self._outbox = before + new
+        self.save_checkpoint(counted=new)
+        self._outbox = new
+        self._send_outbox(count=True)
+        return before + new
 
     def _send_outbox(self, *, count: bool) -> None:
         """Send the last step's messages (:meth:`step`); ``count=False``: a resumed service sends what its
@@ -291,7 +314,10 @@ class AquiferService:
         st = self.state
         if self._outbox:  # resumed: the checkpointed step's messages may not all have gone out
             log.info("sending the %d messages of period %d again (from the checkpoint)", len(self._outbox), st.stepped)
+            resent = list(self._outbox)
             self._send_outbox(count=False)
+            if forecast_due(st):  # resumed between a period's state and its forecast
+                self._checkpoint_and_send(period_forecast(st, st.stepped), sent_before=resent)
         while not stop.is_set():
             self._drain_events()
             while st.stepped + 1 < self.sc.periods and ready(st, st.stepped + 1, time.perf_counter()):

@@ -30,6 +30,7 @@ SENDER = "aquifer"
 #: the fields of :class:`ServiceState` a checkpoint holds (besides the model)
 CHECKPOINTED = (
     "stepped",
+    "forecasted",
     "wells_of",
     "active_from",
     "wells_added",
@@ -70,6 +71,8 @@ class ServiceState:
     clock_agents: list[str] = field(default_factory=list)
     #: the last period stepped (-1 before the first)
     stepped: int = -1
+    #: the last period whose forecast was made (sent, or None when it could not be)
+    forecasted: int = -1
     coord_alive: bool = False
     coord_seen: bool = False
     ended: bool = False

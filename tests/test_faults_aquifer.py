@@ -208,3 +208,48 @@ def test_a_restarted_aquifer_counts_on_from_its_checkpoint(tmp_path):
     )
     _assert_counts_exact(s, out)
     assert rc == 0 == s["exit_status"], (stdout, s["losses"])
+
+
+def test_an_aquifer_that_died_between_a_periods_state_and_its_forecast_sends_the_forecast_on_resume(
+    tmp_path, monkeypatch
+):
+    """The state goes out before the forecast (the next clock need not wait for it): a successor of
+    a service that died between the two sends the state again, uncounted, then the forecast, counted."""
+    import aquifer.service as service
+
+    sc = load_scenario("smoke")
+    hub = InProcessHub()
+    ckpt = tmp_path / "aquifer.ckpt"
+    first = AquiferService(hub.session("a"), sc, "t", checkpoint=ckpt)
+    keys = m.Keys("t")
+    first.state.applied[0] = {b: _applied(sc, 0, b, 10.0) for b in sc.building_ids}
+    first.step(0)
+    assert first.bus.published[keys.aquifer_forecast] == 1
+
+    class Died(Exception):
+        pass
+
+    def die(*args: object, **kwargs: object) -> None:
+        raise Died
+
+    first.state.applied[1] = {b: _applied(sc, 1, b, 20.0) for b in sc.building_ids}
+    hub.trace.clear()
+    with monkeypatch.context() as patch:
+        patch.setattr(service, "period_forecast", die)
+        with pytest.raises(Died):
+            first.step(1)
+    state_only = list(hub.trace)
+    assert keys.aquifer_state in {k for k, _ in state_only} and keys.aquifer_forecast not in {k for k, _ in state_only}
+    counts = dict(first.bus.published)
+
+    hub.trace.clear()
+    second = AquiferService(hub.session("b"), sc, "t", checkpoint=ckpt)
+    stop = StopFlag()
+    stop.set()
+    second.run(stop)
+    again, forecast = hub.trace[: len(state_only)], hub.trace[len(state_only) :]
+    assert again == state_only  # the period's state again, byte for byte
+    assert [k for k, _ in forecast] == [keys.aquifer_forecast]
+    assert json.loads(forecast[0][1])["period"] == 2  # the forecast from the end of period 1, for period 2
+    assert second.bus.published[keys.aquifer_state] == counts[keys.aquifer_state]  # not counted twice
+    assert second.bus.published[keys.aquifer_forecast] == counts[keys.aquifer_forecast] + 1

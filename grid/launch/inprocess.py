@@ -56,7 +56,7 @@ from agents.building_step import (
     start_period,
 )
 from agents.period_building import PeriodBuilding
-from aquifer.period_end import period_end, period_inputs, step_model
+from aquifer.period_end import period_end, period_forecast, period_inputs, step_model
 from aquifer.scenario_model import make_model
 from aquifer.service_inputs import on_coordinator, on_sample, ready
 from aquifer.service_queries import check_permit, interaction_reply
@@ -309,6 +309,7 @@ class InProcessGrid:
         t0 = time.perf_counter()
         stepped = step_model(aq, k, inputs)
         self._send(period_end(aq, k, stepped, (time.perf_counter() - t0) * 1000.0))
+        self._send(period_forecast(aq, k))
         return True
 
     # -- what the run gave
