@@ -121,6 +121,15 @@ class BuildingSetup:
             return k.round_of(bid), k.decision_of(bid), k.wells_of(bid)
         return k.round, k.decision, k.aquifer_state
 
+    @property
+    def subscriptions(self) -> tuple[str, ...]:
+        """The keys this building receives on: the clock, its round, decision and wells (:attr:`own_keys`),
+        the public decision summary (``security.per_building_keys``), the run's end and its permit replies."""
+        k = self.keys
+        rnd, dec, wells = self.own_keys
+        public = (k.decision_summary,) if self.scenario.security.per_building_keys else ()
+        return (k.clock, rnd, dec, *public, k.run_end, wells, k.permit_reply(self.building_id))
+
     def envelope(self, period: int) -> dict[str, Any]:
         """The envelope of a message this building sends about ``period``."""
         return dict(

@@ -219,9 +219,7 @@ class BuildingAgent:
 
     def attach(self) -> None:
         k = self.keys
-        rnd, dec, wells = self.setup.own_keys
-        public = (k.decision_summary,) if self.sc.security.per_building_keys else ()
-        for kx in (k.clock, rnd, dec, *public, k.run_end, wells, k.permit_reply(self.id)):
+        for kx in self.setup.subscriptions:
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(k.service_alive("coord"), self._on_coord_live)
         self.bus.declare_token(k.alive(self.id))

@@ -76,7 +76,7 @@ from aquifer.checkpoint import checkpoint_bytes, checkpoint_head, read_checkpoin
 from aquifer.embedded import FlowSolver
 from aquifer.period_end import forecast_due, period_end, period_forecast, period_inputs, step_model
 from aquifer.scenario_model import make_model
-from aquifer.service_inputs import on_coordinator, on_sample, ready
+from aquifer.service_inputs import on_coordinator, on_sample, ready, subscriptions
 from aquifer.service_queries import check_permit, decode_permit_check, interaction_reply
 from aquifer.service_state import CHECKPOINTED, ServiceState, new_state
 from grid.protocol import messages as m
@@ -188,7 +188,7 @@ class AquiferService:
 
     def attach(self) -> None:
         k = self.state.keys
-        for kx in (k.applied_all, k.decision, k.clock, k.run_end, k.permit_reply_all):
+        for kx in subscriptions(k):
             # history: a restarted aquifer still gets what was sent while it was down (publisher cache)
             self.bus.subscribe(kx, self._on_sample, history=True)
         self.bus.subscribe_liveliness(k.service_alive("coord"), self._on_coord)

@@ -23,6 +23,12 @@ from grid.protocol.outbox import Outgoing, Step
 log = logging.getLogger("aquifer.service")
 
 
+def subscriptions(keys: m.Keys) -> tuple[str, ...]:
+    """The keys whose samples :func:`on_sample` takes: every building's applied, the decision, the
+    clock, the run's end, every permit reply."""
+    return (keys.applied_all, keys.decision, keys.clock, keys.run_end, keys.permit_reply_all)
+
+
 def on_coordinator(state: ServiceState, alive: bool) -> Step[ServiceState]:
     """The coordinator's token appeared (``alive``) or went: without it the aquifer steps on the
     agents' local moves, and says so in a ``Notice``."""

@@ -106,16 +106,12 @@ def in_process_figures(scenario: str, process_totals: dict[str, float]) -> dict[
     from grid.protocol import messages as m
     from grid.protocol.scenario import load_scenario
     from grid.record.kpis import kpi_rows, totals
-    from grid.record.trace import Trace, add_message
 
     sc = load_scenario(scenario)
     t0 = time.perf_counter()
     grid = InProcessGrid(sc).run()
     wall = time.perf_counter() - t0
-    trace = Trace()
-    for msg in grid.messages():
-        add_message(trace, msg)
-    got = totals(kpi_rows(trace, sc))
+    got = totals(kpi_rows(grid.trace(), sc))
     equal = got.keys() == process_totals.keys() and all(
         math.isclose(got[k], process_totals[k], rel_tol=1e-9, abs_tol=1e-12) for k in got
     )

@@ -43,7 +43,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from coordinator.constraints import CouplingSettings, HeldState
-from grid.protocol.messages import AquiferState, Plan
+from grid.protocol.messages import AquiferState, InteractionReply, Plan
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,11 @@ class Interaction:
     #: per-step sensitivities from the field's forecast, shape (H, wells, wells) [K/GJ] per well
     #: (coordinator.forecast); None: the static G on every step
     g_steps_k_per_gj: np.ndarray | None = None
+
+    @classmethod
+    def of_reply(cls, rep: InteractionReply) -> Interaction:
+        """The coefficients of the aquifer's ``InteractionReply`` (G dense, in its well order)."""
+        return cls(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), rep.g_dense_k_per_gj())
 
 
 #: The scenario's coupling limits are the constraint settings themselves (one

@@ -57,7 +57,7 @@ from typing import Any
 
 from coordinator.algorithm import CoordinationAlgorithm, Interaction
 from coordinator.decision import decide_period
-from coordinator.inbox import receive
+from coordinator.inbox import subscriptions, take
 from coordinator.membership import Link, confirm_losses, link_restored, on_token
 from coordinator.outcome import outcome, period_figures
 from coordinator.period import Decided
@@ -70,12 +70,11 @@ from coordinator.period_start import (
     start_rounds,
     wells_to_query,
 )
-from coordinator.permit_requests import on_permit_check_reply, on_unreadable_permit
+from coordinator.permit_requests import on_permit_check_reply
 from coordinator.queries import query_interaction, query_permit_check
 from coordinator.registry import make_algorithm
 from coordinator.rounds import RoundClosed, close_round
-from coordinator.state import SENDER, CoordinatorState, new_state, notice
-from grid.errors import MessageError
+from coordinator.state import CoordinatorState, new_state, notice
 from grid.protocol import messages as m
 from grid.protocol.checks import MessageChecks
 from grid.protocol.outbox import Step
@@ -144,7 +143,7 @@ class Coordinator:
     def attach(self) -> None:
         """Subscribe (plans, applied, aquifer state, liveliness) and declare our token."""
         k = self.state.keys
-        for kx in (k.plan_all, k.applied_all, k.aquifer_state, k.aquifer_forecast, k.permit_request_all):
+        for kx in subscriptions(k):
             self.bus.subscribe(kx, self._on_sample)
         self.bus.subscribe_liveliness(k.alive_all, self._on_live)
         self.bus.subscribe_liveliness(k.services_alive, self._on_live)
@@ -193,26 +192,11 @@ class Coordinator:
         if kind == "live":
             self._publish(on_token(st, key, value, self._link(), time.time_ns(), time.monotonic()))
             return
-        try:
-            msg = m.decode_on_key(key, value, st.run_id)
-            if isinstance(msg, (m.Plan, m.Applied, m.PermitRequest)) and key.split("/")[-2] != msg.agent_id:
-                raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
-        except MessageError as exc:
+        step, dropped = take(st, self.checks, key, value, t_recv)
+        self._publish(step)
+        if dropped is not None:
             self.dropped_invalid[key] += 1
-            self.checks.count_invalid(exc)
-            log.warning("dropped invalid message on %s: %s", key, exc)
-            if m.expected_type(key) == "PermitRequest":
-                self._publish(on_unreadable_permit(st, key.split("/")[-2], str(exc)))
             return
-        doublets = st.permits.doublets_of(msg.agent_id) if isinstance(msg, (m.Plan, m.Applied)) else None
-        why = self.checks.reason(key, msg, doublets=doublets)
-        if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
-            self.dropped_invalid[key] += 1
-            self.checks.drop(key, why, SENDER)
-            if isinstance(msg, m.PermitRequest):
-                self._publish(on_unreadable_permit(st, key.split("/")[-2], why))
-            return
-        self._publish(receive(st, msg, t_recv))
         while st.permit_query is not None:  # rule "predicted": the aquifer judges the site first
             self._publish(on_permit_check_reply(st, self._permit_check(st.permit_query.query)))
 

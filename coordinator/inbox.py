@@ -10,16 +10,61 @@ time, and files it in ``state.inbox``:
 * a ``PermitRequest`` goes to :func:`coordinator.permit_requests.on_permit_request`.
 
 Nothing is sent except a permit request's reply.
+
+:func:`take` is what a driver does with a raw sample of one of the keys of
+:func:`subscriptions`: decode it, check it (:class:`grid.protocol.checks.MessageChecks`,
+whose counters it updates) and :func:`receive` it, or say why it was dropped
+(an unreadable permit request is still answered, with a denial).
 """
 
 from __future__ import annotations
 
-from coordinator.permit_requests import on_permit_request
-from coordinator.state import CoordinatorState
+import logging
+
+from coordinator.permit_requests import on_permit_request, on_unreadable_permit
+from coordinator.state import SENDER, CoordinatorState
+from grid.errors import MessageError
 from grid.protocol import messages as m
+from grid.protocol.checks import MessageChecks
 from grid.protocol.outbox import Step
 
-__all__ = ["receive"]
+__all__ = ["subscriptions", "take", "receive"]
+
+log = logging.getLogger("coordinator.inbox")
+
+
+def subscriptions(keys: m.Keys) -> tuple[str, ...]:
+    """The keys whose samples the coordinator takes: plans, applied moves, the aquifer's state and
+    forecast, permit requests."""
+    return (keys.plan_all, keys.applied_all, keys.aquifer_state, keys.aquifer_forecast, keys.permit_request_all)
+
+
+def take(
+    state: CoordinatorState, checks: MessageChecks, key: str, payload: bytes, received_s: float
+) -> tuple[Step[CoordinatorState], str | None]:
+    """A raw sample on ``key``: received (:func:`receive`), or dropped, with the reason as the second
+    value (counted in ``checks``; a dropped permit request is answered with a denial)."""
+    try:
+        msg = m.decode_on_key(key, payload, state.run_id)
+        if isinstance(msg, (m.Plan, m.Applied, m.PermitRequest)) and key.split("/")[-2] != msg.agent_id:
+            raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
+    except MessageError as exc:
+        checks.count_invalid(exc)
+        log.warning("dropped invalid message on %s: %s", key, exc)
+        return _unreadable(state, key, str(exc)), str(exc)
+    doublets = state.permits.doublets_of(msg.agent_id) if isinstance(msg, (m.Plan, m.Applied)) else None
+    why = checks.reason(key, msg, doublets=doublets)
+    if why:  # grid.protocol.checks: sender, run, period, bounds, horizon
+        checks.drop(key, why, SENDER)
+        return _unreadable(state, key, why), why
+    return receive(state, msg, received_s), None
+
+
+def _unreadable(state: CoordinatorState, key: str, why: str) -> Step[CoordinatorState]:
+    """A dropped sample: a permit request is answered (denied, with ``why``), anything else is not."""
+    if m.expected_type(key) == "PermitRequest":
+        return on_unreadable_permit(state, key.split("/")[-2], why)
+    return Step(state)
 
 
 def receive(state: CoordinatorState, msg: m.Message, received_s: float) -> Step[CoordinatorState]:

@@ -90,5 +90,5 @@ def query_interaction(
             log.warning("invalid interaction reply: %s", exc)
             continue
         log.info("interaction coefficients for %d wells in %.2f s", len(rep.well_ids), time.monotonic() - t0)
-        return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), rep.g_dense_k_per_gj())
+        return Interaction.of_reply(rep)
     return None

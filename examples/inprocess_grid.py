@@ -12,7 +12,6 @@ import collections
 from grid.launch.inprocess import InProcessGrid
 from grid.protocol.scenario import load_scenario
 from grid.record.kpis import kpi_rows, totals
-from grid.record.trace import Trace, add_message
 
 scenario = load_scenario("smoke")
 grid = InProcessGrid(scenario).run()
@@ -20,8 +19,5 @@ grid = InProcessGrid(scenario).run()
 counts = collections.Counter(msg.TYPE for msg in grid.messages())
 print("messages:", ", ".join(f"{n} {kind}" for kind, n in sorted(counts.items())))
 
-trace = Trace()
-for msg in grid.messages():
-    add_message(trace, msg)
-for name, value in totals(kpi_rows(trace, scenario)).items():
+for name, value in totals(kpi_rows(grid.trace(), scenario)).items():
     print(f"{name}={value:.6g}")

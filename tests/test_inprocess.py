@@ -18,16 +18,12 @@ from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario
 from grid.record.kpis import write_kpis
 from grid.record.mcap_reader import iter_messages
-from grid.record.trace import Trace, add_message
 from tests.default_run_baseline import DATA, comparable_rows, cut_scenario_text, differences
 
 
 def _kpis(grid: InProcessGrid, out: Path) -> Path:
     """kpis.csv and kpi_totals.json of an in-process run, as the launcher writes them."""
-    trace = Trace()
-    for msg in grid.messages():
-        add_message(trace, msg)
-    totals, _ = write_kpis(trace, grid.scenario, out)
+    totals, _ = write_kpis(grid.trace(), grid.scenario, out)
     (out / "kpi_totals.json").write_text(json.dumps(totals))
     return out
 

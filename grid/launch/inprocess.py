@@ -59,13 +59,15 @@ from agents.period_building import PeriodBuilding
 from aquifer.period_end import period_end, period_forecast, period_inputs, step_model
 from aquifer.scenario_model import make_model
 from aquifer.service_inputs import on_coordinator, on_sample, ready
+from aquifer.service_inputs import subscriptions as aquifer_subscriptions
 from aquifer.service_queries import check_permit, interaction_reply
 from aquifer.service_state import ServiceState
 from aquifer.service_state import new_state as new_aquifer_state
 from coordinator.algorithm import CoordinationAlgorithm, CouplingLimits, Interaction, RoundRequest
 from coordinator.arrays import PeriodRun, period_context, run_period
 from coordinator.decision import decide_period
-from coordinator.inbox import receive
+from coordinator.inbox import subscriptions as coordinator_subscriptions
+from coordinator.inbox import take
 from coordinator.membership import Link, on_token
 from coordinator.period_end import PeriodTimes, close_applied, end_period, end_run
 from coordinator.period_start import (
@@ -81,11 +83,11 @@ from coordinator.registry import make_algorithm
 from coordinator.rounds import RoundClosed, close_round
 from coordinator.state import CoordinatorState
 from coordinator.state import new_state as new_coordinator_state
-from grid.errors import MessageError
 from grid.protocol import messages as m
 from grid.protocol.checks import MessageChecks
 from grid.protocol.outbox import Outgoing, Step
 from grid.protocol.scenario import Scenario
+from grid.record.trace import Trace, add_message
 from grid.runtime.bus import key_matches
 
 log = logging.getLogger("grid.launch.inprocess")
@@ -101,13 +103,6 @@ class _Building:
     state: BuildingState
     models: BuildingModels
     inbox: BuildingInbox
-
-    def subscriptions(self) -> tuple[str, ...]:
-        """The keys its process subscribes to (``agents.process.BuildingAgent.attach``)."""
-        k, bid = self.setup.keys, self.setup.building_id
-        rnd, dec, wells = self.setup.own_keys
-        public = (k.decision_summary,) if self.setup.scenario.security.per_building_keys else ()
-        return (k.clock, rnd, dec, *public, k.run_end, wells, k.permit_reply(bid))
 
     def take(self, key: str, payload: bytes) -> tuple[Outgoing, ...]:
         """One sample, as ``BuildingAgent.handle`` takes it (no message is ever late here)."""
@@ -141,16 +136,6 @@ def _building(scenario: Scenario, building_id: str, run_id: str) -> _Building:
     models = BuildingModels(None)
     state = select_model(setup, initial_state(setup), models, 0)
     return _Building(setup, state, models, BuildingInbox(setup, MessageChecks(scenario, run_id)))
-
-
-def _coordinator_keys(k: m.Keys) -> tuple[str, ...]:
-    """What the coordinator's process subscribes to (``coordinator.cycle.Coordinator.attach``)."""
-    return (k.plan_all, k.applied_all, k.aquifer_state, k.aquifer_forecast, k.permit_request_all)
-
-
-def _aquifer_keys(k: m.Keys) -> tuple[str, ...]:
-    """What the aquifer's process subscribes to (``aquifer.service.AquiferService.attach``)."""
-    return (k.applied_all, k.decision, k.clock, k.run_end, k.permit_reply_all)
 
 
 @dataclass
@@ -215,9 +200,9 @@ class InProcessGrid:
         route = self._routes.get(key)
         if route is None:
             route = (
-                any(key_matches(kx, key) for kx in _coordinator_keys(self.keys)),
-                tuple(b for b in self.buildings.values() if any(key_matches(kx, key) for kx in b.subscriptions())),
-                any(key_matches(kx, key) for kx in _aquifer_keys(self.keys)),
+                any(key_matches(kx, key) for kx in coordinator_subscriptions(self.keys)),
+                tuple(b for b in self.buildings.values() if any(key_matches(kx, key) for kx in b.setup.subscriptions)),
+                any(key_matches(kx, key) for kx in aquifer_subscriptions(self.keys)),
             )
             self._routes[key] = route
         return route
@@ -227,25 +212,13 @@ class InProcessGrid:
         st = self.coordinator
         while self._for_coordinator:
             key, payload = self._for_coordinator.popleft()
-            try:
-                msg = m.decode_on_key(key, payload, st.run_id)
-                if isinstance(msg, (m.Plan, m.Applied, m.PermitRequest)) and key.split("/")[-2] != msg.agent_id:
-                    raise MessageError(f"agent_id {msg.agent_id!r} does not match the key")
-            except MessageError as exc:
-                self._dropped(key, str(exc))
+            step, dropped = take(st, self.coordinator_checks, key, payload, time.perf_counter())
+            self._send(step)
+            if dropped is not None:
+                self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
                 continue
-            doublets = st.permits.doublets_of(msg.agent_id) if isinstance(msg, (m.Plan, m.Applied)) else None
-            why = self.coordinator_checks.reason(key, msg, doublets=doublets)
-            if why:
-                self._dropped(key, why)
-                continue
-            self._send(receive(st, msg, time.perf_counter()))
             while st.permit_query is not None:  # rule "predicted": the aquifer judges the site first
                 self._send(on_permit_check_reply(st, self._permit_check(st.permit_query.query)))
-
-    def _dropped(self, key: str, why: str) -> None:
-        self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
-        log.warning("dropped invalid message on %s: %s", key, why)
 
     # -- the coordinator's queries to the aquifer, answered directly
     def _permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply | None:
@@ -254,7 +227,7 @@ class InProcessGrid:
 
     def _interaction(self) -> Interaction:
         rep, _ = interaction_reply(self.aquifer)
-        return Interaction(tuple(rep.well_ids), tuple(rep.building_ids), tuple(rep.kinds), rep.g_dense_k_per_gj())
+        return Interaction.of_reply(rep)
 
     # -- the periods
     def run(self) -> InProcessGrid:
@@ -316,6 +289,13 @@ class InProcessGrid:
     def messages(self) -> list[m.Message]:
         """Every message sent, in order."""
         return [out.message for out in self.sent]
+
+    def trace(self) -> Trace:
+        """The run's messages as the KPIs read them (:mod:`grid.record.kpis`), as a log would give them."""
+        trace = Trace()
+        for out in self.sent:
+            add_message(trace, out.message)
+        return trace
 
 
 def coordinated_period(
