@@ -169,13 +169,11 @@ def test_sigint_ends_every_process_and_leaves_a_readable_mcap(tmp_path):
         pids = run.pids()
         run.wait_period(2)
         # the coordinator is held while the interrupt goes out: the run is mid-way however fast
-        # the machine is, and it completes at most the period it was in
+        # the machine is, and it completes at most the period it was in. The launcher itself
+        # resumes it, together with its SIGTERM (a SIGCONT from here would let it run on first)
         os.kill(pids["coordinator"], signal.SIGSTOP)
         held_at = run.coord_periods()
-        try:
-            os.kill(run.proc.pid, signal.SIGINT)
-        finally:
-            os.kill(pids["coordinator"], signal.SIGCONT)
+        os.kill(run.proc.pid, signal.SIGINT)
         s = run.finish(timeout_s=60)
     finally:
         run.cleanup()
