@@ -2,8 +2,11 @@
 
 One :class:`MpcController` builds the cvxpy problem **once** with
 ``cp.Parameter``s (DPP) for the state, the demand forecast, the mode data
-derived from it and the coordinator's coupling terms, then re-solves it each
-period with new parameter values only.
+derived from it, the coordinator's coupling terms and the storage model's
+B = rho_w c_w dT tau (the wells' measured dT changes it:
+:meth:`MpcController.retarget`), then re-solves it each period with new
+parameter values only. The objective's scale is the one of the model's
+first dT (a constant of the compiled problem; it changes no argmin).
 
 Problem over the horizon k = 0..N-1 (forecast weeks t..t+N-1)::
 
@@ -210,7 +213,7 @@ class _Problem:
         q, u = self.q, self.u
         cons = [
             q[0] == self.q0,
-            q[1:] == p.loss_a * q[:-1] + p.b_gj_h_per_m3 * u,
+            q[1:] == p.loss_a * q[:-1] + self.b * u,
             q[1:] >= p.q_min_gj,
             q[1:] <= p.q_max_gj,
         ]
@@ -233,7 +236,11 @@ class _Problem:
         p, N = self.params, self.N
         self.q0 = cp.Parameter(name="q0")
         self.d = cp.Parameter(N, name="demand")
-        self.sqrt_half_rho = cp.Parameter(nonneg=True, name="sqrt_half_rho", value=0.0)
+        #: B = rho_w c_w dT tau of the measured dT [GJ per (m3/h) per period] (set_storage)
+        self.b = cp.Parameter(nonneg=True, name="b_gj_h_per_m3", value=p.b_gj_h_per_m3)
+        #: sqrt(rho/2) * B, the coupling term's weight of u (one parameter: a product of two
+        #: parameters with a variable would not be DPP) [GJ per (m3/h), per unit cost^0.5]
+        self.coupling_gain = cp.Parameter(nonneg=True, name="coupling_gain", value=0.0)
         self.w = cp.Parameter(N, name="coupling_offset", value=np.zeros(N))
         self.s_h: cp.Parameter | cp.Expression
         self.s_n: cp.Parameter | cp.Expression
@@ -251,7 +258,8 @@ class _Problem:
         if p.output_model == "flow" or weights.c_backup > 0:
             self.d_pos = cp.Parameter(N, nonneg=True, name="demand_pos")
             self.d_neg = cp.Parameter(N, nonneg=True, name="demand_neg")
-            self.sign = cp.Parameter(N, name="demand_sign")
+            #: sign(demand) * B, the backup term's weight of the flow output (DPP, as coupling_gain)
+            self.sign_b = cp.Parameter(N, name="demand_sign_b")
 
     def _stored_output(self, cons: list[cp.Constraint]) -> tuple[cp.Expression, cp.Expression, cp.Expression]:
         """Q_th, heat-pump and pump electricity of the ``stored`` output model, with its flow bounds."""
@@ -276,7 +284,7 @@ class _Problem:
         flows, no over-delivery, and the permits' yearly volumes (one row per storage year in the
         horizon and well kind)."""
         p, N = self.params, self.N
-        b, alpha = p.b_gj_h_per_m3, p.alpha
+        b, alpha = self.b, p.alpha
         s_h, s_n = self.s_h, self.s_n
         self.u_h = cp.Variable(N, name="u_heat")
         self.u_n = cp.Variable(N, name="u_cool")
@@ -291,7 +299,9 @@ class _Problem:
             -alpha * b * self.u_h <= self.d_pos,
             b * self.u_n <= self.d_neg,
         ]
-        q_th = b * (alpha * self.u_h + self.u_n)
+        #: the flow the exchanger turns into output, Q_th = B * flow_output [m3/h]
+        self.flow_output: cp.Expression = alpha * self.u_h + self.u_n
+        q_th = b * self.flow_output
         p_hp = b * self.u_h / (p.cop - 1.0)
         p_s = p.pump_gj_per_m3_per_h * (self.u_n - self.u_h)
         self.year_periods = year_periods
@@ -343,7 +353,7 @@ class _Problem:
         squares = [
             math.sqrt(wt) * term for wt, term in ((weights.c1, gap), (weights.c2, p_hp), (weights.c3, p_s)) if wt > 0
         ]
-        squares.append(cp.multiply(self.sqrt_half_rho, p.b_gj_h_per_m3 * self.u) - self.w)  # coupling
+        squares.append(self.coupling_gain * self.u - self.w)  # coupling
         #: the objective's two parts, for problems built from several copies (agents.scenario_mpc)
         self.squares: cp.Expression = cp.hstack(squares)
         self.linear: cp.Expression | None = None
@@ -351,13 +361,24 @@ class _Problem:
         if weights.c_backup > 0:
             if p.output_model == "flow":
                 # no over-delivery => |gap| = |Q_b| + sign(Q_b) Q_th, linear
-                self.linear = weights.c_backup * cp.sum(self.d_pos + self.d_neg + cp.multiply(self.sign, q_th))
+                # sign(Q_b) Q_th = sign(Q_b) B flow_output: one parameter times the flows (DPP)
+                self.linear = weights.c_backup * cp.sum(
+                    self.d_pos + self.d_neg + cp.multiply(self.sign_b, self.flow_output)
+                )
             else:
                 self.linear = weights.c_backup * cp.sum(cp.abs(gap))
             objective = objective + self.linear
+        # the scale of the model's first dT: a constant of the compiled problem (a later dT
+        # changes the objective's size by a factor, never its argmin)
         scale = p.energy_scale_gj
         self.scale2 = scale * scale
         return objective
+
+    def set_storage(self, params: AtesParams) -> None:
+        """The storage model of ``params`` (its dT: B) for the next solve; every other field must be
+        the built model's (:meth:`MpcController.retarget` checks)."""
+        self.params = params
+        self.b.value = params.b_gj_h_per_m3
 
     def set_volume_cap(self, cap: VolumeCap | None) -> None:
         """The cap's parameters (flow model); None: a cap that never binds."""
@@ -500,6 +521,25 @@ class MpcController:
         plan.solve_ms = (time.perf_counter() - t0) * 1e3
         return plan
 
+    def retarget(self, params: AtesParams) -> None:
+        """Plan from now on with the storage model of ``params``, which may differ from the
+        current ones in the wells' dT (``delta_t_aq_k``, so B) only: the compiled problem keeps
+        its structure, and its B is a parameter. Raises ConfigError (a ValueError) for any other
+        difference (flow or store bounds, presets: those need a new controller)."""
+        if not isinstance(params, AtesParams):
+            raise ConfigError("params", type(params).__name__, "an AtesParams instance")
+        if not retargetable(self.params, params):
+            raise ConfigError(
+                "params",
+                params.name,
+                "the model's parameters with another delta_t_aq_k only",
+                "a change of any other field needs a new MpcController",
+            )
+        self.params = params
+        for prob in (self._miqp, self._qp):
+            if prob is not None:
+                prob.set_storage(params)
+
     def local_problem(self) -> LocalProblem:
         """The MIQP of the last :meth:`solve` without a coupling term, as a
         solver-neutral :class:`grid.protocol.local_problem.LocalProblem` (what the
@@ -519,6 +559,7 @@ class MpcController:
         """One solve's parameter values of ``prob``: state, demand and the mode data from it
         (MIQP), volume cap, coupling (inputs already checked finite)."""
         p = self.params
+        prob.set_storage(p)
         if not prob.fixed:
             self._set_mode_data(prob, d)
         if hasattr(prob, "year_mask"):
@@ -529,8 +570,9 @@ class MpcController:
             d_mode = _deadbanded(d, p)
             prob.d_pos.value = np.maximum(d_mode, 0.0)
             prob.d_neg.value = np.maximum(-d_mode, 0.0)
-            prob.sign.value = np.sign(d_mode)
-        prob.sqrt_half_rho.value, prob.w.value = coup
+            prob.sign_b.value = np.sign(d_mode) * p.b_gj_h_per_m3
+        sqrt_half_rho, prob.w.value = coup
+        prob.coupling_gain.value = sqrt_half_rho * p.b_gj_h_per_m3
 
     def _coupling_values(self, coupling: CouplingTerms | None) -> tuple[float, np.ndarray]:
         N = self.horizon
@@ -674,6 +716,12 @@ class MpcController:
         )
 
 
+def retargetable(built: AtesParams, params: AtesParams) -> bool:
+    """True if a controller built for ``built`` can plan with ``params`` (:meth:`MpcController.retarget`):
+    the two differ at most in the wells' dT."""
+    return params.replace(delta_t_aq_k=built.delta_t_aq_k) == built
+
+
 def stage_cost(
     weights: CostWeights, params: AtesParams, backup_gj: float, q_s_gj: float, u_m3_per_h: float, s_h: float
 ) -> float:
@@ -723,5 +771,6 @@ __all__ = [
     "VolumeCap",
     "DEFAULT_WEIGHTS",
     "default_weights",
+    "retargetable",
     "stage_cost",
 ]

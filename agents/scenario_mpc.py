@@ -421,6 +421,15 @@ class ScenarioMpcController:
         plan.solve_ms = (time.perf_counter() - t0) * 1e3
         return plan
 
+    def retarget(self, params: AtesParams) -> None:
+        """Plan from now on with the storage model of ``params`` (another dT only; see
+        :meth:`agents.mpc.MpcController.retarget`): the deterministic model and every scenario copy
+        take its B as a parameter, nothing is compiled again."""
+        self.nominal.retarget(params)
+        self.params = self.nominal.params
+        for part in self.parts:
+            part.set_storage(self.params)
+
     def local_problem(self) -> LocalProblem:
         """The first scenario's copy of the last MIQP (its demand, the shared first stage's
         binaries) in standard form, for the coordinator's centralized mode and ADMM finish."""

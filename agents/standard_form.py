@@ -30,7 +30,7 @@ class PeriodProblem(Protocol):
     """What :func:`export` reads of an agent's period problem (``agents.mpc._Problem`` has these)."""
 
     #: the coupling term's parameters, switched off for the export
-    sqrt_half_rho: cp.Parameter
+    coupling_gain: cp.Parameter
     w: cp.Parameter
     #: the pump flows, whose columns the coordinator needs (energy_in = B u)
     u: cp.Variable
@@ -49,7 +49,7 @@ def export(prob: PeriodProblem, horizon: int, params: AtesParams) -> LocalProble
     the local cost only); ``bool_values`` are that solve's binaries. Raises
     :class:`SolverError` when there is no solution to take the binaries from.
     """
-    prob.sqrt_half_rho.value = 0.0
+    prob.coupling_gain.value = 0.0
     prob.w.value = np.zeros(horizon)
     problem = prob.problem
     data, chain, inverse = problem.get_problem_data(solver=prob.scip)
