@@ -4,11 +4,15 @@ The storage model depends on the doublets a building has and on the measured
 temperature difference between its wells (B = rho_w c_w dT tau with dT
 measured, rounded to :data:`DELTA_T_STEP_K`; docs/runtime.md). Which model a
 period needs is a pure function of the building's state
-(:func:`model_key_for`); :class:`BuildingModels` keeps the compiled cvxpy
-problems (and their SCIP models) of the last :data:`MODEL_CACHE_SIZE` keys,
-because building one costs far more than solving it. A model dropped from the
-cache and built again plans exactly as the one kept would have, so the
-cache changes memory and CPU, never a plan. The transitions
+(:func:`model_key_for`: the number of doublets and the dT). The doublets fix
+the compiled problem's structure (flow and store bounds); the dT is one of its
+parameters (:meth:`agents.mpc.MpcController.retarget`). :class:`BuildingModels`
+therefore keeps the compiled cvxpy problems (and their SCIP models) of the last
+:data:`MODEL_CACHE_SIZE` numbers of doublets, because building one costs far
+more than solving it, and sets the period's dT on the kept one: a model is
+rebuilt only when the number of doublets changes. A model dropped from the cache
+and built again plans as the one kept would have (to the solver's tolerance),
+so the cache changes memory and CPU, not a plan. The transitions
 (:mod:`agents.building_step`) take the cache as an explicit input.
 """
 
@@ -18,7 +22,7 @@ import logging
 from typing import Any
 
 from agents.building_state import BuildingSetup, BuildingState, active_doublets, model_params
-from agents.mpc import MpcController
+from agents.mpc import MpcController, retargetable
 from agents.plant import measured_delta_t_k
 from grid.errors import SolverError
 from grid.protocol import messages as m
@@ -37,12 +41,12 @@ __all__ = [
     "ERROR_MODEL_LOOKBACK_PERIODS",
 ]
 
-#: The storage model's dT is the measured one rounded to this step [K] (a new model at most
-#: when the wells' temperatures moved by about this much).
+#: The storage model's dT is the measured one rounded to this step [K] (a new B, not a new
+#: model, at most when the wells' temperatures moved by about this much).
 DELTA_T_STEP_K = 0.5
 #: Smallest dT the storage model uses [K] (a B of zero would make the MPC's flow free).
 MIN_MODEL_DELTA_T_K = 1.0
-#: MPC models (one per number of doublets and dT step) an agent keeps. Each costs about
+#: MPC models (one per number of doublets; the dT is a parameter of each) an agent keeps. Each costs about
 #: 8 MB (its cvxpy problem and SCIP model) and about 60 ms of CPU to build and solve
 #: first (measured); at 100 buildings a cache of 8 held up to 75 MB per building
 #: (3.7 GB of the run's PSS after 23 weeks), while returning to a dropped model
@@ -62,25 +66,37 @@ class BuildingModels:
 
     def __init__(self, fixed: Any = None) -> None:
         self.fixed = fixed
-        self.controllers: dict[tuple[int, float], Any] = {}
+        #: the compiled models by number of doublets, each set to the dT it last planned with
+        self.controllers: dict[int, Any] = {}
         self.error_model_of: tuple[int, Any] | None = None
 
     def controller(self, key: tuple[int, float] | None) -> Any:
-        """The model of ``key`` (the fixed controller if there is one; None for no key)."""
+        """The model of ``key`` = (doublets, dT) (the fixed controller if there is one; None for no
+        key, or when the kept model of those doublets is set to another dT)."""
         if self.fixed is not None:
             return self.fixed
-        return None if key is None else self.controllers.get(key)
+        if key is None:
+            return None
+        ctrl = self.controllers.get(key[0])
+        return ctrl if ctrl is not None and ctrl.params.delta_t_aq_k == key[1] else None
 
     def use(self, setup: BuildingSetup, key: tuple[int, float]) -> tuple[Any, bool]:
-        """The model of ``key``, built if it is not kept (then True), made the most recently used."""
-        if key in self.controllers:
-            self.controllers[key] = self.controllers.pop(key)
-            return self.controllers[key], False
-        self.controllers[key] = build_controller(setup, model_params(setup, *key))
+        """The model of ``key`` = (doublets, dT), made the most recently used: the kept model of
+        those doublets set to the dT, or one built if none is kept or its parameters differ in more
+        than the dT (then True)."""
+        n = key[0]
+        params = model_params(setup, *key)
+        kept = self.controllers.pop(n, None)
+        if kept is not None and retargetable(kept.params, params):
+            if kept.params != params:
+                kept.retarget(params)
+            self.controllers[n] = kept
+            return kept, False
+        self.controllers[n] = build_controller(setup, params)
         while len(self.controllers) > MODEL_CACHE_SIZE:  # drop the least recently used other model
-            old = next(x for x in self.controllers if x != key)
+            old = next(x for x in self.controllers if x != n)
             del self.controllers[old]
-        return self.controllers[key], True
+        return self.controllers[n], True
 
 
 def build_controller(setup: BuildingSetup, params: Any) -> Any:
@@ -133,8 +149,9 @@ def model_key_for(setup: BuildingSetup, state: BuildingState, k: int) -> tuple[i
 
 
 def select_model(setup: BuildingSetup, state: BuildingState, models: BuildingModels, k: int) -> BuildingState:
-    """The state with period k's model in use (built into ``models`` if need be, counted in the
-    totals' ``model_rebuilds``); unchanged with a fixed controller."""
+    """The state with period k's model in use: the kept model of its doublets set to its dT, or one
+    built into ``models`` (counted in the totals' ``model_rebuilds``); unchanged with a fixed
+    controller."""
     if models.fixed is not None:
         return state
     key = model_key_for(setup, state, k)
