@@ -32,9 +32,11 @@ of its wells per storage year (the 52-period years from the run's start):
 the MPC plans within what is left of it and the plant clamps at it. The
 plant step (:mod:`agents.plant`) uses the well temperatures of the last
 ``AquiferState`` (the heat pump's COP follows the warm well's), and the MPC's
-storage model is rebuilt for the doublets the building has and for the
-measured temperature difference between its wells (B = rho_w c_w dT tau
-with dT measured, rounded to :data:`agents.building_models.DELTA_T_STEP_K`; see docs/runtime.md).
+storage model follows the doublets the building has (a new model when their
+number changes) and the measured temperature difference between its wells
+(B = rho_w c_w dT tau with dT measured, rounded to
+:data:`agents.building_models.DELTA_T_STEP_K`, a parameter of the kept model;
+see docs/runtime.md).
 
 A solver failure inside the agent is a typed :class:`grid.errors.SolverError`
 and gives the safe fallback plan (storing mode, zero flow, backup covers the

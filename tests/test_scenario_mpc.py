@@ -117,6 +117,31 @@ def test_the_shared_first_stage_holds_in_both_scenarios_where_the_plan_on_the_me
     np.testing.assert_allclose(plan.q_s_gj, am.simulate(q0, plan.u_m3_per_h, p))
 
 
+def test_a_scenario_model_set_to_another_dt_plans_as_one_built_at_that_dt():
+    """retarget sets the deterministic model and every scenario copy to the new dT (B a parameter):
+    the kept scenario MIQP, its SCIP model changed in place, plans as one built at that dT."""
+    N = 6
+    at = {dt: PHYSICAL.replace(delta_t_aq_k=dt) for dt in (8.0, 4.0)}
+    d = 150.0 * np.sin(np.linspace(0.0, 4.0, N))
+    errors = np.stack([np.full(N, 20.0), np.full(N, -20.0)])
+    kept = ScenarioMpcController(at[8.0], N, scenarios=2)
+    kept.set_errors(errors)
+    before = kept.solve(300.0, d)
+    kept.retarget(at[4.0])
+    assert kept.params == kept.nominal.params == at[4.0]
+    assert all(part.params == at[4.0] for part in kept.parts)
+    again = kept.solve(300.0, d)
+    fresh = ScenarioMpcController(at[4.0], N, scenarios=2)
+    fresh.set_errors(errors)
+    want = fresh.solve(300.0, d)
+    assert kept._joint.scip.builds == 1
+    assert not np.allclose(before.q_s_gj, again.q_s_gj)
+    for name in ("u_m3_per_h", "q_s_gj", "energy_in_gj", "backup_gj"):
+        np.testing.assert_allclose(getattr(again, name), getattr(want, name), rtol=1e-5, atol=1e-3, err_msg=name)
+    assert again.cost == pytest.approx(want.cost, rel=kept.mip_gap)
+    assert kept.local_problem().energy_per_flow_gj == at[4.0].b_gj_h_per_m3
+
+
 @pytest.mark.parametrize(
     "kwargs, key, text",
     [
