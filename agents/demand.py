@@ -298,7 +298,23 @@ def calendar_year(year_index: int) -> int:
 # five types over 10-15 weather years each (a run's and its climatology's): about 70 kB an entry
 @functools.lru_cache(maxsize=256)
 def _bdew_year(slp_type: str, building_class: int, year: int, temp_bytes: bytes) -> tuple[np.ndarray, float]:
-    """demandlib's normalised BDEW heat profile of one year (sums to 1) and the year's sum of daily factors."""
+    """demandlib's normalised BDEW heat profile of one year (sums to 1) and the year's sum of daily
+    factors: kept in memory, and on disk between runs (:mod:`agents.profile_cache`)."""
+    import hashlib
+    from importlib.metadata import version
+
+    from agents.profile_cache import cached_call
+
+    digest = hashlib.sha256(temp_bytes).hexdigest()
+    args = (slp_type, building_class, year, temp_bytes, digest, version("demandlib"))
+    return cached_call(bdew_year_profile, *args, ignore=("temp_bytes",))
+
+
+def bdew_year_profile(
+    slp_type: str, building_class: int, year: int, temp_bytes: bytes, temp_sha256: str, demandlib_version: str
+) -> tuple[np.ndarray, float]:
+    """What :func:`_bdew_year` keeps, computed by demandlib. ``temp_sha256`` (the temperatures'
+    digest) and ``demandlib_version`` are the disk cache's key only."""
     import pandas as pd
     from demandlib import bdew
 

@@ -125,7 +125,8 @@ def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
     the climatology of one building of each type among ``ids``: demandlib's BDEW
     profile of a type and weather year (about 0.07 s each, 10-15 per building)
     is the same for every building of that type, and the forked children find
-    it in the inherited cache instead of computing it again each.
+    it in the inherited cache instead of computing it again each. The profiles
+    are also kept on disk between runs (:mod:`agents.profile_cache`).
     """
     import numpy as np
 
@@ -135,6 +136,7 @@ def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
     import agents.plant
     import agents.process
     import agents.step  # noqa: F401
+    from agents import profile_cache
     from agents.ates_model import get_preset
     from agents.mpc import MpcController
 
@@ -151,6 +153,7 @@ def _warm_up(scenario: Any, ids: list[str] | None = None) -> None:
         for site in first_of_type.values():
             agents.building_demand.building_demand_detail(scenario, site)
             agents.building_demand.building_climatology(scenario, site)
+        profile_cache.trim()  # the profiles on disk for the next run, the oldest dropped
 
 
 def _child(bid: str, args: argparse.Namespace, scenario: Any, host_pid: int) -> int:

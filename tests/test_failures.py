@@ -45,10 +45,10 @@ def _scenario(tmp: Path, name: str, **top) -> Path:
 
 
 class Run:
-    def __init__(self, scenario: Path | str, out: Path):
+    def __init__(self, scenario: Path | str, out: Path, *extra: str):
         self.out = out
         self.proc = subprocess.Popen(
-            [*GRID, "run", str(scenario), "--out", str(out), "--no-live-view"],
+            [*GRID, "run", str(scenario), "--out", str(out), "--no-live-view", *extra],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -84,9 +84,10 @@ class Run:
 
 @pytest.fixture(scope="module")
 def troubled_run(tmp_path_factory):
-    """kill -9 of b02 at period 2, SIGSTOP of b03 at period 4, a malformed plan on b01's key."""
+    """kill -9 of b02 at period 2, SIGSTOP of b03 at period 4, a malformed plan on b01's key; one
+    ``python -m agents`` per building (the other runs fork their buildings from an agent host)."""
     tmp = tmp_path_factory.mktemp("troubled")
-    run = Run(_scenario(tmp, "troubled", periods=10), tmp / "run")
+    run = Run(_scenario(tmp, "troubled", periods=10), tmp / "run", "--per-host", "1")
     try:
         pids = run.pids()
         run.wait_period(2)
@@ -110,6 +111,7 @@ def troubled_run(tmp_path_factory):
 def test_killed_agent_is_named_with_its_period_and_the_run_completes(troubled_run):
     run, s = troubled_run
     assert s["periods_completed"] == 10, run.stdout
+    assert not any(name.startswith("agent-host") for name in run_pids(run.out))  # a process per building
     lost = {x["agent"]: x["period"] for x in s["lost_agents"]}
     assert "b02" in lost and 2 <= lost["b02"] <= 4
     later = [p for p in s["coordination"] if p["period"] > lost["b02"] + 1]

@@ -36,6 +36,8 @@ class FakePopen:
 def start_without_processes(tmp_path: Path, monkeypatch, **opts: Any) -> tuple[la.Launcher, list[tuple[str, Any]]]:
     """``Launcher.start`` with spawning, the router, the bus and the waits replaced by a log of events."""
     events: list[tuple[str, Any]] = []
+    # one process per building (a host's forked buildings need a real host to be adopted)
+    opts.setdefault("buildings_per_host", 1)
     launcher = la.Launcher(la.RunOptions(out=tmp_path / "run", progress=None, **opts))
 
     def spawn(name: str, module: str, args: list[str], kind: str) -> Child:

@@ -328,11 +328,11 @@ class BuildingsSection(Table):
         "EPSG code of the area's projected CRS in metres when the file has no crs member (0 = the file's)",
     )
     per_host: int = int_field(
-        1,
+        25,
         1,
         200,
         "grid run: buildings per agent host process (each building still its own forked process with its own "
-        "Zenoh session; 1 = one python -m agents per building)",
+        "Zenoh session; the host imports once for all of them; 1 = one python -m agents per building)",
     )
     backup_capacity_gj: float = num_field(
         1e6,
