@@ -1,4 +1,4 @@
-"""Test set-up: MODFLOW 6 discovery for the tests marked ``mf6``.
+"""Test set-up: one BLAS thread per process, and MODFLOW 6 discovery for the tests marked ``mf6``.
 
 MODFLOW 6 is on no package registry. When ``mf6`` / ``libmf6`` are not found
 (:func:`grid.runtime.mf6_locate.locate_mf6`: ``MF6_EXE`` / ``LIBMF6``, PATH) and a
@@ -11,11 +11,19 @@ still missing.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
-import pytest
+# One BLAS / OpenMP thread per test process, set before anything imports numpy: the README's
+# command runs two workers on two cores already, and BLAS threads on top of them only fight
+# over the cores (a 2 540-node eigendecomposition took 5.6 s with the default threads, 0.7 s
+# with one). The processes the tests start inherit it, as ``grid run`` sets it for its own.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from grid.runtime.mf6_locate import ENV_LIB, locate_mf6
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from grid.runtime.mf6_locate import ENV_LIB, locate_mf6  # noqa: E402
 
 _SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "tools" / "mf6"
 
