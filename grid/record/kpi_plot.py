@@ -47,7 +47,10 @@ def plot(
     import matplotlib.pyplot as plt
 
     c = Columns(rows)
-    fig, ax = plt.subplots(4, 3, figsize=(16, 14.5), constrained_layout=True)
+    # fixed margins instead of constrained_layout: its layout solver was most of the
+    # figure's 1.4-1.7 s (0.7-0.9 s so), and every run writes this figure at its end
+    fig, ax = plt.subplots(4, 3, figsize=(16, 14.5))
+    fig.subplots_adjust(left=0.05, right=0.96, bottom=0.04, top=0.93, wspace=0.28, hspace=0.32)
     fig5_panels(ax[0, 0], ax[0, 1], ax[0, 2], c)
     energy_panels(ax[1, 0], ax[1, 1], ax[1, 2], c)
     coordination_panels(ax[2, 0], ax[2, 1], ax[2, 2], c, interaction_limit_k)
