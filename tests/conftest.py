@@ -67,3 +67,13 @@ def smoke_run_once(tmp_path_factory) -> SmokeRun:
     out = tmp_path_factory.mktemp("smoke") / "run"
     rc, stdout = run_grid(["run", "smoke", "--out", str(out)], out, 180)
     return SmokeRun(out, rc, stdout)
+
+
+@pytest.fixture()
+def instant_tokens(monkeypatch):
+    """For agents on an in-process hub (``grid.runtime.bus.InProcessHub``): every liveliness
+    token is there at once, so the grace an agent gives the others' tokens after its start
+    (``agents.process.RECONNECT_GRACE_S``, 5 s) would only wait; 0.2 s here."""
+    import agents.process
+
+    monkeypatch.setattr(agents.process, "RECONNECT_GRACE_S", 0.2)

@@ -24,6 +24,8 @@ from grid.protocol.scenario import parse_scenario, scenario_path
 from grid.runtime.bus import InProcessHub
 from grid.runtime.proc import StopFlag
 
+pytestmark = pytest.mark.usefixtures("instant_tokens")  # agents on an in-process hub (conftest)
+
 RUN = "t1"
 
 

@@ -31,6 +31,8 @@ from grid.errors import ConfigError
 from grid.protocol import scenario as scn
 from grid.protocol.scenario import load_scenario
 
+pytestmark = pytest.mark.usefixtures("instant_tokens")  # agents on an in-process hub (conftest)
+
 
 def test_blend_weighting_by_hand():
     clim = np.array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0])

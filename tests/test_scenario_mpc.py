@@ -25,6 +25,8 @@ from grid.errors import ConfigError
 from grid.protocol import scenario as schema
 from grid.protocol.scenario import parse_scenario, scenario_path
 
+pytestmark = pytest.mark.usefixtures("instant_tokens")  # agents on an in-process hub (conftest)
+
 PHYSICAL = get_preset("physical")
 
 
