@@ -22,6 +22,12 @@ recorder, live view, aquifer, coordinator, agents) with psutil.
 * ``startup_s``: from the start of ``grid run`` to the first period's
   ``Decision`` (its ``wall_time_ns`` in ``traffic.mcap``: start-up of every
   process, the permits, the interaction query and the first period's rounds);
+* ``cpu_s_total``: the CPU time (user + system) of every process of the run, from the
+  operating system's account of the benchmark's waited-for descendants; ``cpu_over_wall``
+  that over ``default_wall_s`` (the cores busy on average: on 2 cores, near 2 means the run
+  is bound by CPU, and only less CPU makes it faster); ``cpu_s_by_role``: the CPU seconds
+  per role (router, recorder, live_view, aquifer, coordinator, agents with their host,
+  launcher), sampled every 0.25 s (each process's last 0.25 s is not seen);
 * ``suite_s`` (only with ``--suite``, else None): wall time of the whole test
   suite, ``python -m pytest -q -n 2 --dist loadfile`` as the README runs it, after the grid run;
   ``suite_exit`` its exit status;
@@ -43,6 +49,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import resource
 import statistics
 import subprocess
 import sys
@@ -56,7 +63,27 @@ import psutil
 REPO = Path(__file__).resolve().parent.parent
 
 
-def sample_tree(pid: int, stop: threading.Event, peak: list[float]) -> None:
+#: a process's role in ``cpu_s_by_role``, from the first of these found in its command line
+ROLES = (
+    ("-m grid.runtime.router", "router"),
+    ("-m grid.record.recorder", "recorder"),
+    ("-m grid.viewer", "live_view"),
+    ("-m aquifer", "aquifer"),
+    ("-m coordinator", "coordinator"),
+    ("-m agents", "agents"),
+    ("-m grid run", "launcher"),
+)
+
+
+def role_of(cmdline: list[str]) -> str:
+    line = " ".join(cmdline)
+    return next((role for needle, role in ROLES if needle in line), "other")
+
+
+def sample_tree(pid: int, stop: threading.Event, peak: list[float], cpu: dict[int, tuple[str, float]]) -> None:
+    """Every 0.25 s: the summed RSS of ``pid`` and its descendants (``peak[0]``, the largest
+    [MiB]) and each process's CPU time so far (``cpu[pid]`` = (role, user + system [s]);
+    a process's last 0.25 s before it exits is not seen)."""
     root = psutil.Process(pid)
     while not stop.wait(0.25):
         total = 0
@@ -67,9 +94,20 @@ def sample_tree(pid: int, stop: threading.Event, peak: list[float]) -> None:
         for p in procs:
             try:
                 total += p.memory_info().rss
-            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                times = p.cpu_times()
+                role = cpu[p.pid][0] if p.pid in cpu else role_of(p.cmdline())
+                cpu[p.pid] = (role, times.user + times.system)
+            except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                 pass
         peak[0] = max(peak[0], total / 2**20)
+
+
+def cpu_by_role(cpu: dict[int, tuple[str, float]]) -> dict[str, float]:
+    """The sampled CPU seconds summed per role, largest first."""
+    out: dict[str, float] = {}
+    for role, seconds in cpu.values():
+        out[role] = out.get(role, 0.0) + seconds
+    return {k: round(v, 1) for k, v in sorted(out.items(), key=lambda kv: -kv[1])}
 
 
 def first_decision_ns(out: Path) -> int | None:
@@ -142,17 +180,22 @@ def main() -> int:
     if args.no_live_view:
         cmd.append("--no-live-view")
     peak = [0.0]
+    cpu: dict[int, tuple[str, float]] = {}
     stop = threading.Event()
     t0 = time.perf_counter()
     t0_ns = time.time_ns()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    sampler = threading.Thread(target=sample_tree, args=(proc.pid, stop, peak), daemon=True)
+    sampler = threading.Thread(target=sample_tree, args=(proc.pid, stop, peak, cpu), daemon=True)
     sampler.start()
     tail = []
     for line in proc.stdout:
         tail = (tail + [line.rstrip()])[-3:]
     rc = proc.wait()
     wall = time.perf_counter() - t0
+    # every process of the run is a waited-for descendant (the launcher reaps its processes, an
+    # agent host its buildings), so the children's rusage is the run's whole CPU time
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_total_s = usage.ru_utime + usage.ru_stime
     stop.set()
     sampler.join(2)
     summ = json.loads((out / "summary.json").read_text())
@@ -179,6 +222,11 @@ def main() -> int:
         + "; start-up to the first decision: "
         + (f"{startup_s:.1f} s" if startup_s is not None else "- (no decision recorded)")
     )
+    roles = cpu_by_role(cpu)
+    print(
+        f"CPU: {cpu_total_s:.0f} s over {wall:.0f} s of wall ({cpu_total_s / wall:.2f} cores busy on average); "
+        "sampled per role: " + ", ".join(f"{k} {v:.0f} s" for k, v in roles.items())
+    )
     print(f"launcher's own peak RSS figure: {summ['peak_rss_mb']:.0f} MB; outputs in {out}")
     suite_s, suite_rc = suite_wall_s() if args.suite else (None, None)
     inproc = in_process_figures(args.scenario, summ.get("kpi_totals") or {}) if args.inprocess else {}
@@ -195,6 +243,9 @@ def main() -> int:
         "coordinated_period_ms_median": round(statistics.median(coordinated_ms), 1) if coordinated_ms else None,
         "coordinated_periods": len(coordinated_ms),
         "startup_s": round(startup_s, 2) if startup_s is not None else None,
+        "cpu_s_total": round(cpu_total_s, 1),
+        "cpu_over_wall": round(cpu_total_s / wall, 2),
+        "cpu_s_by_role": roles,
         "suite_s": round(suite_s, 1) if suite_s is not None else None,
         "suite_exit": suite_rc,
         "inprocess_wall_s": inproc.get("wall_s"),
