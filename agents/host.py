@@ -50,6 +50,7 @@ from grid.errors import ConfigError, GridError
 from grid.runtime.bus import open_bus
 from grid.runtime.logsetup import configure_logging
 from grid.runtime.proc import StopFlag, connect_endpoints, watch_parent, write_stats
+from grid.threads import one_blas_thread
 
 log = logging.getLogger("agents.host")
 
@@ -325,8 +326,7 @@ class AgentHost:
 
 def run_host(args: argparse.Namespace) -> int:
     """``python -m agents --ids ...``: validate, warm up, fork, reap."""
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # before numpy is imported: no BLAS thread pool to fork
+    one_blas_thread()  # before numpy is imported: no BLAS thread pool to fork
     from grid.protocol.scenario import load_scenario  # here, after the variables: it imports numpy
 
     name = args.name or f"agent-host-{os.getpid()}"

@@ -55,8 +55,9 @@ import sys
 import time
 from typing import Any
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from grid.threads import one_blas_thread  # imports nothing of numpy
+
+one_blas_thread()
 
 import numpy as np  # noqa: E402
 

@@ -16,8 +16,9 @@ import os
 # command runs two workers on two cores already, and BLAS threads on top of them only fight
 # over the cores (a 2 540-node eigendecomposition took 5.6 s with the default threads, 0.7 s
 # with one). The processes the tests start inherit it, as ``grid run`` sets it for its own.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from grid.threads import one_blas_thread
+
+one_blas_thread()
 
 from pathlib import Path  # noqa: E402
 

@@ -30,6 +30,7 @@ import psutil
 from grid.errors import GridError
 from grid.runtime.hosts import HostedProcess, wait_host_pids
 from grid.runtime.proc import read_stats
+from grid.threads import one_blas_thread
 
 log = logging.getLogger("grid.launch.processes")
 
@@ -88,8 +89,7 @@ def child_env() -> dict[str, str]:
     processes only oversubscribes the cores.
     """
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        env.setdefault(var, "1")
+    one_blas_thread(env)
     return env
 
 
