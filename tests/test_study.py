@@ -365,3 +365,20 @@ def test_grid_study_is_registered_and_keeps_the_dependency_rule():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"
+
+
+def test_the_workbench_import_reads_no_source_and_restores_inspect():
+    """workbench() takes the frames without source lines only while it imports (grid/study/design.py)."""
+    import inspect
+
+    from grid.study.design import _outer_frames_without_source, workbench
+
+    original = inspect.getouterframes
+    with _outer_frames_without_source():
+        frames = inspect.getouterframes(inspect.currentframe())
+        assert frames[0][3] == "test_the_workbench_import_reads_no_source_and_restores_inspect"
+        assert frames[0].code_context is None  # no source read
+    assert inspect.getouterframes is original
+    ema, samplers = workbench()
+    assert inspect.getouterframes is original
+    assert hasattr(ema, "Policy") and hasattr(samplers, "LHSSampler")

@@ -21,9 +21,11 @@ study never imports the ``agents``, ``coordinator`` or ``aquifer`` packages.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import hashlib
+import inspect
 import json
 import logging
 import math
@@ -541,9 +543,33 @@ def canon(values: dict[str, Any]) -> str:
     return json.dumps({k: plain(v) for k, v in sorted(values.items())}, sort_keys=True)
 
 
+@contextlib.contextmanager
+def _outer_frames_without_source() -> Any:
+    """``inspect.getouterframes`` without reading each frame's source lines, while it is in force.
+
+    EMA Workbench 2.5's ``method_logger`` decorator takes the name of the class it
+    decorates from ``inspect.getouterframes(inspect.currentframe())[1][3]`` when its
+    modules are imported. With the default one line of context, every frame on the
+    stack has its source looked up, and each lookup walks ``sys.modules``: 2-8 s for
+    the import in a process that holds many modules (a test worker, a study driver
+    after cvxpy). The name (index 3) needs no source, so the frames are taken with
+    ``context=0``; the decorator gets the same class name.
+    """
+    original = inspect.getouterframes
+
+    def without_source(frame: Any, context: int = 1) -> Any:
+        return original(frame, 0)
+
+    inspect.getouterframes = without_source
+    try:
+        yield
+    finally:
+        inspect.getouterframes = original
+
+
 def workbench() -> tuple[Any, Any]:
-    """ema_workbench and its samplers, imported without the workbench's import-time warnings."""
-    with warnings.catch_warnings():
+    """ema_workbench and its samplers, imported without the workbench's import-time warnings and source reads."""
+    with warnings.catch_warnings(), _outer_frames_without_source():
         warnings.simplefilter("ignore")
         import ema_workbench  # noqa: F401
         from ema_workbench.em_framework import samplers
