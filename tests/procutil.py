@@ -144,3 +144,17 @@ def run_grid(args: list[str], out: Path, timeout_s: float) -> tuple[int, str]:
             kill_tree([proc.pid, *run_pids(out).values()])
             proc.wait(timeout=10)
     return proc.returncode, stdout
+
+
+def run_grids(runs: list[tuple[list[str], Path]], timeout_s: float) -> list[tuple[int, str]]:
+    """Several :func:`run_grid` at the same time (each its own launcher, router and free port).
+
+    A run of a few buildings keeps about one core busy, so two runs of one fixture side
+    by side take little longer than the slower one; each is bounded by ``timeout_s`` and
+    cleaned up by :func:`run_grid` whatever happens to the other.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=len(runs)) as pool:
+        futures = [pool.submit(run_grid, args, out, timeout_s) for args, out in runs]
+        return [f.result() for f in futures]

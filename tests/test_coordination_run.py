@@ -12,7 +12,7 @@ import pytest
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, scenario_path
 from grid.record.mcap_reader import iter_messages
-from tests.procutil import run_grid
+from tests.procutil import run_grids
 
 pytestmark = pytest.mark.processes
 
@@ -49,17 +49,23 @@ def short_binding(folder) -> str:
     return str(path)
 
 
-def grid_run(scenario: str, algorithm: str, out) -> tuple[int, str, dict]:
-    rc, stdout = run_grid(["run", scenario, "--algorithm", algorithm, "--out", str(out), "--no-live-view"], out, 600)
-    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-    return rc, stdout, summary
+def summary_of(out) -> dict:
+    return json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("coordination")
     scen = short_binding(folder)
-    return {alg: (folder / alg, *grid_run(scen, alg, folder / alg)) for alg in ("accept", "admm")}
+    algorithms = ("accept", "admm")
+    results = run_grids(
+        [
+            (["run", scen, "--algorithm", alg, "--out", str(folder / alg), "--no-live-view"], folder / alg)
+            for alg in algorithms
+        ],
+        600,
+    )
+    return {alg: (folder / alg, rc, stdout, summary_of(folder / alg)) for alg, (rc, stdout) in zip(algorithms, results)}
 
 
 def test_uncoordinated_runs_violate_both_constraints(runs):

@@ -20,7 +20,7 @@ import pytest
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, scenario_path
 from grid.record.mcap_reader import iter_messages
-from tests.procutil import run_grid
+from tests.procutil import run_grids
 
 pytestmark = pytest.mark.processes
 
@@ -59,11 +59,16 @@ def small_dense_city(folder: Path) -> Path:
 def runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("dense_limit")
     scen = small_dense_city(folder)
+    algorithms = ("accept", "admm")
+    results = run_grids(
+        [
+            (["run", str(scen), "--algorithm", alg, "--out", str(folder / alg), "--no-live-view"], folder / alg)
+            for alg in algorithms
+        ],
+        600,
+    )
     out = {}
-    for alg in ("accept", "admm"):
-        rc, stdout = run_grid(
-            ["run", str(scen), "--algorithm", alg, "--out", str(folder / alg), "--no-live-view"], folder / alg, 600
-        )
+    for alg, (rc, stdout) in zip(algorithms, results):
         assert rc == 0, stdout
         out[alg] = (folder / alg, json.loads((folder / alg / "summary.json").read_text()))
     return out
