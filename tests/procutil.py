@@ -158,3 +158,16 @@ def run_grids(runs: list[tuple[list[str], Path]], timeout_s: float) -> list[tupl
     with ThreadPoolExecutor(max_workers=len(runs)) as pool:
         futures = [pool.submit(run_grid, args, out, timeout_s) for args, out in runs]
         return [f.result() for f in futures]
+
+
+def run_algorithms(
+    scenario: str | Path, folder: Path, algorithms: tuple[str, ...], timeout_s: float
+) -> dict[str, tuple[Path, int, str]]:
+    """``grid run SCENARIO --algorithm A`` for each of ``algorithms`` at once (:func:`run_grids`),
+    each into ``folder / A`` without the live view: ``{A: (its folder, exit code, output)}``."""
+    runs = [
+        (["run", str(scenario), "--algorithm", alg, "--out", str(folder / alg), "--no-live-view"], folder / alg)
+        for alg in algorithms
+    ]
+    results = run_grids(runs, timeout_s)
+    return {alg: (folder / alg, rc, stdout) for alg, (rc, stdout) in zip(algorithms, results)}

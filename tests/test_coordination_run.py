@@ -12,7 +12,7 @@ import pytest
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, scenario_path
 from grid.record.mcap_reader import iter_messages
-from tests.procutil import run_grids
+from tests.procutil import run_algorithms
 
 pytestmark = pytest.mark.processes
 
@@ -57,15 +57,8 @@ def summary_of(out) -> dict:
 def runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("coordination")
     scen = short_binding(folder)
-    algorithms = ("accept", "admm")
-    results = run_grids(
-        [
-            (["run", scen, "--algorithm", alg, "--out", str(folder / alg), "--no-live-view"], folder / alg)
-            for alg in algorithms
-        ],
-        600,
-    )
-    return {alg: (folder / alg, rc, stdout, summary_of(folder / alg)) for alg, (rc, stdout) in zip(algorithms, results)}
+    runs = run_algorithms(scen, folder, ("accept", "admm"), 600)
+    return {alg: (out, rc, stdout, summary_of(out)) for alg, (out, rc, stdout) in runs.items()}
 
 
 def test_uncoordinated_runs_violate_both_constraints(runs):

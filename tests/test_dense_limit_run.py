@@ -20,7 +20,7 @@ import pytest
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, scenario_path
 from grid.record.mcap_reader import iter_messages
-from tests.procutil import run_grids
+from tests.procutil import run_algorithms
 
 pytestmark = pytest.mark.processes
 
@@ -59,18 +59,10 @@ def small_dense_city(folder: Path) -> Path:
 def runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("dense_limit")
     scen = small_dense_city(folder)
-    algorithms = ("accept", "admm")
-    results = run_grids(
-        [
-            (["run", str(scen), "--algorithm", alg, "--out", str(folder / alg), "--no-live-view"], folder / alg)
-            for alg in algorithms
-        ],
-        600,
-    )
     out = {}
-    for alg, (rc, stdout) in zip(algorithms, results):
+    for alg, (path, rc, stdout) in run_algorithms(scen, folder, ("accept", "admm"), 600).items():
         assert rc == 0, stdout
-        out[alg] = (folder / alg, json.loads((folder / alg / "summary.json").read_text()))
+        out[alg] = (path, json.loads((path / "summary.json").read_text()))
     return out
 
 
