@@ -550,9 +550,9 @@ def _outer_frames_without_source() -> Any:
     EMA Workbench 2.5's ``method_logger`` decorator takes the name of the class it
     decorates from ``inspect.getouterframes(inspect.currentframe())[1][3]`` when its
     modules are imported. With the default one line of context, every frame on the
-    stack has its source looked up, and each lookup walks ``sys.modules``: 2-8 s for
-    the import in a process that holds many modules (a test worker, a study driver
-    after cvxpy). The name (index 3) needs no source, so the frames are taken with
+    stack has its source looked up, and each lookup walks ``sys.modules``: 0.6-1.2 s
+    more for the import in a process that holds many modules (a test worker; measured
+    in benchmarks/RESULTS.md). The name (index 3) needs no source, so the frames are taken with
     ``context=0``; the decorator gets the same class name.
     """
     original = inspect.getouterframes
