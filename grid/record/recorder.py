@@ -369,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
         Recorder(bus, args.run_id, Path(args.out), args.stats_file, args.linger_s).run(stop)
     finally:
         bus.close()
+    stop.ignore_late()  # the log is finished: a SIGTERM during teardown must not end it by the signal
     return 0
 
 

@@ -65,6 +65,19 @@ class StopFlag:
     def __bool__(self) -> bool:
         return self._event.is_set()
 
+    def ignore_late(self) -> None:
+        """Ignore SIGINT and SIGTERM from now on: the process has saved what it holds and is leaving.
+
+        The launcher gives an observer a few seconds to end by itself after the run, then
+        sends SIGTERM. One that comes while the interpreter tears down (Zenoh's threads,
+        the modules) would end the process by the signal (exit status -15) although its
+        file is complete: at its finalisation Python resets the handlers it installed to
+        the default action, but leaves an ignored signal ignored. A process that hangs
+        there still gets the launcher's SIGKILL.
+        """
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+
 
 def watch_parent(stop: StopFlag, parent_pid: int, poll_s: float = 1.0) -> threading.Thread:
     """Set ``stop`` when ``parent_pid`` is gone (our parent changed)."""

@@ -260,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     finally:
         bus.close()
+    stop.ignore_late()  # the log is finished: a SIGTERM during teardown must not end it by the signal
     return 0
 
 
