@@ -68,12 +68,14 @@ class StopFlag:
     def ignore_late(self) -> None:
         """Ignore SIGINT and SIGTERM from now on: the process has saved what it holds and is leaving.
 
-        The launcher gives an observer a few seconds to end by itself after the run, then
-        sends SIGTERM. One that comes while the interpreter tears down (Zenoh's threads,
-        the modules) would end the process by the signal (exit status -15) although its
-        file is complete: at its finalisation Python resets the handlers it installed to
-        the default action, but leaves an ignored signal ignored. A process that hangs
-        there still gets the launcher's SIGKILL.
+        The launcher gives a process (the recorder, the live view, the aquifer) a few
+        seconds to end by itself after the run, then sends SIGTERM. One that comes while
+        the interpreter tears down (Zenoh's threads, the modules) would end the process by
+        the signal (exit status -15) although its work is saved: at its finalisation Python
+        resets the handlers it installed to the default action, but leaves an ignored
+        signal ignored. A process that hangs there still gets the launcher's SIGKILL.
+        Called by :func:`run_scenario_process` after its ``serve`` and by the observers'
+        ``main`` after their file is complete.
         """
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
@@ -189,3 +191,4 @@ def run_scenario_process(name: str, args: argparse.Namespace, serve: Callable[[A
         return 2
     finally:
         bus.close()
+        stop.ignore_late()  # done: a SIGTERM during teardown must not end it by the signal
