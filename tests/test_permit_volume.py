@@ -18,6 +18,8 @@ from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
 from grid.runtime.bus import InProcessHub
 from tests.test_agent_checkpoint import _run_local
 
+pytestmark = pytest.mark.usefixtures("instant_tokens")  # agents on an in-process hub (conftest)
+
 ENV = dict(sender="coordinator", run_id="t", period=3, sim_time_h=504.0)
 
 

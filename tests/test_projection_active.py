@@ -141,8 +141,10 @@ def test_a_balance_beyond_repair_gives_a_least_violating_point_as_good_as_the_wh
     pass is infeasible with the balance rows alone). The least-violating point is defined up
     to the solver's tolerance on a flat optimal face (the two answers can lie hundreds of GJ
     apart with the same violation), so the test compares the two stages' objectives: the
-    violation within 1e-3 of the whole problem's, the distance no larger than 1e-3 above."""
-    cs, v = _city(n=30, seed=4, limit_k=limit_k)
+    violation within 1e-3 of the whole problem's, the distance no larger than 1e-3 above.
+    16 buildings: the case does not depend on the city's size, and the whole problem is solved
+    more than once (the reference, the least-violating stages)."""
+    cs, v = _city(n=16, seed=4, limit_k=limit_k)
     cs.set_period(5, {a: 0.99 for a in cs.agents}, {a: [20000.0] * 5 for a in cs.agents})
     ref = Projection(cs)
     zr = ref.project(v)
