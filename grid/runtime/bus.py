@@ -157,6 +157,11 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
     if cfg.uses_cache:
         conf.insert_json5("timestamping/enabled", "true")
+    if cfg.mode != "client" and not cfg.connect:
+        # a router or peer session spends `scouting/delay` (500 ms by default) inside open()
+        # looking for other nodes before anything else; with scouting off and no endpoint to
+        # connect there is nobody to find (the run's router: open() 0.50 s -> 0.001 s)
+        conf.insert_json5("scouting/delay", "0")
     if cfg.mode == "client":
         # keep retrying the router for a while instead of failing at once, and reconnect
         # (same endpoint) whenever the link to it is lost
