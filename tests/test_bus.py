@@ -22,6 +22,16 @@ def test_config_has_explicit_endpoints_and_no_scouting():
     assert json.loads(conf.get_json("mode")) == "client"
 
 
+def test_a_router_with_nothing_to_connect_opens_without_the_scouting_delay():
+    """A router or peer session waits `scouting/delay` (500 ms by default) inside open(); the
+    run's router has nobody to find. A router that connects to another keeps Zenoh's default."""
+    alone = zenoh_config(BusConfig(listen=("tcp/127.0.0.1:0",), mode="router"))
+    assert json.loads(alone.get_json("scouting/delay")) == 0
+    linked = zenoh_config(BusConfig(listen=("tcp/127.0.0.1:0",), connect=("tcp/127.0.0.1:7447",), mode="router"))
+    default = json.loads(zenoh_config(BusConfig.client("tcp/127.0.0.1:7447")).get_json("scouting/delay"))
+    assert json.loads(linked.get_json("scouting/delay")) == default != 0
+
+
 @pytest.mark.parametrize("kwargs", [dict(mode="client"), dict(connect=("localhost:7447",)), dict(mode="satellite")])
 def test_bad_bus_configs_are_rejected(kwargs):
     with pytest.raises(BusError):
