@@ -20,6 +20,8 @@ outcomes in run order. The last line printed is one JSON object:
   names those);
 * ``broken_tests``: the subset that failed in every run;
 * ``outcomes``: per listed test, its outcomes in run order;
+* ``failures``: per listed test that failed in some run, the failure's message and the last
+  lines of its text per run (None where it did not fail), also printed as the run ends;
 * ``run_wall_s``: wall time of each run [s]; ``exit_codes``: pytest's per run.
 
 Exit status 0 when ``flaky_tests`` is empty and every run exited 0, else 1.
@@ -39,6 +41,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 BAD = {"failed", "error"}
+#: how much of a failure's text is printed and kept in the JSON line
+FAILURE_CHARS = 600
 
 
 def node_id(case: ET.Element) -> str:
@@ -73,6 +77,19 @@ def outcomes(report: Path) -> dict[str, str]:
     return got
 
 
+def failures(report: Path) -> dict[str, str]:
+    """Node id -> the first failure or error of that node in a JUnit XML report: its message and
+    the last lines of its text (the assertion pytest printed), at most :data:`FAILURE_CHARS`."""
+    got: dict[str, str] = {}
+    for case in ET.parse(report).getroot().iter("testcase"):
+        for child in case:
+            if child.tag in ("failure", "error"):
+                lines = (child.text or "").strip().splitlines()
+                text = " | ".join([child.get("message", ""), *lines[-6:]])
+                got.setdefault(node_id(case), text[-FAILURE_CHARS:])
+    return got
+
+
 def pytest_cmd(args: argparse.Namespace, report: Path) -> list[str]:
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "processes"]
     cmd += [f"--junitxml={report}", "-o", "junit_family=xunit2"]
@@ -96,6 +113,7 @@ def main() -> int:
     if args.runs < 1:
         ap.error("--runs must be at least 1")
     per_run: list[dict[str, str]] = []
+    texts: dict[str, list[str | None]] = {}
     walls: list[float] = []
     codes: list[int] = []
     with tempfile.TemporaryDirectory(prefix="flakes-") as tmp:
@@ -110,6 +128,10 @@ def main() -> int:
                 tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-15:])
                 print(f"run {i + 1}: no test outcomes (pytest exit {proc.returncode}):\n{tail}")
             per_run.append(got)
+            failed = failures(report) if report.exists() else {}
+            for nid, text in failed.items():
+                texts.setdefault(nid, [None] * args.runs)[i] = text
+                print(f"run {i + 1}: {nid}: {text}")
             counts = Counter(got.values())
             print(
                 f"run {i + 1}/{args.runs}: {walls[-1]:.1f} s, exit {proc.returncode}, "
@@ -129,6 +151,7 @@ def main() -> int:
         "flaky_tests": flaky,
         "broken_tests": broken,
         "outcomes": {n: table[n] for n in flaky},
+        "failures": {n: texts[n] for n in flaky if n in texts},
         "run_wall_s": walls,
         "exit_codes": codes,
     }
