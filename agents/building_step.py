@@ -231,7 +231,8 @@ def plan_period(
     bid, loss_a = setup.building_id, setup.base_params.loss_a
     if setup.coupled and not active_doublets(state, k):
         res = conventional_plan(state.q_s_gj, setup.scenario.horizon, loss_a)
-        return state.replace(plan=plan_message(res, setup.envelope(k), bid, rnd, d, loss_a))
+        plan = plan_message(res, setup.envelope(k), bid, rnd, d, loss_a, permit_requests_sent=state.request_no)
+        return state.replace(plan=plan)
     ctrl = models.controller(state.model_key)
     draw_scenarios(setup, ctrl, models, k)
     cap = None
@@ -250,7 +251,8 @@ def plan_period(
     )
     if res.failed:
         state = state.replace(solve_failures=state.solve_failures + 1)
-    plan = plan_message(res, setup.envelope(k), bid, rnd, d, state.model_params.loss_a)
+    loss = state.model_params.loss_a
+    plan = plan_message(res, setup.envelope(k), bid, rnd, d, loss, permit_requests_sent=state.request_no)
     if want_problem:
         plan = with_problem(ctrl, plan, bid)
     return state.replace(plan=plan)

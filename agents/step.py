@@ -142,8 +142,10 @@ def plan_message(
     forecast_gj: np.ndarray,
     loss_a: float,
     problem: Any = None,
+    permit_requests_sent: int = 0,
 ) -> m.Plan:
-    """The wire ``Plan`` of a result (``envelope``: sender, run_id, period, sim_time_h)."""
+    """The wire ``Plan`` of a result (``envelope``: sender, run_id, period, sim_time_h;
+    ``permit_requests_sent``: the building's permit requests so far)."""
     local = None if math.isnan(result.local_cost) else result.local_cost
     solver_ms = 0.0 if math.isnan(result.solver_ms) else result.solver_ms
     return m.Plan(
@@ -164,4 +166,5 @@ def plan_message(
         loss_a=loss_a,
         local_cost=local,
         problem=problem,
+        permit_requests_sent=permit_requests_sent,
     )

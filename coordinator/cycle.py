@@ -70,7 +70,7 @@ from coordinator.period_start import (
     start_rounds,
     wells_to_query,
 )
-from coordinator.permit_requests import on_permit_check_reply
+from coordinator.permit_requests import decide_permit_requests, unarrived_permit_requests
 from coordinator.queries import query_interaction, query_permit_check
 from coordinator.registry import make_algorithm
 from coordinator.rounds import RoundClosed, close_round
@@ -90,6 +90,9 @@ AQUIFER_RETURN_S = 60.0
 ROUTER_RETURN_S = 60.0
 #: after the link came back, how long the agents' tokens may take to reappear [s]
 RECONNECT_GRACE_S = 5.0
+#: how long the permit requests that the period's plans announce are waited for [s]: they were
+#: sent before the plans and are only handed over by another subscriber thread
+PERMIT_REQUEST_WAIT_S = 1.0
 
 #: what the bus callbacks queue: ("msg", key, payload, time) or ("live", key, alive, time)
 Event = tuple[str, str, Any, float]
@@ -196,9 +199,6 @@ class Coordinator:
         self._publish(step)
         if dropped is not None:
             self.dropped_invalid[key] += 1
-            return
-        while st.permit_query is not None:  # rule "predicted": the aquifer judges the site first
-            self._publish(on_permit_check_reply(st, self._permit_check(st.permit_query.query)))
 
     # ------------------------------------------------------------------ queries to the aquifer
     def _permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply | None:
@@ -258,6 +258,7 @@ class Coordinator:
             else:
                 self.end_reason = "done"
         finally:
+            self._publish(decide_permit_requests(st, self._permit_check))  # every request is answered
             self._publish(end_run(st, self.end_reason))
             write_stats(self.stats_file, self.stats())
         return self.stats()
@@ -293,6 +294,8 @@ class Coordinator:
             self._publish(restart_period(st, k))
             self.run_period(k, sorted(st.members.alive & st.known) or agents, stop, again=True)
             return
+        self._await_permit_requests(stop)
+        self._publish(decide_permit_requests(st, self._permit_check))  # in a fixed order, not as they came
         self._publish(decide_period(st))
         t_decision = time.perf_counter()
         self._wait_applied(k, [a for a in agents if a not in decided.missing], stop)
@@ -368,6 +371,17 @@ class Coordinator:
                 break
             self._pump(min(deadline - now, 0.05))
 
+    def _await_permit_requests(self, stop: StopFlag) -> None:
+        """Wait (at most :data:`PERMIT_REQUEST_WAIT_S`) for the permit requests that the period's
+        first plans announce; one that did not come is not waited for again."""
+        st = self.state
+        deadline = time.perf_counter() + PERMIT_REQUEST_WAIT_S
+        while (missing := unarrived_permit_requests(st)) and time.perf_counter() < deadline and not stop.is_set():
+            self._pump(0.01)
+        if missing:
+            log.warning("permit requests announced but not received: %s", missing)
+            st.permit_requests_missed.update(missing)
+
     def _wait_applied(self, k: int, expect: list[str], stop: StopFlag) -> None:
         """Wait (applied deadline) for the agents' ``Applied`` of period k."""
         st = self.state
@@ -429,6 +443,7 @@ class Coordinator:
             periods=period_figures(st),
             interaction_wells=len(cm.interaction.well_ids) if cm.interaction else 0,
             permits=st.permits.counts(),
+            permit_requests_missed=sorted(f"{a}#{no}" for a, no in st.permit_requests_missed),
             wells=[dataclasses.asdict(w) for w in st.permits.wells],
             interaction_queries=self.interaction_queries,
             aquifer_gaps=list(self.aquifer_gaps),

@@ -7,9 +7,10 @@ time, and files it in ``state.inbox``:
 * a ``Plan`` under its period and round (one made under local control is
   never an answer: only counted);
 * an ``Applied`` under its period, an ``AquiferState`` and a ``Forecast`` under theirs;
-* a ``PermitRequest`` goes to :func:`coordinator.permit_requests.on_permit_request`.
+* a ``PermitRequest`` joins ``state.permit_requests``, decided at the period's decision
+  (:func:`coordinator.permit_requests.decide_permit_requests`), not in the order it came.
 
-Nothing is sent except a permit request's reply.
+Nothing is sent except the denial of an unreadable permit request.
 
 :func:`take` is what a driver does with a raw sample of one of the keys of
 :func:`subscriptions`: decode it, check it (:class:`grid.protocol.checks.MessageChecks`,
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import logging
 
-from coordinator.permit_requests import on_permit_request, on_unreadable_permit
+from coordinator.permit_requests import on_unreadable_permit
 from coordinator.state import SENDER, CoordinatorState
 from grid.errors import MessageError
 from grid.protocol import messages as m
@@ -83,5 +84,5 @@ def receive(state: CoordinatorState, msg: m.Message, received_s: float) -> Step[
     elif isinstance(msg, m.Forecast):
         box.forecasts[msg.period] = msg
     elif isinstance(msg, m.PermitRequest):
-        return on_permit_request(state, msg)
+        state.permit_requests.append(msg)
     return Step(state)

@@ -63,6 +63,7 @@ def close_applied(state: CoordinatorState) -> Step[CoordinatorState]:
             w, c = cm.held_now[a]
             cm.held_now[a] = (loss * w, loss * c)
     stage_cost = 0.0
+    got = {a: got[a] for a in sorted(got)}  # in building order: float sums in arrival order vary
     for ap in got.values():
         led.cumulative_net_energy_gj += ap.energy_in_gj
         stage_cost += ap.stage_cost or 0.0

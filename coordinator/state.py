@@ -236,6 +236,12 @@ class CoordinatorState:
     #: the period being coordinated (-1 before the first clock)
     current_period: int = -1
     period: PeriodInProgress | None = None
+    #: the valid permit requests received since the last decision, decided together in the order
+    #: (period, building, request number) at the period's decision (coordinator.permit_requests)
+    permit_requests: list[m.PermitRequest] = field(default_factory=list)
+    #: (building, request number) announced by a plan that did not come within the driver's wait:
+    #: never waited for again (coordinator.permit_requests.unarrived_permit_requests)
+    permit_requests_missed: set[tuple[str, int]] = field(default_factory=set)
     #: a permit request waiting for the aquifer's answer to its check (coordinator.permit_requests)
     permit_query: PredictedCheck | None = None
 

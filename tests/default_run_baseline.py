@@ -25,9 +25,11 @@ What is cut and why (nothing of it changes what a period computes):
   building would run it; ten imports of the solver stack are most of the start-up.
 
 Compared (:func:`differences`): every column of ``kpis.csv`` as written, except ``wall_ms``
-(the coordinator's wall time of a period), and every KPI total to 1e-9 relative: a row's
-figures sum the buildings' ``Applied`` in the order they arrived, so two runs of the same
-code differ in the last bits of a total (never in ``kpis.csv``'s six digits).
+(the coordinator's wall time of a period), and every KPI total to 1e-9 relative: the files
+were recorded when a row's figures summed the buildings' ``Applied`` in the order they
+arrived, which moved the last bits of a total from run to run (never ``kpis.csv``'s six
+digits); the sums run in building order now (``tests/test_city_run.py`` holds a process run
+to the in-process driver's totals exactly).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ PERIODS = 24
 PER_HOST = 10
 #: kpis.csv columns that are timings, not results
 TIMING_COLUMNS = ("wall_ms",)
-#: KPI totals agree to this (the sum over the buildings' messages in arrival order)
+#: KPI totals agree to this (the recorded files summed the buildings' messages in arrival order)
 TOTALS_REL_TOL = 1e-9
 #: a bound on the run (it takes well under one on an idle machine)
 TIMEOUT_S = 400.0

@@ -13,8 +13,10 @@ from collections import defaultdict
 
 import pytest
 
+from grid.launch.inprocess import InProcessGrid
 from grid.protocol import messages as m
-from grid.protocol.scenario import scenario_path
+from grid.protocol.scenario import load_scenario, scenario_path
+from grid.record.kpis import write_kpis
 from grid.record.mcap_reader import iter_messages
 from tests.procutil import generous_deadlines, run_grid
 
@@ -101,3 +103,28 @@ def test_kpis_show_adoption_permits_ghg_and_a_shortfall(city_run):
     assert city["disturbed_subsurface_season_end_m3"].keys() == {str(len(rows) - 1)}
     assert city["disturbed_subsurface_m3"] == pytest.approx(float(last["disturbed_subsurface_m3"]))
     assert city["disturbed_subsurface_m3"] > 0 and city["specific_ghg_saved_t_per_m3_disturbed"] > 0
+
+
+def test_the_processes_grant_and_pump_exactly_as_the_in_process_driver(city_run, tmp_path):
+    """The three buildings ask in the same period, and their requests reach the coordinator in
+    whatever order the processes happen to send them. The authority decides them together in
+    building order, and the KPI sums run in building order, so the process run equals the
+    in-process driver's run of the same file (one fixed order) to the last bit."""
+    out, rc, stdout, msgs = city_run
+    assert rc == 0, stdout
+    grid = InProcessGrid(load_scenario(str(out.parent / "city.toml"))).run()
+
+    def grant(r: m.PermitReply) -> tuple:
+        return (r.period, r.agent_id, r.request_no, r.granted, r.warm_well_id, r.warm_xy_m, r.cold_xy_m)
+
+    replies = [msg for msg in grid.messages() if isinstance(msg, m.PermitReply)]
+    first = [r.period for r in replies if r.granted]
+    assert len(first) >= 2 and len(set(first)) < len(first), "two buildings are granted in one period"
+    assert [grant(r) for r in msgs["PermitReply"]] == [grant(r) for r in replies]
+
+    def moves(applied: list) -> dict:
+        return {(a.period, a.agent_id): (a.u_m3_per_h, a.energy_in_gj, a.q_s_gj, a.backup_gj) for a in applied}
+
+    assert moves(msgs["Applied"]) == moves([x for x in grid.messages() if isinstance(x, m.Applied)])
+    totals, _ = write_kpis(grid.trace(), grid.scenario, tmp_path)
+    assert json.loads((out / "summary.json").read_text())["kpi_totals"] == json.loads(json.dumps(totals))

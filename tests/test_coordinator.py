@@ -18,6 +18,7 @@ from agents.process import BuildingAgent
 from aquifer.service import AquiferService
 from coordinator.algorithm import AcceptPlans, DecisionDraft, RoundRequest, accept_as_is
 from coordinator.cycle import Coordinator
+from coordinator.permit_requests import decide_permit_requests
 from coordinator.rounds import substitute
 from grid.protocol import messages as m
 from grid.protocol.scenario import parse_scenario, scenario_path
@@ -298,7 +299,8 @@ def test_model_step_and_well_flows():
 
 
 def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
-    """Grant, unknown building, duplicate number, unreadable payload: each gets a reply, none crashes."""
+    """Grant, unknown building, duplicate number, unreadable payload: each gets a reply, none crashes
+    (a valid request at the period's decision, an unreadable one at once)."""
     sc = smoke()
     hub = InProcessHub()
     coord = Coordinator(hub.session("coordinator"), sc, RUN, wait_for=(), query_interaction=False)
@@ -318,6 +320,7 @@ def test_permit_requests_over_the_bus_are_answered_and_bad_ones_denied():
                 m.PermitRequest(**env, agent_id=agent, request_no=no, design_volume_m3=sc.buildings.design_volume_m3),
             )
         coord._pump(0.1)
+        coord._publish(decide_permit_requests(coord.state, coord._permit_check))  # the period's decision
         return replies[-1]
 
     first = ask("b01", 0)

@@ -8,7 +8,11 @@ import tomllib
 
 import pytest
 
+from coordinator.inbox import receive
+from coordinator.permit_requests import decide_permit_requests, unarrived_permit_requests
 from coordinator.permits import PermitAuthority, doublet_well_ids, first_doublet_grants
+from coordinator.registry import make_algorithm
+from coordinator.state import PeriodInProgress, new_state
 from grid import physics
 from grid.protocol import messages as m
 from grid.protocol.scenario import load_scenario, parse_scenario, scenario_path
@@ -168,3 +172,65 @@ def test_first_doublet_grants_follow_the_order_asked_and_the_authoritys_rule():
     assert sorted({w.building_id for w in pa.wells}) == sorted(granted)
     for w, v in ((w, v) for w in pa.wells for v in pa.wells if w.kind != v.kind):
         assert math.dist((w.x_m, w.y_m), (v.x_m, v.y_m)) >= sc.buildings.spacing_factor * w.radius_m - 1e-6
+
+
+def test_the_requests_of_a_period_are_decided_in_building_order_whatever_their_arrival():
+    """At d = 3 the dense city has space for some buildings only: served as they came, the order
+    of arrival would decide who gets a site. Queued and decided at the decision, it does not."""
+    sc = load_scenario("city-dense")
+    ids = list(sc.building_ids)
+    assert first_doublet_grants(sc, ids) != first_doublet_grants(sc, ids[::-1])  # the order matters
+
+    def decided(order: list[str]):
+        st = new_state(sc, "t", make_algorithm("accept"))
+        for b in order:
+            receive(st, request(b, 0), 0.0)
+        assert st.permit_requests and not st.permits.wells  # nothing decided on arrival
+        step = decide_permit_requests(st, lambda query: None)
+        replies = [o.message for o in step.send if isinstance(o.message, m.PermitReply)]
+        wells = [w.well_id for w in st.permits.wells]
+        return [(r.agent_id, r.granted, r.warm_xy_m, r.cold_xy_m) for r in replies], wells
+
+    forward, backward = decided(ids), decided(ids[::-1])
+    assert forward == backward
+    assert [a for a, *_ in forward[0]] == sorted(ids)  # every request answered, in building order
+    assert any(granted for _, granted, *_ in forward[0]) and not all(granted for _, granted, *_ in forward[0])
+
+
+def _plan(agent: str, n: int, requests_sent: int) -> m.Plan:
+    zeros = [0.0] * n
+    env = {**ENV, "sender": agent}
+    return m.Plan(
+        **env,
+        agent_id=agent,
+        round=0,
+        u_m3_per_h=zeros,
+        energy_in_gj=zeros,
+        q_s_gj=[0.0] * (n + 1),
+        demand_gj=zeros,
+        s_h=[0] * n,
+        s_n=[0] * n,
+        cost=0.0,
+        status="optimal",
+        solve_ms=0.0,
+        permit_requests_sent=requests_sent,
+    )
+
+
+def test_the_decision_waits_for_the_requests_that_the_first_plans_announce():
+    """A plan that says its building has sent a request names it until the request is in; once
+    decided, or given up after the driver's wait, it is not waited for again."""
+    sc = load_scenario("city-smoke")
+    st = new_state(sc, "t", make_algorithm("accept"))
+    st.current_period = 3
+    st.period = PeriodInProgress(3, ["b01", "b02", "b03"])
+    for agent, sent in (("b01", 1), ("b02", 0), ("b03", 2)):
+        receive(st, _plan(agent, sc.horizon, sent), 0.0)
+    receive(st, request("b03", 0), 0.0)  # decided earlier in a real run; here only its successor is asked
+    assert unarrived_permit_requests(st) == [("b01", 0), ("b03", 1)]
+    receive(st, request("b01", 0), 0.0)
+    assert unarrived_permit_requests(st) == [("b03", 1)]  # b01's is waiting to be decided
+    decide_permit_requests(st, lambda query: None)
+    assert ("b01", 0) in st.permits.decided and unarrived_permit_requests(st) == [("b03", 1)]
+    st.permit_requests_missed.add(("b03", 1))  # the driver's wait ran out
+    assert unarrived_permit_requests(st) == []

@@ -78,7 +78,7 @@ from coordinator.period_start import (
     start_rounds,
     wells_to_query,
 )
-from coordinator.permit_requests import on_permit_check_reply
+from coordinator.permit_requests import decide_permit_requests
 from coordinator.registry import make_algorithm
 from coordinator.rounds import RoundClosed, close_round
 from coordinator.state import CoordinatorState
@@ -216,9 +216,6 @@ class InProcessGrid:
             self._send(step)
             if dropped is not None:
                 self.dropped_invalid[key] = self.dropped_invalid.get(key, 0) + 1
-                continue
-            while st.permit_query is not None:  # rule "predicted": the aquifer judges the site first
-                self._send(on_permit_check_reply(st, self._permit_check(st.permit_query.query)))
 
     # -- the coordinator's queries to the aquifer, answered directly
     def _permit_check(self, req: m.PermitCheck) -> m.PermitCheckReply | None:
@@ -241,6 +238,7 @@ class InProcessGrid:
                 reason = "no agents left"
                 break
             self.run_period(k, agents)
+        self._send(decide_permit_requests(st, self._permit_check))
         self._send(end_run(st, reason))
         return self
 
@@ -260,6 +258,7 @@ class InProcessGrid:
             t_round = time.perf_counter()
             self._pump()
             self._send(close_round(st, RoundClosed(t_round, time.perf_counter())))
+        self._send(decide_permit_requests(st, self._permit_check))
         self._send(decide_period(st))
         t_decision = time.perf_counter()
         self._pump()

@@ -224,6 +224,10 @@ class Plan(Message):
     #: the demand forecast the plan was made on, one value per horizon step [GJ] (> 0 heat); None in
     #: logs written before forecasts (there ``demand_gj`` is the forecast, which was the actual demand)
     forecast_gj: list[float] | None = Field(default=None, min_length=1, description="demand forecast used [GJ]")
+    #: the permit requests the building had sent when it planned (its next request number): the
+    #: coordinator decides a period's requests only once it has every one its plans announce
+    #: (coordinator.permit_requests); 0 in logs written before the field
+    permit_requests_sent: Annotated[int, Field(ge=0, le=10_001)] = 0
 
 
 class WellFlow(BaseModel):
