@@ -27,15 +27,16 @@ coordinator's well lists. Decided on arrival, two buildings asking in the same p
 were served in the order their messages happened to arrive, and two runs of one seed
 could differ (two runs of a 25-building city at d = 1.75 gave 0.656 and 0.584 K as the
 largest simulated disturbance; their logs first differ in the order of the same 89
-permits). A building publishes its request before its first plan of the period, on the same session,
-and Zenoh delivers one session's messages in order; but zenoh-python runs each
-subscriber's callbacks in a thread of its own, so the coordinator's plan subscriber can
-hand over the plan before its request subscriber hands over the request (measured through
-a router: 24 of 60 such pairs came in the other order). So each plan says how many requests
-its building has sent (``Plan.permit_requests_sent``), and the driver waits, for at most
-a second, until every request announced by the period's first plans is in. A request
-that does not come in that time (an unreadable one, denied at once, never comes as a
-valid one) is not waited for again, and whatever comes later waits for the next decision.
+permits). A building publishes its request before its first plan of the period, on the
+same session, and Zenoh delivers one session's messages in order; but zenoh-python runs
+each subscriber's callbacks in a thread of its own, so the coordinator's plan subscriber
+can hand over the plan before its request subscriber hands over the request (measured
+through a router: 24 of 60 such pairs came in the other order). So each plan says how
+many requests its building has sent (``Plan.permit_requests_sent``), and the driver
+waits, for at most a second, until every request announced by the period's first plans
+is in. A request that does not come in that time (an unreadable one, denied at once,
+never comes as a valid one) is not waited for again, and whatever comes later waits for
+the next decision.
 """
 
 from __future__ import annotations
