@@ -72,12 +72,17 @@ def is_stale(
     setup: BuildingSetup, state: BuildingState, msg: m.Clock | m.BuildingRound | m.BuildingDecision, now_ns: int
 ) -> bool:
     """Older than the newest clock, or older than its deadline at ``now_ns`` (the coordinator or the
-    aquifer has gone on without us: a paused process reads its queue late). Host clocks are assumed
-    to agree within the deadlines."""
+    aquifer has gone on without us: a paused process reads its queue late), or a decision of a
+    period other than the one the building's last plan is for (it was away at that period's
+    clock; a coordinator that waited for it then decided without it, and the decision can come
+    fresh). A building without a plan (just restored from its checkpoint) still applies a
+    decision in its deadline. Host clocks are assumed to agree within the deadlines."""
     if msg.period < state.newest_clock:
         return True
     if not isinstance(msg, m.BuildingDecision) and msg.period <= state.newest_decided:
         return True  # its Decision is queued behind it (a paused process reads its queue late)
+    if isinstance(msg, m.BuildingDecision) and state.plan is not None and state.plan.period != msg.period:
+        return True  # we did not plan that period (away at its clock): it was decided without us
     c = setup.scenario.coordination
     limit_ms = c.applied_deadline_ms if isinstance(msg, m.BuildingDecision) else c.round_deadline_ms
     return (now_ns - msg.wall_time_ns) / 1e6 > limit_ms

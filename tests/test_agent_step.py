@@ -19,7 +19,7 @@ from agents.ates_model import get_preset
 from agents.closed_loop import run_closed_loop
 from agents.plant import Doublet, apply_flow, model_step, plant_step
 from agents.process import BuildingAgent
-from agents.step import conventional_plan, fallback_plan, solve_plan
+from agents.step import conventional_plan, fallback_plan, plan_message, solve_plan
 from grid.errors import SolverError
 from grid.protocol import messages as m
 from grid.protocol import privacy
@@ -175,3 +175,23 @@ def test_a_clock_after_missed_periods_is_answered_only_when_it_is_current():
     # the coordinator's token is there, the link held and nothing newer is queued: it rejoins here
     agent.handle(keys.clock, clock(7))
     assert plans == [7] and [r["period"] for r in agent.rejoins] == [7]
+
+
+def test_a_fresh_decision_of_a_period_the_building_did_not_plan_is_stale():
+    """Away at period 7's clock (its last plan is of period 5), the building gets period 7's
+    decision fresh from a coordinator that waited for it and then decided without it: never
+    applied. A building without a plan (just restored from its checkpoint) still applies one."""
+    sc = _scenario()
+    agent = BuildingAgent(InProcessHub().session("b01"), sc, "b01", RUN)
+
+    def env(k: int) -> dict:
+        return dict(sender="coordinator", run_id=RUN, period=k, sim_time_h=k * sc.period_h)
+
+    decision = m.BuildingDecision(**env(7), agent_id="b01", rounds_used=0, accepted_u_m3_per_h=0.0)
+    assert agent.state.plan is None and not agent._stale(decision)
+    conv = conventional_plan(10.0, sc.horizon, 0.9)
+    planned_5 = plan_message(conv, {**env(5), "sender": "b01"}, "b01", 0, np.zeros(sc.horizon), 0.9)
+    agent.state = agent.state.replace(plan=planned_5)
+    assert agent._stale(decision)
+    agent.state = agent.state.replace(plan=planned_5.model_copy(update={"period": 7}))
+    assert not agent._stale(decision)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
+import time
 
 import pytest
 
@@ -54,36 +56,42 @@ def test_a_killed_router_is_restarted_on_its_endpoint_and_every_client_reconnect
 
 
 PAUSE_PERIODS = 30
-
-
-def _coordinator_lost(out) -> list[str]:
-    try:
-        return [x["agent"] for x in json.loads((out / "proc" / "coordinator.json").read_text())["lost_agents"]]
-    except (OSError, ValueError, KeyError):
-        return []
+#: longer than the smoke scenario's round (3 s) and applied (2 s) deadlines [s]
+STALE_AFTER_S = 4.0
 
 
 def test_a_paused_agent_rejoins_at_a_clock_and_never_uses_a_passed_period(tmp_path):
-    """b02 is stopped until the router has dropped it (its lease) and the coordinator has counted
-    it lost, while the run goes on without it; then it resumes while the coordinator is held, so
-    it is back (its token) before the next clock however fast the machine is. While b02 is stopped
-    but not yet dropped every period waits the round deadline, so the pause spans a few periods,
-    not a number that depends on the machine's speed, and the run cannot end before the rejoin."""
+    """b02 is stopped until the router drops it (its lease); at that moment the coordinator is
+    stopped too (from an observer's liveliness callback). b02 resumes once everything it still
+    has queued is past its deadline, and the coordinator goes on once b02's token is back. So
+    b02 is back before the next clock however fast the machine is. While b02 is stopped but not
+    yet dropped every period waits the round deadline, so the pause spans a few periods, not a
+    number that depends on the machine's speed. (Held only once the coordinator had counted b02
+    lost, 1 s after the token went, the periods without b02 took 50 ms each on an idle machine,
+    and b02 once came back in the last period.)"""
     out = tmp_path / "run"
     proc = start(scenario(tmp_path, "pause", PAUSE_PERIODS, short_deadlines=True), out)
     coord: int | None = None
     bus = None
+    held = threading.Event()
     try:
         pids = wait_until(lambda: run_pids(out), 60.0, what="processes.json")
         wait_until(lambda: coord_periods(out) >= 5, 90.0, what="period 5")
         procs = json.loads((out / "processes.json").read_text())
         bus = ZenohBus(BusConfig.client(procs["endpoint"]), "observer")
         token = m.Keys(procs["run_id"]).alive("b02")
+        coord = coord_pid = pids["coordinator"]
+
+        def on_token(key: str, alive: bool) -> None:
+            if not alive and not held.is_set():  # the router dropped b02: hold the coordinator now
+                os.kill(coord_pid, signal.SIGSTOP)
+                held.set()
+
         os.kill(pids["agent-b02"], signal.SIGSTOP)
-        # longer than the 10 s lease: the router drops it, the coordinator counts it lost
-        wait_until(lambda: "b02" in _coordinator_lost(out), 90.0, what="b02 lost")
-        coord = pids["coordinator"]
-        os.kill(coord, signal.SIGSTOP)
+        bus.subscribe_liveliness(token, on_token)
+        # longer than the 10 s lease: the router drops b02's token
+        wait_until(held.is_set, 90.0, poll_s=0.05, what="b02's token dropped")
+        time.sleep(STALE_AFTER_S)  # what b02 still has queued is past its deadline when it reads it
         os.kill(pids["agent-b02"], signal.SIGCONT)
         wait_until(lambda: bus.alive(token), 30.0, poll_s=0.1, what="b02's token back")
         os.kill(coord, signal.SIGCONT)
