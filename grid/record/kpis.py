@@ -155,8 +155,7 @@ def kpi_rows(
     running = RunningTotals()
     rows = []
     for k in sorted(set(trace.applied) | set(trace.decisions)):
-        # in building order, not the log's: sums of floats in arrival order differ in the last bit
-        aps = sorted(trace.applied.get(k, []), key=lambda a: a.agent_id)
+        aps = trace.applied.get(k, [])
         values: dict[str, Any] = {"period": k, "agents_applied": len(aps)}
         values.update(_energy_columns(aps, scenario, running))
         values.update(_coordination_columns(trace.decisions.get(k), scenario.coordination.interaction_limit_k))

@@ -8,6 +8,7 @@ and :mod:`grid.record.rules` read only the trace.
 
 from __future__ import annotations
 
+import bisect
 import collections
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,8 @@ def _reply_lists() -> dict[int, list[m.PermitReply]]:
 class Trace:
     """The messages of a run the KPIs are computed from, by period (one pass over the MCAP)."""
 
+    #: period -> its Applied in building order, not the log's: the figures sum floats over them,
+    #: and sums in arrival order differ between runs in the last bit
     applied: dict[int, list[m.Applied]] = field(default_factory=_applied_lists)
     decisions: dict[int, m.Decision] = field(default_factory=dict)
     states: dict[int, m.AquiferState] = field(default_factory=dict)
@@ -45,7 +48,7 @@ class Trace:
 def add_message(t: Trace, msg: m.Message) -> None:
     """File one decoded message into the trace (messages of other kinds are ignored)."""
     if isinstance(msg, m.Applied):
-        t.applied[msg.period].append(msg)
+        bisect.insort(t.applied[msg.period], msg, key=lambda a: a.agent_id)
     elif isinstance(msg, m.Decision):
         t.decisions[msg.period] = msg
     elif isinstance(msg, m.Clock):
