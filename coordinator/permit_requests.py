@@ -67,12 +67,12 @@ def unarrived_permit_requests(state: CoordinatorState) -> list[tuple[str, int]]:
     if p is None:
         return []
     waiting = {(r.agent_id, r.request_no) for r in state.permit_requests}
+    known = (waiting, state.permits.decided, state.permit_requests_missed)
     out = []
     for a, (plan, _) in sorted(state.inbox.plans.get((p.period, 0), {}).items()):
         latest = (a, plan.permit_requests_sent - 1)
-        if latest[1] >= 0 and latest not in state.permits.decided and latest not in waiting:
-            if latest not in state.permit_requests_missed:
-                out.append(latest)
+        if latest[1] >= 0 and not any(latest in seen for seen in known):
+            out.append(latest)
     return out
 
 
